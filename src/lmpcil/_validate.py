@@ -1,0 +1,58 @@
+"""Input checks shared by the package (raise, never assert)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+
+from .errors import InvalidInputError, UnknownOptionError
+
+DTYPE = torch.float64
+
+
+def as_tensor(x, name: str, dtype: torch.dtype = DTYPE) -> torch.Tensor:
+    """Convert ``x`` to a tensor of ``dtype`` (keeping autograd history if it already is one)."""
+    if isinstance(x, torch.Tensor):
+        return x if x.dtype == dtype else x.to(dtype)
+    try:
+        return torch.as_tensor(x, dtype=dtype)
+    except (TypeError, ValueError, RuntimeError) as exc:
+        raise InvalidInputError(f"{name}: cannot convert {type(x).__name__} to a tensor") from exc
+
+
+def check_finite(x: torch.Tensor, name: str) -> torch.Tensor:
+    """Raise :class:`InvalidInputError` naming the first non-finite entry of ``x``."""
+    if not torch.isfinite(x).all():
+        bad = torch.nonzero(~torch.isfinite(x))[0].tolist()
+        raise InvalidInputError(
+            f"{name} contains a non-finite value (NaN or inf) at index {tuple(bad)}"
+        )
+    return x
+
+
+def check_last_dim(x: torch.Tensor, n: int, name: str, what: str = "") -> torch.Tensor:
+    """Raise unless ``x`` has shape ``(..., n)`` with at least one dimension."""
+    if x.ndim == 0 or x.shape[-1] != n:
+        extra = f" ({what})" if what else ""
+        raise InvalidInputError(
+            f"{name} must have shape (..., {n}){extra}, got {tuple(x.shape)}"
+        )
+    return x
+
+
+def check_batched(x: torch.Tensor, trailing: Sequence[int], name: str) -> torch.Tensor:
+    """Raise unless ``x`` has shape ``(batch, *trailing)``."""
+    if x.ndim != len(trailing) + 1 or tuple(x.shape[1:]) != tuple(trailing):
+        want = ", ".join(["batch", *map(str, trailing)])
+        raise InvalidInputError(f"{name} must have shape ({want}), got {tuple(x.shape)}")
+    return x
+
+
+def check_option(value: str, allowed: Sequence[str], name: str) -> str:
+    """Raise :class:`UnknownOptionError` unless ``value`` is one of ``allowed``."""
+    if value not in allowed:
+        raise UnknownOptionError(
+            f"unknown {name} {value!r}; expected one of: {', '.join(map(repr, allowed))}"
+        )
+    return value
