@@ -1,0 +1,330 @@
+"""Vehicle parameters and the MPC's model: a Frenet-frame linear-tire dynamic bicycle.
+
+Conventions (used everywhere in lmpcil and in its data files)
+-------------------------------------------------------------
+* ``s`` [m]: arc length along the track centerline.
+* ``d`` [m]: lateral offset from the centerline, **positive to the left**.
+* ``th`` [rad]: heading error ``psi - psi_road(s)``, **positive counter-clockwise**.
+* ``kappa`` [1/m]: centerline curvature, **positive for a left turn**.
+* ``vy`` [m/s]: body-frame lateral velocity, positive to the left; ``r`` [rad/s]: yaw rate,
+  positive counter-clockwise; ``delta`` [rad]: front-wheel steering angle, positive to the left.
+
+State ``x = (vy, r, s, d, th, delta)`` (index constants :data:`VY`, :data:`R`, :data:`S`,
+:data:`D`, :data:`TH`, :data:`DELTA`), input ``u = (delta_dot,)`` [rad/s]. Longitudinal speed
+``vx`` is constant (50 km/h by default). The continuous dynamics are
+
+.. math::
+
+    \\alpha_f &= \\delta - (v_y + l_f r)/v_x, \\qquad \\alpha_r = -(v_y - l_r r)/v_x \\\\
+    \\dot v_y &= c\\,(C_f \\alpha_f + C_r \\alpha_r)/m - v_x r, \\qquad
+    \\dot r = c\\,(l_f C_f \\alpha_f - l_r C_r \\alpha_r)/I_z \\\\
+    \\dot s &= (v_x \\cos\\theta - v_y \\sin\\theta)/(1 - \\kappa(s) d) \\\\
+    \\dot d &= v_x \\sin\\theta + v_y \\cos\\theta \\\\
+    \\dot \\theta &= r - \\kappa(s)\\, \\dot s, \\qquad \\dot\\delta = u
+
+(Frenet kinematics after Qian et al. 2016, linear bicycle after Milliken & Milliken 1995; the
+paper prints ``- vy cos th`` in ``d'``, which belongs to a right-positive ``d``; with our
+left-positive ``d`` and left-positive ``vy`` the sign is ``+``.) ``c`` is an optional
+cornering-stiffness scale (a learnable model parameter of the MPC, 1 by default).
+The discrete model is one classical RK4 step of ``dt = 0.1 s`` with ``u`` held constant.
+
+All functions are batched over any leading dimensions, float64, and differentiable by autograd;
+:meth:`FrenetBicycle.step_jacobians` also returns the analytic Jacobians of the discrete step.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Protocol
+
+import torch
+
+from ._validate import DTYPE, as_tensor, check_finite, check_last_dim
+from .errors import InvalidInputError
+
+VY, R, S, D, TH, DELTA = range(6)
+STATE_NAMES = ("vy", "yaw_rate", "s", "d", "heading_error", "delta")
+NX, NU = 6, 1
+KMH = 1.0 / 3.6
+GRAVITY = 9.81
+
+
+class CurvatureProfile(Protocol):
+    """What the model needs from a track: ``kappa(s)`` and ``dkappa/ds`` (torch, batched)."""
+
+    def curvature(self, s: torch.Tensor) -> torch.Tensor: ...
+
+    def curvature_derivative(self, s: torch.Tensor) -> torch.Tensor: ...
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    """A compact front-wheel-steered car at constant speed.
+
+    Mass, yaw inertia and axle distances are CommonRoad's vehicle 1 (Ford Escort; Althoff,
+    Koschi & Manzinger, "CommonRoad: Vehicle Models", 2020, ``parameters_vehicle1``), close to
+    the paper's Ford Focus. The steering limits are the same source's (``steering.max`` and
+    ``steering.v_max``).
+
+    CommonRoad's single-track cornering stiffness is proportional to axle load, which gives a
+    neutral-steering car. We instead use axle cornering stiffnesses ``cf = 90 kN/rad`` and
+    ``cr = 110 kN/rad`` (per axle, both tires), in the usual range for compact cars
+    (Rajamani, *Vehicle Dynamics and Control*, 2012, ch. 2; Gillespie 1992, ch. 6), which give
+    an understeer gradient ``K = W_f/C_f - W_r/C_r`` of about 0.044 rad/g = 2.5 deg/g
+    (:attr:`understeer_gradient_deg_per_g`), a typical production-car value.
+
+    The ``pacejka_*`` fields and ``steer_lag_s`` are used by the higher-fidelity plant only
+    (Pacejka "magic formula" ``F = D sin(C atan(B a - E (B a - atan(B a))))`` with
+    ``D = mu F_z`` and ``B = C_alpha / (C D)``, so that the small-slip stiffness equals ``cf``,
+    ``cr``; shape factor and curvature factor are generic dry-asphalt lateral values).
+
+    Attributes
+    ----------
+    m : float
+        Mass [kg].
+    iz : float
+        Yaw moment of inertia [kg m^2].
+    lf, lr : float
+        Distance from the centre of gravity to the front / rear axle [m].
+    cf, cr : float
+        Front / rear axle cornering stiffness [N/rad].
+    vx : float
+        Constant longitudinal speed [m/s] (50 km/h).
+    delta_max : float
+        Maximum front-wheel steering angle magnitude [rad].
+    delta_rate_max : float
+        Maximum steering rate magnitude [rad/s].
+    mu : float
+        Tire-road friction coefficient [-] (plant only).
+    pacejka_c, pacejka_e : float
+        Magic-formula shape and curvature factors [-] (plant only).
+    steer_lag_s : float
+        Time constant of the first-order steering actuator lag [s] (plant only).
+    """
+
+    m: float = 1225.8878467253344
+    iz: float = 1538.8533713561394
+    lf: float = 0.88392
+    lr: float = 1.50876
+    cf: float = 90_000.0
+    cr: float = 110_000.0
+    vx: float = 50.0 * KMH
+    delta_max: float = 0.91
+    delta_rate_max: float = 0.4
+    mu: float = 1.0
+    pacejka_c: float = 1.3
+    pacejka_e: float = -0.5
+    steer_lag_s: float = 0.05
+
+    def __post_init__(self) -> None:
+        for name in ("m", "iz", "lf", "lr", "cf", "cr", "vx", "delta_max", "delta_rate_max",
+                     "mu", "pacejka_c"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise InvalidInputError(f"VehicleParams.{name} must be finite and > 0, got {value}")
+        if not (math.isfinite(self.steer_lag_s) and self.steer_lag_s >= 0):
+            raise InvalidInputError(
+                f"VehicleParams.steer_lag_s must be >= 0, got {self.steer_lag_s}"
+            )
+
+    @property
+    def wheelbase(self) -> float:
+        """``lf + lr`` [m]."""
+        return self.lf + self.lr
+
+    @property
+    def axle_loads(self) -> tuple[float, float]:
+        """Static front and rear axle loads ``(F_zf, F_zr)`` [N]."""
+        w = self.m * GRAVITY
+        return w * self.lr / self.wheelbase, w * self.lf / self.wheelbase
+
+    @property
+    def understeer_gradient(self) -> float:
+        """Understeer gradient ``K = m/L (lr/cf - lf/cr)`` [rad/(m/s^2)].
+
+        Steady cornering needs ``delta = L/R + K a_y`` (Milliken 1995, Gillespie 1992).
+        """
+        return self.m / self.wheelbase * (self.lr / self.cf - self.lf / self.cr)
+
+    @property
+    def understeer_gradient_deg_per_g(self) -> float:
+        """The understeer gradient in deg/g."""
+        return math.degrees(self.understeer_gradient * GRAVITY)
+
+    def steady_state_steering(self, radius: float) -> float:
+        """Front-wheel angle [rad] for steady cornering on ``radius`` [m] at ``vx``."""
+        return self.wheelbase / radius + self.understeer_gradient * self.vx**2 / radius
+
+
+class FrenetBicycle:
+    """The MPC model: Frenet kinematics + linear-tire bicycle, RK4 with ``dt`` (default 0.1 s).
+
+    Parameters
+    ----------
+    params : VehicleParams
+        The car.
+    track : CurvatureProfile
+        Gives ``kappa(s)`` and ``dkappa/ds`` (e.g. :class:`lmpcil.track.Track`).
+    dt : float
+        Sample time [s] of :meth:`step`.
+
+    Shapes: ``x`` is ``(..., 6)``, ``u`` is ``(..., 1)``, the optional ``stiffness_scale`` is
+    ``(...)`` (broadcast against the leading dimensions) or None for 1.
+    """
+
+    nx = NX
+    nu = NU
+
+    def __init__(self, params: VehicleParams, track: CurvatureProfile, dt: float = 0.1):
+        if not (math.isfinite(dt) and dt > 0):
+            raise InvalidInputError(f"dt must be finite and > 0, got {dt}")
+        self.params = params
+        self.track = track
+        self.dt = float(dt)
+
+    # ------------------------------------------------------------------ validation
+    def check_state(self, x, name: str = "x") -> torch.Tensor:
+        """Return ``x`` as a float64 tensor of shape ``(..., 6)``; raise on NaN or bad shape."""
+        x = check_last_dim(as_tensor(x, name), NX, name, "state (vy, r, s, d, th, delta)")
+        return check_finite(x, name)
+
+    def check_input(self, u, name: str = "u") -> torch.Tensor:
+        """Return ``u`` as a float64 tensor of shape ``(..., 1)``; raise on NaN or bad shape."""
+        u = check_last_dim(as_tensor(u, name), NU, name, "input (steering rate,)")
+        return check_finite(u, name)
+
+    # ------------------------------------------------------------------ continuous model
+    def _tire_coefficients(self, scale):
+        """Linear-tire bicycle coefficients (a11, a12, b1, a21, a22, b2) [SI]."""
+        p = self.params
+        cf, cr = p.cf, p.cr
+        if scale is not None:
+            cf = cf * scale
+            cr = cr * scale
+        vx = p.vx
+        a11 = -(cf + cr) / (p.m * vx)
+        a12 = (cr * p.lr - cf * p.lf) / (p.m * vx) - vx
+        b1 = cf / p.m
+        a21 = (cr * p.lr - cf * p.lf) / (p.iz * vx)
+        a22 = -(cf * p.lf**2 + cr * p.lr**2) / (p.iz * vx)
+        b2 = cf * p.lf / p.iz
+        return a11, a12, b1, a21, a22, b2
+
+    def f(self, x: torch.Tensor, u: torch.Tensor, stiffness_scale=None) -> torch.Tensor:
+        """Continuous-time derivative ``x_dot = f(x, u)``, shape ``(..., 6)``."""
+        kappa = self.track.curvature(x[..., S])
+        return self._f(x, u, kappa, self._tire_coefficients(stiffness_scale))[0]
+
+    def _f(self, x, u, kappa, coeffs):
+        vy, r, _, d, th, delta = x.unbind(-1)
+        a11, a12, b1, a21, a22, b2 = coeffs
+        vx = self.params.vx
+        cth, sth = torch.cos(th), torch.sin(th)
+        den = 1.0 - kappa * d
+        s_dot = (vx * cth - vy * sth) / den
+        f = torch.stack(
+            (
+                a11 * vy + a12 * r + b1 * delta,
+                a21 * vy + a22 * r + b2 * delta,
+                s_dot,
+                vx * sth + vy * cth,
+                r - kappa * s_dot,
+                u[..., 0].expand_as(vy),
+            ),
+            dim=-1,
+        )
+        return f, s_dot, den, cth, sth
+
+    def f_jacobians(self, x: torch.Tensor, u: torch.Tensor, stiffness_scale=None):
+        """Analytic ``(df/dx, df/du, f)``: shapes ``(..., 6, 6)``, ``(..., 6, 1)``, ``(..., 6)``."""
+        vy, d = x[..., VY], x[..., D]
+        coeffs = self._tire_coefficients(stiffness_scale)
+        kappa = self.track.curvature(x[..., S])
+        dkappa = self.track.curvature_derivative(x[..., S])
+        f, s_dot, den, cth, sth = self._f(x, u, kappa, coeffs)
+        vx = self.params.vx
+        ds_dvy = -sth / den
+        ds_dth = (-vx * sth - vy * cth) / den
+        ds_dd = s_dot * kappa / den
+        ds_ds = s_dot * d * dkappa / den
+        zeros = torch.zeros_like(vy)
+        ones = torch.ones_like(vy)
+        a11, a12, b1, a21, a22, b2 = (torch.as_tensor(c, dtype=vy.dtype).expand_as(vy)
+                                      for c in coeffs)
+        rows = (
+            (a11, a12, zeros, zeros, zeros, b1),
+            (a21, a22, zeros, zeros, zeros, b2),
+            (ds_dvy, zeros, ds_ds, ds_dd, ds_dth, zeros),
+            (cth, zeros, zeros, zeros, vx * cth - vy * sth, zeros),
+            (-kappa * ds_dvy, ones, -dkappa * s_dot - kappa * ds_ds, -kappa * ds_dd,
+             -kappa * ds_dth, zeros),
+            (zeros, zeros, zeros, zeros, zeros, zeros),
+        )
+        jac_x = torch.stack([torch.stack(row, dim=-1) for row in rows], dim=-2)
+        jac_u = torch.zeros(vy.shape + (NX, NU), dtype=vy.dtype)
+        jac_u[..., DELTA, 0] = 1.0
+        return jac_x, jac_u, f
+
+    # ------------------------------------------------------------------ discrete model
+    def step(self, x: torch.Tensor, u: torch.Tensor, stiffness_scale=None) -> torch.Tensor:
+        """One RK4 step of ``dt`` with ``u`` held: ``x_{k+1} = F(x_k, u_k)``, shape ``(..., 6)``."""
+        h = self.dt
+        k1 = self.f(x, u, stiffness_scale)
+        k2 = self.f(x + 0.5 * h * k1, u, stiffness_scale)
+        k3 = self.f(x + 0.5 * h * k2, u, stiffness_scale)
+        k4 = self.f(x + h * k3, u, stiffness_scale)
+        return x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+    def step_jacobians(self, x: torch.Tensor, u: torch.Tensor, stiffness_scale=None):
+        """The RK4 step and its analytic Jacobians.
+
+        Returns
+        -------
+        x_next : (..., 6)
+        A : (..., 6, 6)
+            ``dF/dx`` by the chain rule through the four RK4 stages.
+        B : (..., 6, 1)
+            ``dF/du``.
+        """
+        h = self.dt
+        eye = torch.eye(NX, dtype=x.dtype)
+        j1x, j1u, k1 = self.f_jacobians(x, u, stiffness_scale)
+        x2 = x + 0.5 * h * k1
+        j2x, j2u, k2 = self.f_jacobians(x2, u, stiffness_scale)
+        dk1x, dk1u = j1x, j1u
+        dk2x = j2x @ (eye + 0.5 * h * dk1x)
+        dk2u = j2x @ (0.5 * h * dk1u) + j2u
+        x3 = x + 0.5 * h * k2
+        j3x, j3u, k3 = self.f_jacobians(x3, u, stiffness_scale)
+        dk3x = j3x @ (eye + 0.5 * h * dk2x)
+        dk3u = j3x @ (0.5 * h * dk2u) + j3u
+        x4 = x + h * k3
+        j4x, j4u, k4 = self.f_jacobians(x4, u, stiffness_scale)
+        dk4x = j4x @ (eye + h * dk3x)
+        dk4u = j4x @ (h * dk3u) + j4u
+        x_next = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        a = eye + (h / 6.0) * (dk1x + 2.0 * dk2x + 2.0 * dk3x + dk4x)
+        b = (h / 6.0) * (dk1u + 2.0 * dk2u + 2.0 * dk3u + dk4u)
+        return x_next, a, b
+
+    def rollout(self, x0: torch.Tensor, inputs: torch.Tensor, stiffness_scale=None) -> torch.Tensor:
+        """Simulate ``inputs`` ``(..., T, 1)`` from ``x0`` ``(..., 6)``; returns ``(..., T+1, 6)``."""
+        xs = [x0]
+        for k in range(inputs.shape[-2]):
+            xs.append(self.step(xs[-1], inputs[..., k, :], stiffness_scale))
+        return torch.stack(xs, dim=-2)
+
+    def lateral_acceleration(self, x: torch.Tensor, u: torch.Tensor | None = None,
+                             stiffness_scale=None) -> torch.Tensor:
+        """Body-frame lateral acceleration ``a_y = vy_dot + vx r`` [m/s^2], shape ``(...)``."""
+        if u is None:
+            u = torch.zeros(x.shape[:-1] + (NU,), dtype=x.dtype)
+        return self.f(x, u, stiffness_scale)[..., VY] + self.params.vx * x[..., R]
+
+
+def zero_state(batch: int | None = None, s: float = 0.0) -> torch.Tensor:
+    """A state on the centerline with no motion error, ``(6,)`` or ``(batch, 6)``."""
+    x = torch.zeros(NX, dtype=DTYPE)
+    x[S] = s
+    return x if batch is None else x.expand(batch, NX).clone()
