@@ -1,0 +1,438 @@
+"""Batched dense QPs: solver backends, active-set polish and the implicit (KKT) backward pass.
+
+The problem, per batch element ``b`` (all tensors float64, batch leading)::
+
+    minimize    1/2 v' H v + g' v          H: (B, n, n) symmetric positive definite, g: (B, n)
+    subject to  l <= C v <= u              C: (B, m, n), l, u: (B, m) (entries may be -inf/+inf)
+
+Duals ``y`` (B, m) follow OSQP's sign convention: ``y_i > 0`` when the upper bound of row ``i``
+is active, ``y_i < 0`` when the lower bound is; the Lagrangian stationarity is
+``H v + g + C' y = 0``.
+
+Active set
+----------
+The derivative of the solution is taken on the *active set* of the solution, found by the rule
+:class:`ActiveSetRule` (named thresholds, documented there), then made exact by
+:func:`polish`: the equality-constrained QP on that set is solved directly (a batched dense
+KKT solve, to machine precision), and the set is corrected primal-dual style (add violated
+rows, drop rows with a dual of the wrong sign) until the KKT conditions hold to round-off.
+The solution handed to the user is this polished one, so the gradient is exact for the QP that
+was solved.
+
+Backward (``kkt``)
+------------------
+One KKT residual :func:`kkt_residual` serves the polish, the diagnostics
+(:func:`optimality_error`) and the backward pass: with ``z = (v, y)`` and ``F(z; H, g, C, l, u)``
+the residual on the active set, ``dz/dtheta = -(dF/dz)^{-1} dF/dtheta``; the backward pass
+solves one (symmetric) system ``K lam = -grad_z`` and returns ``lam' dF/dtheta`` by a
+vector-Jacobian product of the same residual.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+import torch
+
+from .errors import InvalidInputError, SolverError
+
+
+@dataclass(frozen=True)
+class ActiveSetRule:
+    """How a row is classified as active at a solution returned by an iterative solver.
+
+    Row ``i`` is taken as active at its upper (lower) bound when its dual is positive
+    (negative) with ``|y_i| > dual_tol * max(1, max_j |y_j|)`` **and** its slack to that
+    bound is below ``primal_tol * max(1, |bound_i|)``. A row with zero dual at its bound
+    (weakly active) is inactive, which gives the one-sided derivative in which that row
+    leaves the bound. The guess is then corrected by :func:`polish`, so these thresholds only
+    need to separate the solver's accuracy (about ``eps``) from true values.
+
+    Attributes
+    ----------
+    dual_tol : float
+        Relative dual threshold (default 1e-6, above OSQP's dual noise at ``eps = 1e-7``).
+    primal_tol : float
+        Relative slack threshold (default 1e-5).
+    polish_iters : int
+        Maximal primal-dual corrections of the active set in :func:`polish`.
+    feas_tol : float
+        Relative primal feasibility tolerance accepted after polishing.
+    """
+
+    dual_tol: float = 1e-6
+    primal_tol: float = 1e-5
+    polish_iters: int = 20
+    feas_tol: float = 1e-9
+
+    def classify(self, cv, y, lower, upper):
+        """Masks ``(at_lower, at_upper)`` (B, m) of the rows active at the given solution."""
+        scale = torch.clamp(y.abs().amax(dim=-1, keepdim=True), min=1.0)
+        strong = y.abs() > self.dual_tol * scale
+        slack_up = (upper - cv) <= self.primal_tol * torch.clamp(upper.abs(), min=1.0)
+        slack_lo = (cv - lower) <= self.primal_tol * torch.clamp(lower.abs(), min=1.0)
+        at_upper = strong & (y > 0) & slack_up & torch.isfinite(upper)
+        at_lower = strong & (y < 0) & slack_lo & torch.isfinite(lower)
+        return at_lower, at_upper
+
+
+def _active_bound(lower, upper, at_lower, at_upper):
+    zero = torch.zeros_like(lower)
+    return torch.where(at_upper, upper, torch.where(at_lower, lower, zero))
+
+
+def kkt_residual(v, y, H, g, C, lower, upper, at_lower, at_upper):
+    """KKT residual on a given active set, ``(B, n + m)``.
+
+    ``F1 = H v + g + C' (a * y)`` (stationarity) and
+    ``F2 = a * (C v - b) - (1 - a) * y`` (active rows hold with equality, inactive duals are
+    zero), where ``a`` marks the active rows and ``b`` is the active bound. Differentiable in
+    every argument.
+    """
+    active = (at_lower | at_upper).to(v.dtype)
+    b = _active_bound(lower, upper, at_lower, at_upper)
+    f1 = (H @ v.unsqueeze(-1)).squeeze(-1) + g + (C.transpose(-1, -2) @ (active * y).unsqueeze(-1)
+                                                  ).squeeze(-1)
+    f2 = active * ((C @ v.unsqueeze(-1)).squeeze(-1) - b) - (1.0 - active) * y
+    return torch.cat((f1, f2), dim=-1)
+
+
+def kkt_matrix(H, C, at_lower, at_upper):
+    """The symmetric Jacobian ``dF/dz`` of :func:`kkt_residual`, ``(B, n + m, n + m)``."""
+    active = (at_lower | at_upper).to(H.dtype)
+    ca = active.unsqueeze(-1) * C
+    top = torch.cat((H, ca.transpose(-1, -2)), dim=-1)
+    bottom = torch.cat((ca, torch.diag_embed(active - 1.0)), dim=-1)
+    return torch.cat((top, bottom), dim=-2)
+
+
+def optimality_error(v, y, H, g, C, lower, upper):
+    """Largest violation of the full KKT conditions (no active set needed), per element (B,).
+
+    Max of: stationarity ``|H v + g + C'y|``, primal infeasibility of ``l <= C v <= u``, dual
+    sign (``y_i > 0`` only at an upper bound, ``< 0`` only at a lower one) and complementarity
+    ``|y_i| * slack_i``.
+    """
+    cv = (C @ v.unsqueeze(-1)).squeeze(-1)
+    stat = (H @ v.unsqueeze(-1)).squeeze(-1) + g + (C.transpose(-1, -2) @ y.unsqueeze(-1)
+                                                    ).squeeze(-1)
+    infeas = torch.clamp(torch.maximum(cv - upper, lower - cv), min=0.0)
+    pos, neg = torch.clamp(y, min=0.0), torch.clamp(-y, min=0.0)
+    slack_up = torch.where(torch.isfinite(upper), upper - cv, torch.full_like(cv, np.inf))
+    slack_lo = torch.where(torch.isfinite(lower), cv - lower, torch.full_like(cv, np.inf))
+    comp_up = torch.where(pos > 0, pos * slack_up, torch.zeros_like(pos))
+    comp_lo = torch.where(neg > 0, neg * slack_lo, torch.zeros_like(neg))
+    parts = [stat.abs().amax(-1), infeas.amax(-1), comp_up.abs().amax(-1), comp_lo.abs().amax(-1)]
+    return torch.stack(parts, dim=-1).amax(-1)
+
+
+def solve_on_active_set(H, g, C, lower, upper, at_lower, at_upper):
+    """Exact solution ``(v, y)`` of the equality-constrained QP on the given active set."""
+    n = H.shape[-1]
+    active = (at_lower | at_upper).to(H.dtype)
+    b = _active_bound(lower, upper, at_lower, at_upper)
+    rhs = torch.cat((-g, active * b), dim=-1)
+    z = torch.linalg.solve(kkt_matrix(H, C, at_lower, at_upper), rhs)
+    return z[..., :n], z[..., n:]
+
+
+def polish(H, g, C, lower, upper, at_lower, at_upper, rule: ActiveSetRule):
+    """Make a solver's solution exact by a primal-dual active-set correction.
+
+    Returns ``(v, y, at_lower, at_upper, converged)``; ``converged`` (B,) is False where the
+    corrections did not reach a KKT point within ``rule.polish_iters`` (such elements keep the
+    last iterate and are flagged by the caller).
+    """
+    batch = H.shape[0]
+    converged = torch.zeros(batch, dtype=torch.bool)
+    v_out = torch.zeros_like(g)
+    y_out = torch.zeros_like(lower)
+    lo_out, up_out = at_lower.clone(), at_upper.clone()
+    todo = torch.arange(batch)
+    lo, up = at_lower, at_upper
+    for _ in range(max(rule.polish_iters, 1)):
+        sel = (H[todo], g[todo], C[todo], lower[todo], upper[todo])
+        v, y = solve_on_active_set(*sel, lo, up)
+        cv = (sel[2] @ v.unsqueeze(-1)).squeeze(-1)
+        ftol_u = rule.feas_tol * torch.clamp(sel[4].abs(), min=1.0)
+        ftol_l = rule.feas_tol * torch.clamp(sel[3].abs(), min=1.0)
+        viol_up = (cv > sel[4] + ftol_u) & ~up
+        viol_lo = (cv < sel[3] - ftol_l) & ~lo
+        ytol = 1e-12 * torch.clamp(y.abs().amax(-1, keepdim=True), min=1.0)
+        wrong_up = up & (y < -ytol)
+        wrong_lo = lo & (y > ytol)
+        ok = ~(viol_up | viol_lo | wrong_up | wrong_lo).any(-1)
+        v_out[todo], y_out[todo] = v, y
+        lo_out[todo], up_out[todo] = lo, up
+        converged[todo[ok]] = True
+        if ok.all():
+            break
+        keep = ~ok
+        # Drop the wrong-sign rows first; add violated rows only when no row is dropped (this
+        # ordering avoids the cycling of a simultaneous swap on degenerate problems).
+        drop_any = (wrong_up | wrong_lo).any(-1, keepdim=True)
+        new_up = torch.where(drop_any, up & ~wrong_up, up | viol_up)
+        new_lo = torch.where(drop_any, lo & ~wrong_lo, lo | viol_lo)
+        todo, lo, up = todo[keep], new_lo[keep], new_up[keep]
+    return v_out, y_out, lo_out, up_out, converged
+
+
+# ---------------------------------------------------------------------------------- backends
+@dataclass
+class RawSolution:
+    """What a backend returns, numpy, per batch element."""
+
+    x: np.ndarray  # (B, n)
+    y: np.ndarray  # (B, m)
+    status: list[str]
+    iterations: np.ndarray  # (B,)
+    infeasible_rows: list[np.ndarray] = field(default_factory=list)  # per element: row indices
+    solvers: list | None = None  # the solver objects, for backends that keep them (OSQP)
+
+
+class QPBackend(Protocol):
+    """A forward solver: ``solve(H, g, C, l, u) -> RawSolution`` on numpy arrays (batch first).
+
+    ``status`` entries are ``"solved"``, ``"infeasible"`` or another solver message.
+    """
+
+    name: str
+
+    def solve(self, H, g, C, lower, upper) -> RawSolution: ...
+
+    def reset(self) -> None: ...
+
+
+class OSQPBackend:
+    """OSQP with one persistent solver per batch slot: ``update()`` + warm start, no re-setup.
+
+    The dense pattern of ``H`` (upper triangle) and ``C`` is fixed at setup, so every later
+    call only copies values (``Px``, ``Ax``, ``q``, ``l``, ``u``) and OSQP warm-starts from the
+    slot's previous primal-dual solution, which in a closed-loop rollout is the previous
+    time step of the same trajectory.
+    """
+
+    name = "osqp"
+
+    def __init__(self, eps_abs: float = 1e-7, eps_rel: float = 1e-7, max_iter: int = 20000,
+                 persistent: bool = True, **settings):
+        self.persistent = persistent
+        self.settings = {"verbose": False, "polishing": False, "warm_starting": True, **settings,
+                         "eps_abs": eps_abs, "eps_rel": eps_rel, "max_iter": max_iter}
+        self._solvers: dict[int, object] = {}
+        self._shape: tuple[int, int] | None = None
+
+    def reset(self) -> None:
+        """Forget all solver objects (and their warm starts)."""
+        self._solvers.clear()
+        self._shape = None
+
+    def _pattern(self, n: int, m: int):
+        cols = np.concatenate([np.full(j + 1, j) for j in range(n)])
+        rows = np.concatenate([np.arange(j + 1) for j in range(n)])
+        p_ptr = np.concatenate(([0], np.cumsum(np.arange(1, n + 1))))
+        a_rows = np.tile(np.arange(m), n)
+        a_ptr = np.arange(0, m * n + 1, m)
+        return rows, cols, p_ptr, a_rows, a_ptr
+
+    def solver(self, index: int):
+        """The persistent OSQP object of batch slot ``index`` (after a solve)."""
+        return self._solvers[index]
+
+    def solve(self, H, g, C, lower, upper) -> RawSolution:
+        import osqp
+        import scipy.sparse as sp
+
+        batch, n = g.shape
+        m = lower.shape[1]
+        if self._shape != (n, m):
+            self.reset()
+            self._shape = (n, m)
+            self._pat = self._pattern(n, m)
+        rows, cols, p_ptr, a_rows, a_ptr = self._pat
+        xs, ys = np.zeros((batch, n)), np.zeros((batch, m))
+        status, iters, certs = [], np.zeros(batch, dtype=int), []
+        for b in range(batch):
+            px = np.ascontiguousarray(H[b][rows, cols])
+            ax = np.ascontiguousarray(C[b].T.reshape(-1))
+            solver = self._solvers.get(b) if self.persistent else None
+            if solver is None:
+                solver = osqp.OSQP()
+                solver.setup(sp.csc_matrix((px, rows, p_ptr), shape=(n, n)), g[b],
+                             sp.csc_matrix((ax, a_rows, a_ptr), shape=(m, n)), lower[b], upper[b],
+                             **self.settings)
+                self._solvers[b] = solver
+            else:
+                solver.update(Px=px, Ax=ax, q=g[b], l=lower[b], u=upper[b])
+            res = solver.solve(raise_error=False)
+            text = str(res.info.status).lower()
+            iters[b] = res.info.iter
+            if "primal infeasible" in text:
+                status.append("infeasible")
+                cert = np.asarray(res.prim_inf_cert)
+                certs.append(np.nonzero(np.abs(cert) > 1e-6 * max(np.abs(cert).max(), 1e-300))[0])
+            else:
+                status.append("solved" if text == "solved" else text)
+                certs.append(np.zeros(0, dtype=int))
+            if res.x is not None:
+                xs[b], ys[b] = res.x, res.y
+        solvers = [self._solvers[b] for b in range(batch)]
+        if not self.persistent:
+            self._solvers.clear()
+        return RawSolution(xs, ys, status, iters, certs, solvers)
+
+
+_SPARSE_SOLVERS = ("clarabel", "scs", "highs", "osqp", "piqp", "qpalm", "ecos")
+
+
+class QpsolversBackend:
+    """Any solver of the ``qpsolvers`` package (e.g. ``daqp``, ``proxqp``, ``clarabel``).
+
+    Two-sided rows become ``G = [C; -C]``, ``h = [u; -l]`` (infinite bounds dropped); the dual
+    of row ``i`` is ``z_upper_i - z_lower_i``. These solvers are set up anew on every call.
+    """
+
+    def __init__(self, solver: str, **options):
+        import qpsolvers
+
+        if solver not in qpsolvers.available_solvers:
+            raise InvalidInputError(
+                f"qpsolvers backend {solver!r} is not installed; available: "
+                f"{', '.join(qpsolvers.available_solvers)}"
+            )
+        self.name = solver
+        self.options = options
+
+    def reset(self) -> None:
+        """Nothing is cached."""
+
+    def solve(self, H, g, C, lower, upper) -> RawSolution:
+        import qpsolvers
+        import scipy.sparse as sp
+
+        batch, n = g.shape
+        m = lower.shape[1]
+        xs, ys = np.zeros((batch, n)), np.zeros((batch, m))
+        status, iters, certs = [], np.zeros(batch, dtype=int), []
+        for b in range(batch):
+            up_rows = np.nonzero(np.isfinite(upper[b]))[0]
+            lo_rows = np.nonzero(np.isfinite(lower[b]))[0]
+            G = np.vstack((C[b][up_rows], -C[b][lo_rows]))
+            h = np.concatenate((upper[b][up_rows], -lower[b][lo_rows]))
+            if self.name in _SPARSE_SOLVERS:
+                problem = qpsolvers.Problem(sp.csc_matrix(H[b]), g[b], sp.csc_matrix(G), h)
+            else:
+                problem = qpsolvers.Problem(H[b], g[b], G, h)
+            sol = qpsolvers.solve_problem(problem, solver=self.name, **self.options)
+            if not sol.found or sol.x is None:
+                status.append("infeasible")
+                certs.append(np.zeros(0, dtype=int))
+                continue
+            xs[b] = sol.x
+            z = np.zeros(m)
+            if sol.z is not None:
+                z[up_rows] += sol.z[: len(up_rows)]
+                z[lo_rows] -= sol.z[len(up_rows):]
+            ys[b] = z
+            status.append("solved")
+            certs.append(np.zeros(0, dtype=int))
+        return RawSolution(xs, ys, status, iters, certs)
+
+
+def make_backend(solver: str, **options) -> QPBackend:
+    """The forward solver named ``solver``: ``"osqp"`` (persistent) or a qpsolvers name."""
+    if solver == "osqp":
+        return OSQPBackend(**options)
+    return QpsolversBackend(solver, **options)
+
+
+# ---------------------------------------------------------------------------------- autograd
+@dataclass
+class QPInfo:
+    """Per-element diagnostics of the last batched solve (all tensors (B, ...))."""
+
+    status: list[str]
+    iterations: torch.Tensor
+    at_lower: torch.Tensor
+    at_upper: torch.Tensor
+    polished: torch.Tensor
+    kkt_error: torch.Tensor
+    raw: RawSolution | None = None
+
+
+def _to_np(t: torch.Tensor) -> np.ndarray:
+    return t.detach().cpu().numpy()
+
+
+def solve_batch(backend: QPBackend, H, g, C, lower, upper, rule: ActiveSetRule):
+    """Forward: backend solve + active-set polish. Returns ``(v, y, QPInfo)`` (no autograd)."""
+    with torch.no_grad():
+        raw = backend.solve(_to_np(H), _to_np(g), _to_np(C), _to_np(lower), _to_np(upper))
+        v0 = torch.as_tensor(raw.x, dtype=H.dtype)
+        y0 = torch.as_tensor(raw.y, dtype=H.dtype)
+        solved = torch.tensor([s == "solved" for s in raw.status])
+        if not solved.any():
+            nan = torch.full_like(g, float("nan"))
+            empty = torch.zeros_like(lower, dtype=torch.bool)
+            return nan, torch.full_like(lower, float("nan")), QPInfo(
+                raw.status, torch.as_tensor(raw.iterations), empty, empty.clone(),
+                torch.zeros(len(raw.status), dtype=torch.bool),
+                torch.full((len(raw.status),), float("inf"), dtype=H.dtype), raw)
+        cv = (C @ v0.unsqueeze(-1)).squeeze(-1)
+        at_lo, at_up = rule.classify(cv, y0, lower, upper)
+        v, y, at_lo, at_up, ok = polish(H, g, C, lower, upper, at_lo, at_up, rule)
+        # Elements the polish could not certify keep the solver's own answer and are flagged.
+        keep_raw = ~ok
+        v = torch.where(keep_raw.unsqueeze(-1), v0, v)
+        y = torch.where(keep_raw.unsqueeze(-1), y0, y)
+        not_solved = ~solved
+        v[not_solved] = float("nan")
+        y[not_solved] = float("nan")
+        err = optimality_error(v, y, H, g, C, lower, upper)
+        status = [s if s != "solved" else ("solved" if ok[i] else "solved_inaccurate")
+                  for i, s in enumerate(raw.status)]
+    info = QPInfo(status, torch.as_tensor(raw.iterations), at_lo, at_up, ok & solved, err, raw)
+    return v, y, info
+
+
+class KKTQPFunction(torch.autograd.Function):
+    """Differentiable batched QP solve; the backward pass is the implicit KKT adjoint.
+
+    ``forward(H, g, C, lower, upper, backend, rule, info_out) -> v`` (B, n). ``info_out`` is a
+    list that receives the :class:`QPInfo`.
+    """
+
+    @staticmethod
+    def forward(ctx, H, g, C, lower, upper, backend, rule, info_out):
+        v, y, info = solve_batch(backend, H, g, C, lower, upper, rule)
+        info_out.append(info)
+        ctx.save_for_backward(H, g, C, lower, upper, v, y, info.at_lower, info.at_upper)
+        ctx.mark_non_differentiable(y)
+        return v, y
+
+    @staticmethod
+    def backward(ctx, grad_v, grad_y):
+        H, g, C, lower, upper, v, y, at_lo, at_up = ctx.saved_tensors
+        n = H.shape[-1]
+        if grad_v is None:
+            grad_v = torch.zeros_like(v)
+        rhs = torch.cat((-grad_v, torch.zeros_like(y)), dim=-1)
+        lam = torch.linalg.solve(kkt_matrix(H, C, at_lo, at_up), rhs)
+        if not torch.isfinite(lam).all():
+            raise SolverError("KKT backward: singular KKT matrix (LICQ fails on the active set)")
+        with torch.enable_grad():
+            inputs = [t.detach().requires_grad_(True) for t in (H, g, C, lower, upper)]
+            residual = kkt_residual(v, y, *inputs, at_lo, at_up)
+            grads = torch.autograd.grad(residual, inputs, grad_outputs=lam, allow_unused=True)
+        del n
+        return (*grads, None, None, None)
+
+
+def kkt_solve(backend: QPBackend, H, g, C, lower, upper, rule: ActiveSetRule | None = None):
+    """Solve the batched QP and return ``(v, y, info)``; ``v`` is differentiable (``kkt``)."""
+    rule = rule or ActiveSetRule()
+    info_out: list[QPInfo] = []
+    v, y = KKTQPFunction.apply(H, g, C, lower, upper, backend, rule, info_out)
+    return v, y, info_out[0]
