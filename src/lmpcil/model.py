@@ -309,7 +309,7 @@ class FrenetBicycle:
         return x_next, a, b
 
     def rollout(self, x0: torch.Tensor, inputs: torch.Tensor, stiffness_scale=None) -> torch.Tensor:
-        """Simulate ``inputs`` ``(..., T, 1)`` from ``x0`` ``(..., 6)``; returns ``(..., T+1, 6)``."""
+        """Simulate ``inputs`` ``(..., T, 1)`` from ``x0`` ``(..., 6)``; gives ``(..., T+1, 6)``."""
         xs = [x0]
         for k in range(inputs.shape[-2]):
             xs.append(self.step(xs[-1], inputs[..., k, :], stiffness_scale))
