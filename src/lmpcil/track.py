@@ -1,0 +1,1000 @@
+"""Closed race/road tracks described by a piecewise-linear curvature profile.
+
+A :class:`Track` is a sequence of :class:`Segment` objects (straights, clothoids and circular
+arcs) whose curvature ``kappa(s)`` is continuous and piecewise linear in the arc length ``s``.
+Everything else (heading, centerline, Frenet <-> Cartesian maps) is derived from that profile.
+
+Conventions (shared by the whole package)
+-----------------------------------------
+* Global frame: ``x`` east, ``y`` north, heading ``psi`` counter-clockwise from the ``x`` axis.
+* Frenet frame: ``s`` is the arc length along the centerline (m), ``d`` the lateral offset
+  (m, ``d > 0`` is LEFT of the centerline), ``th = psi - psi_road(s)`` the heading error
+  (rad, positive counter-clockwise).
+* ``kappa > 0`` is a LEFT turn (1/m).
+* All tensors are ``torch.float64``; every query is periodic over the lap (``s mod length``,
+  negative ``s`` allowed).
+
+Track file format (``.json``)
+-----------------------------
+A track is stored as a UTF-8 JSON object with the following keys::
+
+    {
+      "format": "lmpcil-track",          # required, exactly this string
+      "version": 1,                       # required, integer, only 1 is supported
+      "name": "paper",                    # optional string (default: the file stem)
+      "description": "...",               # optional free text
+      "units": {"length": "m", "curvature": "1/m", "angle": "rad"},   # optional, these values
+      "start": {"x": 0.0, "y": 0.0, "psi": 0.0},                      # optional start pose
+      "segments": [                       # required, non-empty list, in driving order
+        {"kind": "straight", "length": 100.0, "kappa_start": 0.0, "kappa_end": 0.0},
+        {"kind": "clothoid", "length": 20.0,  "kappa_start": 0.0, "kappa_end": 0.01},
+        {"kind": "arc",      "length": 50.0,  "kappa_start": 0.01, "kappa_end": 0.01},
+        ...
+      ]
+    }
+
+``kind`` is one of ``"straight"`` (both curvatures 0), ``"clothoid"`` (curvature linear from
+``kappa_start`` to ``kappa_end``) or ``"arc"`` (``kappa_start == kappa_end``). ``length`` is
+in metres and must be positive; curvatures are in 1/m. Consecutive segments (including the
+last -> first wrap-around) must have matching curvature. Unknown keys are rejected.
+:meth:`Track.load` raises :class:`~lmpcil.errors.DataFormatError` naming the file and the
+offending field for any violation.
+
+The shipped track (``data/track.json``) is :func:`paper_track`, a 1200 m closed lap with seven
+curves modelled after the test track of Acerbo et al. (2022); ``scripts/design_track.py``
+regenerates its closing parameters.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import torch
+
+from ._validate import DTYPE, as_tensor, check_finite
+from .errors import DataFormatError, InvalidInputError
+
+if TYPE_CHECKING:  # pragma: no cover
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
+
+__all__ = [
+    "SEGMENT_KINDS",
+    "Curve",
+    "Segment",
+    "Track",
+    "build_curve_track",
+    "load_track",
+    "paper_track",
+    "plot_track",
+    "DEFAULT_LOOKAHEAD",
+    "FORMAT_NAME",
+    "FORMAT_VERSION",
+    "SHIPPED_TRACK",
+]
+
+SEGMENT_KINDS: tuple[str, ...] = ("straight", "clothoid", "arc")
+FORMAT_NAME = "lmpcil-track"
+FORMAT_VERSION = 1
+#: Default look-ahead distances (m) of :meth:`Track.lookahead`: 0, 5, ..., 30.
+DEFAULT_LOOKAHEAD: tuple[float, ...] = (0.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0)
+UNITS = {"length": "m", "curvature": "1/m", "angle": "rad"}
+
+_CONTINUITY_TOL = 1e-9
+_KIND_TOL = 1e-12
+_TABLE_STEP = 0.25  # m, spacing of the centerline table
+_SEARCH_WINDOW = 20.0  # m, local search half-width of to_frenet when s_guess is given
+_SEARCH_STRIDE = 4  # to_frenet searches every 4th table point (~1 m), then refines
+_NEWTON_ITERS = 2
+_CHUNK = 2048  # points per block in the global projection search
+
+# 6-point Gauss-Legendre rule on [-1, 1] (exact for polynomials of degree <= 11).
+_GL_X, _GL_W = np.polynomial.legendre.leggauss(6)
+
+_DATA_DIR = Path(__file__).resolve().parents[2] / "data"
+SHIPPED_TRACK = _DATA_DIR / "track.json"
+
+
+# --------------------------------------------------------------------------------------------
+# Segment
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Segment:
+    """One piece of a track with a linear curvature profile.
+
+    Parameters
+    ----------
+    kind : {"straight", "clothoid", "arc"}
+        Segment type.
+    length : float
+        Arc length of the segment (m), finite and > 0.
+    kappa_start, kappa_end : float
+        Curvature (1/m, > 0 is a left turn) at the start and end of the segment. Straights must
+        have both equal to 0, arcs must have them equal; a clothoid varies linearly between them.
+
+    Raises
+    ------
+    InvalidInputError
+        If any of the rules above is violated.
+    """
+
+    kind: str
+    length: float
+    kappa_start: float = 0.0
+    kappa_end: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.kind not in SEGMENT_KINDS:
+            raise InvalidInputError(
+                f"segment kind must be one of {SEGMENT_KINDS}, got {self.kind!r}"
+            )
+        for field in ("length", "kappa_start", "kappa_end"):
+            value = getattr(self, field)
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)):
+                raise InvalidInputError(
+                    f"segment {field} must be a real number, got {type(value).__name__}"
+                )
+            if not math.isfinite(float(value)):
+                raise InvalidInputError(f"segment {field} must be finite, got {value}")
+            object.__setattr__(self, field, float(value))
+        if self.length <= 0.0:
+            raise InvalidInputError(f"segment length must be > 0, got {self.length}")
+        if self.kind == "straight" and (
+            abs(self.kappa_start) > _KIND_TOL or abs(self.kappa_end) > _KIND_TOL
+        ):
+            raise InvalidInputError(
+                "a straight segment must have kappa_start = kappa_end = 0, got "
+                f"{self.kappa_start}, {self.kappa_end}"
+            )
+        if self.kind == "arc" and abs(self.kappa_start - self.kappa_end) > _KIND_TOL:
+            raise InvalidInputError(
+                "an arc segment must have kappa_start == kappa_end, got "
+                f"{self.kappa_start}, {self.kappa_end}"
+            )
+
+    @property
+    def heading_change(self) -> float:
+        """Integral of the curvature over the segment (rad)."""
+        return 0.5 * (self.kappa_start + self.kappa_end) * self.length
+
+    @property
+    def slope(self) -> float:
+        """Curvature rate d kappa / d s over the segment (1/m^2)."""
+        return (self.kappa_end - self.kappa_start) / self.length
+
+    def to_dict(self) -> dict[str, Any]:
+        """Return the JSON representation of the segment."""
+        return {
+            "kind": self.kind,
+            "length": self.length,
+            "kappa_start": self.kappa_start,
+            "kappa_end": self.kappa_end,
+        }
+
+
+@dataclass(frozen=True)
+class Curve:
+    """Summary of one curve (a maximal run of non-straight segments) of a track.
+
+    Attributes
+    ----------
+    number : int
+        1-based curve number in driving order.
+    s_start, s_end : float
+        Arc length at which the curve begins and ends (m); ``s_start`` is negative when the
+        curve wraps over the start line.
+    kappa_peak : float
+        Signed curvature of largest magnitude in the curve (1/m).
+    arc_length : float
+        Length of the constant-curvature (arc) part (m).
+    heading_change : float
+        Integral of the curvature over the curve (rad).
+    """
+
+    number: int
+    s_start: float
+    s_end: float
+    kappa_peak: float
+    arc_length: float
+    heading_change: float
+
+    @property
+    def direction(self) -> str:
+        """``"left"`` or ``"right"``."""
+        return "left" if self.kappa_peak > 0 else "right"
+
+    @property
+    def radius(self) -> float:
+        """Minimum radius of the curve, ``1 / |kappa_peak|`` (m)."""
+        return 1.0 / abs(self.kappa_peak)
+
+    @property
+    def length(self) -> float:
+        """Total curve length including the clothoid transitions (m)."""
+        return self.s_end - self.s_start
+
+
+# --------------------------------------------------------------------------------------------
+# Track
+# --------------------------------------------------------------------------------------------
+class Track:
+    """A lap described by a continuous, piecewise-linear curvature profile ``kappa(s)``.
+
+    Parameters
+    ----------
+    segments : sequence of Segment
+        The pieces of the lap in driving order (at least one).
+    name : str, optional
+        Human-readable name.
+    x0, y0, psi0 : float, optional
+        Start pose of the centerline at ``s = 0`` (m, m, rad). Default 0.
+
+    Raises
+    ------
+    InvalidInputError
+        If ``segments`` is empty or not made of :class:`Segment`, if the start pose is not
+        finite, or if the curvature jumps by more than 1e-9 1/m between consecutive segments
+        (the last -> first wrap-around included).
+
+    Notes
+    -----
+    Knot tensors and a centerline table (every <= 0.25 m, integrated with a 6-point
+    Gauss-Legendre rule per table interval) are precomputed once, so all queries are vectorized
+    torch operations. Curvature, heading and centerline are differentiable w.r.t. ``s``.
+    """
+
+    def __init__(
+        self,
+        segments: Sequence[Segment],
+        name: str = "track",
+        x0: float = 0.0,
+        y0: float = 0.0,
+        psi0: float = 0.0,
+    ) -> None:
+        segs = tuple(segments)
+        if len(segs) == 0:
+            raise InvalidInputError("a track needs at least one segment")
+        for i, seg in enumerate(segs):
+            if not isinstance(seg, Segment):
+                raise InvalidInputError(
+                    f"segments[{i}] must be a Segment, got {type(seg).__name__}"
+                )
+        for name_, v in (("x0", x0), ("y0", y0), ("psi0", psi0)):
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating)):
+                raise InvalidInputError(f"{name_} must be a real number, got {type(v).__name__}")
+            if not math.isfinite(float(v)):
+                raise InvalidInputError(f"{name_} must be finite, got {v}")
+        n = len(segs)
+        for i in range(n):
+            a, b = segs[i], segs[(i + 1) % n]
+            jump = abs(a.kappa_end - b.kappa_start)
+            if jump > _CONTINUITY_TOL:
+                where = "last -> first (lap wrap-around)" if i == n - 1 else f"{i} -> {i + 1}"
+                raise InvalidInputError(
+                    f"curvature is discontinuous between segments {where}: "
+                    f"{a.kappa_end} -> {b.kappa_start} (jump {jump:.3g} 1/m > "
+                    f"{_CONTINUITY_TOL:g}); insert a clothoid transition"
+                )
+        self._segments = segs
+        self.name = str(name)
+        self.x0 = float(x0)
+        self.y0 = float(y0)
+        self.psi0 = float(psi0)
+
+        lengths = np.array([s.length for s in segs], dtype=np.float64)
+        k0 = np.array([s.kappa_start for s in segs], dtype=np.float64)
+        slope = np.array([s.slope for s in segs], dtype=np.float64)
+        s0 = np.concatenate([[0.0], np.cumsum(lengths)])
+        dpsi = np.array([s.heading_change for s in segs], dtype=np.float64)
+        psi_knot = self.psi0 + np.concatenate([[0.0], np.cumsum(dpsi)])
+        self._length = float(s0[-1])
+        self._heading_total = float(math.fsum(dpsi))
+        self._kappa_max = float(max(max(abs(s.kappa_start), abs(s.kappa_end)) for s in segs))
+        self._np = {"s0": s0, "k0": k0, "slope": slope, "psi": psi_knot}
+        self._build_table()
+        self._cache: dict[torch.device, dict[str, torch.Tensor]] = {}
+
+    # ---- construction helpers --------------------------------------------------------------
+    def _build_table(self) -> None:
+        """Integrate the centerline on a fine grid that contains every segment knot."""
+        s0, k0, slope, psi = (self._np[k] for k in ("s0", "k0", "slope", "psi"))
+        ts, tseg = [], []
+        for i, seg in enumerate(self._segments):
+            m = max(1, math.ceil(seg.length / _TABLE_STEP - 1e-9))
+            ts.append(s0[i] + seg.length * np.arange(m) / m)
+            tseg.append(np.full(m, i, dtype=np.int64))
+        t = np.concatenate([*ts, [self._length]])
+        seg_of = np.concatenate(tseg)  # segment of each table interval
+        a, b = t[:-1], t[1:]
+        h = b - a
+        nodes = a[:, None] + 0.5 * h[:, None] * (1.0 + _GL_X[None, :])
+        u = nodes - s0[seg_of][:, None]
+        ph = psi[seg_of][:, None] + k0[seg_of][:, None] * u + 0.5 * slope[seg_of][:, None] * u**2
+        dx = 0.5 * h * (np.cos(ph) @ _GL_W)
+        dy = 0.5 * h * (np.sin(ph) @ _GL_W)
+        x = self.x0 + np.concatenate([[0.0], np.cumsum(dx)])
+        y = self.y0 + np.concatenate([[0.0], np.cumsum(dy)])
+        ua = a - s0[seg_of]
+        c0 = psi[seg_of] + k0[seg_of] * ua + 0.5 * slope[seg_of] * ua**2
+        c1 = k0[seg_of] + slope[seg_of] * ua
+        c2 = 0.5 * slope[seg_of]
+        self._np.update(
+            {"ts": t, "tseg": seg_of, "tx": x, "ty": y, "tc0": c0, "tc1": c1, "tc2": c2}
+        )
+
+    def _tensors(self, device: torch.device) -> dict[str, torch.Tensor]:
+        """Knot and table tensors on ``device`` (built once per device)."""
+        cached = self._cache.get(device)
+        if cached is None:
+            cached = {
+                k: torch.as_tensor(v, device=device)
+                if v.dtype == np.int64
+                else torch.as_tensor(v, dtype=DTYPE, device=device)
+                for k, v in self._np.items()
+            }
+            cached["inner"] = cached["s0"][1:-1].contiguous()
+            # coarse copy of the table (~1 m) for the projection search
+            for k in ("x", "y", "s"):
+                cached["c" + k] = cached["t" + k][:-1:_SEARCH_STRIDE].contiguous()
+            # kappa = intercept + slope * s on each segment (two gathers per query)
+            cached["ka"] = cached["k0"] - cached["slope"] * cached["s0"][:-1]
+            cached["gl_x"] = torch.as_tensor(_GL_X, dtype=DTYPE, device=device)
+            cached["gl_w"] = torch.as_tensor(_GL_W, dtype=DTYPE, device=device)
+            self._cache[device] = cached
+        return cached
+
+    @staticmethod
+    def _input(s: Any, name: str) -> torch.Tensor:
+        t = as_tensor(s, name)
+        # fast path: a finite sum implies finite entries; otherwise run the full check
+        if t.numel() == 0 or not math.isfinite(float(t.detach().sum())):
+            check_finite(t, name)
+        return t
+
+    def _locate(self, s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, dict]:
+        """Return ``s mod L``, the segment index of each entry and the tensor dict."""
+        T = self._tensors(s.device)
+        sm = torch.remainder(s, self._length)
+        idx = torch.searchsorted(T["inner"], sm.detach().contiguous(), right=True)
+        return sm, idx, T
+
+    # ---- basic properties ------------------------------------------------------------------
+    @property
+    def segments(self) -> tuple[Segment, ...]:
+        """The segments of the lap (immutable)."""
+        return self._segments
+
+    @property
+    def length(self) -> float:
+        """Lap length (m)."""
+        return self._length
+
+    @property
+    def heading_change(self) -> float:
+        """Total heading change over one lap, ``integral kappa ds`` (rad)."""
+        return self._heading_total
+
+    @property
+    def kappa_max(self) -> float:
+        """Maximum absolute curvature over the lap (1/m)."""
+        return self._kappa_max
+
+    @property
+    def knots(self) -> np.ndarray:
+        """Arc length of the segment boundaries, shape ``(n_segments + 1,)`` (m)."""
+        return self._np["s0"].copy()
+
+    def __repr__(self) -> str:
+        return (
+            f"Track(name={self.name!r}, length={self._length:.3f} m, "
+            f"segments={len(self._segments)}, curves={len(self.curves())})"
+        )
+
+    # ---- curvature -------------------------------------------------------------------------
+    def curvature(self, s: Any) -> torch.Tensor:
+        """Centerline curvature ``kappa(s)`` (1/m, > 0 left).
+
+        Parameters
+        ----------
+        s : tensor, array or float
+            Arc length (m), any shape; periodic over the lap.
+
+        Returns
+        -------
+        torch.Tensor
+            float64 tensor of the same shape, differentiable w.r.t. ``s``.
+
+        Raises
+        ------
+        InvalidInputError
+            If ``s`` contains NaN/inf or cannot be converted.
+        """
+        s = self._input(s, "s")
+        sm, idx, T = self._locate(s)
+        return torch.take(T["ka"], idx) + torch.take(T["slope"], idx) * sm
+
+    def curvature_derivative(self, s: Any) -> torch.Tensor:
+        """Curvature rate ``d kappa / d s`` (1/m^2), piecewise constant, same shape as ``s``.
+
+        At a knot the value of the segment that starts there is returned.
+        """
+        s = self._input(s, "s")
+        _, idx, T = self._locate(s)
+        return torch.take(T["slope"], idx)
+
+    def lookahead(self, s: Any, distances: Any = None) -> torch.Tensor:
+        """Curvature at ``s + distances`` (the preview/context features).
+
+        Parameters
+        ----------
+        s : tensor, array or float
+            Arc length (m), any shape.
+        distances : sequence of float or 1-D tensor, optional
+            Look-ahead distances (m); default ``0, 5, ..., 30`` (7 values).
+
+        Returns
+        -------
+        torch.Tensor
+            Shape ``s.shape + (len(distances),)``; ``out[..., k] == curvature(s + distances[k])``.
+        """
+        s = self._input(s, "s")
+        if distances is None:
+            distances = DEFAULT_LOOKAHEAD
+        dist = self._input(distances, "distances").to(s.device)
+        if dist.ndim != 1:
+            raise InvalidInputError(f"distances must be 1-D, got shape {tuple(dist.shape)}")
+        return self.curvature(s.unsqueeze(-1) + dist)
+
+    def max_lateral_acceleration(self, vx: Any) -> Any:
+        """Peak lateral acceleration ``vx^2 * max|kappa|`` of the centerline at speed ``vx``.
+
+        Parameters
+        ----------
+        vx : float, array or tensor
+            Longitudinal speed (m/s).
+
+        Returns
+        -------
+        float, ndarray or tensor
+            Acceleration (m/s^2): a float for a Python number, a float64 tensor for a tensor.
+        """
+        if isinstance(vx, torch.Tensor):
+            return check_finite(as_tensor(vx, "vx"), "vx") ** 2 * self._kappa_max
+        elif not np.all(np.isfinite(np.asarray(vx, dtype=np.float64))):
+            raise InvalidInputError("vx contains a non-finite value (NaN or inf)")
+        if isinstance(vx, (int, float)):
+            return float(vx) ** 2 * self._kappa_max
+        return vx**2 * self._kappa_max
+
+    # ---- centerline ------------------------------------------------------------------------
+    def heading(self, s: Any) -> torch.Tensor:
+        """Road heading ``psi_road(s)`` (rad), unwrapped.
+
+        ``psi_road(s + L) = psi_road(s) + heading_change``, i.e. it is continuous in ``s``.
+        """
+        s = self._input(s, "s")
+        sm, idx, T = self._locate(s)
+        u = sm - torch.take(T["s0"], idx)
+        laps = torch.floor(s.detach() / self._length)
+        return (
+            torch.take(T["psi"], idx)
+            + u * (torch.take(T["k0"], idx) + 0.5 * torch.take(T["slope"], idx) * u)
+            + laps * self._heading_total
+        )
+
+    def centerline(self, s: Any) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Centerline pose at arc length ``s``.
+
+        Parameters
+        ----------
+        s : tensor, array or float
+            Arc length (m), any shape; periodic.
+
+        Returns
+        -------
+        x, y, psi : torch.Tensor
+            Position (m) and road heading (rad, unwrapped as in :meth:`heading`), same shape
+            as ``s``. Accuracy of ``x, y`` is ~1e-10 m (Gauss-Legendre on exact heading).
+        """
+        s = self._input(s, "s")
+        T = self._tensors(s.device)
+        sm = torch.remainder(s, self._length)
+        j = torch.searchsorted(T["ts"], sm.detach().contiguous(), right=True) - 1
+        j = j.clamp(0, T["tseg"].numel() - 1)
+        # local phase on table interval j: psi = c0 + c1 v + c2 v^2, v = s - ts[j]
+        h = sm - torch.take(T["ts"], j)
+        c0 = torch.take(T["tc0"], j)
+        c1 = torch.take(T["tc1"], j)
+        c2 = torch.take(T["tc2"], j)
+        v = (0.5 * h).unsqueeze(-1) * (1.0 + T["gl_x"])
+        ph = c0.unsqueeze(-1) + v * (c1.unsqueeze(-1) + c2.unsqueeze(-1) * v)
+        x = torch.take(T["tx"], j) + 0.5 * h * (torch.cos(ph) * T["gl_w"]).sum(-1)
+        y = torch.take(T["ty"], j) + 0.5 * h * (torch.sin(ph) * T["gl_w"]).sum(-1)
+        laps = torch.floor(s.detach() / self._length)
+        psi = c0 + h * (c1 + c2 * h) + laps * self._heading_total
+        return x, y, psi
+
+    def to_cartesian(
+        self, s: Any, d: Any, th: Any = None
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Map Frenet coordinates to the global frame.
+
+        Parameters
+        ----------
+        s : tensor, array or float
+            Arc length (m).
+        d : tensor, array or float
+            Lateral offset (m, > 0 left), broadcastable with ``s``.
+        th : tensor, array or float, optional
+            Heading error (rad); 0 if omitted.
+
+        Returns
+        -------
+        x, y, psi : torch.Tensor
+            Point ``centerline(s) + d * n(s)`` with the left normal ``n = (-sin, cos)`` and
+            heading ``psi_road(s) + th`` (broadcast shape).
+        """
+        d = self._input(d, "d")
+        xc, yc, pr = self.centerline(s)
+        x = xc - d * torch.sin(pr)
+        y = yc + d * torch.cos(pr)
+        psi = pr + (self._input(th, "th") if th is not None else torch.zeros_like(d))
+        x, y, psi = torch.broadcast_tensors(x, y, psi)
+        return x, y, psi
+
+    def to_frenet(
+        self, x: Any, y: Any, psi: Any = None, s_guess: Any = None
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """Project global positions onto the centerline.
+
+        Parameters
+        ----------
+        x, y : tensor, array or float
+            Global position (m), broadcastable shapes.
+        psi : tensor, array or float, optional
+            Global heading (rad). If given, the heading error is returned.
+        s_guess : tensor, array or float, optional
+            Previous arc length of each point; if given, only the centerline within +-20 m of
+            it is searched (fast tracking in simulation). Otherwise the whole lap is searched.
+
+        Returns
+        -------
+        s : torch.Tensor
+            Arc length of the foot point, in ``[0, length)``.
+        d : torch.Tensor
+            Signed lateral offset (m, > 0 left).
+        th : torch.Tensor or None
+            ``psi - psi_road(s)`` wrapped to ``[-pi, pi)``; ``None`` if ``psi`` is None.
+
+        Notes
+        -----
+        The nearest point of a ~1 m grid is refined by Newton iterations on
+        ``(p - c(s)) . t(s) = 0``; the last step is taken with autograd enabled, so ``s`` and
+        ``d`` carry the exact first-order sensitivity to ``x, y``.
+        """
+        x = self._input(x, "x")
+        y = self._input(y, "y")
+        x, y = torch.broadcast_tensors(x, y)
+        T = self._tensors(x.device)
+        tx, ty, ts = T["cx"], T["cy"], T["cs"]
+        n_tab = tx.numel()
+        with torch.no_grad():
+            xf, yf = x.detach().reshape(-1), y.detach().reshape(-1)
+            if s_guess is None:
+                best = torch.empty(xf.shape, dtype=torch.long, device=x.device)
+                for c in range(0, xf.numel(), _CHUNK):
+                    ex = xf[c : c + _CHUNK, None] - tx
+                    ey = yf[c : c + _CHUNK, None] - ty
+                    best[c : c + _CHUNK] = (ex * ex + ey * ey).argmin(dim=1)
+            else:
+                g = self._input(s_guess, "s_guess").to(x.device)
+                g = torch.broadcast_to(g, x.shape).reshape(-1).detach()
+                gm = torch.remainder(g, self._length)
+                j0 = torch.searchsorted(ts.contiguous(), gm.contiguous(), right=True) - 1
+                w = int(math.ceil(_SEARCH_WINDOW / (_TABLE_STEP * _SEARCH_STRIDE)))
+                offs = torch.arange(-w, w + 1, device=x.device)
+                cand = torch.remainder(j0[:, None] + offs, n_tab)
+                ex, ey = xf[:, None] - tx[cand], yf[:, None] - ty[cand]
+                d2 = ex * ex + ey * ey
+                best = cand.gather(1, d2.argmin(dim=1, keepdim=True)).squeeze(1)
+            sk = ts[best].reshape(x.shape)
+            for _ in range(_NEWTON_ITERS):
+                sk = self._newton_step(sk, x, y)
+        s = self._newton_step(sk, x, y)
+        s = torch.remainder(s, self._length)
+        xc, yc, pr = self.centerline(s)
+        d = -(x - xc) * torch.sin(pr) + (y - yc) * torch.cos(pr)
+        th = None
+        if psi is not None:
+            psi_t = self._input(psi, "psi")
+            th = torch.remainder(psi_t - pr + math.pi, 2.0 * math.pi) - math.pi
+        return s, d, th
+
+    def _newton_step(self, s: torch.Tensor, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        xc, yc, pr = self.centerline(s)
+        c, sn = torch.cos(pr), torch.sin(pr)
+        ex, ey = x - xc, y - yc
+        f = ex * c + ey * sn
+        d = -ex * sn + ey * c
+        k = self.curvature(s)
+        return s + f / (1.0 - k * d)
+
+    # ---- structure -------------------------------------------------------------------------
+    def curves(self) -> list[Curve]:
+        """Group consecutive non-straight segments into curves.
+
+        Returns
+        -------
+        list of Curve
+            In driving order; a curve crossing the start line is reported once (first).
+        """
+        segs, s0 = self._segments, self._np["s0"]
+        n = len(segs)
+        curved = [seg.kind != "straight" for seg in segs]
+        if all(curved):
+            runs = [list(range(n))]
+        else:
+            start = next(i for i in range(n) if not curved[i])  # begin scanning on a straight
+            runs, cur = [], []
+            for k in range(1, n + 1):
+                i = (start + k) % n
+                if curved[i]:
+                    cur.append(i)
+                elif cur:
+                    runs.append(cur)
+                    cur = []
+            if cur:
+                runs.append(cur)
+
+            def key(r: list[int]) -> float:
+                return float(s0[r[0]]) - (self._length if r[0] > r[-1] else 0.0)
+
+            runs.sort(key=key)
+        out = []
+        for num, run in enumerate(runs, start=1):
+            a = s0[run[0]] - (self._length if run[0] > run[-1] else 0.0)
+            b = s0[run[-1] + 1]
+            kap = [k for i in run for k in (segs[i].kappa_start, segs[i].kappa_end)]
+            peak = max(kap, key=abs)
+            arc = sum(segs[i].length for i in run if segs[i].kind == "arc")
+            dpsi = math.fsum(segs[i].heading_change for i in run)
+            out.append(Curve(num, float(a), float(b), float(peak), float(arc), float(dpsi)))
+        return out
+
+    def end_pose(self) -> tuple[float, float, float]:
+        """Pose reached by integrating the centerline over one full lap from the start pose.
+
+        Returns
+        -------
+        x, y, psi : float
+            End position (m) and unwrapped heading ``psi0 + heading_change`` (rad).
+        """
+        return (
+            float(self._np["tx"][-1]),
+            float(self._np["ty"][-1]),
+            self.psi0 + self._heading_total,
+        )
+
+    def closure_error(self) -> tuple[float, float]:
+        """Mismatch between the end pose of the lap and the start pose.
+
+        Returns
+        -------
+        position_error : float
+            Distance between ``centerline(L)`` (integrated) and the start point (m).
+        heading_error : float
+            ``heading_change - 2 pi * turns`` with ``turns`` the nearest integer (rad, signed).
+        """
+        x_end, y_end, _ = self.end_pose()
+        pos = math.hypot(x_end - self.x0, y_end - self.y0)
+        turns = round(self._heading_total / (2.0 * math.pi))
+        return float(pos), float(self._heading_total - 2.0 * math.pi * turns)
+
+    # ---- persistence -----------------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        """Return the JSON-ready description (see the module docstring)."""
+        return {
+            "format": FORMAT_NAME,
+            "version": FORMAT_VERSION,
+            "name": self.name,
+            "units": dict(UNITS),
+            "start": {"x": self.x0, "y": self.y0, "psi": self.psi0},
+            "segments": [seg.to_dict() for seg in self._segments],
+        }
+
+    def save(self, path: str | Path) -> Path:
+        """Write the track as JSON (floats with full precision).
+
+        Parameters
+        ----------
+        path : str or Path
+            Destination; must end in ``.json``.
+
+        Returns
+        -------
+        Path
+            The written path.
+        """
+        p = Path(path)
+        if p.suffix.lower() != ".json":
+            raise InvalidInputError(f"track files must have a .json extension, got {str(p)!r}")
+        p.write_text(json.dumps(self.to_dict(), indent=2) + "\n", encoding="utf-8")
+        return p
+
+    @classmethod
+    def load(cls, path: str | Path) -> Track:
+        """Read a track file written by :meth:`save` (format in the module docstring).
+
+        Parameters
+        ----------
+        path : str or Path
+            A ``.json`` file.
+
+        Returns
+        -------
+        Track
+
+        Raises
+        ------
+        DataFormatError
+            If the file has the wrong extension, is not JSON, or any field is missing, of the
+            wrong type or out of range; the message names the file and the field.
+        FileNotFoundError
+            If the file does not exist.
+        """
+        p = Path(path)
+        fname = str(p)
+
+        def fail(field: str, msg: str) -> DataFormatError:
+            return DataFormatError(f"track file {fname!r}: field {field!r}: {msg}")
+
+        if p.suffix.lower() != ".json":
+            raise DataFormatError(
+                f"track file {fname!r}: wrong file extension {p.suffix!r} (expected '.json')"
+            )
+        text = p.read_text(encoding="utf-8")
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise DataFormatError(f"track file {fname!r}: not valid JSON ({exc})") from exc
+        if not isinstance(data, dict):
+            raise fail("<root>", f"must be a JSON object, got {type(data).__name__}")
+        allowed = {"format", "version", "name", "description", "units", "start", "segments"}
+        extra = sorted(set(data) - allowed)
+        if extra:
+            raise fail(extra[0], f"unknown key; allowed keys are {sorted(allowed)}")
+        for key in ("format", "version", "segments"):
+            if key not in data:
+                raise fail(key, "missing required key")
+        if data["format"] != FORMAT_NAME:
+            raise fail("format", f"unknown format {data['format']!r}, expected {FORMAT_NAME!r}")
+        ver = data["version"]
+        if isinstance(ver, bool) or not isinstance(ver, int):
+            raise fail("version", f"must be an integer, got {type(ver).__name__}")
+        if ver != FORMAT_VERSION:
+            raise fail("version", f"unsupported version {ver}, expected {FORMAT_VERSION}")
+        name = data.get("name", p.stem)
+        if not isinstance(name, str):
+            raise fail("name", f"must be a string, got {type(name).__name__}")
+        if "description" in data and not isinstance(data["description"], str):
+            raise fail("description", "must be a string")
+        if "units" in data:
+            units = data["units"]
+            if not isinstance(units, dict):
+                raise fail("units", f"must be an object, got {type(units).__name__}")
+            for k, v in units.items():
+                if k not in UNITS:
+                    raise fail(f"units.{k}", f"unknown unit key; allowed {sorted(UNITS)}")
+                if v != UNITS[k]:
+                    raise fail(f"units.{k}", f"must be {UNITS[k]!r}, got {v!r}")
+
+        def number(obj: dict, key: str, field: str, default: float | None = None) -> float:
+            if key not in obj:
+                if default is None:
+                    raise fail(field, "missing required key")
+                return default
+            v = obj[key]
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise fail(field, f"must be a number, got {type(v).__name__}")
+            if not math.isfinite(v):
+                raise fail(field, f"must be finite, got {v}")
+            return float(v)
+
+        start = data.get("start", {})
+        if not isinstance(start, dict):
+            raise fail("start", f"must be an object, got {type(start).__name__}")
+        for k in start:
+            if k not in ("x", "y", "psi"):
+                raise fail(f"start.{k}", "unknown key; allowed 'x', 'y', 'psi'")
+        x0 = number(start, "x", "start.x", 0.0)
+        y0 = number(start, "y", "start.y", 0.0)
+        psi0 = number(start, "psi", "start.psi", 0.0)
+
+        raw = data["segments"]
+        if not isinstance(raw, list):
+            raise fail("segments", f"must be a list, got {type(raw).__name__}")
+        if len(raw) == 0:
+            raise fail("segments", "must not be empty")
+        segs = []
+        seg_keys = ("kind", "length", "kappa_start", "kappa_end")
+        for i, item in enumerate(raw):
+            f = f"segments[{i}]"
+            if not isinstance(item, dict):
+                raise fail(f, f"must be an object, got {type(item).__name__}")
+            for k in item:
+                if k not in seg_keys:
+                    raise fail(f"{f}.{k}", f"unknown key; allowed {list(seg_keys)}")
+            if "kind" not in item:
+                raise fail(f"{f}.kind", "missing required key")
+            kind = item["kind"]
+            if not isinstance(kind, str):
+                raise fail(f"{f}.kind", f"must be a string, got {type(kind).__name__}")
+            if kind not in SEGMENT_KINDS:
+                raise fail(f"{f}.kind", f"unknown kind {kind!r}, expected one of {SEGMENT_KINDS}")
+            length = number(item, "length", f"{f}.length")
+            if length <= 0.0:
+                raise fail(f"{f}.length", f"must be > 0, got {length}")
+            ks = number(item, "kappa_start", f"{f}.kappa_start")
+            ke = number(item, "kappa_end", f"{f}.kappa_end")
+            try:
+                segs.append(Segment(kind, length, ks, ke))
+            except InvalidInputError as exc:
+                raise fail(f, str(exc)) from exc
+        try:
+            return cls(segs, name=name, x0=x0, y0=y0, psi0=psi0)
+        except InvalidInputError as exc:
+            raise fail("segments", str(exc)) from exc
+
+
+# --------------------------------------------------------------------------------------------
+# The paper's track
+# --------------------------------------------------------------------------------------------
+#: Layout of :func:`paper_track`: per curve ``(direction, radius m, clothoid length m, arc
+#: length m)``. Generated by ``scripts/design_track.py``; the arc length of curve 7 and the
+#: straights before curves 1, 3 and 5 are solved so that the lap closes with length 1200 m.
+PAPER_CURVES: tuple[tuple[int, float, float, float], ...] = (
+    (+1, 200.0, 20.0, 85.0),  # 1: long gentle left
+    (+1, 72.0, 25.0, 95.0),  # 2: tight left
+    (-1, 150.0, 20.0, 45.0),  # 3: medium right
+    (+1, 70.0, 25.0, 170.0),  # 4: hairpin left
+    (-1, 85.0, 20.0, 25.0),  # 5: short tight right
+    (+1, 160.0, 15.0, 70.0),  # 6: gentle left
+    (+1, 68.0, 30.0, 88.1363627929738),  # 7: tightest left
+)
+#: Straight lengths (m) before curves 1..7 (the first one holds the start line at s = 0).
+PAPER_STRAIGHTS: tuple[float, ...] = (
+    51.184210921322794,
+    50.0,
+    49.21777349658052,
+    50.0,
+    31.46165278912277,
+    40.0,
+    40.0,
+)
+
+
+def build_curve_track(
+    straights: Sequence[float],
+    curves: Sequence[tuple[int, float, float, float]],
+    name: str = "track",
+) -> Track:
+    """Build a lap ``straight, curve, straight, curve, ...`` from a compact layout.
+
+    Parameters
+    ----------
+    straights : sequence of float
+        Straight lengths (m); ``straights[i]`` precedes curve ``i``. Zero-length straights are
+        skipped.
+    curves : sequence of (direction, radius, clothoid_length, arc_length)
+        ``direction`` is +1 (left) or -1 (right); each curve is clothoid in, arc, clothoid out.
+    name : str
+        Track name.
+
+    Returns
+    -------
+    Track
+    """
+    if len(straights) != len(curves):
+        raise InvalidInputError("need one straight per curve")
+    segs: list[Segment] = []
+    for ls, (sign, radius, lc, la) in zip(straights, curves, strict=True):
+        if sign not in (-1, 1):
+            raise InvalidInputError(f"curve direction must be +1 or -1, got {sign}")
+        k = sign / radius
+        if ls > 0:
+            segs.append(Segment("straight", ls, 0.0, 0.0))
+        segs.append(Segment("clothoid", lc, 0.0, k))
+        segs.append(Segment("arc", la, k, k))
+        segs.append(Segment("clothoid", lc, k, 0.0))
+    return Track(segs, name=name)
+
+
+def paper_track() -> Track:
+    """The 1200 m closed test lap with seven curves (after Acerbo et al., 2022).
+
+    Returns
+    -------
+    Track
+        Seven curves (clothoid, arc, clothoid) of varied radius and length, five left and two
+        right, separated by straights; closed to < 1e-6 m with total heading change 2 pi.
+        The centerline peak lateral acceleration at 50 km/h is <= 3 m/s^2.
+    """
+    return build_curve_track(PAPER_STRAIGHTS, PAPER_CURVES, name="paper")
+
+
+def load_track(path: str | Path | None = None) -> Track:
+    """Load a track file, or the shipped ``data/track.json`` if ``path`` is None.
+
+    If ``path`` is None and the data folder is not available (non-editable install), the
+    track is rebuilt with :func:`paper_track`.
+    """
+    if path is None:
+        if SHIPPED_TRACK.is_file():
+            return Track.load(SHIPPED_TRACK)
+        return paper_track()
+    return Track.load(path)
+
+
+# --------------------------------------------------------------------------------------------
+# Plotting
+# --------------------------------------------------------------------------------------------
+def plot_track(track: Track, ax: Axes | None = None, lane_width: float | None = None) -> Figure:
+    """Plot the centerline (and lane edges) with numbered curves.
+
+    Parameters
+    ----------
+    track : Track
+        Track to draw.
+    ax : matplotlib Axes, optional
+        Axes to draw into; a new :class:`matplotlib.figure.Figure` is created if omitted
+        (no pyplot state is touched).
+    lane_width : float, optional
+        If given, lane edges at ``d = +-lane_width / 2`` are drawn.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    from matplotlib.figure import Figure
+
+    if ax is None:
+        fig = Figure(figsize=(7, 6))
+        ax = fig.add_subplot(1, 1, 1)
+    else:
+        fig = ax.figure
+    n = max(400, int(track.length / 1.0))
+    s = torch.linspace(0.0, track.length, n + 1, dtype=DTYPE)
+    x, y, _ = track.centerline(s)
+    ax.plot(x.numpy(), y.numpy(), color="0.3", lw=1.0, ls="--", label="centerline")
+    if lane_width is not None:
+        if not (math.isfinite(lane_width) and lane_width > 0):
+            raise InvalidInputError(f"lane_width must be a positive number, got {lane_width}")
+        for sign in (1.0, -1.0):
+            xe, ye, _ = track.to_cartesian(s, sign * 0.5 * lane_width)
+            ax.plot(xe.numpy(), ye.numpy(), color="k", lw=1.2)
+    ax.plot([track.x0], [track.y0], marker="o", color="tab:green", ls="none", label="start")
+    span = float(max(x.max() - x.min(), y.max() - y.min()))
+    for c in track.curves():
+        sm = 0.5 * (c.s_start + c.s_end)
+        off = (1.0 if c.kappa_peak > 0 else -1.0) * 0.06 * span
+        xm, ym, _ = track.to_cartesian(sm, off)
+        ax.annotate(
+            str(c.number),
+            (float(xm), float(ym)),
+            ha="center",
+            va="center",
+            fontsize=10,
+            color="tab:red" if c.direction == "right" else "tab:blue",
+        )
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(f"{track.name}: {track.length:.0f} m")
+    ax.legend(loc="best", fontsize=8)
+    return fig
