@@ -1,0 +1,161 @@
+"""Command line: ``lmpcil {lap, bench, demos} ...`` (``lmpcil -h`` for help)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+from .errors import LmpcilError
+
+
+def _json_safe(obj):
+    """Replace non-finite floats by None so the file is strict JSON."""
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {k: _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_json_safe(v) for v in obj]
+    return obj
+
+
+def write_json(path: Path, data) -> None:
+    """Write ``data`` as strict JSON atomically (temporary file, then rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(_json_safe(data), indent=2, allow_nan=False) + "\n")
+    tmp.replace(path)
+
+
+def run_lap(out: Path, track_path: str | None = None, lane_width: float = 4.5,
+            controllers: tuple[str, ...] = ("baseline", "mpc"), laps: float = 1.0,
+            progress: bool = True) -> dict:
+    """Closed-loop lap(s) of the baseline controller and the QP-MPC on the nonlinear plant.
+
+    Writes ``out/lap.png`` and ``out/metrics.json``; returns the metrics.
+    """
+    import torch
+
+    from .model import VehicleParams
+    from .mpc import QPMPC, MPCConfig
+    from .plant import NonlinearPlant
+    from .plots import plot_lap, save_figure
+    from .simulate import BaselineController, MPCPolicy, closed_loop, lap_steps
+    from .track import load_track
+
+    torch.set_num_threads(1)
+    track = load_track(track_path)
+    vehicle = VehicleParams()
+    plant = NonlinearPlant(vehicle, track)
+    steps = lap_steps(track.length * laps, vehicle.vx)
+    policies = {
+        "baseline": lambda: BaselineController(vehicle, track),
+        "mpc": lambda: MPCPolicy(
+            QPMPC(track, vehicle, MPCConfig(lane_width=lane_width)),
+            {"W_d": 1.0, "dbar": 0.0, "W_th": 1.0, "W_dd": 1.0},
+        ),
+    }
+    unknown = [c for c in controllers if c not in policies]
+    if unknown:
+        raise LmpcilError(f"unknown controller(s) {unknown}; choose from {sorted(policies)}")
+    x0 = torch.zeros(6, dtype=torch.float64)
+    runs, metrics = {}, {}
+    for name in controllers:
+        t0 = time.perf_counter()
+        run = closed_loop(plant, policies[name](), x0, steps, progress=progress, desc=name)
+        wall = time.perf_counter() - t0
+        runs[name] = run
+        metrics[name] = {**run.metrics(lane_width, vx=vehicle.vx), "wall_s": wall,
+                         "ms_per_step": 1e3 * wall / steps}
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    fig = plot_lap(runs, track, lane_width,
+                   title=f"closed-loop lap on the nonlinear plant, lane {lane_width} m")
+    save_figure(fig, out / "lap.png")
+    result = {"track": track.name, "track_length_m": track.length, "lane_width_m": lane_width,
+              "steps": steps, "dt_s": 0.1, "vx_mps": vehicle.vx, "plant": "NonlinearPlant",
+              "controllers": metrics}
+    write_json(out / "metrics.json", result)
+    return result
+
+
+def _cmd_lap(args) -> int:
+    res = run_lap(Path(args.out), args.track, args.lane_width, tuple(args.controllers),
+                  args.laps, progress=not args.no_progress)
+    for name, m in res["controllers"].items():
+        print(f"{name:>9}: max excursion = {m['max_excursion_m']:.3f} m, "
+              f"violations = {m['safety_violations']}, comfort = {m['comfort']:.2f} m^2/s^3, "
+              f"max|a_y| = {m['max_abs_ay']:.2f} m/s^2, {m['ms_per_step']:.1f} ms/step")
+    print(f"wrote {Path(args.out) / 'lap.png'} and {Path(args.out) / 'metrics.json'}")
+    return 0
+
+
+def _cmd_bench(args) -> int:
+    from .bench import run_benchmark, summarize
+
+    rows = run_benchmark(args.out, quick=args.quick, progress=not args.no_progress)
+    print(summarize(rows))
+    print(f"wrote {args.out}")
+    return 0
+
+
+def _cmd_demos_generate(args) -> int:
+    from .demos import generate_demos
+
+    paths = generate_demos(Path(args.out), seed=args.seed, datasets=tuple(args.datasets),
+                           laps=args.laps, plant=args.plant, progress=not args.no_progress)
+    print(f"wrote {len(paths)} files under {args.out}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``lmpcil`` argument parser."""
+    parser = argparse.ArgumentParser(prog="lmpcil", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("lap", help="closed-loop lap of the baseline controller and the QP-MPC")
+    p.add_argument("--out", default="out/lap", help="output directory (lap.png, metrics.json)")
+    p.add_argument("--track", default=None, help="track JSON file (default: shipped track)")
+    p.add_argument("--lane-width", type=float, default=4.5, help="lane width [m]")
+    p.add_argument("--controllers", nargs="+", default=["baseline", "mpc"],
+                   choices=["baseline", "mpc"])
+    p.add_argument("--laps", type=float, default=1.0, help="laps to drive (fraction allowed)")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_cmd_lap)
+
+    p = sub.add_parser("bench", help="benchmark the differentiable QP-MPC layer (JSON rows)")
+    p.add_argument("--out", required=True, help="JSON file to write")
+    p.add_argument("--quick", action="store_true", help="reduced grid (smoke test)")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_cmd_bench)
+
+    p = sub.add_parser("demos", help="synthetic human demonstrations")
+    demo_sub = p.add_subparsers(dest="demos_command", required=True)
+    g = demo_sub.add_parser("generate", help="(re)generate D1/D2 with the human driver model")
+    g.add_argument("--out", default="data/demos")
+    g.add_argument("--seed", type=int, default=2022)
+    g.add_argument("--datasets", nargs="+", default=["D1", "D2"], choices=["D1", "D2"])
+    g.add_argument("--laps", type=int, default=10)
+    g.add_argument("--plant", default="commonroad", choices=["commonroad", "nonlinear"])
+    g.add_argument("--no-progress", action="store_true")
+    g.set_defaults(func=_cmd_demos_generate)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``lmpcil`` command."""
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except LmpcilError as exc:
+        print(f"lmpcil: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
