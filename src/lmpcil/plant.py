@@ -109,7 +109,7 @@ class NonlinearPlant:
     dt : float
         Sample time [s] of :meth:`step` (the input is held over it).
     substeps : int
-        Number of classical RK4 substeps per :meth:`step` (default 10, i.e. 10 ms).
+        Number of classical RK4 substeps per :meth:`step` (default 5, i.e. 20 ms).
     saturate : bool
         Apply the actuator limits (default True): the steering-rate command is clamped to
         ``+-delta_rate_max`` and to 0 in the direction that would push ``delta_cmd`` beyond
@@ -134,8 +134,9 @@ class NonlinearPlant:
     and constant ``vx``. If ``params.steer_lag_s == 0`` the actuator is ideal: the wheel angle
     is algebraically equal to ``delta_cmd`` (the tires use ``delta_cmd`` and :meth:`step`
     returns ``delta = delta_cmd``). The model is not stiff at 50 km/h (fastest mode is the
-    actuator, ``1/T_delta = 20 1/s``), so 10 ms RK4 substeps are accurate to ~1e-6 (3 s of
-    0.3 rad/s steering on a 30 m circle, against 200 substeps).
+    actuator, ``1/T_delta = 20 1/s``): 20 ms RK4 substeps stay within 1e-5 m of 200 substeps
+    over 3 s of alternating 0.2 rad/s steering through a clothoid (the kinks of kappa(s) limit
+    the order), 10 ms substeps within 2e-6 m.
 
     All methods are batched over leading dimensions and differentiable by autograd (no
     in-place operations on the inputs).
@@ -149,7 +150,7 @@ class NonlinearPlant:
         params: VehicleParams,
         track: CurvatureProfile,
         dt: float = 0.1,
-        substeps: int = 10,
+        substeps: int = 5,
         saturate: bool = True,
     ) -> None:
         if not isinstance(params, VehicleParams):
