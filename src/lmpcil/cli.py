@@ -113,6 +113,81 @@ def _cmd_demos_generate(args) -> int:
     return 0
 
 
+def _dataset_dir(data: str, experiment: str) -> Path:
+    """``--data`` may name a dataset directory (with meta.json) or a root holding D1/D2."""
+    root = Path(data)
+    if (root / "meta.json").exists():
+        return root
+    sub = root / ("D2" if experiment == "d2-indirect" else "D1")
+    if (sub / "meta.json").exists():
+        return sub
+    raise LmpcilError(f"--data {data}: no meta.json there nor in {sub}")
+
+
+def _cmd_train(args) -> int:
+    import torch
+
+    from .demos import load_dataset
+    from .experiments import ExperimentSettings, evaluate, parse_laps, save_run, train_experiment
+    from .track import load_track
+
+    torch.set_num_threads(1)
+    track = load_track(args.track)
+    ddir = _dataset_dir(args.data, args.experiment)
+    ds = load_dataset(ddir)
+    settings = ExperimentSettings.quick() if args.quick else ExperimentSettings()
+    if args.epochs is not None:
+        from dataclasses import replace
+
+        settings = replace(settings, epochs=args.epochs)
+    train_laps, val_laps = parse_laps(args.laps), parse_laps(args.val_laps)
+    res = train_experiment(args.experiment, ds, train_laps, val_laps, settings, track,
+                           progress=not args.no_progress)
+    policy_m, human_m = evaluate(res["policy"], ds, val_laps, settings, track, with_laps=False)
+    key = {"d1-static": "mpc_bco", "d2-indirect": "mpc_bco", "bco": "bco"}[args.experiment]
+    metrics = {"human": human_m, key: policy_m, "history": {
+        "val_loss": res["history"].val_loss, "train_loss": res["history"].train_loss,
+        "best_epoch": res["history"].best_epoch}, "seconds_per_step": res["seconds_per_step"]}
+    if "sl_loss" in res:
+        metrics["sl_loss_final"] = res["sl_loss"][-1]
+    save_run(Path(args.out), args.experiment, str(ddir), train_laps, val_laps, settings, res,
+             metrics, track)
+    print(json.dumps({key: policy_m, "learned": res["learned"]}, indent=2))
+    print(f"wrote run to {args.out}")
+    return 0
+
+
+def _cmd_evaluate(args) -> int:
+    import torch
+
+    from .demos import load_dataset
+    from .experiments import ExperimentSettings, evaluate, load_run, parse_laps
+    from .track import load_track
+
+    torch.set_num_threads(1)
+    track = load_track(args.track)
+    policy, cfg = load_run(Path(args.run), track)
+    ddir = _dataset_dir(args.data, cfg["experiment"]) if args.data else Path(cfg["data"])
+    ds = load_dataset(ddir)
+    settings = ExperimentSettings(**cfg["settings"])
+    pol_m, human_m = evaluate(policy, ds, parse_laps(args.laps), settings, track, with_laps=True)
+    key = "bco" if cfg["experiment"] == "bco" else "mpc_bco"
+    write_json(Path(args.out), {"run": str(args.run), "data": str(ddir), "laps": args.laps,
+                                key: pol_m, "human": human_m})
+    print(json.dumps({key: pol_m, "human": human_m}, indent=2))
+    return 0
+
+
+def _cmd_reproduce(args) -> int:
+    from .experiments import reproduce
+
+    res = reproduce(Path(args.out), Path(args.data) if args.data else None, quick=args.quick,
+                    progress=not args.no_progress)
+    print((Path(args.out) / "REPORT.md").read_text())
+    print(f"wrote {args.out}/REPORT.md and results.json in {res['wall_s']:.0f} s")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``lmpcil`` argument parser."""
     parser = argparse.ArgumentParser(prog="lmpcil", description=__doc__)
@@ -133,6 +208,33 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="reduced grid (smoke test)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_bench)
+
+    p = sub.add_parser("train", help="train an MPC-BCO or BCO policy on demonstrations")
+    p.add_argument("--experiment", required=True, choices=["d1-static", "d2-indirect", "bco"])
+    p.add_argument("--data", default="data/demos", help="dataset dir, or a root with D1/ D2/")
+    p.add_argument("--laps", default="1-2", help="training laps, e.g. 1-2")
+    p.add_argument("--val-laps", default="9-10", help="held-out laps for validation")
+    p.add_argument("--out", required=True, help="run directory")
+    p.add_argument("--epochs", type=int, default=None)
+    p.add_argument("--quick", action="store_true")
+    p.add_argument("--track", default=None)
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_cmd_train)
+
+    p = sub.add_parser("evaluate", help="closed-loop evaluation of a trained run")
+    p.add_argument("--run", required=True)
+    p.add_argument("--data", default=None, help="dataset dir (default: the run's)")
+    p.add_argument("--laps", default="9-10")
+    p.add_argument("--out", required=True, help="JSON file to write")
+    p.add_argument("--track", default=None)
+    p.set_defaults(func=_cmd_evaluate)
+
+    p = sub.add_parser("reproduce", help="the paper's tables and the D2 study (main job)")
+    p.add_argument("--out", required=True)
+    p.add_argument("--data", default=None, help="root with D1/ and D2/ (default: shipped)")
+    p.add_argument("--quick", action="store_true", help="reduced sizes (under 10 minutes)")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_cmd_reproduce)
 
     p = sub.add_parser("demos", help="synthetic human demonstrations")
     demo_sub = p.add_subparsers(dest="demos_command", required=True)
