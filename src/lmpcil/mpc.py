@@ -49,7 +49,7 @@ import numpy as np
 import torch
 
 from ._validate import DTYPE, as_tensor, check_finite, check_last_dim, check_option
-from .errors import InfeasibleError, InvalidInputError, UnknownOptionError
+from .errors import InfeasibleError, InvalidInputError, SolverError, UnknownOptionError
 from .model import DELTA, NU, NX, TH, D, FrenetBicycle, VehicleParams
 from .qp import ActiveSetRule, QPBackend, kkt_solve, make_backend
 
@@ -367,6 +367,7 @@ class QPMPC(torch.nn.Module):
         if self.config.diff == "osqp":
             opts.setdefault("eps_abs", 1e-10)
             opts.setdefault("eps_rel", 1e-10)
+            opts.setdefault("max_iter", 400_000)
         self.backend: QPBackend = make_backend(self.config.solver, **opts)
         self._cvx = None
         self._prev_u: torch.Tensor | None = None
@@ -458,8 +459,14 @@ class QPMPC(torch.nn.Module):
         state = x0[b].detach().tolist()
         pretty = ", ".join(f"{k}={v:.4g}" for k, v in zip(("vy", "r", "s", "d", "th", "delta"),
                                                          state, strict=True))
-        what = "infeasible" if status[b] == "infeasible" else f"not solved ({status[b]})"
         self.reset()
+        if status[b] != "infeasible":
+            raise SolverError(
+                f"MPC QP not solved for batch element {b} (solver status {status[b]!r}) at "
+                f"state [{pretty}]; try a larger solver max_iter or another solver "
+                "(MPCConfig(solver='daqp'))"
+            )
+        what = "infeasible"
         raise InfeasibleError(
             f"MPC QP {what} for batch element {b} (of {len(bad)} failing) at state [{pretty}]"
             f"{'; rows in the infeasibility certificate: ' + ', '.join(rows) if rows else ''}. "

@@ -36,7 +36,7 @@ from typing import Protocol
 import numpy as np
 import torch
 
-from .errors import InvalidInputError, SolverError
+from .errors import SolverError, UnknownOptionError
 
 
 @dataclass(frozen=True)
@@ -129,52 +129,72 @@ def optimality_error(v, y, H, g, C, lower, upper):
 
 
 def solve_on_active_set(H, g, C, lower, upper, at_lower, at_upper):
-    """Exact solution ``(v, y)`` of the equality-constrained QP on the given active set."""
+    """Exact solution ``(v, y)`` of the equality-constrained QP on the given active set.
+
+    Elements whose KKT matrix is singular (active rows linearly dependent: LICQ fails) come
+    back as NaN.
+    """
     n = H.shape[-1]
     active = (at_lower | at_upper).to(H.dtype)
     b = _active_bound(lower, upper, at_lower, at_upper)
     rhs = torch.cat((-g, active * b), dim=-1)
-    z = torch.linalg.solve(kkt_matrix(H, C, at_lower, at_upper), rhs)
+    z, info = torch.linalg.solve_ex(kkt_matrix(H, C, at_lower, at_upper), rhs)
+    singular = info != 0
+    if singular.any():
+        z = torch.where(singular.unsqueeze(-1), torch.full_like(z, float("nan")), z)
     return z[..., :n], z[..., n:]
 
 
 def polish(H, g, C, lower, upper, at_lower, at_upper, rule: ActiveSetRule):
     """Make a solver's solution exact by a primal-dual active-set correction.
 
-    Returns ``(v, y, at_lower, at_upper, converged)``; ``converged`` (B,) is False where the
-    corrections did not reach a KKT point within ``rule.polish_iters`` (such elements keep the
-    last iterate and are flagged by the caller).
+    Each round solves the equality-constrained QP on the current set (batched); an element is
+    done when that solution is primal feasible and every active dual has the sign of its bound.
+    Otherwise one row changes per round: the row whose dual has the most wrong sign is dropped,
+    or, if none, the most violated row is added (at the violated bound, its other flag
+    cleared). Returns ``(v, y, at_lower, at_upper, converged)``; ``converged`` (B,) is False
+    where no KKT point was certified within ``rule.polish_iters`` rounds or the active rows
+    were dependent.
     """
-    batch = H.shape[0]
+    batch, m = H.shape[0], lower.shape[-1]
     converged = torch.zeros(batch, dtype=torch.bool)
     v_out = torch.zeros_like(g)
     y_out = torch.zeros_like(lower)
     lo_out, up_out = at_lower.clone(), at_upper.clone()
     todo = torch.arange(batch)
-    lo, up = at_lower, at_upper
+    lo, up = at_lower & ~at_upper, at_upper.clone()
+    rows = torch.arange(m)
     for _ in range(max(rule.polish_iters, 1)):
         sel = (H[todo], g[todo], C[todo], lower[todo], upper[todo])
         v, y = solve_on_active_set(*sel, lo, up)
-        cv = (sel[2] @ v.unsqueeze(-1)).squeeze(-1)
-        ftol_u = rule.feas_tol * torch.clamp(sel[4].abs(), min=1.0)
-        ftol_l = rule.feas_tol * torch.clamp(sel[3].abs(), min=1.0)
-        viol_up = (cv > sel[4] + ftol_u) & ~up
-        viol_lo = (cv < sel[3] - ftol_l) & ~lo
-        ytol = 1e-12 * torch.clamp(y.abs().amax(-1, keepdim=True), min=1.0)
-        wrong_up = up & (y < -ytol)
-        wrong_lo = lo & (y > ytol)
-        ok = ~(viol_up | viol_lo | wrong_up | wrong_lo).any(-1)
+        finite = torch.isfinite(v).all(-1) & torch.isfinite(y).all(-1)
+        cv = (sel[2] @ torch.nan_to_num(v).unsqueeze(-1)).squeeze(-1)
+        zero = torch.zeros_like(cv)
+        fin_u, fin_l = torch.isfinite(sel[4]), torch.isfinite(sel[3])
+        scale_u = torch.where(fin_u, torch.clamp(sel[4].abs(), min=1.0), 1.0)
+        scale_l = torch.where(fin_l, torch.clamp(sel[3].abs(), min=1.0), 1.0)
+        over_up = torch.where(~up & fin_u, (cv - torch.where(fin_u, sel[4], 0.0)) / scale_u, zero)
+        over_lo = torch.where(~lo & fin_l, (torch.where(fin_l, sel[3], 0.0) - cv) / scale_l, zero)
+        ytol = 1e-12 * torch.clamp(torch.nan_to_num(y).abs().amax(-1, keepdim=True), min=1.0)
+        wrong = torch.where(up, -y, torch.where(lo, y, torch.zeros_like(y)))
+        wrong = torch.nan_to_num(wrong)
+        has_wrong = (wrong > ytol).any(-1)
+        worst_violation = torch.maximum(over_up, over_lo).amax(-1)
+        has_viol = worst_violation > rule.feas_tol
+        ok = finite & ~has_wrong & ~has_viol
         v_out[todo], y_out[todo] = v, y
         lo_out[todo], up_out[todo] = lo, up
         converged[todo[ok]] = True
-        if ok.all():
+        keep = ~ok & finite
+        if not keep.any():
             break
-        keep = ~ok
-        # Drop the wrong-sign rows first; add violated rows only when no row is dropped (this
-        # ordering avoids the cycling of a simultaneous swap on degenerate problems).
-        drop_any = (wrong_up | wrong_lo).any(-1, keepdim=True)
-        new_up = torch.where(drop_any, up & ~wrong_up, up | viol_up)
-        new_lo = torch.where(drop_any, lo & ~wrong_lo, lo | viol_lo)
+        drop = rows == wrong.argmax(-1, keepdim=True)
+        add = rows == torch.maximum(over_up, over_lo).argmax(-1, keepdim=True)
+        add_up = add & (over_up >= over_lo)
+        add_lo = add & ~add_up
+        dropping = has_wrong.unsqueeze(-1)
+        new_up = torch.where(dropping, up & ~drop, (up | add_up) & ~add_lo)
+        new_lo = torch.where(dropping, lo & ~drop, (lo | add_lo) & ~add_up)
         todo, lo, up = todo[keep], new_lo[keep], new_up[keep]
     return v_out, y_out, lo_out, up_out, converged
 
@@ -298,7 +318,7 @@ class QpsolversBackend:
         import qpsolvers
 
         if solver not in qpsolvers.available_solvers:
-            raise InvalidInputError(
+            raise UnknownOptionError(
                 f"qpsolvers backend {solver!r} is not installed; available: "
                 f"{', '.join(qpsolvers.available_solvers)}"
             )
@@ -381,12 +401,28 @@ def solve_batch(backend: QPBackend, H, g, C, lower, upper, rule: ActiveSetRule):
                 torch.zeros(len(raw.status), dtype=torch.bool),
                 torch.full((len(raw.status),), float("inf"), dtype=H.dtype), raw)
         cv = (C @ v0.unsqueeze(-1)).squeeze(-1)
-        at_lo, at_up = rule.classify(cv, y0, lower, upper)
-        v, y, at_lo, at_up, ok = polish(H, g, C, lower, upper, at_lo, at_up, rule)
-        # Elements the polish could not certify keep the solver's own answer and are flagged.
+        guess_lo, guess_up = rule.classify(cv, y0, lower, upper)
+        v, y, at_lo, at_up, ok = polish(H, g, C, lower, upper, guess_lo, guess_up, rule)
+        retry = ~ok & solved
+        if retry.any() and backend.name != "daqp":
+            # A dual active-set solver returns an exact active set: polish again from it.
+            idx = torch.nonzero(retry).squeeze(-1)
+            exact = QpsolversBackend("daqp").solve(*(_to_np(t[idx]) for t in
+                                                     (H, g, C, lower, upper)))
+            ve = torch.as_tensor(exact.x, dtype=H.dtype)
+            ye = torch.as_tensor(exact.y, dtype=H.dtype)
+            ce = (C[idx] @ ve.unsqueeze(-1)).squeeze(-1)
+            glo, gup = rule.classify(ce, ye, lower[idx], upper[idx])
+            sub = polish(H[idx], g[idx], C[idx], lower[idx], upper[idx], glo, gup, rule)
+            for dst, src in zip((v, y, at_lo, at_up, ok), sub, strict=True):
+                dst[idx] = src
+        # Elements the polish could not certify keep the solver's own answer, flagged, with
+        # the active set read off that answer (so the backward pass matches what is returned).
         keep_raw = ~ok
         v = torch.where(keep_raw.unsqueeze(-1), v0, v)
         y = torch.where(keep_raw.unsqueeze(-1), y0, y)
+        at_lo = torch.where(keep_raw.unsqueeze(-1), guess_lo, at_lo)
+        at_up = torch.where(keep_raw.unsqueeze(-1), guess_up, at_up)
         not_solved = ~solved
         v[not_solved] = float("nan")
         y[not_solved] = float("nan")
@@ -415,18 +451,21 @@ class KKTQPFunction(torch.autograd.Function):
     @staticmethod
     def backward(ctx, grad_v, grad_y):
         H, g, C, lower, upper, v, y, at_lo, at_up = ctx.saved_tensors
-        n = H.shape[-1]
         if grad_v is None:
             grad_v = torch.zeros_like(v)
         rhs = torch.cat((-grad_v, torch.zeros_like(y)), dim=-1)
-        lam = torch.linalg.solve(kkt_matrix(H, C, at_lo, at_up), rhs)
-        if not torch.isfinite(lam).all():
-            raise SolverError("KKT backward: singular KKT matrix (LICQ fails on the active set)")
+        lam, err = torch.linalg.solve_ex(kkt_matrix(H, C, at_lo, at_up), rhs)
+        if (err != 0).any():
+            bad = torch.nonzero(err != 0).squeeze(-1).tolist()
+            raise SolverError(
+                f"KKT backward: singular KKT matrix for batch elements {bad} (the active rows "
+                "are linearly dependent, LICQ fails); use soft lane constraints or another "
+                "parametrization at such points"
+            )
         with torch.enable_grad():
             inputs = [t.detach().requires_grad_(True) for t in (H, g, C, lower, upper)]
             residual = kkt_residual(v, y, *inputs, at_lo, at_up)
             grads = torch.autograd.grad(residual, inputs, grad_outputs=lam, allow_unused=True)
-        del n
         return (*grads, None, None, None)
 
 

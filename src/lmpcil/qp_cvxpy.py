@@ -43,7 +43,12 @@ class CvxpyQP:
         lt = torch.linalg.cholesky(qp.H).transpose(-1, -2)
         lo = torch.clamp(qp.lower, min=-BIG)
         up = torch.clamp(qp.upper, max=BIG)
-        (v,) = self.layer(lt, qp.g, qp.C, lo, up, solver_args=self.solver_args)
+        args = self.solver_args
+        needs_grad = torch.is_grad_enabled() and any(
+            t.requires_grad for t in (lt, qp.g, qp.C, lo, up))
+        if not needs_grad:  # diffcp's solve-only path hands every option to the solver
+            args = {k: v for k, v in args.items() if k != "mode"}
+        (v,) = self.layer(lt, qp.g, qp.C, lo, up, solver_args=args)
         with torch.no_grad():
             cv = (qp.C @ v.unsqueeze(-1)).squeeze(-1)
             tol = 1e-6
