@@ -195,6 +195,10 @@ class FrenetBicycle:
         return check_finite(u, name)
 
     # ------------------------------------------------------------------ continuous model
+    def _coefficients(self, scale):
+        """Tire coefficients; ``scale`` may already be such a tuple (computed once per step)."""
+        return scale if isinstance(scale, tuple) else self._tire_coefficients(scale)
+
     def _tire_coefficients(self, scale):
         """Linear-tire bicycle coefficients (a11, a12, b1, a21, a22, b2) [SI]."""
         p = self.params
@@ -214,7 +218,7 @@ class FrenetBicycle:
     def f(self, x: torch.Tensor, u: torch.Tensor, stiffness_scale=None) -> torch.Tensor:
         """Continuous-time derivative ``x_dot = f(x, u)``, shape ``(..., 6)``."""
         kappa = self.track.curvature(x[..., S])
-        return self._f(x, u, kappa, self._tire_coefficients(stiffness_scale))[0]
+        return self._f(x, u, kappa, self._coefficients(stiffness_scale))[0]
 
     def _f(self, x, u, kappa, coeffs):
         vy, r, _, d, th, delta = x.unbind(-1)
@@ -239,7 +243,7 @@ class FrenetBicycle:
     def f_jacobians(self, x: torch.Tensor, u: torch.Tensor, stiffness_scale=None):
         """Analytic ``(df/dx, df/du, f)``: shapes ``(..., 6, 6)``, ``(..., 6, 1)``, ``(..., 6)``."""
         vy, d = x[..., VY], x[..., D]
-        coeffs = self._tire_coefficients(stiffness_scale)
+        coeffs = self._coefficients(stiffness_scale)
         kappa = self.track.curvature(x[..., S])
         dkappa = self.track.curvature_derivative(x[..., S])
         f, s_dot, den, cth, sth = self._f(x, u, kappa, coeffs)
@@ -270,6 +274,7 @@ class FrenetBicycle:
     def step(self, x: torch.Tensor, u: torch.Tensor, stiffness_scale=None) -> torch.Tensor:
         """One RK4 step of ``dt`` with ``u`` held: ``x_{k+1} = F(x_k, u_k)``, shape ``(..., 6)``."""
         h = self.dt
+        stiffness_scale = self._coefficients(stiffness_scale)
         k1 = self.f(x, u, stiffness_scale)
         k2 = self.f(x + 0.5 * h * k1, u, stiffness_scale)
         k3 = self.f(x + 0.5 * h * k2, u, stiffness_scale)
@@ -288,6 +293,7 @@ class FrenetBicycle:
             ``dF/du``.
         """
         h = self.dt
+        stiffness_scale = self._coefficients(stiffness_scale)
         eye = torch.eye(NX, dtype=x.dtype)
         j1x, j1u, k1 = self.f_jacobians(x, u, stiffness_scale)
         x2 = x + 0.5 * h * k1

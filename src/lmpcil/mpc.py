@@ -245,6 +245,34 @@ class CondensedQP:
     row_names: list[str]
 
 
+def _eliminate_states(x0, a, bm, c):
+    """States as an affine map of the inputs: ``x_k = z_k + G_k u`` (k = 0..N).
+
+    The dynamics ``x_{k+1} - A_k x_k = B_k u_k + c_k`` stacked over k form one block
+    lower-bidiagonal system with unit diagonal; a single batched triangular solve gives all
+    ``G_k`` and ``z_k`` at once (instead of N small products in Python). Shapes: ``a``
+    (B, N, 6, 6), ``bm`` (B, N, 6, 1), ``c`` (B, N, 6) -> ``z`` (B, N+1, 6), ``G``
+    (B, N+1, 6, N).
+    """
+    batch, n = a.shape[0], a.shape[1]
+    k = torch.arange(n)
+    blocks = torch.zeros(batch, n, n, NX, NX, dtype=DTYPE)
+    blocks[:, k[1:], k[:-1]] = -a[:, 1:]
+    blocks[:, k, k] = torch.eye(NX, dtype=DTYPE)
+    lhs = blocks.permute(0, 1, 3, 2, 4).reshape(batch, n * NX, n * NX)
+    b_blocks = torch.zeros(batch, n, n, NX, NU, dtype=DTYPE)
+    b_blocks[:, k, k] = bm
+    rhs_u = b_blocks.permute(0, 1, 3, 2, 4).reshape(batch, n * NX, n * NU)
+    first = (a[:, 0] @ x0.unsqueeze(-1)).squeeze(-1)
+    rhs_0 = torch.cat((c[:, :1] + first.unsqueeze(1), c[:, 1:]), dim=1).reshape(batch, n * NX, 1)
+    sol = torch.linalg.solve_triangular(lhs, torch.cat((rhs_u, rhs_0), dim=-1), upper=False,
+                                        unitriangular=True)
+    g_rest = sol[..., :n].reshape(batch, n, NX, n)
+    G = torch.cat((torch.zeros(batch, 1, NX, n, dtype=DTYPE), g_rest), dim=1)
+    z = torch.cat((x0.unsqueeze(1), sol[..., n].reshape(batch, n, NX)), dim=1)
+    return z, G
+
+
 def condense(model: FrenetBicycle, x0, xbar, ubar, p: dict[str, torch.Tensor],
              cfg: MPCConfig, vehicle: VehicleParams) -> CondensedQP:
     """Linearize along ``(xbar, ubar)`` and build the condensed QP (differentiable in x0, p).
@@ -256,16 +284,7 @@ def condense(model: FrenetBicycle, x0, xbar, ubar, p: dict[str, torch.Tensor],
     xb, ub = xbar.detach(), ubar.detach()
     x_next, a, bm = model.step_jacobians(xb, ub, scale)
     c = x_next - (a @ xb.unsqueeze(-1)).squeeze(-1) - (bm @ ub.unsqueeze(-1)).squeeze(-1)
-    zs = [x0]
-    gs = [torch.zeros(batch, NX, n, dtype=DTYPE)]
-    for k in range(n):
-        zs.append((a[:, k] @ zs[-1].unsqueeze(-1)).squeeze(-1) + c[:, k])
-        g_next = a[:, k] @ gs[-1]
-        g_next = torch.cat((g_next[..., :k], g_next[..., k:k + 1] + bm[:, k], g_next[..., k + 1:]),
-                           dim=-1)
-        gs.append(g_next)
-    z = torch.stack(zs, dim=1)
-    G = torch.stack(gs, dim=1)
+    z, G = _eliminate_states(x0, a, bm, c)
 
     g_d, z_d = G[:, 1:, D, :], z[:, 1:, D]
     g_th, z_th = G[:, 1:n, TH, :], z[:, 1:n, TH]
