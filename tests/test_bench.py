@@ -1,0 +1,33 @@
+"""Smoke test of ``lmpcil.bench``: a tiny grid writes well-formed rows (no timing checks)."""
+
+from __future__ import annotations
+
+import json
+
+import torch
+
+from lmpcil.bench import ROW_KEYS, run_benchmark, summarize
+
+
+def test_tiny_benchmark_rows(tmp_path):
+    out = tmp_path / "bench.json"
+    threads = torch.get_num_threads()
+    rows = run_benchmark(out, batches=(2,), horizons=(5,), repeats=1,
+                         backends=("kkt", "osqp.nn.torch"), progress=False,
+                         closed_loop_steps=5, budget_s=0.5)
+    assert torch.get_num_threads() == threads
+    assert json.loads(out.read_text()) == rows
+    assert (tmp_path / "bench.json.meta.json").is_file()
+    names = [r["backend"] for r in rows]
+    assert names == ["kkt", "osqp.nn.torch", "kkt-closed-loop-step", "osqp-sparse-vs-condensed"]
+    for row in rows:
+        assert set(ROW_KEYS) <= set(row)
+        assert row["forward_ms"] is not None and row["forward_ms"] > 0
+    for row in rows[:2]:
+        assert "error" not in row
+        assert row["batch"] == 2 and row["horizon"] == 5 and row["repeats"] >= 1
+        assert row["backward_ms"] > 0
+        assert row["grad_rel_err"] < 1e-3
+    assert rows[2]["backward_ms"] is None and rows[2]["p90_ms"] >= rows[2]["forward_ms"]
+    text = summarize(rows)
+    assert "| kkt | 2 | 5 |" in text and "closed-loop step" in text
