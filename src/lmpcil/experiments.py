@@ -369,9 +369,8 @@ def reproduce(out: Path, data_root: Path | None = None, quick: bool = False,
     sl_policy = make_policy("d2-indirect", track, d2.lane_width, VehicleParams(), settings.seed)
     sl_loss = supervised_pretrain(sl_policy.head, select_laps(d2, [1, 2]), settings, track)
     sl_eval, d2_human = evaluate(sl_policy, d2, val, settings, track)
-    import copy
-
-    refined = copy.deepcopy(sl_policy)
+    refined = make_policy("d2-indirect", track, d2.lane_width, VehicleParams(), settings.seed)
+    refined.head.load_state_dict(sl_policy.head.state_dict())
     d2_res = train_experiment("d2-indirect", d2, [1, 2], val, settings, track, progress,
                               policy=refined, pretrain=False)
     d2_eval, _ = evaluate(refined, d2, val, settings, track)
