@@ -52,7 +52,7 @@ class ExperimentSettings:
     """Sizes of one experiment run (the paper's values where it gives them)."""
 
     epochs: int = 8
-    lr: float = 0.05
+    lr: float = 0.1
     lr_mlp: float = 3e-3
     batch_size: int = 10
     window_s: float = 10.0
@@ -68,7 +68,7 @@ class ExperimentSettings:
     @classmethod
     def quick(cls) -> ExperimentSettings:
         """Reduced sizes for the README's main job (minutes on 2 cores)."""
-        return cls(epochs=3, stride_s=10.0, max_batches_per_epoch=2, val_windows=5,
+        return cls(epochs=4, stride_s=10.0, max_batches_per_epoch=3, val_windows=5,
                    sl_epochs=300, eval_laps=False)
 
 
