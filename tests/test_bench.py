@@ -14,15 +14,18 @@ def test_tiny_benchmark_rows(tmp_path):
     threads = torch.get_num_threads()
     rows = run_benchmark(out, batches=(2,), horizons=(5,), repeats=1,
                          backends=("kkt", "osqp.nn.torch"), progress=False,
-                         closed_loop_steps=5, budget_s=0.5)
+                         closed_loop_steps=5, budget_s=0.5, train_steps=4)
     assert torch.get_num_threads() == threads
     assert json.loads(out.read_text()) == rows
     assert (tmp_path / "bench.json.meta.json").is_file()
     names = [r["backend"] for r in rows]
-    assert names == ["kkt", "osqp.nn.torch", "kkt-closed-loop-step", "osqp-sparse-vs-condensed"]
+    assert names == ["kkt", "osqp.nn.torch", "kkt-closed-loop-step", "osqp-sparse-vs-condensed",
+                     "train-step-kkt", "train-step-cvxpylayers"]
     for row in rows:
         assert set(ROW_KEYS) <= set(row)
+    for row in rows[:4]:
         assert row["forward_ms"] is not None and row["forward_ms"] > 0
+    assert all(r["step_ms"] > 0 for r in rows[4:])
     for row in rows[:2]:
         assert "error" not in row
         assert row["batch"] == 2 and row["horizon"] == 5 and row["repeats"] >= 1
@@ -31,3 +34,4 @@ def test_tiny_benchmark_rows(tmp_path):
     assert rows[2]["backward_ms"] is None and rows[2]["p90_ms"] >= rows[2]["forward_ms"]
     text = summarize(rows)
     assert "| kkt | 2 | 5 |" in text and "closed-loop step" in text
+    assert "cvxpylayers / kkt" in text

@@ -532,11 +532,52 @@ def _machine() -> dict:
     return info
 
 
+def training_step_times(track, diffs: Sequence[str] = ("kkt", "cvxpylayers"), batch: int = 10,
+                        steps: int = 100, t_start: int = 50, repeats: int = 2) -> list[dict]:
+    """Time one MPC-BCO training step (closed-loop rollout + BPTT + Adam) per backward method.
+
+    Batch ``batch`` windows of ``steps`` steps (the paper's 10 s at 0.1 s), BPTT from
+    ``t_start`` (5 s), static cost head, the Pacejka plant with the MPC model's Jacobians for
+    the simulator gradient (``gradient="model"``, the experiments' default).
+    """
+    from .learning import MPCPolicyNet, StaticHead, imitation_loss, rollout
+    from .model import FrenetBicycle
+    from .plant import NonlinearPlant
+
+    vehicle = VehicleParams()
+    plant = NonlinearPlant(vehicle, track)
+    model = FrenetBicycle(vehicle, track)
+    problem = make_problem(track, batch, seed=7)
+    x0 = problem.x0.clone()
+    x0[:, D] = x0[:, D].clamp(-1.0, 1.0)
+    x0[:, TH] = 0.0
+    d_ref = torch.full((batch, steps + 1), -0.3, dtype=DTYPE)
+    rows = []
+    for diff in diffs:
+        mpc = QPMPC(track, vehicle, MPCConfig(lane_width=LANE_WIDTH, diff=diff))
+        policy = MPCPolicyNet(StaticHead(LANE_WIDTH), mpc, track)
+        opt = torch.optim.Adam(policy.parameters(), lr=0.05)
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            opt.zero_grad()
+            loss = imitation_loss(rollout(policy, plant, x0, steps, t_start, "model", model),
+                                  d_ref, t_start)
+            loss.backward()
+            opt.step()
+            times.append(time.perf_counter() - t0)
+        rows.append({"backend": f"train-step-{diff}", "batch": batch, "horizon": 20,
+                     "forward_ms": None, "backward_ms": None, "grad_rel_err": None,
+                     "step_ms": 1e3 * float(np.median(times)), "rollout_steps": steps,
+                     "bptt_from_step": t_start, "repeats": repeats})
+    return rows
+
+
 def run_benchmark(out: str | Path, batches: Sequence[int] = (1, 10, 128),
                   horizons: Sequence[int] = (10, 20, 40), repeats: int = 15,
                   backends: Sequence[str] = BACKENDS, progress: bool = True,
                   quick: bool = False, seed: int = 0, budget_s: float = CELL_BUDGET_S,
-                  closed_loop_steps: int = 200) -> list[dict]:
+                  closed_loop_steps: int = 200, train_steps: int = 100) -> list[dict]:
     """Run the benchmark grid and write the rows (a JSON list) to ``out``.
 
     Parameters
@@ -555,7 +596,10 @@ def run_benchmark(out: str | Path, batches: Sequence[int] = (1, 10, 128),
         Show a tqdm progress bar.
     quick : bool
         Reduced grid for smoke use: batches (1, 10), horizons (10, 20), 2 repeats, 30
-        closed-loop steps.
+        closed-loop steps, training steps of 20 steps.
+    train_steps : int
+        Rollout length of the timed MPC-BCO training steps (kkt and cvxpylayers rows,
+        ``backend = "train-step-..."``; the paper's T = 10 s is 100).
 
     Returns
     -------
@@ -633,6 +677,10 @@ def run_benchmark(out: str | Path, batches: Sequence[int] = (1, 10, 128),
                      "forward_ms": svc["condensed_solve_ms"], "backward_ms": None,
                      "grad_rel_err": None, "repeats": svc["qps"], **svc})
         bar.update(1)
+        bar.set_postfix_str("training step")
+        steps = min(train_steps, 20) if quick else train_steps
+        rows.extend(training_step_times(track, steps=steps, t_start=steps // 2,
+                                        repeats=1 if quick else 2))
     finally:
         bar.close()
         torch.set_num_threads(old_threads)
@@ -736,4 +784,14 @@ def summarize(rows: list[dict]) -> str:
             f"{svc['condense_torch_ms']:.2f} ms; max solution diff "
             f"{svc['max_solution_diff']:.1e}"
         )
+    steps = {r["backend"]: r for r in rows if r["backend"].startswith("train-step-")}
+    if steps:
+        parts = [f"{k[len('train-step-'):]} {r['step_ms'] / 1e3:.2f} s" for k, r in steps.items()]
+        first = next(iter(steps.values()))
+        line = (f"- MPC-BCO training step (batch {first['batch']}, T = {first['rollout_steps']}, "
+                f"BPTT from step {first['bptt_from_step']}): " + ", ".join(parts))
+        if "train-step-kkt" in steps and "train-step-cvxpylayers" in steps:
+            ratio = steps["train-step-cvxpylayers"]["step_ms"] / steps["train-step-kkt"]["step_ms"]
+            line += f" (cvxpylayers / kkt: {ratio:.1f}x)"
+        out.append(line)
     return "\n".join(out)
