@@ -216,7 +216,9 @@ def train_experiment(kind: str, dataset, train_laps: list[int], val_laps: list[i
     tr = select_laps(dataset, train_laps)
     va = select_laps(dataset, val_laps)
     x0, d_ref, _ = _windows(tr, settings, track)
-    vx0, vd, _ = _sample_windows(va, settings, track, settings.val_windows, settings.seed)
+    # Model selection uses every window of the held-out laps (5 random windows, as reported
+    # in Table 2, are too few to rank epochs); evaluate() reports the paper's 5 windows.
+    vx0, vd, _ = _windows(va, settings, track)
     policy = policy or make_policy(kind, track, w, vehicle, settings.seed)
     out: dict = {"kind": kind}
     if kind == "d2-indirect" and settings.sl_epochs > 0 and pretrain:

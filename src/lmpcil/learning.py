@@ -213,6 +213,7 @@ class TrainConfig:
     seed: int = 0
     max_batches_per_epoch: int | None = None
     grad_clip: float | None = 10.0
+    lr_decay: float = 1.0  # learning rate multiplied by this after every epoch
 
 
 @dataclass
@@ -246,6 +247,7 @@ class Trainer:
         self.policy, self.plant, self.config, self.model = policy, plant, config, model
         self.optimizer = torch.optim.Adam(
             [p for p in policy.parameters() if p.requires_grad], lr=config.lr)
+        self.scheduler = torch.optim.lr_scheduler.ExponentialLR(self.optimizer, config.lr_decay)
 
     @property
     def steps(self) -> int:
@@ -303,6 +305,7 @@ class Trainer:
                 self.optimizer.step()
                 hist.step_seconds.append(time.perf_counter() - ts)
                 losses.append(loss.item())
+            self.scheduler.step()
             val = self.evaluate(val_x0, val_d_ref)
             hist.train_loss.append(sum(losses) / max(len(losses), 1))
             hist.val_loss.append(val)

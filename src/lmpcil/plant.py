@@ -45,6 +45,7 @@ from .model import (
 
 __all__ = [
     "CommonRoadPlant",
+    "ModelPlant",
     "NonlinearPlant",
     "SteadyStateResponse",
     "effective_understeer_gradient",
@@ -317,6 +318,34 @@ class NonlinearPlant:
 # Indices of CommonRoad's MB state (vehiclemodels/vehicle_dynamics_mb.py, 0-based).
 _MB_X, _MB_Y, _MB_DELTA, _MB_VX, _MB_PSI, _MB_R, _MB_VY = 0, 1, 2, 3, 4, 5, 10
 _MB_NX = 29
+
+
+class ModelPlant:
+    """The MPC's own model as a simulator (``step`` = one RK4 step of ``FrenetBicycle``).
+
+    Plant state = MPC state (6). For ground-truth checks: demonstrations produced by the MPC on
+    its own model must be learned back exactly, with exact gradients through ``step``.
+    """
+
+    def __init__(self, model: FrenetBicycle):
+        self.model = model
+        self.dt = model.dt
+
+    def initial_state(self, x: Any) -> torch.Tensor:
+        """The MPC state itself."""
+        return self.model.check_state(x)
+
+    def observe(self, x: torch.Tensor) -> torch.Tensor:
+        """The MPC state itself."""
+        return x
+
+    def step(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """One RK4 step of ``dt`` with ``u`` held."""
+        return self.model.step(x, u)
+
+    def lateral_acceleration(self, x: torch.Tensor) -> torch.Tensor:
+        """``vy_dot + vx r`` of the model at zero input [m/s^2]."""
+        return self.model.lateral_acceleration(x)
 
 
 def _wrap_angle(a: float) -> float:
