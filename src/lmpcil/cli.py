@@ -88,7 +88,7 @@ def _cmd_lap(args) -> int:
     res = run_lap(Path(args.out), args.track, args.lane_width, tuple(args.controllers),
                   args.laps, progress=not args.no_progress)
     for name, m in res["controllers"].items():
-        print(f"{name:>9}: max excursion = {m['max_excursion_m']:.3f} m, "
+        print(f"{name:>9}: max |d| = {m['max_abs_d_m']:.3f} m, "
               f"violations = {m['safety_violations']}, comfort = {m['comfort']:.2f} m^2/s^3, "
               f"max|a_y| = {m['max_abs_ay']:.2f} m/s^2, {m['ms_per_step']:.1f} ms/step")
     print(f"wrote {Path(args.out) / 'lap.png'} and {Path(args.out) / 'metrics.json'}")

@@ -111,10 +111,13 @@ class Trajectory:
         kwargs = {} if vx is None else {"vx": vx}
         n = len(self.u)
         ref = None if d_ref is None else np.asarray(d_ref)[:n]
-        return trajectory_metrics(
+        out = trajectory_metrics(
             self.d[:n], ref, lane_width=lane_width, dt=dt, a_y=self.a_y[:n],
             th=self.x[:n, TH], vy=self.x[:n, VY], delta_dot=self.u[:, 0], **kwargs,
         )
+        out["max_abs_d_m"] = float(np.abs(self.d[:n]).max())
+        out["mean_d_m"] = float(self.d[:n].mean())
+        return out
 
 
 def closed_loop(plant, policy, x0, steps: int, progress: bool = False,
