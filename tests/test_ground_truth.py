@@ -15,6 +15,9 @@ from lmpcil.model import D, FrenetBicycle
 from lmpcil.plant import ModelPlant
 
 TRUE = {"W_d": 0.5, "W_th": 2.0, "W_dd": 1.5, "dbar": -0.4}
+# Measured on the development machine: dbar -0.3998 m, W_th/W_d 3.49 (true 4, -12.8%),
+# W_dd/W_d 3.09 (true 3, +2.8%), loss 1e-4 m^2 from 6.9 m^2; about 2-3 minutes.
+EPOCHS, DECAY, RATIO_TOL = 80, 0.96, 0.15
 
 
 @pytest.mark.slow

@@ -54,6 +54,7 @@ class ExperimentSettings:
     epochs: int = 8
     lr: float = 0.1
     lr_mlp: float = 3e-3
+    lr_decay: float = 0.85
     batch_size: int = 10
     window_s: float = 10.0
     t_start_s: float = 5.0
@@ -227,7 +228,8 @@ def train_experiment(kind: str, dataset, train_laps: list[int], val_laps: list[i
     cfg = TrainConfig(epochs=settings.epochs, batch_size=settings.batch_size, lr=lr,
                       window_s=settings.window_s, t_start_s=settings.t_start_s,
                       gradient=settings.gradient, seed=settings.seed,
-                      max_batches_per_epoch=settings.max_batches_per_epoch)
+                      max_batches_per_epoch=settings.max_batches_per_epoch,
+                      lr_decay=settings.lr_decay)
     trainer = Trainer(policy, plant, cfg, FrenetBicycle(vehicle, track))
     t0 = time.perf_counter()
     hist = trainer.train(x0, d_ref, vx0, vd, progress=progress)
