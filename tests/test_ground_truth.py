@@ -9,7 +9,7 @@ weights leaves the MPC's solution unchanged), so weights are compared as ratios 
 import pytest
 import torch
 
-from lmpcil import MPCConfig, QPMPC, VehicleParams, load_track
+from lmpcil import QPMPC, MPCConfig, VehicleParams, load_track
 from lmpcil.learning import MPCPolicyNet, StaticHead, TrainConfig, Trainer, rollout
 from lmpcil.model import D, FrenetBicycle
 from lmpcil.plant import ModelPlant
