@@ -1,4 +1,4 @@
-"""Command line: ``lmpcil {lap, bench, demos} ...`` (``lmpcil -h`` for help)."""
+"""Command line: ``lmpcil {reproduce, train, evaluate, lap, bench, compare, demos} ...``."""
 
 from __future__ import annotations
 
@@ -188,6 +188,15 @@ def _cmd_reproduce(args) -> int:
     return 0
 
 
+def _cmd_compare(args) -> int:
+    from .compare import run_comparison
+
+    run_comparison(Path(args.out), quick=args.quick, progress=not args.no_progress)
+    print((Path(args.out) / "REPORT.md").read_text())
+    print(f"wrote {Path(args.out) / 'REPORT.md'} and {Path(args.out) / 'results.json'}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``lmpcil`` argument parser."""
     parser = argparse.ArgumentParser(prog="lmpcil", description=__doc__)
@@ -235,6 +244,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="reduced sizes (under 10 minutes)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_reproduce)
+
+    p = sub.add_parser("compare", help="QP-MPC vs NLP-MPC study (needs the 'nlp' extra)")
+    p.add_argument("--out", required=True, help="output directory (REPORT.md, results.json)")
+    p.add_argument("--quick", action="store_true", help="300-step closed loop, 4 learning steps")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_cmd_compare)
 
     p = sub.add_parser("demos", help="synthetic human demonstrations")
     demo_sub = p.add_subparsers(dest="demos_command", required=True)

@@ -1,0 +1,118 @@
+"""Write notebooks/05_qp_vs_nlp.ipynb (outputs stripped).
+
+Run: python scripts/make_nlp_notebook.py
+"""
+
+from pathlib import Path
+
+import nbformat as nbf
+
+SETUP = '''import os
+import torch
+import lmpcil
+torch.set_num_threads(1)
+# The test suite sets LMPCIL_NOTEBOOK_SMALL=1 to execute this notebook at a small size.
+SMALL = os.environ.get("LMPCIL_NOTEBOOK_SMALL") == "1"
+try:
+    import casadi  # noqa: F401  (the 'nlp' extra)
+    HAVE_CASADI = True
+except ImportError:
+    HAVE_CASADI = False
+    print("CasADi is missing: pip install lmpcil[nlp]; the NLP cells are skipped")'''
+
+CELLS = [
+    ("md", "# QP-MPC versus NLP-MPC\n\nThe QP layer linearizes the Frenet bicycle along the "
+           "previous solution (one QP per call: real-time iteration, or iterated to "
+           "convergence: SQP). The paper's MPC was an NLP. `lmpcil.nlp.NLPMPC` solves the same "
+           "problem (same cost, parameters and constraints) with CasADi/IPOPT, differentiable "
+           "by the implicit function theorem on the NLP's KKT conditions. Here we compare the "
+           "two, open loop, in their gradients, and run the full study at a small size."),
+    ("code", SETUP),
+    ("code", '''from lmpcil import QPMPC, MPCConfig, load_track
+from lmpcil.experiments import D1_PARAMS
+from lmpcil.compare import open_loop_states
+track = load_track()
+x0, theta, labels = open_loop_states(track, 4.5, 1 if SMALL else 3)
+layers = {"qp_rti": QPMPC(track, config=MPCConfig(), parametrization=D1_PARAMS),
+          "qp_sqp": QPMPC(track, config=MPCConfig(sqp_iters=50, sqp_tol=1e-10),
+                          parametrization=D1_PARAMS)}
+if HAVE_CASADI:
+    from lmpcil.nlp import NLPMPC
+    layers["nlp"] = NLPMPC(track, config=MPCConfig(), parametrization=D1_PARAMS)
+plans = {}
+for name, layer in layers.items():
+    layer.reset()
+    plans[name] = layer(x0, theta)
+for i, lab in enumerate(labels):
+    print(lab, {n: round(float(r.u0[i]), 6) for n, r in plans.items()})'''),
+    ("code", '''if HAVE_CASADI:
+    for name in ("qp_rti", "qp_sqp"):
+        du = (plans[name].u0 - plans["nlp"].u0).abs().max().item()
+        dd = (plans[name].x[..., 3] - plans["nlp"].x[..., 3]).abs().max().item()
+        print(f"{name} vs nlp: max |u0 diff| = {du:.2e} rad/s, max |d diff| = {dd:.2e} m")
+    print("active lane rows (NLP):", plans["nlp"].info.active_lane.sum(1).tolist())'''),
+    ("md", "## Gradients: NLP (exact KKT) vs QP-SQP (Gauss-Newton) vs finite differences"),
+    ("code", '''def grad(layer, x0, theta):
+    layer.reset()
+    x = x0.clone().requires_grad_(True); th = theta.clone().requires_grad_(True)
+    res = layer(x, th)
+    loss = (res.u0[:, 0] + res.x[:, :, 3].mean(1)).sum()
+    return torch.cat(torch.autograd.grad(loss, (th, x)), dim=1)
+
+if HAVE_CASADI:
+    g = {n: grad(l, x0, theta) for n, l in layers.items()}
+    eps, fd = 1e-6, torch.zeros_like(g["nlp"])
+    with torch.no_grad():
+        for j in range(fd.shape[1]):
+            vals = []
+            for sgn in (1.0, -1.0):
+                th, x = theta.clone(), x0.clone()
+                if j < 4:
+                    th[:, j] += sgn * eps
+                else:
+                    x[:, j - 4] += sgn * eps
+                layers["nlp"].reset()
+                r = layers["nlp"](x, th)
+                vals.append(r.u0[:, 0] + r.x[:, :, 3].mean(1))
+            fd[:, j] = (vals[0] - vals[1]) / (2 * eps)
+    rel = lambda a, b: ((a - b).norm(dim=1) / b.norm(dim=1)).max().item()
+    print("nlp vs fd:", f"{rel(g['nlp'], fd):.1e}")
+    print("sqp vs nlp:", f"{rel(g['qp_sqp'], g['nlp']):.1e}", "(Gauss-Newton approximation)")
+    print("rti vs nlp:", f"{rel(g['qp_rti'], g['nlp']):.1e}")'''),
+    ("md", "## The whole study\n\n`lmpcil compare --out DIR` runs the same function: open "
+           "loop, gradients, closed loop, MPC-BCO with both layers and timing, written to "
+           "`DIR/REPORT.md` and `DIR/results.json`."),
+    ("code", '''import tempfile
+from pathlib import Path
+from IPython.display import Markdown, display
+if HAVE_CASADI:
+    from lmpcil.compare import CompareSettings, run_comparison
+    out = Path(tempfile.mkdtemp(prefix="lmpcil_compare_"))
+    settings = CompareSettings.tiny() if SMALL else CompareSettings.quick()
+    res = run_comparison(out, settings=settings, progress=False)
+    display(Markdown((out / "REPORT.md").read_text().split("![open loop]")[0]))'''),
+    ("code", '''if HAVE_CASADI:
+    from IPython.display import Image
+    display(Image(filename=str(out / "open_loop.png")))
+    display(Image(filename=str(out / "closed_loop.png")))'''),
+]
+
+
+def build() -> nbf.NotebookNode:
+    nb = nbf.v4.new_notebook()
+    nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3",
+                                 "language": "python"}
+    for kind, src in CELLS:
+        cell = nbf.v4.new_markdown_cell(src) if kind == "md" else nbf.v4.new_code_cell(src)
+        nb.cells.append(cell)
+    return nb
+
+
+def main() -> None:
+    path = Path(__file__).resolve().parents[1] / "notebooks" / "05_qp_vs_nlp.ipynb"
+    nbf.write(build(), path)
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()

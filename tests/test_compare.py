@@ -1,0 +1,40 @@
+"""Smoke test of the QP-versus-NLP study (lmpcil.compare) at a tiny size."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from lmpcil.compare import CompareSettings, run_comparison
+
+
+def test_tiny_comparison_writes_report(tmp_path):
+    pytest.importorskip("casadi")
+    res = run_comparison(tmp_path, settings=CompareSettings.tiny(), progress=False)
+    data = json.loads((tmp_path / "results.json").read_text())
+    for key in ("open_loop", "gradients", "closed_loop", "learning", "timing"):
+        assert key in data and key in res
+    for pair in ("rti_vs_nlp", "sqp_vs_nlp"):
+        assert set(data["open_loop"][pair]) >= {"max_abs_u0_diff", "max_abs_d_diff"}
+    # the converged QP-SQP and the NLP solve the same problem
+    assert data["open_loop"]["sqp_vs_nlp"]["max_abs_u0_diff"] < 1e-6
+    assert data["open_loop"]["sqp_vs_nlp"]["max_abs_d_diff"] < 1e-6
+    for pair in ("rti_vs_nlp", "sqp_vs_nlp", "rti_vs_sqp", "nlp_vs_fd", "sqp_vs_fd",
+                 "rti_vs_fd"):
+        assert data["gradients"][pair]["max"] >= 0
+    assert data["gradients"]["nlp_vs_fd"]["max"] < 1e-5
+    assert set(data["closed_loop"]) == {"qp_rti", "qp_sqp", "nlp"}
+    for name in ("qp_rti", "nlp"):
+        learned = data["learning"][name]
+        assert set(learned["learned"]) == {"W_d", "W_th", "W_dd", "dbar"}
+        assert learned["final_loss"] >= 0 and learned["seconds_per_step"] > 0
+    assert set(data["timing"]) >= {"qp_rti", "qp_sqp", "nlp"}
+    assert all(t["solve_ms"] > 0 and t["gradient_ms"] > 0 for t in data["timing"].values())
+    # one edge state with active lane rows, one interior state without
+    active = [s["nlp_active_lane_rows"] for s in data["open_loop"]["states"]]
+    assert min(active) == 0 < max(active)
+    report = (tmp_path / "REPORT.md").read_text()
+    assert "## Timing" in report and "rti_vs_nlp" in report
+    assert (tmp_path / "open_loop.png").stat().st_size > 0
+    assert (tmp_path / "closed_loop.png").stat().st_size > 0
