@@ -154,3 +154,16 @@ def test_indirect_policy_through_terminal_target():
     u = pol(_x0())
     u.sum().backward()
     assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in pol.parameters())
+
+
+def test_closed_loop_eval_freezes_an_infeasible_element():
+    """An element that starts where the hard lane cannot be kept is frozen, not fatal."""
+    from lmpcil.experiments import closed_loop_eval
+
+    plant = NonlinearPlant(VEH, TRACK)
+    x0 = _x0(3)
+    x0[1, 3], x0[1, 4] = 2.2, 0.2  # at the left edge heading out: infeasible
+    states, a_y = closed_loop_eval(_policy(), plant, x0, 5, 4.5)
+    assert states.shape == (3, 6, 6) and torch.isfinite(states).all()
+    assert torch.equal(states[1, 1], states[1, -1])  # frozen after the first step
+    assert not torch.equal(states[0, 1], states[0, -1])

@@ -132,6 +132,13 @@ def make_policy(kind: str, track, lane_width: float, vehicle: VehicleParams, see
     raise UnknownOptionError(f"unknown experiment {kind!r}; expected one of {EXPERIMENTS}")
 
 
+def _centered(x: torch.Tensor) -> torch.Tensor:
+    """The same ``s`` on the centerline, aligned with the road, wheels straight."""
+    out = torch.zeros_like(x)
+    out[:, S] = x[:, S]
+    return out
+
+
 def closed_loop_eval(policy, plant, x0: torch.Tensor, steps: int, lane_width: float):
     """Batched closed loop under no_grad; returns states (B, T+1, 6) and a_y (B, T+1).
 
@@ -146,13 +153,17 @@ def closed_loop_eval(policy, plant, x0: torch.Tensor, steps: int, lane_width: fl
         alive = torch.ones(x0.shape[0], dtype=torch.bool)
         for _ in range(steps):
             x = plant.observe(xp)
-            try:
-                u = policy(x)
-            except InfeasibleError as exc:
-                alive[exc.batch_index] = False
-                u = torch.zeros(x.shape[0], 1, dtype=x.dtype)
-                if hasattr(policy, "reset"):
-                    policy.reset()
+            while True:  # a dead element is fed a centered state; its input is not applied
+                safe = torch.where(alive.unsqueeze(-1), x, _centered(x))
+                try:
+                    u = policy(safe)
+                    break
+                except InfeasibleError as exc:
+                    if not alive[exc.batch_index]:
+                        raise  # infeasible even at the centered state: a real error
+                    alive[exc.batch_index] = False
+                    if hasattr(policy, "reset"):
+                        policy.reset()
             nxt = plant.step(xp, u)
             xp = torch.where(alive.unsqueeze(-1), nxt, xp)
             x_new = plant.observe(xp)
