@@ -31,3 +31,35 @@ def test_missing_track_file_is_a_clear_error(tmp_path, capsys):
     rc = main(["lap", "--out", str(tmp_path / "o"), "--track", str(bad), "--no-progress"])
     assert rc == 2
     assert "track.txt" in capsys.readouterr().err
+
+
+def test_train_and_evaluate_d2_on_a_copied_dataset(tmp_path):
+    """`train` accepts any directory in the demo format and writes the documented files."""
+    import shutil
+
+    from lmpcil.demos import SHIPPED_DEMOS
+
+    data = tmp_path / "mydata"
+    shutil.copytree(SHIPPED_DEMOS / "D2", data)
+    run = tmp_path / "run"
+    rc = main(["train", "--experiment", "d2-indirect", "--data", str(data), "--laps", "1",
+               "--val-laps", "9", "--out", str(run), "--quick", "--epochs", "1",
+               "--no-progress"])
+    assert rc == 0
+    for name in ("config.json", "checkpoint.pt", "metrics.json", "loss.png", "lap.png"):
+        assert (run / name).is_file(), name
+    metrics = json.loads((run / "metrics.json").read_text())
+    assert {"human", "sl", "mpc_bco"} <= set(metrics)
+    for key in ("imitation_sq", "imitation_rms_m", "safety_violations", "max_excursion_m",
+                "comfort"):
+        assert key in metrics["mpc_bco"] and key in metrics["sl"]
+    out = tmp_path / "eval.json"
+    assert main(["evaluate", "--run", str(run), "--laps", "9", "--out", str(out)]) == 0
+    assert "mpc_bco" in json.loads(out.read_text())
+
+
+def test_train_rejects_unknown_laps(tmp_path, capsys):
+    rc = main(["train", "--experiment", "d1-static", "--laps", "11-12", "--out",
+               str(tmp_path / "r"), "--quick", "--no-progress"])
+    assert rc == 2
+    assert "no lap(s) [11, 12]" in capsys.readouterr().err

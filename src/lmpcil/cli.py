@@ -148,7 +148,13 @@ def _cmd_train(args) -> int:
     metrics = {"human": human_m, key: policy_m, "history": {
         "val_loss": res["history"].val_loss, "train_loss": res["history"].train_loss,
         "best_epoch": res["history"].best_epoch}, "seconds_per_step": res["seconds_per_step"]}
-    if "sl_loss" in res:
+    if "sl_state" in res:  # D2: the supervised starting point, evaluated the same way
+        from .experiments import make_policy
+        from .model import VehicleParams
+
+        sl_policy = make_policy("d2-indirect", track, ds.lane_width, VehicleParams())
+        sl_policy.head.load_state_dict(res["sl_state"])
+        metrics["sl"], _ = evaluate(sl_policy, ds, val_laps, settings, track, with_laps=False)
         metrics["sl_loss_final"] = res["sl_loss"][-1]
     save_run(Path(args.out), args.experiment, str(ddir), train_laps, val_laps, settings, res,
              metrics, track)

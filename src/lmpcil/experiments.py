@@ -235,6 +235,7 @@ def train_experiment(kind: str, dataset, train_laps: list[int], val_laps: list[i
     out: dict = {"kind": kind}
     if kind == "d2-indirect" and settings.sl_epochs > 0 and pretrain:
         out["sl_loss"] = supervised_pretrain(policy.head, tr, settings, track)
+        out["sl_state"] = {k: v.clone() for k, v in policy.head.state_dict().items()}
     lr = settings.lr_mlp if kind in ("bco", "d2-indirect") else settings.lr
     cfg = TrainConfig(epochs=settings.epochs, batch_size=settings.batch_size, lr=lr,
                       window_s=settings.window_s, t_start_s=settings.t_start_s,
