@@ -253,19 +253,18 @@ class FrenetBicycle:
         ds_dd = s_dot * kappa / den
         ds_ds = s_dot * d * dkappa / den
         zeros = torch.zeros_like(vy)
-        ones = torch.ones_like(vy)
         a11, a12, b1, a21, a22, b2 = (torch.as_tensor(c, dtype=vy.dtype).expand_as(vy)
                                       for c in coeffs)
-        rows = (
-            (a11, a12, zeros, zeros, zeros, b1),
-            (a21, a22, zeros, zeros, zeros, b2),
-            (ds_dvy, zeros, ds_ds, ds_dd, ds_dth, zeros),
-            (cth, zeros, zeros, zeros, vx * cth - vy * sth, zeros),
-            (-kappa * ds_dvy, ones, -dkappa * s_dot - kappa * ds_ds, -kappa * ds_dd,
-             -kappa * ds_dth, zeros),
-            (zeros, zeros, zeros, zeros, zeros, zeros),
+        entries = (
+            a11, a12, zeros, zeros, zeros, b1,
+            a21, a22, zeros, zeros, zeros, b2,
+            ds_dvy, zeros, ds_ds, ds_dd, ds_dth, zeros,
+            cth, zeros, zeros, zeros, vx * cth - vy * sth, zeros,
+            -kappa * ds_dvy, zeros + 1.0, -dkappa * s_dot - kappa * ds_ds, -kappa * ds_dd,
+            -kappa * ds_dth, zeros,
+            zeros, zeros, zeros, zeros, zeros, zeros,
         )
-        jac_x = torch.stack([torch.stack(row, dim=-1) for row in rows], dim=-2)
+        jac_x = torch.stack(entries, dim=-1).unflatten(-1, (NX, NX))
         jac_u = torch.zeros(vy.shape + (NX, NU), dtype=vy.dtype)
         jac_u[..., DELTA, 0] = 1.0
         return jac_x, jac_u, f
