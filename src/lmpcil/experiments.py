@@ -426,12 +426,21 @@ def reproduce(out: Path, data_root: Path | None = None, quick: bool = False,
     save_figure(plot_lap(runs, track, d1.lane_width, title=f"D1, lap {lap1.number}"),
                 out / "d1_lap.png")
 
-    results = {"data": str(root), "quick": quick, "settings": asdict(settings),
+    results = {"data": _display_path(root), "quick": quick, "settings": asdict(settings),
                "table1": table1, "table2": table2, "d2": d2_out,
                "wall_s": time.perf_counter() - t_all}
     write_json(out / "results.json", results)
     (out / "REPORT.md").write_text(report_markdown(results))
     return results
+
+
+def _display_path(path: Path) -> str:
+    """``path`` relative to the working directory when it lies below it (reports stay
+    portable), else absolute."""
+    try:
+        return str(Path(path).resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(Path(path).resolve())
 
 
 def _fmt(v) -> str:
