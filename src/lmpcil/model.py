@@ -157,6 +157,36 @@ class VehicleParams:
         return self.wheelbase / radius + self.understeer_gradient * self.vx**2 / radius
 
 
+def bicycle_coefficients(p: VehicleParams, scale=1.0):
+    """Coefficients of the linear-tire bicycle ``vy' = a11 vy + a12 r + b1 delta``,
+    ``r' = a21 vy + a22 r + b2 delta`` with both stiffnesses multiplied by ``scale``.
+
+    Plain arithmetic, so ``scale`` may be a float, a torch tensor or a CasADi symbol (the NLP
+    transcription uses the same function).
+    """
+    cf, cr = p.cf * scale, p.cr * scale
+    vx = p.vx
+    a11 = -(cf + cr) / (p.m * vx)
+    a12 = (cr * p.lr - cf * p.lf) / (p.m * vx) - vx
+    b1 = cf / p.m
+    a21 = (cr * p.lr - cf * p.lf) / (p.iz * vx)
+    a22 = -(cf * p.lf**2 + cr * p.lr**2) / (p.iz * vx)
+    b2 = cf * p.lf / p.iz
+    return a11, a12, b1, a21, a22, b2
+
+
+def check_batch_state(x0) -> torch.Tensor:
+    """``x0`` as a float64 ``(batch, 6)`` tensor (a ``(6,)`` state becomes batch 1); raises
+    :class:`InvalidInputError` on NaN/inf or a wrong shape."""
+    x0 = check_finite(check_last_dim(as_tensor(x0, "x0"), NX, "x0",
+                                     "state (vy, r, s, d, th, delta)"), "x0")
+    if x0.ndim == 1:
+        x0 = x0.unsqueeze(0)
+    if x0.ndim != 2:
+        raise InvalidInputError(f"x0 must have shape (batch, 6) or (6,), got {tuple(x0.shape)}")
+    return x0
+
+
 class FrenetBicycle:
     """The MPC model: Frenet kinematics + linear-tire bicycle, RK4 with ``dt`` (default 0.1 s).
 
@@ -201,19 +231,7 @@ class FrenetBicycle:
 
     def _tire_coefficients(self, scale):
         """Linear-tire bicycle coefficients (a11, a12, b1, a21, a22, b2) [SI]."""
-        p = self.params
-        cf, cr = p.cf, p.cr
-        if scale is not None:
-            cf = cf * scale
-            cr = cr * scale
-        vx = p.vx
-        a11 = -(cf + cr) / (p.m * vx)
-        a12 = (cr * p.lr - cf * p.lf) / (p.m * vx) - vx
-        b1 = cf / p.m
-        a21 = (cr * p.lr - cf * p.lf) / (p.iz * vx)
-        a22 = -(cf * p.lf**2 + cr * p.lr**2) / (p.iz * vx)
-        b2 = cf * p.lf / p.iz
-        return a11, a12, b1, a21, a22, b2
+        return bicycle_coefficients(self.params, 1.0 if scale is None else scale)
 
     def f(self, x: torch.Tensor, u: torch.Tensor, stiffness_scale=None) -> torch.Tensor:
         """Continuous-time derivative ``x_dot = f(x, u)``, shape ``(..., 6)``."""

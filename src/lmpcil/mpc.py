@@ -48,9 +48,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from ._validate import DTYPE, as_tensor, check_finite, check_last_dim, check_option
+from ._validate import DTYPE, as_tensor, check_finite, check_option
 from .errors import InfeasibleError, InvalidInputError, SolverError, UnknownOptionError
-from .model import DELTA, NU, NX, TH, D, FrenetBicycle, VehicleParams
+from .model import DELTA, NU, NX, TH, D, FrenetBicycle, VehicleParams, check_batch_state
 from .qp import ActiveSetRule, QPBackend, kkt_solve, make_backend
 
 PARAM_NAMES = ("W_d", "dbar", "W_th", "W_dd", "W_N", "dbar_N", "lane_margin", "stiffness_scale")
@@ -427,12 +427,7 @@ class QPMPC(torch.nn.Module):
         return self._cvx(qp, self.config.active_set)
 
     def forward(self, x0, theta=None) -> MPCResult:
-        x0 = check_finite(check_last_dim(as_tensor(x0, "x0"), NX, "x0",
-                                         "state (vy, r, s, d, th, delta)"), "x0")
-        if x0.ndim == 1:
-            x0 = x0.unsqueeze(0)
-        if x0.ndim != 2:
-            raise InvalidInputError(f"x0 must have shape (batch, 6) or (6,), got {tuple(x0.shape)}")
+        x0 = check_batch_state(x0)
         batch, n, cfg = x0.shape[0], self.config.horizon, self.config
         p = self.parametrization.resolve(theta, batch)
         xbar, ubar = self._linearization_point(x0, p)

@@ -73,9 +73,19 @@ from typing import Any
 import numpy as np
 import torch
 
-from ._validate import DTYPE, as_tensor, check_finite, check_last_dim, check_option
-from .errors import InfeasibleError, InvalidInputError, LmpcilError, SolverError
-from .model import DELTA, NU, NX, TH, D, FrenetBicycle, VehicleParams
+from ._validate import DTYPE, check_option
+from .errors import InfeasibleError, LmpcilError, SolverError
+from .model import (
+    DELTA,
+    NU,
+    NX,
+    TH,
+    D,
+    FrenetBicycle,
+    VehicleParams,
+    bicycle_coefficients,
+    check_batch_state,
+)
 from .mpc import PARAM_NAMES, MPCConfig, MPCInfo, MPCResult, Parametrization
 
 NLP_SOLVERS = ("ipopt", "sqpmethod")
@@ -131,18 +141,11 @@ def casadi_curvature(ca: Any, track, s):
 def casadi_dynamics(ca: Any, vehicle: VehicleParams, track, x, u, stiffness_scale):
     """Continuous dynamics ``f(x, u)`` of :class:`~lmpcil.model.FrenetBicycle` in CasADi.
 
-    Line-by-line mirror of ``FrenetBicycle._tire_coefficients`` and ``FrenetBicycle._f``
+    Shares :func:`lmpcil.model.bicycle_coefficients`; mirrors ``FrenetBicycle._f`` line by line
     (same parameter names, same formulas); ``x`` (6,), ``u`` (1,) CasADi vectors.
     """
-    p = vehicle
-    cf, cr = p.cf * stiffness_scale, p.cr * stiffness_scale
-    vx = p.vx
-    a11 = -(cf + cr) / (p.m * vx)
-    a12 = (cr * p.lr - cf * p.lf) / (p.m * vx) - vx
-    b1 = cf / p.m
-    a21 = (cr * p.lr - cf * p.lf) / (p.iz * vx)
-    a22 = -(cf * p.lf**2 + cr * p.lr**2) / (p.iz * vx)
-    b2 = cf * p.lf / p.iz
+    a11, a12, b1, a21, a22, b2 = bicycle_coefficients(vehicle, stiffness_scale)
+    vx = vehicle.vx
     vy, r, s, d, th, delta = (x[i] for i in range(NX))
     kappa = casadi_curvature(ca, track, s)
     cth, sth = ca.cos(th), ca.sin(th)
@@ -631,12 +634,7 @@ class NLPMPC(torch.nn.Module):
         return -(a @ fp)
 
     def forward(self, x0, theta=None) -> MPCResult:
-        x0 = check_finite(check_last_dim(as_tensor(x0, "x0"), NX, "x0",
-                                         "state (vy, r, s, d, th, delta)"), "x0")
-        if x0.ndim == 1:
-            x0 = x0.unsqueeze(0)
-        if x0.ndim != 2:
-            raise InvalidInputError(f"x0 must have shape (batch, 6) or (6,), got {tuple(x0.shape)}")
+        x0 = check_batch_state(x0)
         batch = x0.shape[0]
         p = self.parametrization.resolve(theta, batch)
         params = torch.stack([p[name] for name in PARAM_NAMES], dim=-1)
