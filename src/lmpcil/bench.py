@@ -47,7 +47,6 @@ notes such as why proxsuite is missing) goes to ``<out>.meta.json`` next to it.
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import platform
@@ -59,6 +58,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ._io import write_json
 from ._validate import DTYPE
 from .errors import InfeasibleError
 from .model import DELTA, NU, NX, TH, VY, D, FrenetBicycle, R, S, VehicleParams
@@ -689,12 +689,12 @@ def run_benchmark(out: str | Path, batches: Sequence[int] = (1, 10, 128),
         row.update(torch_threads=1, machine=machine)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(rows, indent=1))
+    write_json(out, rows, indent=1)
     meta = {"machine": _machine(), "torch_threads": 1, "restored_torch_threads": old_threads,
             "seed": seed, "repeats_max": repeats, "cell_budget_s": budget_s,
             "backends": list(backends), "lane_width": LANE_WIDTH, "learnable": LEARNABLE,
             "notes": notes}
-    out.with_name(out.name + ".meta.json").write_text(json.dumps(meta, indent=1))
+    write_json(out.with_name(out.name + ".meta.json"), meta, indent=1)
     return rows
 
 

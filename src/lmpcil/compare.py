@@ -38,6 +38,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ._io import write_json, write_text
 from ._validate import DTYPE
 from .errors import InvalidInputError
 from .model import TH, D, FrenetBicycle, S, VehicleParams
@@ -495,7 +496,6 @@ def run_comparison(out_dir, quick: bool = False, progress: bool = True,
     MissingDependencyError
         CasADi (extra ``nlp``) is not installed.
     """
-    from .cli import write_json
     from .nlp import NLPMPC
     from .plots import plot_lap, save_figure
     from .simulate import lap_steps
@@ -540,7 +540,7 @@ def run_comparison(out_dir, quick: bool = False, progress: bool = True,
                "learning": learning, "timing": timing,
                "wall_s": time.perf_counter() - t_all}
     write_json(out / "results.json", results)
-    (out / "REPORT.md").write_text(report_markdown(results))
+    write_text(out / "REPORT.md", report_markdown(results))
     return results
 
 

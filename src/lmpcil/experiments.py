@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ._io import write_json, write_text
 from .errors import InfeasibleError, InvalidInputError, UnknownOptionError
 from .learning import (
     IndirectHead,
@@ -284,7 +285,6 @@ def evaluate(policy, dataset, laps: list[int], settings: ExperimentSettings, tra
 def save_run(run_dir: Path, kind: str, data_dir: str, train_laps, val_laps,
              settings: ExperimentSettings, result: dict, metrics: dict, track) -> None:
     """Write config.json, checkpoint.pt, metrics.json, loss.png and lap.png into ``run_dir``."""
-    from .cli import write_json
     from .plots import plot_lap, save_figure
     from .simulate import Trajectory
 
@@ -351,7 +351,6 @@ def load_run(run_dir: Path, track):
 def reproduce(out: Path, data_root: Path | None = None, quick: bool = False,
               progress: bool = True) -> dict:
     """Table 1, Table 2 and the D2 study; writes ``out/REPORT.md``, ``out/results.json``."""
-    from .cli import write_json
     from .demos import SHIPPED_DEMOS, load_dataset
     from .plots import plot_lap, save_figure
     from .simulate import Trajectory
@@ -430,7 +429,7 @@ def reproduce(out: Path, data_root: Path | None = None, quick: bool = False,
                "table1": table1, "table2": table2, "d2": d2_out,
                "wall_s": time.perf_counter() - t_all}
     write_json(out / "results.json", results)
-    (out / "REPORT.md").write_text(report_markdown(results))
+    write_text(out / "REPORT.md", report_markdown(results))
     return results
 
 
