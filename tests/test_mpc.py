@@ -24,7 +24,7 @@ import torch
 
 from lmpcil.errors import InfeasibleError, InvalidInputError, UnknownOptionError
 from lmpcil.model import DELTA, TH, D, VehicleParams
-from lmpcil.mpc import (
+from lmpcil.problems.lane_keeping import (
     PARAM_NAMES,
     QPMPC,
     MPCConfig,

@@ -24,7 +24,7 @@ import torch
 
 from lmpcil.errors import InfeasibleError, SolverError
 from lmpcil.model import TH, D, FrenetBicycle, VehicleParams
-from lmpcil.mpc import PARAM_NAMES, QPMPC, MPCConfig, Parametrization
+from lmpcil.problems.lane_keeping import PARAM_NAMES, QPMPC, MPCConfig, Parametrization
 from lmpcil.track import load_track
 
 F64 = torch.float64

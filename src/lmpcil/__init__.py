@@ -5,7 +5,9 @@ The public API re-exported here; see each module for details:
 * :mod:`lmpcil.model` -- vehicle parameters and the MPC's Frenet bicycle model.
 * :mod:`lmpcil.track` -- the track (curvature profile, Frenet projection, file format).
 * :mod:`lmpcil.plant` -- higher-fidelity simulators (Pacejka plant, CommonRoad adapter).
-* :mod:`lmpcil.mpc` -- the differentiable linearized QP-MPC layer.
+* :mod:`lmpcil.mpc` -- the differentiable linearized QP-MPC layer for any declared problem.
+* :mod:`lmpcil.problems` -- problems declared with it: the paper's lane keeping (``QPMPC``) and
+  a kinematic car.
 * :mod:`lmpcil.qp` -- batched QP backends and the implicit KKT backward pass.
 * :mod:`lmpcil.metrics` -- imitation, safety and comfort metrics.
 * :mod:`lmpcil.simulate` -- closed-loop simulation and the baseline controller.
@@ -21,7 +23,8 @@ from .errors import (
 )
 from .metrics import trajectory_metrics
 from .model import FrenetBicycle, VehicleParams
-from .mpc import QPMPC, MPCConfig, MPCInfo, MPCResult, Parametrization
+from .mpc import LinearizedMPC, MPCInfo, MPCResult, MPCProblem
+from .problems.lane_keeping import QPMPC, MPCConfig, Parametrization
 from .plant import CommonRoadPlant, NonlinearPlant
 from .qp import ActiveSetRule
 from .simulate import BaselineController, MPCPolicy, Trajectory, closed_loop
@@ -31,6 +34,8 @@ __version__ = "0.1.0"
 
 __all__ = [
     "QPMPC",
+    "LinearizedMPC",
+    "MPCProblem",
     "ActiveSetRule",
     "BaselineController",
     "CommonRoadPlant",

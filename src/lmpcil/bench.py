@@ -62,7 +62,7 @@ from ._io import write_json
 from ._validate import DTYPE
 from .errors import InfeasibleError
 from .model import DELTA, NU, NX, TH, VY, D, FrenetBicycle, R, S, VehicleParams
-from .mpc import QPMPC, MPCConfig, Parametrization, condense
+from .problems.lane_keeping import QPMPC, MPCConfig, Parametrization, condense
 
 LEARNABLE = ("W_d", "dbar", "W_th", "W_dd", "W_N", "dbar_N")
 BACKENDS = ("kkt", "kkt-daqp", "cvxpylayers", "osqp.nn.torch", "proxsuite")

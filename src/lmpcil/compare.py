@@ -122,7 +122,7 @@ class CompareSettings:
 
 def _layers(track, vehicle: VehicleParams, lane_width: float) -> dict:
     from .experiments import D1_PARAMS
-    from .mpc import QPMPC, MPCConfig
+    from .problems.lane_keeping import QPMPC, MPCConfig
     from .nlp import NLPMPC
 
     cfg = MPCConfig(lane_width=lane_width)
@@ -527,7 +527,7 @@ def run_comparison(out_dir, quick: bool = False, progress: bool = True,
     learning = run_learning(layers, track, vehicle, settings, dataset, progress)
 
     from .experiments import D1_PARAMS
-    from .mpc import MPCConfig
+    from .problems.lane_keeping import MPCConfig
 
     extra = {"nlp_sqpmethod": NLPMPC(track, vehicle, MPCConfig(lane_width=lane_width),
                                      D1_PARAMS, solver="sqpmethod")}

@@ -39,7 +39,7 @@ from .learning import (
 )
 from .metrics import comfort, safety
 from .model import D, FrenetBicycle, S, VehicleParams
-from .mpc import QPMPC, MPCConfig, Parametrization
+from .problems.lane_keeping import QPMPC, MPCConfig, Parametrization
 from .plant import NonlinearPlant
 
 EXPERIMENTS = ("d1-static", "d2-indirect", "bco")

@@ -42,6 +42,7 @@ import torch
 
 from ._validate import DTYPE, as_tensor, check_finite, check_last_dim
 from .errors import InvalidInputError
+from .mpc.ops import TORCH_OPS
 
 VY, R, S, D, TH, DELTA = range(6)
 STATE_NAMES = ("vy", "yaw_rate", "s", "d", "heading_error", "delta")
@@ -175,6 +176,42 @@ def bicycle_coefficients(p: VehicleParams, scale=1.0):
     return a11, a12, b1, a21, a22, b2
 
 
+def frenet_bicycle_terms(vy, r, d, th, delta, delta_dot, kappa, coeffs, vx, mx):
+    """The six components of ``x_dot`` and ``(s_dot, 1 - kappa d, cos th, sin th)``.
+
+    The one definition of the model's formulas: written against the math namespace ``mx``
+    (:mod:`lmpcil.mpc.ops`), so the torch model, its analytic Jacobians and the NLP layer's
+    CasADi transcription all evaluate this same function.
+    """
+    a11, a12, b1, a21, a22, b2 = coeffs
+    cth, sth = mx.cos(th), mx.sin(th)
+    den = 1.0 - kappa * d
+    s_dot = (vx * cth - vy * sth) / den
+    parts = (
+        a11 * vy + a12 * r + b1 * delta,
+        a21 * vy + a22 * r + b2 * delta,
+        s_dot,
+        vx * sth + vy * cth,
+        r - kappa * s_dot,
+        delta_dot,
+    )
+    return parts, s_dot, den, cth, sth
+
+
+def frenet_bicycle_ode(params: VehicleParams, track, x, u, stiffness_scale, mx):
+    """Continuous dynamics ``f(x, u)`` of :class:`FrenetBicycle` in the namespace ``mx``.
+
+    ``x``, ``u`` are torch tensors ``(..., 6)``, ``(..., 1)`` with ``mx`` = torch's namespace,
+    or CasADi vectors with CasADi's; ``stiffness_scale`` a number, tensor ``(...)`` or symbol.
+    """
+    vy, r, s, d, th, delta = mx.unstack(x)
+    (delta_dot,) = mx.unstack(u)
+    kappa = mx.curvature(track, s)
+    coeffs = bicycle_coefficients(params, stiffness_scale)
+    parts = frenet_bicycle_terms(vy, r, d, th, delta, delta_dot, kappa, coeffs, params.vx, mx)[0]
+    return mx.stack(parts)
+
+
 def check_batch_state(x0) -> torch.Tensor:
     """``x0`` as a float64 ``(batch, 6)`` tensor (a ``(6,)`` state becomes batch 1); raises
     :class:`InvalidInputError` on NaN/inf or a wrong shape."""
@@ -240,23 +277,9 @@ class FrenetBicycle:
 
     def _f(self, x, u, kappa, coeffs):
         vy, r, _, d, th, delta = x.unbind(-1)
-        a11, a12, b1, a21, a22, b2 = coeffs
-        vx = self.params.vx
-        cth, sth = torch.cos(th), torch.sin(th)
-        den = 1.0 - kappa * d
-        s_dot = (vx * cth - vy * sth) / den
-        f = torch.stack(
-            (
-                a11 * vy + a12 * r + b1 * delta,
-                a21 * vy + a22 * r + b2 * delta,
-                s_dot,
-                vx * sth + vy * cth,
-                r - kappa * s_dot,
-                u[..., 0].expand_as(vy),
-            ),
-            dim=-1,
-        )
-        return f, s_dot, den, cth, sth
+        parts, s_dot, den, cth, sth = frenet_bicycle_terms(
+            vy, r, d, th, delta, u[..., 0].expand_as(vy), kappa, coeffs, self.params.vx, TORCH_OPS)
+        return torch.stack(parts, dim=-1), s_dot, den, cth, sth
 
     def f_jacobians(self, x: torch.Tensor, u: torch.Tensor, stiffness_scale=None):
         """Analytic ``(df/dx, df/du, f)``: shapes ``(..., 6, 6)``, ``(..., 6, 1)``, ``(..., 6)``."""

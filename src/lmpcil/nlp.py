@@ -86,7 +86,8 @@ from .model import (
     bicycle_coefficients,
     check_batch_state,
 )
-from .mpc import PARAM_NAMES, MPCConfig, MPCInfo, MPCResult, Parametrization
+from .mpc.layer import MPCInfo, MPCResult
+from .problems.lane_keeping import PARAM_NAMES, MPCConfig, Parametrization
 
 NLP_SOLVERS = ("ipopt", "sqpmethod")
 NP = NX + len(PARAM_NAMES)  # CasADi parameter vector p = (x0, theta in PARAM_NAMES order)

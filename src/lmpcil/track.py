@@ -419,6 +419,18 @@ class Track:
         sm, idx, T = self._locate(s)
         return torch.take(T["ka"], idx) + torch.take(T["slope"], idx) * sm
 
+    def curvature_unchecked(self, s: torch.Tensor) -> torch.Tensor:
+        """:meth:`curvature` of a float64 tensor without the finiteness check.
+
+        Safe under :mod:`torch.func` transforms (``vmap``, ``jacfwd``), which cannot run the
+        check's data-dependent branch; used by the model namespace :mod:`lmpcil.mpc.ops`.
+        """
+        sm, idx, T = self._locate(s)
+        flat = idx.reshape(-1)  # index_select batches under vmap (take has no batching rule)
+        ka = torch.index_select(T["ka"], 0, flat).reshape(idx.shape)
+        slope = torch.index_select(T["slope"], 0, flat).reshape(idx.shape)
+        return ka + slope * sm
+
     def curvature_derivative(self, s: Any) -> torch.Tensor:
         """Curvature rate ``d kappa / d s`` (1/m^2), piecewise constant, same shape as ``s``.
 

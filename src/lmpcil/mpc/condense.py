@@ -1,0 +1,372 @@
+"""Condensing: a declared problem, linearized, as a dense QP in the inputs (and slacks).
+
+With the dynamics linearized along ``(xbar, ubar)``, the states are an affine map of the
+stacked inputs ``U = (u_0, .., u_{N-1})``: ``x_k = z_k + G_k U`` (:func:`eliminate_states`).
+Every cost row and constraint row is then affine in ``U``. All trajectory variables
+``w = (x_0, .., x_N, U)`` are written ``w = Zw + Mw U``, and a row that selects one component
+(a :class:`~lmpcil.mpc.problem.Box` row, a cost term's row) is one gather from ``(Zw, Mw)``;
+general linear rows are one constant matrix product, nonlinear rows one batched product with
+their Jacobians. The index tables are built once per problem (:class:`CompiledProblem`), so a
+call is a few batched tensor operations whatever the number of terms.
+
+The QP handed to :mod:`lmpcil.qp` is ``min 1/2 v'Hv + g'v  s.t.  l <= C v <= u`` with
+``v = (U, e)``, ``e`` the slacks of the soft groups (``e >= 0``, cost ``l1 e + l2/2 e^2``):
+a soft row ``lo <= c'U <= hi`` becomes ``c'U - e <= hi`` and ``c'U + e >= lo``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from .._validate import DTYPE
+from .linearize import constraint_jacobians, dynamics_jacobians
+from .problem import (
+    LSQ,
+    Box,
+    LinearRows,
+    MPCProblem,
+    Nonlinear,
+    evaluate_value,
+    involves_inputs,
+    stage_indices,
+)
+
+
+@dataclass
+class CondensedQP:
+    """The condensed QP and the affine state prediction ``x = z + G U``.
+
+    ``H`` (B, nv, nv), ``g`` (B, nv), ``C`` (B, m, nv), ``lower``/``upper`` (B, m), ``z``
+    (B, N+1, nx), ``G`` (B, N+1, nx, N nu); ``row_names`` (m,).
+    """
+
+    H: torch.Tensor
+    g: torch.Tensor
+    C: torch.Tensor
+    lower: torch.Tensor
+    upper: torch.Tensor
+    z: torch.Tensor
+    G: torch.Tensor
+    row_names: list[str]
+    x_next: torch.Tensor | None = None  # F(xbar_k, ubar_k), (B, N, nx)
+
+
+@dataclass
+class _Cost:
+    term: LSQ
+    ks: list[int]
+    idx: np.ndarray          # (K*r,) rows of w = (X, U)
+    prev_idx: np.ndarray | None  # rate terms: index of u_{k-1} (-1 at k = 0)
+    rows: int
+
+
+@dataclass
+class _Group:
+    con: object
+    kind: str                # "gather", "linear", "nonlinear"
+    ks: list[int]
+    rows: int
+    idx: np.ndarray | None = None    # gather: (K*r,)
+    S: torch.Tensor | None = None    # linear: (K*r, nw) constant
+    soft: object = None
+    names: list[str] | None = None
+
+
+class CompiledProblem:
+    """Index tables of a :class:`~lmpcil.mpc.problem.MPCProblem` (built once)."""
+
+    def __init__(self, problem: MPCProblem):
+        dyn = problem.dynamics
+        self.problem = problem
+        n, nx, nu = problem.horizon, dyn.nx, dyn.nu
+        self.n, self.nx, self.nu = n, nx, nu
+        self.n_u = n * nu
+        self.n_x = (n + 1) * nx
+        self.nw = self.n_x + self.n_u
+
+        def xi(k, name):
+            return k * nx + dyn.states.index(name)
+
+        def ui(k, name):
+            return self.n_x + k * nu + dyn.inputs.index(name)
+
+        self.costs: list[_Cost] = []
+        for t in problem.cost:
+            count = n if involves_inputs(t) else n + 1
+            ks = stage_indices(t.stages, count, t.name)
+            if t.rate and t.previous is None:
+                ks = [k for k in ks if k > 0]
+            idx = [j for k in ks for j in ([xi(k, s) for s in t.states]
+                                           + [ui(k, s) for s in t.inputs])]
+            prev = None
+            if t.rate:
+                prev = np.array([ui(k - 1, s) if k > 0 else -1 for k in ks for s in t.inputs])
+            self.costs.append(_Cost(t, ks, np.array(idx, dtype=np.int64), prev,
+                                    len(t.states) + len(t.inputs)))
+        self.cost_idx = torch.as_tensor(np.concatenate([c.idx for c in self.costs]))
+        self.has_rate = any(c.prev_idx is not None for c in self.costs)
+        if self.has_rate:
+            prev = np.concatenate([c.prev_idx if c.prev_idx is not None
+                                   else np.full(len(c.idx), -1) for c in self.costs])
+            self.rate_prev = torch.as_tensor(np.where(prev < 0, 0, prev))
+            self.rate_mask = torch.as_tensor((prev >= 0).astype(np.float64))
+
+        self.groups: list[_Group] = []
+        for c in problem.constraints:
+            count = n if involves_inputs(c) else n + 1
+            ks = stage_indices(c.stages, count, c.name)
+            comps: list[str]
+            if isinstance(c, Box):
+                idx = [j for k in ks for j in ([xi(k, s) for s in c.states]
+                                               + [ui(k, s) for s in c.inputs])]
+                grp = _Group(c, "gather", ks, c.rows, idx=np.array(idx, dtype=np.int64))
+                comps = [*c.states, *c.inputs]
+            elif isinstance(c, LinearRows):
+                r = c.rows
+                S = np.zeros((len(ks) * r, self.nw))
+                for j, k in enumerate(ks):
+                    if c.Cx is not None:
+                        S[j * r:(j + 1) * r, k * nx:(k + 1) * nx] = c.Cx
+                    if c.Cu is not None:
+                        S[j * r:(j + 1) * r, self.n_x + k * nu:self.n_x + (k + 1) * nu] = c.Cu
+                grp = _Group(c, "linear", ks, r, S=torch.as_tensor(S, dtype=DTYPE))
+                comps = [str(i) for i in range(r)]
+            elif isinstance(c, Nonlinear):
+                grp = _Group(c, "nonlinear", ks, c.rows)
+                comps = [str(i) for i in range(c.rows)]
+            else:  # pragma: no cover - MPCProblem only holds the three kinds
+                raise TypeError(f"unknown constraint type {type(c).__name__}")
+            grp.soft = c.soft
+            if grp.rows == 1:
+                grp.names = [f"[k={k}]" for k in ks]
+            else:
+                grp.names = [f"[k={k},{comp}]" for k in ks for comp in comps]
+            self.groups.append(grp)
+
+        # Rows of the QP: each hard group's rows; a soft group's upper rows then lower rows;
+        # then e >= 0 for every slack. Columns: U, then each soft group's slacks.
+        self.row_names: list[str] = []
+        self.row_slices: dict[str, tuple] = {}
+        self.slack_slices: dict[str, slice] = {}
+        start, col = 0, self.n_u
+        signs: list[tuple[int, int, float]] = []   # (row, column, sign) of slack entries
+        for grp in self.groups:
+            name, size = grp.con.name, len(grp.names)
+            if grp.soft is None:
+                self.row_slices[name] = (slice(start, start + size),)
+                self.row_names += [name + s for s in grp.names]
+                start += size
+            else:
+                up, lo = slice(start, start + size), slice(start + size, start + 2 * size)
+                self.row_slices[name] = (up, lo)
+                self.row_names += [f"{name}_upper{s}" for s in grp.names]
+                self.row_names += [f"{name}_lower{s}" for s in grp.names]
+                for j in range(size):
+                    signs.append((up.start + j, col + j, -1.0))
+                    signs.append((lo.start + j, col + j, 1.0))
+                self.slack_slices[name] = slice(col, col + size)
+                start += 2 * size
+                col += size
+        self.n_slack = col - self.n_u
+        self.nv = col
+        self.m_groups = start
+        self.m = start + self.n_slack
+        for grp in self.groups:  # the e >= 0 rows, named after their group
+            if grp.soft is not None:
+                self.row_names += [f"{grp.con.name}_slack{s}" for s in grp.names]
+        if self.n_slack:
+            cs = np.zeros((self.m, self.n_slack))
+            for row, c, sgn in signs:
+                cs[row, c - self.n_u] = sgn
+            cs[start:, :] = np.eye(self.n_slack)
+            self.C_slack = torch.as_tensor(cs, dtype=DTYPE)
+            l1 = np.concatenate([np.full(len(g.names), g.soft.l1) for g in self.groups
+                                 if g.soft is not None])
+            l2 = np.concatenate([np.full(len(g.names), g.soft.l2) for g in self.groups
+                                 if g.soft is not None])
+            self.slack_l1 = torch.as_tensor(l1, dtype=DTYPE)
+            self.slack_l2 = torch.as_tensor(np.diag(l2), dtype=DTYPE)
+        self._eye_u = torch.eye(self.n_u, dtype=DTYPE)
+        self.device = torch.device("cpu")
+
+    def to(self, device) -> CompiledProblem:
+        """Move the constant tables to ``device``."""
+        for attr in ("cost_idx", "rate_prev", "rate_mask", "C_slack", "slack_l1", "slack_l2",
+                     "_eye_u"):
+            if hasattr(self, attr):
+                setattr(self, attr, getattr(self, attr).to(device))
+        for grp in self.groups:
+            if grp.S is not None:
+                grp.S = grp.S.to(device)
+        self.device = torch.device(device)
+        return self
+
+
+def eliminate_states(x0, a, bm, c):
+    """States as an affine map of the inputs: ``x_k = z_k + G_k U`` (k = 0..N).
+
+    The dynamics ``x_{k+1} - A_k x_k = B_k u_k + c_k`` stacked over k form one block
+    lower-bidiagonal system with unit diagonal; a single batched triangular solve gives all
+    ``G_k`` and ``z_k`` at once (instead of N small products in Python). Shapes: ``a``
+    (B, N, nx, nx), ``bm`` (B, N, nx, nu), ``c`` (B, N, nx) -> ``z`` (B, N+1, nx), ``G``
+    (B, N+1, nx, N nu).
+    """
+    batch, n, nx, nu = a.shape[0], a.shape[1], a.shape[-1], bm.shape[-1]
+    dt, dev = a.dtype, a.device
+    k = torch.arange(n, device=dev)
+    blocks = torch.zeros(batch, n, n, nx, nx, dtype=dt, device=dev)
+    blocks[:, k[1:], k[:-1]] = -a[:, 1:]
+    blocks[:, k, k] = torch.eye(nx, dtype=dt, device=dev)
+    lhs = blocks.permute(0, 1, 3, 2, 4).reshape(batch, n * nx, n * nx)
+    b_blocks = torch.zeros(batch, n, n, nx, nu, dtype=dt, device=dev)
+    b_blocks[:, k, k] = bm
+    rhs_u = b_blocks.permute(0, 1, 3, 2, 4).reshape(batch, n * nx, n * nu)
+    first = (a[:, 0] @ x0.unsqueeze(-1)).squeeze(-1)
+    rhs_0 = torch.cat((c[:, :1] + first.unsqueeze(1), c[:, 1:]), dim=1).reshape(batch, n * nx, 1)
+    sol = torch.linalg.solve_triangular(lhs, torch.cat((rhs_u, rhs_0), dim=-1), upper=False,
+                                        unitriangular=True)
+    g_rest = sol[..., :n * nu].reshape(batch, n, nx, n * nu)
+    G = torch.cat((torch.zeros(batch, 1, nx, n * nu, dtype=dt, device=dev), g_rest), dim=1)
+    z = torch.cat((x0.unsqueeze(1), sol[..., n * nu].reshape(batch, n, nx)), dim=1)
+    return z, G
+
+
+def _bkr(value, batch: int, k: int, r: int, like: torch.Tensor) -> torch.Tensor:
+    """A declared value as ``(B, K*r)``: numbers, ``(B,)``, ``(B, r)``, ``(B, K, 1)``, ..."""
+    if not isinstance(value, torch.Tensor):
+        return torch.full((batch, k * r), float(value), dtype=like.dtype, device=like.device)
+    if value.ndim == 0:
+        return value.to(like.dtype).expand(batch, k * r)
+    extra = value.ndim - 1
+    if extra > 2:
+        raise ValueError(f"a value of shape {tuple(value.shape)} does not broadcast to "
+                         f"(batch, {k}, {r})")
+    view = value.reshape(value.shape[0], *([1] * (2 - extra)), *value.shape[1:])
+    return view.expand(batch, k, r).reshape(batch, k * r)
+
+
+def _bounds(con, p, batch, k, r, like):
+    lo = evaluate_value(con.lower, p)
+    hi = evaluate_value(con.upper, p)
+    lo = _bkr(-np.inf if lo is None else lo, batch, k, r, like)
+    hi = _bkr(np.inf if hi is None else hi, batch, k, r, like)
+    return lo, hi
+
+
+def condense(cp: CompiledProblem, x0: torch.Tensor, xbar: torch.Tensor, ubar: torch.Tensor,
+             p) -> CondensedQP:
+    """Linearize along ``(xbar, ubar)`` and build the condensed QP (differentiable in x0, p).
+
+    ``x0`` (B, nx); ``xbar`` (B, N, nx) and ``ubar`` (B, N, nu) are constants; ``p`` holds the
+    parameter values ``(B, *shape)``.
+    """
+    problem = cp.problem
+    batch = x0.shape[0]
+    xb, ub = xbar.detach(), ubar.detach()
+    x_next, a, bm = dynamics_jacobians(problem.dynamics, xb, ub, p)
+    c = x_next - (a @ xb.unsqueeze(-1)).squeeze(-1) - (bm @ ub.unsqueeze(-1)).squeeze(-1)
+    z, G = eliminate_states(x0, a, bm, c)
+    n_u = cp.n_u
+    eye = cp._eye_u.expand(batch, n_u, n_u)
+    # w = (X, U) = Zw + Mw U
+    Mw = torch.cat((G.reshape(batch, cp.n_x, n_u), eye), dim=1)
+    Zw = torch.cat((z.reshape(batch, cp.n_x), torch.zeros(batch, n_u, dtype=z.dtype,
+                                                          device=z.device)), dim=1)
+
+    # ---- cost: residual rows r = M U + c0 - ref, H = 2 M'WM, g = 2 M'W(c0 - ref)
+    Mc = Mw[:, cp.cost_idx]
+    Zc = Zw[:, cp.cost_idx]
+    weights, refs, prevs = [], [], []
+    for term in cp.costs:
+        k, r = len(term.ks), term.rows
+        weights.append(_bkr(evaluate_value(term.term.weight, p), batch, k, r, Zc))
+        refs.append(_bkr(evaluate_value(term.term.reference, p), batch, k, r, Zc))
+        if cp.has_rate:
+            if term.prev_idx is not None and term.term.previous is not None:
+                pv = p[term.term.previous].reshape(batch, 1, r)
+                first = torch.cat((pv, torch.zeros(batch, k - 1, r, dtype=Zc.dtype,
+                                                   device=Zc.device)), dim=1)
+                prevs.append(first.reshape(batch, k * r) if term.ks[0] == 0
+                             else torch.zeros(batch, k * r, dtype=Zc.dtype, device=Zc.device))
+            else:
+                prevs.append(torch.zeros(batch, k * r, dtype=Zc.dtype, device=Zc.device))
+    w = torch.cat(weights, dim=1) if len(weights) > 1 else weights[0]
+    ref = torch.cat(refs, dim=1) if len(refs) > 1 else refs[0]
+    if cp.has_rate:
+        mask = cp.rate_mask
+        Mc = Mc - mask.view(1, -1, 1) * Mw[:, cp.rate_prev]
+        Zc = Zc - torch.cat(prevs, dim=1)
+    res = Zc - ref
+    wm = w.unsqueeze(-1) * Mc
+    H = 2.0 * (Mc.transpose(1, 2) @ wm)
+    g = 2.0 * (wm.transpose(1, 2) @ res.unsqueeze(-1)).squeeze(-1)
+
+    # ---- constraints
+    Cs, los, his = [], [], []
+    xext = None
+    for grp in cp.groups:
+        k, r = len(grp.ks), grp.rows
+        if grp.kind == "gather":
+            Cg, Zg = Mw[:, grp.idx], Zw[:, grp.idx]
+        elif grp.kind == "linear":
+            Cg = grp.S @ Mw
+            Zg = (Zw @ grp.S.T)
+        else:
+            con = grp.con
+            ks = torch.as_tensor(grp.ks, device=x0.device)
+            if con.uses_inputs:
+                xk, uk = xb[:, ks], ub[:, ks]
+            else:
+                if xext is None:
+                    xext = torch.cat((xb, x_next[:, -1:].detach()), dim=1)
+                xk, uk = xext[:, ks], ub[:, ks.clamp(max=cp.n - 1)]
+            h0, hx, hu = constraint_jacobians(con, xk, uk, p)
+            Gk = G[:, ks]                                   # (B, K, nx, n_u)
+            Cg = hx @ Gk                                    # (B, K, r, n_u)
+            const = h0 + (hx @ (z[:, ks] - xk).unsqueeze(-1)).squeeze(-1)
+            if con.uses_inputs:
+                cols = (ks.view(-1, 1) * cp.nu + torch.arange(cp.nu, device=x0.device))
+                sel = torch.zeros(k, cp.nu, n_u, dtype=Cg.dtype, device=Cg.device)
+                sel[torch.arange(k).view(-1, 1), torch.arange(cp.nu).view(1, -1), cols] = 1.0
+                Cg = Cg + hu @ sel
+                const = const - (hu @ uk.unsqueeze(-1)).squeeze(-1)
+            Cg = Cg.reshape(batch, k * r, n_u)
+            Zg = const.reshape(batch, k * r)
+        lo, hi = _bounds(grp.con, p, batch, k, r, Zg)
+        lo, hi = lo - Zg, hi - Zg
+        if grp.soft is None:
+            Cs.append(Cg)
+            los.append(lo)
+            his.append(hi)
+        else:
+            inf = torch.full_like(lo, np.inf)
+            Cs += [Cg, Cg]
+            los += [-inf, lo]
+            his += [hi, inf]
+    if cp.n_slack:
+        zero = torch.zeros(batch, cp.n_slack, dtype=Zw.dtype, device=Zw.device)
+        Cs.append(torch.zeros(batch, cp.n_slack, n_u, dtype=Zw.dtype, device=Zw.device))
+        los.append(zero)
+        his.append(torch.full_like(zero, np.inf))
+    if Cs:
+        C = torch.cat(Cs, dim=1) if len(Cs) > 1 else Cs[0]
+        lower = torch.cat(los, dim=1) if len(los) > 1 else los[0]
+        upper = torch.cat(his, dim=1) if len(his) > 1 else his[0]
+    else:
+        C = torch.zeros(batch, 0, n_u, dtype=Zw.dtype, device=Zw.device)
+        lower = upper = torch.zeros(batch, 0, dtype=Zw.dtype, device=Zw.device)
+    if cp.n_slack:
+        ns = cp.n_slack
+        C = torch.cat((C, cp.C_slack.expand(batch, cp.m, ns)), dim=2)
+        zb = torch.zeros(batch, n_u, ns, dtype=H.dtype, device=H.device)
+        H = torch.cat((torch.cat((H, zb), dim=2),
+                       torch.cat((zb.transpose(1, 2), cp.slack_l2.expand(batch, ns, ns)), dim=2)),
+                      dim=1)
+        g = torch.cat((g, cp.slack_l1.expand(batch, ns)), dim=1)
+    return CondensedQP(H, g, C, lower, upper, z, G, cp.row_names, x_next)
+
+
+__all__ = ["CompiledProblem", "CondensedQP", "condense", "eliminate_states"]

@@ -1,0 +1,319 @@
+"""The differentiable linearized QP-MPC layer for any declared problem.
+
+``LinearizedMPC(problem, config)`` solves, per batch element and call, the QP obtained by
+linearizing the declared :class:`~lmpcil.mpc.problem.MPCProblem` along a trajectory
+``(xbar, ubar)`` (:mod:`lmpcil.mpc.linearize`) and eliminating the states
+(:mod:`lmpcil.mpc.condense`), with a forward solver and a backward method of
+:mod:`lmpcil.qp` (``kkt``: our active-set polish and implicit KKT adjoint), OSQP's adjoint
+(``osqp``) or cvxpylayers (``cvxpylayers``).
+
+Linearization point (real-time iteration)
+-----------------------------------------
+At each call the input sequence of the previous call is shifted by one step (last input
+repeated) and the states with it, the first state replaced by the current one; the first call
+(after :meth:`LinearizedMPC.reset`, or a change of batch size) rolls the model out from the
+current state with zero input. With ``sqp_iters > 1`` the QP is re-linearized at its own
+solution until ``max |w - wbar| < sqp_tol``: at that fixed point the solution is a KKT point
+of the nonlinear MPC problem (single shooting, Gauss-Newton Hessian).
+
+**The linearization point is treated as a constant of the QP.** Gradients are therefore exact
+for the QP that produced the action (what the RTI policy really does); the dependence of the
+linearization point on parameters and state (through earlier calls or the SQP iterations) is
+not differentiated. In converged SQP mode this is the Gauss-Newton approximation of the NLP's
+sensitivity.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import torch
+
+from .._validate import DTYPE, as_tensor, check_finite, check_option
+from ..errors import InfeasibleError, InvalidInputError, SolverError
+from ..qp import ActiveSetRule, QPBackend, kkt_solve, make_backend
+from .condense import CompiledProblem, CondensedQP, condense
+from .linearize import rollout
+from .problem import BoundParameters, MPCProblem, Parametrization
+
+DIFF_METHODS = ("kkt", "cvxpylayers", "osqp")
+
+
+@dataclass(frozen=True)
+class LayerConfig:
+    """How :class:`LinearizedMPC` solves and differentiates (the problem is declared apart).
+
+    Attributes
+    ----------
+    solver : str
+        Forward QP solver: ``"osqp"`` (persistent, warm-started) or any ``qpsolvers`` name.
+    solver_options : mapping
+        Passed to the solver (e.g. ``{"eps_abs": 1e-8}`` for OSQP).
+    diff : str
+        Backward pass: ``"kkt"`` (ours), ``"cvxpylayers"`` or ``"osqp"`` (OSQP's adjoint).
+    sqp_iters : int
+        Maximal linearizations per call (1 = real-time iteration).
+    sqp_tol : float
+        SQP stops when the largest change of the linearization point is below this.
+    warm_start : bool
+        Linearize along the previous solution shifted (True) or always along zero input.
+    active_set : ActiveSetRule
+        Thresholds used to read the active set off an iterative solver's solution.
+    """
+
+    solver: str = "osqp"
+    solver_options: Mapping[str, float] = field(default_factory=dict)
+    diff: str = "kkt"
+    sqp_iters: int = 1
+    sqp_tol: float = 1e-8
+    warm_start: bool = True
+    active_set: ActiveSetRule = field(default_factory=ActiveSetRule)
+
+    def __post_init__(self) -> None:
+        check_option(self.diff, DIFF_METHODS, "diff method")
+        if self.sqp_iters < 1:
+            raise InvalidInputError(f"sqp_iters must be >= 1, got {self.sqp_iters}")
+        if self.diff == "osqp" and self.solver != "osqp":
+            raise InvalidInputError(
+                "diff='osqp' differentiates OSQP's own solution: use solver='osqp' with it "
+                f"(got solver={self.solver!r}), or diff='kkt' for any solver")
+
+
+@dataclass
+class MPCInfo:
+    """Per-element solver report of one call (batch leading).
+
+    ``status``: ``"solved"`` (KKT point certified to round-off), ``"solved_inaccurate"`` (the
+    solver's answer, not certified) or the solver's status; ``iterations``: solver iterations
+    of the last QP; ``sqp_iterations``: linearizations done; ``sqp_step``: last change of the
+    linearization point; ``active``: constraint name -> (B, K, rows) mask of active rows;
+    ``slacks``: soft constraint name -> (B, K, rows) slack; ``slack``: all soft rows' slacks
+    (B, S) side by side (zeros (B, N) when no group is soft); ``kkt_error``: largest KKT
+    violation of the QP. ``info.active_<name>`` is ``active[name]`` flattened to
+    (B, K * rows), e.g. ``info.active_lane`` (B, N) for the paper's lane rows.
+    """
+
+    status: list[str]
+    iterations: torch.Tensor
+    sqp_iterations: int
+    sqp_step: torch.Tensor
+    active: dict[str, torch.Tensor]
+    slacks: dict[str, torch.Tensor]
+    slack: torch.Tensor
+    kkt_error: torch.Tensor
+
+    def __getattr__(self, name: str):
+        if name.startswith("active_"):
+            active = self.__dict__.get("active", {})
+            group = name[len("active_"):]
+            if group in active:
+                return active[group].flatten(1)
+        raise AttributeError(f"{type(self).__name__!s} has no attribute {name!r}")
+
+
+@dataclass
+class MPCResult:
+    """Output of a layer call: ``u0`` (B, nu), ``u`` (B, N, nu), ``x`` (B, N+1, nx), ``info``."""
+
+    u0: torch.Tensor
+    u: torch.Tensor
+    x: torch.Tensor
+    info: MPCInfo
+
+
+def check_state(x0, nx: int, names) -> torch.Tensor:
+    """``x0`` as a float64 ``(batch, nx)`` tensor (a ``(nx,)`` state becomes batch 1)."""
+    x0 = as_tensor(x0, "x0")
+    what = f"state ({', '.join(names)})"
+    if x0.ndim == 0 or x0.shape[-1] != nx:
+        raise InvalidInputError(f"x0 must have shape (..., {nx}) ({what}), got {tuple(x0.shape)}")
+    x0 = check_finite(x0, "x0")
+    if x0.ndim == 1:
+        x0 = x0.unsqueeze(0)
+    if x0.ndim != 2:
+        raise InvalidInputError(f"x0 must have shape (batch, {nx}) or ({nx},), got "
+                                f"{tuple(x0.shape)}")
+    return x0
+
+
+class LinearizedMPC(torch.nn.Module):
+    """Differentiable linearized QP-MPC of a declared problem: ``mpc(x0, theta, runtime)``.
+
+    Parameters
+    ----------
+    problem : MPCProblem
+        The declaration (:mod:`lmpcil.mpc.problem`).
+    config : LayerConfig
+        Solver, differentiation method, SQP and warm-start options.
+    parametrization : Parametrization
+        Re-assigns parameter kinds / fixes values (default: the declared kinds).
+
+    Call
+    ----
+    ``x0``: (B, nx) current states (a (nx,) state is batch 1). ``theta``: dict of the learnable
+    parameters (each (B, *shape) or (*shape)) or one (B, P) tensor in the order of
+    ``self.parametrization.learnable`` (each flattened). ``runtime``: dict (or tensor) of the
+    runtime parameters (not differentiated). Returns :class:`MPCResult`; ``u``, ``x`` (the
+    QP's linear prediction) are differentiable w.r.t. ``theta`` and ``x0``.
+
+    Raises
+    ------
+    InvalidInputError
+        NaN/inf or wrongly shaped ``x0`` / ``theta`` / ``runtime``.
+    InfeasibleError
+        Hard constraints cannot be met (names batch index, state and rows).
+    SolverError
+        The QP solver failed for another reason.
+    """
+
+    def __init__(self, problem: MPCProblem, config: LayerConfig | None = None,
+                 parametrization: Parametrization | None = None):
+        super().__init__()
+        if not isinstance(problem, MPCProblem):
+            raise InvalidInputError(f"LinearizedMPC needs an MPCProblem, got "
+                                    f"{type(problem).__name__}")
+        self.problem = problem
+        self.layer_config = config or LayerConfig()
+        self.compiled = CompiledProblem(problem)
+        self.parametrization: BoundParameters = (parametrization or Parametrization()).bind(
+            problem.parameters)
+        opts = dict(self.layer_config.solver_options)
+        if self.layer_config.diff == "osqp":
+            opts.setdefault("eps_abs", 1e-10)
+            opts.setdefault("eps_rel", 1e-10)
+            opts.setdefault("max_iter", 400_000)
+        self.backend: QPBackend = make_backend(self.layer_config.solver, **opts)
+        self._cvx = None
+        self._prev_u: torch.Tensor | None = None
+        self._prev_x: torch.Tensor | None = None
+
+    @property
+    def horizon(self) -> int:
+        """``N``."""
+        return self.problem.horizon
+
+    def reset(self) -> None:
+        """Forget the warm start (next call linearizes along zero input)."""
+        self._prev_u = self._prev_x = None
+        self.backend.reset()
+
+    def resolve(self, x0, theta=None, runtime=None):
+        """``(x0 (B, nx), parameter values)`` of a call, checked."""
+        dyn = self.problem.dynamics
+        x0 = check_state(x0, dyn.nx, dyn.states)
+        p = self.parametrization.resolve(theta, x0.shape[0], runtime)
+        return x0, p
+
+    def linearization_point(self, x0: torch.Tensor, p) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(xbar, ubar)`` of shapes (B, N, nx), (B, N, nu), constants (no autograd)."""
+        batch, n = x0.shape[0], self.horizon
+        x0 = x0.detach()
+        prev = self._prev_u
+        if self.layer_config.warm_start and prev is not None and prev.shape[0] == batch:
+            ubar = torch.cat((prev[:, 1:], prev[:, -1:]), dim=1)
+            xbar = torch.cat((x0.unsqueeze(1), self._prev_x[:, 2:]), dim=1)
+            return xbar, ubar
+        ubar = torch.zeros(batch, n, self.problem.nu, dtype=DTYPE, device=x0.device)
+        with torch.no_grad():
+            xbar = rollout(self.problem.dynamics, x0, ubar[:, :-1],
+                           {k: v.detach() for k, v in p.items()})
+        return xbar, ubar
+
+    def condense(self, x0, xbar, ubar, p) -> CondensedQP:
+        """The condensed QP at the linearization point ``(xbar, ubar)``."""
+        return condense(self.compiled, x0, xbar, ubar, p)
+
+    def _solve_qp(self, qp: CondensedQP):
+        cfg = self.layer_config
+        if cfg.diff == "kkt":
+            v, _, info = kkt_solve(self.backend, qp.H, qp.g, qp.C, qp.lower, qp.upper,
+                                   cfg.active_set)
+            return v, info
+        if cfg.diff == "osqp":
+            from ..qp_osqp import osqp_adjoint_solve
+
+            return osqp_adjoint_solve(self.backend, qp, cfg.active_set)
+        from ..qp_cvxpy import CvxpyQP
+
+        if self._cvx is None or not self._cvx.matches(qp):
+            self._cvx = CvxpyQP(qp.H.shape[-1], qp.C.shape[1])
+        return self._cvx(qp, cfg.active_set)
+
+    def forward(self, x0, theta=None, runtime=None) -> MPCResult:
+        x0, p = self.resolve(x0, theta, runtime)
+        return self.solve(x0, p)
+
+    def solve(self, x0: torch.Tensor, p) -> MPCResult:
+        """Solve from checked ``x0`` (B, nx) and resolved parameter values ``p``."""
+        cfg, cp = self.layer_config, self.compiled
+        batch, n, nu = x0.shape[0], self.horizon, self.problem.nu
+        xbar, ubar = self.linearization_point(x0, p)
+        step = torch.full((batch,), float("inf"), dtype=DTYPE)
+        for it in range(cfg.sqp_iters):
+            qp = self.condense(x0, xbar, ubar, p)
+            v, qinfo = self._solve_qp(qp)
+            self._raise_if_infeasible(qinfo.status, qinfo.raw, x0, qp.row_names)
+            u = v[:, :cp.n_u].reshape(batch, n, nu)
+            x = qp.z + (qp.G @ v[:, :cp.n_u].unsqueeze(1).unsqueeze(-1)).squeeze(-1)
+            # Step of the linearization point: inputs and states (in their own units).
+            step = torch.maximum((u.detach() - ubar).abs().amax(dim=(1, 2)),
+                                 (x[:, :n].detach() - xbar).abs().amax(dim=(1, 2)))
+            if it + 1 < cfg.sqp_iters and bool((step > cfg.sqp_tol).any()):
+                ubar, xbar = u.detach(), x[:, :n].detach()
+            else:
+                break
+        self._prev_u, self._prev_x = u.detach(), x.detach()
+        info = self._make_info(qinfo, v.detach(), it + 1, step)
+        return MPCResult(u[:, 0], u, x, info)
+
+    def _make_info(self, qinfo, v, sqp_iterations: int, step) -> MPCInfo:
+        cp = self.compiled
+        act = qinfo.at_lower | qinfo.at_upper
+        batch = act.shape[0]
+        active, slacks = {}, {}
+        for grp in cp.groups:
+            name, k, r = grp.con.name, len(grp.ks), grp.rows
+            sl = cp.row_slices[name]
+            mask = act[:, sl[0]]
+            if len(sl) == 2:
+                mask = mask | act[:, sl[1]]
+                slacks[name] = v[:, cp.slack_slices[name]].reshape(batch, k, r)
+            active[name] = mask.reshape(batch, k, r)
+        if slacks:
+            slack = torch.cat([s.flatten(1) for s in slacks.values()], dim=1)
+        else:
+            slack = torch.zeros(batch, self.horizon, dtype=v.dtype, device=v.device)
+        return MPCInfo(qinfo.status, qinfo.iterations, sqp_iterations, step, active, slacks,
+                       slack, qinfo.kkt_error)
+
+    def _raise_if_infeasible(self, status, raw, x0, row_names) -> None:
+        bad = [i for i, s in enumerate(status) if s not in ("solved", "solved_inaccurate")]
+        if not bad:
+            return
+        b = bad[0]
+        rows = []
+        if raw is not None and raw.infeasible_rows and len(raw.infeasible_rows[b]):
+            rows = [row_names[i] for i in raw.infeasible_rows[b]]
+        state = x0[b].detach().tolist()
+        pretty = ", ".join(f"{k}={v:.4g}" for k, v in zip(self.problem.dynamics.states, state,
+                                                         strict=True))
+        self.reset()
+        if status[b] != "infeasible":
+            raise SolverError(
+                f"MPC QP not solved for batch element {b} (solver status {status[b]!r}) at "
+                f"state [{pretty}]; try a larger solver max_iter or another solver "
+                "(solver='daqp')")
+        soft = [g.con.name for g in self.compiled.groups if g.soft is None]
+        raise InfeasibleError(
+            f"MPC QP infeasible for batch element {b} (of {len(bad)} failing) at state [{pretty}]"
+            f"{'; rows in the infeasibility certificate: ' + ', '.join(rows) if rows else ''}. "
+            f"The hard constraints ({', '.join(soft)}) cannot be met from this state; "
+            f"{self._soft_hint()}",
+            batch_index=b, state=state, rows=rows)
+
+    def _soft_hint(self) -> str:
+        return "declare the constraint groups soft=True to allow slack."
+
+
+__all__ = ["DIFF_METHODS", "LayerConfig", "LinearizedMPC", "MPCInfo", "MPCResult", "check_state"]

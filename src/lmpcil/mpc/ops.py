@@ -1,0 +1,130 @@
+"""A small math namespace that both torch and CasADi satisfy.
+
+A model, a nonlinear constraint or a bound written against this namespace (the argument
+conventionally called ``mx``) is the single definition of that function: the QP layer
+evaluates it on batched torch tensors, :class:`~lmpcil.nlp.NLPMPC` on CasADi symbols. There is
+no second hand-written copy of any model.
+
+Conventions
+-----------
+* A vector is unpacked into its components with ``mx.unstack(x)`` and packed with
+  ``mx.stack([...])``. In torch a component is a tensor of the leading (batch) shape, in CasADi
+  a scalar expression.
+* Plain arithmetic (``+ - * / **``) works on both, so formulas need nothing else; the
+  elementary functions below are the ones allowed.
+* ``mx.curvature(track, s)`` is the road curvature ``kappa(s)`` of a
+  :class:`~lmpcil.track.Track` (periodic, piecewise linear in ``s``).
+
+Example
+-------
+>>> def ode(x, u, p, mx):
+...     pos, vel = mx.unstack(x)
+...     (acc,) = mx.unstack(u)
+...     return mx.stack([vel, acc - p["drag"] * vel])
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+
+
+class TorchOps:
+    """The namespace on torch tensors (batched over any leading dimensions).
+
+    Every function is vmap-compatible (no data-dependent Python control flow), so models
+    written against it can be differentiated by :mod:`torch.func`.
+    """
+
+    name = "torch"
+    sin = staticmethod(torch.sin)
+    cos = staticmethod(torch.cos)
+    tan = staticmethod(torch.tan)
+    atan = staticmethod(torch.atan)
+    atan2 = staticmethod(torch.atan2)
+    sqrt = staticmethod(torch.sqrt)
+    exp = staticmethod(torch.exp)
+    log = staticmethod(torch.log)
+    tanh = staticmethod(torch.tanh)
+    fabs = staticmethod(torch.abs)
+
+    @staticmethod
+    def unstack(x: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """Components of a ``(..., n)`` tensor, each ``(...)``."""
+        return x.unbind(-1)
+
+    @staticmethod
+    def stack(parts) -> torch.Tensor:
+        """A ``(..., n)`` tensor from ``n`` components (scalars are broadcast)."""
+        parts = list(parts)
+        ref = next((p for p in parts if isinstance(p, torch.Tensor) and p.ndim > 0), None)
+        if ref is None:
+            ref = next(p for p in parts if isinstance(p, torch.Tensor))
+        shape = torch.broadcast_shapes(*(p.shape for p in parts if isinstance(p, torch.Tensor)))
+        return torch.stack([torch.as_tensor(p, dtype=ref.dtype, device=ref.device).expand(shape)
+                            for p in parts], dim=-1)
+
+    @staticmethod
+    def curvature(track, s: torch.Tensor) -> torch.Tensor:
+        """``kappa(s)`` of ``track`` (vmap-safe: no input validation here)."""
+        fast = getattr(track, "curvature_unchecked", None)
+        return fast(s) if fast is not None else track.curvature(s)
+
+
+class CasadiOps:
+    """The namespace on CasADi symbols (``SX``/``MX``); built by :func:`casadi_ops`."""
+
+    name = "casadi"
+
+    def __init__(self, ca: Any):
+        self.ca = ca
+        for fn in ("sin", "cos", "tan", "atan", "atan2", "sqrt", "exp", "log", "tanh", "fabs"):
+            setattr(self, fn, getattr(ca, fn))
+
+    def unstack(self, x) -> tuple:
+        """Components of a CasADi column vector."""
+        return tuple(x[i] for i in range(int(x.shape[0])))
+
+    def stack(self, parts):
+        """A CasADi column vector from components."""
+        return self.ca.vertcat(*parts)
+
+    def curvature(self, track, s):
+        """``kappa(s)`` of a piecewise-linear periodic track as a CasADi expression.
+
+        ``s mod L`` then, on the segment ``i`` with ``s0_i <= s < s0_{i+1}``,
+        ``kappa = kappa_start_i + slope_i (s - s0_i)``. The segment is selected by indicator
+        products (derivative zero), so the first derivative is the segment's slope and the
+        second is zero, as in the torch version.
+        """
+        ca = self.ca
+        length = float(track.length)
+        knots = np.asarray(track.knots, dtype=np.float64)
+        sm = s - length * ca.floor(s / length)
+        n = len(track.segments)
+        kappa = 0
+        for i, seg in enumerate(track.segments):
+            piece = seg.kappa_start + seg.slope * (sm - knots[i])
+            if n == 1:
+                return piece
+            if i == 0:
+                ind = sm < knots[1]
+            elif i == n - 1:
+                ind = sm >= knots[i]
+            else:
+                ind = (sm >= knots[i]) * (sm < knots[i + 1])
+            kappa = kappa + ind * piece
+        return kappa
+
+
+TORCH_OPS = TorchOps()
+
+
+def casadi_ops(ca: Any) -> CasadiOps:
+    """The CasADi namespace for the ``casadi`` module ``ca``."""
+    return CasadiOps(ca)
+
+
+__all__ = ["TORCH_OPS", "CasadiOps", "TorchOps", "casadi_ops"]

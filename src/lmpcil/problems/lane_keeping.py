@@ -1,0 +1,294 @@
+"""The paper's lane-keeping MPC, declared with the public problem API, and ``QPMPC``.
+
+Problem solved at every call, per batch element (state and input as in :mod:`lmpcil.model`)::
+
+    min_{u_0..u_{N-1}}  sum_{k=1}^{N-1} [ W_d (d_k - dbar)^2 + W_th th_k^2 ]
+                        + W_N (d_N - dbar_N)^2 + sum_{k=0}^{N-1} W_dd u_k^2
+    s.t.  x_0 = current state,  x_{k+1} = F(x_k, u_k; stiffness_scale)   (k = 0..N-1)
+          -w/2 + margin <= d_k <= w/2 - margin                          (k = 1..N)  "lane"
+          |delta_k| <= delta_max                                         (k = 1..N)  "steer"
+          |u_k| <= delta_rate_max                                        (k = 0..N-1) "rate"
+
+``F`` is the RK4 step of :class:`~lmpcil.model.FrenetBicycle` (analytic Jacobians). D1 learns
+``W_d, dbar, W_th, W_dd`` (``W_N = 0``); D2 learns ``dbar_N`` from an MLP of the look-ahead
+curvature. :func:`lane_keeping_problem` is the declaration (it uses nothing but
+:mod:`lmpcil.mpc`); :class:`QPMPC` is :class:`~lmpcil.mpc.LinearizedMPC` on it with the
+paper's configuration object :class:`MPCConfig`.
+
+Soft lane constraints (``MPCConfig(soft=True)``): each lane row gets a slack ``e_k >= 0`` with
+cost ``rho1 sum e_k + rho2/2 sum e_k^2`` (exact L1 penalty: with ``rho1`` above the largest
+lane dual, the slack is zero whenever the hard problem is feasible); ``info.slack`` reports the
+slack per element and step.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import torch
+
+from .._validate import DTYPE
+from ..errors import InvalidInputError, UnknownOptionError
+from ..model import DELTA, NX, FrenetBicycle, VehicleParams, frenet_bicycle_ode
+from ..mpc.condense import CondensedQP
+from ..mpc.layer import DIFF_METHODS, LayerConfig, LinearizedMPC, MPCResult, check_state
+from ..mpc.problem import LSQ, Box, Dynamics, MPCProblem, Parameter, Soft
+from ..mpc.problem import Parametrization as _Parametrization
+from ..qp import ActiveSetRule
+
+STATES = ("vy", "r", "s", "d", "th", "delta")
+INPUTS = ("delta_dot",)
+PARAM_NAMES = ("W_d", "dbar", "W_th", "W_dd", "W_N", "dbar_N", "lane_margin", "stiffness_scale")
+PARAM_DEFAULTS = {"W_d": 1.0, "dbar": 0.0, "W_th": 1.0, "W_dd": 1.0, "W_N": 0.0, "dbar_N": 0.0,
+                  "lane_margin": 0.0, "stiffness_scale": 1.0}
+PARAM_DOCS = {"W_d": "lateral-offset weight", "dbar": "offset reference [m]",
+              "W_th": "heading-error weight", "W_dd": "steering-rate weight",
+              "W_N": "terminal offset weight", "dbar_N": "terminal offset target [m]",
+              "lane_margin": "shrinks the lane on both sides [m]",
+              "stiffness_scale": "scales both cornering stiffnesses of the model"}
+DEFAULT_LEARNABLE = ("W_d", "dbar", "W_th", "W_dd")
+
+
+@dataclass(frozen=True)
+class LaneKeepingParametrization(_Parametrization):
+    """Which of the paper's 8 parameters are learnable, and the values of the others.
+
+    The generic :class:`lmpcil.mpc.Parametrization` with the names checked at construction
+    against :data:`PARAM_NAMES`: ``W_d`` lateral-offset weight, ``dbar`` offset reference [m],
+    ``W_th`` heading-error weight, ``W_dd`` steering-rate weight, ``W_N`` terminal offset
+    weight, ``dbar_N`` terminal offset target [m], ``lane_margin`` [m] (shrinks the lane on both
+    sides), ``stiffness_scale`` (scales both cornering stiffnesses of the model). Default
+    learnable: ``W_d, dbar, W_th, W_dd``; defaults of the others: :data:`PARAM_DEFAULTS`.
+    """
+
+    learnable: tuple[str, ...] | None = DEFAULT_LEARNABLE
+    runtime: tuple[str, ...] | None = ()
+    fixed: Mapping[str, float] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        for name in (*(self.learnable or ()), *(self.runtime or ()), *self.fixed):
+            if name not in PARAM_NAMES:
+                raise UnknownOptionError(
+                    f"unknown MPC parameter {name!r}; expected one of {', '.join(PARAM_NAMES)}")
+        super().__post_init__()
+
+    def resolve(self, theta, batch: int) -> dict[str, torch.Tensor]:
+        """All 8 parameters as ``(batch,)`` tensors from ``theta`` (dict or ``(B, P)`` tensor)."""
+        return self.bind(paper_parameters()).resolve(theta, batch)
+
+
+Parametrization = LaneKeepingParametrization
+
+
+def paper_parameters(learnable: tuple[str, ...] = DEFAULT_LEARNABLE) -> tuple[Parameter, ...]:
+    """The 8 parameters of the paper's problem (scalars, defaults :data:`PARAM_DEFAULTS`)."""
+    return tuple(Parameter(n, PARAM_DEFAULTS[n], kind="learnable" if n in learnable else "fixed",
+                           doc=PARAM_DOCS[n]) for n in PARAM_NAMES)
+
+
+@dataclass(frozen=True)
+class MPCConfig:
+    """Configuration of :class:`QPMPC` (the paper's problem and how it is solved).
+
+    Attributes
+    ----------
+    lane_width : float
+        Lane width ``w`` [m] (constraint ``|d| <= w/2 - margin``).
+    horizon : int
+        ``N``, number of steps of ``dt``.
+    dt : float
+        Sample time [s].
+    solver, solver_options, diff, sqp_iters, sqp_tol, warm_start, active_set
+        As :class:`lmpcil.mpc.LayerConfig`.
+    soft : bool
+        Soft lane constraints (L1 + quadratic slack penalty) instead of hard ones.
+    soft_l1, soft_l2 : float
+        Slack penalty weights ``rho1``, ``rho2``.
+    """
+
+    lane_width: float = 4.5
+    horizon: int = 20
+    dt: float = 0.1
+    solver: str = "osqp"
+    solver_options: Mapping[str, float] = field(default_factory=dict)
+    diff: str = "kkt"
+    sqp_iters: int = 1
+    sqp_tol: float = 1e-8
+    soft: bool = False
+    soft_l1: float = 1e3
+    soft_l2: float = 10.0
+    warm_start: bool = True
+    active_set: ActiveSetRule = field(default_factory=ActiveSetRule)
+
+    def __post_init__(self) -> None:
+        if self.diff not in DIFF_METHODS:
+            self.layer_config()  # raises the generic message
+        if self.horizon < 1:
+            raise InvalidInputError(f"horizon must be >= 1, got {self.horizon}")
+        if not self.lane_width > 0:
+            raise InvalidInputError(f"lane_width must be > 0, got {self.lane_width}")
+        if self.diff == "cvxpylayers" and self.soft:
+            raise InvalidInputError(
+                "diff='cvxpylayers' supports hard lane constraints only; use diff='kkt' with "
+                "soft=True")
+        self.layer_config()
+
+    def layer_config(self) -> LayerConfig:
+        """The solver part, as the generic layer's configuration."""
+        return LayerConfig(self.solver, self.solver_options, self.diff, self.sqp_iters,
+                           self.sqp_tol, self.warm_start, self.active_set)
+
+
+def _half_width(lane_width: float):
+    half = lane_width / 2.0
+    return (lambda p: -(half - p["lane_margin"])), (lambda p: half - p["lane_margin"])
+
+
+def lane_keeping_dynamics(track, vehicle: VehicleParams | None = None,
+                          dt: float = 0.1) -> Dynamics:
+    """The Frenet bicycle (RK4, ``dt``) as a declared model with analytic Jacobians.
+
+    The parameter ``stiffness_scale`` enters the tire coefficients.
+    """
+    vehicle = vehicle or VehicleParams()
+    model = FrenetBicycle(vehicle, track, dt)
+
+    def ode(x, u, p, mx):
+        return frenet_bicycle_ode(vehicle, track, x, u, p["stiffness_scale"], mx)
+
+    def step(x, u, p):
+        return model.step(x, u, p["stiffness_scale"])
+
+    def jacobians(x, u, p):
+        return model.step_jacobians(x, u, p["stiffness_scale"])
+
+    # step: the FrenetBicycle's own RK4 of the same formulas (tire coefficients once per step)
+    return Dynamics(states=STATES, inputs=INPUTS, ode=ode, step=step, dt=dt, jacobians=jacobians)
+
+
+def lane_keeping_problem(track, vehicle: VehicleParams | None = None, lane_width: float = 4.5,
+                         horizon: int = 20, dt: float = 0.1, soft: bool | Soft = False,
+                         learnable: tuple[str, ...] = DEFAULT_LEARNABLE) -> MPCProblem:
+    """The paper's MPC problem (D1 and D2 costs, lane/steer/rate rows) as an :class:`MPCProblem`.
+
+    ``learnable`` sets the declared kind of the named parameters (the others are fixed at
+    :data:`PARAM_DEFAULTS`); a :class:`Parametrization` can change it per layer.
+    """
+    vehicle = vehicle or VehicleParams()
+    lane_lo, lane_hi = _half_width(lane_width)
+    params = paper_parameters(learnable)
+    return MPCProblem(
+        name="lane_keeping",
+        dynamics=lane_keeping_dynamics(track, vehicle, dt),
+        horizon=horizon,
+        cost=(
+            LSQ("offset", states=("d",), weight="W_d", reference="dbar", stages=slice(1, -1)),
+            LSQ("heading", states=("th",), weight="W_th", stages=slice(1, -1)),
+            LSQ("terminal", states=("d",), weight="W_N", reference="dbar_N",
+                stages=slice(-1, None)),
+            LSQ("steer_rate", inputs=("delta_dot",), weight="W_dd"),
+        ),
+        constraints=(
+            Box("lane", states=("d",), lower=lane_lo, upper=lane_hi, stages=slice(1, None),
+                soft=soft),
+            Box("steer", states=("delta",), lower=-vehicle.delta_max, upper=vehicle.delta_max,
+                stages=slice(1, None)),
+            Box("rate", inputs=("delta_dot",), lower=-vehicle.delta_rate_max,
+                upper=vehicle.delta_rate_max),
+        ),
+        parameters=params,
+    )
+
+
+class QPMPC(LinearizedMPC):
+    """The paper's differentiable linearized QP-MPC: ``result = mpc(x0, theta)``.
+
+    :class:`~lmpcil.mpc.LinearizedMPC` on :func:`lane_keeping_problem`.
+
+    Parameters
+    ----------
+    track : CurvatureProfile
+        The road (``kappa(s)``), e.g. :func:`lmpcil.track.load_track`.
+    vehicle : VehicleParams
+        The car; its steering limits give the box constraints.
+    config : MPCConfig
+        Horizon, lane width, solver, differentiation method, SQP and soft-constraint options.
+    parametrization : Parametrization
+        Which parameters ``theta`` carries (the rest are fixed).
+
+    Call
+    ----
+    ``x0``: (B, 6) current states (a single (6,) state is treated as B = 1 and the outputs keep
+    the batch dimension). ``theta``: dict of (B,) tensors or a (B, P) tensor in the order of
+    ``parametrization.learnable``. Returns :class:`MPCResult` with ``u0`` (B, 1), the planned
+    inputs ``u`` (B, N, 1) and states ``x`` (B, N+1, 6) of the QP (the linear prediction),
+    differentiable w.r.t. ``theta`` and ``x0`` by the chosen backward method, and ``info``
+    (``info.active_lane``, ``active_steer``, ``active_rate``: (B, N) masks; ``info.slack``:
+    (B, N) lane slack, zeros in hard mode).
+
+    Raises
+    ------
+    InvalidInputError
+        NaN/inf or wrongly shaped ``x0`` / ``theta``.
+    InfeasibleError
+        Hard lane constraints cannot be met (names batch index, state and rows); use
+        ``MPCConfig(soft=True)`` to degrade gracefully instead.
+
+    Example
+    -------
+    >>> from lmpcil.track import load_track
+    >>> mpc = QPMPC(load_track())
+    >>> res = mpc(torch.zeros(1, 6, dtype=torch.float64),
+    ...           {"W_d": 1.0, "dbar": 0.0, "W_th": 1.0, "W_dd": 1.0})
+    >>> res.u0.shape
+    torch.Size([1, 1])
+    """
+
+    def __init__(self, track, vehicle: VehicleParams | None = None,
+                 config: MPCConfig | None = None, parametrization: _Parametrization | None = None):
+        self.vehicle = vehicle or VehicleParams()
+        self.config = config or MPCConfig()
+        cfg = self.config
+        soft = Soft(cfg.soft_l1, cfg.soft_l2) if cfg.soft else False
+        problem = lane_keeping_problem(track, self.vehicle, cfg.lane_width, cfg.horizon, cfg.dt,
+                                       soft)
+        super().__init__(problem, cfg.layer_config(), parametrization or Parametrization())
+        self.model = FrenetBicycle(self.vehicle, track, cfg.dt)
+        self.track = track
+
+    def _linearization_point(self, x0, p):
+        return self.linearization_point(x0, p)
+
+    def _soft_hint(self) -> str:
+        return "use MPCConfig(soft=True) to allow slack."
+
+    def forward(self, x0, theta=None, runtime=None) -> MPCResult:
+        return super().forward(x0, theta, runtime)
+
+
+def check_batch_state(x0) -> torch.Tensor:
+    """``x0`` as a float64 ``(batch, 6)`` tensor (the paper's state)."""
+    return check_state(x0, NX, STATES)
+
+
+def condense(model: FrenetBicycle, x0, xbar, ubar, p, cfg: MPCConfig,
+             vehicle: VehicleParams) -> CondensedQP:
+    """The paper's condensed QP at ``(xbar, ubar)`` (differentiable in ``x0`` and ``p``).
+
+    Builds the declaration for ``(model.track, vehicle, cfg)`` and condenses it with
+    :func:`lmpcil.mpc.condense.condense`; ``p`` holds the 8 parameters as ``(B,)`` tensors.
+    For repeated use build a :class:`QPMPC` and call its ``condense``.
+    """
+    from ..mpc.condense import CompiledProblem
+    from ..mpc.condense import condense as _condense
+
+    soft = Soft(cfg.soft_l1, cfg.soft_l2) if cfg.soft else False
+    problem = lane_keeping_problem(model.track, vehicle, cfg.lane_width, cfg.horizon, model.dt,
+                                   soft)
+    return _condense(CompiledProblem(problem), x0, xbar, ubar, p)
+
+
+__all__ = ["DEFAULT_LEARNABLE", "DELTA", "DTYPE", "INPUTS", "PARAM_DEFAULTS", "PARAM_NAMES",
+           "STATES", "LaneKeepingParametrization", "MPCConfig", "Parametrization", "QPMPC", "condense", "lane_keeping_dynamics",
+           "lane_keeping_problem"]
