@@ -1,36 +1,63 @@
-"""The NLP-MPC layer: the QP layer's problem solved as a nonlinear program with CasADi.
+"""The NLP-MPC layer: a declared MPC problem solved as a nonlinear program with CasADi.
 
-Problem (the same as :mod:`lmpcil.mpc`, per batch element, no linearization)::
+``NLPMPC(problem)`` transcribes an :class:`~lmpcil.mpc.problem.MPCProblem` -- the same
+declaration :class:`~lmpcil.mpc.LinearizedMPC` linearizes and condenses -- into a CasADi NLP
+and solves it per batch element, without linearization. ``NLPMPC(track, vehicle, config)``
+does so for the paper's lane-keeping problem
+(:func:`~lmpcil.problems.lane_keeping.lane_keeping_problem` built from the
+:class:`~lmpcil.problems.lane_keeping.MPCConfig`). The converged QP-SQP of the QP layer and
+this NLP solve the same problem: their optima agree to round-off (tested).
 
-    min  sum_{k=1}^{N-1} [ W_d (d_k - dbar)^2 + W_th th_k^2 ]
-         + W_N (d_N - dbar_N)^2 + sum_{k=0}^{N-1} W_dd u_k^2
-    s.t. x_0 = current state,  x_{k+1} = F(x_k, u_k; stiffness_scale)    (k = 0..N-1)
-         -w/2 + margin <= d_k <= w/2 - margin                          (k = 1..N)  "lane"
-         |delta_k| <= delta_max                                         (k = 1..N)  "steer"
-         |u_k| <= delta_rate_max                                        (k = 0..N-1) "rate"
+How the declaration is transcribed
+----------------------------------
+Nothing of a model, a cost or a constraint is written a second time here: every function of
+the declaration is *evaluated* on CasADi symbols.
 
-``F`` is the RK4 step (``dt``) of :class:`~lmpcil.model.FrenetBicycle`, written a second time
-with CasADi operations (:func:`casadi_dynamics`, mirrored line by line from
-``FrenetBicycle._f``; the tests check both agree to round-off, and that the NLP's optimum equals
-the converged QP-SQP's). The cost terms, their index ranges, the parameters (names
-:data:`~lmpcil.mpc.PARAM_NAMES`) and the constraint rows are those of the QP layer; with
-``MPCConfig(soft=True)`` the lane rows get the same L1 + quadratic slack penalty.
+* **Dynamics**: ``x_{k+1} = problem.dynamics.symbolic_step(x_k, u_k, p, casadi_ops(ca))``, the
+  RK4 step (``dt``, ``substeps``) of the declared ``ode`` written against the math namespace
+  :mod:`lmpcil.mpc.ops`; dynamics given only as a torch ``step`` are refused
+  (:class:`~lmpcil.errors.InvalidInputError`).
+* **Cost**: each :class:`~lmpcil.mpc.problem.LSQ` term adds ``sum_k sum_i w_ki (r_ki - ref_ki)^2``
+  with the stage conventions of :mod:`lmpcil.mpc.condense` (state-only terms over stages
+  ``0..N``, terms with inputs over ``0..N-1``; a rate term's residual is ``u_k - u_{k-1}``,
+  with the ``previous`` parameter at ``k = 0``, or ``k = 0`` left out when ``previous`` is None).
+  Weights and references are evaluated by :func:`~lmpcil.mpc.problem.evaluate_value` on the
+  CasADi parameter symbols and broadcast against ``(stages, rows)`` with numpy's rules (a
+  scalar for all, a ``(rows,)`` parameter per component, ``(K, 1)`` per stage, ``(K, rows)``
+  both). This is the QP layer's objective exactly (its QP has ``H = 2 M'WM``): no factor 1/2.
+* **Constraints**: :class:`~lmpcil.mpc.problem.Box`, :class:`~lmpcil.mpc.problem.LinearRows`
+  and :class:`~lmpcil.mpc.problem.Nonlinear` (``h`` evaluated with the CasADi namespace), over
+  the same stages. A hard :class:`Box` with constant bounds on decision variables becomes
+  variable bounds (``lbx/ubx``). Every other group is rows of ``g``: with constant bounds, one
+  row ``lo <= c <= hi`` per entry; with parametric bounds, upper rows ``c - hi(p) <= 0`` then
+  lower rows ``c - lo(p) >= 0``, the parameters inside the *expressions* (never in ``lbg/ubg``,
+  where their derivatives would be lost: Opti moves such right-hand sides into ``lbg/ubg`` and
+  ``du0/dx0`` comes out zero, PEERS.md). A soft group (:class:`~lmpcil.mpc.problem.Soft`) gets
+  one slack ``e >= 0`` per row and its rows become ``c - e <= hi`` and ``c + e >= lo``, cost
+  ``l1 sum e + l2/2 sum e^2``, as in the QP layer.
+* **Parameters**: the CasADi parameter vector is ``p = (x_0, every declared parameter
+  flattened, in declaration order)``; learnable, runtime and fixed values come from
+  :meth:`Parametrization.bind(problem.parameters).resolve(...)
+  <lmpcil.mpc.problem.BoundParameters.resolve>`, and the backward pass returns the gradient
+  for ``x_0`` and every parameter (autograd keeps the learnable ones).
 
-Transcription
--------------
-Multiple shooting: the decision vector is ``w = (u_0, x_1, u_1, x_2, ..., u_{N-1}, x_N)``
-(then the slacks ``e_1..e_N`` in soft mode), ``7 N`` variables. ``x_0`` and the 8 parameters are
-CasADi parameters ``p = (x_0, theta)`` entering the *expressions* of the constraints (never
-their bounds), so every derivative with respect to them is kept (PEERS.md: Opti moves such
-right-hand sides into ``lbg/ubg`` and ``du0/dx0`` comes out zero). Rows of ``g``: the ``6 N``
-dynamics defects, then the upper lane rows ``d_k - half <= 0`` and the lower lane rows
-``d_k + half >= 0`` (``half = w/2 - margin``). Steering and rate limits are simple bounds.
+Why the namespace route: one function of ``(x, u, p, mx)`` is the model for torch (the QP
+layer, the simulator) and for CasADi, so the two layers cannot drift apart; CasADi sees the
+model as an expression graph (SX), so IPOPT gets exact Hessians of the Lagrangian and the
+backward pass exact second derivatives; and no torch callback is evaluated inside the solver
+(no Python round trip per function or derivative evaluation).
+
+Transcription: multiple shooting. The decision vector is ``w = (u_0, x_1, u_1, x_2, ...,
+u_{N-1}, x_N)``, then the slacks of the soft groups (in declaration order, stage-major).
+Rows of ``g``: the ``nx N`` dynamics defects, then the constraint groups in declaration order.
 
 Solvers: IPOPT (``solver="ipopt"``, exact Hessian) or CasADi's ``sqpmethod`` with ``qrqp``
 (``solver="sqpmethod"``, exact Hessian, active-set QPs: exact multipliers). Along a rollout the
-previous solution (and its multipliers) shifted by one step is the initial guess;
-:meth:`NLPMPC.reset` forgets it (the next call starts from the zero-input rollout, as
-:class:`~lmpcil.mpc.QPMPC` does). The batch is solved by a Python loop.
+previous solution (and its multipliers) shifted by one stage is the initial guess: every
+variable and row is tabled by (stage, what it is), and takes the value of the same quantity one
+stage later (the last stage keeps its own); :meth:`NLPMPC.reset` forgets it (the next call
+starts from the zero-input rollout of the torch model, as :class:`~lmpcil.mpc.LinearizedMPC`
+does). The batch is solved by a Python loop.
 
 Gradient (implicit function theorem on the NLP's KKT conditions)
 ----------------------------------------------------------------
@@ -38,17 +65,16 @@ CasADi's own ``nlpsol`` sensitivities read the active set off multiplier signs, 
 IPOPT's tiny inactive multipliers (PEERS.md, casadi #2545), so the backward pass is ours. At
 the solution ``(w, lam_g, lam_x)``:
 
-* the **active set** is: all dynamics rows (equalities), and each inequality row (lane row or
-  variable bound) that :class:`~lmpcil.qp.ActiveSetRule` (``config.active_set``) classifies as
-  active -- multiplier of the bound's sign with ``|lam_i| > dual_tol * max(1, max_j |lam_j|)``
-  (over the inequality rows) **and** slack ``<= primal_tol * max(1, |bound_i|)``;
+* the **active set** is: all dynamics rows (equalities), and each inequality row (constraint
+  row or variable bound) that :class:`~lmpcil.qp.ActiveSetRule` (``config.active_set``)
+  classifies as active -- multiplier of the bound's sign with
+  ``|lam_i| > dual_tol * max(1, max_j |lam_j|)`` (over the inequality rows) **and** slack
+  ``<= primal_tol * max(1, |bound_i|)``;
 * with ``L = f + lam_g' g``, ``H = d2L/dw2``, ``A`` the Jacobian of the active rows and
   ``F = (dL/dw + lam_x, c_A) = 0``, the sensitivity is ``dz/dp = -K^{-1} dF/dp`` with the
   symmetric ``K = [[H, A'], [A, 0]]``. The backward pass solves ``K a = (grad_w, 0)`` (dense,
-  torch LU, ``7 N`` unknowns plus the active rows; least squares if ``K`` is singular) and
-  returns ``-a' dF/dp`` for ``x_0`` and all 8 parameters (autograd maps these to the learnable
-  ones). All derivative matrices are CasADi
-  functions built once.
+  torch LU; least squares if ``K`` is singular) and returns ``-a' dF/dp`` for ``x_0`` and all
+  parameters. All derivative matrices are CasADi functions built once.
 
 **Polish** (both solvers, ``polish=True``): the thresholds only give a first guess. Newton's
 method on ``F = 0`` with that active set brings IPOPT's interior-point answer (active rows met
@@ -67,30 +93,32 @@ constructing :class:`NLPMPC` raises :class:`MissingDependencyError`.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 import torch
 
 from ._validate import DTYPE, check_option
-from .errors import InfeasibleError, LmpcilError, SolverError
-from .model import (
-    DELTA,
-    NU,
-    NX,
-    TH,
-    D,
-    FrenetBicycle,
-    VehicleParams,
-    bicycle_coefficients,
-    check_batch_state,
+from .errors import InfeasibleError, InvalidInputError, LmpcilError, SolverError
+from .model import FrenetBicycle, VehicleParams
+from .mpc.layer import LayerConfig, MPCInfo, MPCResult, check_state
+from .mpc.linearize import rollout
+from .mpc.ops import casadi_ops
+from .mpc.problem import (
+    Box,
+    LinearRows,
+    MPCProblem,
+    Nonlinear,
+    Soft,
+    evaluate_value,
+    involves_inputs,
+    stage_indices,
 )
-from .mpc.layer import MPCInfo, MPCResult
-from .problems.lane_keeping import PARAM_NAMES, MPCConfig, Parametrization
+from .mpc.problem import Parametrization as _GenericParametrization
+from .problems.lane_keeping import MPCConfig, Parametrization, lane_keeping_problem
 
 NLP_SOLVERS = ("ipopt", "sqpmethod")
-NP = NX + len(PARAM_NAMES)  # CasADi parameter vector p = (x0, theta in PARAM_NAMES order)
 _INFEASIBLE = ("Infeasible_Problem_Detected", "Restoration_Failed", "Infeasible_Problem",
                "QP infeasible")
 
@@ -111,72 +139,7 @@ def import_casadi() -> Any:
     return casadi
 
 
-# ------------------------------------------------------------------------------ the model
-def casadi_curvature(ca: Any, track, s):
-    """``kappa(s)`` of a :class:`~lmpcil.track.Track` as a CasADi expression (periodic).
-
-    Mirrors :meth:`Track.curvature`: ``s mod L`` then, on the segment ``i`` with
-    ``s0_i <= s < s0_{i+1}``, ``kappa = kappa_start_i + slope_i (s - s0_i)``. The segment is
-    selected by indicator products (their derivative is zero), so the first derivative is the
-    segment's slope and the second derivative is zero, as in the torch version.
-    """
-    length = float(track.length)
-    knots = np.asarray(track.knots, dtype=np.float64)
-    sm = s - length * ca.floor(s / length)
-    kappa = 0
-    n = len(track.segments)
-    for i, seg in enumerate(track.segments):
-        piece = seg.kappa_start + seg.slope * (sm - knots[i])
-        if n == 1:
-            return piece
-        if i == 0:
-            ind = sm < knots[1]
-        elif i == n - 1:
-            ind = sm >= knots[i]
-        else:
-            ind = (sm >= knots[i]) * (sm < knots[i + 1])
-        kappa = kappa + ind * piece
-    return kappa
-
-
-def casadi_dynamics(ca: Any, vehicle: VehicleParams, track, x, u, stiffness_scale):
-    """Continuous dynamics ``f(x, u)`` of :class:`~lmpcil.model.FrenetBicycle` in CasADi.
-
-    Shares :func:`lmpcil.model.bicycle_coefficients`; mirrors ``FrenetBicycle._f`` line by line
-    (same parameter names, same formulas); ``x`` (6,), ``u`` (1,) CasADi vectors.
-    """
-    a11, a12, b1, a21, a22, b2 = bicycle_coefficients(vehicle, stiffness_scale)
-    vx = vehicle.vx
-    vy, r, s, d, th, delta = (x[i] for i in range(NX))
-    kappa = casadi_curvature(ca, track, s)
-    cth, sth = ca.cos(th), ca.sin(th)
-    den = 1.0 - kappa * d
-    s_dot = (vx * cth - vy * sth) / den
-    return ca.vertcat(
-        a11 * vy + a12 * r + b1 * delta,
-        a21 * vy + a22 * r + b2 * delta,
-        s_dot,
-        vx * sth + vy * cth,
-        r - kappa * s_dot,
-        u[0],
-    )
-
-
-def casadi_step(ca: Any, vehicle: VehicleParams, track, dt: float, x, u, stiffness_scale):
-    """One classical RK4 step of ``dt`` with ``u`` held (as :meth:`FrenetBicycle.step`)."""
-
-    def f(z):
-        return casadi_dynamics(ca, vehicle, track, z, u, stiffness_scale)
-
-    h = dt
-    k1 = f(x)
-    k2 = f(x + 0.5 * h * k1)
-    k3 = f(x + 0.5 * h * k2)
-    k4 = f(x + h * k3)
-    return x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-
-
-# ------------------------------------------------------------------------------ transcription
+# ------------------------------------------------------------------------------ helpers
 class _NumpyFunction:
     """A CasADi Function with dense outputs evaluated into preallocated numpy buffers.
 
@@ -202,64 +165,282 @@ class _NumpyFunction:
         return [r.T.copy() for r in self.res]
 
 
+def _as_sx(ca: Any, value, owner: str, attr: str):
+    """A declared value evaluated at the CasADi parameters, as an SX matrix (numpy's 2-D view:
+    a number is 1 x 1, a vector a row)."""
+    if isinstance(value, ca.SX):
+        return value
+    if isinstance(value, ca.DM):
+        return ca.SX(value)
+    if isinstance(value, torch.Tensor):
+        value = value.detach().cpu().numpy()
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.ndim == 0:
+        return ca.SX(float(arr))
+    if arr.ndim == 1:
+        return ca.SX(ca.DM(arr.reshape(1, -1)))
+    if arr.ndim == 2:
+        return ca.SX(ca.DM(arr))
+    raise InvalidInputError(f"{owner!r}: {attr} has shape {arr.shape}; values broadcast "
+                            "against (stages, rows) and have at most 2 dimensions")
+
+
+def _broadcast(ca: Any, value, k: int, r: int, owner: str, attr: str) -> list:
+    """A value (SX of numpy's 2-D shape) broadcast to ``(k, r)``, its entries stage-major.
+
+    The CasADi counterpart of ``_bkr`` in :mod:`lmpcil.mpc.condense`: ``1 x 1`` for all,
+    ``1 x r`` per component (a ``(r,)`` parameter), ``k x 1`` per stage, ``k x r`` both.
+    """
+    m = _as_sx(ca, value, owner, attr)
+    a, b = int(m.shape[0]), int(m.shape[1])
+    if (a, b) == (1, 1):
+        m = ca.repmat(m, k, r)
+    elif a == 1 and b == r:
+        m = ca.repmat(m, k, 1)
+    elif a == k and b == 1:
+        m = ca.repmat(m, 1, r)
+    elif (a, b) != (k, r):
+        raise InvalidInputError(
+            f"{owner!r}: {attr} of shape ({a}, {b}) does not broadcast against its "
+            f"(stages, rows) = ({k}, {r})")
+    return [m[i, j] for i in range(k) for j in range(r)]
+
+
+@dataclass
+class _GroupRows:
+    """Where a constraint group's rows are: variable bounds (``x_idx``) or rows of ``g``.
+
+    ``sides``: arrays of ``g`` row indices, one entry per (stage, component), stage-major (one
+    array for ``lo <= c <= hi`` rows, or the upper then the lower rows); ``slack``: the indices
+    of the group's slacks in ``w`` (soft groups).
+    """
+
+    name: str
+    ks: list[int]
+    rows: int
+    x_idx: np.ndarray | None = None
+    sides: list[np.ndarray] = field(default_factory=list)
+    slack: np.ndarray | None = None
+
+
+# ------------------------------------------------------------------------------ transcription
 class NLPTranscription:
-    """The multiple-shooting NLP and its derivative functions (built once, CasADi SX).
+    """The multiple-shooting NLP of an :class:`MPCProblem` and its derivative functions (SX).
 
     Attributes
     ----------
-    nw, ng : int
-        Numbers of variables and of constraint rows ``g``.
+    problem : MPCProblem
+    nw, ng, n_p : int
+        Numbers of variables, of rows of ``g`` and of CasADi parameters (``nx`` + the declared
+        parameters' sizes).
     lbx, ubx, lbg, ubg : numpy arrays
         Bounds (constant; everything parametric is inside ``g``).
     n_dyn : int
-        The first ``n_dyn = 6 N`` rows of ``g`` are the dynamics equalities.
+        The first ``n_dyn = nx N`` rows of ``g`` are the dynamics equalities.
+    groups : list of _GroupRows
+        Per constraint group (declaration order), where its rows are.
+    param_slices : dict
+        Parameter name -> slice of ``p``.
     """
 
-    def __init__(self, track, vehicle: VehicleParams, config: MPCConfig):
+    def __init__(self, problem: MPCProblem):
         ca = import_casadi()
-        self.ca = ca
-        n = config.horizon
-        self.n = n
-        self.soft = bool(config.soft)
-        self.block = NX + NU
-        self.nw = self.block * n + (n if self.soft else 0)
+        dyn = problem.dynamics
+        if dyn.ode is None:
+            raise InvalidInputError(
+                f"NLPMPC needs the dynamics of problem {problem.name!r} as a continuous model "
+                "Dynamics(ode=f(x, u, p, mx)) written against lmpcil.mpc.ops (so that CasADi "
+                "can evaluate it); a torch step= function alone serves the QP layer only")
+        mx = casadi_ops(ca)
+        self.ca, self.problem = ca, problem
+        n, nx, nu = problem.horizon, dyn.nx, dyn.nu
+        self.n, self.nx, self.nu = n, nx, nu
+        self.block = nx + nu
+
+        # ---- parameters: p = (x0, declared parameters flattened in declaration order)
+        self.param_slices: dict[str, slice] = {}
+        off = nx
+        for par in problem.parameters:
+            self.param_slices[par.name] = slice(off, off + par.size)
+            off += par.size
+        self.n_p = off
+
+        # ---- stages of the constraint groups, slack columns
+        plan = []
+        n_slack = 0
+        for c in problem.constraints:
+            count = n if involves_inputs(c) else n + 1
+            ks = stage_indices(c.stages, count, c.name)
+            rows = c.rows
+            slack = None
+            if c.soft is not None:
+                slack = np.arange(n_slack, n_slack + len(ks) * rows)
+                n_slack += len(ks) * rows
+            plan.append((c, ks, rows, slack))
+        self.n_main = self.block * n
+        self.n_slack = n_slack
+        self.nw = self.n_main + n_slack
+
         w = ca.SX.sym("w", self.nw)
-        p = ca.SX.sym("p", NP)
-        x0 = p[:NX]
-        par = {name: p[NX + i] for i, name in enumerate(PARAM_NAMES)}
-        us = [w[self.block * k] for k in range(n)]
-        xs = [x0] + [w[self.block * k + 1:self.block * (k + 1)] for k in range(n)]
-        dyn = [xs[k + 1] - casadi_step(ca, vehicle, track, config.dt, xs[k], us[k],
-                                       par["stiffness_scale"]) for k in range(n)]
+        p = ca.SX.sym("p", self.n_p)
+        x0 = p[:nx]
+        us = [w[self.block * k:self.block * k + nu] for k in range(n)]
+        xs = [x0] + [w[self.block * k + nu:self.block * (k + 1)] for k in range(n)]
+        e_all = w[self.n_main:]
+        pm, pv = {}, {}   # parameter symbols for models (vectors as columns) and for values
+        for par in problem.parameters:
+            flat = p[self.param_slices[par.name]]
+            if len(par.shape) == 1:
+                pm[par.name], pv[par.name] = flat, flat.T
+            elif len(par.shape) == 2:
+                pm[par.name] = pv[par.name] = ca.reshape(flat, par.shape[1], par.shape[0]).T
+            else:
+                pm[par.name] = pv[par.name] = flat
+        self.symbols = {"model": pm, "values": pv}
+
+        # ---- w tables (stage and what each entry is) for the warm-start shift
+        w_key: list[tuple] = []
+        w_stage: list[int] = []
+        for k in range(n):
+            w_key += [("u", i) for i in range(nu)] + [("x", i) for i in range(nx)]
+            w_stage += [k] * nu + [k + 1] * nx
+
+        def x_index(k: int, i: int) -> int | None:
+            return None if k == 0 else self.block * (k - 1) + nu + i
+
+        def u_index(k: int, i: int) -> int:
+            return self.block * k + i
+
+        # ---- dynamics defects
+        g_parts: list = []
+        lbg: list[float] = []
+        ubg: list[float] = []
+        g_key: list[tuple] = []
+        g_stage: list[int] = []
+        for k in range(n):
+            g_parts.append(xs[k + 1] - dyn.symbolic_step(xs[k], us[k], pm, mx))
+            lbg += [0.0] * nx
+            ubg += [0.0] * nx
+            g_key += [("dyn", i) for i in range(nx)]
+            g_stage += [k] * nx
+        self.n_dyn = nx * n
+
+        # ---- cost
         cost = 0
-        for k in range(1, n):
-            cost += par["W_d"] * (xs[k][D] - par["dbar"]) ** 2 + par["W_th"] * xs[k][TH] ** 2
-        cost += par["W_N"] * (xs[n][D] - par["dbar_N"]) ** 2
-        for k in range(n):
-            cost += par["W_dd"] * us[k] ** 2
-        half = config.lane_width / 2.0 - par["lane_margin"]
-        if self.soft:
-            e = w[self.block * n:]
-            upper = [xs[k][D] - e[k - 1] - half for k in range(1, n + 1)]
-            lower = [xs[k][D] + e[k - 1] + half for k in range(1, n + 1)]
-            cost += config.soft_l1 * ca.sum1(e) + 0.5 * config.soft_l2 * ca.sumsqr(e)
-        else:
-            upper = [xs[k][D] - half for k in range(1, n + 1)]
-            lower = [xs[k][D] + half for k in range(1, n + 1)]
-        g = ca.vertcat(*dyn, *upper, *lower)
-        self.n_dyn = NX * n
+        for t in problem.cost:
+            count = n if involves_inputs(t) else n + 1
+            ks = stage_indices(t.stages, count, t.name)
+            if t.rate and t.previous is None:
+                ks = [k for k in ks if k > 0]
+            if not ks:
+                continue
+            r = len(t.states) + len(t.inputs)
+            res = []
+            for k in ks:
+                for s in t.states:
+                    res.append(xs[k][dyn.states.index(s)])
+                for j, s in enumerate(t.inputs):
+                    i = dyn.inputs.index(s)
+                    if not t.rate:
+                        res.append(us[k][i])
+                    elif k > 0:
+                        res.append(us[k][i] - us[k - 1][i])
+                    else:
+                        res.append(us[0][i] - p[self.param_slices[t.previous]][j])
+            wts = _broadcast(ca, evaluate_value(t.weight, pv), len(ks), r, t.name, "weight")
+            refs = _broadcast(ca, evaluate_value(t.reference, pv), len(ks), r, t.name,
+                              "reference")
+            for rj, wj, fj in zip(res, wts, refs, strict=True):
+                cost = cost + wj * (rj - fj) ** 2
+
+        # ---- constraints
+        self.groups: list[_GroupRows] = []
+        lbx, ubx = np.full(self.nw, -np.inf), np.full(self.nw, np.inf)
+        bounded = np.zeros(self.nw, dtype=bool)
+        for gi, (c, ks, r, slack) in enumerate(plan):
+            kk = len(ks)
+            entries: list = []          # the constrained quantity, stage-major
+            var_idx: list[int | None] = []
+            for k in ks:
+                if isinstance(c, Box):
+                    entries += [xs[k][dyn.states.index(s)] for s in c.states]
+                    entries += [us[k][dyn.inputs.index(s)] for s in c.inputs]
+                    var_idx += [x_index(k, dyn.states.index(s)) for s in c.states]
+                    var_idx += [u_index(k, dyn.inputs.index(s)) for s in c.inputs]
+                elif isinstance(c, LinearRows):
+                    v = 0
+                    if c.Cx is not None:
+                        v = v + ca.mtimes(ca.DM(c.Cx), xs[k])
+                    if c.Cu is not None:
+                        v = v + ca.mtimes(ca.DM(c.Cu), us[k])
+                    entries += [v[i] for i in range(r)]
+                elif isinstance(c, Nonlinear):
+                    uk = us[k] if c.uses_inputs else us[min(k, n - 1)]
+                    v = c.h(xs[k], uk, pm, mx)
+                    v = _as_sx(ca, v, c.name, "h(x, u, p)")
+                    if int(v.numel()) != r:
+                        raise InvalidInputError(
+                            f"constraint {c.name!r}: h returned {int(v.numel())} rows, declared "
+                            f"rows={r}")
+                    v = ca.reshape(v, r, 1)
+                    entries += [v[i] for i in range(r)]
+                else:  # pragma: no cover - MPCProblem only holds the three kinds
+                    raise TypeError(f"unknown constraint type {type(c).__name__}")
+            comps = list(range(r))
+            lo = (None if c.lower is None else
+                  _broadcast(ca, evaluate_value(c.lower, pv), kk, r, c.name, "lower"))
+            hi = (None if c.upper is None else
+                  _broadcast(ca, evaluate_value(c.upper, pv), kk, r, c.name, "upper"))
+            const_lo = lo is None or not any(ca.depends_on(b, p) for b in lo)
+            const_hi = hi is None or not any(ca.depends_on(b, p) for b in hi)
+            grp = _GroupRows(c.name, ks, r)
+
+            idx = np.array([-1 if j is None else j for j in var_idx], dtype=np.int64)
+            if (isinstance(c, Box) and c.soft is None and const_lo and const_hi
+                    and (idx >= 0).all() and not bounded[idx].any()):
+                lov = np.full(len(idx), -np.inf) if lo is None else np.array(
+                    [_number(ca, b) for b in lo])
+                hiv = np.full(len(idx), np.inf) if hi is None else np.array(
+                    [_number(ca, b) for b in hi])
+                lbx[idx], ubx[idx] = lov, hiv
+                bounded[idx] = True
+                grp.x_idx = idx
+                self.groups.append(grp)
+                continue
+
+            row_keys = [(k, ci) for k in ks for ci in comps]
+            if c.soft is None and const_lo and const_hi:
+                lows = [-np.inf] * len(entries) if lo is None else [_number(ca, b) for b in lo]
+                ups = [np.inf] * len(entries) if hi is None else [_number(ca, b) for b in hi]
+                sides = [("both", entries, lows, ups)]
+            else:
+                sides = []
+                es = None if slack is None else [e_all[int(j)] for j in slack]
+                for side, bound in (("upper", hi), ("lower", lo)):
+                    if bound is not None:
+                        sides.append((side, *_side_rows(ca, p, entries, bound, es, side)))
+            for side, exprs, lows, ups in sides:
+                grp.sides.append(np.arange(len(lbg), len(lbg) + len(exprs)))
+                g_parts.append(ca.vertcat(*exprs))
+                lbg += lows
+                ubg += ups
+                g_key += [("g", gi, side, ci) for _, ci in row_keys]
+                g_stage += [k for k, _ in row_keys]
+            if slack is not None:
+                e = ca.vertcat(*[e_all[int(j)] for j in slack])
+                cost = cost + c.soft.l1 * ca.sum1(e) + 0.5 * c.soft.l2 * ca.sumsqr(e)
+                grp.slack = self.n_main + slack
+                lbx[grp.slack] = 0.0
+                w_key += [("e", gi, ci) for _, ci in row_keys]
+                w_stage += [k for k, _ in row_keys]
+            self.groups.append(grp)
+
+        g = ca.vertcat(*g_parts)
         self.ng = int(g.shape[0])
-        inf = np.inf
-        lbx, ubx = np.full(self.nw, -inf), np.full(self.nw, inf)
-        for k in range(n):
-            i = self.block * k
-            lbx[i], ubx[i] = -vehicle.delta_rate_max, vehicle.delta_rate_max
-            lbx[i + 1 + DELTA], ubx[i + 1 + DELTA] = -vehicle.delta_max, vehicle.delta_max
-        if self.soft:
-            lbx[self.block * n:] = 0.0
         self.lbx, self.ubx = lbx, ubx
-        self.lbg = np.concatenate((np.zeros(self.n_dyn), np.full(n, -inf), np.zeros(n)))
-        self.ubg = np.concatenate((np.zeros(self.n_dyn), np.zeros(n), np.full(n, inf)))
+        self.lbg, self.ubg = np.array(lbg, dtype=np.float64), np.array(ubg, dtype=np.float64)
+        self.shift_w = _shift_table(w_key, w_stage)
+        self.shift_g = _shift_table(g_key, g_stage)
         self.w, self.p, self.f, self.g = w, p, cost, g
         lam = ca.SX.sym("lam_g", self.ng)
         lag = cost + ca.dot(lam, g)
@@ -276,37 +457,64 @@ class NLPTranscription:
         self.evaluate = _NumpyFunction(ca.Function("nlp_fg", [w, p], [dense(cost), dense(g)]))
 
     # -------------------------------------------------------------- packing helpers
+    @property
+    def soft(self) -> bool:
+        """Whether the problem has soft rows (slack variables)."""
+        return self.n_slack > 0
+
     def pack(self, u: np.ndarray, x: np.ndarray, e: np.ndarray | None = None) -> np.ndarray:
-        """``w`` from inputs ``u`` (N,), states ``x`` (N+1, 6) (``x[0]`` dropped), slacks."""
-        blocks = np.concatenate((u.reshape(self.n, 1), x[1:].reshape(self.n, NX)), axis=1)
+        """``w`` from inputs ``u`` (N, nu), states ``x`` (N+1, nx) (``x[0]`` dropped), slacks."""
+        blocks = np.concatenate((np.asarray(u, dtype=np.float64).reshape(self.n, self.nu),
+                                 np.asarray(x, dtype=np.float64)[1:].reshape(self.n, self.nx)),
+                                axis=1)
         w = blocks.reshape(-1)
-        if self.soft:
-            w = np.concatenate((w, np.zeros(self.n) if e is None else e))
+        if self.n_slack:
+            w = np.concatenate((w, np.zeros(self.n_slack) if e is None else e))
         return w
 
     def unpack(self, w: np.ndarray, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Inputs (N,) and states (N+1, 6) of ``w`` (``x0`` prepended)."""
-        blocks = w[:self.block * self.n].reshape(self.n, self.block)
-        return blocks[:, 0].copy(), np.concatenate((x0.reshape(1, NX), blocks[:, 1:]), axis=0)
+        """Inputs (N, nu) and states (N+1, nx) of ``w`` (``x0`` prepended)."""
+        blocks = w[:self.n_main].reshape(self.n, self.block)
+        return (blocks[:, :self.nu].copy(),
+                np.concatenate((np.asarray(x0).reshape(1, self.nx), blocks[:, self.nu:]), axis=0))
 
     def shift(self, w: np.ndarray, lam_g: np.ndarray, lam_x: np.ndarray):
-        """The guess one step later: every block moved forward, the last one repeated."""
-        n, b = self.n, self.block
+        """The guess one stage later: each entry takes the value of the same quantity at the
+        next stage (the last stage keeps its own)."""
+        return w[self.shift_w], lam_g[self.shift_g], lam_x[self.shift_w]
 
-        def blocks(v: np.ndarray, size: int) -> np.ndarray:
-            m = v.reshape(n, size)
-            return np.concatenate((m[1:], m[-1:]), axis=0).reshape(-1)
 
-        def split_w(v: np.ndarray) -> np.ndarray:
-            out = blocks(v[:b * n], b)
-            if self.soft:
-                out = np.concatenate((out, blocks(v[b * n:], 1)))
-            return out
+def _number(ca: Any, b) -> float:
+    """A constant SX as a float."""
+    return float(ca.evalf(b))
 
-        nd = self.n_dyn
-        lg = np.concatenate((blocks(lam_g[:nd], NX), blocks(lam_g[nd:nd + n], 1),
-                             blocks(lam_g[nd + n:], 1)))
-        return split_w(w), lg, split_w(lam_x)
+
+def _side_rows(ca: Any, p, entries: list, bound: list, slacks: list | None, side: str):
+    """One side of a group: ``c - e - b <= 0`` (upper) or ``c + e - b >= 0`` (lower).
+
+    A parametric bound ``b(p)`` goes into the expression (bound 0), a constant one stays in
+    ``lbg``/``ubg``. Returns ``(expressions, lbg, ubg)``.
+    """
+    upper = side == "upper"
+    exprs, lows, ups = [], [], []
+    for j, (cj, bj) in enumerate(zip(entries, bound, strict=True)):
+        ej = cj if slacks is None else (cj - slacks[j] if upper else cj + slacks[j])
+        if ca.depends_on(bj, p):
+            ej, bval = ej - bj, 0.0
+        else:
+            bval = _number(ca, bj)
+        exprs.append(ej)
+        lows.append(-np.inf if upper else bval)
+        ups.append(bval if upper else np.inf)
+    return exprs, lows, ups
+
+
+def _shift_table(keys: list[tuple], stages: list[int]) -> np.ndarray:
+    """Index of the same quantity (key) one stage later, or the entry itself if none."""
+    where = {(key, k): j for j, (key, k) in enumerate(zip(keys, stages, strict=True))}
+    return np.array([where.get((key, k + 1), j)
+                     for j, (key, k) in enumerate(zip(keys, stages, strict=True))],
+                    dtype=np.int64)
 
 
 # ------------------------------------------------------------------------------ solution
@@ -347,20 +555,28 @@ def _classify(rule, values: np.ndarray, lam: np.ndarray, lower: np.ndarray,
 
 
 class NLPMPC(torch.nn.Module):
-    """Differentiable NLP-MPC (CasADi, IPOPT or SQP): ``result = mpc(x0, theta)``.
+    """Differentiable NLP-MPC (CasADi, IPOPT or SQP) of a declared problem: ``mpc(x0, theta)``.
 
     Parameters
     ----------
-    track : Track
-        The road; its segments give ``kappa(s)`` in CasADi (:func:`casadi_curvature`).
+    problem_or_track : MPCProblem or Track
+        An :class:`~lmpcil.mpc.problem.MPCProblem` (the generic layer; its dynamics need
+        ``ode=``), or the road of the paper's lane-keeping problem
+        (:func:`~lmpcil.problems.lane_keeping.lane_keeping_problem` is then built from
+        ``vehicle`` and ``config``).
     vehicle : VehicleParams, optional
-        The car (default :class:`~lmpcil.model.VehicleParams`).
-    config : MPCConfig, optional
-        Horizon, ``dt``, lane width, soft lane rows, warm start and ``active_set`` (the rule of
-        the backward pass) are used; the QP-only fields (``solver``, ``diff``, ``sqp_iters``)
-        are ignored.
+        The car of the paper's problem (default :class:`~lmpcil.model.VehicleParams`); only
+        with a track.
+    config : LayerConfig or MPCConfig, optional
+        With a problem: a :class:`~lmpcil.mpc.LayerConfig` (default ``LayerConfig()``) of
+        which ``warm_start`` and ``active_set`` (the rule of the backward pass) are used.
+        With a track: the paper's :class:`~lmpcil.problems.lane_keeping.MPCConfig`: horizon,
+        ``dt``, lane width, soft lane rows, warm start and ``active_set``; the QP-only fields
+        (``solver``, ``diff``, ``sqp_iters``) are ignored.
     parametrization : Parametrization, optional
-        Which parameters ``theta`` carries (as for :class:`~lmpcil.mpc.QPMPC`).
+        Which parameters ``theta`` (and ``runtime``) carry, as for
+        :class:`~lmpcil.mpc.LinearizedMPC` (default: the declared kinds; with a track, the
+        paper's default, learnable ``W_d, dbar, W_th, W_dd``).
     solver : {"ipopt", "sqpmethod"}
         CasADi ``nlpsol`` plugin: IPOPT (default) or ``sqpmethod`` with ``qrqp``.
     tol : float
@@ -380,42 +596,76 @@ class NLPMPC(torch.nn.Module):
 
     Call
     ----
-    As :class:`~lmpcil.mpc.QPMPC`: ``x0`` (B, 6) or (6,), ``theta`` dict or (B, P) tensor;
-    returns :class:`~lmpcil.mpc.MPCResult` (``u0`` (B, 1), ``u`` (B, N, 1), ``x`` (B, N+1, 6),
-    ``info``), differentiable w.r.t. ``theta`` and ``x0`` by the implicit function theorem.
-    ``info.sqp_iterations`` holds the largest solver iteration count of the batch.
+    As :class:`~lmpcil.mpc.LinearizedMPC`: ``x0`` (B, nx) or (nx,), ``theta`` dict or (B, P)
+    tensor of the learnable parameters, ``runtime`` dict or tensor of the runtime ones;
+    returns :class:`~lmpcil.mpc.MPCResult` (``u0`` (B, nu), ``u`` (B, N, nu), ``x``
+    (B, N+1, nx), ``info`` with the QP layer's keys: ``info.active[name]`` (B, K, rows) per
+    constraint group, ``info.slacks``, ``info.slack``), differentiable w.r.t. ``theta`` and
+    ``x0`` by the implicit function theorem. ``info.sqp_iterations`` holds the largest solver
+    iteration count of the batch.
 
     Raises
     ------
     MissingDependencyError
         CasADi is not installed (extra ``nlp``).
+    InvalidInputError
+        The problem's dynamics have no ``ode``; bad ``x0`` / ``theta`` / ``runtime``.
     InfeasibleError
         The solver reports the problem infeasible (status in the message).
     SolverError
         Any other solver failure (the solver's return status is in the message).
     """
 
-    def __init__(self, track, vehicle: VehicleParams | None = None,
-                 config: MPCConfig | None = None, parametrization: Parametrization | None = None,
+    def __init__(self, problem_or_track, vehicle: VehicleParams | None = None,
+                 config: LayerConfig | MPCConfig | None = None,
+                 parametrization: _GenericParametrization | None = None,
                  solver: str = "ipopt", tol: float = 1e-10, max_iter: int = 200,
                  polish: bool = True, accept_tol: float = 1e-8,
                  solver_options: dict | None = None):
         super().__init__()
         check_option(solver, NLP_SOLVERS, "NLP solver")
-        self.vehicle = vehicle or VehicleParams()
-        self.config = config or MPCConfig()
-        self.parametrization = parametrization or Parametrization()
-        self.track = track
-        self.model = FrenetBicycle(self.vehicle, track, self.config.dt)
+        import_casadi()
+        if isinstance(problem_or_track, MPCProblem):
+            if vehicle is not None:
+                raise InvalidInputError("NLPMPC(problem, ...): vehicle= belongs to the paper's "
+                                        "form NLPMPC(track, vehicle, config); the problem "
+                                        "declares its own model")
+            problem = problem_or_track
+            self.config = config if config is not None else LayerConfig()
+            par = parametrization or _GenericParametrization()
+            self.track = self.vehicle = self.model = None
+            self._paper = False
+        else:
+            track = problem_or_track
+            self.vehicle = vehicle or VehicleParams()
+            self.config = config or MPCConfig()
+            cfg = self.config
+            if not isinstance(cfg, MPCConfig):
+                raise InvalidInputError("NLPMPC(track, vehicle, config): config must be an "
+                                        f"MPCConfig, got {type(cfg).__name__}")
+            soft = Soft(cfg.soft_l1, cfg.soft_l2) if cfg.soft else False
+            problem = lane_keeping_problem(track, self.vehicle, cfg.lane_width, cfg.horizon,
+                                           cfg.dt, soft)
+            par = parametrization or Parametrization()
+            self.track = track
+            self.model = FrenetBicycle(self.vehicle, track, cfg.dt)
+            self._paper = True
+        self.problem = problem
+        self.parametrization = par.bind(problem.parameters)
         self.solver_name = solver
         self.tol = float(tol)
         self.max_iter = int(max_iter)
         self.polish = bool(polish)
         self.accept_tol = float(accept_tol)
         self.solver_options = dict(solver_options or {})
-        self.nlp = NLPTranscription(track, self.vehicle, self.config)
+        self.nlp = NLPTranscription(problem)
         self._solvers: dict[bool, Any] = {}
         self._prev: list[NLPSolution] | None = None
+
+    @property
+    def horizon(self) -> int:
+        """``N``."""
+        return self.problem.horizon
 
     # -------------------------------------------------------------- solvers
     def _options(self, warm: bool) -> dict:
@@ -452,18 +702,33 @@ class NLPMPC(torch.nn.Module):
         self._prev = None
 
     # -------------------------------------------------------------- forward
-    def _cold_guess(self, x0: np.ndarray, scale: float) -> np.ndarray:
-        n = self.config.horizon
+    def _param_dict(self, params: np.ndarray) -> dict[str, torch.Tensor]:
+        """Flat parameters (declaration order) as ``(1, *shape)`` tensors."""
+        out = {}
+        for par in self.problem.parameters:
+            sl = self.nlp.param_slices[par.name]
+            sl = slice(sl.start - self.nlp.nx, sl.stop - self.nlp.nx)
+            out[par.name] = torch.as_tensor(params[sl], dtype=DTYPE).reshape(1, *par.shape)
+        return out
+
+    def _cold_guess(self, x0: np.ndarray, params: np.ndarray) -> np.ndarray:
+        """The zero-input rollout of the torch model, zero slacks."""
+        n, nu = self.horizon, self.problem.nu
         with torch.no_grad():
-            x = self.model.rollout(torch.as_tensor(x0, dtype=DTYPE),
-                                   torch.zeros(n, NU, dtype=DTYPE),
-                                   torch.tensor(scale, dtype=DTYPE)).numpy()
-        return self.nlp.pack(np.zeros(n), x)
+            x = rollout(self.problem.dynamics, torch.as_tensor(x0, dtype=DTYPE).reshape(1, -1),
+                        torch.zeros(1, n, nu, dtype=DTYPE), self._param_dict(params))[0]
+        return self.nlp.pack(np.zeros((n, nu)), x.numpy())
 
     def solve_one(self, x0: np.ndarray, params: np.ndarray,
                   guess: NLPSolution | None = None) -> NLPSolution:
-        """Solve one element (numpy in: ``x0`` (6,), ``params`` (8,) in PARAM_NAMES order)."""
+        """Solve one element (numpy in: ``x0`` (nx,), ``params`` every declared parameter
+        flattened, in declaration order; for the paper's problem the 8 of ``PARAM_NAMES``)."""
         nlp = self.nlp
+        x0 = np.asarray(x0, dtype=np.float64).ravel()
+        params = np.asarray(params, dtype=np.float64).ravel()
+        if params.shape[0] != nlp.n_p - nlp.nx:
+            raise InvalidInputError(f"params must hold {nlp.n_p - nlp.nx} numbers (every "
+                                    f"parameter in declaration order), got {params.shape[0]}")
         p = np.concatenate((x0, params))
         args = {"p": p, "lbx": nlp.lbx, "ubx": nlp.ubx, "lbg": nlp.lbg, "ubg": nlp.ubg}
         warm = guess is not None
@@ -471,8 +736,7 @@ class NLPMPC(torch.nn.Module):
             w0, lg0, lx0 = nlp.shift(guess.w, guess.lam_g, guess.lam_x)
             args.update(x0=w0, lam_g0=lg0, lam_x0=lx0)
         else:
-            scale = params[PARAM_NAMES.index("stiffness_scale")]
-            args["x0"] = self._cold_guess(x0, float(scale))
+            args["x0"] = self._cold_guess(x0, params)
         solver = self._solver(warm)
         sol = solver(**args)
         stats = solver.stats()
@@ -546,7 +810,7 @@ class NLPMPC(torch.nn.Module):
         a = np.concatenate((jg[ag], bound_rows), axis=0)
         na = a.shape[0]
         k = np.block([[hess, a.T], [a, np.zeros((na, na))]])
-        fp = np.concatenate((lwp, jgp[ag], np.zeros((int(ax.sum()), NP))), axis=0)
+        fp = np.concatenate((lwp, jgp[ag], np.zeros((int(ax.sum()), nlp.n_p))), axis=0)
         resid = np.concatenate((grad.ravel() + sol.lam_x, g.ravel()[ag] - sol.bound_g[ag],
                                 sol.w[ax] - sol.bound_x[ax]))
         return k, fp, resid
@@ -625,7 +889,7 @@ class NLPMPC(torch.nn.Module):
             cur = trial
 
     def vjp(self, sol: NLPSolution, grad_w: np.ndarray) -> np.ndarray:
-        """``(dw/dp)' grad_w`` by the implicit function theorem, shape (14,) = (x0, theta)."""
+        """``(dw/dp)' grad_w`` by the implicit function theorem, shape (n_p,) = (x0, parameters)."""
         k, fp, _ = self._kkt_system(sol)
         rhs = np.concatenate((grad_w, np.zeros(k.shape[0] - self.nlp.nw)))
         a = _dense_solve(k, rhs)
@@ -634,11 +898,14 @@ class NLPMPC(torch.nn.Module):
                                    driver="gelsd").solution.squeeze(-1).numpy()
         return -(a @ fp)
 
-    def forward(self, x0, theta=None) -> MPCResult:
-        x0 = check_batch_state(x0)
+    def forward(self, x0, theta=None, runtime=None) -> MPCResult:
+        dyn = self.problem.dynamics
+        x0 = check_state(x0, dyn.nx, dyn.states)
         batch = x0.shape[0]
-        p = self.parametrization.resolve(theta, batch)
-        params = torch.stack([p[name] for name in PARAM_NAMES], dim=-1)
+        p = self.parametrization.resolve(theta, batch, runtime)
+        parts = [p[par.name].reshape(batch, -1) for par in self.problem.parameters]
+        params = (torch.cat(parts, dim=1) if parts
+                  else torch.zeros(batch, 0, dtype=DTYPE))
         x0_np = x0.detach().numpy().astype(np.float64)
         par_np = params.detach().numpy().astype(np.float64)
         prev = self._prev if (self.config.warm_start and self._prev is not None
@@ -655,31 +922,49 @@ class NLPMPC(torch.nn.Module):
 
     def _raise(self, b: int, sol: NLPSolution, state: np.ndarray) -> None:
         self.reset()
-        pretty = ", ".join(f"{k}={v:.4g}" for k, v in zip(("vy", "r", "s", "d", "th", "delta"),
+        pretty = ", ".join(f"{k}={v:.4g}" for k, v in zip(self.problem.dynamics.states,
                                                          state.tolist(), strict=True))
         msg = (f"NLP-MPC ({self.solver_name}) failed for batch element {b} with status "
                f"{sol.status!r} after {sol.iterations} iterations at state [{pretty}]")
         if sol.status in _INFEASIBLE:
-            raise InfeasibleError(msg + "; the hard lane constraints cannot be met from this "
-                                  "state (use MPCConfig(soft=True))", batch_index=b,
-                                  state=state.tolist(), rows=[])
+            if self._paper:
+                hint = ("the hard lane constraints cannot be met from this state (use "
+                        "MPCConfig(soft=True))")
+            else:
+                hard = [c.name for c in self.problem.constraints if c.soft is None]
+                hint = (f"the hard constraints ({', '.join(hard)}) cannot be met from this "
+                        "state; declare them soft=True to allow slack")
+            raise InfeasibleError(f"{msg}; {hint}", batch_index=b, state=state.tolist(),
+                                  rows=[])
         raise SolverError(msg + "; try a larger max_iter or the other solver")
 
     def _info(self, sols: list[NLPSolution]) -> MPCInfo:
-        nlp, n = self.nlp, self.config.horizon
-        nd = nlp.n_dyn
-        lane = torch.tensor(np.stack([s.active_g[nd:nd + n] | s.active_g[nd + n:nd + 2 * n]
-                                      for s in sols]))
-        ax = np.stack([s.active_x[:nlp.block * n].reshape(n, nlp.block) for s in sols])
-        rate = torch.tensor(ax[:, :, 0])
-        steer = torch.tensor(ax[:, :, 1 + DELTA])
-        if nlp.soft:
-            slack = torch.tensor(np.stack([s.w[nlp.block * n:] for s in sols]), dtype=DTYPE)
+        nlp, batch = self.nlp, len(sols)
+        active, slacks = {}, {}
+        for grp in nlp.groups:
+            k, r = len(grp.ks), grp.rows
+            masks = []
+            for s in sols:
+                if s.active_g is None:
+                    m = np.zeros(k * r, dtype=bool)
+                elif grp.x_idx is not None:
+                    m = s.active_x[grp.x_idx]
+                else:
+                    m = np.zeros(k * r, dtype=bool)
+                    for side in grp.sides:
+                        m = m | s.active_g[side]
+                masks.append(m)
+            active[grp.name] = torch.tensor(np.stack(masks)).reshape(batch, k, r)
+            if grp.slack is not None:
+                slacks[grp.name] = torch.tensor(np.stack([s.w[grp.slack] for s in sols]),
+                                                dtype=DTYPE).reshape(batch, k, r)
+        if slacks:
+            slack = torch.cat([v.flatten(1) for v in slacks.values()], dim=1)
         else:
-            slack = torch.zeros(len(sols), n, dtype=DTYPE)
+            slack = torch.zeros(batch, self.horizon, dtype=DTYPE)
         iters = [s.iterations for s in sols]
         return MPCInfo([s.status for s in sols], torch.tensor(iters), max(iters),
-                       torch.zeros(len(sols), dtype=DTYPE), lane, steer, rate, slack,
+                       torch.zeros(batch, dtype=DTYPE), active, slacks, slack,
                        torch.tensor([s.kkt_error for s in sols], dtype=DTYPE))
 
 
@@ -695,7 +980,7 @@ class _NLPFunction(torch.autograd.Function):
             us.append(u)
             xs.append(x)
         ctx.layer, ctx.sols = layer, sols
-        u = torch.tensor(np.stack(us), dtype=DTYPE).unsqueeze(-1)
+        u = torch.tensor(np.stack(us), dtype=DTYPE)
         x = torch.tensor(np.stack(xs), dtype=DTYPE)
         x[:, 0] = x0.detach()
         return u, x
@@ -705,18 +990,18 @@ class _NLPFunction(torch.autograd.Function):
         layer, sols = ctx.layer, ctx.sols
         nlp = layer.nlp
         batch = len(sols)
-        gu = (grad_u if grad_u is not None else torch.zeros(batch, nlp.n, 1, dtype=DTYPE))
+        gu = (grad_u if grad_u is not None
+              else torch.zeros(batch, nlp.n, nlp.nu, dtype=DTYPE))
         gx = (grad_x if grad_x is not None
-              else torch.zeros(batch, nlp.n + 1, NX, dtype=DTYPE))
-        gp = np.zeros((batch, NP))
+              else torch.zeros(batch, nlp.n + 1, nlp.nx, dtype=DTYPE))
+        gp = np.zeros((batch, nlp.n_p))
         for b, sol in enumerate(sols):
-            gw = nlp.pack(gu[b, :, 0].detach().numpy(), gx[b].detach().numpy(),
-                          np.zeros(nlp.n) if nlp.soft else None)
+            gw = nlp.pack(gu[b].detach().numpy(), gx[b].detach().numpy())
             gp[b] = layer.vjp(sol, gw)
         gp_t = torch.tensor(gp, dtype=DTYPE)
-        grad_x0 = gp_t[:, :NX] + gx[:, 0]
-        return grad_x0, gp_t[:, NX:], None, None
+        grad_x0 = gp_t[:, :nlp.nx] + gx[:, 0]
+        return grad_x0, gp_t[:, nlp.nx:], None, None
 
 
-__all__ = ["NLPMPC", "NLPSolution", "NLPTranscription", "MissingDependencyError",
-           "casadi_curvature", "casadi_dynamics", "casadi_step", "import_casadi"]
+__all__ = ["NLP_SOLVERS", "NLPMPC", "NLPSolution", "NLPTranscription", "MissingDependencyError",
+           "import_casadi"]

@@ -393,8 +393,26 @@ def _to_np(t: torch.Tensor) -> np.ndarray:
     return t.detach().cpu().numpy()
 
 
+def _solve_unconstrained(H, g):
+    """A QP without rows: ``H v = -g`` (exact), reported like a certified solve."""
+    with torch.no_grad():
+        v, err = torch.linalg.solve_ex(H, -g)
+        batch = g.shape[0]
+        ok = err == 0
+        v = torch.where(ok.unsqueeze(-1), v, torch.full_like(v, float("nan")))
+        y = torch.zeros(batch, 0, dtype=g.dtype, device=g.device)
+        empty = torch.zeros(batch, 0, dtype=torch.bool, device=g.device)
+        status = ["solved" if bool(o) else "singular" for o in ok]
+        resid = ((H @ v.unsqueeze(-1)).squeeze(-1) + g).abs().amax(-1)
+        raw = RawSolution(v.cpu().numpy(), y.cpu().numpy(), status, np.zeros(batch, dtype=int))
+    return v, y, QPInfo(status, torch.zeros(batch, dtype=torch.long), empty, empty.clone(), ok,
+                        resid, raw)
+
+
 def solve_batch(backend: QPBackend, H, g, C, lower, upper, rule: ActiveSetRule):
     """Forward: backend solve + active-set polish. Returns ``(v, y, QPInfo)`` (no autograd)."""
+    if lower.shape[-1] == 0:
+        return _solve_unconstrained(H, g)
     with torch.no_grad():
         raw = backend.solve(_to_np(H), _to_np(g), _to_np(C), _to_np(lower), _to_np(upper))
         v0 = torch.as_tensor(raw.x, dtype=H.dtype)

@@ -620,9 +620,10 @@ class MPCProblem:
         names = [p.name for p in self.parameters]
         if len(set(names)) != len(names):
             raise InvalidInputError(f"duplicate parameter names: {names}")
-        groups = [t.name for t in self.cost] + [c.name for c in self.constraints]
-        if len(set(groups)) != len(groups):
-            raise InvalidInputError(f"cost terms and constraints need distinct names: {groups}")
+        for what, items in (("cost terms", self.cost), ("constraints", self.constraints)):
+            labels = [t.name for t in items]
+            if len(set(labels)) != len(labels):
+                raise InvalidInputError(f"{what} need distinct names: {labels}")
         dyn, n = self.dynamics, int(self.horizon)
         for item in (*self.cost, *self.constraints):
             for attr, known in (("states", dyn.states), ("inputs", dyn.inputs)):
