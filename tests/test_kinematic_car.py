@@ -76,7 +76,7 @@ def test_theta_gradients_match_central_differences(track):
     grads = torch.autograd.grad(loss, list(th.values()))
     eps = 1e-6
     worst = 0.0
-    for (name, val), g in zip(theta.items(), grads, strict=True):
+    for name, g in zip(theta, grads, strict=True):
         for b in range(4):
             vals = []
             for sgn in (1.0, -1.0):
@@ -190,3 +190,30 @@ def test_lateral_weight_is_learned_back_from_its_own_demonstrations(track):
     assert min(losses) < 1e-3 * losses[0], (losses[0], min(losses))
     print(f"W_d learned {got:.4f} (true {true_w}), loss {losses[0]:.3e} -> {losses[-1]:.3e}")
     assert got == pytest.approx(true_w, rel=1e-3), trace
+
+
+@pytest.mark.parametrize("diff", ["osqp", "cvxpylayers"])
+def test_reference_backends_agree_with_kkt_on_the_second_instance(track, diff):
+    """OSQP's adjoint and cvxpylayers, where the acceleration limit and the comfort row are
+    active (element 0 of the test batch, which rides the lane edge *and* the comfort limit, is
+    left out: there both references are off by 1e-2, the upstream accuracy limit documented in
+    ``tests/test_mpc.py::test_reference_backends_at_lane_riding_point``)."""
+    x0, theta, runtime = _batch()
+    keep = [1, 2, 3]
+    x0 = x0[keep]
+    theta = {k: v[keep] for k, v in theta.items()}
+    runtime = {k: v[keep] for k, v in runtime.items()}
+    grads = {}
+    for name, cfg in (("kkt", LayerConfig(solver="daqp")),
+                      (diff, LayerConfig(solver="osqp", diff=diff))):
+        mpc = LinearizedMPC(kinematic_car_problem(track, horizon=N), cfg)
+        th = {k: v.clone().requires_grad_(True) for k, v in theta.items()}
+        res = mpc(x0, th, runtime)
+        if name == "kkt":
+            assert res.info.active["accel"][0].any() and res.info.active["comfort"][1].any()
+        grads[name] = (res.u.detach(), torch.autograd.grad(res.u[..., 1].sum(),
+                                                           list(th.values())))
+    (u_k, g_k), (u_r, g_r) = grads["kkt"], grads[diff]
+    assert float((u_k - u_r).abs().max()) < 1e-3
+    for a, b in zip(g_k, g_r, strict=True):  # gradients of size 1e-3 .. 0.3
+        assert float((a - b).abs().max()) < 1e-5

@@ -85,7 +85,6 @@ def test_analytic_and_autodiff_jacobians_agree_and_match_finite_differences(trac
 
 def test_autodiff_jacobians_of_the_kinematic_car_match_finite_differences(track):
     pb = kinematic_car_problem(track)
-    g = torch.Generator().manual_seed(0)
     x = torch.tensor([[[100.0, 0.5, 0.02, 12.0, 0.01], [400.0, -1.0, -0.03, 15.0, -0.02]]],
                      dtype=F64)
     u = torch.tensor([[[0.5, 0.1], [-1.0, -0.2]]], dtype=F64)
@@ -100,7 +99,6 @@ def test_autodiff_jacobians_of_the_kinematic_car_match_finite_differences(track)
     fd = central_jacobian(lambda z: comfort.h(z, u[0, 0], {}, _ops()), x[0, 0].clone())
     assert (hx[0, 0] - fd).abs().max() < 1e-6
     assert hu.abs().max() == 0.0
-    del g
 
 
 def _ops():

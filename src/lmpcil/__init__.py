@@ -23,9 +23,9 @@ from .errors import (
 )
 from .metrics import trajectory_metrics
 from .model import FrenetBicycle, VehicleParams
-from .mpc import LinearizedMPC, MPCInfo, MPCResult, MPCProblem
-from .problems.lane_keeping import QPMPC, MPCConfig, Parametrization
+from .mpc import LinearizedMPC, MPCInfo, MPCProblem, MPCResult
 from .plant import CommonRoadPlant, NonlinearPlant
+from .problems.lane_keeping import QPMPC, MPCConfig, Parametrization
 from .qp import ActiveSetRule
 from .simulate import BaselineController, MPCPolicy, Trajectory, closed_loop
 from .track import Track, load_track, paper_track

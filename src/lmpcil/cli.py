@@ -22,9 +22,9 @@ def run_lap(out: Path, track_path: str | None = None, lane_width: float = 4.5,
     import torch
 
     from .model import VehicleParams
-    from .problems.lane_keeping import QPMPC, MPCConfig
     from .plant import NonlinearPlant
     from .plots import plot_lap, save_figure
+    from .problems.lane_keeping import QPMPC, MPCConfig
     from .simulate import BaselineController, MPCPolicy, closed_loop, lap_steps
     from .track import load_track
 

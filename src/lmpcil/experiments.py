@@ -39,8 +39,8 @@ from .learning import (
 )
 from .metrics import comfort, safety
 from .model import D, FrenetBicycle, S, VehicleParams
-from .problems.lane_keeping import QPMPC, MPCConfig, Parametrization
 from .plant import NonlinearPlant
+from .problems.lane_keeping import QPMPC, MPCConfig, Parametrization
 
 EXPERIMENTS = ("d1-static", "d2-indirect", "bco")
 D1_PARAMS = Parametrization(learnable=("W_d", "W_th", "W_dd", "dbar"), fixed={"W_N": 0.0})

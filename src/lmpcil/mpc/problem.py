@@ -59,7 +59,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Literal, Union
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -68,8 +68,8 @@ from .._validate import DTYPE, as_tensor, check_finite
 from ..errors import InvalidInputError, UnknownOptionError
 from .ops import TORCH_OPS
 
-Value = Union[float, int, str, Callable[[Mapping[str, Any]], Any]]
-Stages = Union[slice, int, Sequence[int]]
+Value = float | int | str | Callable[[Mapping[str, Any]], Any]
+Stages = slice | int | Sequence[int]
 KINDS = ("learnable", "runtime", "fixed")
 
 
@@ -534,7 +534,7 @@ class Nonlinear:
         _check_bounds(self)
 
 
-Constraint = Union[Box, LinearRows, Nonlinear]
+Constraint = Box | LinearRows | Nonlinear
 
 
 def _names_tuple(names, attr: str, owner: str) -> tuple[str, ...]:
@@ -579,7 +579,8 @@ def stage_indices(stages: Stages, count: int, owner: str) -> list[int]:
                 raise InvalidInputError(f"{owner!r}: stage {k} is outside 0..{count - 1}")
             ks.append(every[int(k)])
     if not ks:
-        raise InvalidInputError(f"{owner!r}: its stages {stages!r} select no stage of 0..{count - 1}")
+        raise InvalidInputError(
+            f"{owner!r}: its stages {stages!r} select no stage of 0..{count - 1}")
     if len(set(ks)) != len(ks):
         raise InvalidInputError(f"{owner!r}: its stages {stages!r} repeat a stage")
     return ks

@@ -28,9 +28,8 @@ from dataclasses import dataclass, field
 
 import torch
 
-from .._validate import DTYPE
 from ..errors import InvalidInputError, UnknownOptionError
-from ..model import DELTA, NX, FrenetBicycle, VehicleParams, frenet_bicycle_ode
+from ..model import NX, FrenetBicycle, VehicleParams, frenet_bicycle_ode
 from ..mpc.condense import CondensedQP
 from ..mpc.layer import DIFF_METHODS, LayerConfig, LinearizedMPC, MPCResult, check_state
 from ..mpc.problem import LSQ, Box, Dynamics, MPCProblem, Parameter, Soft
@@ -289,6 +288,7 @@ def condense(model: FrenetBicycle, x0, xbar, ubar, p, cfg: MPCConfig,
     return _condense(CompiledProblem(problem), x0, xbar, ubar, p)
 
 
-__all__ = ["DEFAULT_LEARNABLE", "DELTA", "DTYPE", "INPUTS", "PARAM_DEFAULTS", "PARAM_NAMES",
-           "STATES", "LaneKeepingParametrization", "MPCConfig", "Parametrization", "QPMPC", "condense", "lane_keeping_dynamics",
-           "lane_keeping_problem"]
+__all__ = ["DEFAULT_LEARNABLE", "INPUTS", "PARAM_DEFAULTS", "PARAM_NAMES", "STATES",
+           "LaneKeepingParametrization", "MPCConfig", "Parametrization", "QPMPC",
+           "check_batch_state", "condense", "lane_keeping_dynamics", "lane_keeping_problem",
+           "paper_parameters"]
