@@ -67,7 +67,8 @@ theta = {"W_y": torch.tensor([1.0, 3.0, 5.0], dtype=torch.float64, requires_grad
 runtime = {"v_ref": torch.tensor([8.0, 10.0, 12.0], dtype=torch.float64)}
 res = mpc(x0, theta, runtime)
 print("status:", res.info.status)
-print("active rows per car:", {name: m.flatten(1).sum(1).tolist() for name, m in res.info.active.items()})
+active = {name: m.flatten(1).sum(1).tolist() for name, m in res.info.active.items()}
+print("active rows per car:", active)
 
 import matplotlib.pyplot as plt
 fig, ax = plt.subplots(figsize=(7, 3))
