@@ -34,7 +34,36 @@ def test_tiny_comparison_writes_report(tmp_path):
     # one edge state with active lane rows, one interior state without
     active = [s["nlp_active_lane_rows"] for s in data["open_loop"]["states"]]
     assert min(active) == 0 < max(active)
+    # the second declared instance (kinematic car): converged QP-SQP = NLP, RTI close
+    second = data["second_instance"]
+    if "skipped" not in second:
+        assert second["problem"] == "kinematic_car"
+        assert second["sqp_vs_nlp"]["max_abs_u0_diff"] < 1e-9
+        assert second["rti_vs_nlp"]["max_abs_u0_diff"] < 1e-2
+        assert second["nlp_status"] == ["solved"] * second["states"]
+        assert max(second["nlp_active_rows"]["lane"]) > 0
     report = (tmp_path / "REPORT.md").read_text()
     assert "## Timing" in report and "rti_vs_nlp" in report
+    assert "## Second instance" in report
     assert (tmp_path / "open_loop.png").stat().st_size > 0
     assert (tmp_path / "closed_loop.png").stat().st_size > 0
+
+
+def test_compare_instance_on_any_problem():
+    pytest.importorskip("casadi")
+    kc = pytest.importorskip("lmpcil.problems.kinematic_car")
+    import torch
+
+    from lmpcil.compare import compare_instance
+    from lmpcil.track import load_track
+
+    problem = kc.kinematic_car_problem(load_track(), horizon=8)
+    x0 = torch.zeros(2, 5, dtype=torch.float64)
+    x0[:, kc.V] = 12.0
+    x0[1, kc.D], x0[1, kc.TH] = 1.0, 0.05
+    out = compare_instance(problem, x0)          # theta and runtime: the declared defaults
+    assert out["states"] == 2 and out["horizon"] == 8
+    assert out["sqp_vs_nlp"]["max_abs_u0_diff"] < 1e-9
+    assert out["rti_vs_nlp"]["max_abs_u0_diff"] >= out["sqp_vs_nlp"]["max_abs_u0_diff"]
+    assert set(out["nlp_active_rows"]) == {c.name for c in problem.constraints}
+    assert len(out["sqp_vs_nlp"]["per_state_u0"]) == 2

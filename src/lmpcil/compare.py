@@ -27,6 +27,10 @@ Sections
   rate and seed.
 * Timing: milliseconds per warm-started solve along a closed loop and per backward pass
   (batch 1), all variants in the same run.
+* Second instance (``second_instance`` in ``results.json``): the same open-loop agreement
+  check (QP-RTI and converged QP-SQP versus NLP, max ``|u0|`` differences) on the kinematic
+  car of :mod:`lmpcil.problems.kinematic_car`, a different declared problem
+  (:func:`compare_instance` runs it on any :class:`~lmpcil.mpc.MPCProblem`).
 """
 
 from __future__ import annotations
@@ -122,8 +126,8 @@ class CompareSettings:
 
 def _layers(track, vehicle: VehicleParams, lane_width: float) -> dict:
     from .experiments import D1_PARAMS
-    from .problems.lane_keeping import QPMPC, MPCConfig
     from .nlp import NLPMPC
+    from .problems.lane_keeping import QPMPC, MPCConfig
 
     cfg = MPCConfig(lane_width=lane_width)
     return {
@@ -360,6 +364,106 @@ def run_timing(layers: dict, extra: dict, track, vehicle: VehicleParams, calls: 
     return timing
 
 
+# ------------------------------------------------------------------------------ any problem
+def _defaults(bound, names, batch: int) -> dict:
+    """The declared defaults of ``names`` as ``(batch, *shape)`` tensors."""
+    out = {}
+    for n in names:
+        par = bound.declared[n]
+        value = np.broadcast_to(np.asarray(par.default, dtype=np.float64), par.shape).copy()
+        out[n] = torch.as_tensor(value, dtype=DTYPE).expand(batch, *par.shape)
+    return out
+
+
+def compare_instance(problem, x0, theta=None, runtime=None, parametrization=None) -> dict:
+    """QP (RTI and converged SQP) versus NLP on any declared problem, open loop, cold start.
+
+    Builds :class:`~lmpcil.mpc.LinearizedMPC` with one linearization (``qp_rti``, along the
+    zero-input rollout) and re-linearized to convergence (``qp_sqp``: ``sqp_iters=50``,
+    ``sqp_tol=1e-10``) and :class:`~lmpcil.nlp.NLPMPC` (IPOPT, polished) on ``problem`` and
+    solves from the states ``x0`` (B, nx). ``theta`` / ``runtime``: the learnable / runtime
+    parameters (dicts or tensors as for the layers; None: the declared defaults).
+
+    Returns
+    -------
+    dict
+        ``rti_vs_nlp`` and ``sqp_vs_nlp``: ``max_abs_u0_diff``, ``max_abs_u_diff`` (whole
+        plan), ``max_abs_x_diff`` and ``per_state_u0``; ``nlp_active_rows``: constraint name
+        -> active rows per state; ``sqp_iterations``, ``nlp_status``, ``u0_nlp``.
+    """
+    from .mpc import LayerConfig, LinearizedMPC
+    from .mpc.layer import check_state
+    from .nlp import NLPMPC
+
+    dyn = problem.dynamics
+    x0 = check_state(x0, dyn.nx, dyn.states)
+    batch = x0.shape[0]
+    layers = {"qp_rti": LinearizedMPC(problem, LayerConfig(), parametrization),
+              "qp_sqp": LinearizedMPC(problem, LayerConfig(sqp_iters=50, sqp_tol=1e-10),
+                                      parametrization),
+              "nlp": NLPMPC(problem, parametrization=parametrization)}
+    bound = layers["nlp"].parametrization
+    if theta is None:
+        theta = _defaults(bound, bound.learnable, batch)
+    if runtime is None:
+        runtime = _defaults(bound, bound.runtime, batch)
+    res = {}
+    with torch.no_grad():
+        for name, layer in layers.items():
+            layer.reset()
+            res[name] = layer(x0, theta, runtime)
+    ref = res["nlp"]
+    out: dict = {"problem": problem.name, "states": batch, "horizon": problem.horizon}
+    for key, name in (("rti_vs_nlp", "qp_rti"), ("sqp_vs_nlp", "qp_sqp")):
+        du0 = (res[name].u0 - ref.u0).abs().amax(dim=1)
+        out[key] = {"max_abs_u0_diff": float(du0.max()),
+                    "max_abs_u_diff": float((res[name].u - ref.u).abs().max()),
+                    "max_abs_x_diff": float((res[name].x - ref.x).abs().max()),
+                    "per_state_u0": du0.tolist()}
+    out["nlp_active_rows"] = {k: v.flatten(1).sum(1).tolist()
+                              for k, v in ref.info.active.items()}
+    out["sqp_iterations"] = int(res["qp_sqp"].info.sqp_iterations)
+    out["nlp_status"] = list(ref.info.status)
+    out["u0_nlp"] = ref.u0.tolist()
+    return out
+
+
+def run_second_instance(track, n_positions: int, lane_width: float = 4.5,
+                        edge_target: float = 2.6) -> dict:
+    """:func:`compare_instance` on :mod:`lmpcil.problems.kinematic_car` (when it is there).
+
+    States as :func:`open_loop_states` (per position an interior one on the centerline and an
+    edge one 0.1 m inside the lane heading outward with the offset target ``d_ref`` beyond the
+    edge), at the problem's default speed reference; other parameters at their defaults.
+    """
+    try:
+        from .problems import kinematic_car as kc
+    except ImportError as exc:  # pragma: no cover - depends on the installed tree
+        return {"skipped": f"lmpcil.problems.kinematic_car is not available ({exc})"}
+    problem = kc.kinematic_car_problem(track, lane_width=lane_width)
+    speed = float(np.mean(problem.parameter("v_ref").default))
+    curves = track.curves()
+    rows, refs, labels = [], [], []
+    for i in range(n_positions):
+        c = curves[i % len(curves)]
+        s = (c.s_start - 15.0 + (i // len(curves)) * 7.0) % track.length
+        side = -1.0 if c.kappa_peak > 0 else 1.0
+        for kind, d, th, dref in (("interior", 0.0, 0.0, 0.0),
+                                  ("edge", side * (lane_width / 2 - 0.1), side * 0.02,
+                                   side * edge_target)):
+            x = torch.zeros(len(kc.STATES), dtype=DTYPE)
+            x[kc.S], x[kc.D], x[kc.TH], x[kc.V] = s, d, th, speed
+            rows.append(x)
+            refs.append(dref)
+            labels.append(f"{kind} s={s:.0f} d={d:+.2f} d_ref={dref:+.1f}")
+    x0 = torch.stack(rows)
+    theta = {"W_d": torch.ones(len(rows), dtype=DTYPE),
+             "d_ref": torch.tensor(refs, dtype=DTYPE)}
+    out = compare_instance(problem, x0, theta)
+    out["labels"] = labels
+    return out
+
+
 # ------------------------------------------------------------------------------ plots
 def plot_open_loop(plans: dict, labels: list[str], lane_width: float, which: list[int]):
     """Planned ``d_k`` of the variants (top) and their distance to the NLP's (bottom, log)."""
@@ -457,6 +561,21 @@ def report_markdown(res: dict) -> str:
     lines += ["", f"QP vs NLP after learning: largest parameter difference "
               f"{_f(d['max_abs_param_diff'])}, final-loss difference {_f(d['final_loss_diff'])} "
               "m^2 (loss: sum over t >= t_s of (d - d*)^2, mean over the windows)."]
+    second = res.get("second_instance")
+    if second is not None:
+        lines += ["", "## Second instance: QP vs NLP on `lmpcil.problems.kinematic_car`", ""]
+        if "skipped" in second:
+            lines.append(f"Skipped: {second['skipped']}.")
+        else:
+            lines += [f"Problem `{second['problem']}`, N = {second['horizon']}, "
+                      f"{second['states']} states (interior and edge, cold start); converged "
+                      f"SQP in {second['sqp_iterations']} linearizations at most. Active rows "
+                      "of the NLP: " + ", ".join(f"{k} {sum(v)}" for k, v in
+                                                 second["nlp_active_rows"].items()) + ".", "",
+                      "| pair | max abs u0 diff | max abs u diff (plan) |", "|---|---|---|"]
+            for key in ("rti_vs_nlp", "sqp_vs_nlp"):
+                lines.append(f"| {key} | {_f(second[key]['max_abs_u0_diff'])} | "
+                             f"{_f(second[key]['max_abs_u_diff'])} |")
     lines += ["", "## Timing (batch 1, same run)", "",
               "| variant | ms per warm solve | median | ms per gradient (backward) |",
               "|---|---|---|---|"]
@@ -489,7 +608,8 @@ def run_comparison(out_dir, quick: bool = False, progress: bool = True,
     -------
     dict
         The content of ``results.json``: ``open_loop``, ``gradients``, ``closed_loop``,
-        ``learning``, ``timing`` and run information.
+        ``learning``, ``timing``, ``second_instance`` (:func:`run_second_instance`) and run
+        information.
 
     Raises
     ------
@@ -534,15 +654,19 @@ def run_comparison(out_dir, quick: bool = False, progress: bool = True,
     timing = run_timing(layers, extra, track, vehicle, settings.timing_calls,
                         settings.grad_calls, x0, theta)
 
+    second = run_second_instance(track, settings.n_positions, lane_width,
+                                 settings.edge_target)
+
     results = {"quick": bool(quick), "settings": asdict(settings), "lane_width_m": lane_width,
                "parameters": dict(THETA0), "closed_loop_steps": steps, "lap_steps": full,
                "open_loop": open_loop, "gradients": gradients, "closed_loop": closed,
-               "learning": learning, "timing": timing,
+               "learning": learning, "timing": timing, "second_instance": second,
                "wall_s": time.perf_counter() - t_all}
     write_json(out / "results.json", results)
     write_text(out / "REPORT.md", report_markdown(results))
     return results
 
 
-__all__ = ["CompareSettings", "open_loop_states", "plot_open_loop", "report_markdown",
-           "run_closed_loop", "run_comparison", "run_learning", "run_open_loop", "run_timing"]
+__all__ = ["CompareSettings", "compare_instance", "open_loop_states", "plot_open_loop",
+           "report_markdown", "run_closed_loop", "run_comparison", "run_learning",
+           "run_open_loop", "run_second_instance", "run_timing"]

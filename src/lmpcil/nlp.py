@@ -52,7 +52,9 @@ u_{N-1}, x_N)``, then the slacks of the soft groups (in declaration order, stage
 Rows of ``g``: the ``nx N`` dynamics defects, then the constraint groups in declaration order.
 
 Solvers: IPOPT (``solver="ipopt"``, exact Hessian) or CasADi's ``sqpmethod`` with ``qrqp``
-(``solver="sqpmethod"``, exact Hessian, active-set QPs: exact multipliers). Along a rollout the
+(``solver="sqpmethod"``, exact Hessian, active-set QPs: exact multipliers; where the Hessian of
+the Lagrangian is indefinite, e.g. with bilinear rows, pass
+``solver_options={"convexify_strategy": "regularize"}``). Along a rollout the
 previous solution (and its multipliers) shifted by one stage is the initial guess: every
 variable and row is tabled by (stage, what it is), and takes the value of the same quantity one
 stage later (the last stage keeps its own); :meth:`NLPMPC.reset` forgets it (the next call
@@ -578,7 +580,9 @@ class NLPMPC(torch.nn.Module):
         :class:`~lmpcil.mpc.LinearizedMPC` (default: the declared kinds; with a track, the
         paper's default, learnable ``W_d, dbar, W_th, W_dd``).
     solver : {"ipopt", "sqpmethod"}
-        CasADi ``nlpsol`` plugin: IPOPT (default) or ``sqpmethod`` with ``qrqp``.
+        CasADi ``nlpsol`` plugin: IPOPT (default) or ``sqpmethod`` with ``qrqp`` (on a
+        nonconvex problem add ``solver_options={"convexify_strategy": "regularize"}``: its
+        exact-Hessian QPs are otherwise indefinite and it stops early).
     tol : float
         Solver tolerance (IPOPT ``tol``; ``sqpmethod`` ``tol_pr``/``tol_du``).
     max_iter : int

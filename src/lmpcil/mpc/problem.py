@@ -123,8 +123,8 @@ class Parameter:
 
     def default_tensor(self, batch: int, device=None) -> torch.Tensor:
         """The default, ``(batch, *shape)``."""
-        value = torch.as_tensor(np.broadcast_to(np.asarray(self.default, dtype=np.float64),
-                                                self.shape), dtype=DTYPE, device=device)
+        value = torch.as_tensor(np.array(np.broadcast_to(
+            np.asarray(self.default, dtype=np.float64), self.shape)), dtype=DTYPE, device=device)
         return value.expand(batch, *self.shape)
 
 
