@@ -186,7 +186,7 @@ def test_lateral_weight_is_learned_back_from_its_own_demonstrations(track):
         return loss
 
     opt.step(closure)
-    got = float(torch.nn.functional.softplus(z))
+    got = float(torch.nn.functional.softplus(z.detach()))
     assert min(losses) < 1e-3 * losses[0], (losses[0], min(losses))
     print(f"W_d learned {got:.4f} (true {true_w}), loss {losses[0]:.3e} -> {losses[-1]:.3e}")
     assert got == pytest.approx(true_w, rel=1e-3), trace
