@@ -23,7 +23,7 @@ except ImportError:
 CELLS = [
     ("md", "# QP-MPC versus NLP-MPC\n\nThe QP layer linearizes the Frenet bicycle along the "
            "previous solution (one QP per call: real-time iteration, or iterated to "
-           "convergence: SQP). The paper's MPC was an NLP. `lmpcil.nlp.NLPMPC` solves the same "
+           "convergence: SQP). The paper's MPC was an NLP. `lmpcil.mpc.nlp.NLPMPC` solves the same "
            "problem (same cost, parameters and constraints) with CasADi/IPOPT, differentiable "
            "by the implicit function theorem on the NLP's KKT conditions. Here we compare the "
            "two, open loop, in their gradients, and run the full study at a small size."),
@@ -37,7 +37,7 @@ layers = {"qp_rti": QPMPC(track, config=MPCConfig(), parametrization=D1_PARAMS),
           "qp_sqp": QPMPC(track, config=MPCConfig(sqp_iters=50, sqp_tol=1e-10),
                           parametrization=D1_PARAMS)}
 if HAVE_CASADI:
-    from lmpcil.nlp import NLPMPC
+    from lmpcil.mpc.nlp import NLPMPC
     layers["nlp"] = NLPMPC(track, config=MPCConfig(), parametrization=D1_PARAMS)
 plans = {}
 for name, layer in layers.items():

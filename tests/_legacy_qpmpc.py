@@ -51,7 +51,8 @@ import torch
 from lmpcil._validate import DTYPE, as_tensor, check_finite, check_option
 from lmpcil.errors import InfeasibleError, InvalidInputError, SolverError, UnknownOptionError
 from lmpcil.model import DELTA, NU, NX, TH, D, FrenetBicycle, VehicleParams, check_batch_state
-from lmpcil.qp import ActiveSetRule, QPBackend, kkt_solve, make_backend
+from lmpcil.mpc.backends import QPBackend, make_backend
+from lmpcil.mpc.qp import ActiveSetRule, kkt_solve
 
 PARAM_NAMES = ("W_d", "dbar", "W_th", "W_dd", "W_N", "dbar_N", "lane_margin", "stiffness_scale")
 PARAM_DEFAULTS = {"W_d": 1.0, "dbar": 0.0, "W_th": 1.0, "W_dd": 1.0, "W_N": 0.0, "dbar_N": 0.0,
@@ -417,10 +418,10 @@ class QPMPC(torch.nn.Module):
                                    self.config.active_set)
             return v, info
         if diff == "osqp":
-            from lmpcil.qp_osqp import osqp_adjoint_solve
+            from lmpcil.mpc.backends.osqp_adjoint import osqp_adjoint_solve
 
             return osqp_adjoint_solve(self.backend, qp, self.config.active_set)
-        from lmpcil.qp_cvxpy import CvxpyQP
+        from lmpcil.mpc.backends.cvxpylayers import CvxpyQP
 
         if self._cvx is None or not self._cvx.matches(qp):
             self._cvx = CvxpyQP(qp.H.shape[-1], qp.C.shape[1])

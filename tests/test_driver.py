@@ -128,8 +128,8 @@ def test_driver_does_not_use_the_mpc():
             mods.add(node.module or "")
         elif isinstance(node, ast.Import):
             mods.update(a.name for a in node.names)
-    assert not any(m.split(".")[-1] in {"mpc", "qp", "qp_osqp", "qp_cvxpy", "simulate"}
-                   for m in mods)
+    banned = {"mpc", "qp", "solvers", "osqp_adjoint", "cvxpylayers", "simulate"}
+    assert not any(m.split(".")[-1] in banned for m in mods)
 
 
 def test_tlc_correction_steers_away_from_the_edge(track):

@@ -51,7 +51,7 @@ def test_generic_equals_specialised_on_bench_states(track, batch, soft):
     b, gb, gxb = _outputs(new, problem)
     if batch == 128 and not soft:
         assert a.info.active_lane.any() and not a.info.active_lane.all()
-    for x, y in ((a.u, b.u), (a.x, b.x), (ga, gb), (gxa, gxb)):
+    for x, y in ((a.u.detach(), b.u.detach()), (a.x.detach(), b.x.detach()), (ga, gb), (gxa, gxb)):
         assert float((x - y).abs().max()) <= TOL * max(1.0, float(x.abs().max()))
     assert torch.equal(a.info.active_lane, b.info.active_lane)
     assert torch.equal(a.info.active_steer, b.info.active_steer)

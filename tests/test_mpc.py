@@ -24,6 +24,8 @@ import torch
 
 from lmpcil.errors import InfeasibleError, InvalidInputError, UnknownOptionError
 from lmpcil.model import DELTA, TH, D, VehicleParams
+from lmpcil.mpc.backends import make_backend
+from lmpcil.mpc.qp import kkt_solve
 from lmpcil.problems.lane_keeping import (
     PARAM_NAMES,
     QPMPC,
@@ -32,7 +34,6 @@ from lmpcil.problems.lane_keeping import (
     Parametrization,
     condense,
 )
-from lmpcil.qp import kkt_solve, make_backend
 from lmpcil.track import paper_track
 
 F64 = torch.float64

@@ -1,4 +1,4 @@
-"""Tests of lmpcil.nlp: the NLP-MPC layer (CasADi) against the QP layer and finite differences.
+"""Tests of lmpcil.mpc.nlp: the NLP-MPC layer (CasADi) against the QP layer and finite differences.
 
 What is compared with what
 --------------------------
@@ -76,7 +76,7 @@ def track():
 @pytest.fixture(scope="module")
 def nlp(track):
     pytest.importorskip("casadi")
-    from lmpcil.nlp import NLPMPC
+    from lmpcil.mpc.nlp import NLPMPC
 
     return NLPMPC(track, parametrization=ALL)
 
@@ -180,7 +180,7 @@ def test_gradient_close_to_sqp_gauss_newton(track, nlp, weights):
 
 def test_sqpmethod_solver_and_warm_start(track):
     pytest.importorskip("casadi")
-    from lmpcil.nlp import NLPMPC
+    from lmpcil.mpc.nlp import NLPMPC
 
     x0, theta = _batch(ROWS[:2])
     a = NLPMPC(track, parametrization=ALL, solver="sqpmethod")
@@ -200,7 +200,7 @@ def test_sqpmethod_solver_and_warm_start(track):
 
 def test_single_state_and_dict_theta(track):
     pytest.importorskip("casadi")
-    from lmpcil.nlp import NLPMPC
+    from lmpcil.mpc.nlp import NLPMPC
 
     layer = NLPMPC(track)
     res = layer(torch.zeros(6, dtype=F64), BASIC)
@@ -210,7 +210,7 @@ def test_single_state_and_dict_theta(track):
 
 def test_soft_lane_rows_match_qp(track):
     pytest.importorskip("casadi")
-    from lmpcil.nlp import NLPMPC
+    from lmpcil.mpc.nlp import NLPMPC
 
     x0, theta = _batch(ROWS[:2])
     cfg = MPCConfig(soft=True)
@@ -223,7 +223,7 @@ def test_soft_lane_rows_match_qp(track):
 
 def test_solver_failure_reports_status(track):
     pytest.importorskip("casadi")
-    from lmpcil.nlp import NLPMPC
+    from lmpcil.mpc.nlp import NLPMPC
 
     x0 = torch.zeros(1, 6, dtype=F64)
     x0[0, D] = 5.0          # 2.75 m outside the lane: the hard lane rows cannot be met
@@ -235,7 +235,7 @@ def test_solver_failure_reports_status(track):
 
 
 def test_missing_casadi_gives_clear_error(track, monkeypatch):
-    from lmpcil.nlp import NLPMPC, MissingDependencyError
+    from lmpcil.mpc.nlp import NLPMPC, MissingDependencyError
 
     monkeypatch.setitem(sys.modules, "casadi", None)
     with pytest.raises(ImportError, match=r"pip install lmpcil\[nlp\]") as info:
@@ -247,7 +247,7 @@ def test_missing_casadi_gives_clear_error(track, monkeypatch):
 
 def test_core_package_runs_without_casadi():
     code = ("import sys; sys.modules['casadi'] = None; import torch; torch.set_num_threads(1); "
-            "import lmpcil, lmpcil.nlp, lmpcil.compare; "
+            "import lmpcil, lmpcil.mpc.nlp, lmpcil.compare; "
             "r = lmpcil.QPMPC(lmpcil.load_track())(torch.zeros(1, 6, dtype=torch.float64), "
             "{'W_d': 1., 'dbar': 0., 'W_th': 1., 'W_dd': 1.}); print(r.u0.shape)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
@@ -341,7 +341,7 @@ def _toy_inputs():
 @pytest.fixture(scope="module")
 def toy_nlp():
     pytest.importorskip("casadi")
-    from lmpcil.nlp import NLPMPC
+    from lmpcil.mpc.nlp import NLPMPC
 
     return NLPMPC(toy_problem())
 
@@ -371,7 +371,7 @@ def test_toy_symbolic_model_and_rows_match_torch():
 
 @pytest.mark.parametrize("variant", ["a", "b"])
 def test_toy_nlp_equals_converged_sqp(variant, toy_nlp):
-    from lmpcil.nlp import NLPMPC
+    from lmpcil.mpc.nlp import NLPMPC
 
     problem = toy_problem(variant)
     nlp = toy_nlp if variant == "a" else NLPMPC(problem)
@@ -453,7 +453,7 @@ def test_toy_gradient_matches_finite_differences(toy_nlp):
 
 
 def test_toy_warm_start_shift_and_sqpmethod(toy_nlp):
-    from lmpcil.nlp import NLPMPC
+    from lmpcil.mpc.nlp import NLPMPC
 
     x0, theta, runtime = _toy_inputs()
     toy_nlp.reset()
@@ -484,7 +484,7 @@ def test_toy_warm_start_shift_and_sqpmethod(toy_nlp):
 
 def test_dynamics_without_ode_refused():
     pytest.importorskip("casadi")
-    from lmpcil.nlp import NLPMPC
+    from lmpcil.mpc.nlp import NLPMPC
 
     base = toy_problem()
     dyn = Dynamics(states=("d", "th"), inputs=("v", "w"), step=lambda x, u, p: x, dt=0.2)

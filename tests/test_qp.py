@@ -1,4 +1,4 @@
-"""Tests of lmpcil.qp: batched dense QPs, active-set polish and the KKT backward pass.
+"""Tests of lmpcil.mpc.qp: batched dense QPs, active-set polish and the KKT backward pass.
 
 The random QPs are built around a known primal-dual solution with a prescribed active set
 (strict complementarity, some infinite bounds), so the exact answer is known.
@@ -13,15 +13,15 @@ import pytest
 import torch
 
 from lmpcil.errors import UnknownOptionError
-from lmpcil.qp import (
+from lmpcil.mpc.backends import make_backend
+from lmpcil.mpc.backends.osqp_adjoint import osqp_adjoint_solve
+from lmpcil.mpc.qp import (
     ActiveSetRule,
     kkt_residual,
     kkt_solve,
-    make_backend,
     optimality_error,
     polish,
 )
-from lmpcil.qp_osqp import osqp_adjoint_solve
 
 F64 = torch.float64
 INF = float("inf")
@@ -145,7 +145,7 @@ def test_gradcheck_kkt_solve():
 
 
 def test_osqp_adjoint_agrees_with_kkt_on_random_qps():
-    """OSQP's own adjoint (qp_osqp) vs ours on well-conditioned random QPs."""
+    """OSQP's own adjoint (lmpcil.mpc.backends.osqp_adjoint) vs ours on random QPs."""
     H, g, C, lo, up, *_ = random_qp(8)
     w = torch.linspace(-1.0, 1.0, g.shape[1], dtype=F64)
     ins = [t.clone().requires_grad_(True) for t in (H, g, C, lo, up)]

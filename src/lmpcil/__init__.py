@@ -8,7 +8,6 @@ The public API re-exported here; see each module for details:
 * :mod:`lmpcil.mpc` -- the differentiable linearized QP-MPC layer for any declared problem.
 * :mod:`lmpcil.problems` -- problems declared with it: the paper's lane keeping (``QPMPC``) and
   a kinematic car.
-* :mod:`lmpcil.qp` -- batched QP backends and the implicit KKT backward pass.
 * :mod:`lmpcil.metrics` -- imitation, safety and comfort metrics.
 * :mod:`lmpcil.simulate` -- closed-loop simulation and the baseline controller.
 """
@@ -24,9 +23,9 @@ from .errors import (
 from .metrics import trajectory_metrics
 from .model import FrenetBicycle, VehicleParams
 from .mpc import LinearizedMPC, MPCInfo, MPCProblem, MPCResult
+from .mpc.qp import ActiveSetRule
 from .plant import CommonRoadPlant, NonlinearPlant
 from .problems.lane_keeping import QPMPC, MPCConfig, Parametrization
-from .qp import ActiveSetRule
 from .simulate import BaselineController, MPCPolicy, Trajectory, closed_loop
 from .track import Track, load_track, paper_track
 

@@ -477,7 +477,7 @@ def sparse_vs_condensed(closed_loop: dict, eps: float = 1e-6, qps: int = 100) ->
                             sp.csc_matrix((data[perm], a_csc.indices, a_csc.indptr), shape=shape),
                             lo, up, **settings)
             cd_solver = osqp.OSQP()
-            # Dense patterns (explicit zeros kept), as lmpcil.qp.OSQPBackend sets them up.
+            # Dense patterns (explicit zeros kept), as lmpcil.mpc.backends.OSQPBackend sets them up.
             c_rows, c_cols = np.tile(np.arange(3 * n), n), np.repeat(np.arange(n), 3 * n)
             cd_solver.setup(sp.csc_matrix((H[ut], ut), shape=(n, n)),
                             g, sp.csc_matrix((C.T.reshape(-1), (c_rows, c_cols)),

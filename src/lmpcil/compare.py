@@ -7,7 +7,7 @@ Variants (all solve the problem of :mod:`lmpcil.mpc`, D1's parametrization
   iteration; along the previous solution when warm, along the zero-input rollout when cold);
 * ``qp_sqp``: the same, re-linearized until ``max |u - ubar| < 1e-10`` (at most 50 QPs): a KKT
   point of the NLP; its gradient is the Gauss-Newton approximation (see :mod:`lmpcil.mpc`);
-* ``nlp``: :class:`~lmpcil.nlp.NLPMPC` (IPOPT, polished), gradient by the implicit function
+* ``nlp``: :class:`~lmpcil.mpc.nlp.NLPMPC` (IPOPT, polished), gradient by the implicit function
   theorem on the NLP's exact KKT system. ``nlp_sqpmethod`` (CasADi SQP + qrqp) is timed too.
 
 Sections
@@ -126,7 +126,7 @@ class CompareSettings:
 
 def _layers(track, vehicle: VehicleParams, lane_width: float) -> dict:
     from .experiments import D1_PARAMS
-    from .nlp import NLPMPC
+    from .mpc.nlp import NLPMPC
     from .problems.lane_keeping import QPMPC, MPCConfig
 
     cfg = MPCConfig(lane_width=lane_width)
@@ -380,7 +380,7 @@ def compare_instance(problem, x0, theta=None, runtime=None, parametrization=None
 
     Builds :class:`~lmpcil.mpc.LinearizedMPC` with one linearization (``qp_rti``, along the
     zero-input rollout) and re-linearized to convergence (``qp_sqp``: ``sqp_iters=50``,
-    ``sqp_tol=1e-10``) and :class:`~lmpcil.nlp.NLPMPC` (IPOPT, polished) on ``problem`` and
+    ``sqp_tol=1e-10``) and :class:`~lmpcil.mpc.nlp.NLPMPC` (IPOPT, polished) on ``problem`` and
     solves from the states ``x0`` (B, nx). ``theta`` / ``runtime``: the learnable / runtime
     parameters (dicts or tensors as for the layers; None: the declared defaults).
 
@@ -393,7 +393,7 @@ def compare_instance(problem, x0, theta=None, runtime=None, parametrization=None
     """
     from .mpc import LayerConfig, LinearizedMPC
     from .mpc.layer import check_state
-    from .nlp import NLPMPC
+    from .mpc.nlp import NLPMPC
 
     dyn = problem.dynamics
     x0 = check_state(x0, dyn.nx, dyn.states)
@@ -616,7 +616,7 @@ def run_comparison(out_dir, quick: bool = False, progress: bool = True,
     MissingDependencyError
         CasADi (extra ``nlp``) is not installed.
     """
-    from .nlp import NLPMPC
+    from .mpc.nlp import NLPMPC
     from .plots import plot_lap, save_figure
     from .simulate import lap_steps
     from .track import load_track

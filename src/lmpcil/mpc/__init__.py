@@ -9,8 +9,11 @@ The data's path, one module each:
 * :mod:`lmpcil.mpc.linearize` -- Jacobians of the model and the nonlinear rows (analytic or
   :mod:`torch.func`), batched over batch and horizon.
 * :mod:`lmpcil.mpc.condense` -- the linearized problem as a dense QP in the inputs.
-* :mod:`lmpcil.qp` -- the batched QP core: solver backends, polish, implicit KKT backward.
+* :mod:`lmpcil.mpc.qp` -- the batched QP core: active-set polish, KKT residual, implicit KKT
+  backward; forward solvers and cross-check backward methods in :mod:`lmpcil.mpc.backends`.
 * :mod:`lmpcil.mpc.layer` -- :class:`LinearizedMPC`, the torch module tying them together.
+* :mod:`lmpcil.mpc.nlp` -- :class:`~lmpcil.mpc.nlp.NLPMPC`, the same declaration as an NLP
+  (CasADi, extra ``nlp``).
 
 The paper's problem is one instance (:mod:`lmpcil.problems.lane_keeping`); its names
 (``QPMPC``, ``MPCConfig``, ``PARAM_NAMES``, ``condense``, ...) stay importable from here;
@@ -45,10 +48,14 @@ def __getattr__(name: str):
         from ..problems import lane_keeping
 
         return getattr(lane_keeping, name)
+    if name == "NLPMPC":  # imports CasADi only when constructed; kept off the import path
+        from .nlp import NLPMPC
+
+        return NLPMPC
     raise AttributeError(f"module 'lmpcil.mpc' has no attribute {name!r}")
 
 
 __all__ = ["DIFF_METHODS", "LSQ", "TORCH_OPS", "BoundParameters", "Box", "CasadiOps",
            "CompiledProblem", "CondensedQP", "Dynamics", "LayerConfig",
            "LinearRows", "LinearizedMPC", "MPCInfo", "MPCProblem", "MPCResult", "Nonlinear",
-           "Parameter", "Parametrization", "Soft", "TorchOps", "casadi_ops", *_PAPER]
+           "NLPMPC", "Parameter", "Parametrization", "Soft", "TorchOps", "casadi_ops", *_PAPER]

@@ -9,7 +9,7 @@ general linear rows are one constant matrix product, nonlinear rows one batched 
 their Jacobians. The index tables are built once per problem (:class:`CompiledProblem`), so a
 call is a few batched tensor operations whatever the number of terms.
 
-The QP handed to :mod:`lmpcil.qp` is ``min 1/2 v'Hv + g'v  s.t.  l <= C v <= u`` with
+The QP handed to :mod:`lmpcil.mpc.qp` is ``min 1/2 v'Hv + g'v  s.t.  l <= C v <= u`` with
 ``v = (U, e)``, ``e`` the slacks of the soft groups (``e >= 0``, cost ``l1 e + l2/2 e^2``):
 a soft row ``lo <= c'U <= hi`` becomes ``c'U - e <= hi`` and ``c'U + e >= lo``.
 """

@@ -4,7 +4,7 @@
 linearizing the declared :class:`~lmpcil.mpc.problem.MPCProblem` along a trajectory
 ``(xbar, ubar)`` (:mod:`lmpcil.mpc.linearize`) and eliminating the states
 (:mod:`lmpcil.mpc.condense`), with a forward solver and a backward method of
-:mod:`lmpcil.qp` (``kkt``: our active-set polish and implicit KKT adjoint), OSQP's adjoint
+:mod:`lmpcil.mpc.qp` (``kkt``: our active-set polish and implicit KKT adjoint), OSQP's adjoint
 (``osqp``) or cvxpylayers (``cvxpylayers``).
 
 Linearization point (real-time iteration)
@@ -32,10 +32,11 @@ import torch
 
 from .._validate import DTYPE, as_tensor, check_finite, check_option
 from ..errors import InfeasibleError, InvalidInputError, SolverError
-from ..qp import ActiveSetRule, QPBackend, kkt_solve, make_backend
+from .backends.solvers import QPBackend, make_backend
 from .condense import CompiledProblem, CondensedQP, condense
 from .linearize import rollout
 from .problem import BoundParameters, MPCProblem, Parametrization
+from .qp import ActiveSetRule, kkt_solve
 
 DIFF_METHODS = ("kkt", "cvxpylayers", "osqp")
 
@@ -231,10 +232,10 @@ class LinearizedMPC(torch.nn.Module):
                                    cfg.active_set)
             return v, info
         if cfg.diff == "osqp":
-            from ..qp_osqp import osqp_adjoint_solve
+            from .backends.osqp_adjoint import osqp_adjoint_solve
 
             return osqp_adjoint_solve(self.backend, qp, cfg.active_set)
-        from ..qp_cvxpy import CvxpyQP
+        from .backends.cvxpylayers import CvxpyQP
 
         if self._cvx is None or not self._cvx.matches(qp):
             self._cvx = CvxpyQP(qp.H.shape[-1], qp.C.shape[1])

@@ -2,7 +2,7 @@
 
 A model, a nonlinear constraint or a bound written against this namespace (the argument
 conventionally called ``mx``) is the single definition of that function: the QP layer
-evaluates it on batched torch tensors, :class:`~lmpcil.nlp.NLPMPC` on CasADi symbols. There is
+evaluates it on batched torch tensors, :class:`~lmpcil.mpc.nlp.NLPMPC` on CasADi symbols. There is
 no second hand-written copy of any model.
 
 Conventions

@@ -2,7 +2,7 @@
 
 A problem is plain data (frozen dataclasses) plus a few functions; the layer
 :class:`~lmpcil.mpc.layer.LinearizedMPC` turns it into a differentiable QP-MPC, and
-:class:`~lmpcil.nlp.NLPMPC` into an NLP, from the same declaration.
+:class:`~lmpcil.mpc.nlp.NLPMPC` into an NLP, from the same declaration.
 
 The problem, per batch element, over the horizon ``N`` (states ``x_0..x_N``, inputs
 ``u_0..u_{N-1}``)::

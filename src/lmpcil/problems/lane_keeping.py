@@ -34,7 +34,7 @@ from ..mpc.condense import CondensedQP
 from ..mpc.layer import DIFF_METHODS, LayerConfig, LinearizedMPC, MPCResult, check_state
 from ..mpc.problem import LSQ, Box, Dynamics, MPCProblem, Parameter, Soft
 from ..mpc.problem import Parametrization as _Parametrization
-from ..qp import ActiveSetRule
+from ..mpc.qp import ActiveSetRule
 
 STATES = ("vy", "r", "s", "d", "th", "delta")
 INPUTS = ("delta_dot",)

@@ -68,7 +68,7 @@ IPOPT's tiny inactive multipliers (PEERS.md, casadi #2545), so the backward pass
 the solution ``(w, lam_g, lam_x)``:
 
 * the **active set** is: all dynamics rows (equalities), and each inequality row (constraint
-  row or variable bound) that :class:`~lmpcil.qp.ActiveSetRule` (``config.active_set``)
+  row or variable bound) that :class:`~lmpcil.mpc.qp.ActiveSetRule` (``config.active_set``)
   classifies as active -- multiplier of the bound's sign with
   ``|lam_i| > dual_tol * max(1, max_j |lam_j|)`` (over the inequality rows) **and** slack
   ``<= primal_tol * max(1, |bound_i|)``;
@@ -81,9 +81,9 @@ the solution ``(w, lam_g, lam_x)``:
 **Polish** (both solvers, ``polish=True``): the thresholds only give a first guess. Newton's
 method on ``F = 0`` with that active set brings IPOPT's interior-point answer (active rows met
 only to about ``tol``, weakly active rows ambiguous) to round-off; then, as
-:func:`lmpcil.qp.polish` does for the QP, a row whose multiplier has the wrong sign is dropped or
-the most violated inactive row is added, and Newton is repeated, until the point is feasible
-with multipliers of the right sign (at most ``active_set.polish_iters`` rounds; else the
+:func:`lmpcil.mpc.qp.polish` does for the QP, a row whose multiplier has the wrong sign is
+dropped or the most violated inactive row is added, and Newton is repeated, until the point is
+feasible with multipliers of the right sign (at most ``active_set.polish_iters`` rounds; else the
 solver's point is kept). The returned solution, its active set and the gradient are then exact
 for the NLP to round-off (measured: 1e-9 relative to central differences). A solution is
 reported ``"solved"`` when its KKT error (``info.kkt_error``: stationarity, feasibility,
@@ -101,13 +101,14 @@ from typing import Any
 import numpy as np
 import torch
 
-from ._validate import DTYPE, check_option
-from .errors import InfeasibleError, InvalidInputError, LmpcilError, SolverError
-from .model import FrenetBicycle, VehicleParams
-from .mpc.layer import LayerConfig, MPCInfo, MPCResult, check_state
-from .mpc.linearize import rollout
-from .mpc.ops import casadi_ops
-from .mpc.problem import (
+from .._validate import DTYPE, check_option
+from ..errors import InfeasibleError, InvalidInputError, LmpcilError, SolverError
+from ..model import FrenetBicycle, VehicleParams
+from ..problems.lane_keeping import MPCConfig, Parametrization, lane_keeping_problem
+from .layer import LayerConfig, MPCInfo, MPCResult, check_state
+from .linearize import rollout
+from .ops import casadi_ops
+from .problem import (
     Box,
     LinearRows,
     MPCProblem,
@@ -117,8 +118,7 @@ from .mpc.problem import (
     involves_inputs,
     stage_indices,
 )
-from .mpc.problem import Parametrization as _GenericParametrization
-from .problems.lane_keeping import MPCConfig, Parametrization, lane_keeping_problem
+from .problem import Parametrization as _GenericParametrization
 
 NLP_SOLVERS = ("ipopt", "sqpmethod")
 _INFEASIBLE = ("Infeasible_Problem_Detected", "Restoration_Failed", "Infeasible_Problem",
@@ -845,7 +845,7 @@ class NLPMPC(torch.nn.Module):
     def _polish(self, sol: NLPSolution, lower: np.ndarray, upper: np.ndarray) -> None:
         """Certify the active set: Newton on it, then primal-dual corrections.
 
-        As :func:`lmpcil.qp.polish` for the QP: after Newton's method on the KKT conditions of
+        As :func:`lmpcil.mpc.qp.polish` for the QP: after Newton's method on the KKT conditions of
         the current active set, an active row whose multiplier has the wrong sign is dropped
         (the most wrong first), else the most violated inactive row is added, until the point
         is feasible (``rule.feas_tol``, relative) with multipliers of the right sign, for at

@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import torch
 
-from .qp import ActiveSetRule, QPInfo, RawSolution, optimality_error
+from ..qp import ActiveSetRule, QPInfo, optimality_error
+from .solvers import RawSolution
 
 BIG = 1e6
 DEFAULT_SOLVER_ARGS = {"solve_method": "Clarabel", "mode": "dense"}

@@ -1,0 +1,193 @@
+"""Forward QP solvers: OSQP (persistent, warm-started) and any solver of ``qpsolvers``.
+
+A backend takes the batched dense QP of :mod:`lmpcil.mpc.qp` as numpy arrays and returns a
+:class:`RawSolution` (primal, duals in OSQP's sign convention, status, iterations,
+infeasibility certificates); :func:`lmpcil.mpc.qp.solve_batch` then polishes and certifies it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from ...errors import UnknownOptionError
+
+
+@dataclass
+class RawSolution:
+    """What a backend returns, numpy, per batch element."""
+
+    x: np.ndarray  # (B, n)
+    y: np.ndarray  # (B, m)
+    status: list[str]
+    iterations: np.ndarray  # (B,)
+    infeasible_rows: list[np.ndarray] = field(default_factory=list)  # per element: row indices
+    solvers: list | None = None  # the solver objects, for backends that keep them (OSQP)
+
+
+class QPBackend(Protocol):
+    """A forward solver: ``solve(H, g, C, l, u) -> RawSolution`` on numpy arrays (batch first).
+
+    ``status`` entries are ``"solved"``, ``"infeasible"`` or another solver message.
+    """
+
+    name: str
+
+    def solve(self, H, g, C, lower, upper) -> RawSolution: ...
+
+    def reset(self) -> None: ...
+
+
+class OSQPBackend:
+    """OSQP with one persistent solver per batch slot: ``update()`` + warm start, no re-setup.
+
+    The dense pattern of ``H`` (upper triangle) and ``C`` is fixed at setup, so every later
+    call only copies values (``Px``, ``Ax``, ``q``, ``l``, ``u``) and OSQP warm-starts from the
+    slot's previous primal-dual solution, which in a closed-loop rollout is the previous
+    time step of the same trajectory.
+
+    The tolerances are loose (``1e-5``) on purpose: the answer only has to identify the
+    active set, which :func:`polish` then makes exact and certifies. Measured on this machine
+    (batch 128, N = 20, cold start): 173 ms at ``eps = 1e-5`` vs 209 ms at ``1e-7``, all 128
+    elements certified either way; at N = 40, 1.2 s vs 4.5 s.
+    """
+
+    name = "osqp"
+
+    def __init__(self, eps_abs: float = 1e-5, eps_rel: float = 1e-5, max_iter: int = 20000,
+                 persistent: bool = True, **settings):
+        self.persistent = persistent
+        self.settings = {"verbose": False, "polishing": False, "warm_starting": True, **settings,
+                         "eps_abs": eps_abs, "eps_rel": eps_rel, "max_iter": max_iter}
+        self._solvers: dict[int, object] = {}
+        self._shape: tuple[int, int] | None = None
+
+    def reset(self) -> None:
+        """Forget the warm starts (the solver objects and their factorizations are kept)."""
+        for solver in self._solvers.values():
+            solver.warm_start(x=np.zeros(solver.n), y=np.zeros(solver.m))
+
+    def _pattern(self, n: int, m: int):
+        cols = np.concatenate([np.full(j + 1, j) for j in range(n)])
+        rows = np.concatenate([np.arange(j + 1) for j in range(n)])
+        p_ptr = np.concatenate(([0], np.cumsum(np.arange(1, n + 1))))
+        a_rows = np.tile(np.arange(m), n)
+        a_ptr = np.arange(0, m * n + 1, m)
+        return rows, cols, p_ptr, a_rows, a_ptr
+
+    def solver(self, index: int):
+        """The persistent OSQP object of batch slot ``index`` (after a solve)."""
+        return self._solvers[index]
+
+    def solve(self, H, g, C, lower, upper) -> RawSolution:
+        import osqp
+        import scipy.sparse as sp
+
+        batch, n = g.shape
+        m = lower.shape[1]
+        if self._shape != (n, m):
+            self._solvers.clear()
+            self._shape = (n, m)
+            self._pat = self._pattern(n, m)
+        rows, cols, p_ptr, a_rows, a_ptr = self._pat
+        xs, ys = np.zeros((batch, n)), np.zeros((batch, m))
+        status, iters, certs = [], np.zeros(batch, dtype=int), []
+        for b in range(batch):
+            px = np.ascontiguousarray(H[b][rows, cols])
+            ax = np.ascontiguousarray(C[b].T.reshape(-1))
+            solver = self._solvers.get(b) if self.persistent else None
+            if solver is None:
+                solver = osqp.OSQP(algebra="builtin")
+                solver.setup(sp.csc_matrix((px, rows, p_ptr), shape=(n, n)), g[b],
+                             sp.csc_matrix((ax, a_rows, a_ptr), shape=(m, n)), lower[b], upper[b],
+                             **self.settings)
+                self._solvers[b] = solver
+            else:
+                solver.update(Px=px, Ax=ax, q=g[b], l=lower[b], u=upper[b])
+            res = solver.solve(raise_error=False)
+            text = str(res.info.status).lower()
+            iters[b] = res.info.iter
+            if "primal infeasible" in text:
+                status.append("infeasible")
+                cert = np.asarray(res.prim_inf_cert)
+                certs.append(np.nonzero(np.abs(cert) > 1e-6 * max(np.abs(cert).max(), 1e-300))[0])
+            else:
+                # An unfinished ADMM answer is still a good active-set guess for the polish.
+                approx = text in ("solved inaccurate", "maximum iterations reached")
+                status.append("solved" if text == "solved" else ("approximate" if approx else text))
+                certs.append(np.zeros(0, dtype=int))
+            if res.x is not None:
+                xs[b], ys[b] = res.x, res.y
+        solvers = [self._solvers[b] for b in range(batch)]
+        if not self.persistent:
+            self._solvers.clear()
+        return RawSolution(xs, ys, status, iters, certs, solvers)
+
+
+_SPARSE_SOLVERS = ("clarabel", "scs", "highs", "osqp", "piqp", "qpalm", "ecos")
+
+
+class QpsolversBackend:
+    """Any solver of the ``qpsolvers`` package (e.g. ``daqp``, ``proxqp``, ``clarabel``).
+
+    Two-sided rows become ``G = [C; -C]``, ``h = [u; -l]`` (infinite bounds dropped); the dual
+    of row ``i`` is ``z_upper_i - z_lower_i``. These solvers are set up anew on every call.
+    """
+
+    def __init__(self, solver: str, **options):
+        import qpsolvers
+
+        if solver not in qpsolvers.available_solvers:
+            raise UnknownOptionError(
+                f"qpsolvers backend {solver!r} is not installed; available: "
+                f"{', '.join(qpsolvers.available_solvers)}"
+            )
+        self.name = solver
+        self.options = options
+
+    def reset(self) -> None:
+        """Nothing is cached."""
+
+    def solve(self, H, g, C, lower, upper) -> RawSolution:
+        import qpsolvers
+        import scipy.sparse as sp
+
+        batch, n = g.shape
+        m = lower.shape[1]
+        xs, ys = np.zeros((batch, n)), np.zeros((batch, m))
+        status, iters, certs = [], np.zeros(batch, dtype=int), []
+        for b in range(batch):
+            up_rows = np.nonzero(np.isfinite(upper[b]))[0]
+            lo_rows = np.nonzero(np.isfinite(lower[b]))[0]
+            G = np.vstack((C[b][up_rows], -C[b][lo_rows]))
+            h = np.concatenate((upper[b][up_rows], -lower[b][lo_rows]))
+            if self.name in _SPARSE_SOLVERS:
+                problem = qpsolvers.Problem(sp.csc_matrix(H[b]), g[b], sp.csc_matrix(G), h)
+            else:
+                problem = qpsolvers.Problem(H[b], g[b], G, h)
+            sol = qpsolvers.solve_problem(problem, solver=self.name, **self.options)
+            if not sol.found or sol.x is None:
+                status.append("infeasible")
+                certs.append(np.zeros(0, dtype=int))
+                continue
+            xs[b] = sol.x
+            z = np.zeros(m)
+            if sol.z is not None:
+                z[up_rows] += sol.z[: len(up_rows)]
+                z[lo_rows] -= sol.z[len(up_rows):]
+            ys[b] = z
+            status.append("solved")
+            certs.append(np.zeros(0, dtype=int))
+        return RawSolution(xs, ys, status, iters, certs)
+
+
+def make_backend(solver: str, **options) -> QPBackend:
+    """The forward solver named ``solver``: ``"osqp"`` (persistent) or a qpsolvers name."""
+    if solver == "osqp":
+        return OSQPBackend(**options)
+    return QpsolversBackend(solver, **options)
+
+
+__all__ = ["OSQPBackend", "QPBackend", "QpsolversBackend", "RawSolution", "make_backend"]
