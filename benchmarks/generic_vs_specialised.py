@@ -79,7 +79,7 @@ def closed_loop(mpc, plant, steps: int) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="benchmarks/generic_vs_specialised.json")
-    ap.add_argument("--repeats", type=int, default=15)
+    ap.add_argument("--repeats", type=int, default=31)
     ap.add_argument("--steps", type=int, default=150)
     args = ap.parse_args()
     torch.set_num_threads(1)
@@ -96,8 +96,7 @@ def main() -> None:
                                  parametrization=Parametrization(learnable=LEARNABLE)),
             }
             try:
-                med = interleaved(layers, problem, args.repeats if batch < 128 else
-                                  max(5, args.repeats // 2))
+                med = interleaved(layers, problem, args.repeats)
             except Exception as exc:  # noqa: BLE001 - an infeasible seed is reported
                 rows.append({"solver": solver, "batch": batch, "error": str(exc)[:300]})
                 continue

@@ -3,9 +3,10 @@
 With the dynamics linearized along ``(xbar, ubar)``, the states are an affine map of the
 stacked inputs ``U = (u_0, .., u_{N-1})``: ``x_k = z_k + G_k U`` (:func:`eliminate_states`).
 Every cost row and constraint row is then affine in ``U``. All trajectory variables
-``w = (x_0, .., x_N, U)`` are written ``w = Zw + Mw U``, and a row that selects one component
-(a :class:`~lmpcil.mpc.problem.Box` row, a cost term's row) is one gather from ``(Zw, Mw)``;
-general linear rows are one constant matrix product, nonlinear rows one batched product with
+``w = (x_0, .., x_N, U)`` are written ``w = Zw + Mw U``. A row that selects one state (a
+:class:`~lmpcil.mpc.problem.Box` row, a cost term's row) is one gather from ``(z, G)``; rows on
+inputs (input and input-rate cost rows, input boxes) are constant matrices on ``U``; general
+linear rows are one constant matrix product with ``Mw``, nonlinear rows one batched product with
 their Jacobians. The index tables are built once per problem (:class:`CompiledProblem`), so a
 call is a few batched tensor operations whatever the number of terms.
 
@@ -71,6 +72,8 @@ class _Group:
     rows: int
     idx: np.ndarray | None = None    # gather: (K*r,)
     S: torch.Tensor | None = None    # linear: (K*r, nw) constant
+    E: torch.Tensor | None = None    # gather on inputs only: (K*r, N nu) constant selection
+    idx_t: torch.Tensor | None = None  # gather on states only: rows of (z, G) flattened
     soft: object = None
     names: list[str] | None = None
 
@@ -106,13 +109,25 @@ class CompiledProblem:
                 prev = np.array([ui(k - 1, s) if k > 0 else -1 for k in ks for s in t.inputs])
             self.costs.append(_Cost(t, ks, np.array(idx, dtype=np.int64), prev,
                                     len(t.states) + len(t.inputs)))
-        self.cost_idx = torch.as_tensor(np.concatenate([c.idx for c in self.costs]))
+        # Cost rows: state rows are gathers from (z, G); input rows (and input-rate rows) are a
+        # constant matrix Su on U, so they need no per-call gather.
+        idx = np.concatenate([c.idx for c in self.costs])
+        prev = np.concatenate([c.prev_idx if c.prev_idx is not None
+                               else np.full(len(c.idx), -1) for c in self.costs])
+        is_state = idx < self.n_x
+        self.cost_state_pos = torch.as_tensor(np.nonzero(is_state)[0])
+        self.cost_input_pos = torch.as_tensor(np.nonzero(~is_state)[0])
+        self.cost_state_idx = torch.as_tensor(idx[is_state])
+        su = np.zeros((int((~is_state).sum()), self.n_u))
+        for row, (j, q) in enumerate(zip(idx[~is_state], prev[~is_state], strict=True)):
+            su[row, j - self.n_x] += 1.0
+            if q >= 0:
+                su[row, q - self.n_x] -= 1.0
+        self.cost_su = torch.as_tensor(su, dtype=DTYPE)
+        self.cost_su_t = self.cost_su.T.contiguous()
         self.has_rate = any(c.prev_idx is not None for c in self.costs)
-        if self.has_rate:
-            prev = np.concatenate([c.prev_idx if c.prev_idx is not None
-                                   else np.full(len(c.idx), -1) for c in self.costs])
-            self.rate_prev = torch.as_tensor(np.where(prev < 0, 0, prev))
-            self.rate_mask = torch.as_tensor((prev >= 0).astype(np.float64))
+        self.n_cost_state = int(is_state.sum())
+        self.n_cost_input = int((~is_state).sum())
 
         self.groups: list[_Group] = []
         for c in problem.constraints:
@@ -122,7 +137,14 @@ class CompiledProblem:
             if isinstance(c, Box):
                 idx = [j for k in ks for j in ([xi(k, s) for s in c.states]
                                                + [ui(k, s) for s in c.inputs])]
-                grp = _Group(c, "gather", ks, c.rows, idx=np.array(idx, dtype=np.int64))
+                arr = np.array(idx, dtype=np.int64)
+                grp = _Group(c, "gather", ks, c.rows, idx=arr)
+                if (arr < self.n_x).all():
+                    grp.kind, grp.idx_t = "states", torch.as_tensor(arr)
+                elif (arr >= self.n_x).all():
+                    sel = np.zeros((len(arr), self.n_u))
+                    sel[np.arange(len(arr)), arr - self.n_x] = 1.0
+                    grp.kind, grp.E = "inputs", torch.as_tensor(sel, dtype=DTYPE)
                 comps = [*c.states, *c.inputs]
             elif isinstance(c, LinearRows):
                 r = c.rows
@@ -194,13 +216,14 @@ class CompiledProblem:
 
     def to(self, device) -> CompiledProblem:
         """Move the constant tables to ``device``."""
-        for attr in ("cost_idx", "rate_prev", "rate_mask", "C_slack", "slack_l1", "slack_l2",
-                     "_eye_u"):
+        for attr in ("cost_state_pos", "cost_input_pos", "cost_state_idx", "cost_su",
+                     "cost_su_t", "C_slack", "slack_l1", "slack_l2", "_eye_u"):
             if hasattr(self, attr):
                 setattr(self, attr, getattr(self, attr).to(device))
         for grp in self.groups:
-            if grp.S is not None:
-                grp.S = grp.S.to(device)
+            for attr in ("S", "E", "idx_t"):
+                if getattr(grp, attr) is not None:
+                    setattr(grp, attr, getattr(grp, attr).to(device))
         self.device = torch.device(device)
         return self
 
@@ -270,48 +293,69 @@ def condense(cp: CompiledProblem, x0: torch.Tensor, xbar: torch.Tensor, ubar: to
     c = x_next - (a @ xb.unsqueeze(-1)).squeeze(-1) - (bm @ ub.unsqueeze(-1)).squeeze(-1)
     z, G = eliminate_states(x0, a, bm, c)
     n_u = cp.n_u
-    eye = cp._eye_u.expand(batch, n_u, n_u)
-    # w = (X, U) = Zw + Mw U
-    Mw = torch.cat((G.reshape(batch, cp.n_x, n_u), eye), dim=1)
-    Zw = torch.cat((z.reshape(batch, cp.n_x), torch.zeros(batch, n_u, dtype=z.dtype,
-                                                          device=z.device)), dim=1)
+    Gf = G.reshape(batch, cp.n_x, n_u)
+    zf = z.reshape(batch, cp.n_x)
+    mw: list[torch.Tensor] = []
 
-    # ---- cost: residual rows r = M U + c0 - ref, H = 2 M'WM, g = 2 M'W(c0 - ref)
-    Mc = Mw[:, cp.cost_idx]
-    Zc = Zw[:, cp.cost_idx]
+    def full_map():
+        """``w = (X, U) = Zw + Mw U`` (built only for mixed or general linear rows)."""
+        if not mw:
+            eye = cp._eye_u.expand(batch, n_u, n_u)
+            mw.append(torch.cat((Gf, eye), dim=1))
+            mw.append(torch.cat((zf, torch.zeros(batch, n_u, dtype=z.dtype, device=z.device)),
+                                dim=1))
+        return mw[0], mw[1]
+
+    # ---- cost: residual rows r = M U + c - ref, H = 2 M'WM, g = 2 M'W(c - ref)
+    like = zf
     weights, refs, prevs = [], [], []
     for term in cp.costs:
         k, r = len(term.ks), term.rows
-        weights.append(_bkr(evaluate_value(term.term.weight, p), batch, k, r, Zc))
-        refs.append(_bkr(evaluate_value(term.term.reference, p), batch, k, r, Zc))
+        weights.append(_bkr(evaluate_value(term.term.weight, p), batch, k, r, like))
+        refs.append(_bkr(evaluate_value(term.term.reference, p), batch, k, r, like))
         if cp.has_rate:
-            if term.prev_idx is not None and term.term.previous is not None:
-                pv = p[term.term.previous].reshape(batch, 1, r)
-                first = torch.cat((pv, torch.zeros(batch, k - 1, r, dtype=Zc.dtype,
-                                                   device=Zc.device)), dim=1)
-                prevs.append(first.reshape(batch, k * r) if term.ks[0] == 0
-                             else torch.zeros(batch, k * r, dtype=Zc.dtype, device=Zc.device))
-            else:
-                prevs.append(torch.zeros(batch, k * r, dtype=Zc.dtype, device=Zc.device))
+            pv = torch.zeros(batch, k * r, dtype=like.dtype, device=like.device)
+            if term.prev_idx is not None and term.term.previous is not None and term.ks[0] == 0:
+                pv = torch.cat((p[term.term.previous].reshape(batch, r).to(like.dtype),
+                                pv[:, r:]), dim=1)
+            prevs.append(pv)
     w = torch.cat(weights, dim=1) if len(weights) > 1 else weights[0]
     ref = torch.cat(refs, dim=1) if len(refs) > 1 else refs[0]
-    if cp.has_rate:
-        mask = cp.rate_mask
-        Mc = Mc - mask.view(1, -1, 1) * Mw[:, cp.rate_prev]
-        Zc = Zc - torch.cat(prevs, dim=1)
-    res = Zc - ref
-    wm = w.unsqueeze(-1) * Mc
-    H = 2.0 * (Mc.transpose(1, 2) @ wm)
-    g = 2.0 * (wm.transpose(1, 2) @ res.unsqueeze(-1)).squeeze(-1)
+    H = g = None
+    if cp.n_cost_state:
+        Ms = Gf[:, cp.cost_state_idx]
+        ws = w[:, cp.cost_state_pos]
+        rs = zf[:, cp.cost_state_idx] - ref[:, cp.cost_state_pos]
+        wm = ws.unsqueeze(-1) * Ms
+        H = Ms.transpose(1, 2) @ wm
+        g = (wm.transpose(1, 2) @ rs.unsqueeze(-1)).squeeze(-1)
+    if cp.n_cost_input:
+        wu = w[:, cp.cost_input_pos]
+        ru = -ref[:, cp.cost_input_pos]
+        if cp.has_rate:
+            ru = ru - torch.cat(prevs, dim=1)[:, cp.cost_input_pos]
+        sw = cp.cost_su_t.unsqueeze(0) * wu.unsqueeze(1)             # (B, n_u, R_u)
+        Hu = sw @ cp.cost_su
+        gu = (sw @ ru.unsqueeze(-1)).squeeze(-1)
+        H = Hu if H is None else H + Hu
+        g = gu if g is None else g + gu
+    H, g = 2.0 * H, 2.0 * g
 
     # ---- constraints
     Cs, los, his = [], [], []
     xext = None
     for grp in cp.groups:
         k, r = len(grp.ks), grp.rows
-        if grp.kind == "gather":
+        if grp.kind == "states":
+            Cg, Zg = Gf[:, grp.idx_t], zf[:, grp.idx_t]
+        elif grp.kind == "inputs":
+            Cg = grp.E.expand(batch, -1, -1)
+            Zg = torch.zeros(batch, k * r, dtype=like.dtype, device=like.device)
+        elif grp.kind == "gather":
+            Mw, Zw = full_map()
             Cg, Zg = Mw[:, grp.idx], Zw[:, grp.idx]
         elif grp.kind == "linear":
+            Mw, Zw = full_map()
             Cg = grp.S @ Mw
             Zg = (Zw @ grp.S.T)
         else:
@@ -347,8 +391,8 @@ def condense(cp: CompiledProblem, x0: torch.Tensor, xbar: torch.Tensor, ubar: to
             los += [-inf, lo]
             his += [hi, inf]
     if cp.n_slack:
-        zero = torch.zeros(batch, cp.n_slack, dtype=Zw.dtype, device=Zw.device)
-        Cs.append(torch.zeros(batch, cp.n_slack, n_u, dtype=Zw.dtype, device=Zw.device))
+        zero = torch.zeros(batch, cp.n_slack, dtype=like.dtype, device=like.device)
+        Cs.append(torch.zeros(batch, cp.n_slack, n_u, dtype=like.dtype, device=like.device))
         los.append(zero)
         his.append(torch.full_like(zero, np.inf))
     if Cs:
@@ -356,8 +400,8 @@ def condense(cp: CompiledProblem, x0: torch.Tensor, xbar: torch.Tensor, ubar: to
         lower = torch.cat(los, dim=1) if len(los) > 1 else los[0]
         upper = torch.cat(his, dim=1) if len(his) > 1 else his[0]
     else:
-        C = torch.zeros(batch, 0, n_u, dtype=Zw.dtype, device=Zw.device)
-        lower = upper = torch.zeros(batch, 0, dtype=Zw.dtype, device=Zw.device)
+        C = torch.zeros(batch, 0, n_u, dtype=like.dtype, device=like.device)
+        lower = upper = torch.zeros(batch, 0, dtype=like.dtype, device=like.device)
     if cp.n_slack:
         ns = cp.n_slack
         C = torch.cat((C, cp.C_slack.expand(batch, cp.m, ns)), dim=2)
