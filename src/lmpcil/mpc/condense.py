@@ -193,6 +193,7 @@ class CompiledProblem:
                 start += 2 * size
                 col += size
         self.n_slack = col - self.n_u
+        self.shift_perm = torch.as_tensor(self._shift_permutation(), dtype=torch.long)
         self.nv = col
         self.m_groups = start
         self.m = start + self.n_slack
@@ -214,10 +215,31 @@ class CompiledProblem:
         self._eye_u = torch.eye(self.n_u, dtype=DTYPE)
         self.device = torch.device("cpu")
 
+    def _shift_permutation(self) -> np.ndarray:
+        """Row ``i`` of the QP one stage later takes the value of row ``perm[i]`` now.
+
+        Rows of stage ``k`` of a group take those of stage ``k + 1`` (the last stage keeps its
+        own); used to shift the active set of a closed-loop step to the next one.
+        """
+        perm: list[int] = []
+        start = 0
+        blocks = []
+        for grp in self.groups:
+            blocks += [grp] * (1 if grp.soft is None else 2)
+        blocks += [g for g in self.groups if g.soft is not None]  # the e >= 0 rows
+        for grp in blocks:
+            ks, r = grp.ks, grp.rows
+            where = {k: j for j, k in enumerate(ks)}
+            for j, k in enumerate(ks):
+                src = where.get(k + 1, j)
+                perm += [start + src * r + c for c in range(r)]
+            start += len(ks) * r
+        return np.asarray(perm, dtype=np.int64)
+
     def to(self, device) -> CompiledProblem:
         """Move the constant tables to ``device``."""
         for attr in ("cost_state_pos", "cost_input_pos", "cost_state_idx", "cost_su",
-                     "cost_su_t", "C_slack", "slack_l1", "slack_l2", "_eye_u"):
+                     "cost_su_t", "C_slack", "slack_l1", "slack_l2", "_eye_u", "shift_perm"):
             if hasattr(self, attr):
                 setattr(self, attr, getattr(self, attr).to(device))
         for grp in self.groups:
@@ -228,8 +250,43 @@ class CompiledProblem:
         return self
 
 
+# Below this batch size one block-triangular solve (few, larger operations) is faster than the
+# forward recursion (2 N small batched products); above it the recursion wins by far, since the
+# block system is O(N^2 nx^2) per element. Measured on the development machine (ms, N = 20 /
+# 40): batch 1: 0.26 / 0.65 vs 0.86 / 1.6; batch 10: 1.0 / 3.3 vs 1.0 / 2.1; batch 128:
+# 11 / 81 vs 2.4 / 6.2; batch 1024: 151 / 843 vs 12 / 79. Both are exact (equal to round-off).
+RECURSION_MIN_BATCH = 8
+
+
 def eliminate_states(x0, a, bm, c):
     """States as an affine map of the inputs: ``x_k = z_k + G_k U`` (k = 0..N).
+
+    ``a`` (B, N, nx, nx), ``bm`` (B, N, nx, nu), ``c`` (B, N, nx) -> ``z`` (B, N+1, nx), ``G``
+    (B, N+1, nx, N nu). Small batches use :func:`eliminate_states_block`, larger ones
+    :func:`eliminate_states_recursive` (see :data:`RECURSION_MIN_BATCH`).
+    """
+    if a.shape[0] >= RECURSION_MIN_BATCH:
+        return eliminate_states_recursive(x0, a, bm, c)
+    return eliminate_states_block(x0, a, bm, c)
+
+
+def eliminate_states_recursive(x0, a, bm, c):
+    """``z_{k+1} = A_k z_k + c_k``, ``G_{k+1} = A_k G_k + [0 .. B_k .. 0]``: 2 N batched products
+    of ``(nx, nx)`` by ``(nx, k nu)`` blocks, no ``O(N^2 nx^2)`` tensor."""
+    batch, n, nx, nu = a.shape[0], a.shape[1], a.shape[-1], bm.shape[-1]
+    zs = [x0]
+    for k in range(n):
+        zs.append(torch.baddbmm(c[:, k].unsqueeze(-1), a[:, k], zs[-1].unsqueeze(-1)).squeeze(-1))
+    gs = [x0.new_zeros(batch, nx, n * nu)]
+    for k in range(n):
+        gn = a[:, k] @ gs[-1]
+        gn[..., k * nu:(k + 1) * nu] += bm[:, k]
+        gs.append(gn)
+    return torch.stack(zs, dim=1), torch.stack(gs, dim=1)
+
+
+def eliminate_states_block(x0, a, bm, c):
+    """States as an affine map of the inputs by one block-triangular solve.
 
     The dynamics ``x_{k+1} - A_k x_k = B_k u_k + c_k`` stacked over k form one block
     lower-bidiagonal system with unit diagonal; a single batched triangular solve gives all
@@ -413,4 +470,5 @@ def condense(cp: CompiledProblem, x0: torch.Tensor, xbar: torch.Tensor, ubar: to
     return CondensedQP(H, g, C, lower, upper, z, G, cp.row_names, x_next)
 
 
-__all__ = ["CompiledProblem", "CondensedQP", "condense", "eliminate_states"]
+__all__ = ["RECURSION_MIN_BATCH", "CompiledProblem", "CondensedQP", "condense", "eliminate_states",
+           "eliminate_states_block", "eliminate_states_recursive"]

@@ -59,6 +59,12 @@ class LayerConfig:
         SQP stops when the largest change of the linearization point is below this.
     warm_start : bool
         Linearize along the previous solution shifted (True) or always along zero input.
+    warm_active_set : bool
+        With ``diff="kkt"`` and a warm start: first try the previous call's active set shifted
+        by one stage; where :func:`~lmpcil.mpc.qp.polish` certifies a KKT point from it within
+        ``warm_rounds`` rounds, no solver runs (``info.solved_by``).
+    warm_rounds : int
+        Polish rounds allowed from the shifted active set before the solver is called.
     active_set : ActiveSetRule
         Thresholds used to read the active set off an iterative solver's solution.
     """
@@ -70,9 +76,13 @@ class LayerConfig:
     sqp_tol: float = 1e-8
     warm_start: bool = True
     active_set: ActiveSetRule = field(default_factory=ActiveSetRule)
+    warm_active_set: bool = True
+    warm_rounds: int = 3
 
     def __post_init__(self) -> None:
         check_option(self.diff, DIFF_METHODS, "diff method")
+        if self.warm_rounds < 1:
+            raise InvalidInputError(f"warm_rounds must be >= 1, got {self.warm_rounds}")
         if self.sqp_iters < 1:
             raise InvalidInputError(f"sqp_iters must be >= 1, got {self.sqp_iters}")
         if self.diff == "osqp" and self.solver != "osqp":
@@ -91,8 +101,11 @@ class MPCInfo:
     linearization point; ``active``: constraint name -> (B, K, rows) mask of active rows;
     ``slacks``: soft constraint name -> (B, K, rows) slack; ``slack``: all soft rows' slacks
     (B, S) side by side (zeros (B, N) when no group is soft); ``kkt_error``: largest KKT
-    violation of the QP. ``info.active_<name>`` is ``active[name]`` flattened to
-    (B, K * rows), e.g. ``info.active_lane`` (B, N) for the paper's lane rows.
+    violation of the QP; ``solved_by``: per element ``"warm_active_set"`` (the shifted active set
+    of the previous call, certified by the polish: no solver ran), ``"solver"`` or
+    ``"solver+daqp"`` (the solver's active set needed DAQP's to certify).
+    ``info.active_<name>`` is ``active[name]`` flattened to (B, K * rows), e.g.
+    ``info.active_lane`` (B, N) for the paper's lane rows.
     """
 
     status: list[str]
@@ -103,6 +116,7 @@ class MPCInfo:
     slacks: dict[str, torch.Tensor]
     slack: torch.Tensor
     kkt_error: torch.Tensor
+    solved_by: list[str] = field(default_factory=list)
 
     def __getattr__(self, name: str):
         if name.startswith("active_"):
@@ -188,6 +202,8 @@ class LinearizedMPC(torch.nn.Module):
         self._cvx = None
         self._prev_u: torch.Tensor | None = None
         self._prev_x: torch.Tensor | None = None
+        self._prev_active: tuple[torch.Tensor, torch.Tensor] | None = None
+        self.last_linearization: tuple[torch.Tensor, torch.Tensor] | None = None
 
     @property
     def horizon(self) -> int:
@@ -197,6 +213,7 @@ class LinearizedMPC(torch.nn.Module):
     def reset(self) -> None:
         """Forget the warm start (next call linearizes along zero input)."""
         self._prev_u = self._prev_x = None
+        self._prev_active = None
         self.backend.reset()
 
     def resolve(self, x0, theta=None, runtime=None):
@@ -225,11 +242,21 @@ class LinearizedMPC(torch.nn.Module):
         """The condensed QP at the linearization point ``(xbar, ubar)``."""
         return condense(self.compiled, x0, xbar, ubar, p)
 
-    def _solve_qp(self, qp: CondensedQP):
+    def _active_guess(self, batch: int):
+        """The previous call's active set shifted by one stage, or None."""
+        cfg, prev = self.layer_config, self._prev_active
+        if not (cfg.warm_active_set and cfg.warm_start) or prev is None:
+            return None
+        if prev[0].shape[0] != batch or self._prev_u is None:
+            return None
+        perm = self.compiled.shift_perm.to(prev[0].device)
+        return prev[0][:, perm], prev[1][:, perm]
+
+    def _solve_qp(self, qp: CondensedQP, guess=None):
         cfg = self.layer_config
         if cfg.diff == "kkt":
             v, _, info = kkt_solve(self.backend, qp.H, qp.g, qp.C, qp.lower, qp.upper,
-                                   cfg.active_set)
+                                   cfg.active_set, guess)
             return v, info
         if cfg.diff == "osqp":
             from .backends.osqp_adjoint import osqp_adjoint_solve
@@ -251,9 +278,12 @@ class LinearizedMPC(torch.nn.Module):
         batch, n, nu = x0.shape[0], self.horizon, self.problem.nu
         xbar, ubar = self.linearization_point(x0, p)
         step = torch.full((batch,), float("inf"), dtype=DTYPE)
+        guess = self._active_guess(batch)
         for it in range(cfg.sqp_iters):
             qp = self.condense(x0, xbar, ubar, p)
-            v, qinfo = self._solve_qp(qp)
+            v, qinfo = self._solve_qp(qp, guess)
+            if cfg.warm_active_set:
+                guess = (qinfo.at_lower, qinfo.at_upper)  # next SQP iteration: same point
             self._raise_if_infeasible(qinfo.status, qinfo.raw, x0, qp.row_names)
             u = v[:, :cp.n_u].reshape(batch, n, nu)
             x = qp.z + (qp.G @ v[:, :cp.n_u].unsqueeze(1).unsqueeze(-1)).squeeze(-1)
@@ -264,7 +294,9 @@ class LinearizedMPC(torch.nn.Module):
                 ubar, xbar = u.detach(), x[:, :n].detach()
             else:
                 break
+        self.last_linearization = (xbar, ubar)  # of the QP that produced this answer
         self._prev_u, self._prev_x = u.detach(), x.detach()
+        self._prev_active = (qinfo.at_lower, qinfo.at_upper)
         info = self._make_info(qinfo, v.detach(), it + 1, step)
         return MPCResult(u[:, 0], u, x, info)
 
@@ -285,8 +317,9 @@ class LinearizedMPC(torch.nn.Module):
             slack = torch.cat([s.flatten(1) for s in slacks.values()], dim=1)
         else:
             slack = torch.zeros(batch, self.horizon, dtype=v.dtype, device=v.device)
+        by = list(qinfo.solved_by) if qinfo.solved_by else ["solver"] * batch
         return MPCInfo(qinfo.status, qinfo.iterations, sqp_iterations, step, active, slacks,
-                       slack, qinfo.kkt_error)
+                       slack, qinfo.kkt_error, by)
 
     def _raise_if_infeasible(self, status, raw, x0, row_names) -> None:
         bad = [i for i, s in enumerate(status) if s not in ("solved", "solved_inaccurate")]

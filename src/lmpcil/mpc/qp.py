@@ -214,6 +214,7 @@ class QPInfo:
     polished: torch.Tensor
     kkt_error: torch.Tensor
     raw: RawSolution | None = None
+    solved_by: list[str] | None = None  # "warm_active_set", "solver" or "solver+daqp"
 
 
 def _to_np(t: torch.Tensor) -> np.ndarray:
@@ -236,59 +237,119 @@ def _solve_unconstrained(H, g):
                         resid, raw)
 
 
-def solve_batch(backend: QPBackend, H, g, C, lower, upper, rule: ActiveSetRule):
-    """Forward: backend solve + active-set polish. Returns ``(v, y, QPInfo)`` (no autograd)."""
+def _backend_solve(backend: QPBackend, H, g, C, lower, upper):
+    """``(v0, y0, status, iterations, certificate rows)`` of the backend's (unpolished) answer.
+
+    A torch-native backend (``backend.torch_native``) solves on the tensors' device; the
+    others get numpy arrays (on the CPU).
+    """
+    if getattr(backend, "torch_native", False):
+        sol = backend.solve_torch(H, g, C, lower, upper)
+        status = ["infeasible" if bool(i) else ("solved" if bool(c) else "approximate")
+                  for c, i in zip(sol.converged.tolist(), sol.infeasible.tolist(), strict=True)]
+        certs = None
+        if not bool(sol.converged.all()):
+            certs = [np.nonzero(r)[0] for r in sol.certificate.cpu().numpy()]
+        return sol.v, sol.y, status, sol.iterations, certs
+    raw = backend.solve(_to_np(H), _to_np(g), _to_np(C), _to_np(lower), _to_np(upper))
+    v0 = torch.as_tensor(raw.x, dtype=H.dtype, device=H.device)
+    y0 = torch.as_tensor(raw.y, dtype=H.dtype, device=H.device)
+    return v0, y0, raw.status, torch.as_tensor(raw.iterations), raw.infeasible_rows
+
+
+def _solve_cold(backend: QPBackend, H, g, C, lower, upper, rule: ActiveSetRule):
+    """Backend solve, polish from its active set, DAQP retry; per element results."""
+    v0, y0, raw_status, iters, certs = _backend_solve(backend, H, g, C, lower, upper)
+    dev = H.device
+    solved = torch.tensor([s in ("solved", "approximate") for s in raw_status], device=dev)
+    cv = (C @ torch.nan_to_num(v0).unsqueeze(-1)).squeeze(-1)
+    guess_lo, guess_up = rule.classify(cv, torch.nan_to_num(y0), lower, upper)
+    v, y, at_lo, at_up, ok = polish(H, g, C, lower, upper, guess_lo, guess_up, rule)
+    ok = ok & solved
+    by = ["solver" for _ in raw_status]
+    retry = ~ok & solved
+    if retry.any() and backend.name != "daqp":
+        # A dual active-set solver returns an exact active set: polish again from it.
+        idx = torch.nonzero(retry).squeeze(-1)
+        exact = QpsolversBackend("daqp").solve(*(_to_np(t[idx]) for t in
+                                                 (H, g, C, lower, upper)))
+        ve = torch.as_tensor(exact.x, dtype=H.dtype, device=dev)
+        ye = torch.as_tensor(exact.y, dtype=H.dtype, device=dev)
+        ce = (C[idx] @ ve.unsqueeze(-1)).squeeze(-1)
+        glo, gup = rule.classify(ce, ye, lower[idx], upper[idx])
+        sub = polish(H[idx], g[idx], C[idx], lower[idx], upper[idx], glo, gup, rule)
+        for dst, src in zip((v, y, at_lo, at_up, ok), sub, strict=True):
+            dst[idx] = src
+        for i in idx.tolist():
+            by[i] = "solver+daqp"
+    # Elements the polish could not certify keep the solver's own answer, flagged, with the
+    # active set read off that answer (so the backward pass matches what is returned).
+    keep_raw = ~ok
+    v = torch.where(keep_raw.unsqueeze(-1), v0, v)
+    y = torch.where(keep_raw.unsqueeze(-1), y0, y)
+    at_lo = torch.where(keep_raw.unsqueeze(-1), guess_lo, at_lo)
+    at_up = torch.where(keep_raw.unsqueeze(-1), guess_up, at_up)
+    v[~solved] = float("nan")
+    y[~solved] = float("nan")
+    status = []
+    for i, st in enumerate(raw_status):
+        if bool(ok[i]):
+            status.append("solved")
+        elif st == "solved":
+            status.append("solved_inaccurate")
+        else:  # neither the solver nor the polish reached a KKT point
+            status.append("not_converged" if st == "approximate" else st)
+    return v, y, at_lo, at_up, ok, status, iters, certs, by
+
+
+def solve_batch(backend: QPBackend, H, g, C, lower, upper, rule: ActiveSetRule,
+                guess: tuple[torch.Tensor, torch.Tensor] | None = None, warm_rounds: int = 3):
+    """Forward: backend solve + active-set polish. Returns ``(v, y, QPInfo)`` (no autograd).
+
+    ``guess``: masks ``(at_lower, at_upper)`` (B, m) of an expected active set (e.g. the
+    previous closed-loop step's, shifted by one stage). Where :func:`polish` certifies a KKT
+    point from it within ``warm_rounds`` rounds the solver is not called at all
+    (``info.solved_by`` ``"warm_active_set"``); the other elements go to the backend.
+    """
     if lower.shape[-1] == 0:
         return _solve_unconstrained(H, g)
     with torch.no_grad():
-        raw = backend.solve(_to_np(H), _to_np(g), _to_np(C), _to_np(lower), _to_np(upper))
-        v0 = torch.as_tensor(raw.x, dtype=H.dtype)
-        y0 = torch.as_tensor(raw.y, dtype=H.dtype)
-        solved = torch.tensor([s in ("solved", "approximate") for s in raw.status])
-        if not solved.any():
-            nan = torch.full_like(g, float("nan"))
-            empty = torch.zeros_like(lower, dtype=torch.bool)
-            return nan, torch.full_like(lower, float("nan")), QPInfo(
-                raw.status, torch.as_tensor(raw.iterations), empty, empty.clone(),
-                torch.zeros(len(raw.status), dtype=torch.bool),
-                torch.full((len(raw.status),), float("inf"), dtype=H.dtype), raw)
-        cv = (C @ v0.unsqueeze(-1)).squeeze(-1)
-        guess_lo, guess_up = rule.classify(cv, y0, lower, upper)
-        v, y, at_lo, at_up, ok = polish(H, g, C, lower, upper, guess_lo, guess_up, rule)
-        retry = ~ok & solved
-        if retry.any() and backend.name != "daqp":
-            # A dual active-set solver returns an exact active set: polish again from it.
-            idx = torch.nonzero(retry).squeeze(-1)
-            exact = QpsolversBackend("daqp").solve(*(_to_np(t[idx]) for t in
-                                                     (H, g, C, lower, upper)))
-            ve = torch.as_tensor(exact.x, dtype=H.dtype)
-            ye = torch.as_tensor(exact.y, dtype=H.dtype)
-            ce = (C[idx] @ ve.unsqueeze(-1)).squeeze(-1)
-            glo, gup = rule.classify(ce, ye, lower[idx], upper[idx])
-            sub = polish(H[idx], g[idx], C[idx], lower[idx], upper[idx], glo, gup, rule)
-            for dst, src in zip((v, y, at_lo, at_up, ok), sub, strict=True):
-                dst[idx] = src
-        # Elements the polish could not certify keep the solver's own answer, flagged, with
-        # the active set read off that answer (so the backward pass matches what is returned).
-        keep_raw = ~ok
-        v = torch.where(keep_raw.unsqueeze(-1), v0, v)
-        y = torch.where(keep_raw.unsqueeze(-1), y0, y)
-        at_lo = torch.where(keep_raw.unsqueeze(-1), guess_lo, at_lo)
-        at_up = torch.where(keep_raw.unsqueeze(-1), guess_up, at_up)
-        not_solved = ~solved
-        v[not_solved] = float("nan")
-        y[not_solved] = float("nan")
+        batch, dev = g.shape[0], g.device
+        by = ["solver"] * batch
+        todo = torch.ones(batch, dtype=torch.bool, device=dev)
+        if guess is not None:
+            lo, up = guess[0] & torch.isfinite(lower), guess[1] & torch.isfinite(upper)
+            quick = ActiveSetRule(rule.dual_tol, rule.primal_tol, warm_rounds, rule.feas_tol)
+            v, y, at_lo, at_up, ok = polish(H, g, C, lower, upper, lo & ~up, up, quick)
+            todo = ~ok
+            for i in torch.nonzero(ok).squeeze(-1).tolist():
+                by[i] = "warm_active_set"
+        else:
+            v, y = torch.zeros_like(g), torch.zeros_like(lower)
+            at_lo = at_up = torch.zeros_like(lower, dtype=torch.bool)
+            ok = torch.zeros(batch, dtype=torch.bool, device=dev)
+        status = ["solved" if b == "warm_active_set" else "" for b in by]
+        iters = torch.zeros(batch, dtype=torch.long)
+        certs: list = [np.zeros(0, dtype=int) for _ in range(batch)]
+        if todo.any():
+            idx = torch.nonzero(todo).squeeze(-1)
+            full = bool(todo.all())
+            sub = (H, g, C, lower, upper) if full else (H[idx], g[idx], C[idx], lower[idx],
+                                                        upper[idx])
+            vs, ys, los, ups, oks, sts, its, cts, bys = _solve_cold(backend, *sub, rule)
+            if full:
+                v, y, at_lo, at_up, ok = vs, ys, los, ups, oks
+            else:
+                v, y, at_lo, at_up, ok = (t.clone() for t in (v, y, at_lo, at_up, ok))
+                v[idx], y[idx], at_lo[idx], at_up[idx], ok[idx] = vs, ys, los, ups, oks
+            for j, i in enumerate(idx.tolist()):
+                status[i], by[i] = sts[j], bys[j]
+                iters[i] = int(its[j])
+                if cts is not None and j < len(cts):
+                    certs[i] = cts[j]
         err = optimality_error(v, y, H, g, C, lower, upper)
-        status = []
-        for i, s in enumerate(raw.status):
-            if ok[i]:
-                status.append("solved")
-            elif s == "solved":
-                status.append("solved_inaccurate")
-            else:  # neither the solver nor the polish reached a KKT point
-                status.append("not_converged" if s == "approximate" else s)
-
-    info = QPInfo(status, torch.as_tensor(raw.iterations), at_lo, at_up, ok & solved, err, raw)
+        raw = RawSolution(np.zeros((0,)), np.zeros((0,)), status, iters.numpy(), certs)
+    info = QPInfo(status, iters, at_lo, at_up, ok, err, raw, by)
     return v, y, info
 
 
@@ -300,8 +361,8 @@ class KKTQPFunction(torch.autograd.Function):
     """
 
     @staticmethod
-    def forward(ctx, H, g, C, lower, upper, backend, rule, info_out):
-        v, y, info = solve_batch(backend, H, g, C, lower, upper, rule)
+    def forward(ctx, H, g, C, lower, upper, backend, rule, info_out, guess=None):
+        v, y, info = solve_batch(backend, H, g, C, lower, upper, rule, guess)
         info_out.append(info)
         ctx.save_for_backward(H, g, C, lower, upper, v, y, info.at_lower, info.at_upper)
         ctx.mark_non_differentiable(y)
@@ -325,12 +386,15 @@ class KKTQPFunction(torch.autograd.Function):
             inputs = [t.detach().requires_grad_(True) for t in (H, g, C, lower, upper)]
             residual = kkt_residual(v, y, *inputs, at_lo, at_up)
             grads = torch.autograd.grad(residual, inputs, grad_outputs=lam, allow_unused=True)
-        return (*grads, None, None, None)
+        return (*grads, None, None, None, None)
 
 
-def kkt_solve(backend: QPBackend, H, g, C, lower, upper, rule: ActiveSetRule | None = None):
-    """Solve the batched QP and return ``(v, y, info)``; ``v`` is differentiable (``kkt``)."""
+def kkt_solve(backend: QPBackend, H, g, C, lower, upper, rule: ActiveSetRule | None = None,
+              guess: tuple[torch.Tensor, torch.Tensor] | None = None):
+    """Solve the batched QP and return ``(v, y, info)``; ``v`` is differentiable (``kkt``).
+
+    ``guess``: an expected active set (see :func:`solve_batch`)."""
     rule = rule or ActiveSetRule()
     info_out: list[QPInfo] = []
-    v, y = KKTQPFunction.apply(H, g, C, lower, upper, backend, rule, info_out)
+    v, y = KKTQPFunction.apply(H, g, C, lower, upper, backend, rule, info_out, guess)
     return v, y, info_out[0]

@@ -98,7 +98,8 @@ class MPCConfig:
         ``N``, number of steps of ``dt``.
     dt : float
         Sample time [s].
-    solver, solver_options, diff, sqp_iters, sqp_tol, warm_start, active_set
+    solver, solver_options, diff, sqp_iters, sqp_tol, warm_start, active_set, warm_active_set,
+    warm_rounds
         As :class:`lmpcil.mpc.LayerConfig`.
     soft : bool
         Soft lane constraints (L1 + quadratic slack penalty) instead of hard ones.
@@ -119,6 +120,8 @@ class MPCConfig:
     soft_l2: float = 10.0
     warm_start: bool = True
     active_set: ActiveSetRule = field(default_factory=ActiveSetRule)
+    warm_active_set: bool = True
+    warm_rounds: int = 3
 
     def __post_init__(self) -> None:
         if self.diff not in DIFF_METHODS:
@@ -136,7 +139,8 @@ class MPCConfig:
     def layer_config(self) -> LayerConfig:
         """The solver part, as the generic layer's configuration."""
         return LayerConfig(self.solver, self.solver_options, self.diff, self.sqp_iters,
-                           self.sqp_tol, self.warm_start, self.active_set)
+                           self.sqp_tol, self.warm_start, self.active_set, self.warm_active_set,
+                           self.warm_rounds)
 
 
 def _half_width(lane_width: float):

@@ -184,9 +184,14 @@ class QpsolversBackend:
 
 
 def make_backend(solver: str, **options) -> QPBackend:
-    """The forward solver named ``solver``: ``"osqp"`` (persistent) or a qpsolvers name."""
+    """The forward solver named ``solver``: ``"osqp"`` (persistent), ``"torch"`` (batched
+    interior point in torch, :mod:`lmpcil.mpc.backends.torch_ipm`) or a qpsolvers name."""
     if solver == "osqp":
         return OSQPBackend(**options)
+    if solver == "torch":
+        from .torch_ipm import TorchIPMBackend
+
+        return TorchIPMBackend(**options)
     return QpsolversBackend(solver, **options)
 
 
