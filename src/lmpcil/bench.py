@@ -14,11 +14,17 @@ along zero input at the same point (the same QP every repeat, OSQP set up anew).
 Rows of the JSON file written by :func:`run_benchmark` (a list of dicts):
 
 ``backend``
-    ``kkt`` (ours: OSQP forward, active-set polish, implicit KKT backward), ``kkt-daqp`` (the
-    same backward, DAQP forward), ``cvxpylayers`` (our condensed QP in cvxpylayers, Clarabel),
+    ``kkt`` (ours, the default configuration: whatever forward solver that uses, active-set
+    polish, implicit KKT backward), ``kkt-daqp`` / ``kkt-osqp`` / ``kkt-torch`` (the same with
+    the DAQP, OSQP or torch interior-point forward), ``cvxpylayers`` (our condensed QP in
+    cvxpylayers, Clarabel),
     ``osqp.nn.torch`` (``osqp.nn.torch.OSQP``, eps 1e-7, fed the same condensed QP),
-    ``proxsuite`` (``proxsuite.torch.qplayer.QPFunction``, if importable), and the two extra
-    rows ``kkt-closed-loop-step`` and ``osqp-sparse-vs-condensed``.
+    ``proxsuite`` (``proxsuite.torch.qplayer.QPFunction``, if importable), ``qpth``
+    (OptNet's batched interior point ``qpth.qp.QPFunction``, if importable; it pins
+    ``numpy<2`` but runs on numpy 2: install it with ``pip install --no-deps qpth``), and the
+    extra rows ``kkt-closed-loop-step`` (batch 1, warm RTI, no grad), ``plant-step`` (batch 1,
+    the Pacejka plant, ``forward_ms`` per step), ``osqp-sparse-vs-condensed`` and
+    ``train-step-*``.
 ``batch``, ``horizon``
     Batch size ``B`` and horizon ``N``.
 ``forward_ms``
@@ -65,7 +71,8 @@ from .model import DELTA, NU, NX, TH, VY, D, FrenetBicycle, R, S, VehicleParams
 from .problems.lane_keeping import QPMPC, MPCConfig, Parametrization, condense
 
 LEARNABLE = ("W_d", "dbar", "W_th", "W_dd", "W_N", "dbar_N")
-BACKENDS = ("kkt", "kkt-daqp", "cvxpylayers", "osqp.nn.torch", "proxsuite")
+BACKENDS = ("kkt", "kkt-daqp", "kkt-osqp", "kkt-torch", "cvxpylayers", "osqp.nn.torch",
+            "proxsuite", "qpth")
 LANE_WIDTH = 4.5
 FD_STEP = 1e-6
 OSQP_NN_EPS = 1e-7
@@ -254,11 +261,32 @@ def _proxsuite_layer(track, horizon: int) -> _Layer:
     return _Layer(forward, mpc.reset, _default_float64)
 
 
+def _qpth_layer(track, horizon: int) -> _Layer:
+    from qpth.qp import QPFunction, QPSolvers
+
+    mpc = _make_mpc(track, horizon)
+
+    def forward(x0, theta):
+        qp = _condensed(mpc, x0, theta)
+        batch, n = qp.g.shape
+        fin_u, fin_l = torch.isfinite(qp.upper), torch.isfinite(qp.lower)
+        G = torch.cat((qp.C[:, :, :] * fin_u.unsqueeze(-1), -qp.C * fin_l.unsqueeze(-1)), 1)
+        h = torch.cat((torch.where(fin_u, qp.upper, 1.0), torch.where(fin_l, -qp.lower, 1.0)), 1)
+        e = torch.empty(0, dtype=DTYPE)
+        v = QPFunction(verbose=-1, solver=QPSolvers.PDIPM_BATCHED, maxIter=40)(qp.H, qp.g, G, h,
+                                                                             e, e)
+        return v[:, :1]
+
+    return _Layer(forward, mpc.reset)
+
+
 def _make_layer(name: str, track, horizon: int, **options) -> _Layer:
     if name == "kkt":
         return _qpmpc_layer(track, horizon)
-    if name == "kkt-daqp":
-        return _qpmpc_layer(track, horizon, solver="daqp")
+    if name in ("kkt-daqp", "kkt-osqp", "kkt-torch"):
+        return _qpmpc_layer(track, horizon, solver=name.split("-", 1)[1])
+    if name == "qpth":
+        return _qpth_layer(track, horizon)
     if name == "cvxpylayers":
         return _qpmpc_layer(track, horizon, diff="cvxpylayers")
     if name == "osqp.nn.torch":
@@ -266,6 +294,34 @@ def _make_layer(name: str, track, horizon: int, **options) -> _Layer:
     if name == "proxsuite":
         return _proxsuite_layer(track, horizon)
     raise ValueError(f"unknown benchmark backend {name!r}; expected one of {BACKENDS}")
+
+
+def _qpth_note() -> str | None:
+    """None if qpth imports, else why not."""
+    try:
+        import qpth.qp  # noqa: F401
+    except Exception as exc:  # noqa: BLE001 - any import failure is a note, not an error
+        return (f"qpth unavailable ({type(exc).__name__}: {exc}); install it with "
+                "pip install --no-deps qpth")
+    return None
+
+
+def plant_step_times(track, steps: int = 300) -> dict:
+    """Median time of one :class:`lmpcil.plant.NonlinearPlant` step (batch 1, no grad)."""
+    from .plant import NonlinearPlant
+
+    plant = NonlinearPlant(VehicleParams(), track)
+    x = torch.zeros(1, NX, dtype=DTYPE)
+    x[0, D] = 0.5
+    xp = plant.initial_state(x)
+    u = torch.full((1, 1), 0.01, dtype=DTYPE)
+    times = []
+    with torch.no_grad():
+        for _ in range(steps):
+            t0 = time.perf_counter()
+            xp = plant.step(xp, u)
+            times.append((time.perf_counter() - t0) * 1e3)
+    return {"median_ms": statistics.median(times[1:]), "steps": steps}
 
 
 def _proxsuite_note() -> str | None:
@@ -349,7 +405,7 @@ def closed_loop_step_times(track, steps: int = 200, horizon: int = 20) -> dict:
     x[0, D] = 0.5
     xp = plant.initial_state(x)
     theta = torch.tensor([[1.0, 0.0, 1.0, 1.0, 1.0, 0.0]], dtype=DTYPE)
-    times, records = [], []
+    times, records, solved_by = [], [], []
     mpc.reset()
     with torch.no_grad():
         for _ in range(steps):
@@ -360,6 +416,7 @@ def closed_loop_step_times(track, steps: int = 200, horizon: int = 20) -> dict:
             res = mpc(x, theta)
             times.append((time.perf_counter() - t0) * 1e3)
             records.append((x.clone(), xbar.clone(), ubar.clone(), res.u.clone()))
+            solved_by.append(res.info.solved_by[0])
             xp = plant.step(xp, res.u0)
     warm = times[1:]
     return {
@@ -368,6 +425,7 @@ def closed_loop_step_times(track, steps: int = 200, horizon: int = 20) -> dict:
         "first_call_ms": times[0],
         "steps": steps,
         "final_d": float(plant.observe(xp)[0, D]),
+        "warm_active_set_share": solved_by.count("warm_active_set") / max(len(solved_by), 1),
         "plant": "lmpcil.plant.NonlinearPlant",
         "records": records,
         "mpc": mpc,
@@ -573,7 +631,7 @@ def training_step_times(track, diffs: Sequence[str] = ("kkt", "cvxpylayers"), ba
     return rows
 
 
-def run_benchmark(out: str | Path, batches: Sequence[int] = (1, 10, 128),
+def run_benchmark(out: str | Path, batches: Sequence[int] = (1, 10, 128, 1024),
                   horizons: Sequence[int] = (10, 20, 40), repeats: int = 15,
                   backends: Sequence[str] = BACKENDS, progress: bool = True,
                   quick: bool = False, seed: int = 0, budget_s: float = CELL_BUDGET_S,
@@ -627,6 +685,14 @@ def run_benchmark(out: str | Path, batches: Sequence[int] = (1, 10, 128),
              f"osqp.nn.torch: eps_abs = eps_rel = {OSQP_NN_EPS}, joblib threads "
              f"(n_jobs = cpu_count = {os.cpu_count()})"]
     backends = list(backends)
+    if "qpth" in backends:
+        why = _qpth_note()
+        if why is not None:
+            backends.remove("qpth")
+            notes.append(why)
+        else:
+            notes.append("qpth: QPFunction(PDIPM_BATCHED, maxIter 40), fed the same condensed QP "
+                         "as G v <= h (infinite bounds as 0 v <= 1)")
     if "proxsuite" in backends:
         why = _proxsuite_note()
         if why is not None:
@@ -671,7 +737,12 @@ def run_benchmark(out: str | Path, batches: Sequence[int] = (1, 10, 128),
                      "forward_ms": cl["median_ms"], "backward_ms": None, "grad_rel_err": None,
                      "p90_ms": cl["p90_ms"], "first_call_ms": cl["first_call_ms"],
                      "steps": cl["steps"], "plant": cl["plant"], "final_d": cl["final_d"],
+                     "warm_active_set_share": cl["warm_active_set_share"],
                      "repeats": cl["steps"] - 1})
+        ps = plant_step_times(track, steps=max(closed_loop_steps, 30))
+        rows.append({"backend": "plant-step", "batch": 1, "horizon": None,
+                     "forward_ms": ps["median_ms"], "backward_ms": None, "grad_rel_err": None,
+                     "plant": "lmpcil.plant.NonlinearPlant", "repeats": ps["steps"] - 1})
         svc = sparse_vs_condensed(cl, qps=min(100, closed_loop_steps))
         rows.append({"backend": "osqp-sparse-vs-condensed", "batch": 1, "horizon": 20,
                      "forward_ms": svc["condensed_solve_ms"], "backward_ms": None,
@@ -740,13 +811,14 @@ def summarize(rows: list[dict]) -> str:
     out = ["\n".join(lines), ""]
     batches = sorted({r["batch"] for r in grid})
     horizons = sorted({r["horizon"] for r in grid})
-    bh = max(batches) if batches else None
+    bh = (128 if 128 in batches else max(batches)) if batches else None
     nh = 20 if 20 in horizons else (horizons[-1] if horizons else None)
     if bh is not None:
         kkt = _cell(rows, "kkt", bh, nh)
         kt = _total(kkt)
         out.append(f"Headline (batch {bh}, N = {nh}):")
-        for peer in ("cvxpylayers", "osqp.nn.torch", "proxsuite", "kkt-daqp"):
+        for peer in ("cvxpylayers", "osqp.nn.torch", "proxsuite", "qpth", "kkt-daqp",
+                     "kkt-osqp", "kkt-torch"):
             pr = _cell(rows, peer, bh, nh)
             pt = _total(pr)
             if pt is not None and kt:
@@ -757,6 +829,13 @@ def summarize(rows: list[dict]) -> str:
                 out.append(f"- {peer} failed: {pr['error'][:120]}")
         if kkt is not None and kkt.get("grad_rel_err") is not None:
             out.append(f"- kkt grad_rel_err: {kkt['grad_rel_err']:.2g}")
+        big = max(batches)
+        if big > bh:
+            for name in ("kkt", "kkt-torch"):
+                a, b = _total(_cell(rows, name, bh, nh)), _total(_cell(rows, name, big, nh))
+                if a and b:
+                    out.append(f"- {name} per element: batch {big} {1e3 * b / big:.1f} us vs "
+                               f"batch {bh} {1e3 * a / bh:.1f} us")
         out.append(f"- forward+backward vs N at batch {bh}:")
         for name in ("kkt", "kkt-daqp", "cvxpylayers", "osqp.nn.torch", "proxsuite"):
             ts = [(n, _total(_cell(rows, name, bh, n))) for n in horizons]
@@ -768,9 +847,15 @@ def summarize(rows: list[dict]) -> str:
                 out.append(f"  - {name}: {pts} (log-log slope {slope:.2f}; 1 = linear)")
     cl = next((r for r in rows if r["backend"] == "kkt-closed-loop-step"), None)
     if cl is not None:
+        warm = cl.get("warm_active_set_share")
         out.append(f"- closed-loop step (kkt, B=1, N=20, warm RTI, no_grad): median "
                    f"{cl['forward_ms']:.2f} ms, p90 {cl['p90_ms']:.2f} ms over {cl['steps']} "
-                   f"steps (first call {cl['first_call_ms']:.1f} ms)")
+                   f"steps (first call {cl['first_call_ms']:.1f} ms)"
+                   + (f"; solved by the shifted active set alone: {100 * warm:.0f}% of steps"
+                      if warm is not None else ""))
+    ps = next((r for r in rows if r["backend"] == "plant-step"), None)
+    if ps is not None:
+        out.append(f"- plant step (NonlinearPlant, B=1, no_grad): median {ps['forward_ms']:.2f} ms")
     svc = next((r for r in rows if r["backend"] == "osqp-sparse-vs-condensed"), None)
     if svc is not None:
         ratio = svc["sparse_solve_ms"] / svc["condensed_solve_ms"]

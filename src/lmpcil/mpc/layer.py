@@ -47,8 +47,11 @@ class LayerConfig:
 
     Attributes
     ----------
-    solver : str
-        Forward QP solver: ``"osqp"`` (persistent, warm-started) or any ``qpsolvers`` name.
+    solver : str or None
+        Forward QP solver: ``"daqp"`` (exact dual active set, via qpsolvers), ``"osqp"``
+        (persistent, warm-started), ``"torch"`` (batched interior point in torch, on the
+        tensors' device) or any other ``qpsolvers`` name. ``None`` (default): the fastest that
+        certifies, DAQP (``lmpcil bench``), or OSQP with ``diff="osqp"``.
     solver_options : mapping
         Passed to the solver (e.g. ``{"eps_abs": 1e-8}`` for OSQP).
     diff : str
@@ -69,7 +72,7 @@ class LayerConfig:
         Thresholds used to read the active set off an iterative solver's solution.
     """
 
-    solver: str = "osqp"
+    solver: str | None = None
     solver_options: Mapping[str, float] = field(default_factory=dict)
     diff: str = "kkt"
     sqp_iters: int = 1
@@ -85,6 +88,8 @@ class LayerConfig:
             raise InvalidInputError(f"warm_rounds must be >= 1, got {self.warm_rounds}")
         if self.sqp_iters < 1:
             raise InvalidInputError(f"sqp_iters must be >= 1, got {self.sqp_iters}")
+        if self.solver is None:
+            object.__setattr__(self, "solver", "osqp" if self.diff == "osqp" else "daqp")
         if self.diff == "osqp" and self.solver != "osqp":
             raise InvalidInputError(
                 "diff='osqp' differentiates OSQP's own solution: use solver='osqp' with it "

@@ -261,6 +261,17 @@ def _solve_cold(backend: QPBackend, H, g, C, lower, upper, rule: ActiveSetRule):
     """Backend solve, polish from its active set, DAQP retry; per element results."""
     v0, y0, raw_status, iters, certs = _backend_solve(backend, H, g, C, lower, upper)
     dev = H.device
+    bad = [i for i, st in enumerate(raw_status) if st == "infeasible"
+           and (certs is None or i >= len(certs) or len(certs[i]) == 0)]
+    if bad:  # name the rows: the interior point's duals diverge along a Farkas certificate
+        from .backends.torch_ipm import ipm_solve
+
+        idx = torch.as_tensor(bad, device=dev)
+        sol = ipm_solve(H[idx], g[idx], C[idx], lower[idx], upper[idx])
+        certs = list(certs) if certs else [np.zeros(0, dtype=int) for _ in raw_status]
+        certs += [np.zeros(0, dtype=int)] * (len(raw_status) - len(certs))
+        for j, i in enumerate(bad):
+            certs[i] = np.nonzero(sol.certificate[j].cpu().numpy())[0]
     solved = torch.tensor([s in ("solved", "approximate") for s in raw_status], device=dev)
     cv = (C @ torch.nan_to_num(v0).unsqueeze(-1)).squeeze(-1)
     guess_lo, guess_up = rule.classify(cv, torch.nan_to_num(y0), lower, upper)

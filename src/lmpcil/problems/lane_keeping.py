@@ -110,7 +110,7 @@ class MPCConfig:
     lane_width: float = 4.5
     horizon: int = 20
     dt: float = 0.1
-    solver: str = "osqp"
+    solver: str | None = None
     solver_options: Mapping[str, float] = field(default_factory=dict)
     diff: str = "kkt"
     sqp_iters: int = 1
@@ -134,7 +134,7 @@ class MPCConfig:
             raise InvalidInputError(
                 "diff='cvxpylayers' supports hard lane constraints only; use diff='kkt' with "
                 "soft=True")
-        self.layer_config()
+        object.__setattr__(self, "solver", self.layer_config().solver)  # None -> the default
 
     def layer_config(self) -> LayerConfig:
         """The solver part, as the generic layer's configuration."""
