@@ -131,21 +131,53 @@ def optimality_error(v, y, H, g, C, lower, upper):
     return torch.stack(parts, dim=-1).amax(-1)
 
 
+def reduced_kkt_solve(H, C, active, top, bottom):
+    """Solve the KKT system of :func:`kkt_matrix` with only the active rows, batched.
+
+    ``[[H, C_A'], [C_A, 0]] [x; y_A] = [top; bottom_A]`` and ``y_i = -bottom_i`` on inactive
+    rows (which the full system's ``-y_i = bottom_i`` gives; callers pass zeros there). The
+    active rows of every element are gathered to the front and padded to the batch's largest
+    active count ``k`` (padding rows: ``-y = 0``), so the LU factors ``(n + k)`` instead of
+    ``(n + m)`` unknowns: at N = 20 with 3 N rows, 20 + k against 80. Returns ``(x, y, info)``
+    with ``y`` (B, m) and ``info`` (B,) nonzero where the system is singular. One step of
+    iterative refinement with the same LU factors brings the residual to round-off.
+    """
+    batch, m, n = C.shape
+    k = int(active.sum(-1).max()) if m else 0
+    if k == 0:
+        x, info = torch.linalg.solve_ex(H, top)
+        return x, -bottom * (~active), info
+    order = torch.sort((~active).to(torch.uint8), dim=-1, stable=True).indices[:, :k]
+    real = torch.gather(active, 1, order)
+    realf = real.to(H.dtype)
+    ca = torch.gather(C, 1, order.unsqueeze(-1).expand(batch, k, n)) * realf.unsqueeze(-1)
+    kkt = torch.cat((torch.cat((H, ca.transpose(-1, -2)), dim=-1),
+                     torch.cat((ca, torch.diag_embed(realf - 1.0)), dim=-1)), dim=-2)
+    rhs = torch.cat((top, torch.gather(bottom, 1, order) * realf), dim=-1).unsqueeze(-1)
+    lu, piv, info = torch.linalg.lu_factor_ex(kkt)
+    z = torch.linalg.lu_solve(lu, piv, rhs)
+    # one step of iterative refinement with the same factors: residuals to round-off
+    z = (z + torch.linalg.lu_solve(lu, piv, rhs - kkt @ z)).squeeze(-1)
+    y = (-bottom * (~active)).scatter(1, order, z[:, n:] * realf + torch.gather(
+        -bottom * (~active), 1, order) * (1.0 - realf))
+    return z[:, :n], y, info
+
+
 def solve_on_active_set(H, g, C, lower, upper, at_lower, at_upper):
     """Exact solution ``(v, y)`` of the equality-constrained QP on the given active set.
 
-    Elements whose KKT matrix is singular (active rows linearly dependent: LICQ fails) come
-    back as NaN.
+    Only the active rows enter the factorization (:func:`reduced_kkt_solve`). Elements whose
+    KKT matrix is singular (active rows linearly dependent: LICQ fails) come back as NaN.
     """
-    n = H.shape[-1]
-    active = (at_lower | at_upper).to(H.dtype)
+    active = at_lower | at_upper
     b = _active_bound(lower, upper, at_lower, at_upper)
-    rhs = torch.cat((-g, active * b), dim=-1)
-    z, info = torch.linalg.solve_ex(kkt_matrix(H, C, at_lower, at_upper), rhs)
+    v, y, info = reduced_kkt_solve(H, C, active, -g, active.to(H.dtype) * b)
     singular = info != 0
     if singular.any():
-        z = torch.where(singular.unsqueeze(-1), torch.full_like(z, float("nan")), z)
-    return z[..., :n], z[..., n:]
+        nan = float("nan")
+        v = torch.where(singular.unsqueeze(-1), torch.full_like(v, nan), v)
+        y = torch.where(singular.unsqueeze(-1), torch.full_like(y, nan), y)
+    return v, y
 
 
 def polish(H, g, C, lower, upper, at_lower, at_upper, rule: ActiveSetRule):
@@ -384,8 +416,8 @@ class KKTQPFunction(torch.autograd.Function):
         H, g, C, lower, upper, v, y, at_lo, at_up = ctx.saved_tensors
         if grad_v is None:
             grad_v = torch.zeros_like(v)
-        rhs = torch.cat((-grad_v, torch.zeros_like(y)), dim=-1)
-        lam, err = torch.linalg.solve_ex(kkt_matrix(H, C, at_lo, at_up), rhs)
+        lam_v, lam_y, err = reduced_kkt_solve(H, C, at_lo | at_up, -grad_v, torch.zeros_like(y))
+        lam = torch.cat((lam_v, lam_y), dim=-1)
         if (err != 0).any():
             bad = torch.nonzero(err != 0).squeeze(-1).tolist()
             raise SolverError(
