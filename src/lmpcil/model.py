@@ -272,8 +272,18 @@ class FrenetBicycle:
 
     def f(self, x: torch.Tensor, u: torch.Tensor, stiffness_scale=None) -> torch.Tensor:
         """Continuous-time derivative ``x_dot = f(x, u)``, shape ``(..., 6)``."""
-        kappa = self.track.curvature(x[..., S])
+        kappa = self._curvature(x[..., S])
         return self._f(x, u, kappa, self._coefficients(stiffness_scale))[0]
+
+    def _curvature(self, s):
+        fast = getattr(self.track, "curvature_unchecked", None)
+        return fast(s) if fast is not None else self.track.curvature(s)
+
+    def _curvature_and_slope(self, s):
+        fast = getattr(self.track, "curvature_and_slope_unchecked", None)
+        if fast is not None:
+            return fast(s)
+        return self.track.curvature(s), self.track.curvature_derivative(s)
 
     def _f(self, x, u, kappa, coeffs):
         vy, r, _, d, th, delta = x.unbind(-1)
@@ -285,8 +295,7 @@ class FrenetBicycle:
         """Analytic ``(df/dx, df/du, f)``: shapes ``(..., 6, 6)``, ``(..., 6, 1)``, ``(..., 6)``."""
         vy, d = x[..., VY], x[..., D]
         coeffs = self._coefficients(stiffness_scale)
-        kappa = self.track.curvature(x[..., S])
-        dkappa = self.track.curvature_derivative(x[..., S])
+        kappa, dkappa = self._curvature_and_slope(x[..., S])
         f, s_dot, den, cth, sth = self._f(x, u, kappa, coeffs)
         vx = self.params.vx
         ds_dvy = -sth / den

@@ -235,7 +235,8 @@ class NonlinearPlant:
         fyf, fyr = self.tire_forces(xp)
         cos_delta = torch.cos(delta)
         vx = p.vx
-        kappa = self.track.curvature(s)
+        fast = getattr(self.track, "curvature_unchecked", None)  # xp was checked in step()
+        kappa = fast(s) if fast is not None else self.track.curvature(s)
         cth, sth = torch.cos(th), torch.sin(th)
         s_dot = (vx * cth - vy * sth) / (1.0 - kappa * d)
         rate = self._steering_rate(xp, u)

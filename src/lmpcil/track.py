@@ -431,6 +431,15 @@ class Track:
         slope = torch.index_select(T["slope"], 0, flat).reshape(idx.shape)
         return ka + slope * sm
 
+    def curvature_and_slope_unchecked(self, s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(kappa(s), dkappa/ds)`` of a float64 tensor with one segment search, unchecked
+        (the models' inner loops call it with states validated upstream)."""
+        sm, idx, T = self._locate(s)
+        flat = idx.reshape(-1)
+        ka = torch.index_select(T["ka"], 0, flat).reshape(idx.shape)
+        slope = torch.index_select(T["slope"], 0, flat).reshape(idx.shape)
+        return ka + slope * sm, slope
+
     def curvature_derivative(self, s: Any) -> torch.Tensor:
         """Curvature rate ``d kappa / d s`` (1/m^2), piecewise constant, same shape as ``s``.
 
