@@ -350,3 +350,41 @@ def test_linear_rows_equal_the_same_box():
     rb = LinearizedMPC(b, LayerConfig(solver="daqp"))(x0, theta, run)
     assert ra.info.active["b"].any()
     torch.testing.assert_close(ra.u, rb.u, rtol=0, atol=1e-12)
+
+
+def test_rate_term_previous_enters_stage_zero_wherever_it_is_listed():
+    def g_of(stages):
+        cost = (LSQ("effort", inputs=("acc", "push"), weight=0.1),
+                LSQ("jerk", inputs=("acc",), weight=1.0, rate=True, previous="acc_prev",
+                    stages=stages))
+        mpc = LinearizedMPC(double_integrator(cost=cost, constraints=()),
+                            LayerConfig(solver="daqp"))
+        theta = {"W_pos": 1.0, "target": torch.zeros(8, 1, dtype=F64)}
+        run = {"acc_prev": torch.tensor([[5.0]], dtype=F64)}
+        return mpc.condense(*_cold(mpc, torch.zeros(1, 2, dtype=F64), theta, run)).g[0]
+
+    torch.testing.assert_close(g_of([2, 1, 0]), g_of([0, 1, 2]), rtol=0, atol=1e-12)
+    assert float(g_of([0, 1, 2])[0]) == pytest.approx(-2 * 1.0 * 5.0)
+
+
+def test_value_shapes_are_checked_with_the_owner_named():
+    cost = (LSQ("pos", states=("pos",), weight=np.array([1.0]), reference=(0.5,),
+                stages=slice(1, None)),
+            LSQ("effort", inputs=("acc", "push"), weight=np.array([0.2, 1.0])))
+    pb = double_integrator(cost=cost, constraints=())
+    mpc = LinearizedMPC(pb, LayerConfig(solver="daqp"))
+    run = {"acc_prev": torch.zeros(1, 1, dtype=F64)}
+    theta = {"W_pos": 1.0, "target": torch.zeros(8, 1, dtype=F64)}
+    assert mpc(torch.zeros(1, 2, dtype=F64), theta, run).info.status == ["solved"]
+    bad = (LSQ("effort", inputs=("acc", "push"), weight=np.array([0.2, 1.0, 3.0])),)
+    mpc = LinearizedMPC(double_integrator(cost=bad, constraints=()), LayerConfig(solver="daqp"))
+    with pytest.raises(InvalidInputError, match="'effort': weight.*does not broadcast"):
+        mpc(torch.zeros(1, 2, dtype=F64), theta, run)
+
+
+def test_rate_term_declarations_are_checked():
+    with pytest.raises(InvalidInputError, match="stage 0 alone needs previous="):
+        double_integrator(cost=(LSQ("j", inputs=("acc",), rate=True, stages=0),))
+    with pytest.raises(InvalidInputError, match="one per selected input"):
+        double_integrator(cost=(LSQ("j", inputs=("acc", "push"), rate=True,
+                                    previous="acc_prev"),))

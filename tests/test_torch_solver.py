@@ -141,3 +141,17 @@ def test_recursive_and_block_elimination_agree(batch):
                   + (bm[:, k] @ u[:, k * nu:(k + 1) * nu].unsqueeze(-1)).squeeze(-1) + c[:, k])
     pred = z2 + (g2 @ u.unsqueeze(1).unsqueeze(-1)).squeeze(-1)
     torch.testing.assert_close(pred, torch.stack(xs, 1), rtol=1e-10, atol=1e-10)
+
+
+def test_interior_point_stopped_early_is_not_called_infeasible():
+    """Only a Farkas direction proves infeasibility; an unfinished solve goes to the polish."""
+    H = torch.eye(1, dtype=F64).expand(1, 1, 1)
+    g = torch.full((1, 1), -10.0, dtype=F64)
+    C = torch.eye(1, dtype=F64).expand(1, 1, 1)
+    lo, up = torch.full((1, 1), -1.0, dtype=F64), torch.full((1, 1), 1.0, dtype=F64)
+    sol = ipm_solve(H, g, C, lo, up, max_iter=2)
+    assert not bool(sol.converged[0]) and not bool(sol.infeasible[0])
+    from lmpcil.mpc.backends.torch_ipm import TorchIPMBackend
+
+    v, _, info = kkt_solve(TorchIPMBackend(max_iter=2), H, g, C, lo, up)
+    assert info.status == ["solved"] and float(v[0, 0]) == pytest.approx(1.0, abs=1e-14)

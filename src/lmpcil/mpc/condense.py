@@ -23,6 +23,7 @@ import numpy as np
 import torch
 
 from .._validate import DTYPE
+from ..errors import InvalidInputError
 from .linearize import constraint_jacobians, dynamics_jacobians
 from .problem import (
     LSQ,
@@ -106,14 +107,15 @@ class CompiledProblem:
                                            + [ui(k, s) for s in t.inputs])]
             prev = None
             if t.rate:
-                prev = np.array([ui(k - 1, s) if k > 0 else -1 for k in ks for s in t.inputs])
+                prev = np.array([ui(k - 1, s) if k > 0 else -1 for k in ks for s in t.inputs],
+                                dtype=np.int64)
             self.costs.append(_Cost(t, ks, np.array(idx, dtype=np.int64), prev,
                                     len(t.states) + len(t.inputs)))
         # Cost rows: state rows are gathers from (z, G); input rows (and input-rate rows) are a
         # constant matrix Su on U, so they need no per-call gather.
         idx = np.concatenate([c.idx for c in self.costs])
         prev = np.concatenate([c.prev_idx if c.prev_idx is not None
-                               else np.full(len(c.idx), -1) for c in self.costs])
+                               else np.full(len(c.idx), -1, dtype=np.int64) for c in self.costs])
         is_state = idx < self.n_x
         self.cost_state_pos = torch.as_tensor(np.nonzero(is_state)[0])
         self.cost_input_pos = torch.as_tensor(np.nonzero(~is_state)[0])
@@ -314,25 +316,45 @@ def eliminate_states_block(x0, a, bm, c):
     return z, G
 
 
-def _bkr(value, batch: int, k: int, r: int, like: torch.Tensor) -> torch.Tensor:
-    """A declared value as ``(B, K*r)``: numbers, ``(B,)``, ``(B, r)``, ``(B, K, 1)``, ..."""
-    if not isinstance(value, torch.Tensor):
+def _bkr(value, batch: int, k: int, r: int, like: torch.Tensor,
+         owner: str = "a value") -> torch.Tensor:
+    """A declared value as ``(B, K*r)``.
+
+    Numbers and constant arrays broadcast against ``(K, r)``; tensors (from parameters) have
+    the batch leading: ``(B,)``, ``(B, r)``, ``(B, K, 1)``, ``(B, K, r)``.
+    """
+    if isinstance(value, (int, float)):
         return torch.full((batch, k * r), float(value), dtype=like.dtype, device=like.device)
+    if not isinstance(value, torch.Tensor):  # a constant array: no batch dimension
+        const = torch.as_tensor(value, dtype=like.dtype, device=like.device)
+        try:
+            return torch.broadcast_to(const, (k, r)).reshape(1, k * r).expand(batch, k * r)
+        except RuntimeError as exc:
+            raise InvalidInputError(f"{owner} of shape {tuple(const.shape)} does not broadcast "
+                                    f"to (stages={k}, rows={r})") from exc
+    value = value.to(dtype=like.dtype, device=like.device)
     if value.ndim == 0:
-        return value.to(like.dtype).expand(batch, k * r)
+        return value.expand(batch, k * r)
     extra = value.ndim - 1
-    if extra > 2:
-        raise ValueError(f"a value of shape {tuple(value.shape)} does not broadcast to "
-                         f"(batch, {k}, {r})")
-    view = value.reshape(value.shape[0], *([1] * (2 - extra)), *value.shape[1:])
-    return view.expand(batch, k, r).reshape(batch, k * r)
+    shape = tuple(value.shape[1:])
+    try:
+        if extra > 2:
+            raise RuntimeError
+        torch.broadcast_shapes(shape, (k, r))
+        view = value.reshape(value.shape[0], *([1] * (2 - extra)), *shape)
+        return view.expand(batch, k, r).reshape(batch, k * r)
+    except RuntimeError as exc:
+        raise InvalidInputError(
+            f"{owner}: a value of shape {shape} per batch element does not broadcast to "
+            f"(stages={k}, rows={r}); give a scalar, ({r},), ({k}, 1) or ({k}, {r})") from exc
 
 
 def _bounds(con, p, batch, k, r, like):
     lo = evaluate_value(con.lower, p)
     hi = evaluate_value(con.upper, p)
-    lo = _bkr(-np.inf if lo is None else lo, batch, k, r, like)
-    hi = _bkr(np.inf if hi is None else hi, batch, k, r, like)
+    lo = _bkr(-np.inf if lo is None else lo, batch, k, r, like,
+              f"constraint {con.name!r}: lower")
+    hi = _bkr(np.inf if hi is None else hi, batch, k, r, like, f"constraint {con.name!r}: upper")
     return lo, hi
 
 
@@ -368,14 +390,17 @@ def condense(cp: CompiledProblem, x0: torch.Tensor, xbar: torch.Tensor, ubar: to
     weights, refs, prevs = [], [], []
     for term in cp.costs:
         k, r = len(term.ks), term.rows
-        weights.append(_bkr(evaluate_value(term.term.weight, p), batch, k, r, like))
-        refs.append(_bkr(evaluate_value(term.term.reference, p), batch, k, r, like))
+        weights.append(_bkr(evaluate_value(term.term.weight, p), batch, k, r, like,
+                            f"cost term {term.term.name!r}: weight"))
+        refs.append(_bkr(evaluate_value(term.term.reference, p), batch, k, r, like,
+                         f"cost term {term.term.name!r}: reference"))
         if cp.has_rate:
-            pv = torch.zeros(batch, k * r, dtype=like.dtype, device=like.device)
-            if term.prev_idx is not None and term.term.previous is not None and term.ks[0] == 0:
-                pv = torch.cat((p[term.term.previous].reshape(batch, r).to(like.dtype),
-                                pv[:, r:]), dim=1)
-            prevs.append(pv)
+            pv = torch.zeros(batch, k, r, dtype=like.dtype, device=like.device)
+            if term.prev_idx is not None and term.term.previous is not None and 0 in term.ks:
+                j = term.ks.index(0)  # u_{-1} enters the row of stage 0, wherever it is listed
+                pv = torch.cat((pv[:, :j], p[term.term.previous].reshape(batch, 1, r).to(
+                    like.dtype), pv[:, j + 1:]), dim=1)
+            prevs.append(pv.reshape(batch, k * r))
     w = torch.cat(weights, dim=1) if len(weights) > 1 else weights[0]
     ref = torch.cat(refs, dim=1) if len(refs) > 1 else refs[0]
     H = g = None

@@ -225,7 +225,7 @@ class LinearizedMPC(torch.nn.Module):
         """``(x0 (B, nx), parameter values)`` of a call, checked."""
         dyn = self.problem.dynamics
         x0 = check_state(x0, dyn.nx, dyn.states)
-        p = self.parametrization.resolve(theta, x0.shape[0], runtime)
+        p = self.parametrization.resolve(theta, x0.shape[0], runtime, device=x0.device)
         return x0, p
 
     def linearization_point(self, x0: torch.Tensor, p) -> tuple[torch.Tensor, torch.Tensor]:
@@ -261,7 +261,7 @@ class LinearizedMPC(torch.nn.Module):
         cfg = self.layer_config
         if cfg.diff == "kkt":
             v, _, info = kkt_solve(self.backend, qp.H, qp.g, qp.C, qp.lower, qp.upper,
-                                   cfg.active_set, guess)
+                                   cfg.active_set, guess, cfg.warm_rounds)
             return v, info
         if cfg.diff == "osqp":
             from .backends.osqp_adjoint import osqp_adjoint_solve
@@ -280,9 +280,11 @@ class LinearizedMPC(torch.nn.Module):
     def solve(self, x0: torch.Tensor, p) -> MPCResult:
         """Solve from checked ``x0`` (B, nx) and resolved parameter values ``p``."""
         cfg, cp = self.layer_config, self.compiled
+        if cp.device != x0.device:  # the constant tables follow the data
+            cp.to(x0.device)
         batch, n, nu = x0.shape[0], self.horizon, self.problem.nu
         xbar, ubar = self.linearization_point(x0, p)
-        step = torch.full((batch,), float("inf"), dtype=DTYPE)
+        step = torch.full((batch,), float("inf"), dtype=DTYPE, device=x0.device)
         guess = self._active_guess(batch)
         for it in range(cfg.sqp_iters):
             qp = self.condense(x0, xbar, ubar, p)
@@ -343,11 +345,11 @@ class LinearizedMPC(torch.nn.Module):
                 f"MPC QP not solved for batch element {b} (solver status {status[b]!r}) at "
                 f"state [{pretty}]; try a larger solver max_iter or another solver "
                 "(solver='daqp')")
-        soft = [g.con.name for g in self.compiled.groups if g.soft is None]
+        hard = [g.con.name for g in self.compiled.groups if g.soft is None]
         raise InfeasibleError(
             f"MPC QP infeasible for batch element {b} (of {len(bad)} failing) at state [{pretty}]"
             f"{'; rows in the infeasibility certificate: ' + ', '.join(rows) if rows else ''}. "
-            f"The hard constraints ({', '.join(soft)}) cannot be met from this state; "
+            f"The hard constraints ({', '.join(hard)}) cannot be met from this state; "
             f"{self._soft_hint()}",
             batch_index=b, state=state, rows=rows)
 

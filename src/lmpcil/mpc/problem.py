@@ -241,8 +241,12 @@ class BoundParameters:
                     f"{what} is missing {'learnable' if what == 'theta' else 'runtime'} "
                     f"parameters {missing}")
             items = {n: as_tensor(values[n], f"{what}[{n!r}]") for n in names}
+            if device is not None:
+                items = {n: v.to(device) for n, v in items.items()}
         else:
             t = as_tensor(values, what)
+            if device is not None:
+                t = t.to(device)
             width = sum(self.declared[n].size for n in names)
             if t.ndim != 2 or t.shape[1] != width or t.shape[0] != batch:
                 raise InvalidInputError(
@@ -386,7 +390,8 @@ class LSQ:
     The residual ``r_k`` is the selected states and inputs at stage ``k`` (one row per name),
     or, with ``rate=True`` (inputs only), the input change ``u_k - u_{k-1}``; at ``k = 0`` the
     previous input is the parameter named by ``previous`` (shape ``(len(inputs),)``), or, with
-    ``previous=None``, stage 0 is left out.
+    ``previous=None``, stage 0 is left out (so a per-stage value then has ``K`` = the number of
+    selected stages other than 0).
 
     Attributes
     ----------
@@ -641,6 +646,17 @@ class MPCProblem:
                         f"declared: {', '.join(names) or 'none'}")
             count = n if involves_inputs(item) else n + 1
             ks = stage_indices(item.stages, count, item.name)
+            if isinstance(item, LSQ) and item.rate:
+                if item.previous is None and ks == [0]:
+                    raise InvalidInputError(
+                        f"cost term {item.name!r}: a rate term at stage 0 alone needs "
+                        "previous= (the parameter holding u_-1); without it stage 0 is left out")
+                if item.previous is not None and item.previous in names:
+                    size = self.parameters[names.index(item.previous)].size
+                    if size != len(item.inputs):
+                        raise InvalidInputError(
+                            f"cost term {item.name!r}: previous={item.previous!r} has {size} "
+                            f"entries, one per selected input ({len(item.inputs)}) is needed")
             if not involves_inputs(item) and 0 in ks and not isinstance(item, LSQ):
                 raise InvalidInputError(
                     f"constraint {item.name!r} involves states only and includes stage 0, the "

@@ -192,13 +192,14 @@ def polish(H, g, C, lower, upper, at_lower, at_upper, rule: ActiveSetRule):
     were dependent.
     """
     batch, m = H.shape[0], lower.shape[-1]
-    converged = torch.zeros(batch, dtype=torch.bool)
+    dev = H.device
+    converged = torch.zeros(batch, dtype=torch.bool, device=dev)
     v_out = torch.zeros_like(g)
     y_out = torch.zeros_like(lower)
     lo_out, up_out = at_lower.clone(), at_upper.clone()
-    todo = torch.arange(batch)
+    todo = torch.arange(batch, device=dev)
     lo, up = at_lower & ~at_upper, at_upper.clone()
-    rows = torch.arange(m)
+    rows = torch.arange(m, device=dev)
     for _ in range(max(rule.polish_iters, 1)):
         sel = (H[todo], g[todo], C[todo], lower[todo], upper[todo])
         v, y = solve_on_active_set(*sel, lo, up)
@@ -404,8 +405,8 @@ class KKTQPFunction(torch.autograd.Function):
     """
 
     @staticmethod
-    def forward(ctx, H, g, C, lower, upper, backend, rule, info_out, guess=None):
-        v, y, info = solve_batch(backend, H, g, C, lower, upper, rule, guess)
+    def forward(ctx, H, g, C, lower, upper, backend, rule, info_out, guess=None, warm_rounds=3):
+        v, y, info = solve_batch(backend, H, g, C, lower, upper, rule, guess, warm_rounds)
         info_out.append(info)
         ctx.save_for_backward(H, g, C, lower, upper, v, y, info.at_lower, info.at_upper)
         ctx.mark_non_differentiable(y)
@@ -429,15 +430,16 @@ class KKTQPFunction(torch.autograd.Function):
             inputs = [t.detach().requires_grad_(True) for t in (H, g, C, lower, upper)]
             residual = kkt_residual(v, y, *inputs, at_lo, at_up)
             grads = torch.autograd.grad(residual, inputs, grad_outputs=lam, allow_unused=True)
-        return (*grads, None, None, None, None)
+        return (*grads, None, None, None, None, None)
 
 
 def kkt_solve(backend: QPBackend, H, g, C, lower, upper, rule: ActiveSetRule | None = None,
-              guess: tuple[torch.Tensor, torch.Tensor] | None = None):
+              guess: tuple[torch.Tensor, torch.Tensor] | None = None, warm_rounds: int = 3):
     """Solve the batched QP and return ``(v, y, info)``; ``v`` is differentiable (``kkt``).
 
     ``guess``: an expected active set (see :func:`solve_batch`)."""
     rule = rule or ActiveSetRule()
     info_out: list[QPInfo] = []
-    v, y = KKTQPFunction.apply(H, g, C, lower, upper, backend, rule, info_out, guess)
+    v, y = KKTQPFunction.apply(H, g, C, lower, upper, backend, rule, info_out, guess,
+                               warm_rounds)
     return v, y, info_out[0]

@@ -67,8 +67,10 @@ def kinematic_car_problem(track, horizon: int = 20, dt: float = 0.1, lane_width:
                           soft_lane: bool | Soft = False, v_ref: float = 50 / 3.6) -> MPCProblem:
     """The kinematic car's MPC problem (see the module docstring).
 
-    Learnable by default: ``W_d`` and ``d_ref``; runtime: ``v_ref`` (N, 1) (default the
-    constant ``v_ref``) and ``a_prev`` (1,); fixed: the other weights and ``a_lat_max``.
+    Learnable by default: ``W_d`` and ``d_ref``; runtime (given at every call): ``v_ref``
+    (N, 1) and ``a_prev`` (1,); fixed: the other weights and ``a_lat_max``. The argument
+    ``v_ref`` is the declared default, used when a :class:`~lmpcil.mpc.Parametrization` fixes
+    ``v_ref`` instead of passing it per call.
     """
     half = lane_width / 2.0
     params = (

@@ -113,7 +113,9 @@ def ipm_solve(H: torch.Tensor, g: torch.Tensor, C: torch.Tensor, lower: torch.Te
         zn = z / z.abs().amax(-1, keepdim=True).clamp(min=1e-300)
         farkas = ((Gt @ zn.unsqueeze(-1)).squeeze(-1).abs().amax(-1) < 1e-6 * scale) & (
             (h * zn).sum(-1) < -1e-9)
-        infeasible = ~converged & (farkas | (rp.abs().amax(-1) > 1e-6 * scale))
+        # Only a Farkas direction proves infeasibility: an element merely stopped early is
+        # "approximate" and goes to the polish (and the DAQP retry), never reported infeasible.
+        infeasible = ~converged & farkas
         cert = (zn[:, :m] > 1e-3) | (zn[:, m:] > 1e-3)
         y = z[:, :m] * fin_u - z[:, m:] * fin_l
         return TorchSolution(v, y, converged, infeasible, iters, cert & infeasible.unsqueeze(-1))
