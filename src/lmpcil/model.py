@@ -319,6 +319,25 @@ class FrenetBicycle:
         jac_u[..., DELTA, 0] = 1.0
         return jac_x, jac_u, f
 
+    def _stage_jacobian(self, x, u, coeffs, fixed, last, zeros):
+        """``(df/dx, f)`` at one RK4 stage: only the rows of ``s, d, th`` are computed here
+        (the same formulas as :meth:`f_jacobians`)."""
+        vy, d = x[..., VY], x[..., D]
+        kappa, dkappa = self._curvature_and_slope(x[..., S])
+        f, s_dot, den, cth, sth = self._f(x, u, kappa, coeffs)
+        vx = self.params.vx
+        ds_dvy = -sth / den
+        ds_dth = (-vx * sth - vy * cth) / den
+        ds_dd = s_dot * kappa / den
+        ds_ds = s_dot * d * dkappa / den
+        rows = torch.stack((
+            ds_dvy, zeros, ds_ds, ds_dd, ds_dth, zeros,
+            cth, zeros, zeros, zeros, vx * cth - vy * sth, zeros,
+            -kappa * ds_dvy, zeros + 1.0, -dkappa * s_dot - kappa * ds_ds, -kappa * ds_dd,
+            -kappa * ds_dth, zeros,
+        ), dim=-1).unflatten(-1, (3, NX))
+        return torch.cat((fixed, rows, last), dim=-2), f
+
     # ------------------------------------------------------------------ discrete model
     def step(self, x: torch.Tensor, u: torch.Tensor, stiffness_scale=None) -> torch.Tensor:
         """One RK4 step of ``dt`` with ``u`` held: ``x_{k+1} = F(x_k, u_k)``, shape ``(..., 6)``."""
@@ -342,20 +361,36 @@ class FrenetBicycle:
             ``dF/du``.
         """
         h = self.dt
-        stiffness_scale = self._coefficients(stiffness_scale)
-        eye = torch.eye(NX, dtype=x.dtype)
-        j1x, j1u, k1 = self.f_jacobians(x, u, stiffness_scale)
+        coeffs = self._coefficients(stiffness_scale)
+        eye = torch.eye(NX, dtype=x.dtype, device=x.device)
+        # The rows of vy', r' (tire coefficients) and delta' (zero) are the same at every RK4
+        # stage and df/du is the constant unit vector: built once per step, not per stage.
+        lead = x.shape[:-1]
+        zeros = torch.zeros(lead, dtype=x.dtype, device=x.device)
+        a11, a12, b1, a21, a22, b2 = (torch.as_tensor(c, dtype=x.dtype, device=x.device)
+                                      .expand(lead) for c in coeffs)
+        fixed = torch.stack((a11, a12, zeros, zeros, zeros, b1,
+                             a21, a22, zeros, zeros, zeros, b2), dim=-1).unflatten(-1, (2, NX))
+        last = torch.zeros(lead + (1, NX), dtype=x.dtype, device=x.device)
+        ju = torch.zeros(NX, NU, dtype=x.dtype, device=x.device)
+        ju[DELTA, 0] = 1.0
+        ju = ju.expand(lead + (NX, NU))
+
+        def stage(z):
+            return self._stage_jacobian(z, u, coeffs, fixed, last, zeros) + (ju,)
+
+        j1x, k1, j1u = stage(x)
         x2 = x + 0.5 * h * k1
-        j2x, j2u, k2 = self.f_jacobians(x2, u, stiffness_scale)
+        j2x, k2, j2u = stage(x2)
         dk1x, dk1u = j1x, j1u
         dk2x = j2x @ (eye + 0.5 * h * dk1x)
         dk2u = j2x @ (0.5 * h * dk1u) + j2u
         x3 = x + 0.5 * h * k2
-        j3x, j3u, k3 = self.f_jacobians(x3, u, stiffness_scale)
+        j3x, k3, j3u = stage(x3)
         dk3x = j3x @ (eye + 0.5 * h * dk2x)
         dk3u = j3x @ (0.5 * h * dk2u) + j3u
         x4 = x + h * k3
-        j4x, j4u, k4 = self.f_jacobians(x4, u, stiffness_scale)
+        j4x, k4, j4u = stage(x4)
         dk4x = j4x @ (eye + h * dk3x)
         dk4u = j4x @ (h * dk3u) + j4u
         x_next = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
