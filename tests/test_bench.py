@@ -20,12 +20,14 @@ def test_tiny_benchmark_rows(tmp_path):
     assert (tmp_path / "bench.json.meta.json").is_file()
     names = [r["backend"] for r in rows]
     assert names == ["kkt", "kkt-torch", "osqp.nn.torch", "kkt-closed-loop-step", "plant-step",
-                     "osqp-sparse-vs-condensed", "train-step-kkt", "train-step-cvxpylayers"]
+                     "kinematic-car", "osqp-sparse-vs-condensed", "train-step-kkt",
+                     "train-step-cvxpylayers"]
     for row in rows:
         assert set(ROW_KEYS) <= set(row)
-    for row in rows[:6]:
+    for row in rows[:7]:
         assert row["forward_ms"] is not None and row["forward_ms"] > 0
-    assert all(r["step_ms"] > 0 for r in rows[6:])
+    assert rows[5]["backward_ms"] > 0
+    assert all(r["step_ms"] > 0 for r in rows[7:])
     for row in rows[:3]:
         assert "error" not in row
         assert row["batch"] == 2 and row["horizon"] == 5 and row["repeats"] >= 1

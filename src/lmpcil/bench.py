@@ -23,8 +23,8 @@ Rows of the JSON file written by :func:`run_benchmark` (a list of dicts):
     (OptNet's batched interior point ``qpth.qp.QPFunction``, if importable; it pins
     ``numpy<2`` but runs on numpy 2: install it with ``pip install --no-deps qpth``), and the
     extra rows ``kkt-closed-loop-step`` (batch 1, warm RTI, no grad), ``plant-step`` (batch 1,
-    the Pacejka plant, ``forward_ms`` per step), ``osqp-sparse-vs-condensed`` and
-    ``train-step-*``.
+    the Pacejka plant, ``forward_ms`` per step), ``kinematic-car`` (the second instance,
+    batch 128), ``osqp-sparse-vs-condensed`` and ``train-step-*``.
 ``batch``, ``horizon``
     Batch size ``B`` and horizon ``N``.
 ``forward_ms``
@@ -322,6 +322,38 @@ def plant_step_times(track, steps: int = 300) -> dict:
             xp = plant.step(xp, u)
             times.append((time.perf_counter() - t0) * 1e3)
     return {"median_ms": statistics.median(times[1:]), "steps": steps}
+
+
+def kinematic_car_times(track, batch: int = 128, horizon: int = 20, repeats: int = 7) -> dict:
+    """Forward + backward of the second instance (:mod:`lmpcil.problems.kinematic_car`,
+    ``torch.func`` Jacobians, default configuration), cold start, loss ``sum(u0)`` w.r.t.
+    ``(W_d, d_ref)``; seeded states along the track."""
+    from .mpc import LinearizedMPC
+    from .problems.kinematic_car import kinematic_car_problem
+
+    mpc = LinearizedMPC(kinematic_car_problem(track, horizon=horizon))
+    g = torch.Generator().manual_seed(batch)
+    x0 = torch.zeros(batch, 5, dtype=DTYPE)
+    x0[:, 0] = torch.rand(batch, generator=g, dtype=DTYPE) * float(track.length)
+    x0[:, 1] = torch.rand(batch, generator=g, dtype=DTYPE) * 2 - 1
+    x0[:, 3] = 10 + 4 * torch.rand(batch, generator=g, dtype=DTYPE)
+    runtime = {"v_ref": torch.full((batch, horizon, 1), 12.0, dtype=DTYPE),
+               "a_prev": torch.zeros(batch, 1, dtype=DTYPE)}
+    fw, bw = [], []
+    for i in range(repeats + 1):
+        theta = {"W_d": torch.ones(batch, dtype=DTYPE, requires_grad=True),
+                 "d_ref": torch.zeros(batch, dtype=DTYPE, requires_grad=True)}
+        mpc.reset()
+        t0 = time.perf_counter()
+        res = mpc(x0, theta, runtime)
+        t1 = time.perf_counter()
+        res.u0.sum().backward()
+        t2 = time.perf_counter()
+        if i:  # the first call compiles torch.func's transforms
+            fw.append((t1 - t0) * 1e3)
+            bw.append((t2 - t1) * 1e3)
+    return {"forward_ms": statistics.median(fw), "backward_ms": statistics.median(bw),
+            "repeats": repeats}
 
 
 def _proxsuite_note() -> str | None:
@@ -743,6 +775,11 @@ def run_benchmark(out: str | Path, batches: Sequence[int] = (1, 10, 128, 1024),
         rows.append({"backend": "plant-step", "batch": 1, "horizon": None,
                      "forward_ms": ps["median_ms"], "backward_ms": None, "grad_rel_err": None,
                      "plant": "lmpcil.plant.NonlinearPlant", "repeats": ps["steps"] - 1})
+        kc_batch = max(b for b in batches)
+        kc_batch = 128 if 128 in batches else kc_batch
+        kc = kinematic_car_times(track, batch=kc_batch, repeats=min(repeats, 7))
+        rows.append({"backend": "kinematic-car", "batch": kc_batch, "horizon": 20,
+                     "grad_rel_err": None, **kc})
         svc = sparse_vs_condensed(cl, qps=min(100, closed_loop_steps))
         rows.append({"backend": "osqp-sparse-vs-condensed", "batch": 1, "horizon": 20,
                      "forward_ms": svc["condensed_solve_ms"], "backward_ms": None,
@@ -853,6 +890,11 @@ def summarize(rows: list[dict]) -> str:
                    f"steps (first call {cl['first_call_ms']:.1f} ms)"
                    + (f"; solved by the shifted active set alone: {100 * warm:.0f}% of steps"
                       if warm is not None else ""))
+    kc = next((r for r in rows if r["backend"] == "kinematic-car"), None)
+    if kc is not None:
+        out.append(f"- second instance (kinematic car, torch.func Jacobians, B={kc['batch']}, "
+                   f"N={kc['horizon']}): forward {kc['forward_ms']:.1f} ms + backward "
+                   f"{kc['backward_ms']:.1f} ms")
     ps = next((r for r in rows if r["backend"] == "plant-step"), None)
     if ps is not None:
         out.append(f"- plant step (NonlinearPlant, B=1, no_grad): median {ps['forward_ms']:.2f} ms")
