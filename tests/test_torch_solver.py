@@ -86,7 +86,10 @@ def test_torch_solver_gradients_equal_daqp_path(track):
         mpc = QPMPC(track, config=MPCConfig(solver=solver),
                     parametrization=Parametrization(learnable=LEARNABLE))
         theta = problem.theta.clone().requires_grad_(True)
-        (gr,) = torch.autograd.grad(problem.loss(mpc(problem.x0, theta).u0), theta)
+        res = mpc(problem.x0, theta)
+        lane = res.info.active_lane.any(-1)
+        assert lane.any() and not lane.all()  # some elements ride the lane edge, some do not
+        (gr,) = torch.autograd.grad(problem.loss(res.u0), theta)
         grads.append(gr)
     assert float((grads[0] - grads[1]).abs().max()) < 1e-9
 

@@ -67,8 +67,8 @@ import torch
 from ._io import write_json
 from ._validate import DTYPE
 from .errors import InfeasibleError
-from .model import DELTA, NU, NX, TH, VY, D, FrenetBicycle, R, S, VehicleParams
-from .problems.lane_keeping import QPMPC, MPCConfig, Parametrization, condense
+from .model import DELTA, NX, TH, VY, D, FrenetBicycle, R, S, VehicleParams
+from .problems.lane_keeping import QPMPC, MPCConfig, Parametrization
 
 LEARNABLE = ("W_d", "dbar", "W_th", "W_dd", "W_N", "dbar_N")
 BACKENDS = ("kkt", "kkt-daqp", "kkt-osqp", "kkt-torch", "cvxpylayers", "osqp.nn.torch",
@@ -200,19 +200,13 @@ class _default_float64:
         torch.set_default_dtype(self.old)
 
 
-def _cold_linearization(mpc: QPMPC, x0: torch.Tensor, p) -> tuple[torch.Tensor, torch.Tensor]:
-    """The linearization point of a cold ``QPMPC`` call: rollout of zero input."""
-    batch, n = x0.shape[0], mpc.config.horizon
-    ubar = torch.zeros(batch, n, NU, dtype=DTYPE)
-    with torch.no_grad():
-        xbar = mpc.model.rollout(x0.detach(), ubar[:, :-1], p["stiffness_scale"])
-    return xbar, ubar
-
-
 def _condensed(mpc: QPMPC, x0, theta):
-    p = mpc.parametrization.resolve(theta, x0.shape[0])
-    xbar, ubar = _cold_linearization(mpc, x0, p)
-    return condense(mpc.model, x0, xbar, ubar, p, mpc.config, mpc.vehicle)
+    """The condensed QP of a cold ``QPMPC`` call (zero-input rollout), with the layer's own
+    compiled problem (so a peer's timing includes exactly our linearization and condensing)."""
+    mpc.reset()
+    x0, p = mpc.resolve(x0, theta)
+    xbar, ubar = mpc.linearization_point(x0, p)
+    return mpc.condense(x0, xbar, ubar, p)
 
 
 def _qpmpc_layer(track, horizon: int, **config) -> _Layer:
@@ -555,7 +549,7 @@ def sparse_vs_condensed(closed_loop: dict, eps: float = 1e-6, qps: int = 100) ->
                                                             vehicle)
         assemble_s.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
-        qp = condense(model, x0, xbar, ubar, p, cfg, vehicle)
+        qp = mpc.condense(x0, xbar, ubar, p)
         cond_build_s.append(time.perf_counter() - t0)
         H, g, C = qp.H[0].numpy(), qp.g[0].numpy(), qp.C[0].numpy()
         cl, cu = qp.lower[0].numpy(), qp.upper[0].numpy()
@@ -717,23 +711,19 @@ def run_benchmark(out: str | Path, batches: Sequence[int] = (1, 10, 128, 1024),
              f"osqp.nn.torch: eps_abs = eps_rel = {OSQP_NN_EPS}, joblib threads "
              f"(n_jobs = cpu_count = {os.cpu_count()})"]
     backends = list(backends)
-    if "qpth" in backends:
-        why = _qpth_note()
-        if why is not None:
-            backends.remove("qpth")
-            notes.append(why)
-        else:
-            notes.append("qpth: QPFunction(PDIPM_BATCHED, maxIter 40), fed the same condensed QP "
-                         "as G v <= h (infinite bounds as 0 v <= 1)")
-    if "proxsuite" in backends:
-        why = _proxsuite_note()
-        if why is not None:
-            backends.remove("proxsuite")
-            notes.append(why)
-        else:
-            notes.append("proxsuite: QPFunction defaults (eps 1e-9, omp_parallel False); its "
-                         "backward runs with torch default dtype float64 (it allocates "
-                         "gradients without a dtype)")
+    optional = {
+        "qpth": (_qpth_note, "qpth: QPFunction(PDIPM_BATCHED, maxIter 40), fed the same "
+                 "condensed QP as G v <= h (infinite bounds as 0 v <= 1)"),
+        "proxsuite": (_proxsuite_note, "proxsuite: QPFunction defaults (eps 1e-9, omp_parallel "
+                      "False); its backward runs with torch default dtype float64 (it allocates "
+                      "gradients without a dtype)"),
+    }
+    for name, (missing, used) in optional.items():  # optional peers: measured, or a note why not
+        if name in backends:
+            why = missing()
+            if why is not None:
+                backends.remove(name)
+            notes.append(used if why is None else why)
     track = paper_track()
     old_threads = torch.get_num_threads()
     torch.set_num_threads(1)

@@ -214,14 +214,11 @@ def frenet_bicycle_ode(params: VehicleParams, track, x, u, stiffness_scale, mx):
 
 def check_batch_state(x0) -> torch.Tensor:
     """``x0`` as a float64 ``(batch, 6)`` tensor (a ``(6,)`` state becomes batch 1); raises
-    :class:`InvalidInputError` on NaN/inf or a wrong shape."""
-    x0 = check_finite(check_last_dim(as_tensor(x0, "x0"), NX, "x0",
-                                     "state (vy, r, s, d, th, delta)"), "x0")
-    if x0.ndim == 1:
-        x0 = x0.unsqueeze(0)
-    if x0.ndim != 2:
-        raise InvalidInputError(f"x0 must have shape (batch, 6) or (6,), got {tuple(x0.shape)}")
-    return x0
+    :class:`InvalidInputError` on NaN/inf or a wrong shape (:func:`lmpcil.mpc.layer.check_state`
+    with the paper's state)."""
+    from .mpc.layer import check_state
+
+    return check_state(x0, NX, ("vy", "r", "s", "d", "th", "delta"))
 
 
 class FrenetBicycle:
@@ -293,35 +290,27 @@ class FrenetBicycle:
 
     def f_jacobians(self, x: torch.Tensor, u: torch.Tensor, stiffness_scale=None):
         """Analytic ``(df/dx, df/du, f)``: shapes ``(..., 6, 6)``, ``(..., 6, 1)``, ``(..., 6)``."""
-        vy, d = x[..., VY], x[..., D]
         coeffs = self._coefficients(stiffness_scale)
-        kappa, dkappa = self._curvature_and_slope(x[..., S])
-        f, s_dot, den, cth, sth = self._f(x, u, kappa, coeffs)
-        vx = self.params.vx
-        ds_dvy = -sth / den
-        ds_dth = (-vx * sth - vy * cth) / den
-        ds_dd = s_dot * kappa / den
-        ds_ds = s_dot * d * dkappa / den
-        zeros = torch.zeros_like(vy)
-        a11, a12, b1, a21, a22, b2 = (torch.as_tensor(c, dtype=vy.dtype).expand_as(vy)
-                                      for c in coeffs)
-        entries = (
-            a11, a12, zeros, zeros, zeros, b1,
-            a21, a22, zeros, zeros, zeros, b2,
-            ds_dvy, zeros, ds_ds, ds_dd, ds_dth, zeros,
-            cth, zeros, zeros, zeros, vx * cth - vy * sth, zeros,
-            -kappa * ds_dvy, zeros + 1.0, -dkappa * s_dot - kappa * ds_ds, -kappa * ds_dd,
-            -kappa * ds_dth, zeros,
-            zeros, zeros, zeros, zeros, zeros, zeros,
-        )
-        jac_x = torch.stack(entries, dim=-1).unflatten(-1, (NX, NX))
-        jac_u = torch.zeros(vy.shape + (NX, NU), dtype=vy.dtype)
-        jac_u[..., DELTA, 0] = 1.0
-        return jac_x, jac_u, f
+        fixed, last, ju, zeros = self._constant_jacobian_parts(x, coeffs)
+        jac_x, f = self._stage_jacobian(x, u, coeffs, fixed, last, zeros)
+        return jac_x, ju, f
+
+    def _constant_jacobian_parts(self, x, coeffs):
+        """The parts of ``df/dx``, ``df/du`` that do not depend on the state: the rows of
+        ``vy'``, ``r'`` (tire coefficients), the zero row of ``delta'`` and ``df/du = e_delta``."""
+        lead = x.shape[:-1]
+        zeros = torch.zeros(lead, dtype=x.dtype, device=x.device)
+        a11, a12, b1, a21, a22, b2 = (torch.as_tensor(c, dtype=x.dtype, device=x.device)
+                                      .expand(lead) for c in coeffs)
+        fixed = torch.stack((a11, a12, zeros, zeros, zeros, b1,
+                             a21, a22, zeros, zeros, zeros, b2), dim=-1).unflatten(-1, (2, NX))
+        last = torch.zeros(lead + (1, NX), dtype=x.dtype, device=x.device)
+        ju = torch.zeros(NX, NU, dtype=x.dtype, device=x.device)
+        ju[DELTA, 0] = 1.0
+        return fixed, last, ju.expand(lead + (NX, NU)), zeros
 
     def _stage_jacobian(self, x, u, coeffs, fixed, last, zeros):
-        """``(df/dx, f)`` at one RK4 stage: only the rows of ``s, d, th`` are computed here
-        (the same formulas as :meth:`f_jacobians`)."""
+        """``(df/dx, f)`` at one point: the rows of ``s, d, th`` computed, the others given."""
         vy, d = x[..., VY], x[..., D]
         kappa, dkappa = self._curvature_and_slope(x[..., S])
         f, s_dot, den, cth, sth = self._f(x, u, kappa, coeffs)
@@ -363,18 +352,8 @@ class FrenetBicycle:
         h = self.dt
         coeffs = self._coefficients(stiffness_scale)
         eye = torch.eye(NX, dtype=x.dtype, device=x.device)
-        # The rows of vy', r' (tire coefficients) and delta' (zero) are the same at every RK4
-        # stage and df/du is the constant unit vector: built once per step, not per stage.
-        lead = x.shape[:-1]
-        zeros = torch.zeros(lead, dtype=x.dtype, device=x.device)
-        a11, a12, b1, a21, a22, b2 = (torch.as_tensor(c, dtype=x.dtype, device=x.device)
-                                      .expand(lead) for c in coeffs)
-        fixed = torch.stack((a11, a12, zeros, zeros, zeros, b1,
-                             a21, a22, zeros, zeros, zeros, b2), dim=-1).unflatten(-1, (2, NX))
-        last = torch.zeros(lead + (1, NX), dtype=x.dtype, device=x.device)
-        ju = torch.zeros(NX, NU, dtype=x.dtype, device=x.device)
-        ju[DELTA, 0] = 1.0
-        ju = ju.expand(lead + (NX, NU))
+        # The state-independent rows and df/du are the same at every RK4 stage: built once.
+        fixed, last, ju, zeros = self._constant_jacobian_parts(x, coeffs)
 
         def stage(z):
             return self._stage_jacobian(z, u, coeffs, fixed, last, zeros) + (ju,)

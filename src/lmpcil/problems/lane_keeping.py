@@ -29,9 +29,9 @@ from dataclasses import dataclass, field
 import torch
 
 from ..errors import InvalidInputError, UnknownOptionError
-from ..model import NX, FrenetBicycle, VehicleParams, frenet_bicycle_ode
+from ..model import FrenetBicycle, VehicleParams, frenet_bicycle_ode
 from ..mpc.condense import CondensedQP
-from ..mpc.layer import DIFF_METHODS, LayerConfig, LinearizedMPC, MPCResult, check_state
+from ..mpc.layer import DIFF_METHODS, LayerConfig, LinearizedMPC, MPCResult
 from ..mpc.problem import LSQ, Box, Dynamics, MPCProblem, Parameter, Soft
 from ..mpc.problem import Parametrization as _Parametrization
 from ..mpc.qp import ActiveSetRule
@@ -270,11 +270,6 @@ class QPMPC(LinearizedMPC):
         return super().forward(x0, theta, runtime)
 
 
-def check_batch_state(x0) -> torch.Tensor:
-    """``x0`` as a float64 ``(batch, 6)`` tensor (the paper's state)."""
-    return check_state(x0, NX, STATES)
-
-
 def condense(model: FrenetBicycle, x0, xbar, ubar, p, cfg: MPCConfig,
              vehicle: VehicleParams) -> CondensedQP:
     """The paper's condensed QP at ``(xbar, ubar)`` (differentiable in ``x0`` and ``p``).
@@ -294,5 +289,5 @@ def condense(model: FrenetBicycle, x0, xbar, ubar, p, cfg: MPCConfig,
 
 __all__ = ["DEFAULT_LEARNABLE", "INPUTS", "PARAM_DEFAULTS", "PARAM_NAMES", "STATES",
            "LaneKeepingParametrization", "MPCConfig", "Parametrization", "QPMPC",
-           "check_batch_state", "condense", "lane_keeping_dynamics", "lane_keeping_problem",
+           "condense", "lane_keeping_dynamics", "lane_keeping_problem",
            "paper_parameters"]
