@@ -437,7 +437,7 @@ def closed_loop_step_times(track, steps: int = 200, horizon: int = 20) -> dict:
         for _ in range(steps):
             x = plant.observe(xp)
             p = mpc.parametrization.resolve(theta, 1)
-            xbar, ubar = mpc._linearization_point(x, p)  # what the call below linearizes at
+            xbar, ubar = mpc.linearization_point(x, p)  # what the call below linearizes at
             t0 = time.perf_counter()
             res = mpc(x, theta)
             times.append((time.perf_counter() - t0) * 1e3)

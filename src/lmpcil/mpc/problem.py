@@ -121,12 +121,6 @@ class Parameter:
         """Number of scalars per batch element."""
         return int(math.prod(self.shape))  # type: ignore[arg-type]
 
-    def default_tensor(self, batch: int, device=None) -> torch.Tensor:
-        """The default, ``(batch, *shape)``."""
-        value = torch.as_tensor(np.array(np.broadcast_to(
-            np.asarray(self.default, dtype=np.float64), self.shape)), dtype=DTYPE, device=device)
-        return value.expand(batch, *self.shape)
-
 
 @dataclass(frozen=True)
 class Parametrization:

@@ -31,7 +31,7 @@ import torch
 from ..errors import InvalidInputError, UnknownOptionError
 from ..model import FrenetBicycle, VehicleParams, frenet_bicycle_ode
 from ..mpc.condense import CondensedQP
-from ..mpc.layer import DIFF_METHODS, LayerConfig, LinearizedMPC, MPCResult
+from ..mpc.layer import LayerConfig, LinearizedMPC
 from ..mpc.problem import LSQ, Box, Dynamics, MPCProblem, Parameter, Soft
 from ..mpc.problem import Parametrization as _Parametrization
 from ..mpc.qp import ActiveSetRule
@@ -124,8 +124,7 @@ class MPCConfig:
     warm_rounds: int = 3
 
     def __post_init__(self) -> None:
-        if self.diff not in DIFF_METHODS:
-            self.layer_config()  # raises the generic message
+        solver = self.layer_config().solver  # the generic checks (diff method, solver), first
         if self.horizon < 1:
             raise InvalidInputError(f"horizon must be >= 1, got {self.horizon}")
         if not self.lane_width > 0:
@@ -134,7 +133,7 @@ class MPCConfig:
             raise InvalidInputError(
                 "diff='cvxpylayers' supports hard lane constraints only; use diff='kkt' with "
                 "soft=True")
-        object.__setattr__(self, "solver", self.layer_config().solver)  # None -> the default
+        object.__setattr__(self, "solver", solver)  # None -> the default
 
     def layer_config(self) -> LayerConfig:
         """The solver part, as the generic layer's configuration."""
@@ -260,14 +259,8 @@ class QPMPC(LinearizedMPC):
         self.model = FrenetBicycle(self.vehicle, track, cfg.dt)
         self.track = track
 
-    def _linearization_point(self, x0, p):
-        return self.linearization_point(x0, p)
-
     def _soft_hint(self) -> str:
         return "use MPCConfig(soft=True) to allow slack."
-
-    def forward(self, x0, theta=None, runtime=None) -> MPCResult:
-        return super().forward(x0, theta, runtime)
 
 
 def condense(model: FrenetBicycle, x0, xbar, ubar, p, cfg: MPCConfig,
