@@ -31,7 +31,7 @@ import torch
 from ..errors import InvalidInputError, UnknownOptionError
 from ..model import FrenetBicycle, VehicleParams, frenet_bicycle_ode
 from ..mpc.condense import CondensedQP
-from ..mpc.layer import LayerConfig, LinearizedMPC
+from ..mpc.layer import LayerConfig, LinearizedMPC, MPCResult
 from ..mpc.problem import LSQ, Box, Dynamics, MPCProblem, Parameter, Soft
 from ..mpc.problem import Parametrization as _Parametrization
 from ..mpc.qp import ActiveSetRule
@@ -281,6 +281,6 @@ def condense(model: FrenetBicycle, x0, xbar, ubar, p, cfg: MPCConfig,
 
 
 __all__ = ["DEFAULT_LEARNABLE", "INPUTS", "PARAM_DEFAULTS", "PARAM_NAMES", "STATES",
-           "LaneKeepingParametrization", "MPCConfig", "Parametrization", "QPMPC",
+           "LaneKeepingParametrization", "MPCConfig", "MPCResult", "Parametrization", "QPMPC",
            "condense", "lane_keeping_dynamics", "lane_keeping_problem",
            "paper_parameters"]
