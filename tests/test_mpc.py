@@ -206,14 +206,18 @@ def test_fd_through_the_layer_with_reset_is_exact_for_cost_and_lane_parameters(t
         res = mpc(x, t)
         return _outputs(res.u0[:, 0], res.x[..., D])
 
-    h = 1e-6
+    # Fourth-order central stencil, h = 1e-4: its truncation error is ~1e-10 here, while a
+    # two-point difference at h = 1e-6 carries ~1e-6 of round-off from the solves (measured:
+    # the two-point error moved between 5e-7 and 1.4e-6 with the forward's round-off alone).
+    h = 1e-4
     an, _ = layer_jacobian(mpc, x0, theta)
     cols = []
     with torch.no_grad():
         for j in range(7):  # all but stiffness_scale
             e = torch.zeros_like(theta)
             e[:, j] = h
-            cols.append((fun(x0, theta + e) - fun(x0, theta - e)) / (2 * h))
+            cols.append((8 * (fun(x0, theta + e) - fun(x0, theta - e))
+                         - (fun(x0, theta + 2 * e) - fun(x0, theta - 2 * e))) / (12 * h))
     fd = torch.stack(cols, dim=-1)
     assert rel_err_per_kind(an[..., :7], fd).max() < 1e-6
     torch.testing.assert_close(fd, edge_fd[..., :7], rtol=0, atol=1e-7)

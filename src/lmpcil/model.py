@@ -38,11 +38,12 @@ import math
 from dataclasses import dataclass
 from typing import Protocol
 
+import numpy as np
 import torch
 
 from ._validate import DTYPE, as_tensor, check_finite, check_last_dim
 from .errors import InvalidInputError
-from .mpc.ops import TORCH_OPS
+from .mpc.ops import NUMPY_OPS, TORCH_OPS, numpy_fast_path
 
 VY, R, S, D, TH, DELTA = range(6)
 STATE_NAMES = ("vy", "yaw_rate", "s", "d", "heading_error", "delta")
@@ -198,6 +199,31 @@ def frenet_bicycle_terms(vy, r, d, th, delta, delta_dot, kappa, coeffs, vx, mx):
     return parts, s_dot, den, cth, sth
 
 
+def kinematic_jacobian_entries(vy, d, kappa, dkappa, s_dot, den, cth, sth, vx):
+    """The nonzero entries of the ``s``, ``d``, ``th`` rows of ``df/dx``, ``{(row, col): value}``.
+
+    Plain arithmetic on the terms of :func:`frenet_bicycle_terms` (``dkappa`` is the slope of
+    the piecewise-linear curvature); the torch and NumPy Jacobians both assemble these.
+    """
+    ds_dvy = -sth / den
+    ds_dth = (-vx * sth - vy * cth) / den
+    ds_dd = s_dot * kappa / den
+    ds_ds = s_dot * d * dkappa / den
+    return {
+        (S, VY): ds_dvy, (S, S): ds_ds, (S, D): ds_dd, (S, TH): ds_dth,
+        (D, VY): cth, (D, TH): vx * cth - vy * sth,
+        (TH, VY): -kappa * ds_dvy, (TH, R): 1.0, (TH, S): -dkappa * s_dot - kappa * ds_ds,
+        (TH, D): -kappa * ds_dd, (TH, TH): -kappa * ds_dth,
+    }
+
+
+def _entry(entries, i, j, zeros, one):
+    v = entries.get((i, j))
+    if v is None:
+        return zeros
+    return one if (i, j) == (TH, R) else v
+
+
 def frenet_bicycle_ode(params: VehicleParams, track, x, u, stiffness_scale, mx):
     """Continuous dynamics ``f(x, u)`` of :class:`FrenetBicycle` in the namespace ``mx``.
 
@@ -314,22 +340,22 @@ class FrenetBicycle:
         vy, d = x[..., VY], x[..., D]
         kappa, dkappa = self._curvature_and_slope(x[..., S])
         f, s_dot, den, cth, sth = self._f(x, u, kappa, coeffs)
-        vx = self.params.vx
-        ds_dvy = -sth / den
-        ds_dth = (-vx * sth - vy * cth) / den
-        ds_dd = s_dot * kappa / den
-        ds_ds = s_dot * d * dkappa / den
-        rows = torch.stack((
-            ds_dvy, zeros, ds_ds, ds_dd, ds_dth, zeros,
-            cth, zeros, zeros, zeros, vx * cth - vy * sth, zeros,
-            -kappa * ds_dvy, zeros + 1.0, -dkappa * s_dot - kappa * ds_ds, -kappa * ds_dd,
-            -kappa * ds_dth, zeros,
-        ), dim=-1).unflatten(-1, (3, NX))
+        entries = kinematic_jacobian_entries(vy, d, kappa, dkappa, s_dot, den, cth, sth,
+                                             self.params.vx)
+        one = zeros + 1.0
+        rows = torch.stack([_entry(entries, i, j, zeros, one)
+                            for i in (S, D, TH) for j in range(NX)], dim=-1).unflatten(-1, (3, NX))
         return torch.cat((fixed, rows, last), dim=-2), f
 
     # ------------------------------------------------------------------ discrete model
     def step(self, x: torch.Tensor, u: torch.Tensor, stiffness_scale=None) -> torch.Tensor:
         """One RK4 step of ``dt`` with ``u`` held: ``x_{k+1} = F(x_k, u_k)``, shape ``(..., 6)``."""
+        if (numpy_fast_path(x, u, stiffness_scale) and not isinstance(stiffness_scale, tuple)
+                and hasattr(self.track, "curvature_and_slope_numpy")):
+            return torch.from_numpy(self._step_numpy(
+                x.detach().numpy(), u.detach().numpy(),
+                stiffness_scale.detach().numpy() if isinstance(stiffness_scale, torch.Tensor)
+                else stiffness_scale))
         h = self.dt
         stiffness_scale = self._coefficients(stiffness_scale)
         k1 = self.f(x, u, stiffness_scale)
@@ -349,6 +375,13 @@ class FrenetBicycle:
         B : (..., 6, 1)
             ``dF/du``.
         """
+        if numpy_fast_path(x, u, stiffness_scale) and hasattr(
+                self.track, "curvature_and_slope_numpy"):
+            out = self._step_jacobians_numpy(
+                x.detach().numpy(), u.detach().numpy(),
+                stiffness_scale.detach().numpy() if isinstance(stiffness_scale, torch.Tensor)
+                else stiffness_scale)
+            return tuple(torch.from_numpy(o) for o in out)
         h = self.dt
         coeffs = self._coefficients(stiffness_scale)
         eye = torch.eye(NX, dtype=x.dtype, device=x.device)
@@ -376,6 +409,80 @@ class FrenetBicycle:
         a = eye + (h / 6.0) * (dk1x + 2.0 * dk2x + 2.0 * dk3x + dk4x)
         b = (h / 6.0) * (dk1u + 2.0 * dk2u + 2.0 * dk3u + dk4u)
         return x_next, a, b
+
+    def _step_numpy(self, x: np.ndarray, u: np.ndarray, scale) -> np.ndarray:
+        """:meth:`step` in NumPy (the same formulas; no autograd): cold rollouts, plants."""
+        h, vx = self.dt, self.params.vx
+        lead = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
+        x = np.broadcast_to(x, lead + (NX,))
+        coeffs = bicycle_coefficients(self.params, 1.0 if scale is None else scale)
+        rate = np.broadcast_to(u[..., 0], lead)
+
+        def f(z):
+            vy, r, s, d, th, delta = (z[..., i] for i in range(NX))
+            kappa = self.track.curvature_and_slope_numpy(s)[0]
+            parts = frenet_bicycle_terms(vy, r, d, th, delta, rate, kappa, coeffs, vx,
+                                         NUMPY_OPS)[0]
+            k = np.empty(lead + (NX,))
+            for i, v in enumerate(parts):
+                k[..., i] = v
+            return k
+
+        k1 = f(x)
+        k2 = f(x + 0.5 * h * k1)
+        k3 = f(x + 0.5 * h * k2)
+        k4 = f(x + h * k3)
+        return x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+    def _step_jacobians_numpy(self, x: np.ndarray, u: np.ndarray, scale):
+        """:meth:`step_jacobians` in NumPy (same formulas and chain rule; no autograd): the
+        no-gradient path of closed loops and of the rollout before ``t_s``."""
+        h, vx = self.dt, self.params.vx
+        lead = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
+        x = np.broadcast_to(x, lead + (NX,))
+        a11, a12, b1, a21, a22, b2 = bicycle_coefficients(self.params,
+                                                          1.0 if scale is None else scale)
+        rate = np.broadcast_to(u[..., 0], lead)
+        template = np.zeros(lead + (NX, NX))
+        template[..., VY, VY], template[..., VY, R], template[..., VY, DELTA] = a11, a12, b1
+        template[..., R, VY], template[..., R, R], template[..., R, DELTA] = a21, a22, b2
+        template[..., TH, R] = 1.0
+
+        def stage(z):
+            vy, r, s, d, th, delta = (z[..., i] for i in range(NX))
+            kappa, dkappa = self.track.curvature_and_slope_numpy(s)
+            parts, s_dot, den, cth, sth = frenet_bicycle_terms(
+                vy, r, d, th, delta, rate, kappa, (a11, a12, b1, a21, a22, b2), vx, NUMPY_OPS)
+            k = np.empty(lead + (NX,))
+            for i, v in enumerate(parts):
+                k[..., i] = v
+            jac = template.copy()
+            for (i, j), v in kinematic_jacobian_entries(vy, d, kappa, dkappa, s_dot, den,
+                                                        cth, sth, vx).items():
+                if (i, j) != (TH, R):  # the constant entry is in the template
+                    jac[..., i, j] = v
+            return jac, k
+
+        # df/du = e_delta at every stage, so dk_u = J (h_i dk_prev_u) + e_delta
+        j1, k1 = stage(x)
+        j2, k2 = stage(x + 0.5 * h * k1)
+        j3, k3 = stage(x + 0.5 * h * k2)
+        j4, k4 = stage(x + h * k3)
+        dk1x = j1
+        dk2x = j2 + 0.5 * h * (j2 @ dk1x)
+        dk3x = j3 + 0.5 * h * (j3 @ dk2x)
+        dk4x = j4 + h * (j4 @ dk3x)
+        dk1u = np.zeros(lead + (NX,))
+        dk1u[..., DELTA] = 1.0
+        dk2u = 0.5 * h * (j2[..., :, DELTA]) + dk1u
+        dk3u = 0.5 * h * np.einsum("...ij,...j->...i", j3, dk2u) + dk1u
+        dk4u = h * np.einsum("...ij,...j->...i", j4, dk3u) + dk1u
+        x_next = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        a = (h / 6.0) * (dk1x + 2.0 * dk2x + 2.0 * dk3x + dk4x)
+        idx = np.arange(NX)
+        a[..., idx, idx] += 1.0
+        b = (h / 6.0) * (dk1u + 2.0 * dk2u + 2.0 * dk3u + dk4u)
+        return x_next, a, b[..., None]
 
     def rollout(self, x0: torch.Tensor, inputs: torch.Tensor, stiffness_scale=None) -> torch.Tensor:
         """Simulate ``inputs`` ``(..., T, 1)`` from ``x0`` ``(..., 6)``; gives ``(..., T+1, 6)``."""

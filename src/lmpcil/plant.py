@@ -31,6 +31,7 @@ import torch
 
 from ._validate import DTYPE, as_tensor, check_finite, check_last_dim
 from .errors import InvalidInputError, SolverError
+from .mpc.ops import NUMPY_OPS, TORCH_OPS, numpy_fast_path
 from .model import (
     DELTA,
     NU,
@@ -92,9 +93,13 @@ def pacejka_lateral_force(
     torch.Tensor
         Lateral force [N], shape of ``alpha``; ``|F| <= D`` and ``dF/dalpha(0) = C_alpha``.
     """
+    return _pacejka(alpha, stiffness, peak, shape, curvature, TORCH_OPS)
+
+
+def _pacejka(alpha, stiffness, peak, shape, curvature, mx):
     b = stiffness / (shape * peak)
     ba = b * alpha
-    return peak * torch.sin(shape * torch.atan(ba - curvature * (ba - torch.atan(ba))))
+    return peak * mx.sin(shape * mx.atan(ba - curvature * (ba - mx.atan(ba))))
 
 
 class NonlinearPlant:
@@ -205,57 +210,71 @@ class NonlinearPlant:
 
     def tire_forces(self, xp: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Front and rear axle lateral forces ``(F_yf, F_yr)`` [N], each of shape ``(...)``."""
+        vx = torch.as_tensor(self.params.vx, dtype=xp.dtype, device=xp.device)
+        return self._tire_forces(xp[..., VY], xp[..., R], self._wheel_angle(xp), vx, TORCH_OPS)
+
+    def _tire_forces(self, vy, r, delta, vx, mx):
+        """Axle forces from components, in the math namespace ``mx`` (torch or NumPy)."""
         p = self.params
-        vy, r = xp[..., VY], xp[..., R]
-        delta = self._wheel_angle(xp)
-        vx = torch.as_tensor(p.vx, dtype=xp.dtype)
-        alpha_f = delta - torch.atan2(vy + p.lf * r, vx)
-        alpha_r = -torch.atan2(vy - p.lr * r, vx)
-        fyf = pacejka_lateral_force(alpha_f, p.cf, self._peak_f, p.pacejka_c, p.pacejka_e)
-        fyr = pacejka_lateral_force(alpha_r, p.cr, self._peak_r, p.pacejka_c, p.pacejka_e)
+        alpha_f = delta - mx.atan2(vy + p.lf * r, vx)
+        alpha_r = -mx.atan2(vy - p.lr * r, vx)
+        fyf = _pacejka(alpha_f, p.cf, self._peak_f, p.pacejka_c, p.pacejka_e, mx)
+        fyr = _pacejka(alpha_r, p.cr, self._peak_r, p.pacejka_c, p.pacejka_e, mx)
         return fyf, fyr
 
     def _steering_rate(self, xp: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-        rate = u[..., 0]
-        cmd = xp[..., DELTA_CMD]
-        rate, cmd = torch.broadcast_tensors(rate, cmd)
+        rate, cmd = torch.broadcast_tensors(u[..., 0], xp[..., DELTA_CMD])
+        return self._saturated_rate(rate, cmd, TORCH_OPS)
+
+    def _saturated_rate(self, rate, cmd, mx):
         if not self.saturate:
             return rate
         p = self.params
-        zero = torch.zeros_like(cmd)
-        hi = torch.where(cmd >= p.delta_max, zero, zero + p.delta_rate_max)
-        lo = torch.where(cmd <= -p.delta_max, zero, zero - p.delta_rate_max)
-        return torch.maximum(torch.minimum(rate, hi), lo)
+        zero = cmd * 0.0
+        hi = mx.where(cmd >= p.delta_max, zero, zero + p.delta_rate_max)
+        lo = mx.where(cmd <= -p.delta_max, zero, zero - p.delta_rate_max)
+        return mx.maximum(mx.minimum(rate, hi), lo)
+
+    def _rhs(self, comps, rate, kappa, vx_t, mx):
+        """The seven derivative components from the state's components, in namespace ``mx``:
+        the one definition of the plant's equations (torch and NumPy evaluate it)."""
+        p = self.params
+        vy, r, _s, d, th, cmd, act = comps
+        delta = act if p.steer_lag_s > 0 else cmd
+        fyf, fyr = self._tire_forces(vy, r, delta, vx_t, mx)
+        cos_delta = mx.cos(delta)
+        vx = p.vx
+        cth, sth = mx.cos(th), mx.sin(th)
+        s_dot = (vx * cth - vy * sth) / (1.0 - kappa * d)
+        delta_dot = (cmd - act) / p.steer_lag_s if p.steer_lag_s > 0 else rate
+        return (
+            (fyf * cos_delta + fyr) / p.m - vx * r,
+            (p.lf * fyf * cos_delta - p.lr * fyr) / p.iz,
+            s_dot,
+            vx * sth + vy * cth,
+            r - kappa * s_dot,
+            rate,
+            delta_dot,
+        )
 
     def f(self, xp: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """Continuous-time derivative ``xp_dot = f(xp, u)``, shape ``(..., 7)``."""
-        p = self.params
-        vy, r, s, d, th = (xp[..., i] for i in range(5))
-        delta = self._wheel_angle(xp)
-        fyf, fyr = self.tire_forces(xp)
-        cos_delta = torch.cos(delta)
-        vx = p.vx
+        comps = xp.unbind(-1)
         fast = getattr(self.track, "curvature_unchecked", None)  # xp was checked in step()
-        kappa = fast(s) if fast is not None else self.track.curvature(s)
-        cth, sth = torch.cos(th), torch.sin(th)
-        s_dot = (vx * cth - vy * sth) / (1.0 - kappa * d)
+        kappa = fast(comps[S]) if fast is not None else self.track.curvature(comps[S])
         rate = self._steering_rate(xp, u)
-        if p.steer_lag_s > 0:
-            delta_dot = (xp[..., DELTA_CMD] - xp[..., DELTA_ACT]) / p.steer_lag_s
-        else:
-            delta_dot = rate
-        return torch.stack(
-            (
-                (fyf * cos_delta + fyr) / p.m - vx * r,
-                (p.lf * fyf * cos_delta - p.lr * fyr) / p.iz,
-                s_dot,
-                vx * sth + vy * cth,
-                r - kappa * s_dot,
-                rate,
-                delta_dot,
-            ),
-            dim=-1,
-        )
+        vx_t = torch.as_tensor(self.params.vx, dtype=xp.dtype, device=xp.device)
+        parts = self._rhs(comps, rate, kappa, vx_t, TORCH_OPS)
+        return torch.stack(parts, dim=-1)
+
+    def _f_numpy(self, xp: np.ndarray, rate_cmd: np.ndarray) -> np.ndarray:
+        comps = tuple(xp[..., i] for i in range(NXP))
+        kappa = self.track.curvature_and_slope_numpy(comps[S])[0]
+        rate = self._saturated_rate(rate_cmd, comps[DELTA_CMD], NUMPY_OPS)
+        out = np.empty(xp.shape)
+        for i, v in enumerate(self._rhs(comps, rate, kappa, self.params.vx, NUMPY_OPS)):
+            out[..., i] = v
+        return out
 
     def step(self, xp: Any, u: Any) -> torch.Tensor:
         """Advance ``dt`` with ``u`` held, by ``substeps`` RK4 substeps.
@@ -271,13 +290,33 @@ class NonlinearPlant:
         -------
         torch.Tensor
             Next plant state ``(..., 7)``.
+
+        Notes
+        -----
+        When no gradient is needed (autograd off, or neither input requires grad) and the
+        tensors are float64 on the CPU, the same equations run in NumPy (about 10x faster at
+        small batches: a torch operator's dispatch costs several microseconds); the result is
+        the same to round-off.
         """
         xp = self.check_state(xp)
         u = self.check_input(u)
-        lead = torch.broadcast_shapes(xp.shape[:-1], u.shape[:-1])
-        xp = xp.expand(lead + (NXP,))
-        u = u.expand(lead + (NU,))
+        if xp.shape[:-1] != u.shape[:-1]:  # (torch.broadcast_shapes costs ~30 us a call)
+            lead = torch.broadcast_shapes(xp.shape[:-1], u.shape[:-1])
+            xp = xp.expand(lead + (NXP,))
+            u = u.expand(lead + (NU,))
         h = self.dt / self.substeps
+        if numpy_fast_path(xp, u) and hasattr(self.track, "curvature_and_slope_numpy"):
+            z = xp.detach().numpy()
+            rate = u.detach().numpy()[..., 0]
+            for _ in range(self.substeps):
+                k1 = self._f_numpy(z, rate)
+                k2 = self._f_numpy(z + 0.5 * h * k1, rate)
+                k3 = self._f_numpy(z + 0.5 * h * k2, rate)
+                k4 = self._f_numpy(z + h * k3, rate)
+                z = z + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+            if self.params.steer_lag_s == 0:
+                z[..., DELTA_ACT] = z[..., DELTA_CMD]
+            return torch.from_numpy(z)
         for _ in range(self.substeps):
             k1 = self.f(xp, u)
             k2 = self.f(xp + 0.5 * h * k1, u)

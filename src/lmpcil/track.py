@@ -297,6 +297,7 @@ class Track:
         self._heading_total = float(math.fsum(dpsi))
         self._kappa_max = float(max(max(abs(s.kappa_start), abs(s.kappa_end)) for s in segs))
         self._np = {"s0": s0, "k0": k0, "slope": slope, "psi": psi_knot}
+        self._numpy_tables: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._build_table()
         self._cache: dict[torch.device, dict[str, torch.Tensor]] = {}
 
@@ -439,6 +440,24 @@ class Track:
         ka = torch.index_select(T["ka"], 0, flat).reshape(idx.shape)
         slope = torch.index_select(T["slope"], 0, flat).reshape(idx.shape)
         return ka + slope * sm, slope
+
+    def curvature_and_slope_numpy(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(kappa(s), dkappa/ds)`` of a float64 NumPy array, unchecked: the same tables and
+        segment search as :meth:`curvature_and_slope_unchecked`, for the no-autograd fast
+        paths of the models and the plant (NumPy's per-call cost on tiny arrays is a fraction
+        of torch's)."""
+        tabs = self._numpy_tables
+        if tabs is None:
+            s0 = self._np["s0"]
+            inner = np.ascontiguousarray(s0[1:-1], dtype=np.float64)
+            slope = np.asarray(self._np["slope"], dtype=np.float64)
+            ka = np.asarray(self._np["k0"], dtype=np.float64) - slope * s0[:-1]
+            tabs = self._numpy_tables = (inner, ka, slope)
+        inner, ka, slope = tabs
+        sm = np.remainder(s, self._length)
+        idx = np.searchsorted(inner, sm, side="right")
+        sl = slope[idx]
+        return ka[idx] + sl * sm, sl
 
     def curvature_derivative(self, s: Any) -> torch.Tensor:
         """Curvature rate ``d kappa / d s`` (1/m^2), piecewise constant, same shape as ``s``.

@@ -266,10 +266,54 @@ def eliminate_states(x0, a, bm, c):
     ``a`` (B, N, nx, nx), ``bm`` (B, N, nx, nu), ``c`` (B, N, nx) -> ``z`` (B, N+1, nx), ``G``
     (B, N+1, nx, N nu). Small batches use :func:`eliminate_states_block`, larger ones
     :func:`eliminate_states_recursive` (see :data:`RECURSION_MIN_BATCH`).
+
+    When the linearization ``(a, bm, c)`` carries no gradient (the model's parameters are
+    constants: the common case) but ``x0`` does, the recursion runs once without autograd
+    with ``x0`` as ``nx`` extra input columns, ``z_k = z^c_k + Phi_k x0``, and only that last
+    product is recorded: the backward pass then has one node instead of ``2 N``.
     """
+    grad = torch.is_grad_enabled() and x0.requires_grad
+    if grad and not (a.requires_grad or bm.requires_grad or c.requires_grad):
+        with torch.no_grad():
+            zc, phi, G = _eliminate_affine(a, bm, c)
+        z = zc + (phi @ x0.reshape(x0.shape[0], 1, -1, 1)).squeeze(-1)
+        return z, G
     if a.shape[0] >= RECURSION_MIN_BATCH:
         return eliminate_states_recursive(x0, a, bm, c)
     return eliminate_states_block(x0, a, bm, c)
+
+
+def _eliminate_affine(a, bm, c):
+    """``(z^c, Phi, G)`` with ``x_k = z^c_k + Phi_k x0 + G_k U``: the elimination of
+    ``[x0 | U]`` together (``Phi_0 = I``, ``z^c_0 = 0``)."""
+    batch, n, nx, nu = a.shape[0], a.shape[1], a.shape[-1], bm.shape[-1]
+    zero = torch.zeros(batch, nx, dtype=a.dtype, device=a.device)
+    # x0 enters as nx unit "inputs" ahead of U: B_aug = [A_0 | B_0] at stage 0
+    if batch >= RECURSION_MIN_BATCH:
+        zc, gaug = _recursion_aug(zero, a, bm, c)
+    else:
+        zc, gaug = eliminate_states_block(zero, a, bm, c, x0_columns=True)
+    phi = gaug[..., :nx].clone()
+    phi[:, 0] = torch.eye(nx, dtype=a.dtype, device=a.device)
+    return zc, phi, gaug[..., nx:]
+
+
+def _recursion_aug(x0, a, bm, c):
+    """:func:`eliminate_states_recursive` with ``nx`` leading columns for ``x0`` (``A_0``
+    at stage 0)."""
+    batch, n, nx, nu = a.shape[0], a.shape[1], a.shape[-1], bm.shape[-1]
+    zs = [x0]
+    for k in range(n):
+        zs.append(torch.baddbmm(c[:, k].unsqueeze(-1), a[:, k], zs[-1].unsqueeze(-1)).squeeze(-1))
+    width = nx + n * nu
+    gs = [x0.new_zeros(batch, nx, width)]
+    for k in range(n):
+        gn = a[:, k] @ gs[-1]
+        if k == 0:
+            gn[..., :nx] += a[:, 0]
+        gn[..., nx + k * nu:nx + (k + 1) * nu] += bm[:, k]
+        gs.append(gn)
+    return torch.stack(zs, dim=1), torch.stack(gs, dim=1)
 
 
 def eliminate_states_recursive(x0, a, bm, c):
@@ -287,14 +331,15 @@ def eliminate_states_recursive(x0, a, bm, c):
     return torch.stack(zs, dim=1), torch.stack(gs, dim=1)
 
 
-def eliminate_states_block(x0, a, bm, c):
+def eliminate_states_block(x0, a, bm, c, x0_columns: bool = False):
     """States as an affine map of the inputs by one block-triangular solve.
 
     The dynamics ``x_{k+1} - A_k x_k = B_k u_k + c_k`` stacked over k form one block
     lower-bidiagonal system with unit diagonal; a single batched triangular solve gives all
     ``G_k`` and ``z_k`` at once (instead of N small products in Python). Shapes: ``a``
     (B, N, nx, nx), ``bm`` (B, N, nx, nu), ``c`` (B, N, nx) -> ``z`` (B, N+1, nx), ``G``
-    (B, N+1, nx, N nu).
+    (B, N+1, nx, N nu). ``x0_columns``: ``G`` gets ``nx`` leading columns, the map of ``x0``
+    (used with ``x0 = 0`` by :func:`_eliminate_affine`).
     """
     batch, n, nx, nu = a.shape[0], a.shape[1], a.shape[-1], bm.shape[-1]
     dt, dev = a.dtype, a.device
@@ -306,14 +351,27 @@ def eliminate_states_block(x0, a, bm, c):
     b_blocks = torch.zeros(batch, n, n, nx, nu, dtype=dt, device=dev)
     b_blocks[:, k, k] = bm
     rhs_u = b_blocks.permute(0, 1, 3, 2, 4).reshape(batch, n * nx, n * nu)
+    if x0_columns:
+        rhs_x = torch.zeros(batch, n * nx, nx, dtype=dt, device=dev)
+        rhs_x[:, :nx] = a[:, 0]
+        rhs_u = torch.cat((rhs_x, rhs_u), dim=-1)
     first = (a[:, 0] @ x0.unsqueeze(-1)).squeeze(-1)
     rhs_0 = torch.cat((c[:, :1] + first.unsqueeze(1), c[:, 1:]), dim=1).reshape(batch, n * nx, 1)
     sol = torch.linalg.solve_triangular(lhs, torch.cat((rhs_u, rhs_0), dim=-1), upper=False,
                                         unitriangular=True)
-    g_rest = sol[..., :n * nu].reshape(batch, n, nx, n * nu)
-    G = torch.cat((torch.zeros(batch, 1, nx, n * nu, dtype=dt, device=dev), g_rest), dim=1)
-    z = torch.cat((x0.unsqueeze(1), sol[..., n * nu].reshape(batch, n, nx)), dim=1)
+    cols = rhs_u.shape[-1]
+    g_rest = sol[..., :cols].reshape(batch, n, nx, cols)
+    G = torch.cat((torch.zeros(batch, 1, nx, cols, dtype=dt, device=dev), g_rest), dim=1)
+    z = torch.cat((x0.unsqueeze(1), sol[..., cols].reshape(batch, n, nx)), dim=1)
     return z, G
+
+
+def _broadcasts(shape: tuple[int, ...], target: tuple[int, ...]) -> bool:
+    """Whether ``shape`` broadcasts to ``target`` (plain Python: ``torch.broadcast_shapes`` costs
+    tens of microseconds per call, and this runs for every value of every call)."""
+    if len(shape) > len(target):
+        return False
+    return all(a in (1, b) for a, b in zip(reversed(shape), reversed(target), strict=False))
 
 
 def _bkr(value, batch: int, k: int, r: int, like: torch.Tensor,
@@ -340,7 +398,8 @@ def _bkr(value, batch: int, k: int, r: int, like: torch.Tensor,
     try:
         if extra > 2:
             raise RuntimeError
-        torch.broadcast_shapes(shape, (k, r))
+        if not _broadcasts(shape, (k, r)):
+            raise RuntimeError
         view = value.reshape(value.shape[0], *([1] * (2 - extra)), *shape)
         return view.expand(batch, k, r).reshape(batch, k * r)
     except RuntimeError as exc:

@@ -49,6 +49,9 @@ class TorchOps:
     log = staticmethod(torch.log)
     tanh = staticmethod(torch.tanh)
     fabs = staticmethod(torch.abs)
+    where = staticmethod(torch.where)
+    minimum = staticmethod(torch.minimum)
+    maximum = staticmethod(torch.maximum)
 
     @staticmethod
     def unstack(x: torch.Tensor) -> tuple[torch.Tensor, ...]:
@@ -73,6 +76,45 @@ class TorchOps:
         return fast(s) if fast is not None else track.curvature(s)
 
 
+class NumpyOps:
+    """The namespace on NumPy arrays: the no-autograd fast paths of the built-in models and
+    the plant (a NumPy call on a tiny array costs a fraction of a torch operator's dispatch).
+
+    Same functions as :class:`TorchOps`; components are arrays of the leading shape.
+    """
+
+    name = "numpy"
+    sin = staticmethod(np.sin)
+    cos = staticmethod(np.cos)
+    tan = staticmethod(np.tan)
+    atan = staticmethod(np.arctan)
+    atan2 = staticmethod(np.arctan2)
+    sqrt = staticmethod(np.sqrt)
+    exp = staticmethod(np.exp)
+    log = staticmethod(np.log)
+    tanh = staticmethod(np.tanh)
+    fabs = staticmethod(np.abs)
+    where = staticmethod(np.where)
+    minimum = staticmethod(np.minimum)
+    maximum = staticmethod(np.maximum)
+
+    @staticmethod
+    def unstack(x: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Components of a ``(..., n)`` array, each ``(...)`` (views)."""
+        return tuple(x[..., i] for i in range(x.shape[-1]))
+
+    @staticmethod
+    def stack(parts) -> np.ndarray:
+        """A ``(..., n)`` array from ``n`` components (scalars are broadcast)."""
+        parts = np.broadcast_arrays(*parts)
+        return np.stack(parts, axis=-1)
+
+    @staticmethod
+    def curvature(track, s: np.ndarray) -> np.ndarray:
+        """``kappa(s)`` of a :class:`~lmpcil.track.Track` (its NumPy tables)."""
+        return track.curvature_and_slope_numpy(s)[0]
+
+
 class CasadiOps:
     """The namespace on CasADi symbols (``SX``/``MX``); built by :func:`casadi_ops`."""
 
@@ -82,6 +124,7 @@ class CasadiOps:
         self.ca = ca
         for fn in ("sin", "cos", "tan", "atan", "atan2", "sqrt", "exp", "log", "tanh", "fabs"):
             setattr(self, fn, getattr(ca, fn))
+        self.where, self.minimum, self.maximum = ca.if_else, ca.fmin, ca.fmax
 
     def unstack(self, x) -> tuple:
         """Components of a CasADi column vector."""
@@ -120,6 +163,22 @@ class CasadiOps:
 
 
 TORCH_OPS = TorchOps()
+NUMPY_OPS = NumpyOps()
+
+
+def numpy_fast_path(*values) -> bool:
+    """Whether a NumPy evaluation may stand in for torch on these values: every tensor is a
+    plain (not :mod:`torch.func`-wrapped) float64 CPU tensor and none needs a gradient now
+    (autograd off, or no ``requires_grad``). Non-tensors (numbers, None) do not count."""
+    grad = torch.is_grad_enabled()
+    wrapped = getattr(torch._C._functorch, "is_functorch_wrapped_tensor", None)
+    for v in values:
+        if not isinstance(v, torch.Tensor):
+            continue
+        if (v.dtype != torch.float64 or v.device.type != "cpu" or (grad and v.requires_grad)
+                or (wrapped is not None and wrapped(v))):
+            return False
+    return True
 
 
 def casadi_ops(ca: Any) -> CasadiOps:
@@ -127,4 +186,5 @@ def casadi_ops(ca: Any) -> CasadiOps:
     return CasadiOps(ca)
 
 
-__all__ = ["TORCH_OPS", "CasadiOps", "TorchOps", "casadi_ops"]
+__all__ = ["NUMPY_OPS", "TORCH_OPS", "CasadiOps", "NumpyOps", "TorchOps", "casadi_ops",
+           "numpy_fast_path"]

@@ -102,6 +102,31 @@ def kkt_residual(v, y, H, g, C, lower, upper, at_lower, at_upper):
     return torch.cat((f1, f2), dim=-1)
 
 
+def kkt_residual_vjp(v, y, lam_v, lam_y, at_lower, at_upper, needed=(True,) * 5):
+    """``lam' dF/d(H, g, C, lower, upper)`` of :func:`kkt_residual` in closed form.
+
+    With ``a`` the active mask and ``lam = (lam_v, lam_y)``: ``dH = lam_v v'``, ``dg = lam_v``,
+    ``dC = (a y) lam_v' + (a lam_y) v'``, ``d lower = -lam_y`` on rows active at their lower
+    bound, ``d upper = -lam_y`` on rows active at their upper bound (zero elsewhere). The same
+    numbers as autograd through the residual (tested), without building that graph.
+    ``needed``: which of the five to compute (the others are None).
+    """
+    act = (at_lower | at_upper).to(v.dtype)
+    out = [None] * 5
+    if needed[0]:
+        out[0] = lam_v.unsqueeze(-1) * v.unsqueeze(-2)
+    if needed[1]:
+        out[1] = lam_v
+    if needed[2]:
+        out[2] = ((act * y).unsqueeze(-1) * lam_v.unsqueeze(-2)
+                  + (act * lam_y).unsqueeze(-1) * v.unsqueeze(-2))
+    if needed[3]:
+        out[3] = -lam_y * (at_lower & ~at_upper).to(v.dtype)
+    if needed[4]:
+        out[4] = -lam_y * at_upper.to(v.dtype)
+    return out
+
+
 def kkt_matrix(H, C, at_lower, at_upper):
     """The symmetric Jacobian ``dF/dz`` of :func:`kkt_residual`, ``(B, n + m, n + m)``."""
     active = (at_lower | at_upper).to(H.dtype)
@@ -418,7 +443,6 @@ class KKTQPFunction(torch.autograd.Function):
         if grad_v is None:
             grad_v = torch.zeros_like(v)
         lam_v, lam_y, err = reduced_kkt_solve(H, C, at_lo | at_up, -grad_v, torch.zeros_like(y))
-        lam = torch.cat((lam_v, lam_y), dim=-1)
         if (err != 0).any():
             bad = torch.nonzero(err != 0).squeeze(-1).tolist()
             raise SolverError(
@@ -426,10 +450,7 @@ class KKTQPFunction(torch.autograd.Function):
                 "are linearly dependent, LICQ fails); use soft lane constraints or another "
                 "parametrization at such points"
             )
-        with torch.enable_grad():
-            inputs = [t.detach().requires_grad_(True) for t in (H, g, C, lower, upper)]
-            residual = kkt_residual(v, y, *inputs, at_lo, at_up)
-            grads = torch.autograd.grad(residual, inputs, grad_outputs=lam, allow_unused=True)
+        grads = kkt_residual_vjp(v, y, lam_v, lam_y, at_lo, at_up, ctx.needs_input_grad[:5])
         return (*grads, None, None, None, None, None)
 
 

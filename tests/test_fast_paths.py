@@ -1,0 +1,157 @@
+"""The no-autograd NumPy paths and the closed-form backward equal their torch originals.
+
+* ``FrenetBicycle.step``, ``FrenetBicycle.step_jacobians`` and ``NonlinearPlant.step`` switch to NumPy when no
+  gradient is needed; the values equal the torch path's (round-off), on and off the lane,
+  with and without a stiffness scale, with saturated and lag-free actuators.
+* Gradients still flow (the torch path is taken) when an input requires grad.
+* The state elimination with a gradient only through ``x0`` (one recorded product) equals the
+  recursion's values and gradients.
+* The closed-form KKT adjoint (:func:`kkt_residual_vjp`) equals autograd through the residual.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import torch
+
+from lmpcil.model import FrenetBicycle, VehicleParams
+from lmpcil.mpc.condense import eliminate_states, eliminate_states_recursive
+from lmpcil.mpc.ops import numpy_fast_path
+from lmpcil.mpc.qp import kkt_residual, kkt_residual_vjp
+from lmpcil.plant import NonlinearPlant
+from lmpcil.track import paper_track
+
+F64 = torch.float64
+
+
+@pytest.fixture(scope="module")
+def track():
+    return paper_track()
+
+
+def _states(track, shape, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    x = torch.randn(*shape, 6, generator=g, dtype=F64) * 0.3
+    x[..., 2] = torch.rand(shape, generator=g, dtype=F64) * track.length
+    x[..., 3] = torch.randn(shape, generator=g, dtype=F64)
+    u = torch.randn(*shape, 1, generator=g, dtype=F64) * 0.2
+    return x, u
+
+
+def test_fast_path_rule():
+    a = torch.zeros(2, dtype=F64)
+    assert numpy_fast_path(a, None, 1.0)
+    assert not numpy_fast_path(a.requires_grad_())
+    with torch.no_grad():
+        assert numpy_fast_path(a)
+    assert not numpy_fast_path(torch.zeros(2, dtype=torch.float32))
+
+
+@pytest.mark.parametrize("scaled", [False, True])
+def test_model_jacobians_numpy_equal_torch(track, scaled):
+    model = FrenetBicycle(VehicleParams(), track)
+    x, u = _states(track, (3, 20))
+    scale = (torch.rand(3, 20, dtype=F64) + 0.5) if scaled else None
+    with torch.no_grad():
+        fast = model.step_jacobians(x, u, scale)
+    slow = model.step_jacobians(x.clone().requires_grad_(), u, scale)
+    assert slow[0].requires_grad and not fast[0].requires_grad
+    for a, b in zip(fast, slow, strict=True):
+        assert a.shape == b.shape
+        assert float((a - b.detach()).abs().max()) < 1e-12
+    with torch.no_grad():
+        step_fast = model.step(x, u, scale)
+    step_slow = model.step(x.clone().requires_grad_(), u, scale)
+    assert step_slow.requires_grad
+    assert float((step_fast - step_slow.detach()).abs().max()) < 1e-12
+    assert float((fast[0] - step_fast).abs().max()) < 1e-12
+
+
+def test_unbatched_fast_paths_equal_torch(track):
+    """One state ``(6,)`` without a batch dimension (NumPy scalars on the way)."""
+    model = FrenetBicycle(VehicleParams(), track)
+    x, u = _states(track, ())
+    for scale in (None, torch.tensor(1.1, dtype=F64)):
+        with torch.no_grad():
+            fast = model.step_jacobians(x, u, scale)
+        slow = model.step_jacobians(x.clone().requires_grad_(), u, scale)
+        for a, b in zip(fast, slow, strict=True):
+            assert a.shape == b.shape
+            assert float((a - b.detach()).abs().max()) < 1e-12
+    plant = NonlinearPlant(VehicleParams(), track)
+    xp = plant.initial_state(x)
+    with torch.no_grad():
+        fast = plant.step(xp, u)
+    slow = plant.step(xp.clone().requires_grad_(), u)
+    assert fast.shape == (7,) and float((fast - slow.detach()).abs().max()) < 1e-12
+
+
+@pytest.mark.parametrize("lag", [0.05, 0.0])
+@pytest.mark.parametrize("saturate", [True, False])
+def test_plant_step_numpy_equals_torch(track, lag, saturate):
+    vehicle = dataclasses.replace(VehicleParams(), steer_lag_s=lag)
+    plant = NonlinearPlant(vehicle, track, saturate=saturate)
+    x, u = _states(track, (6,), seed=1)
+    xp = plant.initial_state(x)
+    xp[0, 5] = 0.95  # beyond delta_max: the saturation's branch
+    u = u * 5.0      # beyond the rate limit
+    with torch.no_grad():
+        fast = plant.step(xp, u)
+    xr = xp.clone().requires_grad_()
+    slow = plant.step(xr, u)
+    assert slow.requires_grad and not fast.requires_grad
+    assert float((fast - slow.detach()).abs().max()) < 1e-12
+    slow.sum().backward()
+    assert xr.grad is not None and torch.isfinite(xr.grad).all()
+    if lag == 0.0:
+        assert torch.equal(fast[:, 6], fast[:, 5])
+
+
+def test_plant_step_broadcasts_input(track):
+    plant = NonlinearPlant(VehicleParams(), track)
+    xp = plant.initial_state(_states(track, (4,))[0])
+    with torch.no_grad():
+        one = plant.step(xp, torch.full((1,), 0.1, dtype=F64))
+        each = plant.step(xp, torch.full((4, 1), 0.1, dtype=F64))
+    assert one.shape == (4, 7) and torch.equal(one, each)
+
+
+@pytest.mark.parametrize("batch", [1, 3, 12])
+def test_elimination_with_gradient_through_x0_only(batch):
+    g = torch.Generator().manual_seed(batch)
+    a = torch.randn(batch, 20, 6, 6, generator=g, dtype=F64) * 0.4
+    bm = torch.randn(batch, 20, 6, 1, generator=g, dtype=F64)
+    c = torch.randn(batch, 20, 6, generator=g, dtype=F64)
+    x0 = torch.randn(batch, 6, generator=g, dtype=F64, requires_grad=True)
+    z, G = eliminate_states(x0, a, bm, c)
+    z2, G2 = eliminate_states_recursive(x0, a, bm, c)
+    assert float((z - z2).detach().abs().max()) < 1e-12 and float((G - G2).abs().max()) < 1e-12
+    assert not G.requires_grad and z.requires_grad
+    w = torch.randn(z.shape, generator=g, dtype=F64)
+    (g1,) = torch.autograd.grad((z * w).sum(), x0)
+    (g2,) = torch.autograd.grad((z2 * w).sum(), x0)
+    assert float((g1 - g2).abs().max()) < 1e-12
+
+
+def test_closed_form_kkt_adjoint_equals_autograd():
+    g = torch.Generator().manual_seed(3)
+    b, n, m = 4, 5, 7
+    H, gv = torch.randn(b, n, n, generator=g, dtype=F64), torch.randn(b, n, generator=g, dtype=F64)
+    C = torch.randn(b, m, n, generator=g, dtype=F64)
+    lo, up = -torch.rand(b, m, generator=g, dtype=F64), torch.rand(b, m, generator=g, dtype=F64)
+    v, y = torch.randn(b, n, generator=g, dtype=F64), torch.randn(b, m, generator=g, dtype=F64)
+    at_lo = torch.rand(b, m, generator=g) < 0.3
+    at_up = (torch.rand(b, m, generator=g) < 0.3) & ~at_lo
+    at_up[0, 0] = at_lo[0, 0] = True  # both flags: the upper bound is the one used
+    lam_v, lam_y = torch.randn(b, n, generator=g, dtype=F64), torch.randn(b, m, generator=g,
+                                                                              dtype=F64)
+    inputs = [t.clone().requires_grad_() for t in (H, gv, C, lo, up)]
+    res = kkt_residual(v, y, *inputs, at_lo, at_up)
+    auto = torch.autograd.grad(res, inputs, torch.cat((lam_v, lam_y), -1))
+    closed = kkt_residual_vjp(v, y, lam_v, lam_y, at_lo, at_up)
+    for a_, c_ in zip(auto, closed, strict=True):
+        assert float((a_ - c_).abs().max()) < 1e-13
+    partial = kkt_residual_vjp(v, y, lam_v, lam_y, at_lo, at_up, (False, True, False, False, True))
+    assert partial[0] is None and partial[2] is None and partial[1] is not None
