@@ -31,7 +31,6 @@ import torch
 
 from ._validate import DTYPE, as_tensor, check_finite, check_last_dim
 from .errors import InvalidInputError, SolverError
-from .mpc.ops import NUMPY_OPS, TORCH_OPS, numpy_fast_path
 from .model import (
     DELTA,
     NU,
@@ -43,6 +42,7 @@ from .model import (
     S,
     VehicleParams,
 )
+from .mpc.ops import NUMPY_OPS, TORCH_OPS, numpy_fast_path
 
 __all__ = [
     "CommonRoadPlant",

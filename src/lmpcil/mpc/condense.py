@@ -286,7 +286,7 @@ def eliminate_states(x0, a, bm, c):
 def _eliminate_affine(a, bm, c):
     """``(z^c, Phi, G)`` with ``x_k = z^c_k + Phi_k x0 + G_k U``: the elimination of
     ``[x0 | U]`` together (``Phi_0 = I``, ``z^c_0 = 0``)."""
-    batch, n, nx, nu = a.shape[0], a.shape[1], a.shape[-1], bm.shape[-1]
+    batch, nx = a.shape[0], a.shape[-1]
     zero = torch.zeros(batch, nx, dtype=a.dtype, device=a.device)
     # x0 enters as nx unit "inputs" ahead of U: B_aug = [A_0 | B_0] at stage 0
     if batch >= RECURSION_MIN_BATCH:
