@@ -1,8 +1,9 @@
 """The no-autograd NumPy paths and the closed-form backward equal their torch originals.
 
 * ``FrenetBicycle.step``, ``FrenetBicycle.step_jacobians`` and ``NonlinearPlant.step``
-  switch to NumPy when no gradient is needed; the values equal the torch path's (round-off), on and off the lane,
-  with and without a stiffness scale, with saturated and lag-free actuators.
+  switch to NumPy when no gradient is needed; the values equal the torch path's (round-off),
+  on and off the lane, with and without a stiffness scale, with saturated and lag-free
+  actuators, batched and unbatched.
 * Gradients still flow (the torch path is taken) when an input requires grad.
 * The state elimination with a gradient only through ``x0`` (one recorded product) equals the
   recursion's values and gradients.
