@@ -8,6 +8,8 @@
 * The state elimination with a gradient only through ``x0`` (one recorded product) equals the
   recursion's values and gradients.
 * The closed-form KKT adjoint (:func:`kkt_residual_vjp`) equals autograd through the residual.
+* DAQP called directly (two-sided rows) equals DAQP through qpsolvers (doubled rows) on the
+  benchmark's QPs, and reports an infeasible QP as infeasible.
 """
 
 from __future__ import annotations
@@ -17,7 +19,9 @@ import dataclasses
 import pytest
 import torch
 
+from lmpcil.bench import make_problem
 from lmpcil.model import FrenetBicycle, VehicleParams
+from lmpcil.mpc.backends.solvers import DAQPBackend, QpsolversBackend, make_backend
 from lmpcil.mpc.condense import eliminate_states, eliminate_states_recursive
 from lmpcil.mpc.ops import numpy_fast_path
 from lmpcil.mpc.qp import kkt_residual, kkt_residual_vjp
@@ -156,3 +160,30 @@ def test_closed_form_kkt_adjoint_equals_autograd():
         assert float((a_ - c_).abs().max()) < 1e-13
     partial = kkt_residual_vjp(v, y, lam_v, lam_y, at_lo, at_up, (False, True, False, False, True))
     assert partial[0] is None and partial[2] is None and partial[1] is not None
+
+
+def test_native_daqp_equals_qpsolvers_daqp(track):
+    from lmpcil.problems.lane_keeping import QPMPC
+
+    problem = make_problem(track, 32, seed=5)
+    mpc = QPMPC(track)
+    x0, p = mpc.resolve(problem.x0, problem.theta)
+    qp = mpc.condense(x0, *mpc.linearization_point(x0, p), p)
+    arrays = [t.detach().numpy() for t in (qp.H, qp.g, qp.C, qp.lower, qp.upper)]
+    assert isinstance(make_backend("daqp"), DAQPBackend)
+    native = DAQPBackend().solve(*arrays)
+    wrapped = QpsolversBackend("daqp").solve(*arrays)
+    assert native.status == wrapped.status == ["solved"] * 32
+    assert abs(native.x - wrapped.x).max() < 1e-9 and abs(native.y - wrapped.y).max() < 1e-7
+    assert (abs(native.y) > 1e-9).any()  # some rows active
+
+
+def test_native_daqp_reports_infeasible():
+    H = torch.eye(2, dtype=F64).expand(2, 2, 2).numpy().copy()
+    g = torch.zeros(2, 2, dtype=F64).numpy()
+    C = torch.tensor([[[1.0, 0.0], [1.0, 0.0]]] * 2, dtype=F64).numpy()
+    lower = torch.tensor([[1.0, -float("inf")], [0.0, -float("inf")]], dtype=F64).numpy()
+    upper = torch.tensor([[float("inf"), 0.0], [float("inf"), 1.0]], dtype=F64).numpy()
+    raw = DAQPBackend().solve(H, g, C, lower, upper)  # x >= 1 and x <= 0; then 0 <= x <= 1
+    assert raw.status == ["infeasible", "solved"]
+    assert abs(raw.x[1]).max() < 1e-12

@@ -39,7 +39,7 @@ import numpy as np
 import torch
 
 from ..errors import SolverError
-from .backends.solvers import QPBackend, QpsolversBackend, RawSolution
+from .backends.solvers import DAQPBackend, QPBackend, RawSolution
 
 
 @dataclass(frozen=True)
@@ -340,7 +340,7 @@ def _solve_cold(backend: QPBackend, H, g, C, lower, upper, rule: ActiveSetRule):
     if retry.any() and backend.name != "daqp":
         # A dual active-set solver returns an exact active set: polish again from it.
         idx = torch.nonzero(retry).squeeze(-1)
-        exact = QpsolversBackend("daqp").solve(*(_to_np(t[idx]) for t in
+        exact = DAQPBackend().solve(*(_to_np(t[idx]) for t in
                                                  (H, g, C, lower, upper)))
         ve = torch.as_tensor(exact.x, dtype=H.dtype, device=dev)
         ye = torch.as_tensor(exact.y, dtype=H.dtype, device=dev)

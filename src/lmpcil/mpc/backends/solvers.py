@@ -183,6 +183,55 @@ class QpsolversBackend:
         return RawSolution(xs, ys, status, iters, certs)
 
 
+#: DAQP's "no bound" magnitude (its ``DAQP_INF``).
+_DAQP_INF = 1e30
+
+
+class DAQPBackend:
+    """DAQP (Arnstrom, Bemporad & Axehill 2022: a dual active-set method in C for small dense
+    QPs) called directly with the two-sided rows ``l <= C v <= u``.
+
+    The rows are passed once each (not doubled as ``[C; -C]`` as through qpsolvers), infinite
+    bounds as DAQP's ``+-1e30``; the dual of row ``i`` is DAQP's ``lam_i`` (positive at the
+    upper bound, negative at the lower, as the layer's ``y``). Exit flags: ``1``/``2``
+    solved, ``-1`` infeasible, any other negative flag is reported as ``"daqp_exitflag_<f>"``.
+    ``options`` go to ``daqp.solve`` (e.g. ``iter_limit``, ``primal_tol``).
+    """
+
+    name = "daqp"
+
+    def __init__(self, **options):
+        import daqp
+
+        self._solve = daqp.solve
+        self.options = options
+
+    def reset(self) -> None:
+        """Nothing is cached."""
+
+    def solve(self, H, g, C, lower, upper) -> RawSolution:
+        batch, n = g.shape
+        m = lower.shape[1]
+        xs, ys = np.zeros((batch, n)), np.zeros((batch, m))
+        status, iters, certs = [], np.zeros(batch, dtype=int), []
+        hi = np.ascontiguousarray(np.nan_to_num(upper, posinf=_DAQP_INF, neginf=-_DAQP_INF))
+        lo = np.ascontiguousarray(np.nan_to_num(lower, posinf=_DAQP_INF, neginf=-_DAQP_INF))
+        H, g, C = (np.ascontiguousarray(t) for t in (H, g, C))
+        sense = np.zeros(m, dtype=np.int32)
+        empty = np.zeros(0, dtype=int)
+        for b in range(batch):
+            x, _, flag, info = self._solve(H[b], g[b], C[b], hi[b], lo[b], sense,
+                                           **self.options)
+            iters[b] = int(info.get("iterations", 0))
+            certs.append(empty)
+            if flag > 0:
+                xs[b], ys[b] = x, info["lam"]
+                status.append("solved")
+            else:
+                status.append("infeasible" if flag == -1 else f"daqp_exitflag_{int(flag)}")
+        return RawSolution(xs, ys, status, iters, certs)
+
+
 def make_backend(solver: str, **options) -> QPBackend:
     """The forward solver named ``solver``: ``"osqp"`` (persistent), ``"torch"`` (batched
     interior point in torch, :mod:`lmpcil.mpc.backends.torch_ipm`) or a qpsolvers name."""
@@ -192,7 +241,10 @@ def make_backend(solver: str, **options) -> QPBackend:
         from .torch_ipm import TorchIPMBackend
 
         return TorchIPMBackend(**options)
+    if solver == "daqp":
+        return DAQPBackend(**options)
     return QpsolversBackend(solver, **options)
 
 
-__all__ = ["OSQPBackend", "QPBackend", "QpsolversBackend", "RawSolution", "make_backend"]
+__all__ = ["DAQPBackend", "OSQPBackend", "QPBackend", "QpsolversBackend", "RawSolution",
+           "make_backend"]
