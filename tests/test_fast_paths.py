@@ -163,10 +163,11 @@ def test_closed_form_kkt_adjoint_equals_autograd():
 
 
 def test_native_daqp_equals_qpsolvers_daqp(track):
-    from lmpcil.problems.lane_keeping import QPMPC
+    from lmpcil.bench import LEARNABLE
+    from lmpcil.problems.lane_keeping import QPMPC, Parametrization
 
     problem = make_problem(track, 32, seed=5)
-    mpc = QPMPC(track)
+    mpc = QPMPC(track, parametrization=Parametrization(learnable=LEARNABLE))
     x0, p = mpc.resolve(problem.x0, problem.theta)
     qp = mpc.condense(x0, *mpc.linearization_point(x0, p), p)
     arrays = [t.detach().numpy() for t in (qp.H, qp.g, qp.C, qp.lower, qp.upper)]
