@@ -63,3 +63,21 @@ def test_train_rejects_unknown_laps(tmp_path, capsys):
                str(tmp_path / "r"), "--quick", "--no-progress"])
     assert rc == 2
     assert "no lap(s) [11, 12]" in capsys.readouterr().err
+
+
+def test_train_bc_bco_and_evaluate_on_the_commonroad_car(tmp_path):
+    """The BC + BCO baseline trains from the CLI; `evaluate --plant commonroad` drives the
+    demonstrator's car and says so in its output."""
+    run = tmp_path / "run"
+    rc = main(["train", "--experiment", "bc-bco", "--laps", "1", "--val-laps", "9", "--out",
+               str(run), "--quick", "--epochs", "1", "--no-progress"])
+    assert rc == 0
+    metrics = json.loads((run / "metrics.json").read_text())
+    assert {"human", "bc_bco", "bc_fit"} <= set(metrics)
+    assert metrics["bc_fit"]["held_out_loss"] > 0 and metrics["train_plant"] == "nonlinear"
+    out = tmp_path / "eval.json"
+    assert main(["evaluate", "--run", str(run), "--laps", "9", "--plant", "commonroad",
+                 "--out", str(out)]) == 0
+    res = json.loads(out.read_text())
+    assert res["plant"] == "commonroad"
+    assert "lap_imitation_sq" in res["bc_bco"] and "comfort_after_ts" in res["bc_bco"]

@@ -104,6 +104,10 @@ def _dataset_dir(data: str, experiment: str) -> Path:
     raise LmpcilError(f"--data {data}: no meta.json there nor in {sub}")
 
 
+_POLICY_KEY = {"d1-static": "mpc_bco", "d2-indirect": "mpc_bco", "bco": "bco", "bc": "bc",
+               "bc-bco": "bc_bco"}
+
+
 def _cmd_train(args) -> int:
     import torch
 
@@ -115,19 +119,23 @@ def _cmd_train(args) -> int:
     track = load_track(args.track)
     ddir = _dataset_dir(args.data, args.experiment)
     ds = load_dataset(ddir)
-    settings = ExperimentSettings.quick() if args.quick else ExperimentSettings()
-    if args.epochs is not None:
-        from dataclasses import replace
+    from dataclasses import replace
 
+    settings = ExperimentSettings.quick() if args.quick else ExperimentSettings()
+    settings = replace(settings, train_plant=args.plant)
+    if args.epochs is not None:
         settings = replace(settings, epochs=args.epochs)
     train_laps, val_laps = parse_laps(args.laps), parse_laps(args.val_laps)
     res = train_experiment(args.experiment, ds, train_laps, val_laps, settings, track,
                            progress=not args.no_progress)
     policy_m, human_m = evaluate(res["policy"], ds, val_laps, settings, track, with_laps=False)
-    key = {"d1-static": "mpc_bco", "d2-indirect": "mpc_bco", "bco": "bco"}[args.experiment]
+    key = _POLICY_KEY[args.experiment]
     metrics = {"human": human_m, key: policy_m, "history": {
         "val_loss": res["history"].val_loss, "train_loss": res["history"].train_loss,
-        "best_epoch": res["history"].best_epoch}, "seconds_per_step": res["seconds_per_step"]}
+        "best_epoch": res["history"].best_epoch}, "seconds_per_step": res["seconds_per_step"],
+        "train_plant": args.plant}
+    if "bc" in res:
+        metrics["bc_fit"] = res["bc"]
     if "sl_state" in res:  # D2: the supervised starting point, evaluated the same way
         from .experiments import make_policy
         from .model import VehicleParams
@@ -156,10 +164,11 @@ def _cmd_evaluate(args) -> int:
     ddir = _dataset_dir(args.data, cfg["experiment"]) if args.data else Path(cfg["data"])
     ds = load_dataset(ddir)
     settings = ExperimentSettings(**cfg["settings"])
-    pol_m, human_m = evaluate(policy, ds, parse_laps(args.laps), settings, track, with_laps=True)
-    key = "bco" if cfg["experiment"] == "bco" else "mpc_bco"
+    pol_m, human_m = evaluate(policy, ds, parse_laps(args.laps), settings, track, with_laps=True,
+                              plant=args.plant)
+    key = _POLICY_KEY[cfg["experiment"]]
     write_json(Path(args.out), {"run": str(args.run), "data": str(ddir), "laps": args.laps,
-                                key: pol_m, "human": human_m})
+                                "plant": args.plant, key: pol_m, "human": human_m})
     print(json.dumps({key: pol_m, "human": human_m}, indent=2))
     return 0
 
@@ -168,7 +177,8 @@ def _cmd_reproduce(args) -> int:
     from .experiments import reproduce
 
     res = reproduce(Path(args.out), Path(args.data) if args.data else None, quick=args.quick,
-                    progress=not args.no_progress)
+                    progress=not args.no_progress, seeds=args.seeds,
+                    train_plant=args.train_plant)
     print((Path(args.out) / "REPORT.md").read_text())
     print(f"wrote {args.out}/REPORT.md and results.json in {res['wall_s']:.0f} s")
     return 0
@@ -205,13 +215,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_bench)
 
     p = sub.add_parser("train", help="train an MPC-BCO or BCO policy on demonstrations")
-    p.add_argument("--experiment", required=True, choices=["d1-static", "d2-indirect", "bco"])
+    p.add_argument("--experiment", required=True,
+                   choices=["d1-static", "d2-indirect", "bco", "bc", "bc-bco"])
     p.add_argument("--data", default="data/demos", help="dataset dir, or a root with D1/ D2/")
     p.add_argument("--laps", default="1-2", help="training laps, e.g. 1-2")
     p.add_argument("--val-laps", default="9-10", help="held-out laps for validation")
     p.add_argument("--out", required=True, help="run directory")
     p.add_argument("--epochs", type=int, default=None)
     p.add_argument("--quick", action="store_true")
+    p.add_argument("--plant", default="nonlinear", choices=["nonlinear", "commonroad"],
+                   help="closed-loop training plant (commonroad: the demonstrator's car, "
+                        "forward only, gradient from the MPC model; about 40x slower)")
     p.add_argument("--track", default=None)
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_train)
@@ -221,6 +235,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", default=None, help="dataset dir (default: the run's)")
     p.add_argument("--laps", default="9-10")
     p.add_argument("--out", required=True, help="JSON file to write")
+    p.add_argument("--plant", default="nonlinear", choices=["nonlinear", "commonroad"],
+                   help="evaluation plant (commonroad: the demonstrator's car)")
     p.add_argument("--track", default=None)
     p.set_defaults(func=_cmd_evaluate)
 
@@ -228,6 +244,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True)
     p.add_argument("--data", default=None, help="root with D1/ and D2/ (default: shipped)")
     p.add_argument("--quick", action="store_true", help="reduced sizes (under 10 minutes)")
+    p.add_argument("--seeds", type=int, default=None,
+                   help="seeds; tables as mean and sd (default 3, quick 1)")
+    p.add_argument("--train-plant", default="nonlinear", choices=["nonlinear", "commonroad"],
+                   help="closed-loop training plant (default: the Pacejka plant)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_reproduce)
 

@@ -19,6 +19,7 @@ The human's entries are the demonstration's own (imitation 0 by definition).
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -35,14 +36,15 @@ from .learning import (
     StaticHead,
     TrainConfig,
     Trainer,
+    fit_bc,
     pretrain_indirect,
 )
 from .metrics import comfort, safety
 from .model import D, FrenetBicycle, S, VehicleParams
-from .plant import NonlinearPlant
+from .plant import PLANTS, NonlinearPlant, make_plant
 from .problems.lane_keeping import QPMPC, MPCConfig, Parametrization
 
-EXPERIMENTS = ("d1-static", "d2-indirect", "bco")
+EXPERIMENTS = ("d1-static", "d2-indirect", "bco", "bc", "bc-bco")
 D1_PARAMS = Parametrization(learnable=("W_d", "W_th", "W_dd", "dbar"), fixed={"W_N": 0.0})
 D2_PARAMS = Parametrization(learnable=("dbar_N",),
                             fixed={"W_d": 0.0, "W_th": 1.0, "W_dd": 1.0, "W_N": 1.0})
@@ -66,12 +68,29 @@ class ExperimentSettings:
     gradient: str = "model"
     seed: int = 0
     eval_laps: bool = True
+    lr_bc: float = 3e-3
+    bc_epochs: int = 1500
+    train_plant: str = "nonlinear"
+
+    def __post_init__(self) -> None:
+        if self.train_plant not in PLANTS:
+            raise InvalidInputError(f"train_plant must be one of {PLANTS}, got "
+                                    f"{self.train_plant!r}")
+        if self.train_plant == "commonroad" and self.gradient != "model":
+            raise InvalidInputError("training on the CommonRoad car needs gradient='model' "
+                                    "(it is not differentiable)")
 
     @classmethod
     def quick(cls) -> ExperimentSettings:
         """Reduced sizes for the README's main job (minutes on 2 cores)."""
         return cls(epochs=4, stride_s=10.0, max_batches_per_epoch=3, val_windows=5,
-                   sl_epochs=300, eval_laps=False)
+                   sl_epochs=300, eval_laps=False, bc_epochs=600)
+
+    def base_lr(self, kind: str) -> float:
+        """The learning rate of ``kind`` before any search (BC: its supervised rate)."""
+        if kind == "bc":
+            return self.lr_bc
+        return self.lr_mlp if kind in ("bco", "bc-bco", "d2-indirect") else self.lr
 
 
 def parse_laps(text: str) -> list[int]:
@@ -128,7 +147,7 @@ def make_policy(kind: str, track, lane_width: float, vehicle: VehicleParams, see
     if kind == "d2-indirect":
         mpc = QPMPC(track, vehicle, MPCConfig(lane_width=lane_width), D2_PARAMS)
         return MPCPolicyNet(IndirectHead(seed=seed), mpc, track)
-    if kind == "bco":
+    if kind in ("bco", "bc", "bc-bco"):
         return MLPPolicy(track, seed=seed)
     raise UnknownOptionError(f"unknown experiment {kind!r}; expected one of {EXPERIMENTS}")
 
@@ -140,14 +159,19 @@ def _centered(x: torch.Tensor) -> torch.Tensor:
     return out
 
 
-def closed_loop_eval(policy, plant, x0: torch.Tensor, steps: int, lane_width: float):
+def closed_loop_eval(policy, plant, x0: torch.Tensor, steps: int, lane_width: float,
+                     initial_guess: torch.Tensor | None = None):
     """Batched closed loop under no_grad; returns states (B, T+1, 6) and a_y (B, T+1).
 
     An element that leaves the road (``|d| > 3 w``) or whose MPC becomes infeasible is
     frozen from then on (its last state repeated), so the metrics stay finite and count it.
+    ``initial_guess`` (B, N, 1): inputs along which an MPC policy linearizes its first call
+    (default: zero input, the cold start).
     """
     if hasattr(policy, "reset"):
         policy.reset()
+    if initial_guess is not None:
+        policy.mpc.set_initial_guess(initial_guess)
     with torch.no_grad():
         xp = plant.initial_state(x0)
         xs, ays = [plant.observe(xp)], [plant.lateral_acceleration(xp)]
@@ -182,12 +206,15 @@ def window_metrics(states, a_y, d_ref, lane_width: float, t_start: int, dt: floa
     sq = float(np.mean(np.sum(err**2, axis=1)))
     viol = sum(safety(row, lane_width).violations for row in d)
     exc = max(safety(row, lane_width).max_excursion_m for row in d)
-    comf = float(np.mean([comfort(row, dt).integral_ay2 for row in a_y.numpy()]))
+    ay = a_y.numpy()
+    comf = float(np.mean([comfort(row, dt).integral_ay2 for row in ay]))
+    late = float(np.mean([comfort(row[t_start:], dt).integral_ay2 for row in ay]))
     return {"imitation_sq": sq, "imitation_rms_m": float(np.sqrt(np.mean(err**2))),
-            "safety_violations": int(viol), "max_excursion_m": float(exc), "comfort": comf}
+            "safety_violations": int(viol), "max_excursion_m": float(exc), "comfort": comf,
+            "comfort_after_ts": late}
 
 
-def human_metrics(items, lane_width: float, dt: float = 0.1):
+def human_metrics(items, lane_width: float, dt: float = 0.1, t_start: int = 50):
     """Metrics of the demonstration windows themselves."""
     d = np.stack([it["d"].numpy() for it in items])
     ay_rows = []
@@ -198,7 +225,9 @@ def human_metrics(items, lane_width: float, dt: float = 0.1):
     return {"imitation_sq": 0.0, "imitation_rms_m": 0.0,
             "safety_violations": int(sum(safety(r, lane_width).violations for r in d)),
             "max_excursion_m": float(max(safety(r, lane_width).max_excursion_m for r in d)),
-            "comfort": float(np.mean([comfort(r, dt).integral_ay2 for r in ay_rows]))}
+            "comfort": float(np.mean([comfort(r, dt).integral_ay2 for r in ay_rows])),
+            "comfort_after_ts": float(np.mean([comfort(r[t_start:], dt).integral_ay2
+                                               for r in ay_rows]))}
 
 
 def lap_metrics(policy, plant, laps, lane_width: float, track):
@@ -219,12 +248,27 @@ def learned_values(policy) -> dict:
     return head.values() if isinstance(head, StaticHead) else {}
 
 
+def _samples(laps) -> tuple[torch.Tensor, torch.Tensor]:
+    """Every demonstrated ``(x_k, u_k)`` pair of ``laps``: states (M, 6), steering rates (M,)."""
+    xs = [torch.as_tensor(lap.states[:-1], dtype=torch.float64) for lap in laps]
+    us = [torch.as_tensor(lap["steering_rate"][:-1], dtype=torch.float64) for lap in laps]
+    return torch.cat(xs), torch.cat(us)
+
+
 def train_experiment(kind: str, dataset, train_laps: list[int], val_laps: list[int],
                      settings: ExperimentSettings, track, progress: bool = True,
-                     policy=None, pretrain: bool = True) -> dict:
-    """Train one experiment; returns a dict with the policy, history and timing."""
+                     policy=None, pretrain: bool = True, lr: float | None = None,
+                     bc_lr: float | None = None) -> dict:
+    """Train one experiment; returns a dict with the policy, history and timing.
+
+    ``lr``: the learning rate (default :meth:`ExperimentSettings.base_lr`); for ``"bc"`` it is
+    the supervised rate, for ``"bc-bco"`` the closed-loop one (its BC start uses ``bc_lr``,
+    default ``settings.lr_bc``). ``"bc"`` has no closed-loop epochs: its history holds the
+    validation loss of the cloned policy only. The closed loop runs on
+    ``settings.train_plant``.
+    """
     vehicle = VehicleParams()
-    plant = NonlinearPlant(vehicle, track)
+    plant = make_plant(settings.train_plant, track, vehicle)
     w = dataset.lane_width
     tr = select_laps(dataset, train_laps)
     va = select_laps(dataset, val_laps)
@@ -233,12 +277,20 @@ def train_experiment(kind: str, dataset, train_laps: list[int], val_laps: list[i
     # in Table 2, are too few to rank epochs); evaluate() reports the paper's 5 windows.
     vx0, vd, _ = _windows(va, settings, track)
     policy = policy or make_policy(kind, track, w, vehicle, settings.seed)
-    out: dict = {"kind": kind}
+    lr = settings.base_lr(kind) if lr is None else float(lr)
+    out: dict = {"kind": kind, "lr": lr, "train_plant": settings.train_plant}
     if kind == "d2-indirect" and settings.sl_epochs > 0 and pretrain:
         out["sl_loss"] = supervised_pretrain(policy.head, tr, settings, track)
         out["sl_state"] = {k: v.clone() for k, v in policy.head.state_dict().items()}
-    lr = settings.lr_mlp if kind in ("bco", "d2-indirect") else settings.lr
-    cfg = TrainConfig(epochs=settings.epochs, batch_size=settings.batch_size, lr=lr,
+    if kind in ("bc", "bc-bco") and pretrain:
+        first = lr if kind == "bc" else (settings.lr_bc if bc_lr is None else float(bc_lr))
+        bc = fit_bc(policy, *_samples(tr), *_samples(va), epochs=settings.bc_epochs, lr=first,
+                    seed=settings.seed)
+        out["bc"] = {"lr": first, "train_loss_final": bc.train_loss[bc.best_epoch],
+                     "held_out_loss": bc.best_held_out, "best_epoch": bc.best_epoch,
+                     "epochs": settings.bc_epochs}
+    cfg = TrainConfig(epochs=0 if kind == "bc" else settings.epochs,
+                      batch_size=settings.batch_size, lr=lr,
                       window_s=settings.window_s, t_start_s=settings.t_start_s,
                       gradient=settings.gradient, seed=settings.seed,
                       max_batches_per_epoch=settings.max_batches_per_epoch,
@@ -248,8 +300,34 @@ def train_experiment(kind: str, dataset, train_laps: list[int], val_laps: list[i
     hist = trainer.train(x0, d_ref, vx0, vd, progress=progress)
     out.update(policy=policy, history=hist, wall_s=time.perf_counter() - t0,
                seconds_per_step=float(np.median(hist.step_seconds)) if hist.step_seconds else None,
-               train_windows=int(x0.shape[0]), learned=learned_values(policy))
+               train_windows=int(x0.shape[0]), learned=learned_values(policy),
+               val_loss=hist.val_loss[hist.best_epoch])
     return out
+
+
+#: Factors of the base learning rate tried by :func:`lr_search`.
+LR_FACTORS = (1 / 3, 1.0, 3.0)
+
+
+def lr_search(kind: str, dataset, train_laps, val_laps, settings: ExperimentSettings, track,
+              progress: bool = True, factors=LR_FACTORS, init=None, **kwargs) -> dict:
+    """Train ``kind`` at ``base_lr * f`` for each factor; keep the lowest closed-loop loss on
+    the validation laps' windows (never the test windows).
+
+    ``init``: a callable returning a fresh starting policy (e.g. D2's supervised start);
+    returns the best run's dict with ``"lr_search": [{"lr", "val_loss"}, ...]`` added.
+    """
+    base = settings.base_lr(kind)
+    best, table = None, []
+    for f in factors:
+        policy = init() if init is not None else None
+        res = train_experiment(kind, dataset, train_laps, val_laps, settings, track, progress,
+                               policy=policy, lr=base * f, **kwargs)
+        table.append({"lr": base * f, "val_loss": res["val_loss"]})
+        if best is None or res["val_loss"] < best["val_loss"]:
+            best = res
+    best["lr_search"] = table
+    return best
 
 
 def supervised_pretrain(head: IndirectHead, laps, settings: ExperimentSettings, track):
@@ -262,10 +340,11 @@ def supervised_pretrain(head: IndirectHead, laps, settings: ExperimentSettings, 
 
 
 def evaluate(policy, dataset, laps: list[int], settings: ExperimentSettings, track,
-             with_laps: bool | None = None) -> dict:
-    """Closed-loop metrics on ``settings.val_windows`` random windows (seeded) and full laps."""
+             with_laps: bool | None = None, plant: str = "nonlinear") -> dict:
+    """Closed-loop metrics on ``settings.val_windows`` random windows (seeded) and full laps,
+    on the plant named ``plant`` (:data:`lmpcil.plant.PLANTS`)."""
     vehicle = VehicleParams()
-    plant = NonlinearPlant(vehicle, track)
+    plant = make_plant(plant, track, vehicle)
     w = dataset.lane_width
     sel = select_laps(dataset, laps)
     x0, d_ref, items = _sample_windows(sel, settings, track, settings.val_windows,
@@ -278,7 +357,7 @@ def evaluate(policy, dataset, laps: list[int], settings: ExperimentSettings, tra
     if settings.eval_laps if with_laps is None else with_laps:
         lap_m, _ = lap_metrics(policy, plant, sel, w, track)
         res.update(lap_m)
-    return res, human_metrics(items, w)
+    return res, human_metrics(items, w, t_start=t_start)
 
 
 # ------------------------------------------------------------------------------ run folders
@@ -348,89 +427,270 @@ def load_run(run_dir: Path, track):
 
 
 # ------------------------------------------------------------------------------ reproduce
+#: Laps of :func:`reproduce`: training pairs, the validation lap (epoch selection and the
+#: learning-rate searches) and the test lap (every reported table).
+TRAIN_PAIRS = ([1, 2], [3, 4], [5, 6], [7, 8])
+VAL_LAPS, TEST_LAPS = [9], [10]
+D1_POLICIES = ("human", "bc", "bc_bco", "bco", "mpc_bco")
+D2_POLICIES = ("human", "sl", "mpc_bco")
+METRIC_KEYS = ("imitation_sq", "imitation_rms_m", "safety_violations", "max_excursion_m",
+               "comfort", "comfort_after_ts")
+
+
+def _seed_run(seed: int, settings: ExperimentSettings, d1, d2, track, lrs: dict,
+              search: bool, progress: bool, lr_factors=LR_FACTORS) -> dict:
+    """One seed of :func:`reproduce` (searches the learning rates into ``lrs`` if ``search``)."""
+    st = replace(settings, seed=seed)
+    pair = TRAIN_PAIRS[0]
+
+    def run(kind, key, dataset=d1, **kw):
+        if search:
+            res = lr_search(kind, dataset, pair, VAL_LAPS, st, track, progress,
+                            factors=lr_factors, **kw)
+            lrs[key] = {"lr": res["lr"], "search": res["lr_search"]}
+            return res
+        return train_experiment(kind, dataset, pair, VAL_LAPS, st, track, progress,
+                                lr=lrs[key]["lr"], **kw)
+
+    runs = {"mpc_bco": run("d1-static", "mpc_bco"), "bco": run("bco", "bco"),
+            "bc": run("bc", "bc")}
+    runs["bc_bco"] = run("bc-bco", "bc_bco", bc_lr=lrs["bc"]["lr"])
+    table1 = []
+    for p in TRAIN_PAIRS:
+        res = runs["mpc_bco"] if p == pair else train_experiment(
+            "d1-static", d1, p, VAL_LAPS, st, track, progress, lr=lrs["mpc_bco"]["lr"])
+        table1.append({"laps": f"{p[0]}-{p[1]}", **res["learned"], "val_loss": res["val_loss"],
+                       "seconds_per_step": res["seconds_per_step"]})
+
+    # D2: supervised pretraining, then MPC-BCO refines the same network.
+    sl_policy = make_policy("d2-indirect", track, d2.lane_width, VehicleParams(), seed)
+    sl_loss = supervised_pretrain(sl_policy.head, select_laps(d2, pair), st, track)
+
+    def refined_start():
+        pol = make_policy("d2-indirect", track, d2.lane_width, VehicleParams(), seed)
+        pol.head.load_state_dict(sl_policy.head.state_dict())
+        return pol
+
+    if search:
+        d2_res = run("d2-indirect", "d2_mpc_bco", dataset=d2, init=refined_start,
+                     pretrain=False)
+    else:
+        d2_res = train_experiment("d2-indirect", d2, pair, VAL_LAPS, st, track, progress,
+                                  policy=refined_start(), pretrain=False,
+                                  lr=lrs["d2_mpc_bco"]["lr"])
+
+    table2, d2_tab = {}, {}
+    for plant in PLANTS:
+        table2[plant] = {}
+        for key in D1_POLICIES[1:]:
+            table2[plant][key], human = evaluate(runs[key]["policy"], d1, TEST_LAPS, st, track,
+                                                 plant=plant)
+        table2[plant] = {"human": human, **table2[plant]}
+        sl_m, d2_human = evaluate(sl_policy, d2, TEST_LAPS, st, track, plant=plant)
+        mp_m, _ = evaluate(d2_res["policy"], d2, TEST_LAPS, st, track, plant=plant)
+        d2_tab[plant] = {"human": d2_human, "sl": {**sl_m, "sl_loss_final": sl_loss[-1]},
+                         "mpc_bco": mp_m}
+    hist = d2_res["history"]
+    bc_info = {k: runs[k]["bc"] for k in ("bc", "bc_bco")}
+    return {"seed": seed, "table1": table1, "table2": table2, "d2": d2_tab, "bc": bc_info,
+            "transient": transient_study(runs["mpc_bco"]["policy"], d1, TEST_LAPS, st, track),
+            "d2_training": {"loss_history": hist.val_loss, "train_loss_history": hist.train_loss,
+                            "closed_loop_loss_change": (min(hist.val_loss) - hist.val_loss[0])
+                            / hist.val_loss[0]},
+            "histories": {"d1 MPC-BCO": runs["mpc_bco"]["history"].val_loss,
+                          "BCO": runs["bco"]["history"].val_loss,
+                          "BC + BCO": runs["bc_bco"]["history"].val_loss,
+                          "d2 MPC-BCO after SL": hist.val_loss},
+            "seconds_per_step": {k: runs[k]["seconds_per_step"] for k in ("mpc_bco", "bco",
+                                                                         "bc_bco")},
+            "_policies": {**{k: runs[k]["policy"] for k in runs}, "sl": sl_policy,
+                          "d2_mpc_bco": d2_res["policy"]}}
+
+
+def transient_study(policy, dataset, laps, settings: ExperimentSettings, track) -> dict:
+    """Does a warm start from the demonstration's recent inputs remove the start transient?
+
+    On the test windows of :func:`evaluate` (Pacejka plant), the MPC policy's first call is
+    linearized (a) along zero input (the cold start of every table) and (b) along the
+    demonstrated input just before the window, held over the horizon. Reported: comfort over
+    the first second and over the window, and the peak ``|a_y|`` in the first second, for
+    both and for the human.
+    """
+    from .metrics import comfort as comfort_of
+
+    vehicle = VehicleParams()
+    plant = NonlinearPlant(vehicle, track)
+    sel = select_laps(dataset, laps)
+    x0, d_ref, items = _sample_windows(sel, settings, track, settings.val_windows,
+                                       settings.seed + 1)
+    steps = d_ref.shape[1] - 1
+    by_lap = {lap.number: lap for lap in sel}
+    prev = torch.tensor([float(by_lap[int(it["lap"])]["steering_rate"][max(int(it["start"]) - 1,
+                                                                           0)])
+                         for it in items], dtype=torch.float64)
+    horizon = policy.mpc.horizon
+    guess = prev.reshape(-1, 1, 1).expand(-1, horizon, 1).clone()
+    # the human's own next N inputs: an oracle linearization point, to see whether the
+    # linearization matters at all
+    nxt = []
+    for it in items:
+        u = by_lap[int(it["lap"])]["steering_rate"]
+        seg = u[int(it["start"]):int(it["start"]) + horizon]
+        nxt.append(np.concatenate([seg, np.full(horizon - len(seg), seg[-1])]))
+    oracle = torch.as_tensor(np.stack(nxt), dtype=torch.float64).unsqueeze(-1)
+    first = round(1.0 / 0.1)
+    out = {}
+    human_ay = [np.gradient(it["x"][:, 0].numpy(), 0.1) + vehicle.vx * it["x"][:, 1].numpy()
+                for it in items]
+    out["human"] = {"comfort_first_s": float(np.mean([comfort_of(a[:first + 1]).integral_ay2
+                                                      for a in human_ay])),
+                    "peak_ay_first_s": float(np.mean([np.abs(a[:first + 1]).max()
+                                                      for a in human_ay]))}
+    u_first = {}
+    for name, g in (("cold", None), ("warm_recent_input", guess),
+                    ("warm_demo_next_inputs", oracle)):
+        _, a_y = closed_loop_eval(policy, plant, x0, steps, dataset.lane_width,
+                                  initial_guess=g)
+        ay = a_y.numpy()
+        policy.reset()
+        if g is not None:
+            policy.mpc.set_initial_guess(g)
+        with torch.no_grad():
+            u_first[name] = policy(x0).reshape(-1)
+        out[name] = {"comfort_first_s": float(np.mean([comfort_of(r[:first + 1]).integral_ay2
+                                                       for r in ay])),
+                     "peak_ay_first_s": float(np.mean(np.abs(ay[:, :first + 1]).max(axis=1))),
+                     "comfort": float(np.mean([comfort_of(r).integral_ay2 for r in ay])),
+                     "mean_abs_guess": 0.0 if g is None else float(g.abs().mean()),
+                     "first_input_change_vs_cold": float(
+                         (u_first[name] - u_first["cold"]).abs().max())}
+    return out
+
+
+def _aggregate(values: list):
+    """One number per seed -> the number (one seed) or ``{"mean", "sd"}`` (sample sd)."""
+    first = values[0]
+    if isinstance(first, dict):
+        return {k: _aggregate([v[k] for v in values]) for k in first}
+    if isinstance(first, list):
+        if all(isinstance(v, list) and len(v) == len(first) for v in values):
+            return [_aggregate([v[i] for v in values]) for i in range(len(first))]
+        return first
+    if isinstance(first, bool) or not isinstance(first, (int, float)):
+        return first
+    if len(values) == 1:
+        return first
+    arr = np.asarray(values, dtype=np.float64)
+    return {"mean": float(arr.mean()), "sd": float(arr.std(ddof=1))}
+
+
+def _mean_sd(v) -> tuple[float, float]:
+    if isinstance(v, dict):
+        return v["mean"], v["sd"]
+    return float(v), 0.0
+
+
+def significant_differences(results: dict) -> list[dict]:
+    """MPC-BCO against each other policy, per plant and metric, where the difference of the
+    means exceeds twice the standard deviation of that difference,
+    ``|m_a - m_b| > 2 sqrt(sd_a^2 + sd_b^2)`` (needs several seeds)."""
+    out = []
+    for table, others in (("table2", ("bc", "bc_bco", "bco", "human")),
+                          ("d2", ("sl", "human"))):
+        for plant, rows in results[table].items():
+            for other in others:
+                for k in METRIC_KEYS:
+                    if k not in rows["mpc_bco"] or k not in rows[other]:
+                        continue
+                    ma, sa = _mean_sd(rows["mpc_bco"][k])
+                    mb, sb = _mean_sd(rows[other][k])
+                    sd = math.sqrt(sa**2 + sb**2)
+                    if sd > 0 and abs(ma - mb) > 2 * sd:
+                        out.append({"table": table, "plant": plant, "metric": k,
+                                    "mpc_bco": ma, "other": other, "other_value": mb,
+                                    "difference": ma - mb, "sd_of_difference": sd})
+    return out
+
+
 def reproduce(out: Path, data_root: Path | None = None, quick: bool = False,
-              progress: bool = True) -> dict:
-    """Table 1, Table 2 and the D2 study; writes ``out/REPORT.md``, ``out/results.json``."""
+              progress: bool = True, seeds: int | None = None,
+              train_plant: str = "nonlinear", lr_factors=LR_FACTORS) -> dict:
+    """Table 1, Table 2 (BC, BC + BCO, BCO, MPC-BCO) and the D2 study on both plants, over
+    ``seeds`` seeds (default 3, quick 1); writes ``out/REPORT.md``, ``out/results.json`` and
+    the figures.
+
+    The learning rates are searched on the first seed (:func:`lr_search`, validation lap
+    :data:`VAL_LAPS`) and kept for the others; every table is on the test lap
+    :data:`TEST_LAPS`. ``lr_factors``: the multiples of each base rate tried
+    (:data:`LR_FACTORS`).
+    """
     from .demos import SHIPPED_DEMOS, load_dataset
-    from .plots import plot_lap, save_figure
-    from .simulate import Trajectory
     from .track import load_track
 
     torch.set_num_threads(1)
+    seeds = (1 if quick else 3) if seeds is None else seeds
+    if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
+        raise InvalidInputError(f"seeds must be an integer >= 1, got {seeds!r}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     root = Path(data_root) if data_root is not None else SHIPPED_DEMOS
     settings = ExperimentSettings.quick() if quick else ExperimentSettings()
+    settings = replace(settings, train_plant=train_plant)
     track = load_track()
     d1 = load_dataset(root / "D1")
     d2 = load_dataset(root / "D2")
-    val = [9, 10]
     t_all = time.perf_counter()
-
-    table1, d1_runs = [], {}
-    for pair in ([1, 2], [3, 4], [5, 6], [7, 8]):
-        res = train_experiment("d1-static", d1, pair, val, settings, track, progress)
-        d1_runs[f"{pair[0]}-{pair[1]}"] = res
-        table1.append({"laps": f"{pair[0]}-{pair[1]}", **res["learned"],
-                       "val_loss": res["history"].val_loss[res["history"].best_epoch],
-                       "seconds_per_step": res["seconds_per_step"]})
-
-    bco = train_experiment("bco", d1, [1, 2], val, settings, track, progress)
-    mpc_eval, human = evaluate(d1_runs["1-2"]["policy"], d1, val, settings, track)
-    bco_eval, _ = evaluate(bco["policy"], d1, val, settings, track)
-    table2 = {"human": human, "bco": bco_eval, "mpc_bco": mpc_eval}
-
-    # D2: supervised pretraining, then MPC-BCO refines the same network.
-    sl_policy = make_policy("d2-indirect", track, d2.lane_width, VehicleParams(), settings.seed)
-    sl_loss = supervised_pretrain(sl_policy.head, select_laps(d2, [1, 2]), settings, track)
-    sl_eval, d2_human = evaluate(sl_policy, d2, val, settings, track)
-    refined = make_policy("d2-indirect", track, d2.lane_width, VehicleParams(), settings.seed)
-    refined.head.load_state_dict(sl_policy.head.state_dict())
-    d2_res = train_experiment("d2-indirect", d2, [1, 2], val, settings, track, progress,
-                              policy=refined, pretrain=False)
-    d2_eval, _ = evaluate(refined, d2, val, settings, track)
-    hist = d2_res["history"]
-    d2_out = {"human": d2_human, "sl": {**sl_eval, "sl_loss_final": sl_loss[-1]},
-              "mpc_bco": d2_eval, "loss_history": hist.val_loss,
-              "train_loss_history": hist.train_loss,
-              "closed_loop_loss_change": (min(hist.val_loss) - hist.val_loss[0])
-              / hist.val_loss[0]}
-
-    # Figures.
-    save_figure(plot_loss({"d1 laps 1-2": d1_runs["1-2"]["history"].val_loss,
-                           "bco laps 1-2": bco["history"].val_loss,
-                           "d2 MPC-BCO after SL": hist.val_loss}), out / "loss.png")
-    plant = NonlinearPlant(VehicleParams(), track)
-    lap = select_laps(d2, [val[0]])[0]
-    steps = lap.n - 1
-    x0 = torch.as_tensor(lap.states[0], dtype=torch.float64).unsqueeze(0)
-    runs = {"demonstration": Trajectory(lap.t, lap.states, lap["steering_rate"][:-1, None],
-                                        lap["lateral_acceleration"])}
-    for name, pol in (("SL", sl_policy), ("MPC-BCO", refined)):
-        st, ay = closed_loop_eval(pol, plant, x0, steps, d2.lane_width)
-        runs[name] = Trajectory(np.arange(steps + 1) * 0.1, st[0].numpy(),
-                                np.zeros((steps, 1)), ay[0].numpy())
-    save_figure(plot_lap(runs, track, d2.lane_width, title=f"D2, lap {lap.number}"),
-                out / "d2_lap.png")
-    lap1 = select_laps(d1, [val[0]])[0]
-    x0 = torch.as_tensor(lap1.states[0], dtype=torch.float64).unsqueeze(0)
-    runs = {"demonstration": Trajectory(lap1.t, lap1.states, lap1["steering_rate"][:-1, None],
-                                        lap1["lateral_acceleration"])}
-    before = make_policy("d1-static", track, d1.lane_width, VehicleParams())
-    for name, pol in (("before imitation", before), ("MPC-BCO laps 1-2", d1_runs["1-2"]["policy"]),
-                      ("BCO", bco["policy"])):
-        st, ay = closed_loop_eval(pol, plant, x0, lap1.n - 1, d1.lane_width)
-        runs[name] = Trajectory(np.arange(lap1.n) * 0.1, st[0].numpy(),
-                                np.zeros((lap1.n - 1, 1)), ay[0].numpy())
-    save_figure(plot_lap(runs, track, d1.lane_width, title=f"D1, lap {lap1.number}"),
-                out / "d1_lap.png")
-
+    lrs: dict = {}
+    per_seed = []
+    for i in range(seeds):
+        per_seed.append(_seed_run(settings.seed + i, settings, d1, d2, track, lrs,
+                                  search=(i == 0), progress=progress,
+                                  lr_factors=tuple(lr_factors)))
+    policies = per_seed[0].pop("_policies")
+    for r in per_seed[1:]:
+        r.pop("_policies")
+    agg = _aggregate([{k: r[k] for k in ("table1", "table2", "d2", "bc", "transient",
+                                         "d2_training", "seconds_per_step")}
+                      for r in per_seed])
     results = {"data": _display_path(root), "quick": quick, "settings": asdict(settings),
-               "table1": table1, "table2": table2, "d2": d2_out,
-               "wall_s": time.perf_counter() - t_all}
+               "seeds": [r["seed"] for r in per_seed], "train_plant": train_plant,
+               "val_laps": VAL_LAPS, "test_laps": TEST_LAPS, "lr": lrs, **agg,
+               "per_seed": [{k: r[k] for k in ("seed", "table2", "d2")} for r in per_seed]}
+    results["significant"] = significant_differences(results) if seeds > 1 else []
+    _reproduce_figures(out, per_seed[0]["histories"], policies, d1, d2, track)
+    results["wall_s"] = time.perf_counter() - t_all
     write_json(out / "results.json", results)
     write_text(out / "REPORT.md", report_markdown(results))
     return results
+
+
+def _reproduce_figures(out: Path, histories: dict, policies: dict, d1, d2, track) -> None:
+    from .plots import plot_lap, save_figure
+    from .simulate import Trajectory
+
+    save_figure(plot_loss(histories), out / "loss.png")
+    plant = NonlinearPlant(VehicleParams(), track)
+
+    def lap_runs(dataset, named):
+        lap = select_laps(dataset, [TEST_LAPS[0]])[0]
+        x0 = torch.as_tensor(lap.states[0], dtype=torch.float64).unsqueeze(0)
+        runs = {"demonstration": Trajectory(lap.t, lap.states, lap["steering_rate"][:-1, None],
+                                            lap["lateral_acceleration"])}
+        for name, pol in named:
+            st, ay = closed_loop_eval(pol, plant, x0, lap.n - 1, dataset.lane_width)
+            runs[name] = Trajectory(np.arange(lap.n) * 0.1, st[0].numpy(),
+                                    np.zeros((lap.n - 1, 1)), ay[0].numpy())
+        return lap, runs
+
+    lap, runs = lap_runs(d2, (("SL", policies["sl"]), ("MPC-BCO", policies["d2_mpc_bco"])))
+    save_figure(plot_lap(runs, track, d2.lane_width, title=f"D2, lap {lap.number}"),
+                out / "d2_lap.png")
+    before = make_policy("d1-static", track, d1.lane_width, VehicleParams())
+    lap, runs = lap_runs(d1, (("before imitation", before), ("MPC-BCO", policies["mpc_bco"]),
+                              ("BC", policies["bc"]), ("BC + BCO", policies["bc_bco"]),
+                              ("BCO", policies["bco"])))
+    save_figure(plot_lap(runs, track, d1.lane_width,
+                         title=f"D1, lap {lap.number} (Pacejka plant)"), out / "d1_lap.png")
 
 
 def _display_path(path: Path) -> str:
@@ -443,40 +703,103 @@ def _display_path(path: Path) -> str:
 
 
 def _fmt(v) -> str:
+    if isinstance(v, dict) and "mean" in v:
+        return f"{v['mean']:.4g} +- {v['sd']:.2g}"
     if isinstance(v, float):
         return f"{v:.4g}"
     return str(v)
 
 
+_NAMES = {"human": "human", "bc": "BC", "bc_bco": "BC + BCO", "bco": "BCO (random start)",
+          "mpc_bco": "MPC-BCO", "sl": "SL"}
+_PLANT_NAMES = {"commonroad": "CommonRoad multi-body car (the demonstrator's)",
+                "nonlinear": "Pacejka plant"}
+
+
 def report_markdown(results: dict) -> str:
     """REPORT.md text from :func:`reproduce`'s results."""
+    seeds = results["seeds"]
+    several = len(seeds) > 1
+    spread = (f"mean +- sample standard deviation over seeds {seeds}" if several
+              else f"one seed ({seeds[0]})")
     lines = ["# MPC-BCO on the synthetic demonstrations", "",
-             f"Data: `{results['data']}`; quick = {results['quick']}; "
+             f"Data: `{results['data']}`; quick = {results['quick']}; {spread}; "
              f"wall time {results['wall_s']:.0f} s on this machine.", "",
+             f"Policies trained on laps 1-2 with the closed loop on the "
+             f"**{_PLANT_NAMES[results['train_plant']]}** (`train_plant = "
+             f"{results['train_plant']}`, simulator gradient from the MPC model); epochs and "
+             f"learning rates chosen on validation lap {results['val_laps']}; every table on "
+             f"test lap {results['test_laps']} (5 seeded random 10 s windows; seeds change "
+             "the initialisation, the window order and these windows).", "",
              "Metric definitions: see `lmpcil.experiments` (imitation_sq = sum over t >= 5 s of "
-             "(d - d*)^2 [m^2], mean over 5 seeded random validation windows of 10 s from laps "
-             "9-10; comfort = integral of a_y^2 dt [m^2/s^3]; safety = samples with |d| > w/2).",
+             "(d - d*)^2 [m^2]; comfort = integral of a_y^2 dt [m^2/s^3] over the window, "
+             "comfort_after_ts the same over t >= 5 s; safety = samples with |d| > w/2).",
              "", "## Table 1: learned static parameters (D1)", "",
              "| laps | W_d | W_th | W_dd | dbar [m] | val loss [m^2] |",
              "|---|---|---|---|---|---|"]
     for row in results["table1"]:
         lines.append(f"| {row['laps']} | {_fmt(row['W_d'])} | {_fmt(row['W_th'])} | "
                      f"{_fmt(row['W_dd'])} | {_fmt(row['dbar'])} | {_fmt(row['val_loss'])} |")
-    keys = ("imitation_sq", "imitation_rms_m", "safety_violations", "max_excursion_m", "comfort")
-    lines += ["", "## Table 2: validation (D1)", "", "| metric | BCO | MPC-BCO | human |",
-              "|---|---|---|---|"]
-    t2 = results["table2"]
-    for k in keys:
-        lines.append(f"| {k} | {_fmt(t2['bco'][k])} | {_fmt(t2['mpc_bco'][k])} | "
-                     f"{_fmt(t2['human'][k])} |")
-    d2 = results["d2"]
-    lines += ["", "## D2: indirect controller, SL then MPC-BCO", "",
-              "| metric | SL | MPC-BCO | human |", "|---|---|---|---|"]
-    for k in keys:
-        lines.append(f"| {k} | {_fmt(d2['sl'][k])} | {_fmt(d2['mpc_bco'][k])} | "
-                     f"{_fmt(d2['human'][k])} |")
-    losses = [round(v, 3) for v in d2["loss_history"]]
-    lines += ["", f"Closed-loop validation loss during MPC-BCO: {losses}"
-              f" (change from the SL start: {100 * d2['closed_loop_loss_change']:.0f}%).", "",
+    for title, table, cols in (("Table 2: test lap (D1)", "table2", D1_POLICIES),
+                               ("D2: indirect controller, SL then MPC-BCO", "d2", D2_POLICIES)):
+        for plant in ("commonroad", "nonlinear"):
+            rows = results[table][plant]
+            lines += ["", f"## {title}, on the {_PLANT_NAMES[plant]}", "",
+                      "| metric | " + " | ".join(_NAMES[c] for c in cols) + " |",
+                      "|---" * (len(cols) + 1) + "|"]
+            for k in METRIC_KEYS:
+                lines.append(f"| {k} | " + " | ".join(_fmt(rows[c][k]) for c in cols) + " |")
+    lines += ["", "## Baselines and learning rates", "",
+              "BC: the 2 x 32 MLP fitted to the demonstrated steering rates (state and "
+              "look-ahead curvature in); BC + BCO: BC, then the closed-loop training of "
+              "MPC-BCO (same data, windows, loss); BCO: the paper's random start. "
+              "Learning rates searched on the first seed (closed-loop loss on the validation "
+              "lap; BC's is its supervised rate):", "",
+              "| policy | tried: validation loss [m^2] | chosen |", "|---|---|---|"]
+    for key, v in results["lr"].items():
+        tried = ", ".join(f"{r['lr']:.3g}: {r['val_loss']:.4g}" for r in v["search"])
+        lines.append(f"| {key} | {tried} | {v['lr']:.3g} |")
+    bc = results["bc"]["bc"]
+    lines += ["", f"BC held-out (validation lap) steering-rate MSE: {_fmt(bc['held_out_loss'])} "
+              f"(rad/s)^2 (training {_fmt(bc['train_loss_final'])})."]
+    tr = results["transient"]
+    lines += ["", "## The start transient", "",
+              "Comfort of MPC-BCO in the first second of each test window, cold start (zero "
+              "input linearization, as in the tables) against a warm start from the "
+              "demonstration's input just before the window, held over the horizon:", "",
+              "| | comfort, first 1 s [m^2/s^3] | mean peak abs(a_y), first 1 s [m/s^2] | "
+              "comfort, window | max change of the first input vs cold [rad/s] |",
+              "|---|---|---|---|---|"]
+    for name in ("human", "cold", "warm_recent_input", "warm_demo_next_inputs"):
+        r = tr[name]
+        lines.append(f"| {name} | {_fmt(r['comfort_first_s'])} | {_fmt(r['peak_ay_first_s'])} "
+                     f"| {_fmt(r.get('comfort', '-'))} | "
+                     f"{_fmt(r.get('first_input_change_vs_cold', '-'))} |")
+    lines += ["", "(`warm_demo_next_inputs` linearizes along the human's own next N inputs, an "
+              "oracle no controller has: it shows how much the linearization point can matter "
+              "at all.)"]
+    if several:
+        sig = results["significant"]
+        lines += ["", "## Differences beyond two standard deviations", "",
+                  "MPC-BCO against each other policy where |difference of means| > 2 sqrt(sd_a^2 "
+                  "+ sd_b^2) over the seeds:", ""]
+        if sig:
+            lines += ["| table | plant | metric | MPC-BCO | other | other's value |",
+                      "|---|---|---|---|---|---|"]
+            for r in sig:
+                lines.append(f"| {r['table']} | {r['plant']} | {r['metric']} | "
+                             f"{r['mpc_bco']:.4g} | {_NAMES[r['other']]} | "
+                             f"{r['other_value']:.4g} |")
+        else:
+            lines.append("None.")
+    else:
+        lines += ["", "One seed: no spread, so no difference is called significant "
+                  "(`--seeds K` for K > 1)."]
+    d2t = results["d2_training"]
+    losses = [round(v["mean"] if isinstance(v, dict) else v, 3) for v in d2t["loss_history"]]
+    change = d2t["closed_loop_loss_change"]
+    change = change["mean"] if isinstance(change, dict) else change
+    lines += ["", f"D2 closed-loop validation loss during MPC-BCO: {losses}"
+              f" (change from the SL start: {100 * change:.0f}%).", "",
               "![loss](loss.png)", "", "![D1 lap](d1_lap.png)", "", "![D2 lap](d2_lap.png)", ""]
     return "\n".join(lines)

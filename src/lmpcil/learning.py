@@ -13,6 +13,8 @@
 * :class:`Trainer`: Adam on ``L = sum_{t >= t_s} (d_t - d*_t)^2`` (mean over the batch),
   validation each epoch, best checkpoint kept, progress bar.
 * :func:`pretrain_indirect`: supervised learning of the indirect controller on 2 s windows.
+* :func:`fit_bc`: behavioural cloning of :class:`MLPPolicy` on the demonstrated steering rates
+  (the BC baseline, and the start of BC + BCO).
 """
 
 from __future__ import annotations
@@ -142,10 +144,68 @@ class MLPPolicy(nn.Module):
     def reset(self) -> None:
         """Stateless."""
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def features(self, x: torch.Tensor) -> torch.Tensor:
+        """Scaled network inputs ``(B, 12)``: ``(vy, r, d, th, delta)`` and ``chi``."""
         chi = self.track.lookahead(x[:, S].detach()).detach()
-        feats = torch.cat((x[:, [VY, R, D, TH, DELTA]], chi), dim=-1) * self.scale
-        return 0.1 * self.net(feats)
+        return torch.cat((x[:, [VY, R, D, TH, DELTA]], chi), dim=-1) * self.scale
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return 0.1 * self.net(self.features(x))
+
+
+@dataclass
+class BCResult:
+    """Behavioural cloning (supervised) of :class:`MLPPolicy` on demonstrated steering rates.
+
+    Losses are mean squared errors of the steering rate [(rad/s)^2]; ``held_out_loss`` is on
+    the held-out laps' samples at the kept epoch (the one with the lowest held-out loss).
+    """
+
+    train_loss: list[float]
+    held_out_loss: list[float]
+    best_epoch: int
+    lr: float
+
+    @property
+    def best_held_out(self) -> float:
+        """Held-out loss of the kept parameters."""
+        return self.held_out_loss[self.best_epoch]
+
+
+def fit_bc(policy: MLPPolicy, states: torch.Tensor, inputs: torch.Tensor,
+           held_out_states: torch.Tensor, held_out_inputs: torch.Tensor, epochs: int = 1500,
+           lr: float = 3e-3, seed: int = 0) -> BCResult:
+    """BC: fit ``policy(x_k) ~ u_k`` (the demonstrated steering-rate commands) by full-batch
+    Adam on the MSE; keeps the epoch with the lowest loss on the held-out samples.
+
+    ``states`` (M, 6) and ``inputs`` (M,) are the demonstration's samples (state at ``t_k``,
+    command held over ``[t_k, t_k+1]``); the look-ahead features are computed once.
+    """
+    if states.ndim != 2 or inputs.shape != states.shape[:1]:
+        raise InvalidInputError(f"states (M, 6) and inputs (M,) expected, got "
+                                f"{tuple(states.shape)} and {tuple(inputs.shape)}")
+    if isinstance(epochs, bool) or not isinstance(epochs, int) or epochs < 1:
+        raise InvalidInputError(f"epochs must be an integer >= 1, got {epochs!r}")
+    torch.manual_seed(seed)
+    feats = policy.features(states).detach()
+    feats_ho = policy.features(held_out_states).detach()
+    opt = torch.optim.Adam(policy.net.parameters(), lr=lr)
+    train, held, best, best_state, best_epoch = [], [], math.inf, None, 0
+    for epoch in range(epochs):
+        opt.zero_grad()
+        loss = (0.1 * policy.net(feats).squeeze(-1) - inputs).pow(2).mean()
+        loss.backward()
+        opt.step()
+        with torch.no_grad():
+            ho = float((0.1 * policy.net(feats_ho).squeeze(-1) - held_out_inputs).pow(2).mean())
+        train.append(loss.item())
+        held.append(ho)
+        if ho < best:
+            best, best_epoch = ho, epoch
+            best_state = copy.deepcopy(policy.net.state_dict())
+    if best_state is not None:
+        policy.net.load_state_dict(best_state)
+    return BCResult(train, held, best_epoch, lr)
 
 
 def rollout(policy: Callable, plant, x0: torch.Tensor, steps: int, t_start: int = 0,
@@ -337,5 +397,5 @@ def pretrain_indirect(head: IndirectHead, context: torch.Tensor, target_d: torch
     return hist
 
 
-__all__ = ["IndirectHead", "MLPPolicy", "MPCPolicyNet", "StaticHead", "TrainConfig",
-           "TrainHistory", "Trainer", "imitation_loss", "pretrain_indirect", "rollout"]
+__all__ = ["BCResult", "IndirectHead", "MLPPolicy", "MPCPolicyNet", "StaticHead", "TrainConfig",
+           "TrainHistory", "Trainer", "fit_bc", "imitation_loss", "pretrain_indirect", "rollout"]

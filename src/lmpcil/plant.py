@@ -45,7 +45,10 @@ from .model import (
 from .mpc.ops import NUMPY_OPS, TORCH_OPS, numpy_fast_path
 
 __all__ = [
+    "PLANTS",
+    "CommonRoadBatch",
     "CommonRoadPlant",
+    "make_plant",
     "ModelPlant",
     "NonlinearPlant",
     "SteadyStateResponse",
@@ -612,6 +615,110 @@ class CommonRoadPlant:
         """Global ``(x, y, psi)`` of the centre of gravity [m, m, rad] (``psi`` unwrapped)."""
         z = self._require_reset()
         return float(z[_MB_X]), float(z[_MB_Y]), float(z[_MB_PSI])
+
+
+class CommonRoadBatch:
+    """Several :class:`CommonRoadPlant` cars behind :class:`NonlinearPlant`'s batched interface
+    (``initial_state``, ``step``, ``observe``, ``lateral_acceleration``), so that closed-loop
+    evaluation and ``gradient="model"`` training run on the demonstrator's own car.
+
+    The "plant state" is the MPC state ``(B, 6)`` read back from the cars (``s`` unwrapped
+    across the start line, as :class:`NonlinearPlant` has it); the multi-body states live in
+    the cars, so :meth:`step` must be given the state it last returned. A car whose
+    integration fails (e.g. far off the road) is frozen at its last state and listed in
+    :attr:`failed`. Not differentiable; one ``solve_ivp`` per car and step (15-30 ms).
+
+    Parameters
+    ----------
+    track
+        The road (see :class:`CommonRoadPlant`).
+    **options
+        Passed to every :class:`CommonRoadPlant` (``params_id``, ``dt``, ``vx``, ...).
+    """
+
+    nx = NX
+    nu = NU
+
+    def __init__(self, track: Any, **options: Any) -> None:
+        self.track = track
+        self.options = options
+        self.cars: list[CommonRoadPlant] = []
+        self.failed: list[int] = []
+        self._s: list[float] = []
+        CommonRoadPlant(track, **options)  # validate the options now
+
+    def initial_state(self, x: Any) -> torch.Tensor:
+        """Place one car per row of ``x`` (B, 6); returns their states ``(B, 6)``."""
+        x = check_finite(
+            check_last_dim(as_tensor(x, "x"), NX, "x", "state (vy, r, s, d, th, delta)"), "x")
+        if x.ndim != 2:
+            raise InvalidInputError(f"x must be (batch, 6), got {tuple(x.shape)}")
+        while len(self.cars) < x.shape[0]:
+            self.cars.append(CommonRoadPlant(self.track, **self.options))
+        self.failed = []
+        self._s = [float(v) for v in x[:, S]]
+        rows = [self.cars[b].reset(x[b].detach()) for b in range(x.shape[0])]
+        return self._unwrapped(rows)
+
+    def _unwrapped(self, rows: list[torch.Tensor]) -> torch.Tensor:
+        length = float(self.track.length)
+        out = torch.stack(rows)
+        for b, row in enumerate(rows):
+            prev = self._s[b]
+            ds = (float(row[S]) - prev) % length
+            if ds > length / 2:
+                ds -= length
+            self._s[b] = prev + ds
+            out[b, S] = self._s[b]
+        return out
+
+    def observe(self, xp: torch.Tensor) -> torch.Tensor:
+        """The MPC state (the plant state is the MPC state)."""
+        return xp
+
+    def step(self, xp: torch.Tensor, u: Any) -> torch.Tensor:
+        """Advance every car by ``dt`` with its row of ``u`` (B, 1); returns ``(B, 6)``."""
+        u = check_finite(as_tensor(u, "u"), "u").reshape(-1)
+        batch = xp.shape[0]
+        if u.numel() == 1:
+            u = u.expand(batch)
+        if u.numel() != batch or len(self.cars) < batch:
+            raise InvalidInputError(f"u must have one value per car ({batch}), got "
+                                    f"{tuple(u.shape)}; call initial_state first")
+        rows = []
+        for b in range(batch):
+            if b in self.failed:
+                rows.append(xp[b].detach().clone())
+                continue
+            try:
+                row = self.cars[b].step(float(u[b]))
+            except SolverError:
+                self.failed.append(b)
+                rows.append(xp[b].detach().clone())
+                continue
+            rows.append(row)
+        out = self._unwrapped(rows)
+        for b in self.failed:
+            out[b] = xp[b].detach()
+        return out
+
+    def lateral_acceleration(self, xp: torch.Tensor) -> torch.Tensor:
+        """``(B,)`` lateral accelerations of the cars [m/s^2] (0 for failed ones)."""
+        return torch.tensor([0.0 if b in self.failed else self.cars[b].lateral_acceleration()
+                             for b in range(xp.shape[0])], dtype=DTYPE)
+
+
+PLANTS = ("nonlinear", "commonroad")
+
+
+def make_plant(name: str, track: Any, params: VehicleParams | None = None):
+    """The batched plant called ``name``: ``"nonlinear"`` (:class:`NonlinearPlant`, Pacejka
+    tires, torch) or ``"commonroad"`` (:class:`CommonRoadBatch`, the demonstrator's car)."""
+    if name == "nonlinear":
+        return NonlinearPlant(params or VehicleParams(), track)
+    if name == "commonroad":
+        return CommonRoadBatch(track)
+    raise InvalidInputError(f"unknown plant {name!r}; expected one of {PLANTS}")
 
 
 def _solve(

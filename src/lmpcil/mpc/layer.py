@@ -209,6 +209,7 @@ class LinearizedMPC(torch.nn.Module):
         self._prev_x: torch.Tensor | None = None
         self._prev_active: tuple[torch.Tensor, torch.Tensor] | None = None
         self.last_linearization: tuple[torch.Tensor, torch.Tensor] | None = None
+        self._guess_u: torch.Tensor | None = None
 
     @property
     def horizon(self) -> int:
@@ -219,7 +220,19 @@ class LinearizedMPC(torch.nn.Module):
         """Forget the warm start (next call linearizes along zero input)."""
         self._prev_u = self._prev_x = None
         self._prev_active = None
+        self._guess_u = None
         self.backend.reset()
+
+    def set_initial_guess(self, u) -> None:
+        """Linearize the next call along the inputs ``u`` (B, N, nu) from its own ``x0``
+        (instead of zero input after :meth:`reset`, or the shifted previous solution): a warm
+        start from outside, e.g. a demonstration's recent inputs. Used once."""
+        u = torch.as_tensor(u, dtype=DTYPE)
+        want = (self.horizon, self.problem.nu)
+        if u.ndim != 3 or tuple(u.shape[1:]) != want or not bool(torch.isfinite(u).all()):
+            raise InvalidInputError(f"initial guess must be a finite (batch, {want[0]}, "
+                                    f"{want[1]}) tensor of inputs, got {tuple(u.shape)}")
+        self._guess_u = u.detach()
 
     def resolve(self, x0, theta=None, runtime=None):
         """``(x0 (B, nx), parameter values)`` of a call, checked."""
@@ -233,6 +246,16 @@ class LinearizedMPC(torch.nn.Module):
         batch, n = x0.shape[0], self.horizon
         x0 = x0.detach()
         prev = self._prev_u
+        guess = self._guess_u
+        if guess is not None:
+            if guess.shape[0] != batch:
+                raise InvalidInputError(f"initial guess has batch {guess.shape[0]}, the call "
+                                        f"{batch}")
+            ubar = guess.to(x0.device)
+            with torch.no_grad():
+                xbar = rollout(self.problem.dynamics, x0, ubar[:, :-1],
+                               {k: v.detach() for k, v in p.items()})
+            return xbar, ubar
         if self.layer_config.warm_start and prev is not None and prev.shape[0] == batch:
             ubar = torch.cat((prev[:, 1:], prev[:, -1:]), dim=1)
             xbar = torch.cat((x0.unsqueeze(1), self._prev_x[:, 2:]), dim=1)
@@ -284,6 +307,7 @@ class LinearizedMPC(torch.nn.Module):
             cp.to(x0.device)
         batch, n, nu = x0.shape[0], self.horizon, self.problem.nu
         xbar, ubar = self.linearization_point(x0, p)
+        self._guess_u = None  # an initial guess serves one call
         step = torch.full((batch,), float("inf"), dtype=DTYPE, device=x0.device)
         guess = self._active_guess(batch)
         for it in range(cfg.sqp_iters):

@@ -1,0 +1,166 @@
+"""The fair comparison: BC, BC + BCO, the demonstrator's car, seeds, the reproduction's tables.
+
+* BC fits the demonstrated steering rates: on the held-out lap 9 its MSE is below 0.6 of the
+  rates' variance (measured: 3.8e-5 against a variance of 7.6e-5 (rad/s)^2; the rest is the
+  driver model's steering noise) and far below always answering zero.
+* The CommonRoad evaluation plant gives the human's trajectory back when the demonstrated inputs
+  are replayed open loop: exactly (1e-8 m over 3 s, measured) from the start of lap 1, where the
+  demonstration itself started, and within 5 cm over 2 s (measured 1.8 cm) from a state in the
+  middle of a later lap (the multi-body car's suspension and wheel states are not in the MPC
+  state and restart at rest).
+* Seeds: the same seed repeats a training run bit for bit; another seed changes it.
+* The reproduction (tiny sizes, 2 seeds): ``table2`` and ``d2`` are ``{plant: {policy:
+  metrics}}`` with every policy, metrics ``{"mean", "sd"}``; the REPORT names the training
+  plant and the significance rule.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from lmpcil.demos import SHIPPED_DEMOS, load_dataset
+from lmpcil.errors import InvalidInputError
+from lmpcil.experiments import (
+    D1_POLICIES,
+    D2_POLICIES,
+    METRIC_KEYS,
+    ExperimentSettings,
+    _aggregate,
+    _samples,
+    make_policy,
+    select_laps,
+    significant_differences,
+    train_experiment,
+)
+from lmpcil.learning import MLPPolicy, fit_bc
+from lmpcil.plant import CommonRoadBatch, make_plant
+from lmpcil.track import load_track
+
+F64 = torch.float64
+
+
+@pytest.fixture(scope="module")
+def track():
+    return load_track()
+
+
+@pytest.fixture(scope="module")
+def d1():
+    return load_dataset(SHIPPED_DEMOS / "D1")
+
+
+def test_bc_fits_the_demonstrations(track, d1):
+    policy = MLPPolicy(track, seed=0)
+    x, u = _samples(select_laps(d1, [1, 2]))
+    xh, uh = _samples(select_laps(d1, [9]))
+    res = fit_bc(policy, x, u, xh, uh, epochs=1500, lr=3e-3)
+    assert res.best_held_out < 0.6 * float(uh.var())
+    assert res.best_held_out < 0.6 * float(uh.pow(2).mean())
+    with torch.no_grad():  # the kept parameters are the ones reported
+        mse = float((policy(xh).squeeze(-1) - uh).pow(2).mean())
+    assert abs(mse - res.best_held_out) < 1e-12
+    with pytest.raises(InvalidInputError, match="epochs"):
+        fit_bc(policy, x, u, xh, uh, epochs=0)
+
+
+def _replay(track, lap, start, steps):
+    plant = CommonRoadBatch(track)
+    xs = [plant.initial_state(torch.as_tensor(lap.states[start:start + 1]))]
+    for k in range(steps):
+        xs.append(plant.step(xs[-1], torch.tensor([[lap["steering_rate"][start + k]]])))
+    return torch.cat(xs).numpy()
+
+
+def test_commonroad_replay_gives_the_human_back(track, d1):
+    lap1 = select_laps(d1, [1])[0]
+    x = _replay(track, lap1, 0, 30)
+    assert np.abs(x[:, 3] - lap1.states[:31, 3]).max() < 1e-6
+    assert np.abs(x[:, 2] - lap1.states[:31, 2]).max() < 1e-6
+    lap9 = select_laps(d1, [9])[0]
+    x = _replay(track, lap9, 200, 20)
+    assert np.abs(x[:, 3] - lap9.states[200:221, 3]).max() < 0.05
+
+
+def test_commonroad_batch_interface(track):
+    plant = make_plant("commonroad", track)
+    x0 = torch.zeros(2, 6, dtype=F64)
+    x0[:, 2] = torch.tensor([10.0, track.length - 1.0])  # the second car crosses the line
+    xp = plant.initial_state(x0)
+    for _ in range(3):
+        xp = plant.step(xp, torch.zeros(2, 1, dtype=F64))
+    assert xp.shape == (2, 6) and plant.failed == []
+    assert float(xp[1, 2]) > track.length  # s unwrapped, as on the Pacejka plant
+    assert plant.lateral_acceleration(xp).shape == (2,)
+    with pytest.raises(InvalidInputError, match="one value per car"):
+        plant.step(xp, torch.zeros(3, 1, dtype=F64))
+    with pytest.raises(InvalidInputError, match="unknown plant"):
+        make_plant("carla", track)
+    with pytest.raises(InvalidInputError, match="gradient='model'"):
+        ExperimentSettings(train_plant="commonroad", gradient="plant")
+
+
+def _tiny():
+    return replace(ExperimentSettings.quick(), epochs=1, max_batches_per_epoch=1,
+                   bc_epochs=20, sl_epochs=5, val_windows=2)
+
+
+def test_seeds_repeat_bit_for_bit_and_differ(track, d1):
+    runs = [train_experiment("bc-bco", d1, [1, 2], [9], replace(_tiny(), seed=s), track,
+                             progress=False) for s in (0, 0, 1)]
+    a, b, c = (r["history"].val_loss + [r["bc"]["held_out_loss"]] for r in runs)
+    assert a == b
+    assert a != c
+    sa = runs[0]["policy"].state_dict()
+    sb = runs[1]["policy"].state_dict()
+    assert all(torch.equal(sa[k], sb[k]) for k in sa)
+
+
+def test_aggregate_and_significance():
+    agg = _aggregate([{"x": 1.0, "n": 2, "s": "a"}, {"x": 3.0, "n": 4, "s": "a"}])
+    assert agg == {"x": {"mean": 2.0, "sd": pytest.approx(2 ** 0.5)},
+                   "n": {"mean": 3.0, "sd": pytest.approx(2 ** 0.5)}, "s": "a"}
+    assert _aggregate([{"x": 1.5}]) == {"x": 1.5}
+    row = {k: {"mean": 1.0, "sd": 0.1} for k in METRIC_KEYS}
+    far = {k: {"mean": 2.0, "sd": 0.1} for k in METRIC_KEYS}
+    near = {k: {"mean": 1.2, "sd": 0.1} for k in METRIC_KEYS}
+    res = {"table2": {"nonlinear": {"mpc_bco": row, "bc": far, "bc_bco": near, "bco": near,
+                                    "human": near}},
+           "d2": {"nonlinear": {"mpc_bco": row, "sl": near, "human": near}}}
+    sig = significant_differences(res)
+    assert {r["other"] for r in sig} == {"bc"} and len(sig) == len(METRIC_KEYS)
+
+
+def test_reproduce_tables_on_both_plants_over_seeds(tmp_path, monkeypatch):
+    import lmpcil.experiments as ex
+
+    tiny = _tiny()
+    monkeypatch.setattr(ex.ExperimentSettings, "quick", classmethod(lambda cls: tiny))
+    res = ex.reproduce(tmp_path, quick=True, progress=False, seeds=2, lr_factors=(1.0,))
+    saved = json.loads((tmp_path / "results.json").read_text())
+    for r in (res, saved):
+        assert set(r["table2"]) == {"commonroad", "nonlinear"} == set(r["d2"])
+        for plant in ("commonroad", "nonlinear"):
+            assert set(r["table2"][plant]) == set(D1_POLICIES)
+            assert set(r["d2"][plant]) == set(D2_POLICIES)
+            for pol in D1_POLICIES:
+                for k in METRIC_KEYS:
+                    v = r["table2"][plant][pol][k]
+                    assert set(v) == {"mean", "sd"} and np.isfinite(v["sd"])
+        assert r["seeds"] == [0, 1] and r["train_plant"] == "nonlinear"
+    report = (tmp_path / "REPORT.md").read_text()
+    assert "Pacejka plant" in report and "two standard deviations" in report
+    assert "CommonRoad multi-body car" in report and "BC + BCO" in report
+    for name in ("loss.png", "d1_lap.png", "d2_lap.png"):
+        assert (tmp_path / name).is_file()
+    with pytest.raises(InvalidInputError, match="seeds"):
+        ex.reproduce(tmp_path / "x", quick=True, seeds=0)
+
+
+def test_policy_kinds(track):
+    for kind in ("bc", "bc-bco", "bco"):
+        assert isinstance(make_policy(kind, track, 4.5, None), MLPPolicy)
