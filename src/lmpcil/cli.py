@@ -1,4 +1,4 @@
-"""Command line: ``lmpcil {reproduce, train, evaluate, lap, bench, compare, demos} ...``."""
+"""Command line: ``lmpcil {reproduce, train, evaluate, sweep, lap, bench, compare, demos} ...``."""
 
 from __future__ import annotations
 
@@ -184,6 +184,18 @@ def _cmd_reproduce(args) -> int:
     return 0
 
 
+def _cmd_sweep(args) -> int:
+    from .sweep import run_sweep
+
+    res = run_sweep(args.config, args.out, workers=args.workers, address=args.address,
+                    resume=args.resume, progress=not args.no_progress)
+    print((Path(args.out) / "REPORT.md").read_text())
+    failed = sum(r["status"] != "ok" for r in res["rows"])
+    print(f"wrote {Path(args.out) / 'REPORT.md'} and results.json ({len(res['rows'])} points, "
+          f"{failed} failed) in {res['wall_s']:.0f} s")
+    return 0
+
+
 def _cmd_compare(args) -> int:
     from .compare import run_comparison
 
@@ -250,6 +262,18 @@ def build_parser() -> argparse.ArgumentParser:
                    help="closed-loop training plant (default: the Pacejka plant)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_reproduce)
+
+    p = sub.add_parser("sweep", help="a grid of training runs (in process, or on Ray)")
+    p.add_argument("--config", required=True, help="sweep TOML file (see examples/)")
+    p.add_argument("--out", required=True, help="output directory (runs/, results.json, "
+                                                "REPORT.md, sweep.png)")
+    p.add_argument("--workers", type=int, default=1,
+                   help="parallel workers: 1 runs in this process; more start a local Ray "
+                        "instance (needs the 'sweep' extra)")
+    p.add_argument("--address", default=None, help="address of a running Ray cluster")
+    p.add_argument("--resume", action="store_true", help="keep the complete points of --out")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_cmd_sweep)
 
     p = sub.add_parser("compare", help="QP-MPC vs NLP-MPC study (needs the 'nlp' extra)")
     p.add_argument("--out", required=True, help="output directory (REPORT.md, results.json)")

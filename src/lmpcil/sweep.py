@@ -1,0 +1,385 @@
+"""Sweeps: grids of independent training runs, in process or on Ray (local or a cluster).
+
+A sweep is a TOML file (``lmpcil sweep --config SWEEP.toml --out DIR``)::
+
+    [sweep]
+    experiment = "d1-static"        # one of lmpcil.experiments.EXPERIMENTS
+    data = "my/demos"               # a dataset directory or a root holding D1/ and D2/
+                                    # (relative to the working directory; default: shipped)
+    quick = true                    # base sizes: ExperimentSettings.quick() (else the full ones)
+    val_laps = "9"                  # epoch selection
+    test_laps = "10"                # the reported metrics (5 seeded windows, as the tables)
+    eval_plant = "nonlinear"        # or "commonroad" (the demonstrator's car)
+    metric = "imitation_sq"         # the metric REPORT.md plots
+
+    [settings]                      # fixed ExperimentSettings fields for every point
+    epochs = 2
+
+    [grid]                          # the cartesian product of these lists is the sweep
+    seed = [0, 1, 2]
+    lr = [0.03, 0.1, 0.3]
+    laps = ["1-2", "3-4"]           # training laps (special key); also "experiment", "data"
+
+Grid keys are ``ExperimentSettings`` fields (``lr``, ``epochs``, ``seed``, ``window_s``, ...)
+and the special keys ``laps``, ``experiment`` and ``data``. Each point writes its own run
+directory ``DIR/runs/<point>`` in the layout of ``lmpcil train`` (``config.json``,
+``checkpoint.pt``, ``metrics.json``, ``loss.png``, ``lap.png``) plus ``row.json``; it is built
+in a temporary directory and renamed into place, so a directory that exists is complete.
+A failing point (an infeasible MPC, a diverging loss, a killed worker) gets a row with its
+error as ``status`` and never stops the others. ``--resume`` keeps the complete points.
+
+The summary is ``DIR/results.json`` (``{"rows": [...]}``, one row per point: ``point``,
+``settings`` (the swept values), ``metrics``, ``seconds``, ``status``) and ``DIR/REPORT.md``
+with a table and ``DIR/sweep.png`` (the metric against the swept field(s), mean and spread
+over seeds).
+
+Execution: ``workers=1`` without an address runs in this process and never imports Ray.
+Otherwise each point is one Ray task (``num_cpus=1``, one torch thread): a local Ray instance
+with ``workers`` CPUs, or the cluster at ``address`` (``ray start --head`` elsewhere, workers
+joining it). Ray is the optional extra ``lmpcil[sweep]``.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import os
+import shutil
+import time
+import tomllib
+import traceback
+from dataclasses import fields, replace
+from pathlib import Path
+from typing import Any
+
+from ._io import write_json, write_text
+from .errors import InvalidInputError, LmpcilError
+
+SPECIAL_KEYS = ("laps", "experiment", "data")
+SWEEP_KEYS = ("experiment", "data", "quick", "val_laps", "test_laps", "eval_plant", "metric")
+
+
+def _setting_names() -> set[str]:
+    from .experiments import ExperimentSettings
+
+    return {f.name for f in fields(ExperimentSettings)}
+
+
+def load_config(path: str | Path) -> dict:
+    """Read and check a sweep file; returns ``{"sweep", "settings", "grid"}``."""
+    path = Path(path)
+    if not path.is_file():
+        raise InvalidInputError(f"sweep config {path} does not exist")
+    try:
+        raw = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise InvalidInputError(f"sweep config {path} is not valid TOML: {exc}") from exc
+    unknown = set(raw) - {"sweep", "settings", "grid"}
+    if unknown:
+        raise InvalidInputError(f"sweep config {path}: unknown table(s) {sorted(unknown)}; "
+                                "expected [sweep], [settings], [grid]")
+    sweep = {"experiment": "d1-static", "data": None, "quick": True, "val_laps": "9",
+             "test_laps": "10", "eval_plant": "nonlinear", "metric": "imitation_sq",
+             **raw.get("sweep", {})}
+    bad = set(sweep) - set(SWEEP_KEYS)
+    if bad:
+        raise InvalidInputError(f"sweep config {path}: unknown [sweep] key(s) {sorted(bad)}; "
+                                f"allowed: {list(SWEEP_KEYS)}")
+    names = _setting_names()
+    settings = dict(raw.get("settings", {}))
+    grid = dict(raw.get("grid", {}))
+    for table, keys, allowed in (("settings", settings, names),
+                                 ("grid", grid, names | set(SPECIAL_KEYS))):
+        bad = sorted(set(keys) - allowed)
+        if bad:
+            raise InvalidInputError(f"sweep config {path}: [{table}] has unknown field(s) {bad};"
+                                    f" ExperimentSettings fields are {sorted(names)}")
+    if not grid:
+        raise InvalidInputError(f"sweep config {path}: [grid] is empty; give at least one list")
+    for k, v in grid.items():
+        if not isinstance(v, list) or not v:
+            raise InvalidInputError(f"sweep config {path}: [grid] {k} must be a non-empty list, "
+                                    f"got {v!r}")
+    from .experiments import EXPERIMENTS
+    from .plant import PLANTS
+
+    for kind in grid.get("experiment", [sweep["experiment"]]):
+        if kind not in EXPERIMENTS:
+            raise InvalidInputError(f"sweep config {path}: unknown experiment {kind!r}; "
+                                    f"expected one of {EXPERIMENTS}")
+    if sweep["eval_plant"] not in PLANTS:
+        raise InvalidInputError(f"sweep config {path}: eval_plant must be one of {PLANTS}")
+    return {"sweep": sweep, "settings": settings, "grid": grid, "path": str(path)}
+
+
+def grid_points(config: dict) -> list[dict]:
+    """The points of the grid, in a fixed order: ``{"index", "name", "values"}``."""
+    grid = config["grid"]
+    keys = list(grid)
+    points = []
+    for i, combo in enumerate(itertools.product(*(grid[k] for k in keys))):
+        values = dict(zip(keys, combo, strict=True))
+        label = "_".join(f"{k}={v}" for k, v in values.items())
+        safe = "".join(c if c.isalnum() or c in "=-_." else "-" for c in label)
+        points.append({"index": i, "name": f"{i:03d}_{safe}"[:120], "values": values})
+    return points
+
+
+def run_point(config: dict, point: dict, runs_dir: str | Path) -> dict:
+    """Train and evaluate one grid point into ``runs_dir/<name>`` (atomically); its row."""
+    import torch
+
+    from .cli import _dataset_dir
+    from .demos import load_dataset
+    from .experiments import ExperimentSettings, evaluate, parse_laps, save_run, train_experiment
+    from .track import load_track
+
+    torch.set_num_threads(1)
+    sweep, values = config["sweep"], dict(point["values"])
+    kind = values.pop("experiment", sweep["experiment"])
+    data = values.pop("data", sweep["data"])
+    if data is None:
+        from .demos import SHIPPED_DEMOS
+
+        data = SHIPPED_DEMOS
+    laps = values.pop("laps", "1-2")
+    base = ExperimentSettings.quick() if sweep["quick"] else ExperimentSettings()
+    row = {"index": point["index"], "point": point["name"], "settings": point["values"],
+           "metrics": None, "seconds": None, "status": "ok"}
+    t0 = time.perf_counter()
+    final = Path(runs_dir) / point["name"]
+    tmp = Path(runs_dir) / f".tmp-{point['name']}-{os.getpid()}"
+    try:
+        settings = replace(base, **config["settings"], **values)
+        track = load_track()
+        ddir = _dataset_dir(str(data), kind)
+        ds = load_dataset(ddir)
+        train_laps, val_laps = parse_laps(str(laps)), parse_laps(str(sweep["val_laps"]))
+        test_laps = parse_laps(str(sweep["test_laps"]))
+        res = train_experiment(kind, ds, train_laps, val_laps, settings, track, progress=False)
+        loss = res["history"].val_loss[res["history"].best_epoch]
+        if not math.isfinite(loss):
+            raise LmpcilError(f"training diverged (validation loss {loss})")
+        metrics, human = evaluate(res["policy"], ds, test_laps, settings, track,
+                                  with_laps=False, plant=sweep["eval_plant"])
+        metrics = {**metrics, "val_loss": loss, "lr_used": res["lr"]}
+        row.update(metrics=metrics, seconds=time.perf_counter() - t0)
+        shutil.rmtree(tmp, ignore_errors=True)
+        save_run(tmp, kind, str(ddir), train_laps, val_laps, settings, res,
+                 {"policy": metrics, "human": human}, track)
+        write_json(tmp / "row.json", row)
+        shutil.rmtree(final, ignore_errors=True)
+        os.replace(tmp, final)
+    except Exception as exc:  # noqa: BLE001 - a failing point is a result, not a crash
+        shutil.rmtree(tmp, ignore_errors=True)
+        row.update(status=f"failed: {type(exc).__name__}: {exc}"[:500],
+                   seconds=time.perf_counter() - t0,
+                   traceback=traceback.format_exc(limit=5)[-2000:])
+    return row
+
+
+def _complete_row(runs_dir: Path, point: dict) -> dict | None:
+    path = runs_dir / point["name"] / "row.json"
+    if path.is_file():
+        try:
+            return json.loads(path.read_text())
+        except json.JSONDecodeError:
+            return None
+    return None
+
+
+def _ray(workers: int, address: str | None):
+    try:
+        import ray
+    except ImportError as exc:
+        raise InvalidInputError(
+            "more than one worker or --address needs Ray: pip install 'lmpcil[sweep]' "
+            "(or run with --workers 1, in this process)") from exc
+    started = not ray.is_initialized()
+    if started:
+        kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False,
+                                  "configure_logging": False}
+        if address:
+            ray.init(address=address, **kwargs)
+        else:
+            ray.init(num_cpus=workers, **kwargs)
+    return ray, started
+
+
+def run_sweep(config: dict | str | Path, out: str | Path, workers: int = 1,
+              address: str | None = None, resume: bool = False, progress: bool = True) -> dict:
+    """Run every point of the sweep (see the module docstring); returns ``{"rows": [...]}``.
+
+    Raises :class:`InvalidInputError` if ``out`` holds runs and ``resume`` is False.
+    """
+    if not isinstance(config, dict):
+        config = load_config(config)
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise InvalidInputError(f"workers must be an integer >= 1, got {workers!r}")
+    out = Path(out)
+    runs_dir = out / "runs"
+    if runs_dir.exists() and any(runs_dir.iterdir()) and not resume:
+        raise InvalidInputError(f"{runs_dir} already holds runs; pass --resume to keep the "
+                                "complete ones, or choose another --out")
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    points = grid_points(config)
+    rows: dict[int, dict] = {}
+    todo = []
+    for p in points:
+        done = _complete_row(runs_dir, p) if resume else None
+        if done is not None and done.get("status") == "ok":
+            rows[p["index"]] = done
+        else:
+            todo.append(p)
+    t0 = time.perf_counter()
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(points), initial=len(rows), desc="lmpcil sweep", unit="point")
+    counts = {"running": 0, "finished": len(rows), "failed": 0}
+
+    def record(row):
+        rows[row["index"]] = row
+        counts["finished" if row["status"] == "ok" else "failed"] += 1
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(counts)
+
+    backend = "in-process"
+    ray, started = None, False
+    if todo and (workers > 1 or address):
+        try:
+            ray, started = _ray(workers, address)
+        except InvalidInputError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - Ray's daemons did not start
+            if address:
+                raise LmpcilError(f"could not connect to the Ray cluster at {address}: "
+                                  f"{exc}") from exc
+            print(f"lmpcil sweep: Ray did not start ({type(exc).__name__}: {exc}); "
+                  "running the points in this process instead")
+            backend = "in-process (Ray failed to start)"
+    if ray is not None:
+        backend = f"ray ({address or f'local, {workers} CPUs'})"
+        remote = ray.remote(num_cpus=1, max_retries=0)(run_point)
+        cfg_ref = ray.put(config)
+        pending = {remote.remote(cfg_ref, p, str(runs_dir)): p for p in todo}
+        counts["running"] = min(len(pending), workers if not address else len(pending))
+        while pending:
+            ready, _ = ray.wait(list(pending), num_returns=1)
+            for ref in ready:
+                p = pending.pop(ref)
+                try:
+                    row = ray.get(ref)
+                except Exception as exc:  # noqa: BLE001 - e.g. a killed worker
+                    row = {"index": p["index"], "point": p["name"], "settings": p["values"],
+                           "metrics": None, "seconds": None,
+                           "status": f"failed: {type(exc).__name__}: {exc}"[:500]}
+                counts["running"] = min(len(pending), counts["running"])
+                record(row)
+        if started:
+            ray.shutdown()  # the local instance this call started
+    else:
+        for p in todo:
+            counts["running"] = 1
+            record(run_point(config, p, runs_dir))
+        counts["running"] = 0
+    if bar is not None:
+        bar.close()
+    ordered = [rows[p["index"]] for p in points]
+    result = {"rows": ordered, "backend": backend, "workers": workers,
+              "wall_s": time.perf_counter() - t0, "config": config}
+    write_json(out / "results.json", result)
+    _plot(config, ordered, out / "sweep.png")
+    write_text(out / "REPORT.md", report_markdown(config, result))
+    return result
+
+
+def _group(config: dict, rows: list[dict]):
+    """Rows grouped by the swept values other than ``seed``: ``{label: [metric values]}``."""
+    metric = config["sweep"]["metric"]
+    keys = [k for k in config["grid"] if k != "seed"]
+    groups: dict[tuple, list[float]] = {}
+    for r in rows:
+        key = tuple(r["settings"][k] for k in keys)
+        if r["status"] == "ok" and r["metrics"] and metric in r["metrics"]:
+            groups.setdefault(key, []).append(float(r["metrics"][metric]))
+        else:
+            groups.setdefault(key, [])
+    return keys, groups
+
+
+def _plot(config: dict, rows: list[dict], path: Path) -> None:
+    import numpy as np
+    from matplotlib.figure import Figure
+
+    from .plots import save_figure
+
+    metric = config["sweep"]["metric"]
+    keys, groups = _group(config, rows)
+    fig = Figure(figsize=(6.5, 3.8), constrained_layout=True)
+    ax = fig.subplots()
+    labels = [", ".join(f"{k}={v}" for k, v in zip(keys, g, strict=True)) or "all"
+              for g in groups]
+    numeric = len(keys) == 1 and all(isinstance(g[0], (int, float)) for g in groups)
+    xs = [g[0] for g in groups] if numeric else list(range(len(groups)))
+    means = [np.mean(v) if v else np.nan for v in groups.values()]
+    lo = [min(v) if v else np.nan for v in groups.values()]
+    hi = [max(v) if v else np.nan for v in groups.values()]
+    for x, v in zip(xs, groups.values(), strict=True):
+        ax.scatter([x] * len(v), v, s=14, color="0.6", zorder=2)
+    ax.plot(xs, means, marker="o", color="C0", label="mean over seeds", zorder=3)
+    ax.fill_between(xs, lo, hi, color="C0", alpha=0.15, label="min-max over seeds")
+    if numeric:
+        ax.set_xlabel(keys[0])
+        if all(x > 0 for x in xs) and max(xs) / min(xs) > 20:
+            ax.set_xscale("log")
+    else:
+        ax.set_xticks(xs, labels, rotation=30, ha="right", fontsize=7)
+    ax.set_ylabel(metric)
+    ax.set_title(f"sweep: {metric} ({len(rows)} points)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    save_figure(fig, path)
+
+
+def report_markdown(config: dict, result: dict) -> str:
+    """REPORT.md of a sweep: the rows, the failures, the mean and spread per group."""
+    import numpy as np
+
+    metric = config["sweep"]["metric"]
+    rows = result["rows"]
+    swept = list(config["grid"])
+    n_ok = sum(r["status"] == "ok" for r in rows)
+    lines = [f"# Sweep `{config.get('path', '')}`", "",
+             f"{len(rows)} points ({n_ok} ok, {len(rows) - n_ok} failed), "
+             f"{result['backend']}, wall time {result['wall_s']:.0f} s. Experiment "
+             f"`{config['sweep']['experiment']}`, evaluated on laps "
+             f"{config['sweep']['test_laps']} ({config['sweep']['eval_plant']} plant).", "",
+             "| point | " + " | ".join(swept) + f" | {metric} | val loss | s | status |",
+             "|---" * (len(swept) + 5) + "|"]
+    for r in rows:
+        m = r["metrics"] or {}
+        val = m.get(metric)
+        lines.append(f"| {r['point'][:3]} | " + " | ".join(str(r["settings"][k]) for k in swept)
+                     + f" | {'-' if val is None else f'{val:.4g}'} | "
+                     f"{'-' if 'val_loss' not in m else format(m['val_loss'], '.4g')} | "
+                     f"{'-' if r['seconds'] is None else format(r['seconds'], '.0f')} | "
+                     f"{r['status']} |")
+    keys, groups = _group(config, rows)
+    if "seed" in config["grid"]:
+        lines += ["", f"Mean and sample standard deviation of {metric} over seeds:", "",
+                  "| " + (" | ".join(keys) or "all") + " | mean | sd | seeds ok |",
+                  "|---" * (max(len(keys), 1) + 3) + "|"]
+        for g, v in groups.items():
+            sd = float(np.std(v, ddof=1)) if len(v) > 1 else float("nan")
+            mean = f"{np.mean(v):.4g}" if v else "-"
+            lines.append("| " + (" | ".join(str(x) for x in g) or "all") +
+                         f" | {mean} | {sd:.2g} | {len(v)} |")
+    lines += ["", "![sweep](sweep.png)", ""]
+    return "\n".join(lines)
+
+
+__all__ = ["grid_points", "load_config", "report_markdown", "run_point", "run_sweep"]

@@ -1,0 +1,128 @@
+"""Sweeps: a small grid in process, a failing point, resume after an interruption, Ray.
+
+The in-process tests never import Ray. The tests marked ``ray`` start a local Ray instance
+(two worker processes) and are skipped where Ray is not installed.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from lmpcil.errors import InvalidInputError
+from lmpcil.sweep import grid_points, load_config, run_sweep
+
+TINY = """
+[sweep]
+experiment = "d1-static"
+quick = true
+val_laps = "9"
+test_laps = "10"
+metric = "imitation_sq"
+
+[settings]
+epochs = 1
+max_batches_per_epoch = 1
+val_windows = 2
+
+[grid]
+{grid}
+"""
+
+
+def _config(tmp_path: Path, grid: str, name: str = "sweep.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(TINY.format(grid=grid))
+    return path
+
+
+def test_config_errors(tmp_path):
+    with pytest.raises(InvalidInputError, match="does not exist"):
+        load_config(tmp_path / "missing.toml")
+    with pytest.raises(InvalidInputError, match="unknown field"):
+        load_config(_config(tmp_path, "learning_rate = [0.1]"))
+    with pytest.raises(InvalidInputError, match="non-empty list"):
+        load_config(_config(tmp_path, "lr = 0.1"))
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[grid\nlr = [")
+    with pytest.raises(InvalidInputError, match="not valid TOML"):
+        load_config(bad)
+    cfg = load_config(_config(tmp_path, 'lr = [0.1, 0.3]\nlaps = ["1-2", "3-4"]'))
+    names = [p["name"] for p in grid_points(cfg)]
+    assert len(names) == 4 and len(set(names)) == 4 and names[0].startswith("000_lr=0.1")
+
+
+def test_sweep_in_process_with_a_failing_point(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)  # in process: Ray is never imported
+    cfg = _config(tmp_path, 'laps = ["1-2", "11-12"]')
+    out = tmp_path / "out"
+    res = run_sweep(cfg, out, progress=False)
+    ok, bad = res["rows"]
+    assert ok["status"] == "ok" and bad["status"].startswith("failed: InvalidInputError")
+    assert "no lap(s) [11, 12]" in bad["status"] and bad["metrics"] is None
+    run = out / "runs" / ok["point"]
+    for name in ("config.json", "checkpoint.pt", "metrics.json", "loss.png", "lap.png",
+                 "row.json"):
+        assert (run / name).is_file(), name
+    assert not (out / "runs" / bad["point"]).exists()
+    saved = json.loads((out / "results.json").read_text())
+    assert [r["status"] for r in saved["rows"]] == [ok["status"], bad["status"]]
+    assert ok["metrics"]["imitation_sq"] > 0 and ok["seconds"] > 0
+    report = (out / "REPORT.md").read_text()
+    assert "1 ok, 1 failed" in report and (out / "sweep.png").is_file()
+    with pytest.raises(InvalidInputError, match="--resume"):
+        run_sweep(cfg, out, progress=False)
+    with pytest.raises(InvalidInputError, match="lmpcil\\[sweep\\]"):
+        run_sweep(cfg, tmp_path / "other", workers=2, progress=False)
+
+
+def test_interrupted_sweep_resumes_to_the_same_table(tmp_path):
+    cfg = _config(tmp_path, "lr = [0.05, 0.1, 0.2]")
+    whole = run_sweep(cfg, tmp_path / "whole", progress=False)
+    out = tmp_path / "cut"
+    proc = subprocess.Popen([sys.executable, "-m", "lmpcil.cli", "sweep", "--config", str(cfg),
+                             "--out", str(out), "--no-progress"], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.time() + 240
+        while time.time() < deadline and not list((out / "runs").glob("*/row.json")):
+            time.sleep(0.2)
+    finally:
+        proc.kill()
+        proc.wait()
+    done = list((out / "runs").glob("*/row.json"))
+    assert 1 <= len(done) < 3, "the sweep should have been cut after its first point"
+    first = json.loads(done[0].read_text())
+    resumed = run_sweep(cfg, out, resume=True, progress=False)
+    assert [r["metrics"] for r in resumed["rows"]] == [r["metrics"] for r in whole["rows"]]
+    assert [r["status"] for r in resumed["rows"]] == ["ok"] * 3
+    kept = next(r for r in resumed["rows"] if r["point"] == first["point"])
+    assert kept["seconds"] == first["seconds"]  # not rerun
+
+
+def test_ray_failure_falls_back_in_process(tmp_path, monkeypatch, capsys):
+    import lmpcil.sweep as sw
+
+    def broken(workers, address):
+        raise RuntimeError("raylet did not start")
+
+    monkeypatch.setattr(sw, "_ray", broken)
+    res = run_sweep(_config(tmp_path, "lr = [0.1]"), tmp_path / "o", workers=2, progress=False)
+    assert res["backend"] == "in-process (Ray failed to start)"
+    assert res["rows"][0]["status"] == "ok"
+    assert "Ray did not start" in capsys.readouterr().out
+
+
+@pytest.mark.ray
+def test_sweep_on_local_ray_equals_in_process(tmp_path):
+    pytest.importorskip("ray")
+    cfg = _config(tmp_path, "lr = [0.05, 0.1]")
+    local = run_sweep(cfg, tmp_path / "a", progress=False)
+    on_ray = run_sweep(cfg, tmp_path / "b", workers=2, progress=False)
+    assert on_ray["backend"].startswith("ray")
+    assert [r["metrics"] for r in on_ray["rows"]] == [r["metrics"] for r in local["rows"]]
