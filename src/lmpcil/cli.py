@@ -237,7 +237,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true")
     p.add_argument("--plant", default="nonlinear", choices=["nonlinear", "commonroad"],
                    help="closed-loop training plant (commonroad: the demonstrator's car, "
-                        "forward only, gradient from the MPC model; about 40x slower)")
+                        "forward only, gradient from the MPC model; 7.2 s per step here "
+                        "against 0.49 s)")
     p.add_argument("--track", default=None)
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_train)

@@ -321,6 +321,28 @@ def _plot(config: dict, rows: list[dict], path: Path) -> None:
     keys, groups = _group(config, rows)
     fig = Figure(figsize=(6.5, 3.8), constrained_layout=True)
     ax = fig.subplots()
+    if (len(keys) == 2 and all(isinstance(g[0], (int, float)) for g in groups)):
+        # first swept field on the x axis, one line per value of the second
+        for j, second in enumerate(dict.fromkeys(g[1] for g in groups)):
+            sub = [(g[0], v) for g, v in groups.items() if g[1] == second]
+            xs = [x for x, _ in sub]
+            color = f"C{j % 10}"
+            for x, v in sub:
+                ax.scatter([x] * len(v), v, s=14, color=color, alpha=0.5, zorder=2)
+            ax.plot(xs, [np.mean(v) if v else np.nan for _, v in sub], marker="o", color=color,
+                    label=f"{keys[1]}={second}: mean over seeds", zorder=3)
+            ax.fill_between(xs, [min(v) if v else np.nan for _, v in sub],
+                            [max(v) if v else np.nan for _, v in sub], color=color, alpha=0.12)
+        ax.set_xlabel(keys[0])
+        xs_all = [g[0] for g in groups]
+        if all(x > 0 for x in xs_all) and max(xs_all) / min(xs_all) > 20:
+            ax.set_xscale("log")
+        ax.set_ylabel(metric)
+        ax.set_title(f"sweep: {metric} ({len(rows)} points; bands: min-max over seeds)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+        save_figure(fig, path)
+        return
     labels = [", ".join(f"{k}={v}" for k, v in zip(keys, g, strict=True)) or "all"
               for g in groups]
     numeric = len(keys) == 1 and all(isinstance(g[0], (int, float)) for g in groups)
