@@ -164,3 +164,24 @@ def test_reproduce_tables_on_both_plants_over_seeds(tmp_path, monkeypatch):
 def test_policy_kinds(track):
     for kind in ("bc", "bc-bco", "bco"):
         assert isinstance(make_policy(kind, track, 4.5, None), MLPPolicy)
+
+
+@pytest.mark.ray
+def test_reproduce_on_ray_equals_in_process(tmp_path, monkeypatch):
+    """The same tasks on a local Ray instance (2 workers) give the same tables."""
+    pytest.importorskip("ray")
+    import lmpcil.experiments as ex
+
+    tiny = _tiny()
+    monkeypatch.setattr(ex.ExperimentSettings, "quick", classmethod(lambda cls: tiny))
+    here = ex.reproduce(tmp_path / "a", quick=True, progress=False, lr_factors=(1.0, 2.0))
+    ray = ex.reproduce(tmp_path / "b", quick=True, progress=False, lr_factors=(1.0, 2.0),
+                       workers=2)
+    assert here["backend"] == "in-process" and ray["backend"].startswith("ray")
+    for key in ("table1", "table2", "d2", "lr", "transient"):
+        if key == "table1":
+            strip = [{k: v for k, v in r.items() if k != "seconds_per_step"} for r in here[key]]
+            assert strip == [{k: v for k, v in r.items() if k != "seconds_per_step"}
+                             for r in ray[key]]
+        else:
+            assert here[key] == ray[key], key

@@ -106,12 +106,12 @@ def test_interrupted_sweep_resumes_to_the_same_table(tmp_path):
 
 
 def test_ray_failure_falls_back_in_process(tmp_path, monkeypatch, capsys):
-    import lmpcil.sweep as sw
+    import lmpcil.parallel as par
 
     def broken(workers, address):
         raise RuntimeError("raylet did not start")
 
-    monkeypatch.setattr(sw, "_ray", broken)
+    monkeypatch.setattr(par, "ray_session", broken)
     res = run_sweep(_config(tmp_path, "lr = [0.1]"), tmp_path / "o", workers=2, progress=False)
     assert res["backend"] == "in-process (Ray failed to start)"
     assert res["rows"][0]["status"] == "ok"
@@ -126,3 +126,28 @@ def test_sweep_on_local_ray_equals_in_process(tmp_path):
     on_ray = run_sweep(cfg, tmp_path / "b", workers=2, progress=False)
     assert on_ray["backend"].startswith("ray")
     assert [r["metrics"] for r in on_ray["rows"]] == [r["metrics"] for r in local["rows"]]
+
+
+def _twice(x):
+    if x < 0:
+        raise ValueError("negative")
+    return 2 * x
+
+
+def test_executor_in_process(monkeypatch):
+    from lmpcil.parallel import Executor, TaskFailure, default_workers
+
+    monkeypatch.setitem(sys.modules, "ray", None)
+    assert default_workers() == 1  # no Ray: one worker, in this process
+    seen = []
+    with Executor(1) as ex:
+        out = ex.map([(_twice, (1,), {}), (_twice, (-1,), {}), (_twice, (3,), {})],
+                     capture=True, on_result=lambda i, r: seen.append(i))
+        assert out[0] == 2 and out[2] == 6 and isinstance(out[1], TaskFailure)
+        assert "negative" in out[1].error and seen == [0, 1, 2]
+        with pytest.raises(ValueError, match="negative"):
+            ex.map([(_twice, (-1,), {})])
+    with pytest.raises(InvalidInputError, match="workers"):
+        Executor(0)
+    with pytest.raises(InvalidInputError, match="lmpcil\\[sweep\\]"):
+        Executor(2)

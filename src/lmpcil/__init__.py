@@ -29,7 +29,7 @@ from .problems.lane_keeping import QPMPC, MPCConfig, Parametrization
 from .simulate import BaselineController, MPCPolicy, Trajectory, closed_loop
 from .track import Track, load_track, paper_track
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 __all__ = [
     "QPMPC",

@@ -175,10 +175,12 @@ def _cmd_evaluate(args) -> int:
 
 def _cmd_reproduce(args) -> int:
     from .experiments import reproduce
+    from .parallel import default_workers
 
+    workers = default_workers() if args.workers is None else args.workers
     res = reproduce(Path(args.out), Path(args.data) if args.data else None, quick=args.quick,
                     progress=not args.no_progress, seeds=args.seeds,
-                    train_plant=args.train_plant)
+                    train_plant=args.train_plant, workers=workers, address=args.address)
     print((Path(args.out) / "REPORT.md").read_text())
     print(f"wrote {args.out}/REPORT.md and results.json in {res['wall_s']:.0f} s")
     return 0
@@ -261,6 +263,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="seeds; tables as mean and sd (default 3, quick 1)")
     p.add_argument("--train-plant", default="nonlinear", choices=["nonlinear", "commonroad"],
                    help="closed-loop training plant (default: the Pacejka plant)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="parallel workers (default: the machine's cores when Ray is "
+                        "installed, else 1; 1 never starts Ray)")
+    p.add_argument("--address", default=None, help="address of a running Ray cluster")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_reproduce)
 

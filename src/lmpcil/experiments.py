@@ -414,10 +414,31 @@ def plot_loss(curves: dict, train: dict | None = None, title: str = "closed-loop
     return fig
 
 
+RUN_FILES = ("config.json", "checkpoint.pt", "metrics.json")
+
+
 def load_run(run_dir: Path, track):
-    """Policy and config of a saved run."""
-    ck = torch.load(Path(run_dir) / "checkpoint.pt", weights_only=False)
-    cfg = ck["config"]
+    """Policy and config of a saved run (``lmpcil train``'s directory layout).
+
+    Raises :class:`InvalidInputError` naming the directory and the missing files when it is not
+    a complete run directory.
+    """
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        raise InvalidInputError(f"run directory {run_dir} does not exist; give the --out "
+                                "directory of an `lmpcil train` run")
+    missing = [name for name in RUN_FILES if not (run_dir / name).is_file()]
+    if missing:
+        raise InvalidInputError(f"run directory {run_dir} is incomplete: missing "
+                                f"{', '.join(missing)} (an interrupted `lmpcil train`? run it "
+                                "again)")
+    try:
+        ck = torch.load(run_dir / "checkpoint.pt", weights_only=False)
+        cfg = ck["config"]
+        ck["experiment"], ck["state_dict"]  # noqa: B018 - the keys a checkpoint must have
+    except Exception as exc:  # noqa: BLE001 - any unreadable checkpoint
+        raise InvalidInputError(f"{run_dir / 'checkpoint.pt'} is not an lmpcil checkpoint "
+                                f"({type(exc).__name__}: {exc})") from exc
     from .demos import load_dataset
 
     ds = load_dataset(cfg["data"])
@@ -437,74 +458,172 @@ METRIC_KEYS = ("imitation_sq", "imitation_rms_m", "safety_violations", "max_excu
                "comfort", "comfort_after_ts")
 
 
-def _seed_run(seed: int, settings: ExperimentSettings, d1, d2, track, lrs: dict,
-              search: bool, progress: bool, lr_factors=LR_FACTORS) -> dict:
-    """One seed of :func:`reproduce` (searches the learning rates into ``lrs`` if ``search``)."""
-    st = replace(settings, seed=seed)
-    pair = TRAIN_PAIRS[0]
+#: The trained policies of :func:`reproduce`: ``key -> (experiment, dataset)``.
+REPRO_RUNS = {"mpc_bco": ("d1-static", "D1"), "bco": ("bco", "D1"), "bc": ("bc", "D1"),
+              "bc_bco": ("bc-bco", "D1"), "d2_mpc_bco": ("d2-indirect", "D2")}
 
-    def run(kind, key, dataset=d1, **kw):
-        if search:
-            res = lr_search(kind, dataset, pair, VAL_LAPS, st, track, progress,
-                            factors=lr_factors, **kw)
-            lrs[key] = {"lr": res["lr"], "search": res["lr_search"]}
-            return res
-        return train_experiment(kind, dataset, pair, VAL_LAPS, st, track, progress,
-                                lr=lrs[key]["lr"], **kw)
 
-    runs = {"mpc_bco": run("d1-static", "mpc_bco"), "bco": run("bco", "bco"),
-            "bc": run("bc", "bc")}
-    runs["bc_bco"] = run("bc-bco", "bc_bco", bc_lr=lrs["bc"]["lr"])
-    table1 = []
-    for p in TRAIN_PAIRS:
-        res = runs["mpc_bco"] if p == pair else train_experiment(
-            "d1-static", d1, p, VAL_LAPS, st, track, progress, lr=lrs["mpc_bco"]["lr"])
-        table1.append({"laps": f"{p[0]}-{p[1]}", **res["learned"], "val_loss": res["val_loss"],
-                       "seconds_per_step": res["seconds_per_step"]})
+def _load(root: str, name: str):
+    from .demos import load_dataset
+    from .track import load_track
 
-    # D2: supervised pretraining, then MPC-BCO refines the same network.
-    sl_policy = make_policy("d2-indirect", track, d2.lane_width, VehicleParams(), seed)
-    sl_loss = supervised_pretrain(sl_policy.head, select_laps(d2, pair), st, track)
+    return load_track(), load_dataset(Path(root) / name)
 
-    def refined_start():
-        pol = make_policy("d2-indirect", track, d2.lane_width, VehicleParams(), seed)
-        pol.head.load_state_dict(sl_policy.head.state_dict())
-        return pol
 
-    if search:
-        d2_res = run("d2-indirect", "d2_mpc_bco", dataset=d2, init=refined_start,
-                     pretrain=False)
-    else:
-        d2_res = train_experiment("d2-indirect", d2, pair, VAL_LAPS, st, track, progress,
-                                  policy=refined_start(), pretrain=False,
-                                  lr=lrs["d2_mpc_bco"]["lr"])
+def _policy_from(kind: str, state: dict, track, dataset, seed: int):
+    policy = make_policy(kind, track, dataset.lane_width, VehicleParams(), seed)
+    policy.load_state_dict(state)
+    return policy
 
-    table2, d2_tab = {}, {}
-    for plant in PLANTS:
-        table2[plant] = {}
-        for key in D1_POLICIES[1:]:
-            table2[plant][key], human = evaluate(runs[key]["policy"], d1, TEST_LAPS, st, track,
-                                                 plant=plant)
-        table2[plant] = {"human": human, **table2[plant]}
-        sl_m, d2_human = evaluate(sl_policy, d2, TEST_LAPS, st, track, plant=plant)
-        mp_m, _ = evaluate(d2_res["policy"], d2, TEST_LAPS, st, track, plant=plant)
-        d2_tab[plant] = {"human": d2_human, "sl": {**sl_m, "sl_loss_final": sl_loss[-1]},
-                         "mpc_bco": mp_m}
-    hist = d2_res["history"]
-    bc_info = {k: runs[k]["bc"] for k in ("bc", "bc_bco")}
-    return {"seed": seed, "table1": table1, "table2": table2, "d2": d2_tab, "bc": bc_info,
-            "transient": transient_study(runs["mpc_bco"]["policy"], d1, TEST_LAPS, st, track),
-            "d2_training": {"loss_history": hist.val_loss, "train_loss_history": hist.train_loss,
-                            "closed_loop_loss_change": (min(hist.val_loss) - hist.val_loss[0])
-                            / hist.val_loss[0]},
-            "histories": {"d1 MPC-BCO": runs["mpc_bco"]["history"].val_loss,
-                          "BCO": runs["bco"]["history"].val_loss,
-                          "BC + BCO": runs["bc_bco"]["history"].val_loss,
-                          "d2 MPC-BCO after SL": hist.val_loss},
-            "seconds_per_step": {k: runs[k]["seconds_per_step"] for k in ("mpc_bco", "bco",
-                                                                         "bc_bco")},
-            "_policies": {**{k: runs[k]["policy"] for k in runs}, "sl": sl_policy,
-                          "d2_mpc_bco": d2_res["policy"]}}
+
+def _train_task(key: str, root: str, pair: list[int], settings: ExperimentSettings,
+                lr: float, bc_lr: float | None = None, init_state: dict | None = None) -> dict:
+    """One training run of :func:`reproduce` (a task: plain data in, plain data out)."""
+    kind, name = REPRO_RUNS[key]
+    track, ds = _load(root, name)
+    policy = None if init_state is None else _policy_from(kind, init_state, track, ds,
+                                                          settings.seed)
+    res = train_experiment(kind, ds, pair, VAL_LAPS, settings, track, progress=False,
+                           policy=policy, pretrain=init_state is None, lr=lr, bc_lr=bc_lr)
+    h = res["history"]
+    return {"key": key, "lr": res["lr"], "val_loss": res["val_loss"], "learned": res["learned"],
+            "seconds_per_step": res["seconds_per_step"], "bc": res.get("bc"),
+            "history": {"val_loss": h.val_loss, "train_loss": h.train_loss,
+                        "best_epoch": h.best_epoch},
+            "state": {k: v.detach().clone() for k, v in res["policy"].state_dict().items()}}
+
+
+def _eval_task(kind: str, name: str, root: str, state: dict, settings: ExperimentSettings,
+               plant: str) -> tuple[dict, dict]:
+    """:func:`evaluate` of a saved policy on the test lap (a task)."""
+    track, ds = _load(root, name)
+    return evaluate(_policy_from(kind, state, track, ds, settings.seed), ds, TEST_LAPS,
+                    settings, track, plant=plant)
+
+
+def _transient_task(root: str, state: dict, settings: ExperimentSettings) -> dict:
+    track, ds = _load(root, "D1")
+    return transient_study(_policy_from("d1-static", state, track, ds, settings.seed), ds,
+                           TEST_LAPS, settings, track)
+
+
+def _sl_start(root: str, settings: ExperimentSettings) -> tuple[dict, list[float]]:
+    """D2's supervised starting point (state dict, loss history)."""
+    track, d2 = _load(root, "D2")
+    policy = make_policy("d2-indirect", track, d2.lane_width, VehicleParams(), settings.seed)
+    loss = supervised_pretrain(policy.head, select_laps(d2, TRAIN_PAIRS[0]), settings, track)
+    return {k: v.detach().clone() for k, v in policy.state_dict().items()}, loss
+
+
+def _run_all(root: str, settings: ExperimentSettings, seeds: list[int], lr_factors,
+             ex, progress: bool) -> tuple[dict, list[dict]]:
+    """Every training and evaluation of :func:`reproduce`, as independent tasks on ``ex``.
+
+    Phases: (1) the learning-rate searches of the first seed (every key x factor); (2) BC + BCO
+    (it starts from the chosen BC) and Table 1's other lap pairs; (3) every run of the other
+    seeds with the chosen rates; (4) every evaluation and the transient study.
+    """
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(desc=f"reproduce [{ex.backend}]", unit="task", total=0)
+
+    def run(calls):
+        if bar is not None:
+            bar.total += len(calls)
+            bar.refresh()
+        return ex.map(calls, on_result=(lambda i, r: bar.update(1)) if bar is not None else None)
+
+    sts = {s: replace(settings, seed=s) for s in seeds}
+    sl = {s: _sl_start(root, sts[s]) for s in seeds}
+    first, pair = seeds[0], TRAIN_PAIRS[0]
+    runs: dict[int, dict] = {s: {} for s in seeds}
+    table1: dict[int, dict] = {s: {} for s in seeds}
+    lrs: dict = {}
+
+    def call(key, s, lr, p=pair, **kw):
+        if key == "d2_mpc_bco":
+            kw["init_state"] = sl[s][0]
+        return (_train_task, (key, root, p, sts[s], lr), kw)
+
+    def choose(key, results):
+        best = min(results, key=lambda r: r["val_loss"])  # first minimum, in factor order
+        lrs[key] = {"lr": best["lr"], "search": [{"lr": r["lr"], "val_loss": r["val_loss"]}
+                                                 for r in results]}
+        runs[first][key] = best
+
+    keys = ("mpc_bco", "bco", "bc", "d2_mpc_bco")
+    base = {k: settings.base_lr(REPRO_RUNS[k][0]) for k in REPRO_RUNS}
+    res = run([call(k, first, base[k] * f) for k in keys for f in lr_factors])
+    for j, k in enumerate(keys):
+        choose(k, res[j * len(lr_factors):(j + 1) * len(lr_factors)])
+    calls = [call("bc_bco", first, base["bc_bco"] * f, bc_lr=lrs["bc"]["lr"])
+             for f in lr_factors]
+    calls += [call("mpc_bco", first, lrs["mpc_bco"]["lr"], p=p) for p in TRAIN_PAIRS[1:]]
+    res = run(calls)
+    choose("bc_bco", res[:len(lr_factors)])
+    table1[first] = dict(zip((f"{p[0]}-{p[1]}" for p in TRAIN_PAIRS[1:]), res[len(lr_factors):],
+                             strict=True))
+    calls, where = [], []
+    for s in seeds[1:]:
+        for k in REPRO_RUNS:
+            kw = {"bc_lr": lrs["bc"]["lr"]} if k == "bc_bco" else {}
+            calls.append(call(k, s, lrs[k]["lr"], **kw))
+            where.append((s, k))
+        for p in TRAIN_PAIRS[1:]:
+            calls.append(call("mpc_bco", s, lrs["mpc_bco"]["lr"], p=p))
+            where.append((s, f"{p[0]}-{p[1]}"))
+    for (s, k), r in zip(where, run(calls), strict=True):
+        (runs if k in REPRO_RUNS else table1)[s][k] = r
+    for s in seeds:
+        table1[s]["1-2"] = runs[s]["mpc_bco"]
+    calls, where = [], []
+    for s in seeds:
+        for plant in PLANTS:
+            for k in ("bc", "bc_bco", "bco", "mpc_bco", "d2_mpc_bco", "sl"):
+                kind, name = REPRO_RUNS.get(k, ("d2-indirect", "D2"))
+                state = sl[s][0] if k == "sl" else runs[s][k]["state"]
+                calls.append((_eval_task, (kind, name, root, state, sts[s], plant), {}))
+                where.append((s, plant, k))
+        calls.append((_transient_task, (root, runs[s]["mpc_bco"]["state"], sts[s]), {}))
+        where.append((s, None, "transient"))
+    evals: dict = {}
+    for (s, plant, k), r in zip(where, run(calls), strict=True):
+        evals[(s, plant, k)] = r
+    if bar is not None:
+        bar.close()
+    per_seed = []
+    for s in seeds:
+        table2, d2_tab = {}, {}
+        for plant in PLANTS:
+            row = {k: evals[(s, plant, k)][0] for k in ("bc", "bc_bco", "bco", "mpc_bco")}
+            table2[plant] = {"human": evals[(s, plant, "mpc_bco")][1], **row}
+            sl_m, d2_human = evals[(s, plant, "sl")]
+            d2_tab[plant] = {"human": d2_human, "sl": {**sl_m, "sl_loss_final": sl[s][1][-1]},
+                             "mpc_bco": evals[(s, plant, "d2_mpc_bco")][0]}
+        hist = runs[s]["d2_mpc_bco"]["history"]["val_loss"]
+        train_hist = runs[s]["d2_mpc_bco"]["history"]["train_loss"]
+        per_seed.append({
+            "seed": s,
+            "table1": [{"laps": lp, **table1[s][lp]["learned"],
+                        "val_loss": table1[s][lp]["val_loss"],
+                        "seconds_per_step": table1[s][lp]["seconds_per_step"]}
+                       for lp in (f"{p[0]}-{p[1]}" for p in TRAIN_PAIRS)],
+            "table2": table2, "d2": d2_tab,
+            "bc": {k: runs[s][k]["bc"] for k in ("bc", "bc_bco")},
+            "transient": evals[(s, None, "transient")],
+            "d2_training": {"loss_history": hist, "train_loss_history": train_hist,
+                            "closed_loop_loss_change": (min(hist) - hist[0]) / hist[0]},
+            "histories": {"d1 MPC-BCO": runs[s]["mpc_bco"]["history"]["val_loss"],
+                          "BCO": runs[s]["bco"]["history"]["val_loss"],
+                          "BC + BCO": runs[s]["bc_bco"]["history"]["val_loss"],
+                          "d2 MPC-BCO after SL": hist},
+            "seconds_per_step": {k: runs[s][k]["seconds_per_step"]
+                                 for k in ("mpc_bco", "bco", "bc_bco")}})
+    states = {k: runs[first][k]["state"] for k in REPRO_RUNS}
+    states["sl"] = sl[first][0]
+    return {"lrs": lrs, "states": states}, per_seed
 
 
 def transient_study(policy, dataset, laps, settings: ExperimentSettings, track) -> dict:
@@ -614,17 +733,21 @@ def significant_differences(results: dict) -> list[dict]:
 
 def reproduce(out: Path, data_root: Path | None = None, quick: bool = False,
               progress: bool = True, seeds: int | None = None,
-              train_plant: str = "nonlinear", lr_factors=LR_FACTORS) -> dict:
+              train_plant: str = "nonlinear", lr_factors=LR_FACTORS, workers: int = 1,
+              address: str | None = None) -> dict:
     """Table 1, Table 2 (BC, BC + BCO, BCO, MPC-BCO) and the D2 study on both plants, over
     ``seeds`` seeds (default 3, quick 1); writes ``out/REPORT.md``, ``out/results.json`` and
     the figures.
 
-    The learning rates are searched on the first seed (:func:`lr_search`, validation lap
+    The learning rates are searched on the first seed (:func:`lr_search`'s rule, validation lap
     :data:`VAL_LAPS`) and kept for the others; every table is on the test lap
     :data:`TEST_LAPS`. ``lr_factors``: the multiples of each base rate tried
-    (:data:`LR_FACTORS`).
+    (:data:`LR_FACTORS`). The independent runs and evaluations are tasks of a
+    :class:`lmpcil.parallel.Executor`: in this process (``workers=1``), on a local Ray instance
+    (``workers > 1``) or on the cluster at ``address``; the results do not depend on which.
     """
     from .demos import SHIPPED_DEMOS, load_dataset
+    from .parallel import Executor
     from .track import load_track
 
     torch.set_num_threads(1)
@@ -640,23 +763,25 @@ def reproduce(out: Path, data_root: Path | None = None, quick: bool = False,
     d1 = load_dataset(root / "D1")
     d2 = load_dataset(root / "D2")
     t_all = time.perf_counter()
-    lrs: dict = {}
-    per_seed = []
-    for i in range(seeds):
-        per_seed.append(_seed_run(settings.seed + i, settings, d1, d2, track, lrs,
-                                  search=(i == 0), progress=progress,
-                                  lr_factors=tuple(lr_factors)))
-    policies = per_seed[0].pop("_policies")
-    for r in per_seed[1:]:
-        r.pop("_policies")
+    seed_list = [settings.seed + i for i in range(seeds)]
+    with Executor(workers, address, name="lmpcil reproduce") as ex:
+        backend = ex.backend
+        shared, per_seed = _run_all(str(root.resolve()), settings, seed_list,
+                                    tuple(lr_factors), ex, progress)
     agg = _aggregate([{k: r[k] for k in ("table1", "table2", "d2", "bc", "transient",
                                          "d2_training", "seconds_per_step")}
                       for r in per_seed])
     results = {"data": _display_path(root), "quick": quick, "settings": asdict(settings),
-               "seeds": [r["seed"] for r in per_seed], "train_plant": train_plant,
-               "val_laps": VAL_LAPS, "test_laps": TEST_LAPS, "lr": lrs, **agg,
+               "seeds": seed_list, "train_plant": train_plant, "val_laps": VAL_LAPS,
+               "test_laps": TEST_LAPS, "lr": shared["lrs"], "backend": backend,
+               "workers": workers, **agg,
                "per_seed": [{k: r[k] for k in ("seed", "table2", "d2")} for r in per_seed]}
     results["significant"] = significant_differences(results) if seeds > 1 else []
+    states = shared["states"]
+    policies = {k: _policy_from(REPRO_RUNS[k][0], states[k], track,
+                                d1 if REPRO_RUNS[k][1] == "D1" else d2, seed_list[0])
+                for k in REPRO_RUNS}
+    policies["sl"] = _policy_from("d2-indirect", states["sl"], track, d2, seed_list[0])
     _reproduce_figures(out, per_seed[0]["histories"], policies, d1, d2, track)
     results["wall_s"] = time.perf_counter() - t_all
     write_json(out / "results.json", results)
@@ -724,7 +849,8 @@ def report_markdown(results: dict) -> str:
               else f"one seed ({seeds[0]})")
     lines = ["# MPC-BCO on the synthetic demonstrations", "",
              f"Data: `{results['data']}`; quick = {results['quick']}; {spread}; "
-             f"wall time {results['wall_s']:.0f} s on this machine.", "",
+             f"wall time {results['wall_s']:.0f} s on this machine, "
+             f"{results.get('backend', 'in-process')}.", "",
              f"Policies trained on laps 1-2 with the closed loop on the "
              f"**{_PLANT_NAMES[results['train_plant']]}** (`train_plant = "
              f"{results['train_plant']}`, simulator gradient from the MPC model); epochs and "

@@ -51,7 +51,6 @@ import tomllib
 import traceback
 from dataclasses import fields, replace
 from pathlib import Path
-from typing import Any
 
 from ._io import write_json, write_text
 from .errors import InvalidInputError, LmpcilError
@@ -189,24 +188,6 @@ def _complete_row(runs_dir: Path, point: dict) -> dict | None:
     return None
 
 
-def _ray(workers: int, address: str | None):
-    try:
-        import ray
-    except ImportError as exc:
-        raise InvalidInputError(
-            "more than one worker or --address needs Ray: pip install 'lmpcil[sweep]' "
-            "(or run with --workers 1, in this process)") from exc
-    started = not ray.is_initialized()
-    if started:
-        kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False,
-                                  "configure_logging": False}
-        if address:
-            ray.init(address=address, **kwargs)
-        else:
-            ray.init(num_cpus=workers, **kwargs)
-    return ray, started
-
-
 def run_sweep(config: dict | str | Path, out: str | Path, workers: int = 1,
               address: str | None = None, resume: bool = False, progress: bool = True) -> dict:
     """Run every point of the sweep (see the module docstring); returns ``{"rows": [...]}``.
@@ -247,44 +228,29 @@ def run_sweep(config: dict | str | Path, out: str | Path, workers: int = 1,
             bar.update(1)
             bar.set_postfix(counts)
 
+    def failed_row(p, error):
+        return {"index": p["index"], "point": p["name"], "settings": p["values"],
+                "metrics": None, "seconds": None, "status": f"failed: {error}"[:500]}
+
     backend = "in-process"
-    ray, started = None, False
-    if todo and (workers > 1 or address):
-        try:
-            ray, started = _ray(workers, address)
-        except InvalidInputError:
-            raise
-        except Exception as exc:  # noqa: BLE001 - Ray's daemons did not start
-            if address:
-                raise LmpcilError(f"could not connect to the Ray cluster at {address}: "
-                                  f"{exc}") from exc
-            print(f"lmpcil sweep: Ray did not start ({type(exc).__name__}: {exc}); "
-                  "running the points in this process instead")
-            backend = "in-process (Ray failed to start)"
-    if ray is not None:
-        backend = f"ray ({address or f'local, {workers} CPUs'})"
-        remote = ray.remote(num_cpus=1, max_retries=0)(run_point)
-        cfg_ref = ray.put(config)
-        pending = {remote.remote(cfg_ref, p, str(runs_dir)): p for p in todo}
-        counts["running"] = min(len(pending), workers if not address else len(pending))
-        while pending:
-            ready, _ = ray.wait(list(pending), num_returns=1)
-            for ref in ready:
-                p = pending.pop(ref)
-                try:
-                    row = ray.get(ref)
-                except Exception as exc:  # noqa: BLE001 - e.g. a killed worker
-                    row = {"index": p["index"], "point": p["name"], "settings": p["values"],
-                           "metrics": None, "seconds": None,
-                           "status": f"failed: {type(exc).__name__}: {exc}"[:500]}
-                counts["running"] = min(len(pending), counts["running"])
+    if todo:
+        from .parallel import Executor, TaskFailure
+
+        with Executor(workers, address, name="lmpcil sweep") as ex:
+            backend = ex.backend
+            slots = 1 if ex.backend.startswith("in-process") else workers
+            counts["running"] = min(len(todo), slots)
+            finished = [0]
+
+            def done(i, row):
+                if isinstance(row, TaskFailure):  # e.g. a killed worker
+                    row = failed_row(todo[i], row.error)
+                finished[0] += 1
+                counts["running"] = min(slots, len(todo) - finished[0])
                 record(row)
-        if started:
-            ray.shutdown()  # the local instance this call started
-    else:
-        for p in todo:
-            counts["running"] = 1
-            record(run_point(config, p, runs_dir))
+
+            ex.map([(run_point, (config, p, str(runs_dir)), {}) for p in todo], capture=True,
+                   on_result=done)
         counts["running"] = 0
     if bar is not None:
         bar.close()

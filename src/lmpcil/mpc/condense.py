@@ -366,6 +366,41 @@ def eliminate_states_block(x0, a, bm, c, x0_columns: bool = False):
     return z, G
 
 
+def _weight_values(cp: CompiledProblem, p, b: int) -> str:
+    out = []
+    for term in cp.costs:
+        wv = term.term.weight
+        if isinstance(wv, str) and wv in p:
+            out.append(f"{wv}={float(p[wv].detach().reshape(p[wv].shape[0], -1)[b, 0]):.4g}")
+    return ", ".join(out)
+
+
+def _raise_bad_weight(cp: CompiledProblem, weights, p) -> None:
+    """Name the cost term, its weight parameter and the batch element of a negative weight."""
+    for term, wt in zip(cp.costs, weights, strict=True):
+        bad = ~(wt.detach() >= 0)
+        if bool(bad.any()):
+            b = int(torch.nonzero(bad.any(-1))[0])
+            value = float(wt.detach()[b][bad[b]][0])
+            src = term.term.weight
+            what = f"parameter {src!r}" if isinstance(src, str) else "its weight"
+            raise InvalidInputError(
+                f"cost term {term.term.name!r}: weight {value:.4g} < 0 (or NaN) for batch "
+                f"element {b} ({what}); cost weights must be >= 0 for a convex QP. A network "
+                "output used as a weight needs a non-negative map such as softplus.")
+
+
+def _raise_not_positive_definite(cp: CompiledProblem, H, p) -> None:
+    """The condensed Hessian is singular: say which elements and with which weights."""
+    info = torch.linalg.cholesky_ex(H.detach()).info
+    bad = torch.nonzero(info).reshape(-1).tolist()
+    raise InvalidInputError(
+        f"the condensed QP's Hessian is not positive definite for batch element(s) {bad[:10]}"
+        f"{' ...' if len(bad) > 10 else ''} (weights {_weight_values(cp, p, bad[0])}): the "
+        "cost does not penalize every input direction, so the QP has no unique solution. "
+        "Give the input (or input-rate) weights positive values.")
+
+
 def _broadcasts(shape: tuple[int, ...], target: tuple[int, ...]) -> bool:
     """Whether ``shape`` broadcasts to ``target`` (plain Python: ``torch.broadcast_shapes`` costs
     tens of microseconds per call, and this runs for every value of every call)."""
@@ -461,6 +496,8 @@ def condense(cp: CompiledProblem, x0: torch.Tensor, xbar: torch.Tensor, ubar: to
                     like.dtype), pv[:, j + 1:]), dim=1)
             prevs.append(pv.reshape(batch, k * r))
     w = torch.cat(weights, dim=1) if len(weights) > 1 else weights[0]
+    if not bool((w >= 0).all()):  # negative or NaN: the QP would not be convex
+        _raise_bad_weight(cp, weights, p)
     ref = torch.cat(refs, dim=1) if len(refs) > 1 else refs[0]
     H = g = None
     if cp.n_cost_state:
@@ -481,6 +518,8 @@ def condense(cp: CompiledProblem, x0: torch.Tensor, xbar: torch.Tensor, ubar: to
         H = Hu if H is None else H + Hu
         g = gu if g is None else g + gu
     H, g = 2.0 * H, 2.0 * g
+    if bool(torch.linalg.cholesky_ex(H.detach()).info.any()):
+        _raise_not_positive_definite(cp, H, p)
 
     # ---- constraints
     Cs, los, his = [], [], []

@@ -1,0 +1,82 @@
+"""Bad input found by trying the package as a new user: each gets a specific, actionable error.
+
+* ``lmpcil evaluate --run DIR`` with a missing or incomplete run directory names the directory
+  and the missing files (no traceback).
+* A track file whose lap does not close is rejected with its end-point gap and heading change.
+* Negative (or NaN) cost weights given directly as ``theta`` name the cost term, the parameter
+  and the batch element; all-zero weights (a singular condensed Hessian) name the elements and
+  the weights instead of failing later in the solver or the backward pass.
+"""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from lmpcil.cli import main
+from lmpcil.errors import DataFormatError, InvalidInputError
+from lmpcil.problems.lane_keeping import QPMPC, Parametrization
+from lmpcil.track import Segment, Track, load_track
+
+F64 = torch.float64
+
+
+def test_evaluate_names_a_missing_run_directory(tmp_path, capsys):
+    rc = main(["evaluate", "--run", str(tmp_path / "nope"), "--out", str(tmp_path / "e.json")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "run directory" in err and "does not exist" in err and "nope" in err
+    assert "Traceback" not in err
+
+
+def test_evaluate_names_what_an_incomplete_run_lacks(tmp_path, capsys):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.json").write_text(json.dumps({"experiment": "d1-static"}))
+    rc = main(["evaluate", "--run", str(run), "--out", str(tmp_path / "e.json")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "incomplete" in err and "checkpoint.pt" in err and "metrics.json" in err
+    (run / "checkpoint.pt").write_text("not a checkpoint")
+    (run / "metrics.json").write_text("{}")
+    rc = main(["evaluate", "--run", str(run), "--out", str(tmp_path / "e.json")])
+    assert rc == 2 and "is not an lmpcil checkpoint" in capsys.readouterr().err
+
+
+def test_track_file_that_does_not_close_is_rejected(tmp_path):
+    arc = Track([Segment("arc", 10.0, 0.01, 0.01)], name="arc")
+    path = arc.save(tmp_path / "arc.json")
+    with pytest.raises(DataFormatError, match="does not close") as exc:
+        Track.load(path)
+    msg = str(exc.value)
+    assert "m from the start" in msg and "heading change is 5.73 deg" in msg
+    good = load_track().save(tmp_path / "lap.json")  # the shipped lap still loads
+    assert abs(Track.load(good).length - 1200.0) < 1e-9
+
+
+def _mpc_and_theta(track, values):
+    mpc = QPMPC(track, parametrization=Parametrization(learnable=("W_d", "dbar", "W_th",
+                                                                  "W_dd")))
+    theta = torch.tensor(values, dtype=F64)
+    x0 = torch.zeros(len(values), 6, dtype=F64)
+    x0[:, 2] = 50.0
+    return mpc, x0, theta
+
+
+def test_negative_weight_names_term_parameter_and_element():
+    track = load_track()
+    mpc, x0, theta = _mpc_and_theta(track, [[1.0, 0.0, 1.0, 1.0], [1.0, 0.0, 1.0, -0.5]])
+    with pytest.raises(InvalidInputError) as exc:
+        mpc(x0, theta)
+    msg = str(exc.value)
+    assert "'steer_rate'" in msg and "'W_dd'" in msg and "batch element 1" in msg
+    assert "softplus" in msg
+
+
+def test_zero_weights_name_the_singular_hessian():
+    track = load_track()
+    mpc, x0, theta = _mpc_and_theta(track, [[1.0, 0.0, 1.0, 1.0], [0.0, 0.0, 0.0, 0.0]])
+    with pytest.raises(InvalidInputError, match="not positive definite") as exc:
+        mpc(x0, theta)
+    msg = str(exc.value)
+    assert "[1]" in msg and "W_dd=0" in msg
