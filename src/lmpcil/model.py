@@ -259,6 +259,8 @@ class FrenetBicycle:
     dt : float
         Sample time [s] of :meth:`step`.
 
+    Notes
+    -----
     Shapes: ``x`` is ``(..., 6)``, ``u`` is ``(..., 1)``, the optional ``stiffness_scale`` is
     ``(...)`` (broadcast against the leading dimensions) or None for 1.
     """

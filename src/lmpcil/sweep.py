@@ -90,9 +90,10 @@ def load_config(path: str | Path) -> dict:
     grid = dict(raw.get("grid", {}))
     for table, keys, allowed in (("settings", settings, names),
                                  ("grid", grid, names | set(SPECIAL_KEYS))):
-        bad = sorted(set(keys) - allowed)
-        if bad:
-            raise InvalidInputError(f"sweep config {path}: [{table}] has unknown field(s) {bad};"
+        unknown_fields = sorted(set(keys) - allowed)
+        if unknown_fields:
+            raise InvalidInputError(f"sweep config {path}: [{table}] has unknown field(s) "
+                                    f"{unknown_fields};"
                                     f" ExperimentSettings fields are {sorted(names)}")
     if not grid:
         raise InvalidInputError(f"sweep config {path}: [grid] is empty; give at least one list")
@@ -208,9 +209,9 @@ def run_sweep(config: dict | str | Path, out: str | Path, workers: int = 1,
     rows: dict[int, dict] = {}
     todo = []
     for p in points:
-        done = _complete_row(runs_dir, p) if resume else None
-        if done is not None and done.get("status") == "ok":
-            rows[p["index"]] = done
+        kept = _complete_row(runs_dir, p) if resume else None
+        if kept is not None and kept.get("status") == "ok":
+            rows[p["index"]] = kept
         else:
             todo.append(p)
     t0 = time.perf_counter()

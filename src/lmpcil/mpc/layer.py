@@ -48,7 +48,7 @@ class LayerConfig:
     Attributes
     ----------
     solver : str or None
-        Forward QP solver: ``"daqp"`` (exact dual active set, via qpsolvers), ``"osqp"``
+        Forward QP solver: ``"daqp"`` (exact dual active set, called directly), ``"osqp"``
         (persistent, warm-started), ``"torch"`` (batched interior point in torch, on the
         tensors' device) or any other ``qpsolvers`` name. ``None`` (default): the fastest that
         certifies, DAQP (``lmpcil bench``), or OSQP with ``diff="osqp"``.

@@ -30,8 +30,8 @@ symbols alike). A tensor value has the batch as its leading dimension and broadc
 ``(stages, rows)`` with numpy's rules: a scalar parameter gives one value for all, a parameter
 of shape ``(rows,)`` one per component, ``(K, 1)`` one per stage and ``(K, rows)`` both.
 
-Parameters
-----------
+Declared parameters
+-------------------
 Every name a value or the dynamics use is declared as a :class:`Parameter`, with its shape and
 default and one of three kinds: ``"learnable"`` (given per call and differentiated),
 ``"runtime"`` (given per call, not differentiated: a measured quantity) or ``"fixed"`` (its

@@ -1,0 +1,67 @@
+site_name: lmpcil
+site_description: MPC-based imitation learning for safe, human-like driving
+docs_dir: docs
+strict: true
+theme:
+  name: material
+  font: false            # no web fonts: the site builds and reads offline
+  features:
+    - navigation.sections
+    - content.code.copy
+nav:
+  - Home: index.md
+  - Getting started: getting-started.md
+  - The layer: layer.md
+  - Your own problem: own-problem.md
+  - Data format: data-format.md
+  - Experiments and metrics: experiments.md
+  - QP vs NLP: qp-vs-nlp.md
+  - Sweeps: sweeps.md
+  - Performance: performance.md
+  - Conventions: conventions.md
+  - Bad input: bad-input.md
+  - Notebooks:
+      - The layer: notebooks/01_qp_mpc_layer.ipynb
+      - D1 static costs: notebooks/02_d1_static_costs.ipynb
+      - D2 indirect controller: notebooks/03_d2_indirect_controller.ipynb
+      - Baselines: notebooks/04_bco_baseline.ipynb
+      - QP vs NLP: notebooks/05_qp_vs_nlp.ipynb
+      - Your own problem: notebooks/06_your_own_problem.ipynb
+  - API reference:
+      - lmpcil.mpc (the layer): api/mpc.md
+      - lmpcil.problems: api/problems.md
+      - lmpcil.model and lmpcil.plant: api/model-plant.md
+      - lmpcil.track: api/track.md
+      - lmpcil.learning: api/learning.md
+      - lmpcil.experiments: api/experiments.md
+      - lmpcil.sweep and lmpcil.parallel: api/sweep.md
+      - lmpcil.demos: api/demos.md
+markdown_extensions:
+  - admonition
+  - tables
+  - toc:
+      permalink: true
+  - pymdownx.highlight
+  - pymdownx.superfences
+  - pymdownx.snippets:
+      base_path: ["."]
+      check_paths: true
+  - pymdownx.arithmatex:
+      generic: true
+plugins:
+  - search
+  - mkdocs-jupyter:
+      execute: false
+      include_source: true
+  - mkdocstrings:
+      handlers:
+        python:
+          paths: [src]
+          options:
+            docstring_style: numpy
+            show_source: false
+            show_root_heading: true
+            members_order: source
+            heading_level: 2
+            show_if_no_docstring: false
+            filters: ["!^_"]
