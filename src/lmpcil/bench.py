@@ -60,6 +60,7 @@ import statistics
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -375,6 +376,7 @@ def _one_call(layer: _Layer, problem: Problem) -> tuple[float, float, torch.Tens
         t2 = time.perf_counter()
         loss.backward()
         t3 = time.perf_counter()
+    assert theta.grad is not None  # the loss depends on theta
     return (t1 - t0) * 1e3, (t3 - t2) * 1e3, theta.grad.detach().clone()
 
 
@@ -537,7 +539,8 @@ def sparse_vs_condensed(closed_loop: dict, eps: float = 1e-6, qps: int = 100) ->
                 "eps_rel": eps, "max_iter": 20000}
     sparse_s, cond_s, daqp_s, assemble_s, cond_build_s, diffs = [], [], [], [], [], []
     sparse_it, cond_it = [], []
-    sp_solver = cd_solver = None
+    sp_solver: Any = None
+    cd_solver: Any = None
     perm = None
     n = cfg.horizon
     lo_c, lo_r = np.tril_indices(n)  # swapped: the upper triangle in column-major order
@@ -865,8 +868,8 @@ def summarize(rows: list[dict]) -> str:
                                f"batch {bh} {1e3 * a / bh:.1f} us")
         out.append(f"- forward+backward vs N at batch {bh}:")
         for name in ("kkt", "kkt-daqp", "cvxpylayers", "osqp.nn.torch", "proxsuite"):
-            ts = [(n, _total(_cell(rows, name, bh, n))) for n in horizons]
-            ts = [(n, t) for n, t in ts if t is not None]
+            ts = [(n, t) for n in horizons
+                  if (t := _total(_cell(rows, name, bh, n))) is not None]
             if len(ts) >= 2:
                 (n0, t0), (n1, t1) = ts[0], ts[-1]
                 slope = math.log(t1 / t0) / math.log(n1 / n0)

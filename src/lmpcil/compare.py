@@ -38,6 +38,7 @@ from __future__ import annotations
 import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -140,7 +141,8 @@ def _layers(track, vehicle: VehicleParams, lane_width: float) -> dict:
 def _theta(batch: int, requires_grad: bool = False) -> torch.Tensor:
     from .experiments import D1_PARAMS
 
-    t = torch.tensor([[THETA0[n] for n in D1_PARAMS.learnable]] * batch, dtype=DTYPE)
+    learnable = D1_PARAMS.learnable or ()
+    t = torch.tensor([[THETA0[n] for n in learnable]] * batch, dtype=DTYPE)
     return t.requires_grad_(requires_grad)
 
 
@@ -179,7 +181,7 @@ def _loss(res) -> torch.Tensor:
     return res.u0[:, 0] + res.x[:, :, D].mean(dim=1)
 
 
-def _gradients(layer, x0: torch.Tensor, theta: torch.Tensor) -> tuple[torch.Tensor, object]:
+def _gradients(layer, x0: torch.Tensor, theta: torch.Tensor) -> tuple[torch.Tensor, Any]:
     """``dL/d(theta, x0)`` (B, 10) from a cold start, and the result."""
     layer.reset()
     x = x0.clone().requires_grad_(True)
@@ -292,7 +294,8 @@ def run_learning(layers: dict, track, vehicle: VehicleParams, settings: CompareS
         layer = layers[name]
         layer.reset()
         torch.manual_seed(settings.seed)
-        policy = MPCPolicyNet(StaticHead(ds.lane_width), layer, track)
+        head = StaticHead(ds.lane_width)
+        policy = MPCPolicyNet(head, layer, track)
         cfg = TrainConfig(epochs=1, batch_size=len(idx), lr=settings.lr,
                           window_s=settings.window_s, t_start_s=settings.t_start_s,
                           gradient="model", seed=settings.seed)
@@ -314,7 +317,7 @@ def run_learning(layers: dict, track, vehicle: VehicleParams, settings: CompareS
             secs.append(time.perf_counter() - t0)
             losses.append(loss.item())
         final = trainer.evaluate(x0, d_ref)
-        out[name] = {"learned": policy.head.values(), "initial_loss": losses[0] if losses
+        out[name] = {"learned": head.values(), "initial_loss": losses[0] if losses
                      else final, "loss_history": losses, "final_loss": final,
                      "seconds_per_step": float(np.mean(secs)) if secs else None}
     a, b = out["qp_rti"], out["nlp"]
@@ -398,7 +401,7 @@ def compare_instance(problem, x0, theta=None, runtime=None, parametrization=None
     dyn = problem.dynamics
     x0 = check_state(x0, dyn.nx, dyn.states)
     batch = x0.shape[0]
-    layers = {"qp_rti": LinearizedMPC(problem, LayerConfig(), parametrization),
+    layers: dict[str, Any] = {"qp_rti": LinearizedMPC(problem, LayerConfig(), parametrization),
               "qp_sqp": LinearizedMPC(problem, LayerConfig(sqp_iters=50, sqp_tol=1e-10),
                                       parametrization),
               "nlp": NLPMPC(problem, parametrization=parametrization)}

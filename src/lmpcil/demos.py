@@ -433,25 +433,27 @@ def load_lap(path: str | Path, dt: float = _DT) -> Lap:
     arr = np.empty((len(body), len(header)), dtype=np.float64)
     for i, r in enumerate(body):
         if len(r) != len(header):
-            col = header[min(len(r), len(header) - 1)]
-            raise _fail(p, col, f"line {i + 2} has {len(r)} fields, expected {len(header)}")
+            field_name = header[min(len(r), len(header) - 1)]
+            raise _fail(p, field_name, f"line {i + 2} has {len(r)} fields, expected {len(header)}")
         for j, v in enumerate(r):
             try:
                 arr[i, j] = float(v)
             except ValueError:
                 raise _fail(p, header[j], f"line {i + 2}: not a number: {v!r}") from None
     data: dict[str, np.ndarray] = {}
-    for c in COLUMNS:
-        col = arr[:, header.index(c.name)].copy()
+    for spec in COLUMNS:
+        col = arr[:, header.index(spec.name)].copy()
         bad = ~np.isfinite(col)
         if bad.any():
-            raise _fail(p, c.name, f"line {int(np.argmax(bad)) + 2}: non-finite value (NaN/inf)")
-        out = (col < c.lo) | (col > c.hi)
+            raise _fail(p, spec.name,
+                        f"line {int(np.argmax(bad)) + 2}: non-finite value (NaN/inf)")
+        out = (col < spec.lo) | (col > spec.hi)
         if out.any():
             i = int(np.argmax(out))
-            raise _fail(p, c.name, f"line {i + 2}: value {col[i]:.6g} {c.unit} outside the "
-                        f"plausible range [{c.lo:g}, {c.hi:g}] {c.unit} (wrong units?)")
-        data[c.name] = col
+            raise _fail(p, spec.name, f"line {i + 2}: value {col[i]:.6g} {spec.unit} outside "
+                        f"the plausible range [{spec.lo:g}, {spec.hi:g}] {spec.unit} "
+                        "(wrong units?)")
+        data[spec.name] = col
     steps = np.diff(data["time"])
     if np.any(steps <= 0):
         i = int(np.argmax(steps <= 0))

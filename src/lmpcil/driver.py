@@ -377,7 +377,8 @@ def style_for(dataset: str) -> TargetStyle:
 # the driver
 # ============================================================================================
 class _TrackLike(Protocol):
-    length: float
+    @property
+    def length(self) -> float: ...
 
     def centerline(self, s: Any) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]: ...
 

@@ -318,7 +318,8 @@ def lr_search(kind: str, dataset, train_laps, val_laps, settings: ExperimentSett
     returns the best run's dict with ``"lr_search": [{"lr", "val_loss"}, ...]`` added.
     """
     base = settings.base_lr(kind)
-    best, table = None, []
+    best: dict | None = None
+    table = []
     for f in factors:
         policy = init() if init is not None else None
         res = train_experiment(kind, dataset, train_laps, val_laps, settings, track, progress,
@@ -326,6 +327,8 @@ def lr_search(kind: str, dataset, train_laps, val_laps, settings: ExperimentSett
         table.append({"lr": base * f, "val_loss": res["val_loss"]})
         if best is None or res["val_loss"] < best["val_loss"]:
             best = res
+    if best is None:
+        raise InvalidInputError("lr_search needs at least one factor")
     best["lr_search"] = table
     return best
 
@@ -340,9 +343,10 @@ def supervised_pretrain(head: IndirectHead, laps, settings: ExperimentSettings, 
 
 
 def evaluate(policy, dataset, laps: list[int], settings: ExperimentSettings, track,
-             with_laps: bool | None = None, plant: str = "nonlinear") -> dict:
+             with_laps: bool | None = None, plant: str = "nonlinear") -> tuple[dict, dict]:
     """Closed-loop metrics on ``settings.val_windows`` random windows (seeded) and full laps,
-    on the plant named ``plant`` (:data:`lmpcil.plant.PLANTS`)."""
+    on the plant named ``plant`` (:data:`lmpcil.plant.PLANTS`); returns ``(policy metrics,
+    the human's metrics on the same windows)``."""
     vehicle = VehicleParams()
     plant = make_plant(plant, track, vehicle)
     w = dataset.lane_width
@@ -578,19 +582,20 @@ def _run_all(root: str, settings: ExperimentSettings, seeds: list[int], lr_facto
         (runs if k in REPRO_RUNS else table1)[s][k] = r
     for s in seeds:
         table1[s]["1-2"] = runs[s]["mpc_bco"]
-    calls, where = [], []
+    calls = []
+    where_eval: list[tuple[int, str | None, str]] = []
     for s in seeds:
         for plant in PLANTS:
             for k in ("bc", "bc_bco", "bco", "mpc_bco", "d2_mpc_bco", "sl"):
                 kind, name = REPRO_RUNS.get(k, ("d2-indirect", "D2"))
                 state = sl[s][0] if k == "sl" else runs[s][k]["state"]
                 calls.append((_eval_task, (kind, name, root, state, sts[s], plant), {}))
-                where.append((s, plant, k))
+                where_eval.append((s, plant, k))
         calls.append((_transient_task, (root, runs[s]["mpc_bco"]["state"], sts[s]), {}))
-        where.append((s, None, "transient"))
+        where_eval.append((s, None, "transient"))
     evals: dict = {}
-    for (s, plant, k), r in zip(where, run(calls), strict=True):
-        evals[(s, plant, k)] = r
+    for key, r in zip(where_eval, run(calls), strict=True):
+        evals[key] = r
     if bar is not None:
         bar.close()
     per_seed = []

@@ -24,6 +24,7 @@ import math
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
+from typing import Any
 
 import torch
 from torch import nn
@@ -59,18 +60,18 @@ class StaticHead(nn.Module):
             raise InvalidInputError(f"initial dbar {init[3]} must lie inside the lane (+-{half})")
         z = [inverse_softplus(float(w)) for w in init[:3]] + [math.atanh(init[3] / half)]
         self.z = nn.Parameter(torch.tensor(z, dtype=DTYPE))
-        self.half = half
+        self.half_width = half  # not "half": nn.Module.half() is the float16 cast
 
     def values(self) -> dict[str, float]:
         """The current parameters as floats."""
         w = torch.nn.functional.softplus(self.z[:3]).detach()
         return {"W_d": float(w[0]), "W_th": float(w[1]), "W_dd": float(w[2]),
-                "dbar": float(self.half * torch.tanh(self.z[3]).detach())}
+                "dbar": float(self.half_width * torch.tanh(self.z[3]).detach())}
 
     def forward(self, context: torch.Tensor) -> dict[str, torch.Tensor]:
         batch = context.shape[0]
         w = torch.nn.functional.softplus(self.z[:3])
-        dbar = self.half * torch.tanh(self.z[3])
+        dbar = self.half_width * torch.tanh(self.z[3])
         return {"W_d": w[0].expand(batch), "W_th": w[1].expand(batch),
                 "W_dd": w[2].expand(batch), "dbar": dbar.expand(batch)}
 
@@ -138,6 +139,7 @@ class MLPPolicy(nn.Module):
         torch.manual_seed(seed)
         self.net = _mlp((12, hidden, hidden, 1))
         self.track = track
+        self.scale: torch.Tensor
         self.register_buffer("scale", torch.tensor([1.0, 5.0, 1.0, 10.0, 10.0] + [100.0] * 7,
                                                    dtype=DTYPE))
 
@@ -239,6 +241,7 @@ def rollout(policy: Callable, plant, x0: torch.Tensor, steps: int, t_start: int 
                 xp = plant.step(xp.detach(), u.detach())
                 obs = plant.observe(xp)
                 if grad_on:
+                    assert model is not None  # checked above
                     _, a, b = model.step_jacobians(x.detach(), u.detach())
                     dx = (a @ (x - x.detach()).unsqueeze(-1)
                           + b @ (u - u.detach()).unsqueeze(-1)).squeeze(-1)
@@ -345,7 +348,7 @@ class Trainer:
         hist.seconds.append(0.0)
         hist.best_epoch = 0
         best_state = copy.deepcopy(self.policy.state_dict())
-        bar = range(1, cfg.epochs + 1)
+        bar: Any = range(1, cfg.epochs + 1)
         if progress:
             from tqdm.auto import tqdm
 

@@ -272,7 +272,8 @@ class NonlinearPlant:
 
     def _f_numpy(self, xp: np.ndarray, rate_cmd: np.ndarray) -> np.ndarray:
         comps = tuple(xp[..., i] for i in range(NXP))
-        kappa = self.track.curvature_and_slope_numpy(comps[S])[0]
+        track: Any = self.track  # has the NumPy tables (checked by the caller)
+        kappa = track.curvature_and_slope_numpy(comps[S])[0]
         rate = self._saturated_rate(rate_cmd, comps[DELTA_CMD], NUMPY_OPS)
         out = np.empty(xp.shape)
         for i, v in enumerate(self._rhs(comps, rate, kappa, self.params.vx, NUMPY_OPS)):
@@ -312,11 +313,11 @@ class NonlinearPlant:
             z = xp.detach().numpy()
             rate = u.detach().numpy()[..., 0]
             for _ in range(self.substeps):
-                k1 = self._f_numpy(z, rate)
-                k2 = self._f_numpy(z + 0.5 * h * k1, rate)
-                k3 = self._f_numpy(z + 0.5 * h * k2, rate)
-                k4 = self._f_numpy(z + h * k3, rate)
-                z = z + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+                n1 = self._f_numpy(z, rate)
+                n2 = self._f_numpy(z + 0.5 * h * n1, rate)
+                n3 = self._f_numpy(z + 0.5 * h * n2, rate)
+                n4 = self._f_numpy(z + h * n3, rate)
+                z = z + (h / 6.0) * (n1 + 2.0 * n2 + 2.0 * n3 + n4)
             if self.params.steer_lag_s == 0:
                 z[..., DELTA_ACT] = z[..., DELTA_CMD]
             return torch.from_numpy(z)

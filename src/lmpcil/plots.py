@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 
@@ -15,7 +16,7 @@ def _figure(nrows: int, height: float = 2.6, width: float = 9.0):
     return fig, axes
 
 
-def plot_lap(runs: Mapping[str, object], track, lane_width: float, title: str = ""):
+def plot_lap(runs: Mapping[str, Any], track, lane_width: float, title: str = ""):
     """Lateral offset, heading error, steering and lateral acceleration over ``s``.
 
     ``runs`` maps a label to a :class:`lmpcil.simulate.Trajectory`; the lane edges and the

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
@@ -45,7 +46,7 @@ class BaselineController:
     """
 
     vehicle: VehicleParams
-    track: object
+    track: Any
     k_d: float = 0.05
     k_th: float = 0.6
     tau: float = 0.25

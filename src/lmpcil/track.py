@@ -1019,6 +1019,7 @@ def plot_track(track: Track, ax: Axes | None = None, lane_width: float | None = 
     """
     from matplotlib.figure import Figure
 
+    fig: Any  # a Figure, or the SubFigure holding a given Axes
     if ax is None:
         fig = Figure(figsize=(7, 6))
         ax = fig.add_subplot(1, 1, 1)

@@ -17,7 +17,8 @@ a soft row ``lo <= c'U <= hi`` becomes ``c'U - e <= hi`` and ``c'U + e >= lo``.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import torch
@@ -67,7 +68,7 @@ class _Cost:
 
 @dataclass
 class _Group:
-    con: object
+    con: Any                 # the declared Box, LinearRows or Nonlinear
     kind: str                # "gather", "linear", "nonlinear"
     ks: list[int]
     rows: int
@@ -75,8 +76,8 @@ class _Group:
     S: torch.Tensor | None = None    # linear: (K*r, nw) constant
     E: torch.Tensor | None = None    # gather on inputs only: (K*r, N nu) constant selection
     idx_t: torch.Tensor | None = None  # gather on states only: rows of (z, G) flattened
-    soft: object = None
-    names: list[str] | None = None
+    soft: Any = None                 # a Soft, or None for hard rows
+    names: list[str] = field(default_factory=list)
 
 
 class CompiledProblem:
@@ -113,15 +114,15 @@ class CompiledProblem:
                                     len(t.states) + len(t.inputs)))
         # Cost rows: state rows are gathers from (z, G); input rows (and input-rate rows) are a
         # constant matrix Su on U, so they need no per-call gather.
-        idx = np.concatenate([c.idx for c in self.costs])
+        all_idx = np.concatenate([c.idx for c in self.costs])
         prev = np.concatenate([c.prev_idx if c.prev_idx is not None
                                else np.full(len(c.idx), -1, dtype=np.int64) for c in self.costs])
-        is_state = idx < self.n_x
+        is_state = all_idx < self.n_x
         self.cost_state_pos = torch.as_tensor(np.nonzero(is_state)[0])
         self.cost_input_pos = torch.as_tensor(np.nonzero(~is_state)[0])
-        self.cost_state_idx = torch.as_tensor(idx[is_state])
+        self.cost_state_idx = torch.as_tensor(all_idx[is_state])
         su = np.zeros((int((~is_state).sum()), self.n_u))
-        for row, (j, q) in enumerate(zip(idx[~is_state], prev[~is_state], strict=True)):
+        for row, (j, q) in enumerate(zip(all_idx[~is_state], prev[~is_state], strict=True)):
             su[row, j - self.n_x] += 1.0
             if q >= 0:
                 su[row, q - self.n_x] -= 1.0
@@ -204,8 +205,8 @@ class CompiledProblem:
                 self.row_names += [f"{grp.con.name}_slack{s}" for s in grp.names]
         if self.n_slack:
             cs = np.zeros((self.m, self.n_slack))
-            for row, c, sgn in signs:
-                cs[row, c - self.n_u] = sgn
+            for row, column, sgn in signs:
+                cs[row, column - self.n_u] = sgn
             cs[start:, :] = np.eye(self.n_slack)
             self.C_slack = torch.as_tensor(cs, dtype=DTYPE)
             l1 = np.concatenate([np.full(len(g.names), g.soft.l1) for g in self.groups
@@ -499,7 +500,8 @@ def condense(cp: CompiledProblem, x0: torch.Tensor, xbar: torch.Tensor, ubar: to
     if not bool((w >= 0).all()):  # negative or NaN: the QP would not be convex
         _raise_bad_weight(cp, weights, p)
     ref = torch.cat(refs, dim=1) if len(refs) > 1 else refs[0]
-    H = g = None
+    H: Any = None
+    g: Any = None
     if cp.n_cost_state:
         Ms = Gf[:, cp.cost_state_idx]
         ws = w[:, cp.cost_state_pos]
@@ -529,12 +531,14 @@ def condense(cp: CompiledProblem, x0: torch.Tensor, xbar: torch.Tensor, ubar: to
         if grp.kind == "states":
             Cg, Zg = Gf[:, grp.idx_t], zf[:, grp.idx_t]
         elif grp.kind == "inputs":
+            assert grp.E is not None
             Cg = grp.E.expand(batch, -1, -1)
             Zg = torch.zeros(batch, k * r, dtype=like.dtype, device=like.device)
         elif grp.kind == "gather":
             Mw, Zw = full_map()
             Cg, Zg = Mw[:, grp.idx], Zw[:, grp.idx]
         elif grp.kind == "linear":
+            assert grp.S is not None
             Mw, Zw = full_map()
             Cg = grp.S @ Mw
             Zg = (Zw @ grp.S.T)

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
 import torch
 
@@ -203,8 +204,10 @@ class LinearizedMPC(torch.nn.Module):
             opts.setdefault("eps_abs", 1e-10)
             opts.setdefault("eps_rel", 1e-10)
             opts.setdefault("max_iter", 400_000)
-        self.backend: QPBackend = make_backend(self.layer_config.solver, **opts)
-        self._cvx = None
+        solver = self.layer_config.solver
+        assert solver is not None  # LayerConfig.__post_init__ picks the default
+        self.backend: QPBackend = make_backend(solver, **opts)
+        self._cvx: Any = None
         self._prev_u: torch.Tensor | None = None
         self._prev_x: torch.Tensor | None = None
         self._prev_active: tuple[torch.Tensor, torch.Tensor] | None = None
@@ -256,7 +259,8 @@ class LinearizedMPC(torch.nn.Module):
                 xbar = rollout(self.problem.dynamics, x0, ubar[:, :-1],
                                {k: v.detach() for k, v in p.items()})
             return xbar, ubar
-        if self.layer_config.warm_start and prev is not None and prev.shape[0] == batch:
+        if (self.layer_config.warm_start and prev is not None and prev.shape[0] == batch
+                and self._prev_x is not None):
             ubar = torch.cat((prev[:, 1:], prev[:, -1:]), dim=1)
             xbar = torch.cat((x0.unsqueeze(1), self._prev_x[:, 2:]), dim=1)
             return xbar, ubar
@@ -289,7 +293,7 @@ class LinearizedMPC(torch.nn.Module):
         if cfg.diff == "osqp":
             from .backends.osqp_adjoint import osqp_adjoint_solve
 
-            return osqp_adjoint_solve(self.backend, qp, cfg.active_set)
+            return osqp_adjoint_solve(self.backend, qp, cfg.active_set)  # type: ignore[arg-type]
         from .backends.cvxpylayers import CvxpyQP
 
         if self._cvx is None or not self._cvx.matches(qp):

@@ -22,7 +22,8 @@ class BroadcastParams(Mapping):
     """Parameter values ``(B, *shape)`` seen as ``(B, *lead, *shape)`` (expanded on access)."""
 
     def __init__(self, p: Mapping[str, torch.Tensor], lead: tuple[int, ...]):
-        self._p, self._lead, self._cache = p, lead, {}
+        self._p, self._lead = p, lead
+        self._cache: dict[str, torch.Tensor] = {}
 
     def __getitem__(self, name: str) -> torch.Tensor:
         out = self._cache.get(name)

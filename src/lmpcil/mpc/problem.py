@@ -117,9 +117,15 @@ class Parameter:
         object.__setattr__(self, "shape", shape)
 
     @property
+    def dims(self) -> tuple[int, ...]:
+        """The shape per batch element (``shape`` after the declaration is checked)."""
+        assert self.shape is not None  # set by __post_init__
+        return self.shape
+
+    @property
     def size(self) -> int:
         """Number of scalars per batch element."""
-        return int(math.prod(self.shape))  # type: ignore[arg-type]
+        return int(math.prod(self.dims))
 
 
 @dataclass(frozen=True)
@@ -188,7 +194,7 @@ class Parametrization:
             value = self.fixed.get(p.name, p.default)
             arr = np.asarray(value, dtype=np.float64)
             try:
-                arr = np.array(np.broadcast_to(arr, p.shape))
+                arr = np.array(np.broadcast_to(arr, p.dims))
             except ValueError as exc:
                 raise InvalidInputError(
                     f"fixed value of {p.name!r} has shape {arr.shape}, expected {p.shape}"
@@ -249,11 +255,11 @@ class BoundParameters:
             items, start = {}, 0
             for n in names:
                 size = self.declared[n].size
-                items[n] = t[:, start:start + size].reshape(batch, *self.declared[n].shape)
+                items[n] = t[:, start:start + size].reshape(batch, *self.declared[n].dims)
                 start += size
         out = {}
         for name, value in items.items():
-            shape = self.declared[name].shape
+            shape = self.declared[name].dims
             if tuple(value.shape) == tuple(shape):
                 value = value.expand(batch, *shape)
             if tuple(value.shape) != (batch, *shape):
@@ -365,6 +371,7 @@ class Dynamics:
         """``F(x, u, p)`` in torch."""
         if self.step is not None:
             return self.step(x, u, p)
+        assert self.ode is not None  # a Dynamics has a step or an ode (checked when declared)
         return rk4(self.ode, x, u, p, TORCH_OPS, self.dt, self.substeps)
 
     def symbolic_step(self, x, u, p, mx):

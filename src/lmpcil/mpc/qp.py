@@ -302,7 +302,7 @@ def _backend_solve(backend: QPBackend, H, g, C, lower, upper):
     others get numpy arrays (on the CPU).
     """
     if getattr(backend, "torch_native", False):
-        sol = backend.solve_torch(H, g, C, lower, upper)
+        sol = backend.solve_torch(H, g, C, lower, upper)  # type: ignore[attr-defined]
         status = ["infeasible" if bool(i) else ("solved" if bool(c) else "approximate")
                   for c, i in zip(sol.converged.tolist(), sol.infeasible.tolist(), strict=True)]
         certs = None

@@ -8,7 +8,7 @@ infeasibility certificates); :func:`lmpcil.mpc.qp.solve_batch` then polishes and
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -61,7 +61,7 @@ class OSQPBackend:
         self.persistent = persistent
         self.settings = {"verbose": False, "polishing": False, "warm_starting": True, **settings,
                          "eps_abs": eps_abs, "eps_rel": eps_rel, "max_iter": max_iter}
-        self._solvers: dict[int, object] = {}
+        self._solvers: dict[int, Any] = {}
         self._shape: tuple[int, int] | None = None
 
     def reset(self) -> None:
