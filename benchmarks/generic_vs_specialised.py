@@ -89,21 +89,33 @@ def main() -> None:
         for batch in (1, 10, 128):
             problem = make_problem(track, batch, seed=1000 * 20 + batch)
             layers = {
-                "specialised": legacy.QPMPC(track, config=legacy.MPCConfig(solver=solver),
-                                            parametrization=legacy.Parametrization(
-                                                learnable=LEARNABLE)),
-                "generic": QPMPC(track, config=MPCConfig(solver=solver),
-                                 parametrization=Parametrization(learnable=LEARNABLE)),
+                "specialised": legacy.QPMPC(
+                    track,
+                    config=legacy.MPCConfig(solver=solver),
+                    parametrization=legacy.Parametrization(learnable=LEARNABLE),
+                ),
+                "generic": QPMPC(
+                    track,
+                    config=MPCConfig(solver=solver),
+                    parametrization=Parametrization(learnable=LEARNABLE),
+                ),
             }
             try:
                 med = interleaved(layers, problem, args.repeats)
             except Exception as exc:  # noqa: BLE001 - an infeasible seed is reported
                 rows.append({"solver": solver, "batch": batch, "error": str(exc)[:300]})
                 continue
-            rows.append({"what": "forward+backward", "solver": solver, "batch": batch,
-                         "horizon": 20, "specialised_ms": med["specialised"],
-                         "generic_ms": med["generic"],
-                         "ratio_generic_over_specialised": med["generic"] / med["specialised"]})
+            rows.append(
+                {
+                    "what": "forward+backward",
+                    "solver": solver,
+                    "batch": batch,
+                    "horizon": 20,
+                    "specialised_ms": med["specialised"],
+                    "generic_ms": med["generic"],
+                    "ratio_generic_over_specialised": med["generic"] / med["specialised"],
+                }
+            )
             print(rows[-1], flush=True)
     plant = NonlinearPlant(VehicleParams(), track)
     for solver in ("osqp", "daqp"):
@@ -113,10 +125,17 @@ def main() -> None:
         for _ in range(3):
             a.append(closed_loop(spec, plant, args.steps))
             b.append(closed_loop(gen, plant, args.steps))
-        rows.append({"what": "closed-loop step (batch 1, warm RTI, no grad)", "solver": solver,
-                     "batch": 1, "horizon": 20, "specialised_ms": statistics.median(a),
-                     "generic_ms": statistics.median(b),
-                     "ratio_generic_over_specialised": statistics.median(b) / statistics.median(a)})
+        rows.append(
+            {
+                "what": "closed-loop step (batch 1, warm RTI, no grad)",
+                "solver": solver,
+                "batch": 1,
+                "horizon": 20,
+                "specialised_ms": statistics.median(a),
+                "generic_ms": statistics.median(b),
+                "ratio_generic_over_specialised": statistics.median(b) / statistics.median(a),
+            }
+        )
         print(rows[-1], flush=True)
     kc = kinematic_car_problem(track)
     for batch in (1, 10, 128):
@@ -126,25 +145,39 @@ def main() -> None:
         x0[:, 0] = torch.rand(batch, generator=g, dtype=torch.float64) * 1100
         x0[:, 1] = torch.rand(batch, generator=g, dtype=torch.float64) * 2 - 1
         x0[:, 3] = 10 + 4 * torch.rand(batch, generator=g, dtype=torch.float64)
-        runtime = {"v_ref": torch.full((batch, 20, 1), 12.0, dtype=torch.float64),
-                   "a_prev": torch.zeros(batch, 1, dtype=torch.float64)}
+        runtime = {
+            "v_ref": torch.full((batch, 20, 1), 12.0, dtype=torch.float64),
+            "a_prev": torch.zeros(batch, 1, dtype=torch.float64),
+        }
         times = []
         for i in range(6):
-            theta = {"W_d": torch.ones(batch, dtype=torch.float64, requires_grad=True),
-                     "d_ref": torch.zeros(batch, dtype=torch.float64, requires_grad=True)}
+            theta = {
+                "W_d": torch.ones(batch, dtype=torch.float64, requires_grad=True),
+                "d_ref": torch.zeros(batch, dtype=torch.float64, requires_grad=True),
+            }
             mpc.reset()
             t0 = time.perf_counter()
             res = mpc(x0, theta, runtime)
             res.u0.sum().backward()
             if i:
                 times.append(1e3 * (time.perf_counter() - t0))
-        rows.append({"what": "kinematic car forward+backward (torch.func Jacobians)",
-                     "solver": "daqp", "batch": batch, "horizon": 20,
-                     "generic_ms": statistics.median(times)})
+        rows.append(
+            {
+                "what": "kinematic car forward+backward (torch.func Jacobians)",
+                "solver": "daqp",
+                "batch": batch,
+                "horizon": 20,
+                "generic_ms": statistics.median(times),
+            }
+        )
         print(rows[-1], flush=True)
-    meta = {"machine": f"{platform.machine()} {os.cpu_count()} cpus, {platform.system()}",
-            "processor": platform.processor(), "torch": torch.__version__, "torch_threads": 1,
-            "note": "run alone on the machine; calls of the two layers alternate"}
+    meta = {
+        "machine": f"{platform.machine()} {os.cpu_count()} cpus, {platform.system()}",
+        "processor": platform.processor(),
+        "torch": torch.__version__,
+        "torch_threads": 1,
+        "note": "run alone on the machine; calls of the two layers alternate",
+    }
     write_json(args.out, {"meta": meta, "rows": rows}, indent=1)
 
 

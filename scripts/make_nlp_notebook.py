@@ -7,7 +7,7 @@ from pathlib import Path
 
 import nbformat as nbf
 
-SETUP = '''import os
+SETUP = """import os
 import torch
 import lmpcil
 torch.set_num_threads(1)
@@ -18,17 +18,22 @@ try:
     HAVE_CASADI = True
 except ImportError:
     HAVE_CASADI = False
-    print("CasADi is missing: pip install lmpcil[nlp]; the NLP cells are skipped")'''
+    print("CasADi is missing: pip install lmpcil[nlp]; the NLP cells are skipped")"""
 
 CELLS = [
-    ("md", "# QP-MPC versus NLP-MPC\n\nThe QP layer linearizes the Frenet bicycle along the "
-           "previous solution (one QP per call: real-time iteration, or iterated to "
-           "convergence: SQP). The paper's MPC was an NLP. `lmpcil.mpc.nlp.NLPMPC` solves the same "
-           "problem (same cost, parameters and constraints) with CasADi/IPOPT, differentiable "
-           "by the implicit function theorem on the NLP's KKT conditions. Here we compare the "
-           "two, open loop, in their gradients, and run the full study at a small size."),
+    (
+        "md",
+        "# QP-MPC versus NLP-MPC\n\nThe QP layer linearizes the Frenet bicycle along the "
+        "previous solution (one QP per call: real-time iteration, or iterated to "
+        "convergence: SQP). The paper's MPC was an NLP. `lmpcil.mpc.nlp.NLPMPC` solves the same "
+        "problem (same cost, parameters and constraints) with CasADi/IPOPT, differentiable "
+        "by the implicit function theorem on the NLP's KKT conditions. Here we compare the "
+        "two, open loop, in their gradients, and run the full study at a small size.",
+    ),
     ("code", SETUP),
-    ("code", '''from lmpcil import QPMPC, MPCConfig, load_track
+    (
+        "code",
+        """from lmpcil import QPMPC, MPCConfig, load_track
 from lmpcil.experiments import D1_PARAMS
 from lmpcil.compare import open_loop_states
 track = load_track()
@@ -44,15 +49,21 @@ for name, layer in layers.items():
     layer.reset()
     plans[name] = layer(x0, theta)
 for i, lab in enumerate(labels):
-    print(lab, {n: round(float(r.u0[i]), 6) for n, r in plans.items()})'''),
-    ("code", '''if HAVE_CASADI:
+    print(lab, {n: round(float(r.u0[i]), 6) for n, r in plans.items()})""",
+    ),
+    (
+        "code",
+        """if HAVE_CASADI:
     for name in ("qp_rti", "qp_sqp"):
         du = (plans[name].u0 - plans["nlp"].u0).abs().max().item()
         dd = (plans[name].x[..., 3] - plans["nlp"].x[..., 3]).abs().max().item()
         print(f"{name} vs nlp: max |u0 diff| = {du:.2e} rad/s, max |d diff| = {dd:.2e} m")
-    print("active lane rows (NLP):", plans["nlp"].info.active_lane.sum(1).tolist())'''),
+    print("active lane rows (NLP):", plans["nlp"].info.active_lane.sum(1).tolist())""",
+    ),
     ("md", "## Gradients: NLP (exact KKT) vs QP-SQP (Gauss-Newton) vs finite differences"),
-    ("code", '''def grad(layer, x0, theta):
+    (
+        "code",
+        """def grad(layer, x0, theta):
     layer.reset()
     x = x0.clone().requires_grad_(True); th = theta.clone().requires_grad_(True)
     res = layer(x, th)
@@ -78,11 +89,17 @@ if HAVE_CASADI:
     rel = lambda a, b: ((a - b).norm(dim=1) / b.norm(dim=1)).max().item()
     print("nlp vs fd:", f"{rel(g['nlp'], fd):.1e}")
     print("sqp vs nlp:", f"{rel(g['qp_sqp'], g['nlp']):.1e}", "(Gauss-Newton approximation)")
-    print("rti vs nlp:", f"{rel(g['qp_rti'], g['nlp']):.1e}")'''),
-    ("md", "## The whole study\n\n`lmpcil compare --out DIR` runs the same function: open "
-           "loop, gradients, closed loop, MPC-BCO with both layers and timing, written to "
-           "`DIR/REPORT.md` and `DIR/results.json`."),
-    ("code", '''import tempfile
+    print("rti vs nlp:", f"{rel(g['qp_rti'], g['nlp']):.1e}")""",
+    ),
+    (
+        "md",
+        "## The whole study\n\n`lmpcil compare --out DIR` runs the same function: open "
+        "loop, gradients, closed loop, MPC-BCO with both layers and timing, written to "
+        "`DIR/REPORT.md` and `DIR/results.json`.",
+    ),
+    (
+        "code",
+        """import tempfile
 from pathlib import Path
 from IPython.display import Markdown, display
 if HAVE_CASADI:
@@ -90,18 +107,25 @@ if HAVE_CASADI:
     out = Path(tempfile.mkdtemp(prefix="lmpcil_compare_"))
     settings = CompareSettings.tiny() if SMALL else CompareSettings.quick()
     res = run_comparison(out, settings=settings, progress=False)
-    display(Markdown((out / "REPORT.md").read_text().split("![open loop]")[0]))'''),
-    ("code", '''if HAVE_CASADI:
+    display(Markdown((out / "REPORT.md").read_text().split("![open loop]")[0]))""",
+    ),
+    (
+        "code",
+        """if HAVE_CASADI:
     from IPython.display import Image
     display(Image(filename=str(out / "open_loop.png")))
-    display(Image(filename=str(out / "closed_loop.png")))'''),
+    display(Image(filename=str(out / "closed_loop.png")))""",
+    ),
 ]
 
 
 def build() -> nbf.NotebookNode:
     nb = nbf.v4.new_notebook()
-    nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3",
-                                 "language": "python"}
+    nb.metadata["kernelspec"] = {
+        "name": "python3",
+        "display_name": "Python 3",
+        "language": "python",
+    }
     for kind, src in CELLS:
         cell = nbf.v4.new_markdown_cell(src) if kind == "md" else nbf.v4.new_code_cell(src)
         nb.cells.append(cell)

@@ -13,12 +13,17 @@ SMALL = os.environ.get("LMPCIL_NOTEBOOK_SMALL") == "1"'''
 
 NOTEBOOKS = {
     "01_qp_mpc_layer.ipynb": [
-        ("md", "# The differentiable QP-MPC layer\n\nOne batched call: first inputs, planned "
-               "trajectories, and the exact gradient of the QP's solution w.r.t. the cost "
-               "parameters and the current state (kkt backward), checked against finite "
-               "differences and against the OSQP-adjoint backend."),
+        (
+            "md",
+            "# The differentiable QP-MPC layer\n\nOne batched call: first inputs, planned "
+            "trajectories, and the exact gradient of the QP's solution w.r.t. the cost "
+            "parameters and the current state (kkt backward), checked against finite "
+            "differences and against the OSQP-adjoint backend.",
+        ),
         ("code", SETUP),
-        ("code", '''from lmpcil import QPMPC, MPCConfig, Parametrization, load_track
+        (
+            "code",
+            """from lmpcil import QPMPC, MPCConfig, Parametrization, load_track
 track = load_track()
 par = Parametrization(learnable=("W_d", "dbar", "W_th", "W_dd"))
 mpc = QPMPC(track, config=MPCConfig(lane_width=4.5), parametrization=par)
@@ -31,8 +36,11 @@ theta = torch.tensor([[1.0, 0.0, 1.0, 1.0], [1.0, 2.6, 1.0, 1.0],
 res = mpc(x0, theta)
 print("u0 [rad/s]:", res.u0.squeeze(-1).tolist())
 print("status:", res.info.status)
-print("active lane rows per element:", res.info.active_lane.sum(1).tolist())'''),
-        ("code", '''loss = res.x[..., 3].pow(2).sum()
+print("active lane rows per element:", res.info.active_lane.sum(1).tolist())""",
+        ),
+        (
+            "code",
+            """loss = res.x[..., 3].pow(2).sum()
 (grad,) = torch.autograd.grad(loss, theta)
 eps = 1e-6
 fd = torch.zeros_like(theta)
@@ -42,20 +50,29 @@ with torch.no_grad():
         mpc.reset(); lp = mpc(x0, theta + e).x[..., 3].pow(2).sum()
         mpc.reset(); lm = mpc(x0, theta - e).x[..., 3].pow(2).sum()
         fd[:, i] = (lp - lm) / (2 * eps)   # each element's loss depends on its own theta only
-print("relative error vs central differences:", ((grad - fd).norm() / fd.norm()).item())'''),
-        ("code", '''import matplotlib.pyplot as plt
+print("relative error vs central differences:", ((grad - fd).norm() / fd.norm()).item())""",
+        ),
+        (
+            "code",
+            """import matplotlib.pyplot as plt
 fig, ax = plt.subplots(figsize=(7, 3))
 for b in range(4):
     ax.plot(res.x[b, :, 3].detach(), label=f"element {b}")
 ax.axhline(2.25, color="k"); ax.axhline(-2.25, color="k")
-ax.set_xlabel("k"); ax.set_ylabel("planned d [m]"); ax.legend(fontsize=8)'''),
+ax.set_xlabel("k"); ax.set_ylabel("planned d [m]"); ax.legend(fontsize=8)""",
+        ),
     ],
     "02_d1_static_costs.ipynb": [
-        ("md", "# D1: learning static MPC cost parameters by MPC-BCO\n\nThe paper's "
-               "experiment 1 on our synthetic D1 demonstrations: `(W_d, W_th, W_dd, dbar)` "
-               "learned from laps 1-2, validated on laps 9-10."),
+        (
+            "md",
+            "# D1: learning static MPC cost parameters by MPC-BCO\n\nThe paper's "
+            "experiment 1 on our synthetic D1 demonstrations: `(W_d, W_th, W_dd, dbar)` "
+            "learned from laps 1-2, validated on laps 9-10.",
+        ),
         ("code", SETUP),
-        ("code", '''from dataclasses import replace
+        (
+            "code",
+            """from dataclasses import replace
 from lmpcil.demos import load_dataset
 from lmpcil.experiments import ExperimentSettings, train_experiment, evaluate
 track = lmpcil.load_track()
@@ -66,17 +83,26 @@ if SMALL:
                        t_start_s=1.0, val_windows=2)
 res = train_experiment("d1-static", d1, [1, 2], [9, 10], settings, track, progress=False)
 print("learned:", res["learned"])
-print("validation loss per epoch:", res["history"].val_loss)'''),
-        ("code", '''pol_m, human_m = evaluate(res["policy"], d1, [9, 10], settings, track)
+print("validation loss per epoch:", res["history"].val_loss)""",
+        ),
+        (
+            "code",
+            """pol_m, human_m = evaluate(res["policy"], d1, [9, 10], settings, track)
 print("MPC-BCO:", pol_m)
-print("human:  ", human_m)'''),
+print("human:  ", human_m)""",
+        ),
     ],
     "03_d2_indirect_controller.ipynb": [
-        ("md", "# D2: an indirect controller (MLP) for the MPC's terminal target\n\n"
-               "Supervised pretraining on 2 s windows, then MPC-BCO refines the network in "
-               "closed loop."),
+        (
+            "md",
+            "# D2: an indirect controller (MLP) for the MPC's terminal target\n\n"
+            "Supervised pretraining on 2 s windows, then MPC-BCO refines the network in "
+            "closed loop.",
+        ),
         ("code", SETUP),
-        ("code", '''from dataclasses import replace
+        (
+            "code",
+            """from dataclasses import replace
 from lmpcil.demos import load_dataset
 from lmpcil.experiments import ExperimentSettings, train_experiment, evaluate
 track = lmpcil.load_track()
@@ -87,8 +113,11 @@ if SMALL:
                        t_start_s=1.0, val_windows=2, sl_epochs=50)
 res = train_experiment("d2-indirect", d2, [1, 2], [9, 10], settings, track, progress=False)
 print("SL loss: first", res["sl_loss"][0], "last", res["sl_loss"][-1])
-print("closed-loop validation loss per epoch:", res["history"].val_loss)'''),
-        ("code", '''import matplotlib.pyplot as plt
+print("closed-loop validation loss per epoch:", res["history"].val_loss)""",
+        ),
+        (
+            "code",
+            """import matplotlib.pyplot as plt
 s = torch.linspace(0, track.length, 600, dtype=torch.float64)
 with torch.no_grad():
     target = res["policy"].head.target(track.lookahead(s))
@@ -97,12 +126,15 @@ ax.plot(s, target, label="learned terminal target dbar_N")
 for lap in d2.laps[:2]:
     ax.plot(lap.s, lap.d, lw=0.8, alpha=0.6, label=f"demonstration lap {lap.number}")
 ax.axhline(4, color="k"); ax.axhline(-4, color="k"); ax.legend(fontsize=8)
-ax.set_xlabel("s [m]"); ax.set_ylabel("d [m]")'''),
+ax.set_xlabel("s [m]"); ax.set_ylabel("d [m]")""",
+        ),
     ],
     "04_bco_baseline.ipynb": [
         ("md", "# BCO baseline: an MLP policy trained the same way, no MPC, no constraints"),
         ("code", SETUP),
-        ("code", '''from dataclasses import replace
+        (
+            "code",
+            """from dataclasses import replace
 from lmpcil.demos import load_dataset
 from lmpcil.experiments import ExperimentSettings, train_experiment, evaluate
 track = lmpcil.load_track()
@@ -114,7 +146,8 @@ if SMALL:
 res = train_experiment("bco", d1, [1, 2], [9, 10], settings, track, progress=False)
 metrics, human = evaluate(res["policy"], d1, [9, 10], settings, track)
 print("BCO:", metrics)
-print("human:", human)'''),
+print("human:", human)""",
+        ),
     ],
 }
 
@@ -124,10 +157,15 @@ def main() -> None:
     out.mkdir(exist_ok=True)
     for name, cells in NOTEBOOKS.items():
         nb = nbf.v4.new_notebook()
-        nb.cells = [nbf.v4.new_markdown_cell(src) if kind == "md" else nbf.v4.new_code_cell(src)
-                    for kind, src in cells]
-        nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3",
-                                     "language": "python"}
+        nb.cells = [
+            nbf.v4.new_markdown_cell(src) if kind == "md" else nbf.v4.new_code_cell(src)
+            for kind, src in cells
+        ]
+        nb.metadata["kernelspec"] = {
+            "name": "python3",
+            "display_name": "Python 3",
+            "language": "python",
+        }
         nbf.write(nb, out / name)
         print("wrote", out / name)
 

@@ -140,17 +140,31 @@ fig, ax = plt.subplots(figsize=(5, 2.5))
 ax.plot([h[1] for h in history], marker="o"); ax.axhline(0.8, color="k", ls="--")
 ax.set_xlabel("closed-loop evaluation"); ax.set_ylabel("y_ref [m]")"""
 
-CELLS = [("md", INTRO), ("code", SETUP), ("code", DECLARE), ("md", SOLVE_MD), ("code", SOLVE),
-         ("md", DIFF_MD), ("code", DIFF), ("md", LEARN_MD), ("code", LEARN)]
+CELLS = [
+    ("md", INTRO),
+    ("code", SETUP),
+    ("code", DECLARE),
+    ("md", SOLVE_MD),
+    ("code", SOLVE),
+    ("md", DIFF_MD),
+    ("code", DIFF),
+    ("md", LEARN_MD),
+    ("code", LEARN),
+]
 
 
 def main() -> None:
     out = Path(__file__).resolve().parents[1] / "notebooks" / "06_your_own_problem.ipynb"
     nb = nbf.v4.new_notebook()
-    nb.cells = [nbf.v4.new_markdown_cell(src) if kind == "md" else nbf.v4.new_code_cell(src)
-                for kind, src in CELLS]
-    nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3",
-                                 "language": "python"}
+    nb.cells = [
+        nbf.v4.new_markdown_cell(src) if kind == "md" else nbf.v4.new_code_cell(src)
+        for kind, src in CELLS
+    ]
+    nb.metadata["kernelspec"] = {
+        "name": "python3",
+        "display_name": "Python 3",
+        "language": "python",
+    }
     nbf.write(nb, out)
     print("wrote", out)
 

@@ -55,8 +55,16 @@ from lmpcil.mpc.backends import QPBackend, make_backend
 from lmpcil.mpc.qp import ActiveSetRule, kkt_solve
 
 PARAM_NAMES = ("W_d", "dbar", "W_th", "W_dd", "W_N", "dbar_N", "lane_margin", "stiffness_scale")
-PARAM_DEFAULTS = {"W_d": 1.0, "dbar": 0.0, "W_th": 1.0, "W_dd": 1.0, "W_N": 0.0, "dbar_N": 0.0,
-                  "lane_margin": 0.0, "stiffness_scale": 1.0}
+PARAM_DEFAULTS = {
+    "W_d": 1.0,
+    "dbar": 0.0,
+    "W_th": 1.0,
+    "W_dd": 1.0,
+    "W_N": 0.0,
+    "dbar_N": 0.0,
+    "lane_margin": 0.0,
+    "stiffness_scale": 1.0,
+}
 DIFF_METHODS = ("kkt", "cvxpylayers", "osqp")
 
 
@@ -266,16 +274,24 @@ def _eliminate_states(x0, a, bm, c):
     rhs_u = b_blocks.permute(0, 1, 3, 2, 4).reshape(batch, n * NX, n * NU)
     first = (a[:, 0] @ x0.unsqueeze(-1)).squeeze(-1)
     rhs_0 = torch.cat((c[:, :1] + first.unsqueeze(1), c[:, 1:]), dim=1).reshape(batch, n * NX, 1)
-    sol = torch.linalg.solve_triangular(lhs, torch.cat((rhs_u, rhs_0), dim=-1), upper=False,
-                                        unitriangular=True)
+    sol = torch.linalg.solve_triangular(
+        lhs, torch.cat((rhs_u, rhs_0), dim=-1), upper=False, unitriangular=True
+    )
     g_rest = sol[..., :n].reshape(batch, n, NX, n)
     G = torch.cat((torch.zeros(batch, 1, NX, n, dtype=DTYPE), g_rest), dim=1)
     z = torch.cat((x0.unsqueeze(1), sol[..., n].reshape(batch, n, NX)), dim=1)
     return z, G
 
 
-def condense(model: FrenetBicycle, x0, xbar, ubar, p: dict[str, torch.Tensor],
-             cfg: MPCConfig, vehicle: VehicleParams) -> CondensedQP:
+def condense(
+    model: FrenetBicycle,
+    x0,
+    xbar,
+    ubar,
+    p: dict[str, torch.Tensor],
+    cfg: MPCConfig,
+    vehicle: VehicleParams,
+) -> CondensedQP:
     """Linearize along ``(xbar, ubar)`` and build the condensed QP (differentiable in x0, p).
 
     ``x0`` (B, 6); ``xbar`` (B, N, 6) and ``ubar`` (B, N, 1) are constants.
@@ -295,11 +311,15 @@ def condense(model: FrenetBicycle, x0, xbar, ubar, p: dict[str, torch.Tensor],
     d_ref = torch.cat((p["dbar"].unsqueeze(-1) * ones, p["dbar_N"].unsqueeze(-1)), dim=-1)
     w_th = p["W_th"].unsqueeze(-1) * ones
     eye = torch.eye(n, dtype=DTYPE)
-    H = 2.0 * (g_d.transpose(1, 2) @ (w_d.unsqueeze(-1) * g_d)
-               + g_th.transpose(1, 2) @ (w_th.unsqueeze(-1) * g_th)
-               + p["W_dd"].view(batch, 1, 1) * eye)
-    g = 2.0 * ((g_d.transpose(1, 2) @ (w_d * (z_d - d_ref)).unsqueeze(-1)).squeeze(-1)
-               + (g_th.transpose(1, 2) @ (w_th * z_th).unsqueeze(-1)).squeeze(-1))
+    H = 2.0 * (
+        g_d.transpose(1, 2) @ (w_d.unsqueeze(-1) * g_d)
+        + g_th.transpose(1, 2) @ (w_th.unsqueeze(-1) * g_th)
+        + p["W_dd"].view(batch, 1, 1) * eye
+    )
+    g = 2.0 * (
+        (g_d.transpose(1, 2) @ (w_d * (z_d - d_ref)).unsqueeze(-1)).squeeze(-1)
+        + (g_th.transpose(1, 2) @ (w_th * z_th).unsqueeze(-1)).squeeze(-1)
+    )
 
     half = cfg.lane_width / 2.0 - p["lane_margin"].unsqueeze(-1)
     lane_lo, lane_hi = -half - z_d, half - z_d
@@ -311,27 +331,38 @@ def condense(model: FrenetBicycle, x0, xbar, ubar, p: dict[str, torch.Tensor],
         C = torch.cat((g_d, g_st, eye_b), dim=1)
         lower = torch.cat((lane_lo, st_lo, -rate), dim=1)
         upper = torch.cat((lane_hi, st_hi, rate), dim=1)
-        names = ([f"lane[k={k + 1}]" for k in ks] + [f"steer[k={k + 1}]" for k in ks]
-                 + [f"rate[k={k}]" for k in ks])
+        names = (
+            [f"lane[k={k + 1}]" for k in ks]
+            + [f"steer[k={k + 1}]" for k in ks]
+            + [f"rate[k={k}]" for k in ks]
+        )
         return CondensedQP(H, g, C, lower, upper, z, G, names)
 
     zero = torch.zeros(batch, n, n, dtype=DTYPE)
     inf = torch.full((batch, n), np.inf, dtype=DTYPE)
-    C = torch.cat((
-        torch.cat((g_d, -eye_b), dim=2),      # d_k - e_k <= hi
-        torch.cat((g_d, eye_b), dim=2),       # d_k + e_k >= lo
-        torch.cat((g_st, zero), dim=2),
-        torch.cat((eye_b, zero), dim=2),
-        torch.cat((zero, eye_b), dim=2),      # e_k >= 0
-    ), dim=1)
+    C = torch.cat(
+        (
+            torch.cat((g_d, -eye_b), dim=2),  # d_k - e_k <= hi
+            torch.cat((g_d, eye_b), dim=2),  # d_k + e_k >= lo
+            torch.cat((g_st, zero), dim=2),
+            torch.cat((eye_b, zero), dim=2),
+            torch.cat((zero, eye_b), dim=2),  # e_k >= 0
+        ),
+        dim=1,
+    )
     lower = torch.cat((-inf, lane_lo, st_lo, -rate, torch.zeros(batch, n, dtype=DTYPE)), dim=1)
     upper = torch.cat((lane_hi, inf, st_hi, rate, inf), dim=1)
-    Hs = torch.cat((torch.cat((H, zero), dim=2),
-                    torch.cat((zero, cfg.soft_l2 * eye_b), dim=2)), dim=1)
+    Hs = torch.cat(
+        (torch.cat((H, zero), dim=2), torch.cat((zero, cfg.soft_l2 * eye_b), dim=2)), dim=1
+    )
     gs_ = torch.cat((g, torch.full((batch, n), cfg.soft_l1, dtype=DTYPE)), dim=1)
-    names = ([f"lane_upper[k={k + 1}]" for k in ks] + [f"lane_lower[k={k + 1}]" for k in ks]
-             + [f"steer[k={k + 1}]" for k in ks] + [f"rate[k={k}]" for k in ks]
-             + [f"slack[k={k + 1}]" for k in ks])
+    names = (
+        [f"lane_upper[k={k + 1}]" for k in ks]
+        + [f"lane_lower[k={k + 1}]" for k in ks]
+        + [f"steer[k={k + 1}]" for k in ks]
+        + [f"rate[k={k}]" for k in ks]
+        + [f"slack[k={k + 1}]" for k in ks]
+    )
     return CondensedQP(Hs, gs_, C, lower, upper, z, G, names)
 
 
@@ -375,8 +406,13 @@ class QPMPC(torch.nn.Module):
     torch.Size([1, 1])
     """
 
-    def __init__(self, track, vehicle: VehicleParams | None = None,
-                 config: MPCConfig | None = None, parametrization: Parametrization | None = None):
+    def __init__(
+        self,
+        track,
+        vehicle: VehicleParams | None = None,
+        config: MPCConfig | None = None,
+        parametrization: Parametrization | None = None,
+    ):
         super().__init__()
         self.vehicle = vehicle or VehicleParams()
         self.config = config or MPCConfig()
@@ -414,8 +450,9 @@ class QPMPC(torch.nn.Module):
     def _solve_qp(self, qp: CondensedQP):
         diff = self.config.diff
         if diff == "kkt":
-            v, y, info = kkt_solve(self.backend, qp.H, qp.g, qp.C, qp.lower, qp.upper,
-                                   self.config.active_set)
+            v, y, info = kkt_solve(
+                self.backend, qp.H, qp.g, qp.C, qp.lower, qp.upper, self.config.active_set
+            )
             return v, info
         if diff == "osqp":
             from lmpcil.mpc.backends.osqp_adjoint import osqp_adjoint_solve
@@ -440,8 +477,10 @@ class QPMPC(torch.nn.Module):
             u = v[:, :n].unsqueeze(-1)
             x = qp.z + (qp.G @ u.unsqueeze(1)).squeeze(-1)
             # Step of the linearization point: inputs, and states scaled by 1 (SI units).
-            step = torch.maximum((u.detach() - ubar).abs().amax(dim=(1, 2)),
-                                 (x[:, :n].detach() - xbar).abs().amax(dim=(1, 2)))
+            step = torch.maximum(
+                (u.detach() - ubar).abs().amax(dim=(1, 2)),
+                (x[:, :n].detach() - xbar).abs().amax(dim=(1, 2)),
+            )
             if it + 1 < cfg.sqp_iters and bool((step > cfg.sqp_tol).any()):
                 ubar, xbar = u.detach(), x[:, :n].detach()
             else:
@@ -454,14 +493,23 @@ class QPMPC(torch.nn.Module):
         n = self.config.horizon
         act = qinfo.at_lower | qinfo.at_upper
         if self.config.soft:
-            lane = act[:, :n] | act[:, n:2 * n]
-            steer, rate = act[:, 2 * n:3 * n], act[:, 3 * n:4 * n]
-            slack = v[:, n:2 * n]
+            lane = act[:, :n] | act[:, n : 2 * n]
+            steer, rate = act[:, 2 * n : 3 * n], act[:, 3 * n : 4 * n]
+            slack = v[:, n : 2 * n]
         else:
-            lane, steer, rate = act[:, :n], act[:, n:2 * n], act[:, 2 * n:3 * n]
+            lane, steer, rate = act[:, :n], act[:, n : 2 * n], act[:, 2 * n : 3 * n]
             slack = torch.zeros_like(v[:, :n])
-        return MPCInfo(qinfo.status, qinfo.iterations, sqp_iterations, step, lane, steer, rate,
-                       slack, qinfo.kkt_error)
+        return MPCInfo(
+            qinfo.status,
+            qinfo.iterations,
+            sqp_iterations,
+            step,
+            lane,
+            steer,
+            rate,
+            slack,
+            qinfo.kkt_error,
+        )
 
     def _raise_if_infeasible(self, status, raw, x0, row_names) -> None:
         bad = [i for i, s in enumerate(status) if s not in ("solved", "solved_inaccurate")]
@@ -472,8 +520,9 @@ class QPMPC(torch.nn.Module):
         if raw is not None and raw.infeasible_rows and len(raw.infeasible_rows[b]):
             rows = [row_names[i] for i in raw.infeasible_rows[b]]
         state = x0[b].detach().tolist()
-        pretty = ", ".join(f"{k}={v:.4g}" for k, v in zip(("vy", "r", "s", "d", "th", "delta"),
-                                                         state, strict=True))
+        pretty = ", ".join(
+            f"{k}={v:.4g}" for k, v in zip(("vy", "r", "s", "d", "th", "delta"), state, strict=True)
+        )
         self.reset()
         if status[b] != "infeasible":
             raise SolverError(
@@ -487,5 +536,7 @@ class QPMPC(torch.nn.Module):
             f"{'; rows in the infeasibility certificate: ' + ', '.join(rows) if rows else ''}. "
             "The hard lane constraints cannot be met from this state; use MPCConfig(soft=True) "
             "to allow slack.",
-            batch_index=b, state=state, rows=rows,
+            batch_index=b,
+            state=state,
+            rows=rows,
         )

@@ -55,8 +55,7 @@ def test_track_file_that_does_not_close_is_rejected(tmp_path):
 
 
 def _mpc_and_theta(track, values):
-    mpc = QPMPC(track, parametrization=Parametrization(learnable=("W_d", "dbar", "W_th",
-                                                                  "W_dd")))
+    mpc = QPMPC(track, parametrization=Parametrization(learnable=("W_d", "dbar", "W_th", "W_dd")))
     theta = torch.tensor(values, dtype=F64)
     x0 = torch.zeros(len(values), 6, dtype=F64)
     x0[:, 2] = 50.0

@@ -70,7 +70,7 @@ def test_bc_fits_the_demonstrations(track, d1):
 
 def _replay(track, lap, start, steps):
     plant = CommonRoadBatch(track)
-    xs = [plant.initial_state(torch.as_tensor(lap.states[start:start + 1]))]
+    xs = [plant.initial_state(torch.as_tensor(lap.states[start : start + 1]))]
     for k in range(steps):
         xs.append(plant.step(xs[-1], torch.tensor([[lap["steering_rate"][start + k]]])))
     return torch.cat(xs).numpy()
@@ -105,13 +105,21 @@ def test_commonroad_batch_interface(track):
 
 
 def _tiny():
-    return replace(ExperimentSettings.quick(), epochs=1, max_batches_per_epoch=1,
-                   bc_epochs=20, sl_epochs=5, val_windows=2)
+    return replace(
+        ExperimentSettings.quick(),
+        epochs=1,
+        max_batches_per_epoch=1,
+        bc_epochs=20,
+        sl_epochs=5,
+        val_windows=2,
+    )
 
 
 def test_seeds_repeat_bit_for_bit_and_differ(track, d1):
-    runs = [train_experiment("bc-bco", d1, [1, 2], [9], replace(_tiny(), seed=s), track,
-                             progress=False) for s in (0, 0, 1)]
+    runs = [
+        train_experiment("bc-bco", d1, [1, 2], [9], replace(_tiny(), seed=s), track, progress=False)
+        for s in (0, 0, 1)
+    ]
     a, b, c = (r["history"].val_loss + [r["bc"]["held_out_loss"]] for r in runs)
     assert a == b
     assert a != c
@@ -122,15 +130,21 @@ def test_seeds_repeat_bit_for_bit_and_differ(track, d1):
 
 def test_aggregate_and_significance():
     agg = _aggregate([{"x": 1.0, "n": 2, "s": "a"}, {"x": 3.0, "n": 4, "s": "a"}])
-    assert agg == {"x": {"mean": 2.0, "sd": pytest.approx(2 ** 0.5)},
-                   "n": {"mean": 3.0, "sd": pytest.approx(2 ** 0.5)}, "s": "a"}
+    assert agg == {
+        "x": {"mean": 2.0, "sd": pytest.approx(2**0.5)},
+        "n": {"mean": 3.0, "sd": pytest.approx(2**0.5)},
+        "s": "a",
+    }
     assert _aggregate([{"x": 1.5}]) == {"x": 1.5}
     row = {k: {"mean": 1.0, "sd": 0.1} for k in METRIC_KEYS}
     far = {k: {"mean": 2.0, "sd": 0.1} for k in METRIC_KEYS}
     near = {k: {"mean": 1.2, "sd": 0.1} for k in METRIC_KEYS}
-    res = {"table2": {"nonlinear": {"mpc_bco": row, "bc": far, "bc_bco": near, "bco": near,
-                                    "human": near}},
-           "d2": {"nonlinear": {"mpc_bco": row, "sl": near, "human": near}}}
+    res = {
+        "table2": {
+            "nonlinear": {"mpc_bco": row, "bc": far, "bc_bco": near, "bco": near, "human": near}
+        },
+        "d2": {"nonlinear": {"mpc_bco": row, "sl": near, "human": near}},
+    }
     sig = significant_differences(res)
     assert {r["other"] for r in sig} == {"bc"} and len(sig) == len(METRIC_KEYS)
 
@@ -175,13 +189,13 @@ def test_reproduce_on_ray_equals_in_process(tmp_path, monkeypatch):
     tiny = _tiny()
     monkeypatch.setattr(ex.ExperimentSettings, "quick", classmethod(lambda cls: tiny))
     here = ex.reproduce(tmp_path / "a", quick=True, progress=False, lr_factors=(1.0, 2.0))
-    ray = ex.reproduce(tmp_path / "b", quick=True, progress=False, lr_factors=(1.0, 2.0),
-                       workers=2)
+    ray = ex.reproduce(tmp_path / "b", quick=True, progress=False, lr_factors=(1.0, 2.0), workers=2)
     assert here["backend"] == "in-process" and ray["backend"].startswith("ray")
     for key in ("table1", "table2", "d2", "lr", "transient"):
         if key == "table1":
             strip = [{k: v for k, v in r.items() if k != "seconds_per_step"} for r in here[key]]
-            assert strip == [{k: v for k, v in r.items() if k != "seconds_per_step"}
-                             for r in ray[key]]
+            assert strip == [
+                {k: v for k, v in r.items() if k != "seconds_per_step"} for r in ray[key]
+            ]
         else:
             assert here[key] == ray[key], key

@@ -12,16 +12,32 @@ from lmpcil.bench import ROW_KEYS, run_benchmark, summarize
 def test_tiny_benchmark_rows(tmp_path):
     out = tmp_path / "bench.json"
     threads = torch.get_num_threads()
-    rows = run_benchmark(out, batches=(2,), horizons=(5,), repeats=1,
-                         backends=("kkt", "kkt-torch", "osqp.nn.torch"), progress=False,
-                         closed_loop_steps=5, budget_s=0.5, train_steps=4)
+    rows = run_benchmark(
+        out,
+        batches=(2,),
+        horizons=(5,),
+        repeats=1,
+        backends=("kkt", "kkt-torch", "osqp.nn.torch"),
+        progress=False,
+        closed_loop_steps=5,
+        budget_s=0.5,
+        train_steps=4,
+    )
     assert torch.get_num_threads() == threads
     assert json.loads(out.read_text()) == rows
     assert (tmp_path / "bench.json.meta.json").is_file()
     names = [r["backend"] for r in rows]
-    assert names == ["kkt", "kkt-torch", "osqp.nn.torch", "kkt-closed-loop-step", "plant-step",
-                     "kinematic-car", "osqp-sparse-vs-condensed", "train-step-kkt",
-                     "train-step-cvxpylayers"]
+    assert names == [
+        "kkt",
+        "kkt-torch",
+        "osqp.nn.torch",
+        "kkt-closed-loop-step",
+        "plant-step",
+        "kinematic-car",
+        "osqp-sparse-vs-condensed",
+        "train-step-kkt",
+        "train-step-cvxpylayers",
+    ]
     for row in rows:
         assert set(ROW_KEYS) <= set(row)
     for row in rows[:7]:

@@ -42,16 +42,37 @@ def test_train_and_evaluate_d2_on_a_copied_dataset(tmp_path):
     data = tmp_path / "mydata"
     shutil.copytree(SHIPPED_DEMOS / "D2", data)
     run = tmp_path / "run"
-    rc = main(["train", "--experiment", "d2-indirect", "--data", str(data), "--laps", "1",
-               "--val-laps", "9", "--out", str(run), "--quick", "--epochs", "1",
-               "--no-progress"])
+    rc = main(
+        [
+            "train",
+            "--experiment",
+            "d2-indirect",
+            "--data",
+            str(data),
+            "--laps",
+            "1",
+            "--val-laps",
+            "9",
+            "--out",
+            str(run),
+            "--quick",
+            "--epochs",
+            "1",
+            "--no-progress",
+        ]
+    )
     assert rc == 0
     for name in ("config.json", "checkpoint.pt", "metrics.json", "loss.png", "lap.png"):
         assert (run / name).is_file(), name
     metrics = json.loads((run / "metrics.json").read_text())
     assert {"human", "sl", "mpc_bco"} <= set(metrics)
-    for key in ("imitation_sq", "imitation_rms_m", "safety_violations", "max_excursion_m",
-                "comfort"):
+    for key in (
+        "imitation_sq",
+        "imitation_rms_m",
+        "safety_violations",
+        "max_excursion_m",
+        "comfort",
+    ):
         assert key in metrics["mpc_bco"] and key in metrics["sl"]
     out = tmp_path / "eval.json"
     assert main(["evaluate", "--run", str(run), "--laps", "9", "--out", str(out)]) == 0
@@ -59,8 +80,19 @@ def test_train_and_evaluate_d2_on_a_copied_dataset(tmp_path):
 
 
 def test_train_rejects_unknown_laps(tmp_path, capsys):
-    rc = main(["train", "--experiment", "d1-static", "--laps", "11-12", "--out",
-               str(tmp_path / "r"), "--quick", "--no-progress"])
+    rc = main(
+        [
+            "train",
+            "--experiment",
+            "d1-static",
+            "--laps",
+            "11-12",
+            "--out",
+            str(tmp_path / "r"),
+            "--quick",
+            "--no-progress",
+        ]
+    )
     assert rc == 2
     assert "no lap(s) [11, 12]" in capsys.readouterr().err
 
@@ -69,15 +101,44 @@ def test_train_bc_bco_and_evaluate_on_the_commonroad_car(tmp_path):
     """The BC + BCO baseline trains from the CLI; `evaluate --plant commonroad` drives the
     demonstrator's car and says so in its output."""
     run = tmp_path / "run"
-    rc = main(["train", "--experiment", "bc-bco", "--laps", "1", "--val-laps", "9", "--out",
-               str(run), "--quick", "--epochs", "1", "--no-progress"])
+    rc = main(
+        [
+            "train",
+            "--experiment",
+            "bc-bco",
+            "--laps",
+            "1",
+            "--val-laps",
+            "9",
+            "--out",
+            str(run),
+            "--quick",
+            "--epochs",
+            "1",
+            "--no-progress",
+        ]
+    )
     assert rc == 0
     metrics = json.loads((run / "metrics.json").read_text())
     assert {"human", "bc_bco", "bc_fit"} <= set(metrics)
     assert metrics["bc_fit"]["held_out_loss"] > 0 and metrics["train_plant"] == "nonlinear"
     out = tmp_path / "eval.json"
-    assert main(["evaluate", "--run", str(run), "--laps", "9", "--plant", "commonroad",
-                 "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "evaluate",
+                "--run",
+                str(run),
+                "--laps",
+                "9",
+                "--plant",
+                "commonroad",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     res = json.loads(out.read_text())
     assert res["plant"] == "commonroad"
     assert "lap_imitation_sq" in res["bc_bco"] and "comfort_after_ts" in res["bc_bco"]

@@ -20,8 +20,7 @@ def test_tiny_comparison_writes_report(tmp_path):
     # the converged QP-SQP and the NLP solve the same problem
     assert data["open_loop"]["sqp_vs_nlp"]["max_abs_u0_diff"] < 1e-6
     assert data["open_loop"]["sqp_vs_nlp"]["max_abs_d_diff"] < 1e-6
-    for pair in ("rti_vs_nlp", "sqp_vs_nlp", "rti_vs_sqp", "nlp_vs_fd", "sqp_vs_fd",
-                 "rti_vs_fd"):
+    for pair in ("rti_vs_nlp", "sqp_vs_nlp", "rti_vs_sqp", "nlp_vs_fd", "sqp_vs_fd", "rti_vs_fd"):
         assert data["gradients"][pair]["max"] >= 0
     assert data["gradients"]["nlp_vs_fd"]["max"] < 1e-5
     assert set(data["closed_loop"]) == {"qp_rti", "qp_sqp", "nlp"}
@@ -61,7 +60,7 @@ def test_compare_instance_on_any_problem():
     x0 = torch.zeros(2, 5, dtype=torch.float64)
     x0[:, kc.V] = 12.0
     x0[1, kc.D], x0[1, kc.TH] = 1.0, 0.05
-    out = compare_instance(problem, x0)          # theta and runtime: the declared defaults
+    out = compare_instance(problem, x0)  # theta and runtime: the declared defaults
     assert out["states"] == 2 and out["horizon"] == 8
     assert out["sqp_vs_nlp"]["max_abs_u0_diff"] < 1e-9
     assert out["rti_vs_nlp"]["max_abs_u0_diff"] >= out["sqp_vs_nlp"]["max_abs_u0_diff"]

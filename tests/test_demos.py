@@ -129,8 +129,18 @@ def test_laps_are_not_copies(name, d1, d2, track):
 def test_summary_and_plot(d1, track):
     summ = dataset_summary(d1)
     assert len(summ["laps"]) == 10
-    keys = {"lap", "samples", "mean_d", "std_d", "min_d", "max_d", "min_tlc_s", "max_abs_ay",
-            "comfort", "violations"}
+    keys = {
+        "lap",
+        "samples",
+        "mean_d",
+        "std_d",
+        "min_d",
+        "max_d",
+        "min_tlc_s",
+        "max_abs_ay",
+        "comfort",
+        "violations",
+    }
     assert keys <= set(summ["laps"][0])
     json.dumps(summ)
     fig = plot_dataset(d1, track)
@@ -140,13 +150,21 @@ def test_summary_and_plot(d1, track):
 
 # ============================================================================ generation
 def _files(root: Path) -> dict[str, bytes]:
-    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*"))
-            if p.is_file()}
+    return {
+        str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()
+    }
 
 
 def test_generation_is_byte_identical_for_a_seed(tmp_path, track):
-    kw = dict(datasets=("D1", "D2"), laps=2, plant="nonlinear", progress=False,
-              max_steps=30, track=track, plots=False)
+    kw = dict(
+        datasets=("D1", "D2"),
+        laps=2,
+        plant="nonlinear",
+        progress=False,
+        max_steps=30,
+        track=track,
+        plots=False,
+    )
     generate_demos(tmp_path / "a", seed=5, **kw)
     generate_demos(tmp_path / "b", seed=5, **kw)
     generate_demos(tmp_path / "c", seed=6, **kw)
@@ -160,8 +178,15 @@ def test_generation_is_byte_identical_for_a_seed(tmp_path, track):
 
 
 def test_generation_commonroad_is_deterministic(tmp_path, track):
-    kw = dict(datasets=("D1",), laps=1, plant="commonroad", progress=False, max_steps=15,
-              track=track, plots=False)
+    kw = dict(
+        datasets=("D1",),
+        laps=1,
+        plant="commonroad",
+        progress=False,
+        max_steps=15,
+        track=track,
+        plots=False,
+    )
     generate_demos(tmp_path / "a", seed=1, **kw)
     generate_demos(tmp_path / "b", seed=1, **kw)
     assert _files(tmp_path / "a") == _files(tmp_path / "b")
@@ -171,8 +196,16 @@ def test_generation_removes_stale_laps_and_temporaries(tmp_path, track):
     root = tmp_path / "demos"
     (root / "D1").mkdir(parents=True)
     (root / "D1" / "lap07.csv").write_text("stale")
-    paths = generate_demos(root, datasets=("D1",), laps=1, plant="nonlinear", progress=False,
-                           max_steps=12, track=track, plots=True)
+    paths = generate_demos(
+        root,
+        datasets=("D1",),
+        laps=1,
+        plant="nonlinear",
+        progress=False,
+        max_steps=12,
+        track=track,
+        plots=True,
+    )
     names = sorted(p.name for p in root.rglob("*"))
     assert names == ["D1", "D1.png", "lap01.csv", "meta.json"]
     assert all(p.is_file() for p in paths)
@@ -225,7 +258,7 @@ def _scale(col: str, factor: float):
 def _drop(col: str):
     def edit(header, rows):
         j = header.index(col)
-        return header[:j] + header[j + 1:], [r[:j] + r[j + 1:] for r in rows]
+        return header[:j] + header[j + 1 :], [r[:j] + r[j + 1 :] for r in rows]
 
     return edit
 
@@ -299,8 +332,9 @@ def test_window_dataset_shapes_and_counts(d1, track):
     assert item["d"].shape == (101,) and item["kappa_ahead"].shape == (101, 7)
     assert item["u"].shape == (100,) and item["t"].shape == (101,)
     np.testing.assert_allclose(item["d"].numpy(), laps[0].d[:101])
-    np.testing.assert_allclose(item["kappa_ahead"][:, 0].numpy(), laps[0]["curvature"][:101],
-                               atol=1e-8)
+    np.testing.assert_allclose(
+        item["kappa_ahead"][:, 0].numpy(), laps[0]["curvature"][:101], atol=1e-8
+    )
     last = wd[len(wd) - 1]
     assert int(last["lap"]) == laps[-1].number
     assert int(last["start"]) + 100 <= laps[-1].n - 1

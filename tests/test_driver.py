@@ -39,8 +39,9 @@ ARC = 40.0 * math.pi - 15.0  # arc length of a 180-degree turn with 15 m clothoi
 @pytest.fixture(scope="module")
 def small_track():
     """A closed oval of about 330 m (two 180-degree left turns)."""
-    return build_curve_track([40.0, 40.0], [(1, 40.0, 15.0, ARC), (1, 40.0, 15.0, ARC)],
-                             name="oval")
+    return build_curve_track(
+        [40.0, 40.0], [(1, 40.0, 15.0, ARC), (1, 40.0, 15.0, ARC)], name="oval"
+    )
 
 
 # --------------------------------------------------------------------------------- parameters
@@ -54,9 +55,16 @@ def test_params_defaults_and_wheel_gains():
     assert set(p.to_dict()) == {f.name for f in dataclasses.fields(p)}
 
 
-@pytest.mark.parametrize("field,value", [("near_distance", 0.0), ("k_far", -1.0),
-                                         ("noise_std", -0.1), ("dt", math.nan),
-                                         ("gain_scale", True)])
+@pytest.mark.parametrize(
+    "field,value",
+    [
+        ("near_distance", 0.0),
+        ("k_far", -1.0),
+        ("noise_std", -0.1),
+        ("dt", math.nan),
+        ("gain_scale", True),
+    ],
+)
 def test_params_rejects_bad_values(field, value):
     with pytest.raises(InvalidInputError, match=field):
         DriverParams(**{field: value})
@@ -185,8 +193,7 @@ def test_drive_is_seeded_and_cuts_laps(small_track):
 
 def test_drive_max_steps_and_bad_laps(small_track):
     drv = HumanDriver(small_track, StyleD1(), seed=0)
-    recs = drive(small_track, drv, TorchPlantAdapter(small_track, substeps=2), laps=3,
-                 max_steps=25)
+    recs = drive(small_track, drv, TorchPlantAdapter(small_track, substeps=2), laps=3, max_steps=25)
     assert len(recs) == 1 and recs[0].columns["s"].size == 25
     with pytest.raises(InvalidInputError):
         drive(small_track, drv, TorchPlantAdapter(small_track), laps=0)

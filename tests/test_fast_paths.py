@@ -101,7 +101,7 @@ def test_plant_step_numpy_equals_torch(track, lag, saturate):
     x, u = _states(track, (6,), seed=1)
     xp = plant.initial_state(x)
     xp[0, 5] = 0.95  # beyond delta_max: the saturation's branch
-    u = u * 5.0      # beyond the rate limit
+    u = u * 5.0  # beyond the rate limit
     with torch.no_grad():
         fast = plant.step(xp, u)
     xr = xp.clone().requires_grad_()
@@ -150,8 +150,10 @@ def test_closed_form_kkt_adjoint_equals_autograd():
     at_lo = torch.rand(b, m, generator=g) < 0.3
     at_up = (torch.rand(b, m, generator=g) < 0.3) & ~at_lo
     at_up[0, 0] = at_lo[0, 0] = True  # both flags: the upper bound is the one used
-    lam_v, lam_y = torch.randn(b, n, generator=g, dtype=F64), torch.randn(b, m, generator=g,
-                                                                              dtype=F64)
+    lam_v, lam_y = (
+        torch.randn(b, n, generator=g, dtype=F64),
+        torch.randn(b, m, generator=g, dtype=F64),
+    )
     inputs = [t.clone().requires_grad_() for t in (H, gv, C, lo, up)]
     res = kkt_residual(v, y, *inputs, at_lo, at_up)
     auto = torch.autograd.grad(res, inputs, torch.cat((lam_v, lam_y), -1))

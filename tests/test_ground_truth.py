@@ -28,16 +28,25 @@ def test_mpc_demonstrations_are_learned_back():
     x0 = torch.zeros(8, 6, dtype=torch.float64)
     x0[:, 2] = torch.tensor([60.0, 240, 330, 430, 600, 820, 1000, 1100])
     x0[:, D] = torch.tensor([1.6, -1.5, 1.2, -1.7, 1.5, -1.2, 1.0, -0.8])
-    x0[:, 4] = 0.04 * torch.randn(8, generator=torch.Generator().manual_seed(1),
-                                  dtype=torch.float64)
+    x0[:, 4] = 0.04 * torch.randn(
+        8, generator=torch.Generator().manual_seed(1), dtype=torch.float64
+    )
     init = (TRUE["W_d"], TRUE["W_th"], TRUE["W_dd"], TRUE["dbar"])
-    demonstrator = MPCPolicyNet(StaticHead(w, init), QPMPC(track, vehicle, MPCConfig(lane_width=w)),
-                                track)
+    demonstrator = MPCPolicyNet(
+        StaticHead(w, init), QPMPC(track, vehicle, MPCConfig(lane_width=w)), track
+    )
     with torch.no_grad():
         d_ref = rollout(demonstrator, plant, x0, steps)[:, :, D]
     learner = MPCPolicyNet(StaticHead(w), QPMPC(track, vehicle, MPCConfig(lane_width=w)), track)
-    cfg = TrainConfig(epochs=EPOCHS, batch_size=8, lr=0.1, lr_decay=DECAY, window_s=steps * 0.1,
-                      t_start_s=0.0, gradient="plant")
+    cfg = TrainConfig(
+        epochs=EPOCHS,
+        batch_size=8,
+        lr=0.1,
+        lr_decay=DECAY,
+        window_s=steps * 0.1,
+        t_start_s=0.0,
+        gradient="plant",
+    )
     hist = Trainer(learner, plant, cfg).train(x0, d_ref, x0, d_ref, progress=False)
     got = learner.head.values()
     assert hist.val_loss[hist.best_epoch] < 1e-2 * hist.val_loss[0]

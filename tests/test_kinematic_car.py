@@ -37,20 +37,26 @@ def track():
 def _batch():
     # s, d, th, v, delta: near the left edge heading out (lane), braking hard from 18 m/s to
     # 8 m/s (accel), cornering at the comfort limit (comfort), and a quiet one.
-    x0 = torch.tensor([[300.0, 1.8, 0.04, 12.0, 0.0],
-                       [100.0, 0.0, 0.0, 18.0, 0.0],
-                       [600.0, -0.5, 0.02, 16.0, 0.026],
-                       [820.0, 0.3, 0.0, 12.0, 0.0]], dtype=F64)
-    theta = {"W_d": torch.tensor([2.0, 1.0, 1.0, 0.5], dtype=F64),
-             "d_ref": torch.tensor([2.6, 0.0, -1.0, 0.5], dtype=F64)}
+    x0 = torch.tensor(
+        [
+            [300.0, 1.8, 0.04, 12.0, 0.0],
+            [100.0, 0.0, 0.0, 18.0, 0.0],
+            [600.0, -0.5, 0.02, 16.0, 0.026],
+            [820.0, 0.3, 0.0, 12.0, 0.0],
+        ],
+        dtype=F64,
+    )
+    theta = {
+        "W_d": torch.tensor([2.0, 1.0, 1.0, 0.5], dtype=F64),
+        "d_ref": torch.tensor([2.6, 0.0, -1.0, 0.5], dtype=F64),
+    }
     v_ref = torch.tensor([12.0, 8.0, 16.0, 12.0], dtype=F64).view(4, 1, 1).expand(4, N, 1)
     runtime = {"v_ref": v_ref.clone(), "a_prev": torch.zeros(4, 1, dtype=F64)}
     return x0, theta, runtime
 
 
 def _layer(track, **cfg):
-    return LinearizedMPC(kinematic_car_problem(track, horizon=N),
-                         LayerConfig(solver="daqp", **cfg))
+    return LinearizedMPC(kinematic_car_problem(track, horizon=N), LayerConfig(solver="daqp", **cfg))
 
 
 def test_constraints_active_at_the_test_batch_and_solution_certified(track):
@@ -104,7 +110,7 @@ def test_x0_gradient_matches_central_differences_at_a_fixed_linearization(track)
         qp = mpc.condense(x, xbar, ubar, p)
         v, _, info = kkt_solve(backend, qp.H, qp.g, qp.C, qp.lower, qp.upper)
         assert info.status == ["solved"] * 4
-        return (v[:, :N * 2] * w).sum()
+        return (v[:, : N * 2] * w).sum()
 
     xg = x0.clone().requires_grad_(True)
     (g,) = torch.autograd.grad(f(xg), xg)
@@ -150,10 +156,10 @@ def test_closed_loop_on_a_finer_simulator_keeps_lane_speed_and_comfort(track):
     with torch.no_grad():
         x, u = closed_loop(mpc, sim, x0, theta, v_ref=14.0, steps=120)
     assert (x[..., D].abs() <= 2.25 + 1e-3).all()
-    assert x[:, -1, D].abs().max() < 0.3       # converged towards the centerline
+    assert x[:, -1, D].abs().max() < 0.3  # converged towards the centerline
     assert (x[:, -20:, V] - 14.0).abs().max() < 0.3
     a_lat = x[:, 1:, V] ** 2 * torch.tan(x[:, 1:, 4]) / 2.39
-    assert a_lat.abs().max() <= 3.0 + 0.05     # comfort held (finer simulator: small excess)
+    assert a_lat.abs().max() <= 3.0 + 0.05  # comfort held (finer simulator: small excess)
     assert (u[..., 0] <= 2.0 + 1e-9).all() and (u[..., 0] >= -4.0 - 1e-9).all()
     assert (x[:, -1, 0] - x0[:, 0]).min() > 150  # it drove on (about 14 m/s for 12 s)
 
@@ -163,17 +169,29 @@ def test_lateral_weight_is_learned_back_from_its_own_demonstrations(track):
     """Demonstrations with W_d = 3 (W_th = 1); the learner starts at W_d = 0.5."""
     true_w, steps = 3.0, 30
     sim = kinematic_car_problem(track).dynamics
-    x0 = torch.tensor([[100.0, 1.5, 0.0, 12.0, 0.0], [400.0, -1.2, 0.01, 13.0, 0.0],
-                       [700.0, 0.8, -0.02, 11.0, 0.0], [900.0, -1.8, 0.0, 12.0, 0.0]],
-                      dtype=F64)
+    x0 = torch.tensor(
+        [
+            [100.0, 1.5, 0.0, 12.0, 0.0],
+            [400.0, -1.2, 0.01, 13.0, 0.0],
+            [700.0, 0.8, -0.02, 11.0, 0.0],
+            [900.0, -1.8, 0.0, 12.0, 0.0],
+        ],
+        dtype=F64,
+    )
     demo_mpc = _layer(track)
     with torch.no_grad():
         x_demo, _ = closed_loop(demo_mpc, sim, x0, {"W_d": true_w, "d_ref": 0.0}, 12.0, steps)
     learner = _layer(track)
     z = torch.tensor(math.log(math.expm1(0.5)), dtype=F64, requires_grad=True)
     # One scalar with exact gradients: L-BFGS with a strong-Wolfe line search.
-    opt = torch.optim.LBFGS([z], lr=1.0, max_iter=25, line_search_fn="strong_wolfe",
-                            tolerance_grad=1e-12, tolerance_change=1e-14)
+    opt = torch.optim.LBFGS(
+        [z],
+        lr=1.0,
+        max_iter=25,
+        line_search_fn="strong_wolfe",
+        tolerance_grad=1e-12,
+        tolerance_change=1e-14,
+    )
     losses, trace = [], []
 
     def closure():
@@ -205,15 +223,16 @@ def test_reference_backends_agree_with_kkt_on_the_second_instance(track, diff):
     theta = {k: v[keep] for k, v in theta.items()}
     runtime = {k: v[keep] for k, v in runtime.items()}
     grads = {}
-    for name, cfg in (("kkt", LayerConfig(solver="daqp")),
-                      (diff, LayerConfig(solver="osqp", diff=diff))):
+    for name, cfg in (
+        ("kkt", LayerConfig(solver="daqp")),
+        (diff, LayerConfig(solver="osqp", diff=diff)),
+    ):
         mpc = LinearizedMPC(kinematic_car_problem(track, horizon=N), cfg)
         th = {k: v.clone().requires_grad_(True) for k, v in theta.items()}
         res = mpc(x0, th, runtime)
         if name == "kkt":
             assert res.info.active["accel"][0].any() and res.info.active["comfort"][1].any()
-        grads[name] = (res.u.detach(), torch.autograd.grad(res.u[..., 1].sum(),
-                                                           list(th.values())))
+        grads[name] = (res.u.detach(), torch.autograd.grad(res.u[..., 1].sum(), list(th.values())))
     (u_k, g_k), (u_r, g_r) = grads["kkt"], grads[diff]
     assert float((u_k - u_r).abs().max()) < 1e-3
     for a, b in zip(g_k, g_r, strict=True):  # gradients of size 1e-3 .. 0.3

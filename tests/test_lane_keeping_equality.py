@@ -37,10 +37,16 @@ def _outputs(mpc, problem):
 @pytest.mark.parametrize("batch", [1, 10, 128])
 def test_generic_equals_specialised_on_bench_states(track, batch, soft):
     problem = make_problem(track, batch, seed=batch)
-    old = legacy.QPMPC(track, config=legacy.MPCConfig(soft=soft, solver="daqp"),
-                       parametrization=legacy.Parametrization(learnable=LEARNABLE))
-    new = QPMPC(track, config=MPCConfig(soft=soft, solver="daqp"),
-                parametrization=Parametrization(learnable=LEARNABLE))
+    old = legacy.QPMPC(
+        track,
+        config=legacy.MPCConfig(soft=soft, solver="daqp"),
+        parametrization=legacy.Parametrization(learnable=LEARNABLE),
+    )
+    new = QPMPC(
+        track,
+        config=MPCConfig(soft=soft, solver="daqp"),
+        parametrization=Parametrization(learnable=LEARNABLE),
+    )
     try:
         a, ga, gxa = _outputs(old, problem)
     except legacy.InfeasibleError as exc:  # the new layer must refuse the same state

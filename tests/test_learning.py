@@ -64,8 +64,9 @@ def test_bptt_stops_at_t_start():
     pol = _policy()
     states = rollout(pol, plant, _x0(), steps=12, t_start=6)
     assert states.shape == (3, 13, 6)
-    (early,) = torch.autograd.grad(states[:, :7, D].sum(), pol.head.z, allow_unused=True,
-                                   retain_graph=True)
+    (early,) = torch.autograd.grad(
+        states[:, :7, D].sum(), pol.head.z, allow_unused=True, retain_graph=True
+    )
     (late,) = torch.autograd.grad(states[:, 7:, D].sum(), pol.head.z)
     assert early is None or early.abs().max() == 0
     assert late.abs().max() > 0
@@ -125,8 +126,9 @@ def test_trainer_lowers_loss_and_keeps_best():
     x0 = _x0(2)
     d_ref = torch.full((2, 21), -0.4, dtype=torch.float64)
     pol = _policy()
-    trainer = Trainer(pol, plant, TrainConfig(epochs=3, lr=0.1, window_s=2.0, t_start_s=1.0,
-                                              batch_size=2))
+    trainer = Trainer(
+        pol, plant, TrainConfig(epochs=3, lr=0.1, window_s=2.0, t_start_s=1.0, batch_size=2)
+    )
     hist = trainer.train(x0, d_ref, x0, d_ref, progress=False)
     assert min(hist.val_loss[1:]) < hist.val_loss[0]
     assert pol.head.values()["dbar"] < -0.2
@@ -147,8 +149,9 @@ def test_mlp_policy_and_pretraining():
 
 def test_indirect_policy_through_terminal_target():
     """Gradient reaches the MLP through the MPC's terminal target dbar_N."""
-    par = Parametrization(learnable=("dbar_N",), fixed={"W_d": 0.0, "W_th": 1.0, "W_dd": 1.0,
-                                                        "W_N": 1.0})
+    par = Parametrization(
+        learnable=("dbar_N",), fixed={"W_d": 0.0, "W_th": 1.0, "W_dd": 1.0, "W_N": 1.0}
+    )
     mpc = QPMPC(TRACK, VEH, MPCConfig(lane_width=8.0), par)
     pol = MPCPolicyNet(IndirectHead(), mpc, TRACK)
     u = pol(_x0())

@@ -30,9 +30,11 @@ def test_step_jacobians_match_autograd(scale):
     assert torch.allclose(x_next, model.step(x, u, sc), atol=0, rtol=0)
     for i in range(16):
         ja = torch.autograd.functional.jacobian(
-            lambda z, i=i: model.step(z, u[i], None if sc is None else sc[i]), x[i])
+            lambda z, i=i: model.step(z, u[i], None if sc is None else sc[i]), x[i]
+        )
         jb = torch.autograd.functional.jacobian(
-            lambda v, i=i: model.step(x[i], v, None if sc is None else sc[i]), u[i])
+            lambda v, i=i: model.step(x[i], v, None if sc is None else sc[i]), u[i]
+        )
         assert (a[i] - ja).abs().max() < 1e-10
         assert (b[i] - jb).abs().max() < 1e-10
 

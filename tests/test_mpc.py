@@ -192,8 +192,9 @@ def test_kkt_gradients_match_fd_all_parameters_and_x0(track, edge_fd, solver):
     an, res = layer_jacobian(mpc, x0, theta)
     assert res.info.active_lane.any()
     err = rel_err_per_kind(an, edge_fd)
-    assert err.max() < 1e-6, dict(zip((*PARAM_NAMES, "vy", "r", "s", "d", "th", "delta"),
-                                      err.tolist(), strict=True))
+    assert err.max() < 1e-6, dict(
+        zip((*PARAM_NAMES, "vy", "r", "s", "d", "th", "delta"), err.tolist(), strict=True)
+    )
 
 
 def test_fd_through_the_layer_with_reset_is_exact_for_cost_and_lane_parameters(track, edge_fd):
@@ -216,8 +217,13 @@ def test_fd_through_the_layer_with_reset_is_exact_for_cost_and_lane_parameters(t
         for j in range(7):  # all but stiffness_scale
             e = torch.zeros_like(theta)
             e[:, j] = h
-            cols.append((8 * (fun(x0, theta + e) - fun(x0, theta - e))
-                         - (fun(x0, theta + 2 * e) - fun(x0, theta - 2 * e))) / (12 * h))
+            cols.append(
+                (
+                    8 * (fun(x0, theta + e) - fun(x0, theta - e))
+                    - (fun(x0, theta + 2 * e) - fun(x0, theta - 2 * e))
+                )
+                / (12 * h)
+            )
     fd = torch.stack(cols, dim=-1)
     assert rel_err_per_kind(an[..., :7], fd).max() < 1e-6
     torch.testing.assert_close(fd, edge_fd[..., :7], rtol=0, atol=1e-7)
@@ -263,10 +269,14 @@ def test_backend_forward_solutions_agree(track):
         torch.testing.assert_close(res.u, ref.u, rtol=0, atol=1e-12)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "upstream accuracy: OSQP's adjoint (1e-6-regularized KKT + 200 refinement steps) and "
-    "cvxpylayers (Clarabel stalls at AlmostSolved; interior-point smoothing of near-active "
-    "rows) are off by 1e-4..1 relative where the plan rides the lane boundary for many k"))
+@pytest.mark.xfail(
+    strict=True,
+    reason=(
+        "upstream accuracy: OSQP's adjoint (1e-6-regularized KKT + 200 refinement steps) and "
+        "cvxpylayers (Clarabel stalls at AlmostSolved; interior-point smoothing of near-active "
+        "rows) are off by 1e-4..1 relative where the plan rides the lane boundary for many k"
+    ),
+)
 @pytest.mark.parametrize("diff", ["osqp", "cvxpylayers"])
 def test_reference_backends_at_lane_riding_point(track, edge_fd, diff):
     mpc = make_mpc(track, diff=diff, solver_options={"max_iter": 400000} if diff == "osqp" else {})
@@ -304,8 +314,7 @@ def test_gradcheck_fixed_point_map_x0_and_stiffness(track):
     x0r = x0.clone().requires_grad_(True)
 
     def fun(x, c):
-        u0, d, _, info, _, _ = fixed_point_map(mpc, x, torch.cat((theta[:, :7], c), -1),
-                                               xbar, ubar)
+        u0, d, _, info, _, _ = fixed_point_map(mpc, x, torch.cat((theta[:, :7], c), -1), xbar, ubar)
         return u0, d
 
     assert fixed_point_map(mpc, x0, theta, xbar, ubar)[3].at_upper[:, :5].any()
@@ -318,7 +327,7 @@ def _trajectory_and_jacobian(model, x0, u, c):
     n = u.shape[0]
     xs, js = [x0], [torch.zeros(6, n, dtype=F64)]
     for k in range(n):
-        x_next, a, b = model.step_jacobians(xs[-1], u[k:k + 1], c)
+        x_next, a, b = model.step_jacobians(xs[-1], u[k : k + 1], c)
         j = a @ js[-1]
         j[:, k] += b[:, 0]
         xs.append(x_next)
@@ -369,7 +378,10 @@ def _nlp_reference(mpc: QPMPC, x0, p: dict, u_init):
         return torch.cat((-jd, jd, -jde, jde)).numpy()
 
     return scipy.optimize.minimize(
-        cost, u_init, jac=True, method="SLSQP",
+        cost,
+        u_init,
+        jac=True,
+        method="SLSQP",
         bounds=[(-veh.delta_rate_max, veh.delta_rate_max)] * n,
         constraints=[{"type": "ineq", "fun": cons, "jac": cons_jac}],
         options={"ftol": 1e-15, "maxiter": 500},
@@ -379,10 +391,13 @@ def _nlp_reference(mpc: QPMPC, x0, p: dict, u_init):
 # SLSQP from zero input: measured |u - u_sqp| 2e-9 (lane inactive) and 1.2e-6 (lane active,
 # where SLSQP stops at its line-search precision limit, status 8, after 18 iterations);
 # restarted at the SQP solution it stays there (1e-13), i.e. SLSQP finds no descent direction.
-@pytest.mark.parametrize(("row", "lane_active", "tol"), [
-    ((300.0, 0.8, 0.02, 1.0, 0.5, 1.0, 1.0, 1.0, 0.4, 0.0, 1.0), False, 1e-6),
-    ((600.0, 1.5, 0.03, 2.0, 2.4, 1.0, 1.0, 1.0, 1.92, 0.1, 1.0), True, 5e-6),
-])
+@pytest.mark.parametrize(
+    ("row", "lane_active", "tol"),
+    [
+        ((300.0, 0.8, 0.02, 1.0, 0.5, 1.0, 1.0, 1.0, 0.4, 0.0, 1.0), False, 1e-6),
+        ((600.0, 1.5, 0.03, 2.0, 2.4, 1.0, 1.0, 1.0, 1.92, 0.1, 1.0), True, 5e-6),
+    ],
+)
 def test_converged_sqp_equals_nlp_solution(track, row, lane_active, tol):
     mpc = make_mpc(track, sqp_iters=50, sqp_tol=1e-10)
     x0, theta = _batch([row])
@@ -395,7 +410,8 @@ def test_converged_sqp_equals_nlp_solution(track, row, lane_active, tol):
     # The reference's derivatives are independent of the SQP's: check them against autograd.
     x_nl, jac = _trajectory_and_jacobian(mpc.model, x0[0], u_sqp[:, 0], c)
     jac_ad = torch.autograd.functional.jacobian(
-        lambda u: mpc.model.rollout(x0[0], u, c), u_sqp, vectorize=True)[..., 0]
+        lambda u: mpc.model.rollout(x0[0], u, c), u_sqp, vectorize=True
+    )[..., 0]
     torch.testing.assert_close(jac, jac_ad, rtol=1e-10, atol=1e-12)
     # At the SQP fixed point the linear prediction is the nonlinear rollout.
     torch.testing.assert_close(res.x[0].detach(), x_nl, rtol=0, atol=1e-9)
@@ -448,19 +464,32 @@ def _nan_x0():
     return x
 
 
-@pytest.mark.parametrize(("x0", "theta", "par", "exc", "words"), [
-    (_nan_x0(), BASIC, None, InvalidInputError, ["x0", "non-finite", "(1, 3)"]),
-    (torch.zeros(2, 6), {**BASIC, "dbar": torch.tensor([0.0, float("nan")])}, None,
-     InvalidInputError, ["theta['dbar']", "non-finite"]),
-    (torch.zeros(3, 5), BASIC, None, InvalidInputError, ["x0", "(..., 6)", "(3, 5)"]),
-    (torch.zeros(2, 3, 6), BASIC, None, InvalidInputError, ["x0", "(batch, 6)", "(2, 3, 6)"]),
-    (torch.zeros(2, 6), torch.zeros(2, 3), None, InvalidInputError, ["theta", "(batch=2, 4)"]),
-    (torch.zeros(2, 6), torch.ones(3, 4), None, InvalidInputError, ["theta", "(3, 4)"]),
-    (torch.zeros(2, 6), {**BASIC, "W_d": torch.ones(3)}, None, InvalidInputError,
-     ["theta['W_d']", "(2,)"]),
-    (torch.zeros(2, 6), {"W_d": 1.0}, None, InvalidInputError, ["missing", "dbar"]),
-    (torch.zeros(2, 6), {**BASIC, "W_N": 1.0}, None, UnknownOptionError, ["W_N", "learnable"]),
-])
+@pytest.mark.parametrize(
+    ("x0", "theta", "par", "exc", "words"),
+    [
+        (_nan_x0(), BASIC, None, InvalidInputError, ["x0", "non-finite", "(1, 3)"]),
+        (
+            torch.zeros(2, 6),
+            {**BASIC, "dbar": torch.tensor([0.0, float("nan")])},
+            None,
+            InvalidInputError,
+            ["theta['dbar']", "non-finite"],
+        ),
+        (torch.zeros(3, 5), BASIC, None, InvalidInputError, ["x0", "(..., 6)", "(3, 5)"]),
+        (torch.zeros(2, 3, 6), BASIC, None, InvalidInputError, ["x0", "(batch, 6)", "(2, 3, 6)"]),
+        (torch.zeros(2, 6), torch.zeros(2, 3), None, InvalidInputError, ["theta", "(batch=2, 4)"]),
+        (torch.zeros(2, 6), torch.ones(3, 4), None, InvalidInputError, ["theta", "(3, 4)"]),
+        (
+            torch.zeros(2, 6),
+            {**BASIC, "W_d": torch.ones(3)},
+            None,
+            InvalidInputError,
+            ["theta['W_d']", "(2,)"],
+        ),
+        (torch.zeros(2, 6), {"W_d": 1.0}, None, InvalidInputError, ["missing", "dbar"]),
+        (torch.zeros(2, 6), {**BASIC, "W_N": 1.0}, None, UnknownOptionError, ["W_N", "learnable"]),
+    ],
+)
 def test_bad_inputs_raise_the_right_error(track, x0, theta, par, exc, words):
     mpc = QPMPC(track, parametrization=par)
     with pytest.raises(exc) as info:
@@ -576,4 +605,3 @@ def test_closed_loop_full_lap_stays_in_lane(track):
     assert final[0, 2] >= track.length - 1.0
     assert np.abs(d).max() < 0.5, np.abs(d).max()
     print(f"lap: {steps} steps in {elapsed:.1f} s, max |d| = {np.abs(d).max():.4f} m")
-

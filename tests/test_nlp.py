@@ -55,9 +55,9 @@ ALL = Parametrization(learnable=PARAM_NAMES)
 BASIC = {"W_d": 1.0, "dbar": 0.0, "W_th": 1.0, "W_dd": 1.0}
 # Row: s, d, th | W_d, dbar, W_th, W_dd, W_N, dbar_N, lane_margin, stiffness_scale.
 ROWS = [
-    (300.0, 1.5, 0.03, 5.0, 2.6, 1.0, 1.0, 2.0, 2.0, 0.1, 1.1),     # rides the left edge
+    (300.0, 1.5, 0.03, 5.0, 2.6, 1.0, 1.0, 2.0, 2.0, 0.1, 1.1),  # rides the left edge
     (620.0, -1.9, -0.04, 3.0, -2.6, 1.0, 0.5, 0.0, 0.0, 0.0, 1.0),  # rides the right edge
-    (100.0, 0.2, 0.0, 1.0, -0.3, 1.0, 1.0, 0.5, 0.3, 0.2, 0.9),     # interior
+    (100.0, 0.2, 0.0, 1.0, -0.3, 1.0, 1.0, 0.5, 0.3, 0.2, 0.9),  # interior
 ]
 
 
@@ -84,8 +84,10 @@ def nlp(track):
 @pytest.fixture(scope="module")
 def weights():
     gen = torch.Generator().manual_seed(0)
-    return (torch.randn(len(ROWS), 20, 1, generator=gen, dtype=F64),
-            torch.randn(len(ROWS), 21, generator=gen, dtype=F64))
+    return (
+        torch.randn(len(ROWS), 20, 1, generator=gen, dtype=F64),
+        torch.randn(len(ROWS), 21, generator=gen, dtype=F64),
+    )
 
 
 def _loss(res, weights):
@@ -100,15 +102,17 @@ def test_casadi_model_matches_torch(track):
     # the one model, evaluated on CasADi symbols (the NLP's route) and on torch tensors
     dyn = lane_keeping_problem(track, VehicleParams()).dynamics
     x, u, c = ca.SX.sym("x", 6), ca.SX.sym("u", 1), ca.SX.sym("c")
-    step = ca.Function("F", [x, u, c], [dyn.symbolic_step(x, u, {"stiffness_scale": c},
-                                                          casadi_ops(ca))])
+    step = ca.Function(
+        "F", [x, u, c], [dyn.symbolic_step(x, u, {"stiffness_scale": c}, casadi_ops(ca))]
+    )
     rng = np.random.default_rng(1)
     xs = rng.normal(size=(200, 6)) * [0.5, 0.2, 1.0, 1.5, 0.1, 0.05]
-    xs[:, 2] = rng.uniform(-200.0, 2500.0, size=200)     # periodic in s, also past one lap
+    xs[:, 2] = rng.uniform(-200.0, 2500.0, size=200)  # periodic in s, also past one lap
     us = rng.normal(size=(200, 1)) * 0.2
     cs = rng.uniform(0.8, 1.2, size=200)
-    ref = dyn(torch.tensor(xs), torch.tensor(us),
-              {"stiffness_scale": torch.tensor(cs, dtype=F64)}).numpy()
+    ref = dyn(
+        torch.tensor(xs), torch.tensor(us), {"stiffness_scale": torch.tensor(cs, dtype=F64)}
+    ).numpy()
     got = np.stack([np.asarray(step(xs[i], us[i], cs[i])).ravel() for i in range(200)])
     np.testing.assert_allclose(got, ref, rtol=0, atol=1e-11)
     # ... which is the paper's FrenetBicycle step
@@ -215,8 +219,9 @@ def test_soft_lane_rows_match_qp(track):
     x0, theta = _batch(ROWS[:2])
     cfg = MPCConfig(soft=True)
     res = NLPMPC(track, config=cfg, parametrization=ALL)(x0, theta)
-    ref = QPMPC(track, config=MPCConfig(soft=True, sqp_iters=50, sqp_tol=1e-10),
-                parametrization=ALL)(x0, theta)
+    ref = QPMPC(
+        track, config=MPCConfig(soft=True, sqp_iters=50, sqp_tol=1e-10), parametrization=ALL
+    )(x0, theta)
     assert (res.u - ref.u).abs().max() < 1e-6
     assert res.info.slack.shape == (2, 20)
 
@@ -226,7 +231,7 @@ def test_solver_failure_reports_status(track):
     from lmpcil.mpc.nlp import NLPMPC
 
     x0 = torch.zeros(1, 6, dtype=F64)
-    x0[0, D] = 5.0          # 2.75 m outside the lane: the hard lane rows cannot be met
+    x0[0, D] = 5.0  # 2.75 m outside the lane: the hard lane rows cannot be met
     with pytest.raises(InfeasibleError, match="Infeasible_Problem_Detected"):
         NLPMPC(track)(x0, BASIC)
     x0[0, D], x0[0, TH] = 2.0, 0.03
@@ -246,12 +251,13 @@ def test_missing_casadi_gives_clear_error(track, monkeypatch):
 
 
 def test_core_package_runs_without_casadi():
-    code = ("import sys; sys.modules['casadi'] = None; import torch; torch.set_num_threads(1); "
-            "import lmpcil, lmpcil.mpc.nlp, lmpcil.compare; "
-            "r = lmpcil.QPMPC(lmpcil.load_track())(torch.zeros(1, 6, dtype=torch.float64), "
-            "{'W_d': 1., 'dbar': 0., 'W_th': 1., 'W_dd': 1.}); print(r.u0.shape)")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         timeout=120)
+    code = (
+        "import sys; sys.modules['casadi'] = None; import torch; torch.set_num_threads(1); "
+        "import lmpcil, lmpcil.mpc.nlp, lmpcil.compare; "
+        "r = lmpcil.QPMPC(lmpcil.load_track())(torch.zeros(1, 6, dtype=torch.float64), "
+        "{'W_d': 1., 'dbar': 0., 'W_th': 1., 'W_dd': 1.}); print(r.u0.shape)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert "torch.Size([1, 1])" in out.stdout
 
@@ -298,34 +304,59 @@ def toy_problem(variant: str = "a") -> MPCProblem:
         Parameter("a_max", 0.8),
         Parameter("v_max", 1.6),
     )
-    common = (LSQ("track", states=("d",), weight="W_d", reference="d_ref", stages=slice(1, None)),
-              LSQ("heading", states=("th",), weight=0.1, stages=slice(1, None)),
-              LSQ("speed", inputs=("v",), weight=1.0, reference="v_ref"))
+    common = (
+        LSQ("track", states=("d",), weight="W_d", reference="d_ref", stages=slice(1, None)),
+        LSQ("heading", states=("th",), weight=0.1, stages=slice(1, None)),
+        LSQ("speed", inputs=("v",), weight=1.0, reference="v_ref"),
+    )
     if variant == "a":
-        cost = (*common, LSQ("smooth", inputs=("v", "w"), weight="W_rate", rate=True,
-                             previous="u_prev"))
+        cost = (
+            *common,
+            LSQ("smooth", inputs=("v", "w"), weight="W_rate", rate=True, previous="u_prev"),
+        )
         constraints = (
-            Box("corridor", states=("d",), lower=-1.0, upper=1.0, stages=slice(1, None),
-                soft=Soft(l1=100.0, l2=1.0)),
+            Box(
+                "corridor",
+                states=("d",),
+                lower=-1.0,
+                upper=1.0,
+                stages=slice(1, None),
+                soft=Soft(l1=100.0, l2=1.0),
+            ),
             Box("w_box", inputs=("w",), lower=-1.5, upper=1.5),
             Box("v_box", inputs=("v",), lower=0.5, upper="v_max"),
-            Nonlinear("lat_acc", h=_toy_lat_acc, rows=1, lower=lambda p: -p["a_max"],
-                      upper="a_max"),
+            Nonlinear(
+                "lat_acc", h=_toy_lat_acc, rows=1, lower=lambda p: -p["a_max"], upper="a_max"
+            ),
         )
     else:
-        cost = (*common, LSQ("smooth", inputs=("v", "w"), weight="W_rate", rate=True),
-                LSQ("effort", inputs=("w",), weight=lambda p: 0.05 * p["gain"]))
-        constraints = (
-            LinearRows("mix", Cx=[[1.0, 0.5]], Cu=[[0.0, 0.2]], lower=-2.0, upper=0.9,
-                       stages=slice(0, None)),
-            Box("v_box", inputs=("v",), lower=0.5, upper="v_max"),
-            Nonlinear("radius", h=_toy_radius, rows=1, upper=1.2, stages=slice(1, None),
-                      uses_inputs=False),
+        cost = (
+            *common,
+            LSQ("smooth", inputs=("v", "w"), weight="W_rate", rate=True),
+            LSQ("effort", inputs=("w",), weight=lambda p: 0.05 * p["gain"]),
         )
-    return MPCProblem(name=f"toy_{variant}",
-                      dynamics=Dynamics(states=("d", "th"), inputs=("v", "w"), ode=_toy_ode,
-                                        dt=0.2, substeps=2),
-                      horizon=n, cost=cost, constraints=constraints, parameters=params)
+        constraints = (
+            LinearRows(
+                "mix",
+                Cx=[[1.0, 0.5]],
+                Cu=[[0.0, 0.2]],
+                lower=-2.0,
+                upper=0.9,
+                stages=slice(0, None),
+            ),
+            Box("v_box", inputs=("v",), lower=0.5, upper="v_max"),
+            Nonlinear(
+                "radius", h=_toy_radius, rows=1, upper=1.2, stages=slice(1, None), uses_inputs=False
+            ),
+        )
+    return MPCProblem(
+        name=f"toy_{variant}",
+        dynamics=Dynamics(states=("d", "th"), inputs=("v", "w"), ode=_toy_ode, dt=0.2, substeps=2),
+        horizon=n,
+        cost=cost,
+        constraints=constraints,
+        parameters=params,
+    )
 
 
 def _toy_inputs():
@@ -333,8 +364,10 @@ def _toy_inputs():
     x0 = torch.tensor([[0.0, 0.0], [0.3, -0.2]], dtype=F64)
     theta = torch.tensor([[2.0, 1.2, 0.5, 0.2, 1.0], [1.0, 0.8, 0.3, 0.1, 1.1]], dtype=F64)
     d_ref = torch.stack([torch.linspace(0.2, 1.6, TOY_N), torch.linspace(-0.5, -1.4, TOY_N)])
-    runtime = {"d_ref": d_ref.to(F64).unsqueeze(-1),
-               "u_prev": torch.tensor([[1.0, 0.0], [0.9, 0.3]], dtype=F64)}
+    runtime = {
+        "d_ref": d_ref.to(F64).unsqueeze(-1),
+        "u_prev": torch.tensor([[1.0, 0.0], [0.9, 0.3]], dtype=F64),
+    }
     return x0, theta, runtime
 
 
@@ -355,18 +388,23 @@ def test_toy_symbolic_model_and_rows_match_torch():
     x, u, gain = ca.SX.sym("x", 2), ca.SX.sym("u", 2), ca.SX.sym("gain")
     mx = casadi_ops(ca)
     con = problem.constraints[-1]
-    fun = ca.Function("F", [x, u, gain], [problem.dynamics.symbolic_step(x, u, {"gain": gain}, mx),
-                                          con.h(x, u, {"gain": gain}, mx)])
+    fun = ca.Function(
+        "F",
+        [x, u, gain],
+        [problem.dynamics.symbolic_step(x, u, {"gain": gain}, mx), con.h(x, u, {"gain": gain}, mx)],
+    )
     rng = np.random.default_rng(2)
     xs, us, gs = rng.normal(size=(50, 2)), rng.normal(size=(50, 2)), rng.uniform(0.5, 1.5, 50)
     p = broadcast_params({"gain": torch.tensor(gs, dtype=F64)}, ())
     ref = problem.dynamics(torch.tensor(xs), torch.tensor(us), p).numpy()
     ref_h = con.h(torch.tensor(xs), torch.tensor(us), p, TORCH_OPS).numpy()
     got = [fun(xs[i], us[i], gs[i]) for i in range(50)]
-    np.testing.assert_allclose(np.stack([np.asarray(g[0]).ravel() for g in got]), ref,
-                               rtol=0, atol=1e-13)
-    np.testing.assert_allclose(np.stack([np.asarray(g[1]).ravel() for g in got]), ref_h,
-                               rtol=0, atol=1e-13)
+    np.testing.assert_allclose(
+        np.stack([np.asarray(g[0]).ravel() for g in got]), ref, rtol=0, atol=1e-13
+    )
+    np.testing.assert_allclose(
+        np.stack([np.asarray(g[1]).ravel() for g in got]), ref_h, rtol=0, atol=1e-13
+    )
 
 
 @pytest.mark.parametrize("variant", ["a", "b"])
@@ -379,7 +417,8 @@ def test_toy_nlp_equals_converged_sqp(variant, toy_nlp):
     nlp.reset()
     res = nlp(x0, theta, runtime)
     ref = LinearizedMPC(problem, LayerConfig(sqp_iters=50, sqp_tol=1e-10, solver="daqp"))(
-        x0, theta, runtime)
+        x0, theta, runtime
+    )
     assert res.info.status == ["solved", "solved"] == ref.info.status
     assert ref.info.sqp_iterations < 50
     assert float(res.info.kkt_error.max()) < 1e-9
@@ -401,7 +440,7 @@ def test_toy_nlp_equals_converged_sqp(variant, toy_nlp):
         assert counts["corridor"] > 0 and counts["v_box"] == 0
         assert res.info.slacks["corridor"].shape == (2, TOY_N, 1)
         assert res.info.slack.shape == ref.info.slack.shape == (2, TOY_N)
-        assert res.info.slack.abs().max() < 1e-9      # exact L1 penalty: no slack needed
+        assert res.info.slack.abs().max() < 1e-9  # exact L1 penalty: no slack needed
         assert res.info.active_lat_acc.shape == (2, TOY_N)
     else:
         assert res.info.slacks == {} and res.info.slack.shape == (2, TOY_N)
@@ -446,8 +485,12 @@ def test_toy_gradient_matches_finite_differences(toy_nlp):
     assert rel.max() < 1e-6, rel
     # a dict theta gives the same gradient
     toy_nlp.reset()
-    named = {"W_d": theta[:, 0].clone().requires_grad_(), "v_ref": theta[:, 1].clone(),
-             "W_rate": theta[:, 2:4].clone(), "gain": theta[:, 4].clone()}
+    named = {
+        "W_d": theta[:, 0].clone().requires_grad_(),
+        "v_ref": theta[:, 1].clone(),
+        "W_rate": theta[:, 2:4].clone(),
+        "gain": theta[:, 4].clone(),
+    }
     (g_wd,) = torch.autograd.grad(loss(toy_nlp(x0, named, runtime)).sum(), (named["W_d"],))
     assert torch.allclose(g_wd, gt[:, 0], rtol=1e-9, atol=1e-12)
 
@@ -467,8 +510,9 @@ def test_toy_warm_start_shift_and_sqpmethod(toy_nlp):
     warm = toy_nlp(x1, theta, later)
     assert warm.info.status == ["solved", "solved"]
     assert int(warm.info.iterations[0]) < cold.iterations
-    assert (warm.u[0] - torch.as_tensor(toy_nlp.nlp.unpack(cold.w, x1[0].numpy())[0])).abs(
-    ).max() < 1e-9
+    assert (
+        warm.u[0] - torch.as_tensor(toy_nlp.nlp.unpack(cold.w, x1[0].numpy())[0])
+    ).abs().max() < 1e-9
     # the shift tables move every quantity one stage (the last keeps its own)
     nlp = toy_nlp.nlp
     w = np.arange(nlp.nw, dtype=np.float64)
@@ -477,8 +521,9 @@ def test_toy_warm_start_shift_and_sqpmethod(toy_nlp):
     assert np.array_equal(u[:-1], u0[1:]) and np.array_equal(u[-1], u0[-1])
     assert np.array_equal(x[1:-1], x0_[2:]) and np.array_equal(x[-1], x0_[-1])
     # CasADi's SQP (exact Hessian, regularized where indefinite) finds the same optimum
-    sqp = NLPMPC(toy_problem(), solver="sqpmethod",
-                 solver_options={"convexify_strategy": "regularize"})
+    sqp = NLPMPC(
+        toy_problem(), solver="sqpmethod", solver_options={"convexify_strategy": "regularize"}
+    )
     assert (sqp(x0, theta, runtime).u - first.u).abs().max() < 1e-8
 
 
@@ -488,8 +533,13 @@ def test_dynamics_without_ode_refused():
 
     base = toy_problem()
     dyn = Dynamics(states=("d", "th"), inputs=("v", "w"), step=lambda x, u, p: x, dt=0.2)
-    problem = MPCProblem(dynamics=dyn, horizon=base.horizon, cost=base.cost,
-                         constraints=base.constraints, parameters=base.parameters)
+    problem = MPCProblem(
+        dynamics=dyn,
+        horizon=base.horizon,
+        cost=base.cost,
+        constraints=base.constraints,
+        parameters=base.parameters,
+    )
     with pytest.raises(InvalidInputError, match="ode="):
         NLPMPC(problem)
     with pytest.raises(InvalidInputError, match="vehicle"):

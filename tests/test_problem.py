@@ -85,8 +85,9 @@ def test_analytic_and_autodiff_jacobians_agree_and_match_finite_differences(trac
 
 def test_autodiff_jacobians_of_the_kinematic_car_match_finite_differences(track):
     pb = kinematic_car_problem(track)
-    x = torch.tensor([[[100.0, 0.5, 0.02, 12.0, 0.01], [400.0, -1.0, -0.03, 15.0, -0.02]]],
-                     dtype=F64)
+    x = torch.tensor(
+        [[[100.0, 0.5, 0.02, 12.0, 0.01], [400.0, -1.0, -0.03, 15.0, -0.02]]], dtype=F64
+    )
     u = torch.tensor([[[0.5, 0.1], [-1.0, -0.2]]], dtype=F64)
     xn, a, b = dynamics_jacobians(pb.dynamics, x, u, {})
     for k in range(2):
@@ -116,18 +117,30 @@ def double_integrator(horizon=8, **kw):
         acc, push = mx.unstack(u)
         return mx.stack([vel, acc + 0.1 * push - p["drag"] * vel])
 
-    cost = kw.pop("cost", (
-        LSQ("pos", states=("pos",), weight="W_pos", reference="target", stages=slice(1, None)),
-        LSQ("vel", states=("vel",), weight=0.1, stages=slice(1, None)),
-        LSQ("effort", inputs=("acc", "push"), weight="W_u"),
-        LSQ("jerk", inputs=("acc",), weight=0.5, rate=True, previous="acc_prev"),
-    ))
-    cons = kw.pop("constraints", (
-        Box("acc", inputs=("acc",), lower=-1.0, upper=1.0),
-        LinearRows("mix", Cx=[[1.0, 0.5]], lower=None, upper="pos_max", stages=slice(1, None)),
-        Nonlinear("energy", h=lambda x, u, p, mx: mx.stack([mx.unstack(x)[1] ** 2]), rows=1,
-                  upper=0.64, stages=slice(1, None), uses_inputs=False),
-    ))
+    cost = kw.pop(
+        "cost",
+        (
+            LSQ("pos", states=("pos",), weight="W_pos", reference="target", stages=slice(1, None)),
+            LSQ("vel", states=("vel",), weight=0.1, stages=slice(1, None)),
+            LSQ("effort", inputs=("acc", "push"), weight="W_u"),
+            LSQ("jerk", inputs=("acc",), weight=0.5, rate=True, previous="acc_prev"),
+        ),
+    )
+    cons = kw.pop(
+        "constraints",
+        (
+            Box("acc", inputs=("acc",), lower=-1.0, upper=1.0),
+            LinearRows("mix", Cx=[[1.0, 0.5]], lower=None, upper="pos_max", stages=slice(1, None)),
+            Nonlinear(
+                "energy",
+                h=lambda x, u, p, mx: mx.stack([mx.unstack(x)[1] ** 2]),
+                rows=1,
+                upper=0.64,
+                stages=slice(1, None),
+                uses_inputs=False,
+            ),
+        ),
+    )
     params = (
         Parameter("W_pos", 1.0, kind="learnable"),
         Parameter("target", 1.0, shape=(horizon, 1), kind="learnable"),
@@ -136,8 +149,14 @@ def double_integrator(horizon=8, **kw):
         Parameter("acc_prev", 0.0, shape=(1,), kind="runtime"),
         Parameter("pos_max", 1.5),
     )
-    return MPCProblem(dynamics=Dynamics(("pos", "vel"), ("acc", "push"), ode=ode, dt=0.2),
-                      horizon=horizon, cost=cost, constraints=cons, parameters=params, **kw)
+    return MPCProblem(
+        dynamics=Dynamics(("pos", "vel"), ("acc", "push"), ode=ode, dt=0.2),
+        horizon=horizon,
+        cost=cost,
+        constraints=cons,
+        parameters=params,
+        **kw,
+    )
 
 
 def declared_objective(x, u, p, acc_prev):
@@ -145,7 +164,7 @@ def declared_objective(x, u, p, acc_prev):
     w_pos, target, w_u = p["W_pos"], p["target"][..., 0], p["W_u"]
     c = (w_pos.unsqueeze(-1) * (x[:, 1:, 0] - target) ** 2).sum(-1)
     c = c + 0.1 * (x[:, 1:, 1] ** 2).sum(-1)
-    c = c + (w_u.unsqueeze(1) * u ** 2).sum((-1, -2))
+    c = c + (w_u.unsqueeze(1) * u**2).sum((-1, -2))
     prev = torch.cat((acc_prev, u[:, :-1, 0]), dim=1)
     return c + 0.5 * ((u[:, :, 0] - prev) ** 2).sum(-1)
 
@@ -186,16 +205,21 @@ def test_generic_layer_solves_the_declared_problem():
         for k in range(8):
             xs.append(pb.dynamics(xs[-1], u2[:, k], p))
         x2 = torch.stack(xs, 1)
-        ok = ((u2[..., 0].abs() <= 1) & ((x2[:, 1:, 0] + 0.5 * x2[:, 1:, 1]) <= 1.5).all(-1)
-              .unsqueeze(-1) & (x2[:, 1:, 1] ** 2 <= 0.64).all(-1).unsqueeze(-1)).all(-1)
+        ok = (
+            (u2[..., 0].abs() <= 1)
+            & ((x2[:, 1:, 0] + 0.5 * x2[:, 1:, 1]) <= 1.5).all(-1).unsqueeze(-1)
+            & (x2[:, 1:, 1] ** 2 <= 0.64).all(-1).unsqueeze(-1)
+        ).all(-1)
         c2 = declared_objective(x2, u2, p, runtime["acc_prev"])
         assert (c2[ok] >= base.detach()[ok] - 1e-9).all()
 
 
 @pytest.mark.parametrize("previous", [None, "acc_prev"])
 def test_rate_terms_couple_consecutive_inputs(previous):
-    cost = (LSQ("effort", inputs=("acc", "push"), weight=0.1),
-            LSQ("jerk", inputs=("acc",), weight=2.0, rate=True, previous=previous))
+    cost = (
+        LSQ("effort", inputs=("acc", "push"), weight=0.1),
+        LSQ("jerk", inputs=("acc",), weight=2.0, rate=True, previous=previous),
+    )
     pb = double_integrator(cost=cost, constraints=())
     mpc = LinearizedMPC(pb, LayerConfig(solver="daqp"))
     run = {"acc_prev": torch.tensor([[0.7]], dtype=F64)}
@@ -233,14 +257,18 @@ def test_per_stage_and_per_component_values_reach_the_qp():
     diag = torch.diagonal(qp.H[0])
     pos_part = torch.diagonal(2 * G[0].T @ G[0] + 2 * 0.1 * qp.G[0, 1:, 1].T @ qp.G[0, 1:, 1])
     extra = diag - pos_part
-    assert float(extra[1]) == pytest.approx(2 * 1.0, rel=1e-10)   # push_0
+    assert float(extra[1]) == pytest.approx(2 * 1.0, rel=1e-10)  # push_0
     assert float(extra[0]) == pytest.approx(2 * (0.2 + 0.5 + 0.5), rel=1e-10)  # acc_0
 
 
 def test_parametrization_changes_kinds_and_checks_names():
     pb = double_integrator()
-    mpc = LinearizedMPC(pb, parametrization=Parametrization(
-        learnable=("drag",), runtime=("acc_prev",), fixed={"target": 0.5}))
+    mpc = LinearizedMPC(
+        pb,
+        parametrization=Parametrization(
+            learnable=("drag",), runtime=("acc_prev",), fixed={"target": 0.5}
+        ),
+    )
     assert mpc.parametrization.learnable == ("drag",)
     assert mpc.parametrization.theta_size == 1
     with pytest.raises(UnknownOptionError, match="'nope'.*expected one of.*W_pos"):
@@ -251,8 +279,11 @@ def test_parametrization_changes_kinds_and_checks_names():
         Parametrization(learnable="drag")
     # the dynamics parameter is differentiated
     drag = torch.tensor([0.2], dtype=F64, requires_grad=True)
-    res = mpc(torch.tensor([[0.0, 1.0]], dtype=F64), {"drag": drag},
-              {"acc_prev": torch.zeros(1, 1, dtype=F64)})
+    res = mpc(
+        torch.tensor([[0.0, 1.0]], dtype=F64),
+        {"drag": drag},
+        {"acc_prev": torch.zeros(1, 1, dtype=F64)},
+    )
     (gd,) = torch.autograd.grad(res.x[:, -1, 0].sum(), drag)
     assert torch.isfinite(gd).all() and float(gd.abs()) > 0
 
@@ -276,13 +307,25 @@ def test_theta_as_one_tensor_in_declared_order():
 
 
 def test_soft_group_reports_slack_and_is_exact_when_feasible():
-    hard = double_integrator(constraints=(
-        Box("acc", inputs=("acc", "push"), lower=-1.0, upper=1.0),
-        Box("posbox", states=("pos",), lower=-0.2, upper=0.3, stages=slice(1, None)),))
-    soft = double_integrator(constraints=(
-        Box("acc", inputs=("acc", "push"), lower=-1.0, upper=1.0),
-        Box("posbox", states=("pos",), lower=-0.2, upper=0.3, stages=slice(1, None),
-            soft=Soft(l1=1e3, l2=10.0)),))
+    hard = double_integrator(
+        constraints=(
+            Box("acc", inputs=("acc", "push"), lower=-1.0, upper=1.0),
+            Box("posbox", states=("pos",), lower=-0.2, upper=0.3, stages=slice(1, None)),
+        )
+    )
+    soft = double_integrator(
+        constraints=(
+            Box("acc", inputs=("acc", "push"), lower=-1.0, upper=1.0),
+            Box(
+                "posbox",
+                states=("pos",),
+                lower=-0.2,
+                upper=0.3,
+                stages=slice(1, None),
+                soft=Soft(l1=1e3, l2=10.0),
+            ),
+        )
+    )
     run = {"acc_prev": torch.zeros(1, 1, dtype=F64)}
     theta = {"W_pos": 1.0, "target": torch.zeros(8, 1, dtype=F64)}
     inside = torch.tensor([[0.0, 0.0]], dtype=F64)
@@ -301,21 +344,47 @@ def test_soft_group_reports_slack_and_is_exact_when_feasible():
     torch.testing.assert_close(r.info.slacks["posbox"][0, :, 0], viol, rtol=0, atol=1e-8)
 
 
-@pytest.mark.parametrize(("kwargs", "exc", "words"), [
-    ({"cost": ()}, InvalidInputError, ["at least one cost term"]),
-    ({"cost": (LSQ("x", states=("nope",)),)}, InvalidInputError, ["unknown state", "'nope'"]),
-    ({"cost": (LSQ("x", states=("pos",), weight="W_missing"),)}, InvalidInputError,
-     ["undeclared parameter", "'W_missing'"]),
-    ({"constraints": (Box("b", states=("pos",), upper=1.0),)}, InvalidInputError,
-     ["stage 0", "start its stages at 1"]),
-    ({"constraints": (Box("b", states=("pos",), upper=1.0, stages=slice(20, None)),)},
-     InvalidInputError, ["select no stage"]),
-    ({"constraints": (Box("b", inputs=("acc",), upper=1.0), Box("b", inputs=("acc",),
-                                                                  lower=0.0))},
-     InvalidInputError, ["distinct names"]),
-    ({"constraints": (LinearRows("m", Cx=[[1.0, 2.0, 3.0]], upper=1.0, stages=slice(1, None)),)},
-     InvalidInputError, ["Cx needs 2 columns"]),
-])
+@pytest.mark.parametrize(
+    ("kwargs", "exc", "words"),
+    [
+        ({"cost": ()}, InvalidInputError, ["at least one cost term"]),
+        ({"cost": (LSQ("x", states=("nope",)),)}, InvalidInputError, ["unknown state", "'nope'"]),
+        (
+            {"cost": (LSQ("x", states=("pos",), weight="W_missing"),)},
+            InvalidInputError,
+            ["undeclared parameter", "'W_missing'"],
+        ),
+        (
+            {"constraints": (Box("b", states=("pos",), upper=1.0),)},
+            InvalidInputError,
+            ["stage 0", "start its stages at 1"],
+        ),
+        (
+            {"constraints": (Box("b", states=("pos",), upper=1.0, stages=slice(20, None)),)},
+            InvalidInputError,
+            ["select no stage"],
+        ),
+        (
+            {
+                "constraints": (
+                    Box("b", inputs=("acc",), upper=1.0),
+                    Box("b", inputs=("acc",), lower=0.0),
+                )
+            },
+            InvalidInputError,
+            ["distinct names"],
+        ),
+        (
+            {
+                "constraints": (
+                    LinearRows("m", Cx=[[1.0, 2.0, 3.0]], upper=1.0, stages=slice(1, None)),
+                )
+            },
+            InvalidInputError,
+            ["Cx needs 2 columns"],
+        ),
+    ],
+)
 def test_bad_declarations_raise(kwargs, exc, words):
     with pytest.raises(exc) as info:
         double_integrator(**kwargs)
@@ -339,10 +408,12 @@ def test_bad_pieces_raise():
 
 
 def test_linear_rows_equal_the_same_box():
-    a = double_integrator(constraints=(
-        Box("b", states=("pos",), upper=0.4, stages=slice(1, None)),))
-    b = double_integrator(constraints=(
-        LinearRows("b", Cx=np.array([[1.0, 0.0]]), upper=0.4, stages=slice(1, None)),))
+    a = double_integrator(
+        constraints=(Box("b", states=("pos",), upper=0.4, stages=slice(1, None)),)
+    )
+    b = double_integrator(
+        constraints=(LinearRows("b", Cx=np.array([[1.0, 0.0]]), upper=0.4, stages=slice(1, None)),)
+    )
     run = {"acc_prev": torch.zeros(2, 1, dtype=F64)}
     x0 = torch.tensor([[0.0, 0.5], [0.3, 0.0]], dtype=F64)
     theta = {"W_pos": 1.0, "target": torch.ones(8, 1, dtype=F64)}
@@ -354,11 +425,13 @@ def test_linear_rows_equal_the_same_box():
 
 def test_rate_term_previous_enters_stage_zero_wherever_it_is_listed():
     def g_of(stages):
-        cost = (LSQ("effort", inputs=("acc", "push"), weight=0.1),
-                LSQ("jerk", inputs=("acc",), weight=1.0, rate=True, previous="acc_prev",
-                    stages=stages))
-        mpc = LinearizedMPC(double_integrator(cost=cost, constraints=()),
-                            LayerConfig(solver="daqp"))
+        cost = (
+            LSQ("effort", inputs=("acc", "push"), weight=0.1),
+            LSQ("jerk", inputs=("acc",), weight=1.0, rate=True, previous="acc_prev", stages=stages),
+        )
+        mpc = LinearizedMPC(
+            double_integrator(cost=cost, constraints=()), LayerConfig(solver="daqp")
+        )
         theta = {"W_pos": 1.0, "target": torch.zeros(8, 1, dtype=F64)}
         run = {"acc_prev": torch.tensor([[5.0]], dtype=F64)}
         return mpc.condense(*_cold(mpc, torch.zeros(1, 2, dtype=F64), theta, run)).g[0]
@@ -368,9 +441,12 @@ def test_rate_term_previous_enters_stage_zero_wherever_it_is_listed():
 
 
 def test_value_shapes_are_checked_with_the_owner_named():
-    cost = (LSQ("pos", states=("pos",), weight=np.array([1.0]), reference=(0.5,),
-                stages=slice(1, None)),
-            LSQ("effort", inputs=("acc", "push"), weight=np.array([0.2, 1.0])))
+    cost = (
+        LSQ(
+            "pos", states=("pos",), weight=np.array([1.0]), reference=(0.5,), stages=slice(1, None)
+        ),
+        LSQ("effort", inputs=("acc", "push"), weight=np.array([0.2, 1.0])),
+    )
     pb = double_integrator(cost=cost, constraints=())
     mpc = LinearizedMPC(pb, LayerConfig(solver="daqp"))
     run = {"acc_prev": torch.zeros(1, 1, dtype=F64)}
@@ -386,5 +462,4 @@ def test_rate_term_declarations_are_checked():
     with pytest.raises(InvalidInputError, match="stage 0 alone needs previous="):
         double_integrator(cost=(LSQ("j", inputs=("acc",), rate=True, stages=0),))
     with pytest.raises(InvalidInputError, match="one per selected input"):
-        double_integrator(cost=(LSQ("j", inputs=("acc", "push"), rate=True,
-                                    previous="acc_prev"),))
+        double_integrator(cost=(LSQ("j", inputs=("acc", "push"), rate=True, previous="acc_prev"),))

@@ -66,8 +66,7 @@ def test_sweep_in_process_with_a_failing_point(tmp_path, monkeypatch):
     assert ok["status"] == "ok" and bad["status"].startswith("failed: InvalidInputError")
     assert "no lap(s) [11, 12]" in bad["status"] and bad["metrics"] is None
     run = out / "runs" / ok["point"]
-    for name in ("config.json", "checkpoint.pt", "metrics.json", "loss.png", "lap.png",
-                 "row.json"):
+    for name in ("config.json", "checkpoint.pt", "metrics.json", "loss.png", "lap.png", "row.json"):
         assert (run / name).is_file(), name
     assert not (out / "runs" / bad["point"]).exists()
     saved = json.loads((out / "results.json").read_text())
@@ -85,9 +84,21 @@ def test_interrupted_sweep_resumes_to_the_same_table(tmp_path):
     cfg = _config(tmp_path, "lr = [0.05, 0.1, 0.2]")
     whole = run_sweep(cfg, tmp_path / "whole", progress=False)
     out = tmp_path / "cut"
-    proc = subprocess.Popen([sys.executable, "-m", "lmpcil.cli", "sweep", "--config", str(cfg),
-                             "--out", str(out), "--no-progress"], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "lmpcil.cli",
+            "sweep",
+            "--config",
+            str(cfg),
+            "--out",
+            str(out),
+            "--no-progress",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     try:
         deadline = time.time() + 240
         while time.time() < deadline and not list((out / "runs").glob("*/row.json")):
@@ -141,8 +152,11 @@ def test_executor_in_process(monkeypatch):
     assert default_workers() == 1  # no Ray: one worker, in this process
     seen = []
     with Executor(1) as ex:
-        out = ex.map([(_twice, (1,), {}), (_twice, (-1,), {}), (_twice, (3,), {})],
-                     capture=True, on_result=lambda i, r: seen.append(i))
+        out = ex.map(
+            [(_twice, (1,), {}), (_twice, (-1,), {}), (_twice, (3,), {})],
+            capture=True,
+            on_result=lambda i, r: seen.append(i),
+        )
         assert out[0] == 2 and out[2] == 6 and isinstance(out[1], TaskFailure)
         assert "negative" in out[1].error and seen == [0, 1, 2]
         with pytest.raises(ValueError, match="negative"):

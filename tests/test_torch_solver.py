@@ -27,8 +27,15 @@ from lmpcil.problems.lane_keeping import QPMPC, MPCConfig, Parametrization
 from lmpcil.track import paper_track
 
 F64 = torch.float64
-DEVICES = ["cpu", pytest.param("cuda", marks=pytest.mark.skipif(
-    not torch.cuda.is_available(), reason="no CUDA GPU on this machine"))]
+DEVICES = [
+    "cpu",
+    pytest.param(
+        "cuda",
+        marks=pytest.mark.skipif(
+            not torch.cuda.is_available(), reason="no CUDA GPU on this machine"
+        ),
+    ),
+]
 
 
 @pytest.fixture(scope="module")
@@ -38,8 +45,9 @@ def track():
 
 def _bench_qp(track, batch, device="cpu"):
     problem = make_problem(track, batch, seed=batch)
-    mpc = QPMPC(track, config=MPCConfig(solver="daqp"),
-                parametrization=Parametrization(learnable=LEARNABLE))
+    mpc = QPMPC(
+        track, config=MPCConfig(solver="daqp"), parametrization=Parametrization(learnable=LEARNABLE)
+    )
     x0, p = mpc.resolve(problem.x0, problem.theta)
     xbar, ubar = mpc.linearization_point(x0, p)
     qp = mpc.condense(x0, xbar, ubar, p)
@@ -83,8 +91,11 @@ def test_torch_solver_gradients_equal_daqp_path(track):
     problem = make_problem(track, 16, seed=3)
     grads = []
     for solver in ("torch", "daqp"):
-        mpc = QPMPC(track, config=MPCConfig(solver=solver),
-                    parametrization=Parametrization(learnable=LEARNABLE))
+        mpc = QPMPC(
+            track,
+            config=MPCConfig(solver=solver),
+            parametrization=Parametrization(learnable=LEARNABLE),
+        )
         theta = problem.theta.clone().requires_grad_(True)
         res = mpc(problem.x0, theta)
         lane = res.info.active_lane.any(-1)
@@ -113,8 +124,7 @@ def test_warm_active_set_along_a_full_lap(track, solver):
             if k % 50 == 0:  # the same QP solved cold: the same, certified answer
                 x0, p = warm.resolve(x, theta)
                 qp = warm.condense(x0, *warm.last_linearization, p)
-                v, _, info = kkt_solve(make_backend("daqp"), qp.H, qp.g, qp.C, qp.lower,
-                                       qp.upper)
+                v, _, info = kkt_solve(make_backend("daqp"), qp.H, qp.g, qp.C, qp.lower, qp.upper)
                 assert info.status == ["solved"]
                 assert float((v[:, :20] - res.u[:, :, 0]).abs().max()) < 1e-10
             xp = plant.step(xp, res.u0)
@@ -140,8 +150,11 @@ def test_recursive_and_block_elimination_agree(batch):
     u = torch.randn(batch, n * nu, generator=g, dtype=F64)
     xs = [x0]
     for k in range(n):
-        xs.append((a[:, k] @ xs[-1].unsqueeze(-1)).squeeze(-1)
-                  + (bm[:, k] @ u[:, k * nu:(k + 1) * nu].unsqueeze(-1)).squeeze(-1) + c[:, k])
+        xs.append(
+            (a[:, k] @ xs[-1].unsqueeze(-1)).squeeze(-1)
+            + (bm[:, k] @ u[:, k * nu : (k + 1) * nu].unsqueeze(-1)).squeeze(-1)
+            + c[:, k]
+        )
     pred = z2 + (g2 @ u.unsqueeze(1).unsqueeze(-1)).squeeze(-1)
     torch.testing.assert_close(pred, torch.stack(xs, 1), rtol=1e-10, atol=1e-10)
 

@@ -35,9 +35,7 @@ def check_last_dim(x: torch.Tensor, n: int, name: str, what: str = "") -> torch.
     """Raise unless ``x`` has shape ``(..., n)`` with at least one dimension."""
     if x.ndim == 0 or x.shape[-1] != n:
         extra = f" ({what})" if what else ""
-        raise InvalidInputError(
-            f"{name} must have shape (..., {n}){extra}, got {tuple(x.shape)}"
-        )
+        raise InvalidInputError(f"{name} must have shape (..., {n}){extra}, got {tuple(x.shape)}")
     return x
 
 

@@ -72,8 +72,16 @@ from .model import DELTA, NX, TH, VY, D, FrenetBicycle, R, S, VehicleParams
 from .problems.lane_keeping import QPMPC, MPCConfig, Parametrization
 
 LEARNABLE = ("W_d", "dbar", "W_th", "W_dd", "W_N", "dbar_N")
-BACKENDS = ("kkt", "kkt-daqp", "kkt-osqp", "kkt-torch", "cvxpylayers", "osqp.nn.torch",
-            "proxsuite", "qpth")
+BACKENDS = (
+    "kkt",
+    "kkt-daqp",
+    "kkt-osqp",
+    "kkt-torch",
+    "cvxpylayers",
+    "osqp.nn.torch",
+    "proxsuite",
+    "qpth",
+)
 LANE_WIDTH = 4.5
 FD_STEP = 1e-6
 OSQP_NN_EPS = 1e-7
@@ -100,8 +108,13 @@ class Problem:
         return (u0 * self.w).sum()
 
 
-def make_problem(track, batch: int, seed: int = 0, vehicle: VehicleParams | None = None,
-                 lane_width: float = LANE_WIDTH) -> Problem:
+def make_problem(
+    track,
+    batch: int,
+    seed: int = 0,
+    vehicle: VehicleParams | None = None,
+    lane_width: float = LANE_WIDTH,
+) -> Problem:
     """Sample ``batch`` states along ``track`` and cost parameters (seeded).
 
     About a third of the states lie 0.3-0.6 m inside a lane edge heading outward (up to
@@ -128,20 +141,29 @@ def make_problem(track, batch: int, seed: int = 0, vehicle: VehicleParams | None
     x0[:, VY] = rng.normal(0.0, 0.05, batch)
     x0[:, R] = kappa * vx + rng.normal(0.0, 0.01, batch)
     x0[:, S], x0[:, D], x0[:, TH] = s, d, th
-    x0[:, DELTA] = (np.array([vehicle.steady_state_steering(1.0)]) * kappa
-                    + rng.normal(0.0, 0.005, batch))
-    theta = np.column_stack((
-        rng.uniform(0.5, 2.0, batch), rng.uniform(-1.0, 1.0, batch),
-        rng.uniform(0.5, 2.0, batch), rng.uniform(5.0, 20.0, batch),
-        rng.uniform(1.0, 5.0, batch), rng.uniform(-1.0, 1.0, batch),
-    ))
+    x0[:, DELTA] = np.array([vehicle.steady_state_steering(1.0)]) * kappa + rng.normal(
+        0.0, 0.005, batch
+    )
+    theta = np.column_stack(
+        (
+            rng.uniform(0.5, 2.0, batch),
+            rng.uniform(-1.0, 1.0, batch),
+            rng.uniform(0.5, 2.0, batch),
+            rng.uniform(5.0, 20.0, batch),
+            rng.uniform(1.0, 5.0, batch),
+            rng.uniform(-1.0, 1.0, batch),
+        )
+    )
     beyond = rng.uniform(size=batch) < 1.0 / 8.0
     beyond[0] = False
     theta[beyond, 1] = side[beyond] * 2.6
     theta[beyond, 5] = side[beyond] * 2.6
     w = rng.normal(size=(batch, 1))
-    return Problem(torch.as_tensor(x0, dtype=DTYPE), torch.as_tensor(theta, dtype=DTYPE),
-                   torch.as_tensor(w, dtype=DTYPE))
+    return Problem(
+        torch.as_tensor(x0, dtype=DTYPE),
+        torch.as_tensor(theta, dtype=DTYPE),
+        torch.as_tensor(w, dtype=DTYPE),
+    )
 
 
 def _make_mpc(track, horizon: int, **config) -> QPMPC:
@@ -183,8 +205,9 @@ def finite_difference_grad(mpc: QPMPC, problem: Problem, step: float = FD_STEP) 
 class _Layer:
     """A backend under test: ``forward(x0, theta) -> u0`` (B, 1) and ``reset()``."""
 
-    def __init__(self, forward: Callable, reset: Callable[[], None],
-                 backward_ctx: Callable | None = None):
+    def __init__(
+        self, forward: Callable, reset: Callable[[], None], backward_ctx: Callable | None = None
+    ):
         self.forward, self.reset = forward, reset
         self.backward_ctx = backward_ctx
 
@@ -268,8 +291,9 @@ def _qpth_layer(track, horizon: int) -> _Layer:
         G = torch.cat((qp.C[:, :, :] * fin_u.unsqueeze(-1), -qp.C * fin_l.unsqueeze(-1)), 1)
         h = torch.cat((torch.where(fin_u, qp.upper, 1.0), torch.where(fin_l, -qp.lower, 1.0)), 1)
         e = torch.empty(0, dtype=DTYPE)
-        v = QPFunction(verbose=-1, solver=QPSolvers.PDIPM_BATCHED, maxIter=40)(qp.H, qp.g, G, h,
-                                                                             e, e)
+        v = QPFunction(verbose=-1, solver=QPSolvers.PDIPM_BATCHED, maxIter=40)(
+            qp.H, qp.g, G, h, e, e
+        )
         return v[:, :1]
 
     return _Layer(forward, mpc.reset)
@@ -296,8 +320,10 @@ def _qpth_note() -> str | None:
     try:
         import qpth.qp  # noqa: F401
     except Exception as exc:  # noqa: BLE001 - any import failure is a note, not an error
-        return (f"qpth unavailable ({type(exc).__name__}: {exc}); install it with "
-                "pip install --no-deps qpth")
+        return (
+            f"qpth unavailable ({type(exc).__name__}: {exc}); install it with "
+            "pip install --no-deps qpth"
+        )
     return None
 
 
@@ -332,12 +358,16 @@ def kinematic_car_times(track, batch: int = 128, horizon: int = 20, repeats: int
     x0[:, 0] = torch.rand(batch, generator=g, dtype=DTYPE) * float(track.length)
     x0[:, 1] = torch.rand(batch, generator=g, dtype=DTYPE) * 2 - 1
     x0[:, 3] = 10 + 4 * torch.rand(batch, generator=g, dtype=DTYPE)
-    runtime = {"v_ref": torch.full((batch, horizon, 1), 12.0, dtype=DTYPE),
-               "a_prev": torch.zeros(batch, 1, dtype=DTYPE)}
+    runtime = {
+        "v_ref": torch.full((batch, horizon, 1), 12.0, dtype=DTYPE),
+        "a_prev": torch.zeros(batch, 1, dtype=DTYPE),
+    }
     fw, bw = [], []
     for i in range(repeats + 1):
-        theta = {"W_d": torch.ones(batch, dtype=DTYPE, requires_grad=True),
-                 "d_ref": torch.zeros(batch, dtype=DTYPE, requires_grad=True)}
+        theta = {
+            "W_d": torch.ones(batch, dtype=DTYPE, requires_grad=True),
+            "d_ref": torch.zeros(batch, dtype=DTYPE, requires_grad=True),
+        }
         mpc.reset()
         t0 = time.perf_counter()
         res = mpc(x0, theta, runtime)
@@ -347,8 +377,11 @@ def kinematic_car_times(track, batch: int = 128, horizon: int = 20, repeats: int
         if i:  # the first call compiles torch.func's transforms
             fw.append((t1 - t0) * 1e3)
             bw.append((t2 - t1) * 1e3)
-    return {"forward_ms": statistics.median(fw), "backward_ms": statistics.median(bw),
-            "repeats": repeats}
+    return {
+        "forward_ms": statistics.median(fw),
+        "backward_ms": statistics.median(bw),
+        "repeats": repeats,
+    }
 
 
 def _proxsuite_note() -> str | None:
@@ -380,8 +413,15 @@ def _one_call(layer: _Layer, problem: Problem) -> tuple[float, float, torch.Tens
     return (t1 - t0) * 1e3, (t3 - t2) * 1e3, theta.grad.detach().clone()
 
 
-def _measure(name: str, track, horizon: int, problem: Problem, grad_fd: torch.Tensor,
-             repeats: int, budget_s: float) -> dict:
+def _measure(
+    name: str,
+    track,
+    horizon: int,
+    problem: Problem,
+    grad_fd: torch.Tensor,
+    repeats: int,
+    budget_s: float,
+) -> dict:
     """Time one backend on one cell; the row's measured keys (``error`` if it failed)."""
     variants: list[dict] = [{}]
     if name == "osqp.nn.torch":
@@ -395,8 +435,7 @@ def _measure(name: str, track, horizon: int, problem: Problem, grad_fd: torch.Te
             failures.append(f"{options or ''} {type(exc).__name__}: {exc}"[:300].strip())
             continue
         err = float(torch.linalg.norm(grad - grad_fd) / torch.linalg.norm(grad_fd))
-        row = {"forward_ms": fw, "backward_ms": bw, "grad_rel_err": err, "repeats": reps,
-               **options}
+        row = {"forward_ms": fw, "backward_ms": bw, "grad_rel_err": err, "repeats": reps, **options}
         if failures:
             row["failed_first"] = failures
         return row
@@ -517,9 +556,8 @@ def _sparse_qp(model: FrenetBicycle, x0, xbar, ubar, p, cfg: MPCConfig, vehicle)
         lo[neq + NX * k + D], up[neq + NX * k + D] = -half, half
         lo[neq + NX * k + DELTA] = -vehicle.delta_max
         up[neq + NX * k + DELTA] = vehicle.delta_max
-    lo[neq + nxv:], up[neq + nxv:] = -vehicle.delta_rate_max, vehicle.delta_rate_max
-    return (pd, q, np.array(data), np.array(rows), np.array(cols), lo, up,
-            (neq + nv, nv))
+    lo[neq + nxv :], up[neq + nxv :] = -vehicle.delta_rate_max, vehicle.delta_rate_max
+    return (pd, q, np.array(data), np.array(rows), np.array(cols), lo, up, (neq + nv, nv))
 
 
 def sparse_vs_condensed(closed_loop: dict, eps: float = 1e-6, qps: int = 100) -> dict:
@@ -535,8 +573,14 @@ def sparse_vs_condensed(closed_loop: dict, eps: float = 1e-6, qps: int = 100) ->
 
     mpc, theta = closed_loop["mpc"], closed_loop["theta"]
     cfg, vehicle, model = mpc.config, mpc.vehicle, mpc.model
-    settings = {"verbose": False, "polishing": False, "warm_starting": True, "eps_abs": eps,
-                "eps_rel": eps, "max_iter": 20000}
+    settings = {
+        "verbose": False,
+        "polishing": False,
+        "warm_starting": True,
+        "eps_abs": eps,
+        "eps_rel": eps,
+        "max_iter": 20000,
+    }
     sparse_s, cond_s, daqp_s, assemble_s, cond_build_s, diffs = [], [], [], [], [], []
     sparse_it, cond_it = [], []
     sp_solver: Any = None
@@ -548,8 +592,7 @@ def sparse_vs_condensed(closed_loop: dict, eps: float = 1e-6, qps: int = 100) ->
     for x0, xbar, ubar, _ in closed_loop["records"][:qps]:
         p = mpc.parametrization.resolve(theta, 1)
         t0 = time.perf_counter()
-        pd, q, data, rows, cols, lo, up, shape = _sparse_qp(model, x0, xbar, ubar, p, cfg,
-                                                            vehicle)
+        pd, q, data, rows, cols, lo, up, shape = _sparse_qp(model, x0, xbar, ubar, p, cfg, vehicle)
         assemble_s.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
         qp = mpc.condense(x0, xbar, ubar, p)
@@ -560,16 +603,25 @@ def sparse_vs_condensed(closed_loop: dict, eps: float = 1e-6, qps: int = 100) ->
             a_csc = sp.csc_matrix((np.arange(1.0, len(data) + 1), (rows, cols)), shape=shape)
             perm = a_csc.data.astype(int) - 1
             sp_solver = osqp.OSQP()
-            sp_solver.setup(sp.diags(pd, format="csc"), q,
-                            sp.csc_matrix((data[perm], a_csc.indices, a_csc.indptr), shape=shape),
-                            lo, up, **settings)
+            sp_solver.setup(
+                sp.diags(pd, format="csc"),
+                q,
+                sp.csc_matrix((data[perm], a_csc.indices, a_csc.indptr), shape=shape),
+                lo,
+                up,
+                **settings,
+            )
             cd_solver = osqp.OSQP()
             # Dense patterns (explicit zeros kept), as lmpcil.mpc.backends.OSQPBackend sets them up.
             c_rows, c_cols = np.tile(np.arange(3 * n), n), np.repeat(np.arange(n), 3 * n)
-            cd_solver.setup(sp.csc_matrix((H[ut], ut), shape=(n, n)),
-                            g, sp.csc_matrix((C.T.reshape(-1), (c_rows, c_cols)),
-                                             shape=(3 * n, n)),
-                            cl, cu, **settings)
+            cd_solver.setup(
+                sp.csc_matrix((H[ut], ut), shape=(n, n)),
+                g,
+                sp.csc_matrix((C.T.reshape(-1), (c_rows, c_cols)), shape=(3 * n, n)),
+                cl,
+                cu,
+                **settings,
+            )
             res_s, res_c = sp_solver.solve(), cd_solver.solve()
         else:
             t0 = time.perf_counter()
@@ -577,8 +629,13 @@ def sparse_vs_condensed(closed_loop: dict, eps: float = 1e-6, qps: int = 100) ->
             res_s = sp_solver.solve()
             sparse_s.append(time.perf_counter() - t0)
             t0 = time.perf_counter()
-            cd_solver.update(Px=np.ascontiguousarray(H[ut]), q=g,
-                             Ax=np.ascontiguousarray(C.T.reshape(-1)), l=cl, u=cu)
+            cd_solver.update(
+                Px=np.ascontiguousarray(H[ut]),
+                q=g,
+                Ax=np.ascontiguousarray(C.T.reshape(-1)),
+                l=cl,
+                u=cu,
+            )
             res_c = cd_solver.solve()
             cond_s.append(time.perf_counter() - t0)
             sparse_it.append(res_s.info.iter)
@@ -587,12 +644,18 @@ def sparse_vs_condensed(closed_loop: dict, eps: float = 1e-6, qps: int = 100) ->
         t0 = time.perf_counter()
         xd, *_ = daqp.solve(H, g, gd, np.concatenate((cu, -cl)))
         daqp_s.append(time.perf_counter() - t0)
-        u_sparse = res_s.x[NX * (n + 1):]
-        diffs.append(max(float(np.abs(u_sparse - res_c.x).max()),
-                         float(np.abs(np.asarray(xd) - res_c.x).max())))
+        u_sparse = res_s.x[NX * (n + 1) :]
+        diffs.append(
+            max(
+                float(np.abs(u_sparse - res_c.x).max()),
+                float(np.abs(np.asarray(xd) - res_c.x).max()),
+            )
+        )
     return {
-        "sparse_vars": int(shape[1]), "sparse_rows": int(shape[0]),
-        "condensed_vars": n, "condensed_rows": 3 * n,
+        "sparse_vars": int(shape[1]),
+        "sparse_rows": int(shape[0]),
+        "condensed_vars": n,
+        "condensed_rows": 3 * n,
         "sparse_solve_ms": 1e3 * statistics.median(sparse_s),
         "condensed_solve_ms": 1e3 * statistics.median(cond_s),
         "condensed_daqp_ms": 1e3 * statistics.median(daqp_s),
@@ -600,7 +663,9 @@ def sparse_vs_condensed(closed_loop: dict, eps: float = 1e-6, qps: int = 100) ->
         "condensed_osqp_iters": statistics.median(cond_it),
         "sparse_assembly_ms_numpy_loops": 1e3 * statistics.median(assemble_s),
         "condense_torch_ms": 1e3 * statistics.median(cond_build_s),
-        "max_solution_diff": max(diffs), "qps": len(cond_s), "eps": eps,
+        "max_solution_diff": max(diffs),
+        "qps": len(cond_s),
+        "eps": eps,
     }
 
 
@@ -608,9 +673,15 @@ def sparse_vs_condensed(closed_loop: dict, eps: float = 1e-6, qps: int = 100) ->
 def _machine() -> dict:
     import osqp
 
-    info = {"platform": platform.platform(), "processor": platform.processor(),
-            "python": platform.python_version(), "cpus": os.cpu_count(),
-            "torch": torch.__version__, "numpy": np.__version__, "osqp": osqp.__version__}
+    info = {
+        "platform": platform.platform(),
+        "processor": platform.processor(),
+        "python": platform.python_version(),
+        "cpus": os.cpu_count(),
+        "torch": torch.__version__,
+        "numpy": np.__version__,
+        "osqp": osqp.__version__,
+    }
     for mod in ("cvxpylayers", "cvxpy", "proxsuite", "daqp"):
         try:
             info[mod] = getattr(__import__(mod), "__version__", "?")
@@ -619,8 +690,14 @@ def _machine() -> dict:
     return info
 
 
-def training_step_times(track, diffs: Sequence[str] = ("kkt", "cvxpylayers"), batch: int = 10,
-                        steps: int = 100, t_start: int = 50, repeats: int = 2) -> list[dict]:
+def training_step_times(
+    track,
+    diffs: Sequence[str] = ("kkt", "cvxpylayers"),
+    batch: int = 10,
+    steps: int = 100,
+    t_start: int = 50,
+    repeats: int = 2,
+) -> list[dict]:
     """Time one MPC-BCO training step (closed-loop rollout + BPTT + Adam) per backward method.
 
     Batch ``batch`` windows of ``steps`` steps (the paper's 10 s at 0.1 s), BPTT from
@@ -648,23 +725,42 @@ def training_step_times(track, diffs: Sequence[str] = ("kkt", "cvxpylayers"), ba
         for _ in range(repeats):
             t0 = time.perf_counter()
             opt.zero_grad()
-            loss = imitation_loss(rollout(policy, plant, x0, steps, t_start, "model", model),
-                                  d_ref, t_start)
+            loss = imitation_loss(
+                rollout(policy, plant, x0, steps, t_start, "model", model), d_ref, t_start
+            )
             loss.backward()
             opt.step()
             times.append(time.perf_counter() - t0)
-        rows.append({"backend": f"train-step-{diff}", "batch": batch, "horizon": 20,
-                     "forward_ms": None, "backward_ms": None, "grad_rel_err": None,
-                     "step_ms": 1e3 * float(np.median(times)), "rollout_steps": steps,
-                     "bptt_from_step": t_start, "repeats": repeats})
+        rows.append(
+            {
+                "backend": f"train-step-{diff}",
+                "batch": batch,
+                "horizon": 20,
+                "forward_ms": None,
+                "backward_ms": None,
+                "grad_rel_err": None,
+                "step_ms": 1e3 * float(np.median(times)),
+                "rollout_steps": steps,
+                "bptt_from_step": t_start,
+                "repeats": repeats,
+            }
+        )
     return rows
 
 
-def run_benchmark(out: str | Path, batches: Sequence[int] = (1, 10, 128, 1024),
-                  horizons: Sequence[int] = (10, 20, 40), repeats: int = 15,
-                  backends: Sequence[str] = BACKENDS, progress: bool = True,
-                  quick: bool = False, seed: int = 0, budget_s: float = CELL_BUDGET_S,
-                  closed_loop_steps: int = 200, train_steps: int = 100) -> list[dict]:
+def run_benchmark(
+    out: str | Path,
+    batches: Sequence[int] = (1, 10, 128, 1024),
+    horizons: Sequence[int] = (10, 20, 40),
+    repeats: int = 15,
+    backends: Sequence[str] = BACKENDS,
+    progress: bool = True,
+    quick: bool = False,
+    seed: int = 0,
+    budget_s: float = CELL_BUDGET_S,
+    closed_loop_steps: int = 200,
+    train_steps: int = 100,
+) -> list[dict]:
     """Run the benchmark grid and write the rows (a JSON list) to ``out``.
 
     Parameters
@@ -704,22 +800,30 @@ def run_benchmark(out: str | Path, batches: Sequence[int] = (1, 10, 128, 1024),
         repeats = min(repeats, 2)
         closed_loop_steps = min(closed_loop_steps, 30)
         budget_s = min(budget_s, 2.0)
-    notes = [f"osqp.nn.torch: if it raises at eps {OSQP_NN_EPS} (it ignores max_iter), it is "
-             f"retried at {OSQP_NN_EPS_FALLBACK}; the row's 'eps' is the one measured",
-             "forward_ms includes linearization and condensing; every forward is a cold start "
-             "(reset before each repeat)",
-             "torch.set_num_threads(1) during the run",
-             f"grad_fd: central differences, step {FD_STEP}, of the kkt pipeline with the "
-             f"{REF_SOLVER} forward (exact active set, polished to round-off)",
-             f"osqp.nn.torch: eps_abs = eps_rel = {OSQP_NN_EPS}, joblib threads "
-             f"(n_jobs = cpu_count = {os.cpu_count()})"]
+    notes = [
+        f"osqp.nn.torch: if it raises at eps {OSQP_NN_EPS} (it ignores max_iter), it is "
+        f"retried at {OSQP_NN_EPS_FALLBACK}; the row's 'eps' is the one measured",
+        "forward_ms includes linearization and condensing; every forward is a cold start "
+        "(reset before each repeat)",
+        "torch.set_num_threads(1) during the run",
+        f"grad_fd: central differences, step {FD_STEP}, of the kkt pipeline with the "
+        f"{REF_SOLVER} forward (exact active set, polished to round-off)",
+        f"osqp.nn.torch: eps_abs = eps_rel = {OSQP_NN_EPS}, joblib threads "
+        f"(n_jobs = cpu_count = {os.cpu_count()})",
+    ]
     backends = list(backends)
     optional = {
-        "qpth": (_qpth_note, "qpth: QPFunction(PDIPM_BATCHED, maxIter 40), fed the same "
-                 "condensed QP as G v <= h (infinite bounds as 0 v <= 1)"),
-        "proxsuite": (_proxsuite_note, "proxsuite: QPFunction defaults (eps 1e-9, omp_parallel "
-                      "False); its backward runs with torch default dtype float64 (it allocates "
-                      "gradients without a dtype)"),
+        "qpth": (
+            _qpth_note,
+            "qpth: QPFunction(PDIPM_BATCHED, maxIter 40), fed the same "
+            "condensed QP as G v <= h (infinite bounds as 0 v <= 1)",
+        ),
+        "proxsuite": (
+            _proxsuite_note,
+            "proxsuite: QPFunction defaults (eps 1e-9, omp_parallel "
+            "False); its backward runs with torch default dtype float64 (it allocates "
+            "gradients without a dtype)",
+        ),
     }
     for name, (missing, used) in optional.items():  # optional peers: measured, or a note why not
         if name in backends:
@@ -732,8 +836,9 @@ def run_benchmark(out: str | Path, batches: Sequence[int] = (1, 10, 128, 1024),
     torch.set_num_threads(1)
     rows: list[dict] = []
     cells = [(b, n) for n in horizons for b in batches]
-    bar = tqdm(total=len(cells) * (len(backends) + 1) + 1, disable=not progress,
-               desc="lmpcil bench")
+    bar = tqdm(
+        total=len(cells) * (len(backends) + 1) + 1, disable=not progress, desc="lmpcil bench"
+    )
     try:
         for batch, horizon in cells:
             problem = make_problem(track, batch, seed=seed + 1000 * horizon + batch)
@@ -749,39 +854,84 @@ def run_benchmark(out: str | Path, batches: Sequence[int] = (1, 10, 128, 1024),
             bar.update(1)
             for name in backends:
                 bar.set_postfix_str(f"B={batch} N={horizon} {name}")
-                row = {"backend": name, "batch": batch, "horizon": horizon,
-                       "forward_ms": None, "backward_ms": None, "grad_rel_err": None,
-                       "repeats": 0, "n_active_lane": n_active, "n_rate_saturated_u0": n_sat,
-                       "grad_fd_norm": float(torch.linalg.norm(grad_fd))}
+                row = {
+                    "backend": name,
+                    "batch": batch,
+                    "horizon": horizon,
+                    "forward_ms": None,
+                    "backward_ms": None,
+                    "grad_rel_err": None,
+                    "repeats": 0,
+                    "n_active_lane": n_active,
+                    "n_rate_saturated_u0": n_sat,
+                    "grad_fd_norm": float(torch.linalg.norm(grad_fd)),
+                }
                 row.update(_measure(name, track, horizon, problem, grad_fd, repeats, budget_s))
                 rows.append(row)
                 bar.update(1)
         bar.set_postfix_str("closed loop")
         cl = closed_loop_step_times(track, steps=closed_loop_steps)
-        rows.append({"backend": "kkt-closed-loop-step", "batch": 1, "horizon": 20,
-                     "forward_ms": cl["median_ms"], "backward_ms": None, "grad_rel_err": None,
-                     "p90_ms": cl["p90_ms"], "first_call_ms": cl["first_call_ms"],
-                     "steps": cl["steps"], "plant": cl["plant"], "final_d": cl["final_d"],
-                     "warm_active_set_share": cl["warm_active_set_share"],
-                     "repeats": cl["steps"] - 1})
+        rows.append(
+            {
+                "backend": "kkt-closed-loop-step",
+                "batch": 1,
+                "horizon": 20,
+                "forward_ms": cl["median_ms"],
+                "backward_ms": None,
+                "grad_rel_err": None,
+                "p90_ms": cl["p90_ms"],
+                "first_call_ms": cl["first_call_ms"],
+                "steps": cl["steps"],
+                "plant": cl["plant"],
+                "final_d": cl["final_d"],
+                "warm_active_set_share": cl["warm_active_set_share"],
+                "repeats": cl["steps"] - 1,
+            }
+        )
         ps = plant_step_times(track, steps=max(closed_loop_steps, 30))
-        rows.append({"backend": "plant-step", "batch": 1, "horizon": None,
-                     "forward_ms": ps["median_ms"], "backward_ms": None, "grad_rel_err": None,
-                     "plant": "lmpcil.plant.NonlinearPlant", "repeats": ps["steps"] - 1})
+        rows.append(
+            {
+                "backend": "plant-step",
+                "batch": 1,
+                "horizon": None,
+                "forward_ms": ps["median_ms"],
+                "backward_ms": None,
+                "grad_rel_err": None,
+                "plant": "lmpcil.plant.NonlinearPlant",
+                "repeats": ps["steps"] - 1,
+            }
+        )
         kc_batch = max(b for b in batches)
         kc_batch = 128 if 128 in batches else kc_batch
         kc = kinematic_car_times(track, batch=kc_batch, repeats=min(repeats, 7))
-        rows.append({"backend": "kinematic-car", "batch": kc_batch, "horizon": 20,
-                     "grad_rel_err": None, **kc})
+        rows.append(
+            {
+                "backend": "kinematic-car",
+                "batch": kc_batch,
+                "horizon": 20,
+                "grad_rel_err": None,
+                **kc,
+            }
+        )
         svc = sparse_vs_condensed(cl, qps=min(100, closed_loop_steps))
-        rows.append({"backend": "osqp-sparse-vs-condensed", "batch": 1, "horizon": 20,
-                     "forward_ms": svc["condensed_solve_ms"], "backward_ms": None,
-                     "grad_rel_err": None, "repeats": svc["qps"], **svc})
+        rows.append(
+            {
+                "backend": "osqp-sparse-vs-condensed",
+                "batch": 1,
+                "horizon": 20,
+                "forward_ms": svc["condensed_solve_ms"],
+                "backward_ms": None,
+                "grad_rel_err": None,
+                "repeats": svc["qps"],
+                **svc,
+            }
+        )
         bar.update(1)
         bar.set_postfix_str("training step")
         steps = min(train_steps, 20) if quick else train_steps
-        rows.extend(training_step_times(track, steps=steps, t_start=steps // 2,
-                                        repeats=1 if quick else 2))
+        rows.extend(
+            training_step_times(track, steps=steps, t_start=steps // 2, repeats=1 if quick else 2)
+        )
     finally:
         bar.close()
         torch.set_num_threads(old_threads)
@@ -791,10 +941,18 @@ def run_benchmark(out: str | Path, batches: Sequence[int] = (1, 10, 128, 1024),
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     write_json(out, rows, indent=1)
-    meta = {"machine": _machine(), "torch_threads": 1, "restored_torch_threads": old_threads,
-            "seed": seed, "repeats_max": repeats, "cell_budget_s": budget_s,
-            "backends": list(backends), "lane_width": LANE_WIDTH, "learnable": LEARNABLE,
-            "notes": notes}
+    meta = {
+        "machine": _machine(),
+        "torch_threads": 1,
+        "restored_torch_threads": old_threads,
+        "seed": seed,
+        "repeats_max": repeats,
+        "cell_budget_s": budget_s,
+        "backends": list(backends),
+        "lane_width": LANE_WIDTH,
+        "learnable": LEARNABLE,
+        "notes": notes,
+    }
     write_json(out.with_name(out.name + ".meta.json"), meta, indent=1)
     return rows
 
@@ -823,9 +981,11 @@ def _total(r) -> float | None:
 
 def summarize(rows: list[dict]) -> str:
     """Markdown table of the rows plus the headline ratios (batch 128, N = 20)."""
-    lines = ["| backend | batch | N | forward ms | backward ms | fwd+bwd ms | grad rel. err | "
-             "repeats | active-lane elems |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| backend | batch | N | forward ms | backward ms | fwd+bwd ms | grad rel. err | "
+        "repeats | active-lane elems |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     grid = [r for r in rows if r["backend"] in BACKENDS]
     grid.sort(key=lambda r: (r["horizon"], r["batch"], BACKENDS.index(r["backend"])))
     for r in grid:
@@ -847,14 +1007,23 @@ def summarize(rows: list[dict]) -> str:
         kkt = _cell(rows, "kkt", bh, nh)
         kt = _total(kkt)
         out.append(f"Headline (batch {bh}, N = {nh}):")
-        for peer in ("cvxpylayers", "osqp.nn.torch", "proxsuite", "qpth", "kkt-daqp",
-                     "kkt-osqp", "kkt-torch"):
+        for peer in (
+            "cvxpylayers",
+            "osqp.nn.torch",
+            "proxsuite",
+            "qpth",
+            "kkt-daqp",
+            "kkt-osqp",
+            "kkt-torch",
+        ):
             pr = _cell(rows, peer, bh, nh)
             pt = _total(pr)
             if pt is not None and kt:
                 eps = f" at eps {pr['eps']:g}" if "eps" in pr else ""
-                out.append(f"- (forward+backward) {peer}{eps} / kkt: {pt / kt:.2f}x "
-                           f"({pt:.1f} ms vs {kt:.1f} ms)")
+                out.append(
+                    f"- (forward+backward) {peer}{eps} / kkt: {pt / kt:.2f}x "
+                    f"({pt:.1f} ms vs {kt:.1f} ms)"
+                )
             elif pr is not None and pr.get("error"):
                 out.append(f"- {peer} failed: {pr['error'][:120]}")
         if kkt is not None and kkt.get("grad_rel_err") is not None:
@@ -864,12 +1033,13 @@ def summarize(rows: list[dict]) -> str:
             for name in ("kkt", "kkt-torch"):
                 a, b = _total(_cell(rows, name, bh, nh)), _total(_cell(rows, name, big, nh))
                 if a and b:
-                    out.append(f"- {name} per element: batch {big} {1e3 * b / big:.1f} us vs "
-                               f"batch {bh} {1e3 * a / bh:.1f} us")
+                    out.append(
+                        f"- {name} per element: batch {big} {1e3 * b / big:.1f} us vs "
+                        f"batch {bh} {1e3 * a / bh:.1f} us"
+                    )
         out.append(f"- forward+backward vs N at batch {bh}:")
         for name in ("kkt", "kkt-daqp", "cvxpylayers", "osqp.nn.torch", "proxsuite"):
-            ts = [(n, t) for n in horizons
-                  if (t := _total(_cell(rows, name, bh, n))) is not None]
+            ts = [(n, t) for n in horizons if (t := _total(_cell(rows, name, bh, n))) is not None]
             if len(ts) >= 2:
                 (n0, t0), (n1, t1) = ts[0], ts[-1]
                 slope = math.log(t1 / t0) / math.log(n1 / n0)
@@ -878,16 +1048,23 @@ def summarize(rows: list[dict]) -> str:
     cl = next((r for r in rows if r["backend"] == "kkt-closed-loop-step"), None)
     if cl is not None:
         warm = cl.get("warm_active_set_share")
-        out.append(f"- closed-loop step (kkt, B=1, N=20, warm RTI, no_grad): median "
-                   f"{cl['forward_ms']:.2f} ms, p90 {cl['p90_ms']:.2f} ms over {cl['steps']} "
-                   f"steps (first call {cl['first_call_ms']:.1f} ms)"
-                   + (f"; solved by the shifted active set alone: {100 * warm:.0f}% of steps"
-                      if warm is not None else ""))
+        out.append(
+            f"- closed-loop step (kkt, B=1, N=20, warm RTI, no_grad): median "
+            f"{cl['forward_ms']:.2f} ms, p90 {cl['p90_ms']:.2f} ms over {cl['steps']} "
+            f"steps (first call {cl['first_call_ms']:.1f} ms)"
+            + (
+                f"; solved by the shifted active set alone: {100 * warm:.0f}% of steps"
+                if warm is not None
+                else ""
+            )
+        )
     kc = next((r for r in rows if r["backend"] == "kinematic-car"), None)
     if kc is not None:
-        out.append(f"- second instance (kinematic car, torch.func Jacobians, B={kc['batch']}, "
-                   f"N={kc['horizon']}): forward {kc['forward_ms']:.1f} ms + backward "
-                   f"{kc['backward_ms']:.1f} ms")
+        out.append(
+            f"- second instance (kinematic car, torch.func Jacobians, B={kc['batch']}, "
+            f"N={kc['horizon']}): forward {kc['forward_ms']:.1f} ms + backward "
+            f"{kc['backward_ms']:.1f} ms"
+        )
     ps = next((r for r in rows if r["backend"] == "plant-step"), None)
     if ps is not None:
         out.append(f"- plant step (NonlinearPlant, B=1, no_grad): median {ps['forward_ms']:.2f} ms")
@@ -906,10 +1083,12 @@ def summarize(rows: list[dict]) -> str:
         )
     steps = {r["backend"]: r for r in rows if r["backend"].startswith("train-step-")}
     if steps:
-        parts = [f"{k[len('train-step-'):]} {r['step_ms'] / 1e3:.2f} s" for k, r in steps.items()]
+        parts = [f"{k[len('train-step-') :]} {r['step_ms'] / 1e3:.2f} s" for k, r in steps.items()]
         first = next(iter(steps.values()))
-        line = (f"- MPC-BCO training step (batch {first['batch']}, T = {first['rollout_steps']}, "
-                f"BPTT from step {first['bptt_from_step']}): " + ", ".join(parts))
+        line = (
+            f"- MPC-BCO training step (batch {first['batch']}, T = {first['rollout_steps']}, "
+            f"BPTT from step {first['bptt_from_step']}): " + ", ".join(parts)
+        )
         if "train-step-kkt" in steps and "train-step-cvxpylayers" in steps:
             ratio = steps["train-step-cvxpylayers"]["step_ms"] / steps["train-step-kkt"]["step_ms"]
             line += f" (cvxpylayers / kkt: {ratio:.1f}x)"

@@ -12,9 +12,14 @@ from ._io import write_json
 from .errors import LmpcilError
 
 
-def run_lap(out: Path, track_path: str | None = None, lane_width: float = 4.5,
-            controllers: tuple[str, ...] = ("baseline", "mpc"), laps: float = 1.0,
-            progress: bool = True) -> dict:
+def run_lap(
+    out: Path,
+    track_path: str | None = None,
+    lane_width: float = 4.5,
+    controllers: tuple[str, ...] = ("baseline", "mpc"),
+    laps: float = 1.0,
+    progress: bool = True,
+) -> dict:
     """Closed-loop lap(s) of the baseline controller and the QP-MPC on the nonlinear plant.
 
     Writes ``out/lap.png`` and ``out/metrics.json``; returns the metrics.
@@ -50,27 +55,49 @@ def run_lap(out: Path, track_path: str | None = None, lane_width: float = 4.5,
         run = closed_loop(plant, policies[name](), x0, steps, progress=progress, desc=name)
         wall = time.perf_counter() - t0
         runs[name] = run
-        metrics[name] = {**run.metrics(lane_width, vx=vehicle.vx), "wall_s": wall,
-                         "ms_per_step": 1e3 * wall / steps}
+        metrics[name] = {
+            **run.metrics(lane_width, vx=vehicle.vx),
+            "wall_s": wall,
+            "ms_per_step": 1e3 * wall / steps,
+        }
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    fig = plot_lap(runs, track, lane_width,
-                   title=f"closed-loop lap on the nonlinear plant, lane {lane_width} m")
+    fig = plot_lap(
+        runs,
+        track,
+        lane_width,
+        title=f"closed-loop lap on the nonlinear plant, lane {lane_width} m",
+    )
     save_figure(fig, out / "lap.png")
-    result = {"track": track.name, "track_length_m": track.length, "lane_width_m": lane_width,
-              "steps": steps, "dt_s": 0.1, "vx_mps": vehicle.vx, "plant": "NonlinearPlant",
-              "controllers": metrics}
+    result = {
+        "track": track.name,
+        "track_length_m": track.length,
+        "lane_width_m": lane_width,
+        "steps": steps,
+        "dt_s": 0.1,
+        "vx_mps": vehicle.vx,
+        "plant": "NonlinearPlant",
+        "controllers": metrics,
+    }
     write_json(out / "metrics.json", result)
     return result
 
 
 def _cmd_lap(args) -> int:
-    res = run_lap(Path(args.out), args.track, args.lane_width, tuple(args.controllers),
-                  args.laps, progress=not args.no_progress)
+    res = run_lap(
+        Path(args.out),
+        args.track,
+        args.lane_width,
+        tuple(args.controllers),
+        args.laps,
+        progress=not args.no_progress,
+    )
     for name, m in res["controllers"].items():
-        print(f"{name:>9}: max |d| = {m['max_abs_d_m']:.3f} m, "
-              f"violations = {m['safety_violations']}, comfort = {m['comfort']:.2f} m^2/s^3, "
-              f"max|a_y| = {m['max_abs_ay']:.2f} m/s^2, {m['ms_per_step']:.1f} ms/step")
+        print(
+            f"{name:>9}: max |d| = {m['max_abs_d_m']:.3f} m, "
+            f"violations = {m['safety_violations']}, comfort = {m['comfort']:.2f} m^2/s^3, "
+            f"max|a_y| = {m['max_abs_ay']:.2f} m/s^2, {m['ms_per_step']:.1f} ms/step"
+        )
     print(f"wrote {Path(args.out) / 'lap.png'} and {Path(args.out) / 'metrics.json'}")
     return 0
 
@@ -87,8 +114,14 @@ def _cmd_bench(args) -> int:
 def _cmd_demos_generate(args) -> int:
     from .demos import generate_demos
 
-    paths = generate_demos(Path(args.out), seed=args.seed, datasets=tuple(args.datasets),
-                           laps=args.laps, plant=args.plant, progress=not args.no_progress)
+    paths = generate_demos(
+        Path(args.out),
+        seed=args.seed,
+        datasets=tuple(args.datasets),
+        laps=args.laps,
+        plant=args.plant,
+        progress=not args.no_progress,
+    )
     print(f"wrote {len(paths)} files under {args.out}")
     return 0
 
@@ -104,8 +137,13 @@ def _dataset_dir(data: str, experiment: str) -> Path:
     raise LmpcilError(f"--data {data}: no meta.json there nor in {sub}")
 
 
-_POLICY_KEY = {"d1-static": "mpc_bco", "d2-indirect": "mpc_bco", "bco": "bco", "bc": "bc",
-               "bc-bco": "bc_bco"}
+_POLICY_KEY = {
+    "d1-static": "mpc_bco",
+    "d2-indirect": "mpc_bco",
+    "bco": "bco",
+    "bc": "bc",
+    "bc-bco": "bc_bco",
+}
 
 
 def _cmd_train(args) -> int:
@@ -126,14 +164,22 @@ def _cmd_train(args) -> int:
     if args.epochs is not None:
         settings = replace(settings, epochs=args.epochs)
     train_laps, val_laps = parse_laps(args.laps), parse_laps(args.val_laps)
-    res = train_experiment(args.experiment, ds, train_laps, val_laps, settings, track,
-                           progress=not args.no_progress)
+    res = train_experiment(
+        args.experiment, ds, train_laps, val_laps, settings, track, progress=not args.no_progress
+    )
     policy_m, human_m = evaluate(res["policy"], ds, val_laps, settings, track, with_laps=False)
     key = _POLICY_KEY[args.experiment]
-    metrics = {"human": human_m, key: policy_m, "history": {
-        "val_loss": res["history"].val_loss, "train_loss": res["history"].train_loss,
-        "best_epoch": res["history"].best_epoch}, "seconds_per_step": res["seconds_per_step"],
-        "train_plant": args.plant}
+    metrics = {
+        "human": human_m,
+        key: policy_m,
+        "history": {
+            "val_loss": res["history"].val_loss,
+            "train_loss": res["history"].train_loss,
+            "best_epoch": res["history"].best_epoch,
+        },
+        "seconds_per_step": res["seconds_per_step"],
+        "train_plant": args.plant,
+    }
     if "bc" in res:
         metrics["bc_fit"] = res["bc"]
     if "sl_state" in res:  # D2: the supervised starting point, evaluated the same way
@@ -144,8 +190,17 @@ def _cmd_train(args) -> int:
         sl_policy.head.load_state_dict(res["sl_state"])
         metrics["sl"], _ = evaluate(sl_policy, ds, val_laps, settings, track, with_laps=False)
         metrics["sl_loss_final"] = res["sl_loss"][-1]
-    save_run(Path(args.out), args.experiment, str(ddir), train_laps, val_laps, settings, res,
-             metrics, track)
+    save_run(
+        Path(args.out),
+        args.experiment,
+        str(ddir),
+        train_laps,
+        val_laps,
+        settings,
+        res,
+        metrics,
+        track,
+    )
     print(json.dumps({key: policy_m, "learned": res["learned"]}, indent=2))
     print(f"wrote run to {args.out}")
     return 0
@@ -164,11 +219,21 @@ def _cmd_evaluate(args) -> int:
     ddir = _dataset_dir(args.data, cfg["experiment"]) if args.data else Path(cfg["data"])
     ds = load_dataset(ddir)
     settings = ExperimentSettings(**cfg["settings"])
-    pol_m, human_m = evaluate(policy, ds, parse_laps(args.laps), settings, track, with_laps=True,
-                              plant=args.plant)
+    pol_m, human_m = evaluate(
+        policy, ds, parse_laps(args.laps), settings, track, with_laps=True, plant=args.plant
+    )
     key = _POLICY_KEY[cfg["experiment"]]
-    write_json(Path(args.out), {"run": str(args.run), "data": str(ddir), "laps": args.laps,
-                                "plant": args.plant, key: pol_m, "human": human_m})
+    write_json(
+        Path(args.out),
+        {
+            "run": str(args.run),
+            "data": str(ddir),
+            "laps": args.laps,
+            "plant": args.plant,
+            key: pol_m,
+            "human": human_m,
+        },
+    )
     print(json.dumps({key: pol_m, "human": human_m}, indent=2))
     return 0
 
@@ -178,9 +243,16 @@ def _cmd_reproduce(args) -> int:
     from .parallel import default_workers
 
     workers = default_workers() if args.workers is None else args.workers
-    res = reproduce(Path(args.out), Path(args.data) if args.data else None, quick=args.quick,
-                    progress=not args.no_progress, seeds=args.seeds,
-                    train_plant=args.train_plant, workers=workers, address=args.address)
+    res = reproduce(
+        Path(args.out),
+        Path(args.data) if args.data else None,
+        quick=args.quick,
+        progress=not args.no_progress,
+        seeds=args.seeds,
+        train_plant=args.train_plant,
+        workers=workers,
+        address=args.address,
+    )
     print((Path(args.out) / "REPORT.md").read_text())
     print(f"wrote {args.out}/REPORT.md and results.json in {res['wall_s']:.0f} s")
     return 0
@@ -189,12 +261,20 @@ def _cmd_reproduce(args) -> int:
 def _cmd_sweep(args) -> int:
     from .sweep import run_sweep
 
-    res = run_sweep(args.config, args.out, workers=args.workers, address=args.address,
-                    resume=args.resume, progress=not args.no_progress)
+    res = run_sweep(
+        args.config,
+        args.out,
+        workers=args.workers,
+        address=args.address,
+        resume=args.resume,
+        progress=not args.no_progress,
+    )
     print((Path(args.out) / "REPORT.md").read_text())
     failed = sum(r["status"] != "ok" for r in res["rows"])
-    print(f"wrote {Path(args.out) / 'REPORT.md'} and results.json ({len(res['rows'])} points, "
-          f"{failed} failed) in {res['wall_s']:.0f} s")
+    print(
+        f"wrote {Path(args.out) / 'REPORT.md'} and results.json ({len(res['rows'])} points, "
+        f"{failed} failed) in {res['wall_s']:.0f} s"
+    )
     return 0
 
 
@@ -216,8 +296,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="out/lap", help="output directory (lap.png, metrics.json)")
     p.add_argument("--track", default=None, help="track JSON file (default: shipped track)")
     p.add_argument("--lane-width", type=float, default=4.5, help="lane width [m]")
-    p.add_argument("--controllers", nargs="+", default=["baseline", "mpc"],
-                   choices=["baseline", "mpc"])
+    p.add_argument(
+        "--controllers", nargs="+", default=["baseline", "mpc"], choices=["baseline", "mpc"]
+    )
     p.add_argument("--laps", type=float, default=1.0, help="laps to drive (fraction allowed)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_lap)
@@ -229,18 +310,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_bench)
 
     p = sub.add_parser("train", help="train an MPC-BCO or BCO policy on demonstrations")
-    p.add_argument("--experiment", required=True,
-                   choices=["d1-static", "d2-indirect", "bco", "bc", "bc-bco"])
+    p.add_argument(
+        "--experiment", required=True, choices=["d1-static", "d2-indirect", "bco", "bc", "bc-bco"]
+    )
     p.add_argument("--data", default="data/demos", help="dataset dir, or a root with D1/ D2/")
     p.add_argument("--laps", default="1-2", help="training laps, e.g. 1-2")
     p.add_argument("--val-laps", default="9-10", help="held-out laps for validation")
     p.add_argument("--out", required=True, help="run directory")
     p.add_argument("--epochs", type=int, default=None)
     p.add_argument("--quick", action="store_true")
-    p.add_argument("--plant", default="nonlinear", choices=["nonlinear", "commonroad"],
-                   help="closed-loop training plant (commonroad: the demonstrator's car, "
-                        "forward only, gradient from the MPC model; 7.2 s per step here "
-                        "against 0.49 s)")
+    p.add_argument(
+        "--plant",
+        default="nonlinear",
+        choices=["nonlinear", "commonroad"],
+        help="closed-loop training plant (commonroad: the demonstrator's car, "
+        "forward only, gradient from the MPC model; 7.2 s per step here "
+        "against 0.49 s)",
+    )
     p.add_argument("--track", default=None)
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_train)
@@ -250,8 +336,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", default=None, help="dataset dir (default: the run's)")
     p.add_argument("--laps", default="9-10")
     p.add_argument("--out", required=True, help="JSON file to write")
-    p.add_argument("--plant", default="nonlinear", choices=["nonlinear", "commonroad"],
-                   help="evaluation plant (commonroad: the demonstrator's car)")
+    p.add_argument(
+        "--plant",
+        default="nonlinear",
+        choices=["nonlinear", "commonroad"],
+        help="evaluation plant (commonroad: the demonstrator's car)",
+    )
     p.add_argument("--track", default=None)
     p.set_defaults(func=_cmd_evaluate)
 
@@ -259,24 +349,38 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True)
     p.add_argument("--data", default=None, help="root with D1/ and D2/ (default: shipped)")
     p.add_argument("--quick", action="store_true", help="reduced sizes (under 10 minutes)")
-    p.add_argument("--seeds", type=int, default=None,
-                   help="seeds; tables as mean and sd (default 3, quick 1)")
-    p.add_argument("--train-plant", default="nonlinear", choices=["nonlinear", "commonroad"],
-                   help="closed-loop training plant (default: the Pacejka plant)")
-    p.add_argument("--workers", type=int, default=None,
-                   help="parallel workers (default: the machine's cores when Ray is "
-                        "installed, else 1; 1 never starts Ray)")
+    p.add_argument(
+        "--seeds", type=int, default=None, help="seeds; tables as mean and sd (default 3, quick 1)"
+    )
+    p.add_argument(
+        "--train-plant",
+        default="nonlinear",
+        choices=["nonlinear", "commonroad"],
+        help="closed-loop training plant (default: the Pacejka plant)",
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="parallel workers (default: the machine's cores when Ray is "
+        "installed, else 1; 1 never starts Ray)",
+    )
     p.add_argument("--address", default=None, help="address of a running Ray cluster")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_reproduce)
 
     p = sub.add_parser("sweep", help="a grid of training runs (in process, or on Ray)")
     p.add_argument("--config", required=True, help="sweep TOML file (see examples/)")
-    p.add_argument("--out", required=True, help="output directory (runs/, results.json, "
-                                                "REPORT.md, sweep.png)")
-    p.add_argument("--workers", type=int, default=1,
-                   help="parallel workers: 1 runs in this process; more start a local Ray "
-                        "instance (needs the 'sweep' extra)")
+    p.add_argument(
+        "--out", required=True, help="output directory (runs/, results.json, REPORT.md, sweep.png)"
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="parallel workers: 1 runs in this process; more start a local Ray "
+        "instance (needs the 'sweep' extra)",
+    )
     p.add_argument("--address", default=None, help="address of a running Ray cluster")
     p.add_argument("--resume", action="store_true", help="keep the complete points of --out")
     p.add_argument("--no-progress", action="store_true")

@@ -49,9 +49,14 @@ from .errors import InvalidInputError
 from .model import TH, D, FrenetBicycle, S, VehicleParams
 
 VARIANTS = ("qp_rti", "qp_sqp", "nlp")
-GRAD_PAIRS = (("rti_vs_nlp", "qp_rti", "nlp"), ("sqp_vs_nlp", "qp_sqp", "nlp"),
-              ("rti_vs_sqp", "qp_rti", "qp_sqp"), ("nlp_vs_fd", "nlp", "fd"),
-              ("sqp_vs_fd", "qp_sqp", "fd"), ("rti_vs_fd", "qp_rti", "fd"))
+GRAD_PAIRS = (
+    ("rti_vs_nlp", "qp_rti", "nlp"),
+    ("sqp_vs_nlp", "qp_sqp", "nlp"),
+    ("rti_vs_sqp", "qp_rti", "qp_sqp"),
+    ("nlp_vs_fd", "nlp", "fd"),
+    ("sqp_vs_fd", "qp_sqp", "fd"),
+    ("rti_vs_fd", "qp_rti", "fd"),
+)
 THETA0 = {"W_d": 1.0, "W_th": 1.0, "W_dd": 1.0, "dbar": 0.0}
 
 
@@ -115,14 +120,28 @@ class CompareSettings:
     @classmethod
     def quick(cls) -> CompareSettings:
         """Minutes on 2 cores: 300 closed-loop steps, 4 learning steps on 5 windows."""
-        return cls(n_positions=4, closed_loop_steps=300, learn_windows=5, learn_steps=4,
-                   timing_calls=25, grad_calls=5)
+        return cls(
+            n_positions=4,
+            closed_loop_steps=300,
+            learn_windows=5,
+            learn_steps=4,
+            timing_calls=25,
+            grad_calls=5,
+        )
 
     @classmethod
     def tiny(cls) -> CompareSettings:
         """Seconds: for the test suite and the notebook's small mode."""
-        return cls(n_positions=1, closed_loop_steps=15, learn_windows=2, learn_steps=1,
-                   window_s=1.0, t_start_s=0.5, timing_calls=3, grad_calls=2)
+        return cls(
+            n_positions=1,
+            closed_loop_steps=15,
+            learn_windows=2,
+            learn_steps=1,
+            window_s=1.0,
+            t_start_s=0.5,
+            timing_calls=3,
+            grad_calls=2,
+        )
 
 
 def _layers(track, vehicle: VehicleParams, lane_width: float) -> dict:
@@ -146,8 +165,9 @@ def _theta(batch: int, requires_grad: bool = False) -> torch.Tensor:
     return t.requires_grad_(requires_grad)
 
 
-def open_loop_states(track, lane_width: float, n_positions: int, edge_heading: float = 0.02,
-                     edge_target: float = 2.6) -> tuple[torch.Tensor, torch.Tensor, list[str]]:
+def open_loop_states(
+    track, lane_width: float, n_positions: int, edge_heading: float = 0.02, edge_target: float = 2.6
+) -> tuple[torch.Tensor, torch.Tensor, list[str]]:
     """Open-loop states ``(2 n, 6)``, parameters ``(2 n, 4)`` and labels.
 
     Positions: 15 m before the start of the track's curves (cycled), so that the horizon
@@ -164,10 +184,11 @@ def open_loop_states(track, lane_width: float, n_positions: int, edge_heading: f
     for i in range(n_positions):
         c = curves[i % len(curves)]
         s = (c.s_start - 15.0 + (i // len(curves)) * 7.0) % track.length
-        side = -1.0 if c.kappa_peak > 0 else 1.0   # outside of a left curve is the right
-        for kind, d, th, dbar in (("interior", 0.0, 0.0, 0.0),
-                                  ("edge", side * (lane_width / 2 - 0.1), side * edge_heading,
-                                   side * edge_target)):
+        side = -1.0 if c.kappa_peak > 0 else 1.0  # outside of a left curve is the right
+        for kind, d, th, dbar in (
+            ("interior", 0.0, 0.0, 0.0),
+            ("edge", side * (lane_width / 2 - 0.1), side * edge_heading, side * edge_target),
+        ):
             x = torch.zeros(6, dtype=DTYPE)
             x[S], x[D], x[TH] = s, d, th
             rows.append(x)
@@ -215,32 +236,48 @@ def _rel(a: torch.Tensor, b: torch.Tensor) -> list[float]:
     return ((a - b).norm(dim=1) / b.norm(dim=1).clamp_min(1e-300)).tolist()
 
 
-def run_open_loop(layers: dict, x0: torch.Tensor, theta: torch.Tensor, labels: list[str],
-                  fd_eps: float):
+def run_open_loop(
+    layers: dict, x0: torch.Tensor, theta: torch.Tensor, labels: list[str], fd_eps: float
+):
     """Open-loop solutions and gradients of the variants; returns (open_loop, gradients, plans)."""
     grads, plans = {}, {}
     for name, layer in layers.items():
         g, res = _gradients(layer, x0, theta)
         grads[name] = g
-        plans[name] = {"u0": res.u0[:, 0].detach(), "d": res.x[:, :, D].detach(),
-                       "active_lane": res.info.active_lane.sum(1).tolist()}
+        plans[name] = {
+            "u0": res.u0[:, 0].detach(),
+            "d": res.x[:, :, D].detach(),
+            "active_lane": res.info.active_lane.sum(1).tolist(),
+        }
     grads["fd"] = _fd_gradients(layers["nlp"], x0, theta, fd_eps)
     nlp = plans["nlp"]
     open_loop: dict = {}
     for key, name in (("rti_vs_nlp", "qp_rti"), ("sqp_vs_nlp", "qp_sqp")):
         du = (plans[name]["u0"] - nlp["u0"]).abs()
         dd = (plans[name]["d"] - nlp["d"]).abs().amax(dim=1)
-        open_loop[key] = {"max_abs_u0_diff": float(du.max()), "max_abs_d_diff": float(dd.max()),
-                          "per_state_u0": du.tolist(), "per_state_d": dd.tolist()}
+        open_loop[key] = {
+            "max_abs_u0_diff": float(du.max()),
+            "max_abs_d_diff": float(dd.max()),
+            "per_state_u0": du.tolist(),
+            "per_state_d": dd.tolist(),
+        }
     open_loop["states"] = [
-        {"label": lab, "s": float(x0[i, S]), "d": float(x0[i, D]), "th": float(x0[i, TH]),
-         "theta": theta[i].tolist(),
-         "nlp_active_lane_rows": int(nlp["active_lane"][i]),
-         **{f"u0_{n}": float(plans[n]["u0"][i]) for n in layers}}
-        for i, lab in enumerate(labels)]
-    gradients: dict = {"loss": "u0 + mean_k d_k (k = 0..N)",
-                       "wrt": ["W_d", "W_th", "W_dd", "dbar", "vy0", "r0", "s0", "d0", "th0",
-                               "delta0"], "fd_eps": fd_eps}
+        {
+            "label": lab,
+            "s": float(x0[i, S]),
+            "d": float(x0[i, D]),
+            "th": float(x0[i, TH]),
+            "theta": theta[i].tolist(),
+            "nlp_active_lane_rows": int(nlp["active_lane"][i]),
+            **{f"u0_{n}": float(plans[n]["u0"][i]) for n in layers},
+        }
+        for i, lab in enumerate(labels)
+    ]
+    gradients: dict = {
+        "loss": "u0 + mean_k d_k (k = 0..N)",
+        "wrt": ["W_d", "W_th", "W_dd", "dbar", "vy0", "r0", "s0", "d0", "th0", "delta0"],
+        "fd_eps": fd_eps,
+    }
     for key, a, b in GRAD_PAIRS:
         r = _rel(grads[a], grads[b])
         gradients[key] = {"max": float(np.max(r)), "median": float(np.median(r)), "per_state": r}
@@ -248,8 +285,14 @@ def run_open_loop(layers: dict, x0: torch.Tensor, theta: torch.Tensor, labels: l
     return open_loop, gradients, plans
 
 
-def run_closed_loop(layers: dict, track, vehicle: VehicleParams, lane_width: float, steps: int,
-                    progress: bool = False):
+def run_closed_loop(
+    layers: dict,
+    track,
+    vehicle: VehicleParams,
+    lane_width: float,
+    steps: int,
+    progress: bool = False,
+):
     """Closed loop of each variant from ``s = 0``; returns (metrics per variant, trajectories)."""
     from .plant import NonlinearPlant
     from .simulate import MPCPolicy, closed_loop
@@ -260,20 +303,30 @@ def run_closed_loop(layers: dict, track, vehicle: VehicleParams, lane_width: flo
     runs, metrics = {}, {}
     for name, layer in layers.items():
         t0 = time.perf_counter()
-        run = closed_loop(plant, MPCPolicy(layer, theta), x0, steps, progress=progress,
-                          desc=f"closed loop {name}")
+        run = closed_loop(
+            plant, MPCPolicy(layer, theta), x0, steps, progress=progress, desc=f"closed loop {name}"
+        )
         wall = time.perf_counter() - t0
         runs[name] = run
-        metrics[name] = {**run.metrics(lane_width, vx=vehicle.vx),
-                         "max_abs_d": float(np.abs(run.d).max()), "wall_s": wall,
-                         "ms_per_step": 1e3 * wall / steps}
+        metrics[name] = {
+            **run.metrics(lane_width, vx=vehicle.vx),
+            "max_abs_d": float(np.abs(run.d).max()),
+            "wall_s": wall,
+            "ms_per_step": 1e3 * wall / steps,
+        }
     for name in layers:
         metrics[name]["max_abs_d_diff_to_nlp"] = float(np.abs(runs[name].d - runs["nlp"].d).max())
     return metrics, runs
 
 
-def run_learning(layers: dict, track, vehicle: VehicleParams, settings: CompareSettings,
-                 dataset=None, progress: bool = False) -> dict:
+def run_learning(
+    layers: dict,
+    track,
+    vehicle: VehicleParams,
+    settings: CompareSettings,
+    dataset=None,
+    progress: bool = False,
+) -> dict:
     """MPC-BCO with the QP (RTI) layer and the NLP layer on the same D1 windows."""
     from .demos import WindowDataset, load_dataset
     from .learning import MPCPolicyNet, StaticHead, TrainConfig, Trainer
@@ -283,22 +336,35 @@ def run_learning(layers: dict, track, vehicle: VehicleParams, settings: CompareS
     laps = [lap for lap in ds.laps if lap.number in (1, 2)]
     windows = WindowDataset(laps, window_s=settings.window_s, track=track)
     gen = torch.Generator().manual_seed(settings.seed)
-    idx = torch.randperm(len(windows), generator=gen)[:settings.learn_windows].tolist()
+    idx = torch.randperm(len(windows), generator=gen)[: settings.learn_windows].tolist()
     x0 = torch.stack([windows[i]["x"][0] for i in idx])
     d_ref = torch.stack([windows[i]["d"] for i in idx])
     plant = NonlinearPlant(vehicle, track)
-    out: dict = {"laps": [1, 2], "windows": len(idx), "steps": settings.learn_steps,
-                 "window_s": settings.window_s, "t_start_s": settings.t_start_s,
-                 "lr": settings.lr, "seed": settings.seed, "gradient": "model"}
+    out: dict = {
+        "laps": [1, 2],
+        "windows": len(idx),
+        "steps": settings.learn_steps,
+        "window_s": settings.window_s,
+        "t_start_s": settings.t_start_s,
+        "lr": settings.lr,
+        "seed": settings.seed,
+        "gradient": "model",
+    }
     for name in ("qp_rti", "nlp"):
         layer = layers[name]
         layer.reset()
         torch.manual_seed(settings.seed)
         head = StaticHead(ds.lane_width)
         policy = MPCPolicyNet(head, layer, track)
-        cfg = TrainConfig(epochs=1, batch_size=len(idx), lr=settings.lr,
-                          window_s=settings.window_s, t_start_s=settings.t_start_s,
-                          gradient="model", seed=settings.seed)
+        cfg = TrainConfig(
+            epochs=1,
+            batch_size=len(idx),
+            lr=settings.lr,
+            window_s=settings.window_s,
+            t_start_s=settings.t_start_s,
+            gradient="model",
+            seed=settings.seed,
+        )
         trainer = Trainer(policy, plant, cfg, FrenetBicycle(vehicle, track))
         losses, secs = [], []
         steps = range(settings.learn_steps)
@@ -317,18 +383,31 @@ def run_learning(layers: dict, track, vehicle: VehicleParams, settings: CompareS
             secs.append(time.perf_counter() - t0)
             losses.append(loss.item())
         final = trainer.evaluate(x0, d_ref)
-        out[name] = {"learned": head.values(), "initial_loss": losses[0] if losses
-                     else final, "loss_history": losses, "final_loss": final,
-                     "seconds_per_step": float(np.mean(secs)) if secs else None}
+        out[name] = {
+            "learned": head.values(),
+            "initial_loss": losses[0] if losses else final,
+            "loss_history": losses,
+            "final_loss": final,
+            "seconds_per_step": float(np.mean(secs)) if secs else None,
+        }
     a, b = out["qp_rti"], out["nlp"]
     out["qp_vs_nlp"] = {
         "max_abs_param_diff": max(abs(a["learned"][k] - b["learned"][k]) for k in a["learned"]),
-        "final_loss_diff": abs(a["final_loss"] - b["final_loss"])}
+        "final_loss_diff": abs(a["final_loss"] - b["final_loss"]),
+    }
     return out
 
 
-def run_timing(layers: dict, extra: dict, track, vehicle: VehicleParams, calls: int,
-               grad_calls: int, x_grad: torch.Tensor, theta_grad: torch.Tensor) -> dict:
+def run_timing(
+    layers: dict,
+    extra: dict,
+    track,
+    vehicle: VehicleParams,
+    calls: int,
+    grad_calls: int,
+    x_grad: torch.Tensor,
+    theta_grad: torch.Tensor,
+) -> dict:
     """ms per warm-started solve along a closed loop and per backward pass, batch 1.
 
     The backward passes are timed at the open-loop states ``x_grad`` with ``theta_grad``
@@ -343,7 +422,7 @@ def run_timing(layers: dict, extra: dict, track, vehicle: VehicleParams, calls: 
         theta = _theta(1)
         with torch.no_grad():
             xp = plant.initial_state(torch.zeros(1, 6, dtype=DTYPE))
-            layer(plant.observe(xp), theta)      # first call: cold start, not timed
+            layer(plant.observe(xp), theta)  # first call: cold start, not timed
             times = []
             for _ in range(calls):
                 x = plant.observe(xp)
@@ -361,9 +440,11 @@ def run_timing(layers: dict, extra: dict, track, vehicle: VehicleParams, calls: 
             t0 = time.perf_counter()
             torch.autograd.grad(loss, (th, x))
             gtimes.append(time.perf_counter() - t0)
-        timing[name] = {"solve_ms": 1e3 * float(np.mean(times)),
-                        "solve_ms_median": 1e3 * float(np.median(times)),
-                        "gradient_ms": 1e3 * float(np.mean(gtimes))}
+        timing[name] = {
+            "solve_ms": 1e3 * float(np.mean(times)),
+            "solve_ms_median": 1e3 * float(np.median(times)),
+            "gradient_ms": 1e3 * float(np.mean(gtimes)),
+        }
     return timing
 
 
@@ -401,10 +482,11 @@ def compare_instance(problem, x0, theta=None, runtime=None, parametrization=None
     dyn = problem.dynamics
     x0 = check_state(x0, dyn.nx, dyn.states)
     batch = x0.shape[0]
-    layers: dict[str, Any] = {"qp_rti": LinearizedMPC(problem, LayerConfig(), parametrization),
-              "qp_sqp": LinearizedMPC(problem, LayerConfig(sqp_iters=50, sqp_tol=1e-10),
-                                      parametrization),
-              "nlp": NLPMPC(problem, parametrization=parametrization)}
+    layers: dict[str, Any] = {
+        "qp_rti": LinearizedMPC(problem, LayerConfig(), parametrization),
+        "qp_sqp": LinearizedMPC(problem, LayerConfig(sqp_iters=50, sqp_tol=1e-10), parametrization),
+        "nlp": NLPMPC(problem, parametrization=parametrization),
+    }
     bound = layers["nlp"].parametrization
     if theta is None:
         theta = _defaults(bound, bound.learnable, batch)
@@ -419,20 +501,22 @@ def compare_instance(problem, x0, theta=None, runtime=None, parametrization=None
     out: dict = {"problem": problem.name, "states": batch, "horizon": problem.horizon}
     for key, name in (("rti_vs_nlp", "qp_rti"), ("sqp_vs_nlp", "qp_sqp")):
         du0 = (res[name].u0 - ref.u0).abs().amax(dim=1)
-        out[key] = {"max_abs_u0_diff": float(du0.max()),
-                    "max_abs_u_diff": float((res[name].u - ref.u).abs().max()),
-                    "max_abs_x_diff": float((res[name].x - ref.x).abs().max()),
-                    "per_state_u0": du0.tolist()}
-    out["nlp_active_rows"] = {k: v.flatten(1).sum(1).tolist()
-                              for k, v in ref.info.active.items()}
+        out[key] = {
+            "max_abs_u0_diff": float(du0.max()),
+            "max_abs_u_diff": float((res[name].u - ref.u).abs().max()),
+            "max_abs_x_diff": float((res[name].x - ref.x).abs().max()),
+            "per_state_u0": du0.tolist(),
+        }
+    out["nlp_active_rows"] = {k: v.flatten(1).sum(1).tolist() for k, v in ref.info.active.items()}
     out["sqp_iterations"] = int(res["qp_sqp"].info.sqp_iterations)
     out["nlp_status"] = list(ref.info.status)
     out["u0_nlp"] = ref.u0.tolist()
     return out
 
 
-def run_second_instance(track, n_positions: int, lane_width: float = 4.5,
-                        edge_target: float = 2.6) -> dict:
+def run_second_instance(
+    track, n_positions: int, lane_width: float = 4.5, edge_target: float = 2.6
+) -> dict:
     """:func:`compare_instance` on :mod:`lmpcil.problems.kinematic_car` (when it is there).
 
     States as :func:`open_loop_states` (per position an interior one on the centerline and an
@@ -451,17 +535,17 @@ def run_second_instance(track, n_positions: int, lane_width: float = 4.5,
         c = curves[i % len(curves)]
         s = (c.s_start - 15.0 + (i // len(curves)) * 7.0) % track.length
         side = -1.0 if c.kappa_peak > 0 else 1.0
-        for kind, d, th, dref in (("interior", 0.0, 0.0, 0.0),
-                                  ("edge", side * (lane_width / 2 - 0.1), side * 0.02,
-                                   side * edge_target)):
+        for kind, d, th, dref in (
+            ("interior", 0.0, 0.0, 0.0),
+            ("edge", side * (lane_width / 2 - 0.1), side * 0.02, side * edge_target),
+        ):
             x = torch.zeros(len(kc.STATES), dtype=DTYPE)
             x[kc.S], x[kc.D], x[kc.TH], x[kc.V] = s, d, th, speed
             rows.append(x)
             refs.append(dref)
             labels.append(f"{kind} s={s:.0f} d={d:+.2f} d_ref={dref:+.1f}")
     x0 = torch.stack(rows)
-    theta = {"W_d": torch.ones(len(rows), dtype=DTYPE),
-             "d_ref": torch.tensor(refs, dtype=DTYPE)}
+    theta = {"W_d": torch.ones(len(rows), dtype=DTYPE), "d_ref": torch.tensor(refs, dtype=DTYPE)}
     out = compare_instance(problem, x0, theta)
     out["labels"] = labels
     return out
@@ -483,8 +567,13 @@ def plot_open_loop(plans: dict, labels: list[str], lane_width: float, which: lis
             d = plan["d"][i].numpy()
             top.plot(d, color=color, ls=ls, lw=1.6, label=name)
             if name != "nlp":
-                bottom.semilogy(np.maximum(np.abs(d - ref), 1e-17), color=color, ls=ls,
-                                lw=1.4, label=f"|{name} - nlp|")
+                bottom.semilogy(
+                    np.maximum(np.abs(d - ref), 1e-17),
+                    color=color,
+                    ls=ls,
+                    lw=1.4,
+                    label=f"|{name} - nlp|",
+                )
         for edge in (-lane_width / 2, lane_width / 2):
             top.axhline(edge, color="0.2", lw=1.2)
         top.set_title(labels[i], fontsize=9)
@@ -510,87 +599,149 @@ def _f(v, digits: int = 3) -> str:
 
 def report_markdown(res: dict) -> str:
     """REPORT.md text of :func:`run_comparison`'s results."""
-    ol, gr, cl, le, tm = (res[k] for k in ("open_loop", "gradients", "closed_loop", "learning",
-                                           "timing"))
+    ol, gr, cl, le, tm = (
+        res[k] for k in ("open_loop", "gradients", "closed_loop", "learning", "timing")
+    )
     steps = res["closed_loop_steps"]
     lap = res["lap_steps"]
-    length = ("one full lap" if steps >= lap else
-              f"{steps} steps = {steps * 0.1:.0f} s, {100 * steps / lap:.0f}% of a lap")
+    length = (
+        "one full lap"
+        if steps >= lap
+        else f"{steps} steps = {steps * 0.1:.0f} s, {100 * steps / lap:.0f}% of a lap"
+    )
     lines = [
-        "# QP-MPC versus NLP-MPC", "",
+        "# QP-MPC versus NLP-MPC",
+        "",
         f"quick = {res['quick']}; wall time {res['wall_s']:.0f} s on this machine "
-        f"(torch threads 1). Settings: `{res['settings']}`.", "",
+        f"(torch threads 1). Settings: `{res['settings']}`.",
+        "",
         "Variants: `qp_rti` one linearization per call; `qp_sqp` re-linearized to "
         "convergence (tol 1e-10, at most 50 QPs, Gauss-Newton gradient); `nlp` CasADi/IPOPT, "
         "gradient by the implicit function theorem on the exact KKT system. Parameters "
-        "(W_d, W_th, W_dd, dbar) = (1, 1, 1, 0), lane 4.5 m, N = 20, dt = 0.1 s.", "",
-        "## Open loop (cold start)", "",
-        "| state | NLP active lane rows | u0 rti | u0 sqp | u0 nlp |", "|---|---|---|---|---|"]
+        "(W_d, W_th, W_dd, dbar) = (1, 1, 1, 0), lane 4.5 m, N = 20, dt = 0.1 s.",
+        "",
+        "## Open loop (cold start)",
+        "",
+        "| state | NLP active lane rows | u0 rti | u0 sqp | u0 nlp |",
+        "|---|---|---|---|---|",
+    ]
     for st in ol["states"]:
-        lines.append(f"| {st['label']} | {st['nlp_active_lane_rows']} | {_f(st['u0_qp_rti'])} "
-                     f"| {_f(st['u0_qp_sqp'])} | {_f(st['u0_nlp'])} |")
-    lines += ["", "| pair | max abs u0 diff [rad/s] | max abs planned d diff [m] |",
-              "|---|---|---|"]
+        lines.append(
+            f"| {st['label']} | {st['nlp_active_lane_rows']} | {_f(st['u0_qp_rti'])} "
+            f"| {_f(st['u0_qp_sqp'])} | {_f(st['u0_nlp'])} |"
+        )
+    lines += [
+        "",
+        "| pair | max abs u0 diff [rad/s] | max abs planned d diff [m] |",
+        "|---|---|---|",
+    ]
     for key in ("rti_vs_nlp", "sqp_vs_nlp"):
-        lines.append(f"| {key} | {_f(ol[key]['max_abs_u0_diff'])} | "
-                     f"{_f(ol[key]['max_abs_d_diff'])} |")
-    lines += ["", f"## Gradients of `{gr['loss']}` w.r.t. (W_d, W_th, W_dd, dbar, x0)", "",
-              f"Relative difference `||g_a - g_b|| / ||g_b||` over the {len(ol['states'])} "
-              f"states; fd = central differences of the NLP (step {gr['fd_eps']:g}).", "",
-              "| pair | median | max |", "|---|---|---|"]
+        lines.append(
+            f"| {key} | {_f(ol[key]['max_abs_u0_diff'])} | {_f(ol[key]['max_abs_d_diff'])} |"
+        )
+    lines += [
+        "",
+        f"## Gradients of `{gr['loss']}` w.r.t. (W_d, W_th, W_dd, dbar, x0)",
+        "",
+        f"Relative difference `||g_a - g_b|| / ||g_b||` over the {len(ol['states'])} "
+        f"states; fd = central differences of the NLP (step {gr['fd_eps']:g}).",
+        "",
+        "| pair | median | max |",
+        "|---|---|---|",
+    ]
     for key, _, _ in GRAD_PAIRS:
         lines.append(f"| {key} | {_f(gr[key]['median'])} | {_f(gr[key]['max'])} |")
-    keys = ("safety_violations", "max_excursion_m", "max_abs_d", "comfort", "max_abs_ay",
-            "lateral_jerk_rms", "rms_steering_rate", "min_tlc_s", "max_abs_d_diff_to_nlp",
-            "ms_per_step")
+    keys = (
+        "safety_violations",
+        "max_excursion_m",
+        "max_abs_d",
+        "comfort",
+        "max_abs_ay",
+        "lateral_jerk_rms",
+        "rms_steering_rate",
+        "min_tlc_s",
+        "max_abs_d_diff_to_nlp",
+        "ms_per_step",
+    )
     names = list(cl)
-    lines += ["", f"## Closed loop on the nonlinear plant ({length}, from s = 0)", "",
-              "| metric | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
+    lines += [
+        "",
+        f"## Closed loop on the nonlinear plant ({length}, from s = 0)",
+        "",
+        "| metric | " + " | ".join(names) + " |",
+        "|---" * (len(names) + 1) + "|",
+    ]
     for k in keys:
         if all(k in cl[n] for n in names):
             lines.append(f"| {k} | " + " | ".join(_f(cl[n][k]) for n in names) + " |")
-    lines += ["", f"## Learning: MPC-BCO on D1 laps 1-2 ({le['windows']} windows of "
-              f"{le['window_s']:g} s, one batch, {le['steps']} Adam step(s), lr {le['lr']:g}, "
-              f"seed {le['seed']}, gradient through the model)", "",
-              "| layer | W_d | W_th | W_dd | dbar [m] | initial loss | final loss [m^2] "
-              "| s / step |", "|---|---|---|---|---|---|---|---|"]
+    lines += [
+        "",
+        f"## Learning: MPC-BCO on D1 laps 1-2 ({le['windows']} windows of "
+        f"{le['window_s']:g} s, one batch, {le['steps']} Adam step(s), lr {le['lr']:g}, "
+        f"seed {le['seed']}, gradient through the model)",
+        "",
+        "| layer | W_d | W_th | W_dd | dbar [m] | initial loss | final loss [m^2] | s / step |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for n in ("qp_rti", "nlp"):
         r = le[n]
         lv = r["learned"]
-        lines.append(f"| {n} | {_f(lv['W_d'], 4)} | {_f(lv['W_th'], 4)} | {_f(lv['W_dd'], 4)} "
-                     f"| {_f(lv['dbar'], 4)} | {_f(r['initial_loss'], 4)} | "
-                     f"{_f(r['final_loss'], 4)} | {_f(r['seconds_per_step'])} |")
+        lines.append(
+            f"| {n} | {_f(lv['W_d'], 4)} | {_f(lv['W_th'], 4)} | {_f(lv['W_dd'], 4)} "
+            f"| {_f(lv['dbar'], 4)} | {_f(r['initial_loss'], 4)} | "
+            f"{_f(r['final_loss'], 4)} | {_f(r['seconds_per_step'])} |"
+        )
     d = le["qp_vs_nlp"]
-    lines += ["", f"QP vs NLP after learning: largest parameter difference "
-              f"{_f(d['max_abs_param_diff'])}, final-loss difference {_f(d['final_loss_diff'])} "
-              "m^2 (loss: sum over t >= t_s of (d - d*)^2, mean over the windows)."]
+    lines += [
+        "",
+        f"QP vs NLP after learning: largest parameter difference "
+        f"{_f(d['max_abs_param_diff'])}, final-loss difference {_f(d['final_loss_diff'])} "
+        "m^2 (loss: sum over t >= t_s of (d - d*)^2, mean over the windows).",
+    ]
     second = res.get("second_instance")
     if second is not None:
         lines += ["", "## Second instance: QP vs NLP on `lmpcil.problems.kinematic_car`", ""]
         if "skipped" in second:
             lines.append(f"Skipped: {second['skipped']}.")
         else:
-            lines += [f"Problem `{second['problem']}`, N = {second['horizon']}, "
-                      f"{second['states']} states (interior and edge, cold start); converged "
-                      f"SQP in {second['sqp_iterations']} linearizations at most. Active rows "
-                      "of the NLP: " + ", ".join(f"{k} {sum(v)}" for k, v in
-                                                 second["nlp_active_rows"].items()) + ".", "",
-                      "| pair | max abs u0 diff | max abs u diff (plan) |", "|---|---|---|"]
+            lines += [
+                f"Problem `{second['problem']}`, N = {second['horizon']}, "
+                f"{second['states']} states (interior and edge, cold start); converged "
+                f"SQP in {second['sqp_iterations']} linearizations at most. Active rows "
+                "of the NLP: "
+                + ", ".join(f"{k} {sum(v)}" for k, v in second["nlp_active_rows"].items())
+                + ".",
+                "",
+                "| pair | max abs u0 diff | max abs u diff (plan) |",
+                "|---|---|---|",
+            ]
             for key in ("rti_vs_nlp", "sqp_vs_nlp"):
-                lines.append(f"| {key} | {_f(second[key]['max_abs_u0_diff'])} | "
-                             f"{_f(second[key]['max_abs_u_diff'])} |")
-    lines += ["", "## Timing (batch 1, same run)", "",
-              "| variant | ms per warm solve | median | ms per gradient (backward) |",
-              "|---|---|---|---|"]
+                lines.append(
+                    f"| {key} | {_f(second[key]['max_abs_u0_diff'])} | "
+                    f"{_f(second[key]['max_abs_u_diff'])} |"
+                )
+    lines += [
+        "",
+        "## Timing (batch 1, same run)",
+        "",
+        "| variant | ms per warm solve | median | ms per gradient (backward) |",
+        "|---|---|---|---|",
+    ]
     for n, t in tm.items():
-        lines.append(f"| {n} | {_f(t['solve_ms'])} | {_f(t['solve_ms_median'])} | "
-                     f"{_f(t['gradient_ms'])} |")
+        lines.append(
+            f"| {n} | {_f(t['solve_ms'])} | {_f(t['solve_ms_median'])} | {_f(t['gradient_ms'])} |"
+        )
     lines += ["", "![open loop](open_loop.png)", "", "![closed loop](closed_loop.png)", ""]
     return "\n".join(lines)
 
 
-def run_comparison(out_dir, quick: bool = False, progress: bool = True,
-                   settings: CompareSettings | None = None, dataset=None) -> dict:
+def run_comparison(
+    out_dir,
+    quick: bool = False,
+    progress: bool = True,
+    settings: CompareSettings | None = None,
+    dataset=None,
+) -> dict:
     """Run the QP-versus-NLP study and write ``REPORT.md``, ``results.json`` and plots.
 
     Parameters
@@ -634,8 +785,9 @@ def run_comparison(out_dir, quick: bool = False, progress: bool = True,
     lane_width = 4.5
     layers = _layers(track, vehicle, lane_width)
 
-    x0, theta, labels = open_loop_states(track, lane_width, settings.n_positions,
-                                         settings.edge_heading, settings.edge_target)
+    x0, theta, labels = open_loop_states(
+        track, lane_width, settings.n_positions, settings.edge_heading, settings.edge_target
+    )
     open_loop, gradients, plans = run_open_loop(layers, x0, theta, labels, settings.fd_eps)
     which = [0, 1] if len(labels) > 1 else [0]
     save_figure(plot_open_loop(plans, labels, lane_width, which), out / "open_loop.png")
@@ -643,33 +795,57 @@ def run_comparison(out_dir, quick: bool = False, progress: bool = True,
     full = lap_steps(track.length, vehicle.vx)
     steps = settings.closed_loop_steps or full
     closed, runs = run_closed_loop(layers, track, vehicle, lane_width, steps, progress)
-    save_figure(plot_lap(runs, track, lane_width,
-                         title=f"closed loop, {steps} steps, params (1, 1, 1, 0)"),
-                out / "closed_loop.png")
+    save_figure(
+        plot_lap(runs, track, lane_width, title=f"closed loop, {steps} steps, params (1, 1, 1, 0)"),
+        out / "closed_loop.png",
+    )
 
     learning = run_learning(layers, track, vehicle, settings, dataset, progress)
 
     from .experiments import D1_PARAMS
     from .problems.lane_keeping import MPCConfig
 
-    extra = {"nlp_sqpmethod": NLPMPC(track, vehicle, MPCConfig(lane_width=lane_width),
-                                     D1_PARAMS, solver="sqpmethod")}
-    timing = run_timing(layers, extra, track, vehicle, settings.timing_calls,
-                        settings.grad_calls, x0, theta)
+    extra = {
+        "nlp_sqpmethod": NLPMPC(
+            track, vehicle, MPCConfig(lane_width=lane_width), D1_PARAMS, solver="sqpmethod"
+        )
+    }
+    timing = run_timing(
+        layers, extra, track, vehicle, settings.timing_calls, settings.grad_calls, x0, theta
+    )
 
-    second = run_second_instance(track, settings.n_positions, lane_width,
-                                 settings.edge_target)
+    second = run_second_instance(track, settings.n_positions, lane_width, settings.edge_target)
 
-    results = {"quick": bool(quick), "settings": asdict(settings), "lane_width_m": lane_width,
-               "parameters": dict(THETA0), "closed_loop_steps": steps, "lap_steps": full,
-               "open_loop": open_loop, "gradients": gradients, "closed_loop": closed,
-               "learning": learning, "timing": timing, "second_instance": second,
-               "wall_s": time.perf_counter() - t_all}
+    results = {
+        "quick": bool(quick),
+        "settings": asdict(settings),
+        "lane_width_m": lane_width,
+        "parameters": dict(THETA0),
+        "closed_loop_steps": steps,
+        "lap_steps": full,
+        "open_loop": open_loop,
+        "gradients": gradients,
+        "closed_loop": closed,
+        "learning": learning,
+        "timing": timing,
+        "second_instance": second,
+        "wall_s": time.perf_counter() - t_all,
+    }
     write_json(out / "results.json", results)
     write_text(out / "REPORT.md", report_markdown(results))
     return results
 
 
-__all__ = ["CompareSettings", "compare_instance", "open_loop_states", "plot_open_loop",
-           "report_markdown", "run_closed_loop", "run_comparison", "run_learning",
-           "run_open_loop", "run_second_instance", "run_timing"]
+__all__ = [
+    "CompareSettings",
+    "compare_instance",
+    "open_loop_states",
+    "plot_open_loop",
+    "report_markdown",
+    "run_closed_loop",
+    "run_comparison",
+    "run_learning",
+    "run_open_loop",
+    "run_second_instance",
+    "run_timing",
+]

@@ -108,20 +108,22 @@ COLUMNS: tuple[Column, ...] = (
     Column("time", "s", "time since the lap's first sample (10 Hz)", 0.0, 1.0e4),
     Column("s", "m", "arc length along the centerline", 0.0, 1.0e4),
     Column("d", "m", "lateral offset from the centerline, positive left", -50.0, 50.0),
-    Column("heading_error", "rad", "psi - psi_road(s), counter-clockwise positive",
-           -math.pi, math.pi),
+    Column(
+        "heading_error", "rad", "psi - psi_road(s), counter-clockwise positive", -math.pi, math.pi
+    ),
     Column("vy", "m/s", "body-frame lateral velocity, positive left", -20.0, 20.0),
     Column("yaw_rate", "rad/s", "yaw rate, counter-clockwise positive", -5.0, 5.0),
     Column("steering_angle", "rad", "front-wheel steering angle, positive left", -1.0, 1.0),
-    Column("steering_rate", "rad/s", "front-wheel steering rate held until the next sample",
-           -5.0, 5.0),
-    Column("curvature", "1/m", "centerline curvature at s, positive for a left turn",
-           -1.0, 1.0),
+    Column(
+        "steering_rate", "rad/s", "front-wheel steering rate held until the next sample", -5.0, 5.0
+    ),
+    Column("curvature", "1/m", "centerline curvature at s, positive for a left turn", -1.0, 1.0),
     Column("x", "m", "global x of the centre of gravity (east)", -1.0e5, 1.0e5),
     Column("y", "m", "global y of the centre of gravity (north)", -1.0e5, 1.0e5),
     Column("psi", "rad", "global heading, counter-clockwise from x, unwrapped", -1.0e3, 1.0e3),
-    Column("lateral_acceleration", "m/s^2", "body-frame lateral acceleration vy' + vx r",
-           -30.0, 30.0),
+    Column(
+        "lateral_acceleration", "m/s^2", "body-frame lateral acceleration vy' + vx r", -30.0, 30.0
+    ),
     Column("vx", "m/s", "body-frame longitudinal speed", 0.5, 70.0),
 )
 _NAMES = tuple(c.name for c in COLUMNS)
@@ -319,15 +321,25 @@ def generate_demos(
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # the loop is tiny scalar ops: extra threads only slow them down
     try:
-        return _generate(root, int(seed), datasets, int(laps), plant, progress, max_steps,
-                         track, plots, dp)
+        return _generate(
+            root, int(seed), datasets, int(laps), plant, progress, max_steps, track, plots, dp
+        )
     finally:
         torch.set_num_threads(threads)
 
 
-def _generate(root: Path, seed: int, datasets: Sequence[str], laps: int, plant: str,
-              progress: bool, max_steps: int | None, track: Track, plots: bool,
-              dp: DriverParams) -> list[Path]:
+def _generate(
+    root: Path,
+    seed: int,
+    datasets: Sequence[str],
+    laps: int,
+    plant: str,
+    progress: bool,
+    max_steps: int | None,
+    track: Track,
+    plots: bool,
+    dp: DriverParams,
+) -> list[Path]:
     written: list[Path] = []
     for name in datasets:
         lane_width, instruction = DATASETS[name]
@@ -335,8 +347,15 @@ def _generate(root: Path, seed: int, datasets: Sequence[str], laps: int, plant: 
         rng = np.random.default_rng([int(seed), _SEED_STREAM[name]])
         driver = HumanDriver(track, style, dp, seed=rng)
         car = _make_plant(plant, track)
-        records = drive(track, driver, car, int(laps), max_steps=max_steps,
-                        progress=progress, desc=f"{name} ({plant})")
+        records = drive(
+            track,
+            driver,
+            car,
+            int(laps),
+            max_steps=max_steps,
+            progress=progress,
+            desc=f"{name} ({plant})",
+        )
         ddir = root / name
         ddir.mkdir(parents=True, exist_ok=True)
         names = []
@@ -361,11 +380,14 @@ def _generate(root: Path, seed: int, datasets: Sequence[str], laps: int, plant: 
             "laps": names,
             "track": {"name": track.name, "length_m": float(track.length)},
             "plant": _plant_description(plant, car),
-            "driver": {"model": "lmpcil.driver.HumanDriver (Salvucci & Gray 2004 two-point)",
-                       **dp.to_dict()},
+            "driver": {
+                "model": "lmpcil.driver.HumanDriver (Salvucci & Gray 2004 two-point)",
+                **dp.to_dict(),
+            },
             "style": style.to_dict(),
-            "columns": [{"name": c.name, "unit": c.unit, "description": c.description}
-                        for c in COLUMNS],
+            "columns": [
+                {"name": c.name, "unit": c.unit, "description": c.description} for c in COLUMNS
+            ],
         }
         mpath = ddir / "meta.json"
         _atomic_write(mpath, json.dumps(meta, indent=2) + "\n")
@@ -445,14 +467,17 @@ def load_lap(path: str | Path, dt: float = _DT) -> Lap:
         col = arr[:, header.index(spec.name)].copy()
         bad = ~np.isfinite(col)
         if bad.any():
-            raise _fail(p, spec.name,
-                        f"line {int(np.argmax(bad)) + 2}: non-finite value (NaN/inf)")
+            raise _fail(p, spec.name, f"line {int(np.argmax(bad)) + 2}: non-finite value (NaN/inf)")
         out = (col < spec.lo) | (col > spec.hi)
         if out.any():
             i = int(np.argmax(out))
-            raise _fail(p, spec.name, f"line {i + 2}: value {col[i]:.6g} {spec.unit} outside "
-                        f"the plausible range [{spec.lo:g}, {spec.hi:g}] {spec.unit} "
-                        "(wrong units?)")
+            raise _fail(
+                p,
+                spec.name,
+                f"line {i + 2}: value {col[i]:.6g} {spec.unit} outside "
+                f"the plausible range [{spec.lo:g}, {spec.hi:g}] {spec.unit} "
+                "(wrong units?)",
+            )
         data[spec.name] = col
     steps = np.diff(data["time"])
     if np.any(steps <= 0):
@@ -513,8 +538,10 @@ def load_dataset(directory: str | Path | None = None, name: str | None = None) -
         raise bad("format", f"expected {FORMAT_NAME!r}, got {meta.get('format')!r}")
     for key in ("lane_width_m", "speed_mps", "dt_s"):
         v = meta.get(key)
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (
-            math.isfinite(v) and v > 0
+        if (
+            isinstance(v, bool)
+            or not isinstance(v, (int, float))
+            or not (math.isfinite(v) and v > 0)
         ):
             raise bad(key, f"must be a positive number, got {v!r}")
     names = meta.get("laps")
@@ -531,11 +558,20 @@ def load_dataset(directory: str | Path | None = None, name: str | None = None) -
         err = np.abs(vx - speed)
         if np.any(err > 0.05 * speed):
             i = int(np.argmax(err))
-            raise _fail(lp, "vx", f"line {i + 2}: speed {vx[i]:.4g} m/s differs from the "
-                        f"recorded {speed:.4g} m/s by more than 5 %")
+            raise _fail(
+                lp,
+                "vx",
+                f"line {i + 2}: speed {vx[i]:.4g} m/s differs from the "
+                f"recorded {speed:.4g} m/s by more than 5 %",
+            )
         laps.append(lap)
-    return Dataset(name=str(meta.get("dataset", ddir.name)), laps=tuple(laps),
-                   lane_width=float(meta["lane_width_m"]), meta=meta, path=ddir)
+    return Dataset(
+        name=str(meta.get("dataset", ddir.name)),
+        laps=tuple(laps),
+        lane_width=float(meta["lane_width_m"]),
+        meta=meta,
+        path=ddir,
+    )
 
 
 # ============================================================================================
@@ -600,8 +636,7 @@ class WindowDataset(torch.utils.data.Dataset):
         self.index: list[tuple[int, int]] = []
         for i, lap in enumerate(self.laps):
             self._x.append(torch.as_tensor(lap.states, dtype=DTYPE))
-            self._kap.append(track.lookahead(torch.as_tensor(lap.s, dtype=DTYPE),
-                                             list(lookahead)))
+            self._kap.append(track.lookahead(torch.as_tensor(lap.s, dtype=DTYPE), list(lookahead)))
             self._u.append(torch.as_tensor(lap["steering_rate"], dtype=DTYPE))
             self._t.append(torch.as_tensor(lap.t, dtype=DTYPE))
             for start in range(0, lap.n - self.steps, self.stride):
@@ -686,18 +721,20 @@ def dataset_summary(dataset: Dataset) -> dict[str, Any]:
     for lap in dataset.laps:
         d, th, vy, vx = lap.d, lap["heading_error"], lap["vy"], lap["vx"]
         ay = lap["lateral_acceleration"]
-        per.append({
-            "lap": lap.number,
-            "samples": lap.n,
-            "mean_d": float(np.mean(d)),
-            "std_d": float(np.std(d)),
-            "min_d": float(np.min(d)),
-            "max_d": float(np.max(d)),
-            "min_tlc_s": float(metrics.min_time_to_lane_crossing(d, th, vx, w, vy)),
-            "max_abs_ay": float(np.max(np.abs(ay))),
-            "comfort": float(metrics.comfort(ay).integral_ay2),
-            "violations": int(metrics.safety(d, w).violations),
-        })
+        per.append(
+            {
+                "lap": lap.number,
+                "samples": lap.n,
+                "mean_d": float(np.mean(d)),
+                "std_d": float(np.std(d)),
+                "min_d": float(np.min(d)),
+                "max_d": float(np.max(d)),
+                "min_tlc_s": float(metrics.min_time_to_lane_crossing(d, th, vx, w, vy)),
+                "max_abs_ay": float(np.max(np.abs(ay))),
+                "comfort": float(metrics.comfort(ay).integral_ay2),
+                "violations": int(metrics.safety(d, w).violations),
+            }
+        )
     means = np.array([p["mean_d"] for p in per])
     all_d = np.concatenate([lap.d for lap in dataset.laps])
     return {
@@ -740,8 +777,13 @@ def plot_dataset(dataset: Dataset, track: Track | None = None) -> Figure:
     cmap = colormaps["viridis"]
     n = len(dataset.laps)
     for i, lap in enumerate(dataset.laps):
-        ax.plot(lap.s, lap.d, lw=0.9, color=cmap(i / max(n - 1, 1)),
-                label=f"lap {lap.number}" if n <= 12 else None)
+        ax.plot(
+            lap.s,
+            lap.d,
+            lw=0.9,
+            color=cmap(i / max(n - 1, 1)),
+            label=f"lap {lap.number}" if n <= 12 else None,
+        )
     half = 0.5 * dataset.lane_width
     for edge in (half, -half):
         ax.axhline(edge, color="k", lw=1.5)

@@ -199,9 +199,21 @@ class DriverParams:
     def __post_init__(self) -> None:
         _positive(
             self,
-            ("near_distance", "far_time", "k_far", "k_near", "k_i", "gain_scale",
-             "steering_ratio", "neuromuscular_lag", "noise_corr_time", "tlc_threshold",
-             "max_steering_rate", "max_steering_angle", "dt"),
+            (
+                "near_distance",
+                "far_time",
+                "k_far",
+                "k_near",
+                "k_i",
+                "gain_scale",
+                "steering_ratio",
+                "neuromuscular_lag",
+                "noise_corr_time",
+                "tlc_threshold",
+                "max_steering_rate",
+                "max_steering_angle",
+                "dt",
+            ),
             ("perception_delay", "noise_std", "tlc_gain", "edge_margin"),
         )
 
@@ -284,8 +296,11 @@ class TargetStyle:
     preview_behind: float = 10.0
 
     def __post_init__(self) -> None:
-        _positive(self, ("lane_width", "offset_time_constant", "wander_corr_time", "kappa_sat"),
-                  ("wander_std", "inner_offset", "preview_ahead", "preview_behind"))
+        _positive(
+            self,
+            ("lane_width", "offset_time_constant", "wander_corr_time", "kappa_sat"),
+            ("wander_std", "inner_offset", "preview_ahead", "preview_behind"),
+        )
         for name in ("offset_range", "inner_factor_range"):
             lo, hi = getattr(self, name)
             if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
@@ -475,8 +490,9 @@ class HumanDriver:
         y = self._interp(self._yc, sig) + dt * self._interp(self._cos, sig)
         return x, y
 
-    def visual_angles(self, s: float, pose: tuple[float, float, float], vx: float
-                      ) -> tuple[float, float]:
+    def visual_angles(
+        self, s: float, pose: tuple[float, float, float], vx: float
+    ) -> tuple[float, float]:
         """Near- and far-point angles [rad] seen from ``pose``, positive to the left."""
         p = self.params
         sig = np.array([s + p.near_distance, s + vx * p.far_time])
@@ -485,8 +501,9 @@ class HumanDriver:
         return float(ang[0]), float(ang[1])
 
     # ---------------------------------------------------------------------- control
-    def reset(self, x: Any, pose: tuple[float, float, float], vx: float,
-              draw_style: bool = True) -> None:
+    def reset(
+        self, x: Any, pose: tuple[float, float, float], vx: float, draw_style: bool = True
+    ) -> None:
         """Start driving from state ``x`` (6,) at ``pose``.
 
         ``draw_style`` (default True) draws the first lap's style; False keeps the current one
@@ -616,8 +633,9 @@ class TorchPlantAdapter:
         RK4 substeps per step (10; fewer is faster and less accurate).
     """
 
-    def __init__(self, track: Any, params: VehicleParams | None = None, dt: float = 0.1,
-                 substeps: int = 10):
+    def __init__(
+        self, track: Any, params: VehicleParams | None = None, dt: float = 0.1, substeps: int = 10
+    ):
         from .plant import NonlinearPlant
 
         self.track = track
@@ -741,8 +759,22 @@ def drive(
         from tqdm.auto import tqdm
 
         bar = tqdm(total=total, desc=desc, unit="step", leave=True)
-    names = ("time", "s", "d", "heading_error", "vy", "yaw_rate", "steering_angle",
-             "steering_rate", "curvature", "x", "y", "psi", "lateral_acceleration", "vx")
+    names = (
+        "time",
+        "s",
+        "d",
+        "heading_error",
+        "vy",
+        "yaw_rate",
+        "steering_angle",
+        "steering_rate",
+        "curvature",
+        "x",
+        "y",
+        "psi",
+        "lateral_acceleration",
+        "vx",
+    )
     records: list[list[list[float]]] = [[]]
     targets: list[list[float]] = [[]]
     lap, k_start, k = 0, 0, 0
@@ -764,8 +796,24 @@ def drive(
         u = driver.act(x, pose, vx)
         xs = [float(v) for v in x]
         kappa = float(track.curvature(torch.tensor(s_now, dtype=DTYPE)))
-        records[-1].append([(k - k_start) * dt, xs[2], xs[3], xs[4], xs[0], xs[1], xs[5], u,
-                            kappa, pose[0], pose[1], pose[2], a_y, vx])
+        records[-1].append(
+            [
+                (k - k_start) * dt,
+                xs[2],
+                xs[3],
+                xs[4],
+                xs[0],
+                xs[1],
+                xs[5],
+                u,
+                kappa,
+                pose[0],
+                pose[1],
+                pose[2],
+                a_y,
+                vx,
+            ]
+        )
         targets[-1].append(driver.last_target)
         x = plant.step(u)
         k += 1
@@ -780,6 +828,9 @@ def drive(
         if len(rows) < 2:
             continue
         arr = np.asarray(rows, dtype=np.float64)
-        out.append(LapRecord({n: arr[:, i].copy() for i, n in enumerate(names)},
-                             np.asarray(tg, dtype=np.float64)))
+        out.append(
+            LapRecord(
+                {n: arr[:, i].copy() for i, n in enumerate(names)}, np.asarray(tg, dtype=np.float64)
+            )
+        )
     return out

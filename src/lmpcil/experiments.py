@@ -46,8 +46,9 @@ from .problems.lane_keeping import QPMPC, MPCConfig, Parametrization
 
 EXPERIMENTS = ("d1-static", "d2-indirect", "bco", "bc", "bc-bco")
 D1_PARAMS = Parametrization(learnable=("W_d", "W_th", "W_dd", "dbar"), fixed={"W_N": 0.0})
-D2_PARAMS = Parametrization(learnable=("dbar_N",),
-                            fixed={"W_d": 0.0, "W_th": 1.0, "W_dd": 1.0, "W_N": 1.0})
+D2_PARAMS = Parametrization(
+    learnable=("dbar_N",), fixed={"W_d": 0.0, "W_th": 1.0, "W_dd": 1.0, "W_N": 1.0}
+)
 
 
 @dataclass(frozen=True)
@@ -74,17 +75,26 @@ class ExperimentSettings:
 
     def __post_init__(self) -> None:
         if self.train_plant not in PLANTS:
-            raise InvalidInputError(f"train_plant must be one of {PLANTS}, got "
-                                    f"{self.train_plant!r}")
+            raise InvalidInputError(
+                f"train_plant must be one of {PLANTS}, got {self.train_plant!r}"
+            )
         if self.train_plant == "commonroad" and self.gradient != "model":
-            raise InvalidInputError("training on the CommonRoad car needs gradient='model' "
-                                    "(it is not differentiable)")
+            raise InvalidInputError(
+                "training on the CommonRoad car needs gradient='model' (it is not differentiable)"
+            )
 
     @classmethod
     def quick(cls) -> ExperimentSettings:
         """Reduced sizes for the README's main job (minutes on 2 cores)."""
-        return cls(epochs=4, stride_s=10.0, max_batches_per_epoch=3, val_windows=5,
-                   sl_epochs=300, eval_laps=False, bc_epochs=600)
+        return cls(
+            epochs=4,
+            stride_s=10.0,
+            max_batches_per_epoch=3,
+            val_windows=5,
+            sl_epochs=300,
+            eval_laps=False,
+            bc_epochs=600,
+        )
 
     def base_lr(self, kind: str) -> float:
         """The learning rate of ``kind`` before any search (BC: its supervised rate)."""
@@ -124,13 +134,20 @@ def select_laps(dataset, numbers: list[int]):
 def _windows(laps, settings: ExperimentSettings, track, stride_s=None):
     from .demos import WindowDataset
 
-    ds = WindowDataset(laps, window_s=settings.window_s,
-                       stride_s=settings.stride_s if stride_s is None else stride_s, track=track)
+    ds = WindowDataset(
+        laps,
+        window_s=settings.window_s,
+        stride_s=settings.stride_s if stride_s is None else stride_s,
+        track=track,
+    )
     items = [ds[i] for i in range(len(ds))]
     if not items:
         raise InvalidInputError("no complete window in the selected laps")
-    return (torch.stack([it["x"][0] for it in items]), torch.stack([it["d"] for it in items]),
-            items)
+    return (
+        torch.stack([it["x"][0] for it in items]),
+        torch.stack([it["d"] for it in items]),
+        items,
+    )
 
 
 def _sample_windows(laps, settings, track, count: int, seed: int):
@@ -159,8 +176,14 @@ def _centered(x: torch.Tensor) -> torch.Tensor:
     return out
 
 
-def closed_loop_eval(policy, plant, x0: torch.Tensor, steps: int, lane_width: float,
-                     initial_guess: torch.Tensor | None = None):
+def closed_loop_eval(
+    policy,
+    plant,
+    x0: torch.Tensor,
+    steps: int,
+    lane_width: float,
+    initial_guess: torch.Tensor | None = None,
+):
     """Batched closed loop under no_grad; returns states (B, T+1, 6) and a_y (B, T+1).
 
     An element that leaves the road (``|d| > 3 w``) or whose MPC becomes infeasible is
@@ -209,9 +232,14 @@ def window_metrics(states, a_y, d_ref, lane_width: float, t_start: int, dt: floa
     ay = a_y.numpy()
     comf = float(np.mean([comfort(row, dt).integral_ay2 for row in ay]))
     late = float(np.mean([comfort(row[t_start:], dt).integral_ay2 for row in ay]))
-    return {"imitation_sq": sq, "imitation_rms_m": float(np.sqrt(np.mean(err**2))),
-            "safety_violations": int(viol), "max_excursion_m": float(exc), "comfort": comf,
-            "comfort_after_ts": late}
+    return {
+        "imitation_sq": sq,
+        "imitation_rms_m": float(np.sqrt(np.mean(err**2))),
+        "safety_violations": int(viol),
+        "max_excursion_m": float(exc),
+        "comfort": comf,
+        "comfort_after_ts": late,
+    }
 
 
 def human_metrics(items, lane_width: float, dt: float = 0.1, t_start: int = 50):
@@ -222,12 +250,16 @@ def human_metrics(items, lane_width: float, dt: float = 0.1, t_start: int = 50):
         x = it["x"].numpy()
         # a_y of the recorded car: vy_dot + vx r (the CSV's own a_y column is the same signal)
         ay_rows.append(np.gradient(x[:, 0], dt) + (50 / 3.6) * x[:, 1])
-    return {"imitation_sq": 0.0, "imitation_rms_m": 0.0,
-            "safety_violations": int(sum(safety(r, lane_width).violations for r in d)),
-            "max_excursion_m": float(max(safety(r, lane_width).max_excursion_m for r in d)),
-            "comfort": float(np.mean([comfort(r, dt).integral_ay2 for r in ay_rows])),
-            "comfort_after_ts": float(np.mean([comfort(r[t_start:], dt).integral_ay2
-                                               for r in ay_rows]))}
+    return {
+        "imitation_sq": 0.0,
+        "imitation_rms_m": 0.0,
+        "safety_violations": int(sum(safety(r, lane_width).violations for r in d)),
+        "max_excursion_m": float(max(safety(r, lane_width).max_excursion_m for r in d)),
+        "comfort": float(np.mean([comfort(r, dt).integral_ay2 for r in ay_rows])),
+        "comfort_after_ts": float(
+            np.mean([comfort(r[t_start:], dt).integral_ay2 for r in ay_rows])
+        ),
+    }
 
 
 def lap_metrics(policy, plant, laps, lane_width: float, track):
@@ -255,10 +287,19 @@ def _samples(laps) -> tuple[torch.Tensor, torch.Tensor]:
     return torch.cat(xs), torch.cat(us)
 
 
-def train_experiment(kind: str, dataset, train_laps: list[int], val_laps: list[int],
-                     settings: ExperimentSettings, track, progress: bool = True,
-                     policy=None, pretrain: bool = True, lr: float | None = None,
-                     bc_lr: float | None = None) -> dict:
+def train_experiment(
+    kind: str,
+    dataset,
+    train_laps: list[int],
+    val_laps: list[int],
+    settings: ExperimentSettings,
+    track,
+    progress: bool = True,
+    policy=None,
+    pretrain: bool = True,
+    lr: float | None = None,
+    bc_lr: float | None = None,
+) -> dict:
     """Train one experiment; returns a dict with the policy, history and timing.
 
     ``lr``: the learning rate (default :meth:`ExperimentSettings.base_lr`); for ``"bc"`` it is
@@ -284,24 +325,44 @@ def train_experiment(kind: str, dataset, train_laps: list[int], val_laps: list[i
         out["sl_state"] = {k: v.clone() for k, v in policy.head.state_dict().items()}
     if kind in ("bc", "bc-bco") and pretrain:
         first = lr if kind == "bc" else (settings.lr_bc if bc_lr is None else float(bc_lr))
-        bc = fit_bc(policy, *_samples(tr), *_samples(va), epochs=settings.bc_epochs, lr=first,
-                    seed=settings.seed)
-        out["bc"] = {"lr": first, "train_loss_final": bc.train_loss[bc.best_epoch],
-                     "held_out_loss": bc.best_held_out, "best_epoch": bc.best_epoch,
-                     "epochs": settings.bc_epochs}
-    cfg = TrainConfig(epochs=0 if kind == "bc" else settings.epochs,
-                      batch_size=settings.batch_size, lr=lr,
-                      window_s=settings.window_s, t_start_s=settings.t_start_s,
-                      gradient=settings.gradient, seed=settings.seed,
-                      max_batches_per_epoch=settings.max_batches_per_epoch,
-                      lr_decay=settings.lr_decay)
+        bc = fit_bc(
+            policy,
+            *_samples(tr),
+            *_samples(va),
+            epochs=settings.bc_epochs,
+            lr=first,
+            seed=settings.seed,
+        )
+        out["bc"] = {
+            "lr": first,
+            "train_loss_final": bc.train_loss[bc.best_epoch],
+            "held_out_loss": bc.best_held_out,
+            "best_epoch": bc.best_epoch,
+            "epochs": settings.bc_epochs,
+        }
+    cfg = TrainConfig(
+        epochs=0 if kind == "bc" else settings.epochs,
+        batch_size=settings.batch_size,
+        lr=lr,
+        window_s=settings.window_s,
+        t_start_s=settings.t_start_s,
+        gradient=settings.gradient,
+        seed=settings.seed,
+        max_batches_per_epoch=settings.max_batches_per_epoch,
+        lr_decay=settings.lr_decay,
+    )
     trainer = Trainer(policy, plant, cfg, FrenetBicycle(vehicle, track))
     t0 = time.perf_counter()
     hist = trainer.train(x0, d_ref, vx0, vd, progress=progress)
-    out.update(policy=policy, history=hist, wall_s=time.perf_counter() - t0,
-               seconds_per_step=float(np.median(hist.step_seconds)) if hist.step_seconds else None,
-               train_windows=int(x0.shape[0]), learned=learned_values(policy),
-               val_loss=hist.val_loss[hist.best_epoch])
+    out.update(
+        policy=policy,
+        history=hist,
+        wall_s=time.perf_counter() - t0,
+        seconds_per_step=float(np.median(hist.step_seconds)) if hist.step_seconds else None,
+        train_windows=int(x0.shape[0]),
+        learned=learned_values(policy),
+        val_loss=hist.val_loss[hist.best_epoch],
+    )
     return out
 
 
@@ -309,8 +370,18 @@ def train_experiment(kind: str, dataset, train_laps: list[int], val_laps: list[i
 LR_FACTORS = (1 / 3, 1.0, 3.0)
 
 
-def lr_search(kind: str, dataset, train_laps, val_laps, settings: ExperimentSettings, track,
-              progress: bool = True, factors=LR_FACTORS, init=None, **kwargs) -> dict:
+def lr_search(
+    kind: str,
+    dataset,
+    train_laps,
+    val_laps,
+    settings: ExperimentSettings,
+    track,
+    progress: bool = True,
+    factors=LR_FACTORS,
+    init=None,
+    **kwargs,
+) -> dict:
     """Train ``kind`` at ``base_lr * f`` for each factor; keep the lowest closed-loop loss on
     the validation laps' windows (never the test windows).
 
@@ -322,8 +393,18 @@ def lr_search(kind: str, dataset, train_laps, val_laps, settings: ExperimentSett
     table = []
     for f in factors:
         policy = init() if init is not None else None
-        res = train_experiment(kind, dataset, train_laps, val_laps, settings, track, progress,
-                               policy=policy, lr=base * f, **kwargs)
+        res = train_experiment(
+            kind,
+            dataset,
+            train_laps,
+            val_laps,
+            settings,
+            track,
+            progress,
+            policy=policy,
+            lr=base * f,
+            **kwargs,
+        )
         table.append({"lr": base * f, "val_loss": res["val_loss"]})
         if best is None or res["val_loss"] < best["val_loss"]:
             best = res
@@ -342,8 +423,15 @@ def supervised_pretrain(head: IndirectHead, laps, settings: ExperimentSettings, 
     return pretrain_indirect(head, chi, target, epochs=settings.sl_epochs, seed=settings.seed)
 
 
-def evaluate(policy, dataset, laps: list[int], settings: ExperimentSettings, track,
-             with_laps: bool | None = None, plant: str = "nonlinear") -> tuple[dict, dict]:
+def evaluate(
+    policy,
+    dataset,
+    laps: list[int],
+    settings: ExperimentSettings,
+    track,
+    with_laps: bool | None = None,
+    plant: str = "nonlinear",
+) -> tuple[dict, dict]:
     """Closed-loop metrics on ``settings.val_windows`` random windows (seeded) and full laps,
     on the plant named ``plant`` (:data:`lmpcil.plant.PLANTS`); returns ``(policy metrics,
     the human's metrics on the same windows)``."""
@@ -351,8 +439,9 @@ def evaluate(policy, dataset, laps: list[int], settings: ExperimentSettings, tra
     plant = make_plant(plant, track, vehicle)
     w = dataset.lane_width
     sel = select_laps(dataset, laps)
-    x0, d_ref, items = _sample_windows(sel, settings, track, settings.val_windows,
-                                       settings.seed + 1)
+    x0, d_ref, items = _sample_windows(
+        sel, settings, track, settings.val_windows, settings.seed + 1
+    )
     steps = d_ref.shape[1] - 1
     t_start = round(settings.t_start_s / 0.1)
     states, a_y = closed_loop_eval(policy, plant, x0, steps, w)
@@ -365,21 +454,39 @@ def evaluate(policy, dataset, laps: list[int], settings: ExperimentSettings, tra
 
 
 # ------------------------------------------------------------------------------ run folders
-def save_run(run_dir: Path, kind: str, data_dir: str, train_laps, val_laps,
-             settings: ExperimentSettings, result: dict, metrics: dict, track) -> None:
+def save_run(
+    run_dir: Path,
+    kind: str,
+    data_dir: str,
+    train_laps,
+    val_laps,
+    settings: ExperimentSettings,
+    result: dict,
+    metrics: dict,
+    track,
+) -> None:
     """Write config.json, checkpoint.pt, metrics.json, loss.png and lap.png into ``run_dir``."""
     from .plots import plot_lap, save_figure
     from .simulate import Trajectory
 
     run_dir.mkdir(parents=True, exist_ok=True)
-    config = {"experiment": kind, "data": str(data_dir), "train_laps": train_laps,
-              "val_laps": val_laps, "settings": asdict(settings)}
+    config = {
+        "experiment": kind,
+        "data": str(data_dir),
+        "train_laps": train_laps,
+        "val_laps": val_laps,
+        "settings": asdict(settings),
+    }
     write_json(run_dir / "config.json", config)
-    torch.save({"experiment": kind, "state_dict": result["policy"].state_dict(),
-                "config": config}, run_dir / "checkpoint.pt")
+    torch.save(
+        {"experiment": kind, "state_dict": result["policy"].state_dict(), "config": config},
+        run_dir / "checkpoint.pt",
+    )
     write_json(run_dir / "metrics.json", metrics)
-    save_figure(plot_loss({kind: result["history"].val_loss},
-                          train={kind: result["history"].train_loss}), run_dir / "loss.png")
+    save_figure(
+        plot_loss({kind: result["history"].val_loss}, train={kind: result["history"].train_loss}),
+        run_dir / "loss.png",
+    )
     policy = result["policy"]
     vehicle = VehicleParams()
     plant = NonlinearPlant(vehicle, track)
@@ -391,13 +498,16 @@ def save_run(run_dir: Path, kind: str, data_dir: str, train_laps, val_laps,
     x0 = torch.as_tensor(lap.states[0], dtype=torch.float64).unsqueeze(0)
     states, a_y = closed_loop_eval(policy, plant, x0, steps, ds.lane_width)
     runs = {
-        "demonstration": Trajectory(lap.t, lap.states, lap["steering_rate"][:-1, None],
-                                    lap["lateral_acceleration"]),
-        kind: Trajectory(np.arange(steps + 1) * 0.1, states[0].numpy(),
-                         np.zeros((steps, 1)), a_y[0].numpy()),
+        "demonstration": Trajectory(
+            lap.t, lap.states, lap["steering_rate"][:-1, None], lap["lateral_acceleration"]
+        ),
+        kind: Trajectory(
+            np.arange(steps + 1) * 0.1, states[0].numpy(), np.zeros((steps, 1)), a_y[0].numpy()
+        ),
     }
-    save_figure(plot_lap(runs, track, ds.lane_width, title=f"{kind}: lap {lap.number}"),
-                run_dir / "lap.png")
+    save_figure(
+        plot_lap(runs, track, ds.lane_width, title=f"{kind}: lap {lap.number}"), run_dir / "lap.png"
+    )
 
 
 def plot_loss(curves: dict, train: dict | None = None, title: str = "closed-loop imitation loss"):
@@ -429,20 +539,25 @@ def load_run(run_dir: Path, track):
     """
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
-        raise InvalidInputError(f"run directory {run_dir} does not exist; give the --out "
-                                "directory of an `lmpcil train` run")
+        raise InvalidInputError(
+            f"run directory {run_dir} does not exist; give the --out "
+            "directory of an `lmpcil train` run"
+        )
     missing = [name for name in RUN_FILES if not (run_dir / name).is_file()]
     if missing:
-        raise InvalidInputError(f"run directory {run_dir} is incomplete: missing "
-                                f"{', '.join(missing)} (an interrupted `lmpcil train`? run it "
-                                "again)")
+        raise InvalidInputError(
+            f"run directory {run_dir} is incomplete: missing "
+            f"{', '.join(missing)} (an interrupted `lmpcil train`? run it "
+            "again)"
+        )
     try:
         ck = torch.load(run_dir / "checkpoint.pt", weights_only=False)
         cfg = ck["config"]
         ck["experiment"], ck["state_dict"]  # noqa: B018 - the keys a checkpoint must have
     except Exception as exc:  # noqa: BLE001 - any unreadable checkpoint
-        raise InvalidInputError(f"{run_dir / 'checkpoint.pt'} is not an lmpcil checkpoint "
-                                f"({type(exc).__name__}: {exc})") from exc
+        raise InvalidInputError(
+            f"{run_dir / 'checkpoint.pt'} is not an lmpcil checkpoint ({type(exc).__name__}: {exc})"
+        ) from exc
     from .demos import load_dataset
 
     ds = load_dataset(cfg["data"])
@@ -458,13 +573,24 @@ TRAIN_PAIRS = ([1, 2], [3, 4], [5, 6], [7, 8])
 VAL_LAPS, TEST_LAPS = [9], [10]
 D1_POLICIES = ("human", "bc", "bc_bco", "bco", "mpc_bco")
 D2_POLICIES = ("human", "sl", "mpc_bco")
-METRIC_KEYS = ("imitation_sq", "imitation_rms_m", "safety_violations", "max_excursion_m",
-               "comfort", "comfort_after_ts")
+METRIC_KEYS = (
+    "imitation_sq",
+    "imitation_rms_m",
+    "safety_violations",
+    "max_excursion_m",
+    "comfort",
+    "comfort_after_ts",
+)
 
 
 #: The trained policies of :func:`reproduce`: ``key -> (experiment, dataset)``.
-REPRO_RUNS = {"mpc_bco": ("d1-static", "D1"), "bco": ("bco", "D1"), "bc": ("bc", "D1"),
-              "bc_bco": ("bc-bco", "D1"), "d2_mpc_bco": ("d2-indirect", "D2")}
+REPRO_RUNS = {
+    "mpc_bco": ("d1-static", "D1"),
+    "bco": ("bco", "D1"),
+    "bc": ("bc", "D1"),
+    "bc_bco": ("bc-bco", "D1"),
+    "d2_mpc_bco": ("d2-indirect", "D2"),
+}
 
 
 def _load(root: str, name: str):
@@ -480,35 +606,67 @@ def _policy_from(kind: str, state: dict, track, dataset, seed: int):
     return policy
 
 
-def _train_task(key: str, root: str, pair: list[int], settings: ExperimentSettings,
-                lr: float, bc_lr: float | None = None, init_state: dict | None = None) -> dict:
+def _train_task(
+    key: str,
+    root: str,
+    pair: list[int],
+    settings: ExperimentSettings,
+    lr: float,
+    bc_lr: float | None = None,
+    init_state: dict | None = None,
+) -> dict:
     """One training run of :func:`reproduce` (a task: plain data in, plain data out)."""
     kind, name = REPRO_RUNS[key]
     track, ds = _load(root, name)
-    policy = None if init_state is None else _policy_from(kind, init_state, track, ds,
-                                                          settings.seed)
-    res = train_experiment(kind, ds, pair, VAL_LAPS, settings, track, progress=False,
-                           policy=policy, pretrain=init_state is None, lr=lr, bc_lr=bc_lr)
+    policy = (
+        None if init_state is None else _policy_from(kind, init_state, track, ds, settings.seed)
+    )
+    res = train_experiment(
+        kind,
+        ds,
+        pair,
+        VAL_LAPS,
+        settings,
+        track,
+        progress=False,
+        policy=policy,
+        pretrain=init_state is None,
+        lr=lr,
+        bc_lr=bc_lr,
+    )
     h = res["history"]
-    return {"key": key, "lr": res["lr"], "val_loss": res["val_loss"], "learned": res["learned"],
-            "seconds_per_step": res["seconds_per_step"], "bc": res.get("bc"),
-            "history": {"val_loss": h.val_loss, "train_loss": h.train_loss,
-                        "best_epoch": h.best_epoch},
-            "state": {k: v.detach().clone() for k, v in res["policy"].state_dict().items()}}
+    return {
+        "key": key,
+        "lr": res["lr"],
+        "val_loss": res["val_loss"],
+        "learned": res["learned"],
+        "seconds_per_step": res["seconds_per_step"],
+        "bc": res.get("bc"),
+        "history": {"val_loss": h.val_loss, "train_loss": h.train_loss, "best_epoch": h.best_epoch},
+        "state": {k: v.detach().clone() for k, v in res["policy"].state_dict().items()},
+    }
 
 
-def _eval_task(kind: str, name: str, root: str, state: dict, settings: ExperimentSettings,
-               plant: str) -> tuple[dict, dict]:
+def _eval_task(
+    kind: str, name: str, root: str, state: dict, settings: ExperimentSettings, plant: str
+) -> tuple[dict, dict]:
     """:func:`evaluate` of a saved policy on the test lap (a task)."""
     track, ds = _load(root, name)
-    return evaluate(_policy_from(kind, state, track, ds, settings.seed), ds, TEST_LAPS,
-                    settings, track, plant=plant)
+    return evaluate(
+        _policy_from(kind, state, track, ds, settings.seed),
+        ds,
+        TEST_LAPS,
+        settings,
+        track,
+        plant=plant,
+    )
 
 
 def _transient_task(root: str, state: dict, settings: ExperimentSettings) -> dict:
     track, ds = _load(root, "D1")
-    return transient_study(_policy_from("d1-static", state, track, ds, settings.seed), ds,
-                           TEST_LAPS, settings, track)
+    return transient_study(
+        _policy_from("d1-static", state, track, ds, settings.seed), ds, TEST_LAPS, settings, track
+    )
 
 
 def _sl_start(root: str, settings: ExperimentSettings) -> tuple[dict, list[float]]:
@@ -519,8 +677,9 @@ def _sl_start(root: str, settings: ExperimentSettings) -> tuple[dict, list[float
     return {k: v.detach().clone() for k, v in policy.state_dict().items()}, loss
 
 
-def _run_all(root: str, settings: ExperimentSettings, seeds: list[int], lr_factors,
-             ex, progress: bool) -> tuple[dict, list[dict]]:
+def _run_all(
+    root: str, settings: ExperimentSettings, seeds: list[int], lr_factors, ex, progress: bool
+) -> tuple[dict, list[dict]]:
     """Every training and evaluation of :func:`reproduce`, as independent tasks on ``ex``.
 
     Phases: (1) the learning-rate searches of the first seed (every key x factor); (2) BC + BCO
@@ -553,22 +712,24 @@ def _run_all(root: str, settings: ExperimentSettings, seeds: list[int], lr_facto
 
     def choose(key, results):
         best = min(results, key=lambda r: r["val_loss"])  # first minimum, in factor order
-        lrs[key] = {"lr": best["lr"], "search": [{"lr": r["lr"], "val_loss": r["val_loss"]}
-                                                 for r in results]}
+        lrs[key] = {
+            "lr": best["lr"],
+            "search": [{"lr": r["lr"], "val_loss": r["val_loss"]} for r in results],
+        }
         runs[first][key] = best
 
     keys = ("mpc_bco", "bco", "bc", "d2_mpc_bco")
     base = {k: settings.base_lr(REPRO_RUNS[k][0]) for k in REPRO_RUNS}
     res = run([call(k, first, base[k] * f) for k in keys for f in lr_factors])
     for j, k in enumerate(keys):
-        choose(k, res[j * len(lr_factors):(j + 1) * len(lr_factors)])
-    calls = [call("bc_bco", first, base["bc_bco"] * f, bc_lr=lrs["bc"]["lr"])
-             for f in lr_factors]
+        choose(k, res[j * len(lr_factors) : (j + 1) * len(lr_factors)])
+    calls = [call("bc_bco", first, base["bc_bco"] * f, bc_lr=lrs["bc"]["lr"]) for f in lr_factors]
     calls += [call("mpc_bco", first, lrs["mpc_bco"]["lr"], p=p) for p in TRAIN_PAIRS[1:]]
     res = run(calls)
-    choose("bc_bco", res[:len(lr_factors)])
-    table1[first] = dict(zip((f"{p[0]}-{p[1]}" for p in TRAIN_PAIRS[1:]), res[len(lr_factors):],
-                             strict=True))
+    choose("bc_bco", res[: len(lr_factors)])
+    table1[first] = dict(
+        zip((f"{p[0]}-{p[1]}" for p in TRAIN_PAIRS[1:]), res[len(lr_factors) :], strict=True)
+    )
     calls, where = [], []
     for s in seeds[1:]:
         for k in REPRO_RUNS:
@@ -605,27 +766,45 @@ def _run_all(root: str, settings: ExperimentSettings, seeds: list[int], lr_facto
             row = {k: evals[(s, plant, k)][0] for k in ("bc", "bc_bco", "bco", "mpc_bco")}
             table2[plant] = {"human": evals[(s, plant, "mpc_bco")][1], **row}
             sl_m, d2_human = evals[(s, plant, "sl")]
-            d2_tab[plant] = {"human": d2_human, "sl": {**sl_m, "sl_loss_final": sl[s][1][-1]},
-                             "mpc_bco": evals[(s, plant, "d2_mpc_bco")][0]}
+            d2_tab[plant] = {
+                "human": d2_human,
+                "sl": {**sl_m, "sl_loss_final": sl[s][1][-1]},
+                "mpc_bco": evals[(s, plant, "d2_mpc_bco")][0],
+            }
         hist = runs[s]["d2_mpc_bco"]["history"]["val_loss"]
         train_hist = runs[s]["d2_mpc_bco"]["history"]["train_loss"]
-        per_seed.append({
-            "seed": s,
-            "table1": [{"laps": lp, **table1[s][lp]["learned"],
+        per_seed.append(
+            {
+                "seed": s,
+                "table1": [
+                    {
+                        "laps": lp,
+                        **table1[s][lp]["learned"],
                         "val_loss": table1[s][lp]["val_loss"],
-                        "seconds_per_step": table1[s][lp]["seconds_per_step"]}
-                       for lp in (f"{p[0]}-{p[1]}" for p in TRAIN_PAIRS)],
-            "table2": table2, "d2": d2_tab,
-            "bc": {k: runs[s][k]["bc"] for k in ("bc", "bc_bco")},
-            "transient": evals[(s, None, "transient")],
-            "d2_training": {"loss_history": hist, "train_loss_history": train_hist,
-                            "closed_loop_loss_change": (min(hist) - hist[0]) / hist[0]},
-            "histories": {"d1 MPC-BCO": runs[s]["mpc_bco"]["history"]["val_loss"],
-                          "BCO": runs[s]["bco"]["history"]["val_loss"],
-                          "BC + BCO": runs[s]["bc_bco"]["history"]["val_loss"],
-                          "d2 MPC-BCO after SL": hist},
-            "seconds_per_step": {k: runs[s][k]["seconds_per_step"]
-                                 for k in ("mpc_bco", "bco", "bc_bco")}})
+                        "seconds_per_step": table1[s][lp]["seconds_per_step"],
+                    }
+                    for lp in (f"{p[0]}-{p[1]}" for p in TRAIN_PAIRS)
+                ],
+                "table2": table2,
+                "d2": d2_tab,
+                "bc": {k: runs[s][k]["bc"] for k in ("bc", "bc_bco")},
+                "transient": evals[(s, None, "transient")],
+                "d2_training": {
+                    "loss_history": hist,
+                    "train_loss_history": train_hist,
+                    "closed_loop_loss_change": (min(hist) - hist[0]) / hist[0],
+                },
+                "histories": {
+                    "d1 MPC-BCO": runs[s]["mpc_bco"]["history"]["val_loss"],
+                    "BCO": runs[s]["bco"]["history"]["val_loss"],
+                    "BC + BCO": runs[s]["bc_bco"]["history"]["val_loss"],
+                    "d2 MPC-BCO after SL": hist,
+                },
+                "seconds_per_step": {
+                    k: runs[s][k]["seconds_per_step"] for k in ("mpc_bco", "bco", "bc_bco")
+                },
+            }
+        )
     states = {k: runs[first][k]["state"] for k in REPRO_RUNS}
     states["sl"] = sl[first][0]
     return {"lrs": lrs, "states": states}, per_seed
@@ -645,13 +824,18 @@ def transient_study(policy, dataset, laps, settings: ExperimentSettings, track) 
     vehicle = VehicleParams()
     plant = NonlinearPlant(vehicle, track)
     sel = select_laps(dataset, laps)
-    x0, d_ref, items = _sample_windows(sel, settings, track, settings.val_windows,
-                                       settings.seed + 1)
+    x0, d_ref, items = _sample_windows(
+        sel, settings, track, settings.val_windows, settings.seed + 1
+    )
     steps = d_ref.shape[1] - 1
     by_lap = {lap.number: lap for lap in sel}
-    prev = torch.tensor([float(by_lap[int(it["lap"])]["steering_rate"][max(int(it["start"]) - 1,
-                                                                           0)])
-                         for it in items], dtype=torch.float64)
+    prev = torch.tensor(
+        [
+            float(by_lap[int(it["lap"])]["steering_rate"][max(int(it["start"]) - 1, 0)])
+            for it in items
+        ],
+        dtype=torch.float64,
+    )
     horizon = policy.mpc.horizon
     guess = prev.reshape(-1, 1, 1).expand(-1, horizon, 1).clone()
     # the human's own next N inputs: an oracle linearization point, to see whether the
@@ -659,35 +843,42 @@ def transient_study(policy, dataset, laps, settings: ExperimentSettings, track) 
     nxt = []
     for it in items:
         u = by_lap[int(it["lap"])]["steering_rate"]
-        seg = u[int(it["start"]):int(it["start"]) + horizon]
+        seg = u[int(it["start"]) : int(it["start"]) + horizon]
         nxt.append(np.concatenate([seg, np.full(horizon - len(seg), seg[-1])]))
     oracle = torch.as_tensor(np.stack(nxt), dtype=torch.float64).unsqueeze(-1)
     first = round(1.0 / 0.1)
     out = {}
-    human_ay = [np.gradient(it["x"][:, 0].numpy(), 0.1) + vehicle.vx * it["x"][:, 1].numpy()
-                for it in items]
-    out["human"] = {"comfort_first_s": float(np.mean([comfort_of(a[:first + 1]).integral_ay2
-                                                      for a in human_ay])),
-                    "peak_ay_first_s": float(np.mean([np.abs(a[:first + 1]).max()
-                                                      for a in human_ay]))}
+    human_ay = [
+        np.gradient(it["x"][:, 0].numpy(), 0.1) + vehicle.vx * it["x"][:, 1].numpy() for it in items
+    ]
+    out["human"] = {
+        "comfort_first_s": float(
+            np.mean([comfort_of(a[: first + 1]).integral_ay2 for a in human_ay])
+        ),
+        "peak_ay_first_s": float(np.mean([np.abs(a[: first + 1]).max() for a in human_ay])),
+    }
     u_first = {}
-    for name, g in (("cold", None), ("warm_recent_input", guess),
-                    ("warm_demo_next_inputs", oracle)):
-        _, a_y = closed_loop_eval(policy, plant, x0, steps, dataset.lane_width,
-                                  initial_guess=g)
+    for name, g in (
+        ("cold", None),
+        ("warm_recent_input", guess),
+        ("warm_demo_next_inputs", oracle),
+    ):
+        _, a_y = closed_loop_eval(policy, plant, x0, steps, dataset.lane_width, initial_guess=g)
         ay = a_y.numpy()
         policy.reset()
         if g is not None:
             policy.mpc.set_initial_guess(g)
         with torch.no_grad():
             u_first[name] = policy(x0).reshape(-1)
-        out[name] = {"comfort_first_s": float(np.mean([comfort_of(r[:first + 1]).integral_ay2
-                                                       for r in ay])),
-                     "peak_ay_first_s": float(np.mean(np.abs(ay[:, :first + 1]).max(axis=1))),
-                     "comfort": float(np.mean([comfort_of(r).integral_ay2 for r in ay])),
-                     "mean_abs_guess": 0.0 if g is None else float(g.abs().mean()),
-                     "first_input_change_vs_cold": float(
-                         (u_first[name] - u_first["cold"]).abs().max())}
+        out[name] = {
+            "comfort_first_s": float(
+                np.mean([comfort_of(r[: first + 1]).integral_ay2 for r in ay])
+            ),
+            "peak_ay_first_s": float(np.mean(np.abs(ay[:, : first + 1]).max(axis=1))),
+            "comfort": float(np.mean([comfort_of(r).integral_ay2 for r in ay])),
+            "mean_abs_guess": 0.0 if g is None else float(g.abs().mean()),
+            "first_input_change_vs_cold": float((u_first[name] - u_first["cold"]).abs().max()),
+        }
     return out
 
 
@@ -719,8 +910,7 @@ def significant_differences(results: dict) -> list[dict]:
     means exceeds twice the standard deviation of that difference,
     ``|m_a - m_b| > 2 sqrt(sd_a^2 + sd_b^2)`` (needs several seeds)."""
     out = []
-    for table, others in (("table2", ("bc", "bc_bco", "bco", "human")),
-                          ("d2", ("sl", "human"))):
+    for table, others in (("table2", ("bc", "bc_bco", "bco", "human")), ("d2", ("sl", "human"))):
         for plant, rows in results[table].items():
             for other in others:
                 for k in METRIC_KEYS:
@@ -730,16 +920,32 @@ def significant_differences(results: dict) -> list[dict]:
                     mb, sb = _mean_sd(rows[other][k])
                     sd = math.sqrt(sa**2 + sb**2)
                     if sd > 0 and abs(ma - mb) > 2 * sd:
-                        out.append({"table": table, "plant": plant, "metric": k,
-                                    "mpc_bco": ma, "other": other, "other_value": mb,
-                                    "difference": ma - mb, "sd_of_difference": sd})
+                        out.append(
+                            {
+                                "table": table,
+                                "plant": plant,
+                                "metric": k,
+                                "mpc_bco": ma,
+                                "other": other,
+                                "other_value": mb,
+                                "difference": ma - mb,
+                                "sd_of_difference": sd,
+                            }
+                        )
     return out
 
 
-def reproduce(out: Path, data_root: Path | None = None, quick: bool = False,
-              progress: bool = True, seeds: int | None = None,
-              train_plant: str = "nonlinear", lr_factors=LR_FACTORS, workers: int = 1,
-              address: str | None = None) -> dict:
+def reproduce(
+    out: Path,
+    data_root: Path | None = None,
+    quick: bool = False,
+    progress: bool = True,
+    seeds: int | None = None,
+    train_plant: str = "nonlinear",
+    lr_factors=LR_FACTORS,
+    workers: int = 1,
+    address: str | None = None,
+) -> dict:
     """Table 1, Table 2 (BC, BC + BCO, BCO, MPC-BCO) and the D2 study on both plants, over
     ``seeds`` seeds (default 3, quick 1); writes ``out/REPORT.md``, ``out/results.json`` and
     the figures.
@@ -771,21 +977,48 @@ def reproduce(out: Path, data_root: Path | None = None, quick: bool = False,
     seed_list = [settings.seed + i for i in range(seeds)]
     with Executor(workers, address, name="lmpcil reproduce") as ex:
         backend = ex.backend
-        shared, per_seed = _run_all(str(root.resolve()), settings, seed_list,
-                                    tuple(lr_factors), ex, progress)
-    agg = _aggregate([{k: r[k] for k in ("table1", "table2", "d2", "bc", "transient",
-                                         "d2_training", "seconds_per_step")}
-                      for r in per_seed])
-    results = {"data": _display_path(root), "quick": quick, "settings": asdict(settings),
-               "seeds": seed_list, "train_plant": train_plant, "val_laps": VAL_LAPS,
-               "test_laps": TEST_LAPS, "lr": shared["lrs"], "backend": backend,
-               "workers": workers, **agg,
-               "per_seed": [{k: r[k] for k in ("seed", "table2", "d2")} for r in per_seed]}
+        shared, per_seed = _run_all(
+            str(root.resolve()), settings, seed_list, tuple(lr_factors), ex, progress
+        )
+    agg = _aggregate(
+        [
+            {
+                k: r[k]
+                for k in (
+                    "table1",
+                    "table2",
+                    "d2",
+                    "bc",
+                    "transient",
+                    "d2_training",
+                    "seconds_per_step",
+                )
+            }
+            for r in per_seed
+        ]
+    )
+    results = {
+        "data": _display_path(root),
+        "quick": quick,
+        "settings": asdict(settings),
+        "seeds": seed_list,
+        "train_plant": train_plant,
+        "val_laps": VAL_LAPS,
+        "test_laps": TEST_LAPS,
+        "lr": shared["lrs"],
+        "backend": backend,
+        "workers": workers,
+        **agg,
+        "per_seed": [{k: r[k] for k in ("seed", "table2", "d2")} for r in per_seed],
+    }
     results["significant"] = significant_differences(results) if seeds > 1 else []
     states = shared["states"]
-    policies = {k: _policy_from(REPRO_RUNS[k][0], states[k], track,
-                                d1 if REPRO_RUNS[k][1] == "D1" else d2, seed_list[0])
-                for k in REPRO_RUNS}
+    policies = {
+        k: _policy_from(
+            REPRO_RUNS[k][0], states[k], track, d1 if REPRO_RUNS[k][1] == "D1" else d2, seed_list[0]
+        )
+        for k in REPRO_RUNS
+    }
     policies["sl"] = _policy_from("d2-indirect", states["sl"], track, d2, seed_list[0])
     _reproduce_figures(out, per_seed[0]["histories"], policies, d1, d2, track)
     results["wall_s"] = time.perf_counter() - t_all
@@ -804,23 +1037,37 @@ def _reproduce_figures(out: Path, histories: dict, policies: dict, d1, d2, track
     def lap_runs(dataset, named):
         lap = select_laps(dataset, [TEST_LAPS[0]])[0]
         x0 = torch.as_tensor(lap.states[0], dtype=torch.float64).unsqueeze(0)
-        runs = {"demonstration": Trajectory(lap.t, lap.states, lap["steering_rate"][:-1, None],
-                                            lap["lateral_acceleration"])}
+        runs = {
+            "demonstration": Trajectory(
+                lap.t, lap.states, lap["steering_rate"][:-1, None], lap["lateral_acceleration"]
+            )
+        }
         for name, pol in named:
             st, ay = closed_loop_eval(pol, plant, x0, lap.n - 1, dataset.lane_width)
-            runs[name] = Trajectory(np.arange(lap.n) * 0.1, st[0].numpy(),
-                                    np.zeros((lap.n - 1, 1)), ay[0].numpy())
+            runs[name] = Trajectory(
+                np.arange(lap.n) * 0.1, st[0].numpy(), np.zeros((lap.n - 1, 1)), ay[0].numpy()
+            )
         return lap, runs
 
     lap, runs = lap_runs(d2, (("SL", policies["sl"]), ("MPC-BCO", policies["d2_mpc_bco"])))
-    save_figure(plot_lap(runs, track, d2.lane_width, title=f"D2, lap {lap.number}"),
-                out / "d2_lap.png")
+    save_figure(
+        plot_lap(runs, track, d2.lane_width, title=f"D2, lap {lap.number}"), out / "d2_lap.png"
+    )
     before = make_policy("d1-static", track, d1.lane_width, VehicleParams())
-    lap, runs = lap_runs(d1, (("before imitation", before), ("MPC-BCO", policies["mpc_bco"]),
-                              ("BC", policies["bc"]), ("BC + BCO", policies["bc_bco"]),
-                              ("BCO", policies["bco"])))
-    save_figure(plot_lap(runs, track, d1.lane_width,
-                         title=f"D1, lap {lap.number} (Pacejka plant)"), out / "d1_lap.png")
+    lap, runs = lap_runs(
+        d1,
+        (
+            ("before imitation", before),
+            ("MPC-BCO", policies["mpc_bco"]),
+            ("BC", policies["bc"]),
+            ("BC + BCO", policies["bc_bco"]),
+            ("BCO", policies["bco"]),
+        ),
+    )
+    save_figure(
+        plot_lap(runs, track, d1.lane_width, title=f"D1, lap {lap.number} (Pacejka plant)"),
+        out / "d1_lap.png",
+    )
 
 
 def _display_path(path: Path) -> str:
@@ -840,97 +1087,162 @@ def _fmt(v) -> str:
     return str(v)
 
 
-_NAMES = {"human": "human", "bc": "BC", "bc_bco": "BC + BCO", "bco": "BCO (random start)",
-          "mpc_bco": "MPC-BCO", "sl": "SL"}
-_PLANT_NAMES = {"commonroad": "CommonRoad multi-body car (the demonstrator's)",
-                "nonlinear": "Pacejka plant"}
+_NAMES = {
+    "human": "human",
+    "bc": "BC",
+    "bc_bco": "BC + BCO",
+    "bco": "BCO (random start)",
+    "mpc_bco": "MPC-BCO",
+    "sl": "SL",
+}
+_PLANT_NAMES = {
+    "commonroad": "CommonRoad multi-body car (the demonstrator's)",
+    "nonlinear": "Pacejka plant",
+}
 
 
 def report_markdown(results: dict) -> str:
     """REPORT.md text from :func:`reproduce`'s results."""
     seeds = results["seeds"]
     several = len(seeds) > 1
-    spread = (f"mean +- sample standard deviation over seeds {seeds}" if several
-              else f"one seed ({seeds[0]})")
-    lines = ["# MPC-BCO on the synthetic demonstrations", "",
-             f"Data: `{results['data']}`; quick = {results['quick']}; {spread}; "
-             f"wall time {results['wall_s']:.0f} s on this machine, "
-             f"{results.get('backend', 'in-process')}.", "",
-             f"Policies trained on laps 1-2 with the closed loop on the "
-             f"**{_PLANT_NAMES[results['train_plant']]}** (`train_plant = "
-             f"{results['train_plant']}`, simulator gradient from the MPC model); epochs and "
-             f"learning rates chosen on validation lap {results['val_laps']}; every table on "
-             f"test lap {results['test_laps']} (5 seeded random 10 s windows; seeds change "
-             "the initialisation, the window order and these windows).", "",
-             "Metric definitions: see `lmpcil.experiments` (imitation_sq = sum over t >= 5 s of "
-             "(d - d*)^2 [m^2]; comfort = integral of a_y^2 dt [m^2/s^3] over the window, "
-             "comfort_after_ts the same over t >= 5 s; safety = samples with |d| > w/2).",
-             "", "## Table 1: learned static parameters (D1)", "",
-             "| laps | W_d | W_th | W_dd | dbar [m] | val loss [m^2] |",
-             "|---|---|---|---|---|---|"]
+    spread = (
+        f"mean +- sample standard deviation over seeds {seeds}"
+        if several
+        else f"one seed ({seeds[0]})"
+    )
+    lines = [
+        "# MPC-BCO on the synthetic demonstrations",
+        "",
+        f"Data: `{results['data']}`; quick = {results['quick']}; {spread}; "
+        f"wall time {results['wall_s']:.0f} s on this machine, "
+        f"{results.get('backend', 'in-process')}.",
+        "",
+        f"Policies trained on laps 1-2 with the closed loop on the "
+        f"**{_PLANT_NAMES[results['train_plant']]}** (`train_plant = "
+        f"{results['train_plant']}`, simulator gradient from the MPC model); epochs and "
+        f"learning rates chosen on validation lap {results['val_laps']}; every table on "
+        f"test lap {results['test_laps']} (5 seeded random 10 s windows; seeds change "
+        "the initialisation, the window order and these windows).",
+        "",
+        "Metric definitions: see `lmpcil.experiments` (imitation_sq = sum over t >= 5 s of "
+        "(d - d*)^2 [m^2]; comfort = integral of a_y^2 dt [m^2/s^3] over the window, "
+        "comfort_after_ts the same over t >= 5 s; safety = samples with |d| > w/2).",
+        "",
+        "## Table 1: learned static parameters (D1)",
+        "",
+        "| laps | W_d | W_th | W_dd | dbar [m] | val loss [m^2] |",
+        "|---|---|---|---|---|---|",
+    ]
     for row in results["table1"]:
-        lines.append(f"| {row['laps']} | {_fmt(row['W_d'])} | {_fmt(row['W_th'])} | "
-                     f"{_fmt(row['W_dd'])} | {_fmt(row['dbar'])} | {_fmt(row['val_loss'])} |")
-    for title, table, cols in (("Table 2: test lap (D1)", "table2", D1_POLICIES),
-                               ("D2: indirect controller, SL then MPC-BCO", "d2", D2_POLICIES)):
+        lines.append(
+            f"| {row['laps']} | {_fmt(row['W_d'])} | {_fmt(row['W_th'])} | "
+            f"{_fmt(row['W_dd'])} | {_fmt(row['dbar'])} | {_fmt(row['val_loss'])} |"
+        )
+    for title, table, cols in (
+        ("Table 2: test lap (D1)", "table2", D1_POLICIES),
+        ("D2: indirect controller, SL then MPC-BCO", "d2", D2_POLICIES),
+    ):
         for plant in ("commonroad", "nonlinear"):
             rows = results[table][plant]
-            lines += ["", f"## {title}, on the {_PLANT_NAMES[plant]}", "",
-                      "| metric | " + " | ".join(_NAMES[c] for c in cols) + " |",
-                      "|---" * (len(cols) + 1) + "|"]
+            lines += [
+                "",
+                f"## {title}, on the {_PLANT_NAMES[plant]}",
+                "",
+                "| metric | " + " | ".join(_NAMES[c] for c in cols) + " |",
+                "|---" * (len(cols) + 1) + "|",
+            ]
             for k in METRIC_KEYS:
                 lines.append(f"| {k} | " + " | ".join(_fmt(rows[c][k]) for c in cols) + " |")
-    lines += ["", "## Baselines and learning rates", "",
-              "BC: the 2 x 32 MLP fitted to the demonstrated steering rates (state and "
-              "look-ahead curvature in); BC + BCO: BC, then the closed-loop training of "
-              "MPC-BCO (same data, windows, loss); BCO: the paper's random start. "
-              "Learning rates searched on the first seed (closed-loop loss on the validation "
-              "lap; BC's is its supervised rate):", "",
-              "| policy | tried: validation loss [m^2] | chosen |", "|---|---|---|"]
+    lines += [
+        "",
+        "## Baselines and learning rates",
+        "",
+        "BC: the 2 x 32 MLP fitted to the demonstrated steering rates (state and "
+        "look-ahead curvature in); BC + BCO: BC, then the closed-loop training of "
+        "MPC-BCO (same data, windows, loss); BCO: the paper's random start. "
+        "Learning rates searched on the first seed (closed-loop loss on the validation "
+        "lap; BC's is its supervised rate):",
+        "",
+        "| policy | tried: validation loss [m^2] | chosen |",
+        "|---|---|---|",
+    ]
     for key, v in results["lr"].items():
         tried = ", ".join(f"{r['lr']:.3g}: {r['val_loss']:.4g}" for r in v["search"])
         lines.append(f"| {key} | {tried} | {v['lr']:.3g} |")
     bc = results["bc"]["bc"]
-    lines += ["", f"BC held-out (validation lap) steering-rate MSE: {_fmt(bc['held_out_loss'])} "
-              f"(rad/s)^2 (training {_fmt(bc['train_loss_final'])})."]
+    lines += [
+        "",
+        f"BC held-out (validation lap) steering-rate MSE: {_fmt(bc['held_out_loss'])} "
+        f"(rad/s)^2 (training {_fmt(bc['train_loss_final'])}).",
+    ]
     tr = results["transient"]
-    lines += ["", "## The start transient", "",
-              "Comfort of MPC-BCO in the first second of each test window, cold start (zero "
-              "input linearization, as in the tables) against a warm start from the "
-              "demonstration's input just before the window, held over the horizon:", "",
-              "| | comfort, first 1 s [m^2/s^3] | mean peak abs(a_y), first 1 s [m/s^2] | "
-              "comfort, window | max change of the first input vs cold [rad/s] |",
-              "|---|---|---|---|---|"]
+    lines += [
+        "",
+        "## The start transient",
+        "",
+        "Comfort of MPC-BCO in the first second of each test window, cold start (zero "
+        "input linearization, as in the tables) against a warm start from the "
+        "demonstration's input just before the window, held over the horizon:",
+        "",
+        "| | comfort, first 1 s [m^2/s^3] | mean peak abs(a_y), first 1 s [m/s^2] | "
+        "comfort, window | max change of the first input vs cold [rad/s] |",
+        "|---|---|---|---|---|",
+    ]
     for name in ("human", "cold", "warm_recent_input", "warm_demo_next_inputs"):
         r = tr[name]
-        lines.append(f"| {name} | {_fmt(r['comfort_first_s'])} | {_fmt(r['peak_ay_first_s'])} "
-                     f"| {_fmt(r.get('comfort', '-'))} | "
-                     f"{_fmt(r.get('first_input_change_vs_cold', '-'))} |")
-    lines += ["", "(`warm_demo_next_inputs` linearizes along the human's own next N inputs, an "
-              "oracle no controller has: it shows how much the linearization point can matter "
-              "at all.)"]
+        lines.append(
+            f"| {name} | {_fmt(r['comfort_first_s'])} | {_fmt(r['peak_ay_first_s'])} "
+            f"| {_fmt(r.get('comfort', '-'))} | "
+            f"{_fmt(r.get('first_input_change_vs_cold', '-'))} |"
+        )
+    lines += [
+        "",
+        "(`warm_demo_next_inputs` linearizes along the human's own next N inputs, an "
+        "oracle no controller has: it shows how much the linearization point can matter "
+        "at all.)",
+    ]
     if several:
         sig = results["significant"]
-        lines += ["", "## Differences beyond two standard deviations", "",
-                  "MPC-BCO against each other policy where |difference of means| > 2 sqrt(sd_a^2 "
-                  "+ sd_b^2) over the seeds:", ""]
+        lines += [
+            "",
+            "## Differences beyond two standard deviations",
+            "",
+            "MPC-BCO against each other policy where |difference of means| > 2 sqrt(sd_a^2 "
+            "+ sd_b^2) over the seeds:",
+            "",
+        ]
         if sig:
-            lines += ["| table | plant | metric | MPC-BCO | other | other's value |",
-                      "|---|---|---|---|---|---|"]
+            lines += [
+                "| table | plant | metric | MPC-BCO | other | other's value |",
+                "|---|---|---|---|---|---|",
+            ]
             for r in sig:
-                lines.append(f"| {r['table']} | {r['plant']} | {r['metric']} | "
-                             f"{r['mpc_bco']:.4g} | {_NAMES[r['other']]} | "
-                             f"{r['other_value']:.4g} |")
+                lines.append(
+                    f"| {r['table']} | {r['plant']} | {r['metric']} | "
+                    f"{r['mpc_bco']:.4g} | {_NAMES[r['other']]} | "
+                    f"{r['other_value']:.4g} |"
+                )
         else:
             lines.append("None.")
     else:
-        lines += ["", "One seed: no spread, so no difference is called significant "
-                  "(`--seeds K` for K > 1)."]
+        lines += [
+            "",
+            "One seed: no spread, so no difference is called significant (`--seeds K` for K > 1).",
+        ]
     d2t = results["d2_training"]
     losses = [round(v["mean"] if isinstance(v, dict) else v, 3) for v in d2t["loss_history"]]
     change = d2t["closed_loop_loss_change"]
     change = change["mean"] if isinstance(change, dict) else change
-    lines += ["", f"D2 closed-loop validation loss during MPC-BCO: {losses}"
-              f" (change from the SL start: {100 * change:.0f}%).", "",
-              "![loss](loss.png)", "", "![D1 lap](d1_lap.png)", "", "![D2 lap](d2_lap.png)", ""]
+    lines += [
+        "",
+        f"D2 closed-loop validation loss during MPC-BCO: {losses}"
+        f" (change from the SL start: {100 * change:.0f}%).",
+        "",
+        "![loss](loss.png)",
+        "",
+        "![D1 lap](d1_lap.png)",
+        "",
+        "![D2 lap](d2_lap.png)",
+        "",
+    ]
     return "\n".join(lines)

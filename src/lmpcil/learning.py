@@ -65,15 +65,23 @@ class StaticHead(nn.Module):
     def values(self) -> dict[str, float]:
         """The current parameters as floats."""
         w = torch.nn.functional.softplus(self.z[:3]).detach()
-        return {"W_d": float(w[0]), "W_th": float(w[1]), "W_dd": float(w[2]),
-                "dbar": float(self.half_width * torch.tanh(self.z[3]).detach())}
+        return {
+            "W_d": float(w[0]),
+            "W_th": float(w[1]),
+            "W_dd": float(w[2]),
+            "dbar": float(self.half_width * torch.tanh(self.z[3]).detach()),
+        }
 
     def forward(self, context: torch.Tensor) -> dict[str, torch.Tensor]:
         batch = context.shape[0]
         w = torch.nn.functional.softplus(self.z[:3])
         dbar = self.half_width * torch.tanh(self.z[3])
-        return {"W_d": w[0].expand(batch), "W_th": w[1].expand(batch),
-                "W_dd": w[2].expand(batch), "dbar": dbar.expand(batch)}
+        return {
+            "W_d": w[0].expand(batch),
+            "W_th": w[1].expand(batch),
+            "W_dd": w[2].expand(batch),
+            "dbar": dbar.expand(batch),
+        }
 
 
 def _mlp(sizes: Iterable[int]) -> nn.Sequential:
@@ -140,8 +148,9 @@ class MLPPolicy(nn.Module):
         self.net = _mlp((12, hidden, hidden, 1))
         self.track = track
         self.scale: torch.Tensor
-        self.register_buffer("scale", torch.tensor([1.0, 5.0, 1.0, 10.0, 10.0] + [100.0] * 7,
-                                                   dtype=DTYPE))
+        self.register_buffer(
+            "scale", torch.tensor([1.0, 5.0, 1.0, 10.0, 10.0] + [100.0] * 7, dtype=DTYPE)
+        )
 
     def reset(self) -> None:
         """Stateless."""
@@ -174,9 +183,16 @@ class BCResult:
         return self.held_out_loss[self.best_epoch]
 
 
-def fit_bc(policy: MLPPolicy, states: torch.Tensor, inputs: torch.Tensor,
-           held_out_states: torch.Tensor, held_out_inputs: torch.Tensor, epochs: int = 1500,
-           lr: float = 3e-3, seed: int = 0) -> BCResult:
+def fit_bc(
+    policy: MLPPolicy,
+    states: torch.Tensor,
+    inputs: torch.Tensor,
+    held_out_states: torch.Tensor,
+    held_out_inputs: torch.Tensor,
+    epochs: int = 1500,
+    lr: float = 3e-3,
+    seed: int = 0,
+) -> BCResult:
     """BC: fit ``policy(x_k) ~ u_k`` (the demonstrated steering-rate commands) by full-batch
     Adam on the MSE; keeps the epoch with the lowest loss on the held-out samples.
 
@@ -184,8 +200,10 @@ def fit_bc(policy: MLPPolicy, states: torch.Tensor, inputs: torch.Tensor,
     command held over ``[t_k, t_k+1]``); the look-ahead features are computed once.
     """
     if states.ndim != 2 or inputs.shape != states.shape[:1]:
-        raise InvalidInputError(f"states (M, 6) and inputs (M,) expected, got "
-                                f"{tuple(states.shape)} and {tuple(inputs.shape)}")
+        raise InvalidInputError(
+            f"states (M, 6) and inputs (M,) expected, got "
+            f"{tuple(states.shape)} and {tuple(inputs.shape)}"
+        )
     if isinstance(epochs, bool) or not isinstance(epochs, int) or epochs < 1:
         raise InvalidInputError(f"epochs must be an integer >= 1, got {epochs!r}")
     torch.manual_seed(seed)
@@ -210,8 +228,15 @@ def fit_bc(policy: MLPPolicy, states: torch.Tensor, inputs: torch.Tensor,
     return BCResult(train, held, best_epoch, lr)
 
 
-def rollout(policy: Callable, plant, x0: torch.Tensor, steps: int, t_start: int = 0,
-            gradient: str = "plant", model: FrenetBicycle | None = None) -> torch.Tensor:
+def rollout(
+    policy: Callable,
+    plant,
+    x0: torch.Tensor,
+    steps: int,
+    t_start: int = 0,
+    gradient: str = "plant",
+    model: FrenetBicycle | None = None,
+) -> torch.Tensor:
     """Closed-loop states ``(B, steps + 1, 6)`` from ``x0`` (B, 6); differentiable from ``t_start``.
 
     Before ``t_start`` the loop runs without autograd (the BPTT recursion of Algorithm 1 stops
@@ -243,8 +268,9 @@ def rollout(policy: Callable, plant, x0: torch.Tensor, steps: int, t_start: int 
                 if grad_on:
                     assert model is not None  # checked above
                     _, a, b = model.step_jacobians(x.detach(), u.detach())
-                    dx = (a @ (x - x.detach()).unsqueeze(-1)
-                          + b @ (u - u.detach()).unsqueeze(-1)).squeeze(-1)
+                    dx = (
+                        a @ (x - x.detach()).unsqueeze(-1) + b @ (u - u.detach()).unsqueeze(-1)
+                    ).squeeze(-1)
                     x = obs + dx
                 else:
                     x = obs
@@ -293,7 +319,7 @@ class TrainHistory:
 def _batches(x0, d_ref, batch_size: int, gen: torch.Generator):
     order = torch.randperm(x0.shape[0], generator=gen)
     for i in range(0, len(order), batch_size):
-        idx = order[i:i + batch_size]
+        idx = order[i : i + batch_size]
         yield x0[idx], d_ref[idx]
 
 
@@ -305,11 +331,13 @@ class Trainer:
     validation epoch (restored at the end) and returns a :class:`TrainHistory`.
     """
 
-    def __init__(self, policy: nn.Module, plant, config: TrainConfig,
-                 model: FrenetBicycle | None = None):
+    def __init__(
+        self, policy: nn.Module, plant, config: TrainConfig, model: FrenetBicycle | None = None
+    ):
         self.policy, self.plant, self.config, self.model = policy, plant, config, model
         self.optimizer = torch.optim.Adam(
-            [p for p in policy.parameters() if p.requires_grad], lr=config.lr)
+            [p for p in policy.parameters() if p.requires_grad], lr=config.lr
+        )
         self.scheduler = torch.optim.lr_scheduler.ExponentialLR(self.optimizer, config.lr_decay)
 
     @property
@@ -322,15 +350,18 @@ class Trainer:
 
     def loss(self, x0, d_ref) -> torch.Tensor:
         """The imitation loss of one batch of windows (differentiable)."""
-        states = rollout(self.policy, self.plant, x0, self.steps, self.t_start,
-                         self.config.gradient, self.model)
+        states = rollout(
+            self.policy, self.plant, x0, self.steps, self.t_start, self.config.gradient, self.model
+        )
         return imitation_loss(states, d_ref, self.t_start)
 
     def evaluate(self, x0, d_ref) -> float:
         """Mean imitation loss over windows, no gradients."""
         with torch.no_grad():
-            losses = [self.loss(xb, db).item() * len(xb) for xb, db in
-                      _batches(x0, d_ref, self.config.batch_size, torch.Generator())]
+            losses = [
+                self.loss(xb, db).item() * len(xb)
+                for xb, db in _batches(x0, d_ref, self.config.batch_size, torch.Generator())
+            ]
         return sum(losses) / x0.shape[0]
 
     def train(self, x0, d_ref, val_x0, val_d_ref, progress: bool = True) -> TrainHistory:
@@ -377,14 +408,21 @@ class Trainer:
                 best, hist.best_epoch = val, epoch
                 best_state = copy.deepcopy(self.policy.state_dict())
             if progress:
-                bar.set_postfix(train=f"{hist.train_loss[-1]:.3f}", val=f"{val:.3f}",
-                                best=f"{best:.3f}")
+                bar.set_postfix(
+                    train=f"{hist.train_loss[-1]:.3f}", val=f"{val:.3f}", best=f"{best:.3f}"
+                )
         self.policy.load_state_dict(best_state)
         return hist
 
 
-def pretrain_indirect(head: IndirectHead, context: torch.Tensor, target_d: torch.Tensor,
-                      epochs: int = 300, lr: float = 1e-2, seed: int = 0) -> list[float]:
+def pretrain_indirect(
+    head: IndirectHead,
+    context: torch.Tensor,
+    target_d: torch.Tensor,
+    epochs: int = 300,
+    lr: float = 1e-2,
+    seed: int = 0,
+) -> list[float]:
     """Supervised learning of ``dbar_N = g(chi)``: ``chi`` (M, 7) at a 2 s window's start,
     ``target_d`` (M,) the demonstrated ``d`` at its end. Full-batch Adam on the MSE; returns
     the loss history."""
@@ -400,5 +438,17 @@ def pretrain_indirect(head: IndirectHead, context: torch.Tensor, target_d: torch
     return hist
 
 
-__all__ = ["BCResult", "IndirectHead", "MLPPolicy", "MPCPolicyNet", "StaticHead", "TrainConfig",
-           "TrainHistory", "Trainer", "fit_bc", "imitation_loss", "pretrain_indirect", "rollout"]
+__all__ = [
+    "BCResult",
+    "IndirectHead",
+    "MLPPolicy",
+    "MPCPolicyNet",
+    "StaticHead",
+    "TrainConfig",
+    "TrainHistory",
+    "Trainer",
+    "fit_bc",
+    "imitation_loss",
+    "pretrain_indirect",
+    "rollout",
+]

@@ -120,8 +120,19 @@ class VehicleParams:
     steer_lag_s: float = 0.05
 
     def __post_init__(self) -> None:
-        for name in ("m", "iz", "lf", "lr", "cf", "cr", "vx", "delta_max", "delta_rate_max",
-                     "mu", "pacejka_c"):
+        for name in (
+            "m",
+            "iz",
+            "lf",
+            "lr",
+            "cf",
+            "cr",
+            "vx",
+            "delta_max",
+            "delta_rate_max",
+            "mu",
+            "pacejka_c",
+        ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise InvalidInputError(f"VehicleParams.{name} must be finite and > 0, got {value}")
@@ -210,10 +221,17 @@ def kinematic_jacobian_entries(vy, d, kappa, dkappa, s_dot, den, cth, sth, vx):
     ds_dd = s_dot * kappa / den
     ds_ds = s_dot * d * dkappa / den
     return {
-        (S, VY): ds_dvy, (S, S): ds_ds, (S, D): ds_dd, (S, TH): ds_dth,
-        (D, VY): cth, (D, TH): vx * cth - vy * sth,
-        (TH, VY): -kappa * ds_dvy, (TH, R): 1.0, (TH, S): -dkappa * s_dot - kappa * ds_ds,
-        (TH, D): -kappa * ds_dd, (TH, TH): -kappa * ds_dth,
+        (S, VY): ds_dvy,
+        (S, S): ds_ds,
+        (S, D): ds_dd,
+        (S, TH): ds_dth,
+        (D, VY): cth,
+        (D, TH): vx * cth - vy * sth,
+        (TH, VY): -kappa * ds_dvy,
+        (TH, R): 1.0,
+        (TH, S): -dkappa * s_dot - kappa * ds_ds,
+        (TH, D): -kappa * ds_dd,
+        (TH, TH): -kappa * ds_dth,
     }
 
 
@@ -313,7 +331,8 @@ class FrenetBicycle:
     def _f(self, x, u, kappa, coeffs):
         vy, r, _, d, th, delta = x.unbind(-1)
         parts, s_dot, den, cth, sth = frenet_bicycle_terms(
-            vy, r, d, th, delta, u[..., 0].expand_as(vy), kappa, coeffs, self.params.vx, TORCH_OPS)
+            vy, r, d, th, delta, u[..., 0].expand_as(vy), kappa, coeffs, self.params.vx, TORCH_OPS
+        )
         return torch.stack(parts, dim=-1), s_dot, den, cth, sth
 
     def f_jacobians(self, x: torch.Tensor, u: torch.Tensor, stiffness_scale=None):
@@ -328,10 +347,12 @@ class FrenetBicycle:
         ``vy'``, ``r'`` (tire coefficients), the zero row of ``delta'`` and ``df/du = e_delta``."""
         lead = x.shape[:-1]
         zeros = torch.zeros(lead, dtype=x.dtype, device=x.device)
-        a11, a12, b1, a21, a22, b2 = (torch.as_tensor(c, dtype=x.dtype, device=x.device)
-                                      .expand(lead) for c in coeffs)
-        fixed = torch.stack((a11, a12, zeros, zeros, zeros, b1,
-                             a21, a22, zeros, zeros, zeros, b2), dim=-1).unflatten(-1, (2, NX))
+        a11, a12, b1, a21, a22, b2 = (
+            torch.as_tensor(c, dtype=x.dtype, device=x.device).expand(lead) for c in coeffs
+        )
+        fixed = torch.stack(
+            (a11, a12, zeros, zeros, zeros, b1, a21, a22, zeros, zeros, zeros, b2), dim=-1
+        ).unflatten(-1, (2, NX))
         last = torch.zeros(lead + (1, NX), dtype=x.dtype, device=x.device)
         ju = torch.zeros(NX, NU, dtype=x.dtype, device=x.device)
         ju[DELTA, 0] = 1.0
@@ -342,22 +363,32 @@ class FrenetBicycle:
         vy, d = x[..., VY], x[..., D]
         kappa, dkappa = self._curvature_and_slope(x[..., S])
         f, s_dot, den, cth, sth = self._f(x, u, kappa, coeffs)
-        entries = kinematic_jacobian_entries(vy, d, kappa, dkappa, s_dot, den, cth, sth,
-                                             self.params.vx)
+        entries = kinematic_jacobian_entries(
+            vy, d, kappa, dkappa, s_dot, den, cth, sth, self.params.vx
+        )
         one = zeros + 1.0
-        rows = torch.stack([_entry(entries, i, j, zeros, one)
-                            for i in (S, D, TH) for j in range(NX)], dim=-1).unflatten(-1, (3, NX))
+        rows = torch.stack(
+            [_entry(entries, i, j, zeros, one) for i in (S, D, TH) for j in range(NX)], dim=-1
+        ).unflatten(-1, (3, NX))
         return torch.cat((fixed, rows, last), dim=-2), f
 
     # ------------------------------------------------------------------ discrete model
     def step(self, x: torch.Tensor, u: torch.Tensor, stiffness_scale=None) -> torch.Tensor:
         """One RK4 step of ``dt`` with ``u`` held: ``x_{k+1} = F(x_k, u_k)``, shape ``(..., 6)``."""
-        if (numpy_fast_path(x, u, stiffness_scale) and not isinstance(stiffness_scale, tuple)
-                and hasattr(self.track, "curvature_and_slope_numpy")):
-            return torch.from_numpy(self._step_numpy(
-                x.detach().numpy(), u.detach().numpy(),
-                stiffness_scale.detach().numpy() if isinstance(stiffness_scale, torch.Tensor)
-                else stiffness_scale))
+        if (
+            numpy_fast_path(x, u, stiffness_scale)
+            and not isinstance(stiffness_scale, tuple)
+            and hasattr(self.track, "curvature_and_slope_numpy")
+        ):
+            return torch.from_numpy(
+                self._step_numpy(
+                    x.detach().numpy(),
+                    u.detach().numpy(),
+                    stiffness_scale.detach().numpy()
+                    if isinstance(stiffness_scale, torch.Tensor)
+                    else stiffness_scale,
+                )
+            )
         h = self.dt
         stiffness_scale = self._coefficients(stiffness_scale)
         k1 = self.f(x, u, stiffness_scale)
@@ -378,11 +409,15 @@ class FrenetBicycle:
             ``dF/du``.
         """
         if numpy_fast_path(x, u, stiffness_scale) and hasattr(
-                self.track, "curvature_and_slope_numpy"):
+            self.track, "curvature_and_slope_numpy"
+        ):
             out = self._step_jacobians_numpy(
-                x.detach().numpy(), u.detach().numpy(),
-                stiffness_scale.detach().numpy() if isinstance(stiffness_scale, torch.Tensor)
-                else stiffness_scale)
+                x.detach().numpy(),
+                u.detach().numpy(),
+                stiffness_scale.detach().numpy()
+                if isinstance(stiffness_scale, torch.Tensor)
+                else stiffness_scale,
+            )
             return tuple(torch.from_numpy(o) for o in out)
         h = self.dt
         coeffs = self._coefficients(stiffness_scale)
@@ -423,8 +458,7 @@ class FrenetBicycle:
         def f(z):
             vy, r, s, d, th, delta = (z[..., i] for i in range(NX))
             kappa = self.track.curvature_and_slope_numpy(s)[0]
-            parts = frenet_bicycle_terms(vy, r, d, th, delta, rate, kappa, coeffs, vx,
-                                         NUMPY_OPS)[0]
+            parts = frenet_bicycle_terms(vy, r, d, th, delta, rate, kappa, coeffs, vx, NUMPY_OPS)[0]
             k = np.empty(lead + (NX,))
             for i, v in enumerate(parts):
                 k[..., i] = v
@@ -442,8 +476,9 @@ class FrenetBicycle:
         h, vx = self.dt, self.params.vx
         lead = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
         x = np.broadcast_to(x, lead + (NX,))
-        a11, a12, b1, a21, a22, b2 = bicycle_coefficients(self.params,
-                                                          1.0 if scale is None else scale)
+        a11, a12, b1, a21, a22, b2 = bicycle_coefficients(
+            self.params, 1.0 if scale is None else scale
+        )
         rate = np.broadcast_to(u[..., 0], lead)
         template = np.zeros(lead + (NX, NX))
         template[..., VY, VY], template[..., VY, R], template[..., VY, DELTA] = a11, a12, b1
@@ -454,13 +489,15 @@ class FrenetBicycle:
             vy, r, s, d, th, delta = (z[..., i] for i in range(NX))
             kappa, dkappa = self.track.curvature_and_slope_numpy(s)
             parts, s_dot, den, cth, sth = frenet_bicycle_terms(
-                vy, r, d, th, delta, rate, kappa, (a11, a12, b1, a21, a22, b2), vx, NUMPY_OPS)
+                vy, r, d, th, delta, rate, kappa, (a11, a12, b1, a21, a22, b2), vx, NUMPY_OPS
+            )
             k = np.empty(lead + (NX,))
             for i, v in enumerate(parts):
                 k[..., i] = v
             jac = template.copy()
-            for (i, j), v in kinematic_jacobian_entries(vy, d, kappa, dkappa, s_dot, den,
-                                                        cth, sth, vx).items():
+            for (i, j), v in kinematic_jacobian_entries(
+                vy, d, kappa, dkappa, s_dot, den, cth, sth, vx
+            ).items():
                 if (i, j) != (TH, R):  # the constant entry is in the template
                     jac[..., i, j] = v
             return jac, k
@@ -493,8 +530,9 @@ class FrenetBicycle:
             xs.append(self.step(xs[-1], inputs[..., k, :], stiffness_scale))
         return torch.stack(xs, dim=-2)
 
-    def lateral_acceleration(self, x: torch.Tensor, u: torch.Tensor | None = None,
-                             stiffness_scale=None) -> torch.Tensor:
+    def lateral_acceleration(
+        self, x: torch.Tensor, u: torch.Tensor | None = None, stiffness_scale=None
+    ) -> torch.Tensor:
         """Body-frame lateral acceleration ``a_y = vy_dot + vx r`` [m/s^2], shape ``(...)``."""
         if u is None:
             u = torch.zeros(x.shape[:-1] + (NU,), dtype=x.dtype)

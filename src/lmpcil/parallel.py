@@ -49,11 +49,15 @@ def ray_session(workers: int, address: str | None):
     except ImportError as exc:
         raise InvalidInputError(
             "more than one worker or --address needs Ray: pip install 'lmpcil[sweep]' "
-            "(or run with --workers 1, in this process)") from exc
+            "(or run with --workers 1, in this process)"
+        ) from exc
     started = not ray.is_initialized()
     if started:
-        kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False,
-                                  "configure_logging": False}
+        kwargs: dict[str, Any] = {
+            "include_dashboard": False,
+            "log_to_driver": False,
+            "configure_logging": False,
+        }
         if address:
             ray.init(address=address, **kwargs)
         else:
@@ -88,10 +92,13 @@ class Executor:
                 raise
             except Exception as exc:  # noqa: BLE001 - Ray's daemons did not start
                 if address:
-                    raise LmpcilError(f"could not connect to the Ray cluster at {address}: "
-                                      f"{exc}") from exc
-                print(f"{name}: Ray did not start ({type(exc).__name__}: {exc}); "
-                      "running in this process instead")
+                    raise LmpcilError(
+                        f"could not connect to the Ray cluster at {address}: {exc}"
+                    ) from exc
+                print(
+                    f"{name}: Ray did not start ({type(exc).__name__}: {exc}); "
+                    "running in this process instead"
+                )
                 self.backend = "in-process (Ray failed to start)"
 
     def __enter__(self) -> Executor:
@@ -106,8 +113,12 @@ class Executor:
             self._ray.shutdown()
         self._started = False
 
-    def map(self, calls: Sequence[Call], capture: bool = False,
-            on_result: Callable[[int, Any], None] | None = None) -> list:
+    def map(
+        self,
+        calls: Sequence[Call],
+        capture: bool = False,
+        on_result: Callable[[int, Any], None] | None = None,
+    ) -> list:
         """Results of ``calls`` (``(fn, args, kwargs)``) in their order.
 
         ``capture``: a call that raises gives a :class:`TaskFailure` instead of raising.
@@ -127,8 +138,7 @@ class Executor:
             return results
         ray = self._ray
         remote = ray.remote(num_cpus=1, max_retries=0)(_call)
-        pending = {remote.remote(fn, args, kwargs): i for i, (fn, args, kwargs) in
-                   enumerate(calls)}
+        pending = {remote.remote(fn, args, kwargs): i for i, (fn, args, kwargs) in enumerate(calls)}
         while pending:
             ready, _ = ray.wait(list(pending), num_returns=1)
             for ref in ready:

@@ -651,7 +651,8 @@ class CommonRoadBatch:
     def initial_state(self, x: Any) -> torch.Tensor:
         """Place one car per row of ``x`` (B, 6); returns their states ``(B, 6)``."""
         x = check_finite(
-            check_last_dim(as_tensor(x, "x"), NX, "x", "state (vy, r, s, d, th, delta)"), "x")
+            check_last_dim(as_tensor(x, "x"), NX, "x", "state (vy, r, s, d, th, delta)"), "x"
+        )
         if x.ndim != 2:
             raise InvalidInputError(f"x must be (batch, 6), got {tuple(x.shape)}")
         while len(self.cars) < x.shape[0]:
@@ -684,8 +685,10 @@ class CommonRoadBatch:
         if u.numel() == 1:
             u = u.expand(batch)
         if u.numel() != batch or len(self.cars) < batch:
-            raise InvalidInputError(f"u must have one value per car ({batch}), got "
-                                    f"{tuple(u.shape)}; call initial_state first")
+            raise InvalidInputError(
+                f"u must have one value per car ({batch}), got "
+                f"{tuple(u.shape)}; call initial_state first"
+            )
         rows = []
         for b in range(batch):
             if b in self.failed:
@@ -705,8 +708,13 @@ class CommonRoadBatch:
 
     def lateral_acceleration(self, xp: torch.Tensor) -> torch.Tensor:
         """``(B,)`` lateral accelerations of the cars [m/s^2] (0 for failed ones)."""
-        return torch.tensor([0.0 if b in self.failed else self.cars[b].lateral_acceleration()
-                             for b in range(xp.shape[0])], dtype=DTYPE)
+        return torch.tensor(
+            [
+                0.0 if b in self.failed else self.cars[b].lateral_acceleration()
+                for b in range(xp.shape[0])
+            ],
+            dtype=DTYPE,
+        )
 
 
 PLANTS = ("nonlinear", "commonroad")

@@ -101,8 +101,13 @@ class Trajectory:
     def d(self) -> np.ndarray:
         return self.x[:, D]
 
-    def metrics(self, lane_width: float, d_ref: np.ndarray | None = None,
-                dt: float = 0.1, vx: float | None = None) -> dict:
+    def metrics(
+        self,
+        lane_width: float,
+        d_ref: np.ndarray | None = None,
+        dt: float = 0.1,
+        vx: float | None = None,
+    ) -> dict:
         """:func:`lmpcil.metrics.trajectory_metrics` of this run.
 
         Evaluated on the ``T`` samples at which an input was applied (the final state is
@@ -113,16 +118,24 @@ class Trajectory:
         n = len(self.u)
         ref = None if d_ref is None else np.asarray(d_ref)[:n]
         out = trajectory_metrics(
-            self.d[:n], ref, lane_width=lane_width, dt=dt, a_y=self.a_y[:n],
-            th=self.x[:n, TH], vy=self.x[:n, VY], delta_dot=self.u[:, 0], **kwargs,
+            self.d[:n],
+            ref,
+            lane_width=lane_width,
+            dt=dt,
+            a_y=self.a_y[:n],
+            th=self.x[:n, TH],
+            vy=self.x[:n, VY],
+            delta_dot=self.u[:, 0],
+            **kwargs,
         )
         out["max_abs_d_m"] = float(np.abs(self.d[:n]).max())
         out["mean_d_m"] = float(self.d[:n].mean())
         return out
 
 
-def closed_loop(plant, policy, x0, steps: int, progress: bool = False,
-                desc: str = "closed loop") -> Trajectory:
+def closed_loop(
+    plant, policy, x0, steps: int, progress: bool = False, desc: str = "closed loop"
+) -> Trajectory:
     """Simulate ``policy`` on ``plant`` for ``steps`` steps from MPC state ``x0`` (6,).
 
     Runs under ``torch.no_grad()``. Returns a :class:`Trajectory`.
@@ -150,8 +163,12 @@ def closed_loop(plant, policy, x0, steps: int, progress: bool = False,
         xs.append(plant.observe(xp)[0])
         ays.append(plant.lateral_acceleration(xp)[0])
     dt = float(getattr(plant, "dt", 0.1))
-    return Trajectory(np.arange(steps + 1) * dt, torch.stack(xs).numpy(),
-                      torch.stack(us).numpy(), torch.stack(ays).numpy())
+    return Trajectory(
+        np.arange(steps + 1) * dt,
+        torch.stack(xs).numpy(),
+        torch.stack(us).numpy(),
+        torch.stack(ays).numpy(),
+    )
 
 
 def lap_steps(track_length: float, vx: float, dt: float = 0.1) -> int:

@@ -76,38 +76,55 @@ def load_config(path: str | Path) -> dict:
         raise InvalidInputError(f"sweep config {path} is not valid TOML: {exc}") from exc
     unknown = set(raw) - {"sweep", "settings", "grid"}
     if unknown:
-        raise InvalidInputError(f"sweep config {path}: unknown table(s) {sorted(unknown)}; "
-                                "expected [sweep], [settings], [grid]")
-    sweep = {"experiment": "d1-static", "data": None, "quick": True, "val_laps": "9",
-             "test_laps": "10", "eval_plant": "nonlinear", "metric": "imitation_sq",
-             **raw.get("sweep", {})}
+        raise InvalidInputError(
+            f"sweep config {path}: unknown table(s) {sorted(unknown)}; "
+            "expected [sweep], [settings], [grid]"
+        )
+    sweep = {
+        "experiment": "d1-static",
+        "data": None,
+        "quick": True,
+        "val_laps": "9",
+        "test_laps": "10",
+        "eval_plant": "nonlinear",
+        "metric": "imitation_sq",
+        **raw.get("sweep", {}),
+    }
     bad = set(sweep) - set(SWEEP_KEYS)
     if bad:
-        raise InvalidInputError(f"sweep config {path}: unknown [sweep] key(s) {sorted(bad)}; "
-                                f"allowed: {list(SWEEP_KEYS)}")
+        raise InvalidInputError(
+            f"sweep config {path}: unknown [sweep] key(s) {sorted(bad)}; "
+            f"allowed: {list(SWEEP_KEYS)}"
+        )
     names = _setting_names()
     settings = dict(raw.get("settings", {}))
     grid = dict(raw.get("grid", {}))
-    for table, keys, allowed in (("settings", settings, names),
-                                 ("grid", grid, names | set(SPECIAL_KEYS))):
+    for table, keys, allowed in (
+        ("settings", settings, names),
+        ("grid", grid, names | set(SPECIAL_KEYS)),
+    ):
         unknown_fields = sorted(set(keys) - allowed)
         if unknown_fields:
-            raise InvalidInputError(f"sweep config {path}: [{table}] has unknown field(s) "
-                                    f"{unknown_fields};"
-                                    f" ExperimentSettings fields are {sorted(names)}")
+            raise InvalidInputError(
+                f"sweep config {path}: [{table}] has unknown field(s) "
+                f"{unknown_fields};"
+                f" ExperimentSettings fields are {sorted(names)}"
+            )
     if not grid:
         raise InvalidInputError(f"sweep config {path}: [grid] is empty; give at least one list")
     for k, v in grid.items():
         if not isinstance(v, list) or not v:
-            raise InvalidInputError(f"sweep config {path}: [grid] {k} must be a non-empty list, "
-                                    f"got {v!r}")
+            raise InvalidInputError(
+                f"sweep config {path}: [grid] {k} must be a non-empty list, got {v!r}"
+            )
     from .experiments import EXPERIMENTS
     from .plant import PLANTS
 
     for kind in grid.get("experiment", [sweep["experiment"]]):
         if kind not in EXPERIMENTS:
-            raise InvalidInputError(f"sweep config {path}: unknown experiment {kind!r}; "
-                                    f"expected one of {EXPERIMENTS}")
+            raise InvalidInputError(
+                f"sweep config {path}: unknown experiment {kind!r}; expected one of {EXPERIMENTS}"
+            )
     if sweep["eval_plant"] not in PLANTS:
         raise InvalidInputError(f"sweep config {path}: eval_plant must be one of {PLANTS}")
     return {"sweep": sweep, "settings": settings, "grid": grid, "path": str(path)}
@@ -145,8 +162,14 @@ def run_point(config: dict, point: dict, runs_dir: str | Path) -> dict:
         data = SHIPPED_DEMOS
     laps = values.pop("laps", "1-2")
     base = ExperimentSettings.quick() if sweep["quick"] else ExperimentSettings()
-    row = {"index": point["index"], "point": point["name"], "settings": point["values"],
-           "metrics": None, "seconds": None, "status": "ok"}
+    row = {
+        "index": point["index"],
+        "point": point["name"],
+        "settings": point["values"],
+        "metrics": None,
+        "seconds": None,
+        "status": "ok",
+    }
     t0 = time.perf_counter()
     final = Path(runs_dir) / point["name"]
     tmp = Path(runs_dir) / f".tmp-{point['name']}-{os.getpid()}"
@@ -161,21 +184,39 @@ def run_point(config: dict, point: dict, runs_dir: str | Path) -> dict:
         loss = res["history"].val_loss[res["history"].best_epoch]
         if not math.isfinite(loss):
             raise LmpcilError(f"training diverged (validation loss {loss})")
-        metrics, human = evaluate(res["policy"], ds, test_laps, settings, track,
-                                  with_laps=False, plant=sweep["eval_plant"])
+        metrics, human = evaluate(
+            res["policy"],
+            ds,
+            test_laps,
+            settings,
+            track,
+            with_laps=False,
+            plant=sweep["eval_plant"],
+        )
         metrics = {**metrics, "val_loss": loss, "lr_used": res["lr"]}
         row.update(metrics=metrics, seconds=time.perf_counter() - t0)
         shutil.rmtree(tmp, ignore_errors=True)
-        save_run(tmp, kind, str(ddir), train_laps, val_laps, settings, res,
-                 {"policy": metrics, "human": human}, track)
+        save_run(
+            tmp,
+            kind,
+            str(ddir),
+            train_laps,
+            val_laps,
+            settings,
+            res,
+            {"policy": metrics, "human": human},
+            track,
+        )
         write_json(tmp / "row.json", row)
         shutil.rmtree(final, ignore_errors=True)
         os.replace(tmp, final)
     except Exception as exc:  # noqa: BLE001 - a failing point is a result, not a crash
         shutil.rmtree(tmp, ignore_errors=True)
-        row.update(status=f"failed: {type(exc).__name__}: {exc}"[:500],
-                   seconds=time.perf_counter() - t0,
-                   traceback=traceback.format_exc(limit=5)[-2000:])
+        row.update(
+            status=f"failed: {type(exc).__name__}: {exc}"[:500],
+            seconds=time.perf_counter() - t0,
+            traceback=traceback.format_exc(limit=5)[-2000:],
+        )
     return row
 
 
@@ -189,8 +230,14 @@ def _complete_row(runs_dir: Path, point: dict) -> dict | None:
     return None
 
 
-def run_sweep(config: dict | str | Path, out: str | Path, workers: int = 1,
-              address: str | None = None, resume: bool = False, progress: bool = True) -> dict:
+def run_sweep(
+    config: dict | str | Path,
+    out: str | Path,
+    workers: int = 1,
+    address: str | None = None,
+    resume: bool = False,
+    progress: bool = True,
+) -> dict:
     """Run every point of the sweep (see the module docstring); returns ``{"rows": [...]}``.
 
     Raises :class:`InvalidInputError` if ``out`` holds runs and ``resume`` is False.
@@ -202,8 +249,10 @@ def run_sweep(config: dict | str | Path, out: str | Path, workers: int = 1,
     out = Path(out)
     runs_dir = out / "runs"
     if runs_dir.exists() and any(runs_dir.iterdir()) and not resume:
-        raise InvalidInputError(f"{runs_dir} already holds runs; pass --resume to keep the "
-                                "complete ones, or choose another --out")
+        raise InvalidInputError(
+            f"{runs_dir} already holds runs; pass --resume to keep the "
+            "complete ones, or choose another --out"
+        )
     runs_dir.mkdir(parents=True, exist_ok=True)
     points = grid_points(config)
     rows: dict[int, dict] = {}
@@ -230,8 +279,14 @@ def run_sweep(config: dict | str | Path, out: str | Path, workers: int = 1,
             bar.set_postfix(counts)
 
     def failed_row(p, error):
-        return {"index": p["index"], "point": p["name"], "settings": p["values"],
-                "metrics": None, "seconds": None, "status": f"failed: {error}"[:500]}
+        return {
+            "index": p["index"],
+            "point": p["name"],
+            "settings": p["values"],
+            "metrics": None,
+            "seconds": None,
+            "status": f"failed: {error}"[:500],
+        }
 
     backend = "in-process"
     if todo:
@@ -250,14 +305,22 @@ def run_sweep(config: dict | str | Path, out: str | Path, workers: int = 1,
                 counts["running"] = min(slots, len(todo) - finished[0])
                 record(row)
 
-            ex.map([(run_point, (config, p, str(runs_dir)), {}) for p in todo], capture=True,
-                   on_result=done)
+            ex.map(
+                [(run_point, (config, p, str(runs_dir)), {}) for p in todo],
+                capture=True,
+                on_result=done,
+            )
         counts["running"] = 0
     if bar is not None:
         bar.close()
     ordered = [rows[p["index"]] for p in points]
-    result = {"rows": ordered, "backend": backend, "workers": workers,
-              "wall_s": time.perf_counter() - t0, "config": config}
+    result = {
+        "rows": ordered,
+        "backend": backend,
+        "workers": workers,
+        "wall_s": time.perf_counter() - t0,
+        "config": config,
+    }
     write_json(out / "results.json", result)
     _plot(config, ordered, out / "sweep.png")
     write_text(out / "REPORT.md", report_markdown(config, result))
@@ -288,7 +351,7 @@ def _plot(config: dict, rows: list[dict], path: Path) -> None:
     keys, groups = _group(config, rows)
     fig = Figure(figsize=(6.5, 3.8), constrained_layout=True)
     ax = fig.subplots()
-    if (len(keys) == 2 and all(isinstance(g[0], (int, float)) for g in groups)):
+    if len(keys) == 2 and all(isinstance(g[0], (int, float)) for g in groups):
         # first swept field on the x axis, one line per value of the second
         for j, second in enumerate(dict.fromkeys(g[1] for g in groups)):
             sub = [(g[0], v) for g, v in groups.items() if g[1] == second]
@@ -296,10 +359,21 @@ def _plot(config: dict, rows: list[dict], path: Path) -> None:
             color = f"C{j % 10}"
             for x, v in sub:
                 ax.scatter([x] * len(v), v, s=14, color=color, alpha=0.5, zorder=2)
-            ax.plot(xs, [np.mean(v) if v else np.nan for _, v in sub], marker="o", color=color,
-                    label=f"{keys[1]}={second}: mean over seeds", zorder=3)
-            ax.fill_between(xs, [min(v) if v else np.nan for _, v in sub],
-                            [max(v) if v else np.nan for _, v in sub], color=color, alpha=0.12)
+            ax.plot(
+                xs,
+                [np.mean(v) if v else np.nan for _, v in sub],
+                marker="o",
+                color=color,
+                label=f"{keys[1]}={second}: mean over seeds",
+                zorder=3,
+            )
+            ax.fill_between(
+                xs,
+                [min(v) if v else np.nan for _, v in sub],
+                [max(v) if v else np.nan for _, v in sub],
+                color=color,
+                alpha=0.12,
+            )
         ax.set_xlabel(keys[0])
         xs_all = [g[0] for g in groups]
         if all(x > 0 for x in xs_all) and max(xs_all) / min(xs_all) > 20:
@@ -310,8 +384,7 @@ def _plot(config: dict, rows: list[dict], path: Path) -> None:
         ax.legend(fontsize=8)
         save_figure(fig, path)
         return
-    labels = [", ".join(f"{k}={v}" for k, v in zip(keys, g, strict=True)) or "all"
-              for g in groups]
+    labels = [", ".join(f"{k}={v}" for k, v in zip(keys, g, strict=True)) or "all" for g in groups]
     numeric = len(keys) == 1 and all(isinstance(g[0], (int, float)) for g in groups)
     xs = [g[0] for g in groups] if numeric else list(range(len(groups)))
     means = [np.mean(v) if v else np.nan for v in groups.values()]
@@ -342,31 +415,45 @@ def report_markdown(config: dict, result: dict) -> str:
     rows = result["rows"]
     swept = list(config["grid"])
     n_ok = sum(r["status"] == "ok" for r in rows)
-    lines = [f"# Sweep `{config.get('path', '')}`", "",
-             f"{len(rows)} points ({n_ok} ok, {len(rows) - n_ok} failed), "
-             f"{result['backend']}, wall time {result['wall_s']:.0f} s. Experiment "
-             f"`{config['sweep']['experiment']}`, evaluated on laps "
-             f"{config['sweep']['test_laps']} ({config['sweep']['eval_plant']} plant).", "",
-             "| point | " + " | ".join(swept) + f" | {metric} | val loss | s | status |",
-             "|---" * (len(swept) + 5) + "|"]
+    lines = [
+        f"# Sweep `{config.get('path', '')}`",
+        "",
+        f"{len(rows)} points ({n_ok} ok, {len(rows) - n_ok} failed), "
+        f"{result['backend']}, wall time {result['wall_s']:.0f} s. Experiment "
+        f"`{config['sweep']['experiment']}`, evaluated on laps "
+        f"{config['sweep']['test_laps']} ({config['sweep']['eval_plant']} plant).",
+        "",
+        "| point | " + " | ".join(swept) + f" | {metric} | val loss | s | status |",
+        "|---" * (len(swept) + 5) + "|",
+    ]
     for r in rows:
         m = r["metrics"] or {}
         val = m.get(metric)
-        lines.append(f"| {r['point'][:3]} | " + " | ".join(str(r["settings"][k]) for k in swept)
-                     + f" | {'-' if val is None else f'{val:.4g}'} | "
-                     f"{'-' if 'val_loss' not in m else format(m['val_loss'], '.4g')} | "
-                     f"{'-' if r['seconds'] is None else format(r['seconds'], '.0f')} | "
-                     f"{r['status']} |")
+        lines.append(
+            f"| {r['point'][:3]} | "
+            + " | ".join(str(r["settings"][k]) for k in swept)
+            + f" | {'-' if val is None else f'{val:.4g}'} | "
+            f"{'-' if 'val_loss' not in m else format(m['val_loss'], '.4g')} | "
+            f"{'-' if r['seconds'] is None else format(r['seconds'], '.0f')} | "
+            f"{r['status']} |"
+        )
     keys, groups = _group(config, rows)
     if "seed" in config["grid"]:
-        lines += ["", f"Mean and sample standard deviation of {metric} over seeds:", "",
-                  "| " + (" | ".join(keys) or "all") + " | mean | sd | seeds ok |",
-                  "|---" * (max(len(keys), 1) + 3) + "|"]
+        lines += [
+            "",
+            f"Mean and sample standard deviation of {metric} over seeds:",
+            "",
+            "| " + (" | ".join(keys) or "all") + " | mean | sd | seeds ok |",
+            "|---" * (max(len(keys), 1) + 3) + "|",
+        ]
         for g, v in groups.items():
             sd = float(np.std(v, ddof=1)) if len(v) > 1 else float("nan")
             mean = f"{np.mean(v):.4g}" if v else "-"
-            lines.append("| " + (" | ".join(str(x) for x in g) or "all") +
-                         f" | {mean} | {sd:.2g} | {len(v)} |")
+            lines.append(
+                "| "
+                + (" | ".join(str(x) for x in g) or "all")
+                + f" | {mean} | {sd:.2g} | {len(v)} |"
+            )
     lines += ["", "![sweep](sweep.png)", ""]
     return "\n".join(lines)
 

@@ -892,14 +892,18 @@ class Track:
             raise fail("segments", str(exc)) from exc
         gap, dpsi = track.closure_error()
         if gap > CLOSURE_GAP_M or abs(dpsi) > CLOSURE_HEADING_RAD:
-            raise fail("segments", (
-                f"the lap does not close: its end point is {gap:.3g} m from the start and its "
-                f"total heading change is {math.degrees(track.heading_change):.2f} deg "
-                f"({math.degrees(dpsi):+.2f} deg from a whole number of turns); a track is a "
-                f"closed lap (tolerances {CLOSURE_GAP_M} m, "
-                f"{math.degrees(CLOSURE_HEADING_RAD):.2f} deg) and is driven periodically. "
-                "Open roads are not supported: close the lap (e.g. with "
-                "scripts/design_track.py) or add the missing segments"))
+            raise fail(
+                "segments",
+                (
+                    f"the lap does not close: its end point is {gap:.3g} m from the start and its "
+                    f"total heading change is {math.degrees(track.heading_change):.2f} deg "
+                    f"({math.degrees(dpsi):+.2f} deg from a whole number of turns); a track is a "
+                    f"closed lap (tolerances {CLOSURE_GAP_M} m, "
+                    f"{math.degrees(CLOSURE_HEADING_RAD):.2f} deg) and is driven periodically. "
+                    "Open roads are not supported: close the lap (e.g. with "
+                    "scripts/design_track.py) or add the missing segments"
+                ),
+            )
         return track
 
 

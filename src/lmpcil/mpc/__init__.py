@@ -38,8 +38,15 @@ from .problem import (
     Soft,
 )
 
-_PAPER = ("QPMPC", "MPCConfig", "PARAM_NAMES", "PARAM_DEFAULTS", "condense",
-          "lane_keeping_problem", "LaneKeepingParametrization")
+_PAPER = (
+    "QPMPC",
+    "MPCConfig",
+    "PARAM_NAMES",
+    "PARAM_DEFAULTS",
+    "condense",
+    "lane_keeping_problem",
+    "LaneKeepingParametrization",
+)
 
 
 def __getattr__(name: str):
@@ -55,7 +62,28 @@ def __getattr__(name: str):
     raise AttributeError(f"module 'lmpcil.mpc' has no attribute {name!r}")
 
 
-__all__ = ["DIFF_METHODS", "LSQ", "TORCH_OPS", "BoundParameters", "Box", "CasadiOps",
-           "CompiledProblem", "CondensedQP", "Dynamics", "LayerConfig",
-           "LinearRows", "LinearizedMPC", "MPCInfo", "MPCProblem", "MPCResult", "Nonlinear",
-           "NLPMPC", "Parameter", "Parametrization", "Soft", "TorchOps", "casadi_ops", *_PAPER]
+__all__ = [
+    "DIFF_METHODS",
+    "LSQ",
+    "TORCH_OPS",
+    "BoundParameters",
+    "Box",
+    "CasadiOps",
+    "CompiledProblem",
+    "CondensedQP",
+    "Dynamics",
+    "LayerConfig",
+    "LinearRows",
+    "LinearizedMPC",
+    "MPCInfo",
+    "MPCProblem",
+    "MPCResult",
+    "Nonlinear",
+    "NLPMPC",
+    "Parameter",
+    "Parametrization",
+    "Soft",
+    "TorchOps",
+    "casadi_ops",
+    *_PAPER,
+]

@@ -61,22 +61,22 @@ class CondensedQP:
 class _Cost:
     term: LSQ
     ks: list[int]
-    idx: np.ndarray          # (K*r,) rows of w = (X, U)
+    idx: np.ndarray  # (K*r,) rows of w = (X, U)
     prev_idx: np.ndarray | None  # rate terms: index of u_{k-1} (-1 at k = 0)
     rows: int
 
 
 @dataclass
 class _Group:
-    con: Any                 # the declared Box, LinearRows or Nonlinear
-    kind: str                # "gather", "linear", "nonlinear"
+    con: Any  # the declared Box, LinearRows or Nonlinear
+    kind: str  # "gather", "linear", "nonlinear"
     ks: list[int]
     rows: int
-    idx: np.ndarray | None = None    # gather: (K*r,)
-    S: torch.Tensor | None = None    # linear: (K*r, nw) constant
-    E: torch.Tensor | None = None    # gather on inputs only: (K*r, N nu) constant selection
+    idx: np.ndarray | None = None  # gather: (K*r,)
+    S: torch.Tensor | None = None  # linear: (K*r, nw) constant
+    E: torch.Tensor | None = None  # gather on inputs only: (K*r, N nu) constant selection
     idx_t: torch.Tensor | None = None  # gather on states only: rows of (z, G) flattened
-    soft: Any = None                 # a Soft, or None for hard rows
+    soft: Any = None  # a Soft, or None for hard rows
     names: list[str] = field(default_factory=list)
 
 
@@ -104,19 +104,26 @@ class CompiledProblem:
             ks = stage_indices(t.stages, count, t.name)
             if t.rate and t.previous is None:
                 ks = [k for k in ks if k > 0]
-            idx = [j for k in ks for j in ([xi(k, s) for s in t.states]
-                                           + [ui(k, s) for s in t.inputs])]
+            idx = [
+                j for k in ks for j in ([xi(k, s) for s in t.states] + [ui(k, s) for s in t.inputs])
+            ]
             prev = None
             if t.rate:
-                prev = np.array([ui(k - 1, s) if k > 0 else -1 for k in ks for s in t.inputs],
-                                dtype=np.int64)
-            self.costs.append(_Cost(t, ks, np.array(idx, dtype=np.int64), prev,
-                                    len(t.states) + len(t.inputs)))
+                prev = np.array(
+                    [ui(k - 1, s) if k > 0 else -1 for k in ks for s in t.inputs], dtype=np.int64
+                )
+            self.costs.append(
+                _Cost(t, ks, np.array(idx, dtype=np.int64), prev, len(t.states) + len(t.inputs))
+            )
         # Cost rows: state rows are gathers from (z, G); input rows (and input-rate rows) are a
         # constant matrix Su on U, so they need no per-call gather.
         all_idx = np.concatenate([c.idx for c in self.costs])
-        prev = np.concatenate([c.prev_idx if c.prev_idx is not None
-                               else np.full(len(c.idx), -1, dtype=np.int64) for c in self.costs])
+        prev = np.concatenate(
+            [
+                c.prev_idx if c.prev_idx is not None else np.full(len(c.idx), -1, dtype=np.int64)
+                for c in self.costs
+            ]
+        )
         is_state = all_idx < self.n_x
         self.cost_state_pos = torch.as_tensor(np.nonzero(is_state)[0])
         self.cost_input_pos = torch.as_tensor(np.nonzero(~is_state)[0])
@@ -138,8 +145,11 @@ class CompiledProblem:
             ks = stage_indices(c.stages, count, c.name)
             comps: list[str]
             if isinstance(c, Box):
-                idx = [j for k in ks for j in ([xi(k, s) for s in c.states]
-                                               + [ui(k, s) for s in c.inputs])]
+                idx = [
+                    j
+                    for k in ks
+                    for j in ([xi(k, s) for s in c.states] + [ui(k, s) for s in c.inputs])
+                ]
                 arr = np.array(idx, dtype=np.int64)
                 grp = _Group(c, "gather", ks, c.rows, idx=arr)
                 if (arr < self.n_x).all():
@@ -154,9 +164,9 @@ class CompiledProblem:
                 S = np.zeros((len(ks) * r, self.nw))
                 for j, k in enumerate(ks):
                     if c.Cx is not None:
-                        S[j * r:(j + 1) * r, k * nx:(k + 1) * nx] = c.Cx
+                        S[j * r : (j + 1) * r, k * nx : (k + 1) * nx] = c.Cx
                     if c.Cu is not None:
-                        S[j * r:(j + 1) * r, self.n_x + k * nu:self.n_x + (k + 1) * nu] = c.Cu
+                        S[j * r : (j + 1) * r, self.n_x + k * nu : self.n_x + (k + 1) * nu] = c.Cu
                 grp = _Group(c, "linear", ks, r, S=torch.as_tensor(S, dtype=DTYPE))
                 comps = [str(i) for i in range(r)]
             elif isinstance(c, Nonlinear):
@@ -177,7 +187,7 @@ class CompiledProblem:
         self.row_slices: dict[str, tuple] = {}
         self.slack_slices: dict[str, slice] = {}
         start, col = 0, self.n_u
-        signs: list[tuple[int, int, float]] = []   # (row, column, sign) of slack entries
+        signs: list[tuple[int, int, float]] = []  # (row, column, sign) of slack entries
         for grp in self.groups:
             name, size = grp.con.name, len(grp.names)
             if grp.soft is None:
@@ -209,10 +219,12 @@ class CompiledProblem:
                 cs[row, column - self.n_u] = sgn
             cs[start:, :] = np.eye(self.n_slack)
             self.C_slack = torch.as_tensor(cs, dtype=DTYPE)
-            l1 = np.concatenate([np.full(len(g.names), g.soft.l1) for g in self.groups
-                                 if g.soft is not None])
-            l2 = np.concatenate([np.full(len(g.names), g.soft.l2) for g in self.groups
-                                 if g.soft is not None])
+            l1 = np.concatenate(
+                [np.full(len(g.names), g.soft.l1) for g in self.groups if g.soft is not None]
+            )
+            l2 = np.concatenate(
+                [np.full(len(g.names), g.soft.l2) for g in self.groups if g.soft is not None]
+            )
             self.slack_l1 = torch.as_tensor(l1, dtype=DTYPE)
             self.slack_l2 = torch.as_tensor(np.diag(l2), dtype=DTYPE)
         self._eye_u = torch.eye(self.n_u, dtype=DTYPE)
@@ -241,8 +253,18 @@ class CompiledProblem:
 
     def to(self, device) -> CompiledProblem:
         """Move the constant tables to ``device``."""
-        for attr in ("cost_state_pos", "cost_input_pos", "cost_state_idx", "cost_su",
-                     "cost_su_t", "C_slack", "slack_l1", "slack_l2", "_eye_u", "shift_perm"):
+        for attr in (
+            "cost_state_pos",
+            "cost_input_pos",
+            "cost_state_idx",
+            "cost_su",
+            "cost_su_t",
+            "C_slack",
+            "slack_l1",
+            "slack_l2",
+            "_eye_u",
+            "shift_perm",
+        ):
             if hasattr(self, attr):
                 setattr(self, attr, getattr(self, attr).to(device))
         for grp in self.groups:
@@ -312,7 +334,7 @@ def _recursion_aug(x0, a, bm, c):
         gn = a[:, k] @ gs[-1]
         if k == 0:
             gn[..., :nx] += a[:, 0]
-        gn[..., nx + k * nu:nx + (k + 1) * nu] += bm[:, k]
+        gn[..., nx + k * nu : nx + (k + 1) * nu] += bm[:, k]
         gs.append(gn)
     return torch.stack(zs, dim=1), torch.stack(gs, dim=1)
 
@@ -327,7 +349,7 @@ def eliminate_states_recursive(x0, a, bm, c):
     gs = [x0.new_zeros(batch, nx, n * nu)]
     for k in range(n):
         gn = a[:, k] @ gs[-1]
-        gn[..., k * nu:(k + 1) * nu] += bm[:, k]
+        gn[..., k * nu : (k + 1) * nu] += bm[:, k]
         gs.append(gn)
     return torch.stack(zs, dim=1), torch.stack(gs, dim=1)
 
@@ -358,8 +380,9 @@ def eliminate_states_block(x0, a, bm, c, x0_columns: bool = False):
         rhs_u = torch.cat((rhs_x, rhs_u), dim=-1)
     first = (a[:, 0] @ x0.unsqueeze(-1)).squeeze(-1)
     rhs_0 = torch.cat((c[:, :1] + first.unsqueeze(1), c[:, 1:]), dim=1).reshape(batch, n * nx, 1)
-    sol = torch.linalg.solve_triangular(lhs, torch.cat((rhs_u, rhs_0), dim=-1), upper=False,
-                                        unitriangular=True)
+    sol = torch.linalg.solve_triangular(
+        lhs, torch.cat((rhs_u, rhs_0), dim=-1), upper=False, unitriangular=True
+    )
     cols = rhs_u.shape[-1]
     g_rest = sol[..., :cols].reshape(batch, n, nx, cols)
     G = torch.cat((torch.zeros(batch, 1, nx, cols, dtype=dt, device=dev), g_rest), dim=1)
@@ -388,7 +411,8 @@ def _raise_bad_weight(cp: CompiledProblem, weights, p) -> None:
             raise InvalidInputError(
                 f"cost term {term.term.name!r}: weight {value:.4g} < 0 (or NaN) for batch "
                 f"element {b} ({what}); cost weights must be >= 0 for a convex QP. A network "
-                "output used as a weight needs a non-negative map such as softplus.")
+                "output used as a weight needs a non-negative map such as softplus."
+            )
 
 
 def _raise_not_positive_definite(cp: CompiledProblem, H, p) -> None:
@@ -399,7 +423,8 @@ def _raise_not_positive_definite(cp: CompiledProblem, H, p) -> None:
         f"the condensed QP's Hessian is not positive definite for batch element(s) {bad[:10]}"
         f"{' ...' if len(bad) > 10 else ''} (weights {_weight_values(cp, p, bad[0])}): the "
         "cost does not penalize every input direction, so the QP has no unique solution. "
-        "Give the input (or input-rate) weights positive values.")
+        "Give the input (or input-rate) weights positive values."
+    )
 
 
 def _broadcasts(shape: tuple[int, ...], target: tuple[int, ...]) -> bool:
@@ -410,8 +435,9 @@ def _broadcasts(shape: tuple[int, ...], target: tuple[int, ...]) -> bool:
     return all(a in (1, b) for a, b in zip(reversed(shape), reversed(target), strict=False))
 
 
-def _bkr(value, batch: int, k: int, r: int, like: torch.Tensor,
-         owner: str = "a value") -> torch.Tensor:
+def _bkr(
+    value, batch: int, k: int, r: int, like: torch.Tensor, owner: str = "a value"
+) -> torch.Tensor:
     """A declared value as ``(B, K*r)``.
 
     Numbers and constant arrays broadcast against ``(K, r)``; tensors (from parameters) have
@@ -424,8 +450,10 @@ def _bkr(value, batch: int, k: int, r: int, like: torch.Tensor,
         try:
             return torch.broadcast_to(const, (k, r)).reshape(1, k * r).expand(batch, k * r)
         except RuntimeError as exc:
-            raise InvalidInputError(f"{owner} of shape {tuple(const.shape)} does not broadcast "
-                                    f"to (stages={k}, rows={r})") from exc
+            raise InvalidInputError(
+                f"{owner} of shape {tuple(const.shape)} does not broadcast "
+                f"to (stages={k}, rows={r})"
+            ) from exc
     value = value.to(dtype=like.dtype, device=like.device)
     if value.ndim == 0:
         return value.expand(batch, k * r)
@@ -441,20 +469,21 @@ def _bkr(value, batch: int, k: int, r: int, like: torch.Tensor,
     except RuntimeError as exc:
         raise InvalidInputError(
             f"{owner}: a value of shape {shape} per batch element does not broadcast to "
-            f"(stages={k}, rows={r}); give a scalar, ({r},), ({k}, 1) or ({k}, {r})") from exc
+            f"(stages={k}, rows={r}); give a scalar, ({r},), ({k}, 1) or ({k}, {r})"
+        ) from exc
 
 
 def _bounds(con, p, batch, k, r, like):
     lo = evaluate_value(con.lower, p)
     hi = evaluate_value(con.upper, p)
-    lo = _bkr(-np.inf if lo is None else lo, batch, k, r, like,
-              f"constraint {con.name!r}: lower")
+    lo = _bkr(-np.inf if lo is None else lo, batch, k, r, like, f"constraint {con.name!r}: lower")
     hi = _bkr(np.inf if hi is None else hi, batch, k, r, like, f"constraint {con.name!r}: upper")
     return lo, hi
 
 
-def condense(cp: CompiledProblem, x0: torch.Tensor, xbar: torch.Tensor, ubar: torch.Tensor,
-             p) -> CondensedQP:
+def condense(
+    cp: CompiledProblem, x0: torch.Tensor, xbar: torch.Tensor, ubar: torch.Tensor, p
+) -> CondensedQP:
     """Linearize along ``(xbar, ubar)`` and build the condensed QP (differentiable in x0, p).
 
     ``x0`` (B, nx); ``xbar`` (B, N, nx) and ``ubar`` (B, N, nu) are constants; ``p`` holds the
@@ -476,8 +505,9 @@ def condense(cp: CompiledProblem, x0: torch.Tensor, xbar: torch.Tensor, ubar: to
         if not mw:
             eye = cp._eye_u.expand(batch, n_u, n_u)
             mw.append(torch.cat((Gf, eye), dim=1))
-            mw.append(torch.cat((zf, torch.zeros(batch, n_u, dtype=z.dtype, device=z.device)),
-                                dim=1))
+            mw.append(
+                torch.cat((zf, torch.zeros(batch, n_u, dtype=z.dtype, device=z.device)), dim=1)
+            )
         return mw[0], mw[1]
 
     # ---- cost: residual rows r = M U + c - ref, H = 2 M'WM, g = 2 M'W(c - ref)
@@ -485,16 +515,38 @@ def condense(cp: CompiledProblem, x0: torch.Tensor, xbar: torch.Tensor, ubar: to
     weights, refs, prevs = [], [], []
     for term in cp.costs:
         k, r = len(term.ks), term.rows
-        weights.append(_bkr(evaluate_value(term.term.weight, p), batch, k, r, like,
-                            f"cost term {term.term.name!r}: weight"))
-        refs.append(_bkr(evaluate_value(term.term.reference, p), batch, k, r, like,
-                         f"cost term {term.term.name!r}: reference"))
+        weights.append(
+            _bkr(
+                evaluate_value(term.term.weight, p),
+                batch,
+                k,
+                r,
+                like,
+                f"cost term {term.term.name!r}: weight",
+            )
+        )
+        refs.append(
+            _bkr(
+                evaluate_value(term.term.reference, p),
+                batch,
+                k,
+                r,
+                like,
+                f"cost term {term.term.name!r}: reference",
+            )
+        )
         if cp.has_rate:
             pv = torch.zeros(batch, k, r, dtype=like.dtype, device=like.device)
             if term.prev_idx is not None and term.term.previous is not None and 0 in term.ks:
                 j = term.ks.index(0)  # u_{-1} enters the row of stage 0, wherever it is listed
-                pv = torch.cat((pv[:, :j], p[term.term.previous].reshape(batch, 1, r).to(
-                    like.dtype), pv[:, j + 1:]), dim=1)
+                pv = torch.cat(
+                    (
+                        pv[:, :j],
+                        p[term.term.previous].reshape(batch, 1, r).to(like.dtype),
+                        pv[:, j + 1 :],
+                    ),
+                    dim=1,
+                )
             prevs.append(pv.reshape(batch, k * r))
     w = torch.cat(weights, dim=1) if len(weights) > 1 else weights[0]
     if not bool((w >= 0).all()):  # negative or NaN: the QP would not be convex
@@ -514,7 +566,7 @@ def condense(cp: CompiledProblem, x0: torch.Tensor, xbar: torch.Tensor, ubar: to
         ru = -ref[:, cp.cost_input_pos]
         if cp.has_rate:
             ru = ru - torch.cat(prevs, dim=1)[:, cp.cost_input_pos]
-        sw = cp.cost_su_t.unsqueeze(0) * wu.unsqueeze(1)             # (B, n_u, R_u)
+        sw = cp.cost_su_t.unsqueeze(0) * wu.unsqueeze(1)  # (B, n_u, R_u)
         Hu = sw @ cp.cost_su
         gu = (sw @ ru.unsqueeze(-1)).squeeze(-1)
         H = Hu if H is None else H + Hu
@@ -541,7 +593,7 @@ def condense(cp: CompiledProblem, x0: torch.Tensor, xbar: torch.Tensor, ubar: to
             assert grp.S is not None
             Mw, Zw = full_map()
             Cg = grp.S @ Mw
-            Zg = (Zw @ grp.S.T)
+            Zg = Zw @ grp.S.T
         else:
             con = grp.con
             ks = torch.as_tensor(grp.ks, device=x0.device)
@@ -552,11 +604,11 @@ def condense(cp: CompiledProblem, x0: torch.Tensor, xbar: torch.Tensor, ubar: to
                     xext = torch.cat((xb, x_next[:, -1:].detach()), dim=1)
                 xk, uk = xext[:, ks], ub[:, ks.clamp(max=cp.n - 1)]
             h0, hx, hu = constraint_jacobians(con, xk, uk, p)
-            Gk = G[:, ks]                                   # (B, K, nx, n_u)
-            Cg = hx @ Gk                                    # (B, K, r, n_u)
+            Gk = G[:, ks]  # (B, K, nx, n_u)
+            Cg = hx @ Gk  # (B, K, r, n_u)
             const = h0 + (hx @ (z[:, ks] - xk).unsqueeze(-1)).squeeze(-1)
             if con.uses_inputs:
-                cols = (ks.view(-1, 1) * cp.nu + torch.arange(cp.nu, device=x0.device))
+                cols = ks.view(-1, 1) * cp.nu + torch.arange(cp.nu, device=x0.device)
                 sel = torch.zeros(k, cp.nu, n_u, dtype=Cg.dtype, device=Cg.device)
                 sel[torch.arange(k).view(-1, 1), torch.arange(cp.nu).view(1, -1), cols] = 1.0
                 Cg = Cg + hu @ sel
@@ -590,12 +642,23 @@ def condense(cp: CompiledProblem, x0: torch.Tensor, xbar: torch.Tensor, ubar: to
         ns = cp.n_slack
         C = torch.cat((C, cp.C_slack.expand(batch, cp.m, ns)), dim=2)
         zb = torch.zeros(batch, n_u, ns, dtype=H.dtype, device=H.device)
-        H = torch.cat((torch.cat((H, zb), dim=2),
-                       torch.cat((zb.transpose(1, 2), cp.slack_l2.expand(batch, ns, ns)), dim=2)),
-                      dim=1)
+        H = torch.cat(
+            (
+                torch.cat((H, zb), dim=2),
+                torch.cat((zb.transpose(1, 2), cp.slack_l2.expand(batch, ns, ns)), dim=2),
+            ),
+            dim=1,
+        )
         g = torch.cat((g, cp.slack_l1.expand(batch, ns)), dim=1)
     return CondensedQP(H, g, C, lower, upper, z, G, cp.row_names, x_next)
 
 
-__all__ = ["RECURSION_MIN_BATCH", "CompiledProblem", "CondensedQP", "condense", "eliminate_states",
-           "eliminate_states_block", "eliminate_states_recursive"]
+__all__ = [
+    "RECURSION_MIN_BATCH",
+    "CompiledProblem",
+    "CondensedQP",
+    "condense",
+    "eliminate_states",
+    "eliminate_states_block",
+    "eliminate_states_recursive",
+]

@@ -94,7 +94,8 @@ class LayerConfig:
         if self.diff == "osqp" and self.solver != "osqp":
             raise InvalidInputError(
                 "diff='osqp' differentiates OSQP's own solution: use solver='osqp' with it "
-                f"(got solver={self.solver!r}), or diff='kkt' for any solver")
+                f"(got solver={self.solver!r}), or diff='kkt' for any solver"
+            )
 
 
 @dataclass
@@ -127,7 +128,7 @@ class MPCInfo:
     def __getattr__(self, name: str):
         if name.startswith("active_"):
             active = self.__dict__.get("active", {})
-            group = name[len("active_"):]
+            group = name[len("active_") :]
             if group in active:
                 return active[group].flatten(1)
         raise AttributeError(f"{type(self).__name__!s} has no attribute {name!r}")
@@ -153,8 +154,9 @@ def check_state(x0, nx: int, names) -> torch.Tensor:
     if x0.ndim == 1:
         x0 = x0.unsqueeze(0)
     if x0.ndim != 2:
-        raise InvalidInputError(f"x0 must have shape (batch, {nx}) or ({nx},), got "
-                                f"{tuple(x0.shape)}")
+        raise InvalidInputError(
+            f"x0 must have shape (batch, {nx}) or ({nx},), got {tuple(x0.shape)}"
+        )
     return x0
 
 
@@ -188,17 +190,23 @@ class LinearizedMPC(torch.nn.Module):
         The QP solver failed for another reason.
     """
 
-    def __init__(self, problem: MPCProblem, config: LayerConfig | None = None,
-                 parametrization: Parametrization | None = None):
+    def __init__(
+        self,
+        problem: MPCProblem,
+        config: LayerConfig | None = None,
+        parametrization: Parametrization | None = None,
+    ):
         super().__init__()
         if not isinstance(problem, MPCProblem):
-            raise InvalidInputError(f"LinearizedMPC needs an MPCProblem, got "
-                                    f"{type(problem).__name__}")
+            raise InvalidInputError(
+                f"LinearizedMPC needs an MPCProblem, got {type(problem).__name__}"
+            )
         self.problem = problem
         self.layer_config = config or LayerConfig()
         self.compiled = CompiledProblem(problem)
         self.parametrization: BoundParameters = (parametrization or Parametrization()).bind(
-            problem.parameters)
+            problem.parameters
+        )
         opts = dict(self.layer_config.solver_options)
         if self.layer_config.diff == "osqp":
             opts.setdefault("eps_abs", 1e-10)
@@ -233,8 +241,10 @@ class LinearizedMPC(torch.nn.Module):
         u = torch.as_tensor(u, dtype=DTYPE)
         want = (self.horizon, self.problem.nu)
         if u.ndim != 3 or tuple(u.shape[1:]) != want or not bool(torch.isfinite(u).all()):
-            raise InvalidInputError(f"initial guess must be a finite (batch, {want[0]}, "
-                                    f"{want[1]}) tensor of inputs, got {tuple(u.shape)}")
+            raise InvalidInputError(
+                f"initial guess must be a finite (batch, {want[0]}, "
+                f"{want[1]}) tensor of inputs, got {tuple(u.shape)}"
+            )
         self._guess_u = u.detach()
 
     def resolve(self, x0, theta=None, runtime=None):
@@ -252,22 +262,29 @@ class LinearizedMPC(torch.nn.Module):
         guess = self._guess_u
         if guess is not None:
             if guess.shape[0] != batch:
-                raise InvalidInputError(f"initial guess has batch {guess.shape[0]}, the call "
-                                        f"{batch}")
+                raise InvalidInputError(
+                    f"initial guess has batch {guess.shape[0]}, the call {batch}"
+                )
             ubar = guess.to(x0.device)
             with torch.no_grad():
-                xbar = rollout(self.problem.dynamics, x0, ubar[:, :-1],
-                               {k: v.detach() for k, v in p.items()})
+                xbar = rollout(
+                    self.problem.dynamics, x0, ubar[:, :-1], {k: v.detach() for k, v in p.items()}
+                )
             return xbar, ubar
-        if (self.layer_config.warm_start and prev is not None and prev.shape[0] == batch
-                and self._prev_x is not None):
+        if (
+            self.layer_config.warm_start
+            and prev is not None
+            and prev.shape[0] == batch
+            and self._prev_x is not None
+        ):
             ubar = torch.cat((prev[:, 1:], prev[:, -1:]), dim=1)
             xbar = torch.cat((x0.unsqueeze(1), self._prev_x[:, 2:]), dim=1)
             return xbar, ubar
         ubar = torch.zeros(batch, n, self.problem.nu, dtype=DTYPE, device=x0.device)
         with torch.no_grad():
-            xbar = rollout(self.problem.dynamics, x0, ubar[:, :-1],
-                           {k: v.detach() for k, v in p.items()})
+            xbar = rollout(
+                self.problem.dynamics, x0, ubar[:, :-1], {k: v.detach() for k, v in p.items()}
+            )
         return xbar, ubar
 
     def condense(self, x0, xbar, ubar, p) -> CondensedQP:
@@ -287,8 +304,17 @@ class LinearizedMPC(torch.nn.Module):
     def _solve_qp(self, qp: CondensedQP, guess=None):
         cfg = self.layer_config
         if cfg.diff == "kkt":
-            v, _, info = kkt_solve(self.backend, qp.H, qp.g, qp.C, qp.lower, qp.upper,
-                                   cfg.active_set, guess, cfg.warm_rounds)
+            v, _, info = kkt_solve(
+                self.backend,
+                qp.H,
+                qp.g,
+                qp.C,
+                qp.lower,
+                qp.upper,
+                cfg.active_set,
+                guess,
+                cfg.warm_rounds,
+            )
             return v, info
         if cfg.diff == "osqp":
             from .backends.osqp_adjoint import osqp_adjoint_solve
@@ -320,11 +346,13 @@ class LinearizedMPC(torch.nn.Module):
             if cfg.warm_active_set:
                 guess = (qinfo.at_lower, qinfo.at_upper)  # next SQP iteration: same point
             self._raise_if_infeasible(qinfo.status, qinfo.raw, x0, qp.row_names)
-            u = v[:, :cp.n_u].reshape(batch, n, nu)
-            x = qp.z + (qp.G @ v[:, :cp.n_u].unsqueeze(1).unsqueeze(-1)).squeeze(-1)
+            u = v[:, : cp.n_u].reshape(batch, n, nu)
+            x = qp.z + (qp.G @ v[:, : cp.n_u].unsqueeze(1).unsqueeze(-1)).squeeze(-1)
             # Step of the linearization point: inputs and states (in their own units).
-            step = torch.maximum((u.detach() - ubar).abs().amax(dim=(1, 2)),
-                                 (x[:, :n].detach() - xbar).abs().amax(dim=(1, 2)))
+            step = torch.maximum(
+                (u.detach() - ubar).abs().amax(dim=(1, 2)),
+                (x[:, :n].detach() - xbar).abs().amax(dim=(1, 2)),
+            )
             if it + 1 < cfg.sqp_iters and bool((step > cfg.sqp_tol).any()):
                 ubar, xbar = u.detach(), x[:, :n].detach()
             else:
@@ -353,8 +381,17 @@ class LinearizedMPC(torch.nn.Module):
         else:
             slack = torch.zeros(batch, self.horizon, dtype=v.dtype, device=v.device)
         by = list(qinfo.solved_by) if qinfo.solved_by else ["solver"] * batch
-        return MPCInfo(qinfo.status, qinfo.iterations, sqp_iterations, step, active, slacks,
-                       slack, qinfo.kkt_error, by)
+        return MPCInfo(
+            qinfo.status,
+            qinfo.iterations,
+            sqp_iterations,
+            step,
+            active,
+            slacks,
+            slack,
+            qinfo.kkt_error,
+            by,
+        )
 
     def _raise_if_infeasible(self, status, raw, x0, row_names) -> None:
         bad = [i for i, s in enumerate(status) if s not in ("solved", "solved_inaccurate")]
@@ -365,21 +402,26 @@ class LinearizedMPC(torch.nn.Module):
         if raw is not None and raw.infeasible_rows and len(raw.infeasible_rows[b]):
             rows = [row_names[i] for i in raw.infeasible_rows[b]]
         state = x0[b].detach().tolist()
-        pretty = ", ".join(f"{k}={v:.4g}" for k, v in zip(self.problem.dynamics.states, state,
-                                                         strict=True))
+        pretty = ", ".join(
+            f"{k}={v:.4g}" for k, v in zip(self.problem.dynamics.states, state, strict=True)
+        )
         self.reset()
         if status[b] != "infeasible":
             raise SolverError(
                 f"MPC QP not solved for batch element {b} (solver status {status[b]!r}) at "
                 f"state [{pretty}]; try a larger solver max_iter or another solver "
-                "(solver='daqp')")
+                "(solver='daqp')"
+            )
         hard = [g.con.name for g in self.compiled.groups if g.soft is None]
         raise InfeasibleError(
             f"MPC QP infeasible for batch element {b} (of {len(bad)} failing) at state [{pretty}]"
             f"{'; rows in the infeasibility certificate: ' + ', '.join(rows) if rows else ''}. "
             f"The hard constraints ({', '.join(hard)}) cannot be met from this state; "
             f"{self._soft_hint()}",
-            batch_index=b, state=state, rows=rows)
+            batch_index=b,
+            state=state,
+            rows=rows,
+        )
 
     def _soft_hint(self) -> str:
         return "declare the constraint groups soft=True to allow slack."

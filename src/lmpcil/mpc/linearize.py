@@ -47,8 +47,9 @@ def broadcast_params(p: Mapping[str, torch.Tensor], lead: tuple[int, ...]) -> Br
     return BroadcastParams(p, lead)
 
 
-def autodiff_jacobians(fn: Callable, x: torch.Tensor, u: torch.Tensor,
-                       p: Mapping[str, torch.Tensor]):
+def autodiff_jacobians(
+    fn: Callable, x: torch.Tensor, u: torch.Tensor, p: Mapping[str, torch.Tensor]
+):
     """``(fn(x, u, p), dfn/dx, dfn/du)`` by ``vmap(jacfwd)`` over all leading dimensions.
 
     ``x`` ``(..., nx)``, ``u`` ``(..., nu)``, ``p[name]`` ``(..., *shape)``; ``fn`` returns
@@ -59,7 +60,7 @@ def autodiff_jacobians(fn: Callable, x: torch.Tensor, u: torch.Tensor,
     count = int(torch.tensor(lead).prod()) if len(lead) else 1
     xf = x.reshape(count, x.shape[-1])
     uf = u.reshape(count, u.shape[-1])
-    pf = [p[n].reshape(count, *p[n].shape[len(lead):]) for n in names]
+    pf = [p[n].reshape(count, *p[n].shape[len(lead) :]) for n in names]
 
     def one(xi, ui, *pv):
         out = fn(xi, ui, dict(zip(names, pv, strict=True)))
@@ -68,12 +69,14 @@ def autodiff_jacobians(fn: Callable, x: torch.Tensor, u: torch.Tensor,
     jac = jacfwd(one, argnums=(0, 1), has_aux=True)
     (jx, ju), val = vmap(jac)(xf, uf, *pf)
     r = val.shape[-1]
-    return (val.reshape(*lead, r), jx.reshape(*lead, r, x.shape[-1]),
-            ju.reshape(*lead, r, u.shape[-1]))
+    return (
+        val.reshape(*lead, r),
+        jx.reshape(*lead, r, x.shape[-1]),
+        ju.reshape(*lead, r, u.shape[-1]),
+    )
 
 
-def dynamics_jacobians(dynamics, x: torch.Tensor, u: torch.Tensor,
-                       p: Mapping[str, torch.Tensor]):
+def dynamics_jacobians(dynamics, x: torch.Tensor, u: torch.Tensor, p: Mapping[str, torch.Tensor]):
     """``(F(x, u), A, B)`` of the problem's dynamics at ``x`` ``(B, N, nx)``, ``u`` ``(B, N, nu)``.
 
     ``p`` holds ``(B, *shape)`` values; they are broadcast over the horizon here.
@@ -96,8 +99,9 @@ def constraint_jacobians(con, x: torch.Tensor, u: torch.Tensor, p: Mapping[str, 
     return autodiff_jacobians(h, x, u, {k: pb[k] for k in pb})
 
 
-def rollout(dynamics, x0: torch.Tensor, inputs: torch.Tensor,
-            p: Mapping[str, torch.Tensor]) -> torch.Tensor:
+def rollout(
+    dynamics, x0: torch.Tensor, inputs: torch.Tensor, p: Mapping[str, torch.Tensor]
+) -> torch.Tensor:
     """States ``(B, T+1, nx)`` from ``x0`` ``(B, nx)`` under ``inputs`` ``(B, T, nu)``."""
     xs = [x0]
     for k in range(inputs.shape[1]):
@@ -105,5 +109,11 @@ def rollout(dynamics, x0: torch.Tensor, inputs: torch.Tensor,
     return torch.stack(xs, dim=1)
 
 
-__all__ = ["BroadcastParams", "autodiff_jacobians", "broadcast_params", "constraint_jacobians",
-           "dynamics_jacobians", "rollout"]
+__all__ = [
+    "BroadcastParams",
+    "autodiff_jacobians",
+    "broadcast_params",
+    "constraint_jacobians",
+    "dynamics_jacobians",
+    "rollout",
+]

@@ -121,8 +121,12 @@ from .problem import (
 from .problem import Parametrization as _GenericParametrization
 
 NLP_SOLVERS = ("ipopt", "sqpmethod")
-_INFEASIBLE = ("Infeasible_Problem_Detected", "Restoration_Failed", "Infeasible_Problem",
-               "QP infeasible")
+_INFEASIBLE = (
+    "Infeasible_Problem_Detected",
+    "Restoration_Failed",
+    "Infeasible_Problem",
+    "QP infeasible",
+)
 
 
 class MissingDependencyError(LmpcilError, ImportError):
@@ -156,9 +160,9 @@ class _NumpyFunction:
         # CasADi is column-major: fill a (ncol, nrow) C array and read it transposed.
         self.res = [np.zeros((fun.size2_out(i), fun.size1_out(i))) for i in range(fun.n_out())]
         for i, a in enumerate(self.args):
-            self.buf.set_arg(i, memoryview(a))
+            self.buf.set_arg(i, a.data)  # the buffer of the array itself
         for i, r in enumerate(self.res):
-            self.buf.set_res(i, memoryview(r))
+            self.buf.set_res(i, r.data)
 
     def __call__(self, *args: np.ndarray) -> list[np.ndarray]:
         for dst, src in zip(self.args, args, strict=True):
@@ -183,8 +187,10 @@ def _as_sx(ca: Any, value, owner: str, attr: str):
         return ca.SX(ca.DM(arr.reshape(1, -1)))
     if arr.ndim == 2:
         return ca.SX(ca.DM(arr))
-    raise InvalidInputError(f"{owner!r}: {attr} has shape {arr.shape}; values broadcast "
-                            "against (stages, rows) and have at most 2 dimensions")
+    raise InvalidInputError(
+        f"{owner!r}: {attr} has shape {arr.shape}; values broadcast "
+        "against (stages, rows) and have at most 2 dimensions"
+    )
 
 
 def _broadcast(ca: Any, value, k: int, r: int, owner: str, attr: str) -> list:
@@ -204,7 +210,8 @@ def _broadcast(ca: Any, value, k: int, r: int, owner: str, attr: str) -> list:
     elif (a, b) != (k, r):
         raise InvalidInputError(
             f"{owner!r}: {attr} of shape ({a}, {b}) does not broadcast against its "
-            f"(stages, rows) = ({k}, {r})")
+            f"(stages, rows) = ({k}, {r})"
+        )
     return [m[i, j] for i in range(k) for j in range(r)]
 
 
@@ -252,7 +259,8 @@ class NLPTranscription:
             raise InvalidInputError(
                 f"NLPMPC needs the dynamics of problem {problem.name!r} as a continuous model "
                 "Dynamics(ode=f(x, u, p, mx)) written against lmpcil.mpc.ops (so that CasADi "
-                "can evaluate it); a torch step= function alone serves the QP layer only")
+                "can evaluate it); a torch step= function alone serves the QP layer only"
+            )
         mx = casadi_ops(ca)
         self.ca, self.problem = ca, problem
         n, nx, nu = problem.horizon, dyn.nx, dyn.nu
@@ -286,16 +294,16 @@ class NLPTranscription:
         w = ca.SX.sym("w", self.nw)
         p = ca.SX.sym("p", self.n_p)
         x0 = p[:nx]
-        us = [w[self.block * k:self.block * k + nu] for k in range(n)]
-        xs = [x0] + [w[self.block * k + nu:self.block * (k + 1)] for k in range(n)]
-        e_all = w[self.n_main:]
-        pm, pv = {}, {}   # parameter symbols for models (vectors as columns) and for values
+        us = [w[self.block * k : self.block * k + nu] for k in range(n)]
+        xs = [x0] + [w[self.block * k + nu : self.block * (k + 1)] for k in range(n)]
+        e_all = w[self.n_main :]
+        pm, pv = {}, {}  # parameter symbols for models (vectors as columns) and for values
         for par in problem.parameters:
             flat = p[self.param_slices[par.name]]
-            if len(par.shape) == 1:
+            if len(par.dims) == 1:
                 pm[par.name], pv[par.name] = flat, flat.T
-            elif len(par.shape) == 2:
-                pm[par.name] = pv[par.name] = ca.reshape(flat, par.shape[1], par.shape[0]).T
+            elif len(par.dims) == 2:
+                pm[par.name] = pv[par.name] = ca.reshape(flat, par.dims[1], par.dims[0]).T
             else:
                 pm[par.name] = pv[par.name] = flat
         self.symbols = {"model": pm, "values": pv}
@@ -348,10 +356,10 @@ class NLPTranscription:
                     elif k > 0:
                         res.append(us[k][i] - us[k - 1][i])
                     else:
+                        assert t.previous is not None  # stage 0 of a rate term needs u_{-1}
                         res.append(us[0][i] - p[self.param_slices[t.previous]][j])
             wts = _broadcast(ca, evaluate_value(t.weight, pv), len(ks), r, t.name, "weight")
-            refs = _broadcast(ca, evaluate_value(t.reference, pv), len(ks), r, t.name,
-                              "reference")
+            refs = _broadcast(ca, evaluate_value(t.reference, pv), len(ks), r, t.name, "reference")
             for rj, wj, fj in zip(res, wts, refs, strict=True):
                 cost = cost + wj * (rj - fj) ** 2
 
@@ -361,7 +369,7 @@ class NLPTranscription:
         bounded = np.zeros(self.nw, dtype=bool)
         for gi, (c, ks, r, slack) in enumerate(plan):
             kk = len(ks)
-            entries: list = []          # the constrained quantity, stage-major
+            entries: list = []  # the constrained quantity, stage-major
             var_idx: list[int | None] = []
             for k in ks:
                 if isinstance(c, Box):
@@ -370,7 +378,7 @@ class NLPTranscription:
                     var_idx += [x_index(k, dyn.states.index(s)) for s in c.states]
                     var_idx += [u_index(k, dyn.inputs.index(s)) for s in c.inputs]
                 elif isinstance(c, LinearRows):
-                    v = 0
+                    v: Any = 0
                     if c.Cx is not None:
                         v = v + ca.mtimes(ca.DM(c.Cx), xs[k])
                     if c.Cu is not None:
@@ -383,27 +391,46 @@ class NLPTranscription:
                     if int(v.numel()) != r:
                         raise InvalidInputError(
                             f"constraint {c.name!r}: h returned {int(v.numel())} rows, declared "
-                            f"rows={r}")
+                            f"rows={r}"
+                        )
                     v = ca.reshape(v, r, 1)
                     entries += [v[i] for i in range(r)]
                 else:  # pragma: no cover - MPCProblem only holds the three kinds
                     raise TypeError(f"unknown constraint type {type(c).__name__}")
             comps = list(range(r))
-            lo = (None if c.lower is None else
-                  _broadcast(ca, evaluate_value(c.lower, pv), kk, r, c.name, "lower"))
-            hi = (None if c.upper is None else
-                  _broadcast(ca, evaluate_value(c.upper, pv), kk, r, c.name, "upper"))
+            lo = (
+                None
+                if c.lower is None
+                else _broadcast(ca, evaluate_value(c.lower, pv), kk, r, c.name, "lower")
+            )
+            hi = (
+                None
+                if c.upper is None
+                else _broadcast(ca, evaluate_value(c.upper, pv), kk, r, c.name, "upper")
+            )
             const_lo = lo is None or not any(ca.depends_on(b, p) for b in lo)
             const_hi = hi is None or not any(ca.depends_on(b, p) for b in hi)
             grp = _GroupRows(c.name, ks, r)
 
             idx = np.array([-1 if j is None else j for j in var_idx], dtype=np.int64)
-            if (isinstance(c, Box) and c.soft is None and const_lo and const_hi
-                    and (idx >= 0).all() and not bounded[idx].any()):
-                lov = np.full(len(idx), -np.inf) if lo is None else np.array(
-                    [_number(ca, b) for b in lo])
-                hiv = np.full(len(idx), np.inf) if hi is None else np.array(
-                    [_number(ca, b) for b in hi])
+            if (
+                isinstance(c, Box)
+                and c.soft is None
+                and const_lo
+                and const_hi
+                and (idx >= 0).all()
+                and not bounded[idx].any()
+            ):
+                lov = (
+                    np.full(len(idx), -np.inf)
+                    if lo is None
+                    else np.array([_number(ca, b) for b in lo])
+                )
+                hiv = (
+                    np.full(len(idx), np.inf)
+                    if hi is None
+                    else np.array([_number(ca, b) for b in hi])
+                )
                 lbx[idx], ubx[idx] = lov, hiv
                 bounded[idx] = True
                 grp.x_idx = idx
@@ -430,7 +457,8 @@ class NLPTranscription:
                 g_stage += [k for k, _ in row_keys]
             if slack is not None:
                 e = ca.vertcat(*[e_all[int(j)] for j in slack])
-                cost = cost + c.soft.l1 * ca.sum1(e) + 0.5 * c.soft.l2 * ca.sumsqr(e)
+                soft: Any = c.soft  # a Soft wherever slacks exist
+                cost = cost + soft.l1 * ca.sum1(e) + 0.5 * soft.l2 * ca.sumsqr(e)
                 grp.slack = self.n_main + slack
                 lbx[grp.slack] = 0.0
                 w_key += [("e", gi, ci) for _, ci in row_keys]
@@ -448,14 +476,27 @@ class NLPTranscription:
         lag = cost + ca.dot(lam, g)
         hess, grad = ca.hessian(lag, w)
         dense = ca.densify
-        self.derivatives = _NumpyFunction(ca.Function(
-            "nlp_kkt", [w, p, lam],
-            [dense(hess), dense(ca.jacobian(g, w)), dense(ca.jacobian(grad, p)),
-             dense(ca.jacobian(g, p)), dense(grad), dense(g)],
-        ))
-        self.first_order = _NumpyFunction(ca.Function(
-            "nlp_first_order", [w, p],
-            [dense(ca.gradient(cost, w)), dense(ca.jacobian(g, w)), dense(g)]))
+        self.derivatives = _NumpyFunction(
+            ca.Function(
+                "nlp_kkt",
+                [w, p, lam],
+                [
+                    dense(hess),
+                    dense(ca.jacobian(g, w)),
+                    dense(ca.jacobian(grad, p)),
+                    dense(ca.jacobian(g, p)),
+                    dense(grad),
+                    dense(g),
+                ],
+            )
+        )
+        self.first_order = _NumpyFunction(
+            ca.Function(
+                "nlp_first_order",
+                [w, p],
+                [dense(ca.gradient(cost, w)), dense(ca.jacobian(g, w)), dense(g)],
+            )
+        )
         self.evaluate = _NumpyFunction(ca.Function("nlp_fg", [w, p], [dense(cost), dense(g)]))
 
     # -------------------------------------------------------------- packing helpers
@@ -466,9 +507,13 @@ class NLPTranscription:
 
     def pack(self, u: np.ndarray, x: np.ndarray, e: np.ndarray | None = None) -> np.ndarray:
         """``w`` from inputs ``u`` (N, nu), states ``x`` (N+1, nx) (``x[0]`` dropped), slacks."""
-        blocks = np.concatenate((np.asarray(u, dtype=np.float64).reshape(self.n, self.nu),
-                                 np.asarray(x, dtype=np.float64)[1:].reshape(self.n, self.nx)),
-                                axis=1)
+        blocks = np.concatenate(
+            (
+                np.asarray(u, dtype=np.float64).reshape(self.n, self.nu),
+                np.asarray(x, dtype=np.float64)[1:].reshape(self.n, self.nx),
+            ),
+            axis=1,
+        )
         w = blocks.reshape(-1)
         if self.n_slack:
             w = np.concatenate((w, np.zeros(self.n_slack) if e is None else e))
@@ -476,9 +521,11 @@ class NLPTranscription:
 
     def unpack(self, w: np.ndarray, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Inputs (N, nu) and states (N+1, nx) of ``w`` (``x0`` prepended)."""
-        blocks = w[:self.n_main].reshape(self.n, self.block)
-        return (blocks[:, :self.nu].copy(),
-                np.concatenate((np.asarray(x0).reshape(1, self.nx), blocks[:, self.nu:]), axis=0))
+        blocks = w[: self.n_main].reshape(self.n, self.block)
+        return (
+            blocks[:, : self.nu].copy(),
+            np.concatenate((np.asarray(x0).reshape(1, self.nx), blocks[:, self.nu :]), axis=0),
+        )
 
     def shift(self, w: np.ndarray, lam_g: np.ndarray, lam_x: np.ndarray):
         """The guess one stage later: each entry takes the value of the same quantity at the
@@ -514,9 +561,10 @@ def _side_rows(ca: Any, p, entries: list, bound: list, slacks: list | None, side
 def _shift_table(keys: list[tuple], stages: list[int]) -> np.ndarray:
     """Index of the same quantity (key) one stage later, or the entry itself if none."""
     where = {(key, k): j for j, (key, k) in enumerate(zip(keys, stages, strict=True))}
-    return np.array([where.get((key, k + 1), j)
-                     for j, (key, k) in enumerate(zip(keys, stages, strict=True))],
-                    dtype=np.int64)
+    return np.array(
+        [where.get((key, k + 1), j) for j, (key, k) in enumerate(zip(keys, stages, strict=True))],
+        dtype=np.int64,
+    )
 
 
 # ------------------------------------------------------------------------------ solution
@@ -548,8 +596,9 @@ def _dense_solve(k: np.ndarray, rhs: np.ndarray) -> np.ndarray | None:
     return sol.numpy()
 
 
-def _classify(rule, values: np.ndarray, lam: np.ndarray, lower: np.ndarray,
-              upper: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _classify(
+    rule, values: np.ndarray, lam: np.ndarray, lower: np.ndarray, upper: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """:meth:`ActiveSetRule.classify` on numpy rows (one element)."""
     t = [torch.as_tensor(a, dtype=DTYPE).unsqueeze(0) for a in (values, lam, lower, upper)]
     lo, up = rule.classify(*t)
@@ -620,20 +669,29 @@ class NLPMPC(torch.nn.Module):
         Any other solver failure (the solver's return status is in the message).
     """
 
-    def __init__(self, problem_or_track, vehicle: VehicleParams | None = None,
-                 config: LayerConfig | MPCConfig | None = None,
-                 parametrization: _GenericParametrization | None = None,
-                 solver: str = "ipopt", tol: float = 1e-10, max_iter: int = 200,
-                 polish: bool = True, accept_tol: float = 1e-8,
-                 solver_options: dict | None = None):
+    def __init__(
+        self,
+        problem_or_track,
+        vehicle: VehicleParams | None = None,
+        config: LayerConfig | MPCConfig | None = None,
+        parametrization: _GenericParametrization | None = None,
+        solver: str = "ipopt",
+        tol: float = 1e-10,
+        max_iter: int = 200,
+        polish: bool = True,
+        accept_tol: float = 1e-8,
+        solver_options: dict | None = None,
+    ):
         super().__init__()
         check_option(solver, NLP_SOLVERS, "NLP solver")
         import_casadi()
         if isinstance(problem_or_track, MPCProblem):
             if vehicle is not None:
-                raise InvalidInputError("NLPMPC(problem, ...): vehicle= belongs to the paper's "
-                                        "form NLPMPC(track, vehicle, config); the problem "
-                                        "declares its own model")
+                raise InvalidInputError(
+                    "NLPMPC(problem, ...): vehicle= belongs to the paper's "
+                    "form NLPMPC(track, vehicle, config); the problem "
+                    "declares its own model"
+                )
             problem = problem_or_track
             self.config = config if config is not None else LayerConfig()
             par = parametrization or _GenericParametrization()
@@ -645,11 +703,14 @@ class NLPMPC(torch.nn.Module):
             self.config = config or MPCConfig()
             cfg = self.config
             if not isinstance(cfg, MPCConfig):
-                raise InvalidInputError("NLPMPC(track, vehicle, config): config must be an "
-                                        f"MPCConfig, got {type(cfg).__name__}")
+                raise InvalidInputError(
+                    "NLPMPC(track, vehicle, config): config must be an "
+                    f"MPCConfig, got {type(cfg).__name__}"
+                )
             soft = Soft(cfg.soft_l1, cfg.soft_l2) if cfg.soft else False
-            problem = lane_keeping_problem(track, self.vehicle, cfg.lane_width, cfg.horizon,
-                                           cfg.dt, soft)
+            problem = lane_keeping_problem(
+                track, self.vehicle, cfg.lane_width, cfg.horizon, cfg.dt, soft
+            )
             par = parametrization or Parametrization()
             self.track = track
             self.model = FrenetBicycle(self.vehicle, track, cfg.dt)
@@ -674,21 +735,42 @@ class NLPMPC(torch.nn.Module):
     # -------------------------------------------------------------- solvers
     def _options(self, warm: bool) -> dict:
         if self.solver_name == "ipopt":
-            opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
-                    "ipopt.tol": self.tol, "ipopt.max_iter": self.max_iter,
-                    "ipopt.acceptable_iter": 0, "ipopt.bound_relax_factor": 0.0}
+            opts = {
+                "ipopt.print_level": 0,
+                "print_time": False,
+                "ipopt.sb": "yes",
+                "ipopt.tol": self.tol,
+                "ipopt.max_iter": self.max_iter,
+                "ipopt.acceptable_iter": 0,
+                "ipopt.bound_relax_factor": 0.0,
+            }
             if warm:
-                opts.update({"ipopt.warm_start_init_point": "yes",
-                             "ipopt.warm_start_bound_push": 1e-8,
-                             "ipopt.warm_start_mult_bound_push": 1e-8,
-                             "ipopt.mu_init": 1e-4})
+                opts.update(
+                    {
+                        "ipopt.warm_start_init_point": "yes",
+                        "ipopt.warm_start_bound_push": 1e-8,
+                        "ipopt.warm_start_mult_bound_push": 1e-8,
+                        "ipopt.mu_init": 1e-4,
+                    }
+                )
         else:
-            opts = {"qpsol": "qrqp", "print_time": False, "print_header": False,
-                    "print_iteration": False, "print_status": False,
-                    "qpsol_options": {"print_iter": False, "print_header": False,
-                                      "print_info": False, "error_on_fail": False},
-                    "tol_pr": self.tol, "tol_du": self.tol, "max_iter": self.max_iter,
-                    "error_on_fail": False}
+            opts = {
+                "qpsol": "qrqp",
+                "print_time": False,
+                "print_header": False,
+                "print_iteration": False,
+                "print_status": False,
+                "qpsol_options": {
+                    "print_iter": False,
+                    "print_header": False,
+                    "print_info": False,
+                    "error_on_fail": False,
+                },
+                "tol_pr": self.tol,
+                "tol_du": self.tol,
+                "max_iter": self.max_iter,
+                "error_on_fail": False,
+            }
         opts.update(self.solver_options)
         return opts
 
@@ -697,8 +779,9 @@ class NLPMPC(torch.nn.Module):
         if key not in self._solvers:
             ca, nlp = self.nlp.ca, self.nlp
             prob = {"x": nlp.w, "p": nlp.p, "f": nlp.f, "g": nlp.g}
-            self._solvers[key] = ca.nlpsol(f"nmpc_{self.solver_name}", self.solver_name, prob,
-                                           self._options(warm))
+            self._solvers[key] = ca.nlpsol(
+                f"nmpc_{self.solver_name}", self.solver_name, prob, self._options(warm)
+            )
         return self._solvers[key]
 
     def reset(self) -> None:
@@ -712,31 +795,38 @@ class NLPMPC(torch.nn.Module):
         for par in self.problem.parameters:
             sl = self.nlp.param_slices[par.name]
             sl = slice(sl.start - self.nlp.nx, sl.stop - self.nlp.nx)
-            out[par.name] = torch.as_tensor(params[sl], dtype=DTYPE).reshape(1, *par.shape)
+            out[par.name] = torch.as_tensor(params[sl], dtype=DTYPE).reshape(1, *par.dims)
         return out
 
     def _cold_guess(self, x0: np.ndarray, params: np.ndarray) -> np.ndarray:
         """The zero-input rollout of the torch model, zero slacks."""
         n, nu = self.horizon, self.problem.nu
         with torch.no_grad():
-            x = rollout(self.problem.dynamics, torch.as_tensor(x0, dtype=DTYPE).reshape(1, -1),
-                        torch.zeros(1, n, nu, dtype=DTYPE), self._param_dict(params))[0]
+            x = rollout(
+                self.problem.dynamics,
+                torch.as_tensor(x0, dtype=DTYPE).reshape(1, -1),
+                torch.zeros(1, n, nu, dtype=DTYPE),
+                self._param_dict(params),
+            )[0]
         return self.nlp.pack(np.zeros((n, nu)), x.numpy())
 
-    def solve_one(self, x0: np.ndarray, params: np.ndarray,
-                  guess: NLPSolution | None = None) -> NLPSolution:
+    def solve_one(
+        self, x0: np.ndarray, params: np.ndarray, guess: NLPSolution | None = None
+    ) -> NLPSolution:
         """Solve one element (numpy in: ``x0`` (nx,), ``params`` every declared parameter
         flattened, in declaration order; for the paper's problem the 8 of ``PARAM_NAMES``)."""
         nlp = self.nlp
         x0 = np.asarray(x0, dtype=np.float64).ravel()
         params = np.asarray(params, dtype=np.float64).ravel()
         if params.shape[0] != nlp.n_p - nlp.nx:
-            raise InvalidInputError(f"params must hold {nlp.n_p - nlp.nx} numbers (every "
-                                    f"parameter in declaration order), got {params.shape[0]}")
+            raise InvalidInputError(
+                f"params must hold {nlp.n_p - nlp.nx} numbers (every "
+                f"parameter in declaration order), got {params.shape[0]}"
+            )
         p = np.concatenate((x0, params))
         args = {"p": p, "lbx": nlp.lbx, "ubx": nlp.ubx, "lbg": nlp.lbg, "ubg": nlp.ubg}
         warm = guess is not None
-        if warm:
+        if guess is not None:
             w0, lg0, lx0 = nlp.shift(guess.w, guess.lam_g, guess.lam_x)
             args.update(x0=w0, lam_g0=lg0, lam_x0=lx0)
         else:
@@ -746,8 +836,14 @@ class NLPMPC(torch.nn.Module):
         stats = solver.stats()
         status = str(stats.get("return_status", "unknown"))
         iters = int(stats.get("iter_count", -1))
-        res = NLPSolution(np.asarray(sol["x"]).ravel(), np.asarray(sol["lam_g"]).ravel(),
-                          np.asarray(sol["lam_x"]).ravel(), p, status, iters)
+        res = NLPSolution(
+            np.asarray(sol["x"]).ravel(),
+            np.asarray(sol["lam_g"]).ravel(),
+            np.asarray(sol["lam_x"]).ravel(),
+            p,
+            status,
+            iters,
+        )
         success = bool(stats.get("success", False))
         if status not in _INFEASIBLE and np.isfinite(res.w).all():
             self._finish(res)
@@ -772,11 +868,11 @@ class NLPMPC(torch.nn.Module):
         upper = np.concatenate((nlp.ubg[nd:], nlp.ubx))
         lo, up = _classify(rule, values, lam, lower, upper)
         act = lo | up
-        sol.active_g = np.concatenate((np.ones(nd, dtype=bool), act[:nlp.ng - nd]))
-        sol.active_x = act[nlp.ng - nd:]
+        sol.active_g = np.concatenate((np.ones(nd, dtype=bool), act[: nlp.ng - nd]))
+        sol.active_x = act[nlp.ng - nd :]
         bound = np.where(up, upper, np.where(lo, lower, 0.0))
-        sol.bound_g = np.concatenate((np.zeros(nd), bound[:nlp.ng - nd]))
-        sol.bound_x = bound[nlp.ng - nd:]
+        sol.bound_g = np.concatenate((np.zeros(nd), bound[: nlp.ng - nd]))
+        sol.bound_x = bound[nlp.ng - nd :]
         if self.polish:
             self._polish(sol, lower, upper)
         sol.kkt_error = self.kkt_error(sol)
@@ -787,8 +883,11 @@ class NLPMPC(torch.nn.Module):
         gf, jg, g = (np.asarray(v) for v in nlp.first_order(sol.w, sol.p))
         g = g.ravel()
         stat = np.abs(gf.ravel() + jg.T @ sol.lam_g + sol.lam_x).max()
-        feas = max(np.max(np.maximum(g - nlp.ubg, nlp.lbg - g)),
-                   np.max(np.maximum(sol.w - nlp.ubx, nlp.lbx - sol.w)), 0.0)
+        feas = max(
+            np.max(np.maximum(g - nlp.ubg, nlp.lbg - g)),
+            np.max(np.maximum(sol.w - nlp.ubx, nlp.lbx - sol.w)),
+            0.0,
+        )
 
         def comp(v, lam, lb, ub):
             # |multiplier x slack|; a nonzero multiplier on an infinite bound counts as inf
@@ -800,33 +899,50 @@ class NLPMPC(torch.nn.Module):
             return max(np.abs(up).max(initial=0.0), np.abs(lo).max(initial=0.0))
 
         nd = nlp.n_dyn
-        c = max(comp(g[nd:], sol.lam_g[nd:], nlp.lbg[nd:], nlp.ubg[nd:]),
-                comp(sol.w, sol.lam_x, nlp.lbx, nlp.ubx))
+        c = max(
+            comp(g[nd:], sol.lam_g[nd:], nlp.lbg[nd:], nlp.ubg[nd:]),
+            comp(sol.w, sol.lam_x, nlp.lbx, nlp.ubx),
+        )
         return float(max(stat, feas, c))
 
     def _kkt_system(self, sol: NLPSolution):
         """``K``, ``dF/dp`` and the residual ``F`` on the solution's active set."""
         nlp = self.nlp
-        hess, jg, lwp, jgp, grad, g = (np.asarray(v) for v in
-                                       nlp.derivatives(sol.w, sol.p, sol.lam_g))
+        hess, jg, lwp, jgp, grad, g = (
+            np.asarray(v) for v in nlp.derivatives(sol.w, sol.p, sol.lam_g)
+        )
         ag, ax = sol.active_g, sol.active_x
+        assert ag is not None and ax is not None and sol.bound_g is not None
+        assert sol.bound_x is not None  # set by the active-set classification
         bound_rows = np.eye(nlp.nw)[ax]
         a = np.concatenate((jg[ag], bound_rows), axis=0)
         na = a.shape[0]
         k = np.block([[hess, a.T], [a, np.zeros((na, na))]])
         fp = np.concatenate((lwp, jgp[ag], np.zeros((int(ax.sum()), nlp.n_p))), axis=0)
-        resid = np.concatenate((grad.ravel() + sol.lam_x, g.ravel()[ag] - sol.bound_g[ag],
-                                sol.w[ax] - sol.bound_x[ax]))
+        resid = np.concatenate(
+            (grad.ravel() + sol.lam_x, g.ravel()[ag] - sol.bound_g[ag], sol.w[ax] - sol.bound_x[ax])
+        )
         return k, fp, resid
 
     def _newton(self, sol: NLPSolution, steps: int = 4) -> NLPSolution | None:
         """Newton steps on the KKT conditions with ``sol``'s active set held fixed."""
         nlp = self.nlp
         ag, ax = sol.active_g, sol.active_x
+        assert ag is not None and ax is not None  # set by the active-set classification
         lg, lx = sol.lam_g.copy(), sol.lam_x.copy()
         lg[~ag], lx[~ax] = 0.0, 0.0
-        trial = NLPSolution(sol.w.copy(), lg, lx, sol.p, sol.status, sol.iterations, ag, ax,
-                            sol.bound_g, sol.bound_x)
+        trial = NLPSolution(
+            sol.w.copy(),
+            lg,
+            lx,
+            sol.p,
+            sol.status,
+            sol.iterations,
+            ag,
+            ax,
+            sol.bound_g,
+            sol.bound_x,
+        )
         nga = int(ag.sum())
         for _ in range(steps):
             k, _, resid = self._kkt_system(trial)
@@ -835,9 +951,9 @@ class NLPMPC(torch.nn.Module):
             step = _dense_solve(k, -resid)
             if step is None:
                 return None
-            trial.w = trial.w + step[:nlp.nw]
-            trial.lam_g[ag] += step[nlp.nw:nlp.nw + nga]
-            trial.lam_x[ax] += step[nlp.nw + nga:]
+            trial.w = trial.w + step[: nlp.nw]
+            trial.lam_g[ag] += step[nlp.nw : nlp.nw + nga]
+            trial.lam_x[ax] += step[nlp.nw + nga :]
         if not (np.isfinite(trial.w).all() and np.isfinite(trial.lam_g).all()):
             return None
         return trial
@@ -862,6 +978,8 @@ class NLPMPC(torch.nn.Module):
             if trial is None:
                 return
             g = nlp.evaluate(trial.w, trial.p)[1].ravel()
+            assert trial.active_g is not None and trial.active_x is not None
+            assert trial.bound_g is not None and trial.bound_x is not None
             values = np.concatenate((g[nd:], trial.w))
             lam = np.concatenate((trial.lam_g[nd:], trial.lam_x))
             act = np.concatenate((trial.active_g[nd:], trial.active_x))
@@ -886,10 +1004,10 @@ class NLPMPC(torch.nn.Module):
                 i = int(np.argmax(over))
                 act[i] = True
                 bound[i] = upper[i] if over_up[i] >= over_lo[i] else lower[i]
-            trial.active_g = np.concatenate((np.ones(nd, dtype=bool), act[:ng - nd]))
-            trial.active_x = act[ng - nd:]
-            trial.bound_g = np.concatenate((np.zeros(nd), bound[:ng - nd]))
-            trial.bound_x = bound[ng - nd:]
+            trial.active_g = np.concatenate((np.ones(nd, dtype=bool), act[: ng - nd]))
+            trial.active_x = act[ng - nd :]
+            trial.bound_g = np.concatenate((np.zeros(nd), bound[: ng - nd]))
+            trial.bound_x = bound[ng - nd :]
             cur = trial
 
     def vjp(self, sol: NLPSolution, grad_w: np.ndarray) -> np.ndarray:
@@ -898,8 +1016,13 @@ class NLPMPC(torch.nn.Module):
         rhs = np.concatenate((grad_w, np.zeros(k.shape[0] - self.nlp.nw)))
         a = _dense_solve(k, rhs)
         if a is None:  # singular KKT matrix (LICQ fails): least-squares adjoint
-            a = torch.linalg.lstsq(torch.as_tensor(k), torch.as_tensor(rhs).unsqueeze(-1),
-                                   driver="gelsd").solution.squeeze(-1).numpy()
+            a = (
+                torch.linalg.lstsq(
+                    torch.as_tensor(k), torch.as_tensor(rhs).unsqueeze(-1), driver="gelsd"
+                )
+                .solution.squeeze(-1)
+                .numpy()
+            )
         return -(a @ fp)
 
     def forward(self, x0, theta=None, runtime=None) -> MPCResult:
@@ -908,12 +1031,14 @@ class NLPMPC(torch.nn.Module):
         batch = x0.shape[0]
         p = self.parametrization.resolve(theta, batch, runtime)
         parts = [p[par.name].reshape(batch, -1) for par in self.problem.parameters]
-        params = (torch.cat(parts, dim=1) if parts
-                  else torch.zeros(batch, 0, dtype=DTYPE))
+        params = torch.cat(parts, dim=1) if parts else torch.zeros(batch, 0, dtype=DTYPE)
         x0_np = x0.detach().numpy().astype(np.float64)
         par_np = params.detach().numpy().astype(np.float64)
-        prev = self._prev if (self.config.warm_start and self._prev is not None
-                              and len(self._prev) == batch) else None
+        prev = (
+            self._prev
+            if (self.config.warm_start and self._prev is not None and len(self._prev) == batch)
+            else None
+        )
         sols = []
         for b in range(batch):
             sol = self.solve_one(x0_np[b], par_np[b], None if prev is None else prev[b])
@@ -926,20 +1051,27 @@ class NLPMPC(torch.nn.Module):
 
     def _raise(self, b: int, sol: NLPSolution, state: np.ndarray) -> None:
         self.reset()
-        pretty = ", ".join(f"{k}={v:.4g}" for k, v in zip(self.problem.dynamics.states,
-                                                         state.tolist(), strict=True))
-        msg = (f"NLP-MPC ({self.solver_name}) failed for batch element {b} with status "
-               f"{sol.status!r} after {sol.iterations} iterations at state [{pretty}]")
+        pretty = ", ".join(
+            f"{k}={v:.4g}"
+            for k, v in zip(self.problem.dynamics.states, state.tolist(), strict=True)
+        )
+        msg = (
+            f"NLP-MPC ({self.solver_name}) failed for batch element {b} with status "
+            f"{sol.status!r} after {sol.iterations} iterations at state [{pretty}]"
+        )
         if sol.status in _INFEASIBLE:
             if self._paper:
-                hint = ("the hard lane constraints cannot be met from this state (use "
-                        "MPCConfig(soft=True))")
+                hint = (
+                    "the hard lane constraints cannot be met from this state (use "
+                    "MPCConfig(soft=True))"
+                )
             else:
                 hard = [c.name for c in self.problem.constraints if c.soft is None]
-                hint = (f"the hard constraints ({', '.join(hard)}) cannot be met from this "
-                        "state; declare them soft=True to allow slack")
-            raise InfeasibleError(f"{msg}; {hint}", batch_index=b, state=state.tolist(),
-                                  rows=[])
+                hint = (
+                    f"the hard constraints ({', '.join(hard)}) cannot be met from this "
+                    "state; declare them soft=True to allow slack"
+                )
+            raise InfeasibleError(f"{msg}; {hint}", batch_index=b, state=state.tolist(), rows=[])
         raise SolverError(msg + "; try a larger max_iter or the other solver")
 
     def _info(self, sols: list[NLPSolution]) -> MPCInfo:
@@ -952,6 +1084,7 @@ class NLPMPC(torch.nn.Module):
                 if s.active_g is None:
                     m = np.zeros(k * r, dtype=bool)
                 elif grp.x_idx is not None:
+                    assert s.active_x is not None
                     m = s.active_x[grp.x_idx]
                 else:
                     m = np.zeros(k * r, dtype=bool)
@@ -960,16 +1093,24 @@ class NLPMPC(torch.nn.Module):
                 masks.append(m)
             active[grp.name] = torch.tensor(np.stack(masks)).reshape(batch, k, r)
             if grp.slack is not None:
-                slacks[grp.name] = torch.tensor(np.stack([s.w[grp.slack] for s in sols]),
-                                                dtype=DTYPE).reshape(batch, k, r)
+                slacks[grp.name] = torch.tensor(
+                    np.stack([s.w[grp.slack] for s in sols]), dtype=DTYPE
+                ).reshape(batch, k, r)
         if slacks:
             slack = torch.cat([v.flatten(1) for v in slacks.values()], dim=1)
         else:
             slack = torch.zeros(batch, self.horizon, dtype=DTYPE)
         iters = [s.iterations for s in sols]
-        return MPCInfo([s.status for s in sols], torch.tensor(iters), max(iters),
-                       torch.zeros(batch, dtype=DTYPE), active, slacks, slack,
-                       torch.tensor([s.kkt_error for s in sols], dtype=DTYPE))
+        return MPCInfo(
+            [s.status for s in sols],
+            torch.tensor(iters),
+            max(iters),
+            torch.zeros(batch, dtype=DTYPE),
+            active,
+            slacks,
+            slack,
+            torch.tensor([s.kkt_error for s in sols], dtype=DTYPE),
+        )
 
 
 class _NLPFunction(torch.autograd.Function):
@@ -994,18 +1135,22 @@ class _NLPFunction(torch.autograd.Function):
         layer, sols = ctx.layer, ctx.sols
         nlp = layer.nlp
         batch = len(sols)
-        gu = (grad_u if grad_u is not None
-              else torch.zeros(batch, nlp.n, nlp.nu, dtype=DTYPE))
-        gx = (grad_x if grad_x is not None
-              else torch.zeros(batch, nlp.n + 1, nlp.nx, dtype=DTYPE))
+        gu = grad_u if grad_u is not None else torch.zeros(batch, nlp.n, nlp.nu, dtype=DTYPE)
+        gx = grad_x if grad_x is not None else torch.zeros(batch, nlp.n + 1, nlp.nx, dtype=DTYPE)
         gp = np.zeros((batch, nlp.n_p))
         for b, sol in enumerate(sols):
             gw = nlp.pack(gu[b].detach().numpy(), gx[b].detach().numpy())
             gp[b] = layer.vjp(sol, gw)
         gp_t = torch.tensor(gp, dtype=DTYPE)
-        grad_x0 = gp_t[:, :nlp.nx] + gx[:, 0]
-        return grad_x0, gp_t[:, nlp.nx:], None, None
+        grad_x0 = gp_t[:, : nlp.nx] + gx[:, 0]
+        return grad_x0, gp_t[:, nlp.nx :], None, None
 
 
-__all__ = ["NLP_SOLVERS", "NLPMPC", "NLPSolution", "NLPTranscription", "MissingDependencyError",
-           "import_casadi"]
+__all__ = [
+    "NLP_SOLVERS",
+    "NLPMPC",
+    "NLPSolution",
+    "NLPTranscription",
+    "MissingDependencyError",
+    "import_casadi",
+]

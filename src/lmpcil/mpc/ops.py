@@ -66,8 +66,10 @@ class TorchOps:
         if ref is None:
             ref = next(p for p in parts if isinstance(p, torch.Tensor))
         shape = torch.broadcast_shapes(*(p.shape for p in parts if isinstance(p, torch.Tensor)))
-        return torch.stack([torch.as_tensor(p, dtype=ref.dtype, device=ref.device).expand(shape)
-                            for p in parts], dim=-1)
+        return torch.stack(
+            [torch.as_tensor(p, dtype=ref.dtype, device=ref.device).expand(shape) for p in parts],
+            dim=-1,
+        )
 
     @staticmethod
     def curvature(track, s: torch.Tensor) -> torch.Tensor:
@@ -175,8 +177,12 @@ def numpy_fast_path(*values) -> bool:
     for v in values:
         if not isinstance(v, torch.Tensor):
             continue
-        if (v.dtype != torch.float64 or v.device.type != "cpu" or (grad and v.requires_grad)
-                or (wrapped is not None and wrapped(v))):
+        if (
+            v.dtype != torch.float64
+            or v.device.type != "cpu"
+            or (grad and v.requires_grad)
+            or (wrapped is not None and wrapped(v))
+        ):
             return False
     return True
 
@@ -186,5 +192,12 @@ def casadi_ops(ca: Any) -> CasadiOps:
     return CasadiOps(ca)
 
 
-__all__ = ["NUMPY_OPS", "TORCH_OPS", "CasadiOps", "NumpyOps", "TorchOps", "casadi_ops",
-           "numpy_fast_path"]
+__all__ = [
+    "NUMPY_OPS",
+    "TORCH_OPS",
+    "CasadiOps",
+    "NumpyOps",
+    "TorchOps",
+    "casadi_ops",
+    "numpy_fast_path",
+]

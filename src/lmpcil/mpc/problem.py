@@ -103,7 +103,8 @@ class Parameter:
             raise InvalidInputError(f"parameter name {self.name!r} must be an identifier")
         if self.kind not in KINDS:
             raise UnknownOptionError(
-                f"parameter {self.name!r}: unknown kind {self.kind!r}; expected one of {KINDS}")
+                f"parameter {self.name!r}: unknown kind {self.kind!r}; expected one of {KINDS}"
+            )
         default = np.asarray(self.default, dtype=np.float64)
         shape = tuple(default.shape) if self.shape is None else tuple(self.shape)
         try:
@@ -111,7 +112,8 @@ class Parameter:
         except ValueError as exc:
             raise InvalidInputError(
                 f"parameter {self.name!r}: default of shape {default.shape} does not fit the "
-                f"declared shape {shape}") from exc
+                f"declared shape {shape}"
+            ) from exc
         if not np.isfinite(default).all():
             raise InvalidInputError(f"parameter {self.name!r}: default must be finite")
         object.__setattr__(self, "shape", shape)
@@ -156,16 +158,20 @@ class Parametrization:
             if names is None:
                 continue
             if isinstance(names, str):
-                raise InvalidInputError(f"{attr} must be a tuple of names, got the string "
-                                        f"{names!r} (write ({names!r},))")
+                raise InvalidInputError(
+                    f"{attr} must be a tuple of names, got the string "
+                    f"{names!r} (write ({names!r},))"
+                )
             names = tuple(names)
             object.__setattr__(self, attr, names)
             if len(set(names)) != len(names):
                 raise InvalidInputError(f"{attr} has duplicates: {names}")
         learn, run = set(self.learnable or ()), set(self.runtime or ())
-        for a, b, what in ((learn, set(self.fixed), "learnable and fixed"),
-                           (run, set(self.fixed), "runtime and fixed"),
-                           (learn, run, "learnable and runtime")):
+        for a, b, what in (
+            (learn, set(self.fixed), "learnable and fixed"),
+            (run, set(self.fixed), "runtime and fixed"),
+            (learn, run, "learnable and runtime"),
+        ):
             if a & b:
                 raise InvalidInputError(f"parameters {sorted(a & b)} are both {what}")
 
@@ -175,18 +181,21 @@ class Parametrization:
         for name in (*(self.learnable or ()), *(self.runtime or ()), *self.fixed):
             if name not in declared:
                 raise UnknownOptionError(
-                    f"unknown MPC parameter {name!r}; expected one of {', '.join(declared)}")
+                    f"unknown MPC parameter {name!r}; expected one of {', '.join(declared)}"
+                )
         named = set(self.learnable or ()) | set(self.runtime or ()) | set(self.fixed)
         if self.learnable is not None:
             learnable = self.learnable
         else:
-            learnable = tuple(p.name for p in parameters
-                              if p.kind == "learnable" and p.name not in named)
+            learnable = tuple(
+                p.name for p in parameters if p.kind == "learnable" and p.name not in named
+            )
         if self.runtime is not None:
             runtime = self.runtime
         else:
-            runtime = tuple(p.name for p in parameters
-                            if p.kind == "runtime" and p.name not in named)
+            runtime = tuple(
+                p.name for p in parameters if p.kind == "runtime" and p.name not in named
+            )
         fixed = {}
         for p in parameters:
             if p.name in learnable or p.name in runtime:
@@ -211,8 +220,13 @@ class BoundParameters:
     Attributes ``learnable``, ``runtime`` (tuples of names) and ``fixed`` (name -> array).
     """
 
-    def __init__(self, declared: Mapping[str, Parameter], learnable: tuple[str, ...],
-                 runtime: tuple[str, ...], fixed: Mapping[str, np.ndarray]):
+    def __init__(
+        self,
+        declared: Mapping[str, Parameter],
+        learnable: tuple[str, ...],
+        runtime: tuple[str, ...],
+        fixed: Mapping[str, np.ndarray],
+    ):
         self.declared = dict(declared)
         self.learnable = learnable
         self.runtime = runtime
@@ -224,8 +238,9 @@ class BoundParameters:
         """Width of ``theta`` given as one ``(B, P)`` tensor."""
         return sum(self.declared[n].size for n in self.learnable)
 
-    def _named(self, values, names: tuple[str, ...], batch: int, what: str,
-               device=None) -> dict[str, torch.Tensor]:
+    def _named(
+        self, values, names: tuple[str, ...], batch: int, what: str, device=None
+    ) -> dict[str, torch.Tensor]:
         if values is None:
             values = {}
         if isinstance(values, Mapping):
@@ -234,12 +249,14 @@ class BoundParameters:
                 kind = "learnable" if what == "theta" else "runtime"
                 raise UnknownOptionError(
                     f"{what} has names {sorted(unknown)} that are not {kind} here "
-                    f"({kind}: {', '.join(names) or 'none'})")
+                    f"({kind}: {', '.join(names) or 'none'})"
+                )
             missing = [n for n in names if n not in values]
             if missing:
                 raise InvalidInputError(
                     f"{what} is missing {'learnable' if what == 'theta' else 'runtime'} "
-                    f"parameters {missing}")
+                    f"parameters {missing}"
+                )
             items = {n: as_tensor(values[n], f"{what}[{n!r}]") for n in names}
             if device is not None:
                 items = {n: v.to(device) for n, v in items.items()}
@@ -251,11 +268,12 @@ class BoundParameters:
             if t.ndim != 2 or t.shape[1] != width or t.shape[0] != batch:
                 raise InvalidInputError(
                     f"{what} must have shape (batch={batch}, {width}) in the order "
-                    f"{names}, got {tuple(t.shape)}")
+                    f"{names}, got {tuple(t.shape)}"
+                )
             items, start = {}, 0
             for n in names:
                 size = self.declared[n].size
-                items[n] = t[:, start:start + size].reshape(batch, *self.declared[n].dims)
+                items[n] = t[:, start : start + size].reshape(batch, *self.declared[n].dims)
                 start += size
         out = {}
         for name, value in items.items():
@@ -267,12 +285,14 @@ class BoundParameters:
                 alone = "a scalar or " if shape == () else f"shape {shape} or "
                 raise InvalidInputError(
                     f"{what}[{name!r}] must be {alone}have shape ({want},), "
-                    f"got {tuple(value.shape)}")
+                    f"got {tuple(value.shape)}"
+                )
             out[name] = check_finite(value, f"{what}[{name!r}]")
         return out
 
-    def resolve(self, theta=None, batch: int = 1, runtime=None,
-                device=None) -> dict[str, torch.Tensor]:
+    def resolve(
+        self, theta=None, batch: int = 1, runtime=None, device=None
+    ) -> dict[str, torch.Tensor]:
         """Every parameter as a ``(batch, *shape)`` tensor.
 
         ``theta``: dict name -> tensor, or one ``(batch, P)`` tensor (learnable names in order,
@@ -345,8 +365,9 @@ class Dynamics:
         object.__setattr__(self, "states", tuple(self.states))
         object.__setattr__(self, "inputs", tuple(self.inputs))
         if self.ode is None and self.step is None:
-            raise InvalidInputError("Dynamics needs ode= (continuous, integrated by RK4) or "
-                                    "step= (discrete), or both")
+            raise InvalidInputError(
+                "Dynamics needs ode= (continuous, integrated by RK4) or step= (discrete), or both"
+            )
         if not self.states or not self.inputs:
             raise InvalidInputError("Dynamics needs at least one state and one input name")
         for names, what in ((self.states, "state"), (self.inputs, "input")):
@@ -379,7 +400,8 @@ class Dynamics:
         if self.ode is None:
             raise InvalidInputError(
                 "this problem's dynamics are a torch step function; the NLP layer needs them "
-                "as Dynamics(ode=f(x, u, p, mx)) written against lmpcil.mpc.ops")
+                "as Dynamics(ode=f(x, u, p, mx)) written against lmpcil.mpc.ops"
+            )
         return rk4(self.ode, x, u, p, mx, self.dt, self.substeps)
 
 
@@ -496,12 +518,15 @@ class LinearRows:
             if m is not None:
                 arr = np.atleast_2d(np.asarray(m, dtype=np.float64))
                 if arr.ndim != 2 or not np.isfinite(arr).all():
-                    raise InvalidInputError(f"constraint {self.name!r}: {attr} must be a finite "
-                                            "2-D matrix")
+                    raise InvalidInputError(
+                        f"constraint {self.name!r}: {attr} must be a finite 2-D matrix"
+                    )
                 object.__setattr__(self, attr, arr)
         if self.Cx is not None and self.Cu is not None and self.Cx.shape[0] != self.Cu.shape[0]:
-            raise InvalidInputError(f"constraint {self.name!r}: Cx has {self.Cx.shape[0]} rows "
-                                    f"and Cu {self.Cu.shape[0]}")
+            raise InvalidInputError(
+                f"constraint {self.name!r}: Cx has {self.Cx.shape[0]} rows "
+                f"and Cu {self.Cu.shape[0]}"
+            )
         _check_bounds(self)
 
     @property
@@ -545,8 +570,10 @@ Constraint = Box | LinearRows | Nonlinear
 
 def _names_tuple(names, attr: str, owner: str) -> tuple[str, ...]:
     if isinstance(names, str):
-        raise InvalidInputError(f"{owner!r}: {attr} must be a tuple of names, got the string "
-                                f"{names!r} (write ({names!r},))")
+        raise InvalidInputError(
+            f"{owner!r}: {attr} must be a tuple of names, got the string "
+            f"{names!r} (write ({names!r},))"
+        )
     return tuple(names)
 
 
@@ -586,7 +613,8 @@ def stage_indices(stages: Stages, count: int, owner: str) -> list[int]:
             ks.append(every[int(k)])
     if not ks:
         raise InvalidInputError(
-            f"{owner!r}: its stages {stages!r} select no stage of 0..{count - 1}")
+            f"{owner!r}: its stages {stages!r} select no stage of 0..{count - 1}"
+        )
     if len(set(ks)) != len(ks):
         raise InvalidInputError(f"{owner!r}: its stages {stages!r} repeat a stage")
     return ks
@@ -638,30 +666,35 @@ class MPCProblem:
                     if nm not in known:
                         raise InvalidInputError(
                             f"{item.name!r}: unknown {attr[:-1]} {nm!r}; the model has "
-                            f"{', '.join(known)}")
+                            f"{', '.join(known)}"
+                        )
             for attr in ("weight", "reference", "lower", "upper", "previous"):
                 v = getattr(item, attr, None)
                 if isinstance(v, str) and v not in names:
                     raise InvalidInputError(
                         f"{item.name!r}: {attr} refers to undeclared parameter {v!r}; "
-                        f"declared: {', '.join(names) or 'none'}")
+                        f"declared: {', '.join(names) or 'none'}"
+                    )
             count = n if involves_inputs(item) else n + 1
             ks = stage_indices(item.stages, count, item.name)
             if isinstance(item, LSQ) and item.rate:
                 if item.previous is None and ks == [0]:
                     raise InvalidInputError(
                         f"cost term {item.name!r}: a rate term at stage 0 alone needs "
-                        "previous= (the parameter holding u_-1); without it stage 0 is left out")
+                        "previous= (the parameter holding u_-1); without it stage 0 is left out"
+                    )
                 if item.previous is not None and item.previous in names:
                     size = self.parameters[names.index(item.previous)].size
                     if size != len(item.inputs):
                         raise InvalidInputError(
                             f"cost term {item.name!r}: previous={item.previous!r} has {size} "
-                            f"entries, one per selected input ({len(item.inputs)}) is needed")
+                            f"entries, one per selected input ({len(item.inputs)}) is needed"
+                        )
             if not involves_inputs(item) and 0 in ks and not isinstance(item, LSQ):
                 raise InvalidInputError(
                     f"constraint {item.name!r} involves states only and includes stage 0, the "
-                    "given state x0, which no decision can change: start its stages at 1")
+                    "given state x0, which no decision can change: start its stages at 1"
+                )
             if isinstance(item, LinearRows):
                 if item.Cx is not None and item.Cx.shape[1] != dyn.nx:
                     raise InvalidInputError(f"{item.name!r}: Cx needs {dyn.nx} columns")
@@ -698,6 +731,20 @@ def evaluate_value(value, p: Mapping[str, Any]):
     return value
 
 
-__all__ = ["LSQ", "Box", "BoundParameters", "Constraint", "Dynamics", "LinearRows",
-           "MPCProblem", "Nonlinear", "Parameter", "Parametrization", "Soft", "evaluate_value",
-           "involves_inputs", "rk4", "stage_indices"]
+__all__ = [
+    "LSQ",
+    "Box",
+    "BoundParameters",
+    "Constraint",
+    "Dynamics",
+    "LinearRows",
+    "MPCProblem",
+    "Nonlinear",
+    "Parameter",
+    "Parametrization",
+    "Soft",
+    "evaluate_value",
+    "involves_inputs",
+    "rk4",
+    "stage_indices",
+]

@@ -96,8 +96,11 @@ def kkt_residual(v, y, H, g, C, lower, upper, at_lower, at_upper):
     """
     active = (at_lower | at_upper).to(v.dtype)
     b = _active_bound(lower, upper, at_lower, at_upper)
-    f1 = (H @ v.unsqueeze(-1)).squeeze(-1) + g + (C.transpose(-1, -2) @ (active * y).unsqueeze(-1)
-                                                  ).squeeze(-1)
+    f1 = (
+        (H @ v.unsqueeze(-1)).squeeze(-1)
+        + g
+        + (C.transpose(-1, -2) @ (active * y).unsqueeze(-1)).squeeze(-1)
+    )
     f2 = active * ((C @ v.unsqueeze(-1)).squeeze(-1) - b) - (1.0 - active) * y
     return torch.cat((f1, f2), dim=-1)
 
@@ -118,8 +121,9 @@ def kkt_residual_vjp(v, y, lam_v, lam_y, at_lower, at_upper, needed=(True,) * 5)
     if needed[1]:
         out[1] = lam_v
     if needed[2]:
-        out[2] = ((act * y).unsqueeze(-1) * lam_v.unsqueeze(-2)
-                  + (act * lam_y).unsqueeze(-1) * v.unsqueeze(-2))
+        out[2] = (act * y).unsqueeze(-1) * lam_v.unsqueeze(-2) + (act * lam_y).unsqueeze(
+            -1
+        ) * v.unsqueeze(-2)
     if needed[3]:
         out[3] = -lam_y * (at_lower & ~at_upper).to(v.dtype)
     if needed[4]:
@@ -144,8 +148,9 @@ def optimality_error(v, y, H, g, C, lower, upper):
     ``|y_i| * slack_i``.
     """
     cv = (C @ v.unsqueeze(-1)).squeeze(-1)
-    stat = (H @ v.unsqueeze(-1)).squeeze(-1) + g + (C.transpose(-1, -2) @ y.unsqueeze(-1)
-                                                    ).squeeze(-1)
+    stat = (
+        (H @ v.unsqueeze(-1)).squeeze(-1) + g + (C.transpose(-1, -2) @ y.unsqueeze(-1)).squeeze(-1)
+    )
     infeas = torch.clamp(torch.maximum(cv - upper, lower - cv), min=0.0)
     pos, neg = torch.clamp(y, min=0.0), torch.clamp(-y, min=0.0)
     slack_up = torch.where(torch.isfinite(upper), upper - cv, torch.full_like(cv, np.inf))
@@ -176,15 +181,21 @@ def reduced_kkt_solve(H, C, active, top, bottom):
     real = torch.gather(active, 1, order)
     realf = real.to(H.dtype)
     ca = torch.gather(C, 1, order.unsqueeze(-1).expand(batch, k, n)) * realf.unsqueeze(-1)
-    kkt = torch.cat((torch.cat((H, ca.transpose(-1, -2)), dim=-1),
-                     torch.cat((ca, torch.diag_embed(realf - 1.0)), dim=-1)), dim=-2)
+    kkt = torch.cat(
+        (
+            torch.cat((H, ca.transpose(-1, -2)), dim=-1),
+            torch.cat((ca, torch.diag_embed(realf - 1.0)), dim=-1),
+        ),
+        dim=-2,
+    )
     rhs = torch.cat((top, torch.gather(bottom, 1, order) * realf), dim=-1).unsqueeze(-1)
     lu, piv, info = torch.linalg.lu_factor_ex(kkt)
     z = torch.linalg.lu_solve(lu, piv, rhs)
     # one step of iterative refinement with the same factors: residuals to round-off
     z = (z + torch.linalg.lu_solve(lu, piv, rhs - kkt @ z)).squeeze(-1)
-    y = (-bottom * (~active)).scatter(1, order, z[:, n:] * realf + torch.gather(
-        -bottom * (~active), 1, order) * (1.0 - realf))
+    y = (-bottom * (~active)).scatter(
+        1, order, z[:, n:] * realf + torch.gather(-bottom * (~active), 1, order) * (1.0 - realf)
+    )
     return z[:, :n], y, info
 
 
@@ -291,8 +302,11 @@ def _solve_unconstrained(H, g):
         status = ["solved" if bool(o) else "singular" for o in ok]
         resid = ((H @ v.unsqueeze(-1)).squeeze(-1) + g).abs().amax(-1)
         raw = RawSolution(v.cpu().numpy(), y.cpu().numpy(), status, np.zeros(batch, dtype=int))
-    return v, y, QPInfo(status, torch.zeros(batch, dtype=torch.long), empty, empty.clone(), ok,
-                        resid, raw)
+    return (
+        v,
+        y,
+        QPInfo(status, torch.zeros(batch, dtype=torch.long), empty, empty.clone(), ok, resid, raw),
+    )
 
 
 def _backend_solve(backend: QPBackend, H, g, C, lower, upper):
@@ -303,8 +317,10 @@ def _backend_solve(backend: QPBackend, H, g, C, lower, upper):
     """
     if getattr(backend, "torch_native", False):
         sol = backend.solve_torch(H, g, C, lower, upper)  # type: ignore[attr-defined]
-        status = ["infeasible" if bool(i) else ("solved" if bool(c) else "approximate")
-                  for c, i in zip(sol.converged.tolist(), sol.infeasible.tolist(), strict=True)]
+        status = [
+            "infeasible" if bool(i) else ("solved" if bool(c) else "approximate")
+            for c, i in zip(sol.converged.tolist(), sol.infeasible.tolist(), strict=True)
+        ]
         certs = None
         if not bool(sol.converged.all()):
             certs = [np.nonzero(r)[0] for r in sol.certificate.cpu().numpy()]
@@ -319,8 +335,11 @@ def _solve_cold(backend: QPBackend, H, g, C, lower, upper, rule: ActiveSetRule):
     """Backend solve, polish from its active set, DAQP retry; per element results."""
     v0, y0, raw_status, iters, certs = _backend_solve(backend, H, g, C, lower, upper)
     dev = H.device
-    bad = [i for i, st in enumerate(raw_status) if st == "infeasible"
-           and (certs is None or i >= len(certs) or len(certs[i]) == 0)]
+    bad = [
+        i
+        for i, st in enumerate(raw_status)
+        if st == "infeasible" and (certs is None or i >= len(certs) or len(certs[i]) == 0)
+    ]
     if bad:  # name the rows: the interior point's duals diverge along a Farkas certificate
         from .backends.torch_ipm import ipm_solve
 
@@ -340,8 +359,7 @@ def _solve_cold(backend: QPBackend, H, g, C, lower, upper, rule: ActiveSetRule):
     if retry.any() and backend.name != "daqp":
         # A dual active-set solver returns an exact active set: polish again from it.
         idx = torch.nonzero(retry).squeeze(-1)
-        exact = DAQPBackend().solve(*(_to_np(t[idx]) for t in
-                                                 (H, g, C, lower, upper)))
+        exact = DAQPBackend().solve(*(_to_np(t[idx]) for t in (H, g, C, lower, upper)))
         ve = torch.as_tensor(exact.x, dtype=H.dtype, device=dev)
         ye = torch.as_tensor(exact.y, dtype=H.dtype, device=dev)
         ce = (C[idx] @ ve.unsqueeze(-1)).squeeze(-1)
@@ -371,8 +389,17 @@ def _solve_cold(backend: QPBackend, H, g, C, lower, upper, rule: ActiveSetRule):
     return v, y, at_lo, at_up, ok, status, iters, certs, by
 
 
-def solve_batch(backend: QPBackend, H, g, C, lower, upper, rule: ActiveSetRule,
-                guess: tuple[torch.Tensor, torch.Tensor] | None = None, warm_rounds: int = 3):
+def solve_batch(
+    backend: QPBackend,
+    H,
+    g,
+    C,
+    lower,
+    upper,
+    rule: ActiveSetRule,
+    guess: tuple[torch.Tensor, torch.Tensor] | None = None,
+    warm_rounds: int = 3,
+):
     """Forward: backend solve + active-set polish. Returns ``(v, y, QPInfo)`` (no autograd).
 
     ``guess``: masks ``(at_lower, at_upper)`` (B, m) of an expected active set (e.g. the
@@ -403,8 +430,11 @@ def solve_batch(backend: QPBackend, H, g, C, lower, upper, rule: ActiveSetRule,
         if todo.any():
             idx = torch.nonzero(todo).squeeze(-1)
             full = bool(todo.all())
-            sub = (H, g, C, lower, upper) if full else (H[idx], g[idx], C[idx], lower[idx],
-                                                        upper[idx])
+            sub = (
+                (H, g, C, lower, upper)
+                if full
+                else (H[idx], g[idx], C[idx], lower[idx], upper[idx])
+            )
             vs, ys, los, ups, oks, sts, its, cts, bys = _solve_cold(backend, *sub, rule)
             if full:
                 v, y, at_lo, at_up, ok = vs, ys, los, ups, oks
@@ -454,13 +484,21 @@ class KKTQPFunction(torch.autograd.Function):
         return (*grads, None, None, None, None, None)
 
 
-def kkt_solve(backend: QPBackend, H, g, C, lower, upper, rule: ActiveSetRule | None = None,
-              guess: tuple[torch.Tensor, torch.Tensor] | None = None, warm_rounds: int = 3):
+def kkt_solve(
+    backend: QPBackend,
+    H,
+    g,
+    C,
+    lower,
+    upper,
+    rule: ActiveSetRule | None = None,
+    guess: tuple[torch.Tensor, torch.Tensor] | None = None,
+    warm_rounds: int = 3,
+):
     """Solve the batched QP and return ``(v, y, info)``; ``v`` is differentiable (``kkt``).
 
     ``guess``: an expected active set (see :func:`solve_batch`)."""
     rule = rule or ActiveSetRule()
     info_out: list[QPInfo] = []
-    v, y = KKTQPFunction.apply(H, g, C, lower, upper, backend, rule, info_out, guess,
-                               warm_rounds)
+    v, y = KKTQPFunction.apply(H, g, C, lower, upper, backend, rule, info_out, guess, warm_rounds)
     return v, y, info_out[0]

@@ -44,8 +44,9 @@ def kinematic_car_ode(track, wheelbase: float = WHEELBASE):
         a, delta_dot = mx.unstack(u)
         kappa = mx.curvature(track, s)
         s_dot = v * mx.cos(th) / (1.0 - kappa * d)
-        return mx.stack([s_dot, v * mx.sin(th), v * mx.tan(delta) / wheelbase - kappa * s_dot,
-                         a, delta_dot])
+        return mx.stack(
+            [s_dot, v * mx.sin(th), v * mx.tan(delta) / wheelbase - kappa * s_dot, a, delta_dot]
+        )
 
     return ode
 
@@ -60,11 +61,21 @@ def lateral_acceleration(wheelbase: float = WHEELBASE):
     return h
 
 
-def kinematic_car_problem(track, horizon: int = 20, dt: float = 0.1, lane_width: float = 4.5,
-                          v_max: float = 20.0, a_min: float = -4.0, a_max: float = 2.0,
-                          delta_max: float = 0.5, delta_rate_max: float = 0.4,
-                          a_lat_max: float = 3.0, wheelbase: float = WHEELBASE,
-                          soft_lane: bool | Soft = False, v_ref: float = 50 / 3.6) -> MPCProblem:
+def kinematic_car_problem(
+    track,
+    horizon: int = 20,
+    dt: float = 0.1,
+    lane_width: float = 4.5,
+    v_max: float = 20.0,
+    a_min: float = -4.0,
+    a_max: float = 2.0,
+    delta_max: float = 0.5,
+    delta_rate_max: float = 0.4,
+    a_lat_max: float = 3.0,
+    wheelbase: float = WHEELBASE,
+    soft_lane: bool | Soft = False,
+    v_ref: float = 50 / 3.6,
+) -> MPCProblem:
     """The kinematic car's MPC problem (see the module docstring).
 
     Learnable by default: ``W_d`` and ``d_ref``; runtime (given at every call): ``v_ref``
@@ -78,19 +89,30 @@ def kinematic_car_problem(track, horizon: int = 20, dt: float = 0.1, lane_width:
         Parameter("d_ref", 0.0, kind="learnable", doc="lateral-offset reference [m]"),
         Parameter("W_th", 1.0, doc="heading-error weight"),
         Parameter("W_v", 0.5, doc="speed-tracking weight"),
-        Parameter("v_ref", v_ref, shape=(horizon, 1), kind="runtime",
-                  doc="speed profile over k = 1..N [m/s]"),
+        Parameter(
+            "v_ref",
+            v_ref,
+            shape=(horizon, 1),
+            kind="runtime",
+            doc="speed profile over k = 1..N [m/s]",
+        ),
         Parameter("W_a", 0.1, doc="acceleration weight"),
         Parameter("W_dd", 5.0, doc="steering-rate weight"),
         Parameter("W_j", 0.5, doc="jerk weight (acceleration change per step)"),
-        Parameter("a_prev", 0.0, shape=(1,), kind="runtime",
-                  doc="acceleration applied in the previous step [m/s^2]"),
+        Parameter(
+            "a_prev",
+            0.0,
+            shape=(1,),
+            kind="runtime",
+            doc="acceleration applied in the previous step [m/s^2]",
+        ),
         Parameter("a_lat_max", a_lat_max, doc="comfort limit on lateral acceleration [m/s^2]"),
     )
     return MPCProblem(
         name="kinematic_car",
-        dynamics=Dynamics(states=STATES, inputs=INPUTS, ode=kinematic_car_ode(track, wheelbase),
-                          dt=dt),
+        dynamics=Dynamics(
+            states=STATES, inputs=INPUTS, ode=kinematic_car_ode(track, wheelbase), dt=dt
+        ),
         horizon=horizon,
         cost=(
             LSQ("offset", states=("d",), weight="W_d", reference="d_ref", stages=slice(1, None)),
@@ -101,20 +123,44 @@ def kinematic_car_problem(track, horizon: int = 20, dt: float = 0.1, lane_width:
             LSQ("jerk", inputs=("a",), weight="W_j", rate=True, previous="a_prev"),
         ),
         constraints=(
-            Box("lane", states=("d",), lower=-half, upper=half, stages=slice(1, None),
-                soft=soft_lane),
+            Box(
+                "lane",
+                states=("d",),
+                lower=-half,
+                upper=half,
+                stages=slice(1, None),
+                soft=soft_lane,
+            ),
             Box("speed", states=("v",), lower=0.0, upper=v_max, stages=slice(1, None)),
-            Box("steer", states=("delta",), lower=-delta_max, upper=delta_max,
-                stages=slice(1, None)),
+            Box(
+                "steer", states=("delta",), lower=-delta_max, upper=delta_max, stages=slice(1, None)
+            ),
             Box("accel", inputs=("a",), lower=a_min, upper=a_max),
             Box("rate", inputs=("delta_dot",), lower=-delta_rate_max, upper=delta_rate_max),
-            Nonlinear("comfort", h=lateral_acceleration(wheelbase), rows=1,
-                      lower=lambda p: -p["a_lat_max"], upper="a_lat_max",
-                      stages=slice(1, None), uses_inputs=False),
+            Nonlinear(
+                "comfort",
+                h=lateral_acceleration(wheelbase),
+                rows=1,
+                lower=lambda p: -p["a_lat_max"],
+                upper="a_lat_max",
+                stages=slice(1, None),
+                uses_inputs=False,
+            ),
         ),
         parameters=params,
     )
 
 
-__all__ = ["DELTA", "INPUTS", "STATES", "WHEELBASE", "D", "S", "TH", "V", "kinematic_car_ode",
-           "kinematic_car_problem", "lateral_acceleration"]
+__all__ = [
+    "DELTA",
+    "INPUTS",
+    "STATES",
+    "WHEELBASE",
+    "D",
+    "S",
+    "TH",
+    "V",
+    "kinematic_car_ode",
+    "kinematic_car_problem",
+    "lateral_acceleration",
+]

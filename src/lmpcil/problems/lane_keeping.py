@@ -39,13 +39,26 @@ from ..mpc.qp import ActiveSetRule
 STATES = ("vy", "r", "s", "d", "th", "delta")
 INPUTS = ("delta_dot",)
 PARAM_NAMES = ("W_d", "dbar", "W_th", "W_dd", "W_N", "dbar_N", "lane_margin", "stiffness_scale")
-PARAM_DEFAULTS = {"W_d": 1.0, "dbar": 0.0, "W_th": 1.0, "W_dd": 1.0, "W_N": 0.0, "dbar_N": 0.0,
-                  "lane_margin": 0.0, "stiffness_scale": 1.0}
-PARAM_DOCS = {"W_d": "lateral-offset weight", "dbar": "offset reference [m]",
-              "W_th": "heading-error weight", "W_dd": "steering-rate weight",
-              "W_N": "terminal offset weight", "dbar_N": "terminal offset target [m]",
-              "lane_margin": "shrinks the lane on both sides [m]",
-              "stiffness_scale": "scales both cornering stiffnesses of the model"}
+PARAM_DEFAULTS = {
+    "W_d": 1.0,
+    "dbar": 0.0,
+    "W_th": 1.0,
+    "W_dd": 1.0,
+    "W_N": 0.0,
+    "dbar_N": 0.0,
+    "lane_margin": 0.0,
+    "stiffness_scale": 1.0,
+}
+PARAM_DOCS = {
+    "W_d": "lateral-offset weight",
+    "dbar": "offset reference [m]",
+    "W_th": "heading-error weight",
+    "W_dd": "steering-rate weight",
+    "W_N": "terminal offset weight",
+    "dbar_N": "terminal offset target [m]",
+    "lane_margin": "shrinks the lane on both sides [m]",
+    "stiffness_scale": "scales both cornering stiffnesses of the model",
+}
 DEFAULT_LEARNABLE = ("W_d", "dbar", "W_th", "W_dd")
 
 
@@ -69,7 +82,8 @@ class LaneKeepingParametrization(_Parametrization):
         for name in (*(self.learnable or ()), *(self.runtime or ()), *self.fixed):
             if name not in PARAM_NAMES:
                 raise UnknownOptionError(
-                    f"unknown MPC parameter {name!r}; expected one of {', '.join(PARAM_NAMES)}")
+                    f"unknown MPC parameter {name!r}; expected one of {', '.join(PARAM_NAMES)}"
+                )
         super().__post_init__()
 
     def resolve(self, theta, batch: int) -> dict[str, torch.Tensor]:
@@ -82,8 +96,12 @@ Parametrization = LaneKeepingParametrization
 
 def paper_parameters(learnable: tuple[str, ...] = DEFAULT_LEARNABLE) -> tuple[Parameter, ...]:
     """The 8 parameters of the paper's problem (scalars, defaults :data:`PARAM_DEFAULTS`)."""
-    return tuple(Parameter(n, PARAM_DEFAULTS[n], kind="learnable" if n in learnable else "fixed",
-                           doc=PARAM_DOCS[n]) for n in PARAM_NAMES)
+    return tuple(
+        Parameter(
+            n, PARAM_DEFAULTS[n], kind="learnable" if n in learnable else "fixed", doc=PARAM_DOCS[n]
+        )
+        for n in PARAM_NAMES
+    )
 
 
 @dataclass(frozen=True)
@@ -132,14 +150,23 @@ class MPCConfig:
         if self.diff == "cvxpylayers" and self.soft:
             raise InvalidInputError(
                 "diff='cvxpylayers' supports hard lane constraints only; use diff='kkt' with "
-                "soft=True")
+                "soft=True"
+            )
         object.__setattr__(self, "solver", solver)  # None -> the default
 
     def layer_config(self) -> LayerConfig:
         """The solver part, as the generic layer's configuration."""
-        return LayerConfig(self.solver, self.solver_options, self.diff, self.sqp_iters,
-                           self.sqp_tol, self.warm_start, self.active_set, self.warm_active_set,
-                           self.warm_rounds)
+        return LayerConfig(
+            self.solver,
+            self.solver_options,
+            self.diff,
+            self.sqp_iters,
+            self.sqp_tol,
+            self.warm_start,
+            self.active_set,
+            self.warm_active_set,
+            self.warm_rounds,
+        )
 
 
 def _half_width(lane_width: float):
@@ -147,8 +174,7 @@ def _half_width(lane_width: float):
     return (lambda p: -(half - p["lane_margin"])), (lambda p: half - p["lane_margin"])
 
 
-def lane_keeping_dynamics(track, vehicle: VehicleParams | None = None,
-                          dt: float = 0.1) -> Dynamics:
+def lane_keeping_dynamics(track, vehicle: VehicleParams | None = None, dt: float = 0.1) -> Dynamics:
     """The Frenet bicycle (RK4, ``dt``) as a declared model with analytic Jacobians.
 
     The parameter ``stiffness_scale`` enters the tire coefficients.
@@ -169,9 +195,15 @@ def lane_keeping_dynamics(track, vehicle: VehicleParams | None = None,
     return Dynamics(states=STATES, inputs=INPUTS, ode=ode, step=step, dt=dt, jacobians=jacobians)
 
 
-def lane_keeping_problem(track, vehicle: VehicleParams | None = None, lane_width: float = 4.5,
-                         horizon: int = 20, dt: float = 0.1, soft: bool | Soft = False,
-                         learnable: tuple[str, ...] = DEFAULT_LEARNABLE) -> MPCProblem:
+def lane_keeping_problem(
+    track,
+    vehicle: VehicleParams | None = None,
+    lane_width: float = 4.5,
+    horizon: int = 20,
+    dt: float = 0.1,
+    soft: bool | Soft = False,
+    learnable: tuple[str, ...] = DEFAULT_LEARNABLE,
+) -> MPCProblem:
     """The paper's MPC problem (D1 and D2 costs, lane/steer/rate rows) as an :class:`MPCProblem`.
 
     ``learnable`` sets the declared kind of the named parameters (the others are fixed at
@@ -187,17 +219,33 @@ def lane_keeping_problem(track, vehicle: VehicleParams | None = None, lane_width
         cost=(
             LSQ("offset", states=("d",), weight="W_d", reference="dbar", stages=slice(1, -1)),
             LSQ("heading", states=("th",), weight="W_th", stages=slice(1, -1)),
-            LSQ("terminal", states=("d",), weight="W_N", reference="dbar_N",
-                stages=slice(-1, None)),
+            LSQ(
+                "terminal", states=("d",), weight="W_N", reference="dbar_N", stages=slice(-1, None)
+            ),
             LSQ("steer_rate", inputs=("delta_dot",), weight="W_dd"),
         ),
         constraints=(
-            Box("lane", states=("d",), lower=lane_lo, upper=lane_hi, stages=slice(1, None),
-                soft=soft),
-            Box("steer", states=("delta",), lower=-vehicle.delta_max, upper=vehicle.delta_max,
-                stages=slice(1, None)),
-            Box("rate", inputs=("delta_dot",), lower=-vehicle.delta_rate_max,
-                upper=vehicle.delta_rate_max),
+            Box(
+                "lane",
+                states=("d",),
+                lower=lane_lo,
+                upper=lane_hi,
+                stages=slice(1, None),
+                soft=soft,
+            ),
+            Box(
+                "steer",
+                states=("delta",),
+                lower=-vehicle.delta_max,
+                upper=vehicle.delta_max,
+                stages=slice(1, None),
+            ),
+            Box(
+                "rate",
+                inputs=("delta_dot",),
+                lower=-vehicle.delta_rate_max,
+                upper=vehicle.delta_rate_max,
+            ),
         ),
         parameters=params,
     )
@@ -247,14 +295,20 @@ class QPMPC(LinearizedMPC):
     torch.Size([1, 1])
     """
 
-    def __init__(self, track, vehicle: VehicleParams | None = None,
-                 config: MPCConfig | None = None, parametrization: _Parametrization | None = None):
+    def __init__(
+        self,
+        track,
+        vehicle: VehicleParams | None = None,
+        config: MPCConfig | None = None,
+        parametrization: _Parametrization | None = None,
+    ):
         self.vehicle = vehicle or VehicleParams()
         self.config = config or MPCConfig()
         cfg = self.config
         soft = Soft(cfg.soft_l1, cfg.soft_l2) if cfg.soft else False
-        problem = lane_keeping_problem(track, self.vehicle, cfg.lane_width, cfg.horizon, cfg.dt,
-                                       soft)
+        problem = lane_keeping_problem(
+            track, self.vehicle, cfg.lane_width, cfg.horizon, cfg.dt, soft
+        )
         super().__init__(problem, cfg.layer_config(), parametrization or Parametrization())
         self.model = FrenetBicycle(self.vehicle, track, cfg.dt)
         self.track = track
@@ -263,8 +317,9 @@ class QPMPC(LinearizedMPC):
         return "use MPCConfig(soft=True) to allow slack."
 
 
-def condense(model: FrenetBicycle, x0, xbar, ubar, p, cfg: MPCConfig,
-             vehicle: VehicleParams) -> CondensedQP:
+def condense(
+    model: FrenetBicycle, x0, xbar, ubar, p, cfg: MPCConfig, vehicle: VehicleParams
+) -> CondensedQP:
     """The paper's condensed QP at ``(xbar, ubar)`` (differentiable in ``x0`` and ``p``).
 
     Builds the declaration for ``(model.track, vehicle, cfg)`` and condenses it with
@@ -275,12 +330,25 @@ def condense(model: FrenetBicycle, x0, xbar, ubar, p, cfg: MPCConfig,
     from ..mpc.condense import condense as _condense
 
     soft = Soft(cfg.soft_l1, cfg.soft_l2) if cfg.soft else False
-    problem = lane_keeping_problem(model.track, vehicle, cfg.lane_width, cfg.horizon, model.dt,
-                                   soft)
+    problem = lane_keeping_problem(
+        model.track, vehicle, cfg.lane_width, cfg.horizon, model.dt, soft
+    )
     return _condense(CompiledProblem(problem), x0, xbar, ubar, p)
 
 
-__all__ = ["DEFAULT_LEARNABLE", "INPUTS", "PARAM_DEFAULTS", "PARAM_NAMES", "STATES",
-           "LaneKeepingParametrization", "MPCConfig", "MPCResult", "Parametrization", "QPMPC",
-           "condense", "lane_keeping_dynamics", "lane_keeping_problem",
-           "paper_parameters"]
+__all__ = [
+    "DEFAULT_LEARNABLE",
+    "INPUTS",
+    "PARAM_DEFAULTS",
+    "PARAM_NAMES",
+    "STATES",
+    "LaneKeepingParametrization",
+    "MPCConfig",
+    "MPCResult",
+    "Parametrization",
+    "QPMPC",
+    "condense",
+    "lane_keeping_dynamics",
+    "lane_keeping_problem",
+    "paper_parameters",
+]

@@ -28,8 +28,9 @@ class CvxpyQP:
         v = cp.Variable(n)
         lt, g = cp.Parameter((n, n)), cp.Parameter(n)
         c, lo, up = cp.Parameter((m, n)), cp.Parameter(m), cp.Parameter(m)
-        problem = cp.Problem(cp.Minimize(0.5 * cp.sum_squares(lt @ v) + g @ v),
-                             [c @ v <= up, c @ v >= lo])
+        problem = cp.Problem(
+            cp.Minimize(0.5 * cp.sum_squares(lt @ v) + g @ v), [c @ v <= up, c @ v >= lo]
+        )
         if not problem.is_dpp():  # pragma: no cover - a construction invariant
             raise RuntimeError("internal: the condensed QP is not DPP")
         self.layer = CvxpyLayer(problem, parameters=[lt, g, c, lo, up], variables=[v])
@@ -46,7 +47,8 @@ class CvxpyQP:
         up = torch.clamp(qp.upper, max=BIG)
         args = self.solver_args
         needs_grad = torch.is_grad_enabled() and any(
-            t.requires_grad for t in (lt, qp.g, qp.C, lo, up))
+            t.requires_grad for t in (lt, qp.g, qp.C, lo, up)
+        )
         if not needs_grad:  # diffcp's solve-only path hands every option to the solver
             args = {k: v for k, v in args.items() if k != "mode"}
         (v,) = self.layer(lt, qp.g, qp.C, lo, up, solver_args=args)
@@ -60,6 +62,13 @@ class CvxpyQP:
         batch = v.shape[0]
         status = ["solved" if torch.isfinite(v[b]).all() else "failed" for b in range(batch)]
         raw = RawSolution(v.detach().numpy(), y.numpy(), status, torch.zeros(batch).numpy())
-        info = QPInfo(status, torch.zeros(batch, dtype=torch.long), at_lo, at_up,
-                      torch.zeros(batch, dtype=torch.bool), err, raw)
+        info = QPInfo(
+            status,
+            torch.zeros(batch, dtype=torch.long),
+            at_lo,
+            at_up,
+            torch.zeros(batch, dtype=torch.bool),
+            err,
+            raw,
+        )
         return v, info

@@ -29,8 +29,17 @@ class OSQPAdjointFunction(torch.autograd.Function):
         cv = (C @ v.unsqueeze(-1)).squeeze(-1)
         at_lo, at_up = rule.classify(cv, y, lower, upper)
         err = optimality_error(v, y, H, g, C, lower, upper)
-        info_out.append(QPInfo(raw.status, torch.as_tensor(raw.iterations), at_lo, at_up,
-                               torch.zeros(len(raw.status), dtype=torch.bool), err, raw))
+        info_out.append(
+            QPInfo(
+                raw.status,
+                torch.as_tensor(raw.iterations),
+                at_lo,
+                at_up,
+                torch.zeros(len(raw.status), dtype=torch.bool),
+                err,
+                raw,
+            )
+        )
         ctx.solvers = raw.solvers
         ctx.status = raw.status
         return v
@@ -41,8 +50,9 @@ class OSQPAdjointFunction(torch.autograd.Function):
         for b, solver in enumerate(ctx.solvers):
             if ctx.status[b] != "solved":
                 raise SolverError(f"osqp backward: element {b} not solved ({ctx.status[b]})")
-            solver.adjoint_derivative_compute(dx=grad_v[b].detach().numpy().copy(),
-                                              dy=np.zeros(solver.m))
+            solver.adjoint_derivative_compute(
+                dx=grad_v[b].detach().numpy().copy(), dy=np.zeros(solver.m)
+            )
             dP, dA = solver.adjoint_derivative_get_mat(as_dense=True, dP_as_triu=False)
             dq, dl, du = solver.adjoint_derivative_get_vec()
             for key, val in zip(grads, (dP, dq, dA, dl, du), strict=True):

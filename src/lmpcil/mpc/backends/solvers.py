@@ -56,11 +56,24 @@ class OSQPBackend:
 
     name = "osqp"
 
-    def __init__(self, eps_abs: float = 1e-5, eps_rel: float = 1e-5, max_iter: int = 20000,
-                 persistent: bool = True, **settings):
+    def __init__(
+        self,
+        eps_abs: float = 1e-5,
+        eps_rel: float = 1e-5,
+        max_iter: int = 20000,
+        persistent: bool = True,
+        **settings,
+    ):
         self.persistent = persistent
-        self.settings = {"verbose": False, "polishing": False, "warm_starting": True, **settings,
-                         "eps_abs": eps_abs, "eps_rel": eps_rel, "max_iter": max_iter}
+        self.settings = {
+            "verbose": False,
+            "polishing": False,
+            "warm_starting": True,
+            **settings,
+            "eps_abs": eps_abs,
+            "eps_rel": eps_rel,
+            "max_iter": max_iter,
+        }
         self._solvers: dict[int, Any] = {}
         self._shape: tuple[int, int] | None = None
 
@@ -100,9 +113,14 @@ class OSQPBackend:
             solver = self._solvers.get(b) if self.persistent else None
             if solver is None:
                 solver = osqp.OSQP(algebra="builtin")
-                solver.setup(sp.csc_matrix((px, rows, p_ptr), shape=(n, n)), g[b],
-                             sp.csc_matrix((ax, a_rows, a_ptr), shape=(m, n)), lower[b], upper[b],
-                             **self.settings)
+                solver.setup(
+                    sp.csc_matrix((px, rows, p_ptr), shape=(n, n)),
+                    g[b],
+                    sp.csc_matrix((ax, a_rows, a_ptr), shape=(m, n)),
+                    lower[b],
+                    upper[b],
+                    **self.settings,
+                )
                 self._solvers[b] = solver
             else:
                 solver.update(Px=px, Ax=ax, q=g[b], l=lower[b], u=upper[b])
@@ -176,7 +194,7 @@ class QpsolversBackend:
             z = np.zeros(m)
             if sol.z is not None:
                 z[up_rows] += sol.z[: len(up_rows)]
-                z[lo_rows] -= sol.z[len(up_rows):]
+                z[lo_rows] -= sol.z[len(up_rows) :]
             ys[b] = z
             status.append("solved")
             certs.append(np.zeros(0, dtype=int))
@@ -220,8 +238,7 @@ class DAQPBackend:
         sense = np.zeros(m, dtype=np.int32)
         empty = np.zeros(0, dtype=int)
         for b in range(batch):
-            x, _, flag, info = self._solve(H[b], g[b], C[b], hi[b], lo[b], sense,
-                                           **self.options)
+            x, _, flag, info = self._solve(H[b], g[b], C[b], hi[b], lo[b], sense, **self.options)
             iters[b] = int(info.get("iterations", 0))
             certs.append(empty)
             if flag > 0:
@@ -246,5 +263,11 @@ def make_backend(solver: str, **options) -> QPBackend:
     return QpsolversBackend(solver, **options)
 
 
-__all__ = ["DAQPBackend", "OSQPBackend", "QPBackend", "QpsolversBackend", "RawSolution",
-           "make_backend"]
+__all__ = [
+    "DAQPBackend",
+    "OSQPBackend",
+    "QPBackend",
+    "QpsolversBackend",
+    "RawSolution",
+    "make_backend",
+]

@@ -55,16 +55,28 @@ def _direction(G, Gt, chol, rd, rp, s, z, rc):
     return dv, ds, dz
 
 
-def ipm_solve(H: torch.Tensor, g: torch.Tensor, C: torch.Tensor, lower: torch.Tensor,
-              upper: torch.Tensor, tol: float = 1e-9, max_iter: int = 60) -> TorchSolution:
+def ipm_solve(
+    H: torch.Tensor,
+    g: torch.Tensor,
+    C: torch.Tensor,
+    lower: torch.Tensor,
+    upper: torch.Tensor,
+    tol: float = 1e-9,
+    max_iter: int = 60,
+) -> TorchSolution:
     """Solve the batched QP by Mehrotra's predictor-corrector method (no autograd)."""
     with torch.no_grad():
         batch, n = g.shape
         m = lower.shape[-1]
         fin_u, fin_l = torch.isfinite(upper), torch.isfinite(lower)
         G = torch.cat((C * fin_u.unsqueeze(-1), -C * fin_l.unsqueeze(-1)), dim=1)
-        h = torch.cat((torch.where(fin_u, upper, torch.ones_like(upper)),
-                       torch.where(fin_l, -lower, torch.ones_like(lower))), dim=1)
+        h = torch.cat(
+            (
+                torch.where(fin_u, upper, torch.ones_like(upper)),
+                torch.where(fin_l, -lower, torch.ones_like(lower)),
+            ),
+            dim=1,
+        )
         Gt = G.transpose(1, 2)
         scale = 1.0 + torch.maximum(g.abs().amax(-1), h.abs().amax(-1))
         chol = torch.linalg.cholesky_ex(H)[0]
@@ -112,7 +124,8 @@ def ipm_solve(H: torch.Tensor, g: torch.Tensor, C: torch.Tensor, lower: torch.Te
         # Farkas: z grows, G'z/|z| -> 0 and h'z/|z| < 0 for a primal-infeasible element.
         zn = z / z.abs().amax(-1, keepdim=True).clamp(min=1e-300)
         farkas = ((Gt @ zn.unsqueeze(-1)).squeeze(-1).abs().amax(-1) < 1e-6 * scale) & (
-            (h * zn).sum(-1) < -1e-9)
+            (h * zn).sum(-1) < -1e-9
+        )
         # Only a Farkas direction proves infeasibility: an element merely stopped early is
         # "approximate" and goes to the polish (and the DAQP retry), never reported infeasible.
         infeasible = ~converged & farkas
@@ -147,10 +160,13 @@ class TorchIPMBackend:
 
         from .solvers import RawSolution
 
-        sol = self.solve_torch(*(torch.as_tensor(a, dtype=torch.float64)
-                                 for a in (H, g, C, lower, upper)))
-        status = ["infeasible" if bool(i) else ("solved" if bool(c) else "approximate")
-                  for c, i in zip(sol.converged, sol.infeasible, strict=True)]
+        sol = self.solve_torch(
+            *(torch.as_tensor(a, dtype=torch.float64) for a in (H, g, C, lower, upper))
+        )
+        status = [
+            "infeasible" if bool(i) else ("solved" if bool(c) else "approximate")
+            for c, i in zip(sol.converged, sol.infeasible, strict=True)
+        ]
         certs = [np.nonzero(r.numpy())[0] for r in sol.certificate]
         return RawSolution(sol.v.numpy(), sol.y.numpy(), status, sol.iterations.numpy(), certs)
 
