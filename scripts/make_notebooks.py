@@ -65,11 +65,17 @@ print("relative error vs central differences:", ((grad - fd).norm() / fd.norm())
         (
             "code",
             """import matplotlib.pyplot as plt
-fig, ax = plt.subplots(figsize=(7, 3))
+fig, (ax, ax2) = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
 for b in range(4):
-    ax.plot(res.x[b, :, 3].detach(), label=f"element {b}")
+    line, = ax.plot(res.x[b, :, 3].detach(), label=f"element {b}")
+    k = torch.nonzero(res.info.active_lane[b]).squeeze(-1) + 1   # lane rows are k = 1..N
+    ax.scatter(k, res.x[b, k, 3].detach(), color=line.get_color(), marker="o", s=25)
+    ax2.step(range(20), res.u[b, :, 0].detach(), where="post", color=line.get_color())
 ax.axhline(2.25, color="k"); ax.axhline(-2.25, color="k")
-ax.set_xlabel("k"); ax.set_ylabel("planned d [m]"); ax.legend(fontsize=8)""",
+ax.set_ylabel("planned d [m]"); ax.legend(fontsize=8)
+ax.set_title("planned offsets; dots: lane constraint active")
+ax2.axhline(0.4, color="k", ls="--"); ax2.axhline(-0.4, color="k", ls="--")
+ax2.set_xlabel("k"); ax2.set_ylabel("steering rate [rad/s]")""",
         ),
     ],
     "02_d1_static_costs.ipynb": [
@@ -146,37 +152,79 @@ print("human:                    ", {k: round(v, 3) for k, v in human_m.items()}
         (
             "md",
             "# D2: an indirect controller (MLP) for the MPC's terminal target\n\n"
-            "Supervised pretraining on 2 s windows, then MPC-BCO refines the network in "
-            "closed loop.",
+            "The D2 driver cuts corners: their offset depends on the road ahead. An MLP maps "
+            "the curvature 0-30 m ahead to the MPC's terminal target `dbar_N`. It is first "
+            "fitted by supervised learning (SL) on 2 s windows, then MPC-BCO refines the same "
+            "network in closed loop, through the MPC.",
         ),
         ("code", SETUP),
         (
             "code",
             """from dataclasses import replace
+import copy
+import numpy as np
 from lmpcil.demos import load_dataset
-from lmpcil.experiments import ExperimentSettings, train_experiment, evaluate
+from lmpcil.experiments import (ExperimentSettings, closed_loop_eval, evaluate, make_policy,
+                                plot_loss, train_experiment)
+from lmpcil.model import VehicleParams
+from lmpcil.plant import NonlinearPlant
 track = lmpcil.load_track()
 d2 = load_dataset(name="D2")
 settings = ExperimentSettings.quick()
 if SMALL:
     settings = replace(settings, epochs=1, max_batches_per_epoch=1, batch_size=2, window_s=2.0,
                        t_start_s=1.0, val_windows=2, sl_epochs=50)
-res = train_experiment("d2-indirect", d2, [1, 2], [9, 10], settings, track, progress=False)
-print("SL loss: first", res["sl_loss"][0], "last", res["sl_loss"][-1])
-print("closed-loop validation loss per epoch:", res["history"].val_loss)""",
+res = train_experiment("d2-indirect", d2, [1, 2], [9], settings, track, progress=False)
+sl = make_policy("d2-indirect", track, d2.lane_width, VehicleParams())
+sl.head.load_state_dict(res["sl_state"])   # the supervised starting point
+print("SL loss: first", round(res["sl_loss"][0], 4), "last", round(res["sl_loss"][-1], 4))
+show(plot_loss({"MPC-BCO after SL": res["history"].val_loss},
+               train={"MPC-BCO after SL": res["history"].train_loss}))""",
+        ),
+        (
+            "md",
+            "The learned target as a function of the curvature ahead (here: a road of constant "
+            "curvature `kappa`, so every look-ahead feature is `kappa`), before and after "
+            "MPC-BCO:",
         ),
         (
             "code",
             """import matplotlib.pyplot as plt
-s = torch.linspace(0, track.length, 600, dtype=torch.float64)
+kappa = torch.linspace(-1 / 60, 1 / 60, 121, dtype=torch.float64)
+chi = kappa.unsqueeze(-1).expand(-1, 7)
 with torch.no_grad():
-    target = res["policy"].head.target(track.lookahead(s))
-fig, ax = plt.subplots(figsize=(8, 3))
-ax.plot(s, target, label="learned terminal target dbar_N")
-for lap in d2.laps[:2]:
-    ax.plot(lap.s, lap.d, lw=0.8, alpha=0.6, label=f"demonstration lap {lap.number}")
-ax.axhline(4, color="k"); ax.axhline(-4, color="k"); ax.legend(fontsize=8)
-ax.set_xlabel("s [m]"); ax.set_ylabel("d [m]")""",
+    after, before = res["policy"].head.target(chi), sl.head.target(chi)
+fig, ax = plt.subplots(figsize=(6, 3))
+ax.plot(kappa, before, label="SL")
+ax.plot(kappa, after, label="MPC-BCO")
+ax.axhline(d2.lane_width / 2, color="k", lw=0.8); ax.axhline(-d2.lane_width / 2, color="k", lw=0.8)
+ax.set_xlabel("curvature ahead kappa [1/m] (left turn > 0)"); ax.set_ylabel("dbar_N [m]")
+ax.legend(); ax.grid(alpha=0.3)""",
+        ),
+        (
+            "md",
+            "SL and MPC-BCO driving the test lap on the Pacejka plant, against the demonstration:",
+        ),
+        (
+            "code",
+            """from lmpcil.plots import plot_lap
+from lmpcil.simulate import Trajectory
+lap = d2.laps[-1]
+steps = 150 if SMALL else lap.n - 1
+x0 = torch.as_tensor(lap.states[0], dtype=torch.float64).unsqueeze(0)
+plant = NonlinearPlant(VehicleParams(), track)
+runs = {"demonstration": Trajectory(lap.t[:steps + 1], lap.states[:steps + 1],
+                                    lap["steering_rate"][:steps, None],
+                                    lap["lateral_acceleration"][:steps + 1])}
+for name, pol in (("SL", sl), ("MPC-BCO", res["policy"])):
+    st, ay = closed_loop_eval(pol, plant, x0, steps, d2.lane_width)
+    runs[name] = Trajectory(np.arange(steps + 1) * 0.1, st[0].numpy(), np.zeros((steps, 1)),
+                            ay[0].numpy())
+show(plot_lap(runs, track, d2.lane_width, title=f"D2, test lap {lap.number}"))
+for name, pol in (("SL", sl), ("MPC-BCO", res["policy"])):
+    m, _ = evaluate(pol, d2, [10], settings, track)
+    print(f"{name:>8}: imitation on 5 test windows {m['imitation_sq']:.3g} m^2, "
+          f"violations {m['safety_violations']}")""",
         ),
     ],
     "04_bco_baseline.ipynb": [
