@@ -58,6 +58,8 @@ plugins:
         python:
           paths: [src]
           options:
+            extensions:
+              - docs/griffe_sphinx_roles.py:SphinxRoles
             docstring_style: numpy
             show_source: false
             show_root_heading: true
