@@ -92,10 +92,9 @@ ax2.set_xlabel("k"); ax2.set_ylabel("steering rate [rad/s]")""",
             "code",
             """from dataclasses import replace
 from lmpcil.demos import load_dataset
-from lmpcil.experiments import (ExperimentSettings, closed_loop_eval, evaluate, make_policy,
+from lmpcil.experiments import (ExperimentSettings, evaluate, lap_trajectories, make_policy,
                                 plot_loss, train_experiment)
 from lmpcil.model import VehicleParams
-from lmpcil.plant import NonlinearPlant
 track = lmpcil.load_track()
 d1 = load_dataset(name="D1")
 settings = ExperimentSettings.quick()
@@ -124,21 +123,10 @@ print("learned:", {k: round(v, 3) for k, v in res["learned"].items()})""",
         (
             "code",
             """from lmpcil.plots import plot_lap
-from lmpcil.simulate import Trajectory
-import numpy as np
 lap = d1.laps[-1]
-steps = 150 if SMALL else lap.n - 1
-x0 = torch.as_tensor(lap.states[0], dtype=torch.float64).unsqueeze(0)
-plant = NonlinearPlant(VehicleParams(), track)
-runs = {"demonstration": Trajectory(lap.t[:steps + 1], lap.states[:steps + 1],
-                                    lap["steering_rate"][:steps, None],
-                                    lap["lateral_acceleration"][:steps + 1])}
-for name, pol in (("before imitation", make_policy("d1-static", track, d1.lane_width,
-                                                   VehicleParams())),
-                  ("MPC-BCO", res["policy"])):
-    st, ay = closed_loop_eval(pol, plant, x0, steps, d1.lane_width)
-    runs[name] = Trajectory(np.arange(steps + 1) * 0.1, st[0].numpy(), np.zeros((steps, 1)),
-                            ay[0].numpy())
+before = make_policy("d1-static", track, d1.lane_width, VehicleParams())
+runs = lap_trajectories([("before imitation", before), ("MPC-BCO", res["policy"])], lap,
+                        track, d1.lane_width, steps=150 if SMALL else None)
 show(plot_lap(runs, track, d1.lane_width, title=f"D1, test lap {lap.number}"))""",
         ),
         (
@@ -161,13 +149,10 @@ print("human:                    ", {k: round(v, 3) for k, v in human_m.items()}
         (
             "code",
             """from dataclasses import replace
-import copy
-import numpy as np
 from lmpcil.demos import load_dataset
-from lmpcil.experiments import (ExperimentSettings, closed_loop_eval, evaluate, make_policy,
+from lmpcil.experiments import (ExperimentSettings, evaluate, lap_trajectories, make_policy,
                                 plot_loss, train_experiment)
 from lmpcil.model import VehicleParams
-from lmpcil.plant import NonlinearPlant
 track = lmpcil.load_track()
 d2 = load_dataset(name="D2")
 settings = ExperimentSettings.quick()
@@ -208,18 +193,9 @@ ax.legend(); ax.grid(alpha=0.3)""",
         (
             "code",
             """from lmpcil.plots import plot_lap
-from lmpcil.simulate import Trajectory
 lap = d2.laps[-1]
-steps = 150 if SMALL else lap.n - 1
-x0 = torch.as_tensor(lap.states[0], dtype=torch.float64).unsqueeze(0)
-plant = NonlinearPlant(VehicleParams(), track)
-runs = {"demonstration": Trajectory(lap.t[:steps + 1], lap.states[:steps + 1],
-                                    lap["steering_rate"][:steps, None],
-                                    lap["lateral_acceleration"][:steps + 1])}
-for name, pol in (("SL", sl), ("MPC-BCO", res["policy"])):
-    st, ay = closed_loop_eval(pol, plant, x0, steps, d2.lane_width)
-    runs[name] = Trajectory(np.arange(steps + 1) * 0.1, st[0].numpy(), np.zeros((steps, 1)),
-                            ay[0].numpy())
+runs = lap_trajectories([("SL", sl), ("MPC-BCO", res["policy"])], lap, track, d2.lane_width,
+                        steps=150 if SMALL else None)
 show(plot_lap(runs, track, d2.lane_width, title=f"D2, test lap {lap.number}"))
 for name, pol in (("SL", sl), ("MPC-BCO", res["policy"])):
     m, _ = evaluate(pol, d2, [10], settings, track)
@@ -242,11 +218,8 @@ for name, pol in (("SL", sl), ("MPC-BCO", res["policy"])):
             """from dataclasses import replace
 import numpy as np
 from lmpcil.demos import load_dataset
-from lmpcil.experiments import ExperimentSettings, closed_loop_eval, evaluate, train_experiment
-from lmpcil.model import VehicleParams
-from lmpcil.plant import NonlinearPlant
+from lmpcil.experiments import ExperimentSettings, evaluate, lap_trajectories, train_experiment
 from lmpcil.plots import plot_lap
-from lmpcil.simulate import Trajectory
 track = lmpcil.load_track()
 d1 = load_dataset(name="D1")
 settings = ExperimentSettings.quick()
@@ -260,19 +233,12 @@ print("BC held-out steering-rate MSE [(rad/s)^2]:", runs["bc"]["bc"]["held_out_l
         (
             "code",
             """lap = d1.laps[-1]
-steps = 150 if SMALL else lap.n - 1
-x0 = torch.as_tensor(lap.states[0], dtype=torch.float64).unsqueeze(0)
-plant = NonlinearPlant(VehicleParams(), track)
-traj = {"demonstration": Trajectory(lap.t[:steps + 1], lap.states[:steps + 1],
-                                    lap["steering_rate"][:steps, None],
-                                    lap["lateral_acceleration"][:steps + 1])}
 names = {"bc": "BC", "bc-bco": "BC + BCO", "bco": "BCO (random start)"}
-for kind, r in runs.items():
-    st, ay = closed_loop_eval(r["policy"], plant, x0, steps, d1.lane_width)
-    traj[names[kind]] = Trajectory(np.arange(steps + 1) * 0.1, st[0].numpy(),
-                                   np.zeros((steps, 1)), ay[0].numpy())
-    out = np.abs(st[0, :, 3].numpy()) > d1.lane_width / 2
-    print(f"{names[kind]:>20}: {int(out.sum())} samples outside the lane")
+traj = lap_trajectories([(names[k], r["policy"]) for k, r in runs.items()], lap, track,
+                        d1.lane_width, steps=150 if SMALL else None)
+for name in names.values():
+    out = np.abs(traj[name].x[:, 3]) > d1.lane_width / 2
+    print(f"{name:>20}: {int(out.sum())} samples outside the lane")
 show(plot_lap(traj, track, d1.lane_width, title=f"baselines, test lap {lap.number}"))""",
         ),
         (

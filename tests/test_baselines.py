@@ -199,3 +199,31 @@ def test_reproduce_on_ray_equals_in_process(tmp_path, monkeypatch):
             ]
         else:
             assert here[key] == ray[key], key
+
+
+def test_initial_guess_moves_the_first_linearization_once(track):
+    """``set_initial_guess`` changes the first call's linearization point only, and checks
+    its input."""
+    policy = make_policy("d1-static", track, 4.5, None)
+    x = torch.zeros(2, 6, dtype=F64)
+    x[:, 2] = 100.0
+    x[:, 3] = 0.5
+    mpc = policy.mpc
+    with torch.no_grad():
+        policy.reset()
+        policy(x)
+        cold = mpc.last_linearization[1].clone()
+        policy.reset()
+        mpc.set_initial_guess(torch.full((2, 20, 1), 0.02, dtype=F64))
+        policy(x)
+        assert torch.equal(mpc.last_linearization[1], torch.full((2, 20, 1), 0.02, dtype=F64))
+        assert not torch.equal(cold, mpc.last_linearization[1])
+        policy(x)  # the next call warm-starts from its own solution, not from the guess
+        assert not torch.equal(mpc.last_linearization[1], torch.full((2, 20, 1), 0.02, dtype=F64))
+    with pytest.raises(InvalidInputError, match="initial guess"):
+        mpc.set_initial_guess(torch.zeros(2, 19, 1, dtype=F64))
+    mpc.set_initial_guess(torch.zeros(3, 20, 1, dtype=F64))
+    with pytest.raises(InvalidInputError, match="batch 3"):
+        policy(x)
+    with torch.no_grad():
+        policy(x)  # the refused guess is not kept

@@ -126,17 +126,6 @@ def _cmd_demos_generate(args) -> int:
     return 0
 
 
-def _dataset_dir(data: str, experiment: str) -> Path:
-    """``--data`` may name a dataset directory (with meta.json) or a root holding D1/D2."""
-    root = Path(data)
-    if (root / "meta.json").exists():
-        return root
-    sub = root / ("D2" if experiment == "d2-indirect" else "D1")
-    if (sub / "meta.json").exists():
-        return sub
-    raise LmpcilError(f"--data {data}: no meta.json there nor in {sub}")
-
-
 _POLICY_KEY = {
     "d1-static": "mpc_bco",
     "d2-indirect": "mpc_bco",
@@ -149,13 +138,13 @@ _POLICY_KEY = {
 def _cmd_train(args) -> int:
     import torch
 
-    from .demos import load_dataset
+    from .demos import dataset_dir, load_dataset
     from .experiments import ExperimentSettings, evaluate, parse_laps, save_run, train_experiment
     from .track import load_track
 
     torch.set_num_threads(1)
     track = load_track(args.track)
-    ddir = _dataset_dir(args.data, args.experiment)
+    ddir = dataset_dir(args.data, args.experiment)
     ds = load_dataset(ddir)
     from dataclasses import replace
 
@@ -209,14 +198,14 @@ def _cmd_train(args) -> int:
 def _cmd_evaluate(args) -> int:
     import torch
 
-    from .demos import load_dataset
+    from .demos import dataset_dir, load_dataset
     from .experiments import ExperimentSettings, evaluate, load_run, parse_laps
     from .track import load_track
 
     torch.set_num_threads(1)
     track = load_track(args.track)
     policy, cfg = load_run(Path(args.run), track)
-    ddir = _dataset_dir(args.data, cfg["experiment"]) if args.data else Path(cfg["data"])
+    ddir = dataset_dir(args.data, cfg["experiment"]) if args.data else Path(cfg["data"])
     ds = load_dataset(ddir)
     settings = ExperimentSettings(**cfg["settings"])
     pol_m, human_m = evaluate(

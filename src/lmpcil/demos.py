@@ -493,6 +493,18 @@ def load_lap(path: str | Path, dt: float = _DT) -> Lap:
     return Lap(path=p, number=int(m.group(1)) if m else 0, data=data)
 
 
+def dataset_dir(data: str | Path, experiment: str) -> Path:
+    """The dataset directory for ``experiment``: ``data`` itself if it holds ``meta.json``, else
+    its ``D2/`` (for ``"d2-indirect"``) or ``D1/`` subdirectory (a root holding both)."""
+    root = Path(data)
+    if (root / "meta.json").exists():
+        return root
+    sub = root / ("D2" if experiment == "d2-indirect" else "D1")
+    if (sub / "meta.json").exists():
+        return sub
+    raise InvalidInputError(f"--data {data}: no meta.json there nor in {sub}")
+
+
 def load_dataset(directory: str | Path | None = None, name: str | None = None) -> Dataset:
     """Read and validate a dataset directory (``meta.json`` and ``lapNN.csv``).
 

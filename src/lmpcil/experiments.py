@@ -39,8 +39,8 @@ from .learning import (
     fit_bc,
     pretrain_indirect,
 )
-from .metrics import comfort, safety
-from .model import D, FrenetBicycle, S, VehicleParams
+from .metrics import comfort, lateral_acceleration_frenet, safety
+from .model import VY, D, FrenetBicycle, R, S, VehicleParams
 from .plant import PLANTS, NonlinearPlant, make_plant
 from .problems.lane_keeping import QPMPC, MPCConfig, Parametrization
 
@@ -242,14 +242,17 @@ def window_metrics(states, a_y, d_ref, lane_width: float, t_start: int, dt: floa
     }
 
 
+def _human_ay(items, dt: float = 0.1) -> np.ndarray:
+    """``a_y = vy_dot + vx r`` of the demonstration windows (n, T+1) (the CSV's own a_y column
+    is the same signal)."""
+    x = np.stack([it["x"].numpy() for it in items])
+    return lateral_acceleration_frenet(x[..., VY], x[..., R], VehicleParams().vx, dt)
+
+
 def human_metrics(items, lane_width: float, dt: float = 0.1, t_start: int = 50):
     """Metrics of the demonstration windows themselves."""
     d = np.stack([it["d"].numpy() for it in items])
-    ay_rows = []
-    for it in items:
-        x = it["x"].numpy()
-        # a_y of the recorded car: vy_dot + vx r (the CSV's own a_y column is the same signal)
-        ay_rows.append(np.gradient(x[:, 0], dt) + (50 / 3.6) * x[:, 1])
+    ay_rows = _human_ay(items, dt)
     return {
         "imitation_sq": 0.0,
         "imitation_rms_m": 0.0,
@@ -366,52 +369,8 @@ def train_experiment(
     return out
 
 
-#: Factors of the base learning rate tried by :func:`lr_search`.
+#: Factors of the base learning rate tried by the searches of :func:`reproduce`.
 LR_FACTORS = (1 / 3, 1.0, 3.0)
-
-
-def lr_search(
-    kind: str,
-    dataset,
-    train_laps,
-    val_laps,
-    settings: ExperimentSettings,
-    track,
-    progress: bool = True,
-    factors=LR_FACTORS,
-    init=None,
-    **kwargs,
-) -> dict:
-    """Train ``kind`` at ``base_lr * f`` for each factor; keep the lowest closed-loop loss on
-    the validation laps' windows (never the test windows).
-
-    ``init``: a callable returning a fresh starting policy (e.g. D2's supervised start);
-    returns the best run's dict with ``"lr_search": [{"lr", "val_loss"}, ...]`` added.
-    """
-    base = settings.base_lr(kind)
-    best: dict | None = None
-    table = []
-    for f in factors:
-        policy = init() if init is not None else None
-        res = train_experiment(
-            kind,
-            dataset,
-            train_laps,
-            val_laps,
-            settings,
-            track,
-            progress,
-            policy=policy,
-            lr=base * f,
-            **kwargs,
-        )
-        table.append({"lr": base * f, "val_loss": res["val_loss"]})
-        if best is None or res["val_loss"] < best["val_loss"]:
-            best = res
-    if best is None:
-        raise InvalidInputError("lr_search needs at least one factor")
-    best["lr_search"] = table
-    return best
 
 
 def supervised_pretrain(head: IndirectHead, laps, settings: ExperimentSettings, track):
@@ -454,6 +413,36 @@ def evaluate(
 
 
 # ------------------------------------------------------------------------------ run folders
+def lap_trajectories(
+    policies, lap, track, lane_width: float, steps: int | None = None, plant=None
+) -> dict:
+    """The demonstration of ``lap`` and each policy's closed loop from its first state.
+
+    ``policies``: ``(label, policy)`` pairs; ``steps`` (default: the whole lap) 0.1 s steps on
+    ``plant`` (default the Pacejka plant). Returns ``{label: Trajectory}`` with
+    ``"demonstration"`` first, for :func:`lmpcil.plots.plot_lap`.
+    """
+    from .simulate import Trajectory
+
+    steps = lap.n - 1 if steps is None else min(int(steps), lap.n - 1)
+    plant = plant or NonlinearPlant(VehicleParams(), track)
+    x0 = torch.as_tensor(lap.states[0], dtype=torch.float64).unsqueeze(0)
+    runs = {
+        "demonstration": Trajectory(
+            lap.t[: steps + 1],
+            lap.states[: steps + 1],
+            lap["steering_rate"][:steps, None],
+            lap["lateral_acceleration"][: steps + 1],
+        )
+    }
+    for label, policy in policies:
+        st, ay = closed_loop_eval(policy, plant, x0, steps, lane_width)
+        runs[label] = Trajectory(
+            np.arange(steps + 1) * 0.1, st[0].numpy(), np.zeros((steps, 1)), ay[0].numpy()
+        )
+    return runs
+
+
 def save_run(
     run_dir: Path,
     kind: str,
@@ -467,7 +456,6 @@ def save_run(
 ) -> None:
     """Write config.json, checkpoint.pt, metrics.json, loss.png and lap.png into ``run_dir``."""
     from .plots import plot_lap, save_figure
-    from .simulate import Trajectory
 
     run_dir.mkdir(parents=True, exist_ok=True)
     config = {
@@ -487,24 +475,11 @@ def save_run(
         plot_loss({kind: result["history"].val_loss}, train={kind: result["history"].train_loss}),
         run_dir / "loss.png",
     )
-    policy = result["policy"]
-    vehicle = VehicleParams()
-    plant = NonlinearPlant(vehicle, track)
     from .demos import load_dataset
 
     ds = load_dataset(data_dir)
     lap = select_laps(ds, val_laps[:1])[0]
-    steps = lap.n - 1
-    x0 = torch.as_tensor(lap.states[0], dtype=torch.float64).unsqueeze(0)
-    states, a_y = closed_loop_eval(policy, plant, x0, steps, ds.lane_width)
-    runs = {
-        "demonstration": Trajectory(
-            lap.t, lap.states, lap["steering_rate"][:-1, None], lap["lateral_acceleration"]
-        ),
-        kind: Trajectory(
-            np.arange(steps + 1) * 0.1, states[0].numpy(), np.zeros((steps, 1)), a_y[0].numpy()
-        ),
-    }
+    runs = lap_trajectories([(kind, result["policy"])], lap, track, ds.lane_width)
     save_figure(
         plot_lap(runs, track, ds.lane_width, title=f"{kind}: lap {lap.number}"), run_dir / "lap.png"
     )
@@ -848,9 +823,7 @@ def transient_study(policy, dataset, laps, settings: ExperimentSettings, track) 
     oracle = torch.as_tensor(np.stack(nxt), dtype=torch.float64).unsqueeze(-1)
     first = round(1.0 / 0.1)
     out = {}
-    human_ay = [
-        np.gradient(it["x"][:, 0].numpy(), 0.1) + vehicle.vx * it["x"][:, 1].numpy() for it in items
-    ]
+    human_ay = _human_ay(items)
     out["human"] = {
         "comfort_first_s": float(
             np.mean([comfort_of(a[: first + 1]).integral_ay2 for a in human_ay])
@@ -950,7 +923,7 @@ def reproduce(
     ``seeds`` seeds (default 3, quick 1); writes ``out/REPORT.md``, ``out/results.json`` and
     the figures.
 
-    The learning rates are searched on the first seed (:func:`lr_search`'s rule, validation lap
+    The learning rates are searched on the first seed (the lowest closed-loop loss on validation lap
     :data:`VAL_LAPS`) and kept for the others; every table is on the test lap
     :data:`TEST_LAPS`. ``lr_factors``: the multiples of each base rate tried
     (:data:`LR_FACTORS`). The independent runs and evaluations are tasks of a
@@ -1029,25 +1002,12 @@ def reproduce(
 
 def _reproduce_figures(out: Path, histories: dict, policies: dict, d1, d2, track) -> None:
     from .plots import plot_lap, save_figure
-    from .simulate import Trajectory
 
     save_figure(plot_loss(histories), out / "loss.png")
-    plant = NonlinearPlant(VehicleParams(), track)
 
     def lap_runs(dataset, named):
         lap = select_laps(dataset, [TEST_LAPS[0]])[0]
-        x0 = torch.as_tensor(lap.states[0], dtype=torch.float64).unsqueeze(0)
-        runs = {
-            "demonstration": Trajectory(
-                lap.t, lap.states, lap["steering_rate"][:-1, None], lap["lateral_acceleration"]
-            )
-        }
-        for name, pol in named:
-            st, ay = closed_loop_eval(pol, plant, x0, lap.n - 1, dataset.lane_width)
-            runs[name] = Trajectory(
-                np.arange(lap.n) * 0.1, st[0].numpy(), np.zeros((lap.n - 1, 1)), ay[0].numpy()
-            )
-        return lap, runs
+        return lap, lap_trajectories(named, lap, track, dataset.lane_width)
 
     lap, runs = lap_runs(d2, (("SL", policies["sl"]), ("MPC-BCO", policies["d2_mpc_bco"])))
     save_figure(

@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 import torch
@@ -447,57 +447,50 @@ class FrenetBicycle:
         b = (h / 6.0) * (dk1u + 2.0 * dk2u + 2.0 * dk3u + dk4u)
         return x_next, a, b
 
+    def _numpy_setup(self, x: np.ndarray, u: np.ndarray, scale):
+        """``(lead, x, rate, coeffs)`` of the NumPy paths: broadcast shapes, tire coefficients."""
+        lead = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
+        coeffs = bicycle_coefficients(self.params, 1.0 if scale is None else scale)
+        return lead, np.broadcast_to(x, lead + (NX,)), np.broadcast_to(u[..., 0], lead), coeffs
+
+    def _f_numpy(self, z: np.ndarray, rate, coeffs):
+        """``f(z)`` (..., 6) in NumPy and the terms its Jacobian needs."""
+        vy, r, s, d, th, delta = (z[..., i] for i in range(NX))
+        track: Any = self.track  # has the NumPy tables (checked by the callers)
+        kappa, dkappa = track.curvature_and_slope_numpy(s)
+        parts, s_dot, den, cth, sth = frenet_bicycle_terms(
+            vy, r, d, th, delta, rate, kappa, coeffs, self.params.vx, NUMPY_OPS
+        )
+        k = np.empty(z.shape)
+        for i, v in enumerate(parts):
+            k[..., i] = v
+        return k, (vy, d, kappa, dkappa, s_dot, den, cth, sth)
+
     def _step_numpy(self, x: np.ndarray, u: np.ndarray, scale) -> np.ndarray:
         """:meth:`step` in NumPy (the same formulas; no autograd): cold rollouts, plants."""
-        h, vx = self.dt, self.params.vx
-        lead = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
-        x = np.broadcast_to(x, lead + (NX,))
-        coeffs = bicycle_coefficients(self.params, 1.0 if scale is None else scale)
-        rate = np.broadcast_to(u[..., 0], lead)
-
-        def f(z):
-            vy, r, s, d, th, delta = (z[..., i] for i in range(NX))
-            kappa = self.track.curvature_and_slope_numpy(s)[0]
-            parts = frenet_bicycle_terms(vy, r, d, th, delta, rate, kappa, coeffs, vx, NUMPY_OPS)[0]
-            k = np.empty(lead + (NX,))
-            for i, v in enumerate(parts):
-                k[..., i] = v
-            return k
-
-        k1 = f(x)
-        k2 = f(x + 0.5 * h * k1)
-        k3 = f(x + 0.5 * h * k2)
-        k4 = f(x + h * k3)
+        h = self.dt
+        _, x, rate, coeffs = self._numpy_setup(x, u, scale)
+        k1 = self._f_numpy(x, rate, coeffs)[0]
+        k2 = self._f_numpy(x + 0.5 * h * k1, rate, coeffs)[0]
+        k3 = self._f_numpy(x + 0.5 * h * k2, rate, coeffs)[0]
+        k4 = self._f_numpy(x + h * k3, rate, coeffs)[0]
         return x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
     def _step_jacobians_numpy(self, x: np.ndarray, u: np.ndarray, scale):
         """:meth:`step_jacobians` in NumPy (same formulas and chain rule; no autograd): the
         no-gradient path of closed loops and of the rollout before ``t_s``."""
         h, vx = self.dt, self.params.vx
-        lead = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
-        x = np.broadcast_to(x, lead + (NX,))
-        a11, a12, b1, a21, a22, b2 = bicycle_coefficients(
-            self.params, 1.0 if scale is None else scale
-        )
-        rate = np.broadcast_to(u[..., 0], lead)
+        lead, x, rate, coeffs = self._numpy_setup(x, u, scale)
+        a11, a12, b1, a21, a22, b2 = coeffs
         template = np.zeros(lead + (NX, NX))
         template[..., VY, VY], template[..., VY, R], template[..., VY, DELTA] = a11, a12, b1
         template[..., R, VY], template[..., R, R], template[..., R, DELTA] = a21, a22, b2
         template[..., TH, R] = 1.0
 
         def stage(z):
-            vy, r, s, d, th, delta = (z[..., i] for i in range(NX))
-            kappa, dkappa = self.track.curvature_and_slope_numpy(s)
-            parts, s_dot, den, cth, sth = frenet_bicycle_terms(
-                vy, r, d, th, delta, rate, kappa, (a11, a12, b1, a21, a22, b2), vx, NUMPY_OPS
-            )
-            k = np.empty(lead + (NX,))
-            for i, v in enumerate(parts):
-                k[..., i] = v
+            k, terms = self._f_numpy(z, rate, coeffs)
             jac = template.copy()
-            for (i, j), v in kinematic_jacobian_entries(
-                vy, d, kappa, dkappa, s_dot, den, cth, sth, vx
-            ).items():
+            for (i, j), v in kinematic_jacobian_entries(*terms, vx).items():
                 if (i, j) != (TH, R):  # the constant entry is in the template
                     jac[..., i, j] = v
             return jac, k

@@ -643,10 +643,9 @@ class CommonRoadBatch:
     def __init__(self, track: Any, **options: Any) -> None:
         self.track = track
         self.options = options
-        self.cars: list[CommonRoadPlant] = []
+        self.cars = [CommonRoadPlant(track, **options)]  # the first car checks the options
         self.failed: list[int] = []
         self._s: list[float] = []
-        CommonRoadPlant(track, **options)  # validate the options now
 
     def initial_state(self, x: Any) -> torch.Tensor:
         """Place one car per row of ``x`` (B, 6); returns their states ``(B, 6)``."""

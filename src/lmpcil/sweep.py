@@ -147,8 +147,7 @@ def run_point(config: dict, point: dict, runs_dir: str | Path) -> dict:
     """Train and evaluate one grid point into ``runs_dir/<name>`` (atomically); its row."""
     import torch
 
-    from .cli import _dataset_dir
-    from .demos import load_dataset
+    from .demos import dataset_dir, load_dataset
     from .experiments import ExperimentSettings, evaluate, parse_laps, save_run, train_experiment
     from .track import load_track
 
@@ -176,7 +175,7 @@ def run_point(config: dict, point: dict, runs_dir: str | Path) -> dict:
     try:
         settings = replace(base, **config["settings"], **values)
         track = load_track()
-        ddir = _dataset_dir(str(data), kind)
+        ddir = dataset_dir(data, kind)
         ds = load_dataset(ddir)
         train_laps, val_laps = parse_laps(str(laps)), parse_laps(str(sweep["val_laps"]))
         test_laps = parse_laps(str(sweep["test_laps"]))

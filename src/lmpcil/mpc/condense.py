@@ -311,45 +311,32 @@ def _eliminate_affine(a, bm, c):
     ``[x0 | U]`` together (``Phi_0 = I``, ``z^c_0 = 0``)."""
     batch, nx = a.shape[0], a.shape[-1]
     zero = torch.zeros(batch, nx, dtype=a.dtype, device=a.device)
-    # x0 enters as nx unit "inputs" ahead of U: B_aug = [A_0 | B_0] at stage 0
     if batch >= RECURSION_MIN_BATCH:
-        zc, gaug = _recursion_aug(zero, a, bm, c)
+        zc, gaug = eliminate_states_recursive(zero, a, bm, c, x0_columns=True)
     else:
         zc, gaug = eliminate_states_block(zero, a, bm, c, x0_columns=True)
     phi = gaug[..., :nx].clone()
-    phi[:, 0] = torch.eye(nx, dtype=a.dtype, device=a.device)
+    phi[:, 0] = torch.eye(nx, dtype=a.dtype, device=a.device)  # the block solve leaves G_0 = 0
     return zc, phi, gaug[..., nx:]
 
 
-def _recursion_aug(x0, a, bm, c):
-    """:func:`eliminate_states_recursive` with ``nx`` leading columns for ``x0`` (``A_0``
-    at stage 0)."""
-    batch, n, nx, nu = a.shape[0], a.shape[1], a.shape[-1], bm.shape[-1]
-    zs = [x0]
-    for k in range(n):
-        zs.append(torch.baddbmm(c[:, k].unsqueeze(-1), a[:, k], zs[-1].unsqueeze(-1)).squeeze(-1))
-    width = nx + n * nu
-    gs = [x0.new_zeros(batch, nx, width)]
-    for k in range(n):
-        gn = a[:, k] @ gs[-1]
-        if k == 0:
-            gn[..., :nx] += a[:, 0]
-        gn[..., nx + k * nu : nx + (k + 1) * nu] += bm[:, k]
-        gs.append(gn)
-    return torch.stack(zs, dim=1), torch.stack(gs, dim=1)
-
-
-def eliminate_states_recursive(x0, a, bm, c):
+def eliminate_states_recursive(x0, a, bm, c, x0_columns: bool = False):
     """``z_{k+1} = A_k z_k + c_k``, ``G_{k+1} = A_k G_k + [0 .. B_k .. 0]``: 2 N batched products
-    of ``(nx, nx)`` by ``(nx, k nu)`` blocks, no ``O(N^2 nx^2)`` tensor."""
+    of ``(nx, nx)`` by ``(nx, k nu)`` blocks, no ``O(N^2 nx^2)`` tensor. ``x0_columns``: ``G``
+    gets ``nx`` leading columns, the map of ``x0`` (``G_0 = [I | 0]``; used with ``x0 = 0`` by
+    :func:`_eliminate_affine`)."""
     batch, n, nx, nu = a.shape[0], a.shape[1], a.shape[-1], bm.shape[-1]
     zs = [x0]
     for k in range(n):
         zs.append(torch.baddbmm(c[:, k].unsqueeze(-1), a[:, k], zs[-1].unsqueeze(-1)).squeeze(-1))
-    gs = [x0.new_zeros(batch, nx, n * nu)]
+    lead = nx if x0_columns else 0
+    g0 = x0.new_zeros(batch, nx, lead + n * nu)
+    if x0_columns:
+        g0[..., :nx] = torch.eye(nx, dtype=x0.dtype, device=x0.device)
+    gs = [g0]
     for k in range(n):
         gn = a[:, k] @ gs[-1]
-        gn[..., k * nu : (k + 1) * nu] += bm[:, k]
+        gn[..., lead + k * nu : lead + (k + 1) * nu] += bm[:, k]
         gs.append(gn)
     return torch.stack(zs, dim=1), torch.stack(gs, dim=1)
 

@@ -258,20 +258,8 @@ class LinearizedMPC(torch.nn.Module):
         """``(xbar, ubar)`` of shapes (B, N, nx), (B, N, nu), constants (no autograd)."""
         batch, n = x0.shape[0], self.horizon
         x0 = x0.detach()
-        prev = self._prev_u
-        guess = self._guess_u
-        if guess is not None:
-            if guess.shape[0] != batch:
-                raise InvalidInputError(
-                    f"initial guess has batch {guess.shape[0]}, the call {batch}"
-                )
-            ubar = guess.to(x0.device)
-            with torch.no_grad():
-                xbar = rollout(
-                    self.problem.dynamics, x0, ubar[:, :-1], {k: v.detach() for k, v in p.items()}
-                )
-            return xbar, ubar
-        if (
+        prev, guess = self._prev_u, self._guess_u
+        if guess is None and (
             self.layer_config.warm_start
             and prev is not None
             and prev.shape[0] == batch
@@ -280,7 +268,16 @@ class LinearizedMPC(torch.nn.Module):
             ubar = torch.cat((prev[:, 1:], prev[:, -1:]), dim=1)
             xbar = torch.cat((x0.unsqueeze(1), self._prev_x[:, 2:]), dim=1)
             return xbar, ubar
-        ubar = torch.zeros(batch, n, self.problem.nu, dtype=DTYPE, device=x0.device)
+        if guess is None:  # cold start: along zero input
+            ubar = torch.zeros(batch, n, self.problem.nu, dtype=DTYPE, device=x0.device)
+        elif guess.shape[0] != batch:
+            self._guess_u = None  # refused: not kept for a later call
+            raise InvalidInputError(
+                f"initial guess has batch {guess.shape[0]}, the call {batch}; set it again "
+                "with the call's batch"
+            )
+        else:
+            ubar = guess.to(x0.device)
         with torch.no_grad():
             xbar = rollout(
                 self.problem.dynamics, x0, ubar[:, :-1], {k: v.detach() for k, v in p.items()}
