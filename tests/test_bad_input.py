@@ -79,3 +79,15 @@ def test_zero_weights_name_the_singular_hessian():
         mpc(x0, theta)
     msg = str(exc.value)
     assert "[1]" in msg and "W_dd=0" in msg
+
+
+def test_missing_track_file_names_it(tmp_path, capsys):
+    from lmpcil.errors import MissingFileError
+
+    with pytest.raises(MissingFileError, match="does not exist") as exc:
+        Track.load(tmp_path / "nope.json")
+    assert isinstance(exc.value, FileNotFoundError)  # callers catching the builtin still work
+    rc = main(["lap", "--track", str(tmp_path / "nope.json"), "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "nope.json" in err and "Traceback" not in err
+    assert not (tmp_path / "o").exists()

@@ -17,6 +17,7 @@ from .errors import (
     InfeasibleError,
     InvalidInputError,
     LmpcilError,
+    MissingFileError,
     SolverError,
     UnknownOptionError,
 )
@@ -43,6 +44,7 @@ __all__ = [
     "InfeasibleError",
     "InvalidInputError",
     "LmpcilError",
+    "MissingFileError",
     "MPCConfig",
     "MPCInfo",
     "MPCPolicy",

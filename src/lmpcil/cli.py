@@ -35,6 +35,11 @@ def run_lap(
 
     torch.set_num_threads(1)
     track = load_track(track_path)
+    if not track.closed and laps > 1.0:
+        raise LmpcilError(
+            f"track {track.name!r} is an open road ({track.length:.1f} m), driven once from "
+            f"start to end: --laps must be at most 1, got {laps:g}"
+        )
     vehicle = VehicleParams()
     plant = NonlinearPlant(vehicle, track)
     steps = lap_steps(track.length * laps, vehicle.vx)
@@ -72,6 +77,7 @@ def run_lap(
     result = {
         "track": track.name,
         "track_length_m": track.length,
+        "track_closed": track.closed,
         "lane_width_m": lane_width,
         "steps": steps,
         "dt_s": 0.1,
@@ -113,6 +119,7 @@ def _cmd_bench(args) -> int:
 
 def _cmd_demos_generate(args) -> int:
     from .demos import generate_demos
+    from .track import load_track
 
     paths = generate_demos(
         Path(args.out),
@@ -121,6 +128,7 @@ def _cmd_demos_generate(args) -> int:
         laps=args.laps,
         plant=args.plant,
         progress=not args.no_progress,
+        track=load_track(args.track),
     )
     print(f"wrote {len(paths)} files under {args.out}")
     return 0
@@ -241,6 +249,7 @@ def _cmd_reproduce(args) -> int:
         train_plant=args.train_plant,
         workers=workers,
         address=args.address,
+        track_path=args.track,
     )
     print((Path(args.out) / "REPORT.md").read_text())
     print(f"wrote {args.out}/REPORT.md and results.json in {res['wall_s']:.0f} s")
@@ -288,7 +297,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--controllers", nargs="+", default=["baseline", "mpc"], choices=["baseline", "mpc"]
     )
-    p.add_argument("--laps", type=float, default=1.0, help="laps to drive (fraction allowed)")
+    p.add_argument(
+        "--laps",
+        type=float,
+        default=1.0,
+        help="laps to drive (fraction allowed; at most 1 on an open road)",
+    )
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_lap)
 
@@ -316,7 +330,9 @@ def build_parser() -> argparse.ArgumentParser:
         "forward only, gradient from the MPC model; 7.2 s per step here "
         "against 0.49 s)",
     )
-    p.add_argument("--track", default=None)
+    p.add_argument(
+        "--track", default=None, help="track JSON file of the demonstrations (default: shipped)"
+    )
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_train)
 
@@ -331,7 +347,9 @@ def build_parser() -> argparse.ArgumentParser:
         choices=["nonlinear", "commonroad"],
         help="evaluation plant (commonroad: the demonstrator's car)",
     )
-    p.add_argument("--track", default=None)
+    p.add_argument(
+        "--track", default=None, help="track JSON file of the demonstrations (default: shipped)"
+    )
     p.set_defaults(func=_cmd_evaluate)
 
     p = sub.add_parser("reproduce", help="the paper's tables and the D2 study (main job)")
@@ -355,6 +373,9 @@ def build_parser() -> argparse.ArgumentParser:
         "installed, else 1; 1 never starts Ray)",
     )
     p.add_argument("--address", default=None, help="address of a running Ray cluster")
+    p.add_argument(
+        "--track", default=None, help="track JSON file of the demonstrations (default: shipped)"
+    )
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_reproduce)
 
@@ -389,6 +410,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--datasets", nargs="+", default=["D1", "D2"], choices=["D1", "D2"])
     g.add_argument("--laps", type=int, default=10)
     g.add_argument("--plant", default="commonroad", choices=["commonroad", "nonlinear"])
+    g.add_argument(
+        "--track", default=None, help="track JSON file, a lap or an open road (default: shipped)"
+    )
     g.add_argument("--no-progress", action="store_true")
     g.set_defaults(func=_cmd_demos_generate)
     return parser

@@ -44,7 +44,7 @@ import torch
 from . import metrics
 from ._validate import DTYPE, check_option
 from .driver import DriverParams, HumanDriver, TorchPlantAdapter, drive, style_for
-from .errors import DataFormatError, InvalidInputError
+from .errors import DataFormatError, InvalidInputError, MissingFileError
 from .track import DEFAULT_LOOKAHEAD, Track, load_track
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -57,6 +57,7 @@ __all__ = [
     "Dataset",
     "Lap",
     "WindowDataset",
+    "check_dataset_track",
     "dataset_summary",
     "generate_demos",
     "load_dataset",
@@ -269,7 +270,8 @@ def generate_demos(
     """Drive the human driver model and write the demonstration files.
 
     For each dataset the driver of :mod:`lmpcil.driver` with the dataset's style drives
-    ``laps`` laps continuously on ``plant``; the record is cut at the start line into
+    ``laps`` laps continuously on ``plant`` (an open road: ``laps`` runs from its start to its
+    end, one file each); the record is cut at the start line into
     ``out_dir/<name>/lap01.csv, ...`` and ``out_dir/<name>/meta.json`` is written; with
     ``plots`` also ``out_dir/<name>.png`` (:func:`plot_dataset`). Files are written atomically
     (temporary file, then rename); stale ``lapNN.csv`` files of an earlier run with more laps
@@ -347,15 +349,30 @@ def _generate(
         rng = np.random.default_rng([int(seed), _SEED_STREAM[name]])
         driver = HumanDriver(track, style, dp, seed=rng)
         car = _make_plant(plant, track)
-        records = drive(
-            track,
-            driver,
-            car,
-            int(laps),
-            max_steps=max_steps,
-            progress=progress,
-            desc=f"{name} ({plant})",
-        )
+        if track.closed:
+            records = drive(
+                track,
+                driver,
+                car,
+                int(laps),
+                max_steps=max_steps,
+                progress=progress,
+                desc=f"{name} ({plant})",
+            )
+        else:  # an open road is driven `laps` times from its start (the driver's state goes on)
+            records = [
+                rec
+                for k in range(int(laps))
+                for rec in drive(
+                    track,
+                    driver,
+                    car,
+                    1,
+                    max_steps=max_steps,
+                    progress=progress,
+                    desc=f"{name} ({plant}) run {k + 1}/{laps}",
+                )
+            ]
         ddir = root / name
         ddir.mkdir(parents=True, exist_ok=True)
         names = []
@@ -378,7 +395,11 @@ def _generate(
             "seed": int(seed),
             "seed_stream": [int(seed), _SEED_STREAM[name]],
             "laps": names,
-            "track": {"name": track.name, "length_m": float(track.length)},
+            "track": {
+                "name": track.name,
+                "length_m": float(track.length),
+                **({} if track.closed else {"closed": False}),
+            },
             "plant": _plant_description(plant, car),
             "driver": {
                 "model": "lmpcil.driver.HumanDriver (Salvucci & Gray 2004 two-point)",
@@ -425,8 +446,8 @@ def load_lap(path: str | Path, dt: float = _DT) -> Lap:
 
     Raises
     ------
-    FileNotFoundError
-        If the file does not exist.
+    MissingFileError
+        If the file does not exist (also a ``FileNotFoundError``).
     DataFormatError
         On a missing, unknown or duplicated column, a short row, an unparsable or non-finite
         number, a value outside its column's range (:data:`COLUMNS`), fewer than 2 samples,
@@ -434,6 +455,8 @@ def load_lap(path: str | Path, dt: float = _DT) -> Lap:
         the message names the file and the column.
     """
     p = Path(path)
+    if not p.is_file():
+        raise MissingFileError(f"demonstration lap file {str(p)!r} does not exist")
     text = p.read_text(encoding="utf-8")
     rows = list(csv.reader(io.StringIO(text)))
     if not rows or not rows[0]:
@@ -719,6 +742,37 @@ def split_laps(
 # ============================================================================================
 # summary and plot
 # ============================================================================================
+def check_dataset_track(dataset: Dataset, track: Track) -> None:
+    """Check that ``track`` is the road ``dataset`` was recorded on.
+
+    ``meta.json`` records the track's name, length and (for an open road) ``closed: false``;
+    the length and the kind must match (the name may differ: it defaults to a file's stem).
+    Training or evaluating on another road would compare the policy's closed loop with a
+    human who drove different curves.
+
+    Raises
+    ------
+    InvalidInputError
+        Naming the dataset, the road it was recorded on and the road given, and what to pass.
+    """
+    rec = dataset.meta.get("track")
+    if not isinstance(rec, dict) or "length_m" not in rec:
+        return  # an older or hand-made dataset without the record: nothing to compare
+    length = float(rec["length_m"])
+    closed = bool(rec.get("closed", True))
+
+    def kind(c: bool) -> str:
+        return "closed lap" if c else "open road"
+
+    if abs(length - float(track.length)) > 1e-6 * max(1.0, length) or closed != track.closed:
+        raise InvalidInputError(
+            f"dataset {dataset.name} ({dataset.path}) was recorded on track "
+            f"{rec.get('name', '?')!r} ({length:.3f} m, {kind(closed)}), but the track given is "
+            f"{track.name!r} ({track.length:.3f} m, {kind(track.closed)}); pass the dataset's "
+            "track file (--track FILE on the command line, track=load_track(FILE) in Python)"
+        )
+
+
 def dataset_summary(dataset: Dataset) -> dict[str, Any]:
     """Key numbers of a dataset, per lap and overall (JSON-ready).
 

@@ -401,6 +401,7 @@ class _TrackLike(Protocol):
 
 
 _TABLE_STEP = 0.1  # m, spacing of the driver's numpy table of the road
+_OPEN_MARGIN = 100.0  # m, the table's reach past the ends of an open road
 
 
 class HumanDriver:
@@ -448,22 +449,30 @@ class HumanDriver:
             )
         length = float(track.length)
         self.length = length
-        n = int(math.ceil(length / _TABLE_STEP))
-        grid = torch.linspace(0.0, length, n + 1, dtype=DTYPE)
+        self.closed = bool(getattr(track, "closed", True))
+        # an open road's tables reach _OPEN_MARGIN past each end (on the arcs that continue
+        # the road), so that the previews near the ends look at the road, not at its end point
+        margin = 0.0 if self.closed else _OPEN_MARGIN
+        n = int(math.ceil((length + 2.0 * margin) / _TABLE_STEP))
+        grid = torch.linspace(-margin, length + margin, n + 1, dtype=DTYPE)
         xc, yc, pc = track.centerline(grid)
         kap = track.curvature(grid).numpy()
         self._grid = grid.numpy()
         self._xc, self._yc = xc.numpy(), yc.numpy()
         self._sin, self._cos = np.sin(pc.numpy()), np.cos(pc.numpy())
-        # window-averaged curvature kappa_bar on the same grid (periodic running mean)
+        # window-averaged curvature kappa_bar on the same grid: a periodic running mean on a
+        # closed lap; on an open road the curvature held beyond the table's ends
         na = int(round(style.preview_ahead / _TABLE_STEP))
         nb = int(round(style.preview_behind / _TABLE_STEP))
-        ring = kap[:-1]
-        ext = np.concatenate((ring[-nb:] if nb else ring[:0], ring, ring[: na + 1]))
+        ring = kap[:-1] if self.closed else kap
+        if self.closed:
+            ext = np.concatenate((ring[-nb:] if nb else ring[:0], ring, ring[: na + 1]))
+        else:
+            ext = np.concatenate((np.full(nb, kap[0]), ring, np.full(na + 1, kap[-1])))
         csum = np.concatenate(([0.0], np.cumsum(ext)))
         width = na + nb + 1
         kbar = (csum[width:] - csum[:-width])[: ring.size] / width
-        self._kbar = np.append(kbar, kbar[0])
+        self._kbar = np.append(kbar, kbar[0]) if self.closed else kbar
         self.style_state = StyleState()
         self._buffer: deque[np.ndarray] = deque()
         self._prev: np.ndarray | None = None
@@ -475,7 +484,8 @@ class HumanDriver:
 
     # ---------------------------------------------------------------------- geometry
     def _interp(self, table: np.ndarray, s: np.ndarray) -> np.ndarray:
-        return np.interp(np.mod(s, self.length), self._grid, table)
+        # an open road's tables hold their end values beyond the ends (np.interp clamps)
+        return np.interp(np.mod(s, self.length) if self.closed else s, self._grid, table)
 
     def target_offset(self, sigma: Any) -> np.ndarray:
         """The style's target lateral offset [m] at arc lengths ``sigma`` (now)."""
@@ -655,9 +665,11 @@ class TorchPlantAdapter:
         return self.state()
 
     def state(self) -> torch.Tensor:
-        """The state ``(vy, r, s, d, th, delta)`` with ``s`` wrapped into ``[0, L)``."""
+        """The state ``(vy, r, s, d, th, delta)`` with ``s`` wrapped into ``[0, L)`` (on a
+        closed lap; an open road's ``s`` is not wrapped)."""
         x = self.plant.observe(self._require()).clone()
-        x[S] = torch.remainder(x[S], float(self.track.length))
+        if getattr(self.track, "closed", True):
+            x[S] = torch.remainder(x[S], float(self.track.length))
         return x
 
     def step(self, u: Any) -> torch.Tensor:
@@ -713,7 +725,8 @@ def drive(
     The car starts at ``s = 0`` (on the straight before curve 1) at the driver's preferred
     offset (or ``d0``), straight ahead, and then drives without interruption; a new lap starts
     at the first sample after ``s`` wraps from ``L`` to 0, so laps 2.. begin in the state in
-    which the previous one ended.
+    which the previous one ended. An open road (``track.closed`` False) is driven once, and
+    the record ends at the last sample before ``s`` reaches its end.
 
     Parameters
     ----------
@@ -743,6 +756,12 @@ def drive(
     """
     if isinstance(laps, bool) or not isinstance(laps, int) or laps < 1:
         raise InvalidInputError(f"laps must be an integer >= 1, got {laps!r}")
+    closed = bool(getattr(track, "closed", True))
+    if not closed and laps != 1:
+        raise InvalidInputError(
+            f"track {getattr(track, 'name', '')!r} is an open road, driven once from start to "
+            f"end: laps must be 1, got {laps}"
+        )
     dt = driver.params.dt
     length = float(track.length)
     x0 = torch.zeros(6, dtype=DTYPE)
@@ -781,6 +800,8 @@ def drive(
     s_prev = float(x[S])
     while max_steps is None or k < max_steps:
         s_now = float(x[S])
+        if not closed and s_now >= length:
+            break  # the end of an open road
         if k > 0 and s_now < s_prev - 0.5 * length:
             lap += 1
             if lap == laps:

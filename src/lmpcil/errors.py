@@ -19,6 +19,11 @@ class DataFormatError(LmpcilError, ValueError):
     """A data file (track, demonstration) is malformed; the message names file and field."""
 
 
+class MissingFileError(LmpcilError, FileNotFoundError):
+    """A file the call needs (a track, a demonstration lap) does not exist; the message names
+    it and says what was expected there."""
+
+
 class UnknownOptionError(LmpcilError, ValueError):
     """An option string is not one of the accepted values; the message lists them."""
 

@@ -311,6 +311,9 @@ def train_experiment(
     validation loss of the cloned policy only. The closed loop runs on
     ``settings.train_plant``.
     """
+    from .demos import check_dataset_track
+
+    check_dataset_track(dataset, track)
     vehicle = VehicleParams()
     plant = make_plant(settings.train_plant, track, vehicle)
     w = dataset.lane_width
@@ -394,6 +397,9 @@ def evaluate(
     """Closed-loop metrics on ``settings.val_windows`` random windows (seeded) and full laps,
     on the plant named ``plant`` (:data:`lmpcil.plant.PLANTS`); returns ``(policy metrics,
     the human's metrics on the same windows)``."""
+    from .demos import check_dataset_track
+
+    check_dataset_track(dataset, track)
     vehicle = VehicleParams()
     plant = make_plant(plant, track, vehicle)
     w = dataset.lane_width
@@ -568,11 +574,20 @@ REPRO_RUNS = {
 }
 
 
-def _load(root: str, name: str):
+@dataclass(frozen=True)
+class _Source:
+    """Where the tasks of :func:`reproduce` read their data: the root with ``D1/`` and
+    ``D2/``, and the track file (None: the shipped track)."""
+
+    root: str
+    track: str | None = None
+
+
+def _load(root: _Source, name: str):
     from .demos import load_dataset
     from .track import load_track
 
-    return load_track(), load_dataset(Path(root) / name)
+    return load_track(root.track), load_dataset(Path(root.root) / name)
 
 
 def _policy_from(kind: str, state: dict, track, dataset, seed: int):
@@ -583,7 +598,7 @@ def _policy_from(kind: str, state: dict, track, dataset, seed: int):
 
 def _train_task(
     key: str,
-    root: str,
+    root: _Source,
     pair: list[int],
     settings: ExperimentSettings,
     lr: float,
@@ -623,7 +638,7 @@ def _train_task(
 
 
 def _eval_task(
-    kind: str, name: str, root: str, state: dict, settings: ExperimentSettings, plant: str
+    kind: str, name: str, root: _Source, state: dict, settings: ExperimentSettings, plant: str
 ) -> tuple[dict, dict]:
     """:func:`evaluate` of a saved policy on the test lap (a task)."""
     track, ds = _load(root, name)
@@ -637,14 +652,14 @@ def _eval_task(
     )
 
 
-def _transient_task(root: str, state: dict, settings: ExperimentSettings) -> dict:
+def _transient_task(root: _Source, state: dict, settings: ExperimentSettings) -> dict:
     track, ds = _load(root, "D1")
     return transient_study(
         _policy_from("d1-static", state, track, ds, settings.seed), ds, TEST_LAPS, settings, track
     )
 
 
-def _sl_start(root: str, settings: ExperimentSettings) -> tuple[dict, list[float]]:
+def _sl_start(root: _Source, settings: ExperimentSettings) -> tuple[dict, list[float]]:
     """D2's supervised starting point (state dict, loss history)."""
     track, d2 = _load(root, "D2")
     policy = make_policy("d2-indirect", track, d2.lane_width, VehicleParams(), settings.seed)
@@ -653,7 +668,7 @@ def _sl_start(root: str, settings: ExperimentSettings) -> tuple[dict, list[float
 
 
 def _run_all(
-    root: str, settings: ExperimentSettings, seeds: list[int], lr_factors, ex, progress: bool
+    root: _Source, settings: ExperimentSettings, seeds: list[int], lr_factors, ex, progress: bool
 ) -> tuple[dict, list[dict]]:
     """Every training and evaluation of :func:`reproduce`, as independent tasks on ``ex``.
 
@@ -918,6 +933,7 @@ def reproduce(
     lr_factors=LR_FACTORS,
     workers: int = 1,
     address: str | None = None,
+    track_path: str | Path | None = None,
 ) -> dict:
     """Table 1, Table 2 (BC, BC + BCO, BCO, MPC-BCO) and the D2 study on both plants, over
     ``seeds`` seeds (default 3, quick 1); writes ``out/REPORT.md``, ``out/results.json`` and
@@ -929,8 +945,10 @@ def reproduce(
     (:data:`LR_FACTORS`). The independent runs and evaluations are tasks of a
     :class:`lmpcil.parallel.Executor`: in this process (``workers=1``), on a local Ray instance
     (``workers > 1``) or on the cluster at ``address``; the results do not depend on which.
+    ``track_path``: the track file the demonstrations were recorded on (default: the shipped
+    track).
     """
-    from .demos import SHIPPED_DEMOS, load_dataset
+    from .demos import SHIPPED_DEMOS, check_dataset_track, load_dataset
     from .parallel import Executor
     from .track import load_track
 
@@ -939,19 +957,28 @@ def reproduce(
     if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
         raise InvalidInputError(f"seeds must be an integer >= 1, got {seeds!r}")
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     root = Path(data_root) if data_root is not None else SHIPPED_DEMOS
     settings = ExperimentSettings.quick() if quick else ExperimentSettings()
     settings = replace(settings, train_plant=train_plant)
-    track = load_track()
+    if track_path is not None:
+        track_path = Path(track_path).resolve()  # the tasks may run in another directory
+    track = load_track(track_path)
     d1 = load_dataset(root / "D1")
     d2 = load_dataset(root / "D2")
+    for ds in (d1, d2):  # before any task starts or anything is written
+        check_dataset_track(ds, track)
+    out.mkdir(parents=True, exist_ok=True)
     t_all = time.perf_counter()
     seed_list = [settings.seed + i for i in range(seeds)]
     with Executor(workers, address, name="lmpcil reproduce") as ex:
         backend = ex.backend
         shared, per_seed = _run_all(
-            str(root.resolve()), settings, seed_list, tuple(lr_factors), ex, progress
+            _Source(str(root.resolve()), None if track_path is None else str(track_path)),
+            settings,
+            seed_list,
+            tuple(lr_factors),
+            ex,
+            progress,
         )
     agg = _aggregate(
         [
@@ -972,6 +999,7 @@ def reproduce(
     )
     results = {
         "data": _display_path(root),
+        "track": track.name,
         "quick": quick,
         "settings": asdict(settings),
         "seeds": seed_list,

@@ -664,6 +664,8 @@ class CommonRoadBatch:
     def _unwrapped(self, rows: list[torch.Tensor]) -> torch.Tensor:
         length = float(self.track.length)
         out = torch.stack(rows)
+        if not getattr(self.track, "closed", True):
+            return out  # an open road never wraps: s is the car's own arc length
         for b, row in enumerate(rows):
             prev = self._s[b]
             ds = (float(row[S]) - prev) % length

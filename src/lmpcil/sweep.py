@@ -6,6 +6,7 @@ A sweep is a TOML file (``lmpcil sweep --config SWEEP.toml --out DIR``)::
     experiment = "d1-static"        # one of lmpcil.experiments.EXPERIMENTS
     data = "my/demos"               # a dataset directory or a root holding D1/ and D2/
                                     # (relative to the working directory; default: shipped)
+    track = "my/road.json"          # the track file of the data (default: the shipped lap)
     quick = true                    # base sizes: ExperimentSettings.quick() (else the full ones)
     val_laps = "9"                  # epoch selection
     test_laps = "10"                # the reported metrics (5 seeded windows, as the tables)
@@ -56,7 +57,16 @@ from ._io import write_json, write_text
 from .errors import InvalidInputError, LmpcilError
 
 SPECIAL_KEYS = ("laps", "experiment", "data")
-SWEEP_KEYS = ("experiment", "data", "quick", "val_laps", "test_laps", "eval_plant", "metric")
+SWEEP_KEYS = (
+    "experiment",
+    "data",
+    "track",
+    "quick",
+    "val_laps",
+    "test_laps",
+    "eval_plant",
+    "metric",
+)
 
 
 def _setting_names() -> set[str]:
@@ -83,6 +93,7 @@ def load_config(path: str | Path) -> dict:
     sweep = {
         "experiment": "d1-static",
         "data": None,
+        "track": None,
         "quick": True,
         "val_laps": "9",
         "test_laps": "10",
@@ -127,6 +138,14 @@ def load_config(path: str | Path) -> dict:
             )
     if sweep["eval_plant"] not in PLANTS:
         raise InvalidInputError(f"sweep config {path}: eval_plant must be one of {PLANTS}")
+    if sweep["track"] is not None:
+        if not isinstance(sweep["track"], str):
+            raise InvalidInputError(
+                f"sweep config {path}: [sweep] track must be a file name, got {sweep['track']!r}"
+            )
+        from .track import load_track
+
+        load_track(sweep["track"])  # a bad track file fails here, not in every point
     return {"sweep": sweep, "settings": settings, "grid": grid, "path": str(path)}
 
 
@@ -174,7 +193,7 @@ def run_point(config: dict, point: dict, runs_dir: str | Path) -> dict:
     tmp = Path(runs_dir) / f".tmp-{point['name']}-{os.getpid()}"
     try:
         settings = replace(base, **config["settings"], **values)
-        track = load_track()
+        track = load_track(sweep["track"])
         ddir = dataset_dir(data, kind)
         ds = load_dataset(ddir)
         train_laps, val_laps = parse_laps(str(laps)), parse_laps(str(sweep["val_laps"]))

@@ -1,4 +1,4 @@
-"""Closed race/road tracks described by a piecewise-linear curvature profile.
+"""Closed laps and open roads described by a piecewise-linear curvature profile.
 
 A :class:`Track` is a sequence of :class:`Segment` objects (straights, clothoids and circular
 arcs) whose curvature ``kappa(s)`` is continuous and piecewise linear in the arc length ``s``.
@@ -11,8 +11,11 @@ Conventions (shared by the whole package)
   (m, ``d > 0`` is LEFT of the centerline), ``th = psi - psi_road(s)`` the heading error
   (rad, positive counter-clockwise).
 * ``kappa > 0`` is a LEFT turn (1/m).
-* All tensors are ``torch.float64``; every query is periodic over the lap (``s mod length``,
-  negative ``s`` allowed).
+* All tensors are ``torch.float64``. On a closed lap (the default) every query is periodic
+  (``s mod length``, negative ``s`` allowed). On an open road (``closed=False``) nothing
+  wraps: ``s`` runs from 0 at the start to ``length`` at the end, and beyond either end the
+  road continues as the circular arc (or straight) of its end curvature, so a prediction
+  horizon that looks past the end still sees a smooth road.
 
 Track file format (``.json``)
 -----------------------------
@@ -25,6 +28,7 @@ A track is stored as a UTF-8 JSON object with the following keys::
       "description": "...",               # optional free text
       "units": {"length": "m", "curvature": "1/m", "angle": "rad"},   # optional, these values
       "start": {"x": 0.0, "y": 0.0, "psi": 0.0},                      # optional start pose
+      "closed": true,                     # optional, default true; false declares an open road
       "segments": [                       # required, non-empty list, in driving order
         {"kind": "straight", "length": 100.0, "kappa_start": 0.0, "kappa_end": 0.0},
         {"kind": "clothoid", "length": 20.0,  "kappa_start": 0.0, "kappa_end": 0.01},
@@ -36,7 +40,10 @@ A track is stored as a UTF-8 JSON object with the following keys::
 ``kind`` is one of ``"straight"`` (both curvatures 0), ``"clothoid"`` (curvature linear from
 ``kappa_start`` to ``kappa_end``) or ``"arc"`` (``kappa_start == kappa_end``). ``length`` is
 in metres and must be positive; curvatures are in 1/m. Consecutive segments (including the
-last -> first wrap-around) must have matching curvature. Unknown keys are rejected.
+last -> first wrap-around of a closed lap) must have matching curvature. A closed lap must
+close: its end point within :data:`CLOSURE_GAP_M` of the start and its total heading change
+within :data:`CLOSURE_HEADING_RAD` of a whole number of turns. An open road
+(``"closed": false``) has neither requirement and is never wrapped. Unknown keys are rejected.
 :meth:`Track.load` raises :class:`~lmpcil.errors.DataFormatError` naming the file and the
 offending field for any violation.
 
@@ -58,7 +65,7 @@ import numpy as np
 import torch
 
 from ._validate import DTYPE, as_tensor, check_finite
-from .errors import DataFormatError, InvalidInputError
+from .errors import DataFormatError, InvalidInputError, MissingFileError
 
 if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.axes import Axes
@@ -77,6 +84,8 @@ __all__ = [
     "FORMAT_NAME",
     "FORMAT_VERSION",
     "SHIPPED_TRACK",
+    "CLOSURE_GAP_M",
+    "CLOSURE_HEADING_RAD",
 ]
 
 SEGMENT_KINDS: tuple[str, ...] = ("straight", "clothoid", "arc")
@@ -224,23 +233,28 @@ class Curve:
 # Track
 # --------------------------------------------------------------------------------------------
 class Track:
-    """A lap described by a continuous, piecewise-linear curvature profile ``kappa(s)``.
+    """A lap or an open road described by a continuous, piecewise-linear curvature ``kappa(s)``.
 
     Parameters
     ----------
     segments : sequence of Segment
-        The pieces of the lap in driving order (at least one).
+        The pieces of the road in driving order (at least one).
     name : str, optional
         Human-readable name.
     x0, y0, psi0 : float, optional
         Start pose of the centerline at ``s = 0`` (m, m, rad). Default 0.
+    closed : bool, optional
+        True (default): a closed lap, driven periodically (every query wraps ``s mod
+        length``). False: an open road from ``s = 0`` to ``s = length`` that never wraps;
+        beyond its ends it continues as the arc of its end curvature (curvature held,
+        ``d kappa / d s = 0``), which is what a prediction horizon sees near the end.
 
     Raises
     ------
     InvalidInputError
         If ``segments`` is empty or not made of :class:`Segment`, if the start pose is not
-        finite, or if the curvature jumps by more than 1e-9 1/m between consecutive segments
-        (the last -> first wrap-around included).
+        finite, if ``closed`` is not a bool, or if the curvature jumps by more than 1e-9 1/m
+        between consecutive segments (the last -> first wrap-around included on a closed lap).
 
     Notes
     -----
@@ -256,7 +270,13 @@ class Track:
         x0: float = 0.0,
         y0: float = 0.0,
         psi0: float = 0.0,
+        closed: bool = True,
     ) -> None:
+        if not isinstance(closed, (bool, np.bool_)):
+            raise InvalidInputError(
+                f"closed must be True (a lap) or False (an open road), got {closed!r}"
+            )
+        self.closed = bool(closed)
         segs = tuple(segments)
         if len(segs) == 0:
             raise InvalidInputError("a track needs at least one segment")
@@ -271,7 +291,7 @@ class Track:
             if not math.isfinite(float(v)):
                 raise InvalidInputError(f"{name_} must be finite, got {v}")
         n = len(segs)
-        for i in range(n):
+        for i in range(n if self.closed else n - 1):
             a, b = segs[i], segs[(i + 1) % n]
             jump = abs(a.kappa_end - b.kappa_start)
             if jump > _CONTINUITY_TOL:
@@ -297,8 +317,8 @@ class Track:
         self._heading_total = float(math.fsum(dpsi))
         self._kappa_max = float(max(max(abs(s.kappa_start), abs(s.kappa_end)) for s in segs))
         self._np = {"s0": s0, "k0": k0, "slope": slope, "psi": psi_knot}
-        self._numpy_tables: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._build_table()
+        self._build_lookup()
         self._cache: dict[torch.device, dict[str, torch.Tensor]] = {}
 
     # ---- construction helpers --------------------------------------------------------------
@@ -329,6 +349,34 @@ class Track:
             {"ts": t, "tseg": seg_of, "tx": x, "ty": y, "tc0": c0, "tc1": c1, "tc2": c2}
         )
 
+    def _build_lookup(self) -> None:
+        """Per-piece tables of the segment search: ``kappa = ka + slope * s`` and the heading
+        ``psi + u (k0 + slope u / 2)``, ``u = s - base``, on the piece found by searching the
+        boundaries ``inner``. A closed lap searches ``s mod L`` among its inner knots. An
+        open road searches ``s`` among all its knots, so that two extra pieces, before the
+        start and after the end, hold the end curvatures (slope 0)."""
+        s0, k0, slope, psi = (self._np[k] for k in ("s0", "k0", "slope", "psi"))
+        if self.closed:
+            inner, base, pk0, psl, ppsi = s0[1:-1], s0[:-1], k0, slope, psi[:-1]
+        else:
+            segs = self._segments
+            k_first, k_last = segs[0].kappa_start, segs[-1].kappa_end
+            inner = s0
+            base = np.concatenate([[0.0], s0[:-1], [self._length]])
+            pk0 = np.concatenate([[k_first], k0, [k_last]])
+            psl = np.concatenate([[0.0], slope, [0.0]])
+            ppsi = np.concatenate([[psi[0]], psi[:-1], [psi[-1]]])
+        self._np.update(
+            {
+                "l_inner": np.ascontiguousarray(inner, dtype=np.float64),
+                "l_base": base,
+                "l_k0": pk0,
+                "l_slope": psl,
+                "l_psi": ppsi,
+                "l_ka": pk0 - psl * base,
+            }
+        )
+
     def _tensors(self, device: torch.device) -> dict[str, torch.Tensor]:
         """Knot and table tensors on ``device`` (built once per device)."""
         cached = self._cache.get(device)
@@ -339,12 +387,9 @@ class Track:
                 else torch.as_tensor(v, dtype=DTYPE, device=device)
                 for k, v in self._np.items()
             }
-            cached["inner"] = cached["s0"][1:-1].contiguous()
             # coarse copy of the table (~1 m) for the projection search
             for k in ("x", "y", "s"):
                 cached["c" + k] = cached["t" + k][:-1:_SEARCH_STRIDE].contiguous()
-            # kappa = intercept + slope * s on each segment (two gathers per query)
-            cached["ka"] = cached["k0"] - cached["slope"] * cached["s0"][:-1]
             cached["gl_x"] = torch.as_tensor(_GL_X, dtype=DTYPE, device=device)
             cached["gl_w"] = torch.as_tensor(_GL_W, dtype=DTYPE, device=device)
             self._cache[device] = cached
@@ -359,11 +404,18 @@ class Track:
         return t
 
     def _locate(self, s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, dict]:
-        """Return ``s mod L``, the segment index of each entry and the tensor dict."""
+        """Return ``s mod L`` (``s`` itself on an open road), the piece index of each entry
+        in the ``l_*`` tables and the tensor dict."""
         T = self._tensors(s.device)
-        sm = torch.remainder(s, self._length)
-        idx = torch.searchsorted(T["inner"], sm.detach().contiguous(), right=True)
+        sm = torch.remainder(s, self._length) if self.closed else s
+        idx = torch.searchsorted(T["l_inner"], sm.detach().contiguous(), right=True)
         return sm, idx, T
+
+    def _laps(self, s: torch.Tensor) -> torch.Tensor | float:
+        """Whole laps in ``s`` (0 on an open road), for the unwrapped heading."""
+        if not self.closed:
+            return 0.0
+        return torch.floor(s.detach() / self._length)
 
     # ---- basic properties ------------------------------------------------------------------
     @property
@@ -373,7 +425,7 @@ class Track:
 
     @property
     def length(self) -> float:
-        """Lap length (m)."""
+        """Lap length, or the length of an open road from start to end (m)."""
         return self._length
 
     @property
@@ -392,9 +444,10 @@ class Track:
         return self._np["s0"].copy()
 
     def __repr__(self) -> str:
+        kind = "" if self.closed else ", open road"
         return (
             f"Track(name={self.name!r}, length={self._length:.3f} m, "
-            f"segments={len(self._segments)}, curves={len(self.curves())})"
+            f"segments={len(self._segments)}, curves={len(self.curves())}{kind})"
         )
 
     # ---- curvature -------------------------------------------------------------------------
@@ -404,7 +457,8 @@ class Track:
         Parameters
         ----------
         s : tensor, array or float
-            Arc length (m), any shape; periodic over the lap.
+            Arc length (m), any shape; periodic over a closed lap, held at the end
+            curvatures beyond the ends of an open road.
 
         Returns
         -------
@@ -418,7 +472,7 @@ class Track:
         """
         s = self._input(s, "s")
         sm, idx, T = self._locate(s)
-        return torch.take(T["ka"], idx) + torch.take(T["slope"], idx) * sm
+        return torch.take(T["l_ka"], idx) + torch.take(T["l_slope"], idx) * sm
 
     def curvature_unchecked(self, s: torch.Tensor) -> torch.Tensor:
         """:meth:`curvature` of a float64 tensor without the finiteness check.
@@ -428,8 +482,8 @@ class Track:
         """
         sm, idx, T = self._locate(s)
         flat = idx.reshape(-1)  # index_select batches under vmap (take has no batching rule)
-        ka = torch.index_select(T["ka"], 0, flat).reshape(idx.shape)
-        slope = torch.index_select(T["slope"], 0, flat).reshape(idx.shape)
+        ka = torch.index_select(T["l_ka"], 0, flat).reshape(idx.shape)
+        slope = torch.index_select(T["l_slope"], 0, flat).reshape(idx.shape)
         return ka + slope * sm
 
     def curvature_and_slope_unchecked(self, s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -437,8 +491,8 @@ class Track:
         (the models' inner loops call it with states validated upstream)."""
         sm, idx, T = self._locate(s)
         flat = idx.reshape(-1)
-        ka = torch.index_select(T["ka"], 0, flat).reshape(idx.shape)
-        slope = torch.index_select(T["slope"], 0, flat).reshape(idx.shape)
+        ka = torch.index_select(T["l_ka"], 0, flat).reshape(idx.shape)
+        slope = torch.index_select(T["l_slope"], 0, flat).reshape(idx.shape)
         return ka + slope * sm, slope
 
     def curvature_and_slope_numpy(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -446,15 +500,8 @@ class Track:
         segment search as :meth:`curvature_and_slope_unchecked`, for the no-autograd fast
         paths of the models and the plant (NumPy's per-call cost on tiny arrays is a fraction
         of torch's)."""
-        tabs = self._numpy_tables
-        if tabs is None:
-            s0 = self._np["s0"]
-            inner = np.ascontiguousarray(s0[1:-1], dtype=np.float64)
-            slope = np.asarray(self._np["slope"], dtype=np.float64)
-            ka = np.asarray(self._np["k0"], dtype=np.float64) - slope * s0[:-1]
-            tabs = self._numpy_tables = (inner, ka, slope)
-        inner, ka, slope = tabs
-        sm = np.remainder(s, self._length)
+        inner, ka, slope = self._np["l_inner"], self._np["l_ka"], self._np["l_slope"]
+        sm = np.remainder(s, self._length) if self.closed else s
         idx = np.searchsorted(inner, sm, side="right")
         sl = slope[idx]
         return ka[idx] + sl * sm, sl
@@ -466,7 +513,7 @@ class Track:
         """
         s = self._input(s, "s")
         _, idx, T = self._locate(s)
-        return torch.take(T["slope"], idx)
+        return torch.take(T["l_slope"], idx)
 
     def lookahead(self, s: Any, distances: Any = None) -> torch.Tensor:
         """Curvature at ``s + distances`` (the preview/context features).
@@ -516,16 +563,16 @@ class Track:
     def heading(self, s: Any) -> torch.Tensor:
         """Road heading ``psi_road(s)`` (rad), unwrapped.
 
-        ``psi_road(s + L) = psi_road(s) + heading_change``, i.e. it is continuous in ``s``.
+        On a closed lap ``psi_road(s + L) = psi_road(s) + heading_change``, i.e. it is
+        continuous in ``s``; on an open road it is continuous and never wraps.
         """
         s = self._input(s, "s")
         sm, idx, T = self._locate(s)
-        u = sm - torch.take(T["s0"], idx)
-        laps = torch.floor(s.detach() / self._length)
+        u = sm - torch.take(T["l_base"], idx)
         return (
-            torch.take(T["psi"], idx)
-            + u * (torch.take(T["k0"], idx) + 0.5 * torch.take(T["slope"], idx) * u)
-            + laps * self._heading_total
+            torch.take(T["l_psi"], idx)
+            + u * (torch.take(T["l_k0"], idx) + 0.5 * torch.take(T["l_slope"], idx) * u)
+            + self._laps(s) * self._heading_total
         )
 
     def centerline(self, s: Any) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -534,7 +581,8 @@ class Track:
         Parameters
         ----------
         s : tensor, array or float
-            Arc length (m), any shape; periodic.
+            Arc length (m), any shape; periodic on a closed lap; beyond the ends of an open
+            road, on the arcs that continue it.
 
         Returns
         -------
@@ -544,7 +592,14 @@ class Track:
         """
         s = self._input(s, "s")
         T = self._tensors(s.device)
-        sm = torch.remainder(s, self._length)
+        if not self.closed:
+            return self._open_centerline(s, T)
+        return self._table_centerline(s, torch.remainder(s, self._length), T)
+
+    def _table_centerline(
+        self, s: torch.Tensor, sm: torch.Tensor, T: dict
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The centerline at ``sm`` in ``[0, L]`` from the table (``s`` only counts laps)."""
         j = torch.searchsorted(T["ts"], sm.detach().contiguous(), right=True) - 1
         j = j.clamp(0, T["tseg"].numel() - 1)
         # local phase on table interval j: psi = c0 + c1 v + c2 v^2, v = s - ts[j]
@@ -556,8 +611,35 @@ class Track:
         ph = c0.unsqueeze(-1) + v * (c1.unsqueeze(-1) + c2.unsqueeze(-1) * v)
         x = torch.take(T["tx"], j) + 0.5 * h * (torch.cos(ph) * T["gl_w"]).sum(-1)
         y = torch.take(T["ty"], j) + 0.5 * h * (torch.sin(ph) * T["gl_w"]).sum(-1)
-        laps = torch.floor(s.detach() / self._length)
-        psi = c0 + h * (c1 + c2 * h) + laps * self._heading_total
+        psi = c0 + h * (c1 + c2 * h) + self._laps(s) * self._heading_total
+        return x, y, psi
+
+    def _open_centerline(
+        self, s: torch.Tensor, T: dict
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """An open road's centerline: the table on ``[0, L]``, and beyond each end the arc of
+        the end curvature ``k`` from the end pose ``(xe, ye, pe)``, in closed form:
+        ``x = xe + u sinc(k u / 2) cos(pe + k u / 2)`` (and ``sin`` for ``y``), ``u`` the
+        distance past the end (negative before the start)."""
+        L = self._length
+        x, y, psi = self._table_centerline(s, s.clamp(0.0, L), T)
+        before, after = s < 0.0, s > L
+        if not bool((before | after).any()):
+            return x, y, psi
+        xe, ye, pe = self.end_pose()
+        k_first, k_last = self._segments[0].kappa_start, self._segments[-1].kappa_end
+        for mask, u, k, px, py, pp in (
+            (before, s, k_first, self.x0, self.y0, self.psi0),
+            (after, s - L, k_last, xe, ye, pe),
+        ):
+            if not bool(mask.any()):
+                continue
+            uu = torch.where(mask, u, torch.zeros_like(u))  # no gradient from the other side
+            half = 0.5 * k * uu
+            chord = uu * torch.sinc(half / math.pi)
+            x = torch.where(mask, px + chord * torch.cos(pp + half), x)
+            y = torch.where(mask, py + chord * torch.sin(pp + half), y)
+            psi = torch.where(mask, pp + 2.0 * half, psi)
         return x, y, psi
 
     def to_cartesian(
@@ -601,12 +683,14 @@ class Track:
             Global heading (rad). If given, the heading error is returned.
         s_guess : tensor, array or float, optional
             Previous arc length of each point; if given, only the centerline within +-20 m of
-            it is searched (fast tracking in simulation). Otherwise the whole lap is searched.
+            it is searched (fast tracking in simulation). Otherwise the whole road is searched.
 
         Returns
         -------
         s : torch.Tensor
-            Arc length of the foot point, in ``[0, length)``.
+            Arc length of the foot point: in ``[0, length)`` on a closed lap; on an open road
+            below 0 or above ``length`` for a point before the start or past the end (its foot
+            on the arcs that continue the road).
         d : torch.Tensor
             Signed lateral offset (m, > 0 left).
         th : torch.Tensor or None
@@ -635,11 +719,17 @@ class Track:
             else:
                 g = self._input(s_guess, "s_guess").to(x.device)
                 g = torch.broadcast_to(g, x.shape).reshape(-1).detach()
-                gm = torch.remainder(g, self._length)
+                if self.closed:
+                    gm = torch.remainder(g, self._length)
+                else:
+                    gm = g.clamp(0.0, self._length)
                 j0 = torch.searchsorted(ts.contiguous(), gm.contiguous(), right=True) - 1
                 w = int(math.ceil(_SEARCH_WINDOW / (_TABLE_STEP * _SEARCH_STRIDE)))
                 offs = torch.arange(-w, w + 1, device=x.device)
-                cand = torch.remainder(j0[:, None] + offs, n_tab)
+                if self.closed:
+                    cand = torch.remainder(j0[:, None] + offs, n_tab)
+                else:
+                    cand = (j0[:, None] + offs).clamp(0, n_tab - 1)
                 ex, ey = xf[:, None] - tx[cand], yf[:, None] - ty[cand]
                 d2 = ex * ex + ey * ey
                 best = cand.gather(1, d2.argmin(dim=1, keepdim=True)).squeeze(1)
@@ -647,7 +737,8 @@ class Track:
             for _ in range(_NEWTON_ITERS):
                 sk = self._newton_step(sk, x, y)
         s = self._newton_step(sk, x, y)
-        s = torch.remainder(s, self._length)
+        if self.closed:
+            s = torch.remainder(s, self._length)
         xc, yc, pr = self.centerline(s)
         d = -(x - xc) * torch.sin(pr) + (y - yc) * torch.cos(pr)
         th = None
@@ -672,12 +763,23 @@ class Track:
         Returns
         -------
         list of Curve
-            In driving order; a curve crossing the start line is reported once (first).
+            In driving order; a curve crossing the start line of a closed lap is reported once
+            (first). An open road's curves never wrap.
         """
         segs, s0 = self._segments, self._np["s0"]
         n = len(segs)
         curved = [seg.kind != "straight" for seg in segs]
-        if all(curved):
+        if not self.closed:
+            runs, cur = [], []
+            for i in range(n):
+                if curved[i]:
+                    cur.append(i)
+                elif cur:
+                    runs.append(cur)
+                    cur = []
+            if cur:
+                runs.append(cur)
+        elif all(curved):
             runs = [list(range(n))]
         else:
             start = next(i for i in range(n) if not curved[i])  # begin scanning on a straight
@@ -708,7 +810,8 @@ class Track:
         return out
 
     def end_pose(self) -> tuple[float, float, float]:
-        """Pose reached by integrating the centerline over one full lap from the start pose.
+        """Pose reached by integrating the centerline over the whole lap (or road) from the
+        start pose.
 
         Returns
         -------
@@ -745,6 +848,7 @@ class Track:
             "name": self.name,
             "units": dict(UNITS),
             "start": {"x": self.x0, "y": self.y0, "psi": self.psi0},
+            **({} if self.closed else {"closed": False}),
             "segments": [seg.to_dict() for seg in self._segments],
         }
 
@@ -785,8 +889,8 @@ class Track:
         DataFormatError
             If the file has the wrong extension, is not JSON, or any field is missing, of the
             wrong type or out of range; the message names the file and the field.
-        FileNotFoundError
-            If the file does not exist.
+        MissingFileError
+            If the file does not exist (also a ``FileNotFoundError``).
         """
         p = Path(path)
         fname = str(p)
@@ -798,6 +902,11 @@ class Track:
             raise DataFormatError(
                 f"track file {fname!r}: wrong file extension {p.suffix!r} (expected '.json')"
             )
+        if not p.is_file():
+            raise MissingFileError(
+                f"track file {fname!r} does not exist; give a .json track file (format in "
+                "lmpcil.track), or leave the track out for the shipped lap"
+            )
         text = p.read_text(encoding="utf-8")
         try:
             data = json.loads(text)
@@ -805,7 +914,16 @@ class Track:
             raise DataFormatError(f"track file {fname!r}: not valid JSON ({exc})") from exc
         if not isinstance(data, dict):
             raise fail("<root>", f"must be a JSON object, got {type(data).__name__}")
-        allowed = {"format", "version", "name", "description", "units", "start", "segments"}
+        allowed = {
+            "format",
+            "version",
+            "name",
+            "description",
+            "units",
+            "start",
+            "closed",
+            "segments",
+        }
         extra = sorted(set(data) - allowed)
         if extra:
             raise fail(extra[0], f"unknown key; allowed keys are {sorted(allowed)}")
@@ -856,6 +974,12 @@ class Track:
         y0 = number(start, "y", "start.y", 0.0)
         psi0 = number(start, "psi", "start.psi", 0.0)
 
+        closed = data.get("closed", True)
+        if not isinstance(closed, bool):
+            raise fail(
+                "closed",
+                f"must be true (a closed lap) or false (an open road), got {closed!r}",
+            )
         raw = data["segments"]
         if not isinstance(raw, list):
             raise fail("segments", f"must be a list, got {type(raw).__name__}")
@@ -887,11 +1011,11 @@ class Track:
             except InvalidInputError as exc:
                 raise fail(f, str(exc)) from exc
         try:
-            track = cls(segs, name=name, x0=x0, y0=y0, psi0=psi0)
+            track = cls(segs, name=name, x0=x0, y0=y0, psi0=psi0, closed=closed)
         except InvalidInputError as exc:
             raise fail("segments", str(exc)) from exc
         gap, dpsi = track.closure_error()
-        if gap > CLOSURE_GAP_M or abs(dpsi) > CLOSURE_HEADING_RAD:
+        if closed and (gap > CLOSURE_GAP_M or abs(dpsi) > CLOSURE_HEADING_RAD):
             raise fail(
                 "segments",
                 (
@@ -900,8 +1024,9 @@ class Track:
                     f"({math.degrees(dpsi):+.2f} deg from a whole number of turns); a track is a "
                     f"closed lap (tolerances {CLOSURE_GAP_M} m, "
                     f"{math.degrees(CLOSURE_HEADING_RAD):.2f} deg) and is driven periodically. "
-                    "Open roads are not supported: close the lap (e.g. with "
-                    "scripts/design_track.py) or add the missing segments"
+                    "Close the lap (e.g. with scripts/design_track.py) or add the missing "
+                    'segments, or, if this is an open road, say so with "closed": false'
+                    " (it is then driven once from start to end and never wraps)"
                 ),
             )
         return track
@@ -1040,6 +1165,9 @@ def plot_track(track: Track, ax: Axes | None = None, lane_width: float | None = 
             xe, ye, _ = track.to_cartesian(s, sign * 0.5 * lane_width)
             ax.plot(xe.numpy(), ye.numpy(), color="k", lw=1.2)
     ax.plot([track.x0], [track.y0], marker="o", color="tab:green", ls="none", label="start")
+    if not track.closed:
+        x_end, y_end, _ = track.end_pose()
+        ax.plot([x_end], [y_end], marker="s", color="tab:red", ls="none", label="end")
     span = float(max(x.max() - x.min(), y.max() - y.min()))
     for c in track.curves():
         sm = 0.5 * (c.s_start + c.s_end)
@@ -1056,6 +1184,7 @@ def plot_track(track: Track, ax: Axes | None = None, lane_width: float | None = 
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    ax.set_title(f"{track.name}: {track.length:.0f} m")
+    kind = "" if track.closed else ", open road"
+    ax.set_title(f"{track.name}: {track.length:.0f} m{kind}")
     ax.legend(loc="best", fontsize=8)
     return fig

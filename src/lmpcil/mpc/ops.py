@@ -137,17 +137,21 @@ class CasadiOps:
         return self.ca.vertcat(*parts)
 
     def curvature(self, track, s):
-        """``kappa(s)`` of a piecewise-linear periodic track as a CasADi expression.
+        """``kappa(s)`` of a piecewise-linear track as a CasADi expression.
 
-        ``s mod L`` then, on the segment ``i`` with ``s0_i <= s < s0_{i+1}``,
-        ``kappa = kappa_start_i + slope_i (s - s0_i)``. The segment is selected by indicator
-        products (derivative zero), so the first derivative is the segment's slope and the
-        second is zero, as in the torch version.
+        ``s mod L`` on a closed lap, ``s`` clipped to ``[0, L]`` on an open road (the end
+        curvatures held beyond its ends, as in the torch version); then, on the segment ``i``
+        with ``s0_i <= s < s0_{i+1}``, ``kappa = kappa_start_i + slope_i (s - s0_i)``. The
+        segment is selected by indicator products (derivative zero), so the first derivative
+        is the segment's slope and the second is zero, as in the torch version.
         """
         ca = self.ca
         length = float(track.length)
         knots = np.asarray(track.knots, dtype=np.float64)
-        sm = s - length * ca.floor(s / length)
+        if getattr(track, "closed", True):
+            sm = s - length * ca.floor(s / length)
+        else:
+            sm = ca.fmin(ca.fmax(s, 0.0), length)
         n = len(track.segments)
         kappa = 0
         for i, seg in enumerate(track.segments):
