@@ -999,7 +999,7 @@ def reproduce(
     )
     results = {
         "data": _display_path(root),
-        "track": track.name,
+        "track": track.name + ("" if track.closed else " (open road)"),
         "quick": quick,
         "settings": asdict(settings),
         "seeds": seed_list,
@@ -1101,7 +1101,9 @@ def report_markdown(results: dict) -> str:
     lines = [
         "# MPC-BCO on the synthetic demonstrations",
         "",
-        f"Data: `{results['data']}`; quick = {results['quick']}; {spread}; "
+        f"Data: `{results['data']}`"
+        + (f" on track `{results['track']}`" if "track" in results else "")
+        + f"; quick = {results['quick']}; {spread}; "
         f"wall time {results['wall_s']:.0f} s on this machine, "
         f"{results.get('backend', 'in-process')}.",
         "",
