@@ -154,6 +154,13 @@ def test_frenet_round_trip_does_not_wrap():
         assert th2 is not None
         np.testing.assert_allclose(th2.numpy(), th.numpy(), atol=1e-7)
     assert float(s2[-1]) > L  # past the end is past the end, not near the start
+    # far past the end (a third of the 50 m circle), tracked from the previous arc length
+    far = torch.tensor([L + 60.0, L + 110.0, -70.0], dtype=F64)
+    df = torch.tensor([0.8, -1.1, 0.4], dtype=F64)
+    xf, yf, _ = road.to_cartesian(far, df)
+    sf, dff, _ = road.to_frenet(xf, yf, s_guess=far - 1.4)
+    np.testing.assert_allclose(sf.numpy(), far.numpy(), atol=1e-8)
+    np.testing.assert_allclose(dff.numpy(), df.numpy(), atol=1e-8)
 
 
 def test_casadi_curvature_holds_beyond_the_ends():

@@ -734,6 +734,11 @@ class Track:
                 d2 = ex * ex + ey * ey
                 best = cand.gather(1, d2.argmin(dim=1, keepdim=True)).squeeze(1)
             sk = ts[best].reshape(x.shape)
+            if s_guess is not None and not self.closed:
+                # past an end of an open road the table has no point near the car: start the
+                # Newton iterations on the arc that continues the road, at the guess
+                outside = (g < 0.0) | (g > self._length)
+                sk = torch.where(outside.reshape(x.shape), g.reshape(x.shape), sk)
             for _ in range(_NEWTON_ITERS):
                 sk = self._newton_step(sk, x, y)
         s = self._newton_step(sk, x, y)
