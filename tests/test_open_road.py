@@ -123,6 +123,16 @@ def test_centerline_continues_on_the_end_arcs():
     np.testing.assert_allclose(gx.numpy(), torch.cos(psi).detach().numpy(), atol=1e-12)
     np.testing.assert_allclose(gy.numpy(), torch.sin(psi).detach().numpy(), atol=1e-12)
     np.testing.assert_allclose(psi.detach().numpy(), road.heading(s.detach()).numpy(), atol=1e-12)
+    # second derivatives are finite and equal the curvature's: d2x/ds2 = -kappa sin psi,
+    # also beyond a straight end (no sinc singularity)
+    for r in (road, Track.load(EXAMPLE)):
+        sg = torch.tensor([-40.0, -5.0, 20.0, r.length + 3.0, r.length + 60.0], dtype=F64)
+        sg.requires_grad_(True)
+        xg, yg, pg = r.centerline(sg)
+        g1 = torch.autograd.grad(xg.sum(), sg, create_graph=True)[0]
+        g2 = torch.autograd.grad(g1.sum(), sg)[0]
+        want = -r.curvature(sg.detach()) * torch.sin(pg.detach())
+        np.testing.assert_allclose(g2.numpy(), want.numpy(), atol=1e-12)
     # continuous at both ends
     for at in (0.0, L):
         a = road.centerline(torch.tensor([at - 1e-7, at + 1e-7], dtype=F64))
@@ -161,6 +171,16 @@ def test_frenet_round_trip_does_not_wrap():
     sf, dff, _ = road.to_frenet(xf, yf, s_guess=far - 1.4)
     np.testing.assert_allclose(sf.numpy(), far.numpy(), atol=1e-8)
     np.testing.assert_allclose(dff.numpy(), df.numpy(), atol=1e-8)
+    # and without a guess: random points up to 100 m before the start and past the end (the
+    # feet on the continuing arcs in closed form) and on the road
+    g = torch.Generator().manual_seed(3)
+    u = torch.rand(300, generator=g, dtype=F64) * 100.0
+    sr = torch.cat([-u[:100], u[100:200] * L / 100.0, L + u[200:]])
+    dr = (torch.rand(300, generator=g, dtype=F64) - 0.5) * 4.0
+    xr, yr, _ = road.to_cartesian(sr, dr)
+    s4, d4, _ = road.to_frenet(xr, yr)
+    np.testing.assert_allclose(s4.numpy(), sr.numpy(), atol=1e-8)
+    np.testing.assert_allclose(d4.numpy(), dr.numpy(), atol=1e-8)
 
 
 def test_casadi_curvature_holds_beyond_the_ends():
@@ -169,11 +189,22 @@ def test_casadi_curvature_holds_beyond_the_ends():
 
     from lmpcil.mpc.ops import CasadiOps
 
-    road = _road()
+    road = Track(  # clothoids at both ends: the slope at s = 0 and s = L tells the side
+        [
+            Segment("clothoid", 20.0, 0.0, 0.01),
+            Segment("arc", 30.0, 0.01, 0.01),
+            Segment("clothoid", 20.0, 0.01, 0.0),
+            Segment("straight", 10.0, 0.0, 0.0),
+            Segment("clothoid", 25.0, 0.0, -0.02),
+        ],
+        closed=False,
+    )
     sym = ca.MX.sym("s")
     kappa = CasadiOps(ca).curvature(road, sym)
     f = ca.Function("k", [sym], [kappa, ca.jacobian(kappa, sym)])
-    for v in (-20.0, 5.0, 40.0, 110.0, 149.0, 151.0, 400.0):
+    assert float(road.curvature_derivative(0.0)) == pytest.approx(0.0005)
+    assert float(road.curvature_derivative(105.0)) == 0.0
+    for v in (-20.0, 0.0, 5.0, 20.0, 40.0, 80.0, 104.0, 105.0, 151.0, 400.0):
         k, dk = (float(a) for a in f(v))
         assert k == pytest.approx(float(road.curvature(v)), abs=1e-14)
         assert dk == pytest.approx(float(road.curvature_derivative(v)), abs=1e-14)
@@ -210,6 +241,27 @@ def test_commonroad_car_on_an_open_road_is_not_unwrapped():
     for _ in range(8):  # 11 m: past the end
         xp = batch.step(xp, torch.zeros(1, 1, dtype=F64))
     assert float(xp[0, 2]) > road.length + 5.0
+
+
+def test_commonroad_demonstrations_on_a_road_with_a_start_pose_load(tmp_path):
+    """The car's first projected s may be a hair below 0; max_steps counts all runs."""
+    pytest.importorskip("vehiclemodels")
+    from lmpcil.demos import generate_demos, load_dataset
+
+    road = _road()  # start pose (3, -2, 0.4)
+    generate_demos(
+        tmp_path,
+        datasets=("D1",),
+        laps=3,
+        plant="commonroad",
+        progress=False,
+        track=road,
+        plots=False,
+        max_steps=30,
+    )
+    ds = load_dataset(tmp_path / "D1")
+    assert sum(lap.n for lap in ds.laps) <= 30
+    assert abs(ds.laps[0]["s"][0]) < 1e-9
 
 
 def test_demonstrations_on_an_open_road(tmp_path):
@@ -290,4 +342,11 @@ def test_reproduce_and_sweep_take_the_track_and_refuse_another(tmp_path):
     with pytest.raises(FileNotFoundError):
         load_config(cfg)
     cfg.write_text(f'[sweep]\ntrack = "{EXAMPLE}"\n[grid]\nseed = [0]\n')
-    assert load_config(cfg)["sweep"]["track"] == str(EXAMPLE)
+    assert load_config(cfg)["sweep"]["track"] == str(EXAMPLE.resolve())
+    # a sweep over data of another road than its track is refused before any point runs
+    from lmpcil.sweep import run_sweep
+
+    cfg.write_text(f'[sweep]\ndata = "{tmp_path / "demos"}"\n[grid]\nseed = [0]\n')
+    with pytest.raises(InvalidInputError, match="sweep config .*recorded on track 's-bend'"):
+        run_sweep(cfg, tmp_path / "sw", progress=False)
+    assert not (tmp_path / "sw").exists()

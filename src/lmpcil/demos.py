@@ -107,7 +107,7 @@ class Column:
 #: The columns of every lap file, in order.
 COLUMNS: tuple[Column, ...] = (
     Column("time", "s", "time since the lap's first sample (10 Hz)", 0.0, 1.0e4),
-    Column("s", "m", "arc length along the centerline", 0.0, 1.0e4),
+    Column("s", "m", "arc length along the centerline", -10.0, 1.0e5),
     Column("d", "m", "lateral offset from the centerline, positive left", -50.0, 50.0),
     Column(
         "heading_error", "rad", "psi - psi_road(s), counter-clockwise positive", -math.pi, math.pi
@@ -360,19 +360,23 @@ def _generate(
                 desc=f"{name} ({plant})",
             )
         else:  # an open road is driven `laps` times from its start (the driver's state goes on)
-            records = [
-                rec
-                for k in range(int(laps))
-                for rec in drive(
+            records = []
+            left = max_steps
+            for k in range(int(laps)):
+                if left is not None and left < 2:
+                    break  # max_steps counts the samples of all runs together
+                runs = drive(
                     track,
                     driver,
                     car,
                     1,
-                    max_steps=max_steps,
+                    max_steps=left,
                     progress=progress,
                     desc=f"{name} ({plant}) run {k + 1}/{laps}",
                 )
-            ]
+                records += runs
+                if left is not None:
+                    left -= sum(len(r.columns["s"]) for r in runs)
         ddir = root / name
         ddir.mkdir(parents=True, exist_ok=True)
         names = []
@@ -769,7 +773,8 @@ def check_dataset_track(dataset: Dataset, track: Track) -> None:
             f"dataset {dataset.name} ({dataset.path}) was recorded on track "
             f"{rec.get('name', '?')!r} ({length:.3f} m, {kind(closed)}), but the track given is "
             f"{track.name!r} ({track.length:.3f} m, {kind(track.closed)}); pass the dataset's "
-            "track file (--track FILE on the command line, track=load_track(FILE) in Python)"
+            'track file (--track FILE on the command line, track = "FILE" in a sweep file\'s '
+            "[sweep] table, track=load_track(FILE) in Python)"
         )
 
 

@@ -146,6 +146,7 @@ def load_config(path: str | Path) -> dict:
         from .track import load_track
 
         load_track(sweep["track"])  # a bad track file fails here, not in every point
+        sweep["track"] = str(Path(sweep["track"]).resolve())  # workers may start elsewhere
     return {"sweep": sweep, "settings": settings, "grid": grid, "path": str(path)}
 
 
@@ -160,6 +161,26 @@ def grid_points(config: dict) -> list[dict]:
         safe = "".join(c if c.isalnum() or c in "=-_." else "-" for c in label)
         points.append({"index": i, "name": f"{i:03d}_{safe}"[:120], "values": values})
     return points
+
+
+def _check_tracks(config: dict) -> None:
+    """Refuse, before any point runs, data recorded on another road than the sweep's track
+    (data that cannot be loaded is left to its points, which record the error)."""
+    from .demos import SHIPPED_DEMOS, check_dataset_track, dataset_dir, load_dataset
+    from .track import load_track
+
+    sweep, grid = config["sweep"], config["grid"]
+    track = load_track(sweep["track"])
+    for data in grid.get("data", [sweep["data"]]):
+        for kind in grid.get("experiment", [sweep["experiment"]]):
+            try:
+                ds = load_dataset(dataset_dir(SHIPPED_DEMOS if data is None else data, kind))
+            except LmpcilError:
+                continue
+            try:
+                check_dataset_track(ds, track)
+            except InvalidInputError as exc:
+                raise InvalidInputError(f"sweep config {config['path']}: {exc}") from exc
 
 
 def run_point(config: dict, point: dict, runs_dir: str | Path) -> dict:
@@ -271,6 +292,7 @@ def run_sweep(
             f"{runs_dir} already holds runs; pass --resume to keep the "
             "complete ones, or choose another --out"
         )
+    _check_tracks(config)
     runs_dir.mkdir(parents=True, exist_ok=True)
     points = grid_points(config)
     rows: dict[int, dict] = {}

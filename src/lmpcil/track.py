@@ -101,6 +101,7 @@ _TABLE_STEP = 0.25  # m, spacing of the centerline table
 _SEARCH_WINDOW = 20.0  # m, local search half-width of to_frenet when s_guess is given
 _SEARCH_STRIDE = 4  # to_frenet searches every 4th table point (~1 m), then refines
 _NEWTON_ITERS = 2
+_STRAIGHT_KAPPA = 1e-12  # 1/m: an open road's end this straight continues as a straight line
 _CHUNK = 2048  # points per block in the global projection search
 
 # 6-point Gauss-Legendre rule on [-1, 1] (exact for polynomials of degree <= 11).
@@ -430,12 +431,13 @@ class Track:
 
     @property
     def heading_change(self) -> float:
-        """Total heading change over one lap, ``integral kappa ds`` (rad)."""
+        """Total heading change over one lap (or the whole open road), ``integral kappa ds``
+        (rad)."""
         return self._heading_total
 
     @property
     def kappa_max(self) -> float:
-        """Maximum absolute curvature over the lap (1/m)."""
+        """Maximum absolute curvature over the lap or road (1/m)."""
         return self._kappa_max
 
     @property
@@ -619,8 +621,9 @@ class Track:
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """An open road's centerline: the table on ``[0, L]``, and beyond each end the arc of
         the end curvature ``k`` from the end pose ``(xe, ye, pe)``, in closed form:
-        ``x = xe + u sinc(k u / 2) cos(pe + k u / 2)`` (and ``sin`` for ``y``), ``u`` the
-        distance past the end (negative before the start)."""
+        ``x = xe + (sin(pe + k u) - sin(pe)) / k``, ``y = ye - (cos(pe + k u) - cos(pe)) / k``
+        (the straight ``xe + u cos(pe)``, ... when ``k = 0``), ``u`` the distance past the end
+        (negative before the start). Smooth in ``u`` to every order (no ``sinc``)."""
         L = self._length
         x, y, psi = self._table_centerline(s, s.clamp(0.0, L), T)
         before, after = s < 0.0, s > L
@@ -635,12 +638,50 @@ class Track:
             if not bool(mask.any()):
                 continue
             uu = torch.where(mask, u, torch.zeros_like(u))  # no gradient from the other side
-            half = 0.5 * k * uu
-            chord = uu * torch.sinc(half / math.pi)
-            x = torch.where(mask, px + chord * torch.cos(pp + half), x)
-            y = torch.where(mask, py + chord * torch.sin(pp + half), y)
-            psi = torch.where(mask, pp + 2.0 * half, psi)
+            if abs(k) < _STRAIGHT_KAPPA:
+                xa = px + uu * math.cos(pp)
+                ya = py + uu * math.sin(pp)
+                pa = pp + torch.zeros_like(uu)
+            else:
+                pa = pp + k * uu
+                xa = px + (torch.sin(pa) - math.sin(pp)) / k
+                ya = py - (torch.cos(pa) - math.cos(pp)) / k
+            x = torch.where(mask, xa, x)
+            y = torch.where(mask, ya, y)
+            psi = torch.where(mask, pa, psi)
         return x, y, psi
+
+    def _end_feet(
+        self, xf: torch.Tensor, yf: torch.Tensor
+    ) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """Foot points of ``(xf, yf)`` on the two continuations of an open road, in closed
+        form: ``(s, squared distance)`` before the start and after the end, the distance
+        ``inf`` where the foot is not on that continuation. An arc's continuation is searched
+        over its first half turn only: further on, the circle would come back over the road's
+        own last (or first) arc, and the foot on the road is the one meant."""
+        xe, ye, pe = self.end_pose()
+        ends = (
+            (self.x0, self.y0, self.psi0, self._segments[0].kappa_start, -1.0, 0.0),
+            (xe, ye, pe, self._segments[-1].kappa_end, 1.0, self._length),
+        )
+        out = []
+        for px, py, pp, k, side, base in ends:
+            c, sn = math.cos(pp), math.sin(pp)
+            ex, ey = xf - px, yf - py
+            if abs(k) < _STRAIGHT_KAPPA:
+                u = ex * c + ey * sn
+                dist2 = (ey * c - ex * sn) ** 2
+            else:
+                cx, cy = px - sn / k, py + c / k  # the circle's centre, left of the road if k > 0
+                v0x, v0y = px - cx, py - cy
+                vx, vy = xf - cx, yf - cy
+                ang = torch.atan2(v0x * vy - v0y * vx, v0x * vx + v0y * vy) * math.copysign(1.0, k)
+                # signed angle travelled along the continuation, in (-pi, pi]
+                u = ang / abs(k)
+                dist2 = (torch.hypot(vx, vy) - 1.0 / abs(k)) ** 2
+            on = u > 0.0 if side > 0 else u < 0.0
+            out.append((base + u, torch.where(on, dist2, torch.full_like(dist2, math.inf))))
+        return out
 
     def to_cartesian(
         self, s: Any, d: Any, th: Any = None
@@ -712,10 +753,12 @@ class Track:
             xf, yf = x.detach().reshape(-1), y.detach().reshape(-1)
             if s_guess is None:
                 best = torch.empty(xf.shape, dtype=torch.long, device=x.device)
+                best_d2 = torch.empty(xf.shape, dtype=DTYPE, device=x.device)
                 for c in range(0, xf.numel(), _CHUNK):
                     ex = xf[c : c + _CHUNK, None] - tx
                     ey = yf[c : c + _CHUNK, None] - ty
-                    best[c : c + _CHUNK] = (ex * ex + ey * ey).argmin(dim=1)
+                    d2_min, arg = (ex * ex + ey * ey).min(dim=1)
+                    best[c : c + _CHUNK], best_d2[c : c + _CHUNK] = arg, d2_min
             else:
                 g = self._input(s_guess, "s_guess").to(x.device)
                 g = torch.broadcast_to(g, x.shape).reshape(-1).detach()
@@ -734,6 +777,12 @@ class Track:
                 d2 = ex * ex + ey * ey
                 best = cand.gather(1, d2.argmin(dim=1, keepdim=True)).squeeze(1)
             sk = ts[best].reshape(x.shape)
+            if s_guess is None and not self.closed:
+                # a point past an end has its foot on the continuation, not on the table
+                (sb, db), (sa, da) = self._end_feet(xf, yf)
+                cands = torch.stack([ts[best], sb, sa])
+                pick = torch.stack([best_d2, db, da]).argmin(dim=0, keepdim=True)
+                sk = cands.gather(0, pick).reshape(x.shape)
             if s_guess is not None and not self.closed:
                 # past an end of an open road the table has no point near the car: start the
                 # Newton iterations on the arc that continues the road, at the guess

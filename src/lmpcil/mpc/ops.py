@@ -139,19 +139,30 @@ class CasadiOps:
     def curvature(self, track, s):
         """``kappa(s)`` of a piecewise-linear track as a CasADi expression.
 
-        ``s mod L`` on a closed lap, ``s`` clipped to ``[0, L]`` on an open road (the end
-        curvatures held beyond its ends, as in the torch version); then, on the segment ``i``
-        with ``s0_i <= s < s0_{i+1}``, ``kappa = kappa_start_i + slope_i (s - s0_i)``. The
-        segment is selected by indicator products (derivative zero), so the first derivative
-        is the segment's slope and the second is zero, as in the torch version.
+        ``s mod L`` on a closed lap; then, on the segment ``i`` with ``s0_i <= s < s0_{i+1}``,
+        ``kappa = kappa_start_i + slope_i (s - s0_i)``. The segment is selected by indicator
+        products (derivative zero), so the first derivative is the segment's slope and the
+        second is zero, as in the torch version. On an open road ``s`` is not wrapped, and
+        two more pieces hold the end curvatures for ``s < 0`` and ``s >= L`` (slope 0, the
+        same pieces and the same side of each knot as the torch search).
         """
         ca = self.ca
         length = float(track.length)
         knots = np.asarray(track.knots, dtype=np.float64)
-        if getattr(track, "closed", True):
-            sm = s - length * ca.floor(s / length)
-        else:
-            sm = ca.fmin(ca.fmax(s, 0.0), length)
+        segs = track.segments
+        if not getattr(track, "closed", True):
+            inner = self._segment_pieces(track, s, knots)
+            return ca.if_else(
+                s < 0.0,
+                segs[0].kappa_start,
+                ca.if_else(s >= length, segs[-1].kappa_end, inner),
+            )
+        return self._segment_pieces(track, s - length * ca.floor(s / length), knots)
+
+    @staticmethod
+    def _segment_pieces(track, sm, knots):
+        """``sum_i [s0_i <= sm < s0_{i+1}] (kappa_start_i + slope_i (sm - s0_i))``, the first
+        and last indicators open to the left and right."""
         n = len(track.segments)
         kappa = 0
         for i, seg in enumerate(track.segments):
