@@ -44,6 +44,7 @@ import torch
 from ._validate import DTYPE, as_tensor, check_finite, check_last_dim
 from .errors import InvalidInputError
 from .mpc.ops import NUMPY_OPS, TORCH_OPS, numpy_fast_path
+from .mpc.problem import rk4
 
 VY, R, S, D, TH, DELTA = range(6)
 STATE_NAMES = ("vy", "yaw_rate", "s", "d", "heading_error", "delta")
@@ -389,13 +390,8 @@ class FrenetBicycle:
                     else stiffness_scale,
                 )
             )
-        h = self.dt
         stiffness_scale = self._coefficients(stiffness_scale)
-        k1 = self.f(x, u, stiffness_scale)
-        k2 = self.f(x + 0.5 * h * k1, u, stiffness_scale)
-        k3 = self.f(x + 0.5 * h * k2, u, stiffness_scale)
-        k4 = self.f(x + h * k3, u, stiffness_scale)
-        return x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        return rk4(lambda z, v, c, _: self.f(z, v, c), x, u, stiffness_scale, None, self.dt)
 
     def step_jacobians(self, x: torch.Tensor, u: torch.Tensor, stiffness_scale=None):
         """The RK4 step and its analytic Jacobians.
@@ -468,13 +464,8 @@ class FrenetBicycle:
 
     def _step_numpy(self, x: np.ndarray, u: np.ndarray, scale) -> np.ndarray:
         """:meth:`step` in NumPy (the same formulas; no autograd): cold rollouts, plants."""
-        h = self.dt
         _, x, rate, coeffs = self._numpy_setup(x, u, scale)
-        k1 = self._f_numpy(x, rate, coeffs)[0]
-        k2 = self._f_numpy(x + 0.5 * h * k1, rate, coeffs)[0]
-        k3 = self._f_numpy(x + 0.5 * h * k2, rate, coeffs)[0]
-        k4 = self._f_numpy(x + h * k3, rate, coeffs)[0]
-        return x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        return rk4(lambda z, v, c, _: self._f_numpy(z, v, c)[0], x, rate, coeffs, None, self.dt)
 
     def _step_jacobians_numpy(self, x: np.ndarray, u: np.ndarray, scale):
         """:meth:`step_jacobians` in NumPy (same formulas and chain rule; no autograd): the

@@ -43,6 +43,7 @@ from .model import (
     VehicleParams,
 )
 from .mpc.ops import NUMPY_OPS, TORCH_OPS, numpy_fast_path
+from .mpc.problem import rk4
 
 __all__ = [
     "PLANTS",
@@ -308,25 +309,20 @@ class NonlinearPlant:
             lead = torch.broadcast_shapes(xp.shape[:-1], u.shape[:-1])
             xp = xp.expand(lead + (NXP,))
             u = u.expand(lead + (NU,))
-        h = self.dt / self.substeps
         if numpy_fast_path(xp, u) and hasattr(self.track, "curvature_and_slope_numpy"):
-            z = xp.detach().numpy()
-            rate = u.detach().numpy()[..., 0]
-            for _ in range(self.substeps):
-                n1 = self._f_numpy(z, rate)
-                n2 = self._f_numpy(z + 0.5 * h * n1, rate)
-                n3 = self._f_numpy(z + 0.5 * h * n2, rate)
-                n4 = self._f_numpy(z + h * n3, rate)
-                z = z + (h / 6.0) * (n1 + 2.0 * n2 + 2.0 * n3 + n4)
+            z = rk4(
+                lambda z, rate, _p, _mx: self._f_numpy(z, rate),
+                xp.detach().numpy(),
+                u.detach().numpy()[..., 0],
+                None,
+                None,
+                self.dt,
+                self.substeps,
+            )
             if self.params.steer_lag_s == 0:
                 z[..., DELTA_ACT] = z[..., DELTA_CMD]
             return torch.from_numpy(z)
-        for _ in range(self.substeps):
-            k1 = self.f(xp, u)
-            k2 = self.f(xp + 0.5 * h * k1, u)
-            k3 = self.f(xp + 0.5 * h * k2, u)
-            k4 = self.f(xp + h * k3, u)
-            xp = xp + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        xp = rk4(lambda z, v, _p, _mx: self.f(z, v), xp, u, None, None, self.dt, self.substeps)
         if self.params.steer_lag_s == 0:
             xp = torch.cat((xp[..., :DELTA_ACT], xp[..., DELTA_CMD:DELTA_ACT]), dim=-1)
         return xp

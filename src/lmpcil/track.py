@@ -626,18 +626,14 @@ class Track:
         (negative before the start). Smooth in ``u`` to every order (no ``sinc``)."""
         L = self._length
         x, y, psi = self._table_centerline(s, s.clamp(0.0, L), T)
-        before, after = s < 0.0, s > L
-        if not bool((before | after).any()):
+        if not bool(((s < 0.0) | (s > L)).any()):
             return x, y, psi
-        xe, ye, pe = self.end_pose()
-        k_first, k_last = self._segments[0].kappa_start, self._segments[-1].kappa_end
-        for mask, u, k, px, py, pp in (
-            (before, s, k_first, self.x0, self.y0, self.psi0),
-            (after, s - L, k_last, xe, ye, pe),
-        ):
+        for base, px, py, pp, k, side in self._ends():
+            mask = s > base if side > 0 else s < base
             if not bool(mask.any()):
                 continue
-            uu = torch.where(mask, u, torch.zeros_like(u))  # no gradient from the other side
+            # u past the end; 0 on the other side (no gradient flows from there)
+            uu = torch.where(mask, s - base, torch.zeros_like(s))
             if abs(k) < _STRAIGHT_KAPPA:
                 xa = px + uu * math.cos(pp)
                 ya = py + uu * math.sin(pp)
@@ -651,6 +647,15 @@ class Track:
             psi = torch.where(mask, pa, psi)
         return x, y, psi
 
+    def _ends(self) -> tuple[tuple[float, float, float, float, float, float], ...]:
+        """The two ends of an open road as ``(s, x, y, psi, kappa, side)``: the start
+        (``side`` -1, the road continues backwards) and the end (``side`` +1)."""
+        xe, ye, pe = self.end_pose()
+        return (
+            (0.0, self.x0, self.y0, self.psi0, self._segments[0].kappa_start, -1.0),
+            (self._length, xe, ye, pe, self._segments[-1].kappa_end, 1.0),
+        )
+
     def _end_feet(
         self, xf: torch.Tensor, yf: torch.Tensor
     ) -> list[tuple[torch.Tensor, torch.Tensor]]:
@@ -659,13 +664,8 @@ class Track:
         ``inf`` where the foot is not on that continuation. An arc's continuation is searched
         over its first half turn only: further on, the circle would come back over the road's
         own last (or first) arc, and the foot on the road is the one meant."""
-        xe, ye, pe = self.end_pose()
-        ends = (
-            (self.x0, self.y0, self.psi0, self._segments[0].kappa_start, -1.0, 0.0),
-            (xe, ye, pe, self._segments[-1].kappa_end, 1.0, self._length),
-        )
         out = []
-        for px, py, pp, k, side, base in ends:
+        for base, px, py, pp, k, side in self._ends():
             c, sn = math.cos(pp), math.sin(pp)
             ex, ey = xf - px, yf - py
             if abs(k) < _STRAIGHT_KAPPA:
@@ -823,23 +823,16 @@ class Track:
         segs, s0 = self._segments, self._np["s0"]
         n = len(segs)
         curved = [seg.kind != "straight" for seg in segs]
-        if not self.closed:
-            runs, cur = [], []
-            for i in range(n):
-                if curved[i]:
-                    cur.append(i)
-                elif cur:
-                    runs.append(cur)
-                    cur = []
-            if cur:
-                runs.append(cur)
-        elif all(curved):
+        if self.closed and all(curved):
             runs = [list(range(n))]
         else:
-            start = next(i for i in range(n) if not curved[i])  # begin scanning on a straight
+            if self.closed:  # scan once round, beginning after a straight
+                start = next(i for i in range(n) if not curved[i])
+                order = [(start + k) % n for k in range(1, n + 1)]
+            else:
+                order = list(range(n))
             runs, cur = [], []
-            for k in range(1, n + 1):
-                i = (start + k) % n
+            for i in order:
                 if curved[i]:
                     cur.append(i)
                 elif cur:
