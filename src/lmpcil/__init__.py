@@ -1,41 +1,119 @@
 """lmpcil: MPC-based imitation learning for safe, human-like driving.
 
-The public API re-exported here; see each module for details:
+The package in three layers, each importing only the ones below it:
 
-* :mod:`lmpcil.model` -- vehicle parameters and the MPC's Frenet bicycle model.
-* :mod:`lmpcil.track` -- the track (curvature profile, Frenet projection, file format).
-* :mod:`lmpcil.plant` -- higher-fidelity simulators (Pacejka plant, CommonRoad adapter).
-* :mod:`lmpcil.mpc` -- the differentiable linearized QP-MPC layer for any declared problem.
-* :mod:`lmpcil.problems` -- problems declared with it: the paper's lane keeping (``QPMPC``) and
-  a kinematic car.
-* :mod:`lmpcil.metrics` -- imitation, safety and comfort metrics.
-* :mod:`lmpcil.simulate` -- closed-loop simulation and the baseline controller.
+* the generic layer -- :mod:`lmpcil.mpc`: the differentiable linearized QP-MPC (and its NLP)
+  for any declared problem; it knows no car, road or experiment;
+* the domain -- :mod:`lmpcil.road` (tracks and open roads), :mod:`lmpcil.vehicle` (the MPC's
+  model and the plants), :mod:`lmpcil.metrics`, :mod:`lmpcil.problems` (problems declared
+  with the layer: the paper's lane keeping, a kinematic car), :mod:`lmpcil.human` (the human
+  driver model and the demonstrations) and :mod:`lmpcil.learning` (policies, rollouts,
+  MPC-BCO, baselines, closed-loop simulation);
+* the application -- :mod:`lmpcil.studies`: the paper's experiments and reproduction, the
+  QP-vs-NLP study, the benchmark, sweeps; what :mod:`lmpcil.cli` runs.
+
+:mod:`lmpcil.paper` holds the paper's numbers (lane widths, ``dt``, horizon, state names, the
+D1/D2 parameters), :mod:`lmpcil.errors` the exceptions.
+
+The names below are the public API, importable from here (``from lmpcil import QPMPC``); they
+are loaded on first use, so ``import lmpcil.mpc`` imports nothing of the rest.
 """
 
-from .errors import (
-    DataFormatError,
-    InfeasibleError,
-    InvalidInputError,
-    LmpcilError,
-    MissingFileError,
-    SolverError,
-    UnknownOptionError,
-)
-from .metrics import trajectory_metrics
-from .model import FrenetBicycle, VehicleParams
-from .mpc import LinearizedMPC, MPCInfo, MPCProblem, MPCResult
-from .mpc.qp import ActiveSetRule
-from .plant import CommonRoadPlant, NonlinearPlant
-from .problems.lane_keeping import QPMPC, MPCConfig, Parametrization
-from .simulate import BaselineController, MPCPolicy, Trajectory, closed_loop
-from .track import Track, load_track, paper_track
+from __future__ import annotations
 
-__version__ = "0.2.0"
+import importlib
+from typing import TYPE_CHECKING, Any
+
+__version__ = "0.3.0"
+
+#: public name -> the module that defines it
+_EXPORTS = {
+    "DataFormatError": "lmpcil.errors",
+    "InfeasibleError": "lmpcil.errors",
+    "InvalidInputError": "lmpcil.errors",
+    "LmpcilError": "lmpcil.errors",
+    "MissingDependencyError": "lmpcil.errors",
+    "MissingFileError": "lmpcil.errors",
+    "SolverError": "lmpcil.errors",
+    "UnknownOptionError": "lmpcil.errors",
+    "ActiveSetRule": "lmpcil.mpc",
+    "LayerConfig": "lmpcil.mpc",
+    "LinearizedMPC": "lmpcil.mpc",
+    "MPCInfo": "lmpcil.mpc",
+    "MPCProblem": "lmpcil.mpc",
+    "MPCResult": "lmpcil.mpc",
+    "NLPMPC": "lmpcil.mpc",
+    "Parametrization": "lmpcil.mpc",
+    "QPMPC": "lmpcil.problems.lane_keeping",
+    "LaneKeepingConfig": "lmpcil.problems.lane_keeping",
+    "LaneKeepingNLP": "lmpcil.problems.lane_keeping",
+    "LaneKeepingParametrization": "lmpcil.problems.lane_keeping",
+    "MPCConfig": "lmpcil.problems.lane_keeping",
+    "Track": "lmpcil.road",
+    "load_track": "lmpcil.road",
+    "paper_track": "lmpcil.road",
+    "FrenetBicycle": "lmpcil.vehicle",
+    "VehicleParams": "lmpcil.vehicle",
+    "NonlinearPlant": "lmpcil.vehicle",
+    "CommonRoadPlant": "lmpcil.vehicle",
+    "trajectory_metrics": "lmpcil.metrics",
+    "BaselineController": "lmpcil.learning",
+    "MPCPolicy": "lmpcil.learning",
+    "Trajectory": "lmpcil.learning",
+    "closed_loop": "lmpcil.learning",
+    "load_dataset": "lmpcil.human",
+}
+
+
+def __getattr__(name: str) -> Any:
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'lmpcil' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    if name != "MPCConfig":  # the deprecated alias warns on every use
+        globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted([*globals(), *_EXPORTS])
+
+
+if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
+    from .errors import (
+        DataFormatError,
+        InfeasibleError,
+        InvalidInputError,
+        LmpcilError,
+        MissingDependencyError,
+        MissingFileError,
+        SolverError,
+        UnknownOptionError,
+    )
+    from .human import load_dataset
+    from .learning import BaselineController, MPCPolicy, Trajectory, closed_loop
+    from .metrics import trajectory_metrics
+    from .mpc import (
+        NLPMPC,
+        ActiveSetRule,
+        LayerConfig,
+        LinearizedMPC,
+        MPCInfo,
+        MPCProblem,
+        MPCResult,
+        Parametrization,
+    )
+    from .problems.lane_keeping import (
+        QPMPC,
+        LaneKeepingConfig,
+        LaneKeepingNLP,
+        LaneKeepingParametrization,
+        MPCConfig,
+    )
+    from .road import Track, load_track, paper_track
+    from .vehicle import CommonRoadPlant, FrenetBicycle, NonlinearPlant, VehicleParams
 
 __all__ = [
-    "QPMPC",
-    "LinearizedMPC",
-    "MPCProblem",
     "ActiveSetRule",
     "BaselineController",
     "CommonRoadPlant",
@@ -43,20 +121,30 @@ __all__ = [
     "FrenetBicycle",
     "InfeasibleError",
     "InvalidInputError",
+    "LaneKeepingConfig",
+    "LaneKeepingNLP",
+    "LaneKeepingParametrization",
+    "LayerConfig",
+    "LinearizedMPC",
     "LmpcilError",
-    "MissingFileError",
     "MPCConfig",
     "MPCInfo",
     "MPCPolicy",
+    "MPCProblem",
     "MPCResult",
+    "MissingDependencyError",
+    "MissingFileError",
+    "NLPMPC",
     "NonlinearPlant",
     "Parametrization",
+    "QPMPC",
     "SolverError",
     "Track",
     "Trajectory",
     "UnknownOptionError",
     "VehicleParams",
     "closed_loop",
+    "load_dataset",
     "load_track",
     "paper_track",
     "trajectory_metrics",

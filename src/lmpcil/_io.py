@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.resources
 import json
 import math
 from pathlib import Path
@@ -31,3 +32,10 @@ def write_text(path, text: str) -> Path:
 def write_json(path, data, indent: int = 2) -> Path:
     """Write ``data`` as strict JSON (non-finite floats as null), atomically."""
     return write_text(path, json.dumps(json_safe(data), indent=indent, allow_nan=False) + "\n")
+
+
+def shipped(*parts: str) -> Path:
+    """The path of a file or folder shipped inside the package (``lmpcil/data/...``): the track
+    and the demonstrations, read with :mod:`importlib.resources`, so an installed wheel finds
+    them as an editable checkout does (the repository's top-level ``data`` links to them)."""
+    return Path(str(importlib.resources.files("lmpcil").joinpath("data", *parts)))

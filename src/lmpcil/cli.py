@@ -5,91 +5,16 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 from pathlib import Path
 
 from ._io import write_json
 from .errors import LmpcilError
-
-
-def run_lap(
-    out: Path,
-    track_path: str | None = None,
-    lane_width: float = 4.5,
-    controllers: tuple[str, ...] = ("baseline", "mpc"),
-    laps: float = 1.0,
-    progress: bool = True,
-) -> dict:
-    """Closed-loop lap(s) of the baseline controller and the QP-MPC on the nonlinear plant.
-
-    Writes ``out/lap.png`` and ``out/metrics.json``; returns the metrics.
-    """
-    import torch
-
-    from .model import VehicleParams
-    from .plant import NonlinearPlant
-    from .plots import plot_lap, save_figure
-    from .problems.lane_keeping import QPMPC, MPCConfig
-    from .simulate import BaselineController, MPCPolicy, closed_loop, lap_steps
-    from .track import load_track
-
-    torch.set_num_threads(1)
-    track = load_track(track_path)
-    if not track.closed and laps > 1.0:
-        raise LmpcilError(
-            f"track {track.name!r} is an open road ({track.length:.1f} m), driven once from "
-            f"start to end: --laps must be at most 1, got {laps:g}"
-        )
-    vehicle = VehicleParams()
-    plant = NonlinearPlant(vehicle, track)
-    steps = lap_steps(track.length * laps, vehicle.vx)
-    policies = {
-        "baseline": lambda: BaselineController(vehicle, track),
-        "mpc": lambda: MPCPolicy(
-            QPMPC(track, vehicle, MPCConfig(lane_width=lane_width)),
-            {"W_d": 1.0, "dbar": 0.0, "W_th": 1.0, "W_dd": 1.0},
-        ),
-    }
-    unknown = [c for c in controllers if c not in policies]
-    if unknown:
-        raise LmpcilError(f"unknown controller(s) {unknown}; choose from {sorted(policies)}")
-    x0 = torch.zeros(6, dtype=torch.float64)
-    runs, metrics = {}, {}
-    for name in controllers:
-        t0 = time.perf_counter()
-        run = closed_loop(plant, policies[name](), x0, steps, progress=progress, desc=name)
-        wall = time.perf_counter() - t0
-        runs[name] = run
-        metrics[name] = {
-            **run.metrics(lane_width, vx=vehicle.vx),
-            "wall_s": wall,
-            "ms_per_step": 1e3 * wall / steps,
-        }
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    fig = plot_lap(
-        runs,
-        track,
-        lane_width,
-        title=f"closed-loop lap on the nonlinear plant, lane {lane_width} m",
-    )
-    save_figure(fig, out / "lap.png")
-    result = {
-        "track": track.name,
-        "track_length_m": track.length,
-        "track_closed": track.closed,
-        "lane_width_m": lane_width,
-        "steps": steps,
-        "dt_s": 0.1,
-        "vx_mps": vehicle.vx,
-        "plant": "NonlinearPlant",
-        "controllers": metrics,
-    }
-    write_json(out / "metrics.json", result)
-    return result
+from .paper import DEFAULT_LANE_WIDTH
 
 
 def _cmd_lap(args) -> int:
+    from .studies.lap import run_lap
+
     res = run_lap(
         Path(args.out),
         args.track,
@@ -109,7 +34,7 @@ def _cmd_lap(args) -> int:
 
 
 def _cmd_bench(args) -> int:
-    from .bench import run_benchmark, summarize
+    from .studies.bench import run_benchmark, summarize
 
     rows = run_benchmark(args.out, quick=args.quick, progress=not args.no_progress)
     print(summarize(rows))
@@ -118,8 +43,8 @@ def _cmd_bench(args) -> int:
 
 
 def _cmd_demos_generate(args) -> int:
-    from .demos import generate_demos
-    from .track import load_track
+    from .human import generate_demos
+    from .road import load_track
 
     paths = generate_demos(
         Path(args.out),
@@ -146,9 +71,12 @@ _POLICY_KEY = {
 def _cmd_train(args) -> int:
     import torch
 
-    from .demos import dataset_dir, load_dataset
-    from .experiments import ExperimentSettings, evaluate, parse_laps, save_run, train_experiment
-    from .track import load_track
+    from .human import dataset_dir, load_dataset
+    from .road import load_track
+    from .studies.evaluation import evaluate
+    from .studies.runs import save_run
+    from .studies.settings import ExperimentSettings, parse_laps
+    from .studies.training import train_experiment
 
     torch.set_num_threads(1)
     track = load_track(args.track)
@@ -180,8 +108,8 @@ def _cmd_train(args) -> int:
     if "bc" in res:
         metrics["bc_fit"] = res["bc"]
     if "sl_state" in res:  # D2: the supervised starting point, evaluated the same way
-        from .experiments import make_policy
-        from .model import VehicleParams
+        from .studies.training import make_policy
+        from .vehicle import VehicleParams
 
         sl_policy = make_policy("d2-indirect", track, ds.lane_width, VehicleParams())
         sl_policy.head.load_state_dict(res["sl_state"])
@@ -206,9 +134,11 @@ def _cmd_train(args) -> int:
 def _cmd_evaluate(args) -> int:
     import torch
 
-    from .demos import dataset_dir, load_dataset
-    from .experiments import ExperimentSettings, evaluate, load_run, parse_laps
-    from .track import load_track
+    from .human import dataset_dir, load_dataset
+    from .road import load_track
+    from .studies.evaluation import evaluate
+    from .studies.runs import load_run
+    from .studies.settings import ExperimentSettings, parse_laps
 
     torch.set_num_threads(1)
     track = load_track(args.track)
@@ -236,8 +166,8 @@ def _cmd_evaluate(args) -> int:
 
 
 def _cmd_reproduce(args) -> int:
-    from .experiments import reproduce
-    from .parallel import default_workers
+    from .studies.parallel import default_workers
+    from .studies.reproduce import reproduce
 
     workers = default_workers() if args.workers is None else args.workers
     res = reproduce(
@@ -257,7 +187,7 @@ def _cmd_reproduce(args) -> int:
 
 
 def _cmd_sweep(args) -> int:
-    from .sweep import run_sweep
+    from .studies.sweep import run_sweep
 
     res = run_sweep(
         args.config,
@@ -277,7 +207,7 @@ def _cmd_sweep(args) -> int:
 
 
 def _cmd_compare(args) -> int:
-    from .compare import run_comparison
+    from .studies.compare import run_comparison
 
     run_comparison(Path(args.out), quick=args.quick, progress=not args.no_progress)
     print((Path(args.out) / "REPORT.md").read_text())
@@ -293,7 +223,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("lap", help="closed-loop lap of the baseline controller and the QP-MPC")
     p.add_argument("--out", default="out/lap", help="output directory (lap.png, metrics.json)")
     p.add_argument("--track", default=None, help="track JSON file (default: shipped track)")
-    p.add_argument("--lane-width", type=float, default=4.5, help="lane width [m]")
+    p.add_argument("--lane-width", type=float, default=DEFAULT_LANE_WIDTH, help="lane width [m]")
     p.add_argument(
         "--controllers", nargs="+", default=["baseline", "mpc"], choices=["baseline", "mpc"]
     )

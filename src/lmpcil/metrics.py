@@ -29,8 +29,9 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from ._validate import as_tensor, check_finite
 from .errors import InvalidInputError
+from .mpc._validate import as_tensor, check_finite
+from .paper import DT, SPEED
 
 __all__ = [
     "DEFAULT_DT",
@@ -50,10 +51,10 @@ __all__ = [
     "trajectory_metrics",
 ]
 
-DEFAULT_VX: float = 50.0 / 3.6
+DEFAULT_VX: float = SPEED
 """Default constant speed, 50 km/h expressed in m/s (13.8889 m/s)."""
 
-DEFAULT_DT: float = 0.1
+DEFAULT_DT: float = DT
 """Default sample time [s] (10 Hz)."""
 
 FloatArray = npt.NDArray[np.float64]

@@ -10,21 +10,30 @@ The data's path, one module each:
   :mod:`torch.func`), batched over batch and horizon.
 * :mod:`lmpcil.mpc.condense` -- the linearized problem as a dense QP in the inputs.
 * :mod:`lmpcil.mpc.qp` -- the batched QP core: active-set polish, KKT residual, implicit KKT
-  backward; forward solvers and cross-check backward methods in :mod:`lmpcil.mpc.backends`.
+  backward; forward solvers in :mod:`lmpcil.mpc.backends` (below it), the cross-check
+  backward methods in :mod:`lmpcil.mpc.diff` (above it).
 * :mod:`lmpcil.mpc.layer` -- :class:`LinearizedMPC`, the torch module tying them together.
-* :mod:`lmpcil.mpc.nlp` -- :class:`~lmpcil.mpc.nlp.NLPMPC`, the same declaration as an NLP
-  (CasADi, extra ``nlp``).
+* :mod:`lmpcil.mpc.nlp` -- :class:`NLPMPC`, the same declaration as an NLP (CasADi, extra
+  ``nlp``).
+* :mod:`lmpcil.mpc.errors` -- the exceptions (re-exported by :mod:`lmpcil.errors`).
 
-The paper's problem is one instance (:mod:`lmpcil.problems.lane_keeping`); its names
-(``QPMPC``, ``MPCConfig``, ``PARAM_NAMES``, ``condense``, ...) stay importable from here;
-its :class:`~lmpcil.problems.lane_keeping.Parametrization` (names checked against the paper's
-8 parameters) is ``lmpcil.Parametrization``, while ``lmpcil.mpc.Parametrization`` is the
-generic one.
+This package knows no car, road or experiment: it imports nothing from the rest of
+:mod:`lmpcil` (a test blocks every other module and runs the layer's tests). Problems declared
+with it live in :mod:`lmpcil.problems`, the paper's among them.
 """
 
 from .condense import CompiledProblem, CondensedQP
+from .errors import (
+    InfeasibleError,
+    InvalidInputError,
+    LmpcilError,
+    MissingDependencyError,
+    SolverError,
+    UnknownOptionError,
+)
 from .layer import DIFF_METHODS, LayerConfig, LinearizedMPC, MPCInfo, MPCResult
-from .ops import TORCH_OPS, CasadiOps, TorchOps, casadi_ops
+from .nlp import NLPMPC
+from .ops import TORCH_OPS, CasadiOps, PiecewiseLinear, TorchOps, casadi_ops
 from .problem import (
     LSQ,
     BoundParameters,
@@ -37,53 +46,37 @@ from .problem import (
     Parametrization,
     Soft,
 )
-
-_PAPER = (
-    "QPMPC",
-    "MPCConfig",
-    "PARAM_NAMES",
-    "PARAM_DEFAULTS",
-    "condense",
-    "lane_keeping_problem",
-    "LaneKeepingParametrization",
-)
-
-
-def __getattr__(name: str):
-    # The paper's instance lives in lmpcil.problems (it imports this package): loaded lazily.
-    if name in _PAPER:
-        from ..problems import lane_keeping
-
-        return getattr(lane_keeping, name)
-    if name == "NLPMPC":  # imports CasADi only when constructed; kept off the import path
-        from .nlp import NLPMPC
-
-        return NLPMPC
-    raise AttributeError(f"module 'lmpcil.mpc' has no attribute {name!r}")
-
+from .qp import ActiveSetRule
 
 __all__ = [
     "DIFF_METHODS",
     "LSQ",
+    "NLPMPC",
     "TORCH_OPS",
+    "ActiveSetRule",
     "BoundParameters",
     "Box",
     "CasadiOps",
     "CompiledProblem",
     "CondensedQP",
     "Dynamics",
+    "InfeasibleError",
+    "InvalidInputError",
     "LayerConfig",
     "LinearRows",
     "LinearizedMPC",
+    "LmpcilError",
     "MPCInfo",
     "MPCProblem",
     "MPCResult",
+    "MissingDependencyError",
     "Nonlinear",
-    "NLPMPC",
     "Parameter",
     "Parametrization",
+    "PiecewiseLinear",
+    "SolverError",
     "Soft",
     "TorchOps",
+    "UnknownOptionError",
     "casadi_ops",
-    *_PAPER,
 ]

@@ -23,8 +23,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from .._validate import DTYPE
-from ..errors import InvalidInputError
+from ._validate import DTYPE
+from .errors import InvalidInputError
 from .linearize import constraint_jacobians, dynamics_jacobians
 from .problem import (
     LSQ,

@@ -31,10 +31,10 @@ from typing import Any
 
 import torch
 
-from .._validate import DTYPE, as_tensor, check_finite, check_option
-from ..errors import InfeasibleError, InvalidInputError, SolverError
-from .backends.solvers import QPBackend, make_backend
+from ._validate import DTYPE, check_option, check_state
+from .backends import QPBackend, make_backend
 from .condense import CompiledProblem, CondensedQP, condense
+from .errors import InfeasibleError, InvalidInputError, SolverError, import_optional
 from .linearize import rollout
 from .problem import BoundParameters, MPCProblem, Parametrization
 from .qp import ActiveSetRule, kkt_solve
@@ -144,22 +144,6 @@ class MPCResult:
     info: MPCInfo
 
 
-def check_state(x0, nx: int, names) -> torch.Tensor:
-    """``x0`` as a float64 ``(batch, nx)`` tensor (a ``(nx,)`` state becomes batch 1)."""
-    x0 = as_tensor(x0, "x0")
-    what = f"state ({', '.join(names)})"
-    if x0.ndim == 0 or x0.shape[-1] != nx:
-        raise InvalidInputError(f"x0 must have shape (..., {nx}) ({what}), got {tuple(x0.shape)}")
-    x0 = check_finite(x0, "x0")
-    if x0.ndim == 1:
-        x0 = x0.unsqueeze(0)
-    if x0.ndim != 2:
-        raise InvalidInputError(
-            f"x0 must have shape (batch, {nx}) or ({nx},), got {tuple(x0.shape)}"
-        )
-    return x0
-
-
 class LinearizedMPC(torch.nn.Module):
     """Differentiable linearized QP-MPC of a declared problem: ``mpc(x0, theta, runtime)``.
 
@@ -203,6 +187,15 @@ class LinearizedMPC(torch.nn.Module):
             )
         self.problem = problem
         self.layer_config = config or LayerConfig()
+        if self.layer_config.diff == "cvxpylayers":
+            soft = [c.name for c in problem.constraints if c.soft is not None]
+            if soft:
+                raise InvalidInputError(
+                    "diff='cvxpylayers' supports hard constraints only, but "
+                    f"{', '.join(repr(n) for n in soft)} are soft; use diff='kkt' with soft "
+                    "constraints"
+                )
+            import_optional("cvxpylayers.torch", "cvxpylayers", "diff='cvxpylayers'")
         self.compiled = CompiledProblem(problem)
         self.parametrization: BoundParameters = (parametrization or Parametrization()).bind(
             problem.parameters
@@ -314,10 +307,10 @@ class LinearizedMPC(torch.nn.Module):
             )
             return v, info
         if cfg.diff == "osqp":
-            from .backends.osqp_adjoint import osqp_adjoint_solve
+            from .diff.osqp_adjoint import osqp_adjoint_solve
 
             return osqp_adjoint_solve(self.backend, qp, cfg.active_set)  # type: ignore[arg-type]
-        from .backends.cvxpylayers import CvxpyQP
+        from .diff.cvxpylayers import CvxpyQP
 
         if self._cvx is None or not self._cvx.matches(qp):
             self._cvx = CvxpyQP(qp.H.shape[-1], qp.C.shape[1])
@@ -424,4 +417,4 @@ class LinearizedMPC(torch.nn.Module):
         return "declare the constraint groups soft=True to allow slack."
 
 
-__all__ = ["DIFF_METHODS", "LayerConfig", "LinearizedMPC", "MPCInfo", "MPCResult", "check_state"]
+__all__ = ["DIFF_METHODS", "LayerConfig", "LinearizedMPC", "MPCInfo", "MPCResult"]

@@ -2,11 +2,10 @@
 
 ``NLPMPC(problem)`` transcribes an :class:`~lmpcil.mpc.problem.MPCProblem` -- the same
 declaration :class:`~lmpcil.mpc.LinearizedMPC` linearizes and condenses -- into a CasADi NLP
-and solves it per batch element, without linearization. ``NLPMPC(track, vehicle, config)``
-does so for the paper's lane-keeping problem
-(:func:`~lmpcil.problems.lane_keeping.lane_keeping_problem` built from the
-:class:`~lmpcil.problems.lane_keeping.MPCConfig`). The converged QP-SQP of the QP layer and
-this NLP solve the same problem: their optima agree to round-off (tested).
+and solves it per batch element, without linearization. The converged QP-SQP of the QP layer
+and this NLP solve the same problem: their optima agree to round-off (tested). The paper's
+lane-keeping problem is one instance of it, built from a track in
+:class:`lmpcil.problems.lane_keeping.LaneKeepingNLP`.
 
 How the declaration is transcribed
 ----------------------------------
@@ -32,7 +31,7 @@ the declaration is *evaluated* on CasADi symbols.
   row ``lo <= c <= hi`` per entry; with parametric bounds, upper rows ``c - hi(p) <= 0`` then
   lower rows ``c - lo(p) >= 0``, the parameters inside the *expressions* (never in ``lbg/ubg``,
   where their derivatives would be lost: Opti moves such right-hand sides into ``lbg/ubg`` and
-  ``du0/dx0`` comes out zero, PEERS.md). A soft group (:class:`~lmpcil.mpc.problem.Soft`) gets
+  ``du0/dx0`` comes out zero). A soft group (:class:`~lmpcil.mpc.problem.Soft`) gets
   one slack ``e >= 0`` per row and its rows become ``c - e <= hi`` and ``c + e >= lo``, cost
   ``l1 sum e + l2/2 sum e^2``, as in the QP layer.
 * **Parameters**: the CasADi parameter vector is ``p = (x_0, every declared parameter
@@ -64,7 +63,7 @@ does). The batch is solved by a Python loop.
 Gradient (implicit function theorem on the NLP's KKT conditions)
 ----------------------------------------------------------------
 CasADi's own ``nlpsol`` sensitivities read the active set off multiplier signs, which fails with
-IPOPT's tiny inactive multipliers (PEERS.md, casadi #2545), so the backward pass is ours. At
+IPOPT's tiny inactive multipliers (CasADi issue #2545), so the backward pass is ours. At
 the solution ``(w, lam_g, lam_x)``:
 
 * the **active set** is: all dynamics rows (equalities), and each inequality row (constraint
@@ -101,11 +100,15 @@ from typing import Any
 import numpy as np
 import torch
 
-from .._validate import DTYPE, check_option
-from ..errors import InfeasibleError, InvalidInputError, LmpcilError, SolverError
-from ..model import FrenetBicycle, VehicleParams
-from ..problems.lane_keeping import MPCConfig, Parametrization, lane_keeping_problem
-from .layer import LayerConfig, MPCInfo, MPCResult, check_state
+from ._validate import DTYPE, check_option, check_state
+from .errors import (
+    InfeasibleError,
+    InvalidInputError,
+    MissingDependencyError,
+    SolverError,
+    import_optional,
+)
+from .layer import LayerConfig, MPCInfo, MPCResult
 from .linearize import rollout
 from .ops import casadi_ops
 from .problem import (
@@ -113,7 +116,6 @@ from .problem import (
     LinearRows,
     MPCProblem,
     Nonlinear,
-    Soft,
     evaluate_value,
     involves_inputs,
     stage_indices,
@@ -129,20 +131,9 @@ _INFEASIBLE = (
 )
 
 
-class MissingDependencyError(LmpcilError, ImportError):
-    """An optional dependency is not installed (the message names the extra)."""
-
-
 def import_casadi() -> Any:
     """Import CasADi, or raise :class:`MissingDependencyError` naming the ``nlp`` extra."""
-    try:
-        import casadi
-    except ImportError as exc:
-        raise MissingDependencyError(
-            "the NLP-MPC layer needs CasADi, which is not installed: install the 'nlp' extra: "
-            "pip install lmpcil[nlp]"
-        ) from exc
-    return casadi
+    return import_optional("casadi", "nlp", "the NLP-MPC layer")
 
 
 # ------------------------------------------------------------------------------ helpers
@@ -610,24 +601,15 @@ class NLPMPC(torch.nn.Module):
 
     Parameters
     ----------
-    problem_or_track : MPCProblem or Track
-        An :class:`~lmpcil.mpc.problem.MPCProblem` (the generic layer; its dynamics need
-        ``ode=``), or the road of the paper's lane-keeping problem
-        (:func:`~lmpcil.problems.lane_keeping.lane_keeping_problem` is then built from
-        ``vehicle`` and ``config``).
-    vehicle : VehicleParams, optional
-        The car of the paper's problem (default :class:`~lmpcil.model.VehicleParams`); only
-        with a track.
-    config : LayerConfig or MPCConfig, optional
-        With a problem: a :class:`~lmpcil.mpc.LayerConfig` (default ``LayerConfig()``) of
-        which ``warm_start`` and ``active_set`` (the rule of the backward pass) are used.
-        With a track: the paper's :class:`~lmpcil.problems.lane_keeping.MPCConfig`: horizon,
-        ``dt``, lane width, soft lane rows, warm start and ``active_set``; the QP-only fields
-        (``solver``, ``diff``, ``sqp_iters``) are ignored.
+    problem : MPCProblem
+        The declaration (:mod:`lmpcil.mpc.problem`); its dynamics need ``ode=``.
+    config : LayerConfig, optional
+        Of which ``warm_start`` and ``active_set`` (the rule of the backward pass) are used
+        (default ``LayerConfig()``); the QP-only fields (``solver``, ``diff``, ``sqp_iters``)
+        do not apply.
     parametrization : Parametrization, optional
         Which parameters ``theta`` (and ``runtime``) carry, as for
-        :class:`~lmpcil.mpc.LinearizedMPC` (default: the declared kinds; with a track, the
-        paper's default, learnable ``W_d, dbar, W_th, W_dd``).
+        :class:`~lmpcil.mpc.LinearizedMPC` (default: the declared kinds).
     solver : {"ipopt", "sqpmethod"}
         CasADi ``nlpsol`` plugin: IPOPT (default) or ``sqpmethod`` with ``qrqp`` (on a
         nonconvex problem add ``solver_options={"convexify_strategy": "regularize"}``: its
@@ -671,9 +653,8 @@ class NLPMPC(torch.nn.Module):
 
     def __init__(
         self,
-        problem_or_track,
-        vehicle: VehicleParams | None = None,
-        config: LayerConfig | MPCConfig | None = None,
+        problem: MPCProblem,
+        config: LayerConfig | None = None,
         parametrization: _GenericParametrization | None = None,
         solver: str = "ipopt",
         tol: float = 1e-10,
@@ -683,38 +664,21 @@ class NLPMPC(torch.nn.Module):
         solver_options: dict | None = None,
     ):
         super().__init__()
+        if not isinstance(problem, MPCProblem):
+            raise InvalidInputError(
+                f"NLPMPC needs an MPCProblem, got {type(problem).__name__}; for the paper's "
+                "lane-keeping problem on a track use "
+                "lmpcil.problems.lane_keeping.LaneKeepingNLP(track, vehicle, config)"
+            )
+        if config is not None and not isinstance(config, LayerConfig):
+            raise InvalidInputError(
+                f"NLPMPC(problem, config): config must be a LayerConfig, got "
+                f"{type(config).__name__}"
+            )
         check_option(solver, NLP_SOLVERS, "NLP solver")
         import_casadi()
-        if isinstance(problem_or_track, MPCProblem):
-            if vehicle is not None:
-                raise InvalidInputError(
-                    "NLPMPC(problem, ...): vehicle= belongs to the paper's "
-                    "form NLPMPC(track, vehicle, config); the problem "
-                    "declares its own model"
-                )
-            problem = problem_or_track
-            self.config = config if config is not None else LayerConfig()
-            par = parametrization or _GenericParametrization()
-            self.track = self.vehicle = self.model = None
-            self._paper = False
-        else:
-            track = problem_or_track
-            self.vehicle = vehicle or VehicleParams()
-            self.config = config or MPCConfig()
-            cfg = self.config
-            if not isinstance(cfg, MPCConfig):
-                raise InvalidInputError(
-                    "NLPMPC(track, vehicle, config): config must be an "
-                    f"MPCConfig, got {type(cfg).__name__}"
-                )
-            soft = Soft(cfg.soft_l1, cfg.soft_l2) if cfg.soft else False
-            problem = lane_keeping_problem(
-                track, self.vehicle, cfg.lane_width, cfg.horizon, cfg.dt, soft
-            )
-            par = parametrization or Parametrization()
-            self.track = track
-            self.model = FrenetBicycle(self.vehicle, track, cfg.dt)
-            self._paper = True
+        self.layer_config = config if config is not None else LayerConfig()
+        par = parametrization or _GenericParametrization()
         self.problem = problem
         self.parametrization = par.bind(problem.parameters)
         self.solver_name = solver
@@ -859,7 +823,7 @@ class NLPMPC(torch.nn.Module):
 
     def _finish(self, sol: NLPSolution) -> None:
         """Active set, optional Newton polish and KKT error of a successful solution."""
-        nlp, rule = self.nlp, self.config.active_set
+        nlp, rule = self.nlp, self.layer_config.active_set
         g = np.asarray(nlp.evaluate(sol.w, sol.p)[1]).ravel()
         nd = nlp.n_dyn
         values = np.concatenate((g[nd:], sol.w))
@@ -967,7 +931,7 @@ class NLPMPC(torch.nn.Module):
         is feasible (``rule.feas_tol``, relative) with multipliers of the right sign, for at
         most ``rule.polish_iters`` rounds. If no such point is found, the solver's is kept.
         """
-        nlp, rule = self.nlp, self.config.active_set
+        nlp, rule = self.nlp, self.layer_config.active_set
         nd, ng = nlp.n_dyn, nlp.ng
         fin_u, fin_l = np.isfinite(upper), np.isfinite(lower)
         scale_u = np.where(fin_u, np.maximum(1.0, np.abs(np.where(fin_u, upper, 0.0))), 1.0)
@@ -1036,7 +1000,9 @@ class NLPMPC(torch.nn.Module):
         par_np = params.detach().numpy().astype(np.float64)
         prev = (
             self._prev
-            if (self.config.warm_start and self._prev is not None and len(self._prev) == batch)
+            if (
+                self.layer_config.warm_start and self._prev is not None and len(self._prev) == batch
+            )
             else None
         )
         sols = []
@@ -1060,19 +1026,16 @@ class NLPMPC(torch.nn.Module):
             f"{sol.status!r} after {sol.iterations} iterations at state [{pretty}]"
         )
         if sol.status in _INFEASIBLE:
-            if self._paper:
-                hint = (
-                    "the hard lane constraints cannot be met from this state (use "
-                    "MPCConfig(soft=True))"
-                )
-            else:
-                hard = [c.name for c in self.problem.constraints if c.soft is None]
-                hint = (
-                    f"the hard constraints ({', '.join(hard)}) cannot be met from this "
-                    "state; declare them soft=True to allow slack"
-                )
+            hint = self._infeasible_hint()
             raise InfeasibleError(f"{msg}; {hint}", batch_index=b, state=state.tolist(), rows=[])
         raise SolverError(msg + "; try a larger max_iter or the other solver")
+
+    def _infeasible_hint(self) -> str:
+        hard = [c.name for c in self.problem.constraints if c.soft is None]
+        return (
+            f"the hard constraints ({', '.join(hard)}) cannot be met from this "
+            "state; declare them soft=True to allow slack"
+        )
 
     def _info(self, sols: list[NLPSolution]) -> MPCInfo:
         nlp, batch = self.nlp, len(sols)

@@ -12,8 +12,9 @@ Conventions
   a scalar expression.
 * Plain arithmetic (``+ - * / **``) works on both, so formulas need nothing else; the
   elementary functions below are the ones allowed.
-* ``mx.curvature(track, s)`` is the road curvature ``kappa(s)`` of a
-  :class:`~lmpcil.track.Track` (periodic, piecewise linear in ``s``).
+* ``mx.piecewise_linear(table, s)`` evaluates a :class:`PiecewiseLinear` function of one
+  variable (a lookup table: pieces ``value_i + slope_i (s - base_i)``, optionally periodic),
+  e.g. a road's curvature ``kappa(s)``, which a road hands over as such a table.
 
 Example
 -------
@@ -29,6 +30,80 @@ from typing import Any
 
 import numpy as np
 import torch
+
+
+class PiecewiseLinear:
+    """A piecewise-linear function of one variable, evaluated by every namespace.
+
+    ``f(s) = value_i + slope_i (s - base_i)`` on piece ``i``, where piece ``i`` holds
+    ``breaks_{i-1} <= s < breaks_i`` (the first piece is open to the left, the last to the
+    right). With ``period`` the argument is first taken modulo the period. A road hands its
+    curvature over as such a table (``mx.piecewise_linear(road.curvature_table, s)``), so the
+    layer's math knows tables, not roads.
+
+    Parameters
+    ----------
+    breaks : array_like, shape (n - 1,)
+        Sorted boundaries between the ``n`` pieces.
+    base, value, slope : array_like, shape (n,)
+        Per piece: the point ``base_i``, the value there and the slope.
+    period : float, optional
+        Period of ``s`` (``None``: not periodic; pieces beyond the ends extrapolate).
+    """
+
+    def __init__(self, breaks, base, value, slope, period: float | None = None):
+        self.breaks = np.ascontiguousarray(breaks, dtype=np.float64).reshape(-1)
+        self.base = np.asarray(base, dtype=np.float64).reshape(-1)
+        self.value = np.asarray(value, dtype=np.float64).reshape(-1)
+        self.slope = np.asarray(slope, dtype=np.float64).reshape(-1)
+        n = self.value.shape[0]
+        if (
+            not (self.base.shape[0] == self.slope.shape[0] == n >= 1)
+            or self.breaks.shape[0] != n - 1
+        ):
+            raise ValueError(
+                f"PiecewiseLinear: {n} pieces need {n} bases and slopes and {n - 1} breaks, got "
+                f"{self.base.shape[0]}, {self.slope.shape[0]} and {self.breaks.shape[0]}"
+            )
+        if n > 1 and not bool(np.all(np.diff(self.breaks) >= 0)):
+            raise ValueError("PiecewiseLinear: breaks must be sorted")
+        if period is not None and not period > 0:
+            raise ValueError(f"PiecewiseLinear: period must be > 0, got {period}")
+        self.period = None if period is None else float(period)
+        self.intercept = self.value - self.slope * self.base  # f = intercept_i + slope_i s
+        self._cache: dict[torch.device, tuple[torch.Tensor, ...]] = {}
+
+    def _tensors(self, device: torch.device) -> tuple[torch.Tensor, ...]:
+        cached = self._cache.get(device)
+        if cached is None:
+            cached = tuple(
+                torch.as_tensor(a, dtype=torch.float64, device=device)
+                for a in (self.breaks, self.intercept, self.slope)
+            )
+            self._cache[device] = cached
+        return cached
+
+    def torch(self, s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(f(s), df/ds)`` of a float64 tensor of any shape, unchecked and vmap-safe (the
+        piece search is on ``s.detach()``; ``index_select`` batches under vmap)."""
+        breaks, intercept, slope = self._tensors(s.device)
+        sm = torch.remainder(s, self.period) if self.period is not None else s
+        idx = torch.searchsorted(breaks, sm.detach().contiguous(), right=True)
+        flat = idx.reshape(-1)
+        a = torch.index_select(intercept, 0, flat).reshape(idx.shape)
+        b = torch.index_select(slope, 0, flat).reshape(idx.shape)
+        return a + b * sm, b
+
+    def numpy(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(f(s), df/ds)`` of a float64 NumPy array (the same search as :meth:`torch`)."""
+        sm = np.remainder(s, self.period) if self.period is not None else s
+        idx = np.searchsorted(self.breaks, sm, side="right")
+        b = self.slope[idx]
+        return self.intercept[idx] + b * sm, b
+
+    def __repr__(self) -> str:
+        per = "" if self.period is None else f", period={self.period:g}"
+        return f"PiecewiseLinear({len(self.value)} pieces{per})"
 
 
 class TorchOps:
@@ -72,10 +147,9 @@ class TorchOps:
         )
 
     @staticmethod
-    def curvature(track, s: torch.Tensor) -> torch.Tensor:
-        """``kappa(s)`` of ``track`` (vmap-safe: no input validation here)."""
-        fast = getattr(track, "curvature_unchecked", None)
-        return fast(s) if fast is not None else track.curvature(s)
+    def piecewise_linear(table: PiecewiseLinear, s: torch.Tensor) -> torch.Tensor:
+        """``table(s)`` (vmap-safe: no input validation here)."""
+        return table.torch(s)[0]
 
 
 class NumpyOps:
@@ -112,9 +186,9 @@ class NumpyOps:
         return np.stack(parts, axis=-1)
 
     @staticmethod
-    def curvature(track, s: np.ndarray) -> np.ndarray:
-        """``kappa(s)`` of a :class:`~lmpcil.track.Track` (its NumPy tables)."""
-        return track.curvature_and_slope_numpy(s)[0]
+    def piecewise_linear(table: PiecewiseLinear, s: np.ndarray) -> np.ndarray:
+        """``table(s)`` on a NumPy array."""
+        return table.numpy(s)[0]
 
 
 class CasadiOps:
@@ -136,47 +210,33 @@ class CasadiOps:
         """A CasADi column vector from components."""
         return self.ca.vertcat(*parts)
 
-    def curvature(self, track, s):
-        """``kappa(s)`` of a piecewise-linear track as a CasADi expression.
+    def piecewise_linear(self, table: PiecewiseLinear, s):
+        """``table(s)`` as a CasADi expression.
 
-        ``s mod L`` on a closed lap; then, on the segment ``i`` with ``s0_i <= s < s0_{i+1}``,
-        ``kappa = kappa_start_i + slope_i (s - s0_i)``. The segment is selected by indicator
-        products (derivative zero), so the first derivative is the segment's slope and the
-        second is zero, as in the torch version. On an open road ``s`` is not wrapped, and
-        two more pieces hold the end curvatures for ``s < 0`` and ``s >= L`` (slope 0, the
-        same pieces and the same side of each knot as the torch search).
+        ``s - P floor(s / P)`` for a periodic table; then the piece ``i`` with
+        ``breaks_{i-1} <= s < breaks_i`` gives ``value_i + slope_i (s - base_i)``. The piece is
+        selected by indicator products (derivative zero), so the first derivative is the
+        piece's slope and the second is zero, as in the torch version, and each break belongs
+        to the piece on its right, as in the torch search.
         """
         ca = self.ca
-        length = float(track.length)
-        knots = np.asarray(track.knots, dtype=np.float64)
-        segs = track.segments
-        if not getattr(track, "closed", True):
-            inner = self._segment_pieces(track, s, knots)
-            return ca.if_else(
-                s < 0.0,
-                segs[0].kappa_start,
-                ca.if_else(s >= length, segs[-1].kappa_end, inner),
-            )
-        return self._segment_pieces(track, s - length * ca.floor(s / length), knots)
-
-    @staticmethod
-    def _segment_pieces(track, sm, knots):
-        """``sum_i [s0_i <= sm < s0_{i+1}] (kappa_start_i + slope_i (sm - s0_i))``, the first
-        and last indicators open to the left and right."""
-        n = len(track.segments)
-        kappa = 0
-        for i, seg in enumerate(track.segments):
-            piece = seg.kappa_start + seg.slope * (sm - knots[i])
+        if table.period is not None:
+            s = s - table.period * ca.floor(s / table.period)
+        n, breaks = len(table.value), [float(b) for b in table.breaks]
+        value, slope, base = (a.tolist() for a in (table.value, table.slope, table.base))
+        out = 0
+        for i in range(n):
+            piece = value[i] + slope[i] * (s - base[i])
             if n == 1:
                 return piece
             if i == 0:
-                ind = sm < knots[1]
+                ind = s < breaks[0]
             elif i == n - 1:
-                ind = sm >= knots[i]
+                ind = s >= breaks[n - 2]
             else:
-                ind = (sm >= knots[i]) * (sm < knots[i + 1])
-            kappa = kappa + ind * piece
-        return kappa
+                ind = (s >= breaks[i - 1]) * (s < breaks[i])
+            out = out + ind * piece
+        return out
 
 
 TORCH_OPS = TorchOps()
@@ -209,6 +269,7 @@ def casadi_ops(ca: Any) -> CasadiOps:
 
 __all__ = [
     "NUMPY_OPS",
+    "PiecewiseLinear",
     "TORCH_OPS",
     "CasadiOps",
     "NumpyOps",

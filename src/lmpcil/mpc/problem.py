@@ -64,8 +64,8 @@ from typing import Any, Literal
 import numpy as np
 import torch
 
-from .._validate import DTYPE, as_tensor, check_finite
-from ..errors import InvalidInputError, UnknownOptionError
+from ._validate import DTYPE, as_tensor, check_finite
+from .errors import InvalidInputError, UnknownOptionError
 from .ops import TORCH_OPS
 
 Value = float | int | str | Callable[[Mapping[str, Any]], Any]

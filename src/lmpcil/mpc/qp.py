@@ -27,8 +27,9 @@ the residual on the active set, ``dz/dtheta = -(dF/dz)^{-1} dF/dtheta``; the bac
 solves one (symmetric) system ``K lam = -grad_z`` and returns ``lam' dF/dtheta`` by a
 vector-Jacobian product of the same residual.
 
-Forward solvers live in :mod:`lmpcil.mpc.backends` (OSQP, any qpsolvers name), and so do the
-cross-check backward methods (OSQP's adjoint, cvxpylayers).
+Forward solvers live in :mod:`lmpcil.mpc.backends` (DAQP, OSQP, any qpsolvers name, a torch
+interior point); the cross-check backward methods (OSQP's adjoint, cvxpylayers), which use
+this module, in :mod:`lmpcil.mpc.diff`.
 """
 
 from __future__ import annotations
@@ -38,8 +39,9 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from ..errors import SolverError
-from .backends.solvers import DAQPBackend, QPBackend, RawSolution
+from .backends.base import QPBackend, RawSolution
+from .backends.solvers import DAQPBackend
+from .errors import SolverError
 
 
 @dataclass(frozen=True)

@@ -42,7 +42,7 @@ def kinematic_car_ode(track, wheelbase: float = WHEELBASE):
     def ode(x, u, p, mx):
         s, d, th, v, delta = mx.unstack(x)
         a, delta_dot = mx.unstack(u)
-        kappa = mx.curvature(track, s)
+        kappa = mx.piecewise_linear(track.curvature_table, s)
         s_dot = v * mx.cos(th) / (1.0 - kappa * d)
         return mx.stack(
             [s_dot, v * mx.sin(th), v * mx.tan(delta) / wheelbase - kappa * s_dot, a, delta_dot]

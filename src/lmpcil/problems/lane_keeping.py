@@ -13,42 +13,37 @@ Problem solved at every call, per batch element (state and input as in :mod:`lmp
 ``W_d, dbar, W_th, W_dd`` (``W_N = 0``); D2 learns ``dbar_N`` from an MLP of the look-ahead
 curvature. :func:`lane_keeping_problem` is the declaration (it uses nothing but
 :mod:`lmpcil.mpc`); :class:`QPMPC` is :class:`~lmpcil.mpc.LinearizedMPC` on it with the
-paper's configuration object :class:`MPCConfig`.
+paper's configuration object :class:`LaneKeepingConfig` (which holds the layer's own
+:class:`~lmpcil.mpc.LayerConfig`); :class:`LaneKeepingNLP` is :class:`~lmpcil.mpc.NLPMPC` on it.
 
-Soft lane constraints (``MPCConfig(soft=True)``): each lane row gets a slack ``e_k >= 0`` with
-cost ``rho1 sum e_k + rho2/2 sum e_k^2`` (exact L1 penalty: with ``rho1`` above the largest
-lane dual, the slack is zero whenever the hard problem is feasible); ``info.slack`` reports the
-slack per element and step.
+Soft lane constraints (``LaneKeepingConfig(soft=True)``): each lane row gets a slack
+``e_k >= 0`` with cost ``rho1 sum e_k + rho2/2 sum e_k^2`` (exact L1 penalty: with ``rho1``
+above the largest lane dual, the slack is zero whenever the hard problem is feasible);
+``info.slack`` reports the slack per element and step.
 """
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import torch
 
+from .. import paper
 from ..errors import InvalidInputError, UnknownOptionError
-from ..model import FrenetBicycle, VehicleParams, frenet_bicycle_ode
 from ..mpc.condense import CondensedQP
 from ..mpc.layer import LayerConfig, LinearizedMPC, MPCResult
+from ..mpc.nlp import NLPMPC
 from ..mpc.problem import LSQ, Box, Dynamics, MPCProblem, Parameter, Soft
 from ..mpc.problem import Parametrization as _Parametrization
-from ..mpc.qp import ActiveSetRule
+from ..vehicle import FrenetBicycle, VehicleParams
+from ..vehicle.model import frenet_bicycle_ode
 
-STATES = ("vy", "r", "s", "d", "th", "delta")
-INPUTS = ("delta_dot",)
-PARAM_NAMES = ("W_d", "dbar", "W_th", "W_dd", "W_N", "dbar_N", "lane_margin", "stiffness_scale")
-PARAM_DEFAULTS = {
-    "W_d": 1.0,
-    "dbar": 0.0,
-    "W_th": 1.0,
-    "W_dd": 1.0,
-    "W_N": 0.0,
-    "dbar_N": 0.0,
-    "lane_margin": 0.0,
-    "stiffness_scale": 1.0,
-}
+STATES = paper.STATES
+INPUTS = paper.INPUTS
+PARAM_NAMES = paper.PARAM_NAMES
+PARAM_DEFAULTS = paper.PARAM_DEFAULTS
 PARAM_DOCS = {
     "W_d": "lateral-offset weight",
     "dbar": "offset reference [m]",
@@ -91,9 +86,6 @@ class LaneKeepingParametrization(_Parametrization):
         return self.bind(paper_parameters()).resolve(theta, batch)
 
 
-Parametrization = LaneKeepingParametrization
-
-
 def paper_parameters(learnable: tuple[str, ...] = DEFAULT_LEARNABLE) -> tuple[Parameter, ...]:
     """The 8 parameters of the paper's problem (scalars, defaults :data:`PARAM_DEFAULTS`)."""
     return tuple(
@@ -105,68 +97,92 @@ def paper_parameters(learnable: tuple[str, ...] = DEFAULT_LEARNABLE) -> tuple[Pa
 
 
 @dataclass(frozen=True)
-class MPCConfig:
-    """Configuration of :class:`QPMPC` (the paper's problem and how it is solved).
+class LaneKeepingConfig:
+    """Configuration of :class:`QPMPC` and :class:`LaneKeepingNLP`: the paper's problem, and the
+    layer's configuration for how it is solved.
 
     Attributes
     ----------
     lane_width : float
-        Lane width ``w`` [m] (constraint ``|d| <= w/2 - margin``).
+        Lane width ``w`` [m] (constraint ``|d| <= w/2 - margin``; default D1's,
+        :data:`lmpcil.paper.DEFAULT_LANE_WIDTH`).
     horizon : int
         ``N``, number of steps of ``dt``.
     dt : float
         Sample time [s].
-    solver, solver_options, diff, sqp_iters, sqp_tol, warm_start, active_set, warm_active_set,
-    warm_rounds
-        As :class:`lmpcil.mpc.LayerConfig`.
     soft : bool
         Soft lane constraints (L1 + quadratic slack penalty) instead of hard ones.
     soft_l1, soft_l2 : float
         Slack penalty weights ``rho1``, ``rho2``.
+    layer : LayerConfig
+        How the layer solves and differentiates (solver, ``diff``, SQP, warm starts): the
+        generic :class:`lmpcil.mpc.LayerConfig`, whose own checks apply.
+
+    Example
+    -------
+    >>> from lmpcil.mpc import LayerConfig
+    >>> cfg = LaneKeepingConfig(lane_width=4.5, layer=LayerConfig(solver="osqp", sqp_iters=3))
     """
 
-    lane_width: float = 4.5
-    horizon: int = 20
-    dt: float = 0.1
-    solver: str | None = None
-    solver_options: Mapping[str, float] = field(default_factory=dict)
-    diff: str = "kkt"
-    sqp_iters: int = 1
-    sqp_tol: float = 1e-8
+    lane_width: float = paper.DEFAULT_LANE_WIDTH
+    horizon: int = paper.HORIZON
+    dt: float = paper.DT
     soft: bool = False
     soft_l1: float = 1e3
     soft_l2: float = 10.0
-    warm_start: bool = True
-    active_set: ActiveSetRule = field(default_factory=ActiveSetRule)
-    warm_active_set: bool = True
-    warm_rounds: int = 3
+    layer: LayerConfig = field(default_factory=LayerConfig)
 
     def __post_init__(self) -> None:
-        solver = self.layer_config().solver  # the generic checks (diff method, solver), first
-        if self.horizon < 1:
-            raise InvalidInputError(f"horizon must be >= 1, got {self.horizon}")
+        if not isinstance(self.layer, LayerConfig):
+            raise InvalidInputError(
+                f"layer must be a lmpcil.mpc.LayerConfig, got {type(self.layer).__name__}"
+            )
+        if isinstance(self.horizon, bool) or not isinstance(self.horizon, int) or self.horizon < 1:
+            raise InvalidInputError(f"horizon must be an integer >= 1, got {self.horizon!r}")
         if not self.lane_width > 0:
             raise InvalidInputError(f"lane_width must be > 0, got {self.lane_width}")
-        if self.diff == "cvxpylayers" and self.soft:
-            raise InvalidInputError(
-                "diff='cvxpylayers' supports hard lane constraints only; use diff='kkt' with "
-                "soft=True"
-            )
-        object.__setattr__(self, "solver", solver)  # None -> the default
+        if not self.dt > 0:
+            raise InvalidInputError(f"dt must be > 0, got {self.dt}")
 
-    def layer_config(self) -> LayerConfig:
-        """The solver part, as the generic layer's configuration."""
-        return LayerConfig(
-            self.solver,
-            self.solver_options,
-            self.diff,
-            self.sqp_iters,
-            self.sqp_tol,
-            self.warm_start,
-            self.active_set,
-            self.warm_active_set,
-            self.warm_rounds,
+    def soft_constraint(self) -> Soft | bool:
+        """The lane rows' :class:`~lmpcil.mpc.Soft` penalty, or False when they are hard."""
+        return Soft(self.soft_l1, self.soft_l2) if self.soft else False
+
+    def problem(self, track, vehicle: VehicleParams | None = None) -> MPCProblem:
+        """:func:`lane_keeping_problem` for ``track`` and ``vehicle`` with these settings."""
+        return lane_keeping_problem(
+            track, vehicle, self.lane_width, self.horizon, self.dt, self.soft_constraint()
         )
+
+
+_LAYER_FIELDS = tuple(f.name for f in fields(LayerConfig))
+_PROBLEM_FIELDS = tuple(f.name for f in fields(LaneKeepingConfig) if f.name != "layer")
+
+
+def MPCConfig(**options) -> LaneKeepingConfig:  # noqa: N802 - the deprecated class name
+    """Deprecated alias (for one release) of :class:`LaneKeepingConfig`.
+
+    Takes the old flat keywords -- the problem's (``lane_width``, ``horizon``, ``dt``,
+    ``soft``, ``soft_l1``, ``soft_l2``) and the layer's (``solver``, ``diff``, ``sqp_iters``,
+    ...) -- matched by name, and returns the equivalent ``LaneKeepingConfig(...,
+    layer=LayerConfig(...))`` with a :class:`DeprecationWarning`.
+    """
+    warnings.warn(
+        "MPCConfig is deprecated and will be removed in lmpcil 0.4: use "
+        "LaneKeepingConfig(lane_width=..., layer=LayerConfig(solver=..., diff=...))",
+        DeprecationWarning,
+        stacklevel=2,
+    )
+    unknown = sorted(set(options) - set(_LAYER_FIELDS) - set(_PROBLEM_FIELDS))
+    if unknown:
+        raise InvalidInputError(
+            f"MPCConfig got unknown option(s) {unknown}; the problem's are "
+            f"{list(_PROBLEM_FIELDS)}, the layer's {list(_LAYER_FIELDS)}"
+        )
+    layer = LayerConfig(**{k: v for k, v in options.items() if k in _LAYER_FIELDS})
+    return LaneKeepingConfig(
+        **{k: v for k, v in options.items() if k in _PROBLEM_FIELDS}, layer=layer
+    )
 
 
 def _half_width(lane_width: float):
@@ -174,7 +190,9 @@ def _half_width(lane_width: float):
     return (lambda p: -(half - p["lane_margin"])), (lambda p: half - p["lane_margin"])
 
 
-def lane_keeping_dynamics(track, vehicle: VehicleParams | None = None, dt: float = 0.1) -> Dynamics:
+def lane_keeping_dynamics(
+    track, vehicle: VehicleParams | None = None, dt: float = paper.DT
+) -> Dynamics:
     """The Frenet bicycle (RK4, ``dt``) as a declared model with analytic Jacobians.
 
     The parameter ``stiffness_scale`` enters the tire coefficients.
@@ -198,9 +216,9 @@ def lane_keeping_dynamics(track, vehicle: VehicleParams | None = None, dt: float
 def lane_keeping_problem(
     track,
     vehicle: VehicleParams | None = None,
-    lane_width: float = 4.5,
-    horizon: int = 20,
-    dt: float = 0.1,
+    lane_width: float = paper.DEFAULT_LANE_WIDTH,
+    horizon: int = paper.HORIZON,
+    dt: float = paper.DT,
     soft: bool | Soft = False,
     learnable: tuple[str, ...] = DEFAULT_LEARNABLE,
 ) -> MPCProblem:
@@ -262,10 +280,14 @@ class QPMPC(LinearizedMPC):
         The road (``kappa(s)``), e.g. :func:`lmpcil.track.load_track`.
     vehicle : VehicleParams
         The car; its steering limits give the box constraints.
-    config : MPCConfig
-        Horizon, lane width, solver, differentiation method, SQP and soft-constraint options.
+    config : LaneKeepingConfig
+        Horizon, lane width and soft-constraint options, and the layer's configuration
+        (solver, differentiation method, SQP).
     parametrization : Parametrization
-        Which parameters ``theta`` carries (the rest are fixed).
+        Which parameters ``theta`` carries (the rest are fixed): a
+        :class:`lmpcil.mpc.Parametrization` (names checked against the problem's when bound)
+        or a :class:`LaneKeepingParametrization` (checked when built; default: learnable
+        ``W_d, dbar, W_th, W_dd``).
 
     Call
     ----
@@ -283,7 +305,7 @@ class QPMPC(LinearizedMPC):
         NaN/inf or wrongly shaped ``x0`` / ``theta``.
     InfeasibleError
         Hard lane constraints cannot be met (names batch index, state and rows); use
-        ``MPCConfig(soft=True)`` to degrade gracefully instead.
+        ``LaneKeepingConfig(soft=True)`` to degrade gracefully instead.
 
     Example
     -------
@@ -299,26 +321,76 @@ class QPMPC(LinearizedMPC):
         self,
         track,
         vehicle: VehicleParams | None = None,
-        config: MPCConfig | None = None,
+        config: LaneKeepingConfig | None = None,
         parametrization: _Parametrization | None = None,
     ):
         self.vehicle = vehicle or VehicleParams()
-        self.config = config or MPCConfig()
+        self.config = _check_config(config)
         cfg = self.config
-        soft = Soft(cfg.soft_l1, cfg.soft_l2) if cfg.soft else False
-        problem = lane_keeping_problem(
-            track, self.vehicle, cfg.lane_width, cfg.horizon, cfg.dt, soft
+        super().__init__(
+            cfg.problem(track, self.vehicle),
+            cfg.layer,
+            parametrization or LaneKeepingParametrization(),
         )
-        super().__init__(problem, cfg.layer_config(), parametrization or Parametrization())
         self.model = FrenetBicycle(self.vehicle, track, cfg.dt)
         self.track = track
 
     def _soft_hint(self) -> str:
-        return "use MPCConfig(soft=True) to allow slack."
+        return "use LaneKeepingConfig(soft=True) to allow slack."
+
+
+def _check_config(config) -> LaneKeepingConfig:
+    if config is None:
+        return LaneKeepingConfig()
+    if not isinstance(config, LaneKeepingConfig):
+        raise InvalidInputError(
+            f"config must be a LaneKeepingConfig, got {type(config).__name__} (a "
+            "LayerConfig goes inside it: LaneKeepingConfig(layer=LayerConfig(...)))"
+        )
+    return config
+
+
+class LaneKeepingNLP(NLPMPC):
+    """The paper's lane-keeping MPC as an NLP (CasADi; extra ``nlp``): ``mpc(x0, theta)``.
+
+    :class:`~lmpcil.mpc.NLPMPC` on :func:`lane_keeping_problem`, the same declaration that
+    :class:`QPMPC` linearizes. ``config`` gives the horizon, ``dt``, lane width, soft lane rows
+    and, through its ``layer``, the warm start and the active-set rule of the backward pass
+    (the QP-only fields ``solver``, ``diff``, ``sqp_iters`` do not apply). The remaining
+    keywords (``solver="ipopt" | "sqpmethod"``, ``tol``, ``max_iter``, ``polish``,
+    ``accept_tol``, ``solver_options``) are :class:`~lmpcil.mpc.NLPMPC`'s.
+    """
+
+    def __init__(
+        self,
+        track,
+        vehicle: VehicleParams | None = None,
+        config: LaneKeepingConfig | None = None,
+        parametrization: _Parametrization | None = None,
+        **options,
+    ):
+        vehicle = vehicle or VehicleParams()
+        cfg = _check_config(config)
+        super().__init__(
+            cfg.problem(track, vehicle),
+            cfg.layer,
+            parametrization or LaneKeepingParametrization(),
+            **options,
+        )
+        self.config = cfg
+        self.vehicle = vehicle
+        self.track = track
+        self.model = FrenetBicycle(vehicle, track, cfg.dt)
+
+    def _infeasible_hint(self) -> str:
+        return (
+            "the hard lane constraints cannot be met from this state (use "
+            "LaneKeepingConfig(soft=True))"
+        )
 
 
 def condense(
-    model: FrenetBicycle, x0, xbar, ubar, p, cfg: MPCConfig, vehicle: VehicleParams
+    model: FrenetBicycle, x0, xbar, ubar, p, cfg: LaneKeepingConfig, vehicle: VehicleParams
 ) -> CondensedQP:
     """The paper's condensed QP at ``(xbar, ubar)`` (differentiable in ``x0`` and ``p``).
 
@@ -329,9 +401,8 @@ def condense(
     from ..mpc.condense import CompiledProblem
     from ..mpc.condense import condense as _condense
 
-    soft = Soft(cfg.soft_l1, cfg.soft_l2) if cfg.soft else False
     problem = lane_keeping_problem(
-        model.track, vehicle, cfg.lane_width, cfg.horizon, model.dt, soft
+        model.track, vehicle, cfg.lane_width, cfg.horizon, model.dt, cfg.soft_constraint()
     )
     return _condense(CompiledProblem(problem), x0, xbar, ubar, p)
 
@@ -343,9 +414,10 @@ __all__ = [
     "PARAM_NAMES",
     "STATES",
     "LaneKeepingParametrization",
+    "LaneKeepingConfig",
+    "LaneKeepingNLP",
     "MPCConfig",
     "MPCResult",
-    "Parametrization",
     "QPMPC",
     "condense",
     "lane_keeping_dynamics",

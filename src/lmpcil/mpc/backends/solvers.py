@@ -7,37 +7,12 @@ infeasibility certificates); :func:`lmpcil.mpc.qp.solve_batch` then polishes and
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 
-from ...errors import UnknownOptionError
-
-
-@dataclass
-class RawSolution:
-    """What a backend returns, numpy, per batch element."""
-
-    x: np.ndarray  # (B, n)
-    y: np.ndarray  # (B, m)
-    status: list[str]
-    iterations: np.ndarray  # (B,)
-    infeasible_rows: list[np.ndarray] = field(default_factory=list)  # per element: row indices
-    solvers: list | None = None  # the solver objects, for backends that keep them (OSQP)
-
-
-class QPBackend(Protocol):
-    """A forward solver: ``solve(H, g, C, l, u) -> RawSolution`` on numpy arrays (batch first).
-
-    ``status`` entries are ``"solved"``, ``"infeasible"`` or another solver message.
-    """
-
-    name: str
-
-    def solve(self, H, g, C, lower, upper) -> RawSolution: ...
-
-    def reset(self) -> None: ...
+from ..errors import UnknownOptionError
+from .base import QPBackend, RawSolution
 
 
 class OSQPBackend:
@@ -249,25 +224,10 @@ class DAQPBackend:
         return RawSolution(xs, ys, status, iters, certs)
 
 
-def make_backend(solver: str, **options) -> QPBackend:
-    """The forward solver named ``solver``: ``"osqp"`` (persistent), ``"torch"`` (batched
-    interior point in torch, :mod:`lmpcil.mpc.backends.torch_ipm`) or a qpsolvers name."""
-    if solver == "osqp":
-        return OSQPBackend(**options)
-    if solver == "torch":
-        from .torch_ipm import TorchIPMBackend
-
-        return TorchIPMBackend(**options)
-    if solver == "daqp":
-        return DAQPBackend(**options)
-    return QpsolversBackend(solver, **options)
-
-
 __all__ = [
     "DAQPBackend",
     "OSQPBackend",
     "QPBackend",
     "QpsolversBackend",
     "RawSolution",
-    "make_backend",
 ]

@@ -155,10 +155,10 @@ class TorchIPMBackend:
         return ipm_solve(H, g, C, lower, upper, self.tol, self.max_iter)
 
     def solve(self, H, g, C, lower, upper):
-        """numpy in, :class:`~lmpcil.mpc.backends.solvers.RawSolution` out (for generic use)."""
+        """numpy in, :class:`~lmpcil.mpc.backends.base.RawSolution` out (for generic use)."""
         import numpy as np
 
-        from .solvers import RawSolution
+        from .base import RawSolution
 
         sol = self.solve_torch(
             *(torch.as_tensor(a, dtype=torch.float64) for a in (H, g, C, lower, upper))

@@ -53,8 +53,8 @@ import traceback
 from dataclasses import fields, replace
 from pathlib import Path
 
-from ._io import write_json, write_text
-from .errors import InvalidInputError, LmpcilError
+from .._io import write_json, write_text
+from ..errors import InvalidInputError, LmpcilError
 
 SPECIAL_KEYS = ("laps", "experiment", "data")
 SWEEP_KEYS = (
@@ -70,7 +70,7 @@ SWEEP_KEYS = (
 
 
 def _setting_names() -> set[str]:
-    from .experiments import ExperimentSettings
+    from .settings import ExperimentSettings
 
     return {f.name for f in fields(ExperimentSettings)}
 
@@ -128,8 +128,8 @@ def load_config(path: str | Path) -> dict:
             raise InvalidInputError(
                 f"sweep config {path}: [grid] {k} must be a non-empty list, got {v!r}"
             )
-    from .experiments import EXPERIMENTS
-    from .plant import PLANTS
+    from ..vehicle import PLANTS
+    from .settings import EXPERIMENTS
 
     for kind in grid.get("experiment", [sweep["experiment"]]):
         if kind not in EXPERIMENTS:
@@ -143,7 +143,7 @@ def load_config(path: str | Path) -> dict:
             raise InvalidInputError(
                 f"sweep config {path}: [sweep] track must be a file name, got {sweep['track']!r}"
             )
-        from .track import load_track
+        from ..road import load_track
 
         load_track(sweep["track"])  # a bad track file fails here, not in every point
         sweep["track"] = str(Path(sweep["track"]).resolve())  # workers may start elsewhere
@@ -166,8 +166,8 @@ def grid_points(config: dict) -> list[dict]:
 def _check_tracks(config: dict) -> None:
     """Refuse, before any point runs, data recorded on another road than the sweep's track
     (data that cannot be loaded is left to its points, which record the error)."""
-    from .demos import SHIPPED_DEMOS, check_dataset_track, dataset_dir, load_dataset
-    from .track import load_track
+    from ..human import SHIPPED_DEMOS, check_dataset_track, dataset_dir, load_dataset
+    from ..road import load_track
 
     sweep, grid = config["sweep"], config["grid"]
     track = load_track(sweep["track"])
@@ -187,16 +187,19 @@ def run_point(config: dict, point: dict, runs_dir: str | Path) -> dict:
     """Train and evaluate one grid point into ``runs_dir/<name>`` (atomically); its row."""
     import torch
 
-    from .demos import dataset_dir, load_dataset
-    from .experiments import ExperimentSettings, evaluate, parse_laps, save_run, train_experiment
-    from .track import load_track
+    from ..human import dataset_dir, load_dataset
+    from ..road import load_track
+    from .evaluation import evaluate
+    from .runs import save_run
+    from .settings import ExperimentSettings, parse_laps
+    from .training import train_experiment
 
     torch.set_num_threads(1)
     sweep, values = config["sweep"], dict(point["values"])
     kind = values.pop("experiment", sweep["experiment"])
     data = values.pop("data", sweep["data"])
     if data is None:
-        from .demos import SHIPPED_DEMOS
+        from ..human import SHIPPED_DEMOS
 
         data = SHIPPED_DEMOS
     laps = values.pop("laps", "1-2")
@@ -385,7 +388,7 @@ def _plot(config: dict, rows: list[dict], path: Path) -> None:
     import numpy as np
     from matplotlib.figure import Figure
 
-    from .plots import save_figure
+    from ..plots import save_figure
 
     metric = config["sweep"]["metric"]
     keys, groups = _group(config, rows)

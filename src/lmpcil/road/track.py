@@ -1,8 +1,9 @@
 """Closed laps and open roads described by a piecewise-linear curvature profile.
 
-A :class:`Track` is a sequence of :class:`Segment` objects (straights, clothoids and circular
-arcs) whose curvature ``kappa(s)`` is continuous and piecewise linear in the arc length ``s``.
-Everything else (heading, centerline, Frenet <-> Cartesian maps) is derived from that profile.
+A :class:`Track` is a sequence of :class:`~lmpcil.road.geometry.Segment` objects (straights,
+clothoids and circular arcs) whose curvature ``kappa(s)`` is continuous and piecewise linear
+in the arc length ``s``. Everything else (heading, centerline, Frenet <-> Cartesian maps)
+is derived from that profile.
 
 Conventions (shared by the whole package)
 -----------------------------------------
@@ -17,39 +18,8 @@ Conventions (shared by the whole package)
   road continues as the circular arc (or straight) of its end curvature, so a prediction
   horizon that looks past the end still sees a smooth road.
 
-Track file format (``.json``)
------------------------------
-A track is stored as a UTF-8 JSON object with the following keys::
-
-    {
-      "format": "lmpcil-track",          # required, exactly this string
-      "version": 1,                       # required, integer, only 1 is supported
-      "name": "paper",                    # optional string (default: the file stem)
-      "description": "...",               # optional free text
-      "units": {"length": "m", "curvature": "1/m", "angle": "rad"},   # optional, these values
-      "start": {"x": 0.0, "y": 0.0, "psi": 0.0},                      # optional start pose
-      "closed": true,                     # optional, default true; false declares an open road
-      "segments": [                       # required, non-empty list, in driving order
-        {"kind": "straight", "length": 100.0, "kappa_start": 0.0, "kappa_end": 0.0},
-        {"kind": "clothoid", "length": 20.0,  "kappa_start": 0.0, "kappa_end": 0.01},
-        {"kind": "arc",      "length": 50.0,  "kappa_start": 0.01, "kappa_end": 0.01},
-        ...
-      ]
-    }
-
-``kind`` is one of ``"straight"`` (both curvatures 0), ``"clothoid"`` (curvature linear from
-``kappa_start`` to ``kappa_end``) or ``"arc"`` (``kappa_start == kappa_end``). ``length`` is
-in metres and must be positive; curvatures are in 1/m. Consecutive segments (including the
-last -> first wrap-around of a closed lap) must have matching curvature. A closed lap must
-close: its end point within :data:`CLOSURE_GAP_M` of the start and its total heading change
-within :data:`CLOSURE_HEADING_RAD` of a whole number of turns. An open road
-(``"closed": false``) has neither requirement and is never wrapped. Unknown keys are rejected.
-:meth:`Track.load` raises :class:`~lmpcil.errors.DataFormatError` naming the file and the
-offending field for any violation.
-
-The shipped track (``data/track.json``) is :func:`paper_track`, a 1200 m closed lap with seven
-curves modelled after the test track of Acerbo et al. (2022); ``scripts/design_track.py``
-regenerates its closing parameters.
+The file format (``.json``) is read and checked by :mod:`lmpcil.road.schema`; the paper's
+lap and other layouts are built in :mod:`lmpcil.road.layouts`.
 """
 
 from __future__ import annotations
@@ -57,177 +27,48 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 
-from ._validate import DTYPE, as_tensor, check_finite
-from .errors import DataFormatError, InvalidInputError, MissingFileError
+from ..errors import InvalidInputError
+from ..mpc._validate import DTYPE, as_tensor, check_finite
+from ..mpc.ops import PiecewiseLinear
+from .schema import check_closure, read_track_file, track_to_dict
 
 if TYPE_CHECKING:  # pragma: no cover
-    from matplotlib.axes import Axes
-    from matplotlib.figure import Figure
+    pass
+from .geometry import Curve, Segment
 
-__all__ = [
-    "SEGMENT_KINDS",
-    "Curve",
-    "Segment",
-    "Track",
-    "build_curve_track",
-    "load_track",
-    "paper_track",
-    "plot_track",
-    "DEFAULT_LOOKAHEAD",
-    "FORMAT_NAME",
-    "FORMAT_VERSION",
-    "SHIPPED_TRACK",
-    "CLOSURE_GAP_M",
-    "CLOSURE_HEADING_RAD",
-]
-
-SEGMENT_KINDS: tuple[str, ...] = ("straight", "clothoid", "arc")
-FORMAT_NAME = "lmpcil-track"
-FORMAT_VERSION = 1
 #: Default look-ahead distances (m) of :meth:`Track.lookahead`: 0, 5, ..., 30.
 DEFAULT_LOOKAHEAD: tuple[float, ...] = (0.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0)
-UNITS = {"length": "m", "curvature": "1/m", "angle": "rad"}
+
 
 _CONTINUITY_TOL = 1e-9
-_KIND_TOL = 1e-12
+
+
 _TABLE_STEP = 0.25  # m, spacing of the centerline table
+
+
 _SEARCH_WINDOW = 20.0  # m, local search half-width of to_frenet when s_guess is given
+
+
 _SEARCH_STRIDE = 4  # to_frenet searches every 4th table point (~1 m), then refines
+
+
 _NEWTON_ITERS = 2
+
+
 _STRAIGHT_KAPPA = 1e-12  # 1/m: an open road's end this straight continues as a straight line
+
+
 _CHUNK = 2048  # points per block in the global projection search
+
 
 # 6-point Gauss-Legendre rule on [-1, 1] (exact for polynomials of degree <= 11).
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(6)
-
-_DATA_DIR = Path(__file__).resolve().parents[2] / "data"
-SHIPPED_TRACK = _DATA_DIR / "track.json"
-
-
-# --------------------------------------------------------------------------------------------
-# Segment
-# --------------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class Segment:
-    """One piece of a track with a linear curvature profile.
-
-    Parameters
-    ----------
-    kind : {"straight", "clothoid", "arc"}
-        Segment type.
-    length : float
-        Arc length of the segment (m), finite and > 0.
-    kappa_start, kappa_end : float
-        Curvature (1/m, > 0 is a left turn) at the start and end of the segment. Straights must
-        have both equal to 0, arcs must have them equal; a clothoid varies linearly between them.
-
-    Raises
-    ------
-    InvalidInputError
-        If any of the rules above is violated.
-    """
-
-    kind: str
-    length: float
-    kappa_start: float = 0.0
-    kappa_end: float = 0.0
-
-    def __post_init__(self) -> None:
-        if self.kind not in SEGMENT_KINDS:
-            raise InvalidInputError(
-                f"segment kind must be one of {SEGMENT_KINDS}, got {self.kind!r}"
-            )
-        for field in ("length", "kappa_start", "kappa_end"):
-            value = getattr(self, field)
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)):
-                raise InvalidInputError(
-                    f"segment {field} must be a real number, got {type(value).__name__}"
-                )
-            if not math.isfinite(float(value)):
-                raise InvalidInputError(f"segment {field} must be finite, got {value}")
-            object.__setattr__(self, field, float(value))
-        if self.length <= 0.0:
-            raise InvalidInputError(f"segment length must be > 0, got {self.length}")
-        if self.kind == "straight" and (
-            abs(self.kappa_start) > _KIND_TOL or abs(self.kappa_end) > _KIND_TOL
-        ):
-            raise InvalidInputError(
-                "a straight segment must have kappa_start = kappa_end = 0, got "
-                f"{self.kappa_start}, {self.kappa_end}"
-            )
-        if self.kind == "arc" and abs(self.kappa_start - self.kappa_end) > _KIND_TOL:
-            raise InvalidInputError(
-                "an arc segment must have kappa_start == kappa_end, got "
-                f"{self.kappa_start}, {self.kappa_end}"
-            )
-
-    @property
-    def heading_change(self) -> float:
-        """Integral of the curvature over the segment (rad)."""
-        return 0.5 * (self.kappa_start + self.kappa_end) * self.length
-
-    @property
-    def slope(self) -> float:
-        """Curvature rate d kappa / d s over the segment (1/m^2)."""
-        return (self.kappa_end - self.kappa_start) / self.length
-
-    def to_dict(self) -> dict[str, Any]:
-        """Return the JSON representation of the segment."""
-        return {
-            "kind": self.kind,
-            "length": self.length,
-            "kappa_start": self.kappa_start,
-            "kappa_end": self.kappa_end,
-        }
-
-
-@dataclass(frozen=True)
-class Curve:
-    """Summary of one curve (a maximal run of non-straight segments) of a track.
-
-    Attributes
-    ----------
-    number : int
-        1-based curve number in driving order.
-    s_start, s_end : float
-        Arc length at which the curve begins and ends (m); ``s_start`` is negative when the
-        curve wraps over the start line.
-    kappa_peak : float
-        Signed curvature of largest magnitude in the curve (1/m).
-    arc_length : float
-        Length of the constant-curvature (arc) part (m).
-    heading_change : float
-        Integral of the curvature over the curve (rad).
-    """
-
-    number: int
-    s_start: float
-    s_end: float
-    kappa_peak: float
-    arc_length: float
-    heading_change: float
-
-    @property
-    def direction(self) -> str:
-        """``"left"`` or ``"right"``."""
-        return "left" if self.kappa_peak > 0 else "right"
-
-    @property
-    def radius(self) -> float:
-        """Minimum radius of the curve, ``1 / |kappa_peak|`` (m)."""
-        return 1.0 / abs(self.kappa_peak)
-
-    @property
-    def length(self) -> float:
-        """Total curve length including the clothoid transitions (m)."""
-        return self.s_end - self.s_start
 
 
 # --------------------------------------------------------------------------------------------
@@ -377,6 +218,11 @@ class Track:
                 "l_ka": pk0 - psl * base,
             }
         )
+        # the curvature as the layer's generic lookup table (the MPC model's mx namespace,
+        # the NumPy fast paths and CasADi all evaluate this one table)
+        self.curvature_table = PiecewiseLinear(
+            inner, base, pk0, psl, period=self._length if self.closed else None
+        )
 
     def _tensors(self, device: torch.device) -> dict[str, torch.Tensor]:
         """Knot and table tensors on ``device`` (built once per device)."""
@@ -480,33 +326,21 @@ class Track:
         """:meth:`curvature` of a float64 tensor without the finiteness check.
 
         Safe under :mod:`torch.func` transforms (``vmap``, ``jacfwd``), which cannot run the
-        check's data-dependent branch; used by the model namespace :mod:`lmpcil.mpc.ops`.
+        check's data-dependent branch: :attr:`curvature_table` evaluated in torch.
         """
-        sm, idx, T = self._locate(s)
-        flat = idx.reshape(-1)  # index_select batches under vmap (take has no batching rule)
-        ka = torch.index_select(T["l_ka"], 0, flat).reshape(idx.shape)
-        slope = torch.index_select(T["l_slope"], 0, flat).reshape(idx.shape)
-        return ka + slope * sm
+        return self.curvature_table.torch(s)[0]
 
     def curvature_and_slope_unchecked(self, s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(kappa(s), dkappa/ds)`` of a float64 tensor with one segment search, unchecked
         (the models' inner loops call it with states validated upstream)."""
-        sm, idx, T = self._locate(s)
-        flat = idx.reshape(-1)
-        ka = torch.index_select(T["l_ka"], 0, flat).reshape(idx.shape)
-        slope = torch.index_select(T["l_slope"], 0, flat).reshape(idx.shape)
-        return ka + slope * sm, slope
+        return self.curvature_table.torch(s)
 
     def curvature_and_slope_numpy(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(kappa(s), dkappa/ds)`` of a float64 NumPy array, unchecked: the same tables and
+        """``(kappa(s), dkappa/ds)`` of a float64 NumPy array, unchecked: the same table and
         segment search as :meth:`curvature_and_slope_unchecked`, for the no-autograd fast
         paths of the models and the plant (NumPy's per-call cost on tiny arrays is a fraction
         of torch's)."""
-        inner, ka, slope = self._np["l_inner"], self._np["l_ka"], self._np["l_slope"]
-        sm = np.remainder(s, self._length) if self.closed else s
-        idx = np.searchsorted(inner, sm, side="right")
-        sl = slope[idx]
-        return ka[idx] + sl * sm, sl
+        return self.curvature_table.numpy(s)
 
     def curvature_derivative(self, s: Any) -> torch.Tensor:
         """Curvature rate ``d kappa / d s`` (1/m^2), piecewise constant, same shape as ``s``.
@@ -888,16 +722,8 @@ class Track:
 
     # ---- persistence -----------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
-        """Return the JSON-ready description (see the module docstring)."""
-        return {
-            "format": FORMAT_NAME,
-            "version": FORMAT_VERSION,
-            "name": self.name,
-            "units": dict(UNITS),
-            "start": {"x": self.x0, "y": self.y0, "psi": self.psi0},
-            **({} if self.closed else {"closed": False}),
-            "segments": [seg.to_dict() for seg in self._segments],
-        }
+        """Return the JSON-ready description (format: :mod:`lmpcil.road.schema`)."""
+        return track_to_dict(self.name, (self.x0, self.y0, self.psi0), self.closed, self._segments)
 
     def save(self, path: str | Path) -> Path:
         """Write the track as JSON (floats with full precision).
@@ -939,299 +765,23 @@ class Track:
         MissingFileError
             If the file does not exist (also a ``FileNotFoundError``).
         """
-        p = Path(path)
-        fname = str(p)
-
-        def fail(field: str, msg: str) -> DataFormatError:
-            return DataFormatError(f"track file {fname!r}: field {field!r}: {msg}")
-
-        if p.suffix.lower() != ".json":
-            raise DataFormatError(
-                f"track file {fname!r}: wrong file extension {p.suffix!r} (expected '.json')"
-            )
-        if not p.is_file():
-            raise MissingFileError(
-                f"track file {fname!r} does not exist; give a .json track file (format in "
-                "lmpcil.track), or leave the track out for the shipped lap"
-            )
-        text = p.read_text(encoding="utf-8")
+        spec = read_track_file(path)
         try:
-            data = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise DataFormatError(f"track file {fname!r}: not valid JSON ({exc})") from exc
-        if not isinstance(data, dict):
-            raise fail("<root>", f"must be a JSON object, got {type(data).__name__}")
-        allowed = {
-            "format",
-            "version",
-            "name",
-            "description",
-            "units",
-            "start",
-            "closed",
-            "segments",
-        }
-        extra = sorted(set(data) - allowed)
-        if extra:
-            raise fail(extra[0], f"unknown key; allowed keys are {sorted(allowed)}")
-        for key in ("format", "version", "segments"):
-            if key not in data:
-                raise fail(key, "missing required key")
-        if data["format"] != FORMAT_NAME:
-            raise fail("format", f"unknown format {data['format']!r}, expected {FORMAT_NAME!r}")
-        ver = data["version"]
-        if isinstance(ver, bool) or not isinstance(ver, int):
-            raise fail("version", f"must be an integer, got {type(ver).__name__}")
-        if ver != FORMAT_VERSION:
-            raise fail("version", f"unsupported version {ver}, expected {FORMAT_VERSION}")
-        name = data.get("name", p.stem)
-        if not isinstance(name, str):
-            raise fail("name", f"must be a string, got {type(name).__name__}")
-        if "description" in data and not isinstance(data["description"], str):
-            raise fail("description", "must be a string")
-        if "units" in data:
-            units = data["units"]
-            if not isinstance(units, dict):
-                raise fail("units", f"must be an object, got {type(units).__name__}")
-            for k, v in units.items():
-                if k not in UNITS:
-                    raise fail(f"units.{k}", f"unknown unit key; allowed {sorted(UNITS)}")
-                if v != UNITS[k]:
-                    raise fail(f"units.{k}", f"must be {UNITS[k]!r}, got {v!r}")
-
-        def number(obj: dict, key: str, field: str, default: float | None = None) -> float:
-            if key not in obj:
-                if default is None:
-                    raise fail(field, "missing required key")
-                return default
-            v = obj[key]
-            if isinstance(v, bool) or not isinstance(v, (int, float)):
-                raise fail(field, f"must be a number, got {type(v).__name__}")
-            if not math.isfinite(v):
-                raise fail(field, f"must be finite, got {v}")
-            return float(v)
-
-        start = data.get("start", {})
-        if not isinstance(start, dict):
-            raise fail("start", f"must be an object, got {type(start).__name__}")
-        for k in start:
-            if k not in ("x", "y", "psi"):
-                raise fail(f"start.{k}", "unknown key; allowed 'x', 'y', 'psi'")
-        x0 = number(start, "x", "start.x", 0.0)
-        y0 = number(start, "y", "start.y", 0.0)
-        psi0 = number(start, "psi", "start.psi", 0.0)
-
-        closed = data.get("closed", True)
-        if not isinstance(closed, bool):
-            raise fail(
-                "closed",
-                f"must be true (a closed lap) or false (an open road), got {closed!r}",
+            track = cls(
+                spec.segments,
+                name=spec.name,
+                x0=spec.x0,
+                y0=spec.y0,
+                psi0=spec.psi0,
+                closed=spec.closed,
             )
-        raw = data["segments"]
-        if not isinstance(raw, list):
-            raise fail("segments", f"must be a list, got {type(raw).__name__}")
-        if len(raw) == 0:
-            raise fail("segments", "must not be empty")
-        segs = []
-        seg_keys = ("kind", "length", "kappa_start", "kappa_end")
-        for i, item in enumerate(raw):
-            f = f"segments[{i}]"
-            if not isinstance(item, dict):
-                raise fail(f, f"must be an object, got {type(item).__name__}")
-            for k in item:
-                if k not in seg_keys:
-                    raise fail(f"{f}.{k}", f"unknown key; allowed {list(seg_keys)}")
-            if "kind" not in item:
-                raise fail(f"{f}.kind", "missing required key")
-            kind = item["kind"]
-            if not isinstance(kind, str):
-                raise fail(f"{f}.kind", f"must be a string, got {type(kind).__name__}")
-            if kind not in SEGMENT_KINDS:
-                raise fail(f"{f}.kind", f"unknown kind {kind!r}, expected one of {SEGMENT_KINDS}")
-            length = number(item, "length", f"{f}.length")
-            if length <= 0.0:
-                raise fail(f"{f}.length", f"must be > 0, got {length}")
-            ks = number(item, "kappa_start", f"{f}.kappa_start")
-            ke = number(item, "kappa_end", f"{f}.kappa_end")
-            try:
-                segs.append(Segment(kind, length, ks, ke))
-            except InvalidInputError as exc:
-                raise fail(f, str(exc)) from exc
-        try:
-            track = cls(segs, name=name, x0=x0, y0=y0, psi0=psi0, closed=closed)
         except InvalidInputError as exc:
-            raise fail("segments", str(exc)) from exc
-        gap, dpsi = track.closure_error()
-        if closed and (gap > CLOSURE_GAP_M or abs(dpsi) > CLOSURE_HEADING_RAD):
-            raise fail(
-                "segments",
-                (
-                    f"the lap does not close: its end point is {gap:.3g} m from the start and its "
-                    f"total heading change is {math.degrees(track.heading_change):.2f} deg "
-                    f"({math.degrees(dpsi):+.2f} deg from a whole number of turns); a track is a "
-                    f"closed lap (tolerances {CLOSURE_GAP_M} m, "
-                    f"{math.degrees(CLOSURE_HEADING_RAD):.2f} deg) and is driven periodically. "
-                    "Close the lap (e.g. with scripts/design_track.py) or add the missing "
-                    'segments, or, if this is an open road, say so with "closed": false'
-                    " (it is then driven once from start to end and never wraps)"
-                ),
-            )
+            raise spec.fail("segments", str(exc)) from exc
+        check_closure(track, spec)
         return track
 
 
-#: Largest end-point gap and heading residual a track file may have (:meth:`Track.load`).
-CLOSURE_GAP_M = 0.5
-CLOSURE_HEADING_RAD = 0.01
-
-
-# --------------------------------------------------------------------------------------------
-# The paper's track
-# --------------------------------------------------------------------------------------------
-#: Layout of :func:`paper_track`: per curve ``(direction, radius m, clothoid length m, arc
-#: length m)``. Generated by ``scripts/design_track.py``; the arc length of curve 7 and the
-#: straights before curves 1, 3 and 5 are solved so that the lap closes with length 1200 m.
-PAPER_CURVES: tuple[tuple[int, float, float, float], ...] = (
-    (+1, 200.0, 20.0, 85.0),  # 1: long gentle left
-    (+1, 72.0, 25.0, 95.0),  # 2: tight left
-    (-1, 150.0, 20.0, 45.0),  # 3: medium right
-    (+1, 70.0, 25.0, 170.0),  # 4: hairpin left
-    (-1, 85.0, 20.0, 25.0),  # 5: short tight right
-    (+1, 160.0, 15.0, 70.0),  # 6: gentle left
-    (+1, 68.0, 30.0, 88.1363627929738),  # 7: tightest left
-)
-#: Straight lengths (m) before curves 1..7 (the first one holds the start line at s = 0).
-PAPER_STRAIGHTS: tuple[float, ...] = (
-    51.184210921322794,
-    50.0,
-    49.21777349658052,
-    50.0,
-    31.46165278912277,
-    40.0,
-    40.0,
-)
-
-
-def build_curve_track(
-    straights: Sequence[float],
-    curves: Sequence[tuple[int, float, float, float]],
-    name: str = "track",
-) -> Track:
-    """Build a lap ``straight, curve, straight, curve, ...`` from a compact layout.
-
-    Parameters
-    ----------
-    straights : sequence of float
-        Straight lengths (m); ``straights[i]`` precedes curve ``i``. Zero-length straights are
-        skipped.
-    curves : sequence of (direction, radius, clothoid_length, arc_length)
-        ``direction`` is +1 (left) or -1 (right); each curve is clothoid in, arc, clothoid out.
-    name : str
-        Track name.
-
-    Returns
-    -------
-    Track
-    """
-    if len(straights) != len(curves):
-        raise InvalidInputError("need one straight per curve")
-    segs: list[Segment] = []
-    for ls, (sign, radius, lc, la) in zip(straights, curves, strict=True):
-        if sign not in (-1, 1):
-            raise InvalidInputError(f"curve direction must be +1 or -1, got {sign}")
-        k = sign / radius
-        if ls > 0:
-            segs.append(Segment("straight", ls, 0.0, 0.0))
-        segs.append(Segment("clothoid", lc, 0.0, k))
-        segs.append(Segment("arc", la, k, k))
-        segs.append(Segment("clothoid", lc, k, 0.0))
-    return Track(segs, name=name)
-
-
-def paper_track() -> Track:
-    """The 1200 m closed test lap with seven curves (after Acerbo et al., 2022).
-
-    Returns
-    -------
-    Track
-        Seven curves (clothoid, arc, clothoid) of varied radius and length, five left and two
-        right, separated by straights; closed to < 1e-6 m with total heading change 2 pi.
-        The centerline peak lateral acceleration at 50 km/h is <= 3 m/s^2.
-    """
-    return build_curve_track(PAPER_STRAIGHTS, PAPER_CURVES, name="paper")
-
-
-def load_track(path: str | Path | None = None) -> Track:
-    """Load a track file, or the shipped ``data/track.json`` if ``path`` is None.
-
-    If ``path`` is None and the data folder is not available (non-editable install), the
-    track is rebuilt with :func:`paper_track`.
-    """
-    if path is None:
-        if SHIPPED_TRACK.is_file():
-            return Track.load(SHIPPED_TRACK)
-        return paper_track()
-    return Track.load(path)
-
-
-# --------------------------------------------------------------------------------------------
-# Plotting
-# --------------------------------------------------------------------------------------------
-def plot_track(track: Track, ax: Axes | None = None, lane_width: float | None = None) -> Figure:
-    """Plot the centerline (and lane edges) with numbered curves.
-
-    Parameters
-    ----------
-    track : Track
-        Track to draw.
-    ax : matplotlib Axes, optional
-        Axes to draw into; a new :class:`matplotlib.figure.Figure` is created if omitted
-        (no pyplot state is touched).
-    lane_width : float, optional
-        If given, lane edges at ``d = +-lane_width / 2`` are drawn.
-
-    Returns
-    -------
-    matplotlib.figure.Figure
-    """
-    from matplotlib.figure import Figure
-
-    fig: Any  # a Figure, or the SubFigure holding a given Axes
-    if ax is None:
-        fig = Figure(figsize=(7, 6))
-        ax = fig.add_subplot(1, 1, 1)
-    else:
-        fig = ax.figure
-    n = max(400, int(track.length / 1.0))
-    s = torch.linspace(0.0, track.length, n + 1, dtype=DTYPE)
-    x, y, _ = track.centerline(s)
-    ax.plot(x.numpy(), y.numpy(), color="0.3", lw=1.0, ls="--", label="centerline")
-    if lane_width is not None:
-        if not (math.isfinite(lane_width) and lane_width > 0):
-            raise InvalidInputError(f"lane_width must be a positive number, got {lane_width}")
-        for sign in (1.0, -1.0):
-            xe, ye, _ = track.to_cartesian(s, sign * 0.5 * lane_width)
-            ax.plot(xe.numpy(), ye.numpy(), color="k", lw=1.2)
-    ax.plot([track.x0], [track.y0], marker="o", color="tab:green", ls="none", label="start")
-    if not track.closed:
-        x_end, y_end, _ = track.end_pose()
-        ax.plot([x_end], [y_end], marker="s", color="tab:red", ls="none", label="end")
-    span = float(max(x.max() - x.min(), y.max() - y.min()))
-    for c in track.curves():
-        sm = 0.5 * (c.s_start + c.s_end)
-        off = (1.0 if c.kappa_peak > 0 else -1.0) * 0.06 * span
-        xm, ym, _ = track.to_cartesian(sm, off)
-        ax.annotate(
-            str(c.number),
-            (float(xm), float(ym)),
-            ha="center",
-            va="center",
-            fontsize=10,
-            color="tab:red" if c.direction == "right" else "tab:blue",
-        )
-    ax.set_aspect("equal")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    kind = "" if track.closed else ", open road"
-    ax.set_title(f"{track.name}: {track.length:.0f} m{kind}")
-    ax.legend(loc="best", fontsize=8)
-    return fig
+__all__ = [
+    "DEFAULT_LOOKAHEAD",
+    "Track",
+]

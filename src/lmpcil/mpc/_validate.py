@@ -54,3 +54,19 @@ def check_option(value: str, allowed: Sequence[str], name: str) -> str:
             f"unknown {name} {value!r}; expected one of: {', '.join(map(repr, allowed))}"
         )
     return value
+
+
+def check_state(x0, nx: int, names) -> torch.Tensor:
+    """``x0`` as a float64 ``(batch, nx)`` tensor (a ``(nx,)`` state becomes batch 1)."""
+    x0 = as_tensor(x0, "x0")
+    what = f"state ({', '.join(names)})"
+    if x0.ndim == 0 or x0.shape[-1] != nx:
+        raise InvalidInputError(f"x0 must have shape (..., {nx}) ({what}), got {tuple(x0.shape)}")
+    x0 = check_finite(x0, "x0")
+    if x0.ndim == 1:
+        x0 = x0.unsqueeze(0)
+    if x0.ndim != 2:
+        raise InvalidInputError(
+            f"x0 must have shape (batch, {nx}) or ({nx},), got {tuple(x0.shape)}"
+        )
+    return x0

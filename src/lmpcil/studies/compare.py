@@ -1,7 +1,7 @@
 """QP-MPC versus NLP-MPC: one study, written to ``DIR/REPORT.md`` and ``DIR/results.json``.
 
 Variants (all solve the problem of :mod:`lmpcil.mpc`, D1's parametrization
-:data:`~lmpcil.experiments.D1_PARAMS`, lane 4.5 m):
+:data:`~lmpcil.studies.settings.D1_PARAMS`, lane 4.5 m):
 
 * ``qp_rti``: :class:`~lmpcil.mpc.QPMPC` with one linearization per call (real-time
   iteration; along the previous solution when warm, along the zero-input rollout when cold);
@@ -43,10 +43,11 @@ from typing import Any
 import numpy as np
 import torch
 
-from ._io import write_json, write_text
-from ._validate import DTYPE
-from .errors import InvalidInputError
-from .model import TH, D, FrenetBicycle, S, VehicleParams
+from .._io import write_json, write_text
+from ..errors import InvalidInputError
+from ..mpc._validate import DTYPE
+from ..paper import DEFAULT_LANE_WIDTH, TH, D, S
+from ..vehicle import FrenetBicycle, VehicleParams
 
 VARIANTS = ("qp_rti", "qp_sqp", "nlp")
 GRAD_PAIRS = (
@@ -145,20 +146,20 @@ class CompareSettings:
 
 
 def _layers(track, vehicle: VehicleParams, lane_width: float) -> dict:
-    from .experiments import D1_PARAMS
-    from .mpc.nlp import NLPMPC
-    from .problems.lane_keeping import QPMPC, MPCConfig
+    from ..problems.lane_keeping import QPMPC, LaneKeepingConfig, LaneKeepingNLP
+    from .settings import D1_PARAMS
 
-    cfg = MPCConfig(lane_width=lane_width)
+    cfg = LaneKeepingConfig(lane_width=lane_width)
+    sqp = replace(cfg, layer=replace(cfg.layer, sqp_iters=50, sqp_tol=1e-10))
     return {
         "qp_rti": QPMPC(track, vehicle, cfg, D1_PARAMS),
-        "qp_sqp": QPMPC(track, vehicle, replace(cfg, sqp_iters=50, sqp_tol=1e-10), D1_PARAMS),
-        "nlp": NLPMPC(track, vehicle, cfg, D1_PARAMS),
+        "qp_sqp": QPMPC(track, vehicle, sqp, D1_PARAMS),
+        "nlp": LaneKeepingNLP(track, vehicle, cfg, D1_PARAMS),
     }
 
 
 def _theta(batch: int, requires_grad: bool = False) -> torch.Tensor:
-    from .experiments import D1_PARAMS
+    from .settings import D1_PARAMS
 
     learnable = D1_PARAMS.learnable or ()
     t = torch.tensor([[THETA0[n] for n in learnable]] * batch, dtype=DTYPE)
@@ -294,8 +295,8 @@ def run_closed_loop(
     progress: bool = False,
 ):
     """Closed loop of each variant from ``s = 0``; returns (metrics per variant, trajectories)."""
-    from .plant import NonlinearPlant
-    from .simulate import MPCPolicy, closed_loop
+    from ..learning import MPCPolicy, closed_loop
+    from ..vehicle import NonlinearPlant
 
     plant = NonlinearPlant(vehicle, track)
     x0 = torch.zeros(6, dtype=DTYPE)
@@ -328,9 +329,9 @@ def run_learning(
     progress: bool = False,
 ) -> dict:
     """MPC-BCO with the QP (RTI) layer and the NLP layer on the same D1 windows."""
-    from .demos import WindowDataset, load_dataset
-    from .learning import MPCPolicyNet, StaticHead, TrainConfig, Trainer
-    from .plant import NonlinearPlant
+    from ..human import WindowDataset, load_dataset
+    from ..learning import MPCPolicyNet, StaticHead, TrainConfig, Trainer
+    from ..vehicle import NonlinearPlant
 
     ds = dataset if dataset is not None else load_dataset(name="D1")
     laps = [lap for lap in ds.laps if lap.number in (1, 2)]
@@ -413,7 +414,7 @@ def run_timing(
     The backward passes are timed at the open-loop states ``x_grad`` with ``theta_grad``
     (cycled), after a cold-start forward pass (not timed).
     """
-    from .plant import NonlinearPlant
+    from ..vehicle import NonlinearPlant
 
     plant = NonlinearPlant(vehicle, track)
     timing = {}
@@ -475,9 +476,9 @@ def compare_instance(problem, x0, theta=None, runtime=None, parametrization=None
         plan), ``max_abs_x_diff`` and ``per_state_u0``; ``nlp_active_rows``: constraint name
         -> active rows per state; ``sqp_iterations``, ``nlp_status``, ``u0_nlp``.
     """
-    from .mpc import LayerConfig, LinearizedMPC
-    from .mpc.layer import check_state
-    from .mpc.nlp import NLPMPC
+    from ..mpc import LayerConfig, LinearizedMPC
+    from ..mpc.layer import check_state
+    from ..mpc.nlp import NLPMPC
 
     dyn = problem.dynamics
     x0 = check_state(x0, dyn.nx, dyn.states)
@@ -515,7 +516,7 @@ def compare_instance(problem, x0, theta=None, runtime=None, parametrization=None
 
 
 def run_second_instance(
-    track, n_positions: int, lane_width: float = 4.5, edge_target: float = 2.6
+    track, n_positions: int, lane_width: float = DEFAULT_LANE_WIDTH, edge_target: float = 2.6
 ) -> dict:
     """:func:`compare_instance` on :mod:`lmpcil.problems.kinematic_car` (when it is there).
 
@@ -524,7 +525,7 @@ def run_second_instance(
     edge), at the problem's default speed reference; other parameters at their defaults.
     """
     try:
-        from .problems import kinematic_car as kc
+        from ..problems import kinematic_car as kc
     except ImportError as exc:  # pragma: no cover - depends on the installed tree
         return {"skipped": f"lmpcil.problems.kinematic_car is not available ({exc})"}
     problem = kc.kinematic_car_problem(track, lane_width=lane_width)
@@ -770,10 +771,9 @@ def run_comparison(
     MissingDependencyError
         CasADi (extra ``nlp``) is not installed.
     """
-    from .mpc.nlp import NLPMPC
-    from .plots import plot_lap, save_figure
-    from .simulate import lap_steps
-    from .track import load_track
+    from ..learning import lap_steps
+    from ..plots import plot_lap, save_figure
+    from ..road import load_track
 
     torch.set_num_threads(1)
     settings = settings or (CompareSettings.quick() if quick else CompareSettings())
@@ -782,7 +782,7 @@ def run_comparison(
     t_all = time.perf_counter()
     track = load_track()
     vehicle = VehicleParams()
-    lane_width = 4.5
+    lane_width = DEFAULT_LANE_WIDTH
     layers = _layers(track, vehicle, lane_width)
 
     x0, theta, labels = open_loop_states(
@@ -802,12 +802,12 @@ def run_comparison(
 
     learning = run_learning(layers, track, vehicle, settings, dataset, progress)
 
-    from .experiments import D1_PARAMS
-    from .problems.lane_keeping import MPCConfig
+    from ..problems.lane_keeping import LaneKeepingConfig, LaneKeepingNLP
+    from .settings import D1_PARAMS
 
     extra = {
-        "nlp_sqpmethod": NLPMPC(
-            track, vehicle, MPCConfig(lane_width=lane_width), D1_PARAMS, solver="sqpmethod"
+        "nlp_sqpmethod": LaneKeepingNLP(
+            track, vehicle, LaneKeepingConfig(lane_width=lane_width), D1_PARAMS, solver="sqpmethod"
         )
     }
     timing = run_timing(

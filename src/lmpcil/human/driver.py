@@ -66,35 +66,21 @@ References
 * van Winsum, W. & Godthelp, H. (1996). Speed choice and steering behavior in curve driving.
   *Human Factors*, 38(3), 434-441.
 * Coutton-Jean, C., Mestre, D. R., Goulon, C. & Bootsma, R. J. (2009). The role of edge lines
-  in curve driving. *Transportation Research Part F*, 12(6), 483-493.
-"""
+  in curve driving. *Transportation Research Part F*, 12(6), 483-493."""
 
 from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, fields
 from typing import Any, Protocol
 
 import numpy as np
 import torch
 
-from ._validate import DTYPE
-from .errors import InvalidInputError
-from .model import DELTA, TH, VY, S, VehicleParams
-
-__all__ = [
-    "DriverParams",
-    "HumanDriver",
-    "LapRecord",
-    "StyleD1",
-    "StyleD2",
-    "StyleState",
-    "TargetStyle",
-    "TorchPlantAdapter",
-    "drive",
-    "style_for",
-]
+from ..errors import InvalidInputError
+from ..mpc._validate import DTYPE
+from ..paper import DELTA, TH, VY, S
 
 
 def _positive(obj: Any, names: tuple[str, ...], nonneg: tuple[str, ...] = ()) -> None:
@@ -401,6 +387,8 @@ class _TrackLike(Protocol):
 
 
 _TABLE_STEP = 0.1  # m, spacing of the driver's numpy table of the road
+
+
 _OPEN_MARGIN = 100.0  # m, the table's reach past the ends of an open road
 
 
@@ -608,250 +596,12 @@ class HumanDriver:
         return float(rate)
 
 
-# ============================================================================================
-# plants and the driving loop
-# ============================================================================================
-class _Plant(Protocol):
-    dt: float
-
-    def reset(self, x: Any) -> torch.Tensor: ...
-
-    def step(self, u: Any) -> torch.Tensor: ...
-
-    def lateral_acceleration(self) -> float: ...
-
-    def global_pose(self) -> tuple[float, float, float]: ...
-
-    @property
-    def speed(self) -> float: ...
-
-
-class TorchPlantAdapter:
-    """:class:`~lmpcil.plant.NonlinearPlant` behind :class:`~lmpcil.plant.CommonRoadPlant`'s
-    scalar interface (``reset``, ``step``, ``lateral_acceleration``, ``global_pose``,
-    ``speed``), for fast tests.
-
-    Parameters
-    ----------
-    track : Track
-        The road.
-    params : VehicleParams, optional
-        The car (default :class:`~lmpcil.model.VehicleParams`).
-    dt : float
-        Step [s].
-    substeps : int
-        RK4 substeps per step (10; fewer is faster and less accurate).
-    """
-
-    def __init__(
-        self, track: Any, params: VehicleParams | None = None, dt: float = 0.1, substeps: int = 10
-    ):
-        from .plant import NonlinearPlant
-
-        self.track = track
-        self.params = params if params is not None else VehicleParams()
-        self.plant = NonlinearPlant(self.params, track, dt=dt, substeps=substeps)
-        self.dt = float(dt)
-        self._xp: torch.Tensor | None = None
-
-    def _require(self) -> torch.Tensor:
-        if self._xp is None:
-            raise InvalidInputError("TorchPlantAdapter: call reset(x) before step()")
-        return self._xp
-
-    def reset(self, x: Any) -> torch.Tensor:
-        """Place the car at ``x = (vy, r, s, d, th, delta)``; returns the state."""
-        self._xp = self.plant.initial_state(torch.as_tensor(x, dtype=DTYPE))
-        return self.state()
-
-    def state(self) -> torch.Tensor:
-        """The state ``(vy, r, s, d, th, delta)`` with ``s`` wrapped into ``[0, L)`` (on a
-        closed lap; an open road's ``s`` is not wrapped)."""
-        x = self.plant.observe(self._require()).clone()
-        if getattr(self.track, "closed", True):
-            x[S] = torch.remainder(x[S], float(self.track.length))
-        return x
-
-    def step(self, u: Any) -> torch.Tensor:
-        """Advance ``dt`` with steering rate ``u`` held; returns the state."""
-        with torch.no_grad():
-            self._xp = self.plant.step(self._require(), torch.tensor([float(u)], dtype=DTYPE))
-        return self.state()
-
-    def lateral_acceleration(self) -> float:
-        """Lateral acceleration [m/s^2]."""
-        return float(self.plant.lateral_acceleration(self._require()))
-
-    def global_pose(self) -> tuple[float, float, float]:
-        """Global ``(x, y, psi)``."""
-        xp = self._require()
-        gx, gy, gp = self.track.to_cartesian(xp[S], xp[3], xp[TH])
-        return float(gx), float(gy), float(gp)
-
-    @property
-    def speed(self) -> float:
-        """Longitudinal speed [m/s] (constant)."""
-        return float(self.params.vx)
-
-
-@dataclass
-class LapRecord:
-    """Signals of one recorded lap (numpy arrays of equal length, 10 Hz).
-
-    Attributes
-    ----------
-    columns : dict of str to numpy.ndarray
-        One array per data column (see :data:`lmpcil.demos.COLUMNS`).
-    target : numpy.ndarray
-        The driver's target offset at the car's ``s`` [m] (diagnostic, not written).
-    """
-
-    columns: dict[str, np.ndarray] = field(default_factory=dict)
-    target: np.ndarray = field(default_factory=lambda: np.zeros(0))
-
-
-def drive(
-    track: Any,
-    driver: HumanDriver,
-    plant: _Plant,
-    laps: int,
-    max_steps: int | None = None,
-    d0: float | None = None,
-    progress: bool = False,
-    desc: str = "",
-) -> list[LapRecord]:
-    """Drive ``laps`` laps continuously and cut the record into laps at each start-line crossing.
-
-    The car starts at ``s = 0`` (on the straight before curve 1) at the driver's preferred
-    offset (or ``d0``), straight ahead, and then drives without interruption; a new lap starts
-    at the first sample after ``s`` wraps from ``L`` to 0, so laps 2.. begin in the state in
-    which the previous one ended. An open road (``track.closed`` False) is driven once, and
-    the record ends at the last sample before ``s`` reaches its end.
-
-    Parameters
-    ----------
-    track : Track
-        The road.
-    driver : HumanDriver
-        The driver (reset here).
-    plant : CommonRoadPlant or TorchPlantAdapter
-        The car.
-    laps : int
-        Number of laps.
-    max_steps : int, optional
-        Stop after this many samples in total (short runs for tests); the last lap may then
-        be incomplete.
-    d0 : float, optional
-        Initial lateral offset [m] (default: the driver's target at ``s = 0``).
-    progress : bool
-        Show a tqdm progress bar.
-    desc : str
-        Progress-bar label.
-
-    Returns
-    -------
-    list of LapRecord
-        Columns ``time`` (from each lap's start), ``s, d, heading_error, vy, yaw_rate,
-        steering_angle, steering_rate, curvature, x, y, psi, lateral_acceleration, vx``.
-    """
-    if isinstance(laps, bool) or not isinstance(laps, int) or laps < 1:
-        raise InvalidInputError(f"laps must be an integer >= 1, got {laps!r}")
-    closed = bool(getattr(track, "closed", True))
-    if not closed and laps != 1:
-        raise InvalidInputError(
-            f"track {getattr(track, 'name', '')!r} is an open road, driven once from start to "
-            f"end: laps must be 1, got {laps}"
-        )
-    dt = driver.params.dt
-    length = float(track.length)
-    x0 = torch.zeros(6, dtype=DTYPE)
-    x = plant.reset(x0)
-    driver.reset(x, plant.global_pose(), plant.speed)
-    start = float(driver.target_offset(0.0)) if d0 is None else float(d0)
-    x0[3] = start
-    x = plant.reset(x0)
-    driver.reset(x, plant.global_pose(), plant.speed, draw_style=False)
-    est = int(math.ceil(laps * length / (plant.speed * dt)))
-    total = est if max_steps is None else min(est, int(max_steps))
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=total, desc=desc, unit="step", leave=True)
-    names = (
-        "time",
-        "s",
-        "d",
-        "heading_error",
-        "vy",
-        "yaw_rate",
-        "steering_angle",
-        "steering_rate",
-        "curvature",
-        "x",
-        "y",
-        "psi",
-        "lateral_acceleration",
-        "vx",
-    )
-    records: list[list[list[float]]] = [[]]
-    targets: list[list[float]] = [[]]
-    lap, k_start, k = 0, 0, 0
-    s_prev = float(x[S])
-    while max_steps is None or k < max_steps:
-        s_now = float(x[S])
-        if not closed and s_now >= length:
-            break  # the end of an open road
-        if k > 0 and s_now < s_prev - 0.5 * length:
-            lap += 1
-            if lap == laps:
-                break
-            driver.new_lap()
-            records.append([])
-            targets.append([])
-            k_start = k
-        s_prev = s_now
-        pose = plant.global_pose()
-        vx = plant.speed
-        a_y = plant.lateral_acceleration()
-        u = driver.act(x, pose, vx)
-        xs = [float(v) for v in x]
-        kappa = float(track.curvature(torch.tensor(s_now, dtype=DTYPE)))
-        records[-1].append(
-            [
-                (k - k_start) * dt,
-                xs[2],
-                xs[3],
-                xs[4],
-                xs[0],
-                xs[1],
-                xs[5],
-                u,
-                kappa,
-                pose[0],
-                pose[1],
-                pose[2],
-                a_y,
-                vx,
-            ]
-        )
-        targets[-1].append(driver.last_target)
-        x = plant.step(u)
-        k += 1
-        if bar is not None:
-            bar.update(1)
-            if k % 50 == 0:
-                bar.set_postfix(lap=f"{lap + 1}/{laps}")
-    if bar is not None:
-        bar.close()
-    out = []
-    for rows, tg in zip(records, targets, strict=True):
-        if len(rows) < 2:
-            continue
-        arr = np.asarray(rows, dtype=np.float64)
-        out.append(
-            LapRecord(
-                {n: arr[:, i].copy() for i, n in enumerate(names)}, np.asarray(tg, dtype=np.float64)
-            )
-        )
-    return out
+__all__ = [
+    "DriverParams",
+    "HumanDriver",
+    "StyleD1",
+    "StyleD2",
+    "StyleState",
+    "TargetStyle",
+    "style_for",
+]

@@ -14,10 +14,11 @@ from typing import Any
 import numpy as np
 import torch
 
-from ._validate import DTYPE
-from .errors import InvalidInputError
-from .metrics import trajectory_metrics
-from .model import DELTA, TH, VY, D, S, VehicleParams
+from ..errors import InvalidInputError
+from ..metrics import trajectory_metrics
+from ..mpc._validate import DTYPE
+from ..paper import DELTA, TH, VY, D, S
+from ..vehicle import VehicleParams
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from .errors import InvalidInputError, LmpcilError
+from ..errors import InvalidInputError, LmpcilError
 
 Call = tuple[Callable[..., Any], tuple, dict]
 

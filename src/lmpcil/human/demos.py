@@ -1,10 +1,8 @@
-"""Demonstrations D1 and D2: generation, file format, validated loading and windowing.
+"""Demonstrations D1 and D2: the file format and its validated loading.
 
-The paper's human demonstrations are not public. :func:`generate_demos` makes stand-ins with
-the human steering model of :mod:`lmpcil.driver` driving CommonRoad's multi-body car
-(:class:`~lmpcil.plant.CommonRoadPlant`), never the MPC: D1 (lane 4.5 m, "just keep the
-lane") and D2 (lane 8 m, "keep the inner radius of the curves"), 10 laps each at 50 km/h.
-The data card is ``data/README.md``.
+The files are made by :func:`lmpcil.human.generate.generate_demos` (the human steering model
+driving CommonRoad's car); :mod:`lmpcil.human.windows` cuts them into training windows. The
+data card is ``data/README.md``.
 
 File format
 -----------
@@ -13,7 +11,7 @@ File format
 :data:`COLUMNS` (in that order) and one row per 0.1 s sample, numbers written with ``%.9g``.
 ``time`` restarts at 0 in each lap; ``s`` runs from about 0 to the track length. ``meta.json``
 holds the lane width, seed, plant, driver and style parameters and the columns with their
-units (:func:`generate_demos`).
+units.
 
 Loading
 -------
@@ -21,8 +19,6 @@ Loading
 unparsable or non-finite value, value out of the physical range of its unit, non-monotonic
 time or wrong sample period, ``s`` not increasing, speed different from the recorded one) and
 raise :class:`~lmpcil.errors.DataFormatError` naming the file and the column.
-:class:`WindowDataset` cuts laps into sub-trajectories (10 s for MPC-BCO, 2 s for the
-supervised pretraining) as a torch ``Dataset``; :func:`split_laps` splits by laps, seeded.
 """
 
 from __future__ import annotations
@@ -31,9 +27,7 @@ import csv
 import io
 import json
 import math
-import os
 import re
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -41,44 +35,32 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
-from . import metrics
-from ._validate import DTYPE, check_option
-from .driver import DriverParams, HumanDriver, TorchPlantAdapter, drive, style_for
-from .errors import DataFormatError, InvalidInputError, MissingFileError
-from .track import DEFAULT_LOOKAHEAD, Track, load_track
+from .. import metrics
+from .._io import shipped
+from ..errors import DataFormatError, InvalidInputError, MissingFileError
+from ..mpc._validate import DTYPE, check_option
+from ..paper import DT, INSTRUCTION, LANE_WIDTH
+from ..road import Track, load_track
 
 if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.figure import Figure
 
-__all__ = [
-    "COLUMNS",
-    "DATASETS",
-    "Column",
-    "Dataset",
-    "Lap",
-    "WindowDataset",
-    "check_dataset_track",
-    "dataset_summary",
-    "generate_demos",
-    "load_dataset",
-    "load_lap",
-    "plot_dataset",
-    "split_laps",
-    "SHIPPED_DEMOS",
-]
 
 FORMAT_NAME = "lmpcil-demos"
+
+
 FORMAT_VERSION = 1
-#: Where the shipped demonstrations live (``data/demos`` of the source tree).
-SHIPPED_DEMOS = Path(__file__).resolve().parents[2] / "data" / "demos"
+
+
+#: The shipped demonstrations (package data, ``lmpcil/data/demos``).
+SHIPPED_DEMOS = shipped("demos")
+
+
 #: Lane width [m] and the instruction of each dataset (paper, Sec. 4).
-DATASETS: dict[str, tuple[float, str]] = {
-    "D1": (4.5, "just keep the lane"),
-    "D2": (8.0, "keep the lane while travelling on the inner radius of the curves"),
-}
-_SEED_STREAM = {"D1": 1, "D2": 2}
-_DT = 0.1
-_FLOAT_FMT = "{:.9g}"
+DATASETS: dict[str, tuple[float, str]] = {k: (LANE_WIDTH[k], INSTRUCTION[k]) for k in LANE_WIDTH}
+
+
+_DT = DT
 
 
 @dataclass(frozen=True)
@@ -127,7 +109,11 @@ COLUMNS: tuple[Column, ...] = (
     ),
     Column("vx", "m/s", "body-frame longitudinal speed", 0.5, 70.0),
 )
+
+
 _NAMES = tuple(c.name for c in COLUMNS)
+
+
 _LAP_RE = re.compile(r"^lap(\d{2,})\.csv$")
 
 
@@ -205,226 +191,6 @@ class Dataset:
     lane_width: float
     meta: dict[str, Any] = field(repr=False)
     path: Path
-
-
-# ============================================================================================
-# writing
-# ============================================================================================
-def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w", encoding="utf-8", newline="\n") as fh:
-        fh.write(text)
-    os.replace(tmp, path)
-
-
-def _csv_text(columns: dict[str, np.ndarray]) -> str:
-    buf = io.StringIO()
-    buf.write(",".join(_NAMES) + "\n")
-    arr = np.stack([np.asarray(columns[n], dtype=np.float64) for n in _NAMES], axis=1)
-    for row in arr:
-        buf.write(",".join(_FLOAT_FMT.format(float(v)) for v in row) + "\n")
-    return buf.getvalue()
-
-
-def _make_plant(plant: str, track: Track) -> Any:
-    check_option(plant, ("commonroad", "nonlinear"), "plant")
-    if plant == "commonroad":
-        from .plant import CommonRoadPlant
-
-        return CommonRoadPlant(track, dt=_DT)
-    return TorchPlantAdapter(track, dt=_DT)
-
-
-def _plant_description(plant: str, obj: Any) -> dict[str, Any]:
-    if plant == "commonroad":
-        return {
-            "name": "commonroad",
-            "model": "CommonRoad multi-body model (vehiclemodels.vehicle_dynamics_mb), 29 states",
-            "params_id": int(obj.params_id),
-            "vehicle": "CommonRoad vehicle 1 (Ford Escort)",
-            "speed_set_point_mps": float(obj.vx),
-            "speed_controller": {"kp": float(obj.speed_gain), "ki": float(obj.speed_integral_gain)},
-            "integrator": {"method": obj.method, "rtol": float(obj.rtol), "atol": float(obj.atol)},
-            "steering_rate_limits_radps": [float(v) for v in obj.rate_limits],
-        }
-    p = obj.params
-    return {
-        "name": "nonlinear",
-        "model": "lmpcil.plant.NonlinearPlant (Pacejka bicycle, steering lag)",
-        "vehicle_params": {k: float(getattr(p, k)) for k in p.__dataclass_fields__},
-    }
-
-
-def generate_demos(
-    out_dir: str | Path,
-    seed: int = 2022,
-    datasets: Sequence[str] = ("D1", "D2"),
-    laps: int = 10,
-    plant: str = "commonroad",
-    progress: bool = True,
-    max_steps: int | None = None,
-    track: Track | None = None,
-    plots: bool = True,
-    driver_params: DriverParams | None = None,
-) -> list[Path]:
-    """Drive the human driver model and write the demonstration files.
-
-    For each dataset the driver of :mod:`lmpcil.driver` with the dataset's style drives
-    ``laps`` laps continuously on ``plant`` (an open road: ``laps`` runs from its start to its
-    end, one file each); the record is cut at the start line into
-    ``out_dir/<name>/lap01.csv, ...`` and ``out_dir/<name>/meta.json`` is written; with
-    ``plots`` also ``out_dir/<name>.png`` (:func:`plot_dataset`). Files are written atomically
-    (temporary file, then rename); stale ``lapNN.csv`` files of an earlier run with more laps
-    are removed. The same arguments give byte-identical CSV and JSON files on the same machine.
-    Torch runs single-threaded during the call (restored afterwards).
-
-    Parameters
-    ----------
-    out_dir : str or Path
-        Root directory (created if missing), e.g. ``data/demos``.
-    seed : int
-        Master seed; dataset ``D1`` uses the stream ``(seed, 1)``, ``D2`` ``(seed, 2)``.
-    datasets : sequence of {"D1", "D2"}
-        Which datasets.
-    laps : int
-        Laps per dataset.
-    plant : {"commonroad", "nonlinear"}
-        The driven car: CommonRoad's multi-body model (the data) or the fast torch Pacejka
-        plant (tests).
-    progress : bool
-        Show a progress bar per dataset.
-    max_steps : int, optional
-        Stop each dataset after this many 0.1 s samples (short runs for tests).
-    track : Track, optional
-        The road (default: :func:`lmpcil.track.load_track`).
-    plots : bool
-        Also write the dataset plots.
-    driver_params : DriverParams, optional
-        Driver parameters (default :class:`~lmpcil.driver.DriverParams`).
-
-    Returns
-    -------
-    list of Path
-        Every file written.
-    """
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise InvalidInputError(f"seed must be a non-negative integer, got {seed!r}")
-    if isinstance(laps, bool) or not isinstance(laps, (int, np.integer)) or laps < 1:
-        raise InvalidInputError(f"laps must be an integer >= 1, got {laps!r}")
-    if max_steps is not None and (isinstance(max_steps, bool) or int(max_steps) < 2):
-        raise InvalidInputError(f"max_steps must be an integer >= 2, got {max_steps!r}")
-    for name in datasets:
-        check_option(name, tuple(DATASETS), "dataset")
-    check_option(plant, ("commonroad", "nonlinear"), "plant")
-    track = load_track() if track is None else track
-    dp = driver_params if driver_params is not None else DriverParams()
-    root = Path(out_dir)
-    root.mkdir(parents=True, exist_ok=True)
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # the loop is tiny scalar ops: extra threads only slow them down
-    try:
-        return _generate(
-            root, int(seed), datasets, int(laps), plant, progress, max_steps, track, plots, dp
-        )
-    finally:
-        torch.set_num_threads(threads)
-
-
-def _generate(
-    root: Path,
-    seed: int,
-    datasets: Sequence[str],
-    laps: int,
-    plant: str,
-    progress: bool,
-    max_steps: int | None,
-    track: Track,
-    plots: bool,
-    dp: DriverParams,
-) -> list[Path]:
-    written: list[Path] = []
-    for name in datasets:
-        lane_width, instruction = DATASETS[name]
-        style = style_for(name)
-        rng = np.random.default_rng([int(seed), _SEED_STREAM[name]])
-        driver = HumanDriver(track, style, dp, seed=rng)
-        car = _make_plant(plant, track)
-        if track.closed:
-            records = drive(
-                track,
-                driver,
-                car,
-                int(laps),
-                max_steps=max_steps,
-                progress=progress,
-                desc=f"{name} ({plant})",
-            )
-        else:  # an open road is driven `laps` times from its start (the driver's state goes on)
-            records = []
-            left = max_steps
-            for k in range(int(laps)):
-                if left is not None and left < 2:
-                    break  # max_steps counts the samples of all runs together
-                runs = drive(
-                    track,
-                    driver,
-                    car,
-                    1,
-                    max_steps=left,
-                    progress=progress,
-                    desc=f"{name} ({plant}) run {k + 1}/{laps}",
-                )
-                records += runs
-                if left is not None:
-                    left -= sum(len(r.columns["s"]) for r in runs)
-        ddir = root / name
-        ddir.mkdir(parents=True, exist_ok=True)
-        names = []
-        for i, rec in enumerate(records, start=1):
-            path = ddir / f"lap{i:02d}.csv"
-            _atomic_write(path, _csv_text(rec.columns))
-            written.append(path)
-            names.append(path.name)
-        for old in ddir.glob("lap*.csv"):
-            if _LAP_RE.match(old.name) and old.name not in names:
-                old.unlink()
-        meta = {
-            "format": FORMAT_NAME,
-            "version": FORMAT_VERSION,
-            "dataset": name,
-            "instruction": instruction,
-            "lane_width_m": lane_width,
-            "speed_mps": float(car.vx if plant == "commonroad" else car.params.vx),
-            "dt_s": _DT,
-            "seed": int(seed),
-            "seed_stream": [int(seed), _SEED_STREAM[name]],
-            "laps": names,
-            "track": {
-                "name": track.name,
-                "length_m": float(track.length),
-                **({} if track.closed else {"closed": False}),
-            },
-            "plant": _plant_description(plant, car),
-            "driver": {
-                "model": "lmpcil.driver.HumanDriver (Salvucci & Gray 2004 two-point)",
-                **dp.to_dict(),
-            },
-            "style": style.to_dict(),
-            "columns": [
-                {"name": c.name, "unit": c.unit, "description": c.description} for c in COLUMNS
-            ],
-        }
-        mpath = ddir / "meta.json"
-        _atomic_write(mpath, json.dumps(meta, indent=2) + "\n")
-        written.append(mpath)
-        if plots:
-            fig = plot_dataset(load_dataset(ddir), track)
-            png = root / f"{name}.png"
-            tmp = png.with_name(f".{png.name}.tmp.png")
-            fig.savefig(tmp, dpi=110, metadata={"Software": None})
-            os.replace(tmp, png)
-            written.append(png)
-    return written
 
 
 # ============================================================================================
@@ -614,136 +380,6 @@ def load_dataset(directory: str | Path | None = None, name: str | None = None) -
 
 
 # ============================================================================================
-# windows and splits
-# ============================================================================================
-class WindowDataset(torch.utils.data.Dataset):
-    """Sub-trajectories of ``window_s`` seconds cut from laps (never across laps).
-
-    Parameters
-    ----------
-    laps : sequence of Lap
-        The laps (e.g. ``dataset.laps`` or one side of :func:`split_laps`).
-    window_s : float
-        Window length [s]: 10 for MPC-BCO, 2 for the supervised pretraining.
-    stride_s : float, optional
-        Distance between window starts [s] (default ``window_s``: non-overlapping).
-    dt : float
-        Sample period [s] (0.1).
-    track : Track, optional
-        For the curvature look-ahead (default :func:`lmpcil.track.load_track`).
-    lookahead : sequence of float
-        Look-ahead distances [m] of the curvature features (default 0, 5, ..., 30).
-
-    Notes
-    -----
-    With ``T = round(window_s / dt)`` each item is a dict of float64 tensors
-
-    * ``"x"``: ``(T+1, 6)`` MPC state ``(vy, r, s, d, th, delta)``;
-    * ``"d"``: ``(T+1,)`` lateral offset [m];
-    * ``"kappa_ahead"``: ``(T+1, 7)`` curvature at ``s + lookahead`` [1/m];
-    * ``"u"``: ``(T,)`` steering rate [rad/s];
-    * ``"t"``: ``(T+1,)`` time in the lap [s];
-    * ``"lap"`` and ``"start"``: lap number and first sample index (int64 scalars).
-
-    A lap of ``n`` samples gives the windows starting at ``0, stride, 2 stride, ...`` with
-    ``start + T <= n - 1``.
-    """
-
-    def __init__(
-        self,
-        laps: Sequence[Lap],
-        window_s: float = 10.0,
-        stride_s: float | None = None,
-        dt: float = _DT,
-        track: Track | None = None,
-        lookahead: Sequence[float] = DEFAULT_LOOKAHEAD,
-    ) -> None:
-        if not (math.isfinite(dt) and dt > 0):
-            raise InvalidInputError(f"dt must be > 0, got {dt}")
-        if not (math.isfinite(window_s) and window_s >= dt):
-            raise InvalidInputError(f"window_s must be >= dt, got {window_s}")
-        stride_s = window_s if stride_s is None else stride_s
-        if not (math.isfinite(stride_s) and stride_s >= dt):
-            raise InvalidInputError(f"stride_s must be >= dt, got {stride_s}")
-        if len(laps) == 0:
-            raise InvalidInputError("laps must not be empty")
-        self.steps = int(round(window_s / dt))
-        self.stride = int(round(stride_s / dt))
-        self.laps = list(laps)
-        track = load_track() if track is None else track
-        self._x, self._kap, self._u, self._t = [], [], [], []
-        self.index: list[tuple[int, int]] = []
-        for i, lap in enumerate(self.laps):
-            self._x.append(torch.as_tensor(lap.states, dtype=DTYPE))
-            self._kap.append(track.lookahead(torch.as_tensor(lap.s, dtype=DTYPE), list(lookahead)))
-            self._u.append(torch.as_tensor(lap["steering_rate"], dtype=DTYPE))
-            self._t.append(torch.as_tensor(lap.t, dtype=DTYPE))
-            for start in range(0, lap.n - self.steps, self.stride):
-                self.index.append((i, start))
-
-    def __len__(self) -> int:
-        return len(self.index)
-
-    def __getitem__(self, k: int) -> dict[str, torch.Tensor]:
-        if not -len(self) <= k < len(self):
-            raise IndexError(f"window index {k} out of range for {len(self)} windows")
-        i, a = self.index[k]
-        b = a + self.steps + 1
-        x = self._x[i][a:b]
-        return {
-            "x": x,
-            "d": x[:, 3],
-            "kappa_ahead": self._kap[i][a:b],
-            "u": self._u[i][a : b - 1],
-            "t": self._t[i][a:b],
-            "lap": torch.tensor(self.laps[i].number),
-            "start": torch.tensor(a),
-        }
-
-
-def split_laps(
-    laps: Sequence[Lap],
-    val_fraction: float = 0.2,
-    seed: int = 0,
-    val_laps: int | None = None,
-) -> tuple[list[Lap], list[Lap]]:
-    """Seeded split of laps into disjoint training and validation lists.
-
-    Parameters
-    ----------
-    laps : sequence of Lap
-        At least 2 laps.
-    val_fraction : float
-        Fraction of laps for validation (rounded, at least 1 and at most ``n - 1``).
-    seed : int
-        Seed of the permutation.
-    val_laps : int, optional
-        Number of validation laps (overrides ``val_fraction``).
-
-    Returns
-    -------
-    train, val : list of Lap
-        Each in lap order.
-    """
-    n = len(laps)
-    if n < 2:
-        raise InvalidInputError(f"need at least 2 laps to split, got {n}")
-    if val_laps is None:
-        if not (0.0 < val_fraction < 1.0):
-            raise InvalidInputError(f"val_fraction must be in (0, 1), got {val_fraction}")
-        k = min(max(int(round(val_fraction * n)), 1), n - 1)
-    else:
-        if isinstance(val_laps, bool) or not 1 <= int(val_laps) <= n - 1:
-            raise InvalidInputError(f"val_laps must be in [1, {n - 1}], got {val_laps!r}")
-        k = int(val_laps)
-    perm = np.random.default_rng(seed).permutation(n)
-    val_idx = set(int(i) for i in perm[:k])
-    train = [lap for i, lap in enumerate(laps) if i not in val_idx]
-    val = [lap for i, lap in enumerate(laps) if i in val_idx]
-    return train, val
-
-
-# ============================================================================================
 # summary and plot
 # ============================================================================================
 def check_dataset_track(dataset: Dataset, track: Track) -> None:
@@ -875,3 +511,21 @@ def plot_dataset(dataset: Dataset, track: Track | None = None) -> Figure:
     axk.set_xlabel("s (m)")
     axk.set_xlim(0.0, track.length)
     return fig
+
+
+__all__ = [
+    "COLUMNS",
+    "Column",
+    "DATASETS",
+    "Dataset",
+    "FORMAT_NAME",
+    "FORMAT_VERSION",
+    "Lap",
+    "SHIPPED_DEMOS",
+    "check_dataset_track",
+    "dataset_dir",
+    "dataset_summary",
+    "load_dataset",
+    "load_lap",
+    "plot_dataset",
+]

@@ -12,9 +12,9 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from ...errors import SolverError
+from ..backends.solvers import OSQPBackend
+from ..errors import SolverError
 from ..qp import ActiveSetRule, QPInfo, optimality_error
-from .solvers import OSQPBackend
 
 
 class OSQPAdjointFunction(torch.autograd.Function):

@@ -41,14 +41,12 @@ from typing import Any, Protocol
 import numpy as np
 import torch
 
-from ._validate import DTYPE, as_tensor, check_finite, check_last_dim
-from .errors import InvalidInputError
-from .mpc.ops import NUMPY_OPS, TORCH_OPS, numpy_fast_path
-from .mpc.problem import rk4
+from ..errors import InvalidInputError
+from ..mpc._validate import DTYPE, as_tensor, check_finite, check_last_dim, check_state
+from ..mpc.ops import NUMPY_OPS, TORCH_OPS, numpy_fast_path
+from ..mpc.problem import rk4
+from ..paper import DELTA, NU, NX, SPEED, STATES, TH, VY, D, R, S
 
-VY, R, S, D, TH, DELTA = range(6)
-STATE_NAMES = ("vy", "yaw_rate", "s", "d", "heading_error", "delta")
-NX, NU = 6, 1
 KMH = 1.0 / 3.6
 GRAVITY = 9.81
 
@@ -112,7 +110,7 @@ class VehicleParams:
     lr: float = 1.50876
     cf: float = 90_000.0
     cr: float = 110_000.0
-    vx: float = 50.0 * KMH
+    vx: float = SPEED
     delta_max: float = 0.91
     delta_rate_max: float = 0.4
     mu: float = 1.0
@@ -251,7 +249,7 @@ def frenet_bicycle_ode(params: VehicleParams, track, x, u, stiffness_scale, mx):
     """
     vy, r, s, d, th, delta = mx.unstack(x)
     (delta_dot,) = mx.unstack(u)
-    kappa = mx.curvature(track, s)
+    kappa = mx.piecewise_linear(track.curvature_table, s)
     coeffs = bicycle_coefficients(params, stiffness_scale)
     parts = frenet_bicycle_terms(vy, r, d, th, delta, delta_dot, kappa, coeffs, params.vx, mx)[0]
     return mx.stack(parts)
@@ -259,11 +257,9 @@ def frenet_bicycle_ode(params: VehicleParams, track, x, u, stiffness_scale, mx):
 
 def check_batch_state(x0) -> torch.Tensor:
     """``x0`` as a float64 ``(batch, 6)`` tensor (a ``(6,)`` state becomes batch 1); raises
-    :class:`InvalidInputError` on NaN/inf or a wrong shape (:func:`lmpcil.mpc.layer.check_state`
-    with the paper's state)."""
-    from .mpc.layer import check_state
-
-    return check_state(x0, NX, ("vy", "r", "s", "d", "th", "delta"))
+    :class:`InvalidInputError` on NaN/inf or a wrong shape (the layer's state check with the
+    paper's state)."""
+    return check_state(x0, NX, STATES)
 
 
 class FrenetBicycle:

@@ -10,8 +10,9 @@ from __future__ import annotations
 
 import torch
 
+from ..backends.base import RawSolution
+from ..errors import import_optional
 from ..qp import ActiveSetRule, QPInfo, optimality_error
-from .solvers import RawSolution
 
 BIG = 1e6
 DEFAULT_SOLVER_ARGS = {"solve_method": "Clarabel", "mode": "dense"}
@@ -21,8 +22,10 @@ class CvxpyQP:
     """A cvxpylayers layer for QPs with ``n`` variables and ``m`` two-sided rows."""
 
     def __init__(self, n: int, m: int, solver_args: dict | None = None):
-        import cvxpy as cp
-        from cvxpylayers.torch import CvxpyLayer
+        cp = import_optional("cvxpy", "cvxpylayers", "diff='cvxpylayers'")
+        CvxpyLayer = import_optional(
+            "cvxpylayers.torch", "cvxpylayers", "diff='cvxpylayers'"
+        ).CvxpyLayer
 
         self.n, self.m = n, m
         v = cp.Variable(n)

@@ -65,11 +65,13 @@ from typing import Any
 import numpy as np
 import torch
 
-from ._io import write_json
-from ._validate import DTYPE
-from .errors import InfeasibleError
-from .model import DELTA, NX, TH, VY, D, FrenetBicycle, R, S, VehicleParams
-from .problems.lane_keeping import QPMPC, MPCConfig, Parametrization
+from .._io import write_json
+from ..errors import InfeasibleError
+from ..mpc import LayerConfig, Parametrization
+from ..mpc._validate import DTYPE
+from ..paper import DEFAULT_LANE_WIDTH, DELTA, NX, TH, VY, D, R, S
+from ..problems.lane_keeping import QPMPC, LaneKeepingConfig
+from ..vehicle import FrenetBicycle, VehicleParams
 
 LEARNABLE = ("W_d", "dbar", "W_th", "W_dd", "W_N", "dbar_N")
 BACKENDS = (
@@ -82,7 +84,7 @@ BACKENDS = (
     "proxsuite",
     "qpth",
 )
-LANE_WIDTH = 4.5
+LANE_WIDTH = DEFAULT_LANE_WIDTH
 FD_STEP = 1e-6
 OSQP_NN_EPS = 1e-7
 # osqp.nn.torch ignores its max_iter argument (it never passes it to setup), so OSQP stops at
@@ -167,7 +169,7 @@ def make_problem(
 
 
 def _make_mpc(track, horizon: int, **config) -> QPMPC:
-    cfg = MPCConfig(lane_width=LANE_WIDTH, horizon=horizon, **config)
+    cfg = LaneKeepingConfig(lane_width=LANE_WIDTH, horizon=horizon, layer=LayerConfig(**config))
     return QPMPC(track, config=cfg, parametrization=Parametrization(learnable=LEARNABLE))
 
 
@@ -329,7 +331,7 @@ def _qpth_note() -> str | None:
 
 def plant_step_times(track, steps: int = 300) -> dict:
     """Median time of one :class:`lmpcil.plant.NonlinearPlant` step (batch 1, no grad)."""
-    from .plant import NonlinearPlant
+    from ..vehicle import NonlinearPlant
 
     plant = NonlinearPlant(VehicleParams(), track)
     x = torch.zeros(1, NX, dtype=DTYPE)
@@ -349,8 +351,8 @@ def kinematic_car_times(track, batch: int = 128, horizon: int = 20, repeats: int
     """Forward + backward of the second instance (:mod:`lmpcil.problems.kinematic_car`,
     ``torch.func`` Jacobians, default configuration), cold start, loss ``sum(u0)`` w.r.t.
     ``(W_d, d_ref)``; seeded states along the track."""
-    from .mpc import LinearizedMPC
-    from .problems.kinematic_car import kinematic_car_problem
+    from ..mpc import LinearizedMPC
+    from ..problems.kinematic_car import kinematic_car_problem
 
     mpc = LinearizedMPC(kinematic_car_problem(track, horizon=horizon))
     g = torch.Generator().manual_seed(batch)
@@ -463,7 +465,7 @@ def closed_loop_step_times(track, steps: int = 200, horizon: int = 20) -> dict:
     uses the default cost with ``W_N = 1``. Also returns the QPs' linearization data, reused by
     :func:`sparse_vs_condensed`.
     """
-    from .plant import NonlinearPlant
+    from ..vehicle import NonlinearPlant
 
     vehicle = VehicleParams()
     mpc = _make_mpc(track, horizon)
@@ -500,7 +502,7 @@ def closed_loop_step_times(track, steps: int = 200, horizon: int = 20) -> dict:
     }
 
 
-def _sparse_qp(model: FrenetBicycle, x0, xbar, ubar, p, cfg: MPCConfig, vehicle):
+def _sparse_qp(model: FrenetBicycle, x0, xbar, ubar, p, cfg: LaneKeepingConfig, vehicle):
     """The non-condensed QP (states and inputs as variables) of one linearization, numpy.
 
     Variables ``w = (x_0..x_N, u_0..u_{N-1})`` (``6 (N+1) + N``); rows: ``x_0 = x0``, the
@@ -704,9 +706,8 @@ def training_step_times(
     ``t_start`` (5 s), static cost head, the Pacejka plant with the MPC model's Jacobians for
     the simulator gradient (``gradient="model"``, the experiments' default).
     """
-    from .learning import MPCPolicyNet, StaticHead, imitation_loss, rollout
-    from .model import FrenetBicycle
-    from .plant import NonlinearPlant
+    from ..learning import MPCPolicyNet, StaticHead, imitation_loss, rollout
+    from ..vehicle import FrenetBicycle, NonlinearPlant
 
     vehicle = VehicleParams()
     plant = NonlinearPlant(vehicle, track)
@@ -718,7 +719,9 @@ def training_step_times(
     d_ref = torch.full((batch, steps + 1), -0.3, dtype=DTYPE)
     rows = []
     for diff in diffs:
-        mpc = QPMPC(track, vehicle, MPCConfig(lane_width=LANE_WIDTH, diff=diff))
+        mpc = QPMPC(
+            track, vehicle, LaneKeepingConfig(lane_width=LANE_WIDTH, layer=LayerConfig(diff=diff))
+        )
         policy = MPCPolicyNet(StaticHead(LANE_WIDTH), mpc, track)
         opt = torch.optim.Adam(policy.parameters(), lr=0.05)
         times = []
@@ -792,7 +795,7 @@ def run_benchmark(
     """
     from tqdm.auto import tqdm
 
-    from .track import paper_track
+    from ..road import paper_track
 
     if quick:
         batches = tuple(b for b in batches if b <= 10) or (1,)

@@ -1,0 +1,271 @@
+"""Generating demonstrations D1 and D2 (:func:`generate_demos`).
+
+The paper's human demonstrations are not public. :func:`generate_demos` makes stand-ins with
+the human steering model of :mod:`lmpcil.human.driver` driving CommonRoad's multi-body car
+(:class:`~lmpcil.vehicle.CommonRoadPlant`), never the MPC: D1 (lane 4.5 m, "just keep the
+lane") and D2 (lane 8 m, "keep the inner radius of the curves"), 10 laps each at 50 km/h.
+The files are written in the format of :mod:`lmpcil.human.demos`; the data card is
+``data/README.md``.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import torch
+
+from ..errors import InvalidInputError
+from ..mpc._validate import check_option
+from ..road import Track, load_track
+from .drive import TorchPlantAdapter, drive
+from .driver import DriverParams, HumanDriver, style_for
+
+if TYPE_CHECKING:  # pragma: no cover
+    pass
+from .demos import (
+    _DT,
+    _LAP_RE,
+    _NAMES,
+    COLUMNS,
+    DATASETS,
+    FORMAT_NAME,
+    FORMAT_VERSION,
+    load_dataset,
+    plot_dataset,
+)
+
+_SEED_STREAM = {"D1": 1, "D2": 2}
+
+
+_FLOAT_FMT = "{:.9g}"
+
+
+# ============================================================================================
+# writing
+# ============================================================================================
+def _atomic_write(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "w", encoding="utf-8", newline="\n") as fh:
+        fh.write(text)
+    os.replace(tmp, path)
+
+
+def _csv_text(columns: dict[str, np.ndarray]) -> str:
+    buf = io.StringIO()
+    buf.write(",".join(_NAMES) + "\n")
+    arr = np.stack([np.asarray(columns[n], dtype=np.float64) for n in _NAMES], axis=1)
+    for row in arr:
+        buf.write(",".join(_FLOAT_FMT.format(float(v)) for v in row) + "\n")
+    return buf.getvalue()
+
+
+def _make_plant(plant: str, track: Track) -> Any:
+    check_option(plant, ("commonroad", "nonlinear"), "plant")
+    if plant == "commonroad":
+        from ..vehicle import CommonRoadPlant
+
+        return CommonRoadPlant(track, dt=_DT)
+    return TorchPlantAdapter(track, dt=_DT)
+
+
+def _plant_description(plant: str, obj: Any) -> dict[str, Any]:
+    if plant == "commonroad":
+        return {
+            "name": "commonroad",
+            "model": "CommonRoad multi-body model (vehiclemodels.vehicle_dynamics_mb), 29 states",
+            "params_id": int(obj.params_id),
+            "vehicle": "CommonRoad vehicle 1 (Ford Escort)",
+            "speed_set_point_mps": float(obj.vx),
+            "speed_controller": {"kp": float(obj.speed_gain), "ki": float(obj.speed_integral_gain)},
+            "integrator": {"method": obj.method, "rtol": float(obj.rtol), "atol": float(obj.atol)},
+            "steering_rate_limits_radps": [float(v) for v in obj.rate_limits],
+        }
+    p = obj.params
+    return {
+        "name": "nonlinear",
+        "model": "lmpcil.plant.NonlinearPlant (Pacejka bicycle, steering lag)",
+        "vehicle_params": {k: float(getattr(p, k)) for k in p.__dataclass_fields__},
+    }
+
+
+def generate_demos(
+    out_dir: str | Path,
+    seed: int = 2022,
+    datasets: Sequence[str] = ("D1", "D2"),
+    laps: int = 10,
+    plant: str = "commonroad",
+    progress: bool = True,
+    max_steps: int | None = None,
+    track: Track | None = None,
+    plots: bool = True,
+    driver_params: DriverParams | None = None,
+) -> list[Path]:
+    """Drive the human driver model and write the demonstration files.
+
+    For each dataset the driver of :mod:`lmpcil.driver` with the dataset's style drives
+    ``laps`` laps continuously on ``plant`` (an open road: ``laps`` runs from its start to its
+    end, one file each); the record is cut at the start line into
+    ``out_dir/<name>/lap01.csv, ...`` and ``out_dir/<name>/meta.json`` is written; with
+    ``plots`` also ``out_dir/<name>.png`` (:func:`plot_dataset`). Files are written atomically
+    (temporary file, then rename); stale ``lapNN.csv`` files of an earlier run with more laps
+    are removed. The same arguments give byte-identical CSV and JSON files on the same machine.
+    Torch runs single-threaded during the call (restored afterwards).
+
+    Parameters
+    ----------
+    out_dir : str or Path
+        Root directory (created if missing), e.g. ``data/demos``.
+    seed : int
+        Master seed; dataset ``D1`` uses the stream ``(seed, 1)``, ``D2`` ``(seed, 2)``.
+    datasets : sequence of {"D1", "D2"}
+        Which datasets.
+    laps : int
+        Laps per dataset.
+    plant : {"commonroad", "nonlinear"}
+        The driven car: CommonRoad's multi-body model (the data) or the fast torch Pacejka
+        plant (tests).
+    progress : bool
+        Show a progress bar per dataset.
+    max_steps : int, optional
+        Stop each dataset after this many 0.1 s samples (short runs for tests).
+    track : Track, optional
+        The road (default: :func:`lmpcil.track.load_track`).
+    plots : bool
+        Also write the dataset plots.
+    driver_params : DriverParams, optional
+        Driver parameters (default :class:`~lmpcil.driver.DriverParams`).
+
+    Returns
+    -------
+    list of Path
+        Every file written.
+    """
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise InvalidInputError(f"seed must be a non-negative integer, got {seed!r}")
+    if isinstance(laps, bool) or not isinstance(laps, (int, np.integer)) or laps < 1:
+        raise InvalidInputError(f"laps must be an integer >= 1, got {laps!r}")
+    if max_steps is not None and (isinstance(max_steps, bool) or int(max_steps) < 2):
+        raise InvalidInputError(f"max_steps must be an integer >= 2, got {max_steps!r}")
+    for name in datasets:
+        check_option(name, tuple(DATASETS), "dataset")
+    check_option(plant, ("commonroad", "nonlinear"), "plant")
+    track = load_track() if track is None else track
+    dp = driver_params if driver_params is not None else DriverParams()
+    root = Path(out_dir)
+    root.mkdir(parents=True, exist_ok=True)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # the loop is tiny scalar ops: extra threads only slow them down
+    try:
+        return _generate(
+            root, int(seed), datasets, int(laps), plant, progress, max_steps, track, plots, dp
+        )
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _generate(
+    root: Path,
+    seed: int,
+    datasets: Sequence[str],
+    laps: int,
+    plant: str,
+    progress: bool,
+    max_steps: int | None,
+    track: Track,
+    plots: bool,
+    dp: DriverParams,
+) -> list[Path]:
+    written: list[Path] = []
+    for name in datasets:
+        lane_width, instruction = DATASETS[name]
+        style = style_for(name)
+        rng = np.random.default_rng([int(seed), _SEED_STREAM[name]])
+        driver = HumanDriver(track, style, dp, seed=rng)
+        car = _make_plant(plant, track)
+        if track.closed:
+            records = drive(
+                track,
+                driver,
+                car,
+                int(laps),
+                max_steps=max_steps,
+                progress=progress,
+                desc=f"{name} ({plant})",
+            )
+        else:  # an open road is driven `laps` times from its start (the driver's state goes on)
+            records = []
+            left = max_steps
+            for k in range(int(laps)):
+                if left is not None and left < 2:
+                    break  # max_steps counts the samples of all runs together
+                runs = drive(
+                    track,
+                    driver,
+                    car,
+                    1,
+                    max_steps=left,
+                    progress=progress,
+                    desc=f"{name} ({plant}) run {k + 1}/{laps}",
+                )
+                records += runs
+                if left is not None:
+                    left -= sum(len(r.columns["s"]) for r in runs)
+        ddir = root / name
+        ddir.mkdir(parents=True, exist_ok=True)
+        names = []
+        for i, rec in enumerate(records, start=1):
+            path = ddir / f"lap{i:02d}.csv"
+            _atomic_write(path, _csv_text(rec.columns))
+            written.append(path)
+            names.append(path.name)
+        for old in ddir.glob("lap*.csv"):
+            if _LAP_RE.match(old.name) and old.name not in names:
+                old.unlink()
+        meta = {
+            "format": FORMAT_NAME,
+            "version": FORMAT_VERSION,
+            "dataset": name,
+            "instruction": instruction,
+            "lane_width_m": lane_width,
+            "speed_mps": float(car.vx if plant == "commonroad" else car.params.vx),
+            "dt_s": _DT,
+            "seed": int(seed),
+            "seed_stream": [int(seed), _SEED_STREAM[name]],
+            "laps": names,
+            "track": {
+                "name": track.name,
+                "length_m": float(track.length),
+                **({} if track.closed else {"closed": False}),
+            },
+            "plant": _plant_description(plant, car),
+            "driver": {
+                "model": "lmpcil.driver.HumanDriver (Salvucci & Gray 2004 two-point)",
+                **dp.to_dict(),
+            },
+            "style": style.to_dict(),
+            "columns": [
+                {"name": c.name, "unit": c.unit, "description": c.description} for c in COLUMNS
+            ],
+        }
+        mpath = ddir / "meta.json"
+        _atomic_write(mpath, json.dumps(meta, indent=2) + "\n")
+        written.append(mpath)
+        if plots:
+            fig = plot_dataset(load_dataset(ddir), track)
+            png = root / f"{name}.png"
+            tmp = png.with_name(f".{png.name}.tmp.png")
+            fig.savefig(tmp, dpi=110, metadata={"Software": None})
+            os.replace(tmp, png)
+            written.append(png)
+    return written
+
+
+__all__ = [
+    "generate_demos",
+]

@@ -1,0 +1,157 @@
+"""Policies ``a_t = MPC(s_t, theta(chi_t))`` and their parameter heads, and the MLP baseline.
+
+* :class:`StaticHead` (the paper's projections: weights through softplus, offset
+  ``(w/2) tanh(z)``) and :class:`IndirectHead` (an MLP from the 7 look-ahead curvatures to the
+  terminal target ``dbar_N``).
+* :class:`MPCPolicyNet`: the MPC as the last layer, the context ``chi_t`` (curvature ahead)
+  not differentiated; :class:`MLPPolicy`: the baseline (no MPC, no constraints).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+
+import torch
+from torch import nn
+
+from ..errors import InvalidInputError
+from ..mpc._validate import DTYPE
+from ..paper import DELTA, TH, VY, D, R, S
+
+
+def inverse_softplus(y: float) -> float:
+    """``z`` with ``softplus(z) = y`` (``y > 0``)."""
+    if y <= 0:
+        raise InvalidInputError(f"softplus target must be > 0, got {y}")
+    return y + math.log(-math.expm1(-y))
+
+
+class StaticHead(nn.Module):
+    """Static MPC cost parameters ``(W_d, W_th, W_dd, dbar)`` with the paper's projections.
+
+    ``W = softplus(z_W)`` (non-negative) and ``dbar = (w/2) tanh(z_dbar)`` (inside the lane);
+    initial values ``(1, 1, 1, 0)`` by default. ``forward(context)`` ignores the context and
+    returns a dict of ``(B,)`` tensors for :class:`~lmpcil.mpc.QPMPC`.
+    """
+
+    names = ("W_d", "W_th", "W_dd", "dbar")
+
+    def __init__(self, lane_width: float, init: tuple[float, float, float, float] = (1, 1, 1, 0)):
+        super().__init__()
+        half = lane_width / 2.0
+        if not abs(init[3]) < half:
+            raise InvalidInputError(f"initial dbar {init[3]} must lie inside the lane (+-{half})")
+        z = [inverse_softplus(float(w)) for w in init[:3]] + [math.atanh(init[3] / half)]
+        self.z = nn.Parameter(torch.tensor(z, dtype=DTYPE))
+        self.half_width = half  # not "half": nn.Module.half() is the float16 cast
+
+    def values(self) -> dict[str, float]:
+        """The current parameters as floats."""
+        w = torch.nn.functional.softplus(self.z[:3]).detach()
+        return {
+            "W_d": float(w[0]),
+            "W_th": float(w[1]),
+            "W_dd": float(w[2]),
+            "dbar": float(self.half_width * torch.tanh(self.z[3]).detach()),
+        }
+
+    def forward(self, context: torch.Tensor) -> dict[str, torch.Tensor]:
+        batch = context.shape[0]
+        w = torch.nn.functional.softplus(self.z[:3])
+        dbar = self.half_width * torch.tanh(self.z[3])
+        return {
+            "W_d": w[0].expand(batch),
+            "W_th": w[1].expand(batch),
+            "W_dd": w[2].expand(batch),
+            "dbar": dbar.expand(batch),
+        }
+
+
+def _mlp(sizes: Iterable[int]) -> nn.Sequential:
+    sizes = list(sizes)
+    layers: list[nn.Module] = []
+    for i in range(len(sizes) - 1):
+        layers.append(nn.Linear(sizes[i], sizes[i + 1], dtype=DTYPE))
+        if i < len(sizes) - 2:
+            layers.append(nn.ReLU())
+    return nn.Sequential(*layers)
+
+
+class IndirectHead(nn.Module):
+    """Indirect controller: ``dbar_N = g(chi)``, an MLP 7 -> 50 -> 50 -> 1 with ReLU.
+
+    ``chi`` are the curvatures 0-30 m ahead every 5 m [1/m], scaled by ``kappa_scale`` (100 m)
+    before the network. The output is unconstrained (the MPC's lane constraint keeps the car
+    inside; the learned target itself may leave the lane, as in the paper).
+    """
+
+    def __init__(self, hidden: int = 50, kappa_scale: float = 100.0, seed: int = 0):
+        super().__init__()
+        torch.manual_seed(seed)
+        self.net = _mlp((7, hidden, hidden, 1))
+        self.kappa_scale = kappa_scale
+
+    def target(self, context: torch.Tensor) -> torch.Tensor:
+        """``dbar_N`` [m], shape ``(B,)``."""
+        return self.net(context * self.kappa_scale).squeeze(-1)
+
+    def forward(self, context: torch.Tensor) -> dict[str, torch.Tensor]:
+        return {"dbar_N": self.target(context)}
+
+
+class MPCPolicyNet(nn.Module):
+    """``u = MPC(x, head(chi(x)))`` with ``chi`` the look-ahead curvature (not differentiated)."""
+
+    def __init__(self, head: nn.Module, mpc, track):
+        super().__init__()
+        self.head = head
+        self.mpc = mpc
+        self.track = track
+        self.last_info = None
+
+    def reset(self) -> None:
+        """Reset the MPC's warm start (call at the start of every rollout)."""
+        self.mpc.reset()
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        chi = self.track.lookahead(x[:, S].detach()).detach()
+        res = self.mpc(x, self.head(chi))
+        self.last_info = res.info
+        return res.u0
+
+
+class MLPPolicy(nn.Module):
+    """BCO baseline: an MLP (two hidden layers of 32, ReLU) from state and curvature ahead to
+    the steering rate. Inputs ``(vy, r, d, th, delta)`` and the 7 look-ahead curvatures,
+    scaled to order one; no MPC, no constraints (the plant saturates the rate)."""
+
+    def __init__(self, track, hidden: int = 32, seed: int = 0):
+        super().__init__()
+        torch.manual_seed(seed)
+        self.net = _mlp((12, hidden, hidden, 1))
+        self.track = track
+        self.scale: torch.Tensor
+        self.register_buffer(
+            "scale", torch.tensor([1.0, 5.0, 1.0, 10.0, 10.0] + [100.0] * 7, dtype=DTYPE)
+        )
+
+    def reset(self) -> None:
+        """Stateless."""
+
+    def features(self, x: torch.Tensor) -> torch.Tensor:
+        """Scaled network inputs ``(B, 12)``: ``(vy, r, d, th, delta)`` and ``chi``."""
+        chi = self.track.lookahead(x[:, S].detach()).detach()
+        return torch.cat((x[:, [VY, R, D, TH, DELTA]], chi), dim=-1) * self.scale
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return 0.1 * self.net(self.features(x))
+
+
+__all__ = [
+    "IndirectHead",
+    "MLPPolicy",
+    "MPCPolicyNet",
+    "StaticHead",
+    "inverse_softplus",
+]

@@ -1,0 +1,42 @@
+"""The road: closed laps and open roads described by a piecewise-linear curvature profile.
+
+* :mod:`~lmpcil.road.geometry` -- the pieces: :class:`Segment`, :class:`Curve`.
+* :mod:`~lmpcil.road.track` -- :class:`Track`: curvature (handed to the layer as a
+  :class:`~lmpcil.mpc.PiecewiseLinear` table), heading, centerline, the Frenet projection.
+* :mod:`~lmpcil.road.schema` -- the track file format, read and checked.
+* :mod:`~lmpcil.road.layouts` -- the paper's lap, compact layouts, the shipped track.
+* :mod:`~lmpcil.road.plot` -- a figure of a road.
+"""
+
+from .geometry import SEGMENT_KINDS, Curve, Segment
+from .layouts import (
+    PAPER_CURVES,
+    PAPER_STRAIGHTS,
+    SHIPPED_TRACK,
+    build_curve_track,
+    load_track,
+    paper_track,
+)
+from .plot import plot_track
+from .schema import CLOSURE_GAP_M, CLOSURE_HEADING_RAD, FORMAT_NAME, FORMAT_VERSION, read_track_file
+from .track import DEFAULT_LOOKAHEAD, Track
+
+__all__ = [
+    "CLOSURE_GAP_M",
+    "CLOSURE_HEADING_RAD",
+    "DEFAULT_LOOKAHEAD",
+    "FORMAT_NAME",
+    "FORMAT_VERSION",
+    "PAPER_CURVES",
+    "PAPER_STRAIGHTS",
+    "SEGMENT_KINDS",
+    "SHIPPED_TRACK",
+    "Curve",
+    "Segment",
+    "Track",
+    "build_curve_track",
+    "load_track",
+    "paper_track",
+    "plot_track",
+    "read_track_file",
+]

@@ -1,0 +1,194 @@
+"""The reproduction's markdown report (``REPORT.md``) from its ``results.json``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from .settings import D1_POLICIES, D2_POLICIES, METRIC_KEYS
+
+
+def _display_path(path: Path) -> str:
+    """``path`` relative to the working directory when it lies below it (reports stay
+    portable), else absolute."""
+    try:
+        return str(Path(path).resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(Path(path).resolve())
+
+
+def _fmt(v) -> str:
+    if isinstance(v, dict) and "mean" in v:
+        return f"{v['mean']:.4g} +- {v['sd']:.2g}"
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
+
+
+_NAMES = {
+    "human": "human",
+    "bc": "BC",
+    "bc_bco": "BC + BCO",
+    "bco": "BCO (random start)",
+    "mpc_bco": "MPC-BCO",
+    "sl": "SL",
+}
+
+
+_PLANT_NAMES = {
+    "commonroad": "CommonRoad multi-body car (the demonstrator's)",
+    "nonlinear": "Pacejka plant",
+}
+
+
+def report_markdown(results: dict) -> str:
+    """REPORT.md text from :func:`reproduce`'s results."""
+    seeds = results["seeds"]
+    several = len(seeds) > 1
+    spread = (
+        f"mean +- sample standard deviation over seeds {seeds}"
+        if several
+        else f"one seed ({seeds[0]})"
+    )
+    lines = [
+        "# MPC-BCO on the synthetic demonstrations",
+        "",
+        f"Data: `{results['data']}`"
+        + (f" on track `{results['track']}`" if "track" in results else "")
+        + f"; quick = {results['quick']}; {spread}; "
+        f"wall time {results['wall_s']:.0f} s on this machine, "
+        f"{results.get('backend', 'in-process')}.",
+        "",
+        f"Policies trained on laps 1-2 with the closed loop on the "
+        f"**{_PLANT_NAMES[results['train_plant']]}** (`train_plant = "
+        f"{results['train_plant']}`, simulator gradient from the MPC model); epochs and "
+        f"learning rates chosen on validation lap {results['val_laps']}; every table on "
+        f"test lap {results['test_laps']} (5 seeded random 10 s windows; seeds change "
+        "the initialisation, the window order and these windows).",
+        "",
+        "Metric definitions: see `lmpcil.experiments` (imitation_sq = sum over t >= 5 s of "
+        "(d - d*)^2 [m^2]; comfort = integral of a_y^2 dt [m^2/s^3] over the window, "
+        "comfort_after_ts the same over t >= 5 s; safety = samples with |d| > w/2).",
+        "",
+        "## Table 1: learned static parameters (D1)",
+        "",
+        "| laps | W_d | W_th | W_dd | dbar [m] | val loss [m^2] |",
+        "|---|---|---|---|---|---|",
+    ]
+    for row in results["table1"]:
+        lines.append(
+            f"| {row['laps']} | {_fmt(row['W_d'])} | {_fmt(row['W_th'])} | "
+            f"{_fmt(row['W_dd'])} | {_fmt(row['dbar'])} | {_fmt(row['val_loss'])} |"
+        )
+    for title, table, cols in (
+        ("Table 2: test lap (D1)", "table2", D1_POLICIES),
+        ("D2: indirect controller, SL then MPC-BCO", "d2", D2_POLICIES),
+    ):
+        for plant in ("commonroad", "nonlinear"):
+            rows = results[table][plant]
+            lines += [
+                "",
+                f"## {title}, on the {_PLANT_NAMES[plant]}",
+                "",
+                "| metric | " + " | ".join(_NAMES[c] for c in cols) + " |",
+                "|---" * (len(cols) + 1) + "|",
+            ]
+            for k in METRIC_KEYS:
+                lines.append(f"| {k} | " + " | ".join(_fmt(rows[c][k]) for c in cols) + " |")
+    lines += [
+        "",
+        "## Baselines and learning rates",
+        "",
+        "BC: the 2 x 32 MLP fitted to the demonstrated steering rates (state and "
+        "look-ahead curvature in); BC + BCO: BC, then the closed-loop training of "
+        "MPC-BCO (same data, windows, loss); BCO: the paper's random start. "
+        "Learning rates searched on the first seed (closed-loop loss on the validation "
+        "lap; BC's is its supervised rate):",
+        "",
+        "| policy | tried: validation loss [m^2] | chosen |",
+        "|---|---|---|",
+    ]
+    for key, v in results["lr"].items():
+        tried = ", ".join(f"{r['lr']:.3g}: {r['val_loss']:.4g}" for r in v["search"])
+        lines.append(f"| {key} | {tried} | {v['lr']:.3g} |")
+    bc = results["bc"]["bc"]
+    lines += [
+        "",
+        f"BC held-out (validation lap) steering-rate MSE: {_fmt(bc['held_out_loss'])} "
+        f"(rad/s)^2 (training {_fmt(bc['train_loss_final'])}).",
+    ]
+    tr = results["transient"]
+    lines += [
+        "",
+        "## The start transient",
+        "",
+        "Comfort of MPC-BCO in the first second of each test window, cold start (zero "
+        "input linearization, as in the tables) against a warm start from the "
+        "demonstration's input just before the window, held over the horizon:",
+        "",
+        "| | comfort, first 1 s [m^2/s^3] | mean peak abs(a_y), first 1 s [m/s^2] | "
+        "comfort, window | max change of the first input vs cold [rad/s] |",
+        "|---|---|---|---|---|",
+    ]
+    for name in ("human", "cold", "warm_recent_input", "warm_demo_next_inputs"):
+        r = tr[name]
+        lines.append(
+            f"| {name} | {_fmt(r['comfort_first_s'])} | {_fmt(r['peak_ay_first_s'])} "
+            f"| {_fmt(r.get('comfort', '-'))} | "
+            f"{_fmt(r.get('first_input_change_vs_cold', '-'))} |"
+        )
+    lines += [
+        "",
+        "(`warm_demo_next_inputs` linearizes along the human's own next N inputs, an "
+        "oracle no controller has: it shows how much the linearization point can matter "
+        "at all.)",
+    ]
+    if several:
+        sig = results["significant"]
+        lines += [
+            "",
+            "## Differences beyond two standard deviations",
+            "",
+            "MPC-BCO against each other policy where |difference of means| > 2 sqrt(sd_a^2 "
+            "+ sd_b^2) over the seeds:",
+            "",
+        ]
+        if sig:
+            lines += [
+                "| table | plant | metric | MPC-BCO | other | other's value |",
+                "|---|---|---|---|---|---|",
+            ]
+            for r in sig:
+                lines.append(
+                    f"| {r['table']} | {r['plant']} | {r['metric']} | "
+                    f"{r['mpc_bco']:.4g} | {_NAMES[r['other']]} | "
+                    f"{r['other_value']:.4g} |"
+                )
+        else:
+            lines.append("None.")
+    else:
+        lines += [
+            "",
+            "One seed: no spread, so no difference is called significant (`--seeds K` for K > 1).",
+        ]
+    d2t = results["d2_training"]
+    losses = [round(v["mean"] if isinstance(v, dict) else v, 3) for v in d2t["loss_history"]]
+    change = d2t["closed_loop_loss_change"]
+    change = change["mean"] if isinstance(change, dict) else change
+    lines += [
+        "",
+        f"D2 closed-loop validation loss during MPC-BCO: {losses}"
+        f" (change from the SL start: {100 * change:.0f}%).",
+        "",
+        "![loss](loss.png)",
+        "",
+        "![D1 lap](d1_lap.png)",
+        "",
+        "![D2 lap](d2_lap.png)",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+__all__ = [
+    "report_markdown",
+]

@@ -1,0 +1,543 @@
+"""The reproduction of the paper's experiments (``lmpcil reproduce``): Table 1 (D1 static costs on
+four lap pairs), Table 2 (the baselines BC, BC + BCO and BCO against MPC-BCO and the human),
+the D2 study, the start-transient study, over seeds, on both plants, as tasks of one executor.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .._io import write_json, write_text
+from ..errors import InvalidInputError
+from ..vehicle import PLANTS, NonlinearPlant, VehicleParams
+from .evaluation import _human_ay, _sample_windows, closed_loop_eval, evaluate, lap_trajectories
+from .report import _display_path, report_markdown
+from .runs import plot_loss
+from .settings import (
+    D1_POLICIES,
+    D2_POLICIES,
+    METRIC_KEYS,
+    TRAIN_PAIRS,
+    ExperimentSettings,
+    select_laps,
+)
+from .training import LR_FACTORS, make_policy, supervised_pretrain, train_experiment
+
+# ------------------------------------------------------------------------------ reproduce
+#: Laps of :func:`reproduce`: training pairs, the validation lap (epoch selection and the
+#: learning-rate searches) and the test lap (every reported table).
+VAL_LAPS, TEST_LAPS = [9], [10]
+
+
+#: The trained policies of :func:`reproduce`: ``key -> (experiment, dataset)``.
+REPRO_RUNS = {
+    "mpc_bco": ("d1-static", "D1"),
+    "bco": ("bco", "D1"),
+    "bc": ("bc", "D1"),
+    "bc_bco": ("bc-bco", "D1"),
+    "d2_mpc_bco": ("d2-indirect", "D2"),
+}
+
+
+@dataclass(frozen=True)
+class _Source:
+    """Where the tasks of :func:`reproduce` read their data: the root with ``D1/`` and
+    ``D2/``, and the track file (None: the shipped track)."""
+
+    root: str
+    track: str | None = None
+
+
+def _load(root: _Source, name: str):
+    from ..human import load_dataset
+    from ..road import load_track
+
+    return load_track(root.track), load_dataset(Path(root.root) / name)
+
+
+def _policy_from(kind: str, state: dict, track, dataset, seed: int):
+    policy = make_policy(kind, track, dataset.lane_width, VehicleParams(), seed)
+    policy.load_state_dict(state)
+    return policy
+
+
+def _train_task(
+    key: str,
+    root: _Source,
+    pair: list[int],
+    settings: ExperimentSettings,
+    lr: float,
+    bc_lr: float | None = None,
+    init_state: dict | None = None,
+) -> dict:
+    """One training run of :func:`reproduce` (a task: plain data in, plain data out)."""
+    kind, name = REPRO_RUNS[key]
+    track, ds = _load(root, name)
+    policy = (
+        None if init_state is None else _policy_from(kind, init_state, track, ds, settings.seed)
+    )
+    res = train_experiment(
+        kind,
+        ds,
+        pair,
+        VAL_LAPS,
+        settings,
+        track,
+        progress=False,
+        policy=policy,
+        pretrain=init_state is None,
+        lr=lr,
+        bc_lr=bc_lr,
+    )
+    h = res["history"]
+    return {
+        "key": key,
+        "lr": res["lr"],
+        "val_loss": res["val_loss"],
+        "learned": res["learned"],
+        "seconds_per_step": res["seconds_per_step"],
+        "bc": res.get("bc"),
+        "history": {"val_loss": h.val_loss, "train_loss": h.train_loss, "best_epoch": h.best_epoch},
+        "state": {k: v.detach().clone() for k, v in res["policy"].state_dict().items()},
+    }
+
+
+def _eval_task(
+    kind: str, name: str, root: _Source, state: dict, settings: ExperimentSettings, plant: str
+) -> tuple[dict, dict]:
+    """:func:`evaluate` of a saved policy on the test lap (a task)."""
+    track, ds = _load(root, name)
+    return evaluate(
+        _policy_from(kind, state, track, ds, settings.seed),
+        ds,
+        TEST_LAPS,
+        settings,
+        track,
+        plant=plant,
+    )
+
+
+def _transient_task(root: _Source, state: dict, settings: ExperimentSettings) -> dict:
+    track, ds = _load(root, "D1")
+    return transient_study(
+        _policy_from("d1-static", state, track, ds, settings.seed), ds, TEST_LAPS, settings, track
+    )
+
+
+def _sl_start(root: _Source, settings: ExperimentSettings) -> tuple[dict, list[float]]:
+    """D2's supervised starting point (state dict, loss history)."""
+    track, d2 = _load(root, "D2")
+    policy = make_policy("d2-indirect", track, d2.lane_width, VehicleParams(), settings.seed)
+    loss = supervised_pretrain(policy.head, select_laps(d2, TRAIN_PAIRS[0]), settings, track)
+    return {k: v.detach().clone() for k, v in policy.state_dict().items()}, loss
+
+
+def _run_all(
+    root: _Source, settings: ExperimentSettings, seeds: list[int], lr_factors, ex, progress: bool
+) -> tuple[dict, list[dict]]:
+    """Every training and evaluation of :func:`reproduce`, as independent tasks on ``ex``.
+
+    Phases: (1) the learning-rate searches of the first seed (every key x factor); (2) BC + BCO
+    (it starts from the chosen BC) and Table 1's other lap pairs; (3) every run of the other
+    seeds with the chosen rates; (4) every evaluation and the transient study.
+    """
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(desc=f"reproduce [{ex.backend}]", unit="task", total=0)
+
+    def run(calls):
+        if bar is not None:
+            bar.total += len(calls)
+            bar.refresh()
+        return ex.map(calls, on_result=(lambda i, r: bar.update(1)) if bar is not None else None)
+
+    sts = {s: replace(settings, seed=s) for s in seeds}
+    sl = {s: _sl_start(root, sts[s]) for s in seeds}
+    first, pair = seeds[0], TRAIN_PAIRS[0]
+    runs: dict[int, dict] = {s: {} for s in seeds}
+    table1: dict[int, dict] = {s: {} for s in seeds}
+    lrs: dict = {}
+
+    def call(key, s, lr, p=pair, **kw):
+        if key == "d2_mpc_bco":
+            kw["init_state"] = sl[s][0]
+        return (_train_task, (key, root, p, sts[s], lr), kw)
+
+    def choose(key, results):
+        best = min(results, key=lambda r: r["val_loss"])  # first minimum, in factor order
+        lrs[key] = {
+            "lr": best["lr"],
+            "search": [{"lr": r["lr"], "val_loss": r["val_loss"]} for r in results],
+        }
+        runs[first][key] = best
+
+    keys = ("mpc_bco", "bco", "bc", "d2_mpc_bco")
+    base = {k: settings.base_lr(REPRO_RUNS[k][0]) for k in REPRO_RUNS}
+    res = run([call(k, first, base[k] * f) for k in keys for f in lr_factors])
+    for j, k in enumerate(keys):
+        choose(k, res[j * len(lr_factors) : (j + 1) * len(lr_factors)])
+    calls = [call("bc_bco", first, base["bc_bco"] * f, bc_lr=lrs["bc"]["lr"]) for f in lr_factors]
+    calls += [call("mpc_bco", first, lrs["mpc_bco"]["lr"], p=p) for p in TRAIN_PAIRS[1:]]
+    res = run(calls)
+    choose("bc_bco", res[: len(lr_factors)])
+    table1[first] = dict(
+        zip((f"{p[0]}-{p[1]}" for p in TRAIN_PAIRS[1:]), res[len(lr_factors) :], strict=True)
+    )
+    calls, where = [], []
+    for s in seeds[1:]:
+        for k in REPRO_RUNS:
+            kw = {"bc_lr": lrs["bc"]["lr"]} if k == "bc_bco" else {}
+            calls.append(call(k, s, lrs[k]["lr"], **kw))
+            where.append((s, k))
+        for p in TRAIN_PAIRS[1:]:
+            calls.append(call("mpc_bco", s, lrs["mpc_bco"]["lr"], p=p))
+            where.append((s, f"{p[0]}-{p[1]}"))
+    for (s, k), r in zip(where, run(calls), strict=True):
+        (runs if k in REPRO_RUNS else table1)[s][k] = r
+    for s in seeds:
+        table1[s]["1-2"] = runs[s]["mpc_bco"]
+    calls = []
+    where_eval: list[tuple[int, str | None, str]] = []
+    for s in seeds:
+        for plant in PLANTS:
+            for k in ("bc", "bc_bco", "bco", "mpc_bco", "d2_mpc_bco", "sl"):
+                kind, name = REPRO_RUNS.get(k, ("d2-indirect", "D2"))
+                state = sl[s][0] if k == "sl" else runs[s][k]["state"]
+                calls.append((_eval_task, (kind, name, root, state, sts[s], plant), {}))
+                where_eval.append((s, plant, k))
+        calls.append((_transient_task, (root, runs[s]["mpc_bco"]["state"], sts[s]), {}))
+        where_eval.append((s, None, "transient"))
+    evals: dict = {}
+    for key, r in zip(where_eval, run(calls), strict=True):
+        evals[key] = r
+    if bar is not None:
+        bar.close()
+    per_seed = []
+    for s in seeds:
+        table2, d2_tab = {}, {}
+        for plant in PLANTS:
+            row = {k: evals[(s, plant, k)][0] for k in ("bc", "bc_bco", "bco", "mpc_bco")}
+            table2[plant] = {"human": evals[(s, plant, "mpc_bco")][1], **row}
+            sl_m, d2_human = evals[(s, plant, "sl")]
+            d2_tab[plant] = {
+                "human": d2_human,
+                "sl": {**sl_m, "sl_loss_final": sl[s][1][-1]},
+                "mpc_bco": evals[(s, plant, "d2_mpc_bco")][0],
+            }
+        hist = runs[s]["d2_mpc_bco"]["history"]["val_loss"]
+        train_hist = runs[s]["d2_mpc_bco"]["history"]["train_loss"]
+        per_seed.append(
+            {
+                "seed": s,
+                "table1": [
+                    {
+                        "laps": lp,
+                        **table1[s][lp]["learned"],
+                        "val_loss": table1[s][lp]["val_loss"],
+                        "seconds_per_step": table1[s][lp]["seconds_per_step"],
+                    }
+                    for lp in (f"{p[0]}-{p[1]}" for p in TRAIN_PAIRS)
+                ],
+                "table2": table2,
+                "d2": d2_tab,
+                "bc": {k: runs[s][k]["bc"] for k in ("bc", "bc_bco")},
+                "transient": evals[(s, None, "transient")],
+                "d2_training": {
+                    "loss_history": hist,
+                    "train_loss_history": train_hist,
+                    "closed_loop_loss_change": (min(hist) - hist[0]) / hist[0],
+                },
+                "histories": {
+                    "d1 MPC-BCO": runs[s]["mpc_bco"]["history"]["val_loss"],
+                    "BCO": runs[s]["bco"]["history"]["val_loss"],
+                    "BC + BCO": runs[s]["bc_bco"]["history"]["val_loss"],
+                    "d2 MPC-BCO after SL": hist,
+                },
+                "seconds_per_step": {
+                    k: runs[s][k]["seconds_per_step"] for k in ("mpc_bco", "bco", "bc_bco")
+                },
+            }
+        )
+    states = {k: runs[first][k]["state"] for k in REPRO_RUNS}
+    states["sl"] = sl[first][0]
+    return {"lrs": lrs, "states": states}, per_seed
+
+
+def transient_study(policy, dataset, laps, settings: ExperimentSettings, track) -> dict:
+    """Does a warm start from the demonstration's recent inputs remove the start transient?
+
+    On the test windows of :func:`evaluate` (Pacejka plant), the MPC policy's first call is
+    linearized (a) along zero input (the cold start of every table) and (b) along the
+    demonstrated input just before the window, held over the horizon. Reported: comfort over
+    the first second and over the window, and the peak ``|a_y|`` in the first second, for
+    both and for the human.
+    """
+    from ..metrics import comfort as comfort_of
+
+    vehicle = VehicleParams()
+    plant = NonlinearPlant(vehicle, track)
+    sel = select_laps(dataset, laps)
+    x0, d_ref, items = _sample_windows(
+        sel, settings, track, settings.val_windows, settings.seed + 1
+    )
+    steps = d_ref.shape[1] - 1
+    by_lap = {lap.number: lap for lap in sel}
+    prev = torch.tensor(
+        [
+            float(by_lap[int(it["lap"])]["steering_rate"][max(int(it["start"]) - 1, 0)])
+            for it in items
+        ],
+        dtype=torch.float64,
+    )
+    horizon = policy.mpc.horizon
+    guess = prev.reshape(-1, 1, 1).expand(-1, horizon, 1).clone()
+    # the human's own next N inputs: an oracle linearization point, to see whether the
+    # linearization matters at all
+    nxt = []
+    for it in items:
+        u = by_lap[int(it["lap"])]["steering_rate"]
+        seg = u[int(it["start"]) : int(it["start"]) + horizon]
+        nxt.append(np.concatenate([seg, np.full(horizon - len(seg), seg[-1])]))
+    oracle = torch.as_tensor(np.stack(nxt), dtype=torch.float64).unsqueeze(-1)
+    first = round(1.0 / 0.1)
+    out = {}
+    human_ay = _human_ay(items)
+    out["human"] = {
+        "comfort_first_s": float(
+            np.mean([comfort_of(a[: first + 1]).integral_ay2 for a in human_ay])
+        ),
+        "peak_ay_first_s": float(np.mean([np.abs(a[: first + 1]).max() for a in human_ay])),
+    }
+    u_first = {}
+    for name, g in (
+        ("cold", None),
+        ("warm_recent_input", guess),
+        ("warm_demo_next_inputs", oracle),
+    ):
+        _, a_y = closed_loop_eval(policy, plant, x0, steps, dataset.lane_width, initial_guess=g)
+        ay = a_y.numpy()
+        policy.reset()
+        if g is not None:
+            policy.mpc.set_initial_guess(g)
+        with torch.no_grad():
+            u_first[name] = policy(x0).reshape(-1)
+        out[name] = {
+            "comfort_first_s": float(
+                np.mean([comfort_of(r[: first + 1]).integral_ay2 for r in ay])
+            ),
+            "peak_ay_first_s": float(np.mean(np.abs(ay[:, : first + 1]).max(axis=1))),
+            "comfort": float(np.mean([comfort_of(r).integral_ay2 for r in ay])),
+            "mean_abs_guess": 0.0 if g is None else float(g.abs().mean()),
+            "first_input_change_vs_cold": float((u_first[name] - u_first["cold"]).abs().max()),
+        }
+    return out
+
+
+def _aggregate(values: list):
+    """One number per seed -> the number (one seed) or ``{"mean", "sd"}`` (sample sd)."""
+    first = values[0]
+    if isinstance(first, dict):
+        return {k: _aggregate([v[k] for v in values]) for k in first}
+    if isinstance(first, list):
+        if all(isinstance(v, list) and len(v) == len(first) for v in values):
+            return [_aggregate([v[i] for v in values]) for i in range(len(first))]
+        return first
+    if isinstance(first, bool) or not isinstance(first, (int, float)):
+        return first
+    if len(values) == 1:
+        return first
+    arr = np.asarray(values, dtype=np.float64)
+    return {"mean": float(arr.mean()), "sd": float(arr.std(ddof=1))}
+
+
+def _mean_sd(v) -> tuple[float, float]:
+    if isinstance(v, dict):
+        return v["mean"], v["sd"]
+    return float(v), 0.0
+
+
+def significant_differences(results: dict) -> list[dict]:
+    """MPC-BCO against each other policy, per plant and metric, where the difference of the
+    means exceeds twice the standard deviation of that difference,
+    ``|m_a - m_b| > 2 sqrt(sd_a^2 + sd_b^2)`` (needs several seeds)."""
+    out = []
+    for table, others in (("table2", ("bc", "bc_bco", "bco", "human")), ("d2", ("sl", "human"))):
+        for plant, rows in results[table].items():
+            for other in others:
+                for k in METRIC_KEYS:
+                    if k not in rows["mpc_bco"] or k not in rows[other]:
+                        continue
+                    ma, sa = _mean_sd(rows["mpc_bco"][k])
+                    mb, sb = _mean_sd(rows[other][k])
+                    sd = math.sqrt(sa**2 + sb**2)
+                    if sd > 0 and abs(ma - mb) > 2 * sd:
+                        out.append(
+                            {
+                                "table": table,
+                                "plant": plant,
+                                "metric": k,
+                                "mpc_bco": ma,
+                                "other": other,
+                                "other_value": mb,
+                                "difference": ma - mb,
+                                "sd_of_difference": sd,
+                            }
+                        )
+    return out
+
+
+def reproduce(
+    out: Path,
+    data_root: Path | None = None,
+    quick: bool = False,
+    progress: bool = True,
+    seeds: int | None = None,
+    train_plant: str = "nonlinear",
+    lr_factors=LR_FACTORS,
+    workers: int = 1,
+    address: str | None = None,
+    track_path: str | Path | None = None,
+) -> dict:
+    """Table 1, Table 2 (BC, BC + BCO, BCO, MPC-BCO) and the D2 study on both plants, over
+    ``seeds`` seeds (default 3, quick 1); writes ``out/REPORT.md``, ``out/results.json`` and
+    the figures.
+
+    The learning rates are searched on the first seed (the lowest closed-loop loss on validation lap
+    :data:`VAL_LAPS`) and kept for the others; every table is on the test lap
+    :data:`TEST_LAPS`. ``lr_factors``: the multiples of each base rate tried
+    (:data:`LR_FACTORS`). The independent runs and evaluations are tasks of a
+    :class:`lmpcil.parallel.Executor`: in this process (``workers=1``), on a local Ray instance
+    (``workers > 1``) or on the cluster at ``address``; the results do not depend on which.
+    ``track_path``: the track file the demonstrations were recorded on (default: the shipped
+    track).
+    """
+    from ..human import SHIPPED_DEMOS, check_dataset_track, load_dataset
+    from ..road import load_track
+    from .parallel import Executor
+
+    torch.set_num_threads(1)
+    seeds = (1 if quick else 3) if seeds is None else seeds
+    if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
+        raise InvalidInputError(f"seeds must be an integer >= 1, got {seeds!r}")
+    out = Path(out)
+    root = Path(data_root) if data_root is not None else SHIPPED_DEMOS
+    settings = ExperimentSettings.quick() if quick else ExperimentSettings()
+    settings = replace(settings, train_plant=train_plant)
+    if track_path is not None:
+        track_path = Path(track_path).resolve()  # the tasks may run in another directory
+    track = load_track(track_path)
+    d1 = load_dataset(root / "D1")
+    d2 = load_dataset(root / "D2")
+    for ds in (d1, d2):  # before any task starts or anything is written
+        check_dataset_track(ds, track)
+    out.mkdir(parents=True, exist_ok=True)
+    t_all = time.perf_counter()
+    seed_list = [settings.seed + i for i in range(seeds)]
+    with Executor(workers, address, name="lmpcil reproduce") as ex:
+        backend = ex.backend
+        shared, per_seed = _run_all(
+            _Source(str(root.resolve()), None if track_path is None else str(track_path)),
+            settings,
+            seed_list,
+            tuple(lr_factors),
+            ex,
+            progress,
+        )
+    agg = _aggregate(
+        [
+            {
+                k: r[k]
+                for k in (
+                    "table1",
+                    "table2",
+                    "d2",
+                    "bc",
+                    "transient",
+                    "d2_training",
+                    "seconds_per_step",
+                )
+            }
+            for r in per_seed
+        ]
+    )
+    results = {
+        "data": _display_path(root),
+        "track": track.name + ("" if track.closed else " (open road)"),
+        "quick": quick,
+        "settings": asdict(settings),
+        "seeds": seed_list,
+        "train_plant": train_plant,
+        "val_laps": VAL_LAPS,
+        "test_laps": TEST_LAPS,
+        "lr": shared["lrs"],
+        "backend": backend,
+        "workers": workers,
+        **agg,
+        "per_seed": [{k: r[k] for k in ("seed", "table2", "d2")} for r in per_seed],
+    }
+    results["significant"] = significant_differences(results) if seeds > 1 else []
+    states = shared["states"]
+    policies = {
+        k: _policy_from(
+            REPRO_RUNS[k][0], states[k], track, d1 if REPRO_RUNS[k][1] == "D1" else d2, seed_list[0]
+        )
+        for k in REPRO_RUNS
+    }
+    policies["sl"] = _policy_from("d2-indirect", states["sl"], track, d2, seed_list[0])
+    _reproduce_figures(out, per_seed[0]["histories"], policies, d1, d2, track)
+    results["wall_s"] = time.perf_counter() - t_all
+    write_json(out / "results.json", results)
+    write_text(out / "REPORT.md", report_markdown(results))
+    return results
+
+
+def _reproduce_figures(out: Path, histories: dict, policies: dict, d1, d2, track) -> None:
+    from ..plots import plot_lap, save_figure
+
+    save_figure(plot_loss(histories), out / "loss.png")
+
+    def lap_runs(dataset, named):
+        lap = select_laps(dataset, [TEST_LAPS[0]])[0]
+        return lap, lap_trajectories(named, lap, track, dataset.lane_width)
+
+    lap, runs = lap_runs(d2, (("SL", policies["sl"]), ("MPC-BCO", policies["d2_mpc_bco"])))
+    save_figure(
+        plot_lap(runs, track, d2.lane_width, title=f"D2, lap {lap.number}"), out / "d2_lap.png"
+    )
+    before = make_policy("d1-static", track, d1.lane_width, VehicleParams())
+    lap, runs = lap_runs(
+        d1,
+        (
+            ("before imitation", before),
+            ("MPC-BCO", policies["mpc_bco"]),
+            ("BC", policies["bc"]),
+            ("BC + BCO", policies["bc_bco"]),
+            ("BCO", policies["bco"]),
+        ),
+    )
+    save_figure(
+        plot_lap(runs, track, d1.lane_width, title=f"D1, lap {lap.number} (Pacejka plant)"),
+        out / "d1_lap.png",
+    )
+
+
+__all__ = [
+    "D1_POLICIES",
+    "D2_POLICIES",
+    "METRIC_KEYS",
+    "REPRO_RUNS",
+    "TEST_LAPS",
+    "TRAIN_PAIRS",
+    "VAL_LAPS",
+    "reproduce",
+    "significant_differences",
+    "transient_study",
+]

@@ -1,0 +1,149 @@
+"""Training one experiment: the policy of each kind, MPC-BCO or a baseline, on demonstration
+laps."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+import numpy as np
+import torch
+
+from ..errors import UnknownOptionError
+from ..learning import (
+    IndirectHead,
+    MLPPolicy,
+    MPCPolicyNet,
+    StaticHead,
+    TrainConfig,
+    Trainer,
+    fit_bc,
+    pretrain_indirect,
+)
+from ..problems.lane_keeping import QPMPC, LaneKeepingConfig
+from ..vehicle import FrenetBicycle, VehicleParams, make_plant
+from .evaluation import _windows, learned_values
+from .settings import D1_PARAMS, D2_PARAMS, EXPERIMENTS, ExperimentSettings, select_laps
+
+
+def make_policy(kind: str, track, lane_width: float, vehicle: VehicleParams, seed: int = 0):
+    """A fresh policy for ``kind`` in :data:`EXPERIMENTS`."""
+    if kind == "d1-static":
+        mpc = QPMPC(track, vehicle, LaneKeepingConfig(lane_width=lane_width), D1_PARAMS)
+        return MPCPolicyNet(StaticHead(lane_width), mpc, track)
+    if kind == "d2-indirect":
+        mpc = QPMPC(track, vehicle, LaneKeepingConfig(lane_width=lane_width), D2_PARAMS)
+        return MPCPolicyNet(IndirectHead(seed=seed), mpc, track)
+    if kind in ("bco", "bc", "bc-bco"):
+        return MLPPolicy(track, seed=seed)
+    raise UnknownOptionError(f"unknown experiment {kind!r}; expected one of {EXPERIMENTS}")
+
+
+def _samples(laps) -> tuple[torch.Tensor, torch.Tensor]:
+    """Every demonstrated ``(x_k, u_k)`` pair of ``laps``: states (M, 6), steering rates (M,)."""
+    xs = [torch.as_tensor(lap.states[:-1], dtype=torch.float64) for lap in laps]
+    us = [torch.as_tensor(lap["steering_rate"][:-1], dtype=torch.float64) for lap in laps]
+    return torch.cat(xs), torch.cat(us)
+
+
+def train_experiment(
+    kind: str,
+    dataset,
+    train_laps: list[int],
+    val_laps: list[int],
+    settings: ExperimentSettings,
+    track,
+    progress: bool = True,
+    policy=None,
+    pretrain: bool = True,
+    lr: float | None = None,
+    bc_lr: float | None = None,
+) -> dict:
+    """Train one experiment; returns a dict with the policy, history and timing.
+
+    ``lr``: the learning rate (default :meth:`ExperimentSettings.base_lr`); for ``"bc"`` it is
+    the supervised rate, for ``"bc-bco"`` the closed-loop one (its BC start uses ``bc_lr``,
+    default ``settings.lr_bc``). ``"bc"`` has no closed-loop epochs: its history holds the
+    validation loss of the cloned policy only. The closed loop runs on
+    ``settings.train_plant``.
+    """
+    from ..human import check_dataset_track
+
+    check_dataset_track(dataset, track)
+    vehicle = VehicleParams()
+    plant = make_plant(settings.train_plant, track, vehicle)
+    w = dataset.lane_width
+    tr = select_laps(dataset, train_laps)
+    va = select_laps(dataset, val_laps)
+    x0, d_ref, _ = _windows(tr, settings, track)
+    # Model selection uses every window of the held-out laps (5 random windows, as reported
+    # in Table 2, are too few to rank epochs); evaluate() reports the paper's 5 windows.
+    vx0, vd, _ = _windows(va, settings, track)
+    policy = policy or make_policy(kind, track, w, vehicle, settings.seed)
+    lr = settings.base_lr(kind) if lr is None else float(lr)
+    out: dict = {"kind": kind, "lr": lr, "train_plant": settings.train_plant}
+    if kind == "d2-indirect" and settings.sl_epochs > 0 and pretrain:
+        out["sl_loss"] = supervised_pretrain(policy.head, tr, settings, track)
+        out["sl_state"] = {k: v.clone() for k, v in policy.head.state_dict().items()}
+    if kind in ("bc", "bc-bco") and pretrain:
+        first = lr if kind == "bc" else (settings.lr_bc if bc_lr is None else float(bc_lr))
+        bc = fit_bc(
+            policy,
+            *_samples(tr),
+            *_samples(va),
+            epochs=settings.bc_epochs,
+            lr=first,
+            seed=settings.seed,
+        )
+        out["bc"] = {
+            "lr": first,
+            "train_loss_final": bc.train_loss[bc.best_epoch],
+            "held_out_loss": bc.best_held_out,
+            "best_epoch": bc.best_epoch,
+            "epochs": settings.bc_epochs,
+        }
+    cfg = TrainConfig(
+        epochs=0 if kind == "bc" else settings.epochs,
+        batch_size=settings.batch_size,
+        lr=lr,
+        window_s=settings.window_s,
+        t_start_s=settings.t_start_s,
+        gradient=settings.gradient,
+        seed=settings.seed,
+        max_batches_per_epoch=settings.max_batches_per_epoch,
+        lr_decay=settings.lr_decay,
+    )
+    trainer = Trainer(policy, plant, cfg, FrenetBicycle(vehicle, track))
+    t0 = time.perf_counter()
+    hist = trainer.train(x0, d_ref, vx0, vd, progress=progress)
+    out.update(
+        policy=policy,
+        history=hist,
+        wall_s=time.perf_counter() - t0,
+        seconds_per_step=float(np.median(hist.step_seconds)) if hist.step_seconds else None,
+        train_windows=int(x0.shape[0]),
+        learned=learned_values(policy),
+        val_loss=hist.val_loss[hist.best_epoch],
+    )
+    return out
+
+
+#: Factors of the base learning rate tried by the searches of :func:`reproduce`.
+LR_FACTORS = (1 / 3, 1.0, 3.0)
+
+
+def supervised_pretrain(head: IndirectHead, laps, settings: ExperimentSettings, track):
+    """SL of the indirect controller on 2 s windows (input: curvature ahead at the start,
+    target: ``d`` at the end); returns the loss history."""
+    _, _, items = _windows(laps, replace(settings, window_s=2.0), track, stride_s=0.5)
+    chi = torch.stack([it["kappa_ahead"][0] for it in items])
+    target = torch.stack([it["d"][-1] for it in items])
+    return pretrain_indirect(head, chi, target, epochs=settings.sl_epochs, seed=settings.seed)
+
+
+__all__ = [
+    "LR_FACTORS",
+    "make_policy",
+    "supervised_pretrain",
+    "train_experiment",
+]

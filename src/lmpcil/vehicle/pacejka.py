@@ -1,0 +1,329 @@
+"""The Pacejka plant: a torch Frenet-frame bicycle with Pacejka "magic formula" lateral tires.
+
+:class:`NonlinearPlant` has exact (non small-angle) slip angles, a first-order
+steering-actuator lag and steering-rate / steering-angle saturation. It is batched over any
+leading dimensions, float64 and differentiable by autograd, so it can serve as the
+differentiable simulator of learning by backpropagation through time. It takes the MPC's
+steering-rate input ``u = (delta_dot,)`` [rad/s] held over ``dt`` and reports the MPC's state
+``x = (vy, r, s, d, th, delta)`` (:mod:`lmpcil.paper`), so it can be swapped for
+:class:`~lmpcil.vehicle.model.FrenetBicycle` in a closed loop.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import torch
+
+from ..errors import InvalidInputError
+from ..mpc._validate import as_tensor, check_finite, check_last_dim
+from ..mpc.ops import NUMPY_OPS, TORCH_OPS, numpy_fast_path
+from ..mpc.problem import rk4
+from ..paper import DELTA, NU, NX, PLANT_STATES, VY, R, S
+from .model import CurvatureProfile, VehicleParams
+
+#: Plant-state indices beyond the MPC state's first five: commanded and actual wheel angle.
+DELTA_CMD, DELTA_ACT = 5, 6
+
+
+#: Plant state dimension ``(vy, r, s, d, th, delta_cmd, delta)``.
+NXP = 7
+
+
+PLANT_STATE_NAMES = PLANT_STATES
+
+
+def _check_positive(value: float, name: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+        raise InvalidInputError(f"{name} must be a real number, got {type(value).__name__}")
+    if not (math.isfinite(float(value)) and value > 0):
+        raise InvalidInputError(f"{name} must be finite and > 0, got {value}")
+    return float(value)
+
+
+def pacejka_lateral_force(
+    alpha: torch.Tensor, stiffness: float, peak: float, shape: float, curvature: float
+) -> torch.Tensor:
+    """Pacejka magic-formula lateral force ``D sin(C atan(B a - E (B a - atan(B a))))``.
+
+    Parameters
+    ----------
+    alpha : torch.Tensor
+        Slip angle [rad], any shape (positive gives a positive force).
+    stiffness : float
+        Small-slip cornering stiffness ``C_alpha`` [N/rad]; ``B = C_alpha / (C D)``.
+    peak : float
+        Peak force ``D = mu F_z`` [N].
+    shape, curvature : float
+        Shape factor ``C`` and curvature factor ``E`` [-].
+
+    Returns
+    -------
+    torch.Tensor
+        Lateral force [N], shape of ``alpha``; ``|F| <= D`` and ``dF/dalpha(0) = C_alpha``.
+    """
+    return _pacejka(alpha, stiffness, peak, shape, curvature, TORCH_OPS)
+
+
+def _pacejka(alpha, stiffness, peak, shape, curvature, mx):
+    b = stiffness / (shape * peak)
+    ba = b * alpha
+    return peak * mx.sin(shape * mx.atan(ba - curvature * (ba - mx.atan(ba))))
+
+
+class NonlinearPlant:
+    """Frenet bicycle with Pacejka lateral tires and a steering actuator (torch, batched).
+
+    Parameters
+    ----------
+    params : VehicleParams
+        The car; uses ``m, iz, lf, lr, cf, cr, vx, mu, pacejka_c, pacejka_e, steer_lag_s,
+        delta_max, delta_rate_max``.
+    track : CurvatureProfile
+        Gives ``kappa(s)`` and ``dkappa/ds`` (e.g. :class:`lmpcil.track.Track`).
+    dt : float
+        Sample time [s] of :meth:`step` (the input is held over it).
+    substeps : int
+        Number of classical RK4 substeps per :meth:`step` (default 5, i.e. 20 ms).
+    saturate : bool
+        Apply the actuator limits (default True): the steering-rate command is clamped to
+        ``+-delta_rate_max`` and to 0 in the direction that would push ``delta_cmd`` beyond
+        ``+-delta_max`` (as CommonRoad's ``steering_constraints`` does). ``torch.clamp`` is
+        differentiable almost everywhere (zero gradient where a limit is active).
+
+    Notes
+    -----
+    Plant state ``xp = (vy, r, s, d, th, delta_cmd, delta)`` (indices ``0..4``,
+    :data:`DELTA_CMD`, :data:`DELTA_ACT`). With ``a_f = delta - atan2(vy + lf r, vx)``,
+    ``a_r = -atan2(vy - lr r, vx)``, ``F_yi = pacejka(a_i; C_alpha = c_i, D = mu F_zi)``
+    (static axle loads :attr:`VehicleParams.axle_loads`) the continuous dynamics are
+
+    .. math::
+
+        \\dot v_y &= (F_{yf} \\cos\\delta + F_{yr})/m - v_x r, \\qquad
+        \\dot r = (l_f F_{yf} \\cos\\delta - l_r F_{yr})/I_z \\\\
+        \\dot\\delta_{cmd} &= \\mathrm{sat}(u), \\qquad
+        \\dot\\delta = (\\delta_{cmd} - \\delta)/T_\\delta
+
+    with the same Frenet kinematics ``(s, d, th)`` as :class:`~lmpcil.model.FrenetBicycle`
+    and constant ``vx``. If ``params.steer_lag_s == 0`` the actuator is ideal: the wheel angle
+    is algebraically equal to ``delta_cmd`` (the tires use ``delta_cmd`` and :meth:`step`
+    returns ``delta = delta_cmd``). The model is not stiff at 50 km/h (fastest mode is the
+    actuator, ``1/T_delta = 20 1/s``): 20 ms RK4 substeps stay within 1e-5 m of 200 substeps
+    over 3 s of alternating 0.2 rad/s steering through a clothoid (the kinks of kappa(s) limit
+    the order), 10 ms substeps within 2e-6 m.
+
+    All methods are batched over leading dimensions and differentiable by autograd (no
+    in-place operations on the inputs).
+    """
+
+    nx = NXP
+    nu = NU
+
+    def __init__(
+        self,
+        params: VehicleParams,
+        track: CurvatureProfile,
+        dt: float = 0.1,
+        substeps: int = 5,
+        saturate: bool = True,
+    ) -> None:
+        if not isinstance(params, VehicleParams):
+            raise InvalidInputError(f"params must be a VehicleParams, got {type(params).__name__}")
+        self.dt = _check_positive(dt, "dt")
+        if (
+            isinstance(substeps, bool)
+            or not isinstance(substeps, (int, np.integer))
+            or (substeps < 1)
+        ):
+            raise InvalidInputError(f"substeps must be an integer >= 1, got {substeps!r}")
+        self.params = params
+        self.track = track
+        self.substeps = int(substeps)
+        self.saturate = bool(saturate)
+        fzf, fzr = params.axle_loads
+        self._peak_f = params.mu * fzf
+        self._peak_r = params.mu * fzr
+
+    # ------------------------------------------------------------------ validation
+    def check_state(self, xp: Any, name: str = "xp") -> torch.Tensor:
+        """Return ``xp`` as a float64 tensor ``(..., 7)``; raise on NaN/inf or bad shape."""
+        xp = check_last_dim(
+            as_tensor(xp, name), NXP, name, "plant state (vy, r, s, d, th, delta_cmd, delta)"
+        )
+        return check_finite(xp, name)
+
+    def check_input(self, u: Any, name: str = "u") -> torch.Tensor:
+        """Return ``u`` as a float64 tensor ``(..., 1)``; raise on NaN/inf or bad shape."""
+        u = check_last_dim(as_tensor(u, name), NU, name, "input (steering rate,)")
+        return check_finite(u, name)
+
+    # ------------------------------------------------------------------ state maps
+    def observe(self, xp: Any) -> torch.Tensor:
+        """The MPC's state ``(vy, r, s, d, th, delta)`` with the ACTUAL wheel angle, (..., 6)."""
+        xp = self.check_state(xp)
+        return torch.cat((xp[..., :DELTA_CMD], xp[..., DELTA_ACT:]), dim=-1)
+
+    def initial_state(self, x: Any) -> torch.Tensor:
+        """Plant state ``(..., 7)`` from an MPC state ``(..., 6)`` with ``delta_cmd = delta``."""
+        x = check_finite(
+            check_last_dim(as_tensor(x, "x"), NX, "x", "state (vy, r, s, d, th, delta)"), "x"
+        )
+        return torch.cat((x, x[..., DELTA:]), dim=-1)
+
+    # ------------------------------------------------------------------ dynamics
+    def _wheel_angle(self, xp: torch.Tensor) -> torch.Tensor:
+        if self.params.steer_lag_s > 0:
+            return xp[..., DELTA_ACT]
+        return xp[..., DELTA_CMD]
+
+    def tire_forces(self, xp: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Front and rear axle lateral forces ``(F_yf, F_yr)`` [N], each of shape ``(...)``."""
+        vx = torch.as_tensor(self.params.vx, dtype=xp.dtype, device=xp.device)
+        return self._tire_forces(xp[..., VY], xp[..., R], self._wheel_angle(xp), vx, TORCH_OPS)
+
+    def _tire_forces(self, vy, r, delta, vx, mx):
+        """Axle forces from components, in the math namespace ``mx`` (torch or NumPy)."""
+        p = self.params
+        alpha_f = delta - mx.atan2(vy + p.lf * r, vx)
+        alpha_r = -mx.atan2(vy - p.lr * r, vx)
+        fyf = _pacejka(alpha_f, p.cf, self._peak_f, p.pacejka_c, p.pacejka_e, mx)
+        fyr = _pacejka(alpha_r, p.cr, self._peak_r, p.pacejka_c, p.pacejka_e, mx)
+        return fyf, fyr
+
+    def _steering_rate(self, xp: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        rate, cmd = torch.broadcast_tensors(u[..., 0], xp[..., DELTA_CMD])
+        return self._saturated_rate(rate, cmd, TORCH_OPS)
+
+    def _saturated_rate(self, rate, cmd, mx):
+        if not self.saturate:
+            return rate
+        p = self.params
+        zero = cmd * 0.0
+        hi = mx.where(cmd >= p.delta_max, zero, zero + p.delta_rate_max)
+        lo = mx.where(cmd <= -p.delta_max, zero, zero - p.delta_rate_max)
+        return mx.maximum(mx.minimum(rate, hi), lo)
+
+    def _rhs(self, comps, rate, kappa, vx_t, mx):
+        """The seven derivative components from the state's components, in namespace ``mx``:
+        the one definition of the plant's equations (torch and NumPy evaluate it)."""
+        p = self.params
+        vy, r, _s, d, th, cmd, act = comps
+        delta = act if p.steer_lag_s > 0 else cmd
+        fyf, fyr = self._tire_forces(vy, r, delta, vx_t, mx)
+        cos_delta = mx.cos(delta)
+        vx = p.vx
+        cth, sth = mx.cos(th), mx.sin(th)
+        s_dot = (vx * cth - vy * sth) / (1.0 - kappa * d)
+        delta_dot = (cmd - act) / p.steer_lag_s if p.steer_lag_s > 0 else rate
+        return (
+            (fyf * cos_delta + fyr) / p.m - vx * r,
+            (p.lf * fyf * cos_delta - p.lr * fyr) / p.iz,
+            s_dot,
+            vx * sth + vy * cth,
+            r - kappa * s_dot,
+            rate,
+            delta_dot,
+        )
+
+    def f(self, xp: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """Continuous-time derivative ``xp_dot = f(xp, u)``, shape ``(..., 7)``."""
+        comps = xp.unbind(-1)
+        fast = getattr(self.track, "curvature_unchecked", None)  # xp was checked in step()
+        kappa = fast(comps[S]) if fast is not None else self.track.curvature(comps[S])
+        rate = self._steering_rate(xp, u)
+        vx_t = torch.as_tensor(self.params.vx, dtype=xp.dtype, device=xp.device)
+        parts = self._rhs(comps, rate, kappa, vx_t, TORCH_OPS)
+        return torch.stack(parts, dim=-1)
+
+    def _f_numpy(self, xp: np.ndarray, rate_cmd: np.ndarray) -> np.ndarray:
+        comps = tuple(xp[..., i] for i in range(NXP))
+        track: Any = self.track  # has the NumPy tables (checked by the caller)
+        kappa = track.curvature_and_slope_numpy(comps[S])[0]
+        rate = self._saturated_rate(rate_cmd, comps[DELTA_CMD], NUMPY_OPS)
+        out = np.empty(xp.shape)
+        for i, v in enumerate(self._rhs(comps, rate, kappa, self.params.vx, NUMPY_OPS)):
+            out[..., i] = v
+        return out
+
+    def step(self, xp: Any, u: Any) -> torch.Tensor:
+        """Advance ``dt`` with ``u`` held, by ``substeps`` RK4 substeps.
+
+        Parameters
+        ----------
+        xp : tensor ``(..., 7)``
+            Plant state.
+        u : tensor ``(..., 1)``
+            Steering-rate command [rad/s] (broadcast against ``xp``'s leading dimensions).
+
+        Returns
+        -------
+        torch.Tensor
+            Next plant state ``(..., 7)``.
+
+        Notes
+        -----
+        When no gradient is needed (autograd off, or neither input requires grad) and the
+        tensors are float64 on the CPU, the same equations run in NumPy (about 10x faster at
+        small batches: a torch operator's dispatch costs several microseconds); the result is
+        the same to round-off.
+        """
+        xp = self.check_state(xp)
+        u = self.check_input(u)
+        if xp.shape[:-1] != u.shape[:-1]:  # (torch.broadcast_shapes costs ~30 us a call)
+            lead = torch.broadcast_shapes(xp.shape[:-1], u.shape[:-1])
+            xp = xp.expand(lead + (NXP,))
+            u = u.expand(lead + (NU,))
+        if numpy_fast_path(xp, u) and hasattr(self.track, "curvature_and_slope_numpy"):
+            z = rk4(
+                lambda z, rate, _p, _mx: self._f_numpy(z, rate),
+                xp.detach().numpy(),
+                u.detach().numpy()[..., 0],
+                None,
+                None,
+                self.dt,
+                self.substeps,
+            )
+            if self.params.steer_lag_s == 0:
+                z[..., DELTA_ACT] = z[..., DELTA_CMD]
+            return torch.from_numpy(z)
+        xp = rk4(lambda z, v, _p, _mx: self.f(z, v), xp, u, None, None, self.dt, self.substeps)
+        if self.params.steer_lag_s == 0:
+            xp = torch.cat((xp[..., :DELTA_ACT], xp[..., DELTA_CMD:DELTA_ACT]), dim=-1)
+        return xp
+
+    def rollout(self, xp0: Any, inputs: Any) -> torch.Tensor:
+        """Simulate ``inputs`` ``(..., T, 1)`` from ``xp0`` ``(..., 7)``; gives (..., T+1, 7)."""
+        xp = self.check_state(xp0, "xp0")
+        inputs = as_tensor(inputs, "inputs")
+        if inputs.ndim < 2 or inputs.shape[-1] != NU:
+            raise InvalidInputError(
+                f"inputs must have shape (..., T, 1), got {tuple(inputs.shape)}"
+            )
+        check_finite(inputs, "inputs")
+        xs = [xp]
+        for k in range(inputs.shape[-2]):
+            xs.append(self.step(xs[-1], inputs[..., k, :]))
+        shape = torch.broadcast_shapes(*(x.shape for x in xs))
+        return torch.stack([x.expand(shape) for x in xs], dim=-2)
+
+    def lateral_acceleration(self, xp: Any) -> torch.Tensor:
+        """Body-frame lateral acceleration ``vy_dot + vx r`` [m/s^2], shape ``(...)``.
+
+        Equals ``(F_yf cos(delta) + F_yr)/m``, so ``|a_y| <= mu g``.
+        """
+        xp = self.check_state(xp)
+        fyf, fyr = self.tire_forces(xp)
+        return (fyf * torch.cos(self._wheel_angle(xp)) + fyr) / self.params.m
+
+
+__all__ = [
+    "DELTA_ACT",
+    "DELTA_CMD",
+    "NXP",
+    "NonlinearPlant",
+    "PLANT_STATE_NAMES",
+    "pacejka_lateral_force",
+]
