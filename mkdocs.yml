@@ -28,14 +28,14 @@ nav:
       - QP vs NLP: notebooks/05_qp_vs_nlp.ipynb
       - Your own problem: notebooks/06_your_own_problem.ipynb
   - API reference:
-      - lmpcil.mpc (the layer): api/mpc.md
+      - lmpcil.mpc (the generic layer): api/mpc.md
       - lmpcil.problems: api/problems.md
-      - lmpcil.model and lmpcil.plant: api/model-plant.md
-      - lmpcil.track: api/track.md
-      - lmpcil.learning: api/learning.md
-      - lmpcil.experiments: api/experiments.md
-      - lmpcil.sweep and lmpcil.parallel: api/sweep.md
-      - lmpcil.demos: api/demos.md
+      - lmpcil.paper: api/paper.md
+      - lmpcil.road: api/road.md
+      - lmpcil.vehicle: api/vehicle.md
+      - lmpcil.human: api/human.md
+      - lmpcil.learning and lmpcil.metrics: api/learning.md
+      - lmpcil.studies: api/studies.md
 markdown_extensions:
   - admonition
   - tables

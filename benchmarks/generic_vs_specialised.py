@@ -26,18 +26,18 @@ from pathlib import Path
 import torch
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(ROOT / "tests" / "problems"))
 
 import _legacy_qpmpc as legacy  # noqa: E402
 
 from lmpcil._io import write_json  # noqa: E402
-from lmpcil.bench import LEARNABLE, make_problem  # noqa: E402
-from lmpcil.model import VehicleParams  # noqa: E402
 from lmpcil.mpc import LayerConfig, LinearizedMPC  # noqa: E402
-from lmpcil.plant import NonlinearPlant  # noqa: E402
 from lmpcil.problems.kinematic_car import kinematic_car_problem  # noqa: E402
-from lmpcil.problems.lane_keeping import QPMPC, MPCConfig, Parametrization  # noqa: E402
-from lmpcil.track import paper_track  # noqa: E402
+from lmpcil.problems.lane_keeping import QPMPC, LaneKeepingConfig  # noqa: E402
+from lmpcil.problems.lane_keeping import LaneKeepingParametrization as Parametrization  # noqa: E402
+from lmpcil.road import paper_track  # noqa: E402
+from lmpcil.studies.bench import LEARNABLE, make_problem  # noqa: E402
+from lmpcil.vehicle import NonlinearPlant, VehicleParams  # noqa: E402
 
 
 def one_call(mpc, problem) -> float:
@@ -96,7 +96,7 @@ def main() -> None:
                 ),
                 "generic": QPMPC(
                     track,
-                    config=MPCConfig(solver=solver),
+                    config=LaneKeepingConfig(layer=LayerConfig(solver=solver)),
                     parametrization=Parametrization(learnable=LEARNABLE),
                 ),
             }
@@ -120,7 +120,7 @@ def main() -> None:
     plant = NonlinearPlant(VehicleParams(), track)
     for solver in ("osqp", "daqp"):
         spec = legacy.QPMPC(track, config=legacy.MPCConfig(solver=solver))
-        gen = QPMPC(track, config=MPCConfig(solver=solver))
+        gen = QPMPC(track, config=LaneKeepingConfig(layer=LayerConfig(solver=solver)))
         a, b = [], []
         for _ in range(3):
             a.append(closed_loop(spec, plant, args.steps))

@@ -125,7 +125,7 @@ def section_bench(tmp: Path):
     try:
         from lmpcil.studies.bench import run_benchmark
     except ImportError:
-        from lmpcil.bench import run_benchmark
+        from lmpcil.studies.bench import run_benchmark
     rows = run_benchmark(
         tmp / "bench.json",
         batches=(128,),

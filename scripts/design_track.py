@@ -1,4 +1,4 @@
-"""Design the closed 1200 m test lap of :func:`lmpcil.track.paper_track`.
+"""Design the closed 1200 m test lap of :func:`lmpcil.road.paper_track`.
 
 The layout (curve order, directions, radii, clothoid lengths, most arc and straight lengths) is
 chosen by hand below. Four quantities are then solved with :func:`scipy.optimize.root` so that
@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import root
 
-from lmpcil.track import Track, build_curve_track, paper_track
+from lmpcil.road import Track, build_curve_track, paper_track
 
 LAP_LENGTH = 1200.0
 VX = 50.0 / 3.6  # m/s
@@ -131,7 +131,7 @@ def main() -> None:
         shipped.save(out)
         print("wrote", out)
     if args.plot is not None:
-        from lmpcil.track import plot_track
+        from lmpcil.road import plot_track
 
         plot_track(track, lane_width=7.0).savefig(args.plot, dpi=100)
         print("wrote", args.plot)

@@ -25,7 +25,7 @@ CELLS = [
         "md",
         "# QP-MPC versus NLP-MPC\n\nThe QP layer linearizes the Frenet bicycle along the "
         "previous solution (one QP per call: real-time iteration, or iterated to "
-        "convergence: SQP). The paper's MPC was an NLP. `lmpcil.mpc.nlp.NLPMPC` solves the same "
+        "convergence: SQP). The paper's MPC was an NLP. `lmpcil.LaneKeepingNLP` (the generic `lmpcil.mpc.NLPMPC` on the paper's declaration) solves the same "
         "problem (same cost, parameters and constraints) with CasADi/IPOPT, differentiable "
         "by the implicit function theorem on the NLP's KKT conditions. Here we compare the "
         "two, open loop, in their gradients, and run the full study at a small size.",
@@ -33,17 +33,16 @@ CELLS = [
     ("code", SETUP),
     (
         "code",
-        """from lmpcil import QPMPC, MPCConfig, load_track
-from lmpcil.experiments import D1_PARAMS
-from lmpcil.compare import open_loop_states
+        """from lmpcil import QPMPC, LaneKeepingConfig, LaneKeepingNLP, LayerConfig, load_track
+from lmpcil.studies import D1_PARAMS
+from lmpcil.studies.compare import open_loop_states
 track = load_track()
 x0, theta, labels = open_loop_states(track, 4.5, 1 if SMALL else 3)
-layers = {"qp_rti": QPMPC(track, config=MPCConfig(), parametrization=D1_PARAMS),
-          "qp_sqp": QPMPC(track, config=MPCConfig(sqp_iters=50, sqp_tol=1e-10),
+layers = {"qp_rti": QPMPC(track, config=LaneKeepingConfig(), parametrization=D1_PARAMS),
+          "qp_sqp": QPMPC(track, config=LaneKeepingConfig(layer=LayerConfig(sqp_iters=50, sqp_tol=1e-10)),
                           parametrization=D1_PARAMS)}
 if HAVE_CASADI:
-    from lmpcil.mpc.nlp import NLPMPC
-    layers["nlp"] = NLPMPC(track, config=MPCConfig(), parametrization=D1_PARAMS)
+    layers["nlp"] = LaneKeepingNLP(track, config=LaneKeepingConfig(), parametrization=D1_PARAMS)
 plans = {}
 for name, layer in layers.items():
     layer.reset()
@@ -103,7 +102,7 @@ if HAVE_CASADI:
 from pathlib import Path
 from IPython.display import Markdown, display
 if HAVE_CASADI:
-    from lmpcil.compare import CompareSettings, run_comparison
+    from lmpcil.studies.compare import CompareSettings, run_comparison
     out = Path(tempfile.mkdtemp(prefix="lmpcil_compare_"))
     settings = CompareSettings.tiny() if SMALL else CompareSettings.quick()
     res = run_comparison(out, settings=settings, progress=False)

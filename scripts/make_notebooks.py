@@ -32,10 +32,10 @@ NOTEBOOKS = {
         ("code", SETUP),
         (
             "code",
-            """from lmpcil import QPMPC, MPCConfig, Parametrization, load_track
+            """from lmpcil import QPMPC, LaneKeepingConfig, Parametrization, load_track
 track = load_track()
 par = Parametrization(learnable=("W_d", "dbar", "W_th", "W_dd"))
-mpc = QPMPC(track, config=MPCConfig(lane_width=4.5), parametrization=par)
+mpc = QPMPC(track, config=LaneKeepingConfig(lane_width=4.5), parametrization=par)
 x0 = torch.zeros(4, 6, dtype=torch.float64)
 x0[:, 2] = torch.tensor([50.0, 300.0, 600.0, 900.0])      # s along the lap [m]
 x0[:, 3] = torch.tensor([0.0, 1.5, -1.8, 2.0])             # d [m], left positive
@@ -91,10 +91,10 @@ ax2.set_xlabel("k"); ax2.set_ylabel("steering rate [rad/s]")""",
         (
             "code",
             """from dataclasses import replace
-from lmpcil.demos import load_dataset
-from lmpcil.experiments import (ExperimentSettings, evaluate, lap_trajectories, make_policy,
+from lmpcil.human import load_dataset
+from lmpcil.studies import (ExperimentSettings, evaluate, lap_trajectories, make_policy,
                                 plot_loss, train_experiment)
-from lmpcil.model import VehicleParams
+from lmpcil.vehicle import VehicleParams
 track = lmpcil.load_track()
 d1 = load_dataset(name="D1")
 settings = ExperimentSettings.quick()
@@ -149,10 +149,10 @@ print("human:                    ", {k: round(v, 3) for k, v in human_m.items()}
         (
             "code",
             """from dataclasses import replace
-from lmpcil.demos import load_dataset
-from lmpcil.experiments import (ExperimentSettings, evaluate, lap_trajectories, make_policy,
+from lmpcil.human import load_dataset
+from lmpcil.studies import (ExperimentSettings, evaluate, lap_trajectories, make_policy,
                                 plot_loss, train_experiment)
-from lmpcil.model import VehicleParams
+from lmpcil.vehicle import VehicleParams
 track = lmpcil.load_track()
 d2 = load_dataset(name="D2")
 settings = ExperimentSettings.quick()
@@ -217,8 +217,8 @@ for name, pol in (("SL", sl), ("MPC-BCO", res["policy"])):
             "code",
             """from dataclasses import replace
 import numpy as np
-from lmpcil.demos import load_dataset
-from lmpcil.experiments import ExperimentSettings, evaluate, lap_trajectories, train_experiment
+from lmpcil.human import load_dataset
+from lmpcil.studies import ExperimentSettings, evaluate, lap_trajectories, train_experiment
 from lmpcil.plots import plot_lap
 track = lmpcil.load_track()
 d1 = load_dataset(name="D1")

@@ -1,7 +1,11 @@
 """Test-suite settings: the package's ops are tiny, so torch's intra-op threads only cost time."""
 
-import matplotlib
+try:  # the layer's own tests run without matplotlib (tests/test_import_isolation.py)
+    import matplotlib
+except ImportError:  # pragma: no cover
+    matplotlib = None
 import torch
 
-matplotlib.use("Agg")
+if matplotlib is not None:
+    matplotlib.use("Agg")
 torch.set_num_threads(1)

@@ -17,8 +17,9 @@ import torch
 
 from lmpcil.cli import main
 from lmpcil.errors import DataFormatError, InvalidInputError
-from lmpcil.problems.lane_keeping import QPMPC, Parametrization
-from lmpcil.track import Segment, Track, load_track
+from lmpcil.problems.lane_keeping import QPMPC
+from lmpcil.problems.lane_keeping import LaneKeepingParametrization as Parametrization
+from lmpcil.road import Segment, Track, load_track
 
 F64 = torch.float64
 

@@ -37,7 +37,7 @@ def test_train_and_evaluate_d2_on_a_copied_dataset(tmp_path):
     """`train` accepts any directory in the demo format and writes the documented files."""
     import shutil
 
-    from lmpcil.demos import SHIPPED_DEMOS
+    from lmpcil.human import SHIPPED_DEMOS
 
     data = tmp_path / "mydata"
     shutil.copytree(SHIPPED_DEMOS / "D2", data)

@@ -19,7 +19,7 @@ def _figure(nrows: int, height: float = 2.6, width: float = 9.0):
 def plot_lap(runs: Mapping[str, Any], track, lane_width: float, title: str = ""):
     """Lateral offset, heading error, steering and lateral acceleration over ``s``.
 
-    ``runs`` maps a label to a :class:`lmpcil.simulate.Trajectory`; the lane edges and the
+    ``runs`` maps a label to a :class:`lmpcil.learning.Trajectory`; the lane edges and the
     track curvature are drawn for reference.
     """
     import torch

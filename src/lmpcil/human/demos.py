@@ -469,7 +469,7 @@ def plot_dataset(dataset: Dataset, track: Track | None = None) -> Figure:
     dataset : Dataset
         The data.
     track : Track, optional
-        For the curvature panel (default :func:`lmpcil.track.load_track`).
+        For the curvature panel (default :func:`lmpcil.road.load_track`).
 
     Returns
     -------

@@ -40,7 +40,7 @@ class _Plant(Protocol):
 
 
 class TorchPlantAdapter:
-    """:class:`~lmpcil.plant.NonlinearPlant` behind :class:`~lmpcil.plant.CommonRoadPlant`'s
+    """:class:`~lmpcil.vehicle.NonlinearPlant` behind :class:`~lmpcil.vehicle.CommonRoadPlant`'s
     scalar interface (``reset``, ``step``, ``lateral_acceleration``, ``global_pose``,
     ``speed``), for fast tests.
 
@@ -49,7 +49,7 @@ class TorchPlantAdapter:
     track : Track
         The road.
     params : VehicleParams, optional
-        The car (default :class:`~lmpcil.model.VehicleParams`).
+        The car (default :class:`~lmpcil.vehicle.VehicleParams`).
     dt : float
         Step [s].
     substeps : int
@@ -114,7 +114,7 @@ class LapRecord:
     Attributes
     ----------
     columns : dict of str to numpy.ndarray
-        One array per data column (see :data:`lmpcil.demos.COLUMNS`).
+        One array per data column (see :data:`lmpcil.human.demos.COLUMNS`).
     target : numpy.ndarray
         The driver's target offset at the car's ``s`` [m] (diagnostic, not written).
     """

@@ -2,7 +2,7 @@
 
 The paper's demonstrations came from people on a driving simulator. We replace them by a
 published model of human steering, with an individual driving style, driving a vehicle model
-of higher fidelity than the MPC's (CommonRoad's multi-body car, :class:`~lmpcil.plant.
+of higher fidelity than the MPC's (CommonRoad's multi-body car, :class:`~lmpcil.vehicle.
 CommonRoadPlant`). Nothing here uses the MPC.
 
 Steering: two-point visual control
@@ -398,7 +398,7 @@ class HumanDriver:
     Parameters
     ----------
     track : Track
-        The road (:class:`lmpcil.track.Track`).
+        The road (:class:`lmpcil.road.Track`).
     style : TargetStyle
         The target lateral position (:class:`StyleD1`, :class:`StyleD2`).
     params : DriverParams, optional
@@ -409,7 +409,7 @@ class HumanDriver:
     Notes
     -----
     Call :meth:`reset` with the car's state and pose, then :meth:`act` once per ``dt`` with
-    the state ``x = (vy, r, s, d, th, delta)`` (MPC convention, :mod:`lmpcil.model`), the
+    the state ``x = (vy, r, s, d, th, delta)`` (MPC convention, :mod:`lmpcil.vehicle.model`), the
     global pose ``(x, y, psi)`` and the speed; it returns the steering rate [rad/s] to hold
     over the next ``dt``. Call :meth:`new_lap` when the car crosses the start line.
     """

@@ -89,7 +89,7 @@ def _plant_description(plant: str, obj: Any) -> dict[str, Any]:
     p = obj.params
     return {
         "name": "nonlinear",
-        "model": "lmpcil.plant.NonlinearPlant (Pacejka bicycle, steering lag)",
+        "model": "lmpcil.vehicle.NonlinearPlant (Pacejka bicycle, steering lag)",
         "vehicle_params": {k: float(getattr(p, k)) for k in p.__dataclass_fields__},
     }
 
@@ -108,7 +108,7 @@ def generate_demos(
 ) -> list[Path]:
     """Drive the human driver model and write the demonstration files.
 
-    For each dataset the driver of :mod:`lmpcil.driver` with the dataset's style drives
+    For each dataset the driver of :mod:`lmpcil.human.driver` with the dataset's style drives
     ``laps`` laps continuously on ``plant`` (an open road: ``laps`` runs from its start to its
     end, one file each); the record is cut at the start line into
     ``out_dir/<name>/lap01.csv, ...`` and ``out_dir/<name>/meta.json`` is written; with
@@ -135,11 +135,11 @@ def generate_demos(
     max_steps : int, optional
         Stop each dataset after this many 0.1 s samples (short runs for tests).
     track : Track, optional
-        The road (default: :func:`lmpcil.track.load_track`).
+        The road (default: :func:`lmpcil.road.load_track`).
     plots : bool
         Also write the dataset plots.
     driver_params : DriverParams, optional
-        Driver parameters (default :class:`~lmpcil.driver.DriverParams`).
+        Driver parameters (default :class:`~lmpcil.human.DriverParams`).
 
     Returns
     -------
@@ -245,7 +245,7 @@ def _generate(
             },
             "plant": _plant_description(plant, car),
             "driver": {
-                "model": "lmpcil.driver.HumanDriver (Salvucci & Gray 2004 two-point)",
+                "model": "lmpcil.human.HumanDriver (Salvucci & Gray 2004 two-point)",
                 **dp.to_dict(),
             },
             "style": style.to_dict(),

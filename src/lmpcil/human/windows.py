@@ -38,7 +38,7 @@ class WindowDataset(torch.utils.data.Dataset):
     dt : float
         Sample period [s] (0.1).
     track : Track, optional
-        For the curvature look-ahead (default :func:`lmpcil.track.load_track`).
+        For the curvature look-ahead (default :func:`lmpcil.road.load_track`).
     lookahead : sequence of float
         Look-ahead distances [m] of the curvature features (default 0, 5, ..., 30).
 

@@ -1,7 +1,7 @@
 """Closed-loop simulation: a policy (MPC or baseline) driving a plant along the track.
 
 A *policy* is any callable ``u = policy(x)`` mapping MPC states ``(B, 6)`` to steering rates
-``(B, 1)``; a *plant* follows :class:`lmpcil.plant.NonlinearPlant`'s protocol
+``(B, 1)``; a *plant* follows :class:`lmpcil.vehicle.NonlinearPlant`'s protocol
 (``initial_state``, ``step``, ``observe``, ``lateral_acceleration``).
 """
 

@@ -33,7 +33,7 @@ from ..mpc.problem import LSQ, Box, Dynamics, MPCProblem, Nonlinear, Parameter, 
 STATES = ("s", "d", "th", "v", "delta")
 INPUTS = ("a", "delta_dot")
 S, D, TH, V, DELTA = range(5)
-WHEELBASE = 2.39  # m (lf + lr of lmpcil.model.VehicleParams)
+WHEELBASE = 2.39  # m (lf + lr of lmpcil.vehicle.VehicleParams)
 
 
 def kinematic_car_ode(track, wheelbase: float = WHEELBASE):

@@ -1,6 +1,7 @@
 """The paper's lane-keeping MPC, declared with the public problem API, and ``QPMPC``.
 
-Problem solved at every call, per batch element (state and input as in :mod:`lmpcil.model`)::
+Problem solved at every call, per batch element (state and input as in
+:mod:`lmpcil.paper`)::
 
     min_{u_0..u_{N-1}}  sum_{k=1}^{N-1} [ W_d (d_k - dbar)^2 + W_th th_k^2 ]
                         + W_N (d_N - dbar_N)^2 + sum_{k=0}^{N-1} W_dd u_k^2
@@ -9,7 +10,7 @@ Problem solved at every call, per batch element (state and input as in :mod:`lmp
           |delta_k| <= delta_max                                         (k = 1..N)  "steer"
           |u_k| <= delta_rate_max                                        (k = 0..N-1) "rate"
 
-``F`` is the RK4 step of :class:`~lmpcil.model.FrenetBicycle` (analytic Jacobians). D1 learns
+``F`` is the RK4 step of :class:`~lmpcil.vehicle.FrenetBicycle` (analytic Jacobians). D1 learns
 ``W_d, dbar, W_th, W_dd`` (``W_N = 0``); D2 learns ``dbar_N`` from an MLP of the look-ahead
 curvature. :func:`lane_keeping_problem` is the declaration (it uses nothing but
 :mod:`lmpcil.mpc`); :class:`QPMPC` is :class:`~lmpcil.mpc.LinearizedMPC` on it with the
@@ -277,7 +278,7 @@ class QPMPC(LinearizedMPC):
     Parameters
     ----------
     track : CurvatureProfile
-        The road (``kappa(s)``), e.g. :func:`lmpcil.track.load_track`.
+        The road (``kappa(s)``), e.g. :func:`lmpcil.road.load_track`.
     vehicle : VehicleParams
         The car; its steering limits give the box constraints.
     config : LaneKeepingConfig
@@ -309,7 +310,7 @@ class QPMPC(LinearizedMPC):
 
     Example
     -------
-    >>> from lmpcil.track import load_track
+    >>> from lmpcil.road import load_track
     >>> mpc = QPMPC(load_track())
     >>> res = mpc(torch.zeros(1, 6, dtype=torch.float64),
     ...           {"W_d": 1.0, "dbar": 0.0, "W_th": 1.0, "W_dd": 1.0})

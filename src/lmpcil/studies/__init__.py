@@ -13,5 +13,43 @@
 * :mod:`~lmpcil.studies.lap` -- one closed-loop lap (``lmpcil lap``).
 * :mod:`~lmpcil.studies.tables` -- the markdown tables and numbers every report uses.
 
-Nothing here is imported by ``import lmpcil``; import the modules themselves.
+The experiment's API (settings, training, evaluation, run directories, the reproduction) is
+importable from here (``from lmpcil.studies import ExperimentSettings, train_experiment``);
+the comparison, benchmark and sweep from their modules. ``import lmpcil`` imports none of it.
 """
+
+from .evaluation import closed_loop_eval, evaluate, lap_metrics, lap_trajectories
+from .report import report_markdown
+from .reproduce import reproduce, significant_differences
+from .runs import load_run, plot_loss, save_run
+from .settings import (
+    D1_PARAMS,
+    D2_PARAMS,
+    EXPERIMENTS,
+    ExperimentSettings,
+    parse_laps,
+    select_laps,
+)
+from .training import make_policy, supervised_pretrain, train_experiment
+
+__all__ = [
+    "D1_PARAMS",
+    "D2_PARAMS",
+    "EXPERIMENTS",
+    "ExperimentSettings",
+    "closed_loop_eval",
+    "evaluate",
+    "lap_metrics",
+    "lap_trajectories",
+    "load_run",
+    "make_policy",
+    "parse_laps",
+    "plot_loss",
+    "report_markdown",
+    "reproduce",
+    "save_run",
+    "select_laps",
+    "significant_differences",
+    "supervised_pretrain",
+    "train_experiment",
+]

@@ -2,7 +2,7 @@
 
 The measured problem (as in PEERS.md): the linearized Frenet bicycle QP of :mod:`lmpcil.mpc`
 (condensed to the ``N`` inputs, ``3 N`` two-sided rows, hard lane constraints, lane 4.5 m),
-for a batch of states sampled along :func:`lmpcil.track.paper_track` (seeded; about a third
+for a batch of states sampled along :func:`lmpcil.road.paper_track` (seeded; about a third
 placed near a lane edge, heading outward, and some offset targets beyond the lane, so that
 lane constraints are active). The loss is ``sum(u0 * w)`` with fixed random weights ``w``;
 its gradient is taken w.r.t. the six cost parameters ``W_d, dbar, W_th, W_dd, W_N, dbar_N``
@@ -72,6 +72,7 @@ from ..mpc._validate import DTYPE
 from ..paper import DEFAULT_LANE_WIDTH, DELTA, NX, TH, VY, D, R, S
 from ..problems.lane_keeping import QPMPC, LaneKeepingConfig
 from ..vehicle import FrenetBicycle, VehicleParams
+from .tables import fmt
 
 LEARNABLE = ("W_d", "dbar", "W_th", "W_dd", "W_N", "dbar_N")
 BACKENDS = (
@@ -330,7 +331,7 @@ def _qpth_note() -> str | None:
 
 
 def plant_step_times(track, steps: int = 300) -> dict:
-    """Median time of one :class:`lmpcil.plant.NonlinearPlant` step (batch 1, no grad)."""
+    """Median time of one :class:`lmpcil.vehicle.NonlinearPlant` step (batch 1, no grad)."""
     from ..vehicle import NonlinearPlant
 
     plant = NonlinearPlant(VehicleParams(), track)
@@ -384,6 +385,18 @@ def kinematic_car_times(track, batch: int = 128, horizon: int = 20, repeats: int
         "backward_ms": statistics.median(bw),
         "repeats": repeats,
     }
+
+
+def _cvxpylayers_note() -> str | None:
+    """None if cvxpylayers imports, else why not (the extra to install)."""
+    try:
+        import cvxpylayers.torch  # noqa: F401
+    except Exception as exc:  # noqa: BLE001 - any import failure is a note, not an error
+        return (
+            f"cvxpylayers unavailable ({type(exc).__name__}: {exc}): pip install "
+            "'lmpcil[cvxpylayers]' to measure it"
+        )
+    return None
 
 
 def _proxsuite_note() -> str | None:
@@ -461,7 +474,7 @@ def _time_layer(layer: _Layer, problem: Problem, repeats: int, budget_s: float):
 def closed_loop_step_times(track, steps: int = 200, horizon: int = 20) -> dict:
     """Median / p90 of warm-started single-instance ``QPMPC`` calls (RTI) in a closed loop.
 
-    The plant is :class:`lmpcil.plant.NonlinearPlant` (Pacejka tires, steering lag); the MPC
+    The plant is :class:`lmpcil.vehicle.NonlinearPlant` (Pacejka tires, steering lag); the MPC
     uses the default cost with ``W_N = 1``. Also returns the QPs' linearization data, reused by
     :func:`sparse_vs_condensed`.
     """
@@ -495,7 +508,7 @@ def closed_loop_step_times(track, steps: int = 200, horizon: int = 20) -> dict:
         "steps": steps,
         "final_d": float(plant.observe(xp)[0, D]),
         "warm_active_set_share": solved_by.count("warm_active_set") / max(len(solved_by), 1),
-        "plant": "lmpcil.plant.NonlinearPlant",
+        "plant": "lmpcil.vehicle.NonlinearPlant",
         "records": records,
         "mpc": mpc,
         "theta": theta,
@@ -816,6 +829,7 @@ def run_benchmark(
     ]
     backends = list(backends)
     optional = {
+        "cvxpylayers": (_cvxpylayers_note, "cvxpylayers: diffcp with Clarabel, dense mode"),
         "qpth": (
             _qpth_note,
             "qpth: QPFunction(PDIPM_BATCHED, maxIter 40), fed the same "
@@ -900,7 +914,7 @@ def run_benchmark(
                 "forward_ms": ps["median_ms"],
                 "backward_ms": None,
                 "grad_rel_err": None,
-                "plant": "lmpcil.plant.NonlinearPlant",
+                "plant": "lmpcil.vehicle.NonlinearPlant",
                 "repeats": ps["steps"] - 1,
             }
         )
@@ -933,7 +947,13 @@ def run_benchmark(
         bar.set_postfix_str("training step")
         steps = min(train_steps, 20) if quick else train_steps
         rows.extend(
-            training_step_times(track, steps=steps, t_start=steps // 2, repeats=1 if quick else 2)
+            training_step_times(
+                track,
+                diffs=("kkt", "cvxpylayers") if _cvxpylayers_note() is None else ("kkt",),
+                steps=steps,
+                t_start=steps // 2,
+                repeats=1 if quick else 2,
+            )
         )
     finally:
         bar.close()
@@ -962,11 +982,7 @@ def run_benchmark(
 
 # ------------------------------------------------------------------------------- the summary
 def _fmt(x, digits: int = 3) -> str:
-    if x is None or (isinstance(x, float) and not math.isfinite(x)):
-        return "-"
-    if isinstance(x, float):
-        return f"{x:.{digits}g}"
-    return str(x)
+    return fmt(x, digits)
 
 
 def _cell(rows, backend, batch, horizon):

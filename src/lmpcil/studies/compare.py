@@ -20,9 +20,9 @@ Sections
   parameters and ``x_0`` (10 numbers per state), for the three variants and by central finite
   differences of the NLP (re-solved from a cold start, IPOPT ``tol`` 1e-10, step ``fd_eps``);
   relative differences ``||g_a - g_b|| / ||g_b||``.
-* Closed loop on :class:`~lmpcil.plant.NonlinearPlant` from ``s = 0`` with the initial
-  parameters ``(1, 1, 1, 0)``: :meth:`lmpcil.simulate.Trajectory.metrics` per variant.
-* Learning: MPC-BCO (:class:`~lmpcil.learning.Trainer`, ``gradient="model"``) on D1 laps 1-2
+* Closed loop on :class:`~lmpcil.vehicle.NonlinearPlant` from ``s = 0`` with the initial
+  parameters ``(1, 1, 1, 0)``: :meth:`lmpcil.learning.Trajectory.metrics` per variant.
+* Learning: MPC-BCO (:class:`~lmpcil.learning.trainer.Trainer`, ``gradient="model"``) on D1 laps 1-2
   with the QP (RTI) layer and with the NLP layer: the same windows (one batch), steps, learning
   rate and seed.
 * Timing: milliseconds per warm-started solve along a closed loop and per backward pass
@@ -48,6 +48,7 @@ from ..errors import InvalidInputError
 from ..mpc._validate import DTYPE
 from ..paper import DEFAULT_LANE_WIDTH, TH, D, S
 from ..vehicle import FrenetBicycle, VehicleParams
+from .tables import fmt, header, row
 
 VARIANTS = ("qp_rti", "qp_sqp", "nlp")
 GRAD_PAIRS = (
@@ -589,13 +590,7 @@ def plot_open_loop(plans: dict, labels: list[str], lane_width: float, which: lis
 
 # ------------------------------------------------------------------------------ report
 def _f(v, digits: int = 3) -> str:
-    if v is None:
-        return "-"
-    if isinstance(v, float):
-        if v != 0 and (abs(v) < 1e-3 or abs(v) >= 1e4):
-            return f"{v:.{digits - 1}e}"
-        return f"{v:.{digits + 1}g}"
-    return str(v)
+    return fmt(v, digits + 1, sci=True)
 
 
 def report_markdown(res: dict) -> str:
@@ -669,12 +664,11 @@ def report_markdown(res: dict) -> str:
         "",
         f"## Closed loop on the nonlinear plant ({length}, from s = 0)",
         "",
-        "| metric | " + " | ".join(names) + " |",
-        "|---" * (len(names) + 1) + "|",
+        *header("metric", *names),
     ]
     for k in keys:
         if all(k in cl[n] for n in names):
-            lines.append(f"| {k} | " + " | ".join(_f(cl[n][k]) for n in names) + " |")
+            lines.append(row(k, *(_f(cl[n][k]) for n in names)))
     lines += [
         "",
         f"## Learning: MPC-BCO on D1 laps 1-2 ({le['windows']} windows of "

@@ -179,7 +179,7 @@ def evaluate(
     plant: str = "nonlinear",
 ) -> tuple[dict, dict]:
     """Closed-loop metrics on ``settings.val_windows`` random windows (seeded) and full laps,
-    on the plant named ``plant`` (:data:`lmpcil.plant.PLANTS`); returns ``(policy metrics,
+    on the plant named ``plant`` (:data:`lmpcil.vehicle.PLANTS`); returns ``(policy metrics,
     the human's metrics on the same windows)``."""
     from ..human import check_dataset_track
 

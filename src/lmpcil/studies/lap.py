@@ -10,8 +10,8 @@ import torch
 
 from .._io import write_json
 from ..errors import InvalidInputError
-from ..paper import DEFAULT_LANE_WIDTH, DT
 from ..learning import BaselineController, MPCPolicy, closed_loop, lap_steps
+from ..paper import DEFAULT_LANE_WIDTH, DT
 from ..plots import plot_lap, save_figure
 from ..problems.lane_keeping import QPMPC, LaneKeepingConfig
 from ..road import load_track

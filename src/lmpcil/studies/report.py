@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from .settings import D1_POLICIES, D2_POLICIES, METRIC_KEYS
+from .tables import fmt, header
 
 
 def _display_path(path: Path) -> str:
@@ -14,14 +15,6 @@ def _display_path(path: Path) -> str:
         return str(Path(path).resolve().relative_to(Path.cwd().resolve()))
     except ValueError:
         return str(Path(path).resolve())
-
-
-def _fmt(v) -> str:
-    if isinstance(v, dict) and "mean" in v:
-        return f"{v['mean']:.4g} +- {v['sd']:.2g}"
-    if isinstance(v, float):
-        return f"{v:.4g}"
-    return str(v)
 
 
 _NAMES = {
@@ -65,7 +58,7 @@ def report_markdown(results: dict) -> str:
         f"test lap {results['test_laps']} (5 seeded random 10 s windows; seeds change "
         "the initialisation, the window order and these windows).",
         "",
-        "Metric definitions: see `lmpcil.experiments` (imitation_sq = sum over t >= 5 s of "
+        "Metric definitions: see `lmpcil.studies` (imitation_sq = sum over t >= 5 s of "
         "(d - d*)^2 [m^2]; comfort = integral of a_y^2 dt [m^2/s^3] over the window, "
         "comfort_after_ts the same over t >= 5 s; safety = samples with |d| > w/2).",
         "",
@@ -76,8 +69,8 @@ def report_markdown(results: dict) -> str:
     ]
     for row in results["table1"]:
         lines.append(
-            f"| {row['laps']} | {_fmt(row['W_d'])} | {_fmt(row['W_th'])} | "
-            f"{_fmt(row['W_dd'])} | {_fmt(row['dbar'])} | {_fmt(row['val_loss'])} |"
+            f"| {row['laps']} | {fmt(row['W_d'])} | {fmt(row['W_th'])} | "
+            f"{fmt(row['W_dd'])} | {fmt(row['dbar'])} | {fmt(row['val_loss'])} |"
         )
     for title, table, cols in (
         ("Table 2: test lap (D1)", "table2", D1_POLICIES),
@@ -89,11 +82,10 @@ def report_markdown(results: dict) -> str:
                 "",
                 f"## {title}, on the {_PLANT_NAMES[plant]}",
                 "",
-                "| metric | " + " | ".join(_NAMES[c] for c in cols) + " |",
-                "|---" * (len(cols) + 1) + "|",
+                *header("metric", *(_NAMES[c] for c in cols)),
             ]
             for k in METRIC_KEYS:
-                lines.append(f"| {k} | " + " | ".join(_fmt(rows[c][k]) for c in cols) + " |")
+                lines.append(row(k, *(fmt(rows[c][k]) for c in cols)))
     lines += [
         "",
         "## Baselines and learning rates",
@@ -113,8 +105,8 @@ def report_markdown(results: dict) -> str:
     bc = results["bc"]["bc"]
     lines += [
         "",
-        f"BC held-out (validation lap) steering-rate MSE: {_fmt(bc['held_out_loss'])} "
-        f"(rad/s)^2 (training {_fmt(bc['train_loss_final'])}).",
+        f"BC held-out (validation lap) steering-rate MSE: {fmt(bc['held_out_loss'])} "
+        f"(rad/s)^2 (training {fmt(bc['train_loss_final'])}).",
     ]
     tr = results["transient"]
     lines += [
@@ -132,9 +124,9 @@ def report_markdown(results: dict) -> str:
     for name in ("human", "cold", "warm_recent_input", "warm_demo_next_inputs"):
         r = tr[name]
         lines.append(
-            f"| {name} | {_fmt(r['comfort_first_s'])} | {_fmt(r['peak_ay_first_s'])} "
-            f"| {_fmt(r.get('comfort', '-'))} | "
-            f"{_fmt(r.get('first_input_change_vs_cold', '-'))} |"
+            f"| {name} | {fmt(r['comfort_first_s'])} | {fmt(r['peak_ay_first_s'])} "
+            f"| {fmt(r.get('comfort', '-'))} | "
+            f"{fmt(r.get('first_input_change_vs_cold', '-'))} |"
         )
     lines += [
         "",

@@ -414,8 +414,8 @@ def reproduce(
     :data:`VAL_LAPS`) and kept for the others; every table is on the test lap
     :data:`TEST_LAPS`. ``lr_factors``: the multiples of each base rate tried
     (:data:`LR_FACTORS`). The independent runs and evaluations are tasks of a
-    :class:`lmpcil.parallel.Executor`: in this process (``workers=1``), on a local Ray instance
-    (``workers > 1``) or on the cluster at ``address``; the results do not depend on which.
+    :class:`lmpcil.studies.parallel.Executor`: in this process (``workers=1``), on a local Ray
+    instance (``workers > 1``) or on the cluster at ``address``; the results do not depend on which.
     ``track_path``: the track file the demonstrations were recorded on (default: the shipped
     track).
     """

@@ -3,7 +3,7 @@
 A sweep is a TOML file (``lmpcil sweep --config SWEEP.toml --out DIR``)::
 
     [sweep]
-    experiment = "d1-static"        # one of lmpcil.experiments.EXPERIMENTS
+    experiment = "d1-static"        # one of lmpcil.studies.settings.EXPERIMENTS
     data = "my/demos"               # a dataset directory or a root holding D1/ and D2/
                                     # (relative to the working directory; default: shipped)
     track = "my/road.json"          # the track file of the data (default: the shipped lap)
@@ -55,6 +55,7 @@ from pathlib import Path
 
 from .._io import write_json, write_text
 from ..errors import InvalidInputError, LmpcilError
+from .tables import header
 
 SPECIAL_KEYS = ("laps", "experiment", "data")
 SWEEP_KEYS = (
@@ -466,8 +467,7 @@ def report_markdown(config: dict, result: dict) -> str:
         f"`{config['sweep']['experiment']}`, evaluated on laps "
         f"{config['sweep']['test_laps']} ({config['sweep']['eval_plant']} plant).",
         "",
-        "| point | " + " | ".join(swept) + f" | {metric} | val loss | s | status |",
-        "|---" * (len(swept) + 5) + "|",
+        *header("point", *swept, metric, "val loss", "s", "status"),
     ]
     for r in rows:
         m = r["metrics"] or {}
@@ -486,8 +486,7 @@ def report_markdown(config: dict, result: dict) -> str:
             "",
             f"Mean and sample standard deviation of {metric} over seeds:",
             "",
-            "| " + (" | ".join(keys) or "all") + " | mean | sd | seeds ok |",
-            "|---" * (max(len(keys), 1) + 3) + "|",
+            *header(*(keys or ["all"]), "mean", "sd", "seeds ok"),
         ]
         for g, v in groups.items():
             sd = float(np.std(v, ddof=1)) if len(v) > 1 else float("nan")

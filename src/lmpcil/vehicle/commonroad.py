@@ -42,10 +42,10 @@ class CommonRoadPlant:
     ----------
     track
         A track with ``to_cartesian(s, d, th) -> (x, y, psi)`` and
-        ``to_frenet(x, y, psi, s_guess) -> (s, d, th)`` (e.g. :class:`lmpcil.track.Track`).
+        ``to_frenet(x, y, psi, s_guess) -> (s, d, th)`` (e.g. :class:`lmpcil.road.Track`).
     params_id : int
         CommonRoad vehicle parameter set 1-4 (1: Ford Escort, the source of
-        :class:`~lmpcil.model.VehicleParams`' mass and geometry).
+        :class:`~lmpcil.vehicle.VehicleParams`' mass and geometry).
     dt : float
         Sample time [s] of :meth:`step`.
     vx : float

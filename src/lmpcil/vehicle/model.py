@@ -270,7 +270,7 @@ class FrenetBicycle:
     params : VehicleParams
         The car.
     track : CurvatureProfile
-        Gives ``kappa(s)`` and ``dkappa/ds`` (e.g. :class:`lmpcil.track.Track`).
+        Gives ``kappa(s)`` and ``dkappa/ds`` (e.g. :class:`lmpcil.road.Track`).
     dt : float
         Sample time [s] of :meth:`step`.
 

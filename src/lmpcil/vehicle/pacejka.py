@@ -82,7 +82,7 @@ class NonlinearPlant:
         The car; uses ``m, iz, lf, lr, cf, cr, vx, mu, pacejka_c, pacejka_e, steer_lag_s,
         delta_max, delta_rate_max``.
     track : CurvatureProfile
-        Gives ``kappa(s)`` and ``dkappa/ds`` (e.g. :class:`lmpcil.track.Track`).
+        Gives ``kappa(s)`` and ``dkappa/ds`` (e.g. :class:`lmpcil.road.Track`).
     dt : float
         Sample time [s] of :meth:`step` (the input is held over it).
     substeps : int
@@ -107,7 +107,7 @@ class NonlinearPlant:
         \\dot\\delta_{cmd} &= \\mathrm{sat}(u), \\qquad
         \\dot\\delta = (\\delta_{cmd} - \\delta)/T_\\delta
 
-    with the same Frenet kinematics ``(s, d, th)`` as :class:`~lmpcil.model.FrenetBicycle`
+    with the same Frenet kinematics ``(s, d, th)`` as :class:`~lmpcil.vehicle.FrenetBicycle`
     and constant ``vx``. If ``params.steer_lag_s == 0`` the actuator is ideal: the wheel angle
     is algebraically equal to ``delta_cmd`` (the tires use ``delta_cmd`` and :meth:`step`
     returns ``delta = delta_cmd``). The model is not stiff at 50 km/h (fastest mode is the

@@ -23,23 +23,20 @@ import numpy as np
 import pytest
 import torch
 
-from lmpcil.demos import SHIPPED_DEMOS, load_dataset
 from lmpcil.errors import InvalidInputError
-from lmpcil.experiments import (
+from lmpcil.human import SHIPPED_DEMOS, load_dataset
+from lmpcil.learning import MLPPolicy, fit_bc
+from lmpcil.road import load_track
+from lmpcil.studies.reproduce import _aggregate, significant_differences
+from lmpcil.studies.settings import (
     D1_POLICIES,
     D2_POLICIES,
     METRIC_KEYS,
     ExperimentSettings,
-    _aggregate,
-    _samples,
-    make_policy,
     select_laps,
-    significant_differences,
-    train_experiment,
 )
-from lmpcil.learning import MLPPolicy, fit_bc
-from lmpcil.plant import CommonRoadBatch, make_plant
-from lmpcil.track import load_track
+from lmpcil.studies.training import _samples, make_policy, train_experiment
+from lmpcil.vehicle import CommonRoadBatch, make_plant
 
 F64 = torch.float64
 
@@ -150,7 +147,7 @@ def test_aggregate_and_significance():
 
 
 def test_reproduce_tables_on_both_plants_over_seeds(tmp_path, monkeypatch):
-    import lmpcil.experiments as ex
+    import lmpcil.studies.reproduce as ex
 
     tiny = _tiny()
     monkeypatch.setattr(ex.ExperimentSettings, "quick", classmethod(lambda cls: tiny))
@@ -184,7 +181,7 @@ def test_policy_kinds(track):
 def test_reproduce_on_ray_equals_in_process(tmp_path, monkeypatch):
     """The same tasks on a local Ray instance (2 workers) give the same tables."""
     pytest.importorskip("ray")
-    import lmpcil.experiments as ex
+    import lmpcil.studies.reproduce as ex
 
     tiny = _tiny()
     monkeypatch.setattr(ex.ExperimentSettings, "quick", classmethod(lambda cls: tiny))

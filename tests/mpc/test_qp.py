@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 import torch
 
-from lmpcil.errors import UnknownOptionError
 from lmpcil.mpc.backends import make_backend
-from lmpcil.mpc.backends.osqp_adjoint import osqp_adjoint_solve
+from lmpcil.mpc.diff.osqp_adjoint import osqp_adjoint_solve
+from lmpcil.mpc.errors import UnknownOptionError
 from lmpcil.mpc.qp import (
     ActiveSetRule,
     kkt_residual,

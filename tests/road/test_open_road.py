@@ -17,10 +17,10 @@ import torch
 
 from lmpcil.cli import main
 from lmpcil.errors import DataFormatError, InvalidInputError
-from lmpcil.track import Segment, Track, load_track
+from lmpcil.road import Segment, Track, load_track
 
 F64 = torch.float64
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 EXAMPLE = ROOT / "examples" / "open-road.json"
 
 
@@ -47,7 +47,7 @@ def test_open_road_needs_no_closure_and_no_wrap_continuity(tmp_path):
     road = _road()
     assert not road.closed and road.length == pytest.approx(150.0)
     assert "open road" in repr(road) and len(road.curves()) == 2
-    from lmpcil.track import plot_track
+    from lmpcil.road import plot_track
 
     fig = plot_track(road, lane_width=4.0)
     ax = fig.axes[0]
@@ -200,7 +200,7 @@ def test_casadi_curvature_holds_beyond_the_ends():
         closed=False,
     )
     sym = ca.MX.sym("s")
-    kappa = CasadiOps(ca).curvature(road, sym)
+    kappa = CasadiOps(ca).piecewise_linear(road.curvature_table, sym)
     f = ca.Function("k", [sym], [kappa, ca.jacobian(kappa, sym)])
     assert float(road.curvature_derivative(0.0)) == pytest.approx(0.0005)
     assert float(road.curvature_derivative(105.0)) == 0.0
@@ -212,10 +212,9 @@ def test_casadi_curvature_holds_beyond_the_ends():
 
 def test_closed_loop_drives_past_the_end_without_wrapping():
     """The QP-MPC previews 20 steps past the end on the held arc; s keeps growing."""
-    from lmpcil.model import VehicleParams
-    from lmpcil.plant import NonlinearPlant
+    from lmpcil.learning import MPCPolicy, closed_loop
     from lmpcil.problems.lane_keeping import QPMPC
-    from lmpcil.simulate import MPCPolicy, closed_loop
+    from lmpcil.vehicle import NonlinearPlant, VehicleParams
 
     road = _road()
     vehicle = VehicleParams()
@@ -231,7 +230,7 @@ def test_closed_loop_drives_past_the_end_without_wrapping():
 
 def test_commonroad_car_on_an_open_road_is_not_unwrapped():
     pytest.importorskip("vehiclemodels")
-    from lmpcil.plant import CommonRoadBatch
+    from lmpcil.vehicle import CommonRoadBatch
 
     road = _road()
     batch = CommonRoadBatch(road)
@@ -246,7 +245,7 @@ def test_commonroad_car_on_an_open_road_is_not_unwrapped():
 def test_commonroad_demonstrations_on_a_road_with_a_start_pose_load(tmp_path):
     """The car's first projected s may be a hair below 0; max_steps counts all runs."""
     pytest.importorskip("vehiclemodels")
-    from lmpcil.demos import generate_demos, load_dataset
+    from lmpcil.human import generate_demos, load_dataset
 
     road = _road()  # start pose (3, -2, 0.4)
     generate_demos(
@@ -266,8 +265,8 @@ def test_commonroad_demonstrations_on_a_road_with_a_start_pose_load(tmp_path):
 
 def test_demonstrations_on_an_open_road(tmp_path):
     """Each run starts at s = 0 and ends before the end; a mismatched track is refused."""
-    from lmpcil.demos import check_dataset_track, generate_demos, load_dataset
-    from lmpcil.track import paper_track
+    from lmpcil.human import check_dataset_track, generate_demos, load_dataset
+    from lmpcil.road import paper_track
 
     road = Track.load(EXAMPLE)
     assert not road.closed
@@ -299,7 +298,7 @@ def test_cli_on_an_open_road(tmp_path, capsys):
 
 
 def test_training_on_demonstrations_of_another_road_is_refused(tmp_path, capsys):
-    from lmpcil.demos import generate_demos
+    from lmpcil.human import generate_demos
 
     generate_demos(
         tmp_path / "demos",
@@ -321,9 +320,9 @@ def test_training_on_demonstrations_of_another_road_is_refused(tmp_path, capsys)
 
 
 def test_reproduce_and_sweep_take_the_track_and_refuse_another(tmp_path):
-    from lmpcil.demos import generate_demos
-    from lmpcil.experiments import reproduce
-    from lmpcil.sweep import load_config
+    from lmpcil.human import generate_demos
+    from lmpcil.studies.reproduce import reproduce
+    from lmpcil.studies.sweep import load_config
 
     generate_demos(
         tmp_path / "demos",
@@ -344,7 +343,7 @@ def test_reproduce_and_sweep_take_the_track_and_refuse_another(tmp_path):
     cfg.write_text(f'[sweep]\ntrack = "{EXAMPLE}"\n[grid]\nseed = [0]\n')
     assert load_config(cfg)["sweep"]["track"] == str(EXAMPLE.resolve())
     # a sweep over data of another road than its track is refused before any point runs
-    from lmpcil.sweep import run_sweep
+    from lmpcil.studies.sweep import run_sweep
 
     cfg.write_text(f'[sweep]\ndata = "{tmp_path / "demos"}"\n[grid]\nseed = [0]\n')
     with pytest.raises(InvalidInputError, match="sweep config .*recorded on track 's-bend'"):

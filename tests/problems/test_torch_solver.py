@@ -15,16 +15,18 @@ from __future__ import annotations
 import pytest
 import torch
 
-from lmpcil.bench import LEARNABLE, make_problem
 from lmpcil.errors import InfeasibleError
-from lmpcil.model import TH, D, VehicleParams
+from lmpcil.mpc import LayerConfig
 from lmpcil.mpc.backends import make_backend
 from lmpcil.mpc.backends.torch_ipm import ipm_solve
 from lmpcil.mpc.condense import eliminate_states_block, eliminate_states_recursive
 from lmpcil.mpc.qp import kkt_solve
-from lmpcil.plant import NonlinearPlant
-from lmpcil.problems.lane_keeping import QPMPC, MPCConfig, Parametrization
-from lmpcil.track import paper_track
+from lmpcil.paper import TH, D
+from lmpcil.problems.lane_keeping import QPMPC, LaneKeepingConfig
+from lmpcil.problems.lane_keeping import LaneKeepingParametrization as Parametrization
+from lmpcil.road import paper_track
+from lmpcil.studies.bench import LEARNABLE, make_problem
+from lmpcil.vehicle import NonlinearPlant, VehicleParams
 
 F64 = torch.float64
 DEVICES = [
@@ -46,7 +48,9 @@ def track():
 def _bench_qp(track, batch, device="cpu"):
     problem = make_problem(track, batch, seed=batch)
     mpc = QPMPC(
-        track, config=MPCConfig(solver="daqp"), parametrization=Parametrization(learnable=LEARNABLE)
+        track,
+        config=LaneKeepingConfig(layer=LayerConfig(solver="daqp")),
+        parametrization=Parametrization(learnable=LEARNABLE),
     )
     x0, p = mpc.resolve(problem.x0, problem.theta)
     xbar, ubar = mpc.linearization_point(x0, p)
@@ -80,7 +84,7 @@ def test_torch_solver_reports_infeasibility_with_rows(track):
     x0 = torch.zeros(3, 6, dtype=F64)
     x0[:, 2] = torch.tensor([100.0, 300.0, 600.0], dtype=F64)
     x0[1, D], x0[1, TH] = 2.2, 0.2  # 5 cm from the edge, heading out
-    mpc = QPMPC(track, config=MPCConfig(solver="torch"))
+    mpc = QPMPC(track, config=LaneKeepingConfig(layer=LayerConfig(solver="torch")))
     with pytest.raises(InfeasibleError) as info:
         mpc(x0, {"W_d": 1.0, "dbar": 0.0, "W_th": 1.0, "W_dd": 1.0})
     assert info.value.batch_index == 1
@@ -93,7 +97,7 @@ def test_torch_solver_gradients_equal_daqp_path(track):
     for solver in ("torch", "daqp"):
         mpc = QPMPC(
             track,
-            config=MPCConfig(solver=solver),
+            config=LaneKeepingConfig(layer=LayerConfig(solver=solver)),
             parametrization=Parametrization(learnable=LEARNABLE),
         )
         theta = problem.theta.clone().requires_grad_(True)
@@ -109,7 +113,7 @@ def test_torch_solver_gradients_equal_daqp_path(track):
 def test_warm_active_set_along_a_full_lap(track, solver):
     """Almost every step is solved by the shifted active set alone; same answers as cold."""
     plant = NonlinearPlant(VehicleParams(), track)
-    warm = QPMPC(track, config=MPCConfig(solver=solver))
+    warm = QPMPC(track, config=LaneKeepingConfig(layer=LayerConfig(solver=solver)))
     x = torch.zeros(1, 6, dtype=F64)
     x[0, 2], x[0, D] = 0.0, 1.2
     xp = plant.initial_state(x)

@@ -12,9 +12,11 @@ import _legacy_qpmpc as legacy
 import pytest
 import torch
 
-from lmpcil.bench import LEARNABLE, make_problem
-from lmpcil.problems.lane_keeping import QPMPC, MPCConfig, Parametrization
-from lmpcil.track import paper_track
+from lmpcil.mpc import LayerConfig
+from lmpcil.problems.lane_keeping import QPMPC, LaneKeepingConfig
+from lmpcil.problems.lane_keeping import LaneKeepingParametrization as Parametrization
+from lmpcil.road import paper_track
+from lmpcil.studies.bench import LEARNABLE, make_problem
 
 TOL = 1e-10
 
@@ -44,7 +46,7 @@ def test_generic_equals_specialised_on_bench_states(track, batch, soft):
     )
     new = QPMPC(
         track,
-        config=MPCConfig(soft=soft, solver="daqp"),
+        config=LaneKeepingConfig(soft=soft, layer=LayerConfig(solver="daqp")),
         parametrization=Parametrization(learnable=LEARNABLE),
     )
     try:
@@ -67,8 +69,7 @@ def test_generic_equals_specialised_on_bench_states(track, batch, soft):
 
 
 def test_generic_equals_specialised_along_a_warm_closed_loop(track):
-    from lmpcil.model import VehicleParams
-    from lmpcil.plant import NonlinearPlant
+    from lmpcil.vehicle import NonlinearPlant, VehicleParams
 
     plant = NonlinearPlant(VehicleParams(), track)
     old, new = legacy.QPMPC(track), QPMPC(track)

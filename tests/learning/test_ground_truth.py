@@ -9,10 +9,11 @@ weights leaves the MPC's solution unchanged), so weights are compared as ratios 
 import pytest
 import torch
 
-from lmpcil import QPMPC, MPCConfig, VehicleParams, load_track
+from lmpcil import QPMPC, VehicleParams, load_track
 from lmpcil.learning import MPCPolicyNet, StaticHead, TrainConfig, Trainer, rollout
-from lmpcil.model import D, FrenetBicycle
-from lmpcil.plant import ModelPlant
+from lmpcil.paper import D
+from lmpcil.problems.lane_keeping import LaneKeepingConfig
+from lmpcil.vehicle import FrenetBicycle, ModelPlant
 
 TRUE = {"W_d": 0.5, "W_th": 2.0, "W_dd": 1.5, "dbar": -0.4}
 # Measured on the development machine: dbar -0.3998 m, W_th/W_d 3.49 (true 4, -12.8%),
@@ -33,11 +34,13 @@ def test_mpc_demonstrations_are_learned_back():
     )
     init = (TRUE["W_d"], TRUE["W_th"], TRUE["W_dd"], TRUE["dbar"])
     demonstrator = MPCPolicyNet(
-        StaticHead(w, init), QPMPC(track, vehicle, MPCConfig(lane_width=w)), track
+        StaticHead(w, init), QPMPC(track, vehicle, LaneKeepingConfig(lane_width=w)), track
     )
     with torch.no_grad():
         d_ref = rollout(demonstrator, plant, x0, steps)[:, :, D]
-    learner = MPCPolicyNet(StaticHead(w), QPMPC(track, vehicle, MPCConfig(lane_width=w)), track)
+    learner = MPCPolicyNet(
+        StaticHead(w), QPMPC(track, vehicle, LaneKeepingConfig(lane_width=w)), track
+    )
     cfg = TrainConfig(
         epochs=EPOCHS,
         batch_size=8,

@@ -19,14 +19,13 @@ import dataclasses
 import pytest
 import torch
 
-from lmpcil.bench import make_problem
-from lmpcil.model import FrenetBicycle, VehicleParams
-from lmpcil.mpc.backends.solvers import DAQPBackend, QpsolversBackend, make_backend
+from lmpcil.mpc.backends import DAQPBackend, QpsolversBackend, make_backend
 from lmpcil.mpc.condense import eliminate_states, eliminate_states_recursive
 from lmpcil.mpc.ops import numpy_fast_path
 from lmpcil.mpc.qp import kkt_residual, kkt_residual_vjp
-from lmpcil.plant import NonlinearPlant
-from lmpcil.track import paper_track
+from lmpcil.road import paper_track
+from lmpcil.studies.bench import make_problem
+from lmpcil.vehicle import FrenetBicycle, NonlinearPlant, VehicleParams
 
 F64 = torch.float64
 
@@ -165,8 +164,9 @@ def test_closed_form_kkt_adjoint_equals_autograd():
 
 
 def test_native_daqp_equals_qpsolvers_daqp(track):
-    from lmpcil.bench import LEARNABLE
-    from lmpcil.problems.lane_keeping import QPMPC, Parametrization
+    from lmpcil.problems.lane_keeping import QPMPC
+    from lmpcil.problems.lane_keeping import LaneKeepingParametrization as Parametrization
+    from lmpcil.studies.bench import LEARNABLE
 
     problem = make_problem(track, 32, seed=5)
     mpc = QPMPC(track, parametrization=Parametrization(learnable=LEARNABLE))

@@ -6,7 +6,7 @@ import json
 
 import torch
 
-from lmpcil.bench import ROW_KEYS, run_benchmark, summarize
+from lmpcil.studies.bench import ROW_KEYS, run_benchmark, summarize
 
 
 def test_tiny_benchmark_rows(tmp_path):

@@ -11,19 +11,18 @@ import numpy as np
 import pytest
 import torch
 
-from lmpcil.driver import (
+from lmpcil.errors import InvalidInputError, UnknownOptionError
+from lmpcil.human import (
     DriverParams,
     HumanDriver,
     StyleD1,
     StyleD2,
-    StyleState,
     TorchPlantAdapter,
-    _ou_coefficients,
     drive,
     style_for,
 )
-from lmpcil.errors import InvalidInputError, UnknownOptionError
-from lmpcil.track import build_curve_track, load_track
+from lmpcil.human.driver import StyleState, _ou_coefficients
+from lmpcil.road import build_curve_track, load_track
 
 torch.set_num_threads(1)
 
@@ -129,7 +128,9 @@ def test_visual_angles_geometry(track):
 
 
 def test_driver_does_not_use_the_mpc():
-    src = Path(__import__("lmpcil.driver").driver.__file__).read_text()
+    import lmpcil.human.driver as driver_module
+
+    src = Path(driver_module.__file__).read_text()
     mods = set()
     for node in ast.walk(ast.parse(src)):
         if isinstance(node, ast.ImportFrom):
@@ -200,7 +201,7 @@ def test_drive_max_steps_and_bad_laps(small_track):
 
 
 def test_unknown_plant_option():
-    from lmpcil.demos import generate_demos
+    from lmpcil.human import generate_demos
 
     with pytest.raises(UnknownOptionError):
         generate_demos("/nonexistent-never-written", plant="mpc")

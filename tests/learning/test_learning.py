@@ -5,7 +5,7 @@ import math
 import pytest
 import torch
 
-from lmpcil import QPMPC, MPCConfig, NonlinearPlant, Parametrization, VehicleParams, load_track
+from lmpcil import QPMPC, NonlinearPlant, Parametrization, VehicleParams, load_track
 from lmpcil.errors import InvalidInputError, UnknownOptionError
 from lmpcil.learning import (
     IndirectHead,
@@ -19,7 +19,9 @@ from lmpcil.learning import (
     pretrain_indirect,
     rollout,
 )
-from lmpcil.model import D, FrenetBicycle
+from lmpcil.paper import D
+from lmpcil.problems.lane_keeping import LaneKeepingConfig
+from lmpcil.vehicle import FrenetBicycle
 
 TRACK = load_track()
 VEH = VehicleParams()
@@ -54,7 +56,7 @@ def test_indirect_head_shape():
 
 
 def _policy():
-    mpc = QPMPC(TRACK, VEH, MPCConfig(lane_width=4.5))
+    mpc = QPMPC(TRACK, VEH, LaneKeepingConfig(lane_width=4.5))
     return MPCPolicyNet(StaticHead(4.5, (1.0, 1.0, 1.0, -0.2)), mpc, TRACK)
 
 
@@ -152,7 +154,7 @@ def test_indirect_policy_through_terminal_target():
     par = Parametrization(
         learnable=("dbar_N",), fixed={"W_d": 0.0, "W_th": 1.0, "W_dd": 1.0, "W_N": 1.0}
     )
-    mpc = QPMPC(TRACK, VEH, MPCConfig(lane_width=8.0), par)
+    mpc = QPMPC(TRACK, VEH, LaneKeepingConfig(lane_width=8.0), par)
     pol = MPCPolicyNet(IndirectHead(), mpc, TRACK)
     u = pol(_x0())
     u.sum().backward()
@@ -161,7 +163,7 @@ def test_indirect_policy_through_terminal_target():
 
 def test_closed_loop_eval_freezes_an_infeasible_element():
     """An element that starts where the hard lane cannot be kept is frozen, not fatal."""
-    from lmpcil.experiments import closed_loop_eval
+    from lmpcil.studies.evaluation import closed_loop_eval
 
     plant = NonlinearPlant(VEH, TRACK)
     x0 = _x0(3)

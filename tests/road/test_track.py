@@ -12,14 +12,7 @@ import torch
 from scipy.integrate import quad
 
 from lmpcil.errors import DataFormatError, InvalidInputError
-from lmpcil.track import (
-    SHIPPED_TRACK,
-    Segment,
-    Track,
-    load_track,
-    paper_track,
-    plot_track,
-)
+from lmpcil.road import SHIPPED_TRACK, Segment, Track, load_track, paper_track, plot_track
 
 VX = 50.0 / 3.6
 

@@ -14,6 +14,7 @@ is therefore the "fixed-point map" :func:`fixed_point_map` (``condense`` at a gi
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 
@@ -23,18 +24,20 @@ import scipy.optimize
 import torch
 
 from lmpcil.errors import InfeasibleError, InvalidInputError, UnknownOptionError
-from lmpcil.model import DELTA, TH, D, VehicleParams
+from lmpcil.mpc import LayerConfig, MPCResult
 from lmpcil.mpc.backends import make_backend
 from lmpcil.mpc.qp import kkt_solve
+from lmpcil.paper import DELTA, TH, D
 from lmpcil.problems.lane_keeping import (
     PARAM_NAMES,
     QPMPC,
+    LaneKeepingConfig,
     MPCConfig,
-    MPCResult,
-    Parametrization,
     condense,
 )
-from lmpcil.track import paper_track
+from lmpcil.problems.lane_keeping import LaneKeepingParametrization as Parametrization
+from lmpcil.road import paper_track
+from lmpcil.vehicle import VehicleParams
 
 F64 = torch.float64
 N = 20
@@ -134,8 +137,37 @@ def rel_err_per_kind(an, fd):
     return (an - fd).abs().amax(dim=(0, 1)) / scale
 
 
+_LAYER_KEYS = {f.name for f in dataclasses.fields(LayerConfig)}
+
+
+def config(**cfg) -> LaneKeepingConfig:
+    """The problem's options and the layer's, by name."""
+    layer = LayerConfig(**{k: v for k, v in cfg.items() if k in _LAYER_KEYS})
+    return LaneKeepingConfig(**{k: v for k, v in cfg.items() if k not in _LAYER_KEYS}, layer=layer)
+
+
 def make_mpc(track, **cfg):
-    return QPMPC(track, config=MPCConfig(**cfg), parametrization=ALL)
+    return QPMPC(track, config=config(**cfg), parametrization=ALL)
+
+
+def test_mpcconfig_is_a_deprecated_alias():
+    with pytest.warns(DeprecationWarning, match="LaneKeepingConfig"):
+        old = MPCConfig(lane_width=3.5, solver="osqp", sqp_iters=3, soft=True)
+    assert old == LaneKeepingConfig(
+        lane_width=3.5, soft=True, layer=LayerConfig(solver="osqp", sqp_iters=3)
+    )
+    with pytest.warns(DeprecationWarning), pytest.raises(InvalidInputError, match="unknown option"):
+        MPCConfig(lane_wdth=3.5)
+
+
+def test_config_checks_live_where_they_belong(track):
+    with pytest.raises(InvalidInputError, match="LayerConfig"):
+        LaneKeepingConfig(layer="daqp")
+    with pytest.raises(InvalidInputError, match="LaneKeepingConfig"):
+        QPMPC(track, config=LayerConfig())
+    # the cvxpylayers-with-soft-rows refusal is the generic layer's (it names the group)
+    with pytest.raises(InvalidInputError, match="'lane' are soft"):
+        QPMPC(track, config=config(diff="cvxpylayers", soft=True))
 
 
 # ------------------------------------------------------------------------------ set-up checks
@@ -289,7 +321,7 @@ def test_reference_backends_at_lane_riding_point(track, edge_fd, diff):
 def test_gradcheck_layer_theta(track):
     """Layer w.r.t. the 7 parameters that do not move the cold-start point (reset per call)."""
     par = Parametrization(learnable=PARAM_NAMES[:7], fixed={"stiffness_scale": 1.0})
-    mpc = QPMPC(track, config=MPCConfig(horizon=5), parametrization=par)
+    mpc = QPMPC(track, config=LaneKeepingConfig(horizon=5), parametrization=par)
     x0, theta = _batch([EDGE[0], EDGE[3]])
     x0[:, D] = torch.tensor([2.0, -2.0], dtype=F64)  # lane active within 5 steps
     theta = theta[:, :7].clone().requires_grad_(True)
@@ -306,7 +338,7 @@ def test_gradcheck_layer_theta(track):
 
 def test_gradcheck_fixed_point_map_x0_and_stiffness(track):
     """x0 and stiffness_scale move the cold-start point, so gradcheck the map at a fixed one."""
-    mpc = QPMPC(track, config=MPCConfig(horizon=5), parametrization=ALL)
+    mpc = QPMPC(track, config=LaneKeepingConfig(horizon=5), parametrization=ALL)
     x0, theta = _batch([EDGE[0], EDGE[3]])
     x0[:, D] = torch.tensor([2.0, -2.0], dtype=F64)
     xbar, ubar = cold_point(mpc, x0, theta)
@@ -442,7 +474,7 @@ def test_no_grad_works_and_matches(track):
 
 def test_no_grad_with_cvxpylayers(track):
     """Without gradients cvxpylayers takes diffcp's solve-only path (no 'mode' option)."""
-    mpc = QPMPC(track, config=MPCConfig(diff="cvxpylayers"))
+    mpc = QPMPC(track, config=LaneKeepingConfig(layer=LayerConfig(diff="cvxpylayers")))
     with torch.no_grad():
         res = mpc(torch.zeros(1, 6, dtype=F64), BASIC)
     assert torch.isfinite(res.u0).all()
@@ -504,11 +536,11 @@ def test_unknown_parameter_name_and_diff_method():
     with pytest.raises(UnknownOptionError, match="'bogus'.*lane_margin"):
         Parametrization(fixed={"bogus": 1.0})
     with pytest.raises(UnknownOptionError, match="diff method 'adjoint'.*'kkt'"):
-        MPCConfig(diff="adjoint")
+        LaneKeepingConfig(layer=LayerConfig(diff="adjoint"))
     with pytest.raises(InvalidInputError, match="both learnable and fixed"):
         Parametrization(learnable=("W_d",), fixed={"W_d": 1.0})
     with pytest.raises(UnknownOptionError, match="'nosuch'"):
-        QPMPC(paper_track(), config=MPCConfig(solver="nosuch"))
+        QPMPC(paper_track(), config=LaneKeepingConfig(layer=LayerConfig(solver="nosuch")))
 
 
 # ------------------------------------------------------------------------------ infeasibility
@@ -543,7 +575,7 @@ def test_infeasible_names_batch_element_and_rows_then_recovers(track):
 
 def test_soft_mode_degrades_gracefully_and_is_exact_when_feasible(track):
     x0 = _three_states_bad_middle()
-    soft = QPMPC(track, config=MPCConfig(soft=True))
+    soft = QPMPC(track, config=LaneKeepingConfig(soft=True))
     res = soft(x0, BASIC)
     assert torch.isfinite(res.u).all() and torch.isfinite(res.x).all()
     assert res.info.slack[1].max() > 1e-3
@@ -558,7 +590,7 @@ def test_soft_mode_degrades_gracefully_and_is_exact_when_feasible(track):
 
 
 def test_soft_mode_gradients_are_finite(track):
-    soft = QPMPC(track, config=MPCConfig(soft=True))
+    soft = QPMPC(track, config=LaneKeepingConfig(soft=True))
     theta = {k: torch.tensor(v, dtype=F64, requires_grad=True) for k, v in BASIC.items()}
     res = soft(_three_states_bad_middle(), theta)
     grads = torch.autograd.grad(res.u0.sum(), list(theta.values()))
@@ -567,10 +599,10 @@ def test_soft_mode_gradients_are_finite(track):
 
 # ------------------------------------------------------------------------------ closed loop
 def _closed_loop(track, steps, s0, theta, cfg=None):
-    from lmpcil.plant import NonlinearPlant
+    from lmpcil.vehicle import NonlinearPlant
 
     veh = VehicleParams()
-    mpc = QPMPC(track, veh, cfg or MPCConfig(lane_width=4.5))
+    mpc = QPMPC(track, veh, cfg or LaneKeepingConfig(lane_width=4.5))
     plant = NonlinearPlant(veh, track)
     x = torch.zeros(1, 6, dtype=F64)
     x[0, 2] = s0
@@ -597,7 +629,7 @@ def test_closed_loop_tightest_curve_offset_reference(track):
 
 
 def test_closed_loop_full_lap_stays_in_lane(track):
-    veh, dt = VehicleParams(), MPCConfig().dt
+    veh, dt = VehicleParams(), LaneKeepingConfig().dt
     steps = math.ceil(track.length / (veh.vx * dt))  # 1200 m at 13.89 m/s: 864 steps
     t = time.perf_counter()
     d, final = _closed_loop(track, steps, 0.0, BASIC)

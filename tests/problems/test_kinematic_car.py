@@ -23,7 +23,7 @@ from lmpcil.mpc import Dynamics, LayerConfig, LinearizedMPC
 from lmpcil.mpc.backends import make_backend
 from lmpcil.mpc.qp import kkt_solve
 from lmpcil.problems.kinematic_car import D, V, kinematic_car_problem
-from lmpcil.track import paper_track
+from lmpcil.road import paper_track
 
 F64 = torch.float64
 N = 20

@@ -6,8 +6,9 @@ import pytest
 import torch
 
 from lmpcil.errors import InvalidInputError
-from lmpcil.model import DELTA, TH, VY, D, FrenetBicycle, R, S, VehicleParams
-from lmpcil.track import paper_track
+from lmpcil.paper import DELTA, TH, VY, D, R, S
+from lmpcil.road import paper_track
+from lmpcil.vehicle import FrenetBicycle, VehicleParams
 
 TRACK = paper_track()
 

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from lmpcil.errors import InvalidInputError
-from lmpcil.sweep import grid_points, load_config, run_sweep
+from lmpcil.studies.sweep import grid_points, load_config, run_sweep
 
 TINY = """
 [sweep]
@@ -117,7 +117,7 @@ def test_interrupted_sweep_resumes_to_the_same_table(tmp_path):
 
 
 def test_ray_failure_falls_back_in_process(tmp_path, monkeypatch, capsys):
-    import lmpcil.parallel as par
+    import lmpcil.studies.parallel as par
 
     def broken(workers, address):
         raise RuntimeError("raylet did not start")
@@ -146,7 +146,7 @@ def _twice(x):
 
 
 def test_executor_in_process(monkeypatch):
-    from lmpcil.parallel import Executor, TaskFailure, default_workers
+    from lmpcil.studies.parallel import Executor, TaskFailure, default_workers
 
     monkeypatch.setitem(sys.modules, "ray", None)
     assert default_workers() == 1  # no Ray: one worker, in this process

@@ -48,11 +48,13 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from lmpcil._validate import DTYPE, as_tensor, check_finite, check_option
 from lmpcil.errors import InfeasibleError, InvalidInputError, SolverError, UnknownOptionError
-from lmpcil.model import DELTA, NU, NX, TH, D, FrenetBicycle, VehicleParams, check_batch_state
+from lmpcil.mpc._validate import DTYPE, as_tensor, check_finite, check_option
 from lmpcil.mpc.backends import QPBackend, make_backend
 from lmpcil.mpc.qp import ActiveSetRule, kkt_solve
+from lmpcil.paper import DELTA, NU, NX, TH, D
+from lmpcil.vehicle import FrenetBicycle, VehicleParams
+from lmpcil.vehicle.model import check_batch_state
 
 PARAM_NAMES = ("W_d", "dbar", "W_th", "W_dd", "W_N", "dbar_N", "lane_margin", "stiffness_scale")
 PARAM_DEFAULTS = {
@@ -455,10 +457,10 @@ class QPMPC(torch.nn.Module):
             )
             return v, info
         if diff == "osqp":
-            from lmpcil.mpc.backends.osqp_adjoint import osqp_adjoint_solve
+            from lmpcil.mpc.diff.osqp_adjoint import osqp_adjoint_solve
 
             return osqp_adjoint_solve(self.backend, qp, self.config.active_set)
-        from lmpcil.mpc.backends.cvxpylayers import CvxpyQP
+        from lmpcil.mpc.diff.cvxpylayers import CvxpyQP
 
         if self._cvx is None or not self._cvx.matches(qp):
             self._cvx = CvxpyQP(qp.H.shape[-1], qp.C.shape[1])

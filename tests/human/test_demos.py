@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 import torch
 
-from lmpcil.demos import (
-    COLUMNS,
+from lmpcil.errors import DataFormatError, InvalidInputError, UnknownOptionError
+from lmpcil.human import (
     SHIPPED_DEMOS,
     Dataset,
     WindowDataset,
@@ -23,8 +23,8 @@ from lmpcil.demos import (
     plot_dataset,
     split_laps,
 )
-from lmpcil.errors import DataFormatError, InvalidInputError, UnknownOptionError
-from lmpcil.track import load_track
+from lmpcil.human.demos import COLUMNS
+from lmpcil.road import load_track
 
 torch.set_num_threads(1)
 

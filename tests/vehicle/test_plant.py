@@ -8,17 +8,18 @@ import pytest
 import torch
 
 from lmpcil.errors import InvalidInputError
-from lmpcil.model import GRAVITY, FrenetBicycle, VehicleParams
-from lmpcil.plant import (
-    DELTA_ACT,
-    DELTA_CMD,
+from lmpcil.road import paper_track
+from lmpcil.vehicle import (
     CommonRoadPlant,
+    FrenetBicycle,
     NonlinearPlant,
+    VehicleParams,
     effective_understeer_gradient,
     pacejka_lateral_force,
     steady_state_response,
 )
-from lmpcil.track import paper_track
+from lmpcil.vehicle.model import GRAVITY
+from lmpcil.vehicle.pacejka import DELTA_ACT, DELTA_CMD
 
 F64 = torch.float64
 PARAMS = VehicleParams()

@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from lmpcil.compare import CompareSettings, run_comparison
+from lmpcil.studies.compare import CompareSettings, run_comparison
 
 
 def test_tiny_comparison_writes_report(tmp_path):
@@ -53,8 +53,8 @@ def test_compare_instance_on_any_problem():
     kc = pytest.importorskip("lmpcil.problems.kinematic_car")
     import torch
 
-    from lmpcil.compare import compare_instance
-    from lmpcil.track import load_track
+    from lmpcil.road import load_track
+    from lmpcil.studies.compare import compare_instance
 
     problem = kc.kinematic_car_problem(load_track(), horizon=8)
     x0 = torch.zeros(2, 5, dtype=torch.float64)
