@@ -15,8 +15,11 @@ trap 'rm -rf "$work"' EXIT
 "$py" -m build --outdir "$work/dist" . > "$work/build.log" 2>&1 || { cat "$work/build.log"; exit 1; }
 ls "$work"/dist/*.whl "$work"/dist/*.tar.gz
 wheel="$(ls "$work"/dist/*.whl)"
-python3 -m zipfile -l "$wheel" | grep -q "lmpcil/data/demos/D1/lap01.csv" \
-  || { echo "build check: the wheel has no shipped demonstrations" >&2; exit 1; }
+python3 -c 'import sys, zipfile
+names = set(zipfile.ZipFile(sys.argv[1]).namelist())
+need = ["lmpcil/data/track.json", "lmpcil/data/demos/D1/lap01.csv", "lmpcil/data/demos/D2/meta.json"]
+missing = [n for n in need if n not in names]
+sys.exit(f"build check: the wheel lacks {missing}" if missing else 0)' "$wheel"
 
 # 1. the complete product
 python3 -m venv "$work/env"

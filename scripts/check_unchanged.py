@@ -17,6 +17,9 @@ both sides of a move of modules):
 ``gradients``
     The QP-MPC layer's ``u0`` and the gradient of ``sum(w * u0)`` w.r.t. the four D1 cost
     parameters for a batch of 16 states, some against the lane edge (active lane rows).
+``nlp``
+    The paper's problem as an NLP (CasADi/IPOPT, polished): ``u`` and the gradient of
+    ``sum(w * u0)`` for three states, one on each lane edge (needs the extra ``nlp``).
 ``reproduce``
     ``lmpcil reproduce --quick --workers 1`` ``results.json`` without its wall times and paths.
 ``bench``
@@ -38,7 +41,7 @@ import tempfile
 import warnings
 from pathlib import Path
 
-SECTIONS = ("lap", "closed_loop", "gradients", "reproduce", "bench")
+SECTIONS = ("lap", "closed_loop", "gradients", "nlp", "reproduce", "bench")
 DROP_KEYS = {"wall_s", "ms_per_step", "seconds_per_step", "forward_ms", "backward_ms", "data"}
 DROP_KEYS |= {"repeats", "machine", "torch_threads", "seconds"}
 
@@ -113,6 +116,38 @@ def section_gradients(tmp: Path):
     d = res.x[..., 3]
     active = int(((d.abs() - 2.25).abs() < 1e-6).any(dim=1).sum())
     return {"u0": res.u0.tolist(), "grad": theta.grad.tolist(), "n_active_lane": active}
+
+
+def section_nlp(tmp: Path):
+    import torch
+
+    import lmpcil
+
+    torch.set_num_threads(1)
+    track = lmpcil.load_track()
+    par = (
+        lmpcil.LaneKeepingParametrization
+        if hasattr(lmpcil, "LaneKeepingParametrization")
+        else lmpcil.Parametrization
+    )
+    learn = par(learnable=("W_d", "dbar", "W_th", "W_dd"))
+    if hasattr(lmpcil, "LaneKeepingNLP"):
+        nlp = lmpcil.LaneKeepingNLP(
+            track, config=_config(lmpcil, lane_width=4.5), parametrization=learn
+        )
+    else:
+        from lmpcil.mpc.nlp import NLPMPC
+
+        nlp = NLPMPC(track, config=_config(lmpcil, lane_width=4.5), parametrization=learn)
+    x0 = torch.zeros(3, 6, dtype=torch.float64)
+    x0[:, 2] = torch.tensor([300.0, 620.0, 100.0], dtype=torch.float64)
+    x0[:, 3] = torch.tensor([1.5, -1.9, 0.2], dtype=torch.float64)
+    theta = torch.tensor(
+        [[5.0, 2.6, 1.0, 1.0], [3.0, -2.6, 1.0, 0.5], [1.0, -0.3, 1.0, 1.0]], dtype=torch.float64
+    ).requires_grad_(True)
+    res = nlp(x0, theta)
+    (torch.tensor([[1.0], [-2.0], [0.5]], dtype=torch.float64) * res.u0).sum().backward()
+    return {"u": res.u.tolist(), "grad": theta.grad.tolist()}
 
 
 def section_reproduce(tmp: Path):

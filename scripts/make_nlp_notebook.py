@@ -25,7 +25,8 @@ CELLS = [
         "md",
         "# QP-MPC versus NLP-MPC\n\nThe QP layer linearizes the Frenet bicycle along the "
         "previous solution (one QP per call: real-time iteration, or iterated to "
-        "convergence: SQP). The paper's MPC was an NLP. `lmpcil.LaneKeepingNLP` (the generic `lmpcil.mpc.NLPMPC` on the paper's declaration) solves the same "
+        "convergence: SQP). The paper's MPC was an NLP. `lmpcil.LaneKeepingNLP` (the generic "
+        "`lmpcil.mpc.NLPMPC` on the paper's declaration) solves the same "
         "problem (same cost, parameters and constraints) with CasADi/IPOPT, differentiable "
         "by the implicit function theorem on the NLP's KKT conditions. Here we compare the "
         "two, open loop, in their gradients, and run the full study at a small size.",
@@ -39,7 +40,8 @@ from lmpcil.studies.compare import open_loop_states
 track = load_track()
 x0, theta, labels = open_loop_states(track, 4.5, 1 if SMALL else 3)
 layers = {"qp_rti": QPMPC(track, config=LaneKeepingConfig(), parametrization=D1_PARAMS),
-          "qp_sqp": QPMPC(track, config=LaneKeepingConfig(layer=LayerConfig(sqp_iters=50, sqp_tol=1e-10)),
+          "qp_sqp": QPMPC(track,
+                          config=LaneKeepingConfig(layer=LayerConfig(sqp_iters=50, sqp_tol=1e-10)),
                           parametrization=D1_PARAMS)}
 if HAVE_CASADI:
     layers["nlp"] = LaneKeepingNLP(track, config=LaneKeepingConfig(), parametrization=D1_PARAMS)

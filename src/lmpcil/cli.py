@@ -167,7 +167,7 @@ def _cmd_evaluate(args) -> int:
 
 def _cmd_reproduce(args) -> int:
     from .studies.parallel import default_workers
-    from .studies.reproduce import reproduce
+    from .studies.reproduction import reproduce
 
     workers = default_workers() if args.workers is None else args.workers
     res = reproduce(

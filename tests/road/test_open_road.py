@@ -321,7 +321,7 @@ def test_training_on_demonstrations_of_another_road_is_refused(tmp_path, capsys)
 
 def test_reproduce_and_sweep_take_the_track_and_refuse_another(tmp_path):
     from lmpcil.human import generate_demos
-    from lmpcil.studies.reproduce import reproduce
+    from lmpcil.studies.reproduction import reproduce
     from lmpcil.studies.sweep import load_config
 
     generate_demos(

@@ -27,7 +27,7 @@ from lmpcil.errors import InvalidInputError
 from lmpcil.human import SHIPPED_DEMOS, load_dataset
 from lmpcil.learning import MLPPolicy, fit_bc
 from lmpcil.road import load_track
-from lmpcil.studies.reproduce import _aggregate, significant_differences
+from lmpcil.studies.reproduction import _aggregate, significant_differences
 from lmpcil.studies.settings import (
     D1_POLICIES,
     D2_POLICIES,
@@ -147,7 +147,7 @@ def test_aggregate_and_significance():
 
 
 def test_reproduce_tables_on_both_plants_over_seeds(tmp_path, monkeypatch):
-    import lmpcil.studies.reproduce as ex
+    import lmpcil.studies.reproduction as ex
 
     tiny = _tiny()
     monkeypatch.setattr(ex.ExperimentSettings, "quick", classmethod(lambda cls: tiny))
@@ -181,7 +181,7 @@ def test_policy_kinds(track):
 def test_reproduce_on_ray_equals_in_process(tmp_path, monkeypatch):
     """The same tasks on a local Ray instance (2 workers) give the same tables."""
     pytest.importorskip("ray")
-    import lmpcil.studies.reproduce as ex
+    import lmpcil.studies.reproduction as ex
 
     tiny = _tiny()
     monkeypatch.setattr(ex.ExperimentSettings, "quick", classmethod(lambda cls: tiny))

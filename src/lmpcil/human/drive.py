@@ -16,7 +16,7 @@ import torch
 
 from ..errors import InvalidInputError
 from ..mpc._validate import DTYPE
-from ..paper import TH, S
+from ..paper import DT, TH, S
 from ..vehicle import VehicleParams
 from .driver import HumanDriver
 
@@ -57,7 +57,7 @@ class TorchPlantAdapter:
     """
 
     def __init__(
-        self, track: Any, params: VehicleParams | None = None, dt: float = 0.1, substeps: int = 10
+        self, track: Any, params: VehicleParams | None = None, dt: float = DT, substeps: int = 10
     ):
         from ..vehicle import NonlinearPlant
 

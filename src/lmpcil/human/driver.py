@@ -80,7 +80,7 @@ import torch
 
 from ..errors import InvalidInputError
 from ..mpc._validate import DTYPE
-from ..paper import DELTA, TH, VY, S
+from ..paper import DELTA, DT, LANE_WIDTH, TH, VY, S
 
 
 def _positive(obj: Any, names: tuple[str, ...], nonneg: tuple[str, ...] = ()) -> None:
@@ -180,7 +180,7 @@ class DriverParams:
     edge_margin: float = 1.0
     max_steering_rate: float = 0.4
     max_steering_angle: float = 0.91
-    dt: float = 0.1
+    dt: float = DT
 
     def __post_init__(self) -> None:
         _positive(
@@ -270,7 +270,7 @@ class TargetStyle:
         Window of the curvature average [m].
     """
 
-    lane_width: float = 4.5
+    lane_width: float = LANE_WIDTH["D1"]
     offset_range: tuple[float, float] = (-0.45, -0.30)
     offset_time_constant: float = 8.0
     wander_std: float = 0.06
@@ -337,7 +337,7 @@ class StyleD1(TargetStyle):
     narrow lanes (Coutton-Jean et al. 2009).
     """
 
-    lane_width: float = 4.5
+    lane_width: float = LANE_WIDTH["D1"]
     offset_range: tuple[float, float] = (-0.45, -0.30)
     wander_std: float = 0.06
     inner_offset: float = 0.0
@@ -354,7 +354,7 @@ class StyleD2(TargetStyle):
     10 m after the exit. On straights the driver keeps slightly right (-0.35 ... -0.1 m).
     """
 
-    lane_width: float = 8.0
+    lane_width: float = LANE_WIDTH["D2"]
     offset_range: tuple[float, float] = (-0.35, -0.10)
     wander_std: float = 0.10
     wander_corr_time: float = 15.0

@@ -17,7 +17,7 @@ import torch
 from ..errors import InvalidInputError
 from ..metrics import trajectory_metrics
 from ..mpc._validate import DTYPE
-from ..paper import DELTA, TH, VY, D, S
+from ..paper import DELTA, DT, TH, VY, D, S
 from ..vehicle import VehicleParams
 
 
@@ -106,7 +106,7 @@ class Trajectory:
         self,
         lane_width: float,
         d_ref: np.ndarray | None = None,
-        dt: float = 0.1,
+        dt: float = DT,
         vx: float | None = None,
     ) -> dict:
         """:func:`lmpcil.metrics.trajectory_metrics` of this run.
@@ -172,7 +172,7 @@ def closed_loop(
     )
 
 
-def lap_steps(track_length: float, vx: float, dt: float = 0.1) -> int:
+def lap_steps(track_length: float, vx: float, dt: float = DT) -> int:
     """Number of steps of ``dt`` to drive one lap of ``track_length`` at ``vx``."""
     return int(math.ceil(track_length / (vx * dt)))
 

@@ -16,6 +16,7 @@ import torch
 from torch import nn
 
 from ..errors import InvalidInputError
+from ..paper import DT
 from ..vehicle import FrenetBicycle
 from .heads import IndirectHead
 from .rollout import imitation_loss, rollout
@@ -30,7 +31,7 @@ class TrainConfig:
     lr: float = 0.05
     window_s: float = 10.0
     t_start_s: float = 5.0
-    dt: float = 0.1
+    dt: float = DT
     gradient: str = "plant"
     seed: int = 0
     max_batches_per_epoch: int | None = None

@@ -38,7 +38,7 @@ class InfeasibleError(SolverError):
         The current state of that element.
     rows : list[str]
         Human-readable names of the constraint rows that the solver's infeasibility certificate
-        involves (e.g. ``"lane_upper[k=3]"``).
+        involves (e.g. ``"accel_upper[k=3]"``).
     """
 
     def __init__(self, message: str, batch_index: int, state, rows):

@@ -112,7 +112,7 @@ class MPCInfo:
     of the previous call, certified by the polish: no solver ran), ``"solver"`` or
     ``"solver+daqp"`` (the solver's active set needed DAQP's to certify).
     ``info.active_<name>`` is ``active[name]`` flattened to (B, K * rows), e.g.
-    ``info.active_lane`` (B, N) for the paper's lane rows.
+    ``info.active_accel`` (B, N) for a group ``accel`` of one row per stage.
     """
 
     status: list[str]

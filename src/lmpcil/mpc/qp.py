@@ -479,8 +479,8 @@ class KKTQPFunction(torch.autograd.Function):
             bad = torch.nonzero(err != 0).squeeze(-1).tolist()
             raise SolverError(
                 f"KKT backward: singular KKT matrix for batch elements {bad} (the active rows "
-                "are linearly dependent, LICQ fails); use soft lane constraints or another "
-                "parametrization at such points"
+                "are linearly dependent, LICQ fails); declare those constraints soft or use "
+                "another parametrization at such points"
             )
         grads = kkt_residual_vjp(v, y, lam_v, lam_y, at_lo, at_up, ctx.needs_input_grad[:5])
         return (*grads, None, None, None, None, None)

@@ -29,6 +29,7 @@ transcribes the same function.
 from __future__ import annotations
 
 from ..mpc.problem import LSQ, Box, Dynamics, MPCProblem, Nonlinear, Parameter, Soft
+from ..paper import DEFAULT_LANE_WIDTH, DT, HORIZON
 
 STATES = ("s", "d", "th", "v", "delta")
 INPUTS = ("a", "delta_dot")
@@ -63,9 +64,9 @@ def lateral_acceleration(wheelbase: float = WHEELBASE):
 
 def kinematic_car_problem(
     track,
-    horizon: int = 20,
-    dt: float = 0.1,
-    lane_width: float = 4.5,
+    horizon: int = HORIZON,
+    dt: float = DT,
+    lane_width: float = DEFAULT_LANE_WIDTH,
     v_max: float = 20.0,
     a_min: float = -4.0,
     a_max: float = 2.0,

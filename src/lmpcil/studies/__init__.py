@@ -4,7 +4,7 @@
   :mod:`~lmpcil.studies.evaluation`, :mod:`~lmpcil.studies.runs` -- one experiment: its
   settings, training, closed-loop evaluation and run directory (``lmpcil train``,
   ``lmpcil evaluate``).
-* :mod:`~lmpcil.studies.reproduce` and :mod:`~lmpcil.studies.report` -- the paper's
+* :mod:`~lmpcil.studies.reproduction` and :mod:`~lmpcil.studies.report` -- the paper's
   reproduction (``lmpcil reproduce``) and its report.
 * :mod:`~lmpcil.studies.compare` -- the QP-MPC vs NLP-MPC study (``lmpcil compare``).
 * :mod:`~lmpcil.studies.bench` -- the layer's benchmark against its peers (``lmpcil bench``).
@@ -20,7 +20,7 @@ the comparison, benchmark and sweep from their modules. ``import lmpcil`` import
 
 from .evaluation import closed_loop_eval, evaluate, lap_metrics, lap_trajectories
 from .report import report_markdown
-from .reproduce import reproduce, significant_differences
+from .reproduction import reproduce, significant_differences
 from .runs import load_run, plot_loss, save_run
 from .settings import (
     D1_PARAMS,

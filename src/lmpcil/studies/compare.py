@@ -48,7 +48,8 @@ from ..errors import InvalidInputError
 from ..mpc._validate import DTYPE
 from ..paper import DEFAULT_LANE_WIDTH, TH, D, S
 from ..vehicle import FrenetBicycle, VehicleParams
-from .tables import fmt, header, row
+from .tables import fmt, header
+from .tables import row as table_row
 
 VARIANTS = ("qp_rti", "qp_sqp", "nlp")
 GRAD_PAIRS = (
@@ -668,7 +669,7 @@ def report_markdown(res: dict) -> str:
     ]
     for k in keys:
         if all(k in cl[n] for n in names):
-            lines.append(row(k, *(_f(cl[n][k]) for n in names)))
+            lines.append(table_row(k, *(_f(cl[n][k]) for n in names)))
     lines += [
         "",
         f"## Learning: MPC-BCO on D1 laps 1-2 ({le['windows']} windows of "

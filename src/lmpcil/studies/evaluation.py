@@ -25,7 +25,7 @@ import torch
 from ..errors import InfeasibleError, InvalidInputError
 from ..learning import StaticHead
 from ..metrics import comfort, lateral_acceleration_frenet, safety
-from ..paper import VY, D, R, S
+from ..paper import DT, VY, D, R, S
 from ..vehicle import NonlinearPlant, VehicleParams, make_plant
 from .settings import ExperimentSettings, select_laps
 
@@ -107,7 +107,7 @@ def closed_loop_eval(
     return torch.stack(xs, 1), torch.stack(ays, 1)
 
 
-def window_metrics(states, a_y, d_ref, lane_width: float, t_start: int, dt: float = 0.1):
+def window_metrics(states, a_y, d_ref, lane_width: float, t_start: int, dt: float = DT):
     """The metric keys of this module's docstring for a batch of closed-loop windows."""
     d = states[:, :, D].numpy()
     ref = d_ref.numpy()
@@ -128,14 +128,14 @@ def window_metrics(states, a_y, d_ref, lane_width: float, t_start: int, dt: floa
     }
 
 
-def _human_ay(items, dt: float = 0.1) -> np.ndarray:
+def _human_ay(items, dt: float = DT) -> np.ndarray:
     """``a_y = vy_dot + vx r`` of the demonstration windows (n, T+1) (the CSV's own a_y column
     is the same signal)."""
     x = np.stack([it["x"].numpy() for it in items])
     return lateral_acceleration_frenet(x[..., VY], x[..., R], VehicleParams().vx, dt)
 
 
-def human_metrics(items, lane_width: float, dt: float = 0.1, t_start: int = 50):
+def human_metrics(items, lane_width: float, dt: float = DT, t_start: int = 50):
     """Metrics of the demonstration windows themselves."""
     d = np.stack([it["d"].numpy() for it in items])
     ay_rows = _human_ay(items, dt)
@@ -192,7 +192,7 @@ def evaluate(
         sel, settings, track, settings.val_windows, settings.seed + 1
     )
     steps = d_ref.shape[1] - 1
-    t_start = round(settings.t_start_s / 0.1)
+    t_start = round(settings.t_start_s / DT)
     states, a_y = closed_loop_eval(policy, plant, x0, steps, w)
     res = window_metrics(states, a_y, d_ref, w, t_start)
     res.update(learned_values(policy))

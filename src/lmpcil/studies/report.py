@@ -6,6 +6,7 @@ from pathlib import Path
 
 from .settings import D1_POLICIES, D2_POLICIES, METRIC_KEYS
 from .tables import fmt, header
+from .tables import row as table_row
 
 
 def _display_path(path: Path) -> str:
@@ -85,7 +86,7 @@ def report_markdown(results: dict) -> str:
                 *header("metric", *(_NAMES[c] for c in cols)),
             ]
             for k in METRIC_KEYS:
-                lines.append(row(k, *(fmt(rows[c][k]) for c in cols)))
+                lines.append(table_row(k, *(fmt(rows[c][k]) for c in cols)))
     lines += [
         "",
         "## Baselines and learning rates",

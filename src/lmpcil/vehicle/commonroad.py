@@ -17,7 +17,7 @@ import torch
 
 from ..errors import InvalidInputError, SolverError
 from ..mpc._validate import DTYPE, as_tensor, check_finite, check_last_dim
-from ..paper import NU, NX, S
+from ..paper import DT, NU, NX, S
 from .model import VehicleParams
 from .pacejka import _check_positive
 
@@ -81,7 +81,7 @@ class CommonRoadPlant:
         self,
         track: Any,
         params_id: int = 1,
-        dt: float = 0.1,
+        dt: float = DT,
         vx: float = VehicleParams().vx,
         speed_gain: float = 3.0,
         speed_integral_gain: float = 2.0,

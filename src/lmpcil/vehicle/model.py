@@ -45,7 +45,7 @@ from ..errors import InvalidInputError
 from ..mpc._validate import DTYPE, as_tensor, check_finite, check_last_dim, check_state
 from ..mpc.ops import NUMPY_OPS, TORCH_OPS, numpy_fast_path
 from ..mpc.problem import rk4
-from ..paper import DELTA, NU, NX, SPEED, STATES, TH, VY, D, R, S
+from ..paper import DELTA, DT, NU, NX, SPEED, STATES, TH, VY, D, R, S
 
 KMH = 1.0 / 3.6
 GRAVITY = 9.81
@@ -283,7 +283,7 @@ class FrenetBicycle:
     nx = NX
     nu = NU
 
-    def __init__(self, params: VehicleParams, track: CurvatureProfile, dt: float = 0.1):
+    def __init__(self, params: VehicleParams, track: CurvatureProfile, dt: float = DT):
         if not (math.isfinite(dt) and dt > 0):
             raise InvalidInputError(f"dt must be finite and > 0, got {dt}")
         self.params = params

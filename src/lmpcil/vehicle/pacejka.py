@@ -21,7 +21,7 @@ from ..errors import InvalidInputError
 from ..mpc._validate import as_tensor, check_finite, check_last_dim
 from ..mpc.ops import NUMPY_OPS, TORCH_OPS, numpy_fast_path
 from ..mpc.problem import rk4
-from ..paper import DELTA, NU, NX, PLANT_STATES, VY, R, S
+from ..paper import DELTA, DT, NU, NX, PLANT_STATES, VY, R, S
 from .model import CurvatureProfile, VehicleParams
 
 #: Plant-state indices beyond the MPC state's first five: commanded and actual wheel angle.
@@ -126,7 +126,7 @@ class NonlinearPlant:
         self,
         params: VehicleParams,
         track: CurvatureProfile,
-        dt: float = 0.1,
+        dt: float = DT,
         substeps: int = 5,
         saturate: bool = True,
     ) -> None:

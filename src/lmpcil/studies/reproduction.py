@@ -15,6 +15,7 @@ import torch
 
 from .._io import write_json, write_text
 from ..errors import InvalidInputError
+from ..paper import DT
 from ..vehicle import PLANTS, NonlinearPlant, VehicleParams
 from .evaluation import _human_ay, _sample_windows, closed_loop_eval, evaluate, lap_trajectories
 from .report import _display_path, report_markdown
@@ -307,7 +308,7 @@ def transient_study(policy, dataset, laps, settings: ExperimentSettings, track) 
         seg = u[int(it["start"]) : int(it["start"]) + horizon]
         nxt.append(np.concatenate([seg, np.full(horizon - len(seg), seg[-1])]))
     oracle = torch.as_tensor(np.stack(nxt), dtype=torch.float64).unsqueeze(-1)
-    first = round(1.0 / 0.1)
+    first = round(1.0 / DT)
     out = {}
     human_ay = _human_ay(items)
     out["human"] = {

@@ -1,0 +1,148 @@
+"""The benchmark's markdown summary (``benchmarks/bench_layer.md``) from its rows."""
+
+from __future__ import annotations
+
+import math
+
+from ..tables import fmt
+from .problem import BACKENDS
+
+
+# ------------------------------------------------------------------------------- the summary
+def _fmt(x, digits: int = 3) -> str:
+    return fmt(x, digits)
+
+
+def _cell(rows, backend, batch, horizon):
+    for r in rows:
+        if r["backend"] == backend and r["batch"] == batch and r["horizon"] == horizon:
+            return r
+    return None
+
+
+def _total(r) -> float | None:
+    if r is None or r.get("forward_ms") is None or r.get("backward_ms") is None:
+        return None
+    return r["forward_ms"] + r["backward_ms"]
+
+
+def summarize(rows: list[dict]) -> str:
+    """Markdown table of the rows plus the headline ratios (batch 128, N = 20)."""
+    lines = [
+        "| backend | batch | N | forward ms | backward ms | fwd+bwd ms | grad rel. err | "
+        "repeats | active-lane elems |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    grid = [r for r in rows if r["backend"] in BACKENDS]
+    grid.sort(key=lambda r: (r["horizon"], r["batch"], BACKENDS.index(r["backend"])))
+    for r in grid:
+        total = _total(r)
+        err = r.get("error")
+        label = r["backend"] + (f" (eps {r['eps']:g})" if "eps" in r else "")
+        lines.append(
+            f"| {label} | {r['batch']} | {r['horizon']} | {_fmt(r['forward_ms'])} | "
+            f"{_fmt(r['backward_ms'])} | {_fmt(total)} | "
+            f"{_fmt(r['grad_rel_err'], 2) if not err else 'error: ' + err[:60]} | "
+            f"{r.get('repeats', '-')} | {r.get('n_active_lane', '-')} |"
+        )
+    out = ["\n".join(lines), ""]
+    batches = sorted({r["batch"] for r in grid})
+    horizons = sorted({r["horizon"] for r in grid})
+    bh = (128 if 128 in batches else max(batches)) if batches else None
+    nh = 20 if 20 in horizons else (horizons[-1] if horizons else None)
+    if bh is not None:
+        kkt = _cell(rows, "kkt", bh, nh)
+        kt = _total(kkt)
+        out.append(f"Headline (batch {bh}, N = {nh}):")
+        for peer in (
+            "cvxpylayers",
+            "osqp.nn.torch",
+            "proxsuite",
+            "qpth",
+            "kkt-daqp",
+            "kkt-osqp",
+            "kkt-torch",
+        ):
+            pr = _cell(rows, peer, bh, nh)
+            pt = _total(pr)
+            if pt is not None and kt:
+                eps = f" at eps {pr['eps']:g}" if "eps" in pr else ""
+                out.append(
+                    f"- (forward+backward) {peer}{eps} / kkt: {pt / kt:.2f}x "
+                    f"({pt:.1f} ms vs {kt:.1f} ms)"
+                )
+            elif pr is not None and pr.get("error"):
+                out.append(f"- {peer} failed: {pr['error'][:120]}")
+        if kkt is not None and kkt.get("grad_rel_err") is not None:
+            out.append(f"- kkt grad_rel_err: {kkt['grad_rel_err']:.2g}")
+        big = max(batches)
+        if big > bh:
+            for name in ("kkt", "kkt-torch"):
+                a, b = _total(_cell(rows, name, bh, nh)), _total(_cell(rows, name, big, nh))
+                if a and b:
+                    out.append(
+                        f"- {name} per element: batch {big} {1e3 * b / big:.1f} us vs "
+                        f"batch {bh} {1e3 * a / bh:.1f} us"
+                    )
+        out.append(f"- forward+backward vs N at batch {bh}:")
+        for name in ("kkt", "kkt-daqp", "cvxpylayers", "osqp.nn.torch", "proxsuite"):
+            ts = [(n, t) for n in horizons if (t := _total(_cell(rows, name, bh, n))) is not None]
+            if len(ts) >= 2:
+                (n0, t0), (n1, t1) = ts[0], ts[-1]
+                slope = math.log(t1 / t0) / math.log(n1 / n0)
+                pts = ", ".join(f"N={n}: {t:.1f} ms" for n, t in ts)
+                out.append(f"  - {name}: {pts} (log-log slope {slope:.2f}; 1 = linear)")
+    cl = next((r for r in rows if r["backend"] == "kkt-closed-loop-step"), None)
+    if cl is not None:
+        warm = cl.get("warm_active_set_share")
+        out.append(
+            f"- closed-loop step (kkt, B=1, N=20, warm RTI, no_grad): median "
+            f"{cl['forward_ms']:.2f} ms, p90 {cl['p90_ms']:.2f} ms over {cl['steps']} "
+            f"steps (first call {cl['first_call_ms']:.1f} ms)"
+            + (
+                f"; solved by the shifted active set alone: {100 * warm:.0f}% of steps"
+                if warm is not None
+                else ""
+            )
+        )
+    kc = next((r for r in rows if r["backend"] == "kinematic-car"), None)
+    if kc is not None:
+        out.append(
+            f"- second instance (kinematic car, torch.func Jacobians, B={kc['batch']}, "
+            f"N={kc['horizon']}): forward {kc['forward_ms']:.1f} ms + backward "
+            f"{kc['backward_ms']:.1f} ms"
+        )
+    ps = next((r for r in rows if r["backend"] == "plant-step"), None)
+    if ps is not None:
+        out.append(f"- plant step (NonlinearPlant, B=1, no_grad): median {ps['forward_ms']:.2f} ms")
+    svc = next((r for r in rows if r["backend"] == "osqp-sparse-vs-condensed"), None)
+    if svc is not None:
+        ratio = svc["sparse_solve_ms"] / svc["condensed_solve_ms"]
+        out.append(
+            f"- single QP N=20, OSQP warm update+solve (eps {svc['eps']:g}): sparse "
+            f"({svc['sparse_vars']} vars, {svc['sparse_rows']} rows) "
+            f"{svc['sparse_solve_ms']:.3f} ms ({svc['sparse_osqp_iters']:g} iters) vs condensed "
+            f"({svc['condensed_vars']} vars, {svc['condensed_rows']} rows) "
+            f"{svc['condensed_solve_ms']:.3f} ms ({svc['condensed_osqp_iters']:g} iters; "
+            f"{ratio:.1f}x); DAQP condensed {svc['condensed_daqp_ms']:.3f} ms; torch condensing "
+            f"{svc['condense_torch_ms']:.2f} ms; max solution diff "
+            f"{svc['max_solution_diff']:.1e}"
+        )
+    steps = {r["backend"]: r for r in rows if r["backend"].startswith("train-step-")}
+    if steps:
+        parts = [f"{k[len('train-step-') :]} {r['step_ms'] / 1e3:.2f} s" for k, r in steps.items()]
+        first = next(iter(steps.values()))
+        line = (
+            f"- MPC-BCO training step (batch {first['batch']}, T = {first['rollout_steps']}, "
+            f"BPTT from step {first['bptt_from_step']}): " + ", ".join(parts)
+        )
+        if "train-step-kkt" in steps and "train-step-cvxpylayers" in steps:
+            ratio = steps["train-step-cvxpylayers"]["step_ms"] / steps["train-step-kkt"]["step_ms"]
+            line += f" (cvxpylayers / kkt: {ratio:.1f}x)"
+        out.append(line)
+    return "\n".join(out)
+
+
+__all__ = [
+    "summarize",
+]
