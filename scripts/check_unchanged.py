@@ -58,7 +58,11 @@ def _clean(x):
 
 
 def _cli(*args: str) -> None:
-    subprocess.run([sys.executable, "-m", "lmpcil.cli", *args], check=True, capture_output=True)
+    proc = subprocess.run(
+        [sys.executable, "-m", "lmpcil.cli", *args], capture_output=True, text=True
+    )
+    if proc.returncode != 0:
+        sys.exit(f"lmpcil {' '.join(args)} failed:\n{proc.stderr[-3000:]}")
 
 
 def _config(lmpcil, **kw):

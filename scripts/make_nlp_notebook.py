@@ -47,7 +47,6 @@ if HAVE_CASADI:
     layers["nlp"] = LaneKeepingNLP(track, config=LaneKeepingConfig(), parametrization=D1_PARAMS)
 plans = {}
 for name, layer in layers.items():
-    layer.reset()
     plans[name] = layer(x0, theta)
 for i, lab in enumerate(labels):
     print(lab, {n: round(float(r.u0[i]), 6) for n, r in plans.items()})""",
@@ -65,7 +64,6 @@ for i, lab in enumerate(labels):
     (
         "code",
         """def grad(layer, x0, theta):
-    layer.reset()
     x = x0.clone().requires_grad_(True); th = theta.clone().requires_grad_(True)
     res = layer(x, th)
     loss = (res.u0[:, 0] + res.x[:, :, 3].mean(1)).sum()
@@ -83,7 +81,6 @@ if HAVE_CASADI:
                     th[:, j] += sgn * eps
                 else:
                     x[:, j - 4] += sgn * eps
-                layers["nlp"].reset()
                 r = layers["nlp"](x, th)
                 vals.append(r.u0[:, 0] + r.x[:, :, 3].mean(1))
             fd[:, j] = (vals[0] - vals[1]) / (2 * eps)

@@ -57,8 +57,8 @@ with torch.no_grad():
     for i in range(theta.shape[1]):
         e = torch.zeros_like(theta); e[:, i] = eps
         # per element: each element's loss depends on its own row of theta only
-        mpc.reset(); lp = mpc(x0, theta + e).x[..., 3].pow(2).sum(1)
-        mpc.reset(); lm = mpc(x0, theta - e).x[..., 3].pow(2).sum(1)
+        lp = mpc(x0, theta + e).x[..., 3].pow(2).sum(1)
+        lm = mpc(x0, theta - e).x[..., 3].pow(2).sum(1)
         fd[:, i] = (lp - lm) / (2 * eps)
 print("relative error vs central differences:", ((grad - fd).norm() / fd.norm()).item())""",
         ),

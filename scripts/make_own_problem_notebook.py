@@ -94,7 +94,6 @@ for (name, value), g in zip(theta.items(), grads):
         for sign in (1, -1):
             t = {k: v.detach().clone() for k, v in theta.items()}
             t[name][b] += sign * eps
-            mpc.reset()
             with torch.no_grad():
                 r = mpc(x0, t, runtime)
             vals.append(float(r.x[..., 1].pow(2).sum() + r.u[..., 1].sum()))
@@ -112,11 +111,10 @@ LEARN = """steps = 10 if SMALL else 30
 sim = problem.dynamics
 
 def drive(y_ref, x0):
-    mpc.reset()
-    xs = [x0]
+    xs, res = [x0], None  # each step starts from the previous step's answer (warm=)
     for _ in range(steps):
-        u = mpc(xs[-1], {"W_y": 1.0, "y_ref": y_ref}, {"v_ref": 10.0}).u0
-        xs.append(sim(xs[-1], u, {}))
+        res = mpc(xs[-1], {"W_y": 1.0, "y_ref": y_ref}, {"v_ref": 10.0}, warm=res)
+        xs.append(sim(xs[-1], res.u0, {}))
     return torch.stack(xs, 1)
 
 start = torch.tensor([[0.0, -0.5, 0.0, 10.0], [0.0, 0.5, 0.0, 9.0]], dtype=torch.float64)

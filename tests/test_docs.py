@@ -34,4 +34,4 @@ def test_docs_build_strict(tmp_path):
     ):
         assert (site / page).is_file(), page
     api = (site / "api/mpc/index.html").read_text()
-    assert "LinearizedMPC" in api and "set_initial_guess" in api
+    assert "LinearizedMPC" in api and "WarmStart" in api

@@ -44,6 +44,7 @@ _EXPORTS = {
     "MPCResult": "lmpcil.mpc",
     "NLPMPC": "lmpcil.mpc",
     "Parametrization": "lmpcil.mpc",
+    "WarmStart": "lmpcil.mpc",
     "QPMPC": "lmpcil.problems.lane_keeping",
     "LaneKeepingConfig": "lmpcil.problems.lane_keeping",
     "LaneKeepingNLP": "lmpcil.problems.lane_keeping",
@@ -102,6 +103,7 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
         MPCProblem,
         MPCResult,
         Parametrization,
+        WarmStart,
     )
     from .problems.lane_keeping import (
         QPMPC,
@@ -143,6 +145,7 @@ __all__ = [
     "Trajectory",
     "UnknownOptionError",
     "VehicleParams",
+    "WarmStart",
     "closed_loop",
     "load_dataset",
     "load_track",

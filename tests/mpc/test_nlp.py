@@ -278,7 +278,9 @@ def test_toy_warm_start_shift_and_sqpmethod(toy_nlp):
     p = toy_nlp.parametrization.resolve(theta, 2, later)
     flat = torch.cat([p[q.name].reshape(2, -1) for q in toy_nlp.problem.parameters], dim=1)
     cold = toy_nlp.solve_one(x1[0].numpy(), flat[0].numpy())
-    warm = toy_nlp(x1, theta, later)
+    again = toy_nlp(x1, theta, later)  # a bare call starts cold: as many iterations
+    assert int(again.info.iterations[0]) == cold.iterations
+    warm = toy_nlp(x1, theta, later, warm=first)
     assert warm.info.status == ["solved", "solved"]
     assert int(warm.info.iterations[0]) < cold.iterations
     assert (

@@ -286,7 +286,7 @@ def test_soft_group_reports_slack_and_is_exact_when_feasible():
         (
             {"constraints": (Box("b", states=("pos",), upper=1.0, stages=slice(20, None)),)},
             InvalidInputError,
-            ["select no stage"],
+            ["reach stage 20", "outside 0..8", "not clipped"],
         ),
         (
             {

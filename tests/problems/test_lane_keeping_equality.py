@@ -77,9 +77,11 @@ def test_generic_equals_specialised_along_a_warm_closed_loop(track):
     x[0, 2], x[0, 3] = 200.0, 1.0
     xp = plant.initial_state(x)
     theta = {"W_d": 1.0, "dbar": -0.3, "W_th": 1.0, "W_dd": 1.0}
+    warm = None  # the legacy layer keeps its warm start; the new one takes it explicitly
     with torch.no_grad():
         for _ in range(60):
             x = plant.observe(xp)
-            ua, ub = old(x, theta).u, new(x, theta).u
+            res = new(x, theta, warm=warm)
+            ua, ub, warm = old(x, theta).u, res.u, res.warm
             assert float((ua - ub).abs().max()) <= TOL
             xp = plant.step(xp, ub[:, 0])

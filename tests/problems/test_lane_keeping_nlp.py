@@ -192,11 +192,12 @@ def test_sqpmethod_solver_and_warm_start(track):
     model = FrenetBicycle(VehicleParams(), track)
     x1 = model.step(x0, rb.u0, theta[:, -1])
     cold_iters = b.solve_one(x1[0].numpy(), np.array(theta[0].tolist())).iterations
-    warm = b(x1, theta)
+    warm = b(x1, theta, warm=rb)
     assert warm.info.status == ["solved", "solved"]
     assert int(warm.info.iterations[0]) <= cold_iters
-    b.reset()
-    assert b._prev is None
+    # a bare call keeps nothing: the same call again is the cold start, bit for bit
+    again, cold = b(x1, theta), b(x1, theta)
+    assert torch.equal(again.u, cold.u) and int(again.info.iterations[0]) == cold_iters
 
 
 def test_single_state_and_dict_theta(track):

@@ -119,15 +119,16 @@ def test_warm_active_set_along_a_full_lap(track, solver):
     xp = plant.initial_state(x)
     theta = {"W_d": 1.0, "dbar": -0.5, "W_th": 1.0, "W_dd": 1.0}
     steps = int(track.length / VehicleParams().vx / 0.1) + 1
-    by = []
+    by, start = [], None
     with torch.no_grad():
         for k in range(steps):
             x = plant.observe(xp)
-            res = warm(x, theta)
+            res = warm(x, theta, warm=start)
+            start = res.warm
             by.append(res.info.solved_by[0])
             if k % 50 == 0:  # the same QP solved cold: the same, certified answer
                 x0, p = warm.resolve(x, theta)
-                qp = warm.condense(x0, *warm.last_linearization, p)
+                qp = warm.condense(x0, *res.info.linearization, p)
                 v, _, info = kkt_solve(make_backend("daqp"), qp.H, qp.g, qp.C, qp.lower, qp.upper)
                 assert info.status == ["solved"]
                 assert float((v[:, :20] - res.u[:, :, 0]).abs().max()) < 1e-10

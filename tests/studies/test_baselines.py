@@ -26,6 +26,7 @@ import torch
 from lmpcil.errors import InvalidInputError
 from lmpcil.human import SHIPPED_DEMOS, load_dataset
 from lmpcil.learning import MLPPolicy, fit_bc
+from lmpcil.mpc import WarmStart
 from lmpcil.road import load_track
 from lmpcil.studies.reproduction import _aggregate, significant_differences
 from lmpcil.studies.settings import (
@@ -199,28 +200,46 @@ def test_reproduce_on_ray_equals_in_process(tmp_path, monkeypatch):
 
 
 def test_initial_guess_moves_the_first_linearization_once(track):
-    """``set_initial_guess`` changes the first call's linearization point only, and checks
-    its input."""
+    """A warm start from inputs (``WarmStart.from_inputs``, given to the policy's ``reset``)
+    changes the first call's linearization point only, and is checked."""
     policy = make_policy("d1-static", track, 4.5, None)
     x = torch.zeros(2, 6, dtype=F64)
     x[:, 2] = 100.0
     x[:, 3] = 0.5
-    mpc = policy.mpc
+    guess = torch.full((2, 20, 1), 0.02, dtype=F64)
     with torch.no_grad():
         policy.reset()
         policy(x)
-        cold = mpc.last_linearization[1].clone()
-        policy.reset()
-        mpc.set_initial_guess(torch.full((2, 20, 1), 0.02, dtype=F64))
+        cold = policy.last_info.linearization[1].clone()
+        policy.reset(WarmStart.from_inputs(guess))
         policy(x)
-        assert torch.equal(mpc.last_linearization[1], torch.full((2, 20, 1), 0.02, dtype=F64))
-        assert not torch.equal(cold, mpc.last_linearization[1])
+        assert torch.equal(policy.last_info.linearization[1], guess)
+        assert not torch.equal(cold, policy.last_info.linearization[1])
         policy(x)  # the next call warm-starts from its own solution, not from the guess
-        assert not torch.equal(mpc.last_linearization[1], torch.full((2, 20, 1), 0.02, dtype=F64))
-    with pytest.raises(InvalidInputError, match="initial guess"):
-        mpc.set_initial_guess(torch.zeros(2, 19, 1, dtype=F64))
-    mpc.set_initial_guess(torch.zeros(3, 20, 1, dtype=F64))
-    with pytest.raises(InvalidInputError, match="batch 3"):
+        assert not torch.equal(policy.last_info.linearization[1], guess)
+    with pytest.raises(InvalidInputError, match="warm-start inputs"):
+        WarmStart.from_inputs(torch.zeros(2, 19))
+    policy.reset(WarmStart.from_inputs(torch.zeros(3, 20, 1, dtype=F64)))
+    with pytest.raises(InvalidInputError, match=r"\(2, 20, 1\)"):
         policy(x)
     with torch.no_grad():
-        policy(x)  # the refused guess is not kept
+        policy(x)  # the refused start is not kept
+
+
+def test_a_bare_call_depends_on_its_arguments_only(track):
+    """The same (x0, theta) twice gives the same answer (the layer keeps no warm start); a
+    warm start is an explicit argument and changes only the linearization point."""
+    mpc = make_policy("d1-static", track, 4.5, None).mpc
+    x = torch.zeros(3, 6, dtype=F64)
+    x[:, 2] = torch.tensor([100.0, 400.0, 700.0], dtype=F64)
+    x[:, 3] = torch.tensor([0.5, -1.9, 1.5], dtype=F64)
+    theta = torch.tensor([[1.0, 1.0, 1.0, -2.0]] * 3, dtype=F64)
+    first, second = mpc(x, theta), mpc(x, theta)
+    assert torch.equal(first.u, second.u) and torch.equal(first.x, second.x)
+    assert first.info.status == second.info.status
+    with torch.no_grad():
+        warm = mpc(first.x[:, 1].detach(), theta, warm=first)
+        cold = mpc(first.x[:, 1].detach(), theta)
+    assert not torch.equal(warm.info.linearization[1], cold.info.linearization[1])
+    with pytest.raises(InvalidInputError, match="warm must be"):
+        mpc(x, theta, warm="previous")

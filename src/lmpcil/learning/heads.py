@@ -109,14 +109,22 @@ class MPCPolicyNet(nn.Module):
         self.mpc = mpc
         self.track = track
         self.last_info = None
+        self._warm = None
 
-    def reset(self) -> None:
-        """Reset the MPC's warm start (call at the start of every rollout)."""
-        self.mpc.reset()
+    def reset(self, warm=None) -> None:
+        """Start the next call cold, or from ``warm`` (call at the start of every rollout):
+        along a rollout each call starts from the previous one's solution (``warm=``)."""
+        self._warm = warm
+        self.last_info = None
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         chi = self.track.lookahead(x[:, S].detach()).detach()
-        res = self.mpc(x, self.head(chi))
+        try:
+            res = self.mpc(x, self.head(chi), warm=self._warm)
+        except Exception:
+            self._warm = None  # a failed call: the next one starts cold
+            raise
+        self._warm = res.warm
         self.last_info = res.info
         return res.u0
 

@@ -64,19 +64,32 @@ class BaselineController:
 
 
 class MPCPolicy:
-    """Wrap a :class:`~lmpcil.mpc.QPMPC` with fixed parameters as a policy ``u = pi(x)``."""
+    """Wrap an MPC layer (:class:`~lmpcil.QPMPC`, any :class:`~lmpcil.mpc.LinearizedMPC` or
+    :class:`~lmpcil.mpc.NLPMPC`) with fixed parameters as a closed-loop policy ``u = pi(x)``.
+
+    The policy, not the layer, carries the closed loop's warm start: each call passes the
+    previous call's result (``warm=``); :meth:`reset` starts the next loop cold, or from
+    ``warm`` (a :class:`~lmpcil.mpc.WarmStart`, e.g. a demonstration's recent inputs).
+    """
 
     def __init__(self, mpc, theta=None):
         self.mpc = mpc
         self.theta = theta
         self.last_info = None
+        self._warm = None
 
-    def reset(self) -> None:
-        """Reset the MPC's warm start."""
-        self.mpc.reset()
+    def reset(self, warm=None) -> None:
+        """Start the next call cold (or from ``warm``)."""
+        self._warm = warm
+        self.last_info = None
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
-        res = self.mpc(x, self.theta)
+        try:
+            res = self.mpc(x, self.theta, warm=self._warm)
+        except Exception:
+            self._warm = None  # a failed call: the next one starts cold
+            raise
+        self._warm = res.warm
         self.last_info = res.info
         return res.u0
 

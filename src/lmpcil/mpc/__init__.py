@@ -31,7 +31,7 @@ from .errors import (
     SolverError,
     UnknownOptionError,
 )
-from .layer import DIFF_METHODS, LayerConfig, LinearizedMPC, MPCInfo, MPCResult
+from .layer import DIFF_METHODS, LayerConfig, LinearizedMPC, MPCInfo, MPCResult, WarmStart
 from .nlp import NLPMPC
 from .ops import TORCH_OPS, CasadiOps, PiecewiseLinear, TorchOps, casadi_ops
 from .problem import (
@@ -78,5 +78,6 @@ __all__ = [
     "Soft",
     "TorchOps",
     "UnknownOptionError",
+    "WarmStart",
     "casadi_ops",
 ]

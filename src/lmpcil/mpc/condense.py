@@ -24,6 +24,7 @@ import numpy as np
 import torch
 
 from ._validate import DTYPE
+from .checks import check_parametric_bounds
 from .errors import InvalidInputError
 from .linearize import constraint_jacobians, dynamics_jacobians
 from .problem import (
@@ -465,6 +466,13 @@ def _bounds(con, p, batch, k, r, like):
     hi = evaluate_value(con.upper, p)
     lo = _bkr(-np.inf if lo is None else lo, batch, k, r, like, f"constraint {con.name!r}: lower")
     hi = _bkr(np.inf if hi is None else hi, batch, k, r, like, f"constraint {con.name!r}: upper")
+    if (
+        isinstance(con.lower, str)
+        or callable(con.lower)
+        or isinstance(con.upper, str)
+        or callable(con.upper)
+    ):  # constant bounds were checked when the layer was built
+        check_parametric_bounds(con.name, lo, hi)
     return lo, hi
 
 

@@ -33,6 +33,7 @@ import torch
 
 from ._validate import DTYPE, check_option, check_state
 from .backends import QPBackend, make_backend
+from .checks import check_declaration
 from .condense import CompiledProblem, CondensedQP, condense
 from .errors import InfeasibleError, InvalidInputError, SolverError, import_optional
 from .linearize import rollout
@@ -124,6 +125,7 @@ class MPCInfo:
     slack: torch.Tensor
     kkt_error: torch.Tensor
     solved_by: list[str] = field(default_factory=list)
+    linearization: tuple[torch.Tensor, torch.Tensor] | None = None
 
     def __getattr__(self, name: str):
         if name.startswith("active_"):
@@ -134,14 +136,69 @@ class MPCInfo:
         raise AttributeError(f"{type(self).__name__!s} has no attribute {name!r}")
 
 
+@dataclass(frozen=True)
+class WarmStart:
+    """What a call may start from, given explicitly: ``mpc(x0, theta, warm=...)``.
+
+    A layer holds nothing between calls: the same arguments give the same answer. Along a
+    closed loop the previous step's answer is the natural start, and the layer returns it
+    ready as ``result.warm`` (or pass the result itself: ``warm=result``): the next call
+    linearizes along that solution shifted by one stage, and, with ``warm_active_set``, first
+    tries its active set shifted by one stage. :meth:`from_inputs` is a start from outside
+    (e.g. a demonstration's recent inputs): the call linearizes along those inputs from its own
+    ``x0`` and guesses no active set. Nothing here is differentiated.
+
+    Attributes
+    ----------
+    u : torch.Tensor
+        ``(B, N, nu)`` inputs.
+    x : torch.Tensor or None
+        ``(B, N+1, nx)`` states of the solution that produced ``u`` (None: inputs only).
+    active : tuple of torch.Tensor, optional
+        The QP's rows at their lower and upper bound (the layer's own; ``(B, m)`` each).
+    solutions : list, optional
+        The NLP layer's per-element solutions (its primal-dual warm start).
+    """
+
+    u: torch.Tensor
+    x: torch.Tensor | None = None
+    active: tuple[torch.Tensor, torch.Tensor] | None = None
+    solutions: list | None = None
+
+    @classmethod
+    def from_inputs(cls, u) -> WarmStart:
+        """A start from inputs alone (``(B, N, nu)``): linearize along them from ``x0``."""
+        t = torch.as_tensor(u, dtype=DTYPE)
+        if t.ndim != 3 or not bool(torch.isfinite(t).all()):
+            raise InvalidInputError(
+                f"warm-start inputs must be a finite (batch, N, nu) tensor, got shape "
+                f"{tuple(t.shape)}"
+            )
+        return cls(t.detach())
+
+
 @dataclass
 class MPCResult:
-    """Output of a layer call: ``u0`` (B, nu), ``u`` (B, N, nu), ``x`` (B, N+1, nx), ``info``."""
+    """Output of a layer call: ``u0`` (B, nu), ``u`` (B, N, nu), ``x`` (B, N+1, nx), ``info``,
+    and ``warm``, the :class:`WarmStart` for the next step of a closed loop."""
 
     u0: torch.Tensor
     u: torch.Tensor
     x: torch.Tensor
     info: MPCInfo
+    warm: WarmStart | None = None
+
+
+def as_warm_start(warm) -> WarmStart | None:
+    """``warm`` as a :class:`WarmStart`: None, a WarmStart or an :class:`MPCResult`."""
+    if warm is None or isinstance(warm, WarmStart):
+        return warm
+    if isinstance(warm, MPCResult):
+        return warm.warm
+    raise InvalidInputError(
+        f"warm must be None, a WarmStart or the MPCResult of a previous call, got "
+        f"{type(warm).__name__}"
+    )
 
 
 class LinearizedMPC(torch.nn.Module):
@@ -161,8 +218,11 @@ class LinearizedMPC(torch.nn.Module):
     ``x0``: (B, nx) current states (a (nx,) state is batch 1). ``theta``: dict of the learnable
     parameters (each (B, *shape) or (*shape)) or one (B, P) tensor in the order of
     ``self.parametrization.learnable`` (each flattened). ``runtime``: dict (or tensor) of the
-    runtime parameters (not differentiated). Returns :class:`MPCResult`; ``u``, ``x`` (the
-    QP's linear prediction) are differentiable w.r.t. ``theta`` and ``x0``.
+    runtime parameters (not differentiated). ``warm``: where to start (:class:`WarmStart`, or
+    the previous call's :class:`MPCResult` along a closed loop); without it every call starts
+    cold, from the zero-input rollout, so a call depends on its arguments only. Returns
+    :class:`MPCResult`; ``u``, ``x`` (the QP's linear prediction) are differentiable w.r.t.
+    ``theta`` and ``x0``; ``result.warm`` is the next step's start.
 
     Raises
     ------
@@ -200,6 +260,7 @@ class LinearizedMPC(torch.nn.Module):
         self.parametrization: BoundParameters = (parametrization or Parametrization()).bind(
             problem.parameters
         )
+        check_declaration(problem, self.parametrization)
         opts = dict(self.layer_config.solver_options)
         if self.layer_config.diff == "osqp":
             opts.setdefault("eps_abs", 1e-10)
@@ -209,11 +270,6 @@ class LinearizedMPC(torch.nn.Module):
         assert solver is not None  # LayerConfig.__post_init__ picks the default
         self.backend: QPBackend = make_backend(solver, **opts)
         self._cvx: Any = None
-        self._prev_u: torch.Tensor | None = None
-        self._prev_x: torch.Tensor | None = None
-        self._prev_active: tuple[torch.Tensor, torch.Tensor] | None = None
-        self.last_linearization: tuple[torch.Tensor, torch.Tensor] | None = None
-        self._guess_u: torch.Tensor | None = None
 
     @property
     def horizon(self) -> int:
@@ -221,24 +277,9 @@ class LinearizedMPC(torch.nn.Module):
         return self.problem.horizon
 
     def reset(self) -> None:
-        """Forget the warm start (next call linearizes along zero input)."""
-        self._prev_u = self._prev_x = None
-        self._prev_active = None
-        self._guess_u = None
+        """Drop the solver's caches (e.g. OSQP's persistent objects). The layer keeps no warm
+        start between calls (pass ``warm=`` instead), so this never changes an answer."""
         self.backend.reset()
-
-    def set_initial_guess(self, u) -> None:
-        """Linearize the next call along the inputs ``u`` (B, N, nu) from its own ``x0``
-        (instead of zero input after :meth:`reset`, or the shifted previous solution): a warm
-        start from outside, e.g. a demonstration's recent inputs. Used once."""
-        u = torch.as_tensor(u, dtype=DTYPE)
-        want = (self.horizon, self.problem.nu)
-        if u.ndim != 3 or tuple(u.shape[1:]) != want or not bool(torch.isfinite(u).all()):
-            raise InvalidInputError(
-                f"initial guess must be a finite (batch, {want[0]}, "
-                f"{want[1]}) tensor of inputs, got {tuple(u.shape)}"
-            )
-        self._guess_u = u.detach()
 
     def resolve(self, x0, theta=None, runtime=None):
         """``(x0 (B, nx), parameter values)`` of a call, checked."""
@@ -247,30 +288,28 @@ class LinearizedMPC(torch.nn.Module):
         p = self.parametrization.resolve(theta, x0.shape[0], runtime, device=x0.device)
         return x0, p
 
-    def linearization_point(self, x0: torch.Tensor, p) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(xbar, ubar)`` of shapes (B, N, nx), (B, N, nu), constants (no autograd)."""
+    def linearization_point(
+        self, x0: torch.Tensor, p, warm: WarmStart | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(xbar, ubar)`` of shapes (B, N, nx), (B, N, nu), constants (no autograd): the
+        ``warm`` solution shifted by one stage (unless ``warm_start=False``), the rollout along
+        ``warm``'s inputs when it has inputs only, else the zero-input rollout."""
         batch, n = x0.shape[0], self.horizon
         x0 = x0.detach()
-        prev, guess = self._prev_u, self._guess_u
-        if guess is None and (
-            self.layer_config.warm_start
-            and prev is not None
-            and prev.shape[0] == batch
-            and self._prev_x is not None
-        ):
-            ubar = torch.cat((prev[:, 1:], prev[:, -1:]), dim=1)
-            xbar = torch.cat((x0.unsqueeze(1), self._prev_x[:, 2:]), dim=1)
-            return xbar, ubar
-        if guess is None:  # cold start: along zero input
+        if warm is not None and (self.layer_config.warm_start or warm.x is None):
+            want = (batch, n, self.problem.nu)
+            if tuple(warm.u.shape) != want:
+                raise InvalidInputError(
+                    f"warm start has inputs of shape {tuple(warm.u.shape)}, the call needs "
+                    f"{want} (batch, N, nu)"
+                )
+            ubar = warm.u.to(x0.device)
+            if warm.x is not None:  # a previous solution: shifted by one stage
+                ubar = torch.cat((ubar[:, 1:], ubar[:, -1:]), dim=1)
+                xbar = torch.cat((x0.unsqueeze(1), warm.x.to(x0.device)[:, 2:]), dim=1)
+                return xbar, ubar
+        else:  # cold start: along zero input
             ubar = torch.zeros(batch, n, self.problem.nu, dtype=DTYPE, device=x0.device)
-        elif guess.shape[0] != batch:
-            self._guess_u = None  # refused: not kept for a later call
-            raise InvalidInputError(
-                f"initial guess has batch {guess.shape[0]}, the call {batch}; set it again "
-                "with the call's batch"
-            )
-        else:
-            ubar = guess.to(x0.device)
         with torch.no_grad():
             xbar = rollout(
                 self.problem.dynamics, x0, ubar[:, :-1], {k: v.detach() for k, v in p.items()}
@@ -281,15 +320,15 @@ class LinearizedMPC(torch.nn.Module):
         """The condensed QP at the linearization point ``(xbar, ubar)``."""
         return condense(self.compiled, x0, xbar, ubar, p)
 
-    def _active_guess(self, batch: int):
-        """The previous call's active set shifted by one stage, or None."""
-        cfg, prev = self.layer_config, self._prev_active
-        if not (cfg.warm_active_set and cfg.warm_start) or prev is None:
+    def _active_guess(self, batch: int, warm: WarmStart | None):
+        """The warm start's active set shifted by one stage, or None."""
+        cfg = self.layer_config
+        if not (cfg.warm_active_set and cfg.warm_start) or warm is None or warm.active is None:
             return None
-        if prev[0].shape[0] != batch or self._prev_u is None:
+        if warm.active[0].shape[0] != batch:
             return None
-        perm = self.compiled.shift_perm.to(prev[0].device)
-        return prev[0][:, perm], prev[1][:, perm]
+        perm = self.compiled.shift_perm.to(warm.active[0].device)
+        return warm.active[0][:, perm], warm.active[1][:, perm]
 
     def _solve_qp(self, qp: CondensedQP, guess=None):
         cfg = self.layer_config
@@ -316,20 +355,20 @@ class LinearizedMPC(torch.nn.Module):
             self._cvx = CvxpyQP(qp.H.shape[-1], qp.C.shape[1])
         return self._cvx(qp, cfg.active_set)
 
-    def forward(self, x0, theta=None, runtime=None) -> MPCResult:
+    def forward(self, x0, theta=None, runtime=None, warm=None) -> MPCResult:
         x0, p = self.resolve(x0, theta, runtime)
-        return self.solve(x0, p)
+        return self.solve(x0, p, warm)
 
-    def solve(self, x0: torch.Tensor, p) -> MPCResult:
+    def solve(self, x0: torch.Tensor, p, warm=None) -> MPCResult:
         """Solve from checked ``x0`` (B, nx) and resolved parameter values ``p``."""
         cfg, cp = self.layer_config, self.compiled
         if cp.device != x0.device:  # the constant tables follow the data
             cp.to(x0.device)
         batch, n, nu = x0.shape[0], self.horizon, self.problem.nu
-        xbar, ubar = self.linearization_point(x0, p)
-        self._guess_u = None  # an initial guess serves one call
+        warm = as_warm_start(warm)
+        xbar, ubar = self.linearization_point(x0, p, warm)
         step = torch.full((batch,), float("inf"), dtype=DTYPE, device=x0.device)
-        guess = self._active_guess(batch)
+        guess = self._active_guess(batch, warm)
         for it in range(cfg.sqp_iters):
             qp = self.condense(x0, xbar, ubar, p)
             v, qinfo = self._solve_qp(qp, guess)
@@ -347,11 +386,10 @@ class LinearizedMPC(torch.nn.Module):
                 ubar, xbar = u.detach(), x[:, :n].detach()
             else:
                 break
-        self.last_linearization = (xbar, ubar)  # of the QP that produced this answer
-        self._prev_u, self._prev_x = u.detach(), x.detach()
-        self._prev_active = (qinfo.at_lower, qinfo.at_upper)
         info = self._make_info(qinfo, v.detach(), it + 1, step)
-        return MPCResult(u[:, 0], u, x, info)
+        info.linearization = (xbar, ubar)  # of the QP that produced this answer
+        nxt = WarmStart(u.detach(), x.detach(), (qinfo.at_lower, qinfo.at_upper))
+        return MPCResult(u[:, 0], u, x, info, nxt)
 
     def _make_info(self, qinfo, v, sqp_iterations: int, step) -> MPCInfo:
         cp = self.compiled
@@ -395,7 +433,7 @@ class LinearizedMPC(torch.nn.Module):
         pretty = ", ".join(
             f"{k}={v:.4g}" for k, v in zip(self.problem.dynamics.states, state, strict=True)
         )
-        self.reset()
+        self.backend.reset()  # a failed solve leaves no solver state behind
         if status[b] != "infeasible":
             raise SolverError(
                 f"MPC QP not solved for batch element {b} (solver status {status[b]!r}) at "
@@ -417,4 +455,12 @@ class LinearizedMPC(torch.nn.Module):
         return "declare the constraint groups soft=True to allow slack."
 
 
-__all__ = ["DIFF_METHODS", "LayerConfig", "LinearizedMPC", "MPCInfo", "MPCResult"]
+__all__ = [
+    "DIFF_METHODS",
+    "LayerConfig",
+    "LinearizedMPC",
+    "MPCInfo",
+    "MPCResult",
+    "WarmStart",
+    "as_warm_start",
+]

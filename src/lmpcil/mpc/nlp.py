@@ -13,12 +13,12 @@ evaluated on CasADi symbols, nothing written twice): :mod:`lmpcil.mpc.transcript
 Solvers: IPOPT (``solver="ipopt"``, exact Hessian) or CasADi's ``sqpmethod`` with ``qrqp``
 (``solver="sqpmethod"``, exact Hessian, active-set QPs: exact multipliers; where the Hessian of
 the Lagrangian is indefinite, e.g. with bilinear rows, pass
-``solver_options={"convexify_strategy": "regularize"}``). Along a rollout the
-previous solution (and its multipliers) shifted by one stage is the initial guess: every
-variable and row is tabled by (stage, what it is), and takes the value of the same quantity one
-stage later (the last stage keeps its own); :meth:`NLPMPC.reset` forgets it (the next call
-starts from the zero-input rollout of the torch model, as :class:`~lmpcil.mpc.LinearizedMPC`
-does). The batch is solved by a Python loop.
+``solver_options={"convexify_strategy": "regularize"}``). Along a rollout the previous
+call's solution (and its multipliers), passed as ``warm=previous_result``, shifted by one stage
+is the initial guess: every variable and row is tabled by (stage, what it is), and takes the
+value of the same quantity one stage later (the last stage keeps its own). Without ``warm`` a
+call starts from the zero-input rollout of the torch model, as
+:class:`~lmpcil.mpc.LinearizedMPC` does. The batch is solved by a Python loop.
 
 Gradient (implicit function theorem on the NLP's KKT conditions)
 ----------------------------------------------------------------
@@ -60,13 +60,14 @@ import numpy as np
 import torch
 
 from ._validate import DTYPE, check_option, check_state
+from .checks import check_declaration
 from .errors import (
     InfeasibleError,
     InvalidInputError,
     MissingDependencyError,
     SolverError,
 )
-from .layer import LayerConfig, MPCInfo, MPCResult
+from .layer import LayerConfig, MPCInfo, MPCResult, WarmStart, as_warm_start
 from .linearize import rollout
 from .problem import (
     MPCProblem,
@@ -208,6 +209,7 @@ class NLPMPC(torch.nn.Module):
         par = parametrization or _GenericParametrization()
         self.problem = problem
         self.parametrization = par.bind(problem.parameters)
+        check_declaration(problem, self.parametrization)
         self.solver_name = solver
         self.tol = float(tol)
         self.max_iter = int(max_iter)
@@ -216,7 +218,6 @@ class NLPMPC(torch.nn.Module):
         self.solver_options = dict(solver_options or {})
         self.nlp = NLPTranscription(problem)
         self._solvers: dict[bool, Any] = {}
-        self._prev: list[NLPSolution] | None = None
 
     @property
     def horizon(self) -> int:
@@ -276,8 +277,7 @@ class NLPMPC(torch.nn.Module):
         return self._solvers[key]
 
     def reset(self) -> None:
-        """Forget the warm start (the next call starts from the zero-input rollout)."""
-        self._prev = None
+        """Nothing to forget: the layer keeps no warm start between calls (pass ``warm=``)."""
 
     # -------------------------------------------------------------- forward
     def _param_dict(self, params: np.ndarray) -> dict[str, torch.Tensor]:
@@ -516,7 +516,10 @@ class NLPMPC(torch.nn.Module):
             )
         return -(a @ fp)
 
-    def forward(self, x0, theta=None, runtime=None) -> MPCResult:
+    def forward(self, x0, theta=None, runtime=None, warm=None) -> MPCResult:
+        """As :class:`~lmpcil.mpc.LinearizedMPC`: ``warm`` (the previous call's result or its
+        ``warm``) starts every element from that solution and its multipliers, shifted by one
+        stage; without it every call starts cold (the zero-input rollout)."""
         dyn = self.problem.dynamics
         x0 = check_state(x0, dyn.nx, dyn.states)
         batch = x0.shape[0]
@@ -525,25 +528,23 @@ class NLPMPC(torch.nn.Module):
         params = torch.cat(parts, dim=1) if parts else torch.zeros(batch, 0, dtype=DTYPE)
         x0_np = x0.detach().numpy().astype(np.float64)
         par_np = params.detach().numpy().astype(np.float64)
-        prev = (
-            self._prev
-            if (
-                self.layer_config.warm_start and self._prev is not None and len(self._prev) == batch
+        start = as_warm_start(warm)
+        prev = start.solutions if start is not None and self.layer_config.warm_start else None
+        if prev is not None and len(prev) != batch:
+            raise InvalidInputError(
+                f"warm start has {len(prev)} solutions, the call's batch is {batch}"
             )
-            else None
-        )
         sols = []
         for b in range(batch):
             sol = self.solve_one(x0_np[b], par_np[b], None if prev is None else prev[b])
             if sol.status not in ("solved", "solved_inaccurate"):
                 self._raise(b, sol, x0_np[b])
             sols.append(sol)
-        self._prev = sols
         u, x = _NLPFunction.apply(x0, params, self, sols)
-        return MPCResult(u[:, 0], u, x, self._info(sols))
+        nxt = WarmStart(u.detach(), x.detach(), solutions=sols)
+        return MPCResult(u[:, 0], u, x, self._info(sols), nxt)
 
     def _raise(self, b: int, sol: NLPSolution, state: np.ndarray) -> None:
-        self.reset()
         pretty = ", ".join(
             f"{k}={v:.4g}"
             for k, v in zip(self.problem.dynamics.states, state.tolist(), strict=True)

@@ -351,6 +351,10 @@ class Dynamics:
         Analytic ``(x, u, p) -> (x_next, A, B)`` with ``A`` ``(..., nx, nx)`` and ``B``
         ``(..., nx, nu)``; without it the layer uses :func:`torch.func.jacfwd` vmapped over
         batch and horizon (one call, no Python loop).
+    sample : (state, input), optional
+        A point where the model is defined, at which the layer evaluates every user function
+        once when it is built (:func:`lmpcil.mpc.checks.check_declaration`); default: the
+        zero state and input.
     """
 
     states: tuple[str, ...]
@@ -360,6 +364,7 @@ class Dynamics:
     dt: float = 0.1
     substeps: int = 1
     jacobians: Callable | None = None
+    sample: tuple[Any, Any] | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "states", tuple(self.states))
@@ -377,6 +382,13 @@ class Dynamics:
             raise InvalidInputError(f"Dynamics.dt must be finite and > 0, got {self.dt}")
         if self.substeps < 1:
             raise InvalidInputError(f"Dynamics.substeps must be >= 1, got {self.substeps}")
+        if self.sample is not None:
+            x, u = (np.asarray(v, dtype=np.float64).reshape(-1) for v in self.sample)
+            if x.size != self.nx or u.size != self.nu or not np.isfinite([*x, *u]).all():
+                raise InvalidInputError(
+                    f"Dynamics.sample must be a finite (state, input) pair of sizes "
+                    f"({self.nx}, {self.nu}), got sizes ({x.size}, {u.size})"
+                )
 
     @property
     def nx(self) -> int:
@@ -599,6 +611,12 @@ def stage_indices(stages: Stages, count: int, owner: str) -> list[int]:
     """The stage indices ``list(range(count))[stages]`` (a slice, an int or a sequence)."""
     every = list(range(count))
     if isinstance(stages, slice):
+        for end in (stages.start, stages.stop):
+            if end is not None and not -count <= end <= count:
+                raise InvalidInputError(
+                    f"{owner!r}: stages {stages!r} reach stage {end}, outside 0..{count - 1} "
+                    "(a slice is not clipped: use None for 'to the end', e.g. slice(1, None))"
+                )
         ks = every[stages]
     elif isinstance(stages, (int, np.integer)):
         k = int(stages)

@@ -425,14 +425,14 @@ def run_timing(
         theta = _theta(1)
         with torch.no_grad():
             xp = plant.initial_state(torch.zeros(1, 6, dtype=DTYPE))
-            layer(plant.observe(xp), theta)  # first call: cold start, not timed
+            warm = layer(plant.observe(xp), theta)  # first call: cold start, not timed
             times = []
             for _ in range(calls):
                 x = plant.observe(xp)
                 t0 = time.perf_counter()
-                u = layer(x, theta).u0
+                warm = layer(x, theta, warm=warm)
                 times.append(time.perf_counter() - t0)
-                xp = plant.step(xp, u)
+                xp = plant.step(xp, warm.u0)
         gtimes = []
         for i in range(grad_calls):
             x = x_grad[i % x_grad.shape[0]].unsqueeze(0).clone().requires_grad_(True)

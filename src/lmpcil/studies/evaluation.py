@@ -25,6 +25,7 @@ import torch
 from ..errors import InfeasibleError, InvalidInputError
 from ..learning import StaticHead
 from ..metrics import comfort, lateral_acceleration_frenet, safety
+from ..mpc import WarmStart
 from ..paper import DT, VY, D, R, S
 from ..vehicle import NonlinearPlant, VehicleParams, make_plant
 from .settings import ExperimentSettings, select_laps
@@ -77,10 +78,10 @@ def closed_loop_eval(
     ``initial_guess`` (B, N, 1): inputs along which an MPC policy linearizes its first call
     (default: zero input, the cold start).
     """
-    if hasattr(policy, "reset"):
-        policy.reset()
     if initial_guess is not None:
-        policy.mpc.set_initial_guess(initial_guess)
+        policy.reset(WarmStart.from_inputs(initial_guess))
+    elif hasattr(policy, "reset"):
+        policy.reset()
     with torch.no_grad():
         xp = plant.initial_state(x0)
         xs, ays = [plant.observe(xp)], [plant.lateral_acceleration(xp)]

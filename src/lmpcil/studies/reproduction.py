@@ -15,6 +15,7 @@ import torch
 
 from .._io import write_json, write_text
 from ..errors import InvalidInputError
+from ..mpc import WarmStart
 from ..paper import DT
 from ..vehicle import PLANTS, NonlinearPlant, VehicleParams
 from .evaluation import _human_ay, _sample_windows, closed_loop_eval, evaluate, lap_trajectories
@@ -325,9 +326,7 @@ def transient_study(policy, dataset, laps, settings: ExperimentSettings, track) 
     ):
         _, a_y = closed_loop_eval(policy, plant, x0, steps, dataset.lane_width, initial_guess=g)
         ay = a_y.numpy()
-        policy.reset()
-        if g is not None:
-            policy.mpc.set_initial_guess(g)
+        policy.reset(None if g is None else WarmStart.from_inputs(g))
         with torch.no_grad():
             u_first[name] = policy(x0).reshape(-1)
         out[name] = {

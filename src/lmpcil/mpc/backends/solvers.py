@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import UnknownOptionError
+from ..errors import SolverError, UnknownOptionError
 from .base import QPBackend, RawSolution
 
 
@@ -86,19 +86,32 @@ class OSQPBackend:
             px = np.ascontiguousarray(H[b][rows, cols])
             ax = np.ascontiguousarray(C[b].T.reshape(-1))
             solver = self._solvers.get(b) if self.persistent else None
-            if solver is None:
-                solver = osqp.OSQP(algebra="builtin")
-                solver.setup(
-                    sp.csc_matrix((px, rows, p_ptr), shape=(n, n)),
-                    g[b],
-                    sp.csc_matrix((ax, a_rows, a_ptr), shape=(m, n)),
-                    lower[b],
-                    upper[b],
-                    **self.settings,
-                )
-                self._solvers[b] = solver
-            else:
-                solver.update(Px=px, Ax=ax, q=g[b], l=lower[b], u=upper[b])
+            bad = np.nonzero(lower[b] > upper[b])[0]
+            if bad.size:  # OSQP refuses such data with a bare exception: say which rows
+                status.append("infeasible")
+                certs.append(bad)
+                continue
+            try:
+                if solver is None:
+                    solver = osqp.OSQP(algebra="builtin")
+                    solver.setup(
+                        sp.csc_matrix((px, rows, p_ptr), shape=(n, n)),
+                        g[b],
+                        sp.csc_matrix((ax, a_rows, a_ptr), shape=(m, n)),
+                        lower[b],
+                        upper[b],
+                        **self.settings,
+                    )
+                    self._solvers[b] = solver
+                else:
+                    solver.update(Px=px, Ax=ax, q=g[b], l=lower[b], u=upper[b])
+            except Exception as exc:  # OSQP's own exceptions carry only an error code
+                self._solvers.pop(b, None)
+                raise SolverError(
+                    f"OSQP refused the QP of batch element {b} ({type(exc).__name__}: {exc}); "
+                    "check the problem data (finite, H positive semidefinite) or use "
+                    "solver='daqp'"
+                ) from exc
             res = solver.solve(raise_error=False)
             text = str(res.info.status).lower()
             iters[b] = res.info.iter
@@ -113,7 +126,7 @@ class OSQPBackend:
                 certs.append(np.zeros(0, dtype=int))
             if res.x is not None:
                 xs[b], ys[b] = res.x, res.y
-        solvers = [self._solvers[b] for b in range(batch)]
+        solvers = [self._solvers.get(b) for b in range(batch)]
         if not self.persistent:
             self._solvers.clear()
         return RawSolution(xs, ys, status, iters, certs, solvers)

@@ -95,15 +95,16 @@ def closed_loop_step_times(track, steps: int = 200, horizon: int = HORIZON) -> d
     xp = plant.initial_state(x)
     theta = torch.tensor([[1.0, 0.0, 1.0, 1.0, 1.0, 0.0]], dtype=DTYPE)
     times, records, solved_by = [], [], []
-    mpc.reset()
+    warm = None  # the closed loop's warm start: each call from the previous one's answer
     with torch.no_grad():
         for _ in range(steps):
             x = plant.observe(xp)
             p = mpc.parametrization.resolve(theta, 1)
-            xbar, ubar = mpc.linearization_point(x, p)  # what the call below linearizes at
+            xbar, ubar = mpc.linearization_point(x, p, warm)  # what the call below uses
             t0 = time.perf_counter()
-            res = mpc(x, theta)
+            res = mpc(x, theta, warm=warm)
             times.append((time.perf_counter() - t0) * 1e3)
+            warm = res.warm
             records.append((x.clone(), xbar.clone(), ubar.clone(), res.u.clone()))
             solved_by.append(res.info.solved_by[0])
             xp = plant.step(xp, res.u0)
