@@ -35,10 +35,16 @@ from ._validate import DTYPE, check_option, check_state
 from .backends import QPBackend, make_backend
 from .checks import check_declaration
 from .condense import CompiledProblem, CondensedQP, condense
-from .errors import InfeasibleError, InvalidInputError, SolverError, import_optional
+from .errors import (
+    InfeasibleError,
+    InvalidInputError,
+    LmpcilError,
+    SolverError,
+    import_optional,
+)
 from .linearize import rollout
 from .problem import BoundParameters, MPCProblem, Parametrization
-from .qp import ActiveSetRule, kkt_solve
+from .qp import ActiveSetRule, QPInfo, kkt_solve
 
 DIFF_METHODS = ("kkt", "cvxpylayers", "osqp")
 
@@ -111,7 +117,13 @@ class MPCInfo:
     (B, S) side by side (zeros (B, N) when no group is soft); ``kkt_error``: largest KKT
     violation of the QP; ``solved_by``: per element ``"warm_active_set"`` (the shifted active set
     of the previous call, certified by the polish: no solver ran), ``"solver"`` or
-    ``"solver+daqp"`` (the solver's active set needed DAQP's to certify).
+    ``"solver+daqp"`` (the solver's active set needed DAQP's to certify). Per element, what is
+    known of the successive linearization: ``sqp_status`` -- ``"converged"`` (the last step
+    of the linearization point is at most ``sqp_tol``), ``"not_converged"`` (``sqp_iters``
+    ran out; ``sqp_step`` is how far it still moved) or ``"rti"`` (one linearization, the
+    real-time iteration); ``sqp_converged`` the same as a (B,) mask; ``sqp_iterations_each``
+    (B,) the linearizations of each element (``sqp_iterations`` is their largest);
+    ``linearization`` the ``(xbar, ubar)`` of the QP that gave each answer.
     ``info.active_<name>`` is ``active[name]`` flattened to (B, K * rows), e.g.
     ``info.active_accel`` (B, N) for a group ``accel`` of one row per stage.
     """
@@ -126,6 +138,9 @@ class MPCInfo:
     kkt_error: torch.Tensor
     solved_by: list[str] = field(default_factory=list)
     linearization: tuple[torch.Tensor, torch.Tensor] | None = None
+    sqp_converged: torch.Tensor | None = None
+    sqp_iterations_each: torch.Tensor | None = None
+    sqp_status: list[str] = field(default_factory=list)
 
     def __getattr__(self, name: str):
         if name.startswith("active_"):
@@ -198,6 +213,31 @@ def as_warm_start(warm) -> WarmStart | None:
     raise InvalidInputError(
         f"warm must be None, a WarmStart or the MPCResult of a previous call, got "
         f"{type(warm).__name__}"
+    )
+
+
+def _merge_info(full: QPInfo, part: QPInfo, index: list[int]) -> QPInfo:
+    """``full`` with the elements ``index`` replaced by ``part``'s (a re-solved subset)."""
+    idx = torch.as_tensor(index, device=full.at_lower.device)
+
+    def put(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+        a = a.clone()
+        a[idx.to(a.device)] = b.to(a.dtype)
+        return a
+
+    status, by = list(full.status), list(full.solved_by or ["solver"] * len(full.status))
+    for j, i in enumerate(index):
+        status[i] = part.status[j]
+        by[i] = (part.solved_by or ["solver"] * len(index))[j]
+    return QPInfo(
+        status,
+        put(full.iterations, part.iterations),
+        put(full.at_lower, part.at_lower),
+        put(full.at_upper, part.at_upper),
+        put(full.polished, part.polished),
+        put(full.kkt_error, part.kkt_error),
+        None,
+        by,
     )
 
 
@@ -359,35 +399,82 @@ class LinearizedMPC(torch.nn.Module):
         x0, p = self.resolve(x0, theta, runtime)
         return self.solve(x0, p, warm)
 
+    def _iterate(self, x0, p, xbar, ubar, guess, index=None):
+        """One linearization: condense at ``(xbar, ubar)``, solve, the new plan and its step."""
+        cp, n, nu = self.compiled, self.horizon, self.problem.nu
+        batch = x0.shape[0]
+        try:
+            qp = self.condense(x0, xbar, ubar, p)
+            v, qinfo = self._solve_qp(qp, guess)
+        except LmpcilError as exc:
+            if index is not None:  # a subset was solved again: say which elements it holds
+                exc.add_note(
+                    f"(SQP iteration on the unconverged elements only: batch element j above "
+                    f"is element {index}[j] of the call)"
+                )
+            raise
+        self._raise_if_infeasible(qinfo.status, qinfo.raw, x0, qp.row_names, index)
+        u = v[:, : cp.n_u].reshape(batch, n, nu)
+        x = qp.z + (qp.G @ v[:, : cp.n_u].unsqueeze(1).unsqueeze(-1)).squeeze(-1)
+        # Step of the linearization point: inputs and states (in their own units).
+        step = torch.maximum(
+            (u.detach() - ubar).abs().amax(dim=(1, 2)),
+            (x[:, :n].detach() - xbar).abs().amax(dim=(1, 2)),
+        )
+        return u, x, v, qinfo, step
+
     def solve(self, x0: torch.Tensor, p, warm=None) -> MPCResult:
-        """Solve from checked ``x0`` (B, nx) and resolved parameter values ``p``."""
+        """Solve from checked ``x0`` (B, nx) and resolved parameter values ``p``.
+
+        With ``sqp_iters > 1`` an element whose linearization point moved less than
+        ``sqp_tol`` stops iterating while the others go on (only they are condensed and
+        solved again); ``info.sqp_converged`` and ``info.sqp_step`` say, per element, where
+        each stopped.
+        """
         cfg, cp = self.layer_config, self.compiled
         if cp.device != x0.device:  # the constant tables follow the data
             cp.to(x0.device)
-        batch, n, nu = x0.shape[0], self.horizon, self.problem.nu
+        batch, n = x0.shape[0], self.horizon
         warm = as_warm_start(warm)
         xbar, ubar = self.linearization_point(x0, p, warm)
-        step = torch.full((batch,), float("inf"), dtype=DTYPE, device=x0.device)
         guess = self._active_guess(batch, warm)
-        for it in range(cfg.sqp_iters):
-            qp = self.condense(x0, xbar, ubar, p)
-            v, qinfo = self._solve_qp(qp, guess)
-            if cfg.warm_active_set:
-                guess = (qinfo.at_lower, qinfo.at_upper)  # next SQP iteration: same point
-            self._raise_if_infeasible(qinfo.status, qinfo.raw, x0, qp.row_names)
-            u = v[:, : cp.n_u].reshape(batch, n, nu)
-            x = qp.z + (qp.G @ v[:, : cp.n_u].unsqueeze(1).unsqueeze(-1)).squeeze(-1)
-            # Step of the linearization point: inputs and states (in their own units).
-            step = torch.maximum(
-                (u.detach() - ubar).abs().amax(dim=(1, 2)),
-                (x[:, :n].detach() - xbar).abs().amax(dim=(1, 2)),
-            )
-            if it + 1 < cfg.sqp_iters and bool((step > cfg.sqp_tol).any()):
-                ubar, xbar = u.detach(), x[:, :n].detach()
-            else:
+        u, x, v, qinfo, step = self._iterate(x0, p, xbar, ubar, guess)
+        iterations = torch.ones(batch, dtype=torch.long)
+        todo = torch.nonzero(step > cfg.sqp_tol).reshape(-1)
+        for _ in range(cfg.sqp_iters - 1):
+            if todo.numel() == 0:
                 break
-        info = self._make_info(qinfo, v.detach(), it + 1, step)
+            if todo.numel() == batch:  # every element goes on: no gather or scatter needed
+                g = (qinfo.at_lower, qinfo.at_upper) if cfg.warm_active_set else None
+                xbar, ubar = x[:, :n].detach(), u.detach()
+                u, x, v, qinfo, step = self._iterate(x0, p, xbar, ubar, g)
+                iterations += 1
+                todo = torch.nonzero(step > cfg.sqp_tol).reshape(-1)
+                continue
+            sub = todo.to(x0.device)
+            g = (qinfo.at_lower[sub], qinfo.at_upper[sub]) if cfg.warm_active_set else None
+            xb, ub = x[sub, :n].detach(), u[sub].detach()
+            ps = {k: val[sub] for k, val in p.items()}
+            us, xs, vs, qs, steps = self._iterate(x0[sub], ps, xb, ub, g, todo.tolist())
+            u, x, v = u.clone(), x.clone(), v.clone()
+            u[sub], x[sub], v[sub] = us, xs, vs
+            xbar, ubar = xbar.clone(), ubar.clone()
+            xbar[sub], ubar[sub] = xb, ub
+            step = step.clone()
+            step[sub] = steps
+            qinfo = _merge_info(qinfo, qs, todo.tolist())
+            iterations[todo] += 1
+            todo = todo[(steps > cfg.sqp_tol).cpu()]
+        info = self._make_info(qinfo, v.detach(), int(iterations.max()), step)
         info.linearization = (xbar, ubar)  # of the QP that produced this answer
+        info.sqp_converged = step <= cfg.sqp_tol
+        info.sqp_iterations_each = iterations
+        if cfg.sqp_iters > 1:
+            info.sqp_status = [
+                "converged" if bool(c) else "not_converged" for c in info.sqp_converged
+            ]
+        else:
+            info.sqp_status = ["rti"] * batch
         nxt = WarmStart(u.detach(), x.detach(), (qinfo.at_lower, qinfo.at_upper))
         return MPCResult(u[:, 0], u, x, info, nxt)
 
@@ -421,11 +508,12 @@ class LinearizedMPC(torch.nn.Module):
             by,
         )
 
-    def _raise_if_infeasible(self, status, raw, x0, row_names) -> None:
+    def _raise_if_infeasible(self, status, raw, x0, row_names, index=None) -> None:
         bad = [i for i, s in enumerate(status) if s not in ("solved", "solved_inaccurate")]
         if not bad:
             return
         b = bad[0]
+        b_call = b if index is None else index[b]  # the element's index in the call
         rows = []
         if raw is not None and raw.infeasible_rows and len(raw.infeasible_rows[b]):
             rows = [row_names[i] for i in raw.infeasible_rows[b]]
@@ -436,17 +524,18 @@ class LinearizedMPC(torch.nn.Module):
         self.backend.reset()  # a failed solve leaves no solver state behind
         if status[b] != "infeasible":
             raise SolverError(
-                f"MPC QP not solved for batch element {b} (solver status {status[b]!r}) at "
+                f"MPC QP not solved for batch element {b_call} (solver status {status[b]!r}) at "
                 f"state [{pretty}]; try a larger solver max_iter or another solver "
                 "(solver='daqp')"
             )
         hard = [g.con.name for g in self.compiled.groups if g.soft is None]
         raise InfeasibleError(
-            f"MPC QP infeasible for batch element {b} (of {len(bad)} failing) at state [{pretty}]"
+            f"MPC QP infeasible for batch element {b_call} (of {len(bad)} failing) at state "
+            f"[{pretty}]"
             f"{'; rows in the infeasibility certificate: ' + ', '.join(rows) if rows else ''}. "
             f"The hard constraints ({', '.join(hard)}) cannot be met from this state; "
             f"{self._soft_hint()}",
-            batch_index=b,
+            batch_index=b_call,
             state=state,
             rows=rows,
         )

@@ -146,8 +146,8 @@ def optimality_error(v, y, H, g, C, lower, upper):
     """Largest violation of the full KKT conditions (no active set needed), per element (B,).
 
     Max of: stationarity ``|H v + g + C'y|``, primal infeasibility of ``l <= C v <= u``, dual
-    sign (``y_i > 0`` only at an upper bound, ``< 0`` only at a lower one) and complementarity
-    ``|y_i| * slack_i``.
+    sign (``|y_i|`` where it pushes on a side without a bound: ``y_i > 0`` needs a finite
+    upper bound, ``y_i < 0`` a finite lower one) and complementarity ``|y_i| * slack_i``.
     """
     cv = (C @ v.unsqueeze(-1)).squeeze(-1)
     stat = (
@@ -155,11 +155,19 @@ def optimality_error(v, y, H, g, C, lower, upper):
     )
     infeas = torch.clamp(torch.maximum(cv - upper, lower - cv), min=0.0)
     pos, neg = torch.clamp(y, min=0.0), torch.clamp(-y, min=0.0)
-    slack_up = torch.where(torch.isfinite(upper), upper - cv, torch.full_like(cv, np.inf))
-    slack_lo = torch.where(torch.isfinite(lower), cv - lower, torch.full_like(cv, np.inf))
-    comp_up = torch.where(pos > 0, pos * slack_up, torch.zeros_like(pos))
-    comp_lo = torch.where(neg > 0, neg * slack_lo, torch.zeros_like(neg))
-    parts = [stat.abs().amax(-1), infeas.amax(-1), comp_up.abs().amax(-1), comp_lo.abs().amax(-1)]
+    fin_u, fin_l = torch.isfinite(upper), torch.isfinite(lower)
+    zero = torch.zeros_like(cv)
+    # a multiplier pushing on a side that has no bound is a dual-sign violation of its size
+    sign = torch.maximum(torch.where(fin_u, zero, pos), torch.where(fin_l, zero, neg))
+    comp_up = pos * torch.where(fin_u, upper - cv, zero).abs()
+    comp_lo = neg * torch.where(fin_l, cv - lower, zero).abs()
+    parts = [
+        stat.abs().amax(-1),
+        infeas.amax(-1),
+        sign.amax(-1),
+        comp_up.amax(-1),
+        comp_lo.amax(-1),
+    ]
     return torch.stack(parts, dim=-1).amax(-1)
 
 
@@ -333,6 +341,54 @@ def _backend_solve(backend: QPBackend, H, g, C, lower, upper):
     return v0, y0, raw.status, torch.as_tensor(raw.iterations), raw.infeasible_rows
 
 
+#: A point certified by least-squares multipliers must meet the full KKT conditions to this
+#: relative accuracy (of ``max(1, |g|, |H v|, |C' y|)``): round-off of the problem's scale.
+LSQ_CERTIFY_TOL = 1e-9
+
+
+def certify_with_lsq_multipliers(H, g, C, lower, upper, v, rule: ActiveSetRule):
+    """Certify ``v`` (one element) without LICQ: sign-constrained least-squares multipliers.
+
+    The rows at a bound of ``v`` (within ``rule.primal_tol``) get multipliers of the bound's
+    sign (free on an equality row) that best satisfy stationarity ``H v + g + C_A' y_A = 0``
+    (bounded least squares; the multipliers of dependent rows are not unique, a sign-correct
+    set is enough). ``v`` is certified when the full KKT conditions
+    (:func:`optimality_error`) then hold to :data:`LSQ_CERTIFY_TOL` of the problem's scale;
+    returns ``(v, y, at_lower, at_upper)`` or None. A wrong ``v`` never passes: the check is the
+    complete set of optimality conditions, only the multipliers are estimated.
+    """
+    from scipy.optimize import lsq_linear
+
+    v = v.detach()
+    if not bool(torch.isfinite(v).all()):
+        return None
+    cv = C @ v
+    fin_u, fin_l = torch.isfinite(upper), torch.isfinite(lower)
+    tol_u = rule.primal_tol * torch.clamp(upper.abs(), min=1.0)
+    tol_l = rule.primal_tol * torch.clamp(lower.abs(), min=1.0)
+    at_up = fin_u & ((cv - torch.where(fin_u, upper, 0.0)).abs() <= tol_u)
+    at_lo = fin_l & ((cv - torch.where(fin_l, lower, 0.0)).abs() <= tol_l)
+    act = at_up | at_lo
+    y = torch.zeros_like(lower)
+    grad = H @ v + g
+    if bool(act.any()):
+        rows = torch.nonzero(act).reshape(-1)
+        lo_b = np.where(_to_np(at_lo[rows]), -np.inf, 0.0)
+        hi_b = np.where(_to_np(at_up[rows]), np.inf, 0.0)
+        fit = lsq_linear(_to_np(C[rows].T), -_to_np(grad), bounds=(lo_b, hi_b), method="bvls")
+        y[rows] = torch.as_tensor(fit.x, dtype=y.dtype, device=y.device)
+    scale = max(
+        1.0,
+        float(g.abs().max()) if g.numel() else 0.0,
+        float((H @ v).abs().max()) if v.numel() else 0.0,
+        float((C.T @ y).abs().max()) if y.numel() else 0.0,
+    )
+    err = float(optimality_error(*(t.unsqueeze(0) for t in (v, y, H, g, C, lower, upper)))[0])
+    if not err <= LSQ_CERTIFY_TOL * scale:
+        return None
+    return v, y, at_lo & ~at_up, at_up
+
+
 def _solve_cold(backend: QPBackend, H, g, C, lower, upper, rule: ActiveSetRule):
     """Backend solve, polish from its active set, DAQP retry; per element results."""
     v0, y0, raw_status, iters, certs = _backend_solve(backend, H, g, C, lower, upper)
@@ -357,6 +413,7 @@ def _solve_cold(backend: QPBackend, H, g, C, lower, upper, rule: ActiveSetRule):
     v, y, at_lo, at_up, ok = polish(H, g, C, lower, upper, guess_lo, guess_up, rule)
     ok = ok & solved
     by = ["solver" for _ in raw_status]
+    exact_v: dict[int, torch.Tensor] = {}  # DAQP's exact answers, where it was asked
     retry = ~ok & solved
     if retry.any() and backend.name != "daqp":
         # A dual active-set solver returns an exact active set: polish again from it.
@@ -369,10 +426,22 @@ def _solve_cold(backend: QPBackend, H, g, C, lower, upper, rule: ActiveSetRule):
         sub = polish(H[idx], g[idx], C[idx], lower[idx], upper[idx], glo, gup, rule)
         for dst, src in zip((v, y, at_lo, at_up, ok), sub, strict=True):
             dst[idx] = src
-        for i in idx.tolist():
+        for j, i in enumerate(idx.tolist()):
             by[i] = "solver+daqp"
-    # Elements the polish could not certify keep the solver's own answer, flagged, with the
-    # active set read off that answer (so the backward pass matches what is returned).
+            exact_v[i] = ve[j]
+    # Where the polish gives up (active rows linearly dependent: LICQ fails; LP-like faces),
+    # a least-squares estimate of sign-correct multipliers may still certify the solver's point.
+    lsq = ~ok & solved
+    if lsq.any():
+        for i in torch.nonzero(lsq).reshape(-1).tolist():
+            point = exact_v.get(i, v0[i])
+            cert = certify_with_lsq_multipliers(H[i], g[i], C[i], lower[i], upper[i], point, rule)
+            if cert is not None:
+                v[i], y[i], at_lo[i], at_up[i] = cert
+                ok[i] = True
+                by[i] = "solver+lsq"
+    # Elements no check could certify keep the solver's own answer, flagged, with the active
+    # set read off that answer (so the backward pass matches what is returned).
     keep_raw = ~ok
     v = torch.where(keep_raw.unsqueeze(-1), v0, v)
     y = torch.where(keep_raw.unsqueeze(-1), y0, y)
