@@ -326,3 +326,35 @@ def test_missing_casadi_gives_clear_error(monkeypatch):
     monkeypatch.setitem(sys.modules, "casadi", None)
     with pytest.raises(MissingDependencyError, match=r"pip install 'lmpcil\[nlp\]'"):
         NLPMPC(toy_problem())
+
+
+def test_indexing_a_vector_parameter_names_the_way_that_works():
+    """``p["c"][..., 0]`` works on torch tensors but not on CasADi symbols: the NLP layer says
+    so and what to write (``mx.unstack``), which works in both layers."""
+    pytest.importorskip("casadi")
+    from lmpcil.mpc import NLPMPC
+
+    def declare(ode):
+        return MPCProblem(
+            dynamics=Dynamics(states=("d", "th"), inputs=("v", "w"), ode=ode, dt=0.1),
+            horizon=5,
+            cost=(LSQ("d", states=("d",), stages=slice(1, None)), LSQ("u", inputs=("v", "w"))),
+            parameters=(Parameter("c", [1.0, 2.0]),),
+        )
+
+    def indexed(x, u, p, mx):
+        d, th = mx.unstack(x)
+        v, w = mx.unstack(u)
+        return mx.stack([v * mx.sin(th), p["c"][..., 0] * w])
+
+    def unstacked(x, u, p, mx):
+        d, th = mx.unstack(x)
+        v, w = mx.unstack(u)
+        return mx.stack([v * mx.sin(th), mx.unstack(p["c"])[0] * w])
+
+    with pytest.raises(InvalidInputError, match=r"Dynamics ode .* mx\.unstack\(v\)"):
+        NLPMPC(declare(indexed))
+    x0 = torch.tensor([[0.5, 0.1]], dtype=F64)
+    a = NLPMPC(declare(unstacked))(x0)
+    b = LinearizedMPC(declare(indexed), LayerConfig(sqp_iters=30, sqp_tol=1e-12))(x0)
+    assert float((a.u - b.u).abs().max()) < 1e-8

@@ -257,3 +257,35 @@ def test_osqp_backend_warm_start_is_reused():
     assert backend.solver(0) is first
     assert np.all(info.iterations.numpy() <= 50)
     torch.testing.assert_close(v, v_star, rtol=0, atol=1e-8)
+
+
+def test_a_degenerate_optimum_the_polish_cannot_factor_is_certified_by_lsq_multipliers():
+    """Two copies of the active row, both reported active with half the dual each: the
+    reduced KKT system is singular (LICQ fails) and the polish gives up; the least-squares
+    multipliers certify the (right) point, and a wrong point is still refused."""
+    from lmpcil.mpc.backends.base import RawSolution
+
+    H = torch.eye(2, dtype=torch.float64).unsqueeze(0)
+    g = torch.tensor([[-2.0, -1.0]], dtype=torch.float64)
+    C = torch.tensor([[[1.0, 0.0], [1.0, 0.0]]], dtype=torch.float64)
+    lo = torch.full((1, 2), -np.inf, dtype=torch.float64)
+    up = torch.ones(1, 2, dtype=torch.float64)  # optimum (1, 1), dual 1 split over the copies
+
+    class Degenerate:
+        name = "daqp"  # (so that no DAQP retry rescues it: the certification must)
+
+        def __init__(self, v):
+            self.v = v
+
+        def solve(self, H, g, C, lower, upper):
+            return RawSolution(np.array([self.v]), np.array([[0.5, 0.5]]), ["solved"], np.ones(1))
+
+        def reset(self):
+            pass
+
+    v, y, info = kkt_solve(Degenerate([1.0, 1.0]), H, g, C, lo, up)
+    assert info.status == ["solved"] and info.solved_by == ["solver+lsq"]
+    assert torch.allclose(v, torch.tensor([[1.0, 1.0]], dtype=torch.float64))
+    assert float(y.sum()) == pytest.approx(1.0) and bool((y >= 0).all())
+    _, _, wrong = kkt_solve(Degenerate([1.0, 0.9]), H, g, C, lo, up)
+    assert wrong.status != ["solved"]

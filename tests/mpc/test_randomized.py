@@ -16,8 +16,8 @@
 * **Gradients** of a declared problem with a learnable weight and reference against central
   differences, at points with active and inactive constraints.
 
-Sizes: ``N_CASES`` examples per test in the default run; ``-m slow`` runs
-``N_CASES_SLOW`` more of each.
+Sizes: ``N_CASES`` QPs (and as many wrong points), ``N_MPC`` declared problems in the default
+run; the ``slow`` tests run ``N_CASES_SLOW`` and ``N_MPC_SLOW`` more.
 """
 
 from __future__ import annotations
@@ -43,10 +43,12 @@ from lmpcil.mpc.qp import (  # noqa: E402
 )
 
 F64 = torch.float64
-N_CASES, N_CASES_SLOW = 120, 1000
+N_CASES, N_CASES_SLOW = 300, 2000
+N_MPC, N_MPC_SLOW = 120, 600
 SETTINGS = dict(deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 KINDS = ("generic", "duplicated", "redundant", "lp_like", "equality")
 TALLY: dict[str, int] = {}
+MPC_TALLY = {"active": 0, "inactive": 0, "infeasible": 0}
 
 
 # ------------------------------------------------------------------------------ QPs
@@ -55,7 +57,7 @@ def known_optimum_qp(seed: int, kind: str):
     signs; H positive semidefinite)."""
     rng = np.random.default_rng(seed)
     n = int(rng.integers(2, 6))
-    k = int(rng.integers(1, n + 1))  # active rows with a nonzero multiplier
+    k = int(rng.integers(1 if kind != "redundant" else 2, n + 1))  # active, nonzero dual
     m_free = int(rng.integers(0, 4))  # inactive rows
     v = rng.normal(size=n)
     if kind == "lp_like":  # zero curvature where unit rows pin the optimum
@@ -69,6 +71,8 @@ def known_optimum_qp(seed: int, kind: str):
         H = q @ q.T + 0.1 * np.eye(n)
         active = rng.normal(size=(k, n))
     y_act = rng.uniform(0.2, 2.0, size=k) * rng.choice([-1.0, 1.0], size=k)
+    if kind == "redundant" and k >= 2:  # two rows at the same side: their sum is redundant
+        y_act[:2] = np.abs(y_act[:2]) * rng.choice([-1.0, 1.0])
     rows, lo, up, ys = [], [], [], []
     for r, yr in zip(active, y_act, strict=True):
         val = r @ v
@@ -89,9 +93,13 @@ def known_optimum_qp(seed: int, kind: str):
         lo.append(lo[j])
         up.append(up[j])
         ys.append(0.0)
+    built = kind
+    if kind == "redundant":
+        built = "generic"  # unless a redundant row can be added below
     if kind == "redundant" and k >= 2:  # a row that is the sum of two active rows
-        i, j = rng.choice(k, size=2, replace=False)
+        i, j = 0, 1
         if np.sign(ys[i]) == np.sign(ys[j]):
+            built = "redundant"
             rows.append(rows[i] + rows[j])
             if ys[i] > 0:
                 lo.append(-np.inf)
@@ -109,6 +117,7 @@ def known_optimum_qp(seed: int, kind: str):
         ys.append(0.0)
     C = np.array(rows)
     g = -H @ v - C.T @ np.array(ys)
+    known_optimum_qp.built = built
     return H, g, C, np.array(lo), np.array(up), v
 
 
@@ -131,7 +140,8 @@ def _qp_property(seed: int, kind: str, solver: str):
     H, g, C, lo, up, v_star = known_optimum_qp(seed, kind)
     t = [torch.as_tensor(a, dtype=F64).unsqueeze(0) for a in (H, g, C, lo, up)]
     v, y, info = kkt_solve(make_backend(solver), *t)
-    TALLY[kind] = TALLY.get(kind, 0) + 1
+    built = known_optimum_qp.built
+    TALLY[built] = TALLY.get(built, 0) + 1
     assert info.status == ["solved"], (kind, seed, info.status, float(info.kkt_error[0]))
     f = lambda z: 0.5 * z @ H @ z + g @ z  # noqa: E731
     best = f(v_star)
@@ -261,13 +271,18 @@ def random_linear_mpc(seed: int, soft: bool, infeasible: bool = False):
     return problem, reference, torch.as_tensor(x0, dtype=F64).unsqueeze(0), umax, xmax
 
 
-@settings(max_examples=N_CASES, **SETTINGS)
-@given(st.integers(0, 2**31 - 1), st.booleans())
-def test_declared_linear_mpcs_equal_an_independent_transcription(seed, soft):
+def _mpc_property(seed, soft):
+    """Returns "active", "inactive" (a constraint active or not) or "infeasible" (the
+    reference says so, and the layer must raise)."""
     problem, reference, x0, umax, xmax = random_linear_mpc(seed, soft)
-    res = LinearizedMPC(problem, LayerConfig(solver="daqp"))(x0)
+    layer = LinearizedMPC(problem, LayerConfig(solver="daqp"))
     prob, u_ref = reference()
-    assert prob.status == "optimal"
+    if prob.status in ("infeasible", "infeasible_inaccurate"):  # (an unstable A, a hard box)
+        with pytest.raises(InfeasibleError):
+            layer(x0)
+        return "infeasible"
+    assert prob.status == "optimal", prob.status
+    res = layer(x0)
     assert res.info.status == ["solved"]
     u = res.u[0].detach().numpy()
     mine, viol = reference.objective(u)
@@ -278,6 +293,21 @@ def test_declared_linear_mpcs_equal_an_independent_transcription(seed, soft):
     assert viol <= 1e-9, (seed, soft, viol)
     assert mine <= theirs + 1e-8 * scale, (seed, soft, mine, theirs)
     assert float(np.abs(u - u_ref).max()) <= 1e-4 * max(1.0, float(np.abs(u_ref).max()))
+    active = res.info.active
+    return "active" if bool(active["u_box"].any() or active["x_box"].any()) else "inactive"
+
+
+@settings(max_examples=N_MPC, **SETTINGS)
+@given(st.integers(0, 2**31 - 1), st.booleans())
+def test_declared_linear_mpcs_equal_an_independent_transcription(seed, soft):
+    MPC_TALLY[_mpc_property(seed, soft)] += 1
+
+
+@pytest.mark.slow
+@settings(max_examples=N_MPC_SLOW, **SETTINGS)
+@given(st.integers(0, 2**31 - 1), st.booleans())
+def test_declared_linear_mpcs_many(seed, soft):
+    _mpc_property(seed, soft)
 
 
 @settings(max_examples=max(N_CASES // 3, 20), **SETTINGS)
@@ -376,4 +406,8 @@ def test_every_kind_was_drawn():
     """Run after the QP tests: the generator produced every degenerate kind."""
     if not TALLY:
         pytest.skip("the randomized QP tests did not run in this session")
+    print(f"randomized QPs with a known optimum, by kind: {dict(sorted(TALLY.items()))}")
+    print(f"random declared MPCs (an active constraint / none / infeasible): {MPC_TALLY}")
     assert set(TALLY) == set(KINDS), TALLY
+    if sum(MPC_TALLY.values()):
+        assert MPC_TALLY["active"] >= sum(MPC_TALLY.values()) // 2, MPC_TALLY

@@ -145,6 +145,21 @@ def _broadcast(ca: Any, value, k: int, r: int, owner: str, attr: str) -> list:
     return [m[i, j] for i in range(k) for j in range(r)]
 
 
+def _symbolic(what: str, fn, *args):
+    """A user function on CasADi symbols, with an error that says what to write instead of
+    what CasADi cannot do (``p["c"][..., 0]``: use ``mx.unstack(p["c"])[0]``)."""
+    try:
+        return fn(*args)
+    except (NotImplementedError, TypeError, IndexError) as exc:
+        raise InvalidInputError(
+            f"{what} cannot be evaluated on CasADi symbols for the NLP layer "
+            f"({type(exc).__name__}: {str(exc).strip().splitlines()[0]}); write it against the "
+            "math namespace only: take "
+            "the components of a vector (a state, an input or a vector parameter) with "
+            "mx.unstack(v) rather than v[..., i], and combine them with mx.stack([...])"
+        ) from exc
+
+
 @dataclass
 class _GroupRows:
     """Where a constraint group's rows are: variable bounds (``x_idx``) or rows of ``g``.
@@ -258,7 +273,9 @@ class NLPTranscription:
         g_key: list[tuple] = []
         g_stage: list[int] = []
         for k in range(n):
-            g_parts.append(xs[k + 1] - dyn.symbolic_step(xs[k], us[k], pm, mx))
+            g_parts.append(
+                xs[k + 1] - _symbolic("Dynamics ode", dyn.symbolic_step, xs[k], us[k], pm, mx)
+            )
             lbg += [0.0] * nx
             ubg += [0.0] * nx
             g_key += [("dyn", i) for i in range(nx)]
@@ -443,7 +460,7 @@ class NLPTranscription:
                 entries += [v[i] for i in range(r)]
             elif isinstance(c, Nonlinear):
                 uk = us[k] if c.uses_inputs else us[min(k, n - 1)]
-                v = c.h(xs[k], uk, pm, mx)
+                v = _symbolic(f"Nonlinear {c.name!r}: h", c.h, xs[k], uk, pm, mx)
                 v = _as_sx(ca, v, c.name, "h(x, u, p)")
                 if int(v.numel()) != r:
                     raise InvalidInputError(
