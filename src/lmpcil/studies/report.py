@@ -11,7 +11,11 @@ from .tables import row as table_row
 
 def _display_path(path: Path) -> str:
     """``path`` relative to the working directory when it lies below it (reports stay
-    portable), else absolute."""
+    portable), the shipped demonstrations by name, else absolute."""
+    from ..human import SHIPPED_DEMOS
+
+    if Path(path).resolve() == SHIPPED_DEMOS.resolve():
+        return "lmpcil/data/demos (shipped with the package)"
     try:
         return str(Path(path).resolve().relative_to(Path.cwd().resolve()))
     except ValueError:
@@ -59,7 +63,7 @@ def report_markdown(results: dict) -> str:
         f"test lap {results['test_laps']} (5 seeded random 10 s windows; seeds change "
         "the initialisation, the window order and these windows).",
         "",
-        "Metric definitions: see `lmpcil.studies` (imitation_sq = sum over t >= 5 s of "
+        "Metric definitions: see `lmpcil.studies.evaluation` (imitation_sq = sum over t >= 5 s of "
         "(d - d*)^2 [m^2]; comfort = integral of a_y^2 dt [m^2/s^3] over the window, "
         "comfort_after_ts the same over t >= 5 s; safety = samples with |d| > w/2).",
         "",
