@@ -46,12 +46,13 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--out", default=None, help="JSON file to write")
     ap.add_argument("--repeats", type=int, default=7)
+    ap.add_argument("--solver", default="daqp", help="the layer's forward QP solver")
     args = ap.parse_args()
     torch.set_num_threads(1)
     g = torch.Generator().manual_seed(0)
     x0 = 0.05 * torch.randn(32, 2, generator=g, dtype=torch.float64)
     x0[0] = torch.tensor([2.8, 0.0], dtype=torch.float64)  # far out: many linearizations
-    mpc = LinearizedMPC(pendulum(), LayerConfig(sqp_iters=50, sqp_tol=1e-10))
+    mpc = LinearizedMPC(pendulum(), LayerConfig(solver=args.solver, sqp_iters=50, sqp_tol=1e-10))
     times = []
     with torch.no_grad():
         res = mpc(x0)  # warm-up
@@ -65,6 +66,7 @@ def main() -> None:
         "batch": 32,
         "horizon": 20,
         "sqp_iters": 50,
+        "solver": args.solver,
         "median_ms": 1e3 * statistics.median(times),
         "sqp_iterations": int(info.sqp_iterations),
         "iterations_each": None if each is None else each.tolist(),
