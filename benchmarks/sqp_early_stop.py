@@ -10,6 +10,8 @@ unconverged elements are condensed and solved again. Writes the median wall time
 
 Run it alone on the machine (timings under load are not comparable). Point PYTHONPATH at
 another checkout's ``src`` to time that version of the layer with the same script.
+``benchmarks/sqp_early_stop.json`` holds one row per ``--solver`` (daqp, osqp), each with the
+same script's ``before_this_change`` time on the previous layer, taken in the same session.
 """
 
 from __future__ import annotations
