@@ -411,3 +411,11 @@ def test_every_kind_was_drawn():
     assert set(TALLY) == set(KINDS), TALLY
     if sum(MPC_TALLY.values()):
         assert MPC_TALLY["active"] >= sum(MPC_TALLY.values()) // 2, MPC_TALLY
+
+
+def test_a_singular_equality_solve_is_not_certified():
+    """Found by a sweep over seeds: duplicated rows both taken active from OSQP's answer give
+    an equality system that LU did not flag as singular; its finite point met neither its rows
+    nor stationarity and used to be certified. Now the polish checks both, DAQP's active set
+    is tried, and the right point comes back."""
+    _qp_property(14, "duplicated", "osqp")

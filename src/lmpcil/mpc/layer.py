@@ -440,7 +440,11 @@ class LinearizedMPC(torch.nn.Module):
         guess = self._active_guess(batch, warm)
         u, x, v, qinfo, step = self._iterate(x0, p, xbar, ubar, guess)
         iterations = torch.ones(batch, dtype=torch.long)
-        todo = torch.nonzero(step > cfg.sqp_tol).reshape(-1)
+        todo = (  # the elements still moving (none to look for in a real-time iteration)
+            torch.nonzero(step > cfg.sqp_tol).reshape(-1)
+            if cfg.sqp_iters > 1
+            else torch.zeros(0, dtype=torch.long)
+        )
         for _ in range(cfg.sqp_iters - 1):
             if todo.numel() == 0:
                 break

@@ -226,6 +226,11 @@ def solve_on_active_set(H, g, C, lower, upper, at_lower, at_upper):
     return v, y
 
 
+#: A certified point meets stationarity (and, certified by least-squares multipliers, the full
+#: KKT conditions) to this relative accuracy of the problem's scale: round-off.
+LSQ_CERTIFY_TOL = 1e-9
+
+
 def polish(H, g, C, lower, upper, at_lower, at_upper, rule: ActiveSetRule):
     """Make a solver's solution exact by a primal-dual active-set correction.
 
@@ -263,11 +268,25 @@ def polish(H, g, C, lower, upper, at_lower, at_upper, rule: ActiveSetRule):
         has_wrong = (wrong > ytol).any(-1)
         worst_violation = torch.maximum(over_up, over_lo).amax(-1)
         has_viol = worst_violation > rule.feas_tol
-        ok = finite & ~has_wrong & ~has_viol
+        # the equality solve must really meet its rows and stationarity: an LU that does not
+        # flag a (numerically) singular system returns a finite point that does neither
+        bound = torch.where(up, sel[4], torch.where(lo, sel[3], zero))
+        off_rows = torch.where(lo | up, (cv - torch.nan_to_num(bound)).abs(), zero)
+        off_rows = (off_rows / torch.where(up, scale_u, scale_l)).amax(-1)
+        vn, yn = torch.nan_to_num(v), torch.nan_to_num(y)
+        hv = (sel[0] @ vn.unsqueeze(-1)).squeeze(-1)
+        cy = (sel[2].transpose(-1, -2) @ yn.unsqueeze(-1)).squeeze(-1)
+        stat = (hv + sel[1] + cy).abs().amax(-1)
+        stat_scale = torch.stack(
+            (sel[1].abs().amax(-1), hv.abs().amax(-1), cy.abs().amax(-1)), dim=-1
+        ).amax(-1)
+        stat_scale = torch.clamp(stat_scale, min=1.0)
+        solved_eq = (off_rows <= rule.feas_tol) & (stat <= LSQ_CERTIFY_TOL * stat_scale)
+        ok = finite & solved_eq & ~has_wrong & ~has_viol
         v_out[todo], y_out[todo] = v, y
         lo_out[todo], up_out[todo] = lo, up
         converged[todo[ok]] = True
-        keep = ~ok & finite
+        keep = ~ok & finite & solved_eq  # a failed equality solve cannot be steered
         if not keep.any():
             break
         drop = rows == wrong.argmax(-1, keepdim=True)
@@ -339,11 +358,6 @@ def _backend_solve(backend: QPBackend, H, g, C, lower, upper):
     v0 = torch.as_tensor(raw.x, dtype=H.dtype, device=H.device)
     y0 = torch.as_tensor(raw.y, dtype=H.dtype, device=H.device)
     return v0, y0, raw.status, torch.as_tensor(raw.iterations), raw.infeasible_rows
-
-
-#: A point certified by least-squares multipliers must meet the full KKT conditions to this
-#: relative accuracy (of ``max(1, |g|, |H v|, |C' y|)``): round-off of the problem's scale.
-LSQ_CERTIFY_TOL = 1e-9
 
 
 def certify_with_lsq_multipliers(H, g, C, lower, upper, v, rule: ActiveSetRule):

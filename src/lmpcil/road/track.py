@@ -192,8 +192,9 @@ class Track:
         )
 
     def _build_lookup(self) -> None:
-        """Per-piece tables of the segment search: ``kappa = ka + slope * s`` and the heading
-        ``psi + u (k0 + slope u / 2)``, ``u = s - base``, on the piece found by searching the
+        """Per-piece tables of the segment search: the curvature (:attr:`curvature_table`,
+        ``k0 + slope u``) and the heading ``psi + u (k0 + slope u / 2)``, ``u = s - base``, on
+        the piece found by searching the
         boundaries ``inner``. A closed lap searches ``s mod L`` among its inner knots. An
         open road searches ``s`` among all its knots, so that two extra pieces, before the
         start and after the end, hold the end curvatures (slope 0)."""
@@ -215,7 +216,6 @@ class Track:
                 "l_k0": pk0,
                 "l_slope": psl,
                 "l_psi": ppsi,
-                "l_ka": pk0 - psl * base,
             }
         )
         # the curvature as the layer's generic lookup table (the MPC model's mx namespace,
@@ -318,9 +318,7 @@ class Track:
         InvalidInputError
             If ``s`` contains NaN/inf or cannot be converted.
         """
-        s = self._input(s, "s")
-        sm, idx, T = self._locate(s)
-        return torch.take(T["l_ka"], idx) + torch.take(T["l_slope"], idx) * sm
+        return self.curvature_table.torch(self._input(s, "s"))[0]
 
     def curvature_unchecked(self, s: torch.Tensor) -> torch.Tensor:
         """:meth:`curvature` of a float64 tensor without the finiteness check.
@@ -347,9 +345,7 @@ class Track:
 
         At a knot the value of the segment that starts there is returned.
         """
-        s = self._input(s, "s")
-        _, idx, T = self._locate(s)
-        return torch.take(T["l_slope"], idx)
+        return self.curvature_table.torch(self._input(s, "s"))[1]
 
     def lookahead(self, s: Any, distances: Any = None) -> torch.Tensor:
         """Curvature at ``s + distances`` (the preview/context features).
