@@ -5,6 +5,7 @@ and how one call of a layer is timed.
 
 from __future__ import annotations
 
+import importlib
 import statistics
 import time
 from collections.abc import Callable
@@ -138,37 +139,25 @@ def _make_layer(name: str, track, horizon: int, **options) -> _Layer:
     raise ValueError(f"unknown benchmark backend {name!r}; expected one of {BACKENDS}")
 
 
-def _qpth_note() -> str | None:
-    """None if qpth imports, else why not."""
+def _missing(module: str, label: str, install: str) -> str | None:
+    """None if ``module`` imports, else a note saying why not and how to install it."""
     try:
-        import qpth.qp  # noqa: F401
+        importlib.import_module(module)
     except Exception as exc:  # noqa: BLE001 - any import failure is a note, not an error
-        return (
-            f"qpth unavailable ({type(exc).__name__}: {exc}); install it with "
-            "pip install --no-deps qpth"
-        )
+        return f"{label} unavailable ({type(exc).__name__}: {exc}); {install}"
     return None
+
+
+def _qpth_note() -> str | None:
+    return _missing("qpth.qp", "qpth", "install it with pip install --no-deps qpth")
 
 
 def _cvxpylayers_note() -> str | None:
-    """None if cvxpylayers imports, else why not (the extra to install)."""
-    try:
-        import cvxpylayers.torch  # noqa: F401
-    except Exception as exc:  # noqa: BLE001 - any import failure is a note, not an error
-        return (
-            f"cvxpylayers unavailable ({type(exc).__name__}: {exc}): pip install "
-            "'lmpcil[cvxpylayers]' to measure it"
-        )
-    return None
+    return _missing("cvxpylayers.torch", "cvxpylayers", "pip install 'lmpcil[cvxpylayers]'")
 
 
 def _proxsuite_note() -> str | None:
-    """None if proxsuite's torch layer imports, else why not."""
-    try:
-        import proxsuite.torch.qplayer  # noqa: F401
-    except Exception as exc:  # noqa: BLE001 - any import failure is a note, not an error
-        return f"proxsuite QPLayer unavailable: {type(exc).__name__}: {exc}"
-    return None
+    return _missing("proxsuite.torch.qplayer", "proxsuite QPLayer", "pip install 'lmpcil[peers]'")
 
 
 def _one_call(layer: _Layer, problem: Problem) -> tuple[float, float, torch.Tensor]:
