@@ -45,7 +45,7 @@ class ExperimentSettings:
             raise InvalidInputError(
                 f"train_plant must be one of {PLANTS}, got {self.train_plant!r}"
             )
-        if self.train_plant == "commonroad" and self.gradient != "model":
+        if self.train_plant.startswith("commonroad") and self.gradient != "model":
             raise InvalidInputError(
                 "training on the CommonRoad car needs gradient='model' (it is not differentiable)"
             )

@@ -13,6 +13,7 @@
 
 from .commonroad import CommonRoadBatch, CommonRoadPlant
 from .model import FrenetBicycle, VehicleParams, zero_state
+from .multibody import MultiBodyBatch
 from .pacejka import NXP, NonlinearPlant, pacejka_lateral_force
 from .plant import PLANTS, ModelPlant, make_plant
 from .steady_state import SteadyStateResponse, effective_understeer_gradient, steady_state_response
@@ -24,6 +25,7 @@ __all__ = [
     "CommonRoadPlant",
     "FrenetBicycle",
     "ModelPlant",
+    "MultiBodyBatch",
     "NonlinearPlant",
     "SteadyStateResponse",
     "VehicleParams",

@@ -1,8 +1,11 @@
 """The plants the MPC drives, by name: the Pacejka plant, CommonRoad's car, or the MPC's own model.
 
 * :class:`~lmpcil.vehicle.pacejka.NonlinearPlant` (``"nonlinear"``) -- the Pacejka plant.
-* :class:`~lmpcil.vehicle.commonroad.CommonRoadPlant` (``"commonroad"``) -- the
-  demonstrator's multi-body car.
+* :class:`~lmpcil.vehicle.multibody.MultiBodyBatch` (``"commonroad"``) -- the
+  demonstrator's multi-body car, a whole batch compiled and integrated at once.
+* :class:`~lmpcil.vehicle.commonroad.CommonRoadBatch` (``"commonroad-reference"``) -- the same
+  car through CommonRoad's own Python function and SciPy, one car at a time (the reference the
+  batched car is tested against; about 10x slower).
 * :class:`ModelPlant` -- the MPC's own model as a simulator (ground-truth checks).
 """
 
@@ -18,6 +21,7 @@ from .model import (
     FrenetBicycle,
     VehicleParams,
 )
+from .multibody import MultiBodyBatch
 from .pacejka import NonlinearPlant
 
 
@@ -49,15 +53,19 @@ class ModelPlant:
         return self.model.lateral_acceleration(x)
 
 
-PLANTS = ("nonlinear", "commonroad")
+PLANTS = ("nonlinear", "commonroad", "commonroad-reference")
 
 
 def make_plant(name: str, track: Any, params: VehicleParams | None = None):
     """The batched plant called ``name``: ``"nonlinear"`` (:class:`NonlinearPlant`, Pacejka
-    tires, torch) or ``"commonroad"`` (:class:`CommonRoadBatch`, the demonstrator's car)."""
+    tires, torch), ``"commonroad"`` (:class:`MultiBodyBatch`, the demonstrator's car) or
+    ``"commonroad-reference"`` (:class:`CommonRoadBatch`, the same car through CommonRoad's
+    own function and SciPy)."""
     if name == "nonlinear":
         return NonlinearPlant(params or VehicleParams(), track)
     if name == "commonroad":
+        return MultiBodyBatch(track)
+    if name == "commonroad-reference":
         return CommonRoadBatch(track)
     raise InvalidInputError(f"unknown plant {name!r}; expected one of {PLANTS}")
 
