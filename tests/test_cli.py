@@ -121,7 +121,7 @@ def test_train_bc_bco_and_evaluate_on_the_commonroad_car(tmp_path):
     assert rc == 0
     metrics = json.loads((run / "metrics.json").read_text())
     assert {"human", "bc_bco", "bc_fit"} <= set(metrics)
-    assert metrics["bc_fit"]["held_out_loss"] > 0 and metrics["train_plant"] == "nonlinear"
+    assert metrics["bc_fit"]["held_out_loss"] > 0 and metrics["train_plant"] == "commonroad"
     out = tmp_path / "eval.json"
     assert (
         main(

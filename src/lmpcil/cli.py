@@ -61,6 +61,7 @@ def _cmd_demos_generate(args) -> int:
 
 _POLICY_KEY = {
     "d1-static": "mpc_bco",
+    "d1-indirect": "mpc_bco",
     "d2-indirect": "mpc_bco",
     "bco": "bco",
     "bc": "bc",
@@ -107,11 +108,11 @@ def _cmd_train(args) -> int:
     }
     if "bc" in res:
         metrics["bc_fit"] = res["bc"]
-    if "sl_state" in res:  # D2: the supervised starting point, evaluated the same way
+    if "sl_state" in res:  # the supervised starting point, evaluated the same way
         from .studies.training import make_policy
         from .vehicle import VehicleParams
 
-        sl_policy = make_policy("d2-indirect", track, ds.lane_width, VehicleParams())
+        sl_policy = make_policy(args.experiment, track, ds.lane_width, VehicleParams())
         sl_policy.head.load_state_dict(res["sl_state"])
         metrics["sl"], _ = evaluate(sl_policy, ds, val_laps, settings, track, with_laps=False)
         metrics["sl_loss_final"] = res["sl_loss"][-1]
@@ -244,7 +245,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("train", help="train an MPC-BCO or BCO policy on demonstrations")
     p.add_argument(
-        "--experiment", required=True, choices=["d1-static", "d2-indirect", "bco", "bc", "bc-bco"]
+        "--experiment",
+        required=True,
+        choices=["d1-static", "d1-indirect", "d2-indirect", "bco", "bc", "bc-bco"],
+        help="d1-indirect: D1's cost with dbar from an MLP of the curvature ahead (SL, then "
+        "MPC-BCO)",
     )
     p.add_argument("--data", default="data/demos", help="dataset dir, or a root with D1/ D2/")
     p.add_argument("--laps", default="1-2", help="training laps, e.g. 1-2")
@@ -254,11 +259,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true")
     p.add_argument(
         "--plant",
-        default="nonlinear",
-        choices=["nonlinear", "commonroad"],
-        help="closed-loop training plant (commonroad: the demonstrator's car, "
-        "forward only, gradient from the MPC model; 7.2 s per step here "
-        "against 0.49 s)",
+        default="commonroad",
+        choices=["commonroad", "nonlinear", "commonroad-reference"],
+        help="closed-loop training plant (default commonroad: the demonstrator's car, batched; "
+        "forward only, gradient from the MPC model; nonlinear: the Pacejka plant; "
+        "commonroad-reference: CommonRoad's own function, one car at a time, slow)",
     )
     p.add_argument(
         "--track", default=None, help="track JSON file of the demonstrations (default: shipped)"
@@ -273,9 +278,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="JSON file to write")
     p.add_argument(
         "--plant",
-        default="nonlinear",
-        choices=["nonlinear", "commonroad"],
-        help="evaluation plant (commonroad: the demonstrator's car)",
+        default="commonroad",
+        choices=["commonroad", "nonlinear", "commonroad-reference"],
+        help="evaluation plant (default commonroad: the demonstrator's car)",
     )
     p.add_argument(
         "--track", default=None, help="track JSON file of the demonstrations (default: shipped)"
@@ -291,9 +296,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--train-plant",
-        default="nonlinear",
-        choices=["nonlinear", "commonroad"],
-        help="closed-loop training plant (default: the Pacejka plant)",
+        default="commonroad",
+        choices=["commonroad", "nonlinear", "commonroad-reference"],
+        help="closed-loop training plant of every closed-loop policy (default: the "
+        "demonstrator's car; nonlinear: the Pacejka plant)",
     )
     p.add_argument(
         "--workers",

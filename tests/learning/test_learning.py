@@ -8,6 +8,7 @@ import torch
 from lmpcil import QPMPC, NonlinearPlant, Parametrization, VehicleParams, load_track
 from lmpcil.errors import InvalidInputError, UnknownOptionError
 from lmpcil.learning import (
+    ContextHead,
     IndirectHead,
     MLPPolicy,
     MPCPolicyNet,
@@ -53,6 +54,32 @@ def test_indirect_head_shape():
     head = IndirectHead()
     assert head(torch.zeros(4, 7, dtype=torch.float64))["dbar_N"].shape == (4,)
     assert sum(p.numel() for p in head.parameters()) == 7 * 50 + 50 + 50 * 50 + 50 + 50 + 1
+
+
+def test_context_head_keeps_dbar_in_the_lane_and_reaches_every_parameter():
+    """D1 with the road ahead: dbar from the curvature ahead, inside +-w/2; the gradient through
+    the MPC reaches the MLP and the static weights."""
+    head = ContextHead(4.5, seed=1)
+    assert head.values() == pytest.approx({"W_d": 1.0, "W_th": 1.0, "W_dd": 1.0}, abs=1e-12)
+    with torch.no_grad():
+        head.net[-1].bias.fill_(50.0)
+    chi = torch.linspace(-0.02, 0.02, 6, dtype=torch.float64).unsqueeze(-1).expand(6, 7)
+    assert float(head.target(chi).max()) <= 2.25 and float(head.target(chi).min()) > 2.2
+    with torch.no_grad():
+        head.net[-1].bias.fill_(0.0)
+    out = head(chi)
+    assert set(out) == {"W_d", "W_th", "W_dd", "dbar"} and all(
+        v.shape == (6,) for v in out.values()
+    )
+    mpc = QPMPC(TRACK, VEH, LaneKeepingConfig(lane_width=4.5))
+    pol = MPCPolicyNet(head, mpc, TRACK)
+    pol(_x0()).sum().backward()
+    assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in pol.parameters())
+    assert float(head.z.grad.abs().sum()) > 0 and float(head.net[0].weight.grad.abs().sum()) > 0
+    # the SL pretraining fits the curvature-dependent offset
+    target = 150.0 * chi[:, 0]  # up to 3 m: inside the lane only by the projection
+    hist = pretrain_indirect(ContextHead(4.5), chi, target.clamp(-2.0, 2.0), epochs=300)
+    assert hist[-1] < 0.05 * hist[0]
 
 
 def _policy():

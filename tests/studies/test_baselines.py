@@ -163,7 +163,7 @@ def test_reproduce_tables_on_both_plants_over_seeds(tmp_path, monkeypatch):
                 for k in METRIC_KEYS:
                     v = r["table2"][plant][pol][k]
                     assert set(v) == {"mean", "sd"} and np.isfinite(v["sd"])
-        assert r["seeds"] == [0, 1] and r["train_plant"] == "nonlinear"
+        assert r["seeds"] == [0, 1] and r["train_plant"] == "commonroad"
     report = (tmp_path / "REPORT.md").read_text()
     assert "Pacejka plant" in report and "two standard deviations" in report
     assert "CommonRoad multi-body car" in report and "BC + BCO" in report
@@ -186,8 +186,11 @@ def test_reproduce_on_ray_equals_in_process(tmp_path, monkeypatch):
 
     tiny = _tiny()
     monkeypatch.setattr(ex.ExperimentSettings, "quick", classmethod(lambda cls: tiny))
-    here = ex.reproduce(tmp_path / "a", quick=True, progress=False, lr_factors=(1.0, 2.0))
-    ray = ex.reproduce(tmp_path / "b", quick=True, progress=False, lr_factors=(1.0, 2.0), workers=2)
+    # the executor is under test, not the plant: the Pacejka plant keeps this test short (the
+    # tables test runs the default, the demonstrator's car)
+    kw = {"quick": True, "progress": False, "lr_factors": (1.0, 2.0), "train_plant": "nonlinear"}
+    here = ex.reproduce(tmp_path / "a", **kw)
+    ray = ex.reproduce(tmp_path / "b", workers=2, **kw)
     assert here["backend"] == "in-process" and ray["backend"].startswith("ray")
     for key in ("table1", "table2", "d2", "lr", "transient"):
         if key == "table1":

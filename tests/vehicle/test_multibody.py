@@ -163,3 +163,14 @@ def test_overrides_and_bad_input(track):
 def test_make_plant_names(track):
     assert isinstance(make_plant("commonroad", track), MultiBodyBatch)
     assert type(make_plant("commonroad-reference", track)).__name__ == "CommonRoadBatch"
+
+
+def test_a_wheel_at_standstill_fails_the_car_not_the_batch(track):
+    """A division by zero inside the forces (a wheel's speed along itself at zero) is a
+    non-finite state of that car, not an exception."""
+    car = MultiBodyBatch(track)
+    x = car.initial_state(_windows(1)[0][0][None].repeat(2, 1))
+    car._z[0, 3] = 1.0  # slow car
+    car._z[0, 5] = 2.0 * 1.0 / (0.5 * 1.423416)  # yaw rate: the inner rear wheel stands still
+    car.step(x, torch.zeros(2, 1))
+    assert car.failed == [0] and 1 not in car.failed

@@ -288,11 +288,11 @@ def load_lap(path: str | Path, dt: float = _DT) -> Lap:
 
 def dataset_dir(data: str | Path, experiment: str) -> Path:
     """The dataset directory for ``experiment``: ``data`` itself if it holds ``meta.json``, else
-    its ``D2/`` (for ``"d2-indirect"``) or ``D1/`` subdirectory (a root holding both)."""
+    its ``D2/`` (for an experiment named ``"d2-..."``) or ``D1/`` subdirectory (a root holding both)."""
     root = Path(data)
     if (root / "meta.json").exists():
         return root
-    sub = root / ("D2" if experiment == "d2-indirect" else "D1")
+    sub = root / ("D2" if experiment.startswith("d2") else "D1")
     if (sub / "meta.json").exists():
         return sub
     raise InvalidInputError(f"--data {data}: no meta.json there nor in {sub}")

@@ -1,6 +1,7 @@
 """Learning: policies with the MPC as their last layer, rollouts, MPC-BCO and the baselines.
 
-* :mod:`~lmpcil.learning.heads` -- parameter heads (:class:`StaticHead`, :class:`IndirectHead`),
+* :mod:`~lmpcil.learning.heads` -- parameter heads (:class:`StaticHead`, :class:`IndirectHead`,
+  :class:`ContextHead`),
   :class:`MPCPolicyNet` and the MLP baseline :class:`MLPPolicy`.
 * :mod:`~lmpcil.learning.rollout` -- closed-loop rollouts for backpropagation through time and
   the imitation loss.
@@ -12,7 +13,7 @@
 """
 
 from .bc import BCResult, fit_bc
-from .heads import IndirectHead, MLPPolicy, MPCPolicyNet, StaticHead, inverse_softplus
+from .heads import ContextHead, IndirectHead, MLPPolicy, MPCPolicyNet, StaticHead, inverse_softplus
 from .rollout import GRADIENT_MODES, imitation_loss, rollout
 from .simulate import BaselineController, MPCPolicy, Trajectory, closed_loop, lap_steps
 from .trainer import TrainConfig, Trainer, TrainHistory, pretrain_indirect
@@ -21,6 +22,7 @@ __all__ = [
     "GRADIENT_MODES",
     "BCResult",
     "BaselineController",
+    "ContextHead",
     "IndirectHead",
     "MLPPolicy",
     "MPCPolicy",

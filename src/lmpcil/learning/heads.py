@@ -2,7 +2,8 @@
 
 * :class:`StaticHead` (the paper's projections: weights through softplus, offset
   ``(w/2) tanh(z)``) and :class:`IndirectHead` (an MLP from the 7 look-ahead curvatures to the
-  terminal target ``dbar_N``).
+  terminal target ``dbar_N``), and :class:`ContextHead` (D1's cost with the road ahead: static
+  weights and the offset reference ``dbar`` from an MLP of the look-ahead curvatures).
 * :class:`MPCPolicyNet`: the MPC as the last layer, the context ``chi_t`` (curvature ahead)
   not differentiated; :class:`MLPPolicy`: the baseline (no MPC, no constraints).
 """
@@ -100,6 +101,55 @@ class IndirectHead(nn.Module):
         return {"dbar_N": self.target(context)}
 
 
+class ContextHead(nn.Module):
+    """D1's cost with the road ahead: ``dbar = (w/2) tanh(g(chi))`` and static weights.
+
+    ``g`` is an MLP 7 -> ``hidden`` -> ``hidden`` -> 1 (ReLU) of the curvatures 0-30 m ahead
+    every 5 m (D2's context, scaled by ``kappa_scale``); the weights ``W_d, W_th, W_dd`` are
+    :class:`StaticHead`'s (``softplus``, initial ``init_weights``). The reference stays inside
+    the lane by the same projection as the static ``dbar``, so the controller can cut a curve
+    and never aim off the road.
+    """
+
+    names = ("W_d", "W_th", "W_dd", "dbar")
+
+    def __init__(
+        self,
+        lane_width: float,
+        hidden: int = 32,
+        kappa_scale: float = 100.0,
+        init_weights: tuple[float, float, float] = (1.0, 1.0, 1.0),
+        seed: int = 0,
+    ):
+        super().__init__()
+        torch.manual_seed(seed)
+        self.net = _mlp((7, hidden, hidden, 1))
+        self.kappa_scale = kappa_scale
+        self.half_width = lane_width / 2.0
+        self.z = nn.Parameter(
+            torch.tensor([inverse_softplus(float(w)) for w in init_weights], dtype=DTYPE)
+        )
+
+    def target(self, context: torch.Tensor) -> torch.Tensor:
+        """``dbar`` [m], shape ``(B,)``."""
+        return self.half_width * torch.tanh(self.net(context * self.kappa_scale).squeeze(-1))
+
+    def values(self) -> dict[str, float]:
+        """The static weights as floats (``dbar`` depends on the road ahead)."""
+        w = torch.nn.functional.softplus(self.z).detach()
+        return {"W_d": float(w[0]), "W_th": float(w[1]), "W_dd": float(w[2])}
+
+    def forward(self, context: torch.Tensor) -> dict[str, torch.Tensor]:
+        batch = context.shape[0]
+        w = torch.nn.functional.softplus(self.z)
+        return {
+            "W_d": w[0].expand(batch),
+            "W_th": w[1].expand(batch),
+            "W_dd": w[2].expand(batch),
+            "dbar": self.target(context),
+        }
+
+
 class MPCPolicyNet(nn.Module):
     """``u = MPC(x, head(chi(x)))`` with ``chi`` the look-ahead curvature (not differentiated)."""
 
@@ -157,6 +207,7 @@ class MLPPolicy(nn.Module):
 
 
 __all__ = [
+    "ContextHead",
     "IndirectHead",
     "MLPPolicy",
     "MPCPolicyNet",

@@ -162,6 +162,7 @@ class Track:
         self._build_table()
         self._build_lookup()
         self._cache: dict[torch.device, dict[str, torch.Tensor]] = {}
+        self._np_cache: dict[str, np.ndarray] = {}
 
     # ---- construction helpers --------------------------------------------------------------
     def _build_table(self) -> None:
@@ -630,6 +631,66 @@ class Track:
             psi_t = self._input(psi, "psi")
             th = torch.remainder(psi_t - pr + math.pi, 2.0 * math.pi) - math.pi
         return s, d, th
+
+    def track_frenet(
+        self, x: np.ndarray, y: np.ndarray, psi: np.ndarray, s_guess: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`to_frenet` of float64 NumPy arrays ``(B,)`` near a previous arc length
+        ``s_guess``, without autograd: the simulators' tracking projection (the same search,
+        Newton steps and formulas, about 10x fewer operations' overhead). Agrees with
+        :meth:`to_frenet` to round-off (tested). On an open road a guess beyond an end goes to
+        :meth:`to_frenet` (the continuation arcs live there)."""
+        x, y, psi, g = (np.asarray(v, dtype=np.float64).reshape(-1) for v in (x, y, psi, s_guess))
+        if not self.closed and bool(np.any((g < 0.0) | (g > self._length))):
+            s, d, th = self.to_frenet(x, y, psi, s_guess=g)
+            assert th is not None
+            return s.detach().numpy(), d.detach().numpy(), th.detach().numpy()
+        T = self._np_tables()
+        n_tab = T["cx"].size
+        gm = np.remainder(g, self._length) if self.closed else np.clip(g, 0.0, self._length)
+        j0 = np.searchsorted(T["cs"], gm, side="right") - 1
+        w = int(math.ceil(_SEARCH_WINDOW / (_TABLE_STEP * _SEARCH_STRIDE)))
+        cand = j0[:, None] + np.arange(-w, w + 1)
+        cand = np.remainder(cand, n_tab) if self.closed else np.clip(cand, 0, n_tab - 1)
+        ex, ey = x[:, None] - T["cx"][cand], y[:, None] - T["cy"][cand]
+        best = cand[np.arange(cand.shape[0]), np.argmin(ex * ex + ey * ey, axis=1)]
+        sk = T["cs"][best]
+        for _ in range(_NEWTON_ITERS + 1):
+            xc, yc, pr = self._np_centerline(sk, T)
+            c, sn = np.cos(pr), np.sin(pr)
+            fx, fy = x - xc, y - yc
+            k = self.curvature_table.numpy(sk)[0]
+            sk = sk + (fx * c + fy * sn) / (1.0 - k * (-fx * sn + fy * c))
+        if not self.closed and bool(np.any((sk < 0.0) | (sk > self._length))):
+            s, d, th = self.to_frenet(x, y, psi, s_guess=g)  # past an end: the arcs beyond it
+            assert th is not None
+            return s.detach().numpy(), d.detach().numpy(), th.detach().numpy()
+        if self.closed:
+            sk = np.remainder(sk, self._length)
+        xc, yc, pr = self._np_centerline(sk, T)
+        d = -(x - xc) * np.sin(pr) + (y - yc) * np.cos(pr)
+        th = np.remainder(psi - pr + math.pi, 2.0 * math.pi) - math.pi
+        return sk, d, th
+
+    def _np_tables(self) -> dict[str, np.ndarray]:
+        T = self._np_cache
+        if not T:
+            for k, v in self._tensors(torch.device("cpu")).items():
+                T[k] = v.numpy()
+        return T
+
+    def _np_centerline(self, s: np.ndarray, T: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`_table_centerline` in NumPy, for ``s`` on the table (``[0, L]``)."""
+        sm = np.remainder(s, self._length) if self.closed else np.clip(s, 0.0, self._length)
+        j = np.clip(np.searchsorted(T["ts"], sm, side="right") - 1, 0, T["tseg"].size - 1)
+        h = sm - T["ts"][j]
+        c0, c1, c2 = T["tc0"][j], T["tc1"][j], T["tc2"][j]
+        v = (0.5 * h)[:, None] * (1.0 + T["gl_x"])
+        ph = c0[:, None] + v * (c1[:, None] + c2[:, None] * v)
+        xs = T["tx"][j] + 0.5 * h * (np.cos(ph) * T["gl_w"]).sum(-1)
+        ys = T["ty"][j] + 0.5 * h * (np.sin(ph) * T["gl_w"]).sum(-1)
+        laps = np.floor(s / self._length) if self.closed else 0.0
+        return xs, ys, c0 + h * (c1 + c2 * h) + laps * self._heading_total
 
     def _newton_step(self, s: torch.Tensor, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
         xc, yc, pr = self.centerline(s)

@@ -29,11 +29,14 @@ _NAMES = {
     "bco": "BCO (random start)",
     "mpc_bco": "MPC-BCO",
     "sl": "SL",
+    "sl_context": "context SL",
+    "mpc_bco_context": "context MPC-BCO",
 }
 
 
 _PLANT_NAMES = {
     "commonroad": "CommonRoad multi-body car (the demonstrator's)",
+    "commonroad-reference": "CommonRoad multi-body car (CommonRoad's own function, SciPy)",
     "nonlinear": "Pacejka plant",
 }
 
@@ -93,6 +96,33 @@ def report_markdown(results: dict) -> str:
                 lines.append(table_row(k, *(fmt(rows[c][k]) for c in cols)))
     lines += [
         "",
+        "Context MPC-BCO (`d1-indirect`): D1's cost with the offset reference "
+        "`dbar = (w/2) tanh(g(chi))` from an MLP of the curvature ahead (D2's context) and "
+        "static weights, pretrained by SL on the mean demonstrated offset over the next 2 s "
+        "(context SL), then refined by MPC-BCO. Its learned weights: "
+        + ", ".join(f"{k} {fmt(v)}" for k, v in results.get("learned_context", {}).items())
+        + ".",
+    ]
+    if results.get("verdicts"):
+        lines += [
+            "",
+            "## Win, tie or lose against the baselines (D1, test lap)",
+            "",
+            "Lower is better for every metric; a win or a loss only where |difference of "
+            "means| > 2 sqrt(sd_a^2 + sd_b^2) over the seeds, else a tie "
+            "(`-`: one seed, no spread to judge by).",
+            "",
+            "| plant | policy | against | metric | policy's value | other's value | verdict |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for v in results["verdicts"]:
+            lines.append(
+                f"| {v['plant']} | {_NAMES[v['policy']]} | {_NAMES[v['other']]} | "
+                f"{v['metric']} | {fmt(v['value'])} | {fmt(v['other_value'])} | "
+                f"**{v['verdict']}** |"
+            )
+    lines += [
+        "",
         "## Baselines and learning rates",
         "",
         "BC: the 2 x 32 MLP fitted to the demonstrated steering rates (state and "
@@ -145,18 +175,19 @@ def report_markdown(results: dict) -> str:
             "",
             "## Differences beyond two standard deviations",
             "",
-            "MPC-BCO against each other policy where |difference of means| > 2 sqrt(sd_a^2 "
-            "+ sd_b^2) over the seeds:",
+            "Each MPC-BCO policy against each other policy where |difference of means| > "
+            "2 sqrt(sd_a^2 + sd_b^2) over the seeds:",
             "",
         ]
         if sig:
             lines += [
-                "| table | plant | metric | MPC-BCO | other | other's value |",
-                "|---|---|---|---|---|---|",
+                "| table | plant | metric | policy | its value | other | other's value |",
+                "|---|---|---|---|---|---|---|",
             ]
             for r in sig:
                 lines.append(
                     f"| {r['table']} | {r['plant']} | {r['metric']} | "
+                    f"{_NAMES[r.get('policy', 'mpc_bco')]} | "
                     f"{r['mpc_bco']:.4g} | {_NAMES[r['other']]} | "
                     f"{r['other_value']:.4g} |"
                 )

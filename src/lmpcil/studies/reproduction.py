@@ -17,7 +17,7 @@ from .._io import write_json, write_text
 from ..errors import InvalidInputError
 from ..mpc import WarmStart
 from ..paper import DT
-from ..vehicle import PLANTS, NonlinearPlant, VehicleParams
+from ..vehicle import NonlinearPlant, VehicleParams, make_plant
 from .evaluation import _human_ay, _sample_windows, closed_loop_eval, evaluate, lap_trajectories
 from .report import _display_path, report_markdown
 from .runs import plot_loss
@@ -29,7 +29,7 @@ from .settings import (
     ExperimentSettings,
     select_laps,
 )
-from .training import LR_FACTORS, make_policy, supervised_pretrain, train_experiment
+from .training import LR_FACTORS, SL_TARGET, make_policy, supervised_pretrain, train_experiment
 
 # ------------------------------------------------------------------------------ reproduce
 #: Laps of :func:`reproduce`: training pairs, the validation lap (epoch selection and the
@@ -44,7 +44,13 @@ REPRO_RUNS = {
     "bc": ("bc", "D1"),
     "bc_bco": ("bc-bco", "D1"),
     "d2_mpc_bco": ("d2-indirect", "D2"),
+    "mpc_bco_context": ("d1-indirect", "D1"),
 }
+#: The plants every policy of :func:`reproduce` is evaluated on: the demonstrator's car (its
+#: batched integration) and the Pacejka plant.
+EVAL_PLANTS = ("commonroad", "nonlinear")
+#: The runs that start from a supervised (SL) pretraining, and the key of that start.
+SL_STARTS = {"d2_mpc_bco": "sl", "mpc_bco_context": "sl_context"}
 
 
 @dataclass(frozen=True)
@@ -132,11 +138,14 @@ def _transient_task(root: _Source, state: dict, settings: ExperimentSettings) ->
     )
 
 
-def _sl_start(root: _Source, settings: ExperimentSettings) -> tuple[dict, list[float]]:
-    """D2's supervised starting point (state dict, loss history)."""
-    track, d2 = _load(root, "D2")
-    policy = make_policy("d2-indirect", track, d2.lane_width, VehicleParams(), settings.seed)
-    loss = supervised_pretrain(policy.head, select_laps(d2, TRAIN_PAIRS[0]), settings, track)
+def _sl_start(root: _Source, settings: ExperimentSettings, key: str) -> tuple[dict, list[float]]:
+    """The supervised starting point of run ``key`` (state dict, loss history)."""
+    kind, name = REPRO_RUNS[key]
+    track, ds = _load(root, name)
+    policy = make_policy(kind, track, ds.lane_width, VehicleParams(), settings.seed)
+    loss = supervised_pretrain(
+        policy.head, select_laps(ds, TRAIN_PAIRS[0]), settings, track, SL_TARGET[kind]
+    )
     return {k: v.detach().clone() for k, v in policy.state_dict().items()}, loss
 
 
@@ -162,15 +171,15 @@ def _run_all(
         return ex.map(calls, on_result=(lambda i, r: bar.update(1)) if bar is not None else None)
 
     sts = {s: replace(settings, seed=s) for s in seeds}
-    sl = {s: _sl_start(root, sts[s]) for s in seeds}
+    sl = {s: {k: _sl_start(root, sts[s], k) for k in SL_STARTS} for s in seeds}
     first, pair = seeds[0], TRAIN_PAIRS[0]
     runs: dict[int, dict] = {s: {} for s in seeds}
     table1: dict[int, dict] = {s: {} for s in seeds}
     lrs: dict = {}
 
     def call(key, s, lr, p=pair, **kw):
-        if key == "d2_mpc_bco":
-            kw["init_state"] = sl[s][0]
+        if key in SL_STARTS:
+            kw["init_state"] = sl[s][key][0]
         return (_train_task, (key, root, p, sts[s], lr), kw)
 
     def choose(key, results):
@@ -181,7 +190,7 @@ def _run_all(
         }
         runs[first][key] = best
 
-    keys = ("mpc_bco", "bco", "bc", "d2_mpc_bco")
+    keys = ("mpc_bco", "bco", "bc", "d2_mpc_bco", "mpc_bco_context")
     base = {k: settings.base_lr(REPRO_RUNS[k][0]) for k in REPRO_RUNS}
     res = run([call(k, first, base[k] * f) for k in keys for f in lr_factors])
     for j, k in enumerate(keys):
@@ -209,10 +218,14 @@ def _run_all(
     calls = []
     where_eval: list[tuple[int, str | None, str]] = []
     for s in seeds:
-        for plant in PLANTS:
-            for k in ("bc", "bc_bco", "bco", "mpc_bco", "d2_mpc_bco", "sl"):
-                kind, name = REPRO_RUNS.get(k, ("d2-indirect", "D2"))
-                state = sl[s][0] if k == "sl" else runs[s][k]["state"]
+        for plant in EVAL_PLANTS:
+            for k in (*REPRO_RUNS, *SL_STARTS.values()):
+                if k in REPRO_RUNS:
+                    (kind, name), state = REPRO_RUNS[k], runs[s][k]["state"]
+                else:
+                    run_key = next(r for r, v in SL_STARTS.items() if v == k)
+                    kind, name = REPRO_RUNS[run_key]
+                    state = sl[s][run_key][0]
                 calls.append((_eval_task, (kind, name, root, state, sts[s], plant), {}))
                 where_eval.append((s, plant, k))
         calls.append((_transient_task, (root, runs[s]["mpc_bco"]["state"], sts[s]), {}))
@@ -225,13 +238,13 @@ def _run_all(
     per_seed = []
     for s in seeds:
         table2, d2_tab = {}, {}
-        for plant in PLANTS:
-            row = {k: evals[(s, plant, k)][0] for k in ("bc", "bc_bco", "bco", "mpc_bco")}
+        for plant in EVAL_PLANTS:
+            row = {k: evals[(s, plant, k)][0] for k in D1_POLICIES if k != "human"}
             table2[plant] = {"human": evals[(s, plant, "mpc_bco")][1], **row}
             sl_m, d2_human = evals[(s, plant, "sl")]
             d2_tab[plant] = {
                 "human": d2_human,
-                "sl": {**sl_m, "sl_loss_final": sl[s][1][-1]},
+                "sl": {**sl_m, "sl_loss_final": sl[s]["d2_mpc_bco"][1][-1]},
                 "mpc_bco": evals[(s, plant, "d2_mpc_bco")][0],
             }
         hist = runs[s]["d2_mpc_bco"]["history"]["val_loss"]
@@ -259,17 +272,23 @@ def _run_all(
                 },
                 "histories": {
                     "d1 MPC-BCO": runs[s]["mpc_bco"]["history"]["val_loss"],
+                    "d1 context MPC-BCO after SL": runs[s]["mpc_bco_context"]["history"][
+                        "val_loss"
+                    ],
                     "BCO": runs[s]["bco"]["history"]["val_loss"],
                     "BC + BCO": runs[s]["bc_bco"]["history"]["val_loss"],
                     "d2 MPC-BCO after SL": hist,
                 },
                 "seconds_per_step": {
-                    k: runs[s][k]["seconds_per_step"] for k in ("mpc_bco", "bco", "bc_bco")
+                    k: runs[s][k]["seconds_per_step"]
+                    for k in ("mpc_bco", "mpc_bco_context", "bco", "bc_bco", "d2_mpc_bco")
                 },
+                "learned_context": runs[s]["mpc_bco_context"]["learned"],
             }
         )
     states = {k: runs[first][k]["state"] for k in REPRO_RUNS}
-    states["sl"] = sl[first][0]
+    for run_key, sl_key in SL_STARTS.items():
+        states[sl_key] = sl[first][run_key][0]
     return {"lrs": lrs, "states": states}, per_seed
 
 
@@ -364,33 +383,85 @@ def _mean_sd(v) -> tuple[float, float]:
     return float(v), 0.0
 
 
+def _compare(a, b) -> tuple[float, float, float, float]:
+    ma, sa = _mean_sd(a)
+    mb, sb = _mean_sd(b)
+    return ma, mb, ma - mb, math.sqrt(sa**2 + sb**2)
+
+
 def significant_differences(results: dict) -> list[dict]:
-    """MPC-BCO against each other policy, per plant and metric, where the difference of the
-    means exceeds twice the standard deviation of that difference,
-    ``|m_a - m_b| > 2 sqrt(sd_a^2 + sd_b^2)`` (needs several seeds)."""
+    """Each MPC-BCO policy (D1's static and context ones, D2's) against each other policy, per
+    plant and metric, where the difference of the means exceeds twice the standard deviation
+    of that difference, ``|m_a - m_b| > 2 sqrt(sd_a^2 + sd_b^2)`` (needs several seeds)."""
     out = []
-    for table, others in (("table2", ("bc", "bc_bco", "bco", "human")), ("d2", ("sl", "human"))):
+    pairs = (
+        ("table2", "mpc_bco", ("bc", "bc_bco", "bco", "human")),
+        ("table2", "mpc_bco_context", ("bc", "bc_bco", "mpc_bco", "sl_context", "human")),
+        ("d2", "mpc_bco", ("sl", "human")),
+    )
+    for table, policy, others in pairs:
         for plant, rows in results[table].items():
+            if policy not in rows:
+                continue
             for other in others:
+                if other not in rows:
+                    continue
                 for k in METRIC_KEYS:
-                    if k not in rows["mpc_bco"] or k not in rows[other]:
+                    if k not in rows[policy] or k not in rows[other]:
                         continue
-                    ma, sa = _mean_sd(rows["mpc_bco"][k])
-                    mb, sb = _mean_sd(rows[other][k])
-                    sd = math.sqrt(sa**2 + sb**2)
-                    if sd > 0 and abs(ma - mb) > 2 * sd:
+                    ma, mb, diff, sd = _compare(rows[policy][k], rows[other][k])
+                    if sd > 0 and abs(diff) > 2 * sd:
                         out.append(
                             {
                                 "table": table,
                                 "plant": plant,
                                 "metric": k,
+                                "policy": policy,
                                 "mpc_bco": ma,
                                 "other": other,
                                 "other_value": mb,
-                                "difference": ma - mb,
+                                "difference": diff,
                                 "sd_of_difference": sd,
                             }
                         )
+    return out
+
+
+#: The metrics of the win/tie/lose verdicts (lower is better for each).
+VERDICT_METRICS = ("imitation_sq", "safety_violations", "comfort")
+
+
+def verdicts(results: dict) -> list[dict]:
+    """Win, tie or lose of D1's MPC-BCO policies (static, context) against BC and BC + BCO,
+    per plant and metric of :data:`VERDICT_METRICS` (lower is better), by the rule of
+    :func:`significant_differences`: a win or a loss only where the difference of the means
+    exceeds twice its standard deviation; ``"-"`` with one seed (no spread to judge by)."""
+    out = []
+    for plant, rows in results["table2"].items():
+        for policy in ("mpc_bco", "mpc_bco_context"):
+            for other in ("bc", "bc_bco"):
+                if policy not in rows or other not in rows:
+                    continue
+                for k in VERDICT_METRICS:
+                    ma, mb, diff, sd = _compare(rows[policy][k], rows[other][k])
+                    if sd == 0:
+                        verdict = "tie" if diff == 0 and isinstance(rows[policy][k], dict) else "-"
+                    elif abs(diff) > 2 * sd:
+                        verdict = "win" if diff < 0 else "lose"
+                    else:
+                        verdict = "tie"
+                    out.append(
+                        {
+                            "plant": plant,
+                            "policy": policy,
+                            "other": other,
+                            "metric": k,
+                            "value": ma,
+                            "other_value": mb,
+                            "sd_of_difference": sd,
+                            "verdict": verdict,
+                        }
+                    )
     return out
 
 
@@ -400,7 +471,7 @@ def reproduce(
     quick: bool = False,
     progress: bool = True,
     seeds: int | None = None,
-    train_plant: str = "nonlinear",
+    train_plant: str = "commonroad",
     lr_factors=LR_FACTORS,
     workers: int = 1,
     address: str | None = None,
@@ -463,6 +534,7 @@ def reproduce(
                     "transient",
                     "d2_training",
                     "seconds_per_step",
+                    "learned_context",
                 )
             }
             for r in per_seed
@@ -484,6 +556,7 @@ def reproduce(
         "per_seed": [{k: r[k] for k in ("seed", "table2", "d2")} for r in per_seed],
     }
     results["significant"] = significant_differences(results) if seeds > 1 else []
+    results["verdicts"] = verdicts(results)
     states = shared["states"]
     policies = {
         k: _policy_from(
@@ -491,26 +564,37 @@ def reproduce(
         )
         for k in REPRO_RUNS
     }
-    policies["sl"] = _policy_from("d2-indirect", states["sl"], track, d2, seed_list[0])
-    _reproduce_figures(out, per_seed[0]["histories"], policies, d1, d2, track)
+    for run_key, sl_key in SL_STARTS.items():
+        kind, name = REPRO_RUNS[run_key]
+        ds = d1 if name == "D1" else d2
+        policies[sl_key] = _policy_from(kind, states[sl_key], track, ds, seed_list[0])
+    _reproduce_figures(out, per_seed[0]["histories"], policies, d1, d2, track, train_plant)
     results["wall_s"] = time.perf_counter() - t_all
     write_json(out / "results.json", results)
     write_text(out / "REPORT.md", report_markdown(results))
     return results
 
 
-def _reproduce_figures(out: Path, histories: dict, policies: dict, d1, d2, track) -> None:
+def _reproduce_figures(
+    out: Path, histories: dict, policies: dict, d1, d2, track, plant: str
+) -> None:
+    """The loss curves and the test laps of D1 and D2, driven on ``plant`` (the training
+    plant)."""
     from ..plots import plot_lap, save_figure
+
+    where = "demonstrator's car" if plant.startswith("commonroad") else "Pacejka plant"
 
     save_figure(plot_loss(histories), out / "loss.png")
 
     def lap_runs(dataset, named):
         lap = select_laps(dataset, [TEST_LAPS[0]])[0]
-        return lap, lap_trajectories(named, lap, track, dataset.lane_width)
+        car = make_plant(plant, track)
+        return lap, lap_trajectories(named, lap, track, dataset.lane_width, plant=car)
 
     lap, runs = lap_runs(d2, (("SL", policies["sl"]), ("MPC-BCO", policies["d2_mpc_bco"])))
     save_figure(
-        plot_lap(runs, track, d2.lane_width, title=f"D2, lap {lap.number}"), out / "d2_lap.png"
+        plot_lap(runs, track, d2.lane_width, title=f"D2, lap {lap.number} ({where})"),
+        out / "d2_lap.png",
     )
     before = make_policy("d1-static", track, d1.lane_width, VehicleParams())
     lap, runs = lap_runs(
@@ -518,13 +602,14 @@ def _reproduce_figures(out: Path, histories: dict, policies: dict, d1, d2, track
         (
             ("before imitation", before),
             ("MPC-BCO", policies["mpc_bco"]),
+            ("context MPC-BCO", policies["mpc_bco_context"]),
             ("BC", policies["bc"]),
             ("BC + BCO", policies["bc_bco"]),
             ("BCO", policies["bco"]),
         ),
     )
     save_figure(
-        plot_lap(runs, track, d1.lane_width, title=f"D1, lap {lap.number} (Pacejka plant)"),
+        plot_lap(runs, track, d1.lane_width, title=f"D1, lap {lap.number} ({where})"),
         out / "d1_lap.png",
     )
 
@@ -540,4 +625,5 @@ __all__ = [
     "reproduce",
     "significant_differences",
     "transient_study",
+    "verdicts",
 ]

@@ -9,7 +9,7 @@ from ..paper import D1_FIXED, D1_LEARNABLE, D2_FIXED, D2_LEARNABLE
 from ..problems.lane_keeping import LaneKeepingParametrization
 from ..vehicle import PLANTS
 
-EXPERIMENTS = ("d1-static", "d2-indirect", "bco", "bc", "bc-bco")
+EXPERIMENTS = ("d1-static", "d1-indirect", "d2-indirect", "bco", "bc", "bc-bco")
 
 
 D1_PARAMS = LaneKeepingParametrization(learnable=D1_LEARNABLE, fixed=dict(D1_FIXED))
@@ -38,7 +38,7 @@ class ExperimentSettings:
     eval_laps: bool = True
     lr_bc: float = 3e-3
     bc_epochs: int = 1500
-    train_plant: str = "nonlinear"
+    train_plant: str = "commonroad"
 
     def __post_init__(self) -> None:
         if self.train_plant not in PLANTS:
@@ -67,7 +67,7 @@ class ExperimentSettings:
         """The learning rate of ``kind`` before any search (BC: its supervised rate)."""
         if kind == "bc":
             return self.lr_bc
-        return self.lr_mlp if kind in ("bco", "bc-bco", "d2-indirect") else self.lr
+        return self.lr_mlp if kind in ("bco", "bc-bco", "d2-indirect", "d1-indirect") else self.lr
 
 
 def parse_laps(text: str) -> list[int]:
@@ -99,7 +99,7 @@ def select_laps(dataset, numbers: list[int]):
 
 
 #: The policies of the reproduction's tables, per dataset, and the metrics they report.
-D1_POLICIES = ("human", "bc", "bc_bco", "bco", "mpc_bco")
+D1_POLICIES = ("human", "bc", "bc_bco", "bco", "mpc_bco", "sl_context", "mpc_bco_context")
 D2_POLICIES = ("human", "sl", "mpc_bco")
 
 METRIC_KEYS = (

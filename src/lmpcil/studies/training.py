@@ -11,6 +11,7 @@ import torch
 
 from ..errors import UnknownOptionError
 from ..learning import (
+    ContextHead,
     IndirectHead,
     MLPPolicy,
     MPCPolicyNet,
@@ -31,6 +32,9 @@ def make_policy(kind: str, track, lane_width: float, vehicle: VehicleParams, see
     if kind == "d1-static":
         mpc = QPMPC(track, vehicle, LaneKeepingConfig(lane_width=lane_width), D1_PARAMS)
         return MPCPolicyNet(StaticHead(lane_width), mpc, track)
+    if kind == "d1-indirect":
+        mpc = QPMPC(track, vehicle, LaneKeepingConfig(lane_width=lane_width), D1_PARAMS)
+        return MPCPolicyNet(ContextHead(lane_width, seed=seed), mpc, track)
     if kind == "d2-indirect":
         mpc = QPMPC(track, vehicle, LaneKeepingConfig(lane_width=lane_width), D2_PARAMS)
         return MPCPolicyNet(IndirectHead(seed=seed), mpc, track)
@@ -82,8 +86,8 @@ def train_experiment(
     policy = policy or make_policy(kind, track, w, vehicle, settings.seed)
     lr = settings.base_lr(kind) if lr is None else float(lr)
     out: dict = {"kind": kind, "lr": lr, "train_plant": settings.train_plant}
-    if kind == "d2-indirect" and settings.sl_epochs > 0 and pretrain:
-        out["sl_loss"] = supervised_pretrain(policy.head, tr, settings, track)
+    if kind in INDIRECT and settings.sl_epochs > 0 and pretrain:
+        out["sl_loss"] = supervised_pretrain(policy.head, tr, settings, track, SL_TARGET[kind])
         out["sl_state"] = {k: v.clone() for k, v in policy.head.state_dict().items()}
     if kind in ("bc", "bc-bco") and pretrain:
         first = lr if kind == "bc" else (settings.lr_bc if bc_lr is None else float(bc_lr))
@@ -132,17 +136,38 @@ def train_experiment(
 LR_FACTORS = (1 / 3, 1.0, 3.0)
 
 
-def supervised_pretrain(head: IndirectHead, laps, settings: ExperimentSettings, track):
-    """SL of the indirect controller on 2 s windows (input: curvature ahead at the start,
-    target: ``d`` at the end); returns the loss history."""
+#: The experiments whose head is pretrained by SL, and what its target is: ``"end"``, the
+#: demonstrated ``d`` 2 s ahead (D2's terminal target ``dbar_N``), or ``"mean"``, its mean over
+#: the next 2 s (D1's reference ``dbar``, tracked at every stage of the horizon).
+SL_TARGET = {"d2-indirect": "end", "d1-indirect": "mean"}
+INDIRECT = tuple(SL_TARGET)
+
+
+def supervised_pretrain(
+    head: IndirectHead | ContextHead,
+    laps,
+    settings: ExperimentSettings,
+    track,
+    target: str = "end",
+):
+    """SL of an indirect controller on 2 s windows (input: curvature ahead at the start;
+    target: ``d`` at the end, ``target="end"``, or its mean over the window after the start,
+    ``"mean"``); returns the loss history."""
+    if target not in ("end", "mean"):
+        raise UnknownOptionError(f"unknown SL target {target!r}; expected 'end' or 'mean'")
     _, _, items = _windows(laps, replace(settings, window_s=2.0), track, stride_s=0.5)
     chi = torch.stack([it["kappa_ahead"][0] for it in items])
-    target = torch.stack([it["d"][-1] for it in items])
-    return pretrain_indirect(head, chi, target, epochs=settings.sl_epochs, seed=settings.seed)
+    if target == "end":
+        target_d = torch.stack([it["d"][-1] for it in items])
+    else:
+        target_d = torch.stack([it["d"][1:].mean() for it in items])
+    return pretrain_indirect(head, chi, target_d, epochs=settings.sl_epochs, seed=settings.seed)
 
 
 __all__ = [
+    "INDIRECT",
     "LR_FACTORS",
+    "SL_TARGET",
     "make_policy",
     "supervised_pretrain",
     "train_experiment",

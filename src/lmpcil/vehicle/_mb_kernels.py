@@ -14,7 +14,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _sgn(v):
     if v > 0.0:
         return 1.0
@@ -23,13 +23,13 @@ def _sgn(v):
     return 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _cos_atan(v):
     # cos(atan(v)), exactly (atan's range is (-pi/2, pi/2), where the cosine is positive)
     return 1.0 / math.sqrt(1.0 + v * v)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def rhs(z, u_steer, q, f, w):
     # w: scratch of 18 (wheel forces x, y, z, suspension forces, joint forces)
     m = q[0]
@@ -356,7 +356,7 @@ _E = np.array(
 )
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def integrate(z, u_steer, q, span, rtol, atol, h, max_steps):
     """Advance ``z`` in place over ``span`` seconds; returns (status, next step, steps).
 
@@ -413,7 +413,7 @@ def integrate(z, u_steer, q, span, rtol, atol, h, max_steps):
     return 0, h, steps
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def step_batch(zb, ub, active, q, span, rtol, atol, hb, max_steps, status, steps):
     for b in range(zb.shape[0]):
         if not active[b]:
@@ -426,7 +426,7 @@ def step_batch(zb, ub, active, q, span, rtol, atol, hb, max_steps, status, steps
             active[b] = False
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def rhs_batch(zb, ub, q, out):
     w = np.empty(18)
     for b in range(zb.shape[0]):

@@ -218,14 +218,18 @@ class MultiBodyBatch:
 
     def _read(self, previous: torch.Tensor | None) -> torch.Tensor:
         z = self._z
-        s, d, th = self.track.to_frenet(
-            torch.as_tensor(z[:, _X]),
-            torch.as_tensor(z[:, _Y]),
-            torch.as_tensor(z[:, _PSI]),
-            s_guess=torch.as_tensor(self._s_guess),
-        )
-        s = s.detach().numpy().astype(np.float64)
-        th = np.arctan2(np.sin(th.detach().numpy()), np.cos(th.detach().numpy()))
+        project = getattr(self.track, "track_frenet", None)
+        if project is not None:
+            s, d, th = project(z[:, _X], z[:, _Y], z[:, _PSI], self._s_guess)
+        else:  # any road with to_frenet
+            st, dt_, tht = self.track.to_frenet(
+                torch.as_tensor(z[:, _X]),
+                torch.as_tensor(z[:, _Y]),
+                torch.as_tensor(z[:, _PSI]),
+                s_guess=torch.as_tensor(self._s_guess),
+            )
+            s, d, th = (v.detach().numpy().astype(np.float64) for v in (st, dt_, tht))
+        th = np.arctan2(np.sin(th), np.cos(th))
         self._s_guess = s.copy()
         if getattr(self.track, "closed", True):
             length = float(self.track.length)
@@ -234,9 +238,7 @@ class MultiBodyBatch:
             s_unwrapped = self._s + ds
         else:
             s_unwrapped = s
-        out = np.stack(
-            [z[:, _VY], z[:, _R], s_unwrapped, d.detach().numpy(), th, z[:, _DELTA]], axis=1
-        )
+        out = np.stack([z[:, _VY], z[:, _R], s_unwrapped, d, th, z[:, _DELTA]], axis=1)
         out_t = torch.as_tensor(out, dtype=DTYPE)
         if previous is not None:
             for b in self.failed:
