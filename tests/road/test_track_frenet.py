@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from lmpcil.road.layouts import load_track
 from lmpcil.road import Segment, Track
+from lmpcil.road.layouts import load_track
 
 
 def _cars(track, n, seed, s_hi=None):

@@ -288,7 +288,8 @@ def load_lap(path: str | Path, dt: float = _DT) -> Lap:
 
 def dataset_dir(data: str | Path, experiment: str) -> Path:
     """The dataset directory for ``experiment``: ``data`` itself if it holds ``meta.json``, else
-    its ``D2/`` (for an experiment named ``"d2-..."``) or ``D1/`` subdirectory (a root holding both)."""
+    its ``D2/`` (for an experiment named ``"d2-..."``) or ``D1/`` subdirectory (a root holding
+    both)."""
     root = Path(data)
     if (root / "meta.json").exists():
         return root
