@@ -85,7 +85,11 @@ ax2.set_xlabel("k"); ax2.set_ylabel("steering rate [rad/s]")""",
             "experiment 1 on our synthetic D1 demonstrations. The policy is the QP-MPC itself; "
             "its cost weights `(W_d, W_th, W_dd)` and offset reference `dbar` are learned from "
             "laps 1-2 by backpropagation through closed-loop rollouts (MPC-BCO), with epochs "
-            "chosen on lap 9 and the result driven on lap 10.",
+            "chosen on lap 9 and the result driven on lap 10. The closed loop runs on the "
+            "demonstrator's car (CommonRoad's multi-body model, batched; the simulator "
+            "gradient comes from the MPC's model), as the paper trained on the simulator its "
+            "human drove. Then the same cost with the road ahead: `dbar` from an MLP of the "
+            "curvature ahead (`d1-indirect`).",
         ),
         ("code", SETUP),
         (
@@ -94,13 +98,14 @@ ax2.set_xlabel("k"); ax2.set_ylabel("steering rate [rad/s]")""",
 from lmpcil.human import load_dataset
 from lmpcil.studies import (ExperimentSettings, evaluate, lap_trajectories, make_policy,
                                 plot_loss, train_experiment)
-from lmpcil.vehicle import VehicleParams
+from lmpcil.vehicle import VehicleParams, make_plant
 track = lmpcil.load_track()
 d1 = load_dataset(name="D1")
-settings = ExperimentSettings.quick()
+settings = ExperimentSettings.quick()  # train_plant="commonroad": the demonstrator's car
 if SMALL:
     settings = replace(settings, epochs=1, max_batches_per_epoch=1, batch_size=2, window_s=2.0,
-                       t_start_s=1.0, val_windows=2)
+                       t_start_s=1.0, val_windows=2, sl_epochs=20)
+car = make_plant("commonroad", track)  # the demonstrator's car, for the plots below
 res = train_experiment("d1-static", d1, [1, 2], [9], settings, track, progress=False)
 print("learned:", {k: round(v, 3) for k, v in res["learned"].items()})""",
         ),
@@ -117,7 +122,7 @@ print("learned:", {k: round(v, 3) for k, v in res["learned"].items()})""",
         (
             "md",
             "The learned MPC against the MPC before imitation and the demonstration, driving "
-            "the whole test lap on the Pacejka plant. The hard lane constraint keeps both "
+            "the whole test lap on the demonstrator's car. The hard lane constraint keeps both "
             "MPCs inside the lane; the static `dbar` is one offset for the whole lap.",
         ),
         (
@@ -126,14 +131,45 @@ print("learned:", {k: round(v, 3) for k, v in res["learned"].items()})""",
 lap = d1.laps[-1]
 before = make_policy("d1-static", track, d1.lane_width, VehicleParams())
 runs = lap_trajectories([("before imitation", before), ("MPC-BCO", res["policy"])], lap,
-                        track, d1.lane_width, steps=150 if SMALL else None)
+                        track, d1.lane_width, steps=150 if SMALL else None, plant=car)
 show(plot_lap(runs, track, d1.lane_width, title=f"D1, test lap {lap.number}"))""",
         ),
         (
             "code",
-            """pol_m, human_m = evaluate(res["policy"], d1, [10], settings, track)
+            """pol_m, human_m = evaluate(res["policy"], d1, [10], settings, track, plant="commonroad")
 print("MPC-BCO on 5 test windows:", {k: round(v, 3) for k, v in pol_m.items()})
 print("human:                    ", {k: round(v, 3) for k, v in human_m.items()})""",
+        ),
+        (
+            "md",
+            "## D1 with the road ahead\n\nThe D1 driver's offset follows the curvature ahead "
+            "(they cut curves a little); one `dbar` for the whole lap cannot. `d1-indirect` "
+            "keeps D1's cost and its hard lane constraint, but its reference is "
+            "`dbar = (w/2) tanh(g(chi))`, an MLP of the curvatures 0-30 m ahead (D2's "
+            "context), fitted by SL to the mean demonstrated offset over the next 2 s, then "
+            "refined by MPC-BCO with the static weights:",
+        ),
+        (
+            "code",
+            """ctx = train_experiment("d1-indirect", d1, [1, 2], [9], settings, track, progress=False)
+sl_ctx = make_policy("d1-indirect", track, d1.lane_width, VehicleParams())
+sl_ctx.head.load_state_dict(ctx["sl_state"])
+for name, pol in (("static MPC-BCO", res["policy"]), ("context SL", sl_ctx),
+                  ("context MPC-BCO", ctx["policy"])):
+    m, _ = evaluate(pol, d1, [10], settings, track, plant="commonroad")
+    print(f"{name:>16}: imitation on 5 test windows {m['imitation_sq']:.3g} m^2, "
+          f"violations {m['safety_violations']}")
+import matplotlib.pyplot as plt
+kappa = torch.linspace(-1 / 60, 1 / 60, 121, dtype=torch.float64)
+chi = kappa.unsqueeze(-1).expand(-1, 7)
+with torch.no_grad():
+    after, before_ctx = ctx["policy"].head.target(chi), sl_ctx.head.target(chi)
+fig, ax = plt.subplots(figsize=(6, 3))
+ax.plot(kappa, before_ctx, label="context SL")
+ax.plot(kappa, after, label="context MPC-BCO")
+ax.axhline(res["learned"]["dbar"], color="C2", ls="--", label="static MPC-BCO")
+ax.set_xlabel("curvature ahead kappa [1/m] (left turn > 0)"); ax.set_ylabel("dbar [m]")
+ax.legend(); ax.grid(alpha=0.3)""",
         ),
     ],
     "03_d2_indirect_controller.ipynb": [
@@ -152,7 +188,7 @@ print("human:                    ", {k: round(v, 3) for k, v in human_m.items()}
 from lmpcil.human import load_dataset
 from lmpcil.studies import (ExperimentSettings, evaluate, lap_trajectories, make_policy,
                                 plot_loss, train_experiment)
-from lmpcil.vehicle import VehicleParams
+from lmpcil.vehicle import VehicleParams, make_plant
 track = lmpcil.load_track()
 d2 = load_dataset(name="D2")
 settings = ExperimentSettings.quick()
@@ -188,17 +224,18 @@ ax.legend(); ax.grid(alpha=0.3)""",
         ),
         (
             "md",
-            "SL and MPC-BCO driving the test lap on the Pacejka plant, against the demonstration:",
+            "SL and MPC-BCO driving the test lap on the demonstrator's car (where both "
+            "trained), against the demonstration:",
         ),
         (
             "code",
             """from lmpcil.plots import plot_lap
 lap = d2.laps[-1]
 runs = lap_trajectories([("SL", sl), ("MPC-BCO", res["policy"])], lap, track, d2.lane_width,
-                        steps=150 if SMALL else None)
+                        steps=150 if SMALL else None, plant=make_plant("commonroad", track))
 show(plot_lap(runs, track, d2.lane_width, title=f"D2, test lap {lap.number}"))
 for name, pol in (("SL", sl), ("MPC-BCO", res["policy"])):
-    m, _ = evaluate(pol, d2, [10], settings, track)
+    m, _ = evaluate(pol, d2, [10], settings, track, plant="commonroad")
     print(f"{name:>8}: imitation on 5 test windows {m['imitation_sq']:.3g} m^2, "
           f"violations {m['safety_violations']}")""",
         ),
@@ -210,7 +247,8 @@ for name, pol in (("SL", sl), ("MPC-BCO", res["policy"])):
             "(state and curvature ahead in, steering rate out), no MPC and no constraints: "
             "**BC** is fitted to the demonstrated steering rates; **BC + BCO** starts from BC "
             "and is trained in closed loop exactly like MPC-BCO; **BCO** starts at random, as "
-            "in the paper. Where does each keep or leave the lane?",
+            "in the paper. Trained and driven on the demonstrator's car. Where does each keep "
+            "or leave the lane?",
         ),
         ("code", SETUP),
         (
@@ -220,6 +258,7 @@ import numpy as np
 from lmpcil.human import load_dataset
 from lmpcil.studies import ExperimentSettings, evaluate, lap_trajectories, train_experiment
 from lmpcil.plots import plot_lap
+from lmpcil.vehicle import make_plant
 track = lmpcil.load_track()
 d1 = load_dataset(name="D1")
 settings = ExperimentSettings.quick()
@@ -235,7 +274,8 @@ print("BC held-out steering-rate MSE [(rad/s)^2]:", runs["bc"]["bc"]["held_out_l
             """lap = d1.laps[-1]
 names = {"bc": "BC", "bc-bco": "BC + BCO", "bco": "BCO (random start)"}
 traj = lap_trajectories([(names[k], r["policy"]) for k, r in runs.items()], lap, track,
-                        d1.lane_width, steps=150 if SMALL else None)
+                        d1.lane_width, steps=150 if SMALL else None,
+                        plant=make_plant("commonroad", track))  # the demonstrator's car
 for name in names.values():
     out = np.abs(traj[name].x[:, 3]) > d1.lane_width / 2
     print(f"{name:>20}: {int(out.sum())} samples outside the lane")
@@ -244,7 +284,7 @@ show(plot_lap(traj, track, d1.lane_width, title=f"baselines, test lap {lap.numbe
         (
             "code",
             """for kind, r in runs.items():
-    m, human = evaluate(r["policy"], d1, [10], settings, track)
+    m, human = evaluate(r["policy"], d1, [10], settings, track, plant="commonroad")
     print(f"{names[kind]:>20}: imitation {m['imitation_sq']:.3g} m^2, "
           f"violations {m['safety_violations']}, comfort {m['comfort']:.3g}")
 print(f"{'human':>20}: comfort {human['comfort']:.3g}")""",

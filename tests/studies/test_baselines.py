@@ -28,7 +28,7 @@ from lmpcil.human import SHIPPED_DEMOS, load_dataset
 from lmpcil.learning import MLPPolicy, fit_bc
 from lmpcil.mpc import WarmStart
 from lmpcil.road import load_track
-from lmpcil.studies.reproduction import _aggregate, significant_differences
+from lmpcil.studies.reproduction import _aggregate, significant_differences, verdicts
 from lmpcil.studies.settings import (
     D1_POLICIES,
     D2_POLICIES,
@@ -145,6 +145,35 @@ def test_aggregate_and_significance():
     }
     sig = significant_differences(res)
     assert {r["other"] for r in sig} == {"bc"} and len(sig) == len(METRIC_KEYS)
+    assert {r["policy"] for r in sig} == {"mpc_bco"}
+
+
+def test_verdicts_by_the_two_sd_rule():
+    """Win where lower beyond 2 sd of the difference, lose where higher, tie within; '-' with
+    one seed (no spread)."""
+    one = {k: {"mean": 1.0, "sd": 0.1} for k in METRIC_KEYS}
+    worse = {k: {"mean": 2.0, "sd": 0.1} for k in METRIC_KEYS}
+    near = {k: {"mean": 1.1, "sd": 0.1} for k in METRIC_KEYS}
+    res = {
+        "table2": {
+            "commonroad": {"mpc_bco": worse, "mpc_bco_context": one, "bc": near, "bc_bco": worse}
+        }
+    }
+    got = {(v["policy"], v["other"], v["metric"]): v["verdict"] for v in verdicts(res)}
+    assert got[("mpc_bco", "bc", "imitation_sq")] == "lose"
+    assert got[("mpc_bco_context", "bc", "imitation_sq")] == "tie"
+    assert got[("mpc_bco_context", "bc_bco", "comfort")] == "win"
+    assert got[("mpc_bco", "bc_bco", "safety_violations")] == "tie"
+    assert len(got) == 2 * 2 * 3
+    single = {
+        "table2": {
+            "nonlinear": {
+                "mpc_bco": {k: 1.0 for k in METRIC_KEYS},
+                "bc": {k: 2.0 for k in METRIC_KEYS},
+            }
+        }
+    }
+    assert {v["verdict"] for v in verdicts(single)} == {"-"}
 
 
 def test_reproduce_tables_on_both_plants_over_seeds(tmp_path, monkeypatch):
@@ -167,6 +196,9 @@ def test_reproduce_tables_on_both_plants_over_seeds(tmp_path, monkeypatch):
     report = (tmp_path / "REPORT.md").read_text()
     assert "Pacejka plant" in report and "two standard deviations" in report
     assert "CommonRoad multi-body car" in report and "BC + BCO" in report
+    assert "context MPC-BCO" in report and "Win, tie or lose" in report
+    assert {v["verdict"] for v in saved["verdicts"]} <= {"win", "tie", "lose"}
+    assert len(saved["verdicts"]) == 2 * 2 * 2 * 3  # plants x policies x baselines x metrics
     for name in ("loss.png", "d1_lap.png", "d2_lap.png"):
         assert (tmp_path / name).is_file()
     with pytest.raises(InvalidInputError, match="seeds"):

@@ -18,7 +18,7 @@ from torch import nn
 from ..errors import InvalidInputError
 from ..paper import DT
 from ..vehicle import FrenetBicycle
-from .heads import IndirectHead
+from .heads import ContextHead, IndirectHead
 from .rollout import imitation_loss, rollout
 
 
@@ -150,7 +150,7 @@ class Trainer:
 
 
 def pretrain_indirect(
-    head: IndirectHead,
+    head: IndirectHead | ContextHead,
     context: torch.Tensor,
     target_d: torch.Tensor,
     epochs: int = 300,

@@ -284,14 +284,13 @@ class MultiBodyBatch:
             steps,
         )
         self.integration_steps += steps
-        for b in np.flatnonzero(status):
-            b = int(b)
-            self._z[b] = z_before[b]
-            self.failed.append(b)
-            self.failures[b] = _STATUS.get(int(status[b]), f"status {int(status[b])}")
-        self._s_guess = self._s_guess + self.vx * self.dt
-        for b in self.failed:
-            self._s_guess[b] = self._s_guess[b] - self.vx * self.dt
+        for idx in np.flatnonzero(status).tolist():
+            self._z[idx] = z_before[idx]
+            self.failed.append(idx)
+            self.failures[idx] = _STATUS.get(int(status[idx]), f"status {int(status[idx])}")
+        moving = np.ones(batch, dtype=bool)
+        moving[self.failed] = False
+        self._s_guess = self._s_guess + np.where(moving, self.vx * self.dt, 0.0)
         return self._read(xp)
 
     def lateral_acceleration(self, xp: torch.Tensor) -> torch.Tensor:
