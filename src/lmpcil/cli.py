@@ -305,8 +305,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--workers",
         type=int,
         default=None,
-        help="parallel workers (default: the machine's cores when Ray is "
-        "installed, else 1; 1 never starts Ray)",
+        help="parallel workers (default: the machine's cores; a local Ray instance when Ray "
+        "is installed, else local processes; 1 runs in this process)",
     )
     p.add_argument("--address", default=None, help="address of a running Ray cluster")
     p.add_argument(
@@ -325,7 +325,7 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         default=1,
         help="parallel workers: 1 runs in this process; more start a local Ray "
-        "instance (needs the 'sweep' extra)",
+        "instance (the 'sweep' extra), or local processes without Ray",
     )
     p.add_argument("--address", default=None, help="address of a running Ray cluster")
     p.add_argument("--resume", action="store_true", help="keep the complete points of --out")

@@ -7,6 +7,8 @@ The in-process tests never import Ray. The tests marked ``ray`` start a local Ra
 from __future__ import annotations
 
 import json
+import math
+import os
 import subprocess
 import sys
 import time
@@ -149,7 +151,7 @@ def test_executor_in_process(monkeypatch):
     from lmpcil.studies.parallel import Executor, TaskFailure, default_workers
 
     monkeypatch.setitem(sys.modules, "ray", None)
-    assert default_workers() == 1  # no Ray: one worker, in this process
+    assert default_workers() == (os.cpu_count() or 1)  # no Ray: local worker processes
     seen = []
     with Executor(1) as ex:
         out = ex.map(
@@ -164,4 +166,17 @@ def test_executor_in_process(monkeypatch):
     with pytest.raises(InvalidInputError, match="workers"):
         Executor(0)
     with pytest.raises(InvalidInputError, match="lmpcil\\[sweep\\]"):
-        Executor(2)
+        Executor(2, address="127.0.0.1:6379")  # a cluster needs Ray
+    # more workers without Ray: a pool of local processes, the same answers and failures
+    with Executor(2) as ex:
+        assert ex.backend == "processes (local, 2)"
+        seen = []
+        out = ex.map(
+            [(math.sqrt, (4.0,), {}), (math.sqrt, (-1.0,), {}), (math.factorial, (5,), {})],
+            capture=True,
+            on_result=lambda i, r: seen.append(i),
+        )
+        assert out[0] == 2.0 and out[2] == 120 and isinstance(out[1], TaskFailure)
+        assert "math domain error" in out[1].error and sorted(seen) == [0, 1, 2]
+        with pytest.raises(ValueError, match="math domain"):
+            ex.map([(math.sqrt, (-1.0,), {})])

@@ -1,11 +1,14 @@
-"""Independent tasks in this process or on Ray: the one executor of sweeps and reproductions.
+"""Independent tasks in this process, in local worker processes or on Ray: the one executor of
+sweeps and reproductions.
 
 ``Executor(workers=1)`` runs the calls one after another in this process and never imports Ray.
-More workers start a local Ray instance with that many CPUs; ``address`` connects to a running
-cluster (``ray start --head``). Every call is one Ray task with ``num_cpus=1`` and one torch
-intra-op thread (the tensors are tiny: more threads only add overhead). If a local Ray instance
-fails to start, the executor says so and runs in process; asking for Ray without it installed is
-an error that names the ``sweep`` extra.
+More workers start a local Ray instance with that many CPUs when Ray is installed (the
+``sweep`` extra), else a pool of that many local worker processes (the standard library's,
+started fresh, not forked); ``address`` connects to a running Ray cluster
+(``ray start --head``). Every call is one task on one CPU with one torch intra-op thread (the
+tensors are tiny: more threads only add overhead). If a local Ray instance fails to start, the
+executor says so and runs in process; a cluster address without Ray installed is an error that
+names the ``sweep`` extra.
 """
 
 from __future__ import annotations
@@ -37,8 +40,8 @@ def ray_available() -> bool:
 
 
 def default_workers() -> int:
-    """The machine's cores when Ray is installed, else 1."""
-    return (os.cpu_count() or 1) if ray_available() else 1
+    """The machine's cores (Ray's local instance if installed, else local processes)."""
+    return os.cpu_count() or 1
 
 
 def ray_session(workers: int, address: str | None):
@@ -84,7 +87,16 @@ class Executor:
         self.workers, self.address = workers, address
         self.backend = "in-process"
         self._ray, self._started = None, False
-        if workers > 1 or address:
+        self._pool: Any = None
+        if workers > 1 and not address and not ray_available():
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
+
+            self._pool = ProcessPoolExecutor(
+                workers, mp_context=multiprocessing.get_context("spawn")
+            )
+            self.backend = f"processes (local, {workers})"
+        elif workers > 1 or address:
             try:
                 self._ray, self._started = ray_session(workers, address)
                 self.backend = f"ray ({address or f'local, {workers} CPUs'})"
@@ -108,7 +120,10 @@ class Executor:
         self.close()
 
     def close(self) -> None:
-        """Shut down the Ray instance this executor started."""
+        """Shut down the Ray instance or the worker processes this executor started."""
+        if self._pool is not None:
+            self._pool.shutdown(cancel_futures=True)
+            self._pool = None
         if self._started and self._ray is not None:
             self._ray.shutdown()
         self._started = False
@@ -125,6 +140,8 @@ class Executor:
         ``on_result(i, result)`` is called as each finishes (in completion order).
         """
         results: list[Any] = [None] * len(calls)
+        if self._pool is not None:
+            return self._map_pool(calls, capture, on_result, results)
         if self._ray is None:
             for i, (fn, args, kwargs) in enumerate(calls):
                 try:
@@ -156,6 +173,27 @@ class Executor:
                     results[i] = TaskFailure(f"{type(cause).__name__}: {cause}"[:500])
                 if on_result is not None:
                     on_result(i, results[i])
+        return results
+
+    def _map_pool(self, calls, capture, on_result, results) -> list:
+        from concurrent.futures import as_completed
+
+        futures = {
+            self._pool.submit(_call, fn, args, kwargs): i
+            for i, (fn, args, kwargs) in enumerate(calls)
+        }
+        for fut in as_completed(futures):
+            i = futures[fut]
+            try:
+                results[i] = fut.result()
+            except Exception as exc:  # noqa: BLE001 - a raising call or a dead worker
+                if not capture:
+                    for other in futures:
+                        other.cancel()
+                    raise
+                results[i] = TaskFailure(f"{type(exc).__name__}: {exc}"[:500])
+            if on_result is not None:
+                on_result(i, results[i])
         return results
 
 
