@@ -5,7 +5,10 @@
 * :mod:`~lmpcil.vehicle.pacejka` -- :class:`NonlinearPlant`, the Pacejka plant (torch,
   differentiable).
 * :mod:`~lmpcil.vehicle.commonroad` -- :class:`CommonRoadPlant` and :class:`CommonRoadBatch`,
-  CommonRoad's multi-body car, which drove the demonstrations.
+  CommonRoad's multi-body car, which drove the demonstrations, through CommonRoad's own
+  function (one car at a time; the reference).
+* :mod:`~lmpcil.vehicle.multibody` -- :class:`MultiBodyBatch`, the same car for a whole batch
+  at once (the equations compiled, adaptive Dormand-Prince), the default training plant.
 * :mod:`~lmpcil.vehicle.plant` -- the plants by name (:func:`make_plant`), and the model as a
   plant (:class:`ModelPlant`).
 * :mod:`~lmpcil.vehicle.steady_state` -- steady-state cornering of any of them.
