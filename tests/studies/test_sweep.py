@@ -78,8 +78,8 @@ def test_sweep_in_process_with_a_failing_point(tmp_path, monkeypatch):
     assert "1 ok, 1 failed" in report and (out / "sweep.png").is_file()
     with pytest.raises(InvalidInputError, match="--resume"):
         run_sweep(cfg, out, progress=False)
-    with pytest.raises(InvalidInputError, match="lmpcil\\[sweep\\]"):
-        run_sweep(cfg, tmp_path / "other", workers=2, progress=False)
+    with pytest.raises(InvalidInputError, match="lmpcil\\[sweep\\]"):  # a cluster needs Ray
+        run_sweep(cfg, tmp_path / "other", address="127.0.0.1:6379", progress=False)
 
 
 def test_interrupted_sweep_resumes_to_the_same_table(tmp_path):
