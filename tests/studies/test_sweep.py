@@ -125,6 +125,7 @@ def test_ray_failure_falls_back_in_process(tmp_path, monkeypatch, capsys):
         raise RuntimeError("raylet did not start")
 
     monkeypatch.setattr(par, "ray_session", broken)
+    monkeypatch.setattr(par, "ray_available", lambda: True)  # Ray installed, but broken
     res = run_sweep(_config(tmp_path, "lr = [0.1]"), tmp_path / "o", workers=2, progress=False)
     assert res["backend"] == "in-process (Ray failed to start)"
     assert res["rows"][0]["status"] == "ok"
