@@ -174,6 +174,10 @@ def test_verdicts_by_the_two_sd_rule():
         }
     }
     assert {v["verdict"] for v in verdicts(single)} == {"-"}
+    exact = {k: {"mean": 0.0, "sd": 0.0} for k in METRIC_KEYS}  # several seeds, no spread
+    off = {k: {"mean": 3.0, "sd": 0.0} for k in METRIC_KEYS}
+    sure = verdicts({"table2": {"commonroad": {"mpc_bco": exact, "bc": off, "bc_bco": exact}}})
+    assert {(v["other"], v["verdict"]) for v in sure} == {("bc", "win"), ("bc_bco", "tie")}
 
 
 def test_reproduce_tables_on_both_plants_over_seeds(tmp_path, monkeypatch):

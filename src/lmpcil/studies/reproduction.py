@@ -444,8 +444,10 @@ def verdicts(results: dict) -> list[dict]:
                     continue
                 for k in VERDICT_METRICS:
                     ma, mb, diff, sd = _compare(rows[policy][k], rows[other][k])
-                    if sd == 0:
-                        verdict = "tie" if diff == 0 and isinstance(rows[policy][k], dict) else "-"
+                    if not isinstance(rows[policy][k], dict):
+                        verdict = "-"  # one seed: no spread to judge by
+                    elif sd == 0:
+                        verdict = "tie" if diff == 0 else ("win" if diff < 0 else "lose")
                     elif abs(diff) > 2 * sd:
                         verdict = "win" if diff < 0 else "lose"
                     else:

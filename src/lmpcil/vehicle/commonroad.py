@@ -35,6 +35,25 @@ def _wrap_angle(a: float) -> float:
     return math.atan2(math.sin(a), math.cos(a))
 
 
+def check_car_options(
+    params_id: Any, dt: Any, vx: Any, speed_gain: Any, speed_integral_gain: Any
+) -> tuple[int, float, float, float, float]:
+    """The multi-body car's shared options, checked: ``(params_id, dt, vx, k_p, k_i)``."""
+    if isinstance(params_id, bool) or params_id not in (1, 2, 3, 4):
+        raise InvalidInputError(f"params_id must be one of 1, 2, 3, 4, got {params_id!r}")
+    if not (math.isfinite(speed_integral_gain) and speed_integral_gain >= 0):
+        raise InvalidInputError(
+            f"speed_integral_gain must be finite and >= 0, got {speed_integral_gain}"
+        )
+    return (
+        int(params_id),
+        _check_positive(dt, "dt"),
+        _check_positive(vx, "vx"),
+        _check_positive(speed_gain, "speed_gain"),
+        float(speed_integral_gain),
+    )
+
+
 class CommonRoadPlant:
     """CommonRoad's multi-body model at constant speed, seen through the MPC's Frenet state.
 
@@ -93,18 +112,10 @@ class CommonRoadPlant:
         from vehiclemodels.vehicle_dynamics_mb import vehicle_dynamics_mb
         from vehiclemodels.vehicle_parameters import setup_vehicle_parameters
 
-        if isinstance(params_id, bool) or params_id not in (1, 2, 3, 4):
-            raise InvalidInputError(f"params_id must be one of 1, 2, 3, 4, got {params_id!r}")
         self.track = track
-        self.params_id = int(params_id)
-        self.dt = _check_positive(dt, "dt")
-        self.vx = _check_positive(vx, "vx")
-        self.speed_gain = _check_positive(speed_gain, "speed_gain")
-        if not (math.isfinite(speed_integral_gain) and speed_integral_gain >= 0):
-            raise InvalidInputError(
-                f"speed_integral_gain must be finite and >= 0, got {speed_integral_gain}"
-            )
-        self.speed_integral_gain = float(speed_integral_gain)
+        self.params_id, self.dt, self.vx, self.speed_gain, self.speed_integral_gain = (
+            check_car_options(params_id, dt, vx, speed_gain, speed_integral_gain)
+        )
         self.method = str(method)
         self.rtol = _check_positive(rtol, "rtol")
         self.atol = _check_positive(atol, "atol")

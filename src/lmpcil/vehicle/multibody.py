@@ -26,6 +26,7 @@ import torch
 from ..errors import InvalidInputError, MissingDependencyError
 from ..mpc._validate import DTYPE, as_tensor, check_finite, check_last_dim
 from ..paper import DT, NU, NX, S
+from .commonroad import check_car_options
 from .model import VehicleParams
 from .pacejka import _check_positive
 
@@ -139,24 +140,17 @@ class MultiBodyBatch:
         from vehiclemodels.init_mb import init_mb
         from vehiclemodels.vehicle_parameters import setup_vehicle_parameters
 
-        if isinstance(params_id, bool) or params_id not in (1, 2, 3, 4):
-            raise InvalidInputError(f"params_id must be one of 1, 2, 3, 4, got {params_id!r}")
         self.track = track
-        self.params_id = int(params_id)
-        self.dt = _check_positive(dt, "dt")
-        self.vx = _check_positive(vx, "vx")
-        self.speed_gain = _check_positive(speed_gain, "speed_gain")
-        if not (math.isfinite(speed_integral_gain) and speed_integral_gain >= 0):
-            raise InvalidInputError(
-                f"speed_integral_gain must be finite and >= 0, got {speed_integral_gain}"
-            )
+        self.params_id, self.dt, self.vx, self.speed_gain, self.speed_integral_gain = (
+            check_car_options(params_id, dt, vx, speed_gain, speed_integral_gain)
+        )
         self.rtol = _check_positive(rtol, "rtol")
         self.atol = _check_positive(atol, "atol")
         if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1:
             raise InvalidInputError(f"max_steps must be an int >= 1, got {max_steps!r}")
         self.max_steps = max_steps
         self.p = setup_vehicle_parameters(vehicle_id=self.params_id)
-        self.q = parameter_vector(self.p, self.vx, self.speed_gain, float(speed_integral_gain))
+        self.q = parameter_vector(self.p, self.vx, self.speed_gain, self.speed_integral_gain)
         for name, value in (overrides or {}).items():
             if name not in _IDX or name in ("v_set", "k_p", "k_i"):
                 raise InvalidInputError(
