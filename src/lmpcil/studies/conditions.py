@@ -1,0 +1,304 @@
+"""Named conditions a trained policy is evaluated under: unseen roads and stresses.
+
+Every table of the reproduction before this module is measured on the lap the policies trained
+on, from the human's own states. A :class:`Condition` changes one thing, by a stated amount,
+and :func:`evaluate_condition` drives a policy under it on the demonstrator's car (CommonRoad's
+multi-body model, :class:`lmpcil.vehicle.MultiBodyBatch`), from the starts of the human's
+windows, with the metrics of :mod:`lmpcil.studies.evaluation` (imitation against the human's
+demonstration of the same window, safety against the condition's lane, comfort).
+
+The conditions (:data:`CONDITIONS`; ``lmpcil evaluate --condition NAME``; a sweep's
+``condition`` key):
+
+==================  =====================================================================
+``nominal``         nothing changed: the test lap of the training road
+``displaced``       each start moved by ``(+1 m, +3 deg)``, ``(-1 m, -3 deg)``, ``(+1 m, -3 deg)``,
+                    ``(-1 m, +3 deg)`` in turn (lateral offset ``d``, heading error)
+``narrow-lane``     the lane 1 m narrower (D1 4.5 -> 3.5 m, D2 8 -> 7 m): the MPC's lane rows and
+                    the safety metric follow; the learned references stay in metres
+``low-friction``    the tire's friction coefficients ``p_dx1``, ``p_dy1`` x 0.6 (wet asphalt)
+``heavy-load``      250 kg more sprung mass (three adults), inertias scaled with it
+``cross-slope``     a 5 % cross-slope falling to the car's right: ``g sin(atan 0.05)``
+                    ``= 0.49 m/s^2`` on every mass, towards the right
+``sensor-noise``    white noise on what the policy sees: ``d`` (sd 0.1 m), heading error (sd 1 deg)
+``unseen-lap``      ``examples/roads/tight-lap.json``: radii 50-60 m, curves up to 162 deg, S-bends
+``unseen-road``     ``examples/roads/hairpin-road.json``: a 180 deg hairpin (radius 40 m), S-bend
+==================  =====================================================================
+
+Why each is drivable at 50 km/h: the largest centerline lateral acceleration is 3.0 m/s^2 on
+the training lap, 3.9 on ``tight-lap`` and 4.8 on ``hairpin-road``, against a friction limit of
+about 9.8 m/s^2 dry and 5.9 m/s^2 at 0.6 (``low-friction`` is run on the training lap, 3.0
+m/s^2); the cross-slope's 0.49 m/s^2 needs about 0.002 rad of extra steering (the rate limit is
+0.4 rad/s); a 1 m, 3 deg offset is 1.2 m inside a 4.5 m lane's edge for a centred car; the
+human driver model drives both unseen roads inside D1's 4.5 m lane (``examples/roads/*/D1``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from .._io import shipped
+from ..errors import InvalidInputError
+from ..paper import DT, TH, D
+
+#: The folder of the unseen roads and their demonstrations (package data; the repository's
+#: ``examples/roads`` links here).
+ROADS = shipped("roads")
+
+
+@dataclass(frozen=True)
+class Condition:
+    """One named change to the evaluation (see the module's table).
+
+    ``road``: an unseen road of :data:`ROADS` (its track file ``ROADS/road.json`` and its
+    demonstrations ``ROADS/road/D1``, ``D2``), None for the training road; ``start_offsets``:
+    ``(d [m], heading [rad])`` added to the window starts, in turn; ``lane_narrowing`` [m];
+    ``friction_scale`` on ``p_dx1, p_dy1``; ``added_mass`` [kg] on the sprung mass;
+    ``lateral_accel`` [m/s^2] on every mass, positive to the car's left; ``noise`` the sd of
+    the observation noise on ``(d [m], heading [rad])``.
+    """
+
+    name: str
+    what: str
+    why: str
+    road: str | None = None
+    start_offsets: tuple[tuple[float, float], ...] = ()
+    lane_narrowing: float = 0.0
+    friction_scale: float = 1.0
+    added_mass: float = 0.0
+    lateral_accel: float = 0.0
+    noise: tuple[float, float] = (0.0, 0.0)
+
+    @property
+    def changes_car(self) -> bool:
+        return self.friction_scale != 1.0 or self.added_mass != 0.0 or self.lateral_accel != 0.0
+
+    def lane_width(self, trained: float) -> float:
+        """The lane width under this condition for a lane of ``trained`` metres."""
+        return trained - self.lane_narrowing
+
+    def car_overrides(self, params_id: int = 1) -> dict[str, float]:
+        """The CommonRoad parameters this condition changes (:class:`MultiBodyBatch`'s
+        ``overrides``)."""
+        if not self.changes_car:
+            return {}
+        from vehiclemodels.vehicle_parameters import setup_vehicle_parameters
+
+        p = setup_vehicle_parameters(vehicle_id=params_id)
+        out: dict[str, float] = {}
+        if self.friction_scale != 1.0:
+            out["p_dx1"] = float(p.tire.p_dx1) * self.friction_scale
+            out["p_dy1"] = float(p.tire.p_dy1) * self.friction_scale
+        if self.added_mass != 0.0:
+            ratio = (float(p.m_s) + self.added_mass) / float(p.m_s)
+            out["m"] = float(p.m) + self.added_mass
+            out["m_s"] = float(p.m_s) + self.added_mass
+            for name in ("I_z", "I_Phi_s", "I_y_s", "I_xz_s"):
+                out[name] = float(getattr(p, name)) * ratio
+        if self.lateral_accel != 0.0:
+            out["a_y_ext"] = self.lateral_accel
+        return out
+
+
+_DEG = math.pi / 180.0
+
+#: The named conditions, in the order of the generalization table.
+CONDITIONS: dict[str, Condition] = {
+    c.name: c
+    for c in (
+        Condition("nominal", "nothing changed (the training road's test lap)", "it was driven"),
+        Condition(
+            "displaced",
+            "starts moved by +-1 m laterally and +-3 deg in heading (four combinations in turn)",
+            "a centred car starts 1.2 m inside D1's lane edge, turning 0.7 m/s towards it",
+            start_offsets=((1.0, 3 * _DEG), (-1.0, -3 * _DEG), (1.0, -3 * _DEG), (-1.0, 3 * _DEG)),
+        ),
+        Condition(
+            "narrow-lane",
+            "the lane 1 m narrower (D1 4.5 -> 3.5 m, D2 8 -> 7 m); MPC lane rows follow",
+            "the human's D1 path stays within about +-1.3 m of the centre",
+            lane_narrowing=1.0,
+        ),
+        Condition(
+            "low-friction",
+            "tire friction p_dx1, p_dy1 x 0.6 (wet asphalt)",
+            "friction limit ~5.9 m/s^2 against 3.0 m/s^2 needed on the lap",
+            friction_scale=0.6,
+        ),
+        Condition(
+            "heavy-load",
+            "+250 kg sprung mass (three adults), I_z, I_Phi_s, I_y_s, I_xz_s scaled with it",
+            "within the car's payload; the tires' load sensitivity changes the balance only",
+            added_mass=250.0,
+        ),
+        Condition(
+            "cross-slope",
+            "a 5% cross-slope to the right: 0.49 m/s^2 lateral on every mass",
+            "about 0.002 rad more steering; roads are built with 2-7% cross-slopes",
+            lateral_accel=-9.81 * math.sin(math.atan(0.05)),
+        ),
+        Condition(
+            "sensor-noise",
+            "white noise on the observed d (sd 0.1 m) and heading error (sd 1 deg)",
+            "lane-keeping cameras report d to about 0.1 m",
+            noise=(0.1, 1.0 * _DEG),
+        ),
+        Condition(
+            "unseen-lap",
+            "tight-lap: radii 50-60 m, curves up to 162 deg, two S-bends (978 m)",
+            "3.9 m/s^2 at 50 km/h; the human model drives it inside D1's lane",
+            road="tight-lap",
+        ),
+        Condition(
+            "unseen-road",
+            "hairpin-road: a 180 deg hairpin of radius 40 m and an S-bend (601 m, open)",
+            "4.8 m/s^2 at 50 km/h; the human model drives it inside D1's lane",
+            road="hairpin-road",
+        ),
+    )
+}
+
+
+def get_condition(name: str) -> Condition:
+    """The condition named ``name`` (a clear error listing the names otherwise)."""
+    try:
+        return CONDITIONS[name]
+    except KeyError:
+        raise InvalidInputError(
+            f"unknown condition {name!r}; expected one of {', '.join(CONDITIONS)}"
+        ) from None
+
+
+def road_files(name: str) -> tuple[Path, Path]:
+    """The track file and the demonstrations' root (``D1/``, ``D2/``) of unseen road
+    ``name``."""
+    track, demos = ROADS / f"{name}.json", ROADS / name
+    if not track.is_file() or not demos.is_dir():
+        raise InvalidInputError(
+            f"unseen road {name!r} is not installed: expected {track} and {demos}/ "
+            "(regenerate with scripts/design_roads.py and `lmpcil demos generate`)"
+        )
+    return track, demos
+
+
+def condition_data(condition: Condition, dataset: str, track, data):
+    """``(track, dataset)`` a condition is evaluated on: the unseen road's own for a road
+    condition, else the given ones (``data``: the training dataset ``dataset`` ("D1"/"D2")."""
+    if condition.road is None:
+        return track, data
+    from ..human import load_dataset
+    from ..road import load_track
+
+    track_file, root = road_files(condition.road)
+    return load_track(track_file), load_dataset(root / dataset)
+
+
+def adapt_policy(policy, kind: str, track, lane_width: float):
+    """``policy`` (built for its training road) for another ``track`` and ``lane_width``: an
+    MPC policy gets a new QP-MPC (lane rows at ``+-lane_width/2``, the road's curvature) with
+    its learned head unchanged; a network's inputs are re-read from ``track``."""
+    from ..learning import MLPPolicy, MPCPolicyNet
+    from ..problems.lane_keeping import QPMPC, LaneKeepingConfig
+    from ..vehicle import VehicleParams
+    from .settings import D1_PARAMS, D2_PARAMS
+
+    if isinstance(policy, MPCPolicyNet):
+        params = D2_PARAMS if kind == "d2-indirect" else D1_PARAMS
+        policy.mpc = QPMPC(track, VehicleParams(), LaneKeepingConfig(lane_width=lane_width), params)
+        policy.track = track
+    elif isinstance(policy, MLPPolicy):
+        policy.track = track
+    return policy
+
+
+def condition_plant(condition: Condition, track, plant: str = "commonroad"):
+    """The plant of a condition: ``plant`` (:data:`lmpcil.vehicle.PLANTS`); a condition that
+    changes the car needs ``"commonroad"`` (the multi-body car's parameters)."""
+    from ..vehicle import MultiBodyBatch, make_plant
+
+    if condition.changes_car:
+        if plant != "commonroad":
+            raise InvalidInputError(
+                f"condition {condition.name!r} changes the demonstrator's car; evaluate it on "
+                f"plant 'commonroad', not {plant!r}"
+            )
+        return MultiBodyBatch(track, overrides=condition.car_overrides())
+    return make_plant(plant, track)
+
+
+def displaced_starts(condition: Condition, x0: torch.Tensor) -> torch.Tensor:
+    """The window starts ``x0`` (B, 6) moved by the condition's offsets, in turn."""
+    if not condition.start_offsets:
+        return x0
+    x0 = x0.clone()
+    for b in range(x0.shape[0]):
+        dd, dth = condition.start_offsets[b % len(condition.start_offsets)]
+        x0[b, D] += dd
+        x0[b, TH] += dth
+    return x0
+
+
+def evaluate_condition(
+    policy,
+    kind: str,
+    condition: Condition | str,
+    dataset,
+    track,
+    settings,
+    laps: list[int] | None = None,
+    windows: int = 8,
+    plant: str = "commonroad",
+    seed: int | None = None,
+) -> tuple[dict, dict]:
+    """Closed-loop metrics of ``policy`` (trained as experiment ``kind`` on ``dataset``,
+    ``track``) under ``condition``: ``windows`` random 10 s windows (seeded) of ``laps`` (every
+    lap of an unseen road's demonstrations; default the training road's test lap 10), from the
+    human's states (displaced by the condition), on the condition's plant and lane. Returns
+    ``(policy metrics, the human's metrics on the same windows)``; the human's safety is
+    measured against the condition's lane (his path was driven in the original one).
+    """
+    from .evaluation import _sample_windows, closed_loop_eval, human_metrics, window_metrics
+    from .settings import select_laps
+
+    cond = get_condition(condition) if isinstance(condition, str) else condition
+    road, data = condition_data(cond, dataset.name, track, dataset)
+    width = cond.lane_width(dataset.lane_width)
+    if cond.road is not None or laps is None:
+        laps = [lap.number for lap in data.laps] if cond.road is not None else [10]
+    sel = select_laps(data, laps)
+    seed = settings.seed if seed is None else seed
+    x0, d_ref, items = _sample_windows(sel, settings, road, windows, seed + 1)
+    x0 = displaced_starts(cond, x0)
+    adapt_policy(policy, kind, road, width)
+    car = condition_plant(cond, road, plant)
+    t_start = round(settings.t_start_s / DT)
+    states, a_y = closed_loop_eval(
+        policy,
+        car,
+        x0,
+        d_ref.shape[1] - 1,
+        width,
+        observation_noise=cond.noise if any(cond.noise) else None,
+        noise_seed=seed + 7,
+    )
+    res = window_metrics(states, a_y, d_ref, width, t_start)
+    res["failed_cars"] = len(getattr(car, "failed", []))
+    return res, human_metrics(items, width, t_start=t_start)
+
+
+__all__ = [
+    "CONDITIONS",
+    "Condition",
+    "ROADS",
+    "adapt_policy",
+    "condition_data",
+    "condition_plant",
+    "displaced_starts",
+    "evaluate_condition",
+    "get_condition",
+    "road_files",
+]
