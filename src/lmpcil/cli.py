@@ -147,10 +147,40 @@ def _cmd_evaluate(args) -> int:
     ddir = dataset_dir(args.data, cfg["experiment"]) if args.data else Path(cfg["data"])
     ds = load_dataset(ddir)
     settings = ExperimentSettings(**cfg["settings"])
+    key = _POLICY_KEY[cfg["experiment"]]
+    if args.condition:
+        from .studies.conditions import evaluate_condition, get_condition
+
+        conds = [get_condition(c) for c in args.condition]  # all checked before any runs
+        out: dict = {}
+        for cond in conds:
+            policy, _ = load_run(Path(args.run), track)  # fresh: a condition adapts it
+            pol_m, human_m = evaluate_condition(
+                policy,
+                cfg["experiment"],
+                cond,
+                ds,
+                track,
+                settings,
+                laps=parse_laps(args.laps),
+                windows=args.windows,
+                plant=args.plant,
+            )
+            out[cond.name] = {"what": cond.what, key: pol_m, "human": human_m}
+            print(
+                f"{cond.name:>13}: violations {pol_m['safety_violations']}, max excursion "
+                f"{pol_m['max_excursion_m']:.3f} m, imitation_sq {pol_m['imitation_sq']:.3f} m^2, "
+                f"comfort {pol_m['comfort']:.2f} (human {human_m['comfort']:.2f}) m^2/s^3"
+            )
+        write_json(
+            Path(args.out),
+            {"run": str(args.run), "data": str(ddir), "plant": args.plant, "conditions": out},
+        )
+        print(f"wrote {args.out}")
+        return 0
     pol_m, human_m = evaluate(
         policy, ds, parse_laps(args.laps), settings, track, with_laps=True, plant=args.plant
     )
-    key = _POLICY_KEY[cfg["experiment"]]
     write_json(
         Path(args.out),
         {
@@ -284,6 +314,19 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--track", default=None, help="track JSON file of the demonstrations (default: shipped)"
+    )
+    p.add_argument(
+        "--condition",
+        nargs="+",
+        default=None,
+        metavar="NAME",
+        help="evaluate under these named conditions (unseen roads and stresses: nominal, "
+        "displaced, narrow-lane, low-friction, heavy-load, cross-slope, sensor-noise, "
+        "unseen-lap, unseen-road; see the docs' Generalization page); --laps are then the "
+        "training road's laps the windows come from",
+    )
+    p.add_argument(
+        "--windows", type=int, default=8, help="random 10 s windows per --condition (default 8)"
     )
     p.set_defaults(func=_cmd_evaluate)
 

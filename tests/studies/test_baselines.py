@@ -185,7 +185,14 @@ def test_reproduce_tables_on_both_plants_over_seeds(tmp_path, monkeypatch):
 
     tiny = _tiny()
     monkeypatch.setattr(ex.ExperimentSettings, "quick", classmethod(lambda cls: tiny))
-    res = ex.reproduce(tmp_path, quick=True, progress=False, seeds=2, lr_factors=(1.0,))
+    res = ex.reproduce(
+        tmp_path,
+        quick=True,
+        progress=False,
+        seeds=2,
+        lr_factors=(1.0,),
+        conditions=("displaced", "unseen-road"),
+    )
     saved = json.loads((tmp_path / "results.json").read_text())
     for r in (res, saved):
         assert set(r["table2"]) == {"commonroad", "nonlinear"} == set(r["d2"])
@@ -205,8 +212,29 @@ def test_reproduce_tables_on_both_plants_over_seeds(tmp_path, monkeypatch):
     assert len(saved["verdicts"]) == 2 * 2 * 2 * 3  # plants x policies x baselines x metrics
     for name in ("loss.png", "d1_lap.png", "d2_lap.png"):
         assert (tmp_path / name).is_file()
+    # the generalization table: every condition x policy, mean and sd over the seeds
+    gen = saved["generalization"]
+    assert list(gen) == ["displaced", "unseen-road"]
+    for rows in gen.values():
+        assert set(rows) == {"human", "d2_human", *ex.GEN_POLICIES}
+        for k in ("safety_violations", "max_excursion_m", "imitation_sq", "comfort"):
+            assert set(rows["mpc_bco"][k]) == {"mean", "sd"}
+    # the unseen road's human is another drive than the training lap's
+    assert gen["unseen-road"]["human"]["comfort"] != gen["displaced"]["human"]["comfort"]
+    like = saved["human_likeness"]
+    assert set(like) == {"human", "d2_human", *ex.GEN_POLICIES}
+    for v in like.values():
+        assert 0.0 <= v["accuracy"]["mean"] <= 1.0
+    assert saved["road_figures"] == ["road_hairpin-road_D1.png", "road_hairpin-road_D2.png"]
+    for name in saved["road_figures"]:
+        assert (tmp_path / name).is_file()
+    assert "## Generalization" in report and "## Human-likeness" in report
+    assert "road_hairpin-road_D1.png" in report
     with pytest.raises(InvalidInputError, match="seeds"):
         ex.reproduce(tmp_path / "x", quick=True, seeds=0)
+    with pytest.raises(InvalidInputError, match="unknown condition 'icy'"):
+        ex.reproduce(tmp_path / "y", quick=True, conditions=("icy",))
+    assert not (tmp_path / "y").exists()  # nothing written
 
 
 def test_policy_kinds(track):
@@ -224,11 +252,18 @@ def test_reproduce_on_ray_equals_in_process(tmp_path, monkeypatch):
     monkeypatch.setattr(ex.ExperimentSettings, "quick", classmethod(lambda cls: tiny))
     # the executor is under test, not the plant: the Pacejka plant keeps this test short (the
     # tables test runs the default, the demonstrator's car)
-    kw = {"quick": True, "progress": False, "lr_factors": (1.0, 2.0), "train_plant": "nonlinear"}
+    kw = {
+        "quick": True,
+        "progress": False,
+        "lr_factors": (1.0, 2.0),
+        "train_plant": "nonlinear",
+        "conditions": ("sensor-noise",),  # seeded noise: the same on every executor
+        "likeness": False,
+    }
     here = ex.reproduce(tmp_path / "a", **kw)
     ray = ex.reproduce(tmp_path / "b", workers=2, **kw)
     assert here["backend"] == "in-process" and ray["backend"].startswith("ray")
-    for key in ("table1", "table2", "d2", "lr", "transient"):
+    for key in ("table1", "table2", "d2", "lr", "transient", "generalization"):
         if key == "table1":
             strip = [{k: v for k, v in r.items() if k != "seconds_per_step"} for r in here[key]]
             assert strip == [

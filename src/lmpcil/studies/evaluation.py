@@ -26,7 +26,7 @@ from ..errors import InfeasibleError, InvalidInputError
 from ..learning import ContextHead, StaticHead
 from ..metrics import comfort, lateral_acceleration_frenet, safety
 from ..mpc import WarmStart
-from ..paper import DT, VY, D, R, S
+from ..paper import DT, TH, VY, D, R, S
 from ..vehicle import NonlinearPlant, VehicleParams, make_plant
 from .settings import ExperimentSettings, select_laps
 
@@ -70,13 +70,19 @@ def closed_loop_eval(
     steps: int,
     lane_width: float,
     initial_guess: torch.Tensor | None = None,
+    observation_noise: tuple[float, float] | None = None,
+    noise_seed: int = 0,
+    return_inputs: bool = False,
 ):
-    """Batched closed loop under no_grad; returns states (B, T+1, 6) and a_y (B, T+1).
+    """Batched closed loop under no_grad; returns states (B, T+1, 6) and a_y (B, T+1) (and
+    the inputs (B, T), the policy's steering rates, with ``return_inputs``).
 
     An element that leaves the road (``|d| > 3 w``) or whose MPC becomes infeasible is
     frozen from then on (its last state repeated), so the metrics stay finite and count it.
     ``initial_guess`` (B, N, 1): inputs along which an MPC policy linearizes its first call
-    (default: zero input, the cold start).
+    (default: zero input, the cold start). ``observation_noise``: the sd of white Gaussian
+    noise added to the ``d`` [m] and heading error [rad] the policy sees (not to the plant),
+    drawn from a generator seeded with ``noise_seed``.
     """
     if initial_guess is not None:
         policy.reset(WarmStart.from_inputs(initial_guess))
@@ -86,8 +92,18 @@ def closed_loop_eval(
         xp = plant.initial_state(x0)
         xs, ays = [plant.observe(xp)], [plant.lateral_acceleration(xp)]
         alive = torch.ones(x0.shape[0], dtype=torch.bool)
+        gen = torch.Generator().manual_seed(int(noise_seed))
+        us = []
         for _ in range(steps):
             x = plant.observe(xp)
+            if observation_noise is not None:
+                x = x.clone()
+                x[:, D] += observation_noise[0] * torch.randn(
+                    x.shape[0], generator=gen, dtype=x.dtype
+                )
+                x[:, TH] += observation_noise[1] * torch.randn(
+                    x.shape[0], generator=gen, dtype=x.dtype
+                )
             while True:  # a dead element is fed a centered state; its input is not applied
                 safe = torch.where(alive.unsqueeze(-1), x, _centered(x))
                 try:
@@ -99,12 +115,16 @@ def closed_loop_eval(
                     alive[exc.batch_index] = False
                     if hasattr(policy, "reset"):
                         policy.reset()
+            us.append(torch.where(alive, u.reshape(x.shape[0], -1)[:, 0], 0.0))
             nxt = plant.step(xp, u)
             xp = torch.where(alive.unsqueeze(-1), nxt, xp)
             x_new = plant.observe(xp)
             alive &= x_new[:, D].abs() <= 3 * lane_width
             xs.append(x_new)
             ays.append(torch.where(alive, plant.lateral_acceleration(xp), 0.0))
+    if return_inputs:
+        u_all = torch.stack(us, 1) if us else torch.zeros(x0.shape[0], 0, dtype=x0.dtype)
+        return torch.stack(xs, 1), torch.stack(ays, 1), u_all
     return torch.stack(xs, 1), torch.stack(ays, 1)
 
 

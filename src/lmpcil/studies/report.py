@@ -198,6 +198,7 @@ def report_markdown(results: dict) -> str:
             "",
             "One seed: no spread, so no difference is called significant (`--seeds K` for K > 1).",
         ]
+    lines += _generalization_lines(results)
     d2t = results["d2_training"]
     losses = [round(v["mean"] if isinstance(v, dict) else v, 3) for v in d2t["loss_history"]]
     change = d2t["closed_loop_loss_change"]
@@ -214,7 +215,97 @@ def report_markdown(results: dict) -> str:
         "![D2 lap](d2_lap.png)",
         "",
     ]
+    for name in results.get("road_figures", []):
+        lines += [f"![{name[:-4]}]({name})", ""]
     return "\n".join(lines)
+
+
+_GEN_NAMES = {
+    **_NAMES,
+    "d2_human": "D2 human",
+    "d2_sl": "D2 SL",
+    "d2_mpc_bco": "D2 MPC-BCO",
+}
+#: The generalization table's columns: D1's policies on D1's lane, then D2's on D2's.
+_GEN_COLS = (
+    "human",
+    "bc",
+    "bc_bco",
+    "bco",
+    "mpc_bco",
+    "mpc_bco_context",
+    "d2_human",
+    "d2_sl",
+    "d2_mpc_bco",
+)
+
+
+def _generalization_lines(results: dict) -> list[str]:
+    """The generalization table (per metric, conditions x policies) and the human-likeness
+    test's accuracies."""
+    lines: list[str] = []
+    gen = results.get("generalization") or {}
+    if gen:
+        conds = results.get("conditions", {})
+        lines += [
+            "",
+            "## Generalization: unseen roads and stresses (demonstrator's car)",
+            "",
+            "Each policy driven on the CommonRoad multi-body car under each condition "
+            "(`lmpcil.studies.conditions`; `lmpcil evaluate --condition NAME`), from the starts "
+            "of 8 seeded random 10 s windows of the human's: the test lap of the training road, "
+            "or every lap of an unseen road's own demonstrations. D1's policies on D1's lane "
+            "(4.5 m), D2's on D2's (8 m); imitation against the human's demonstration of the "
+            "same window; safety against the condition's lane.",
+            "",
+            "| condition | what changes | why it is drivable |",
+            "|---|---|---|",
+        ]
+        for c in gen:
+            info = conds.get(c, {})
+            lines.append(f"| {c} | {info.get('what', '')} | {info.get('why', '')} |")
+        cols = [c for c in _GEN_COLS if c in next(iter(gen.values()))]
+        for metric, title in (
+            ("safety_violations", "samples outside the lane (all windows)"),
+            ("max_excursion_m", "largest excursion beyond the lane edge [m]"),
+            ("imitation_sq", "imitation_sq [m^2]"),
+            ("comfort", "comfort [m^2/s^3]"),
+        ):
+            lines += [
+                "",
+                f"### {title}",
+                "",
+                *header("condition", *(_GEN_NAMES[c] for c in cols)),
+            ]
+            for cond, rows in gen.items():
+                lines.append(table_row(cond, *(fmt(rows[c][metric]) for c in cols)))
+    like = results.get("human_likeness") or {}
+    if like:
+        lines += [
+            "",
+            "## Human-likeness: can a classifier tell the policy from the human?",
+            "",
+            "Held-out accuracy of a logistic regression on 16 features of 10 s windows "
+            "(mean, sd, peak and RMS change of d, heading error, a_y and steering rate), "
+            "5-fold cross-validated (a human window and the policy's window from the same start "
+            "in the same fold), 10 shuffles; the policy drives from the start of every "
+            "non-overlapping window of laps 3-10 on the demonstrator's car. **50% means "
+            "indistinguishable**, 100% always told apart. `human`: the human's odd laps against "
+            "his even laps (the floor). Spread: "
+            + ("over the seeds." if len(results["seeds"]) > 1 else "over the CV shuffles."),
+            "",
+            "| policy | accuracy | spread | windows |",
+            "|---|---|---|---|",
+        ]
+        for k, v in like.items():
+            acc = v["accuracy"]
+            if isinstance(acc, dict):
+                mean, sd = acc["mean"], acc["sd"]
+            else:
+                mean, sd = acc, v["cv_sd"]
+            win = v["windows"]["mean"] if isinstance(v["windows"], dict) else v["windows"]
+            lines.append(f"| {_GEN_NAMES[k]} | {100 * mean:.1f}% | {100 * sd:.1f} | {win:.0f} |")
+    return lines
 
 
 __all__ = [

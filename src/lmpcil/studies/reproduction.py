@@ -138,6 +138,62 @@ def _transient_task(root: _Source, state: dict, settings: ExperimentSettings) ->
     )
 
 
+#: The policies of the generalization table and the human-likeness test: ``key -> (run key
+#: or SL start of :data:`REPRO_RUNS`)``; the D2 ones are prefixed ``d2_``.
+GEN_POLICIES = {
+    "bc": "bc",
+    "bc_bco": "bc_bco",
+    "bco": "bco",
+    "mpc_bco": "mpc_bco",
+    "mpc_bco_context": "mpc_bco_context",
+    "d2_sl": "sl",
+    "d2_mpc_bco": "d2_mpc_bco",
+}
+#: Windows per condition and policy in the generalization table (random 10 s windows, seeded).
+GEN_WINDOWS = 8
+#: The laps of the human-likeness test (held out of the training pair 1-2), and the two
+#: disjoint halves of its human-vs-human reference.
+LIKENESS_LAPS = [3, 4, 5, 6, 7, 8, 9, 10]
+LIKENESS_HALVES = ([3, 5, 7, 9], [4, 6, 8, 10])
+
+
+def _gen_task(
+    kind: str, name: str, root: _Source, state: dict, settings: ExperimentSettings, cond: str
+) -> tuple[dict, dict]:
+    """:func:`evaluate_condition` of a saved policy (a task)."""
+    from .conditions import evaluate_condition
+
+    track, ds = _load(root, name)
+    policy = _policy_from(kind, state, track, ds, settings.seed)
+    return evaluate_condition(
+        policy, kind, cond, ds, track, settings, laps=TEST_LAPS, windows=GEN_WINDOWS
+    )
+
+
+def _likeness_task(
+    kind: str | None, name: str, root: _Source, state: dict | None, settings: ExperimentSettings
+) -> dict:
+    """:func:`human_likeness` of a saved policy, or (``kind`` None) the human-vs-human
+    reference (a task)."""
+    from .likeness import human_likeness, human_vs_human
+
+    track, ds = _load(root, name)
+    if kind is None:
+        return human_vs_human(ds, track, *LIKENESS_HALVES, seed=settings.seed)
+    policy = _policy_from(kind, state, track, ds, settings.seed)
+    return human_likeness(policy, kind, ds, track, LIKENESS_LAPS, seed=settings.seed)
+
+
+def _policy_source(key: str, runs: dict, sl: dict) -> tuple[str, str, dict]:
+    """``(kind, dataset, state)`` of a trained run key or an SL start key of one seed."""
+    if key in REPRO_RUNS:
+        kind, name = REPRO_RUNS[key]
+        return kind, name, runs[key]["state"]
+    run_key = next(r for r, v in SL_STARTS.items() if v == key)
+    kind, name = REPRO_RUNS[run_key]
+    return kind, name, sl[run_key][0]
+
+
 def _sl_start(root: _Source, settings: ExperimentSettings, key: str) -> tuple[dict, list[float]]:
     """The supervised starting point of run ``key`` (state dict, loss history)."""
     kind, name = REPRO_RUNS[key]
@@ -150,13 +206,21 @@ def _sl_start(root: _Source, settings: ExperimentSettings, key: str) -> tuple[di
 
 
 def _run_all(
-    root: _Source, settings: ExperimentSettings, seeds: list[int], lr_factors, ex, progress: bool
+    root: _Source,
+    settings: ExperimentSettings,
+    seeds: list[int],
+    lr_factors,
+    ex,
+    progress: bool,
+    conditions: tuple[str, ...] = (),
+    likeness: bool = True,
 ) -> tuple[dict, list[dict]]:
     """Every training and evaluation of :func:`reproduce`, as independent tasks on ``ex``.
 
     Phases: (1) the learning-rate searches of the first seed (every key x factor); (2) BC + BCO
     (it starts from the chosen BC) and Table 1's other lap pairs; (3) every run of the other
-    seeds with the chosen rates; (4) every evaluation and the transient study.
+    seeds with the chosen rates; (4) every evaluation, the transient study, the generalization
+    table (``conditions``) and the human-likeness test.
     """
     bar = None
     if progress:
@@ -230,6 +294,19 @@ def _run_all(
                 where_eval.append((s, plant, k))
         calls.append((_transient_task, (root, runs[s]["mpc_bco"]["state"], sts[s]), {}))
         where_eval.append((s, None, "transient"))
+        for cond in conditions:
+            for key, src in GEN_POLICIES.items():
+                kind, name, state = _policy_source(src, runs[s], sl[s])
+                calls.append((_gen_task, (kind, name, root, state, sts[s], cond), {}))
+                where_eval.append((s, f"gen:{cond}", key))
+        if likeness:
+            for key, src in GEN_POLICIES.items():
+                kind, name, state = _policy_source(src, runs[s], sl[s])
+                calls.append((_likeness_task, (kind, name, root, state, sts[s]), {}))
+                where_eval.append((s, "likeness", key))
+            for key, name in (("human", "D1"), ("d2_human", "D2")):
+                calls.append((_likeness_task, (None, name, root, None, sts[s]), {}))
+                where_eval.append((s, "likeness", key))
     evals: dict = {}
     for key, r in zip(where_eval, run(calls), strict=True):
         evals[key] = r
@@ -247,6 +324,19 @@ def _run_all(
                 "sl": {**sl_m, "sl_loss_final": sl[s]["d2_mpc_bco"][1][-1]},
                 "mpc_bco": evals[(s, plant, "d2_mpc_bco")][0],
             }
+        gen = {}
+        for cond in conditions:
+            rows = {k: evals[(s, f"gen:{cond}", k)][0] for k in GEN_POLICIES}
+            gen[cond] = {
+                "human": evals[(s, f"gen:{cond}", "mpc_bco")][1],
+                "d2_human": evals[(s, f"gen:{cond}", "d2_mpc_bco")][1],
+                **rows,
+            }
+        like = {}
+        if likeness:
+            for k in ("human", *GEN_POLICIES, "d2_human"):
+                r = evals[(s, "likeness", k)]
+                like[k] = {"accuracy": r["accuracy"], "cv_sd": r["sd"], "windows": r["windows"]}
         hist = runs[s]["d2_mpc_bco"]["history"]["val_loss"]
         train_hist = runs[s]["d2_mpc_bco"]["history"]["train_loss"]
         per_seed.append(
@@ -284,6 +374,8 @@ def _run_all(
                     for k in ("mpc_bco", "mpc_bco_context", "bco", "bc_bco", "d2_mpc_bco")
                 },
                 "learned_context": runs[s]["mpc_bco_context"]["learned"],
+                "generalization": gen,
+                "human_likeness": like,
             }
         )
     states = {k: runs[first][k]["state"] for k in REPRO_RUNS}
@@ -478,10 +570,18 @@ def reproduce(
     workers: int = 1,
     address: str | None = None,
     track_path: str | Path | None = None,
+    conditions: tuple[str, ...] | None = None,
+    likeness: bool = True,
 ) -> dict:
-    """Table 1, Table 2 (BC, BC + BCO, BCO, MPC-BCO) and the D2 study on both plants, over
-    ``seeds`` seeds (default 3, quick 1); writes ``out/REPORT.md``, ``out/results.json`` and
-    the figures.
+    """Table 1, Table 2 (BC, BC + BCO, BCO, MPC-BCO) and the D2 study on both plants, the
+    generalization table and the human-likeness test, over ``seeds`` seeds (default 3, quick
+    1); writes ``out/REPORT.md``, ``out/results.json`` and the figures.
+
+    ``conditions``: the names of :data:`lmpcil.studies.conditions.CONDITIONS` of the
+    generalization table (default all; ``()`` none), each policy evaluated on the
+    demonstrator's car under each (:func:`~lmpcil.studies.conditions.evaluate_condition`);
+    ``likeness``: the discriminator test of :mod:`lmpcil.studies.likeness` on laps
+    :data:`LIKENESS_LAPS`.
 
     The learning rates are searched on the first seed (the lowest closed-loop loss on validation lap
     :data:`VAL_LAPS`) and kept for the others; every table is on the test lap
@@ -497,9 +597,16 @@ def reproduce(
     from .parallel import Executor
 
     torch.set_num_threads(1)
+    from .conditions import CONDITIONS, get_condition, road_files
+
     seeds = (1 if quick else 3) if seeds is None else seeds
     if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
         raise InvalidInputError(f"seeds must be an integer >= 1, got {seeds!r}")
+    conditions = tuple(CONDITIONS) if conditions is None else tuple(conditions)
+    for cond in conditions:  # before anything runs
+        c = get_condition(cond)
+        if c.road is not None:
+            road_files(c.road)
     out = Path(out)
     root = Path(data_root) if data_root is not None else SHIPPED_DEMOS
     settings = ExperimentSettings.quick() if quick else ExperimentSettings()
@@ -523,6 +630,8 @@ def reproduce(
             tuple(lr_factors),
             ex,
             progress,
+            conditions,
+            likeness,
         )
     agg = _aggregate(
         [
@@ -537,6 +646,8 @@ def reproduce(
                     "d2_training",
                     "seconds_per_step",
                     "learned_context",
+                    "generalization",
+                    "human_likeness",
                 )
             }
             for r in per_seed
@@ -571,6 +682,11 @@ def reproduce(
         ds = d1 if name == "D1" else d2
         policies[sl_key] = _policy_from(kind, states[sl_key], track, ds, seed_list[0])
     _reproduce_figures(out, per_seed[0]["histories"], policies, d1, d2, track, train_plant)
+    roads = [get_condition(c).road for c in conditions if get_condition(c).road is not None]
+    results["road_figures"] = _road_figures(out, policies, roads)
+    results["conditions"] = {
+        c: {"what": get_condition(c).what, "why": get_condition(c).why} for c in conditions
+    }
     results["wall_s"] = time.perf_counter() - t_all
     write_json(out / "results.json", results)
     write_text(out / "REPORT.md", report_markdown(results))
@@ -616,8 +732,61 @@ def _reproduce_figures(
     )
 
 
+def _road_figures(out: Path, policies: dict, roads: list[str]) -> list[str]:
+    """Per unseen road, the first demonstration of D1 and D2 and every policy's path from its
+    start on the demonstrator's car, against the lane edges (``road_<name>_<D>.png``)."""
+    from ..human import load_dataset
+    from ..plots import plot_lap, save_figure
+    from ..road import load_track
+    from .conditions import adapt_policy, road_files
+
+    names = []
+    for road in roads:
+        track_file, root = road_files(road)
+        track = load_track(track_file)
+        for ds_name, keys in (
+            ("D1", ("mpc_bco", "mpc_bco_context", "bc", "bc_bco", "bco")),
+            ("D2", ("sl", "d2_mpc_bco")),
+        ):
+            ds = load_dataset(root / ds_name)
+            lap = ds.laps[0]
+            named = []
+            for k in keys:
+                kind = "d2-indirect" if k == "sl" else REPRO_RUNS[k][0]
+                named.append(
+                    (_LABELS.get(k, k), adapt_policy(policies[k], kind, track, ds.lane_width))
+                )
+            runs = lap_trajectories(
+                named, lap, track, ds.lane_width, plant=make_plant("commonroad", track)
+            )
+            fname = f"road_{road}_{ds_name}.png"
+            save_figure(
+                plot_lap(
+                    runs,
+                    track,
+                    ds.lane_width,
+                    title=f"{ds_name} on {road} (unseen; demonstrator's car)",
+                ),
+                out / fname,
+            )
+            names.append(fname)
+    return names
+
+
+_LABELS = {
+    "mpc_bco": "MPC-BCO",
+    "mpc_bco_context": "context MPC-BCO",
+    "bc": "BC",
+    "bc_bco": "BC + BCO",
+    "bco": "BCO",
+    "sl": "SL",
+    "d2_mpc_bco": "MPC-BCO",
+}
+
+
 __all__ = [
     "D1_POLICIES",
+    "GEN_POLICIES",
     "D2_POLICIES",
     "METRIC_KEYS",
     "REPRO_RUNS",

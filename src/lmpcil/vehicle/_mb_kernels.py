@@ -110,6 +110,7 @@ def rhs(z, u_steer, q, f, w):
     v_set = q[75]
     k_p = q[76]
     k_i = q[77]
+    a_y_ext = q[78]
     g = 9.81
     delta = z[2]
     vx = z[3]
@@ -288,7 +289,7 @@ def rhs(z, u_steer, q, f, w):
     f[7] = (I_xz_s / I_z * sum_n + sum_l) / (I_Phi_s - I_xz_s * I_xz_s / I_z)
     f[8] = dtheta
     f[9] = sum_m / I_y_s
-    f[10] = sum_y / m_s - r * vx
+    f[10] = sum_y / m_s - r * vx + a_y_ext
     f[11] = dzs
     f[12] = g - sum_z / m_s
     for ax in range(2):
@@ -313,7 +314,7 @@ def rhs(z, u_steer, q, f, w):
         )
         f[o] = z[o + 1]
         f[o + 1] = l_u / inertia
-        f[o + 2] = (lat - fra[ax] * cphi - (fs[lo] + fs[ro]) * sphi) / mass - r * vx
+        f[o + 2] = (lat - fra[ax] * cphi - (fs[lo] + fs[ro]) * sphi) / mass - r * vx + a_y_ext
         f[o + 3] = z[o + 4]
         f[o + 4] = g - (fz[lo] + fz[ro] + fra[ax] * sphi - (fs[lo] + fs[ro]) * cphi) / mass
     torque = m * R_w * acc

@@ -52,7 +52,7 @@ _NAMES = (
     + ["steer_" + n for n in _STEERING]
     + ["long_" + n for n in _LONGITUDINAL]
     + _TIRE
-    + ["v_set", "k_p", "k_i"]
+    + ["v_set", "k_p", "k_i", "a_y_ext"]
 )
 _IDX = {n: i for i, n in enumerate(_NAMES)}
 
@@ -63,14 +63,34 @@ def parameter_vector(p: Any, vx: float, speed_gain: float, speed_integral_gain: 
     vals += [float(getattr(p.steering, n)) for n in _STEERING]
     vals += [float(getattr(p.longitudinal, n)) for n in _LONGITUDINAL]
     vals += [float(getattr(p.tire, n)) for n in _TIRE]
-    vals += [float(vx), float(speed_gain), float(speed_integral_gain)]
+    vals += [float(vx), float(speed_gain), float(speed_integral_gain), 0.0]
     return np.asarray(vals, dtype=np.float64)
 
 
-#: The parameter vector's names, in order (CommonRoad's, then ``v_set, k_p, k_i``).
+#: The parameter vector's names, in order (CommonRoad's, then ``v_set, k_p, k_i`` of the speed
+#: controller and ``a_y_ext``, an external lateral acceleration [m/s^2] on every mass of the
+#: car, positive to the car's left: a road's cross-slope ``g sin(theta)``; 0 in CommonRoad).
 PARAMETER_NAMES = tuple(_NAMES)
 
 _STATUS = {1: "too many integration steps", 2: "non-finite state (the car left the model)"}
+
+
+def _overridden(p: Any, overrides: dict[str, float]) -> Any:
+    """A copy of CommonRoad's parameter object ``p`` with ``overrides`` (names of
+    :data:`PARAMETER_NAMES`) set, for ``init_mb``'s static suspension deflection."""
+    import copy
+
+    p = copy.deepcopy(p)
+    for name, value in overrides.items():
+        if name in _VEHICLE:
+            setattr(p, name, value)
+        elif name in _TIRE:
+            setattr(p.tire, name, value)
+        elif name.startswith("steer_"):
+            setattr(p.steering, name[len("steer_") :], value)
+        elif name.startswith("long_"):
+            setattr(p.longitudinal, name[len("long_") :], value)
+    return p
 
 
 def _kernels():
@@ -111,7 +131,9 @@ class MultiBodyBatch:
         Integration steps allowed per car and :meth:`step`; a car that needs more is failed.
     overrides : dict, optional
         CommonRoad parameters to change, by name (e.g. ``{"m": 1400.0}``; tire parameters
-        as ``"p_dy1"``); see :data:`PARAMETER_NAMES`.
+        as ``"p_dy1"``; ``"a_y_ext"``: a lateral acceleration on every mass, e.g. a road's
+        cross-slope); see :data:`PARAMETER_NAMES`. The initial state (static suspension
+        deflection) is computed with the changed parameters.
 
     Notes
     -----
@@ -151,15 +173,19 @@ class MultiBodyBatch:
         self.max_steps = max_steps
         self.p = setup_vehicle_parameters(vehicle_id=self.params_id)
         self.q = parameter_vector(self.p, self.vx, self.speed_gain, self.speed_integral_gain)
+        self.overrides: dict[str, float] = {}
         for name, value in (overrides or {}).items():
             if name not in _IDX or name in ("v_set", "k_p", "k_i"):
                 raise InvalidInputError(
                     f"unknown CommonRoad parameter {name!r}; expected one of "
-                    f"{', '.join(PARAMETER_NAMES[:-3])}"
+                    f"{', '.join(n for n in PARAMETER_NAMES if n not in ('v_set', 'k_p', 'k_i'))}"
                 )
             if not math.isfinite(float(value)):
                 raise InvalidInputError(f"parameter {name} must be finite, got {value!r}")
             self.q[_IDX[name]] = float(value)
+            self.overrides[name] = float(value)
+        if self.overrides:
+            self.p = _overridden(self.p, self.overrides)
         self._init_mb = init_mb
         self._k = _kernels()
         self.rate_limits = (float(self.q[_IDX["steer_v_min"]]), float(self.q[_IDX["steer_v_max"]]))
