@@ -88,8 +88,12 @@ def hairpin_road() -> Track:
     arc_hp = (math.pi - lc_hp / r_hp) * r_hp  # 180 deg in all
     segs = _segments(
         [60.0, 40.0, 50.0, 0.0],
-        [(-1, 120.0, 20.0, 40.0), (+1, r_hp, lc_hp, arc_hp), (-1, 60.0, 20.0, 40.0),
-         (+1, 60.0, 20.0, 40.0)],
+        [
+            (-1, 120.0, 20.0, 40.0),
+            (+1, r_hp, lc_hp, arc_hp),
+            (-1, 60.0, 20.0, 40.0),
+            (+1, 60.0, 20.0, 40.0),
+        ],
     )
     segs.append(Segment("straight", 60.0, 0.0, 0.0))
     return Track(segs, name="hairpin-road", closed=False)

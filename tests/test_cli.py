@@ -77,6 +77,17 @@ def test_train_and_evaluate_d2_on_a_copied_dataset(tmp_path):
     out = tmp_path / "eval.json"
     assert main(["evaluate", "--run", str(run), "--laps", "9", "--out", str(out)]) == 0
     assert "mpc_bco" in json.loads(out.read_text())
+    # under named conditions: a narrower lane, and an unseen road with its own D2 drives
+    out = tmp_path / "cond.json"
+    argv = ["evaluate", "--run", str(run), "--laps", "9", "--windows", "2", "--out", str(out)]
+    assert main([*argv, "--condition", "narrow-lane", "unseen-lap"]) == 0
+    res = json.loads(out.read_text())["conditions"]
+    assert list(res) == ["narrow-lane", "unseen-lap"]
+    for cond in res.values():
+        assert {"what", "mpc_bco", "human"} <= set(cond)
+        assert cond["mpc_bco"]["safety_violations"] >= 0
+    assert res["unseen-lap"]["human"]["comfort"] != res["narrow-lane"]["human"]["comfort"]
+    assert main([*argv, "--condition", "icy"]) == 2
 
 
 def test_train_rejects_unknown_laps(tmp_path, capsys):

@@ -211,6 +211,8 @@ def _cmd_reproduce(args) -> int:
         workers=workers,
         address=args.address,
         track_path=args.track,
+        conditions=None if args.conditions is None else tuple(args.conditions),
+        likeness=not args.no_likeness,
     )
     print((Path(args.out) / "REPORT.md").read_text())
     print(f"wrote {args.out}/REPORT.md and results.json in {res['wall_s']:.0f} s")
@@ -354,6 +356,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--address", default=None, help="address of a running Ray cluster")
     p.add_argument(
         "--track", default=None, help="track JSON file of the demonstrations (default: shipped)"
+    )
+    p.add_argument(
+        "--conditions",
+        nargs="*",
+        default=None,
+        metavar="NAME",
+        help="conditions of the generalization table (default: all; none given: no table)",
+    )
+    p.add_argument(
+        "--no-likeness", action="store_true", help="skip the human-likeness discriminator test"
     )
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_reproduce)

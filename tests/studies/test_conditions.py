@@ -27,7 +27,6 @@ from lmpcil.studies.likeness import (
 from lmpcil.studies.settings import ExperimentSettings
 from lmpcil.studies.training import make_policy
 from lmpcil.vehicle import MultiBodyBatch, NonlinearPlant, VehicleParams
-from lmpcil.vehicle import _mb_kernels as kernels
 from lmpcil.vehicle.multibody import PARAMETER_NAMES
 
 

@@ -120,7 +120,7 @@ CONDITIONS: dict[str, Condition] = {
         Condition(
             "narrow-lane",
             "the lane 1 m narrower (D1 4.5 -> 3.5 m, D2 8 -> 7 m); MPC lane rows follow",
-            "the human's D1 path stays within about +-1.3 m of the centre",
+            "the human's D1 drives stay within 1.41 m of the centre (+-1.75 m allowed)",
             lane_narrowing=1.0,
         ),
         Condition(
@@ -260,6 +260,14 @@ def evaluate_condition(
     human's states (displaced by the condition), on the condition's plant and lane. Returns
     ``(policy metrics, the human's metrics on the same windows)``; the human's safety is
     measured against the condition's lane (his path was driven in the original one).
+
+    Besides the metrics of :func:`~lmpcil.studies.evaluation.window_metrics`:
+    ``max_deviation_m``, the largest ``|d - d*|`` over the whole window (from the first
+    sample: the displaced start's recovery included); ``start_outside_lane``, the windows that
+    start outside the condition's lane; ``infeasible``, the windows where an MPC's QP became
+    infeasible (the car is frozen there and counted by the safety metrics); ``left_road``, the
+    windows frozen past ``|d| > 3 w``; ``failed_cars``, the multi-body car's failed
+    integrations.
     """
     from .evaluation import _sample_windows, closed_loop_eval, human_metrics, window_metrics
     from .settings import select_laps
@@ -276,6 +284,7 @@ def evaluate_condition(
     adapt_policy(policy, kind, road, width)
     car = condition_plant(cond, road, plant)
     t_start = round(settings.t_start_s / DT)
+    events: dict = {}
     states, a_y = closed_loop_eval(
         policy,
         car,
@@ -284,10 +293,18 @@ def evaluate_condition(
         width,
         observation_noise=cond.noise if any(cond.noise) else None,
         noise_seed=seed + 7,
+        events=events,
     )
     res = window_metrics(states, a_y, d_ref, width, t_start)
+    dev = (states[:, :, D] - d_ref).abs()
+    res["max_deviation_m"] = float(dev.max())  # from the human, over the whole window
+    res["start_outside_lane"] = int((x0[:, D].abs() > width / 2).sum())
+    res["infeasible"] = len(events["infeasible"])
+    res["left_road"] = len(events["left_road"])
     res["failed_cars"] = len(getattr(car, "failed", []))
-    return res, human_metrics(items, width, t_start=t_start)
+    human = human_metrics(items, width, t_start=t_start)
+    human["max_deviation_m"] = 0.0
+    return res, human
 
 
 __all__ = [

@@ -73,6 +73,7 @@ def closed_loop_eval(
     observation_noise: tuple[float, float] | None = None,
     noise_seed: int = 0,
     return_inputs: bool = False,
+    events: dict | None = None,
 ):
     """Batched closed loop under no_grad; returns states (B, T+1, 6) and a_y (B, T+1) (and
     the inputs (B, T), the policy's steering rates, with ``return_inputs``).
@@ -82,8 +83,11 @@ def closed_loop_eval(
     ``initial_guess`` (B, N, 1): inputs along which an MPC policy linearizes its first call
     (default: zero input, the cold start). ``observation_noise``: the sd of white Gaussian
     noise added to the ``d`` [m] and heading error [rad] the policy sees (not to the plant),
-    drawn from a generator seeded with ``noise_seed``.
+    drawn from a generator seeded with ``noise_seed``. ``events``: a dict filled with the
+    elements frozen and the step, ``{"infeasible": {b: step}, "left_road": {b: step}}``.
     """
+    if events is not None:
+        events.update(infeasible={}, left_road={})
     if initial_guess is not None:
         policy.reset(WarmStart.from_inputs(initial_guess))
     elif hasattr(policy, "reset"):
@@ -94,7 +98,7 @@ def closed_loop_eval(
         alive = torch.ones(x0.shape[0], dtype=torch.bool)
         gen = torch.Generator().manual_seed(int(noise_seed))
         us = []
-        for _ in range(steps):
+        for step in range(steps):
             x = plant.observe(xp)
             if observation_noise is not None:
                 x = x.clone()
@@ -113,13 +117,19 @@ def closed_loop_eval(
                     if not alive[exc.batch_index]:
                         raise  # infeasible even at the centered state: a real error
                     alive[exc.batch_index] = False
+                    if events is not None:
+                        events["infeasible"][int(exc.batch_index)] = step
                     if hasattr(policy, "reset"):
                         policy.reset()
             us.append(torch.where(alive, u.reshape(x.shape[0], -1)[:, 0], 0.0))
             nxt = plant.step(xp, u)
             xp = torch.where(alive.unsqueeze(-1), nxt, xp)
             x_new = plant.observe(xp)
-            alive &= x_new[:, D].abs() <= 3 * lane_width
+            off = alive & (x_new[:, D].abs() > 3 * lane_width)
+            if events is not None:
+                for b in torch.nonzero(off).flatten().tolist():
+                    events["left_road"][b] = step + 1
+            alive &= ~off
             xs.append(x_new)
             ays.append(torch.where(alive, plant.lateral_acceleration(xp), 0.0))
     if return_inputs:

@@ -256,7 +256,8 @@ def _generalization_lines(results: dict) -> list[str]:
             "of 8 seeded random 10 s windows of the human's: the test lap of the training road, "
             "or every lap of an unseen road's own demonstrations. D1's policies on D1's lane "
             "(4.5 m), D2's on D2's (8 m); imitation against the human's demonstration of the "
-            "same window; safety against the condition's lane.",
+            "same window (the human's column: his own, undisplaced drive); safety against the "
+            "condition's lane.",
             "",
             "| condition | what changes | why it is drivable |",
             "|---|---|---|",
@@ -268,8 +269,11 @@ def _generalization_lines(results: dict) -> list[str]:
         for metric, title in (
             ("safety_violations", "samples outside the lane (all windows)"),
             ("max_excursion_m", "largest excursion beyond the lane edge [m]"),
-            ("imitation_sq", "imitation_sq [m^2]"),
+            ("max_deviation_m", "largest distance from the human's path, whole window [m]"),
+            ("imitation_sq", "imitation_sq [m^2] (t >= 5 s, as the training loss)"),
             ("comfort", "comfort [m^2/s^3]"),
+            ("infeasible", "windows where the MPC's QP became infeasible (car frozen there)"),
+            ("start_outside_lane", "windows starting outside the condition's lane"),
         ):
             lines += [
                 "",
@@ -278,7 +282,7 @@ def _generalization_lines(results: dict) -> list[str]:
                 *header("condition", *(_GEN_NAMES[c] for c in cols)),
             ]
             for cond, rows in gen.items():
-                lines.append(table_row(cond, *(fmt(rows[c][metric]) for c in cols)))
+                lines.append(table_row(cond, *(fmt(rows[c].get(metric)) for c in cols)))
     like = results.get("human_likeness") or {}
     if like:
         lines += [
