@@ -12,6 +12,9 @@ standard deviation, largest magnitude and the RMS of its sample-to-sample change
 standardised with the training folds' statistics. The policy's windows are driven in closed
 loop from the starts of the human's (:func:`human_likeness`); a human window and the policy's
 window from the same start are kept in the same fold, so location alone cannot separate them.
+The same classifier on each signal's four features alone (``by_signal``) says which signal
+gives a policy away: the path (``d``, heading error), the car's response (``a_y``) or the
+steering itself.
 """
 
 from __future__ import annotations
@@ -162,7 +165,21 @@ def human_likeness(
     lo, hi = getattr(car, "rate_limits", (-np.inf, np.inf))
     st = states.numpy()
     feats = window_features(st[..., D], st[..., TH], a_y.numpy(), np.clip(u.numpy(), lo, hi))
-    return discriminator_accuracy(human, feats, seed=seed)
+    return _with_signals(human, feats, seed)
+
+
+def _with_signals(human: np.ndarray, other: np.ndarray, seed: int) -> dict:
+    """:func:`discriminator_accuracy` on all 16 features, and on each signal's 4 alone
+    (``by_signal``: which signal gives the policy away)."""
+    res = discriminator_accuracy(human, other, seed=seed)
+    k = len(STATISTICS)
+    res["by_signal"] = {
+        sig: discriminator_accuracy(
+            human[:, i * k : (i + 1) * k], other[:, i * k : (i + 1) * k], seed=seed
+        )["accuracy"]
+        for i, sig in enumerate(SIGNALS)
+    }
+    return res
 
 
 def human_vs_human(dataset, track, laps_a: list[int], laps_b: list[int], seed: int = 0) -> dict:
@@ -175,7 +192,7 @@ def human_vs_human(dataset, track, laps_a: list[int], laps_b: list[int], seed: i
     _, a = human_windows(select_laps(dataset, laps_a), track)
     _, b = human_windows(select_laps(dataset, laps_b), track)
     n = min(a.shape[0], b.shape[0])
-    return discriminator_accuracy(a[:n], b[:n], seed=seed)
+    return _with_signals(a[:n], b[:n], seed)
 
 
 __all__ = [

@@ -240,6 +240,14 @@ _GEN_COLS = (
 )
 
 
+def _pct(v) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, dict):
+        return f"{100 * v['mean']:.0f} +- {100 * v['sd']:.0f}%"
+    return f"{100 * v:.0f}%"
+
+
 def _generalization_lines(results: dict) -> list[str]:
     """The generalization table (per metric, conditions x policies) and the human-likeness
     test's accuracies."""
@@ -298,8 +306,9 @@ def _generalization_lines(results: dict) -> list[str]:
             "his even laps (the floor). Spread: "
             + ("over the seeds." if len(results["seeds"]) > 1 else "over the CV shuffles."),
             "",
-            "| policy | accuracy | spread | windows |",
-            "|---|---|---|---|",
+            "| policy | accuracy, all 16 | spread | windows | d alone | heading error alone "
+            "| a_y alone | steering rate alone |",
+            "|---|---|---|---|---|---|---|---|",
         ]
         for k, v in like.items():
             acc = v["accuracy"]
@@ -308,7 +317,20 @@ def _generalization_lines(results: dict) -> list[str]:
             else:
                 mean, sd = acc, v["cv_sd"]
             win = v["windows"]["mean"] if isinstance(v["windows"], dict) else v["windows"]
-            lines.append(f"| {_GEN_NAMES[k]} | {100 * mean:.1f}% | {100 * sd:.1f} | {win:.0f} |")
+            sig = [
+                _pct(v.get("by_signal", {}).get(n))
+                for n in ("d", "heading_error", "a_y", "steering_rate")
+            ]
+            lines.append(
+                f"| {_GEN_NAMES[k]} | {100 * mean:.1f}% | {100 * sd:.1f} | {win:.0f} | "
+                + " | ".join(sig)
+                + " |"
+            )
+        lines += [
+            "",
+            "(The per-signal columns: the same classifier on that signal's four features "
+            "alone; which part of the driving gives a policy away.)",
+        ]
     return lines
 
 

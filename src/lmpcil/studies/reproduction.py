@@ -336,7 +336,12 @@ def _run_all(
         if likeness:
             for k in ("human", *GEN_POLICIES, "d2_human"):
                 r = evals[(s, "likeness", k)]
-                like[k] = {"accuracy": r["accuracy"], "cv_sd": r["sd"], "windows": r["windows"]}
+                like[k] = {
+                    "accuracy": r["accuracy"],
+                    "cv_sd": r["sd"],
+                    "windows": r["windows"],
+                    "by_signal": r["by_signal"],
+                }
         hist = runs[s]["d2_mpc_bco"]["history"]["val_loss"]
         train_hist = runs[s]["d2_mpc_bco"]["history"]["train_loss"]
         per_seed.append(
