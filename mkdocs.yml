@@ -15,6 +15,7 @@ nav:
   - Your own problem: own-problem.md
   - Data format: data-format.md
   - Experiments and metrics: experiments.md
+  - Generalization: generalization.md
   - QP vs NLP: qp-vs-nlp.md
   - Sweeps: sweeps.md
   - Performance: performance.md
@@ -27,6 +28,7 @@ nav:
       - Baselines: notebooks/04_bco_baseline.ipynb
       - QP vs NLP: notebooks/05_qp_vs_nlp.ipynb
       - Your own problem: notebooks/06_your_own_problem.ipynb
+      - Generalization: notebooks/07_generalization.ipynb
   - API reference:
       - lmpcil.mpc (the generic layer): api/mpc.md
       - lmpcil.problems: api/problems.md

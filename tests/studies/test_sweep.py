@@ -181,3 +181,23 @@ def test_executor_in_process(monkeypatch):
         assert "math domain error" in out[1].error and sorted(seen) == [0, 1, 2]
         with pytest.raises(ValueError, match="math domain"):
             ex.map([(math.sqrt, (-1.0,), {})])
+
+
+def test_sweep_grids_over_conditions(tmp_path, monkeypatch):
+    """A grid over named conditions: each point is evaluated under its own."""
+    monkeypatch.setitem(sys.modules, "ray", None)
+    with pytest.raises(InvalidInputError, match='eval_plant = "commonroad"'):
+        load_config(_config(tmp_path, 'condition = ["low-friction"]'))
+    with pytest.raises(InvalidInputError, match="unknown condition 'icy'"):
+        load_config(_config(tmp_path, 'condition = ["icy"]'))
+    cfg = _config(tmp_path, 'condition = ["nominal", "narrow-lane"]')
+    res = run_sweep(cfg, tmp_path / "out", progress=False)
+    nominal, narrow = res["rows"]
+    assert nominal["status"] == narrow["status"] == "ok"
+    assert nominal["settings"] == {"condition": "nominal"}
+    for row in (nominal, narrow):
+        assert {"max_deviation_m", "infeasible", "start_outside_lane"} <= set(row["metrics"])
+    # the same trained policy (same seed) under another lane: the windows start the same
+    assert narrow["metrics"]["val_loss"] == nominal["metrics"]["val_loss"]
+    saved = json.loads((tmp_path / "out" / "runs" / narrow["point"] / "config.json").read_text())
+    assert saved["experiment"] == "d1-static"

@@ -11,6 +11,8 @@ A sweep is a TOML file (``lmpcil sweep --config SWEEP.toml --out DIR``)::
     val_laps = "9"                  # epoch selection
     test_laps = "10"                # the reported metrics (5 seeded windows, as the tables)
     eval_plant = "nonlinear"        # or "commonroad" (the demonstrator's car)
+    condition = "unseen-road"       # evaluate under a named condition (default: none, the
+                                    # test laps as the tables; lmpcil.studies.conditions)
     metric = "imitation_sq"         # the metric REPORT.md plots
 
     [settings]                      # fixed ExperimentSettings fields for every point
@@ -22,7 +24,9 @@ A sweep is a TOML file (``lmpcil sweep --config SWEEP.toml --out DIR``)::
     laps = ["1-2", "3-4"]           # training laps (special key); also "experiment", "data"
 
 Grid keys are ``ExperimentSettings`` fields (``lr``, ``epochs``, ``seed``, ``window_s``, ...)
-and the special keys ``laps``, ``experiment`` and ``data``. Each point writes its own run
+and the special keys ``laps``, ``experiment``, ``data`` and ``condition`` (a list of names of
+:data:`lmpcil.studies.conditions.CONDITIONS`: each point is trained, then evaluated under its
+condition on ``test_laps``, ``val_windows`` windows). Each point writes its own run
 directory ``DIR/runs/<point>`` in the layout of ``lmpcil train`` (``config.json``,
 ``checkpoint.pt``, ``metrics.json``, ``loss.png``, ``lap.png``) plus ``row.json``; it is built
 in a temporary directory and renamed into place, so a directory that exists is complete.
@@ -57,8 +61,9 @@ from .._io import write_json, write_text
 from ..errors import InvalidInputError, LmpcilError
 from .tables import header
 
-SPECIAL_KEYS = ("laps", "experiment", "data")
+SPECIAL_KEYS = ("laps", "experiment", "data", "condition")
 SWEEP_KEYS = (
+    "condition",
     "experiment",
     "data",
     "track",
@@ -100,6 +105,7 @@ def load_config(path: str | Path) -> dict:
         "test_laps": "10",
         "eval_plant": "nonlinear",
         "metric": "imitation_sq",
+        "condition": None,
         **raw.get("sweep", {}),
     }
     bad = set(sweep) - set(SWEEP_KEYS)
@@ -139,6 +145,22 @@ def load_config(path: str | Path) -> dict:
             )
     if sweep["eval_plant"] not in PLANTS:
         raise InvalidInputError(f"sweep config {path}: eval_plant must be one of {PLANTS}")
+    from .conditions import get_condition, road_files
+
+    for name in grid.get("condition", [sweep["condition"]]):
+        if name is None:
+            continue
+        try:
+            cond = get_condition(name)
+        except InvalidInputError as exc:
+            raise InvalidInputError(f"sweep config {path}: {exc}") from exc
+        if cond.road is not None:
+            road_files(cond.road)
+        if cond.changes_car and sweep["eval_plant"] != "commonroad":
+            raise InvalidInputError(
+                f"sweep config {path}: condition {name!r} changes the demonstrator's car; "
+                f'set eval_plant = "commonroad" in [sweep]'
+            )
     if sweep["track"] is not None:
         if not isinstance(sweep["track"], str):
             raise InvalidInputError(
@@ -204,6 +226,7 @@ def run_point(config: dict, point: dict, runs_dir: str | Path) -> dict:
 
         data = SHIPPED_DEMOS
     laps = values.pop("laps", "1-2")
+    condition = values.pop("condition", sweep.get("condition"))
     base = ExperimentSettings.quick() if sweep["quick"] else ExperimentSettings()
     row = {
         "index": point["index"],
@@ -227,15 +250,38 @@ def run_point(config: dict, point: dict, runs_dir: str | Path) -> dict:
         loss = res["history"].val_loss[res["history"].best_epoch]
         if not math.isfinite(loss):
             raise LmpcilError(f"training diverged (validation loss {loss})")
-        metrics, human = evaluate(
-            res["policy"],
-            ds,
-            test_laps,
-            settings,
-            track,
-            with_laps=False,
-            plant=sweep["eval_plant"],
-        )
+        if condition is None:
+            metrics, human = evaluate(
+                res["policy"],
+                ds,
+                test_laps,
+                settings,
+                track,
+                with_laps=False,
+                plant=sweep["eval_plant"],
+            )
+        else:
+            from .conditions import evaluate_condition
+
+            policy = res["policy"]
+            state = {k: v.clone() for k, v in policy.state_dict().items()}
+            metrics, human = evaluate_condition(
+                policy,
+                kind,
+                condition,
+                ds,
+                track,
+                settings,
+                laps=test_laps,
+                windows=settings.val_windows,
+                plant=sweep["eval_plant"],
+            )
+            # the run directory keeps the policy for its training road and lane
+            from ..vehicle import VehicleParams
+            from .training import make_policy
+
+            res["policy"] = make_policy(kind, track, ds.lane_width, VehicleParams(), settings.seed)
+            res["policy"].load_state_dict(state)
         metrics = {**metrics, "val_loss": loss, "lr_used": res["lr"]}
         row.update(metrics=metrics, seconds=time.perf_counter() - t0)
         shutil.rmtree(tmp, ignore_errors=True)
