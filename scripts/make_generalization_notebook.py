@@ -169,7 +169,15 @@ ax.axhline(50, color="k", ls="--", lw=0.8); ax.set_ylim(0, 105)
 ax.set_ylabel("held-out accuracy [%]"); ax.grid(alpha=0.3, axis="y")
 show(fig)
 for k, v in acc.items():
-    print(f"{k:>15}: {100 * v['accuracy']:.1f}% +- {100 * v['sd']:.1f} ({v['windows']} windows)")""",
+    alone = ", ".join(f"{s} {100 * a:.0f}%" for s, a in v["by_signal"].items())
+    print(f"{k:>15}: {100 * v['accuracy']:.1f}% +- {100 * v['sd']:.1f} ({v['windows']} windows);"
+          f" each signal alone: {alone}")""",
+    ),
+    (
+        "md",
+        "Which signal gives a policy away? The per-signal accuracies: the same classifier on one "
+        "signal's four features. On the path (`d`, heading error) a well-trained policy can be "
+        "close to the human; the human's steering has corrections no policy here reproduces.",
     ),
 ]
 

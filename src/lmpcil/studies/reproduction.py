@@ -178,7 +178,7 @@ def _likeness_task(
     from .likeness import human_likeness, human_vs_human
 
     track, ds = _load(root, name)
-    if kind is None:
+    if kind is None or state is None:
         return human_vs_human(ds, track, *LIKENESS_HALVES, seed=settings.seed)
     policy = _policy_from(kind, state, track, ds, settings.seed)
     return human_likeness(policy, kind, ds, track, LIKENESS_LAPS, seed=settings.seed)
@@ -308,8 +308,8 @@ def _run_all(
                 calls.append((_likeness_task, (None, name, root, None, sts[s]), {}))
                 where_eval.append((s, "likeness", key))
     evals: dict = {}
-    for key, r in zip(where_eval, run(calls), strict=True):
-        evals[key] = r
+    for at, r in zip(where_eval, run(calls), strict=True):
+        evals[at] = r
     if bar is not None:
         bar.close()
     per_seed = []
@@ -687,7 +687,7 @@ def reproduce(
         ds = d1 if name == "D1" else d2
         policies[sl_key] = _policy_from(kind, states[sl_key], track, ds, seed_list[0])
     _reproduce_figures(out, per_seed[0]["histories"], policies, d1, d2, track, train_plant)
-    roads = [get_condition(c).road for c in conditions if get_condition(c).road is not None]
+    roads = [r for r in (get_condition(c).road for c in conditions) if r is not None]
     results["road_figures"] = _road_figures(out, policies, roads)
     results["conditions"] = {
         c: {"what": get_condition(c).what, "why": get_condition(c).why} for c in conditions
