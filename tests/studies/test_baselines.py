@@ -216,7 +216,8 @@ def test_reproduce_tables_on_both_plants_over_seeds(tmp_path, monkeypatch):
     gen = saved["generalization"]
     assert list(gen) == ["displaced", "unseen-road"]
     for rows in gen.values():
-        assert set(rows) == {"human", "d2_human", *ex.GEN_POLICIES}
+        assert set(rows) == {"human", "d2_human", *ex.GEN_POLICIES, *ex.GEN_SOFT}
+        assert all(rows[k]["infeasible"]["mean"] == 0 for k in ex.GEN_SOFT)  # soft: feasible
         for k in ("safety_violations", "max_excursion_m", "imitation_sq", "comfort"):
             assert set(rows["mpc_bco"][k]) == {"mean", "sd"}
     # the unseen road's human is another drive than the training lap's
@@ -229,7 +230,10 @@ def test_reproduce_tables_on_both_plants_over_seeds(tmp_path, monkeypatch):
     for name in saved["road_figures"]:
         assert (tmp_path / name).is_file()
     assert "## Generalization" in report and "## Human-likeness" in report
-    assert "road_hairpin-road_D1.png" in report
+    assert "road_hairpin-road_D1.png" in report and "soft lane rows" in report
+    saved_policies = torch.load(tmp_path / "policies.pt", weights_only=False)
+    assert saved_policies["kinds"]["d2_mpc_bco"] == "d2-indirect"
+    assert set(saved_policies["states"]) >= set(ex.REPRO_RUNS)
     with pytest.raises(InvalidInputError, match="seeds"):
         ex.reproduce(tmp_path / "x", quick=True, seeds=0)
     with pytest.raises(InvalidInputError, match="unknown condition 'icy'"):

@@ -81,7 +81,10 @@ def test_narrow_lane_moves_the_mpc_rows_and_the_safety_metric(track, d1):
     assert cond.lane_width(4.5) == 3.5 and cond.lane_width(8.0) == 7.0
     policy = make_policy("d1-static", track, 4.5, VehicleParams())
     C.adapt_policy(policy, "d1-static", track, 3.5)
-    assert policy.mpc.config.lane_width == 3.5
+    assert policy.mpc.config.lane_width == 3.5 and not policy.mpc.config.soft
+    C.adapt_policy(policy, "d1-static", track, 3.5, soft=True)
+    assert policy.mpc.config.soft and policy.mpc.config.lane_width == 3.5
+    C.adapt_policy(policy, "d1-static", track, 3.5)
     before = policy.head.values()["dbar"]
     assert policy.head.values()["dbar"] == before  # the learned reference stays in metres
     settings = ExperimentSettings.quick()

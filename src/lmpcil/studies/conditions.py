@@ -197,10 +197,11 @@ def condition_data(condition: Condition, dataset: str, track, data):
     return load_track(track_file), load_dataset(root / dataset)
 
 
-def adapt_policy(policy, kind: str, track, lane_width: float):
+def adapt_policy(policy, kind: str, track, lane_width: float, soft: bool = False):
     """``policy`` (built for its training road) for another ``track`` and ``lane_width``: an
-    MPC policy gets a new QP-MPC (lane rows at ``+-lane_width/2``, the road's curvature) with
-    its learned head unchanged; a network's inputs are re-read from ``track``."""
+    MPC policy gets a new QP-MPC (lane rows at ``+-lane_width/2``, the road's curvature; soft
+    rows, an L1 + quadratic slack penalty, with ``soft``) with its learned head unchanged; a
+    network's inputs are re-read from ``track``."""
     from ..learning import MLPPolicy, MPCPolicyNet
     from ..problems.lane_keeping import QPMPC, LaneKeepingConfig
     from ..vehicle import VehicleParams
@@ -208,7 +209,8 @@ def adapt_policy(policy, kind: str, track, lane_width: float):
 
     if isinstance(policy, MPCPolicyNet):
         params = D2_PARAMS if kind == "d2-indirect" else D1_PARAMS
-        policy.mpc = QPMPC(track, VehicleParams(), LaneKeepingConfig(lane_width=lane_width), params)
+        cfg = LaneKeepingConfig(lane_width=lane_width, soft=soft)
+        policy.mpc = QPMPC(track, VehicleParams(), cfg, params)
         policy.track = track
     elif isinstance(policy, MLPPolicy):
         policy.track = track
@@ -253,6 +255,7 @@ def evaluate_condition(
     windows: int = 8,
     plant: str = "commonroad",
     seed: int | None = None,
+    soft: bool = False,
 ) -> tuple[dict, dict]:
     """Closed-loop metrics of ``policy`` (trained as experiment ``kind`` on ``dataset``,
     ``track``) under ``condition``: ``windows`` random 10 s windows (seeded) of ``laps`` (every
@@ -260,6 +263,7 @@ def evaluate_condition(
     human's states (displaced by the condition), on the condition's plant and lane. Returns
     ``(policy metrics, the human's metrics on the same windows)``; the human's safety is
     measured against the condition's lane (his path was driven in the original one).
+    ``soft``: an MPC policy's lane rows soft (:func:`adapt_policy`).
 
     Besides the metrics of :func:`~lmpcil.studies.evaluation.window_metrics`:
     ``max_deviation_m``, the largest ``|d - d*|`` over the whole window (from the first
@@ -281,7 +285,7 @@ def evaluate_condition(
     seed = settings.seed if seed is None else seed
     x0, d_ref, items = _sample_windows(sel, settings, road, windows, seed + 1)
     x0 = displaced_starts(cond, x0)
-    adapt_policy(policy, kind, road, width)
+    adapt_policy(policy, kind, road, width, soft=soft)
     car = condition_plant(cond, road, plant)
     t_start = round(settings.t_start_s / DT)
     events: dict = {}

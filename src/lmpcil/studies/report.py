@@ -225,7 +225,12 @@ _GEN_NAMES = {
     "d2_human": "D2 human",
     "d2_sl": "D2 SL",
     "d2_mpc_bco": "D2 MPC-BCO",
+    "mpc_bco_soft": "MPC-BCO, soft",
+    "mpc_bco_context_soft": "context MPC-BCO, soft",
+    "d2_sl_soft": "D2 SL, soft",
+    "d2_mpc_bco_soft": "D2 MPC-BCO, soft",
 }
+_SOFT_COLS = ("mpc_bco_soft", "mpc_bco_context_soft", "d2_sl_soft", "d2_mpc_bco_soft")
 #: The generalization table's columns: D1's policies on D1's lane, then D2's on D2's.
 _GEN_COLS = (
     "human",
@@ -291,6 +296,26 @@ def _generalization_lines(results: dict) -> list[str]:
             ]
             for cond, rows in gen.items():
                 lines.append(table_row(cond, *(fmt(rows[c].get(metric)) for c in cols)))
+        soft = [c for c in _SOFT_COLS if c in next(iter(gen.values()))]
+        if soft:
+            lines += [
+                "",
+                "### The MPC policies with soft lane rows",
+                "",
+                "The same trained policies, their lane rows softened (L1 + quadratic slack "
+                "penalty, `LaneKeepingConfig(soft=True)`, weights 1e3 and 10): the QP is always "
+                "feasible, so no car is frozen; what it costs in lane keeping. Each cell: "
+                "samples outside / largest excursion [m] / largest distance from the human [m].",
+                "",
+                *header("condition", *(_GEN_NAMES[c] for c in soft)),
+            ]
+            for cond, rows in gen.items():
+                cells = [
+                    f"{fmt(rows[c]['safety_violations'], 3)} / {fmt(rows[c]['max_excursion_m'], 2)}"
+                    f" / {fmt(rows[c]['max_deviation_m'], 3)}"
+                    for c in soft
+                ]
+                lines.append(table_row(cond, *cells))
     like = results.get("human_likeness") or {}
     if like:
         lines += [

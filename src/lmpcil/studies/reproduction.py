@@ -149,6 +149,14 @@ GEN_POLICIES = {
     "d2_sl": "sl",
     "d2_mpc_bco": "d2_mpc_bco",
 }
+#: The MPC policies of the generalization table again with soft lane rows (L1 + quadratic
+#: slack): what the soft mode does where the hard one became infeasible.
+GEN_SOFT = {
+    "mpc_bco_soft": "mpc_bco",
+    "mpc_bco_context_soft": "mpc_bco_context",
+    "d2_sl_soft": "sl",
+    "d2_mpc_bco_soft": "d2_mpc_bco",
+}
 #: Windows per condition and policy in the generalization table (random 10 s windows, seeded).
 GEN_WINDOWS = 8
 #: The laps of the human-likeness test (held out of the training pair 1-2), and the two
@@ -158,7 +166,13 @@ LIKENESS_HALVES = ([3, 5, 7, 9], [4, 6, 8, 10])
 
 
 def _gen_task(
-    kind: str, name: str, root: _Source, state: dict, settings: ExperimentSettings, cond: str
+    kind: str,
+    name: str,
+    root: _Source,
+    state: dict,
+    settings: ExperimentSettings,
+    cond: str,
+    soft: bool = False,
 ) -> tuple[dict, dict]:
     """:func:`evaluate_condition` of a saved policy (a task)."""
     from .conditions import evaluate_condition
@@ -166,7 +180,7 @@ def _gen_task(
     track, ds = _load(root, name)
     policy = _policy_from(kind, state, track, ds, settings.seed)
     return evaluate_condition(
-        policy, kind, cond, ds, track, settings, laps=TEST_LAPS, windows=GEN_WINDOWS
+        policy, kind, cond, ds, track, settings, laps=TEST_LAPS, windows=GEN_WINDOWS, soft=soft
     )
 
 
@@ -295,9 +309,10 @@ def _run_all(
         calls.append((_transient_task, (root, runs[s]["mpc_bco"]["state"], sts[s]), {}))
         where_eval.append((s, None, "transient"))
         for cond in conditions:
-            for key, src in GEN_POLICIES.items():
+            for key, src in (*GEN_POLICIES.items(), *GEN_SOFT.items()):
                 kind, name, state = _policy_source(src, runs[s], sl[s])
-                calls.append((_gen_task, (kind, name, root, state, sts[s], cond), {}))
+                soft = key in GEN_SOFT
+                calls.append((_gen_task, (kind, name, root, state, sts[s], cond, soft), {}))
                 where_eval.append((s, f"gen:{cond}", key))
         if likeness:
             for key, src in GEN_POLICIES.items():
@@ -326,7 +341,7 @@ def _run_all(
             }
         gen = {}
         for cond in conditions:
-            rows = {k: evals[(s, f"gen:{cond}", k)][0] for k in GEN_POLICIES}
+            rows = {k: evals[(s, f"gen:{cond}", k)][0] for k in (*GEN_POLICIES, *GEN_SOFT)}
             gen[cond] = {
                 "human": evals[(s, f"gen:{cond}", "mpc_bco")][1],
                 "d2_human": evals[(s, f"gen:{cond}", "d2_mpc_bco")][1],
@@ -686,6 +701,14 @@ def reproduce(
         kind, name = REPRO_RUNS[run_key]
         ds = d1 if name == "D1" else d2
         policies[sl_key] = _policy_from(kind, states[sl_key], track, ds, seed_list[0])
+    torch.save(
+        {
+            "kinds": {k: (REPRO_RUNS[k][0] if k in REPRO_RUNS else None) for k in states},
+            "seed": seed_list[0],
+            "states": states,
+        },
+        out / "policies.pt",
+    )
     _reproduce_figures(out, per_seed[0]["histories"], policies, d1, d2, track, train_plant)
     roads = [r for r in (get_condition(c).road for c in conditions) if r is not None]
     results["road_figures"] = _road_figures(out, policies, roads)
@@ -792,6 +815,7 @@ _LABELS = {
 __all__ = [
     "D1_POLICIES",
     "GEN_POLICIES",
+    "GEN_SOFT",
     "D2_POLICIES",
     "METRIC_KEYS",
     "REPRO_RUNS",
