@@ -17,7 +17,8 @@ ls "$work"/dist/*.whl "$work"/dist/*.tar.gz
 wheel="$(ls "$work"/dist/*.whl)"
 python3 -c 'import sys, zipfile
 names = set(zipfile.ZipFile(sys.argv[1]).namelist())
-need = ["lmpcil/data/track.json", "lmpcil/data/demos/D1/lap01.csv", "lmpcil/data/demos/D2/meta.json"]
+need = ["lmpcil/data/track.json", "lmpcil/data/demos/D1/lap01.csv", "lmpcil/data/demos/D2/meta.json",
+        "lmpcil/data/roads/tight-lap.json", "lmpcil/data/roads/hairpin-road/D2/lap06.csv"]
 missing = [n for n in need if n not in names]
 sys.exit(f"build check: the wheel lacks {missing}" if missing else 0)' "$wheel"
 
@@ -30,6 +31,7 @@ cd "$work"   # away from the repository: nothing is found by relative path
 test -f "$work/lap/lap.png" && test -f "$work/lap/metrics.json"
 "$work/env/bin/lmpcil" reproduce --quick --workers 1 --out "$work/reproduce" --no-progress
 test -f "$work/reproduce/REPORT.md" && test -f "$work/reproduce/results.json"
+grep -q "## Generalization" "$work/reproduce/REPORT.md"  # the unseen roads ship in the wheel
 
 # 2. the layer alone
 python3 -m venv "$work/layer"
