@@ -149,9 +149,11 @@ def _cmd_evaluate(args) -> int:
     settings = ExperimentSettings(**cfg["settings"])
     key = _POLICY_KEY[cfg["experiment"]]
     if args.condition:
-        from .studies.conditions import evaluate_condition, get_condition
+        from .studies.conditions import check_condition, evaluate_condition, get_condition
 
-        conds = [get_condition(c) for c in args.condition]  # all checked before any runs
+        conds = [get_condition(c) for c in args.condition]
+        for cond in conds:  # all checked before any runs
+            check_condition(cond, args.plant)
         out: dict = {}
         for cond in conds:
             policy, _ = load_run(Path(args.run), track)  # fresh: a condition adapts it

@@ -80,12 +80,12 @@ def test_narrow_lane_moves_the_mpc_rows_and_the_safety_metric(track, d1):
     cond = C.CONDITIONS["narrow-lane"]
     assert cond.lane_width(4.5) == 3.5 and cond.lane_width(8.0) == 7.0
     policy = make_policy("d1-static", track, 4.5, VehicleParams())
+    before = policy.head.values()["dbar"]
     C.adapt_policy(policy, "d1-static", track, 3.5)
     assert policy.mpc.config.lane_width == 3.5 and not policy.mpc.config.soft
     C.adapt_policy(policy, "d1-static", track, 3.5, soft=True)
     assert policy.mpc.config.soft and policy.mpc.config.lane_width == 3.5
     C.adapt_policy(policy, "d1-static", track, 3.5)
-    before = policy.head.values()["dbar"]
     assert policy.head.values()["dbar"] == before  # the learned reference stays in metres
     settings = ExperimentSettings.quick()
     pol, human = C.evaluate_condition(policy, "d1-static", cond, d1, track, settings, windows=2)
@@ -143,6 +143,21 @@ def test_cross_slope_pushes_the_car_to_its_right(track):
     # with the wheel held straight the sloped car ends further right (the tires take most of
     # the slope's pull by a small sideslip; 0.18 m after 3 s)
     assert float(sloped[0, D]) < float(flat[0, D]) - 0.1
+
+
+def test_the_road_departure_cut_off_is_the_trained_lanes(track, d1):
+    """A narrower lane moves the safety metric, not the 3 w cut-off where a car is frozen."""
+    policy = make_policy("bco", track, 4.5, VehicleParams())  # an untrained network leaves
+    settings = ExperimentSettings.quick()
+    nominal, _ = C.evaluate_condition(policy, "bco", "nominal", d1, track, settings, windows=2)
+    narrow, _ = C.evaluate_condition(policy, "bco", "narrow-lane", d1, track, settings, windows=2)
+    assert nominal["max_deviation_m"] == narrow["max_deviation_m"] > 10  # the same drive
+    assert narrow["max_excursion_m"] == pytest.approx(nominal["max_excursion_m"] + 0.5)
+
+
+def test_an_unseen_road_needs_a_d1_or_d2_dataset(track, d1):
+    with pytest.raises(InvalidInputError, match="named 'mine'"):
+        C.condition_data(C.CONDITIONS["unseen-road"], "mine", track, d1)
 
 
 def test_a_car_condition_needs_the_demonstrators_car(track):

@@ -25,12 +25,13 @@ The conditions (:data:`CONDITIONS`; ``lmpcil evaluate --condition NAME``; a swee
 ``unseen-road``     ``examples/roads/hairpin-road.json``: a 180 deg hairpin (radius 40 m), S-bend
 ==================  =====================================================================
 
-Why each is drivable at 50 km/h: the largest centerline lateral acceleration is 3.0 m/s^2 on
+Why each is drivable at 50 km/h: the largest centerline lateral acceleration is 2.8 m/s^2 on
 the training lap, 3.9 on ``tight-lap`` and 4.8 on ``hairpin-road``, against a friction limit of
-about 9.8 m/s^2 dry and 5.9 m/s^2 at 0.6 (``low-friction`` is run on the training lap, 3.0
-m/s^2); the cross-slope's 0.49 m/s^2 needs about 0.002 rad of extra steering (the rate limit is
-0.4 rad/s); a 1 m, 3 deg offset is 1.2 m inside a 4.5 m lane's edge for a centred car; the
-human driver model drives both unseen roads inside D1's 4.5 m lane (``examples/roads/*/D1``).
+about 10 m/s^2 dry (CommonRoad's ``p_dy1`` = 1.05) and 6 m/s^2 at 0.6 (``low-friction`` is run on
+the training lap); the cross-slope's 0.49 m/s^2 needs about 0.002 rad of extra steering (the
+rate limit is 0.4 rad/s); a 1 m, 3 deg offset is 1.2 m inside a 4.5 m lane's edge for a centred
+car; the human driver model drives both unseen roads inside D1's 4.5 m lane
+(``examples/roads/*/D1``).
 """
 
 from __future__ import annotations
@@ -114,7 +115,8 @@ CONDITIONS: dict[str, Condition] = {
         Condition(
             "displaced",
             "starts moved by +-1 m laterally and +-3 deg in heading (four combinations in turn)",
-            "a centred car starts 1.2 m inside D1's lane edge, turning 0.7 m/s towards it",
+            "a centred car starts 1.2 m inside D1's lane edge; two of the four combinations head "
+            "towards it at 0.7 m/s",
             start_offsets=((1.0, 3 * _DEG), (-1.0, -3 * _DEG), (1.0, -3 * _DEG), (-1.0, 3 * _DEG)),
         ),
         Condition(
@@ -126,7 +128,7 @@ CONDITIONS: dict[str, Condition] = {
         Condition(
             "low-friction",
             "tire friction p_dx1, p_dy1 x 0.6 (wet asphalt)",
-            "friction limit ~5.9 m/s^2 against 3.0 m/s^2 needed on the lap",
+            "friction limit ~6 m/s^2 against 2.8 m/s^2 needed on the lap",
             friction_scale=0.6,
         ),
         Condition(
@@ -185,11 +187,28 @@ def road_files(name: str) -> tuple[Path, Path]:
     return track, demos
 
 
+def check_condition(condition: Condition, plant: str = "commonroad") -> None:
+    """Refuse, before anything runs, a condition that cannot be evaluated on ``plant`` (a car
+    condition off the demonstrator's car) or whose unseen road is not installed."""
+    if condition.road is not None:
+        road_files(condition.road)
+    if condition.changes_car and plant != "commonroad":
+        raise InvalidInputError(
+            f"condition {condition.name!r} changes the demonstrator's car; evaluate it on "
+            f"plant 'commonroad', not {plant!r}"
+        )
+
+
 def condition_data(condition: Condition, dataset: str, track, data):
     """``(track, dataset)`` a condition is evaluated on: the unseen road's own for a road
     condition, else the given ones (``data``: the training dataset ``dataset`` ("D1"/"D2")."""
     if condition.road is None:
         return track, data
+    if dataset not in ("D1", "D2"):
+        raise InvalidInputError(
+            f"the unseen road {condition.road!r} has D1- and D2-style demonstrations; the "
+            f"policy's dataset is named {dataset!r} (its meta.json 'dataset'), neither of them"
+        )
     from ..human import load_dataset
     from ..road import load_track
 
@@ -222,12 +241,8 @@ def condition_plant(condition: Condition, track, plant: str = "commonroad"):
     changes the car needs ``"commonroad"`` (the multi-body car's parameters)."""
     from ..vehicle import MultiBodyBatch, make_plant
 
+    check_condition(condition, plant)
     if condition.changes_car:
-        if plant != "commonroad":
-            raise InvalidInputError(
-                f"condition {condition.name!r} changes the demonstrator's car; evaluate it on "
-                f"plant 'commonroad', not {plant!r}"
-            )
         return MultiBodyBatch(track, overrides=condition.car_overrides())
     return make_plant(plant, track)
 
@@ -267,11 +282,12 @@ def evaluate_condition(
 
     Besides the metrics of :func:`~lmpcil.studies.evaluation.window_metrics`:
     ``max_deviation_m``, the largest ``|d - d*|`` over the whole window (from the first
-    sample: the displaced start's recovery included); ``start_outside_lane``, the windows that
-    start outside the condition's lane; ``infeasible``, the windows where an MPC's QP became
-    infeasible (the car is frozen there and counted by the safety metrics); ``left_road``, the
-    windows frozen past ``|d| > 3 w``; ``failed_cars``, the multi-body car's failed
-    integrations.
+    sample: a displaced start's offset and overshoot included), ``max_deviation_after_ts_m``
+    the same from ``t_s`` on (what is left after the recovery); ``start_outside_lane``, the
+    windows that start outside the condition's lane; ``infeasible``, the windows where an
+    MPC's QP became infeasible (the car is frozen there and counted by the safety metrics);
+    ``left_road``, the windows frozen past ``|d| > 3 w`` (``w`` the trained lane's width);
+    ``failed_cars``, the multi-body car's failed integrations.
     """
     from .evaluation import _sample_windows, closed_loop_eval, human_metrics, window_metrics
     from .settings import select_laps
@@ -294,7 +310,7 @@ def evaluate_condition(
         car,
         x0,
         d_ref.shape[1] - 1,
-        width,
+        data.lane_width,  # the road-departure cut-off (3 w) of the trained lane, always
         observation_noise=cond.noise if any(cond.noise) else None,
         noise_seed=seed + 7,
         events=events,
@@ -302,12 +318,13 @@ def evaluate_condition(
     res = window_metrics(states, a_y, d_ref, width, t_start)
     dev = (states[:, :, D] - d_ref).abs()
     res["max_deviation_m"] = float(dev.max())  # from the human, over the whole window
+    res["max_deviation_after_ts_m"] = float(dev[:, t_start:].max())
     res["start_outside_lane"] = int((x0[:, D].abs() > width / 2).sum())
     res["infeasible"] = len(events["infeasible"])
     res["left_road"] = len(events["left_road"])
     res["failed_cars"] = len(getattr(car, "failed", []))
     human = human_metrics(items, width, t_start=t_start)
-    human["max_deviation_m"] = 0.0
+    human["max_deviation_m"] = human["max_deviation_after_ts_m"] = 0.0
     return res, human
 
 
@@ -316,6 +333,7 @@ __all__ = [
     "Condition",
     "ROADS",
     "adapt_policy",
+    "check_condition",
     "condition_data",
     "condition_plant",
     "displaced_starts",

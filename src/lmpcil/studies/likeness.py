@@ -23,7 +23,9 @@ import numpy as np
 import torch
 
 from ..errors import InvalidInputError
-from ..paper import DT, TH, D
+from ..metrics import lateral_acceleration_frenet
+from ..paper import DT, TH, VY, D, R
+from ..vehicle import VehicleParams
 
 #: The signals of a window and the statistics taken of each (:func:`window_features`).
 SIGNALS = ("d", "heading_error", "a_y", "steering_rate")
@@ -159,12 +161,13 @@ def human_likeness(
     x0, human = human_windows(select_laps(dataset, laps), track)
     car = make_plant(plant, track)
     steps = round(10.0 / DT)
-    states, a_y, u = closed_loop_eval(
-        policy, car, x0, steps, dataset.lane_width, return_inputs=True
-    )
+    states, _, u = closed_loop_eval(policy, car, x0, steps, dataset.lane_width, return_inputs=True)
     lo, hi = getattr(car, "rate_limits", (-np.inf, np.inf))
     st = states.numpy()
-    feats = window_features(st[..., D], st[..., TH], a_y.numpy(), np.clip(u.numpy(), lo, hi))
+    # a_y by the same estimator as the human's (lmpcil.metrics.lateral_acceleration_frenet of
+    # the states), so the classes differ by the driving, not by how a_y is measured
+    ay = lateral_acceleration_frenet(st[..., VY], st[..., R], VehicleParams().vx, DT)
+    feats = window_features(st[..., D], st[..., TH], ay, np.clip(u.numpy(), lo, hi))
     return _with_signals(human, feats, seed)
 
 
@@ -184,7 +187,8 @@ def _with_signals(human: np.ndarray, other: np.ndarray, seed: int) -> dict:
 
 def human_vs_human(dataset, track, laps_a: list[int], laps_b: list[int], seed: int = 0) -> dict:
     """The discriminator accuracy between two disjoint sets of the human's laps (the floor a
-    policy can reach: about 0.5); windows paired by their order within the laps."""
+    policy can reach: about 0.5 where his laps are alike; D2's synthetic driver scores about
+    0.63, his laps differ); windows paired by their order within the laps."""
     from .settings import select_laps
 
     if set(laps_a) & set(laps_b):

@@ -283,6 +283,7 @@ def _generalization_lines(results: dict) -> list[str]:
             ("safety_violations", "samples outside the lane (all windows)"),
             ("max_excursion_m", "largest excursion beyond the lane edge [m]"),
             ("max_deviation_m", "largest distance from the human's path, whole window [m]"),
+            ("max_deviation_after_ts_m", "largest distance from the human's path, t >= 5 s [m]"),
             ("imitation_sq", "imitation_sq [m^2] (t >= 5 s, as the training loss)"),
             ("comfort", "comfort [m^2/s^3]"),
             ("infeasible", "windows where the MPC's QP became infeasible (car frozen there)"),
@@ -327,8 +328,9 @@ def _generalization_lines(results: dict) -> list[str]:
             "5-fold cross-validated (a human window and the policy's window from the same start "
             "in the same fold), 10 shuffles; the policy drives from the start of every "
             "non-overlapping window of laps 3-10 on the demonstrator's car. **50% means "
-            "indistinguishable**, 100% always told apart. `human`: the human's odd laps against "
-            "his even laps (the floor). Spread: "
+            "indistinguishable**, 100% always told apart. `human`, `D2 human`: the human's odd "
+            "laps against his even laps (the floor; 32 pairs, the policies 64). a_y by one "
+            "estimator for both (from the states). Spread: "
             + ("over the seeds." if len(results["seeds"]) > 1 else "over the CV shuffles."),
             "",
             "| policy | accuracy, all 16 | spread | windows | d alone | heading error alone "

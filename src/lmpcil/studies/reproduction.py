@@ -149,6 +149,7 @@ GEN_POLICIES = {
     "d2_sl": "sl",
     "d2_mpc_bco": "d2_mpc_bco",
 }
+_SL_RUN = {v: k for k, v in SL_STARTS.items()}
 #: The MPC policies of the generalization table again with soft lane rows (L1 + quadratic
 #: slack): what the soft mode does where the hard one became infeasible.
 GEN_SOFT = {
@@ -703,7 +704,7 @@ def reproduce(
         policies[sl_key] = _policy_from(kind, states[sl_key], track, ds, seed_list[0])
     torch.save(
         {
-            "kinds": {k: (REPRO_RUNS[k][0] if k in REPRO_RUNS else None) for k in states},
+            "kinds": {k: REPRO_RUNS[k if k in REPRO_RUNS else _SL_RUN[k]][0] for k in states},
             "seed": seed_list[0],
             "states": states,
         },

@@ -160,7 +160,7 @@ def load_config(path: str | Path) -> dict:
             raise InvalidInputError(
                 f"sweep config {path}: condition {name!r} changes the demonstrator's car; "
                 f'set eval_plant = "commonroad" in [sweep]'
-            )
+            )  # (the other conditions run on the sweep's eval_plant)
     if sweep["track"] is not None:
         if not isinstance(sweep["track"], str):
             raise InvalidInputError(
