@@ -27,7 +27,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from lmpcil.road import Track, build_curve_track
-from lmpcil.road.geometry import Segment
+from lmpcil.road.geometry import Segment  # the hairpin road's closing straight
 
 VX = 50.0 / 3.6
 ROADS = Path(__file__).resolve().parents[1] / "src" / "lmpcil" / "data" / "roads"
@@ -62,17 +62,8 @@ def tight_residual(z):
 
 
 def _segments(straights, curves):
-    segs = []
-    for ls, (sign, radius, lc, la) in zip(straights, curves, strict=True):
-        k = sign / radius
-        if ls > 0:
-            segs.append(Segment("straight", ls, 0.0, 0.0))
-        segs += [
-            Segment("clothoid", lc, 0.0, k),
-            Segment("arc", la, k, k),
-            Segment("clothoid", lc, k, 0.0),
-        ]
-    return segs
+    """The segments of :func:`build_curve_track`'s layout (to build an open road of it)."""
+    return list(build_curve_track(straights, curves).segments)
 
 
 def tight_lap() -> Track:

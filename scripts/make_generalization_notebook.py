@@ -7,22 +7,7 @@ Run: python scripts/make_generalization_notebook.py, then python scripts/execute
 from pathlib import Path
 
 import nbformat as nbf
-
-SETUP = '''import os
-import torch
-import lmpcil
-torch.set_num_threads(1)
-# The test suite sets LMPCIL_NOTEBOOK_SMALL=1 to execute this notebook at a small size.
-SMALL = os.environ.get("LMPCIL_NOTEBOOK_SMALL") == "1"
-
-
-def show(fig):
-    """Display a matplotlib Figure (the package's plots return Figures, not pyplot state)."""
-    import io
-    from IPython.display import Image, display
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=90)
-    display(Image(buf.getvalue()))'''
+from make_notebooks import SETUP  # the same first cell as the other notebooks
 
 CELLS = [
     (
@@ -96,7 +81,7 @@ from lmpcil.vehicle import VehicleParams
 
 
 def fresh(kind):
-    \"\"\"A copy of the trained policy (a condition adapts its policy to its road and lane).\"\"\"
+    \"\"\"A copy of the trained policy (adapt_policy below changes the policy it is given).\"\"\"
     pol = make_policy(kind, track, d1.lane_width, VehicleParams())
     pol.load_state_dict(trained[kind]["policy"].state_dict())
     return pol
@@ -106,7 +91,7 @@ conds = ["nominal", "displaced", "narrow-lane", "unseen-road"] if SMALL else lis
 table = {}
 for kind, r in trained.items():
     for c in conds:
-        m, human = evaluate_condition(fresh(kind), kind, c, d1, track, settings,
+        m, human = evaluate_condition(r["policy"], kind, c, d1, track, settings,
                                       windows=2 if SMALL else 8)
         table[(names[kind], c)] = m
         table[("human", c)] = human

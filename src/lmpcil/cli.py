@@ -156,7 +156,6 @@ def _cmd_evaluate(args) -> int:
             check_condition(cond, args.plant)
         out: dict = {}
         for cond in conds:
-            policy, _ = load_run(Path(args.run), track)  # fresh: a condition adapts it
             pol_m, human_m = evaluate_condition(
                 policy,
                 cfg["experiment"],

@@ -88,7 +88,9 @@ def test_narrow_lane_moves_the_mpc_rows_and_the_safety_metric(track, d1):
     C.adapt_policy(policy, "d1-static", track, 3.5)
     assert policy.head.values()["dbar"] == before  # the learned reference stays in metres
     settings = ExperimentSettings.quick()
+    mpc = policy.mpc
     pol, human = C.evaluate_condition(policy, "d1-static", cond, d1, track, settings, windows=2)
+    assert policy.mpc is mpc and policy.track is track  # adapted for the evaluation only
     _, human_nom = C.evaluate_condition(
         make_policy("d1-static", track, 4.5, VehicleParams()),
         "d1-static",

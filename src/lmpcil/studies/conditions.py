@@ -278,7 +278,8 @@ def evaluate_condition(
     human's states (displaced by the condition), on the condition's plant and lane. Returns
     ``(policy metrics, the human's metrics on the same windows)``; the human's safety is
     measured against the condition's lane (his path was driven in the original one).
-    ``soft``: an MPC policy's lane rows soft (:func:`adapt_policy`).
+    ``soft``: an MPC policy's lane rows soft (:func:`adapt_policy`). ``policy`` is adapted to
+    the condition's road and lane for the evaluation only, and left as it was given.
 
     Besides the metrics of :func:`~lmpcil.studies.evaluation.window_metrics`:
     ``max_deviation_m``, the largest ``|d - d*|`` over the whole window (from the first
@@ -295,26 +296,31 @@ def evaluate_condition(
     cond = get_condition(condition) if isinstance(condition, str) else condition
     road, data = condition_data(cond, dataset.name, track, dataset)
     width = cond.lane_width(dataset.lane_width)
-    if cond.road is not None or laps is None:
-        laps = [lap.number for lap in data.laps] if cond.road is not None else [10]
-    sel = select_laps(data, laps)
+    if cond.road is not None:
+        laps = [lap.number for lap in data.laps]
+    sel = select_laps(data, [10] if laps is None else laps)
     seed = settings.seed if seed is None else seed
     x0, d_ref, items = _sample_windows(sel, settings, road, windows, seed + 1)
     x0 = displaced_starts(cond, x0)
-    adapt_policy(policy, kind, road, width, soft=soft)
     car = condition_plant(cond, road, plant)
     t_start = round(settings.t_start_s / DT)
     events: dict = {}
-    states, a_y = closed_loop_eval(
-        policy,
-        car,
-        x0,
-        d_ref.shape[1] - 1,
-        data.lane_width,  # the road-departure cut-off (3 w) of the trained lane, always
-        observation_noise=cond.noise if any(cond.noise) else None,
-        noise_seed=seed + 7,
-        events=events,
-    )
+    saved = {k: getattr(policy, k) for k in ("mpc", "track") if hasattr(policy, k)}
+    try:
+        adapt_policy(policy, kind, road, width, soft=soft)
+        states, a_y = closed_loop_eval(
+            policy,
+            car,
+            x0,
+            d_ref.shape[1] - 1,
+            data.lane_width,  # the road-departure cut-off (3 w) of the trained lane, always
+            observation_noise=cond.noise if any(cond.noise) else None,
+            noise_seed=seed + 7,
+            events=events,
+        )
+    finally:  # the caller's policy is left for its own road and lane
+        for k, v in saved.items():
+            setattr(policy, k, v)
     res = window_metrics(states, a_y, d_ref, width, t_start)
     dev = (states[:, :, D] - d_ref).abs()
     res["max_deviation_m"] = float(dev.max())  # from the human, over the whole window

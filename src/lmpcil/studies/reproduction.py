@@ -19,7 +19,7 @@ from ..mpc import WarmStart
 from ..paper import DT
 from ..vehicle import NonlinearPlant, VehicleParams, make_plant
 from .evaluation import _human_ay, _sample_windows, closed_loop_eval, evaluate, lap_trajectories
-from .report import _display_path, report_markdown
+from .report import _NAMES, _display_path, report_markdown
 from .runs import plot_loss
 from .settings import (
     D1_POLICIES,
@@ -51,6 +51,7 @@ REPRO_RUNS = {
 EVAL_PLANTS = ("commonroad", "nonlinear")
 #: The runs that start from a supervised (SL) pretraining, and the key of that start.
 SL_STARTS = {"d2_mpc_bco": "sl", "mpc_bco_context": "sl_context"}
+_SL_RUN = {v: k for k, v in SL_STARTS.items()}  # SL start key -> its run key
 
 
 @dataclass(frozen=True)
@@ -149,7 +150,6 @@ GEN_POLICIES = {
     "d2_sl": "sl",
     "d2_mpc_bco": "d2_mpc_bco",
 }
-_SL_RUN = {v: k for k, v in SL_STARTS.items()}
 #: The MPC policies of the generalization table again with soft lane rows (L1 + quadratic
 #: slack): what the soft mode does where the hard one became infeasible.
 GEN_SOFT = {
@@ -204,7 +204,7 @@ def _policy_source(key: str, runs: dict, sl: dict) -> tuple[str, str, dict]:
     if key in REPRO_RUNS:
         kind, name = REPRO_RUNS[key]
         return kind, name, runs[key]["state"]
-    run_key = next(r for r, v in SL_STARTS.items() if v == key)
+    run_key = _SL_RUN[key]
     kind, name = REPRO_RUNS[run_key]
     return kind, name, sl[run_key][0]
 
@@ -299,12 +299,7 @@ def _run_all(
     for s in seeds:
         for plant in EVAL_PLANTS:
             for k in (*REPRO_RUNS, *SL_STARTS.values()):
-                if k in REPRO_RUNS:
-                    (kind, name), state = REPRO_RUNS[k], runs[s][k]["state"]
-                else:
-                    run_key = next(r for r, v in SL_STARTS.items() if v == k)
-                    kind, name = REPRO_RUNS[run_key]
-                    state = sl[s][run_key][0]
+                kind, name, state = _policy_source(k, runs[s], sl[s])
                 calls.append((_eval_task, (kind, name, root, state, sts[s], plant), {}))
                 where_eval.append((s, plant, k))
         calls.append((_transient_task, (root, runs[s]["mpc_bco"]["state"], sts[s]), {}))
@@ -781,10 +776,9 @@ def _road_figures(out: Path, policies: dict, roads: list[str]) -> list[str]:
             lap = ds.laps[0]
             named = []
             for k in keys:
-                kind = "d2-indirect" if k == "sl" else REPRO_RUNS[k][0]
-                named.append(
-                    (_LABELS.get(k, k), adapt_policy(policies[k], kind, track, ds.lane_width))
-                )
+                kind = REPRO_RUNS[_SL_RUN.get(k, k)][0]
+                label = "MPC-BCO" if k == "d2_mpc_bco" else _NAMES[k]
+                named.append((label, adapt_policy(policies[k], kind, track, ds.lane_width)))
             runs = lap_trajectories(
                 named, lap, track, ds.lane_width, plant=make_plant("commonroad", track)
             )
@@ -800,17 +794,6 @@ def _road_figures(out: Path, policies: dict, roads: list[str]) -> list[str]:
             )
             names.append(fname)
     return names
-
-
-_LABELS = {
-    "mpc_bco": "MPC-BCO",
-    "mpc_bco_context": "context MPC-BCO",
-    "bc": "BC",
-    "bc_bco": "BC + BCO",
-    "bco": "BCO",
-    "sl": "SL",
-    "d2_mpc_bco": "MPC-BCO",
-}
 
 
 __all__ = [

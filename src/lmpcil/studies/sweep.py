@@ -263,10 +263,8 @@ def run_point(config: dict, point: dict, runs_dir: str | Path) -> dict:
         else:
             from .conditions import evaluate_condition
 
-            policy = res["policy"]
-            state = {k: v.clone() for k, v in policy.state_dict().items()}
             metrics, human = evaluate_condition(
-                policy,
+                res["policy"],
                 kind,
                 condition,
                 ds,
@@ -276,12 +274,6 @@ def run_point(config: dict, point: dict, runs_dir: str | Path) -> dict:
                 windows=settings.val_windows,
                 plant=sweep["eval_plant"],
             )
-            # the run directory keeps the policy for its training road and lane
-            from ..vehicle import VehicleParams
-            from .training import make_policy
-
-            res["policy"] = make_policy(kind, track, ds.lane_width, VehicleParams(), settings.seed)
-            res["policy"].load_state_dict(state)
         metrics = {**metrics, "val_loss": loss, "lr_used": res["lr"]}
         row.update(metrics=metrics, seconds=time.perf_counter() - t0)
         shutil.rmtree(tmp, ignore_errors=True)
