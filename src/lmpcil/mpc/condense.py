@@ -477,16 +477,23 @@ def _bounds(con, p, batch, k, r, like):
 
 
 def condense(
-    cp: CompiledProblem, x0: torch.Tensor, xbar: torch.Tensor, ubar: torch.Tensor, p
+    cp: CompiledProblem,
+    x0: torch.Tensor,
+    xbar: torch.Tensor,
+    ubar: torch.Tensor,
+    p,
+    through_point: bool = False,
 ) -> CondensedQP:
     """Linearize along ``(xbar, ubar)`` and build the condensed QP (differentiable in x0, p).
 
-    ``x0`` (B, nx); ``xbar`` (B, N, nx) and ``ubar`` (B, N, nu) are constants; ``p`` holds the
-    parameter values ``(B, *shape)``.
+    ``x0`` (B, nx); ``xbar`` (B, N, nx) and ``ubar`` (B, N, nu) are constants (detached) unless
+    ``through_point``: then the QP is differentiable in the linearization point too (the
+    Jacobians' own derivatives, i.e. second derivatives of the model and of the nonlinear rows,
+    enter by autograd); ``p`` holds the parameter values ``(B, *shape)``.
     """
     problem = cp.problem
     batch = x0.shape[0]
-    xb, ub = xbar.detach(), ubar.detach()
+    xb, ub = (xbar, ubar) if through_point else (xbar.detach(), ubar.detach())
     x_next, a, bm = dynamics_jacobians(problem.dynamics, xb, ub, p)
     c = x_next - (a @ xb.unsqueeze(-1)).squeeze(-1) - (bm @ ub.unsqueeze(-1)).squeeze(-1)
     z, G = eliminate_states(x0, a, bm, c)
@@ -596,7 +603,8 @@ def condense(
                 xk, uk = xb[:, ks], ub[:, ks]
             else:
                 if xext is None:
-                    xext = torch.cat((xb, x_next[:, -1:].detach()), dim=1)
+                    last = x_next[:, -1:] if through_point else x_next[:, -1:].detach()
+                    xext = torch.cat((xb, last), dim=1)
                 xk, uk = xext[:, ks], ub[:, ks.clamp(max=cp.n - 1)]
             h0, hx, hu = constraint_jacobians(con, xk, uk, p)
             Gk = G[:, ks]  # (B, K, nx, n_u)

@@ -25,6 +25,7 @@ sensitivity.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -47,6 +48,7 @@ from .problem import BoundParameters, MPCProblem, Parametrization
 from .qp import ActiveSetRule, QPInfo, kkt_solve
 
 DIFF_METHODS = ("kkt", "cvxpylayers", "osqp")
+GRAD_MODES = ("qp", "map")
 
 
 @dataclass(frozen=True)
@@ -78,6 +80,19 @@ class LayerConfig:
         Polish rounds allowed from the shifted active set before the solver is called.
     active_set : ActiveSetRule
         Thresholds used to read the active set off an iterative solver's solution.
+    grad : str
+        Which derivative the backward pass returns (see the module docstring, "Which
+        gradient"). ``"qp"`` (default): that of the QP that produced the answer, its
+        linearization point held constant. ``"map"``: that of the whole map the call computes,
+        ``(x0, theta) -> answer``: with the real-time iteration the linearization point's own
+        dependence on ``x0`` and the parameters is included (second derivatives of the model
+        and of the nonlinear rows, by autograd); with ``sqp_iters > 1`` the converged SQP
+        point is differentiated as a fixed point of the linearize-and-solve map (implicit
+        function theorem), which is the exact sensitivity of the nonlinear MPC problem, the
+        same as :class:`~lmpcil.mpc.nlp.NLPMPC`'s. Needs ``diff="kkt"``.
+    map_tol, map_iters : float, int
+        ``grad="map"`` with SQP: the fixed-point adjoint is iterated until its relative change
+        is below ``map_tol`` (at most ``map_iters`` times; then it is solved directly).
     """
 
     solver: str | None = None
@@ -89,9 +104,22 @@ class LayerConfig:
     active_set: ActiveSetRule = field(default_factory=ActiveSetRule)
     warm_active_set: bool = True
     warm_rounds: int = 3
+    grad: str = "qp"
+    map_tol: float = 1e-12
+    map_iters: int = 60
 
     def __post_init__(self) -> None:
         check_option(self.diff, DIFF_METHODS, "diff method")
+        check_option(self.grad, GRAD_MODES, "gradient mode (grad)")
+        if self.grad == "map" and self.diff != "kkt":
+            raise InvalidInputError(
+                f"grad='map' differentiates through the linearization with the layer's own KKT "
+                f"backward pass: use diff='kkt' with it (got diff={self.diff!r})"
+            )
+        if not (self.map_tol > 0 and self.map_iters >= 1):
+            raise InvalidInputError(
+                f"map_tol must be > 0 and map_iters >= 1, got {self.map_tol}, {self.map_iters}"
+            )
         if self.warm_rounds < 1:
             raise InvalidInputError(f"warm_rounds must be >= 1, got {self.warm_rounds}")
         if self.sqp_iters < 1:
@@ -241,6 +269,98 @@ def _merge_info(full: QPInfo, part: QPInfo, index: list[int]) -> QPInfo:
     )
 
 
+class _FixedPointAdjoint(torch.autograd.Function):
+    """Identity on the converged SQP answer ``(u*, x*)`` whose backward pass is the implicit
+    adjoint of the fixed point ``w* = S(Phi(w*))`` (``S`` picks ``(x_{0..N-1}, u)`` of an answer).
+
+    ``forward(uf, xf, u_star, x_star, closure)``: ``uf, xf = Phi(zx, zu)`` evaluated with
+    autograd at the fixed point (leaves ``zx``, ``zu`` in ``closure``); returns copies of the
+    values ``u_star, x_star``. ``backward(gu, gx)`` iterates ``mu = g + S' Phi_w' mu`` (one
+    vector-Jacobian product of ``Phi`` per iteration; the rate is the SQP's own contraction),
+    solving the linear system directly when that does not settle within ``map_iters``, and
+    hands ``mu`` to ``(uf, xf)``, whose graph then carries it to ``x0`` and the parameters.
+    """
+
+    @staticmethod
+    def forward(ctx, uf, xf, u_star, x_star, closure):
+        ctx.graph = (uf, xf)
+        ctx.closure = closure
+        return u_star.clone(), x_star.clone()
+
+    @staticmethod
+    def backward(ctx, gu, gx):
+        uf, xf = ctx.graph
+        zx, zu, cfg = ctx.closure
+        n = zx.shape[1]
+        gu = torch.zeros_like(uf) if gu is None else gu
+        gx = torch.zeros_like(xf) if gx is None else gx
+
+        def phi_t(mu_u, mu_x):
+            """``Phi_w' mu`` split as ``(d/dzx, d/dzu)``."""
+            ax, au = torch.autograd.grad(
+                (uf, xf), (zx, zu), (mu_u, mu_x), retain_graph=True, allow_unused=True
+            )
+            return (torch.zeros_like(zx) if ax is None else ax), (
+                torch.zeros_like(zu) if au is None else au
+            )
+
+        def lift(ax, au):
+            """``g + S' a``."""
+            mx = gx.clone()
+            mx[:, :n] += ax
+            return gu + au, mx
+
+        mu_u, mu_x = gu, gx
+        scale = max(float(gu.abs().max()), float(gx.abs().max()), 1e-300)
+        settled = False
+        for _ in range(cfg.map_iters):
+            nu_, nx_ = lift(*phi_t(mu_u, mu_x))
+            change = max(float((nu_ - mu_u).abs().max()), float((nx_ - mu_x).abs().max()))
+            mu_u, mu_x = nu_, nx_
+            if change <= cfg.map_tol * scale:
+                settled = True
+                break
+        if not settled:
+            mu_u, mu_x = _fixed_point_direct(phi_t, lift, zx, zu)
+        return mu_u, mu_x, None, None, None
+
+
+def _fixed_point_direct(phi_t, lift, zx, zu):
+    """Solve ``(I - Phi_w' S') a = Phi_w' g`` for ``a`` (the adjoint in the linearization
+    point's coordinates, ``nz = N (nx + nu)`` per element) by building the matrix column by
+    column (``nz`` vector-Jacobian products, the batch together), then ``mu = g + S' a``."""
+    batch = zx.shape[0]
+    shapes = (zx.shape[1:], zu.shape[1:])
+    sizes = (zx[0].numel(), zu[0].numel())
+    nz = sum(sizes)
+
+    def split(a):
+        return a[:, : sizes[0]].reshape(batch, *shapes[0]), a[:, sizes[0] :].reshape(
+            batch, *shapes[1]
+        )
+
+    zero_u, zero_x = lift(torch.zeros_like(zx), torch.zeros_like(zu))
+    # lift(0, 0) is g itself; S' e_j without g: lift(e) - g
+    cols = []
+    for j in range(nz):
+        e = torch.zeros(batch, nz, dtype=zx.dtype, device=zx.device)
+        e[:, j] = 1.0
+        lu, lx = lift(*split(e))
+        ax, au = phi_t(lu - zero_u, lx - zero_x)
+        cols.append(torch.cat((ax.reshape(batch, -1), au.reshape(batch, -1)), dim=1))
+    k = torch.stack(cols, dim=2)  # (B, nz, nz): column j is Phi_w' S' e_j
+    bx, bu = phi_t(zero_u, zero_x)
+    rhs = torch.cat((bx.reshape(batch, -1), bu.reshape(batch, -1)), dim=1)
+    eye = torch.eye(nz, dtype=k.dtype, device=k.device)
+    a, info = torch.linalg.solve_ex(eye - k, rhs)
+    if bool((info != 0).any()):
+        raise SolverError(
+            "grad='map': the fixed-point adjoint is singular (I - dPhi/dw has no inverse: the "
+            "SQP iteration is not a contraction at this point); use grad='qp' here"
+        )
+    return lift(*split(a))
+
+
 class LinearizedMPC(torch.nn.Module):
     """Differentiable linearized QP-MPC of a declared problem: ``mpc(x0, theta, runtime)``.
 
@@ -329,13 +449,15 @@ class LinearizedMPC(torch.nn.Module):
         return x0, p
 
     def linearization_point(
-        self, x0: torch.Tensor, p, warm: WarmStart | None = None
+        self, x0: torch.Tensor, p, warm: WarmStart | None = None, attached: bool = False
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(xbar, ubar)`` of shapes (B, N, nx), (B, N, nu), constants (no autograd): the
-        ``warm`` solution shifted by one stage (unless ``warm_start=False``), the rollout along
-        ``warm``'s inputs when it has inputs only, else the zero-input rollout."""
+        """``(xbar, ubar)`` of shapes (B, N, nx), (B, N, nu): the ``warm`` solution shifted by
+        one stage (unless ``warm_start=False``), the rollout along ``warm``'s inputs when it has
+        inputs only, else the zero-input rollout. Constants (no autograd) unless ``attached``:
+        then ``xbar`` keeps its dependence on ``x0`` and the parameters (``grad="map"``)."""
         batch, n = x0.shape[0], self.horizon
-        x0 = x0.detach()
+        if not attached:
+            x0 = x0.detach()
         if warm is not None and (self.layer_config.warm_start or warm.x is None):
             want = (batch, n, self.problem.nu)
             if tuple(warm.u.shape) != want:
@@ -350,15 +472,18 @@ class LinearizedMPC(torch.nn.Module):
                 return xbar, ubar
         else:  # cold start: along zero input
             ubar = torch.zeros(batch, n, self.problem.nu, dtype=DTYPE, device=x0.device)
+        if attached:
+            return rollout(self.problem.dynamics, x0, ubar[:, :-1], p), ubar
         with torch.no_grad():
             xbar = rollout(
                 self.problem.dynamics, x0, ubar[:, :-1], {k: v.detach() for k, v in p.items()}
             )
         return xbar, ubar
 
-    def condense(self, x0, xbar, ubar, p) -> CondensedQP:
-        """The condensed QP at the linearization point ``(xbar, ubar)``."""
-        return condense(self.compiled, x0, xbar, ubar, p)
+    def condense(self, x0, xbar, ubar, p, through_point: bool = False) -> CondensedQP:
+        """The condensed QP at the linearization point ``(xbar, ubar)`` (differentiable in it
+        too when ``through_point``)."""
+        return condense(self.compiled, x0, xbar, ubar, p, through_point)
 
     def _active_guess(self, batch: int, warm: WarmStart | None):
         """The warm start's active set shifted by one stage, or None."""
@@ -399,12 +524,12 @@ class LinearizedMPC(torch.nn.Module):
         x0, p = self.resolve(x0, theta, runtime)
         return self.solve(x0, p, warm)
 
-    def _iterate(self, x0, p, xbar, ubar, guess, index=None):
+    def _iterate(self, x0, p, xbar, ubar, guess, index=None, through_point=False):
         """One linearization: condense at ``(xbar, ubar)``, solve, the new plan and its step."""
         cp, n, nu = self.compiled, self.horizon, self.problem.nu
         batch = x0.shape[0]
         try:
-            qp = self.condense(x0, xbar, ubar, p)
+            qp = self.condense(x0, xbar, ubar, p, through_point)
             v, qinfo = self._solve_qp(qp, guess)
         except LmpcilError as exc:
             if index is not None:  # a subset was solved again: say which elements it holds
@@ -418,8 +543,8 @@ class LinearizedMPC(torch.nn.Module):
         x = qp.z + (qp.G @ v[:, : cp.n_u].unsqueeze(1).unsqueeze(-1)).squeeze(-1)
         # Step of the linearization point: inputs and states (in their own units).
         step = torch.maximum(
-            (u.detach() - ubar).abs().amax(dim=(1, 2)),
-            (x[:, :n].detach() - xbar).abs().amax(dim=(1, 2)),
+            (u.detach() - ubar.detach()).abs().amax(dim=(1, 2)),
+            (x[:, :n].detach() - xbar.detach()).abs().amax(dim=(1, 2)),
         )
         return u, x, v, qinfo, step
 
@@ -436,9 +561,18 @@ class LinearizedMPC(torch.nn.Module):
             cp.to(x0.device)
         batch, n = x0.shape[0], self.horizon
         warm = as_warm_start(warm)
-        xbar, ubar = self.linearization_point(x0, p, warm)
+        whole = (
+            cfg.grad == "map"
+            and torch.is_grad_enabled()
+            and (x0.requires_grad or any(t.requires_grad for t in p.values()))
+        )
+        if whole and cfg.sqp_iters > 1:
+            return self._solve_fixed_point(x0, p, warm)
+        rti_map = whole  # the real-time iteration: autograd through the linearization point
+        xbar, ubar = self.linearization_point(x0, p, warm, attached=rti_map)
         guess = self._active_guess(batch, warm)
-        u, x, v, qinfo, step = self._iterate(x0, p, xbar, ubar, guess)
+        u, x, v, qinfo, step = self._iterate(x0, p, xbar, ubar, guess, through_point=rti_map)
+        xbar, ubar = xbar.detach(), ubar.detach()
         iterations = torch.ones(batch, dtype=torch.long)
         todo = (  # the elements still moving (none to look for in a real-time iteration)
             torch.nonzero(step > cfg.sqp_tol).reshape(-1)
@@ -481,6 +615,49 @@ class LinearizedMPC(torch.nn.Module):
             info.sqp_status = ["rti"] * batch
         nxt = WarmStart(u.detach(), x.detach(), (qinfo.at_lower, qinfo.at_upper))
         return MPCResult(u[:, 0], u, x, info, nxt)
+
+    def _solve_fixed_point(self, x0: torch.Tensor, p, warm) -> MPCResult:
+        """``grad="map"`` with SQP: solve without autograd, then differentiate the answer as
+        the fixed point ``w* = Phi(w*, x0, theta)`` of one linearize-and-solve step.
+
+        ``Phi`` is evaluated once more at ``w* = (x*_{0..N-1}, u*)`` with autograd through the
+        linearization point; the backward pass (:class:`_FixedPointAdjoint`) solves
+        ``mu = g + S' Phi_w' mu`` for the incoming gradient ``g`` and sends ``mu`` back
+        through that evaluation, which gives ``g' (I - Phi_w S)^{-1} Phi_theta``: the
+        derivative of the fixed point, i.e. of the nonlinear MPC's KKT point.
+        """
+        n = self.horizon
+        with torch.no_grad():
+            res = self.solve(x0.detach(), {k: v.detach() for k, v in p.items()}, warm)
+        info = res.info
+        assert info.sqp_converged is not None  # set by every solve
+        bad = [i for i, c in enumerate(info.sqp_converged.tolist()) if not c]
+        if bad:
+            warnings.warn(
+                f"grad='map': SQP did not converge for batch element(s) {bad[:10]} "
+                f"(largest step {float(info.sqp_step.max()):.3g} > sqp_tol "
+                f"{self.layer_config.sqp_tol:g}); their gradient is that of the fixed point the "
+                "iteration is heading to, not of the returned answer. Raise sqp_iters.",
+                RuntimeWarning,
+                stacklevel=3,
+            )
+        zx = res.x[:, :n].detach().clone().requires_grad_(True)
+        zu = res.u.detach().clone().requires_grad_(True)
+        guess = (res.warm.active[0], res.warm.active[1]) if res.warm and res.warm.active else None
+        uf, xf, _, qinfo, _ = self._iterate(x0, p, zx, zu, guess, through_point=True)
+        if guess is not None and not (
+            torch.equal(qinfo.at_lower, guess[0]) and torch.equal(qinfo.at_upper, guess[1])
+        ):
+            warnings.warn(
+                "grad='map': the active set moved at the fixed point (a row is weakly active "
+                "there); the gradient is a one-sided derivative",
+                RuntimeWarning,
+                stacklevel=3,
+            )
+        u, x = _FixedPointAdjoint.apply(
+            uf, xf, res.u.detach(), res.x.detach(), (zx, zu, self.layer_config)
+        )
+        return MPCResult(u[:, 0], u, x, info, res.warm)
 
     def _make_info(self, qinfo, v, sqp_iterations: int, step) -> MPCInfo:
         cp = self.compiled

@@ -1,0 +1,237 @@
+"""``LayerConfig(grad="map")``: gradients of the whole map ``(x0, theta) -> answer``.
+
+Checked against central differences of the layer's own output (cold calls, so each call
+depends on its arguments only), at points where constraints are active, on a declared pendulum
+with a learnable damping (a parameter inside the dynamics), the kinematic car (a nonlinear
+comfort row) and the paper's problem (analytic Jacobians); converged SQP against
+:class:`~lmpcil.mpc.nlp.NLPMPC`'s exact gradient. The default ``grad="qp"`` is shown to differ
+from the differences (it is the QP's gradient, by design).
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import pytest
+import torch
+
+from lmpcil.errors import InvalidInputError
+from lmpcil.mpc import LSQ, Box, Dynamics, LayerConfig, LinearizedMPC, MPCProblem, Parameter
+
+F64 = torch.float64
+
+
+def pendulum(horizon: int = 20) -> MPCProblem:
+    def ode(x, u, p, mx):
+        th, om = mx.unstack(x)
+        (tau,) = mx.unstack(u)
+        return mx.stack([om, -2.0 * mx.sin(th) - p["damping"] * om + tau])
+
+    return MPCProblem(
+        dynamics=Dynamics(states=("th", "om"), inputs=("tau",), ode=ode, dt=0.1),
+        horizon=horizon,
+        cost=(
+            LSQ("angle", states=("th", "om"), weight=[1.0, 0.1], stages=slice(1, None)),
+            LSQ("torque", inputs=("tau",), weight=0.05),
+        ),
+        constraints=(Box("limit", inputs=("tau",), lower=-1.5, upper=1.5),),
+        parameters=(Parameter("damping", 0.2, kind="learnable"),),
+    )
+
+
+def _fd_gradient(mpc, loss, x0, theta, runtime=None, scale=None):
+    """Central differences of ``loss(mpc(x0, theta))`` (B,) in every column of ``x0`` and
+    ``theta`` (per element: the elements are independent)."""
+    nx = x0.shape[1]
+    cols = nx + theta.shape[1]
+    scale = scale if scale is not None else [1.0] * cols
+    out = torch.zeros(x0.shape[0], cols, dtype=F64)
+    with torch.no_grad():
+        for j in range(cols):
+            eps = 1e-6 * scale[j]
+            vals = []
+            for sgn in (1.0, -1.0):
+                x, t = x0.clone(), theta.clone()
+                if j < nx:
+                    x[:, j] += sgn * eps
+                else:
+                    t[:, j - nx] += sgn * eps
+                vals.append(loss(mpc(x, t, runtime)))
+            out[:, j] = (vals[0] - vals[1]) / (2 * eps)
+    return out
+
+
+def _gradient(mpc, loss, x0, theta, runtime=None):
+    xr, tr = x0.clone().requires_grad_(True), theta.clone().requires_grad_(True)
+    res = mpc(xr, tr, runtime)
+    gx, gt = torch.autograd.grad(loss(res).sum(), (xr, tr))
+    return torch.cat((gx, gt), dim=1), res
+
+
+def _rel(a, b):
+    return ((a - b).norm(dim=1) / b.norm(dim=1)).max().item()
+
+
+# ---------------------------------------------------------------------------- pendulum
+PEND_X0 = torch.tensor([[2.0, 0.0], [0.5, 0.3], [1.2, -0.5]], dtype=F64)
+PEND_TH = torch.tensor([[0.2], [0.3], [0.1]], dtype=F64)
+PEND_W = torch.randn(3, 20, 1, generator=torch.Generator().manual_seed(0), dtype=F64)
+
+
+def _pend_loss(res):
+    return (res.u * PEND_W).sum(dim=(1, 2)) + res.x[..., 0].pow(2).sum(1)
+
+
+@pytest.mark.parametrize("sqp", [False, True], ids=["rti", "sqp"])
+def test_pendulum_map_gradient_matches_central_differences(sqp):
+    cfg = {"sqp_iters": 50, "sqp_tol": 1e-12} if sqp else {}
+    mpc = LinearizedMPC(pendulum(), LayerConfig(grad="map", **cfg))
+    g, res = _gradient(mpc, _pend_loss, PEND_X0, PEND_TH)
+    assert res.info.status == ["solved"] * 3
+    active = res.info.active["limit"].flatten(1).sum(1)
+    assert int(active.sum()) > 0 and int(active.min()) < 20  # some rows active, not all
+    if sqp:
+        assert res.info.sqp_status == ["converged"] * 3
+    fd = _fd_gradient(mpc, _pend_loss, PEND_X0, PEND_TH)
+    assert _rel(g, fd) < 1e-6
+    # the default gradient is the QP's at a constant linearization point: not the map's
+    qp = LinearizedMPC(pendulum(), LayerConfig(**cfg))
+    g_qp, res_qp = _gradient(qp, _pend_loss, PEND_X0, PEND_TH)
+    assert torch.equal(res_qp.u, res.u)  # the same answer, only the derivative differs
+    assert _rel(g_qp, fd) > 1e-3
+
+
+def test_map_warm_started_rti_includes_x0_in_the_linearization():
+    """With a warm start the first linearization state is ``x0`` itself: its effect counts."""
+    mpc = LinearizedMPC(pendulum(), LayerConfig(grad="map"))
+    with torch.no_grad():
+        warm = mpc(PEND_X0, PEND_TH).warm
+    x1 = PEND_X0 + torch.tensor([0.02, -0.01], dtype=F64)
+
+    class Warm(torch.nn.Module):
+        def forward(self, x, t, runtime=None):
+            return mpc(x, t, warm=warm)
+
+    call = Warm()
+    g, _ = _gradient(call, _pend_loss, x1, PEND_TH)
+    assert _rel(g, _fd_gradient(call, _pend_loss, x1, PEND_TH)) < 1e-6
+
+
+def test_map_sqp_equals_nlp_gradient_on_pendulum():
+    pytest.importorskip("casadi")
+    from lmpcil.mpc.nlp import NLPMPC
+
+    sqp = LinearizedMPC(pendulum(), LayerConfig(grad="map", sqp_iters=50, sqp_tol=1e-12))
+    g, res = _gradient(sqp, _pend_loss, PEND_X0, PEND_TH)
+    gn, nres = _gradient(NLPMPC(pendulum()), _pend_loss, PEND_X0, PEND_TH)
+    assert (res.u - nres.u).abs().max() < 1e-8
+    assert _rel(g, gn) < 1e-6
+
+
+def test_map_refuses_other_backward_methods_and_bad_settings():
+    with pytest.raises(InvalidInputError, match="diff='kkt'"):
+        LayerConfig(grad="map", diff="cvxpylayers")
+    with pytest.raises(InvalidInputError, match="map_tol"):
+        LayerConfig(grad="map", map_iters=0)
+    with pytest.raises(Exception, match="gradient mode"):
+        LayerConfig(grad="whole")
+
+
+def test_map_warns_when_sqp_has_not_converged():
+    mpc = LinearizedMPC(pendulum(), LayerConfig(grad="map", sqp_iters=2, sqp_tol=1e-14))
+    with pytest.warns(RuntimeWarning, match="did not converge"):
+        g, res = _gradient(mpc, _pend_loss, PEND_X0, PEND_TH)
+    assert torch.isfinite(g).all() and "not_converged" in res.info.sqp_status
+
+
+def test_map_direct_solve_equals_the_iteration():
+    """``map_iters=1`` forces the direct solve of the adjoint system: the same gradient."""
+    cfg = {"grad": "map", "sqp_iters": 50, "sqp_tol": 1e-12}
+    g_it, _ = _gradient(LinearizedMPC(pendulum(), LayerConfig(**cfg)), _pend_loss, PEND_X0, PEND_TH)
+    direct = LinearizedMPC(pendulum(), LayerConfig(map_iters=1, **cfg))
+    g_dir, _ = _gradient(direct, _pend_loss, PEND_X0, PEND_TH)
+    assert _rel(g_dir, g_it) < 1e-9
+
+
+def test_map_without_gradients_is_the_plain_call():
+    a = LinearizedMPC(pendulum(), LayerConfig(grad="map", sqp_iters=20, sqp_tol=1e-12))
+    b = LinearizedMPC(pendulum(), LayerConfig(sqp_iters=20, sqp_tol=1e-12))
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert torch.equal(a(PEND_X0, PEND_TH).u, b(PEND_X0, PEND_TH).u)
+
+
+# ---------------------------------------------------------------------------- kinematic car
+@pytest.fixture(scope="module")
+def car():
+    from lmpcil.problems.kinematic_car import kinematic_car_problem
+    from lmpcil.road import paper_track
+
+    n = 20
+    x0 = torch.tensor(
+        [
+            [300.0, 1.8, 0.04, 12.0, 0.0],
+            [100.0, 0.0, 0.0, 18.0, 0.0],
+            [600.0, -0.5, 0.02, 16.0, 0.026],
+            [820.0, 0.3, 0.0, 12.0, 0.0],
+        ],
+        dtype=F64,
+    )
+    theta = torch.tensor([[2.0, 2.6], [1.0, 0.0], [1.0, -1.0], [0.5, 0.5]], dtype=F64)
+    v_ref = torch.tensor([12.0, 8.0, 16.0, 12.0], dtype=F64).view(4, 1, 1).expand(4, n, 1)
+    runtime = {"v_ref": v_ref.clone(), "a_prev": torch.zeros(4, 1, dtype=F64)}
+    w = torch.randn(4, n, 2, generator=torch.Generator().manual_seed(0), dtype=F64)
+
+    def loss(res):
+        return (res.u * w).sum(dim=(1, 2)) + res.x[..., 1].pow(2).sum(1)
+
+    return kinematic_car_problem(paper_track(), horizon=n), x0, theta, runtime, loss
+
+
+@pytest.mark.parametrize("sqp", [False, True], ids=["rti", "sqp"])
+def test_kinematic_car_map_gradient(car, sqp):
+    problem, x0, theta, runtime, loss = car
+    cfg = {"sqp_iters": 50, "sqp_tol": 1e-11} if sqp else {}
+    mpc = LinearizedMPC(problem, LayerConfig(grad="map", **cfg))
+    g, res = _gradient(mpc, loss, x0, theta, runtime)
+    for name in ("lane", "accel", "comfort"):  # active somewhere, inactive elsewhere
+        assert res.info.active[name].any() and not res.info.active[name].all(), name
+    assert _rel(g, _fd_gradient(mpc, loss, x0, theta, runtime)) < 1e-6
+    if sqp:
+        pytest.importorskip("casadi")
+        from lmpcil.mpc.nlp import NLPMPC
+
+        gn, _ = _gradient(NLPMPC(problem), loss, x0, theta, runtime)
+        assert _rel(g, gn) < 1e-6
+
+
+# ---------------------------------------------------------------------------- paper's problem
+@pytest.mark.parametrize("sqp", [False, True], ids=["rti", "sqp"])
+def test_paper_problem_map_gradient_with_the_lane_active(sqp):
+    from lmpcil.problems.lane_keeping import QPMPC, LaneKeepingConfig, LaneKeepingNLP
+    from lmpcil.road import load_track
+
+    track = load_track()
+    cfg = {"sqp_iters": 50, "sqp_tol": 1e-11} if sqp else {}
+    layer = LayerConfig(grad="map", **cfg)
+    mpc = QPMPC(track, config=LaneKeepingConfig(lane_width=4.5, layer=layer))
+    # vy, r, s, d, th, delta; theta = W_d, dbar, W_th, W_dd
+    x0 = torch.tensor(
+        [[0.3, 0.05, 100.0, 1.5, 0.15, 0.0], [-0.2, 0.1, 520.0, -1.5, -0.05, 0.02]], dtype=F64
+    )
+    theta = torch.tensor([[10.0, 2.3, 0.2, 1.0], [1.0, -1.8, 1.0, 0.3]], dtype=F64)
+    w = torch.randn(2, 20, 1, generator=torch.Generator().manual_seed(4), dtype=F64)
+
+    def loss(res):
+        return (res.u * w).sum(dim=(1, 2)) + res.x[..., 3].pow(2).sum(1)
+
+    g, res = _gradient(mpc, loss, x0, theta)
+    lane = res.info.active["lane"].flatten(1).sum(1)
+    assert int(lane[0]) > 0 and int(lane[1]) == 0, lane
+    scale = [1.0, 1.0, 100.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]  # s in metres along the lap
+    assert _rel(g, _fd_gradient(mpc, loss, x0, theta, scale=scale)) < 1e-6
+    if sqp:
+        pytest.importorskip("casadi")
+        nlp = LaneKeepingNLP(track, config=LaneKeepingConfig(lane_width=4.5))
+        gn, _ = _gradient(nlp, loss, x0, theta)
+        assert _rel(g, gn) < 1e-6
