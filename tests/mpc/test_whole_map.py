@@ -97,7 +97,9 @@ def test_pendulum_map_gradient_matches_central_differences(sqp):
     # the default gradient is the QP's at a constant linearization point: not the map's
     qp = LinearizedMPC(pendulum(), LayerConfig(**cfg))
     g_qp, res_qp = _gradient(qp, _pend_loss, PEND_X0, PEND_TH)
-    assert torch.equal(res_qp.u, res.u)  # the same answer, only the derivative differs
+    # the same answer (to round-off: the Jacobians may come from CasADi or torch.func), only
+    # the derivative differs
+    assert float((res_qp.u - res.u).abs().max()) < 1e-12
     assert _rel(g_qp, fd) > 1e-3
 
 
@@ -158,7 +160,7 @@ def test_map_without_gradients_is_the_plain_call():
     b = LinearizedMPC(pendulum(), LayerConfig(sqp_iters=20, sqp_tol=1e-12))
     with torch.no_grad(), warnings.catch_warnings():
         warnings.simplefilter("error")
-        assert torch.equal(a(PEND_X0, PEND_TH).u, b(PEND_X0, PEND_TH).u)
+        assert float((a(PEND_X0, PEND_TH).u - b(PEND_X0, PEND_TH).u).abs().max()) < 1e-12
 
 
 # ---------------------------------------------------------------------------- kinematic car

@@ -27,7 +27,8 @@ def test_tiny_benchmark_rows(tmp_path):
     assert json.loads(out.read_text()) == rows
     assert (tmp_path / "bench.json.meta.json").is_file()
     names = [r["backend"] for r in rows]
-    assert names == [
+    declared = [n for n in names if n.startswith(("declared-", "grad-"))]
+    assert [n for n in names if n not in declared] == [
         "kkt",
         "kkt-torch",
         "osqp.nn.torch",
@@ -38,6 +39,21 @@ def test_tiny_benchmark_rows(tmp_path):
         "train-step-kkt",
         "train-step-cvxpylayers",
     ]
+    assert names[6 : 6 + len(declared)] == declared  # after the kinematic car
+    by = {r["backend"]: r for r in rows}
+    for case in ("pendulum", "kinematic-car"):
+        for jac in ("casadi", "torch", "nlp"):
+            r = by[f"declared-step-{case}-{jac}"]
+            assert r["median_ms"] > 0 and r["p90_ms"] >= r["median_ms"]
+        for jac in ("auto", "torch"):
+            assert by[f"declared-fwd-bwd-{case}-{jac}"]["backward_ms"] > 0
+    for suffix in ("", "-pendulum", "-kinematic-car"):
+        for loop in ("rti", "sqp"):
+            assert by[f"grad-map-{loop}{suffix}"]["grad_rel_err"] < 1e-6, (loop, suffix)
+    assert by["grad-map-sqp"]["grad_rel_err_vs_nlp"] < 1e-6
+    # the QP's gradient is not the map's where the model or x0 moves the linearization
+    assert by["grad-qp-rti-pendulum"]["grad_rel_err"] > 1e-4
+    rows = [r for r in rows if r["backend"] not in declared]
     for row in rows:
         assert set(ROW_KEYS) <= set(row)
     for row in rows[:7]:
@@ -51,6 +67,7 @@ def test_tiny_benchmark_rows(tmp_path):
         assert row["grad_rel_err"] < 1e-3
     assert rows[3]["backward_ms"] is None and rows[3]["p90_ms"] >= rows[3]["forward_ms"]
     assert rows[4]["backward_ms"] is None
-    text = summarize(rows)
+    text = summarize(list(by.values()))
+    assert "whole map" in text and "declared pendulum" in text
     assert "| kkt | 2 | 5 |" in text and "closed-loop step" in text
     assert "cvxpylayers / kkt" in text

@@ -230,6 +230,9 @@ class CompiledProblem:
             self.slack_l2 = torch.as_tensor(np.diag(l2), dtype=DTYPE)
         self._eye_u = torch.eye(self.n_u, dtype=DTYPE)
         self.device = torch.device("cpu")
+        #: CasADi-evaluated Jacobians of the model and rows (:mod:`lmpcil.mpc.native`), set by
+        #: the layer (``LayerConfig(jacobians=...)``); None: :mod:`torch.func` only.
+        self.native: Any = None
 
     def _shift_permutation(self) -> np.ndarray:
         """Row ``i`` of the QP one stage later takes the value of row ``perm[i]`` now.
@@ -494,7 +497,8 @@ def condense(
     problem = cp.problem
     batch = x0.shape[0]
     xb, ub = (xbar, ubar) if through_point else (xbar.detach(), ubar.detach())
-    x_next, a, bm = dynamics_jacobians(problem.dynamics, xb, ub, p)
+    fast = cp.native.dynamics(xb, ub, p) if cp.native is not None else None
+    x_next, a, bm = fast if fast is not None else dynamics_jacobians(problem.dynamics, xb, ub, p)
     c = x_next - (a @ xb.unsqueeze(-1)).squeeze(-1) - (bm @ ub.unsqueeze(-1)).squeeze(-1)
     z, G = eliminate_states(x0, a, bm, c)
     n_u = cp.n_u
@@ -606,7 +610,8 @@ def condense(
                     last = x_next[:, -1:] if through_point else x_next[:, -1:].detach()
                     xext = torch.cat((xb, last), dim=1)
                 xk, uk = xext[:, ks], ub[:, ks.clamp(max=cp.n - 1)]
-            h0, hx, hu = constraint_jacobians(con, xk, uk, p)
+            fast = cp.native.constraint(con, xk, uk, p) if cp.native is not None else None
+            h0, hx, hu = fast if fast is not None else constraint_jacobians(con, xk, uk, p)
             Gk = G[:, ks]  # (B, K, nx, n_u)
             Cg = hx @ Gk  # (B, K, r, n_u)
             const = h0 + (hx @ (z[:, ks] - xk).unsqueeze(-1)).squeeze(-1)

@@ -49,6 +49,7 @@ from .qp import ActiveSetRule, QPInfo, kkt_solve
 
 DIFF_METHODS = ("kkt", "cvxpylayers", "osqp")
 GRAD_MODES = ("qp", "map")
+JACOBIAN_MODES = ("auto", "casadi", "torch")
 
 
 @dataclass(frozen=True)
@@ -90,6 +91,14 @@ class LayerConfig:
         point is differentiated as a fixed point of the linearize-and-solve map (implicit
         function theorem), which is the exact sensitivity of the nonlinear MPC problem, the
         same as :class:`~lmpcil.mpc.nlp.NLPMPC`'s. Needs ``diff="kkt"``.
+    jacobians : str
+        How a declared model's and nonlinear rows' Jacobians are computed when the model gives
+        no analytic ones: ``"casadi"`` (the same functions evaluated on CasADi symbols once,
+        differentiated symbolically, and evaluated over all points in CasADi's virtual
+        machine: :mod:`lmpcil.mpc.native`; needs the ``nlp`` extra), ``"torch"``
+        (:func:`torch.func.jacfwd`) or ``"auto"`` (default: CasADi where it is installed and
+        can evaluate the model). Calls that need autograd through the Jacobians (a learnable
+        parameter inside the model, ``grad="map"``) always use torch.func.
     map_tol, map_iters : float, int
         ``grad="map"`` with SQP: the fixed-point adjoint is iterated until its relative change
         is below ``map_tol`` (at most ``map_iters`` times; then it is solved directly).
@@ -107,9 +116,11 @@ class LayerConfig:
     grad: str = "qp"
     map_tol: float = 1e-12
     map_iters: int = 60
+    jacobians: str = "auto"
 
     def __post_init__(self) -> None:
         check_option(self.diff, DIFF_METHODS, "diff method")
+        check_option(self.jacobians, JACOBIAN_MODES, "Jacobian mode (jacobians)")
         check_option(self.grad, GRAD_MODES, "gradient mode (grad)")
         if self.grad == "map" and self.diff != "kkt":
             raise InvalidInputError(
@@ -417,6 +428,18 @@ class LinearizedMPC(torch.nn.Module):
                 )
             import_optional("cvxpylayers.torch", "cvxpylayers", "diff='cvxpylayers'")
         self.compiled = CompiledProblem(problem)
+        if self.layer_config.jacobians != "torch":
+            from .native import NativeJacobians
+
+            if self.layer_config.jacobians == "casadi":
+                import_optional("casadi", "nlp", "LayerConfig(jacobians='casadi')")
+            self.compiled.native = NativeJacobians.build(problem)
+            if self.layer_config.jacobians == "casadi" and self.compiled.native is None:
+                raise InvalidInputError(
+                    f"jacobians='casadi': problem {problem.name!r} has no function CasADi can "
+                    "differentiate (a torch step= model, or analytic Jacobians given for all); "
+                    "use jacobians='auto' or 'torch'"
+                )
         self.parametrization: BoundParameters = (parametrization or Parametrization()).bind(
             problem.parameters
         )
@@ -476,7 +499,11 @@ class LinearizedMPC(torch.nn.Module):
             return rollout(self.problem.dynamics, x0, ubar[:, :-1], p), ubar
         with torch.no_grad():
             xbar = rollout(
-                self.problem.dynamics, x0, ubar[:, :-1], {k: v.detach() for k, v in p.items()}
+                self.problem.dynamics,
+                x0,
+                ubar[:, :-1],
+                {k: v.detach() for k, v in p.items()},
+                self.compiled.native,
             )
         return xbar, ubar
 

@@ -100,12 +100,16 @@ def constraint_jacobians(con, x: torch.Tensor, u: torch.Tensor, p: Mapping[str, 
 
 
 def rollout(
-    dynamics, x0: torch.Tensor, inputs: torch.Tensor, p: Mapping[str, torch.Tensor]
+    dynamics, x0: torch.Tensor, inputs: torch.Tensor, p: Mapping[str, torch.Tensor], native=None
 ) -> torch.Tensor:
-    """States ``(B, T+1, nx)`` from ``x0`` ``(B, nx)`` under ``inputs`` ``(B, T, nu)``."""
+    """States ``(B, T+1, nx)`` from ``x0`` ``(B, nx)`` under ``inputs`` ``(B, T, nu)``.
+
+    ``native``: a :class:`~lmpcil.mpc.native.NativeJacobians` whose CasADi step is used where
+    no gradient is needed (the same numbers to round-off)."""
     xs = [x0]
     for k in range(inputs.shape[1]):
-        xs.append(dynamics(xs[-1], inputs[:, k], p))
+        nxt = native.step(xs[-1], inputs[:, k], p) if native is not None else None
+        xs.append(dynamics(xs[-1], inputs[:, k], p) if nxt is None else nxt)
     return torch.stack(xs, dim=1)
 
 

@@ -13,6 +13,7 @@ import numpy as np
 import torch
 
 from ..._io import write_json
+from .declared import declared_fwd_bwd_times, declared_step_times, whole_map_rows
 from .extras import (
     closed_loop_step_times,
     kinematic_car_times,
@@ -233,6 +234,15 @@ def run_benchmark(
                 **kc,
             }
         )
+        bar.set_postfix_str("declared problems")
+        rows.extend(declared_step_times(track, steps=closed_loop_steps))
+        rows.extend(
+            declared_fwd_bwd_times(
+                track, batches=(1, kc_batch), repeats=min(repeats, 7), jacobians=("auto", "torch")
+            )
+        )
+        bar.set_postfix_str("whole-map gradients")
+        rows.extend(whole_map_rows(track, batch=kc_batch, repeats=2 if quick else 5))
         svc = sparse_vs_condensed(cl, qps=min(100, closed_loop_steps))
         rows.append(
             {

@@ -108,10 +108,11 @@ def summarize(rows: list[dict]) -> str:
     kc = next((r for r in rows if r["backend"] == "kinematic-car"), None)
     if kc is not None:
         out.append(
-            f"- second instance (kinematic car, torch.func Jacobians, B={kc['batch']}, "
+            f"- second instance (kinematic car, default Jacobians, B={kc['batch']}, "
             f"N={kc['horizon']}): forward {kc['forward_ms']:.1f} ms + backward "
             f"{kc['backward_ms']:.1f} ms"
         )
+    out += _declared_lines(rows, cl)
     ps = next((r for r in rows if r["backend"] == "plant-step"), None)
     if ps is not None:
         out.append(f"- plant step (NonlinearPlant, B=1, no_grad): median {ps['forward_ms']:.2f} ms")
@@ -141,6 +142,44 @@ def summarize(rows: list[dict]) -> str:
             line += f" (cvxpylayers / kkt: {ratio:.1f}x)"
         out.append(line)
     return "\n".join(out)
+
+
+def _declared_lines(rows: list[dict], cl: dict | None) -> list[str]:
+    """Headlines of the declared problems' rows and of the whole-map gradient rows."""
+    by = {r["backend"]: r for r in rows}
+    out = []
+    for case in ("pendulum", "kinematic-car"):
+        parts = []
+        for jac, label in (("casadi", "CasADi Jacobians"), ("torch", "torch.func"), ("nlp", "")):
+            r = by.get(f"declared-step-{case}-{jac}")
+            if r is not None:
+                name = label or r.get("solver", "NLP")
+                parts.append(f"{name} {r['median_ms']:.2f} ms (p90 {r['p90_ms']:.2f})")
+        if parts:
+            line = f"- declared {case}, closed-loop step (B=1, warm, no_grad): " + "; ".join(parts)
+            fast = by.get(f"declared-step-{case}-casadi")
+            if fast is not None and cl is not None:
+                line += f"; {fast['median_ms'] / cl['forward_ms']:.2f}x the paper model's step"
+            out.append(line)
+    fb = [r for r in rows if r["backend"].startswith("declared-fwd-bwd-")]
+    for r in fb:
+        out.append(
+            f"- {r['backend'][len('declared-fwd-bwd-') :]} B={r['batch']}: forward "
+            f"{r['forward_ms']:.2f} ms + backward {r['backward_ms']:.2f} ms"
+        )
+    grads = [r for r in rows if r["backend"].startswith("grad-")]
+    if grads:
+        out.append("- gradients of the whole map (grad='map') vs the QP's (grad='qp'):")
+    for r in grads:
+        t = _total(r)
+        timing = f"{t:.1f} ms fwd+bwd, " if t is not None else ""
+        nlp = r.get("grad_rel_err_vs_nlp")
+        out.append(
+            f"  - {r['backend']} (B={r['batch']}): {timing}rel. error vs central differences "
+            f"of the layer {r['grad_rel_err']:.1e}"
+            + (f", vs NLPMPC {nlp:.1e}" if nlp is not None else "")
+        )
+    return out
 
 
 __all__ = [

@@ -1,0 +1,209 @@
+"""Jacobians of declared models evaluated in CasADi's virtual machine (no autograd needed).
+
+A declared model (``Dynamics(ode=...)``) and a nonlinear row (``Nonlinear(h=...)``) are
+functions written against the math namespace :mod:`lmpcil.mpc.ops`; the NLP layer already
+evaluates them on CasADi symbols. Here the same functions are evaluated once on CasADi ``SX``
+symbols when a layer is built, differentiated symbolically, and turned into one CasADi
+``Function`` per use: the RK4 step ``F(x, u, p)`` with ``dF/dx`` and ``dF/du``, or a row
+``h(x, u, p)`` with its two Jacobians. A call then evaluates that function over all
+``batch x horizon`` points in one ``Function.map`` call into preallocated NumPy buffers: no
+Python per operation, where :func:`torch.func.jacfwd` dispatches every operation of the model
+through two functorch transforms.
+
+Used by the layer (``LayerConfig(jacobians="auto")``, the default) when nothing at the point
+needs a gradient (the parameters the model reads carry no ``requires_grad``, the point is a
+constant: the common case, with the model's parameters fixed and the cost learned), CasADi is
+installed (the ``nlp`` extra) and the tensors are float64 on the CPU; otherwise the layer uses
+:mod:`torch.func`. Both give the same numbers to round-off (tested to 1e-12).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import torch
+
+from .ops import casadi_ops, numpy_fast_path
+from .problem import MPCProblem, Nonlinear, Parameter
+
+
+def casadi_available() -> bool:
+    """Whether CasADi can be imported (the ``nlp`` extra)."""
+    try:
+        import casadi  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+class _Mapped:
+    """``fun.map(count)`` with its inputs and outputs in preallocated NumPy buffers.
+
+    CasADi is column-major: an input ``(rows, count)`` is the C array ``(count, rows)``, and
+    an output declared as ``M'`` (``(b, a)`` per point) comes back as the C array
+    ``(count, a, b)``, i.e. ``M`` per point, with no transpose or copy in between.
+    """
+
+    def __init__(self, fun: Any, count: int):
+        mapped = fun.map(count, "serial")
+        self.buf, self.eval = mapped.buffer()
+        self.args = [np.zeros((count, fun.size1_in(i))) for i in range(fun.n_in())]
+        self.res = [
+            np.zeros((count, fun.size2_out(i), fun.size1_out(i))) for i in range(fun.n_out())
+        ]
+        for i, a in enumerate(self.args):
+            self.buf.set_arg(i, a.data)
+        for i, r in enumerate(self.res):
+            self.buf.set_res(i, r.data)
+
+    def __call__(self, *args: np.ndarray) -> list[np.ndarray]:
+        for dst, src in zip(self.args, args, strict=True):
+            dst[...] = src
+        self.eval()
+        return [r.copy() for r in self.res]
+
+
+def _param_symbols(ca: Any, parameters: tuple[Parameter, ...]):
+    """One SX vector ``p`` (every declared parameter flattened, C order, declaration order) and
+    the dict of model symbols of :mod:`lmpcil.mpc.transcription` (vectors as columns)."""
+    size = sum(par.size for par in parameters)
+    p = ca.SX.sym("p", size)
+    out, off = {}, 0
+    for par in parameters:
+        flat = p[off : off + par.size]
+        off += par.size
+        if len(par.dims) == 2:
+            out[par.name] = ca.reshape(flat, par.dims[1], par.dims[0]).T
+        else:
+            out[par.name] = flat
+    return p, out
+
+
+class NativeJacobians:
+    """CasADi Functions of a problem's model and nonlinear rows with their Jacobians.
+
+    Built once per layer (:meth:`build` returns None where CasADi is missing or the model is
+    a torch ``step`` only). :meth:`dynamics` and :meth:`constraint` return ``None`` when the
+    call needs autograd; the layer then uses :mod:`torch.func`.
+    """
+
+    def __init__(self, problem: MPCProblem):
+        import casadi as ca
+
+        dyn = problem.dynamics
+        mx = casadi_ops(ca)
+        x, u = ca.SX.sym("x", dyn.nx), ca.SX.sym("u", dyn.nu)
+        self.nx, self.nu = dyn.nx, dyn.nu
+
+        def expressions(pm) -> dict[str, Any]:
+            out = {}
+            if dyn.jacobians is None:
+                out[_DYNAMICS] = dyn.symbolic_step(x, u, pm, mx)
+            for con in problem.constraints:
+                if isinstance(con, Nonlinear) and con.jacobians is None:
+                    out[_ROW + con.name] = ca.vertcat(con.h(x, u, pm, mx))
+            return out
+
+        _, pm_all = _param_symbols(ca, tuple(problem.parameters))
+        probe = expressions(pm_all)
+        # Only the parameters the functions read are packed (and checked for autograd): a
+        # learnable cost weight leaves the model's Jacobians native.
+        self.parameters = tuple(
+            par
+            for par in problem.parameters
+            if any(ca.depends_on(e, ca.vec(pm_all[par.name])) for e in probe.values())
+        )
+        self.names = [par.name for par in self.parameters]
+        p, pm = _param_symbols(ca, self.parameters)
+        self.n_p = int(p.shape[0])
+        exprs = expressions({**pm_all, **pm})  # the unused names never appear
+        self.functions: dict[str, Any] = {}
+        for key, e in exprs.items():
+            outs = [e.T, ca.jacobian(e, x).T, ca.jacobian(e, u).T]
+            # dense outputs: the buffers of _Mapped hold every entry (a structural zero would
+            # otherwise be left unwritten)
+            self.functions[key] = ca.Function(
+                f"f{len(self.functions)}", [x, u, p], [ca.densify(o) for o in outs]
+            )
+        if _DYNAMICS in exprs:
+            self.functions[_STEP] = ca.Function("F", [x, u, p], [ca.densify(exprs[_DYNAMICS].T)])
+        self._mapped: dict[tuple[str, int], _Mapped] = {}
+
+    @classmethod
+    def build(cls, problem: MPCProblem) -> NativeJacobians | None:
+        """The problem's native functions, or None (no CasADi, a torch-only model, or a
+        function CasADi cannot evaluate: the layer then differentiates with torch.func)."""
+        if problem.dynamics.ode is None and problem.dynamics.jacobians is None:
+            return None
+        if not casadi_available():
+            return None
+        try:
+            out = cls(problem)
+        except Exception:  # written with torch-only operations: torch.func will do
+            return None
+        return out if out.functions else None
+
+    def _eval(self, key: str, x: torch.Tensor, u: torch.Tensor, p: Mapping[str, torch.Tensor]):
+        """The outputs of function ``key`` at every point of ``x`` ``(B, ..., nx)``, ``u``
+        (same leading shape), or None (no such function, or autograd needed)."""
+        fun = self.functions.get(key)
+        if fun is None:
+            return None
+        values = [p[n] for n in self.names]
+        if not numpy_fast_path(x, u, *values):
+            return None
+        lead = tuple(x.shape[:-1])
+        count = int(np.prod(lead)) if lead else 1
+        batch = x.shape[0] if lead else 1
+        pv = np.empty((count, self.n_p))
+        off = 0
+        for par, val in zip(self.parameters, values, strict=True):
+            arr = val.detach().numpy().reshape(batch, 1, par.size)
+            pv[:, off : off + par.size] = np.broadcast_to(
+                arr, (batch, count // batch, par.size)
+            ).reshape(count, par.size)
+            off += par.size
+        mapped = self._mapped.get((key, count))
+        if mapped is None:
+            mapped = self._mapped[(key, count)] = _Mapped(fun, count)
+        outs = mapped(
+            x.detach().numpy().reshape(count, -1), u.detach().numpy().reshape(count, -1), pv
+        )
+        return lead, outs
+
+    def _jacobians(self, key: str, x, u, p):
+        got = self._eval(key, x, u, p)
+        if got is None:
+            return None
+        lead, (val, jx, ju) = got
+        r = val.shape[1]  # (count, r, 1): F or h per point
+        return (
+            torch.from_numpy(val.reshape(*lead, r)),
+            torch.from_numpy(jx.reshape(*lead, r, self.nx)),
+            torch.from_numpy(ju.reshape(*lead, r, self.nu)),
+        )
+
+    def dynamics(self, x, u, p):
+        """``(F, A, B)`` at ``x`` ``(B, N, nx)``, ``u`` ``(B, N, nu)`` (``p`` values
+        ``(B, *shape)``), or None where autograd is needed."""
+        return self._jacobians(_DYNAMICS, x, u, p)
+
+    def constraint(self, con, x, u, p):
+        """``(h, Hx, Hu)`` of a nonlinear group at ``(B, K, .)`` points, or None."""
+        return self._jacobians(_ROW + con.name, x, u, p)
+
+    def step(self, x, u, p):
+        """``F(x, u)`` at ``(B, nx)``, ``(B, nu)`` (a rollout's step), or None."""
+        got = self._eval(_STEP, x, u, p)
+        if got is None:
+            return None
+        lead, (val,) = got
+        return torch.from_numpy(val.reshape(*lead, self.nx))
+
+
+_DYNAMICS, _STEP, _ROW = "dynamics", "step", "row:"
+
+
+__all__ = ["NativeJacobians", "casadi_available"]
