@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
 import pytest
 import torch
 
@@ -71,6 +72,29 @@ def test_model_jacobians_numpy_equal_torch(track, scaled):
     assert step_slow.requires_grad
     assert float((step_fast - step_slow.detach()).abs().max()) < 1e-12
     assert float((fast[0] - step_fast).abs().max()) < 1e-12
+
+
+@pytest.mark.parametrize("closed", [True, False])
+def test_compiled_kernels_equal_the_numpy_reference(track, closed):
+    """The numba kernels behind the no-grad paths give the NumPy formulas' numbers, on a
+    closed lap (s wrapped, also below 0 and beyond the length) and on an open road."""
+    from lmpcil.road import load_track
+
+    road = track if closed else load_track("examples/roads/hairpin-road.json")
+    model = FrenetBicycle(VehicleParams(), road)
+    x, u = _states(road, (5, 20), seed=3)
+    x[0, :3, 2] = torch.tensor([-3.0, float(road.length), float(road.length) + 7.0])
+    scale = torch.rand(5, 20, dtype=F64) + 0.5
+    xn, un, sn = x.numpy(), u.numpy(), scale.numpy()
+    for fast, ref in zip(
+        model._step_jacobians_compiled(xn, un, sn),
+        model._step_jacobians_numpy(xn, un, sn),
+        strict=True,
+    ):
+        assert fast.shape == ref.shape
+        assert np.abs(fast - ref).max() <= 1e-13 * max(1.0, np.abs(ref).max())
+    ref = model._step_numpy(xn, un, sn)
+    assert np.abs(model._step_compiled(xn, un, sn) - ref).max() <= 1e-13 * np.abs(ref).max()
 
 
 def test_unbatched_fast_paths_equal_torch(track):

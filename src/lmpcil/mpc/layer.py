@@ -16,11 +16,24 @@ current state with zero input. With ``sqp_iters > 1`` the QP is re-linearized at
 solution until ``max |w - wbar| < sqp_tol``: at that fixed point the solution is a KKT point
 of the nonlinear MPC problem (single shooting, Gauss-Newton Hessian).
 
-**The linearization point is treated as a constant of the QP.** Gradients are therefore exact
-for the QP that produced the action (what the RTI policy really does); the dependence of the
-linearization point on parameters and state (through earlier calls or the SQP iterations) is
-not differentiated. In converged SQP mode this is the Gauss-Newton approximation of the NLP's
-sensitivity.
+Which gradient
+--------------
+``LayerConfig(grad="qp")`` (default): **the linearization point is treated as a constant of the
+QP.** Gradients are exact for the QP that produced the action; the dependence of the
+linearization point on parameters and state (the cold rollout from ``x0``, the SQP iterations)
+is not differentiated. In converged SQP mode this is the Gauss-Newton approximation of the
+NLP's sensitivity.
+
+``LayerConfig(grad="map")``: the derivative of the whole map the call computes. In the
+real-time iteration the linearization point keeps its dependence on ``x0`` and the parameters
+(the rollout and the Jacobians are evaluated with autograd, so second derivatives of the model
+and of the nonlinear rows enter). With SQP the converged answer ``w*`` is differentiated as the
+fixed point of ``w -> S(Phi(w, x0, theta))`` (``Phi``: linearize at ``w`` and solve the QP;
+``S``: the answer's states ``0..N-1`` and inputs): ``dw*/dtheta = (I - dPhi/dw S)^-1
+dPhi/dtheta``, the exact sensitivity of the nonlinear MPC's KKT point on its active set, equal
+to :class:`~lmpcil.mpc.nlp.NLPMPC`'s. The adjoint is iterated (one vector-Jacobian product of
+``Phi`` per iteration, converging at the SQP's own rate) and solved directly when it does not
+settle. Elements whose SQP did not converge get the fixed point's gradient, with a warning.
 """
 
 from __future__ import annotations

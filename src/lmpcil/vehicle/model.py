@@ -209,29 +209,36 @@ def frenet_bicycle_terms(vy, r, d, th, delta, delta_dot, kappa, coeffs, vx, mx):
     return parts, s_dot, den, cth, sth
 
 
-def kinematic_jacobian_entries(vy, d, kappa, dkappa, s_dot, den, cth, sth, vx):
-    """The nonzero entries of the ``s``, ``d``, ``th`` rows of ``df/dx``, ``{(row, col): value}``.
+def kinematic_jacobian_items(vy, d, kappa, dkappa, s_dot, den, cth, sth, vx):
+    """The nonzero entries of the ``s``, ``d``, ``th`` rows of ``df/dx``, as ``((row, col),
+    value)`` pairs.
 
     Plain arithmetic on the terms of :func:`frenet_bicycle_terms` (``dkappa`` is the slope of
-    the piecewise-linear curvature); the torch and NumPy Jacobians both assemble these.
+    the piecewise-linear curvature); the torch and NumPy Jacobians and the compiled kernels
+    (:mod:`lmpcil.vehicle._frenet_kernels`) all assemble these.
     """
     ds_dvy = -sth / den
     ds_dth = (-vx * sth - vy * cth) / den
     ds_dd = s_dot * kappa / den
     ds_ds = s_dot * d * dkappa / den
-    return {
-        (S, VY): ds_dvy,
-        (S, S): ds_ds,
-        (S, D): ds_dd,
-        (S, TH): ds_dth,
-        (D, VY): cth,
-        (D, TH): vx * cth - vy * sth,
-        (TH, VY): -kappa * ds_dvy,
-        (TH, R): 1.0,
-        (TH, S): -dkappa * s_dot - kappa * ds_ds,
-        (TH, D): -kappa * ds_dd,
-        (TH, TH): -kappa * ds_dth,
-    }
+    return (
+        ((S, VY), ds_dvy),
+        ((S, S), ds_ds),
+        ((S, D), ds_dd),
+        ((S, TH), ds_dth),
+        ((D, VY), cth),
+        ((D, TH), vx * cth - vy * sth),
+        ((TH, VY), -kappa * ds_dvy),
+        ((TH, R), 1.0),
+        ((TH, S), -dkappa * s_dot - kappa * ds_ds),
+        ((TH, D), -kappa * ds_dd),
+        ((TH, TH), -kappa * ds_dth),
+    )
+
+
+def kinematic_jacobian_entries(vy, d, kappa, dkappa, s_dot, den, cth, sth, vx):
+    """:func:`kinematic_jacobian_items` as a dict ``{(row, col): value}``."""
+    return dict(kinematic_jacobian_items(vy, d, kappa, dkappa, s_dot, den, cth, sth, vx))
 
 
 def _entry(entries, i, j, zeros, one):
@@ -378,7 +385,7 @@ class FrenetBicycle:
             and hasattr(self.track, "curvature_and_slope_numpy")
         ):
             return torch.from_numpy(
-                self._step_numpy(
+                self._step_compiled(
                     x.detach().numpy(),
                     u.detach().numpy(),
                     stiffness_scale.detach().numpy()
@@ -403,7 +410,7 @@ class FrenetBicycle:
         if numpy_fast_path(x, u, stiffness_scale) and hasattr(
             self.track, "curvature_and_slope_numpy"
         ):
-            out = self._step_jacobians_numpy(
+            out = self._step_jacobians_compiled(
                 x.detach().numpy(),
                 u.detach().numpy(),
                 stiffness_scale.detach().numpy()
@@ -457,6 +464,53 @@ class FrenetBicycle:
         for i, v in enumerate(parts):
             k[..., i] = v
         return k, (vy, d, kappa, dkappa, s_dot, den, cth, sth)
+
+    def _kernel_args(self, x: np.ndarray, u: np.ndarray, scale):
+        """``(lead, x (M, 6), rate (M,), coeffs (M or 1, 6), table)`` of the compiled kernels.
+
+        One stiffness scale for all points (None, a number, or an array of one value: the
+        common case) gives one row of coefficients, computed once per value."""
+        from ._frenet_kernels import table_arrays
+
+        x = np.asarray(x, dtype=np.float64)
+        u = np.asarray(u, dtype=np.float64)
+        lead = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
+        if scale is not None:
+            scale = np.asarray(scale, dtype=np.float64)
+            lead = np.broadcast_shapes(lead, scale.shape)
+        m = int(np.prod(lead)) if lead else 1
+        if scale is None or scale.size == 1 or bool((scale == scale.flat[0]).all()):
+            value = 1.0 if scale is None else float(scale.flat[0])
+            cache = self.__dict__.setdefault("_coeff_rows", {})
+            co = cache.get(value)
+            if co is None:
+                co = cache[value] = np.array([bicycle_coefficients(self.params, value)])
+        else:
+            coeffs = bicycle_coefficients(self.params, scale)
+            co = np.empty((m, len(coeffs)))
+            for i, c in enumerate(coeffs):
+                co[:, i] = np.broadcast_to(c, lead).reshape(-1)
+        table = self.track.curvature_table  # type: ignore[attr-defined]
+        if getattr(self, "_table_key", None) is not table:
+            self._table, self._table_key = table_arrays(table), table
+        xs = np.ascontiguousarray(np.broadcast_to(x, lead + (NX,)).reshape(m, NX))
+        rate = np.ascontiguousarray(np.broadcast_to(u[..., 0], lead).reshape(m))
+        return lead, xs, rate, co, self._table
+
+    def _step_compiled(self, x: np.ndarray, u: np.ndarray, scale) -> np.ndarray:
+        """:meth:`_step_numpy` by the compiled kernel (the same numbers)."""
+        from ._frenet_kernels import step_many
+
+        lead, xs, rate, co, table = self._kernel_args(x, u, scale)
+        return step_many(xs, rate, co, self.params.vx, self.dt, table).reshape(lead + (NX,))
+
+    def _step_jacobians_compiled(self, x: np.ndarray, u: np.ndarray, scale):
+        """:meth:`_step_jacobians_numpy` by the compiled kernel (the same numbers)."""
+        from ._frenet_kernels import step_jacobians_many
+
+        lead, xs, rate, co, table = self._kernel_args(x, u, scale)
+        xn, a, b = step_jacobians_many(xs, rate, co, self.params.vx, self.dt, table)
+        return xn.reshape(lead + (NX,)), a.reshape(lead + (NX, NX)), b.reshape(lead + (NX, 1))
 
     def _step_numpy(self, x: np.ndarray, u: np.ndarray, scale) -> np.ndarray:
         """:meth:`step` in NumPy (the same formulas; no autograd): cold rollouts, plants."""
