@@ -100,6 +100,26 @@ CASES = {
         ),
         r"Dynamics ode failed when evaluated at the sample point .*KeyError",
     ),
+    "a rollout of the wrong shape": (
+        dict(
+            dynamics=Dynamics(
+                states=("p", "v"), inputs=("a",), ode=_di, rollout=lambda x0, us, p: x0
+            )
+        ),
+        r"Dynamics rollout returned \(1, 2\) .* expected the states \(1, 3, 2\)",
+    ),
+    "a rollout of another model": (
+        dict(
+            dynamics=Dynamics(
+                states=("p", "v"),
+                inputs=("a",),
+                ode=_di,
+                sample=((0.0, 1.0), (0.5,)),
+                rollout=lambda x0, us, p: x0.unsqueeze(1).expand(1, us.shape[1] + 1, 2),
+            )
+        ),
+        r"Dynamics rollout differs from repeated steps of the model by",
+    ),
     "a stage slice beyond the horizon": (
         dict(cost=(LSQ("pos", states=("p",), reference=1.0, stages=slice(1, 30)),)),
         r"'pos': stages slice\(1, 30, None\) reach stage 30, outside 0..15",

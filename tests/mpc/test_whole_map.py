@@ -99,7 +99,7 @@ def test_pendulum_map_gradient_matches_central_differences(sqp):
     g_qp, res_qp = _gradient(qp, _pend_loss, PEND_X0, PEND_TH)
     # the same answer (to round-off: the Jacobians may come from CasADi or torch.func), only
     # the derivative differs
-    assert float((res_qp.u - res.u).abs().max()) < 1e-12
+    assert float((res_qp.u - res.u).detach().abs().max()) < 1e-12
     assert _rel(g_qp, fd) > 1e-3
 
 

@@ -97,6 +97,23 @@ def test_compiled_kernels_equal_the_numpy_reference(track, closed):
     assert np.abs(model._step_compiled(xn, un, sn) - ref).max() <= 1e-13 * np.abs(ref).max()
 
 
+@pytest.mark.parametrize("scale", ["none", "one", "each"])
+def test_compiled_rollout_equals_the_step_loop(track, scale):
+    model = FrenetBicycle(VehicleParams(), track)
+    x0, _ = _states(track, (6,), seed=4)
+    inputs = 0.1 * torch.randn(6, 19, 1, generator=torch.Generator().manual_seed(2), dtype=F64)
+    value = {
+        "none": None,
+        "one": torch.tensor(1.2, dtype=F64),
+        "each": torch.rand(6, dtype=F64) + 0.5,
+    }[scale]
+    with torch.no_grad():
+        fast = model.rollout(x0, inputs, value)
+    slow = model.rollout(x0.clone().requires_grad_(), inputs, value)  # the torch step loop
+    assert slow.requires_grad and fast.shape == slow.shape == (6, 20, 6)
+    assert float((fast - slow.detach()).abs().max()) < 1e-11
+
+
 def test_unbatched_fast_paths_equal_torch(track):
     """One state ``(6,)`` without a batch dimension (NumPy scalars on the way)."""
     model = FrenetBicycle(VehicleParams(), track)
@@ -144,6 +161,27 @@ def test_plant_step_broadcasts_input(track):
         one = plant.step(xp, torch.full((1,), 0.1, dtype=F64))
         each = plant.step(xp, torch.full((4, 1), 0.1, dtype=F64))
     assert one.shape == (4, 7) and torch.equal(one, each)
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+@pytest.mark.parametrize("x0_columns", [False, True])
+def test_numpy_elimination_equals_the_torch_recursion(monkeypatch, compiled, x0_columns):
+    """The no-grad elimination (numba where installed, else NumPy) gives the recursion's
+    numbers."""
+    import lmpcil.mpc.condense as condense
+
+    if not compiled:
+        monkeypatch.setattr(condense, "kernels", lambda: None)
+    g = torch.Generator().manual_seed(5)
+    a = torch.randn(7, 20, 6, 6, generator=g, dtype=F64) * 0.4
+    bm = torch.randn(7, 20, 6, 2, generator=g, dtype=F64)
+    c = torch.randn(7, 20, 6, generator=g, dtype=F64)
+    x0 = torch.randn(7, 6, generator=g, dtype=F64)
+    if x0_columns:
+        x0 = torch.zeros_like(x0)
+    z, G = condense.eliminate_states_numpy(x0.numpy(), a.numpy(), bm.numpy(), c.numpy(), x0_columns)
+    z2, G2 = eliminate_states_recursive(x0, a, bm, c, x0_columns=x0_columns)
+    assert np.abs(z - z2.numpy()).max() < 1e-12 and np.abs(G - G2.numpy()).max() < 1e-12
 
 
 @pytest.mark.parametrize("batch", [1, 3, 12])

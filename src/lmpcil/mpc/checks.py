@@ -138,6 +138,24 @@ def check_declaration(problem: MPCProblem, bound: BoundParameters) -> None:
             "components",
             f"return the next state, one entry per state ({states}), in order",
         )
+    if dyn.rollout is not None:  # must be repeated steps: two steps from the sample point
+        inputs = u.unsqueeze(1).expand(1, 2, dyn.nu)
+        with torch.no_grad():
+            out = _call("Dynamics rollout", dyn.rollout, x, inputs, p)
+            one = dyn(x, u, p)
+            want = torch.stack((x, one, dyn(one, u, p)), dim=1)
+        if not isinstance(out, torch.Tensor) or tuple(out.shape) != tuple(want.shape):
+            got = tuple(out.shape) if isinstance(out, torch.Tensor) else type(out).__name__
+            raise InvalidInputError(
+                f"Dynamics rollout returned {got} for x0 (1, {dyn.nx}) and inputs (1, 2, "
+                f"{dyn.nu}); expected the states (1, 3, {dyn.nx}), x0 first"
+            )
+        gap = float((out - want).abs().max())
+        if not gap <= 1e-9 * max(1.0, float(want.abs().max())):
+            raise InvalidInputError(
+                f"Dynamics rollout differs from repeated steps of the model by {gap:.3g} at the "
+                "sample point; it must simulate the same discrete model (x0 first)"
+            )
     for c in problem.constraints:
         check_bounds(c)
         if isinstance(c, Nonlinear):

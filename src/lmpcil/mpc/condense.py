@@ -23,10 +23,12 @@ from typing import Any
 import numpy as np
 import torch
 
+from ._kernels import kernels
 from ._validate import DTYPE
 from .checks import check_parametric_bounds
 from .errors import InvalidInputError
 from .linearize import constraint_jacobians, dynamics_jacobians
+from .ops import numpy_fast_path
 from .problem import (
     LSQ,
     Box,
@@ -305,9 +307,39 @@ def eliminate_states(x0, a, bm, c):
             zc, phi, G = _eliminate_affine(a, bm, c)
         z = zc + (phi @ x0.reshape(x0.shape[0], 1, -1, 1)).squeeze(-1)
         return z, G
+    if numpy_fast_path(x0, a, bm, c):
+        zn, gn = eliminate_states_numpy(*(t.numpy() for t in (x0, a, bm, c)))
+        return torch.from_numpy(zn), torch.from_numpy(gn)
     if a.shape[0] >= RECURSION_MIN_BATCH:
         return eliminate_states_recursive(x0, a, bm, c)
     return eliminate_states_block(x0, a, bm, c)
+
+
+def eliminate_states_numpy(x0, a, bm, c, x0_columns: bool = False):
+    """:func:`eliminate_states_recursive` in NumPy (no autograd; the same recursion), which
+    multiplies only the nonzero columns of ``G_k`` (the inputs before stage ``k``): per stage
+    one batched ``(nx, nx) x (nx, k nu)`` product into a preallocated ``G``. NumPy's per-call
+    cost on these small arrays is a fraction of torch's. Where numba is installed the same
+    recursion runs compiled (:mod:`lmpcil.mpc._kernels`)."""
+    batch, n, nx, nu = a.shape[0], a.shape[1], a.shape[-1], bm.shape[-1]
+    lead = nx if x0_columns else 0
+    compiled = kernels()
+    if compiled is not None:  # the same loop compiled (numba): 20x faster at batch 1
+        return compiled.eliminate(
+            *(np.ascontiguousarray(t, dtype=np.float64) for t in (x0, a, bm, c)), lead
+        )
+    z = np.empty((batch, n + 1, nx))
+    z[:, 0] = x0
+    G = np.zeros((batch, n + 1, nx, lead + n * nu))
+    if x0_columns:
+        G[:, 0, :, :nx] = np.eye(nx)
+    for k in range(n):
+        z[:, k + 1] = np.einsum("bij,bj->bi", a[:, k], z[:, k]) + c[:, k]
+        width = lead + k * nu
+        if width:
+            np.matmul(a[:, k], G[:, k, :, :width], out=G[:, k + 1, :, :width])
+        G[:, k + 1, :, width : width + nu] = bm[:, k]
+    return z, G
 
 
 def _eliminate_affine(a, bm, c):
@@ -315,6 +347,9 @@ def _eliminate_affine(a, bm, c):
     ``[x0 | U]`` together (``Phi_0 = I``, ``z^c_0 = 0``)."""
     batch, nx = a.shape[0], a.shape[-1]
     zero = torch.zeros(batch, nx, dtype=a.dtype, device=a.device)
+    if numpy_fast_path(a, bm, c):
+        zn, gn = eliminate_states_numpy(zero.numpy(), a.numpy(), bm.numpy(), c.numpy(), True)
+        return torch.from_numpy(zn), torch.from_numpy(gn[..., :nx]), torch.from_numpy(gn[..., nx:])
     if batch >= RECURSION_MIN_BATCH:
         zc, gaug = eliminate_states_recursive(zero, a, bm, c, x0_columns=True)
     else:
@@ -668,5 +703,6 @@ __all__ = [
     "condense",
     "eliminate_states",
     "eliminate_states_block",
+    "eliminate_states_numpy",
     "eliminate_states_recursive",
 ]

@@ -510,14 +510,13 @@ class LinearizedMPC(torch.nn.Module):
             ubar = torch.zeros(batch, n, self.problem.nu, dtype=DTYPE, device=x0.device)
         if attached:
             return rollout(self.problem.dynamics, x0, ubar[:, :-1], p), ubar
+        dyn = self.problem.dynamics
+        pd = {k: v.detach() for k, v in p.items()}
         with torch.no_grad():
-            xbar = rollout(
-                self.problem.dynamics,
-                x0,
-                ubar[:, :-1],
-                {k: v.detach() for k, v in p.items()},
-                self.compiled.native,
-            )
+            if dyn.rollout is not None:  # the model's own (e.g. compiled) rollout
+                xbar = dyn.rollout(x0, ubar[:, :-1], pd)
+            else:
+                xbar = rollout(dyn, x0, ubar[:, :-1], pd, self.compiled.native)
         return xbar, ubar
 
     def condense(self, x0, xbar, ubar, p, through_point: bool = False) -> CondensedQP:

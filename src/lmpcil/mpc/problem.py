@@ -355,6 +355,10 @@ class Dynamics:
         A point where the model is defined, at which the layer evaluates every user function
         once when it is built (:func:`lmpcil.mpc.checks.check_declaration`); default: the
         zero state and input.
+    rollout : callable, optional
+        A faster ``(x0 (B, nx), inputs (B, T, nu), p) -> states (B, T+1, nx)`` equal to
+        repeated ``step`` (e.g. one compiled call); the layer uses it for its cold-start
+        rollouts, where no gradient is needed (``p`` values ``(B, *shape)``).
     """
 
     states: tuple[str, ...]
@@ -365,6 +369,7 @@ class Dynamics:
     substeps: int = 1
     jacobians: Callable | None = None
     sample: tuple[Any, Any] | None = None
+    rollout: Callable | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "states", tuple(self.states))

@@ -210,8 +210,20 @@ def lane_keeping_dynamics(
     def jacobians(x, u, p):
         return model.step_jacobians(x, u, p["stiffness_scale"])
 
-    # step: the FrenetBicycle's own RK4 of the same formulas (tire coefficients once per step)
-    return Dynamics(states=STATES, inputs=INPUTS, ode=ode, step=step, dt=dt, jacobians=jacobians)
+    def rollout(x0, inputs, p):
+        return model.rollout(x0, inputs, p["stiffness_scale"])
+
+    # step: the FrenetBicycle's own RK4 of the same formulas (tire coefficients once per step);
+    # rollout: a whole cold rollout in one compiled call
+    return Dynamics(
+        states=STATES,
+        inputs=INPUTS,
+        ode=ode,
+        step=step,
+        dt=dt,
+        jacobians=jacobians,
+        rollout=rollout,
+    )
 
 
 def lane_keeping_problem(

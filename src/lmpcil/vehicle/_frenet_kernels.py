@@ -127,13 +127,13 @@ def step_many(x, rate, coeffs, vx, h, table):
 @njit(cache=True)
 def rollout(x0, rates, coeffs, vx, h, table):
     """States ``(B, T+1, 6)`` from ``x0`` ``(B, 6)`` under ``rates`` ``(B, T)``; ``coeffs``
-    ``(B, T, 6)`` (per element and step)."""
+    as in :func:`step_many` (per element, or one row for all), the same at every step."""
     b, t = rates.shape
     out = np.empty((b, t + 1, NX))
     out[:, 0] = x0
     for k in range(t):
         out[:, k + 1] = step_many(
-            np.ascontiguousarray(out[:, k]), rates[:, k].copy(), coeffs[:, k].copy(), vx, h, table
+            np.ascontiguousarray(out[:, k]), np.ascontiguousarray(rates[:, k]), coeffs, vx, h, table
         )
     return out
 

@@ -558,7 +558,38 @@ class FrenetBicycle:
         return x_next, a, b[..., None]
 
     def rollout(self, x0: torch.Tensor, inputs: torch.Tensor, stiffness_scale=None) -> torch.Tensor:
-        """Simulate ``inputs`` ``(..., T, 1)`` from ``x0`` ``(..., 6)``; gives ``(..., T+1, 6)``."""
+        """Simulate ``inputs`` ``(..., T, 1)`` from ``x0`` ``(..., 6)``; gives ``(..., T+1, 6)``.
+
+        Without autograd, a batch ``(B, 6)`` with one stiffness scale per element (or one for
+        all) is simulated by one compiled call (:mod:`lmpcil.vehicle._frenet_kernels`)."""
+        if (
+            x0.ndim == 2
+            and inputs.ndim == 3
+            and inputs.shape[0] == x0.shape[0]
+            and numpy_fast_path(x0, inputs, stiffness_scale)
+            and not isinstance(stiffness_scale, tuple)
+            and (
+                not isinstance(stiffness_scale, torch.Tensor)
+                or stiffness_scale.numel() in (1, x0.shape[0])
+            )
+            and hasattr(self.track, "curvature_table")
+            and inputs.shape[1] > 0
+        ):
+            from ._frenet_kernels import rollout as compiled_rollout
+
+            scale = (
+                stiffness_scale.detach().numpy().reshape(-1)
+                if isinstance(stiffness_scale, torch.Tensor)
+                else stiffness_scale
+            )
+            x_np = x0.detach().numpy()
+            _, _, _, co, table = self._kernel_args(x_np, inputs[:, 0].detach().numpy(), scale)
+            rates = np.ascontiguousarray(inputs.detach().numpy()[..., 0])
+            return torch.from_numpy(
+                compiled_rollout(
+                    np.ascontiguousarray(x_np), rates, co, self.params.vx, self.dt, table
+                )
+            )
         xs = [x0]
         for k in range(inputs.shape[-2]):
             xs.append(self.step(xs[-1], inputs[..., k, :], stiffness_scale))
