@@ -20,7 +20,6 @@ from lmpcil.mpc.qp import (
     kkt_residual,
     kkt_solve,
     optimality_error,
-    polish,
 )
 
 F64 = torch.float64
@@ -186,12 +185,47 @@ def test_active_set_rule_classifies_hand_made_case():
     assert at_up[0, 2]
 
 
-def test_polish_drops_an_extra_row_from_the_guess():
+@pytest.fixture(params=["numpy", "torch"])
+def polish_impl(request):
+    """Both implementations of the polish: NumPy (float64 CPU) and torch (any device)."""
+    from lmpcil.mpc import qp
+
+    return qp.polish if request.param == "numpy" else qp.polish_torch
+
+
+def test_polish_implementations_agree_on_every_guess():
+    """NumPy and torch polish: the same rounds from right, extra, missing and empty guesses
+    (and, from an impossible guess with more active rows than variables, both give up)."""
+    from lmpcil.mpc.qp import polish as polish_np
+    from lmpcil.mpc.qp import polish_torch
+
+    rule = ActiveSetRule()
+    for seed in (3, 9, 13, 21):
+        H, g, C, lo, up, v_star, y_star, lo_star, up_star = random_qp(seed)
+        extra, missing = up_star.clone(), up_star.clone()
+        extra[:, 0], missing[:, 1] = True, False
+        guesses = [(lo_star, up_star), (lo_star, extra), (lo_star, missing)]
+        guesses.append((lo_star & False, up_star & False))
+        for glo, gup in guesses:
+            a = polish_np(H, g, C, lo, up, glo, gup, rule)
+            b = polish_torch(H, g, C, lo, up, glo, gup, rule)
+            assert a[4].all() and torch.equal(a[4], b[4])
+            for x, z in zip(a[:4], b[:4], strict=True):
+                if x.dtype == torch.bool:
+                    assert torch.equal(x, z)
+                else:
+                    torch.testing.assert_close(x, z, rtol=0, atol=1e-11)
+        every = torch.isfinite(up)  # 12 rows on 8 variables: dependent
+        assert not polish_np(H, g, C, lo, up, lo_star & False, every, rule)[4].any()
+        assert not polish_torch(H, g, C, lo, up, lo_star & False, every, rule)[4].any()
+
+
+def test_polish_drops_an_extra_row_from_the_guess(polish_impl):
     """A solver's guess with one inactive row wrongly marked active."""
     H, g, C, lo, up, v_star, y_star, lo_star, up_star = random_qp(9)
     extra = up_star.clone()
     extra[:, 0] = True  # row 0 is inactive
-    v, y, at_lo, at_up, ok = polish(H, g, C, lo, up, lo_star, extra, ActiveSetRule())
+    v, y, at_lo, at_up, ok = polish_impl(H, g, C, lo, up, lo_star, extra, ActiveSetRule())
     assert ok.all()
     torch.testing.assert_close(v, v_star, rtol=0, atol=1e-10)
     torch.testing.assert_close(y, y_star, rtol=0, atol=1e-10)
@@ -199,12 +233,12 @@ def test_polish_drops_an_extra_row_from_the_guess():
     assert (optimality_error(v, y, H, g, C, lo, up) < 1e-10).all()
 
 
-def test_polish_adds_a_missing_row_to_the_guess():
+def test_polish_adds_a_missing_row_to_the_guess(polish_impl):
     """One active row missing from the guess: the polish adds it back (one row per round)."""
     H, g, C, lo, up, v_star, y_star, lo_star, up_star = random_qp(9)
     missing = up_star.clone()
     missing[:, 1] = False  # row 1 is active at its upper bound
-    v, y, at_lo, at_up, ok = polish(H, g, C, lo, up, lo_star, missing, ActiveSetRule())
+    v, y, at_lo, at_up, ok = polish_impl(H, g, C, lo, up, lo_star, missing, ActiveSetRule())
     assert ok.all()
     torch.testing.assert_close(v, v_star, rtol=0, atol=1e-10)
     assert torch.equal(at_lo, lo_star) and torch.equal(at_up, up_star)
@@ -289,3 +323,19 @@ def test_a_degenerate_optimum_the_polish_cannot_factor_is_certified_by_lsq_multi
     assert float(y.sum()) == pytest.approx(1.0) and bool((y >= 0).all())
     _, _, wrong = kkt_solve(Degenerate([1.0, 0.9]), H, g, C, lo, up)
     assert wrong.status != ["solved"]
+
+
+def test_optimality_error_numpy_equals_torch():
+    """The NumPy evaluation (no autograd) and the torch one (autograd on) agree, including
+    rows with infinite bounds and multipliers of the wrong sign."""
+    from lmpcil.mpc.qp import optimality_error as err
+
+    gen = torch.Generator().manual_seed(2)
+    for seed in (3, 9, 13):
+        H, g, C, lo, up, v, y, _, _ = random_qp(seed)
+        v2 = v + 1e-3 * torch.randn(v.shape, generator=gen, dtype=F64)
+        y2 = y + 1e-3 * torch.randn(y.shape, generator=gen, dtype=F64)
+        fast = err(v2, y2, H, g, C, lo, up)
+        slow = err(v2.clone().requires_grad_(), y2, H, g, C, lo, up)
+        assert slow.requires_grad and not fast.requires_grad
+        torch.testing.assert_close(fast, slow.detach(), rtol=0, atol=1e-14)

@@ -154,6 +154,21 @@ def test_plant_step_numpy_equals_torch(track, lag, saturate):
         assert torch.equal(fast[:, 6], fast[:, 5])
 
 
+@pytest.mark.parametrize("lag", [0.05, 0.0])
+@pytest.mark.parametrize("saturate", [True, False])
+def test_compiled_plant_step_equals_numpy(track, lag, saturate):
+    vehicle = dataclasses.replace(VehicleParams(), steer_lag_s=lag)
+    plant = NonlinearPlant(vehicle, track, saturate=saturate)
+    x, u = _states(track, (9,), seed=2)
+    xp = plant.initial_state(x)
+    xp[0, 5] = 0.95  # beyond delta_max: the saturation's branch
+    xp[1, 5] = -0.95
+    u = u * 5.0  # beyond the rate limit
+    xn, un = xp.numpy(), u.numpy()
+    fast, ref = plant._step_compiled(xn, un), plant._step_numpy(xn, un)
+    assert np.abs(fast - ref).max() <= 1e-12 * max(1.0, np.abs(ref).max())
+
+
 def test_plant_step_broadcasts_input(track):
     plant = NonlinearPlant(VehicleParams(), track)
     xp = plant.initial_state(_states(track, (4,))[0])

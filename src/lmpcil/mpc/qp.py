@@ -42,6 +42,7 @@ import torch
 from .backends.base import QPBackend, RawSolution
 from .backends.solvers import DAQPBackend
 from .errors import SolverError
+from .ops import numpy_fast_path
 
 
 @dataclass(frozen=True)
@@ -148,7 +149,12 @@ def optimality_error(v, y, H, g, C, lower, upper):
     Max of: stationarity ``|H v + g + C'y|``, primal infeasibility of ``l <= C v <= u``, dual
     sign (``|y_i|`` where it pushes on a side without a bound: ``y_i > 0`` needs a finite
     upper bound, ``y_i < 0`` a finite lower one) and complementarity ``|y_i| * slack_i``.
+    float64 CPU tensors without autograd are evaluated in NumPy (the same formulas).
     """
+    if numpy_fast_path(v, y, H, g, C, lower, upper):
+        return torch.from_numpy(
+            _optimality_error_numpy(*(t.detach().numpy() for t in (v, y, H, g, C, lower, upper)))
+        )
     cv = (C @ v.unsqueeze(-1)).squeeze(-1)
     stat = (
         (H @ v.unsqueeze(-1)).squeeze(-1) + g + (C.transpose(-1, -2) @ y.unsqueeze(-1)).squeeze(-1)
@@ -171,6 +177,22 @@ def optimality_error(v, y, H, g, C, lower, upper):
     return torch.stack(parts, dim=-1).amax(-1)
 
 
+def _optimality_error_numpy(v, y, H, g, C, lower, upper):
+    """:func:`optimality_error` on NumPy arrays."""
+    cv = np.einsum("bij,bj->bi", C, v)
+    stat = np.einsum("bij,bj->bi", H, v) + g + np.einsum("bji,bj->bi", C, y)
+    with np.errstate(invalid="ignore"):
+        infeas = np.maximum(np.maximum(cv - upper, lower - cv), 0.0)
+    pos, neg = np.maximum(y, 0.0), np.maximum(-y, 0.0)
+    fin_u, fin_l = np.isfinite(upper), np.isfinite(lower)
+    sign = np.maximum(np.where(fin_u, 0.0, pos), np.where(fin_l, 0.0, neg))
+    comp_up = pos * np.abs(np.where(fin_u, upper - cv, 0.0))
+    comp_lo = neg * np.abs(np.where(fin_l, cv - lower, 0.0))
+    parts = [np.abs(stat).max(-1, initial=0.0)]
+    parts += [a.max(-1, initial=0.0) for a in (infeas, sign, comp_up, comp_lo)]
+    return np.maximum.reduce(parts)
+
+
 def reduced_kkt_solve(H, C, active, top, bottom):
     """Solve the KKT system of :func:`kkt_matrix` with only the active rows, batched.
 
@@ -180,8 +202,12 @@ def reduced_kkt_solve(H, C, active, top, bottom):
     active count ``k`` (padding rows: ``-y = 0``), so the LU factors ``(n + k)`` instead of
     ``(n + m)`` unknowns: at N = 20 with 3 N rows, 20 + k against 80. Returns ``(x, y, info)``
     with ``y`` (B, m) and ``info`` (B,) nonzero where the system is singular. One step of
-    iterative refinement with the same LU factors brings the residual to round-off.
+    iterative refinement with the same LU factors brings the residual to round-off. float64
+    CPU tensors without autograd are solved in NumPy (:func:`reduced_kkt_solve_numpy`).
     """
+    if numpy_fast_path(H, C, top, bottom):
+        out = reduced_kkt_solve_numpy(*(t.detach().numpy() for t in (H, C, active, top, bottom)))
+        return tuple(torch.from_numpy(o) for o in out)
     batch, m, n = C.shape
     k = int(active.sum(-1).max()) if m else 0
     if k == 0:
@@ -241,7 +267,164 @@ def polish(H, g, C, lower, upper, at_lower, at_upper, rule: ActiveSetRule):
     cleared). Returns ``(v, y, at_lower, at_upper, converged)``; ``converged`` (B,) is False
     where no KKT point was certified within ``rule.polish_iters`` rounds or the active rows
     were dependent.
+
+    float64 CPU tensors without autograd run the same algorithm in NumPy
+    (:func:`polish_numpy`: a torch operator's dispatch costs several microseconds, NumPy's a
+    fraction of that, and a round is some fifty operations on tiny arrays); other tensors (a
+    GPU, float32) run it in torch.
     """
+    if numpy_fast_path(H, g, C, lower, upper):
+        h, gg, c, lo, up, a_lo, a_up = (
+            t.detach().numpy() for t in (H, g, C, lower, upper, at_lower, at_upper)
+        )
+        out = polish_numpy(h, gg, c, lo, up, a_lo, a_up, rule)
+        return tuple(torch.from_numpy(o) for o in out)
+    return polish_torch(H, g, C, lower, upper, at_lower, at_upper, rule)
+
+
+def _lu_solve_batch(kkt: np.ndarray, rhs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``kkt z = rhs`` for a batch (``(B, s, s)``, ``(B, s)``) by LU, with one step of
+    iterative refinement where the residual is above round-off; ``info`` (B,) nonzero where
+    the matrix is singular (those ``z`` are NaN). The batch is solved together; only when
+    LAPACK reports a singular element are the elements solved one by one to find it."""
+    batch = kkt.shape[0]
+    info = np.zeros(batch, dtype=np.int64)
+    try:
+        z = np.linalg.solve(kkt, rhs[..., None])[..., 0]
+    except np.linalg.LinAlgError:
+        z = np.full(rhs.shape, np.nan)
+        for b in range(batch):
+            try:
+                z[b] = np.linalg.solve(kkt[b], rhs[b])
+            except np.linalg.LinAlgError:
+                info[b] = 1
+    ok = info == 0
+    res = rhs - np.einsum("bij,bj->bi", kkt, np.where(ok[:, None], z, 0.0))
+    scale = np.maximum(np.abs(rhs).max(-1, initial=0.0), 1.0)
+    need = ok & (np.abs(res).max(-1, initial=0.0) > 1e-13 * scale)
+    if need.any():
+        idx = np.nonzero(need)[0]
+        z[idx] += np.linalg.solve(kkt[idx], res[idx][..., None])[..., 0]
+    return z, info
+
+
+def reduced_kkt_solve_numpy(H, C, active, top, bottom):
+    """:func:`reduced_kkt_solve` on NumPy arrays (the same reduction to the active rows).
+
+    The elements are solved in groups of similar active counts (``0``, ``<= 2``, ``<= 4``,
+    ``<= 8``, ...), each padded to its own largest count rather than the batch's: in a batch
+    most elements have few active rows (at N = 40, batch 128, median 0 and at most 20), so the
+    factorized systems are mostly ``n`` instead of ``n + max k``."""
+    batch, m = C.shape[0], C.shape[1]
+    counts = active.sum(-1) if m else np.zeros(batch, dtype=np.int64)
+    group = np.where(counts == 0, 0, np.ceil(np.log2(np.maximum(counts, 1))).astype(np.int64) + 1)
+    kinds = np.unique(group)
+    if len(kinds) == 1:
+        return _reduced_kkt_solve_numpy(H, C, active, top, bottom)
+    x = np.empty_like(top)
+    y = np.empty_like(bottom)
+    info = np.zeros(batch, dtype=np.int64)
+    for kind in kinds:
+        idx = np.nonzero(group == kind)[0]
+        x[idx], y[idx], info[idx] = _reduced_kkt_solve_numpy(
+            H[idx], C[idx], active[idx], top[idx], bottom[idx]
+        )
+    return x, y, info
+
+
+def _reduced_kkt_solve_numpy(H, C, active, top, bottom):
+    batch, m, n = C.shape
+    k = int(active.sum(-1).max()) if m else 0
+    inactive_y = -bottom * (~active)
+    if k == 0:
+        z, info = _lu_solve_batch(H, top)
+        return z, inactive_y, info
+    order = np.argsort(~active, axis=-1, kind="stable")[:, :k]
+    realf = np.take_along_axis(active, order, 1).astype(H.dtype)
+    ca = np.take_along_axis(C, order[..., None], 1) * realf[..., None]
+    kkt = np.empty((batch, n + k, n + k))
+    kkt[:, :n, :n] = H
+    kkt[:, :n, n:] = ca.transpose(0, 2, 1)
+    kkt[:, n:, :n] = ca
+    kkt[:, n:, n:] = 0.0
+    diag = np.arange(k)
+    kkt[:, n + diag, n + diag] = realf - 1.0
+    rhs = np.concatenate((top, np.take_along_axis(bottom, order, 1) * realf), axis=-1)
+    z, info = _lu_solve_batch(kkt, rhs)
+    y = inactive_y.copy()
+    keep = np.take_along_axis(inactive_y, order, 1) * (1.0 - realf)
+    np.put_along_axis(y, order, z[:, n:] * realf + keep, 1)
+    return z[:, :n], y, info
+
+
+def polish_numpy(H, g, C, lower, upper, at_lower, at_upper, rule: ActiveSetRule):
+    """:func:`polish` on NumPy arrays (the same rounds, tests and corrections)."""
+    batch, m = H.shape[0], lower.shape[-1]
+    converged = np.zeros(batch, dtype=bool)
+    v_out = np.zeros_like(g)
+    y_out = np.zeros_like(lower)
+    lo_out, up_out = at_lower.copy(), at_upper.copy()
+    todo = np.arange(batch)
+    lo, up = at_lower & ~at_upper, at_upper.copy()
+    rows = np.arange(m)
+    fin_u_all, fin_l_all = np.isfinite(upper), np.isfinite(lower)
+    for _ in range(max(rule.polish_iters, 1)):
+        full = len(todo) == batch
+        Hs, gs, Cs, ls, us = (
+            (H, g, C, lower, upper)
+            if full
+            else (H[todo], g[todo], C[todo], lower[todo], upper[todo])
+        )
+        fin_u, fin_l = (fin_u_all, fin_l_all) if full else (fin_u_all[todo], fin_l_all[todo])
+        act = lo | up
+        bnd = np.where(up, np.where(fin_u, us, 0.0), np.where(lo, np.where(fin_l, ls, 0.0), 0.0))
+        v, y, info = reduced_kkt_solve_numpy(Hs, Cs, act, -gs, act * bnd)
+        singular = info != 0
+        if singular.any():
+            v[singular], y[singular] = np.nan, np.nan
+        finite = np.isfinite(v).all(-1) & np.isfinite(y).all(-1)
+        vn, yn = np.nan_to_num(v), np.nan_to_num(y)
+        cv = np.einsum("bij,bj->bi", Cs, vn)
+        scale_u = np.where(fin_u, np.maximum(np.abs(np.where(fin_u, us, 0.0)), 1.0), 1.0)
+        scale_l = np.where(fin_l, np.maximum(np.abs(np.where(fin_l, ls, 0.0)), 1.0), 1.0)
+        over_up = np.where(~up & fin_u, (cv - np.where(fin_u, us, 0.0)) / scale_u, 0.0)
+        over_lo = np.where(~lo & fin_l, (np.where(fin_l, ls, 0.0) - cv) / scale_l, 0.0)
+        ytol = 1e-12 * np.maximum(np.abs(yn).max(-1, keepdims=True, initial=0.0), 1.0)
+        wrong = np.nan_to_num(np.where(up, -y, np.where(lo, y, 0.0)))
+        has_wrong = (wrong > ytol).any(-1)
+        worst = np.maximum(over_up, over_lo)
+        has_viol = worst.max(-1, initial=0.0) > rule.feas_tol
+        off_rows = np.where(act, np.abs(cv - bnd), 0.0) / np.where(up, scale_u, scale_l)
+        off_rows = off_rows.max(-1, initial=0.0)
+        hv = np.einsum("bij,bj->bi", Hs, vn)
+        cy = np.einsum("bji,bj->bi", Cs, yn)
+        stat = np.abs(hv + gs + cy).max(-1, initial=0.0)
+        stat_scale = np.maximum(
+            np.maximum(np.abs(gs).max(-1, initial=0.0), np.abs(hv).max(-1, initial=0.0)),
+            np.abs(cy).max(-1, initial=0.0),
+        )
+        stat_scale = np.maximum(stat_scale, 1.0)
+        solved_eq = (off_rows <= rule.feas_tol) & (stat <= LSQ_CERTIFY_TOL * stat_scale)
+        ok = finite & solved_eq & ~has_wrong & ~has_viol
+        v_out[todo], y_out[todo] = v, y
+        lo_out[todo], up_out[todo] = lo, up
+        converged[todo[ok]] = True
+        keep = ~ok & finite & solved_eq  # a failed equality solve cannot be steered
+        if not keep.any():
+            break
+        drop = rows == wrong.argmax(-1)[:, None]
+        add = rows == worst.argmax(-1)[:, None]
+        add_up = add & (over_up >= over_lo)
+        add_lo = add & ~add_up
+        dropping = has_wrong[:, None]
+        new_up = np.where(dropping, up & ~drop, (up | add_up) & ~add_lo)
+        new_lo = np.where(dropping, lo & ~drop, (lo | add_lo) & ~add_up)
+        todo, lo, up = todo[keep], new_lo[keep], new_up[keep]
+    return v_out, y_out, lo_out, up_out, converged
+
+
+def polish_torch(H, g, C, lower, upper, at_lower, at_upper, rule: ActiveSetRule):
+    """:func:`polish` in torch (any device and dtype)."""
     batch, m = H.shape[0], lower.shape[-1]
     dev = H.device
     converged = torch.zeros(batch, dtype=torch.bool, device=dev)

@@ -16,13 +16,15 @@ path to round-off (tested to 1e-13). The curvature is the road's
 from __future__ import annotations
 
 import math
+import types
 from collections import namedtuple
 
 import numpy as np
 from numba import njit
 
 from ..paper import DELTA, NX, TH, VY, D, R, S
-from .model import frenet_bicycle_terms, kinematic_jacobian_items
+from . import _formulas
+from ._formulas import frenet_bicycle_terms, kinematic_jacobian_items, saturated_rate
 
 
 @njit(cache=True)
@@ -35,8 +37,33 @@ def _sin(x):
     return math.sin(x)
 
 
-_Ops = namedtuple("_Ops", "cos sin")
-_OPS = _Ops(_cos, _sin)
+@njit(cache=True)
+def _atan(x):
+    return math.atan(x)
+
+
+@njit(cache=True)
+def _atan2(y, x):
+    return math.atan2(y, x)
+
+
+@njit(cache=True)
+def _where(cond, a, b):
+    return a if cond else b
+
+
+@njit(cache=True)
+def _minimum(a, b):
+    return min(a, b)
+
+
+@njit(cache=True)
+def _maximum(a, b):
+    return max(a, b)
+
+
+_Ops = namedtuple("_Ops", "cos sin atan atan2 where minimum maximum")
+_OPS = _Ops(_cos, _sin, _atan, _atan2, _where, _minimum, _maximum)
 _terms = njit(cache=True)(frenet_bicycle_terms)
 _items = njit(cache=True)(kinematic_jacobian_items)
 
@@ -195,6 +222,68 @@ def step_jacobians_many(x, rate, coeffs, vx, h, table):
     return xn, A, Bm
 
 
+def _here(fn):
+    """``fn``'s code with this module's globals, compiled: the plain-Python helpers it calls
+    by name resolve to their compiled twins defined here under the same names (the function's
+    code stays the one definition). Each twin must be bound here under ``fn``'s own name, so
+    that numba can cache the kernels that call it."""
+    return njit(cache=True)(types.FunctionType(fn.__code__, globals(), fn.__name__))
+
+
+_pacejka = _here(_formulas._pacejka)
+tire_forces = _here(_formulas.tire_forces)
+plant_rhs = _here(_formulas.plant_rhs)
+_saturated = njit(cache=True)(saturated_rate)
+
+
+@njit(cache=True)
+def _plant_f(z, rate_cmd, c, table, out):
+    kappa, _ = _curvature(z[S], table[0], table[1], table[2], table[3][0])
+    comps = (z[0], z[1], z[2], z[3], z[4], z[5], z[6])
+    rate = _saturated(rate_cmd, z[5], c, _OPS)
+    delta = z[6] if c[11] > 0 else z[5]
+    forces = tire_forces(z[0], z[1], delta, c[6], c, _OPS)
+    parts = plant_rhs(comps, rate, kappa, forces, c, _OPS)
+    for i in range(7):
+        out[i] = parts[i]
+
+
+@njit(cache=True)
+def plant_step_many(xp, rate_cmd, c, dt, substeps, table):
+    """``substeps`` RK4 substeps of the Pacejka plant (:func:`~lmpcil.vehicle._formulas.plant_rhs`,
+    ``c`` its constants) over ``dt`` for ``xp`` ``(M, 7)`` under ``rate_cmd`` ``(M,)``."""
+    m = xp.shape[0]
+    out = np.empty((m, 7))
+    h = dt / substeps
+    k1, k2, k3, k4, z, x = (
+        np.empty(7),
+        np.empty(7),
+        np.empty(7),
+        np.empty(7),
+        np.empty(7),
+        np.empty(7),
+    )
+    for e in range(m):
+        x[:] = xp[e]
+        for _ in range(substeps):
+            _plant_f(x, rate_cmd[e], c, table, k1)
+            for i in range(7):
+                z[i] = x[i] + 0.5 * h * k1[i]
+            _plant_f(z, rate_cmd[e], c, table, k2)
+            for i in range(7):
+                z[i] = x[i] + 0.5 * h * k2[i]
+            _plant_f(z, rate_cmd[e], c, table, k3)
+            for i in range(7):
+                z[i] = x[i] + h * k3[i]
+            _plant_f(z, rate_cmd[e], c, table, k4)
+            for i in range(7):
+                x[i] = x[i] + (h / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+        if c[11] <= 0.0:
+            x[6] = x[5]
+        out[e] = x
+    return out
+
+
 def table_arrays(table) -> tuple:
     """A :class:`~lmpcil.mpc.ops.PiecewiseLinear` as the kernels' ``table`` argument."""
     period = np.array([table.period if table.period is not None else -1.0])
@@ -206,4 +295,4 @@ def table_arrays(table) -> tuple:
     )
 
 
-__all__ = ["rollout", "step_jacobians_many", "step_many", "table_arrays"]
+__all__ = ["plant_step_many", "rollout", "step_jacobians_many", "step_many", "table_arrays"]

@@ -46,6 +46,10 @@ from ..mpc._validate import DTYPE, as_tensor, check_finite, check_last_dim, chec
 from ..mpc.ops import NUMPY_OPS, TORCH_OPS, numpy_fast_path
 from ..mpc.problem import rk4
 from ..paper import DELTA, DT, NU, NX, SPEED, STATES, TH, VY, D, R, S
+from ._formulas import (
+    frenet_bicycle_terms,
+    kinematic_jacobian_entries,
+)
 
 KMH = 1.0 / 3.6
 GRAVITY = 9.81
@@ -185,60 +189,6 @@ def bicycle_coefficients(p: VehicleParams, scale=1.0):
     a22 = -(cf * p.lf**2 + cr * p.lr**2) / (p.iz * vx)
     b2 = cf * p.lf / p.iz
     return a11, a12, b1, a21, a22, b2
-
-
-def frenet_bicycle_terms(vy, r, d, th, delta, delta_dot, kappa, coeffs, vx, mx):
-    """The six components of ``x_dot`` and ``(s_dot, 1 - kappa d, cos th, sin th)``.
-
-    The one definition of the model's formulas: written against the math namespace ``mx``
-    (:mod:`lmpcil.mpc.ops`), so the torch model, its analytic Jacobians and the NLP layer's
-    CasADi transcription all evaluate this same function.
-    """
-    a11, a12, b1, a21, a22, b2 = coeffs
-    cth, sth = mx.cos(th), mx.sin(th)
-    den = 1.0 - kappa * d
-    s_dot = (vx * cth - vy * sth) / den
-    parts = (
-        a11 * vy + a12 * r + b1 * delta,
-        a21 * vy + a22 * r + b2 * delta,
-        s_dot,
-        vx * sth + vy * cth,
-        r - kappa * s_dot,
-        delta_dot,
-    )
-    return parts, s_dot, den, cth, sth
-
-
-def kinematic_jacobian_items(vy, d, kappa, dkappa, s_dot, den, cth, sth, vx):
-    """The nonzero entries of the ``s``, ``d``, ``th`` rows of ``df/dx``, as ``((row, col),
-    value)`` pairs.
-
-    Plain arithmetic on the terms of :func:`frenet_bicycle_terms` (``dkappa`` is the slope of
-    the piecewise-linear curvature); the torch and NumPy Jacobians and the compiled kernels
-    (:mod:`lmpcil.vehicle._frenet_kernels`) all assemble these.
-    """
-    ds_dvy = -sth / den
-    ds_dth = (-vx * sth - vy * cth) / den
-    ds_dd = s_dot * kappa / den
-    ds_ds = s_dot * d * dkappa / den
-    return (
-        ((S, VY), ds_dvy),
-        ((S, S), ds_ds),
-        ((S, D), ds_dd),
-        ((S, TH), ds_dth),
-        ((D, VY), cth),
-        ((D, TH), vx * cth - vy * sth),
-        ((TH, VY), -kappa * ds_dvy),
-        ((TH, R), 1.0),
-        ((TH, S), -dkappa * s_dot - kappa * ds_ds),
-        ((TH, D), -kappa * ds_dd),
-        ((TH, TH), -kappa * ds_dth),
-    )
-
-
-def kinematic_jacobian_entries(vy, d, kappa, dkappa, s_dot, den, cth, sth, vx):
-    """:func:`kinematic_jacobian_items` as a dict ``{(row, col): value}``."""
-    return dict(kinematic_jacobian_items(vy, d, kappa, dkappa, s_dot, den, cth, sth, vx))
 
 
 def _entry(entries, i, j, zeros, one):

@@ -22,6 +22,7 @@ from ..mpc._validate import as_tensor, check_finite, check_last_dim
 from ..mpc.ops import NUMPY_OPS, TORCH_OPS, numpy_fast_path
 from ..mpc.problem import rk4
 from ..paper import DELTA, DT, NU, NX, PLANT_STATES, VY, R, S
+from ._formulas import _pacejka, plant_rhs, saturated_rate, tire_forces
 from .model import CurvatureProfile, VehicleParams
 
 #: Plant-state indices beyond the MPC state's first five: commanded and actual wheel angle.
@@ -65,12 +66,6 @@ def pacejka_lateral_force(
         Lateral force [N], shape of ``alpha``; ``|F| <= D`` and ``dF/dalpha(0) = C_alpha``.
     """
     return _pacejka(alpha, stiffness, peak, shape, curvature, TORCH_OPS)
-
-
-def _pacejka(alpha, stiffness, peak, shape, curvature, mx):
-    b = stiffness / (shape * peak)
-    ba = b * alpha
-    return peak * mx.sin(shape * mx.atan(ba - curvature * (ba - mx.atan(ba))))
 
 
 class NonlinearPlant:
@@ -186,47 +181,50 @@ class NonlinearPlant:
 
     def _tire_forces(self, vy, r, delta, vx, mx):
         """Axle forces from components, in the math namespace ``mx`` (torch or NumPy)."""
+        return tire_forces(vy, r, delta, vx, self.constants, mx)
+
+    @property
+    def constants(self) -> tuple[float, ...]:
+        """The plant's numbers in the order :func:`plant_rhs` takes them: ``m, iz, lf, lr, cf,
+        cr, vx, peak_f, peak_r, C, E, steer_lag_s, delta_max, delta_rate_max, saturate``."""
+        key = (id(self.params), self.saturate)
+        if getattr(self, "_constants_key", None) != key:
+            self._constants, self._constants_key = self._make_constants(), key
+        return self._constants
+
+    def _make_constants(self) -> tuple[float, ...]:
         p = self.params
-        alpha_f = delta - mx.atan2(vy + p.lf * r, vx)
-        alpha_r = -mx.atan2(vy - p.lr * r, vx)
-        fyf = _pacejka(alpha_f, p.cf, self._peak_f, p.pacejka_c, p.pacejka_e, mx)
-        fyr = _pacejka(alpha_r, p.cr, self._peak_r, p.pacejka_c, p.pacejka_e, mx)
-        return fyf, fyr
+        return (
+            p.m,
+            p.iz,
+            p.lf,
+            p.lr,
+            p.cf,
+            p.cr,
+            p.vx,
+            self._peak_f,
+            self._peak_r,
+            p.pacejka_c,
+            p.pacejka_e,
+            p.steer_lag_s,
+            p.delta_max,
+            p.delta_rate_max,
+            1.0 if self.saturate else 0.0,
+        )
 
     def _steering_rate(self, xp: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         rate, cmd = torch.broadcast_tensors(u[..., 0], xp[..., DELTA_CMD])
         return self._saturated_rate(rate, cmd, TORCH_OPS)
 
     def _saturated_rate(self, rate, cmd, mx):
-        if not self.saturate:
-            return rate
-        p = self.params
-        zero = cmd * 0.0
-        hi = mx.where(cmd >= p.delta_max, zero, zero + p.delta_rate_max)
-        lo = mx.where(cmd <= -p.delta_max, zero, zero - p.delta_rate_max)
-        return mx.maximum(mx.minimum(rate, hi), lo)
+        return saturated_rate(rate, cmd, self.constants, mx)
 
     def _rhs(self, comps, rate, kappa, vx_t, mx):
-        """The seven derivative components from the state's components, in namespace ``mx``:
-        the one definition of the plant's equations (torch and NumPy evaluate it)."""
-        p = self.params
-        vy, r, _s, d, th, cmd, act = comps
-        delta = act if p.steer_lag_s > 0 else cmd
-        fyf, fyr = self._tire_forces(vy, r, delta, vx_t, mx)
-        cos_delta = mx.cos(delta)
-        vx = p.vx
-        cth, sth = mx.cos(th), mx.sin(th)
-        s_dot = (vx * cth - vy * sth) / (1.0 - kappa * d)
-        delta_dot = (cmd - act) / p.steer_lag_s if p.steer_lag_s > 0 else rate
-        return (
-            (fyf * cos_delta + fyr) / p.m - vx * r,
-            (p.lf * fyf * cos_delta - p.lr * fyr) / p.iz,
-            s_dot,
-            vx * sth + vy * cth,
-            r - kappa * s_dot,
-            rate,
-            delta_dot,
-        )
+        """The seven derivative components (see :func:`plant_rhs`)."""
+        c = self.constants
+        delta = comps[DELTA_ACT] if c[11] > 0 else comps[DELTA_CMD]
+        forces = tire_forces(comps[VY], comps[R], delta, vx_t, c, mx)
+        return plant_rhs(comps, rate, kappa, forces, c, mx)
 
     def f(self, xp: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """Continuous-time derivative ``xp_dot = f(xp, u)``, shape ``(..., 7)``."""
@@ -276,23 +274,49 @@ class NonlinearPlant:
             lead = torch.broadcast_shapes(xp.shape[:-1], u.shape[:-1])
             xp = xp.expand(lead + (NXP,))
             u = u.expand(lead + (NU,))
+        if numpy_fast_path(xp, u) and hasattr(self.track, "curvature_table"):
+            return torch.from_numpy(self._step_compiled(xp.detach().numpy(), u.detach().numpy()))
         if numpy_fast_path(xp, u) and hasattr(self.track, "curvature_and_slope_numpy"):
-            z = rk4(
-                lambda z, rate, _p, _mx: self._f_numpy(z, rate),
-                xp.detach().numpy(),
-                u.detach().numpy()[..., 0],
-                None,
-                None,
-                self.dt,
-                self.substeps,
-            )
-            if self.params.steer_lag_s == 0:
-                z[..., DELTA_ACT] = z[..., DELTA_CMD]
-            return torch.from_numpy(z)
+            return torch.from_numpy(self._step_numpy(xp.detach().numpy(), u.detach().numpy()))
         xp = rk4(lambda z, v, _p, _mx: self.f(z, v), xp, u, None, None, self.dt, self.substeps)
         if self.params.steer_lag_s == 0:
             xp = torch.cat((xp[..., :DELTA_ACT], xp[..., DELTA_CMD:DELTA_ACT]), dim=-1)
         return xp
+
+    def _step_compiled(self, xp: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """:meth:`step` by the compiled kernel (:mod:`lmpcil.vehicle._frenet_kernels`; the
+        same equations, :func:`plant_rhs`, compiled by numba)."""
+        from ._frenet_kernels import plant_step_many, table_arrays
+
+        table = self.track.curvature_table  # type: ignore[attr-defined]
+        if getattr(self, "_table_key", None) is not table:
+            self._table, self._table_key = table_arrays(table), table
+        lead = xp.shape[:-1]
+        m = int(np.prod(lead)) if lead else 1
+        z = plant_step_many(
+            np.ascontiguousarray(xp.reshape(m, NXP)),
+            np.ascontiguousarray(u[..., 0].reshape(m)),
+            np.asarray(self.constants, dtype=np.float64),
+            float(self.dt),
+            self.substeps,
+            self._table,
+        )
+        return z.reshape(lead + (NXP,))
+
+    def _step_numpy(self, xp: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """:meth:`step` in NumPy (the reference of the compiled kernel)."""
+        z = rk4(
+            lambda z, rate, _p, _mx: self._f_numpy(z, rate),
+            xp,
+            u[..., 0],
+            None,
+            None,
+            self.dt,
+            self.substeps,
+        )
+        if self.params.steer_lag_s == 0:
+            z[..., DELTA_ACT] = z[..., DELTA_CMD]
+        return z
 
     def rollout(self, xp0: Any, inputs: Any) -> torch.Tensor:
         """Simulate ``inputs`` ``(..., T, 1)`` from ``xp0`` ``(..., 7)``; gives (..., T+1, 7)."""

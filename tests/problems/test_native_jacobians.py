@@ -12,8 +12,8 @@ import torch
 
 pytest.importorskip("casadi")
 
-from lmpcil.errors import InvalidInputError  # noqa: E402
 from lmpcil.mpc import LSQ, Box, Dynamics, LayerConfig, LinearizedMPC, MPCProblem  # noqa: E402
+from lmpcil.mpc.errors import InvalidInputError  # noqa: E402
 from lmpcil.mpc.linearize import constraint_jacobians, dynamics_jacobians  # noqa: E402
 from lmpcil.mpc.native import NativeJacobians  # noqa: E402
 from lmpcil.problems.kinematic_car import kinematic_car_problem  # noqa: E402
