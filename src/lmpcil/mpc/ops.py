@@ -243,10 +243,37 @@ TORCH_OPS = TorchOps()
 NUMPY_OPS = NumpyOps()
 
 
+_FAST_PATHS = [True]
+
+
+class fast_paths:  # noqa: N801 - used like a function: ``with fast_paths(False): ...``
+    """Switch the NumPy / compiled no-autograd paths off (``with fast_paths(False): ...``) or on.
+
+    Every fast path of the package (the models' NumPy and numba kernels, CasADi-evaluated
+    Jacobians, the NumPy polish and elimination) asks :func:`numpy_fast_path`; with the paths
+    off, everything runs in torch, as on a GPU. For checking that both give the same answers
+    (tested to 1e-12) and for debugging.
+    """
+
+    def __init__(self, enabled: bool = True):
+        self.enabled = bool(enabled)
+
+    def __enter__(self) -> fast_paths:
+        self._old = _FAST_PATHS[0]
+        _FAST_PATHS[0] = self.enabled
+        return self
+
+    def __exit__(self, *exc) -> None:
+        _FAST_PATHS[0] = self._old
+
+
 def numpy_fast_path(*values) -> bool:
     """Whether a NumPy evaluation may stand in for torch on these values: every tensor is a
     plain (not :mod:`torch.func`-wrapped) float64 CPU tensor and none needs a gradient now
-    (autograd off, or no ``requires_grad``). Non-tensors (numbers, None) do not count."""
+    (autograd off, or no ``requires_grad``). Non-tensors (numbers, None) do not count. Always
+    False inside ``with fast_paths(False)``."""
+    if not _FAST_PATHS[0]:
+        return False
     grad = torch.is_grad_enabled()
     wrapped = getattr(torch._C._functorch, "is_functorch_wrapped_tensor", None)
     for v in values:
@@ -275,5 +302,6 @@ __all__ = [
     "NumpyOps",
     "TorchOps",
     "casadi_ops",
+    "fast_paths",
     "numpy_fast_path",
 ]

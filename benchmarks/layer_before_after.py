@@ -1,0 +1,77 @@
+"""The layer's key cells on one checkout, for a before/after comparison in one session.
+
+Forward + backward of the bench's loss (cold, default configuration) at batch 1 / 128 / 1024,
+N = 20 and 40; the warm closed-loop step (batch 1, 200 steps on the Pacejka plant); the MPC-BCO
+training step (batch 10, T = 100). Run it alone, once per checkout, back to back:
+
+    PYTHONPATH=<old checkout>/src python benchmarks/layer_before_after.py --label before --out F
+    python benchmarks/layer_before_after.py --label after --out F
+
+Each run adds its row (label, git commit, machine, figures in ms) to the JSON list in ``F``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import subprocess
+import time
+from pathlib import Path
+
+import torch
+
+import lmpcil
+from lmpcil.road import paper_track
+from lmpcil.studies.bench.extras import closed_loop_step_times, training_step_times
+from lmpcil.studies.bench.problem import _make_mpc, make_problem
+
+
+def measure() -> dict:
+    torch.set_num_threads(1)
+    track = paper_track()
+    out = {}
+    for batch, n in ((1, 20), (128, 20), (128, 40), (1024, 20)):
+        prob = make_problem(track, batch, seed=1000 * n + batch)
+        mpc = _make_mpc(track, n)
+        times = []
+        for i in range(8 if batch < 1024 else 4):
+            theta = prob.theta.clone().requires_grad_(True)
+            t0 = time.perf_counter()
+            res = mpc(prob.x0, theta)
+            prob.loss(res.u0).backward()
+            if i:  # the first call compiles / fills caches
+                times.append(1e3 * (time.perf_counter() - t0))
+        out[f"fwd+bwd B={batch} N={n}"] = statistics.median(times)
+    cl = closed_loop_step_times(track, steps=200)
+    out["closed-loop step median"] = cl["median_ms"]
+    out["closed-loop step p90"] = cl["p90_ms"]
+    out["training step kkt"] = training_step_times(track, diffs=("kkt",), repeats=3)[0]["step_ms"]
+    return {k: round(v, 3) for k, v in out.items()}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--label", required=True)
+    ap.add_argument("--out", required=True)
+    args = ap.parse_args()
+    src = Path(lmpcil.__file__).resolve().parent
+    commit = subprocess.run(
+        ["git", "-C", str(src), "rev-parse", "--short", "HEAD"], capture_output=True, text=True
+    ).stdout.strip()
+    row = {
+        "label": args.label,
+        "commit": commit,
+        "version": lmpcil.__version__,
+        "machine": f"{platform.machine()} {platform.system()}, torch threads 1",
+        "ms": measure(),
+    }
+    print(json.dumps(row))
+    path = Path(args.out)
+    rows = json.loads(path.read_text()) if path.exists() else []
+    path.write_text(json.dumps([*rows, row], indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()
