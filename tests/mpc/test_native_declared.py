@@ -84,3 +84,23 @@ def test_answers_and_gradients_do_not_depend_on_the_jacobians():
         res[jac] = (r.u.detach(), g)
     assert float((res["auto"][0] - res["torch"][0]).abs().max()) < 1e-12
     assert torch.allclose(res["auto"][1], res["torch"][1], rtol=1e-10, atol=1e-12)
+
+
+def test_batches_of_any_size_share_a_few_mapped_functions():
+    """Sizes 1..40 (as SQP's shrinking subsets give) are served by mapped functions of 8, 16,
+    32, 64 points per call site, with the same numbers as torch.func at each size."""
+    from lmpcil.mpc.native import map_size
+
+    assert [map_size(c) for c in (1, 8, 9, 16, 17, 240, 241)] == [8, 8, 16, 16, 32, 256, 256]
+    mpc = LinearizedMPC(_problem(), LayerConfig(jacobians="casadi"))
+    native = mpc.compiled.native
+    dyn = mpc.problem.dynamics
+    gen = torch.Generator().manual_seed(3)
+    for batch in (1, 2, 3, 5):
+        x = torch.randn(batch, 12, 2, generator=gen, dtype=F64)
+        u = torch.randn(batch, 12, 1, generator=gen, dtype=F64)
+        p = mpc.parametrization.resolve(torch.ones(batch, 1, dtype=F64), batch)
+        got, ref = native.dynamics(x, u, p), dynamics_jacobians(dyn, x, u, p)
+        for a, b in zip(got, ref, strict=True):
+            assert a.shape == b.shape and float((a - b).abs().max()) < 1e-13
+    assert sorted(size for key, size in native._mapped if key == "dynamics") == [16, 32, 64]

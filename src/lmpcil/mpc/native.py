@@ -38,12 +38,21 @@ def casadi_available() -> bool:
     return True
 
 
+def map_size(count: int) -> int:
+    """The size of the mapped function that serves ``count`` points: the next power of two
+    (from 8), so that a layer whose batch changes from call to call (SQP on its unconverged
+    elements, a last short batch) builds a few mapped functions, not one per size."""
+    return max(8, 1 << (max(count, 1) - 1).bit_length())
+
+
 class _Mapped:
     """``fun.map(count)`` with its inputs and outputs in preallocated NumPy buffers.
 
     CasADi is column-major: an input ``(rows, count)`` is the C array ``(count, rows)``, and
     an output declared as ``M'`` (``(b, a)`` per point) comes back as the C array
-    ``(count, a, b)``, i.e. ``M`` per point, with no transpose or copy in between.
+    ``(count, a, b)``, i.e. ``M`` per point, with no transpose or copy in between. A call
+    with fewer points fills the first rows; the others hold earlier values, evaluated and
+    dropped.
     """
 
     def __init__(self, fun: Any, count: int):
@@ -59,10 +68,11 @@ class _Mapped:
             self.buf.set_res(i, r.data)
 
     def __call__(self, *args: np.ndarray) -> list[np.ndarray]:
+        count = args[0].shape[0]
         for dst, src in zip(self.args, args, strict=True):
-            dst[...] = src
+            dst[:count] = src
         self.eval()
-        return [r.copy() for r in self.res]
+        return [r[:count].copy() for r in self.res]
 
 
 def _param_symbols(ca: Any, parameters: tuple[Parameter, ...]):
@@ -165,9 +175,10 @@ class NativeJacobians:
                 arr, (batch, count // batch, par.size)
             ).reshape(count, par.size)
             off += par.size
-        mapped = self._mapped.get((key, count))
+        size = map_size(count)
+        mapped = self._mapped.get((key, size))
         if mapped is None:
-            mapped = self._mapped[(key, count)] = _Mapped(fun, count)
+            mapped = self._mapped[(key, size)] = _Mapped(fun, size)
         outs = mapped(
             x.detach().numpy().reshape(count, -1), u.detach().numpy().reshape(count, -1), pv
         )
