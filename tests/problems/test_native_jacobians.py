@@ -138,3 +138,61 @@ def test_without_casadi_auto_falls_back(monkeypatch, car):
 
     monkeypatch.setattr(native, "casadi_available", lambda: False)
     assert LinearizedMPC(car).compiled.native is None
+
+
+def test_a_torch_step_is_the_model_even_with_an_ode():
+    """Given step= and ode= (the ode serving the NLP), the layer solves the step: CasADi's RK4
+    of the ode must not stand in for it."""
+
+    def ode(x, u, p, mx):
+        th, om = mx.unstack(x)
+        (tau,) = mx.unstack(u)
+        return mx.stack([om, -2.0 * mx.sin(th) + tau])
+
+    def euler(x, u, p):
+        return x + 0.1 * torch.stack((x[..., 1], -2.0 * torch.sin(x[..., 0]) + u[..., 0]), -1)
+
+    problem = MPCProblem(
+        dynamics=Dynamics(states=("th", "om"), inputs=("tau",), ode=ode, step=euler, dt=0.1),
+        horizon=10,
+        cost=(LSQ("th", states=("th",), weight=1.0), LSQ("tau", inputs=("tau",), weight=0.1)),
+        constraints=(Box("limit", inputs=("tau",), lower=-1.0, upper=1.0),),
+    )
+    x0 = torch.tensor([[1.0, 0.0]], dtype=F64)
+    cfg = {"sqp_iters": 5}
+    a = LinearizedMPC(problem, LayerConfig(jacobians="auto", **cfg))
+    b = LinearizedMPC(problem, LayerConfig(jacobians="torch", **cfg))
+    with torch.no_grad():
+        assert float((a(x0).u - b(x0).u).abs().max()) < 1e-12
+
+
+def test_layers_with_native_functions_copy_and_pickle(car):
+    """CasADi's buffers do not pickle or copy: the state is the declaration alone, and the
+    functions are rebuilt from it (a layer whose model functions pickle pickles too)."""
+    import copy
+
+    mpc = LinearizedMPC(car)
+    x0 = torch.tensor([[300.0, 0.5, 0.0, 12.0, 0.0]], dtype=F64)
+    theta = torch.tensor([[1.0, 0.0]], dtype=F64)
+    rt = {"v_ref": torch.full((1, 20, 1), 12.0, dtype=F64), "a_prev": torch.zeros(1, 1, dtype=F64)}
+    with torch.no_grad():
+        ref = mpc(x0, theta, rt).u
+        twin = copy.deepcopy(mpc)
+        assert twin.compiled.native is not None
+        assert torch.equal(twin(x0, theta, rt).u, ref)
+    assert set(mpc.compiled.native.__getstate__()) == {"problem"}
+    assert set(twin.compiled.native.functions) == set(mpc.compiled.native.functions)
+
+
+def test_casadi_mode_names_why_it_cannot_be_used():
+    def ode(x, u, p, mx):
+        return torch.stack((x[..., 1], u[..., 0]), -1)  # torch-only: not the mx namespace
+
+    problem = MPCProblem(
+        dynamics=Dynamics(states=("a", "b"), inputs=("c",), ode=ode),
+        horizon=5,
+        cost=(LSQ("a", states=("a",), weight=1.0), LSQ("c", inputs=("c",), weight=1.0)),
+    )
+    assert LinearizedMPC(problem).compiled.native is None  # auto: torch.func
+    with pytest.raises(InvalidInputError, match="cannot be evaluated on CasADi symbols"):
+        LinearizedMPC(problem, LayerConfig(jacobians="casadi"))

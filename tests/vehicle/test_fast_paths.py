@@ -267,3 +267,33 @@ def test_native_daqp_reports_infeasible():
     raw = DAQPBackend().solve(H, g, C, lower, upper)  # x >= 1 and x <= 0; then 0 <= x <= 1
     assert raw.status == ["infeasible", "solved"]
     assert abs(raw.x[1]).max() < 1e-12
+
+
+def test_fast_paths_follow_a_new_car_and_a_profile_without_a_table(track):
+    """A model given another car gets its coefficients (no stale cache); a curvature profile
+    with only NumPy lookups takes the NumPy formulas, not the compiled kernels."""
+    model = FrenetBicycle(VehicleParams(), track)
+    x, u = _states(track, (4,), seed=6)
+    with torch.no_grad():
+        before = model.step(x, u)
+        model.params = dataclasses.replace(model.params, m=2.0 * model.params.m)
+        after = model.step(x, u)
+    slow = model.step(x.clone().requires_grad_(), u)
+    assert float((after - slow.detach()).abs().max()) < 1e-12
+    assert float((after - before).abs().max()) > 1e-6
+
+    class Profile:  # NumPy lookups only (no curvature_table)
+        def __init__(self, t):
+            self._t = t
+
+        def __getattr__(self, name):
+            if name == "curvature_table":
+                raise AttributeError(name)
+            return getattr(self._t, name)
+
+    other = FrenetBicycle(VehicleParams(), Profile(track))
+    with torch.no_grad():
+        got = other.step(x, u)
+        jac = other.step_jacobians(x, u)
+    assert float((got - before).abs().max()) < 1e-12
+    assert float((jac[0] - before).abs().max()) < 1e-12

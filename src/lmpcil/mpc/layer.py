@@ -446,13 +446,9 @@ class LinearizedMPC(torch.nn.Module):
 
             if self.layer_config.jacobians == "casadi":
                 import_optional("casadi", "nlp", "LayerConfig(jacobians='casadi')")
-            self.compiled.native = NativeJacobians.build(problem)
-            if self.layer_config.jacobians == "casadi" and self.compiled.native is None:
-                raise InvalidInputError(
-                    f"jacobians='casadi': problem {problem.name!r} has no function CasADi can "
-                    "differentiate (a torch step= model, or analytic Jacobians given for all); "
-                    "use jacobians='auto' or 'torch'"
-                )
+            self.compiled.native = NativeJacobians.build(
+                problem, required=self.layer_config.jacobians == "casadi"
+            )
         self.parametrization: BoundParameters = (parametrization or Parametrization()).bind(
             problem.parameters
         )

@@ -19,12 +19,14 @@ installed (the ``nlp`` extra) and the tensors are float64 on the CPU; otherwise 
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 import torch
 
+from .errors import InvalidInputError
 from .ops import casadi_ops, numpy_fast_path
 from .problem import MPCProblem, Nonlinear, Parameter
 
@@ -66,13 +68,15 @@ class _Mapped:
             self.buf.set_arg(i, a.data)
         for i, r in enumerate(self.res):
             self.buf.set_res(i, r.data)
+        self.lock = threading.Lock()
 
     def __call__(self, *args: np.ndarray) -> list[np.ndarray]:
         count = args[0].shape[0]
-        for dst, src in zip(self.args, args, strict=True):
-            dst[:count] = src
-        self.eval()
-        return [r[:count].copy() for r in self.res]
+        with self.lock:  # one set of buffers: threads sharing a layer take turns
+            for dst, src in zip(self.args, args, strict=True):
+                dst[:count] = src
+            self.eval()
+            return [r[:count].copy() for r in self.res]
 
 
 def _param_symbols(ca: Any, parameters: tuple[Parameter, ...]):
@@ -109,7 +113,9 @@ class NativeJacobians:
 
         def expressions(pm) -> dict[str, Any]:
             out = {}
-            if dyn.jacobians is None:
+            # A torch step= is the model the layer solves (the ode may only serve the NLP):
+            # CasADi's RK4 of the ode stands in for it only where there is no such step.
+            if dyn.jacobians is None and dyn.step is None:
                 out[_DYNAMICS] = dyn.symbolic_step(x, u, pm, mx)
             for con in problem.constraints:
                 if isinstance(con, Nonlinear) and con.jacobians is None:
@@ -140,20 +146,41 @@ class NativeJacobians:
         if _DYNAMICS in exprs:
             self.functions[_STEP] = ca.Function("F", [x, u, p], [ca.densify(exprs[_DYNAMICS].T)])
         self._mapped: dict[tuple[str, int], _Mapped] = {}
+        self._problem = problem
+
+    def __getstate__(self) -> dict:
+        # CasADi's function buffers do not pickle or copy: rebuilt from the declaration
+        return {"problem": self._problem}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__init__(state["problem"])  # type: ignore[misc]
 
     @classmethod
-    def build(cls, problem: MPCProblem) -> NativeJacobians | None:
+    def build(cls, problem: MPCProblem, required: bool = False) -> NativeJacobians | None:
         """The problem's native functions, or None (no CasADi, a torch-only model, or a
-        function CasADi cannot evaluate: the layer then differentiates with torch.func)."""
-        if problem.dynamics.ode is None and problem.dynamics.jacobians is None:
-            return None
+        function CasADi cannot evaluate: the layer then differentiates with torch.func).
+        ``required``: raise instead, with the reason."""
         if not casadi_available():
             return None
         try:
             out = cls(problem)
-        except Exception:  # written with torch-only operations: torch.func will do
+        except Exception as exc:  # written with torch-only operations: torch.func will do
+            if required:
+                raise InvalidInputError(
+                    f"jacobians='casadi': problem {problem.name!r} cannot be evaluated on "
+                    f"CasADi symbols ({type(exc).__name__}: {exc}); write it against the math "
+                    "namespace mx only, or use jacobians='auto' or 'torch'"
+                ) from exc
             return None
-        return out if out.functions else None
+        if not out.functions:
+            if required:
+                raise InvalidInputError(
+                    f"jacobians='casadi': problem {problem.name!r} has no function CasADi can "
+                    "differentiate (a torch step= model, or analytic Jacobians given for all); "
+                    "use jacobians='auto' or 'torch'"
+                )
+            return None
+        return out
 
     def _eval(self, key: str, x: torch.Tensor, u: torch.Tensor, p: Mapping[str, torch.Tensor]):
         """The outputs of function ``key`` at every point of ``x`` ``(B, ..., nx)``, ``u``
@@ -167,6 +194,8 @@ class NativeJacobians:
         lead = tuple(x.shape[:-1])
         count = int(np.prod(lead)) if lead else 1
         batch = x.shape[0] if lead else 1
+        if count == 0:  # an empty batch: torch.func's shapes
+            return None
         pv = np.empty((count, self.n_p))
         off = 0
         for par, val in zip(self.parameters, values, strict=True):

@@ -26,6 +26,7 @@ Example
 
 from __future__ import annotations
 
+import contextvars
 from typing import Any
 
 import numpy as np
@@ -243,7 +244,9 @@ TORCH_OPS = TorchOps()
 NUMPY_OPS = NumpyOps()
 
 
-_FAST_PATHS = [True]
+_FAST_PATHS: contextvars.ContextVar[bool] = contextvars.ContextVar(
+    "lmpcil_fast_paths", default=True
+)
 
 
 class fast_paths:  # noqa: N801 - used like a function: ``with fast_paths(False): ...``
@@ -252,19 +255,19 @@ class fast_paths:  # noqa: N801 - used like a function: ``with fast_paths(False)
     Every fast path of the package (the models' NumPy and numba kernels, CasADi-evaluated
     Jacobians, the NumPy polish and elimination) asks :func:`numpy_fast_path`; with the paths
     off, everything runs in torch, as on a GPU. For checking that both give the same answers
-    (tested to 1e-12) and for debugging.
+    (tested to 1e-12) and for debugging. The switch holds for the current thread (or asyncio
+    task) only.
     """
 
     def __init__(self, enabled: bool = True):
         self.enabled = bool(enabled)
 
     def __enter__(self) -> fast_paths:
-        self._old = _FAST_PATHS[0]
-        _FAST_PATHS[0] = self.enabled
+        self._token = _FAST_PATHS.set(self.enabled)
         return self
 
     def __exit__(self, *exc) -> None:
-        _FAST_PATHS[0] = self._old
+        _FAST_PATHS.reset(self._token)
 
 
 def numpy_fast_path(*values) -> bool:
@@ -272,7 +275,7 @@ def numpy_fast_path(*values) -> bool:
     plain (not :mod:`torch.func`-wrapped) float64 CPU tensor and none needs a gradient now
     (autograd off, or no ``requires_grad``). Non-tensors (numbers, None) do not count. Always
     False inside ``with fast_paths(False)``."""
-    if not _FAST_PATHS[0]:
+    if not _FAST_PATHS.get():
         return False
     grad = torch.is_grad_enabled()
     wrapped = getattr(torch._C._functorch, "is_functorch_wrapped_tensor", None)

@@ -334,8 +334,9 @@ class FrenetBicycle:
             and not isinstance(stiffness_scale, tuple)
             and hasattr(self.track, "curvature_and_slope_numpy")
         ):
+            fast = self._step_compiled if self._compiled_ok() else self._step_numpy
             return torch.from_numpy(
-                self._step_compiled(
+                fast(
                     x.detach().numpy(),
                     u.detach().numpy(),
                     stiffness_scale.detach().numpy()
@@ -360,7 +361,10 @@ class FrenetBicycle:
         if numpy_fast_path(x, u, stiffness_scale) and hasattr(
             self.track, "curvature_and_slope_numpy"
         ):
-            out = self._step_jacobians_compiled(
+            fast = (
+                self._step_jacobians_compiled if self._compiled_ok() else self._step_jacobians_numpy
+            )
+            out = fast(
                 x.detach().numpy(),
                 u.detach().numpy(),
                 stiffness_scale.detach().numpy()
@@ -415,6 +419,11 @@ class FrenetBicycle:
             k[..., i] = v
         return k, (vy, d, kappa, dkappa, s_dot, den, cth, sth)
 
+    def _compiled_ok(self) -> bool:
+        """Whether the compiled kernels serve this model: a road with a curvature table (a
+        custom profile with only NumPy lookups takes the NumPy formulas) and a batch."""
+        return hasattr(self.track, "curvature_table")
+
     def _kernel_args(self, x: np.ndarray, u: np.ndarray, scale):
         """``(lead, x (M, 6), rate (M,), coeffs (M or 1, 6), table)`` of the compiled kernels.
 
@@ -429,12 +438,15 @@ class FrenetBicycle:
             scale = np.asarray(scale, dtype=np.float64)
             lead = np.broadcast_shapes(lead, scale.shape)
         m = int(np.prod(lead)) if lead else 1
-        if scale is None or scale.size == 1 or bool((scale == scale.flat[0]).all()):
-            value = 1.0 if scale is None else float(scale.flat[0])
+        if scale is None or scale.size <= 1 or bool((scale == scale.flat[0]).all()):
+            value = 1.0 if scale is None or scale.size == 0 else float(scale.flat[0])
             cache = self.__dict__.setdefault("_coeff_rows", {})
-            co = cache.get(value)
+            key = (self.params, value)  # VehicleParams is frozen: a new car, a new entry
+            co = cache.get(key)
             if co is None:
-                co = cache[value] = np.array([bicycle_coefficients(self.params, value)])
+                if len(cache) > 64:
+                    cache.clear()
+                co = cache[key] = np.array([bicycle_coefficients(self.params, value)])
         else:
             coeffs = bicycle_coefficients(self.params, scale)
             co = np.empty((m, len(coeffs)))

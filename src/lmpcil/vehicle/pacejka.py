@@ -187,9 +187,15 @@ class NonlinearPlant:
     def constants(self) -> tuple[float, ...]:
         """The plant's numbers in the order :func:`plant_rhs` takes them: ``m, iz, lf, lr, cf,
         cr, vx, peak_f, peak_r, C, E, steer_lag_s, delta_max, delta_rate_max, saturate``."""
-        key = (id(self.params), self.saturate)
-        if getattr(self, "_constants_key", None) != key:
-            self._constants, self._constants_key = self._make_constants(), key
+        key = getattr(self, "_constants_key", None)
+        if key is None or key[0] is not self.params or key[1] != self.saturate:
+            self._constants, self._constants_key = (
+                self._make_constants(),
+                (
+                    self.params,
+                    self.saturate,
+                ),
+            )
         return self._constants
 
     def _make_constants(self) -> tuple[float, ...]:
