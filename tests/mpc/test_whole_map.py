@@ -14,6 +14,7 @@ import warnings
 
 import pytest
 import torch
+from _gradcheck import fd_gradient, gradient, rel_error
 
 from lmpcil.mpc import LSQ, Box, Dynamics, LayerConfig, LinearizedMPC, MPCProblem, Parameter
 from lmpcil.mpc.errors import InvalidInputError
@@ -39,39 +40,6 @@ def pendulum(horizon: int = 20) -> MPCProblem:
     )
 
 
-def _fd_gradient(mpc, loss, x0, theta, runtime=None, scale=None):
-    """Central differences of ``loss(mpc(x0, theta))`` (B,) in every column of ``x0`` and
-    ``theta`` (per element: the elements are independent)."""
-    nx = x0.shape[1]
-    cols = nx + theta.shape[1]
-    scale = scale if scale is not None else [1.0] * cols
-    out = torch.zeros(x0.shape[0], cols, dtype=F64)
-    with torch.no_grad():
-        for j in range(cols):
-            eps = 1e-6 * scale[j]
-            vals = []
-            for sgn in (1.0, -1.0):
-                x, t = x0.clone(), theta.clone()
-                if j < nx:
-                    x[:, j] += sgn * eps
-                else:
-                    t[:, j - nx] += sgn * eps
-                vals.append(loss(mpc(x, t, runtime)))
-            out[:, j] = (vals[0] - vals[1]) / (2 * eps)
-    return out
-
-
-def _gradient(mpc, loss, x0, theta, runtime=None):
-    xr, tr = x0.clone().requires_grad_(True), theta.clone().requires_grad_(True)
-    res = mpc(xr, tr, runtime)
-    gx, gt = torch.autograd.grad(loss(res).sum(), (xr, tr))
-    return torch.cat((gx, gt), dim=1), res
-
-
-def _rel(a, b):
-    return ((a - b).norm(dim=1) / b.norm(dim=1)).max().item()
-
-
 # ---------------------------------------------------------------------------- pendulum
 PEND_X0 = torch.tensor([[2.0, 0.0], [0.5, 0.3], [1.2, -0.5]], dtype=F64)
 PEND_TH = torch.tensor([[0.2], [0.3], [0.1]], dtype=F64)
@@ -86,21 +54,21 @@ def _pend_loss(res):
 def test_pendulum_map_gradient_matches_central_differences(sqp):
     cfg = {"sqp_iters": 50, "sqp_tol": 1e-12} if sqp else {}
     mpc = LinearizedMPC(pendulum(), LayerConfig(grad="map", **cfg))
-    g, res = _gradient(mpc, _pend_loss, PEND_X0, PEND_TH)
+    g, res = gradient(mpc, _pend_loss, PEND_X0, PEND_TH)
     assert res.info.status == ["solved"] * 3
     active = res.info.active["limit"].flatten(1).sum(1)
     assert int(active.sum()) > 0 and int(active.min()) < 20  # some rows active, not all
     if sqp:
         assert res.info.sqp_status == ["converged"] * 3
-    fd = _fd_gradient(mpc, _pend_loss, PEND_X0, PEND_TH)
-    assert _rel(g, fd) < 1e-6
+    fd = fd_gradient(mpc, _pend_loss, PEND_X0, PEND_TH)
+    assert rel_error(g, fd) < 1e-6
     # the default gradient is the QP's at a constant linearization point: not the map's
     qp = LinearizedMPC(pendulum(), LayerConfig(**cfg))
-    g_qp, res_qp = _gradient(qp, _pend_loss, PEND_X0, PEND_TH)
+    g_qp, res_qp = gradient(qp, _pend_loss, PEND_X0, PEND_TH)
     # the same answer (to round-off: the Jacobians may come from CasADi or torch.func), only
     # the derivative differs
     assert float((res_qp.u - res.u).detach().abs().max()) < 1e-12
-    assert _rel(g_qp, fd) > 1e-3
+    assert rel_error(g_qp, fd) > 1e-3
 
 
 def test_map_warm_started_rti_includes_x0_in_the_linearization():
@@ -115,8 +83,8 @@ def test_map_warm_started_rti_includes_x0_in_the_linearization():
             return mpc(x, t, warm=warm)
 
     call = Warm()
-    g, _ = _gradient(call, _pend_loss, x1, PEND_TH)
-    assert _rel(g, _fd_gradient(call, _pend_loss, x1, PEND_TH)) < 1e-6
+    g, _ = gradient(call, _pend_loss, x1, PEND_TH)
+    assert rel_error(g, fd_gradient(call, _pend_loss, x1, PEND_TH)) < 1e-6
 
 
 def test_map_sqp_equals_nlp_gradient_on_pendulum():
@@ -124,10 +92,10 @@ def test_map_sqp_equals_nlp_gradient_on_pendulum():
     from lmpcil.mpc.nlp import NLPMPC
 
     sqp = LinearizedMPC(pendulum(), LayerConfig(grad="map", sqp_iters=50, sqp_tol=1e-12))
-    g, res = _gradient(sqp, _pend_loss, PEND_X0, PEND_TH)
-    gn, nres = _gradient(NLPMPC(pendulum()), _pend_loss, PEND_X0, PEND_TH)
+    g, res = gradient(sqp, _pend_loss, PEND_X0, PEND_TH)
+    gn, nres = gradient(NLPMPC(pendulum()), _pend_loss, PEND_X0, PEND_TH)
     assert (res.u - nres.u).abs().max() < 1e-8
-    assert _rel(g, gn) < 1e-6
+    assert rel_error(g, gn) < 1e-6
 
 
 def test_map_refuses_other_backward_methods_and_bad_settings():
@@ -142,17 +110,17 @@ def test_map_refuses_other_backward_methods_and_bad_settings():
 def test_map_warns_when_sqp_has_not_converged():
     mpc = LinearizedMPC(pendulum(), LayerConfig(grad="map", sqp_iters=2, sqp_tol=1e-14))
     with pytest.warns(RuntimeWarning, match="did not converge"):
-        g, res = _gradient(mpc, _pend_loss, PEND_X0, PEND_TH)
+        g, res = gradient(mpc, _pend_loss, PEND_X0, PEND_TH)
     assert torch.isfinite(g).all() and "not_converged" in res.info.sqp_status
 
 
 def test_map_direct_solve_equals_the_iteration():
     """``map_iters=1`` forces the direct solve of the adjoint system: the same gradient."""
     cfg = {"grad": "map", "sqp_iters": 50, "sqp_tol": 1e-12}
-    g_it, _ = _gradient(LinearizedMPC(pendulum(), LayerConfig(**cfg)), _pend_loss, PEND_X0, PEND_TH)
+    g_it, _ = gradient(LinearizedMPC(pendulum(), LayerConfig(**cfg)), _pend_loss, PEND_X0, PEND_TH)
     direct = LinearizedMPC(pendulum(), LayerConfig(map_iters=1, **cfg))
-    g_dir, _ = _gradient(direct, _pend_loss, PEND_X0, PEND_TH)
-    assert _rel(g_dir, g_it) < 1e-9
+    g_dir, _ = gradient(direct, _pend_loss, PEND_X0, PEND_TH)
+    assert rel_error(g_dir, g_it) < 1e-9
 
 
 def test_map_without_gradients_is_the_plain_call():

@@ -7,43 +7,11 @@ from __future__ import annotations
 
 import pytest
 import torch
+from _gradcheck import fd_gradient, gradient, rel_error
 
 from lmpcil.mpc import LayerConfig, LinearizedMPC
 
 F64 = torch.float64
-
-
-def _fd_gradient(mpc, loss, x0, theta, runtime=None, scale=None):
-    """Central differences of ``loss(mpc(x0, theta))`` (B,) in every column of ``x0`` and
-    ``theta`` (per element: the elements are independent)."""
-    nx = x0.shape[1]
-    cols = nx + theta.shape[1]
-    scale = scale if scale is not None else [1.0] * cols
-    out = torch.zeros(x0.shape[0], cols, dtype=F64)
-    with torch.no_grad():
-        for j in range(cols):
-            eps = 1e-6 * scale[j]
-            vals = []
-            for sgn in (1.0, -1.0):
-                x, t = x0.clone(), theta.clone()
-                if j < nx:
-                    x[:, j] += sgn * eps
-                else:
-                    t[:, j - nx] += sgn * eps
-                vals.append(loss(mpc(x, t, runtime)))
-            out[:, j] = (vals[0] - vals[1]) / (2 * eps)
-    return out
-
-
-def _gradient(mpc, loss, x0, theta, runtime=None):
-    xr, tr = x0.clone().requires_grad_(True), theta.clone().requires_grad_(True)
-    res = mpc(xr, tr, runtime)
-    gx, gt = torch.autograd.grad(loss(res).sum(), (xr, tr))
-    return torch.cat((gx, gt), dim=1), res
-
-
-def _rel(a, b):
-    return ((a - b).norm(dim=1) / b.norm(dim=1)).max().item()
 
 
 # ---------------------------------------------------------------------------- kinematic car
@@ -74,20 +42,20 @@ def car():
 
 
 @pytest.mark.parametrize("sqp", [False, True], ids=["rti", "sqp"])
-def test_kinematic_car_map_gradient(car, sqp):
+def test_kinematic_car_mapgradient(car, sqp):
     problem, x0, theta, runtime, loss = car
     cfg = {"sqp_iters": 50, "sqp_tol": 1e-11} if sqp else {}
     mpc = LinearizedMPC(problem, LayerConfig(grad="map", **cfg))
-    g, res = _gradient(mpc, loss, x0, theta, runtime)
+    g, res = gradient(mpc, loss, x0, theta, runtime)
     for name in ("lane", "accel", "comfort"):  # active somewhere, inactive elsewhere
         assert res.info.active[name].any() and not res.info.active[name].all(), name
-    assert _rel(g, _fd_gradient(mpc, loss, x0, theta, runtime)) < 1e-6
+    assert rel_error(g, fd_gradient(mpc, loss, x0, theta, runtime)) < 1e-6
     if sqp:
         pytest.importorskip("casadi")
         from lmpcil.mpc.nlp import NLPMPC
 
-        gn, _ = _gradient(NLPMPC(problem), loss, x0, theta, runtime)
-        assert _rel(g, gn) < 1e-6
+        gn, _ = gradient(NLPMPC(problem), loss, x0, theta, runtime)
+        assert rel_error(g, gn) < 1e-6
 
 
 # ---------------------------------------------------------------------------- paper's problem
@@ -110,13 +78,13 @@ def test_paper_problem_map_gradient_with_the_lane_active(sqp):
     def loss(res):
         return (res.u * w).sum(dim=(1, 2)) + res.x[..., 3].pow(2).sum(1)
 
-    g, res = _gradient(mpc, loss, x0, theta)
+    g, res = gradient(mpc, loss, x0, theta)
     lane = res.info.active["lane"].flatten(1).sum(1)
     assert int(lane[0]) > 0 and int(lane[1]) == 0, lane
     scale = [1.0, 1.0, 100.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]  # s in metres along the lap
-    assert _rel(g, _fd_gradient(mpc, loss, x0, theta, scale=scale)) < 1e-6
+    assert rel_error(g, fd_gradient(mpc, loss, x0, theta, scale=scale)) < 1e-6
     if sqp:
         pytest.importorskip("casadi")
         nlp = LaneKeepingNLP(track, config=LaneKeepingConfig(lane_width=4.5))
-        gn, _ = _gradient(nlp, loss, x0, theta)
-        assert _rel(g, gn) < 1e-6
+        gn, _ = gradient(nlp, loss, x0, theta)
+        assert rel_error(g, gn) < 1e-6

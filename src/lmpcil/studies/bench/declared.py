@@ -142,45 +142,35 @@ def declared_step_times(track, steps: int = 200) -> list[dict]:
     for case in _cases(track):
         x0 = case.x0(1, torch.Generator().manual_seed(5))
         theta, runtime = case.theta(1), case.runtime(1)
-        variants = ["casadi", "torch"] if casadi_available() else ["torch"]
-        for jac in variants:
-            mpc = case.layer(jacobians=jac)
-            p = mpc.parametrization.resolve(theta, 1, runtime)
+        plant = case.layer(jacobians="torch")  # the declared model steps the closed loop
+        p = plant.parametrization.resolve(theta, 1, runtime)
 
-            def step(x, u, mpc=mpc, p=p):
-                return mpc.problem.dynamics(x, u, p)
+        def step(x, u, plant=plant, p=p):
+            return plant.problem.dynamics(x, u, p)
 
-            def call(x, warm, mpc=mpc, theta=theta, runtime=runtime):
-                return mpc(x, theta, runtime, warm=warm)
-
-            rows.append(
-                {
-                    "backend": f"declared-step-{case.name}-{jac}",
-                    "batch": 1,
-                    "horizon": 20,
-                    **_closed_loop(call, step, x0, steps),
-                }
-            )
+        callers: list[tuple[str, Any, int, dict]] = [
+            (jac, case.layer(jacobians=jac), steps, {})
+            for jac in (["casadi", "torch"] if casadi_available() else ["torch"])
+        ]
         if casadi_available():
             from ...mpc.nlp import NLPMPC
 
-            nlp = NLPMPC(case.problem)
-            mpc = case.layer()
-            p = mpc.parametrization.resolve(theta, 1, runtime)
+            nlp_steps = max(steps // 4, 10)  # IPOPT per step: a shorter loop
+            callers.append(
+                ("nlp", NLPMPC(case.problem), nlp_steps, {"solver": "NLPMPC (IPOPT, warm)"})
+            )
+        for label, layer, count, extra in callers:
 
-            def step_n(x, u, mpc=mpc, p=p):
-                return mpc.problem.dynamics(x, u, p)
-
-            def call_n(x, warm, nlp=nlp, theta=theta, runtime=runtime):
-                return nlp(x, theta, runtime, warm=warm)
+            def call(x, warm, layer=layer, theta=theta, runtime=runtime):
+                return layer(x, theta, runtime, warm=warm)
 
             rows.append(
                 {
-                    "backend": f"declared-step-{case.name}-nlp",
+                    "backend": f"declared-step-{case.name}-{label}",
                     "batch": 1,
                     "horizon": 20,
-                    "solver": "NLPMPC (IPOPT, warm)",
-                    **_closed_loop(call_n, step_n, x0, max(steps // 4, 10)),
+                    **extra,
+                    **_closed_loop(call, step, x0, count),
                 }
             )
     for row in rows:
