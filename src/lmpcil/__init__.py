@@ -29,6 +29,8 @@ __version__ = "0.6.0"
 #: public name -> the module that defines it
 _EXPORTS = {
     "DataFormatError": "lmpcil.errors",
+    "IncompleteOutputError": "lmpcil.errors",
+    "OutputExistsError": "lmpcil.errors",
     "InfeasibleError": "lmpcil.errors",
     "InvalidInputError": "lmpcil.errors",
     "LmpcilError": "lmpcil.errors",
@@ -83,11 +85,13 @@ def __dir__() -> list[str]:
 if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
     from .errors import (
         DataFormatError,
+        IncompleteOutputError,
         InfeasibleError,
         InvalidInputError,
         LmpcilError,
         MissingDependencyError,
         MissingFileError,
+        OutputExistsError,
         SolverError,
         UnknownOptionError,
     )

@@ -1,11 +1,54 @@
-"""Atomic, strict file writing for every output of the package (nothing half-written)."""
+"""Nothing half-written: every file and output directory of the package, all or nothing.
+
+Single files (JSON, CSV, Markdown, PNG, checkpoints) are written through :func:`atomic_file`:
+a temporary file with a unique name in the target's own directory, flushed and ``fsync``-ed,
+then renamed over the target with :func:`os.replace` (atomic on POSIX and Windows). A reader
+sees the old file or the new one, never a part; concurrent writers never share a temporary
+name; a failure (a full disk, an interrupt) removes the temporary file and leaves the target
+as it was.
+
+Output directories (a training run, a lap, a reproduction, ...) are built by
+:func:`output_dir` under a unique hidden name next to the target, finished with a
+``manifest.json`` (every file's size and SHA-256, written last), and renamed into place only
+when complete. An existing target is refused unless ``overwrite=True`` (then the old one is
+replaced only at the end). :func:`verify_manifest` is what readers call: a directory without a
+manifest, or whose files no longer match it, is not accepted.
+
+Text files are read by :func:`read_text` as UTF-8 (a byte-order mark accepted); anything else
+is an error naming the file and what the bytes look like.
+"""
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
 import importlib.resources
 import json
 import math
+import os
+import shutil
+import tempfile
+import time
+from collections.abc import Iterator
 from pathlib import Path
+from typing import IO, Any
+
+from .errors import DataFormatError, IncompleteOutputError, OutputExistsError
+
+#: The name of the file that completes an output directory (written last).
+MANIFEST = "manifest.json"
+MANIFEST_FORMAT = "lmpcil-manifest"
+MANIFEST_VERSION = 1
+
+
+def _umask() -> int:
+    old = os.umask(0)
+    os.umask(old)
+    return old
+
+
+_FILE_MODE = 0o666 & ~_umask()
+_DIR_MODE = 0o777 & ~_umask()
 
 
 def json_safe(obj):
@@ -19,19 +62,294 @@ def json_safe(obj):
     return obj
 
 
-def write_text(path, text: str) -> Path:
-    """Write ``text`` to ``path`` atomically (temporary file in the same folder, then rename)."""
+def _fsync_dir(directory: Path) -> None:
+    """Make a rename in ``directory`` durable (best effort: not every platform allows it)."""
+    with contextlib.suppress(OSError):
+        fd = os.open(directory, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+@contextlib.contextmanager
+def atomic_file(path, mode: str = "w") -> Iterator[IO[Any]]:
+    """Open ``path`` for writing, all or nothing.
+
+    Yields a file object on a temporary file ``.<name>.<random>.tmp`` in the target's
+    directory; when the block ends normally the file is flushed, ``fsync``-ed and renamed over
+    ``path``. When the block raises (or the process is interrupted), the temporary file is
+    removed and ``path`` is left as it was.
+
+    Parameters
+    ----------
+    path : str or Path
+        The target file. Its directory is created if needed.
+    mode : {"w", "wb"}
+        Text (UTF-8, ``\\n`` line ends) or binary.
+
+    Raises
+    ------
+    OutputExistsError
+        If ``path`` is an existing directory.
+    """
+    if mode not in ("w", "wb"):
+        raise ValueError(f"atomic_file mode must be 'w' or 'wb', got {mode!r}")
     path = Path(path)
+    if path.is_dir():
+        raise OutputExistsError(
+            f"{path} is a directory; give a file name (for example {path / 'out.json'})"
+        )
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
-    return path
+    fd, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    tmp = Path(tmp_name)
+    try:
+        kw: dict[str, Any] = {} if "b" in mode else {"encoding": "utf-8", "newline": "\n"}
+        with os.fdopen(fd, mode, **kw) as fh:
+            yield fh
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.chmod(tmp, _FILE_MODE)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+    _fsync_dir(path.parent)
+
+
+def write_text(path, text: str) -> Path:
+    """Write ``text`` to ``path`` atomically (:func:`atomic_file`)."""
+    with atomic_file(path, "w") as fh:
+        fh.write(text)
+    return Path(path)
+
+
+def write_bytes(path, data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically (:func:`atomic_file`)."""
+    with atomic_file(path, "wb") as fh:
+        fh.write(data)
+    return Path(path)
 
 
 def write_json(path, data, indent: int = 2) -> Path:
     """Write ``data`` as strict JSON (non-finite floats as null), atomically."""
     return write_text(path, json.dumps(json_safe(data), indent=indent, allow_nan=False) + "\n")
+
+
+def save_torch(obj, path) -> Path:
+    """``torch.save(obj, path)``, atomically."""
+    import torch
+
+    with atomic_file(path, "wb") as fh:
+        torch.save(obj, fh)
+    return Path(path)
+
+
+# ============================================================================================
+# reading text
+# ============================================================================================
+def _what_bytes(raw: bytes) -> str:
+    """A guess at what non-UTF-8 bytes are, for the error message."""
+    if raw[:2] == b"\x1f\x8b":
+        return "gzip-compressed data (decompress it first)"
+    if raw[:4] == b"PK\x03\x04":
+        return "a zip archive (extract it first)"
+    if raw[:2] in (b"\xff\xfe", b"\xfe\xff"):
+        return "UTF-16 text (save it as UTF-8)"
+    if b"\x00" in raw[:4096]:
+        return "binary data"
+    return "text in another encoding, e.g. latin-1 or cp1252 (save it as UTF-8)"
+
+
+def read_text(path, what: str = "file") -> str:
+    """Read a text file as UTF-8, a leading byte-order mark removed.
+
+    Parameters
+    ----------
+    path : str or Path
+        The file.
+    what : str
+        What the file is, for the messages (``"track file"``, ``"demo file"``).
+
+    Raises
+    ------
+    DataFormatError
+        If the bytes are not UTF-8, naming the file, the offset of the first bad byte and what
+        the content looks like (gzip, UTF-16, latin-1 text, binary).
+    """
+    p = Path(path)
+    raw = p.read_bytes()
+    try:
+        return raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise DataFormatError(
+            f"{what} {str(p)!r} is not UTF-8 text: byte 0x{raw[exc.start]:02x} at offset "
+            f"{exc.start} cannot be decoded; it looks like {_what_bytes(raw)}"
+        ) from None
+
+
+# ============================================================================================
+# output directories
+# ============================================================================================
+def check_target(path, overwrite: bool = False, flag: str = "--overwrite") -> Path:
+    """Refuse an existing output ``path`` unless ``overwrite``.
+
+    Called before any work is done, so a long job does not end in a refusal.
+
+    Raises
+    ------
+    OutputExistsError
+        Naming the path, and how to replace it.
+    """
+    path = Path(path)
+    if (path.exists() or path.is_symlink()) and not overwrite:
+        kind = "directory" if path.is_dir() else "file"
+        raise OutputExistsError(
+            f"output {kind} {str(path)!r} already exists; give another --out, or {flag} to "
+            "replace it (the old one is replaced only once the new one is complete)"
+        )
+    return path
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _listing(directory: Path) -> list[Path]:
+    return sorted(
+        p for p in directory.rglob("*") if p.is_file() and p.relative_to(directory) != Path(MANIFEST)
+    )
+
+
+def write_manifest(directory, kind: str, extra: dict | None = None) -> Path:
+    """Write ``manifest.json`` into ``directory``: every file's size and SHA-256, last."""
+    from . import __version__
+
+    directory = Path(directory)
+    files = {
+        p.relative_to(directory).as_posix(): {"bytes": p.stat().st_size, "sha256": _sha256(p)}
+        for p in _listing(directory)
+    }
+    manifest = {
+        "format": MANIFEST_FORMAT,
+        "version": MANIFEST_VERSION,
+        "kind": kind,
+        "lmpcil": __version__,
+        "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        **(extra or {}),
+        "files": files,
+    }
+    return write_json(directory / MANIFEST, manifest)
+
+
+def verify_manifest(directory, kind: str | None = None, required: tuple[str, ...] = ()) -> dict:
+    """Check that ``directory`` is a complete output: its manifest exists and every file it
+    lists is there with the recorded size and checksum, and the ``required`` files are listed.
+
+    Returns
+    -------
+    dict
+        The manifest.
+
+    Raises
+    ------
+    IncompleteOutputError
+        Naming the directory and what is missing or changed.
+    """
+    directory = Path(directory)
+    mpath = directory / MANIFEST
+    if not mpath.is_file():
+        missing = [r for r in required if not (directory / r).is_file()]
+        lacks = f" and lacks {', '.join(missing)}" if missing else ""
+        raise IncompleteOutputError(
+            f"{str(directory)!r} has no {MANIFEST}{lacks}: it is not a complete lmpcil output "
+            "(an interrupted run, or one written before lmpcil 0.7); run it again"
+        )
+    try:
+        manifest = json.loads(read_text(mpath, "manifest"))
+        files = manifest["files"]
+        if manifest.get("format") != MANIFEST_FORMAT or not isinstance(files, dict):
+            raise ValueError("not an lmpcil manifest")
+    except (ValueError, KeyError, TypeError, DataFormatError) as exc:
+        raise IncompleteOutputError(f"{str(mpath)!r} is not a valid manifest ({exc})") from None
+    if kind is not None and manifest.get("kind") != kind:
+        raise IncompleteOutputError(
+            f"{str(directory)!r} is the output of `{manifest.get('kind')}`, not of `{kind}`"
+        )
+    missing = [r for r in required if r not in files]
+    problems = [f"{r} (not in the manifest)" for r in missing]
+    for rel, rec in files.items():
+        p = directory / rel
+        if not p.is_file():
+            problems.append(f"{rel} (missing)")
+        elif p.stat().st_size != rec.get("bytes") or _sha256(p) != rec.get("sha256"):
+            problems.append(f"{rel} (changed since it was written)")
+    if problems:
+        raise IncompleteOutputError(
+            f"{str(directory)!r} does not match its {MANIFEST}: {', '.join(problems)}; "
+            "run it again"
+        )
+    return manifest
+
+
+@contextlib.contextmanager
+def output_dir(target, kind: str, overwrite: bool = False, extra: dict | None = None):
+    """Build an output directory all or nothing.
+
+    Yields a fresh hidden directory ``.<name>.partial-<random>`` next to ``target``; write
+    everything there. When the block ends normally, :func:`write_manifest` completes it and it
+    is renamed to ``target`` (an existing ``target`` is moved aside first and removed after,
+    when ``overwrite``). When the block raises, the partial directory is removed and
+    ``target`` is untouched. A process killed outright leaves only the hidden partial
+    directory, which no reader takes for an output.
+
+    Raises
+    ------
+    OutputExistsError
+        If ``target`` exists and not ``overwrite`` (checked on entry and again at the rename:
+        another process may have written it meanwhile; the finished output is then kept under
+        a name the message gives).
+    """
+    target = Path(target)
+    check_target(target, overwrite)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=target.parent, prefix=f".{target.name}.partial-"))
+    os.chmod(tmp, _DIR_MODE)
+    try:
+        yield tmp
+        write_manifest(tmp, kind, extra)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    _move_into_place(tmp, target, overwrite)
+
+
+def _move_into_place(tmp: Path, target: Path, overwrite: bool) -> None:
+    old: Path | None = None
+    if overwrite and (target.exists() or target.is_symlink()):
+        old = Path(tempfile.mkdtemp(dir=target.parent, prefix=f".{target.name}.old-"))
+        os.replace(target, old / "previous")
+    try:
+        if target.exists() or target.is_symlink():
+            raise FileExistsError(target)
+        os.rename(tmp, target)  # fails if another writer created a non-empty target meanwhile
+    except OSError:
+        kept = target.with_name(f"{target.name}.{os.getpid()}.conflict")
+        os.rename(tmp, kept)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+        raise OutputExistsError(
+            f"output {str(target)!r} was written by another process meanwhile; this run's "
+            f"complete output is kept as {str(kept)!r}"
+        ) from None
+    _fsync_dir(target.parent)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
 
 
 def shipped(*parts: str) -> Path:

@@ -29,8 +29,20 @@ class MissingFileError(LmpcilError, FileNotFoundError):
     it and says what was expected there."""
 
 
+class OutputExistsError(LmpcilError, FileExistsError):
+    """An output file or directory already exists (refused unless ``--overwrite`` /
+    ``overwrite=True``), or is a directory where a file was asked for."""
+
+
+class IncompleteOutputError(LmpcilError, ValueError):
+    """An output directory is not complete (no manifest, or files missing or changed since
+    they were written): an interrupted run, never to be read as a result."""
+
+
 __all__ = [
     "DataFormatError",
+    "IncompleteOutputError",
+    "OutputExistsError",
     "InfeasibleError",
     "InvalidInputError",
     "LmpcilError",
