@@ -54,5 +54,14 @@ def plot_lap(runs: Mapping[str, Any], track, lane_width: float, title: str = "")
 
 
 def save_figure(fig, path) -> None:
-    """Write ``fig`` to ``path`` (PNG by extension)."""
-    fig.savefig(path, dpi=110)
+    """Write ``fig`` to ``path`` (the format from the extension, PNG by default), atomically
+    (:func:`lmpcil._io.atomic_file`: a full disk or an interrupt never leaves a truncated
+    image)."""
+    from pathlib import Path
+
+    from ._io import atomic_file
+
+    path = Path(path)
+    fmt = path.suffix[1:].lower() or "png"
+    with atomic_file(path, "wb") as fh:
+        fig.savefig(fh, dpi=110, format=fmt)

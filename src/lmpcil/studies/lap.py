@@ -8,7 +8,7 @@ from pathlib import Path
 
 import torch
 
-from .._io import write_json
+from .._io import check_target, output_dir, write_json
 from ..errors import InvalidInputError
 from ..learning import BaselineController, MPCPolicy, closed_loop, lap_steps
 from ..paper import DEFAULT_LANE_WIDTH, DT
@@ -25,12 +25,16 @@ def run_lap(
     controllers: tuple[str, ...] = ("baseline", "mpc"),
     laps: float = 1.0,
     progress: bool = True,
+    overwrite: bool = False,
 ) -> dict:
     """Closed-loop lap(s) of the baseline controller and the QP-MPC on the nonlinear plant.
 
-    Writes ``out/lap.png`` and ``out/metrics.json``; returns the metrics.
+    Writes the directory ``out`` (``lap.png``, ``metrics.json``, ``manifest.json``), all or
+    nothing (:func:`lmpcil._io.output_dir`); an existing ``out`` is refused unless
+    ``overwrite``. Returns the metrics.
     """
     torch.set_num_threads(1)
+    check_target(out, overwrite)
     track = load_track(track_path)
     if not track.closed and laps > 1.0:
         raise InvalidInputError(
@@ -62,15 +66,12 @@ def run_lap(
             "wall_s": wall,
             "ms_per_step": 1e3 * wall / steps,
         }
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     fig = plot_lap(
         runs,
         track,
         lane_width,
         title=f"closed-loop lap on the nonlinear plant, lane {lane_width} m",
     )
-    save_figure(fig, out / "lap.png")
     result = {
         "track": track.name,
         "track_length_m": track.length,
@@ -82,7 +83,9 @@ def run_lap(
         "plant": "NonlinearPlant",
         "controllers": metrics,
     }
-    write_json(out / "metrics.json", result)
+    with output_dir(out, "lap", overwrite) as tmp:
+        save_figure(fig, tmp / "lap.png")
+        write_json(tmp / "metrics.json", result)
     return result
 
 
