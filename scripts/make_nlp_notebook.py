@@ -102,7 +102,7 @@ from pathlib import Path
 from IPython.display import Markdown, display
 if HAVE_CASADI:
     from lmpcil.studies.compare import CompareSettings, run_comparison
-    out = Path(tempfile.mkdtemp(prefix="lmpcil_compare_"))
+    out = Path(tempfile.mkdtemp(prefix="lmpcil_compare_")) / "compare"
     settings = CompareSettings.tiny() if SMALL else CompareSettings.quick()
     res = run_comparison(out, settings=settings, progress=False)
     display(Markdown((out / "REPORT.md").read_text().split("![open loop]")[0]))""",

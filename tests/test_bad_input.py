@@ -15,6 +15,7 @@ import json
 import pytest
 import torch
 
+from lmpcil._io import write_manifest
 from lmpcil.cli import main
 from lmpcil.errors import DataFormatError, InvalidInputError
 from lmpcil.problems.lane_keeping import QPMPC
@@ -40,8 +41,15 @@ def test_evaluate_names_what_an_incomplete_run_lacks(tmp_path, capsys):
     assert rc == 2 and "incomplete" in err and "checkpoint.pt" in err and "metrics.json" in err
     (run / "checkpoint.pt").write_text("not a checkpoint")
     (run / "metrics.json").write_text("{}")
+    # all three files, but never completed (no manifest): not a run
+    rc = main(["evaluate", "--run", str(run), "--out", str(tmp_path / "e.json")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "no manifest.json" in err and "not a complete lmpcil output" in err
+    # completed by a manifest, but the checkpoint is not one
+    write_manifest(run, "train")
     rc = main(["evaluate", "--run", str(run), "--out", str(tmp_path / "e.json")])
     assert rc == 2 and "is not an lmpcil checkpoint" in capsys.readouterr().err
+    assert not (tmp_path / "e.json").exists()
 
 
 def test_track_file_that_does_not_close_is_rejected(tmp_path):

@@ -222,7 +222,9 @@ def _sha256(path: Path) -> str:
 
 def _listing(directory: Path) -> list[Path]:
     return sorted(
-        p for p in directory.rglob("*") if p.is_file() and p.relative_to(directory) != Path(MANIFEST)
+        p
+        for p in directory.rglob("*")
+        if p.is_file() and p.relative_to(directory) != Path(MANIFEST)
     )
 
 
@@ -291,8 +293,7 @@ def verify_manifest(directory, kind: str | None = None, required: tuple[str, ...
             problems.append(f"{rel} (changed since it was written)")
     if problems:
         raise IncompleteOutputError(
-            f"{str(directory)!r} does not match its {MANIFEST}: {', '.join(problems)}; "
-            "run it again"
+            f"{str(directory)!r} does not match its {MANIFEST}: {', '.join(problems)}; run it again"
         )
     return manifest
 

@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from ._io import write_json
+from ._io import check_target, write_json
 from .errors import LmpcilError
 from .paper import DEFAULT_LANE_WIDTH
 
@@ -22,6 +22,7 @@ def _cmd_lap(args) -> int:
         tuple(args.controllers),
         args.laps,
         progress=not args.no_progress,
+        overwrite=args.overwrite,
     )
     for name, m in res["controllers"].items():
         print(
@@ -36,7 +37,9 @@ def _cmd_lap(args) -> int:
 def _cmd_bench(args) -> int:
     from .studies.bench import run_benchmark, summarize
 
-    rows = run_benchmark(args.out, quick=args.quick, progress=not args.no_progress)
+    rows = run_benchmark(
+        args.out, quick=args.quick, progress=not args.no_progress, overwrite=args.overwrite
+    )
     print(summarize(rows))
     print(f"wrote {args.out}")
     return 0
@@ -54,6 +57,7 @@ def _cmd_demos_generate(args) -> int:
         plant=args.plant,
         progress=not args.no_progress,
         track=load_track(args.track),
+        overwrite=args.overwrite,
     )
     print(f"wrote {len(paths)} files under {args.out}")
     return 0
@@ -80,6 +84,7 @@ def _cmd_train(args) -> int:
     from .studies.training import train_experiment
 
     torch.set_num_threads(1)
+    check_target(args.out, args.overwrite)  # before hours of training, not after
     track = load_track(args.track)
     ddir = dataset_dir(args.data, args.experiment)
     ds = load_dataset(ddir)
@@ -126,6 +131,7 @@ def _cmd_train(args) -> int:
         res,
         metrics,
         track,
+        overwrite=args.overwrite,
     )
     print(json.dumps({key: policy_m, "learned": res["learned"]}, indent=2))
     print(f"wrote run to {args.out}")
@@ -138,14 +144,18 @@ def _cmd_evaluate(args) -> int:
     from .human import dataset_dir, load_dataset
     from .road import load_track
     from .studies.evaluation import evaluate
-    from .studies.runs import load_run
+    from .studies.runs import check_run_data, load_run
     from .studies.settings import ExperimentSettings, parse_laps
 
     torch.set_num_threads(1)
+    check_target(args.out, args.overwrite)
     track = load_track(args.track)
     policy, cfg = load_run(Path(args.run), track)
     ddir = dataset_dir(args.data, cfg["experiment"]) if args.data else Path(cfg["data"])
     ds = load_dataset(ddir)
+    other = check_run_data(cfg, ds, track, allow=args.other_data)
+    for line in other:
+        print(f"note: {line} (--other-data)", file=sys.stderr)
     settings = ExperimentSettings(**cfg["settings"])
     key = _POLICY_KEY[cfg["experiment"]]
     if args.condition:
@@ -175,7 +185,13 @@ def _cmd_evaluate(args) -> int:
             )
         write_json(
             Path(args.out),
-            {"run": str(args.run), "data": str(ddir), "plant": args.plant, "conditions": out},
+            {
+                "run": str(args.run),
+                "data": str(ddir),
+                "plant": args.plant,
+                "other_data": other,
+                "conditions": out,
+            },
         )
         print(f"wrote {args.out}")
         return 0
@@ -189,6 +205,7 @@ def _cmd_evaluate(args) -> int:
             "data": str(ddir),
             "laps": args.laps,
             "plant": args.plant,
+            "other_data": other,
             key: pol_m,
             "human": human_m,
         },
@@ -214,6 +231,7 @@ def _cmd_reproduce(args) -> int:
         track_path=args.track,
         conditions=None if args.conditions is None else tuple(args.conditions),
         likeness=not args.no_likeness,
+        overwrite=args.overwrite,
     )
     print((Path(args.out) / "REPORT.md").read_text())
     print(f"wrote {args.out}/REPORT.md and results.json in {res['wall_s']:.0f} s")
@@ -237,13 +255,22 @@ def _cmd_sweep(args) -> int:
         f"wrote {Path(args.out) / 'REPORT.md'} and results.json ({len(res['rows'])} points, "
         f"{failed} failed) in {res['wall_s']:.0f} s"
     )
+    if res["rows"] and failed == len(res["rows"]):
+        print(
+            f"lmpcil: error: every one of the {failed} points of the sweep failed (their "
+            f"errors are in {Path(args.out) / 'REPORT.md'})",
+            file=sys.stderr,
+        )
+        return 1
     return 0
 
 
 def _cmd_compare(args) -> int:
     from .studies.compare import run_comparison
 
-    run_comparison(Path(args.out), quick=args.quick, progress=not args.no_progress)
+    run_comparison(
+        Path(args.out), quick=args.quick, progress=not args.no_progress, overwrite=args.overwrite
+    )
     print((Path(args.out) / "REPORT.md").read_text())
     print(f"wrote {Path(args.out) / 'REPORT.md'} and {Path(args.out) / 'results.json'}")
     return 0
@@ -268,12 +295,22 @@ def build_parser() -> argparse.ArgumentParser:
         help="laps to drive (fraction allowed; at most 1 on an open road)",
     )
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace an existing --out (only once the new output is complete)",
+    )
     p.set_defaults(func=_cmd_lap)
 
     p = sub.add_parser("bench", help="benchmark the differentiable QP-MPC layer (JSON rows)")
     p.add_argument("--out", required=True, help="JSON file to write")
     p.add_argument("--quick", action="store_true", help="reduced grid (smoke test)")
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace an existing --out (only once the new output is complete)",
+    )
     p.set_defaults(func=_cmd_bench)
 
     p = sub.add_parser("train", help="train an MPC-BCO or BCO policy on demonstrations")
@@ -302,6 +339,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--track", default=None, help="track JSON file of the demonstrations (default: shipped)"
     )
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace an existing --out (only once the new output is complete)",
+    )
     p.set_defaults(func=_cmd_train)
 
     p = sub.add_parser("evaluate", help="closed-loop evaluation of a trained run")
@@ -330,6 +372,17 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--windows", type=int, default=8, help="random 10 s windows per --condition (default 8)"
+    )
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace an existing --out (only once the new output is complete)",
+    )
+    p.add_argument(
+        "--other-data",
+        action="store_true",
+        help="evaluate on data or a track other than the run's (another lane width or road); "
+        "refused without it, and the report names the differences",
     )
     p.set_defaults(func=_cmd_evaluate)
 
@@ -369,6 +422,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--no-likeness", action="store_true", help="skip the human-likeness discriminator test"
     )
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace an existing --out (only once the new output is complete)",
+    )
     p.set_defaults(func=_cmd_reproduce)
 
     p = sub.add_parser("sweep", help="a grid of training runs (in process, or on Ray)")
@@ -392,6 +450,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output directory (REPORT.md, results.json)")
     p.add_argument("--quick", action="store_true", help="300-step closed loop, 4 learning steps")
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace an existing --out (only once the new output is complete)",
+    )
     p.set_defaults(func=_cmd_compare)
 
     p = sub.add_parser("demos", help="synthetic human demonstrations")
@@ -406,6 +469,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--track", default=None, help="track JSON file, a lap or an open road (default: shipped)"
     )
     g.add_argument("--no-progress", action="store_true")
+    g.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace an existing --out (only once the new output is complete)",
+    )
     g.set_defaults(func=_cmd_demos_generate)
     return parser
 

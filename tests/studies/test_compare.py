@@ -11,6 +11,7 @@ from lmpcil.studies.compare import CompareSettings, run_comparison
 
 def test_tiny_comparison_writes_report(tmp_path):
     pytest.importorskip("casadi")
+    tmp_path = tmp_path / "compare"  # a new directory: an existing one is refused
     res = run_comparison(tmp_path, settings=CompareSettings.tiny(), progress=False)
     data = json.loads((tmp_path / "results.json").read_text())
     for key in ("open_loop", "gradients", "closed_loop", "learning", "timing"):

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import io
 import json
-import os
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -20,6 +19,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
+from .._io import atomic_file, check_target, output_dir, write_text
 from ..errors import InvalidInputError
 from ..mpc._validate import check_option
 from ..road import Track, load_track
@@ -30,7 +30,6 @@ if TYPE_CHECKING:  # pragma: no cover
     pass
 from .demos import (
     _DT,
-    _LAP_RE,
     _NAMES,
     COLUMNS,
     DATASETS,
@@ -43,19 +42,16 @@ from .demos import (
 _SEED_STREAM = {"D1": 1, "D2": 2}
 
 
+#: The most laps one dataset may be generated with (a cap before time and memory are spent).
+MAX_LAPS = 1000
+
+
 _FLOAT_FMT = "{:.9g}"
 
 
 # ============================================================================================
 # writing
 # ============================================================================================
-def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w", encoding="utf-8", newline="\n") as fh:
-        fh.write(text)
-    os.replace(tmp, path)
-
-
 def _csv_text(columns: dict[str, np.ndarray]) -> str:
     buf = io.StringIO()
     buf.write(",".join(_NAMES) + "\n")
@@ -105,6 +101,7 @@ def generate_demos(
     track: Track | None = None,
     plots: bool = True,
     driver_params: DriverParams | None = None,
+    overwrite: bool = False,
 ) -> list[Path]:
     """Drive the human driver model and write the demonstration files.
 
@@ -112,9 +109,11 @@ def generate_demos(
     ``laps`` laps continuously on ``plant`` (an open road: ``laps`` runs from its start to its
     end, one file each); the record is cut at the start line into
     ``out_dir/<name>/lap01.csv, ...`` and ``out_dir/<name>/meta.json`` is written; with
-    ``plots`` also ``out_dir/<name>.png`` (:func:`plot_dataset`). Files are written atomically
-    (temporary file, then rename); stale ``lapNN.csv`` files of an earlier run with more laps
-    are removed. The same arguments give byte-identical CSV and JSON files on the same machine.
+    ``plots`` also ``out_dir/<name>.png`` (:func:`plot_dataset`). Each dataset directory is
+    written all or nothing (built aside, completed by a ``manifest.json``, then renamed into
+    place: :func:`lmpcil._io.output_dir`); an existing one (or its plot) is refused before
+    anything is driven, unless ``overwrite``, which replaces it only once the new one is
+    complete. The same arguments give byte-identical CSV and JSON files on the same machine.
     Torch runs single-threaded during the call (restored afterwards).
 
     Parameters
@@ -140,6 +139,8 @@ def generate_demos(
         Also write the dataset plots.
     driver_params : DriverParams, optional
         Driver parameters (default :class:`~lmpcil.human.DriverParams`).
+    overwrite : bool
+        Replace existing dataset directories and plots (default: refuse them).
 
     Returns
     -------
@@ -150,6 +151,11 @@ def generate_demos(
         raise InvalidInputError(f"seed must be a non-negative integer, got {seed!r}")
     if isinstance(laps, bool) or not isinstance(laps, (int, np.integer)) or laps < 1:
         raise InvalidInputError(f"laps must be an integer >= 1, got {laps!r}")
+    if laps > MAX_LAPS:
+        raise InvalidInputError(
+            f"laps = {laps} is more than the {MAX_LAPS} laps a dataset may have (the files of "
+            "10 laps are 2 MB; ask for fewer)"
+        )
     if max_steps is not None and (isinstance(max_steps, bool) or int(max_steps) < 2):
         raise InvalidInputError(f"max_steps must be an integer >= 2, got {max_steps!r}")
     for name in datasets:
@@ -158,12 +164,26 @@ def generate_demos(
     track = load_track() if track is None else track
     dp = driver_params if driver_params is not None else DriverParams()
     root = Path(out_dir)
+    for name in datasets:  # before anything is driven
+        check_target(root / name, overwrite)
+        if plots:
+            check_target(root / f"{name}.png", overwrite)
     root.mkdir(parents=True, exist_ok=True)
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # the loop is tiny scalar ops: extra threads only slow them down
     try:
         return _generate(
-            root, int(seed), datasets, int(laps), plant, progress, max_steps, track, plots, dp
+            root,
+            int(seed),
+            datasets,
+            int(laps),
+            plant,
+            progress,
+            max_steps,
+            track,
+            plots,
+            dp,
+            overwrite,
         )
     finally:
         torch.set_num_threads(threads)
@@ -180,6 +200,7 @@ def _generate(
     track: Track,
     plots: bool,
     dp: DriverParams,
+    overwrite: bool,
 ) -> list[Path]:
     written: list[Path] = []
     for name in datasets:
@@ -216,17 +237,8 @@ def _generate(
                 records += runs
                 if left is not None:
                     left -= sum(len(r.columns["s"]) for r in runs)
-        ddir = root / name
-        ddir.mkdir(parents=True, exist_ok=True)
-        names = []
-        for i, rec in enumerate(records, start=1):
-            path = ddir / f"lap{i:02d}.csv"
-            _atomic_write(path, _csv_text(rec.columns))
-            written.append(path)
-            names.append(path.name)
-        for old in ddir.glob("lap*.csv"):
-            if _LAP_RE.match(old.name) and old.name not in names:
-                old.unlink()
+        final = root / name
+        names = [f"lap{i:02d}.csv" for i in range(1, len(records) + 1)]
         meta = {
             "format": FORMAT_NAME,
             "version": FORMAT_VERSION,
@@ -253,15 +265,16 @@ def _generate(
                 {"name": c.name, "unit": c.unit, "description": c.description} for c in COLUMNS
             ],
         }
-        mpath = ddir / "meta.json"
-        _atomic_write(mpath, json.dumps(meta, indent=2) + "\n")
-        written.append(mpath)
+        with output_dir(final, "demos generate", overwrite) as ddir:
+            for fname, rec in zip(names, records, strict=True):
+                write_text(ddir / fname, _csv_text(rec.columns))
+            write_text(ddir / "meta.json", json.dumps(meta, indent=2) + "\n")
+        written += [final / fname for fname in names] + [final / "meta.json"]
         if plots:
-            fig = plot_dataset(load_dataset(ddir), track)
+            fig = plot_dataset(load_dataset(final), track)
             png = root / f"{name}.png"
-            tmp = png.with_name(f".{png.name}.tmp.png")
-            fig.savefig(tmp, dpi=110, metadata={"Software": None})
-            os.replace(tmp, png)
+            with atomic_file(png, "wb") as fh:
+                fig.savefig(fh, format="png", dpi=110, metadata={"Software": None})
             written.append(png)
     return written
 

@@ -37,13 +37,12 @@ from __future__ import annotations
 
 import time
 from dataclasses import asdict, dataclass, replace
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from .._io import write_json, write_text
+from .._io import check_target, output_dir, write_json, write_text
 from ..errors import InvalidInputError
 from ..mpc._validate import DTYPE
 from ..paper import DEFAULT_LANE_WIDTH, TH, D, S
@@ -737,13 +736,15 @@ def run_comparison(
     progress: bool = True,
     settings: CompareSettings | None = None,
     dataset=None,
+    overwrite: bool = False,
 ) -> dict:
     """Run the QP-versus-NLP study and write ``REPORT.md``, ``results.json`` and plots.
 
     Parameters
     ----------
     out_dir : str or Path
-        Output folder (created).
+        Output folder, written all or nothing (:func:`lmpcil._io.output_dir`); an existing one
+        is refused before anything runs unless ``overwrite``.
     quick : bool
         :meth:`CompareSettings.quick` sizes (a few minutes on 2 cores) instead of the full
         ones; ignored when ``settings`` is given.
@@ -772,9 +773,9 @@ def run_comparison(
 
     torch.set_num_threads(1)
     settings = settings or (CompareSettings.quick() if quick else CompareSettings())
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = check_target(out_dir, overwrite)
     t_all = time.perf_counter()
+    figures = {}
     track = load_track()
     vehicle = VehicleParams()
     lane_width = DEFAULT_LANE_WIDTH
@@ -785,14 +786,13 @@ def run_comparison(
     )
     open_loop, gradients, plans = run_open_loop(layers, x0, theta, labels, settings.fd_eps)
     which = [0, 1] if len(labels) > 1 else [0]
-    save_figure(plot_open_loop(plans, labels, lane_width, which), out / "open_loop.png")
+    figures["open_loop.png"] = plot_open_loop(plans, labels, lane_width, which)
 
     full = lap_steps(track.length, vehicle.vx)
     steps = settings.closed_loop_steps or full
     closed, runs = run_closed_loop(layers, track, vehicle, lane_width, steps, progress)
-    save_figure(
-        plot_lap(runs, track, lane_width, title=f"closed loop, {steps} steps, params (1, 1, 1, 0)"),
-        out / "closed_loop.png",
+    figures["closed_loop.png"] = plot_lap(
+        runs, track, lane_width, title=f"closed loop, {steps} steps, params (1, 1, 1, 0)"
     )
 
     learning = run_learning(layers, track, vehicle, settings, dataset, progress)
@@ -826,8 +826,11 @@ def run_comparison(
         "second_instance": second,
         "wall_s": time.perf_counter() - t_all,
     }
-    write_json(out / "results.json", results)
-    write_text(out / "REPORT.md", report_markdown(results))
+    with output_dir(out, "compare", overwrite) as tmp:
+        for name, fig in figures.items():
+            save_figure(fig, tmp / name)
+        write_json(tmp / "results.json", results)
+        write_text(tmp / "REPORT.md", report_markdown(results))
     return results
 
 

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .._io import write_json, write_text
+from .._io import check_target, output_dir, save_torch, write_json, write_text
 from ..errors import InvalidInputError
 from ..mpc import WarmStart
 from ..paper import DT
@@ -588,6 +588,7 @@ def reproduce(
     track_path: str | Path | None = None,
     conditions: tuple[str, ...] | None = None,
     likeness: bool = True,
+    overwrite: bool = False,
 ) -> dict:
     """Table 1, Table 2 (BC, BC + BCO, BCO, MPC-BCO) and the D2 study on both plants, the
     generalization table and the human-likeness test, over ``seeds`` seeds (default 3, quick
@@ -623,7 +624,7 @@ def reproduce(
         c = get_condition(cond)
         if c.road is not None:
             road_files(c.road)
-    out = Path(out)
+    out = check_target(out, overwrite)
     root = Path(data_root) if data_root is not None else SHIPPED_DEMOS
     settings = ExperimentSettings.quick() if quick else ExperimentSettings()
     settings = replace(settings, train_plant=train_plant)
@@ -634,7 +635,6 @@ def reproduce(
     d2 = load_dataset(root / "D2")
     for ds in (d1, d2):  # before any task starts or anything is written
         check_dataset_track(ds, track)
-    out.mkdir(parents=True, exist_ok=True)
     t_all = time.perf_counter()
     seed_list = [settings.seed + i for i in range(seeds)]
     with Executor(workers, address, name="lmpcil reproduce") as ex:
@@ -697,23 +697,24 @@ def reproduce(
         kind, name = REPRO_RUNS[run_key]
         ds = d1 if name == "D1" else d2
         policies[sl_key] = _policy_from(kind, states[sl_key], track, ds, seed_list[0])
-    torch.save(
-        {
-            "kinds": {k: REPRO_RUNS[k if k in REPRO_RUNS else _SL_RUN[k]][0] for k in states},
-            "seed": seed_list[0],
-            "states": states,
-        },
-        out / "policies.pt",
-    )
-    _reproduce_figures(out, per_seed[0]["histories"], policies, d1, d2, track, train_plant)
-    roads = [r for r in (get_condition(c).road for c in conditions) if r is not None]
-    results["road_figures"] = _road_figures(out, policies, roads)
-    results["conditions"] = {
-        c: {"what": get_condition(c).what, "why": get_condition(c).why} for c in conditions
-    }
-    results["wall_s"] = time.perf_counter() - t_all
-    write_json(out / "results.json", results)
-    write_text(out / "REPORT.md", report_markdown(results))
+    with output_dir(out, "reproduce", overwrite) as tmp:
+        save_torch(
+            {
+                "kinds": {k: REPRO_RUNS[k if k in REPRO_RUNS else _SL_RUN[k]][0] for k in states},
+                "seed": seed_list[0],
+                "states": states,
+            },
+            tmp / "policies.pt",
+        )
+        _reproduce_figures(tmp, per_seed[0]["histories"], policies, d1, d2, track, train_plant)
+        roads = [r for r in (get_condition(c).road for c in conditions) if r is not None]
+        results["road_figures"] = _road_figures(tmp, policies, roads)
+        results["conditions"] = {
+            c: {"what": get_condition(c).what, "why": get_condition(c).why} for c in conditions
+        }
+        results["wall_s"] = time.perf_counter() - t_all
+        write_json(tmp / "results.json", results)
+        write_text(tmp / "REPORT.md", report_markdown(results))
     return results
 
 

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..._io import write_json
+from ..._io import check_target, write_json
 from .declared import declared_fwd_bwd_times, declared_step_times, whole_map_rows
 from .extras import (
     closed_loop_step_times,
@@ -80,8 +80,12 @@ def run_benchmark(
     budget_s: float = CELL_BUDGET_S,
     closed_loop_steps: int = 200,
     train_steps: int = 100,
+    overwrite: bool = False,
 ) -> list[dict]:
     """Run the benchmark grid and write the rows (a JSON list) to ``out``.
+
+    ``out`` and ``<out>.meta.json`` are written atomically at the end; an existing ``out`` is
+    refused before anything is measured, unless ``overwrite``.
 
     Parameters
     ----------
@@ -114,6 +118,7 @@ def run_benchmark(
 
     from ...road import paper_track
 
+    check_target(out, overwrite)
     if quick:
         batches = tuple(b for b in batches if b <= 10) or (1,)
         horizons = tuple(h for h in horizons if h <= 20) or (10,)
@@ -275,7 +280,6 @@ def run_benchmark(
     for row in rows:
         row.update(torch_threads=1, machine=machine)
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
     write_json(out, rows, indent=1)
     meta = {
         "machine": _machine(),
