@@ -23,7 +23,9 @@ def _cmd_lap(args) -> int:
         args.laps,
         progress=not args.no_progress,
         overwrite=args.overwrite,
+        hold_whole_car=args.hold_whole_car,
     )
+    print(f"lane rows hold the {res['lane_rows_hold']}")
     for name, m in res["controllers"].items():
         print(
             f"{name:>9}: max |d| = {m['max_abs_d_m']:.3f} m, "
@@ -486,6 +488,12 @@ def main(argv: list[str] | None = None) -> int:
     except LmpcilError as exc:
         print(f"lmpcil: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(
+            "lmpcil: interrupted; nothing half-written is left (outputs appear only when complete)",
+            file=sys.stderr,
+        )
+        return 130
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -6,25 +6,35 @@ Problem solved at every call, per batch element (state and input as in
     min_{u_0..u_{N-1}}  sum_{k=1}^{N-1} [ W_d (d_k - dbar)^2 + W_th th_k^2 ]
                         + W_N (d_N - dbar_N)^2 + sum_{k=0}^{N-1} W_dd u_k^2
     s.t.  x_0 = current state,  x_{k+1} = F(x_k, u_k; stiffness_scale)   (k = 0..N-1)
-          -w/2 + margin <= d_k <= w/2 - margin                          (k = 1..N)  "lane"
+          -h + margin <= d_k <= h - margin                              (k = 1..N)  "lane"
           |delta_k| <= delta_max                                         (k = 1..N)  "steer"
           |u_k| <= delta_rate_max                                        (k = 0..N-1) "rate"
 
-``F`` is the RK4 step of :class:`~lmpcil.vehicle.FrenetBicycle` (analytic Jacobians). D1 learns
-``W_d, dbar, W_th, W_dd`` (``W_N = 0``); D2 learns ``dbar_N`` from an MLP of the look-ahead
-curvature. :func:`lane_keeping_problem` is the declaration (it uses nothing but
-:mod:`lmpcil.mpc`); :class:`QPMPC` is :class:`~lmpcil.mpc.LinearizedMPC` on it with the
-paper's configuration object :class:`LaneKeepingConfig` (which holds the layer's own
-:class:`~lmpcil.mpc.LayerConfig`); :class:`LaneKeepingNLP` is :class:`~lmpcil.mpc.NLPMPC` on it.
+``h`` is half the lane width ``w/2`` (the rows hold the car's centre of gravity), or
+``(w - car_width)/2`` with ``LaneKeepingConfig(hold_whole_car=True)`` (the whole car inside the
+lane, its heading neglected). ``F`` is the RK4 step of :class:`~lmpcil.vehicle.FrenetBicycle`
+(analytic Jacobians). D1 learns ``W_d, dbar, W_th, W_dd`` (``W_N = 0``); D2 learns ``dbar_N``
+from an MLP of the look-ahead curvature. :func:`lane_keeping_problem` is the declaration (it
+uses nothing but :mod:`lmpcil.mpc`); :class:`QPMPC` is :class:`~lmpcil.mpc.LinearizedMPC` on
+it with the paper's configuration object :class:`LaneKeepingConfig` (which holds the layer's
+own :class:`~lmpcil.mpc.LayerConfig`); :class:`LaneKeepingNLP` is :class:`~lmpcil.mpc.NLPMPC`
+on it.
 
 Soft lane constraints (``LaneKeepingConfig(soft=True)``): each lane row gets a slack
 ``e_k >= 0`` with cost ``rho1 sum e_k + rho2/2 sum e_k^2`` (exact L1 penalty: with ``rho1``
 above the largest lane dual, the slack is zero whenever the hard problem is feasible);
 ``info.slack`` reports the slack per element and step.
+
+Physical checks when a problem is built (:mod:`lmpcil.problems.feasibility`): the lane at
+least as wide as the car (wider with ``hold_whole_car``), a horizon ``N >= 2``, and a road
+whose tightest curve the car can follow at its speed
+(:func:`~lmpcil.problems.feasibility.check_track_feasible`).
 """
 
 from __future__ import annotations
 
+import math
+import numbers
 import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
@@ -40,6 +50,7 @@ from ..mpc.problem import LSQ, Box, Dynamics, MPCProblem, Parameter, Soft
 from ..mpc.problem import Parametrization as _Parametrization
 from ..vehicle import FrenetBicycle, VehicleParams
 from ..vehicle.model import frenet_bicycle_ode
+from .feasibility import CAR_WIDTH, check_lane_width, check_track_feasible
 
 STATES = paper.STATES
 INPUTS = paper.INPUTS
@@ -106,9 +117,10 @@ class LaneKeepingConfig:
     ----------
     lane_width : float
         Lane width ``w`` [m] (constraint ``|d| <= w/2 - margin``; default D1's,
-        :data:`lmpcil.paper.DEFAULT_LANE_WIDTH`).
+        :data:`lmpcil.paper.DEFAULT_LANE_WIDTH`). At least ``car_width`` (a lane narrower than
+        the car is refused); wider than it with ``hold_whole_car``.
     horizon : int
-        ``N``, number of steps of ``dt``.
+        ``N``, number of steps of ``dt``: an integer >= 2 (not a bool, not a float).
     dt : float
         Sample time [s].
     soft : bool
@@ -118,6 +130,13 @@ class LaneKeepingConfig:
     layer : LayerConfig
         How the layer solves and differentiates (solver, ``diff``, SQP, warm starts): the
         generic :class:`lmpcil.mpc.LayerConfig`, whose own checks apply.
+    hold_whole_car : bool
+        False (default, the paper's): the lane rows hold the car's centre of gravity,
+        ``|d| <= w/2``. True: they hold the whole car, ``|d| <= (w - car_width)/2`` (heading
+        neglected), which needs a lane wider than the car.
+    car_width : float
+        The car's width [m] (default :data:`lmpcil.problems.feasibility.CAR_WIDTH`, 1.674 m,
+        CommonRoad's vehicle 1, whose parameters :class:`~lmpcil.vehicle.VehicleParams` holds).
 
     Example
     -------
@@ -132,18 +151,31 @@ class LaneKeepingConfig:
     soft_l1: float = 1e3
     soft_l2: float = 10.0
     layer: LayerConfig = field(default_factory=LayerConfig)
+    hold_whole_car: bool = False
+    car_width: float = CAR_WIDTH
 
     def __post_init__(self) -> None:
         if not isinstance(self.layer, LayerConfig):
             raise InvalidInputError(
                 f"layer must be a lmpcil.mpc.LayerConfig, got {type(self.layer).__name__}"
             )
-        if isinstance(self.horizon, bool) or not isinstance(self.horizon, int) or self.horizon < 1:
-            raise InvalidInputError(f"horizon must be an integer >= 1, got {self.horizon!r}")
-        if not self.lane_width > 0:
-            raise InvalidInputError(f"lane_width must be > 0, got {self.lane_width}")
-        if not self.dt > 0:
-            raise InvalidInputError(f"dt must be > 0, got {self.dt}")
+        object.__setattr__(self, "horizon", check_horizon(self.horizon))
+        check_lane_width(self.lane_width, self.car_width, self.hold_whole_car)
+        if isinstance(self.dt, bool) or not (
+            isinstance(self.dt, numbers.Real) and math.isfinite(self.dt) and self.dt > 0
+        ):
+            raise InvalidInputError(f"dt must be finite and > 0, got {self.dt!r}")
+
+    @property
+    def lane_half_width(self) -> float:
+        """The half-width the lane rows allow before ``lane_margin`` [m]: ``w/2``, or
+        ``(w - car_width)/2`` with ``hold_whole_car``."""
+        return check_lane_width(self.lane_width, self.car_width, self.hold_whole_car)
+
+    @property
+    def lane_rows_hold(self) -> str:
+        """What the lane rows keep inside the lane: ``"centre of gravity"`` or ``"whole car"``."""
+        return "whole car" if self.hold_whole_car else "centre of gravity"
 
     def soft_constraint(self) -> Soft | bool:
         """The lane rows' :class:`~lmpcil.mpc.Soft` penalty, or False when they are hard."""
@@ -152,8 +184,28 @@ class LaneKeepingConfig:
     def problem(self, track, vehicle: VehicleParams | None = None) -> MPCProblem:
         """:func:`lane_keeping_problem` for ``track`` and ``vehicle`` with these settings."""
         return lane_keeping_problem(
-            track, vehicle, self.lane_width, self.horizon, self.dt, self.soft_constraint()
+            track,
+            vehicle,
+            self.lane_width,
+            self.horizon,
+            self.dt,
+            self.soft_constraint(),
+            hold_whole_car=self.hold_whole_car,
+            car_width=self.car_width,
         )
+
+
+def check_horizon(horizon) -> int:
+    """``horizon`` as an int, checked: an integer >= 2 (a bool, a float such as 2.5 or 2.0, or
+    1 is refused: the lane-keeping cost needs stages 1..N-1 and N)."""
+    if isinstance(horizon, bool) or not isinstance(horizon, numbers.Integral):
+        raise InvalidInputError(
+            f"horizon must be an integer >= 2 (steps of dt), got {horizon!r} "
+            f"({type(horizon).__name__})"
+        )
+    if horizon < 2:
+        raise InvalidInputError(f"horizon must be an integer >= 2 (steps of dt), got {horizon!r}")
+    return int(horizon)
 
 
 _LAYER_FIELDS = tuple(f.name for f in fields(LayerConfig))
@@ -164,9 +216,11 @@ def MPCConfig(**options) -> LaneKeepingConfig:  # noqa: N802 - the deprecated cl
     """Deprecated alias (for one release) of :class:`LaneKeepingConfig`.
 
     Takes the old flat keywords -- the problem's (``lane_width``, ``horizon``, ``dt``,
-    ``soft``, ``soft_l1``, ``soft_l2``) and the layer's (``solver``, ``diff``, ``sqp_iters``,
-    ...) -- matched by name, and returns the equivalent ``LaneKeepingConfig(...,
-    layer=LayerConfig(...))`` with a :class:`DeprecationWarning`.
+    ``soft``, ``soft_l1``, ``soft_l2``, ``hold_whole_car``, ``car_width``) and the layer's
+    (``solver``, ``diff``, ``sqp_iters``, ...) -- matched by name, and returns the equivalent
+    ``LaneKeepingConfig(..., layer=LayerConfig(...))`` with a :class:`DeprecationWarning`. The
+    values are passed on unchanged, so :class:`LaneKeepingConfig`'s checks apply
+    (``horizon=2.5`` is refused, not truncated).
     """
     warnings.warn(
         "MPCConfig is deprecated and will be removed in lmpcil 0.4: use "
@@ -186,8 +240,7 @@ def MPCConfig(**options) -> LaneKeepingConfig:  # noqa: N802 - the deprecated cl
     )
 
 
-def _half_width(lane_width: float):
-    half = lane_width / 2.0
+def _half_width(half: float):
     return (lambda p: -(half - p["lane_margin"])), (lambda p: half - p["lane_margin"])
 
 
@@ -234,14 +287,31 @@ def lane_keeping_problem(
     dt: float = paper.DT,
     soft: bool | Soft = False,
     learnable: tuple[str, ...] = DEFAULT_LEARNABLE,
+    *,
+    hold_whole_car: bool = False,
+    car_width: float = CAR_WIDTH,
 ) -> MPCProblem:
     """The paper's MPC problem (D1 and D2 costs, lane/steer/rate rows) as an :class:`MPCProblem`.
 
     ``learnable`` sets the declared kind of the named parameters (the others are fixed at
-    :data:`PARAM_DEFAULTS`); a :class:`Parametrization` can change it per layer.
+    :data:`PARAM_DEFAULTS`); a :class:`Parametrization` can change it per layer. The lane rows
+    are ``|d| <= w/2 - lane_margin``, or ``|d| <= (w - car_width)/2 - lane_margin`` with
+    ``hold_whole_car``.
+
+    Raises
+    ------
+    InvalidInputError
+        A horizon that is not an integer >= 2; a lane narrower than the car (not wider with
+        ``hold_whole_car``); a road the car cannot follow at its speed
+        (:func:`~lmpcil.problems.feasibility.check_track_feasible`, run when ``track`` has
+        ``kappa_max``, as a :class:`~lmpcil.road.Track` has).
     """
     vehicle = vehicle or VehicleParams()
-    lane_lo, lane_hi = _half_width(lane_width)
+    horizon = check_horizon(horizon)
+    half = check_lane_width(lane_width, car_width, hold_whole_car)
+    if getattr(track, "kappa_max", None) is not None:
+        check_track_feasible(track, vehicle, lane_width)
+    lane_lo, lane_hi = _half_width(half)
     params = paper_parameters(learnable)
     return MPCProblem(
         name="lane_keeping",
@@ -316,6 +386,8 @@ class QPMPC(LinearizedMPC):
     ------
     InvalidInputError
         NaN/inf or wrongly shaped ``x0`` / ``theta``.
+        A lane narrower than the car, a horizon that is not an integer >= 2, or a road the
+        car cannot follow at its speed (when the layer is built).
     InfeasibleError
         Hard lane constraints cannot be met (names batch index, state and rows); use
         ``LaneKeepingConfig(soft=True)`` to degrade gracefully instead.
@@ -349,7 +421,15 @@ class QPMPC(LinearizedMPC):
         self.track = track
 
     def _soft_hint(self) -> str:
-        return "use LaneKeepingConfig(soft=True) to allow slack."
+        return _SOFT_HINT + "."
+
+
+#: What an InfeasibleError of the lane-keeping layers suggests: soft lane rows, an option of the
+#: Python configuration (there is no command-line flag for it).
+_SOFT_HINT = (
+    "to allow slack, use soft lane rows: LaneKeepingConfig(soft=True) in Python (an option "
+    "of the LaneKeepingConfig, which the command line has no flag for)"
+)
 
 
 def _check_config(config) -> LaneKeepingConfig:
@@ -396,10 +476,7 @@ class LaneKeepingNLP(NLPMPC):
         self.model = FrenetBicycle(vehicle, track, cfg.dt)
 
     def _infeasible_hint(self) -> str:
-        return (
-            "the hard lane constraints cannot be met from this state (use "
-            "LaneKeepingConfig(soft=True))"
-        )
+        return f"the hard lane constraints cannot be met from this state ({_SOFT_HINT})"
 
 
 def condense(
@@ -415,7 +492,14 @@ def condense(
     from ..mpc.condense import condense as _condense
 
     problem = lane_keeping_problem(
-        model.track, vehicle, cfg.lane_width, cfg.horizon, model.dt, cfg.soft_constraint()
+        model.track,
+        vehicle,
+        cfg.lane_width,
+        cfg.horizon,
+        model.dt,
+        cfg.soft_constraint(),
+        hold_whole_car=cfg.hold_whole_car,
+        car_width=cfg.car_width,
     )
     return _condense(CompiledProblem(problem), x0, xbar, ubar, p)
 
@@ -432,6 +516,7 @@ __all__ = [
     "MPCConfig",
     "MPCResult",
     "QPMPC",
+    "check_horizon",
     "condense",
     "lane_keeping_dynamics",
     "lane_keeping_problem",

@@ -1,0 +1,102 @@
+"""The command line's outputs: refused when they exist (before any work), replaced with
+``--overwrite`` only once complete, and a run evaluated only on the data it was trained for
+unless ``--other-data`` says otherwise (the report then names the difference)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from lmpcil import _io
+from lmpcil.cli import main
+from lmpcil.human import SHIPPED_DEMOS
+from lmpcil.road import Segment, Track, load_track
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("cli") / "run"
+    rc = main(
+        [
+            "train", "--experiment", "bc", "--quick", "--epochs", "1", "--laps", "1",
+            "--val-laps", "9", "--data", str(SHIPPED_DEMOS / "D1"), "--out", str(out),
+            "--no-progress",
+        ]
+    )  # fmt: skip
+    assert rc == 0
+    return out
+
+
+def test_a_run_records_what_it_was_trained_for(run):
+    m = _io.verify_manifest(run, kind="train", required=("config.json", "checkpoint.pt"))
+    assert {"config.json", "checkpoint.pt", "metrics.json", "loss.png", "lap.png"} <= set(
+        m["files"]
+    )
+    cfg = json.loads((run / "config.json").read_text())
+    assert cfg["lane_width_m"] == 4.5
+    assert cfg["track"]["length_m"] == pytest.approx(load_track().length)
+    assert len(cfg["track"]["curvature_samples"]) == 64
+
+
+def test_train_refuses_an_existing_out_before_training(run, capsys):
+    before = {p.name: p.stat().st_mtime_ns for p in run.iterdir()}
+    rc = main(["train", "--experiment", "bc", "--quick", "--out", str(run), "--no-progress"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "already exists" in err and str(run) in err and "--overwrite" in err
+    assert {p.name: p.stat().st_mtime_ns for p in run.iterdir()} == before
+
+
+def test_evaluate_refuses_an_existing_out_and_a_directory(run, tmp_path, capsys):
+    out = tmp_path / "e.json"
+    out.write_text("{}")
+    rc = main(["evaluate", "--run", str(run), "--laps", "10", "--out", str(out)])
+    assert rc == 2 and "already exists" in capsys.readouterr().err
+    assert out.read_text() == "{}"
+    evdir = tmp_path / "evdir"
+    evdir.mkdir()
+    rc = main(["evaluate", "--run", str(run), "--laps", "10", "--out", str(evdir), "--overwrite"])
+    assert rc == 2 and "is a directory" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["e.json", "evdir"]  # no evdir.tmp
+
+
+def test_evaluate_on_other_data_is_refused_or_named(run, tmp_path, capsys):
+    out = tmp_path / "e.json"
+    args = ["evaluate", "--run", str(run), "--laps", "10", "--data", str(SHIPPED_DEMOS / "D2")]
+    rc = main([*args, "--out", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 2 and "4.5 m lane" in err and "8 m lane" in err and "--other-data" in err
+    assert not out.exists()
+    rc = main([*args, "--out", str(out), "--other-data"])
+    assert rc == 0
+    data = json.loads(out.read_text())
+    assert len(data["other_data"]) == 1 and "8 m lane" in data["other_data"][0]
+
+
+def test_evaluate_on_a_mirrored_track_is_refused(run, tmp_path, capsys):
+    paper = load_track()
+    mirror = Track(
+        [Segment(s.kind, s.length, -s.kappa_start, -s.kappa_end) for s in paper.segments],
+        name="mirror",
+    )
+    path = mirror.save(tmp_path / "mirror.json")
+    rc = main(
+        ["evaluate", "--run", str(run), "--laps", "10", "--track", str(path), "--out",
+         str(tmp_path / "e.json")]
+    )  # fmt: skip
+    err = capsys.readouterr().err
+    assert rc == 2 and "mirror" in err
+    assert not (tmp_path / "e.json").exists()
+
+
+def test_lap_overwrite_replaces_only_when_complete(tmp_path, capsys):
+    out = tmp_path / "lap"
+    args = ["lap", "--out", str(out), "--laps", "0.02", "--no-progress", "--controllers",
+            "baseline"]  # fmt: skip
+    assert main(args) == 0
+    first = (out / "manifest.json").read_text()
+    assert main(args) == 2 and "already exists" in capsys.readouterr().err
+    assert (out / "manifest.json").read_text() == first
+    assert main([*args, "--overwrite"]) == 0
+    _io.verify_manifest(out, kind="lap", required=("lap.png", "metrics.json"))
+    assert [p.name for p in tmp_path.iterdir()] == ["lap"]
