@@ -228,8 +228,10 @@ def _listing(directory: Path) -> list[Path]:
     )
 
 
-def write_manifest(directory, kind: str, extra: dict | None = None) -> Path:
-    """Write ``manifest.json`` into ``directory``: every file's size and SHA-256, last."""
+def write_manifest(directory, kind: str, extra: dict | None = None, stamp: bool = True) -> Path:
+    """Write ``manifest.json`` into ``directory``: every file's size and SHA-256, last; with
+    ``stamp``, also the time it was written (without, the manifest of the same files is the
+    same bytes: for outputs that must be reproducible byte for byte)."""
     from . import __version__
 
     directory = Path(directory)
@@ -242,7 +244,7 @@ def write_manifest(directory, kind: str, extra: dict | None = None) -> Path:
         "version": MANIFEST_VERSION,
         "kind": kind,
         "lmpcil": __version__,
-        "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        **({"created": time.strftime("%Y-%m-%dT%H:%M:%S%z")} if stamp else {}),
         **(extra or {}),
         "files": files,
     }
@@ -299,7 +301,9 @@ def verify_manifest(directory, kind: str | None = None, required: tuple[str, ...
 
 
 @contextlib.contextmanager
-def output_dir(target, kind: str, overwrite: bool = False, extra: dict | None = None):
+def output_dir(
+    target, kind: str, overwrite: bool = False, extra: dict | None = None, stamp: bool = True
+):
     """Build an output directory all or nothing.
 
     Yields a fresh hidden directory ``.<name>.partial-<random>`` next to ``target``; write
@@ -323,7 +327,7 @@ def output_dir(target, kind: str, overwrite: bool = False, extra: dict | None = 
     os.chmod(tmp, _DIR_MODE)
     try:
         yield tmp
-        write_manifest(tmp, kind, extra)
+        write_manifest(tmp, kind, extra, stamp)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

@@ -11,7 +11,12 @@ import numpy as np
 import pytest
 import torch
 
-from lmpcil.errors import DataFormatError, InvalidInputError, UnknownOptionError
+from lmpcil.errors import (
+    DataFormatError,
+    InvalidInputError,
+    OutputExistsError,
+    UnknownOptionError,
+)
 from lmpcil.human import (
     SHIPPED_DEMOS,
     Dataset,
@@ -169,7 +174,14 @@ def test_generation_is_byte_identical_for_a_seed(tmp_path, track):
     generate_demos(tmp_path / "b", seed=5, **kw)
     generate_demos(tmp_path / "c", seed=6, **kw)
     fa, fb, fc = _files(tmp_path / "a"), _files(tmp_path / "b"), _files(tmp_path / "c")
-    assert set(fa) == {"D1/lap01.csv", "D1/meta.json", "D2/lap01.csv", "D2/meta.json"}
+    assert set(fa) == {
+        "D1/lap01.csv",
+        "D1/meta.json",
+        "D1/manifest.json",
+        "D2/lap01.csv",
+        "D2/meta.json",
+        "D2/manifest.json",
+    }
     assert fa == fb
     assert fa["D1/lap01.csv"] != fc["D1/lap01.csv"]
     assert fa["D2/lap01.csv"] != fc["D2/lap01.csv"]
@@ -196,8 +208,7 @@ def test_generation_removes_stale_laps_and_temporaries(tmp_path, track):
     root = tmp_path / "demos"
     (root / "D1").mkdir(parents=True)
     (root / "D1" / "lap07.csv").write_text("stale")
-    paths = generate_demos(
-        root,
+    kw = dict(
         datasets=("D1",),
         laps=1,
         plant="nonlinear",
@@ -206,8 +217,12 @@ def test_generation_removes_stale_laps_and_temporaries(tmp_path, track):
         track=track,
         plots=True,
     )
+    with pytest.raises(OutputExistsError, match="already exists.*--overwrite"):
+        generate_demos(root, **kw)  # refused before anything is driven
+    assert sorted(p.name for p in root.rglob("*")) == ["D1", "lap07.csv"]
+    paths = generate_demos(root, overwrite=True, **kw)
     names = sorted(p.name for p in root.rglob("*"))
-    assert names == ["D1", "D1.png", "lap01.csv", "meta.json"]
+    assert names == ["D1", "D1.png", "lap01.csv", "manifest.json", "meta.json"]
     assert all(p.is_file() for p in paths)
 
 

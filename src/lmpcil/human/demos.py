@@ -15,17 +15,25 @@ units.
 
 Loading
 -------
-:func:`load_lap` and :func:`load_dataset` validate everything (missing or unknown column,
-unparsable or non-finite value, value out of the physical range of its unit, non-monotonic
-time or wrong sample period, ``s`` not increasing, speed different from the recorded one) and
-raise :class:`~lmpcil.errors.DataFormatError` naming the file and the column.
+Every file is read as UTF-8 (a byte-order mark accepted; anything else is refused naming the
+encoding found). ``meta.json`` is validated against the declared JSON Schema (draft 2020-12)
+shipped with the data, ``lmpcil/data/schemas/meta.schema.json`` (types and plausible ranges of
+``lane_width_m``, ``speed_mps``, ``dt_s``, ``track``; the supported ``version``, 1 if absent;
+lap entries that are plain file names ``lapNN.csv``). :func:`load_lap` and
+:func:`load_dataset` validate everything else (missing or unknown column, unparsable or
+non-finite value, value out of the physical range of its unit, non-monotonic time or wrong
+sample period, ``s`` not increasing; and per dataset: a lap outside the dataset directory or
+repeating a lap number, speed different from the recorded one, ``s`` not advancing by
+``vx * dt``, ``s`` off the recorded track length) and raise
+:class:`~lmpcil.errors.DataFormatError` naming the file and the column or field.
+:func:`check_dataset_track` cross-checks a dataset with the track and the car's speed it is
+used with (:class:`~lmpcil.errors.InvalidInputError`).
 """
 
 from __future__ import annotations
 
 import csv
 import io
-import json
 import math
 import re
 from dataclasses import dataclass, field
@@ -36,11 +44,12 @@ import numpy as np
 import torch
 
 from .. import metrics
-from .._io import shipped
+from .._io import read_text, shipped
 from ..errors import DataFormatError, InvalidInputError, MissingFileError
 from ..mpc._validate import DTYPE, check_option
 from ..paper import DT, INSTRUCTION, LANE_WIDTH
 from ..road import Track, load_track
+from ..road.schema import read_json, validate
 
 if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.figure import Figure
@@ -114,7 +123,30 @@ COLUMNS: tuple[Column, ...] = (
 _NAMES = tuple(c.name for c in COLUMNS)
 
 
-_LAP_RE = re.compile(r"^lap(\d{2,})\.csv$")
+_LAP_RE = re.compile(r"^lap([0-9]{2,})\.csv$")
+
+
+#: How far a lap's mean advance of ``s`` per sample may differ from ``vx * dt`` (a factor,
+#: either way). On the shipped data the lap means lie within 1 % of 1 (single samples within
+#: 0.986 .. 1.087: ``s`` is measured on the centerline, the car drives off it); a length in
+#: km, a speed in km/h or a length in feet is off by 3.3 to 1000.
+S_RATE_FACTOR = 1.5
+
+
+#: How far a lap's ``s`` may run before 0 or past the track's end [m] (the shipped laps stay
+#: within [0, length]; one sample is 1.39 m at the car's speed).
+S_MARGIN_M = 2.0
+
+
+#: The largest difference between a lap's ``curvature`` column and the given track's
+#: curvature at the lap's ``s`` [1/m]: 40 000 times what the shipped data shows (2.5e-9 1/m,
+#: the column's 9 digits), 1/150 of the paper lap's largest curvature (0.0147 1/m), so a
+#: mirrored or different road is refused.
+CURVATURE_TOL = 1.0e-4
+
+
+#: How far the demonstrations' speed may differ from the car's speed (relative).
+SPEED_TOL = 0.05
 
 
 # ============================================================================================
@@ -219,15 +251,16 @@ def load_lap(path: str | Path, dt: float = _DT) -> Lap:
     MissingFileError
         If the file does not exist (also a ``FileNotFoundError``).
     DataFormatError
-        On a missing, unknown or duplicated column, a short row, an unparsable or non-finite
-        number, a value outside its column's range (:data:`COLUMNS`), fewer than 2 samples,
-        ``time`` not strictly increasing or not sampled every ``dt``, or ``s`` not increasing;
-        the message names the file and the column.
+        If the file is not UTF-8 text (a byte-order mark is accepted); on a missing, unknown
+        or duplicated column, a short row, an unparsable or non-finite number, a value outside
+        its column's range (:data:`COLUMNS`), fewer than 2 samples, ``time`` not strictly
+        increasing or not sampled every ``dt``, or ``s`` not increasing; the message names
+        the file and the column.
     """
     p = Path(path)
     if not p.is_file():
         raise MissingFileError(f"demonstration lap file {str(p)!r} does not exist")
-    text = p.read_text(encoding="utf-8")
+    text = read_text(p, "demo file")
     rows = list(csv.reader(io.StringIO(text)))
     if not rows or not rows[0]:
         raise _fail(p, "<header>", "empty file, expected a header line")
@@ -286,6 +319,47 @@ def load_lap(path: str | Path, dt: float = _DT) -> Lap:
     return Lap(path=p, number=int(m.group(1)) if m else 0, data=data)
 
 
+def _check_s_rate(p: Path, data: dict[str, np.ndarray], dt: float) -> None:
+    """Refuse a lap whose ``s`` does not advance by about ``vx * dt`` per sample (a lap file
+    of a dataset, whose ``dt`` is recorded)."""
+    ds = float(np.mean(np.diff(data["s"])))
+    step = float(np.mean(0.5 * (data["vx"][1:] + data["vx"][:-1]))) * dt
+    ratio = ds / step
+    if 1.0 / S_RATE_FACTOR <= ratio <= S_RATE_FACTOR:
+        return
+    if abs(ratio - 1e-3) < 0.2e-3:
+        hint = "s in km?"
+    elif abs(ratio - 1 / 3.6) < 0.2 / 3.6:
+        hint = "vx in km/h?"
+    else:
+        hint = "s or vx in other units?"
+    raise _fail(
+        p,
+        "s",
+        f"advances {ds:.4g} m per sample ({ds / dt:.4g} m/s), but the column 'vx' gives "
+        f"vx * dt = {step:.4g} m per sample ({step / dt:.4g} m/s); expected the same within a "
+        f"factor {S_RATE_FACTOR:g}, found {ratio:.4g} times it: wrong units? ({hint})",
+    )
+
+
+def _s_margin(speed: float, dt: float) -> float:
+    """How far ``s`` may leave ``[0, length]`` [m]: :data:`S_MARGIN_M`, or two samples."""
+    return max(S_MARGIN_M, 2.0 * speed * dt)
+
+
+def _check_s_range(lap: Lap, length: float, margin: float) -> str | None:
+    """Why ``lap``'s ``s`` leaves ``[-margin, length + margin]`` (None if it does not)."""
+    s = lap.s
+    out = (s < -margin) | (s > length + margin)
+    if not out.any():
+        return None
+    i = int(np.argmax(out))
+    return (
+        f"line {i + 2}: s = {s[i]:.6g} m lies outside the track [0, {length:.6g}] m "
+        f"(margin {margin:g} m; one lap per file, s restarting at 0 on each lap)"
+    )
+
+
 def dataset_dir(data: str | Path, experiment: str) -> Path:
     """The dataset directory for ``experiment``: ``data`` itself if it holds ``meta.json``, else
     its ``D2/`` (for an experiment named ``"d2-..."``) or ``D1/`` subdirectory (a root holding
@@ -317,9 +391,15 @@ def load_dataset(directory: str | Path | None = None, name: str | None = None) -
     Raises
     ------
     DataFormatError
-        If ``meta.json`` is missing or malformed, the laps it lists are missing, any lap file
-        is invalid (:func:`load_lap`), or a lap's speed differs from the recorded speed by more
-        than 5 %.
+        If ``meta.json`` is missing, not UTF-8 or not JSON, or does not follow the declared
+        schema ``lmpcil/data/schemas/meta.schema.json`` (the message names the field as a path,
+        ``track.length_m``, ``laps[0]``, and what was expected); if a lap it lists is missing,
+        is not a plain name ``lapNN.csv`` inside the dataset directory or repeats a lap number;
+        if any lap file is invalid (:func:`load_lap`); if a lap's speed differs from the
+        recorded ``speed_mps`` by more than 5 %; if a lap's ``s`` does not advance by
+        ``vx * dt`` per sample (within a factor :data:`S_RATE_FACTOR`: ``s`` in km, ``vx`` in
+        km/h); or if a lap's ``s`` leaves ``[0, length]`` of
+        the recorded ``track.length_m`` (by more than :data:`S_MARGIN_M` or two samples).
     """
     if directory is None:
         if name is None:
@@ -330,46 +410,53 @@ def load_dataset(directory: str | Path | None = None, name: str | None = None) -
     mpath = ddir / "meta.json"
     if not mpath.is_file():
         raise DataFormatError(f"dataset {str(ddir)!r}: missing meta.json")
-    try:
-        meta = json.loads(mpath.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as exc:
-        raise DataFormatError(f"demo file {str(mpath)!r}: not valid JSON ({exc})") from exc
 
     def bad(key: str, msg: str) -> DataFormatError:
         return DataFormatError(f"demo file {str(mpath)!r}: field {key!r}: {msg}")
 
-    if not isinstance(meta, dict):
-        raise bad("<root>", "must be a JSON object")
-    if meta.get("format") != FORMAT_NAME:
-        raise bad("format", f"expected {FORMAT_NAME!r}, got {meta.get('format')!r}")
-    for key in ("lane_width_m", "speed_mps", "dt_s"):
-        v = meta.get(key)
-        if (
-            isinstance(v, bool)
-            or not isinstance(v, (int, float))
-            or not (math.isfinite(v) and v > 0)
-        ):
-            raise bad(key, f"must be a positive number, got {v!r}")
-    names = meta.get("laps")
-    if not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names):
-        raise bad("laps", "must be a non-empty list of file names")
-    laps = []
+    meta = read_json(mpath, "demo file")
+    validate(meta, "meta", bad)
+    root = ddir.resolve()
     speed = float(meta["speed_mps"])
-    for n in names:
-        lp = ddir / n
+    dt = float(meta["dt_s"])
+    rec = meta.get("track", {})
+    laps = []
+    numbers: dict[int, str] = {}
+    for k, n in enumerate(meta["laps"]):
+        lp = ddir / n  # a plain name lapNN.csv (the schema's pattern): no folder, no '..'
+        if lp.resolve().parent != root:  # a link out of the dataset directory
+            raise bad(
+                f"laps[{k}]",
+                f"lap file {n!r} resolves to {str(lp.resolve())!r}, outside the dataset "
+                f"directory {str(root)!r}",
+            )
+        m = _LAP_RE.match(n)
+        number = int(m.group(1)) if m else 0
+        if number in numbers:
+            raise bad(
+                f"laps[{k}]",
+                f"lap file {n!r} has lap number {number}, as {numbers[number]!r} has; "
+                "lap numbers must be unique",
+            )
+        numbers[number] = n
         if not lp.is_file():
-            raise bad("laps", f"lap file {n!r} is missing")
-        lap = load_lap(lp, dt=float(meta["dt_s"]))
+            raise bad(f"laps[{k}]", f"lap file {n!r} is missing")
+        lap = load_lap(lp, dt=dt)
         vx = lap["vx"]
         err = np.abs(vx - speed)
-        if np.any(err > 0.05 * speed):
+        if np.any(err > SPEED_TOL * speed):
             i = int(np.argmax(err))
             raise _fail(
                 lp,
                 "vx",
                 f"line {i + 2}: speed {vx[i]:.4g} m/s differs from the "
-                f"recorded {speed:.4g} m/s by more than 5 %",
+                f"recorded {speed:.4g} m/s by more than {SPEED_TOL:.0%}",
             )
+        _check_s_rate(lp, lap.data, dt)
+        if "length_m" in rec:
+            why = _check_s_range(lap, float(rec["length_m"]), _s_margin(speed, dt))
+            if why is not None:
+                raise _fail(lp, "s", f"{why}; the length is meta.json's track.length_m")
         laps.append(lap)
     return Dataset(
         name=str(meta.get("dataset", ddir.name)),
@@ -383,36 +470,107 @@ def load_dataset(directory: str | Path | None = None, name: str | None = None) -
 # ============================================================================================
 # summary and plot
 # ============================================================================================
-def check_dataset_track(dataset: Dataset, track: Track) -> None:
-    """Check that ``track`` is the road ``dataset`` was recorded on.
+def check_dataset_track(dataset: Dataset, track: Track, speed: float | None = None) -> None:
+    """Check that ``track`` is the road ``dataset`` was recorded on, and ``speed`` the speed.
 
     ``meta.json`` records the track's name, length and (for an open road) ``closed: false``;
     the length and the kind must match (the name may differ: it defaults to a file's stem).
-    Training or evaluating on another road would compare the policy's closed loop with a
-    human who drove different curves.
+    Each lap's ``s`` must lie on the track (``[0, length]``, give or take :data:`S_MARGIN_M`
+    or two samples) and its
+    ``curvature`` column must be the track's curvature at ``s`` (within
+    :data:`CURVATURE_TOL`): a mirrored road or another road of the same length is refused.
+    The recorded ``speed_mps`` must be the car's speed (within 5 %): the policies are
+    trained and evaluated on a car driving at ``speed``. Training or evaluating on another
+    road, or at another speed, would compare the policy's closed loop with a human who drove
+    different curves.
+
+    Parameters
+    ----------
+    dataset : Dataset
+        The demonstrations (:func:`load_dataset`).
+    track : Track
+        The road the policies are trained or evaluated on.
+    speed : float, optional
+        The car's constant longitudinal speed [m/s] (default
+        :attr:`lmpcil.vehicle.VehicleParams.vx`, :data:`lmpcil.paper.SPEED`).
 
     Raises
     ------
     InvalidInputError
-        Naming the dataset, the road it was recorded on and the road given, and what to pass.
+        Naming the dataset, the road it was recorded on and the road given, and what to pass;
+        or the two speeds.
     """
+    if speed is None:
+        from ..vehicle import VehicleParams
+
+        speed = float(VehicleParams().vx)
+    elif (
+        isinstance(speed, bool)
+        or not isinstance(speed, (int, float))
+        or not (math.isfinite(speed) and speed > 0)
+    ):
+        raise InvalidInputError(f"speed must be a positive number [m/s], got {speed!r}")
+    speed = float(speed)
     rec = dataset.meta.get("track")
-    if not isinstance(rec, dict) or "length_m" not in rec:
-        return  # an older or hand-made dataset without the record: nothing to compare
-    length = float(rec["length_m"])
-    closed = bool(rec.get("closed", True))
+    rec = rec if isinstance(rec, dict) else {}
+    name = rec.get("name", "?")
 
     def kind(c: bool) -> str:
         return "closed lap" if c else "open road"
 
-    if abs(length - float(track.length)) > 1e-6 * max(1.0, length) or closed != track.closed:
-        raise InvalidInputError(
-            f"dataset {dataset.name} ({dataset.path}) was recorded on track "
-            f"{rec.get('name', '?')!r} ({length:.3f} m, {kind(closed)}), but the track given is "
-            f"{track.name!r} ({track.length:.3f} m, {kind(track.closed)}); pass the dataset's "
-            'track file (--track FILE on the command line, track = "FILE" in a sweep file\'s '
-            "[sweep] table, track=load_track(FILE) in Python)"
-        )
+    how = (
+        'pass the dataset\'s track file (--track FILE on the command line, track = "FILE" in '
+        "a sweep file's [sweep] table, track=load_track(FILE) in Python)"
+    )
+    if "length_m" in rec:
+        length = float(rec["length_m"])
+        closed = rec.get("closed", True) is not False
+        recorded = f"track {name!r} ({length:.3f} m, {kind(closed)})"
+        if abs(length - float(track.length)) > 1e-6 * max(1.0, length) or closed != track.closed:
+            raise InvalidInputError(
+                f"dataset {dataset.name} ({dataset.path}) was recorded on {recorded}, but the "
+                f"track given is {track.name!r} ({track.length:.3f} m, {kind(track.closed)}); "
+                f"{how}"
+            )
+    else:
+        recorded = "a track its meta.json does not name"
+    given = f"the track given, {track.name!r} ({track.length:.3f} m, {kind(track.closed)})"
+    rec_speed = dataset.meta.get("speed_mps")
+    if isinstance(rec_speed, (int, float)) and not isinstance(rec_speed, bool):
+        if abs(float(rec_speed) - speed) > SPEED_TOL * speed:
+            ratio = float(rec_speed) / speed
+            if abs(ratio - 3.6) < SPEED_TOL * 3.6:
+                hint = "km/h written as m/s?"
+            elif abs(ratio - 1 / 3.6) < SPEED_TOL / 3.6:
+                hint = "m/s written as km/h?"
+            else:
+                hint = f"more than {SPEED_TOL:.0%} apart: demonstrations of another car?"
+            raise InvalidInputError(
+                f"dataset {dataset.name} ({dataset.path}): the demonstrations drive at "
+                f"{float(rec_speed):.4g} m/s (meta.json's speed_mps) but the car model runs at "
+                f"{speed:.4g} m/s; {hint} The policies learn from demonstrations driven at the "
+                "car's speed (lmpcil.vehicle.VehicleParams.vx): record them at that speed"
+            )
+    dt = float(dataset.meta.get("dt_s", DT))
+    margin = _s_margin(speed, dt)
+    for lap in dataset.laps:
+        why = _check_s_range(lap, float(track.length), margin)
+        if why is not None:
+            raise InvalidInputError(
+                f"dataset {dataset.name} ({dataset.path}) was recorded on {recorded}, but lap "
+                f"{lap.path.name}, {why}, is not on {given}; {how}"
+            )
+        s = torch.as_tensor(lap.s, dtype=DTYPE)
+        err = np.abs(track.curvature(s).numpy() - lap["curvature"])
+        if err.size and float(err.max()) > CURVATURE_TOL:
+            i = int(np.argmax(err))
+            raise InvalidInputError(
+                f"dataset {dataset.name} ({dataset.path}) was recorded on {recorded}, but its "
+                f"curvature differs from that of {given}: lap {lap.path.name} line {i + 2}, "
+                f"s = {lap.s[i]:.1f} m: recorded {lap['curvature'][i]:.6g} 1/m, the track has "
+                f"{float(track.curvature(lap.s[i])):.6g} 1/m (tolerance {CURVATURE_TOL:g} 1/m; "
+                f"a mirrored or another road?); {how}"
+            )
 
 
 def dataset_summary(dataset: Dataset) -> dict[str, Any]:

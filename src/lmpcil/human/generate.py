@@ -113,8 +113,9 @@ def generate_demos(
     written all or nothing (built aside, completed by a ``manifest.json``, then renamed into
     place: :func:`lmpcil._io.output_dir`); an existing one (or its plot) is refused before
     anything is driven, unless ``overwrite``, which replaces it only once the new one is
-    complete. The same arguments give byte-identical CSV and JSON files on the same machine.
-    Torch runs single-threaded during the call (restored afterwards).
+    complete. The same arguments give byte-identical CSV and JSON files (the manifest included:
+    it carries no time stamp) on the same machine. Torch runs single-threaded during the call
+    (restored afterwards).
 
     Parameters
     ----------
@@ -265,7 +266,7 @@ def _generate(
                 {"name": c.name, "unit": c.unit, "description": c.description} for c in COLUMNS
             ],
         }
-        with output_dir(final, "demos generate", overwrite) as ddir:
+        with output_dir(final, "demos generate", overwrite, stamp=False) as ddir:
             for fname, rec in zip(names, records, strict=True):
                 write_text(ddir / fname, _csv_text(rec.columns))
             write_text(ddir / "meta.json", json.dumps(meta, indent=2) + "\n")

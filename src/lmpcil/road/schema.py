@@ -20,26 +20,36 @@ A track is stored as a UTF-8 JSON object with the following keys::
 
 ``kind`` is one of ``"straight"`` (both curvatures 0), ``"clothoid"`` (curvature linear from
 ``kappa_start`` to ``kappa_end``) or ``"arc"`` (``kappa_start == kappa_end``). ``length`` is
-in metres and must be positive; curvatures are in 1/m. Consecutive segments (including the
+in metres, positive and at most :data:`MAX_SEGMENT_LENGTH_M` (the whole track at most
+:data:`MAX_TOTAL_LENGTH_M`, at most :data:`MAX_SEGMENTS` segments); curvatures are in 1/m,
+``|kappa| <= 1``. Consecutive segments (including the
 last -> first wrap-around of a closed lap) must have matching curvature. A closed lap must
 close: its end point within :data:`CLOSURE_GAP_M` of the start and its total heading change
 within :data:`CLOSURE_HEADING_RAD` of a whole number of turns. An open road
 (``"closed": false``) has neither requirement and is never wrapped. Unknown keys are rejected.
-:func:`read_track_file` (used by :meth:`lmpcil.road.Track.load`) raises
-:class:`~lmpcil.errors.DataFormatError` naming the file and the offending field for any
-violation.
+
+The structure, types and ranges are declared once, as a JSON Schema (draft 2020-12) shipped
+with the data: ``lmpcil/data/schemas/track.schema.json`` (:func:`load_schema`; other tools can
+validate a file against it). What a schema cannot say (the total length, each kind's
+curvature rule, continuity, closure) is checked in code after it. The file is read as UTF-8
+(a byte-order mark accepted). :func:`read_track_file` (used by :meth:`lmpcil.road.Track.load`)
+raises :class:`~lmpcil.errors.DataFormatError` naming the file and the offending field as a
+path (``segments[3].length``) and what was expected, for any violation.
 """
 
 from __future__ import annotations
 
+import functools
 import json
 import math
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from .._io import read_text, shipped
 from ..errors import DataFormatError, InvalidInputError, MissingFileError
-from .geometry import SEGMENT_KINDS, Segment
+from .geometry import Segment
 
 FORMAT_NAME = "lmpcil-track"
 FORMAT_VERSION = 1
@@ -47,8 +57,190 @@ UNITS = {"length": "m", "curvature": "1/m", "angle": "rad"}
 #: Largest end-point gap and heading residual a closed lap's file may have.
 CLOSURE_GAP_M = 0.5
 CLOSURE_HEADING_RAD = 0.01
+#: Caps that refuse absurd sizes before memory is spent (a segment's length, the number of
+#: segments and |kappa| are also in the declared schema, ``data/schemas/track.schema.json``).
+MAX_SEGMENT_LENGTH_M = 1.0e5
+MAX_TOTAL_LENGTH_M = 1.0e6
+MAX_SEGMENTS = 10_000
+MAX_ABS_KAPPA = 1.0
+#: The largest JSON data file (a track file, a dataset's ``meta.json``) read [bytes].
+MAX_JSON_BYTES = 16 * 2**20
 
 
+# ============================================================================================
+# the declared schemas and their validation
+# ============================================================================================
+@functools.cache
+def load_schema(name: str) -> dict[str, Any]:
+    """The declared JSON Schema (draft 2020-12) ``name`` shipped with the package:
+    ``"track"`` (track files) or ``"meta"`` (a demonstration dataset's ``meta.json``), read
+    from ``lmpcil/data/schemas/<name>.schema.json``."""
+    path = shipped("schemas", f"{name}.schema.json")
+    return json.loads(path.read_text(encoding="utf-8"))
+
+
+@functools.cache
+def _validator(name: str) -> Any:
+    """A draft 2020-12 validator of schema ``name`` for which NaN and infinities are not
+    numbers (Python's ``json`` reads them; strict JSON has none)."""
+    from jsonschema import Draft202012Validator, validators
+
+    base = Draft202012Validator.TYPE_CHECKER
+
+    def finite(kind: str) -> Callable[[Any, Any], bool]:
+        def check(checker: Any, instance: Any) -> bool:
+            return bool(base.is_type(instance, kind) and math.isfinite(instance))
+
+        return check
+
+    checker = base.redefine_many({"number": finite("number"), "integer": finite("integer")})
+    cls = validators.extend(Draft202012Validator, type_checker=checker)
+    return cls(load_schema(name))
+
+
+def field_path(path: Iterable[Any]) -> str:
+    """``["segments", 3, "length"]`` as ``"segments[3].length"`` (``"<root>"`` if empty)."""
+    out = ""
+    for p in path:
+        out += f"[{p}]" if isinstance(p, int) else (f".{p}" if out else str(p))
+    return out or "<root>"
+
+
+_TYPE_NAMES = {
+    "number": "a number",
+    "integer": "an integer",
+    "string": "a string",
+    "boolean": "true or false",
+    "object": "an object",
+    "array": "a list",
+    "null": "null",
+}
+
+
+def _got(value: Any) -> str:
+    """What a JSON value is, for a message: ``string 'abc'``, ``number 1e+308``, ..."""
+    if isinstance(value, bool):
+        return f"boolean {str(value).lower()}"
+    if value is None:
+        return "null"
+    if isinstance(value, float) and not math.isfinite(value):
+        return f"non-finite number {value} (strict JSON has no NaN or Infinity)"
+    if isinstance(value, (int, float)):
+        return f"number {value!r}"
+    if isinstance(value, str):
+        text = repr(value)
+        return f"string {text if len(text) <= 60 else text[:57] + '...'}"
+    if isinstance(value, dict):
+        return "an object"
+    if isinstance(value, list):
+        return "a list"
+    return type(value).__name__
+
+
+def _explain(error: Any) -> tuple[str, str]:
+    """The field (a path) and the message of one :class:`jsonschema.ValidationError`."""
+    path = list(error.absolute_path)
+    kw, want, inst, sub = error.validator, error.validator_value, error.instance, error.schema
+    if kw == "required":
+        missing = next((k for k in want if k not in inst), want[0])
+        return field_path([*path, missing]), "missing required key"
+    if kw == "additionalProperties":
+        known = sorted(sub.get("properties", {}))
+        extra = sorted(k for k in inst if k not in known)
+        return field_path([*path, extra[0]]), f"unknown key; allowed keys are {known}"
+    field = field_path(path)
+    last = path[-1] if path else None
+    hint = f" ({sub['description']})" if "description" in sub else ""
+    if kw == "type":
+        kinds = [want] if isinstance(want, str) else list(want)
+        names = " or ".join(_TYPE_NAMES.get(k, k) for k in kinds)
+        if "number" in kinds or "integer" in kinds:
+            names = names.replace("a number", "a finite number")
+        return field, f"must be {names}{hint}, got {_got(inst)}"
+    if kw == "const":
+        if last == "version":
+            return field, f"unsupported version {inst!r}, expected {want!r} (the supported version)"
+        if last == "format":
+            return field, f"unknown format {inst!r}, expected {want!r}"
+        return field, f"must be {want!r}, got {inst!r}"
+    if kw == "enum":
+        return field, f"must be one of {list(want)}, got {_got(inst)}"
+    bounds = {"minimum": ">=", "exclusiveMinimum": ">", "maximum": "<=", "exclusiveMaximum": "<"}
+    if kw in bounds:
+        return field, f"must be {bounds[kw]} {want!r}, got {inst!r}"
+    if kw == "minItems":
+        if want == 1:
+            return field, "must not be empty"
+        return field, f"must have at least {want} entries, got {len(inst)}"
+    if kw == "maxItems":
+        return field, f"must have at most {want} entries, got {len(inst)}"
+    if kw == "uniqueItems":
+        dup = next((v for i, v in enumerate(inst) if v in inst[:i]), None)
+        return field, f"must not list an entry twice; {dup!r} is listed more than once"
+    if kw == "pattern":
+        return field, f"must match the pattern {want!r}{hint}, got {_got(inst)}"
+    if kw == "maxLength":
+        return field, f"must be at most {want} characters long, got {len(inst)}"
+    return field, error.message
+
+
+def validate(data: Any, schema: str, fail: Callable[[str, str], DataFormatError]) -> None:
+    """Validate ``data`` against the declared schema ``schema`` (:func:`load_schema`).
+
+    The error reported is the most relevant one (:func:`jsonschema.exceptions.best_match`),
+    an unsupported ``format`` or ``version`` first (it explains every other difference).
+
+    Raises
+    ------
+    DataFormatError
+        ``fail(field, message)``: the field as a path (``segments[3].length``) and what was
+        expected (``must be a number, got string 'abc'``, ``must be <= 100000``).
+    """
+    from jsonschema.exceptions import best_match
+
+    errors = list(_validator(schema).iter_errors(data))
+    if not errors:
+        return
+    first = [e for e in errors if list(e.absolute_path)[:1] in (["format"], ["version"])]
+    error = best_match(first or errors)
+    raise fail(*_explain(error))
+
+
+def read_json(path: Path, what: str) -> Any:
+    """Read a JSON data file: UTF-8 (:func:`lmpcil._io.read_text`), at most
+    :data:`MAX_JSON_BYTES`, strict JSON, no key given twice in an object.
+
+    Raises
+    ------
+    DataFormatError
+        Naming the file and what is wrong.
+    """
+    fname = str(path)
+    size = path.stat().st_size
+    if size > MAX_JSON_BYTES:
+        raise DataFormatError(
+            f"{what} {fname!r} is {size} bytes, larger than any valid one "
+            f"(at most {MAX_JSON_BYTES} bytes)"
+        )
+    text = read_text(path, what)
+
+    def pairs(items: list[tuple[str, Any]]) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for k, v in items:
+            if k in out:
+                raise DataFormatError(f"{what} {fname!r}: key {k!r} is given twice in an object")
+            out[k] = v
+        return out
+
+    try:
+        return json.loads(text, object_pairs_hook=pairs)
+    except json.JSONDecodeError as exc:
+        raise DataFormatError(f"{what} {fname!r}: not valid JSON ({exc})") from exc
+
+
+# ============================================================================================
+# track files
+# ============================================================================================
 @dataclass(frozen=True)
 class TrackFile:
     """The checked content of a track file (what :class:`~lmpcil.road.Track` is built from)."""
@@ -69,11 +261,17 @@ class TrackFile:
 def read_track_file(path: str | Path) -> TrackFile:
     """Read and check a track file (format in the module docstring).
 
+    The file is read as UTF-8 and validated against the declared schema
+    ``lmpcil/data/schemas/track.schema.json`` (:func:`load_schema`); then what a schema
+    cannot say is checked: the total length (at most :data:`MAX_TOTAL_LENGTH_M`) and each
+    kind's curvature rule (a straight's curvatures 0, an arc's equal). Curvature continuity
+    and the closure of a lap are checked by :meth:`lmpcil.road.Track.load`.
+
     Raises
     ------
     DataFormatError
-        If the file has the wrong extension, is not JSON, or any field is missing, of the
-        wrong type or out of range; the message names the file and the field.
+        If the file has the wrong extension, is not UTF-8 or not JSON, or any field is
+        missing, of the wrong type or out of range; the message names the file and the field.
     MissingFileError
         If the file does not exist (also a ``FileNotFoundError``).
     """
@@ -92,110 +290,34 @@ def read_track_file(path: str | Path) -> TrackFile:
             f"track file {fname!r} does not exist; give a .json track file (format in "
             "lmpcil.road.schema), or leave the track out for the shipped lap"
         )
-    text = p.read_text(encoding="utf-8")
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise DataFormatError(f"track file {fname!r}: not valid JSON ({exc})") from exc
-    if not isinstance(data, dict):
-        raise fail("<root>", f"must be a JSON object, got {type(data).__name__}")
-    allowed = {
-        "format",
-        "version",
-        "name",
-        "description",
-        "units",
-        "start",
-        "closed",
-        "segments",
-    }
-    extra = sorted(set(data) - allowed)
-    if extra:
-        raise fail(extra[0], f"unknown key; allowed keys are {sorted(allowed)}")
-    for key in ("format", "version", "segments"):
-        if key not in data:
-            raise fail(key, "missing required key")
-    if data["format"] != FORMAT_NAME:
-        raise fail("format", f"unknown format {data['format']!r}, expected {FORMAT_NAME!r}")
-    ver = data["version"]
-    if isinstance(ver, bool) or not isinstance(ver, int):
-        raise fail("version", f"must be an integer, got {type(ver).__name__}")
-    if ver != FORMAT_VERSION:
-        raise fail("version", f"unsupported version {ver}, expected {FORMAT_VERSION}")
-    name = data.get("name", p.stem)
-    if not isinstance(name, str):
-        raise fail("name", f"must be a string, got {type(name).__name__}")
-    if "description" in data and not isinstance(data["description"], str):
-        raise fail("description", "must be a string")
-    if "units" in data:
-        units = data["units"]
-        if not isinstance(units, dict):
-            raise fail("units", f"must be an object, got {type(units).__name__}")
-        for k, v in units.items():
-            if k not in UNITS:
-                raise fail(f"units.{k}", f"unknown unit key; allowed {sorted(UNITS)}")
-            if v != UNITS[k]:
-                raise fail(f"units.{k}", f"must be {UNITS[k]!r}, got {v!r}")
-
-    def number(obj: dict, key: str, field: str, default: float | None = None) -> float:
-        if key not in obj:
-            if default is None:
-                raise fail(field, "missing required key")
-            return default
-        v = obj[key]
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise fail(field, f"must be a number, got {type(v).__name__}")
-        if not math.isfinite(v):
-            raise fail(field, f"must be finite, got {v}")
-        return float(v)
-
-    start = data.get("start", {})
-    if not isinstance(start, dict):
-        raise fail("start", f"must be an object, got {type(start).__name__}")
-    for k in start:
-        if k not in ("x", "y", "psi"):
-            raise fail(f"start.{k}", "unknown key; allowed 'x', 'y', 'psi'")
-    x0 = number(start, "x", "start.x", 0.0)
-    y0 = number(start, "y", "start.y", 0.0)
-    psi0 = number(start, "psi", "start.psi", 0.0)
-
-    closed = data.get("closed", True)
-    if not isinstance(closed, bool):
-        raise fail(
-            "closed",
-            f"must be true (a closed lap) or false (an open road), got {closed!r}",
-        )
+    data = read_json(p, "track file")
+    validate(data, "track", fail)
     raw = data["segments"]
-    if not isinstance(raw, list):
-        raise fail("segments", f"must be a list, got {type(raw).__name__}")
-    if len(raw) == 0:
-        raise fail("segments", "must not be empty")
+    total = math.fsum(item["length"] for item in raw)
+    if total > MAX_TOTAL_LENGTH_M:
+        raise fail(
+            "segments",
+            f"the total length is {total:.6g} m, more than the {MAX_TOTAL_LENGTH_M:g} m a "
+            "track may have (wrong units?)",
+        )
     segs = []
-    seg_keys = ("kind", "length", "kappa_start", "kappa_end")
     for i, item in enumerate(raw):
-        f = f"segments[{i}]"
-        if not isinstance(item, dict):
-            raise fail(f, f"must be an object, got {type(item).__name__}")
-        for k in item:
-            if k not in seg_keys:
-                raise fail(f"{f}.{k}", f"unknown key; allowed {list(seg_keys)}")
-        if "kind" not in item:
-            raise fail(f"{f}.kind", "missing required key")
-        kind = item["kind"]
-        if not isinstance(kind, str):
-            raise fail(f"{f}.kind", f"must be a string, got {type(kind).__name__}")
-        if kind not in SEGMENT_KINDS:
-            raise fail(f"{f}.kind", f"unknown kind {kind!r}, expected one of {SEGMENT_KINDS}")
-        length = number(item, "length", f"{f}.length")
-        if length <= 0.0:
-            raise fail(f"{f}.length", f"must be > 0, got {length}")
-        ks = number(item, "kappa_start", f"{f}.kappa_start")
-        ke = number(item, "kappa_end", f"{f}.kappa_end")
         try:
-            segs.append(Segment(kind, length, ks, ke))
+            segs.append(
+                Segment(item["kind"], item["length"], item["kappa_start"], item["kappa_end"])
+            )
         except InvalidInputError as exc:
-            raise fail(f, str(exc)) from exc
-    return TrackFile(fname, name, x0, y0, psi0, closed, tuple(segs))
+            raise fail(f"segments[{i}]", str(exc)) from exc
+    start = data.get("start", {})
+    return TrackFile(
+        fname,
+        data.get("name", p.stem),
+        float(start.get("x", 0.0)),
+        float(start.get("y", 0.0)),
+        float(start.get("psi", 0.0)),
+        data.get("closed", True),
+        tuple(segs),
+    )
 
 
 def check_closure(track: Any, spec: TrackFile) -> None:
@@ -239,9 +361,18 @@ __all__ = [
     "CLOSURE_HEADING_RAD",
     "FORMAT_NAME",
     "FORMAT_VERSION",
+    "MAX_ABS_KAPPA",
+    "MAX_JSON_BYTES",
+    "MAX_SEGMENTS",
+    "MAX_SEGMENT_LENGTH_M",
+    "MAX_TOTAL_LENGTH_M",
     "UNITS",
     "TrackFile",
     "check_closure",
+    "field_path",
+    "load_schema",
+    "read_json",
     "read_track_file",
     "track_to_dict",
+    "validate",
 ]
