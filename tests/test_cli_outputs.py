@@ -100,3 +100,41 @@ def test_lap_overwrite_replaces_only_when_complete(tmp_path, capsys):
     assert main([*args, "--overwrite"]) == 0
     _io.verify_manifest(out, kind="lap", required=("lap.png", "metrics.json"))
     assert [p.name for p in tmp_path.iterdir()] == ["lap"]
+
+
+# ------------------------------------------------------------------------------------------
+# honest exits
+# ------------------------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    "extra, words",
+    [
+        (["--epochs", "0"], "epochs must be an integer >= 1, got 0"),
+        (["--epochs", "-3"], "epochs must be an integer >= 1, got -3"),
+        (["--laps", "9", "--val-laps", "9"], "both training laps"),
+        (["--laps", "1-200000000"], "more than MAX_LAPS"),
+    ],
+)
+def test_train_refuses_bad_counts_before_writing(tmp_path, capsys, extra, words):
+    out = tmp_path / "run"
+    rc = main(
+        ["train", "--experiment", "bc", "--quick", "--data", str(SHIPPED_DEMOS / "D1"),
+         "--out", str(out), "--no-progress", *extra]
+    )  # fmt: skip
+    err = capsys.readouterr().err
+    assert rc == 2 and words in err and "Traceback" not in err
+    assert not out.exists()
+
+
+def test_a_sweep_whose_every_point_failed_exits_non_zero(tmp_path, capsys, monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "ray", None)  # in this process
+    cfg = tmp_path / "sweep.toml"
+    cfg.write_text(
+        '[sweep]\nexperiment = "d1-static"\nquick = true\nval_laps = "9"\ntest_laps = "10"\n'
+        "[settings]\nepochs = 1\nmax_batches_per_epoch = 1\nval_windows = 2\n"
+        '[grid]\nlaps = ["11-12", "13"]\n'
+    )
+    rc = main(["sweep", "--config", str(cfg), "--out", str(tmp_path / "s"), "--no-progress"])
+    err = capsys.readouterr().err
+    assert rc == 1 and "every point of the sweep failed (2 of 2)" in err

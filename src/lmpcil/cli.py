@@ -98,7 +98,14 @@ def _cmd_train(args) -> int:
         settings = replace(settings, epochs=args.epochs)
     train_laps, val_laps = parse_laps(args.laps), parse_laps(args.val_laps)
     res = train_experiment(
-        args.experiment, ds, train_laps, val_laps, settings, track, progress=not args.no_progress
+        args.experiment,
+        ds,
+        train_laps,
+        val_laps,
+        settings,
+        track,
+        progress=not args.no_progress,
+        allow_overlap=args.allow_overlap,
     )
     policy_m, human_m = evaluate(res["policy"], ds, val_laps, settings, track, with_laps=False)
     key = _POLICY_KEY[args.experiment]
@@ -257,10 +264,10 @@ def _cmd_sweep(args) -> int:
         f"wrote {Path(args.out) / 'REPORT.md'} and results.json ({len(res['rows'])} points, "
         f"{failed} failed) in {res['wall_s']:.0f} s"
     )
-    if res["rows"] and failed == len(res["rows"]):
+    if res.get("all_failed"):
         print(
-            f"lmpcil: error: every one of the {failed} points of the sweep failed (their "
-            f"errors are in {Path(args.out) / 'REPORT.md'})",
+            f"lmpcil: error: every point of the sweep failed ({res['failed']} of "
+            f"{len(res['rows'])}); their errors are in {Path(args.out) / 'REPORT.md'}",
             file=sys.stderr,
         )
         return 1
@@ -327,7 +334,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--laps", default="1-2", help="training laps, e.g. 1-2")
     p.add_argument("--val-laps", default="9-10", help="held-out laps for validation")
     p.add_argument("--out", required=True, help="run directory")
-    p.add_argument("--epochs", type=int, default=None)
+    p.add_argument("--epochs", type=int, default=None, help="training epochs (>= 1)")
+    p.add_argument(
+        "--allow-overlap",
+        action="store_true",
+        help="allow training laps that are also validation laps (refused without it)",
+    )
     p.add_argument("--quick", action="store_true")
     p.add_argument(
         "--plant",

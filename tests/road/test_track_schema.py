@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import gzip
 import json
-import time
+import tracemalloc
 from pathlib import Path
 
 import pytest
@@ -78,7 +78,7 @@ def test_segment_length_of_wrong_type_names_field_and_type(tmp_path: Path) -> No
 
 
 def test_a_1e9_m_straight_is_refused_before_memory_is_spent(tmp_path: Path) -> None:
-    t0 = time.perf_counter()
+    tracemalloc.start()  # building its tables would ask for 29.8 GiB
     msg = _load_error(
         tmp_path,
         lambda d: d.update(
@@ -86,7 +86,9 @@ def test_a_1e9_m_straight_is_refused_before_memory_is_spent(tmp_path: Path) -> N
             segments=[{"kind": "straight", "length": 1e9, "kappa_start": 0, "kappa_end": 0}],
         ),
     )
-    assert time.perf_counter() - t0 < 5.0
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    assert peak < 50_000_000
     assert "field 'segments[0].length'" in msg and "must be <= 100000" in msg
 
 

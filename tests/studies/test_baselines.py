@@ -185,6 +185,7 @@ def test_reproduce_tables_on_both_plants_over_seeds(tmp_path, monkeypatch):
 
     tiny = _tiny()
     monkeypatch.setattr(ex.ExperimentSettings, "quick", classmethod(lambda cls: tiny))
+    tmp_path = tmp_path / "reproduce"  # a new directory: an existing --out is refused
     res = ex.reproduce(
         tmp_path,
         quick=True,

@@ -385,6 +385,17 @@ def _fixed_point_direct(phi_t, lift, zx, zu):
     return lift(*split(a))
 
 
+def _attached_zeros(x0: torch.Tensor, p, *shapes) -> list[torch.Tensor]:
+    """Zero tensors of ``shapes`` (float64, on ``x0``'s device) that depend on ``x0`` and on
+    every parameter tensor of ``p`` that needs a gradient (with a factor 0): the empty answer
+    of a batch of 0, through which a backward pass reaches the inputs with empty gradients."""
+    anchor = x0.sum() * 0.0
+    for t in p.values():
+        if isinstance(t, torch.Tensor) and t.requires_grad and t.is_floating_point():
+            anchor = anchor + t.sum().to(anchor.dtype) * 0.0
+    return [torch.zeros(s, dtype=DTYPE, device=x0.device) + anchor for s in shapes]
+
+
 class LinearizedMPC(torch.nn.Module):
     """Differentiable linearized QP-MPC of a declared problem: ``mpc(x0, theta, runtime)``.
 
@@ -596,6 +607,8 @@ class LinearizedMPC(torch.nn.Module):
             cp.to(x0.device)
         batch, n = x0.shape[0], self.horizon
         warm = as_warm_start(warm)
+        if batch == 0:
+            return self._empty_result(x0, p, warm)
         whole = (
             cfg.grad == "map"
             and torch.is_grad_enabled()
@@ -649,6 +662,41 @@ class LinearizedMPC(torch.nn.Module):
         else:
             info.sqp_status = ["rti"] * batch
         nxt = WarmStart(u.detach(), x.detach(), (qinfo.at_lower, qinfo.at_upper))
+        return MPCResult(u[:, 0], u, x, info, nxt)
+
+    def _empty_result(self, x0: torch.Tensor, p, warm: WarmStart | None) -> MPCResult:
+        """A call with a batch of 0: nothing to solve. Answers and reports of the shapes and
+        types a batch of ``B`` gets, with ``B = 0``; ``u`` and ``x`` stay attached to ``x0``
+        and the parameters, so a backward pass through them gives empty gradients."""
+        cp, n, nx, nu = self.compiled, self.horizon, self.problem.nx, self.problem.nu
+        if warm is not None and warm.u.shape[0] != 0:
+            raise InvalidInputError(
+                f"warm start has inputs of shape {tuple(warm.u.shape)}, the call needs "
+                f"{(0, n, nu)} (batch, N, nu)"
+            )
+        u, x = _attached_zeros(x0, p, (0, n, nu), (0, n + 1, nx))
+        dev = x0.device
+        none = torch.zeros(0, cp.m, dtype=torch.bool, device=dev)
+        qinfo = QPInfo(
+            [],
+            torch.zeros(0, dtype=torch.long),
+            none,
+            none.clone(),
+            torch.zeros(0, dtype=torch.bool, device=dev),
+            torch.zeros(0, dtype=DTYPE, device=dev),
+            None,
+            [],
+        )
+        v = torch.zeros(0, cp.n_u + cp.n_slack, dtype=DTYPE, device=dev)
+        info = self._make_info(qinfo, v, 0, torch.zeros(0, dtype=DTYPE, device=dev))
+        info.linearization = (
+            torch.zeros(0, n, nx, dtype=DTYPE, device=dev),
+            torch.zeros(0, n, nu, dtype=DTYPE, device=dev),
+        )
+        info.sqp_converged = torch.zeros(0, dtype=torch.bool, device=dev)
+        info.sqp_iterations_each = torch.zeros(0, dtype=torch.long)
+        info.sqp_status = []
+        nxt = WarmStart(u.detach(), x.detach(), (none, none.clone()))
         return MPCResult(u[:, 0], u, x, info, nxt)
 
     def _solve_fixed_point(self, x0: torch.Tensor, p, warm) -> MPCResult:

@@ -67,7 +67,7 @@ from .errors import (
     MissingDependencyError,
     SolverError,
 )
-from .layer import LayerConfig, MPCInfo, MPCResult, WarmStart, as_warm_start
+from .layer import LayerConfig, MPCInfo, MPCResult, WarmStart, _attached_zeros, as_warm_start
 from .linearize import rollout
 from .problem import (
     MPCProblem,
@@ -524,7 +524,9 @@ class NLPMPC(torch.nn.Module):
         x0 = check_state(x0, dyn.nx, dyn.states)
         batch = x0.shape[0]
         p = self.parametrization.resolve(theta, batch, runtime)
-        parts = [p[par.name].reshape(batch, -1) for par in self.problem.parameters]
+        if batch == 0:
+            return self._empty_result(x0, p)
+        parts = [p[par.name].reshape(batch, par.size) for par in self.problem.parameters]
         params = torch.cat(parts, dim=1) if parts else torch.zeros(batch, 0, dtype=DTYPE)
         x0_np = x0.detach().numpy().astype(np.float64)
         par_np = params.detach().numpy().astype(np.float64)
@@ -543,6 +545,34 @@ class NLPMPC(torch.nn.Module):
         u, x = _NLPFunction.apply(x0, params, self, sols)
         nxt = WarmStart(u.detach(), x.detach(), solutions=sols)
         return MPCResult(u[:, 0], u, x, self._info(sols), nxt)
+
+    def _empty_result(self, x0: torch.Tensor, p) -> MPCResult:
+        """A call with a batch of 0: nothing to solve; empty answers and reports of the shapes
+        a batch of ``B`` gets (``B = 0``), attached to ``x0`` and the parameters (empty
+        gradients)."""
+        n, nx, nu = self.horizon, self.problem.nx, self.problem.nu
+        u, x = _attached_zeros(x0, p, (0, n, nu), (0, n + 1, nx))
+        active, slacks = {}, {}
+        for grp in self.nlp.groups:
+            k, r = len(grp.ks), grp.rows
+            active[grp.name] = torch.zeros(0, k, r, dtype=torch.bool)
+            if grp.slack is not None:
+                slacks[grp.name] = torch.zeros(0, k, r, dtype=DTYPE)
+        if slacks:
+            slack = torch.cat([v.flatten(1) for v in slacks.values()], dim=1)
+        else:
+            slack = torch.zeros(0, n, dtype=DTYPE)
+        info = MPCInfo(
+            [],
+            torch.zeros(0, dtype=torch.long),
+            0,
+            torch.zeros(0, dtype=DTYPE),
+            active,
+            slacks,
+            slack,
+            torch.zeros(0, dtype=DTYPE),
+        )
+        return MPCResult(u[:, 0], u, x, info, WarmStart(u.detach(), x.detach(), solutions=[]))
 
     def _raise(self, b: int, sol: NLPSolution, state: np.ndarray) -> None:
         pretty = ", ".join(

@@ -57,6 +57,7 @@ Example (a double integrator that tracks a learnable position)
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
@@ -644,6 +645,19 @@ def stage_indices(stages: Stages, count: int, owner: str) -> list[int]:
 
 
 # ------------------------------------------------------------------------------ the problem
+def check_horizon(horizon) -> int:
+    """``horizon`` as an int, checked: an integer >= 1 (a bool, or a float such as 2.5 or 2.0,
+    is refused with a message naming it: a horizon counts steps of ``dt``)."""
+    if isinstance(horizon, bool) or not isinstance(horizon, numbers.Integral):
+        raise InvalidInputError(
+            f"horizon must be an integer >= 1 (steps of dt), got {horizon!r} "
+            f"({type(horizon).__name__})"
+        )
+    if horizon < 1:
+        raise InvalidInputError(f"horizon must be an integer >= 1 (steps of dt), got {horizon!r}")
+    return int(horizon)
+
+
 @dataclass(frozen=True)
 class MPCProblem:
     """A complete MPC problem: model, horizon, cost terms, constraints and parameters.
@@ -652,7 +666,8 @@ class MPCProblem:
     ----------
     dynamics : Dynamics
     horizon : int
-        ``N``.
+        ``N``, an integer >= 1 (:func:`check_horizon`: a bool or a float such as 2.5 or 2.0 is
+        refused, not rounded).
     cost : tuple of LSQ
     constraints : tuple of Box, LinearRows, Nonlinear
         Their rows in this order (names appear in error messages as ``name[k=..]``).
@@ -671,8 +686,7 @@ class MPCProblem:
         object.__setattr__(self, "cost", tuple(self.cost))
         object.__setattr__(self, "constraints", tuple(self.constraints))
         object.__setattr__(self, "parameters", tuple(self.parameters))
-        if int(self.horizon) < 1:
-            raise InvalidInputError(f"horizon must be >= 1, got {self.horizon}")
+        object.__setattr__(self, "horizon", check_horizon(self.horizon))
         if not self.cost:
             raise InvalidInputError("the problem needs at least one cost term")
         names = [p.name for p in self.parameters]
@@ -766,6 +780,7 @@ __all__ = [
     "Parameter",
     "Parametrization",
     "Soft",
+    "check_horizon",
     "evaluate_value",
     "involves_inputs",
     "rk4",

@@ -14,6 +14,9 @@ A sweep is a TOML file (``lmpcil sweep --config SWEEP.toml --out DIR``)::
     condition = "unseen-road"       # evaluate under a named condition (default: none, the
                                     # test laps as the tables; lmpcil.studies.conditions)
     metric = "imitation_sq"         # the metric REPORT.md plots
+    max_points = 5000               # refuse a larger grid (default MAX_POINTS); raise it to
+                                    # run one anyway
+    allow_overlap = false           # allow training laps that are also val_laps
 
     [settings]                      # fixed ExperimentSettings fields for every point
     epochs = 2
@@ -30,11 +33,18 @@ condition on ``test_laps``, ``val_windows`` windows). Each point writes its own 
 directory ``DIR/runs/<point>`` in the layout of ``lmpcil train`` (``config.json``,
 ``checkpoint.pt``, ``metrics.json``, ``loss.png``, ``lap.png``) plus ``row.json``; it is built
 in a temporary directory and renamed into place, so a directory that exists is complete.
+Size: the grid's point count is known before anything runs. Above :data:`WARN_POINTS` the
+sweep warns (``UserWarning`` naming the count) before it starts; above ``max_points`` in
+[sweep] (default :data:`MAX_POINTS`) :func:`load_config` refuses it. The laps, the
+``ExperimentSettings`` of every point and the disjointness of training and validation laps
+(unless ``allow_overlap``) are checked before any point runs.
+
 A failing point (an infeasible MPC, a diverging loss, a killed worker) gets a row with its
 error as ``status`` and never stops the others. ``--resume`` keeps the complete points.
 
 The summary is ``DIR/results.json`` (``{"rows": [...]}``, one row per point: ``point``,
-``settings`` (the swept values), ``metrics``, ``seconds``, ``status``) and ``DIR/REPORT.md``
+``settings`` (the swept values), ``metrics``, ``seconds``, ``status``; and ``ok``, ``failed``
+(counts of points) and ``all_failed``, True when no point succeeded) and ``DIR/REPORT.md``
 with a table and ``DIR/sweep.png`` (the metric against the swept field(s), mean and spread
 over seeds).
 
@@ -54,6 +64,7 @@ import shutil
 import time
 import tomllib
 import traceback
+import warnings
 from dataclasses import fields, replace
 from pathlib import Path
 
@@ -72,7 +83,15 @@ SWEEP_KEYS = (
     "test_laps",
     "eval_plant",
     "metric",
+    "max_points",
+    "allow_overlap",
 )
+
+#: A grid of more points than this warns before it starts (each point trains a policy: a
+#: quick one takes seconds to minutes, so a few hundred points already take hours).
+WARN_POINTS = 200
+#: A grid of more points than this is refused unless ``max_points`` in [sweep] allows it.
+MAX_POINTS = 5000
 
 
 def _setting_names() -> set[str]:
@@ -106,6 +125,8 @@ def load_config(path: str | Path) -> dict:
         "eval_plant": "nonlinear",
         "metric": "imitation_sq",
         "condition": None,
+        "max_points": MAX_POINTS,
+        "allow_overlap": False,
         **raw.get("sweep", {}),
     }
     bad = set(sweep) - set(SWEEP_KEYS)
@@ -135,6 +156,18 @@ def load_config(path: str | Path) -> dict:
             raise InvalidInputError(
                 f"sweep config {path}: [grid] {k} must be a non-empty list, got {v!r}"
             )
+    mp = sweep["max_points"]
+    if isinstance(mp, bool) or not isinstance(mp, int) or mp < 1:
+        raise InvalidInputError(
+            f"sweep config {path}: [sweep] max_points must be an integer >= 1, got {mp!r}"
+        )
+    if not isinstance(sweep["allow_overlap"], bool):
+        raise InvalidInputError(
+            f"sweep config {path}: [sweep] allow_overlap must be true or false, got "
+            f"{sweep['allow_overlap']!r}"
+        )
+    config = {"sweep": sweep, "settings": settings, "grid": grid, "path": str(path)}
+    check_size(config)
     from ..vehicle import PLANTS
     from .settings import EXPERIMENTS
 
@@ -170,7 +203,75 @@ def load_config(path: str | Path) -> dict:
 
         load_track(sweep["track"])  # a bad track file fails here, not in every point
         sweep["track"] = str(Path(sweep["track"]).resolve())  # workers may start elsewhere
-    return {"sweep": sweep, "settings": settings, "grid": grid, "path": str(path)}
+    _check_laps_and_settings(config)
+    return config
+
+
+def grid_size(config: dict) -> int:
+    """The number of points of the grid (the product of its lists' lengths, not expanded)."""
+    return math.prod(len(v) for v in config["grid"].values())
+
+
+def check_size(config: dict) -> int:
+    """The grid's point count; :class:`InvalidInputError` above ``max_points`` in [sweep]
+    (default :data:`MAX_POINTS`)."""
+    n = grid_size(config)
+    cap = config["sweep"].get("max_points", MAX_POINTS)
+    if n > cap:
+        dims = " x ".join(f"{k}: {len(v)}" for k, v in config["grid"].items())
+        raise InvalidInputError(
+            f"sweep config {config.get('path', '')}: the grid has {n} points ({dims}), more "
+            f"than max_points = {cap}; make the grid smaller, or set max_points = {n} in "
+            "[sweep] to run it anyway"
+        )
+    return n
+
+
+def _check_laps_and_settings(config: dict) -> None:
+    """Before any point runs: every lap text reads, training laps are not validation laps
+    (unless ``allow_overlap``), and the ``ExperimentSettings`` of every point are valid."""
+    from .settings import ExperimentSettings, check_laps, parse_laps
+
+    sweep, grid, path = config["sweep"], config["grid"], config.get("path", "")
+
+    def laps_of(text, where: str) -> list[int]:
+        try:
+            return parse_laps(str(text))
+        except InvalidInputError as exc:
+            raise InvalidInputError(f"sweep config {path}: {where}: {exc}") from exc
+
+    val = laps_of(sweep["val_laps"], "[sweep] val_laps")
+    laps_of(sweep["test_laps"], "[sweep] test_laps")
+    for text in grid.get("laps", ["1-2"]):
+        train = laps_of(text, "[grid] laps")
+        try:
+            check_laps(
+                train,
+                val,
+                allow_overlap=bool(sweep.get("allow_overlap", False)),
+                hint="choose other laps, or set allow_overlap = true in [sweep]",
+            )
+        except InvalidInputError as exc:
+            raise InvalidInputError(f"sweep config {path}: [grid] laps {text!r}: {exc}") from exc
+    names = _setting_names()
+    twice = sorted(set(config["settings"]) & set(grid))
+    if twice:
+        raise InvalidInputError(
+            f"sweep config {path}: field(s) {twice} are in both [settings] and [grid]; "
+            "give each in one table"
+        )
+    keys = [k for k in grid if k in names]
+    base = ExperimentSettings.quick() if sweep["quick"] else ExperimentSettings()
+    for combo in itertools.product(*(grid[k] for k in keys)):
+        values = dict(zip(keys, combo, strict=True))
+        try:
+            replace(base, **{**config["settings"], **values})
+        except (InvalidInputError, TypeError) as exc:
+            where = ", ".join(f"{k}={v!r}" for k, v in values.items())
+            raise InvalidInputError(
+                f"sweep config {path}: the settings"
+                f"{' of the grid point ' + where if where else ''} are invalid: {exc}"
+            ) from exc
 
 
 def grid_points(config: dict) -> list[dict]:
@@ -246,7 +347,16 @@ def run_point(config: dict, point: dict, runs_dir: str | Path) -> dict:
         ds = load_dataset(ddir)
         train_laps, val_laps = parse_laps(str(laps)), parse_laps(str(sweep["val_laps"]))
         test_laps = parse_laps(str(sweep["test_laps"]))
-        res = train_experiment(kind, ds, train_laps, val_laps, settings, track, progress=False)
+        res = train_experiment(
+            kind,
+            ds,
+            train_laps,
+            val_laps,
+            settings,
+            track,
+            progress=False,
+            allow_overlap=bool(sweep.get("allow_overlap", False)),
+        )
         loss = res["history"].val_loss[res["history"].best_epoch]
         if not math.isfinite(loss):
             raise LmpcilError(f"training diverged (validation loss {loss})")
@@ -319,9 +429,13 @@ def run_sweep(
     resume: bool = False,
     progress: bool = True,
 ) -> dict:
-    """Run every point of the sweep (see the module docstring); returns ``{"rows": [...]}``.
+    """Run every point of the sweep (see the module docstring); returns ``{"rows": [...],
+    "ok": n, "failed": n, "all_failed": bool, ...}`` (``all_failed``: no point succeeded; the
+    CLI exits non-zero then).
 
-    Raises :class:`InvalidInputError` if ``out`` holds runs and ``resume`` is False.
+    Raises :class:`InvalidInputError` if ``out`` holds runs and ``resume`` is False, or the
+    grid has more than ``max_points`` points; warns before starting a grid of more than
+    :data:`WARN_POINTS`.
     """
     if not isinstance(config, dict):
         config = load_config(config)
@@ -334,6 +448,7 @@ def run_sweep(
             f"{runs_dir} already holds runs; pass --resume to keep the "
             "complete ones, or choose another --out"
         )
+    n_points = check_size(config)
     _check_tracks(config)
     runs_dir.mkdir(parents=True, exist_ok=True)
     points = grid_points(config)
@@ -345,6 +460,15 @@ def run_sweep(
             rows[p["index"]] = kept
         else:
             todo.append(p)
+    if n_points > WARN_POINTS:
+        warnings.warn(
+            f"sweep {config.get('path', '')}: {n_points} points ({len(todo)} to run, "
+            f"{workers} worker(s)), more than WARN_POINTS = {WARN_POINTS}; each point trains "
+            "a policy, so this may run for many hours (the progress bar's ETA tells after "
+            "the first points)",
+            UserWarning,
+            stacklevel=2,
+        )
     t0 = time.perf_counter()
     bar = None
     if progress:
@@ -396,8 +520,12 @@ def run_sweep(
     if bar is not None:
         bar.close()
     ordered = [rows[p["index"]] for p in points]
+    n_ok = sum(r["status"] == "ok" for r in ordered)
     result = {
         "rows": ordered,
+        "ok": n_ok,
+        "failed": len(ordered) - n_ok,
+        "all_failed": bool(ordered) and n_ok == 0,
         "backend": backend,
         "workers": workers,
         "wall_s": time.perf_counter() - t0,
@@ -505,6 +633,11 @@ def report_markdown(config: dict, result: dict) -> str:
         f"`{config['sweep']['experiment']}`, evaluated on laps "
         f"{config['sweep']['test_laps']} ({config['sweep']['eval_plant']} plant).",
         "",
+        *(
+            ["**Every point failed**: no result; the statuses below say why.", ""]
+            if rows and n_ok == 0
+            else []
+        ),
         *header("point", *swept, metric, "val loss", "s", "status"),
     ]
     for r in rows:
@@ -538,4 +671,14 @@ def report_markdown(config: dict, result: dict) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["grid_points", "load_config", "report_markdown", "run_point", "run_sweep"]
+__all__ = [
+    "MAX_POINTS",
+    "WARN_POINTS",
+    "check_size",
+    "grid_points",
+    "grid_size",
+    "load_config",
+    "report_markdown",
+    "run_point",
+    "run_sweep",
+]

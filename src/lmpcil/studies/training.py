@@ -9,7 +9,7 @@ from dataclasses import replace
 import numpy as np
 import torch
 
-from ..errors import UnknownOptionError
+from ..errors import InvalidInputError, UnknownOptionError
 from ..learning import (
     ContextHead,
     IndirectHead,
@@ -24,7 +24,14 @@ from ..learning import (
 from ..problems.lane_keeping import QPMPC, LaneKeepingConfig
 from ..vehicle import FrenetBicycle, VehicleParams, make_plant
 from .evaluation import _windows, learned_values
-from .settings import D1_PARAMS, D2_PARAMS, EXPERIMENTS, ExperimentSettings, select_laps
+from .settings import (
+    D1_PARAMS,
+    D2_PARAMS,
+    EXPERIMENTS,
+    ExperimentSettings,
+    check_laps,
+    select_laps,
+)
 
 
 def make_policy(kind: str, track, lane_width: float, vehicle: VehicleParams, seed: int = 0):
@@ -62,6 +69,7 @@ def train_experiment(
     pretrain: bool = True,
     lr: float | None = None,
     bc_lr: float | None = None,
+    allow_overlap: bool = False,
 ) -> dict:
     """Train one experiment; returns a dict with the policy, history and timing.
 
@@ -70,9 +78,18 @@ def train_experiment(
     default ``settings.lr_bc``). ``"bc"`` has no closed-loop epochs: its history holds the
     validation loss of the cloned policy only. The closed loop runs on
     ``settings.train_plant``.
+
+    Raises :class:`InvalidInputError` when a lap of ``train_laps`` is also in ``val_laps``
+    (the validation would see the training data), unless ``allow_overlap``, or when the
+    dataset has no lap of that number (:func:`~lmpcil.studies.settings.check_laps`).
     """
     from ..human import check_dataset_track
 
+    if not isinstance(settings, ExperimentSettings):
+        raise InvalidInputError(
+            f"settings must be an ExperimentSettings, got {type(settings).__name__}"
+        )
+    check_laps(train_laps, val_laps, allow_overlap=allow_overlap, dataset=dataset)
     check_dataset_track(dataset, track)
     vehicle = VehicleParams()
     plant = make_plant(settings.train_plant, track, vehicle)
@@ -155,7 +172,9 @@ def supervised_pretrain(
     ``"mean"``); returns the loss history."""
     if target not in ("end", "mean"):
         raise UnknownOptionError(f"unknown SL target {target!r}; expected 'end' or 'mean'")
-    _, _, items = _windows(laps, replace(settings, window_s=2.0), track, stride_s=0.5)
+    # 2 s windows (the window's start is unused here: t_start_s is moved inside the window)
+    short = replace(settings, window_s=2.0, t_start_s=0.0)
+    _, _, items = _windows(laps, short, track, stride_s=0.5)
     chi = torch.stack([it["kappa_ahead"][0] for it in items])
     if target == "end":
         target_d = torch.stack([it["d"][-1] for it in items])
