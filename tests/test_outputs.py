@@ -194,7 +194,15 @@ def test_an_existing_target_is_refused_unless_overwrite(tmp_path):
     with _io.output_dir(target, "t") as tmp:
         _io.write_json(tmp / "old.json", {})
     with pytest.raises(OutputExistsError, match="already exists.*--overwrite"):
-        _io.output_dir(target, "t").__enter__()
+        _io.check_target(target)  # what every command calls before its work
+    # one created while the work ran: the finished output is kept aside, the old one untouched
+    with pytest.raises(OutputExistsError, match="another process") as exc:
+        with _io.output_dir(target, "t") as tmp:
+            _io.write_json(tmp / "late.json", {})
+    kept = next(p for p in tmp_path.iterdir() if p.name.endswith(".conflict"))
+    assert str(kept) in str(exc.value) and (kept / "late.json").exists()
+    shutil.rmtree(kept)
+    assert (target / "old.json").exists()
     # overwrite: the old output stays whole until the new one is complete
     with _io.output_dir(target, "t", overwrite=True) as tmp:
         _io.write_json(tmp / "new.json", {})
@@ -205,6 +213,22 @@ def test_an_existing_target_is_refused_unless_overwrite(tmp_path):
         raise KeyboardInterrupt
     _io.verify_manifest(target, required=("new.json",))
     assert _leftovers(tmp_path) == []
+
+
+def test_overwrite_replaces_only_lmpcil_outputs_of_the_right_kind(tmp_path):
+    mine = tmp_path / "work"
+    mine.mkdir()
+    (mine / "thesis.tex").write_text("years of work")
+    with pytest.raises(OutputExistsError, match="replaces only an lmpcil output"):
+        _io.check_target(mine, overwrite=True, kind="dir")
+    assert (mine / "thesis.tex").exists()
+    (tmp_path / "empty").mkdir()
+    _io.check_target(tmp_path / "empty", overwrite=True, kind="dir")  # an empty one is fine
+    with pytest.raises(OutputExistsError, match="is a directory; this output is a file"):
+        _io.check_target(mine, kind="file")
+    f = _io.write_json(tmp_path / "f.json", {})
+    with pytest.raises(OutputExistsError, match="is a file; this output is a directory"):
+        _io.check_target(f, overwrite=True, kind="dir")
 
 
 def test_two_writers_racing_on_one_target(tmp_path):

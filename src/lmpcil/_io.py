@@ -192,10 +192,21 @@ def read_text(path, what: str = "file") -> str:
 # ============================================================================================
 # output directories
 # ============================================================================================
-def check_target(path, overwrite: bool = False, flag: str = "--overwrite") -> Path:
-    """Refuse an existing output ``path`` unless ``overwrite``.
+def check_target(path, overwrite: bool = False, kind: str = "any") -> Path:
+    """Refuse an output ``path`` that exists, unless ``overwrite``; called before any work is
+    done, so a long job does not end in a refusal.
 
-    Called before any work is done, so a long job does not end in a refusal.
+    Parameters
+    ----------
+    path : str or Path
+        The output.
+    overwrite : bool
+        Accept an existing output, to be replaced once the new one is complete. Only an
+        lmpcil output is ever replaced: a file, an empty directory or a directory completed
+        by a ``manifest.json``; any other directory is refused (it may hold the user's work).
+    kind : {"file", "dir", "any"}
+        What the output is: a file output refuses a directory (and a directory output a
+        file) whatever ``overwrite`` says.
 
     Raises
     ------
@@ -203,11 +214,28 @@ def check_target(path, overwrite: bool = False, flag: str = "--overwrite") -> Pa
         Naming the path, and how to replace it.
     """
     path = Path(path)
-    if (path.exists() or path.is_symlink()) and not overwrite:
-        kind = "directory" if path.is_dir() else "file"
+    if kind == "file" and path.is_dir():
         raise OutputExistsError(
-            f"output {kind} {str(path)!r} already exists; give another --out, or {flag} to "
-            "replace it (the old one is replaced only once the new one is complete)"
+            f"{str(path)!r} is a directory; this output is a file: give a file name (for "
+            f"example {str(path / 'out.json')!r})"
+        )
+    if kind == "dir" and path.exists() and not path.is_dir():
+        raise OutputExistsError(
+            f"{str(path)!r} is a file; this output is a directory: give another --out"
+        )
+    if not (path.exists() or path.is_symlink()):
+        return path
+    what = "directory" if path.is_dir() else "file"
+    if not overwrite:
+        raise OutputExistsError(
+            f"output {what} {str(path)!r} already exists; give another --out, or --overwrite "
+            "to replace it (the old one is replaced only once the new one is complete)"
+        )
+    if path.is_dir() and any(path.iterdir()) and not (path / MANIFEST).is_file():
+        raise OutputExistsError(
+            f"--overwrite replaces only an lmpcil output (a directory completed by a "
+            f"{MANIFEST}), and {str(path)!r} is not one: it may hold other work. Remove it "
+            "yourself, or give another --out"
         )
     return path
 
@@ -313,15 +341,16 @@ def output_dir(
     ``target`` is untouched. A process killed outright leaves only the hidden partial
     directory, which no reader takes for an output.
 
+    Callers refuse an existing target with :func:`check_target` before their work starts;
+    this function checks again only at the rename, so that work done meanwhile is never lost.
+
     Raises
     ------
     OutputExistsError
-        If ``target`` exists and not ``overwrite`` (checked on entry and again at the rename:
-        another process may have written it meanwhile; the finished output is then kept under
-        a name the message gives).
+        If ``target`` exists at the rename and not ``overwrite`` (another process wrote it
+        meanwhile): the finished output is then kept under a name the message gives.
     """
     target = Path(target)
-    check_target(target, overwrite)
     target.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(dir=target.parent, prefix=f".{target.name}.partial-"))
     os.chmod(tmp, _DIR_MODE)
@@ -334,24 +363,40 @@ def output_dir(
     _move_into_place(tmp, target, overwrite)
 
 
+class _Taken(Exception):
+    """The target exists at the rename (another writer)."""
+
+
 def _move_into_place(tmp: Path, target: Path, overwrite: bool) -> None:
+    """Rename the complete ``tmp`` to ``target``. With ``overwrite`` an existing lmpcil output
+    is moved aside first and removed after; on any failure (or an interrupt) it is put back
+    where the target is free, so the old output is never lost before the new one is in."""
     old: Path | None = None
-    if overwrite and (target.exists() or target.is_symlink()):
-        old = Path(tempfile.mkdtemp(dir=target.parent, prefix=f".{target.name}.old-"))
-        os.replace(target, old / "previous")
     try:
         if target.exists() or target.is_symlink():
-            raise FileExistsError(target)
+            if not overwrite:
+                raise _Taken
+            check_target(target, overwrite=True, kind="dir")
+            old = Path(tempfile.mkdtemp(dir=target.parent, prefix=f".{target.name}.old-"))
+            os.replace(target, old / "previous")
+        if target.exists() or target.is_symlink():
+            raise _Taken
         os.rename(tmp, target)  # fails if another writer created a non-empty target meanwhile
-    except OSError:
-        kept = target.with_name(f"{target.name}.{os.getpid()}.conflict")
-        os.rename(tmp, kept)
+    except BaseException as exc:
+        if old is not None and (old / "previous").exists() and not target.exists():
+            os.replace(old / "previous", target)  # the old output back in place
         if old is not None:
             shutil.rmtree(old, ignore_errors=True)
-        raise OutputExistsError(
-            f"output {str(target)!r} was written by another process meanwhile; this run's "
-            f"complete output is kept as {str(kept)!r}"
-        ) from None
+        taken = isinstance(exc, _Taken) or (isinstance(exc, OSError) and target.exists())
+        if taken and tmp.exists() and not isinstance(exc, OutputExistsError):
+            kept = target.with_name(f"{target.name}.{os.getpid()}.conflict")
+            os.rename(tmp, kept)
+            raise OutputExistsError(
+                f"output {str(target)!r} was written by another process meanwhile; this "
+                f"run's complete output is kept as {str(kept)!r}"
+            ) from None
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
     _fsync_dir(target.parent)
     if old is not None:
         shutil.rmtree(old, ignore_errors=True)

@@ -86,7 +86,7 @@ def _cmd_train(args) -> int:
     from .studies.training import train_experiment
 
     torch.set_num_threads(1)
-    check_target(args.out, args.overwrite)  # before hours of training, not after
+    check_target(args.out, args.overwrite, kind="dir")  # before hours of training, not after
     track = load_track(args.track)
     ddir = dataset_dir(args.data, args.experiment)
     ds = load_dataset(ddir)
@@ -157,7 +157,7 @@ def _cmd_evaluate(args) -> int:
     from .studies.settings import ExperimentSettings, parse_laps
 
     torch.set_num_threads(1)
-    check_target(args.out, args.overwrite)
+    check_target(args.out, args.overwrite, kind="file")
     track = load_track(args.track)
     policy, cfg = load_run(Path(args.run), track)
     ddir = dataset_dir(args.data, cfg["experiment"]) if args.data else Path(cfg["data"])
@@ -308,6 +308,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--overwrite",
         action="store_true",
         help="replace an existing --out (only once the new output is complete)",
+    )
+    p.add_argument(
+        "--hold-whole-car",
+        action="store_true",
+        help="lane rows hold the whole car, |d| <= (w - car width)/2, instead of its centre "
+        "of gravity",
     )
     p.set_defaults(func=_cmd_lap)
 

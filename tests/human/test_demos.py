@@ -219,7 +219,14 @@ def test_generation_removes_stale_laps_and_temporaries(tmp_path, track):
     )
     with pytest.raises(OutputExistsError, match="already exists.*--overwrite"):
         generate_demos(root, **kw)  # refused before anything is driven
+    # a directory that is not an lmpcil output is never replaced, even with --overwrite
+    with pytest.raises(OutputExistsError, match="replaces only an lmpcil output"):
+        generate_demos(root, overwrite=True, **kw)
     assert sorted(p.name for p in root.rglob("*")) == ["D1", "lap07.csv"]
+    (root / "D1" / "lap07.csv").unlink()
+    (root / "D1").rmdir()
+    generate_demos(root, **kw)
+    (root / "D1" / "lap07.csv").write_text("stale")  # a generated dataset, then a stray lap
     paths = generate_demos(root, overwrite=True, **kw)
     names = sorted(p.name for p in root.rglob("*"))
     assert names == ["D1", "D1.png", "lap01.csv", "manifest.json", "meta.json"]

@@ -10,6 +10,7 @@ The files are written in the format of :mod:`lmpcil.human.demos`; the data card 
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 from collections.abc import Sequence
@@ -166,9 +167,9 @@ def generate_demos(
     dp = driver_params if driver_params is not None else DriverParams()
     root = Path(out_dir)
     for name in datasets:  # before anything is driven
-        check_target(root / name, overwrite)
+        check_target(root / name, overwrite, kind="dir")
         if plots:
-            check_target(root / f"{name}.png", overwrite)
+            check_target(root / f"{name}.png", overwrite, kind="file")
     root.mkdir(parents=True, exist_ok=True)
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # the loop is tiny scalar ops: extra threads only slow them down
@@ -204,80 +205,105 @@ def _generate(
     overwrite: bool,
 ) -> list[Path]:
     written: list[Path] = []
-    for name in datasets:
-        lane_width, instruction = DATASETS[name]
-        style = style_for(name)
-        rng = np.random.default_rng([int(seed), _SEED_STREAM[name]])
-        driver = HumanDriver(track, style, dp, seed=rng)
-        car = _make_plant(plant, track)
-        if track.closed:
-            records = drive(
+    figures: dict[Path, Any] = {}
+    with contextlib.ExitStack() as stack:  # every dataset built first, then all moved in
+        for name in datasets:
+            _generate_one(
+                stack, root, name, seed, laps, plant, progress, max_steps, track, plots, dp,
+                overwrite, written, figures,
+            )  # fmt: skip
+    for png, fig in figures.items():
+        with atomic_file(png, "wb") as fh:
+            fig.savefig(fh, format="png", dpi=110, metadata={"Software": None})
+        written.append(png)
+    return written
+
+
+def _generate_one(
+    stack: contextlib.ExitStack,
+    root: Path,
+    name: str,
+    seed: int,
+    laps: int,
+    plant: str,
+    progress: bool,
+    max_steps: int | None,
+    track: Track,
+    plots: bool,
+    dp: DriverParams,
+    overwrite: bool,
+    written: list[Path],
+    figures: dict,
+) -> None:
+    """Drive dataset ``name`` and write it into an output directory entered on ``stack``."""
+    lane_width, instruction = DATASETS[name]
+    style = style_for(name)
+    rng = np.random.default_rng([int(seed), _SEED_STREAM[name]])
+    driver = HumanDriver(track, style, dp, seed=rng)
+    car = _make_plant(plant, track)
+    if track.closed:
+        records = drive(
+            track,
+            driver,
+            car,
+            int(laps),
+            max_steps=max_steps,
+            progress=progress,
+            desc=f"{name} ({plant})",
+        )
+    else:  # an open road is driven `laps` times from its start (the driver's state goes on)
+        records = []
+        left = max_steps
+        for k in range(int(laps)):
+            if left is not None and left < 2:
+                break  # max_steps counts the samples of all runs together
+            runs = drive(
                 track,
                 driver,
                 car,
-                int(laps),
-                max_steps=max_steps,
+                1,
+                max_steps=left,
                 progress=progress,
-                desc=f"{name} ({plant})",
+                desc=f"{name} ({plant}) run {k + 1}/{laps}",
             )
-        else:  # an open road is driven `laps` times from its start (the driver's state goes on)
-            records = []
-            left = max_steps
-            for k in range(int(laps)):
-                if left is not None and left < 2:
-                    break  # max_steps counts the samples of all runs together
-                runs = drive(
-                    track,
-                    driver,
-                    car,
-                    1,
-                    max_steps=left,
-                    progress=progress,
-                    desc=f"{name} ({plant}) run {k + 1}/{laps}",
-                )
-                records += runs
-                if left is not None:
-                    left -= sum(len(r.columns["s"]) for r in runs)
-        final = root / name
-        names = [f"lap{i:02d}.csv" for i in range(1, len(records) + 1)]
-        meta = {
-            "format": FORMAT_NAME,
-            "version": FORMAT_VERSION,
-            "dataset": name,
-            "instruction": instruction,
-            "lane_width_m": lane_width,
-            "speed_mps": float(car.vx if plant == "commonroad" else car.params.vx),
-            "dt_s": _DT,
-            "seed": int(seed),
-            "seed_stream": [int(seed), _SEED_STREAM[name]],
-            "laps": names,
-            "track": {
-                "name": track.name,
-                "length_m": float(track.length),
-                **({} if track.closed else {"closed": False}),
-            },
-            "plant": _plant_description(plant, car),
-            "driver": {
-                "model": "lmpcil.human.HumanDriver (Salvucci & Gray 2004 two-point)",
-                **dp.to_dict(),
-            },
-            "style": style.to_dict(),
-            "columns": [
-                {"name": c.name, "unit": c.unit, "description": c.description} for c in COLUMNS
-            ],
-        }
-        with output_dir(final, "demos generate", overwrite, stamp=False) as ddir:
-            for fname, rec in zip(names, records, strict=True):
-                write_text(ddir / fname, _csv_text(rec.columns))
-            write_text(ddir / "meta.json", json.dumps(meta, indent=2) + "\n")
-        written += [final / fname for fname in names] + [final / "meta.json"]
-        if plots:
-            fig = plot_dataset(load_dataset(final), track)
-            png = root / f"{name}.png"
-            with atomic_file(png, "wb") as fh:
-                fig.savefig(fh, format="png", dpi=110, metadata={"Software": None})
-            written.append(png)
-    return written
+            records += runs
+            if left is not None:
+                left -= sum(len(r.columns["s"]) for r in runs)
+    final = root / name
+    names = [f"lap{i:02d}.csv" for i in range(1, len(records) + 1)]
+    meta = {
+        "format": FORMAT_NAME,
+        "version": FORMAT_VERSION,
+        "dataset": name,
+        "instruction": instruction,
+        "lane_width_m": lane_width,
+        "speed_mps": float(car.vx if plant == "commonroad" else car.params.vx),
+        "dt_s": _DT,
+        "seed": int(seed),
+        "seed_stream": [int(seed), _SEED_STREAM[name]],
+        "laps": names,
+        "track": {
+            "name": track.name,
+            "length_m": float(track.length),
+            **({} if track.closed else {"closed": False}),
+        },
+        "plant": _plant_description(plant, car),
+        "driver": {
+            "model": "lmpcil.human.HumanDriver (Salvucci & Gray 2004 two-point)",
+            **dp.to_dict(),
+        },
+        "style": style.to_dict(),
+        "columns": [
+            {"name": c.name, "unit": c.unit, "description": c.description} for c in COLUMNS
+        ],
+    }
+    ddir = stack.enter_context(output_dir(final, "demos generate", overwrite, stamp=False))
+    for fname, rec in zip(names, records, strict=True):
+        write_text(ddir / fname, _csv_text(rec.columns))
+    write_text(ddir / "meta.json", json.dumps(meta, indent=2) + "\n")
+    written += [final / fname for fname in names] + [final / "meta.json"]
+    if plots:
+        figures[root / f"{name}.png"] = plot_dataset(load_dataset(ddir), track)
 
 
 __all__ = [

@@ -773,7 +773,7 @@ def run_comparison(
 
     torch.set_num_threads(1)
     settings = settings or (CompareSettings.quick() if quick else CompareSettings())
-    out = check_target(out_dir, overwrite)
+    out = check_target(out_dir, overwrite, kind="dir")
     t_all = time.perf_counter()
     figures = {}
     track = load_track()

@@ -87,7 +87,7 @@ def run_lap(
     check_lane_width(lane_width, CAR_WIDTH, hold_whole_car, name="--lane-width")
     lane_width = float(lane_width)
     torch.set_num_threads(1)
-    check_target(out, overwrite)
+    check_target(out, overwrite, kind="dir")
     track = load_track(track_path)
     if not track.closed and laps > 1.0:
         raise InvalidInputError(

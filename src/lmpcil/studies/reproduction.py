@@ -624,7 +624,7 @@ def reproduce(
         c = get_condition(cond)
         if c.road is not None:
             road_files(c.road)
-    out = check_target(out, overwrite)
+    out = check_target(out, overwrite, kind="dir")
     root = Path(data_root) if data_root is not None else SHIPPED_DEMOS
     settings = ExperimentSettings.quick() if quick else ExperimentSettings()
     settings = replace(settings, train_plant=train_plant)

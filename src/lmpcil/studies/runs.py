@@ -8,7 +8,7 @@ from pathlib import Path
 
 import torch
 
-from .._io import output_dir, save_torch, verify_manifest, write_json
+from .._io import check_target, output_dir, save_torch, verify_manifest, write_json
 from ..errors import IncompleteOutputError, InvalidInputError
 from ..vehicle import VehicleParams
 from .evaluation import lap_trajectories
@@ -40,6 +40,7 @@ def save_run(
     from ..human import load_dataset
     from ..plots import plot_lap, save_figure
 
+    check_target(run_dir, overwrite, kind="dir")
     ds = load_dataset(data_dir)
     config = {
         "experiment": kind,
@@ -127,8 +128,9 @@ def check_run_data(cfg: dict, dataset, track, allow: bool = False) -> list[str]:
     if diffs and not allow:
         raise InvalidInputError(
             "; ".join(diffs)
-            + ". Evaluate it on the data and track it was trained for, or pass --other-data "
-            "(allow_other_data=True) to evaluate it there anyway (the report then says so)"
+            + ". Evaluate it on the data and track it was trained for (--data DIR, --track "
+            "FILE), or pass --other-data (check_run_data(..., allow=True)) to evaluate it "
+            "there anyway (the report then says so)"
         )
     return diffs
 

@@ -118,7 +118,7 @@ def run_benchmark(
 
     from ...road import paper_track
 
-    check_target(out, overwrite)
+    check_target(out, overwrite, kind="file")
     if quick:
         batches = tuple(b for b in batches if b <= 10) or (1,)
         horizons = tuple(h for h in horizons if h <= 20) or (10,)
