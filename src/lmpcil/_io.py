@@ -27,6 +27,7 @@ import json
 import math
 import os
 import shutil
+import sys
 import tempfile
 import time
 from collections.abc import Iterator
@@ -260,8 +261,9 @@ def write_manifest(directory, kind: str, extra: dict | None = None, stamp: bool 
     """Write ``manifest.json`` into ``directory``: every file's size and SHA-256, last; with
     ``stamp``, also the time it was written (without, the manifest of the same files is the
     same bytes: for outputs that must be reproducible byte for byte)."""
-    from . import __version__
-
+    # the package is imported whenever this module is (its __init__ runs first); read its
+    # version from there rather than importing upward
+    version = getattr(sys.modules.get(__package__ or "lmpcil"), "__version__", "unknown")
     directory = Path(directory)
     files = {
         p.relative_to(directory).as_posix(): {"bytes": p.stat().st_size, "sha256": _sha256(p)}
@@ -271,7 +273,7 @@ def write_manifest(directory, kind: str, extra: dict | None = None, stamp: bool 
         "format": MANIFEST_FORMAT,
         "version": MANIFEST_VERSION,
         "kind": kind,
-        "lmpcil": __version__,
+        "lmpcil": version,
         **({"created": time.strftime("%Y-%m-%dT%H:%M:%S%z")} if stamp else {}),
         **(extra or {}),
         "files": files,
