@@ -103,12 +103,12 @@ def test_interrupted_sweep_resumes_to_the_same_table(tmp_path):
     )
     try:
         deadline = time.time() + 240
-        while time.time() < deadline and not list((out / "runs").glob("*/row.json")):
+        while time.time() < deadline and not list((out / "runs").glob("[!.]*/row.json")):
             time.sleep(0.2)
     finally:
         proc.kill()
         proc.wait()
-    done = list((out / "runs").glob("*/row.json"))
+    done = list((out / "runs").glob("[!.]*/row.json"))
     assert 1 <= len(done) < 3, "the sweep should have been cut after its first point"
     first = json.loads(done[0].read_text())
     resumed = run_sweep(cfg, out, resume=True, progress=False)
@@ -201,3 +201,20 @@ def test_sweep_grids_over_conditions(tmp_path, monkeypatch):
     assert narrow["metrics"]["val_loss"] == nominal["metrics"]["val_loss"]
     saved = json.loads((tmp_path / "out" / "runs" / narrow["point"] / "config.json").read_text())
     assert saved["experiment"] == "d1-static"
+
+
+def test_resume_takes_only_complete_points(tmp_path):
+    """A point counts as done only when its run directory is complete (the manifest checks
+    and lists row.json); a bare row.json (an interrupted or hand-made point) runs again."""
+    from lmpcil import _io
+    from lmpcil.studies.sweep import _complete_row
+
+    runs = tmp_path / "runs"
+    (runs / "p0").mkdir(parents=True)
+    _io.write_json(runs / "p0" / "row.json", {"point": "p0"})
+    assert _complete_row(runs, {"name": "p0"}) is None
+    with _io.output_dir(runs / "p1", "train") as tmp:
+        _io.write_json(tmp / "row.json", {"point": "p1"})
+    assert _complete_row(runs, {"name": "p1"}) == {"point": "p1"}
+    _io.write_json(runs / "p1" / "row.json", {"point": "edited"})
+    assert _complete_row(runs, {"name": "p1"}) is None  # changed since it was written

@@ -27,11 +27,14 @@ def save_run(
     metrics: dict,
     track,
     overwrite: bool = False,
+    extra_json: dict | None = None,
 ) -> None:
     """Write the run directory ``run_dir``: config.json, checkpoint.pt, metrics.json, loss.png,
     lap.png and, last, manifest.json, all or nothing (:func:`lmpcil._io.output_dir`: built
     aside and renamed into place when complete). An existing ``run_dir`` is refused unless
-    ``overwrite`` (the old run is then replaced only at the end).
+    ``overwrite`` (the old run is then replaced only at the end). ``extra_json``: more JSON
+    files (name -> content) of the run, written inside it before the manifest (a sweep's
+    ``row.json``).
 
     ``config.json`` records what the policy was built for: the dataset's lane width and the
     track (name, length, kind), which :func:`check_run_data` compares with the data a run is
@@ -64,6 +67,8 @@ def save_run(
         write_json(tmp / "metrics.json", metrics)
         save_figure(loss, tmp / "loss.png")
         save_figure(lap_fig, tmp / "lap.png")
+        for name, content in (extra_json or {}).items():
+            write_json(tmp / name, content)
 
 
 def track_record(track) -> dict:

@@ -59,8 +59,6 @@ from __future__ import annotations
 import itertools
 import json
 import math
-import os
-import shutil
 import time
 import tomllib
 import traceback
@@ -68,8 +66,8 @@ import warnings
 from dataclasses import fields, replace
 from pathlib import Path
 
-from .._io import write_json, write_text
-from ..errors import InvalidInputError, LmpcilError
+from .._io import verify_manifest, write_json, write_text
+from ..errors import IncompleteOutputError, InvalidInputError, LmpcilError
 from .tables import header
 
 SPECIAL_KEYS = ("laps", "experiment", "data", "condition")
@@ -339,7 +337,6 @@ def run_point(config: dict, point: dict, runs_dir: str | Path) -> dict:
     }
     t0 = time.perf_counter()
     final = Path(runs_dir) / point["name"]
-    tmp = Path(runs_dir) / f".tmp-{point['name']}-{os.getpid()}"
     try:
         settings = replace(base, **config["settings"], **values)
         track = load_track(sweep["track"])
@@ -386,9 +383,8 @@ def run_point(config: dict, point: dict, runs_dir: str | Path) -> dict:
             )
         metrics = {**metrics, "val_loss": loss, "lr_used": res["lr"]}
         row.update(metrics=metrics, seconds=time.perf_counter() - t0)
-        shutil.rmtree(tmp, ignore_errors=True)
-        save_run(
-            tmp,
+        save_run(  # all or nothing, row.json inside its manifest; replaces a stale point
+            final,
             kind,
             str(ddir),
             train_laps,
@@ -397,12 +393,10 @@ def run_point(config: dict, point: dict, runs_dir: str | Path) -> dict:
             res,
             {"policy": metrics, "human": human},
             track,
+            overwrite=True,
+            extra_json={"row.json": row},
         )
-        write_json(tmp / "row.json", row)
-        shutil.rmtree(final, ignore_errors=True)
-        os.replace(tmp, final)
     except Exception as exc:  # noqa: BLE001 - a failing point is a result, not a crash
-        shutil.rmtree(tmp, ignore_errors=True)
         row.update(
             status=f"failed: {type(exc).__name__}: {exc}"[:500],
             seconds=time.perf_counter() - t0,
@@ -412,13 +406,14 @@ def run_point(config: dict, point: dict, runs_dir: str | Path) -> dict:
 
 
 def _complete_row(runs_dir: Path, point: dict) -> dict | None:
-    path = runs_dir / point["name"] / "row.json"
-    if path.is_file():
-        try:
-            return json.loads(path.read_text())
-        except json.JSONDecodeError:
-            return None
-    return None
+    """The row of a finished point (its run directory complete: the manifest checks and lists
+    ``row.json``), or None: the point runs again."""
+    path = runs_dir / point["name"]
+    try:
+        verify_manifest(path, kind="train", required=("row.json",))
+        return json.loads((path / "row.json").read_text(encoding="utf-8"))
+    except (IncompleteOutputError, json.JSONDecodeError, OSError):
+        return None
 
 
 def run_sweep(
@@ -531,8 +526,8 @@ def run_sweep(
         "wall_s": time.perf_counter() - t0,
         "config": config,
     }
+    _plot(config, ordered, out / "sweep.png")  # first: the likeliest to fail
     write_json(out / "results.json", result)
-    _plot(config, ordered, out / "sweep.png")
     write_text(out / "REPORT.md", report_markdown(config, result))
     return result
 
