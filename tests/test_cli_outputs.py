@@ -138,3 +138,30 @@ def test_a_sweep_whose_every_point_failed_exits_non_zero(tmp_path, capsys, monke
     rc = main(["sweep", "--config", str(cfg), "--out", str(tmp_path / "s"), "--no-progress"])
     err = capsys.readouterr().err
     assert rc == 1 and "every point of the sweep failed (2 of 2)" in err
+
+
+def test_evaluate_windows_below_one_is_refused(run, tmp_path, capsys):
+    rc = main(
+        ["evaluate", "--run", str(run), "--condition", "displaced", "--windows", "0", "--out",
+         str(tmp_path / "w.json")]
+    )  # fmt: skip
+    err = capsys.readouterr().err
+    assert rc == 2 and "windows (--windows) must be an integer >= 1" in err and "got 0" in err
+    assert not (tmp_path / "w.json").exists()
+
+
+@pytest.mark.parametrize("kind", ["d1-static", "bc"])
+@pytest.mark.parametrize("plant", ["nonlinear", "commonroad"])
+def test_a_closed_loop_of_no_windows_is_empty(kind, plant):
+    import torch
+
+    from lmpcil.studies.evaluation import closed_loop_eval
+    from lmpcil.studies.training import make_policy
+    from lmpcil.vehicle import VehicleParams
+    from lmpcil.vehicle.plant import make_plant
+
+    track = load_track()
+    policy = make_policy(kind, track, 4.5, VehicleParams())
+    x0 = torch.zeros(0, 6, dtype=torch.float64)
+    xs, ay, u = closed_loop_eval(policy, make_plant(plant, track), x0, 5, 4.5, return_inputs=True)
+    assert xs.shape == (0, 6, 6) and ay.shape == (0, 6) and u.shape == (0, 5)

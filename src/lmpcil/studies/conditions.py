@@ -293,6 +293,11 @@ def evaluate_condition(
     from .evaluation import _sample_windows, closed_loop_eval, human_metrics, window_metrics
     from .settings import select_laps
 
+    if isinstance(windows, bool) or not isinstance(windows, int) or windows < 1:
+        raise InvalidInputError(
+            f"windows (--windows) must be an integer >= 1 (random 10 s windows per "
+            f"condition), got {windows!r}"
+        )
     cond = get_condition(condition) if isinstance(condition, str) else condition
     road, data = condition_data(cond, dataset.name, track, dataset)
     width = cond.lane_width(dataset.lane_width)

@@ -88,6 +88,9 @@ def closed_loop_eval(
     """
     if events is not None:
         events.update(infeasible={}, left_road={})
+    if x0.shape[0] == 0:  # no window: empty results of the documented shapes
+        empty = (x0.new_zeros(0, steps + 1, x0.shape[-1]), x0.new_zeros(0, steps + 1))
+        return (*empty, x0.new_zeros(0, steps)) if return_inputs else empty
     if initial_guess is not None:
         policy.reset(WarmStart.from_inputs(initial_guess))
     elif hasattr(policy, "reset"):
@@ -121,7 +124,7 @@ def closed_loop_eval(
                         events["infeasible"][int(exc.batch_index)] = step
                     if hasattr(policy, "reset"):
                         policy.reset()
-            us.append(torch.where(alive, u.reshape(x.shape[0], -1)[:, 0], 0.0))
+            us.append(torch.where(alive, u.flatten(1)[:, 0] if u.dim() > 1 else u, 0.0))
             nxt = plant.step(xp, u)
             xp = torch.where(alive.unsqueeze(-1), nxt, xp)
             x_new = plant.observe(xp)
