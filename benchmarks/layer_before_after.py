@@ -23,6 +23,7 @@ from pathlib import Path
 import torch
 
 import lmpcil
+from lmpcil._io import write_text
 from lmpcil.road import paper_track
 from lmpcil.studies.bench.extras import closed_loop_step_times, training_step_times
 from lmpcil.studies.bench.problem import _make_mpc, make_problem
@@ -70,7 +71,7 @@ def main() -> None:
     print(json.dumps(row))
     path = Path(args.out)
     rows = json.loads(path.read_text()) if path.exists() else []
-    path.write_text(json.dumps([*rows, row], indent=1) + "\n")
+    write_text(path, json.dumps([*rows, row], indent=1) + "\n")
 
 
 if __name__ == "__main__":

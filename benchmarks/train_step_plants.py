@@ -21,6 +21,7 @@ from pathlib import Path
 
 import torch
 
+from lmpcil._io import write_text
 from lmpcil.human.demos import load_dataset
 from lmpcil.learning import TrainConfig, Trainer
 from lmpcil.road.layouts import load_track
@@ -85,7 +86,7 @@ def main() -> None:
         "horizon_steps": 100,
         "rows": rows,
     }
-    Path(args.out).write_text(json.dumps(result, indent=2) + "\n")
+    write_text(Path(args.out), json.dumps(result, indent=2) + "\n")
     print(f"wrote {args.out}")
 
 

@@ -41,6 +41,8 @@ import tempfile
 import warnings
 from pathlib import Path
 
+from lmpcil._io import write_text
+
 SECTIONS = ("lap", "closed_loop", "gradients", "nlp", "reproduce", "bench")
 DROP_KEYS = {"wall_s", "ms_per_step", "seconds_per_step", "forward_ms", "backward_ms", "data"}
 DROP_KEYS |= {"repeats", "machine", "torch_threads", "seconds"}
@@ -229,7 +231,7 @@ def main(argv=None) -> int:
                 continue
             print(f"{name} ...", flush=True)
             result[name] = _clean(globals()[f"section_{name}"](Path(tmp)))
-    Path(args.out).write_text(json.dumps(result, indent=1, sort_keys=True))
+    write_text(Path(args.out), json.dumps(result, indent=1, sort_keys=True))
     print(f"wrote {args.out}")
     if args.compare:
         return 0 if compare(json.loads(Path(args.compare).read_text()), result) else 1

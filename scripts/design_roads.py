@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import least_squares
 
+from lmpcil._io import write_text
 from lmpcil.road import Track, build_curve_track
 from lmpcil.road.geometry import Segment  # the hairpin road's closing straight
 
@@ -131,7 +132,7 @@ def main() -> None:
             spec = {**{k: v for k, v in spec.items() if k != "segments"}, "description": text}
             spec["segments"] = track.to_dict()["segments"]
             ROADS.mkdir(parents=True, exist_ok=True)
-            (ROADS / f"{track.name}.json").write_text(json.dumps(spec, indent=2) + "\n")
+            write_text((ROADS / f"{track.name}.json"), json.dumps(spec, indent=2) + "\n")
             print("  wrote", ROADS / f"{track.name}.json")
         if args.plot is not None:
             from lmpcil.road import plot_track

@@ -8,7 +8,8 @@ a reader accepts it), never something in between; after SIGINT nothing is left b
 ``.NAME.*.tmp`` file may remain, which no reader takes for an output.
 
 The moments are drawn from a seeded generator over the length of a complete run of the same
-command (measured first), so they fall in the imports, the computation and the writing alike.
+command (measured first): half anywhere in it (the imports, the computation, the writing),
+half in its last quarter, where the files are written.
 ``LMPCIL_FAULT_TRIALS`` sets the interrupts per command (default 4: two of each signal);
 ``LMPCIL_FAULT_REPORT=FILE`` appends the outcomes as JSON lines.
 """
@@ -128,7 +129,9 @@ def test_interrupted_commands_leave_complete_output_or_none(name, tmp_path, trai
     outcomes = []
     for k in range(TRIALS):
         sig = signal.SIGINT if k % 2 == 0 else signal.SIGKILL
-        at = float(rng.uniform(0.15, 1.0)) * full_s
+        # half the moments anywhere in the run, half in its last quarter (the writing)
+        lo, hi = (0.15, 1.0) if k % 4 < 2 else (0.75, 1.05)
+        at = float(rng.uniform(lo, hi)) * full_s
         parent = tmp_path / f"t{k}"
         parent.mkdir()
         out = parent / ("e.json" if name == "evaluate" else "out")

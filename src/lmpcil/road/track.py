@@ -783,7 +783,8 @@ class Track:
         return track_to_dict(self.name, (self.x0, self.y0, self.psi0), self.closed, self._segments)
 
     def save(self, path: str | Path) -> Path:
-        """Write the track as JSON (floats with full precision).
+        """Write the track as JSON (floats with full precision), atomically
+        (:func:`lmpcil._io.write_text`).
 
         Parameters
         ----------
@@ -798,8 +799,9 @@ class Track:
         p = Path(path)
         if p.suffix.lower() != ".json":
             raise InvalidInputError(f"track files must have a .json extension, got {str(p)!r}")
-        p.write_text(json.dumps(self.to_dict(), indent=2) + "\n", encoding="utf-8")
-        return p
+        from .._io import write_text
+
+        return write_text(p, json.dumps(self.to_dict(), indent=2) + "\n")
 
     @classmethod
     def load(cls, path: str | Path) -> Track:
