@@ -9,7 +9,8 @@ The layers, lowest first (a module may import its own layer and those below it):
 3. ``lmpcil.problems`` -- problems declared with the layer (the paper's among them)
 4. ``lmpcil.human`` -- the human driver model and its demonstrations
 5. ``lmpcil.learning`` -- policies, rollouts, MPC-BCO, baselines, closed-loop simulation
-6. ``lmpcil.studies`` -- what the command line runs (experiments, reproduction, comparisons)
+6. ``lmpcil.studies`` -- what the command line runs (experiments, reproduction, comparisons);
+   ``lmpcil.envs`` -- the task as a Gymnasium environment
 7. ``lmpcil.cli``, then ``lmpcil`` itself (the public names, imported lazily)
 
 Within layer 2, ``road`` and ``vehicle`` do not import each other.
@@ -36,6 +37,7 @@ LAYERS = {
     "human": 4,
     "learning": 5,
     "studies": 6,
+    "envs": 6,
     "cli": 7,
     "": 8,
 }
