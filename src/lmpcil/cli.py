@@ -65,6 +65,25 @@ def _cmd_demos_generate(args) -> int:
     return 0
 
 
+def _cmd_demos_export(args) -> int:
+    from .human import SHIPPED_DEMOS
+    from .human.minari_io import export_minari
+
+    paths = export_minari(
+        Path(args.data) if args.data else SHIPPED_DEMOS,
+        Path(args.out),
+        datasets=tuple(args.datasets),
+        overwrite=args.overwrite,
+    )
+    for p in paths:
+        print(f"wrote Minari dataset {p}")
+    print(
+        f"read them with lmpcil.human.load_minari(DIR), or minari.load_dataset with "
+        f"MINARI_DATASETS_PATH={args.out}"
+    )
+    return 0
+
+
 _POLICY_KEY = {
     "d1-static": "mpc_bco",
     "d1-indirect": "mpc_bco",
@@ -495,6 +514,15 @@ def build_parser() -> argparse.ArgumentParser:
         help="replace an existing --out (only once the new output is complete)",
     )
     g.set_defaults(func=_cmd_demos_generate)
+    x = demo_sub.add_parser(
+        "export", help="export demonstrations to another format (Minari; the 'minari' extra)"
+    )
+    x.add_argument("--format", required=True, choices=["minari"])
+    x.add_argument("--data", default=None, help="root with D1/ D2/, or one dataset directory")
+    x.add_argument("--datasets", nargs="+", default=["D1", "D2"], choices=["D1", "D2"])
+    x.add_argument("--out", required=True, help="Minari datasets root to write")
+    x.add_argument("--overwrite", action="store_true", help="replace an existing --out")
+    x.set_defaults(func=_cmd_demos_export)
     return parser
 
 

@@ -24,6 +24,7 @@ from .demos import (
 from .drive import LapRecord, TorchPlantAdapter, drive
 from .driver import DriverParams, HumanDriver, StyleD1, StyleD2, style_for
 from .generate import generate_demos
+from .minari_io import export_minari, load_minari
 from .windows import WindowDataset, split_laps
 
 __all__ = [
@@ -42,9 +43,11 @@ __all__ = [
     "dataset_dir",
     "dataset_summary",
     "drive",
+    "export_minari",
     "generate_demos",
     "load_dataset",
     "load_lap",
+    "load_minari",
     "plot_dataset",
     "split_laps",
     "style_for",
