@@ -173,45 +173,17 @@ def generate_demos(
     root.mkdir(parents=True, exist_ok=True)
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # the loop is tiny scalar ops: extra threads only slow them down
-    try:
-        return _generate(
-            root,
-            int(seed),
-            datasets,
-            int(laps),
-            plant,
-            progress,
-            max_steps,
-            track,
-            plots,
-            dp,
-            overwrite,
-        )
-    finally:
-        torch.set_num_threads(threads)
-
-
-def _generate(
-    root: Path,
-    seed: int,
-    datasets: Sequence[str],
-    laps: int,
-    plant: str,
-    progress: bool,
-    max_steps: int | None,
-    track: Track,
-    plots: bool,
-    dp: DriverParams,
-    overwrite: bool,
-) -> list[Path]:
     written: list[Path] = []
     figures: dict[Path, Any] = {}
-    with contextlib.ExitStack() as stack:  # every dataset built first, then all moved in
-        for name in datasets:
-            _generate_one(
-                stack, root, name, seed, laps, plant, progress, max_steps, track, plots, dp,
-                overwrite, written, figures,
-            )  # fmt: skip
+    try:
+        with contextlib.ExitStack() as stack:  # every dataset built first, then all moved in
+            for name in datasets:
+                _generate_one(
+                    stack, root, name, int(seed), int(laps), plant, progress, max_steps,
+                    track, plots, dp, overwrite, written, figures,
+                )  # fmt: skip
+    finally:
+        torch.set_num_threads(threads)
     for png, fig in figures.items():
         with atomic_file(png, "wb") as fh:
             fig.savefig(fh, format="png", dpi=110, metadata={"Software": None})

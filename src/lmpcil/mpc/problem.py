@@ -645,16 +645,18 @@ def stage_indices(stages: Stages, count: int, owner: str) -> list[int]:
 
 
 # ------------------------------------------------------------------------------ the problem
-def check_horizon(horizon) -> int:
-    """``horizon`` as an int, checked: an integer >= 1 (a bool, or a float such as 2.5 or 2.0,
-    is refused with a message naming it: a horizon counts steps of ``dt``)."""
+def check_horizon(horizon, minimum: int = 1) -> int:
+    """``horizon`` as an int, checked: an integer >= ``minimum`` (a bool, or a float such as
+    2.5 or 2.0, is refused with a message naming it: a horizon counts steps of ``dt``)."""
     if isinstance(horizon, bool) or not isinstance(horizon, numbers.Integral):
         raise InvalidInputError(
-            f"horizon must be an integer >= 1 (steps of dt), got {horizon!r} "
+            f"horizon must be an integer >= {minimum} (steps of dt), got {horizon!r} "
             f"({type(horizon).__name__})"
         )
-    if horizon < 1:
-        raise InvalidInputError(f"horizon must be an integer >= 1 (steps of dt), got {horizon!r}")
+    if horizon < minimum:
+        raise InvalidInputError(
+            f"horizon must be an integer >= {minimum} (steps of dt), got {horizon!r}"
+        )
     return int(horizon)
 
 

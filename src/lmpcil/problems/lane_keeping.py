@@ -37,7 +37,7 @@ import math
 import numbers
 import warnings
 from collections.abc import Mapping
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 
 import torch
 
@@ -48,6 +48,7 @@ from ..mpc.layer import LayerConfig, LinearizedMPC, MPCResult
 from ..mpc.nlp import NLPMPC
 from ..mpc.problem import LSQ, Box, Dynamics, MPCProblem, Parameter, Soft
 from ..mpc.problem import Parametrization as _Parametrization
+from ..mpc.problem import check_horizon as _check_horizon
 from ..vehicle import FrenetBicycle, VehicleParams
 from ..vehicle.model import frenet_bicycle_ode
 from .feasibility import CAR_WIDTH, check_lane_width, check_track_feasible
@@ -196,16 +197,9 @@ class LaneKeepingConfig:
 
 
 def check_horizon(horizon) -> int:
-    """``horizon`` as an int, checked: an integer >= 2 (a bool, a float such as 2.5 or 2.0, or
-    1 is refused: the lane-keeping cost needs stages 1..N-1 and N)."""
-    if isinstance(horizon, bool) or not isinstance(horizon, numbers.Integral):
-        raise InvalidInputError(
-            f"horizon must be an integer >= 2 (steps of dt), got {horizon!r} "
-            f"({type(horizon).__name__})"
-        )
-    if horizon < 2:
-        raise InvalidInputError(f"horizon must be an integer >= 2 (steps of dt), got {horizon!r}")
-    return int(horizon)
+    """``horizon`` as an int, checked: an integer >= 2 (the lane-keeping cost needs stages
+    1..N-1 and N; :func:`lmpcil.mpc.problem.check_horizon` with ``minimum=2``)."""
+    return _check_horizon(horizon, minimum=2)
 
 
 _LAYER_FIELDS = tuple(f.name for f in fields(LayerConfig))
@@ -491,16 +485,7 @@ def condense(
     from ..mpc.condense import CompiledProblem
     from ..mpc.condense import condense as _condense
 
-    problem = lane_keeping_problem(
-        model.track,
-        vehicle,
-        cfg.lane_width,
-        cfg.horizon,
-        model.dt,
-        cfg.soft_constraint(),
-        hold_whole_car=cfg.hold_whole_car,
-        car_width=cfg.car_width,
-    )
+    problem = replace(cfg, dt=model.dt).problem(model.track, vehicle)
     return _condense(CompiledProblem(problem), x0, xbar, ubar, p)
 
 
