@@ -24,7 +24,17 @@ def _cmd_lap(args) -> int:
         progress=not args.no_progress,
         overwrite=args.overwrite,
         hold_whole_car=args.hold_whole_car,
+        lanelets=args.lanelets,
+        route=args.route,
     )
+    if "road_fit" in res:
+        fit = res["road_fit"]
+        print(
+            f"road {res['track']!r}: {res['track_length_m']:.1f} m "
+            f"({'closed' if fit['closed'] else 'open'}), fitted to {fit['vertices']} vertices "
+            f"within {fit['max_position_error_m']:.3g} m; lane "
+            f"{fit['lane_width_m'][0]:.2f}-{fit['lane_width_m'][1]:.2f} m"
+        )
     print(f"lane rows hold the {res['lane_rows_hold']}")
     for name, m in res["controllers"].items():
         print(
@@ -311,8 +321,36 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("lap", help="closed-loop lap of the baseline controller and the QP-MPC")
     p.add_argument("--out", default="out/lap", help="output directory (lap.png, metrics.json)")
-    p.add_argument("--track", default=None, help="track JSON file (default: shipped track)")
-    p.add_argument("--lane-width", type=float, default=DEFAULT_LANE_WIDTH, help="lane width [m]")
+    p.add_argument(
+        "--track",
+        default=None,
+        help="track JSON file, or a CommonRoad scenario (.xml/.pb, extra 'commonroad') with "
+        "--lanelets or --route (default: the shipped lap)",
+    )
+    p.add_argument(
+        "--lanelets",
+        type=int,
+        nargs="+",
+        default=None,
+        metavar="ID",
+        help="a CommonRoad scenario's lanelets to drive, in driving order",
+    )
+    p.add_argument(
+        "--route",
+        type=int,
+        nargs=2,
+        default=None,
+        metavar=("START", "GOAL"),
+        help="a CommonRoad scenario's lanelets from START to GOAL along successors "
+        "(START = GOAL: a loop)",
+    )
+    p.add_argument(
+        "--lane-width",
+        type=float,
+        default=None,
+        help=f"lane width [m] (default: the road's own width, per station, when it has one, "
+        f"as a CommonRoad road has; else {DEFAULT_LANE_WIDTH} m)",
+    )
     p.add_argument(
         "--controllers", nargs="+", default=["baseline", "mpc"], choices=["baseline", "mpc"]
     )

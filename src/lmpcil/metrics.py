@@ -127,6 +127,18 @@ def _scalar_or_like(x: Any, like: FloatArray, name: str, like_name: str) -> floa
     return arr
 
 
+def _width_like(lane_width: Any, like: FloatArray) -> float | FloatArray:
+    """The lane width: a float > 0, or (a road whose width varies) one width > 0 per sample of
+    ``like`` [m]."""
+    w = _scalar_or_like(lane_width, like, "lane_width", "d")
+    if np.ndim(w) == 0:
+        if w <= 0.0:
+            raise InvalidInputError(f"lane_width must be > 0, got {w}")
+    elif not (np.asarray(w) > 0.0).all():
+        raise InvalidInputError(f"lane_width must be > 0 at every sample, got {np.min(w)}")
+    return w
+
+
 def _out(x: np.ndarray, *, integer: bool = False) -> Any:
     """Return a Python scalar for 0-d results, else the (per-trajectory) array."""
     if np.ndim(x) == 0:
@@ -275,14 +287,15 @@ def safety(d: Any, lane_width: float, tol: float = 0.0) -> SafetyMetrics:
     """Count lane-boundary violations of a lateral-offset trajectory.
 
     * ``violations      = #{t : |d_t| > w/2 + tol}`` (a sample exactly on the edge is inside)
-    * ``max_excursion_m = max(0, max_t |d_t| - w/2)`` [m]
+    * ``max_excursion_m = max(0, max_t (|d_t| - w_t/2))`` [m] (``w_t = w`` for a constant lane)
 
     Parameters
     ----------
     d : array_like or torch.Tensor, shape (T,) or (n_traj, T)
         Lateral offset from the centerline [m].
-    lane_width : float
-        Lane width ``w`` [m], must be > 0.
+    lane_width : float or array_like
+        Lane width ``w`` [m], must be > 0: a number, or one width per sample (the shape of
+        ``d``) on a road whose width varies.
     tol : float, optional
         Tolerance [m] added to the half width before counting a violation, must be >= 0.
 
@@ -297,11 +310,11 @@ def safety(d: Any, lane_width: float, tol: float = 0.0) -> SafetyMetrics:
         On invalid ``d``, ``lane_width <= 0``, or negative/non-finite ``tol``.
     """
     d_arr = _signal(d, "d")
-    half = 0.5 * _scalar(lane_width, "lane_width", positive=True)
+    half = 0.5 * _width_like(lane_width, d_arr)
     tol_v = _scalar(tol, "tol", nonnegative=True)
     abs_d = np.abs(d_arr)
     violations = np.sum(abs_d > half + tol_v, axis=-1)
-    excursion = np.maximum(0.0, np.max(abs_d, axis=-1) - half)
+    excursion = np.maximum(0.0, np.max(abs_d - half, axis=-1))
     return SafetyMetrics(violations=_out(violations, integer=True), max_excursion_m=_out(excursion))
 
 
@@ -461,8 +474,9 @@ def time_to_lane_crossing(
         Heading error relative to the road [rad], counter-clockwise positive.
     vx : float or array_like
         Longitudinal speed [m/s]: a scalar or an array with the shape of ``d``.
-    lane_width : float
-        Lane width ``w`` [m], must be > 0.
+    lane_width : float or array_like
+        Lane width ``w`` [m], must be > 0: a number, or one width per sample (the shape of
+        ``d``) on a road whose width varies.
     vy : array_like or torch.Tensor, optional
         Body-frame lateral velocity [m/s], same shape as ``d``; treated as 0 if omitted.
 
@@ -480,7 +494,7 @@ def time_to_lane_crossing(
     th_arr = _signal(th, "th")
     _same_shape(d_arr, th_arr, "d", "th")
     vx_v = _scalar_or_like(vx, d_arr, "vx", "d")
-    half = 0.5 * _scalar(lane_width, "lane_width", positive=True)
+    half = 0.5 * _width_like(lane_width, d_arr)
     d_dot = vx_v * np.sin(th_arr)
     if vy is not None:
         vy_arr = _signal(vy, "vy")
@@ -490,8 +504,9 @@ def time_to_lane_crossing(
     tlc = np.full(d_arr.shape, np.inf, dtype=np.float64)
     left = d_dot > 0.0
     right = d_dot < 0.0
-    tlc[left] = (half - d_arr[left]) / d_dot[left]
-    tlc[right] = (half + d_arr[right]) / (-d_dot[right])
+    half = np.broadcast_to(half, d_arr.shape)
+    tlc[left] = (half[left] - d_arr[left]) / d_dot[left]
+    tlc[right] = (half[right] + d_arr[right]) / (-d_dot[right])
     return np.maximum(tlc, 0.0)
 
 
@@ -557,8 +572,9 @@ def trajectory_metrics(
         Lateral offset [m], positive left.
     d_ref : array_like or torch.Tensor, shape (T,), optional
         Reference (demonstrated) lateral offset [m].
-    lane_width : float
-        Lane width ``w`` [m], must be > 0.
+    lane_width : float or array_like
+        Lane width ``w`` [m], must be > 0: a number, or one width per sample (the shape of
+        ``d``) on a road whose width varies.
     dt : float, optional
         Sample time [s], must be > 0 (default 0.1 s).
     vx : float or array_like, optional
@@ -588,7 +604,7 @@ def trajectory_metrics(
         ``vy`` (it could not be used).
     """
     d_arr = _signal(d, "d", batch=False)
-    lane_w = _scalar(lane_width, "lane_width", positive=True)
+    lane_w = _width_like(lane_width, d_arr)
     dt_v = _scalar(dt, "dt", positive=True)
 
     def _opt(x: Any, name: str) -> FloatArray | None:

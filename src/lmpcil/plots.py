@@ -16,11 +16,12 @@ def _figure(nrows: int, height: float = 2.6, width: float = 9.0):
     return fig, axes
 
 
-def plot_lap(runs: Mapping[str, Any], track, lane_width: float, title: str = ""):
+def plot_lap(runs: Mapping[str, Any], track, lane_width: float | str, title: str = ""):
     """Lateral offset, heading error, steering and lateral acceleration over ``s``.
 
     ``runs`` maps a label to a :class:`lmpcil.learning.Trajectory`; the lane edges and the
-    track curvature are drawn for reference.
+    track curvature are drawn for reference. ``lane_width="track"``: the edges of the road's
+    own width, station by station.
     """
     import torch
 
@@ -32,8 +33,14 @@ def plot_lap(runs: Mapping[str, Any], track, lane_width: float, title: str = "")
         axes[2].plot(s, np.degrees(run.x[:, 5]), lw=1.0, label=label)
         axes[3].plot(s, run.a_y, lw=1.0, label=label)
     s_grid = np.linspace(0.0, track.length, 2000)
-    for edge in (-lane_width / 2, lane_width / 2):
-        axes[0].axhline(edge, color="k", lw=1.5)
+    if isinstance(lane_width, str):
+        half = 0.5 * track.lane_width(torch.as_tensor(s_grid)).numpy()
+        for sign in (-1.0, 1.0):
+            axes[0].plot(s_grid, sign * half, color="k", lw=1.5)
+        lane_width = float(2.0 * half.max())
+    else:
+        for edge in (-lane_width / 2, lane_width / 2):
+            axes[0].axhline(edge, color="k", lw=1.5)
     axes[0].axhline(0.0, color="0.6", lw=0.8, ls="--")
     ax_k = axes[0].twinx()
     kappa = track.curvature(torch.as_tensor(s_grid)).numpy()

@@ -12,7 +12,15 @@ Problem solved at every call, per batch element (state and input as in
 
 ``h`` is half the lane width ``w/2`` (the rows hold the car's centre of gravity), or
 ``(w - car_width)/2`` with ``LaneKeepingConfig(hold_whole_car=True)`` (the whole car inside the
-lane, its heading neglected). ``F`` is the RK4 step of :class:`~lmpcil.vehicle.FrenetBicycle`
+lane, its heading neglected).
+
+A road with its own lane width (a CommonRoad road, :meth:`lmpcil.road.Track.from_commonroad`)
+is followed with ``LaneKeepingConfig(lane_width="track")``: where the width changes along the
+road, the lane row of stage ``k`` is the nonlinear row ``-1 <= d_k / (h(s_k) - margin) <= 1``
+(``h(s) = w(s)/2``, or ``(w(s) - car_width)/2``), linearized along the previous solution like
+the model, so each predicted state meets the width at its own predicted station. (Its slack,
+with soft rows, is then a fraction of the usable half-width rather than metres.) A road whose
+width is constant gets the box rows of that width. ``F`` is the RK4 step of :class:`~lmpcil.vehicle.FrenetBicycle`
 (analytic Jacobians). D1 learns ``W_d, dbar, W_th, W_dd`` (``W_N = 0``); D2 learns ``dbar_N``
 from an MLP of the look-ahead curvature. :func:`lane_keeping_problem` is the declaration (it
 uses nothing but :mod:`lmpcil.mpc`); :class:`QPMPC` is :class:`~lmpcil.mpc.LinearizedMPC` on
@@ -46,7 +54,7 @@ from ..errors import InvalidInputError, UnknownOptionError
 from ..mpc.condense import CondensedQP
 from ..mpc.layer import LayerConfig, LinearizedMPC, MPCResult
 from ..mpc.nlp import NLPMPC
-from ..mpc.problem import LSQ, Box, Dynamics, MPCProblem, Parameter, Soft
+from ..mpc.problem import LSQ, Box, Dynamics, MPCProblem, Nonlinear, Parameter, Soft
 from ..mpc.problem import Parametrization as _Parametrization
 from ..mpc.problem import check_horizon as _check_horizon
 from ..vehicle import FrenetBicycle, VehicleParams
@@ -116,10 +124,13 @@ class LaneKeepingConfig:
 
     Attributes
     ----------
-    lane_width : float
+    lane_width : float or "track"
         Lane width ``w`` [m] (constraint ``|d| <= w/2 - margin``; default D1's,
         :data:`lmpcil.paper.DEFAULT_LANE_WIDTH`). At least ``car_width`` (a lane narrower than
-        the car is refused); wider than it with ``hold_whole_car``.
+        the car is refused); wider than it with ``hold_whole_car``. ``"track"``: the road's own
+        width ``w(s)`` (:meth:`lmpcil.road.Track.lane_width`), followed station by station
+        (checked when the problem is built for a road; its narrowest point must pass the same
+        checks).
     horizon : int
         ``N``, number of steps of ``dt``: an integer >= 2 (not a bool, not a float).
     dt : float
@@ -145,7 +156,7 @@ class LaneKeepingConfig:
     >>> cfg = LaneKeepingConfig(lane_width=4.5, layer=LayerConfig(solver="osqp", sqp_iters=3))
     """
 
-    lane_width: float = paper.DEFAULT_LANE_WIDTH
+    lane_width: float | str = paper.DEFAULT_LANE_WIDTH
     horizon: int = paper.HORIZON
     dt: float = paper.DT
     soft: bool = False
@@ -161,16 +172,41 @@ class LaneKeepingConfig:
                 f"layer must be a lmpcil.mpc.LayerConfig, got {type(self.layer).__name__}"
             )
         object.__setattr__(self, "horizon", check_horizon(self.horizon))
-        check_lane_width(self.lane_width, self.car_width, self.hold_whole_car)
+        if isinstance(self.lane_width, str):
+            if self.lane_width != TRACK_WIDTH:
+                raise InvalidInputError(
+                    f"lane_width must be a number [m] or {TRACK_WIDTH!r} (the road's own "
+                    f"width), got {self.lane_width!r}"
+                )
+            check_lane_width(1.0 + self.car_width, self.car_width, False, name="car_width")
+        else:
+            check_lane_width(self.lane_width, self.car_width, self.hold_whole_car)
         if isinstance(self.dt, bool) or not (
             isinstance(self.dt, numbers.Real) and math.isfinite(self.dt) and self.dt > 0
         ):
             raise InvalidInputError(f"dt must be finite and > 0, got {self.dt!r}")
 
     @property
+    def follows_track(self) -> bool:
+        """Whether the lane is the road's own width (``lane_width="track"``)."""
+        return isinstance(self.lane_width, str)
+
+    @property
     def lane_half_width(self) -> float:
         """The half-width the lane rows allow before ``lane_margin`` [m]: ``w/2``, or
-        ``(w - car_width)/2`` with ``hold_whole_car``."""
+        ``(w - car_width)/2`` with ``hold_whole_car``.
+
+        Raises
+        ------
+        InvalidInputError
+            With ``lane_width="track"`` (the half-width is then the road's, per station:
+            :func:`lane_half_width_of`).
+        """
+        if self.follows_track:
+            raise InvalidInputError(
+                "lane_width='track': the half-width is the road's, per station; use "
+                "lmpcil.problems.lane_keeping.lane_half_width_of(track, config)"
+            )
         return check_lane_width(self.lane_width, self.car_width, self.hold_whole_car)
 
     @property
@@ -234,8 +270,75 @@ def MPCConfig(**options) -> LaneKeepingConfig:  # noqa: N802 - the deprecated cl
     )
 
 
+#: ``LaneKeepingConfig(lane_width=TRACK_WIDTH)``: the lane is the road's own width.
+TRACK_WIDTH = "track"
+
+
 def _half_width(half: float):
     return (lambda p: -(half - p["lane_margin"])), (lambda p: half - p["lane_margin"])
+
+
+def _track_width_range(track) -> tuple[float, float]:
+    """``(narrowest, widest)`` lane of a road with its own width; a clear error otherwise."""
+    rng = getattr(track, "lane_width_range", None)
+    if rng is None:
+        name = getattr(track, "name", "the road")
+        raise InvalidInputError(
+            f"lane_width='track' needs a road with its own lane width, and {name!r} has none "
+            "(a CommonRoad road has one: Track.from_commonroad; or Track(..., lane_width=...)); "
+            "give the lane width as a number instead"
+        )
+    return rng
+
+
+def lane_half_width_of(track, config: LaneKeepingConfig, s=None):
+    """The half-width the lane rows allow before ``lane_margin`` [m], at stations ``s``.
+
+    With a numeric ``config.lane_width`` it is :attr:`LaneKeepingConfig.lane_half_width` (a
+    float, ``s`` ignored); with ``"track"`` it is ``w(s)/2`` (or ``(w(s) - car_width)/2``) of
+    the road's own width, a float64 tensor shaped like ``s``.
+    """
+    if not config.follows_track:
+        return config.lane_half_width
+    _track_width_range(track)
+    w = track.lane_width(s)
+    return 0.5 * (w - config.car_width) if config.hold_whole_car else 0.5 * w
+
+
+def _track_lane_row(track, car: float, soft) -> Nonlinear:
+    """The lane row that follows a road's varying width: ``-1 <= d / (h(s) - margin) <= 1``.
+
+    ``h(s) = w(s)/2 - car/2`` (``car`` 0 for the centre of gravity); the analytic Jacobians
+    give ``d/ds`` from the width's slope, so the linearized row moves with the predicted
+    station."""
+    table = track.lane_width_table
+    i_s, i_d = STATES.index("s"), STATES.index("d")
+
+    def h(x, u, p, mx):
+        parts = mx.unstack(x)
+        w = mx.piecewise_linear(table, parts[i_s])
+        return mx.stack([parts[i_d] / (0.5 * (w - car) - p["lane_margin"])])
+
+    def jacobians(x, u, p):
+        w, dw = table.torch(x[..., i_s])
+        den = 0.5 * (w - car) - p["lane_margin"]
+        d = x[..., i_d]
+        hx = x.new_zeros(*x.shape[:-1], 1, x.shape[-1])
+        hx[..., 0, i_d] = 1.0 / den
+        hx[..., 0, i_s] = -d * 0.5 * dw / den**2
+        return (d / den).unsqueeze(-1), hx, u.new_zeros(*u.shape[:-1], 1, u.shape[-1])
+
+    return Nonlinear(
+        "lane",
+        h=h,
+        rows=1,
+        lower=-1.0,
+        upper=1.0,
+        stages=slice(1, None),
+        soft=soft,
+        jacobians=jacobians,
+        uses_inputs=False,
+    )
 
 
 def lane_keeping_dynamics(
@@ -276,7 +379,7 @@ def lane_keeping_dynamics(
 def lane_keeping_problem(
     track,
     vehicle: VehicleParams | None = None,
-    lane_width: float = paper.DEFAULT_LANE_WIDTH,
+    lane_width: float | str = paper.DEFAULT_LANE_WIDTH,
     horizon: int = paper.HORIZON,
     dt: float = paper.DT,
     soft: bool | Soft = False,
@@ -290,22 +393,47 @@ def lane_keeping_problem(
     ``learnable`` sets the declared kind of the named parameters (the others are fixed at
     :data:`PARAM_DEFAULTS`); a :class:`Parametrization` can change it per layer. The lane rows
     are ``|d| <= w/2 - lane_margin``, or ``|d| <= (w - car_width)/2 - lane_margin`` with
-    ``hold_whole_car``.
+    ``hold_whole_car``. ``lane_width="track"``: the road's own width (module docstring), its
+    narrowest point checked against the car and its widest against the road's curvature.
 
     Raises
     ------
     InvalidInputError
         A horizon that is not an integer >= 2; a lane narrower than the car (not wider with
-        ``hold_whole_car``); a road the car cannot follow at its speed
+        ``hold_whole_car``); ``lane_width="track"`` on a road without a width of its own; a
+        road the car cannot follow at its speed
         (:func:`~lmpcil.problems.feasibility.check_track_feasible`, run when ``track`` has
         ``kappa_max``, as a :class:`~lmpcil.road.Track` has).
     """
     vehicle = vehicle or VehicleParams()
     horizon = check_horizon(horizon)
-    half = check_lane_width(lane_width, car_width, hold_whole_car)
+    lane_row = None
+    if isinstance(lane_width, str):
+        if lane_width != TRACK_WIDTH:
+            raise InvalidInputError(
+                f"lane_width must be a number [m] or {TRACK_WIDTH!r}, got {lane_width!r}"
+            )
+        w_min, w_max = _track_width_range(track)
+        half = check_lane_width(
+            w_min, car_width, hold_whole_car, name=f"the narrowest lane of {track.name!r}"
+        )
+        if getattr(track, "lane_width_varies", False):
+            lane_row = _track_lane_row(track, car_width if hold_whole_car else 0.0, soft)
+        lane_width = w_max
+    else:
+        half = check_lane_width(lane_width, car_width, hold_whole_car)
     if getattr(track, "kappa_max", None) is not None:
         check_track_feasible(track, vehicle, lane_width)
     lane_lo, lane_hi = _half_width(half)
+    if lane_row is None:
+        lane_row = Box(
+            "lane",
+            states=("d",),
+            lower=lane_lo,
+            upper=lane_hi,
+            stages=slice(1, None),
+            soft=soft,
+        )
     params = paper_parameters(learnable)
     return MPCProblem(
         name="lane_keeping",
@@ -320,14 +448,7 @@ def lane_keeping_problem(
             LSQ("steer_rate", inputs=("delta_dot",), weight="W_dd"),
         ),
         constraints=(
-            Box(
-                "lane",
-                states=("d",),
-                lower=lane_lo,
-                upper=lane_hi,
-                stages=slice(1, None),
-                soft=soft,
-            ),
+            lane_row,
             Box(
                 "steer",
                 states=("delta",),
@@ -495,6 +616,7 @@ __all__ = [
     "PARAM_DEFAULTS",
     "PARAM_NAMES",
     "STATES",
+    "TRACK_WIDTH",
     "LaneKeepingParametrization",
     "LaneKeepingConfig",
     "LaneKeepingNLP",
@@ -504,6 +626,7 @@ __all__ = [
     "check_horizon",
     "condense",
     "lane_keeping_dynamics",
+    "lane_half_width_of",
     "lane_keeping_problem",
     "paper_parameters",
 ]

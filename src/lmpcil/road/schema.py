@@ -15,10 +15,14 @@ A track is stored as a UTF-8 JSON object with the following keys::
         {"kind": "clothoid", "length": 20.0,  "kappa_start": 0.0, "kappa_end": 0.01},
         {"kind": "arc",      "length": 50.0,  "kappa_start": 0.01, "kappa_end": 0.01},
         ...
-      ]
+      ],
+      "lane_width": {"s": [0.0, 120.0, 400.0], "width": [3.5, 4.0, 4.0]}  # optional
     }
 
-``kind`` is one of ``"straight"`` (both curvatures 0), ``"clothoid"`` (curvature linear from
+``lane_width`` (optional) is the road's own lane width in metres at stations ``s``, linear in
+between and held beyond the ends (on a closed lap ``s`` runs from 0 to the lap length, with
+the same width at both ends); a road read from a CommonRoad scenario has one
+(:meth:`lmpcil.road.Track.from_commonroad`). ``kind`` is one of ``"straight"`` (both curvatures 0), ``"clothoid"`` (curvature linear from
 ``kappa_start`` to ``kappa_end``) or ``"arc"`` (``kappa_start == kappa_end``). ``length`` is
 in metres, positive and at most :data:`MAX_SEGMENT_LENGTH_M` (the whole track at most
 :data:`MAX_TOTAL_LENGTH_M`, at most :data:`MAX_SEGMENTS` segments); curvatures are in 1/m,
@@ -252,6 +256,7 @@ class TrackFile:
     psi0: float
     closed: bool
     segments: tuple[Segment, ...]
+    lane_width: tuple[list[float], list[float]] | None = None
 
     def fail(self, field: str, msg: str) -> DataFormatError:
         """The error for ``field`` of this file."""
@@ -317,7 +322,19 @@ def read_track_file(path: str | Path) -> TrackFile:
         float(start.get("psi", 0.0)),
         data.get("closed", True),
         tuple(segs),
+        _lane_width(data.get("lane_width"), fail),
     )
+
+
+def _lane_width(raw: Any, fail: Callable[[str, str], DataFormatError]) -> Any:
+    """The optional ``lane_width`` entry as ``(stations, widths)`` (shape checked here, the
+    rest by the track)."""
+    if raw is None:
+        return None
+    s, w = raw["s"], raw["width"]
+    if len(s) != len(w):
+        raise fail("lane_width", f"{len(s)} stations 's' and {len(w)} widths; give one each")
+    return list(s), list(w)
 
 
 def check_closure(track: Any, spec: TrackFile) -> None:
@@ -342,9 +359,20 @@ def check_closure(track: Any, spec: TrackFile) -> None:
         )
 
 
-def track_to_dict(name: str, start: tuple[float, float, float], closed: bool, segments) -> dict:
-    """The JSON-ready description of a track (see the module docstring)."""
+def track_to_dict(
+    name: str, start: tuple[float, float, float], closed: bool, segments, lane_width=None
+) -> dict:
+    """The JSON-ready description of a track (see the module docstring); ``lane_width``: the
+    road's own ``(stations, widths)``, or None."""
     x0, y0, psi0 = start
+    width = {}
+    if lane_width is not None:
+        width = {
+            "lane_width": {
+                "s": [float(v) for v in lane_width[0]],
+                "width": [float(v) for v in lane_width[1]],
+            }
+        }
     return {
         "format": FORMAT_NAME,
         "version": FORMAT_VERSION,
@@ -353,6 +381,7 @@ def track_to_dict(name: str, start: tuple[float, float, float], closed: bool, se
         "start": {"x": x0, "y": y0, "psi": psi0},
         **({} if closed else {"closed": False}),
         "segments": [seg.to_dict() for seg in segments],
+        **width,
     }
 
 

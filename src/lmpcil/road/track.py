@@ -67,6 +67,9 @@ _STRAIGHT_KAPPA = 1e-12  # 1/m: an open road's end this straight continues as a 
 _CHUNK = 2048  # points per block in the global projection search
 
 
+_MAX_LANE_WIDTH = 100.0  # m, the widest lane a track may carry
+
+
 # 6-point Gauss-Legendre rule on [-1, 1] (exact for polynomials of degree <= 11).
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(6)
 
@@ -90,13 +93,22 @@ class Track:
         length``). False: an open road from ``s = 0`` to ``s = length`` that never wraps;
         beyond its ends it continues as the arc of its end curvature (curvature held,
         ``d kappa / d s = 0``), which is what a prediction horizon sees near the end.
+    lane_width : float or (stations, widths), optional
+        The road's own lane width [m], when it has one (a CommonRoad road,
+        :meth:`from_commonroad`, has it from its lane bounds): a number for a constant width,
+        or two sequences, the stations ``s`` (m, increasing) and the width at each, linear in
+        between and held beyond the ends. On a closed lap the stations run from 0 to the
+        length and the width at both ends is the same. None (default): the road has no width
+        of its own, and the lane is a setting of whatever drives it
+        (:class:`~lmpcil.problems.lane_keeping.LaneKeepingConfig`'s ``lane_width``).
 
     Raises
     ------
     InvalidInputError
         If ``segments`` is empty or not made of :class:`Segment`, if the start pose is not
         finite, if ``closed`` is not a bool, or if the curvature jumps by more than 1e-9 1/m
-        between consecutive segments (the last -> first wrap-around included on a closed lap).
+        between consecutive segments (the last -> first wrap-around included on a closed lap);
+        if ``lane_width`` is not a positive number or a valid width profile.
 
     Notes
     -----
@@ -113,6 +125,7 @@ class Track:
         y0: float = 0.0,
         psi0: float = 0.0,
         closed: bool = True,
+        lane_width: Any = None,
     ) -> None:
         if not isinstance(closed, (bool, np.bool_)):
             raise InvalidInputError(
@@ -163,6 +176,10 @@ class Track:
         self._build_lookup()
         self._cache: dict[torch.device, dict[str, torch.Tensor]] = {}
         self._np_cache: dict[str, np.ndarray] = {}
+        self._set_lane_width(lane_width)
+        #: Where the road came from, when it was fitted (a
+        #: :class:`~lmpcil.road.commonroad.RoadFit` for :meth:`from_commonroad`), else None.
+        self.source: Any = None
 
     # ---- construction helpers --------------------------------------------------------------
     def _build_table(self) -> None:
@@ -224,6 +241,118 @@ class Track:
         self.curvature_table = PiecewiseLinear(
             inner, base, pk0, psl, period=self._length if self.closed else None
         )
+
+    def _set_lane_width(self, spec: Any) -> None:
+        """Check the road's own lane width and build its table (:attr:`lane_width_table`)."""
+        self.lane_width_table: PiecewiseLinear | None = None
+        self._width_points: tuple[np.ndarray, np.ndarray] | None = None
+        if spec is None:
+            return
+        if isinstance(spec, bool):
+            raise InvalidInputError(
+                f"lane_width must be a number or (stations, widths), got {spec}"
+            )
+        if isinstance(spec, (int, float, np.floating)):
+            s_pts = np.array([0.0])
+            w_pts = np.array([float(spec)])
+        else:
+            try:
+                s_raw, w_raw = spec
+                s_pts = np.asarray(s_raw, dtype=np.float64).reshape(-1)
+                w_pts = np.asarray(w_raw, dtype=np.float64).reshape(-1)
+            except (TypeError, ValueError) as exc:
+                raise InvalidInputError(
+                    "lane_width must be a number or a pair (stations, widths) of equal-length "
+                    f"sequences, got {type(spec).__name__}"
+                ) from exc
+            if s_pts.shape != w_pts.shape or s_pts.size == 0:
+                raise InvalidInputError(
+                    f"lane_width: {s_pts.size} stations and {w_pts.size} widths; give one width "
+                    "per station (at least one)"
+                )
+        if not (np.isfinite(s_pts).all() and np.isfinite(w_pts).all()):
+            raise InvalidInputError("lane_width: the stations and widths must be finite")
+        if not (w_pts > 0).all() or (w_pts > _MAX_LANE_WIDTH).any():
+            raise InvalidInputError(
+                f"lane_width: every width must be in (0, {_MAX_LANE_WIDTH:g}] m, got "
+                f"{w_pts.min():g} .. {w_pts.max():g} m"
+            )
+        if s_pts.size > 1 and not (np.diff(s_pts) > 0).all():
+            raise InvalidInputError("lane_width: the stations must be strictly increasing")
+        length = self._length
+        if s_pts.size > 1 and self.closed:
+            tol = 1e-6 * max(1.0, length)
+            if abs(s_pts[0]) > tol or abs(s_pts[-1] - length) > tol:
+                raise InvalidInputError(
+                    f"lane_width on a closed lap: the stations must run from 0 to the lap length "
+                    f"{length:.6g} m, got {s_pts[0]:.6g} .. {s_pts[-1]:.6g} m"
+                )
+            if abs(w_pts[0] - w_pts[-1]) > 1e-9:
+                raise InvalidInputError(
+                    f"lane_width on a closed lap: the width at the end ({w_pts[-1]:g} m) must "
+                    f"equal the width at the start ({w_pts[0]:g} m)"
+                )
+            s_pts = s_pts.copy()
+            s_pts[0], s_pts[-1] = 0.0, length
+        self._width_points = (s_pts, w_pts)
+        if s_pts.size == 1:
+            self.lane_width_table = PiecewiseLinear([], [0.0], w_pts, [0.0])
+            return
+        slope = np.diff(w_pts) / np.diff(s_pts)
+        if self.closed:  # pieces [s_i, s_i+1), periodic
+            self.lane_width_table = PiecewiseLinear(
+                s_pts[1:-1], s_pts[:-1], w_pts[:-1], slope, period=length
+            )
+        else:  # held beyond both ends
+            self.lane_width_table = PiecewiseLinear(
+                s_pts,
+                np.concatenate([[s_pts[0]], s_pts[:-1], [s_pts[-1]]]),
+                np.concatenate([[w_pts[0]], w_pts[:-1], [w_pts[-1]]]),
+                np.concatenate([[0.0], slope, [0.0]]),
+            )
+
+    @property
+    def has_lane_width(self) -> bool:
+        """Whether the road carries its own lane width (:meth:`lane_width`)."""
+        return self.lane_width_table is not None
+
+    @property
+    def lane_width_points(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The road's own lane width as ``(stations, widths)`` (copies), or None."""
+        if self._width_points is None:
+            return None
+        return self._width_points[0].copy(), self._width_points[1].copy()
+
+    @property
+    def lane_width_range(self) -> tuple[float, float] | None:
+        """``(narrowest, widest)`` of the road's own lane width [m], or None."""
+        if self._width_points is None:
+            return None
+        w = self._width_points[1]
+        return float(w.min()), float(w.max())
+
+    @property
+    def lane_width_varies(self) -> bool:
+        """Whether the road's own lane width changes along it (by more than 1e-9 m)."""
+        rng = self.lane_width_range
+        return rng is not None and rng[1] - rng[0] > 1e-9
+
+    def lane_width(self, s: Any) -> torch.Tensor:
+        """The road's own lane width ``w(s)`` [m] (same shape as ``s``; float64).
+
+        Raises
+        ------
+        InvalidInputError
+            If the road has no lane width of its own (``Track(..., lane_width=...)``), or on
+            NaN/inf in ``s``.
+        """
+        if self.lane_width_table is None:
+            raise InvalidInputError(
+                f"track {self.name!r} has no lane width of its own; give a lane width to what "
+                "drives it (e.g. LaneKeepingConfig(lane_width=3.5)), or build the track with "
+                "Track(..., lane_width=...)"
+            )
+        return self.lane_width_table.torch(self._input(s, "s"))[0]
 
     def _tensors(self, device: torch.device) -> dict[str, torch.Tensor]:
         """Knot and table tensors on ``device`` (built once per device)."""
@@ -780,7 +909,13 @@ class Track:
     # ---- persistence -----------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
         """Return the JSON-ready description (format: :mod:`lmpcil.road.schema`)."""
-        return track_to_dict(self.name, (self.x0, self.y0, self.psi0), self.closed, self._segments)
+        return track_to_dict(
+            self.name,
+            (self.x0, self.y0, self.psi0),
+            self.closed,
+            self._segments,
+            self.lane_width_points,
+        )
 
     def save(self, path: str | Path) -> Path:
         """Write the track as JSON (floats with full precision), atomically
@@ -802,6 +937,44 @@ class Track:
         from .._io import write_text
 
         return write_text(p, json.dumps(self.to_dict(), indent=2) + "\n")
+
+    @classmethod
+    def from_commonroad(
+        cls,
+        path: str | Path,
+        lanelets: Sequence[int] | None = None,
+        route: Sequence[int] | None = None,
+        *,
+        knot_spacing: float = 2.0,
+        smoothing: float = 0.1,
+        closed: bool | None = None,
+    ) -> Track:
+        """A road from a CommonRoad scenario (``.xml`` or ``.pb``; the ``commonroad`` extra).
+
+        The lanelets ``lanelets`` (ids in driving order) or ``route=(start, goal)`` (along
+        successors; ``start == goal`` for a loop) are chained, their centreline fitted with a
+        piecewise-linear curvature on knots every ``knot_spacing`` m (``smoothing`` the
+        weight of its second-difference penalty) and their bounds give the lane width, per
+        station when it varies (:func:`lmpcil.road.commonroad.read_commonroad`, where the
+        fit is described). The result is a closed lap when the last lanelet's successor is
+        the first (or ``closed=True``); ``track.source`` reports the fit and its error.
+
+        Example
+        -------
+        >>> road = Track.from_commonroad("ZAM_Example-1.xml", lanelets=[3, 4, 7])
+        ... # doctest: +SKIP
+        >>> mpc = QPMPC(road, config=LaneKeepingConfig(lane_width="track"))  # doctest: +SKIP
+        """
+        from .commonroad import read_commonroad
+
+        return read_commonroad(
+            path,
+            lanelets,
+            route,
+            knot_spacing=knot_spacing,
+            smoothing=smoothing,
+            closed=closed,
+        )
 
     @classmethod
     def load(cls, path: str | Path) -> Track:
@@ -836,6 +1009,11 @@ class Track:
             )
         except InvalidInputError as exc:
             raise spec.fail("segments", str(exc)) from exc
+        if spec.lane_width is not None:
+            try:
+                track._set_lane_width(spec.lane_width)
+            except InvalidInputError as exc:
+                raise spec.fail("lane_width", str(exc)) from exc
         check_closure(track, spec)
         return track
 

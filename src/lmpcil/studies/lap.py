@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 import numbers
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -17,13 +18,21 @@ from ..learning import BaselineController, MPCPolicy, closed_loop, lap_steps
 from ..paper import DEFAULT_LANE_WIDTH, DT
 from ..plots import plot_lap, save_figure
 from ..problems.feasibility import CAR_WIDTH, check_lane_width, check_track_feasible
-from ..problems.lane_keeping import QPMPC, LaneKeepingConfig
-from ..road import load_track
+from ..problems.lane_keeping import (
+    QPMPC,
+    TRACK_WIDTH,
+    LaneKeepingConfig,
+    lane_keeping_problem,
+)
+from ..road import Track, load_track
 from ..vehicle import NonlinearPlant, VehicleParams
 
 #: Most laps :func:`run_lap` drives in one call (``--laps``): a check made before any memory is
 #: spent on the trajectories (one lap of the shipped track is about 870 steps).
 MAX_LAPS = 100
+
+#: File extensions of a CommonRoad scenario (read with the ``commonroad`` extra).
+COMMONROAD_SUFFIXES = (".xml", ".pb")
 
 
 def check_laps(laps) -> float:
@@ -52,27 +61,61 @@ def check_laps(laps) -> float:
     return value
 
 
+def load_road(
+    track_path: str | Path | None,
+    lanelets: Sequence[int] | None = None,
+    route: Sequence[int] | None = None,
+) -> Track:
+    """The road ``lmpcil lap --track`` names: the shipped lap (None), a track ``.json``, or a
+    CommonRoad scenario (``.xml``/``.pb``, the ``commonroad`` extra) with ``lanelets`` or
+    ``route`` choosing its lanelets (:meth:`~lmpcil.road.Track.from_commonroad`).
+
+    Raises
+    ------
+    InvalidInputError
+        ``lanelets`` or ``route`` with a track that is not a CommonRoad scenario.
+    """
+    suffix = Path(track_path).suffix.lower() if track_path is not None else ""
+    if suffix in COMMONROAD_SUFFIXES:
+        return Track.from_commonroad(track_path, lanelets=lanelets, route=route)
+    if lanelets is not None or route is not None:
+        raise InvalidInputError(
+            "--lanelets and --route choose the lanelets of a CommonRoad scenario (.xml or .pb); "
+            f"the track {str(track_path) if track_path else '(the shipped lap)'!r} is not one"
+        )
+    return load_track(track_path)
+
+
 def run_lap(
     out: Path,
     track_path: str | None = None,
-    lane_width: float = DEFAULT_LANE_WIDTH,
+    lane_width: float | str | None = None,
     controllers: tuple[str, ...] = ("baseline", "mpc"),
     laps: float = 1.0,
     progress: bool = True,
     overwrite: bool = False,
     hold_whole_car: bool = False,
+    lanelets: Sequence[int] | None = None,
+    route: Sequence[int] | None = None,
 ) -> dict:
     """Closed-loop lap(s) of the baseline controller and the QP-MPC on the nonlinear plant.
 
-    Writes the directory ``out`` (``lap.png``, ``metrics.json``, ``manifest.json``), all or
-    nothing (:func:`lmpcil._io.output_dir`); an existing ``out`` is refused unless
-    ``overwrite``. Returns the metrics.
+    Writes the directory ``out`` (``lap.png``, ``metrics.json``, ``track.json``,
+    ``manifest.json``), all or nothing (:func:`lmpcil._io.output_dir`); an existing ``out`` is
+    refused unless ``overwrite``. Returns the metrics.
+
+    ``track_path``: a track ``.json``, a CommonRoad scenario (``.xml``/``.pb``, with
+    ``lanelets`` or ``route``; :func:`load_road`), or None for the shipped lap. ``lane_width``:
+    a number [m], ``"track"`` (the road's own width, per station), or None: the road's own
+    width when it has one, else :data:`lmpcil.paper.DEFAULT_LANE_WIDTH`. ``track.json`` is the
+    road driven (a CommonRoad road's fit, which ``--track`` can read back without the extra).
 
     ``hold_whole_car``: the MPC's lane rows hold the whole car, ``|d| <= (w - car_width)/2``
     (:class:`~lmpcil.problems.lane_keeping.LaneKeepingConfig`), instead of its centre of
     gravity. ``metrics.json`` records what the rows held (``lane_rows_hold``), the
     car's width (``car_width_m``) and, per controller, ``whole_car_violations``: the samples
-    at which part of the car (width only, heading neglected) was outside the lane.
+    at which part of the car (width only, heading neglected) was outside the lane. With the
+    road's own width, violations are counted against the width at each sample's station.
 
     Raises
     ------
@@ -81,22 +124,30 @@ def run_lap(
         an open road); a lane narrower than the car (not wider than it with
         ``hold_whole_car``), whichever controllers run; a road the car cannot follow at its
         speed in this lane (:func:`~lmpcil.problems.feasibility.check_track_feasible`); an
-        unknown controller.
+        unknown controller; ``lane_width="track"`` on a road without its own width.
     """
     laps = check_laps(laps)
-    check_lane_width(lane_width, CAR_WIDTH, hold_whole_car, name="--lane-width")
-    lane_width = float(lane_width)
+    if lane_width is not None and not isinstance(lane_width, str):
+        check_lane_width(lane_width, CAR_WIDTH, hold_whole_car, name="--lane-width")
+        lane_width = float(lane_width)
     torch.set_num_threads(1)
     check_target(out, overwrite, kind="dir")
-    track = load_track(track_path)
+    track = load_road(track_path, lanelets, route)
+    if lane_width is None:
+        lane_width = TRACK_WIDTH if track.has_lane_width else DEFAULT_LANE_WIDTH
     if not track.closed and laps > 1.0:
         raise InvalidInputError(
             f"track {track.name!r} is an open road ({track.length:.1f} m), driven once from "
             f"start to end: --laps must be at most 1, got {laps:g}"
         )
     vehicle = VehicleParams()
-    feasibility = check_track_feasible(track, vehicle, lane_width)
     config = LaneKeepingConfig(lane_width=lane_width, hold_whole_car=hold_whole_car)
+    if config.follows_track:
+        lane_keeping_problem(track, vehicle, lane_width, hold_whole_car=hold_whole_car)
+        w_min, w_max = track.lane_width_range
+    else:
+        w_min = w_max = float(lane_width)
+    feasibility = check_track_feasible(track, vehicle, w_max)
     policies = {
         "baseline": lambda: BaselineController(vehicle, track),
         "mpc": lambda: MPCPolicy(
@@ -116,25 +167,37 @@ def run_lap(
         run = closed_loop(plant, policies[name](), x0, steps, progress=progress, desc=name)
         wall = time.perf_counter() - t0
         runs[name] = run
+        n = len(run.u)
+        if config.follows_track:  # the width at each sample's station
+            width = track.lane_width(torch.as_tensor(run.s[:n])).numpy()
+        else:
+            width = np.full(n, float(lane_width))
         metrics[name] = {
-            **run.metrics(lane_width, vx=vehicle.vx),
+            **run.metrics(width if config.follows_track else float(lane_width), vx=vehicle.vx),
             "whole_car_violations": int(
-                np.count_nonzero(np.abs(run.d[: len(run.u)]) > (lane_width - CAR_WIDTH) / 2.0)
+                np.count_nonzero(np.abs(run.d[:n]) > (width - CAR_WIDTH) / 2.0)
             ),
             "wall_s": wall,
             "ms_per_step": 1e3 * wall / steps,
         }
+    lane_text = (
+        f"the road's lane, {w_min:.2f}-{w_max:.2f} m"
+        if config.follows_track
+        else f"lane {lane_width} m"
+    )
     fig = plot_lap(
         runs,
         track,
         lane_width,
-        title=f"closed-loop lap on the nonlinear plant, lane {lane_width} m",
+        title=f"closed-loop lap on the nonlinear plant, {lane_text}",
     )
     result = {
         "track": track.name,
         "track_length_m": track.length,
         "track_closed": track.closed,
-        "lane_width_m": lane_width,
+        "lane_width_m": lane_width if not config.follows_track else w_max,
+        "lane_width_source": "track" if config.follows_track else "setting",
+        "lane_width_range_m": [w_min, w_max],
         "lane_rows_hold": config.lane_rows_hold,
         "car_width_m": CAR_WIDTH,
         "track_checks": feasibility.to_dict(),
@@ -144,10 +207,13 @@ def run_lap(
         "plant": "NonlinearPlant",
         "controllers": metrics,
     }
+    if track.source is not None:
+        result["road_fit"] = track.source.to_dict()
     with output_dir(out, "lap", overwrite) as tmp:
         save_figure(fig, tmp / "lap.png")
         write_json(tmp / "metrics.json", result)
+        track.save(tmp / "track.json")
     return result
 
 
-__all__ = ["MAX_LAPS", "check_laps", "run_lap"]
+__all__ = ["COMMONROAD_SUFFIXES", "MAX_LAPS", "check_laps", "load_road", "run_lap"]
