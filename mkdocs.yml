@@ -38,7 +38,7 @@ nav:
       - lmpcil.human: api/human.md
       - lmpcil.learning and lmpcil.metrics: api/learning.md
       - lmpcil.studies: api/studies.md
-      - Ecosystem (Gymnasium, Minari): api/envs.md
+      - Ecosystem (Gymnasium, Minari, CommonRoad): api/envs.md
 markdown_extensions:
   - admonition
   - tables

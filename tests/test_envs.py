@@ -135,3 +135,28 @@ def test_without_gymnasium_the_extra_is_named():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert "pip install 'lmpcil[envs]'" in out.stdout, out.stderr[-2000:]
+
+
+def test_a_road_with_its_own_width_sets_reward_and_termination():
+    from lmpcil.road import Segment, Track
+
+    road = Track(
+        (Segment("straight", 200.0),),
+        closed=False,
+        lane_width=([0.0, 50.0, 200.0], [6.0, 3.0, 3.0]),
+    )
+    env = LaneKeepingEnv(road)
+    assert env.follows_track and env.lane_width == 3.0
+    assert env.width_at(0.0) == 6.0 and env.width_at(100.0) == 3.0
+    env.reset(options={"x0": [0, 0, 0, 1.5, 0, 0]})
+    _, r0, _, _, info = env.step(np.zeros(1))
+    d, s = info["state"][3], info["state"][2]
+    assert 1.0 < s < 2.0 and r0 == pytest.approx(1.0 - (2 * d / (6.0 - 3.0 * s / 50.0)) ** 2)
+    # 10 m off the centreline: inside 3 x 6 m at the start, outside 3 x 3 m further on
+    env.reset(options={"x0": [0, 0, 0.0, 10.0, 0, 0]})
+    assert not env.step(np.zeros(1))[2]
+    env.reset(options={"x0": [0, 0, 100.0, 10.0, 0, 0]})
+    assert env.step(np.zeros(1))[2]
+    # a number is the user's choice over the road's width
+    fixed = LaneKeepingEnv(road, lane_width=4.0)
+    assert not fixed.follows_track and fixed.width_at(0.0) == 4.0

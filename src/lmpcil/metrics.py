@@ -283,7 +283,7 @@ def imitation_error(d: Any, d_ref: Any) -> ImitationError:
     )
 
 
-def safety(d: Any, lane_width: float, tol: float = 0.0) -> SafetyMetrics:
+def safety(d: Any, lane_width: Any, tol: float = 0.0) -> SafetyMetrics:
     """Count lane-boundary violations of a lateral-offset trajectory.
 
     * ``violations      = #{t : |d_t| > w/2 + tol}`` (a sample exactly on the edge is inside)
@@ -446,9 +446,7 @@ def lateral_jerk(a_y: Any, dt: float = DEFAULT_DT) -> JerkMetrics:
     )
 
 
-def time_to_lane_crossing(
-    d: Any, th: Any, vx: Any, lane_width: float, vy: Any = None
-) -> FloatArray:
+def time_to_lane_crossing(d: Any, th: Any, vx: Any, lane_width: Any, vy: Any = None) -> FloatArray:
     """Per-sample time to lane crossing (TLC) by linear extrapolation.
 
     The simple TLC approximation of Godthelp (1984): the vehicle is assumed to keep its current
@@ -511,7 +509,7 @@ def time_to_lane_crossing(
 
 
 def min_time_to_lane_crossing(
-    d: Any, th: Any, vx: Any, lane_width: float, vy: Any = None
+    d: Any, th: Any, vx: Any, lane_width: Any, vy: Any = None
 ) -> FloatOrArray:
     """Minimum over samples of :func:`time_to_lane_crossing` [s].
 
@@ -530,7 +528,7 @@ def trajectory_metrics(
     d: Any,
     d_ref: Any = None,
     *,
-    lane_width: float,
+    lane_width: Any,
     dt: float = DEFAULT_DT,
     vx: Any = DEFAULT_VX,
     a_y: Any = None,

@@ -10,6 +10,7 @@ main environment they are skipped, and the missing extra's message is tested ins
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -146,7 +147,7 @@ def test_closed_loop_scenario_is_a_closed_lap(tmp_path):
     road = Track.from_commonroad(path, route=(1, 1))
     assert road.closed and road.source.lanelets == tuple(ids)
     gap, dpsi = road.closure_error()
-    assert gap < 1e-6 and abs(dpsi) < 1e-6
+    assert gap < 1e-6 and abs(dpsi) < 1e-5  # the heading: near-zero knots snapped to 0
     k_max, k_rms = curvature_error(road, truth)
     assert k_max < 5e-4 and k_rms < 1e-4, (k_max, k_rms)
     assert not road.lane_width_varies
@@ -212,6 +213,13 @@ def test_lap_command_drives_a_commonroad_road(open_scenario, tmp_path):
     again = Track.load(out / "track.json")
     assert again.length == pytest.approx(metrics["track_length_m"])
     assert again.lane_width_varies
+
+
+def test_commonroad_is_there_where_required():
+    """``scripts/test_commonroad.sh`` (CI) sets LMPCIL_REQUIRE_COMMONROAD=1: there the tests
+    above must run, not skip."""
+    if os.environ.get("LMPCIL_REQUIRE_COMMONROAD") == "1" and not HAVE_COMMONROAD:
+        pytest.fail("LMPCIL_REQUIRE_COMMONROAD=1 but commonroad-io is not importable")
 
 
 def test_missing_extra_is_named(tmp_path):

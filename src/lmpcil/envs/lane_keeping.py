@@ -56,8 +56,11 @@ class LaneKeepingEnv(gym.Env):  # type: ignore[name-defined]
         The road (a :class:`~lmpcil.road.Track`, or a track file; default the shipped lap).
     plant : {"nonlinear", "commonroad"}
         The simulated car.
-    lane_width : float
-        Lane width ``w`` [m] (the lane-keeping reward's scale).
+    lane_width : float, optional
+        Lane width ``w`` [m] (the lane-keeping reward's scale and the road-departure
+        cut-off). Default: the road's own width at each station when it has one (a CommonRoad
+        road, :meth:`~lmpcil.road.Track.from_commonroad`), else
+        :data:`lmpcil.paper.DEFAULT_LANE_WIDTH`.
     lookahead : sequence of float, optional
         Look-ahead distances [m] of the curvature in the observation.
     demonstration : Lap or array, optional
@@ -68,7 +71,8 @@ class LaneKeepingEnv(gym.Env):  # type: ignore[name-defined]
         Half-width [m] of the uniform lateral offset of the start (drawn from the
         environment's seeded generator; 0: every episode starts on the centreline at ``s=0``).
     road_factor : float
-        The episode terminates when ``|d| > road_factor * lane_width``.
+        The episode terminates when ``|d| > road_factor * lane_width`` (the width at the car's
+        station on a road with its own width).
     vehicle : VehicleParams, optional
         The car's parameters (speed, steering-rate limit; the Pacejka plant's model).
     """
@@ -79,7 +83,7 @@ class LaneKeepingEnv(gym.Env):  # type: ignore[name-defined]
         self,
         track: Track | str | None = None,
         plant: str = "nonlinear",
-        lane_width: float = DEFAULT_LANE_WIDTH,
+        lane_width: float | None = None,
         lookahead=None,
         demonstration=None,
         laps: float = 1.0,
@@ -90,6 +94,13 @@ class LaneKeepingEnv(gym.Env):  # type: ignore[name-defined]
         super().__init__()
         if plant not in ENV_PLANTS:
             raise InvalidInputError(f"plant must be one of {ENV_PLANTS}, got {plant!r}")
+        self.track = track if isinstance(track, Track) else load_track(track)
+        #: Whether the lane is the road's own width, per station (``lane_width=None`` on a
+        #: road that has one).
+        self.follows_track = lane_width is None and self.track.has_lane_width
+        own = self.track.lane_width_range
+        if lane_width is None:
+            lane_width = own[0] if own is not None else DEFAULT_LANE_WIDTH
         for name, v in (("lane_width", lane_width), ("road_factor", road_factor)):
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0:
                 raise InvalidInputError(f"{name} must be a number > 0, got {v!r}")
@@ -100,9 +111,9 @@ class LaneKeepingEnv(gym.Env):  # type: ignore[name-defined]
             )
         if isinstance(laps, bool) or not isinstance(laps, (int, float)) or not 0 < laps <= 100:
             raise InvalidInputError(f"laps must be a number in (0, 100], got {laps!r}")
-        self.track = track if isinstance(track, Track) else load_track(track)
         self.vehicle = vehicle or VehicleParams()
         self.plant_name = plant
+        #: The lane width [m]: the setting, or the narrowest of the road's own width.
         self.lane_width = float(lane_width)
         self.lookahead = tuple(DEFAULT_LOOKAHEAD if lookahead is None else lookahead)
         self.random_start = float(random_start)
@@ -127,12 +138,19 @@ class LaneKeepingEnv(gym.Env):  # type: ignore[name-defined]
         limit = float(self.vehicle.delta_rate_max)
         self.action_space = spaces.Box(-limit, limit, shape=(1,), dtype=np.float64)
         # generous physical bounds (the episode ends long before d reaches its bound)
-        d_max = self.road_factor * self.lane_width + 10.0
+        widest = own[1] if self.follows_track and own is not None else self.lane_width
+        d_max = self.road_factor * widest + 10.0
         low = [-50.0, -10.0, -100.0, -d_max, -4 * math.pi, -1.5] + [-1.0] * len(self.lookahead)
         high = [50.0, 10.0, length + 1000.0, d_max, 4 * math.pi, 1.5] + [1.0] * len(self.lookahead)
         self.observation_space = spaces.Box(np.asarray(low), np.asarray(high), dtype=np.float64)
         self._xp: torch.Tensor | None = None
         self._t = 0
+
+    def width_at(self, s: float) -> float:
+        """The lane width [m] at station ``s``: the road's own there, or the setting."""
+        if not self.follows_track:
+            return self.lane_width
+        return float(self.track.lane_width(s))
 
     # ----------------------------------------------------------------------------------------
     def _obs(self, x: torch.Tensor) -> np.ndarray:
@@ -167,11 +185,12 @@ class LaneKeepingEnv(gym.Env):  # type: ignore[name-defined]
             a_y = float(self._plant.lateral_acceleration(self._xp)[0])
         self._t += 1
         d = float(x[0, _D])
+        w = self.width_at(float(x[0, _S]))
         if self.d_ref is not None:
             reward = -((d - float(self.d_ref[self._t])) ** 2)
         else:
-            reward = 1.0 - (2.0 * d / self.lane_width) ** 2
-        terminated = bool(abs(d) > self.road_factor * self.lane_width or not math.isfinite(d))
+            reward = 1.0 - (2.0 * d / w) ** 2
+        terminated = bool(abs(d) > self.road_factor * w or not math.isfinite(d))
         ended = not self.track.closed and float(x[0, _S]) >= self.track.length
         truncated = bool(not terminated and (self._t >= self.max_steps or ended))
         info = {"state": x[0].numpy().copy(), "t": self._t, "a_y": a_y}

@@ -117,7 +117,7 @@ class Trajectory:
 
     def metrics(
         self,
-        lane_width: float,
+        lane_width: Any,
         d_ref: np.ndarray | None = None,
         dt: float = DT,
         vx: float | None = None,
@@ -126,7 +126,8 @@ class Trajectory:
 
         Evaluated on the ``T`` samples at which an input was applied (the final state is
         dropped so that every sample has its steering rate); ``d_ref`` must have ``T`` or
-        ``T + 1`` samples (a longer one is cut).
+        ``T + 1`` samples (a longer one is cut). ``lane_width``: a number, or one width per
+        sample (``T``) on a road whose width varies.
         """
         kwargs = {} if vx is None else {"vx": vx}
         n = len(self.u)

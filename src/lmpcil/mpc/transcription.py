@@ -336,7 +336,7 @@ class NLPTranscription:
             if c.soft is None and const_lo and const_hi:
                 lows = [-np.inf] * len(entries) if lo is None else [_number(ca, b) for b in lo]
                 ups = [np.inf] * len(entries) if hi is None else [_number(ca, b) for b in hi]
-                sides = [("both", entries, lows, ups)]
+                sides: list[tuple[str, list, list, list]] = [("both", entries, lows, ups)]
             else:
                 sides = []
                 es = None if slack is None else [e_all[int(j)] for j in slack]
@@ -511,7 +511,9 @@ def _number(ca: Any, b) -> float:
     return float(ca.evalf(b))
 
 
-def _side_rows(ca: Any, p, entries: list, bound: list, slacks: list | None, side: str):
+def _side_rows(
+    ca: Any, p, entries: list, bound: list, slacks: list | None, side: str
+) -> tuple[list, list, list]:
     """One side of a group: ``c - e - b <= 0`` (upper) or ``c + e - b >= 0`` (lower).
 
     A parametric bound ``b(p)`` goes into the expression (bound 0), a constant one stays in

@@ -12,7 +12,14 @@ Problem solved at every call, per batch element (state and input as in
 
 ``h`` is half the lane width ``w/2`` (the rows hold the car's centre of gravity), or
 ``(w - car_width)/2`` with ``LaneKeepingConfig(hold_whole_car=True)`` (the whole car inside the
-lane, its heading neglected).
+lane, its heading neglected). ``F`` is the RK4 step of
+:class:`~lmpcil.vehicle.FrenetBicycle`
+(analytic Jacobians). D1 learns ``W_d, dbar, W_th, W_dd`` (``W_N = 0``); D2 learns ``dbar_N``
+from an MLP of the look-ahead curvature. :func:`lane_keeping_problem` is the declaration (it
+uses nothing but :mod:`lmpcil.mpc`); :class:`QPMPC` is :class:`~lmpcil.mpc.LinearizedMPC` on
+it with the paper's configuration object :class:`LaneKeepingConfig` (which holds the layer's
+own :class:`~lmpcil.mpc.LayerConfig`); :class:`LaneKeepingNLP` is :class:`~lmpcil.mpc.NLPMPC`
+on it.
 
 A road with its own lane width (a CommonRoad road, :meth:`lmpcil.road.Track.from_commonroad`)
 is followed with ``LaneKeepingConfig(lane_width="track")``: where the width changes along the
@@ -20,13 +27,7 @@ road, the lane row of stage ``k`` is the nonlinear row ``-1 <= d_k / (h(s_k) - m
 (``h(s) = w(s)/2``, or ``(w(s) - car_width)/2``), linearized along the previous solution like
 the model, so each predicted state meets the width at its own predicted station. (Its slack,
 with soft rows, is then a fraction of the usable half-width rather than metres.) A road whose
-width is constant gets the box rows of that width. ``F`` is the RK4 step of :class:`~lmpcil.vehicle.FrenetBicycle`
-(analytic Jacobians). D1 learns ``W_d, dbar, W_th, W_dd`` (``W_N = 0``); D2 learns ``dbar_N``
-from an MLP of the look-ahead curvature. :func:`lane_keeping_problem` is the declaration (it
-uses nothing but :mod:`lmpcil.mpc`); :class:`QPMPC` is :class:`~lmpcil.mpc.LinearizedMPC` on
-it with the paper's configuration object :class:`LaneKeepingConfig` (which holds the layer's
-own :class:`~lmpcil.mpc.LayerConfig`); :class:`LaneKeepingNLP` is :class:`~lmpcil.mpc.NLPMPC`
-on it.
+width is constant gets the box rows of that width.
 
 Soft lane constraints (``LaneKeepingConfig(soft=True)``): each lane row gets a slack
 ``e_k >= 0`` with cost ``rho1 sum e_k + rho2/2 sum e_k^2`` (exact L1 penalty: with ``rho1``
@@ -207,7 +208,7 @@ class LaneKeepingConfig:
                 "lane_width='track': the half-width is the road's, per station; use "
                 "lmpcil.problems.lane_keeping.lane_half_width_of(track, config)"
             )
-        return check_lane_width(self.lane_width, self.car_width, self.hold_whole_car)
+        return check_lane_width(float(self.lane_width), self.car_width, self.hold_whole_car)
 
     @property
     def lane_rows_hold(self) -> str:
@@ -407,7 +408,7 @@ def lane_keeping_problem(
     """
     vehicle = vehicle or VehicleParams()
     horizon = check_horizon(horizon)
-    lane_row = None
+    lane_row: Box | Nonlinear | None = None
     if isinstance(lane_width, str):
         if lane_width != TRACK_WIDTH:
             raise InvalidInputError(

@@ -14,7 +14,7 @@ bound vertices to :func:`fit_centerline`, which needs nothing but NumPy and SciP
   ``smoothing=0.1``), each data row weighted by its length, so both terms are integrals over
   the road. A closed loop (the last lanelet's successor is the first) is fitted periodically,
   with its closure (total heading a whole number of turns, end point on the start point) as
-  equality constraints, linearized and iterated. Knots within 1e-7 1/m of zero on both sides of
+  equality constraints, linearized and iterated. Knots within 1e-6 1/m of zero on both sides of
   a piece make it a straight (merged with its straight neighbours).
 * **Lane width.** The width at each vertex is the distance between its left and right bound
   points, fitted on the same knots with the same smoothing; a width that varies by at most
@@ -50,8 +50,8 @@ DEFAULT_KNOT_SPACING_M = 2.0
 #: Default smoothing weight of the fit (dimensionless, see the module docstring).
 DEFAULT_SMOOTHING = 0.1
 
-#: Curvature below which a piece of the fitted road is a straight [1/m] (a radius of 10 km).
-STRAIGHT_KAPPA = 1e-7
+#: Curvature below which a piece of the fitted road is a straight [1/m] (a radius of 1000 km).
+STRAIGHT_KAPPA = 1e-6
 
 #: Consecutive lanelets whose end and start vertices are further apart are not joined [m].
 JOIN_GAP_M = 0.5
@@ -212,7 +212,10 @@ def _clean(center: np.ndarray, left: np.ndarray | None, right: np.ndarray | None
         idx = np.nonzero(keep)[0]
         if np.hypot(*(center[idx[-1]] - center[0])) < JOIN_GAP_M:
             keep[idx[-1]] = False
-    sel = lambda a: None if a is None else a[keep]
+
+    def sel(a):
+        return None if a is None else a[keep]
+
     return center[keep], sel(left), sel(right)
 
 
@@ -337,8 +340,8 @@ def fit_centerline(
         n_turns = round(float(turn.sum()) / (2 * np.pi))  # whole turns of the loop
         if n_turns == 0:
             raise InvalidInputError(
-                "the closed loop's heading does not turn a whole turn (it doubles back on "
-                "itself); give it as an open road"
+                "the closed loop's heading does not turn a whole turn (it turns as much "
+                "left as right, like a figure of eight); give it as an open road"
             )
         ones = np.full((1, n_knots), h)  # int kappa over the lap
         C, e = ones, np.array([2 * np.pi * n_turns])
@@ -353,7 +356,7 @@ def fit_centerline(
             e = np.concatenate([[2 * np.pi * n_turns], J @ kappa - gap])
             kappa = _solve(A_k, turn / span, span, D, lam, C, e)
             track = _track(kappa, h, True, c, beta, mid, name)
-    width_pts = None
+    width_pts: Any = None
     w_range = (math.nan, math.nan)
     constant = True
     if lane_width is not None:
@@ -629,7 +632,9 @@ def read_commonroad(
     chain = _chain(network, lanelets, route)
     if closed is None:
         closed = chain[0] in network.find_lanelet_by_id(chain[-1]).successor
-    centers, lefts, rights = [], [], []
+    centers: list[np.ndarray] = []
+    lefts: list[np.ndarray] = []
+    rights: list[np.ndarray] = []
     for k, lid in enumerate(chain):
         ll = network.find_lanelet_by_id(lid)
         cv = np.asarray(ll.center_vertices, dtype=np.float64)

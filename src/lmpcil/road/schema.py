@@ -22,7 +22,9 @@ A track is stored as a UTF-8 JSON object with the following keys::
 ``lane_width`` (optional) is the road's own lane width in metres at stations ``s``, linear in
 between and held beyond the ends (on a closed lap ``s`` runs from 0 to the lap length, with
 the same width at both ends); a road read from a CommonRoad scenario has one
-(:meth:`lmpcil.road.Track.from_commonroad`). ``kind`` is one of ``"straight"`` (both curvatures 0), ``"clothoid"`` (curvature linear from
+(:meth:`lmpcil.road.Track.from_commonroad`).
+
+``kind`` is one of ``"straight"`` (both curvatures 0), ``"clothoid"`` (curvature linear from
 ``kappa_start`` to ``kappa_end``) or ``"arc"`` (``kappa_start == kappa_end``). ``length`` is
 in metres, positive and at most :data:`MAX_SEGMENT_LENGTH_M` (the whole track at most
 :data:`MAX_TOTAL_LENGTH_M`, at most :data:`MAX_SEGMENTS` segments); curvatures are in 1/m,

@@ -76,7 +76,7 @@ def load_road(
         ``lanelets`` or ``route`` with a track that is not a CommonRoad scenario.
     """
     suffix = Path(track_path).suffix.lower() if track_path is not None else ""
-    if suffix in COMMONROAD_SUFFIXES:
+    if track_path is not None and suffix in COMMONROAD_SUFFIXES:
         return Track.from_commonroad(track_path, lanelets=lanelets, route=route)
     if lanelets is not None or route is not None:
         raise InvalidInputError(
@@ -144,7 +144,7 @@ def run_lap(
     config = LaneKeepingConfig(lane_width=lane_width, hold_whole_car=hold_whole_car)
     if config.follows_track:
         lane_keeping_problem(track, vehicle, lane_width, hold_whole_car=hold_whole_car)
-        w_min, w_max = track.lane_width_range
+        w_min, w_max = track.lane_width_range or (math.nan, math.nan)
     else:
         w_min = w_max = float(lane_width)
     feasibility = check_track_feasible(track, vehicle, w_max)

@@ -37,6 +37,11 @@ from .training import LR_FACTORS, SL_TARGET, make_policy, supervised_pretrain, t
 VAL_LAPS, TEST_LAPS = [9], [10]
 
 
+def _mean(values) -> float:
+    """The mean of a list of numbers, as a float."""
+    return float(np.mean(np.asarray(values, dtype=np.float64)))
+
+
 #: The trained policies of :func:`reproduce`: ``key -> (experiment, dataset)``.
 REPRO_RUNS = {
     "mpc_bco": ("d1-static", "D1"),
@@ -441,9 +446,9 @@ def transient_study(policy, dataset, laps, settings: ExperimentSettings, track) 
     human_ay = _human_ay(items)
     out["human"] = {
         "comfort_first_s": float(
-            np.mean([comfort_of(a[: first + 1]).integral_ay2 for a in human_ay])
+            _mean([comfort_of(a[: first + 1]).integral_ay2 for a in human_ay])
         ),
-        "peak_ay_first_s": float(np.mean([np.abs(a[: first + 1]).max() for a in human_ay])),
+        "peak_ay_first_s": float(_mean([np.abs(a[: first + 1]).max() for a in human_ay])),
     }
     u_first = {}
     for name, g in (
@@ -457,11 +462,9 @@ def transient_study(policy, dataset, laps, settings: ExperimentSettings, track) 
         with torch.no_grad():
             u_first[name] = policy(x0).reshape(-1)
         out[name] = {
-            "comfort_first_s": float(
-                np.mean([comfort_of(r[: first + 1]).integral_ay2 for r in ay])
-            ),
+            "comfort_first_s": float(_mean([comfort_of(r[: first + 1]).integral_ay2 for r in ay])),
             "peak_ay_first_s": float(np.mean(np.abs(ay[:, : first + 1]).max(axis=1))),
-            "comfort": float(np.mean([comfort_of(r).integral_ay2 for r in ay])),
+            "comfort": float(_mean([comfort_of(r).integral_ay2 for r in ay])),
             "mean_abs_guess": 0.0 if g is None else float(g.abs().mean()),
             "first_input_change_vs_cold": float((u_first[name] - u_first["cold"]).abs().max()),
         }

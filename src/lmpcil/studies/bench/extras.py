@@ -174,7 +174,7 @@ def _sparse_qp(model: FrenetBicycle, x0, xbar, ubar, p, cfg: LaneKeepingConfig, 
     up = np.full(neq + nv, np.inf)
     lo[:NX], up[:NX] = x0[0].numpy(), x0[0].numpy()
     lo[NX:neq], up[NX:neq] = c.reshape(-1), c.reshape(-1)
-    half = cfg.lane_width / 2.0 - val["lane_margin"]
+    half = float(cfg.lane_width) / 2.0 - val["lane_margin"]
     for k in range(1, n + 1):
         lo[neq + NX * k + D], up[neq + NX * k + D] = -half, half
         lo[neq + NX * k + DELTA] = -vehicle.delta_max
