@@ -107,6 +107,18 @@ def open_scenario(tmp_path_factory):
     return path, truth, ids
 
 
+def report(name: str, **values) -> None:
+    """With LMPCIL_COMMONROAD_REPORT=FILE, add the measured errors of ``name`` to FILE (JSON),
+    for the figures quoted in notes and docs."""
+    path = os.environ.get("LMPCIL_COMMONROAD_REPORT")
+    if not path:
+        return
+    p = Path(path)
+    data = json.loads(p.read_text()) if p.is_file() else {}
+    data[name] = values
+    p.write_text(json.dumps(data, indent=2) + "\n")
+
+
 def curvature_error(fitted: Track, truth: Track) -> tuple[float, float]:
     s = np.linspace(0.0, truth.length, 4000)
     err = (fitted.curvature(s * fitted.length / truth.length) - truth.curvature(s)).numpy()
@@ -126,12 +138,23 @@ def test_open_road_recovers_curvature_and_width(open_scenario):
     assert k_rms < 1e-4, k_rms
     s = np.linspace(0.0, truth.length, 4000)
     w_err = np.abs(road.lane_width(s).numpy() - true_width(s))
-    assert w_err.max() < 5e-3, w_err.max()
+    assert w_err.max() < 2e-3, w_err.max()
     assert road.lane_width_varies
     fit = road.source
+    report(
+        "open_road",
+        curvature_max_error_per_m=k_max,
+        curvature_rms_error_per_m=k_rms,
+        kappa_peak_per_m=truth.kappa_max,
+        width_max_error_m=float(w_err.max()),
+        length_error_m=road.length - truth.length,
+        max_position_error_m=fit.max_position_error_m,
+        vertices=fit.vertices,
+        lanelets=len(ids),
+    )
     assert fit.lanelets == tuple(ids) and fit.max_position_error_m < 5e-3
-    assert fit.lane_width_m[0] == pytest.approx(3.5, abs=5e-3)
-    assert fit.lane_width_m[1] == pytest.approx(4.5, abs=5e-3)
+    assert fit.lane_width_m[0] == pytest.approx(3.5, abs=2e-3)
+    assert fit.lane_width_m[1] == pytest.approx(4.5, abs=2e-3)
     # the start pose is the first centre vertex, heading east
     assert (road.x0, road.y0) == pytest.approx((0.0, 0.0), abs=1e-4)
     assert road.psi0 == pytest.approx(0.0, abs=1e-4)
@@ -149,6 +172,17 @@ def test_closed_loop_scenario_is_a_closed_lap(tmp_path):
     gap, dpsi = road.closure_error()
     assert gap < 1e-6 and abs(dpsi) < 1e-5  # the heading: near-zero knots snapped to 0
     k_max, k_rms = curvature_error(road, truth)
+    report(
+        "closed_loop",
+        curvature_max_error_per_m=k_max,
+        curvature_rms_error_per_m=k_rms,
+        kappa_peak_per_m=truth.kappa_max,
+        width_m=list(road.lane_width_range),
+        closure_gap_m=gap,
+        closure_heading_rad=dpsi,
+        length_error_m=road.length - truth.length,
+        max_position_error_m=road.source.max_position_error_m,
+    )
     assert k_max < 5e-4 and k_rms < 1e-4, (k_max, k_rms)
     assert not road.lane_width_varies
     assert road.lane_width_range == pytest.approx((3.5, 3.5), abs=1e-3)
@@ -206,7 +240,7 @@ def test_lap_command_drives_a_commonroad_road(open_scenario, tmp_path):
     assert "fitted to" in res.stdout
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["lane_width_source"] == "track"
-    assert metrics["lane_width_range_m"] == pytest.approx([3.5, 4.5], abs=5e-3)
+    assert metrics["lane_width_range_m"] == pytest.approx([3.5, 4.5], abs=2e-3)
     assert metrics["road_fit"]["lanelets"] == ids
     assert metrics["controllers"]["mpc"]["safety_violations"] == 0
     # the fitted road, read back without commonroad-io, is the road that was driven

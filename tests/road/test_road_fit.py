@@ -1,5 +1,5 @@
-"""The centreline fit behind :meth:`Track.from_commonroad` (:func:`fit_centerline`, NumPy and
-SciPy only, so it is tested here without commonroad-io) and a road's own lane width
+"""The centreline fit behind :meth:`Track.from_commonroad` (:meth:`Track.from_polyline`, NumPy
+and SciPy only, so it is tested here without commonroad-io) and a road's own lane width
 (``Track(lane_width=...)``, the track file's ``lane_width``)."""
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import torch
 
 from lmpcil.errors import DataFormatError, InvalidInputError
 from lmpcil.road import Segment, Track, load_track
-from lmpcil.road.commonroad import CONSTANT_WIDTH_TOL_M, fit_centerline
+from lmpcil.road.centerline import CONSTANT_WIDTH_TOL_M
 
 ROAD = (
     Segment("straight", 30.0),
@@ -54,12 +54,12 @@ def errors(fitted: Track, truth: Track):
 def test_open_road_fit_recovers_the_curvature_and_width():
     truth = Track(ROAD, closed=False)
     c, left, right = sampled(truth, widening)
-    road = fit_centerline(c, left, right, name="known")
+    road = Track.from_polyline(c, left, right, name="known")
     k_max, k_rms = errors(road, truth)
     assert k_max < 5e-4 and k_rms < 1e-4, (k_max, k_rms)
     assert abs(road.length - truth.length) < 1e-3  # the chord-length correction
     s = np.linspace(0.0, truth.length, 4000)
-    assert np.abs(road.lane_width(s).numpy() - widening(s)).max() < 5e-3
+    assert np.abs(road.lane_width(s).numpy() - widening(s)).max() < 2e-3
     fit = road.source
     assert fit.max_position_error_m < 5e-3 and fit.rms_position_error_m < 2e-3
     assert not fit.lane_width_constant and road.lane_width_varies
@@ -74,15 +74,15 @@ def test_open_road_fit_recovers_the_curvature_and_width():
 def test_finer_knots_and_less_smoothing_trade_noise_for_detail():
     truth = Track(ROAD, closed=False)
     c, left, right = sampled(truth, widening)
-    rough = errors(fit_centerline(c, left, right, knot_spacing=8.0, smoothing=1.0), truth)
-    fine = errors(fit_centerline(c, left, right), truth)
+    rough = errors(Track.from_polyline(c, left, right, knot_spacing=8.0, smoothing=1.0), truth)
+    fine = errors(Track.from_polyline(c, left, right), truth)
     assert fine[1] < rough[1]
 
 
 def test_closed_loop_fit_closes():
     truth = load_track()
     c, _, _ = sampled(truth, lambda s: np.full_like(s, 3.5), spacing=2.0)
-    road = fit_centerline(c, closed=True, lane_width=3.5)
+    road = Track.from_polyline(c, closed=True, lane_width=3.5)
     assert road.closed
     gap, dpsi = road.closure_error()
     assert gap < 1e-6 and abs(dpsi) < 1e-5  # the heading: near-zero knots snapped to 0
@@ -95,7 +95,7 @@ def test_closed_loop_fit_closes():
 def test_a_width_within_a_millimetre_is_constant():
     truth = Track(ROAD, closed=False)
     c, left, right = sampled(truth, lambda s: 3.5 + 0.4 * CONSTANT_WIDTH_TOL_M * np.sin(s))
-    road = fit_centerline(c, left, right)
+    road = Track.from_polyline(c, left, right)
     assert not road.lane_width_varies
     assert road.lane_width_range[0] == pytest.approx(3.5, abs=CONSTANT_WIDTH_TOL_M)
 
@@ -104,28 +104,28 @@ def test_bad_polylines_are_refused():
     truth = Track(ROAD, closed=False)
     c, left, right = sampled(truth, widening)
     with pytest.raises(InvalidInputError, match="at least 3 distinct"):
-        fit_centerline([[0.0, 0.0], [1.0, 0.0], [1.0, 0.0]])
+        Track.from_polyline([[0.0, 0.0], [1.0, 0.0], [1.0, 0.0]])
     with pytest.raises(InvalidInputError, match=r"\(n, 2\)"):
-        fit_centerline(c[:, 0])
+        Track.from_polyline(c[:, 0])
     with pytest.raises(InvalidInputError, match="non-finite"):
-        fit_centerline(np.vstack([c, [[np.nan, 0.0]]]))
+        Track.from_polyline(np.vstack([c, [[np.nan, 0.0]]]))
     with pytest.raises(InvalidInputError, match="both the left and the right"):
-        fit_centerline(c, left)
+        Track.from_polyline(c, left)
     with pytest.raises(InvalidInputError, match="one vertex per centre vertex"):
-        fit_centerline(c, left[:-1], right[:-1])
+        Track.from_polyline(c, left[:-1], right[:-1])
     with pytest.raises(InvalidInputError, match="bounds meet at vertex"):
-        fit_centerline(c, c, c)
+        Track.from_polyline(c, c, c)
     with pytest.raises(InvalidInputError, match="knot_spacing must be > 0"):
-        fit_centerline(c, knot_spacing=0.0)
+        Track.from_polyline(c, knot_spacing=0.0)
     with pytest.raises(InvalidInputError, match="smoothing must be >= 0"):
-        fit_centerline(c, smoothing=-1.0)
+        Track.from_polyline(c, smoothing=-1.0)
     with pytest.raises(InvalidInputError, match="closed must be True or False"):
-        fit_centerline(c, closed="yes")
+        Track.from_polyline(c, closed="yes")
     # a figure of eight turns left as much as right: not a lap
     t = np.linspace(0.0, 2 * np.pi, 400, endpoint=False)
     eight = np.stack([60.0 * np.sin(t), 30.0 * np.sin(2 * t)], 1)
     with pytest.raises(InvalidInputError, match="does not turn a whole turn"):
-        fit_centerline(eight, closed=True)
+        Track.from_polyline(eight, closed=True)
 
 
 # -------------------------------------------------------------------- a road's own lane width

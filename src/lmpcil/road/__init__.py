@@ -6,8 +6,14 @@
 * :mod:`~lmpcil.road.schema` -- the track file format, read and checked.
 * :mod:`~lmpcil.road.layouts` -- the paper's lap, compact layouts, the shipped track.
 * :mod:`~lmpcil.road.plot` -- a figure of a road.
+* :mod:`~lmpcil.road.centerline` -- the fit of a road to a centreline polyline
+  (:meth:`Track.from_polyline`).
+* :mod:`~lmpcil.road.commonroad` -- reading a CommonRoad scenario's lanelets
+  (:meth:`Track.from_commonroad`, the ``commonroad`` extra).
 """
 
+from .centerline import RoadFit
+from .commonroad import LaneletChain, read_lanelets
 from .geometry import SEGMENT_KINDS, Curve, Segment
 from .layouts import (
     PAPER_CURVES,
@@ -32,11 +38,14 @@ __all__ = [
     "SEGMENT_KINDS",
     "SHIPPED_TRACK",
     "Curve",
+    "LaneletChain",
+    "RoadFit",
     "Segment",
     "Track",
     "build_curve_track",
     "load_track",
     "paper_track",
     "plot_track",
+    "read_lanelets",
     "read_track_file",
 ]

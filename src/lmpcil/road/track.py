@@ -177,8 +177,8 @@ class Track:
         self._cache: dict[torch.device, dict[str, torch.Tensor]] = {}
         self._np_cache: dict[str, np.ndarray] = {}
         self._set_lane_width(lane_width)
-        #: Where the road came from, when it was fitted (a
-        #: :class:`~lmpcil.road.commonroad.RoadFit` for :meth:`from_commonroad`), else None.
+        #: How the road was fitted, when it was (a :class:`~lmpcil.road.centerline.RoadFit`
+        #: for :meth:`from_polyline` and :meth:`from_commonroad`), else None.
         self.source: Any = None
 
     # ---- construction helpers --------------------------------------------------------------
@@ -939,6 +939,50 @@ class Track:
         return write_text(p, json.dumps(self.to_dict(), indent=2) + "\n")
 
     @classmethod
+    def from_polyline(
+        cls,
+        center: Any,
+        left: Any = None,
+        right: Any = None,
+        *,
+        closed: bool = False,
+        name: str = "road",
+        knot_spacing: float = 2.0,
+        smoothing: float = 0.1,
+        lane_width: float | None = None,
+    ) -> Track:
+        """A road fitted to a centreline polyline (and its lane's bounds).
+
+        The curvature is fitted as a continuous piecewise-linear ``kappa(s)`` on knots every
+        ``knot_spacing`` m, by least squares to the polyline's turning angles with a
+        second-difference penalty of weight ``smoothing``; a closed loop is fitted
+        periodically with its closure enforced; the lane width is the distance between the
+        ``left`` and ``right`` bound vertices (one per centre vertex), per station when it
+        varies, or ``lane_width`` (:mod:`lmpcil.road.centerline` describes the fit).
+        ``track.source`` (a :class:`~lmpcil.road.centerline.RoadFit`) reports the fit and its
+        error. NumPy and SciPy only.
+
+        Raises
+        ------
+        InvalidInputError
+            Malformed vertices, fewer than 3 distinct vertices, a knot spacing or smoothing
+            out of range, bounds that meet, or a closed loop that does not turn or close.
+        """
+        from .centerline import fit_polyline
+
+        return fit_polyline(
+            cls,
+            center,
+            left,
+            right,
+            closed=closed,
+            name=name,
+            knot_spacing=knot_spacing,
+            smoothing=smoothing,
+            lane_width=lane_width,
+        )
+
+    @classmethod
     def from_commonroad(
         cls,
         path: str | Path,
@@ -952,28 +996,45 @@ class Track:
         """A road from a CommonRoad scenario (``.xml`` or ``.pb``; the ``commonroad`` extra).
 
         The lanelets ``lanelets`` (ids in driving order) or ``route=(start, goal)`` (along
-        successors; ``start == goal`` for a loop) are chained, their centreline fitted with a
-        piecewise-linear curvature on knots every ``knot_spacing`` m (``smoothing`` the
-        weight of its second-difference penalty) and their bounds give the lane width, per
-        station when it varies (:func:`lmpcil.road.commonroad.read_commonroad`, where the
-        fit is described). The result is a closed lap when the last lanelet's successor is
-        the first (or ``closed=True``); ``track.source`` reports the fit and its error.
+        successors; ``start == goal`` for a loop) are chained
+        (:func:`lmpcil.road.commonroad.read_lanelets`; without either, a scenario whose
+        lanelets form one chain or one loop is taken whole), and their centre and bound
+        vertices fitted by :meth:`from_polyline`: the curvature on knots every
+        ``knot_spacing`` m, the lane width from the bounds, per station when it varies. The
+        result is a closed lap when the last lanelet's successor is the first (or
+        ``closed=True``); ``track.source`` reports the fit, its error and the lanelets.
 
         Example
         -------
         >>> road = Track.from_commonroad("ZAM_Example-1.xml", lanelets=[3, 4, 7])
         ... # doctest: +SKIP
         >>> mpc = QPMPC(road, config=LaneKeepingConfig(lane_width="track"))  # doctest: +SKIP
-        """
-        from .commonroad import read_commonroad
 
-        return read_commonroad(
-            path,
-            lanelets,
-            route,
+        Raises
+        ------
+        MissingDependencyError
+            Without ``commonroad-io``, naming the extra.
+        DataFormatError, MissingFileError
+            A file that is not a readable scenario.
+        InvalidInputError
+            Lanelets not in the scenario or not connected, a scenario that branches when
+            neither ``lanelets`` nor ``route`` chooses, or a fit that fails.
+        """
+        from .centerline import fit_polyline
+        from .commonroad import read_lanelets
+
+        chain = read_lanelets(path, lanelets, route, closed)
+        return fit_polyline(
+            cls,
+            chain.center,
+            chain.left,
+            chain.right,
+            closed=chain.closed,
+            name=chain.name,
             knot_spacing=knot_spacing,
             smoothing=smoothing,
-            closed=closed,
+            source=chain.source,
+            lanelets=chain.lanelets,
         )
 
     @classmethod

@@ -1,0 +1,49 @@
+"""The Ecosystem page's (docs/api/envs.md) self-contained Python examples run as written: the
+Gymnasium episode and the centreline fit. The others need what a test does not have (a
+stable-baselines3 install, a user's scenario file) or are run by their own tests (the Minari
+round trip: tests/human/test_minari.py; a CommonRoad scenario read and driven:
+tests/road/test_commonroad.py)."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+PAGE = Path(__file__).resolve().parents[1] / "docs" / "api" / "envs.md"
+
+
+def _blocks() -> list[str]:
+    return re.findall(r"```python\n(.*?)```", PAGE.read_text(encoding="utf-8"), re.S)
+
+
+def _block(marker: str) -> str:
+    found = [b for b in _blocks() if marker in b]
+    assert len(found) == 1, f"expected one example with {marker!r} on {PAGE.name}"
+    return found[0]
+
+
+@pytest.mark.parametrize(
+    ("marker", "needs", "prints"),
+    [
+        ("run_episode(LaneKeepingEnv(", "gymnasium", None),
+        ("Track.from_polyline(", None, r"\(3\.\d+, 4\.\d+\) True"),
+    ],
+    ids=["gymnasium-episode", "centreline-fit"],
+)
+def test_example_runs(marker, needs, prints, tmp_path):
+    if needs:
+        pytest.importorskip(needs)
+    res = subprocess.run(
+        [sys.executable, "-c", _block(marker)],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert res.returncode == 0, res.stderr[-3000:]
+    if prints:
+        assert re.search(prints, res.stdout), res.stdout
