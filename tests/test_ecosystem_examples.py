@@ -30,7 +30,7 @@ def _block(marker: str) -> str:
     ("marker", "needs", "prints"),
     [
         ("run_episode(LaneKeepingEnv(", "gymnasium", None),
-        ("Track.from_polyline(", None, r"\(3\.\d+, 4\.\d+\) True"),
+        ("Track.from_polyline(", None, (3.5, 4.0)),
     ],
     ids=["gymnasium-episode", "centreline-fit"],
 )
@@ -45,5 +45,8 @@ def test_example_runs(marker, needs, prints, tmp_path):
         timeout=600,
     )
     assert res.returncode == 0, res.stderr[-3000:]
-    if prints:
-        assert re.search(prints, res.stdout), res.stdout
+    if prints:  # the fitted road's width range, and that it varies
+        found = re.search(r"\(([\d.e+-]+), ([\d.e+-]+)\) True", res.stdout)
+        assert found, res.stdout
+        got = (float(found.group(1)), float(found.group(2)))
+        assert got == pytest.approx(prints, abs=1e-3), res.stdout

@@ -130,7 +130,8 @@ def _scalar_or_like(x: Any, like: FloatArray, name: str, like_name: str) -> floa
 def _width_like(lane_width: Any, like: FloatArray) -> float | FloatArray:
     """The lane width: a float > 0, or (a road whose width varies) one width > 0 per sample of
     ``like`` [m]."""
-    w = _scalar_or_like(lane_width, like, "lane_width", "d")
+    t = as_tensor(lane_width, "lane_width")
+    w = _scalar(t, "lane_width") if t.numel() == 1 else _scalar_or_like(t, like, "lane_width", "d")
     if np.ndim(w) == 0:
         if w <= 0.0:
             raise InvalidInputError(f"lane_width must be > 0, got {w}")

@@ -34,9 +34,11 @@ def plot_lap(runs: Mapping[str, Any], track, lane_width: float | str, title: str
         axes[3].plot(s, run.a_y, lw=1.0, label=label)
     s_grid = np.linspace(0.0, track.length, 2000)
     if isinstance(lane_width, str):
-        half = 0.5 * track.lane_width(torch.as_tensor(s_grid)).numpy()
+        s_end = max([track.length, *(float(np.max(r.s)) for r in runs.values() if len(r.s))])
+        s_edge = np.linspace(0.0, s_end, 2000)
+        half = 0.5 * track.lane_width(torch.as_tensor(s_edge)).numpy()
         for sign in (-1.0, 1.0):
-            axes[0].plot(s_grid, sign * half, color="k", lw=1.5)
+            axes[0].plot(s_edge, sign * half, color="k", lw=1.5)
         lane_width = float(2.0 * half.max())
     else:
         for edge in (-lane_width / 2, lane_width / 2):

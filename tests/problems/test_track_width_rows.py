@@ -127,8 +127,21 @@ def test_track_width_errors(road):
         lane_keeping_problem(narrow, lane_width="track")
     with pytest.raises(InvalidInputError, match="per station"):
         _ = LaneKeepingConfig(lane_width="track").lane_half_width
+    # a margin that leaves no lane where the road narrows
+    x0 = torch.zeros(1, 6, dtype=F64)
+    x0[0, 2] = 25.0
+    with pytest.raises(InvalidInputError, match="lane_margin leaves no lane for batch element 0"):
+        _with_margin(road, x0, 1.6)
     # the number still works on a road with its own width (the user's choice)
     assert QPMPC(road, config=LaneKeepingConfig(lane_width=3.5)).config.lane_width == 3.5
+
+
+def _with_margin(road, x0, margin):
+    from lmpcil.problems.lane_keeping import LaneKeepingParametrization
+
+    par = LaneKeepingParametrization(fixed={"lane_margin": margin})
+    mpc = QPMPC(road, config=LaneKeepingConfig(lane_width="track"), parametrization=par)
+    return mpc(x0, THETA)
 
 
 def test_metrics_count_violations_against_the_width_at_each_sample():
@@ -147,6 +160,8 @@ def test_metrics_count_violations_against_the_width_at_each_sample():
         safety(d, np.array([3.0, 0.0, 3.0, 3.0]))
     with pytest.raises(InvalidInputError, match="lane_width"):
         safety(d, np.array([3.0, 3.0]))
+    # one width in an array is a number, as before
+    assert safety(d, np.array([3.0])).violations == safety(d, 3.0).violations
 
 
 def test_lap_on_a_road_with_its_own_width(road, tmp_path):
@@ -154,7 +169,7 @@ def test_lap_on_a_road_with_its_own_width(road, tmp_path):
 
     path = road.save(tmp_path / "narrowing.json")
     res = run_lap(tmp_path / "lap", str(path), progress=False, controllers=("mpc",))
-    assert res["lane_width_source"] == "track"
+    assert res["lane_width_source"] == "track" and res["lane_width_m"] is None
     assert res["lane_width_range_m"] == [3.0, 4.5]
     assert res["controllers"]["mpc"]["safety_violations"] == 0
     again = Track.load(tmp_path / "lap" / "track.json")

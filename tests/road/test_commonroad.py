@@ -136,9 +136,16 @@ def test_open_road_recovers_curvature_and_width(open_scenario):
     # the peak curvature is 0.02 1/m: the fit is within 2.5 % of it everywhere, 0.5 % in RMS
     assert k_max < 5e-4, k_max
     assert k_rms < 1e-4, k_rms
+    # the width is exact at the vertices (to the writer's 0.1 mm rounding of each bound) ...
+    st, wv = road.lane_width_points
+    w_vertex_err = np.abs(wv - true_width(st))
+    assert w_vertex_err.max() < 3e-4, w_vertex_err.max()
+    # ... and linear between them, as the file's bounds are: the true width's kinks (s = 100
+    # and 160 m) fall between vertices l = 1.007 m apart, where a line through the neighbouring
+    # vertices is off by at most slope * l / 4 = (1/60) * 1.007 / 4 = 4.2 mm
     s = np.linspace(0.0, truth.length, 4000)
     w_err = np.abs(road.lane_width(s).numpy() - true_width(s))
-    assert w_err.max() < 2e-3, w_err.max()
+    assert w_err.max() < (1.0 / 60.0) * 1.007 / 4 + 3e-4, w_err.max()
     assert road.lane_width_varies
     fit = road.source
     report(
@@ -147,6 +154,7 @@ def test_open_road_recovers_curvature_and_width(open_scenario):
         curvature_rms_error_per_m=k_rms,
         kappa_peak_per_m=truth.kappa_max,
         width_max_error_m=float(w_err.max()),
+        width_vertex_max_error_m=float(w_vertex_err.max()),
         length_error_m=road.length - truth.length,
         max_position_error_m=fit.max_position_error_m,
         vertices=fit.vertices,
@@ -206,6 +214,8 @@ def test_route_and_lanelet_choices(open_scenario, tmp_path):
         Track.from_commonroad(path, route=(4, 2))
     with pytest.raises(InvalidInputError, match="do not form a loop"):
         Track.from_commonroad(path, route=(1, 1))
+    with pytest.raises(InvalidInputError, match="do not close: lanelet 6 ends"):
+        Track.from_commonroad(path, closed=True)
     with pytest.raises(InvalidInputError, match="not both"):
         Track.from_commonroad(path, lanelets=[1], route=(1, 2))
     branched = tmp_path / "branch.xml"
@@ -239,7 +249,7 @@ def test_lap_command_drives_a_commonroad_road(open_scenario, tmp_path):
     assert res.returncode == 0, res.stderr
     assert "fitted to" in res.stdout
     metrics = json.loads((out / "metrics.json").read_text())
-    assert metrics["lane_width_source"] == "track"
+    assert metrics["lane_width_source"] == "track" and metrics["lane_width_m"] is None
     assert metrics["lane_width_range_m"] == pytest.approx([3.5, 4.5], abs=2e-3)
     assert metrics["road_fit"]["lanelets"] == ids
     assert metrics["controllers"]["mpc"]["safety_violations"] == 0

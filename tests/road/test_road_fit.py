@@ -92,6 +92,44 @@ def test_closed_loop_fit_closes():
     assert road.source.closure_gap_m < 1e-6
 
 
+def test_closed_loop_with_a_varying_width_both_ways_round():
+    truth = load_track()
+    L = truth.length
+
+    def width(s):
+        return 3.5 + 0.5 * np.sin(2 * np.pi * np.asarray(s) / L) ** 2
+
+    c, left, right = sampled(truth, width, spacing=2.0)
+    back = np.r_[0, np.arange(c.shape[0] - 1, 0, -1)]  # from s = 0, the other way round
+    for name, (cc, ll, rr) in {
+        "counter-clockwise": (c, left, right),
+        "clockwise": (c[back], right[back], left[back]),
+    }.items():
+        road = Track.from_polyline(cc, ll, rr, closed=True)
+        assert road.closure_error()[0] < 1e-6, name
+        assert (road.heading_change > 0) == (name == "counter-clockwise")
+        s = np.linspace(0.0, road.length, 3000)
+        s_true = s * L / road.length
+        w_true = width(s_true if name == "counter-clockwise" else L - s_true)
+        assert np.abs(road.lane_width(s).numpy() - w_true).max() < 2e-3, name
+        # the periodic width: the same across the start line
+        assert road.lane_width(road.length - 1e-9).item() == pytest.approx(
+            road.lane_width(0.0).item(), abs=1e-6
+        )
+
+
+def test_sparse_vertices_give_no_width_beyond_the_widths_given():
+    # a straight with a vertex every 10 m, the lane widening 3.5 -> 4.5 m between 100 and 110 m
+    s = np.arange(0.0, 301.0, 10.0)
+    c = np.stack([s, np.zeros_like(s)], 1)
+    w = np.where(s <= 100.0, 3.5, 4.5)
+    road = Track.from_polyline(c, c + [0, 1] * (w / 2)[:, None], c - [0, 1] * (w / 2)[:, None])
+    grid = np.linspace(0.0, 300.0, 3001)
+    fitted = road.lane_width(grid).numpy()
+    assert fitted.min() >= 3.5 - 1e-9 and fitted.max() <= 4.5 + 1e-9
+    assert np.abs(fitted - np.interp(grid, s, w)).max() < 1e-6  # linear between the vertices
+
+
 def test_a_width_within_a_millimetre_is_constant():
     truth = Track(ROAD, closed=False)
     c, left, right = sampled(truth, lambda s: 3.5 + 0.4 * CONSTANT_WIDTH_TOL_M * np.sin(s))
@@ -121,6 +159,19 @@ def test_bad_polylines_are_refused():
         Track.from_polyline(c, smoothing=-1.0)
     with pytest.raises(InvalidInputError, match="closed must be True or False"):
         Track.from_polyline(c, closed="yes")
+    # a loop whose data do not close (a 270 degree arc): the missing quarter is not invented
+    a = np.linspace(0.0, 1.5 * np.pi, 236)
+    arc = np.stack([50.0 * np.sin(a), 50.0 * (1 - np.cos(a))], 1)
+    with pytest.raises(InvalidInputError, match="the data do not close"):
+        Track.from_polyline(arc, closed=True)
+    assert not Track.from_polyline(arc).closed  # as an open road it is fine
+    # longer than a track file holds at this knot spacing
+    far = np.stack([np.linspace(0.0, 25_000.0, 501), np.zeros(501)], 1)
+    with pytest.raises(InvalidInputError, match="more than the 10000 a track holds"):
+        Track.from_polyline(far)
+    assert len(Track.from_polyline(far, knot_spacing=5.0).segments) == 1  # all straight
+    with pytest.raises(InvalidInputError, match="lane_width must be a number > 0"):
+        Track.from_polyline(c, lane_width=True)
     # a figure of eight turns left as much as right: not a lap
     t = np.linspace(0.0, 2 * np.pi, 400, endpoint=False)
     eight = np.stack([60.0 * np.sin(t), 30.0 * np.sin(2 * t)], 1)
@@ -136,6 +187,8 @@ def test_track_lane_width_profile():
     assert open_road.lane_width_range == (3.5, 4.5) and open_road.lane_width_varies
     const = Track(ROAD, closed=False, lane_width=4.0)
     assert const.lane_width(123.0).item() == 4.0 and not const.lane_width_varies
+    for number in (np.int64(4), np.float32(4.0), np.array(4.0)):
+        assert Track(ROAD, closed=False, lane_width=number).lane_width_range == (4.0, 4.0)
     lap = load_track()
     L = lap.length
     looped = Track(lap.segments, lane_width=([0.0, 0.5 * L, L], [3.5, 4.5, 3.5]))
@@ -153,6 +206,7 @@ def test_track_lane_width_profile():
         (([0.0, np.nan], [3.5, 3.5]), False, "finite"),
         (True, False, "a number or"),
         ("wide", False, "a pair"),
+        ([3.5, 4.0], False, "a list of two numbers is not a profile"),
         (([0.0, 100.0], [3.5, 3.5]), True, "from 0 to the lap length"),
         (([0.0, "L"], [3.5, 4.0]), True, "same|a pair"),
     ],

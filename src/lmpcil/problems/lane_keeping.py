@@ -26,8 +26,10 @@ is followed with ``LaneKeepingConfig(lane_width="track")``: where the width chan
 road, the lane row of stage ``k`` is the nonlinear row ``-1 <= d_k / (h(s_k) - margin) <= 1``
 (``h(s) = w(s)/2``, or ``(w(s) - car_width)/2``), linearized along the previous solution like
 the model, so each predicted state meets the width at its own predicted station. (Its slack,
-with soft rows, is then a fraction of the usable half-width rather than metres.) A road whose
-width is constant gets the box rows of that width.
+with soft rows, is then a fraction of the usable half-width rather than metres, and so are the
+row's duals: the exact-penalty rule for ``soft_l1`` below holds in those units.) A
+``lane_margin`` at or above the half-width anywhere is refused. A road whose width is constant
+gets the box rows of that width.
 
 Soft lane constraints (``LaneKeepingConfig(soft=True)``): each lane row gets a slack
 ``e_k >= 0`` with cost ``rho1 sum e_k + rho2/2 sum e_k^2`` (exact L1 penalty: with ``rho1``
@@ -323,6 +325,13 @@ def _track_lane_row(track, car: float, soft) -> Nonlinear:
     def jacobians(x, u, p):
         w, dw = table.torch(x[..., i_s])
         den = 0.5 * (w - car) - p["lane_margin"]
+        if bool((den <= 0).any()):
+            bad = int(torch.nonzero(den <= 0)[0, 0])
+            raise InvalidInputError(
+                f"lane_margin leaves no lane for batch element {bad}: the half-width there is "
+                f"{float((0.5 * (w - car)).min()):.3g} m and the margin "
+                f"{float(p['lane_margin'].max()):.3g} m; keep the margin below the half-width"
+            )
         d = x[..., i_d]
         hx = x.new_zeros(*x.shape[:-1], 1, x.shape[-1])
         hx[..., 0, i_d] = 1.0 / den

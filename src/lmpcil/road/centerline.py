@@ -16,8 +16,8 @@ only).
   constraints, linearized and iterated. Knots within :data:`STRAIGHT_KAPPA` of zero on both
   sides of a piece make it a straight (merged with its straight neighbours).
 * **Lane width.** The width at each vertex is the distance between its left and right bound
-  points, fitted on the same knots with a twentieth of the smoothing
-  (:data:`WIDTH_SMOOTHING_SHARE`); a width that varies by at most 1 mm
+  points, linear between the vertices (as the bounds are: exact at each vertex, never beyond the
+  widths given, and a lane's widening keeps its kinks); a width that varies by at most 1 mm
   (:data:`CONSTANT_WIDTH_TOL_M`) is taken as constant. The MPC's lane rows follow it
   (``LaneKeepingConfig(lane_width="track")``).
 * **Start pose.** ``s = 0`` at the first vertex; the start heading is the least-squares offset
@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
@@ -51,10 +51,14 @@ DEFAULT_KNOT_SPACING_M = 2.0
 #: Default smoothing weight of the fit (dimensionless, see the module docstring).
 DEFAULT_SMOOTHING = 0.1
 
-#: The width's smoothing weight as a share of the curvature's: bound vertices are exact to the
-#: file's rounding, and a lane's width changes in kinks (a widening starts and ends), which a
-#: heavier smoothing would round off.
-WIDTH_SMOOTHING_SHARE = 0.05
+#: A closed loop's closing chord (last vertex to first) may be at most this many times its
+#: median chord, and at least :data:`JOIN_GAP_M` is always allowed: a longer one is a gap in
+#: the data, not a piece of road.
+CLOSING_CHORD_FACTOR = 4.0
+
+#: Most pieces a fitted road may have (what a track file holds,
+#: :data:`lmpcil.road.schema.MAX_SEGMENTS`).
+MAX_PIECES = 10000
 
 #: Curvature below which a piece of the fitted road is a straight [1/m] (a radius of 1000 km).
 STRAIGHT_KAPPA = 1e-6
@@ -82,14 +86,12 @@ class RoadFit:
     lane_width_m: tuple[float, float]
     lane_width_constant: bool
     segments: int
-    notes: tuple[str, ...] = field(default_factory=tuple)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready."""
         out = asdict(self)
         out["lanelets"] = list(self.lanelets)
         out["lane_width_m"] = list(self.lane_width_m)
-        out["notes"] = list(self.notes)
         return out
 
 
@@ -303,6 +305,15 @@ def fit_polyline(
     chord = np.diff(pts, axis=0)
     ell = np.hypot(chord[:, 0], chord[:, 1])
     beta = np.unwrap(np.arctan2(chord[:, 1], chord[:, 0]))
+    if closed:
+        typical = float(np.median(ell[:-1]))
+        allowed = max(JOIN_GAP_M, CLOSING_CHORD_FACTOR * typical)
+        if ell[-1] > allowed:
+            raise InvalidInputError(
+                f"the loop's last vertex is {ell[-1]:.3g} m from its first (its vertices are "
+                f"about {typical:.3g} m apart): the data do not close; give closed=False for "
+                "an open road, or add the missing part of the loop"
+            )
     if closed:  # the angle at vertex 0, between the closing chord and the first
         turn = np.diff(np.concatenate([[beta[-1] - 2 * np.pi * _turns(beta)], beta]))
     else:
@@ -311,6 +322,12 @@ def fit_polyline(
     n_int = max(3 if closed else 2, int(round(L0 / knot_spacing)))
     if L0 / n_int < 1e-2:
         raise InvalidInputError(f"the road is too short ({L0:.3g} m) to fit")
+    if n_int > MAX_PIECES:
+        raise InvalidInputError(
+            f"the road is {L0 / 1000:.3g} km long: at a knot spacing of {knot_spacing:g} m it "
+            f"needs {n_int} pieces, more than the {MAX_PIECES} a track holds; use "
+            f"knot_spacing >= {L0 / MAX_PIECES:.3g}"
+        )
     n_knots = n_int if closed else n_int + 1
     D = _second_differences(n_knots, closed)
 
@@ -334,7 +351,6 @@ def fit_polyline(
 
     import scipy.sparse as sp
 
-    notes: list[str] = []
     S, h, mid, A_k, span = design(ell)
     kappa = _solve(A_k, turn / span, span, D, float(smoothing) * h)
     # a chord is shorter than its arc by (kappa l)^2 / 24: correct the stations once
@@ -368,6 +384,12 @@ def fit_polyline(
     w_range = (math.nan, math.nan)
     constant = True
     if lane_width is not None:
+        if (
+            isinstance(lane_width, bool)
+            or not isinstance(lane_width, (int, float, np.floating, np.integer))
+            or not (math.isfinite(float(lane_width)) and float(lane_width) > 0)
+        ):
+            raise InvalidInputError(f"lane_width must be a number > 0 [m], got {lane_width!r}")
         width_pts = float(lane_width)
         w_range = (width_pts, width_pts)
     elif lft is not None:
@@ -382,12 +404,11 @@ def fit_polyline(
             width_pts = float(w.mean())
             w_range = (width_pts, width_pts)
         else:
-            rr, cc, vv = _value_rows(S[:n], h, n_knots, closed)
-            B = sp.csr_matrix((vv, (rr, cc)), shape=(n, n_knots))
-            wk = _solve(B, w, np.ones(n), D, WIDTH_SMOOTHING_SHARE * lam)
-            stations = np.arange(n_knots + (1 if closed else 0)) * h
-            stations[-1] = track.length
-            wv = np.append(wk, wk[0]) if closed else wk
+            # linear between the vertices, as the bounds are: exact at every vertex, never
+            # beyond the widths given (a smoothed fit would overshoot where vertices are sparse)
+            stations = S[: n + 1].copy() if closed else S[:n].copy()
+            stations[-1] = track.length if closed else stations[-1]
+            wv = np.append(w, w[0]) if closed else w
             width_pts = (stations, wv)
             w_range = (float(wv.min()), float(wv.max()))
             constant = False
@@ -409,11 +430,6 @@ def fit_polyline(
         _, dev, _ = track.to_frenet(x_t, y_t)
     dev_np = np.abs(dev.numpy())
     gap = track.closure_error()[0] if closed else 0.0
-    if closed and gap > 0.5:
-        raise InvalidInputError(
-            f"the fitted loop does not close (end {gap:.3g} m from its start); check that the "
-            "lanelets form a loop, or give the road as open"
-        )
     track.source = RoadFit(
         source=source,
         lanelets=tuple(int(i) for i in lanelets),
@@ -428,7 +444,6 @@ def fit_polyline(
         lane_width_m=w_range,
         lane_width_constant=constant,
         segments=len(track.segments),
-        notes=tuple(notes),
     )
     return track
 
@@ -488,7 +503,8 @@ __all__ = [
     "DEFAULT_SMOOTHING",
     "JOIN_GAP_M",
     "STRAIGHT_KAPPA",
-    "WIDTH_SMOOTHING_SHARE",
+    "CLOSING_CHORD_FACTOR",
+    "MAX_PIECES",
     "RoadFit",
     "fit_polyline",
 ]

@@ -206,6 +206,14 @@ def read_lanelets(
         centers.append(cv)
         lefts.append(lv)
         rights.append(rv)
+    if closed:
+        gap = float(np.hypot(*(centers[-1][-1] - centers[0][0])))
+        if gap > JOIN_GAP_M:
+            raise InvalidInputError(
+                f"the lanelets {chain[0]}..{chain[-1]} do not close: lanelet {chain[-1]} ends "
+                f"{gap:.3g} m from the start of lanelet {chain[0]} (at most {JOIN_GAP_M} m for "
+                "a loop); give closed=False to drive them as an open road"
+            )
     sid = str(getattr(scenario, "scenario_id", p.stem))
     name = f"{sid} lanelets {'-'.join(str(i) for i in chain)}"
     return LaneletChain(

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import json
 import math
+import numbers
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -36,7 +37,7 @@ import torch
 from ..errors import InvalidInputError
 from ..mpc._validate import DTYPE, as_tensor, check_finite
 from ..mpc.ops import PiecewiseLinear
-from .schema import check_closure, read_track_file, track_to_dict
+from .schema import MAX_SEGMENTS, check_closure, read_track_file, track_to_dict
 
 if TYPE_CHECKING:  # pragma: no cover
     pass
@@ -248,23 +249,29 @@ class Track:
         self._width_points: tuple[np.ndarray, np.ndarray] | None = None
         if spec is None:
             return
-        if isinstance(spec, bool):
+        if isinstance(spec, (bool, np.bool_)):
             raise InvalidInputError(
                 f"lane_width must be a number or (stations, widths), got {spec}"
             )
-        if isinstance(spec, (int, float, np.floating)):
+        if isinstance(spec, numbers.Real) or (isinstance(spec, np.ndarray) and spec.ndim == 0):
             s_pts = np.array([0.0])
             w_pts = np.array([float(spec)])
         else:
+            pair = (
+                "lane_width must be a number [m] or a pair (stations, widths) of two "
+                "equal-length 1-D sequences"
+            )
             try:
                 s_raw, w_raw = spec
-                s_pts = np.asarray(s_raw, dtype=np.float64).reshape(-1)
-                w_pts = np.asarray(w_raw, dtype=np.float64).reshape(-1)
+                s_pts = np.asarray(s_raw, dtype=np.float64)
+                w_pts = np.asarray(w_raw, dtype=np.float64)
             except (TypeError, ValueError) as exc:
+                raise InvalidInputError(f"{pair}, got {type(spec).__name__}") from exc
+            if s_pts.ndim != 1 or w_pts.ndim != 1:
                 raise InvalidInputError(
-                    "lane_width must be a number or a pair (stations, widths) of equal-length "
-                    f"sequences, got {type(spec).__name__}"
-                ) from exc
+                    f"{pair}, got {s_pts.ndim}-D and {w_pts.ndim}-D parts (a list of two "
+                    "numbers is not a profile: give ([s0, s1], [w0, w1]))"
+                )
             if s_pts.shape != w_pts.shape or s_pts.size == 0:
                 raise InvalidInputError(
                     f"lane_width: {s_pts.size} stations and {w_pts.size} widths; give one width "
@@ -934,6 +941,11 @@ class Track:
         p = Path(path)
         if p.suffix.lower() != ".json":
             raise InvalidInputError(f"track files must have a .json extension, got {str(p)!r}")
+        if len(self._segments) > MAX_SEGMENTS:
+            raise InvalidInputError(
+                f"track {self.name!r} has {len(self._segments)} segments, more than the "
+                f"{MAX_SEGMENTS} a track file holds"
+            )
         from .._io import write_text
 
         return write_text(p, json.dumps(self.to_dict(), indent=2) + "\n")

@@ -107,7 +107,9 @@ def run_lap(
     ``track_path``: a track ``.json``, a CommonRoad scenario (``.xml``/``.pb``, with
     ``lanelets`` or ``route``; :func:`load_road`), or None for the shipped lap. ``lane_width``:
     a number [m], ``"track"`` (the road's own width, per station), or None: the road's own
-    width when it has one, else :data:`lmpcil.paper.DEFAULT_LANE_WIDTH`. ``track.json`` is the
+    width when it has one, else :data:`lmpcil.paper.DEFAULT_LANE_WIDTH` (in ``metrics.json``,
+    ``lane_width_m`` is that width, or null when the lane is the road's, whose narrowest and
+    widest are ``lane_width_range_m``; ``lane_width_source`` says which). ``track.json`` is the
     road driven (a CommonRoad road's fit, which ``--track`` can read back without the extra).
 
     ``hold_whole_car``: the MPC's lane rows hold the whole car, ``|d| <= (w - car_width)/2``
@@ -195,7 +197,7 @@ def run_lap(
         "track": track.name,
         "track_length_m": track.length,
         "track_closed": track.closed,
-        "lane_width_m": lane_width if not config.follows_track else w_max,
+        "lane_width_m": None if config.follows_track else lane_width,
         "lane_width_source": "track" if config.follows_track else "setting",
         "lane_width_range_m": [w_min, w_max],
         "lane_rows_hold": config.lane_rows_hold,
