@@ -314,6 +314,15 @@ def _cmd_compare(args) -> int:
     return 0
 
 
+def _add_overwrite(p: argparse.ArgumentParser) -> None:
+    """The ``--overwrite`` flag of every command that writes an ``--out``."""
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace an existing --out (only once the new output is complete)",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``lmpcil`` argument parser."""
     parser = argparse.ArgumentParser(prog="lmpcil", description=__doc__)
@@ -361,11 +370,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="laps to drive (fraction allowed; at most 1 on an open road)",
     )
     p.add_argument("--no-progress", action="store_true")
-    p.add_argument(
-        "--overwrite",
-        action="store_true",
-        help="replace an existing --out (only once the new output is complete)",
-    )
+    _add_overwrite(p)
     p.add_argument(
         "--hold-whole-car",
         action="store_true",
@@ -378,11 +383,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="JSON file to write")
     p.add_argument("--quick", action="store_true", help="reduced grid (smoke test)")
     p.add_argument("--no-progress", action="store_true")
-    p.add_argument(
-        "--overwrite",
-        action="store_true",
-        help="replace an existing --out (only once the new output is complete)",
-    )
+    _add_overwrite(p)
     p.set_defaults(func=_cmd_bench)
 
     p = sub.add_parser("train", help="train an MPC-BCO or BCO policy on demonstrations")
@@ -416,11 +417,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--track", default=None, help="track JSON file of the demonstrations (default: shipped)"
     )
     p.add_argument("--no-progress", action="store_true")
-    p.add_argument(
-        "--overwrite",
-        action="store_true",
-        help="replace an existing --out (only once the new output is complete)",
-    )
+    _add_overwrite(p)
     p.set_defaults(func=_cmd_train)
 
     p = sub.add_parser("evaluate", help="closed-loop evaluation of a trained run")
@@ -450,11 +447,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--windows", type=int, default=8, help="random 10 s windows per --condition (default 8)"
     )
-    p.add_argument(
-        "--overwrite",
-        action="store_true",
-        help="replace an existing --out (only once the new output is complete)",
-    )
+    _add_overwrite(p)
     p.add_argument(
         "--other-data",
         action="store_true",
@@ -499,11 +492,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--no-likeness", action="store_true", help="skip the human-likeness discriminator test"
     )
     p.add_argument("--no-progress", action="store_true")
-    p.add_argument(
-        "--overwrite",
-        action="store_true",
-        help="replace an existing --out (only once the new output is complete)",
-    )
+    _add_overwrite(p)
     p.set_defaults(func=_cmd_reproduce)
 
     p = sub.add_parser("sweep", help="a grid of training runs (in process, or on Ray)")
@@ -527,11 +516,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output directory (REPORT.md, results.json)")
     p.add_argument("--quick", action="store_true", help="300-step closed loop, 4 learning steps")
     p.add_argument("--no-progress", action="store_true")
-    p.add_argument(
-        "--overwrite",
-        action="store_true",
-        help="replace an existing --out (only once the new output is complete)",
-    )
+    _add_overwrite(p)
     p.set_defaults(func=_cmd_compare)
 
     p = sub.add_parser("demos", help="synthetic human demonstrations")
@@ -546,11 +531,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--track", default=None, help="track JSON file, a lap or an open road (default: shipped)"
     )
     g.add_argument("--no-progress", action="store_true")
-    g.add_argument(
-        "--overwrite",
-        action="store_true",
-        help="replace an existing --out (only once the new output is complete)",
-    )
+    _add_overwrite(g)
     g.set_defaults(func=_cmd_demos_generate)
     x = demo_sub.add_parser(
         "export", help="export demonstrations to another format (Minari; the 'minari' extra)"
@@ -559,7 +540,7 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--data", default=None, help="root with D1/ D2/, or one dataset directory")
     x.add_argument("--datasets", nargs="+", default=["D1", "D2"], choices=["D1", "D2"])
     x.add_argument("--out", required=True, help="Minari datasets root to write")
-    x.add_argument("--overwrite", action="store_true", help="replace an existing --out")
+    _add_overwrite(x)
     x.set_defaults(func=_cmd_demos_export)
     return parser
 
