@@ -177,7 +177,8 @@ def section_bench(tmp: Path):
         closed_loop_steps=3,
         train_steps=6,
     )
-    return [r for r in rows if r["backend"] == "kkt" and r["batch"] == 128 and r["horizon"] == 20]
+    keep = [r for r in rows if r["backend"] == "kkt" and r["batch"] == 128 and r["horizon"] == 20]
+    return [{k: v for k, v in r.items() if k != "run_id"} for r in keep]  # new every run
 
 
 def _numbers(x, path=""):

@@ -25,7 +25,8 @@ def test_tiny_benchmark_rows(tmp_path):
     )
     assert torch.get_num_threads() == threads
     assert json.loads(out.read_text()) == rows
-    assert (tmp_path / "bench.json.meta.json").is_file()
+    meta = json.loads((tmp_path / "bench.json.meta.json").read_text())
+    assert len(meta["run_id"]) == 32 and {r["run_id"] for r in rows} == {meta["run_id"]}
     names = [r["backend"] for r in rows]
     declared = [n for n in names if n.startswith(("declared-", "grad-"))]
     assert [n for n in names if n not in declared] == [

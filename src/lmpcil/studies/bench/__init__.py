@@ -50,6 +50,9 @@ Rows of the JSON file written by :func:`run_benchmark` (a list of dicts):
 
 ``torch_threads``, ``machine``
     1 (the run sets ``torch.set_num_threads(1)``), and a short machine description.
+``run_id``
+    The run's id, the same in ``<out>.meta.json``: a rows file and a metadata file of
+    different runs (an interrupted ``--overwrite``) have different ids.
 
 The file stays a plain list of rows; the metadata (machine and package versions, thread count,
 notes such as why proxsuite is missing) goes to ``<out>.meta.json`` next to it.

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import os
 import platform
+import uuid
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -84,8 +85,10 @@ def run_benchmark(
 ) -> list[dict]:
     """Run the benchmark grid and write the rows (a JSON list) to ``out``.
 
-    ``out`` and ``<out>.meta.json`` are written atomically at the end; an existing ``out`` is
-    refused before anything is measured, unless ``overwrite``.
+    ``out`` and ``<out>.meta.json`` are each written atomically at the end, the metadata
+    first and the rows last, and both carry the same ``run_id`` (in the metadata and in every
+    row): a pair interrupted between the two writes, or mixed from two runs, shows as ids that
+    differ. An existing ``out`` is refused before anything is measured, unless ``overwrite``.
 
     Parameters
     ----------
@@ -277,11 +280,12 @@ def run_benchmark(
         bar.close()
         torch.set_num_threads(old_threads)
     machine = f"{platform.machine()} {os.cpu_count()} cpus, {platform.system()}"
+    run_id = uuid.uuid4().hex
     for row in rows:
-        row.update(torch_threads=1, machine=machine)
+        row.update(torch_threads=1, machine=machine, run_id=run_id)
     out = Path(out)
-    write_json(out, rows, indent=1)
     meta = {
+        "run_id": run_id,
         "machine": _machine(),
         "torch_threads": 1,
         "restored_torch_threads": old_threads,
@@ -294,6 +298,7 @@ def run_benchmark(
         "notes": notes,
     }
     write_json(out.with_name(out.name + ".meta.json"), meta, indent=1)
+    write_json(out, rows, indent=1)  # last: the rows are what readers take
     return rows
 
 
