@@ -122,6 +122,13 @@ def test_track_width_errors(road):
         QPMPC(load_track(), config=LaneKeepingConfig(lane_width="track"))
     with pytest.raises(InvalidInputError, match="a number \\[m\\] or 'track'"):
         LaneKeepingConfig(lane_width="road")
+    # the car is checked when the lane is the road's too (its width checked with the road)
+    with pytest.raises(InvalidInputError, match="car_width must be a real number, got 'x'"):
+        LaneKeepingConfig(lane_width="track", car_width="x")
+    with pytest.raises(InvalidInputError, match="car_width must be > 0"):
+        LaneKeepingConfig(lane_width="track", car_width=-1.0)
+    with pytest.raises(InvalidInputError, match="hold_whole_car must be True or False"):
+        LaneKeepingConfig(lane_width="track", hold_whole_car="yes")
     narrow = Track(SEGS, closed=False, lane_width=([0.0, 50.0, 140.0], [3.0, 1.5, 3.0]))
     with pytest.raises(InvalidInputError, match="narrowest lane of .* narrower than the car"):
         lane_keeping_problem(narrow, lane_width="track")

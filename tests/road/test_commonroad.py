@@ -18,9 +18,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from _known_road import ROAD, curvature_error, widening
 
 from lmpcil.errors import InvalidInputError, MissingDependencyError
-from lmpcil.road import Segment, Track
+from lmpcil.road import Track
 
 HAVE_COMMONROAD = True
 try:
@@ -29,23 +30,6 @@ except ImportError:
     HAVE_COMMONROAD = False
 
 needs_commonroad = pytest.mark.skipif(not HAVE_COMMONROAD, reason="needs the 'commonroad' extra")
-
-#: The known road: straight, clothoid into a left arc of radius 50 m, S-bend clothoid into a
-#: right arc of radius 66.7 m, clothoid back, straight (290 m).
-TRUE_SEGMENTS = (
-    Segment("straight", 30.0),
-    Segment("clothoid", 40.0, 0.0, 0.02),
-    Segment("arc", 60.0, 0.02, 0.02),
-    Segment("clothoid", 30.0, 0.02, -0.015),
-    Segment("arc", 40.0, -0.015, -0.015),
-    Segment("clothoid", 30.0, -0.015, 0.0),
-    Segment("straight", 60.0),
-)
-
-
-def true_width(s):
-    """3.5 m, widening linearly to 4.5 m between s = 100 and 160 m."""
-    return 3.5 + np.clip((np.asarray(s) - 100.0) / 60.0, 0.0, 1.0)
 
 
 def write_scenario(
@@ -102,8 +86,8 @@ def write_scenario(
 @pytest.fixture(scope="module")
 def open_scenario(tmp_path_factory):
     path = tmp_path_factory.mktemp("cr") / "ZAM_Lmpcil-1.xml"
-    truth = Track(TRUE_SEGMENTS, closed=False)
-    ids = write_scenario(path, truth, true_width)
+    truth = Track(ROAD, closed=False)
+    ids = write_scenario(path, truth, widening)
     return path, truth, ids
 
 
@@ -119,12 +103,6 @@ def report(name: str, **values) -> None:
     p.write_text(json.dumps(data, indent=2) + "\n")
 
 
-def curvature_error(fitted: Track, truth: Track) -> tuple[float, float]:
-    s = np.linspace(0.0, truth.length, 4000)
-    err = (fitted.curvature(s * fitted.length / truth.length) - truth.curvature(s)).numpy()
-    return float(np.abs(err).max()), float(np.sqrt(np.mean(err**2)))
-
-
 # --------------------------------------------------------------------------------------------
 @needs_commonroad
 def test_open_road_recovers_curvature_and_width(open_scenario):
@@ -138,13 +116,13 @@ def test_open_road_recovers_curvature_and_width(open_scenario):
     assert k_rms < 1e-4, k_rms
     # the width is exact at the vertices (to the writer's 0.1 mm rounding of each bound) ...
     st, wv = road.lane_width_points
-    w_vertex_err = np.abs(wv - true_width(st))
+    w_vertex_err = np.abs(wv - widening(st))
     assert w_vertex_err.max() < 3e-4, w_vertex_err.max()
     # ... and linear between them, as the file's bounds are: the true width's kinks (s = 100
     # and 160 m) fall between vertices l = 1.007 m apart, where a line through the neighbouring
     # vertices is off by at most slope * l / 4 = (1/60) * 1.007 / 4 = 4.2 mm
     s = np.linspace(0.0, truth.length, 4000)
-    w_err = np.abs(road.lane_width(s).numpy() - true_width(s))
+    w_err = np.abs(road.lane_width(s).numpy() - widening(s))
     assert w_err.max() < (1.0 / 60.0) * 1.007 / 4 + 3e-4, w_err.max()
     assert road.lane_width_varies
     fit = road.source
@@ -219,7 +197,7 @@ def test_route_and_lanelet_choices(open_scenario, tmp_path):
     with pytest.raises(InvalidInputError, match="not both"):
         Track.from_commonroad(path, lanelets=[1], route=(1, 2))
     branched = tmp_path / "branch.xml"
-    write_scenario(branched, Track(TRUE_SEGMENTS, closed=False), true_width, branch=True)
+    write_scenario(branched, Track(ROAD, closed=False), widening, branch=True)
     with pytest.raises(InvalidInputError, match="do not form one chain.*99"):
         Track.from_commonroad(branched)
     assert Track.from_commonroad(branched, route=(1, 99)).source.lanelets == (1, 99)

@@ -9,20 +9,11 @@ import json
 import numpy as np
 import pytest
 import torch
+from _known_road import ROAD, curvature_error, widening
 
 from lmpcil.errors import DataFormatError, InvalidInputError
-from lmpcil.road import Segment, Track, load_track
+from lmpcil.road import Track, load_track
 from lmpcil.road.centerline import CONSTANT_WIDTH_TOL_M
-
-ROAD = (
-    Segment("straight", 30.0),
-    Segment("clothoid", 40.0, 0.0, 0.02),
-    Segment("arc", 60.0, 0.02, 0.02),
-    Segment("clothoid", 30.0, 0.02, -0.015),
-    Segment("arc", 40.0, -0.015, -0.015),
-    Segment("clothoid", 30.0, -0.015, 0.0),
-    Segment("straight", 60.0),
-)
 
 
 def sampled(track: Track, width, spacing=1.0, decimals=4):
@@ -41,21 +32,11 @@ def sampled(track: Track, width, spacing=1.0, decimals=4):
     return 0.5 * (left + right), left, right
 
 
-def widening(s):
-    return 3.5 + np.clip((np.asarray(s) - 100.0) / 60.0, 0.0, 1.0)
-
-
-def errors(fitted: Track, truth: Track):
-    s = np.linspace(0.0, truth.length, 4000)
-    err = (fitted.curvature(s * fitted.length / truth.length) - truth.curvature(s)).numpy()
-    return float(np.abs(err).max()), float(np.sqrt(np.mean(err**2)))
-
-
 def test_open_road_fit_recovers_the_curvature_and_width():
     truth = Track(ROAD, closed=False)
     c, left, right = sampled(truth, widening)
     road = Track.from_polyline(c, left, right, name="known")
-    k_max, k_rms = errors(road, truth)
+    k_max, k_rms = curvature_error(road, truth)
     assert k_max < 5e-4 and k_rms < 1e-4, (k_max, k_rms)
     assert abs(road.length - truth.length) < 1e-3  # the chord-length correction
     s = np.linspace(0.0, truth.length, 4000)
@@ -74,8 +55,10 @@ def test_open_road_fit_recovers_the_curvature_and_width():
 def test_finer_knots_and_less_smoothing_trade_noise_for_detail():
     truth = Track(ROAD, closed=False)
     c, left, right = sampled(truth, widening)
-    rough = errors(Track.from_polyline(c, left, right, knot_spacing=8.0, smoothing=1.0), truth)
-    fine = errors(Track.from_polyline(c, left, right), truth)
+    rough = curvature_error(
+        Track.from_polyline(c, left, right, knot_spacing=8.0, smoothing=1.0), truth
+    )
+    fine = curvature_error(Track.from_polyline(c, left, right), truth)
     assert fine[1] < rough[1]
 
 
@@ -86,7 +69,7 @@ def test_closed_loop_fit_closes():
     assert road.closed
     gap, dpsi = road.closure_error()
     assert gap < 1e-6 and abs(dpsi) < 1e-5  # the heading: near-zero knots snapped to 0
-    k_max, k_rms = errors(road, truth)
+    k_max, k_rms = curvature_error(road, truth)
     assert k_max < 5e-4 and k_rms < 1e-4, (k_max, k_rms)
     assert road.lane_width_range == (3.5, 3.5)
     assert road.source.closure_gap_m < 1e-6

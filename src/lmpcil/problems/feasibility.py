@@ -60,6 +60,23 @@ def _real(value: Any, name: str) -> float:
     return out
 
 
+def check_car_width(car_width: float = CAR_WIDTH, hold_whole_car: bool = False) -> float:
+    """Check the car's width [m] (a finite number > 0) and ``hold_whole_car`` (a bool), and
+    return the width.
+
+    Raises
+    ------
+    InvalidInputError
+        Naming the value that is wrong.
+    """
+    if not isinstance(hold_whole_car, bool):
+        raise InvalidInputError(f"hold_whole_car must be True or False, got {hold_whole_car!r}")
+    car = _real(car_width, "car_width")
+    if car <= 0:
+        raise InvalidInputError(f"car_width must be > 0, got {car_width!r}")
+    return car
+
+
 def check_lane_width(
     lane_width: float,
     car_width: float = CAR_WIDTH,
@@ -78,14 +95,10 @@ def check_lane_width(
         ``lane_width`` or ``car_width`` not a finite number > 0; a lane narrower than the car;
         with ``hold_whole_car``, a lane not wider than the car.
     """
-    if not isinstance(hold_whole_car, bool):
-        raise InvalidInputError(f"hold_whole_car must be True or False, got {hold_whole_car!r}")
+    car = check_car_width(car_width, hold_whole_car)
     w = _real(lane_width, name)
-    car = _real(car_width, "car_width")
     if w <= 0:
         raise InvalidInputError(f"{name} must be > 0, got {lane_width!r}")
-    if car <= 0:
-        raise InvalidInputError(f"car_width must be > 0, got {car_width!r}")
     if hold_whole_car:
         if w <= car:
             raise InvalidInputError(
@@ -230,6 +243,7 @@ __all__ = [
     "FRICTION_MARGIN",
     "GRAVITY",
     "TrackFeasibility",
+    "check_car_width",
     "check_lane_width",
     "check_track_feasible",
 ]

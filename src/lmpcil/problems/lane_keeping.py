@@ -12,8 +12,7 @@ Problem solved at every call, per batch element (state and input as in
 
 ``h`` is half the lane width ``w/2`` (the rows hold the car's centre of gravity), or
 ``(w - car_width)/2`` with ``LaneKeepingConfig(hold_whole_car=True)`` (the whole car inside the
-lane, its heading neglected). ``F`` is the RK4 step of
-:class:`~lmpcil.vehicle.FrenetBicycle`
+lane, its heading neglected). ``F`` is the RK4 step of :class:`~lmpcil.vehicle.FrenetBicycle`
 (analytic Jacobians). D1 learns ``W_d, dbar, W_th, W_dd`` (``W_N = 0``); D2 learns ``dbar_N``
 from an MLP of the look-ahead curvature. :func:`lane_keeping_problem` is the declaration (it
 uses nothing but :mod:`lmpcil.mpc`); :class:`QPMPC` is :class:`~lmpcil.mpc.LinearizedMPC` on
@@ -62,7 +61,7 @@ from ..mpc.problem import Parametrization as _Parametrization
 from ..mpc.problem import check_horizon as _check_horizon
 from ..vehicle import FrenetBicycle, VehicleParams
 from ..vehicle.model import frenet_bicycle_ode
-from .feasibility import CAR_WIDTH, check_lane_width, check_track_feasible
+from .feasibility import CAR_WIDTH, check_car_width, check_lane_width, check_track_feasible
 
 STATES = paper.STATES
 INPUTS = paper.INPUTS
@@ -181,7 +180,7 @@ class LaneKeepingConfig:
                     f"lane_width must be a number [m] or {TRACK_WIDTH!r} (the road's own "
                     f"width), got {self.lane_width!r}"
                 )
-            check_lane_width(1.0 + self.car_width, self.car_width, False, name="car_width")
+            check_car_width(self.car_width, self.hold_whole_car)  # the road's checked later
         else:
             check_lane_width(self.lane_width, self.car_width, self.hold_whole_car)
         if isinstance(self.dt, bool) or not (
@@ -281,16 +280,28 @@ def _half_width(half: float):
     return (lambda p: -(half - p["lane_margin"])), (lambda p: half - p["lane_margin"])
 
 
-def _track_width_range(track) -> tuple[float, float]:
-    """``(narrowest, widest)`` lane of a road with its own width; a clear error otherwise."""
+def check_track_width(
+    track, car_width: float = CAR_WIDTH, hold_whole_car: bool = False
+) -> tuple[float, float]:
+    """``(narrowest, widest)`` of a road's own lane width [m], its narrowest point checked
+    against the car like a numeric lane width
+    (:func:`~lmpcil.problems.feasibility.check_lane_width`).
+
+    Raises
+    ------
+    InvalidInputError
+        A road without a width of its own (``lane_width="track"`` needs one), or a narrowest
+        point narrower than the car (not wider with ``hold_whole_car``).
+    """
     rng = getattr(track, "lane_width_range", None)
+    name = getattr(track, "name", "the road")
     if rng is None:
-        name = getattr(track, "name", "the road")
         raise InvalidInputError(
             f"lane_width='track' needs a road with its own lane width, and {name!r} has none "
             "(a CommonRoad road has one: Track.from_commonroad; or Track(..., lane_width=...)); "
             "give the lane width as a number instead"
         )
+    check_lane_width(rng[0], car_width, hold_whole_car, name=f"the narrowest lane of {name!r}")
     return rng
 
 
@@ -303,7 +314,7 @@ def lane_half_width_of(track, config: LaneKeepingConfig, s=None):
     """
     if not config.follows_track:
         return config.lane_half_width
-    _track_width_range(track)
+    check_track_width(track, config.car_width, config.hold_whole_car)
     w = track.lane_width(s)
     return 0.5 * (w - config.car_width) if config.hold_whole_car else 0.5 * w
 
@@ -423,10 +434,8 @@ def lane_keeping_problem(
             raise InvalidInputError(
                 f"lane_width must be a number [m] or {TRACK_WIDTH!r}, got {lane_width!r}"
             )
-        w_min, w_max = _track_width_range(track)
-        half = check_lane_width(
-            w_min, car_width, hold_whole_car, name=f"the narrowest lane of {track.name!r}"
-        )
+        w_min, w_max = check_track_width(track, car_width, hold_whole_car)
+        half = check_lane_width(w_min, car_width, hold_whole_car)
         if getattr(track, "lane_width_varies", False):
             lane_row = _track_lane_row(track, car_width if hold_whole_car else 0.0, soft)
         lane_width = w_max
@@ -634,6 +643,7 @@ __all__ = [
     "MPCResult",
     "QPMPC",
     "check_horizon",
+    "check_track_width",
     "condense",
     "lane_keeping_dynamics",
     "lane_half_width_of",

@@ -41,6 +41,7 @@ import numpy as np
 
 from ..errors import InvalidInputError
 from .geometry import Segment
+from .schema import MAX_SEGMENTS
 
 #: A lane width that varies by at most this much along the road is taken as constant [m].
 CONSTANT_WIDTH_TOL_M = 1e-3
@@ -55,10 +56,6 @@ DEFAULT_SMOOTHING = 0.1
 #: median chord, and at least :data:`JOIN_GAP_M` is always allowed: a longer one is a gap in
 #: the data, not a piece of road.
 CLOSING_CHORD_FACTOR = 4.0
-
-#: Most pieces a fitted road may have (what a track file holds,
-#: :data:`lmpcil.road.schema.MAX_SEGMENTS`).
-MAX_PIECES = 10000
 
 #: Curvature below which a piece of the fitted road is a straight [1/m] (a radius of 1000 km).
 STRAIGHT_KAPPA = 1e-6
@@ -277,8 +274,9 @@ def fit_polyline(
     ------
     InvalidInputError
         Malformed vertices, fewer than 3 distinct vertices, a knot spacing or smoothing out of
-        range, a road too short for two knot intervals, bounds that cross (zero width), or a
-        closed loop whose fit does not close.
+        range, a road too short for two knot intervals or needing more pieces than a track
+        holds, bounds that meet (zero width), a ``lane_width`` that is not a number > 0, or a
+        closed loop whose data do not close or that does not turn a whole turn.
     """
     c = _points("center", center)
     n_in = c.shape[0]
@@ -286,7 +284,7 @@ def fit_polyline(
     rgt = None if right is None else _points("right", right, n_in)
     if (lft is None) != (rgt is None):
         raise InvalidInputError("give both the left and the right bound, or neither")
-    if isinstance(closed, bool) is False:
+    if not isinstance(closed, bool):
         raise InvalidInputError(f"closed must be True or False, got {closed!r}")
     for label, v in (("knot_spacing", knot_spacing), ("smoothing", smoothing)):
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
@@ -322,14 +320,15 @@ def fit_polyline(
     n_int = max(3 if closed else 2, int(round(L0 / knot_spacing)))
     if L0 / n_int < 1e-2:
         raise InvalidInputError(f"the road is too short ({L0:.3g} m) to fit")
-    if n_int > MAX_PIECES:
+    if n_int > MAX_SEGMENTS:
         raise InvalidInputError(
             f"the road is {L0 / 1000:.3g} km long: at a knot spacing of {knot_spacing:g} m it "
-            f"needs {n_int} pieces, more than the {MAX_PIECES} a track holds; use "
-            f"knot_spacing >= {L0 / MAX_PIECES:.3g}"
+            f"needs {n_int} pieces, more than the {MAX_SEGMENTS} a track holds; use "
+            f"knot_spacing >= {L0 / MAX_SEGMENTS:.3g}"
         )
     n_knots = n_int if closed else n_int + 1
     D = _second_differences(n_knots, closed)
+    import scipy.sparse as sp
 
     def design(ell: np.ndarray):
         """Stations, knot spacing, chord midpoints and the turning-angle rows (in curvature
@@ -348,8 +347,6 @@ def fit_polyline(
         span = b - a
         A = sp.diags(1.0 / span) @ sp.csr_matrix((val, (r, col)), shape=(a.size, n_knots))
         return S, h, mid, A, span
-
-    import scipy.sparse as sp
 
     S, h, mid, A_k, span = design(ell)
     kappa = _solve(A_k, turn / span, span, D, float(smoothing) * h)
@@ -407,7 +404,8 @@ def fit_polyline(
             # linear between the vertices, as the bounds are: exact at every vertex, never
             # beyond the widths given (a smoothed fit would overshoot where vertices are sparse)
             stations = S[: n + 1].copy() if closed else S[:n].copy()
-            stations[-1] = track.length if closed else stations[-1]
+            if closed:  # the loop's end station is the fitted lap's length
+                stations[-1] = track.length
             wv = np.append(w, w[0]) if closed else w
             width_pts = (stations, wv)
             w_range = (float(wv.min()), float(wv.max()))
@@ -504,7 +502,6 @@ __all__ = [
     "JOIN_GAP_M",
     "STRAIGHT_KAPPA",
     "CLOSING_CHORD_FACTOR",
-    "MAX_PIECES",
     "RoadFit",
     "fit_polyline",
 ]

@@ -18,9 +18,7 @@ import numpy as np
 
 from ..errors import DataFormatError, InvalidInputError, MissingFileError
 from ..mpc.errors import import_optional
-
-#: Consecutive lanelets whose end and start vertices are further apart are not joined [m].
-JOIN_GAP_M = 0.5
+from .centerline import JOIN_GAP_M  # consecutive lanelets further apart are not joined [m]
 
 
 @dataclass(frozen=True)

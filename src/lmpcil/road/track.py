@@ -37,6 +37,7 @@ import torch
 from ..errors import InvalidInputError
 from ..mpc._validate import DTYPE, as_tensor, check_finite
 from ..mpc.ops import PiecewiseLinear
+from .centerline import DEFAULT_KNOT_SPACING_M, DEFAULT_SMOOTHING
 from .schema import MAX_SEGMENTS, check_closure, read_track_file, track_to_dict
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -959,8 +960,8 @@ class Track:
         *,
         closed: bool = False,
         name: str = "road",
-        knot_spacing: float = 2.0,
-        smoothing: float = 0.1,
+        knot_spacing: float = DEFAULT_KNOT_SPACING_M,
+        smoothing: float = DEFAULT_SMOOTHING,
         lane_width: float | None = None,
     ) -> Track:
         """A road fitted to a centreline polyline (and its lane's bounds).
@@ -1001,8 +1002,8 @@ class Track:
         lanelets: Sequence[int] | None = None,
         route: Sequence[int] | None = None,
         *,
-        knot_spacing: float = 2.0,
-        smoothing: float = 0.1,
+        knot_spacing: float = DEFAULT_KNOT_SPACING_M,
+        smoothing: float = DEFAULT_SMOOTHING,
         closed: bool | None = None,
     ) -> Track:
         """A road from a CommonRoad scenario (``.xml`` or ``.pb``; the ``commonroad`` extra).

@@ -155,8 +155,8 @@ def window_metrics(states, a_y, d_ref, lane_width: float, t_start: int, dt: floa
     viol = sum(safety(row, lane_width).violations for row in d)
     exc = max(safety(row, lane_width).max_excursion_m for row in d)
     ay = a_y.numpy()
-    comf = float(_mean([comfort(row, dt).integral_ay2 for row in ay]))
-    late = float(_mean([comfort(row[t_start:], dt).integral_ay2 for row in ay]))
+    comf = _mean([comfort(row, dt).integral_ay2 for row in ay])
+    late = _mean([comfort(row[t_start:], dt).integral_ay2 for row in ay])
     return {
         "imitation_sq": sq,
         "imitation_rms_m": float(np.sqrt(np.mean(err**2))),
@@ -183,8 +183,8 @@ def human_metrics(items, lane_width: float, dt: float = DT, t_start: int = 50):
         "imitation_rms_m": 0.0,
         "safety_violations": int(sum(safety(r, lane_width).violations for r in d)),
         "max_excursion_m": float(max(safety(r, lane_width).max_excursion_m for r in d)),
-        "comfort": float(_mean([comfort(r, dt).integral_ay2 for r in ay_rows])),
-        "comfort_after_ts": float(_mean([comfort(r[t_start:], dt).integral_ay2 for r in ay_rows])),
+        "comfort": _mean([comfort(r, dt).integral_ay2 for r in ay_rows]),
+        "comfort_after_ts": _mean([comfort(r[t_start:], dt).integral_ay2 for r in ay_rows]),
     }
 
 

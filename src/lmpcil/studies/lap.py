@@ -18,12 +18,7 @@ from ..learning import BaselineController, MPCPolicy, closed_loop, lap_steps
 from ..paper import DEFAULT_LANE_WIDTH, DT
 from ..plots import plot_lap, save_figure
 from ..problems.feasibility import CAR_WIDTH, check_lane_width, check_track_feasible
-from ..problems.lane_keeping import (
-    QPMPC,
-    TRACK_WIDTH,
-    LaneKeepingConfig,
-    lane_keeping_problem,
-)
+from ..problems.lane_keeping import QPMPC, TRACK_WIDTH, LaneKeepingConfig, check_track_width
 from ..road import Track, load_track
 from ..vehicle import NonlinearPlant, VehicleParams
 
@@ -144,9 +139,8 @@ def run_lap(
         )
     vehicle = VehicleParams()
     config = LaneKeepingConfig(lane_width=lane_width, hold_whole_car=hold_whole_car)
-    if config.follows_track:
-        lane_keeping_problem(track, vehicle, lane_width, hold_whole_car=hold_whole_car)
-        w_min, w_max = track.lane_width_range or (math.nan, math.nan)
+    if config.follows_track:  # refused here whichever controllers run
+        w_min, w_max = check_track_width(track, CAR_WIDTH, hold_whole_car)
     else:
         w_min = w_max = float(lane_width)
     feasibility = check_track_feasible(track, vehicle, w_max)

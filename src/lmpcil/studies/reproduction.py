@@ -18,7 +18,14 @@ from ..errors import InvalidInputError
 from ..mpc import WarmStart
 from ..paper import DT
 from ..vehicle import NonlinearPlant, VehicleParams, make_plant
-from .evaluation import _human_ay, _sample_windows, closed_loop_eval, evaluate, lap_trajectories
+from .evaluation import (
+    _human_ay,
+    _mean,
+    _sample_windows,
+    closed_loop_eval,
+    evaluate,
+    lap_trajectories,
+)
 from .report import _NAMES, _display_path, report_markdown
 from .runs import plot_loss
 from .settings import (
@@ -35,11 +42,6 @@ from .training import LR_FACTORS, SL_TARGET, make_policy, supervised_pretrain, t
 #: Laps of :func:`reproduce`: training pairs, the validation lap (epoch selection and the
 #: learning-rate searches) and the test lap (every reported table).
 VAL_LAPS, TEST_LAPS = [9], [10]
-
-
-def _mean(values) -> float:
-    """The mean of a list of numbers, as a float."""
-    return float(np.mean(np.asarray(values, dtype=np.float64)))
 
 
 #: The trained policies of :func:`reproduce`: ``key -> (experiment, dataset)``.
@@ -445,10 +447,8 @@ def transient_study(policy, dataset, laps, settings: ExperimentSettings, track) 
     out = {}
     human_ay = _human_ay(items)
     out["human"] = {
-        "comfort_first_s": float(
-            _mean([comfort_of(a[: first + 1]).integral_ay2 for a in human_ay])
-        ),
-        "peak_ay_first_s": float(_mean([np.abs(a[: first + 1]).max() for a in human_ay])),
+        "comfort_first_s": _mean([comfort_of(a[: first + 1]).integral_ay2 for a in human_ay]),
+        "peak_ay_first_s": _mean([np.abs(a[: first + 1]).max() for a in human_ay]),
     }
     u_first = {}
     for name, g in (
@@ -462,9 +462,9 @@ def transient_study(policy, dataset, laps, settings: ExperimentSettings, track) 
         with torch.no_grad():
             u_first[name] = policy(x0).reshape(-1)
         out[name] = {
-            "comfort_first_s": float(_mean([comfort_of(r[: first + 1]).integral_ay2 for r in ay])),
+            "comfort_first_s": _mean([comfort_of(r[: first + 1]).integral_ay2 for r in ay]),
             "peak_ay_first_s": float(np.mean(np.abs(ay[:, : first + 1]).max(axis=1))),
-            "comfort": float(_mean([comfort_of(r).integral_ay2 for r in ay])),
+            "comfort": _mean([comfort_of(r).integral_ay2 for r in ay]),
             "mean_abs_guess": 0.0 if g is None else float(g.abs().mean()),
             "first_input_change_vs_cold": float((u_first[name] - u_first["cold"]).abs().max()),
         }
