@@ -13,6 +13,7 @@ import sys
 import numpy as np
 import torch
 
+from lmpcil._io import load_torch
 from lmpcil.human import load_dataset
 from lmpcil.paper import DELTA, TH, VY, D, R, S
 from lmpcil.road import load_track
@@ -22,7 +23,7 @@ from lmpcil.studies.reproduction import GEN_WINDOWS, _policy_from
 from lmpcil.studies.settings import ExperimentSettings, select_laps
 
 torch.set_num_threads(1)
-saved = torch.load(sys.argv[1] + "/policies.pt", weights_only=False)
+saved = load_torch(sys.argv[1] + "/policies.pt", "policies")  # weights_only=True
 t = load_track()
 d2 = load_dataset(name="D2")
 st = ExperimentSettings()

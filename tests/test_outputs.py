@@ -101,7 +101,7 @@ def test_save_figure_and_torch_are_atomic(tmp_path, monkeypatch):
     _io.save_torch({"a": 1}, tmp_path / "c.pt")
     import torch
 
-    assert torch.load(tmp_path / "c.pt") == {"a": 1}
+    assert torch.load(tmp_path / "c.pt", weights_only=True) == {"a": 1}
 
 
 def test_a_directory_is_not_a_file_target(tmp_path):

@@ -139,12 +139,52 @@ def write_json(path, data, indent: int = 2) -> Path:
 
 
 def save_torch(obj, path) -> Path:
-    """``torch.save(obj, path)``, atomically."""
+    """``torch.save(obj, path)``, atomically. ``obj`` must be what :func:`load_torch` reads
+    back: tensors, numbers, strings, ``None``, and lists, tuples and dicts of them."""
     import torch
 
     with atomic_file(path, "wb") as fh:
         torch.save(obj, fh)
     return Path(path)
+
+
+def load_torch(path, what: str = "checkpoint"):
+    """Read a file written by :func:`save_torch`, never executing anything it carries.
+
+    ``torch.load(weights_only=True)``: only tensors, numbers, strings, ``None``, lists, tuples
+    and dicts are rebuilt; a file that pickles any other object (which loading would have to
+    call, and which may run any command) is refused before anything of it runs.
+
+    Raises
+    ------
+    DataFormatError
+        Naming the file: refused (it carries other objects: the unpickler's first complaint is
+        quoted), or not a torch file at all.
+    """
+    import pickle
+
+    import torch
+
+    p = Path(path)
+    try:
+        return torch.load(p, weights_only=True, map_location="cpu")
+    except pickle.UnpicklingError as exc:
+        first = next((ln.strip() for ln in str(exc).splitlines() if "GLOBAL" in ln), "")
+        if not first:  # not a pickle of objects at all: bytes that are no torch file
+            raise DataFormatError(
+                f"{str(p)!r} is not an lmpcil {what}: not a torch file (it cannot be unpickled)"
+            ) from None
+        raise DataFormatError(
+            f"{what} {str(p)!r} is refused: it carries objects other than tensors, numbers, "
+            "strings, lists and dicts, which loading would have to execute (nothing of it was "
+            f"run; {first}). An lmpcil {what} holds only those: write it again with lmpcil, "
+            "and never load such a file from a source you do not trust"
+        ) from None
+    except (RuntimeError, EOFError, OSError, ValueError, TypeError, AttributeError) as exc:
+        raise DataFormatError(
+            f"{str(p)!r} is not an lmpcil {what}: not a torch file "
+            f"({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})"
+        ) from None
 
 
 # ============================================================================================
@@ -215,6 +255,7 @@ def check_target(path, overwrite: bool = False, kind: str = "any") -> Path:
         Naming the path, and how to replace it.
     """
     path = Path(path)
+    check_writable(path)
     if kind == "file" and path.is_dir():
         raise OutputExistsError(
             f"{str(path)!r} is a directory; this output is a file: give a file name (for "
@@ -239,6 +280,49 @@ def check_target(path, overwrite: bool = False, kind: str = "any") -> Path:
             "yourself, or give another --out"
         )
     return path
+
+
+def check_writable(path) -> Path:
+    """Refuse an output ``path`` that cannot be written, before any work: one under a file
+    (``out.json/run``), or in a directory where nothing can be created (read-only, ``/proc``).
+    The nearest existing folder above ``path`` is probed with a temporary directory, removed at
+    once; nothing is left behind.
+
+    Raises
+    ------
+    OutputExistsError
+        When a parent of ``path`` is a file.
+    InvalidInputError
+        When nothing can be created where ``path`` would be.
+    """
+    from .errors import InvalidInputError
+
+    path = Path(path)
+    parent = path.absolute().parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        raise OutputExistsError(
+            f"output {str(path)!r} cannot be written: {str(parent)!r} above it is a file, not a "
+            "directory; give an --out in a directory"
+        )
+    try:
+        probe = tempfile.mkdtemp(dir=parent, prefix=".lmpcil-write-check-")
+    except OSError as exc:
+        raise InvalidInputError(
+            f"output {str(path)!r} cannot be written: nothing can be created in "
+            f"{str(parent)!r} ({exc.strerror or type(exc).__name__}); give an --out in a "
+            "writable directory (checked before any work)"
+        ) from None
+    os.rmdir(probe)
+    return path
+
+
+def _version_tuple(text) -> tuple[int, int] | None:
+    import re
+
+    m = re.match(r"^(\d+)\.(\d+)", text) if isinstance(text, str) else None
+    return (int(m.group(1)), int(m.group(2))) if m else None
 
 
 def _sha256(path: Path) -> str:
@@ -311,6 +395,24 @@ def verify_manifest(directory, kind: str | None = None, required: tuple[str, ...
             raise ValueError("not an lmpcil manifest")
     except (ValueError, KeyError, TypeError, DataFormatError) as exc:
         raise IncompleteOutputError(f"{str(mpath)!r} is not a valid manifest ({exc})") from None
+    mine = getattr(sys.modules.get(__package__ or "lmpcil"), "__version__", "unknown")
+    version = manifest.get("version")
+    if isinstance(version, bool) or not isinstance(version, int) or not (
+        1 <= version <= MANIFEST_VERSION
+    ):
+        raise DataFormatError(
+            f"{str(mpath)!r} is a manifest of version {version!r}, written by lmpcil "
+            f"{manifest.get('lmpcil')!r}; this lmpcil ({mine}) reads manifest versions 1 to "
+            f"{MANIFEST_VERSION}: read it with the lmpcil that wrote it, or run it again"
+        )
+    written, ours = _version_tuple(manifest.get("lmpcil")), _version_tuple(mine)
+    if written is None or (ours is not None and written > ours):
+        raise DataFormatError(
+            f"{str(directory)!r} was written by lmpcil {manifest.get('lmpcil')!r}, "
+            + ("not a version number" if written is None else f"newer than this lmpcil ({mine})")
+            + ": read it with the lmpcil that wrote it (pip install 'lmpcil=="
+            + f"{manifest.get('lmpcil')}'), or run it again with this one"
+        )
     if kind is not None and manifest.get("kind") != kind:
         raise IncompleteOutputError(
             f"{str(directory)!r} is the output of `{manifest.get('kind')}`, not of `{kind}`"

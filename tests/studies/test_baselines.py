@@ -23,6 +23,7 @@ import numpy as np
 import pytest
 import torch
 
+from lmpcil._io import load_torch
 from lmpcil.errors import InvalidInputError
 from lmpcil.human import SHIPPED_DEMOS, load_dataset
 from lmpcil.learning import MLPPolicy, fit_bc
@@ -232,7 +233,7 @@ def test_reproduce_tables_on_both_plants_over_seeds(tmp_path, monkeypatch):
         assert (tmp_path / name).is_file()
     assert "## Generalization" in report and "## Human-likeness" in report
     assert "road_hairpin-road_D1.png" in report and "soft lane rows" in report
-    saved_policies = torch.load(tmp_path / "policies.pt", weights_only=False)
+    saved_policies = load_torch(tmp_path / "policies.pt", "policies")  # weights_only=True
     assert saved_policies["kinds"]["d2_mpc_bco"] == "d2-indirect"
     assert set(saved_policies["states"]) >= set(ex.REPRO_RUNS)
     with pytest.raises(InvalidInputError, match="seeds"):

@@ -165,10 +165,24 @@ def load_run(run_dir: Path, track):
     """Policy and config of a saved run (``lmpcil train``'s directory layout).
 
     Only a complete run is read: its ``manifest.json`` must list every file with the size and
-    checksum it has. Raises :class:`InvalidInputError` when the directory does not exist,
-    :class:`~lmpcil.errors.IncompleteOutputError` (also a ``ValueError``) naming the missing
-    or changed files when it is not complete.
+    checksum it has, and be of a version this lmpcil reads. The checkpoint is read with
+    ``torch.load(weights_only=True)`` (:func:`lmpcil._io.load_torch`): one that carries any
+    other object than tensors, numbers, strings, lists and dicts is refused and nothing of it
+    runs (a manifest does not vouch for it: whoever hands over a run hands over its manifest).
+    Then it is checked against the policy it claims to be: the experiment a known one and the
+    same in the checkpoint, its config and ``config.json``; the config's fields present and of
+    their types; every weight of the policy there, of its shape and dtype, finite, and no other.
+
+    Raises :class:`InvalidInputError` when the directory does not exist or the checkpoint is
+    not one of these, :class:`~lmpcil.errors.IncompleteOutputError` (also a ``ValueError``)
+    naming the missing or changed files when it is not complete,
+    :class:`~lmpcil.errors.DataFormatError` when its manifest is of a newer lmpcil or the
+    checkpoint is refused.
     """
+    import json
+
+    from .._io import load_torch, read_text
+
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         raise InvalidInputError(
@@ -183,25 +197,137 @@ def load_run(run_dir: Path, track):
             "again)"
         )
     verify_manifest(run_dir, required=RUN_FILES)
-    try:
-        ck = torch.load(run_dir / "checkpoint.pt", weights_only=False)
-        cfg = ck["config"]
-        ck["experiment"], ck["state_dict"]  # noqa: B018 - the keys a checkpoint must have
-    except Exception as exc:  # noqa: BLE001 - any unreadable checkpoint
-        raise InvalidInputError(
-            f"{run_dir / 'checkpoint.pt'} is not an lmpcil checkpoint ({type(exc).__name__}: {exc})"
-        ) from exc
-    from ..human import load_dataset
+    path = run_dir / "checkpoint.pt"
+    ck = load_torch(path, "checkpoint")
 
-    ds = load_dataset(cfg["data"])
-    policy = make_policy(ck["experiment"], track, ds.lane_width, VehicleParams())
+    def bad(what: str) -> InvalidInputError:
+        return InvalidInputError(
+            f"{path} is not an lmpcil checkpoint: {what}; give the --out directory of an "
+            "`lmpcil train` run, as it wrote it"
+        )
+
+    if not isinstance(ck, dict) or not {"experiment", "state_dict", "config"} <= set(ck):
+        have = sorted(map(str, ck)) if isinstance(ck, dict) else type(ck).__name__
+        raise bad(f"it must hold 'experiment', 'state_dict' and 'config', it holds {have}")
+    cfg = ck["config"]
+    check_run_config(cfg, where=str(path))
+    kind = ck["experiment"]
+    if kind != cfg["experiment"]:
+        raise bad(f"its experiment {kind!r} is not its config's {cfg['experiment']!r}")
+    try:
+        on_disk = json.loads(read_text(run_dir / "config.json", "run config"))
+    except ValueError as exc:
+        raise bad(f"its config.json is not JSON ({exc})") from None
+    if on_disk != json.loads(json.dumps(cfg)):
+        raise bad("its config.json and the config inside checkpoint.pt differ")
+    lane = cfg.get("lane_width_m")
+    if lane is None:  # a run of before 0.7: the lane of its data
+        from ..human import load_dataset
+
+        lane = load_dataset(cfg["data"]).lane_width
+    policy = make_policy(kind, track, float(lane), VehicleParams())
+    check_state_dict(ck["state_dict"], policy.state_dict(), kind, path)
     policy.load_state_dict(ck["state_dict"])
     return policy, cfg
 
 
+#: The fields of a run's config, and their types (config.json, and the checkpoint's copy).
+CONFIG_FIELDS: dict[str, tuple[type, ...]] = {
+    "experiment": (str,),
+    "data": (str,),
+    "train_laps": (list,),
+    "val_laps": (list,),
+    "settings": (dict,),
+}
+
+
+def check_run_config(cfg, where: str) -> None:
+    """Refuse a run config (``config.json`` or the checkpoint's copy) that lacks a field, has
+    one of another type, names an unknown experiment or setting, or a lane width that is not
+    a finite positive number.
+
+    Raises
+    ------
+    InvalidInputError
+        Naming ``where``, the field and what it must be.
+    """
+    import math
+    from dataclasses import fields
+
+    from .training import EXPERIMENTS
+
+    def bad(what: str) -> InvalidInputError:
+        return InvalidInputError(f"{where}: the run's config {what}; is this an `lmpcil train` run?")
+
+    if not isinstance(cfg, dict):
+        raise bad(f"is a {type(cfg).__name__}, not a dict")
+    for name, types in CONFIG_FIELDS.items():
+        if name not in cfg:
+            raise bad(f"has no {name!r}")
+        if not isinstance(cfg[name], types):
+            raise bad(f"field {name!r} is a {type(cfg[name]).__name__}, expected {types[0].__name__}")
+    if cfg["experiment"] not in EXPERIMENTS:
+        raise bad(f"names experiment {cfg['experiment']!r}; expected one of {list(EXPERIMENTS)}")
+    for key in ("train_laps", "val_laps"):
+        if not cfg[key] or not all(isinstance(n, int) and not isinstance(n, bool) and n >= 0
+                                   for n in cfg[key]):
+            raise bad(f"field {key!r} must be a non-empty list of lap numbers, got {cfg[key]!r}")
+    known = {f.name for f in fields(ExperimentSettings)}
+    unknown = sorted(set(map(str, cfg["settings"])) - known)
+    if unknown:
+        raise bad(f"has settings this lmpcil does not know: {unknown}")
+    try:
+        ExperimentSettings(**cfg["settings"])
+    except (InvalidInputError, TypeError) as exc:
+        raise bad(f"has settings that are not valid ({exc})") from None
+    lane = cfg.get("lane_width_m")
+    if lane is not None and (
+        isinstance(lane, bool) or not isinstance(lane, int | float) or not math.isfinite(lane)
+        or lane <= 0
+    ):
+        raise bad(f"field 'lane_width_m' must be a finite number > 0 [m], got {lane!r}")
+
+
+def check_state_dict(state, expected: dict, kind: str, path) -> None:
+    """Refuse weights that are not exactly those of the policy of experiment ``kind``: a key
+    missing or extra, a value that is not a tensor, another shape or dtype, a NaN or inf.
+
+    Raises
+    ------
+    InvalidInputError
+        Naming the checkpoint, the experiment and the first mismatch.
+    """
+
+    def bad(what: str) -> InvalidInputError:
+        return InvalidInputError(
+            f"{path}: its weights are not those of experiment {kind!r} ({what}); the "
+            "checkpoint was written for another policy, or changed"
+        )
+
+    if not isinstance(state, dict):
+        raise bad(f"state_dict is a {type(state).__name__}")
+    missing = sorted(set(expected) - set(state))
+    extra = sorted(set(map(str, state)) - set(expected))
+    if missing or extra:
+        raise bad(f"missing {missing}, unexpected {extra}")
+    for key, ref in expected.items():
+        val = state[key]
+        if not isinstance(val, torch.Tensor):
+            raise bad(f"{key!r} is a {type(val).__name__}, not a tensor")
+        if val.shape != ref.shape or val.dtype != ref.dtype:
+            raise bad(
+                f"{key!r} is {val.dtype} {tuple(val.shape)}, expected {ref.dtype} {tuple(ref.shape)}"
+            )
+        if val.is_floating_point() and not bool(torch.isfinite(val).all()):
+            raise bad(f"{key!r} holds NaN or inf")
+
+
 __all__ = [
+    "CONFIG_FIELDS",
     "RUN_FILES",
+    "check_run_config",
     "check_run_data",
+    "check_state_dict",
     "track_record",
     "load_run",
     "plot_loss",
