@@ -150,6 +150,50 @@ def test_evaluate_windows_below_one_is_refused(run, tmp_path, capsys):
     assert not (tmp_path / "w.json").exists()
 
 
+def test_evaluate_a_condition_named_twice_is_refused(run, tmp_path, capsys):
+    out = tmp_path / "c.json"
+    rc = main(
+        ["evaluate", "--run", str(run), "--condition", "nominal", "displaced", "nominal",
+         "--laps", "10", "--out", str(out)]
+    )  # fmt: skip
+    err = capsys.readouterr().err
+    assert rc == 2 and "--condition names nominal more than once" in err
+    assert not out.exists()
+
+
+def test_evaluate_records_the_windows_asked_and_run(run, tmp_path, capsys):
+    out = tmp_path / "w.json"
+    rc = main(
+        ["evaluate", "--run", str(run), "--condition", "nominal", "--windows", "1000000",
+         "--laps", "10", "--plant", "nonlinear", "--out", str(out)]
+    )  # fmt: skip
+    err = capsys.readouterr().err
+    assert rc == 0, err
+    rec = json.loads(out.read_text())["conditions"]["nominal"]["bc"]
+    assert rec["windows_requested"] == 1000000
+    assert 10 < rec["windows"] < 1000  # every window lap 10 holds, at a 1 s stride
+    assert f"--windows 1000000 asked, the laps hold {rec['windows']}" in err
+    # --windows without --condition would be ignored: refused
+    rc = main(["evaluate", "--run", str(run), "--windows", "3", "--out", str(tmp_path / "x.json")])
+    assert rc == 2 and "--windows sets the windows per --condition" in capsys.readouterr().err
+    assert not (tmp_path / "x.json").exists()
+
+
+def test_evaluate_on_a_training_lap_says_so(run, tmp_path, capsys):
+    out = tmp_path / "t.json"
+    rc = main(["evaluate", "--run", str(run), "--laps", "1", "--plant", "nonlinear",
+               "--out", str(out)])  # fmt: skip
+    err = capsys.readouterr().err
+    assert rc == 0, err
+    assert "note: lap(s) [1] of --laps are laps the run was trained on" in err
+    assert json.loads(out.read_text())["laps_trained_on"] == [1]
+    out2 = tmp_path / "u.json"
+    assert main(["evaluate", "--run", str(run), "--laps", "10", "--plant", "nonlinear",
+                 "--out", str(out2)]) == 0  # fmt: skip
+    assert "trained on" not in capsys.readouterr().err
+    assert json.loads(out2.read_text())["laps_trained_on"] == []
+
+
 @pytest.mark.parametrize("kind", ["d1-static", "bc"])
 @pytest.mark.parametrize("plant", ["nonlinear", "commonroad"])
 def test_a_closed_loop_of_no_windows_is_empty(kind, plant):

@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from ._io import check_target, write_json
-from .errors import LmpcilError
+from .errors import InvalidInputError, LmpcilError
 from .paper import DEFAULT_LANE_WIDTH
 
 
@@ -196,9 +196,32 @@ def _cmd_evaluate(args) -> int:
         print(f"note: {line} (--other-data)", file=sys.stderr)
     settings = ExperimentSettings(**cfg["settings"])
     key = _POLICY_KEY[cfg["experiment"]]
+    laps = parse_laps(args.laps)
+    same_data = Path(ddir).resolve() == Path(cfg["data"]).resolve()
+    trained = sorted(set(laps) & set(cfg["train_laps"])) if same_data else []
+    if trained:
+        print(
+            f"note: lap(s) {trained} of --laps are laps the run was trained on "
+            f"({cfg['data']}, train_laps {cfg['train_laps']}): their metrics are not of unseen "
+            "data (recorded as 'laps_trained_on')",
+            file=sys.stderr,
+        )
+    if args.windows is not None and not args.condition:
+        raise InvalidInputError(
+            "--windows sets the windows per --condition; without --condition the run is "
+            f"evaluated on its settings' {settings.val_windows} windows and whole laps: give "
+            "--condition NAME, or leave --windows out"
+        )
     if args.condition:
         from .studies.conditions import check_condition, evaluate_condition, get_condition
 
+        windows = 8 if args.windows is None else args.windows
+        repeated = sorted({c for c in args.condition if args.condition.count(c) > 1})
+        if repeated:
+            raise InvalidInputError(
+                f"--condition names {', '.join(repeated)} more than once; give each condition "
+                "once (each is evaluated on the same seeded windows)"
+            )
         conds = [get_condition(c) for c in args.condition]
         for cond in conds:  # all checked before any runs
             check_condition(cond, args.plant)
@@ -211,11 +234,17 @@ def _cmd_evaluate(args) -> int:
                 ds,
                 track,
                 settings,
-                laps=parse_laps(args.laps),
-                windows=args.windows,
+                laps=laps,
+                windows=windows,
                 plant=args.plant,
             )
             out[cond.name] = {"what": cond.what, key: pol_m, "human": human_m}
+            if pol_m["windows"] < windows:
+                print(
+                    f"note: {cond.name}: --windows {windows} asked, the laps hold "
+                    f"{pol_m['windows']} (all of them were run; recorded as 'windows')",
+                    file=sys.stderr,
+                )
             print(
                 f"{cond.name:>13}: violations {pol_m['safety_violations']}, max excursion "
                 f"{pol_m['max_excursion_m']:.3f} m, imitation_sq {pol_m['imitation_sq']:.3f} m^2, "
@@ -226,6 +255,8 @@ def _cmd_evaluate(args) -> int:
             {
                 "run": str(args.run),
                 "data": str(ddir),
+                "laps": args.laps,
+                "laps_trained_on": trained,
                 "plant": args.plant,
                 "other_data": other,
                 "conditions": out,
@@ -233,15 +264,14 @@ def _cmd_evaluate(args) -> int:
         )
         print(f"wrote {args.out}")
         return 0
-    pol_m, human_m = evaluate(
-        policy, ds, parse_laps(args.laps), settings, track, with_laps=True, plant=args.plant
-    )
+    pol_m, human_m = evaluate(policy, ds, laps, settings, track, with_laps=True, plant=args.plant)
     write_json(
         Path(args.out),
         {
             "run": str(args.run),
             "data": str(ddir),
             "laps": args.laps,
+            "laps_trained_on": trained,
             "plant": args.plant,
             "other_data": other,
             key: pol_m,
@@ -445,7 +475,11 @@ def build_parser() -> argparse.ArgumentParser:
         "training road's laps the windows come from",
     )
     p.add_argument(
-        "--windows", type=int, default=8, help="random 10 s windows per --condition (default 8)"
+        "--windows",
+        type=int,
+        default=None,
+        help="random 10 s windows per --condition (default 8; all the laps hold when they "
+        "hold fewer, the count run recorded)",
     )
     _add_overwrite(p)
     p.add_argument(

@@ -288,7 +288,9 @@ def evaluate_condition(
     windows that start outside the condition's lane; ``infeasible``, the windows where an
     MPC's QP became infeasible (the car is frozen there and counted by the safety metrics);
     ``left_road``, the windows frozen past ``|d| > 3 w`` (``w`` the trained lane's width);
-    ``failed_cars``, the multi-body car's failed integrations.
+    ``failed_cars``, the multi-body car's failed integrations; ``windows_requested`` and
+    ``windows``, the windows asked for and those run (every window the laps hold, at a 1 s
+    stride, when they hold fewer: the request is then recorded, not silently cut).
     """
     from .evaluation import _sample_windows, closed_loop_eval, human_metrics, window_metrics
     from .settings import select_laps
@@ -334,6 +336,8 @@ def evaluate_condition(
     res["infeasible"] = len(events["infeasible"])
     res["left_road"] = len(events["left_road"])
     res["failed_cars"] = len(getattr(car, "failed", []))
+    res["windows_requested"] = windows
+    res["windows"] = len(items)  # fewer than requested when the laps hold fewer windows
     human = human_metrics(items, width, t_start=t_start)
     human["max_deviation_m"] = human["max_deviation_after_ts_m"] = 0.0
     return res, human
