@@ -17,7 +17,14 @@ from pathlib import Path
 import pytest
 
 from lmpcil.errors import InvalidInputError
-from lmpcil.studies.sweep import grid_points, load_config, run_sweep
+from lmpcil.studies.sweep import (
+    CONDITION_METRICS,
+    LEARNED_METRICS,
+    ROW_METRICS,
+    grid_points,
+    load_config,
+    run_sweep,
+)
 
 TINY = """
 [sweep]
@@ -74,6 +81,8 @@ def test_sweep_in_process_with_a_failing_point(tmp_path, monkeypatch):
     saved = json.loads((out / "results.json").read_text())
     assert [r["status"] for r in saved["rows"]] == [ok["status"], bad["status"]]
     assert ok["metrics"]["imitation_sq"] > 0 and ok["seconds"] > 0
+    # the metrics load_config lets REPORT.md plot
+    assert set(ok["metrics"]) == set(ROW_METRICS) | set(LEARNED_METRICS["d1-static"])
     report = (out / "REPORT.md").read_text()
     assert "1 ok, 1 failed" in report and (out / "sweep.png").is_file()
     with pytest.raises(InvalidInputError, match="--resume"):
@@ -197,6 +206,7 @@ def test_sweep_grids_over_conditions(tmp_path, monkeypatch):
     assert nominal["settings"] == {"condition": "nominal"}
     for row in (nominal, narrow):
         assert {"max_deviation_m", "infeasible", "start_outside_lane"} <= set(row["metrics"])
+        assert set(row["metrics"]) == set(ROW_METRICS) | set(CONDITION_METRICS)
     # the same trained policy (same seed) under another lane: the windows start the same
     assert narrow["metrics"]["val_loss"] == nominal["metrics"]["val_loss"]
     saved = json.loads((tmp_path / "out" / "runs" / narrow["point"] / "config.json").read_text())

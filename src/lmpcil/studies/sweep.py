@@ -16,7 +16,8 @@ A sweep is a TOML file (``lmpcil sweep --config SWEEP.toml --out DIR``)::
     metric = "imitation_sq"         # the metric REPORT.md plots
     max_points = 5000               # refuse a larger grid (default MAX_POINTS); raise it to
                                     # run one anyway
-    allow_overlap = false           # allow training laps that are also val_laps
+    allow_overlap = false           # allow training laps that are also val_laps or
+                                    # test_laps, and val_laps that are test_laps
 
     [settings]                      # fixed ExperimentSettings fields for every point
     epochs = 2
@@ -36,8 +37,19 @@ in a temporary directory and renamed into place, so a directory that exists is c
 Size: the grid's point count is known before anything runs. Above :data:`WARN_POINTS` the
 sweep warns (``UserWarning`` naming the count) before it starts; above ``max_points`` in
 [sweep] (default :data:`MAX_POINTS`) :func:`load_config` refuses it. The laps, the
-``ExperimentSettings`` of every point and the disjointness of training and validation laps
-(unless ``allow_overlap``) are checked before any point runs.
+``ExperimentSettings`` of every point and the disjointness of training, validation and test
+laps (unless ``allow_overlap``; test laps where a point is evaluated on them) are checked
+before any point runs.
+
+The file is UTF-8 text (:func:`lmpcil._io.read_text`: another encoding is refused, naming
+it). Each field has its TOML type: ``quick`` and ``allow_overlap`` booleans (``true``, not
+``"no"``), names and paths strings (``condition`` in [sweep] one name: several go in [grid]),
+lap texts strings or lap numbers. ``metric`` is one that every point's row holds
+(:data:`ROW_METRICS`; under a condition also :data:`CONDITION_METRICS`, else the experiment's
+:data:`LEARNED_METRICS`). A [grid] list names each value once (``"1-2"`` and ``"01-02"`` are
+the same laps) and a key is given in one table only ([sweep], [settings] or [grid]).
+:func:`load_config` refuses anything else with an :class:`InvalidInputError` naming the
+file, the table and the field.
 
 A failing point (an infeasible MPC, a diverging loss, a killed worker) gets a row with its
 error as ``status`` and never stops the others. ``--resume`` keeps the complete points.
@@ -66,8 +78,9 @@ import warnings
 from dataclasses import fields, replace
 from pathlib import Path
 
-from .._io import verify_manifest, write_json, write_text
+from .._io import read_text, verify_manifest, write_json, write_text
 from ..errors import IncompleteOutputError, InvalidInputError, LmpcilError
+from .settings import METRIC_KEYS
 from .tables import header
 
 SPECIAL_KEYS = ("laps", "experiment", "data", "condition")
@@ -98,13 +111,89 @@ def _setting_names() -> set[str]:
     return {f.name for f in fields(ExperimentSettings)}
 
 
+def _type_name(value) -> str:
+    """The TOML name of ``value``'s type, for the messages."""
+    if isinstance(value, bool):
+        return "a boolean"
+    if isinstance(value, int):
+        return "an integer"
+    if isinstance(value, float):
+        return "a float"
+    if isinstance(value, str):
+        return "a string"
+    if isinstance(value, list):
+        return "an array"
+    if isinstance(value, dict):
+        return "a table"
+    return type(value).__name__  # dates and times
+
+
+def _refuse_type(path, where: str, value, accepted: str, hint: str = "") -> None:
+    raise InvalidInputError(
+        f"sweep config {path}: {where} must be {accepted}, got {_type_name(value)} {value!r}"
+        + (f"; {hint}" if hint else "")
+    )
+
+
+def _is_laps(value) -> bool:
+    """A lap text (``"1-2"``) or a single lap number; not a boolean, a float or an array."""
+    return isinstance(value, str) or (isinstance(value, int) and not isinstance(value, bool))
+
+
+_LAPS_TYPE = 'a lap text (a string such as "1-2" or "9,10") or one lap number'
+
+#: Every metric a point's row holds (``REPORT.md``'s ``metric``): the window metrics of
+#: :func:`lmpcil.studies.evaluation.window_metrics`, the validation loss and the learning rate
+#: used; for points evaluated on the test laps (no condition), the learned parameters of the
+#: experiment (:data:`LEARNED_METRICS`, :func:`lmpcil.studies.evaluation.learned_values`);
+#: for points evaluated under a condition, the metrics
+#: :func:`lmpcil.studies.conditions.evaluate_condition` adds.
+ROW_METRICS = (*METRIC_KEYS, "val_loss", "lr_used")
+CONDITION_METRICS = (
+    "max_deviation_m",
+    "max_deviation_after_ts_m",
+    "start_outside_lane",
+    "infeasible",
+    "left_road",
+    "failed_cars",
+    "windows_requested",
+    "windows",
+)
+#: The learned parameters in the rows of an experiment's points (none for the others): D1's
+#: static cost, and its context cost's static weights (``dbar`` depends on the road ahead).
+LEARNED_METRICS: dict[str, tuple[str, ...]] = {
+    "d1-static": ("W_d", "W_th", "W_dd", "dbar"),
+    "d1-indirect": ("W_d", "W_th", "W_dd"),
+}
+
+
 def load_config(path: str | Path) -> dict:
-    """Read and check a sweep file; returns ``{"sweep", "settings", "grid"}``."""
+    """Read and check a sweep file; returns ``{"sweep", "settings", "grid"}``.
+
+    The file is UTF-8 (:func:`lmpcil._io.read_text`). Every [sweep] field has its TOML type
+    (``quick`` and ``allow_overlap`` booleans, ``max_points`` an integer, the laps strings
+    or lap numbers, the names strings), ``metric`` is one the rows hold, a [grid] list names
+    each value once (laps compared as the laps they denote, ``data`` as the directory), and a
+    key is given in one table only.
+
+    Raises
+    ------
+    InvalidInputError
+        Naming the file, the table and the field, and what is accepted.
+    DataFormatError
+        If the file is not UTF-8 text (naming the encoding it looks like).
+    """
     path = Path(path)
     if not path.is_file():
         raise InvalidInputError(f"sweep config {path} does not exist")
     try:
-        raw = tomllib.loads(path.read_text())
+        text = read_text(path, "sweep config")
+    except OSError as exc:
+        raise InvalidInputError(
+            f"sweep config {path} cannot be read ({exc.strerror or exc}); check its permissions"
+        ) from exc
+    try:
+        raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise InvalidInputError(f"sweep config {path} is not valid TOML: {exc}") from exc
     unknown = set(raw) - {"sweep", "settings", "grid"}
@@ -113,6 +202,10 @@ def load_config(path: str | Path) -> dict:
             f"sweep config {path}: unknown table(s) {sorted(unknown)}; "
             "expected [sweep], [settings], [grid]"
         )
+    for table, value in raw.items():
+        if not isinstance(value, dict):
+            _refuse_type(path, table, value, f"a table ([{table}] on a line of its own)")
+    given = dict(raw.get("sweep", {}))
     sweep = {
         "experiment": "d1-static",
         "data": None,
@@ -125,7 +218,7 @@ def load_config(path: str | Path) -> dict:
         "condition": None,
         "max_points": MAX_POINTS,
         "allow_overlap": False,
-        **raw.get("sweep", {}),
+        **given,
     }
     bad = set(sweep) - set(SWEEP_KEYS)
     if bad:
@@ -146,6 +239,13 @@ def load_config(path: str | Path) -> dict:
                 f"sweep config {path}: [{table}] has unknown field(s) "
                 f"{unknown_fields};"
                 f" ExperimentSettings fields are {sorted(names)}"
+                + (
+                    f" (and the [grid] keys {list(SPECIAL_KEYS)})"
+                    if table == "grid"
+                    else f"; {sorted(set(unknown_fields) & set(SPECIAL_KEYS))} go in [grid]"
+                    if set(unknown_fields) & set(SPECIAL_KEYS)
+                    else ""
+                )
             )
     if not grid:
         raise InvalidInputError(f"sweep config {path}: [grid] is empty; give at least one list")
@@ -154,16 +254,13 @@ def load_config(path: str | Path) -> dict:
             raise InvalidInputError(
                 f"sweep config {path}: [grid] {k} must be a non-empty list, got {v!r}"
             )
-    mp = sweep["max_points"]
-    if isinstance(mp, bool) or not isinstance(mp, int) or mp < 1:
+    twice = sorted(set(given) & set(grid))
+    if twice:
         raise InvalidInputError(
-            f"sweep config {path}: [sweep] max_points must be an integer >= 1, got {mp!r}"
+            f"sweep config {path}: field(s) {twice} are in both [sweep] and [grid] (the grid "
+            "would silently override [sweep]); give each in one table"
         )
-    if not isinstance(sweep["allow_overlap"], bool):
-        raise InvalidInputError(
-            f"sweep config {path}: [sweep] allow_overlap must be true or false, got "
-            f"{sweep['allow_overlap']!r}"
-        )
+    _check_types(path, sweep, grid)
     config = {"sweep": sweep, "settings": settings, "grid": grid, "path": str(path)}
     check_size(config)
     from ..vehicle import PLANTS
@@ -175,10 +272,14 @@ def load_config(path: str | Path) -> dict:
                 f"sweep config {path}: unknown experiment {kind!r}; expected one of {EXPERIMENTS}"
             )
     if sweep["eval_plant"] not in PLANTS:
-        raise InvalidInputError(f"sweep config {path}: eval_plant must be one of {PLANTS}")
+        raise InvalidInputError(
+            f"sweep config {path}: [sweep] eval_plant must be one of {PLANTS}, got "
+            f"{sweep['eval_plant']!r}"
+        )
     from .conditions import get_condition, road_files
 
-    for name in grid.get("condition", [sweep["condition"]]):
+    conditions = grid.get("condition", [sweep["condition"]])
+    for name in conditions:
         if name is None:
             continue
         try:
@@ -192,17 +293,126 @@ def load_config(path: str | Path) -> dict:
                 f"sweep config {path}: condition {name!r} changes the demonstrator's car; "
                 f'set eval_plant = "commonroad" in [sweep]'
             )  # (the other conditions run on the sweep's eval_plant)
+    _check_metric(
+        path,
+        sweep["metric"],
+        list(grid.get("experiment", [sweep["experiment"]])),
+        under_condition=conditions != [None],
+    )
     if sweep["track"] is not None:
-        if not isinstance(sweep["track"], str):
-            raise InvalidInputError(
-                f"sweep config {path}: [sweep] track must be a file name, got {sweep['track']!r}"
-            )
         from ..road import load_track
 
         load_track(sweep["track"])  # a bad track file fails here, not in every point
         sweep["track"] = str(Path(sweep["track"]).resolve())  # workers may start elsewhere
     _check_laps_and_settings(config)
+    _check_duplicates(config)
     return config
+
+
+def _check_types(path, sweep: dict, grid: dict) -> None:
+    """Every [sweep] field and every special [grid] entry of its TOML type, before any is
+    used (a list where a name belongs, a string where a boolean belongs)."""
+    for key in ("quick", "allow_overlap"):
+        if not isinstance(sweep[key], bool):
+            _refuse_type(
+                path, f"[sweep] {key}", sweep[key], "true or false (a TOML boolean, no quotes)"
+            )
+    mp = sweep["max_points"]
+    if isinstance(mp, bool) or not isinstance(mp, int) or mp < 1:
+        raise InvalidInputError(
+            f"sweep config {path}: [sweep] max_points must be an integer >= 1, got {mp!r}"
+        )
+    for key in ("experiment", "eval_plant", "metric"):
+        if not isinstance(sweep[key], str):
+            _refuse_type(path, f"[sweep] {key}", sweep[key], "a name (a string)")
+    if sweep["condition"] is not None and not isinstance(sweep["condition"], str):
+        _refuse_type(
+            path,
+            "[sweep] condition",
+            sweep["condition"],
+            "the name of one condition (a string)",
+            "to evaluate under several, list them in [grid] as condition = [...]",
+        )
+    for key in ("data", "track"):
+        if sweep[key] is not None and not isinstance(sweep[key], str):
+            _refuse_type(path, f"[sweep] {key}", sweep[key], "a file or directory name (a string)")
+    for key in ("val_laps", "test_laps"):
+        if not _is_laps(sweep[key]):
+            _refuse_type(path, f"[sweep] {key}", sweep[key], _LAPS_TYPE)
+    accepted = {
+        "experiment": "experiment names (strings)",
+        "condition": "condition names (strings)",
+        "data": "directory names (strings)",
+        "laps": 'lap texts (strings such as "1-2") or lap numbers',
+    }
+    for key, what in accepted.items():
+        for i, v in enumerate(grid.get(key, [])):
+            if not (_is_laps(v) if key == "laps" else isinstance(v, str)):
+                _refuse_type(path, f"[grid] {key} entry {i + 1}", v, f"one of {what}")
+
+
+def _row_metrics(kind: str, under_condition: bool) -> tuple[str, ...]:
+    """The metrics in the row of a point of experiment ``kind``."""
+    extra = CONDITION_METRICS if under_condition else LEARNED_METRICS.get(kind, ())
+    return (*ROW_METRICS, *extra)
+
+
+def _check_metric(path, metric: str, kinds: list[str], under_condition: bool) -> None:
+    """Refuse a ``metric`` that the rows of some point would not hold (a misspelt name would
+    give REPORT.md a column of ``-``), listing the metrics every point's row holds."""
+    held = {kind: _row_metrics(kind, under_condition) for kind in kinds}
+    common = [m for m in held[kinds[0]] if all(m in h for h in held.values())]
+    if metric in common:
+        return
+    lacking = [kind for kind, h in held.items() if metric not in h]
+    if metric in CONDITION_METRICS and not under_condition:
+        why = "is measured only under a condition; set condition in [sweep] or [grid], or"
+    elif metric in CONDITION_METRICS or any(metric in ms for ms in LEARNED_METRICS.values()):
+        shown = ", ".join(lacking)
+        why = (
+            f"is not in the rows of experiment(s) {shown}"
+            + (" (a learned parameter: only without a condition)" if under_condition else "")
+            + "; drop them from the sweep, or"
+        )
+    else:
+        why = "is not a metric of the rows;"
+    raise InvalidInputError(
+        f"sweep config {path}: [sweep] metric {metric!r} {why} choose one of {', '.join(common)}"
+    )
+
+
+def _same(key: str, value):
+    """What a [grid] value denotes, for finding repeated points: the laps as their sorted
+    numbers, a data directory resolved, anything else itself."""
+    from .settings import parse_laps
+
+    if key == "laps":
+        return tuple(sorted(parse_laps(str(value))))
+    if key == "data":
+        return str(Path(value).expanduser().resolve())
+    return value
+
+
+def _check_duplicates(config: dict) -> None:
+    """Refuse a [grid] list naming the same value twice (every point with it would run again):
+    ``"1-2"`` and ``"01-02"`` are the same laps, ``1`` and ``1.0`` the same number."""
+    path = config.get("path", "")
+    for key, values in config["grid"].items():
+        seen: dict = {}
+        for v in values:
+            seen.setdefault(_same(key, v), []).append(v)
+        repeated = [vs for vs in seen.values() if len(vs) > 1]
+        if repeated:
+            what = "; ".join(
+                " and ".join(repr(v) for v in vs)
+                + (f" are the same laps {list(_same(key, vs[0]))}" if key == "laps" else "")
+                + (f" are the same directory {_same(key, vs[0])}" if key == "data" else "")
+                for vs in repeated
+            )
+            raise InvalidInputError(
+                f"sweep config {path}: [grid] {key} names the same value more than once "
+                f"({what}); every point with it would run again: give each value once"
+            )
 
 
 def grid_size(config: dict) -> int:
@@ -226,8 +436,11 @@ def check_size(config: dict) -> int:
 
 
 def _check_laps_and_settings(config: dict) -> None:
-    """Before any point runs: every lap text reads, training laps are not validation laps
-    (unless ``allow_overlap``), and the ``ExperimentSettings`` of every point are valid."""
+    """Before any point runs: every lap text reads, training laps are neither validation
+    laps nor test laps and validation laps are not test laps (unless ``allow_overlap``; the
+    test laps only where a point is evaluated on them: not under a condition on another
+    road), and the ``ExperimentSettings`` of every point are valid."""
+    from .conditions import get_condition
     from .settings import ExperimentSettings, check_laps, parse_laps
 
     sweep, grid, path = config["sweep"], config["grid"], config.get("path", "")
@@ -238,19 +451,34 @@ def _check_laps_and_settings(config: dict) -> None:
         except InvalidInputError as exc:
             raise InvalidInputError(f"sweep config {path}: {where}: {exc}") from exc
 
+    allow = bool(sweep.get("allow_overlap", False))
+    hint = "choose other laps, or set allow_overlap = true in [sweep]"
     val = laps_of(sweep["val_laps"], "[sweep] val_laps")
-    laps_of(sweep["test_laps"], "[sweep] test_laps")
+    test = laps_of(sweep["test_laps"], "[sweep] test_laps")
+    on_test = not allow and any(
+        c is None or get_condition(c).road is None
+        for c in grid.get("condition", [sweep["condition"]])
+    )
+    both = sorted(set(val) & set(test)) if on_test else []
+    if both:
+        raise InvalidInputError(
+            f"sweep config {path}: lap(s) {both} are both [sweep] val_laps {val} and "
+            f"test_laps {test}: the epoch would be selected on the laps the metrics are "
+            f"reported on; {hint}"
+        )
     for text in grid.get("laps", ["1-2"]):
         train = laps_of(text, "[grid] laps")
         try:
-            check_laps(
-                train,
-                val,
-                allow_overlap=bool(sweep.get("allow_overlap", False)),
-                hint="choose other laps, or set allow_overlap = true in [sweep]",
-            )
+            check_laps(train, val, allow_overlap=allow, hint=hint)
         except InvalidInputError as exc:
             raise InvalidInputError(f"sweep config {path}: [grid] laps {text!r}: {exc}") from exc
+        both = sorted(set(train) & set(test)) if on_test else []
+        if both:
+            raise InvalidInputError(
+                f"sweep config {path}: [grid] laps {text!r}: lap(s) {both} are both training "
+                f"laps {train} and [sweep] test_laps {test}: the metrics would be measured on "
+                f"the training data; {hint}"
+            )
     names = _setting_names()
     twice = sorted(set(config["settings"]) & set(grid))
     if twice:
@@ -667,7 +895,10 @@ def report_markdown(config: dict, result: dict) -> str:
 
 
 __all__ = [
+    "CONDITION_METRICS",
+    "LEARNED_METRICS",
     "MAX_POINTS",
+    "ROW_METRICS",
     "WARN_POINTS",
     "check_size",
     "grid_points",
