@@ -397,8 +397,10 @@ def verify_manifest(directory, kind: str | None = None, required: tuple[str, ...
         raise IncompleteOutputError(f"{str(mpath)!r} is not a valid manifest ({exc})") from None
     mine = getattr(sys.modules.get(__package__ or "lmpcil"), "__version__", "unknown")
     version = manifest.get("version")
-    if isinstance(version, bool) or not isinstance(version, int) or not (
-        1 <= version <= MANIFEST_VERSION
+    if (
+        isinstance(version, bool)
+        or not isinstance(version, int)
+        or not (1 <= version <= MANIFEST_VERSION)
     ):
         raise DataFormatError(
             f"{str(mpath)!r} is a manifest of version {version!r}, written by lmpcil "

@@ -82,7 +82,7 @@ def _cmd_demos_export(args) -> int:
     paths = export_minari(
         Path(args.data) if args.data else SHIPPED_DEMOS,
         Path(args.out),
-        datasets=tuple(args.datasets),
+        datasets=None if args.datasets is None else tuple(args.datasets),
         overwrite=args.overwrite,
     )
     for p in paths:
@@ -572,7 +572,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     x.add_argument("--format", required=True, choices=["minari"])
     x.add_argument("--data", default=None, help="root with D1/ D2/, or one dataset directory")
-    x.add_argument("--datasets", nargs="+", default=["D1", "D2"], choices=["D1", "D2"])
+    x.add_argument(
+        "--datasets",
+        nargs="+",
+        default=None,
+        metavar="NAME",
+        help="datasets to export (default: every dataset under --data, or the one --data is)",
+    )
     x.add_argument("--out", required=True, help="Minari datasets root to write")
     _add_overwrite(x)
     x.set_defaults(func=_cmd_demos_export)

@@ -326,3 +326,130 @@ def test_another_road_of_the_same_length_is_refused(ds_dir, track) -> None:
     assert other.length == pytest.approx(track.length, abs=1e-9)
     with pytest.raises(InvalidInputError, match="recorded on track 'paper'.*'paper-rotated'"):
         check_dataset_track(load_dataset(ds_dir), other)
+
+
+# ============================================================================ names and paths
+@pytest.mark.parametrize(
+    "name", ["../../../../../tmp/x/ESCAPED", "/tmp/x/ESCAPED", "a/b", "..", "D1\n", "", "é"]
+)
+def test_a_dataset_name_that_is_not_a_plain_name_is_refused(ds_dir, name) -> None:
+    msg = _meta_error(ds_dir, lambda m: m.update(dataset=name))
+    # (a pattern in the schema would say "must match the pattern" first)
+    assert "field 'dataset'" in msg
+    assert "not a plain name" in msg or "must match the pattern" in msg
+
+
+def test_plain_dataset_names_are_accepted(ds_dir) -> None:
+    for name in ("D1", "my-demos_2.v3", "A" * 64):
+        _meta(ds_dir, lambda m, n=name: m.update(dataset=n))
+        assert load_dataset(ds_dir).name == name
+    assert D.name_problem("A" * 65) is not None and D.name_problem(3) is not None
+
+
+@pytest.mark.parametrize("name", ["../x.csv", "/tmp/lap01.csv", "lap01.csv\n", "lap01.csv/"])
+def test_a_lap_entry_that_is_a_path_is_refused(ds_dir, name) -> None:
+    (ds_dir.parent / "x.csv").write_text((ds_dir / "lap01.csv").read_text())
+    msg = _meta_error(ds_dir, lambda m: m.update(laps=[name]))
+    assert "field 'laps[0]'" in msg and "lapNN.csv" in msg
+    assert "must match the pattern" in msg or "is not a plain file name" in msg
+
+
+def test_a_trailing_newline_in_a_lap_entry_passes_the_schema_but_not_the_loader(ds_dir) -> None:
+    from jsonschema import Draft202012Validator
+
+    meta = json.loads((ds_dir / "meta.json").read_text())
+    meta["laps"] = ["lap01.csv\n"]
+    assert list(Draft202012Validator(S.load_schema("meta")).iter_errors(meta)) == []
+    msg = _meta_error(ds_dir, lambda m: m.update(laps=["lap01.csv\n"]))
+    assert "is not a plain file name lapNN.csv" in msg and "no absolute path" in msg
+
+
+# ============================================================================ time and kinematics
+def test_time_not_starting_at_0_is_refused(ds_dir) -> None:
+    def shift(header, arr):
+        arr[:, header.index("time")] += 12.3
+
+    _columns(ds_dir / "lap02.csv", shift)
+    with pytest.raises(DataFormatError) as info:
+        load_lap(ds_dir / "lap02.csv")
+    msg = str(info.value)
+    assert "lap02.csv" in msg and "column 'time'" in msg and "line 2" in msg
+    assert "starts at time 12.3 s" in msg and "restarts at 0" in msg
+    with pytest.raises(DataFormatError, match="starts at time 12.3 s"):
+        load_dataset(ds_dir)
+
+
+def test_d_negated_while_x_and_y_are_left_is_refused(ds_dir, track) -> None:
+    _columns(ds_dir / "lap02.csv", _scale("d", -1.0))
+    with pytest.raises(DataFormatError) as info:
+        load_dataset(ds_dir)
+    msg = str(info.value)
+    assert "lap02.csv" in msg and "column 'd'" in msg and "does not follow" in msg
+    assert "d' = vx sin(heading_error) + vy cos(heading_error)" in msg
+    assert "negated or scaled" in msg
+    # load_lap checks one file alone: the kinematics are checked with the dataset's dt
+    assert load_lap(ds_dir / "lap02.csv").n > 100
+
+
+@pytest.mark.parametrize(
+    ("col", "factor"),
+    [
+        ("heading_error", -1.0),
+        ("heading_error", 2.0),
+        ("x", -1.0),
+        ("y", 0.3048),
+        ("psi", -1.0),
+        ("yaw_rate", 2.0),
+        ("yaw_rate", -1.0),
+        ("lateral_acceleration", -1.0),
+        ("lateral_acceleration", 1 / 9.81),
+        ("curvature", -1.0),
+        ("vy", 3.6),
+        ("vy", -1.0),
+        ("d", 1 / 0.3048),
+        ("s", 0.8),
+    ],
+)
+def test_a_column_scaled_or_negated_alone_is_refused_by_the_kinematics(ds_dir, col, factor):
+    _columns(ds_dir / "lap01.csv", _scale(col, factor))
+    with pytest.raises(DataFormatError) as info:
+        load_dataset(ds_dir)
+    msg = str(info.value)
+    assert "lap01.csv" in msg and "does not follow from the other columns" in msg, msg
+
+
+def test_psi_wrapped_to_plus_minus_pi_is_refused_naming_the_wrap(ds_dir) -> None:
+    def wrap(header, arr):
+        j = header.index("psi")
+        arr[:, j] = (arr[:, j] + np.pi) % (2 * np.pi) - np.pi
+
+    _columns(ds_dir / "lap01.csv", wrap)
+    with pytest.raises(DataFormatError, match="column 'psi'.*wraps by 2 pi.*unwrapped"):
+        load_dataset(ds_dir)
+
+
+def test_x_y_against_the_track_refuse_d_negated(ds_dir, track) -> None:
+    ds = load_dataset(ds_dir)
+    flipped = dataclasses.replace(
+        ds,
+        laps=tuple(dataclasses.replace(lap, data={**lap.data, "d": -lap.d}) for lap in ds.laps),
+    )
+    with pytest.raises(InvalidInputError) as info:
+        check_dataset_track(flipped, track)
+    msg = str(info.value)
+    assert "lap01.csv" in msg and "(x, y) = (" in msg and "d of the wrong sign?" in msg
+    assert f"tolerance {D.POSITION_TOL_M:g} m" in msg
+    shifted = dataclasses.replace(
+        ds,
+        laps=tuple(
+            dataclasses.replace(lap, data={**lap.data, "x": lap["x"] + 0.3 * np.sin(lap.s)})
+            for lap in ds.laps
+        ),
+    )
+    with pytest.raises(InvalidInputError, match="d, x or y changed"):
+        check_dataset_track(shifted, track)
+
+
+def test_the_same_road_placed_elsewhere_is_accepted(ds_dir, track) -> None:
+    moved = Track(track.segments, name="paper-moved", x0=120.0, y0=-35.0, psi0=0.7)
+    check_dataset_track(load_dataset(ds_dir), moved)

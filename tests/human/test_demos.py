@@ -297,6 +297,7 @@ def _drop(col: str):
         (_scale("steering_angle", 57.29577951308232 * 20), "steering_angle", "wrong units"),
         (_scale("heading_error", 57.29577951308232 * 20), "heading_error", "outside"),
         (_set("s", 30, "1.0"), "s", "not increasing"),
+        (_set("time", 0, "0.05"), "time", "starts at time 0.05 s"),
     ],
 )
 def test_loader_rejects_corrupted_lap(lap_copy, edit, column, message):

@@ -19,13 +19,17 @@ Every file is read as UTF-8 (a byte-order mark accepted; anything else is refuse
 encoding found). ``meta.json`` is validated against the declared JSON Schema (draft 2020-12)
 shipped with the data, ``lmpcil/data/schemas/meta.schema.json`` (types and plausible ranges of
 ``lane_width_m``, ``speed_mps``, ``dt_s``, ``track``; the supported ``version``, 1 if absent;
-lap entries that are plain file names ``lapNN.csv``). :func:`load_lap` and
+lap entries that are plain file names ``lapNN.csv``); its ``dataset``, which becomes part of
+paths and ids, must be a plain name (:data:`NAME_PATTERN`). :func:`load_lap` and
 :func:`load_dataset` validate everything else (missing or unknown column, unparsable or
-non-finite value, value out of the physical range of its unit, non-monotonic time or wrong
-sample period, ``s`` not increasing; and per dataset: a lap outside the dataset directory or
-repeating a lap number, speed different from the recorded one, ``s`` not advancing by
-``vx * dt``, ``s`` off the recorded track length) and raise
-:class:`~lmpcil.errors.DataFormatError` naming the file and the column or field.
+non-finite value, value out of the physical range of its unit, ``time`` not starting at 0,
+non-monotonic time or wrong sample period, ``s`` not increasing; and per dataset: a lap
+outside the dataset directory or repeating a lap number, speed different from the recorded
+one, ``s`` not advancing by ``vx * dt``, ``s`` off the recorded track length, columns that
+contradict the kinematics, :data:`KINEMATICS`) and raise
+:class:`~lmpcil.errors.DataFormatError` naming the file and the column or field. The same
+checks (:func:`check_columns`, :func:`check_meta`, :func:`check_laps`) validate a Minari
+dataset (:func:`lmpcil.human.load_minari`): a dataset refused as CSV is refused as Minari.
 :func:`check_dataset_track` cross-checks a dataset with the track and the car's speed it is
 used with (:class:`~lmpcil.errors.InvalidInputError`).
 """
@@ -149,6 +153,46 @@ CURVATURE_TOL = 1.0e-4
 SPEED_TOL = 0.05
 
 
+#: What a name read from a data file must look like before it becomes part of a file path or
+#: an id (a dataset's name in ``meta.json``, in a Minari dataset's metadata): 1 to 64
+#: letters, digits, ``_``, ``.`` or ``-``, starting with a letter or digit, and no ``..``
+#: (no folder, no way out of the output directory).
+NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")
+
+
+#: The kinematic cross-checks of a lap (:func:`check_laps`): each column that is the
+#: integral of others (``s``, ``d``, ``heading_error``, ``psi``, ``x``, ``y``) must change
+#: per sample as the trapezoidal rule on its rate says, and ``lateral_acceleration`` must be
+#: ``vy' + vx * yaw_rate``: ``(name, law, unit, relative tolerance, absolute floor)``. The RMS
+#: of the differences over a lap may be at most the relative tolerance times the RMS of the
+#: predicted change plus the floor. On the shipped data the largest relative RMS is 0.019
+#: (``heading_error``; ``lateral_acceleration`` 0.017, its rate taken by finite differences),
+#: on a 5-sample lap 0.067; a column negated is off by 2, a column in other units
+#: (km/h, degrees, feet, km) by 0.7 or more.
+KINEMATICS: tuple[tuple[str, str, str, float, float], ...] = (
+    (
+        "s",
+        "s' = (vx cos(heading_error) - vy sin(heading_error)) / (1 - curvature d)",
+        "m",
+        0.1,
+        1e-3,
+    ),
+    ("d", "d' = vx sin(heading_error) + vy cos(heading_error)", "m", 0.1, 1e-3),
+    ("heading_error", "heading_error' = yaw_rate - curvature s'", "rad", 0.1, 1e-4),
+    ("psi", "psi' = yaw_rate", "rad", 0.1, 1e-4),
+    ("x", "x' = vx cos(psi) - vy sin(psi)", "m", 0.1, 1e-3),
+    ("y", "y' = vx sin(psi) + vy cos(psi)", "m", 0.1, 1e-3),
+    ("lateral_acceleration", "lateral_acceleration = vy' + vx yaw_rate", "m/s^2", 0.25, 0.05),
+)
+
+
+#: The largest distance [m] between a lap's ``(x, y)`` and the point ``(s, d)`` of the track
+#: it is checked with (:func:`check_dataset_track`), after the best rigid motion of the road
+#: (a track placed elsewhere is the same road): 10 000 times what the shipped data shows
+#: (5e-6 m), a thirtieth of the smallest offset D1 keeps; ``d`` negated is off by ``2 |d|``.
+POSITION_TOL_M = 0.05
+
+
 # ============================================================================================
 # data containers
 # ============================================================================================
@@ -228,8 +272,124 @@ class Dataset:
 # ============================================================================================
 # loading and validation
 # ============================================================================================
-def _fail(path: Path, column: str, msg: str) -> DataFormatError:
-    return DataFormatError(f"demo file {str(path)!r}: column {column!r}: {msg}")
+def name_problem(name: object) -> str | None:
+    """Why ``name`` (read from a data file) cannot become part of a path or an id, or None if
+    it can: it must be a string matching :data:`NAME_PATTERN` without ``..``."""
+    if not isinstance(name, str):
+        return f"must be a string, got {type(name).__name__} {name!r}"
+    if NAME_PATTERN.fullmatch(name) is None or ".." in name:
+        return (
+            f"{name!r} is not a plain name: it becomes part of a file path or an id, so it "
+            "must be 1 to 64 letters, digits, '_', '.' or '-', starting with a letter or "
+            "digit, with no '..', no '/' and no spaces"
+        )
+    return None
+
+
+@dataclass(frozen=True)
+class Source:
+    """Where a lap's columns come from, for the messages of :func:`check_columns` and
+    :func:`check_laps`: a lap file (rows are its lines) or an episode of a Minari dataset
+    (rows are sample indices).
+
+    Attributes
+    ----------
+    label : str
+        ``demo file '.../lap03.csv'`` or ``Minari dataset '...', episode 2 (lap 3)``.
+    csv : bool
+        Rows are lines of a CSV file (header on line 1).
+    """
+
+    label: str
+    csv: bool = True
+
+    def fail(self, column: str, msg: str) -> DataFormatError:
+        """The error for ``column``: the source, the column and ``msg``."""
+        return DataFormatError(f"{self.label}: column {column!r}: {msg}")
+
+    def row(self, i: int) -> str:
+        """Sample ``i`` (0-based) as the user finds it: ``line i + 2`` or ``sample i``."""
+        return f"line {i + 2}" if self.csv else f"sample {i}"
+
+
+def _csv_source(path: Path) -> Source:
+    return Source(f"demo file {str(path)!r}")
+
+
+def check_columns(src: Source, columns: Any, dt: float = _DT) -> dict[str, np.ndarray]:
+    """Check one lap's columns, whatever file they were read from (a lap CSV, a Minari
+    episode's infos), and return them as float64 arrays in :data:`COLUMNS` order.
+
+    Every column of :data:`COLUMNS` present and no other; each a one-dimensional array of real
+    numbers (not strings, booleans or complex numbers), all of the same length, at least 2
+    samples; every value finite and inside its column's range; ``time`` starting at 0,
+    strictly increasing and sampled every ``dt``; ``s`` increasing.
+
+    Raises
+    ------
+    DataFormatError
+        ``src.fail(column, why)``: the source, the column, the line or sample and the value.
+    """
+    if not isinstance(columns, dict):
+        raise src.fail("<all>", f"expected the columns {list(_NAMES)}, got {type(columns)}")
+    for key in columns:
+        if key not in _NAMES:
+            raise src.fail(str(key), f"unknown column; expected {list(_NAMES)}")
+    for name in _NAMES:
+        if name not in columns:
+            raise src.fail(name, "missing column")
+    data: dict[str, np.ndarray] = {}
+    n = -1
+    for spec in COLUMNS:
+        raw = np.asarray(columns[spec.name])
+        if raw.dtype.kind not in "fiu":
+            raise src.fail(spec.name, f"not real numbers (array of dtype {raw.dtype})")
+        if raw.ndim != 1:
+            raise src.fail(spec.name, f"expected one value per sample, got shape {raw.shape}")
+        col = raw.astype(np.float64, copy=True)
+        if n < 0:
+            n = col.size
+            if n < 2:
+                raise src.fail(spec.name, f"need at least 2 samples, got {n}")
+        elif col.size != n:
+            raise src.fail(
+                spec.name,
+                f"{col.size} samples, but column 'time' has {n}: every column has one value "
+                "per sample",
+            )
+        bad = ~np.isfinite(col)
+        if bad.any():
+            raise src.fail(spec.name, f"{src.row(int(np.argmax(bad)))}: non-finite value (NaN/inf)")
+        out = (col < spec.lo) | (col > spec.hi)
+        if out.any():
+            i = int(np.argmax(out))
+            raise src.fail(
+                spec.name,
+                f"{src.row(i)}: value {col[i]:.6g} {spec.unit} outside "
+                f"the plausible range [{spec.lo:g}, {spec.hi:g}] {spec.unit} "
+                "(wrong units?)",
+            )
+        data[spec.name] = col
+    t = data["time"]
+    if abs(t[0]) > 1e-6:
+        raise src.fail(
+            "time",
+            f"{src.row(0)}: the lap starts at time {t[0]:.6g} s; time restarts at 0 in each "
+            "lap (the time since the lap's first sample)",
+        )
+    steps = np.diff(t)
+    if np.any(steps <= 0):
+        i = int(np.argmax(steps <= 0))
+        raise src.fail("time", f"not strictly increasing at {src.row(i + 1)}")
+    if np.any(np.abs(steps - dt) > 1e-6):
+        i = int(np.argmax(np.abs(steps - dt) > 1e-6))
+        raise src.fail(
+            "time", f"sample period {steps[i]:.6g} s at {src.row(i + 1)}, expected {dt} s"
+        )
+    if np.any(np.diff(data["s"]) <= 0):
+        i = int(np.argmax(np.diff(data["s"]) <= 0))
+        raise src.fail("s", f"not increasing at {src.row(i + 1)} (one lap per file)")
+    return data
 
 
 def load_lap(path: str | Path, dt: float = _DT) -> Lap:
@@ -253,73 +413,48 @@ def load_lap(path: str | Path, dt: float = _DT) -> Lap:
     DataFormatError
         If the file is not UTF-8 text (a byte-order mark is accepted); on a missing, unknown
         or duplicated column, a short row, an unparsable or non-finite number, a value outside
-        its column's range (:data:`COLUMNS`), fewer than 2 samples, ``time`` not strictly
-        increasing or not sampled every ``dt``, or ``s`` not increasing; the message names
-        the file and the column.
+        its column's range (:data:`COLUMNS`), fewer than 2 samples, ``time`` not starting at
+        0, not strictly increasing or not sampled every ``dt``, or ``s`` not increasing
+        (:func:`check_columns`); the message names the file and the column.
     """
     p = Path(path)
     if not p.is_file():
         raise MissingFileError(f"demonstration lap file {str(p)!r} does not exist")
+    src = _csv_source(p)
     text = read_text(p, "demo file")
     rows = list(csv.reader(io.StringIO(text)))
     if not rows or not rows[0]:
-        raise _fail(p, "<header>", "empty file, expected a header line")
+        raise src.fail("<header>", "empty file, expected a header line")
     header = [h.strip() for h in rows[0]]
     seen = set()
     for h in header:
         if h in seen:
-            raise _fail(p, h, "duplicated column")
+            raise src.fail(h, "duplicated column")
         seen.add(h)
         if h not in _NAMES:
-            raise _fail(p, h, f"unknown column; expected {list(_NAMES)}")
+            raise src.fail(h, f"unknown column; expected {list(_NAMES)}")
     for name in _NAMES:
         if name not in seen:
-            raise _fail(p, name, "missing column")
+            raise src.fail(name, "missing column")
     body = [r for r in rows[1:] if r]
     if len(body) < 2:
-        raise _fail(p, "time", f"need at least 2 samples, got {len(body)}")
+        raise src.fail("time", f"need at least 2 samples, got {len(body)}")
     arr = np.empty((len(body), len(header)), dtype=np.float64)
     for i, r in enumerate(body):
         if len(r) != len(header):
             field_name = header[min(len(r), len(header) - 1)]
-            raise _fail(p, field_name, f"line {i + 2} has {len(r)} fields, expected {len(header)}")
+            raise src.fail(field_name, f"line {i + 2} has {len(r)} fields, expected {len(header)}")
         for j, v in enumerate(r):
             try:
                 arr[i, j] = float(v)
             except ValueError:
-                raise _fail(p, header[j], f"line {i + 2}: not a number: {v!r}") from None
-    data: dict[str, np.ndarray] = {}
-    for spec in COLUMNS:
-        col = arr[:, header.index(spec.name)].copy()
-        bad = ~np.isfinite(col)
-        if bad.any():
-            raise _fail(p, spec.name, f"line {int(np.argmax(bad)) + 2}: non-finite value (NaN/inf)")
-        out = (col < spec.lo) | (col > spec.hi)
-        if out.any():
-            i = int(np.argmax(out))
-            raise _fail(
-                p,
-                spec.name,
-                f"line {i + 2}: value {col[i]:.6g} {spec.unit} outside "
-                f"the plausible range [{spec.lo:g}, {spec.hi:g}] {spec.unit} "
-                "(wrong units?)",
-            )
-        data[spec.name] = col
-    steps = np.diff(data["time"])
-    if np.any(steps <= 0):
-        i = int(np.argmax(steps <= 0))
-        raise _fail(p, "time", f"not strictly increasing at line {i + 3}")
-    if np.any(np.abs(steps - dt) > 1e-6):
-        i = int(np.argmax(np.abs(steps - dt) > 1e-6))
-        raise _fail(p, "time", f"sample period {steps[i]:.6g} s at line {i + 3}, expected {dt} s")
-    if np.any(np.diff(data["s"]) <= 0):
-        i = int(np.argmax(np.diff(data["s"]) <= 0))
-        raise _fail(p, "s", f"not increasing at line {i + 3} (one lap per file)")
-    m = _LAP_RE.match(p.name)
+                raise src.fail(header[j], f"line {i + 2}: not a number: {v!r}") from None
+    data = check_columns(src, {h: arr[:, j] for j, h in enumerate(header)}, dt)
+    m = _LAP_RE.fullmatch(p.name)
     return Lap(path=p, number=int(m.group(1)) if m else 0, data=data)
 
 
-def _check_s_rate(p: Path, data: dict[str, np.ndarray], dt: float) -> None:
+def _check_s_rate(src: Source, data: dict[str, np.ndarray], dt: float) -> None:
     """Refuse a lap whose ``s`` does not advance by about ``vx * dt`` per sample (a lap file
     of a dataset, whose ``dt`` is recorded)."""
     ds = float(np.mean(np.diff(data["s"])))
@@ -333,8 +468,7 @@ def _check_s_rate(p: Path, data: dict[str, np.ndarray], dt: float) -> None:
         hint = "vx in km/h?"
     else:
         hint = "s or vx in other units?"
-    raise _fail(
-        p,
+    raise src.fail(
         "s",
         f"advances {ds:.4g} m per sample ({ds / dt:.4g} m/s), but the column 'vx' gives "
         f"vx * dt = {step:.4g} m per sample ({step / dt:.4g} m/s); expected the same within a "
@@ -342,22 +476,122 @@ def _check_s_rate(p: Path, data: dict[str, np.ndarray], dt: float) -> None:
     )
 
 
+def _check_kinematics(src: Source, c: dict[str, np.ndarray], dt: float) -> None:
+    """Refuse a lap whose columns contradict each other (:data:`KINEMATICS`): a column
+    negated or scaled while the others are left, a column in other units."""
+    th, vx, vy, r, k = c["heading_error"], c["vx"], c["vy"], c["yaw_rate"], c["curvature"]
+    psi = c["psi"]
+    scale = 1.0 - k * c["d"]
+    if np.any(scale <= 0.0):
+        i = int(np.argmax(scale <= 0.0))
+        raise src.fail(
+            "d",
+            f"{src.row(i)}: d = {c['d'][i]:.6g} m lies beyond the centre of the road's "
+            f"curvature {k[i]:.6g} 1/m (1 - curvature * d = {scale[i]:.3g} <= 0): d or "
+            "curvature in other units or of the wrong sign?",
+        )
+    sdot = (vx * np.cos(th) - vy * np.sin(th)) / scale
+
+    def inc(rate: np.ndarray) -> np.ndarray:
+        return 0.5 * dt * (rate[1:] + rate[:-1])
+
+    pairs = {
+        "s": (np.diff(c["s"]), inc(sdot)),
+        "d": (np.diff(c["d"]), inc(vx * np.sin(th) + vy * np.cos(th))),
+        "heading_error": (np.diff(th), inc(r - k * sdot)),
+        "psi": (np.diff(psi), inc(r)),
+        "x": (np.diff(c["x"]), inc(vx * np.cos(psi) - vy * np.sin(psi))),
+        "y": (np.diff(c["y"]), inc(vx * np.sin(psi) + vy * np.cos(psi))),
+        "lateral_acceleration": (c["lateral_acceleration"], np.gradient(vy, dt) + vx * r),
+    }
+    for name, law, unit, tol, floor in KINEMATICS:
+        obs, pred = pairs[name]
+        err = obs - pred
+        rms_err = float(np.sqrt(np.mean(err**2)))
+        rms_pred = float(np.sqrt(np.mean(pred**2)))
+        if rms_err <= tol * rms_pred + floor:
+            continue
+        i = int(np.argmax(np.abs(err)))
+        per = "" if name == "lateral_acceleration" else " change per sample"
+        row = src.row(i if name == "lateral_acceleration" else i + 1)
+        hint = "a column negated or scaled while the others were left, or in other units?"
+        if name in ("psi", "heading_error") and abs(abs(obs[i]) - 2 * math.pi) < 0.5:
+            hint = f"{name} wraps by 2 pi at {row}: write it unwrapped"
+        raise src.fail(
+            name,
+            f"does not follow from the other columns: its{per} is {_rms(obs):.4g} {unit} "
+            f"(RMS), the law {law} gives {rms_pred:.4g} {unit}, and they differ by "
+            f"{rms_err:.4g} {unit} (RMS; allowed {tol:.0%} + {floor:g} {unit}), most at "
+            f"{row}: {obs[i]:.6g} against {pred[i]:.6g} {unit}; {hint}",
+        )
+
+
+def _rms(a: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(a**2)))
+
+
 def _s_margin(speed: float, dt: float) -> float:
     """How far ``s`` may leave ``[0, length]`` [m]: :data:`S_MARGIN_M`, or two samples."""
     return max(S_MARGIN_M, 2.0 * speed * dt)
 
 
-def _check_s_range(lap: Lap, length: float, margin: float) -> str | None:
+def _check_s_range(lap: Lap, length: float, margin: float, src: Source | None = None) -> str | None:
     """Why ``lap``'s ``s`` leaves ``[-margin, length + margin]`` (None if it does not)."""
     s = lap.s
     out = (s < -margin) | (s > length + margin)
     if not out.any():
         return None
     i = int(np.argmax(out))
+    row = src.row(i) if src is not None else f"line {i + 2}"
     return (
-        f"line {i + 2}: s = {s[i]:.6g} m lies outside the track [0, {length:.6g}] m "
+        f"{row}: s = {s[i]:.6g} m lies outside the track [0, {length:.6g}] m "
         f"(margin {margin:g} m; one lap per file, s restarting at 0 on each lap)"
     )
+
+
+def check_laps(meta: dict[str, Any], laps: Any) -> None:
+    """The cross-checks of a dataset's laps against its ``meta.json`` and against physics, the
+    same for every format the laps were read from (:func:`load_dataset` for the CSV files,
+    :func:`lmpcil.human.load_minari` for a Minari dataset), after :func:`check_columns`.
+
+    For each lap: its speed ``vx`` is the recorded ``speed_mps`` (within :data:`SPEED_TOL`);
+    ``s`` advances by ``vx * dt`` per sample (within a factor :data:`S_RATE_FACTOR`: ``s``
+    in km, ``vx`` in km/h); ``s`` stays within ``[0, length]`` of the recorded
+    ``track.length_m`` (give or take :data:`S_MARGIN_M` or two samples); and the columns
+    follow the kinematics (:data:`KINEMATICS`: ``d`` negated or scaled while ``x``, ``y``,
+    ``heading_error`` were left, ``psi`` wrapped, a column in other units).
+
+    Parameters
+    ----------
+    meta : dict
+        The dataset's ``meta.json``, validated against its schema.
+    laps : sequence of (Source, Lap)
+        The laps and where they were read from.
+
+    Raises
+    ------
+    DataFormatError
+        Naming the source, the column and what was found.
+    """
+    speed = float(meta["speed_mps"])
+    dt = float(meta["dt_s"])
+    rec = meta.get("track", {})
+    for src, lap in laps:
+        vx = lap["vx"]
+        err = np.abs(vx - speed)
+        if np.any(err > SPEED_TOL * speed):
+            i = int(np.argmax(err))
+            raise src.fail(
+                "vx",
+                f"{src.row(i)}: speed {vx[i]:.4g} m/s differs from the "
+                f"recorded {speed:.4g} m/s by more than {SPEED_TOL:.0%}",
+            )
+        _check_s_rate(src, lap.data, dt)
+        if "length_m" in rec:
+            why = _check_s_range(lap, float(rec["length_m"]), _s_margin(speed, dt), src)
+            if why is not None:
+                raise src.fail("s", f"{why}; the length is meta.json's track.length_m")
+        _check_kinematics(src, lap.data, dt)
 
 
 def dataset_dir(data: str | Path, experiment: str) -> Path:
@@ -371,6 +605,43 @@ def dataset_dir(data: str | Path, experiment: str) -> Path:
     if (sub / "meta.json").exists():
         return sub
     raise InvalidInputError(f"--data {data}: no meta.json there nor in {sub}")
+
+
+def check_meta(meta: Any, bad: Any) -> None:
+    """Validate a dataset's ``meta.json`` content: the declared schema
+    (``lmpcil/data/schemas/meta.schema.json``), a ``dataset`` name that can be part of a path
+    or an id (:func:`name_problem`), lap entries that are plain file names ``lapNN.csv`` (no
+    folder, no ``..``, not absolute) with unique lap numbers. ``bad(field, msg)`` makes the
+    error (:class:`~lmpcil.errors.DataFormatError` naming the file and the field)."""
+    validate(meta, "meta", bad)
+    if "dataset" in meta:
+        why = name_problem(meta["dataset"])
+        if why is not None:
+            raise bad("dataset", why)
+    numbers: dict[int, str] = {}
+    for k, n in enumerate(meta["laps"]):
+        # the schema's pattern is searched (a trailing newline passes); the whole name here
+        m = _LAP_RE.fullmatch(n) if isinstance(n, str) else None
+        if m is None or Path(n).name != n or Path(n).is_absolute():
+            raise bad(
+                f"laps[{k}]",
+                f"lap file {n!r} is not a plain file name lapNN.csv in the dataset directory "
+                "(no folder, no '..', no absolute path)",
+            )
+        number = int(m.group(1))
+        if number in numbers:
+            raise bad(
+                f"laps[{k}]",
+                f"lap file {n!r} has lap number {number}, as {numbers[number]!r} has; "
+                "lap numbers must be unique",
+            )
+        numbers[number] = n
+
+
+def lap_number(name: str) -> int:
+    """The lap number of a lap file name ``lapNN.csv`` (0 if it has none)."""
+    m = _LAP_RE.fullmatch(name)
+    return int(m.group(1)) if m else 0
 
 
 def load_dataset(directory: str | Path | None = None, name: str | None = None) -> Dataset:
@@ -393,13 +664,12 @@ def load_dataset(directory: str | Path | None = None, name: str | None = None) -
     DataFormatError
         If ``meta.json`` is missing, not UTF-8 or not JSON, or does not follow the declared
         schema ``lmpcil/data/schemas/meta.schema.json`` (the message names the field as a path,
-        ``track.length_m``, ``laps[0]``, and what was expected); if a lap it lists is missing,
-        is not a plain name ``lapNN.csv`` inside the dataset directory or repeats a lap number;
-        if any lap file is invalid (:func:`load_lap`); if a lap's speed differs from the
-        recorded ``speed_mps`` by more than 5 %; if a lap's ``s`` does not advance by
-        ``vx * dt`` per sample (within a factor :data:`S_RATE_FACTOR`: ``s`` in km, ``vx`` in
-        km/h); or if a lap's ``s`` leaves ``[0, length]`` of
-        the recorded ``track.length_m`` (by more than :data:`S_MARGIN_M` or two samples).
+        ``track.length_m``, ``laps[0]``, and what was expected); if its ``dataset`` is not a
+        plain name (:func:`name_problem`: it becomes part of paths and ids); if a lap it lists
+        is missing, is not a plain name ``lapNN.csv`` inside the dataset directory or repeats
+        a lap number (:func:`check_meta`); if any lap file is invalid (:func:`load_lap`); or if
+        the laps fail the cross-checks of :func:`check_laps` (speed, ``s`` against ``vx * dt``
+        and the recorded track length, the kinematics of the columns).
     """
     if directory is None:
         if name is None:
@@ -415,49 +685,22 @@ def load_dataset(directory: str | Path | None = None, name: str | None = None) -
         return DataFormatError(f"demo file {str(mpath)!r}: field {key!r}: {msg}")
 
     meta = read_json(mpath, "demo file")
-    validate(meta, "meta", bad)
+    check_meta(meta, bad)
     root = ddir.resolve()
-    speed = float(meta["speed_mps"])
     dt = float(meta["dt_s"])
-    rec = meta.get("track", {})
     laps = []
-    numbers: dict[int, str] = {}
     for k, n in enumerate(meta["laps"]):
-        lp = ddir / n  # a plain name lapNN.csv (the schema's pattern): no folder, no '..'
+        lp = ddir / n  # a plain name lapNN.csv (check_meta): no folder, no '..'
         if lp.resolve().parent != root:  # a link out of the dataset directory
             raise bad(
                 f"laps[{k}]",
                 f"lap file {n!r} resolves to {str(lp.resolve())!r}, outside the dataset "
                 f"directory {str(root)!r}",
             )
-        m = _LAP_RE.match(n)
-        number = int(m.group(1)) if m else 0
-        if number in numbers:
-            raise bad(
-                f"laps[{k}]",
-                f"lap file {n!r} has lap number {number}, as {numbers[number]!r} has; "
-                "lap numbers must be unique",
-            )
-        numbers[number] = n
         if not lp.is_file():
             raise bad(f"laps[{k}]", f"lap file {n!r} is missing")
-        lap = load_lap(lp, dt=dt)
-        vx = lap["vx"]
-        err = np.abs(vx - speed)
-        if np.any(err > SPEED_TOL * speed):
-            i = int(np.argmax(err))
-            raise _fail(
-                lp,
-                "vx",
-                f"line {i + 2}: speed {vx[i]:.4g} m/s differs from the "
-                f"recorded {speed:.4g} m/s by more than {SPEED_TOL:.0%}",
-            )
-        _check_s_rate(lp, lap.data, dt)
-        if "length_m" in rec:
-            why = _check_s_range(lap, float(rec["length_m"]), _s_margin(speed, dt))
-            if why is not None:
-                raise _fail(lp, "s", f"{why}; the length is meta.json's track.length_m")
-        laps.append(lap)
+        laps.append(load_lap(lp, dt=dt))
+    check_laps(meta, [(_csv_source(lap.path), lap) for lap in laps])
     return Dataset(
         name=str(meta.get("dataset", ddir.name)),
         laps=tuple(laps),
@@ -479,6 +722,9 @@ def check_dataset_track(dataset: Dataset, track: Track, speed: float | None = No
     or two samples) and its
     ``curvature`` column must be the track's curvature at ``s`` (within
     :data:`CURVATURE_TOL`): a mirrored road or another road of the same length is refused.
+    Each lap's ``(x, y)`` must be the track's point at its ``(s, d)`` (within
+    :data:`POSITION_TOL_M`, the road moved rigidly to fit: a track placed elsewhere is the
+    same road): ``d`` negated or changed while ``x``, ``y`` were left is refused.
     The recorded ``speed_mps`` must be the car's speed (within 5 %): the policies are
     trained and evaluated on a car driving at ``speed``. Training or evaluating on another
     road, or at another speed, would compare the policy's closed loop with a human who drove
@@ -571,6 +817,58 @@ def check_dataset_track(dataset: Dataset, track: Track, speed: float | None = No
                 f"{float(track.curvature(lap.s[i])):.6g} 1/m (tolerance {CURVATURE_TOL:g} 1/m; "
                 f"a mirrored or another road?); {how}"
             )
+    why = _position_problem(dataset, track)
+    if why is not None:
+        raise InvalidInputError(
+            f"dataset {dataset.name} ({dataset.path}), recorded on {recorded}: {why}; the "
+            "columns s, d, x, y of a lap must describe the same positions on the road"
+        )
+
+
+def _rigid_fit(q: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Distances from the points ``p`` to ``q`` moved by the rigid motion (a rotation and a
+    translation, no reflection) that fits them best (least squares)."""
+    mq, mp = q.mean(axis=0), p.mean(axis=0)
+    u, _, vt = np.linalg.svd((q - mq).T @ (p - mp))
+    sign = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
+    rot = vt.T @ np.diag([1.0, sign]) @ u.T
+    return np.asarray(np.hypot(*((q - mq) @ rot.T + mp - p).T))
+
+
+def _position_problem(dataset: Dataset, track: Track) -> str | None:
+    """Why the laps' ``(x, y)`` are not the track's points ``(s, d)`` (within
+    :data:`POSITION_TOL_M`, after the best rigid motion of all laps together), or None."""
+    if not dataset.laps:
+        return None
+    with torch.no_grad():
+
+        def points(sign: float) -> np.ndarray:
+            s = torch.as_tensor(np.concatenate([lap.s for lap in dataset.laps]), dtype=DTYPE)
+            d = torch.as_tensor(np.concatenate([lap.d for lap in dataset.laps]), dtype=DTYPE)
+            x, y, _ = track.to_cartesian(s, sign * d)
+            return np.stack([x.numpy(), y.numpy()], axis=1)
+
+        p = np.concatenate([np.stack([lap["x"], lap["y"]], axis=1) for lap in dataset.laps])
+        dist = _rigid_fit(points(1.0), p)
+    if float(dist.max()) <= POSITION_TOL_M:
+        return None
+    i = int(np.argmax(dist))
+    for lap in dataset.laps:
+        if i < lap.n:
+            break
+        i -= lap.n
+    flipped = float(_rigid_fit(points(-1.0), p).max())
+    hint = (
+        f"with d negated they would lie within {flipped:.3g} m: d of the wrong sign?"
+        if flipped <= POSITION_TOL_M
+        else "d, x or y changed, or in other units?"
+    )
+    return (
+        f"lap {lap.path.name} line {i + 2}: (x, y) = ({lap['x'][i]:.6g}, {lap['y'][i]:.6g}) m "
+        f"lies {float(dist.max()):.3g} m from the track's point at s = {lap.s[i]:.6g} m, "
+        f"d = {lap.d[i]:.6g} m (tolerance {POSITION_TOL_M:g} m, the road moved rigidly to fit "
+        f"the laps best); {hint}"
+    )
 
 
 def dataset_summary(dataset: Dataset) -> dict[str, Any]:
@@ -679,12 +977,21 @@ __all__ = [
     "Dataset",
     "FORMAT_NAME",
     "FORMAT_VERSION",
+    "KINEMATICS",
     "Lap",
+    "NAME_PATTERN",
+    "POSITION_TOL_M",
     "SHIPPED_DEMOS",
+    "Source",
+    "check_columns",
     "check_dataset_track",
+    "check_laps",
+    "check_meta",
     "dataset_dir",
     "dataset_summary",
     "load_dataset",
+    "lap_number",
     "load_lap",
+    "name_problem",
     "plot_dataset",
 ]

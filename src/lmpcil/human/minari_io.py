@@ -15,29 +15,69 @@ The dataset's metadata names the driver model, the car, the road and the lane wi
 (``lmpcil_driver``, ``lmpcil_car``, ``lmpcil_road``, ``lmpcil_lane_width_m``) and keeps the
 whole ``meta.json`` (``lmpcil_meta_json``) and the lap numbers, from which :func:`load_minari`
 rebuilds the :class:`~lmpcil.human.Dataset` bit for bit.
+
+Checks
+------
+Every name that becomes part of a path or an id (a dataset's name, the Minari id
+``lmpcil/<name>-v0``) must be a plain name (:data:`lmpcil.human.demos.NAME_PATTERN`): it is
+checked before anything is written, so nothing is created outside ``out``. :func:`load_minari`
+validates a dataset as :func:`lmpcil.human.load_dataset` validates the CSV files, with the
+same functions (:func:`~lmpcil.human.demos.check_meta` on the ``meta.json`` copy,
+:func:`~lmpcil.human.demos.check_columns` on each episode's columns,
+:func:`~lmpcil.human.demos.check_laps` on the laps: units, lengths, speed, the track length,
+the kinematics), so a dataset refused as CSV is refused as Minari; and it checks what only a
+Minari dataset has: the metadata copies (lane width, name, driver, car, road, lap numbers)
+agree with ``lmpcil_meta_json``, and each episode's observations, actions and rewards agree
+with its columns.
 """
 
 from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 from collections.abc import Iterator, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from .._io import check_target, output_dir
-from ..errors import DataFormatError, import_optional
+from ..errors import DataFormatError, InvalidInputError, import_optional
 from ..vehicle import VehicleParams
-from .demos import COLUMNS, Dataset, Lap, load_dataset
+from .demos import (
+    COLUMNS,
+    Dataset,
+    Lap,
+    Source,
+    check_columns,
+    check_laps,
+    check_meta,
+    lap_number,
+    load_dataset,
+    name_problem,
+)
 
 _STATE = ("vy", "yaw_rate", "s", "d", "heading_error", "steering_angle")
 _NAMES = tuple(c.name for c in COLUMNS)
 
+#: How far a stored reward may differ from ``1 - (2 d / w)^2`` recomputed from the columns.
+_REWARD_TOL = 1e-9
+
 
 def dataset_id(name: str) -> str:
-    """The Minari id of dataset ``name``: ``lmpcil/<name>-v0``."""
+    """The Minari id of dataset ``name``: ``lmpcil/<name>-v0``.
+
+    Raises
+    ------
+    InvalidInputError
+        If ``name`` is not a plain name (:func:`lmpcil.human.demos.name_problem`): the id
+        becomes a directory path.
+    """
+    why = name_problem(name)
+    if why is not None:
+        raise InvalidInputError(f"dataset name {why}")
     return f"lmpcil/{name}-v0"
 
 
@@ -54,29 +94,133 @@ def _datasets_path(root: Path) -> Iterator[None]:
             os.environ["MINARI_DATASETS_PATH"] = old
 
 
+def _requested(datasets: Sequence[str] | None) -> list[str] | None:
+    """The dataset names asked for, checked: plain names, each once."""
+    if datasets is None:
+        return None
+    if isinstance(datasets, (str, bytes)) or not isinstance(datasets, Sequence):
+        raise InvalidInputError(
+            f"datasets must be a list of dataset names, e.g. ['D1', 'D2'], got {datasets!r}"
+        )
+    names = list(datasets)
+    if not names:
+        raise InvalidInputError("--datasets names no dataset; name one or more, or leave it out")
+    for k, n in enumerate(names):
+        why = name_problem(n)
+        if why is not None:
+            raise InvalidInputError(f"--datasets: {why}")
+        if n in names[:k]:
+            raise InvalidInputError(
+                f"--datasets names {n!r} twice ({' '.join(names)}); name each dataset once"
+            )
+    return names
+
+
+def _to_export(root: Path, datasets: Sequence[str] | None) -> list[Dataset]:
+    """The datasets to export from ``root`` (one dataset directory, or a directory holding
+    several), loaded and validated; refused if ``datasets`` names one that is not there."""
+    names = _requested(datasets)
+    if not root.is_dir():
+        raise InvalidInputError(
+            f"--data {str(root)!r} is not a directory: give a dataset directory (holding "
+            "meta.json) or a directory holding dataset directories"
+        )
+    if (root / "meta.json").is_file():
+        ds = load_dataset(root)
+        if names is not None and names != [ds.name]:
+            raise InvalidInputError(
+                f"--data {str(root)!r} is the single dataset {ds.name!r}, but --datasets "
+                f"names {' '.join(names)}: give --data the directory holding "
+                f"{', '.join(names)}, or leave out --datasets (or name {ds.name} alone)"
+            )
+        loaded = [ds]
+    else:
+        found = sorted(
+            c.name
+            for c in root.iterdir()
+            if not c.name.startswith(".") and (c / "meta.json").is_file()
+        )
+        if names is None:
+            if not found:
+                raise InvalidInputError(
+                    f"--data {str(root)!r} holds no dataset: no meta.json in it nor in a "
+                    "directory under it"
+                )
+            names = found
+        for n in names:
+            if n not in found:
+                raise InvalidInputError(
+                    f"--data {str(root)!r} holds no dataset {n!r} (no "
+                    f"{str(root / n / 'meta.json')!r}); it holds "
+                    f"{', '.join(found) if found else 'none'}"
+                )
+        loaded = []
+        for n in names:
+            ds = load_dataset(root / n)
+            if ds.name != n:
+                raise DataFormatError(
+                    f"dataset directory {str(root / n)!r}: its meta.json names the dataset "
+                    f"{ds.name!r}, not {n!r}; rename the directory or correct meta.json's "
+                    "'dataset'"
+                )
+            loaded.append(ds)
+    for ds in loaded:
+        why = name_problem(ds.name)
+        if why is not None:  # a directory's name (meta.json without 'dataset')
+            raise InvalidInputError(
+                f"dataset {str(ds.path)!r}: its name, the directory's (its meta.json has no "
+                f'\'dataset\'), {why}; add "dataset": "NAME" to its meta.json or rename '
+                "the directory"
+            )
+    return loaded
+
+
 def export_minari(
     data: str | Path,
     out: str | Path,
-    datasets: Sequence[str] = ("D1", "D2"),
+    datasets: Sequence[str] | None = None,
     overwrite: bool = False,
 ) -> list[Path]:
-    """Write the demonstration datasets under ``data`` (a root holding ``D1/``, ``D2/``, or one
-    dataset directory) as Minari datasets under the root ``out``
+    """Write demonstration datasets as Minari datasets under the root ``out``
     (``out/lmpcil/<name>-v0``); all or nothing (:func:`lmpcil._io.output_dir`), an existing
-    ``out`` refused unless ``overwrite``. Returns the dataset directories."""
+    ``out`` refused unless ``overwrite``. Returns the dataset directories.
+
+    Parameters
+    ----------
+    data : str or Path
+        One dataset directory (holding ``meta.json``) or a directory holding dataset
+        directories (``D1/``, ``D2/``).
+    out : str or Path
+        The Minari datasets root to write.
+    datasets : sequence of str, optional
+        The datasets to export, each named once: subdirectories of ``data``, or the name of
+        the single dataset ``data`` is. Default: every dataset there.
+    overwrite : bool
+        Replace an existing ``out`` (an lmpcil output) once the new one is complete.
+
+    Raises
+    ------
+    InvalidInputError
+        If ``datasets`` names a dataset twice, or one ``data`` does not hold (or ``data`` is
+        one dataset of another name); if a dataset's name is not a plain name
+        (:func:`lmpcil.human.demos.name_problem`). Nothing is written then.
+    DataFormatError
+        If a dataset is invalid (:func:`lmpcil.human.load_dataset`; a ``dataset`` in
+        ``meta.json`` that is not a plain name, e.g. ``../../x``, included), or its
+        ``meta.json`` names another dataset than its directory.
+    """
     minari = import_optional("minari", "minari", "exporting demonstrations as Minari datasets")
     gym = import_optional("gymnasium", "minari", "exporting demonstrations as Minari datasets")
     from minari.data_collector import EpisodeBuffer
 
-    root = Path(data)
-    if (root / "meta.json").is_file():
-        loaded = [load_dataset(root)]
-    else:
-        loaded = [load_dataset(root / name) for name in datasets]
+    loaded = _to_export(Path(data), datasets)
+    ids = [dataset_id(ds.name) for ds in loaded]  # plain names, checked again
     out = check_target(out, overwrite, kind="dir")
     written = []
     with output_dir(out, "demos export", overwrite) as tmp, _datasets_path(tmp):
-        for ds in loaded:
+        for ds, did in zip(loaded, ids, strict=True):
+            if (tmp / did).resolve().parent != (tmp / "lmpcil").resolve():
+                raise InvalidInputError(f"Minari id {did!r} would leave the output {out}")
             w = ds.lane_width
             buffers = []
             for k, lap in enumerate(ds.laps):
@@ -99,7 +243,7 @@ def export_minari(
                 max(float(np.max(np.abs(lap["steering_rate"]))) for lap in ds.laps),
             )
             out_ds = minari.create_dataset_from_buffers(
-                dataset_id(ds.name),
+                did,
                 buffers,
                 observation_space=gym.spaces.Box(-np.inf, np.inf, (6,), np.float64),
                 action_space=gym.spaces.Box(-limit, limit, (1,), np.float64),
@@ -122,21 +266,41 @@ def export_minari(
                     "lmpcil_lap_numbers": json.dumps([lap.number for lap in ds.laps]),
                 }
             )
-            written.append(out / dataset_id(ds.name))
+            written.append(out / did)
     return written
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+#: The metadata fields that copy a part of ``meta.json``: (field, key in meta.json).
+_COPIES = (("lmpcil_driver", "driver"), ("lmpcil_car", "plant"), ("lmpcil_road", "track"))
 
 
 def load_minari(path: str | Path) -> Dataset:
     """Read back a dataset written by :func:`export_minari` (its directory,
-    ``out/lmpcil/<name>-v0``) as a :class:`~lmpcil.human.Dataset`, every column bit for bit.
+    ``out/lmpcil/<name>-v0``) as a :class:`~lmpcil.human.Dataset`, every column bit for bit,
+    validated as :func:`lmpcil.human.load_dataset` validates the CSV files (the same checks;
+    see the module docstring).
 
     Raises
     ------
     DataFormatError
-        If the directory is not a Minari dataset exported by lmpcil.
+        If the directory is not a Minari dataset exported by lmpcil; if a metadata field is
+        missing, not JSON or of the wrong kind (a lane width that is not a positive number,
+        lap numbers that are not unique whole numbers >= 0, one per episode); if the copies
+        disagree (``lmpcil_lane_width_m``, ``lmpcil_dataset``, ``dataset_id``,
+        ``lmpcil_driver``, ``lmpcil_car``, ``lmpcil_road``, ``lmpcil_lap_numbers`` against
+        ``lmpcil_meta_json``; an episode's observations, actions, rewards against its
+        columns); if ``lmpcil_meta_json`` fails :func:`~lmpcil.human.demos.check_meta`; or if
+        an episode's columns fail :func:`~lmpcil.human.demos.check_columns` or
+        :func:`~lmpcil.human.demos.check_laps`. The message names the dataset, the field or
+        the episode, lap and column.
     """
     minari = import_optional("minari", "minari", "reading Minari datasets")
     p = Path(path)
+    where = f"Minari dataset {str(p)!r}"
     data = p / "data" if (p / "data").is_dir() else p
     try:
         mds = minari.MinariDataset(str(data))
@@ -148,18 +312,137 @@ def load_minari(path: str | Path) -> Dataset:
             f"{str(p)!r} is a Minari dataset, but not one exported by lmpcil (no "
             "lmpcil_format in its metadata); export it with `lmpcil demos export`"
         )
-    numbers = json.loads(md["lmpcil_lap_numbers"])
+
+    def bad(key: str, msg: str) -> DataFormatError:
+        return DataFormatError(
+            f"{where}: metadata field {key!r}: {msg}; export the dataset again with "
+            "`lmpcil demos export`"
+        )
+
+    def field(key: str) -> Any:
+        if key not in md:
+            raise bad(key, "missing")
+        return md[key]
+
+    def from_json(key: str) -> Any:
+        raw = field(key)
+        if not isinstance(raw, str):
+            raise bad(key, f"expected a JSON text, got {type(raw).__name__} {raw!r:.80}")
+        try:
+            return json.loads(raw)
+        except json.JSONDecodeError as exc:
+            raise bad(key, f"not valid JSON ({exc}): {raw!r:.80}") from None
+
+    name = field("lmpcil_dataset")
+    why = name_problem(name)
+    if why is not None:
+        raise bad("lmpcil_dataset", why)
+    meta = from_json("lmpcil_meta_json")
+    if not isinstance(meta, dict):
+        raise bad("lmpcil_meta_json", f"expected a JSON object (meta.json), got {meta!r:.80}")
+    check_meta(meta, lambda key, msg: bad("lmpcil_meta_json", f"field {key!r}: {msg}"))
+    # the copies agree with meta.json's
+    width = field("lmpcil_lane_width_m")
+    if not _is_number(width) or not math.isfinite(width) or width <= 0:
+        raise bad("lmpcil_lane_width_m", f"must be a positive lane width in m, got {width!r}")
+    if width != meta["lane_width_m"]:
+        raise bad(
+            "lmpcil_lane_width_m",
+            f"{width:g} m, but lmpcil_meta_json's lane_width_m is {meta['lane_width_m']:g} m: "
+            "the two copies of the lane width disagree",
+        )
+    if meta.get("dataset", name) != name:
+        raise bad(
+            "lmpcil_dataset",
+            f"{name!r}, but lmpcil_meta_json's dataset is {meta['dataset']!r}: the two copies "
+            "of the name disagree",
+        )
+    if md.get("dataset_id") != dataset_id(name):
+        raise bad(
+            "dataset_id",
+            f"{md.get('dataset_id')!r}, but the dataset is {name!r} (lmpcil_dataset), whose "
+            f"id is {dataset_id(name)!r}",
+        )
+    for key, part in _COPIES:
+        if from_json(key) != meta.get(part, {}):
+            raise bad(key, f"differs from lmpcil_meta_json's {part!r}: the two copies disagree")
+    numbers = from_json("lmpcil_lap_numbers")
+    if not isinstance(numbers, list) or not all(
+        isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in numbers
+    ):
+        raise bad("lmpcil_lap_numbers", f"expected a list of lap numbers >= 0, got {numbers!r:.80}")
+    for k, n in enumerate(numbers):
+        if n in numbers[:k]:
+            raise bad("lmpcil_lap_numbers", f"lap number {n} is given twice: {numbers!r:.80}")
+    total = mds.total_episodes
+    if total != len(numbers):
+        raise bad(
+            "lmpcil_lap_numbers",
+            f"{len(numbers)} lap numbers for {total} episodes: one lap number per episode",
+        )
+    files = list(meta["laps"])
+    if numbers != [lap_number(f) for f in files]:
+        raise bad(
+            "lmpcil_lap_numbers",
+            f"{numbers!r:.80} are not the numbers of lmpcil_meta_json's laps {files!r:.80}",
+        )
+    dt = float(meta["dt_s"])
+    width = float(width)
     laps = []
-    for ep, number in zip(mds.iterate_episodes(), numbers, strict=True):
-        cols = {name: np.asarray(ep.infos[name], dtype=np.float64) for name in _NAMES}
-        laps.append(Lap(path=p / f"lap{number:02d}.csv", number=int(number), data=cols))
-    return Dataset(
-        name=str(md["lmpcil_dataset"]),
-        laps=tuple(laps),
-        lane_width=float(md["lmpcil_lane_width_m"]),
-        meta=json.loads(md["lmpcil_meta_json"]),
-        path=p,
-    )
+    items = []
+    copies = []
+    episodes = iter(mds.iterate_episodes())
+    for k, (number, fname) in enumerate(zip(numbers, files, strict=True)):
+        src = Source(f"{where}, episode {k} (lap {number})", csv=False)
+        try:
+            ep = next(episodes)
+            infos, obs = ep.infos, np.asarray(ep.observations)
+            actions, rewards = np.asarray(ep.actions), np.asarray(ep.rewards)
+        except Exception as exc:  # noqa: BLE001 - an unreadable episode
+            raise DataFormatError(
+                f"{src.label}: cannot be read ({type(exc).__name__}: {exc})"
+            ) from exc
+        cols = check_columns(src, infos, dt)
+        lap = Lap(path=p / fname, number=number, data=cols)
+        laps.append(lap)
+        items.append((src, lap))
+        copies.append((obs, actions, rewards))
+    check_laps(meta, items)  # the physics first: it says more than a disagreeing copy
+    for (src, lap), (obs, actions, rewards) in zip(items, copies, strict=True):
+        _check_episode_copies(src, lap, obs, actions, rewards, width)
+    return Dataset(name=name, laps=tuple(laps), lane_width=width, meta=meta, path=p)
+
+
+def _check_episode_copies(
+    src: Source, lap: Lap, obs: np.ndarray, actions: np.ndarray, rewards: np.ndarray, w: float
+) -> None:
+    """Refuse an episode whose observations, actions or rewards (what Minari users read)
+    differ from its columns (what :func:`load_minari` returns)."""
+
+    def differ(what: str, msg: str) -> DataFormatError:
+        return DataFormatError(
+            f"{src.label}: the episode's {what} {msg}; the copies of the data disagree "
+            "(edited after the export?): export the dataset again"
+        )
+
+    n = lap.n
+    if obs.shape != (n, len(_STATE)):
+        raise differ("observations", f"have shape {obs.shape}, the columns {(n, len(_STATE))}")
+    for j, key in enumerate(_STATE):
+        if not np.array_equal(obs[:, j], lap[key]):
+            i = int(np.argmax(~(obs[:, j] == lap[key])))
+            raise differ(
+                "observations",
+                f"hold {key} = {float(obs[i, j])!r} at sample {i}, the column {key!r} "
+                f"{float(lap[key][i])!r}",
+            )
+    if actions.shape != (n - 1, 1) or not np.array_equal(actions[:, 0], lap["steering_rate"][:-1]):
+        raise differ("actions", "are not the column 'steering_rate' (but its last sample)")
+    want = 1.0 - (2.0 * lap.d[1:] / w) ** 2
+    if rewards.shape != want.shape or not np.all(np.abs(rewards - want) <= _REWARD_TOL):
+        raise differ(
+            "rewards", f"are not 1 - (2 d / w)^2 of the column 'd' and the lane width {w:g} m"
+        )
 
 
 __all__ = ["dataset_id", "export_minari", "load_minari"]

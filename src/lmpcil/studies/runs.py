@@ -257,7 +257,9 @@ def check_run_config(cfg, where: str) -> None:
     from .training import EXPERIMENTS
 
     def bad(what: str) -> InvalidInputError:
-        return InvalidInputError(f"{where}: the run's config {what}; is this an `lmpcil train` run?")
+        return InvalidInputError(
+            f"{where}: the run's config {what}; is this an `lmpcil train` run?"
+        )
 
     if not isinstance(cfg, dict):
         raise bad(f"is a {type(cfg).__name__}, not a dict")
@@ -265,12 +267,15 @@ def check_run_config(cfg, where: str) -> None:
         if name not in cfg:
             raise bad(f"has no {name!r}")
         if not isinstance(cfg[name], types):
-            raise bad(f"field {name!r} is a {type(cfg[name]).__name__}, expected {types[0].__name__}")
+            raise bad(
+                f"field {name!r} is a {type(cfg[name]).__name__}, expected {types[0].__name__}"
+            )
     if cfg["experiment"] not in EXPERIMENTS:
         raise bad(f"names experiment {cfg['experiment']!r}; expected one of {list(EXPERIMENTS)}")
     for key in ("train_laps", "val_laps"):
-        if not cfg[key] or not all(isinstance(n, int) and not isinstance(n, bool) and n >= 0
-                                   for n in cfg[key]):
+        if not cfg[key] or not all(
+            isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in cfg[key]
+        ):
             raise bad(f"field {key!r} must be a non-empty list of lap numbers, got {cfg[key]!r}")
     known = {f.name for f in fields(ExperimentSettings)}
     unknown = sorted(set(map(str, cfg["settings"])) - known)
@@ -282,7 +287,9 @@ def check_run_config(cfg, where: str) -> None:
         raise bad(f"has settings that are not valid ({exc})") from None
     lane = cfg.get("lane_width_m")
     if lane is not None and (
-        isinstance(lane, bool) or not isinstance(lane, int | float) or not math.isfinite(lane)
+        isinstance(lane, bool)
+        or not isinstance(lane, int | float)
+        or not math.isfinite(lane)
         or lane <= 0
     ):
         raise bad(f"field 'lane_width_m' must be a finite number > 0 [m], got {lane!r}")
@@ -316,7 +323,8 @@ def check_state_dict(state, expected: dict, kind: str, path) -> None:
             raise bad(f"{key!r} is a {type(val).__name__}, not a tensor")
         if val.shape != ref.shape or val.dtype != ref.dtype:
             raise bad(
-                f"{key!r} is {val.dtype} {tuple(val.shape)}, expected {ref.dtype} {tuple(ref.shape)}"
+                f"{key!r} is {val.dtype} {tuple(val.shape)}, "
+                f"expected {ref.dtype} {tuple(ref.shape)}"
             )
         if val.is_floating_point() and not bool(torch.isfinite(val).all()):
             raise bad(f"{key!r} holds NaN or inf")
