@@ -21,7 +21,7 @@ import torch
 from _known_road import ROAD, curvature_error, widening
 
 from lmpcil.errors import InvalidInputError, MissingDependencyError
-from lmpcil.road import Track
+from lmpcil.road import Segment, Track
 
 HAVE_COMMONROAD = True
 try:
@@ -33,11 +33,19 @@ needs_commonroad = pytest.mark.skipif(not HAVE_COMMONROAD, reason="needs the 'co
 
 
 def write_scenario(
-    path: Path, track: Track, width, *, lanelet_length=50.0, spacing=1.0, branch=False
+    path: Path,
+    track: Track,
+    width,
+    *,
+    lanelet_length=50.0,
+    spacing=1.0,
+    branch=False,
+    swap_bounds=(),
 ) -> list[int]:
     """Write ``track`` as a chain of lanelets (ids 1, 2, ...; closed laps loop back to 1),
     vertices every ``spacing`` m, bounds at ``+-width(s)/2``, coordinates rounded to 0.1 mm
-    by the writer. ``branch`` adds lanelet 99 as a second successor of lanelet 1."""
+    by the writer. ``branch`` adds lanelet 99 as a second successor of lanelet 1; the
+    lanelets in ``swap_bounds`` have their left and right bounds swapped."""
     from commonroad.common.common_lanelet import LaneletType
     from commonroad.common.file_writer import CommonRoadFileWriter, OverwriteExistingFile
     from commonroad.common.util import FileFormat
@@ -61,9 +69,10 @@ def write_scenario(
         pred = [ids[k - 1]] if k > 0 else ([ids[-1]] if track.closed else [])
         if branch and lid == 1:
             succ = [*succ, 99]
-        lanelets.append(
-            Lanelet(c + half * nrm, c, c - half * nrm, lid, pred, succ, lanelet_type=urban)
-        )
+        left, right = c + half * nrm, c - half * nrm
+        if lid in swap_bounds:
+            left, right = right, left
+        lanelets.append(Lanelet(left, c, right, lid, pred, succ, lanelet_type=urban))
     if branch:
         end = lanelets[0].center_vertices[-1]
         c = end + np.stack([np.linspace(0, 20, 11), np.linspace(0, -20, 11)], 1)
@@ -235,6 +244,40 @@ def test_lap_command_drives_a_commonroad_road(open_scenario, tmp_path):
     again = Track.load(out / "track.json")
     assert again.length == pytest.approx(metrics["track_length_m"])
     assert again.lane_width_varies
+
+
+@needs_commonroad
+def test_a_lanelet_whose_lane_does_not_contain_its_centreline_is_named(tmp_path):
+    path = tmp_path / "swapped.xml"
+    ids = write_scenario(path, Track(ROAD, closed=False), widening, swap_bounds=(3,))
+    with pytest.raises(InvalidInputError, match=r"wrong way round") as err:
+        Track.from_commonroad(path, lanelets=ids)
+    assert "of lanelet 3)" in str(err.value) and "swap left and right" in str(err.value)
+
+
+@needs_commonroad
+def test_a_scenario_tighter_than_a_road_is_refused_not_saved_unreadable(tmp_path):
+    # a U-turn of radius 0.5 m between two straights, a vertex every 0.1 m: the fit at knots
+    # every 2 m cannot follow it (it did, 1 m off, told only in track.source)
+    hairpin = Track(
+        [
+            Segment("straight", 20.0),
+            Segment("clothoid", 1.0, 0.0, 2.0),
+            Segment("arc", (np.pi - 2.0) / 2.0, 2.0, 2.0),
+            Segment("clothoid", 1.0, 2.0, 0.0),
+            Segment("straight", 20.0),
+        ],
+        closed=False,
+    )
+    path = tmp_path / "hairpin.xml"
+    write_scenario(path, hairpin, lambda s: np.full_like(s, 0.8), lanelet_length=15.0, spacing=0.1)
+    with pytest.raises(InvalidInputError, match="fit tolerance|fitted curvature") as err:
+        Track.from_commonroad(path)
+    assert "of lanelet" in str(err.value)
+    # with knots every 0.25 m and no smoothing the fit follows it, and finds |kappa| = 2 1/m,
+    # more than a track file holds
+    with pytest.raises(InvalidInputError, match=r"fitted curvature reaches \+2\.\d+ 1/m"):
+        Track.from_commonroad(path, knot_spacing=0.25, smoothing=0.0)
 
 
 def test_commonroad_is_there_where_required():

@@ -5,6 +5,7 @@ and SciPy only, so it is tested here without commonroad-io) and a road's own lan
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,8 +13,10 @@ import torch
 from _known_road import ROAD, curvature_error, widening
 
 from lmpcil.errors import DataFormatError, InvalidInputError
-from lmpcil.road import Track, load_track
-from lmpcil.road.centerline import CONSTANT_WIDTH_TOL_M
+from lmpcil.road import Segment, Track, load_track, schema
+from lmpcil.road.centerline import CONSTANT_WIDTH_TOL_M, FIT_TOL_NOMINAL_WIDTH_M, fit_tolerance
+
+SHIPPED_ROADS = Path(schema.__file__).resolve().parents[1] / "data" / "roads"
 
 
 def sampled(track: Track, width, spacing=1.0, decimals=4):
@@ -231,3 +234,165 @@ def test_lane_width_is_kept_in_the_track_file(tmp_path):
     bad.write_text(json.dumps(data))
     with pytest.raises(DataFormatError, match="lane_width.*strictly increasing"):
         Track.load(bad)
+
+
+# ------------------------------------------- a road that save() writes, load_track reads
+def _straight_lane(left_offset, right_offset, n=40):
+    """A straight east along y = 0, a vertex every metre, bounds at the given lateral offsets
+    (+ left)."""
+    s = np.arange(float(n))
+    c = np.stack([s, np.zeros_like(s)], 1)
+    up = np.array([0.0, 1.0])
+    return c, c + left_offset * up, c + right_offset * up
+
+
+def _u_turn(radius, arc_vertices=9, leg=10.0):
+    """East along y = -radius (a vertex every 0.5 m), a half circle of ``radius`` round the
+    origin, west back along y = +radius."""
+    a = np.linspace(0.0, np.pi, arc_vertices)
+    out = np.arange(-leg, 0.0, 0.5)
+    back = np.arange(-0.5, -leg - 0.01, -0.5)
+    return np.vstack(
+        [
+            np.stack([out, np.full(out.size, -radius)], 1),
+            np.stack([radius * np.sin(a), -radius * np.cos(a)], 1),
+            np.stack([back, np.full(back.size, radius)], 1),
+        ]
+    )
+
+
+def test_a_staircase_or_a_polyline_turning_back_is_refused_for_its_curvature(tmp_path):
+    # each fits with |kappa| > 1 1/m: save() wrote a file that load_track then refused
+    stairs = np.array([[(i + 1) // 2, i // 2] for i in range(20)], dtype=float)
+    with pytest.raises(InvalidInputError, match=r"fitted curvature reaches -1\.73 1/m") as err:
+        Track.from_polyline(stairs)
+    msg = str(err.value)
+    assert "more than the 1 1/m (a radius of 1 m) a track file holds" in msg
+    assert "MAX_ABS_KAPPA" in msg and "staircase" in msg and "denser vertices" in msg
+    x = np.arange(0.0, 20.01, 0.5)  # out along y = 0, back along y = 0.3
+    back = np.vstack([np.stack([x, 0 * x], 1), np.stack([x[::-1][1:], np.full(40, 0.3)], 1)])
+    with pytest.raises(InvalidInputError, match=r"reaches \+1\.22 1/m .* near vertex 40"):
+        Track.from_polyline(back)
+    assert not list(tmp_path.iterdir())
+
+
+def test_a_fit_that_misses_its_vertices_is_refused_with_the_tolerance():
+    # the issue's U-turn of radius 0.5 m: the fit's error was 1.24 m, told only in track.source
+    with pytest.raises(InvalidInputError, match=r"misses vertex 32 by 1\.24 m") as err:
+        Track.from_polyline(_u_turn(0.5))
+    msg = str(err.value)
+    assert "more than the 0.25 m the fit tolerance allows there" in msg
+    assert "min(0.25 x the lane width, max(0.5 x the longer chord, 0.1 m))" in msg
+    assert "smaller knot_spacing (now 1.96 m)" in msg and "larger radii" in msg
+    # the same U-turn of radius 10 m is a road: followed to 2.5 cm, and kept
+    road = Track.from_polyline(_u_turn(10.0, arc_vertices=64, leg=30.0), lane_width=3.5)
+    assert road.source.max_position_error_m < 0.03
+    # a lane given: a quarter of it bounds the tolerance (vertices 20 m apart on a 40 m radius)
+    hairpin = load_track(SHIPPED_ROADS / "hairpin-road.json")
+    s = np.arange(0.0, hairpin.length, 20.0)
+    x, y, _ = (v.numpy() for v in hairpin.centerline(torch.as_tensor(s)))
+    with pytest.raises(InvalidInputError, match=r"allows there: .* a lane 3\.5 m wide"):
+        Track.from_polyline(np.stack([x, y], 1), lane_width=3.5)
+    assert Track.from_polyline(np.stack([x, y], 1), lane_width=5.0).source.vertices == s.size
+
+
+def test_the_fit_tolerance():
+    # min(0.25 w, max(0.5 l, 0.1 m)): the spacing's half, the floor, a quarter lane
+    assert fit_tolerance(3.5, 1.0) == pytest.approx(0.5)
+    assert fit_tolerance(3.5, 10.0) == pytest.approx(0.875)
+    assert fit_tolerance(3.5, 0.05) == pytest.approx(0.1)
+    assert fit_tolerance(0.2, 1.0) == pytest.approx(0.05)
+    assert fit_tolerance(FIT_TOL_NOMINAL_WIDTH_M, 50.0) == pytest.approx(1.0)  # no width
+
+
+def test_a_noisy_dense_trace_is_refused_and_fits_thinned():
+    # 5 cm of noise on vertices every 0.5 m: the turning angles are noise and the fit drifts
+    # by metres (it was accepted before, the drift told only in track.source)
+    hairpin = load_track(SHIPPED_ROADS / "hairpin-road.json")
+    s = np.arange(0.0, hairpin.length, 0.5)
+    x, y, _ = (v.numpy() for v in hairpin.centerline(torch.as_tensor(s)))
+    trace = np.stack([x, y], 1) + np.random.default_rng(0).normal(0.0, 0.05, (s.size, 2))
+    with pytest.raises(InvalidInputError, match="fit tolerance.*Noisy vertices.*thin them"):
+        Track.from_polyline(trace, lane_width=3.5)
+    thinned = Track.from_polyline(trace[::4], lane_width=3.5)  # one every 2 m
+    assert thinned.source.max_position_error_m < 0.875
+    assert abs(thinned.length - hairpin.length) < 0.01 * hairpin.length
+
+
+def test_a_lane_must_contain_its_centreline():
+    c, left, right = _straight_lane(1.0, 4.5)  # both bounds left of the centre
+    with pytest.raises(InvalidInputError, match="does not contain its centreline") as err:
+        Track.from_polyline(c, left, right)
+    assert "at vertex 0 both bounds are on its left (the left bound +1 m, the right bound " in (
+        str(err.value)
+    )
+    c, left, right = _straight_lane(-1.75, 1.75)
+    with pytest.raises(InvalidInputError, match="wrong way round.*swap left and right"):
+        Track.from_polyline(c, left, right)
+    c, left, right = _straight_lane(0.5, -3.0)  # inside, but 1.25 m off the middle
+    with pytest.raises(InvalidInputError, match=r"not in the middle of the lane.*1\.25 m"):
+        Track.from_polyline(c, left, right)
+    c, left, right = _straight_lane(1.75 + 0.8, -1.75 + 0.8)  # 0.8 m off: within 3.5 / 4
+    assert Track.from_polyline(c, left, right).lane_width_range == pytest.approx((3.5, 3.5))
+    # the vertex is named as the input numbers it (a repeated vertex is merged first)
+    c, left, right = (np.insert(a, 1, a[0], axis=0) for a in _straight_lane(1.75, -1.75))
+    left[7] = c[7] + [0.0, -0.5]
+    with pytest.raises(InvalidInputError, match="at vertex 7 both bounds are on its right"):
+        Track.from_polyline(c, left, right)
+
+
+def test_a_fitted_road_that_a_track_file_cannot_hold_is_refused(tmp_path, monkeypatch):
+    # the loader's own checks, run on the fitted road: its name (save() wrote it, load_track
+    # refused it) and its coordinates
+    c, left, right = _straight_lane(1.75, -1.75)
+    with pytest.raises(InvalidInputError, match=r"field 'name'.*at most 200.*a shorter name"):
+        Track.from_polyline(c, left, right, name="r" * 201)
+    road = Track.from_polyline(c, left, right, name="r" * 200)
+    assert load_track(road.save(tmp_path / "r.json")).name == "r" * 200
+    with pytest.raises(InvalidInputError, match=r"field 'start\.x'.*<= 10000000.*an offset"):
+        Track.from_polyline(c + [2.0e7, 0.0])
+    # the closure tolerance is the loader's own (schema.check_closure): tightened there, the
+    # fit follows
+    truth = load_track()
+    loop, _, _ = sampled(truth, lambda s: np.full_like(s, 3.5), spacing=4.0)
+    monkeypatch.setattr(schema, "CLOSURE_GAP_M", -1.0)
+    with pytest.raises(InvalidInputError, match="does not close as a track file's lap must"):
+        Track.from_polyline(loop, closed=True)
+    with pytest.raises(DataFormatError, match="does not close"):
+        load_track(SHIPPED_ROADS / "tight-lap.json")
+
+
+@pytest.mark.parametrize(
+    ("road", "spacing"),
+    [("tight-lap", 5.0), ("hairpin-road", 1.0), ("hairpin-road", 10.0)],
+)
+def test_shipped_roads_sampled_fit_and_round_trip(road, spacing, tmp_path):
+    truth = load_track(SHIPPED_ROADS / f"{road}.json")
+    c, left, right = sampled(truth, lambda s: np.full_like(s, 3.5), spacing=spacing)
+    fitted = Track.from_polyline(c, left, right, closed=truth.closed, name=road)
+    assert fitted.source.max_position_error_m < 0.3
+    again = load_track(fitted.save(tmp_path / "f.json"))
+    s = np.linspace(0.0, fitted.length, 997)
+    assert torch.equal(again.curvature(s), fitted.curvature(s))
+    assert again.length == fitted.length and again.lane_width_range == fitted.lane_width_range
+
+
+def test_a_road_crossing_itself_is_measured_against_its_own_branch():
+    # a loop-the-loop (radius 20 m), a vertex every metre: where the road crosses itself the
+    # whole-road projection found the other branch (0.3 m reported); each vertex is now
+    # projected near its own station
+    k = 0.05
+    truth = Track(
+        [
+            Segment("straight", 20.0),
+            Segment("clothoid", 30.0, 0.0, k),
+            Segment("arc", 2 * np.pi / k, k, k),
+            Segment("clothoid", 30.0, k, 0.0),
+            Segment("straight", 20.0),
+        ],
+        closed=False,
+    )
+    s = np.arange(0.0, truth.length, 1.0)
+    x, y, _ = (v.numpy() for v in truth.centerline(torch.as_tensor(s)))
+    road = Track.from_polyline(np.stack([x, y], 1))
+    assert road.source.max_position_error_m < 0.01

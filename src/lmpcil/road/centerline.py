@@ -24,7 +24,32 @@ only).
   of the fitted heading against the chord headings.
 
 The fit's own check is reported in ``track.source`` (:class:`RoadFit`): the largest and RMS
-distance of the given centre vertices from the fitted centreline, the closure, the knots.
+distance of the given centre vertices from the fitted centreline (each vertex projected onto
+the road near its own station, so that a road crossing itself is measured against the right
+branch), the closure, the knots.
+
+**What is refused** (:class:`~lmpcil.errors.InvalidInputError`, naming the value measured, the
+limit and what to do), so that a fitted road is always one that :meth:`Track.save
+<lmpcil.road.Track.save>` writes and :func:`~lmpcil.road.load_track` reads back:
+
+* *A lane that does not contain its centreline*: at every centre vertex the left bound must lie
+  left of the centreline and the right bound right of it (across the fitted road's heading at
+  the vertex), and the centre vertex at most :data:`CENTRE_OFFSET_FRACTION` of the lane
+  width from the middle of its bounds (the road's lane is ``+-w/2`` about its centreline).
+* *A curvature the track format does not hold*: ``|kappa| > MAX_ABS_KAPPA`` (1 1/m, a radius
+  of 1 m; :data:`lmpcil.road.schema.MAX_ABS_KAPPA`), which a staircase or a polyline that
+  turns back on itself gives.
+* *Anything else the track file's checks refuse* (the declared schema, the total length, the
+  closure of a lap; :func:`lmpcil.road.schema.check_track_data` and
+  :func:`~lmpcil.road.schema.check_closure`, the loader's own checks, run on the fitted road's
+  :meth:`~lmpcil.road.Track.to_dict`), e.g. a name longer than 200 characters or coordinates
+  beyond 1e7 m.
+* *A fit that does not follow its data*: every centre vertex must lie within the **fit
+  tolerance** of the fitted centreline,
+  ``min(0.25 * w, max(0.5 * l, 0.1 m))``, with ``w`` the lane width at the vertex (from the
+  bounds or ``lane_width``; 4 m when the road has none, i.e. at most 1 m) and ``l`` the longer
+  of the vertex's two chords (the data's own resolution there); e.g. a U-turn of radius 0.5 m,
+  which knots every 2 m cannot follow.
 
 The module builds tracks through the class it is handed (``track_type``), so that
 :class:`~lmpcil.road.Track` can offer the fit as its own constructor.
@@ -33,15 +58,21 @@ The module builds tracks through the class it is handed (``track_type``), so tha
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
 
-from ..errors import InvalidInputError
+from ..errors import DataFormatError, InvalidInputError
+from . import schema as _schema
 from .geometry import Segment
-from .schema import MAX_SEGMENTS
+from .schema import (
+    MAX_ABS_KAPPA,
+    MAX_SEGMENTS,
+    check_closure,
+    check_track_data,
+)
 
 #: A lane width that varies by at most this much along the road is taken as constant [m].
 CONSTANT_WIDTH_TOL_M = 1e-3
@@ -62,6 +93,19 @@ STRAIGHT_KAPPA = 1e-6
 
 #: A closed loop's last vertex this near its first is the first, repeated [m].
 JOIN_GAP_M = 0.5
+
+#: The fit tolerance (module docstring): a centre vertex may lie at most
+#: ``min(FIT_TOL_WIDTH_FRACTION * w, max(FIT_TOL_SPACING_FRACTION * l, FIT_TOL_FLOOR_M))`` from
+#: the fitted centreline (``w`` the lane width there, :data:`FIT_TOL_NOMINAL_WIDTH_M` when the
+#: road has none; ``l`` the longer of the vertex's two chords).
+FIT_TOL_WIDTH_FRACTION = 0.25
+FIT_TOL_SPACING_FRACTION = 0.5
+FIT_TOL_FLOOR_M = 0.1
+FIT_TOL_NOMINAL_WIDTH_M = 4.0
+
+#: A centre vertex may lie at most this fraction of the lane width from the middle of its
+#: bounds (measured across the road).
+CENTRE_OFFSET_FRACTION = 0.25
 
 _MIN_VERTEX_SPACING = 1e-3  # m: closer vertices are merged before the fit
 
@@ -205,7 +249,8 @@ def _build_segments(kappa: np.ndarray, h: float, closed: bool) -> list[Segment]:
 
 
 def _clean(center: np.ndarray, left: np.ndarray | None, right: np.ndarray | None, closed: bool):
-    """Drop repeated vertices (and a closed loop's repeated start)."""
+    """Drop repeated vertices (and a closed loop's repeated start); also the indices, in the
+    input, of the vertices kept."""
     keep = np.ones(center.shape[0], dtype=bool)
     last = center[0]
     for i in range(1, center.shape[0]):
@@ -221,7 +266,51 @@ def _clean(center: np.ndarray, left: np.ndarray | None, right: np.ndarray | None
     def sel(a):
         return None if a is None else a[keep]
 
-    return center[keep], sel(left), sel(right)
+    return center[keep], sel(left), sel(right), np.nonzero(keep)[0]
+
+
+def _check_bounds(
+    c: np.ndarray, lft: np.ndarray, rgt: np.ndarray, psi: np.ndarray, where: Any
+) -> None:
+    """Refuse a lane that does not contain its centreline (module docstring); ``psi``: the
+    fitted road's heading at each centre vertex."""
+    t = np.stack([np.cos(psi), np.sin(psi)], 1)
+
+    def across(p: np.ndarray) -> np.ndarray:  # signed offset, > 0 left of the direction
+        return t[:, 0] * (p[:, 1] - c[:, 1]) - t[:, 1] * (p[:, 0] - c[:, 0])
+
+    dl, dr = across(lft), across(rgt)
+    offsets = "(the left bound {:+.3g} m, the right bound {:+.3g} m across the centreline, + left)"
+    swapped = np.nonzero((dl <= 0) & (dr >= 0))[0]
+    if swapped.size:
+        i = int(swapped[0])
+        raise InvalidInputError(
+            f"the lane's bounds at {where(i)} are the wrong way round "
+            f"{offsets.format(dl[i], dr[i])}: the left bound is not on the left of the driving "
+            "direction nor the right bound on its right; swap left and right, or, if the "
+            "centre vertices run against the lane, reverse the order of all three"
+        )
+    one_side = np.nonzero((dl <= 0) | (dr >= 0))[0]
+    if one_side.size:
+        i = int(one_side[0])
+        side = "right" if dl[i] <= 0 else "left"
+        raise InvalidInputError(
+            f"the lane does not contain its centreline: at {where(i)} both bounds are on its "
+            f"{side} {offsets.format(dl[i], dr[i])}; give the bounds of the lane the centre "
+            "vertices run along, the centre the middle of them ((left + right) / 2)"
+        )
+    w = np.hypot(*(lft - rgt).T)
+    off = np.abs(0.5 * (dl + dr))
+    ratio = off / (CENTRE_OFFSET_FRACTION * w)
+    i = int(np.argmax(ratio))
+    if ratio[i] > 1.0:
+        raise InvalidInputError(
+            f"the centreline is not in the middle of the lane: {where(i)} lies {off[i]:.3g} m "
+            f"across the road from the middle of its bounds (lane {w[i]:.3g} m wide), more than "
+            f"{CENTRE_OFFSET_FRACTION:g} x the width ({CENTRE_OFFSET_FRACTION * w[i]:.3g} m) "
+            f"{offsets.format(dl[i], dr[i])}; the road's lane is +-w/2 about its centreline, "
+            "so give the middle of the bounds as the centre ((left + right) / 2)"
+        )
 
 
 def fit_polyline(
@@ -237,6 +326,7 @@ def fit_polyline(
     lane_width: float | None = None,
     source: str = "",
     lanelets: Sequence[int] = (),
+    describe_vertex: Callable[[int], str] | None = None,
 ):
     """A track of class ``track_type`` fitted to a centreline polyline (module docstring;
     the public form is :meth:`lmpcil.road.Track.from_polyline`).
@@ -264,6 +354,9 @@ def fit_polyline(
         A constant width to give the road instead of its bounds'.
     source, lanelets
         Recorded in the report (``track.source``).
+    describe_vertex : callable, optional
+        ``describe_vertex(i)`` names the input's centre vertex ``i`` in an error (default
+        ``"vertex i"``; a CommonRoad road adds its lanelet).
 
     Returns
     -------
@@ -275,8 +368,15 @@ def fit_polyline(
     InvalidInputError
         Malformed vertices, fewer than 3 distinct vertices, a knot spacing or smoothing out of
         range, a road too short for two knot intervals or needing more pieces than a track
-        holds, bounds that meet (zero width), a ``lane_width`` that is not a number > 0, or a
-        closed loop whose data do not close or that does not turn a whole turn.
+        holds, bounds that meet (zero width), a lane that does not contain its centreline
+        (bounds on one side of it, swapped, or the centre off their middle by more than
+        :data:`CENTRE_OFFSET_FRACTION` of the width), a ``lane_width`` that is not a number
+        > 0, a closed loop whose data do not close or that does not turn a whole turn; a
+        fitted curvature beyond ``|kappa| <= MAX_ABS_KAPPA`` or anything else a track file
+        may not hold (the loader's own checks, so that what :meth:`~lmpcil.road.Track.save`
+        writes :func:`~lmpcil.road.load_track` reads); or a centre vertex further from the
+        fitted centreline than the fit tolerance ``min(0.25 * w, max(0.5 * l, 0.1 m))``
+        (module docstring).
     """
     c = _points("center", center)
     n_in = c.shape[0]
@@ -293,8 +393,14 @@ def fit_polyline(
         raise InvalidInputError(f"knot_spacing must be > 0 [m], got {knot_spacing}")
     if smoothing < 0:
         raise InvalidInputError(f"smoothing must be >= 0, got {smoothing}")
-    c, lft, rgt = _clean(c, lft, rgt, closed)
+    c, lft, rgt, kept = _clean(c, lft, rgt, closed)
     n = c.shape[0]
+
+    def where(i: int) -> str:
+        """The kept vertex ``i`` as the input numbers it."""
+        j = int(kept[i])
+        return describe_vertex(j) if describe_vertex is not None else f"vertex {j}"
+
     if n < 3:
         raise InvalidInputError(
             f"a road needs at least 3 distinct centre vertices to fit a curvature, got {n}"
@@ -302,6 +408,15 @@ def fit_polyline(
     pts = np.vstack([c, c[:1]]) if closed else c
     chord = np.diff(pts, axis=0)
     ell = np.hypot(chord[:, 0], chord[:, 1])
+    chord_at = _longer_chord(ell, closed)
+    if lft is not None and rgt is not None:
+        w_at = np.hypot(*(lft - rgt).T)
+        if not (w_at > 1e-3).all():
+            i = int(np.argmin(w_at))
+            raise InvalidInputError(
+                f"the lane's left and right bounds meet at {where(i)} (width {w_at[i]:.3g} m); "
+                "a lane needs a positive width"
+            )
     beta = np.unwrap(np.arctan2(chord[:, 1], chord[:, 0]))
     if closed:
         typical = float(np.median(ell[:-1]))
@@ -390,13 +505,7 @@ def fit_polyline(
         width_pts = float(lane_width)
         w_range = (width_pts, width_pts)
     elif lft is not None:
-        w = np.hypot(*(lft - rgt).T)
-        if not (w > 1e-3).all():
-            i = int(np.argmin(w))
-            raise InvalidInputError(
-                f"the lane's left and right bounds meet at vertex {i} (width {w[i]:.3g} m); "
-                "a lane needs a positive width"
-            )
+        w = w_at
         if w.max() - w.min() <= CONSTANT_WIDTH_TOL_M:
             width_pts = float(w.mean())
             w_range = (width_pts, width_pts)
@@ -419,14 +528,36 @@ def fit_polyline(
         closed=closed,
         lane_width=width_pts,
     )
-    # the fit's own check: the centre vertices' distance from the fitted centreline
+    _check_curvature(track, S[:n], where, h, float(smoothing))
+    _check_track_format(track, h)
+    # the fit's own check: the centre vertices' distance from the fitted centreline, each
+    # projected near its own station (a road that crosses itself has other branches nearby)
     import torch
 
     x_t = torch.as_tensor(c[:, 0], dtype=torch.float64)
     y_t = torch.as_tensor(c[:, 1], dtype=torch.float64)
+    s_t = torch.as_tensor(S[:n] * (track.length / S[-1]), dtype=torch.float64)
     with torch.no_grad():
-        _, dev, _ = track.to_frenet(x_t, y_t)
+        s_fit, dev, _ = track.to_frenet(x_t, y_t, s_guess=s_t)
+        psi_fit = track.heading(s_fit).numpy()
     dev_np = np.abs(dev.numpy())
+    if lane_width is not None:
+        w_tol = np.full(n, float(lane_width))
+    elif lft is not None:
+        w_tol = w_at
+    else:
+        w_tol = np.full(n, FIT_TOL_NOMINAL_WIDTH_M)
+    _check_fit_error(
+        dev_np,
+        w_tol,
+        chord_at,
+        lft is not None or lane_width is not None,
+        where,
+        h,
+        float(smoothing),
+    )
+    if lft is not None and rgt is not None:
+        _check_bounds(c, lft, rgt, psi_fit, where)
     gap = track.closure_error()[0] if closed else 0.0
     track.source = RoadFit(
         source=source,
@@ -444,6 +575,120 @@ def fit_polyline(
         segments=len(track.segments),
     )
     return track
+
+
+def _longer_chord(ell: np.ndarray, closed: bool) -> np.ndarray:
+    """The longer of each vertex's two chords (``ell``: the chords, a closed loop's closing
+    chord last); an open road's end vertices have one."""
+    if closed:
+        return np.maximum(ell, np.roll(ell, 1))
+    return np.maximum(np.append(ell, 0.0), np.insert(ell, 0, 0.0))
+
+
+def fit_tolerance(width: Any, chord: Any) -> np.ndarray:
+    """The fit tolerance [m] at vertices of lane width ``width`` whose longer chord is
+    ``chord`` (module docstring): ``min(0.25 * width, max(0.5 * chord, 0.1 m))``."""
+    w = np.asarray(width, dtype=np.float64)
+    ell = np.asarray(chord, dtype=np.float64)
+    return np.minimum(
+        FIT_TOL_WIDTH_FRACTION * w,
+        np.maximum(FIT_TOL_SPACING_FRACTION * ell, FIT_TOL_FLOOR_M),
+    )
+
+
+def _check_curvature(track: Any, stations: np.ndarray, where: Any, h: float, lam: float) -> None:
+    """Refuse a fitted curvature beyond what a track file holds (``|kappa| <=
+    MAX_ABS_KAPPA``, the declared schema's bound)."""
+    if track.kappa_max <= MAX_ABS_KAPPA:
+        return
+    s0 = np.concatenate([[0.0], np.cumsum([seg.length for seg in track.segments])])
+    ks = [(seg.kappa_start, s0[i]) for i, seg in enumerate(track.segments)]
+    ks += [(seg.kappa_end, s0[i + 1]) for i, seg in enumerate(track.segments)]
+    k, s = max(ks, key=lambda ks_: abs(ks_[0]))
+    i = int(np.argmin(np.abs(stations - s)))
+    raise InvalidInputError(
+        f"the fitted curvature reaches {k:+.3g} 1/m (a radius of {1.0 / abs(k):.3g} m) at "
+        f"s = {s:.4g} m, near {where(i)}: more than the {MAX_ABS_KAPPA:g} 1/m (a radius of "
+        f"{1.0 / MAX_ABS_KAPPA:g} m) a track file holds (lmpcil.road.schema.MAX_ABS_KAPPA), so "
+        "save() would write a file that load_track refuses. The polyline turns more sharply "
+        "than a road does there (a corner, a staircase, a place where it turns back on "
+        "itself): give a polyline whose curves have radii of at least 1 m, with denser "
+        "vertices along them, or smooth it (if the sharp turns are noise, a larger "
+        f"smoothing, now {lam:g}, or knot_spacing, now {h:.3g} m, also evens them out)"
+    )
+
+
+def _check_track_format(track: Any, h: float) -> None:
+    """Refuse a fitted road that a track file cannot hold: the loader's own checks
+    (:func:`lmpcil.road.schema.check_track_data`, :func:`~lmpcil.road.schema.check_closure`)
+    on its :meth:`~lmpcil.road.Track.to_dict`."""
+    label = f"<the road fitted as {track.name[:40]!r}>"
+
+    def fail(field: str, msg: str) -> DataFormatError:
+        return DataFormatError(f"field {field!r}: {msg}")
+
+    hints = {
+        "name": "give a shorter name",
+        "start": "shift the vertices' coordinates towards the origin (subtract an offset)",
+        "lane_width": "check the bounds' coordinates (metres) and the lane_width",
+        "segments": f"check the vertices (metres); a different knot_spacing (now {h:.3g} m) "
+        "changes the pieces",
+    }
+    try:
+        spec = check_track_data(track.to_dict(), label, track.name, fail)
+    except DataFormatError as exc:
+        field = str(exc).split("'", 2)[1] if "'" in str(exc) else ""
+        key = next((k for k in hints if field.startswith(k)), "segments")
+        raise InvalidInputError(
+            f"the road fitted to the polyline is not one a track file holds, so save() would "
+            f"write a file that load_track refuses: {exc}; {hints[key]}"
+        ) from exc
+    try:
+        check_closure(track, spec)
+    except DataFormatError as exc:
+        gap, dpsi = track.closure_error()
+        raise InvalidInputError(
+            f"the fitted loop does not close as a track file's lap must (its end is {gap:.3g} "
+            f"m from its start, at most {_schema.CLOSURE_GAP_M:g} m; heading residual "
+            f"{dpsi:+.3g} rad, at most {_schema.CLOSURE_HEADING_RAD:g}), so load_track would "
+            "refuse the file save() writes; the loop's data are too "
+            "far from a closed curve for the fit: check the vertices' order, or give "
+            "closed=False for an open road"
+        ) from exc
+
+
+def _check_fit_error(
+    dev: np.ndarray,
+    width: np.ndarray,
+    chord: np.ndarray,
+    has_width: bool,
+    where: Any,
+    h: float,
+    lam: float,
+) -> None:
+    """Refuse a fit that misses a centre vertex by more than the fit tolerance."""
+    tol = fit_tolerance(width, chord)
+    over = np.nonzero(dev > tol)[0]
+    if over.size == 0:
+        return
+    i = int(over[np.argmax(dev[over])])  # the largest error among the vertices beyond it
+    w_text = (
+        f"a lane {width[i]:.3g} m wide"
+        if has_width
+        else f"no lane width of its own, so {FIT_TOL_NOMINAL_WIDTH_M:g} m"
+    )
+    raise InvalidInputError(
+        f"the fitted centreline misses {where(i)} by {dev[i]:.3g} m ({over.size} of "
+        f"{dev.size} vertices are off by more than the fit tolerance), more than the "
+        f"{tol[i]:.3g} m the fit tolerance allows there: min({FIT_TOL_WIDTH_FRACTION:g} x the "
+        f"lane width, max({FIT_TOL_SPACING_FRACTION:g} x the longer chord, "
+        f"{FIT_TOL_FLOOR_M:g} m)), with {w_text} and chords up to {chord[i]:.3g} m. The road "
+        "does not follow its data there (a tight corner or U-turn, a zig-zag or a vertex out "
+        f"of place does this): a smaller knot_spacing (now {h:.3g} m) or less smoothing (now "
+        f"{lam:g}) follows tighter curves; or give a polyline with larger radii and denser "
+        "vertices along its curves. Noisy vertices (a recorded trace) make the fit drift: "
+        "thin them to one every few metres or smooth their positions first"
+    )
 
 
 def _at(kappa: np.ndarray, s: np.ndarray, h: float, n_knots: int, closed: bool) -> np.ndarray:
@@ -502,6 +747,12 @@ __all__ = [
     "JOIN_GAP_M",
     "STRAIGHT_KAPPA",
     "CLOSING_CHORD_FACTOR",
+    "CENTRE_OFFSET_FRACTION",
+    "FIT_TOL_FLOOR_M",
+    "FIT_TOL_NOMINAL_WIDTH_M",
+    "FIT_TOL_SPACING_FRACTION",
+    "FIT_TOL_WIDTH_FRACTION",
+    "fit_tolerance",
     "RoadFit",
     "fit_polyline",
 ]

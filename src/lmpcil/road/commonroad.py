@@ -32,6 +32,17 @@ class LaneletChain:
     lanelets: tuple[int, ...]
     name: str  # "<scenario id> lanelets 1-2-3"
     source: str  # the file name
+    #: For each vertex, the lanelet it is taken from and its index among that lanelet's
+    #: vertices (for the fit's errors: :meth:`describe_vertex`).
+    vertex_lanelet: tuple[int, ...] = ()
+    vertex_index: tuple[int, ...] = ()
+
+    def describe_vertex(self, i: int) -> str:
+        """Vertex ``i`` of the chain, with the lanelet it is in:
+        ``"vertex 57 (vertex 7 of lanelet 2)"``."""
+        if not 0 <= i < len(self.vertex_lanelet):
+            return f"vertex {i}"
+        return f"vertex {i} (vertex {self.vertex_index[i]} of lanelet {self.vertex_lanelet[i]})"
 
 
 def _open_scenario(path: Path):
@@ -188,6 +199,8 @@ def read_lanelets(
     centers: list[np.ndarray] = []
     lefts: list[np.ndarray] = []
     rights: list[np.ndarray] = []
+    owner: list[int] = []
+    index: list[int] = []
     for k, lid in enumerate(chain):
         ll = network.find_lanelet_by_id(lid)
         cv = np.asarray(ll.center_vertices, dtype=np.float64)
@@ -201,6 +214,9 @@ def read_lanelets(
                     f"consecutive lanelets must meet (within {JOIN_GAP_M} m)"
                 )
             cv, lv, rv = cv[1:], lv[1:], rv[1:]
+        first = 0 if k == 0 else 1
+        owner += [int(lid)] * cv.shape[0]
+        index += list(range(first, first + cv.shape[0]))
         centers.append(cv)
         lefts.append(lv)
         rights.append(rv)
@@ -222,6 +238,8 @@ def read_lanelets(
         tuple(chain),
         name if len(name) <= 200 else name[:197] + "...",
         p.name,
+        tuple(owner),
+        tuple(index),
     )
 
 

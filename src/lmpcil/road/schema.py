@@ -298,6 +298,23 @@ def read_track_file(path: str | Path) -> TrackFile:
             "lmpcil.road.schema), or leave the track out for the shipped lap"
         )
     data = read_json(p, "track file")
+    return check_track_data(data, fname, p.stem, fail)
+
+
+def check_track_data(
+    data: Any, fname: str, default_name: str, fail: Callable[[str, str], DataFormatError]
+) -> TrackFile:
+    """The checks of :func:`read_track_file` on a track file's parsed content ``data``: the
+    declared schema, the total length (at most :data:`MAX_TOTAL_LENGTH_M`), each kind's
+    curvature rule and the shape of ``lane_width``. Also used on a fitted road's
+    :meth:`~lmpcil.road.Track.to_dict` before it is returned (:mod:`lmpcil.road.centerline`),
+    so that a road :meth:`~lmpcil.road.Track.save` writes is one the loader reads.
+
+    Raises
+    ------
+    DataFormatError
+        ``fail(field, message)`` for the first violation.
+    """
     validate(data, "track", fail)
     raw = data["segments"]
     total = math.fsum(item["length"] for item in raw)
@@ -318,7 +335,7 @@ def read_track_file(path: str | Path) -> TrackFile:
     start = data.get("start", {})
     return TrackFile(
         fname,
-        data.get("name", p.stem),
+        data.get("name", default_name),
         float(start.get("x", 0.0)),
         float(start.get("y", 0.0)),
         float(start.get("psi", 0.0)),
@@ -400,6 +417,7 @@ __all__ = [
     "UNITS",
     "TrackFile",
     "check_closure",
+    "check_track_data",
     "field_path",
     "load_schema",
     "read_json",

@@ -975,11 +975,24 @@ class Track:
         ``track.source`` (a :class:`~lmpcil.road.centerline.RoadFit`) reports the fit and its
         error. NumPy and SciPy only.
 
+        The road returned is always one that :meth:`save` writes and :meth:`load` reads back
+        (the loader's own checks are run on it); what would not be is refused.
+
         Raises
         ------
         InvalidInputError
             Malformed vertices, fewer than 3 distinct vertices, a knot spacing or smoothing
-            out of range, bounds that meet, or a closed loop that does not turn or close.
+            out of range, bounds that meet, a lane that does not contain its centreline (both
+            bounds on one side of it, the bounds swapped, or the centre vertex off their
+            middle by more than a quarter of the width), or a closed loop that does not turn
+            or close. A fitted road a track file cannot hold: a curvature beyond ``|kappa| <=
+            1`` 1/m (:data:`lmpcil.road.schema.MAX_ABS_KAPPA`; a staircase, a polyline that
+            turns back on itself) or anything else the loader refuses (a name over 200
+            characters, coordinates beyond 1e7 m). A fit that does not follow its data: a
+            centre vertex further from the fitted centreline than the fit tolerance
+            ``min(0.25 * w, max(0.5 * l, 0.1 m))``, ``w`` the lane width at the vertex (4 m
+            without one) and ``l`` the longer of its chords (e.g. a U-turn of radius 0.5 m).
+            Each error names the value measured, the limit and what to do.
         """
         from .centerline import fit_polyline
 
@@ -1031,7 +1044,10 @@ class Track:
             A file that is not a readable scenario.
         InvalidInputError
             Lanelets not in the scenario or not connected, a scenario that branches when
-            neither ``lanelets`` nor ``route`` chooses, or a fit that fails.
+            neither ``lanelets`` nor ``route`` chooses, or a fit that fails or that
+            :meth:`from_polyline` refuses (a lane not containing its centreline, a curvature
+            or anything else a track file cannot hold, a fit error beyond the fit
+            tolerance); a vertex is named with its lanelet.
         """
         from .centerline import fit_polyline
         from .commonroad import read_lanelets
@@ -1048,6 +1064,7 @@ class Track:
             smoothing=smoothing,
             source=chain.source,
             lanelets=chain.lanelets,
+            describe_vertex=chain.describe_vertex,
         )
 
     @classmethod
