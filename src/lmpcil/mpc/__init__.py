@@ -28,6 +28,7 @@ from .errors import (
     InvalidInputError,
     LmpcilError,
     MissingDependencyError,
+    NonFiniteLinearizationError,
     SolverError,
     UnknownOptionError,
 )
@@ -70,6 +71,7 @@ __all__ = [
     "MPCProblem",
     "MPCResult",
     "MissingDependencyError",
+    "NonFiniteLinearizationError",
     "Nonlinear",
     "Parameter",
     "Parametrization",

@@ -25,7 +25,7 @@ import torch
 
 from ._kernels import kernels
 from ._validate import DTYPE
-from .checks import check_parametric_bounds
+from .checks import LinearizationCheck, check_parametric_bounds
 from .errors import InvalidInputError
 from .linearize import constraint_jacobians, dynamics_jacobians
 from .ops import numpy_fast_path
@@ -521,6 +521,7 @@ def condense(
     ubar: torch.Tensor,
     p,
     through_point: bool = False,
+    elements=None,
 ) -> CondensedQP:
     """Linearize along ``(xbar, ubar)`` and build the condensed QP (differentiable in x0, p).
 
@@ -528,12 +529,20 @@ def condense(
     ``through_point``: then the QP is differentiable in the linearization point too (the
     Jacobians' own derivatives, i.e. second derivatives of the model and of the nonlinear rows,
     enter by autograd); ``p`` holds the parameter values ``(B, *shape)``.
+
+    Raises :class:`~lmpcil.mpc.errors.NonFiniteLinearizationError` (a
+    :class:`~lmpcil.mpc.errors.SolverError`) when a quantity of the linearization (the
+    model's next state and Jacobians, a nonlinear row's value and Jacobians, a cost weight or
+    reference) holds a NaN or an infinity, naming the item, the element and the stage
+    (``elements``: the call's index of each batch element, when ``x0`` holds a subset).
     """
     problem = cp.problem
     batch = x0.shape[0]
     xb, ub = (xbar, ubar) if through_point else (xbar.detach(), ubar.detach())
     fast = cp.native.dynamics(xb, ub, p) if cp.native is not None else None
     x_next, a, bm = fast if fast is not None else dynamics_jacobians(problem.dynamics, xb, ub, p)
+    finite = LinearizationCheck(problem.dynamics, elements)
+    finite.dynamics(x_next, a, bm, xb, ub)
     c = x_next - (a @ xb.unsqueeze(-1)).squeeze(-1) - (bm @ ub.unsqueeze(-1)).squeeze(-1)
     z, G = eliminate_states(x0, a, bm, c)
     n_u = cp.n_u
@@ -593,6 +602,7 @@ def condense(
     if not bool((w >= 0).all()):  # negative or NaN: the QP would not be convex
         _raise_bad_weight(cp, weights, p)
     ref = torch.cat(refs, dim=1) if len(refs) > 1 else refs[0]
+    finite.cost(cp.costs, weights, refs, w, ref)
     H: Any = None
     g: Any = None
     if cp.n_cost_state:
@@ -613,8 +623,6 @@ def condense(
         H = Hu if H is None else H + Hu
         g = gu if g is None else g + gu
     H, g = 2.0 * H, 2.0 * g
-    if bool(torch.linalg.cholesky_ex(H.detach()).info.any()):
-        _raise_not_positive_definite(cp, H, p)
 
     # ---- constraints
     Cs, los, his = [], [], []
@@ -647,6 +655,7 @@ def condense(
                 xk, uk = xext[:, ks], ub[:, ks.clamp(max=cp.n - 1)]
             fast = cp.native.constraint(con, xk, uk, p) if cp.native is not None else None
             h0, hx, hu = fast if fast is not None else constraint_jacobians(con, xk, uk, p)
+            finite.nonlinear(con, grp.ks, h0, hx, hu, xk, uk)
             Gk = G[:, ks]  # (B, K, nx, n_u)
             Cg = hx @ Gk  # (B, K, r, n_u)
             const = h0 + (hx @ (z[:, ks] - xk).unsqueeze(-1)).squeeze(-1)
@@ -669,6 +678,9 @@ def condense(
             Cs += [Cg, Cg]
             los += [-inf, lo]
             his += [hi, inf]
+    finite.check()  # one comparison; the items are searched only when it fails
+    if bool(torch.linalg.cholesky_ex(H.detach()).info.any()):
+        _raise_not_positive_definite(cp, H, p)
     if cp.n_slack:
         zero = torch.zeros(batch, cp.n_slack, dtype=like.dtype, device=like.device)
         Cs.append(torch.zeros(batch, cp.n_slack, n_u, dtype=like.dtype, device=like.device))

@@ -48,6 +48,37 @@ class InfeasibleError(SolverError):
         self.rows = list(rows)
 
 
+class NonFiniteLinearizationError(SolverError):
+    """The linearized problem of a call holds a NaN or an infinity (a model or row Jacobian, a
+    value, an affine term, a cost weight or reference), so no QP is solved and nothing is
+    returned: the message names the item, the batch element and the stage.
+
+    Attributes
+    ----------
+    item : str
+        The declaration item, e.g. ``"Dynamics"``, ``"Nonlinear 'obstacle'"``, ``"cost term
+        'goal'"``.
+    quantity : str
+        Which of its values is not finite, e.g. ``"the Jacobian dh/dx"``.
+    batch_index : int
+        The first element (of the call) where it is not finite.
+    stage : int
+        The stage ``k`` of that element where it is not finite.
+    elements : list[int]
+        Every element of the call whose linearization is not finite (any item).
+    """
+
+    def __init__(
+        self, message: str, item: str, quantity: str, batch_index: int, stage: int, elements
+    ):
+        super().__init__(message)
+        self.item = item
+        self.quantity = quantity
+        self.batch_index = batch_index
+        self.stage = stage
+        self.elements = list(elements)
+
+
 class MissingDependencyError(LmpcilError, ImportError):
     """An optional dependency is not installed (the message names the extra to install)."""
 
@@ -72,6 +103,7 @@ __all__ = [
     "InvalidInputError",
     "LmpcilError",
     "MissingDependencyError",
+    "NonFiniteLinearizationError",
     "SolverError",
     "UnknownOptionError",
     "import_optional",

@@ -45,7 +45,15 @@ from typing import Any
 
 import torch
 
-from ._validate import DTYPE, check_option, check_state
+from ._validate import (
+    DTYPE,
+    all_finite,
+    as_tensor,
+    check_finite,
+    check_option,
+    check_real,
+    check_state,
+)
 from .backends import QPBackend, make_backend
 from .checks import check_declaration
 from .condense import CompiledProblem, CondensedQP, condense
@@ -53,6 +61,7 @@ from .errors import (
     InfeasibleError,
     InvalidInputError,
     LmpcilError,
+    NonFiniteLinearizationError,
     SolverError,
     import_optional,
 )
@@ -162,20 +171,19 @@ class MPCInfo:
     """Per-element solver report of one call (batch leading).
 
     ``status``: ``"solved"`` (KKT point certified to round-off), ``"solved_inaccurate"`` (the
-    solver's answer, not certified) or the solver's status; ``iterations``: solver iterations
-    of the last QP; ``sqp_iterations``: linearizations done; ``sqp_step``: last change of the
-    linearization point; ``active``: constraint name -> (B, K, rows) mask of active rows;
-    ``slacks``: soft constraint name -> (B, K, rows) slack; ``slack``: all soft rows' slacks
-    (B, S) side by side (zeros (B, N) when no group is soft); ``kkt_error``: largest KKT
-    violation of the QP; ``solved_by``: per element ``"warm_active_set"`` (the shifted active set
-    of the previous call, certified by the polish: no solver ran), ``"solver"`` or
-    ``"solver+daqp"`` (the solver's active set needed DAQP's to certify). Per element, what is
-    known of the successive linearization: ``sqp_status`` -- ``"converged"`` (the last step
-    of the linearization point is at most ``sqp_tol``), ``"not_converged"`` (``sqp_iters``
-    ran out; ``sqp_step`` is how far it still moved) or ``"rti"`` (one linearization, the
-    real-time iteration); ``sqp_converged`` the same as a (B,) mask; ``sqp_iterations_each``
-    (B,) the linearizations of each element (``sqp_iterations`` is their largest);
-    ``linearization`` the ``(xbar, ubar)`` of the QP that gave each answer.
+    solver's answer, finite, not certified) or the solver's status; ``iterations``: solver
+    iterations of the last QP; ``sqp_iterations``: linearizations done; ``sqp_step``: last change of
+    the linearization point; ``active``: constraint name -> (B, K, rows) mask of active rows;
+    ``slacks``: soft constraint name -> (B, K, rows) slack; ``slack``: all soft rows' slacks (B, S)
+    side by side (zeros (B, N) when no group is soft); ``kkt_error``: largest KKT violation of the
+    QP; ``solved_by``: per element ``"warm_active_set"`` (the shifted active set of the previous
+    call, certified by the polish: no solver ran), ``"solver"`` or ``"solver+daqp"`` (the solver's
+    active set needed DAQP's to certify). Per element, what is known of the successive
+    linearization: ``sqp_status`` -- ``"converged"`` (the last step of the linearization point is at
+    most ``sqp_tol``), ``"not_converged"`` (``sqp_iters`` ran out; ``sqp_step`` is how far it still
+    moved) or ``"rti"`` (one linearization, the real-time iteration); ``sqp_converged`` the same as
+    a (B,) mask; ``sqp_iterations_each`` (B,) the linearizations of each element (``sqp_iterations``
+    is their largest); ``linearization`` the ``(xbar, ubar)`` of the QP that gave each answer.
     ``info.active_<name>`` is ``active[name]`` flattened to (B, K * rows), e.g.
     ``info.active_accel`` (B, N) for a group ``accel`` of one row per stage.
     """
@@ -235,7 +243,7 @@ class WarmStart:
     @classmethod
     def from_inputs(cls, u) -> WarmStart:
         """A start from inputs alone (``(B, N, nu)``): linearize along them from ``x0``."""
-        t = torch.as_tensor(u, dtype=DTYPE)
+        t = as_tensor(u, "warm-start inputs")
         if t.ndim != 3 or not bool(torch.isfinite(t).all()):
             raise InvalidInputError(
                 f"warm-start inputs must be a finite (batch, N, nu) tensor, got shape "
@@ -266,6 +274,25 @@ def as_warm_start(warm) -> WarmStart | None:
         f"warm must be None, a WarmStart or the MPCResult of a previous call, got "
         f"{type(warm).__name__}"
     )
+
+
+def _warm_tensor(t, name: str, label: str, want: tuple[int, ...], dims: str, device):
+    """A warm start's ``u`` or ``x`` (``name``; ``label``: "inputs" or "states"), checked (a
+    real tensor of shape ``want``, i.e. ``dims``, finite), as float64 on ``device``."""
+    if not isinstance(t, torch.Tensor):
+        raise InvalidInputError(
+            f"warm start {name} must be a tensor of shape {want} {dims}, got {type(t).__name__}"
+        )
+    check_real(t, f"warm start {name} ({label})")
+    if tuple(t.shape) != want:
+        raise InvalidInputError(
+            f"warm start has {label} of shape {tuple(t.shape)}, the call needs {want} {dims}"
+        )
+    if t.requires_grad:
+        t = t.detach()
+    if t.dtype != DTYPE or t.device != device:
+        t = t.to(device=device, dtype=DTYPE)
+    return check_finite(t, f"warm start {name} ({label})")
 
 
 def _merge_info(full: QPInfo, part: QPInfo, index: list[int]) -> QPInfo:
@@ -422,11 +449,19 @@ class LinearizedMPC(torch.nn.Module):
     Raises
     ------
     InvalidInputError
-        NaN/inf or wrongly shaped ``x0`` / ``theta`` / ``runtime``.
+        NaN/inf, complex or wrongly shaped ``x0`` / ``theta`` / ``runtime`` / warm start.
     InfeasibleError
         Hard constraints cannot be met (names batch index, state and rows).
+    NonFiniteLinearizationError
+        A :class:`SolverError`: the linearization of the call holds a NaN or an infinity (the
+        model's next state or Jacobians, a nonlinear row's value or Jacobians, a cost weight
+        or reference; e.g. a distance ``sqrt(dx^2 + dy^2)`` whose centre lies on the
+        trajectory). Names the item, the batch element and the stage; no QP is solved, nothing
+        is returned (hard and soft rows alike). The check is one ``isfinite`` per quantity and
+        SQP iteration.
     SolverError
-        The QP solver failed for another reason.
+        The QP solver failed for another reason, or answered with a NaN or an infinity under
+        a status that claims a solution. A result never holds a NaN plan.
     """
 
     def __init__(
@@ -503,15 +538,12 @@ class LinearizedMPC(torch.nn.Module):
             x0 = x0.detach()
         if warm is not None and (self.layer_config.warm_start or warm.x is None):
             want = (batch, n, self.problem.nu)
-            if tuple(warm.u.shape) != want:
-                raise InvalidInputError(
-                    f"warm start has inputs of shape {tuple(warm.u.shape)}, the call needs "
-                    f"{want} (batch, N, nu)"
-                )
-            ubar = warm.u.to(x0.device)
+            ubar = _warm_tensor(warm.u, "u", "inputs", want, "(batch, N, nu)", x0.device)
             if warm.x is not None:  # a previous solution: shifted by one stage
+                want_x = (batch, n + 1, self.problem.nx)
+                wx = _warm_tensor(warm.x, "x", "states", want_x, "(batch, N+1, nx)", x0.device)
                 ubar = torch.cat((ubar[:, 1:], ubar[:, -1:]), dim=1)
-                xbar = torch.cat((x0.unsqueeze(1), warm.x.to(x0.device)[:, 2:]), dim=1)
+                xbar = torch.cat((x0.unsqueeze(1), wx[:, 2:]), dim=1)
                 return xbar, ubar
         else:  # cold start: along zero input
             ubar = torch.zeros(batch, n, self.problem.nu, dtype=DTYPE, device=x0.device)
@@ -526,10 +558,14 @@ class LinearizedMPC(torch.nn.Module):
                 xbar = rollout(dyn, x0, ubar[:, :-1], pd, self.compiled.native)
         return xbar, ubar
 
-    def condense(self, x0, xbar, ubar, p, through_point: bool = False) -> CondensedQP:
+    def condense(
+        self, x0, xbar, ubar, p, through_point: bool = False, elements=None
+    ) -> CondensedQP:
         """The condensed QP at the linearization point ``(xbar, ubar)`` (differentiable in it
-        too when ``through_point``)."""
-        return condense(self.compiled, x0, xbar, ubar, p, through_point)
+        too when ``through_point``); ``elements``: the call's index of each element (a
+        subset), for the errors. A non-finite linearization raises
+        :class:`~lmpcil.mpc.errors.NonFiniteLinearizationError`."""
+        return condense(self.compiled, x0, xbar, ubar, p, through_point, elements)
 
     def _active_guess(self, batch: int, warm: WarmStart | None):
         """The warm start's active set shifted by one stage, or None."""
@@ -575,16 +611,18 @@ class LinearizedMPC(torch.nn.Module):
         cp, n, nu = self.compiled, self.horizon, self.problem.nu
         batch = x0.shape[0]
         try:
-            qp = self.condense(x0, xbar, ubar, p, through_point)
+            qp = self.condense(x0, xbar, ubar, p, through_point, index)
             v, qinfo = self._solve_qp(qp, guess)
         except LmpcilError as exc:
-            if index is not None:  # a subset was solved again: say which elements it holds
+            # a subset was solved again: say which elements it holds (a non-finite
+            # linearization already names the call's elements)
+            if index is not None and not isinstance(exc, NonFiniteLinearizationError):
                 exc.add_note(
                     f"(SQP iteration on the unconverged elements only: batch element j above "
                     f"is element {index}[j] of the call)"
                 )
             raise
-        self._raise_if_infeasible(qinfo.status, qinfo.raw, x0, qp.row_names, index)
+        self._raise_if_infeasible(qinfo.status, qinfo.raw, x0, qp.row_names, index, v)
         u = v[:, : cp.n_u].reshape(batch, n, nu)
         x = qp.z + (qp.G @ v[:, : cp.n_u].unsqueeze(1).unsqueeze(-1)).squeeze(-1)
         # Step of the linearization point: inputs and states (in their own units).
@@ -772,9 +810,11 @@ class LinearizedMPC(torch.nn.Module):
             by,
         )
 
-    def _raise_if_infeasible(self, status, raw, x0, row_names, index=None) -> None:
+    def _raise_if_infeasible(self, status, raw, x0, row_names, index=None, v=None) -> None:
         bad = [i for i, s in enumerate(status) if s not in ("solved", "solved_inaccurate")]
         if not bad:
+            if v is not None and not all_finite(v):
+                self._raise_nonfinite_answer(status, v, x0, index)
             return
         b = bad[0]
         b_call = b if index is None else index[b]  # the element's index in the call
@@ -802,6 +842,25 @@ class LinearizedMPC(torch.nn.Module):
             batch_index=b_call,
             state=state,
             rows=rows,
+        )
+
+    def _raise_nonfinite_answer(self, status, v, x0, index) -> None:
+        """A QP of finite data answered with a NaN or an infinity under a status that claims a
+        solution: never returned as one."""
+        rows = ~torch.isfinite(v.detach()).all(dim=1)
+        bad = torch.nonzero(rows).reshape(-1).tolist()
+        b = bad[0]
+        call = [i if index is None else index[i] for i in bad]
+        state = x0[b].detach().tolist()
+        pretty = ", ".join(
+            f"{k}={val:.4g}" for k, val in zip(self.problem.dynamics.states, state, strict=True)
+        )
+        self.backend.reset()
+        raise SolverError(
+            f"MPC QP for batch element {call[0]} (solver status {status[b]!r}) returned a "
+            f"non-finite answer from finite data, at state [{pretty}]; elements with a "
+            f"non-finite answer: {call[:10]}. Try another solver (solver='daqp' or 'osqp') or "
+            "soften the constraints"
         )
 
     def _soft_hint(self) -> str:

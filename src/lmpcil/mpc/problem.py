@@ -65,7 +65,7 @@ from typing import Any, Literal
 import numpy as np
 import torch
 
-from ._validate import DTYPE, as_tensor, check_finite
+from ._validate import DTYPE, as_tensor, check_finite, check_real
 from .errors import InvalidInputError, UnknownOptionError
 from .ops import TORCH_OPS
 
@@ -75,6 +75,16 @@ KINDS = ("learnable", "runtime", "fixed")
 
 
 # ------------------------------------------------------------------------------ parameters
+def real_array(value, what: str) -> np.ndarray:
+    """``value`` as a float64 array; a complex or non-numeric value is refused naming ``what``
+    (NumPy would drop an imaginary part with only a warning)."""
+    check_real(value, what)
+    try:
+        return np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InvalidInputError(f"{what} must be real numbers, got {value!r} ({exc})") from exc
+
+
 @dataclass(frozen=True)
 class Parameter:
     """A named problem parameter.
@@ -106,7 +116,7 @@ class Parameter:
             raise UnknownOptionError(
                 f"parameter {self.name!r}: unknown kind {self.kind!r}; expected one of {KINDS}"
             )
-        default = np.asarray(self.default, dtype=np.float64)
+        default = real_array(self.default, f"parameter {self.name!r}: default")
         shape = tuple(default.shape) if self.shape is None else tuple(self.shape)
         try:
             np.broadcast_to(default, shape)
@@ -202,7 +212,7 @@ class Parametrization:
             if p.name in learnable or p.name in runtime:
                 continue
             value = self.fixed.get(p.name, p.default)
-            arr = np.asarray(value, dtype=np.float64)
+            arr = real_array(value, f"fixed value of {p.name!r}")
             try:
                 arr = np.array(np.broadcast_to(arr, p.dims))
             except ValueError as exc:
@@ -389,7 +399,7 @@ class Dynamics:
         if self.substeps < 1:
             raise InvalidInputError(f"Dynamics.substeps must be >= 1, got {self.substeps}")
         if self.sample is not None:
-            x, u = (np.asarray(v, dtype=np.float64).reshape(-1) for v in self.sample)
+            x, u = (real_array(v, "Dynamics.sample").reshape(-1) for v in self.sample)
             if x.size != self.nx or u.size != self.nu or not np.isfinite([*x, *u]).all():
                 raise InvalidInputError(
                     f"Dynamics.sample must be a finite (state, input) pair of sizes "
@@ -534,7 +544,7 @@ class LinearRows:
         for attr in ("Cx", "Cu"):
             m = getattr(self, attr)
             if m is not None:
-                arr = np.atleast_2d(np.asarray(m, dtype=np.float64))
+                arr = np.atleast_2d(real_array(m, f"constraint {self.name!r}: {attr}"))
                 if arr.ndim != 2 or not np.isfinite(arr).all():
                     raise InvalidInputError(
                         f"constraint {self.name!r}: {attr} must be a finite 2-D matrix"
