@@ -160,3 +160,289 @@ def test_a_road_with_its_own_width_sets_reward_and_termination():
     # a number is the user's choice over the road's width
     fixed = LaneKeepingEnv(road, lane_width=4.0)
     assert not fixed.follows_track and fixed.width_at(0.0) == 4.0
+
+
+# ------------------------------------------------------------------ bad input (issue 32)
+def _steps_to_the_end(env, action):
+    for _ in range(env.max_steps + 1):
+        _, _, term, trunc, _ = env.step(action)
+        if term or trunc:
+            return term, trunc
+    raise AssertionError("the episode did not end")
+
+
+def test_stepping_past_truncation_with_a_short_demonstration_names_reset():
+    """Was an IndexError: the step after `truncated=True` read past the demonstration."""
+    from lmpcil.errors import InvalidInputError
+
+    env = LaneKeepingEnv(demonstration=np.zeros(5))
+    env.reset(seed=0)
+    assert _steps_to_the_end(env, np.zeros(1)) == (False, True)
+    for _ in range(2):  # every further step, not only the first
+        with pytest.raises(
+            InvalidInputError,
+            match=r"truncated at step 4 \(the end of the "
+            r"demonstration \(5 offsets\)\); call reset\(\)",
+        ):
+            env.step(np.zeros(1))
+    env.reset(seed=0)  # a new episode steps again
+    assert env.step(np.zeros(1))[4]["t"] == 1
+
+
+def test_stepping_after_termination_raises_until_reset():
+    """Was silent: rewards kept coming after `terminated=True`."""
+    from lmpcil.errors import InvalidInputError
+
+    env = LaneKeepingEnv(laps=1.0)
+    env.reset(seed=0)
+    assert _steps_to_the_end(env, env.action_space.high) == (True, False)
+    with pytest.raises(
+        InvalidInputError,
+        match=r"terminated at step \d+ \(the car left the "
+        r"road: \|d\| = .* > road_factor \* w = 13.5 m\); call reset\(\)",
+    ):
+        env.step(np.zeros(1))
+    obs, _ = env.reset(seed=0)
+    assert env.observation_space.contains(obs) and not env.step(np.zeros(1))[2]
+
+
+def test_a_refused_reset_leaves_the_environment_needing_a_reset():
+    """Was silent: a failed `reset` left the old, terminated episode steppable."""
+    from lmpcil.errors import InvalidInputError
+
+    env = LaneKeepingEnv(laps=1.0)
+    env.reset(seed=0)
+    _steps_to_the_end(env, env.action_space.high)
+    with pytest.raises(InvalidInputError, match=re.escape("options['x0'] must be 6 finite")):
+        env.reset(options={"x0": [1.0, 2.0]})
+    with pytest.raises(
+        InvalidInputError,
+        match=re.escape("the last reset() was refused; call reset() before step()"),
+    ):
+        env.step(np.zeros(1))
+    # also in the middle of an episode that was still running
+    env.reset(seed=0)
+    env.step(np.zeros(1))
+    with pytest.raises(InvalidInputError, match="seed must be None or an integer >= 0"):
+        env.reset(seed=-1)
+    with pytest.raises(InvalidInputError, match=re.escape("reset() was refused")):
+        env.step(np.zeros(1))
+    env.reset(seed=0)
+    assert env.step(np.zeros(1))[4]["t"] == 1
+
+
+def test_reset_options_and_seeds_are_checked():
+    """Was silent: a typo key or a list as `options` was ignored, and an `x0` outside the
+    observation space accepted; seeds other than Gymnasium's gave gymnasium's own error."""
+    from lmpcil.errors import InvalidInputError, LmpcilError, UnknownOptionError
+
+    env = LaneKeepingEnv(laps=0.05)
+    with pytest.raises(
+        UnknownOptionError,
+        match=re.escape("reset options has unknown key(s) ['xo']; the accepted keys are ['x0']"),
+    ):
+        env.reset(options={"xo": [0.0] * 6})
+    for options, words in [
+        ([1], "reset options must be a dict (keys ['x0']) or None, got list [1]"),
+        ("x0", "reset options must be a dict"),
+        ({"x0": [0, 0, 0, 100.0, 0, 0]}, "outside the observation space: d = 100 not in"),
+        ({"x0": [0, 0, 0, 0, 20.0, 0]}, "starts a car out of control: |th| = 20 > 1.571"),
+        ({"x0": [25.0, 6.0, 0, 0, 0, 0]}, "out of control: |vy| = 25 > 20; |r| = 6 > 4"),
+        ({"x0": [0, 0, 5000.0, 0, 0, 0]}, "station s = 5000 m must be in [0, 1200)"),
+        ({"x0": [0, 0, -1.0, 0, 0, 0]}, "station s = -1 m must be in [0, 1200)"),
+        ({"x0": [0, 0, 0, 0, 0, 1.2]}, "delta = 1.2 rad is beyond the car's steering limit"),
+        ({"x0": np.zeros((1, 6))}, "got shape (1, 6)"),
+        ({"x0": [0, 0, 0, np.nan, 0, 0]}, "must be 6 finite numbers"),
+        ({"x0": ["0"] * 6}, "dtype <U1; strings, bools and complex numbers are refused"),
+        ({"x0": [True] * 6}, "of dtype bool"),
+        ({"x0": np.zeros(6) + 0j}, "of dtype complex128"),
+        ({"x0": None}, "of dtype object"),
+    ]:
+        with pytest.raises(InvalidInputError, match=re.escape(words)):
+            env.reset(options=options)
+    for seed in [-1, 1.5, "3", True, np.bool_(False)]:
+        with pytest.raises(InvalidInputError, match="seed must be None or an integer >= 0"):
+            env.reset(seed=seed)
+    for bad in ({"xo": 1}, [1], -1):  # all of the project's error type (also ValueError)
+        with pytest.raises(LmpcilError):
+            env.reset(**({"seed": bad} if bad == -1 else {"options": bad}))
+    # accepted: no options, an empty dict, a valid x0; a numpy seed as the same int seed
+    a, _ = env.reset(seed=np.int64(3), options={})
+    b, _ = env.reset(seed=3)
+    assert np.array_equal(a, b)
+    obs, info = env.reset(options={"x0": (0.1, 0.0, 10.0, 1.0, 0.05, 0.01)})
+    assert env.observation_space.contains(obs) and info["state"][3] == 1.0
+
+
+def test_actions_must_be_real_numbers_of_the_action_space_shape():
+    """Was silent: the actions "0.1", True and (after a TypeError) complex numbers were taken.
+    Refused actions leave the episode as it was; every accepted form equals the float64
+    `(1,)` array of the same (clipped) value."""
+    from lmpcil.errors import InvalidInputError
+
+    env = LaneKeepingEnv(laps=0.05)
+    env.reset(seed=0)
+    for action, words in [
+        ("0.1", "dtype <U3; strings, bools and complex numbers are refused"),
+        (b"0.1", "dtype |S3"),
+        (["0.1"], "dtype <U3"),
+        (True, "dtype bool"),
+        (np.array([True]), "dtype bool"),
+        (0.1 + 0j, "dtype complex128"),
+        (np.array([0.1j]), "dtype complex128"),
+        (None, "dtype object"),
+        (object(), "dtype object"),
+        ([0.1, "a"], "dtype <U32"),
+        (np.array([[0.1]]), "got shape (1, 1)"),
+        ([[0.1]], "got shape (1, 1)"),
+        ((0.1, 0.2), "got shape (2,)"),
+        (np.zeros(0), "got shape (0,)"),
+        (np.array([np.nan]), "one finite steering rate"),
+        (np.inf, "one finite steering rate"),
+        ([[0.1], [0.2, 0.3]], "one steering rate [rad/s] of shape (1,)"),  # ragged
+    ]:
+        with pytest.raises(InvalidInputError, match=re.escape(words)):
+            env.step(action)
+    import torch
+
+    hi = float(env.action_space.high[0])
+    for action, value in [
+        (0.1, 0.1),
+        (np.float32(0.25), float(np.float32(0.25))),
+        (np.array(0.1), 0.1),
+        ([0.1], 0.1),
+        ((0.1,), 0.1),
+        (torch.tensor([0.1], dtype=torch.float64), 0.1),
+        (np.array([0], dtype=np.int64), 0.0),
+        (5, hi),  # clipped to the action space
+        (-1e300, -hi),
+    ]:
+        ref = LaneKeepingEnv(laps=0.05)
+        ref.reset(seed=0)
+        env.reset(seed=0)
+        got, want = env.step(action), ref.step(np.array([value], dtype=np.float64))
+        assert np.array_equal(got[0], want[0]) and got[1] == want[1], action
+        assert got[4]["t"] == 1  # the refused actions above did not step
+
+
+def test_lane_width_road_factor_and_laps_are_checked_as_lap_checks_them():
+    """Was silent: `lane_width=inf` (reward 1 forever, never terminating) and a lane narrower
+    than the car, both refused by `lmpcil lap`; the same checks, the same messages."""
+    from lmpcil.errors import InvalidInputError
+    from lmpcil.problems.feasibility import CAR_WIDTH, check_lane_width
+    from lmpcil.road import Segment, Track
+
+    with pytest.raises(InvalidInputError) as lap_error:
+        check_lane_width(1.0, CAR_WIDTH, name="lane_width")
+    with pytest.raises(InvalidInputError) as env_error:
+        LaneKeepingEnv(lane_width=1.0)
+    assert str(env_error.value) == str(lap_error.value)
+    assert "narrower than the car (1.674 m wide)" in str(env_error.value)
+    for kw, words in [
+        (dict(lane_width=float("inf")), "lane_width must be finite, got inf"),
+        (dict(lane_width=float("nan")), "lane_width must be a number > 0, got nan"),
+        (dict(lane_width="4.5"), "lane_width must be a number > 0, got '4.5'"),
+        (dict(lane_width=True), "lane_width must be a number > 0, got True"),
+        (dict(road_factor=float("inf")), "road_factor must be finite, got inf"),
+        (dict(road_factor=-1.0), "road_factor must be a number > 0"),
+        (dict(road_factor=20.0), "reaches the centre of the tightest bend of 'paper'"),
+        (dict(lane_width=150.0), "Frenet"),  # check_track_feasible, as lmpcil lap
+        (dict(random_start=True), "random_start must be in [0, lane_width / 2)"),
+        (dict(random_start=float("nan")), "random_start must be in"),
+        (dict(random_start=1.0, road_factor=0.2), "would start the car off the road"),
+        (dict(laps=float("nan")), "laps must be a number in (0, 100]"),
+        (dict(laps=True), "laps must be a number in (0, 100]"),
+        (dict(lookahead=[0.0, float("nan")]), "lookahead must be a 1-D sequence of finite"),
+        (dict(lookahead="abc"), "dtype <U3"),
+        (dict(vehicle={"vx": 10.0}), "vehicle must be a VehicleParams or None"),
+        (dict(plant=["nonlinear"]), "plant must be one of"),
+    ]:
+        with pytest.raises(InvalidInputError, match=re.escape(words)):
+            LaneKeepingEnv(**kw)
+    # a road whose own width is narrower than the car somewhere: check_track_width's message
+    narrow = Track(
+        (Segment("straight", 200.0),), closed=False, lane_width=([0.0, 200.0], [4.0, 1.2])
+    )
+    with pytest.raises(InvalidInputError, match=re.escape("the narrowest lane of")):
+        LaneKeepingEnv(narrow)
+    # an open road: laps is the fraction driven (was ignored), at most 1 (as lmpcil lap)
+    road = Track((Segment("straight", 200.0),), closed=False)
+    with pytest.raises(InvalidInputError, match=re.escape("laps must be at most 1, got 2")):
+        LaneKeepingEnv(road, laps=2)
+    assert LaneKeepingEnv(road, laps=0.5).max_steps == lap_steps(100.0, VehicleParams().vx)
+    assert LaneKeepingEnv(road, lane_width=np.float64(4.5)).lane_width == 4.5
+
+
+def test_a_demonstration_must_be_one_dimensional_offsets():
+    """Was silent: a `(T, 6)` state array was flattened into 6T offsets."""
+    from lmpcil.errors import InvalidInputError
+
+    for demo, words in [
+        (
+            np.zeros((50, 6)),
+            "got an array of shape (50, 6); for states (T, 6) pass their d column, states[:, 3]",
+        ),
+        ([[0.0, 1.0], [0.0, 1.0]], "got an array of shape (2, 2)"),
+        (["0.1", "0.2"], "dtype <U3"),
+        (np.array([True, False]), "dtype bool"),
+        (np.zeros(4) + 0j, "dtype complex128"),
+        (np.array([0.0, np.inf]), "at least 2 finite offsets"),
+    ]:
+        with pytest.raises(InvalidInputError, match=re.escape(words)):
+            LaneKeepingEnv(demonstration=demo)
+    states = np.zeros((50, 6))
+    assert LaneKeepingEnv(demonstration=states[:, 3]).max_steps == 49
+
+
+def test_a_failing_plant_is_a_solver_error_and_ends_the_episode():
+    import torch
+
+    from lmpcil.errors import InvalidInputError, SolverError
+
+    env = LaneKeepingEnv(laps=0.05)
+    env.reset(seed=0)
+    env._plant.step = lambda xp, u: torch.full_like(xp, float("nan"))  # a plant gone NaN
+    with pytest.raises(SolverError, match=r"nonlinear plant failed at step 1: non-finite state"):
+        env.step(np.zeros(1))
+    with pytest.raises(InvalidInputError, match=r"the last episode failed .*call reset\(\)"):
+        env.step(np.zeros(1))
+
+
+def test_check_env_passes_with_a_demonstration_and_on_a_road_with_its_own_width():
+    from gymnasium.utils.env_checker import check_env
+
+    from lmpcil.road import Segment, Track
+
+    road = Track((Segment("straight", 30.0),), closed=False, lane_width=([0.0, 30.0], [6.0, 3.0]))
+    for env in (
+        LaneKeepingEnv(demonstration=np.linspace(0.0, 0.5, 12), random_start=0.5),
+        LaneKeepingEnv(road, plant="commonroad", random_start=0.5),
+    ):
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            check_env(env, skip_render_check=True)
+
+
+def test_losing_control_terminates_inside_the_observation_space():
+    """A car turned across the road (or spinning) ends the episode, so no observation leaves
+    the observation space (before, a start spinning at 6 rad/s reached vy = -55 m/s, outside
+    the space, in 7 steps without terminating)."""
+    from lmpcil.envs import CONTROL_LIMITS
+    from lmpcil.errors import InvalidInputError
+
+    assert CONTROL_LIMITS == {"vy": 20.0, "r": 4.0, "th": pytest.approx(np.pi / 2)}
+    for plant in ("nonlinear", "commonroad"):
+        env = LaneKeepingEnv(plant=plant, lane_width=12.0)  # a wide road: 36 m each side
+        env.reset(options={"x0": [0.0, 0.5, 5.0, 0.0, 1.5, 0.5]})
+        for _ in range(20):
+            obs, _, term, trunc, info = env.step(0.4)
+            assert env.observation_space.contains(obs)
+            if term or trunc:
+                break
+        assert term and abs(info["state"][4]) > np.pi / 2 and abs(info["state"][3]) < 36
+        with pytest.raises(
+            InvalidInputError,
+            match=r"the car lost control: \|th\| = 1.\d+ > "
+            r"1.571\); call reset\(\)",
+        ):
+            env.step(0.0)

@@ -11,7 +11,14 @@ keyword arguments::
 
 from __future__ import annotations
 
-from .lane_keeping import ENV_PLANTS, LaneKeepingEnv, as_env_policy, run_episode
+from .lane_keeping import (
+    CONTROL_LIMITS,
+    ENV_PLANTS,
+    RESET_OPTIONS,
+    LaneKeepingEnv,
+    as_env_policy,
+    run_episode,
+)
 
 ENV_ID = "lmpcil/LaneKeeping-v0"
 
@@ -25,4 +32,12 @@ def _register() -> None:
 
 _register()
 
-__all__ = ["ENV_ID", "ENV_PLANTS", "LaneKeepingEnv", "as_env_policy", "run_episode"]
+__all__ = [
+    "CONTROL_LIMITS",
+    "ENV_ID",
+    "ENV_PLANTS",
+    "RESET_OPTIONS",
+    "LaneKeepingEnv",
+    "as_env_policy",
+    "run_episode",
+]
