@@ -206,9 +206,9 @@ def load_run(run_dir: Path, track):
             "`lmpcil train` run, as it wrote it"
         )
 
-    if not isinstance(ck, dict) or not {"experiment", "state_dict", "config"} <= set(ck):
+    if not isinstance(ck, dict) or set(ck) != {"experiment", "state_dict", "config"}:
         have = sorted(map(str, ck)) if isinstance(ck, dict) else type(ck).__name__
-        raise bad(f"it must hold 'experiment', 'state_dict' and 'config', it holds {have}")
+        raise bad(f"it must hold 'experiment', 'state_dict' and 'config' only, it holds {have}")
     cfg = ck["config"]
     check_run_config(cfg, where=str(path))
     kind = ck["experiment"]
