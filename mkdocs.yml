@@ -12,15 +12,19 @@ nav:
   - Home: index.md
   - Getting started: getting-started.md
   - The layer: layer.md
+  - How the layer works: how-it-works.md
   - Your own problem: own-problem.md
+  - Ecosystem (Gymnasium, Minari, CommonRoad): api/envs.md
   - Data format: data-format.md
   - Experiments and metrics: experiments.md
+  - Results: results.md
   - Generalization: generalization.md
   - QP vs NLP: qp-vs-nlp.md
   - Sweeps: sweeps.md
   - Performance: performance.md
   - Conventions: conventions.md
   - Bad input: bad-input.md
+  - Development: development.md
   - Notebooks:
       - The layer: notebooks/01_qp_mpc_layer.ipynb
       - D1 static costs: notebooks/02_d1_static_costs.ipynb
@@ -38,7 +42,6 @@ nav:
       - lmpcil.human: api/human.md
       - lmpcil.learning and lmpcil.metrics: api/learning.md
       - lmpcil.studies: api/studies.md
-      - Ecosystem (Gymnasium, Minari, CommonRoad): api/envs.md
 markdown_extensions:
   - admonition
   - tables

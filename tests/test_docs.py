@@ -3,15 +3,20 @@
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+import torch
 
 ROOT = Path(__file__).resolve().parents[1]
+DOCS = ROOT / "docs"
+SNIPPET = re.compile(r'^--8<-- "README\.md:([a-z][-_0-9a-z]*)"$', re.M)
 
 
+@pytest.mark.integration
 def test_docs_build_strict(tmp_path):
     pytest.importorskip("mkdocs")
     pytest.importorskip("mkdocstrings")
@@ -31,7 +36,73 @@ def test_docs_build_strict(tmp_path):
         "api/mpc/index.html",
         "bad-input/index.html",
         "notebooks/01_qp_mpc_layer/index.html",
+        "how-it-works/index.html",
+        "results/index.html",
+        "assets/how-it-works.svg",
     ):
         assert (site / page).is_file(), page
     api = (site / "api/mpc/index.html").read_text()
     assert "LinearizedMPC" in api and "WarmStart" in api
+
+
+def _nav_files(entries) -> list[str]:
+    files: list[str] = []
+    for entry in entries:
+        value = next(iter(entry.values())) if isinstance(entry, dict) else entry
+        files += _nav_files(value) if isinstance(value, list) else [value]
+    return files
+
+
+def test_every_page_is_in_the_nav_once():
+    yaml = pytest.importorskip("yaml")
+    nav = _nav_files(yaml.safe_load((ROOT / "mkdocs.yml").read_text(encoding="utf-8"))["nav"])
+    assert len(nav) == len(set(nav)), sorted(p for p in nav if nav.count(p) > 1)
+    pages = {p.relative_to(DOCS).as_posix() for p in DOCS.rglob("*.md")}
+    pages |= {p.relative_to(DOCS).as_posix() for p in (DOCS / "notebooks").glob("*.ipynb")}
+    assert pages == set(nav), (sorted(pages - set(nav)), sorted(set(nav) - pages))
+
+
+def test_readme_sections_and_their_includes_agree():
+    """Every README section a page includes exists, and every README section is included."""
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    starts = re.findall(r"<!-- --8<-- \[start:([a-z][-_0-9a-z]*)\] -->", readme)
+    ends = re.findall(r"<!-- --8<-- \[end:([a-z][-_0-9a-z]*)\] -->", readme)
+    assert starts == ends and len(set(starts)) == len(starts), (starts, ends)
+    included = [name for p in DOCS.rglob("*.md") for name in SNIPPET.findall(p.read_text())]
+    assert set(included) <= set(starts), sorted(set(included) - set(starts))
+    assert set(starts) <= set(included), sorted(set(starts) - set(included))
+
+
+def test_how_it_works_figure_is_what_its_script_draws(tmp_path):
+    pytest.importorskip("matplotlib")
+    out = tmp_path / "how-it-works.svg"
+    proc = subprocess.run(
+        [sys.executable, str(DOCS / "draw_how_it_works.py"), str(out)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    committed = DOCS / "assets" / "how-it-works.svg"
+    assert out.read_bytes() == committed.read_bytes(), (
+        "docs/assets/how-it-works.svg is not what docs/draw_how_it_works.py draws: "
+        "run `python docs/draw_how_it_works.py` and commit the figure"
+    )
+    assert "docs/draw_how_it_works.py" in (DOCS / "how-it-works.md").read_text()
+    assert "assets/how-it-works.svg" in (DOCS / "how-it-works.md").read_text()
+
+
+def test_own_problem_page_example_runs():
+    """The full declaration example of docs/own-problem.md (the README's is a shorter one)."""
+    blocks = re.findall(r"```python\n(.*?)```", (DOCS / "own-problem.md").read_text(), re.S)
+    assert len(blocks) == 1
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        namespace: dict = {}
+        exec(compile(blocks[0], "docs/own-problem.md", "exec"), namespace)  # noqa: S102
+    finally:
+        torch.set_num_threads(threads)
+    res = namespace["res"]
+    assert all(s == "solved" for s in res.info.status)
+    assert res.u.shape == (8, 20, 2) and res.x.shape == (8, 21, 4)
