@@ -5,8 +5,7 @@ layer's isolated tests can use it)."""
 from __future__ import annotations
 
 import torch
-
-F64 = torch.float64
+from conftest import F64
 
 
 def fd_gradient(mpc, loss, x0, theta, runtime=None, scale=None):

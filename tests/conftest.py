@@ -4,8 +4,45 @@ try:  # the layer's own tests run without matplotlib (tests/test_import_isolatio
     import matplotlib
 except ImportError:  # pragma: no cover
     matplotlib = None
+import numpy as np
+import pytest
 import torch
 
 if matplotlib is not None:
     matplotlib.use("Agg")
 torch.set_num_threads(1)
+
+#: The suite's float type (every tensor of the package is float64).
+F64 = torch.float64
+
+
+def _fingerprint(track) -> tuple:
+    """What a test could change on a shared track: geometry, tables, lane width, placement."""
+
+    def table(t) -> tuple:
+        fields = ("breaks", "base", "value", "slope", "intercept", "period")
+        return tuple(np.asarray(getattr(t, k, np.nan)).tobytes() for k in fields)
+
+    width = track.lane_width_table
+    return (
+        track.name,
+        track.closed,
+        (track.x0, track.y0, track.psi0, track.length),
+        tuple(track.segments),
+        table(track.curvature_table),
+        None if width is None else table(width),
+        repr(track._width_points),
+    )
+
+
+@pytest.fixture(scope="session")
+def track():
+    """The paper's 1200 m lap, built once for the whole run (``paper_track()``; the shipped
+    ``data/track.json`` that ``load_track()`` reads is the same track, field for field:
+    ``road/test_track.py``). Shared, so no test may change it: checked at the end of the run."""
+    from lmpcil.road import paper_track  # here, not at the top: tests/mpc runs with it blocked
+
+    shared = paper_track()
+    before = _fingerprint(shared)
+    yield shared
+    assert _fingerprint(shared) == before, "a test changed the shared `track` fixture"

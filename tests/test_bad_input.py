@@ -14,6 +14,7 @@ import json
 
 import pytest
 import torch
+from conftest import F64
 
 from lmpcil._io import write_manifest
 from lmpcil.cli import main
@@ -21,8 +22,6 @@ from lmpcil.errors import DataFormatError, InvalidInputError
 from lmpcil.problems.lane_keeping import QPMPC
 from lmpcil.problems.lane_keeping import LaneKeepingParametrization as Parametrization
 from lmpcil.road import Segment, Track, load_track
-
-F64 = torch.float64
 
 
 def test_evaluate_names_a_missing_run_directory(tmp_path, capsys):

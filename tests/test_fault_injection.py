@@ -33,6 +33,8 @@ from lmpcil.human import SHIPPED_DEMOS
 
 TRIALS = int(os.environ.get("LMPCIL_FAULT_TRIALS", "4"))
 
+pytestmark = pytest.mark.integration
+
 
 def _cmd(*args: str) -> list[str]:
     return [sys.executable, "-m", "lmpcil.cli", *args]

@@ -27,6 +27,7 @@ def test_notebook_is_committed_executed_with_plots(path):
     assert any("image/png" in o.get("data", {}) for o in outputs), "a notebook shows a plot"
 
 
+@pytest.mark.integration
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
 def test_notebook_executes(path, monkeypatch):
     """Executed again at a small size, in memory (the committed file is not written)."""

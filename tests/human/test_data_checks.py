@@ -35,11 +35,6 @@ SHIPPED_DATASETS = [(SHIPPED_DEMOS / n, None) for n in ("D1", "D2")] + [
 ]
 
 
-@pytest.fixture(scope="module")
-def track() -> Track:
-    return load_track()
-
-
 @pytest.fixture
 def ds_dir(tmp_path) -> Path:
     """A copy of the shipped D1 with two laps."""

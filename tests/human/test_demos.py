@@ -29,14 +29,8 @@ from lmpcil.human import (
     split_laps,
 )
 from lmpcil.human.demos import COLUMNS
-from lmpcil.road import load_track
 
 torch.set_num_threads(1)
-
-
-@pytest.fixture(scope="module")
-def track():
-    return load_track()
 
 
 @pytest.fixture(scope="module")

@@ -22,14 +22,9 @@ from lmpcil.human import (
     style_for,
 )
 from lmpcil.human.driver import StyleState, _ou_coefficients
-from lmpcil.road import build_curve_track, load_track
+from lmpcil.road import build_curve_track
 
 torch.set_num_threads(1)
-
-
-@pytest.fixture(scope="module")
-def track():
-    return load_track()
 
 
 ARC = 40.0 * math.pi - 15.0  # arc length of a 180-degree turn with 15 m clothoids, R = 40 m

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import pytest
 import torch
+from conftest import F64
 
 from lmpcil.mpc import (
     LSQ,
@@ -18,8 +19,6 @@ from lmpcil.mpc import (
     Parameter,
 )
 from lmpcil.mpc.errors import InfeasibleError, InvalidInputError
-
-F64 = torch.float64
 
 
 def _di(x, u, p, mx):

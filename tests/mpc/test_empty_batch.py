@@ -14,6 +14,7 @@ import re
 import numpy as np
 import pytest
 import torch
+from conftest import F64
 
 from lmpcil.mpc import (
     LSQ,
@@ -28,7 +29,6 @@ from lmpcil.mpc import (
 )
 from lmpcil.mpc.errors import InvalidInputError
 
-F64 = torch.float64
 N = 6
 
 

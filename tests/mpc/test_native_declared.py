@@ -10,6 +10,8 @@ import torch
 
 pytest.importorskip("casadi")
 
+from conftest import F64
+
 from lmpcil.mpc import (  # noqa: E402
     LSQ,
     Box,
@@ -21,8 +23,6 @@ from lmpcil.mpc import (  # noqa: E402
     Parameter,
 )
 from lmpcil.mpc.linearize import constraint_jacobians, dynamics_jacobians  # noqa: E402
-
-F64 = torch.float64
 
 
 def _problem():

@@ -15,6 +15,7 @@ import sys
 import numpy as np
 import pytest
 import torch
+from conftest import F64
 
 from lmpcil.mpc import (
     LSQ,
@@ -29,9 +30,6 @@ from lmpcil.mpc import (
     Soft,
 )
 from lmpcil.mpc.errors import InvalidInputError
-
-F64 = torch.float64
-
 
 # ------------------------------------------------------------------------------ a generic problem
 TOY_N = 10

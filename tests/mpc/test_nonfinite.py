@@ -14,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from conftest import F64
 
 from lmpcil.mpc import (
     LSQ,
@@ -30,7 +31,6 @@ from lmpcil.mpc import (
 from lmpcil.mpc.condense import condense
 from lmpcil.mpc.errors import InvalidInputError, NonFiniteLinearizationError, SolverError
 
-F64 = torch.float64
 N = 8
 JACOBIANS = ("torch", "auto")  # torch.func, and CasADi where it is installed
 

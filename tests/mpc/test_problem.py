@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from conftest import F64
 
 from lmpcil.mpc import (
     LSQ,
@@ -28,8 +29,6 @@ from lmpcil.mpc import (
     Soft,
 )
 from lmpcil.mpc.errors import InfeasibleError, InvalidInputError, UnknownOptionError
-
-F64 = torch.float64
 
 
 # ------------------------------------------------------------------------------ a toy problem

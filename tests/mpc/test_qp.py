@@ -11,6 +11,7 @@ import types
 import numpy as np
 import pytest
 import torch
+from conftest import F64
 
 from lmpcil.mpc.backends import make_backend
 from lmpcil.mpc.diff.osqp_adjoint import osqp_adjoint_solve
@@ -22,7 +23,6 @@ from lmpcil.mpc.qp import (
     optimality_error,
 )
 
-F64 = torch.float64
 INF = float("inf")
 # Row kinds: 0 inactive (finite bounds), 1 active upper, 2 active lower, 3 inactive with
 # lower = -inf, 4 inactive with upper = +inf, 5 active upper with lower = -inf,

@@ -29,6 +29,7 @@ import torch
 hypothesis = pytest.importorskip("hypothesis", reason="the 'dev' extra provides hypothesis")
 cp = pytest.importorskip("cvxpy", reason="the reference solver (cvxpy + Clarabel) is missing")
 
+from conftest import F64  # noqa: E402
 from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
@@ -42,7 +43,6 @@ from lmpcil.mpc.qp import (  # noqa: E402
     optimality_error,
 )
 
-F64 = torch.float64
 N_CASES, N_CASES_SLOW = 300, 2000
 N_MPC, N_MPC_SLOW = 120, 600
 SETTINGS = dict(deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])

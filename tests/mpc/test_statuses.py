@@ -6,10 +6,9 @@ from __future__ import annotations
 
 import pytest
 import torch
+from conftest import F64
 
 from lmpcil.mpc import LSQ, Dynamics, LayerConfig, LinearizedMPC, MPCProblem
-
-F64 = torch.float64
 
 
 def cubic_problem() -> MPCProblem:

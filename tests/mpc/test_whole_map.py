@@ -15,11 +15,10 @@ import warnings
 import pytest
 import torch
 from _gradcheck import fd_gradient, gradient, rel_error
+from conftest import F64
 
 from lmpcil.mpc import LSQ, Box, Dynamics, LayerConfig, LinearizedMPC, MPCProblem, Parameter
 from lmpcil.mpc.errors import InvalidInputError
-
-F64 = torch.float64
 
 
 def pendulum(horizon: int = 20) -> MPCProblem:

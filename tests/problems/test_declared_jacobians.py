@@ -4,21 +4,13 @@ and central differences."""
 
 from __future__ import annotations
 
-import pytest
 import torch
+from conftest import F64
 
 from lmpcil.mpc import Dynamics
 from lmpcil.mpc.linearize import autodiff_jacobians, dynamics_jacobians
 from lmpcil.problems.kinematic_car import kinematic_car_problem
 from lmpcil.problems.lane_keeping import lane_keeping_dynamics
-from lmpcil.road import paper_track
-
-F64 = torch.float64
-
-
-@pytest.fixture(scope="module")
-def track():
-    return paper_track()
 
 
 def central_jacobian(fn, z, eps=1e-6):

@@ -5,18 +5,12 @@ from __future__ import annotations
 
 import pytest
 import torch
+from conftest import F64
 
 from lmpcil.mpc import LayerConfig
 from lmpcil.problems.lane_keeping import QPMPC, LaneKeepingConfig
-from lmpcil.road import paper_track
 
-F64 = torch.float64
 N = 8
-
-
-@pytest.fixture(scope="module")
-def track():
-    return paper_track()
 
 
 @pytest.mark.parametrize(

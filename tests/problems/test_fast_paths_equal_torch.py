@@ -9,6 +9,7 @@ batch with constraints active and a gradient give the same numbers to 1e-12 eith
 from __future__ import annotations
 
 import torch
+from conftest import F64
 
 from lmpcil.mpc import LayerConfig, LinearizedMPC
 from lmpcil.mpc.ops import fast_paths, numpy_fast_path
@@ -17,8 +18,6 @@ from lmpcil.problems.lane_keeping import QPMPC, LaneKeepingConfig
 from lmpcil.road import paper_track
 from lmpcil.studies.bench import make_problem
 from lmpcil.vehicle import NonlinearPlant, VehicleParams
-
-F64 = torch.float64
 
 
 def test_the_switch():

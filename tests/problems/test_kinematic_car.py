@@ -18,20 +18,14 @@ import math
 
 import pytest
 import torch
+from conftest import F64
 
 from lmpcil.mpc import Dynamics, LayerConfig, LinearizedMPC
 from lmpcil.mpc.backends import make_backend
 from lmpcil.mpc.qp import kkt_solve
 from lmpcil.problems.kinematic_car import D, V, kinematic_car_problem
-from lmpcil.road import paper_track
 
-F64 = torch.float64
 N = 20
-
-
-@pytest.fixture(scope="module")
-def track():
-    return paper_track()
 
 
 def _batch():

@@ -22,6 +22,7 @@ import numpy as np
 import pytest
 import scipy.optimize
 import torch
+from conftest import F64
 
 from lmpcil.errors import InfeasibleError, InvalidInputError, UnknownOptionError
 from lmpcil.mpc import LayerConfig, MPCResult
@@ -39,15 +40,9 @@ from lmpcil.problems.lane_keeping import LaneKeepingParametrization as Parametri
 from lmpcil.road import paper_track
 from lmpcil.vehicle import VehicleParams
 
-F64 = torch.float64
 N = 20
 ALL = Parametrization(learnable=PARAM_NAMES)
 BASIC = {"W_d": 1.0, "dbar": 0.0, "W_th": 1.0, "W_dd": 1.0}
-
-
-@pytest.fixture(scope="module")
-def track():
-    return paper_track()
 
 
 def _batch(rows):

@@ -15,15 +15,9 @@ import torch
 from lmpcil.mpc import LayerConfig
 from lmpcil.problems.lane_keeping import QPMPC, LaneKeepingConfig
 from lmpcil.problems.lane_keeping import LaneKeepingParametrization as Parametrization
-from lmpcil.road import paper_track
 from lmpcil.studies.bench import LEARNABLE, make_problem
 
 TOL = 1e-10
-
-
-@pytest.fixture(scope="module")
-def track():
-    return paper_track()
 
 
 def _outputs(mpc, problem):

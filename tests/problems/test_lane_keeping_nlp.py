@@ -24,6 +24,7 @@ import sys
 import numpy as np
 import pytest
 import torch
+from conftest import F64
 
 from lmpcil.errors import InfeasibleError, InvalidInputError, SolverError
 from lmpcil.mpc import (
@@ -39,10 +40,8 @@ from lmpcil.problems.lane_keeping import (
     lane_keeping_problem,
 )
 from lmpcil.problems.lane_keeping import LaneKeepingParametrization as Parametrization
-from lmpcil.road import load_track
 from lmpcil.vehicle import FrenetBicycle, VehicleParams
 
-F64 = torch.float64
 ALL = Parametrization(learnable=PARAM_NAMES)
 BASIC = {"W_d": 1.0, "dbar": 0.0, "W_th": 1.0, "W_dd": 1.0}
 # Row: s, d, th | W_d, dbar, W_th, W_dd, W_N, dbar_N, lane_margin, stiffness_scale.
@@ -58,11 +57,6 @@ def _batch(rows):
     x0 = torch.zeros(len(rows), 6, dtype=F64)
     x0[:, 2], x0[:, D], x0[:, TH] = t[:, 0], t[:, 1], t[:, 2]
     return x0, t[:, 3:].clone()
-
-
-@pytest.fixture(scope="module")
-def track():
-    return load_track()
 
 
 @pytest.fixture(scope="module")

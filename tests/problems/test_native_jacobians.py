@@ -12,14 +12,14 @@ import torch
 
 pytest.importorskip("casadi")
 
+from conftest import F64
+
 from lmpcil.mpc import LSQ, Box, Dynamics, LayerConfig, LinearizedMPC, MPCProblem  # noqa: E402
 from lmpcil.mpc.errors import InvalidInputError  # noqa: E402
 from lmpcil.mpc.linearize import constraint_jacobians, dynamics_jacobians  # noqa: E402
 from lmpcil.mpc.native import NativeJacobians  # noqa: E402
 from lmpcil.problems.kinematic_car import kinematic_car_problem  # noqa: E402
 from lmpcil.road import paper_track  # noqa: E402
-
-F64 = torch.float64
 
 
 @pytest.fixture(scope="module")

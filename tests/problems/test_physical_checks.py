@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from conftest import F64
 
 from lmpcil.errors import InvalidInputError
 from lmpcil.paper import LANE_WIDTH, D, S
@@ -21,12 +22,11 @@ from lmpcil.problems.lane_keeping import (
     MPCConfig,
     lane_keeping_problem,
 )
-from lmpcil.road import SHIPPED_TRACK, Segment, Track, load_track, paper_track
+from lmpcil.road import SHIPPED_TRACK, Segment, Track, load_track
 from lmpcil.studies import lap as lap_module
 from lmpcil.studies.lap import MAX_LAPS, run_lap
 from lmpcil.vehicle import VehicleParams
 
-F64 = torch.float64
 THETA = {"W_d": 1.0, "dbar": 0.0, "W_th": 1.0, "W_dd": 1.0}
 
 
@@ -40,11 +40,6 @@ def _deprecated(**options) -> LaneKeepingConfig:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)
         return MPCConfig(**options)
-
-
-@pytest.fixture(scope="module")
-def track():
-    return paper_track()
 
 
 @pytest.fixture

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import pytest
 import torch
+from conftest import F64
 
 from lmpcil.errors import InfeasibleError
 from lmpcil.mpc import LayerConfig
@@ -24,11 +25,9 @@ from lmpcil.mpc.qp import kkt_solve
 from lmpcil.paper import TH, D
 from lmpcil.problems.lane_keeping import QPMPC, LaneKeepingConfig
 from lmpcil.problems.lane_keeping import LaneKeepingParametrization as Parametrization
-from lmpcil.road import paper_track
 from lmpcil.studies.bench import LEARNABLE, make_problem
 from lmpcil.vehicle import NonlinearPlant, VehicleParams
 
-F64 = torch.float64
 DEVICES = [
     "cpu",
     pytest.param(
@@ -38,11 +37,6 @@ DEVICES = [
         ),
     ),
 ]
-
-
-@pytest.fixture(scope="module")
-def track():
-    return paper_track()
 
 
 def _bench_qp(track, batch, device="cpu"):

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import torch
 from _gradcheck import fd_gradient, gradient, rel_error
+from conftest import F64
 
 from lmpcil.errors import InvalidInputError
 from lmpcil.mpc import LayerConfig
@@ -22,7 +23,6 @@ from lmpcil.problems.lane_keeping import (
 )
 from lmpcil.road import Segment, Track, load_track
 
-F64 = torch.float64
 SEGS = (
     Segment("straight", 60.0),
     Segment("clothoid", 20.0, 0.0, 0.01),

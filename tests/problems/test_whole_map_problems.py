@@ -8,10 +8,9 @@ from __future__ import annotations
 import pytest
 import torch
 from _gradcheck import fd_gradient, gradient, rel_error
+from conftest import F64
 
 from lmpcil.mpc import LayerConfig, LinearizedMPC
-
-F64 = torch.float64
 
 
 # ---------------------------------------------------------------------------- kinematic car

@@ -14,12 +14,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from conftest import F64
 
 from lmpcil.cli import main
 from lmpcil.errors import DataFormatError, InvalidInputError
 from lmpcil.road import Segment, Track, load_track
 
-F64 = torch.float64
 ROOT = Path(__file__).resolve().parents[2]
 EXAMPLE = ROOT / "examples" / "open-road.json"
 

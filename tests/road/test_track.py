@@ -17,11 +17,6 @@ from lmpcil.road import SHIPPED_TRACK, Segment, Track, load_track, paper_track, 
 VX = 50.0 / 3.6
 
 
-@pytest.fixture(scope="module")
-def track() -> Track:
-    return paper_track()
-
-
 def _dense(track: Track, step: float = 1e-3) -> torch.Tensor:
     n = int(round(track.length / step))
     return torch.arange(n + 1, dtype=torch.float64) * step

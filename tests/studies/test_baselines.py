@@ -22,13 +22,13 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import torch
+from conftest import F64
 
 from lmpcil._io import load_torch
 from lmpcil.errors import InvalidInputError
 from lmpcil.human import SHIPPED_DEMOS, load_dataset
 from lmpcil.learning import MLPPolicy, fit_bc
 from lmpcil.mpc import WarmStart
-from lmpcil.road import load_track
 from lmpcil.studies.reproduction import _aggregate, significant_differences, verdicts
 from lmpcil.studies.settings import (
     D1_POLICIES,
@@ -39,13 +39,6 @@ from lmpcil.studies.settings import (
 )
 from lmpcil.studies.training import _samples, make_policy, train_experiment
 from lmpcil.vehicle import CommonRoadBatch, make_plant
-
-F64 = torch.float64
-
-
-@pytest.fixture(scope="module")
-def track():
-    return load_track()
 
 
 @pytest.fixture(scope="module")
@@ -181,6 +174,7 @@ def test_verdicts_by_the_two_sd_rule():
     assert {(v["other"], v["verdict"]) for v in sure} == {("bc", "win"), ("bc_bco", "tie")}
 
 
+@pytest.mark.integration
 def test_reproduce_tables_on_both_plants_over_seeds(tmp_path, monkeypatch):
     import lmpcil.studies.reproduction as ex
 
@@ -248,6 +242,7 @@ def test_policy_kinds(track):
         assert isinstance(make_policy(kind, track, 4.5, None), MLPPolicy)
 
 
+@pytest.mark.integration
 @pytest.mark.ray
 def test_reproduce_on_ray_equals_in_process(tmp_path, monkeypatch):
     """The same tasks on a local Ray instance (2 workers) give the same tables."""

@@ -22,7 +22,6 @@ from lmpcil import _io
 from lmpcil.cli import main
 from lmpcil.errors import DataFormatError, IncompleteOutputError, InvalidInputError, LmpcilError
 from lmpcil.human import SHIPPED_DEMOS
-from lmpcil.road import load_track
 from lmpcil.studies.runs import load_run
 
 SETTINGS = dict(deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow,
@@ -42,11 +41,6 @@ def run(tmp_path_factory):
     )  # fmt: skip
     assert rc == 0
     return out
-
-
-@pytest.fixture(scope="module")
-def track():
-    return load_track()
 
 
 def _copy(run, dst):

@@ -14,7 +14,6 @@ from lmpcil.errors import InvalidInputError
 from lmpcil.human import check_dataset_track, load_dataset
 from lmpcil.human.demos import SHIPPED_DEMOS
 from lmpcil.paper import TH, D
-from lmpcil.road import load_track
 from lmpcil.studies import conditions as C
 from lmpcil.studies.evaluation import closed_loop_eval
 from lmpcil.studies.likeness import (
@@ -28,11 +27,6 @@ from lmpcil.studies.settings import ExperimentSettings
 from lmpcil.studies.training import make_policy
 from lmpcil.vehicle import MultiBodyBatch, NonlinearPlant, VehicleParams
 from lmpcil.vehicle.multibody import PARAMETER_NAMES
-
-
-@pytest.fixture(scope="module")
-def track():
-    return load_track()
 
 
 @pytest.fixture(scope="module")

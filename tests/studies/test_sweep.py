@@ -91,9 +91,18 @@ def test_sweep_in_process_with_a_failing_point(tmp_path, monkeypatch):
         run_sweep(cfg, tmp_path / "other", address="127.0.0.1:6379", progress=False)
 
 
-def test_interrupted_sweep_resumes_to_the_same_table(tmp_path):
-    cfg = _config(tmp_path, "lr = [0.05, 0.1, 0.2]")
-    whole = run_sweep(cfg, tmp_path / "whole", progress=False)
+@pytest.fixture(scope="module")
+def whole_sweep(tmp_path_factory) -> tuple[Path, dict]:
+    """A three-point sweep, run once in process without interruption (its config, its
+    result): what the resumed sweep and the sweep on Ray must both give."""
+    tmp = tmp_path_factory.mktemp("sweep")
+    cfg = _config(tmp, "lr = [0.05, 0.1, 0.2]")
+    return cfg, run_sweep(cfg, tmp / "whole", progress=False)
+
+
+@pytest.mark.integration  # kills a running `lmpcil sweep` process: fault injection
+def test_interrupted_sweep_resumes_to_the_same_table(tmp_path, whole_sweep):
+    cfg, whole = whole_sweep
     out = tmp_path / "cut"
     proc = subprocess.Popen(
         [
@@ -141,11 +150,11 @@ def test_ray_failure_falls_back_in_process(tmp_path, monkeypatch, capsys):
     assert "Ray did not start" in capsys.readouterr().out
 
 
+@pytest.mark.integration
 @pytest.mark.ray
-def test_sweep_on_local_ray_equals_in_process(tmp_path):
+def test_sweep_on_local_ray_equals_in_process(tmp_path, whole_sweep):
     pytest.importorskip("ray")
-    cfg = _config(tmp_path, "lr = [0.05, 0.1]")
-    local = run_sweep(cfg, tmp_path / "a", progress=False)
+    cfg, local = whole_sweep  # the same grid in process, shared with the resume test
     on_ray = run_sweep(cfg, tmp_path / "b", workers=2, progress=False)
     assert on_ray["backend"].startswith("ray")
     assert [r["metrics"] for r in on_ray["rows"]] == [r["metrics"] for r in local["rows"]]

@@ -19,21 +19,14 @@ import dataclasses
 import numpy as np
 import pytest
 import torch
+from conftest import F64
 
 from lmpcil.mpc.backends import DAQPBackend, QpsolversBackend, make_backend
 from lmpcil.mpc.condense import eliminate_states, eliminate_states_recursive
 from lmpcil.mpc.ops import numpy_fast_path
 from lmpcil.mpc.qp import kkt_residual, kkt_residual_vjp
-from lmpcil.road import paper_track
 from lmpcil.studies.bench import make_problem
 from lmpcil.vehicle import FrenetBicycle, NonlinearPlant, VehicleParams
-
-F64 = torch.float64
-
-
-@pytest.fixture(scope="module")
-def track():
-    return paper_track()
 
 
 def _states(track, shape, seed=0):

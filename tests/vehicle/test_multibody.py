@@ -14,15 +14,9 @@ from vehiclemodels.vehicle_parameters import setup_vehicle_parameters
 
 from lmpcil.errors import InvalidInputError
 from lmpcil.human.demos import load_dataset
-from lmpcil.road.layouts import load_track
 from lmpcil.vehicle import CommonRoadPlant, MultiBodyBatch, make_plant
 from lmpcil.vehicle import _mb_kernels as kernels
 from lmpcil.vehicle.multibody import PARAMETER_NAMES, parameter_vector
-
-
-@pytest.fixture(scope="module")
-def track():
-    return load_track()
 
 
 def test_kernel_parameter_layout_matches_the_names():

@@ -6,6 +6,7 @@ import math
 
 import pytest
 import torch
+from conftest import F64
 
 from lmpcil.errors import InvalidInputError
 from lmpcil.road import paper_track
@@ -21,7 +22,6 @@ from lmpcil.vehicle import (
 from lmpcil.vehicle.model import GRAVITY
 from lmpcil.vehicle.pacejka import DELTA_ACT, DELTA_CMD
 
-F64 = torch.float64
 PARAMS = VehicleParams()
 
 
