@@ -16,6 +16,9 @@ manifest, or whose files no longer match it, is not accepted.
 
 Text files are read by :func:`read_text` as UTF-8 (a byte-order mark accepted); anything else
 is an error naming the file and what the bytes look like.
+
+Nor is the caller's process left changed: :func:`one_thread` runs a block with one torch
+thread and restores the thread count and torch's global random state after it.
 """
 
 from __future__ import annotations
@@ -185,6 +188,34 @@ def load_torch(path, what: str = "checkpoint"):
             f"{str(p)!r} is not an lmpcil {what}: not a torch file "
             f"({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})"
         ) from None
+
+
+# ============================================================================================
+# the process left as it was found
+# ============================================================================================
+@contextlib.contextmanager
+def one_thread() -> Iterator[None]:
+    """One torch thread for the block, and the process left as it was found.
+
+    The package's loops are small scalar tensor operations, which more threads only slow
+    down. On exit, normal or by an exception, the caller's torch thread count is restored,
+    and so is torch's global random state (which the training seeds with
+    ``torch.manual_seed``): a caller's ``torch.rand`` after the block draws what it would
+    have drawn without it. Nested blocks restore in turn.
+
+    Every library function that runs with one thread uses this (the command line, which owns
+    its process, sets the thread count once). Also a decorator: ``@one_thread()``.
+    """
+    import torch
+
+    threads = torch.get_num_threads()
+    rng = torch.get_rng_state()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)
+        torch.set_rng_state(rng)
 
 
 # ============================================================================================

@@ -10,6 +10,7 @@ from pathlib import Path
 from ._io import check_target, write_json
 from .errors import InvalidInputError, LmpcilError
 from .paper import DEFAULT_LANE_WIDTH
+from .studies.experiments import EXPERIMENTS, train_keys
 
 
 def _cmd_lap(args) -> int:
@@ -94,14 +95,8 @@ def _cmd_demos_export(args) -> int:
     return 0
 
 
-_POLICY_KEY = {
-    "d1-static": "mpc_bco",
-    "d1-indirect": "mpc_bco",
-    "d2-indirect": "mpc_bco",
-    "bco": "bco",
-    "bc": "bc",
-    "bc-bco": "bc_bco",
-}
+#: ``experiment -> key of its policy's metrics`` in a run (derived from the registry).
+_POLICY_KEY = train_keys()
 
 
 def _cmd_train(args) -> int:
@@ -420,9 +415,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--experiment",
         required=True,
-        choices=["d1-static", "d1-indirect", "d2-indirect", "bco", "bc", "bc-bco"],
-        help="d1-indirect: D1's cost with dbar from an MLP of the curvature ahead (SL, then "
-        "MPC-BCO)",
+        choices=list(EXPERIMENTS),
+        help="; ".join(f"{e.name}: {e.what}" for e in EXPERIMENTS.values()),
     )
     p.add_argument("--data", default="data/demos", help="dataset dir, or a root with D1/ D2/")
     p.add_argument("--laps", default="1-2", help="training laps, e.g. 1-2")

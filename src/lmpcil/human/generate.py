@@ -18,9 +18,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import torch
 
-from .._io import atomic_file, check_target, output_dir, write_text
+from .._io import atomic_file, check_target, one_thread, output_dir, write_text
 from ..errors import InvalidInputError
 from ..mpc._validate import check_option
 from ..road import Track, load_track
@@ -171,19 +170,15 @@ def generate_demos(
         if plots:
             check_target(root / f"{name}.png", overwrite, kind="file")
     root.mkdir(parents=True, exist_ok=True)
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # the loop is tiny scalar ops: extra threads only slow them down
     written: list[Path] = []
     figures: dict[Path, Any] = {}
-    try:
-        with contextlib.ExitStack() as stack:  # every dataset built first, then all moved in
-            for name in datasets:
-                _generate_one(
-                    stack, root, name, int(seed), int(laps), plant, progress, max_steps,
-                    track, plots, dp, overwrite, written, figures,
-                )  # fmt: skip
-    finally:
-        torch.set_num_threads(threads)
+    # one thread (the loop is tiny scalar ops); every dataset built first, then all moved in
+    with one_thread(), contextlib.ExitStack() as stack:
+        for name in datasets:
+            _generate_one(
+                stack, root, name, int(seed), int(laps), plant, progress, max_steps,
+                track, plots, dp, overwrite, written, figures,
+            )  # fmt: skip
     for png, fig in figures.items():
         with atomic_file(png, "wb") as fh:
             fig.savefig(fh, format="png", dpi=110, metadata={"Software": None})

@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from .._io import check_target, output_dir, write_json, write_text
+from .._io import check_target, one_thread, output_dir, write_json, write_text
 from ..errors import InvalidInputError
 from ..mpc._validate import DTYPE
 from ..paper import DEFAULT_LANE_WIDTH, TH, D, S
@@ -730,6 +730,7 @@ def report_markdown(res: dict) -> str:
     return "\n".join(lines)
 
 
+@one_thread()
 def run_comparison(
     out_dir,
     quick: bool = False,
@@ -771,7 +772,6 @@ def run_comparison(
     from ..plots import plot_lap, save_figure
     from ..road import load_track
 
-    torch.set_num_threads(1)
     settings = settings or (CompareSettings.quick() if quick else CompareSettings())
     out = check_target(out_dir, overwrite, kind="dir")
     t_all = time.perf_counter()

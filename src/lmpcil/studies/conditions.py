@@ -224,10 +224,10 @@ def adapt_policy(policy, kind: str, track, lane_width: float, soft: bool = False
     from ..learning import MLPPolicy, MPCPolicyNet
     from ..problems.lane_keeping import QPMPC, LaneKeepingConfig
     from ..vehicle import VehicleParams
-    from .settings import D1_PARAMS, D2_PARAMS
+    from .experiments import get_experiment
 
     if isinstance(policy, MPCPolicyNet):
-        params = D2_PARAMS if kind == "d2-indirect" else D1_PARAMS
+        params = get_experiment(kind).params
         cfg = LaneKeepingConfig(lane_width=lane_width, soft=soft)
         policy.mpc = QPMPC(track, VehicleParams(), cfg, params)
         policy.track = track

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .._io import check_target, output_dir, write_json
+from .._io import check_target, one_thread, output_dir, write_json
 from ..errors import InvalidInputError
 from ..learning import BaselineController, MPCPolicy, closed_loop, lap_steps
 from ..paper import DEFAULT_LANE_WIDTH, DT
@@ -81,6 +81,7 @@ def load_road(
     return load_track(track_path)
 
 
+@one_thread()
 def run_lap(
     out: Path,
     track_path: str | None = None,
@@ -127,7 +128,6 @@ def run_lap(
     if lane_width is not None and not isinstance(lane_width, str):
         check_lane_width(lane_width, CAR_WIDTH, hold_whole_car, name="--lane-width")
         lane_width = float(lane_width)
-    torch.set_num_threads(1)
     check_target(out, overwrite, kind="dir")
     track = load_road(track_path, lanelets, route)
     if lane_width is None:

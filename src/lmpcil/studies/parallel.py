@@ -18,6 +18,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from .._io import one_thread
 from ..errors import InvalidInputError, LmpcilError
 
 Call = tuple[Callable[..., Any], tuple, dict]
@@ -69,10 +70,8 @@ def ray_session(workers: int, address: str | None):
 
 
 def _call(fn: Callable[..., Any], args: tuple, kwargs: dict) -> Any:
-    import torch
-
-    torch.set_num_threads(1)
-    return fn(*args, **kwargs)
+    with one_thread():  # in process, the caller's thread count comes back after the call
+        return fn(*args, **kwargs)
 
 
 class Executor:

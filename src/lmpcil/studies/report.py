@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from .experiments import report_names
 from .settings import D1_POLICIES, D2_POLICIES, METRIC_KEYS
 from .tables import fmt, header
 from .tables import row as table_row
@@ -22,16 +23,9 @@ def _display_path(path: Path) -> str:
         return str(Path(path).resolve())
 
 
-_NAMES = {
-    "human": "human",
-    "bc": "BC",
-    "bc_bco": "BC + BCO",
-    "bco": "BCO (random start)",
-    "mpc_bco": "MPC-BCO",
-    "sl": "SL",
-    "sl_context": "context SL",
-    "mpc_bco_context": "context MPC-BCO",
-}
+#: ``key -> label`` of every run, SL start and the human (derived from the registry
+#: :data:`lmpcil.studies.experiments.EXPERIMENTS`).
+_NAMES = report_names()
 
 
 _PLANT_NAMES = {

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .._io import check_target, output_dir, save_torch, write_json, write_text
+from .._io import check_target, one_thread, output_dir, save_torch, write_json, write_text
 from ..errors import InvalidInputError
 from ..mpc import WarmStart
 from ..paper import DT
@@ -26,6 +26,7 @@ from .evaluation import (
     evaluate,
     lap_trajectories,
 )
+from .experiments import repro_runs, sl_starts
 from .report import _NAMES, _display_path, report_markdown
 from .runs import plot_loss
 from .settings import (
@@ -44,20 +45,14 @@ from .training import LR_FACTORS, SL_TARGET, make_policy, supervised_pretrain, t
 VAL_LAPS, TEST_LAPS = [9], [10]
 
 
-#: The trained policies of :func:`reproduce`: ``key -> (experiment, dataset)``.
-REPRO_RUNS = {
-    "mpc_bco": ("d1-static", "D1"),
-    "bco": ("bco", "D1"),
-    "bc": ("bc", "D1"),
-    "bc_bco": ("bc-bco", "D1"),
-    "d2_mpc_bco": ("d2-indirect", "D2"),
-    "mpc_bco_context": ("d1-indirect", "D1"),
-}
+#: The trained policies of :func:`reproduce`: ``key -> (experiment, dataset)``, one per
+#: experiment of the registry :data:`lmpcil.studies.experiments.EXPERIMENTS`, in its order.
+REPRO_RUNS = repro_runs()
 #: The plants every policy of :func:`reproduce` is evaluated on: the demonstrator's car (its
 #: batched integration) and the Pacejka plant.
 EVAL_PLANTS = ("commonroad", "nonlinear")
 #: The runs that start from a supervised (SL) pretraining, and the key of that start.
-SL_STARTS = {"d2_mpc_bco": "sl", "mpc_bco_context": "sl_context"}
+SL_STARTS = sl_starts()  # derived from the registry
 _SL_RUN = {v: k for k, v in SL_STARTS.items()}  # SL start key -> its run key
 
 
@@ -276,7 +271,7 @@ def _run_all(
         }
         runs[first][key] = best
 
-    keys = ("mpc_bco", "bco", "bc", "d2_mpc_bco", "mpc_bco_context")
+    keys = tuple(k for k in REPRO_RUNS if k != "bc_bco")  # BC + BCO starts from BC's choice
     base = {k: settings.base_lr(REPRO_RUNS[k][0]) for k in REPRO_RUNS}
     res = run([call(k, first, base[k] * f) for k in keys for f in lr_factors])
     for j, k in enumerate(keys):
@@ -578,6 +573,7 @@ def verdicts(results: dict) -> list[dict]:
     return out
 
 
+@one_thread()
 def reproduce(
     out: Path,
     data_root: Path | None = None,
@@ -614,10 +610,8 @@ def reproduce(
     """
     from ..human import SHIPPED_DEMOS, check_dataset_track, load_dataset
     from ..road import load_track
-    from .parallel import Executor
-
-    torch.set_num_threads(1)
     from .conditions import CONDITIONS, get_condition, road_files
+    from .parallel import Executor
 
     seeds = (1 if quick else 3) if seeds is None else seeds
     if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:

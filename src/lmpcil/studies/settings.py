@@ -8,17 +8,12 @@ from dataclasses import dataclass
 from numbers import Integral, Real
 
 from ..errors import InvalidInputError
-from ..paper import D1_FIXED, D1_LEARNABLE, D2_FIXED, D2_LEARNABLE
-from ..problems.lane_keeping import LaneKeepingParametrization
 from ..vehicle import PLANTS
+from .experiments import D1_PARAMS, D2_PARAMS, Experiment, get_experiment, names
 
-EXPERIMENTS = ("d1-static", "d1-indirect", "d2-indirect", "bco", "bc", "bc-bco")
-
-
-D1_PARAMS = LaneKeepingParametrization(learnable=D1_LEARNABLE, fixed=dict(D1_FIXED))
-
-
-D2_PARAMS = LaneKeepingParametrization(learnable=D2_LEARNABLE, fixed=dict(D2_FIXED))
+#: The experiments' names, derived from the registry
+#: :data:`lmpcil.studies.experiments.EXPERIMENTS`.
+EXPERIMENTS = names()
 
 
 @dataclass(frozen=True)
@@ -82,11 +77,11 @@ class ExperimentSettings:
             bc_epochs=600,
         )
 
-    def base_lr(self, kind: str) -> float:
-        """The learning rate of ``kind`` before any search (BC: its supervised rate)."""
-        if kind == "bc":
-            return self.lr_bc
-        return self.lr_mlp if kind in ("bco", "bc-bco", "d2-indirect", "d1-indirect") else self.lr
+    def base_lr(self, kind: str | Experiment) -> float:
+        """The learning rate of experiment ``kind`` before any search (BC: its supervised
+        rate): the field its :attr:`~lmpcil.studies.experiments.Experiment.lr` names."""
+        rates = {"mpc": self.lr, "mlp": self.lr_mlp, "bc": self.lr_bc}
+        return rates[get_experiment(kind).lr]
 
 
 #: The most laps one lap text (``parse_laps``) may name, ranges and lists together: a bound

@@ -78,8 +78,9 @@ import warnings
 from dataclasses import fields, replace
 from pathlib import Path
 
-from .._io import read_text, verify_manifest, write_json, write_text
+from .._io import one_thread, read_text, verify_manifest, write_json, write_text
 from ..errors import IncompleteOutputError, InvalidInputError, LmpcilError
+from .experiments import EXPERIMENTS
 from .settings import METRIC_KEYS
 from .tables import header
 
@@ -162,8 +163,7 @@ CONDITION_METRICS = (
 #: The learned parameters in the rows of an experiment's points (none for the others): D1's
 #: static cost, and its context cost's static weights (``dbar`` depends on the road ahead).
 LEARNED_METRICS: dict[str, tuple[str, ...]] = {
-    "d1-static": ("W_d", "W_th", "W_dd", "dbar"),
-    "d1-indirect": ("W_d", "W_th", "W_dd"),
+    name: e.learned for name, e in EXPERIMENTS.items() if e.learned
 }
 
 
@@ -533,10 +533,9 @@ def _check_tracks(config: dict) -> None:
                 raise InvalidInputError(f"sweep config {config['path']}: {exc}") from exc
 
 
+@one_thread()
 def run_point(config: dict, point: dict, runs_dir: str | Path) -> dict:
     """Train and evaluate one grid point into ``runs_dir/<name>`` (atomically); its row."""
-    import torch
-
     from ..human import dataset_dir, load_dataset
     from ..road import load_track
     from .evaluation import evaluate
@@ -544,7 +543,6 @@ def run_point(config: dict, point: dict, runs_dir: str | Path) -> dict:
     from .settings import ExperimentSettings, parse_laps
     from .training import train_experiment
 
-    torch.set_num_threads(1)
     sweep, values = config["sweep"], dict(point["values"])
     kind = values.pop("experiment", sweep["experiment"])
     data = values.pop("data", sweep["data"])

@@ -13,21 +13,16 @@ from ..errors import InvalidInputError, UnknownOptionError
 from ..learning import (
     ContextHead,
     IndirectHead,
-    MLPPolicy,
-    MPCPolicyNet,
-    StaticHead,
     TrainConfig,
     Trainer,
     fit_bc,
     pretrain_indirect,
 )
-from ..problems.lane_keeping import QPMPC, LaneKeepingConfig
 from ..vehicle import FrenetBicycle, VehicleParams, make_plant
 from .evaluation import _windows, learned_values
+from .experiments import get_experiment, sl_targets
 from .settings import (
-    D1_PARAMS,
-    D2_PARAMS,
-    EXPERIMENTS,
+    EXPERIMENTS,  # noqa: F401 (imported from here by studies.runs)
     ExperimentSettings,
     check_laps,
     select_laps,
@@ -35,19 +30,9 @@ from .settings import (
 
 
 def make_policy(kind: str, track, lane_width: float, vehicle: VehicleParams, seed: int = 0):
-    """A fresh policy for ``kind`` in :data:`EXPERIMENTS`."""
-    if kind == "d1-static":
-        mpc = QPMPC(track, vehicle, LaneKeepingConfig(lane_width=lane_width), D1_PARAMS)
-        return MPCPolicyNet(StaticHead(lane_width), mpc, track)
-    if kind == "d1-indirect":
-        mpc = QPMPC(track, vehicle, LaneKeepingConfig(lane_width=lane_width), D1_PARAMS)
-        return MPCPolicyNet(ContextHead(lane_width, seed=seed), mpc, track)
-    if kind == "d2-indirect":
-        mpc = QPMPC(track, vehicle, LaneKeepingConfig(lane_width=lane_width), D2_PARAMS)
-        return MPCPolicyNet(IndirectHead(seed=seed), mpc, track)
-    if kind in ("bco", "bc", "bc-bco"):
-        return MLPPolicy(track, seed=seed)
-    raise UnknownOptionError(f"unknown experiment {kind!r}; expected one of {EXPERIMENTS}")
+    """A fresh policy for ``kind`` in :data:`EXPERIMENTS`
+    (:meth:`lmpcil.studies.experiments.Experiment.make_policy`)."""
+    return get_experiment(kind).make_policy(track, lane_width, vehicle, seed)
 
 
 def _samples(laps) -> tuple[torch.Tensor, torch.Tensor]:
@@ -89,6 +74,7 @@ def train_experiment(
         raise InvalidInputError(
             f"settings must be an ExperimentSettings, got {type(settings).__name__}"
         )
+    exp = get_experiment(kind)  # an unknown name is refused before anything runs
     check_laps(train_laps, val_laps, allow_overlap=allow_overlap, dataset=dataset)
     check_dataset_track(dataset, track)
     vehicle = VehicleParams()
@@ -103,11 +89,11 @@ def train_experiment(
     policy = policy or make_policy(kind, track, w, vehicle, settings.seed)
     lr = settings.base_lr(kind) if lr is None else float(lr)
     out: dict = {"kind": kind, "lr": lr, "train_plant": settings.train_plant}
-    if kind in INDIRECT and settings.sl_epochs > 0 and pretrain:
-        out["sl_loss"] = supervised_pretrain(policy.head, tr, settings, track, SL_TARGET[kind])
+    if exp.sl_target is not None and settings.sl_epochs > 0 and pretrain:
+        out["sl_loss"] = supervised_pretrain(policy.head, tr, settings, track, exp.sl_target)
         out["sl_state"] = {k: v.clone() for k, v in policy.head.state_dict().items()}
-    if kind in ("bc", "bc-bco") and pretrain:
-        first = lr if kind == "bc" else (settings.lr_bc if bc_lr is None else float(bc_lr))
+    if exp.bc_start and pretrain:
+        first = lr if not exp.closed_loop else (settings.lr_bc if bc_lr is None else float(bc_lr))
         bc = fit_bc(
             policy,
             *_samples(tr),
@@ -124,7 +110,7 @@ def train_experiment(
             "epochs": settings.bc_epochs,
         }
     cfg = TrainConfig(
-        epochs=0 if kind == "bc" else settings.epochs,
+        epochs=settings.epochs if exp.closed_loop else 0,
         batch_size=settings.batch_size,
         lr=lr,
         window_s=settings.window_s,
@@ -156,7 +142,7 @@ LR_FACTORS = (1 / 3, 1.0, 3.0)
 #: The experiments whose head is pretrained by SL, and what its target is: ``"end"``, the
 #: demonstrated ``d`` 2 s ahead (D2's terminal target ``dbar_N``), or ``"mean"``, its mean over
 #: the next 2 s (D1's reference ``dbar``, tracked at every stage of the horizon).
-SL_TARGET = {"d2-indirect": "end", "d1-indirect": "mean"}
+SL_TARGET = sl_targets()  # derived from lmpcil.studies.experiments.EXPERIMENTS
 INDIRECT = tuple(SL_TARGET)
 
 

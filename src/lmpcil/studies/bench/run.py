@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..._io import check_target, write_json
+from ..._io import check_target, one_thread, write_json
 from .declared import declared_fwd_bwd_times, declared_step_times, whole_map_rows
 from .extras import (
     closed_loop_step_times,
@@ -161,14 +161,13 @@ def run_benchmark(
                 backends.remove(name)
             notes.append(used if why is None else why)
     track = paper_track()
-    old_threads = torch.get_num_threads()
-    torch.set_num_threads(1)
+    old_threads = torch.get_num_threads()  # recorded in the metadata, restored at the end
     rows: list[dict] = []
     cells = [(b, n) for n in horizons for b in batches]
     bar = tqdm(
         total=len(cells) * (len(backends) + 1) + 1, disable=not progress, desc="lmpcil bench"
     )
-    try:
+    with one_thread(), bar:  # the bar closed, the thread count restored, also on an error
         for batch, horizon in cells:
             problem = make_problem(track, batch, seed=seed + 1000 * horizon + batch)
             ref = _make_mpc(track, horizon, solver=REF_SOLVER)
@@ -276,9 +275,6 @@ def run_benchmark(
                 repeats=1 if quick else 2,
             )
         )
-    finally:
-        bar.close()
-        torch.set_num_threads(old_threads)
     machine = f"{platform.machine()} {os.cpu_count()} cpus, {platform.system()}"
     run_id = uuid.uuid4().hex
     for row in rows:
