@@ -46,3 +46,23 @@ def track():
     before = _fingerprint(shared)
     yield shared
     assert _fingerprint(shared) == before, "a test changed the shared `track` fixture"
+
+
+@pytest.fixture(scope="session")
+def bc_run(tmp_path_factory):
+    """One `lmpcil train` run directory (BC, quick, 1 epoch, lap 1, validated on lap 9 of the
+    shipped D1), trained once for the whole run. Read-only: a test that changes a run copies
+    it first."""
+    from lmpcil.cli import main  # here, not at the top: tests/mpc runs with the rest blocked
+    from lmpcil.human import SHIPPED_DEMOS
+
+    out = tmp_path_factory.mktemp("bc_run") / "run"
+    rc = main(
+        [
+            "train", "--experiment", "bc", "--quick", "--epochs", "1", "--laps", "1",
+            "--val-laps", "9", "--data", str(SHIPPED_DEMOS / "D1"), "--out", str(out),
+            "--no-progress",
+        ]
+    )  # fmt: skip
+    assert rc == 0
+    return out

@@ -15,17 +15,8 @@ from lmpcil.road import Segment, Track, load_track
 
 
 @pytest.fixture(scope="module")
-def run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("cli") / "run"
-    rc = main(
-        [
-            "train", "--experiment", "bc", "--quick", "--epochs", "1", "--laps", "1",
-            "--val-laps", "9", "--data", str(SHIPPED_DEMOS / "D1"), "--out", str(out),
-            "--no-progress",
-        ]
-    )  # fmt: skip
-    assert rc == 0
-    return out
+def run(bc_run):
+    return bc_run  # the suite's one trained run (conftest)
 
 
 def test_a_run_records_what_it_was_trained_for(run):

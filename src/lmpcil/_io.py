@@ -349,6 +349,12 @@ def check_writable(path) -> Path:
     return path
 
 
+def _package_version() -> str:
+    """This lmpcil's version. The package is imported whenever this module is (its __init__
+    runs first): read from there rather than importing upward."""
+    return getattr(sys.modules.get(__package__ or "lmpcil"), "__version__", "unknown")
+
+
 def _version_tuple(text) -> tuple[int, int] | None:
     import re
 
@@ -376,9 +382,7 @@ def write_manifest(directory, kind: str, extra: dict | None = None, stamp: bool 
     """Write ``manifest.json`` into ``directory``: every file's size and SHA-256, last; with
     ``stamp``, also the time it was written (without, the manifest of the same files is the
     same bytes: for outputs that must be reproducible byte for byte)."""
-    # the package is imported whenever this module is (its __init__ runs first); read its
-    # version from there rather than importing upward
-    version = getattr(sys.modules.get(__package__ or "lmpcil"), "__version__", "unknown")
+    version = _package_version()
     directory = Path(directory)
     files = {
         p.relative_to(directory).as_posix(): {"bytes": p.stat().st_size, "sha256": _sha256(p)}
@@ -426,7 +430,7 @@ def verify_manifest(directory, kind: str | None = None, required: tuple[str, ...
             raise ValueError("not an lmpcil manifest")
     except (ValueError, KeyError, TypeError, DataFormatError) as exc:
         raise IncompleteOutputError(f"{str(mpath)!r} is not a valid manifest ({exc})") from None
-    mine = getattr(sys.modules.get(__package__ or "lmpcil"), "__version__", "unknown")
+    mine = _package_version()
     version = manifest.get("version")
     if (
         isinstance(version, bool)

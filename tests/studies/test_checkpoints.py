@@ -21,7 +21,6 @@ from hypothesis import strategies as st
 from lmpcil import _io
 from lmpcil.cli import main
 from lmpcil.errors import DataFormatError, IncompleteOutputError, InvalidInputError, LmpcilError
-from lmpcil.human import SHIPPED_DEMOS
 from lmpcil.studies.runs import load_run
 
 SETTINGS = dict(deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow,
@@ -30,17 +29,8 @@ N_PERTURB = 200
 
 
 @pytest.fixture(scope="module")
-def run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("ck") / "run"
-    rc = main(
-        [
-            "train", "--experiment", "bc", "--quick", "--epochs", "1", "--laps", "1",
-            "--val-laps", "9", "--data", str(SHIPPED_DEMOS / "D1"), "--out", str(out),
-            "--no-progress",
-        ]
-    )  # fmt: skip
-    assert rc == 0
-    return out
+def run(bc_run):
+    return bc_run  # the suite's one trained run (conftest)
 
 
 def _copy(run, dst):

@@ -8,7 +8,15 @@ from pathlib import Path
 
 import torch
 
-from .._io import check_target, output_dir, save_torch, verify_manifest, write_json
+from .._io import (
+    check_target,
+    load_torch,
+    output_dir,
+    read_text,
+    save_torch,
+    verify_manifest,
+    write_json,
+)
 from ..errors import IncompleteOutputError, InvalidInputError
 from ..vehicle import VehicleParams
 from .evaluation import lap_trajectories
@@ -180,8 +188,6 @@ def load_run(run_dir: Path, track):
     checkpoint is refused.
     """
     import json
-
-    from .._io import load_torch, read_text
 
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
