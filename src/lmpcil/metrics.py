@@ -30,7 +30,7 @@ import numpy as np
 import numpy.typing as npt
 
 from .errors import InvalidInputError
-from .mpc._validate import as_tensor, check_finite
+from .mpc.validate import as_tensor, check_finite
 from .paper import DT, SPEED
 
 __all__ = [

@@ -50,7 +50,7 @@ import torch
 from .. import metrics
 from .._io import read_text, shipped
 from ..errors import DataFormatError, InvalidInputError, MissingFileError
-from ..mpc._validate import DTYPE, check_option
+from ..mpc.validate import DTYPE, check_option
 from ..paper import DT, INSTRUCTION, LANE_WIDTH
 from ..road import Track, load_track
 from ..road.schema import read_json, validate

@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from ..errors import InvalidInputError
-from ..mpc._validate import DTYPE
+from ..mpc.validate import DTYPE
 from ..paper import DT, TH, S
 from ..vehicle import VehicleParams
 from .driver import HumanDriver

@@ -79,7 +79,7 @@ import numpy as np
 import torch
 
 from ..errors import InvalidInputError
-from ..mpc._validate import DTYPE
+from ..mpc.validate import DTYPE
 from ..paper import DELTA, DT, LANE_WIDTH, TH, VY, S
 
 

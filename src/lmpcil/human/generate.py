@@ -21,7 +21,7 @@ import numpy as np
 
 from .._io import atomic_file, check_target, one_thread, output_dir, write_text
 from ..errors import InvalidInputError
-from ..mpc._validate import check_option
+from ..mpc.validate import check_option
 from ..road import Track, load_track
 from .drive import TorchPlantAdapter, drive
 from .driver import DriverParams, HumanDriver, style_for

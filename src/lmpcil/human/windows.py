@@ -13,7 +13,7 @@ import numpy as np
 import torch
 
 from ..errors import InvalidInputError
-from ..mpc._validate import DTYPE
+from ..mpc.validate import DTYPE
 from ..road import DEFAULT_LOOKAHEAD, Track, load_track
 
 if TYPE_CHECKING:  # pragma: no cover

@@ -17,7 +17,7 @@ import torch
 from torch import nn
 
 from ..errors import InvalidInputError
-from ..mpc._validate import DTYPE
+from ..mpc.validate import DTYPE
 from ..paper import DELTA, TH, VY, D, R, S
 
 

@@ -13,7 +13,7 @@ from collections.abc import Callable
 import torch
 
 from ..errors import InvalidInputError
-from ..mpc._validate import check_option
+from ..mpc.validate import check_option
 from ..paper import D
 from ..vehicle import FrenetBicycle
 

@@ -16,7 +16,7 @@ import torch
 
 from ..errors import InvalidInputError
 from ..metrics import trajectory_metrics
-from ..mpc._validate import DTYPE
+from ..mpc.validate import DTYPE
 from ..paper import DELTA, DT, TH, VY, D, S
 from ..vehicle import VehicleParams
 

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from ._validate import DTYPE, all_finite
+from .validate import DTYPE, all_finite
 from .errors import InvalidInputError
 from .ops import TORCH_OPS
 from .problem import BoundParameters, MPCProblem, Nonlinear, real_array

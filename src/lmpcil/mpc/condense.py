@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 from ._kernels import kernels
-from ._validate import DTYPE
+from .validate import DTYPE
 from .checks import LinearizationCheck, check_parametric_bounds
 from .errors import InvalidInputError
 from .linearize import constraint_jacobians, dynamics_jacobians

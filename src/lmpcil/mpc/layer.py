@@ -45,7 +45,7 @@ from typing import Any
 
 import torch
 
-from ._validate import (
+from .validate import (
     DTYPE,
     all_finite,
     as_tensor,

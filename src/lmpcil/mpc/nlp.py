@@ -59,7 +59,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from ._validate import DTYPE, check_option, check_state
+from .validate import DTYPE, check_option, check_state
 from .checks import check_declaration
 from .errors import (
     InfeasibleError,

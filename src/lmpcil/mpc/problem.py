@@ -65,7 +65,7 @@ from typing import Any, Literal
 import numpy as np
 import torch
 
-from ._validate import DTYPE, as_tensor, check_finite, check_real
+from .validate import DTYPE, as_tensor, check_finite, check_real
 from .errors import InvalidInputError, UnknownOptionError
 from .ops import TORCH_OPS
 

@@ -35,7 +35,7 @@ import numpy as np
 import torch
 
 from ..errors import InvalidInputError
-from ..mpc._validate import DTYPE, as_tensor, check_finite
+from ..mpc.validate import DTYPE, as_tensor, check_finite
 from ..mpc.ops import PiecewiseLinear
 from .centerline import DEFAULT_KNOT_SPACING_M, DEFAULT_SMOOTHING
 from .schema import MAX_SEGMENTS, check_closure, read_track_file, track_to_dict

@@ -44,7 +44,7 @@ import torch
 
 from .._io import check_target, one_thread, output_dir, write_json, write_text
 from ..errors import InvalidInputError
-from ..mpc._validate import DTYPE
+from ..mpc.validate import DTYPE
 from ..paper import DEFAULT_LANE_WIDTH, TH, D, S
 from ..vehicle import FrenetBicycle, VehicleParams
 from .tables import fmt, header

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from ..errors import InvalidInputError, SolverError
-from ..mpc._validate import DTYPE, as_tensor, check_finite, check_last_dim
+from ..mpc.validate import DTYPE, as_tensor, check_finite, check_last_dim
 from ..paper import DT, NU, NX, S
 from .model import VehicleParams
 from .pacejka import _check_positive

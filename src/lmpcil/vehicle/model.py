@@ -42,7 +42,7 @@ import numpy as np
 import torch
 
 from ..errors import InvalidInputError
-from ..mpc._validate import DTYPE, as_tensor, check_finite, check_last_dim, check_state
+from ..mpc.validate import DTYPE, as_tensor, check_finite, check_last_dim, check_state
 from ..mpc.ops import NUMPY_OPS, TORCH_OPS, numpy_fast_path
 from ..mpc.problem import rk4
 from ..paper import DELTA, DT, NU, NX, SPEED, STATES, TH, VY, D, R, S

@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 from ..errors import InvalidInputError, MissingDependencyError
-from ..mpc._validate import DTYPE, as_tensor, check_finite, check_last_dim
+from ..mpc.validate import DTYPE, as_tensor, check_finite, check_last_dim
 from ..paper import DT, NU, NX, S
 from .commonroad import check_car_options
 from .model import VehicleParams

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from ..errors import InvalidInputError
-from ..mpc._validate import as_tensor, check_finite, check_last_dim
+from ..mpc.validate import as_tensor, check_finite, check_last_dim
 from ..mpc.ops import NUMPY_OPS, TORCH_OPS, numpy_fast_path
 from ..mpc.problem import rk4
 from ..paper import DELTA, DT, NU, NX, PLANT_STATES, VY, R, S

@@ -11,7 +11,7 @@ import numpy as np
 import torch
 
 from ..errors import InvalidInputError
-from ..mpc._validate import DTYPE
+from ..mpc.validate import DTYPE
 from ..paper import DELTA, NU, NX, VY, R, S
 from .commonroad import CommonRoadPlant
 from .model import FrenetBicycle

@@ -33,7 +33,7 @@ from ...mpc import (
     Parameter,
     Parametrization,
 )
-from ...mpc._validate import DTYPE
+from ...mpc.validate import DTYPE
 
 
 def bench_pendulum(horizon: int = 20) -> MPCProblem:

@@ -13,7 +13,7 @@ import numpy as np
 import torch
 
 from ...mpc import LayerConfig
-from ...mpc._validate import DTYPE
+from ...mpc.validate import DTYPE
 from ...paper import DELTA, HORIZON, NX, TH, D
 from ...problems.lane_keeping import QPMPC, LaneKeepingConfig
 from ...vehicle import FrenetBicycle, VehicleParams

@@ -13,7 +13,7 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
-from ...mpc._validate import DTYPE
+from ...mpc.validate import DTYPE
 from ...problems.lane_keeping import QPMPC
 from .problem import BACKENDS, Problem, _make_mpc
 

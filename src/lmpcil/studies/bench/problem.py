@@ -10,7 +10,7 @@ import torch
 
 from ...errors import InfeasibleError
 from ...mpc import LayerConfig, Parametrization
-from ...mpc._validate import DTYPE
+from ...mpc.validate import DTYPE
 from ...paper import DEFAULT_LANE_WIDTH, DELTA, NX, TH, VY, D, R, S
 from ...problems.lane_keeping import QPMPC, LaneKeepingConfig
 from ...vehicle import VehicleParams

@@ -1,8 +1,19 @@
-"""Input checks shared by the package (raise, never assert)."""
+"""Input checks shared by the package (raise, never assert).
+
+The one place every layer's checks come from (the generic layer, the vehicles, the road, the
+human model, learning and the studies): tensors (:func:`as_tensor`, :func:`check_finite`,
+:func:`check_last_dim`, :func:`check_batched`, :func:`check_state`), options
+(:func:`check_option`) and scalars (:func:`check_number`, :func:`check_count`). Each raises
+:class:`~lmpcil.mpc.errors.InvalidInputError` (or :class:`UnknownOptionError`) naming the input,
+what it must be and what it was.
+"""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
+from numbers import Integral, Real
+from typing import Any
 
 import numpy as np
 import torch
@@ -111,3 +122,71 @@ def check_state(x0, nx: int, names) -> torch.Tensor:
             f"x0 must have shape (batch, {nx}) or ({nx},), got {tuple(x0.shape)}"
         )
     return x0
+
+
+def check_number(
+    value: Any,
+    name: str,
+    *,
+    low: float | None = None,
+    high: float | None = None,
+    open_low: bool = False,
+    open_high: bool = False,
+) -> float:
+    """``value`` as a finite Python float, in ``[low, high]`` (``open_low`` / ``open_high``
+    exclude the bound); raise :class:`InvalidInputError` naming ``name`` otherwise.
+
+    A bool, a string or a complex number is refused (never cast); a NumPy or torch scalar
+    (one element) is accepted.
+
+    >>> check_number(2, "dt", low=0.0, open_low=True)
+    2.0
+    >>> check_number(0.0, "dt", low=0.0, open_low=True)
+    Traceback (most recent call last):
+    ...
+    lmpcil.mpc.errors.InvalidInputError: dt must be > 0, got 0.0
+    """
+    if isinstance(value, (bool, str, bytes, complex)) or (
+        isinstance(value, (np.bool_, np.complexfloating))
+    ):
+        raise InvalidInputError(f"{name} must be a real number, got {value!r}")
+    if isinstance(value, (torch.Tensor, np.ndarray)):
+        if value.dtype == torch.bool or value.dtype == np.bool_:
+            raise InvalidInputError(f"{name} must be a real number, got {value!r}")
+        check_real(value, name)
+        if math.prod(value.shape) != 1:
+            raise InvalidInputError(f"{name} must be a scalar, got shape {tuple(value.shape)}")
+        value = value.item() if isinstance(value, np.ndarray) else value.detach().cpu().item()
+    if not isinstance(value, Real):
+        try:
+            value = float(value)
+        except (TypeError, ValueError):
+            raise InvalidInputError(f"{name} must be a real number, got {value!r}") from None
+    out = float(value)
+    if not math.isfinite(out):
+        raise InvalidInputError(f"{name} must be finite, got {value!r}")
+    if low is not None and (out <= low if open_low else out < low):
+        raise InvalidInputError(f"{name} must be {'>' if open_low else '>='} {low:g}, got {out}")
+    if high is not None and (out >= high if open_high else out > high):
+        raise InvalidInputError(
+            f"{name} must be {'<' if open_high else '<='} {high:g}, got {out}"
+        )
+    return out
+
+
+def check_count(value: Any, name: str, least: int = 0, *, what: str = "") -> int:
+    """``value`` as a Python int ``>= least`` (a bool, a float such as ``2.0`` or a string is
+    refused); ``what`` is appended to the message, e.g. why the bound is there.
+
+    >>> check_count(3, "epochs", 1)
+    3
+    >>> check_count(0, "epochs", 1)
+    Traceback (most recent call last):
+    ...
+    lmpcil.mpc.errors.InvalidInputError: epochs must be an integer >= 1, got 0
+    """
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, Integral) or value < least:
+        raise InvalidInputError(
+            f"{name} must be an integer >= {least}, got {value!r}" + (f" ({what})" if what else "")
+        )
+    return int(value)
