@@ -24,7 +24,6 @@ import numpy as np
 import torch
 
 from ._kernels import kernels
-from .validate import DTYPE
 from .checks import LinearizationCheck, check_parametric_bounds
 from .errors import InvalidInputError
 from .linearize import constraint_jacobians, dynamics_jacobians
@@ -39,6 +38,7 @@ from .problem import (
     involves_inputs,
     stage_indices,
 )
+from .validate import DTYPE
 
 
 @dataclass
@@ -94,13 +94,26 @@ class CompiledProblem:
         self.n_u = n * nu
         self.n_x = (n + 1) * nx
         self.nw = self.n_x + self.n_u
+        self._compile_costs()
+        self._compile_groups()
+        self._lay_out_rows()
+        self._eye_u = torch.eye(self.n_u, dtype=DTYPE)
+        self.device = torch.device("cpu")
+        #: CasADi-evaluated Jacobians of the model and rows (:mod:`lmpcil.mpc.native`), set by
+        #: the layer (``LayerConfig(jacobians=...)``); None: :mod:`torch.func` only.
+        self.native: Any = None
 
-        def xi(k, name):
-            return k * nx + dyn.states.index(name)
+    def _xi(self, k: int, name: str) -> int:
+        """Index in ``w = (X, U)`` of state ``name`` at stage ``k``."""
+        return k * self.nx + self.problem.dynamics.states.index(name)
 
-        def ui(k, name):
-            return self.n_x + k * nu + dyn.inputs.index(name)
+    def _ui(self, k: int, name: str) -> int:
+        """Index in ``w = (X, U)`` of input ``name`` at stage ``k``."""
+        return self.n_x + k * self.nu + self.problem.dynamics.inputs.index(name)
 
+    def _compile_costs(self) -> None:
+        """The cost terms' rows of ``w``, split into state rows and the constant input map."""
+        problem, n, xi, ui = self.problem, self.n, self._xi, self._ui
         self.costs: list[_Cost] = []
         for t in problem.cost:
             count = n if involves_inputs(t) else n + 1
@@ -142,6 +155,9 @@ class CompiledProblem:
         self.n_cost_state = int(is_state.sum())
         self.n_cost_input = int((~is_state).sum())
 
+    def _compile_groups(self) -> None:
+        """Each constraint group's kind (a gather, a linear map, nonlinear), tables and names."""
+        problem, n, nx, nu, xi, ui = self.problem, self.n, self.nx, self.nu, self._xi, self._ui
         self.groups: list[_Group] = []
         for c in problem.constraints:
             count = n if involves_inputs(c) else n + 1
@@ -184,6 +200,8 @@ class CompiledProblem:
                 grp.names = [f"[k={k},{comp}]" for k in ks for comp in comps]
             self.groups.append(grp)
 
+    def _lay_out_rows(self) -> None:
+        """The QP's rows and columns: names, slices per group, the slacks' constant tables."""
         # Rows of the QP: each hard group's rows; a soft group's upper rows then lower rows;
         # then e >= 0 for every slack. Columns: U, then each soft group's slacks.
         self.row_names: list[str] = []
@@ -230,11 +248,6 @@ class CompiledProblem:
             )
             self.slack_l1 = torch.as_tensor(l1, dtype=DTYPE)
             self.slack_l2 = torch.as_tensor(np.diag(l2), dtype=DTYPE)
-        self._eye_u = torch.eye(self.n_u, dtype=DTYPE)
-        self.device = torch.device("cpu")
-        #: CasADi-evaluated Jacobians of the model and rows (:mod:`lmpcil.mpc.native`), set by
-        #: the layer (``LayerConfig(jacobians=...)``); None: :mod:`torch.func` only.
-        self.native: Any = None
 
     def _shift_permutation(self) -> np.ndarray:
         """Row ``i`` of the QP one stage later takes the value of row ``perm[i]`` now.
@@ -545,23 +558,64 @@ def condense(
     finite.dynamics(x_next, a, bm, xb, ub)
     c = x_next - (a @ xb.unsqueeze(-1)).squeeze(-1) - (bm @ ub.unsqueeze(-1)).squeeze(-1)
     z, G = eliminate_states(x0, a, bm, c)
-    n_u = cp.n_u
-    Gf = G.reshape(batch, cp.n_x, n_u)
+    Gf = G.reshape(batch, cp.n_x, cp.n_u)
     zf = z.reshape(batch, cp.n_x)
-    mw: list[torch.Tensor] = []
-
-    def full_map():
-        """``w = (X, U) = Zw + Mw U`` (built only for mixed or general linear rows)."""
-        if not mw:
-            eye = cp._eye_u.expand(batch, n_u, n_u)
-            mw.append(torch.cat((Gf, eye), dim=1))
-            mw.append(
-                torch.cat((zf, torch.zeros(batch, n_u, dtype=z.dtype, device=z.device)), dim=1)
-            )
-        return mw[0], mw[1]
+    lin = _Linearization(xb, ub, x_next, z, G, Gf, zf, through_point)
 
     # ---- cost: residual rows r = M U + c - ref, H = 2 M'WM, g = 2 M'W(c - ref)
-    like = zf
+    weights, refs, prevs = _cost_values(cp, p, batch, zf)
+    w = torch.cat(weights, dim=1) if len(weights) > 1 else weights[0]
+    if not bool((w >= 0).all()):  # negative or NaN: the QP would not be convex
+        _raise_bad_weight(cp, weights, p)
+    ref = torch.cat(refs, dim=1) if len(refs) > 1 else refs[0]
+    finite.cost(cp.costs, weights, refs, w, ref)
+    H, g = _cost_hessian_gradient(cp, lin, w, ref, prevs)
+
+    # ---- constraints
+    Cs, los, his = _constraint_rows(cp, lin, p, finite)
+    finite.check()  # one comparison; the items are searched only when it fails
+    if bool(torch.linalg.cholesky_ex(H.detach()).info.any()):
+        _raise_not_positive_definite(cp, H, p)
+    H, g, C, lower, upper = _with_slacks(cp, H, g, Cs, los, his, zf)
+    return CondensedQP(H, g, C, lower, upper, z, G, cp.row_names, x_next)
+
+
+@dataclass
+class _Linearization:
+    """One call's linearization point and state prediction, as the row builders read them.
+
+    ``xb``, ``ub``: the point (detached unless ``through_point``); ``x_next``: ``F(xb, ub)``;
+    ``z`` (B, N+1, nx), ``G`` (B, N+1, nx, N nu): ``x = z + G U``; ``Gf``, ``zf``: the same
+    flattened over the stages; ``mw``: ``(Mw, Zw)`` of ``w = Zw + Mw U``, built on first use.
+    """
+
+    xb: torch.Tensor
+    ub: torch.Tensor
+    x_next: torch.Tensor
+    z: torch.Tensor
+    G: torch.Tensor
+    Gf: torch.Tensor
+    zf: torch.Tensor
+    through_point: bool
+    mw: tuple[torch.Tensor, torch.Tensor] | None = None
+    xext: torch.Tensor | None = None  # (xb, x_N): the states a state-only row is taken at
+
+    def full_map(self, cp: CompiledProblem) -> tuple[torch.Tensor, torch.Tensor]:
+        """``w = (X, U) = Zw + Mw U`` (built only for mixed or general linear rows)."""
+        if self.mw is None:
+            batch, n_u, z = self.zf.shape[0], cp.n_u, self.z
+            eye = cp._eye_u.expand(batch, n_u, n_u)
+            self.mw = (
+                torch.cat((self.Gf, eye), dim=1),
+                torch.cat(
+                    (self.zf, torch.zeros(batch, n_u, dtype=z.dtype, device=z.device)), dim=1
+                ),
+            )
+        return self.mw
+
+
+def _cost_values(cp: CompiledProblem, p, batch: int, like: torch.Tensor):
+    """Each cost term's weights, references and (rate terms) previous inputs, ``(B, K*r)``."""
     weights, refs, prevs = [], [], []
     for term in cp.costs:
         k, r = len(term.ks), term.rows
@@ -598,11 +652,12 @@ def condense(
                     dim=1,
                 )
             prevs.append(pv.reshape(batch, k * r))
-    w = torch.cat(weights, dim=1) if len(weights) > 1 else weights[0]
-    if not bool((w >= 0).all()):  # negative or NaN: the QP would not be convex
-        _raise_bad_weight(cp, weights, p)
-    ref = torch.cat(refs, dim=1) if len(refs) > 1 else refs[0]
-    finite.cost(cp.costs, weights, refs, w, ref)
+    return weights, refs, prevs
+
+
+def _cost_hessian_gradient(cp: CompiledProblem, lin: _Linearization, w, ref, prevs):
+    """``H = 2 M'WM`` and ``g = 2 M'W(c - ref)`` of the cost rows (state rows, then input rows)."""
+    Gf, zf = lin.Gf, lin.zf
     H: Any = None
     g: Any = None
     if cp.n_cost_state:
@@ -622,51 +677,31 @@ def condense(
         gu = (sw @ ru.unsqueeze(-1)).squeeze(-1)
         H = Hu if H is None else H + Hu
         g = gu if g is None else g + gu
-    H, g = 2.0 * H, 2.0 * g
+    return 2.0 * H, 2.0 * g
 
-    # ---- constraints
+
+def _constraint_rows(cp: CompiledProblem, lin: _Linearization, p, finite: LinearizationCheck):
+    """Each group's rows ``lo - Zg <= Cg U <= hi - Zg`` (a soft group's upper, then lower)."""
+    batch, like = lin.zf.shape[0], lin.zf
     Cs, los, his = [], [], []
-    xext = None
     for grp in cp.groups:
         k, r = len(grp.ks), grp.rows
         if grp.kind == "states":
-            Cg, Zg = Gf[:, grp.idx_t], zf[:, grp.idx_t]
+            Cg, Zg = lin.Gf[:, grp.idx_t], lin.zf[:, grp.idx_t]
         elif grp.kind == "inputs":
             assert grp.E is not None
             Cg = grp.E.expand(batch, -1, -1)
             Zg = torch.zeros(batch, k * r, dtype=like.dtype, device=like.device)
         elif grp.kind == "gather":
-            Mw, Zw = full_map()
+            Mw, Zw = lin.full_map(cp)
             Cg, Zg = Mw[:, grp.idx], Zw[:, grp.idx]
         elif grp.kind == "linear":
             assert grp.S is not None
-            Mw, Zw = full_map()
+            Mw, Zw = lin.full_map(cp)
             Cg = grp.S @ Mw
             Zg = Zw @ grp.S.T
         else:
-            con = grp.con
-            ks = torch.as_tensor(grp.ks, device=x0.device)
-            if con.uses_inputs:
-                xk, uk = xb[:, ks], ub[:, ks]
-            else:
-                if xext is None:
-                    last = x_next[:, -1:] if through_point else x_next[:, -1:].detach()
-                    xext = torch.cat((xb, last), dim=1)
-                xk, uk = xext[:, ks], ub[:, ks.clamp(max=cp.n - 1)]
-            fast = cp.native.constraint(con, xk, uk, p) if cp.native is not None else None
-            h0, hx, hu = fast if fast is not None else constraint_jacobians(con, xk, uk, p)
-            finite.nonlinear(con, grp.ks, h0, hx, hu, xk, uk)
-            Gk = G[:, ks]  # (B, K, nx, n_u)
-            Cg = hx @ Gk  # (B, K, r, n_u)
-            const = h0 + (hx @ (z[:, ks] - xk).unsqueeze(-1)).squeeze(-1)
-            if con.uses_inputs:
-                cols = ks.view(-1, 1) * cp.nu + torch.arange(cp.nu, device=x0.device)
-                sel = torch.zeros(k, cp.nu, n_u, dtype=Cg.dtype, device=Cg.device)
-                sel[torch.arange(k).view(-1, 1), torch.arange(cp.nu).view(1, -1), cols] = 1.0
-                Cg = Cg + hu @ sel
-                const = const - (hu @ uk.unsqueeze(-1)).squeeze(-1)
-            Cg = Cg.reshape(batch, k * r, n_u)
-            Zg = const.reshape(batch, k * r)
+            Cg, Zg = _nonlinear_rows(cp, grp, lin, p, finite)
         lo, hi = _bounds(grp.con, p, batch, k, r, Zg)
         lo, hi = lo - Zg, hi - Zg
         if grp.soft is None:
@@ -678,9 +713,40 @@ def condense(
             Cs += [Cg, Cg]
             los += [-inf, lo]
             his += [hi, inf]
-    finite.check()  # one comparison; the items are searched only when it fails
-    if bool(torch.linalg.cholesky_ex(H.detach()).info.any()):
-        _raise_not_positive_definite(cp, H, p)
+    return Cs, los, his
+
+
+def _nonlinear_rows(cp: CompiledProblem, grp: _Group, lin: _Linearization, p, finite):
+    """A nonlinear group linearized at its stages: ``(Cg, Zg)`` with ``h ~ Cg U + Zg``."""
+    batch, n_u, z, G = lin.zf.shape[0], cp.n_u, lin.z, lin.G
+    k, r = len(grp.ks), grp.rows
+    con = grp.con
+    ks = torch.as_tensor(grp.ks, device=z.device)
+    if con.uses_inputs:
+        xk, uk = lin.xb[:, ks], lin.ub[:, ks]
+    else:
+        if lin.xext is None:
+            last = lin.x_next[:, -1:] if lin.through_point else lin.x_next[:, -1:].detach()
+            lin.xext = torch.cat((lin.xb, last), dim=1)
+        xk, uk = lin.xext[:, ks], lin.ub[:, ks.clamp(max=cp.n - 1)]
+    fast = cp.native.constraint(con, xk, uk, p) if cp.native is not None else None
+    h0, hx, hu = fast if fast is not None else constraint_jacobians(con, xk, uk, p)
+    finite.nonlinear(con, grp.ks, h0, hx, hu, xk, uk)
+    Gk = G[:, ks]  # (B, K, nx, n_u)
+    Cg = hx @ Gk  # (B, K, r, n_u)
+    const = h0 + (hx @ (z[:, ks] - xk).unsqueeze(-1)).squeeze(-1)
+    if con.uses_inputs:
+        cols = ks.view(-1, 1) * cp.nu + torch.arange(cp.nu, device=z.device)
+        sel = torch.zeros(k, cp.nu, n_u, dtype=Cg.dtype, device=Cg.device)
+        sel[torch.arange(k).view(-1, 1), torch.arange(cp.nu).view(1, -1), cols] = 1.0
+        Cg = Cg + hu @ sel
+        const = const - (hu @ uk.unsqueeze(-1)).squeeze(-1)
+    return Cg.reshape(batch, k * r, n_u), const.reshape(batch, k * r)
+
+
+def _with_slacks(cp: CompiledProblem, H, g, Cs, los, his, like: torch.Tensor):
+    """The QP ``(H, g, C, lower, upper)``: the rows side by side, then the slacks' rows, columns."""
+    batch, n_u = like.shape[0], cp.n_u
     if cp.n_slack:
         zero = torch.zeros(batch, cp.n_slack, dtype=like.dtype, device=like.device)
         Cs.append(torch.zeros(batch, cp.n_slack, n_u, dtype=like.dtype, device=like.device))
@@ -705,7 +771,7 @@ def condense(
             dim=1,
         )
         g = torch.cat((g, cp.slack_l1.expand(batch, ns)), dim=1)
-    return CondensedQP(H, g, C, lower, upper, z, G, cp.row_names, x_next)
+    return H, g, C, lower, upper
 
 
 __all__ = [

@@ -292,6 +292,11 @@ def numpy_fast_path(*values) -> bool:
     return True
 
 
+def to_numpy(t: torch.Tensor) -> np.ndarray:
+    """A tensor's values as a NumPy array (detached, on the CPU; no copy where it is there)."""
+    return t.detach().cpu().numpy()
+
+
 def casadi_ops(ca: Any) -> CasadiOps:
     """The CasADi namespace for the ``casadi`` module ``ca``."""
     return CasadiOps(ca)
@@ -307,4 +312,5 @@ __all__ = [
     "casadi_ops",
     "fast_paths",
     "numpy_fast_path",
+    "to_numpy",
 ]

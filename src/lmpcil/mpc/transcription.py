@@ -177,6 +177,32 @@ class _GroupRows:
     slack: np.ndarray | None = None
 
 
+@dataclass
+class _Rows:
+    """Entries of ``w`` or of ``g`` as they are laid out: what each is (``key``) and its stage,
+    for the warm-start shift; for ``g`` also the expressions (``parts``) and their bounds."""
+
+    key: list[tuple] = field(default_factory=list)
+    stage: list[int] = field(default_factory=list)
+    parts: list = field(default_factory=list)
+    lower: list[float] = field(default_factory=list)
+    upper: list[float] = field(default_factory=list)
+
+
+@dataclass
+class _Symbols:
+    """The NLP's symbols by stage: states ``xs`` (``xs[0] = x_0``, from ``p``), inputs ``us``,
+    the slacks ``e``, the parameter vector ``p`` and the declared parameters for models
+    (``model``: vectors as columns) and for values (``values``: vectors as rows)."""
+
+    xs: list
+    us: list
+    e: Any
+    p: Any
+    model: dict
+    values: dict
+
+
 # ------------------------------------------------------------------------------ transcription
 class NLPTranscription:
     """The multiple-shooting NLP of an :class:`MPCProblem` and its derivative functions (SX).
@@ -220,14 +246,62 @@ class NLPTranscription:
             off += par.size
         self.n_p = off
 
-        # ---- stages of the constraint groups, slack columns
-        plan = []
+        # ---- stages of the constraint groups, slack columns; the symbols
+        plan = self._plan_groups()
+        w = ca.SX.sym("w", self.nw)
+        p = ca.SX.sym("p", self.n_p)
+        sym = self._stage_symbols(ca, w, p)
+        self.symbols = {"model": sym.model, "values": sym.values}
+
+        # ---- w tables (stage and what each entry is) for the warm-start shift
+        w_rows = _Rows()
+        for k in range(n):
+            w_rows.key += [("u", i) for i in range(nu)] + [("x", i) for i in range(nx)]
+            w_rows.stage += [k] * nu + [k + 1] * nx
+
+        # ---- dynamics defects
+        g_rows = _Rows()
+        for k in range(n):
+            g_rows.parts.append(
+                sym.xs[k + 1]
+                - _symbolic("Dynamics ode", dyn.symbolic_step, sym.xs[k], sym.us[k], sym.model, mx)
+            )
+            g_rows.lower += [0.0] * nx
+            g_rows.upper += [0.0] * nx
+            g_rows.key += [("dyn", i) for i in range(nx)]
+            g_rows.stage += [k] * nx
+        self.n_dyn = nx * n
+
+        # ---- cost
+        cost = self._lsq_cost(ca, sym.xs, sym.us, p, sym.values)
+
+        # ---- constraints
+        self.groups: list[_GroupRows] = []
+        self.lbx, self.ubx = np.full(self.nw, -np.inf), np.full(self.nw, np.inf)
+        bounded = np.zeros(self.nw, dtype=bool)
+        for gi, (c, ks, r, slack) in enumerate(plan):
+            cost = self._add_group(ca, mx, gi, c, ks, r, slack, sym, cost, g_rows, w_rows, bounded)
+
+        g = ca.vertcat(*g_rows.parts)
+        self.ng = int(g.shape[0])
+        self.lbg = np.array(g_rows.lower, dtype=np.float64)
+        self.ubg = np.array(g_rows.upper, dtype=np.float64)
+        self.shift_w = _shift_table(w_rows.key, w_rows.stage)
+        self.shift_g = _shift_table(g_rows.key, g_rows.stage)
+        self.w, self.p, self.f, self.g = w, p, cost, g
+        self._compile_functions(ca, w, p, cost, g)
+
+    # -------------------------------------------------------------- building helpers
+    def _plan_groups(self) -> list[tuple[Any, list[int], int, np.ndarray | None]]:
+        """Each constraint group's stages, rows and slack columns; sets the sizes of ``w``."""
+        problem, n = self.problem, self.n
+        plan: list[tuple[Any, list[int], int, np.ndarray | None]] = []
         n_slack = 0
         for c in problem.constraints:
             count = n if involves_inputs(c) else n + 1
             ks = stage_indices(c.stages, count, c.name)
             rows = c.rows
-            slack = None
+            slack: np.ndarray | None = None
             if c.soft is not None:
                 slack = np.arange(n_slack, n_slack + len(ks) * rows)
                 n_slack += len(ks) * rows
@@ -235,15 +309,17 @@ class NLPTranscription:
         self.n_main = self.block * n
         self.n_slack = n_slack
         self.nw = self.n_main + n_slack
+        return plan
 
-        w = ca.SX.sym("w", self.nw)
-        p = ca.SX.sym("p", self.n_p)
+    def _stage_symbols(self, ca: Any, w: Any, p: Any) -> _Symbols:
+        """The stage variables of ``w`` (``x_0`` from ``p``) and the parameters' symbols."""
+        n, nx, nu = self.n, self.nx, self.nu
         x0 = p[:nx]
         us = [w[self.block * k : self.block * k + nu] for k in range(n)]
         xs = [x0] + [w[self.block * k + nu : self.block * (k + 1)] for k in range(n)]
         e_all = w[self.n_main :]
         pm, pv = {}, {}  # parameter symbols for models (vectors as columns) and for values
-        for par in problem.parameters:
+        for par in self.problem.parameters:
             flat = p[self.param_slices[par.name]]
             if len(par.dims) == 1:
                 pm[par.name], pv[par.name] = flat, flat.T
@@ -251,122 +327,105 @@ class NLPTranscription:
                 pm[par.name] = pv[par.name] = ca.reshape(flat, par.dims[1], par.dims[0]).T
             else:
                 pm[par.name] = pv[par.name] = flat
-        self.symbols = {"model": pm, "values": pv}
+        return _Symbols(xs, us, e_all, p, pm, pv)
 
-        # ---- w tables (stage and what each entry is) for the warm-start shift
-        w_key: list[tuple] = []
-        w_stage: list[int] = []
-        for k in range(n):
-            w_key += [("u", i) for i in range(nu)] + [("x", i) for i in range(nx)]
-            w_stage += [k] * nu + [k + 1] * nx
+    def _x_index(self, k: int, i: int) -> int | None:
+        """Index in ``w`` of state ``i`` at stage ``k`` (None for ``x_0``, a parameter)."""
+        return None if k == 0 else self.block * (k - 1) + self.nu + i
 
-        def x_index(k: int, i: int) -> int | None:
-            return None if k == 0 else self.block * (k - 1) + nu + i
+    def _u_index(self, k: int, i: int) -> int:
+        """Index in ``w`` of input ``i`` at stage ``k``."""
+        return self.block * k + i
 
-        def u_index(k: int, i: int) -> int:
-            return self.block * k + i
+    def _add_group(
+        self,
+        ca: Any,
+        mx: Any,
+        gi: int,
+        c: Any,
+        ks: list[int],
+        r: int,
+        slack: np.ndarray | None,
+        sym: _Symbols,
+        cost: Any,
+        g_rows: _Rows,
+        w_rows: _Rows,
+        bounded: np.ndarray,
+    ) -> Any:
+        """Constraint group ``gi``: variable bounds or rows of ``g`` (and slacks); the new cost."""
+        kk = len(ks)
+        entries, var_idx = self._group_entries(
+            ca, mx, c, ks, r, sym.xs, sym.us, sym.model, self._x_index, self._u_index
+        )
+        comps = list(range(r))
+        pv, p = sym.values, sym.p
+        lo = (
+            None
+            if c.lower is None
+            else _broadcast(ca, evaluate_value(c.lower, pv), kk, r, c.name, "lower")
+        )
+        hi = (
+            None
+            if c.upper is None
+            else _broadcast(ca, evaluate_value(c.upper, pv), kk, r, c.name, "upper")
+        )
+        const_lo = lo is None or not any(ca.depends_on(b, p) for b in lo)
+        const_hi = hi is None or not any(ca.depends_on(b, p) for b in hi)
+        grp = _GroupRows(c.name, ks, r)
+        self.groups.append(grp)
 
-        # ---- dynamics defects
-        g_parts: list = []
-        lbg: list[float] = []
-        ubg: list[float] = []
-        g_key: list[tuple] = []
-        g_stage: list[int] = []
-        for k in range(n):
-            g_parts.append(
-                xs[k + 1] - _symbolic("Dynamics ode", dyn.symbolic_step, xs[k], us[k], pm, mx)
-            )
-            lbg += [0.0] * nx
-            ubg += [0.0] * nx
-            g_key += [("dyn", i) for i in range(nx)]
-            g_stage += [k] * nx
-        self.n_dyn = nx * n
+        idx = np.array([-1 if j is None else j for j in var_idx], dtype=np.int64)
+        if (
+            isinstance(c, Box)
+            and c.soft is None
+            and const_lo
+            and const_hi
+            and (idx >= 0).all()
+            and not bounded[idx].any()
+        ):
+            self._bound_variables(ca, grp, idx, lo, hi, bounded)
+            return cost
 
-        # ---- cost
-        cost = self._lsq_cost(ca, xs, us, p, pv)
+        row_keys = [(k, ci) for k in ks for ci in comps]
+        if c.soft is None and const_lo and const_hi:
+            lows = [-np.inf] * len(entries) if lo is None else [_number(ca, b) for b in lo]
+            ups = [np.inf] * len(entries) if hi is None else [_number(ca, b) for b in hi]
+            sides: list[tuple[str, list, list, list]] = [("both", entries, lows, ups)]
+        else:
+            sides = []
+            es = None if slack is None else [sym.e[int(j)] for j in slack]
+            for side, bound in (("upper", hi), ("lower", lo)):
+                if bound is not None:
+                    sides.append((side, *_side_rows(ca, p, entries, bound, es, side)))
+        for side, exprs, lows, ups in sides:
+            grp.sides.append(np.arange(len(g_rows.lower), len(g_rows.lower) + len(exprs)))
+            g_rows.parts.append(ca.vertcat(*exprs))
+            g_rows.lower += lows
+            g_rows.upper += ups
+            g_rows.key += [("g", gi, side, ci) for _, ci in row_keys]
+            g_rows.stage += [k for k, _ in row_keys]
+        if slack is not None:
+            e = ca.vertcat(*[sym.e[int(j)] for j in slack])
+            soft: Any = c.soft  # a Soft wherever slacks exist
+            cost = cost + soft.l1 * ca.sum1(e) + 0.5 * soft.l2 * ca.sumsqr(e)
+            grp.slack = self.n_main + slack
+            self.lbx[grp.slack] = 0.0
+            w_rows.key += [("e", gi, ci) for _, ci in row_keys]
+            w_rows.stage += [k for k, _ in row_keys]
+        return cost
 
-        # ---- constraints
-        self.groups: list[_GroupRows] = []
-        lbx, ubx = np.full(self.nw, -np.inf), np.full(self.nw, np.inf)
-        bounded = np.zeros(self.nw, dtype=bool)
-        for gi, (c, ks, r, slack) in enumerate(plan):
-            kk = len(ks)
-            entries, var_idx = self._group_entries(ca, mx, c, ks, r, xs, us, pm, x_index, u_index)
-            comps = list(range(r))
-            lo = (
-                None
-                if c.lower is None
-                else _broadcast(ca, evaluate_value(c.lower, pv), kk, r, c.name, "lower")
-            )
-            hi = (
-                None
-                if c.upper is None
-                else _broadcast(ca, evaluate_value(c.upper, pv), kk, r, c.name, "upper")
-            )
-            const_lo = lo is None or not any(ca.depends_on(b, p) for b in lo)
-            const_hi = hi is None or not any(ca.depends_on(b, p) for b in hi)
-            grp = _GroupRows(c.name, ks, r)
+    def _bound_variables(
+        self, ca: Any, grp: _GroupRows, idx: np.ndarray, lo, hi, bounded: np.ndarray
+    ) -> None:
+        """A hard box with constant bounds on decision variables, as ``lbx``/``ubx``."""
+        lov = np.full(len(idx), -np.inf) if lo is None else np.array([_number(ca, b) for b in lo])
+        hiv = np.full(len(idx), np.inf) if hi is None else np.array([_number(ca, b) for b in hi])
+        self.lbx[idx], self.ubx[idx] = lov, hiv
+        bounded[idx] = True
+        grp.x_idx = idx
 
-            idx = np.array([-1 if j is None else j for j in var_idx], dtype=np.int64)
-            if (
-                isinstance(c, Box)
-                and c.soft is None
-                and const_lo
-                and const_hi
-                and (idx >= 0).all()
-                and not bounded[idx].any()
-            ):
-                lov = (
-                    np.full(len(idx), -np.inf)
-                    if lo is None
-                    else np.array([_number(ca, b) for b in lo])
-                )
-                hiv = (
-                    np.full(len(idx), np.inf)
-                    if hi is None
-                    else np.array([_number(ca, b) for b in hi])
-                )
-                lbx[idx], ubx[idx] = lov, hiv
-                bounded[idx] = True
-                grp.x_idx = idx
-                self.groups.append(grp)
-                continue
-
-            row_keys = [(k, ci) for k in ks for ci in comps]
-            if c.soft is None and const_lo and const_hi:
-                lows = [-np.inf] * len(entries) if lo is None else [_number(ca, b) for b in lo]
-                ups = [np.inf] * len(entries) if hi is None else [_number(ca, b) for b in hi]
-                sides: list[tuple[str, list, list, list]] = [("both", entries, lows, ups)]
-            else:
-                sides = []
-                es = None if slack is None else [e_all[int(j)] for j in slack]
-                for side, bound in (("upper", hi), ("lower", lo)):
-                    if bound is not None:
-                        sides.append((side, *_side_rows(ca, p, entries, bound, es, side)))
-            for side, exprs, lows, ups in sides:
-                grp.sides.append(np.arange(len(lbg), len(lbg) + len(exprs)))
-                g_parts.append(ca.vertcat(*exprs))
-                lbg += lows
-                ubg += ups
-                g_key += [("g", gi, side, ci) for _, ci in row_keys]
-                g_stage += [k for k, _ in row_keys]
-            if slack is not None:
-                e = ca.vertcat(*[e_all[int(j)] for j in slack])
-                soft: Any = c.soft  # a Soft wherever slacks exist
-                cost = cost + soft.l1 * ca.sum1(e) + 0.5 * soft.l2 * ca.sumsqr(e)
-                grp.slack = self.n_main + slack
-                lbx[grp.slack] = 0.0
-                w_key += [("e", gi, ci) for _, ci in row_keys]
-                w_stage += [k for k, _ in row_keys]
-            self.groups.append(grp)
-
-        g = ca.vertcat(*g_parts)
-        self.ng = int(g.shape[0])
-        self.lbx, self.ubx = lbx, ubx
-        self.lbg, self.ubg = np.array(lbg, dtype=np.float64), np.array(ubg, dtype=np.float64)
-        self.shift_w = _shift_table(w_key, w_stage)
-        self.shift_g = _shift_table(g_key, g_stage)
-        self.w, self.p, self.f, self.g = w, p, cost, g
+    def _compile_functions(self, ca: Any, w: Any, p: Any, cost: Any, g: Any) -> None:
+        """The derivative functions the solver and the backward pass evaluate (dense, numpy)."""
         lam = ca.SX.sym("lam_g", self.ng)
         lag = cost + ca.dot(lam, g)
         hess, grad = ca.hessian(lag, w)

@@ -5,8 +5,9 @@
   warm-started) and any ``qpsolvers`` solver (Clarabel, ...).
 * :mod:`~lmpcil.mpc.backends.torch_ipm` -- a batched interior point written in torch.
 
-The QP core (:mod:`lmpcil.mpc.qp`) polishes and certifies what they return; the cross-check
-backward methods are in :mod:`lmpcil.mpc.diff`. Optional solvers are imported only when used.
+The QP core (:mod:`lmpcil.mpc.qp`, with :mod:`lmpcil.mpc.polish`) polishes and certifies what
+they return; the cross-check backward methods are in :mod:`lmpcil.mpc.diff`. Optional solvers are
+imported only when used.
 """
 
 from __future__ import annotations

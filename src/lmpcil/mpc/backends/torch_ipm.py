@@ -8,7 +8,7 @@ all elements; converged elements are frozen by a mask)::
 as ``G v + s = h``, ``s >= 0`` with ``G = [C; -C]``, ``h = [u; -l]``. An infinite bound becomes
 the row ``0 v + s = 1`` (its dual goes to zero; no big-M constant). Each iteration factors the
 reduced ``n x n`` system ``H + G' diag(z/s) G`` by a batched Cholesky (``n = 20`` here, so the
-cost is a few small batched products). The answer is handed to :func:`lmpcil.mpc.qp.polish`,
+cost is a few small batched products). The answer is handed to :func:`lmpcil.mpc.polish.polish`,
 which identifies the active set and makes the solution exact; so the tolerance only needs to
 separate active from inactive rows.
 

@@ -12,7 +12,9 @@ import torch
 
 from ..backends.base import RawSolution
 from ..errors import import_optional
-from ..qp import ActiveSetRule, QPInfo, optimality_error
+from ..kkt import optimality_error
+from ..polish import ActiveSetRule
+from ..qp import QPInfo
 
 BIG = 1e6
 DEFAULT_SOLVER_ARGS = {"solve_method": "Clarabel", "mode": "dense"}

@@ -14,7 +14,9 @@ import torch
 
 from ..backends.solvers import OSQPBackend
 from ..errors import SolverError
-from ..qp import ActiveSetRule, QPInfo, optimality_error
+from ..kkt import optimality_error
+from ..polish import ActiveSetRule
+from ..qp import QPInfo
 
 
 class OSQPAdjointFunction(torch.autograd.Function):

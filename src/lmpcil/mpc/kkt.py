@@ -1,0 +1,281 @@
+"""The equality-constrained KKT system of a batched dense QP, and its solves.
+
+The QP, per batch element (all tensors float64, batch leading)::
+
+    minimize    1/2 v' H v + g' v          H: (B, n, n) symmetric positive definite, g: (B, n)
+    subject to  l <= C v <= u              C: (B, m, n), l, u: (B, m) (entries may be -inf/+inf)
+
+Duals ``y`` (B, m) follow OSQP's sign convention: ``y_i > 0`` when the upper bound of row ``i``
+is active, ``y_i < 0`` when the lower bound is; the Lagrangian stationarity is
+``H v + g + C' y = 0``.
+
+On a given active set (masks ``at_lower``, ``at_upper``), with ``z = (v, y)``, the KKT
+conditions are one residual ``F(z; H, g, C, l, u)`` (:func:`kkt_residual`), whose Jacobian
+``dF/dz`` is :func:`kkt_matrix` and whose vector-Jacobian product in the data is
+:func:`kkt_residual_vjp`. :func:`reduced_kkt_solve` solves ``dF/dz`` with only the active rows
+(torch, or NumPy for float64 CPU tensors without autograd); :func:`solve_on_active_set` is the
+equality-constrained QP's exact solution. :func:`optimality_error` measures the full KKT
+conditions (no active set needed). The active-set polish that uses these solves is
+:mod:`lmpcil.mpc.polish`, the batched solve and its backward pass :mod:`lmpcil.mpc.qp`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from .ops import numpy_fast_path
+
+
+def _active_bound(lower, upper, at_lower, at_upper):
+    zero = torch.zeros_like(lower)
+    return torch.where(at_upper, upper, torch.where(at_lower, lower, zero))
+
+
+def kkt_residual(v, y, H, g, C, lower, upper, at_lower, at_upper):
+    """KKT residual on a given active set, ``(B, n + m)``.
+
+    ``F1 = H v + g + C' (a * y)`` (stationarity) and
+    ``F2 = a * (C v - b) - (1 - a) * y`` (active rows hold with equality, inactive duals are
+    zero), where ``a`` marks the active rows and ``b`` is the active bound. Differentiable in
+    every argument.
+    """
+    active = (at_lower | at_upper).to(v.dtype)
+    b = _active_bound(lower, upper, at_lower, at_upper)
+    f1 = (
+        (H @ v.unsqueeze(-1)).squeeze(-1)
+        + g
+        + (C.transpose(-1, -2) @ (active * y).unsqueeze(-1)).squeeze(-1)
+    )
+    f2 = active * ((C @ v.unsqueeze(-1)).squeeze(-1) - b) - (1.0 - active) * y
+    return torch.cat((f1, f2), dim=-1)
+
+
+def kkt_residual_vjp(v, y, lam_v, lam_y, at_lower, at_upper, needed=(True,) * 5):
+    """``lam' dF/d(H, g, C, lower, upper)`` of :func:`kkt_residual` in closed form.
+
+    With ``a`` the active mask and ``lam = (lam_v, lam_y)``: ``dH = lam_v v'``, ``dg = lam_v``,
+    ``dC = (a y) lam_v' + (a lam_y) v'``, ``d lower = -lam_y`` on rows active at their lower
+    bound, ``d upper = -lam_y`` on rows active at their upper bound (zero elsewhere). The same
+    numbers as autograd through the residual (tested), without building that graph.
+    ``needed``: which of the five to compute (the others are None).
+    """
+    act = (at_lower | at_upper).to(v.dtype)
+    out = [None] * 5
+    if needed[0]:
+        out[0] = lam_v.unsqueeze(-1) * v.unsqueeze(-2)
+    if needed[1]:
+        out[1] = lam_v
+    if needed[2]:
+        out[2] = (act * y).unsqueeze(-1) * lam_v.unsqueeze(-2) + (act * lam_y).unsqueeze(
+            -1
+        ) * v.unsqueeze(-2)
+    if needed[3]:
+        out[3] = -lam_y * (at_lower & ~at_upper).to(v.dtype)
+    if needed[4]:
+        out[4] = -lam_y * at_upper.to(v.dtype)
+    return out
+
+
+def kkt_matrix(H, C, at_lower, at_upper):
+    """The symmetric Jacobian ``dF/dz`` of :func:`kkt_residual`, ``(B, n + m, n + m)``."""
+    active = (at_lower | at_upper).to(H.dtype)
+    ca = active.unsqueeze(-1) * C
+    top = torch.cat((H, ca.transpose(-1, -2)), dim=-1)
+    bottom = torch.cat((ca, torch.diag_embed(active - 1.0)), dim=-1)
+    return torch.cat((top, bottom), dim=-2)
+
+
+def optimality_error(v, y, H, g, C, lower, upper):
+    """Largest violation of the full KKT conditions (no active set needed), per element (B,).
+
+    Max of: stationarity ``|H v + g + C'y|``, primal infeasibility of ``l <= C v <= u``, dual
+    sign (``|y_i|`` where it pushes on a side without a bound: ``y_i > 0`` needs a finite
+    upper bound, ``y_i < 0`` a finite lower one) and complementarity ``|y_i| * slack_i``.
+    float64 CPU tensors without autograd are evaluated in NumPy (the same formulas).
+    """
+    if numpy_fast_path(v, y, H, g, C, lower, upper):
+        return torch.from_numpy(
+            _optimality_error_numpy(*(t.detach().numpy() for t in (v, y, H, g, C, lower, upper)))
+        )
+    cv = (C @ v.unsqueeze(-1)).squeeze(-1)
+    stat = (
+        (H @ v.unsqueeze(-1)).squeeze(-1) + g + (C.transpose(-1, -2) @ y.unsqueeze(-1)).squeeze(-1)
+    )
+    infeas = torch.clamp(torch.maximum(cv - upper, lower - cv), min=0.0)
+    pos, neg = torch.clamp(y, min=0.0), torch.clamp(-y, min=0.0)
+    fin_u, fin_l = torch.isfinite(upper), torch.isfinite(lower)
+    zero = torch.zeros_like(cv)
+    # a multiplier pushing on a side that has no bound is a dual-sign violation of its size
+    sign = torch.maximum(torch.where(fin_u, zero, pos), torch.where(fin_l, zero, neg))
+    comp_up = pos * torch.where(fin_u, upper - cv, zero).abs()
+    comp_lo = neg * torch.where(fin_l, cv - lower, zero).abs()
+    parts = [
+        stat.abs().amax(-1),
+        infeas.amax(-1),
+        sign.amax(-1),
+        comp_up.amax(-1),
+        comp_lo.amax(-1),
+    ]
+    return torch.stack(parts, dim=-1).amax(-1)
+
+
+def _optimality_error_numpy(v, y, H, g, C, lower, upper):
+    """:func:`optimality_error` on NumPy arrays."""
+    cv = np.einsum("bij,bj->bi", C, v)
+    stat = np.einsum("bij,bj->bi", H, v) + g + np.einsum("bji,bj->bi", C, y)
+    with np.errstate(invalid="ignore"):
+        infeas = np.maximum(np.maximum(cv - upper, lower - cv), 0.0)
+    pos, neg = np.maximum(y, 0.0), np.maximum(-y, 0.0)
+    fin_u, fin_l = np.isfinite(upper), np.isfinite(lower)
+    sign = np.maximum(np.where(fin_u, 0.0, pos), np.where(fin_l, 0.0, neg))
+    comp_up = pos * np.abs(np.where(fin_u, upper - cv, 0.0))
+    comp_lo = neg * np.abs(np.where(fin_l, cv - lower, 0.0))
+    parts = [np.abs(stat).max(-1, initial=0.0)]
+    parts += [a.max(-1, initial=0.0) for a in (infeas, sign, comp_up, comp_lo)]
+    return np.maximum.reduce(parts)
+
+
+def reduced_kkt_solve(H, C, active, top, bottom):
+    """Solve the KKT system of :func:`kkt_matrix` with only the active rows, batched.
+
+    ``[[H, C_A'], [C_A, 0]] [x; y_A] = [top; bottom_A]`` and ``y_i = -bottom_i`` on inactive
+    rows (which the full system's ``-y_i = bottom_i`` gives; callers pass zeros there). The
+    active rows of every element are gathered to the front and padded to the batch's largest
+    active count ``k`` (padding rows: ``-y = 0``), so the LU factors ``(n + k)`` instead of
+    ``(n + m)`` unknowns: at N = 20 with 3 N rows, 20 + k against 80. Returns ``(x, y, info)``
+    with ``y`` (B, m) and ``info`` (B,) nonzero where the system is singular. One step of
+    iterative refinement with the same LU factors brings the residual to round-off. float64
+    CPU tensors without autograd are solved in NumPy (:func:`reduced_kkt_solve_numpy`).
+    """
+    if numpy_fast_path(H, C, top, bottom):
+        out = reduced_kkt_solve_numpy(*(t.detach().numpy() for t in (H, C, active, top, bottom)))
+        return tuple(torch.from_numpy(o) for o in out)
+    batch, m, n = C.shape
+    k = int(active.sum(-1).max()) if m else 0
+    if k == 0:
+        x, info = torch.linalg.solve_ex(H, top)
+        return x, -bottom * (~active), info
+    order = torch.sort((~active).to(torch.uint8), dim=-1, stable=True).indices[:, :k]
+    real = torch.gather(active, 1, order)
+    realf = real.to(H.dtype)
+    ca = torch.gather(C, 1, order.unsqueeze(-1).expand(batch, k, n)) * realf.unsqueeze(-1)
+    kkt = torch.cat(
+        (
+            torch.cat((H, ca.transpose(-1, -2)), dim=-1),
+            torch.cat((ca, torch.diag_embed(realf - 1.0)), dim=-1),
+        ),
+        dim=-2,
+    )
+    rhs = torch.cat((top, torch.gather(bottom, 1, order) * realf), dim=-1).unsqueeze(-1)
+    lu, piv, info = torch.linalg.lu_factor_ex(kkt)
+    z = torch.linalg.lu_solve(lu, piv, rhs)
+    # one step of iterative refinement with the same factors: residuals to round-off
+    z = (z + torch.linalg.lu_solve(lu, piv, rhs - kkt @ z)).squeeze(-1)
+    y = (-bottom * (~active)).scatter(
+        1, order, z[:, n:] * realf + torch.gather(-bottom * (~active), 1, order) * (1.0 - realf)
+    )
+    return z[:, :n], y, info
+
+
+def _lu_solve_batch(kkt: np.ndarray, rhs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``kkt z = rhs`` for a batch (``(B, s, s)``, ``(B, s)``) by LU, with one step of
+    iterative refinement where the residual is above round-off; ``info`` (B,) nonzero where
+    the matrix is singular (those ``z`` are NaN). The batch is solved together; only when
+    LAPACK reports a singular element are the elements solved one by one to find it."""
+    batch = kkt.shape[0]
+    info = np.zeros(batch, dtype=np.int64)
+    try:
+        z = np.linalg.solve(kkt, rhs[..., None])[..., 0]
+    except np.linalg.LinAlgError:
+        z = np.full(rhs.shape, np.nan)
+        for b in range(batch):
+            try:
+                z[b] = np.linalg.solve(kkt[b], rhs[b])
+            except np.linalg.LinAlgError:
+                info[b] = 1
+    ok = info == 0
+    res = rhs - np.einsum("bij,bj->bi", kkt, np.where(ok[:, None], z, 0.0))
+    scale = np.maximum(np.abs(rhs).max(-1, initial=0.0), 1.0)
+    need = ok & (np.abs(res).max(-1, initial=0.0) > 1e-13 * scale)
+    if need.any():
+        idx = np.nonzero(need)[0]
+        z[idx] += np.linalg.solve(kkt[idx], res[idx][..., None])[..., 0]
+    return z, info
+
+
+def reduced_kkt_solve_numpy(H, C, active, top, bottom):
+    """:func:`reduced_kkt_solve` on NumPy arrays (the same reduction to the active rows).
+
+    The elements are solved in groups of similar active counts (``0``, ``<= 2``, ``<= 4``,
+    ``<= 8``, ...), each padded to its own largest count rather than the batch's: in a batch
+    most elements have few active rows (at N = 40, batch 128, median 0 and at most 20), so the
+    factorized systems are mostly ``n`` instead of ``n + max k``."""
+    batch, m = C.shape[0], C.shape[1]
+    counts = active.sum(-1) if m else np.zeros(batch, dtype=np.int64)
+    group = np.where(counts == 0, 0, np.ceil(np.log2(np.maximum(counts, 1))).astype(np.int64) + 1)
+    kinds = np.unique(group)
+    if len(kinds) == 1:
+        return _reduced_kkt_solve_numpy(H, C, active, top, bottom)
+    x = np.empty_like(top)
+    y = np.empty_like(bottom)
+    info = np.zeros(batch, dtype=np.int64)
+    for kind in kinds:
+        idx = np.nonzero(group == kind)[0]
+        x[idx], y[idx], info[idx] = _reduced_kkt_solve_numpy(
+            H[idx], C[idx], active[idx], top[idx], bottom[idx]
+        )
+    return x, y, info
+
+
+def _reduced_kkt_solve_numpy(H, C, active, top, bottom):
+    batch, m, n = C.shape
+    k = int(active.sum(-1).max()) if m else 0
+    inactive_y = -bottom * (~active)
+    if k == 0:
+        z, info = _lu_solve_batch(H, top)
+        return z, inactive_y, info
+    order = np.argsort(~active, axis=-1, kind="stable")[:, :k]
+    realf = np.take_along_axis(active, order, 1).astype(H.dtype)
+    ca = np.take_along_axis(C, order[..., None], 1) * realf[..., None]
+    kkt = np.empty((batch, n + k, n + k))
+    kkt[:, :n, :n] = H
+    kkt[:, :n, n:] = ca.transpose(0, 2, 1)
+    kkt[:, n:, :n] = ca
+    kkt[:, n:, n:] = 0.0
+    diag = np.arange(k)
+    kkt[:, n + diag, n + diag] = realf - 1.0
+    rhs = np.concatenate((top, np.take_along_axis(bottom, order, 1) * realf), axis=-1)
+    z, info = _lu_solve_batch(kkt, rhs)
+    y = inactive_y.copy()
+    keep = np.take_along_axis(inactive_y, order, 1) * (1.0 - realf)
+    np.put_along_axis(y, order, z[:, n:] * realf + keep, 1)
+    return z[:, :n], y, info
+
+
+def solve_on_active_set(H, g, C, lower, upper, at_lower, at_upper):
+    """Exact solution ``(v, y)`` of the equality-constrained QP on the given active set.
+
+    Only the active rows enter the factorization (:func:`reduced_kkt_solve`). Elements whose
+    KKT matrix is singular (active rows linearly dependent: LICQ fails) come back as NaN.
+    """
+    active = at_lower | at_upper
+    b = _active_bound(lower, upper, at_lower, at_upper)
+    v, y, info = reduced_kkt_solve(H, C, active, -g, active.to(H.dtype) * b)
+    singular = info != 0
+    if singular.any():
+        nan = float("nan")
+        v = torch.where(singular.unsqueeze(-1), torch.full_like(v, nan), v)
+        y = torch.where(singular.unsqueeze(-1), torch.full_like(y, nan), y)
+    return v, y
+
+
+__all__ = [
+    "kkt_matrix",
+    "kkt_residual",
+    "kkt_residual_vjp",
+    "optimality_error",
+    "reduced_kkt_solve",
+    "reduced_kkt_solve_numpy",
+    "solve_on_active_set",
+]
