@@ -24,7 +24,7 @@ STAGES = (
     ("linearization", "mpc.linearize", "A, B, c at (xbar, ubar)", "H_x, H_u of the rows h"),
     ("condensing", "mpc.condense", "x = z + G U", "QP data H, g, C, l, u"),
     ("QP", "mpc.backends", "DAQP (default), OSQP,", "torch IPM, qpsolvers"),
-    ("certification", "mpc.qp", "active set, polish:", "KKT point certified"),
+    ("certification", "mpc.polish", "active set, polish:", "KKT point certified"),
 )
 
 

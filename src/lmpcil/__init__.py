@@ -42,17 +42,19 @@ _EXPORTS = {
     "ActiveSetRule": "lmpcil.mpc",
     "LayerConfig": "lmpcil.mpc",
     "LinearizedMPC": "lmpcil.mpc",
+    "MapGradient": "lmpcil.mpc",
     "MPCInfo": "lmpcil.mpc",
     "MPCProblem": "lmpcil.mpc",
     "MPCResult": "lmpcil.mpc",
+    "NLPConfig": "lmpcil.mpc",
     "NLPMPC": "lmpcil.mpc",
     "Parametrization": "lmpcil.mpc",
+    "QPGradient": "lmpcil.mpc",
     "WarmStart": "lmpcil.mpc",
     "QPMPC": "lmpcil.problems.lane_keeping",
     "LaneKeepingConfig": "lmpcil.problems.lane_keeping",
     "LaneKeepingNLP": "lmpcil.problems.lane_keeping",
     "LaneKeepingParametrization": "lmpcil.problems.lane_keeping",
-    "MPCConfig": "lmpcil.problems.lane_keeping",
     "Track": "lmpcil.road",
     "load_track": "lmpcil.road",
     "paper_track": "lmpcil.road",
@@ -69,13 +71,23 @@ _EXPORTS = {
 }
 
 
+#: removed public name -> what to use instead (the AttributeError says so)
+_REMOVED = {
+    "MPCConfig": (
+        "lmpcil.MPCConfig was removed (it was a deprecated alias): use "
+        "lmpcil.LaneKeepingConfig(lane_width=..., layer=lmpcil.LayerConfig(solver=..., ...))"
+    ),
+}
+
+
 def __getattr__(name: str) -> Any:
     module = _EXPORTS.get(name)
     if module is None:
+        if name in _REMOVED:
+            raise AttributeError(_REMOVED[name], name=name, obj=None)
         raise AttributeError(f"module 'lmpcil' has no attribute {name!r}")
     value = getattr(importlib.import_module(module), name)
-    if name != "MPCConfig":  # the deprecated alias warns on every use
-        globals()[name] = value
+    globals()[name] = value
     return value
 
 
@@ -105,10 +117,13 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
         ActiveSetRule,
         LayerConfig,
         LinearizedMPC,
+        MapGradient,
         MPCInfo,
         MPCProblem,
         MPCResult,
+        NLPConfig,
         Parametrization,
+        QPGradient,
         WarmStart,
     )
     from .problems.lane_keeping import (
@@ -116,7 +131,6 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
         LaneKeepingConfig,
         LaneKeepingNLP,
         LaneKeepingParametrization,
-        MPCConfig,
     )
     from .road import Track, load_track, paper_track
     from .vehicle import CommonRoadPlant, FrenetBicycle, NonlinearPlant, VehicleParams
@@ -136,18 +150,20 @@ __all__ = [
     "LayerConfig",
     "LinearizedMPC",
     "LmpcilError",
-    "MPCConfig",
     "MPCInfo",
     "MPCPolicy",
     "MPCProblem",
     "MPCResult",
     "MissingDependencyError",
+    "MapGradient",
     "MissingFileError",
+    "NLPConfig",
     "NLPMPC",
     "NonFiniteLinearizationError",
     "NonlinearPlant",
     "OutputExistsError",
     "Parametrization",
+    "QPGradient",
     "QPMPC",
     "SolverError",
     "Track",

@@ -15,6 +15,7 @@ import sys
 import numpy as np
 import pytest
 import torch
+from _gradcheck import central_difference
 from conftest import F64
 
 from lmpcil.mpc import (
@@ -236,20 +237,13 @@ def test_toy_gradient_matches_finite_differences(toy_nlp):
     assert int(res.info.active["lat_acc"].sum()) > 0
     gt, gx = torch.autograd.grad(loss(res).sum(), (tr, xr))
     grad = torch.cat((gt, gx), dim=1)
-    eps = 1e-6
-    fd = torch.zeros_like(grad)
-    with torch.no_grad():
-        for j in range(grad.shape[1]):
-            vals = []
-            for sign in (1.0, -1.0):
-                x, t = x0.clone(), theta.clone()
-                if j < theta.shape[1]:
-                    t[:, j] += sign * eps
-                else:
-                    x[:, j - theta.shape[1]] += sign * eps
-                toy_nlp.reset()
-                vals.append(loss(toy_nlp(x, t, runtime)))
-            fd[:, j] = (vals[0] - vals[1]) / (2 * eps)
+    nt = theta.shape[1]
+
+    def cold(z):
+        toy_nlp.reset()
+        return loss(toy_nlp(z[:, nt:].contiguous(), z[:, :nt].contiguous(), runtime))
+
+    fd = central_difference(cold, torch.cat((theta, x0), dim=1), 1e-6, batched=True)
     rel = (grad - fd).norm(dim=1) / fd.norm(dim=1)
     assert rel.max() < 1e-6, rel
     # a dict theta gives the same gradient
@@ -313,8 +307,39 @@ def test_dynamics_without_ode_refused():
     )
     with pytest.raises(InvalidInputError, match="ode="):
         NLPMPC(problem)
-    with pytest.raises(InvalidInputError, match="config must be a LayerConfig"):
+    with pytest.raises(InvalidInputError, match="config must be an NLPConfig"):
         NLPMPC(base, {"warm_start": True})
+
+
+def test_nlp_takes_its_own_config_and_refuses_the_qp_layers():
+    """``NLPMPC`` reads an :class:`NLPConfig` (warm start, active-set rule); a ``LayerConfig``
+    is refused, never half read, with the fields that carry over named."""
+    pytest.importorskip("casadi")
+    from lmpcil.mpc import ActiveSetRule, NLPConfig
+    from lmpcil.mpc.nlp import NLPMPC
+
+    base = toy_problem()
+    with pytest.raises(InvalidInputError, match="NLPMPC takes an NLPConfig") as info:
+        NLPMPC(base, LayerConfig(warm_start=False))
+    assert "warm_start, active_set carry over" in str(info.value)
+    assert "sqp_iters" in str(info.value) and "NLPConfig.from_layer" in str(info.value)
+    rule = ActiveSetRule(dual_tol=1e-7)
+    layer = NLPMPC(base, NLPConfig.from_layer(LayerConfig(warm_start=False, active_set=rule)))
+    assert layer.nlp_config == NLPConfig(warm_start=False, active_set=rule)
+    assert NLPMPC(base).nlp_config == NLPConfig()
+    # the warm start is read from the NLPConfig: off, a warm start given is not used
+    x0, theta, runtime = _toy_inputs()
+    cold = NLPMPC(base, NLPConfig(warm_start=False))
+    first = cold(x0, theta, runtime)
+    again = cold(x0, theta, runtime, warm=first)
+    assert again.info.iterations.tolist() == first.info.iterations.tolist()
+    assert torch.equal(again.u, first.u)
+    with pytest.raises(InvalidInputError, match="warm_start must be True or False"):
+        NLPConfig(warm_start=1)
+    with pytest.raises(InvalidInputError, match="active_set must be an ActiveSetRule"):
+        NLPConfig(active_set={"dual_tol": 1e-7})
+    with pytest.raises(InvalidInputError, match="from_layer needs a LayerConfig"):
+        NLPConfig.from_layer(NLPConfig())
 
 
 def test_missing_casadi_gives_clear_error(monkeypatch):

@@ -17,7 +17,16 @@ import torch
 from _gradcheck import fd_gradient, gradient, rel_error
 from conftest import F64
 
-from lmpcil.mpc import LSQ, Box, Dynamics, LayerConfig, LinearizedMPC, MPCProblem, Parameter
+from lmpcil.mpc import (
+    LSQ,
+    Box,
+    Dynamics,
+    LayerConfig,
+    LinearizedMPC,
+    MapGradient,
+    MPCProblem,
+    Parameter,
+)
 from lmpcil.mpc.errors import InvalidInputError
 
 
@@ -100,7 +109,14 @@ def test_map_sqp_equals_nlp_gradient_on_pendulum():
 def test_map_refuses_other_backward_methods_and_bad_settings():
     with pytest.raises(InvalidInputError, match="diff='kkt'"):
         LayerConfig(grad="map", diff="cvxpylayers")
-    with pytest.raises(InvalidInputError, match="map_tol"):
+    with pytest.raises(InvalidInputError, match="diff='kkt'"):
+        LayerConfig(grad=MapGradient(tol=1e-10), diff="osqp", solver="osqp")
+    # the adjoint's settings belong to MapGradient: checked there, and nowhere else
+    with pytest.raises(InvalidInputError, match="MapGradient iters must be an integer >= 1"):
+        MapGradient(iters=0)
+    with pytest.raises(InvalidInputError, match="MapGradient tol must be > 0"):
+        MapGradient(tol=0.0)
+    with pytest.raises(TypeError, match="map_iters"):
         LayerConfig(grad="map", map_iters=0)
     with pytest.raises(Exception, match="gradient mode"):
         LayerConfig(grad="whole")
@@ -114,10 +130,12 @@ def test_map_warns_when_sqp_has_not_converged():
 
 
 def test_map_direct_solve_equals_the_iteration():
-    """``map_iters=1`` forces the direct solve of the adjoint system: the same gradient."""
-    cfg = {"grad": "map", "sqp_iters": 50, "sqp_tol": 1e-12}
-    g_it, _ = gradient(LinearizedMPC(pendulum(), LayerConfig(**cfg)), _pend_loss, PEND_X0, PEND_TH)
-    direct = LinearizedMPC(pendulum(), LayerConfig(map_iters=1, **cfg))
+    """``MapGradient(iters=1)`` forces the direct solve of the adjoint system: the same
+    gradient."""
+    cfg = {"sqp_iters": 50, "sqp_tol": 1e-12}
+    it = LinearizedMPC(pendulum(), LayerConfig(grad="map", **cfg))
+    g_it, _ = gradient(it, _pend_loss, PEND_X0, PEND_TH)
+    direct = LinearizedMPC(pendulum(), LayerConfig(grad=MapGradient(iters=1), **cfg))
     g_dir, _ = gradient(direct, _pend_loss, PEND_X0, PEND_TH)
     assert rel_error(g_dir, g_it) < 1e-9
 

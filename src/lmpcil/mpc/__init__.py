@@ -9,9 +9,15 @@ The data's path, one module each:
 * :mod:`lmpcil.mpc.linearize` -- Jacobians of the model and the nonlinear rows (analytic or
   :mod:`torch.func`), batched over batch and horizon.
 * :mod:`lmpcil.mpc.condense` -- the linearized problem as a dense QP in the inputs.
-* :mod:`lmpcil.mpc.qp` -- the batched QP core: active-set polish, KKT residual, implicit KKT
-  backward; forward solvers in :mod:`lmpcil.mpc.backends` (below it), the cross-check
+* :mod:`lmpcil.mpc.kkt` -- the equality-constrained KKT system (residual, reduced solves,
+  optimality error); :mod:`lmpcil.mpc.polish` -- the active-set rule, polish and
+  certification; :mod:`lmpcil.mpc.qp` -- the batched solve and its implicit KKT backward;
+  forward solvers in :mod:`lmpcil.mpc.backends` (below it), the cross-check
   backward methods in :mod:`lmpcil.mpc.diff` (above it).
+* :mod:`lmpcil.mpc.config` -- how the layers solve and differentiate: :class:`LayerConfig`
+  (its gradient a :class:`QPGradient` or a :class:`MapGradient`) and :class:`NLPConfig`.
+* :mod:`lmpcil.mpc.results` -- what a call returns: :class:`MPCResult`, :class:`MPCInfo`,
+  :class:`WarmStart` (shared by both layers).
 * :mod:`lmpcil.mpc.layer` -- :class:`LinearizedMPC`, the torch module tying them together.
 * :mod:`lmpcil.mpc.nlp` -- :class:`NLPMPC`, the same declaration as an NLP (CasADi, extra
   ``nlp``).
@@ -23,6 +29,7 @@ with it live in :mod:`lmpcil.problems`, the paper's among them.
 """
 
 from .condense import CompiledProblem, CondensedQP
+from .config import DIFF_METHODS, LayerConfig, MapGradient, NLPConfig, QPGradient
 from .errors import (
     InfeasibleError,
     InvalidInputError,
@@ -32,7 +39,7 @@ from .errors import (
     SolverError,
     UnknownOptionError,
 )
-from .layer import DIFF_METHODS, LayerConfig, LinearizedMPC, MPCInfo, MPCResult, WarmStart
+from .layer import LinearizedMPC
 from .nlp import NLPMPC
 from .ops import TORCH_OPS, CasadiOps, PiecewiseLinear, TorchOps, casadi_ops
 from .problem import (
@@ -48,6 +55,7 @@ from .problem import (
     Soft,
 )
 from .qp import ActiveSetRule
+from .results import MPCInfo, MPCResult, WarmStart
 
 __all__ = [
     "DIFF_METHODS",
@@ -70,12 +78,15 @@ __all__ = [
     "MPCInfo",
     "MPCProblem",
     "MPCResult",
+    "MapGradient",
     "MissingDependencyError",
+    "NLPConfig",
     "NonFiniteLinearizationError",
     "Nonlinear",
     "Parameter",
     "Parametrization",
     "PiecewiseLinear",
+    "QPGradient",
     "SolverError",
     "Soft",
     "TorchOps",

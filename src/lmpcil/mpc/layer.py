@@ -9,22 +9,25 @@ linearizing the declared :class:`~lmpcil.mpc.problem.MPCProblem` along a traject
 
 Linearization point (real-time iteration)
 -----------------------------------------
-At each call the input sequence of the previous call is shifted by one step (last input
-repeated) and the states with it, the first state replaced by the current one; the first call
-(after :meth:`LinearizedMPC.reset`, or a change of batch size) rolls the model out from the
-current state with zero input. With ``sqp_iters > 1`` the QP is re-linearized at its own
-solution until ``max |w - wbar| < sqp_tol``: at that fixed point the solution is a KKT point
-of the nonlinear MPC problem (single shooting, Gauss-Newton Hessian).
+The layer holds nothing between calls. A call given ``warm=`` (the previous call's
+:class:`~lmpcil.mpc.results.MPCResult` along a closed loop, or a
+:class:`~lmpcil.mpc.results.WarmStart`) linearizes along that solution shifted by one step
+(last input repeated, the states with it, the first state replaced by the current one); a call
+without it rolls the model out from the current state with zero input. With
+``sqp_iters > 1`` the QP is re-linearized at its own solution until
+``max |w - wbar| < sqp_tol``: at that fixed point the solution is a KKT point of the nonlinear
+MPC problem (single shooting, Gauss-Newton Hessian).
 
 Which gradient
 --------------
-``LayerConfig(grad="qp")`` (default): **the linearization point is treated as a constant of the
-QP.** Gradients are exact for the QP that produced the action; the dependence of the
-linearization point on parameters and state (the cold rollout from ``x0``, the SQP iterations)
-is not differentiated. In converged SQP mode this is the Gauss-Newton approximation of the
-NLP's sensitivity.
+``LayerConfig(grad=QPGradient())`` (default; shorthand ``grad="qp"``): **the linearization
+point is treated as a constant of the QP.** Gradients are exact for the QP that produced the
+action; the dependence of the linearization point on parameters and state (the cold rollout
+from ``x0``, the SQP iterations) is not differentiated. In converged SQP mode this is the
+Gauss-Newton approximation of the NLP's sensitivity.
 
-``LayerConfig(grad="map")``: the derivative of the whole map the call computes. In the
+``LayerConfig(grad=MapGradient(tol, iters))`` (shorthand ``grad="map"``, the defaults
+``tol=1e-12``, ``iters=60``): the derivative of the whole map the call computes. In the
 real-time iteration the linearization point keeps its dependence on ``x0`` and the parameters
 (the rollout and the Jacobians are evaluated with autograd, so second derivatives of the model
 and of the nonlinear rows enter). With SQP the converged answer ``w*`` is differentiated as the
@@ -32,31 +35,29 @@ fixed point of ``w -> S(Phi(w, x0, theta))`` (``Phi``: linearize at ``w`` and so
 ``S``: the answer's states ``0..N-1`` and inputs): ``dw*/dtheta = (I - dPhi/dw S)^-1
 dPhi/dtheta``, the exact sensitivity of the nonlinear MPC's KKT point on its active set, equal
 to :class:`~lmpcil.mpc.nlp.NLPMPC`'s. The adjoint is iterated (one vector-Jacobian product of
-``Phi`` per iteration, converging at the SQP's own rate) and solved directly when it does not
-settle. Elements whose SQP did not converge get the fixed point's gradient, with a warning.
+``Phi`` per iteration, converging at the SQP's own rate) until its relative change is below
+``tol``, and solved directly when it has not settled after ``iters`` iterations. Elements
+whose SQP did not converge get the fixed point's gradient, with a warning.
 """
 
 from __future__ import annotations
 
 import warnings
-from collections.abc import Mapping
-from dataclasses import dataclass, field
 from typing import Any
 
 import torch
 
-from .validate import (
-    DTYPE,
-    all_finite,
-    as_tensor,
-    check_finite,
-    check_option,
-    check_real,
-    check_state,
-)
 from .backends import QPBackend, make_backend
 from .checks import check_declaration
 from .condense import CompiledProblem, CondensedQP, condense
+from .config import (
+    DIFF_METHODS,
+    GRAD_MODES,
+    JACOBIAN_MODES,
+    LayerConfig,
+    MapGradient,
+    QPGradient,
+)
 from .errors import (
     InfeasibleError,
     InvalidInputError,
@@ -67,214 +68,12 @@ from .errors import (
 )
 from .linearize import rollout
 from .problem import BoundParameters, MPCProblem, Parametrization
-from .qp import ActiveSetRule, QPInfo, kkt_solve
+from .qp import QPInfo, kkt_solve
 
-DIFF_METHODS = ("kkt", "cvxpylayers", "osqp")
-GRAD_MODES = ("qp", "map")
-JACOBIAN_MODES = ("auto", "casadi", "torch")
-
-
-@dataclass(frozen=True)
-class LayerConfig:
-    """How :class:`LinearizedMPC` solves and differentiates (the problem is declared apart).
-
-    Attributes
-    ----------
-    solver : str or None
-        Forward QP solver: ``"daqp"`` (exact dual active set, called directly), ``"osqp"``
-        (persistent, warm-started), ``"torch"`` (batched interior point in torch, on the
-        tensors' device) or any other ``qpsolvers`` name. ``None`` (default): the fastest that
-        certifies, DAQP (``lmpcil bench``), or OSQP with ``diff="osqp"``.
-    solver_options : mapping
-        Passed to the solver (e.g. ``{"eps_abs": 1e-8}`` for OSQP).
-    diff : str
-        Backward pass: ``"kkt"`` (ours), ``"cvxpylayers"`` or ``"osqp"`` (OSQP's adjoint).
-    sqp_iters : int
-        Maximal linearizations per call (1 = real-time iteration).
-    sqp_tol : float
-        SQP stops when the largest change of the linearization point is below this.
-    warm_start : bool
-        Linearize along the previous solution shifted (True) or always along zero input.
-    warm_active_set : bool
-        With ``diff="kkt"`` and a warm start: first try the previous call's active set shifted
-        by one stage; where :func:`~lmpcil.mpc.qp.polish` certifies a KKT point from it within
-        ``warm_rounds`` rounds, no solver runs (``info.solved_by``).
-    warm_rounds : int
-        Polish rounds allowed from the shifted active set before the solver is called.
-    active_set : ActiveSetRule
-        Thresholds used to read the active set off an iterative solver's solution.
-    grad : str
-        Which derivative the backward pass returns (see the module docstring, "Which
-        gradient"). ``"qp"`` (default): that of the QP that produced the answer, its
-        linearization point held constant. ``"map"``: that of the whole map the call computes,
-        ``(x0, theta) -> answer``: with the real-time iteration the linearization point's own
-        dependence on ``x0`` and the parameters is included (second derivatives of the model
-        and of the nonlinear rows, by autograd); with ``sqp_iters > 1`` the converged SQP
-        point is differentiated as a fixed point of the linearize-and-solve map (implicit
-        function theorem), which is the exact sensitivity of the nonlinear MPC problem, the
-        same as :class:`~lmpcil.mpc.nlp.NLPMPC`'s. Needs ``diff="kkt"``.
-    jacobians : str
-        How a declared model's and nonlinear rows' Jacobians are computed when the model gives
-        no analytic ones: ``"casadi"`` (the same functions evaluated on CasADi symbols once,
-        differentiated symbolically, and evaluated over all points in CasADi's virtual
-        machine: :mod:`lmpcil.mpc.native`; needs the ``nlp`` extra), ``"torch"``
-        (:func:`torch.func.jacfwd`) or ``"auto"`` (default: CasADi where it is installed and
-        can evaluate the model). Calls that need autograd through the Jacobians (a learnable
-        parameter inside the model, ``grad="map"``) always use torch.func.
-    map_tol, map_iters : float, int
-        ``grad="map"`` with SQP: the fixed-point adjoint is iterated until its relative change
-        is below ``map_tol`` (at most ``map_iters`` times; then it is solved directly).
-    """
-
-    solver: str | None = None
-    solver_options: Mapping[str, float] = field(default_factory=dict)
-    diff: str = "kkt"
-    sqp_iters: int = 1
-    sqp_tol: float = 1e-8
-    warm_start: bool = True
-    active_set: ActiveSetRule = field(default_factory=ActiveSetRule)
-    warm_active_set: bool = True
-    warm_rounds: int = 3
-    grad: str = "qp"
-    map_tol: float = 1e-12
-    map_iters: int = 60
-    jacobians: str = "auto"
-
-    def __post_init__(self) -> None:
-        check_option(self.diff, DIFF_METHODS, "diff method")
-        check_option(self.jacobians, JACOBIAN_MODES, "Jacobian mode (jacobians)")
-        check_option(self.grad, GRAD_MODES, "gradient mode (grad)")
-        if self.grad == "map" and self.diff != "kkt":
-            raise InvalidInputError(
-                f"grad='map' differentiates through the linearization with the layer's own KKT "
-                f"backward pass: use diff='kkt' with it (got diff={self.diff!r})"
-            )
-        if not (self.map_tol > 0 and self.map_iters >= 1):
-            raise InvalidInputError(
-                f"map_tol must be > 0 and map_iters >= 1, got {self.map_tol}, {self.map_iters}"
-            )
-        if self.warm_rounds < 1:
-            raise InvalidInputError(f"warm_rounds must be >= 1, got {self.warm_rounds}")
-        if self.sqp_iters < 1:
-            raise InvalidInputError(f"sqp_iters must be >= 1, got {self.sqp_iters}")
-        if self.solver is None:
-            object.__setattr__(self, "solver", "osqp" if self.diff == "osqp" else "daqp")
-        if self.diff == "osqp" and self.solver != "osqp":
-            raise InvalidInputError(
-                "diff='osqp' differentiates OSQP's own solution: use solver='osqp' with it "
-                f"(got solver={self.solver!r}), or diff='kkt' for any solver"
-            )
-
-
-@dataclass
-class MPCInfo:
-    """Per-element solver report of one call (batch leading).
-
-    ``status``: ``"solved"`` (KKT point certified to round-off), ``"solved_inaccurate"`` (the
-    solver's finite answer, uncertified) or the solver's status; ``iterations``: solver iterations
-    of the last QP; ``sqp_iterations``: linearizations done; ``sqp_step``: last change of the
-    linearization point; ``active``: constraint name -> (B, K, rows) mask of active rows;
-    ``slacks``: soft constraint name -> (B, K, rows) slack; ``slack``: all soft rows' slacks
-    (B, S) side by side (zeros (B, N) when no group is soft); ``kkt_error``: largest KKT
-    violation of the QP; ``solved_by``: per element ``"warm_active_set"`` (the shifted active set
-    of the previous call, certified by the polish: no solver ran), ``"solver"`` or
-    ``"solver+daqp"`` (the solver's active set needed DAQP's to certify). Per element, what is
-    known of the successive linearization: ``sqp_status`` -- ``"converged"`` (the last step
-    of the linearization point is at most ``sqp_tol``), ``"not_converged"`` (``sqp_iters``
-    ran out; ``sqp_step`` is how far it still moved) or ``"rti"`` (one linearization, the
-    real-time iteration); ``sqp_converged`` the same as a (B,) mask; ``sqp_iterations_each``
-    (B,) the linearizations of each element (``sqp_iterations`` is their largest);
-    ``linearization`` the ``(xbar, ubar)`` of the QP that gave each answer.
-    ``info.active_<name>`` is ``active[name]`` flattened to (B, K * rows), e.g.
-    ``info.active_accel`` (B, N) for a group ``accel`` of one row per stage.
-    """
-
-    status: list[str]
-    iterations: torch.Tensor
-    sqp_iterations: int
-    sqp_step: torch.Tensor
-    active: dict[str, torch.Tensor]
-    slacks: dict[str, torch.Tensor]
-    slack: torch.Tensor
-    kkt_error: torch.Tensor
-    solved_by: list[str] = field(default_factory=list)
-    linearization: tuple[torch.Tensor, torch.Tensor] | None = None
-    sqp_converged: torch.Tensor | None = None
-    sqp_iterations_each: torch.Tensor | None = None
-    sqp_status: list[str] = field(default_factory=list)
-
-    def __getattr__(self, name: str):
-        if name.startswith("active_"):
-            active = self.__dict__.get("active", {})
-            group = name[len("active_") :]
-            if group in active:
-                return active[group].flatten(1)
-        raise AttributeError(f"{type(self).__name__!s} has no attribute {name!r}")
-
-
-@dataclass(frozen=True)
-class WarmStart:
-    """What a call may start from, given explicitly: ``mpc(x0, theta, warm=...)``.
-
-    A layer holds nothing between calls: the same arguments give the same answer. Along a
-    closed loop the previous step's answer is the natural start, and the layer returns it
-    ready as ``result.warm`` (or pass the result itself: ``warm=result``): the next call
-    linearizes along that solution shifted by one stage, and, with ``warm_active_set``, first
-    tries its active set shifted by one stage. :meth:`from_inputs` is a start from outside
-    (e.g. a demonstration's recent inputs): the call linearizes along those inputs from its own
-    ``x0`` and guesses no active set. Nothing here is differentiated.
-
-    Attributes
-    ----------
-    u : torch.Tensor
-        ``(B, N, nu)`` inputs.
-    x : torch.Tensor or None
-        ``(B, N+1, nx)`` states of the solution that produced ``u`` (None: inputs only).
-    active : tuple of torch.Tensor, optional
-        The QP's rows at their lower and upper bound (the layer's own; ``(B, m)`` each).
-    solutions : list, optional
-        The NLP layer's per-element solutions (its primal-dual warm start).
-    """
-
-    u: torch.Tensor
-    x: torch.Tensor | None = None
-    active: tuple[torch.Tensor, torch.Tensor] | None = None
-    solutions: list | None = None
-
-    @classmethod
-    def from_inputs(cls, u) -> WarmStart:
-        """A start from inputs alone (``(B, N, nu)``): linearize along them from ``x0``."""
-        t = as_tensor(u, "warm-start inputs")
-        if t.ndim != 3 or not bool(torch.isfinite(t).all()):
-            raise InvalidInputError(
-                f"warm-start inputs must be a finite (batch, N, nu) tensor, got shape "
-                f"{tuple(t.shape)}"
-            )
-        return cls(t.detach())
-
-
-@dataclass
-class MPCResult:
-    """Output of a layer call: ``u0`` (B, nu), ``u`` (B, N, nu), ``x`` (B, N+1, nx), ``info``,
-    and ``warm``, the :class:`WarmStart` for the next step of a closed loop."""
-
-    u0: torch.Tensor
-    u: torch.Tensor
-    x: torch.Tensor
-    info: MPCInfo
-    warm: WarmStart | None = None
-
-
-def as_warm_start(warm) -> WarmStart | None:
-    """``warm`` as a :class:`WarmStart`: None, a WarmStart or an :class:`MPCResult`."""
-    if warm is None or isinstance(warm, WarmStart):
-        return warm
-    if isinstance(warm, MPCResult):
-        return warm.warm
-    raise InvalidInputError(
-        f"warm must be None, a WarmStart or the MPCResult of a previous call, got "
-        f"{type(warm).__name__}"
-    )
+# The configuration and the result types live in config.py and results.py (the NLP layer
+# shares them); importable from here too (``from lmpcil.mpc.layer import MPCResult``).
+from .results import MPCInfo, MPCResult, WarmStart, as_warm_start, attached_zeros
+from .validate import DTYPE, all_finite, check_finite, check_real, check_state
 
 
 def _warm_tensor(t, name: str, label: str, want: tuple[int, ...], dims: str, device):
@@ -329,7 +128,8 @@ class _FixedPointAdjoint(torch.autograd.Function):
     autograd at the fixed point (leaves ``zx``, ``zu`` in ``closure``); returns copies of the
     values ``u_star, x_star``. ``backward(gu, gx)`` iterates ``mu = g + S' Phi_w' mu`` (one
     vector-Jacobian product of ``Phi`` per iteration; the rate is the SQP's own contraction),
-    solving the linear system directly when that does not settle within ``map_iters``, and
+    solving the linear system directly when that does not settle within
+    :class:`~lmpcil.mpc.config.MapGradient`'s ``iters`` (relative change ``tol``), and
     hands ``mu`` to ``(uf, xf)``, whose graph then carries it to ``x0`` and the parameters.
     """
 
@@ -342,7 +142,7 @@ class _FixedPointAdjoint(torch.autograd.Function):
     @staticmethod
     def backward(ctx, gu, gx):
         uf, xf = ctx.graph
-        zx, zu, cfg = ctx.closure
+        zx, zu, grad = ctx.closure  # grad: the layer's MapGradient
         n = zx.shape[1]
         gu = torch.zeros_like(uf) if gu is None else gu
         gx = torch.zeros_like(xf) if gx is None else gx
@@ -365,11 +165,11 @@ class _FixedPointAdjoint(torch.autograd.Function):
         mu_u, mu_x = gu, gx
         scale = max(float(gu.abs().max()), float(gx.abs().max()), 1e-300)
         settled = False
-        for _ in range(cfg.map_iters):
+        for _ in range(grad.iters):
             nu_, nx_ = lift(*phi_t(mu_u, mu_x))
             change = max(float((nu_ - mu_u).abs().max()), float((nx_ - mu_x).abs().max()))
             mu_u, mu_x = nu_, nx_
-            if change <= cfg.map_tol * scale:
+            if change <= grad.tol * scale:
                 settled = True
                 break
         if not settled:
@@ -411,17 +211,6 @@ def _fixed_point_direct(phi_t, lift, zx, zu):
             "SQP iteration is not a contraction at this point); use grad='qp' here"
         )
     return lift(*split(a))
-
-
-def _attached_zeros(x0: torch.Tensor, p, *shapes) -> list[torch.Tensor]:
-    """Zero tensors of ``shapes`` (float64, on ``x0``'s device) that depend on ``x0`` and on
-    every parameter tensor of ``p`` that needs a gradient (with a factor 0): the empty answer
-    of a batch of 0, through which a backward pass reaches the inputs with empty gradients."""
-    anchor = x0.sum() * 0.0
-    for t in p.values():
-        if isinstance(t, torch.Tensor) and t.requires_grad and t.is_floating_point():
-            anchor = anchor + t.sum().to(anchor.dtype) * 0.0
-    return [torch.zeros(s, dtype=DTYPE, device=x0.device) + anchor for s in shapes]
 
 
 class LinearizedMPC(torch.nn.Module):
@@ -649,7 +438,7 @@ class LinearizedMPC(torch.nn.Module):
         if batch == 0:
             return self._empty_result(x0, p, warm)
         whole = (
-            cfg.grad == "map"
+            isinstance(cfg.grad, MapGradient)
             and torch.is_grad_enabled()
             and (x0.requires_grad or any(t.requires_grad for t in p.values()))
         )
@@ -713,7 +502,7 @@ class LinearizedMPC(torch.nn.Module):
                 f"warm start has inputs of shape {tuple(warm.u.shape)}, the call needs "
                 f"{(0, n, nu)} (batch, N, nu)"
             )
-        u, x = _attached_zeros(x0, p, (0, n, nu), (0, n + 1, nx))
+        u, x = attached_zeros(x0, p, (0, n, nu), (0, n + 1, nx))
         dev = x0.device
         none = torch.zeros(0, cp.m, dtype=torch.bool, device=dev)
         qinfo = QPInfo(
@@ -776,9 +565,9 @@ class LinearizedMPC(torch.nn.Module):
                 RuntimeWarning,
                 stacklevel=3,
             )
-        u, x = _FixedPointAdjoint.apply(
-            uf, xf, res.u.detach(), res.x.detach(), (zx, zu, self.layer_config)
-        )
+        grad = self.layer_config.map_gradient
+        assert grad is not None  # only grad=MapGradient() solves for the fixed point
+        u, x = _FixedPointAdjoint.apply(uf, xf, res.u.detach(), res.x.detach(), (zx, zu, grad))
         return MPCResult(u[:, 0], u, x, info, res.warm)
 
     def _make_info(self, qinfo, v, sqp_iterations: int, step) -> MPCInfo:
@@ -870,10 +659,14 @@ class LinearizedMPC(torch.nn.Module):
 
 __all__ = [
     "DIFF_METHODS",
+    "GRAD_MODES",
+    "JACOBIAN_MODES",
     "LayerConfig",
     "LinearizedMPC",
     "MPCInfo",
     "MPCResult",
+    "MapGradient",
+    "QPGradient",
     "WarmStart",
     "as_warm_start",
 ]

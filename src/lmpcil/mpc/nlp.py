@@ -27,7 +27,7 @@ IPOPT's tiny inactive multipliers (CasADi issue #2545), so the backward pass is 
 the solution ``(w, lam_g, lam_x)``:
 
 * the **active set** is: all dynamics rows (equalities), and each inequality row (constraint
-  row or variable bound) that :class:`~lmpcil.mpc.qp.ActiveSetRule` (``config.active_set``)
+  row or variable bound) that :class:`~lmpcil.mpc.polish.ActiveSetRule` (``config.active_set``)
   classifies as active -- multiplier of the bound's sign with
   ``|lam_i| > dual_tol * max(1, max_j |lam_j|)`` (over the inequality rows) **and** slack
   ``<= primal_tol * max(1, |bound_i|)``;
@@ -40,7 +40,7 @@ the solution ``(w, lam_g, lam_x)``:
 **Polish** (both solvers, ``polish=True``): the thresholds only give a first guess. Newton's
 method on ``F = 0`` with that active set brings IPOPT's interior-point answer (active rows met
 only to about ``tol``, weakly active rows ambiguous) to round-off; then, as
-:func:`lmpcil.mpc.qp.polish` does for the QP, a row whose multiplier has the wrong sign is
+:func:`lmpcil.mpc.polish.polish` does for the QP, a row whose multiplier has the wrong sign is
 dropped or the most violated inactive row is added, and Newton is repeated, until the point is
 feasible with multipliers of the right sign (at most ``active_set.polish_iters`` rounds; else the
 solver's point is kept). The returned solution, its active set and the gradient are then exact
@@ -59,21 +59,22 @@ from typing import Any
 import numpy as np
 import torch
 
-from .validate import DTYPE, check_option, check_state
 from .checks import check_declaration
+from .config import NLP_FIELDS, LayerConfig, NLPConfig, qp_only_fields
 from .errors import (
     InfeasibleError,
     InvalidInputError,
     MissingDependencyError,
     SolverError,
 )
-from .layer import LayerConfig, MPCInfo, MPCResult, WarmStart, _attached_zeros, as_warm_start
 from .linearize import rollout
 from .problem import (
     MPCProblem,
 )
 from .problem import Parametrization as _GenericParametrization
+from .results import MPCInfo, MPCResult, WarmStart, as_warm_start, attached_zeros
 from .transcription import NLPTranscription, import_casadi
+from .validate import DTYPE, check_option, check_state
 
 NLP_SOLVERS = ("ipopt", "sqpmethod")
 
@@ -124,6 +125,26 @@ def _classify(
     return lo[0].numpy(), up[0].numpy()
 
 
+def _check_config(config) -> NLPConfig:
+    """``NLPMPC``'s ``config``: an :class:`NLPConfig` (None: the default); a
+    :class:`LayerConfig` or anything else is refused, saying what to pass."""
+    if config is None:
+        return NLPConfig()
+    if isinstance(config, NLPConfig):
+        return config
+    if isinstance(config, LayerConfig):
+        carried = ", ".join(NLP_FIELDS)
+        raise InvalidInputError(
+            f"NLPMPC takes an NLPConfig, not a LayerConfig (the QP layer's: its "
+            f"{', '.join(qp_only_fields())} do not apply to an NLP). Of a LayerConfig only "
+            f"{carried} carry over: pass NLPConfig(warm_start=..., active_set=...), or "
+            f"NLPConfig.from_layer(config) to take them from this one"
+        )
+    raise InvalidInputError(
+        f"NLPMPC(problem, config): config must be an NLPConfig, got {type(config).__name__}"
+    )
+
+
 class NLPMPC(torch.nn.Module):
     """Differentiable NLP-MPC (CasADi, IPOPT or SQP) of a declared problem: ``mpc(x0, theta)``.
 
@@ -131,10 +152,10 @@ class NLPMPC(torch.nn.Module):
     ----------
     problem : MPCProblem
         The declaration (:mod:`lmpcil.mpc.problem`); its dynamics need ``ode=``.
-    config : LayerConfig, optional
-        Of which ``warm_start`` and ``active_set`` (the rule of the backward pass) are used
-        (default ``LayerConfig()``); the QP-only fields (``solver``, ``diff``, ``sqp_iters``)
-        do not apply.
+    config : NLPConfig, optional
+        The warm start and the active-set rule of the polish and the backward pass (default
+        ``NLPConfig()``). A :class:`~lmpcil.mpc.LayerConfig` (the QP layer's) is refused:
+        ``NLPConfig.from_layer(layer_config)`` takes the two fields that apply from one.
     parametrization : Parametrization, optional
         Which parameters ``theta`` (and ``runtime``) carry, as for
         :class:`~lmpcil.mpc.LinearizedMPC` (default: the declared kinds).
@@ -182,7 +203,7 @@ class NLPMPC(torch.nn.Module):
     def __init__(
         self,
         problem: MPCProblem,
-        config: LayerConfig | None = None,
+        config: NLPConfig | None = None,
         parametrization: _GenericParametrization | None = None,
         solver: str = "ipopt",
         tol: float = 1e-10,
@@ -198,14 +219,9 @@ class NLPMPC(torch.nn.Module):
                 "lane-keeping problem on a track use "
                 "lmpcil.problems.lane_keeping.LaneKeepingNLP(track, vehicle, config)"
             )
-        if config is not None and not isinstance(config, LayerConfig):
-            raise InvalidInputError(
-                f"NLPMPC(problem, config): config must be a LayerConfig, got "
-                f"{type(config).__name__}"
-            )
+        self.nlp_config = _check_config(config)
         check_option(solver, NLP_SOLVERS, "NLP solver")
         import_casadi()
-        self.layer_config = config if config is not None else LayerConfig()
         par = parametrization or _GenericParametrization()
         self.problem = problem
         self.parametrization = par.bind(problem.parameters)
@@ -350,7 +366,7 @@ class NLPMPC(torch.nn.Module):
 
     def _finish(self, sol: NLPSolution) -> None:
         """Active set, optional Newton polish and KKT error of a successful solution."""
-        nlp, rule = self.nlp, self.layer_config.active_set
+        nlp, rule = self.nlp, self.nlp_config.active_set
         g = np.asarray(nlp.evaluate(sol.w, sol.p)[1]).ravel()
         nd = nlp.n_dyn
         values = np.concatenate((g[nd:], sol.w))
@@ -452,13 +468,13 @@ class NLPMPC(torch.nn.Module):
     def _polish(self, sol: NLPSolution, lower: np.ndarray, upper: np.ndarray) -> None:
         """Certify the active set: Newton on it, then primal-dual corrections.
 
-        As :func:`lmpcil.mpc.qp.polish` for the QP: after Newton's method on the KKT conditions of
-        the current active set, an active row whose multiplier has the wrong sign is dropped
-        (the most wrong first), else the most violated inactive row is added, until the point
-        is feasible (``rule.feas_tol``, relative) with multipliers of the right sign, for at
-        most ``rule.polish_iters`` rounds. If no such point is found, the solver's is kept.
+        As :func:`lmpcil.mpc.polish.polish` for the QP: after Newton's method on the KKT
+        conditions of the current active set, an active row whose multiplier has the wrong sign
+        is dropped (the most wrong first), else the most violated inactive row is added, until
+        the point is feasible (``rule.feas_tol``, relative) with multipliers of the right sign,
+        for at most ``rule.polish_iters`` rounds. If no such point is found, the solver's is kept.
         """
-        nlp, rule = self.nlp, self.layer_config.active_set
+        nlp, rule = self.nlp, self.nlp_config.active_set
         nd, ng = nlp.n_dyn, nlp.ng
         fin_u, fin_l = np.isfinite(upper), np.isfinite(lower)
         scale_u = np.where(fin_u, np.maximum(1.0, np.abs(np.where(fin_u, upper, 0.0))), 1.0)
@@ -531,7 +547,7 @@ class NLPMPC(torch.nn.Module):
         x0_np = x0.detach().numpy().astype(np.float64)
         par_np = params.detach().numpy().astype(np.float64)
         start = as_warm_start(warm)
-        prev = start.solutions if start is not None and self.layer_config.warm_start else None
+        prev = start.solutions if start is not None and self.nlp_config.warm_start else None
         if prev is not None and len(prev) != batch:
             raise InvalidInputError(
                 f"warm start has {len(prev)} solutions, the call's batch is {batch}"
@@ -551,7 +567,7 @@ class NLPMPC(torch.nn.Module):
         a batch of ``B`` gets (``B = 0``), attached to ``x0`` and the parameters (empty
         gradients)."""
         n, nx, nu = self.horizon, self.problem.nx, self.problem.nu
-        u, x = _attached_zeros(x0, p, (0, n, nu), (0, n + 1, nx))
+        u, x = attached_zeros(x0, p, (0, n, nu), (0, n + 1, nx))
         active, slacks = {}, {}
         for grp in self.nlp.groups:
             k, r = len(grp.ks), grp.rows
