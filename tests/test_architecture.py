@@ -4,7 +4,8 @@ import runs from a higher layer to a lower one (or within one subpackage).
 The layers, lowest first (a module may import its own layer and those below it):
 
 0. ``lmpcil.mpc`` -- the generic layer (knows no car: see ``test_import_isolation.py``)
-1. ``lmpcil.errors``, ``lmpcil._io``, ``lmpcil.paper`` -- the package's foundation
+1. ``lmpcil.errors``, ``lmpcil._io``, ``lmpcil.paper``, ``lmpcil.interfaces`` -- the package's
+   foundation (``interfaces``: the :class:`~lmpcil.interfaces.Road` Protocol the domain meets at)
 2. ``lmpcil.road``, ``lmpcil.vehicle``, ``lmpcil.metrics``, ``lmpcil.plots`` -- the domain
 3. ``lmpcil.problems`` -- problems declared with the layer (the paper's among them)
 4. ``lmpcil.human`` -- the human driver model and its demonstrations
@@ -29,6 +30,7 @@ LAYERS = {
     "errors": 1,
     "_io": 1,
     "paper": 1,
+    "interfaces": 1,
     "road": 2,
     "vehicle": 2,
     "metrics": 2,

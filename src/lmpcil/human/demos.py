@@ -746,64 +746,96 @@ def check_dataset_track(dataset: Dataset, track: Track, speed: float | None = No
         Naming the dataset, the road it was recorded on and the road given, and what to pass;
         or the two speeds.
     """
+    speed = _car_speed(speed)
+    how = (
+        'pass the dataset\'s track file (--track FILE on the command line, track = "FILE" in '
+        "a sweep file's [sweep] table, track=load_track(FILE) in Python)"
+    )
+    recorded = _check_recorded_track(dataset, track, how)
+    given = f"the track given, {track.name!r} ({track.length:.3f} m, {_kind(track.closed)})"
+    _check_recorded_speed(dataset, speed)
+    _check_laps_on_track(dataset, track, speed, f"was recorded on {recorded}", given, how)
+    why = _position_problem(dataset, track)
+    if why is not None:
+        raise InvalidInputError(
+            f"dataset {dataset.name} ({dataset.path}), recorded on {recorded}: {why}; the "
+            "columns s, d, x, y of a lap must describe the same positions on the road"
+        )
+
+
+def _car_speed(speed: float | None) -> float:
+    """The car's speed [m/s] of :func:`check_dataset_track`: ``speed`` checked, or the
+    model's."""
     if speed is None:
         from ..vehicle import VehicleParams
 
-        speed = float(VehicleParams().vx)
-    elif (
+        return float(VehicleParams().vx)
+    if (
         isinstance(speed, bool)
         or not isinstance(speed, (int, float))
         or not (math.isfinite(speed) and speed > 0)
     ):
         raise InvalidInputError(f"speed must be a positive number [m/s], got {speed!r}")
-    speed = float(speed)
+    return float(speed)
+
+
+def _kind(closed: bool) -> str:
+    return "closed lap" if closed else "open road"
+
+
+def _check_recorded_track(dataset: Dataset, track: Track, how: str) -> str:
+    """The road ``meta.json`` records (its length and kind checked against ``track``'s), as
+    words for the messages."""
     rec = dataset.meta.get("track")
     rec = rec if isinstance(rec, dict) else {}
     name = rec.get("name", "?")
+    if "length_m" not in rec:
+        return "a track its meta.json does not name"
+    length = float(rec["length_m"])
+    closed = rec.get("closed", True) is not False
+    recorded = f"track {name!r} ({length:.3f} m, {_kind(closed)})"
+    if abs(length - float(track.length)) > 1e-6 * max(1.0, length) or closed != track.closed:
+        raise InvalidInputError(
+            f"dataset {dataset.name} ({dataset.path}) was recorded on {recorded}, but the "
+            f"track given is {track.name!r} ({track.length:.3f} m, {_kind(track.closed)}); "
+            f"{how}"
+        )
+    return recorded
 
-    def kind(c: bool) -> str:
-        return "closed lap" if c else "open road"
 
-    how = (
-        'pass the dataset\'s track file (--track FILE on the command line, track = "FILE" in '
-        "a sweep file's [sweep] table, track=load_track(FILE) in Python)"
-    )
-    if "length_m" in rec:
-        length = float(rec["length_m"])
-        closed = rec.get("closed", True) is not False
-        recorded = f"track {name!r} ({length:.3f} m, {kind(closed)})"
-        if abs(length - float(track.length)) > 1e-6 * max(1.0, length) or closed != track.closed:
-            raise InvalidInputError(
-                f"dataset {dataset.name} ({dataset.path}) was recorded on {recorded}, but the "
-                f"track given is {track.name!r} ({track.length:.3f} m, {kind(track.closed)}); "
-                f"{how}"
-            )
-    else:
-        recorded = "a track its meta.json does not name"
-    given = f"the track given, {track.name!r} ({track.length:.3f} m, {kind(track.closed)})"
+def _check_recorded_speed(dataset: Dataset, speed: float) -> None:
+    """``meta.json``'s ``speed_mps`` (when given) within :data:`SPEED_TOL` of ``speed``."""
     rec_speed = dataset.meta.get("speed_mps")
-    if isinstance(rec_speed, (int, float)) and not isinstance(rec_speed, bool):
-        if abs(float(rec_speed) - speed) > SPEED_TOL * speed:
-            ratio = float(rec_speed) / speed
-            if abs(ratio - 3.6) < SPEED_TOL * 3.6:
-                hint = "km/h written as m/s?"
-            elif abs(ratio - 1 / 3.6) < SPEED_TOL / 3.6:
-                hint = "m/s written as km/h?"
-            else:
-                hint = f"more than {SPEED_TOL:.0%} apart: demonstrations of another car?"
-            raise InvalidInputError(
-                f"dataset {dataset.name} ({dataset.path}): the demonstrations drive at "
-                f"{float(rec_speed):.4g} m/s (meta.json's speed_mps) but the car model runs at "
-                f"{speed:.4g} m/s; {hint} The policies learn from demonstrations driven at the "
-                "car's speed (lmpcil.vehicle.VehicleParams.vx): record them at that speed"
-            )
+    if not isinstance(rec_speed, (int, float)) or isinstance(rec_speed, bool):
+        return
+    if abs(float(rec_speed) - speed) > SPEED_TOL * speed:
+        ratio = float(rec_speed) / speed
+        if abs(ratio - 3.6) < SPEED_TOL * 3.6:
+            hint = "km/h written as m/s?"
+        elif abs(ratio - 1 / 3.6) < SPEED_TOL / 3.6:
+            hint = "m/s written as km/h?"
+        else:
+            hint = f"more than {SPEED_TOL:.0%} apart: demonstrations of another car?"
+        raise InvalidInputError(
+            f"dataset {dataset.name} ({dataset.path}): the demonstrations drive at "
+            f"{float(rec_speed):.4g} m/s (meta.json's speed_mps) but the car model runs at "
+            f"{speed:.4g} m/s; {hint} The policies learn from demonstrations driven at the "
+            "car's speed (lmpcil.vehicle.VehicleParams.vx): record them at that speed"
+        )
+
+
+def _check_laps_on_track(
+    dataset: Dataset, track: Track, speed: float, recorded: str, given: str, how: str
+) -> None:
+    """Each lap's ``s`` on the track and its ``curvature`` column the track's
+    (:data:`CURVATURE_TOL`); ``recorded`` says where the dataset was recorded."""
     dt = float(dataset.meta.get("dt_s", DT))
     margin = _s_margin(speed, dt)
     for lap in dataset.laps:
         why = _check_s_range(lap, float(track.length), margin)
         if why is not None:
             raise InvalidInputError(
-                f"dataset {dataset.name} ({dataset.path}) was recorded on {recorded}, but lap "
+                f"dataset {dataset.name} ({dataset.path}) {recorded}, but lap "
                 f"{lap.path.name}, {why}, is not on {given}; {how}"
             )
         s = torch.as_tensor(lap.s, dtype=DTYPE)
@@ -811,18 +843,12 @@ def check_dataset_track(dataset: Dataset, track: Track, speed: float | None = No
         if err.size and float(err.max()) > CURVATURE_TOL:
             i = int(np.argmax(err))
             raise InvalidInputError(
-                f"dataset {dataset.name} ({dataset.path}) was recorded on {recorded}, but its "
+                f"dataset {dataset.name} ({dataset.path}) {recorded}, but its "
                 f"curvature differs from that of {given}: lap {lap.path.name} line {i + 2}, "
                 f"s = {lap.s[i]:.1f} m: recorded {lap['curvature'][i]:.6g} 1/m, the track has "
                 f"{float(track.curvature(lap.s[i])):.6g} 1/m (tolerance {CURVATURE_TOL:g} 1/m; "
                 f"a mirrored or another road?); {how}"
             )
-    why = _position_problem(dataset, track)
-    if why is not None:
-        raise InvalidInputError(
-            f"dataset {dataset.name} ({dataset.path}), recorded on {recorded}: {why}; the "
-            "columns s, d, x, y of a lap must describe the same positions on the road"
-        )
 
 
 def _rigid_fit(q: np.ndarray, p: np.ndarray) -> np.ndarray:

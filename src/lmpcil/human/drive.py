@@ -15,7 +15,8 @@ import numpy as np
 import torch
 
 from ..errors import InvalidInputError
-from ..mpc.validate import DTYPE
+from ..interfaces import Road, as_road
+from ..mpc.validate import DTYPE, check_count
 from ..paper import DT, TH, S
 from ..vehicle import VehicleParams
 from .driver import HumanDriver
@@ -61,9 +62,9 @@ class TorchPlantAdapter:
     ):
         from ..vehicle import NonlinearPlant
 
-        self.track = track
+        self.track = as_road(track)
         self.params = params if params is not None else VehicleParams()
-        self.plant = NonlinearPlant(self.params, track, dt=dt, substeps=substeps)
+        self.plant = NonlinearPlant(self.params, self.track, dt=dt, substeps=substeps)
         self.dt = float(dt)
         self._xp: torch.Tensor | None = None
 
@@ -81,7 +82,7 @@ class TorchPlantAdapter:
         """The state ``(vy, r, s, d, th, delta)`` with ``s`` wrapped into ``[0, L)`` (on a
         closed lap; an open road's ``s`` is not wrapped)."""
         x = self.plant.observe(self._require()).clone()
-        if getattr(self.track, "closed", True):
+        if self.track.closed:
             x[S] = torch.remainder(x[S], float(self.track.length))
         return x
 
@@ -123,6 +124,25 @@ class LapRecord:
     target: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
+#: The recorded columns, in the order of a row of ``_drive_rows``.
+_COLUMNS = (
+    "time",
+    "s",
+    "d",
+    "heading_error",
+    "vy",
+    "yaw_rate",
+    "steering_angle",
+    "steering_rate",
+    "curvature",
+    "x",
+    "y",
+    "psi",
+    "lateral_acceleration",
+    "vx",
+)
+
+
 def drive(
     track: Any,
     driver: HumanDriver,
@@ -144,7 +164,7 @@ def drive(
     Parameters
     ----------
     track : Track
-        The road.
+        The road (any :class:`~lmpcil.interfaces.Road`).
     driver : HumanDriver
         The driver (reset here).
     plant : CommonRoadPlant or TorchPlantAdapter
@@ -167,16 +187,32 @@ def drive(
         Columns ``time`` (from each lap's start), ``s, d, heading_error, vy, yaw_rate,
         steering_angle, steering_rate, curvature, x, y, psi, lateral_acceleration, vx``.
     """
-    if isinstance(laps, bool) or not isinstance(laps, int) or laps < 1:
-        raise InvalidInputError(f"laps must be an integer >= 1, got {laps!r}")
-    closed = bool(getattr(track, "closed", True))
-    if not closed and laps != 1:
+    road = as_road(track)
+    laps = check_count(laps, "laps", 1)
+    if not road.closed and laps != 1:
         raise InvalidInputError(
-            f"track {getattr(track, 'name', '')!r} is an open road, driven once from start to "
+            f"track {road.name!r} is an open road, driven once from start to "
             f"end: laps must be 1, got {laps}"
         )
-    dt = driver.params.dt
-    length = float(track.length)
+    x = _start(driver, plant, d0)
+    est = int(math.ceil(laps * float(road.length) / (plant.speed * driver.params.dt)))
+    total = est if max_steps is None else min(est, int(max_steps))
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=total, desc=desc, unit="step", leave=True)
+    try:
+        records, targets = _drive_rows(road, driver, plant, x, laps, max_steps, bar)
+    finally:
+        if bar is not None:
+            bar.close()
+    return _lap_records(records, targets)
+
+
+def _start(driver: HumanDriver, plant: _Plant, d0: float | None) -> torch.Tensor:
+    """Place the car at ``s = 0``, straight ahead, at ``d0`` or the driver's target offset
+    there (the driver reset with it, its style drawn once); returns the state."""
     x0 = torch.zeros(6, dtype=DTYPE)
     x = plant.reset(x0)
     driver.reset(x, plant.global_pose(), plant.speed)
@@ -184,36 +220,29 @@ def drive(
     x0[3] = start
     x = plant.reset(x0)
     driver.reset(x, plant.global_pose(), plant.speed, draw_style=False)
-    est = int(math.ceil(laps * length / (plant.speed * dt)))
-    total = est if max_steps is None else min(est, int(max_steps))
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
+    return x
 
-        bar = tqdm(total=total, desc=desc, unit="step", leave=True)
-    names = (
-        "time",
-        "s",
-        "d",
-        "heading_error",
-        "vy",
-        "yaw_rate",
-        "steering_angle",
-        "steering_rate",
-        "curvature",
-        "x",
-        "y",
-        "psi",
-        "lateral_acceleration",
-        "vx",
-    )
+
+def _drive_rows(
+    road: Road,
+    driver: HumanDriver,
+    plant: _Plant,
+    x: torch.Tensor,
+    laps: int,
+    max_steps: int | None,
+    bar: Any,
+) -> tuple[list[list[list[float]]], list[list[float]]]:
+    """The driving loop of :func:`drive`: one row of :data:`_COLUMNS` and one target offset
+    per sample, a new list of each at each start-line crossing."""
+    dt = driver.params.dt
+    length = float(road.length)
     records: list[list[list[float]]] = [[]]
     targets: list[list[float]] = [[]]
     lap, k_start, k = 0, 0, 0
     s_prev = float(x[S])
     while max_steps is None or k < max_steps:
         s_now = float(x[S])
-        if not closed and s_now >= length:
+        if not road.closed and s_now >= length:
             break  # the end of an open road
         if k > 0 and s_now < s_prev - 0.5 * length:
             lap += 1
@@ -229,24 +258,10 @@ def drive(
         a_y = plant.lateral_acceleration()
         u = driver.act(x, pose, vx)
         xs = [float(v) for v in x]
-        kappa = float(track.curvature(torch.tensor(s_now, dtype=DTYPE)))
+        kappa = float(road.curvature(torch.tensor(s_now, dtype=DTYPE)))
         records[-1].append(
-            [
-                (k - k_start) * dt,
-                xs[2],
-                xs[3],
-                xs[4],
-                xs[0],
-                xs[1],
-                xs[5],
-                u,
-                kappa,
-                pose[0],
-                pose[1],
-                pose[2],
-                a_y,
-                vx,
-            ]
+            [(k - k_start) * dt, xs[2], xs[3], xs[4], xs[0], xs[1], xs[5], u, kappa]
+            + [pose[0], pose[1], pose[2], a_y, vx]
         )
         targets[-1].append(driver.last_target)
         x = plant.step(u)
@@ -255,8 +270,11 @@ def drive(
             bar.update(1)
             if k % 50 == 0:
                 bar.set_postfix(lap=f"{lap + 1}/{laps}")
-    if bar is not None:
-        bar.close()
+    return records, targets
+
+
+def _lap_records(records: list[list[list[float]]], targets: list[list[float]]) -> list[LapRecord]:
+    """The rows of each lap as a :class:`LapRecord` (a lap of fewer than 2 samples dropped)."""
     out = []
     for rows, tg in zip(records, targets, strict=True):
         if len(rows) < 2:
@@ -264,7 +282,8 @@ def drive(
         arr = np.asarray(rows, dtype=np.float64)
         out.append(
             LapRecord(
-                {n: arr[:, i].copy() for i, n in enumerate(names)}, np.asarray(tg, dtype=np.float64)
+                {n: arr[:, i].copy() for i, n in enumerate(_COLUMNS)},
+                np.asarray(tg, dtype=np.float64),
             )
         )
     return out

@@ -73,27 +73,25 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import asdict, dataclass, fields
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 import torch
 
 from ..errors import InvalidInputError
-from ..mpc.validate import DTYPE
+from ..interfaces import Road, as_road
+from ..mpc.validate import DTYPE, check_number
 from ..paper import DELTA, DT, LANE_WIDTH, TH, VY, S
 
 
 def _positive(obj: Any, names: tuple[str, ...], nonneg: tuple[str, ...] = ()) -> None:
-    for name in names + nonneg:
-        v = getattr(obj, name)
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise InvalidInputError(
-                f"{type(obj).__name__}.{name} must be a finite number, got {v!r}"
-            )
-        if name in names and v <= 0:
-            raise InvalidInputError(f"{type(obj).__name__}.{name} must be > 0, got {v}")
-        if name in nonneg and v < 0:
-            raise InvalidInputError(f"{type(obj).__name__}.{name} must be >= 0, got {v}")
+    """Each field ``names`` of ``obj`` a finite number > 0, each of ``nonneg`` >= 0
+    (:func:`~lmpcil.mpc.validate.check_number`, the message naming ``Class.field``)."""
+    cls = type(obj).__name__
+    for name in names:
+        check_number(getattr(obj, name), f"{cls}.{name}", low=0.0, open_low=True)
+    for name in nonneg:
+        check_number(getattr(obj, name), f"{cls}.{name}", low=0.0)
 
 
 def _ou_coefficients(dt: float, corr_time: float, std: float) -> tuple[float, float]:
@@ -377,15 +375,6 @@ def style_for(dataset: str) -> TargetStyle:
 # ============================================================================================
 # the driver
 # ============================================================================================
-class _TrackLike(Protocol):
-    @property
-    def length(self) -> float: ...
-
-    def centerline(self, s: Any) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]: ...
-
-    def curvature(self, s: Any) -> torch.Tensor: ...
-
-
 _TABLE_STEP = 0.1  # m, spacing of the driver's numpy table of the road
 
 
@@ -398,7 +387,7 @@ class HumanDriver:
     Parameters
     ----------
     track : Track
-        The road (:class:`lmpcil.road.Track`).
+        The road (:class:`lmpcil.road.Track`, or any :class:`~lmpcil.interfaces.Road`).
     style : TargetStyle
         The target lateral position (:class:`StyleD1`, :class:`StyleD2`).
     params : DriverParams, optional
@@ -416,7 +405,7 @@ class HumanDriver:
 
     def __init__(
         self,
-        track: _TrackLike,
+        track: Road,
         style: TargetStyle,
         params: DriverParams | None = None,
         seed: int | np.random.Generator | None = 0,
@@ -426,7 +415,7 @@ class HumanDriver:
         self.params = params if params is not None else DriverParams()
         if not isinstance(self.params, DriverParams):
             raise InvalidInputError("params must be a DriverParams")
-        self.track = track
+        self.track = road = as_road(track)
         self.style = style
         self.rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
         self.limit = 0.5 * style.lane_width - self.params.edge_margin
@@ -435,16 +424,16 @@ class HumanDriver:
                 f"lane_width {style.lane_width} leaves no room for edge_margin "
                 f"{self.params.edge_margin}"
             )
-        length = float(track.length)
+        length = float(road.length)
         self.length = length
-        self.closed = bool(getattr(track, "closed", True))
+        self.closed = bool(road.closed)
         # an open road's tables reach _OPEN_MARGIN past each end (on the arcs that continue
         # the road), so that the previews near the ends look at the road, not at its end point
         margin = 0.0 if self.closed else _OPEN_MARGIN
         n = int(math.ceil((length + 2.0 * margin) / _TABLE_STEP))
         grid = torch.linspace(-margin, length + margin, n + 1, dtype=DTYPE)
-        xc, yc, pc = track.centerline(grid)
-        kap = track.curvature(grid).numpy()
+        xc, yc, pc = road.centerline(grid)
+        kap = road.curvature(grid).numpy()
         self._grid = grid.numpy()
         self._xc, self._yc = xc.numpy(), yc.numpy()
         self._sin, self._cos = np.sin(pc.numpy()), np.cos(pc.numpy())

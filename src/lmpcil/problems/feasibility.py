@@ -31,6 +31,8 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from ..errors import InvalidInputError
+from ..interfaces import as_road
+from ..mpc.validate import check_number
 
 if TYPE_CHECKING:  # pragma: no cover
     from ..vehicle import VehicleParams
@@ -48,18 +50,6 @@ FRICTION_MARGIN = 0.8
 GRAVITY = 9.81
 
 
-def _real(value: Any, name: str) -> float:
-    if isinstance(value, (bool, str, bytes)):
-        raise InvalidInputError(f"{name} must be a real number, got {value!r}")
-    try:
-        out = float(value)
-    except (TypeError, ValueError):
-        raise InvalidInputError(f"{name} must be a real number, got {value!r}") from None
-    if not math.isfinite(out):
-        raise InvalidInputError(f"{name} must be finite, got {value!r}")
-    return out
-
-
 def check_car_width(car_width: float = CAR_WIDTH, hold_whole_car: bool = False) -> float:
     """Check the car's width [m] (a finite number > 0) and ``hold_whole_car`` (a bool), and
     return the width.
@@ -71,10 +61,7 @@ def check_car_width(car_width: float = CAR_WIDTH, hold_whole_car: bool = False) 
     """
     if not isinstance(hold_whole_car, bool):
         raise InvalidInputError(f"hold_whole_car must be True or False, got {hold_whole_car!r}")
-    car = _real(car_width, "car_width")
-    if car <= 0:
-        raise InvalidInputError(f"car_width must be > 0, got {car_width!r}")
-    return car
+    return check_number(car_width, "car_width", low=0.0, open_low=True)
 
 
 def check_lane_width(
@@ -96,9 +83,7 @@ def check_lane_width(
         with ``hold_whole_car``, a lane not wider than the car.
     """
     car = check_car_width(car_width, hold_whole_car)
-    w = _real(lane_width, name)
-    if w <= 0:
-        raise InvalidInputError(f"{name} must be > 0, got {lane_width!r}")
+    w = check_number(lane_width, name, low=0.0, open_low=True)
     if hold_whole_car:
         if w <= car:
             raise InvalidInputError(
@@ -154,7 +139,8 @@ def check_track_feasible(
 
     The three checks (a) Frenet frame, (b) tyre friction, (c) steering limit of the module's
     docstring, on ``track.kappa_max`` (a :class:`~lmpcil.road.Track`; any object with a
-    ``kappa_max`` attribute and optionally a ``name`` works).
+    ``kappa_max`` attribute and optionally a ``name`` works, through
+    :func:`~lmpcil.interfaces.as_road`).
 
     Parameters
     ----------
@@ -186,20 +172,16 @@ def check_track_feasible(
         from ..paper import DEFAULT_LANE_WIDTH
 
         lane_width = DEFAULT_LANE_WIDTH
-    w = _real(lane_width, "lane_width")
-    if w <= 0:
-        raise InvalidInputError(f"lane_width must be > 0, got {lane_width!r}")
-    margin = _real(friction_margin, "friction_margin")
-    if not 0 < margin <= 1:
-        raise InvalidInputError(f"friction_margin must be in (0, 1], got {friction_margin!r}")
-    raw = getattr(track, "kappa_max", None)
-    if raw is None:
+    w = check_number(lane_width, "lane_width", low=0.0, open_low=True)
+    margin = check_number(friction_margin, "friction_margin", low=0.0, high=1.0, open_low=True)
+    road = as_road(track)
+    if road.kappa_max is None:
         raise InvalidInputError(
             f"cannot check the road: {type(track).__name__} has no kappa_max (its largest "
             "absolute curvature); pass a lmpcil.road.Track"
         )
-    kappa = abs(_real(raw, "track.kappa_max"))
-    name = getattr(track, "name", "track")
+    kappa = abs(check_number(road.kappa_max, "track.kappa_max"))
+    name = road.name
     vx, mu = float(vehicle.vx), float(vehicle.mu)
     radius = math.inf if kappa == 0 else 1.0 / kappa
     # (a) the Frenet frame: 1 - kappa d > 0 for every |d| <= w/2

@@ -1,9 +1,13 @@
 """The road: closed laps and open roads described by a piecewise-linear curvature profile.
 
 * :mod:`~lmpcil.road.geometry` -- the pieces: :class:`Segment`, :class:`Curve`.
-* :mod:`~lmpcil.road.track` -- :class:`Track`: curvature (handed to the layer as a
-  :class:`~lmpcil.mpc.PiecewiseLinear` table), heading, centerline, the Frenet projection.
-* :mod:`~lmpcil.road.schema` -- the track file format, read and checked.
+* :mod:`~lmpcil.road.track` -- :class:`Track`: the segments, the structure (curves, closure),
+  the file and the factories; a :class:`~lmpcil.interfaces.Road`.
+* :mod:`~lmpcil.road.tables` -- its lookup tables: the centerline table, the curvature
+  (handed to the layer as a :class:`~lmpcil.mpc.PiecewiseLinear` table), the lane width.
+* :mod:`~lmpcil.road.frenet` -- its Frenet frame: heading, centerline, the Frenet <->
+  Cartesian maps and the tracking projection.
+* :mod:`~lmpcil.road.schema` -- the track file format, read, checked and written.
 * :mod:`~lmpcil.road.layouts` -- the paper's lap, compact layouts, the shipped track.
 * :mod:`~lmpcil.road.plot` -- a figure of a road.
 * :mod:`~lmpcil.road.centerline` -- the fit of a road to a centreline polyline
@@ -12,6 +16,7 @@
   (:meth:`Track.from_commonroad`, the ``commonroad`` extra).
 """
 
+from ..interfaces import Road
 from .centerline import RoadFit
 from .commonroad import LaneletChain, read_lanelets
 from .geometry import SEGMENT_KINDS, Curve, Segment
@@ -39,6 +44,7 @@ __all__ = [
     "SHIPPED_TRACK",
     "Curve",
     "LaneletChain",
+    "Road",
     "RoadFit",
     "Segment",
     "Track",

@@ -366,18 +366,58 @@ def fit_polyline(
     Raises
     ------
     InvalidInputError
-        Malformed vertices, fewer than 3 distinct vertices, a knot spacing or smoothing out of
-        range, a road too short for two knot intervals or needing more pieces than a track
-        holds, bounds that meet (zero width), a lane that does not contain its centreline
-        (bounds on one side of it, swapped, or the centre off their middle by more than
-        :data:`CENTRE_OFFSET_FRACTION` of the width), a ``lane_width`` that is not a number
-        > 0, a closed loop whose data do not close or that does not turn a whole turn; a
-        fitted curvature beyond ``|kappa| <= MAX_ABS_KAPPA`` or anything else a track file
-        may not hold (the loader's own checks, so that what :meth:`~lmpcil.road.Track.save`
-        writes :func:`~lmpcil.road.load_track` reads); or a centre vertex further from the
-        fitted centreline than the fit tolerance ``min(0.25 * w, max(0.5 * l, 0.1 m))``
-        (module docstring).
+        What :meth:`lmpcil.road.Track.from_polyline` lists (the module docstring says what is
+        refused and why): malformed or too few vertices, a knot spacing or smoothing out of
+        range, a road too short or needing more pieces than a track holds, a lane that does not
+        contain its centreline, a ``lane_width`` that is not a number > 0, a closed loop that
+        does not close or turn, a fitted road a track file cannot hold, or a fit error beyond
+        the fit tolerance.
     """
+    c, lft, rgt, where = _check_polyline(
+        center, left, right, closed, knot_spacing, smoothing, describe_vertex
+    )
+    n = c.shape[0]
+    ell, chord_at, w_at, beta, turn = _chords(c, lft, rgt, closed, where)
+    n_int, n_knots = _pieces(float(ell.sum()), closed, knot_spacing)
+    track, S, h = _fit_curvature(
+        track_type, c, ell, beta, turn, closed, name, n_int, n_knots, float(smoothing)
+    )
+    width_pts, w_range, constant = _fitted_width(lane_width, w_at, S, n, closed, track.length)
+    track = track_type(
+        track.segments,
+        name=name,
+        x0=track.x0,
+        y0=track.y0,
+        psi0=track.psi0,
+        closed=closed,
+        lane_width=width_pts,
+    )
+    _check_curvature(track, S[:n], where, h, float(smoothing))
+    _check_track_format(track, h)
+    dev_np = _check_fit(track, c, S, lft, rgt, w_at, chord_at, lane_width, where, h, smoothing)
+    gap = track.closure_error()[0] if closed else 0.0
+    track.source = RoadFit(
+        source=source,
+        lanelets=tuple(int(i) for i in lanelets),
+        closed=closed,
+        vertices=n,
+        length_m=track.length,
+        knot_spacing_m=h,
+        smoothing=float(smoothing),
+        max_position_error_m=float(dev_np.max()),
+        rms_position_error_m=float(np.sqrt(np.mean(dev_np**2))),
+        closure_gap_m=float(gap),
+        lane_width_m=w_range,
+        lane_width_constant=constant,
+        segments=len(track.segments),
+    )
+    return track
+
+
+def _check_polyline(center, left, right, closed, knot_spacing, smoothing, describe_vertex):
+    """The checked, cleaned vertices ``(center, left, right)`` of :func:`fit_polyline` (at
+    least 3 distinct) and ``where(i)``, which names the kept vertex ``i`` as the input numbers
+    it."""
     c = _points("center", center)
     n_in = c.shape[0]
     lft = None if left is None else _points("left", left, n_in)
@@ -405,10 +445,18 @@ def fit_polyline(
         raise InvalidInputError(
             f"a road needs at least 3 distinct centre vertices to fit a curvature, got {n}"
         )
+    return c, lft, rgt, where
+
+
+def _chords(c, lft, rgt, closed: bool, where):
+    """``(ell, chord_at, w_at, beta, turn)``: the chord lengths, the longer chord at each
+    vertex, the width between the bounds at each vertex (None without bounds), the chord
+    headings (unwrapped) and the turning angle at each vertex."""
     pts = np.vstack([c, c[:1]]) if closed else c
     chord = np.diff(pts, axis=0)
     ell = np.hypot(chord[:, 0], chord[:, 1])
     chord_at = _longer_chord(ell, closed)
+    w_at = None
     if lft is not None and rgt is not None:
         w_at = np.hypot(*(lft - rgt).T)
         if not (w_at > 1e-3).all():
@@ -431,7 +479,12 @@ def fit_polyline(
         turn = np.diff(np.concatenate([[beta[-1] - 2 * np.pi * _turns(beta)], beta]))
     else:
         turn = np.diff(beta)
-    L0 = float(ell.sum())
+    return ell, chord_at, w_at, beta, turn
+
+
+def _pieces(L0: float, closed: bool, knot_spacing: float) -> tuple[int, int]:
+    """``(n_int, n_knots)``: the knot intervals of a road of length ``L0`` at
+    ``knot_spacing`` and its knots (a closed loop's last knot is its first)."""
     n_int = max(3 if closed else 2, int(round(L0 / knot_spacing)))
     if L0 / n_int < 1e-2:
         raise InvalidInputError(f"the road is too short ({L0:.3g} m) to fit")
@@ -441,57 +494,71 @@ def fit_polyline(
             f"needs {n_int} pieces, more than the {MAX_SEGMENTS} a track holds; use "
             f"knot_spacing >= {L0 / MAX_SEGMENTS:.3g}"
         )
-    n_knots = n_int if closed else n_int + 1
-    D = _second_differences(n_knots, closed)
+    return n_int, n_int if closed else n_int + 1
+
+
+def _design(ell: np.ndarray, n_int: int, n_knots: int, closed: bool):
+    """Stations, knot spacing, chord midpoints and the turning-angle rows (in curvature
+    units, weighted by their span: int (kappa - kappa_data)^2 ds) for chord lengths
+    ``ell``."""
     import scipy.sparse as sp
 
-    def design(ell: np.ndarray):
-        """Stations, knot spacing, chord midpoints and the turning-angle rows (in curvature
-        units, weighted by their span: int (kappa - kappa_data)^2 ds) for chord lengths
-        ``ell``."""
-        S = np.concatenate([[0.0], np.cumsum(ell)])  # station of each vertex (closed: + end)
-        L = float(S[-1])
-        h = L / n_int
-        mid = S[:-1] + 0.5 * ell
-        if closed:  # vertex i between chords i-1 and i; vertex 0 wraps over the start
-            a = np.concatenate([[mid[-1]], mid[:-1]])
-            b = np.where(mid < a, mid + L, mid)
-        else:
-            a, b = mid[:-1], mid[1:]
-        r, col, val = _integral_rows(a, b, h, n_knots, closed)
-        span = b - a
-        A = sp.diags(1.0 / span) @ sp.csr_matrix((val, (r, col)), shape=(a.size, n_knots))
-        return S, h, mid, A, span
+    S = np.concatenate([[0.0], np.cumsum(ell)])  # station of each vertex (closed: + end)
+    L = float(S[-1])
+    h = L / n_int
+    mid = S[:-1] + 0.5 * ell
+    if closed:  # vertex i between chords i-1 and i; vertex 0 wraps over the start
+        a = np.concatenate([[mid[-1]], mid[:-1]])
+        b = np.where(mid < a, mid + L, mid)
+    else:
+        a, b = mid[:-1], mid[1:]
+    r, col, val = _integral_rows(a, b, h, n_knots, closed)
+    span = b - a
+    A = sp.diags(1.0 / span) @ sp.csr_matrix((val, (r, col)), shape=(a.size, n_knots))
+    return S, h, mid, A, span
 
-    S, h, mid, A_k, span = design(ell)
-    kappa = _solve(A_k, turn / span, span, D, float(smoothing) * h)
+
+def _fit_curvature(track_type, c, ell, beta, turn, closed, name, n_int, n_knots, smoothing):
+    """The curvature fit (module docstring): ``(track, S, h)``, the fitted road (no lane
+    width yet), the vertices' stations and the knot spacing. Twice (the second time on the
+    chord lengths corrected to arc lengths); a closed loop with its closure as constraints,
+    the end point's linearized and iterated."""
+    D = _second_differences(n_knots, closed)
+    S, h, mid, A_k, span = _design(ell, n_int, n_knots, closed)
+    kappa = _solve(A_k, turn / span, span, D, smoothing * h)
     # a chord is shorter than its arc by (kappa l)^2 / 24: correct the stations once
     ell = ell * (1.0 + (_at(kappa, mid, h, n_knots, closed) * ell) ** 2 / 24.0)
-    S, h, mid, A_k, span = design(ell)
-    lam = float(smoothing) * h
+    S, h, mid, A_k, span = _design(ell, n_int, n_knots, closed)
+    lam = smoothing * h
     if not closed:
         kappa = _solve(A_k, turn / span, span, D, lam)
-        track = _track(track_type, kappa, h, False, c, beta, mid, name)
-    else:
-        n_turns = round(float(turn.sum()) / (2 * np.pi))  # whole turns of the loop
-        if n_turns == 0:
-            raise InvalidInputError(
-                "the closed loop's heading does not turn a whole turn (it turns as much "
-                "left as right, like a figure of eight); give it as an open road"
-            )
-        ones = np.full((1, n_knots), h)  # int kappa over the lap
-        C, e = ones, np.array([2 * np.pi * n_turns])
+        return _track(track_type, kappa, h, False, c, beta, mid, name), S, h
+    n_turns = round(float(turn.sum()) / (2 * np.pi))  # whole turns of the loop
+    if n_turns == 0:
+        raise InvalidInputError(
+            "the closed loop's heading does not turn a whole turn (it turns as much "
+            "left as right, like a figure of eight); give it as an open road"
+        )
+    ones = np.full((1, n_knots), h)  # int kappa over the lap
+    C, e = ones, np.array([2 * np.pi * n_turns])
+    kappa = _solve(A_k, turn / span, span, D, lam, C, e)
+    track = _track(track_type, kappa, h, True, c, beta, mid, name)
+    for _ in range(6):  # the end point on the start point, linearized and iterated
+        gap = np.array(track.end_pose()[:2]) - np.array([track.x0, track.y0])
+        if np.hypot(*gap) < 1e-9:
+            break
+        J = _end_point_jacobian(track, h, n_knots)
+        C = np.vstack([ones, J])
+        e = np.concatenate([[2 * np.pi * n_turns], J @ kappa - gap])
         kappa = _solve(A_k, turn / span, span, D, lam, C, e)
         track = _track(track_type, kappa, h, True, c, beta, mid, name)
-        for _ in range(6):  # the end point on the start point, linearized and iterated
-            gap = np.array(track.end_pose()[:2]) - np.array([track.x0, track.y0])
-            if np.hypot(*gap) < 1e-9:
-                break
-            J = _end_point_jacobian(track, h, n_knots)
-            C = np.vstack([ones, J])
-            e = np.concatenate([[2 * np.pi * n_turns], J @ kappa - gap])
-            kappa = _solve(A_k, turn / span, span, D, lam, C, e)
-            track = _track(track_type, kappa, h, True, c, beta, mid, name)
+    return track, S, h
+
+
+def _fitted_width(lane_width, w_at, S, n: int, closed: bool, length: float):
+    """``(width, (narrowest, widest), constant)`` of the fitted road: ``lane_width`` when
+    given, else the bounds' (a number when it varies by at most :data:`CONSTANT_WIDTH_TOL_M`,
+    else ``(stations, widths)``), else none (``(None, (nan, nan), True)``)."""
     width_pts: Any = None
     w_range = (math.nan, math.nan)
     constant = True
@@ -504,7 +571,7 @@ def fit_polyline(
             raise InvalidInputError(f"lane_width must be a number > 0 [m], got {lane_width!r}")
         width_pts = float(lane_width)
         w_range = (width_pts, width_pts)
-    elif lft is not None:
+    elif w_at is not None:
         w = w_at
         if w.max() - w.min() <= CONSTANT_WIDTH_TOL_M:
             width_pts = float(w.mean())
@@ -514,26 +581,22 @@ def fit_polyline(
             # beyond the widths given (a smoothed fit would overshoot where vertices are sparse)
             stations = S[: n + 1].copy() if closed else S[:n].copy()
             if closed:  # the loop's end station is the fitted lap's length
-                stations[-1] = track.length
+                stations[-1] = length
             wv = np.append(w, w[0]) if closed else w
             width_pts = (stations, wv)
             w_range = (float(wv.min()), float(wv.max()))
             constant = False
-    track = track_type(
-        track.segments,
-        name=name,
-        x0=track.x0,
-        y0=track.y0,
-        psi0=track.psi0,
-        closed=closed,
-        lane_width=width_pts,
-    )
-    _check_curvature(track, S[:n], where, h, float(smoothing))
-    _check_track_format(track, h)
-    # the fit's own check: the centre vertices' distance from the fitted centreline, each
-    # projected near its own station (a road that crosses itself has other branches nearby)
+    return width_pts, w_range, constant
+
+
+def _check_fit(track, c, S, lft, rgt, w_at, chord_at, lane_width, where, h, smoothing):
+    """The fit's own check: the centre vertices' distances from the fitted centreline (each
+    projected near its own station: a road that crosses itself has other branches nearby)
+    within the fit tolerance, and the lane containing its centreline; returns the
+    distances."""
     import torch
 
+    n = c.shape[0]
     x_t = torch.as_tensor(c[:, 0], dtype=torch.float64)
     y_t = torch.as_tensor(c[:, 1], dtype=torch.float64)
     s_t = torch.as_tensor(S[:n] * (track.length / S[-1]), dtype=torch.float64)
@@ -558,23 +621,7 @@ def fit_polyline(
     )
     if lft is not None and rgt is not None:
         _check_bounds(c, lft, rgt, psi_fit, where)
-    gap = track.closure_error()[0] if closed else 0.0
-    track.source = RoadFit(
-        source=source,
-        lanelets=tuple(int(i) for i in lanelets),
-        closed=closed,
-        vertices=n,
-        length_m=track.length,
-        knot_spacing_m=h,
-        smoothing=float(smoothing),
-        max_position_error_m=float(dev_np.max()),
-        rms_position_error_m=float(np.sqrt(np.mean(dev_np**2))),
-        closure_gap_m=float(gap),
-        lane_width_m=w_range,
-        lane_width_constant=constant,
-        segments=len(track.segments),
-    )
-    return track
+    return dev_np
 
 
 def _longer_chord(ell: np.ndarray, closed: bool) -> np.ndarray:

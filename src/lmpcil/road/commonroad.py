@@ -13,12 +13,18 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from ..errors import DataFormatError, InvalidInputError, MissingFileError
 from ..mpc.errors import import_optional
-from .centerline import JOIN_GAP_M  # consecutive lanelets further apart are not joined [m]
+from .centerline import (
+    DEFAULT_KNOT_SPACING_M,
+    DEFAULT_SMOOTHING,
+    JOIN_GAP_M,  # consecutive lanelets further apart are not joined [m]
+    fit_polyline,
+)
 
 
 @dataclass(frozen=True)
@@ -243,4 +249,34 @@ def read_lanelets(
     )
 
 
-__all__ = ["JOIN_GAP_M", "LaneletChain", "read_lanelets"]
+def fit_commonroad(
+    track_type: Any,
+    path: str | Path,
+    lanelets: Sequence[int] | None = None,
+    route: Sequence[int] | None = None,
+    *,
+    knot_spacing: float = DEFAULT_KNOT_SPACING_M,
+    smoothing: float = DEFAULT_SMOOTHING,
+    closed: bool | None = None,
+) -> Any:
+    """A road of ``track_type`` (the :class:`~lmpcil.road.Track` class) from a CommonRoad
+    scenario: the lanelets chained (:func:`read_lanelets`) and their vertices fitted
+    (:func:`lmpcil.road.centerline.fit_polyline`); :meth:`lmpcil.road.Track.from_commonroad`
+    describes the arguments and the errors."""
+    chain = read_lanelets(path, lanelets, route, closed)
+    return fit_polyline(
+        track_type,
+        chain.center,
+        chain.left,
+        chain.right,
+        closed=chain.closed,
+        name=chain.name,
+        knot_spacing=knot_spacing,
+        smoothing=smoothing,
+        source=chain.source,
+        lanelets=chain.lanelets,
+        describe_vertex=chain.describe_vertex,
+    )
+
+
+__all__ = ["JOIN_GAP_M", "LaneletChain", "fit_commonroad", "read_lanelets"]

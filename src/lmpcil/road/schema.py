@@ -53,7 +53,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .._io import read_text, shipped
+from .._io import read_text, shipped, write_text
 from ..errors import DataFormatError, InvalidInputError, MissingFileError
 from .geometry import Segment
 
@@ -378,6 +378,59 @@ def check_closure(track: Any, spec: TrackFile) -> None:
         )
 
 
+def write_track_file(track: Any, path: str | Path) -> Path:
+    """Write ``track`` (a :class:`~lmpcil.road.Track`) as a track file: JSON, floats with full
+    precision, atomically (:func:`lmpcil._io.write_text`); :meth:`lmpcil.road.Track.save`.
+
+    Raises
+    ------
+    InvalidInputError
+        A path that does not end in ``.json``, or more than :data:`MAX_SEGMENTS` segments.
+    """
+    p = Path(path)
+    if p.suffix.lower() != ".json":
+        raise InvalidInputError(f"track files must have a .json extension, got {str(p)!r}")
+    if len(track.segments) > MAX_SEGMENTS:
+        raise InvalidInputError(
+            f"track {track.name!r} has {len(track.segments)} segments, more than the "
+            f"{MAX_SEGMENTS} a track file holds"
+        )
+    return write_text(p, json.dumps(track.to_dict(), indent=2) + "\n")
+
+
+def load_track_file(track_type: Any, path: str | Path) -> Any:
+    """Read a track file (:func:`read_track_file`) and build it as ``track_type`` (the
+    :class:`~lmpcil.road.Track` class), with the checks only a built track can make (curvature
+    continuity, the lane width's profile, the closure of a lap); :meth:`lmpcil.road.Track.load`.
+
+    Raises
+    ------
+    DataFormatError
+        As :func:`read_track_file`, and for a track that cannot be built, naming the field.
+    MissingFileError
+        If the file does not exist.
+    """
+    spec = read_track_file(path)
+    try:
+        track = track_type(
+            spec.segments,
+            name=spec.name,
+            x0=spec.x0,
+            y0=spec.y0,
+            psi0=spec.psi0,
+            closed=spec.closed,
+        )
+    except InvalidInputError as exc:
+        raise spec.fail("segments", str(exc)) from exc
+    if spec.lane_width is not None:
+        try:
+            track._set_lane_width(spec.lane_width)
+        except InvalidInputError as exc:
+            raise spec.fail("lane_width", str(exc)) from exc
+    check_closure(track, spec)
+    return track
+
+
 def track_to_dict(
     name: str, start: tuple[float, float, float], closed: bool, segments, lane_width=None
 ) -> dict:
@@ -420,8 +473,10 @@ __all__ = [
     "check_track_data",
     "field_path",
     "load_schema",
+    "load_track_file",
     "read_json",
     "read_track_file",
     "track_to_dict",
     "validate",
+    "write_track_file",
 ]
