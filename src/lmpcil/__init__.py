@@ -55,6 +55,7 @@ _EXPORTS = {
     "LaneKeepingConfig": "lmpcil.problems.lane_keeping",
     "LaneKeepingNLP": "lmpcil.problems.lane_keeping",
     "LaneKeepingParametrization": "lmpcil.problems.lane_keeping",
+    "Road": "lmpcil.interfaces",
     "Track": "lmpcil.road",
     "load_track": "lmpcil.road",
     "paper_track": "lmpcil.road",
@@ -132,6 +133,7 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
         LaneKeepingNLP,
         LaneKeepingParametrization,
     )
+    from .interfaces import Road
     from .road import Track, load_track, paper_track
     from .vehicle import CommonRoadPlant, FrenetBicycle, NonlinearPlant, VehicleParams
 
@@ -166,6 +168,7 @@ __all__ = [
     "QPGradient",
     "QPMPC",
     "SolverError",
+    "Road",
     "Track",
     "Trajectory",
     "UnknownOptionError",
