@@ -23,10 +23,17 @@ from pathlib import Path
 import torch
 
 import lmpcil
-from lmpcil._io import write_text
+from lmpcil import QPMPC, LaneKeepingConfig, LayerConfig
+from lmpcil.mpc import Parametrization
 from lmpcil.road import paper_track
+from lmpcil.studies.bench import LANE_WIDTH, LEARNABLE, make_problem
 from lmpcil.studies.bench.extras import closed_loop_step_times, training_step_times
-from lmpcil.studies.bench.problem import _make_mpc, make_problem
+
+
+def make_mpc(track, horizon: int, **layer) -> QPMPC:
+    """The bench's layer: the paper's lane keeping with the bench's six learnable parameters."""
+    cfg = LaneKeepingConfig(lane_width=LANE_WIDTH, horizon=horizon, layer=LayerConfig(**layer))
+    return QPMPC(track, config=cfg, parametrization=Parametrization(learnable=LEARNABLE))
 
 
 def measure() -> dict:
@@ -35,7 +42,7 @@ def measure() -> dict:
     out = {}
     for batch, n in ((1, 20), (128, 20), (128, 40), (1024, 20)):
         prob = make_problem(track, batch, seed=1000 * n + batch)
-        mpc = _make_mpc(track, n)
+        mpc = make_mpc(track, n)
         times = []
         for i in range(8 if batch < 1024 else 4):
             theta = prob.theta.clone().requires_grad_(True)
@@ -71,7 +78,7 @@ def main() -> None:
     print(json.dumps(row))
     path = Path(args.out)
     rows = json.loads(path.read_text()) if path.exists() else []
-    write_text(path, json.dumps([*rows, row], indent=1) + "\n")
+    path.write_text(json.dumps([*rows, row], indent=1) + "\n", encoding="utf-8")
 
 
 if __name__ == "__main__":

@@ -26,7 +26,6 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from lmpcil._io import write_text
 from lmpcil.human.demos import load_dataset
 from lmpcil.road.layouts import load_track
 from lmpcil.vehicle import CommonRoadPlant
@@ -129,7 +128,7 @@ def main() -> None:
         },
         "rows": rows,
     }
-    write_text(Path(args.out), json.dumps(result, indent=2) + "\n")
+    Path(args.out).write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
     print(f"wrote {args.out}")
 
 

@@ -20,9 +20,18 @@ import pstats
 
 import torch
 
+from lmpcil import QPMPC, LaneKeepingConfig, LayerConfig
+from lmpcil.mpc import Parametrization
 from lmpcil.road import paper_track
+from lmpcil.studies.bench import LANE_WIDTH, LEARNABLE, make_problem
 from lmpcil.studies.bench.extras import closed_loop_step_times
-from lmpcil.studies.bench.problem import _make_mpc, make_problem
+
+
+def make_mpc(track, horizon: int, **layer) -> QPMPC:
+    """The bench's layer: the paper's lane keeping with the bench's six learnable parameters."""
+    cfg = LaneKeepingConfig(lane_width=LANE_WIDTH, horizon=horizon, layer=LayerConfig(**layer))
+    return QPMPC(track, config=cfg, parametrization=Parametrization(learnable=LEARNABLE))
+
 
 STAGES = {
     "whole call": ("layer.py", "solve"),
@@ -56,7 +65,7 @@ def _per_call(stats: pstats.Stats, calls: int) -> dict:
 def profile_cell(batch: int, horizon: int, calls: int = 10) -> dict:
     track = paper_track()
     prob = make_problem(track, batch, seed=1000 * horizon + batch)
-    mpc = _make_mpc(track, horizon)
+    mpc = make_mpc(track, horizon)
 
     def once():
         theta = prob.theta.clone().requires_grad_(True)

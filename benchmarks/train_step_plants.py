@@ -21,11 +21,10 @@ from pathlib import Path
 
 import torch
 
-from lmpcil._io import write_text
+from lmpcil.human import WindowDataset
 from lmpcil.human.demos import load_dataset
 from lmpcil.learning import TrainConfig, Trainer
 from lmpcil.road.layouts import load_track
-from lmpcil.studies.evaluation import _windows
 from lmpcil.studies.settings import ExperimentSettings
 from lmpcil.studies.training import make_policy
 from lmpcil.vehicle import FrenetBicycle, VehicleParams, make_plant
@@ -34,7 +33,12 @@ from lmpcil.vehicle import FrenetBicycle, VehicleParams, make_plant
 def step_times(kind: str, plant_name: str, steps: int, track, data) -> list[float]:
     vehicle = VehicleParams()
     settings = ExperimentSettings()
-    x0, d_ref, _ = _windows(data.laps[:2], settings, track)
+    ds = WindowDataset(
+        data.laps[:2], window_s=settings.window_s, stride_s=settings.stride_s, track=track
+    )
+    items = [ds[i] for i in range(len(ds))]
+    x0 = torch.stack([it["x"][0] for it in items])
+    d_ref = torch.stack([it["d"] for it in items])
     policy = make_policy(kind, track, data.lane_width, vehicle, seed=0)
     cfg = TrainConfig(epochs=1, batch_size=10, window_s=10.0, t_start_s=5.0, gradient="model")
     plant = make_plant(plant_name, track, vehicle)
@@ -86,7 +90,7 @@ def main() -> None:
         "horizon_steps": 100,
         "rows": rows,
     }
-    write_text(Path(args.out), json.dumps(result, indent=2) + "\n")
+    Path(args.out).write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
     print(f"wrote {args.out}")
 
 

@@ -29,7 +29,7 @@ def test_every_row_names_tests_that_exist():
     missing = []
     for what, _, tests in rows:
         refs = _REF.findall(tests)
-        scripts = re.findall(r"`(scripts/[\w.]+)`", tests)
+        scripts = re.findall(r"`((?:scripts|\.ci)/[\w.]+)`", tests)
         assert refs or scripts, f"row without a test: {what[:80]}"
         for script in scripts:
             if not (ROOT / script).is_file():

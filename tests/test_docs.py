@@ -20,7 +20,8 @@ SNIPPET = re.compile(r'^--8<-- "README\.md:([a-z][-_0-9a-z]*)"$', re.M)
 def test_docs_build_strict(tmp_path):
     pytest.importorskip("mkdocs")
     pytest.importorskip("mkdocstrings")
-    env = {**os.environ, "NO_MKDOCS_2_WARNING": "1"}
+    # the notebooks are executed by tests/test_notebooks.py: here their code is rendered only
+    env = {**os.environ, "NO_MKDOCS_2_WARNING": "1", "LMPCIL_DOCS_EXECUTE": "false"}
     proc = subprocess.run(
         [sys.executable, "-m", "mkdocs", "build", "--strict", "-d", str(tmp_path / "site")],
         cwd=ROOT,
@@ -34,6 +35,8 @@ def test_docs_build_strict(tmp_path):
     for page in (
         "index.html",
         "api/mpc/index.html",
+        "api/mpc/layer/index.html",
+        "ecosystem/index.html",
         "bad-input/index.html",
         "notebooks/01_qp_mpc_layer/index.html",
         "how-it-works/index.html",
@@ -41,8 +44,10 @@ def test_docs_build_strict(tmp_path):
         "assets/how-it-works.svg",
     ):
         assert (site / page).is_file(), page
-    api = (site / "api/mpc/index.html").read_text()
+    api = (site / "api/mpc/layer/index.html").read_text()
     assert "LinearizedMPC" in api and "WarmStart" in api
+    notebook = (site / "notebooks/01_qp_mpc_layer/index.html").read_text()
+    assert "QPMPC" in notebook and "set_num_threads" in notebook
 
 
 def _nav_files(entries) -> list[str]:
@@ -55,11 +60,55 @@ def _nav_files(entries) -> list[str]:
 
 def test_every_page_is_in_the_nav_once():
     yaml = pytest.importorskip("yaml")
-    nav = _nav_files(yaml.safe_load((ROOT / "mkdocs.yml").read_text(encoding="utf-8"))["nav"])
+
+    class Loader(yaml.SafeLoader):
+        pass
+
+    Loader.add_constructor("!ENV", lambda loader, node: None)  # mkdocs' environment tag
+    nav = _nav_files(yaml.load((ROOT / "mkdocs.yml").read_text(encoding="utf-8"), Loader)["nav"])
     assert len(nav) == len(set(nav)), sorted(p for p in nav if nav.count(p) > 1)
     pages = {p.relative_to(DOCS).as_posix() for p in DOCS.rglob("*.md")}
-    pages |= {p.relative_to(DOCS).as_posix() for p in (DOCS / "notebooks").glob("*.ipynb")}
+    pages |= {p.relative_to(DOCS).as_posix() for p in (DOCS / "notebooks").glob("[0-9]*.py")}
     assert pages == set(nav), (sorted(pages - set(nav)), sorted(set(nav) - pages))
+
+
+_DIRECTIVE = re.compile(r"^::: (\S+)", re.M)
+
+
+def _public_modules() -> dict[str, str]:
+    """Every public module under src/lmpcil (no part starting with ``_``) and its API page."""
+    src = ROOT / "src"
+    modules = {}
+    for path in sorted((src / "lmpcil").rglob("*.py")):
+        parts = list(path.relative_to(src).with_suffix("").parts)
+        package = parts[-1] == "__init__"
+        parts = parts[:-1] if package else parts
+        if any(p.startswith("_") for p in parts):
+            continue
+        page = "/".join(["api", *parts[1:], "index"] if package else ["api", *parts[1:]])
+        modules[".".join(parts)] = page + ".md"
+    return modules
+
+
+def test_every_public_module_has_one_api_page():
+    """One page per public module, at docs/api/<package path>/<module>.md (a package's at
+    .../index.md), holding that module's directive and no other; no page documents a module that
+    is gone or private. (A guide may show a module's docstring too, ``members: false``.)"""
+    modules = _public_modules()
+    found: dict[str, list[str]] = {}
+    for page in sorted(DOCS.rglob("*.md")):
+        rel = page.relative_to(DOCS).as_posix()
+        for name in _DIRECTIVE.findall(page.read_text(encoding="utf-8")):
+            assert name in modules, f"{rel} documents {name}, not a public module"
+            if rel.startswith("api/"):
+                found.setdefault(name, []).append(rel)
+    missing = {m: p for m, p in modules.items() if m not in found}
+    assert missing == {}, "add these API pages (and their nav entries in mkdocs.yml): " + "; ".join(
+        f"{p} holding '::: {m}' with options heading_level: 1" for m, p in missing.items()
+    )
+    assert {m: ps for m, ps in found.items() if ps != [modules[m]]} == {}, "one page each"
+    api = {p.relative_to(DOCS).as_posix() for p in (DOCS / "api").rglob("*.md")}
+    assert api == set(modules.values()), sorted(api ^ set(modules.values()))
 
 
 def test_readme_sections_and_their_includes_agree():

@@ -1,4 +1,4 @@
-"""The Ecosystem page's (docs/api/envs.md) self-contained Python examples run as written: the
+"""The Ecosystem page's (docs/ecosystem.md) self-contained Python examples run as written: the
 Gymnasium episode and the centreline fit. The others need what a test does not have (a
 stable-baselines3 install, a user's scenario file) or are run by their own tests (the Minari
 round trip: tests/human/test_minari.py; a CommonRoad scenario read and driven:
@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-PAGE = Path(__file__).resolve().parents[1] / "docs" / "api" / "envs.md"
+PAGE = Path(__file__).resolve().parents[1] / "docs" / "ecosystem.md"
 
 
 def _blocks() -> list[str]:

@@ -281,7 +281,7 @@ def test_a_scenario_tighter_than_a_road_is_refused_not_saved_unreadable(tmp_path
 
 
 def test_commonroad_is_there_where_required():
-    """``scripts/test_commonroad.sh`` (CI) sets LMPCIL_REQUIRE_COMMONROAD=1: there the tests
+    """``.ci/test_commonroad.sh`` (CI) sets LMPCIL_REQUIRE_COMMONROAD=1: there the tests
     above must run, not skip."""
     if os.environ.get("LMPCIL_REQUIRE_COMMONROAD") == "1" and not HAVE_COMMONROAD:
         pytest.fail("LMPCIL_REQUIRE_COMMONROAD=1 but commonroad-io is not importable")

@@ -371,7 +371,7 @@ def check_closure(track: Any, spec: TrackFile) -> None:
                 f"({math.degrees(dpsi):+.2f} deg from a whole number of turns); a track is a "
                 f"closed lap (tolerances {CLOSURE_GAP_M} m, "
                 f"{math.degrees(CLOSURE_HEADING_RAD):.2f} deg) and is driven periodically. "
-                "Close the lap (e.g. with scripts/design_track.py) or add the missing "
+                "Close the lap (e.g. with provenance/design_track.py) or add the missing "
                 'segments, or, if this is an open road, say so with "closed": false'
                 " (it is then driven once from start to end and never wraps)"
             ),

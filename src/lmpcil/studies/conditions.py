@@ -182,7 +182,7 @@ def road_files(name: str) -> tuple[Path, Path]:
     if not track.is_file() or not demos.is_dir():
         raise InvalidInputError(
             f"unseen road {name!r} is not installed: expected {track} and {demos}/ "
-            "(regenerate with scripts/design_roads.py and `lmpcil demos generate`)"
+            "(regenerate with provenance/design_roads.py and `lmpcil demos generate`)"
         )
     return track, demos
 
