@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import copy
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields, is_dataclass, replace
 from typing import Any
 
 import torch
@@ -24,7 +24,13 @@ from .rollout import imitation_loss, rollout
 
 @dataclass
 class TrainConfig:
-    """MPC-BCO / BCO training settings (paper: T = 10 s, t_s = 5 s, batches of 10, Adam)."""
+    """MPC-BCO / BCO training settings (paper: T = 10 s, t_s = 5 s, batches of 10, Adam).
+
+    These are the trainer's defaults, for a policy trained on its own; the study's runs train
+    with :data:`lmpcil.studies.settings.STUDY_TRAINING` (8 epochs, rate 0.1, the model's
+    gradient, decay 0.85), which :class:`~lmpcil.studies.ExperimentSettings` holds. A
+    study's settings become a config through :meth:`from_settings`, the one mapping.
+    """
 
     epochs: int = 20
     batch_size: int = 10
@@ -37,6 +43,37 @@ class TrainConfig:
     max_batches_per_epoch: int | None = None
     grad_clip: float | None = 10.0
     lr_decay: float = 1.0  # learning rate multiplied by this after every epoch
+
+    @classmethod
+    def from_settings(cls, settings, base: TrainConfig | None = None, **changes) -> TrainConfig:
+        """The config of a study's ``settings`` (a dataclass instance): each field of this
+        class that ``settings`` has a field of the same name for is taken from it, the
+        others from ``base`` (default: this class's defaults), then ``changes``.
+
+        Raises :class:`InvalidInputError` if ``settings`` is not a dataclass instance or a
+        key of ``changes`` is not a field of this class.
+
+        >>> from dataclasses import dataclass
+        >>> @dataclass
+        ... class Sizes:
+        ...     lr: float = 0.2
+        ...     stride_s: float = 5.0
+        >>> cfg = TrainConfig.from_settings(Sizes(), epochs=3)
+        >>> cfg.lr, cfg.epochs, cfg.gradient
+        (0.2, 3, 'plant')
+        """
+        if not is_dataclass(settings) or isinstance(settings, type):
+            raise InvalidInputError(
+                f"settings must be a dataclass instance (e.g. an ExperimentSettings), got "
+                f"{type(settings).__name__}"
+            )
+        names = [f.name for f in fields(cls)]
+        unknown = sorted(set(changes) - set(names))
+        if unknown:
+            raise InvalidInputError(f"{unknown} are not TrainConfig fields; its fields are {names}")
+        held = {f.name for f in fields(settings)}
+        taken = {name: getattr(settings, name) for name in names if name in held}
+        return replace(cls() if base is None else base, **{**taken, **changes})
 
 
 @dataclass

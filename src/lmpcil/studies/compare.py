@@ -37,7 +37,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import asdict, dataclass, replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -49,6 +49,9 @@ from ..paper import DEFAULT_LANE_WIDTH, TH, D, S
 from ..vehicle import FrenetBicycle, VehicleParams
 from .tables import fmt, header
 from .tables import row as table_row
+
+if TYPE_CHECKING:
+    from ..learning import TrainConfig
 
 VARIANTS = ("qp_rti", "qp_sqp", "nlp")
 GRAD_PAIRS = (
@@ -144,6 +147,15 @@ class CompareSettings:
             timing_calls=3,
             grad_calls=2,
         )
+
+    def train_config(self, batch_size: int) -> TrainConfig:
+        """The trainer's config of the learning section (:meth:`TrainConfig.from_settings
+        <lmpcil.learning.TrainConfig.from_settings>`): the window, start, rate and seed of
+        these settings, one batch of ``batch_size`` windows, the model's gradient, the
+        trainer's other defaults (no rate decay)."""
+        from ..learning import TrainConfig
+
+        return TrainConfig.from_settings(self, epochs=1, batch_size=batch_size, gradient="model")
 
 
 def _layers(track, vehicle: VehicleParams, lane_width: float) -> dict:
@@ -331,7 +343,7 @@ def run_learning(
 ) -> dict:
     """MPC-BCO with the QP (RTI) layer and the NLP layer on the same D1 windows."""
     from ..human import WindowDataset, load_dataset
-    from ..learning import MPCPolicyNet, StaticHead, TrainConfig, Trainer
+    from ..learning import MPCPolicyNet, StaticHead, Trainer
     from ..vehicle import NonlinearPlant
 
     ds = dataset if dataset is not None else load_dataset(name="D1")
@@ -358,15 +370,7 @@ def run_learning(
         torch.manual_seed(settings.seed)
         head = StaticHead(ds.lane_width)
         policy = MPCPolicyNet(head, layer, track)
-        cfg = TrainConfig(
-            epochs=1,
-            batch_size=len(idx),
-            lr=settings.lr,
-            window_s=settings.window_s,
-            t_start_s=settings.t_start_s,
-            gradient="model",
-            seed=settings.seed,
-        )
+        cfg = settings.train_config(batch_size=len(idx))
         trainer = Trainer(policy, plant, cfg, FrenetBicycle(vehicle, track))
         losses, secs = [], []
         steps = range(settings.learn_steps)
@@ -593,29 +597,24 @@ def _f(v, digits: int = 3) -> str:
     return fmt(v, digits + 1, sci=True)
 
 
-def report_markdown(res: dict) -> str:
-    """REPORT.md text of :func:`run_comparison`'s results."""
-    ol, gr, cl, le, tm = (
-        res[k] for k in ("open_loop", "gradients", "closed_loop", "learning", "timing")
-    )
-    steps = res["closed_loop_steps"]
-    lap = res["lap_steps"]
-    length = (
-        "one full lap"
-        if steps >= lap
-        else f"{steps} steps = {steps * 0.1:.0f} s, {100 * steps / lap:.0f}% of a lap"
-    )
+#: The closed-loop metrics of the report's table, in its order (those every variant has).
+_CLOSED_LOOP_ROWS = (
+    "safety_violations",
+    "max_excursion_m",
+    "max_abs_d",
+    "comfort",
+    "max_abs_ay",
+    "lateral_jerk_rms",
+    "rms_steering_rate",
+    "min_tlc_s",
+    "max_abs_d_diff_to_nlp",
+    "ms_per_step",
+)
+
+
+def _report_open_loop(ol: dict) -> list[str]:
+    """The report's open-loop section: first inputs per state, differences per pair."""
     lines = [
-        "# QP-MPC versus NLP-MPC",
-        "",
-        f"quick = {res['quick']}; wall time {res['wall_s']:.0f} s on this machine "
-        f"(torch threads 1). Settings: `{res['settings']}`.",
-        "",
-        "Variants: `qp_rti` one linearization per call; `qp_sqp` re-linearized to "
-        "convergence (tol 1e-10, at most 50 QPs, Gauss-Newton gradient); `nlp` CasADi/IPOPT, "
-        "gradient by the implicit function theorem on the exact KKT system. Parameters "
-        "(W_d, W_th, W_dd, dbar) = (1, 1, 1, 0), lane 4.5 m, N = 20, dt = 0.1 s.",
-        "",
         "## Open loop (cold start)",
         "",
         "| state | NLP active lane rows | u0 rti | u0 sqp | u0 nlp |",
@@ -635,11 +634,15 @@ def report_markdown(res: dict) -> str:
         lines.append(
             f"| {key} | {_f(ol[key]['max_abs_u0_diff'])} | {_f(ol[key]['max_abs_d_diff'])} |"
         )
-    lines += [
-        "",
+    return lines
+
+
+def _report_gradients(gr: dict, n_states: int) -> list[str]:
+    """The report's gradient section: relative differences per pair of variants."""
+    lines = [
         f"## Gradients of `{gr['loss']}` w.r.t. (W_d, W_th, W_dd, dbar, x0)",
         "",
-        f"Relative difference `||g_a - g_b|| / ||g_b||` over the {len(ol['states'])} "
+        f"Relative difference `||g_a - g_b|| / ||g_b||` over the {n_states} "
         f"states; fd = central differences of the NLP (step {gr['fd_eps']:g}).",
         "",
         "| pair | median | max |",
@@ -647,30 +650,31 @@ def report_markdown(res: dict) -> str:
     ]
     for key, _, _ in GRAD_PAIRS:
         lines.append(f"| {key} | {_f(gr[key]['median'])} | {_f(gr[key]['max'])} |")
-    keys = (
-        "safety_violations",
-        "max_excursion_m",
-        "max_abs_d",
-        "comfort",
-        "max_abs_ay",
-        "lateral_jerk_rms",
-        "rms_steering_rate",
-        "min_tlc_s",
-        "max_abs_d_diff_to_nlp",
-        "ms_per_step",
+    return lines
+
+
+def _report_closed_loop(cl: dict, steps: int, lap: int) -> list[str]:
+    """The report's closed-loop section: the metrics of every variant over ``steps``."""
+    length = (
+        "one full lap"
+        if steps >= lap
+        else f"{steps} steps = {steps * 0.1:.0f} s, {100 * steps / lap:.0f}% of a lap"
     )
     names = list(cl)
-    lines += [
-        "",
+    lines = [
         f"## Closed loop on the nonlinear plant ({length}, from s = 0)",
         "",
         *header("metric", *names),
     ]
-    for k in keys:
+    for k in _CLOSED_LOOP_ROWS:
         if all(k in cl[n] for n in names):
             lines.append(table_row(k, *(_f(cl[n][k]) for n in names)))
-    lines += [
-        "",
+    return lines
+
+
+def _report_learning(le: dict) -> list[str]:
+    """The report's learning section: the parameters and losses learned through each layer."""
+    lines = [
         f"## Learning: MPC-BCO on D1 laps 1-2 ({le['windows']} windows of "
         f"{le['window_s']:g} s, one batch, {le['steps']} Adam step(s), lr {le['lr']:g}, "
         f"seed {le['seed']}, gradient through the model)",
@@ -693,30 +697,36 @@ def report_markdown(res: dict) -> str:
         f"{_f(d['max_abs_param_diff'])}, final-loss difference {_f(d['final_loss_diff'])} "
         "m^2 (loss: sum over t >= t_s of (d - d*)^2, mean over the windows).",
     ]
-    second = res.get("second_instance")
-    if second is not None:
-        lines += ["", "## Second instance: QP vs NLP on `lmpcil.problems.kinematic_car`", ""]
-        if "skipped" in second:
-            lines.append(f"Skipped: {second['skipped']}.")
-        else:
-            lines += [
-                f"Problem `{second['problem']}`, N = {second['horizon']}, "
-                f"{second['states']} states (interior and edge, cold start); converged "
-                f"SQP in {second['sqp_iterations']} linearizations at most. Active rows "
-                "of the NLP: "
-                + ", ".join(f"{k} {sum(v)}" for k, v in second["nlp_active_rows"].items())
-                + ".",
-                "",
-                "| pair | max abs u0 diff | max abs u diff (plan) |",
-                "|---|---|---|",
-            ]
-            for key in ("rti_vs_nlp", "sqp_vs_nlp"):
-                lines.append(
-                    f"| {key} | {_f(second[key]['max_abs_u0_diff'])} | "
-                    f"{_f(second[key]['max_abs_u_diff'])} |"
-                )
+    return lines
+
+
+def _report_second_instance(second: dict) -> list[str]:
+    """The report's section on the kinematic car (or why it was skipped)."""
+    lines = ["## Second instance: QP vs NLP on `lmpcil.problems.kinematic_car`", ""]
+    if "skipped" in second:
+        return [*lines, f"Skipped: {second['skipped']}."]
     lines += [
+        f"Problem `{second['problem']}`, N = {second['horizon']}, "
+        f"{second['states']} states (interior and edge, cold start); converged "
+        f"SQP in {second['sqp_iterations']} linearizations at most. Active rows "
+        "of the NLP: "
+        + ", ".join(f"{k} {sum(v)}" for k, v in second["nlp_active_rows"].items())
+        + ".",
         "",
+        "| pair | max abs u0 diff | max abs u diff (plan) |",
+        "|---|---|---|",
+    ]
+    for key in ("rti_vs_nlp", "sqp_vs_nlp"):
+        lines.append(
+            f"| {key} | {_f(second[key]['max_abs_u0_diff'])} | "
+            f"{_f(second[key]['max_abs_u_diff'])} |"
+        )
+    return lines
+
+
+def _report_timing(tm: dict) -> list[str]:
+    """The report's timing section: ms per warm solve and per backward pass, per variant."""
+    lines = [
         "## Timing (batch 1, same run)",
         "",
         "| variant | ms per warm solve | median | ms per gradient (backward) |",
@@ -726,6 +736,35 @@ def report_markdown(res: dict) -> str:
         lines.append(
             f"| {n} | {_f(t['solve_ms'])} | {_f(t['solve_ms_median'])} | {_f(t['gradient_ms'])} |"
         )
+    return lines
+
+
+def report_markdown(res: dict) -> str:
+    """REPORT.md text of :func:`run_comparison`'s results."""
+    ol = res["open_loop"]
+    lines = [
+        "# QP-MPC versus NLP-MPC",
+        "",
+        f"quick = {res['quick']}; wall time {res['wall_s']:.0f} s on this machine "
+        f"(torch threads 1). Settings: `{res['settings']}`.",
+        "",
+        "Variants: `qp_rti` one linearization per call; `qp_sqp` re-linearized to "
+        "convergence (tol 1e-10, at most 50 QPs, Gauss-Newton gradient); `nlp` CasADi/IPOPT, "
+        "gradient by the implicit function theorem on the exact KKT system. Parameters "
+        "(W_d, W_th, W_dd, dbar) = (1, 1, 1, 0), lane 4.5 m, N = 20, dt = 0.1 s.",
+        "",
+        *_report_open_loop(ol),
+        "",
+        *_report_gradients(res["gradients"], len(ol["states"])),
+        "",
+        *_report_closed_loop(res["closed_loop"], res["closed_loop_steps"], res["lap_steps"]),
+        "",
+        *_report_learning(res["learning"]),
+    ]
+    second = res.get("second_instance")
+    if second is not None:
+        lines += ["", *_report_second_instance(second)]
+    lines += ["", *_report_timing(res["timing"])]
     lines += ["", "![open loop](open_loop.png)", "", "![closed loop](closed_loop.png)", ""]
     return "\n".join(lines)
 
@@ -768,49 +807,24 @@ def run_comparison(
     MissingDependencyError
         CasADi (extra ``nlp``) is not installed.
     """
-    from ..learning import lap_steps
-    from ..plots import plot_lap, save_figure
     from ..road import load_track
 
     settings = settings or (CompareSettings.quick() if quick else CompareSettings())
     out = check_target(out_dir, overwrite, kind="dir")
     t_all = time.perf_counter()
-    figures = {}
     track = load_track()
     vehicle = VehicleParams()
     lane_width = DEFAULT_LANE_WIDTH
     layers = _layers(track, vehicle, lane_width)
-
-    x0, theta, labels = open_loop_states(
-        track, lane_width, settings.n_positions, settings.edge_heading, settings.edge_target
+    x0, theta, open_loop, gradients, open_fig = _open_loop_section(
+        layers, track, lane_width, settings
     )
-    open_loop, gradients, plans = run_open_loop(layers, x0, theta, labels, settings.fd_eps)
-    which = [0, 1] if len(labels) > 1 else [0]
-    figures["open_loop.png"] = plot_open_loop(plans, labels, lane_width, which)
-
-    full = lap_steps(track.length, vehicle.vx)
-    steps = settings.closed_loop_steps or full
-    closed, runs = run_closed_loop(layers, track, vehicle, lane_width, steps, progress)
-    figures["closed_loop.png"] = plot_lap(
-        runs, track, lane_width, title=f"closed loop, {steps} steps, params (1, 1, 1, 0)"
+    closed, steps, full, closed_fig = _closed_loop_section(
+        layers, track, vehicle, lane_width, settings.closed_loop_steps, progress
     )
-
     learning = run_learning(layers, track, vehicle, settings, dataset, progress)
-
-    from ..problems.lane_keeping import LaneKeepingConfig, LaneKeepingNLP
-    from .settings import D1_PARAMS
-
-    extra = {
-        "nlp_sqpmethod": LaneKeepingNLP(
-            track, vehicle, LaneKeepingConfig(lane_width=lane_width), D1_PARAMS, solver="sqpmethod"
-        )
-    }
-    timing = run_timing(
-        layers, extra, track, vehicle, settings.timing_calls, settings.grad_calls, x0, theta
-    )
-
+    timing = _timing_section(layers, track, vehicle, lane_width, settings, x0, theta)
     second = run_second_instance(track, settings.n_positions, lane_width, settings.edge_target)
-
     results = {
         "quick": bool(quick),
         "settings": asdict(settings),
@@ -826,12 +840,65 @@ def run_comparison(
         "second_instance": second,
         "wall_s": time.perf_counter() - t_all,
     }
+    figures = {"open_loop.png": open_fig, "closed_loop.png": closed_fig}
+    _write_outputs(out, overwrite, figures, results)
+    return results
+
+
+def _open_loop_section(layers: dict, track, lane_width: float, settings: CompareSettings):
+    """The open-loop states, their comparison and gradients (:func:`run_open_loop`) and
+    the figure of the first plans: ``(x0, theta, open_loop, gradients, figure)``."""
+    x0, theta, labels = open_loop_states(
+        track, lane_width, settings.n_positions, settings.edge_heading, settings.edge_target
+    )
+    open_loop, gradients, plans = run_open_loop(layers, x0, theta, labels, settings.fd_eps)
+    which = [0, 1] if len(labels) > 1 else [0]
+    return x0, theta, open_loop, gradients, plot_open_loop(plans, labels, lane_width, which)
+
+
+def _closed_loop_section(
+    layers: dict, track, vehicle: VehicleParams, lane_width: float, steps, progress: bool
+):
+    """The closed loops of :func:`run_closed_loop` over ``steps`` (None: one lap) and their
+    figure: ``(metrics, steps, steps of a lap, figure)``."""
+    from ..learning import lap_steps
+    from ..plots import plot_lap
+
+    full = lap_steps(track.length, vehicle.vx)
+    steps = steps or full
+    closed, runs = run_closed_loop(layers, track, vehicle, lane_width, steps, progress)
+    figure = plot_lap(
+        runs, track, lane_width, title=f"closed loop, {steps} steps, params (1, 1, 1, 0)"
+    )
+    return closed, steps, full, figure
+
+
+def _timing_section(
+    layers: dict, track, vehicle, lane_width: float, settings: CompareSettings, x0, theta
+) -> dict:
+    """:func:`run_timing` of the variants and of the NLP solved by CasADi's SQP method."""
+    from ..problems.lane_keeping import LaneKeepingConfig, LaneKeepingNLP
+    from .settings import D1_PARAMS
+
+    extra = {
+        "nlp_sqpmethod": LaneKeepingNLP(
+            track, vehicle, LaneKeepingConfig(lane_width=lane_width), D1_PARAMS, solver="sqpmethod"
+        )
+    }
+    return run_timing(
+        layers, extra, track, vehicle, settings.timing_calls, settings.grad_calls, x0, theta
+    )
+
+
+def _write_outputs(out, overwrite: bool, figures: dict, results: dict) -> None:
+    """The figures, ``results.json`` and ``REPORT.md`` into ``out``, all or nothing."""
+    from ..plots import save_figure
+
     with output_dir(out, "compare", overwrite) as tmp:
         for name, fig in figures.items():
             save_figure(fig, tmp / name)
         write_json(tmp / "results.json", results)
         write_text(tmp / "REPORT.md", report_markdown(results))
-    return results
 
 
 __all__ = [

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
-import math
 import re
+from collections.abc import Callable
 from dataclasses import dataclass
-from numbers import Integral, Real
+from numbers import Real
+from typing import Any
 
 from ..errors import InvalidInputError
+from ..learning import TrainConfig
+from ..mpc.validate import check_count, check_number
 from ..vehicle import PLANTS
 from .experiments import D1_PARAMS, D2_PARAMS, Experiment, get_experiment, names
 
@@ -15,24 +18,38 @@ from .experiments import D1_PARAMS, D2_PARAMS, Experiment, get_experiment, names
 #: :data:`lmpcil.studies.experiments.EXPERIMENTS`.
 EXPERIMENTS = names()
 
+#: The study's closed-loop training (the values of the reproduction's results): the
+#: trainer's :class:`~lmpcil.learning.TrainConfig` with the study's four values where they
+#: differ from the trainer's defaults (20 epochs, rate 0.05, the plant's gradient, no
+#: decay). :class:`ExperimentSettings` takes the default of every field it shares with
+#: ``TrainConfig`` from here, and :meth:`ExperimentSettings.train_config` starts from it.
+STUDY_TRAINING = TrainConfig(epochs=8, lr=0.1, gradient="model", lr_decay=0.85)
+
 
 @dataclass(frozen=True)
 class ExperimentSettings:
-    """Sizes of one experiment run (the paper's values where it gives them)."""
+    """Sizes of one experiment run (the paper's values where it gives them).
 
-    epochs: int = 8
-    lr: float = 0.1
+    The fields the closed-loop trainer reads (``epochs``, ``lr``, ``lr_decay``,
+    ``batch_size``, ``window_s``, ``t_start_s``, ``max_batches_per_epoch``, ``gradient``,
+    ``seed``) default to :data:`STUDY_TRAINING`'s and reach the trainer through
+    :meth:`train_config`; the others are the experiment's own (the windows' stride, the
+    validation windows, the SL and BC starts, the networks' rates, the training car).
+    """
+
+    epochs: int = STUDY_TRAINING.epochs
+    lr: float = STUDY_TRAINING.lr
     lr_mlp: float = 3e-3
-    lr_decay: float = 0.85
-    batch_size: int = 10
-    window_s: float = 10.0
-    t_start_s: float = 5.0
+    lr_decay: float = STUDY_TRAINING.lr_decay
+    batch_size: int = STUDY_TRAINING.batch_size
+    window_s: float = STUDY_TRAINING.window_s
+    t_start_s: float = STUDY_TRAINING.t_start_s
     stride_s: float = 5.0
-    max_batches_per_epoch: int | None = None
+    max_batches_per_epoch: int | None = STUDY_TRAINING.max_batches_per_epoch
     val_windows: int = 5
     sl_epochs: int = 400
-    gradient: str = "model"
-    seed: int = 0
+    gradient: str = STUDY_TRAINING.gradient
+    seed: int = STUDY_TRAINING.seed
     eval_laps: bool = True
     lr_bc: float = 3e-3
     bc_epochs: int = 1500
@@ -40,11 +57,17 @@ class ExperimentSettings:
 
     def __post_init__(self) -> None:
         for name, least in _COUNTS.items():
-            _check_count(name, getattr(self, name), least)
+            check_count(getattr(self, name), name, least, what=_WHY.get(name, ""))
         if self.max_batches_per_epoch is not None:
-            _check_count("max_batches_per_epoch", self.max_batches_per_epoch, 1, "None or ")
-        for name, (low, high, open_low) in _REALS.items():
-            _check_real(name, getattr(self, name), low, high, open_low)
+            _as_stated(
+                check_count,
+                self.max_batches_per_epoch,
+                "max_batches_per_epoch",
+                "None or an integer >= 1",
+                least=1,
+            )
+        for name, bounds in _REALS.items():
+            _as_stated(check_number, getattr(self, name), name, _real_bound(**bounds), **bounds)
         if not self.t_start_s < self.window_s:
             raise InvalidInputError(
                 f"t_start_s must be smaller than window_s (the loss is measured after "
@@ -82,6 +105,16 @@ class ExperimentSettings:
         rate): the field its :attr:`~lmpcil.studies.experiments.Experiment.lr` names."""
         rates = {"mpc": self.lr, "mlp": self.lr_mlp, "bc": self.lr_bc}
         return rates[get_experiment(kind).lr]
+
+    def train_config(self, **changes) -> TrainConfig:
+        """The trainer's config of these settings (:meth:`TrainConfig.from_settings` from
+        :data:`STUDY_TRAINING`): every field they share, then ``changes`` (a run's rate,
+        no closed-loop epochs for BC alone).
+
+        >>> ExperimentSettings.quick().train_config(lr=0.02).epochs
+        4
+        """
+        return TrainConfig.from_settings(self, base=STUDY_TRAINING, **changes)
 
 
 #: The most laps one lap text (``parse_laps``) may name, ranges and lists together: a bound
@@ -174,8 +207,8 @@ def select_laps(dataset, numbers: list[int]):
 GRADIENTS = ("plant", "model")
 
 #: The integer fields of :class:`ExperimentSettings` and their least value (``epochs`` >= 1:
-#: zero epochs would report the untrained parameters as learned; ``sl_epochs`` 0 skips the
-#: supervised start).
+#: zero epochs would report the untrained parameters as learned, :data:`_WHY`; ``sl_epochs``
+#: 0 skips the supervised start).
 _COUNTS = {
     "epochs": 1,
     "batch_size": 1,
@@ -184,41 +217,39 @@ _COUNTS = {
     "seed": 0,
     "bc_epochs": 1,
 }
-#: The real fields: ``(lower, upper, lower excluded)``; every one must be finite.
-_REALS = {
-    "lr": (0.0, math.inf, True),
-    "lr_mlp": (0.0, math.inf, True),
-    "lr_bc": (0.0, math.inf, True),
-    "lr_decay": (0.0, 1.0, True),
-    "window_s": (0.0, math.inf, True),
-    "t_start_s": (0.0, math.inf, False),
-    "stride_s": (0.0, math.inf, True),
+#: Why a count has its bound, appended to its error (:func:`~lmpcil.mpc.validate.check_count`'s
+#: ``what``).
+_WHY = {"epochs": "no training epoch would report the untrained weights as learned"}
+#: The real fields and their bounds (:func:`~lmpcil.mpc.validate.check_number`'s keywords);
+#: every one must be finite.
+_REALS: dict[str, dict[str, Any]] = {
+    "lr": {"low": 0.0, "open_low": True},
+    "lr_mlp": {"low": 0.0, "open_low": True},
+    "lr_bc": {"low": 0.0, "open_low": True},
+    "lr_decay": {"low": 0.0, "high": 1.0, "open_low": True},
+    "window_s": {"low": 0.0, "open_low": True},
+    "t_start_s": {"low": 0.0},
+    "stride_s": {"low": 0.0, "open_low": True},
 }
 
 
-def _check_count(name: str, value, least: int, also: str = "") -> None:
-    if isinstance(value, bool) or not isinstance(value, Integral) or value < least:
-        raise InvalidInputError(
-            f"{name} must be {also}an integer >= {least}, got {value!r}"
-            + (
-                " (no training epoch would report the untrained weights as learned)"
-                if name == "epochs" and isinstance(value, Integral) and not isinstance(value, bool)
-                else ""
-            )
-        )
+def _real_bound(low: float, high: float | None = None, open_low: bool = False) -> str:
+    """The bound of a real field in words: ``"a finite number > 0 and <= 1"``."""
+    side = ">" if open_low else ">="
+    return f"a finite number {side} {low:g}" + ("" if high is None else f" and <= {high:g}")
 
 
-def _check_real(name: str, value, low: float, high: float, open_low: bool) -> None:
-    ok = not isinstance(value, bool) and isinstance(value, Real)
-    if ok:
-        x = float(value)
-        ok = math.isfinite(x) and (x > low if open_low else x >= low) and x <= high
-    if not ok:
-        side = ">" if open_low else ">="
-        bound = f"a finite number {side} {low:g}" + (
-            "" if high == math.inf else f" and <= {high:g}"
-        )
-        raise InvalidInputError(f"{name} must be {bound}, got {value!r}")
+def _as_stated(check: Callable[..., Any], value, name: str, must: str, **bounds) -> None:
+    """``check(value, name, **bounds)``, a check of :mod:`lmpcil.mpc.validate`, with its error
+    restated as ``"{name} must be {must}, got {value!r}"`` (the whole bound in one sentence).
+    A value that is no plain real number (a string, a tensor) is refused too: the settings
+    are stored as given and written to a run's JSON record."""
+    try:
+        if not isinstance(value, Real):
+            raise InvalidInputError(f"{name} is not a real number")
+        check(value, name, **bounds)
+    except InvalidInputError:
+        raise InvalidInputError(f"{name} must be {must}, got {value!r}") from None
 
 
 #: The policies of the reproduction's tables, per dataset, and the metrics they report.
@@ -248,6 +279,7 @@ __all__ = [
     "ExperimentSettings",
     "GRADIENTS",
     "MAX_LAPS",
+    "STUDY_TRAINING",
     "check_laps",
     "parse_laps",
     "select_laps",

@@ -77,6 +77,7 @@ import traceback
 import warnings
 from dataclasses import fields, replace
 from pathlib import Path
+from typing import Any
 
 from .._io import one_thread, read_text, verify_manifest, write_json, write_text
 from ..errors import IncompleteOutputError, InvalidInputError, LmpcilError
@@ -167,6 +168,22 @@ LEARNED_METRICS: dict[str, tuple[str, ...]] = {
 }
 
 
+#: The [sweep] fields a file leaves out, in the order of a sweep's ``config``.
+_SWEEP_DEFAULTS: dict[str, Any] = {
+    "experiment": "d1-static",
+    "data": None,
+    "track": None,
+    "quick": True,
+    "val_laps": "9",
+    "test_laps": "10",
+    "eval_plant": "nonlinear",
+    "metric": "imitation_sq",
+    "condition": None,
+    "max_points": MAX_POINTS,
+    "allow_overlap": False,
+}
+
+
 def load_config(path: str | Path) -> dict:
     """Read and check a sweep file; returns ``{"sweep", "settings", "grid"}``.
 
@@ -184,6 +201,47 @@ def load_config(path: str | Path) -> dict:
         If the file is not UTF-8 text (naming the encoding it looks like).
     """
     path = Path(path)
+    raw = _read_tables(path)
+    given = dict(raw.get("sweep", {}))
+    sweep = {**_SWEEP_DEFAULTS, **given}
+    bad = set(sweep) - set(SWEEP_KEYS)
+    if bad:
+        raise InvalidInputError(
+            f"sweep config {path}: unknown [sweep] key(s) {sorted(bad)}; "
+            f"allowed: {list(SWEEP_KEYS)}"
+        )
+    settings = dict(raw.get("settings", {}))
+    grid = dict(raw.get("grid", {}))
+    _check_fields(path, settings, grid)
+    twice = sorted(set(given) & set(grid))
+    if twice:
+        raise InvalidInputError(
+            f"sweep config {path}: field(s) {twice} are in both [sweep] and [grid] (the grid "
+            "would silently override [sweep]); give each in one table"
+        )
+    _check_types(path, sweep, grid)
+    config = {"sweep": sweep, "settings": settings, "grid": grid, "path": str(path)}
+    check_size(config)
+    conditions = _check_names(path, sweep, grid)
+    _check_metric(
+        path,
+        sweep["metric"],
+        list(grid.get("experiment", [sweep["experiment"]])),
+        under_condition=conditions != [None],
+    )
+    if sweep["track"] is not None:
+        from ..road import load_track
+
+        load_track(sweep["track"])  # a bad track file fails here, not in every point
+        sweep["track"] = str(Path(sweep["track"]).resolve())  # workers may start elsewhere
+    _check_laps_and_settings(config)
+    _check_duplicates(config)
+    return config
+
+
+def _read_tables(path: Path) -> dict:
+    """The TOML tables of the sweep file ``path``: only [sweep], [settings] and [grid], each
+    a table (:class:`InvalidInputError` naming the file otherwise)."""
     if not path.is_file():
         raise InvalidInputError(f"sweep config {path} does not exist")
     try:
@@ -205,30 +263,13 @@ def load_config(path: str | Path) -> dict:
     for table, value in raw.items():
         if not isinstance(value, dict):
             _refuse_type(path, table, value, f"a table ([{table}] on a line of its own)")
-    given = dict(raw.get("sweep", {}))
-    sweep = {
-        "experiment": "d1-static",
-        "data": None,
-        "track": None,
-        "quick": True,
-        "val_laps": "9",
-        "test_laps": "10",
-        "eval_plant": "nonlinear",
-        "metric": "imitation_sq",
-        "condition": None,
-        "max_points": MAX_POINTS,
-        "allow_overlap": False,
-        **given,
-    }
-    bad = set(sweep) - set(SWEEP_KEYS)
-    if bad:
-        raise InvalidInputError(
-            f"sweep config {path}: unknown [sweep] key(s) {sorted(bad)}; "
-            f"allowed: {list(SWEEP_KEYS)}"
-        )
+    return raw
+
+
+def _check_fields(path, settings: dict, grid: dict) -> None:
+    """Every [settings] key an ``ExperimentSettings`` field, every [grid] key one or a special
+    key, and every [grid] entry a non-empty list (at least one)."""
     names = _setting_names()
-    settings = dict(raw.get("settings", {}))
-    grid = dict(raw.get("grid", {}))
     for table, keys, allowed in (
         ("settings", settings, names),
         ("grid", grid, names | set(SPECIAL_KEYS)),
@@ -254,16 +295,14 @@ def load_config(path: str | Path) -> dict:
             raise InvalidInputError(
                 f"sweep config {path}: [grid] {k} must be a non-empty list, got {v!r}"
             )
-    twice = sorted(set(given) & set(grid))
-    if twice:
-        raise InvalidInputError(
-            f"sweep config {path}: field(s) {twice} are in both [sweep] and [grid] (the grid "
-            "would silently override [sweep]); give each in one table"
-        )
-    _check_types(path, sweep, grid)
-    config = {"sweep": sweep, "settings": settings, "grid": grid, "path": str(path)}
-    check_size(config)
+
+
+def _check_names(path, sweep: dict, grid: dict) -> list:
+    """The experiments, the evaluation plant and the conditions named exist (a condition's
+    road files too; one that changes the car needs the CommonRoad plant); returns the
+    conditions (``[None]``: none)."""
     from ..vehicle import PLANTS
+    from .conditions import get_condition, road_files
     from .settings import EXPERIMENTS
 
     for kind in grid.get("experiment", [sweep["experiment"]]):
@@ -276,8 +315,6 @@ def load_config(path: str | Path) -> dict:
             f"sweep config {path}: [sweep] eval_plant must be one of {PLANTS}, got "
             f"{sweep['eval_plant']!r}"
         )
-    from .conditions import get_condition, road_files
-
     conditions = grid.get("condition", [sweep["condition"]])
     for name in conditions:
         if name is None:
@@ -293,20 +330,7 @@ def load_config(path: str | Path) -> dict:
                 f"sweep config {path}: condition {name!r} changes the demonstrator's car; "
                 f'set eval_plant = "commonroad" in [sweep]'
             )  # (the other conditions run on the sweep's eval_plant)
-    _check_metric(
-        path,
-        sweep["metric"],
-        list(grid.get("experiment", [sweep["experiment"]])),
-        under_condition=conditions != [None],
-    )
-    if sweep["track"] is not None:
-        from ..road import load_track
-
-        load_track(sweep["track"])  # a bad track file fails here, not in every point
-        sweep["track"] = str(Path(sweep["track"]).resolve())  # workers may start elsewhere
-    _check_laps_and_settings(config)
-    _check_duplicates(config)
-    return config
+    return conditions
 
 
 def _check_types(path, sweep: dict, grid: dict) -> None:
@@ -538,7 +562,6 @@ def run_point(config: dict, point: dict, runs_dir: str | Path) -> dict:
     """Train and evaluate one grid point into ``runs_dir/<name>`` (atomically); its row."""
     from ..human import dataset_dir, load_dataset
     from ..road import load_track
-    from .evaluation import evaluate
     from .runs import save_run
     from .settings import ExperimentSettings, parse_laps
     from .training import train_experiment
@@ -583,30 +606,9 @@ def run_point(config: dict, point: dict, runs_dir: str | Path) -> dict:
         loss = res["history"].val_loss[res["history"].best_epoch]
         if not math.isfinite(loss):
             raise LmpcilError(f"training diverged (validation loss {loss})")
-        if condition is None:
-            metrics, human = evaluate(
-                res["policy"],
-                ds,
-                test_laps,
-                settings,
-                track,
-                with_laps=False,
-                plant=sweep["eval_plant"],
-            )
-        else:
-            from .conditions import evaluate_condition
-
-            metrics, human = evaluate_condition(
-                res["policy"],
-                kind,
-                condition,
-                ds,
-                track,
-                settings,
-                laps=test_laps,
-                windows=settings.val_windows,
-                plant=sweep["eval_plant"],
-            )
+        metrics, human = _evaluate_point(
+            res["policy"], kind, condition, ds, test_laps, settings, track, sweep["eval_plant"]
+        )
         metrics = {**metrics, "val_loss": loss, "lr_used": res["lr"]}
         row.update(metrics=metrics, seconds=time.perf_counter() - t0)
         save_run(  # all or nothing, row.json inside its manifest; replaces a stale point
@@ -629,6 +631,29 @@ def run_point(config: dict, point: dict, runs_dir: str | Path) -> dict:
             traceback=traceback.format_exc(limit=5)[-2000:],
         )
     return row
+
+
+def _evaluate_point(policy, kind: str, condition, ds, test_laps, settings, track, plant: str):
+    """The metrics of a point's trained ``policy`` and of the human: on the ``test_laps``
+    (:func:`~lmpcil.studies.evaluation.evaluate`), or under ``condition``
+    (:func:`~lmpcil.studies.conditions.evaluate_condition`, ``val_windows`` windows)."""
+    if condition is None:
+        from .evaluation import evaluate
+
+        return evaluate(policy, ds, test_laps, settings, track, with_laps=False, plant=plant)
+    from .conditions import evaluate_condition
+
+    return evaluate_condition(
+        policy,
+        kind,
+        condition,
+        ds,
+        track,
+        settings,
+        laps=test_laps,
+        windows=settings.val_windows,
+        plant=plant,
+    )
 
 
 def _complete_row(runs_dir: Path, point: dict) -> dict | None:
@@ -673,14 +698,7 @@ def run_sweep(
     _check_tracks(config)
     runs_dir.mkdir(parents=True, exist_ok=True)
     points = grid_points(config)
-    rows: dict[int, dict] = {}
-    todo = []
-    for p in points:
-        kept = _complete_row(runs_dir, p) if resume else None
-        if kept is not None and kept.get("status") == "ok":
-            rows[p["index"]] = kept
-        else:
-            todo.append(p)
+    rows, todo = _kept_rows(runs_dir, points, resume)
     if n_points > WARN_POINTS:
         warnings.warn(
             f"sweep {config.get('path', '')}: {n_points} points ({len(todo)} to run, "
@@ -691,55 +709,7 @@ def run_sweep(
             stacklevel=2,
         )
     t0 = time.perf_counter()
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=len(points), initial=len(rows), desc="lmpcil sweep", unit="point")
-    counts = {"running": 0, "finished": len(rows), "failed": 0}
-
-    def record(row):
-        rows[row["index"]] = row
-        counts["finished" if row["status"] == "ok" else "failed"] += 1
-        if bar is not None:
-            bar.update(1)
-            bar.set_postfix(counts)
-
-    def failed_row(p, error):
-        return {
-            "index": p["index"],
-            "point": p["name"],
-            "settings": p["values"],
-            "metrics": None,
-            "seconds": None,
-            "status": f"failed: {error}"[:500],
-        }
-
-    backend = "in-process"
-    if todo:
-        from .parallel import Executor, TaskFailure
-
-        with Executor(workers, address, name="lmpcil sweep") as ex:
-            backend = ex.backend
-            slots = 1 if ex.backend.startswith("in-process") else workers
-            counts["running"] = min(len(todo), slots)
-            finished = [0]
-
-            def done(i, row):
-                if isinstance(row, TaskFailure):  # e.g. a killed worker
-                    row = failed_row(todo[i], row.error)
-                finished[0] += 1
-                counts["running"] = min(slots, len(todo) - finished[0])
-                record(row)
-
-            ex.map(
-                [(run_point, (config, p, str(runs_dir)), {}) for p in todo],
-                capture=True,
-                on_result=done,
-            )
-        counts["running"] = 0
-    if bar is not None:
-        bar.close()
+    backend = _run_points(config, todo, runs_dir, rows, len(points), workers, address, progress)
     ordered = [rows[p["index"]] for p in points]
     n_ok = sum(r["status"] == "ok" for r in ordered)
     result = {
@@ -756,6 +726,87 @@ def run_sweep(
     write_json(out / "results.json", result)
     write_text(out / "REPORT.md", report_markdown(config, result))
     return result
+
+
+def _kept_rows(runs_dir: Path, points: list[dict], resume: bool) -> tuple[dict, list[dict]]:
+    """The rows of the points already complete and ok (with ``resume``; by index) and the
+    points still to run."""
+    rows: dict[int, dict] = {}
+    todo = []
+    for p in points:
+        kept = _complete_row(runs_dir, p) if resume else None
+        if kept is not None and kept.get("status") == "ok":
+            rows[p["index"]] = kept
+        else:
+            todo.append(p)
+    return rows, todo
+
+
+def _failed_row(point: dict, error) -> dict:
+    """The row of a point whose task failed outside :func:`run_point` (a killed worker)."""
+    return {
+        "index": point["index"],
+        "point": point["name"],
+        "settings": point["values"],
+        "metrics": None,
+        "seconds": None,
+        "status": f"failed: {error}"[:500],
+    }
+
+
+def _run_points(
+    config: dict,
+    todo: list[dict],
+    runs_dir: Path,
+    rows: dict,
+    total: int,
+    workers: int,
+    address: str | None,
+    progress: bool,
+) -> str:
+    """Run the points ``todo`` (:func:`run_point`, on the executor of ``workers`` and
+    ``address``), adding their rows to ``rows`` as they finish, with a progress bar over all
+    ``total`` points; returns the backend's name."""
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=total, initial=len(rows), desc="lmpcil sweep", unit="point")
+    counts = {"running": 0, "finished": len(rows), "failed": 0}
+
+    def record(row):
+        rows[row["index"]] = row
+        counts["finished" if row["status"] == "ok" else "failed"] += 1
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(counts)
+
+    backend = "in-process"
+    if todo:
+        from .parallel import Executor, TaskFailure
+
+        with Executor(workers, address, name="lmpcil sweep") as ex:
+            backend = ex.backend
+            slots = 1 if ex.backend.startswith("in-process") else workers
+            counts["running"] = min(len(todo), slots)
+            finished = [0]
+
+            def done(i, row):
+                if isinstance(row, TaskFailure):  # e.g. a killed worker
+                    row = _failed_row(todo[i], row.error)
+                finished[0] += 1
+                counts["running"] = min(slots, len(todo) - finished[0])
+                record(row)
+
+            ex.map(
+                [(run_point, (config, p, str(runs_dir)), {}) for p in todo],
+                capture=True,
+                on_result=done,
+            )
+        counts["running"] = 0
+    if bar is not None:
+        bar.close()
+    return backend
 
 
 def _group(config: dict, rows: list[dict]):

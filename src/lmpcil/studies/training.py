@@ -13,7 +13,6 @@ from ..errors import InvalidInputError, UnknownOptionError
 from ..learning import (
     ContextHead,
     IndirectHead,
-    TrainConfig,
     Trainer,
     fit_bc,
     pretrain_indirect,
@@ -94,32 +93,8 @@ def train_experiment(
         out["sl_state"] = {k: v.clone() for k, v in policy.head.state_dict().items()}
     if exp.bc_start and pretrain:
         first = lr if not exp.closed_loop else (settings.lr_bc if bc_lr is None else float(bc_lr))
-        bc = fit_bc(
-            policy,
-            *_samples(tr),
-            *_samples(va),
-            epochs=settings.bc_epochs,
-            lr=first,
-            seed=settings.seed,
-        )
-        out["bc"] = {
-            "lr": first,
-            "train_loss_final": bc.train_loss[bc.best_epoch],
-            "held_out_loss": bc.best_held_out,
-            "best_epoch": bc.best_epoch,
-            "epochs": settings.bc_epochs,
-        }
-    cfg = TrainConfig(
-        epochs=settings.epochs if exp.closed_loop else 0,
-        batch_size=settings.batch_size,
-        lr=lr,
-        window_s=settings.window_s,
-        t_start_s=settings.t_start_s,
-        gradient=settings.gradient,
-        seed=settings.seed,
-        max_batches_per_epoch=settings.max_batches_per_epoch,
-        lr_decay=settings.lr_decay,
-    )
+        out["bc"] = _bc_start(policy, tr, va, settings, first)
+    cfg = settings.train_config(lr=lr, epochs=settings.epochs if exp.closed_loop else 0)
     trainer = Trainer(policy, plant, cfg, FrenetBicycle(vehicle, track))
     t0 = time.perf_counter()
     hist = trainer.train(x0, d_ref, vx0, vd, progress=progress)
@@ -133,6 +108,26 @@ def train_experiment(
         val_loss=hist.val_loss[hist.best_epoch],
     )
     return out
+
+
+def _bc_start(policy, train, held_out, settings: ExperimentSettings, lr: float) -> dict:
+    """Behaviour cloning of ``policy`` on the demonstrated inputs of the ``train`` laps at
+    rate ``lr`` (the best epoch on the ``held_out`` laps kept); its summary for the run."""
+    bc = fit_bc(
+        policy,
+        *_samples(train),
+        *_samples(held_out),
+        epochs=settings.bc_epochs,
+        lr=lr,
+        seed=settings.seed,
+    )
+    return {
+        "lr": lr,
+        "train_loss_final": bc.train_loss[bc.best_epoch],
+        "held_out_loss": bc.best_held_out,
+        "best_epoch": bc.best_epoch,
+        "epochs": settings.bc_epochs,
+    }
 
 
 #: Factors of the base learning rate tried by the searches of :func:`reproduce`.
