@@ -45,20 +45,22 @@ from __future__ import annotations
 
 import math
 import numbers
-import warnings
 from collections.abc import Mapping
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 
 import torch
 
 from .. import paper
 from ..errors import InvalidInputError, UnknownOptionError
+from ..interfaces import as_road
 from ..mpc.condense import CondensedQP
-from ..mpc.layer import LayerConfig, LinearizedMPC, MPCResult
+from ..mpc.config import LayerConfig, NLPConfig
+from ..mpc.layer import LinearizedMPC
 from ..mpc.nlp import NLPMPC
 from ..mpc.problem import LSQ, Box, Dynamics, MPCProblem, Nonlinear, Parameter, Soft
 from ..mpc.problem import Parametrization as _Parametrization
 from ..mpc.problem import check_horizon as _check_horizon
+from ..mpc.results import MPCResult
 from ..vehicle import FrenetBicycle, VehicleParams
 from ..vehicle.model import frenet_bicycle_ode
 from .feasibility import CAR_WIDTH, check_car_width, check_lane_width, check_track_feasible
@@ -240,36 +242,23 @@ def check_horizon(horizon) -> int:
     return _check_horizon(horizon, minimum=2)
 
 
-_LAYER_FIELDS = tuple(f.name for f in fields(LayerConfig))
-_PROBLEM_FIELDS = tuple(f.name for f in fields(LaneKeepingConfig) if f.name != "layer")
+#: Names this module no longer has, and what replaces each (:func:`__getattr__`).
+_REMOVED = {
+    "MPCConfig": (
+        "MPCConfig was removed (it was a deprecated alias): use "
+        "LaneKeepingConfig(lane_width=..., horizon=..., soft=..., "
+        "layer=LayerConfig(solver=..., diff=..., sqp_iters=...)), the problem's options and "
+        "the layer's apart"
+    ),
+}
 
 
-def MPCConfig(**options) -> LaneKeepingConfig:  # noqa: N802 - the deprecated class name
-    """Deprecated alias (for one release) of :class:`LaneKeepingConfig`.
-
-    Takes the old flat keywords -- the problem's (``lane_width``, ``horizon``, ``dt``,
-    ``soft``, ``soft_l1``, ``soft_l2``, ``hold_whole_car``, ``car_width``) and the layer's
-    (``solver``, ``diff``, ``sqp_iters``, ...) -- matched by name, and returns the equivalent
-    ``LaneKeepingConfig(..., layer=LayerConfig(...))`` with a :class:`DeprecationWarning`. The
-    values are passed on unchanged, so :class:`LaneKeepingConfig`'s checks apply
-    (``horizon=2.5`` is refused, not truncated).
-    """
-    warnings.warn(
-        "MPCConfig is deprecated and will be removed in lmpcil 0.4: use "
-        "LaneKeepingConfig(lane_width=..., layer=LayerConfig(solver=..., diff=...))",
-        DeprecationWarning,
-        stacklevel=2,
-    )
-    unknown = sorted(set(options) - set(_LAYER_FIELDS) - set(_PROBLEM_FIELDS))
-    if unknown:
-        raise InvalidInputError(
-            f"MPCConfig got unknown option(s) {unknown}; the problem's are "
-            f"{list(_PROBLEM_FIELDS)}, the layer's {list(_LAYER_FIELDS)}"
-        )
-    layer = LayerConfig(**{k: v for k, v in options.items() if k in _LAYER_FIELDS})
-    return LaneKeepingConfig(
-        **{k: v for k, v in options.items() if k in _PROBLEM_FIELDS}, layer=layer
-    )
+def __getattr__(name: str):
+    """A removed name raises an ImportError naming its replacement (``from
+    lmpcil.problems.lane_keeping import MPCConfig`` says to use :class:`LaneKeepingConfig`)."""
+    if name in _REMOVED:
+        raise ImportError(_REMOVED[name], name=__name__)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 #: ``LaneKeepingConfig(lane_width=TRACK_WIDTH)``: the lane is the road's own width.
@@ -293,8 +282,9 @@ def check_track_width(
         A road without a width of its own (``lane_width="track"`` needs one), or a narrowest
         point narrower than the car (not wider with ``hold_whole_car``).
     """
-    rng = getattr(track, "lane_width_range", None)
-    name = getattr(track, "name", "the road")
+    road = as_road(track)
+    rng = road.lane_width_range
+    name = road.name
     if rng is None:
         raise InvalidInputError(
             f"lane_width='track' needs a road with its own lane width, and {name!r} has none "
@@ -427,6 +417,7 @@ def lane_keeping_problem(
         ``kappa_max``, as a :class:`~lmpcil.road.Track` has).
     """
     vehicle = vehicle or VehicleParams()
+    track = as_road(track)
     horizon = check_horizon(horizon)
     lane_row: Box | Nonlinear | None = None
     if isinstance(lane_width, str):
@@ -436,12 +427,12 @@ def lane_keeping_problem(
             )
         w_min, w_max = check_track_width(track, car_width, hold_whole_car)
         half = check_lane_width(w_min, car_width, hold_whole_car)
-        if getattr(track, "lane_width_varies", False):
+        if track.lane_width_varies:
             lane_row = _track_lane_row(track, car_width if hold_whole_car else 0.0, soft)
         lane_width = w_max
     else:
         half = check_lane_width(lane_width, car_width, hold_whole_car)
-    if getattr(track, "kappa_max", None) is not None:
+    if track.kappa_max is not None:
         check_track_feasible(track, vehicle, lane_width)
     lane_lo, lane_hi = _half_width(half)
     if lane_row is None:
@@ -583,7 +574,9 @@ class LaneKeepingNLP(NLPMPC):
     :class:`~lmpcil.mpc.NLPMPC` on :func:`lane_keeping_problem`, the same declaration that
     :class:`QPMPC` linearizes. ``config`` gives the horizon, ``dt``, lane width, soft lane rows
     and, through its ``layer``, the warm start and the active-set rule of the backward pass
-    (the QP-only fields ``solver``, ``diff``, ``sqp_iters`` do not apply). The remaining
+    (``NLPConfig.from_layer(config.layer)``: one :class:`LaneKeepingConfig` drives both
+    layers, and its QP-only fields, ``solver``, ``diff``, ``sqp_iters`` ..., are
+    :class:`QPMPC`'s). The remaining
     keywords (``solver="ipopt" | "sqpmethod"``, ``tol``, ``max_iter``, ``polish``,
     ``accept_tol``, ``solver_options``) are :class:`~lmpcil.mpc.NLPMPC`'s.
     """
@@ -600,7 +593,7 @@ class LaneKeepingNLP(NLPMPC):
         cfg = _check_config(config)
         super().__init__(
             cfg.problem(track, vehicle),
-            cfg.layer,
+            NLPConfig.from_layer(cfg.layer),
             parametrization or LaneKeepingParametrization(),
             **options,
         )
@@ -639,7 +632,6 @@ __all__ = [
     "LaneKeepingParametrization",
     "LaneKeepingConfig",
     "LaneKeepingNLP",
-    "MPCConfig",
     "MPCResult",
     "QPMPC",
     "check_horizon",
