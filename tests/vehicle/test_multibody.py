@@ -16,23 +16,28 @@ from lmpcil.errors import InvalidInputError
 from lmpcil.human.demos import load_dataset
 from lmpcil.vehicle import CommonRoadPlant, MultiBodyBatch, make_plant
 from lmpcil.vehicle import _mb_kernels as kernels
-from lmpcil.vehicle.multibody import PARAMETER_NAMES, parameter_vector
+from lmpcil.vehicle.multibody import PARAMETER_NAMES, MBParameters, parameter_vector
 
 
 def test_kernel_parameter_layout_matches_the_names():
-    """Every ``name = q[i]`` of the compiled right-hand side reads the parameter it names."""
+    """The compiled right-hand side reads its parameters by name from :class:`MBParameters`,
+    whose fields are :data:`PARAMETER_NAMES` (the one list): it reads every one of them, none
+    by position, and a record built from the vector holds each value under its name."""
+    assert MBParameters._fields == PARAMETER_NAMES
     src = Path(kernels.__file__).read_text()
-    pairs = re.findall(r"^    (\w+) = q\[(\d+)\]$", src, flags=re.M)
-    assert len(pairs) == len(PARAMETER_NAMES)
-    for name, idx in pairs:
-        assert PARAMETER_NAMES[int(idx)] == name
+    assert not re.search(r"\bq\[", src)
+    assert set(re.findall(r"\bq\.(\w+)", src)) == set(PARAMETER_NAMES)
+    p = setup_vehicle_parameters(vehicle_id=1)
+    q = MBParameters(*parameter_vector(p, 13.89, 3.0, 2.0).tolist())
+    assert (q.m, q.K_zt, q.steer_v_max, q.p_dy1) == (p.m, p.K_zt, p.steering.v_max, p.tire.p_dy1)
+    assert (q.v_set, q.k_p, q.k_i, q.a_y_ext) == (13.89, 3.0, 2.0, 0.0)
 
 
 @pytest.mark.parametrize("params_id", [1, 2, 3])
 def test_rhs_equals_commonroads_function(params_id):
     """At random states near driving (both steering limits and a saturated input included)."""
     p = setup_vehicle_parameters(vehicle_id=params_id)
-    q = parameter_vector(p, 13.89, 3.0, 2.0)
+    q = MBParameters(*parameter_vector(p, 13.89, 3.0, 2.0).tolist())
     rng = np.random.default_rng(params_id)
     f, w = np.empty(30), np.empty(18)
     for trial in range(100):

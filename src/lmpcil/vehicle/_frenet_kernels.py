@@ -1,13 +1,15 @@
 """Compiled kernels (numba) of the paper's Frenet bicycle: the RK4 step, its Jacobians and a
 whole rollout, for the no-autograd paths of the layer (cold rollouts, linearizations of closed
-loops and of batches).
+loops and of batches), and the Pacejka plant's step.
 
-Nothing of the model is written again here: :func:`~lmpcil.vehicle.model.frenet_bicycle_terms`
-and :func:`~lmpcil.vehicle.model.kinematic_jacobian_items`, the one definition of its
-formulas (written against the math namespace), are compiled by numba with a namespace of
-compiled ``cos`` / ``sin``; the RK4 stages and their chain rule follow
-``FrenetBicycle._step_jacobians_numpy`` operation for operation, so the results equal the NumPy
-path to round-off (tested to 1e-13). The curvature is the road's
+Nothing of the models is written again here: the one definition of their formulas
+(:mod:`lmpcil.vehicle._formulas`: the bicycle's terms and Jacobian entries, the chain rule of
+the RK4 step's Jacobians, the plant's right-hand side, written against the math namespace) is
+compiled by numba, with a namespace of compiled ``cos`` / ``sin`` / ...; the helpers those
+definitions call by name (``linearize``, ``matmul``, ``matvec``, ``add_identity``,
+``tire_forces``, ...) resolve to compiled twins of the same names defined here
+(:func:`_here`). The matrix products sum in index order, so the results equal the NumPy path
+to round-off (tested to 1e-13). The curvature is the road's
 :class:`~lmpcil.mpc.ops.PiecewiseLinear` table, searched as its ``numpy`` method does.
 """
 
@@ -24,7 +26,7 @@ from numba import njit
 
 from ..paper import DELTA, NX, TH, VY, D, R, S
 from . import _formulas
-from ._formulas import frenet_bicycle_terms, kinematic_jacobian_items, saturated_rate
+from ._formulas import frenet_bicycle_terms, kinematic_jacobian_items
 
 
 @njit(cache=True)
@@ -80,49 +82,11 @@ def _curvature(s, breaks, intercept, slope, period):
 
 @njit(cache=True)
 def _f(z, rate, coeffs, vx, table, out):
-    """``out = f(z)`` and the terms its Jacobian needs."""
-    kappa, dkappa = _curvature(z[S], table[0], table[1], table[2], table[3][0])
-    parts, s_dot, den, cth, sth = _terms(
-        z[VY], z[R], z[D], z[TH], z[DELTA], rate, kappa, coeffs, vx, _OPS
-    )
+    """``out = f(z)``."""
+    kappa, _ = _curvature(z[S], table[0], table[1], table[2], table[3][0])
+    parts = _terms(z[VY], z[R], z[D], z[TH], z[DELTA], rate, kappa, coeffs, vx, _OPS)[0]
     for i in range(NX):
         out[i] = parts[i]
-    return z[VY], z[D], kappa, dkappa, s_dot, den, cth, sth
-
-
-@njit(cache=True)
-def _stage_jacobian(terms, coeffs, vx, jac):
-    a11, a12, b1, a21, a22, b2 = coeffs
-    jac[:, :] = 0.0
-    jac[VY, VY], jac[VY, R], jac[VY, DELTA] = a11, a12, b1
-    jac[R, VY], jac[R, R], jac[R, DELTA] = a21, a22, b2
-    items = _items(
-        terms[0], terms[1], terms[2], terms[3], terms[4], terms[5], terms[6], terms[7], vx
-    )
-    for key, v in items:
-        jac[key[0], key[1]] = v
-
-
-@njit(cache=True)
-def _chain(out, j, alpha, dk):
-    """``out = j + alpha j @ dk`` (6 x 6, no temporaries)."""
-    for i in range(NX):
-        for c in range(NX):
-            acc = 0.0
-            for q in range(NX):
-                acc += j[i, q] * dk[q, c]
-            out[i, c] = j[i, c] + alpha * acc
-
-
-@njit(cache=True)
-def _chain_u(out, j, alpha, du):
-    """``out = alpha j @ du + e_delta``."""
-    for i in range(NX):
-        acc = 0.0
-        for q in range(NX):
-            acc += j[i, q] * du[q]
-        out[i] = alpha * acc
-    out[DELTA] += 1.0
 
 
 @njit(cache=True)
@@ -165,63 +129,6 @@ def rollout(x0, rates, coeffs, vx, h, table):
     return out
 
 
-@njit(cache=True)
-def step_jacobians_many(x, rate, coeffs, vx, h, table):
-    """``(x_next, A, B)`` of the RK4 step at ``x`` ``(M, 6)``: ``(M, 6)``, ``(M, 6, 6)``,
-    ``(M, 6)`` (``B``'s one column), by the chain rule through the four stages; ``coeffs`` as in
-    :func:`step_many`."""
-    m = x.shape[0]
-    xn = np.empty((m, NX))
-    A = np.empty((m, NX, NX))
-    Bm = np.empty((m, NX))
-    k1, k2, k3, k4, z = np.empty(NX), np.empty(NX), np.empty(NX), np.empty(NX), np.empty(NX)
-    j1, j2, j3, j4 = np.empty((NX, NX)), np.empty((NX, NX)), np.empty((NX, NX)), np.empty((NX, NX))
-    dk1x, dk2x, dk3x, dk4x = (
-        np.empty((NX, NX)),
-        np.empty((NX, NX)),
-        np.empty((NX, NX)),
-        np.empty((NX, NX)),
-    )
-    dk1u, dk2u, dk3u, dk4u = np.zeros(NX), np.zeros(NX), np.zeros(NX), np.zeros(NX)
-    for e in range(m):
-        q = e if coeffs.shape[0] > 1 else 0
-        c = (coeffs[q, 0], coeffs[q, 1], coeffs[q, 2], coeffs[q, 3], coeffs[q, 4], coeffs[q, 5])
-        xe = x[e]
-        r = rate[e]
-        t1 = _f(xe, r, c, vx, table, k1)
-        _stage_jacobian(t1, c, vx, j1)
-        for i in range(NX):
-            z[i] = xe[i] + 0.5 * h * k1[i]
-        t2 = _f(z, r, c, vx, table, k2)
-        _stage_jacobian(t2, c, vx, j2)
-        for i in range(NX):
-            z[i] = xe[i] + 0.5 * h * k2[i]
-        t3 = _f(z, r, c, vx, table, k3)
-        _stage_jacobian(t3, c, vx, j3)
-        for i in range(NX):
-            z[i] = xe[i] + h * k3[i]
-        t4 = _f(z, r, c, vx, table, k4)
-        _stage_jacobian(t4, c, vx, j4)
-        dk1x[:, :] = j1
-        _chain(dk2x, j2, 0.5 * h, dk1x)
-        _chain(dk3x, j3, 0.5 * h, dk2x)
-        _chain(dk4x, j4, h, dk3x)
-        dk1u[:] = 0.0
-        dk1u[DELTA] = 1.0
-        _chain_u(dk2u, j2, 0.5 * h, dk1u)
-        _chain_u(dk3u, j3, 0.5 * h, dk2u)
-        _chain_u(dk4u, j4, h, dk3u)
-        for i in range(NX):
-            xn[e, i] = xe[i] + (h / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
-            Bm[e, i] = (h / 6.0) * (dk1u[i] + 2.0 * dk2u[i] + 2.0 * dk3u[i] + dk4u[i])
-            for j in range(NX):
-                A[e, i, j] = (h / 6.0) * (
-                    dk1x[i, j] + 2.0 * dk2x[i, j] + 2.0 * dk3x[i, j] + dk4x[i, j]
-                )
-            A[e, i, i] += 1.0
-    return xn, A, Bm
-
-
 def _here(fn):
     """``fn``'s code with this module's globals, compiled: the plain-Python helpers it calls
     by name resolve to their compiled twins defined here under the same names (the function's
@@ -230,20 +137,106 @@ def _here(fn):
     return njit(cache=True)(types.FunctionType(fn.__code__, globals(), fn.__name__))
 
 
+# ------------------------------------------------------------------ RK4 step sensitivities
+@njit(cache=True)
+def linearize(z, ctx):
+    """``(f, df/dx)`` ``(M, 6)``, ``(M, 6, 6)`` at the points ``z`` ``(M, 6)``; ``ctx``:
+    ``(rate (M,), coeffs (M or 1, 6), vx, table)``."""
+    rate, coeffs, vx, table = ctx
+    m = z.shape[0]
+    k = np.empty((m, NX))
+    jac = np.zeros((m, NX, NX))
+    for e in range(m):
+        q = e if coeffs.shape[0] > 1 else 0
+        c = (coeffs[q, 0], coeffs[q, 1], coeffs[q, 2], coeffs[q, 3], coeffs[q, 4], coeffs[q, 5])
+        vy, d = z[e, VY], z[e, D]
+        kappa, dkappa = _curvature(z[e, S], table[0], table[1], table[2], table[3][0])
+        parts, s_dot, den, cth, sth = _terms(
+            vy, z[e, R], d, z[e, TH], z[e, DELTA], rate[e], kappa, c, vx, _OPS
+        )
+        for i in range(NX):
+            k[e, i] = parts[i]
+        jac[e, VY, VY], jac[e, VY, R], jac[e, VY, DELTA] = c[0], c[1], c[2]
+        jac[e, R, VY], jac[e, R, R], jac[e, R, DELTA] = c[3], c[4], c[5]
+        for key, v in _items(vy, d, kappa, dkappa, s_dot, den, cth, sth, vx):
+            jac[e, key[0], key[1]] = v
+    return k, jac
+
+
+@njit(cache=True)
+def matmul(a, b):
+    """``a @ b`` for ``(M, 6, 6)`` stacks, summed in index order."""
+    out = np.empty((a.shape[0], NX, NX))
+    for e in range(a.shape[0]):
+        for i in range(NX):
+            for c in range(NX):
+                acc = 0.0
+                for q in range(NX):
+                    acc += a[e, i, q] * b[e, q, c]
+                out[e, i, c] = acc
+    return out
+
+
+@njit(cache=True)
+def matvec(a, v):
+    """``a @ v`` for a ``(M, 6, 6)`` and a ``(M, 6)`` stack, summed in index order."""
+    out = np.empty((a.shape[0], NX))
+    for e in range(a.shape[0]):
+        for i in range(NX):
+            acc = 0.0
+            for q in range(NX):
+                acc += a[e, i, q] * v[e, q]
+            out[e, i] = acc
+    return out
+
+
+@njit(cache=True)
+def add_identity(a):
+    """``a + I`` in place for a ``(M, 6, 6)`` stack."""
+    for e in range(a.shape[0]):
+        for i in range(NX):
+            a[e, i, i] += 1.0
+    return a
+
+
+rk4_step_jacobians = _here(_formulas.rk4_step_jacobians)
+_CHUNK = 32  # points per call of the chain rule: its temporaries stay in the cache
+
+
+@njit(cache=True)
+def step_jacobians_many(x, rate, coeffs, vx, h, table):
+    """``(x_next, A, B)`` of the RK4 step at ``x`` ``(M, 6)``: ``(M, 6)``, ``(M, 6, 6)``,
+    ``(M, 6)`` (``B``'s one column), by :func:`~lmpcil.vehicle._formulas.rk4_step_jacobians`;
+    ``coeffs`` as in :func:`step_many`."""
+    m = x.shape[0]
+    xn = np.empty((m, NX))
+    A = np.empty((m, NX, NX))
+    Bm = np.empty((m, NX))
+    for lo in range(0, m, _CHUNK):
+        hi = min(m, lo + _CHUNK)
+        co = coeffs[lo:hi] if coeffs.shape[0] > 1 else coeffs
+        ju = np.zeros((hi - lo, NX))  # df/du = e_delta
+        ju[:, DELTA] = 1.0
+        out = rk4_step_jacobians(x[lo:hi], h, (rate[lo:hi], co, vx, table), ju)
+        xn[lo:hi], A[lo:hi], Bm[lo:hi] = out
+    return xn, A, Bm
+
+
+# ------------------------------------------------------------------ the Pacejka plant
 _pacejka = _here(_formulas._pacejka)
 tire_forces = _here(_formulas.tire_forces)
+steering_actuator = _here(_formulas.steering_actuator)
+wheel_angle = _here(_formulas.wheel_angle)
 plant_rhs = _here(_formulas.plant_rhs)
-_saturated = njit(cache=True)(saturated_rate)
+saturated_rate = _here(_formulas.saturated_rate)
 
 
 @njit(cache=True)
 def _plant_f(z, rate_cmd, c, table, out):
     kappa, _ = _curvature(z[S], table[0], table[1], table[2], table[3][0])
     comps = (z[0], z[1], z[2], z[3], z[4], z[5], z[6])
-    rate = _saturated(rate_cmd, z[5], c, _OPS)
-    delta = z[6] if c[11] > 0 else z[5]
-    forces = tire_forces(z[0], z[1], delta, c[6], c, _OPS)
-    parts = plant_rhs(comps, rate, kappa, forces, c, _OPS)
+    rate = saturated_rate(rate_cmd, z[5], c, _OPS)
+    parts = plant_rhs(comps, rate, kappa, c.vx, c, _OPS)
     for i in range(7):
         out[i] = parts[i]
 
@@ -251,7 +244,8 @@ def _plant_f(z, rate_cmd, c, table, out):
 @njit(cache=True)
 def plant_step_many(xp, rate_cmd, c, dt, substeps, table):
     """``substeps`` RK4 substeps of the Pacejka plant (:func:`~lmpcil.vehicle._formulas.plant_rhs`,
-    ``c`` its constants) over ``dt`` for ``xp`` ``(M, 7)`` under ``rate_cmd`` ``(M,)``."""
+    ``c`` its :class:`~lmpcil.vehicle._formulas.PlantConstants`) over ``dt`` for ``xp``
+    ``(M, 7)`` under ``rate_cmd`` ``(M,)``."""
     m = xp.shape[0]
     out = np.empty((m, 7))
     h = dt / substeps
@@ -278,8 +272,7 @@ def plant_step_many(xp, rate_cmd, c, dt, substeps, table):
             _plant_f(z, rate_cmd[e], c, table, k4)
             for i in range(7):
                 x[i] = x[i] + (h / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
-        if c[11] <= 0.0:
-            x[6] = x[5]
+        x[6] = wheel_angle(x[5], x[6], c)  # an ideal actuator reports delta_cmd
         out[e] = x
     return out
 

@@ -16,10 +16,10 @@ import numpy as np
 import torch
 
 from ..errors import InvalidInputError, SolverError
-from ..mpc.validate import DTYPE, as_tensor, check_finite, check_last_dim
+from ..interfaces import Road, as_road
+from ..mpc.validate import DTYPE, as_tensor, check_finite, check_last_dim, check_number
 from ..paper import DT, NU, NX, S
 from .model import VehicleParams
-from .pacejka import _check_positive
 
 # ============================================================================================
 # CommonRoad multi-body adapter
@@ -41,16 +41,12 @@ def check_car_options(
     """The multi-body car's shared options, checked: ``(params_id, dt, vx, k_p, k_i)``."""
     if isinstance(params_id, bool) or params_id not in (1, 2, 3, 4):
         raise InvalidInputError(f"params_id must be one of 1, 2, 3, 4, got {params_id!r}")
-    if not (math.isfinite(speed_integral_gain) and speed_integral_gain >= 0):
-        raise InvalidInputError(
-            f"speed_integral_gain must be finite and >= 0, got {speed_integral_gain}"
-        )
     return (
         int(params_id),
-        _check_positive(dt, "dt"),
-        _check_positive(vx, "vx"),
-        _check_positive(speed_gain, "speed_gain"),
-        float(speed_integral_gain),
+        check_number(dt, "dt", low=0.0, open_low=True),
+        check_number(vx, "vx", low=0.0, open_low=True),
+        check_number(speed_gain, "speed_gain", low=0.0, open_low=True),
+        check_number(speed_integral_gain, "speed_integral_gain", low=0.0),
     )
 
 
@@ -112,13 +108,13 @@ class CommonRoadPlant:
         from vehiclemodels.vehicle_dynamics_mb import vehicle_dynamics_mb
         from vehiclemodels.vehicle_parameters import setup_vehicle_parameters
 
-        self.track = track
+        self.track: Road = as_road(track)
         self.params_id, self.dt, self.vx, self.speed_gain, self.speed_integral_gain = (
             check_car_options(params_id, dt, vx, speed_gain, speed_integral_gain)
         )
         self.method = str(method)
-        self.rtol = _check_positive(rtol, "rtol")
-        self.atol = _check_positive(atol, "atol")
+        self.rtol = check_number(rtol, "rtol", low=0.0, open_low=True)
+        self.atol = check_number(atol, "atol", low=0.0, open_low=True)
         self.p = setup_vehicle_parameters(vehicle_id=self.params_id)
         self._dynamics = vehicle_dynamics_mb
         self._init_mb = init_mb
@@ -222,6 +218,7 @@ class CommonRoadPlant:
             torch.tensor(z[_MB_PSI], dtype=DTYPE),
             s_guess=torch.tensor(self._s, dtype=DTYPE),
         )
+        assert th is not None  # psi was given
         self._s = float(s)
         return torch.tensor(
             [z[_MB_VY], z[_MB_R], float(s), float(d), _wrap_angle(float(th)), z[_MB_DELTA]],
@@ -291,9 +288,9 @@ class CommonRoadBatch:
     nu = NU
 
     def __init__(self, track: Any, **options: Any) -> None:
-        self.track = track
+        self.track: Road = as_road(track)
         self.options = options
-        self.cars = [CommonRoadPlant(track, **options)]  # the first car checks the options
+        self.cars = [CommonRoadPlant(self.track, **options)]  # the first car checks the options
         self.failed: list[int] = []
         self._s: list[float] = []
 
@@ -314,7 +311,7 @@ class CommonRoadBatch:
     def _unwrapped(self, rows: list[torch.Tensor]) -> torch.Tensor:
         length = float(self.track.length)
         out = torch.stack(rows)
-        if not getattr(self.track, "closed", True):
+        if not self.track.closed:
             return out  # an open road never wraps: s is the car's own arc length
         for b, row in enumerate(rows):
             prev = self._s[b]

@@ -36,31 +36,31 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 import torch
 
-from ..errors import InvalidInputError
-from ..mpc.validate import DTYPE, as_tensor, check_finite, check_last_dim, check_state
+from ..interfaces import CurvatureProfile, Road, as_road
 from ..mpc.ops import NUMPY_OPS, TORCH_OPS, numpy_fast_path
 from ..mpc.problem import rk4
+from ..mpc.validate import (
+    DTYPE,
+    as_tensor,
+    check_finite,
+    check_last_dim,
+    check_number,
+    check_state,
+)
 from ..paper import DELTA, DT, NU, NX, SPEED, STATES, TH, VY, D, R, S
 from ._formulas import (
     frenet_bicycle_terms,
     kinematic_jacobian_entries,
+    rk4_step_jacobians,
 )
 
 KMH = 1.0 / 3.6
 GRAVITY = 9.81
-
-
-class CurvatureProfile(Protocol):
-    """What the model needs from a track: ``kappa(s)`` and ``dkappa/ds`` (torch, batched)."""
-
-    def curvature(self, s: torch.Tensor) -> torch.Tensor: ...
-
-    def curvature_derivative(self, s: torch.Tensor) -> torch.Tensor: ...
 
 
 @dataclass(frozen=True)
@@ -136,13 +136,8 @@ class VehicleParams:
             "mu",
             "pacejka_c",
         ):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise InvalidInputError(f"VehicleParams.{name} must be finite and > 0, got {value}")
-        if not (math.isfinite(self.steer_lag_s) and self.steer_lag_s >= 0):
-            raise InvalidInputError(
-                f"VehicleParams.steer_lag_s must be >= 0, got {self.steer_lag_s}"
-            )
+            check_number(getattr(self, name), f"VehicleParams.{name}", low=0.0, open_low=True)
+        check_number(self.steer_lag_s, "VehicleParams.steer_lag_s", low=0.0)
 
     @property
     def wheelbase(self) -> float:
@@ -241,11 +236,9 @@ class FrenetBicycle:
     nu = NU
 
     def __init__(self, params: VehicleParams, track: CurvatureProfile, dt: float = DT):
-        if not (math.isfinite(dt) and dt > 0):
-            raise InvalidInputError(f"dt must be finite and > 0, got {dt}")
+        self.dt = check_number(dt, "dt", low=0.0, open_low=True)
         self.params = params
-        self.track = track
-        self.dt = float(dt)
+        self.track: Road = as_road(track)
 
     # ------------------------------------------------------------------ validation
     def check_state(self, x, name: str = "x") -> torch.Tensor:
@@ -273,14 +266,10 @@ class FrenetBicycle:
         return self._f(x, u, kappa, self._coefficients(stiffness_scale))[0]
 
     def _curvature(self, s):
-        fast = getattr(self.track, "curvature_unchecked", None)
-        return fast(s) if fast is not None else self.track.curvature(s)
+        return self.track.curvature_unchecked(s)
 
     def _curvature_and_slope(self, s):
-        fast = getattr(self.track, "curvature_and_slope_unchecked", None)
-        if fast is not None:
-            return fast(s)
-        return self.track.curvature(s), self.track.curvature_derivative(s)
+        return self.track.curvature_and_slope_unchecked(s)
 
     def _f(self, x, u, kappa, coeffs):
         vy, r, _, d, th, delta = x.unbind(-1)
@@ -332,7 +321,7 @@ class FrenetBicycle:
         if (
             numpy_fast_path(x, u, stiffness_scale)
             and not isinstance(stiffness_scale, tuple)
-            and hasattr(self.track, "curvature_and_slope_numpy")
+            and self.track.curvature_and_slope_numpy is not None
         ):
             fast = self._step_compiled if self._compiled_ok() else self._step_numpy
             return torch.from_numpy(
@@ -358,8 +347,9 @@ class FrenetBicycle:
         B : (..., 6, 1)
             ``dF/du``.
         """
-        if numpy_fast_path(x, u, stiffness_scale) and hasattr(
-            self.track, "curvature_and_slope_numpy"
+        if (
+            numpy_fast_path(x, u, stiffness_scale)
+            and self.track.curvature_and_slope_numpy is not None
         ):
             fast = (
                 self._step_jacobians_compiled if self._compiled_ok() else self._step_jacobians_numpy
@@ -372,33 +362,16 @@ class FrenetBicycle:
                 else stiffness_scale,
             )
             return tuple(torch.from_numpy(o) for o in out)
-        h = self.dt
         coeffs = self._coefficients(stiffness_scale)
-        eye = torch.eye(NX, dtype=x.dtype, device=x.device)
         # The state-independent rows and df/du are the same at every RK4 stage: built once.
         fixed, last, ju, zeros = self._constant_jacobian_parts(x, coeffs)
 
-        def stage(z):
-            return self._stage_jacobian(z, u, coeffs, fixed, last, zeros) + (ju,)
+        def stage(z, _ctx):
+            jac, f = self._stage_jacobian(z, u, coeffs, fixed, last, zeros)
+            return f, jac
 
-        j1x, k1, j1u = stage(x)
-        x2 = x + 0.5 * h * k1
-        j2x, k2, j2u = stage(x2)
-        dk1x, dk1u = j1x, j1u
-        dk2x = j2x @ (eye + 0.5 * h * dk1x)
-        dk2u = j2x @ (0.5 * h * dk1u) + j2u
-        x3 = x + 0.5 * h * k2
-        j3x, k3, j3u = stage(x3)
-        dk3x = j3x @ (eye + 0.5 * h * dk2x)
-        dk3u = j3x @ (0.5 * h * dk2u) + j3u
-        x4 = x + h * k3
-        j4x, k4, j4u = stage(x4)
-        dk4x = j4x @ (eye + h * dk3x)
-        dk4u = j4x @ (h * dk3u) + j4u
-        x_next = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        a = eye + (h / 6.0) * (dk1x + 2.0 * dk2x + 2.0 * dk3x + dk4x)
-        b = (h / 6.0) * (dk1u + 2.0 * dk2u + 2.0 * dk3u + dk4u)
-        return x_next, a, b
+        x_next, a, b = rk4_step_jacobians(x, self.dt, (stage,), ju[..., 0])
+        return x_next, a, b.unsqueeze(-1)
 
     def _numpy_setup(self, x: np.ndarray, u: np.ndarray, scale):
         """``(lead, x, rate, coeffs)`` of the NumPy paths: broadcast shapes, tire coefficients."""
@@ -422,7 +395,7 @@ class FrenetBicycle:
     def _compiled_ok(self) -> bool:
         """Whether the compiled kernels serve this model: a road with a curvature table (a
         custom profile with only NumPy lookups takes the NumPy formulas) and a batch."""
-        return hasattr(self.track, "curvature_table")
+        return self.track.curvature_table is not None
 
     def _kernel_args(self, x: np.ndarray, u: np.ndarray, scale):
         """``(lead, x (M, 6), rate (M,), coeffs (M or 1, 6), table)`` of the compiled kernels.
@@ -452,7 +425,7 @@ class FrenetBicycle:
             co = np.empty((m, len(coeffs)))
             for i, c in enumerate(coeffs):
                 co[:, i] = np.broadcast_to(c, lead).reshape(-1)
-        table = self.track.curvature_table  # type: ignore[attr-defined]
+        table = self.track.curvature_table  # not None: checked by the callers
         if getattr(self, "_table_key", None) is not table:
             self._table, self._table_key = table_arrays(table), table
         xs = np.ascontiguousarray(np.broadcast_to(x, lead + (NX,)).reshape(m, NX))
@@ -490,33 +463,17 @@ class FrenetBicycle:
         template[..., R, VY], template[..., R, R], template[..., R, DELTA] = a21, a22, b2
         template[..., TH, R] = 1.0
 
-        def stage(z):
+        def stage(z, _ctx):
             k, terms = self._f_numpy(z, rate, coeffs)
             jac = template.copy()
             for (i, j), v in kinematic_jacobian_entries(*terms, vx).items():
                 if (i, j) != (TH, R):  # the constant entry is in the template
                     jac[..., i, j] = v
-            return jac, k
+            return k, jac
 
-        # df/du = e_delta at every stage, so dk_u = J (h_i dk_prev_u) + e_delta
-        j1, k1 = stage(x)
-        j2, k2 = stage(x + 0.5 * h * k1)
-        j3, k3 = stage(x + 0.5 * h * k2)
-        j4, k4 = stage(x + h * k3)
-        dk1x = j1
-        dk2x = j2 + 0.5 * h * (j2 @ dk1x)
-        dk3x = j3 + 0.5 * h * (j3 @ dk2x)
-        dk4x = j4 + h * (j4 @ dk3x)
-        dk1u = np.zeros(lead + (NX,))
-        dk1u[..., DELTA] = 1.0
-        dk2u = 0.5 * h * (j2[..., :, DELTA]) + dk1u
-        dk3u = 0.5 * h * np.einsum("...ij,...j->...i", j3, dk2u) + dk1u
-        dk4u = h * np.einsum("...ij,...j->...i", j4, dk3u) + dk1u
-        x_next = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        a = (h / 6.0) * (dk1x + 2.0 * dk2x + 2.0 * dk3x + dk4x)
-        idx = np.arange(NX)
-        a[..., idx, idx] += 1.0
-        b = (h / 6.0) * (dk1u + 2.0 * dk2u + 2.0 * dk3u + dk4u)
+        ju = np.zeros(lead + (NX,))  # df/du = e_delta at every stage
+        ju[..., DELTA] = 1.0
+        x_next, a, b = rk4_step_jacobians(x, h, (stage,), ju)
         return x_next, a, b[..., None]
 
     def rollout(self, x0: torch.Tensor, inputs: torch.Tensor, stiffness_scale=None) -> torch.Tensor:
@@ -534,7 +491,7 @@ class FrenetBicycle:
                 not isinstance(stiffness_scale, torch.Tensor)
                 or stiffness_scale.numel() in (1, x0.shape[0])
             )
-            and hasattr(self.track, "curvature_table")
+            and self.track.curvature_table is not None
             and inputs.shape[1] > 0
         ):
             from ._frenet_kernels import rollout as compiled_rollout

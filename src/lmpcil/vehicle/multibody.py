@@ -18,17 +18,25 @@ against (``tests/vehicle/test_multibody.py``; ``benchmarks/multibody_agreement.p
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 from typing import Any
 
 import numpy as np
 import torch
 
 from ..errors import InvalidInputError, MissingDependencyError
-from ..mpc.validate import DTYPE, as_tensor, check_finite, check_last_dim
+from ..interfaces import Road, as_road
+from ..mpc.validate import (
+    DTYPE,
+    as_tensor,
+    check_count,
+    check_finite,
+    check_last_dim,
+    check_number,
+)
 from ..paper import DT, NU, NX, S
 from .commonroad import check_car_options
 from .model import VehicleParams
-from .pacejka import _check_positive
 
 # MB state indices (0-based) used outside the right-hand side.
 _X, _Y, _DELTA, _VX, _PSI, _R, _VY = 0, 1, 2, 3, 4, 5, 10
@@ -71,6 +79,10 @@ def parameter_vector(p: Any, vx: float, speed_gain: float, speed_integral_gain: 
 #: controller and ``a_y_ext``, an external lateral acceleration [m/s^2] on every mass of the
 #: car, positive to the car's left: a road's cross-slope ``g sin(theta)``; 0 in CommonRoad).
 PARAMETER_NAMES = tuple(_NAMES)
+
+#: The parameter vector as the compiled kernels read it: a named tuple whose fields are
+#: :data:`PARAMETER_NAMES` (``MBParameters(*q)``), so the kernels read each one by name.
+MBParameters = namedtuple("MBParameters", PARAMETER_NAMES)  # type: ignore[misc]
 
 _STATUS = {1: "too many integration steps", 2: "non-finite state (the car left the model)"}
 
@@ -162,15 +174,13 @@ class MultiBodyBatch:
         from vehiclemodels.init_mb import init_mb
         from vehiclemodels.vehicle_parameters import setup_vehicle_parameters
 
-        self.track = track
+        self.track: Road = as_road(track)
         self.params_id, self.dt, self.vx, self.speed_gain, self.speed_integral_gain = (
             check_car_options(params_id, dt, vx, speed_gain, speed_integral_gain)
         )
-        self.rtol = _check_positive(rtol, "rtol")
-        self.atol = _check_positive(atol, "atol")
-        if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1:
-            raise InvalidInputError(f"max_steps must be an int >= 1, got {max_steps!r}")
-        self.max_steps = max_steps
+        self.rtol = check_number(rtol, "rtol", low=0.0, open_low=True)
+        self.atol = check_number(atol, "atol", low=0.0, open_low=True)
+        self.max_steps = check_count(max_steps, "max_steps", 1)
         self.p = setup_vehicle_parameters(vehicle_id=self.params_id)
         self.q = parameter_vector(self.p, self.vx, self.speed_gain, self.speed_integral_gain)
         self.overrides: dict[str, float] = {}
@@ -238,20 +248,11 @@ class MultiBodyBatch:
 
     def _read(self, previous: torch.Tensor | None) -> torch.Tensor:
         z = self._z
-        project = getattr(self.track, "track_frenet", None)
-        if project is not None:
-            s, d, th = project(z[:, _X], z[:, _Y], z[:, _PSI], self._s_guess)
-        else:  # any road with to_frenet
-            st, dt_, tht = self.track.to_frenet(
-                torch.as_tensor(z[:, _X]),
-                torch.as_tensor(z[:, _Y]),
-                torch.as_tensor(z[:, _PSI]),
-                s_guess=torch.as_tensor(self._s_guess),
-            )
-            s, d, th = (v.detach().numpy().astype(np.float64) for v in (st, dt_, tht))
+        # (a road of the user's own without it projects with to_frenet: interfaces.ProfileRoad)
+        s, d, th = self.track.track_frenet(z[:, _X], z[:, _Y], z[:, _PSI], self._s_guess)
         th = np.arctan2(np.sin(th), np.cos(th))
         self._s_guess = s.copy()
-        if getattr(self.track, "closed", True):
+        if self.track.closed:
             length = float(self.track.length)
             ds = np.mod(s - self._s, length)
             ds = np.where(ds > length / 2, ds - length, ds)
@@ -294,7 +295,7 @@ class MultiBodyBatch:
             self._z,
             self._u,
             self._active,
-            self.q,
+            MBParameters(*self.q.tolist()),
             self.dt,
             self.rtol,
             self.atol,
@@ -316,7 +317,7 @@ class MultiBodyBatch:
     def lateral_acceleration(self, xp: torch.Tensor) -> torch.Tensor:
         """``(B,)`` body-frame lateral accelerations ``vy_dot + vx r`` [m/s^2] (0 if failed)."""
         f = np.zeros_like(self._z)
-        self._k.rhs_batch(self._z, self._u, self.q, f)
+        self._k.rhs_batch(self._z, self._u, MBParameters(*self.q.tolist()), f)
         out = f[:, _VY] + self._z[:, _R] * self._z[:, _VX]
         out[self.failed] = 0.0
         return torch.as_tensor(out, dtype=DTYPE)

@@ -11,18 +11,25 @@ steering-rate input ``u = (delta_dot,)`` [rad/s] held over ``dt`` and reports th
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
 import torch
 
 from ..errors import InvalidInputError
-from ..mpc.validate import as_tensor, check_finite, check_last_dim
+from ..interfaces import Road, as_road
 from ..mpc.ops import NUMPY_OPS, TORCH_OPS, numpy_fast_path
 from ..mpc.problem import rk4
+from ..mpc.validate import as_tensor, check_count, check_finite, check_last_dim, check_number
 from ..paper import DELTA, DT, NU, NX, PLANT_STATES, VY, R, S
-from ._formulas import _pacejka, plant_rhs, saturated_rate, tire_forces
+from ._formulas import (
+    PlantConstants,
+    _pacejka,
+    plant_rhs,
+    saturated_rate,
+    tire_forces,
+    wheel_angle,
+)
 from .model import CurvatureProfile, VehicleParams
 
 #: Plant-state indices beyond the MPC state's first five: commanded and actual wheel angle.
@@ -34,14 +41,6 @@ NXP = 7
 
 
 PLANT_STATE_NAMES = PLANT_STATES
-
-
-def _check_positive(value: float, name: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-        raise InvalidInputError(f"{name} must be a real number, got {type(value).__name__}")
-    if not (math.isfinite(float(value)) and value > 0):
-        raise InvalidInputError(f"{name} must be finite and > 0, got {value}")
-    return float(value)
 
 
 def pacejka_lateral_force(
@@ -127,15 +126,10 @@ class NonlinearPlant:
     ) -> None:
         if not isinstance(params, VehicleParams):
             raise InvalidInputError(f"params must be a VehicleParams, got {type(params).__name__}")
-        self.dt = _check_positive(dt, "dt")
-        if (
-            isinstance(substeps, bool)
-            or not isinstance(substeps, (int, np.integer))
-            or (substeps < 1)
-        ):
-            raise InvalidInputError(f"substeps must be an integer >= 1, got {substeps!r}")
+        self.dt = check_number(dt, "dt", low=0.0, open_low=True)
+        check_count(substeps, "substeps", 1)
         self.params = params
-        self.track = track
+        self.track: Road = as_road(track)
         self.substeps = int(substeps)
         self.saturate = bool(saturate)
         fzf, fzr = params.axle_loads
@@ -170,9 +164,7 @@ class NonlinearPlant:
 
     # ------------------------------------------------------------------ dynamics
     def _wheel_angle(self, xp: torch.Tensor) -> torch.Tensor:
-        if self.params.steer_lag_s > 0:
-            return xp[..., DELTA_ACT]
-        return xp[..., DELTA_CMD]
+        return wheel_angle(xp[..., DELTA_CMD], xp[..., DELTA_ACT], self.constants)
 
     def tire_forces(self, xp: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Front and rear axle lateral forces ``(F_yf, F_yr)`` [N], each of shape ``(...)``."""
@@ -184,9 +176,11 @@ class NonlinearPlant:
         return tire_forces(vy, r, delta, vx, self.constants, mx)
 
     @property
-    def constants(self) -> tuple[float, ...]:
-        """The plant's numbers in the order :func:`plant_rhs` takes them: ``m, iz, lf, lr, cf,
-        cr, vx, peak_f, peak_r, C, E, steer_lag_s, delta_max, delta_rate_max, saturate``."""
+    def constants(self) -> PlantConstants:
+        """The plant's numbers by name, as :func:`plant_rhs` reads them (a
+        :class:`~lmpcil.vehicle._formulas.PlantConstants`: ``m, iz, lf, lr, cf, cr, vx,
+        peak_f, peak_r, shape, curvature, steer_lag_s, delta_max, delta_rate_max,
+        saturate``)."""
         key = getattr(self, "_constants_key", None)
         if key is None or key[0] is not self.params or key[1] != self.saturate:
             self._constants, self._constants_key = (
@@ -198,24 +192,24 @@ class NonlinearPlant:
             )
         return self._constants
 
-    def _make_constants(self) -> tuple[float, ...]:
+    def _make_constants(self) -> PlantConstants:
         p = self.params
-        return (
-            p.m,
-            p.iz,
-            p.lf,
-            p.lr,
-            p.cf,
-            p.cr,
-            p.vx,
-            self._peak_f,
-            self._peak_r,
-            p.pacejka_c,
-            p.pacejka_e,
-            p.steer_lag_s,
-            p.delta_max,
-            p.delta_rate_max,
-            1.0 if self.saturate else 0.0,
+        return PlantConstants(
+            m=p.m,
+            iz=p.iz,
+            lf=p.lf,
+            lr=p.lr,
+            cf=p.cf,
+            cr=p.cr,
+            vx=p.vx,
+            peak_f=self._peak_f,
+            peak_r=self._peak_r,
+            shape=p.pacejka_c,
+            curvature=p.pacejka_e,
+            steer_lag_s=p.steer_lag_s,
+            delta_max=p.delta_max,
+            delta_rate_max=p.delta_rate_max,
+            saturate=1.0 if self.saturate else 0.0,
         )
 
     def _steering_rate(self, xp: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
@@ -227,16 +221,12 @@ class NonlinearPlant:
 
     def _rhs(self, comps, rate, kappa, vx_t, mx):
         """The seven derivative components (see :func:`plant_rhs`)."""
-        c = self.constants
-        delta = comps[DELTA_ACT] if c[11] > 0 else comps[DELTA_CMD]
-        forces = tire_forces(comps[VY], comps[R], delta, vx_t, c, mx)
-        return plant_rhs(comps, rate, kappa, forces, c, mx)
+        return plant_rhs(comps, rate, kappa, vx_t, self.constants, mx)
 
     def f(self, xp: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """Continuous-time derivative ``xp_dot = f(xp, u)``, shape ``(..., 7)``."""
         comps = xp.unbind(-1)
-        fast = getattr(self.track, "curvature_unchecked", None)  # xp was checked in step()
-        kappa = fast(comps[S]) if fast is not None else self.track.curvature(comps[S])
+        kappa = self.track.curvature_unchecked(comps[S])  # xp was checked in step()
         rate = self._steering_rate(xp, u)
         vx_t = torch.as_tensor(self.params.vx, dtype=xp.dtype, device=xp.device)
         parts = self._rhs(comps, rate, kappa, vx_t, TORCH_OPS)
@@ -280,13 +270,15 @@ class NonlinearPlant:
             lead = torch.broadcast_shapes(xp.shape[:-1], u.shape[:-1])
             xp = xp.expand(lead + (NXP,))
             u = u.expand(lead + (NU,))
-        if numpy_fast_path(xp, u) and hasattr(self.track, "curvature_table"):
+        if numpy_fast_path(xp, u) and self.track.curvature_table is not None:
             return torch.from_numpy(self._step_compiled(xp.detach().numpy(), u.detach().numpy()))
-        if numpy_fast_path(xp, u) and hasattr(self.track, "curvature_and_slope_numpy"):
+        if numpy_fast_path(xp, u) and self.track.curvature_and_slope_numpy is not None:
             return torch.from_numpy(self._step_numpy(xp.detach().numpy(), u.detach().numpy()))
         xp = rk4(lambda z, v, _p, _mx: self.f(z, v), xp, u, None, None, self.dt, self.substeps)
-        if self.params.steer_lag_s == 0:
-            xp = torch.cat((xp[..., :DELTA_ACT], xp[..., DELTA_CMD:DELTA_ACT]), dim=-1)
+        act = xp[..., DELTA_ACT]
+        reported = wheel_angle(xp[..., DELTA_CMD], act, self.constants)
+        if reported is not act:  # an ideal actuator reports delta = delta_cmd
+            xp = torch.cat((xp[..., :DELTA_ACT], reported.unsqueeze(-1)), dim=-1)
         return xp
 
     def _step_compiled(self, xp: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -294,7 +286,7 @@ class NonlinearPlant:
         same equations, :func:`plant_rhs`, compiled by numba)."""
         from ._frenet_kernels import plant_step_many, table_arrays
 
-        table = self.track.curvature_table  # type: ignore[attr-defined]
+        table = self.track.curvature_table  # not None: checked in step()
         if getattr(self, "_table_key", None) is not table:
             self._table, self._table_key = table_arrays(table), table
         lead = xp.shape[:-1]
@@ -302,7 +294,7 @@ class NonlinearPlant:
         z = plant_step_many(
             np.ascontiguousarray(xp.reshape(m, NXP)),
             np.ascontiguousarray(u[..., 0].reshape(m)),
-            np.asarray(self.constants, dtype=np.float64),
+            self.constants,
             float(self.dt),
             self.substeps,
             self._table,
@@ -320,8 +312,7 @@ class NonlinearPlant:
             self.dt,
             self.substeps,
         )
-        if self.params.steer_lag_s == 0:
-            z[..., DELTA_ACT] = z[..., DELTA_CMD]
+        z[..., DELTA_ACT] = wheel_angle(z[..., DELTA_CMD], z[..., DELTA_ACT], self.constants)
         return z
 
     def rollout(self, xp0: Any, inputs: Any) -> torch.Tensor:

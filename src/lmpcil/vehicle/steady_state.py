@@ -11,11 +11,11 @@ import numpy as np
 import torch
 
 from ..errors import InvalidInputError
-from ..mpc.validate import DTYPE
+from ..mpc.validate import DTYPE, check_number
 from ..paper import DELTA, NU, NX, VY, R, S
 from .commonroad import CommonRoadPlant
 from .model import FrenetBicycle
-from .pacejka import NonlinearPlant, _check_positive
+from .pacejka import NonlinearPlant
 
 
 # ============================================================================================
@@ -80,8 +80,8 @@ def steady_state_response(
     -------
     SteadyStateResponse
     """
-    duration = _check_positive(duration, "duration")
-    average = _check_positive(average, "average")
+    duration = check_number(duration, "duration", low=0.0, open_low=True)
+    average = check_number(average, "average", low=0.0, open_low=True)
     if average > duration:
         raise InvalidInputError(f"average ({average}) must be <= duration ({duration})")
     if not math.isfinite(delta):
