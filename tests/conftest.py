@@ -66,3 +66,9 @@ def bc_run(tmp_path_factory):
     )  # fmt: skip
     assert rc == 0
     return out
+
+
+#: The suite's helper modules (``_gradcheck``, ``_isolation``, ...) are imported by the tests,
+#: never collected: ``_isolation`` blocks imports when it is imported, and ``--doctest-modules``
+#: (pyproject) would import every ``.py`` file it collects.
+collect_ignore_glob = ["_*.py", "*/_*.py"]

@@ -4,8 +4,9 @@ import math
 
 import pytest
 import torch
+from _gradcheck import central_difference
 
-from lmpcil import QPMPC, NonlinearPlant, Parametrization, VehicleParams, load_track
+from lmpcil import QPMPC, NonlinearPlant, Parametrization, VehicleParams
 from lmpcil.errors import InvalidInputError, UnknownOptionError
 from lmpcil.learning import (
     ContextHead,
@@ -24,7 +25,6 @@ from lmpcil.paper import D
 from lmpcil.problems.lane_keeping import LaneKeepingConfig
 from lmpcil.vehicle import FrenetBicycle
 
-TRACK = load_track()
 VEH = VehicleParams()
 
 
@@ -56,7 +56,7 @@ def test_indirect_head_shape():
     assert sum(p.numel() for p in head.parameters()) == 7 * 50 + 50 + 50 * 50 + 50 + 50 + 1
 
 
-def test_context_head_keeps_dbar_in_the_lane_and_reaches_every_parameter():
+def test_context_head_keeps_dbar_in_the_lane_and_reaches_every_parameter(track):
     """D1 with the road ahead: dbar from the curvature ahead, inside +-w/2; the gradient through
     the MPC reaches the MLP and the static weights."""
     head = ContextHead(4.5, seed=1)
@@ -71,8 +71,8 @@ def test_context_head_keeps_dbar_in_the_lane_and_reaches_every_parameter():
     assert set(out) == {"W_d", "W_th", "W_dd", "dbar"} and all(
         v.shape == (6,) for v in out.values()
     )
-    mpc = QPMPC(TRACK, VEH, LaneKeepingConfig(lane_width=4.5))
-    pol = MPCPolicyNet(head, mpc, TRACK)
+    mpc = QPMPC(track, VEH, LaneKeepingConfig(lane_width=4.5))
+    pol = MPCPolicyNet(head, mpc, track)
     pol(_x0()).sum().backward()
     assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in pol.parameters())
     assert float(head.z.grad.abs().sum()) > 0 and float(head.net[0].weight.grad.abs().sum()) > 0
@@ -82,15 +82,15 @@ def test_context_head_keeps_dbar_in_the_lane_and_reaches_every_parameter():
     assert hist[-1] < 0.05 * hist[0]
 
 
-def _policy():
-    mpc = QPMPC(TRACK, VEH, LaneKeepingConfig(lane_width=4.5))
-    return MPCPolicyNet(StaticHead(4.5, (1.0, 1.0, 1.0, -0.2)), mpc, TRACK)
+def _policy(track):
+    mpc = QPMPC(track, VEH, LaneKeepingConfig(lane_width=4.5))
+    return MPCPolicyNet(StaticHead(4.5, (1.0, 1.0, 1.0, -0.2)), mpc, track)
 
 
-def test_bptt_stops_at_t_start():
+def test_bptt_stops_at_t_start(track):
     """States before t_s carry no graph: the loss gradient reaches only later actions."""
-    plant = NonlinearPlant(VEH, TRACK)
-    pol = _policy()
+    plant = NonlinearPlant(VEH, track)
+    pol = _policy(track)
     states = rollout(pol, plant, _x0(), steps=12, t_start=6)
     assert states.shape == (3, 13, 6)
     (early,) = torch.autograd.grad(
@@ -102,42 +102,39 @@ def test_bptt_stops_at_t_start():
 
 
 @pytest.mark.parametrize("gradient", ["plant", "model"])
-def test_rollout_gradient_matches_finite_differences(gradient):
+def test_rollout_gradient_matches_finite_differences(gradient, track):
     """d loss / d theta through the closed loop, full BPTT (t_s = 0) so that FD compares.
 
     The RTI linearization point (the shifted previous solution) is a constant of each QP, so
     even through the plant the closed-loop gradient is not exact: measured 1.9e-5 relative
     here. The "model" mode replaces the plant's Jacobians by the MPC model's (2.3e-3).
     """
-    plant = NonlinearPlant(VEH, TRACK)
-    model = FrenetBicycle(VEH, TRACK)
+    plant = NonlinearPlant(VEH, track)
+    model = FrenetBicycle(VEH, track)
     x0 = _x0()
     d_ref = torch.full((3, 13), -0.3, dtype=torch.float64)
-    pol = _policy()
+    pol = _policy(track)
     loss = imitation_loss(rollout(pol, plant, x0, 12, 0, gradient, model), d_ref, 0)
     (grad,) = torch.autograd.grad(loss, pol.head.z)
-    eps = 1e-6
-    fd = []
-    for i in range(4):
-        vals = []
-        for sgn in (1, -1):
-            with torch.no_grad():
-                pol.head.z[i] += sgn * eps
-                states = rollout(pol, plant, x0, 12, 0)
-                vals.append(imitation_loss(states, d_ref, 0).item())
-                pol.head.z[i] -= sgn * eps
-        fd.append((vals[0] - vals[1]) / (2 * eps))
-    fd = torch.tensor(fd, dtype=torch.float64)
+    z = pol.head.z.detach().clone()
+
+    def at(value):
+        pol.head.z.copy_(value)  # under no_grad (central_difference)
+        return imitation_loss(rollout(pol, plant, x0, 12, 0), d_ref, 0).item()
+
+    fd = central_difference(at, z, 1e-6, indices=range(4))
+    with torch.no_grad():
+        pol.head.z.copy_(z)
     rel = ((grad - fd).norm() / fd.norm()).item()
     assert rel < (1e-4 if gradient == "plant" else 1e-2)
 
 
-def test_rollout_rejects_unknown_mode_and_missing_model():
-    plant = NonlinearPlant(VEH, TRACK)
+def test_rollout_rejects_unknown_mode_and_missing_model(track):
+    plant = NonlinearPlant(VEH, track)
     with pytest.raises(UnknownOptionError, match="gradient mode"):
-        rollout(_policy(), plant, _x0(), 2, gradient="adjoint")
+        rollout(_policy(track), plant, _x0(), 2, gradient="adjoint")
     with pytest.raises(InvalidInputError, match="model"):
-        rollout(_policy(), plant, _x0(), 2, gradient="model")
+        rollout(_policy(track), plant, _x0(), 2, gradient="model")
 
 
 def test_imitation_loss_shape_check():
@@ -149,12 +146,12 @@ def test_imitation_loss_shape_check():
     assert imitation_loss(states, torch.tensor([[0.0, 0.0, 0.0, 1.0]]), 2).item() == 8.0
 
 
-def test_trainer_lowers_loss_and_keeps_best():
+def test_trainer_lowers_loss_and_keeps_best(track):
     """A few MPC-BCO steps move dbar toward a demonstrator that keeps 0.4 m right."""
-    plant = NonlinearPlant(VEH, TRACK)
+    plant = NonlinearPlant(VEH, track)
     x0 = _x0(2)
     d_ref = torch.full((2, 21), -0.4, dtype=torch.float64)
-    pol = _policy()
+    pol = _policy(track)
     trainer = Trainer(
         pol, plant, TrainConfig(epochs=3, lr=0.1, window_s=2.0, t_start_s=1.0, batch_size=2)
     )
@@ -165,8 +162,8 @@ def test_trainer_lowers_loss_and_keeps_best():
         trainer.train(x0, d_ref[:, :5], x0, d_ref[:, :5], progress=False)
 
 
-def test_mlp_policy_and_pretraining():
-    pol = MLPPolicy(TRACK)
+def test_mlp_policy_and_pretraining(track):
+    pol = MLPPolicy(track)
     u = pol(_x0())
     assert u.shape == (3, 1)
     head = IndirectHead()
@@ -176,26 +173,16 @@ def test_mlp_policy_and_pretraining():
     assert hist[-1] < 0.05 * hist[0]
 
 
-def test_indirect_policy_through_terminal_target():
+def test_indirect_policy_through_terminal_target(track):
     """Gradient reaches the MLP through the MPC's terminal target dbar_N."""
     par = Parametrization(
         learnable=("dbar_N",), fixed={"W_d": 0.0, "W_th": 1.0, "W_dd": 1.0, "W_N": 1.0}
     )
-    mpc = QPMPC(TRACK, VEH, LaneKeepingConfig(lane_width=8.0), par)
-    pol = MPCPolicyNet(IndirectHead(), mpc, TRACK)
+    mpc = QPMPC(track, VEH, LaneKeepingConfig(lane_width=8.0), par)
+    pol = MPCPolicyNet(IndirectHead(), mpc, track)
     u = pol(_x0())
     u.sum().backward()
     assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in pol.parameters())
 
 
-def test_closed_loop_eval_freezes_an_infeasible_element():
-    """An element that starts where the hard lane cannot be kept is frozen, not fatal."""
-    from lmpcil.studies.evaluation import closed_loop_eval
-
-    plant = NonlinearPlant(VEH, TRACK)
-    x0 = _x0(3)
-    x0[1, 3], x0[1, 4] = 2.2, 0.2  # at the left edge heading out: infeasible
-    states, a_y = closed_loop_eval(_policy(), plant, x0, 5, 4.5)
-    assert states.shape == (3, 6, 6) and torch.isfinite(states).all()
-    assert torch.equal(states[1, 1], states[1, -1])  # frozen after the first step
-    assert not torch.equal(states[0, 1], states[0, -1])
+# (the closed-loop evaluation freezing an infeasible element: tests/studies/test_evaluation.py)

@@ -29,6 +29,7 @@ import torch
 hypothesis = pytest.importorskip("hypothesis", reason="the 'dev' extra provides hypothesis")
 cp = pytest.importorskip("cvxpy", reason="the reference solver (cvxpy + Clarabel) is missing")
 
+from _gradcheck import central_difference  # noqa: E402
 from conftest import F64  # noqa: E402
 from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
@@ -36,12 +37,9 @@ from hypothesis import strategies as st  # noqa: E402
 from lmpcil.mpc import LSQ, Box, Dynamics, LayerConfig, LinearizedMPC, MPCProblem, Parameter  # noqa: E402
 from lmpcil.mpc.backends import make_backend  # noqa: E402
 from lmpcil.mpc.errors import InfeasibleError  # noqa: E402
-from lmpcil.mpc.qp import (  # noqa: E402
-    ActiveSetRule,
-    certify_with_lsq_multipliers,
-    kkt_solve,
-    optimality_error,
-)
+from lmpcil.mpc.kkt import optimality_error  # noqa: E402
+from lmpcil.mpc.polish import ActiveSetRule, certify_with_lsq_multipliers  # noqa: E402
+from lmpcil.mpc.qp import kkt_solve  # noqa: E402
 
 N_CASES, N_CASES_SLOW = 300, 2000
 N_MPC, N_MPC_SLOW = 120, 600
@@ -349,15 +347,7 @@ def test_gradients_of_random_declared_problems_match_central_differences(seed):
     act = res.info.active["u_box"]
     assert bool(act.any()) and not bool(act.all())
     (grad,) = torch.autograd.grad(res.u.sum(), theta)
-    fd = torch.zeros_like(theta)
-    eps = 1e-6
-    with torch.no_grad():
-        for j in range(2):
-            e = torch.zeros_like(theta)
-            e[:, j] = eps
-            fd[:, j] = (mpc(x0, theta + e).u.sum((1, 2)) - mpc(x0, theta - e).u.sum((1, 2))) / (
-                2 * eps
-            )
+    fd = central_difference(lambda t: mpc(x0, t).u.sum((1, 2)), theta, 1e-6, batched=True)
     assert float((grad - fd).abs().max()) <= 1e-6 * max(1.0, float(fd.abs().max()))
 
 

@@ -5,22 +5,13 @@ and central differences."""
 from __future__ import annotations
 
 import torch
+from _gradcheck import central_difference
 from conftest import F64
 
 from lmpcil.mpc import Dynamics
 from lmpcil.mpc.linearize import autodiff_jacobians, dynamics_jacobians
 from lmpcil.problems.kinematic_car import kinematic_car_problem
 from lmpcil.problems.lane_keeping import lane_keeping_dynamics
-
-
-def central_jacobian(fn, z, eps=1e-6):
-    """Central differences of ``fn`` (R^n -> R^m) at ``z`` (n,), shape (m, n)."""
-    cols = []
-    for i in range(z.numel()):
-        e = torch.zeros_like(z)
-        e[i] = eps
-        cols.append((fn(z + e) - fn(z - e)) / (2 * eps))
-    return torch.stack(cols, dim=-1)
 
 
 def _lane_points(batch=3, n=4):
@@ -49,8 +40,8 @@ def test_analytic_and_autodiff_jacobians_agree_and_match_finite_differences(trac
     # both against central differences of the torch step, at one point
     b, k = 1, 2
     pk = {"stiffness_scale": p["stiffness_scale"][b]}
-    fd_a = central_jacobian(lambda z: auto(z, u[b, k], pk), x[b, k].clone())
-    fd_b = central_jacobian(lambda z: auto(x[b, k], z, pk), u[b, k].clone())
+    fd_a = central_difference(lambda z: auto(z, u[b, k], pk), x[b, k].clone())
+    fd_b = central_difference(lambda z: auto(x[b, k], z, pk), u[b, k].clone())
     assert (a_f[b, k] - fd_a).abs().max() < 1e-7
     assert (b_f[b, k] - fd_b).abs().max() < 1e-7
 
@@ -63,13 +54,13 @@ def test_autodiff_jacobians_of_the_kinematic_car_match_finite_differences(track)
     u = torch.tensor([[[0.5, 0.1], [-1.0, -0.2]]], dtype=F64)
     xn, a, b = dynamics_jacobians(pb.dynamics, x, u, {})
     for k in range(2):
-        fd_a = central_jacobian(lambda z, k=k: pb.dynamics(z, u[0, k], {}), x[0, k].clone())
-        fd_b = central_jacobian(lambda z, k=k: pb.dynamics(x[0, k], z, {}), u[0, k].clone())
+        fd_a = central_difference(lambda z, k=k: pb.dynamics(z, u[0, k], {}), x[0, k].clone())
+        fd_b = central_difference(lambda z, k=k: pb.dynamics(x[0, k], z, {}), u[0, k].clone())
         assert (a[0, k] - fd_a).abs().max() < 2e-7 * max(1.0, float(fd_a.abs().max()))
         assert (b[0, k] - fd_b).abs().max() < 2e-7
     comfort = pb.constraints[-1]
     h, hx, hu = autodiff_jacobians(lambda xi, ui, pi: comfort.h(xi, ui, pi, _ops()), x, u, {})
-    fd = central_jacobian(lambda z: comfort.h(z, u[0, 0], {}, _ops()), x[0, 0].clone())
+    fd = central_difference(lambda z: comfort.h(z, u[0, 0], {}, _ops()), x[0, 0].clone())
     assert (hx[0, 0] - fd).abs().max() < 1e-6
     assert hu.abs().max() == 0.0
 

@@ -9,6 +9,7 @@ batch with constraints active and a gradient give the same numbers to 1e-12 eith
 from __future__ import annotations
 
 import torch
+from _lane_batch import lane_batch
 from conftest import F64
 
 from lmpcil.mpc import LayerConfig, LinearizedMPC
@@ -16,7 +17,6 @@ from lmpcil.mpc.ops import fast_paths, numpy_fast_path
 from lmpcil.problems.kinematic_car import kinematic_car_problem
 from lmpcil.problems.lane_keeping import QPMPC, LaneKeepingConfig
 from lmpcil.road import paper_track
-from lmpcil.studies.bench import make_problem
 from lmpcil.vehicle import NonlinearPlant, VehicleParams
 
 
@@ -54,7 +54,7 @@ def test_paper_problem_closed_loop_batch_and_gradient_equal_torch():
     assert float((fast[0] - slow[0]).abs().max()) < 1e-12
     assert float((fast[1] - slow[1]).abs().max()) < 1e-12
 
-    prob = make_problem(track, 16, seed=4)
+    prob = lane_batch(track, 16, seed=4)
     th = prob.theta[:, :4].contiguous()
     out = {}
     for enabled in (True, False):

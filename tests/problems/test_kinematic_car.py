@@ -18,6 +18,7 @@ import math
 
 import pytest
 import torch
+from _gradcheck import central_difference
 from conftest import F64
 
 from lmpcil.mpc import Dynamics, LayerConfig, LinearizedMPC
@@ -75,20 +76,16 @@ def test_theta_gradients_match_central_differences(track):
     res = mpc(x0, th, runtime)
     loss = (res.u * w).sum() + res.x[..., D].pow(2).sum()
     grads = torch.autograd.grad(loss, list(th.values()))
-    eps = 1e-6
     worst = 0.0
     for name, g in zip(theta, grads, strict=True):
-        for b in range(4):
-            vals = []
-            for sgn in (1.0, -1.0):
-                t2 = {k: v.clone() for k, v in theta.items()}
-                t2[name][b] += sgn * eps
-                mpc.reset()
-                with torch.no_grad():
-                    r = mpc(x0, t2, runtime)
-                vals.append(float((r.u * w).sum() + r.x[..., D].pow(2).sum()))
-            fd = (vals[0] - vals[1]) / (2 * eps)
-            worst = max(worst, abs(fd - float(g[b])) / max(1.0, abs(fd)))
+
+        def cold(value, name=name):
+            mpc.reset()
+            r = mpc(x0, {**theta, name: value}, runtime)
+            return float((r.u * w).sum() + r.x[..., D].pow(2).sum())
+
+        fd = central_difference(cold, theta[name], 1e-6)  # each element alone
+        worst = max(worst, float(((fd - g).abs() / fd.abs().clamp(min=1.0)).max()))
     assert worst < 1e-6, worst
 
 
@@ -108,14 +105,7 @@ def test_x0_gradient_matches_central_differences_at_a_fixed_linearization(track)
 
     xg = x0.clone().requires_grad_(True)
     (g,) = torch.autograd.grad(f(xg), xg)
-    eps = 1e-6
-    fd = torch.zeros_like(x0)
-    for b in range(4):
-        for i in range(5):
-            e = torch.zeros_like(x0)
-            e[b, i] = eps
-            with torch.no_grad():
-                fd[b, i] = (f(x0 + e) - f(x0 - e)) / (2 * eps)
+    fd = central_difference(f, x0, 1e-6).reshape(x0.shape)  # each entry alone
     rel = float((g - fd).abs().max() / fd.abs().max())
     assert rel < 1e-6, rel
 

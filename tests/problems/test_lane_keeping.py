@@ -22,6 +22,7 @@ import numpy as np
 import pytest
 import scipy.optimize
 import torch
+from _gradcheck import central_difference
 from conftest import F64
 
 from lmpcil.errors import InfeasibleError, InvalidInputError, UnknownOptionError
@@ -33,7 +34,6 @@ from lmpcil.problems.lane_keeping import (
     PARAM_NAMES,
     QPMPC,
     LaneKeepingConfig,
-    MPCConfig,
     condense,
 )
 from lmpcil.problems.lane_keeping import LaneKeepingParametrization as Parametrization
@@ -99,18 +99,13 @@ def fd_jacobian(fun, x0, theta, h_theta=1e-5, h_x=1e-5):
     Step 1e-5: truncation ~h^2 ~1e-10 relative; with 1e-6 round-off (~eps * cond / h) gives up
     to 7e-7 relative on the W_th column, with 1e-5 the kkt gradients agree to 9e-8.
     """
-    cols = []
-    with torch.no_grad():
-        for j in range(theta.shape[1] + 6):
-            if j < theta.shape[1]:
-                e = torch.zeros_like(theta)
-                e[:, j] = h_theta
-                cols.append((fun(x0, theta + e) - fun(x0, theta - e)) / (2 * h_theta))
-            else:
-                e = torch.zeros_like(x0)
-                e[:, j - theta.shape[1]] = h_x
-                cols.append((fun(x0 + e, theta) - fun(x0 - e, theta)) / (2 * h_x))
-    return torch.stack(cols, dim=-1)
+    p = theta.shape[1]
+    return central_difference(
+        lambda z: fun(z[:, p:].contiguous(), z[:, :p].contiguous()),
+        torch.cat((theta, x0), dim=1),
+        [h_theta] * p + [h_x] * 6,
+        batched=True,
+    )
 
 
 def layer_jacobian(mpc: QPMPC, x0, theta):
@@ -145,14 +140,25 @@ def make_mpc(track, **cfg):
     return QPMPC(track, config=config(**cfg), parametrization=ALL)
 
 
-def test_mpcconfig_is_a_deprecated_alias():
-    with pytest.warns(DeprecationWarning, match="LaneKeepingConfig"):
-        old = MPCConfig(lane_width=3.5, solver="osqp", sqp_iters=3, soft=True)
-    assert old == LaneKeepingConfig(
-        lane_width=3.5, soft=True, layer=LayerConfig(solver="osqp", sqp_iters=3)
-    )
-    with pytest.warns(DeprecationWarning), pytest.raises(InvalidInputError, match="unknown option"):
-        MPCConfig(lane_wdth=3.5)
+def test_mpcconfig_is_removed_and_its_failure_names_the_replacement():
+    import lmpcil
+    import lmpcil.problems.lane_keeping as lane_keeping
+
+    with pytest.raises(AttributeError, match=r"MPCConfig was removed.*LaneKeepingConfig\("):
+        lmpcil.MPCConfig  # noqa: B018 - the attribute access is what is tested
+    assert not hasattr(lmpcil, "MPCConfig") and "MPCConfig" not in lmpcil.__all__
+    assert "MPCConfig" not in dir(lmpcil)
+    with pytest.raises(ImportError, match=r"MPCConfig was removed.*LaneKeepingConfig\("):
+        from lmpcil.problems.lane_keeping import MPCConfig  # noqa: F401
+    assert "MPCConfig" not in lane_keeping.__all__
+    with pytest.raises(AttributeError, match="has no attribute 'MPCConfg'"):
+        lane_keeping.MPCConfg  # noqa: B018 - any other missing name: the usual error
+    # what replaces it: the problem's options and the layer's apart
+    new = LaneKeepingConfig(lane_width=3.5, soft=True, layer=LayerConfig(solver="osqp"))
+    assert new.layer.solver == "osqp" and new.soft
+    # the layer's configuration names are public from lmpcil too
+    for name in ("LayerConfig", "QPGradient", "MapGradient", "NLPConfig"):
+        assert getattr(lmpcil, name) is getattr(lmpcil.mpc, name) and name in lmpcil.__all__
 
 
 def test_config_checks_live_where_they_belong(track):
@@ -237,21 +243,11 @@ def test_fd_through_the_layer_with_reset_is_exact_for_cost_and_lane_parameters(t
     # Fourth-order central stencil, h = 1e-4: its truncation error is ~1e-10 here, while a
     # two-point difference at h = 1e-6 carries ~1e-6 of round-off from the solves (measured:
     # the two-point error moved between 5e-7 and 1.4e-6 with the forward's round-off alone).
-    h = 1e-4
     an, _ = layer_jacobian(mpc, x0, theta)
-    cols = []
-    with torch.no_grad():
-        for j in range(7):  # all but stiffness_scale
-            e = torch.zeros_like(theta)
-            e[:, j] = h
-            cols.append(
-                (
-                    8 * (fun(x0, theta + e) - fun(x0, theta - e))
-                    - (fun(x0, theta + 2 * e) - fun(x0, theta - 2 * e))
-                )
-                / (12 * h)
-            )
-    fd = torch.stack(cols, dim=-1)
+    # all but stiffness_scale
+    fd = central_difference(
+        lambda t: fun(x0, t), theta, 1e-4, batched=True, indices=range(7), stencil=4
+    )
     assert rel_err_per_kind(an[..., :7], fd).max() < 1e-6
     torch.testing.assert_close(fd, edge_fd[..., :7], rtol=0, atol=1e-7)
 
@@ -468,11 +464,32 @@ def test_no_grad_works_and_matches(track):
 
 
 def test_no_grad_with_cvxpylayers(track):
-    """Without gradients cvxpylayers takes diffcp's solve-only path (no 'mode' option)."""
+    """Without gradients cvxpylayers takes diffcp's solve-only path (no 'mode' option). At the
+    lane-active BENIGN batch that path's plan is the kkt layer's (to its forward accuracy,
+    measured 1.5e-5), and central differences of it match the kkt gradient: h = 3e-3, above
+    the forward's round-off and below the active-set changes, measured 2.1e-2 (the bound its
+    own backward meets is 3e-2, test_reference_backends_match_fd_at_lane_active_point)."""
     mpc = QPMPC(track, config=LaneKeepingConfig(layer=LayerConfig(diff="cvxpylayers")))
     with torch.no_grad():
         res = mpc(torch.zeros(1, 6, dtype=F64), BASIC)
     assert torch.isfinite(res.u0).all()
+    solve_only = make_mpc(track, diff="cvxpylayers")
+    x0, theta = _batch(BENIGN)
+    with torch.no_grad():
+        res = solve_only(x0, theta)
+    an, ref = layer_jacobian(make_mpc(track), x0, theta)
+    assert ref.info.active_lane[:2].any(dim=-1).all()
+    torch.testing.assert_close(res.u, ref.u, rtol=0, atol=1e-4)
+    torch.testing.assert_close(res.x, ref.x, rtol=0, atol=1e-4)
+
+    def fun(t):
+        solve_only.reset()
+        r = solve_only(x0, t)
+        return _outputs(r.u0[:, 0], r.x[..., D])
+
+    # all but stiffness_scale, which moves the cold-start point (the module docstring)
+    fd = central_difference(fun, theta, 3e-3, batched=True, indices=range(7))
+    assert rel_err_per_kind(an[..., :7], fd).max() < 5e-2
 
 
 @pytest.mark.parametrize("shape", [(6,), (1, 6)])
@@ -584,12 +601,37 @@ def test_soft_mode_degrades_gracefully_and_is_exact_when_feasible(track):
     assert r_soft.info.slack.abs().max() < 1e-10
 
 
-def test_soft_mode_gradients_are_finite(track):
+def test_soft_mode_gradients_match_central_differences(track):
+    """The gradient of the soft QP where its lane rows are softened (the bad middle state,
+    slack > 0 on 7 of 20 rows) and where they are not, against central differences of the
+    layer with a reset before each call (these parameters do not move the cold-start point);
+    measured 1.8e-7 relative."""
     soft = QPMPC(track, config=LaneKeepingConfig(soft=True))
     theta = {k: torch.tensor(v, dtype=F64, requires_grad=True) for k, v in BASIC.items()}
     res = soft(_three_states_bad_middle(), theta)
     grads = torch.autograd.grad(res.u0.sum(), list(theta.values()))
     assert all(torch.isfinite(g) for g in grads)
+    x0 = _three_states_bad_middle()
+    batch = {k: torch.full((3,), v, dtype=F64) for k, v in BASIC.items()}
+
+    def loss(r):
+        return r.u.sum((1, 2)) + (r.x[..., D] * W_D).sum(-1)
+
+    def cold(value, name):
+        soft.reset()
+        return loss(soft(x0, {**batch, name: value}))
+
+    theta = {k: v.clone().requires_grad_(True) for k, v in batch.items()}
+    soft.reset()
+    res = soft(x0, theta)
+    assert (res.info.slack[1] > 1e-3).any() and res.info.slack[[0, 2]].abs().max() < 1e-10
+    grads = torch.autograd.grad(loss(res).sum(), list(theta.values()))
+    for name, g in zip(theta, grads, strict=True):
+        # every element at once (they are independent): one column of a (B, 1) point
+        col = batch[name].unsqueeze(1)
+        fd = central_difference(lambda z, n=name: cold(z[:, 0], n), col, 1e-6, batched=True)
+        fd = fd[:, 0]
+        assert float(((g - fd).abs() / fd.abs().clamp(min=1.0)).max()) < 1e-6, name
 
 
 # ------------------------------------------------------------------------------ closed loop

@@ -11,11 +11,11 @@ from __future__ import annotations
 import _legacy_qpmpc as legacy
 import pytest
 import torch
+from _lane_batch import LEARNABLE, lane_batch
 
 from lmpcil.mpc import LayerConfig
 from lmpcil.problems.lane_keeping import QPMPC, LaneKeepingConfig
 from lmpcil.problems.lane_keeping import LaneKeepingParametrization as Parametrization
-from lmpcil.studies.bench import LEARNABLE, make_problem
 
 TOL = 1e-10
 
@@ -32,7 +32,7 @@ def _outputs(mpc, problem):
 @pytest.mark.parametrize("soft", [False, True])
 @pytest.mark.parametrize("batch", [1, 10, 128])
 def test_generic_equals_specialised_on_bench_states(track, batch, soft):
-    problem = make_problem(track, batch, seed=batch)
+    problem = lane_batch(track, batch, seed=batch)
     old = legacy.QPMPC(
         track,
         config=legacy.MPCConfig(soft=soft, solver="daqp"),

@@ -24,6 +24,7 @@ import sys
 import numpy as np
 import pytest
 import torch
+from _gradcheck import central_difference
 from conftest import F64
 
 from lmpcil.errors import InfeasibleError, InvalidInputError, SolverError
@@ -136,20 +137,13 @@ def test_gradient_matches_finite_differences(nlp, weights):
     assert (lane > 0).any() and (lane == 0).any(), "need plans with and without active lanes"
     assert ((lane > 0) & (lane < 20)).any(), "need a plan with some lane rows active, some not"
     gx, gt = torch.autograd.grad(_loss(res, weights).sum(), (xr, tr))
-    eps = 1e-6
-    fd = torch.zeros(len(ROWS), 14, dtype=F64)
-    with torch.no_grad():
-        for j in range(14):
-            vals = []
-            for sign in (1.0, -1.0):
-                x, t = x0.clone(), theta.clone()
-                if j < 6:
-                    x[:, j] += sign * eps
-                else:
-                    t[:, j - 6] += sign * eps
-                nlp.reset()
-                vals.append(_loss(nlp(x, t), weights))
-            fd[:, j] = (vals[0] - vals[1]) / (2 * eps)
+
+    def cold(z):
+        nlp.reset()
+        return _loss(nlp(z[:, :6].contiguous(), z[:, 6:].contiguous()), weights)
+
+    fd = central_difference(cold, torch.cat((x0, theta), dim=1), 1e-6, batched=True)
+    assert fd.shape == (len(ROWS), 14)
     grad = torch.cat((gx, gt), dim=1)
     rel = (grad - fd).norm(dim=1) / fd.norm(dim=1)
     assert rel.max() < 1e-6, rel
@@ -248,7 +242,7 @@ def test_the_generic_nlp_refuses_a_track_and_names_the_instance(track):
 def test_core_package_runs_without_casadi():
     code = (
         "import sys; sys.modules['casadi'] = None; import torch; torch.set_num_threads(1); "
-        "import lmpcil, lmpcil.mpc.nlp, lmpcil.studies.compare; "
+        "import lmpcil, lmpcil.mpc.nlp; "  # the application: tests/studies/test_without_casadi.py
         "r = lmpcil.QPMPC(lmpcil.load_track())(torch.zeros(1, 6, dtype=torch.float64), "
         "{'W_d': 1., 'dbar': 0., 'W_th': 1., 'W_dd': 1.}); print(r.u0.shape)"
     )

@@ -1,12 +1,11 @@
 """Physical sanity checks: the lane against the car's width, the horizon, the road's curvature
 against the car's speed, tyres and steering, and the number of laps -- all refused before any
-problem is solved or any car driven, with the numbers in the message."""
+problem is solved or any car driven, with the numbers in the message (as ``run_lap`` applies
+them: tests/studies/test_lap_checks.py)."""
 
 from __future__ import annotations
 
-import json
 import math
-import warnings
 from pathlib import Path
 
 import pytest
@@ -19,12 +18,9 @@ from lmpcil.problems import CAR_WIDTH, FRICTION_MARGIN, check_lane_width, check_
 from lmpcil.problems.lane_keeping import (
     QPMPC,
     LaneKeepingConfig,
-    MPCConfig,
     lane_keeping_problem,
 )
 from lmpcil.road import SHIPPED_TRACK, Segment, Track, load_track
-from lmpcil.studies import lap as lap_module
-from lmpcil.studies.lap import MAX_LAPS, run_lap
 from lmpcil.vehicle import VehicleParams
 
 THETA = {"W_d": 1.0, "dbar": 0.0, "W_th": 1.0, "W_dd": 1.0}
@@ -34,22 +30,6 @@ def circle(radius: float, name: str = "circle") -> Track:
     """A closed circular lap of ``radius`` (a left turn all the way)."""
     k = 1.0 / radius
     return Track([Segment("arc", 2 * math.pi * radius, k, k)], name=name)
-
-
-def _deprecated(**options) -> LaneKeepingConfig:
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DeprecationWarning)
-        return MPCConfig(**options)
-
-
-@pytest.fixture
-def no_simulation(monkeypatch):
-    """run_lap may not drive a single step: its closed loop raises if called."""
-
-    def refuse(*args, **kwargs):  # pragma: no cover - called only on a failure
-        raise AssertionError("run_lap started a simulation")
-
-    monkeypatch.setattr(lap_module, "closed_loop", refuse)
 
 
 # ---------------------------------------------------------------------------- car width
@@ -62,39 +42,26 @@ def test_car_width_is_commonroad_vehicle_1s():
     assert (veh.m, veh.lf, veh.lr) == pytest.approx((params.m, params.a, params.b))
 
 
-@pytest.mark.parametrize("make", [LaneKeepingConfig, _deprecated])
-def test_lane_narrower_than_the_car_is_refused_for_the_mpc(make, track):
+def test_lane_narrower_than_the_car_is_refused_for_the_mpc(track):
     with pytest.raises(InvalidInputError, match=r"lane_width 0.1 m is narrower than the car "):
-        make(lane_width=0.1)
+        LaneKeepingConfig(lane_width=0.1)
     with pytest.raises(InvalidInputError, match=r"1.674 m wide"):
-        make(lane_width=1.6)
+        LaneKeepingConfig(lane_width=1.6)
     with pytest.raises(InvalidInputError, match="narrower than the car"):
         lane_keeping_problem(track, lane_width=0.1)
-    make(lane_width=CAR_WIDTH)  # exactly the car's width: the centre of gravity has d = 0
+    LaneKeepingConfig(lane_width=CAR_WIDTH)  # the car's width exactly: its centre at d = 0
 
 
-def test_lane_narrower_than_the_car_is_refused_by_run_lap_baseline_only(tmp_path, no_simulation):
-    out = tmp_path / "lap"
-    with pytest.raises(InvalidInputError, match=r"--lane-width 0.1 m is narrower than the car"):
-        run_lap(out, lane_width=0.1, controllers=("baseline",), progress=False)
-    with pytest.raises(InvalidInputError, match="not wider than the car"):
-        run_lap(
-            out, lane_width=1.674, controllers=("baseline",), progress=False, hold_whole_car=True
-        )
-    assert not out.exists()
-
-
-@pytest.mark.parametrize("make", [LaneKeepingConfig, _deprecated])
-def test_hold_whole_car_needs_a_lane_wider_than_the_car(make):
+def test_hold_whole_car_needs_a_lane_wider_than_the_car():
     with pytest.raises(InvalidInputError, match=r"lane_width 1.674 m is not wider than the car"):
-        make(lane_width=CAR_WIDTH, hold_whole_car=True)
+        LaneKeepingConfig(lane_width=CAR_WIDTH, hold_whole_car=True)
     with pytest.raises(InvalidInputError, match="hold_whole_car must be True or False"):
-        make(hold_whole_car="yes")
-    cfg = make(lane_width=4.5, hold_whole_car=True)
+        LaneKeepingConfig(hold_whole_car="yes")
+    cfg = LaneKeepingConfig(lane_width=4.5, hold_whole_car=True)
     assert cfg.lane_half_width == pytest.approx((4.5 - CAR_WIDTH) / 2)
     assert cfg.lane_rows_hold == "whole car"
-    assert make(lane_width=4.5).lane_half_width == pytest.approx(2.25)
-    assert make(lane_width=4.5).lane_rows_hold == "centre of gravity"
+    assert LaneKeepingConfig(lane_width=4.5).lane_half_width == pytest.approx(2.25)
+    assert LaneKeepingConfig(lane_width=4.5).lane_rows_hold == "centre of gravity"
 
 
 def test_check_lane_width_returns_the_rows_half_width():
@@ -128,10 +95,9 @@ def test_hold_whole_car_tightens_the_lane_rows_the_qp_uses(track):
 
 # ---------------------------------------------------------------------------- horizon
 @pytest.mark.parametrize("horizon", [2.5, 2.0, 1, 0, True, "20"])
-@pytest.mark.parametrize("make", [LaneKeepingConfig, _deprecated])
-def test_horizon_must_be_an_integer_of_at_least_2(make, horizon):
+def test_horizon_must_be_an_integer_of_at_least_2(horizon):
     with pytest.raises(InvalidInputError, match=r"horizon must be an integer >= 2") as info:
-        make(horizon=horizon)
+        LaneKeepingConfig(horizon=horizon)
     assert repr(horizon) in str(info.value)
 
 
@@ -146,7 +112,8 @@ def test_horizon_2_and_numpy_integers_are_accepted(track):
 
 
 # ---------------------------------------------------------------------------- curvature
-def test_circle_tighter_than_half_the_lane_is_refused_before_simulation(tmp_path, no_simulation):
+def test_circle_tighter_than_half_the_lane_is_refused_before_simulation():
+    """(and by ``run_lap``: tests/studies/test_lap_checks.py)"""
     tight = circle(2.0, "tight-circle")  # radius 2 m < half of a 4.5 m lane
     with pytest.raises(InvalidInputError, match="Frenet frame is singular") as info:
         check_track_feasible(tight, VehicleParams(), 4.5)
@@ -154,15 +121,10 @@ def test_circle_tighter_than_half_the_lane_is_refused_before_simulation(tmp_path
     assert "'tight-circle'" in msg and "radius 2 m" in msg and "2.25 m" in msg
     with pytest.raises(InvalidInputError, match="Frenet frame is singular"):
         QPMPC(tight)
-    path = tight.save(tmp_path / "tight.json")
-    out = tmp_path / "lap"
-    for controllers in (("baseline",), ("baseline", "mpc")):
-        with pytest.raises(InvalidInputError, match="Frenet frame is singular"):
-            run_lap(out, str(path), 4.5, controllers, laps=0.5, progress=False)
-    assert not out.exists()
 
 
-def test_track_too_curvy_for_the_speed_is_refused(tmp_path, no_simulation):
+def test_track_too_curvy_for_the_speed_is_refused():
+    """(and by ``run_lap``: tests/studies/test_lap_checks.py)"""
     vehicle = VehicleParams()
     radius = 20.0  # 13.89^2 / 20 = 9.6 m/s^2 > 0.8 * 9.81
     with pytest.raises(InvalidInputError, match="too curvy for the car's speed") as info:
@@ -172,9 +134,6 @@ def test_track_too_curvy_for_the_speed_is_refused(tmp_path, no_simulation):
     assert "radius of at least 24.58 m" in msg
     with pytest.raises(InvalidInputError, match="too curvy"):
         QPMPC(circle(radius), vehicle)
-    path = circle(radius).save(tmp_path / "c20.json")
-    with pytest.raises(InvalidInputError, match="too curvy"):
-        run_lap(tmp_path / "lap", str(path), controllers=("baseline",), laps=0.5, progress=False)
     # the limit is margin * mu * g: a slower car, or a grippier one, follows the same circle
     check_track_feasible(circle(radius), VehicleParams(vx=10.0), 4.5)
     limit = vehicle.vx**2 / radius / (FRICTION_MARGIN * 9.81)
@@ -216,32 +175,9 @@ def test_shipped_tracks_pass(path, lane_width):
         cfg.problem(track)
 
 
-# ---------------------------------------------------------------------------- laps
-@pytest.mark.parametrize("laps", [0, 0.0, -1, math.nan, math.inf, 1e9, MAX_LAPS + 1, True, "1"])
-def test_laps_must_be_a_positive_finite_number_up_to_the_cap(tmp_path, laps, no_simulation):
-    out = tmp_path / "lap"
-    with pytest.raises(InvalidInputError, match="--laps must be") as info:
-        run_lap(out, laps=laps, progress=False)
-    assert repr(laps) in str(info.value)
-    assert "steps" not in str(info.value)
-    assert not out.exists()
-
-
-# ---------------------------------------------------------------------------- messages, metrics
+# ---------------------------------------------------------------------------- messages
+# (the number of laps and what a lap records: tests/studies/test_lap_checks.py)
 def test_infeasible_hint_names_the_python_option_not_a_flag(track):
     hint = QPMPC(track)._soft_hint()
     assert "LaneKeepingConfig(soft=True)" in hint and "in Python" in hint
     assert "command line has no flag" in hint
-
-
-def test_run_lap_records_what_the_lane_rows_held(tmp_path):
-    out = tmp_path / "lap"
-    res = run_lap(out, laps=0.02, progress=False, hold_whole_car=True)
-    data = json.loads((out / "metrics.json").read_text())
-    assert data["lane_rows_hold"] == res["lane_rows_hold"] == "whole car"
-    assert data["car_width_m"] == pytest.approx(CAR_WIDTH)
-    assert data["track_checks"]["lateral_acceleration_mps2"] < 3.0
-    for m in data["controllers"].values():
-        assert m["whole_car_violations"] == 0
-    plain = run_lap(tmp_path / "plain", laps=0.02, controllers=("baseline",), progress=False)
-    assert plain["lane_rows_hold"] == "centre of gravity"

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import pytest
 import torch
+from _lane_batch import LEARNABLE, lane_batch
 from conftest import F64
 
 from lmpcil.errors import InfeasibleError
@@ -25,7 +26,6 @@ from lmpcil.mpc.qp import kkt_solve
 from lmpcil.paper import TH, D
 from lmpcil.problems.lane_keeping import QPMPC, LaneKeepingConfig
 from lmpcil.problems.lane_keeping import LaneKeepingParametrization as Parametrization
-from lmpcil.studies.bench import LEARNABLE, make_problem
 from lmpcil.vehicle import NonlinearPlant, VehicleParams
 
 DEVICES = [
@@ -40,7 +40,7 @@ DEVICES = [
 
 
 def _bench_qp(track, batch, device="cpu"):
-    problem = make_problem(track, batch, seed=batch)
+    problem = lane_batch(track, batch, seed=batch)
     mpc = QPMPC(
         track,
         config=LaneKeepingConfig(layer=LayerConfig(solver="daqp")),
@@ -86,7 +86,7 @@ def test_torch_solver_reports_infeasibility_with_rows(track):
 
 
 def test_torch_solver_gradients_equal_daqp_path(track):
-    problem = make_problem(track, 16, seed=3)
+    problem = lane_batch(track, 16, seed=3)
     grads = []
     for solver in ("torch", "daqp"):
         mpc = QPMPC(

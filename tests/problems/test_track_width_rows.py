@@ -1,11 +1,9 @@
 """Lane rows that follow a road's own width (``LaneKeepingConfig(lane_width="track")``): a
 nonlinear row where the width varies, the box rows where it does not; the planned states on the
 narrowing edge, gradients against central differences with the rows active, the NLP layer on
-the same declaration, and ``lmpcil lap`` with the road's width."""
+the same declaration (``lmpcil lap`` with the road's width: tests/studies/test_lap_checks.py)."""
 
 from __future__ import annotations
-
-import json
 
 import numpy as np
 import pytest
@@ -171,20 +169,4 @@ def test_metrics_count_violations_against_the_width_at_each_sample():
     assert safety(d, np.array([3.0])).violations == safety(d, 3.0).violations
 
 
-def test_lap_on_a_road_with_its_own_width(road, tmp_path):
-    from lmpcil.studies.lap import run_lap
-
-    path = road.save(tmp_path / "narrowing.json")
-    res = run_lap(tmp_path / "lap", str(path), progress=False, controllers=("mpc",))
-    assert res["lane_width_source"] == "track" and res["lane_width_m"] is None
-    assert res["lane_width_range_m"] == [3.0, 4.5]
-    assert res["controllers"]["mpc"]["safety_violations"] == 0
-    again = Track.load(tmp_path / "lap" / "track.json")
-    assert again.lane_width_points[1].tolist() == NARROWING[1]
-    # a number overrides the road's width, and the output says so
-    res = run_lap(tmp_path / "lap2", str(path), 3.5, progress=False, controllers=("mpc",))
-    assert res["lane_width_source"] == "setting" and res["lane_width_m"] == 3.5
-    saved = json.loads((tmp_path / "lap2" / "metrics.json").read_text())
-    assert saved["lane_width_range_m"] == [3.5, 3.5]
-    with pytest.raises(InvalidInputError, match="not one"):
-        run_lap(tmp_path / "lap3", None, lanelets=[1, 2], progress=False)
+# (``lmpcil lap`` on this road, with its own width: tests/studies/test_lap_checks.py)

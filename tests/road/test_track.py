@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from _gradcheck import central_difference
 from scipy.integrate import quad
 
 from lmpcil.errors import DataFormatError, InvalidInputError
@@ -123,8 +124,7 @@ def test_autograd_matches_derivative(track: Track) -> None:
     # central differences on a clothoid
     seg_i = next(i for i, sg in enumerate(track.segments) if sg.kind == "clothoid")
     sc = torch.tensor(track.knots[seg_i] + 0.37 * track.segments[seg_i].length)
-    h = 1e-4
-    fd = (track.curvature(sc + h) - track.curvature(sc - h)) / (2 * h)
+    fd = central_difference(track.curvature, sc, 1e-4)[0]
     sc.requires_grad_(True)
     (g1,) = torch.autograd.grad(track.curvature(sc), sc)
     assert g1.item() == pytest.approx(fd.item(), rel=1e-8)

@@ -19,13 +19,13 @@ import dataclasses
 import numpy as np
 import pytest
 import torch
+from _lane_batch import LEARNABLE, lane_batch
 from conftest import F64
 
 from lmpcil.mpc.backends import DAQPBackend, QpsolversBackend, make_backend
 from lmpcil.mpc.condense import eliminate_states, eliminate_states_recursive
 from lmpcil.mpc.ops import numpy_fast_path
 from lmpcil.mpc.qp import kkt_residual, kkt_residual_vjp
-from lmpcil.studies.bench import make_problem
 from lmpcil.vehicle import FrenetBicycle, NonlinearPlant, VehicleParams
 
 
@@ -236,9 +236,8 @@ def test_closed_form_kkt_adjoint_equals_autograd():
 def test_native_daqp_equals_qpsolvers_daqp(track):
     from lmpcil.problems.lane_keeping import QPMPC
     from lmpcil.problems.lane_keeping import LaneKeepingParametrization as Parametrization
-    from lmpcil.studies.bench import LEARNABLE
 
-    problem = make_problem(track, 32, seed=5)
+    problem = lane_batch(track, 32, seed=5)
     mpc = QPMPC(track, parametrization=Parametrization(learnable=LEARNABLE))
     x0, p = mpc.resolve(problem.x0, problem.theta)
     qp = mpc.condense(x0, *mpc.linearization_point(x0, p), p)

@@ -7,24 +7,21 @@ import torch
 
 from lmpcil.errors import InvalidInputError
 from lmpcil.paper import DELTA, TH, VY, D, R, S
-from lmpcil.road import paper_track
 from lmpcil.vehicle import FrenetBicycle, VehicleParams
 
-TRACK = paper_track()
 
-
-def _states(batch=16, seed=0):
+def _states(track, batch=16, seed=0):
     g = torch.Generator().manual_seed(seed)
     x = 0.1 * torch.randn(batch, 6, generator=g, dtype=torch.float64)
-    x[:, S] = torch.rand(batch, generator=g, dtype=torch.float64) * TRACK.length
+    x[:, S] = torch.rand(batch, generator=g, dtype=torch.float64) * track.length
     x[:, D] = 2.0 * torch.randn(batch, generator=g, dtype=torch.float64)
     return x
 
 
 @pytest.mark.parametrize("scale", [None, 1.3])
-def test_step_jacobians_match_autograd(scale):
-    model = FrenetBicycle(VehicleParams(), TRACK)
-    x = _states()
+def test_step_jacobians_match_autograd(scale, track):
+    model = FrenetBicycle(VehicleParams(), track)
+    x = _states(track)
     u = 0.2 * torch.randn(16, 1, dtype=torch.float64)
     sc = None if scale is None else torch.full((16,), scale, dtype=torch.float64)
     x_next, a, b = model.step_jacobians(x, u, sc)
@@ -40,15 +37,15 @@ def test_step_jacobians_match_autograd(scale):
         assert (b[i] - jb).abs().max() < 1e-10
 
 
-def test_jacobians_batched_over_horizon_dimension():
-    model = FrenetBicycle(VehicleParams(), TRACK)
-    x = _states(12).reshape(3, 4, 6)
+def test_jacobians_batched_over_horizon_dimension(track):
+    model = FrenetBicycle(VehicleParams(), track)
+    x = _states(track, 12).reshape(3, 4, 6)
     u = torch.zeros(3, 4, 1, dtype=torch.float64)
     _, a, b = model.step_jacobians(x, u, torch.ones(3, 1, dtype=torch.float64))
     assert a.shape == (3, 4, 6, 6) and b.shape == (3, 4, 6, 1)
 
 
-def test_rk4_is_fourth_order():
+def test_rk4_is_fourth_order(track):
     """Global error over 2 s shrinks ~16x per halving of dt (order 4).
 
     Run on the arc of curve 1 (s = 75..105 m): across a clothoid knot dkappa/ds jumps, which
@@ -60,7 +57,7 @@ def test_rk4_is_fourth_order():
     u = torch.tensor([0.15], dtype=torch.float64)
 
     def final(dt):
-        model = FrenetBicycle(params, TRACK, dt=dt)
+        model = FrenetBicycle(params, track, dt=dt)
         steps = round(2.0 / dt)
         return model.rollout(x0, u.expand(steps, 1))[-1]
 
@@ -90,9 +87,9 @@ def test_steady_cornering_matches_understeer_formula():
     assert 2.0 < p.understeer_gradient_deg_per_g < 3.0
 
 
-def test_conventions_left_positive():
+def test_conventions_left_positive(track):
     """Positive heading error moves the car left (d grows); a left turn needs positive delta."""
-    model = FrenetBicycle(VehicleParams(), TRACK)
+    model = FrenetBicycle(VehicleParams(), track)
     x = torch.tensor([0.0, 0.0, 0.0, 0.0, 0.05, 0.0], dtype=torch.float64)
     assert model.step(x, torch.zeros(1, dtype=torch.float64))[D] > 0
     x = torch.tensor([0.0, 0.0, 0.0, 0.0, 0.0, 0.02], dtype=torch.float64)
@@ -100,13 +97,13 @@ def test_conventions_left_positive():
     assert nxt[R] > 0 and nxt[VY] != 0 and nxt[DELTA] == pytest.approx(0.02)
 
 
-def test_heading_error_follows_road_curvature():
+def test_heading_error_follows_road_curvature(track):
     """Driving straight into a left curve: th decreases at the rate kappa * vx."""
-    model = FrenetBicycle(VehicleParams(), TRACK)
+    model = FrenetBicycle(VehicleParams(), track)
     s = 120.0  # on the arc of curve 1
     x = torch.tensor([0.0, 0.0, s, 0.0, 0.0, 0.0], dtype=torch.float64)
     f = model.f(x, torch.zeros(1, dtype=torch.float64))
-    kappa = TRACK.curvature(torch.tensor(s, dtype=torch.float64)).item()
+    kappa = track.curvature(torch.tensor(s, dtype=torch.float64)).item()
     assert kappa > 0
     assert f[TH].item() == pytest.approx(-kappa * VehicleParams().vx, rel=1e-12)
 
@@ -120,8 +117,8 @@ def test_heading_error_follows_road_curvature():
         ([0, 0, 0, 0, 0, 0], [float("inf")], "non-finite"),
     ],
 )
-def test_bad_input_raises(x, u, match):
-    model = FrenetBicycle(VehicleParams(), TRACK)
+def test_bad_input_raises(x, u, match, track):
+    model = FrenetBicycle(VehicleParams(), track)
     with pytest.raises(InvalidInputError, match=match):
         model.check_state(torch.tensor(x, dtype=torch.float64))
         model.check_input(torch.tensor(u, dtype=torch.float64))
@@ -133,6 +130,6 @@ def test_bad_params_raise(field, value):
         VehicleParams(**{field: value})
 
 
-def test_bad_dt_raises():
+def test_bad_dt_raises(track):
     with pytest.raises(InvalidInputError, match="dt"):
-        FrenetBicycle(VehicleParams(), TRACK, dt=0.0)
+        FrenetBicycle(VehicleParams(), track, dt=0.0)

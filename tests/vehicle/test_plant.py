@@ -6,6 +6,7 @@ import math
 
 import pytest
 import torch
+from _gradcheck import central_difference
 from conftest import F64
 
 from lmpcil.errors import InvalidInputError
@@ -245,13 +246,9 @@ def test_backprop_through_rollout_matches_central_differences():
         return (xs[:, 3] ** 2).sum() + (xs[:, 1] ** 2).sum()
 
     (grad,) = torch.autograd.grad(loss(inputs), inputs)
-    eps = 1e-6
-    for k in (0, 3):
-        e = torch.zeros_like(inputs)
-        e[k, 0] = eps
-        with torch.no_grad():
-            fd = (loss(inputs + e) - loss(inputs - e)) / (2 * eps)
-        assert float(grad[k, 0]) == pytest.approx(float(fd), rel=1e-5, abs=1e-9)
+    fd = central_difference(loss, inputs, 1e-6, indices=(0, 3))  # inputs[k, 0], k = 0 and 3
+    for j, k in enumerate((0, 3)):
+        assert float(grad[k, 0]) == pytest.approx(float(fd[j]), rel=1e-5, abs=1e-9)
 
 
 def test_batched_shapes_and_state_maps():

@@ -1,0 +1,27 @@
+"""The closed-loop evaluation of a policy (``lmpcil.studies.evaluation``; moved here from
+``tests/learning/test_learning.py``, whose tests stay below the application)."""
+
+from __future__ import annotations
+
+import torch
+
+from lmpcil import QPMPC, NonlinearPlant, VehicleParams
+from lmpcil.learning import MPCPolicyNet, StaticHead
+from lmpcil.problems.lane_keeping import LaneKeepingConfig
+from lmpcil.studies.evaluation import closed_loop_eval
+
+
+def test_closed_loop_eval_freezes_an_infeasible_element(track):
+    """An element that starts where the hard lane cannot be kept is frozen, not fatal."""
+    veh = VehicleParams()
+    mpc = QPMPC(track, veh, LaneKeepingConfig(lane_width=4.5))
+    policy = MPCPolicyNet(StaticHead(4.5, (1.0, 1.0, 1.0, -0.2)), mpc, track)
+    plant = NonlinearPlant(veh, track)
+    x0 = torch.zeros(3, 6, dtype=torch.float64)
+    x0[:, 2] = torch.linspace(40.0, 600.0, 3)
+    x0[:, 3] = torch.linspace(-0.5, 0.5, 3)
+    x0[1, 3], x0[1, 4] = 2.2, 0.2  # at the left edge heading out: infeasible
+    states, a_y = closed_loop_eval(policy, plant, x0, 5, 4.5)
+    assert states.shape == (3, 6, 6) and torch.isfinite(states).all()
+    assert torch.equal(states[1, 1], states[1, -1])  # frozen after the first step
+    assert not torch.equal(states[0, 1], states[0, -1])
