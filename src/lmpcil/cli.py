@@ -171,7 +171,65 @@ def _cmd_train(args) -> int:
     return 0
 
 
+def _laps_trained_on(cfg: dict, ddir: Path, laps: list) -> list:
+    """The laps of ``--laps`` the run was trained on (a note on stderr when there are any)."""
+    same_data = Path(ddir).resolve() == Path(cfg["data"]).resolve()
+    trained = sorted(set(laps) & set(cfg["train_laps"])) if same_data else []
+    if trained:
+        print(
+            f"note: lap(s) {trained} of --laps are laps the run was trained on "
+            f"({cfg['data']}, train_laps {cfg['train_laps']}): their metrics are not of unseen "
+            "data (recorded as 'laps_trained_on')",
+            file=sys.stderr,
+        )
+    return trained
+
+
+def _evaluate_conditions(args, policy, cfg: dict, ds, track, settings, laps: list) -> dict:
+    """``evaluate --condition``: each named condition's metrics, printed one line each."""
+    from .studies.conditions import check_condition, evaluate_condition, get_condition
+
+    key = _POLICY_KEY[cfg["experiment"]]
+    windows = 8 if args.windows is None else args.windows
+    repeated = sorted({c for c in args.condition if args.condition.count(c) > 1})
+    if repeated:
+        raise InvalidInputError(
+            f"--condition names {', '.join(repeated)} more than once; give each condition "
+            "once (each is evaluated on the same seeded windows)"
+        )
+    conds = [get_condition(c) for c in args.condition]
+    for cond in conds:  # all checked before any runs
+        check_condition(cond, args.plant)
+    out: dict = {}
+    for cond in conds:
+        pol_m, human_m = evaluate_condition(
+            policy,
+            cfg["experiment"],
+            cond,
+            ds,
+            track,
+            settings,
+            laps=laps,
+            windows=windows,
+            plant=args.plant,
+        )
+        out[cond.name] = {"what": cond.what, key: pol_m, "human": human_m}
+        if pol_m["windows"] < windows:
+            print(
+                f"note: {cond.name}: --windows {windows} asked, the laps hold "
+                f"{pol_m['windows']} (all of them were run; recorded as 'windows')",
+                file=sys.stderr,
+            )
+        print(
+            f"{cond.name:>13}: violations {pol_m['safety_violations']}, max excursion "
+            f"{pol_m['max_excursion_m']:.3f} m, imitation_sq {pol_m['imitation_sq']:.3f} m^2, "
+            f"comfort {pol_m['comfort']:.2f} (human {human_m['comfort']:.2f}) m^2/s^3"
+        )
+    return out
+
+
 def _cmd_evaluate(args) -> int:
+    """``lmpcil evaluate``: a trained run on whole laps, or under named conditions."""
     import torch
 
     from .human import dataset_dir, load_dataset
@@ -192,87 +250,28 @@ def _cmd_evaluate(args) -> int:
     settings = ExperimentSettings(**cfg["settings"])
     key = _POLICY_KEY[cfg["experiment"]]
     laps = parse_laps(args.laps)
-    same_data = Path(ddir).resolve() == Path(cfg["data"]).resolve()
-    trained = sorted(set(laps) & set(cfg["train_laps"])) if same_data else []
-    if trained:
-        print(
-            f"note: lap(s) {trained} of --laps are laps the run was trained on "
-            f"({cfg['data']}, train_laps {cfg['train_laps']}): their metrics are not of unseen "
-            "data (recorded as 'laps_trained_on')",
-            file=sys.stderr,
-        )
+    trained = _laps_trained_on(cfg, ddir, laps)
     if args.windows is not None and not args.condition:
         raise InvalidInputError(
             "--windows sets the windows per --condition; without --condition the run is "
             f"evaluated on its settings' {settings.val_windows} windows and whole laps: give "
             "--condition NAME, or leave --windows out"
         )
+    record = {
+        "run": str(args.run),
+        "data": str(ddir),
+        "laps": args.laps,
+        "laps_trained_on": trained,
+        "plant": args.plant,
+        "other_data": other,
+    }
     if args.condition:
-        from .studies.conditions import check_condition, evaluate_condition, get_condition
-
-        windows = 8 if args.windows is None else args.windows
-        repeated = sorted({c for c in args.condition if args.condition.count(c) > 1})
-        if repeated:
-            raise InvalidInputError(
-                f"--condition names {', '.join(repeated)} more than once; give each condition "
-                "once (each is evaluated on the same seeded windows)"
-            )
-        conds = [get_condition(c) for c in args.condition]
-        for cond in conds:  # all checked before any runs
-            check_condition(cond, args.plant)
-        out: dict = {}
-        for cond in conds:
-            pol_m, human_m = evaluate_condition(
-                policy,
-                cfg["experiment"],
-                cond,
-                ds,
-                track,
-                settings,
-                laps=laps,
-                windows=windows,
-                plant=args.plant,
-            )
-            out[cond.name] = {"what": cond.what, key: pol_m, "human": human_m}
-            if pol_m["windows"] < windows:
-                print(
-                    f"note: {cond.name}: --windows {windows} asked, the laps hold "
-                    f"{pol_m['windows']} (all of them were run; recorded as 'windows')",
-                    file=sys.stderr,
-                )
-            print(
-                f"{cond.name:>13}: violations {pol_m['safety_violations']}, max excursion "
-                f"{pol_m['max_excursion_m']:.3f} m, imitation_sq {pol_m['imitation_sq']:.3f} m^2, "
-                f"comfort {pol_m['comfort']:.2f} (human {human_m['comfort']:.2f}) m^2/s^3"
-            )
-        write_json(
-            Path(args.out),
-            {
-                "run": str(args.run),
-                "data": str(ddir),
-                "laps": args.laps,
-                "laps_trained_on": trained,
-                "plant": args.plant,
-                "other_data": other,
-                "conditions": out,
-            },
-        )
+        out = _evaluate_conditions(args, policy, cfg, ds, track, settings, laps)
+        write_json(Path(args.out), {**record, "conditions": out})
         print(f"wrote {args.out}")
         return 0
     pol_m, human_m = evaluate(policy, ds, laps, settings, track, with_laps=True, plant=args.plant)
-    write_json(
-        Path(args.out),
-        {
-            "run": str(args.run),
-            "data": str(ddir),
-            "laps": args.laps,
-            "laps_trained_on": trained,
-            "plant": args.plant,
-            "other_data": other,
-            key: pol_m,
-            "human": human_m,
-        },
-    )
+    write_json(Path(args.out), {**record, key: pol_m, "human": human_m})
     print(json.dumps({key: pol_m, "human": human_m}, indent=2))
     return 0
 
@@ -348,11 +347,8 @@ def _add_overwrite(p: argparse.ArgumentParser) -> None:
     )
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The ``lmpcil`` argument parser."""
-    parser = argparse.ArgumentParser(prog="lmpcil", description=__doc__)
-    sub = parser.add_subparsers(dest="command", required=True)
-
+def _add_lap_parser(sub: argparse._SubParsersAction) -> None:
+    """The ``lap`` command: a closed-loop lap of the baseline and the QP-MPC."""
     p = sub.add_parser("lap", help="closed-loop lap of the baseline controller and the QP-MPC")
     p.add_argument("--out", default="out/lap", help="output directory (lap.png, metrics.json)")
     p.add_argument(
@@ -404,6 +400,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=_cmd_lap)
 
+
+def _add_bench_parser(sub: argparse._SubParsersAction) -> None:
+    """The ``bench`` command: the QP-MPC layer's benchmark."""
     p = sub.add_parser("bench", help="benchmark the differentiable QP-MPC layer (JSON rows)")
     p.add_argument("--out", required=True, help="JSON file to write")
     p.add_argument("--quick", action="store_true", help="reduced grid (smoke test)")
@@ -411,6 +410,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_overwrite(p)
     p.set_defaults(func=_cmd_bench)
 
+
+def _add_train_parser(sub: argparse._SubParsersAction) -> None:
+    """The ``train`` command: one experiment's policy on demonstrations."""
     p = sub.add_parser("train", help="train an MPC-BCO or BCO policy on demonstrations")
     p.add_argument(
         "--experiment",
@@ -444,6 +446,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_overwrite(p)
     p.set_defaults(func=_cmd_train)
 
+
+def _add_evaluate_parser(sub: argparse._SubParsersAction) -> None:
+    """The ``evaluate`` command: closed-loop evaluation of a trained run."""
     p = sub.add_parser("evaluate", help="closed-loop evaluation of a trained run")
     p.add_argument("--run", required=True)
     p.add_argument("--data", default=None, help="dataset dir (default: the run's)")
@@ -484,6 +489,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=_cmd_evaluate)
 
+
+def _add_reproduce_parser(sub: argparse._SubParsersAction) -> None:
+    """The ``reproduce`` command: the paper's tables and the D2 study."""
     p = sub.add_parser("reproduce", help="the paper's tables and the D2 study (main job)")
     p.add_argument("--out", required=True)
     p.add_argument("--data", default=None, help="root with D1/ and D2/ (default: shipped)")
@@ -523,6 +531,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_overwrite(p)
     p.set_defaults(func=_cmd_reproduce)
 
+
+def _add_sweep_parser(sub: argparse._SubParsersAction) -> None:
+    """The ``sweep`` command: a grid of training runs."""
     p = sub.add_parser("sweep", help="a grid of training runs (in process, or on Ray)")
     p.add_argument("--config", required=True, help="sweep TOML file (see examples/)")
     p.add_argument(
@@ -540,6 +551,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_sweep)
 
+
+def _add_compare_parser(sub: argparse._SubParsersAction) -> None:
+    """The ``compare`` command: QP-MPC versus NLP-MPC."""
     p = sub.add_parser("compare", help="QP-MPC vs NLP-MPC study (needs the 'nlp' extra)")
     p.add_argument("--out", required=True, help="output directory (REPORT.md, results.json)")
     p.add_argument("--quick", action="store_true", help="300-step closed loop, 4 learning steps")
@@ -547,6 +561,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_overwrite(p)
     p.set_defaults(func=_cmd_compare)
 
+
+def _add_demos_parser(sub: argparse._SubParsersAction) -> None:
+    """The ``demos`` command and its ``generate`` and ``export`` subcommands."""
     p = sub.add_parser("demos", help="synthetic human demonstrations")
     demo_sub = p.add_subparsers(dest="demos_command", required=True)
     g = demo_sub.add_parser("generate", help="(re)generate D1/D2 with the human driver model")
@@ -576,6 +593,20 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--out", required=True, help="Minari datasets root to write")
     _add_overwrite(x)
     x.set_defaults(func=_cmd_demos_export)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``lmpcil`` argument parser."""
+    parser = argparse.ArgumentParser(prog="lmpcil", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    _add_lap_parser(sub)
+    _add_bench_parser(sub)
+    _add_train_parser(sub)
+    _add_evaluate_parser(sub)
+    _add_reproduce_parser(sub)
+    _add_sweep_parser(sub)
+    _add_compare_parser(sub)
+    _add_demos_parser(sub)
     return parser
 
 

@@ -22,7 +22,6 @@ trajectory (arrays of shape ``(n_traj,)``). For 1-D input they return Python ``f
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -30,7 +29,7 @@ import numpy as np
 import numpy.typing as npt
 
 from .errors import InvalidInputError
-from .mpc.validate import as_tensor, check_finite
+from .mpc.validate import as_tensor, check_finite, check_number
 from .paper import DT, SPEED
 
 __all__ = [
@@ -103,18 +102,15 @@ def _same_shape(a: FloatArray, b: FloatArray, name_a: str, name_b: str) -> None:
 
 
 def _scalar(x: Any, name: str, *, positive: bool = False, nonnegative: bool = False) -> float:
-    """Convert ``x`` to a finite Python float, optionally checking its sign."""
+    """Convert ``x`` (one element, anything :func:`as_tensor` takes) to a finite Python float,
+    checked by :func:`~lmpcil.mpc.validate.check_number`: > 0 with ``positive``, >= 0 with
+    ``nonnegative``."""
     t = as_tensor(x, name)
     if t.numel() != 1:
         raise InvalidInputError(f"{name} must be a scalar, got shape {tuple(t.shape)}")
     value = float(t.detach().cpu().reshape(()).item())
-    if not math.isfinite(value):
-        raise InvalidInputError(f"{name} must be finite, got {value}")
-    if positive and value <= 0.0:
-        raise InvalidInputError(f"{name} must be > 0, got {value}")
-    if nonnegative and value < 0.0:
-        raise InvalidInputError(f"{name} must be >= 0, got {value}")
-    return value
+    low = 0.0 if positive or nonnegative else None
+    return check_number(value, name, low=low, open_low=positive)
 
 
 def _scalar_or_like(x: Any, like: FloatArray, name: str, like_name: str) -> float | FloatArray:
@@ -605,51 +601,69 @@ def trajectory_metrics(
     d_arr = _signal(d, "d", batch=False)
     lane_w = _width_like(lane_width, d_arr)
     dt_v = _scalar(dt, "dt", positive=True)
-
-    def _opt(x: Any, name: str) -> FloatArray | None:
-        if x is None:
-            return None
-        arr = _signal(x, name, batch=False)
-        _same_shape(d_arr, arr, "d", name)
-        return arr
-
-    ref = _opt(d_ref, "d_ref")
-    ay_arr = _opt(a_y, "a_y")
-    vy_arr = _opt(vy, "vy")
-    r_arr = _opt(yaw_rate, "yaw_rate")
-    th_arr = _opt(th, "th")
-    dd_arr = _opt(delta_dot, "delta_dot")
+    ref, ay_arr, vy_arr, r_arr, th_arr, dd_arr = _optional_signals(
+        d_arr, d_ref, a_y, vy, yaw_rate, th, delta_dot
+    )
     vx_v = _scalar_or_like(vx, d_arr, "vx", "d")
 
-    out: dict[str, float | int] = {}
-    if ref is not None:
-        im = imitation_error(d_arr, ref)
-        out["imitation_sq"] = float(im.sq)
-        out["imitation_rms_m"] = float(im.rms_m)
-        out["imitation_sum_m"] = float(im.sum_m)
-        out["imitation_mean_m"] = float(im.mean_m)
-
+    out: dict[str, float | int] = {} if ref is None else _imitation_keys(d_arr, ref)
     sf = safety(d_arr, lane_w)
     out["safety_violations"] = int(sf.violations)
     out["max_excursion_m"] = float(sf.max_excursion_m)
+    ay_arr = _lateral_acceleration(ay_arr, vy_arr, r_arr, vx_v, dt_v)
+    if ay_arr is not None:
+        out.update(_acceleration_keys(ay_arr, dt_v))
+    if dd_arr is not None:
+        out["rms_steering_rate"] = float(rms_steering_rate(dd_arr))
+    if th_arr is not None:
+        out["min_tlc_s"] = float(min_time_to_lane_crossing(d_arr, th_arr, vx_v, lane_w, vy_arr))
+    return out
 
+
+def _optional_signals(d_arr: FloatArray, *signals: Any) -> list[FloatArray | None]:
+    """The optional signals of :func:`trajectory_metrics` (``d_ref``, ``a_y``, ``vy``,
+    ``yaw_rate``, ``th``, ``delta_dot``, in this order), each None or checked like ``d``."""
+    out: list[FloatArray | None] = []
+    for x, name in zip(signals, ("d_ref", "a_y", "vy", "yaw_rate", "th", "delta_dot"), strict=True):
+        if x is None:
+            out.append(None)
+            continue
+        arr = _signal(x, name, batch=False)
+        _same_shape(d_arr, arr, "d", name)
+        out.append(arr)
+    return out
+
+
+def _imitation_keys(d_arr: FloatArray, ref: FloatArray) -> dict[str, float | int]:
+    """The ``imitation_*`` keys of :func:`trajectory_metrics`."""
+    im = imitation_error(d_arr, ref)
+    return {
+        "imitation_sq": float(im.sq),
+        "imitation_rms_m": float(im.rms_m),
+        "imitation_sum_m": float(im.sum_m),
+        "imitation_mean_m": float(im.mean_m),
+    }
+
+
+def _lateral_acceleration(ay_arr, vy_arr, r_arr, vx_v, dt_v: float) -> FloatArray | None:
+    """``a_y`` as given, else from ``vy`` and the yaw rate, else None (a yaw rate alone is
+    refused: it could not be used)."""
     if ay_arr is None and vy_arr is not None and r_arr is not None:
         ay_arr = lateral_acceleration_frenet(vy_arr, r_arr, vx_v, dt_v)
     elif ay_arr is None and r_arr is not None:
         raise InvalidInputError(
             "yaw_rate was given without a_y or vy; both vy and yaw_rate are needed to compute a_y"
         )
-    if ay_arr is not None:
-        cf = comfort(ay_arr, dt_v)
-        out["comfort"] = float(cf.integral_ay2)
-        out["max_abs_ay"] = float(cf.max_abs_ay)
-        jk = lateral_jerk(ay_arr, dt_v)
-        out["lateral_jerk_rms"] = float(jk.rms)
-        out["lateral_jerk_max"] = float(jk.max)
+    return ay_arr
 
-    if dd_arr is not None:
-        out["rms_steering_rate"] = float(rms_steering_rate(dd_arr))
 
-    if th_arr is not None:
-        out["min_tlc_s"] = float(min_time_to_lane_crossing(d_arr, th_arr, vx_v, lane_w, vy_arr))
-    return out
+def _acceleration_keys(ay_arr: FloatArray, dt_v: float) -> dict[str, float | int]:
+    """The comfort and lateral-jerk keys of :func:`trajectory_metrics`."""
+    cf = comfort(ay_arr, dt_v)
+    jk = lateral_jerk(ay_arr, dt_v)
+    return {
+        "comfort": float(cf.integral_ay2),
+        "max_abs_ay": float(cf.max_abs_ay),
+        "lateral_jerk_rms": float(jk.rms),
+        "lateral_jerk_max": float(jk.max),
+    }

@@ -126,6 +126,83 @@ def _check_seed(seed: Any) -> int | None:
     return int(seed)
 
 
+def _check_lane(track: Track, follows_track: bool, lane_width, road_factor):
+    """``(lane_width, road_factor, own)`` checked: the lane width (the road's narrowest when
+    the lane follows it; ``own`` its narrowest and widest, else None) and the cut-off factor."""
+    own: tuple[float, float] | None = None
+    if follows_track:  # the narrowest point against the car, as `lmpcil lap`
+        own = check_track_width(track, CAR_WIDTH)
+        lane_width = own[0]
+    elif lane_width is None:
+        lane_width = DEFAULT_LANE_WIDTH
+    for name, v in (("lane_width", lane_width), ("road_factor", road_factor)):
+        if not _number(v, name) > 0:
+            raise InvalidInputError(f"{name} must be a number > 0, got {v!r}")
+    if not follows_track:  # finite, not narrower than the car (as `lmpcil lap`)
+        check_lane_width(lane_width, CAR_WIDTH, name="lane_width")
+    road_factor = float(road_factor)
+    if not math.isfinite(road_factor):
+        raise InvalidInputError(f"road_factor must be finite, got {road_factor!r}")
+    lane_width = float(lane_width)
+    return lane_width, road_factor, own
+
+
+def _check_start_and_laps(track: Track, random_start, laps, lane_width: float, road_factor: float):
+    """Checks ``random_start`` (inside the lane and the road) and ``laps`` (one on an open road)."""
+    if (
+        isinstance(random_start, (bool, np.bool_))
+        or not isinstance(random_start, (int, float, np.integer, np.floating))
+        or not 0 <= random_start < lane_width / 2
+    ):
+        raise InvalidInputError(
+            f"random_start must be in [0, lane_width / 2) = [0, {lane_width / 2:g}), "
+            f"got {random_start!r}"
+        )
+    if random_start >= road_factor * lane_width:
+        raise InvalidInputError(
+            f"random_start {float(random_start):g} m would start the car off the road: "
+            f"the episode ends at |d| > road_factor * lane_width = "
+            f"{road_factor * lane_width:g} m; lower random_start or raise road_factor"
+        )
+    if (
+        isinstance(laps, (bool, np.bool_))
+        or not isinstance(laps, (int, float, np.integer, np.floating))
+        or not 0 < laps <= 100
+    ):
+        raise InvalidInputError(f"laps must be a number in (0, 100], got {laps!r}")
+    if not track.closed and laps > 1:
+        raise InvalidInputError(
+            f"track {track.name!r} is an open road ({track.length:.1f} m), "
+            f"driven once from start to end: laps must be at most 1, got {laps!r}"
+        )
+
+
+def _check_lookahead(lookahead) -> tuple[float, ...]:
+    """The look-ahead distances [m] (default :data:`DEFAULT_LOOKAHEAD`), checked."""
+    raw = DEFAULT_LOOKAHEAD if lookahead is None else lookahead
+    ahead = _real_array(raw, "lookahead", "a 1-D sequence of finite distances [m]")
+    if ahead.ndim != 1 or not np.all(np.isfinite(ahead)):
+        raise InvalidInputError(
+            f"lookahead must be a 1-D sequence of finite distances [m], got {_show(raw)}"
+        )
+    return tuple(float(v) for v in ahead)
+
+
+def _check_frenet(track: Track, cutoff: float) -> tuple[float, float]:
+    """``(kappa_max, kappa_max * cutoff)``; refuses a cut-off that reaches the tightest bend's
+    centre, where the Frenet state is not defined."""
+    kappa_max = float(track.kappa_max)
+    frenet = kappa_max * cutoff
+    if not frenet < 1.0:
+        raise InvalidInputError(
+            f"road_factor * lane_width = {cutoff:g} m (where the episode ends) reaches the "
+            f"centre of the tightest bend of {track.name!r} (1 / kappa_max = "
+            f"{1.0 / kappa_max:g} m), where the Frenet state (s, d) is not defined; lower "
+            "road_factor or lane_width"
+        )
+    return kappa_max, frenet
+
+
 class LaneKeepingEnv(gym.Env):  # type: ignore[name-defined]
     """The lane-keeping task (see the module docstring).
 
@@ -196,73 +273,22 @@ class LaneKeepingEnv(gym.Env):  # type: ignore[name-defined]
         #: Whether the lane is the road's own width, per station (``lane_width=None`` on a
         #: road that has one).
         self.follows_track = lane_width is None and self.track.has_lane_width
-        own: tuple[float, float] | None = None
-        if self.follows_track:  # the narrowest point against the car, as `lmpcil lap`
-            own = check_track_width(self.track, CAR_WIDTH)
-            lane_width = own[0]
-        elif lane_width is None:
-            lane_width = DEFAULT_LANE_WIDTH
-        for name, v in (("lane_width", lane_width), ("road_factor", road_factor)):
-            if not _number(v, name) > 0:
-                raise InvalidInputError(f"{name} must be a number > 0, got {v!r}")
-        if not self.follows_track:  # finite, not narrower than the car (as `lmpcil lap`)
-            check_lane_width(lane_width, CAR_WIDTH, name="lane_width")
-        road_factor = float(road_factor)
-        if not math.isfinite(road_factor):
-            raise InvalidInputError(f"road_factor must be finite, got {road_factor!r}")
-        lane_width = float(lane_width)
-        if (
-            isinstance(random_start, (bool, np.bool_))
-            or not isinstance(random_start, (int, float, np.integer, np.floating))
-            or not 0 <= random_start < lane_width / 2
-        ):
-            raise InvalidInputError(
-                f"random_start must be in [0, lane_width / 2) = [0, {lane_width / 2:g}), "
-                f"got {random_start!r}"
-            )
-        if random_start >= road_factor * lane_width:
-            raise InvalidInputError(
-                f"random_start {float(random_start):g} m would start the car off the road: "
-                f"the episode ends at |d| > road_factor * lane_width = "
-                f"{road_factor * lane_width:g} m; lower random_start or raise road_factor"
-            )
-        if (
-            isinstance(laps, (bool, np.bool_))
-            or not isinstance(laps, (int, float, np.integer, np.floating))
-            or not 0 < laps <= 100
-        ):
-            raise InvalidInputError(f"laps must be a number in (0, 100], got {laps!r}")
-        if not self.track.closed and laps > 1:
-            raise InvalidInputError(
-                f"track {self.track.name!r} is an open road ({self.track.length:.1f} m), "
-                f"driven once from start to end: laps must be at most 1, got {laps!r}"
-            )
+        lane_width, road_factor, own = _check_lane(
+            self.track, self.follows_track, lane_width, road_factor
+        )
+        _check_start_and_laps(self.track, random_start, laps, lane_width, road_factor)
         self.vehicle = vehicle or VehicleParams()
         self.plant_name = plant
         #: The lane width [m]: the setting, or the narrowest of the road's own width.
         self.lane_width = lane_width
-        raw = DEFAULT_LOOKAHEAD if lookahead is None else lookahead
-        ahead = _real_array(raw, "lookahead", "a 1-D sequence of finite distances [m]")
-        if ahead.ndim != 1 or not np.all(np.isfinite(ahead)):
-            raise InvalidInputError(
-                f"lookahead must be a 1-D sequence of finite distances [m], got {_show(raw)}"
-            )
-        self.lookahead = tuple(float(v) for v in ahead)
+        self.lookahead = _check_lookahead(lookahead)
         self.random_start = float(random_start)
         self.road_factor = road_factor
         widest = own[1] if own is not None else self.lane_width
         #: The road-departure cut-off at the road's widest [m].
         cutoff = self.road_factor * widest
         check_track_feasible(self.track, self.vehicle, widest)  # as `lmpcil lap`
-        kappa_max = float(self.track.kappa_max)
-        frenet = kappa_max * cutoff
-        if not frenet < 1.0:
-            raise InvalidInputError(
-                f"road_factor * lane_width = {cutoff:g} m (where the episode ends) reaches the "
-                f"centre of the tightest bend of {self.track.name!r} (1 / kappa_max = "
-                f"{1.0 / kappa_max:g} m), where the Frenet state (s, d) is not defined; lower "
-                "road_factor or lane_width"
-            )
+        kappa_max, frenet = _check_frenet(self.track, cutoff)
         self._plant = (
             make_plant("nonlinear", self.track, self.vehicle)
             if plant == "nonlinear"
@@ -273,23 +299,35 @@ class LaneKeepingEnv(gym.Env):  # type: ignore[name-defined]
         self._why_truncated = "the end of the laps" if self.track.closed else "the end of the road"
         self.d_ref: np.ndarray | None = None
         if demonstration is not None:
-            d = getattr(demonstration, "d", demonstration)
-            expected = "a Lap or a 1-D array of at least 2 finite offsets d* [m]"
-            d = _real_array(d, "demonstration", expected)
-            if d.ndim != 1:
-                raise InvalidInputError(
-                    f"demonstration must be a Lap or a 1-D array of offsets d* [m] (one per "
-                    f"{DT:g} s step), got an array of shape {d.shape}; for states (T, 6) pass "
-                    "their d column, states[:, 3]"
-                )
-            if d.size < 2 or not np.all(np.isfinite(d)):
-                raise InvalidInputError(
-                    "demonstration must be a Lap or at least 2 finite offsets d* [m]"
-                )
-            self.d_ref = d
-            if d.size - 1 < self.max_steps:
-                self.max_steps = d.size - 1
-                self._why_truncated = f"the end of the demonstration ({d.size} offsets)"
+            self._set_demonstration(demonstration)
+        self._set_spaces(cutoff, frenet, kappa_max)
+        self._xp: torch.Tensor | None = None
+        self._t = 0
+        #: Why :meth:`step` needs a :meth:`reset` first (``None``: the episode runs).
+        self._needs_reset: str | None = "call reset() before step()"
+
+    def _set_demonstration(self, demonstration) -> None:
+        """Checks and keeps the demonstration's offsets ``d*``; the episode ends with them."""
+        d = getattr(demonstration, "d", demonstration)
+        expected = "a Lap or a 1-D array of at least 2 finite offsets d* [m]"
+        d = _real_array(d, "demonstration", expected)
+        if d.ndim != 1:
+            raise InvalidInputError(
+                f"demonstration must be a Lap or a 1-D array of offsets d* [m] (one per "
+                f"{DT:g} s step), got an array of shape {d.shape}; for states (T, 6) pass "
+                "their d column, states[:, 3]"
+            )
+        if d.size < 2 or not np.all(np.isfinite(d)):
+            raise InvalidInputError(
+                "demonstration must be a Lap or at least 2 finite offsets d* [m]"
+            )
+        self.d_ref = d
+        if d.size - 1 < self.max_steps:
+            self.max_steps = d.size - 1
+            self._why_truncated = f"the end of the demonstration ({d.size} offsets)"
+
+    def _set_spaces(self, cutoff: float, frenet: float, kappa_max: float) -> None:
+        """The action space (steering rate) and the observation space's physical bounds."""
         limit = float(self.vehicle.delta_rate_max)
         self.action_space = spaces.Box(-limit, limit, shape=(1,), dtype=np.float64)
         # generous physical bounds (the episode ends long before the car reaches them): d one
@@ -303,10 +341,6 @@ class LaneKeepingEnv(gym.Env):  # type: ignore[name-defined]
         low = [-_VY_MAX, -_R_MAX, s_lo, -d_max, -_TH_MAX, -1.5] + [-k_max] * len(self.lookahead)
         high = [_VY_MAX, _R_MAX, s_hi, d_max, _TH_MAX, 1.5] + [k_max] * len(self.lookahead)
         self.observation_space = spaces.Box(np.asarray(low), np.asarray(high), dtype=np.float64)
-        self._xp: torch.Tensor | None = None
-        self._t = 0
-        #: Why :meth:`step` needs a :meth:`reset` first (``None``: the episode runs).
-        self._needs_reset: str | None = "call reset() before step()"
 
     def width_at(self, s: float) -> float:
         """The lane width [m] at station ``s``: the road's own there, or the setting."""

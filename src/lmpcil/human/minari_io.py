@@ -301,6 +301,29 @@ def load_minari(path: str | Path) -> Dataset:
     minari = import_optional("minari", "minari", "reading Minari datasets")
     p = Path(path)
     where = f"Minari dataset {str(p)!r}"
+    mds, md = _open_minari(minari, p)
+    f = _Fields(md, where)
+    name = f.field("lmpcil_dataset")
+    why = name_problem(name)
+    if why is not None:
+        raise f.bad("lmpcil_dataset", why)
+    meta = f.from_json("lmpcil_meta_json")
+    if not isinstance(meta, dict):
+        raise f.bad("lmpcil_meta_json", f"expected a JSON object (meta.json), got {meta!r:.80}")
+    check_meta(meta, lambda key, msg: f.bad("lmpcil_meta_json", f"field {key!r}: {msg}"))
+    width = _check_metadata_copies(f, md, name, meta)
+    numbers, files = _check_lap_numbers(f, meta, mds)
+    dt = float(meta["dt_s"])
+    width = float(width)
+    laps, items, copies = _read_episodes(mds, numbers, files, where, p, dt)
+    check_laps(meta, items)  # the physics first: it says more than a disagreeing copy
+    for (src, lap), (obs, actions, rewards) in zip(items, copies, strict=True):
+        _check_episode_copies(src, lap, obs, actions, rewards, width)
+    return Dataset(name=name, laps=tuple(laps), lane_width=width, meta=meta, path=p)
+
+
+def _open_minari(minari, p: Path):
+    """``(dataset, metadata)`` of the Minari dataset at ``p``, refused unless lmpcil wrote it."""
     data = p / "data" if (p / "data").is_dir() else p
     try:
         mds = minari.MinariDataset(str(data))
@@ -312,82 +335,98 @@ def load_minari(path: str | Path) -> Dataset:
             f"{str(p)!r} is a Minari dataset, but not one exported by lmpcil (no "
             "lmpcil_format in its metadata); export it with `lmpcil demos export`"
         )
+    return mds, md
 
-    def bad(key: str, msg: str) -> DataFormatError:
+
+class _Fields:
+    """A Minari dataset's metadata, read field by field; errors name the dataset and field."""
+
+    def __init__(self, md, where: str) -> None:
+        self.md, self.where = md, where
+
+    def bad(self, key: str, msg: str) -> DataFormatError:
+        """The error of metadata field ``key``."""
         return DataFormatError(
-            f"{where}: metadata field {key!r}: {msg}; export the dataset again with "
+            f"{self.where}: metadata field {key!r}: {msg}; export the dataset again with "
             "`lmpcil demos export`"
         )
 
-    def field(key: str) -> Any:
-        if key not in md:
-            raise bad(key, "missing")
-        return md[key]
+    def field(self, key: str) -> Any:
+        """Metadata field ``key`` (an error when it is missing)."""
+        if key not in self.md:
+            raise self.bad(key, "missing")
+        return self.md[key]
 
-    def from_json(key: str) -> Any:
-        raw = field(key)
+    def from_json(self, key: str) -> Any:
+        """Metadata field ``key``, a JSON text, decoded."""
+        raw = self.field(key)
         if not isinstance(raw, str):
-            raise bad(key, f"expected a JSON text, got {type(raw).__name__} {raw!r:.80}")
+            raise self.bad(key, f"expected a JSON text, got {type(raw).__name__} {raw!r:.80}")
         try:
             return json.loads(raw)
         except json.JSONDecodeError as exc:
-            raise bad(key, f"not valid JSON ({exc}): {raw!r:.80}") from None
+            raise self.bad(key, f"not valid JSON ({exc}): {raw!r:.80}") from None
 
-    name = field("lmpcil_dataset")
-    why = name_problem(name)
-    if why is not None:
-        raise bad("lmpcil_dataset", why)
-    meta = from_json("lmpcil_meta_json")
-    if not isinstance(meta, dict):
-        raise bad("lmpcil_meta_json", f"expected a JSON object (meta.json), got {meta!r:.80}")
-    check_meta(meta, lambda key, msg: bad("lmpcil_meta_json", f"field {key!r}: {msg}"))
-    # the copies agree with meta.json's
-    width = field("lmpcil_lane_width_m")
+
+def _check_metadata_copies(f: _Fields, md, name: str, meta: dict):
+    """The lane width, checked with the other copies of meta.json's fields against it."""
+    width = f.field("lmpcil_lane_width_m")
     if not _is_number(width) or not math.isfinite(width) or width <= 0:
-        raise bad("lmpcil_lane_width_m", f"must be a positive lane width in m, got {width!r}")
+        raise f.bad("lmpcil_lane_width_m", f"must be a positive lane width in m, got {width!r}")
     if width != meta["lane_width_m"]:
-        raise bad(
+        raise f.bad(
             "lmpcil_lane_width_m",
             f"{width:g} m, but lmpcil_meta_json's lane_width_m is {meta['lane_width_m']:g} m: "
             "the two copies of the lane width disagree",
         )
     if meta.get("dataset", name) != name:
-        raise bad(
+        raise f.bad(
             "lmpcil_dataset",
             f"{name!r}, but lmpcil_meta_json's dataset is {meta['dataset']!r}: the two copies "
             "of the name disagree",
         )
     if md.get("dataset_id") != dataset_id(name):
-        raise bad(
+        raise f.bad(
             "dataset_id",
             f"{md.get('dataset_id')!r}, but the dataset is {name!r} (lmpcil_dataset), whose "
             f"id is {dataset_id(name)!r}",
         )
     for key, part in _COPIES:
-        if from_json(key) != meta.get(part, {}):
-            raise bad(key, f"differs from lmpcil_meta_json's {part!r}: the two copies disagree")
-    numbers = from_json("lmpcil_lap_numbers")
+        if f.from_json(key) != meta.get(part, {}):
+            raise f.bad(key, f"differs from lmpcil_meta_json's {part!r}: the two copies disagree")
+    return width
+
+
+def _check_lap_numbers(f: _Fields, meta: dict, mds) -> tuple[list, list]:
+    """``(numbers, files)``: the lap numbers, one per episode, and meta.json's lap files."""
+    numbers = f.from_json("lmpcil_lap_numbers")
     if not isinstance(numbers, list) or not all(
         isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in numbers
     ):
-        raise bad("lmpcil_lap_numbers", f"expected a list of lap numbers >= 0, got {numbers!r:.80}")
+        raise f.bad(
+            "lmpcil_lap_numbers", f"expected a list of lap numbers >= 0, got {numbers!r:.80}"
+        )
     for k, n in enumerate(numbers):
         if n in numbers[:k]:
-            raise bad("lmpcil_lap_numbers", f"lap number {n} is given twice: {numbers!r:.80}")
+            raise f.bad("lmpcil_lap_numbers", f"lap number {n} is given twice: {numbers!r:.80}")
     total = mds.total_episodes
     if total != len(numbers):
-        raise bad(
+        raise f.bad(
             "lmpcil_lap_numbers",
             f"{len(numbers)} lap numbers for {total} episodes: one lap number per episode",
         )
     files = list(meta["laps"])
-    if numbers != [lap_number(f) for f in files]:
-        raise bad(
+    if numbers != [lap_number(fn) for fn in files]:
+        raise f.bad(
             "lmpcil_lap_numbers",
             f"{numbers!r:.80} are not the numbers of lmpcil_meta_json's laps {files!r:.80}",
         )
-    dt = float(meta["dt_s"])
-    width = float(width)
+    return numbers, files
+
+
+def _read_episodes(mds, numbers: list, files: list, where: str, p: Path, dt: float):
+    """``(laps, items, copies)``: each episode's lap (its columns checked), ``(source, lap)``
+    and its observations, actions and rewards."""
     laps = []
     items = []
     copies = []
@@ -407,10 +446,7 @@ def load_minari(path: str | Path) -> Dataset:
         laps.append(lap)
         items.append((src, lap))
         copies.append((obs, actions, rewards))
-    check_laps(meta, items)  # the physics first: it says more than a disagreeing copy
-    for (src, lap), (obs, actions, rewards) in zip(items, copies, strict=True):
-        _check_episode_copies(src, lap, obs, actions, rewards, width)
-    return Dataset(name=name, laps=tuple(laps), lane_width=width, meta=meta, path=p)
+    return laps, items, copies
 
 
 def _check_episode_copies(

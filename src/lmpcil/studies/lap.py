@@ -130,27 +130,10 @@ def run_lap(
         lane_width = float(lane_width)
     check_target(out, overwrite, kind="dir")
     track = load_road(track_path, lanelets, route)
-    if lane_width is None:
-        lane_width = TRACK_WIDTH if track.has_lane_width else DEFAULT_LANE_WIDTH
-    if not track.closed and laps > 1.0:
-        raise InvalidInputError(
-            f"track {track.name!r} is an open road ({track.length:.1f} m), driven once from "
-            f"start to end: --laps must be at most 1, got {laps:g}"
-        )
+    lane_width, config, w_min, w_max = _lap_lane(track, lane_width, laps, hold_whole_car)
     vehicle = VehicleParams()
-    config = LaneKeepingConfig(lane_width=lane_width, hold_whole_car=hold_whole_car)
-    if config.follows_track:  # refused here whichever controllers run
-        w_min, w_max = check_track_width(track, CAR_WIDTH, hold_whole_car)
-    else:
-        w_min = w_max = float(lane_width)
     feasibility = check_track_feasible(track, vehicle, w_max)
-    policies = {
-        "baseline": lambda: BaselineController(vehicle, track),
-        "mpc": lambda: MPCPolicy(
-            QPMPC(track, vehicle, config),
-            {"W_d": 1.0, "dbar": 0.0, "W_th": 1.0, "W_dd": 1.0},
-        ),
-    }
+    policies = _lap_policies(track, vehicle, config)
     unknown = [c for c in controllers if c not in policies]
     if unknown:
         raise InvalidInputError(f"unknown controller(s) {unknown}; choose from {sorted(policies)}")
@@ -163,19 +146,7 @@ def run_lap(
         run = closed_loop(plant, policies[name](), x0, steps, progress=progress, desc=name)
         wall = time.perf_counter() - t0
         runs[name] = run
-        n = len(run.u)
-        if config.follows_track:  # the width at each sample's station
-            width = track.lane_width(torch.as_tensor(run.s[:n])).numpy()
-        else:
-            width = np.full(n, float(lane_width))
-        metrics[name] = {
-            **run.metrics(width if config.follows_track else float(lane_width), vx=vehicle.vx),
-            "whole_car_violations": int(
-                np.count_nonzero(np.abs(run.d[:n]) > (width - CAR_WIDTH) / 2.0)
-            ),
-            "wall_s": wall,
-            "ms_per_step": 1e3 * wall / steps,
-        }
+        metrics[name] = _run_metrics(run, track, config, lane_width, vehicle, wall, steps)
     lane_text = (
         f"the road's lane, {w_min:.2f}-{w_max:.2f} m"
         if config.follows_track
@@ -187,22 +158,8 @@ def run_lap(
         lane_width,
         title=f"closed-loop lap on the nonlinear plant, {lane_text}",
     )
-    result = {
-        "track": track.name,
-        "track_length_m": track.length,
-        "track_closed": track.closed,
-        "lane_width_m": None if config.follows_track else lane_width,
-        "lane_width_source": "track" if config.follows_track else "setting",
-        "lane_width_range_m": [w_min, w_max],
-        "lane_rows_hold": config.lane_rows_hold,
-        "car_width_m": CAR_WIDTH,
-        "track_checks": feasibility.to_dict(),
-        "steps": steps,
-        "dt_s": DT,
-        "vx_mps": vehicle.vx,
-        "plant": "NonlinearPlant",
-        "controllers": metrics,
-    }
+    result = _lap_result(track, config, lane_width, (w_min, w_max), feasibility, steps, vehicle)
+    result["controllers"] = metrics
     if track.source is not None:
         result["road_fit"] = track.source.to_dict()
     with output_dir(out, "lap", overwrite) as tmp:
@@ -210,6 +167,70 @@ def run_lap(
         write_json(tmp / "metrics.json", result)
         track.save(tmp / "track.json")
     return result
+
+
+def _lap_result(track: Track, config, lane_width, widths, feasibility, steps: int, vehicle) -> dict:
+    """A lap's ``metrics.json`` but the controllers' metrics: the road, lane and set-up."""
+    return {
+        "track": track.name,
+        "track_length_m": track.length,
+        "track_closed": track.closed,
+        "lane_width_m": None if config.follows_track else lane_width,
+        "lane_width_source": "track" if config.follows_track else "setting",
+        "lane_width_range_m": list(widths),
+        "lane_rows_hold": config.lane_rows_hold,
+        "car_width_m": CAR_WIDTH,
+        "track_checks": feasibility.to_dict(),
+        "steps": steps,
+        "dt_s": DT,
+        "vx_mps": vehicle.vx,
+        "plant": "NonlinearPlant",
+    }
+
+
+def _lap_lane(track: Track, lane_width, laps: float, hold_whole_car: bool):
+    """The lap's lane: its width (the default resolved), MPC config and narrowest/widest width."""
+    if lane_width is None:
+        lane_width = TRACK_WIDTH if track.has_lane_width else DEFAULT_LANE_WIDTH
+    if not track.closed and laps > 1.0:
+        raise InvalidInputError(
+            f"track {track.name!r} is an open road ({track.length:.1f} m), driven once from "
+            f"start to end: --laps must be at most 1, got {laps:g}"
+        )
+    config = LaneKeepingConfig(lane_width=lane_width, hold_whole_car=hold_whole_car)
+    if config.follows_track:  # refused here whichever controllers run
+        w_min, w_max = check_track_width(track, CAR_WIDTH, hold_whole_car)
+    else:
+        w_min = w_max = float(lane_width)
+    return lane_width, config, w_min, w_max
+
+
+def _lap_policies(track: Track, vehicle: VehicleParams, config: LaneKeepingConfig) -> dict:
+    """``name -> factory`` of the controllers a lap can drive."""
+    return {
+        "baseline": lambda: BaselineController(vehicle, track),
+        "mpc": lambda: MPCPolicy(
+            QPMPC(track, vehicle, config),
+            {"W_d": 1.0, "dbar": 0.0, "W_th": 1.0, "W_dd": 1.0},
+        ),
+    }
+
+
+def _run_metrics(run, track: Track, config, lane_width, vehicle, wall: float, steps: int) -> dict:
+    """One controller's metrics: the run's own, whole-car violations and the wall time."""
+    n = len(run.u)
+    if config.follows_track:  # the width at each sample's station
+        width = track.lane_width(torch.as_tensor(run.s[:n])).numpy()
+    else:
+        width = np.full(n, float(lane_width))
+    return {
+        **run.metrics(width if config.follows_track else float(lane_width), vx=vehicle.vx),
+        "whole_car_violations": int(
+            np.count_nonzero(np.abs(run.d[:n]) > (width - CAR_WIDTH) / 2.0)
+        ),
+        "wall_s": wall,
+        "ms_per_step": 1e3 * wall / steps,
+    }
 
 
 __all__ = ["COMMONROAD_SUFFIXES", "MAX_LAPS", "check_laps", "load_road", "run_lap"]

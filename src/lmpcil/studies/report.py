@@ -37,6 +37,22 @@ _PLANT_NAMES = {
 
 def report_markdown(results: dict) -> str:
     """REPORT.md text from :func:`reproduce`'s results."""
+    lines = [
+        *_intro_lines(results),
+        *_table1_lines(results),
+        *_policy_table_lines(results),
+        *_verdict_lines(results),
+        *_baseline_lines(results),
+        *_transient_lines(results),
+        *_significance_lines(results),
+        *_generalization_lines(results),
+        *_d2_training_lines(results),
+    ]
+    return "\n".join(lines)
+
+
+def _intro_lines(results: dict) -> list[str]:
+    """The title, the data and seeds, the training set-up and the metric definitions."""
     seeds = results["seeds"]
     several = len(seeds) > 1
     spread = (
@@ -44,7 +60,7 @@ def report_markdown(results: dict) -> str:
         if several
         else f"one seed ({seeds[0]})"
     )
-    lines = [
+    return [
         "# MPC-BCO on the synthetic demonstrations",
         "",
         f"Data: `{results['data']}`"
@@ -64,6 +80,12 @@ def report_markdown(results: dict) -> str:
         "(d - d*)^2 [m^2]; comfort = integral of a_y^2 dt [m^2/s^3] over the window, "
         "comfort_after_ts the same over t >= 5 s; safety = samples with |d| > w/2).",
         "",
+    ]
+
+
+def _table1_lines(results: dict) -> list[str]:
+    """Table 1: D1's learned static parameters."""
+    lines = [
         "## Table 1: learned static parameters (D1)",
         "",
         "| laps | W_d | W_th | W_dd | dbar [m] | val loss [m^2] |",
@@ -74,6 +96,12 @@ def report_markdown(results: dict) -> str:
             f"| {row['laps']} | {fmt(row['W_d'])} | {fmt(row['W_th'])} | "
             f"{fmt(row['W_dd'])} | {fmt(row['dbar'])} | {fmt(row['val_loss'])} |"
         )
+    return lines
+
+
+def _policy_table_lines(results: dict) -> list[str]:
+    """Table 2 and the D2 table on each plant, and the context MPC-BCO's learned weights."""
+    lines: list[str] = []
     for title, table, cols in (
         ("Table 2: test lap (D1)", "table2", D1_POLICIES),
         ("D2: indirect controller, SL then MPC-BCO", "d2", D2_POLICIES),
@@ -97,6 +125,12 @@ def report_markdown(results: dict) -> str:
         + ", ".join(f"{k} {fmt(v)}" for k, v in results.get("learned_context", {}).items())
         + ".",
     ]
+    return lines
+
+
+def _verdict_lines(results: dict) -> list[str]:
+    """Win, tie or lose of each policy against the baselines (empty without verdicts)."""
+    lines: list[str] = []
     if results.get("verdicts"):
         lines += [
             "",
@@ -115,6 +149,12 @@ def report_markdown(results: dict) -> str:
                 f"{v['metric']} | {fmt(v['value'])} | {fmt(v['other_value'])} | "
                 f"**{v['verdict']}** |"
             )
+    return lines
+
+
+def _baseline_lines(results: dict) -> list[str]:
+    """The baselines, the learning-rate search and BC's held-out loss."""
+    lines: list[str] = []
     lines += [
         "",
         "## Baselines and learning rates",
@@ -137,6 +177,12 @@ def report_markdown(results: dict) -> str:
         f"BC held-out (validation lap) steering-rate MSE: {fmt(bc['held_out_loss'])} "
         f"(rad/s)^2 (training {fmt(bc['train_loss_final'])}).",
     ]
+    return lines
+
+
+def _transient_lines(results: dict) -> list[str]:
+    """The start transient: cold against warm starts in each test window's first second."""
+    lines: list[str] = []
     tr = results["transient"]
     lines += [
         "",
@@ -163,6 +209,13 @@ def report_markdown(results: dict) -> str:
         "oracle no controller has: it shows how much the linearization point can matter "
         "at all.)",
     ]
+    return lines
+
+
+def _significance_lines(results: dict) -> list[str]:
+    """The differences beyond two standard deviations over the seeds (a note with one seed)."""
+    several = len(results["seeds"]) > 1
+    lines: list[str] = []
     if several:
         sig = results["significant"]
         lines += [
@@ -192,7 +245,12 @@ def report_markdown(results: dict) -> str:
             "",
             "One seed: no spread, so no difference is called significant (`--seeds K` for K > 1).",
         ]
-    lines += _generalization_lines(results)
+    return lines
+
+
+def _d2_training_lines(results: dict) -> list[str]:
+    """D2's closed-loop validation loss during MPC-BCO and the figures."""
+    lines: list[str] = []
     d2t = results["d2_training"]
     losses = [round(v["mean"] if isinstance(v, dict) else v, 3) for v in d2t["loss_history"]]
     change = d2t["closed_loop_loss_change"]
@@ -211,7 +269,7 @@ def report_markdown(results: dict) -> str:
     ]
     for name in results.get("road_figures", []):
         lines += [f"![{name[:-4]}]({name})", ""]
-    return "\n".join(lines)
+    return lines
 
 
 _GEN_NAMES = {
@@ -240,6 +298,7 @@ _GEN_COLS = (
 
 
 def _pct(v) -> str:
+    """A fraction as a percentage (mean +- sd when over seeds); "-" when missing."""
     if v is None:
         return "-"
     if isinstance(v, dict):
@@ -250,67 +309,84 @@ def _pct(v) -> str:
 def _generalization_lines(results: dict) -> list[str]:
     """The generalization table (per metric, conditions x policies) and the human-likeness
     test's accuracies."""
-    lines: list[str] = []
+    return _conditions_lines(results) + _likeness_lines(results)
+
+
+def _conditions_lines(results: dict) -> list[str]:
+    """The generalization tables, one per metric, and the soft-row table (empty without them)."""
     gen = results.get("generalization") or {}
-    if gen:
-        conds = results.get("conditions", {})
+    if not gen:
+        return []
+    conds = results.get("conditions", {})
+    lines = [
+        "",
+        "## Generalization: unseen roads and stresses (demonstrator's car)",
+        "",
+        "Each policy driven on the CommonRoad multi-body car under each condition "
+        "(`lmpcil.studies.conditions`; `lmpcil evaluate --condition NAME`), from the starts "
+        "of 8 seeded random 10 s windows of the human's: the test lap of the training road, "
+        "or every lap of an unseen road's own demonstrations. D1's policies on D1's lane "
+        "(4.5 m), D2's on D2's (8 m); imitation against the human's demonstration of the "
+        "same window (the human's column: his own, undisplaced drive); safety against the "
+        "condition's lane.",
+        "",
+        "| condition | what changes | why it is drivable |",
+        "|---|---|---|",
+    ]
+    for c in gen:
+        info = conds.get(c, {})
+        lines.append(f"| {c} | {info.get('what', '')} | {info.get('why', '')} |")
+    cols = [c for c in _GEN_COLS if c in next(iter(gen.values()))]
+    for metric, title in (
+        ("safety_violations", "samples outside the lane (all windows)"),
+        ("max_excursion_m", "largest excursion beyond the lane edge [m]"),
+        ("max_deviation_m", "largest distance from the human's path, whole window [m]"),
+        ("max_deviation_after_ts_m", "largest distance from the human's path, t >= 5 s [m]"),
+        ("imitation_sq", "imitation_sq [m^2] (t >= 5 s, as the training loss)"),
+        ("comfort", "comfort [m^2/s^3]"),
+        ("infeasible", "windows where the MPC's QP became infeasible (car frozen there)"),
+        ("start_outside_lane", "windows starting outside the condition's lane"),
+    ):
         lines += [
             "",
-            "## Generalization: unseen roads and stresses (demonstrator's car)",
+            f"### {title}",
             "",
-            "Each policy driven on the CommonRoad multi-body car under each condition "
-            "(`lmpcil.studies.conditions`; `lmpcil evaluate --condition NAME`), from the starts "
-            "of 8 seeded random 10 s windows of the human's: the test lap of the training road, "
-            "or every lap of an unseen road's own demonstrations. D1's policies on D1's lane "
-            "(4.5 m), D2's on D2's (8 m); imitation against the human's demonstration of the "
-            "same window (the human's column: his own, undisplaced drive); safety against the "
-            "condition's lane.",
-            "",
-            "| condition | what changes | why it is drivable |",
-            "|---|---|---|",
+            *header("condition", *(_GEN_NAMES[c] for c in cols)),
         ]
-        for c in gen:
-            info = conds.get(c, {})
-            lines.append(f"| {c} | {info.get('what', '')} | {info.get('why', '')} |")
-        cols = [c for c in _GEN_COLS if c in next(iter(gen.values()))]
-        for metric, title in (
-            ("safety_violations", "samples outside the lane (all windows)"),
-            ("max_excursion_m", "largest excursion beyond the lane edge [m]"),
-            ("max_deviation_m", "largest distance from the human's path, whole window [m]"),
-            ("max_deviation_after_ts_m", "largest distance from the human's path, t >= 5 s [m]"),
-            ("imitation_sq", "imitation_sq [m^2] (t >= 5 s, as the training loss)"),
-            ("comfort", "comfort [m^2/s^3]"),
-            ("infeasible", "windows where the MPC's QP became infeasible (car frozen there)"),
-            ("start_outside_lane", "windows starting outside the condition's lane"),
-        ):
-            lines += [
-                "",
-                f"### {title}",
-                "",
-                *header("condition", *(_GEN_NAMES[c] for c in cols)),
+        for cond, rows in gen.items():
+            lines.append(table_row(cond, *(fmt(rows[c].get(metric)) for c in cols)))
+    return lines + _soft_lines(gen)
+
+
+def _soft_lines(gen: dict) -> list[str]:
+    """The MPC policies with soft lane rows, under each condition (empty without them)."""
+    lines: list[str] = []
+    soft = [c for c in _SOFT_COLS if c in next(iter(gen.values()))]
+    if soft:
+        lines += [
+            "",
+            "### The MPC policies with soft lane rows",
+            "",
+            "The same trained policies, their lane rows softened (L1 + quadratic slack "
+            "penalty, `LaneKeepingConfig(soft=True)`, weights 1e3 and 10): the QP is always "
+            "feasible, so no car is frozen; what it costs in lane keeping. Each cell: "
+            "samples outside / largest excursion [m] / largest distance from the human [m].",
+            "",
+            *header("condition", *(_GEN_NAMES[c] for c in soft)),
+        ]
+        for cond, rows in gen.items():
+            cells = [
+                f"{fmt(rows[c]['safety_violations'], 3)} / {fmt(rows[c]['max_excursion_m'], 2)}"
+                f" / {fmt(rows[c]['max_deviation_m'], 3)}"
+                for c in soft
             ]
-            for cond, rows in gen.items():
-                lines.append(table_row(cond, *(fmt(rows[c].get(metric)) for c in cols)))
-        soft = [c for c in _SOFT_COLS if c in next(iter(gen.values()))]
-        if soft:
-            lines += [
-                "",
-                "### The MPC policies with soft lane rows",
-                "",
-                "The same trained policies, their lane rows softened (L1 + quadratic slack "
-                "penalty, `LaneKeepingConfig(soft=True)`, weights 1e3 and 10): the QP is always "
-                "feasible, so no car is frozen; what it costs in lane keeping. Each cell: "
-                "samples outside / largest excursion [m] / largest distance from the human [m].",
-                "",
-                *header("condition", *(_GEN_NAMES[c] for c in soft)),
-            ]
-            for cond, rows in gen.items():
-                cells = [
-                    f"{fmt(rows[c]['safety_violations'], 3)} / {fmt(rows[c]['max_excursion_m'], 2)}"
-                    f" / {fmt(rows[c]['max_deviation_m'], 3)}"
-                    for c in soft
-                ]
-                lines.append(table_row(cond, *cells))
+            lines.append(table_row(cond, *cells))
+    return lines
+
+
+def _likeness_lines(results: dict) -> list[str]:
+    """The human-likeness test: the classifier's held-out accuracy per policy."""
+    lines: list[str] = []
     like = results.get("human_likeness") or {}
     if like:
         lines += [

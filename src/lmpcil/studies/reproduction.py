@@ -239,29 +239,66 @@ def _run_all(
     seeds with the chosen rates; (4) every evaluation, the transient study, the generalization
     table (``conditions``) and the human-likeness test.
     """
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
+    tasks = _Tasks(root, settings, seeds, ex, progress)
+    first = seeds[0]
+    runs: dict[int, dict] = {s: {} for s in seeds}
+    table1: dict[int, dict] = {s: {} for s in seeds}
+    runs[first], lrs, table1[first] = _search_rates(tasks, settings, first, lr_factors)
+    _train_other_seeds(tasks, seeds, lrs, runs, table1)
+    for s in seeds:
+        table1[s]["1-2"] = runs[s]["mpc_bco"]
+    evals = _evaluate_all(tasks, seeds, runs, conditions, likeness)
+    tasks.close()
+    sl = tasks.sl
+    per_seed = [
+        _seed_results(s, runs[s], table1[s], sl[s], evals, conditions, likeness) for s in seeds
+    ]
+    states = {k: runs[first][k]["state"] for k in REPRO_RUNS}
+    for run_key, sl_key in SL_STARTS.items():
+        states[sl_key] = sl[first][run_key][0]
+    return {"lrs": lrs, "states": states}, per_seed
 
-        bar = tqdm(desc=f"reproduce [{ex.backend}]", unit="task", total=0)
 
-    def run(calls):
+class _Tasks:
+    """The executor of :func:`_run_all` with its progress bar, and each seed's settings and
+    supervised starts (computed here, in this process)."""
+
+    def __init__(self, root: _Source, settings: ExperimentSettings, seeds, ex, progress: bool):
+        self.root, self.ex, self.bar = root, ex, None
+        if progress:
+            from tqdm.auto import tqdm
+
+            self.bar = tqdm(desc=f"reproduce [{ex.backend}]", unit="task", total=0)
+        self.sts = {s: replace(settings, seed=s) for s in seeds}
+        self.sl = {s: {k: _sl_start(root, self.sts[s], k) for k in SL_STARTS} for s in seeds}
+
+    def run(self, calls):
+        """The results of ``calls`` on the executor, in order (the progress bar counts them)."""
+        bar = self.bar
         if bar is not None:
             bar.total += len(calls)
             bar.refresh()
-        return ex.map(calls, on_result=(lambda i, r: bar.update(1)) if bar is not None else None)
+        return self.ex.map(
+            calls, on_result=(lambda i, r: bar.update(1)) if bar is not None else None
+        )
 
-    sts = {s: replace(settings, seed=s) for s in seeds}
-    sl = {s: {k: _sl_start(root, sts[s], k) for k in SL_STARTS} for s in seeds}
-    first, pair = seeds[0], TRAIN_PAIRS[0]
-    runs: dict[int, dict] = {s: {} for s in seeds}
-    table1: dict[int, dict] = {s: {} for s in seeds}
-    lrs: dict = {}
-
-    def call(key, s, lr, p=pair, **kw):
+    def train(self, key, s, lr, p=TRAIN_PAIRS[0], **kw):
+        """The task training run ``key`` of seed ``s`` at rate ``lr`` on lap pair ``p``."""
         if key in SL_STARTS:
-            kw["init_state"] = sl[s][key][0]
-        return (_train_task, (key, root, p, sts[s], lr), kw)
+            kw["init_state"] = self.sl[s][key][0]
+        return (_train_task, (key, self.root, p, self.sts[s], lr), kw)
+
+    def close(self) -> None:
+        """Closes the progress bar."""
+        if self.bar is not None:
+            self.bar.close()
+
+
+def _search_rates(tasks: _Tasks, settings: ExperimentSettings, first: int, lr_factors):
+    """Phases 1 and 2 on the first seed: the learning-rate searches (every key x factor), then
+    BC + BCO (from BC's chosen rate) and Table 1's other lap pairs: ``(runs, lrs, table1)``."""
+    runs: dict = {}
+    lrs: dict = {}
 
     def choose(key, results):
         best = min(results, key=lambda r: r["val_loss"])  # first minimum, in factor order
@@ -269,34 +306,46 @@ def _run_all(
             "lr": best["lr"],
             "search": [{"lr": r["lr"], "val_loss": r["val_loss"]} for r in results],
         }
-        runs[first][key] = best
+        runs[key] = best
 
     keys = tuple(k for k in REPRO_RUNS if k != "bc_bco")  # BC + BCO starts from BC's choice
     base = {k: settings.base_lr(REPRO_RUNS[k][0]) for k in REPRO_RUNS}
-    res = run([call(k, first, base[k] * f) for k in keys for f in lr_factors])
+    res = tasks.run([tasks.train(k, first, base[k] * f) for k in keys for f in lr_factors])
     for j, k in enumerate(keys):
         choose(k, res[j * len(lr_factors) : (j + 1) * len(lr_factors)])
-    calls = [call("bc_bco", first, base["bc_bco"] * f, bc_lr=lrs["bc"]["lr"]) for f in lr_factors]
-    calls += [call("mpc_bco", first, lrs["mpc_bco"]["lr"], p=p) for p in TRAIN_PAIRS[1:]]
-    res = run(calls)
+    calls = [
+        tasks.train("bc_bco", first, base["bc_bco"] * f, bc_lr=lrs["bc"]["lr"]) for f in lr_factors
+    ]
+    calls += [tasks.train("mpc_bco", first, lrs["mpc_bco"]["lr"], p=p) for p in TRAIN_PAIRS[1:]]
+    res = tasks.run(calls)
     choose("bc_bco", res[: len(lr_factors)])
-    table1[first] = dict(
+    table1 = dict(
         zip((f"{p[0]}-{p[1]}" for p in TRAIN_PAIRS[1:]), res[len(lr_factors) :], strict=True)
     )
+    return runs, lrs, table1
+
+
+def _train_other_seeds(tasks: _Tasks, seeds, lrs: dict, runs: dict, table1: dict) -> None:
+    """Phase 3: every run and Table 1 pair of the seeds after the first, at the chosen rates
+    (into ``runs`` and ``table1``)."""
     calls, where = [], []
     for s in seeds[1:]:
         for k in REPRO_RUNS:
             kw = {"bc_lr": lrs["bc"]["lr"]} if k == "bc_bco" else {}
-            calls.append(call(k, s, lrs[k]["lr"], **kw))
+            calls.append(tasks.train(k, s, lrs[k]["lr"], **kw))
             where.append((s, k))
         for p in TRAIN_PAIRS[1:]:
-            calls.append(call("mpc_bco", s, lrs["mpc_bco"]["lr"], p=p))
+            calls.append(tasks.train("mpc_bco", s, lrs["mpc_bco"]["lr"], p=p))
             where.append((s, f"{p[0]}-{p[1]}"))
-    for (s, k), r in zip(where, run(calls), strict=True):
+    for (s, k), r in zip(where, tasks.run(calls), strict=True):
         (runs if k in REPRO_RUNS else table1)[s][k] = r
-    for s in seeds:
-        table1[s]["1-2"] = runs[s]["mpc_bco"]
-    calls = []
+
+
+def _evaluate_all(tasks: _Tasks, seeds, runs: dict, conditions, likeness: bool) -> dict:
+    """Phase 4: every evaluation, the transient study, the generalization table and the
+    human-likeness test, keyed by ``(seed, plant or study, policy key)``."""
+    root, sts, sl = tasks.root, tasks.sts, tasks.sl
+    calls: list[tuple] = []
     where_eval: list[tuple[int, str | None, str]] = []
     for s in seeds:
         for plant in EVAL_PLANTS:
@@ -321,85 +370,98 @@ def _run_all(
                 calls.append((_likeness_task, (None, name, root, None, sts[s]), {}))
                 where_eval.append((s, "likeness", key))
     evals: dict = {}
-    for at, r in zip(where_eval, run(calls), strict=True):
+    for at, r in zip(where_eval, tasks.run(calls), strict=True):
         evals[at] = r
-    if bar is not None:
-        bar.close()
-    per_seed = []
-    for s in seeds:
-        table2, d2_tab = {}, {}
-        for plant in EVAL_PLANTS:
-            row = {k: evals[(s, plant, k)][0] for k in D1_POLICIES if k != "human"}
-            table2[plant] = {"human": evals[(s, plant, "mpc_bco")][1], **row}
-            sl_m, d2_human = evals[(s, plant, "sl")]
-            d2_tab[plant] = {
-                "human": d2_human,
-                "sl": {**sl_m, "sl_loss_final": sl[s]["d2_mpc_bco"][1][-1]},
-                "mpc_bco": evals[(s, plant, "d2_mpc_bco")][0],
+    return evals
+
+
+def _seed_tables(s: int, evals: dict, sl: dict) -> tuple[dict, dict]:
+    """Table 2 and the D2 table of seed ``s``, per plant."""
+    table2, d2_tab = {}, {}
+    for plant in EVAL_PLANTS:
+        row = {k: evals[(s, plant, k)][0] for k in D1_POLICIES if k != "human"}
+        table2[plant] = {"human": evals[(s, plant, "mpc_bco")][1], **row}
+        sl_m, d2_human = evals[(s, plant, "sl")]
+        d2_tab[plant] = {
+            "human": d2_human,
+            "sl": {**sl_m, "sl_loss_final": sl["d2_mpc_bco"][1][-1]},
+            "mpc_bco": evals[(s, plant, "d2_mpc_bco")][0],
+        }
+    return table2, d2_tab
+
+
+def _seed_generalization(s: int, evals: dict, conditions) -> dict:
+    """The generalization rows of seed ``s``: per condition, every policy's metrics."""
+    gen = {}
+    for cond in conditions:
+        rows = {k: evals[(s, f"gen:{cond}", k)][0] for k in (*GEN_POLICIES, *GEN_SOFT)}
+        gen[cond] = {
+            "human": evals[(s, f"gen:{cond}", "mpc_bco")][1],
+            "d2_human": evals[(s, f"gen:{cond}", "d2_mpc_bco")][1],
+            **rows,
+        }
+    return gen
+
+
+def _seed_likeness(s: int, evals: dict, likeness: bool) -> dict:
+    """The human-likeness accuracies of seed ``s`` (empty without the test)."""
+    like = {}
+    if likeness:
+        for k in ("human", *GEN_POLICIES, "d2_human"):
+            r = evals[(s, "likeness", k)]
+            like[k] = {
+                "accuracy": r["accuracy"],
+                "cv_sd": r["sd"],
+                "windows": r["windows"],
+                "by_signal": r["by_signal"],
             }
-        gen = {}
-        for cond in conditions:
-            rows = {k: evals[(s, f"gen:{cond}", k)][0] for k in (*GEN_POLICIES, *GEN_SOFT)}
-            gen[cond] = {
-                "human": evals[(s, f"gen:{cond}", "mpc_bco")][1],
-                "d2_human": evals[(s, f"gen:{cond}", "d2_mpc_bco")][1],
-                **rows,
-            }
-        like = {}
-        if likeness:
-            for k in ("human", *GEN_POLICIES, "d2_human"):
-                r = evals[(s, "likeness", k)]
-                like[k] = {
-                    "accuracy": r["accuracy"],
-                    "cv_sd": r["sd"],
-                    "windows": r["windows"],
-                    "by_signal": r["by_signal"],
-                }
-        hist = runs[s]["d2_mpc_bco"]["history"]["val_loss"]
-        train_hist = runs[s]["d2_mpc_bco"]["history"]["train_loss"]
-        per_seed.append(
+    return like
+
+
+def _seed_results(
+    s: int, runs: dict, table1: dict, sl: dict, evals: dict, conditions, likeness: bool
+) -> dict:
+    """Everything of seed ``s``: its tables, studies, loss histories and timings."""
+    table2, d2_tab = _seed_tables(s, evals, sl)
+    gen = _seed_generalization(s, evals, conditions)
+    like = _seed_likeness(s, evals, likeness)
+    hist = runs["d2_mpc_bco"]["history"]["val_loss"]
+    train_hist = runs["d2_mpc_bco"]["history"]["train_loss"]
+    return {
+        "seed": s,
+        "table1": [
             {
-                "seed": s,
-                "table1": [
-                    {
-                        "laps": lp,
-                        **table1[s][lp]["learned"],
-                        "val_loss": table1[s][lp]["val_loss"],
-                        "seconds_per_step": table1[s][lp]["seconds_per_step"],
-                    }
-                    for lp in (f"{p[0]}-{p[1]}" for p in TRAIN_PAIRS)
-                ],
-                "table2": table2,
-                "d2": d2_tab,
-                "bc": {k: runs[s][k]["bc"] for k in ("bc", "bc_bco")},
-                "transient": evals[(s, None, "transient")],
-                "d2_training": {
-                    "loss_history": hist,
-                    "train_loss_history": train_hist,
-                    "closed_loop_loss_change": (min(hist) - hist[0]) / hist[0],
-                },
-                "histories": {
-                    "d1 MPC-BCO": runs[s]["mpc_bco"]["history"]["val_loss"],
-                    "d1 context MPC-BCO after SL": runs[s]["mpc_bco_context"]["history"][
-                        "val_loss"
-                    ],
-                    "BCO": runs[s]["bco"]["history"]["val_loss"],
-                    "BC + BCO": runs[s]["bc_bco"]["history"]["val_loss"],
-                    "d2 MPC-BCO after SL": hist,
-                },
-                "seconds_per_step": {
-                    k: runs[s][k]["seconds_per_step"]
-                    for k in ("mpc_bco", "mpc_bco_context", "bco", "bc_bco", "d2_mpc_bco")
-                },
-                "learned_context": runs[s]["mpc_bco_context"]["learned"],
-                "generalization": gen,
-                "human_likeness": like,
+                "laps": lp,
+                **table1[lp]["learned"],
+                "val_loss": table1[lp]["val_loss"],
+                "seconds_per_step": table1[lp]["seconds_per_step"],
             }
-        )
-    states = {k: runs[first][k]["state"] for k in REPRO_RUNS}
-    for run_key, sl_key in SL_STARTS.items():
-        states[sl_key] = sl[first][run_key][0]
-    return {"lrs": lrs, "states": states}, per_seed
+            for lp in (f"{p[0]}-{p[1]}" for p in TRAIN_PAIRS)
+        ],
+        "table2": table2,
+        "d2": d2_tab,
+        "bc": {k: runs[k]["bc"] for k in ("bc", "bc_bco")},
+        "transient": evals[(s, None, "transient")],
+        "d2_training": {
+            "loss_history": hist,
+            "train_loss_history": train_hist,
+            "closed_loop_loss_change": (min(hist) - hist[0]) / hist[0],
+        },
+        "histories": {
+            "d1 MPC-BCO": runs["mpc_bco"]["history"]["val_loss"],
+            "d1 context MPC-BCO after SL": runs["mpc_bco_context"]["history"]["val_loss"],
+            "BCO": runs["bco"]["history"]["val_loss"],
+            "BC + BCO": runs["bc_bco"]["history"]["val_loss"],
+            "d2 MPC-BCO after SL": hist,
+        },
+        "seconds_per_step": {
+            k: runs[k]["seconds_per_step"]
+            for k in ("mpc_bco", "mpc_bco_context", "bco", "bc_bco", "d2_mpc_bco")
+        },
+        "learned_context": runs["mpc_bco_context"]["learned"],
+        "generalization": gen,
+        "human_likeness": like,
+    }
 
 
 def transient_study(policy, dataset, laps, settings: ExperimentSettings, track) -> dict:
@@ -608,30 +670,14 @@ def reproduce(
     ``track_path``: the track file the demonstrations were recorded on (default: the shipped
     track).
     """
-    from ..human import SHIPPED_DEMOS, check_dataset_track, load_dataset
-    from ..road import load_track
-    from .conditions import CONDITIONS, get_condition, road_files
+    from .conditions import get_condition
     from .parallel import Executor
 
-    seeds = (1 if quick else 3) if seeds is None else seeds
-    if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
-        raise InvalidInputError(f"seeds must be an integer >= 1, got {seeds!r}")
-    conditions = tuple(CONDITIONS) if conditions is None else tuple(conditions)
-    for cond in conditions:  # before anything runs
-        c = get_condition(cond)
-        if c.road is not None:
-            road_files(c.road)
+    seeds, conditions = _check_seeds_conditions(seeds, quick, conditions)
     out = check_target(out, overwrite, kind="dir")
-    root = Path(data_root) if data_root is not None else SHIPPED_DEMOS
     settings = ExperimentSettings.quick() if quick else ExperimentSettings()
     settings = replace(settings, train_plant=train_plant)
-    if track_path is not None:
-        track_path = Path(track_path).resolve()  # the tasks may run in another directory
-    track = load_track(track_path)
-    d1 = load_dataset(root / "D1")
-    d2 = load_dataset(root / "D2")
-    for ds in (d1, d2):  # before any task starts or anything is written
-        check_dataset_track(ds, track)
+    root, track_path, track, d1, d2 = _load_inputs(data_root, track_path)
     t_all = time.perf_counter()
     seed_list = [settings.seed + i for i in range(seeds)]
     with Executor(workers, address, name="lmpcil reproduce") as ex:
@@ -646,26 +692,6 @@ def reproduce(
             conditions,
             likeness,
         )
-    agg = _aggregate(
-        [
-            {
-                k: r[k]
-                for k in (
-                    "table1",
-                    "table2",
-                    "d2",
-                    "bc",
-                    "transient",
-                    "d2_training",
-                    "seconds_per_step",
-                    "learned_context",
-                    "generalization",
-                    "human_likeness",
-                )
-            }
-            for r in per_seed
-        ]
-    )
     results = {
         "data": _display_path(root),
         "track": track.name + ("" if track.closed else " (open road)"),
@@ -678,22 +704,13 @@ def reproduce(
         "lr": shared["lrs"],
         "backend": backend,
         "workers": workers,
-        **agg,
+        **_aggregate_seeds(per_seed),
         "per_seed": [{k: r[k] for k in ("seed", "table2", "d2")} for r in per_seed],
     }
     results["significant"] = significant_differences(results) if seeds > 1 else []
     results["verdicts"] = verdicts(results)
     states = shared["states"]
-    policies = {
-        k: _policy_from(
-            REPRO_RUNS[k][0], states[k], track, d1 if REPRO_RUNS[k][1] == "D1" else d2, seed_list[0]
-        )
-        for k in REPRO_RUNS
-    }
-    for run_key, sl_key in SL_STARTS.items():
-        kind, name = REPRO_RUNS[run_key]
-        ds = d1 if name == "D1" else d2
-        policies[sl_key] = _policy_from(kind, states[sl_key], track, ds, seed_list[0])
+    policies = _final_policies(states, track, d1, d2, seed_list[0])
     with output_dir(out, "reproduce", overwrite) as tmp:
         save_torch(
             {
@@ -713,6 +730,74 @@ def reproduce(
         write_json(tmp / "results.json", results)
         write_text(tmp / "REPORT.md", report_markdown(results))
     return results
+
+
+def _check_seeds_conditions(seeds, quick: bool, conditions) -> tuple[int, tuple[str, ...]]:
+    """:func:`reproduce`'s seed count (default 3, quick 1) and conditions (default all),
+    checked before anything runs."""
+    from .conditions import CONDITIONS, get_condition, road_files
+
+    seeds = (1 if quick else 3) if seeds is None else seeds
+    if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
+        raise InvalidInputError(f"seeds must be an integer >= 1, got {seeds!r}")
+    conditions = tuple(CONDITIONS) if conditions is None else tuple(conditions)
+    for cond in conditions:  # before anything runs
+        c = get_condition(cond)
+        if c.road is not None:
+            road_files(c.road)
+    return seeds, conditions
+
+
+def _load_inputs(data_root, track_path):
+    """``(root, track_path, track, d1, d2)`` of :func:`reproduce`: the demonstrations, checked
+    against their track before any task starts or anything is written."""
+    from ..human import SHIPPED_DEMOS, check_dataset_track, load_dataset
+    from ..road import load_track
+
+    root = Path(data_root) if data_root is not None else SHIPPED_DEMOS
+    if track_path is not None:
+        track_path = Path(track_path).resolve()  # the tasks may run in another directory
+    track = load_track(track_path)
+    d1 = load_dataset(root / "D1")
+    d2 = load_dataset(root / "D2")
+    for ds in (d1, d2):  # before any task starts or anything is written
+        check_dataset_track(ds, track)
+    return root, track_path, track, d1, d2
+
+
+#: The per-seed results :func:`reproduce` aggregates over the seeds (mean and sd).
+_AGGREGATED = (
+    "table1",
+    "table2",
+    "d2",
+    "bc",
+    "transient",
+    "d2_training",
+    "seconds_per_step",
+    "learned_context",
+    "generalization",
+    "human_likeness",
+)
+
+
+def _aggregate_seeds(per_seed: list[dict]) -> dict:
+    """The results of :data:`_AGGREGATED` over the seeds (:func:`_aggregate`)."""
+    return _aggregate([{k: r[k] for k in _AGGREGATED} for r in per_seed])
+
+
+def _final_policies(states: dict, track, d1, d2, seed: int) -> dict:
+    """Every trained policy and SL start of the first seed, rebuilt from its state."""
+    policies = {
+        k: _policy_from(
+            REPRO_RUNS[k][0], states[k], track, d1 if REPRO_RUNS[k][1] == "D1" else d2, seed
+        )
+        for k in REPRO_RUNS
+    }
+    for run_key, sl_key in SL_STARTS.items():
+        kind, name = REPRO_RUNS[run_key]
+        ds = d1 if name == "D1" else d2
+        policies[sl_key] = _policy_from(kind, states[sl_key], track, ds, seed)
+    return policies
 
 
 def _reproduce_figures(

@@ -13,6 +13,7 @@ import numpy as np
 import torch
 
 from ...mpc import LayerConfig
+from ...mpc.config import DiffMethod
 from ...mpc.validate import DTYPE
 from ...paper import DELTA, HORIZON, NX, TH, D
 from ...problems.lane_keeping import QPMPC, LaneKeepingConfig
@@ -191,8 +192,6 @@ def sparse_vs_condensed(closed_loop: dict, eps: float = 1e-6, qps: int = 100) ->
     ``eps_abs = eps_rel = eps``, no polishing. DAQP on the condensed QP for comparison.
     """
     import daqp
-    import osqp
-    import scipy.sparse as sp
 
     mpc, theta = closed_loop["mpc"], closed_loop["theta"]
     cfg, vehicle, model = mpc.config, mpc.vehicle, mpc.model
@@ -215,52 +214,21 @@ def sparse_vs_condensed(closed_loop: dict, eps: float = 1e-6, qps: int = 100) ->
     for x0, xbar, ubar, _ in closed_loop["records"][:qps]:
         p = mpc.parametrization.resolve(theta, 1)
         t0 = time.perf_counter()
-        pd, q, data, rows, cols, lo, up, shape = _sparse_qp(model, x0, xbar, ubar, p, cfg, vehicle)
+        sparse = _sparse_qp(model, x0, xbar, ubar, p, cfg, vehicle)
         assemble_s.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
         qp = mpc.condense(x0, xbar, ubar, p)
         cond_build_s.append(time.perf_counter() - t0)
         H, g, C = qp.H[0].numpy(), qp.g[0].numpy(), qp.C[0].numpy()
         cl, cu = qp.lower[0].numpy(), qp.upper[0].numpy()
+        dense = (H, g, C, cl, cu)
         if sp_solver is None:
-            a_csc = sp.csc_matrix((np.arange(1.0, len(data) + 1), (rows, cols)), shape=shape)
-            perm = a_csc.data.astype(int) - 1
-            sp_solver = osqp.OSQP()
-            sp_solver.setup(
-                sp.diags(pd, format="csc"),
-                q,
-                sp.csc_matrix((data[perm], a_csc.indices, a_csc.indptr), shape=shape),
-                lo,
-                up,
-                **settings,
-            )
-            cd_solver = osqp.OSQP()
-            # Dense patterns (explicit zeros kept), as lmpcil.mpc.backends.OSQPBackend sets them up.
-            c_rows, c_cols = np.tile(np.arange(3 * n), n), np.repeat(np.arange(n), 3 * n)
-            cd_solver.setup(
-                sp.csc_matrix((H[ut], ut), shape=(n, n)),
-                g,
-                sp.csc_matrix((C.T.reshape(-1), (c_rows, c_cols)), shape=(3 * n, n)),
-                cl,
-                cu,
-                **settings,
-            )
+            sp_solver, cd_solver, perm = _osqp_pair(sparse, dense, ut, settings)
             res_s, res_c = sp_solver.solve(), cd_solver.solve()
         else:
-            t0 = time.perf_counter()
-            sp_solver.update(q=q, l=lo, u=up, Ax=data[perm])
-            res_s = sp_solver.solve()
-            sparse_s.append(time.perf_counter() - t0)
-            t0 = time.perf_counter()
-            cd_solver.update(
-                Px=np.ascontiguousarray(H[ut]),
-                q=g,
-                Ax=np.ascontiguousarray(C.T.reshape(-1)),
-                l=cl,
-                u=cu,
-            )
-            res_c = cd_solver.solve()
-            cond_s.append(time.perf_counter() - t0)
+            res_s, res_c, t_s, t_c = _warm_solves(sp_solver, cd_solver, perm, sparse, dense, ut)
+            sparse_s.append(t_s)
+            cond_s.append(t_c)
             sparse_it.append(res_s.info.iter)
             cond_it.append(res_c.info.iter)
         gd = np.vstack((C, -C))
@@ -274,6 +242,7 @@ def sparse_vs_condensed(closed_loop: dict, eps: float = 1e-6, qps: int = 100) ->
                 float(np.abs(np.asarray(xd) - res_c.x).max()),
             )
         )
+    shape = sparse[-1]
     return {
         "sparse_vars": int(shape[1]),
         "sparse_rows": int(shape[0]),
@@ -292,9 +261,64 @@ def sparse_vs_condensed(closed_loop: dict, eps: float = 1e-6, qps: int = 100) ->
     }
 
 
+def _osqp_pair(sparse: tuple, dense: tuple, ut, settings: dict):
+    """The sparse and the condensed OSQP solvers, set up on the first QP, and the permutation
+    of the sparse constraint values into CSC order."""
+    import osqp
+    import scipy.sparse as sp
+
+    pd, q, data, rows, cols, lo, up, shape = sparse
+    H, g, C, cl, cu = dense
+    n = H.shape[0]
+    a_csc = sp.csc_matrix((np.arange(1.0, len(data) + 1), (rows, cols)), shape=shape)
+    perm = a_csc.data.astype(int) - 1
+    sp_solver = osqp.OSQP()
+    sp_solver.setup(
+        sp.diags(pd, format="csc"),
+        q,
+        sp.csc_matrix((data[perm], a_csc.indices, a_csc.indptr), shape=shape),
+        lo,
+        up,
+        **settings,
+    )
+    cd_solver = osqp.OSQP()
+    # Dense patterns (explicit zeros kept), as lmpcil.mpc.backends.OSQPBackend sets them up.
+    c_rows, c_cols = np.tile(np.arange(3 * n), n), np.repeat(np.arange(n), 3 * n)
+    cd_solver.setup(
+        sp.csc_matrix((H[ut], ut), shape=(n, n)),
+        g,
+        sp.csc_matrix((C.T.reshape(-1), (c_rows, c_cols)), shape=(3 * n, n)),
+        cl,
+        cu,
+        **settings,
+    )
+    return sp_solver, cd_solver, perm
+
+
+def _warm_solves(sp_solver, cd_solver, perm, sparse: tuple, dense: tuple, ut):
+    """One timed warm update+solve of each form: ``(res_sparse, res_condensed, s_sparse,
+    s_condensed)``."""
+    _, q, data, _, _, lo, up, _ = sparse
+    H, g, C, cl, cu = dense
+    t0 = time.perf_counter()
+    sp_solver.update(q=q, l=lo, u=up, Ax=data[perm])
+    res_s = sp_solver.solve()
+    t_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    cd_solver.update(
+        Px=np.ascontiguousarray(H[ut]),
+        q=g,
+        Ax=np.ascontiguousarray(C.T.reshape(-1)),
+        l=cl,
+        u=cu,
+    )
+    res_c = cd_solver.solve()
+    return res_s, res_c, t_s, time.perf_counter() - t0
+
+
 def training_step_times(
     track,
-    diffs: Sequence[str] = ("kkt", "cvxpylayers"),
+    diffs: Sequence[DiffMethod] = ("kkt", "cvxpylayers"),
     batch: int = 10,
     steps: int = 100,
     t_start: int = 50,

@@ -128,6 +128,42 @@ def run_benchmark(
         repeats = min(repeats, 2)
         closed_loop_steps = min(closed_loop_steps, 30)
         budget_s = min(budget_s, 2.0)
+    backends, notes = _available_backends(backends)
+    track = paper_track()
+    old_threads = torch.get_num_threads()  # recorded in the metadata, restored at the end
+    cells = [(b, n) for n in horizons for b in batches]
+    bar = tqdm(
+        total=len(cells) * (len(backends) + 1) + 1, disable=not progress, desc="lmpcil bench"
+    )
+    with one_thread(), bar:  # the bar closed, the thread count restored, also on an error
+        rows = _grid_rows(track, cells, backends, seed, repeats, budget_s, bar)
+        rows += _study_rows(track, batches, repeats, closed_loop_steps, train_steps, quick, bar)
+    machine = f"{platform.machine()} {os.cpu_count()} cpus, {platform.system()}"
+    run_id = uuid.uuid4().hex
+    for row in rows:
+        row.update(torch_threads=1, machine=machine, run_id=run_id)
+    out = Path(out)
+    meta = {
+        "run_id": run_id,
+        "machine": _machine(),
+        "torch_threads": 1,
+        "restored_torch_threads": old_threads,
+        "seed": seed,
+        "repeats_max": repeats,
+        "cell_budget_s": budget_s,
+        "backends": list(backends),
+        "lane_width": LANE_WIDTH,
+        "learnable": LEARNABLE,
+        "notes": notes,
+    }
+    write_json(out.with_name(out.name + ".meta.json"), meta, indent=1)
+    write_json(out, rows, indent=1)  # last: the rows are what readers take
+    return rows
+
+
+def _available_backends(backends: Sequence[str]) -> tuple[list[str], list[str]]:
+    """``(backends, notes)``: the backends to measure (optional peers that are missing left
+    out) and the metadata's notes (how each is measured, or why it is not)."""
     notes = [
         f"osqp.nn.torch: if it raises at eps {OSQP_NN_EPS} (it ignores max_iter), it is "
         f"retried at {OSQP_NN_EPS_FALLBACK}; the row's 'eps' is the one measured",
@@ -160,141 +196,135 @@ def run_benchmark(
             if why is not None:
                 backends.remove(name)
             notes.append(used if why is None else why)
-    track = paper_track()
-    old_threads = torch.get_num_threads()  # recorded in the metadata, restored at the end
+    return backends, notes
+
+
+def _grid_rows(track, cells, backends, seed: int, repeats: int, budget_s: float, bar) -> list:
+    """The grid's rows: per ``(batch, horizon)`` cell, the finite-difference reference and
+    one row per backend."""
     rows: list[dict] = []
-    cells = [(b, n) for n in horizons for b in batches]
-    bar = tqdm(
-        total=len(cells) * (len(backends) + 1) + 1, disable=not progress, desc="lmpcil bench"
-    )
-    with one_thread(), bar:  # the bar closed, the thread count restored, also on an error
-        for batch, horizon in cells:
-            problem = make_problem(track, batch, seed=seed + 1000 * horizon + batch)
-            ref = _make_mpc(track, horizon, solver=REF_SOLVER)
-            _make_feasible(ref, problem)
-            bar.set_postfix_str(f"B={batch} N={horizon} finite differences")
-            grad_fd = finite_difference_grad(ref, problem)
-            ref.reset()
-            with torch.no_grad():
-                res = ref(problem.x0, problem.theta)
-            n_active = int(res.info.active_lane.any(-1).sum())
-            n_sat = int((res.u0.abs() >= ref.vehicle.delta_rate_max - 1e-9).sum())
-            bar.update(1)
-            for name in backends:
-                bar.set_postfix_str(f"B={batch} N={horizon} {name}")
-                row = {
-                    "backend": name,
-                    "batch": batch,
-                    "horizon": horizon,
-                    "forward_ms": None,
-                    "backward_ms": None,
-                    "grad_rel_err": None,
-                    "repeats": 0,
-                    "n_active_lane": n_active,
-                    "n_rate_saturated_u0": n_sat,
-                    "grad_fd_norm": float(torch.linalg.norm(grad_fd)),
-                }
-                row.update(_measure(name, track, horizon, problem, grad_fd, repeats, budget_s))
-                rows.append(row)
-                bar.update(1)
-        bar.set_postfix_str("closed loop")
-        cl = closed_loop_step_times(track, steps=closed_loop_steps)
-        rows.append(
-            {
-                "backend": "kkt-closed-loop-step",
-                "batch": 1,
-                "horizon": 20,
-                "forward_ms": cl["median_ms"],
-                "backward_ms": None,
-                "grad_rel_err": None,
-                "p90_ms": cl["p90_ms"],
-                "first_call_ms": cl["first_call_ms"],
-                "steps": cl["steps"],
-                "plant": cl["plant"],
-                "final_d": cl["final_d"],
-                "warm_active_set_share": cl["warm_active_set_share"],
-                "repeats": cl["steps"] - 1,
-            }
-        )
-        ps = plant_step_times(track, steps=max(closed_loop_steps, 30))
-        rows.append(
-            {
-                "backend": "plant-step",
-                "batch": 1,
-                "horizon": None,
-                "forward_ms": ps["median_ms"],
-                "backward_ms": None,
-                "grad_rel_err": None,
-                "plant": "lmpcil.vehicle.NonlinearPlant",
-                "repeats": ps["steps"] - 1,
-            }
-        )
-        kc_batch = max(b for b in batches)
-        kc_batch = 128 if 128 in batches else kc_batch
-        kc = kinematic_car_times(track, batch=kc_batch, repeats=min(repeats, 7))
-        rows.append(
-            {
-                "backend": "kinematic-car",
-                "batch": kc_batch,
-                "horizon": 20,
-                "grad_rel_err": None,
-                **kc,
-            }
-        )
-        bar.set_postfix_str("declared problems")
-        rows.extend(declared_step_times(track, steps=closed_loop_steps))
-        rows.extend(
-            declared_fwd_bwd_times(
-                track, batches=(1, kc_batch), repeats=min(repeats, 7), jacobians=("auto", "torch")
-            )
-        )
-        bar.set_postfix_str("whole-map gradients")
-        rows.extend(whole_map_rows(track, batch=kc_batch, repeats=2 if quick else 5))
-        svc = sparse_vs_condensed(cl, qps=min(100, closed_loop_steps))
-        rows.append(
-            {
-                "backend": "osqp-sparse-vs-condensed",
-                "batch": 1,
-                "horizon": 20,
-                "forward_ms": svc["condensed_solve_ms"],
-                "backward_ms": None,
-                "grad_rel_err": None,
-                "repeats": svc["qps"],
-                **svc,
-            }
-        )
+    for batch, horizon in cells:
+        problem = make_problem(track, batch, seed=seed + 1000 * horizon + batch)
+        ref = _make_mpc(track, horizon, solver=REF_SOLVER)
+        _make_feasible(ref, problem)
+        bar.set_postfix_str(f"B={batch} N={horizon} finite differences")
+        grad_fd = finite_difference_grad(ref, problem)
+        ref.reset()
+        with torch.no_grad():
+            res = ref(problem.x0, problem.theta)
+        n_active = int(res.info.active_lane.any(-1).sum())
+        n_sat = int((res.u0.abs() >= ref.vehicle.delta_rate_max - 1e-9).sum())
         bar.update(1)
-        bar.set_postfix_str("training step")
-        steps = min(train_steps, 20) if quick else train_steps
-        rows.extend(
-            training_step_times(
-                track,
-                diffs=("kkt", "cvxpylayers") if _cvxpylayers_note() is None else ("kkt",),
-                steps=steps,
-                t_start=steps // 2,
-                repeats=1 if quick else 2,
-            )
+        for name in backends:
+            bar.set_postfix_str(f"B={batch} N={horizon} {name}")
+            row = {
+                "backend": name,
+                "batch": batch,
+                "horizon": horizon,
+                "forward_ms": None,
+                "backward_ms": None,
+                "grad_rel_err": None,
+                "repeats": 0,
+                "n_active_lane": n_active,
+                "n_rate_saturated_u0": n_sat,
+                "grad_fd_norm": float(torch.linalg.norm(grad_fd)),
+            }
+            row.update(_measure(name, track, horizon, problem, grad_fd, repeats, budget_s))
+            rows.append(row)
+            bar.update(1)
+    return rows
+
+
+def _study_rows(
+    track, batches, repeats: int, closed_loop_steps: int, train_steps: int, quick: bool, bar
+) -> list:
+    """The rows after the grid: closed-loop and plant steps, the kinematic car, the declared
+    problems, whole-map gradients, sparse vs condensed OSQP and the training steps."""
+    bar.set_postfix_str("closed loop")
+    cl = closed_loop_step_times(track, steps=closed_loop_steps)
+    ps = plant_step_times(track, steps=max(closed_loop_steps, 30))
+    rows = _loop_rows(cl, ps)
+    kc_batch = max(b for b in batches)
+    kc_batch = 128 if 128 in batches else kc_batch
+    kc = kinematic_car_times(track, batch=kc_batch, repeats=min(repeats, 7))
+    rows.append(
+        {
+            "backend": "kinematic-car",
+            "batch": kc_batch,
+            "horizon": 20,
+            "grad_rel_err": None,
+            **kc,
+        }
+    )
+    bar.set_postfix_str("declared problems")
+    rows.extend(declared_step_times(track, steps=closed_loop_steps))
+    rows.extend(
+        declared_fwd_bwd_times(
+            track, batches=(1, kc_batch), repeats=min(repeats, 7), jacobians=("auto", "torch")
         )
-    machine = f"{platform.machine()} {os.cpu_count()} cpus, {platform.system()}"
-    run_id = uuid.uuid4().hex
-    for row in rows:
-        row.update(torch_threads=1, machine=machine, run_id=run_id)
-    out = Path(out)
-    meta = {
-        "run_id": run_id,
-        "machine": _machine(),
-        "torch_threads": 1,
-        "restored_torch_threads": old_threads,
-        "seed": seed,
-        "repeats_max": repeats,
-        "cell_budget_s": budget_s,
-        "backends": list(backends),
-        "lane_width": LANE_WIDTH,
-        "learnable": LEARNABLE,
-        "notes": notes,
-    }
-    write_json(out.with_name(out.name + ".meta.json"), meta, indent=1)
-    write_json(out, rows, indent=1)  # last: the rows are what readers take
+    )
+    bar.set_postfix_str("whole-map gradients")
+    rows.extend(whole_map_rows(track, batch=kc_batch, repeats=2 if quick else 5))
+    svc = sparse_vs_condensed(cl, qps=min(100, closed_loop_steps))
+    rows.append(
+        {
+            "backend": "osqp-sparse-vs-condensed",
+            "batch": 1,
+            "horizon": 20,
+            "forward_ms": svc["condensed_solve_ms"],
+            "backward_ms": None,
+            "grad_rel_err": None,
+            "repeats": svc["qps"],
+            **svc,
+        }
+    )
+    bar.update(1)
+    bar.set_postfix_str("training step")
+    steps = min(train_steps, 20) if quick else train_steps
+    rows.extend(
+        training_step_times(
+            track,
+            diffs=("kkt", "cvxpylayers") if _cvxpylayers_note() is None else ("kkt",),
+            steps=steps,
+            t_start=steps // 2,
+            repeats=1 if quick else 2,
+        )
+    )
+    return rows
+
+
+def _loop_rows(cl: dict, ps: dict) -> list[dict]:
+    """The rows of the closed-loop step (``cl``) and of the plant step (``ps``)."""
+    rows: list[dict] = []
+    rows.append(
+        {
+            "backend": "kkt-closed-loop-step",
+            "batch": 1,
+            "horizon": 20,
+            "forward_ms": cl["median_ms"],
+            "backward_ms": None,
+            "grad_rel_err": None,
+            "p90_ms": cl["p90_ms"],
+            "first_call_ms": cl["first_call_ms"],
+            "steps": cl["steps"],
+            "plant": cl["plant"],
+            "final_d": cl["final_d"],
+            "warm_active_set_share": cl["warm_active_set_share"],
+            "repeats": cl["steps"] - 1,
+        }
+    )
+    rows.append(
+        {
+            "backend": "plant-step",
+            "batch": 1,
+            "horizon": None,
+            "forward_ms": ps["median_ms"],
+            "backward_ms": None,
+            "grad_rel_err": None,
+            "plant": "lmpcil.vehicle.NonlinearPlant",
+            "repeats": ps["steps"] - 1,
+        }
+    )
     return rows
 
 

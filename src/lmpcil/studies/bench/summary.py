@@ -28,13 +28,24 @@ def _total(r) -> float | None:
 
 def summarize(rows: list[dict]) -> str:
     """Markdown table of the rows plus the headline ratios (batch 128, N = 20)."""
+    grid = [r for r in rows if r["backend"] in BACKENDS]
+    grid.sort(key=lambda r: (r["horizon"], r["batch"], BACKENDS.index(r["backend"])))
+    out = [_grid_table(grid), ""]
+    out += _headline_lines(rows, grid)
+    cl = next((r for r in rows if r["backend"] == "kkt-closed-loop-step"), None)
+    out += _loop_lines(rows, cl)
+    out += _declared_lines(rows, cl)
+    out += _other_lines(rows)
+    return "\n".join(out)
+
+
+def _grid_table(grid: list[dict]) -> str:
+    """The markdown table of the grid's rows."""
     lines = [
         "| backend | batch | N | forward ms | backward ms | fwd+bwd ms | grad rel. err | "
         "repeats | active-lane elems |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
-    grid = [r for r in rows if r["backend"] in BACKENDS]
-    grid.sort(key=lambda r: (r["horizon"], r["batch"], BACKENDS.index(r["backend"])))
     for r in grid:
         total = _total(r)
         err = r.get("error")
@@ -45,54 +56,66 @@ def summarize(rows: list[dict]) -> str:
             f"{_fmt(r['grad_rel_err'], 2) if not err else 'error: ' + err[:60]} | "
             f"{r.get('repeats', '-')} | {r.get('n_active_lane', '-')} |"
         )
-    out = ["\n".join(lines), ""]
+    return "\n".join(lines)
+
+
+def _headline_lines(rows: list[dict], grid: list[dict]) -> list[str]:
+    """The headline ratios at batch 128 (or the largest), N = 20 (or the longest), and the
+    scaling in batch and horizon."""
+    out: list[str] = []
     batches = sorted({r["batch"] for r in grid})
     horizons = sorted({r["horizon"] for r in grid})
     bh = (128 if 128 in batches else max(batches)) if batches else None
     nh = 20 if 20 in horizons else (horizons[-1] if horizons else None)
-    if bh is not None:
-        kkt = _cell(rows, "kkt", bh, nh)
-        kt = _total(kkt)
-        out.append(f"Headline (batch {bh}, N = {nh}):")
-        for peer in (
-            "cvxpylayers",
-            "osqp.nn.torch",
-            "proxsuite",
-            "qpth",
-            "kkt-daqp",
-            "kkt-osqp",
-            "kkt-torch",
-        ):
-            pr = _cell(rows, peer, bh, nh)
-            pt = _total(pr)
-            if pt is not None and kt:
-                eps = f" at eps {pr['eps']:g}" if "eps" in pr else ""
+    if bh is None:
+        return out
+    kkt = _cell(rows, "kkt", bh, nh)
+    kt = _total(kkt)
+    out.append(f"Headline (batch {bh}, N = {nh}):")
+    for peer in (
+        "cvxpylayers",
+        "osqp.nn.torch",
+        "proxsuite",
+        "qpth",
+        "kkt-daqp",
+        "kkt-osqp",
+        "kkt-torch",
+    ):
+        pr = _cell(rows, peer, bh, nh)
+        pt = _total(pr)
+        if pt is not None and kt:
+            eps = f" at eps {pr['eps']:g}" if "eps" in pr else ""
+            out.append(
+                f"- (forward+backward) {peer}{eps} / kkt: {pt / kt:.2f}x "
+                f"({pt:.1f} ms vs {kt:.1f} ms)"
+            )
+        elif pr is not None and pr.get("error"):
+            out.append(f"- {peer} failed: {pr['error'][:120]}")
+    if kkt is not None and kkt.get("grad_rel_err") is not None:
+        out.append(f"- kkt grad_rel_err: {kkt['grad_rel_err']:.2g}")
+    big = max(batches)
+    if big > bh:
+        for name in ("kkt", "kkt-torch"):
+            a, b = _total(_cell(rows, name, bh, nh)), _total(_cell(rows, name, big, nh))
+            if a and b:
                 out.append(
-                    f"- (forward+backward) {peer}{eps} / kkt: {pt / kt:.2f}x "
-                    f"({pt:.1f} ms vs {kt:.1f} ms)"
+                    f"- {name} per element: batch {big} {1e3 * b / big:.1f} us vs "
+                    f"batch {bh} {1e3 * a / bh:.1f} us"
                 )
-            elif pr is not None and pr.get("error"):
-                out.append(f"- {peer} failed: {pr['error'][:120]}")
-        if kkt is not None and kkt.get("grad_rel_err") is not None:
-            out.append(f"- kkt grad_rel_err: {kkt['grad_rel_err']:.2g}")
-        big = max(batches)
-        if big > bh:
-            for name in ("kkt", "kkt-torch"):
-                a, b = _total(_cell(rows, name, bh, nh)), _total(_cell(rows, name, big, nh))
-                if a and b:
-                    out.append(
-                        f"- {name} per element: batch {big} {1e3 * b / big:.1f} us vs "
-                        f"batch {bh} {1e3 * a / bh:.1f} us"
-                    )
-        out.append(f"- forward+backward vs N at batch {bh}:")
-        for name in ("kkt", "kkt-daqp", "cvxpylayers", "osqp.nn.torch", "proxsuite"):
-            ts = [(n, t) for n in horizons if (t := _total(_cell(rows, name, bh, n))) is not None]
-            if len(ts) >= 2:
-                (n0, t0), (n1, t1) = ts[0], ts[-1]
-                slope = math.log(t1 / t0) / math.log(n1 / n0)
-                pts = ", ".join(f"N={n}: {t:.1f} ms" for n, t in ts)
-                out.append(f"  - {name}: {pts} (log-log slope {slope:.2f}; 1 = linear)")
-    cl = next((r for r in rows if r["backend"] == "kkt-closed-loop-step"), None)
+    out.append(f"- forward+backward vs N at batch {bh}:")
+    for name in ("kkt", "kkt-daqp", "cvxpylayers", "osqp.nn.torch", "proxsuite"):
+        ts = [(n, t) for n in horizons if (t := _total(_cell(rows, name, bh, n))) is not None]
+        if len(ts) >= 2:
+            (n0, t0), (n1, t1) = ts[0], ts[-1]
+            slope = math.log(t1 / t0) / math.log(n1 / n0)
+            pts = ", ".join(f"N={n}: {t:.1f} ms" for n, t in ts)
+            out.append(f"  - {name}: {pts} (log-log slope {slope:.2f}; 1 = linear)")
+    return out
+
+
+def _loop_lines(rows: list[dict], cl: dict | None) -> list[str]:
+    """Headlines of the closed-loop step (``cl``) and of the kinematic car."""
+    out: list[str] = []
     if cl is not None:
         warm = cl.get("warm_active_set_share")
         out.append(
@@ -112,7 +135,12 @@ def summarize(rows: list[dict]) -> str:
             f"N={kc['horizon']}): forward {kc['forward_ms']:.1f} ms + backward "
             f"{kc['backward_ms']:.1f} ms"
         )
-    out += _declared_lines(rows, cl)
+    return out
+
+
+def _other_lines(rows: list[dict]) -> list[str]:
+    """Headlines of the plant step, of sparse vs condensed OSQP and of the training steps."""
+    out: list[str] = []
     ps = next((r for r in rows if r["backend"] == "plant-step"), None)
     if ps is not None:
         out.append(f"- plant step (NonlinearPlant, B=1, no_grad): median {ps['forward_ms']:.2f} ms")
@@ -141,7 +169,7 @@ def summarize(rows: list[dict]) -> str:
             ratio = steps["train-step-cvxpylayers"]["step_ms"] / steps["train-step-kkt"]["step_ms"]
             line += f" (cvxpylayers / kkt: {ratio:.1f}x)"
         out.append(line)
-    return "\n".join(out)
+    return out
 
 
 def _declared_lines(rows: list[dict], cl: dict | None) -> list[str]:
