@@ -111,6 +111,7 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
         UnknownOptionError,
     )
     from .human import load_dataset
+    from .interfaces import Road
     from .learning import BaselineController, MPCPolicy, Trajectory, closed_loop
     from .metrics import trajectory_metrics
     from .mpc import (
@@ -133,7 +134,6 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
         LaneKeepingNLP,
         LaneKeepingParametrization,
     )
-    from .interfaces import Road
     from .road import Track, load_track, paper_track
     from .vehicle import CommonRoadPlant, FrenetBicycle, NonlinearPlant, VehicleParams
 

@@ -49,9 +49,9 @@ import numpy as np
 import torch
 
 from lmpcil.errors import InfeasibleError, InvalidInputError, SolverError, UnknownOptionError
-from lmpcil.mpc.validate import DTYPE, as_tensor, check_finite, check_option
 from lmpcil.mpc.backends import QPBackend, make_backend
 from lmpcil.mpc.qp import ActiveSetRule, kkt_solve
+from lmpcil.mpc.validate import DTYPE, as_tensor, check_finite, check_option
 from lmpcil.paper import DELTA, NU, NX, TH, D
 from lmpcil.vehicle import FrenetBicycle, VehicleParams
 from lmpcil.vehicle.model import check_batch_state

@@ -19,10 +19,10 @@ from typing import Any
 import numpy as np
 import torch
 
-from .validate import DTYPE, all_finite
 from .errors import InvalidInputError
 from .ops import TORCH_OPS
 from .problem import BoundParameters, MPCProblem, Nonlinear, real_array
+from .validate import DTYPE, all_finite
 
 
 def _kind(c) -> str:

@@ -65,9 +65,9 @@ from typing import Any, Literal
 import numpy as np
 import torch
 
-from .validate import DTYPE, as_tensor, check_finite, check_real
 from .errors import InvalidInputError, UnknownOptionError
 from .ops import TORCH_OPS
+from .validate import DTYPE, as_tensor, check_finite, check_real
 
 Value = float | int | str | Callable[[Mapping[str, Any]], Any]
 Stages = slice | int | Sequence[int]

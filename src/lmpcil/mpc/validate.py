@@ -168,9 +168,7 @@ def check_number(
     if low is not None and (out <= low if open_low else out < low):
         raise InvalidInputError(f"{name} must be {'>' if open_low else '>='} {low:g}, got {out}")
     if high is not None and (out >= high if open_high else out > high):
-        raise InvalidInputError(
-            f"{name} must be {'<' if open_high else '<='} {high:g}, got {out}"
-        )
+        raise InvalidInputError(f"{name} must be {'<' if open_high else '<='} {high:g}, got {out}")
     return out
 
 
