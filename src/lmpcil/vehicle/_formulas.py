@@ -194,7 +194,8 @@ def add_identity(a):
 
 def rk4_step_jacobians(x, h, ctx, ju):
     """One classical RK4 step of ``h`` and its Jacobians, by the chain rule through the four
-    stages: the one definition (torch and NumPy evaluate it, numba compiles it).
+    stages: the one definition (torch and NumPy evaluate it on batches, numba compiles it for
+    one point on fixed-size tuples, with ``+``, ``*`` and the helpers generated entry by entry).
 
     ``x`` ``(..., n)``; :func:`linearize` ``(z, ctx)`` gives ``f`` and ``df/dx`` at each stage
     point; ``ju`` ``(..., n)`` is ``df/du`` of the one input, the same at every stage (it

@@ -8,7 +8,8 @@ the RK4 step's Jacobians, the plant's right-hand side, written against the math 
 compiled by numba, with a namespace of compiled ``cos`` / ``sin`` / ...; the helpers those
 definitions call by name (``linearize``, ``matmul``, ``matvec``, ``add_identity``,
 ``tire_forces``, ...) resolve to compiled twins of the same names defined here
-(:func:`_here`). The matrix products sum in index order, so the results equal the NumPy path
+(:func:`_here`; the chain rule's, generated entry by entry, work on one point's fixed-size
+values). The matrix products sum in index order, so the results equal the NumPy path
 to round-off (tested to 1e-13). The curvature is the road's
 :class:`~lmpcil.mpc.ops.PiecewiseLinear` table, searched as its ``numpy`` method does.
 """
@@ -18,11 +19,14 @@ to round-off (tested to 1e-13). The curvature is the road's
 from __future__ import annotations
 
 import math
+import operator
 import types
 from collections import namedtuple
 
 import numpy as np
 from numba import njit
+from numba import types as nbtypes
+from numba.extending import overload
 
 from ..paper import DELTA, NX, TH, VY, D, R, S
 from . import _formulas
@@ -138,87 +142,140 @@ def _here(fn):
 
 
 # ------------------------------------------------------------------ RK4 step sensitivities
-@njit(cache=True)
+# The chain rule (:func:`~lmpcil.vehicle._formulas.rk4_step_jacobians`) is compiled for one
+# point at a time on small fixed-size values, so that nothing is allocated per point and the
+# compiler keeps them in registers: a state or a column is a :class:`_Vec` (6 floats), a
+# Jacobian a :class:`_Mat` (36 floats, row-major). The formula's ``+`` and ``scalar *`` on
+# them and the twins it calls by name (``matmul``, ``matvec``, ``add_identity``) are
+# generated entry by entry from one expression each (:func:`_generated`): the operations of
+# the array code in its order (sums in index order from 0.0), so the numbers are the same bit
+# for bit. The kernels that use them are cached.
+_Vec = namedtuple("_Vec", [f"e{i}" for i in range(NX)])  # type: ignore[misc]
+_Mat = namedtuple("_Mat", [f"e{i}" for i in range(NX * NX)])  # type: ignore[misc]
+_N = NX * NX
+
+
+def _generated(name: str, args: str, body: list[str]):
+    """The plain-Python function ``def name(args): body`` (``body``: its statement lines),
+    to be compiled by numba where it is used."""
+    src = f"def {name}({args}):\n" + "".join(f"    {line}\n" for line in body)
+    namespace = {"_Vec": _Vec, "_Mat": _Mat}
+    exec(compile(src, f"<lmpcil.vehicle._frenet_kernels.{name}>", "exec"), namespace)
+    return namespace[name]
+
+
+def _twin(name: str, args: str, cls, entries, compiled: bool = True):
+    """The function ``name(args)`` returning the ``cls`` of the expressions ``entries``,
+    compiled (plain Python where ``compiled`` is False, as numba's ``overload`` takes it)."""
+    fn = _generated(name, args, [f"return {cls.__name__}({', '.join(entries)})"])
+    return njit(fn) if compiled else fn
+
+
+def _dot(row, col) -> str:
+    """``0.0 + row[0] * col[0] + ...``: the sum in index order of the array kernels."""
+    return "0.0" + "".join(f" + {r} * {c}" for r, c in zip(row, col, strict=True))
+
+
+def _row(a: str, i: int) -> list[str]:
+    return [f"{a}[{i * NX + q}]" for q in range(NX)]
+
+
+def _col(b: str, c: int) -> list[str]:
+    return [f"{b}[{q * NX + c}]" for q in range(NX)]
+
+
+_ENTRIES = {_Vec: range(NX), _Mat: range(_N)}
+_add_impl = {
+    cls: _twin("add", "a, b", cls, [f"a[{k}] + b[{k}]" for k in ks], compiled=False)
+    for cls, ks in _ENTRIES.items()
+}
+_scale_impl = {
+    cls: _twin("scale", "s, a", cls, [f"s * a[{k}]" for k in ks], compiled=False)
+    for cls, ks in _ENTRIES.items()
+}
+matmul = _twin(
+    "matmul", "a, b", _Mat, [_dot(_row("a", i), _col("b", c)) for i in range(NX) for c in range(NX)]
+)
+matvec = _twin(
+    "matvec", "a, v", _Vec, [_dot(_row("a", i), [f"v[{q}]" for q in range(NX)]) for i in range(NX)]
+)
+add_identity = _twin(
+    "add_identity",
+    "a",
+    _Mat,
+    [f"a[{k}] + 1.0" if k % (NX + 1) == 0 else f"a[{k}]" for k in range(_N)],
+)
+_vec_of = _twin("vec_of", "x", _Vec, [f"x[{k}]" for k in range(NX)])
+_mat_of = _twin("mat_of", "x", _Mat, [f"x[{k}]" for k in range(_N)])
+_vec_at = _twin("vec_at", "x, e", _Vec, [f"x[e, {k}]" for k in range(NX)])
+_put_vec = njit(inline="always")(
+    _generated("put_vec", "out, e, v", [f"out[e, {k}] = v[{k}]" for k in range(NX)])
+)
+_put_mat = njit(inline="always")(
+    _generated("put_mat", "out, e, a", [f"out[e, {k // NX}, {k % NX}] = a[{k}]" for k in range(_N)])
+)
+
+
+def _cls_of(typ):
+    """The :class:`_Vec` / :class:`_Mat` a numba type stands for, or None."""
+    if isinstance(typ, nbtypes.NamedUniTuple) and typ.instance_class in _ENTRIES:
+        return typ.instance_class
+    return None
+
+
+@overload(operator.add, inline="always")
+def _add(a, b):
+    """``a + b`` entry by entry for two :class:`_Vec` or two :class:`_Mat`."""
+    cls = _cls_of(a)
+    return _add_impl[cls] if cls is not None and _cls_of(b) is cls else None
+
+
+@overload(operator.mul, inline="always")
+def _mul(s, a):
+    """``s * a`` entry by entry for a float ``s`` and a :class:`_Vec` or :class:`_Mat`."""
+    cls = _cls_of(a)
+    return _scale_impl[cls] if cls is not None and isinstance(s, nbtypes.Float) else None
+
+
+@njit(cache=True, inline="always")
 def linearize(z, ctx):
-    """``(f, df/dx)`` ``(M, 6)``, ``(M, 6, 6)`` at the points ``z`` ``(M, 6)``; ``ctx``:
-    ``(rate (M,), coeffs (M or 1, 6), vx, table)``."""
-    rate, coeffs, vx, table = ctx
-    m = z.shape[0]
-    k = np.empty((m, NX))
-    jac = np.zeros((m, NX, NX))
-    for e in range(m):
-        q = e if coeffs.shape[0] > 1 else 0
-        c = (coeffs[q, 0], coeffs[q, 1], coeffs[q, 2], coeffs[q, 3], coeffs[q, 4], coeffs[q, 5])
-        vy, d = z[e, VY], z[e, D]
-        kappa, dkappa = _curvature(z[e, S], table[0], table[1], table[2], table[3][0])
-        parts, s_dot, den, cth, sth = _terms(
-            vy, z[e, R], d, z[e, TH], z[e, DELTA], rate[e], kappa, c, vx, _OPS
-        )
-        for i in range(NX):
-            k[e, i] = parts[i]
-        jac[e, VY, VY], jac[e, VY, R], jac[e, VY, DELTA] = c[0], c[1], c[2]
-        jac[e, R, VY], jac[e, R, R], jac[e, R, DELTA] = c[3], c[4], c[5]
-        for key, v in _items(vy, d, kappa, dkappa, s_dot, den, cth, sth, vx):
-            jac[e, key[0], key[1]] = v
-    return k, jac
-
-
-@njit(cache=True)
-def matmul(a, b):
-    """``a @ b`` for ``(M, 6, 6)`` stacks, summed in index order."""
-    out = np.empty((a.shape[0], NX, NX))
-    for e in range(a.shape[0]):
-        for i in range(NX):
-            for c in range(NX):
-                acc = 0.0
-                for q in range(NX):
-                    acc += a[e, i, q] * b[e, q, c]
-                out[e, i, c] = acc
-    return out
-
-
-@njit(cache=True)
-def matvec(a, v):
-    """``a @ v`` for a ``(M, 6, 6)`` and a ``(M, 6)`` stack, summed in index order."""
-    out = np.empty((a.shape[0], NX))
-    for e in range(a.shape[0]):
-        for i in range(NX):
-            acc = 0.0
-            for q in range(NX):
-                acc += a[e, i, q] * v[e, q]
-            out[e, i] = acc
-    return out
-
-
-@njit(cache=True)
-def add_identity(a):
-    """``a + I`` in place for a ``(M, 6, 6)`` stack."""
-    for e in range(a.shape[0]):
-        for i in range(NX):
-            a[e, i, i] += 1.0
-    return a
+    """``(f, df/dx)`` at one point ``z``: a :class:`_Vec` and a :class:`_Mat`; ``ctx``:
+    ``(rate, coeffs (6,), vx, table, jac)``, ``jac`` a scratch ``(36,)`` array."""
+    rate, c, vx, table, jac = ctx
+    vy, d = z[VY], z[D]
+    kappa, dkappa = _curvature(z[S], table[0], table[1], table[2], table[3][0])
+    parts, s_dot, den, cth, sth = _terms(vy, z[R], d, z[TH], z[DELTA], rate, kappa, c, vx, _OPS)
+    jac[:] = 0.0
+    jac[VY * NX + VY], jac[VY * NX + R], jac[VY * NX + DELTA] = c[0], c[1], c[2]
+    jac[R * NX + VY], jac[R * NX + R], jac[R * NX + DELTA] = c[3], c[4], c[5]
+    for key, v in _items(vy, d, kappa, dkappa, s_dot, den, cth, sth, vx):
+        jac[key[0] * NX + key[1]] = v
+    return _vec_of(parts), _mat_of(jac)
 
 
 rk4_step_jacobians = _here(_formulas.rk4_step_jacobians)
-_CHUNK = 32  # points per call of the chain rule: its temporaries stay in the cache
 
 
 @njit(cache=True)
 def step_jacobians_many(x, rate, coeffs, vx, h, table):
     """``(x_next, A, B)`` of the RK4 step at ``x`` ``(M, 6)``: ``(M, 6)``, ``(M, 6, 6)``,
-    ``(M, 6)`` (``B``'s one column), by :func:`~lmpcil.vehicle._formulas.rk4_step_jacobians`;
-    ``coeffs`` as in :func:`step_many`."""
+    ``(M, 6)`` (``B``'s one column), by :func:`~lmpcil.vehicle._formulas.rk4_step_jacobians`
+    point by point; ``coeffs`` as in :func:`step_many`."""
     m = x.shape[0]
     xn = np.empty((m, NX))
     A = np.empty((m, NX, NX))
     Bm = np.empty((m, NX))
-    for lo in range(0, m, _CHUNK):
-        hi = min(m, lo + _CHUNK)
-        co = coeffs[lo:hi] if coeffs.shape[0] > 1 else coeffs
-        ju = np.zeros((hi - lo, NX))  # df/du = e_delta
-        ju[:, DELTA] = 1.0
-        out = rk4_step_jacobians(x[lo:hi], h, (rate[lo:hi], co, vx, table), ju)
-        xn[lo:hi], A[lo:hi], Bm[lo:hi] = out
+    jac = np.empty(_N)  # linearize's scratch
+    unit = np.zeros(NX)
+    unit[DELTA] = 1.0
+    ju = _vec_of(unit)  # df/du = e_delta
+    for e in range(m):
+        q = e if coeffs.shape[0] > 1 else 0
+        c = (coeffs[q, 0], coeffs[q, 1], coeffs[q, 2], coeffs[q, 3], coeffs[q, 4], coeffs[q, 5])
+        xe, ae, be = rk4_step_jacobians(_vec_at(x, e), h, (rate[e], c, vx, table, jac), ju)
+        _put_vec(xn, e, xe)
+        _put_mat(A, e, ae)
+        _put_vec(Bm, e, be)
     return xn, A, Bm
 
 
