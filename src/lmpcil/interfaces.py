@@ -249,7 +249,8 @@ class ProfileRoad:
             torch.as_tensor(psi),
             s_guess=torch.as_tensor(s_guess),
         )
-        assert th is not None
+        if th is None:
+            raise self._missing("the heading of to_frenet")
         return (
             s.detach().numpy().astype(np.float64),
             d.detach().numpy().astype(np.float64),
@@ -288,9 +289,20 @@ def as_road(road: Any) -> Road:
     """``road`` as a full :class:`Road`: itself when it is one (a :class:`lmpcil.road.Track`,
     unchanged, so every fast path it has is the one taken), else a :class:`ProfileRoad`
     around it (explicit defaults for what it lacks; reading a member it lacks that has no
-    default raises :class:`MissingRoadMemberError`)."""
+    default raises :class:`MissingRoadMemberError`). ``isinstance(as_road(p), Road)`` holds
+    only when the profile gives what :class:`Road` requires (e.g. ``length``); a road that
+    gives not even ``curvature(s)`` is refused here, not at its first use."""
     if isinstance(road, (ProfileRoad, Road)):
         return cast(Road, road)
+    try:
+        curvature = road.curvature
+    except AttributeError:
+        curvature = None
+    if not callable(curvature):
+        raise InvalidInputError(
+            "a road must give at least curvature(s) (a lmpcil.road.Track, or an object with "
+            f"curvature and curvature_derivative: a CurvatureProfile), got {type(road).__name__}"
+        )
     return cast(Road, ProfileRoad(road))
 
 

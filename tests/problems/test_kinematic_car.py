@@ -200,7 +200,7 @@ def test_reference_backends_agree_with_kkt_on_the_second_instance(track, diff):
     """OSQP's adjoint and cvxpylayers, where the acceleration limit and the comfort row are
     active (element 0 of the test batch, which rides the lane edge *and* the comfort limit, is
     left out: there both references are off by 1e-2, the upstream accuracy limit documented in
-    ``tests/test_mpc.py::test_reference_backends_at_lane_riding_point``)."""
+    ``tests/problems/test_lane_keeping.py::test_reference_backends_at_lane_riding_point``)."""
     x0, theta, runtime = _batch()
     keep = [1, 2, 3]
     x0 = x0[keep]

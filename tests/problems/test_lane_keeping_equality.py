@@ -1,5 +1,6 @@
 """The generic layer on the declared lane-keeping problem equals the specialised layer it
-replaced (kept as the oracle ``tests/_legacy_qpmpc.py``), on the benchmark's seeded states.
+replaced (kept as the oracle ``tests/problems/_legacy_qpmpc.py``), on the benchmark's seeded
+states.
 
 Solutions ``u``, predictions ``x`` and gradients w.r.t. the 6 cost parameters of
 ``lmpcil bench`` and ``x0`` agree to 1e-10 (measured: about 1e-13 on ``u``, 2e-12 on the

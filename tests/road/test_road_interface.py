@@ -130,3 +130,19 @@ def test_no_code_probes_a_road():
     assert not found, "getattr/hasattr probes of a road (read a Road's attribute):\n" + "\n".join(
         found
     )
+
+
+@pytest.mark.parametrize("not_a_road", [42, None, "track", object()])
+def test_what_gives_not_even_a_curvature_is_refused_where_it_is_given(not_a_road):
+    with pytest.raises(InvalidInputError, match="a road must give at least curvature"):
+        as_road(not_a_road)
+
+
+def test_parameters_are_plain_numbers_not_arrays_that_would_be_stored_as_given():
+    from lmpcil.human.driver import DriverParams
+
+    for bad in (np.array([0.15]), torch.tensor(0.15, dtype=torch.float64)):
+        with pytest.raises(InvalidInputError, match="VehicleParams.m must be a plain number"):
+            VehicleParams(m=bad)
+        with pytest.raises(InvalidInputError, match="DriverParams.far_time must be a plain"):
+            DriverParams(far_time=bad)

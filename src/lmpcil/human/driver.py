@@ -88,10 +88,13 @@ def _positive(obj: Any, names: tuple[str, ...], nonneg: tuple[str, ...] = ()) ->
     """Each field ``names`` of ``obj`` a finite number > 0, each of ``nonneg`` >= 0
     (:func:`~lmpcil.mpc.validate.check_number`, the message naming ``Class.field``)."""
     cls = type(obj).__name__
-    for name in names:
-        check_number(getattr(obj, name), f"{cls}.{name}", low=0.0, open_low=True)
-    for name in nonneg:
-        check_number(getattr(obj, name), f"{cls}.{name}", low=0.0)
+    for name in names + nonneg:
+        value = getattr(obj, name)
+        if isinstance(value, (np.ndarray, torch.Tensor)):  # stored as given: a plain number only
+            raise InvalidInputError(
+                f"{cls}.{name} must be a plain number, got {type(value).__name__}: pass float(...)"
+            )
+        check_number(value, f"{cls}.{name}", low=0.0, open_low=name in names)
 
 
 def _ou_coefficients(dt: float, corr_time: float, std: float) -> tuple[float, float]:

@@ -33,7 +33,7 @@ class StaticHead(nn.Module):
 
     ``W = softplus(z_W)`` (non-negative) and ``dbar = (w/2) tanh(z_dbar)`` (inside the lane);
     initial values ``(1, 1, 1, 0)`` by default. ``forward(context)`` ignores the context and
-    returns a dict of ``(B,)`` tensors for :class:`~lmpcil.mpc.QPMPC`.
+    returns a dict of ``(B,)`` tensors for :class:`~lmpcil.problems.lane_keeping.QPMPC`.
     """
 
     names = ("W_d", "W_th", "W_dd", "dbar")

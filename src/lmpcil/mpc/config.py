@@ -93,6 +93,10 @@ def as_gradient(grad) -> QPGradient | MapGradient:
     if isinstance(grad, str):
         check_option(grad, GRAD_MODES, "gradient mode (grad)")
         return QPGradient() if grad == "qp" else MapGradient()
+    if grad in (QPGradient, MapGradient):
+        raise InvalidInputError(
+            f"grad={grad.__name__} is the class: call it, grad={grad.__name__}()"
+        )
     raise InvalidInputError(
         f"grad must be QPGradient(), MapGradient(tol=..., iters=...) or the shorthand 'qp' / "
         f"'map', got {type(grad).__name__}"
@@ -164,7 +168,8 @@ class LayerConfig:
         object.__setattr__(self, "grad", as_gradient(self.grad))
         if isinstance(self.grad, MapGradient) and self.diff != "kkt":
             raise InvalidInputError(
-                f"grad='map' differentiates through the linearization with the layer's own KKT "
+                f"grad=MapGradient(...) (or 'map') differentiates through the linearization with "
+                f"the layer's own KKT "
                 f"backward pass: use diff='kkt' with it (got diff={self.diff!r})"
             )
         if not isinstance(self.active_set, ActiveSetRule):
@@ -173,6 +178,17 @@ class LayerConfig:
             )
         check_count(self.warm_rounds, "warm_rounds", 1)
         check_count(self.sqp_iters, "sqp_iters", 1)
+        object.__setattr__(self, "sqp_tol", check_number(self.sqp_tol, "sqp_tol", low=0.0))
+        for name in ("warm_start", "warm_active_set"):
+            if not isinstance(getattr(self, name), bool):
+                raise InvalidInputError(
+                    f"{name} must be True or False, got {getattr(self, name)!r}"
+                )
+        if not isinstance(self.solver_options, Mapping):
+            raise InvalidInputError(
+                f"solver_options must be a mapping (option name -> value), got "
+                f"{type(self.solver_options).__name__}"
+            )
         if self.solver is None:
             object.__setattr__(self, "solver", "osqp" if self.diff == "osqp" else "daqp")
         if self.diff == "osqp" and self.solver != "osqp":

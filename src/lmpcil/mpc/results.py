@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import torch
 
 from .errors import InvalidInputError
-from .validate import DTYPE, as_tensor
+from .validate import DTYPE, as_tensor, check_finite
 
 
 @dataclass
@@ -94,11 +94,11 @@ class WarmStart:
     def from_inputs(cls, u) -> WarmStart:
         """A start from inputs alone (``(B, N, nu)``): linearize along them from ``x0``."""
         t = as_tensor(u, "warm-start inputs")
-        if t.ndim != 3 or not bool(torch.isfinite(t).all()):
+        if t.ndim != 3:
             raise InvalidInputError(
-                f"warm-start inputs must be a finite (batch, N, nu) tensor, got shape "
-                f"{tuple(t.shape)}"
+                f"warm-start inputs must have shape (batch, N, nu), got {tuple(t.shape)}"
             )
+        check_finite(t, "warm-start inputs")
         return cls(t.detach())
 
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from numbers import Integral, Real
+from numbers import Integral
 from typing import Any
 
 import numpy as np
@@ -20,7 +20,35 @@ import torch
 
 from .errors import InvalidInputError, UnknownOptionError
 
+__all__ = [
+    "DTYPE",
+    "all_finite",
+    "as_tensor",
+    "check_batched",
+    "check_count",
+    "check_finite",
+    "check_last_dim",
+    "check_number",
+    "check_option",
+    "check_real",
+    "check_state",
+]
+
 DTYPE = torch.float64
+
+#: what :func:`check_number` refuses outright (never cast to a float)
+_NOT_NUMBERS = (
+    bool,
+    str,
+    bytes,
+    bytearray,
+    memoryview,
+    complex,
+    np.bool_,
+    np.complexfloating,
+    np.datetime64,
+    np.timedelta64,
+)
 
 
 def _complex_refused(name: str, what: str) -> InvalidInputError:
@@ -146,23 +174,27 @@ def check_number(
     ...
     lmpcil.mpc.errors.InvalidInputError: dt must be > 0, got 0.0
     """
-    if isinstance(value, (bool, str, bytes, complex)) or (
-        isinstance(value, (np.bool_, np.complexfloating))
-    ):
+    if isinstance(value, _NOT_NUMBERS):
         raise InvalidInputError(f"{name} must be a real number, got {value!r}")
     if isinstance(value, (torch.Tensor, np.ndarray)):
-        if value.dtype == torch.bool or value.dtype == np.bool_:
-            raise InvalidInputError(f"{name} must be a real number, got {value!r}")
-        check_real(value, name)
+        if isinstance(value, torch.Tensor):
+            if value.requires_grad:
+                raise InvalidInputError(
+                    f"{name} must be a plain number, got a tensor that requires grad (its "
+                    "gradient would be dropped): pass float(value.detach())"
+                )
+            real = not (value.dtype.is_complex or value.dtype == torch.bool)
+        else:
+            real = value.dtype.kind in "iuf"
+        if not real:
+            raise InvalidInputError(f"{name} must be a real number, got dtype {value.dtype}")
         if math.prod(value.shape) != 1:
             raise InvalidInputError(f"{name} must be a scalar, got shape {tuple(value.shape)}")
-        value = value.item() if isinstance(value, np.ndarray) else value.detach().cpu().item()
-    if not isinstance(value, Real):
-        try:
-            value = float(value)
-        except (TypeError, ValueError):
-            raise InvalidInputError(f"{name} must be a real number, got {value!r}") from None
-    out = float(value)
+        value = value.item() if isinstance(value, np.ndarray) else value.cpu().item()
+    try:
+        out = float(value)
+    except (TypeError, ValueError, OverflowError):
+        raise InvalidInputError(f"{name} must be a real number, got {value!r}") from None
     if not math.isfinite(out):
         raise InvalidInputError(f"{name} must be finite, got {value!r}")
     if low is not None and (out <= low if open_low else out < low):

@@ -255,7 +255,9 @@ _REMOVED = {
 
 def __getattr__(name: str):
     """A removed name raises an ImportError naming its replacement (``from
-    lmpcil.problems.lane_keeping import MPCConfig`` says to use :class:`LaneKeepingConfig`)."""
+    lmpcil.problems.lane_keeping import MPCConfig`` says to use :class:`LaneKeepingConfig`; an
+    AttributeError would lose its message in a from-import, so ``hasattr(module, "MPCConfig")``
+    raises too)."""
     if name in _REMOVED:
         raise ImportError(_REMOVED[name], name=__name__)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

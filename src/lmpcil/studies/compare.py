@@ -3,8 +3,9 @@
 Variants (all solve the problem of :mod:`lmpcil.mpc`, D1's parametrization
 :data:`~lmpcil.studies.settings.D1_PARAMS`, lane 4.5 m):
 
-* ``qp_rti``: :class:`~lmpcil.mpc.QPMPC` with one linearization per call (real-time
-  iteration; along the previous solution when warm, along the zero-input rollout when cold);
+* ``qp_rti``: :class:`~lmpcil.problems.lane_keeping.QPMPC` with one linearization per call
+  (real-time iteration; along the previous solution when warm, along the zero-input rollout
+  when cold);
 * ``qp_sqp``: the same, re-linearized until ``max |u - ubar| < 1e-10`` (at most 50 QPs): a KKT
   point of the NLP; its gradient is the Gauss-Newton approximation (see :mod:`lmpcil.mpc`);
 * ``nlp``: :class:`~lmpcil.mpc.nlp.NLPMPC` (IPOPT, polished), gradient by the implicit function

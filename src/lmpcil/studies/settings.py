@@ -9,7 +9,7 @@ from numbers import Real
 from typing import Any
 
 from ..errors import InvalidInputError
-from ..learning import TrainConfig
+from ..learning import GRADIENT_MODES, TrainConfig
 from ..mpc.validate import check_count, check_number
 from ..vehicle import PLANTS
 from .experiments import D1_PARAMS, D2_PARAMS, Experiment, get_experiment, names
@@ -204,7 +204,7 @@ def select_laps(dataset, numbers: list[int]):
 
 
 #: The closed-loop gradient modes (:data:`lmpcil.learning.rollout.GRADIENT_MODES`).
-GRADIENTS = ("plant", "model")
+GRADIENTS = GRADIENT_MODES  # the trainer's, one source
 
 #: The integer fields of :class:`ExperimentSettings` and their least value (``epochs`` >= 1:
 #: zero epochs would report the untrained parameters as learned, :data:`_WHY`; ``sl_epochs``

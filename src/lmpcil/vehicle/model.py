@@ -35,12 +35,13 @@ All functions are batched over any leading dimensions, float64, and differentiab
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
 import torch
 
+from ..errors import InvalidInputError
 from ..interfaces import CurvatureProfile, Road, as_road
 from ..mpc.ops import NUMPY_OPS, TORCH_OPS, numpy_fast_path
 from ..mpc.problem import rk4
@@ -123,6 +124,13 @@ class VehicleParams:
     steer_lag_s: float = 0.05
 
     def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, (np.ndarray, torch.Tensor)):  # stored as given: plain numbers
+                raise InvalidInputError(
+                    f"VehicleParams.{f.name} must be a plain number, got "
+                    f"{type(value).__name__}: pass float(...)"
+                )
         for name in (
             "m",
             "iz",
