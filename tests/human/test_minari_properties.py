@@ -123,6 +123,8 @@ def _column_edit(column: str, op: tuple, consistent: bool, episode: int):
 
 def _meta_json_edit(key: str, value):
     def edit(md: dict) -> None:
+        if "lmpcil_meta_json" not in md:  # deleted by an earlier perturbation: nothing to edit
+            return
         meta = json.loads(md["lmpcil_meta_json"])
         meta[key] = value
         md["lmpcil_meta_json"] = json.dumps(meta, sort_keys=True)
