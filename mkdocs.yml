@@ -69,6 +69,7 @@ nav:
           - lane_keeping: api/problems/lane_keeping.md
           - kinematic_car: api/problems/kinematic_car.md
           - feasibility: api/problems/feasibility.md
+          - seeded: api/problems/seeded.md
       - lmpcil.road:
           - lmpcil.road: api/road/index.md
           - geometry: api/road/geometry.md

@@ -9,13 +9,13 @@ batch with constraints active and a gradient give the same numbers to 1e-12 eith
 from __future__ import annotations
 
 import torch
-from _lane_batch import lane_batch
 from conftest import F64
 
 from lmpcil.mpc import LayerConfig, LinearizedMPC
 from lmpcil.mpc.ops import fast_paths, numpy_fast_path
 from lmpcil.problems.kinematic_car import kinematic_car_problem
 from lmpcil.problems.lane_keeping import QPMPC, LaneKeepingConfig
+from lmpcil.problems.seeded import seeded_batch as lane_batch
 from lmpcil.road import paper_track
 from lmpcil.vehicle import NonlinearPlant, VehicleParams
 

@@ -12,11 +12,12 @@ from __future__ import annotations
 import _legacy_qpmpc as legacy
 import pytest
 import torch
-from _lane_batch import LEARNABLE, lane_batch
 
 from lmpcil.mpc import LayerConfig
 from lmpcil.problems.lane_keeping import QPMPC, LaneKeepingConfig
 from lmpcil.problems.lane_keeping import LaneKeepingParametrization as Parametrization
+from lmpcil.problems.seeded import LEARNABLE
+from lmpcil.problems.seeded import seeded_batch as lane_batch
 
 TOL = 1e-10
 

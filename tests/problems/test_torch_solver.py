@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import pytest
 import torch
-from _lane_batch import LEARNABLE, lane_batch
 from conftest import F64
 
 from lmpcil.errors import InfeasibleError
@@ -26,6 +25,8 @@ from lmpcil.mpc.qp import kkt_solve
 from lmpcil.paper import TH, D
 from lmpcil.problems.lane_keeping import QPMPC, LaneKeepingConfig
 from lmpcil.problems.lane_keeping import LaneKeepingParametrization as Parametrization
+from lmpcil.problems.seeded import LEARNABLE
+from lmpcil.problems.seeded import seeded_batch as lane_batch
 from lmpcil.vehicle import NonlinearPlant, VehicleParams
 
 DEVICES = [

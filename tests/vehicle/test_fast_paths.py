@@ -19,13 +19,14 @@ import dataclasses
 import numpy as np
 import pytest
 import torch
-from _lane_batch import LEARNABLE, lane_batch
 from conftest import F64
 
 from lmpcil.mpc.backends import DAQPBackend, QpsolversBackend, make_backend
 from lmpcil.mpc.condense import eliminate_states, eliminate_states_recursive
 from lmpcil.mpc.ops import numpy_fast_path
 from lmpcil.mpc.qp import kkt_residual, kkt_residual_vjp
+from lmpcil.problems.seeded import LEARNABLE
+from lmpcil.problems.seeded import seeded_batch as lane_batch
 from lmpcil.vehicle import FrenetBicycle, NonlinearPlant, VehicleParams
 
 
