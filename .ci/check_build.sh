@@ -29,7 +29,8 @@ python3 -m venv "$work/env"
 cd "$work"   # away from the repository: nothing is found by relative path
 "$work/env/bin/lmpcil" lap --out "$work/lap" --laps 0.1 --no-progress
 test -f "$work/lap/lap.png" && test -f "$work/lap/metrics.json"
-"$work/env/bin/lmpcil" reproduce --quick --workers 1 --out "$work/reproduce" --no-progress
+# as the README runs it: the default workers (the machine's cores, local processes: no Ray here)
+"$work/env/bin/lmpcil" reproduce --quick --out "$work/reproduce" --no-progress
 test -f "$work/reproduce/REPORT.md" && test -f "$work/reproduce/results.json"
 grep -q "## Generalization" "$work/reproduce/REPORT.md"  # the unseen roads ship in the wheel
 

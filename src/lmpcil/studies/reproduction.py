@@ -5,6 +5,7 @@ the D2 study, the start-transient study, over seeds, on both plants, as tasks of
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import asdict, dataclass, replace
@@ -65,11 +66,29 @@ class _Source:
     track: str | None = None
 
 
-def _load(root: _Source, name: str):
+def _stamp(path: Path) -> tuple:
+    """``(name, size, mtime)`` of the file ``path``, or of every file directly in the
+    directory ``path``: what a load reads, so that a cached load is taken only while the files
+    it came from are unchanged."""
+    files = sorted(f for f in path.iterdir() if f.is_file()) if path.is_dir() else [path]
+    return tuple((f.name, f.stat().st_size, f.stat().st_mtime_ns) for f in files)
+
+
+@functools.lru_cache(maxsize=8)
+def _load_cached(root: str, track: str | None, name: str, _stamps: tuple):
     from ..human import load_dataset
     from ..road import load_track
 
-    return load_track(root.track), load_dataset(Path(root.root) / name)
+    return load_track(track), load_dataset(Path(root) / name)
+
+
+def _load(root: _Source, name: str):
+    """The track and the dataset ``name`` of ``root``, read once per process while their files
+    are unchanged (a task reads them again otherwise: 118 loads of a quick reproduction, 15 ms
+    of validation per lap each). Nothing of the pair is modified by the tasks."""
+    data = Path(root.root) / name
+    stamps = (_stamp(data), _stamp(Path(root.track)) if root.track is not None else ())
+    return _load_cached(root.root, root.track, name, stamps)
 
 
 def _policy_from(kind: str, state: dict, track, dataset, seed: int):
