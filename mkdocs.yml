@@ -15,6 +15,7 @@ nav:
       - The layer: layer.md
       - How the layer works: how-it-works.md
       - Your own problem: own-problem.md
+      - Your own car: own-plant.md
       - Ecosystem (Gymnasium, Minari, CommonRoad): ecosystem.md
       - Data format: data-format.md
       - Conventions: conventions.md
@@ -88,6 +89,9 @@ nav:
           - commonroad: api/vehicle/commonroad.md
           - multibody: api/vehicle/multibody.md
           - plant: api/vehicle/plant.md
+          - carfile: api/vehicle/carfile.md
+          - identify: api/vehicle/identify.md
+          - resolve: api/vehicle/resolve.md
           - steady_state: api/vehicle/steady_state.md
       - lmpcil.human:
           - lmpcil.human: api/human/index.md
@@ -115,6 +119,7 @@ nav:
           - conditions: api/studies/conditions.md
           - likeness: api/studies/likeness.md
           - runs: api/studies/runs.md
+          - plant_choice: api/studies/plant_choice.md
           - reproduction: api/studies/reproduction.md
           - report: api/studies/report.md
           - compare: api/studies/compare.md

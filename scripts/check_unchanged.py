@@ -46,6 +46,8 @@ from lmpcil._io import write_text
 SECTIONS = ("lap", "closed_loop", "gradients", "nlp", "reproduce", "bench")
 DROP_KEYS = {"wall_s", "ms_per_step", "seconds_per_step", "forward_ms", "backward_ms", "data"}
 DROP_KEYS |= {"repeats", "machine", "torch_threads", "seconds"}
+# records of which car a figure comes from (added in 0.9: the plant's describe()), not results
+DROP_KEYS |= {"plant", "plants", "train_plant_record"}
 
 
 def _clean(x):
@@ -194,6 +196,7 @@ def _numbers(x, path=""):
 
 def compare(old: dict, new: dict) -> bool:
     same = True
+    old, new = _clean(old), _clean(new)  # a fingerprint of an older script kept dropped keys
     for name in SECTIONS:
         if name not in old or name not in new:
             print(f"{name:>12}: not in both files")

@@ -63,6 +63,9 @@ _EXPORTS = {
     "VehicleParams": "lmpcil.vehicle",
     "NonlinearPlant": "lmpcil.vehicle",
     "CommonRoadPlant": "lmpcil.vehicle",
+    "Plant": "lmpcil.vehicle",
+    "PlantNotNamedError": "lmpcil.vehicle",
+    "resolve_plant": "lmpcil.vehicle",
     "trajectory_metrics": "lmpcil.metrics",
     "BaselineController": "lmpcil.learning",
     "MPCPolicy": "lmpcil.learning",
@@ -135,7 +138,15 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
         LaneKeepingParametrization,
     )
     from .road import Track, load_track, paper_track
-    from .vehicle import CommonRoadPlant, FrenetBicycle, NonlinearPlant, VehicleParams
+    from .vehicle import (
+        CommonRoadPlant,
+        FrenetBicycle,
+        NonlinearPlant,
+        Plant,
+        PlantNotNamedError,
+        VehicleParams,
+        resolve_plant,
+    )
 
 __all__ = [
     "ActiveSetRule",
@@ -165,6 +176,8 @@ __all__ = [
     "NonlinearPlant",
     "OutputExistsError",
     "Parametrization",
+    "Plant",
+    "PlantNotNamedError",
     "QPGradient",
     "QPMPC",
     "SolverError",
@@ -178,5 +191,6 @@ __all__ = [
     "load_dataset",
     "load_track",
     "paper_track",
+    "resolve_plant",
     "trajectory_metrics",
 ]

@@ -1,4 +1,5 @@
-"""Command line: ``lmpcil {reproduce, train, evaluate, sweep, lap, bench, compare, demos} ...``."""
+"""Command line: ``lmpcil {reproduce, train, evaluate, sweep, lap, bench, compare, demos,
+identify} ...``."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ from ._io import check_target, write_json
 from .errors import InvalidInputError, LmpcilError
 from .paper import DEFAULT_LANE_WIDTH
 from .studies.experiments import EXPERIMENTS, train_keys
+from .studies.plant_choice import PLANT_HELP, plant_arg
 
 
 def _cmd_lap(args) -> int:
@@ -71,6 +73,7 @@ def _cmd_demos_generate(args) -> int:
         progress=not args.no_progress,
         track=load_track(args.track),
         overwrite=args.overwrite,
+        vehicle=args.vehicle,
     )
     print(f"wrote {len(paths)} files under {args.out}")
     return 0
@@ -95,6 +98,48 @@ def _cmd_demos_export(args) -> int:
     return 0
 
 
+def _cmd_identify(args) -> int:
+    from .human import check_dataset_track, load_dataset
+    from .road import load_track
+    from .studies.settings import parse_laps
+    from .vehicle.carfile import save_car
+    from .vehicle.identify import identify
+
+    check_target(args.out, args.overwrite, kind="file")  # before the fit, not after
+    ds = load_dataset(args.data)
+    track = None
+    if args.track is not None:
+        track = load_track(args.track)
+        check_dataset_track(ds, track)
+    res = identify(
+        ds,
+        parse_laps(args.laps),
+        val_laps=parse_laps(args.val_laps),
+        model=args.model,
+        track=track,
+        max_iter=args.max_iter,
+        progress=not args.no_progress,
+    )
+    rep = res.report
+    print(
+        f"{res.car.name}: {rep['model']} model, {rep['windows']['fit']} windows of "
+        f"{rep['horizon_s']:g} s; loss {rep['optimizer']['loss_start']:.4g} -> "
+        f"{rep['optimizer']['loss_final']:.4g} ({rep['optimizer']['iterations']} iterations)"
+    )
+    print(f"prediction RMS on laps {rep['val_laps']} (3 s windows every 1 s):")
+    print(res.table())
+    for name in rep["fitted"]:
+        start, found = rep["params"]["start"][name], rep["params"]["identified"][name]
+        print(f"  {name:>12}: {start:.6g} -> {found:.6g}")
+    if res.unidentifiable:
+        print("not determined by the data (held at the start values by the prior):")
+        for line in res.unidentifiable:
+            print(f"  {line}")
+    save_car(res.car, args.out)
+    print(f"wrote {args.out} (use it with --plant {args.out})")
+    return 0
+
+
 #: ``experiment -> key of its policy's metrics`` in a run (derived from the registry).
 _POLICY_KEY = train_keys()
 
@@ -104,20 +149,25 @@ def _cmd_train(args) -> int:
 
     from .human import dataset_dir, load_dataset
     from .road import load_track
-    from .studies.evaluation import evaluate
+    from .studies.plant_choice import choose_plant, plant_text
     from .studies.runs import save_run
     from .studies.settings import ExperimentSettings, parse_laps
     from .studies.training import train_experiment
+    from .vehicle import PLANTS
 
     torch.set_num_threads(1)
     check_target(args.out, args.overwrite, kind="dir")  # before hours of training, not after
     track = load_track(args.track)
     ddir = dataset_dir(args.data, args.experiment)
     ds = load_dataset(ddir)
+    plant, record, origin = choose_plant(args.plant, track, ds)
+    others = [choose_plant(spec, track, ds) for spec in args.eval_plants or ()]  # all checked
+    print(f"training plant: {plant_text(record)} ({origin})", file=sys.stderr)
     from dataclasses import replace
 
     settings = ExperimentSettings.quick() if args.quick else ExperimentSettings()
-    settings = replace(settings, train_plant=args.plant)
+    if record["name"] in PLANTS:  # the settings name the built-in plant; a car file's too
+        settings = replace(settings, train_plant=record["name"])
     if args.epochs is not None:
         settings = replace(settings, epochs=args.epochs)
     train_laps, val_laps = parse_laps(args.laps), parse_laps(args.val_laps)
@@ -130,30 +180,16 @@ def _cmd_train(args) -> int:
         track,
         progress=not args.no_progress,
         allow_overlap=args.allow_overlap,
+        plant=plant,
     )
-    policy_m, human_m = evaluate(res["policy"], ds, val_laps, settings, track, with_laps=False)
     key = _POLICY_KEY[args.experiment]
-    metrics = {
-        "human": human_m,
-        key: policy_m,
-        "history": {
-            "val_loss": res["history"].val_loss,
-            "train_loss": res["history"].train_loss,
-            "best_epoch": res["history"].best_epoch,
-        },
-        "seconds_per_step": res["seconds_per_step"],
-        "train_plant": args.plant,
-    }
-    if "bc" in res:
-        metrics["bc_fit"] = res["bc"]
-    if "sl_state" in res:  # the supervised starting point, evaluated the same way
-        from .studies.training import make_policy
-        from .vehicle import VehicleParams
-
-        sl_policy = make_policy(args.experiment, track, ds.lane_width, VehicleParams())
-        sl_policy.head.load_state_dict(res["sl_state"])
-        metrics["sl"], _ = evaluate(sl_policy, ds, val_laps, settings, track, with_laps=False)
-        metrics["sl_loss_final"] = res["sl_loss"][-1]
+    metrics = _train_metrics(args, res, ds, val_laps, settings, track, (plant, record, origin))
+    metrics["seconds_per_step"] = res["seconds_per_step"]
+    if others:
+        metrics["other_plants"] = {  # keyed by what --eval-plants gave
+            spec: _train_metrics(args, res, ds, val_laps, settings, track, other)
+            for spec, other in zip(args.eval_plants, others, strict=True)
+        }
     save_run(
         Path(args.out),
         args.experiment,
@@ -165,10 +201,50 @@ def _cmd_train(args) -> int:
         metrics,
         track,
         overwrite=args.overwrite,
+        plant=plant,
     )
-    print(json.dumps({key: policy_m, "learned": res["learned"]}, indent=2))
-    print(f"wrote run to {args.out}")
+    print(json.dumps({key: metrics[key], "learned": res["learned"]}, indent=2))
+    print(f"metrics on {plant_text(record)}; wrote run to {args.out}")
     return 0
+
+
+def _train_metrics(args, res: dict, ds, val_laps, settings, track, chosen) -> dict:
+    """A trained run's metrics on one plant (``chosen``: :func:`choose_plant`'s triple): the
+    policy's, the human's on the same windows, the supervised start's, and the plant's record
+    beside them."""
+    from .studies.evaluation import evaluate
+
+    plant, record, origin = chosen
+    key = _POLICY_KEY[args.experiment]
+    policy_m, human_m = evaluate(
+        res["policy"], ds, val_laps, settings, track, with_laps=False, plant=plant
+    )
+    metrics = {
+        "plant": record,
+        "plant_from": origin,
+        "human": human_m,
+        key: policy_m,
+        "history": {
+            "val_loss": res["history"].val_loss,
+            "train_loss": res["history"].train_loss,
+            "best_epoch": res["history"].best_epoch,
+        },
+        "train_plant": res["train_plant"],
+        "train_plant_record": res["train_plant_record"],
+    }
+    if "bc" in res:
+        metrics["bc_fit"] = res["bc"]
+    if "sl_state" in res:  # the supervised starting point, evaluated the same way
+        from .studies.training import make_policy
+        from .vehicle import VehicleParams
+
+        sl_policy = make_policy(args.experiment, track, ds.lane_width, VehicleParams())
+        sl_policy.head.load_state_dict(res["sl_state"])
+        metrics["sl"], _ = evaluate(
+            sl_policy, ds, val_laps, settings, track, with_laps=False, plant=plant
+        )
+        metrics["sl_loss_final"] = res["sl_loss"][-1]
+    return metrics
 
 
 def _laps_trained_on(cfg: dict, ddir: Path, laps: list) -> list:
@@ -185,8 +261,10 @@ def _laps_trained_on(cfg: dict, ddir: Path, laps: list) -> list:
     return trained
 
 
-def _evaluate_conditions(args, policy, cfg: dict, ds, track, settings, laps: list) -> dict:
-    """``evaluate --condition``: each named condition's metrics, printed one line each."""
+def _evaluate_conditions(args, policy, cfg: dict, ds, track, settings, laps, plant) -> dict:
+    """``evaluate --condition``: each named condition's metrics on ``plant`` (a spec or a
+    plant object: :func:`~lmpcil.studies.plant_choice.condition_spec`), printed one line
+    each."""
     from .studies.conditions import check_condition, evaluate_condition, get_condition
 
     key = _POLICY_KEY[cfg["experiment"]]
@@ -199,7 +277,7 @@ def _evaluate_conditions(args, policy, cfg: dict, ds, track, settings, laps: lis
         )
     conds = [get_condition(c) for c in args.condition]
     for cond in conds:  # all checked before any runs
-        check_condition(cond, args.plant)
+        check_condition(cond, plant, getattr(ds, "meta", None))
     out: dict = {}
     for cond in conds:
         pol_m, human_m = evaluate_condition(
@@ -211,7 +289,7 @@ def _evaluate_conditions(args, policy, cfg: dict, ds, track, settings, laps: lis
             settings,
             laps=laps,
             windows=windows,
-            plant=args.plant,
+            plant=plant,
         )
         out[cond.name] = {"what": cond.what, key: pol_m, "human": human_m}
         if pol_m["windows"] < windows:
@@ -235,6 +313,7 @@ def _cmd_evaluate(args) -> int:
     from .human import dataset_dir, load_dataset
     from .road import load_track
     from .studies.evaluation import evaluate
+    from .studies.plant_choice import condition_spec, evaluation_plant, plant_text
     from .studies.runs import check_run_data, load_run
     from .studies.settings import ExperimentSettings, parse_laps
 
@@ -257,20 +336,25 @@ def _cmd_evaluate(args) -> int:
             f"evaluated on its settings' {settings.val_windows} windows and whole laps: give "
             "--condition NAME, or leave --windows out"
         )
+    plant, plant_record, origin = evaluation_plant(args.plant, cfg, track, ds)
+    print(f"evaluation plant: {plant_text(plant_record)} ({origin})", file=sys.stderr)
     record = {
         "run": str(args.run),
         "data": str(ddir),
         "laps": args.laps,
         "laps_trained_on": trained,
-        "plant": args.plant,
+        "plant": plant_record,
+        "plant_from": origin,
+        "train_plant": cfg.get("plant", {"name": cfg["settings"].get("train_plant")}),
         "other_data": other,
     }
     if args.condition:
-        out = _evaluate_conditions(args, policy, cfg, ds, track, settings, laps)
+        spec = condition_spec(args.plant, cfg, plant, track)
+        out = _evaluate_conditions(args, policy, cfg, ds, track, settings, laps, spec)
         write_json(Path(args.out), {**record, "conditions": out})
         print(f"wrote {args.out}")
         return 0
-    pol_m, human_m = evaluate(policy, ds, laps, settings, track, with_laps=True, plant=args.plant)
+    pol_m, human_m = evaluate(policy, ds, laps, settings, track, with_laps=True, plant=plant)
     write_json(Path(args.out), {**record, key: pol_m, "human": human_m})
     print(json.dumps({key: pol_m, "human": human_m}, indent=2))
     return 0
@@ -433,11 +517,20 @@ def _add_train_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--quick", action="store_true")
     p.add_argument(
         "--plant",
-        default="commonroad",
-        choices=["commonroad", "nonlinear", "commonroad-reference"],
-        help="closed-loop training plant (default commonroad: the demonstrator's car, batched; "
-        "forward only, gradient from the MPC model; nonlinear: the Pacejka plant; "
-        "commonroad-reference: CommonRoad's own function, one car at a time, slow)",
+        default="auto",
+        type=plant_arg,
+        metavar="PLANT",
+        help=f"closed-loop training plant, and the one its metrics are on: {PLANT_HELP}; a "
+        "dataset whose meta.json names no car is refused under auto (say which car)",
+    )
+    p.add_argument(
+        "--eval-plants",
+        nargs="+",
+        default=None,
+        type=plant_arg,
+        metavar="PLANT",
+        help="also evaluate the policy on these plants (same forms as --plant), recorded "
+        "under 'other_plants' in metrics.json",
     )
     p.add_argument(
         "--track", default=None, help="track JSON file of the demonstrations (default: shipped)"
@@ -456,9 +549,10 @@ def _add_evaluate_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, help="JSON file to write")
     p.add_argument(
         "--plant",
-        default="commonroad",
-        choices=["commonroad", "nonlinear", "commonroad-reference"],
-        help="evaluation plant (default commonroad: the demonstrator's car)",
+        default=None,
+        type=plant_arg,
+        metavar="PLANT",
+        help=f"evaluation plant (default: the plant the run was trained on): {PLANT_HELP}",
     )
     p.add_argument(
         "--track", default=None, help="track JSON file of the demonstrations (default: shipped)"
@@ -573,6 +667,14 @@ def _add_demos_parser(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--laps", type=int, default=10)
     g.add_argument("--plant", default="commonroad", choices=["commonroad", "nonlinear"])
     g.add_argument(
+        "--vehicle",
+        type=int,
+        default=1,
+        choices=[1, 2, 3, 4],
+        help="CommonRoad vehicle of the multi-body car: 1 Ford Escort (default, the shipped "
+        "data), 2 BMW 320i, 3 VW Vanagon (4, the truck, has no multi-body model)",
+    )
+    g.add_argument(
         "--track", default=None, help="track JSON file, a lap or an open road (default: shipped)"
     )
     g.add_argument("--no-progress", action="store_true")
@@ -595,6 +697,31 @@ def _add_demos_parser(sub: argparse._SubParsersAction) -> None:
     x.set_defaults(func=_cmd_demos_export)
 
 
+def _add_identify_parser(sub: argparse._SubParsersAction) -> None:
+    """The ``identify`` command: a car's parameters fitted to its demonstrations."""
+    p = sub.add_parser("identify", help="identify the car that drove demonstrations (car file)")
+    p.add_argument("--data", required=True, help="dataset directory (holding meta.json)")
+    p.add_argument("--laps", default="1-2", help="laps fitted to, e.g. 1-2")
+    p.add_argument("--val-laps", default="9-10", help="held-out laps of the report")
+    p.add_argument(
+        "--model",
+        default="pacejka",
+        choices=["pacejka", "linear-bicycle"],
+        help="pacejka: the Pacejka plant (mass, inertia, axle distances, tires, steering lag); "
+        "linear-bicycle: the MPC's model (cornering stiffnesses)",
+    )
+    p.add_argument(
+        "--track",
+        default=None,
+        help="track JSON file of the demonstrations (default: the laps' curvature column)",
+    )
+    p.add_argument("--max-iter", type=int, default=100, help="optimizer iterations at most")
+    p.add_argument("--out", required=True, help="car file to write (JSON)")
+    p.add_argument("--no-progress", action="store_true")
+    _add_overwrite(p)
+    p.set_defaults(func=_cmd_identify)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``lmpcil`` argument parser."""
     parser = argparse.ArgumentParser(prog="lmpcil", description=__doc__)
@@ -607,6 +734,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_sweep_parser(sub)
     _add_compare_parser(sub)
     _add_demos_parser(sub)
+    _add_identify_parser(sub)
     return parser
 
 

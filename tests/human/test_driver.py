@@ -17,12 +17,12 @@ from lmpcil.human import (
     HumanDriver,
     StyleD1,
     StyleD2,
-    TorchPlantAdapter,
     drive,
     style_for,
 )
 from lmpcil.human.driver import StyleState, _ou_coefficients
 from lmpcil.road import build_curve_track
+from lmpcil.vehicle import NonlinearPlant, VehicleParams
 
 torch.set_num_threads(1)
 
@@ -163,7 +163,7 @@ def test_steering_rate_respects_limit(track):
 def test_drive_is_seeded_and_cuts_laps(small_track):
     def run(seed, max_steps=None):
         drv = HumanDriver(small_track, StyleD2(), seed=seed)
-        plant = TorchPlantAdapter(small_track, substeps=4)
+        plant = NonlinearPlant(VehicleParams(), small_track, substeps=4)
         return drive(small_track, drv, plant, laps=2, max_steps=max_steps)
 
     a = run(3)
@@ -189,10 +189,16 @@ def test_drive_is_seeded_and_cuts_laps(small_track):
 
 def test_drive_max_steps_and_bad_laps(small_track):
     drv = HumanDriver(small_track, StyleD1(), seed=0)
-    recs = drive(small_track, drv, TorchPlantAdapter(small_track, substeps=2), laps=3, max_steps=25)
+    recs = drive(
+        small_track,
+        drv,
+        NonlinearPlant(VehicleParams(), small_track, substeps=2),
+        laps=3,
+        max_steps=25,
+    )
     assert len(recs) == 1 and recs[0].columns["s"].size == 25
     with pytest.raises(InvalidInputError):
-        drive(small_track, drv, TorchPlantAdapter(small_track), laps=0)
+        drive(small_track, drv, NonlinearPlant(VehicleParams(), small_track), laps=0)
 
 
 def test_unknown_plant_option():

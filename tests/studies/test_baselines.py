@@ -9,9 +9,10 @@
   middle of a later lap (the multi-body car's suspension and wheel states are not in the MPC
   state and restart at rest).
 * Seeds: the same seed repeats a training run bit for bit; another seed changes it.
-* The reproduction (tiny sizes, 2 seeds): ``table2`` and ``d2`` are ``{plant: {policy:
-  metrics}}`` with every policy, metrics ``{"mean", "sd"}``; the REPORT names the training
-  plant and the significance rule.
+* The reproduction (tiny sizes, 2 seeds, the shipped laps cut to their first 40 s, 30 s for the
+  comparison of executors: ``tests/_short_demos.py``): ``table2`` and ``d2`` are ``{plant:
+  {policy: metrics}}`` with every policy, metrics ``{"mean", "sd"}``; the REPORT names the
+  training plant, each plant's car and the significance rule.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import torch
+from _short_demos import short_demos
 from conftest import F64
 
 from lmpcil._io import load_torch
@@ -180,9 +182,11 @@ def test_reproduce_tables_on_both_plants_over_seeds(tmp_path, monkeypatch):
 
     tiny = _tiny()
     monkeypatch.setattr(ex.ExperimentSettings, "quick", classmethod(lambda cls: tiny))
+    demos = short_demos(tmp_path / "demos", 40.0)  # the shipped laps' first 40 s
     tmp_path = tmp_path / "reproduce"  # a new directory: an existing --out is refused
     res = ex.reproduce(
         tmp_path,
+        demos,
         quick=True,
         progress=False,
         seeds=2,
@@ -200,8 +204,13 @@ def test_reproduce_tables_on_both_plants_over_seeds(tmp_path, monkeypatch):
                     v = r["table2"][plant][pol][k]
                     assert set(v) == {"mean", "sd"} and np.isfinite(v["sd"])
         assert r["seeds"] == [0, 1] and r["train_plant"] == "commonroad"
+        # which car each table's plant is: its describe(), name and parameters
+        assert r["plants"]["commonroad"]["params"]["params_id"] == 1
+        assert r["plants"]["nonlinear"]["params"]["cf"] == 90_000.0
+        assert r["train_plant_record"] == r["plants"]["commonroad"]
     report = (tmp_path / "REPORT.md").read_text()
     assert "Pacejka plant" in report and "two standard deviations" in report
+    assert "CommonRoad vehicle 1 (Ford Escort)" in report  # the plants' list
     assert "CommonRoad multi-body car" in report and "BC + BCO" in report
     assert "context MPC-BCO" in report and "Win, tie or lose" in report
     assert {v["verdict"] for v in saved["verdicts"]} <= {"win", "tie", "lose"}
@@ -261,8 +270,9 @@ def test_reproduce_on_ray_equals_in_process(tmp_path, monkeypatch):
         "conditions": ("sensor-noise",),  # seeded noise: the same on every executor
         "likeness": False,
     }
-    here = ex.reproduce(tmp_path / "a", **kw)
-    ray = ex.reproduce(tmp_path / "b", workers=2, **kw)
+    demos = short_demos(tmp_path / "demos", 30.0)  # the shipped laps' first 30 s
+    here = ex.reproduce(tmp_path / "a", demos, **kw)
+    ray = ex.reproduce(tmp_path / "b", demos, workers=2, **kw)
     assert here["backend"] == "in-process" and ray["backend"].startswith("ray")
     for key in ("table1", "table2", "d2", "lr", "transient", "generalization"):
         if key == "table1":

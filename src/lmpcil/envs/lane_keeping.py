@@ -2,7 +2,8 @@
 
 One car at the speed of :class:`~lmpcil.vehicle.VehicleParams` on a track or an open road,
 on either plant: ``"nonlinear"`` (the Pacejka plant) or ``"commonroad"`` (the demonstrator's
-multi-body car, :class:`~lmpcil.vehicle.MultiBodyBatch`).
+multi-body car, :class:`~lmpcil.vehicle.MultiBodyBatch`), or on a
+:class:`~lmpcil.vehicle.Plant` of the user's own (an object, or a car file).
 
 * **Observation** ``(6 + K,)`` float64: the Frenet state ``(vy, r, s, d, th, delta)`` (the
   MPC's state, :mod:`lmpcil.vehicle.model`) and the curvature at ``K`` look-ahead distances
@@ -44,6 +45,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -56,7 +58,8 @@ from ..problems.feasibility import CAR_WIDTH, check_lane_width, check_track_feas
 from ..problems.lane_keeping import check_track_width
 from ..road import DEFAULT_LOOKAHEAD, Track, load_track
 from ..vehicle import VehicleParams
-from ..vehicle.plant import make_plant
+from ..vehicle.plant import check_plant, describe_record, make_plant
+from ..vehicle.resolve import resolve_plant
 
 gym = import_optional("gymnasium", "envs", "the Gymnasium environment (lmpcil.envs)")
 spaces = gym.spaces
@@ -203,6 +206,20 @@ def _check_frenet(track: Track, cutoff: float) -> tuple[float, float]:
     return kappa_max, frenet
 
 
+def _check_plant_spec(plant: Any) -> None:
+    """Refuse a ``plant`` that is none of a name of :data:`ENV_PLANTS`, a car file's path and
+    a :class:`~lmpcil.vehicle.Plant` object (the message says what an object lacks)."""
+    expected = f"plant must be one of {ENV_PLANTS}, a car file (.json) or a lmpcil.vehicle.Plant"
+    if isinstance(plant, str):
+        if plant not in ENV_PLANTS and not plant.endswith(".json"):
+            raise InvalidInputError(f"{expected} object, got {plant!r}")
+    elif not isinstance(plant, Path):
+        try:
+            check_plant(plant, dt=DT)
+        except InvalidInputError as exc:
+            raise InvalidInputError(f"{expected} object, got {_show(plant)}: {exc}") from None
+
+
 class LaneKeepingEnv(gym.Env):  # type: ignore[name-defined]
     """The lane-keeping task (see the module docstring).
 
@@ -210,8 +227,10 @@ class LaneKeepingEnv(gym.Env):  # type: ignore[name-defined]
     ----------
     track : Track or str, optional
         The road (a :class:`~lmpcil.road.Track`, or a track file; default the shipped lap).
-    plant : {"nonlinear", "commonroad"}
-        The simulated car.
+    plant : {"nonlinear", "commonroad"}, Plant or path
+        The simulated car: a name of :data:`ENV_PLANTS`, a :class:`~lmpcil.vehicle.Plant`
+        object built on ``track`` (a car of the user's own; its ``dt`` 0.1 s), or a car file
+        (``lmpcil identify``; :func:`~lmpcil.vehicle.resolve_plant`).
     lane_width : float, optional
         Lane width ``w`` [m] (the lane-keeping reward's scale and the road-departure
         cut-off). Default: the road's own width at each station when it has one (a CommonRoad
@@ -253,7 +272,7 @@ class LaneKeepingEnv(gym.Env):  # type: ignore[name-defined]
     def __init__(
         self,
         track: Track | str | None = None,
-        plant: str = "nonlinear",
+        plant: Any = "nonlinear",
         lane_width: float | None = None,
         lookahead=None,
         demonstration=None,
@@ -263,8 +282,7 @@ class LaneKeepingEnv(gym.Env):  # type: ignore[name-defined]
         vehicle: VehicleParams | None = None,
     ) -> None:
         super().__init__()
-        if not isinstance(plant, str) or plant not in ENV_PLANTS:
-            raise InvalidInputError(f"plant must be one of {ENV_PLANTS}, got {plant!r}")
+        _check_plant_spec(plant)
         if vehicle is not None and not isinstance(vehicle, VehicleParams):
             raise InvalidInputError(
                 f"vehicle must be a VehicleParams or None, got {_show(vehicle)}"
@@ -278,7 +296,8 @@ class LaneKeepingEnv(gym.Env):  # type: ignore[name-defined]
         )
         _check_start_and_laps(self.track, random_start, laps, lane_width, road_factor)
         self.vehicle = vehicle or VehicleParams()
-        self.plant_name = plant
+        #: The plant's name (``describe()["name"]`` of a plant object or a car file's).
+        self.plant_name = plant if plant in ENV_PLANTS else ""
         #: The lane width [m]: the setting, or the narrowest of the road's own width.
         self.lane_width = lane_width
         self.lookahead = _check_lookahead(lookahead)
@@ -289,11 +308,13 @@ class LaneKeepingEnv(gym.Env):  # type: ignore[name-defined]
         cutoff = self.road_factor * widest
         check_track_feasible(self.track, self.vehicle, widest)  # as `lmpcil lap`
         kappa_max, frenet = _check_frenet(self.track, cutoff)
-        self._plant = (
-            make_plant("nonlinear", self.track, self.vehicle)
-            if plant == "nonlinear"
-            else make_plant("commonroad", self.track)
-        )
+        if plant == "nonlinear":
+            self._plant = make_plant("nonlinear", self.track, self.vehicle)
+        elif plant == "commonroad":
+            self._plant = make_plant("commonroad", self.track)
+        else:
+            self._plant = check_plant(resolve_plant(plant, self.track), dt=DT)
+            self.plant_name = describe_record(self._plant)["name"]
         length = self.track.length * float(laps)
         self.max_steps = lap_steps(length, self.vehicle.vx)
         self._why_truncated = "the end of the laps" if self.track.closed else "the end of the road"

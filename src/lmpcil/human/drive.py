@@ -1,15 +1,17 @@
 """Driving a lap: the human driver model in closed loop with a plant.
 
-:func:`drive` runs a :class:`~lmpcil.human.driver.HumanDriver` on a plant (CommonRoad's car, or
-a torch plant through :class:`TorchPlantAdapter`) for whole laps (or an open road start to
-end) and records them as :class:`LapRecord` columns in the demonstration file format.
+:func:`drive` runs a :class:`~lmpcil.human.driver.HumanDriver` on a plant (any
+:class:`lmpcil.vehicle.Plant`, driven as a batch of one, or CommonRoad's car through its own
+function, :class:`~lmpcil.vehicle.CommonRoadPlant`, which drove the shipped demonstrations)
+for whole laps (or an open road start to end) and records them as :class:`LapRecord` columns
+in the demonstration file format.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 import torch
@@ -17,95 +19,119 @@ import torch
 from ..errors import InvalidInputError
 from ..interfaces import Road, as_road
 from ..mpc.validate import DTYPE, check_count
-from ..paper import DT, TH, S
+from ..paper import DT, TH, D, S
 from ..vehicle import VehicleParams
+from ..vehicle.plant import check_plant, describe_record
 from .driver import HumanDriver
 
 
 # ============================================================================================
 # plants and the driving loop
 # ============================================================================================
-class _Plant(Protocol):
-    dt: float
+class _OneCar:
+    """A batched :class:`~lmpcil.vehicle.Plant` driven as one car (a batch of one): the
+    driving loop's view of it (``reset``, ``step``, ``lateral_acceleration``,
+    ``global_pose``, ``speed``), as :class:`~lmpcil.vehicle.CommonRoadPlant` has it.
 
-    def reset(self, x: Any) -> torch.Tensor: ...
-
-    def step(self, u: Any) -> torch.Tensor: ...
-
-    def lateral_acceleration(self) -> float: ...
-
-    def global_pose(self) -> tuple[float, float, float]: ...
-
-    @property
-    def speed(self) -> float: ...
-
-
-class TorchPlantAdapter:
-    """:class:`~lmpcil.vehicle.NonlinearPlant` behind :class:`~lmpcil.vehicle.CommonRoadPlant`'s
-    scalar interface (``reset``, ``step``, ``lateral_acceleration``, ``global_pose``,
-    ``speed``), for fast tests.
-
-    Parameters
-    ----------
-    track : Track
-        The road.
-    params : VehicleParams, optional
-        The car (default :class:`~lmpcil.vehicle.VehicleParams`).
-    dt : float
-        Step [s].
-    substeps : int
-        RK4 substeps per step (10; fewer is faster and less accurate).
+    The state handed to the driver is the plant's ``observe`` with ``s`` wrapped into
+    ``[0, L)`` on a closed lap; the global pose is the plant's ``global_pose(xp)`` when it has
+    one, else the road's ``to_cartesian`` of the observed (unwrapped) pose; the speed the
+    plant's ``speed(xp)`` when it has one, else ``describe()["params"]["vx"]``, else
+    :attr:`VehicleParams.vx`.
     """
 
-    def __init__(
-        self, track: Any, params: VehicleParams | None = None, dt: float = DT, substeps: int = 10
-    ):
-        from ..vehicle import NonlinearPlant
-
-        self.track = as_road(track)
-        self.params = params if params is not None else VehicleParams()
-        self.plant = NonlinearPlant(self.params, self.track, dt=dt, substeps=substeps)
-        self.dt = float(dt)
+    def __init__(self, plant: Any, road: Road):
+        self.plant = check_plant(plant)
+        self.track = road
+        self.dt = float(plant.dt)
+        vx = (describe_record(plant).get("params") or {}).get("vx")
+        self._vx = float(vx) if isinstance(vx, int | float) else float(VehicleParams().vx)
         self._xp: torch.Tensor | None = None
 
     def _require(self) -> torch.Tensor:
-        if self._xp is None:
-            raise InvalidInputError("TorchPlantAdapter: call reset(x) before step()")
+        if self._xp is None:  # pragma: no cover - drive() resets first
+            raise InvalidInputError("call reset(x) before step()")
         return self._xp
 
-    def reset(self, x: Any) -> torch.Tensor:
+    def reset(self, x: torch.Tensor) -> torch.Tensor:
         """Place the car at ``x = (vy, r, s, d, th, delta)``; returns the state."""
-        self._xp = self.plant.initial_state(torch.as_tensor(x, dtype=DTYPE))
+        with torch.no_grad():
+            self._xp = self.plant.initial_state(torch.as_tensor(x, dtype=DTYPE).reshape(1, -1))
         return self.state()
 
+    def _observed(self) -> torch.Tensor:
+        return self.plant.observe(self._require())[0]
+
     def state(self) -> torch.Tensor:
-        """The state ``(vy, r, s, d, th, delta)`` with ``s`` wrapped into ``[0, L)`` (on a
-        closed lap; an open road's ``s`` is not wrapped)."""
-        x = self.plant.observe(self._require()).clone()
+        """The observed state ``(6,)``, ``s`` wrapped on a closed lap."""
+        x = self._observed().clone()
         if self.track.closed:
             x[S] = torch.remainder(x[S], float(self.track.length))
         return x
 
-    def step(self, u: Any) -> torch.Tensor:
+    def step(self, u: float) -> torch.Tensor:
         """Advance ``dt`` with steering rate ``u`` held; returns the state."""
         with torch.no_grad():
-            self._xp = self.plant.step(self._require(), torch.tensor([float(u)], dtype=DTYPE))
+            self._xp = self.plant.step(self._require(), torch.tensor([[float(u)]], dtype=DTYPE))
         return self.state()
 
     def lateral_acceleration(self) -> float:
         """Lateral acceleration [m/s^2]."""
-        return float(self.plant.lateral_acceleration(self._require()))
+        with torch.no_grad():
+            return float(self.plant.lateral_acceleration(self._require()).reshape(-1)[0])
 
     def global_pose(self) -> tuple[float, float, float]:
-        """Global ``(x, y, psi)``."""
+        """Global ``(x, y, psi)`` [m, m, rad]."""
         xp = self._require()
-        gx, gy, gp = self.track.to_cartesian(xp[S], xp[3], xp[TH])
-        return float(gx), float(gy), float(gp)
+        own = getattr(self.plant, "global_pose", None)
+        if callable(own):
+            gx, gy, gp = (float(v) for v in torch.as_tensor(own(xp)).reshape(-1)[:3])
+            return gx, gy, gp
+        x = self._observed()
+        px, py, ppsi = self.track.to_cartesian(x[S], x[D], x[TH])
+        return float(px), float(py), float(ppsi)
 
     @property
     def speed(self) -> float:
-        """Longitudinal speed [m/s] (constant)."""
-        return float(self.params.vx)
+        """Longitudinal speed [m/s]."""
+        own = getattr(self.plant, "speed", None)
+        if callable(own):
+            return float(torch.as_tensor(own(self._require())).reshape(-1)[0])
+        return self._vx
+
+
+def _one_car(plant: Any, road: Road) -> Any:
+    """The driving loop's car: :class:`~lmpcil.vehicle.CommonRoadPlant` itself (one car
+    through CommonRoad's function), any other :class:`~lmpcil.vehicle.Plant` as a batch of
+    one (:class:`_OneCar`); anything else refused naming what it lacks."""
+    from ..vehicle import CommonRoadPlant
+
+    if isinstance(plant, CommonRoadPlant):
+        return plant
+    return _OneCar(plant, road)
+
+
+def TorchPlantAdapter(  # noqa: N802 - the removed class's name, kept for old code
+    track: Any, params: VehicleParams | None = None, dt: float = DT, substeps: int = 10
+) -> Any:
+    """Deprecated: :func:`drive` takes any batched plant now; pass
+    ``NonlinearPlant(params, track, dt=dt, substeps=substeps)`` itself.
+
+    Returns that plant (what ``drive`` drove through this adapter, the same numbers) with a
+    :class:`DeprecationWarning`; the adapter's own methods (``reset``, ``global_pose``, ...)
+    are gone.
+    """
+    import warnings
+
+    from ..vehicle import NonlinearPlant
+
+    warnings.warn(
+        "lmpcil.human.TorchPlantAdapter is deprecated: drive() takes any lmpcil.vehicle.Plant; "
+        "pass NonlinearPlant(VehicleParams(), track, dt=dt, substeps=substeps) itself",
+        DeprecationWarning,
+        stacklevel=2,
+    )
+    return NonlinearPlant(params if params is not None else VehicleParams(), track, dt, substeps)
 
 
 @dataclass
@@ -146,7 +172,7 @@ _COLUMNS = (
 def drive(
     track: Any,
     driver: HumanDriver,
-    plant: _Plant,
+    plant: Any,
     laps: int,
     max_steps: int | None = None,
     d0: float | None = None,
@@ -167,8 +193,15 @@ def drive(
         The road (any :class:`~lmpcil.interfaces.Road`).
     driver : HumanDriver
         The driver (reset here).
-    plant : CommonRoadPlant or TorchPlantAdapter
-        The car.
+    plant : Plant or CommonRoadPlant
+        The car: any :class:`~lmpcil.vehicle.Plant` (e.g.
+        :class:`~lmpcil.vehicle.NonlinearPlant`, :class:`~lmpcil.vehicle.MultiBodyBatch`, a
+        class of the user's own), driven as a batch of one (the recorded ``x, y, psi`` are the
+        plant's ``global_pose(xp)`` if it has one, else the road's ``to_cartesian`` of the
+        observed pose; ``vx`` its ``speed(xp)``, else ``describe()["params"]["vx"]``, else
+        :attr:`VehicleParams.vx`); or :class:`~lmpcil.vehicle.CommonRoadPlant`, CommonRoad's
+        car one at a time through its own function (the shipped demonstrations': its own
+        pose and measured speed).
     laps : int
         Number of laps.
     max_steps : int, optional
@@ -194,6 +227,7 @@ def drive(
             f"track {road.name!r} is an open road, driven once from start to "
             f"end: laps must be 1, got {laps}"
         )
+    plant = _one_car(plant, road)
     x = _start(driver, plant, d0)
     est = int(math.ceil(laps * float(road.length) / (plant.speed * driver.params.dt)))
     total = est if max_steps is None else min(est, int(max_steps))
@@ -210,7 +244,7 @@ def drive(
     return _lap_records(records, targets)
 
 
-def _start(driver: HumanDriver, plant: _Plant, d0: float | None) -> torch.Tensor:
+def _start(driver: HumanDriver, plant: Any, d0: float | None) -> torch.Tensor:
     """Place the car at ``s = 0``, straight ahead, at ``d0`` or the driver's target offset
     there (the driver reset with it, its style drawn once); returns the state."""
     x0 = torch.zeros(6, dtype=DTYPE)
@@ -226,7 +260,7 @@ def _start(driver: HumanDriver, plant: _Plant, d0: float | None) -> torch.Tensor
 def _drive_rows(
     road: Road,
     driver: HumanDriver,
-    plant: _Plant,
+    plant: Any,
     x: torch.Tensor,
     laps: int,
     max_steps: int | None,

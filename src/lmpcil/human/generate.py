@@ -23,7 +23,8 @@ from .._io import atomic_file, check_target, one_thread, output_dir, write_text
 from ..errors import InvalidInputError
 from ..mpc.validate import check_option
 from ..road import Track, load_track
-from .drive import TorchPlantAdapter, drive
+from ..vehicle.carfile import check_multibody_vehicle, commonroad_vehicle_name
+from .drive import drive
 from .driver import DriverParams, HumanDriver, style_for
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -61,13 +62,15 @@ def _csv_text(columns: dict[str, np.ndarray]) -> str:
     return buf.getvalue()
 
 
-def _make_plant(plant: str, track: Track) -> Any:
+def _make_plant(plant: str, track: Track, vehicle: int = 1) -> Any:
     check_option(plant, ("commonroad", "nonlinear"), "plant")
     if plant == "commonroad":
         from ..vehicle import CommonRoadPlant
 
-        return CommonRoadPlant(track, dt=_DT)
-    return TorchPlantAdapter(track, dt=_DT)
+        return CommonRoadPlant(track, params_id=vehicle, dt=_DT)
+    from ..vehicle import NonlinearPlant, VehicleParams
+
+    return NonlinearPlant(VehicleParams(), track, dt=_DT, substeps=10)
 
 
 def _plant_description(plant: str, obj: Any) -> dict[str, Any]:
@@ -76,7 +79,7 @@ def _plant_description(plant: str, obj: Any) -> dict[str, Any]:
             "name": "commonroad",
             "model": "CommonRoad multi-body model (vehiclemodels.vehicle_dynamics_mb), 29 states",
             "params_id": int(obj.params_id),
-            "vehicle": "CommonRoad vehicle 1 (Ford Escort)",
+            "vehicle": commonroad_vehicle_name(int(obj.params_id)),
             "speed_set_point_mps": float(obj.vx),
             "speed_controller": {"kp": float(obj.speed_gain), "ki": float(obj.speed_integral_gain)},
             "integrator": {"method": obj.method, "rtol": float(obj.rtol), "atol": float(obj.atol)},
@@ -88,6 +91,33 @@ def _plant_description(plant: str, obj: Any) -> dict[str, Any]:
         "model": "lmpcil.vehicle.NonlinearPlant (Pacejka bicycle, steering lag)",
         "vehicle_params": {k: float(getattr(p, k)) for k in p.__dataclass_fields__},
     }
+
+
+def _check_arguments(
+    seed: Any, laps: Any, max_steps: Any, datasets: Sequence[str], plant: str, vehicle: Any
+) -> int:
+    """:func:`generate_demos`' arguments checked (before anything is written); the vehicle."""
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise InvalidInputError(f"seed must be a non-negative integer, got {seed!r}")
+    if isinstance(laps, bool) or not isinstance(laps, (int, np.integer)) or laps < 1:
+        raise InvalidInputError(f"laps must be an integer >= 1, got {laps!r}")
+    if laps > MAX_LAPS:
+        raise InvalidInputError(
+            f"laps = {laps} is more than the {MAX_LAPS} laps a dataset may have (the files of "
+            "10 laps are 2 MB; ask for fewer)"
+        )
+    if max_steps is not None and (isinstance(max_steps, bool) or int(max_steps) < 2):
+        raise InvalidInputError(f"max_steps must be an integer >= 2, got {max_steps!r}")
+    for name in datasets:
+        check_option(name, tuple(DATASETS), "dataset")
+    check_option(plant, ("commonroad", "nonlinear"), "plant")
+    vehicle = check_multibody_vehicle(vehicle)
+    if plant != "commonroad" and vehicle != 1:
+        raise InvalidInputError(
+            f"vehicle = {vehicle} needs plant='commonroad' (CommonRoad's multi-body car); the "
+            "nonlinear plant drives VehicleParams' car only"
+        )
+    return vehicle
 
 
 def generate_demos(
@@ -102,6 +132,7 @@ def generate_demos(
     plots: bool = True,
     driver_params: DriverParams | None = None,
     overwrite: bool = False,
+    vehicle: int = 1,
 ) -> list[Path]:
     """Drive the human driver model and write the demonstration files.
 
@@ -142,26 +173,19 @@ def generate_demos(
         Driver parameters (default :class:`~lmpcil.human.DriverParams`).
     overwrite : bool
         Replace existing dataset directories and plots (default: refuse them).
+    vehicle : {1, 2, 3}
+        CommonRoad's parameter set of the multi-body car (``plant="commonroad"``): 1 Ford
+        Escort (the shipped data), 2 BMW 320i, 3 VW Vanagon (4, the semi-trailer truck, has no
+        multi-body model and is refused). ``meta.json``'s ``plant`` records it
+        (``params_id`` and ``vehicle``). The nonlinear plant is always
+        :class:`~lmpcil.vehicle.VehicleParams`' car: another vehicle is refused with it.
 
     Returns
     -------
     list of Path
         Every file written.
     """
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise InvalidInputError(f"seed must be a non-negative integer, got {seed!r}")
-    if isinstance(laps, bool) or not isinstance(laps, (int, np.integer)) or laps < 1:
-        raise InvalidInputError(f"laps must be an integer >= 1, got {laps!r}")
-    if laps > MAX_LAPS:
-        raise InvalidInputError(
-            f"laps = {laps} is more than the {MAX_LAPS} laps a dataset may have (the files of "
-            "10 laps are 2 MB; ask for fewer)"
-        )
-    if max_steps is not None and (isinstance(max_steps, bool) or int(max_steps) < 2):
-        raise InvalidInputError(f"max_steps must be an integer >= 2, got {max_steps!r}")
-    for name in datasets:
-        check_option(name, tuple(DATASETS), "dataset")
-    check_option(plant, ("commonroad", "nonlinear"), "plant")
+    vehicle = _check_arguments(seed, laps, max_steps, datasets, plant, vehicle)
     track = load_track() if track is None else track
     dp = driver_params if driver_params is not None else DriverParams()
     root = Path(out_dir)
@@ -177,7 +201,7 @@ def generate_demos(
         for name in datasets:
             _generate_one(
                 stack, root, name, int(seed), int(laps), plant, progress, max_steps,
-                track, plots, dp, overwrite, written, figures,
+                track, plots, dp, overwrite, written, figures, vehicle,
             )  # fmt: skip
     for png, fig in figures.items():
         with atomic_file(png, "wb") as fh:
@@ -201,13 +225,14 @@ def _generate_one(
     overwrite: bool,
     written: list[Path],
     figures: dict,
+    vehicle: int = 1,
 ) -> None:
     """Drive dataset ``name`` and write it into an output directory entered on ``stack``."""
     lane_width, instruction = DATASETS[name]
     style = style_for(name)
     rng = np.random.default_rng([int(seed), _SEED_STREAM[name]])
     driver = HumanDriver(track, style, dp, seed=rng)
-    car = _make_plant(plant, track)
+    car = _make_plant(plant, track, vehicle)
     if track.closed:
         records = drive(
             track,

@@ -1,8 +1,9 @@
 """Closed-loop simulation: a policy (MPC or baseline) driving a plant along the track.
 
 A *policy* is any callable ``u = policy(x)`` mapping MPC states ``(B, 6)`` to steering rates
-``(B, 1)``; a *plant* follows :class:`lmpcil.vehicle.NonlinearPlant`'s protocol
-(``initial_state``, ``step``, ``observe``, ``lateral_acceleration``).
+``(B, 1)``; a *plant* is a :class:`lmpcil.vehicle.Plant` (``initial_state``, ``step``,
+``observe``, ``lateral_acceleration``, ``describe``): a built-in one or a class of the user's
+own.
 """
 
 from __future__ import annotations
@@ -151,7 +152,8 @@ class Trajectory:
 def closed_loop(
     plant, policy, x0, steps: int, progress: bool = False, desc: str = "closed loop"
 ) -> Trajectory:
-    """Simulate ``policy`` on ``plant`` for ``steps`` steps from MPC state ``x0`` (6,).
+    """Simulate ``policy`` on ``plant`` (a :class:`lmpcil.vehicle.Plant`) for ``steps`` steps
+    from MPC state ``x0`` (6,).
 
     Runs under ``torch.no_grad()``. Returns a :class:`Trajectory`.
     """

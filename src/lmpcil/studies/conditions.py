@@ -45,6 +45,7 @@ import torch
 from .._io import shipped
 from ..errors import InvalidInputError
 from ..paper import DT, TH, D
+from ..vehicle import PLANTS
 
 #: The folder of the unseen roads and their demonstrations (package data; the repository's
 #: ``examples/roads`` links here).
@@ -87,9 +88,9 @@ class Condition:
         ``overrides``)."""
         if not self.changes_car:
             return {}
-        from vehiclemodels.vehicle_parameters import setup_vehicle_parameters
+        from ..vehicle import commonroad_parameters
 
-        p = setup_vehicle_parameters(vehicle_id=params_id)
+        p = commonroad_parameters(params_id)
         out: dict[str, float] = {}
         if self.friction_scale != 1.0:
             out["p_dx1"] = float(p.tire.p_dx1) * self.friction_scale
@@ -187,16 +188,63 @@ def road_files(name: str) -> tuple[Path, Path]:
     return track, demos
 
 
-def check_condition(condition: Condition, plant: str = "commonroad") -> None:
-    """Refuse, before anything runs, a condition that cannot be evaluated on ``plant`` (a car
-    condition off the demonstrator's car) or whose unseen road is not installed."""
+def check_condition(condition: Condition, plant="commonroad", meta=None) -> None:
+    """Refuse, before anything runs, a condition that cannot be evaluated on ``plant`` or whose
+    unseen road is not installed.
+
+    A condition that changes the car needs the multi-body car: ``"commonroad"``, or
+    ``"auto"`` on a dataset (``meta``, its ``meta.json``; not checked without it) whose car is
+    CommonRoad's. A :class:`~lmpcil.vehicle.Plant` object is refused under a condition that
+    changes the car (lmpcil cannot change a car of the user's own) or the road (the object
+    drives the road it was built on); a car file likewise under a car condition.
+    """
     if condition.road is not None:
         road_files(condition.road)
-    if condition.changes_car and plant != "commonroad":
+    if isinstance(plant, str) and not plant.lower().endswith(".json"):
+        if condition.changes_car and plant == "auto" and meta is not None:
+            _auto_car(condition, meta)
+        elif condition.changes_car and plant not in ("commonroad", "auto"):
+            raise InvalidInputError(
+                f"condition {condition.name!r} changes the demonstrator's car; evaluate it on "
+                f"plant 'commonroad', not {plant!r}"
+            )
+        return
+    if condition.changes_car:
+        what = "a car file" if isinstance(plant, str | Path) else "a plant object"
         raise InvalidInputError(
-            f"condition {condition.name!r} changes the demonstrator's car; evaluate it on "
-            f"plant 'commonroad', not {plant!r}"
+            f"condition {condition.name!r} changes the car (CommonRoad's multi-body parameters), "
+            f"which lmpcil cannot do to {what}; evaluate it on plant 'commonroad' (or 'auto' on "
+            "data driven by CommonRoad's car)"
         )
+    if condition.road is not None and not isinstance(plant, str | Path):
+        raise InvalidInputError(
+            f"condition {condition.name!r} drives the unseen road {condition.road!r}, and a "
+            "plant object drives the road it was built on; pass a plant's name, 'auto' or a car "
+            "file instead"
+        )
+
+
+def _auto_car(condition: Condition, meta) -> dict:
+    """The record of the dataset's car (``meta["plant"]``) for a car condition, with the
+    condition's overrides; refused unless it is CommonRoad's multi-body car."""
+    from ..vehicle import PlantNotNamedError
+    from ..vehicle.resolve import PLANT_ADVICE
+
+    meta = getattr(meta, "meta", meta)  # a Dataset or its meta.json
+    record = meta.get("plant") if isinstance(meta, dict) else None
+    if not record or not record.get("name"):
+        raise PlantNotNamedError(
+            f"the data names no car (its meta.json has no 'plant'); {PLANT_ADVICE}"
+        )
+    if record["name"] not in ("commonroad", "commonroad-reference"):
+        raise InvalidInputError(
+            f"condition {condition.name!r} changes the demonstrator's car; the data's car is "
+            f"{record['name']!r}, not CommonRoad's multi-body car; evaluate it on 'commonroad'"
+        )
+    values = {**record, **(record.get("params") or {})}
+    pid = int(values.get("params_id", 1))
+    overrides = {**(values.get("overrides") or {}), **condition.car_overrides(pid)}
+    return {**values, "name": "commonroad", "params_id": pid, "overrides": overrides}
 
 
 def condition_data(condition: Condition, dataset: str, track, data):
@@ -236,15 +284,22 @@ def adapt_policy(policy, kind: str, track, lane_width: float, soft: bool = False
     return policy
 
 
-def condition_plant(condition: Condition, track, plant: str = "commonroad"):
-    """The plant of a condition: ``plant`` (:data:`lmpcil.vehicle.PLANTS`); a condition that
-    changes the car needs ``"commonroad"`` (the multi-body car's parameters)."""
-    from ..vehicle import MultiBodyBatch, make_plant
+def condition_plant(condition: Condition, track, plant="commonroad", meta=None):
+    """The plant of a condition on ``track``: ``plant`` (a name of
+    :data:`lmpcil.vehicle.PLANTS`, ``"auto"``: the car of the dataset whose ``meta.json`` is
+    ``meta``, a car file, or a :class:`~lmpcil.vehicle.Plant` object;
+    :func:`~lmpcil.vehicle.resolve_plant`); a condition that changes the car needs the
+    multi-body car (:func:`check_condition`), whose parameters it changes."""
+    from ..vehicle import MultiBodyBatch, make_plant, plant_from_record, resolve_plant
 
-    check_condition(condition, plant)
+    check_condition(condition, plant, meta)
     if condition.changes_car:
+        if plant == "auto":
+            return plant_from_record(_auto_car(condition, meta), track)
         return MultiBodyBatch(track, overrides=condition.car_overrides())
-    return make_plant(plant, track)
+    if isinstance(plant, str) and plant in PLANTS:
+        return make_plant(plant, track)
+    return resolve_plant(plant, track, meta=meta)
 
 
 def displaced_starts(condition: Condition, x0: torch.Tensor) -> torch.Tensor:
@@ -268,7 +323,7 @@ def evaluate_condition(
     settings,
     laps: list[int] | None = None,
     windows: int = 8,
-    plant: str = "commonroad",
+    plant="commonroad",
     seed: int | None = None,
     soft: bool = False,
 ) -> tuple[dict, dict]:
@@ -280,6 +335,8 @@ def evaluate_condition(
     measured against the condition's lane (his path was driven in the original one).
     ``soft``: an MPC policy's lane rows soft (:func:`adapt_policy`). ``policy`` is adapted to
     the condition's road and lane for the evaluation only, and left as it was given.
+    ``plant``: see :func:`condition_plant` (``"auto"``: the car of ``dataset``'s
+    ``meta.json``, also on an unseen road).
 
     Besides the metrics of :func:`~lmpcil.studies.evaluation.window_metrics`:
     ``max_deviation_m``, the largest ``|d - d*|`` over the whole window (from the first
@@ -309,7 +366,7 @@ def evaluate_condition(
     seed = settings.seed if seed is None else seed
     x0, d_ref, items = _sample_windows(sel, settings, road, windows, seed + 1)
     x0 = displaced_starts(cond, x0)
-    car = condition_plant(cond, road, plant)
+    car = condition_plant(cond, road, plant, getattr(dataset, "meta", None))
     t_start = round(settings.t_start_s / DT)
     events: dict = {}
     saved = {k: getattr(policy, k) for k in ("mpc", "track") if hasattr(policy, k)}

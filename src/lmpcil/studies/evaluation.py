@@ -27,7 +27,9 @@ from ..learning import ContextHead, StaticHead
 from ..metrics import comfort, lateral_acceleration_frenet, safety
 from ..mpc import WarmStart
 from ..paper import DT, TH, VY, D, R, S
-from ..vehicle import NonlinearPlant, VehicleParams, make_plant
+from ..vehicle import NonlinearPlant, VehicleParams
+from ..vehicle.plant import check_plant
+from ..vehicle.resolve import resolve_plant
 from .settings import ExperimentSettings, select_laps
 
 
@@ -213,16 +215,21 @@ def evaluate(
     settings: ExperimentSettings,
     track,
     with_laps: bool | None = None,
-    plant: str = "nonlinear",
+    plant="nonlinear",
 ) -> tuple[dict, dict]:
     """Closed-loop metrics on ``settings.val_windows`` random windows (seeded) and full laps,
-    on the plant named ``plant`` (:data:`lmpcil.vehicle.PLANTS`); returns ``(policy metrics,
-    the human's metrics on the same windows)``."""
+    on ``plant``; returns ``(policy metrics, the human's metrics on the same windows)``.
+
+    ``plant``: a name of :data:`lmpcil.vehicle.PLANTS`, ``"auto"`` (the car the dataset's
+    ``meta.json`` names), a car file, or a :class:`~lmpcil.vehicle.Plant` object built on
+    ``track`` (:func:`~lmpcil.vehicle.resolve_plant`); its ``describe()`` says which car the
+    numbers come from."""
     from ..human import check_dataset_track
 
     check_dataset_track(dataset, track)
     vehicle = VehicleParams()
-    plant = make_plant(plant, track, vehicle)
+    plant = resolve_plant(plant, track, meta=getattr(dataset, "meta", None), params=vehicle)
+    check_plant(plant, dt=DT)
     w = dataset.lane_width
     sel = select_laps(dataset, laps)
     x0, d_ref, items = _sample_windows(

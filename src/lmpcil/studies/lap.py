@@ -21,6 +21,7 @@ from ..problems.feasibility import CAR_WIDTH, check_lane_width, check_track_feas
 from ..problems.lane_keeping import QPMPC, TRACK_WIDTH, LaneKeepingConfig, check_track_width
 from ..road import Track, load_track
 from ..vehicle import NonlinearPlant, VehicleParams
+from ..vehicle.plant import describe_record
 
 #: Most laps :func:`run_lap` drives in one call (``--laps``): a check made before any memory is
 #: spent on the trajectories (one lap of the shipped track is about 870 steps).
@@ -159,6 +160,7 @@ def run_lap(
         title=f"closed-loop lap on the nonlinear plant, {lane_text}",
     )
     result = _lap_result(track, config, lane_width, (w_min, w_max), feasibility, steps, vehicle)
+    result["plant"] = describe_record(plant)  # which car, name and parameters
     result["controllers"] = metrics
     if track.source is not None:
         result["road_fit"] = track.source.to_dict()
@@ -184,7 +186,6 @@ def _lap_result(track: Track, config, lane_width, widths, feasibility, steps: in
         "steps": steps,
         "dt_s": DT,
         "vx_mps": vehicle.vx,
-        "plant": "NonlinearPlant",
     }
 
 

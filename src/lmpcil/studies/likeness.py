@@ -146,20 +146,23 @@ def human_likeness(
     dataset,
     track,
     laps: list[int],
-    plant: str = "commonroad",
+    plant="commonroad",
     seed: int = 0,
 ) -> dict:
     """The discriminator accuracy of ``policy`` (experiment ``kind``) against the human of
     ``dataset`` on ``laps``: the policy drives 10 s in closed loop from the start of each
     non-overlapping 10 s window of the human's, on ``plant``; see
     :func:`discriminator_accuracy`. The steering rate of the policy is its command, clipped to
-    the car's rate limits (the human's never exceeds them)."""
-    from ..vehicle import make_plant
+    the car's rate limits (the human's never exceeds them). ``plant``: a plant's name,
+    ``"auto"`` (the car of ``dataset``'s ``meta.json``), a car file or a
+    :class:`~lmpcil.vehicle.Plant` object on ``track``
+    (:func:`~lmpcil.vehicle.resolve_plant`)."""
+    from ..vehicle import resolve_plant
     from .evaluation import closed_loop_eval
     from .settings import select_laps
 
     x0, human = human_windows(select_laps(dataset, laps), track)
-    car = make_plant(plant, track)
+    car = resolve_plant(plant, track, meta=getattr(dataset, "meta", None))
     steps = round(10.0 / DT)
     states, _, u = closed_loop_eval(policy, car, x0, steps, dataset.lane_width, return_inputs=True)
     lo, hi = getattr(car, "rate_limits", (-np.inf, np.inf))

@@ -80,7 +80,26 @@ def _intro_lines(results: dict) -> list[str]:
         "(d - d*)^2 [m^2]; comfort = integral of a_y^2 dt [m^2/s^3] over the window, "
         "comfort_after_ts the same over t >= 5 s; safety = samples with |d| > w/2).",
         "",
+        *_plant_lines(results),
     ]
+
+
+def _plant_lines(results: dict) -> list[str]:
+    """Which car each table's plant is (``results["plants"]``, the plants' ``describe()``;
+    absent in results of before 0.9)."""
+    plants = results.get("plants") or {}
+    lines = []
+    for name, rec in plants.items():
+        params = rec.get("params") or {}
+        car = params.get("vehicle") or ", ".join(
+            f"{k} {fmt(params[k])}" for k in ("m", "iz", "cf", "cr", "mu") if k in params
+        )
+        lines.append(f"- `{name}`: {rec.get('model', name)}; {car}")
+    return (
+        ["Plants (`plants` in results.json, with every parameter):", "", *lines, ""]
+        if lines
+        else []
+    )
 
 
 def _table1_lines(results: dict) -> list[str]:

@@ -19,6 +19,7 @@ from ..errors import InvalidInputError
 from ..mpc import WarmStart
 from ..paper import DT
 from ..vehicle import NonlinearPlant, VehicleParams, make_plant
+from ..vehicle.plant import describe_record
 from .evaluation import (
     _human_ay,
     _mean,
@@ -718,6 +719,9 @@ def reproduce(
         "settings": asdict(settings),
         "seeds": seed_list,
         "train_plant": train_plant,
+        # which car each table's plant is, name and parameters (the tables are keyed by name)
+        "plants": {name: describe_record(make_plant(name, track)) for name in EVAL_PLANTS},
+        "train_plant_record": describe_record(make_plant(train_plant, track)),
         "val_laps": VAL_LAPS,
         "test_laps": TEST_LAPS,
         "lr": shared["lrs"],

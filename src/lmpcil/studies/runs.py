@@ -36,6 +36,7 @@ def save_run(
     track,
     overwrite: bool = False,
     extra_json: dict | None = None,
+    plant=None,
 ) -> None:
     """Write the run directory ``run_dir``: config.json, checkpoint.pt, metrics.json, loss.png,
     lap.png and, last, manifest.json, all or nothing (:func:`lmpcil._io.output_dir`: built
@@ -46,10 +47,14 @@ def save_run(
 
     ``config.json`` records what the policy was built for: the dataset's lane width and the
     track (name, length, kind), which :func:`check_run_data` compares with the data a run is
-    evaluated on.
+    evaluated on; and the plant it was trained on (``plant``, default the settings'
+    ``train_plant``), its ``describe()`` as ``"plant"``, which ``lmpcil evaluate`` drives by
+    default (:func:`~lmpcil.studies.plant_choice.run_plant`). The lap figure is on that plant.
     """
     from ..human import load_dataset
     from ..plots import plot_lap, save_figure
+    from ..vehicle import make_plant
+    from ..vehicle.plant import describe_record
 
     check_target(run_dir, overwrite, kind="dir")
     ds = load_dataset(data_dir)
@@ -62,10 +67,14 @@ def save_run(
         "lane_width_m": ds.lane_width,
         "track": track_record(track),
     }
+    plant = make_plant(settings.train_plant, track) if plant is None else plant
+    config["plant"] = describe_record(plant)
     loss = plot_loss({kind: result["history"].val_loss}, train={kind: result["history"].train_loss})
     lap = select_laps(ds, val_laps[:1])[0]
-    runs = lap_trajectories([(kind, result["policy"])], lap, track, ds.lane_width)
-    lap_fig = plot_lap(runs, track, ds.lane_width, title=f"{kind}: lap {lap.number}")
+    runs = lap_trajectories([(kind, result["policy"])], lap, track, ds.lane_width, plant=plant)
+    lap_fig = plot_lap(
+        runs, track, ds.lane_width, title=f"{kind}: lap {lap.number} ({config['plant']['name']})"
+    )
     with output_dir(run_dir, "train", overwrite) as tmp:
         write_json(tmp / "config.json", config)
         save_torch(
@@ -299,6 +308,10 @@ def check_run_config(cfg, where: str) -> None:
         or lane <= 0
     ):
         raise bad(f"field 'lane_width_m' must be a finite number > 0 [m], got {lane!r}")
+    if "plant" in cfg:  # runs of 0.9 on: the training plant's describe()
+        from .plant_choice import check_plant_record
+
+        check_plant_record(cfg["plant"], where)
 
 
 def check_state_dict(state, expected: dict, kind: str, path) -> None:

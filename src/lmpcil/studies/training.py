@@ -17,7 +17,16 @@ from ..learning import (
     fit_bc,
     pretrain_indirect,
 )
-from ..vehicle import FrenetBicycle, VehicleParams, make_plant
+from ..paper import DT
+from ..vehicle import (
+    CommonRoadBatch,
+    FrenetBicycle,
+    MultiBodyBatch,
+    VehicleParams,
+    make_plant,
+)
+from ..vehicle.plant import check_plant, describe_record
+from ..vehicle.resolve import resolve_plant
 from .evaluation import _windows, learned_values
 from .experiments import get_experiment, sl_targets
 from .settings import (
@@ -54,14 +63,19 @@ def train_experiment(
     lr: float | None = None,
     bc_lr: float | None = None,
     allow_overlap: bool = False,
+    plant=None,
 ) -> dict:
     """Train one experiment; returns a dict with the policy, history and timing.
 
     ``lr``: the learning rate (default :meth:`ExperimentSettings.base_lr`); for ``"bc"`` it is
     the supervised rate, for ``"bc-bco"`` the closed-loop one (its BC start uses ``bc_lr``,
     default ``settings.lr_bc``). ``"bc"`` has no closed-loop epochs: its history holds the
-    validation loss of the cloned policy only. The closed loop runs on
-    ``settings.train_plant``.
+    validation loss of the cloned policy only. The closed loop runs on ``plant``: None (the
+    default) for ``settings.train_plant``; else a :class:`~lmpcil.vehicle.Plant` object (a car
+    of the user's own, ``docs/own-plant.md``) or what
+    :func:`~lmpcil.vehicle.resolve_plant` takes (a plant's name, ``"auto"``: the car the
+    dataset's ``meta.json`` names, a car file). The result's ``"train_plant"`` is the plant's
+    name (``describe()["name"]``) and ``"train_plant_record"`` its whole ``describe()``.
 
     Raises :class:`InvalidInputError` when a lap of ``train_laps`` is also in ``val_laps``
     (the validation would see the training data), unless ``allow_overlap``, or when the
@@ -77,7 +91,15 @@ def train_experiment(
     check_laps(train_laps, val_laps, allow_overlap=allow_overlap, dataset=dataset)
     check_dataset_track(dataset, track)
     vehicle = VehicleParams()
-    plant = make_plant(settings.train_plant, track, vehicle)
+    if plant is None:  # the settings' built-in plant (checked by the settings)
+        plant, plant_name = make_plant(settings.train_plant, track, vehicle), settings.train_plant
+    else:
+        plant = resolve_plant(plant, track, meta=getattr(dataset, "meta", None), params=vehicle)
+        plant_name = describe_record(check_plant(plant, dt=DT))["name"]  # the loop's 0.1 s
+        if isinstance(plant, MultiBodyBatch | CommonRoadBatch) and settings.gradient != "model":
+            raise InvalidInputError(
+                "training on the CommonRoad car needs gradient='model' (it is not differentiable)"
+            )
     w = dataset.lane_width
     tr = select_laps(dataset, train_laps)
     va = select_laps(dataset, val_laps)
@@ -87,7 +109,7 @@ def train_experiment(
     vx0, vd, _ = _windows(va, settings, track)
     policy = policy or make_policy(kind, track, w, vehicle, settings.seed)
     lr = settings.base_lr(kind) if lr is None else float(lr)
-    out: dict = {"kind": kind, "lr": lr, "train_plant": settings.train_plant}
+    out: dict = {"kind": kind, "lr": lr, "train_plant": plant_name}
     if exp.sl_target is not None and settings.sl_epochs > 0 and pretrain:
         out["sl_loss"] = supervised_pretrain(policy.head, tr, settings, track, exp.sl_target)
         out["sl_state"] = {k: v.clone() for k, v in policy.head.state_dict().items()}
@@ -106,6 +128,7 @@ def train_experiment(
         train_windows=int(x0.shape[0]),
         learned=learned_values(policy),
         val_loss=hist.val_loss[hist.best_epoch],
+        train_plant_record=describe_record(plant),
     )
     return out
 

@@ -13,7 +13,7 @@ import functools
 from typing import Any
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _read(vehicle_id: int) -> Any:
     from vehiclemodels.vehicle_parameters import setup_vehicle_parameters
 

@@ -35,6 +35,30 @@ def _wrap_angle(a: float) -> float:
     return math.atan2(math.sin(a), math.cos(a))
 
 
+#: CommonRoad's vehicle parameter sets by id (its ``parameters_vehicle<id>.yaml``).
+VEHICLE_NAMES = {1: "Ford Escort", 2: "BMW 320i", 3: "VW Vanagon", 4: "semi-trailer truck"}
+
+
+def car_record(
+    name: str, model: str, car: Any, integrator: dict[str, Any], overrides: dict[str, float]
+) -> dict[str, Any]:
+    """The record of a multi-body car ``car`` (``params_id, dt, vx, speed_gain,
+    speed_integral_gain``) for a plant's ``describe()``."""
+    pid = int(car.params_id)
+    return {
+        "name": name,
+        "model": model,
+        "params": {
+            "params_id": pid,
+            "vehicle": f"CommonRoad vehicle {pid} ({VEHICLE_NAMES[pid]})",
+            "overrides": {k: float(v) for k, v in overrides.items()},
+            "speed_set_point_mps": float(car.vx),
+            "speed_controller": {"kp": float(car.speed_gain), "ki": float(car.speed_integral_gain)},
+        },
+        "options": {"dt": float(car.dt), "integrator": integrator},
+    }
+
+
 def check_car_options(
     params_id: Any, dt: Any, vx: Any, speed_gain: Any, speed_integral_gain: Any
 ) -> tuple[int, float, float, float, float]:
@@ -106,7 +130,8 @@ class CommonRoadPlant:
     ) -> None:
         from vehiclemodels.init_mb import init_mb
         from vehiclemodels.vehicle_dynamics_mb import vehicle_dynamics_mb
-        from vehiclemodels.vehicle_parameters import setup_vehicle_parameters
+
+        from ._parameter_sets import commonroad_parameters
 
         self.track: Road = as_road(track)
         self.params_id, self.dt, self.vx, self.speed_gain, self.speed_integral_gain = (
@@ -115,7 +140,7 @@ class CommonRoadPlant:
         self.method = str(method)
         self.rtol = check_number(rtol, "rtol", low=0.0, open_low=True)
         self.atol = check_number(atol, "atol", low=0.0, open_low=True)
-        self.p = setup_vehicle_parameters(vehicle_id=self.params_id)
+        self.p = commonroad_parameters(self.params_id)
         self._dynamics = vehicle_dynamics_mb
         self._init_mb = init_mb
         self.rate_limits = (float(self.p.steering.v_min), float(self.p.steering.v_max))
@@ -264,6 +289,19 @@ class CommonRoadPlant:
         z = self._require_reset()
         return float(z[_MB_X]), float(z[_MB_Y]), float(z[_MB_PSI])
 
+    def describe(self) -> dict[str, Any]:
+        """This car for a record (JSON-serialisable): ``name`` ``"commonroad-reference"``,
+        ``model``, ``params`` (CommonRoad vehicle id and name, speed set point and controller)
+        and ``options`` (``dt``, the integrator)."""
+        return car_record(
+            "commonroad-reference",
+            "CommonRoad multi-body model (vehiclemodels.vehicle_dynamics_mb), 29 states, "
+            "through CommonRoad's function (lmpcil.vehicle.CommonRoadPlant)",
+            self,
+            {"method": self.method, "rtol": self.rtol, "atol": self.atol},
+            {},
+        )
+
 
 class CommonRoadBatch:
     """Several :class:`CommonRoadPlant` cars behind :class:`NonlinearPlant`'s batched interface
@@ -291,6 +329,7 @@ class CommonRoadBatch:
         self.track: Road = as_road(track)
         self.options = options
         self.cars = [CommonRoadPlant(self.track, **options)]  # the first car checks the options
+        self.dt = self.cars[0].dt
         self.failed: list[int] = []
         self._s: list[float] = []
 
@@ -364,6 +403,11 @@ class CommonRoadBatch:
             dtype=DTYPE,
         )
 
+    def describe(self) -> dict[str, Any]:
+        """This plant for a record (JSON-serialisable): :meth:`CommonRoadPlant.describe` of
+        its cars (``name`` ``"commonroad-reference"``)."""
+        return self.cars[0].describe()
+
 
 def _solve(
     rhs: Any, z0: np.ndarray, dt: float, u: float, method: str, rtol: float, atol: float
@@ -377,6 +421,7 @@ def _solve(
 
 
 __all__ = [
+    "VEHICLE_NAMES",
     "CommonRoadBatch",
     "CommonRoadPlant",
 ]

@@ -35,7 +35,7 @@ from ..mpc.validate import (
     check_number,
 )
 from ..paper import DT, NU, NX, S
-from .commonroad import check_car_options
+from .commonroad import car_record, check_car_options
 from .model import VehicleParams
 
 # MB state indices (0-based) used outside the right-hand side.
@@ -172,7 +172,8 @@ class MultiBodyBatch:
         overrides: dict[str, float] | None = None,
     ) -> None:
         from vehiclemodels.init_mb import init_mb
-        from vehiclemodels.vehicle_parameters import setup_vehicle_parameters
+
+        from ._parameter_sets import commonroad_parameters
 
         self.track: Road = as_road(track)
         self.params_id, self.dt, self.vx, self.speed_gain, self.speed_integral_gain = (
@@ -181,7 +182,7 @@ class MultiBodyBatch:
         self.rtol = check_number(rtol, "rtol", low=0.0, open_low=True)
         self.atol = check_number(atol, "atol", low=0.0, open_low=True)
         self.max_steps = check_count(max_steps, "max_steps", 1)
-        self.p = setup_vehicle_parameters(vehicle_id=self.params_id)
+        self.p = commonroad_parameters(self.params_id)
         self.q = parameter_vector(self.p, self.vx, self.speed_gain, self.speed_integral_gain)
         self.overrides: dict[str, float] = {}
         for name, value in (overrides or {}).items():
@@ -321,6 +322,35 @@ class MultiBodyBatch:
         out = f[:, _VY] + self._z[:, _R] * self._z[:, _VX]
         out[self.failed] = 0.0
         return torch.as_tensor(out, dtype=DTYPE)
+
+    def global_pose(self, xp: torch.Tensor) -> torch.Tensor:
+        """``(B, 3)`` global ``(x, y, psi)`` of the cars' centres of gravity [m, m, rad]
+        (``psi`` unwrapped; ``xp`` unused: the cars hold their states)."""
+        return torch.as_tensor(self._z[:, [_X, _Y, _PSI]], dtype=DTYPE)
+
+    def speed(self, xp: torch.Tensor) -> torch.Tensor:
+        """``(B,)`` body-frame longitudinal velocities of the cars [m/s] (held near
+        :attr:`vx` by the speed controller)."""
+        return torch.as_tensor(self._z[:, _VX].copy(), dtype=DTYPE)
+
+    def describe(self) -> dict[str, Any]:
+        """This plant for a record (JSON-serialisable): ``name`` ``"commonroad"``, ``model``,
+        ``params`` (CommonRoad vehicle id and name, :attr:`overrides`, speed set point and
+        controller) and ``options`` (``dt``, the integrator's tolerances);
+        :func:`lmpcil.vehicle.plant_from_record` builds it back."""
+        return car_record(
+            "commonroad",
+            "CommonRoad multi-body model (vehiclemodels.vehicle_dynamics_mb), 29 states, "
+            "batched (lmpcil.vehicle.MultiBodyBatch)",
+            self,
+            {
+                "method": "Dormand-Prince 5(4)",
+                "rtol": self.rtol,
+                "atol": self.atol,
+                "max_steps": self.max_steps,
+            },
+            self.overrides,
+        )
 
 
 __all__ = [

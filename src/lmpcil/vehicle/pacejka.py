@@ -11,6 +11,7 @@ steering-rate input ``u = (delta_dot,)`` [rad/s] held over ``dt`` and reports th
 
 from __future__ import annotations
 
+from dataclasses import fields
 from typing import Any
 
 import numpy as np
@@ -339,6 +340,23 @@ class NonlinearPlant:
         fyf, fyr = self.tire_forces(xp)
         return (fyf * torch.cos(self._wheel_angle(xp)) + fyr) / self.params.m
 
+    def describe(self) -> dict[str, Any]:
+        """This plant for a record (JSON-serialisable): ``name`` ``"nonlinear"``, ``model``,
+        ``params`` (every :class:`VehicleParams` field, a float) and ``options`` (``dt``,
+        ``substeps``, ``saturate``); :func:`lmpcil.vehicle.plant_from_record` builds it back.
+        """
+        return {
+            "name": "nonlinear",
+            "model": "lmpcil.vehicle.NonlinearPlant (Pacejka bicycle, steering lag)",
+            "params": vehicle_params_record(self.params),
+            "options": {"dt": self.dt, "substeps": self.substeps, "saturate": self.saturate},
+        }
+
+
+def vehicle_params_record(params: VehicleParams) -> dict[str, float]:
+    """Every field of ``params`` by name, as a float (a car's parameters for a record)."""
+    return {f.name: float(getattr(params, f.name)) for f in fields(params)}
+
 
 __all__ = [
     "DELTA_ACT",
@@ -347,4 +365,5 @@ __all__ = [
     "NonlinearPlant",
     "PLANT_STATE_NAMES",
     "pacejka_lateral_force",
+    "vehicle_params_record",
 ]
