@@ -436,8 +436,11 @@ class FrenetBicycle:
         table = self.track.curvature_table  # not None: checked by the callers
         if getattr(self, "_table_key", None) is not table:
             self._table, self._table_key = table_arrays(table), table
-        xs = np.ascontiguousarray(np.broadcast_to(x, lead + (NX,)).reshape(m, NX))
-        rate = np.ascontiguousarray(np.broadcast_to(u[..., 0], lead).reshape(m))
+        # C-contiguous and writable always (a broadcast view is read-only): numba compiles one
+        # version of each kernel, not one per read-only/writable mix (4 of the Jacobians' and 3
+        # of the step's were compiled, about 5 s each, in every fresh process)
+        xs = np.require(np.broadcast_to(x, lead + (NX,)).reshape(m, NX), None, ("C", "W"))
+        rate = np.require(np.broadcast_to(u[..., 0], lead).reshape(m), None, ("C", "W"))
         return lead, xs, rate, co, self._table
 
     def _step_compiled(self, x: np.ndarray, u: np.ndarray, scale) -> np.ndarray:
