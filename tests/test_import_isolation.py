@@ -1,5 +1,6 @@
 """The generic layer stands alone: ``import lmpcil.mpc`` and the layer's whole test directory
-(``tests/mpc``) work with every other module of lmpcil (the car model, the problems, the
+(``tests/mpc``, every file; its ``slow`` variants, more seeds of tests that run here, are
+left to the main suite) work with every other module of lmpcil (the car model, the problems, the
 road, the human, learning, studies, errors, ...) and cvxpy, cvxpylayers, matplotlib and
 CommonRoad's vehicle models blocked from import (in the style of cvxpylayers' import-isolation
 test). Run it alone with ``python -m pytest tests/test_import_isolation.py``."""
@@ -44,7 +45,13 @@ def test_the_blocker_blocks():
 
 
 def test_the_layers_tests_pass_with_the_rest_blocked():
-    r = _run("-m", "pytest", "-q", "-p", "_isolation", "-p", "no:cacheprovider", "tests/mpc")
+    # every file of tests/mpc, imported and run; its `slow` tests (more seeds of the same
+    # randomized checks, in files whose other tests run here) are left to the main suite:
+    # what is imported, which is what this test is about, is the same
+    r = _run(
+        "-m", "pytest", "-q", "-p", "_isolation", "-p", "no:cacheprovider", "-m", "not slow",
+        "tests/mpc",
+    )  # fmt: skip
     tail = r.stdout[-4000:] + r.stderr[-2000:]
     assert r.returncode == 0, tail
     assert " passed" in r.stdout and " failed" not in r.stdout, tail

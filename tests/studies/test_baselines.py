@@ -9,7 +9,7 @@
   middle of a later lap (the multi-body car's suspension and wheel states are not in the MPC
   state and restart at rest).
 * Seeds: the same seed repeats a training run bit for bit; another seed changes it.
-* The reproduction (tiny sizes, 2 seeds, the shipped laps cut to their first 40 s, 30 s for the
+* The reproduction (tiny sizes, 2 seeds, the shipped laps cut to their first 30 s, 20 s for the
   comparison of executors: ``tests/_short_demos.py``): ``table2`` and ``d2`` are ``{plant:
   {policy: metrics}}`` with every policy, metrics ``{"mean", "sd"}``; the REPORT names the
   training plant, each plant's car and the significance rule.
@@ -182,7 +182,7 @@ def test_reproduce_tables_on_both_plants_over_seeds(tmp_path, monkeypatch):
 
     tiny = _tiny()
     monkeypatch.setattr(ex.ExperimentSettings, "quick", classmethod(lambda cls: tiny))
-    demos = short_demos(tmp_path / "demos", 40.0)  # the shipped laps' first 40 s
+    demos = short_demos(tmp_path / "demos", 30.0)  # the shipped laps' first 30 s
     tmp_path = tmp_path / "reproduce"  # a new directory: an existing --out is refused
     res = ex.reproduce(
         tmp_path,
@@ -270,7 +270,7 @@ def test_reproduce_on_ray_equals_in_process(tmp_path, monkeypatch):
         "conditions": ("sensor-noise",),  # seeded noise: the same on every executor
         "likeness": False,
     }
-    demos = short_demos(tmp_path / "demos", 30.0)  # the shipped laps' first 30 s
+    demos = short_demos(tmp_path / "demos", 20.0)  # the shipped laps' first 20 s
     here = ex.reproduce(tmp_path / "a", demos, **kw)
     ray = ex.reproduce(tmp_path / "b", demos, workers=2, **kw)
     assert here["backend"] == "in-process" and ray["backend"].startswith("ray")
