@@ -183,11 +183,20 @@ def test_auto_reads_a_datasets_meta_attribute(track):
 
 
 def test_a_car_file_is_read_by_the_car_file_module(track, tmp_path):
-    carfile = pytest.importorskip("lmpcil.vehicle.carfile")
-    if not hasattr(carfile, "load_car"):
-        pytest.skip("lmpcil.vehicle.carfile has no load_car yet")
+    from dataclasses import asdict
+
+    from lmpcil.vehicle import NonlinearPlant, car_of_commonroad, save_car
+
     missing = tmp_path / "none.json"
     with pytest.raises(Exception, match=r"none\.json"):
         resolve_plant(missing, track)
     with pytest.raises(Exception, match=r"none\.json"):
         resolve_plant(str(missing), track)
+    # a car file's car, as a Path or a string: the Pacejka plant of its parameters
+    car = car_of_commonroad(2)
+    save_car(car, tmp_path / "bmw.json")
+    for spec in (tmp_path / "bmw.json", str(tmp_path / "bmw.json")):
+        plant = resolve_plant(spec, track)
+        assert isinstance(plant, NonlinearPlant) and plant.params == car.params
+        assert plant.describe()["params"] == asdict(car.params)
+        assert plant.describe()["params"]["m"] != 1225.8878467253344  # not vehicle 1's
