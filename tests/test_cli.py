@@ -200,3 +200,4 @@ def test_train_on_data_that_names_no_car_is_refused(tmp_path, capsys):
     other = metrics["other_plants"]["commonroad"]
     assert other["plant"]["name"] == "commonroad" and "bc" in other and "human" in other
     assert other["bc"] != metrics["bc"]  # another car, other figures
+    assert "history" in metrics and "history" not in other  # the run's, written once

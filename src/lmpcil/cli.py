@@ -184,7 +184,16 @@ def _cmd_train(args) -> int:
     )
     key = _POLICY_KEY[args.experiment]
     metrics = _train_metrics(args, res, ds, val_laps, settings, track, (plant, record, origin))
+    metrics["history"] = {
+        "val_loss": res["history"].val_loss,
+        "train_loss": res["history"].train_loss,
+        "best_epoch": res["history"].best_epoch,
+    }
     metrics["seconds_per_step"] = res["seconds_per_step"]
+    metrics["train_plant"] = res["train_plant"]
+    metrics["train_plant_record"] = res["train_plant_record"]
+    if "bc" in res:
+        metrics["bc_fit"] = res["bc"]
     if others:
         metrics["other_plants"] = {  # keyed by what --eval-plants gave
             spec: _train_metrics(args, res, ds, val_laps, settings, track, other)
@@ -210,8 +219,8 @@ def _cmd_train(args) -> int:
 
 def _train_metrics(args, res: dict, ds, val_laps, settings, track, chosen) -> dict:
     """A trained run's metrics on one plant (``chosen``: :func:`choose_plant`'s triple): the
-    policy's, the human's on the same windows, the supervised start's, and the plant's record
-    beside them."""
+    policy's, the human's on the same windows and the supervised start's, with the plant's
+    record beside them (the training history is the run's, written once by ``train``)."""
     from .studies.evaluation import evaluate
 
     plant, record, origin = chosen
@@ -219,21 +228,7 @@ def _train_metrics(args, res: dict, ds, val_laps, settings, track, chosen) -> di
     policy_m, human_m = evaluate(
         res["policy"], ds, val_laps, settings, track, with_laps=False, plant=plant
     )
-    metrics = {
-        "plant": record,
-        "plant_from": origin,
-        "human": human_m,
-        key: policy_m,
-        "history": {
-            "val_loss": res["history"].val_loss,
-            "train_loss": res["history"].train_loss,
-            "best_epoch": res["history"].best_epoch,
-        },
-        "train_plant": res["train_plant"],
-        "train_plant_record": res["train_plant_record"],
-    }
-    if "bc" in res:
-        metrics["bc_fit"] = res["bc"]
+    metrics = {"plant": record, "plant_from": origin, "human": human_m, key: policy_m}
     if "sl_state" in res:  # the supervised starting point, evaluated the same way
         from .studies.training import make_policy
         from .vehicle import VehicleParams

@@ -45,7 +45,6 @@ import torch
 from .._io import shipped
 from ..errors import InvalidInputError
 from ..paper import DT, TH, D
-from ..vehicle import PLANTS
 
 #: The folder of the unseen roads and their demonstrations (package data; the repository's
 #: ``examples/roads`` links here).
@@ -290,15 +289,13 @@ def condition_plant(condition: Condition, track, plant="commonroad", meta=None):
     ``meta``, a car file, or a :class:`~lmpcil.vehicle.Plant` object;
     :func:`~lmpcil.vehicle.resolve_plant`); a condition that changes the car needs the
     multi-body car (:func:`check_condition`), whose parameters it changes."""
-    from ..vehicle import MultiBodyBatch, make_plant, plant_from_record, resolve_plant
+    from ..vehicle import MultiBodyBatch, plant_from_record, resolve_plant
 
     check_condition(condition, plant, meta)
     if condition.changes_car:
         if plant == "auto":
             return plant_from_record(_auto_car(condition, meta), track)
         return MultiBodyBatch(track, overrides=condition.car_overrides())
-    if isinstance(plant, str) and plant in PLANTS:
-        return make_plant(plant, track)
     return resolve_plant(plant, track, meta=meta)
 
 

@@ -72,7 +72,7 @@ def _stamp(path: Path) -> tuple:
     directory ``path``: what a load reads, so that a cached load is taken only while the files
     it came from are unchanged."""
     files = sorted(f for f in path.iterdir() if f.is_file()) if path.is_dir() else [path]
-    return tuple((f.name, f.stat().st_size, f.stat().st_mtime_ns) for f in files)
+    return tuple((f.name, st.st_size, st.st_mtime_ns) for f in files for st in [f.stat()])
 
 
 @functools.lru_cache(maxsize=8)

@@ -37,6 +37,7 @@ from ..errors import DataFormatError, InvalidInputError, MissingFileError
 from ..mpc.validate import check_option
 from ..paper import SPEED
 from .model import FrenetBicycle, VehicleParams
+from .pacejka import vehicle_params_record
 
 FORMAT_NAME = "lmpcil-car"
 FORMAT_VERSION = 1
@@ -123,8 +124,9 @@ class Car:
 
 
 def params_dict(params: VehicleParams) -> dict[str, float]:
-    """Every field of ``params`` as a float, in field order."""
-    return {k: float(getattr(params, k)) for k in _PARAM_NAMES}
+    """Every field of ``params`` as a float, in field order
+    (:func:`~lmpcil.vehicle.pacejka.vehicle_params_record`)."""
+    return vehicle_params_record(params)
 
 
 def save_car(car: Car, path: str | Path) -> Path:

@@ -66,7 +66,8 @@ from ._formulas import (
     wheel_angle,
 )
 from .carfile import CAR_MODELS, Car, params_dict
-from .model import GRAVITY, VehicleParams, bicycle_coefficients
+from .model import VehicleParams, bicycle_coefficients
+from .pacejka import plant_constants
 
 #: The parameters fitted by default, per model.
 FIT_PARAMS: dict[str, tuple[str, ...]] = {
@@ -267,26 +268,7 @@ class _Params:
 
 def _constants(p: VehicleParams, v: dict[str, Any]) -> PlantConstants:
     """The Pacejka plant's constants with the fitted ones from ``v`` (tensors)."""
-    get = {k: v.get(k, getattr(p, k)) for k in FIT_PARAMS["pacejka"]}
-    wb = get["lf"] + get["lr"]
-    w = get["m"] * GRAVITY
-    return PlantConstants(
-        m=get["m"],
-        iz=get["iz"],
-        lf=get["lf"],
-        lr=get["lr"],
-        cf=get["cf"],
-        cr=get["cr"],
-        vx=p.vx,
-        peak_f=get["mu"] * w * get["lr"] / wb,
-        peak_r=get["mu"] * w * get["lf"] / wb,
-        shape=get["pacejka_c"],
-        curvature=get["pacejka_e"],
-        steer_lag_s=get["steer_lag_s"],
-        delta_max=p.delta_max,
-        delta_rate_max=p.delta_rate_max,
-        saturate=1.0,
-    )
+    return plant_constants({**params_dict(p), **v})
 
 
 def _pacejka_rollout(c: PlantConstants, kappa: Any, w: Windows, dt: float, substeps: int):

@@ -11,6 +11,7 @@ steering-rate input ``u = (delta_dot,)`` [rad/s] held over ``dt`` and reports th
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import fields
 from typing import Any
 
@@ -31,7 +32,7 @@ from ._formulas import (
     tire_forces,
     wheel_angle,
 )
-from .model import CurvatureProfile, VehicleParams
+from .model import GRAVITY, CurvatureProfile, VehicleParams
 
 #: Plant-state indices beyond the MPC state's first five: commanded and actual wheel angle.
 DELTA_CMD, DELTA_ACT = 5, 6
@@ -133,9 +134,6 @@ class NonlinearPlant:
         self.track: Road = as_road(track)
         self.substeps = int(substeps)
         self.saturate = bool(saturate)
-        fzf, fzr = params.axle_loads
-        self._peak_f = params.mu * fzf
-        self._peak_r = params.mu * fzr
 
     # ------------------------------------------------------------------ validation
     def check_state(self, xp: Any, name: str = "xp") -> torch.Tensor:
@@ -194,24 +192,7 @@ class NonlinearPlant:
         return self._constants
 
     def _make_constants(self) -> PlantConstants:
-        p = self.params
-        return PlantConstants(
-            m=p.m,
-            iz=p.iz,
-            lf=p.lf,
-            lr=p.lr,
-            cf=p.cf,
-            cr=p.cr,
-            vx=p.vx,
-            peak_f=self._peak_f,
-            peak_r=self._peak_r,
-            shape=p.pacejka_c,
-            curvature=p.pacejka_e,
-            steer_lag_s=p.steer_lag_s,
-            delta_max=p.delta_max,
-            delta_rate_max=p.delta_rate_max,
-            saturate=1.0 if self.saturate else 0.0,
-        )
+        return plant_constants(self.params, self.saturate)
 
     def _steering_rate(self, xp: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         rate, cmd = torch.broadcast_tensors(u[..., 0], xp[..., DELTA_CMD])
@@ -353,6 +334,33 @@ class NonlinearPlant:
         }
 
 
+def plant_constants(params: Any, saturate: bool = True) -> PlantConstants:
+    """The Pacejka plant's constants of a car: ``params`` a :class:`VehicleParams`, or a
+    mapping of its fields (floats or tensors: :func:`lmpcil.vehicle.identify` fits some);
+    the tire peaks ``mu F_z`` at the static axle loads."""
+    get = params.__getitem__ if isinstance(params, Mapping) else params.__getattribute__
+    w = get("m") * GRAVITY
+    wheelbase = get("lf") + get("lr")
+    fzf, fzr = w * get("lr") / wheelbase, w * get("lf") / wheelbase  # VehicleParams.axle_loads
+    return PlantConstants(
+        m=get("m"),
+        iz=get("iz"),
+        lf=get("lf"),
+        lr=get("lr"),
+        cf=get("cf"),
+        cr=get("cr"),
+        vx=get("vx"),
+        peak_f=get("mu") * fzf,
+        peak_r=get("mu") * fzr,
+        shape=get("pacejka_c"),
+        curvature=get("pacejka_e"),
+        steer_lag_s=get("steer_lag_s"),
+        delta_max=get("delta_max"),
+        delta_rate_max=get("delta_rate_max"),
+        saturate=1.0 if saturate else 0.0,
+    )
+
+
 def vehicle_params_record(params: VehicleParams) -> dict[str, float]:
     """Every field of ``params`` by name, as a float (a car's parameters for a record)."""
     return {f.name: float(getattr(params, f.name)) for f in fields(params)}
@@ -365,5 +373,6 @@ __all__ = [
     "NonlinearPlant",
     "PLANT_STATE_NAMES",
     "pacejka_lateral_force",
+    "plant_constants",
     "vehicle_params_record",
 ]
