@@ -65,6 +65,8 @@ _EXPORTS = {
     "CommonRoadPlant": "lmpcil.vehicle",
     "Plant": "lmpcil.vehicle",
     "PlantNotNamedError": "lmpcil.vehicle",
+    "MPCModelNotNamedError": "lmpcil.vehicle",
+    "resolve_mpc_model": "lmpcil.vehicle",
     "resolve_plant": "lmpcil.vehicle",
     "trajectory_metrics": "lmpcil.metrics",
     "BaselineController": "lmpcil.learning",
@@ -141,10 +143,12 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
     from .vehicle import (
         CommonRoadPlant,
         FrenetBicycle,
+        MPCModelNotNamedError,
         NonlinearPlant,
         Plant,
         PlantNotNamedError,
         VehicleParams,
+        resolve_mpc_model,
         resolve_plant,
     )
 
@@ -164,6 +168,7 @@ __all__ = [
     "LinearizedMPC",
     "LmpcilError",
     "MPCInfo",
+    "MPCModelNotNamedError",
     "MPCPolicy",
     "MPCProblem",
     "MPCResult",
@@ -191,6 +196,7 @@ __all__ = [
     "load_dataset",
     "load_track",
     "paper_track",
+    "resolve_mpc_model",
     "resolve_plant",
     "trajectory_metrics",
 ]

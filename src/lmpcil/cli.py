@@ -149,7 +149,7 @@ def _cmd_train(args) -> int:
 
     from .human import dataset_dir, load_dataset
     from .road import load_track
-    from .studies.plant_choice import choose_plant, plant_text
+    from .studies.plant_choice import choose_plant, model_text, plant_text
     from .studies.runs import save_run
     from .studies.settings import ExperimentSettings, parse_laps
     from .studies.training import train_experiment
@@ -162,7 +162,11 @@ def _cmd_train(args) -> int:
     ds = load_dataset(ddir)
     plant, record, origin = choose_plant(args.plant, track, ds)
     others = [choose_plant(spec, track, ds) for spec in args.eval_plants or ()]  # all checked
+    from .vehicle import resolve_mpc_model
+
+    _, model_record = resolve_mpc_model(args.mpc_model, meta=ds)  # refused before training
     print(f"training plant: {plant_text(record)} ({origin})", file=sys.stderr)
+    print(f"MPC model: {model_text(model_record)}", file=sys.stderr)
     from dataclasses import replace
 
     settings = ExperimentSettings.quick() if args.quick else ExperimentSettings()
@@ -181,6 +185,7 @@ def _cmd_train(args) -> int:
         progress=not args.no_progress,
         allow_overlap=args.allow_overlap,
         plant=plant,
+        mpc_model=args.mpc_model,
     )
     key = _POLICY_KEY[args.experiment]
     metrics = _train_metrics(args, res, ds, val_laps, settings, track, (plant, record, origin))
@@ -192,6 +197,7 @@ def _cmd_train(args) -> int:
     metrics["seconds_per_step"] = res["seconds_per_step"]
     metrics["train_plant"] = res["train_plant"]
     metrics["train_plant_record"] = res["train_plant_record"]
+    metrics["mpc_model"] = res["mpc_model"]
     if "bc" in res:
         metrics["bc_fit"] = res["bc"]
     if others:
@@ -231,9 +237,9 @@ def _train_metrics(args, res: dict, ds, val_laps, settings, track, chosen) -> di
     metrics = {"plant": record, "plant_from": origin, "human": human_m, key: policy_m}
     if "sl_state" in res:  # the supervised starting point, evaluated the same way
         from .studies.training import make_policy
-        from .vehicle import VehicleParams
 
-        sl_policy = make_policy(args.experiment, track, ds.lane_width, VehicleParams())
+        model = res["policy"].mpc.vehicle  # the same MPC model as the trained policy
+        sl_policy = make_policy(args.experiment, track, ds.lane_width, model)
         sl_policy.head.load_state_dict(res["sl_state"])
         metrics["sl"], _ = evaluate(
             sl_policy, ds, val_laps, settings, track, with_laps=False, plant=plant
@@ -372,6 +378,7 @@ def _cmd_reproduce(args) -> int:
         track_path=args.track,
         conditions=None if args.conditions is None else tuple(args.conditions),
         likeness=not args.no_likeness,
+        transfer=not args.no_transfer,
         overwrite=args.overwrite,
     )
     print((Path(args.out) / "REPORT.md").read_text())
@@ -528,6 +535,15 @@ def _add_train_parser(sub: argparse._SubParsersAction) -> None:
         "under 'other_plants' in metrics.json",
     )
     p.add_argument(
+        "--mpc-model",
+        default="paper",
+        metavar="MODEL",
+        help="the parameters of the MPC's model: paper (default: VehicleParams(), the "
+        "reproduction's), auto (the known car the dataset's meta.json names), or a car file "
+        "(.json, e.g. by `lmpcil identify --model linear-bicycle`); recorded in config.json "
+        "and metrics.json",
+    )
+    p.add_argument(
         "--track", default=None, help="track JSON file of the demonstrations (default: shipped)"
     )
     p.add_argument("--no-progress", action="store_true")
@@ -615,6 +631,12 @@ def _add_reproduce_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--no-likeness", action="store_true", help="skip the human-likeness discriminator test"
+    )
+    p.add_argument(
+        "--no-transfer",
+        action="store_true",
+        help="skip the transfer section (policies trained on vehicle 1 drive CommonRoad's "
+        "vehicles 2 and 3, the MPC's model left at car A, switched to B known, B identified)",
     )
     p.add_argument("--no-progress", action="store_true")
     _add_overwrite(p)

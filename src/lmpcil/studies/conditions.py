@@ -263,11 +263,12 @@ def condition_data(condition: Condition, dataset: str, track, data):
     return load_track(track_file), load_dataset(root / dataset)
 
 
-def adapt_policy(policy, kind: str, track, lane_width: float, soft: bool = False):
+def adapt_policy(policy, kind: str, track, lane_width: float, soft: bool = False, vehicle=None):
     """``policy`` (built for its training road) for another ``track`` and ``lane_width``: an
     MPC policy gets a new QP-MPC (lane rows at ``+-lane_width/2``, the road's curvature; soft
-    rows, an L1 + quadratic slack penalty, with ``soft``) with its learned head unchanged; a
-    network's inputs are re-read from ``track``."""
+    rows, an L1 + quadratic slack penalty, with ``soft``; its model's parameters ``vehicle``,
+    default the policy's own) with its learned head unchanged; a network's inputs are re-read
+    from ``track``."""
     from ..learning import MLPPolicy, MPCPolicyNet
     from ..problems.lane_keeping import QPMPC, LaneKeepingConfig
     from ..vehicle import VehicleParams
@@ -276,7 +277,9 @@ def adapt_policy(policy, kind: str, track, lane_width: float, soft: bool = False
     if isinstance(policy, MPCPolicyNet):
         params = get_experiment(kind).params
         cfg = LaneKeepingConfig(lane_width=lane_width, soft=soft)
-        policy.mpc = QPMPC(track, VehicleParams(), cfg, params)
+        if vehicle is None:
+            vehicle = getattr(policy.mpc, "vehicle", None) or VehicleParams()
+        policy.mpc = QPMPC(track, vehicle, cfg, params)
         policy.track = track
     elif isinstance(policy, MLPPolicy):
         policy.track = track

@@ -54,6 +54,15 @@ def plant_text(record: dict) -> str:
     return f"{record['name']}: {record.get('model', 'a plant of its own')}"
 
 
+def model_text(record: dict) -> str:
+    """A one-line description of an MPC model's record (:func:`lmpcil.vehicle.resolve_mpc_model`):
+    its name and cornering stiffnesses."""
+    p = record.get("params") or {}
+    if "cf" in p and "cr" in p:
+        return f"{record['name']} (cf {p['cf'] / 1e3:.1f}, cr {p['cr'] / 1e3:.1f} kN/rad)"
+    return str(record.get("name"))
+
+
 def choose_plant(spec: Any, track, dataset) -> tuple[Any, dict, str]:
     """``(plant, its describe() record, where the choice came from)`` for ``spec`` (what
     ``--plant`` gave) on ``track``; ``"auto"`` reads ``dataset``'s ``meta.json`` and refuses
@@ -124,6 +133,7 @@ def check_plant_record(record: Any, where: str) -> None:
 
 
 __all__ = [
+    "model_text",
     "PLANT_HELP",
     "check_plant_record",
     "choose_plant",

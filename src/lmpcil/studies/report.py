@@ -8,6 +8,7 @@ from .experiments import report_names
 from .settings import D1_POLICIES, D2_POLICIES, METRIC_KEYS
 from .tables import fmt, header
 from .tables import row as table_row
+from .transfer import transfer_lines
 
 
 def _display_path(path: Path) -> str:
@@ -47,6 +48,7 @@ def report_markdown(results: dict) -> str:
         *_significance_lines(results),
         *_generalization_lines(results),
         *_d2_training_lines(results),
+        *transfer_lines(results),
     ]
     return "\n".join(lines)
 

@@ -92,8 +92,10 @@ def _load(root: _Source, name: str):
     return _load_cached(root.root, root.track, name, stamps)
 
 
-def _policy_from(kind: str, state: dict, track, dataset, seed: int):
-    policy = make_policy(kind, track, dataset.lane_width, VehicleParams(), seed)
+def _policy_from(kind: str, state: dict, track, dataset, seed: int, vehicle=None):
+    """The policy of experiment ``kind`` with weights ``state``; an MPC policy's model of
+    ``vehicle`` (default ``VehicleParams()``, the main tables')."""
+    policy = make_policy(kind, track, dataset.lane_width, vehicle or VehicleParams(), seed)
     policy.load_state_dict(state)
     return policy
 
@@ -106,12 +108,15 @@ def _train_task(
     lr: float,
     bc_lr: float | None = None,
     init_state: dict | None = None,
+    mpc_model: VehicleParams | None = None,
 ) -> dict:
-    """One training run of :func:`reproduce` (a task: plain data in, plain data out)."""
+    """One training run of :func:`reproduce` (a task: plain data in, plain data out); an MPC
+    policy's model of ``mpc_model`` (default ``VehicleParams()``)."""
     kind, name = REPRO_RUNS[key]
     track, ds = _load(root, name)
+    seed = settings.seed
     policy = (
-        None if init_state is None else _policy_from(kind, init_state, track, ds, settings.seed)
+        None if init_state is None else _policy_from(kind, init_state, track, ds, seed, mpc_model)
     )
     res = train_experiment(
         kind,
@@ -125,6 +130,7 @@ def _train_task(
         pretrain=init_state is None,
         lr=lr,
         bc_lr=bc_lr,
+        mpc_model=mpc_model,
     )
     h = res["history"]
     return {
@@ -152,6 +158,28 @@ def _eval_task(
         track,
         plant=plant,
     )
+
+
+def _transfer_task(
+    kind: str,
+    name: str,
+    root: _Source,
+    state: dict,
+    settings: ExperimentSettings,
+    vehicle_id: int,
+    model: VehicleParams | None,
+) -> tuple[dict, dict]:
+    """:func:`evaluate` of a policy trained on car A (``root``'s data) on car ``vehicle_id``'s
+    multi-body model against the same driver's demonstrations on that car (test lap), the
+    MPC's model of ``model`` (a task; :mod:`lmpcil.studies.transfer`)."""
+    from .transfer import SOURCE_VEHICLE, vehicle_root
+
+    track, ds_a = _load(root, name)
+    policy = _policy_from(kind, state, track, ds_a, settings.seed, model)
+    if vehicle_id == SOURCE_VEHICLE:
+        return evaluate(policy, ds_a, TEST_LAPS, settings, track, plant="auto")
+    _, ds_b = _load(_Source(str(vehicle_root(vehicle_id)), root.track), name)
+    return evaluate(policy, ds_b, TEST_LAPS, settings, track, plant="auto")
 
 
 def _transient_task(root: _Source, state: dict, settings: ExperimentSettings) -> dict:
@@ -251,28 +279,35 @@ def _run_all(
     progress: bool,
     conditions: tuple[str, ...] = (),
     likeness: bool = True,
+    models: dict | None = None,
 ) -> tuple[dict, list[dict]]:
     """Every training and evaluation of :func:`reproduce`, as independent tasks on ``ex``.
 
     Phases: (1) the learning-rate searches of the first seed (every key x factor); (2) BC + BCO
     (it starts from the chosen BC) and Table 1's other lap pairs; (3) every run of the other
-    seeds with the chosen rates; (4) every evaluation, the transient study, the generalization
-    table (``conditions``) and the human-likeness test.
+    seeds with the chosen rates, and (``models``: :func:`~lmpcil.studies.transfer.transfer_models`)
+    the transfer section's runs with car A's known model; (4) every evaluation, the transient
+    study, the generalization table (``conditions``), the human-likeness test and the transfer
+    section.
     """
     tasks = _Tasks(root, settings, seeds, ex, progress)
     first = seeds[0]
     runs: dict[int, dict] = {s: {} for s in seeds}
     table1: dict[int, dict] = {s: {} for s in seeds}
     runs[first], lrs, table1[first] = _search_rates(tasks, settings, first, lr_factors)
-    _train_other_seeds(tasks, seeds, lrs, runs, table1)
+    _train_other_seeds(tasks, seeds, lrs, runs, table1, models)
     for s in seeds:
         table1[s]["1-2"] = runs[s]["mpc_bco"]
     evals = _evaluate_all(tasks, seeds, runs, conditions, likeness)
+    if models is not None:
+        evals.update(_evaluate_transfer(tasks, seeds, runs, models))
     tasks.close()
     sl = tasks.sl
     per_seed = [
         _seed_results(s, runs[s], table1[s], sl[s], evals, conditions, likeness) for s in seeds
     ]
+    for r in per_seed:
+        r["transfer"] = _seed_transfer(r["seed"], evals) if models is not None else {}
     states = {k: runs[first][k]["state"] for k in REPRO_RUNS}
     for run_key, sl_key in SL_STARTS.items():
         states[sl_key] = sl[first][run_key][0]
@@ -345,10 +380,21 @@ def _search_rates(tasks: _Tasks, settings: ExperimentSettings, first: int, lr_fa
     return runs, lrs, table1
 
 
-def _train_other_seeds(tasks: _Tasks, seeds, lrs: dict, runs: dict, table1: dict) -> None:
+def _train_other_seeds(
+    tasks: _Tasks, seeds, lrs: dict, runs: dict, table1: dict, models: dict | None = None
+) -> None:
     """Phase 3: every run and Table 1 pair of the seeds after the first, at the chosen rates
-    (into ``runs`` and ``table1``)."""
+    (into ``runs`` and ``table1``); with ``models``, every seed's runs of the transfer section
+    (:data:`~lmpcil.studies.transfer.TRANSFER_RUNS`, car A's known model; into ``runs`` as
+    ``"t:KEY"``)."""
     calls, where = [], []
+    if models is not None:
+        from .transfer import TRANSFER_RUNS
+
+        for s in seeds:
+            for k in TRANSFER_RUNS.values():
+                calls.append(tasks.train(k, s, lrs[k]["lr"], mpc_model=models["A"][0]))
+                where.append((s, f"t:{k}"))
     for s in seeds[1:]:
         for k in REPRO_RUNS:
             kw = {"bc_lr": lrs["bc"]["lr"]} if k == "bc_bco" else {}
@@ -358,7 +404,48 @@ def _train_other_seeds(tasks: _Tasks, seeds, lrs: dict, runs: dict, table1: dict
             calls.append(tasks.train("mpc_bco", s, lrs["mpc_bco"]["lr"], p=p))
             where.append((s, f"{p[0]}-{p[1]}"))
     for (s, k), r in zip(where, tasks.run(calls), strict=True):
-        (runs if k in REPRO_RUNS else table1)[s][k] = r
+        (runs if k in REPRO_RUNS or k.startswith("t:") else table1)[s][k] = r
+
+
+def _evaluate_transfer(tasks: _Tasks, seeds, runs: dict, models: dict) -> dict:
+    """The transfer section's evaluations (:func:`lmpcil.studies.transfer.transfer_rows`),
+    keyed by ``(seed, "transfer:K:D", row key)``."""
+    from .transfer import model_of, transfer_rows
+
+    calls, where = [], []
+    for s in seeds:
+        for vid, name, row, src, which in transfer_rows():
+            if src.startswith("t:"):
+                kind, state = REPRO_RUNS[src[2:]][0], runs[s][src]["state"]
+            else:
+                kind, _, state = _policy_source(src, runs[s], tasks.sl[s])
+            model = None if which == "own" else model_of(models, vid, name, which)
+            args = (kind, name, tasks.root, state, tasks.sts[s], vid, model)
+            calls.append((_transfer_task, args, {}))
+            where.append((s, f"transfer:{vid}:{name}", row))
+    return dict(zip(where, tasks.run(calls), strict=True))
+
+
+def _seed_transfer(s: int, evals: dict) -> dict:
+    """The transfer section of seed ``s``: per car and dataset, the human's metrics on the
+    same windows and every row's; car A's D1 networks are Table 2's (the same evaluation)."""
+    from .transfer import NETWORKS
+
+    out: dict = {}
+    for (seed, where, row), result in evals.items():
+        if seed != s or not str(where).startswith("transfer:"):
+            continue
+        metrics, human = result
+        _, vid, name = where.split(":")
+        rows = out.setdefault(f"vehicle{vid}", {}).setdefault(name, {"human": human})
+        rows[row] = metrics
+    from .transfer import SOURCE_VEHICLE
+
+    a_d1 = out.get(f"vehicle{SOURCE_VEHICLE}", {}).get("D1")
+    if a_d1 is not None:
+        for k in NETWORKS:
+            a_d1[k] = evals[(s, "commonroad", k)][0]
+    return out
 
 
 def _evaluate_all(tasks: _Tasks, seeds, runs: dict, conditions, likeness: bool) -> dict:
@@ -670,6 +757,7 @@ def reproduce(
     conditions: tuple[str, ...] | None = None,
     likeness: bool = True,
     overwrite: bool = False,
+    transfer: bool = True,
 ) -> dict:
     """Table 1, Table 2 (BC, BC + BCO, BCO, MPC-BCO) and the D2 study on both plants, the
     generalization table and the human-likeness test, over ``seeds`` seeds (default 3, quick
@@ -679,7 +767,10 @@ def reproduce(
     generalization table (default all; ``()`` none), each policy evaluated on the
     demonstrator's car under each (:func:`~lmpcil.studies.conditions.evaluate_condition`);
     ``likeness``: the discriminator test of :mod:`lmpcil.studies.likeness` on laps
-    :data:`LIKENESS_LAPS`.
+    :data:`LIKENESS_LAPS`; ``transfer``: the section of :mod:`lmpcil.studies.transfer` (the
+    policies trained on car A drive CommonRoad's vehicles 2 and 3; on the shipped
+    demonstrations and track only, whose driver drove the shipped laps of those cars: skipped,
+    with the reason in ``results["transfer_skipped"]``, on other data).
 
     The learning rates are searched on the first seed (the lowest closed-loop loss on validation lap
     :data:`VAL_LAPS`) and kept for the others; every table is on the test lap
@@ -698,6 +789,7 @@ def reproduce(
     settings = ExperimentSettings.quick() if quick else ExperimentSettings()
     settings = replace(settings, train_plant=train_plant)
     root, track_path, track, d1, d2 = _load_inputs(data_root, track_path)
+    models, skipped = _transfer_inputs(transfer, data_root, track_path, d1)
     t_all = time.perf_counter()
     seed_list = [settings.seed + i for i in range(seeds)]
     with Executor(workers, address, name="lmpcil reproduce") as ex:
@@ -711,6 +803,7 @@ def reproduce(
             progress,
             conditions,
             likeness,
+            models,
         )
     results = {
         "data": _display_path(root),
@@ -732,6 +825,14 @@ def reproduce(
     }
     results["significant"] = significant_differences(results) if seeds > 1 else []
     results["verdicts"] = verdicts(results)
+    if models is not None:
+        from .transfer import model_records, transfer_plants, transfer_verdicts
+
+        results["transfer_models"] = model_records(models)
+        results["transfer_plants"] = transfer_plants(track)
+        results["transfer_verdicts"] = transfer_verdicts(results["transfer"])
+    else:
+        results["transfer_skipped"] = skipped
     states = shared["states"]
     policies = _final_policies(states, track, d1, d2, seed_list[0])
     with output_dir(out, "reproduce", overwrite) as tmp:
@@ -753,6 +854,28 @@ def reproduce(
         write_json(tmp / "results.json", results)
         write_text(tmp / "REPORT.md", report_markdown(results))
     return results
+
+
+def _transfer_inputs(transfer: bool, data_root, track_path, d1) -> tuple[dict | None, str]:
+    """The transfer section's MPC models (:func:`~lmpcil.studies.transfer.transfer_models`;
+    car B's identified from its lap), or None and why the section is skipped."""
+    if not transfer:
+        return None, "not asked for (transfer=False, --no-transfer)"
+    from ..human import SHIPPED_DEMOS, load_dataset
+
+    if data_root is not None and Path(data_root).resolve() != SHIPPED_DEMOS.resolve():
+        return None, (
+            "the demonstrations are not the shipped ones: the other cars' demonstrations of "
+            "their driver are not shipped (lmpcil.studies.transfer)"
+        )
+    if track_path is not None:
+        return None, "the track is not the shipped one, on which the other cars' laps were driven"
+    from .transfer import TRANSFER_VEHICLES, transfer_models, vehicle_root
+
+    cars = {
+        v: {n: load_dataset(vehicle_root(v) / n) for n in ("D1", "D2")} for v in TRANSFER_VEHICLES
+    }
+    return transfer_models(d1, cars), ""
 
 
 def _check_seeds_conditions(seeds, quick: bool, conditions) -> tuple[int, tuple[str, ...]]:
@@ -800,6 +923,7 @@ _AGGREGATED = (
     "learned_context",
     "generalization",
     "human_likeness",
+    "transfer",
 )
 
 

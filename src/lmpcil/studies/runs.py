@@ -69,6 +69,8 @@ def save_run(
     }
     plant = make_plant(settings.train_plant, track) if plant is None else plant
     config["plant"] = describe_record(plant)
+    if "mpc_model" in result:  # the MPC's model (VehicleParams), which load_run builds again
+        config["mpc_model"] = result["mpc_model"]
     loss = plot_loss({kind: result["history"].val_loss}, train={kind: result["history"].train_loss})
     lap = select_laps(ds, val_laps[:1])[0]
     runs = lap_trajectories([(kind, result["policy"])], lap, track, ds.lane_width, plant=plant)
@@ -240,7 +242,7 @@ def load_run(run_dir: Path, track):
         from ..human import load_dataset
 
         lane = load_dataset(cfg["data"]).lane_width
-    policy = make_policy(kind, track, float(lane), VehicleParams())
+    policy = make_policy(kind, track, float(lane), run_model(cfg, where=str(path)))
     check_state_dict(ck["state_dict"], policy.state_dict(), kind, path)
     policy.load_state_dict(ck["state_dict"])
     return policy, cfg
@@ -312,6 +314,28 @@ def check_run_config(cfg, where: str) -> None:
         from .plant_choice import check_plant_record
 
         check_plant_record(cfg["plant"], where)
+    if "mpc_model" in cfg:
+        run_model(cfg, where)
+
+
+def run_model(cfg: dict, where: str) -> VehicleParams:
+    """The MPC model's parameters a run's config records (``"mpc_model"``: its record's
+    ``params``); a run without one (before 0.9) had ``VehicleParams()``."""
+    from ..vehicle.resolve import _vehicle_params
+
+    record = cfg.get("mpc_model")
+    if record is None:
+        return VehicleParams()
+    if not isinstance(record, dict) or not isinstance(record.get("params"), dict):
+        raise InvalidInputError(
+            f"{where}: the run's config 'mpc_model' must be a dict with 'params', got {record!r}"
+        )
+    try:
+        return _vehicle_params(record["params"], f"{where}: the run's config 'mpc_model'")
+    except (TypeError, ValueError) as exc:
+        raise InvalidInputError(
+            f"{where}: the run's config 'mpc_model' has parameters that are not valid ({exc})"
+        ) from None
 
 
 def check_state_dict(state, expected: dict, kind: str, path) -> None:

@@ -26,7 +26,7 @@ from ..vehicle import (
     make_plant,
 )
 from ..vehicle.plant import check_plant, describe_record
-from ..vehicle.resolve import resolve_plant
+from ..vehicle.resolve import resolve_mpc_model, resolve_plant
 from .evaluation import _windows, learned_values
 from .experiments import get_experiment, sl_targets
 from .settings import (
@@ -64,6 +64,7 @@ def train_experiment(
     bc_lr: float | None = None,
     allow_overlap: bool = False,
     plant=None,
+    mpc_model=None,
 ) -> dict:
     """Train one experiment; returns a dict with the policy, history and timing.
 
@@ -76,6 +77,13 @@ def train_experiment(
     :func:`~lmpcil.vehicle.resolve_plant` takes (a plant's name, ``"auto"``: the car the
     dataset's ``meta.json`` names, a car file). The result's ``"train_plant"`` is the plant's
     name (``describe()["name"]``) and ``"train_plant_record"`` its whole ``describe()``.
+
+    ``mpc_model``: the parameters of the MPC's model (and of the model gradient's), what
+    :func:`~lmpcil.vehicle.resolve_mpc_model` takes: None or ``"paper"`` (``VehicleParams()``,
+    the reproduction's), ``"auto"`` (the known car the dataset's ``meta.json`` names), a car
+    file (``lmpcil identify``), a :class:`~lmpcil.vehicle.Car` or a ``VehicleParams``. The
+    result's ``"mpc_model"`` is its record. A ``policy`` given keeps its own MPC, which must be
+    of these parameters.
 
     Raises :class:`InvalidInputError` when a lap of ``train_laps`` is also in ``val_laps``
     (the validation would see the training data), unless ``allow_overlap``, or when the
@@ -90,11 +98,21 @@ def train_experiment(
     exp = get_experiment(kind)  # an unknown name is refused before anything runs
     check_laps(train_laps, val_laps, allow_overlap=allow_overlap, dataset=dataset)
     check_dataset_track(dataset, track)
-    vehicle = VehicleParams()
+    meta = getattr(dataset, "meta", None)
+    own = getattr(getattr(policy, "mpc", None), "vehicle", None)
+    if mpc_model is None and own is not None:  # a given MPC policy keeps its model
+        mpc_model = own
+    vehicle, model_record = resolve_mpc_model(mpc_model, meta=meta)
+    if own is not None and own != vehicle:
+        raise InvalidInputError(
+            f"the policy's MPC model is not mpc_model ({model_record['name']!r}); build the "
+            "policy with those VehicleParams, or leave mpc_model out to keep its own"
+        )
+    car = VehicleParams()  # the Pacejka plant's car when named (not the MPC's model)
     if plant is None:  # the settings' built-in plant (checked by the settings)
-        plant, plant_name = make_plant(settings.train_plant, track, vehicle), settings.train_plant
+        plant, plant_name = make_plant(settings.train_plant, track, car), settings.train_plant
     else:
-        plant = resolve_plant(plant, track, meta=getattr(dataset, "meta", None), params=vehicle)
+        plant = resolve_plant(plant, track, meta=meta, params=car)
         plant_name = describe_record(check_plant(plant, dt=DT))["name"]  # the loop's 0.1 s
         if isinstance(plant, MultiBodyBatch | CommonRoadBatch) and settings.gradient != "model":
             raise InvalidInputError(
@@ -109,7 +127,7 @@ def train_experiment(
     vx0, vd, _ = _windows(va, settings, track)
     policy = policy or make_policy(kind, track, w, vehicle, settings.seed)
     lr = settings.base_lr(kind) if lr is None else float(lr)
-    out: dict = {"kind": kind, "lr": lr, "train_plant": plant_name}
+    out: dict = {"kind": kind, "lr": lr, "train_plant": plant_name, "mpc_model": model_record}
     if exp.sl_target is not None and settings.sl_epochs > 0 and pretrain:
         out["sl_loss"] = supervised_pretrain(policy.head, tr, settings, track, exp.sl_target)
         out["sl_state"] = {k: v.clone() for k, v in policy.head.state_dict().items()}

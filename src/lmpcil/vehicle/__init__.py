@@ -28,7 +28,13 @@ from .model import FrenetBicycle, VehicleParams, zero_state
 from .multibody import MultiBodyBatch
 from .pacejka import NXP, NonlinearPlant, pacejka_lateral_force
 from .plant import PLANTS, ModelPlant, Plant, check_plant, make_plant
-from .resolve import PlantNotNamedError, plant_from_record, resolve_plant
+from .resolve import (
+    MPCModelNotNamedError,
+    PlantNotNamedError,
+    plant_from_record,
+    resolve_mpc_model,
+    resolve_plant,
+)
 from .steady_state import SteadyStateResponse, effective_understeer_gradient, steady_state_response
 
 __all__ = [
@@ -43,6 +49,7 @@ __all__ = [
     "MultiBodyBatch",
     "NonlinearPlant",
     "Plant",
+    "MPCModelNotNamedError",
     "PlantNotNamedError",
     "SteadyStateResponse",
     "car_of_commonroad",
@@ -57,6 +64,7 @@ __all__ = [
     "make_plant",
     "pacejka_lateral_force",
     "plant_from_record",
+    "resolve_mpc_model",
     "resolve_plant",
     "steady_state_response",
     "zero_state",

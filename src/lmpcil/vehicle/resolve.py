@@ -166,7 +166,117 @@ def _vehicle_params(values: Any, where: str) -> VehicleParams:
     return VehicleParams(**{k: float(v) for k, v in values.items()})
 
 
+class MPCModelNotNamedError(InvalidInputError):
+    """``mpc_model="auto"`` on a dataset whose car has no known parameters (``meta.json``
+    names none, or a car lmpcil has no parameters of): the message says what to pass."""
+
+
+#: What :func:`resolve_mpc_model` accepts, for its messages.
+MPC_MODEL_SPECS = ("paper", "auto", "a car file (.json)", "a Car", "a VehicleParams")
+
+#: What to pass when the MPC's model cannot come from the data.
+MPC_MODEL_ADVICE = (
+    "pass the MPC's model: --mpc-model car.json, a car identified from the laps by "
+    "`lmpcil identify --data DIR --model linear-bicycle --out car.json`, or --mpc-model paper "
+    "(VehicleParams(): the paper's car, cornering stiffnesses 90 and 110 kN/rad); from Python "
+    "mpc_model= a car file's path, a lmpcil.vehicle.Car or a VehicleParams"
+)
+
+
+def paper_model_record() -> dict[str, Any]:
+    """The record of the MPC's model at the package's default car (``"paper"``)."""
+    from .carfile import params_dict
+
+    return {
+        "name": "paper",
+        "what": "VehicleParams(): the paper's car (CommonRoad vehicle 1's mass, inertia and "
+        "axle distances; cornering stiffnesses 90 and 110 kN/rad)",
+        "params": params_dict(VehicleParams()),
+    }
+
+
+def resolve_mpc_model(spec: Any = None, *, meta: Any = None) -> tuple[VehicleParams, dict]:
+    """The parameters of the MPC's model (:class:`FrenetBicycle`) that ``spec`` names, and
+    their record (``{"name", "params", ...}``, for run configs and metrics).
+
+    Parameters
+    ----------
+    spec : None, str, Path, Car or VehicleParams
+        ``None`` or ``"paper"``: :class:`VehicleParams` ``()``, the paper's car (the shipped
+        reproduction's model); ``"auto"``: the known parameters of the car the dataset's
+        ``meta.json`` names (``meta``; CommonRoad's vehicle ``params_id``:
+        :func:`~lmpcil.vehicle.car_of_commonroad`; the Pacejka plant: its
+        ``vehicle_params``); a car file's path (:func:`~lmpcil.vehicle.load_car`, e.g. written
+        by ``lmpcil identify``); a :class:`~lmpcil.vehicle.Car` (its
+        :meth:`~lmpcil.vehicle.Car.mpc_params`) or :class:`VehicleParams` itself.
+    meta : dict or Dataset, optional
+        The dataset's ``meta.json`` (or an object with a ``meta``), for ``"auto"``.
+
+    Raises
+    ------
+    MPCModelNotNamedError
+        ``"auto"`` and the data names no car whose parameters lmpcil knows.
+    InvalidInputError
+        Any other ``spec``.
+    """
+    from .carfile import Car, load_car, params_dict
+
+    if spec is None or (isinstance(spec, str) and spec == "paper"):
+        return VehicleParams(), paper_model_record()
+    if isinstance(spec, VehicleParams):
+        if spec == VehicleParams():
+            return spec, paper_model_record()
+        return spec, {"name": "given", "params": params_dict(spec)}
+    if isinstance(spec, Car):
+        return spec.mpc_params(), {**spec.describe(), "name": spec.name}
+    if isinstance(spec, Path) or (isinstance(spec, str) and spec.lower().endswith(".json")):
+        car = load_car(spec)
+        return car.mpc_params(), {**car.describe(), "file": os.fspath(spec)}
+    if isinstance(spec, str) and spec == "auto":
+        return _known_model(meta)
+    raise InvalidInputError(
+        f"unknown MPC model {spec!r}; expected one of {', '.join(MPC_MODEL_SPECS)}"
+    )
+
+
+def _known_model(meta: Any) -> tuple[VehicleParams, dict]:
+    """The known parameters of the car a dataset's ``meta.json`` names (``"auto"``)."""
+    from .carfile import car_of_commonroad, params_dict
+
+    if meta is not None and not isinstance(meta, Mapping):
+        meta = getattr(meta, "meta", meta)
+    if not isinstance(meta, Mapping):
+        raise MPCModelNotNamedError(
+            f"MPC model 'auto' needs the dataset's meta.json; {MPC_MODEL_ADVICE}"
+        )
+    record = meta.get("plant")
+    where = f"dataset {meta['dataset']!r}" if isinstance(meta.get("dataset"), str) else "the data"
+    name = record.get("name") if isinstance(record, Mapping) else None
+    if name in ("commonroad", "commonroad-reference"):
+        values = {**record, **(record.get("params") or {})}
+        if values.get("overrides"):
+            raise MPCModelNotNamedError(
+                f"{where}'s car is CommonRoad's with changed parameters ({values['overrides']}), "
+                f"whose model lmpcil does not know; {MPC_MODEL_ADVICE}"
+            )
+        speed = float(values.get("speed_set_point_mps", VehicleParams().vx))
+        car = car_of_commonroad(values.get("params_id", 1), vx=speed)
+        return car.params, {**car.describe(), "name": f"known: {car.name}", "from": where}
+    if name == "nonlinear":
+        params = _vehicle_params(record.get("vehicle_params", record.get("params")) or {}, where)
+        return params, {"name": "known: the Pacejka plant", "params": params_dict(params)}
+    raise MPCModelNotNamedError(
+        f"{where} names {'no car' if name is None else f'car {name!r}'}, whose parameters "
+        f"lmpcil does not know, and lmpcil will not guess them; {MPC_MODEL_ADVICE}"
+    )
+
+
 __all__ = [
+    "MPC_MODEL_ADVICE",
+    "MPC_MODEL_SPECS",
+    "MPCModelNotNamedError",
+    "paper_model_record",
+    "resolve_mpc_model",
     "PLANT_ADVICE",
     "PLANT_SPECS",
     "PlantNotNamedError",

@@ -1,0 +1,138 @@
+"""The transfer section (issue 34, point 5): its rows, the MPC models of each car (known and
+identified from one lap of the car's own demonstrations), one evaluation end to end on car B's
+multi-body model against car B's demonstrations, the criteria and the report, and when the
+section is skipped."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import pytest
+
+from lmpcil.human import SHIPPED_DEMOS, load_dataset
+from lmpcil.road import paper_track
+from lmpcil.studies import transfer as t
+from lmpcil.studies.reproduction import _Source, _transfer_inputs, _transfer_task
+from lmpcil.studies.settings import ExperimentSettings
+from lmpcil.studies.training import make_policy
+from lmpcil.vehicle import car_of_commonroad
+
+
+@pytest.fixture(scope="module")
+def cars():
+    return {v: {n: load_dataset(t.vehicle_root(v) / n) for n in ("D1", "D2")} for v in (2, 3)}
+
+
+def test_the_shipped_cars_b_are_the_same_driver_on_vehicles_2_and_3(cars):
+    a = load_dataset(SHIPPED_DEMOS / "D2").meta
+    for vid, sets in cars.items():
+        for name, ds in sets.items():
+            assert ds.meta["plant"]["params_id"] == vid
+            assert ds.meta["driver"] == load_dataset(SHIPPED_DEMOS / name).meta["driver"]
+            assert ds.meta["seed"] == a["seed"]
+            assert [lap.number for lap in ds.laps] == [1, 2, 10]
+
+
+def test_rows_cover_every_car_model_and_baseline():
+    rows = t.transfer_rows()
+    on_a = [r for r in rows if r[0] == 1]
+    assert {r[4] for r in on_a} == {"A"}  # on car A only its own model
+    for vid in (2, 3):
+        keys = {(r[1], r[2]) for r in rows if r[0] == vid}
+        for m in t.MODELS:
+            assert ("D1", f"mpc_bco:{m}") in keys and ("D2", f"mpc_bco:{m}") in keys
+        assert {("D1", k) for k in t.NETWORKS} <= keys
+        assert ("D2", "sl:A") in keys and ("D2", "mpc_bco_paper") in keys
+
+
+def test_models_known_and_identified_from_one_lap(cars):
+    models = t.transfer_models(load_dataset(SHIPPED_DEMOS / "D1"), cars)
+    assert models["A"][0] == car_of_commonroad(1).params
+    for vid in (2, 3):
+        assert t.model_of(models, vid, "D2", "B-known") == car_of_commonroad(vid).params
+        params, rec = models[vid]["D2"]["B-identified"]
+        assert rec["laps"] == [1] and rec["val_laps"] == [2] and rec["fitted"] == ["cf", "cr"]
+        rms = rec["prediction_rms"]
+        assert rms["identified"]["3s"]["d"] < 0.5 * rms["default"]["3s"]["d"]
+        assert params.m == models["A"][0].m  # start: car A's model; cf, cr fitted
+    assert t.model_of(models, 1, "D1", "B-known") == models["A"][0]
+    recs = t.model_records(models)
+    assert set(recs) == {"A", "vehicle2", "vehicle3"}
+
+
+def test_one_row_drives_car_b_against_car_bs_demonstrations():
+    track = paper_track()
+    d2 = load_dataset(SHIPPED_DEMOS / "D2")
+    policy = make_policy("d2-indirect", track, d2.lane_width, car_of_commonroad(1).params)
+    state = policy.state_dict()
+    st = replace(ExperimentSettings.quick(), val_windows=1)
+    root = _Source(str(SHIPPED_DEMOS.resolve()))
+    on_b, human_b = _transfer_task("d2-indirect", "D2", root, state, st, 2, None)
+    on_a, human_a = _transfer_task("d2-indirect", "D2", root, state, st, 1, None)
+    assert on_b["safety_violations"] == 0
+    assert on_b["imitation_sq"] != on_a["imitation_sq"]  # another car, other demonstrations
+    assert human_b["comfort"] != human_a["comfort"]
+
+
+def _fake(imitation: dict) -> dict:
+    """A transfer section with ``imitation[(car, dataset, row)]`` and no violations."""
+    tr: dict = {}
+    for (car, name, row), v in imitation.items():
+        cell = {"imitation_sq": v, "safety_violations": 0.0, "comfort": 1.0}
+        tr.setdefault(f"vehicle{car}", {}).setdefault(name, {})[row] = cell
+    return tr
+
+
+def _section(b_known: float) -> dict:
+    vals = {(1, "D1", "mpc_bco:A"): 1.0, (1, "D2", "mpc_bco:A"): 2.0, (1, "D2", "sl:A"): 3.0}
+    vals.update({(1, "D1", k): 1.0 for k in t.NETWORKS})
+    for car in (2, 3):
+        vals.update({(car, "D1", k): 1.2 for k in t.NETWORKS})
+        vals.update({(car, "D1", f"mpc_bco:{m}"): 1.2 for m in t.MODELS})
+        vals.update(
+            {
+                (car, "D2", "mpc_bco:A"): 10.0,
+                (car, "D2", "mpc_bco:B-known"): b_known,
+                (car, "D2", "mpc_bco:B-identified"): 4.0,
+                (car, "D2", "sl:A"): 6.0,
+                (car, "D2", "sl:B-known"): 6.0,
+            }
+        )
+    return _fake(vals)
+
+
+def test_criteria_hold_and_fail_where_they_should():
+    good = t.transfer_verdicts(_section(b_known=4.0))
+    assert all(v["holds"] in (True, None) for v in good)
+    assert {v["what"].split(":")[0] for v in good if v["holds"] is None} == {
+        f"D1 {k}" for k in t.NETWORKS
+    }
+    bad = t.transfer_verdicts(_section(b_known=7.0))  # above SL's 6 and above half of 10
+    failed = [v for v in bad if v["holds"] is False]
+    assert {v["car"] for v in failed} == {2, 3}
+    assert all("model B-known" in v["what"] for v in failed)
+    worse = _section(b_known=4.0)
+    worse["vehicle3"]["D1"]["mpc_bco:B-known"]["imitation_sq"] = 1.6  # 1.6x its 1.0 on car A
+    (v,) = [v for v in t.transfer_verdicts(worse) if v["holds"] is False]
+    assert v["car"] == 3 and "D1 mpc_bco" in v["what"] and v["ratio"] == pytest.approx(1.6)
+
+
+def test_report_section_and_skip_reason():
+    tr = _section(b_known=4.0)
+    lines = t.transfer_lines({"transfer": tr, "transfer_verdicts": t.transfer_verdicts(tr)})
+    text = "\n".join(lines)
+    assert "### D2: imitation_sq" in text and "MPC-BCO, model B known" in text
+    assert "| MPC-BCO, model B known | - | 4 | 4 |" in text.replace(".000", "")
+    assert "holds" in text
+    skipped = t.transfer_lines({"transfer": {}, "transfer_skipped": "not asked for"})
+    assert skipped[-1] == "Skipped: not asked for."
+
+
+def test_the_section_is_skipped_on_other_data(tmp_path):
+    d1 = load_dataset(SHIPPED_DEMOS / "D1")
+    models, why = _transfer_inputs(False, None, None, d1)
+    assert models is None and why == "not asked for (transfer=False, --no-transfer)"
+    models, why = _transfer_inputs(True, tmp_path, None, d1)
+    assert models is None and "not the shipped ones" in why
+    models, why = _transfer_inputs(True, None, tmp_path / "track.json", d1)
+    assert models is None and "track is not the shipped one" in why
