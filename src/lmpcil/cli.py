@@ -186,6 +186,7 @@ def _cmd_train(args) -> int:
         allow_overlap=args.allow_overlap,
         plant=plant,
         mpc_model=args.mpc_model,
+        learn_stiffness=args.learn_stiffness,
     )
     key = _POLICY_KEY[args.experiment]
     metrics = _train_metrics(args, res, ds, val_laps, settings, track, (plant, record, origin))
@@ -239,7 +240,8 @@ def _train_metrics(args, res: dict, ds, val_laps, settings, track, chosen) -> di
         from .studies.training import make_policy
 
         model = res["policy"].mpc.vehicle  # the same MPC model as the trained policy
-        sl_policy = make_policy(args.experiment, track, ds.lane_width, model)
+        learn = bool(res.get("learn_stiffness"))
+        sl_policy = make_policy(args.experiment, track, ds.lane_width, model, 0, learn)
         sl_policy.head.load_state_dict(res["sl_state"])
         metrics["sl"], _ = evaluate(
             sl_policy, ds, val_laps, settings, track, with_laps=False, plant=plant
@@ -542,6 +544,12 @@ def _add_train_parser(sub: argparse._SubParsersAction) -> None:
         "reproduction's), auto (the known car the dataset's meta.json names), or a car file "
         "(.json, e.g. by `lmpcil identify --model linear-bicycle`); recorded in config.json "
         "and metrics.json",
+    )
+    p.add_argument(
+        "--learn-stiffness",
+        action="store_true",
+        help="MPC-BCO also learns the model term stiffness_scale (a factor of both cornering "
+        "stiffnesses of the MPC's model), recorded under 'learned'",
     )
     p.add_argument(
         "--track", default=None, help="track JSON file of the demonstrations (default: shipped)"

@@ -151,3 +151,63 @@ def test_train_refuses_auto_on_data_that_names_no_car_before_training(tmp_path, 
     assert rc != 0
     assert "names no car" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_a_learned_stiffness_scale_is_the_models_term_with_its_gradient(d2):
+    """The head's ``stiffness_scale = exp(z)`` reaches the MPC as its parameter: the policy's
+    input and its gradient equal the layer's called with that scale (chain rule exp(z))."""
+    import torch
+
+    from lmpcil.studies.training import make_policy
+
+    track = paper_track()
+    d1 = load_dataset(SHIPPED_DEMOS / "D1")
+    policy = make_policy("d1-static", track, d1.lane_width, VehicleParams(), 0, True)
+    assert "stiffness_scale" in policy.mpc.parametrization.learnable
+    with torch.no_grad():
+        policy.head.z_scale.fill_(0.2)
+    x0 = torch.as_tensor(d1.laps[0].states[40:43], dtype=torch.float64)
+    policy.reset()
+    u = policy(x0)
+    (g,) = torch.autograd.grad(u.sum(), policy.head.z_scale)
+    chi = track.lookahead(x0[:, 0])
+    theta = {k: v.detach() for k, v in policy.head.inner(chi).items()}
+    scale = torch.full((3,), float(torch.exp(torch.tensor(0.2))), dtype=torch.float64)
+    scale.requires_grad_(True)
+    policy.mpc.reset()
+    res = policy.mpc(x0, {**theta, "stiffness_scale": scale})
+    (g_scale,) = torch.autograd.grad(res.u0.sum(), scale)
+    assert torch.allclose(u, res.u0, atol=1e-12)
+    assert float(g.detach()) == pytest.approx(float((g_scale * scale).sum()), rel=1e-7)
+    assert float(g) != 0.0
+    assert policy.head.values()["stiffness_scale"] == pytest.approx(float(scale[0]))
+
+
+def test_train_learns_the_stiffness_scale_and_load_run_rebuilds_it(tmp_path):
+    out = tmp_path / "run"
+    rc = main(
+        [
+            "train", "--experiment", "d1-static", "--quick", "--epochs", "1", "--laps", "1",
+            "--val-laps", "9", "--data", str(SHIPPED_DEMOS / "D1"), "--out", str(out),
+            "--learn-stiffness", "--no-progress",
+        ]
+    )  # fmt: skip
+    assert rc == 0
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["learn_stiffness"] is True
+    policy, _ = load_run(out, paper_track())
+    assert policy.head.scale() != 1.0  # one epoch moved it
+    assert "stiffness_scale" in policy.mpc.parametrization.learnable
+
+
+def test_a_network_has_no_stiffness_to_learn(tmp_path, capsys):
+    rc = main(
+        [
+            "train", "--experiment", "bc", "--quick", "--laps", "1", "--val-laps", "9",
+            "--data", str(SHIPPED_DEMOS / "D1"), "--out", str(tmp_path / "run"),
+            "--learn-stiffness", "--no-progress",
+        ]
+    )  # fmt: skip
+    assert rc != 0
+    assert "no model term to learn" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()

@@ -13,7 +13,15 @@
 """
 
 from .bc import BCResult, fit_bc
-from .heads import ContextHead, IndirectHead, MLPPolicy, MPCPolicyNet, StaticHead, inverse_softplus
+from .heads import (
+    ContextHead,
+    IndirectHead,
+    MLPPolicy,
+    MPCPolicyNet,
+    StaticHead,
+    StiffnessScaleHead,
+    inverse_softplus,
+)
 from .rollout import GRADIENT_MODES, imitation_loss, rollout
 from .simulate import BaselineController, MPCPolicy, Trajectory, closed_loop, lap_steps
 from .trainer import TrainConfig, Trainer, TrainHistory, pretrain_indirect
@@ -28,6 +36,7 @@ __all__ = [
     "MPCPolicy",
     "MPCPolicyNet",
     "StaticHead",
+    "StiffnessScaleHead",
     "TrainConfig",
     "TrainHistory",
     "Trainer",

@@ -150,6 +150,44 @@ class ContextHead(nn.Module):
         }
 
 
+class StiffnessScaleHead(nn.Module):
+    """Another head's parameters and a learned model term: ``stiffness_scale = exp(z)``, which
+    multiplies both cornering stiffnesses of the MPC's model (initial ``init``, 1: the model as
+    given). MPC-BCO then learns the model's tire stiffness with the cost, as the paper's
+    parameter vector allows; the MPC's parametrization must list ``stiffness_scale`` as
+    learnable (:meth:`lmpcil.studies.experiments.Experiment.make_policy` with
+    ``learn_stiffness``).
+    """
+
+    def __init__(self, inner: nn.Module, init: float = 1.0):
+        super().__init__()
+        if not (isinstance(init, int | float) and math.isfinite(init) and init > 0):
+            raise InvalidInputError(f"the initial stiffness scale must be > 0, got {init!r}")
+        self.inner = inner
+        self.z_scale = nn.Parameter(torch.tensor(math.log(float(init)), dtype=DTYPE))
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return (*getattr(self.inner, "names", ()), "stiffness_scale")
+
+    def scale(self) -> float:
+        """The current stiffness scale."""
+        return float(torch.exp(self.z_scale).detach())
+
+    def target(self, context: torch.Tensor) -> torch.Tensor:
+        """The inner head's target (an indirect or context head)."""
+        return self.inner.target(context)
+
+    def values(self) -> dict[str, float]:
+        """The inner head's values (when it has them) and the stiffness scale."""
+        inner = self.inner.values() if hasattr(self.inner, "values") else {}
+        return {**inner, "stiffness_scale": self.scale()}
+
+    def forward(self, context: torch.Tensor) -> dict[str, torch.Tensor]:
+        out = self.inner(context)
+        return {**out, "stiffness_scale": torch.exp(self.z_scale).expand(context.shape[0])}
+
+
 class MPCPolicyNet(nn.Module):
     """``u = MPC(x, head(chi(x)))`` with ``chi`` the look-ahead curvature (not differentiated)."""
 

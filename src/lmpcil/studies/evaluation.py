@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from ..errors import InfeasibleError, InvalidInputError
-from ..learning import ContextHead, StaticHead
+from ..learning import ContextHead, StaticHead, StiffnessScaleHead
 from ..metrics import comfort, lateral_acceleration_frenet, safety
 from ..mpc import WarmStart
 from ..paper import DT, TH, VY, D, R, S
@@ -205,7 +205,7 @@ def lap_metrics(policy, plant, laps, lane_width: float, track):
 
 def learned_values(policy) -> dict:
     head = getattr(policy, "head", None)
-    return head.values() if isinstance(head, (StaticHead, ContextHead)) else {}
+    return head.values() if isinstance(head, (StaticHead, ContextHead, StiffnessScaleHead)) else {}
 
 
 def evaluate(

@@ -127,13 +127,31 @@ class Experiment:
         """An MPC policy (a head and a QP-MPC) rather than a network."""
         return self.head is not None
 
-    def make_policy(self, track, lane_width: float, vehicle, seed: int = 0):
+    def make_policy(
+        self, track, lane_width: float, vehicle, seed: int = 0, learn_stiffness: bool = False
+    ):
         """A fresh policy of this experiment: its head over a :class:`QPMPC` with its
-        parametrization and the lane of ``lane_width``, or an :class:`MLPPolicy`."""
+        parametrization and the lane of ``lane_width``, or an :class:`MLPPolicy`.
+
+        ``learn_stiffness``: the MPC's model term ``stiffness_scale`` learned too
+        (:class:`~lmpcil.learning.StiffnessScaleHead`); an MPC experiment only."""
         if self.head is None:
+            if learn_stiffness:
+                raise InvalidInputError(
+                    f"experiment {self.name!r} is a network without an MPC: it has no model "
+                    "term to learn (learn_stiffness is for the MPC experiments)"
+                )
             return MLPPolicy(track, seed=seed)
-        mpc = QPMPC(track, vehicle, LaneKeepingConfig(lane_width=lane_width), self.params)
-        return MPCPolicyNet(self.head(lane_width, seed), mpc, track)
+        params, head = self.params, self.head(lane_width, seed)
+        if learn_stiffness:
+            from dataclasses import replace
+
+            from ..learning import StiffnessScaleHead
+
+            params = replace(params, learnable=(*params.learnable, "stiffness_scale"))
+            head = StiffnessScaleHead(head)
+        mpc = QPMPC(track, vehicle, LaneKeepingConfig(lane_width=lane_width), params)
+        return MPCPolicyNet(head, mpc, track)
 
 
 #: Every experiment, by name, in the reproduction's order (its runs, its policies file).

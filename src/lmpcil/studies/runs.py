@@ -71,6 +71,8 @@ def save_run(
     config["plant"] = describe_record(plant)
     if "mpc_model" in result:  # the MPC's model (VehicleParams), which load_run builds again
         config["mpc_model"] = result["mpc_model"]
+    if result.get("learn_stiffness"):  # the policy has a learned stiffness scale
+        config["learn_stiffness"] = True
     loss = plot_loss({kind: result["history"].val_loss}, train={kind: result["history"].train_loss})
     lap = select_laps(ds, val_laps[:1])[0]
     runs = lap_trajectories([(kind, result["policy"])], lap, track, ds.lane_width, plant=plant)
@@ -242,7 +244,10 @@ def load_run(run_dir: Path, track):
         from ..human import load_dataset
 
         lane = load_dataset(cfg["data"]).lane_width
-    policy = make_policy(kind, track, float(lane), run_model(cfg, where=str(path)))
+    learn = cfg.get("learn_stiffness", False)
+    if not isinstance(learn, bool):
+        raise bad(f"its config's 'learn_stiffness' must be true or false, got {learn!r}")
+    policy = make_policy(kind, track, float(lane), run_model(cfg, where=str(path)), 0, learn)
     check_state_dict(ck["state_dict"], policy.state_dict(), kind, path)
     policy.load_state_dict(ck["state_dict"])
     return policy, cfg

@@ -37,10 +37,17 @@ from .settings import (
 )
 
 
-def make_policy(kind: str, track, lane_width: float, vehicle: VehicleParams, seed: int = 0):
+def make_policy(
+    kind: str,
+    track,
+    lane_width: float,
+    vehicle: VehicleParams,
+    seed: int = 0,
+    learn_stiffness: bool = False,
+):
     """A fresh policy for ``kind`` in :data:`EXPERIMENTS`
     (:meth:`lmpcil.studies.experiments.Experiment.make_policy`)."""
-    return get_experiment(kind).make_policy(track, lane_width, vehicle, seed)
+    return get_experiment(kind).make_policy(track, lane_width, vehicle, seed, learn_stiffness)
 
 
 def _samples(laps) -> tuple[torch.Tensor, torch.Tensor]:
@@ -65,6 +72,7 @@ def train_experiment(
     allow_overlap: bool = False,
     plant=None,
     mpc_model=None,
+    learn_stiffness: bool = False,
 ) -> dict:
     """Train one experiment; returns a dict with the policy, history and timing.
 
@@ -83,7 +91,9 @@ def train_experiment(
     the reproduction's), ``"auto"`` (the known car the dataset's ``meta.json`` names), a car
     file (``lmpcil identify``), a :class:`~lmpcil.vehicle.Car` or a ``VehicleParams``. The
     result's ``"mpc_model"`` is its record. A ``policy`` given keeps its own MPC, which must be
-    of these parameters.
+    of these parameters. ``learn_stiffness``: MPC-BCO learns the model term
+    ``stiffness_scale`` (both cornering stiffnesses' factor) with the cost
+    (:class:`~lmpcil.learning.StiffnessScaleHead`; a fresh policy only).
 
     Raises :class:`InvalidInputError` when a lap of ``train_laps`` is also in ``val_laps``
     (the validation would see the training data), unless ``allow_overlap``, or when the
@@ -125,11 +135,16 @@ def train_experiment(
     # Model selection uses every window of the held-out laps (5 random windows, as reported
     # in Table 2, are too few to rank epochs); evaluate() reports the paper's 5 windows.
     vx0, vd, _ = _windows(va, settings, track)
-    policy = policy or make_policy(kind, track, w, vehicle, settings.seed)
+    if policy is not None and learn_stiffness:
+        raise InvalidInputError("learn_stiffness builds the policy: pass it without a policy")
+    policy = policy or make_policy(kind, track, w, vehicle, settings.seed, learn_stiffness)
     lr = settings.base_lr(kind) if lr is None else float(lr)
     out: dict = {"kind": kind, "lr": lr, "train_plant": plant_name, "mpc_model": model_record}
+    if learn_stiffness:
+        out["learn_stiffness"] = True
     if exp.sl_target is not None and settings.sl_epochs > 0 and pretrain:
-        out["sl_loss"] = supervised_pretrain(policy.head, tr, settings, track, exp.sl_target)
+        head = getattr(policy.head, "inner", policy.head)  # under a learned stiffness scale
+        out["sl_loss"] = supervised_pretrain(head, tr, settings, track, exp.sl_target)
         out["sl_state"] = {k: v.clone() for k, v in policy.head.state_dict().items()}
     if exp.bc_start and pretrain:
         first = lr if not exp.closed_loop else (settings.lr_bc if bc_lr is None else float(bc_lr))
