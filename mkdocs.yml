@@ -121,6 +121,7 @@ nav:
           - runs: api/studies/runs.md
           - plant_choice: api/studies/plant_choice.md
           - reproduction: api/studies/reproduction.md
+          - transfer: api/studies/transfer.md
           - report: api/studies/report.md
           - compare: api/studies/compare.md
           - lmpcil.studies.bench:

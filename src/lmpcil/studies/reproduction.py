@@ -767,19 +767,16 @@ def reproduce(
     generalization table (default all; ``()`` none), each policy evaluated on the
     demonstrator's car under each (:func:`~lmpcil.studies.conditions.evaluate_condition`);
     ``likeness``: the discriminator test of :mod:`lmpcil.studies.likeness` on laps
-    :data:`LIKENESS_LAPS`; ``transfer``: the section of :mod:`lmpcil.studies.transfer` (the
-    policies trained on car A drive CommonRoad's vehicles 2 and 3; on the shipped
-    demonstrations and track only, whose driver drove the shipped laps of those cars: skipped,
-    with the reason in ``results["transfer_skipped"]``, on other data).
+    :data:`LIKENESS_LAPS`; ``transfer``: :mod:`lmpcil.studies.transfer`'s section (shipped data
+    and track only; else ``results["transfer_skipped"]`` says why).
 
-    The learning rates are searched on the first seed (the lowest closed-loop loss on validation lap
-    :data:`VAL_LAPS`) and kept for the others; every table is on the test lap
-    :data:`TEST_LAPS`. ``lr_factors``: the multiples of each base rate tried
-    (:data:`LR_FACTORS`). The independent runs and evaluations are tasks of a
-    :class:`lmpcil.studies.parallel.Executor`: in this process (``workers=1``), on a local Ray
-    instance (``workers > 1``) or on the cluster at ``address``; the results do not depend on which.
-    ``track_path``: the track file the demonstrations were recorded on (default: the shipped
-    track).
+    The learning rates are searched on the first seed (lowest closed-loop loss on validation lap
+    :data:`VAL_LAPS`) and kept for the others; every table is on test lap :data:`TEST_LAPS`.
+    ``lr_factors``: the multiples of each base rate tried (:data:`LR_FACTORS`). The runs and
+    evaluations are tasks of a :class:`lmpcil.studies.parallel.Executor`: in this process
+    (``workers=1``), on a local Ray instance (``workers > 1``) or on the cluster at
+    ``address``; the results do not depend on which. ``track_path``: the track file the
+    demonstrations were recorded on (default: the shipped track).
     """
     from .conditions import get_condition
     from .parallel import Executor
@@ -825,14 +822,7 @@ def reproduce(
     }
     results["significant"] = significant_differences(results) if seeds > 1 else []
     results["verdicts"] = verdicts(results)
-    if models is not None:
-        from .transfer import model_records, transfer_plants, transfer_verdicts
-
-        results["transfer_models"] = model_records(models)
-        results["transfer_plants"] = transfer_plants(track)
-        results["transfer_verdicts"] = transfer_verdicts(results["transfer"])
-    else:
-        results["transfer_skipped"] = skipped
+    results.update(_transfer_results(results["transfer"], models, skipped, track))
     states = shared["states"]
     policies = _final_policies(states, track, d1, d2, seed_list[0])
     with output_dir(out, "reproduce", overwrite) as tmp:
@@ -847,13 +837,30 @@ def reproduce(
         _reproduce_figures(tmp, per_seed[0]["histories"], policies, d1, d2, track, train_plant)
         roads = [r for r in (get_condition(c).road for c in conditions) if r is not None]
         results["road_figures"] = _road_figures(tmp, policies, roads)
-        results["conditions"] = {
-            c: {"what": get_condition(c).what, "why": get_condition(c).why} for c in conditions
-        }
+        results["conditions"] = {c: _condition_record(get_condition(c)) for c in conditions}
         results["wall_s"] = time.perf_counter() - t_all
         write_json(tmp / "results.json", results)
         write_text(tmp / "REPORT.md", report_markdown(results))
     return results
+
+
+def _condition_record(condition) -> dict:
+    """What a condition of the generalization table is, and why it is there."""
+    return {"what": condition.what, "why": condition.why}
+
+
+def _transfer_results(transfer: dict, models: dict | None, skipped: str, track) -> dict:
+    """The transfer section's records beside its tables: its MPC models, its cars and its
+    criteria, or why it was skipped."""
+    if models is None:
+        return {"transfer_skipped": skipped}
+    from .transfer import model_records, transfer_plants, transfer_verdicts
+
+    return {
+        "transfer_models": model_records(models),
+        "transfer_plants": transfer_plants(track),
+        "transfer_verdicts": transfer_verdicts(transfer),
+    }
 
 
 def _transfer_inputs(transfer: bool, data_root, track_path, d1) -> tuple[dict | None, str]:

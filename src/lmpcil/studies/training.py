@@ -109,15 +109,7 @@ def train_experiment(
     check_laps(train_laps, val_laps, allow_overlap=allow_overlap, dataset=dataset)
     check_dataset_track(dataset, track)
     meta = getattr(dataset, "meta", None)
-    own = getattr(getattr(policy, "mpc", None), "vehicle", None)
-    if mpc_model is None and own is not None:  # a given MPC policy keeps its model
-        mpc_model = own
-    vehicle, model_record = resolve_mpc_model(mpc_model, meta=meta)
-    if own is not None and own != vehicle:
-        raise InvalidInputError(
-            f"the policy's MPC model is not mpc_model ({model_record['name']!r}); build the "
-            "policy with those VehicleParams, or leave mpc_model out to keep its own"
-        )
+    vehicle, model_record = _mpc_model(policy, mpc_model, meta, learn_stiffness)
     car = VehicleParams()  # the Pacejka plant's car when named (not the MPC's model)
     if plant is None:  # the settings' built-in plant (checked by the settings)
         plant, plant_name = make_plant(settings.train_plant, track, car), settings.train_plant
@@ -135,8 +127,6 @@ def train_experiment(
     # Model selection uses every window of the held-out laps (5 random windows, as reported
     # in Table 2, are too few to rank epochs); evaluate() reports the paper's 5 windows.
     vx0, vd, _ = _windows(va, settings, track)
-    if policy is not None and learn_stiffness:
-        raise InvalidInputError("learn_stiffness builds the policy: pass it without a policy")
     policy = policy or make_policy(kind, track, w, vehicle, settings.seed, learn_stiffness)
     lr = settings.base_lr(kind) if lr is None else float(lr)
     out: dict = {"kind": kind, "lr": lr, "train_plant": plant_name, "mpc_model": model_record}
@@ -164,6 +154,23 @@ def train_experiment(
         train_plant_record=describe_record(plant),
     )
     return out
+
+
+def _mpc_model(policy, mpc_model, meta, learn_stiffness: bool) -> tuple[VehicleParams, dict]:
+    """The MPC model of :func:`train_experiment` (:func:`~lmpcil.vehicle.resolve_mpc_model`):
+    a given MPC policy keeps its own, and must be of ``mpc_model`` when both are given."""
+    if policy is not None and learn_stiffness:
+        raise InvalidInputError("learn_stiffness builds the policy: pass it without a policy")
+    own = getattr(getattr(policy, "mpc", None), "vehicle", None)
+    if mpc_model is None and own is not None:
+        mpc_model = own
+    vehicle, record = resolve_mpc_model(mpc_model, meta=meta)
+    if own is not None and own != vehicle:
+        raise InvalidInputError(
+            f"the policy's MPC model is not mpc_model ({record['name']!r}); build the "
+            "policy with those VehicleParams, or leave mpc_model out to keep its own"
+        )
+    return vehicle, record
 
 
 def _bc_start(policy, train, held_out, settings: ExperimentSettings, lr: float) -> dict:
