@@ -136,3 +136,16 @@ def test_the_section_is_skipped_on_other_data(tmp_path):
     assert models is None and "not the shipped ones" in why
     models, why = _transfer_inputs(True, None, tmp_path / "track.json", d1)
     assert models is None and "track is not the shipped one" in why
+
+
+def test_the_figure_draws_every_car_and_says_where_it_comes_from():
+    tr = _section(b_known=4.0)
+    fig = t.plot_transfer({"transfer": tr, "seeds": [0, 1, 2], "test_laps": [10]})
+    axes = fig.get_axes()
+    assert [ax.get_title() for ax in axes] == [
+        "D1: trained on vehicle 1, test lap [10]",
+        "D2: trained on vehicle 1, test lap [10]",
+    ]
+    labels = [t_.get_text() for t_ in axes[1].get_legend().get_texts()]
+    assert labels == ["vehicle1", "vehicle2", "vehicle3"]
+    assert "seeds [0, 1, 2]" in fig._suptitle.get_text()

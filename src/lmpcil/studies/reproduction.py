@@ -837,11 +837,21 @@ def reproduce(
         _reproduce_figures(tmp, per_seed[0]["histories"], policies, d1, d2, track, train_plant)
         roads = [r for r in (get_condition(c).road for c in conditions) if r is not None]
         results["road_figures"] = _road_figures(tmp, policies, roads)
+        _transfer_figure(tmp, results)
         results["conditions"] = {c: _condition_record(get_condition(c)) for c in conditions}
         results["wall_s"] = time.perf_counter() - t_all
         write_json(tmp / "results.json", results)
         write_text(tmp / "REPORT.md", report_markdown(results))
     return results
+
+
+def _transfer_figure(out: Path, results: dict) -> None:
+    """``transfer.png`` (:func:`~lmpcil.studies.transfer.plot_transfer`) when the section ran."""
+    if results.get("transfer"):
+        from ..plots import save_figure
+        from .transfer import plot_transfer
+
+        save_figure(plot_transfer(results), out / "transfer.png")
 
 
 def _condition_record(condition) -> dict:

@@ -237,6 +237,39 @@ ROW_LABELS = {
 REPORT_METRICS = ("imitation_sq", "lap_imitation_sq", "safety_violations", "comfort")
 
 
+def plot_transfer(results: dict, metric: str = "imitation_sq"):
+    """The section's imitation per car (bars: mean over seeds; whiskers: sd) for D1 and D2,
+    every row of :data:`ROW_LABELS`; returns a Figure. Title and axes say what and where from
+    (the cars' multi-body models, test lap, ``results["seeds"]``)."""
+    import numpy as np
+    from matplotlib.figure import Figure
+
+    tr = results["transfer"]
+    cars = [f"vehicle{v}" for v in (SOURCE_VEHICLE, *TRANSFER_VEHICLES)]
+    fig = Figure(figsize=(11, 4.2), constrained_layout=True)
+    axes = fig.subplots(1, 2)
+    width = 0.8 / len(cars)
+    for ax, name in zip(axes, ("D1", "D2"), strict=True):
+        rows = [(k, lab) for k, lab in ROW_LABELS[name] if k != "bco"]  # BCO: off the scale
+        x = np.arange(len(rows))
+        for j, car in enumerate(cars):
+            cells = [tr.get(car, {}).get(name, {}).get(k, {}).get(metric) for k, _ in rows]
+            mean = [np.nan if c is None else _mean(c) for c in cells]
+            sd = [c["sd"] if isinstance(c, dict) else 0.0 for c in cells]
+            ax.bar(x + (j - 1) * width, mean, width, yerr=sd, capsize=2, label=car)
+        ax.set_xticks(x, [lab for _, lab in rows], rotation=35, ha="right", fontsize=7)
+        ax.set_ylabel(f"{metric} [m^2]")
+        ax.set_title(f"{name}: trained on vehicle 1, test lap {results.get('test_laps', '')}")
+        ax.grid(alpha=0.3, axis="y")
+        ax.legend(fontsize=7, title="car driven (multi-body)", title_fontsize=7)
+    fig.suptitle(
+        f"Transfer between cars: imitation against each car's own driver (seeds "
+        f"{results.get('seeds', '')}; BCO left out, off the scale)",
+        fontsize=9,
+    )
+    return fig
+
+
 def transfer_lines(results: dict) -> list[str]:
     """The transfer section of REPORT.md (empty when it did not run)."""
     from .tables import fmt, header, row
@@ -277,6 +310,7 @@ def transfer_lines(results: dict) -> list[str]:
 
 __all__ = [
     "ROW_LABELS",
+    "plot_transfer",
     "transfer_lines",
     "transfer_plants",
     "IDENTIFY_LAPS",
