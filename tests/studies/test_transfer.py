@@ -9,36 +9,44 @@ from dataclasses import replace
 
 import pytest
 
+from lmpcil.errors import InvalidInputError
 from lmpcil.human import SHIPPED_DEMOS, load_dataset
 from lmpcil.road import paper_track
 from lmpcil.studies import transfer as t
 from lmpcil.studies.reproduction import _Source, _transfer_inputs, _transfer_task
 from lmpcil.studies.settings import ExperimentSettings
 from lmpcil.studies.training import make_policy
-from lmpcil.vehicle import car_of_commonroad
+from lmpcil.vehicle import VehicleParams, car_of_commonroad
 
 
 @pytest.fixture(scope="module")
 def cars():
-    return {v: {n: load_dataset(t.vehicle_root(v) / n) for n in ("D1", "D2")} for v in (2, 3)}
+    return {c: {n: load_dataset(t.car_root(c) / n) for n in ("D1", "D2")} for c in t.TRANSFER_CARS}
 
 
-def test_the_shipped_cars_b_are_the_same_driver_on_vehicles_2_and_3(cars):
+def test_the_shipped_cars_b_are_the_same_driver_on_other_cars(cars):
     a = load_dataset(SHIPPED_DEMOS / "D2").meta
-    for vid, sets in cars.items():
+    assert t.TRANSFER_CARS == ("vehicle2", "vehicle3", "pacejka")
+    for car, sets in cars.items():
         for name, ds in sets.items():
-            assert ds.meta["plant"]["params_id"] == vid
+            plant = ds.meta["plant"]
+            if car == "pacejka":
+                assert plant["name"] == "nonlinear"
+            else:
+                assert plant["name"] == "commonroad" and f"vehicle{plant['params_id']}" == car
             assert ds.meta["driver"] == load_dataset(SHIPPED_DEMOS / name).meta["driver"]
             assert ds.meta["seed"] == a["seed"]
             assert [lap.number for lap in ds.laps] == [1, 2, 10]
+    with pytest.raises(InvalidInputError, match="unknown car 'vehicle9'"):
+        t.car_root("vehicle9")
 
 
 def test_rows_cover_every_car_model_and_baseline():
     rows = t.transfer_rows()
-    on_a = [r for r in rows if r[0] == 1]
+    on_a = [r for r in rows if r[0] == "vehicle1"]
     assert {r[4] for r in on_a} == {"A"}  # on car A only its own model
-    for vid in (2, 3):
-        keys = {(r[1], r[2]) for r in rows if r[0] == vid}
+    for car in t.TRANSFER_CARS:
+        keys = {(r[1], r[2]) for r in rows if r[0] == car}
         for m in t.MODELS:
             assert ("D1", f"mpc_bco:{m}") in keys and ("D2", f"mpc_bco:{m}") in keys
         assert {("D1", k) for k in t.NETWORKS} <= keys
@@ -48,16 +56,22 @@ def test_rows_cover_every_car_model_and_baseline():
 def test_models_known_and_identified_from_one_lap(cars):
     models = t.transfer_models(load_dataset(SHIPPED_DEMOS / "D1"), cars)
     assert models["A"][0] == car_of_commonroad(1).params
-    for vid in (2, 3):
-        assert t.model_of(models, vid, "D2", "B-known") == car_of_commonroad(vid).params
-        params, rec = models[vid]["D2"]["B-identified"]
+    assert t.model_of(models, "pacejka", "D2", "B-known") == VehicleParams()
+    for car in t.TRANSFER_CARS:
+        if car != "pacejka":
+            known = car_of_commonroad(int(car[-1])).params
+            assert t.model_of(models, car, "D2", "B-known") == known
+        params, rec = models[car]["D2"]["B-identified"]
         assert rec["laps"] == [1] and rec["val_laps"] == [2] and rec["fitted"] == ["cf", "cr"]
         rms = rec["prediction_rms"]
-        assert rms["identified"]["3s"]["d"] < 0.5 * rms["default"]["3s"]["d"]
+        if car == "pacejka":  # its known car is VehicleParams(), identify's default
+            assert rms["identified"]["3s"]["d"] < 1.2 * rms["default"]["3s"]["d"]
+        else:
+            assert rms["identified"]["3s"]["d"] < 0.5 * rms["default"]["3s"]["d"]
         assert params.m == models["A"][0].m  # start: car A's model; cf, cr fitted
-    assert t.model_of(models, 1, "D1", "B-known") == models["A"][0]
+    assert t.model_of(models, "vehicle1", "D1", "B-known") == models["A"][0]
     recs = t.model_records(models)
-    assert set(recs) == {"A", "vehicle2", "vehicle3"}
+    assert set(recs) == {"A", *t.TRANSFER_CARS}
 
 
 def test_one_row_drives_car_b_against_car_bs_demonstrations():
@@ -67,8 +81,8 @@ def test_one_row_drives_car_b_against_car_bs_demonstrations():
     state = policy.state_dict()
     st = replace(ExperimentSettings.quick(), val_windows=1)
     root = _Source(str(SHIPPED_DEMOS.resolve()))
-    on_b, human_b = _transfer_task("d2-indirect", "D2", root, state, st, 2, None)
-    on_a, human_a = _transfer_task("d2-indirect", "D2", root, state, st, 1, None)
+    on_b, human_b = _transfer_task("d2-indirect", "D2", root, state, st, "vehicle2", None)
+    on_a, human_a = _transfer_task("d2-indirect", "D2", root, state, st, "vehicle1", None)
     assert on_b["safety_violations"] == 0
     assert on_b["imitation_sq"] != on_a["imitation_sq"]  # another car, other demonstrations
     assert human_b["comfort"] != human_a["comfort"]
@@ -79,14 +93,15 @@ def _fake(imitation: dict) -> dict:
     tr: dict = {}
     for (car, name, row), v in imitation.items():
         cell = {"imitation_sq": v, "safety_violations": 0.0, "comfort": 1.0}
-        tr.setdefault(f"vehicle{car}", {}).setdefault(name, {})[row] = cell
+        tr.setdefault(car, {}).setdefault(name, {})[row] = cell
     return tr
 
 
 def _section(b_known: float) -> dict:
-    vals = {(1, "D1", "mpc_bco:A"): 1.0, (1, "D2", "mpc_bco:A"): 2.0, (1, "D2", "sl:A"): 3.0}
-    vals.update({(1, "D1", k): 1.0 for k in t.NETWORKS})
-    for car in (2, 3):
+    a = "vehicle1"
+    vals = {(a, "D1", "mpc_bco:A"): 1.0, (a, "D2", "mpc_bco:A"): 2.0, (a, "D2", "sl:A"): 3.0}
+    vals.update({(a, "D1", k): 1.0 for k in t.NETWORKS})
+    for car in t.TRANSFER_CARS:
         vals.update({(car, "D1", k): 1.2 for k in t.NETWORKS})
         vals.update({(car, "D1", f"mpc_bco:{m}"): 1.2 for m in t.MODELS})
         vals.update(
@@ -104,17 +119,18 @@ def _section(b_known: float) -> dict:
 def test_criteria_hold_and_fail_where_they_should():
     good = t.transfer_verdicts(_section(b_known=4.0))
     assert all(v["holds"] in (True, None) for v in good)
-    assert {v["what"].split(":")[0] for v in good if v["holds"] is None} == {
+    assert {v["what"].split(" (")[0] for v in good if v["holds"] is None} == {
         f"D1 {k}" for k in t.NETWORKS
     }
     bad = t.transfer_verdicts(_section(b_known=7.0))  # above SL's 6 and above half of 10
     failed = [v for v in bad if v["holds"] is False]
-    assert {v["car"] for v in failed} == {2, 3}
+    assert {v["car"] for v in failed} == set(t.TRANSFER_CARS)
     assert all("model B-known" in v["what"] for v in failed)
     worse = _section(b_known=4.0)
     worse["vehicle3"]["D1"]["mpc_bco:B-known"]["imitation_sq"] = 1.6  # 1.6x its 1.0 on car A
     (v,) = [v for v in t.transfer_verdicts(worse) if v["holds"] is False]
-    assert v["car"] == 3 and "D1 mpc_bco" in v["what"] and v["ratio"] == pytest.approx(1.6)
+    assert v["car"] == "vehicle3" and "D1 MPC-BCO, model B-known" in v["what"]
+    assert v["ratio"] == pytest.approx(1.6)
 
 
 def test_report_section_and_skip_reason():
@@ -122,7 +138,7 @@ def test_report_section_and_skip_reason():
     lines = t.transfer_lines({"transfer": tr, "transfer_verdicts": t.transfer_verdicts(tr)})
     text = "\n".join(lines)
     assert "### D2: imitation_sq" in text and "MPC-BCO, model B known" in text
-    assert "| MPC-BCO, model B known | - | 4 | 4 |" in text.replace(".000", "")
+    assert "| MPC-BCO, model B known | - | 4 | 4 | 4 |" in text.replace(".000", "")
     assert "holds" in text
     skipped = t.transfer_lines({"transfer": {}, "transfer_skipped": "not asked for"})
     assert skipped[-1] == "Skipped: not asked for."
@@ -147,5 +163,5 @@ def test_the_figure_draws_every_car_and_says_where_it_comes_from():
         "D2: trained on vehicle 1, test lap [10]",
     ]
     labels = [t_.get_text() for t_ in axes[1].get_legend().get_texts()]
-    assert labels == ["vehicle1", "vehicle2", "vehicle3"]
+    assert labels == ["vehicle1", "vehicle2", "vehicle3", "pacejka"]
     assert "seeds [0, 1, 2]" in fig._suptitle.get_text()

@@ -37,7 +37,7 @@ car; the human driver model drives both unseen roads inside D1's 4.5 m lane
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import torch
@@ -276,6 +276,9 @@ def adapt_policy(policy, kind: str, track, lane_width: float, soft: bool = False
 
     if isinstance(policy, MPCPolicyNet):
         params = get_experiment(kind).params
+        bound = getattr(policy.mpc, "parametrization", None)
+        if bound is not None:  # what the policy learns (a learned model term too)
+            params = replace(params, learnable=tuple(bound.learnable))
         cfg = LaneKeepingConfig(lane_width=lane_width, soft=soft)
         if vehicle is None:
             vehicle = getattr(policy.mpc, "vehicle", None) or VehicleParams()

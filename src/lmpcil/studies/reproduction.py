@@ -166,19 +166,19 @@ def _transfer_task(
     root: _Source,
     state: dict,
     settings: ExperimentSettings,
-    vehicle_id: int,
+    car: str,
     model: VehicleParams | None,
 ) -> tuple[dict, dict]:
-    """:func:`evaluate` of a policy trained on car A (``root``'s data) on car ``vehicle_id``'s
-    multi-body model against the same driver's demonstrations on that car (test lap), the
-    MPC's model of ``model`` (a task; :mod:`lmpcil.studies.transfer`)."""
-    from .transfer import SOURCE_VEHICLE, vehicle_root
+    """:func:`evaluate` of a policy trained on car A (``root``'s data) on ``car`` (the plant
+    its demonstrations' ``meta.json`` names) against the same driver's demonstrations on that
+    car (test lap), the MPC's model of ``model`` (a task; :mod:`lmpcil.studies.transfer`)."""
+    from .transfer import SOURCE_CAR, car_root
 
     track, ds_a = _load(root, name)
     policy = _policy_from(kind, state, track, ds_a, settings.seed, model)
-    if vehicle_id == SOURCE_VEHICLE:
+    if car == SOURCE_CAR:
         return evaluate(policy, ds_a, TEST_LAPS, settings, track, plant="auto")
-    _, ds_b = _load(_Source(str(vehicle_root(vehicle_id)), root.track), name)
+    _, ds_b = _load(_Source(str(car_root(car)), root.track), name)
     return evaluate(policy, ds_b, TEST_LAPS, settings, track, plant="auto")
 
 
@@ -414,15 +414,15 @@ def _evaluate_transfer(tasks: _Tasks, seeds, runs: dict, models: dict) -> dict:
 
     calls, where = [], []
     for s in seeds:
-        for vid, name, row, src, which in transfer_rows():
+        for car, name, row, src, which in transfer_rows():
             if src.startswith("t:"):
                 kind, state = REPRO_RUNS[src[2:]][0], runs[s][src]["state"]
             else:
                 kind, _, state = _policy_source(src, runs[s], tasks.sl[s])
-            model = None if which == "own" else model_of(models, vid, name, which)
-            args = (kind, name, tasks.root, state, tasks.sts[s], vid, model)
+            model = None if which == "own" else model_of(models, car, name, which)
+            args = (kind, name, tasks.root, state, tasks.sts[s], car, model)
             calls.append((_transfer_task, args, {}))
-            where.append((s, f"transfer:{vid}:{name}", row))
+            where.append((s, f"transfer:{car}:{name}", row))
     return dict(zip(where, tasks.run(calls), strict=True))
 
 
@@ -436,12 +436,12 @@ def _seed_transfer(s: int, evals: dict) -> dict:
         if seed != s or not str(where).startswith("transfer:"):
             continue
         metrics, human = result
-        _, vid, name = where.split(":")
-        rows = out.setdefault(f"vehicle{vid}", {}).setdefault(name, {"human": human})
+        _, car, name = where.split(":")
+        rows = out.setdefault(car, {}).setdefault(name, {"human": human})
         rows[row] = metrics
-    from .transfer import SOURCE_VEHICLE
+    from .transfer import SOURCE_CAR
 
-    a_d1 = out.get(f"vehicle{SOURCE_VEHICLE}", {}).get("D1")
+    a_d1 = out.get(SOURCE_CAR, {}).get("D1")
     if a_d1 is not None:
         for k in NETWORKS:
             a_d1[k] = evals[(s, "commonroad", k)][0]
@@ -887,11 +887,9 @@ def _transfer_inputs(transfer: bool, data_root, track_path, d1) -> tuple[dict | 
         )
     if track_path is not None:
         return None, "the track is not the shipped one, on which the other cars' laps were driven"
-    from .transfer import TRANSFER_VEHICLES, transfer_models, vehicle_root
+    from .transfer import TRANSFER_CARS, car_root, transfer_models
 
-    cars = {
-        v: {n: load_dataset(vehicle_root(v) / n) for n in ("D1", "D2")} for v in TRANSFER_VEHICLES
-    }
+    cars = {c: {n: load_dataset(car_root(c) / n) for n in ("D1", "D2")} for c in TRANSFER_CARS}
     return transfer_models(d1, cars), ""
 
 

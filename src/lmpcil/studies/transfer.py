@@ -2,21 +2,24 @@
 transfer section).
 
 The policies are trained on the shipped demonstrations, driven by CommonRoad's vehicle 1
-(car A, the multi-body model), and drive CommonRoad's vehicles 2 (BMW 320i) and 3 (VW Vanagon),
-each on its own multi-body model, against the same driver's demonstrations on that car
-(``data/transfer/vehicleK``: ``lmpcil demos generate --vehicle K``, the shipped seed; laps 1,
-2 and 10 shipped). The MPC policies of the section are trained with the MPC's model at car A's
-known parameters (:func:`~lmpcil.vehicle.resolve_mpc_model` ``"auto"``:
+(car A, the multi-body model), and drive each car B of :data:`TRANSFER_CARS`: CommonRoad's
+vehicles 2 (BMW 320i) and 3 (VW Vanagon), each on its own multi-body model, and the Pacejka
+plant (:class:`~lmpcil.vehicle.NonlinearPlant` of ``VehicleParams()``: softer tires, a steering
+lag), against the same driver's demonstrations on that car (``data/transfer/<car>``: ``lmpcil
+demos generate --vehicle K`` or ``--plant nonlinear``, the shipped seed; laps 1, 2 and 10
+shipped). The MPC policies of the section are trained with the MPC's model at car A's known
+parameters (:func:`~lmpcil.vehicle.resolve_mpc_model` ``"auto"``:
 :func:`~lmpcil.vehicle.car_of_commonroad` ``(1)``), and drive car B with that model
 
 * ``"A"``: left at car A's,
-* ``"B-known"``: switched to car B's known parameters (``car_of_commonroad(K)``),
+* ``"B-known"``: switched to the known parameters of car B (``"auto"`` of car B's data:
+  ``car_of_commonroad(K)``, or the Pacejka plant's ``VehicleParams()``),
 * ``"B-identified"``: switched to car B's linear-tire bicycle identified from one lap of its
   own demonstrations (:func:`~lmpcil.vehicle.identify`, lap :data:`IDENTIFY_LAPS`, held-out
   report on :data:`IDENTIFY_VAL_LAPS`, start and prior car A's model);
 
 BC, BC + BCO and BCO (networks: no model to switch) and SL (the supervised indirect
-controller, with the model at A and at B's known parameters) beside them, and D2's MPC-BCO of
+controller, learned from the data alone, with each of the three models) beside them, and D2's MPC-BCO of
 the main tables (the paper's model, ``VehicleParams()``) as it is. Every row's imitation is
 against the demonstrations of the car it drives.
 
@@ -31,13 +34,14 @@ from pathlib import Path
 from typing import Any
 
 from .._io import shipped
-from ..vehicle import VehicleParams, car_of_commonroad, identify, resolve_mpc_model
+from ..errors import InvalidInputError
+from ..vehicle import VehicleParams, identify, resolve_mpc_model
 from ..vehicle.carfile import params_dict
 
 #: Car A, which drove the training demonstrations, and the cars B of the section.
-SOURCE_VEHICLE = 1
-TRANSFER_VEHICLES = (2, 3)
-#: The shipped demonstrations of the same driver on each car B (``vehicleK/D1``, ``D2``).
+SOURCE_CAR = "vehicle1"
+TRANSFER_CARS = ("vehicle2", "vehicle3", "pacejka")
+#: The shipped demonstrations of the same driver on each car B (``<car>/D1``, ``D2``).
 TRANSFER_ROOT = shipped("transfer")
 #: The lap of car B's demonstrations its model is identified from, and the held-out lap of
 #: the identification's report.
@@ -49,13 +53,15 @@ TRANSFER_RUNS = {"D1": "mpc_bco", "D2": "d2_mpc_bco"}
 NETWORKS = ("bc", "bc_bco", "bco")
 #: The MPC models of the section's rows.
 MODELS = ("A", "B-known", "B-identified")
-#: The models SL drives car B with.
-SL_MODELS = ("A", "B-known")
+#: The models SL (whose target is learned from the data alone) drives car B with.
+SL_MODELS = MODELS
 
 
-def vehicle_root(vehicle_id: int) -> Path:
-    """The shipped demonstrations (``D1/``, ``D2/``) of the same driver on car ``vehicle_id``."""
-    return TRANSFER_ROOT / f"vehicle{int(vehicle_id)}"
+def car_root(car: str) -> Path:
+    """The shipped demonstrations (``D1/``, ``D2/``) of the same driver on car B ``car``."""
+    if car not in TRANSFER_CARS:
+        raise InvalidInputError(f"unknown car {car!r}; the section's are {TRANSFER_CARS}")
+    return TRANSFER_ROOT / car
 
 
 def model_a(meta: Any) -> tuple[VehicleParams, dict]:
@@ -87,36 +93,35 @@ def identified_model(dataset: Any, start: VehicleParams, name: str) -> tuple[Veh
 
 
 def transfer_models(meta_a: Any, datasets: dict) -> dict:
-    """Every MPC model of the section: ``{"A": (params, record), K: {"B-known": ..., dataset
-    name: {"B-identified": ...}}}`` for each car ``K`` of :data:`TRANSFER_VEHICLES`;
-    ``datasets[K][name]`` is car K's dataset ``name``."""
+    """Every MPC model of the section: ``{"A": (params, record), car: {"B-known": ..., dataset
+    name: {"B-identified": ...}}}`` for each car of :data:`TRANSFER_CARS`;
+    ``datasets[car][name]`` is that car's dataset ``name`` (its ``meta.json`` names the car)."""
     a_params, a_rec = model_a(meta_a)
     out: dict = {"A": (a_params, a_rec)}
-    for vid in TRANSFER_VEHICLES:
-        car = car_of_commonroad(vid, vx=a_params.vx)
-        known = (car.params, {**car.describe(), "name": f"known: {car.name}"})
-        out[vid] = {"B-known": known}
-        for name, ds in datasets[vid].items():
-            label = f"identified from {car.name}'s {name} lap {IDENTIFY_LAPS[0]}"
-            out[vid][name] = {"B-identified": identified_model(ds, replace(a_params), label)}
+    for car, sets in datasets.items():
+        params, rec = resolve_mpc_model("auto", meta=sets["D2"])
+        out[car] = {"B-known": (params, rec)}
+        for name, ds in sets.items():
+            label = f"identified from {car}'s {name} lap {IDENTIFY_LAPS[0]}"
+            out[car][name] = {"B-identified": identified_model(ds, replace(a_params), label)}
     return out
 
 
-def model_of(models: dict, vid: int, name: str, which: str) -> VehicleParams:
-    """The parameters of model ``which`` (:data:`MODELS`) for car ``vid``'s dataset ``name``."""
-    if which == "A" or vid == SOURCE_VEHICLE:
+def model_of(models: dict, car: str, name: str, which: str) -> VehicleParams:
+    """The parameters of model ``which`` (:data:`MODELS`) for ``car``'s dataset ``name``."""
+    if which == "A" or car == SOURCE_CAR:
         return models["A"][0]
     if which == "B-known":
-        return models[vid]["B-known"][0]
-    return models[vid][name]["B-identified"][0]
+        return models[car]["B-known"][0]
+    return models[car][name]["B-identified"][0]
 
 
 def model_records(models: dict) -> dict:
     """The records of :func:`transfer_models` (JSON data for ``results.json``)."""
     out: dict = {"A": models["A"][1]}
-    for vid in TRANSFER_VEHICLES:
-        m = models[vid]
-        out[f"vehicle{vid}"] = {
+    for car in TRANSFER_CARS:
+        m = models[car]
+        out[car] = {
             "B-known": m["B-known"][1],
             **{f"{n}: B-identified": m[n]["B-identified"][1] for n in m if n != "B-known"},
         }
@@ -124,37 +129,37 @@ def model_records(models: dict) -> dict:
 
 
 def transfer_plants(track: Any) -> dict:
-    """Which car each of the section's columns drives: ``{"vehicleK": describe()}`` of the
-    plant its demonstrations' ``meta.json`` names (car A's: the shipped data's)."""
+    """Which car each of the section's columns drives: ``{car: describe()}`` of the plant its
+    demonstrations' ``meta.json`` names (car A's: the shipped data's)."""
     from ..human import SHIPPED_DEMOS, load_dataset
     from ..vehicle import plant_from_record
     from ..vehicle.plant import describe_record
 
     out = {}
-    for vid in (SOURCE_VEHICLE, *TRANSFER_VEHICLES):
-        root = SHIPPED_DEMOS if vid == SOURCE_VEHICLE else vehicle_root(vid)
+    for car in (SOURCE_CAR, *TRANSFER_CARS):
+        root = SHIPPED_DEMOS if car == SOURCE_CAR else car_root(car)
         meta = load_dataset(root / "D2").meta
-        out[f"vehicle{vid}"] = describe_record(plant_from_record(meta["plant"], track))
+        out[car] = describe_record(plant_from_record(meta["plant"], track))
     return out
 
 
-def transfer_rows() -> list[tuple[int, str, str, str, str]]:
+def transfer_rows() -> list[tuple[str, str, str, str, str]]:
     """Every evaluation of the section: ``(car, dataset, row key, policy source, model)``.
 
     ``policy source``: ``"t:KEY"`` a run of :data:`TRANSFER_RUNS` (car A's model), ``"sl"``
     the SL start of D2, or a run key of the main tables; ``model`` one of :data:`MODELS` or
     ``"own"`` (a network, or a policy with the model it was trained with)."""
-    rows: list[tuple[int, str, str, str, str]] = []
-    for vid in (SOURCE_VEHICLE, *TRANSFER_VEHICLES):
-        models = ("A",) if vid == SOURCE_VEHICLE else MODELS
-        sl_models = ("A",) if vid == SOURCE_VEHICLE else SL_MODELS
-        rows += [(vid, "D1", f"mpc_bco:{m}", f"t:{TRANSFER_RUNS['D1']}", m) for m in models]
-        if vid != SOURCE_VEHICLE:  # on car A the networks are Table 2's
-            rows += [(vid, "D1", k, k, "own") for k in NETWORKS]
-        rows += [(vid, "D2", f"mpc_bco:{m}", f"t:{TRANSFER_RUNS['D2']}", m) for m in models]
-        rows += [(vid, "D2", f"sl:{m}", "sl", m) for m in sl_models]
-        if vid != SOURCE_VEHICLE:
-            rows.append((vid, "D2", "mpc_bco_paper", "d2_mpc_bco", "own"))
+    rows: list[tuple[str, str, str, str, str]] = []
+    for car in (SOURCE_CAR, *TRANSFER_CARS):
+        on_a = car == SOURCE_CAR
+        models = ("A",) if on_a else MODELS
+        rows += [(car, "D1", f"mpc_bco:{m}", f"t:{TRANSFER_RUNS['D1']}", m) for m in models]
+        if not on_a:  # on car A the networks are Table 2's
+            rows += [(car, "D1", k, k, "own") for k in NETWORKS]
+        rows += [(car, "D2", f"mpc_bco:{m}", f"t:{TRANSFER_RUNS['D2']}", m) for m in models]
+        rows += [(car, "D2", f"sl:{m}", "sl", m) for m in (("A",) if on_a else SL_MODELS)]
+        if not on_a:
+            rows.append((car, "D2", "mpc_bco_paper", "d2_mpc_bco", "own"))
     return rows
 
 
@@ -169,18 +174,20 @@ def transfer_verdicts(tr: dict, metric: str = "imitation_sq") -> list[dict]:
     D1 MPC policy within 1.5x of its own imitation on car A (the networks' ratios reported,
     ``holds`` None); no lane violation of an MPC row."""
     out = []
-    a = tr[f"vehicle{SOURCE_VEHICLE}"]
+    a = tr[SOURCE_CAR]
     own_a = {"mpc_bco": _mean(a["D1"]["mpc_bco:A"][metric])}
-    own_a.update({k: _mean(a["D1"][k][metric]) for k in NETWORKS if k in a["D1"]})
-    for vid in TRANSFER_VEHICLES:
-        car = tr[f"vehicle{vid}"]
+    own_a.update({k: _mean(a["D1"][k][metric]) for k in NETWORKS})
+    for name in TRANSFER_CARS:
+        if name not in tr:
+            continue
+        car = tr[name]
         d2 = car["D2"]
         at_a, sl = _mean(d2["mpc_bco:A"][metric]), _mean(d2["sl:A"][metric])
         for m in ("B-known", "B-identified"):
             v = _mean(d2[f"mpc_bco:{m}"][metric])
             out.append(
                 {
-                    "car": vid,
+                    "car": name,
                     "what": f"D2 MPC-BCO, model {m}: <= SL's (model A) and <= half of model A's",
                     "value": v,
                     "sl": sl,
@@ -188,18 +195,18 @@ def transfer_verdicts(tr: dict, metric: str = "imitation_sq") -> list[dict]:
                     "holds": bool(v <= sl and 2.0 * v <= at_a),
                 }
             )
-        for k, ref in own_a.items():
-            mpc = k == "mpc_bco"
-            v = _mean(car["D1"][f"{k}:B-known" if mpc else k][metric])
+        d1_rows = [(f"mpc_bco:{m}", f"D1 MPC-BCO, model {m}", "mpc_bco") for m in MODELS]
+        d1_rows += [(k, f"D1 {k} (a network: reported, no criterion)", k) for k in NETWORKS]
+        for key, what, own in d1_rows:
+            v, ref = _mean(car["D1"][key][metric]), own_a[own]
             out.append(
                 {
-                    "car": vid,
-                    "what": f"D1 {k}: within 1.5x of its imitation on car A"
-                    + (" (model B-known)" if mpc else " (a network: reported, no criterion)"),
+                    "car": name,
+                    "what": f"{what}: within 1.5x of its imitation on car A",
                     "value": v,
                     "on_a": ref,
                     "ratio": v / ref if ref > 0 else float("inf"),
-                    "holds": bool(v <= 1.5 * ref) if mpc else None,
+                    "holds": bool(v <= 1.5 * ref) if own == "mpc_bco" else None,
                 }
             )
         viol = max(
@@ -209,7 +216,7 @@ def transfer_verdicts(tr: dict, metric: str = "imitation_sq") -> list[dict]:
             if key.startswith(("mpc_bco", "sl"))
         )
         out.append(
-            {"car": vid, "what": "MPC rows: lane violations", "value": viol, "holds": viol == 0}
+            {"car": name, "what": "MPC rows: lane violations", "value": viol, "holds": viol == 0}
         )
     return out
 
@@ -230,6 +237,7 @@ ROW_LABELS = {
         ("mpc_bco:B-identified", "MPC-BCO, model B identified"),
         ("sl:A", "SL, model A"),
         ("sl:B-known", "SL, model B known"),
+        ("sl:B-identified", "SL, model B identified"),
         ("mpc_bco_paper", "MPC-BCO of the main tables (paper's model)"),
     ),
 }
@@ -245,7 +253,7 @@ def plot_transfer(results: dict, metric: str = "imitation_sq"):
     from matplotlib.figure import Figure
 
     tr = results["transfer"]
-    cars = [f"vehicle{v}" for v in (SOURCE_VEHICLE, *TRANSFER_VEHICLES)]
+    cars = [c for c in (SOURCE_CAR, *TRANSFER_CARS) if c in tr]
     fig = Figure(figsize=(11, 4.2), constrained_layout=True)
     axes = fig.subplots(1, 2)
     width = 0.8 / len(cars)
@@ -278,14 +286,15 @@ def transfer_lines(results: dict) -> list[str]:
     if not tr:
         why = results.get("transfer_skipped")
         return ["", "## Transfer between cars", "", f"Skipped: {why}."] if why else []
-    cars = [f"vehicle{v}" for v in (SOURCE_VEHICLE, *TRANSFER_VEHICLES)]
+    cars = [c for c in (SOURCE_CAR, *TRANSFER_CARS) if c in tr]
     lines = [
         "",
-        "## Transfer between cars: trained on vehicle 1 (car A), driving vehicles 2 and 3",
+        "## Transfer between cars: trained on vehicle 1 (car A), driving other cars",
         "",
-        "Each car is CommonRoad's multi-body model; imitation is against the same driver's "
-        "demonstrations on the car driven (test lap 10). The section's MPC-BCO policies are "
-        "trained with the MPC's model at car A's known parameters; model B known: CommonRoad's "
+        "vehicle1-3: CommonRoad's multi-body model of that vehicle; pacejka: the Pacejka plant "
+        "(`VehicleParams()`, softer tires, a steering lag). Imitation is against the same "
+        "driver's demonstrations on the car driven (test lap 10). The section's MPC-BCO policies "
+        "are trained with the MPC's model at car A's known parameters; model B known: the known "
         "parameters of car B; B identified: the linear bicycle fitted to lap 1 of car B's own "
         "demonstrations (`transfer_models` in results.json).",
     ]
@@ -304,7 +313,7 @@ def transfer_lines(results: dict) -> list[str]:
         for v in verdicts:
             mark = {True: "holds", False: "does not hold", None: "reported"}[v["holds"]]
             ratio = f" ({fmt(v['ratio'])}x car A's {fmt(v['on_a'])})" if "ratio" in v else ""
-            lines.append(f"- vehicle {v['car']}: {v['what']}: {fmt(v['value'])}{ratio}, {mark}")
+            lines.append(f"- {v['car']}: {v['what']}: {fmt(v['value'])}{ratio}, {mark}")
     return lines
 
 
@@ -318,14 +327,14 @@ __all__ = [
     "MODELS",
     "NETWORKS",
     "SL_MODELS",
-    "SOURCE_VEHICLE",
+    "SOURCE_CAR",
     "TRANSFER_ROOT",
     "TRANSFER_RUNS",
-    "TRANSFER_VEHICLES",
+    "TRANSFER_CARS",
     "model_of",
     "model_records",
     "transfer_models",
     "transfer_rows",
     "transfer_verdicts",
-    "vehicle_root",
+    "car_root",
 ]
