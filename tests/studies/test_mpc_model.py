@@ -211,3 +211,17 @@ def test_a_network_has_no_stiffness_to_learn(tmp_path, capsys):
     assert rc != 0
     assert "no model term to learn" in capsys.readouterr().err
     assert not (tmp_path / "run").exists()
+
+
+def test_a_policy_on_another_road_keeps_its_model_and_its_learned_term():
+    from lmpcil.studies.conditions import adapt_policy
+    from lmpcil.studies.training import make_policy
+
+    track = paper_track()
+    known = car_of_commonroad(2).params
+    policy = make_policy("d2-indirect", track, 8.0, known, 0, True)
+    adapt_policy(policy, "d2-indirect", track, 6.0)
+    assert policy.mpc.vehicle == known  # not VehicleParams()
+    assert "stiffness_scale" in policy.mpc.parametrization.learnable
+    adapt_policy(policy, "d2-indirect", track, 6.0, vehicle=VehicleParams())
+    assert policy.mpc.vehicle == VehicleParams()
