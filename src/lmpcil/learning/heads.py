@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable
+from typing import Any, cast
 
 import torch
 from torch import nn
@@ -176,11 +177,11 @@ class StiffnessScaleHead(nn.Module):
 
     def target(self, context: torch.Tensor) -> torch.Tensor:
         """The inner head's target (an indirect or context head)."""
-        return self.inner.target(context)
+        return cast(Any, self.inner).target(context)
 
     def values(self) -> dict[str, float]:
         """The inner head's values (when it has them) and the stiffness scale."""
-        inner = self.inner.values() if hasattr(self.inner, "values") else {}
+        inner = cast(Any, self.inner).values() if hasattr(self.inner, "values") else {}
         return {**inner, "stiffness_scale": self.scale()}
 
     def forward(self, context: torch.Tensor) -> dict[str, torch.Tensor]:

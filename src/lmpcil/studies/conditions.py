@@ -277,7 +277,7 @@ def adapt_policy(policy, kind: str, track, lane_width: float, soft: bool = False
     if isinstance(policy, MPCPolicyNet):
         params = get_experiment(kind).params
         bound = getattr(policy.mpc, "parametrization", None)
-        if bound is not None:  # what the policy learns (a learned model term too)
+        if bound is not None and params is not None:  # what it learns (a model term too)
             params = replace(params, learnable=tuple(bound.learnable))
         cfg = LaneKeepingConfig(lane_width=lane_width, soft=soft)
         if vehicle is None:

@@ -143,12 +143,12 @@ class Experiment:
                 )
             return MLPPolicy(track, seed=seed)
         params, head = self.params, self.head(lane_width, seed)
-        if learn_stiffness:
+        if learn_stiffness and params is not None:
             from dataclasses import replace
 
             from ..learning import StiffnessScaleHead
 
-            params = replace(params, learnable=(*params.learnable, "stiffness_scale"))
+            params = replace(params, learnable=(*(params.learnable or ()), "stiffness_scale"))
             head = StiffnessScaleHead(head)
         mpc = QPMPC(track, vehicle, LaneKeepingConfig(lane_width=lane_width), params)
         return MPCPolicyNet(head, mpc, track)

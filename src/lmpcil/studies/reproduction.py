@@ -412,7 +412,8 @@ def _evaluate_transfer(tasks: _Tasks, seeds, runs: dict, models: dict) -> dict:
     keyed by ``(seed, "transfer:K:D", row key)``."""
     from .transfer import model_of, transfer_rows
 
-    calls, where = [], []
+    calls: list[tuple] = []
+    where: list[tuple] = []
     for s in seeds:
         for car, name, row, src, which in transfer_rows():
             if src.startswith("t:"):

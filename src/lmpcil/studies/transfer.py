@@ -19,9 +19,9 @@ parameters (:func:`~lmpcil.vehicle.resolve_mpc_model` ``"auto"``:
   report on :data:`IDENTIFY_VAL_LAPS`, start and prior car A's model);
 
 BC, BC + BCO and BCO (networks: no model to switch) and SL (the supervised indirect
-controller, learned from the data alone, with each of the three models) beside them, and D2's MPC-BCO of
-the main tables (the paper's model, ``VehicleParams()``) as it is. Every row's imitation is
-against the demonstrations of the car it drives.
+controller, learned from the data alone, with each of the three models) beside them, and D2's
+MPC-BCO of the main tables (the paper's model, ``VehicleParams()``) as it is. Every row's
+imitation is against the demonstrations of the car it drives.
 
 This module holds the section's cars, rows and verdicts; its tasks run in
 :mod:`lmpcil.studies.reproduction`.

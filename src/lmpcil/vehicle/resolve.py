@@ -249,9 +249,10 @@ def _known_model(meta: Any) -> tuple[VehicleParams, dict]:
         raise MPCModelNotNamedError(
             f"MPC model 'auto' needs the dataset's meta.json; {MPC_MODEL_ADVICE}"
         )
-    record = meta.get("plant")
+    found = meta.get("plant")
+    record: Mapping[str, Any] = found if isinstance(found, Mapping) else {}
     where = f"dataset {meta['dataset']!r}" if isinstance(meta.get("dataset"), str) else "the data"
-    name = record.get("name") if isinstance(record, Mapping) else None
+    name = record.get("name")
     if name in ("commonroad", "commonroad-reference"):
         values = {**record, **(record.get("params") or {})}
         if values.get("overrides"):
