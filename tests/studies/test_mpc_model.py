@@ -70,6 +70,19 @@ def test_auto_without_a_known_car_is_refused_with_what_to_pass(meta, match):
         resolve_mpc_model("auto", meta=meta)
 
 
+@pytest.mark.parametrize(
+    "plant, match",
+    [
+        ({"name": "commonroad", "params": [1]}, "'params' must be a dict"),
+        ({"name": "commonroad", "speed_set_point_mps": "fast"}, "'speed_set_point_mps' must be"),
+        ({"name": "commonroad", "speed_set_point_mps": -1.0}, "'speed_set_point_mps' must be"),
+    ],
+)
+def test_auto_on_a_malformed_car_record_says_which_field(plant, match):
+    with pytest.raises(InvalidInputError, match=match):
+        resolve_mpc_model("auto", meta={"dataset": "D2", "plant": plant})
+
+
 def test_a_car_file_and_a_car_give_their_parameters(tmp_path):
     car = Car("mine", "linear-bicycle", replace(VehicleParams(), cf=120_000.0, cr=95_000.0))
     path = save_car(car, tmp_path / "car.json")
@@ -225,3 +238,21 @@ def test_a_policy_on_another_road_keeps_its_model_and_its_learned_term():
     assert "stiffness_scale" in policy.mpc.parametrization.learnable
     adapt_policy(policy, "d2-indirect", track, 6.0, vehicle=VehicleParams())
     assert policy.mpc.vehicle == VehicleParams()
+
+
+def test_a_given_policy_with_a_learned_scale_is_recorded_as_such(d2):
+    from lmpcil.studies.settings import ExperimentSettings
+    from lmpcil.studies.training import make_policy, train_experiment
+
+    track = paper_track()
+    d1 = load_dataset(SHIPPED_DEMOS / "D1")
+    st = replace(ExperimentSettings.quick(), epochs=1, max_batches_per_epoch=1, val_windows=1)
+    policy = make_policy("d1-static", track, d1.lane_width, VehicleParams(), 0, True)
+    res = train_experiment("d1-static", d1, [1], [9], st, track, progress=False, policy=policy)
+    assert res["learn_stiffness"] is True  # save_run records it, load_run rebuilds the head
+    plain = make_policy("d1-static", track, d1.lane_width, VehicleParams())
+    with pytest.raises(InvalidInputError, match="has no learned stiffness scale"):
+        train_experiment(
+            "d1-static", d1, [1], [9], st, track, progress=False, policy=plain,
+            learn_stiffness=True,
+        )  # fmt: skip

@@ -86,6 +86,17 @@ def test_one_row_drives_car_b_against_car_bs_demonstrations():
     assert on_b["safety_violations"] == 0
     assert on_b["imitation_sq"] != on_a["imitation_sq"]  # another car, other demonstrations
     assert human_b["comfort"] != human_a["comfort"]
+    # exactly car 2's multi-body model against car 2's demonstrations
+    from lmpcil.studies.evaluation import evaluate
+    from lmpcil.vehicle import MultiBodyBatch, VehicleParams
+
+    policy = make_policy("d2-indirect", track, d2.lane_width, VehicleParams())
+    policy.load_state_dict(state)
+    b = load_dataset(t.car_root("vehicle2") / "D2")
+    plant = MultiBodyBatch(track, params_id=2)
+    assert evaluate(policy, b, [10], st, track, plant=plant) == (on_b, human_b)
+    on_a_car_b, _ = evaluate(policy, b, [10], st, track, plant=MultiBodyBatch(track))
+    assert on_a_car_b != on_b  # the car matters, not only the demonstrations
 
 
 def _fake(imitation: dict) -> dict:
@@ -144,6 +155,66 @@ def test_report_section_and_skip_reason():
     assert skipped[-1] == "Skipped: not asked for."
 
 
+def test_the_pipeline_routes_every_row_and_aggregates_over_seeds():
+    """The section's tasks, stubbed: every row of every seed reaches its task with its car,
+    dataset and model; the runs of car A's model are trained per seed; the per-seed tables,
+    their aggregate over seeds, the criteria, the report and the figure are built from them."""
+    import lmpcil.studies.reproduction as r
+
+    models = {"A": ("model-A", {"name": "A"})}
+    for car in t.TRANSFER_CARS:
+        models[car] = {"B-known": (f"{car}-known", {})}
+        for name in ("D1", "D2"):
+            models[car][name] = {"B-identified": (f"{car}-{name}-id", {})}
+
+    class Tasks:
+        root, sts = _Source("root"), {0: "st0", 1: "st1"}
+        sl = {s: {"d2_mpc_bco": ({"sl": s}, [0.1])} for s in (0, 1)}
+
+        def train(self, key, s, lr, **kw):
+            return ("train", key, s, kw)
+
+        def run(self, calls):
+            out = []
+            for c in calls:
+                if c[0] == "train":
+                    model = c[3].get("mpc_model")
+                    out.append({"state": {"run": c[1], "seed": c[2], "model": model}})
+                    continue
+                kind, name, root, state, st, car, model = c[1]
+                value = 1.0 + int(st[-1]) + (0.5 if model is not None else 0.0)
+                out.append(({"imitation_sq": value, "safety_violations": 0.0, "model": model},
+                            {"human": car}))  # fmt: skip
+            return out
+
+    tasks = Tasks()
+    lrs = {k: {"lr": 0.1} for k in r.REPRO_RUNS}
+    runs = {s: {k: {"state": {"run": k, "seed": s}} for k in r.REPRO_RUNS} for s in (0, 1)}
+    r._train_other_seeds(tasks, [0, 1], lrs, runs, {0: {}, 1: {}}, models)
+    for s in (0, 1):
+        for key in t.TRANSFER_RUNS.values():
+            assert runs[s][f"t:{key}"]["state"] == {"run": key, "seed": s, "model": "model-A"}
+    evals = r._evaluate_transfer(tasks, [0, 1], runs, models)
+    assert len(evals) == 2 * len(t.transfer_rows())
+    net = {"imitation_sq": 0.25, "safety_violations": 0.0}
+    for s in (0, 1):
+        evals.update({(s, "commonroad", k): (net, {}) for k in t.NETWORKS})
+    per_seed = [r._seed_transfer(s, evals) for s in (0, 1)]
+    assert set(per_seed[0]) == {"vehicle1", *t.TRANSFER_CARS}
+    assert per_seed[0]["vehicle1"]["D1"]["bc"] is net  # car A's networks: Table 2's
+    v3 = per_seed[1]["vehicle3"]
+    assert v3["D2"]["mpc_bco:B-identified"]["model"] == "vehicle3-D2-id"
+    assert v3["D1"]["mpc_bco:B-known"]["model"] == "vehicle3-known"
+    assert v3["D2"]["sl:A"]["model"] == "model-A" and v3["D2"]["mpc_bco_paper"]["model"] is None
+    assert v3["D1"]["human"] == {"human": "vehicle3"}
+    agg = r._aggregate(per_seed)
+    cell = agg["pacejka"]["D2"]["mpc_bco:B-known"]["imitation_sq"]
+    assert cell == {"mean": 2.0, "sd": pytest.approx(0.7071067811865476)}
+    verdicts = t.transfer_verdicts(agg)
+    assert {v["car"] for v in verdicts} == set(t.TRANSFER_CARS)
+    assert "## Transfer between cars" in "\n".join(t.transfer_lines({"transfer": agg}))
+
+
 def test_the_section_is_skipped_on_other_data(tmp_path):
     d1 = load_dataset(SHIPPED_DEMOS / "D1")
     models, why = _transfer_inputs(False, None, None, d1)
@@ -152,6 +223,8 @@ def test_the_section_is_skipped_on_other_data(tmp_path):
     assert models is None and "not the shipped ones" in why
     models, why = _transfer_inputs(True, None, tmp_path / "track.json", d1)
     assert models is None and "track is not the shipped one" in why
+    models, why = _transfer_inputs(True, None, None, d1, "nonlinear")
+    assert models is None and "train on 'nonlinear'" in why
 
 
 def test_the_figure_draws_every_car_and_says_where_it_comes_from():

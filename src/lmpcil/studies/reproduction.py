@@ -787,7 +787,7 @@ def reproduce(
     settings = ExperimentSettings.quick() if quick else ExperimentSettings()
     settings = replace(settings, train_plant=train_plant)
     root, track_path, track, d1, d2 = _load_inputs(data_root, track_path)
-    models, skipped = _transfer_inputs(transfer, data_root, track_path, d1)
+    models, skipped = _transfer_inputs(transfer, data_root, track_path, d1, train_plant)
     t_all = time.perf_counter()
     seed_list = [settings.seed + i for i in range(seeds)]
     with Executor(workers, address, name="lmpcil reproduce") as ex:
@@ -874,11 +874,18 @@ def _transfer_results(transfer: dict, models: dict | None, skipped: str, track) 
     }
 
 
-def _transfer_inputs(transfer: bool, data_root, track_path, d1) -> tuple[dict | None, str]:
+def _transfer_inputs(
+    transfer: bool, data_root, track_path, d1, train_plant: str = "commonroad"
+) -> tuple[dict | None, str]:
     """The transfer section's MPC models (:func:`~lmpcil.studies.transfer.transfer_models`;
     car B's identified from its lap), or None and why the section is skipped."""
     if not transfer:
         return None, "not asked for (transfer=False, --no-transfer)"
+    if train_plant != "commonroad":
+        return None, (
+            f"the policies train on {train_plant!r}, not on car A (CommonRoad's vehicle 1, "
+            "train_plant 'commonroad'), which the section transfers from"
+        )
     from ..human import SHIPPED_DEMOS, load_dataset
 
     if data_root is not None and Path(data_root).resolve() != SHIPPED_DEMOS.resolve():

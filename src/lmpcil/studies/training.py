@@ -13,6 +13,7 @@ from ..errors import InvalidInputError, UnknownOptionError
 from ..learning import (
     ContextHead,
     IndirectHead,
+    StiffnessScaleHead,
     Trainer,
     fit_bc,
     pretrain_indirect,
@@ -130,8 +131,8 @@ def train_experiment(
     policy = policy or make_policy(kind, track, w, vehicle, settings.seed, learn_stiffness)
     lr = settings.base_lr(kind) if lr is None else float(lr)
     out: dict = {"kind": kind, "lr": lr, "train_plant": plant_name, "mpc_model": model_record}
-    if learn_stiffness:
-        out["learn_stiffness"] = True
+    if learn_stiffness or isinstance(getattr(policy, "head", None), StiffnessScaleHead):
+        out["learn_stiffness"] = True  # what the policy learns (save_run records it)
     if exp.sl_target is not None and settings.sl_epochs > 0 and pretrain:
         head = getattr(policy.head, "inner", policy.head)  # under a learned stiffness scale
         out["sl_loss"] = supervised_pretrain(head, tr, settings, track, exp.sl_target)
@@ -159,8 +160,12 @@ def train_experiment(
 def _mpc_model(policy, mpc_model, meta, learn_stiffness: bool) -> tuple[VehicleParams, dict]:
     """The MPC model of :func:`train_experiment` (:func:`~lmpcil.vehicle.resolve_mpc_model`):
     a given MPC policy keeps its own, and must be of ``mpc_model`` when both are given."""
-    if policy is not None and learn_stiffness:
-        raise InvalidInputError("learn_stiffness builds the policy: pass it without a policy")
+    if learn_stiffness and policy is not None:
+        if not isinstance(getattr(policy, "head", None), StiffnessScaleHead):
+            raise InvalidInputError(
+                "learn_stiffness=True with a policy that has no learned stiffness scale: pass "
+                "no policy (one is built with it), or one of make_policy(..., learn_stiffness=True)"
+            )
     own = getattr(getattr(policy, "mpc", None), "vehicle", None)
     if mpc_model is None and own is not None:
         mpc_model = own

@@ -173,8 +173,10 @@ def transfer_verdicts(tr: dict, metric: str = "imitation_sq") -> list[dict]:
     B (SL with the model left at A) and at least 2x better than with the model left at A; every
     D1 MPC policy within 1.5x of its own imitation on car A (the networks' ratios reported,
     ``holds`` None); no lane violation of an MPC row."""
-    out = []
-    a = tr[SOURCE_CAR]
+    out: list[dict] = []
+    a = tr.get(SOURCE_CAR)
+    if a is None:  # the section did not run
+        return out
     own_a = {"mpc_bco": _mean(a["D1"]["mpc_bco:A"][metric])}
     own_a.update({k: _mean(a["D1"][k][metric]) for k in NETWORKS})
     for name in TRANSFER_CARS:
@@ -264,12 +266,12 @@ def plot_transfer(results: dict, metric: str = "imitation_sq"):
             cells = [tr.get(car, {}).get(name, {}).get(k, {}).get(metric) for k, _ in rows]
             mean = [np.nan if c is None else _mean(c) for c in cells]
             sd = [c["sd"] if isinstance(c, dict) else 0.0 for c in cells]
-            ax.bar(x + (j - 1) * width, mean, width, yerr=sd, capsize=2, label=car)
+            ax.bar(x + (j - (len(cars) - 1) / 2) * width, mean, width, yerr=sd, label=car)
         ax.set_xticks(x, [lab for _, lab in rows], rotation=35, ha="right", fontsize=7)
         ax.set_ylabel(f"{metric} [m^2]")
         ax.set_title(f"{name}: trained on vehicle 1, test lap {results.get('test_laps', '')}")
         ax.grid(alpha=0.3, axis="y")
-        ax.legend(fontsize=7, title="car driven (multi-body)", title_fontsize=7)
+        ax.legend(fontsize=7, title="car driven", title_fontsize=7)
     fig.suptitle(
         f"Transfer between cars: imitation against each car's own driver (seeds "
         f"{results.get('seeds', '')}; BCO left out, off the scale)",

@@ -254,14 +254,24 @@ def _known_model(meta: Any) -> tuple[VehicleParams, dict]:
     where = f"dataset {meta['dataset']!r}" if isinstance(meta.get("dataset"), str) else "the data"
     name = record.get("name")
     if name in ("commonroad", "commonroad-reference"):
-        values = {**record, **(record.get("params") or {})}
+        extra = record.get("params") or {}
+        if not isinstance(extra, Mapping):
+            raise InvalidInputError(
+                f"{where}'s meta.json 'plant' 'params' must be a dict, got {extra!r}"
+            )
+        values = {**record, **extra}
         if values.get("overrides"):
             raise MPCModelNotNamedError(
                 f"{where}'s car is CommonRoad's with changed parameters ({values['overrides']}), "
                 f"whose model lmpcil does not know; {MPC_MODEL_ADVICE}"
             )
-        speed = float(values.get("speed_set_point_mps", VehicleParams().vx))
-        car = car_of_commonroad(values.get("params_id", 1), vx=speed)
+        speed = values.get("speed_set_point_mps", VehicleParams().vx)
+        if isinstance(speed, bool) or not isinstance(speed, int | float) or not speed > 0:
+            raise InvalidInputError(
+                f"{where}'s meta.json 'plant' 'speed_set_point_mps' must be a number > 0 [m/s], "
+                f"got {speed!r}"
+            )
+        car = car_of_commonroad(values.get("params_id", 1), vx=float(speed))
         return car.params, {**car.describe(), "name": f"known: {car.name}", "from": where}
     if name == "nonlinear":
         params = _vehicle_params(record.get("vehicle_params", record.get("params")) or {}, where)
