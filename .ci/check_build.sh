@@ -18,7 +18,9 @@ wheel="$(ls "$work"/dist/*.whl)"
 python3 -c 'import sys, zipfile
 names = set(zipfile.ZipFile(sys.argv[1]).namelist())
 need = ["lmpcil/data/track.json", "lmpcil/data/demos/D1/lap01.csv", "lmpcil/data/demos/D2/meta.json",
-        "lmpcil/data/roads/tight-lap.json", "lmpcil/data/roads/hairpin-road/D2/lap06.csv"]
+        "lmpcil/data/roads/tight-lap.json", "lmpcil/data/roads/hairpin-road/D2/lap06.csv",
+        "lmpcil/data/transfer/vehicle2/D2/lap10.csv", "lmpcil/data/transfer/vehicle3/D1/meta.json",
+        "lmpcil/data/transfer/pacejka/D1/lap01.csv"]
 missing = [n for n in need if n not in names]
 sys.exit(f"build check: the wheel lacks {missing}" if missing else 0)' "$wheel"
 
@@ -33,6 +35,8 @@ test -f "$work/lap/lap.png" && test -f "$work/lap/metrics.json"
 "$work/env/bin/lmpcil" reproduce --quick --out "$work/reproduce" --no-progress
 test -f "$work/reproduce/REPORT.md" && test -f "$work/reproduce/results.json"
 grep -q "## Generalization" "$work/reproduce/REPORT.md"  # the unseen roads ship in the wheel
+grep -q "## Transfer between cars" "$work/reproduce/REPORT.md"  # so do the other cars' laps
+test -f "$work/reproduce/transfer.png"
 
 # 2. the layer alone
 python3 -m venv "$work/layer"
