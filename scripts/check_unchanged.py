@@ -48,6 +48,9 @@ DROP_KEYS = {"wall_s", "ms_per_step", "seconds_per_step", "forward_ms", "backwar
 DROP_KEYS |= {"repeats", "machine", "torch_threads", "seconds"}
 # records of which car a figure comes from (added in 0.9: the plant's describe()), not results
 DROP_KEYS |= {"plant", "plants", "train_plant_record"}
+# the transfer section of reproduce (added in 0.9): a new section, not a change of an old figure
+DROP_KEYS |= {"transfer", "transfer_models", "transfer_plants", "transfer_verdicts"}
+DROP_KEYS |= {"transfer_skipped", "mpc_model"}
 
 
 def _clean(x):
