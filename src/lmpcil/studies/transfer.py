@@ -316,7 +316,7 @@ def transfer_lines(results: dict) -> list[str]:
             mark = {True: "holds", False: "does not hold", None: "reported"}[v["holds"]]
             ratio = f" ({fmt(v['ratio'])}x car A's {fmt(v['on_a'])})" if "ratio" in v else ""
             lines.append(f"- {v['car']}: {v['what']}: {fmt(v['value'])}{ratio}, {mark}")
-    return lines
+    return [*lines, "", "![transfer](transfer.png)"]
 
 
 __all__ = [
