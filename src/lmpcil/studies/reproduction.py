@@ -430,7 +430,7 @@ def _evaluate_transfer(tasks: _Tasks, seeds, runs: dict, models: dict) -> dict:
 def _seed_transfer(s: int, evals: dict) -> dict:
     """The transfer section of seed ``s``: per car and dataset, the human's metrics on the
     same windows and every row's; car A's D1 networks are Table 2's (the same evaluation)."""
-    from .transfer import NETWORKS
+    from .transfer import NETWORKS, SOURCE_CAR
 
     out: dict = {}
     for (seed, where, row), result in evals.items():
@@ -440,8 +440,6 @@ def _seed_transfer(s: int, evals: dict) -> dict:
         _, car, name = where.split(":")
         rows = out.setdefault(car, {}).setdefault(name, {"human": human})
         rows[row] = metrics
-    from .transfer import SOURCE_CAR
-
     a_d1 = out.get(SOURCE_CAR, {}).get("D1")
     if a_d1 is not None:
         for k in NETWORKS:
