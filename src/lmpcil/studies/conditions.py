@@ -40,11 +40,12 @@ import math
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from .._io import shipped
 from ..errors import InvalidInputError
-from ..paper import DT, TH, D
+from ..paper import DT, TH, VY, D, R, S
 
 #: The folder of the unseen roads and their demonstrations (package data; the repository's
 #: ``examples/roads`` links here).
@@ -73,10 +74,32 @@ class Condition:
     added_mass: float = 0.0
     lateral_accel: float = 0.0
     noise: tuple[float, float] = (0.0, 0.0)
+    gust_accel: float = 0.0
+    speed_kmh: float | None = None
 
     @property
     def changes_car(self) -> bool:
-        return self.friction_scale != 1.0 or self.added_mass != 0.0 or self.lateral_accel != 0.0
+        return (
+            self.friction_scale != 1.0
+            or self.added_mass != 0.0
+            or self.lateral_accel != 0.0
+            or self.gust_accel != 0.0
+            or self.speed_kmh is not None
+        )
+
+    @property
+    def shared(self) -> tuple:
+        """Everything of the condition but its starts and its observation noise: conditions
+        with the same ``shared`` run as one batch (:func:`evaluate_conditions`)."""
+        return (
+            self.road,
+            self.lane_narrowing,
+            self.friction_scale,
+            self.added_mass,
+            self.lateral_accel,
+            self.gust_accel,
+            self.speed_kmh,
+        )
 
     def lane_width(self, trained: float) -> float:
         """The lane width under this condition for a lane of ``trained`` metres."""
@@ -103,6 +126,42 @@ class Condition:
         if self.lateral_accel != 0.0:
             out["a_y_ext"] = self.lateral_accel
         return out
+
+    def speed_mps(self, trained: float) -> float:
+        """The car's speed under this condition [m/s] (``trained``: the data's speed)."""
+        return trained if self.speed_kmh is None else self.speed_kmh / 3.6
+
+
+#: When a condition's wind gust blows in each window, and for how long [s]: from the start of
+#: the measured part (``t_start_s`` = 5 s), so the imitation and safety metrics see the push
+#: and the recovery.
+GUST_START_S, GUST_S = 5.0, 1.0
+
+
+class WindGust:
+    """A lateral wind gust on the multi-body car: ``accel`` [m/s^2] (positive to the car's
+    left) on every mass from ``start_s`` for ``duration_s`` of a closed loop, on top of the
+    car's own external acceleration (a cross-slope): the ``disturbance`` of
+    :func:`~lmpcil.studies.evaluation.closed_loop_eval`."""
+
+    def __init__(self, accel: float, start_s: float = GUST_START_S, duration_s: float = GUST_S):
+        self.accel, self.start_s, self.duration_s = float(accel), float(start_s), float(duration_s)
+        self._base: float | None = None
+
+    def __call__(self, plant, step: int) -> None:
+        from ..vehicle.multibody import _IDX, MultiBodyBatch
+
+        if not isinstance(plant, MultiBodyBatch):
+            raise InvalidInputError(
+                "a wind gust pushes CommonRoad's multi-body car (its external lateral "
+                f"acceleration); the plant is a {type(plant).__name__}: evaluate on 'commonroad'"
+            )
+        i = _IDX["a_y_ext"]
+        if self._base is None:
+            self._base = float(plant.q[i])
+        t = step * DT
+        on = self.start_s - 1e-9 <= t < self.start_s + self.duration_s - 1e-9
+        plant.q[i] = self._base + (self.accel if on else 0.0)
 
 
 _DEG = math.pi / 180.0
@@ -300,8 +359,12 @@ def condition_plant(condition: Condition, track, plant="commonroad", meta=None):
     check_condition(condition, plant, meta)
     if condition.changes_car:
         if plant == "auto":
-            return plant_from_record(_auto_car(condition, meta), track)
-        return MultiBodyBatch(track, overrides=condition.car_overrides())
+            record = _auto_car(condition, meta)
+            if condition.speed_kmh is not None:
+                record["speed_set_point_mps"] = condition.speed_kmh / 3.6
+            return plant_from_record(record, track)
+        speed = {} if condition.speed_kmh is None else {"vx": condition.speed_kmh / 3.6}
+        return MultiBodyBatch(track, overrides=condition.car_overrides(), **speed)
     return resolve_plant(plant, track, meta=meta)
 
 
@@ -346,13 +409,44 @@ def evaluate_condition(
     sample: a displaced start's offset and overshoot included), ``max_deviation_after_ts_m``
     the same from ``t_s`` on (what is left after the recovery); ``start_outside_lane``, the
     windows that start outside the condition's lane; ``infeasible``, the windows where an
-    MPC's QP became infeasible (the car is frozen there and counted by the safety metrics);
-    ``left_road``, the windows frozen past ``|d| > 3 w`` (``w`` the trained lane's width);
-    ``failed_cars``, the multi-body car's failed integrations; ``windows_requested`` and
-    ``windows``, the windows asked for and those run (every window the laps hold, at a 1 s
-    stride, when they hold fewer: the request is then recorded, not silently cut).
+    MPC's QP became infeasible even with the soft fallback (the car is frozen there and
+    counted by the safety metrics); ``fallback_steps`` and ``fallback_windows``, the steps
+    whose hard QP was infeasible and that were solved with soft lane rows, and the windows
+    that had any; ``left_road``, the windows frozen past ``|d| > 3 w`` (``w`` the trained
+    lane's width); ``failed_cars``, the multi-body car's failed integrations;
+    ``windows_requested`` and ``windows``, the windows asked for and those run (every window
+    the laps hold, at a 1 s stride, when they hold fewer: the request is then recorded, not
+    silently cut).
+
+    A condition at another speed (``speed_kmh``) drives the car and the MPC's model at that
+    speed, from the human's starts with their lateral velocity and yaw rate scaled by the
+    speed ratio, and measures the imitation against the human's offset at the same station
+    (his path in metres, not in time).
     """
-    from .evaluation import _sample_windows, closed_loop_eval, human_metrics, window_metrics
+    return evaluate_conditions(
+        policy, kind, [condition], dataset, track, settings, laps, windows, plant, seed, soft
+    )[0]
+
+
+def evaluate_conditions(
+    policy,
+    kind: str,
+    conditions,
+    dataset,
+    track,
+    settings,
+    laps: list[int] | None = None,
+    windows: int = 8,
+    plant="commonroad",
+    seed: int | None = None,
+    soft: bool = False,
+) -> list[tuple[dict, dict]]:
+    """:func:`evaluate_condition` of several conditions that differ only in their starts and
+    their observation noise (the same :attr:`Condition.shared`: the sizes of a displaced-start
+    or a sensor-noise ladder), driven as one batch of ``len(conditions) x windows`` cars: the
+    same windows for each, each condition's noise drawn for its own cars. One
+    ``(metrics, human)`` pair per condition, in order."""
+    from .evaluation import _sample_windows, closed_loop_eval
     from .settings import select_laps
 
     if isinstance(windows, bool) or not isinstance(windows, int) or windows < 1:
@@ -360,7 +454,15 @@ def evaluate_condition(
             f"windows (--windows) must be an integer >= 1 (random 10 s windows per "
             f"condition), got {windows!r}"
         )
-    cond = get_condition(condition) if isinstance(condition, str) else condition
+    conds = [get_condition(c) if isinstance(c, str) else c for c in conditions]
+    if not conds:
+        raise InvalidInputError("conditions must name at least one condition")
+    if len({c.shared for c in conds}) > 1:
+        raise InvalidInputError(
+            "conditions evaluated as one batch may differ only in their starts and their "
+            f"noise; {[c.name for c in conds]} differ in more (evaluate them one by one)"
+        )
+    cond = conds[0]
     road, data = condition_data(cond, dataset.name, track, dataset)
     width = cond.lane_width(dataset.lane_width)
     if cond.road is not None:
@@ -368,34 +470,112 @@ def evaluate_condition(
     sel = select_laps(data, [10] if laps is None else laps)
     seed = settings.seed if seed is None else seed
     x0, d_ref, items = _sample_windows(sel, settings, road, windows, seed + 1)
-    x0 = displaced_starts(cond, x0)
+    n = x0.shape[0]
     car = condition_plant(cond, road, plant, getattr(dataset, "meta", None))
-    t_start = round(settings.t_start_s / DT)
+    vx_data = _data_speed(dataset)
+    ratio = cond.speed_mps(vx_data) / vx_data
+    starts = torch.cat([displaced_starts(c, x0) for c in conds])
+    starts[:, VY] *= ratio  # at another speed, the same path: v_y and r scale with v
+    starts[:, R] *= ratio
+    noise = None
+    if any(any(c.noise) for c in conds):
+        noise = tuple(
+            torch.tensor([c.noise[k] for c in conds for _ in range(n)], dtype=torch.float64)
+            for k in (0, 1)
+        )
     events: dict = {}
     saved = {k: getattr(policy, k) for k in ("mpc", "track") if hasattr(policy, k)}
     try:
-        adapt_policy(policy, kind, road, width, soft=soft)
+        vehicle = _model_at_speed(policy, cond)
+        adapt_policy(policy, kind, road, width, soft=soft, vehicle=vehicle)
         states, a_y = closed_loop_eval(
             policy,
             car,
-            x0,
+            starts,
             d_ref.shape[1] - 1,
             data.lane_width,  # the road-departure cut-off (3 w) of the trained lane, always
-            observation_noise=cond.noise if any(cond.noise) else None,
+            observation_noise=noise,
             noise_seed=seed + 7,
             events=events,
+            disturbance=WindGust(cond.gust_accel) if cond.gust_accel else None,
         )
     finally:  # the caller's policy is left for its own road and lane
         for k, v in saved.items():
             setattr(policy, k, v)
-    res = window_metrics(states, a_y, d_ref, width, t_start)
-    dev = (states[:, :, D] - d_ref).abs()
+    if cond.speed_kmh is not None:  # the human's offset at the car's own stations
+        d_ref = _reference_by_station(states, items, sel, road).repeat(len(conds), 1)
+    else:
+        d_ref = d_ref.repeat(len(conds), 1)
+    return [
+        _condition_metrics(
+            states, a_y, d_ref, starts, items, events, car, width, settings, windows, i, n
+        )
+        for i in range(len(conds))
+    ]
+
+
+def _data_speed(dataset) -> float:
+    """The demonstrations' speed [m/s] (``meta.json``'s ``speed_mps``, else the paper's)."""
+    from ..vehicle import VehicleParams
+
+    meta = getattr(dataset, "meta", None) or {}
+    speed = meta.get("speed_mps") if isinstance(meta, dict) else None
+    return float(speed) if speed else float(VehicleParams().vx)
+
+
+def _model_at_speed(policy, cond: Condition):
+    """The MPC's model of ``policy`` at the condition's speed (None: the policy's own)."""
+    if cond.speed_kmh is None:
+        return None
+    from ..vehicle import VehicleParams
+
+    vehicle = getattr(getattr(policy, "mpc", None), "vehicle", None)
+    if vehicle is None:
+        return None  # a network: nothing to tell it
+    return replace(vehicle or VehicleParams(), vx=cond.speed_kmh / 3.6)
+
+
+def _reference_by_station(states, items, laps, track) -> torch.Tensor:
+    """``(n, T+1)``: the human's offset of each window's lap at the first ``n`` cars' stations
+    (the lap's ``d`` against its ``s``, periodic on a closed road)."""
+    by_lap = {lap.number: lap for lap in laps}
+    n = len(items)
+    out = []
+    for b, it in enumerate(items):
+        lap = by_lap[int(it["lap"])]
+        s_car = states[b, :, S].numpy()
+        if getattr(track, "closed", False):
+            ref = np.interp(s_car, lap.s, lap.d, period=float(track.length))
+        else:
+            ref = np.interp(s_car, lap.s, lap.d)
+        out.append(ref)
+    return torch.as_tensor(np.stack(out[:n]), dtype=torch.float64)
+
+
+def _condition_metrics(
+    states, a_y, d_ref, starts, items, events, car, width, settings, windows, i, n
+) -> tuple[dict, dict]:
+    """The metrics of the ``i``-th condition of a batch (its ``n`` cars)."""
+    from .evaluation import human_metrics, window_metrics
+
+    lo, hi = i * n, (i + 1) * n
+    t_start = round(settings.t_start_s / DT)
+    st, ay, ref = states[lo:hi], a_y[lo:hi], d_ref[lo:hi]
+    res = window_metrics(st, ay, ref, width, t_start)
+    dev = (st[:, :, D] - ref).abs()
     res["max_deviation_m"] = float(dev.max())  # from the human, over the whole window
     res["max_deviation_after_ts_m"] = float(dev[:, t_start:].max())
-    res["start_outside_lane"] = int((x0[:, D].abs() > width / 2).sum())
-    res["infeasible"] = len(events["infeasible"])
-    res["left_road"] = len(events["left_road"])
-    res["failed_cars"] = len(getattr(car, "failed", []))
+    res["start_outside_lane"] = int((starts[lo:hi, D].abs() > width / 2).sum())
+
+    def mine(d: dict) -> dict:
+        return {b: v for b, v in d.items() if lo <= b < hi}
+
+    res["infeasible"] = len(mine(events["infeasible"]))
+    fallback = mine(events["fallback"])
+    res["fallback_steps"] = int(sum(fallback.values()))
+    res["fallback_windows"] = len(fallback)
+    res["left_road"] = len(mine(events["left_road"]))
+    res["failed_cars"] = len([b for b in getattr(car, "failed", []) if lo <= b < hi])
     res["windows_requested"] = windows
     res["windows"] = len(items)  # fewer than requested when the laps hold fewer windows
     human = human_metrics(items, width, t_start=t_start)
@@ -412,7 +592,11 @@ __all__ = [
     "condition_data",
     "condition_plant",
     "displaced_starts",
+    "GUST_S",
+    "GUST_START_S",
+    "WindGust",
     "evaluate_condition",
+    "evaluate_conditions",
     "get_condition",
     "road_files",
 ]

@@ -70,6 +70,32 @@ def _centered(x: torch.Tensor) -> torch.Tensor:
     return out
 
 
+def soft_twin(policy):
+    """The MPC policy ``policy`` with its lane rows soft (L1 + quadratic slack,
+    ``LaneKeepingConfig(soft=True)``), sharing its head, model and parametrization: the
+    fallback of :func:`closed_loop_eval` for a step whose hard QP is infeasible. None for a
+    policy without a lane-keeping QP-MPC (a network) or one whose rows are already soft."""
+    from dataclasses import replace as _replace
+
+    from ..learning import MPCPolicyNet
+    from ..problems.lane_keeping import QPMPC, LaneKeepingConfig
+
+    mpc = getattr(policy, "mpc", None)
+    cfg = getattr(mpc, "config", None)
+    if not isinstance(policy, MPCPolicyNet) or not isinstance(mpc, QPMPC):
+        return None
+    if not isinstance(cfg, LaneKeepingConfig) or cfg.soft:
+        return None
+    from ..mpc.problem import Parametrization
+
+    bound = mpc.parametrization  # the same roles and fixed values, rebound to the soft rows
+    params = Parametrization(
+        learnable=tuple(bound.learnable), runtime=tuple(bound.runtime), fixed=dict(bound.fixed)
+    )
+    soft = QPMPC(policy.track, mpc.vehicle, _replace(cfg, soft=True), params)
+    return MPCPolicyNet(policy.head, soft, policy.track)
+
+
 def closed_loop_eval(
     policy,
     plant,
@@ -81,20 +107,30 @@ def closed_loop_eval(
     noise_seed: int = 0,
     return_inputs: bool = False,
     events: dict | None = None,
+    fallback: bool = True,
+    disturbance=None,
 ):
     """Batched closed loop under no_grad; returns states (B, T+1, 6) and a_y (B, T+1) (and
     the inputs (B, T), the policy's steering rates, with ``return_inputs``).
 
-    An element that leaves the road (``|d| > 3 w``) or whose MPC becomes infeasible is
-    frozen from then on (its last state repeated), so the metrics stay finite and count it.
-    ``initial_guess`` (B, N, 1): inputs along which an MPC policy linearizes its first call
-    (default: zero input, the cold start). ``observation_noise``: the sd of white Gaussian
-    noise added to the ``d`` [m] and heading error [rad] the policy sees (not to the plant),
-    drawn from a generator seeded with ``noise_seed``. ``events``: a dict filled with the
-    elements frozen and the step, ``{"infeasible": {b: step}, "left_road": {b: step}}``.
+    A step whose hard MPC QP is infeasible for an element (the car has drifted past the edge
+    the model predicted it would hold) is solved for that element with the same policy's lane
+    rows soft (``fallback``, :func:`soft_twin`), counted in ``events["fallback"]``; the
+    element goes on. An element that leaves the road (``|d| > 3 w``), or whose MPC is
+    infeasible with ``fallback=False`` (or with soft rows too), is frozen from then on (its
+    last state repeated), so the metrics stay finite and count it. ``initial_guess``
+    (B, N, 1): inputs along which an MPC policy linearizes its first call (default: zero
+    input, the cold start). ``observation_noise``: the sd of white Gaussian noise added to
+    the ``d`` [m] and heading error [rad] the policy sees (not to the plant), drawn from a
+    generator seeded with ``noise_seed``; either may be a ``(B,)`` tensor, one sd per element.
+    ``disturbance``: a callable ``(plant, step)`` called before each step (a wind gust that
+    sets the multi-body car's external force, :class:`lmpcil.studies.ladders.WindGust`).
+    ``events``: a dict filled with the elements frozen and the step,
+    ``{"infeasible": {b: step}, "left_road": {b: step}, "fallback": {b: steps solved soft}}``.
     """
     if events is not None:
-        events.update(infeasible={}, left_road={})
+        events.update(infeasible={}, left_road={}, fallback={})
+    twin = soft_twin(policy) if fallback else None
     if x0.shape[0] == 0:  # no window: empty results of the documented shapes
         empty = (x0.new_zeros(0, steps + 1, x0.shape[-1]), x0.new_zeros(0, steps + 1))
         return (*empty, x0.new_zeros(0, steps)) if return_inputs else empty
@@ -118,20 +154,29 @@ def closed_loop_eval(
                 x[:, TH] += observation_noise[1] * torch.randn(
                     x.shape[0], generator=gen, dtype=x.dtype
                 )
+            soft_now = torch.zeros_like(alive)
             while True:  # a dead element is fed a centered state; its input is not applied
-                safe = torch.where(alive.unsqueeze(-1), x, _centered(x))
+                safe = torch.where((alive & ~soft_now).unsqueeze(-1), x, _centered(x))
                 try:
                     u = policy(safe)
                     break
                 except InfeasibleError as exc:
-                    if not alive[exc.batch_index]:
+                    b = int(exc.batch_index)
+                    if not alive[b] or soft_now[b]:
                         raise  # infeasible even at the centered state: a real error
-                    alive[exc.batch_index] = False
-                    if events is not None:
-                        events["infeasible"][int(exc.batch_index)] = step
+                    if twin is not None:
+                        soft_now[b] = True  # this step solved with soft rows, below
+                    else:
+                        alive[b] = False
+                        if events is not None:
+                            events["infeasible"][b] = step
                     if hasattr(policy, "reset"):
                         policy.reset()
+            if soft_now.any():
+                u = _soft_step(twin, x, u, soft_now, alive, events, step)
             us.append(torch.where(alive, u.flatten(1)[:, 0] if u.dim() > 1 else u, 0.0))
+            if disturbance is not None:
+                disturbance(plant, step)
             nxt = plant.step(xp, u)
             xp = torch.where(alive.unsqueeze(-1), nxt, xp)
             x_new = plant.observe(xp)
@@ -146,6 +191,28 @@ def closed_loop_eval(
         u_all = torch.stack(us, 1) if us else torch.zeros(x0.shape[0], 0, dtype=x0.dtype)
         return torch.stack(xs, 1), torch.stack(ays, 1), u_all
     return torch.stack(xs, 1), torch.stack(ays, 1)
+
+
+def _soft_step(twin, x, u, soft_now, alive, events, step):
+    """``u`` with the rows of ``soft_now`` (their hard QP infeasible) solved by the soft
+    ``twin`` from a cold start; an element infeasible with soft rows too is frozen (``alive``
+    cleared, counted as infeasible)."""
+    idx = torch.nonzero(soft_now).flatten()
+    u = u.clone()
+    twin.reset()
+    try:
+        u_soft = twin(x[idx])
+    except InfeasibleError as exc:  # soft rows cannot be infeasible; a real failure if so
+        b = int(idx[int(exc.batch_index)])
+        alive[b] = False
+        if events is not None:
+            events["infeasible"][b] = step
+        return u
+    u[idx] = u_soft.reshape(u[idx].shape)
+    if events is not None:
+        for b in idx.tolist():
+            events["fallback"][b] = events["fallback"].get(b, 0) + 1
+    return u
 
 
 def window_metrics(states, a_y, d_ref, lane_width: float, t_start: int, dt: float = DT):

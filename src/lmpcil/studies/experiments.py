@@ -240,6 +240,33 @@ EXPERIMENTS: dict[str, Experiment] = {
             sl_key="sl_context",
             sl_label="context SL",
         ),
+        Experiment(
+            name="d2-bc",
+            dataset="D2",
+            head=None,
+            params=None,
+            learned=(),
+            lr="bc",
+            results_key="d2_bc",
+            train_key="bc",
+            label="D2 BC",
+            what="a network policy cloned from D2's demonstrated inputs",
+            bc_start=True,
+            closed_loop=False,
+        ),
+        Experiment(
+            name="d2-bc-bco",
+            dataset="D2",
+            head=None,
+            params=None,
+            learned=(),
+            lr="mlp",
+            results_key="d2_bc_bco",
+            train_key="bc_bco",
+            label="D2 BC + BCO",
+            what="D2's BC, then trained in closed loop",
+            bc_start=True,
+        ),
     )
 }
 
@@ -279,6 +306,18 @@ def sl_starts(registry: Mapping[str, Experiment] = EXPERIMENTS) -> dict[str, str
     """``results key -> SL start key`` of the runs that start from a supervised pretraining
     (``reproduction.SL_STARTS``)."""
     return {e.results_key: e.sl_key for e in registry.values() if e.sl_key is not None}
+
+
+def bc_sources(registry: Mapping[str, Experiment] = EXPERIMENTS) -> dict[str, str]:
+    """``results key -> results key``: each run cloned first and then trained in closed loop
+    (BC + BCO) and the BC run of the same dataset whose chosen supervised rate its start takes
+    (``reproduction``'s searches)."""
+    bc = {e.dataset: e.results_key for e in registry.values() if e.bc_start and not e.closed_loop}
+    return {
+        e.results_key: bc[e.dataset]
+        for e in registry.values()
+        if e.bc_start and e.closed_loop and e.dataset in bc
+    }
 
 
 def report_names(registry: Mapping[str, Experiment] = EXPERIMENTS) -> dict[str, str]:
@@ -328,6 +367,7 @@ __all__ = [
     "Experiment",
     "LR_KINDS",
     "SL_TARGETS",
+    "bc_sources",
     "check_registry",
     "get_experiment",
     "names",

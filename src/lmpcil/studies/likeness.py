@@ -14,7 +14,11 @@ loop from the starts of the human's (:func:`human_likeness`); a human window and
 window from the same start are kept in the same fold, so location alone cannot separate them.
 The same classifier on each signal's four features alone (``by_signal``) says which signal
 gives a policy away: the path (``d``, heading error), the car's response (``a_y``) or the
-steering itself.
+steering itself; on the path's twelve (``path``: ``d``, heading error and ``a_y``, without the
+steering rate) it says whether the car's motion, rather than the hand on the wheel, tells them
+apart. The human model's steering carries high-frequency corrections that no deterministic
+controller makes, so the all-feature accuracy is near 100% for every policy through the
+steering rate alone; the path accuracy is the one that separates the policies.
 """
 
 from __future__ import annotations
@@ -174,11 +178,20 @@ def human_likeness(
     return _with_signals(human, feats, seed)
 
 
+#: The signals of the path (:data:`SIGNALS` without the steering rate): where the car goes
+#: and how it feels, not how the wheel is turned.
+PATH_SIGNALS = ("d", "heading_error", "a_y")
+
+
 def _with_signals(human: np.ndarray, other: np.ndarray, seed: int) -> dict:
-    """:func:`discriminator_accuracy` on all 16 features, and on each signal's 4 alone
-    (``by_signal``: which signal gives the policy away)."""
+    """:func:`discriminator_accuracy` on all 16 features, on the path's 12 (``path``: the
+    signals of :data:`PATH_SIGNALS`, with its ``path_sd`` over the CV shuffles), and on each
+    signal's 4 alone (``by_signal``: which signal gives the policy away)."""
     res = discriminator_accuracy(human, other, seed=seed)
     k = len(STATISTICS)
+    cols = [i * k + j for i, sig in enumerate(SIGNALS) if sig in PATH_SIGNALS for j in range(k)]
+    path = discriminator_accuracy(human[:, cols], other[:, cols], seed=seed)
+    res["path"], res["path_sd"] = path["accuracy"], path["sd"]
     res["by_signal"] = {
         sig: discriminator_accuracy(
             human[:, i * k : (i + 1) * k], other[:, i * k : (i + 1) * k], seed=seed
@@ -203,6 +216,7 @@ def human_vs_human(dataset, track, laps_a: list[int], laps_b: list[int], seed: i
 
 
 __all__ = [
+    "PATH_SIGNALS",
     "SIGNALS",
     "STATISTICS",
     "discriminator_accuracy",

@@ -155,7 +155,7 @@ def _verdict_lines(results: dict) -> list[str]:
     if results.get("verdicts"):
         lines += [
             "",
-            "## Win, tie or lose against the baselines (D1, test lap)",
+            "## Win, tie or lose against the baselines (D1 and D2, test lap)",
             "",
             "Lower is better for every metric; a win or a loss only where |difference of "
             "means| > 2 sqrt(sd_a^2 + sd_b^2) over the seeds, else a tie "
@@ -165,8 +165,9 @@ def _verdict_lines(results: dict) -> list[str]:
             "|---|---|---|---|---|---|---|",
         ]
         for v in results["verdicts"]:
+            pre = "D2 " if v.get("table") == "d2" else ""
             lines.append(
-                f"| {v['plant']} | {_NAMES[v['policy']]} | {_NAMES[v['other']]} | "
+                f"| {v['plant']} | {pre}{_NAMES[v['policy']]} | {pre}{_NAMES[v['other']]} | "
                 f"{v['metric']} | {fmt(v['value'])} | {fmt(v['other_value'])} | "
                 f"**{v['verdict']}** |"
             )
@@ -314,6 +315,8 @@ _GEN_COLS = (
     "mpc_bco_context",
     "d2_human",
     "d2_sl",
+    "d2_bc",
+    "d2_bc_bco",
     "d2_mpc_bco",
 )
 
@@ -424,9 +427,9 @@ def _likeness_lines(results: dict) -> list[str]:
             "estimator for both (from the states). Spread: "
             + ("over the seeds." if len(results["seeds"]) > 1 else "over the CV shuffles."),
             "",
-            "| policy | accuracy, all 16 | spread | windows | d alone | heading error alone "
-            "| a_y alone | steering rate alone |",
-            "|---|---|---|---|---|---|---|---|",
+            "| policy | accuracy, path (d, heading, a_y) | accuracy, all 16 | spread | windows "
+            "| d alone | heading error alone | a_y alone | steering rate alone |",
+            "|---|---|---|---|---|---|---|---|---|",
         ]
         for k, v in like.items():
             acc = v["accuracy"]
@@ -439,15 +442,27 @@ def _likeness_lines(results: dict) -> list[str]:
                 _pct(v.get("by_signal", {}).get(n))
                 for n in ("d", "heading_error", "a_y", "steering_rate")
             ]
+            path = _pct(v.get("path"))
+            if "path" in v and not isinstance(v["path"], dict):
+                path = f"{100 * v['path']:.0f} +- {100 * v.get('path_cv_sd', 0.0):.0f}% (CV)"
             lines.append(
-                f"| {_GEN_NAMES[k]} | {100 * mean:.1f}% | {100 * sd:.1f} | {win:.0f} | "
-                + " | ".join(sig)
-                + " |"
+                f"| {_GEN_NAMES[k]} | **{path}** | {100 * mean:.1f}% | {100 * sd:.1f} | "
+                f"{win:.0f} | " + " | ".join(sig) + " |"
             )
         lines += [
             "",
             "(The per-signal columns: the same classifier on that signal's four features "
             "alone; which part of the driving gives a policy away.)",
+            "",
+            "**What the classifier can and cannot tell.** The human model steers with "
+            "high-frequency corrections (its steering rate's sample-to-sample change) that no "
+            "deterministic controller makes, MPC or network: on the steering rate alone every "
+            "policy is told apart at about 100%, and the all-feature accuracy with it. That "
+            "says the hand on the wheel is not the human's, not that the car's path is not. "
+            "The path accuracy (d, heading error and a_y, 12 features, the steering rate left "
+            "out) is the headline: how the car moves in the lane. Its floor is the `human` "
+            "row (his odd laps against his even laps); a policy at its floor drives a path "
+            "the classifier cannot tell from the human's own.",
         ]
     return lines
 

@@ -28,7 +28,7 @@ from .evaluation import (
     evaluate,
     lap_trajectories,
 )
-from .experiments import repro_runs, sl_starts
+from .experiments import bc_sources, repro_runs, sl_starts
 from .report import _NAMES, _display_path, report_markdown
 from .runs import plot_loss
 from .settings import (
@@ -56,6 +56,8 @@ EVAL_PLANTS = ("commonroad", "nonlinear")
 #: The runs that start from a supervised (SL) pretraining, and the key of that start.
 SL_STARTS = sl_starts()  # derived from the registry
 _SL_RUN = {v: k for k, v in SL_STARTS.items()}  # SL start key -> its run key
+#: The BC + BCO runs and the BC run whose chosen rate their BC start takes (D1's, D2's).
+BC_SOURCES = bc_sources()
 
 
 @dataclass(frozen=True)
@@ -199,6 +201,8 @@ GEN_POLICIES = {
     "mpc_bco_context": "mpc_bco_context",
     "d2_sl": "sl",
     "d2_mpc_bco": "d2_mpc_bco",
+    "d2_bc": "d2_bc",
+    "d2_bc_bco": "d2_bc_bco",
 }
 #: The MPC policies of the generalization table again with soft lane rows (L1 + quadratic
 #: slack): what the soft mode does where the hard one became infeasible.
@@ -363,20 +367,22 @@ def _search_rates(tasks: _Tasks, settings: ExperimentSettings, first: int, lr_fa
         }
         runs[key] = best
 
-    keys = tuple(k for k in REPRO_RUNS if k != "bc_bco")  # BC + BCO starts from BC's choice
+    keys = tuple(k for k in REPRO_RUNS if k not in BC_SOURCES)  # BC + BCO: from BC's choice
     base = {k: settings.base_lr(REPRO_RUNS[k][0]) for k in REPRO_RUNS}
     res = tasks.run([tasks.train(k, first, base[k] * f) for k in keys for f in lr_factors])
     for j, k in enumerate(keys):
         choose(k, res[j * len(lr_factors) : (j + 1) * len(lr_factors)])
     calls = [
-        tasks.train("bc_bco", first, base["bc_bco"] * f, bc_lr=lrs["bc"]["lr"]) for f in lr_factors
+        tasks.train(k, first, base[k] * f, bc_lr=lrs[bc]["lr"])
+        for k, bc in BC_SOURCES.items()
+        for f in lr_factors
     ]
     calls += [tasks.train("mpc_bco", first, lrs["mpc_bco"]["lr"], p=p) for p in TRAIN_PAIRS[1:]]
     res = tasks.run(calls)
-    choose("bc_bco", res[: len(lr_factors)])
-    table1 = dict(
-        zip((f"{p[0]}-{p[1]}" for p in TRAIN_PAIRS[1:]), res[len(lr_factors) :], strict=True)
-    )
+    for j, k in enumerate(BC_SOURCES):
+        choose(k, res[j * len(lr_factors) : (j + 1) * len(lr_factors)])
+    n = len(BC_SOURCES) * len(lr_factors)
+    table1 = dict(zip((f"{p[0]}-{p[1]}" for p in TRAIN_PAIRS[1:]), res[n:], strict=True))
     return runs, lrs, table1
 
 
@@ -397,7 +403,7 @@ def _train_other_seeds(
                 where.append((s, f"t:{k}"))
     for s in seeds[1:]:
         for k in REPRO_RUNS:
-            kw = {"bc_lr": lrs["bc"]["lr"]} if k == "bc_bco" else {}
+            kw = {"bc_lr": lrs[BC_SOURCES[k]]["lr"]} if k in BC_SOURCES else {}
             calls.append(tasks.train(k, s, lrs[k]["lr"], **kw))
             where.append((s, k))
         for p in TRAIN_PAIRS[1:]:
@@ -492,6 +498,8 @@ def _seed_tables(s: int, evals: dict, sl: dict) -> tuple[dict, dict]:
             "human": d2_human,
             "sl": {**sl_m, "sl_loss_final": sl["d2_mpc_bco"][1][-1]},
             "mpc_bco": evals[(s, plant, "d2_mpc_bco")][0],
+            "bc": evals[(s, plant, "d2_bc")][0],
+            "bc_bco": evals[(s, plant, "d2_bc_bco")][0],
         }
     return table2, d2_tab
 
@@ -518,6 +526,8 @@ def _seed_likeness(s: int, evals: dict, likeness: bool) -> dict:
             like[k] = {
                 "accuracy": r["accuracy"],
                 "cv_sd": r["sd"],
+                "path": r["path"],
+                "path_cv_sd": r["path_sd"],
                 "windows": r["windows"],
                 "by_signal": r["by_signal"],
             }
@@ -546,7 +556,7 @@ def _seed_results(
         ],
         "table2": table2,
         "d2": d2_tab,
-        "bc": {k: runs[k]["bc"] for k in ("bc", "bc_bco")},
+        "bc": {k: runs[k]["bc"] for k in ("bc", "bc_bco", "d2_bc", "d2_bc_bco")},
         "transient": evals[(s, None, "transient")],
         "d2_training": {
             "loss_history": hist,
@@ -558,11 +568,12 @@ def _seed_results(
             "d1 context MPC-BCO after SL": runs["mpc_bco_context"]["history"]["val_loss"],
             "BCO": runs["bco"]["history"]["val_loss"],
             "BC + BCO": runs["bc_bco"]["history"]["val_loss"],
+            "d2 BC + BCO": runs["d2_bc_bco"]["history"]["val_loss"],
             "d2 MPC-BCO after SL": hist,
         },
         "seconds_per_step": {
             k: runs[k]["seconds_per_step"]
-            for k in ("mpc_bco", "mpc_bco_context", "bco", "bc_bco", "d2_mpc_bco")
+            for k in ("mpc_bco", "mpc_bco_context", "bco", "bc_bco", "d2_mpc_bco", "d2_bc_bco")
         },
         "learned_context": runs["mpc_bco_context"]["learned"],
         "generalization": gen,
@@ -671,7 +682,7 @@ def significant_differences(results: dict) -> list[dict]:
     pairs = (
         ("table2", "mpc_bco", ("bc", "bc_bco", "bco", "human")),
         ("table2", "mpc_bco_context", ("bc", "bc_bco", "mpc_bco", "sl_context", "human")),
-        ("d2", "mpc_bco", ("sl", "human")),
+        ("d2", "mpc_bco", ("sl", "bc", "bc_bco", "human")),
     )
     for table, policy, others in pairs:
         for plant, rows in results[table].items():
@@ -711,8 +722,9 @@ def verdicts(results: dict) -> list[dict]:
     :func:`significant_differences`: a win or a loss only where the difference of the means
     exceeds twice its standard deviation; ``"-"`` with one seed (no spread to judge by)."""
     out = []
-    for plant, rows in results["table2"].items():
-        for policy in ("mpc_bco", "mpc_bco_context"):
+    cases = [("table2", p) for p in ("mpc_bco", "mpc_bco_context")] + [("d2", "mpc_bco")]
+    for table, policy in cases:
+        for plant, rows in results.get(table, {}).items():
             for other in ("bc", "bc_bco"):
                 if policy not in rows or other not in rows:
                     continue
@@ -728,6 +740,7 @@ def verdicts(results: dict) -> list[dict]:
                         verdict = "tie"
                     out.append(
                         {
+                            "table": table,
                             "plant": plant,
                             "policy": policy,
                             "other": other,
@@ -984,7 +997,15 @@ def _reproduce_figures(
         car = make_plant(plant, track)
         return lap, lap_trajectories(named, lap, track, dataset.lane_width, plant=car)
 
-    lap, runs = lap_runs(d2, (("SL", policies["sl"]), ("MPC-BCO", policies["d2_mpc_bco"])))
+    lap, runs = lap_runs(
+        d2,
+        (
+            ("SL", policies["sl"]),
+            ("MPC-BCO", policies["d2_mpc_bco"]),
+            ("BC", policies["d2_bc"]),
+            ("BC + BCO", policies["d2_bc_bco"]),
+        ),
+    )
     save_figure(
         plot_lap(runs, track, d2.lane_width, title=f"D2, lap {lap.number} ({where})"),
         out / "d2_lap.png",
@@ -1021,7 +1042,7 @@ def _road_figures(out: Path, policies: dict, roads: list[str]) -> list[str]:
         track = load_track(track_file)
         for ds_name, keys in (
             ("D1", ("mpc_bco", "mpc_bco_context", "bc", "bc_bco", "bco")),
-            ("D2", ("sl", "d2_mpc_bco")),
+            ("D2", ("sl", "d2_mpc_bco", "d2_bc", "d2_bc_bco")),
         ):
             ds = load_dataset(root / ds_name)
             lap = ds.laps[0]

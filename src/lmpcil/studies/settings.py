@@ -254,7 +254,7 @@ def _as_stated(check: Callable[..., Any], value, name: str, must: str, **bounds)
 
 #: The policies of the reproduction's tables, per dataset, and the metrics they report.
 D1_POLICIES = ("human", "bc", "bc_bco", "bco", "mpc_bco", "sl_context", "mpc_bco_context")
-D2_POLICIES = ("human", "sl", "mpc_bco")
+D2_POLICIES = ("human", "sl", "bc", "bc_bco", "mpc_bco")
 
 METRIC_KEYS = (
     "imitation_sq",
