@@ -381,6 +381,7 @@ def _cmd_reproduce(args) -> int:
         conditions=None if args.conditions is None else tuple(args.conditions),
         likeness=not args.no_likeness,
         transfer=not args.no_transfer,
+        ladders=None if args.ladders is None else tuple(args.ladders),
         overwrite=args.overwrite,
     )
     print((Path(args.out) / "REPORT.md").read_text())
@@ -636,6 +637,15 @@ def _add_reproduce_parser(sub: argparse._SubParsersAction) -> None:
         default=None,
         metavar="NAME",
         help="conditions of the generalization table (default: all; none given: no table)",
+    )
+    p.add_argument(
+        "--ladders",
+        nargs="*",
+        default=None,
+        metavar="STRESS",
+        help="stress ladders (lmpcil.studies.ladders: displaced, narrow-lane, low-friction, "
+        "cross-slope, sensor-noise, wind-gust, speed; default: all, quick: none; none given: "
+        "no ladder)",
     )
     p.add_argument(
         "--no-likeness", action="store_true", help="skip the human-likeness discriminator test"

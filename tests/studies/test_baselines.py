@@ -192,6 +192,7 @@ def test_reproduce_tables_on_both_plants_over_seeds(tmp_path, monkeypatch):
         seeds=2,
         lr_factors=(1.0,),
         conditions=("displaced", "unseen-road"),
+        ladders=("displaced",),
     )
     saved = json.loads((tmp_path / "results.json").read_text())
     for r in (res, saved):
@@ -214,7 +215,21 @@ def test_reproduce_tables_on_both_plants_over_seeds(tmp_path, monkeypatch):
     assert "CommonRoad multi-body car" in report and "BC + BCO" in report
     assert "context MPC-BCO" in report and "Win, tie or lose" in report
     assert {v["verdict"] for v in saved["verdicts"]} <= {"win", "tie", "lose"}
-    assert len(saved["verdicts"]) == 2 * 2 * 2 * 3  # plants x policies x baselines x metrics
+    # plants x (D1's two MPC-BCO + D2's) x baselines x metrics
+    assert len(saved["verdicts"]) == 2 * 3 * 2 * 3
+    assert {v["table"] for v in saved["verdicts"]} == {"table2", "d2"}
+    # the stress ladder: every size x policy, its breaking points; the generalization row of
+    # "displaced" is the ladder's 1 m size (one run)
+    lad = saved["ladders"]["displaced"]
+    assert list(lad) == ["0.5", "1", "2", "3"]
+    for rows in lad.values():
+        assert set(rows) == {"human", "d2_human", *ex.GEN_POLICIES, *ex.GEN_SOFT}
+        assert all(rows[k]["infeasible"]["mean"] == 0 for k in ex.GEN_POLICIES)  # no freeze
+    assert set(saved["breaking_points"]["displaced"]) == {*ex.GEN_POLICIES, *ex.GEN_SOFT}
+    assert saved["ladder_figures"] == ["ladder_displaced.png"]
+    assert (tmp_path / "ladder_displaced.png").is_file() and "### Breaking points" in report
+    for plant in ("commonroad", "nonlinear"):  # D2's networks in the D2 tables
+        assert {"bc", "bc_bco"} <= set(saved["d2"][plant])
     for name in ("loss.png", "d1_lap.png", "d2_lap.png"):
         assert (tmp_path / name).is_file()
     # the generalization table: every condition x policy, mean and sd over the seeds
@@ -225,6 +240,7 @@ def test_reproduce_tables_on_both_plants_over_seeds(tmp_path, monkeypatch):
         assert all(rows[k]["infeasible"]["mean"] == 0 for k in ex.GEN_SOFT)  # soft: feasible
         for k in ("safety_violations", "max_excursion_m", "imitation_sq", "comfort"):
             assert set(rows["mpc_bco"][k]) == {"mean", "sd"}
+    assert gen["displaced"]["bc"] == saved["ladders"]["displaced"]["1"]["bc"]  # one run
     # the unseen road's human is another drive than the training lap's
     assert gen["unseen-road"]["human"]["comfort"] != gen["displaced"]["human"]["comfort"]
     like = saved["human_likeness"]

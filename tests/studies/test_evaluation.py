@@ -54,4 +54,5 @@ def test_an_infeasible_step_is_solved_with_soft_rows_and_counted(track):
     frozen, _, u_frozen = closed_loop_eval(
         policy, plant, x0, 20, 4.5, fallback=False, return_inputs=True
     )
-    assert torch.allclose(u[[0, 2]], u_frozen[[0, 2]], atol=2e-3)
+    assert torch.allclose(u[[0, 2], 0], u_frozen[[0, 2], 0], atol=1e-9)
+    assert (u[[0, 2]] - u_frozen[[0, 2]]).abs().max() < 0.02

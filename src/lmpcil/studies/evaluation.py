@@ -304,8 +304,11 @@ def evaluate(
     )
     steps = d_ref.shape[1] - 1
     t_start = round(settings.t_start_s / DT)
-    states, a_y = closed_loop_eval(policy, plant, x0, steps, w)
+    events: dict = {}
+    states, a_y = closed_loop_eval(policy, plant, x0, steps, w, events=events)
     res = window_metrics(states, a_y, d_ref, w, t_start)
+    res["fallback_steps"] = int(sum(events["fallback"].values()))
+    res["infeasible"] = len(events["infeasible"])
     res.update(learned_values(policy))
     if settings.eval_laps if with_laps is None else with_laps:
         lap_m, _ = lap_metrics(policy, plant, sel, w, track)

@@ -24,14 +24,22 @@ from ..errors import InvalidInputError, UnknownOptionError
 from ..learning import ContextHead, IndirectHead, MLPPolicy, MPCPolicyNet, StaticHead
 from ..paper import D1_FIXED, D1_LEARNABLE, D2_FIXED, D2_LEARNABLE
 from ..problems.lane_keeping import QPMPC, LaneKeepingConfig, LaneKeepingParametrization
+from .margin import LANE_MARGIN
 
 if TYPE_CHECKING:
     from torch import nn
 
-#: D1's parametrization: the static cost ``W_d, W_th, W_dd, dbar`` learned, the rest fixed.
-D1_PARAMS = LaneKeepingParametrization(learnable=D1_LEARNABLE, fixed=dict(D1_FIXED))
-#: D2's parametrization: the terminal offset target ``dbar_N`` learned, the rest fixed.
-D2_PARAMS = LaneKeepingParametrization(learnable=D2_LEARNABLE, fixed=dict(D2_FIXED))
+#: D1's parametrization: the static cost ``W_d, W_th, W_dd, dbar`` learned, the rest fixed;
+#: the lane rows shrunk by the model's measured one-step mismatch
+#: (:data:`~lmpcil.studies.margin.LANE_MARGIN`).
+D1_PARAMS = LaneKeepingParametrization(
+    learnable=D1_LEARNABLE, fixed={**D1_FIXED, "lane_margin": LANE_MARGIN}
+)
+#: D2's parametrization: the terminal offset target ``dbar_N`` learned, the rest fixed (the
+#: same lane margin).
+D2_PARAMS = LaneKeepingParametrization(
+    learnable=D2_LEARNABLE, fixed={**D2_FIXED, "lane_margin": LANE_MARGIN}
+)
 
 #: The learning-rate kinds of :attr:`Experiment.lr`: the :class:`ExperimentSettings` field each
 #: reads (``"mpc"``: ``lr``, the MPC cost's rate; ``"mlp"``: ``lr_mlp``, a network's

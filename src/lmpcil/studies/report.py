@@ -8,6 +8,7 @@ from .experiments import report_names
 from .settings import D1_POLICIES, D2_POLICIES, METRIC_KEYS
 from .tables import fmt, header
 from .tables import row as table_row
+from .ladders import ladder_lines
 from .transfer import transfer_lines
 
 
@@ -47,6 +48,7 @@ def report_markdown(results: dict) -> str:
         *_transient_lines(results),
         *_significance_lines(results),
         *_generalization_lines(results),
+        *ladder_lines(results),
         *_d2_training_lines(results),
         *transfer_lines(results),
     ]
@@ -368,7 +370,8 @@ def _conditions_lines(results: dict) -> list[str]:
         ("max_deviation_after_ts_m", "largest distance from the human's path, t >= 5 s [m]"),
         ("imitation_sq", "imitation_sq [m^2] (t >= 5 s, as the training loss)"),
         ("comfort", "comfort [m^2/s^3]"),
-        ("infeasible", "windows where the MPC's QP became infeasible (car frozen there)"),
+        ("infeasible", "windows where the MPC's QP stayed infeasible (car frozen there)"),
+        ("fallback_steps", "steps whose hard QP was infeasible, solved with soft lane rows"),
         ("start_outside_lane", "windows starting outside the condition's lane"),
     ):
         lines += [

@@ -239,6 +239,25 @@ def _gen_task(
     )
 
 
+def _ladder_task(
+    kind: str,
+    name: str,
+    root: _Source,
+    state: dict,
+    settings: ExperimentSettings,
+    stress: str,
+    soft: bool = False,
+) -> dict:
+    """:func:`~lmpcil.studies.ladders.evaluate_ladder` of a saved policy (a task)."""
+    from .ladders import evaluate_ladder
+
+    track, ds = _load(root, name)
+    policy = _policy_from(kind, state, track, ds, settings.seed)
+    return evaluate_ladder(
+        policy, kind, stress, ds, track, settings, laps=TEST_LAPS, windows=GEN_WINDOWS, soft=soft
+    )
+
+
 def _likeness_task(
     kind: str | None, name: str, root: _Source, state: dict | None, settings: ExperimentSettings
 ) -> dict:
@@ -284,6 +303,7 @@ def _run_all(
     conditions: tuple[str, ...] = (),
     likeness: bool = True,
     models: dict | None = None,
+    ladders: tuple[str, ...] = (),
 ) -> tuple[dict, list[dict]]:
     """Every training and evaluation of :func:`reproduce`, as independent tasks on ``ex``.
 
@@ -299,16 +319,19 @@ def _run_all(
     runs: dict[int, dict] = {s: {} for s in seeds}
     table1: dict[int, dict] = {s: {} for s in seeds}
     runs[first], lrs, table1[first] = _search_rates(tasks, settings, first, lr_factors)
-    _train_other_seeds(tasks, seeds, lrs, runs, table1, models)
+    # the first seed's evaluations run beside the other seeds' training (one batch of tasks)
+    first_evals = _evaluation_calls(tasks, [first], runs, conditions, likeness, ladders)
+    evals = _train_other_seeds(tasks, seeds, lrs, runs, table1, models, first_evals)
     for s in seeds:
         table1[s]["1-2"] = runs[s]["mpc_bco"]
-    evals = _evaluate_all(tasks, seeds, runs, conditions, likeness)
+    evals.update(_evaluate_all(tasks, seeds[1:], runs, conditions, likeness, ladders))
     if models is not None:
         evals.update(_evaluate_transfer(tasks, seeds, runs, models))
     tasks.close()
     sl = tasks.sl
     per_seed = [
-        _seed_results(s, runs[s], table1[s], sl[s], evals, conditions, likeness) for s in seeds
+        _seed_results(s, runs[s], table1[s], sl[s], evals, conditions, likeness, ladders)
+        for s in seeds
     ]
     for r in per_seed:
         r["transfer"] = _seed_transfer(r["seed"], evals) if models is not None else {}
@@ -387,12 +410,19 @@ def _search_rates(tasks: _Tasks, settings: ExperimentSettings, first: int, lr_fa
 
 
 def _train_other_seeds(
-    tasks: _Tasks, seeds, lrs: dict, runs: dict, table1: dict, models: dict | None = None
-) -> None:
+    tasks: _Tasks,
+    seeds,
+    lrs: dict,
+    runs: dict,
+    table1: dict,
+    models: dict | None = None,
+    beside: tuple[list, list] = ([], []),
+) -> dict:
     """Phase 3: every run and Table 1 pair of the seeds after the first, at the chosen rates
     (into ``runs`` and ``table1``); with ``models``, every seed's runs of the transfer section
     (:data:`~lmpcil.studies.transfer.TRANSFER_RUNS`, car A's known model; into ``runs`` as
-    ``"t:KEY"``)."""
+    ``"t:KEY"``). ``beside``: ``(calls, where)`` of evaluations that run in the same batch of
+    tasks (the first seed's); their results are returned, keyed by ``where``."""
     calls, where = [], []
     if models is not None:
         from .transfer import TRANSFER_RUNS
@@ -409,8 +439,10 @@ def _train_other_seeds(
         for p in TRAIN_PAIRS[1:]:
             calls.append(tasks.train("mpc_bco", s, lrs["mpc_bco"]["lr"], p=p))
             where.append((s, f"{p[0]}-{p[1]}"))
-    for (s, k), r in zip(where, tasks.run(calls), strict=True):
+    results = tasks.run(calls + list(beside[0]))
+    for (s, k), r in zip(where, results[: len(calls)], strict=True):
         (runs if k in REPRO_RUNS or k.startswith("t:") else table1)[s][k] = r
+    return dict(zip(beside[1], results[len(calls) :], strict=True))
 
 
 def _evaluate_transfer(tasks: _Tasks, seeds, runs: dict, models: dict) -> dict:
@@ -453,9 +485,23 @@ def _seed_transfer(s: int, evals: dict) -> dict:
     return out
 
 
-def _evaluate_all(tasks: _Tasks, seeds, runs: dict, conditions, likeness: bool) -> dict:
-    """Phase 4: every evaluation, the transient study, the generalization table and the
-    human-likeness test, keyed by ``(seed, plant or study, policy key)``."""
+def _evaluate_all(
+    tasks: _Tasks, seeds, runs: dict, conditions, likeness: bool, ladders=()
+) -> dict:
+    """Phase 4: every evaluation, the transient study, the generalization table, the stress
+    ladders and the human-likeness test, keyed by ``(seed, plant or study, policy key)``."""
+    calls, where_eval = _evaluation_calls(tasks, seeds, runs, conditions, likeness, ladders)
+    return dict(zip(where_eval, tasks.run(calls), strict=True))
+
+
+def _evaluation_calls(
+    tasks: _Tasks, seeds, runs: dict, conditions, likeness: bool, ladders=()
+) -> tuple[list, list]:
+    """The tasks of :func:`_evaluate_all` for ``seeds`` and where each result goes; a
+    generalization condition that is a size of a ladder that runs is not run again
+    (:data:`~lmpcil.studies.ladders.GEN_FROM_LADDER`)."""
+    from .ladders import GEN_FROM_LADDER
+
     root, sts, sl = tasks.root, tasks.sts, tasks.sl
     calls: list[tuple] = []
     where_eval: list[tuple[int, str | None, str]] = []
@@ -468,11 +514,19 @@ def _evaluate_all(tasks: _Tasks, seeds, runs: dict, conditions, likeness: bool) 
         calls.append((_transient_task, (root, runs[s]["mpc_bco"]["state"], sts[s]), {}))
         where_eval.append((s, None, "transient"))
         for cond in conditions:
+            if GEN_FROM_LADDER.get(cond, ("",))[0] in ladders:
+                continue  # the ladder's run gives its row
             for key, src in (*GEN_POLICIES.items(), *GEN_SOFT.items()):
                 kind, name, state = _policy_source(src, runs[s], sl[s])
                 soft = key in GEN_SOFT
                 calls.append((_gen_task, (kind, name, root, state, sts[s], cond, soft), {}))
                 where_eval.append((s, f"gen:{cond}", key))
+        for stress in ladders:
+            for key, src in (*GEN_POLICIES.items(), *GEN_SOFT.items()):
+                kind, name, state = _policy_source(src, runs[s], sl[s])
+                soft = key in GEN_SOFT
+                calls.append((_ladder_task, (kind, name, root, state, sts[s], stress, soft), {}))
+                where_eval.append((s, f"ladder:{stress}", key))
         if likeness:
             for key, src in GEN_POLICIES.items():
                 kind, name, state = _policy_source(src, runs[s], sl[s])
@@ -481,10 +535,7 @@ def _evaluate_all(tasks: _Tasks, seeds, runs: dict, conditions, likeness: bool) 
             for key, name in (("human", "D1"), ("d2_human", "D2")):
                 calls.append((_likeness_task, (None, name, root, None, sts[s]), {}))
                 where_eval.append((s, "likeness", key))
-    evals: dict = {}
-    for at, r in zip(where_eval, tasks.run(calls), strict=True):
-        evals[at] = r
-    return evals
+    return calls, where_eval
 
 
 def _seed_tables(s: int, evals: dict, sl: dict) -> tuple[dict, dict]:
@@ -504,17 +555,47 @@ def _seed_tables(s: int, evals: dict, sl: dict) -> tuple[dict, dict]:
     return table2, d2_tab
 
 
-def _seed_generalization(s: int, evals: dict, conditions) -> dict:
-    """The generalization rows of seed ``s``: per condition, every policy's metrics."""
+def _seed_generalization(s: int, evals: dict, conditions, ladders=()) -> dict:
+    """The generalization rows of seed ``s``: per condition, every policy's metrics (a
+    condition that is a size of a ladder that ran: that size's)."""
+    from .ladders import GEN_FROM_LADDER
+
     gen = {}
     for cond in conditions:
-        rows = {k: evals[(s, f"gen:{cond}", k)][0] for k in (*GEN_POLICIES, *GEN_SOFT)}
-        gen[cond] = {
-            "human": evals[(s, f"gen:{cond}", "mpc_bco")][1],
-            "d2_human": evals[(s, f"gen:{cond}", "d2_mpc_bco")][1],
-            **rows,
-        }
+        stress, size = GEN_FROM_LADDER.get(cond, (None, None))
+        if stress in ladders:
+
+            def get(k, stress=stress, size=size):
+                return evals[(s, f"ladder:{stress}", k)][size]
+        else:
+
+            def get(k, cond=cond):
+                return evals[(s, f"gen:{cond}", k)]
+
+        rows = {k: get(k)[0] for k in (*GEN_POLICIES, *GEN_SOFT)}
+        gen[cond] = {"human": get("mpc_bco")[1], "d2_human": get("d2_mpc_bco")[1], **rows}
     return gen
+
+
+def _seed_ladders(s: int, evals: dict, ladders) -> dict:
+    """The stress ladders of seed ``s``: ``{stress: {size: {policy: metrics}}}`` with the
+    human's (D1, D2) metrics on the same windows."""
+    from .ladders import get_ladder
+
+    out: dict = {}
+    for stress in ladders:
+        by_size = {}
+        for size in get_ladder(stress).labels():
+            rows = {
+                k: evals[(s, f"ladder:{stress}", k)][size][0] for k in (*GEN_POLICIES, *GEN_SOFT)
+            }
+            by_size[size] = {
+                "human": evals[(s, f"ladder:{stress}", "mpc_bco")][size][1],
+                "d2_human": evals[(s, f"ladder:{stress}", "d2_mpc_bco")][size][1],
+                **rows,
+            }
+        out[stress] = by_size
+    return out
 
 
 def _seed_likeness(s: int, evals: dict, likeness: bool) -> dict:
@@ -535,11 +616,18 @@ def _seed_likeness(s: int, evals: dict, likeness: bool) -> dict:
 
 
 def _seed_results(
-    s: int, runs: dict, table1: dict, sl: dict, evals: dict, conditions, likeness: bool
+    s: int,
+    runs: dict,
+    table1: dict,
+    sl: dict,
+    evals: dict,
+    conditions,
+    likeness: bool,
+    ladders=(),
 ) -> dict:
     """Everything of seed ``s``: its tables, studies, loss histories and timings."""
     table2, d2_tab = _seed_tables(s, evals, sl)
-    gen = _seed_generalization(s, evals, conditions)
+    gen = _seed_generalization(s, evals, conditions, ladders)
     like = _seed_likeness(s, evals, likeness)
     hist = runs["d2_mpc_bco"]["history"]["val_loss"]
     train_hist = runs["d2_mpc_bco"]["history"]["train_loss"]
@@ -577,6 +665,7 @@ def _seed_results(
         },
         "learned_context": runs["mpc_bco_context"]["learned"],
         "generalization": gen,
+        "ladders": _seed_ladders(s, evals, ladders),
         "human_likeness": like,
     }
 
@@ -770,6 +859,7 @@ def reproduce(
     likeness: bool = True,
     overwrite: bool = False,
     transfer: bool = True,
+    ladders: tuple[str, ...] | None = None,
 ) -> dict:
     """Table 1, Table 2 (BC, BC + BCO, BCO, MPC-BCO) and the D2 study on both plants, the
     generalization table and the human-likeness test, over ``seeds`` seeds (default 3, quick
@@ -780,7 +870,9 @@ def reproduce(
     demonstrator's car under each (:func:`~lmpcil.studies.conditions.evaluate_condition`);
     ``likeness``: the discriminator test of :mod:`lmpcil.studies.likeness` on laps
     :data:`LIKENESS_LAPS`; ``transfer``: :mod:`lmpcil.studies.transfer`'s section (shipped data
-    and track only; else ``results["transfer_skipped"]`` says why).
+    and track only; else ``results["transfer_skipped"]`` says why); ``ladders``: the stress
+    ladders of :data:`lmpcil.studies.ladders.LADDERS` (default all, quick none; ``()`` none),
+    every generalization policy at every size, with the breaking points.
 
     The learning rates are searched on the first seed (lowest closed-loop loss on validation lap
     :data:`VAL_LAPS`) and kept for the others; every table is on test lap :data:`TEST_LAPS`.
@@ -794,6 +886,7 @@ def reproduce(
     from .parallel import Executor
 
     seeds, conditions = _check_seeds_conditions(seeds, quick, conditions)
+    ladders = _check_ladders(ladders, quick)
     out = check_target(out, overwrite, kind="dir")
     settings = ExperimentSettings.quick() if quick else ExperimentSettings()
     settings = replace(settings, train_plant=train_plant)
@@ -813,6 +906,7 @@ def reproduce(
             conditions,
             likeness,
             models,
+            ladders,
         )
     results = {
         "data": _display_path(root),
@@ -834,6 +928,7 @@ def reproduce(
     }
     results["significant"] = significant_differences(results) if seeds > 1 else []
     results["verdicts"] = verdicts(results)
+    results.update(_ladder_results(results, ladders))
     results.update(_transfer_results(results["transfer"], models, skipped, track))
     states = shared["states"]
     policies = _final_policies(states, track, d1, d2, seed_list[0])
@@ -850,11 +945,79 @@ def reproduce(
         roads = [r for r in (get_condition(c).road for c in conditions) if r is not None]
         results["road_figures"] = _road_figures(tmp, policies, roads)
         _transfer_figure(tmp, results)
+        results["ladder_figures"] = _ladder_figures(tmp, results)
         results["conditions"] = {c: _condition_record(get_condition(c)) for c in conditions}
         results["wall_s"] = time.perf_counter() - t_all
         write_json(tmp / "results.json", results)
         write_text(tmp / "REPORT.md", report_markdown(results))
     return results
+
+
+def _check_ladders(ladders, quick: bool) -> tuple[str, ...]:
+    """The ladders of :func:`reproduce` (default all, quick none), checked before anything
+    runs."""
+    from .ladders import LADDERS, get_ladder
+
+    if ladders is None:
+        return () if quick else tuple(LADDERS)
+    if isinstance(ladders, str):
+        ladders = (ladders,)
+    for stress in ladders:
+        get_ladder(stress)
+    if len(set(ladders)) != len(ladders):
+        raise InvalidInputError(f"ladders name a stress more than once: {list(ladders)}")
+    return tuple(ladders)
+
+
+#: The ladders' pairs of an MPC policy and the BC policy of the same dataset: where the BC
+#: policy holds, does the MPC policy?
+LADDER_PAIRS = (
+    ("mpc_bco", "bc"),
+    ("mpc_bco_context", "bc"),
+    ("d2_mpc_bco", "d2_bc"),
+    ("d2_sl", "d2_bc"),
+    ("mpc_bco_soft", "bc"),
+    ("mpc_bco_context_soft", "bc"),
+    ("d2_mpc_bco_soft", "d2_bc"),
+    ("d2_sl_soft", "d2_bc"),
+)
+
+
+def _ladder_results(results: dict, ladders) -> dict:
+    """The ladders' breaking points, the cases where an MPC policy fails where BC holds, the
+    ladders' sizes and why (empty without ladders)."""
+    if not ladders:
+        return {"ladders_skipped": "no ladder asked for (quick, or ladders=())"}
+    from .ladders import breaking_points, get_ladder, holds_where_bc_holds
+
+    mpc, bc = zip(*LADDER_PAIRS, strict=True)
+    return {
+        "breaking_points": breaking_points(results["ladders"]),
+        "ladder_mpc_fails_where_bc_holds": holds_where_bc_holds(results["ladders"], mpc, bc),
+        "ladder_sizes": {
+            s: {
+                "unit": get_ladder(s).unit,
+                "sizes": get_ladder(s).labels(),
+                "why": get_ladder(s).why,
+                "what": [c.what for c in get_ladder(s).conditions],
+            }
+            for s in ladders
+        },
+    }
+
+
+def _ladder_figures(out: Path, results: dict) -> list[str]:
+    """``ladder_<stress>.png`` per ladder (:func:`~lmpcil.studies.ladders.plot_ladder`)."""
+    from ..plots import save_figure
+    from .ladders import plot_ladder
+    from .report import _GEN_NAMES
+
+    names = []
+    for stress in results.get("ladders") or {}:
+        fname = f"ladder_{stress}.png"
+        save_figure(plot_ladder({**results, "ladder_names": _GEN_NAMES}, stress), out / fname)
+        names.append(fname)
+    return names
 
 
 def _transfer_figure(out: Path, results: dict) -> None:
@@ -956,6 +1119,7 @@ _AGGREGATED = (
     "seconds_per_step",
     "learned_context",
     "generalization",
+    "ladders",
     "human_likeness",
     "transfer",
 )
