@@ -69,10 +69,14 @@ def test_the_tables_keep_their_values():
         "bc_bco": ("bc-bco", "D1"),
         "d2_mpc_bco": ("d2-indirect", "D2"),
         "mpc_bco_context": ("d1-indirect", "D1"),
+        # D2's networks (issue 35), after the runs that were there before
+        "d2_bc": ("d2-bc", "D2"),
+        "d2_bc_bco": ("d2-bc-bco", "D2"),
     }
     assert list(reproduction.REPRO_RUNS) == [
-        "mpc_bco", "bco", "bc", "bc_bco", "d2_mpc_bco", "mpc_bco_context"
+        "mpc_bco", "bco", "bc", "bc_bco", "d2_mpc_bco", "mpc_bco_context", "d2_bc", "d2_bc_bco"
     ]  # fmt: skip
+    assert reproduction.BC_SOURCES == {"bc_bco": "bc", "d2_bc_bco": "d2_bc"}
     assert reproduction.SL_STARTS == {"d2_mpc_bco": "sl", "mpc_bco_context": "sl_context"}
     assert training.SL_TARGET == {"d2-indirect": "end", "d1-indirect": "mean"}
     assert cli._POLICY_KEY == {
@@ -82,6 +86,8 @@ def test_the_tables_keep_their_values():
         "bco": "bco",
         "bc": "bc",
         "bc-bco": "bc_bco",
+        "d2-bc": "bc",
+        "d2-bc-bco": "bc_bco",
     }
     old_names = {
         "human": "human",
@@ -95,7 +101,7 @@ def test_the_tables_keep_their_values():
     }
     assert {k: report._NAMES[k] for k in old_names} == old_names
     s = settings.ExperimentSettings()
-    rates = {"d1-static": s.lr, "bc": s.lr_bc}
+    rates = {"d1-static": s.lr, "bc": s.lr_bc, "d2-bc": s.lr_bc}
     assert {n: s.base_lr(n) for n in X.EXPERIMENTS} == {
         n: rates.get(n, s.lr_mlp) for n in X.EXPERIMENTS
     }

@@ -72,6 +72,8 @@ RUNS = {
     "bc-bco": (0.003, True, True, None),
     "d2-indirect": (0.003, True, False, "end"),
     "d1-indirect": (0.003, True, False, "mean"),
+    "d2-bc": (0.003, False, True, None),
+    "d2-bc-bco": (0.003, True, True, None),
 }
 
 
@@ -150,7 +152,7 @@ def test_given_rates_override_the_base_rates(kind, monkeypatch):
     got = _resolve(kind, ExperimentSettings(), monkeypatch, lr=0.02, bc_lr=0.004)
     assert got["train_config"]["lr"] == 0.02
     if "bc" in got:  # BC alone trains at lr; BC + BCO starts at bc_lr
-        assert got["bc"]["lr"] == (0.02 if kind == "bc" else 0.004)
+        assert got["bc"]["lr"] == (0.02 if kind in ("bc", "d2-bc") else 0.004)
 
 
 def test_the_study_states_its_training_defaults_once():

@@ -150,12 +150,14 @@ _LAPS_TYPE = 'a lap text (a string such as "1-2" or "9,10") or one lap number'
 #: experiment (:data:`LEARNED_METRICS`, :func:`lmpcil.studies.evaluation.learned_values`);
 #: for points evaluated under a condition, the metrics
 #: :func:`lmpcil.studies.conditions.evaluate_condition` adds.
-ROW_METRICS = (*METRIC_KEYS, "val_loss", "lr_used")
+ROW_METRICS = (*METRIC_KEYS, "val_loss", "lr_used", "fallback_steps", "infeasible")
 CONDITION_METRICS = (
     "max_deviation_m",
     "max_deviation_after_ts_m",
     "start_outside_lane",
     "infeasible",
+    "fallback_steps",
+    "fallback_windows",
     "left_road",
     "failed_cars",
     "windows_requested",
