@@ -117,6 +117,8 @@ nav:
           - training: api/studies/training.md
           - evaluation: api/studies/evaluation.md
           - conditions: api/studies/conditions.md
+          - ladders: api/studies/ladders.md
+          - margin: api/studies/margin.md
           - likeness: api/studies/likeness.md
           - runs: api/studies/runs.md
           - plant_choice: api/studies/plant_choice.md
