@@ -36,3 +36,27 @@ def test_settings_that_are_no_dataclass_instance_are_refused(settings):
 def test_a_change_that_is_no_field_is_refused():
     with pytest.raises(InvalidInputError, match=r"\['stride_s'\] are not TrainConfig fields"):
         TrainConfig.from_settings(_Sizes(), stride_s=1.0)
+
+
+def test_static_weights_learn_in_a_group_of_their_own(track):
+    """``static_lr``: a context head's static weights (``z``) at their own rate, its network
+    at ``lr``; both decay; without it, one group at ``lr``. A static head is all ``z``."""
+    import torch
+
+    from lmpcil import QPMPC, VehicleParams
+    from lmpcil.learning import ContextHead, MPCPolicyNet, StaticHead, Trainer
+    from lmpcil.problems.lane_keeping import LaneKeepingConfig
+
+    mpc = QPMPC(track, VehicleParams(), LaneKeepingConfig(lane_width=4.5))
+    policy = MPCPolicyNet(ContextHead(4.5), mpc, track)
+    one = Trainer(policy, None, TrainConfig(lr=1e-3)).optimizer.param_groups
+    assert len(one) == 1 and one[0]["lr"] == 1e-3
+    two = Trainer(policy, None, TrainConfig(lr=1e-3, static_lr=0.3)).optimizer.param_groups
+    assert [g["lr"] for g in two] == [1e-3, 0.3]
+    assert two[1]["params"] == [policy.head.z]
+    assert sum(p.numel() for g in two for p in g["params"]) == sum(
+        p.numel() for p in policy.parameters()
+    )
+    static = MPCPolicyNet(StaticHead(4.5), mpc, track)
+    groups = Trainer(static, None, TrainConfig(lr=1e-3, static_lr=0.3)).optimizer.param_groups
+    assert [g["lr"] for g in groups] == [0.3] and torch.is_tensor(groups[0]["params"][0])

@@ -61,6 +61,7 @@ TRAIN_FULL = {
     "max_batches_per_epoch": None,
     "grad_clip": 10.0,
     "lr_decay": 0.85,
+    "static_lr": None,
 }
 TRAIN_QUICK = {**TRAIN_FULL, "epochs": 4, "max_batches_per_epoch": 3}
 

@@ -43,6 +43,11 @@ class TrainConfig:
     max_batches_per_epoch: int | None = None
     grad_clip: float | None = 10.0
     lr_decay: float = 1.0  # learning rate multiplied by this after every epoch
+    #: The rate of a head's static weights (its parameter ``z``: the cost weights of
+    #: :class:`~lmpcil.learning.StaticHead` and :class:`~lmpcil.learning.ContextHead`) in a
+    #: parameter group of their own; None: ``lr`` for every parameter. A context head's
+    #: network and its static weights then learn at rates of their own scale.
+    static_lr: float | None = None
 
     @classmethod
     def from_settings(cls, settings, base: TrainConfig | None = None, **changes) -> TrainConfig:
@@ -87,6 +92,21 @@ class TrainHistory:
     step_seconds: list[float] = field(default_factory=list)
 
 
+def _groups(policy: nn.Module, config: TrainConfig) -> list[dict]:
+    """The optimizer's parameter groups: every trainable parameter at ``config.lr``, or, with
+    ``config.static_lr``, the static weights (parameters named ``z``) at that rate and the
+    others at ``lr``."""
+    trainable = [(n, p) for n, p in policy.named_parameters() if p.requires_grad]
+    if config.static_lr is None:
+        return [{"params": [p for _, p in trainable]}]
+    static = [p for n, p in trainable if n.rsplit(".", 1)[-1] == "z"]
+    rest = [p for n, p in trainable if n.rsplit(".", 1)[-1] != "z"]
+    groups = [{"params": rest}] if rest else []
+    if static:
+        groups.append({"params": static, "lr": float(config.static_lr)})
+    return groups
+
+
 def _batches(x0, d_ref, batch_size: int, gen: torch.Generator):
     order = torch.randperm(x0.shape[0], generator=gen)
     for i in range(0, len(order), batch_size):
@@ -106,9 +126,7 @@ class Trainer:
         self, policy: nn.Module, plant, config: TrainConfig, model: FrenetBicycle | None = None
     ):
         self.policy, self.plant, self.config, self.model = policy, plant, config, model
-        self.optimizer = torch.optim.Adam(
-            [p for p in policy.parameters() if p.requires_grad], lr=config.lr
-        )
+        self.optimizer = torch.optim.Adam(_groups(policy, config), lr=config.lr)
         self.scheduler = torch.optim.lr_scheduler.ExponentialLR(self.optimizer, config.lr_decay)
 
     @property

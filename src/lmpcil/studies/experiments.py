@@ -48,7 +48,7 @@ LR_KINDS = {"mpc": "lr", "mlp": "lr_mlp", "bc": "lr_bc"}
 #: The datasets an experiment trains on.
 DATASETS = ("D1", "D2")
 #: The supervised targets of :func:`lmpcil.studies.training.supervised_pretrain`.
-SL_TARGETS = ("end", "mean")
+SL_TARGETS = ("end", "mean", "ahead")
 
 
 def _static_head(lane_width: float, seed: int):
@@ -95,7 +95,7 @@ class Experiment:
     what: str
     bc_start: bool = False
     closed_loop: bool = True
-    sl_target: Literal["end", "mean"] | None = None
+    sl_target: Literal["end", "mean", "ahead"] | None = None
     sl_key: str | None = None
     sl_label: str | None = None
 

@@ -29,7 +29,7 @@ from ..vehicle import (
 from ..vehicle.plant import check_plant, describe_record
 from ..vehicle.resolve import resolve_mpc_model, resolve_plant
 from .evaluation import _windows, learned_values
-from .experiments import get_experiment, sl_targets
+from .experiments import SL_TARGETS, get_experiment, sl_targets
 from .settings import (
     EXPERIMENTS,  # noqa: F401 (imported from here by studies.runs)
     ExperimentSettings,
@@ -74,6 +74,7 @@ def train_experiment(
     plant=None,
     mpc_model=None,
     learn_stiffness: bool = False,
+    static_lr: float | None = None,
 ) -> dict:
     """Train one experiment; returns a dict with the policy, history and timing.
 
@@ -94,7 +95,10 @@ def train_experiment(
     result's ``"mpc_model"`` is its record. A ``policy`` given keeps its own MPC, which must be
     of these parameters. ``learn_stiffness``: MPC-BCO learns the model term
     ``stiffness_scale`` (both cornering stiffnesses' factor) with the cost
-    (:class:`~lmpcil.learning.StiffnessScaleHead`; a fresh policy only).
+    (:class:`~lmpcil.learning.StiffnessScaleHead`; a fresh policy only). ``static_lr``: the
+    closed-loop rate of the head's static weights in a parameter group of their own
+    (:attr:`~lmpcil.learning.TrainConfig.static_lr`; default ``lr`` for all); recorded as
+    ``"static_lr"``.
 
     Raises :class:`InvalidInputError` when a lap of ``train_laps`` is also in ``val_laps``
     (the validation would see the training data), unless ``allow_overlap``, or when the
@@ -140,7 +144,13 @@ def train_experiment(
     if exp.bc_start and pretrain:
         first = lr if not exp.closed_loop else (settings.lr_bc if bc_lr is None else float(bc_lr))
         out["bc"] = _bc_start(policy, tr, va, settings, first)
-    cfg = settings.train_config(lr=lr, epochs=settings.epochs if exp.closed_loop else 0)
+    cfg = settings.train_config(
+        lr=lr,
+        epochs=settings.epochs if exp.closed_loop else 0,
+        static_lr=None if static_lr is None else float(static_lr),
+    )
+    if static_lr is not None:
+        out["static_lr"] = float(static_lr)
     trainer = Trainer(policy, plant, cfg, FrenetBicycle(vehicle, track))
     t0 = time.perf_counter()
     hist = trainer.train(x0, d_ref, vx0, vd, progress=progress)
@@ -203,8 +213,9 @@ LR_FACTORS = (1 / 3, 1.0, 3.0)
 
 
 #: The experiments whose head is pretrained by SL, and what its target is: ``"end"``, the
-#: demonstrated ``d`` 2 s ahead (D2's terminal target ``dbar_N``), or ``"mean"``, its mean over
-#: the next 2 s (D1's reference ``dbar``, tracked at every stage of the horizon).
+#: demonstrated ``d`` 2 s ahead (D2's terminal target ``dbar_N``), ``"mean"``, its mean over
+#: the next 2 s (D1's reference ``dbar``, tracked at every stage of the horizon), or
+#: ``"ahead"``, its mean 2-3 s ahead.
 SL_TARGET = sl_targets()  # derived from lmpcil.studies.experiments.EXPERIMENTS
 INDIRECT = tuple(SL_TARGET)
 
@@ -217,16 +228,23 @@ def supervised_pretrain(
     target: str = "end",
 ):
     """SL of an indirect controller on 2 s windows (input: curvature ahead at the start;
-    target: ``d`` at the end, ``target="end"``, or its mean over the window after the start,
-    ``"mean"``); returns the loss history."""
-    if target not in ("end", "mean"):
-        raise UnknownOptionError(f"unknown SL target {target!r}; expected 'end' or 'mean'")
-    # 2 s windows (the window's start is unused here: t_start_s is moved inside the window)
-    short = replace(settings, window_s=2.0, t_start_s=0.0)
+    target: ``d`` at the end, ``target="end"``, its mean over the window after the start,
+    ``"mean"``, or its mean 2-3 s ahead of the car, ``"ahead"``, on 3 s windows); returns the
+    loss history."""
+    if target not in SL_TARGETS:
+        raise UnknownOptionError(
+            f"unknown SL target {target!r}; expected one of {', '.join(SL_TARGETS)}"
+        )
+    # 2 s windows, 3 s for "ahead" (the window's start is unused here: t_start_s is moved
+    # inside the window)
+    short = replace(settings, window_s=3.0 if target == "ahead" else 2.0, t_start_s=0.0)
     _, _, items = _windows(laps, short, track, stride_s=0.5)
     chi = torch.stack([it["kappa_ahead"][0] for it in items])
     if target == "end":
         target_d = torch.stack([it["d"][-1] for it in items])
+    elif target == "ahead":  # the mean offset 2-3 s ahead of the car
+        first = round(2.0 / DT)
+        target_d = torch.stack([it["d"][first:].mean() for it in items])
     else:
         target_d = torch.stack([it["d"][1:].mean() for it in items])
     return pretrain_indirect(head, chi, target_d, epochs=settings.sl_epochs, seed=settings.seed)
