@@ -77,6 +77,14 @@ def test_the_tables_keep_their_values():
         "mpc_bco", "bco", "bc", "bc_bco", "d2_mpc_bco", "mpc_bco_context", "d2_bc", "d2_bc_bco"
     ]  # fmt: skip
     assert reproduction.BC_SOURCES == {"bc_bco": "bc", "d2_bc_bco": "d2_bc"}
+    # the context controller's static weights at D1's static MPC-BCO's chosen rate
+    assert reproduction.STATIC_SOURCES == {"mpc_bco_context": "mpc_bco"}
+    assert reproduction._later_rates("mpc_bco_context", {"mpc_bco": {"lr": 0.3}}) == {
+        "static_lr": 0.3
+    }
+    bad = replace(X.EXPERIMENTS["d1-indirect"], static_lr_from="d3-static")
+    with pytest.raises(InvalidInputError, match="static_lr_from 'd3-static' is not an experiment"):
+        X.check_registry({"d1-indirect": bad})
     assert reproduction.SL_STARTS == {"d2_mpc_bco": "sl", "mpc_bco_context": "sl_context"}
     assert training.SL_TARGET == {"d2-indirect": "end", "d1-indirect": "mean"}
     assert cli._POLICY_KEY == {
@@ -139,6 +147,7 @@ def _fake() -> X.Experiment:
         sl_key="sl_fake",
         sl_label="fake SL",
         lr="mpc",
+        static_lr_from=None,
     )
 
 

@@ -138,9 +138,11 @@ def test_another_speed_drives_the_car_and_the_model_at_it(track, d1):
     seen = {}
     real = C.adapt_policy
 
-    def spy(p, kind, road, width, soft=False, vehicle=None):
-        seen["vx"] = vehicle.vx
-        return real(p, kind, road, width, soft=soft, vehicle=vehicle)
+    def spy(p, kind, road, width, soft=False, vehicle=None, margin_scale=1.0):
+        seen["vx"], seen["scale"] = vehicle.vx, margin_scale
+        out = real(p, kind, road, width, soft=soft, vehicle=vehicle, margin_scale=margin_scale)
+        seen["margin"] = float(p.mpc.parametrization.fixed["lane_margin"])
+        return out
 
     import lmpcil.studies.conditions as mod
 
@@ -150,6 +152,9 @@ def test_another_speed_drives_the_car_and_the_model_at_it(track, d1):
     finally:
         mod.adapt_policy = real
     assert seen["vx"] == pytest.approx(80 / 3.6)
+    # the lane margin scaled by the speed ratio squared: (80 / 50)^2 = 2.56
+    assert seen["scale"] == pytest.approx((80 / 50) ** 2)
+    assert seen["margin"] == pytest.approx(LANE_MARGIN * (80 / 50) ** 2)
     assert policy.mpc is mpc and mpc.vehicle.vx == pytest.approx(VehicleParams().vx)  # restored
     car = C.condition_plant(fast, track)
     assert car.vx == pytest.approx(80 / 3.6)

@@ -78,6 +78,11 @@ RUNS = {
 }
 
 
+#: The static weights' own rate of a run (issue 35: D1's context controller, at D1's static
+#: base rate); the others have none.
+STATIC_LR = {"d1-indirect": 0.1}
+
+
 class _Reached(Exception):
     pass
 
@@ -138,6 +143,8 @@ def test_every_experiment_resolves_to_its_pinned_values(kind, size, monkeypatch)
             **(TRAIN_QUICK if size == "quick" else TRAIN_FULL),
             "lr": lr,
             "epochs": sizes["epochs"] if closed_loop else 0,
+            # the context controller's static weights: their own group at D1's static rate
+            "static_lr": STATIC_LR.get(kind),
         },
         "base_lr": lr,
     }
@@ -161,7 +168,7 @@ def test_the_study_states_its_training_defaults_once():
     ``STUDY_TRAINING``, which differs from ``TrainConfig``'s defaults only where the study's
     do (epochs 8 / 20, lr 0.1 / 0.05, gradient "model" / "plant", lr_decay 0.85 / 1.0)."""
     shared = {f.name for f in fields(TrainConfig)} & {f.name for f in fields(ExperimentSettings)}
-    assert shared == set(TRAIN_FULL) - {"dt", "grad_clip"}
+    assert shared == set(TRAIN_FULL) - {"dt", "grad_clip", "static_lr"}
     for name in shared:
         assert getattr(ExperimentSettings(), name) == getattr(STUDY_TRAINING, name)
     lib, study = asdict(TrainConfig()), asdict(STUDY_TRAINING)

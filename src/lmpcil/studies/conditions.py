@@ -322,12 +322,20 @@ def condition_data(condition: Condition, dataset: str, track, data):
     return load_track(track_file), load_dataset(root / dataset)
 
 
-def adapt_policy(policy, kind: str, track, lane_width: float, soft: bool = False, vehicle=None):
+def adapt_policy(
+    policy,
+    kind: str,
+    track,
+    lane_width: float,
+    soft: bool = False,
+    vehicle=None,
+    margin_scale: float = 1.0,
+):
     """``policy`` (built for its training road) for another ``track`` and ``lane_width``: an
     MPC policy gets a new QP-MPC (lane rows at ``+-lane_width/2``, the road's curvature; soft
     rows, an L1 + quadratic slack penalty, with ``soft``; its model's parameters ``vehicle``,
-    default the policy's own) with its learned head unchanged; a network's inputs are re-read
-    from ``track``."""
+    default the policy's own; its fixed ``lane_margin`` times ``margin_scale``) with its
+    learned head unchanged; a network's inputs are re-read from ``track``."""
     from ..learning import MLPPolicy, MPCPolicyNet
     from ..problems.lane_keeping import QPMPC, LaneKeepingConfig
     from ..vehicle import VehicleParams
@@ -338,6 +346,9 @@ def adapt_policy(policy, kind: str, track, lane_width: float, soft: bool = False
         bound = getattr(policy.mpc, "parametrization", None)
         if bound is not None and params is not None:  # what it learns (a model term too)
             params = replace(params, learnable=tuple(bound.learnable))
+        if params is not None and margin_scale != 1.0 and "lane_margin" in params.fixed:
+            margin = float(params.fixed["lane_margin"]) * float(margin_scale)
+            params = replace(params, fixed={**params.fixed, "lane_margin": margin})
         cfg = LaneKeepingConfig(lane_width=lane_width, soft=soft)
         if vehicle is None:
             vehicle = getattr(policy.mpc, "vehicle", None) or VehicleParams()
@@ -421,7 +432,10 @@ def evaluate_condition(
     A condition at another speed (``speed_kmh``) drives the car and the MPC's model at that
     speed, from the human's starts with their lateral velocity and yaw rate scaled by the
     speed ratio, and measures the imitation against the human's offset at the same station
-    (his path in metres, not in time).
+    (his path in metres, not in time); an MPC policy's lane margin (the model's one-step
+    mismatch measured at the data's speed, :mod:`lmpcil.studies.margin`) is scaled by the
+    speed ratio squared above the data's speed, as the lateral acceleration the mismatch
+    grows with.
     """
     return evaluate_conditions(
         policy, kind, [condition], dataset, track, settings, laps, windows, plant, seed, soft
@@ -487,7 +501,12 @@ def evaluate_conditions(
     saved = {k: getattr(policy, k) for k in ("mpc", "track") if hasattr(policy, k)}
     try:
         vehicle = _model_at_speed(policy, cond)
-        adapt_policy(policy, kind, road, width, soft=soft, vehicle=vehicle)
+        # the model's mismatch grows with the lateral acceleration, ~ v^2: the lane margin
+        # measured at the data's speed, scaled by the speed ratio squared (never below it)
+        scale = max(1.0, ratio**2)
+        adapt_policy(
+            policy, kind, road, width, soft=soft, vehicle=vehicle, margin_scale=scale
+        )
         states, a_y = closed_loop_eval(
             policy,
             car,

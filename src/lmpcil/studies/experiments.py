@@ -80,7 +80,9 @@ class Experiment:
     ``sl_key`` and ``sl_label`` that start's key in the reproduction and its label in the report.
     ``results_key``: its key in the reproduction's results; ``train_key``: the key of its
     policy's metrics in ``lmpcil train``'s run; ``label``: its name in the report. ``what``: one
-    line for the command line's help.
+    line for the command line's help. ``static_lr_from``: the experiment whose rate the head's
+    static weights learn at, in a parameter group of their own (the rate the reproduction's
+    search chose for it; ``lmpcil train``: its base rate); None: one rate for all.
     """
 
     name: str
@@ -98,6 +100,7 @@ class Experiment:
     sl_target: Literal["end", "mean", "ahead"] | None = None
     sl_key: str | None = None
     sl_label: str | None = None
+    static_lr_from: str | None = None
 
     def __post_init__(self) -> None:
         def bad(field: str, why: str) -> InvalidInputError:
@@ -247,6 +250,7 @@ EXPERIMENTS: dict[str, Experiment] = {
             sl_target="mean",
             sl_key="sl_context",
             sl_label="context SL",
+            static_lr_from="d1-static",
         ),
         Experiment(
             name="d2-bc",
@@ -328,6 +332,17 @@ def bc_sources(registry: Mapping[str, Experiment] = EXPERIMENTS) -> dict[str, st
     }
 
 
+def static_sources(registry: Mapping[str, Experiment] = EXPERIMENTS) -> dict[str, str]:
+    """``results key -> results key``: each run whose static weights learn at another run's
+    chosen rate (:attr:`Experiment.static_lr_from`) and that run (``reproduction``'s
+    searches)."""
+    return {
+        e.results_key: registry[e.static_lr_from].results_key
+        for e in registry.values()
+        if e.static_lr_from is not None
+    }
+
+
 def report_names(registry: Mapping[str, Experiment] = EXPERIMENTS) -> dict[str, str]:
     """``key -> label`` of the report: the human, every run and every SL start
     (``report._NAMES``)."""
@@ -349,6 +364,11 @@ def check_registry(registry: Mapping[str, Experiment]) -> None:
     report keys collide (two runs would overwrite each other's results)."""
     seen: dict[str, str] = {"human": "the human"}
     for key, e in registry.items():
+        if e.static_lr_from is not None and e.static_lr_from not in registry:
+            raise InvalidInputError(
+                f"experiment {e.name!r}: static_lr_from {e.static_lr_from!r} is not an "
+                f"experiment of the registry ({', '.join(registry)})"
+            )
         if not isinstance(e, Experiment) or key != e.name:
             raise InvalidInputError(
                 f"registry entry {key!r} must be the Experiment named {key!r}, got {e!r}"
@@ -383,5 +403,6 @@ __all__ = [
     "report_names",
     "sl_starts",
     "sl_targets",
+    "static_sources",
     "train_keys",
 ]

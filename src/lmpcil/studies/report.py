@@ -127,7 +127,7 @@ def _policy_table_lines(results: dict) -> list[str]:
     lines: list[str] = []
     for title, table, cols in (
         ("Table 2: test lap (D1)", "table2", D1_POLICIES),
-        ("D2: indirect controller, SL then MPC-BCO", "d2", D2_POLICIES),
+        ("D2: indirect controller (SL, then MPC-BCO) and the networks", "d2", D2_POLICIES),
     ):
         for plant in ("commonroad", "nonlinear"):
             rows = results[table][plant]
@@ -144,7 +144,8 @@ def _policy_table_lines(results: dict) -> list[str]:
         "Context MPC-BCO (`d1-indirect`): D1's cost with the offset reference "
         "`dbar = (w/2) tanh(g(chi))` from an MLP of the curvature ahead (D2's context) and "
         "static weights, pretrained by SL on the mean demonstrated offset over the next 2 s "
-        "(context SL), then refined by MPC-BCO. Its learned weights: "
+        "(context SL), then refined by MPC-BCO, its static weights in a parameter group of "
+        "their own at D1's static MPC-BCO's chosen rate. Its learned weights: "
         + ", ".join(f"{k} {fmt(v)}" for k, v in results.get("learned_context", {}).items())
         + ".",
     ]
@@ -194,7 +195,8 @@ def _baseline_lines(results: dict) -> list[str]:
     ]
     for key, v in results["lr"].items():
         tried = ", ".join(f"{r['lr']:.3g}: {r['val_loss']:.4g}" for r in v["search"])
-        lines.append(f"| {key} | {tried} | {v['lr']:.3g} |")
+        static = f" (static weights {v['static_lr']:.3g})" if v.get("static_lr") else ""
+        lines.append(f"| {key} | {tried} | {v['lr']:.3g}{static} |")
     bc = results["bc"]["bc"]
     lines += [
         "",

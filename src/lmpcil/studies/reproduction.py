@@ -28,7 +28,7 @@ from .evaluation import (
     evaluate,
     lap_trajectories,
 )
-from .experiments import bc_sources, repro_runs, sl_starts
+from .experiments import bc_sources, repro_runs, sl_starts, static_sources
 from .report import _NAMES, _display_path, report_markdown
 from .runs import plot_loss
 from .settings import (
@@ -58,6 +58,9 @@ SL_STARTS = sl_starts()  # derived from the registry
 _SL_RUN = {v: k for k, v in SL_STARTS.items()}  # SL start key -> its run key
 #: The BC + BCO runs and the BC run whose chosen rate their BC start takes (D1's, D2's).
 BC_SOURCES = bc_sources()
+#: The runs whose static weights learn at another run's chosen rate, and that run (D1's
+#: context controller at D1's static MPC-BCO's rate).
+STATIC_SOURCES = static_sources()
 
 
 @dataclass(frozen=True)
@@ -111,9 +114,11 @@ def _train_task(
     bc_lr: float | None = None,
     init_state: dict | None = None,
     mpc_model: VehicleParams | None = None,
+    static_lr: float | None = None,
 ) -> dict:
     """One training run of :func:`reproduce` (a task: plain data in, plain data out); an MPC
-    policy's model of ``mpc_model`` (default ``VehicleParams()``)."""
+    policy's model of ``mpc_model`` (default ``VehicleParams()``); ``static_lr``: its static
+    weights' own rate (:func:`~lmpcil.studies.training.train_experiment`)."""
     kind, name = REPRO_RUNS[key]
     track, ds = _load(root, name)
     seed = settings.seed
@@ -133,11 +138,13 @@ def _train_task(
         lr=lr,
         bc_lr=bc_lr,
         mpc_model=mpc_model,
+        static_lr=static_lr,
     )
     h = res["history"]
     return {
         "key": key,
         "lr": res["lr"],
+        "static_lr": res.get("static_lr"),
         "val_loss": res["val_loss"],
         "learned": res["learned"],
         "seconds_per_step": res["seconds_per_step"],
@@ -324,9 +331,11 @@ def _run_all(
     evals = _train_other_seeds(tasks, seeds, lrs, runs, table1, models, first_evals)
     for s in seeds:
         table1[s]["1-2"] = runs[s]["mpc_bco"]
-    evals.update(_evaluate_all(tasks, seeds[1:], runs, conditions, likeness, ladders))
-    if models is not None:
-        evals.update(_evaluate_transfer(tasks, seeds, runs, models))
+    calls, where = _evaluation_calls(tasks, seeds[1:], runs, conditions, likeness, ladders)
+    if models is not None:  # the transfer section's evaluations in the same batch of tasks
+        more, there = _transfer_calls(tasks, seeds, runs, models)
+        calls, where = calls + more, where + there
+    evals.update(zip(where, tasks.run(calls), strict=True))
     tasks.close()
     sl = tasks.sl
     per_seed = [
@@ -339,6 +348,18 @@ def _run_all(
     for run_key, sl_key in SL_STARTS.items():
         states[sl_key] = sl[first][run_key][0]
     return {"lrs": lrs, "states": states}, per_seed
+
+
+#: The order :meth:`_Tasks.run` submits tasks in: the longest kinds first.
+_TASK_ORDER = {
+    _train_task: 0,
+    _ladder_task: 1,
+    _transfer_task: 2,
+    _gen_task: 3,
+    _eval_task: 4,
+    _likeness_task: 5,
+    _transient_task: 6,
+}
 
 
 class _Tasks:
@@ -355,14 +376,24 @@ class _Tasks:
         self.sl = {s: {k: _sl_start(root, self.sts[s], k) for k in SL_STARTS} for s in seeds}
 
     def run(self, calls):
-        """The results of ``calls`` on the executor, in order (the progress bar counts them)."""
+        """The results of ``calls`` on the executor, in order (the progress bar counts them).
+
+        The calls are submitted longest kind first (:data:`_TASK_ORDER`: trainings, then the
+        ladders, ...), so that the workers are not left waiting on one long task at the end;
+        the results come back in the order of ``calls``."""
         bar = self.bar
         if bar is not None:
             bar.total += len(calls)
             bar.refresh()
-        return self.ex.map(
-            calls, on_result=(lambda i, r: bar.update(1)) if bar is not None else None
+        order = sorted(range(len(calls)), key=lambda i: _TASK_ORDER.get(calls[i][0], 9))
+        done = self.ex.map(
+            [calls[i] for i in order],
+            on_result=(lambda i, r: bar.update(1)) if bar is not None else None,
         )
+        out: list = [None] * len(calls)
+        for j, i in enumerate(order):
+            out[i] = done[j]
+        return out
 
     def train(self, key, s, lr, p=TRAIN_PAIRS[0], **kw):
         """The task training run ``key`` of seed ``s`` at rate ``lr`` on lap pair ``p``."""
@@ -388,25 +419,41 @@ def _search_rates(tasks: _Tasks, settings: ExperimentSettings, first: int, lr_fa
             "lr": best["lr"],
             "search": [{"lr": r["lr"], "val_loss": r["val_loss"]} for r in results],
         }
+        if best.get("static_lr") is not None:  # its static weights' own rate
+            lrs[key]["static_lr"] = best["static_lr"]
         runs[key] = best
 
-    keys = tuple(k for k in REPRO_RUNS if k not in BC_SOURCES)  # BC + BCO: from BC's choice
+    # BC + BCO starts from BC's choice, the context controller's static weights learn at
+    # D1's static choice: both are searched once those are chosen
+    later = {**BC_SOURCES, **STATIC_SOURCES}
+    keys = tuple(k for k in REPRO_RUNS if k not in later)
     base = {k: settings.base_lr(REPRO_RUNS[k][0]) for k in REPRO_RUNS}
     res = tasks.run([tasks.train(k, first, base[k] * f) for k in keys for f in lr_factors])
     for j, k in enumerate(keys):
         choose(k, res[j * len(lr_factors) : (j + 1) * len(lr_factors)])
     calls = [
-        tasks.train(k, first, base[k] * f, bc_lr=lrs[bc]["lr"])
-        for k, bc in BC_SOURCES.items()
+        tasks.train(k, first, base[k] * f, **_later_rates(k, lrs))
+        for k in later
         for f in lr_factors
     ]
     calls += [tasks.train("mpc_bco", first, lrs["mpc_bco"]["lr"], p=p) for p in TRAIN_PAIRS[1:]]
     res = tasks.run(calls)
-    for j, k in enumerate(BC_SOURCES):
+    for j, k in enumerate(later):
         choose(k, res[j * len(lr_factors) : (j + 1) * len(lr_factors)])
-    n = len(BC_SOURCES) * len(lr_factors)
+    n = len(later) * len(lr_factors)
     table1 = dict(zip((f"{p[0]}-{p[1]}" for p in TRAIN_PAIRS[1:]), res[n:], strict=True))
     return runs, lrs, table1
+
+
+def _later_rates(key: str, lrs: dict) -> dict:
+    """The rates run ``key`` takes from other runs' choices: a BC + BCO run's BC start
+    (``bc_lr``), the context controller's static weights (``static_lr``)."""
+    kw = {}
+    if key in BC_SOURCES:
+        kw["bc_lr"] = lrs[BC_SOURCES[key]]["lr"]
+    if key in STATIC_SOURCES:
+        kw["static_lr"] = lrs[STATIC_SOURCES[key]]["lr"]
+    return kw
 
 
 def _train_other_seeds(
@@ -433,8 +480,7 @@ def _train_other_seeds(
                 where.append((s, f"t:{k}"))
     for s in seeds[1:]:
         for k in REPRO_RUNS:
-            kw = {"bc_lr": lrs[BC_SOURCES[k]]["lr"]} if k in BC_SOURCES else {}
-            calls.append(tasks.train(k, s, lrs[k]["lr"], **kw))
+            calls.append(tasks.train(k, s, lrs[k]["lr"], **_later_rates(k, lrs)))
             where.append((s, k))
         for p in TRAIN_PAIRS[1:]:
             calls.append(tasks.train("mpc_bco", s, lrs["mpc_bco"]["lr"], p=p))
@@ -445,9 +491,9 @@ def _train_other_seeds(
     return dict(zip(beside[1], results[len(calls) :], strict=True))
 
 
-def _evaluate_transfer(tasks: _Tasks, seeds, runs: dict, models: dict) -> dict:
-    """The transfer section's evaluations (:func:`lmpcil.studies.transfer.transfer_rows`),
-    keyed by ``(seed, "transfer:K:D", row key)``."""
+def _transfer_calls(tasks: _Tasks, seeds, runs: dict, models: dict) -> tuple[list, list]:
+    """The transfer section's evaluations (:func:`lmpcil.studies.transfer.transfer_rows`) and
+    where each goes, ``(seed, "transfer:K:D", row key)``."""
     from .transfer import model_of, transfer_rows
 
     calls: list[tuple] = []
@@ -462,7 +508,7 @@ def _evaluate_transfer(tasks: _Tasks, seeds, runs: dict, models: dict) -> dict:
             args = (kind, name, tasks.root, state, tasks.sts[s], car, model)
             calls.append((_transfer_task, args, {}))
             where.append((s, f"transfer:{car}:{name}", row))
-    return dict(zip(where, tasks.run(calls), strict=True))
+    return calls, where
 
 
 def _seed_transfer(s: int, evals: dict) -> dict:

@@ -97,8 +97,9 @@ def train_experiment(
     ``stiffness_scale`` (both cornering stiffnesses' factor) with the cost
     (:class:`~lmpcil.learning.StiffnessScaleHead`; a fresh policy only). ``static_lr``: the
     closed-loop rate of the head's static weights in a parameter group of their own
-    (:attr:`~lmpcil.learning.TrainConfig.static_lr`; default ``lr`` for all); recorded as
-    ``"static_lr"``.
+    (:attr:`~lmpcil.learning.TrainConfig.static_lr`; default: the base rate of the
+    experiment's :attr:`~lmpcil.studies.experiments.Experiment.static_lr_from`, or ``lr`` for
+    all when it has none); recorded as ``"static_lr"``.
 
     Raises :class:`InvalidInputError` when a lap of ``train_laps`` is also in ``val_laps``
     (the validation would see the training data), unless ``allow_overlap``, or when the
@@ -144,6 +145,8 @@ def train_experiment(
     if exp.bc_start and pretrain:
         first = lr if not exp.closed_loop else (settings.lr_bc if bc_lr is None else float(bc_lr))
         out["bc"] = _bc_start(policy, tr, va, settings, first)
+    if static_lr is None and exp.static_lr_from is not None:
+        static_lr = settings.base_lr(exp.static_lr_from)  # its own group, at D1's static rate
     cfg = settings.train_config(
         lr=lr,
         epochs=settings.epochs if exp.closed_loop else 0,
