@@ -63,7 +63,12 @@ def test_starts_and_noise_run_as_one_batch_the_others_one_by_one():
 
 
 def _m(viol=0, inf=0, imit=1.0, fb=0):
-    return {"safety_violations": viol, "infeasible": inf, "imitation_sq": imit, "fallback_steps": fb}
+    return {
+        "safety_violations": viol,
+        "infeasible": inf,
+        "imitation_sq": imit,
+        "fallback_steps": fb,
+    }
 
 
 def test_breaking_points_are_the_first_failing_size_or_holds():
@@ -119,7 +124,9 @@ def test_a_batch_of_starts_equals_each_start_alone(track, d1):
     rungs = L.LADDERS["displaced"].conditions[:2]
     both = C.evaluate_conditions(policy, "bc", rungs, d1, track, settings, windows=2)
     for rung, (got, human) in zip(rungs, both, strict=True):
-        alone, human_alone = C.evaluate_condition(policy, "bc", rung, d1, track, settings, windows=2)
+        alone, human_alone = C.evaluate_condition(
+            policy, "bc", rung, d1, track, settings, windows=2
+        )
         for k in ("imitation_sq", "safety_violations", "comfort", "max_deviation_m"):
             assert got[k] == pytest.approx(alone[k], rel=1e-9, abs=1e-12), k
         assert human == human_alone
@@ -194,4 +201,3 @@ def test_the_fallback_counts_reach_the_conditions_metrics(track, d1):
     )
     assert res["start_outside_lane"] >= 1 and res["infeasible"] == 0
     assert res["fallback_steps"] >= 2 and res["fallback_windows"] == 2
-

@@ -504,9 +504,7 @@ def evaluate_conditions(
         # the model's mismatch grows with the lateral acceleration, ~ v^2: the lane margin
         # measured at the data's speed, scaled by the speed ratio squared (never below it)
         scale = max(1.0, ratio**2)
-        adapt_policy(
-            policy, kind, road, width, soft=soft, vehicle=vehicle, margin_scale=scale
-        )
+        adapt_policy(policy, kind, road, width, soft=soft, vehicle=vehicle, margin_scale=scale)
         states, a_y = closed_loop_eval(
             policy,
             car,

@@ -231,9 +231,9 @@ def _sd(v) -> float:
 def fails(metrics: dict) -> bool:
     """A size at which a policy breaks: any sample outside the lane (in any seed: the mean
     over the seeds above 0) or any window whose QP stayed infeasible (the car frozen)."""
-    return _value(metrics.get("safety_violations", 0)) > 0 or _value(
-        metrics.get("infeasible", 0)
-    ) > 0
+    return (
+        _value(metrics.get("safety_violations", 0)) > 0 or _value(metrics.get("infeasible", 0)) > 0
+    )
 
 
 def breaking_points(ladders: dict) -> dict:
@@ -284,8 +284,9 @@ def plot_ladder(results: dict, stress: str):
             )
         unit = LADDERS[stress].unit if stress in LADDERS else ""
         ax.set_xlabel(f"{stress} [{unit}]")
-        ax.set_ylabel("samples outside the lane" if metric == "safety_violations" else
-                      "imitation_sq [m^2]")
+        ax.set_ylabel(
+            "samples outside the lane" if metric == "safety_violations" else "imitation_sq [m^2]"
+        )
         ax.set_yscale("symlog", linthresh=1.0)
         ax.grid(alpha=0.3)
     axes[1].legend(fontsize=6, ncol=2, loc="upper left")
@@ -378,9 +379,14 @@ def ladder_lines(results: dict) -> list[str]:
     ]
     lines.append(
         "Stresses where BC breaks before MPC-BCO (same dataset): "
-        + (", ".join(f"{st} ({_GEN_NAMES.get(b)} at {bp[st][b]}, "
-                     f"{_GEN_NAMES.get(p)} {bp[st][p]})" for st, p, b in first)
-           if first else "none at these sizes")
+        + (
+            ", ".join(
+                f"{st} ({_GEN_NAMES.get(b)} at {bp[st][b]}, {_GEN_NAMES.get(p)} {bp[st][p]})"
+                for st, p, b in first
+            )
+            if first
+            else "none at these sizes"
+        )
         + "."
     )
     for stress, by_size in ladders.items():

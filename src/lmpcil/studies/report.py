@@ -5,10 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 
 from .experiments import report_names
+from .ladders import ladder_lines
 from .settings import D1_POLICIES, D2_POLICIES, METRIC_KEYS
 from .tables import fmt, header
 from .tables import row as table_row
-from .ladders import ladder_lines
 from .transfer import transfer_lines
 
 

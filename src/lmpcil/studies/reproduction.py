@@ -531,9 +531,7 @@ def _seed_transfer(s: int, evals: dict) -> dict:
     return out
 
 
-def _evaluate_all(
-    tasks: _Tasks, seeds, runs: dict, conditions, likeness: bool, ladders=()
-) -> dict:
+def _evaluate_all(tasks: _Tasks, seeds, runs: dict, conditions, likeness: bool, ladders=()) -> dict:
     """Phase 4: every evaluation, the transient study, the generalization table, the stress
     ladders and the human-likeness test, keyed by ``(seed, plant or study, policy key)``."""
     calls, where_eval = _evaluation_calls(tasks, seeds, runs, conditions, likeness, ladders)
