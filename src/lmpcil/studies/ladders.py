@@ -265,7 +265,8 @@ def holds_where_bc_holds(ladders: dict, mpc: tuple[str, ...], bc: tuple[str, ...
 
 def plot_ladder(results: dict, stress: str):
     """The figure of one ladder: samples outside the lane and imitation_sq against the size,
-    a line per policy (mean over the seeds, the sd as error bars; soft rows dashed)."""
+    a line per policy (mean over the seeds, the sd as error bars cut at 0; soft rows dashed,
+    in their hard twin's colour)."""
     import matplotlib.pyplot as plt
 
     by_size = results["ladders"][stress]
@@ -273,14 +274,26 @@ def plot_ladder(results: dict, stress: str):
     sizes = list(by_size)
     xs = [float(s) for s in sizes]
     policies = [p for p in next(iter(by_size.values())) if not p.endswith("human")]
-    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
+    hard = [p for p in policies if not p.endswith("_soft")]
+    cmap = plt.get_cmap("tab20")
+    colour = {p: cmap(i % 20) for i, p in enumerate(hard)}
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.4))
     for ax, metric in zip(axes, ("safety_violations", "imitation_sq"), strict=True):
         for p in policies:
             ys = [_value(by_size[s][p][metric]) for s in sizes]
             es = [_sd(by_size[s][p][metric]) for s in sizes]
-            style = "--" if p.endswith("_soft") else "-"
+            low = [min(e, y) for e, y in zip(es, ys, strict=True)]  # nothing below 0
+            soft = p.endswith("_soft")
             ax.errorbar(
-                xs, ys, yerr=es, fmt=style, marker="o", ms=3, capsize=2, label=names.get(p, p)
+                xs,
+                ys,
+                yerr=[low, es],
+                fmt="--" if soft else "-",
+                marker="o",
+                ms=3,
+                capsize=2,
+                color=colour.get(p[: -len("_soft")] if soft else p),
+                label=names.get(p, p),
             )
         unit = LADDERS[stress].unit if stress in LADDERS else ""
         ax.set_xlabel(f"{stress} [{unit}]")
@@ -288,12 +301,16 @@ def plot_ladder(results: dict, stress: str):
             "samples outside the lane" if metric == "safety_violations" else "imitation_sq [m^2]"
         )
         ax.set_yscale("symlog", linthresh=1.0)
+        ax.set_ylim(bottom=0.0)
+        ax.set_xticks(xs)
         ax.grid(alpha=0.3)
     axes[1].legend(fontsize=6, ncol=2, loc="upper left")
-    car = results.get("plants", {}).get("commonroad", {}).get("model", "the demonstrator's car")
+    rec = results.get("plants", {}).get("commonroad", {})
+    car = (rec.get("params") or {}).get("vehicle") or rec.get("model", "the demonstrator's car")
     fig.suptitle(
-        f"Stress ladder '{stress}' on {car}; test lap {results.get('test_laps')}, seeds "
-        f"{results.get('seeds')}, data {results.get('data')}",
+        f"Stress ladder '{stress}' on {car} (multi-body)\n"
+        f"test lap {results.get('test_laps')}, 8 windows per size, seeds {results.get('seeds')}, "
+        f"data {results.get('data')}",
         fontsize=8,
     )
     fig.tight_layout()
