@@ -101,7 +101,7 @@ def _groups(policy: nn.Module, config: TrainConfig) -> list[dict]:
         return [{"params": [p for _, p in trainable]}]
     static = [p for n, p in trainable if n.rsplit(".", 1)[-1] == "z"]
     rest = [p for n, p in trainable if n.rsplit(".", 1)[-1] != "z"]
-    groups = [{"params": rest}] if rest else []
+    groups: list[dict] = [{"params": rest}] if rest else []
     if static:
         groups.append({"params": static, "lr": float(config.static_lr)})
     return groups

@@ -374,8 +374,11 @@ def condition_plant(condition: Condition, track, plant="commonroad", meta=None):
             if condition.speed_kmh is not None:
                 record["speed_set_point_mps"] = condition.speed_kmh / 3.6
             return plant_from_record(record, track)
-        speed = {} if condition.speed_kmh is None else {"vx": condition.speed_kmh / 3.6}
-        return MultiBodyBatch(track, overrides=condition.car_overrides(), **speed)
+        if condition.speed_kmh is None:
+            return MultiBodyBatch(track, overrides=condition.car_overrides())
+        return MultiBodyBatch(
+            track, overrides=condition.car_overrides(), vx=condition.speed_kmh / 3.6
+        )
     return resolve_plant(plant, track, meta=meta)
 
 
@@ -491,7 +494,7 @@ def evaluate_conditions(
     starts = torch.cat([displaced_starts(c, x0) for c in conds])
     starts[:, VY] *= ratio  # at another speed, the same path: v_y and r scale with v
     starts[:, R] *= ratio
-    noise = None
+    noise: tuple | None = None
     if any(any(c.noise) for c in conds):
         noise = tuple(
             torch.tensor([c.noise[k] for c in conds for _ in range(n)], dtype=torch.float64)

@@ -103,7 +103,7 @@ def closed_loop_eval(
     steps: int,
     lane_width: float,
     initial_guess: torch.Tensor | None = None,
-    observation_noise: tuple[float, float] | None = None,
+    observation_noise: tuple | None = None,
     noise_seed: int = 0,
     return_inputs: bool = False,
     events: dict | None = None,

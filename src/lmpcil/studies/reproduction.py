@@ -608,16 +608,11 @@ def _seed_generalization(s: int, evals: dict, conditions, ladders=()) -> dict:
     for cond in conditions:
         stress, size = GEN_FROM_LADDER.get(cond, (None, None))
         if stress in ladders:
-
-            def get(k, stress=stress, size=size):
-                return evals[(s, f"ladder:{stress}", k)][size]
+            got = {k: evals[(s, f"ladder:{stress}", k)][size] for k in (*GEN_POLICIES, *GEN_SOFT)}
         else:
-
-            def get(k, cond=cond):
-                return evals[(s, f"gen:{cond}", k)]
-
-        rows = {k: get(k)[0] for k in (*GEN_POLICIES, *GEN_SOFT)}
-        gen[cond] = {"human": get("mpc_bco")[1], "d2_human": get("d2_mpc_bco")[1], **rows}
+            got = {k: evals[(s, f"gen:{cond}", k)] for k in (*GEN_POLICIES, *GEN_SOFT)}
+        rows = {k: v[0] for k, v in got.items()}
+        gen[cond] = {"human": got["mpc_bco"][1], "d2_human": got["d2_mpc_bco"][1], **rows}
     return gen
 
 
