@@ -93,7 +93,9 @@ def test_breaking_points_are_the_first_failing_size_or_holds():
         "ladder_sizes": {"x": {"unit": "m", "sizes": ["1"], "why": "because"}},
         "ladder_mpc_fails_where_bc_holds": [],
     }
-    text = "\n".join(L.ladder_lines(res))
+    from lmpcil.studies.report import _GEN_NAMES
+
+    text = "\n".join(L.ladder_lines(res, _GEN_NAMES))
     assert "### Breaking points" in text and "| MPC-BCO | holds |" in text
     assert "3 fb" in text and "ladder_x.png" in text
     assert "BC breaks before MPC-BCO" in text and "x (BC at 1, MPC-BCO holds)" in text

@@ -194,7 +194,8 @@ def test_the_pipeline_routes_every_row_and_aggregates_over_seeds():
     for s in (0, 1):
         for key in t.TRANSFER_RUNS.values():
             assert runs[s][f"t:{key}"]["state"] == {"run": key, "seed": s, "model": "model-A"}
-    evals = r._evaluate_transfer(tasks, [0, 1], runs, models)
+    calls, where = r._transfer_calls(tasks, [0, 1], runs, models)
+    evals = dict(zip(where, tasks.run(calls), strict=True))
     assert len(evals) == 2 * len(t.transfer_rows())
     net = {"imitation_sq": 0.25, "safety_violations": 0.0}
     for s in (0, 1):

@@ -564,7 +564,7 @@ def _reference_by_station(states, items, laps, track) -> torch.Tensor:
     for b, it in enumerate(items):
         lap = by_lap[int(it["lap"])]
         s_car = states[b, :, S].numpy()
-        if getattr(track, "closed", False):
+        if track.closed:
             ref = np.interp(s_car, lap.s, lap.d, period=float(track.length))
         else:
             ref = np.interp(s_car, lap.s, lap.d)

@@ -333,14 +333,15 @@ def _cell(metrics: dict) -> str:
     return out
 
 
-def ladder_lines(results: dict) -> list[str]:
+def ladder_lines(results: dict, names: dict | None = None) -> list[str]:
     """The REPORT's section: the breaking points, the claim checked against BC, and per
-    ladder its table and figure (empty without ladders)."""
+    ladder its table and figure (empty without ladders); ``names``: the policies' labels
+    (the report's)."""
     ladders = results.get("ladders") or {}
     if not ladders:
         skipped = results.get("ladders_skipped")
         return ["", f"Stress ladders: not run ({skipped})."] if skipped else []
-    from .report import _GEN_NAMES
+    labels = names or {}
 
     sizes = results.get("ladder_sizes", {})
     bp = results.get("breaking_points", {})
@@ -370,7 +371,7 @@ def ladder_lines(results: dict) -> list[str]:
     lines.append("|---|" + "---|" * len(ladders))
     for p in policies:
         lines.append(
-            f"| {_GEN_NAMES.get(p, p)} | "
+            f"| {labels.get(p, p)} | "
             + " | ".join(str(bp.get(st, {}).get(p, "-")) for st in ladders)
             + " |"
         )
@@ -380,7 +381,9 @@ def ladder_lines(results: dict) -> list[str]:
         lines.append(
             "Where an MPC policy fails and the BC policy of its dataset holds (stress, size, "
             "policy): "
-            + "; ".join(f"{b['stress']} {b['size']}: {_GEN_NAMES.get(b['policy'])}" for b in bad)
+            + "; ".join(
+                f"{b['stress']} {b['size']}: {labels.get(b['policy'], b['policy'])}" for b in bad
+            )
             + "."
         )
     else:
@@ -398,7 +401,7 @@ def ladder_lines(results: dict) -> list[str]:
         "Stresses where BC breaks before MPC-BCO (same dataset): "
         + (
             ", ".join(
-                f"{st} ({_GEN_NAMES.get(b)} at {bp[st][b]}, {_GEN_NAMES.get(p)} {bp[st][p]})"
+                f"{st} ({labels.get(b, b)} at {bp[st][b]}, {labels.get(p, p)} {bp[st][p]})"
                 for st, p, b in first
             )
             if first
@@ -419,9 +422,7 @@ def ladder_lines(results: dict) -> list[str]:
         ]
         for p in policies:
             lines.append(
-                f"| {_GEN_NAMES.get(p, p)} | "
-                + " | ".join(_cell(by_size[c][p]) for c in cols)
-                + " |"
+                f"| {labels.get(p, p)} | " + " | ".join(_cell(by_size[c][p]) for c in cols) + " |"
             )
         lines += ["", f"![ladder {stress}](ladder_{stress}.png)"]
     return lines

@@ -48,7 +48,7 @@ def report_markdown(results: dict) -> str:
         *_transient_lines(results),
         *_significance_lines(results),
         *_generalization_lines(results),
-        *ladder_lines(results),
+        *ladder_lines(results, _GEN_NAMES),
         *_d2_training_lines(results),
         *transfer_lines(results),
     ]

@@ -921,7 +921,6 @@ def reproduce(
     ``address``; the results do not depend on which. ``track_path``: the track file the
     demonstrations were recorded on (default: the shipped track).
     """
-    from .conditions import get_condition
     from .parallel import Executor
 
     seeds, conditions = _check_seeds_conditions(seeds, quick, conditions)
@@ -972,24 +971,35 @@ def reproduce(
     states = shared["states"]
     policies = _final_policies(states, track, d1, d2, seed_list[0])
     with output_dir(out, "reproduce", overwrite) as tmp:
-        save_torch(
-            {
-                "kinds": {k: REPRO_RUNS[k if k in REPRO_RUNS else _SL_RUN[k]][0] for k in states},
-                "seed": seed_list[0],
-                "states": states,
-            },
-            tmp / "policies.pt",
-        )
-        _reproduce_figures(tmp, per_seed[0]["histories"], policies, d1, d2, track, train_plant)
-        roads = [r for r in (get_condition(c).road for c in conditions) if r is not None]
-        results["road_figures"] = _road_figures(tmp, policies, roads)
-        _transfer_figure(tmp, results)
-        results["ladder_figures"] = _ladder_figures(tmp, results)
-        results["conditions"] = {c: _condition_record(get_condition(c)) for c in conditions}
+        _write_outputs(tmp, results, states, policies, per_seed, (d1, d2, track), conditions)
         results["wall_s"] = time.perf_counter() - t_all
         write_json(tmp / "results.json", results)
         write_text(tmp / "REPORT.md", report_markdown(results))
     return results
+
+
+def _write_outputs(tmp: Path, results: dict, states, policies, per_seed, data, conditions):
+    """:func:`reproduce`'s policies file and figures into ``tmp``, the figures' names and the
+    conditions' records into ``results``."""
+    from .conditions import get_condition
+
+    d1, d2, track = data
+    seed = results["seeds"][0]
+    save_torch(
+        {
+            "kinds": {k: REPRO_RUNS[k if k in REPRO_RUNS else _SL_RUN[k]][0] for k in states},
+            "seed": seed,
+            "states": states,
+        },
+        tmp / "policies.pt",
+    )
+    plant = results["train_plant"]
+    _reproduce_figures(tmp, per_seed[0]["histories"], policies, d1, d2, track, plant)
+    roads = [r for r in (get_condition(c).road for c in conditions) if r is not None]
+    results["road_figures"] = _road_figures(tmp, policies, roads)
+    _transfer_figure(tmp, results)
+    results["ladder_figures"] = _ladder_figures(tmp, results)
+    results["conditions"] = {c: _condition_record(get_condition(c)) for c in conditions}
 
 
 def _check_ladders(ladders, quick: bool) -> tuple[str, ...]:

@@ -149,14 +149,13 @@ _LAPS_TYPE = 'a lap text (a string such as "1-2" or "9,10") or one lap number'
 #: used; for points evaluated on the test laps (no condition), the learned parameters of the
 #: experiment (:data:`LEARNED_METRICS`, :func:`lmpcil.studies.evaluation.learned_values`);
 #: for points evaluated under a condition, the metrics
-#: :func:`lmpcil.studies.conditions.evaluate_condition` adds.
+#: :func:`lmpcil.studies.conditions.evaluate_condition` adds (every row has ``infeasible``
+#: and ``fallback_steps``: the soft fallback's counts of every closed loop).
 ROW_METRICS = (*METRIC_KEYS, "val_loss", "lr_used", "fallback_steps", "infeasible")
 CONDITION_METRICS = (
     "max_deviation_m",
     "max_deviation_after_ts_m",
     "start_outside_lane",
-    "infeasible",
-    "fallback_steps",
     "fallback_windows",
     "left_road",
     "failed_cars",

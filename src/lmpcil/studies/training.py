@@ -116,16 +116,7 @@ def train_experiment(
     check_dataset_track(dataset, track)
     meta = getattr(dataset, "meta", None)
     vehicle, model_record = _mpc_model(policy, mpc_model, meta, learn_stiffness)
-    car = VehicleParams()  # the Pacejka plant's car when named (not the MPC's model)
-    if plant is None:  # the settings' built-in plant (checked by the settings)
-        plant, plant_name = make_plant(settings.train_plant, track, car), settings.train_plant
-    else:
-        plant = resolve_plant(plant, track, meta=meta, params=car)
-        plant_name = describe_record(check_plant(plant, dt=DT))["name"]  # the loop's 0.1 s
-        if isinstance(plant, MultiBodyBatch | CommonRoadBatch) and settings.gradient != "model":
-            raise InvalidInputError(
-                "training on the CommonRoad car needs gradient='model' (it is not differentiable)"
-            )
+    plant, plant_name = _training_plant(plant, settings, track, meta)
     w = dataset.lane_width
     tr = select_laps(dataset, train_laps)
     va = select_laps(dataset, val_laps)
@@ -147,13 +138,10 @@ def train_experiment(
         out["bc"] = _bc_start(policy, tr, va, settings, first)
     if static_lr is None and exp.static_lr_from is not None:
         static_lr = settings.base_lr(exp.static_lr_from)  # its own group, at D1's static rate
-    cfg = settings.train_config(
-        lr=lr,
-        epochs=settings.epochs if exp.closed_loop else 0,
-        static_lr=None if static_lr is None else float(static_lr),
-    )
     if static_lr is not None:
         out["static_lr"] = float(static_lr)
+    epochs = settings.epochs if exp.closed_loop else 0
+    cfg = settings.train_config(lr=lr, epochs=epochs, static_lr=out.get("static_lr"))
     trainer = Trainer(policy, plant, cfg, FrenetBicycle(vehicle, track))
     t0 = time.perf_counter()
     hist = trainer.train(x0, d_ref, vx0, vd, progress=progress)
@@ -168,6 +156,23 @@ def train_experiment(
         train_plant_record=describe_record(plant),
     )
     return out
+
+
+def _training_plant(plant, settings: ExperimentSettings, track, meta):
+    """``(plant, name)`` of :func:`train_experiment`'s closed loop: the settings' built-in
+    plant for None (checked by the settings), else what
+    :func:`~lmpcil.vehicle.resolve_plant` takes, checked for the loop's 0.1 s and, for the
+    CommonRoad car, the model's gradient."""
+    car = VehicleParams()  # the Pacejka plant's car when named (not the MPC's model)
+    if plant is None:
+        return make_plant(settings.train_plant, track, car), settings.train_plant
+    plant = resolve_plant(plant, track, meta=meta, params=car)
+    name = describe_record(check_plant(plant, dt=DT))["name"]
+    if isinstance(plant, MultiBodyBatch | CommonRoadBatch) and settings.gradient != "model":
+        raise InvalidInputError(
+            "training on the CommonRoad car needs gradient='model' (it is not differentiable)"
+        )
+    return plant, name
 
 
 def _mpc_model(policy, mpc_model, meta, learn_stiffness: bool) -> tuple[VehicleParams, dict]:
