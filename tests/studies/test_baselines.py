@@ -182,6 +182,9 @@ def test_reproduce_tables_on_both_plants_over_seeds(tmp_path, monkeypatch):
 
     tiny = _tiny()
     monkeypatch.setattr(ex.ExperimentSettings, "quick", classmethod(lambda cls: tiny))
+    # 2 windows per condition and ladder size (8 in the reproduction): the plumbing is under
+    # test here, the conditions' own tests drive the windows
+    monkeypatch.setattr(ex, "GEN_WINDOWS", 2)
     demos = short_demos(tmp_path / "demos", 30.0)  # the shipped laps' first 30 s
     tmp_path = tmp_path / "reproduce"  # a new directory: an existing --out is refused
     res = ex.reproduce(
