@@ -11,17 +11,23 @@ from lmpcil.problems.lane_keeping import LaneKeepingConfig
 from lmpcil.studies.evaluation import closed_loop_eval
 
 
-def test_closed_loop_eval_freezes_an_infeasible_element(track):
-    """Without the soft fallback, an element that starts where the hard lane cannot be kept
-    is frozen, not fatal."""
+def _edge_case(track):
+    """A static MPC policy, the Pacejka plant and three starts, the second at the left edge
+    heading out (its hard QP infeasible)."""
     veh = VehicleParams()
     mpc = QPMPC(track, veh, LaneKeepingConfig(lane_width=4.5))
     policy = MPCPolicyNet(StaticHead(4.5, (1.0, 1.0, 1.0, -0.2)), mpc, track)
-    plant = NonlinearPlant(veh, track)
     x0 = torch.zeros(3, 6, dtype=torch.float64)
     x0[:, 2] = torch.linspace(40.0, 600.0, 3)
     x0[:, 3] = torch.linspace(-0.5, 0.5, 3)
     x0[1, 3], x0[1, 4] = 2.2, 0.2  # at the left edge heading out: infeasible
+    return policy, NonlinearPlant(veh, track), x0
+
+
+def test_closed_loop_eval_freezes_an_infeasible_element(track):
+    """Without the soft fallback, an element that starts where the hard lane cannot be kept
+    is frozen, not fatal."""
+    policy, plant, x0 = _edge_case(track)
     events: dict = {}
     states, a_y = closed_loop_eval(policy, plant, x0, 5, 4.5, fallback=False, events=events)
     assert states.shape == (3, 6, 6) and torch.isfinite(states).all()
@@ -34,14 +40,7 @@ def test_an_infeasible_step_is_solved_with_soft_rows_and_counted(track):
     """The default: a step whose hard QP is infeasible is solved for that element with the
     policy's lane rows soft; the car goes on (back towards the lane), the step is counted, no
     element is frozen, and the others' inputs are the hard policy's."""
-    veh = VehicleParams()
-    mpc = QPMPC(track, veh, LaneKeepingConfig(lane_width=4.5))
-    policy = MPCPolicyNet(StaticHead(4.5, (1.0, 1.0, 1.0, -0.2)), mpc, track)
-    plant = NonlinearPlant(veh, track)
-    x0 = torch.zeros(3, 6, dtype=torch.float64)
-    x0[:, 2] = torch.linspace(40.0, 600.0, 3)
-    x0[:, 3] = torch.linspace(-0.5, 0.5, 3)
-    x0[1, 3], x0[1, 4] = 2.2, 0.2  # at the left edge heading out: infeasible
+    policy, plant, x0 = _edge_case(track)
     events: dict = {}
     states, _, u = closed_loop_eval(policy, plant, x0, 20, 4.5, events=events, return_inputs=True)
     assert events["infeasible"] == {} and events["fallback"].get(1, 0) >= 1

@@ -81,8 +81,8 @@ def test_breaking_points_are_the_first_failing_size_or_holds():
     }
     assert L.breaking_points(lad) == {"x": {"a": "2", "b": "3", "c": "1"}}
     # the claim "the MPC policy holds wherever BC holds", checked case by case
-    assert L.holds_where_bc_holds(lad, ("b",), ("a",)) == []
-    assert L.holds_where_bc_holds(lad, ("c",), ("b",)) == [
+    assert L.mpc_fails_where_bc_holds(lad, ("b",), ("a",)) == []
+    assert L.mpc_fails_where_bc_holds(lad, ("c",), ("b",)) == [
         {"stress": "x", "size": "1", "policy": "c", "bc": "b"}
     ]
     assert L.fails({"safety_violations": 0, "infeasible": 0}) is False

@@ -547,29 +547,24 @@ def _model_at_speed(policy, cond: Condition):
     """The MPC's model of ``policy`` at the condition's speed (None: the policy's own)."""
     if cond.speed_kmh is None:
         return None
-    from ..vehicle import VehicleParams
-
     vehicle = getattr(getattr(policy, "mpc", None), "vehicle", None)
     if vehicle is None:
         return None  # a network: nothing to tell it
-    return replace(vehicle or VehicleParams(), vx=cond.speed_kmh / 3.6)
+    return replace(vehicle, vx=cond.speed_kmh / 3.6)
 
 
 def _reference_by_station(states, items, laps, track) -> torch.Tensor:
-    """``(n, T+1)``: the human's offset of each window's lap at the first ``n`` cars' stations
-    (the lap's ``d`` against its ``s``, periodic on a closed road)."""
+    """``(n, T+1)``: the human's offset of each window's lap (``items``, ``n`` of them) at the
+    stations of the first ``n`` cars (the lap's ``d`` against its ``s``, periodic on a closed
+    road). A speed condition never shares its batch (the speed is part of
+    :attr:`Condition.shared`), so its cars are these ``n``."""
     by_lap = {lap.number: lap for lap in laps}
-    n = len(items)
-    out = []
-    for b, it in enumerate(items):
-        lap = by_lap[int(it["lap"])]
-        s_car = states[b, :, S].numpy()
-        if track.closed:
-            ref = np.interp(s_car, lap.s, lap.d, period=float(track.length))
-        else:
-            ref = np.interp(s_car, lap.s, lap.d)
-        out.append(ref)
-    return torch.as_tensor(np.stack(out[:n]), dtype=torch.float64)
+    period = float(track.length) if track.closed else None
+    out = [
+        np.interp(states[b, :, S].numpy(), lap.s, lap.d, period=period)
+        for b, lap in enumerate(by_lap[int(it["lap"])] for it in items)
+    ]
+    return torch.as_tensor(np.stack(out), dtype=torch.float64)
 
 
 def _condition_metrics(

@@ -130,7 +130,7 @@ def closed_loop_eval(
     """
     if events is not None:
         events.update(infeasible={}, left_road={}, fallback={})
-    twin = soft_twin(policy) if fallback else None
+    twin = None  # the soft twin, built the first time a hard QP is infeasible
     if x0.shape[0] == 0:  # no window: empty results of the documented shapes
         empty = (x0.new_zeros(0, steps + 1, x0.shape[-1]), x0.new_zeros(0, steps + 1))
         return (*empty, x0.new_zeros(0, steps)) if return_inputs else empty
@@ -164,6 +164,8 @@ def closed_loop_eval(
                     b = int(exc.batch_index)
                     if not alive[b] or soft_now[b]:
                         raise  # infeasible even at the centered state: a real error
+                    if fallback and twin is None:
+                        twin = soft_twin(policy)
                     if twin is not None:
                         soft_now[b] = True  # this step solved with soft rows, below
                     else:

@@ -250,7 +250,9 @@ def breaking_points(ladders: dict) -> dict:
     return out
 
 
-def holds_where_bc_holds(ladders: dict, mpc: tuple[str, ...], bc: tuple[str, ...]) -> list[dict]:
+def mpc_fails_where_bc_holds(
+    ladders: dict, mpc: tuple[str, ...], bc: tuple[str, ...]
+) -> list[dict]:
     """Every (stress, size, MPC policy) where a BC policy of ``bc`` of the same dataset holds
     and the MPC policy fails: the cases against the claim that the hard constraint holds
     wherever BC holds (empty: it does)."""
@@ -443,7 +445,7 @@ __all__ = [
     "fails",
     "get_ladder",
     "groups",
-    "holds_where_bc_holds",
+    "mpc_fails_where_bc_holds",
     "ladder_lines",
     "plot_ladder",
 ]

@@ -1037,12 +1037,12 @@ def _ladder_results(results: dict, ladders) -> dict:
     ladders' sizes and why (empty without ladders)."""
     if not ladders:
         return {"ladders_skipped": "no ladder asked for (quick, or ladders=())"}
-    from .ladders import breaking_points, get_ladder, holds_where_bc_holds
+    from .ladders import breaking_points, get_ladder, mpc_fails_where_bc_holds
 
     mpc, bc = zip(*LADDER_PAIRS, strict=True)
     return {
         "breaking_points": breaking_points(results["ladders"]),
-        "ladder_mpc_fails_where_bc_holds": holds_where_bc_holds(results["ladders"], mpc, bc),
+        "ladder_mpc_fails_where_bc_holds": mpc_fails_where_bc_holds(results["ladders"], mpc, bc),
         "ladder_sizes": {
             s: {
                 "unit": get_ladder(s).unit,
