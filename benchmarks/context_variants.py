@@ -11,10 +11,15 @@ reproduction's epoch selection); test lap 10 is not looked at. The variants:
   static rate (``--static-lr``, the rate the reproduction's search chose for D1's static
   MPC-BCO);
 - ``ahead``: SL on the mean offset 2-3 s ahead of the car;
-- ``group+ahead``: both.
+- ``group+ahead``: both;
+- ``stage``: one reference per stage of the horizon (``LaneKeepingConfig(stage_reference=True)``):
+  the head is read at each stage's predicted station, SL on the offset at the input's station;
+- ``group+stage``: the static weights' group and the per-stage reference;
+- ``group+stage-mean``: the same, SL on the mean offset over the 2 s after the input's station.
 
-Run: ``python benchmarks/context_variants.py --lr 0.001 --static-lr 0.3`` (writes
-``benchmarks/context_variants.json``; two variants at a time on two cores).
+Run: ``python benchmarks/context_variants.py --lr 0.001 0.003 0.009 --static-lr 0.3`` (the
+reproduction's search of the network's rate, ``LR_FACTORS`` times ``lr_mlp`` = 3e-3; writes
+``benchmarks/context_variants.json``; two runs at a time on two cores).
 """
 
 from __future__ import annotations
@@ -27,11 +32,15 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from pathlib import Path
 
+#: variant: (the static weights in their own group, the SL target, one reference per stage)
 VARIANTS = {
-    "base": (None, "mean"),
-    "group": ("static", "mean"),
-    "ahead": (None, "ahead"),
-    "group+ahead": ("static", "ahead"),
+    "base": (False, "mean", False),
+    "group": (True, "mean", False),
+    "ahead": (False, "ahead", False),
+    "group+ahead": (True, "ahead", False),
+    "stage": (False, "here", True),
+    "group+stage": (True, "here", True),
+    "group+stage-mean": (True, "mean", True),
 }
 
 
@@ -45,8 +54,14 @@ def _run(name: str, lr: float, static_lr: float, seed: int) -> dict:
     from lmpcil.studies.settings import ExperimentSettings
     from lmpcil.studies.training import train_experiment
 
-    group, target = VARIANTS[name]
-    exp = replace(EXPERIMENTS["d1-indirect"], sl_target=target)
+    group, target, stage = VARIANTS[name]
+    base = EXPERIMENTS["d1-indirect"]
+    exp = replace(
+        base,
+        sl_target=target,
+        stage_reference=stage,
+        static_lr_from=base.static_lr_from if group else None,  # one rate for all otherwise
+    )
     t0 = time.perf_counter()
     res = train_experiment(
         exp,
@@ -62,6 +77,7 @@ def _run(name: str, lr: float, static_lr: float, seed: int) -> dict:
     h = res["history"]
     return {
         "variant": name,
+        "lr": lr,
         "val_loss": res["val_loss"],
         "val_loss_history": h.val_loss,
         "best_epoch": h.best_epoch,
@@ -73,25 +89,38 @@ def _run(name: str, lr: float, static_lr: float, seed: int) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--lr", type=float, required=True, help="the network's closed-loop rate")
+    ap.add_argument(
+        "--lr", type=float, nargs="+", required=True, help="the network's closed-loop rate(s)"
+    )
     ap.add_argument("--static-lr", type=float, required=True, help="D1's static rate")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS))
     ap.add_argument("--out", default=str(Path(__file__).with_suffix(".json")))
     args = ap.parse_args()
     with ProcessPoolExecutor(2) as pool:
-        futs = [pool.submit(_run, n, args.lr, args.static_lr, args.seed) for n in VARIANTS]
+        futs = [
+            pool.submit(_run, n, lr, args.static_lr, args.seed)
+            for lr in args.lr
+            for n in args.variants
+        ]
         rows = [f.result() for f in futs]
     out = {
         "what": "d1-indirect variants, validation lap 9 closed-loop imitation loss [m^2]",
         "machine": f"{platform.machine()}, {platform.processor() or 'cpu'}, 2 workers",
-        "lr": args.lr,
+        "lrs": args.lr,
         "static_lr": args.static_lr,
         "seed": args.seed,
         "rows": rows,
     }
     Path(args.out).write_text(json.dumps(out, indent=2))
+    best: dict[str, dict] = {}
     for r in rows:
-        print(f"{r['variant']:12s} val_loss {r['val_loss']:.4f}  learned {r['learned']}")
+        print(f"{r['variant']:17s} lr {r['lr']:.2g}  val_loss {r['val_loss']:.4f}")
+        if r["variant"] not in best or r["val_loss"] < best[r["variant"]]["val_loss"]:
+            best[r["variant"]] = r
+    print("best rate of each variant (the reproduction's search):")
+    for name, r in sorted(best.items(), key=lambda kv: kv[1]["val_loss"]):
+        print(f"  {name:17s} lr {r['lr']:.2g}  val_loss {r['val_loss']:.4f}")
 
 
 if __name__ == "__main__":

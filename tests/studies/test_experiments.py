@@ -205,3 +205,45 @@ def test_colliding_keys_are_refused():
         X.check_registry({"d1-fake": replace(_fake(), sl_key="human")})
     with pytest.raises(InvalidInputError, match="must be the Experiment named 'x'"):
         X.check_registry({"x": _fake()})
+
+
+def test_every_supervised_target_is_the_offset_it_names(monkeypatch):
+    """``supervised_pretrain``'s targets on a shipped lap: ``"end"`` the offset 2 s after the
+    window's start, ``"mean"`` its mean over those 2 s, ``"ahead"`` its mean 2-3 s ahead,
+    ``"here"`` the offset at the start (the per-stage reference's: the head is read at each
+    stage's own station); the input is the curvature ahead of the start in every case."""
+    import torch
+
+    from lmpcil.human import SHIPPED_DEMOS, load_dataset
+    from lmpcil.learning import ContextHead
+    from lmpcil.road import load_track
+
+    track = load_track(None)
+    lap = load_dataset(SHIPPED_DEMOS / "D1").laps[0]
+    seen: dict = {}
+
+    def capture(head, chi, target_d, epochs, seed):
+        seen["chi"], seen["target"] = chi, target_d
+        return []
+
+    monkeypatch.setattr(training, "pretrain_indirect", capture)
+    s0 = torch.as_tensor(lap.s, dtype=torch.float64)
+    d = torch.as_tensor(lap.d, dtype=torch.float64)
+    first, step = 0, 5  # the windows start every 0.5 s from the lap's start
+    targets = {}
+    for target in X.SL_TARGETS:
+        training.supervised_pretrain(
+            ContextHead(4.5), [lap], settings.ExperimentSettings(), track, target
+        )
+        chi, got = seen["chi"], seen["target"]
+        torch.testing.assert_close(chi[3], track.lookahead(s0[first + 3 * step]))
+        targets[target] = got
+    i = first + 3 * step
+    torch.testing.assert_close(targets["here"][3], d[i])
+    torch.testing.assert_close(targets["end"][3], d[i + 20])
+    torch.testing.assert_close(targets["mean"][3], d[i + 1 : i + 21].mean())
+    torch.testing.assert_close(targets["ahead"][3], d[i + 20 : i + 31].mean())
+    with pytest.raises(UnknownOptionError, match="unknown SL target 'later'"):
+        training.supervised_pretrain(
+            ContextHead(4.5), [lap], settings.ExperimentSettings(), track, "later"
+        )

@@ -132,7 +132,8 @@ class ContextHead(nn.Module):
         )
 
     def target(self, context: torch.Tensor) -> torch.Tensor:
-        """``dbar`` [m], shape ``(B,)``."""
+        """``dbar`` [m] of each context row: ``(B,)`` from ``(B, 7)``, ``(B, K)`` from
+        ``(B, K, 7)`` (one context per stage)."""
         return self.half_width * torch.tanh(self.net(context * self.kappa_scale).squeeze(-1))
 
     def values(self) -> dict[str, float]:
@@ -141,13 +142,22 @@ class ContextHead(nn.Module):
         return {"W_d": float(w[0]), "W_th": float(w[1]), "W_dd": float(w[2])}
 
     def forward(self, context: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The cost's parameters from the context: ``(B, 7)`` gives ``dbar`` ``(B,)`` (the
+        paper's one reference), ``(B, K, 7)`` gives ``(B, K, 1)`` (one per stage, for an MPC
+        built with ``LaneKeepingConfig(stage_reference=True)``)."""
+        if context.ndim not in (2, 3) or context.shape[-1] != 7:
+            raise InvalidInputError(
+                "the context must be (B, 7) look-ahead curvatures or (B, K, 7), one row per "
+                f"stage, got shape {tuple(context.shape)}"
+            )
         batch = context.shape[0]
         w = torch.nn.functional.softplus(self.z)
+        dbar = self.target(context)
         return {
             "W_d": w[0].expand(batch),
             "W_th": w[1].expand(batch),
             "W_dd": w[2].expand(batch),
-            "dbar": self.target(context),
+            "dbar": dbar if context.ndim == 2 else dbar.unsqueeze(-1),
         }
 
 
@@ -206,8 +216,29 @@ class MPCPolicyNet(nn.Module):
         self._warm = warm
         self.last_info = None
 
+    def stage_stations(self, x: torch.Tensor) -> torch.Tensor | None:
+        """The predicted station of each stage ``k = 1..N-1`` of the horizon, ``(B, N-1)``
+        (``s_k = s_0 + k dt vx``, at the speed of the MPC's model), when the MPC declares one
+        offset reference per stage (``LaneKeepingConfig(stage_reference=True)``); else None."""
+        from ..problems.lane_keeping import LaneKeepingConfig
+
+        cfg = getattr(self.mpc, "config", None)
+        if not (isinstance(cfg, LaneKeepingConfig) and cfg.stage_reference):
+            return None
+        step = cfg.dt * float(self.mpc.vehicle.vx)
+        k = torch.arange(1, cfg.horizon, dtype=x.dtype, device=x.device)
+        return x[:, S].detach().unsqueeze(-1) + step * k
+
+    def context(self, x: torch.Tensor) -> torch.Tensor:
+        """The head's input, not differentiated: the curvatures 0-30 m ahead of the car
+        ``(B, 7)``, or ahead of each stage's predicted station ``(B, N-1, 7)`` when the MPC
+        declares one reference per stage (:meth:`stage_stations`)."""
+        stations = self.stage_stations(x)
+        s = x[:, S].detach() if stations is None else stations
+        return self.track.lookahead(s).detach()
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        chi = self.track.lookahead(x[:, S].detach()).detach()
+        chi = self.context(x)
         try:
             res = self.mpc(x, self.head(chi), warm=self._warm)
         except Exception:

@@ -47,6 +47,7 @@ import math
 import numbers
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
+from typing import Literal
 
 import torch
 
@@ -111,14 +112,30 @@ class LaneKeepingParametrization(_Parametrization):
         return self.bind(paper_parameters()).resolve(theta, batch)
 
 
-def paper_parameters(learnable: tuple[str, ...] = DEFAULT_LEARNABLE) -> tuple[Parameter, ...]:
-    """The 8 parameters of the paper's problem (scalars, defaults :data:`PARAM_DEFAULTS`)."""
-    return tuple(
-        Parameter(
-            n, PARAM_DEFAULTS[n], kind="learnable" if n in learnable else "fixed", doc=PARAM_DOCS[n]
-        )
-        for n in PARAM_NAMES
-    )
+def paper_parameters(
+    learnable: tuple[str, ...] = DEFAULT_LEARNABLE, stage_reference_stages: int | None = None
+) -> tuple[Parameter, ...]:
+    """The 8 parameters of the paper's problem (scalars, defaults :data:`PARAM_DEFAULTS`).
+
+    ``stage_reference_stages``: ``K``, the number of stages the offset cost covers (``N - 1``),
+    to declare ``dbar`` as one reference per stage, shape ``(K, 1)`` (the option
+    ``LaneKeepingConfig(stage_reference=True)``); None: the paper's one scalar."""
+    out = []
+    for n in PARAM_NAMES:
+        kind: Literal["learnable", "fixed"] = "learnable" if n in learnable else "fixed"
+        if n == "dbar" and stage_reference_stages is not None:
+            out.append(
+                Parameter(
+                    n,
+                    PARAM_DEFAULTS[n],
+                    shape=(stage_reference_stages, 1),
+                    kind=kind,
+                    doc="offset reference of each stage k = 1..N-1 [m]",
+                )
+            )
+        else:
+            out.append(Parameter(n, PARAM_DEFAULTS[n], kind=kind, doc=PARAM_DOCS[n]))
+    return tuple(out)
 
 
 @dataclass(frozen=True)
@@ -153,6 +170,12 @@ class LaneKeepingConfig:
     car_width : float
         The car's width [m] (default :data:`lmpcil.problems.feasibility.CAR_WIDTH`, 1.674 m,
         CommonRoad's vehicle 1, whose parameters :class:`~lmpcil.vehicle.VehicleParams` holds).
+    stage_reference : bool
+        False (default, the paper's): one offset reference ``dbar`` for every stage. True:
+        ``dbar`` is declared per stage, shape ``(N-1, 1)`` (stages ``k = 1..N-1`` of the offset
+        cost), so a head can give each stage the reference of the road at its predicted
+        station (:class:`lmpcil.learning.MPCPolicyNet` then reads the curvature ahead of each
+        stage's station).
 
     Example
     -------
@@ -169,8 +192,13 @@ class LaneKeepingConfig:
     layer: LayerConfig = field(default_factory=LayerConfig)
     hold_whole_car: bool = False
     car_width: float = CAR_WIDTH
+    stage_reference: bool = False
 
     def __post_init__(self) -> None:
+        if not isinstance(self.stage_reference, bool):
+            raise InvalidInputError(
+                f"stage_reference must be True or False, got {self.stage_reference!r}"
+            )
         if not isinstance(self.layer, LayerConfig):
             raise InvalidInputError(
                 f"layer must be a lmpcil.mpc.LayerConfig, got {type(self.layer).__name__}"
@@ -233,6 +261,7 @@ class LaneKeepingConfig:
             self.soft_constraint(),
             hold_whole_car=self.hold_whole_car,
             car_width=self.car_width,
+            stage_reference=self.stage_reference,
         )
 
 
@@ -400,6 +429,7 @@ def lane_keeping_problem(
     *,
     hold_whole_car: bool = False,
     car_width: float = CAR_WIDTH,
+    stage_reference: bool = False,
 ) -> MPCProblem:
     """The paper's MPC problem (D1 and D2 costs, lane/steer/rate rows) as an :class:`MPCProblem`.
 
@@ -408,6 +438,8 @@ def lane_keeping_problem(
     are ``|d| <= w/2 - lane_margin``, or ``|d| <= (w - car_width)/2 - lane_margin`` with
     ``hold_whole_car``. ``lane_width="track"``: the road's own width (module docstring), its
     narrowest point checked against the car and its widest against the road's curvature.
+    ``stage_reference``: ``dbar`` declared as one reference per stage ``k = 1..N-1`` (shape
+    ``(N-1, 1)``: a head gives ``(B, N-1, 1)``) instead of the paper's one scalar.
 
     Raises
     ------
@@ -446,7 +478,7 @@ def lane_keeping_problem(
             stages=slice(1, None),
             soft=soft,
         )
-    params = paper_parameters(learnable)
+    params = paper_parameters(learnable, horizon - 1 if stage_reference else None)
     return MPCProblem(
         name="lane_keeping",
         dynamics=lane_keeping_dynamics(track, vehicle, dt),

@@ -349,7 +349,9 @@ def adapt_policy(
         if params is not None and margin_scale != 1.0 and "lane_margin" in params.fixed:
             margin = float(params.fixed["lane_margin"]) * float(margin_scale)
             params = replace(params, fixed={**params.fixed, "lane_margin": margin})
-        cfg = LaneKeepingConfig(lane_width=lane_width, soft=soft)
+        old = getattr(policy.mpc, "config", None)
+        stage = isinstance(old, LaneKeepingConfig) and old.stage_reference
+        cfg = LaneKeepingConfig(lane_width=lane_width, soft=soft, stage_reference=stage)
         if vehicle is None:
             vehicle = getattr(policy.mpc, "vehicle", None) or VehicleParams()
         policy.mpc = QPMPC(track, vehicle, cfg, params)

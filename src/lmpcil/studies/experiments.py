@@ -48,7 +48,7 @@ LR_KINDS = {"mpc": "lr", "mlp": "lr_mlp", "bc": "lr_bc"}
 #: The datasets an experiment trains on.
 DATASETS = ("D1", "D2")
 #: The supervised targets of :func:`lmpcil.studies.training.supervised_pretrain`.
-SL_TARGETS = ("end", "mean", "ahead")
+SL_TARGETS = ("end", "mean", "ahead", "here")
 
 
 def _static_head(lane_width: float, seed: int):
@@ -83,6 +83,9 @@ class Experiment:
     line for the command line's help. ``static_lr_from``: the experiment whose rate the head's
     static weights learn at, in a parameter group of their own (the rate the reproduction's
     search chose for it; ``lmpcil train``: its base rate); None: one rate for all.
+    ``stage_reference``: its MPC declares one offset reference per stage of the horizon
+    (``LaneKeepingConfig(stage_reference=True)``), which its head gives from the curvature
+    ahead of each stage's predicted station.
     """
 
     name: str
@@ -97,10 +100,11 @@ class Experiment:
     what: str
     bc_start: bool = False
     closed_loop: bool = True
-    sl_target: Literal["end", "mean", "ahead"] | None = None
+    sl_target: Literal["end", "mean", "ahead", "here"] | None = None
     sl_key: str | None = None
     sl_label: str | None = None
     static_lr_from: str | None = None
+    stage_reference: bool = False
 
     def __post_init__(self) -> None:
         def bad(field: str, why: str) -> InvalidInputError:
@@ -130,6 +134,10 @@ class Experiment:
             )
         if self.sl_target is not None and self.head is None:
             raise bad("sl_target", "needs an MPC head to pretrain (head is None)")
+        if not isinstance(self.stage_reference, bool):
+            raise bad("stage_reference", f"must be True or False, got {self.stage_reference!r}")
+        if self.stage_reference and self.head is None:
+            raise bad("stage_reference", "needs an MPC head (head is None)")
         if not (self.bc_start or self.closed_loop):
             raise bad("bc_start and closed_loop", "are both False: nothing would be trained")
 
@@ -161,8 +169,8 @@ class Experiment:
 
             params = replace(params, learnable=(*(params.learnable or ()), "stiffness_scale"))
             head = StiffnessScaleHead(head)
-        mpc = QPMPC(track, vehicle, LaneKeepingConfig(lane_width=lane_width), params)
-        return MPCPolicyNet(head, mpc, track)
+        cfg = LaneKeepingConfig(lane_width=lane_width, stage_reference=self.stage_reference)
+        return MPCPolicyNet(head, QPMPC(track, vehicle, cfg, params), track)
 
 
 #: Every experiment, by name, in the reproduction's order (its runs, its policies file).

@@ -223,7 +223,8 @@ LR_FACTORS = (1 / 3, 1.0, 3.0)
 #: The experiments whose head is pretrained by SL, and what its target is: ``"end"``, the
 #: demonstrated ``d`` 2 s ahead (D2's terminal target ``dbar_N``), ``"mean"``, its mean over
 #: the next 2 s (D1's reference ``dbar``, tracked at every stage of the horizon), or
-#: ``"ahead"``, its mean 2-3 s ahead.
+#: ``"ahead"``, its mean 2-3 s ahead, or ``"here"``, the offset at the input's station (a
+#: per-stage reference: the head is read at each stage's predicted station).
 SL_TARGET = sl_targets()  # derived from lmpcil.studies.experiments.EXPERIMENTS
 INDIRECT = tuple(SL_TARGET)
 
@@ -237,8 +238,9 @@ def supervised_pretrain(
 ):
     """SL of an indirect controller on 2 s windows (input: curvature ahead at the start;
     target: ``d`` at the end, ``target="end"``, its mean over the window after the start,
-    ``"mean"``, or its mean 2-3 s ahead of the car, ``"ahead"``, on 3 s windows); returns the
-    loss history."""
+    ``"mean"``, its mean 2-3 s ahead of the car, ``"ahead"``, on 3 s windows, or the offset at
+    the start itself, ``"here"``, for a head read at each stage's predicted station); returns
+    the loss history."""
     if target not in SL_TARGETS:
         raise UnknownOptionError(
             f"unknown SL target {target!r}; expected one of {', '.join(SL_TARGETS)}"
@@ -253,6 +255,8 @@ def supervised_pretrain(
     elif target == "ahead":  # the mean offset 2-3 s ahead of the car
         first = round(2.0 / DT)
         target_d = torch.stack([it["d"][first:].mean() for it in items])
+    elif target == "here":  # the offset at the station whose curvature ahead is the input
+        target_d = torch.stack([it["d"][0] for it in items])
     else:
         target_d = torch.stack([it["d"][1:].mean() for it in items])
     return pretrain_indirect(head, chi, target_d, epochs=settings.sl_epochs, seed=settings.seed)
