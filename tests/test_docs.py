@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import re
 import subprocess
@@ -144,12 +145,16 @@ def test_how_it_works_figure_is_what_its_script_draws(tmp_path):
 def test_own_problem_page_example_runs():
     """The full declaration example of docs/own-problem.md (the README's is a shorter one)."""
     blocks = re.findall(r"```python\n(.*?)```", (DOCS / "own-problem.md").read_text(), re.S)
-    assert len(blocks) == 1
+    assert len(blocks) == 2
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
         namespace: dict = {}
         exec(compile(blocks[0], "docs/own-problem.md", "exec"), namespace)  # noqa: S102
+        if importlib.util.find_spec("casadi") is not None:  # the falling pole's NLP reference
+            pole: dict = {}
+            exec(compile(blocks[1], "docs/own-problem.md", "exec"), pole)  # noqa: S102
+            assert pole["gap"]["zero input"] > 1.0 and pole["gap"]["PD law"] < 1e-2
     finally:
         torch.set_num_threads(threads)
     res = namespace["res"]

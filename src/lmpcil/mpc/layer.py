@@ -13,7 +13,8 @@ The layer holds nothing between calls. A call given ``warm=`` (the previous call
 :class:`~lmpcil.mpc.results.MPCResult` along a closed loop, or a
 :class:`~lmpcil.mpc.results.WarmStart`) linearizes along that solution shifted by one step
 (last input repeated, the states with it, the first state replaced by the current one); a call
-without it rolls the model out from the current state with zero input. With
+without it rolls the model out from the current state along the problem's initial guess
+(``MPCProblem(initial_guess=...)``: zero input by default). With
 ``sqp_iters > 1`` the QP is re-linearized at its own solution until
 ``max |w - wbar| < sqp_tol``: at that fixed point the solution is a KKT point of the nonlinear
 MPC problem (single shooting, Gauss-Newton Hessian).
@@ -232,7 +233,8 @@ class LinearizedMPC(torch.nn.Module):
     ``self.parametrization.learnable`` (each flattened). ``runtime``: dict (or tensor) of the
     runtime parameters (not differentiated). ``warm``: where to start (:class:`WarmStart`, or
     the previous call's :class:`MPCResult` along a closed loop); without it every call starts
-    cold, from the zero-input rollout, so a call depends on its arguments only. Returns
+    cold, from the rollout along the problem's initial guess (zero input by default), so a
+    call depends on its arguments only. Returns
     :class:`MPCResult`; ``u``, ``x`` (the QP's linear prediction) are differentiable w.r.t.
     ``theta`` and ``x0``; ``result.warm`` is the next step's start.
 
@@ -321,8 +323,10 @@ class LinearizedMPC(torch.nn.Module):
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """``(xbar, ubar)`` of shapes (B, N, nx), (B, N, nu): the ``warm`` solution shifted by
         one stage (unless ``warm_start=False``), the rollout along ``warm``'s inputs when it has
-        inputs only, else the zero-input rollout. Constants (no autograd) unless ``attached``:
-        then ``xbar`` keeps its dependence on ``x0`` and the parameters (``grad="map"``)."""
+        inputs only, else the rollout along the problem's initial guess
+        (:attr:`MPCProblem.initial_guess`; zero input by default). Constants (no autograd)
+        unless ``attached``: then ``xbar`` keeps its dependence on ``x0`` and the parameters
+        (``grad="map"``)."""
         batch, n = x0.shape[0], self.horizon
         if not attached:
             x0 = x0.detach()
@@ -335,8 +339,12 @@ class LinearizedMPC(torch.nn.Module):
                 ubar = torch.cat((ubar[:, 1:], ubar[:, -1:]), dim=1)
                 xbar = torch.cat((x0.unsqueeze(1), wx[:, 2:]), dim=1)
                 return xbar, ubar
-        else:  # cold start: along zero input
-            ubar = torch.zeros(batch, n, self.problem.nu, dtype=DTYPE, device=x0.device)
+        elif attached:  # cold start: the declared initial guess (zero input by default)
+            ubar = self.problem.initial_inputs(x0, p)
+        else:
+            with torch.no_grad():
+                pd = {k: v.detach() for k, v in p.items()}
+                ubar = self.problem.initial_inputs(x0, pd).detach()
         if attached:
             return rollout(self.problem.dynamics, x0, ubar[:, :-1], p), ubar
         dyn = self.problem.dynamics

@@ -306,16 +306,14 @@ class NLPMPC(torch.nn.Module):
         return out
 
     def _cold_guess(self, x0: np.ndarray, params: np.ndarray) -> np.ndarray:
-        """The zero-input rollout of the torch model, zero slacks."""
-        n, nu = self.horizon, self.problem.nu
+        """The rollout of the torch model along the problem's initial guess (zero input by
+        default, :attr:`MPCProblem.initial_guess`), zero slacks."""
         with torch.no_grad():
-            x = rollout(
-                self.problem.dynamics,
-                torch.as_tensor(x0, dtype=DTYPE).reshape(1, -1),
-                torch.zeros(1, n, nu, dtype=DTYPE),
-                self._param_dict(params),
-            )[0]
-        return self.nlp.pack(np.zeros((n, nu)), x.numpy())
+            state = torch.as_tensor(x0, dtype=DTYPE).reshape(1, -1)
+            p = self._param_dict(params)
+            u = self.problem.initial_inputs(state, p)
+            x = rollout(self.problem.dynamics, state, u, p)[0]
+        return self.nlp.pack(u[0].numpy(), x.numpy())
 
     def solve_one(
         self, x0: np.ndarray, params: np.ndarray, guess: NLPSolution | None = None

@@ -685,6 +685,18 @@ class MPCProblem:
         Their rows in this order (names appear in error messages as ``name[k=..]``).
     parameters : tuple of Parameter
     name : str
+    initial_guess : array-like, callable or None
+        The inputs of the first linearization of every call made without a warm start
+        (the layer rolls the model out along them from ``x0``; the NLP layer starts its
+        solver there). None (default): zero input. A nominal input, shape ``(nu,)`` (held
+        over the horizon) or ``(N, nu)`` (one per stage), finite. Or a function
+        ``fn(x0, p) -> inputs`` of the batch of states ``x0`` ``(B, nx)`` and the dict of
+        parameter values ``p`` (each ``(B, *shape)``), returning a tensor ``(B, N, nu)`` (or
+        ``(N, nu)`` / ``(nu,)`` for all); its answer is checked (shape, finite) at every call.
+        It is evaluated without gradients, except with ``grad="map"`` (the whole map the call
+        computes, the first point's dependence on ``x0`` and the parameters included). For a
+        system that falls or drifts under zero input (an inverted pendulum), the zero-input
+        rollout is a poor first point: give the inputs of a stabilizing law.
     """
 
     dynamics: Dynamics
@@ -693,8 +705,10 @@ class MPCProblem:
     constraints: tuple[Constraint, ...] = ()
     parameters: tuple[Parameter, ...] = ()
     name: str = "mpc"
+    initial_guess: Any = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "initial_guess", self._checked_guess(self.initial_guess))
         object.__setattr__(self, "cost", tuple(self.cost))
         object.__setattr__(self, "constraints", tuple(self.constraints))
         object.__setattr__(self, "parameters", tuple(self.parameters))
@@ -750,6 +764,68 @@ class MPCProblem:
                 if item.Cu is not None and item.Cu.shape[1] != dyn.nu:
                     raise InvalidInputError(f"{item.name!r}: Cu needs {dyn.nu} columns")
         object.__setattr__(self, "horizon", int(self.horizon))
+
+    def _checked_guess(self, guess):
+        """``initial_guess`` checked: None, a callable, or a finite ``(N, nu)`` array."""
+        if guess is None or callable(guess):
+            return guess
+        n, nu = check_horizon(self.horizon), self.dynamics.nu
+        want = f"None, a function fn(x0, p), or finite inputs of shape ({nu},) or ({n}, {nu})"
+        if isinstance(guess, (str, bytes, bool)):
+            raise InvalidInputError(f"initial_guess must be {want}, got {guess!r:.80}")
+        arr = real_array(guess, "initial_guess")
+        if arr.ndim == 0 and nu == 1:
+            arr = arr.reshape(1)
+        if arr.shape == (nu,):
+            arr = np.broadcast_to(arr, (n, nu))
+        if arr.shape != (n, nu):
+            raise InvalidInputError(
+                f"initial_guess must be {want} (inputs {', '.join(self.dynamics.inputs)}), "
+                f"got shape {arr.shape}"
+            )
+        if not np.isfinite(arr).all():
+            raise InvalidInputError(f"initial_guess must be finite, got {arr.tolist()!r:.120}")
+        out = torch.as_tensor(np.array(arr), dtype=DTYPE)
+        return out
+
+    def initial_inputs(self, x0: torch.Tensor, p: Mapping[str, torch.Tensor]) -> torch.Tensor:
+        """The first linearization's inputs ``(B, N, nu)`` for states ``x0`` ``(B, nx)``
+        (:attr:`initial_guess`; zeros without one).
+
+        Raises
+        ------
+        InvalidInputError
+            The function's answer is not a real tensor of shape ``(B, N, nu)``, ``(N, nu)``
+            or ``(nu,)``, or holds a NaN or an infinity.
+        """
+        batch, n, nu = x0.shape[0], self.horizon, self.nu
+        guess = self.initial_guess
+        if guess is None:
+            return torch.zeros(batch, n, nu, dtype=DTYPE, device=x0.device)
+        if not callable(guess):
+            return guess.to(x0.device).expand(batch, n, nu)
+        got = guess(x0, p)
+        want = f"({batch}, {n}, {nu}), ({n}, {nu}) or ({nu},)"
+        if not isinstance(got, torch.Tensor) or got.dtype.is_complex or got.dtype == torch.bool:
+            raise InvalidInputError(
+                f"problem {self.name!r}: initial_guess(x0, p) must return a real tensor of "
+                f"shape {want} (the inputs), got {type(got).__name__}"
+            )
+        got = got.to(dtype=DTYPE, device=x0.device)
+        if got.shape == (nu,) or got.shape == (n, nu):
+            got = got.expand(batch, n, nu)
+        if tuple(got.shape) != (batch, n, nu):
+            raise InvalidInputError(
+                f"problem {self.name!r}: initial_guess(x0, p) must return shape {want} (batch, "
+                f"horizon, inputs), got {tuple(got.shape)}"
+            )
+        if not bool(torch.isfinite(got).all()):
+            bad = int((~torch.isfinite(got)).any(-1).any(-1).nonzero()[0, 0])
+            raise InvalidInputError(
+                f"problem {self.name!r}: initial_guess(x0, p) returned a NaN or an infinity "
+                f"(batch element {bad}); it must give finite inputs"
+            )
+        return got
 
     @property
     def nx(self) -> int:
