@@ -73,9 +73,15 @@ def test_context_head_keeps_dbar_in_the_lane_and_reaches_every_parameter(track):
     )
     mpc = QPMPC(track, VEH, LaneKeepingConfig(lane_width=4.5))
     pol = MPCPolicyNet(head, mpc, track)
-    pol(_x0()).sum().backward()
+    x0 = _x0()
+    x0[:, 3] *= 0.1  # near the centreline: the first input of element 0 is off its rate limit
+    u0 = pol(x0)
+    # a first input at its limit has no gradient (an exact zero since the bounds are
+    # eliminated from the KKT solves; round-off of 1e-17 before): one element must be inside
+    assert (u0.abs() < VEH.delta_rate_max - 1e-6).any()
+    u0.sum().backward()
     assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in pol.parameters())
-    assert float(head.z.grad.abs().sum()) > 0 and float(head.net[0].weight.grad.abs().sum()) > 0
+    assert float(head.z.grad.abs().sum()) > 1e-6 and float(head.net[0].weight.grad.abs().sum()) > 0
     # the SL pretraining fits the curvature-dependent offset
     target = 150.0 * chi[:, 0]  # up to 3 m: inside the lane only by the projection
     hist = pretrain_indirect(ContextHead(4.5), chi, target.clamp(-2.0, 2.0), epochs=300)

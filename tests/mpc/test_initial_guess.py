@@ -16,8 +16,8 @@ import torch
 from _gradcheck import central_difference
 from conftest import F64
 
-from lmpcil.errors import InvalidInputError
 from lmpcil.mpc import LSQ, Box, Dynamics, LayerConfig, LinearizedMPC, MPCProblem, Parameter
+from lmpcil.mpc.errors import InvalidInputError
 from lmpcil.mpc.linearize import rollout
 
 N = 25

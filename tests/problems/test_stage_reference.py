@@ -6,8 +6,8 @@ a constant per-stage reference is the scalar problem; the gradient in every stag
 matches central differences of the layer at plans that ride the lane edge, on the QP layer's
 own backward, and at a constant reference the stages' gradients sum to the paper's scalar
 one; cvxpylayers and the NLP layer take the same declaration (the NLP finds the converged
-SQP's optimum); the policy reads the curvature ahead of each stage's predicted station; the
-option travels through the evaluation's rebuilt MPCs; bad input is refused.
+SQP's optimum); bad input is refused. The policy that reads the road ahead of each stage, and
+the study's rebuilt MPCs: ``tests/studies/test_stage_reference_policies.py``.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from _gradcheck import central_difference
 from conftest import F64
 
 from lmpcil.errors import InvalidInputError
-from lmpcil.learning import ContextHead, MPCPolicyNet
+from lmpcil.learning import ContextHead
 from lmpcil.mpc import LayerConfig
 from lmpcil.paper import TH, D, S
 from lmpcil.problems.lane_keeping import (
@@ -157,58 +157,9 @@ def test_cvxpylayers_takes_the_same_declaration(track):
     assert torch.isfinite(grad).all() and grad[:, 1 : 1 + K].abs().amax() > 0
 
 
-def test_the_policy_reads_the_road_ahead_of_each_stage(track):
-    from lmpcil.studies.experiments import D1_PARAMS
-
-    head = ContextHead(LANE, seed=0)
-    cfg = LaneKeepingConfig(lane_width=LANE, stage_reference=True)
-    policy = MPCPolicyNet(head, QPMPC(track, config=cfg, parametrization=D1_PARAMS), track)
-    x = X0.clone()
-    stations = policy.stage_stations(x)
-    step = 0.1 * policy.mpc.vehicle.vx
-    expect = x[:, S, None] + step * torch.arange(1, N, dtype=F64)
-    torch.testing.assert_close(stations, expect, rtol=0, atol=1e-12)
-    chi = policy.context(x)
-    assert chi.shape == (3, K, 7)
-    torch.testing.assert_close(chi, track.lookahead(expect), rtol=0, atol=0)
-    theta = head(chi)
-    assert theta["dbar"].shape == (3, K, 1) and theta["W_d"].shape == (3,)
-    # stage k's reference is the head's target at stage k's station
-    torch.testing.assert_close(theta["dbar"][:, 4, 0], head.target(track.lookahead(expect[:, 4])))
-    u = policy(x)
-    assert u.shape == (3, 1)
-    u.sum().backward()
-    assert head.net[0].weight.grad.abs().sum() > 0
-    # the paper's scalar reference: the road ahead of the car only
-    plain = MPCPolicyNet(head, QPMPC(track, parametrization=D1_PARAMS), track)
-    assert plain.stage_stations(x) is None and plain.context(x).shape == (3, 7)
-
-
-def test_rebuilt_mpcs_keep_the_stage_reference(track):
-    from dataclasses import replace
-
-    from lmpcil.studies.conditions import adapt_policy
-    from lmpcil.studies.evaluation import soft_twin
-    from lmpcil.studies.experiments import EXPERIMENTS
-
-    exp = replace(EXPERIMENTS["d1-indirect"], stage_reference=True, sl_target="here")
-    policy = exp.make_policy(track, LANE, None, 0)
-    assert policy.mpc.config.stage_reference
-    assert soft_twin(policy).mpc.config.stage_reference
-    adapted = adapt_policy(policy, "d1-indirect", track, 3.5, soft=True)
-    assert adapted.mpc.config.stage_reference and adapted.mpc.config.soft
-    assert adapted.context(X0).shape == (3, K, 7)
-
-
 def test_bad_stage_reference_input_is_refused(track):
-    from dataclasses import replace
-
-    from lmpcil.studies.experiments import EXPERIMENTS
-
     with pytest.raises(InvalidInputError, match="stage_reference must be True or False"):
         LaneKeepingConfig(stage_reference=1)
-    with pytest.raises(InvalidInputError, match="stage_reference needs an MPC head"):
-        replace(EXPERIMENTS["bc"], stage_reference=True)
     with pytest.raises(InvalidInputError, match=r"context must be \(B, 7\)"):
         ContextHead(LANE)(torch.zeros(3, 5, dtype=F64))
     # a scalar reference given to a per-stage MPC names the shape it needs

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import json
 
+import pytest
 import torch
 
 from lmpcil.studies.bench import ROW_KEYS, run_benchmark, summarize
+from lmpcil.studies.bench.declared import _case_inputs, _user_cases
 
 
 def test_tiny_benchmark_rows(tmp_path):
@@ -46,8 +48,15 @@ def test_tiny_benchmark_rows(tmp_path):
         for jac in ("casadi", "torch", "nlp"):
             r = by[f"declared-step-{case}-{jac}"]
             assert r["median_ms"] > 0 and r["p90_ms"] >= r["median_ms"]
+    for case in ("pendulum", "kinematic-car", "cartpole", "obstacles-hard", "obstacles-soft"):
         for jac in ("auto", "torch"):
-            assert by[f"declared-fwd-bwd-{case}-{jac}"]["backward_ms"] > 0
+            r = by[f"declared-fwd-bwd-{case}-{jac}"]
+            assert r["forward_ms"] > 0 and r["backward_ms"] > 0
+            per = (r["forward_ms"] + r["backward_ms"]) * 1e3 / (r["batch"] * r["horizon"])
+            assert r["us_per_element_stage"] == pytest.approx(per)
+            assert r["horizon"] == {"cartpole": 25, "obstacles-hard": 30}.get(case, r["horizon"])
+            assert ("soft_over_hard" in r) == (case == "obstacles-soft")
+            assert r.get("soft_over_hard", 1.0) > 0
     for suffix in ("", "-pendulum", "-kinematic-car"):
         for loop in ("rti", "sqp"):
             assert by[f"grad-map-{loop}{suffix}"]["grad_rel_err"] < 1e-6, (loop, suffix)
@@ -72,3 +81,51 @@ def test_tiny_benchmark_rows(tmp_path):
     assert "whole map" in text and "declared pendulum" in text
     assert "| kkt | 2 | 5 |" in text and "closed-loop step" in text
     assert "cvxpylayers / kkt" in text
+    assert "obstacles-soft-auto B=2 N=30" in text and "us per element and stage" in text
+    assert "soft / hard" in text
+
+
+def test_summary_compares_declared_rows_with_the_paper_model():
+    rows = [
+        {
+            "backend": "kkt",
+            "batch": 128,
+            "horizon": 20,
+            "forward_ms": 20.0,
+            "backward_ms": 5.6,
+            "grad_rel_err": 1e-9,
+        },
+        {
+            "backend": "declared-fwd-bwd-cartpole-auto",
+            "batch": 128,
+            "horizon": 25,
+            "forward_ms": 30.0,
+            "backward_ms": 2.0,
+            "us_per_element_stage": 10.0,
+        },
+    ]
+    text = summarize(rows)
+    assert "the paper model (kkt, B=128, N=20): 10.0 us per element and stage" in text
+    assert "cartpole-auto B=128 N=25" in text and "1.00x the paper model's" in text
+
+
+def test_obstacle_starts_feasible_hard_and_slack_free_soft():
+    """At the bench's batch-128 starts every hard obstacle QP is solved (some clearance rows
+    active) and the soft problem's slacks are 0, its plan the hard one's; the cart-pole's
+    boxes hold too."""
+    cases = {c.name: c for c in _user_cases()}
+    res = {}
+    for name in ("cartpole", "obstacles-hard", "obstacles-soft"):
+        x0, theta, runtime = _case_inputs(cases[name], 128)
+        with torch.no_grad():
+            res[name] = cases[name].layer()(x0, theta, runtime)
+        assert set(res[name].info.status) == {"solved"}, name
+    hard, soft = res["obstacles-hard"], res["obstacles-soft"]
+    assert 0 < int(hard.info.active["clearance"].flatten(1).any(1).sum()) < 128
+    assert float(soft.info.slacks["clearance"].abs().max()) < 1e-9
+    assert torch.allclose(soft.u, hard.u, atol=1e-8)
+    cart = res["cartpole"]
+    assert (
+        float(cart.u.abs().max()) <= 8.0 + 1e-9
+        and float(cart.x[:, 1:, 0].abs().max()) <= 0.5 + 1e-9
+    )

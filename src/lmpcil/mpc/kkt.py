@@ -205,12 +205,91 @@ def _lu_solve_batch(kkt: np.ndarray, rhs: np.ndarray) -> tuple[np.ndarray, np.nd
 
 
 def reduced_kkt_solve_numpy(H, C, active, top, bottom):
-    """:func:`reduced_kkt_solve` on NumPy arrays (the same reduction to the active rows).
+    """:func:`reduced_kkt_solve` on NumPy arrays (the same reduction to the active rows), with
+    the active variable bounds eliminated.
 
-    The elements are solved in groups of similar active counts (``0``, ``<= 2``, ``<= 4``,
-    ``<= 8``, ...), each padded to its own largest count rather than the batch's: in a batch
-    most elements have few active rows (at N = 40, batch 128, median 0 and at most 20), so the
-    factorized systems are mostly ``n`` instead of ``n + max k``."""
+    An active row with one nonzero entry (a bound on one variable: an input box, the rate
+    limit, a soft row's slack at ``e >= 0``) fixes that variable; it leaves the system with
+    its variable (:func:`_eliminate_bounds`), and its multiplier is recovered from that
+    variable's stationarity row afterwards. A soft problem whose slacks are all at zero so
+    factorizes the hard problem's system, not one with a column per slack and a row per
+    ``e >= 0``. The elements are then solved in groups of similar active counts (``0``,
+    ``<= 2``, ``<= 4``, ``<= 8``, ...), each padded to its own largest count rather than the
+    batch's: in a batch most elements have few active rows (at N = 40, batch 128, median 0 and
+    at most 20), so the factorized systems are mostly ``n`` instead of ``n + max k``."""
+    if C.shape[1] and C.shape[0]:
+        out = _eliminate_bounds(H, C, active, top, bottom)
+        if out is not None:
+            return out
+    return _grouped_kkt_solve_numpy(H, C, active, top, bottom)
+
+
+def _eliminate_bounds(H, C, active, top, bottom):
+    """:func:`reduced_kkt_solve_numpy` with the variables that an active one-variable row fixes
+    in every element of the batch eliminated, or None when there are none (bounds active in
+    some elements only stay rows: removing them would not shrink the system). An element where
+    two active rows bound the same variable (dependent rows: LICQ fails) keeps them all and is
+    solved as it is (so reported singular as before).
+
+    With ``F`` the fixed variables (``x_j = bottom_r / C_rj`` for the active bound row ``r`` on
+    ``j``) and ``R`` the others, the system left is ``[[H_RR, C_AR'], [C_AR, 0]] [x_R; y_A] =
+    [top_R - H_RF x_F; bottom_A - C_AF x_F]`` over the other active rows ``A`` (a bound row
+    has no entry in ``R``); then ``y_r = (top_j - H_j x - sum_A C_Aj y_A) / C_rj``."""
+    batch, m, n = C.shape
+    nonzero = C != 0
+    fixing = active & (nonzero.sum(-1) == 1)
+    if not fixing.any():
+        return None
+    col = nonzero.argmax(-1)  # (B, m): the variable of a one-variable row
+    count = np.zeros((batch, n), dtype=np.int64)
+    bi, ri = np.nonzero(fixing)
+    np.add.at(count, (bi, col[bi, ri]), 1)
+    plain = (count > 1).any(-1)
+    if plain.any():
+        return _split_plain(plain, H, C, active, top, bottom)
+    common = (count > 0).all(0)  # fixed in every element
+    if not common.any():
+        return None
+    fixing &= common[col]
+    bi, ri = np.nonzero(fixing)
+    j = col[bi, ri]
+    coef = C[bi, ri, j]
+    xf = np.zeros((batch, n))
+    xf[bi, j] = bottom[bi, ri] / coef
+    keep, fix = np.nonzero(~common)[0], np.nonzero(common)[0]
+    x_fix = xf[:, fix]
+    rest = active & ~fixing
+    top_k = top[:, keep] - np.einsum("bij,bj->bi", H[:, keep][:, :, fix], x_fix)
+    c_fix = C[:, :, fix]
+    bottom_k = np.where(rest, bottom - np.einsum("bij,bj->bi", c_fix, x_fix), bottom)
+    hk = H[:, keep][:, :, keep]
+    xs, y, info = _grouped_kkt_solve_numpy(hk, C[:, :, keep], rest, top_k, bottom_k)
+    x = xf
+    x[:, keep] = xs
+    # the fixed variables' stationarity rows give the bounds' multipliers
+    resid = top[:, fix] - np.einsum("bij,bj->bi", H[:, fix], x)
+    resid -= np.einsum("bji,bj->bi", c_fix, rest * y)
+    where = np.searchsorted(fix, j)
+    y[bi, ri] = resid[bi, where] / coef
+    return x, y, info
+
+
+def _split_plain(plain, H, C, active, top, bottom):
+    """The elements of ``plain`` solved with every row, the others with their bounds
+    eliminated (:func:`_eliminate_bounds`)."""
+    x, y = np.empty_like(top), np.empty_like(bottom)
+    info = np.zeros(H.shape[0], dtype=np.int64)
+    for idx, eliminate in ((np.nonzero(plain)[0], False), (np.nonzero(~plain)[0], True)):
+        if len(idx):
+            part = (H[idx], C[idx], active[idx], top[idx], bottom[idx])
+            out = _eliminate_bounds(*part) if eliminate else None
+            x[idx], y[idx], info[idx] = out if out is not None else _grouped_kkt_solve_numpy(*part)
+    return x, y, info
+
+
+def _grouped_kkt_solve_numpy(H, C, active, top, bottom):
+    """:func:`reduced_kkt_solve_numpy` without the bound elimination: the elements in groups of
+    similar active counts."""
     batch, m = C.shape[0], C.shape[1]
     counts = active.sum(-1) if m else np.zeros(batch, dtype=np.int64)
     group = np.where(counts == 0, 0, np.ceil(np.log2(np.maximum(counts, 1))).astype(np.int64) + 1)

@@ -69,7 +69,7 @@ from .errors import (
 )
 from .linearize import rollout
 from .problem import BoundParameters, MPCProblem, Parametrization
-from .qp import QPInfo, kkt_solve
+from .qp import QPInfo, kkt_solve, solve_batch
 
 # The configuration and the result types live in config.py and results.py (the NLP layer
 # shares them); importable from here too (``from lmpcil.mpc.layer import MPCResult``).
@@ -375,9 +375,41 @@ class LinearizedMPC(torch.nn.Module):
         perm = self.compiled.shift_perm.to(warm.active[0].device)
         return warm.active[0][:, perm], warm.active[1][:, perm]
 
+    def _hard_rows_first(self, qp: CondensedQP):
+        """The active set of a soft problem's QP from its hard twin: ``(at_lower, at_upper,
+        "hard_rows_first")``, or None for a problem without soft rows.
+
+        The QP without its slack columns (every soft row held hard) has the hard problem's
+        size; where it is feasible and its soft rows' multipliers are at most ``l1``, its
+        answer with every slack at zero is the soft QP's (the exact-penalty property of the
+        L1 term), and the polish certifies it from this active set (the slacks' ``e >= 0``
+        rows active) in one round; elsewhere the solver runs on the soft QP as before."""
+        cp = self.compiled
+        if not cp.n_slack or not self.layer_config.warm_active_set:
+            return None
+        nu, rows = cp.n_u, cp.m - cp.n_slack
+        with torch.no_grad():
+            _, _, info = solve_batch(
+                self.backend,
+                qp.H[:, :nu, :nu],
+                qp.g[:, :nu],
+                qp.C[:, :rows, :nu],
+                qp.lower[:, :rows],
+                qp.upper[:, :rows],
+                self.layer_config.active_set,
+            )
+        batch = qp.g.shape[0]
+        lower = torch.zeros(batch, cp.m, dtype=torch.bool, device=qp.g.device)
+        upper = torch.zeros_like(lower)
+        lower[:, :rows], upper[:, :rows] = info.at_lower, info.at_upper
+        lower[:, rows:] = True
+        return lower, upper, "hard_rows_first"
+
     def _solve_qp(self, qp: CondensedQP, guess=None):
         cfg = self.layer_config
         if cfg.diff == "kkt":
+            if guess is None:
+                guess = self._hard_rows_first(qp)
             v, _, info = kkt_solve(
                 self.backend,
                 qp.H,

@@ -205,9 +205,10 @@ def solve_batch(
     """Forward: backend solve + active-set polish. Returns ``(v, y, QPInfo)`` (no autograd).
 
     ``guess``: masks ``(at_lower, at_upper)`` (B, m) of an expected active set (e.g. the
-    previous closed-loop step's, shifted by one stage). Where :func:`~lmpcil.mpc.polish.polish`
-    certifies a KKT point from it within ``warm_rounds`` rounds the solver is not called at all
-    (``info.solved_by`` ``"warm_active_set"``); the other elements go to the backend.
+    previous closed-loop step's, shifted by one stage), optionally with a third item, the label
+    of where it came from. Where :func:`~lmpcil.mpc.polish.polish` certifies a KKT point from
+    it within ``warm_rounds`` rounds the solver is not called at all (``info.solved_by`` that
+    label, default ``"warm_active_set"``); the other elements go to the backend.
     """
     if lower.shape[-1] == 0:
         return _solve_unconstrained(H, g)
@@ -217,16 +218,17 @@ def solve_batch(
         todo = torch.ones(batch, dtype=torch.bool, device=dev)
         if guess is not None:
             lo, up = guess[0] & torch.isfinite(lower), guess[1] & torch.isfinite(upper)
+            label = guess[2] if len(guess) > 2 else "warm_active_set"
             quick = ActiveSetRule(rule.dual_tol, rule.primal_tol, warm_rounds, rule.feas_tol)
             v, y, at_lo, at_up, ok = polish(H, g, C, lower, upper, lo & ~up, up, quick)
             todo = ~ok
             for i in torch.nonzero(ok).squeeze(-1).tolist():
-                by[i] = "warm_active_set"
+                by[i] = label
         else:
             v, y = torch.zeros_like(g), torch.zeros_like(lower)
             at_lo = at_up = torch.zeros_like(lower, dtype=torch.bool)
             ok = torch.zeros(batch, dtype=torch.bool, device=dev)
-        status = ["solved" if b == "warm_active_set" else "" for b in by]
+        status = ["" if b == "solver" else "solved" for b in by]
         iters = torch.zeros(batch, dtype=torch.long)
         certs: list = [np.zeros(0, dtype=int) for _ in range(batch)]
         if todo.any():

@@ -189,12 +189,7 @@ def _declared_lines(rows: list[dict], cl: dict | None) -> list[str]:
             if fast is not None and cl is not None:
                 line += f"; {fast['median_ms'] / cl['forward_ms']:.2f}x the paper model's step"
             out.append(line)
-    fb = [r for r in rows if r["backend"].startswith("declared-fwd-bwd-")]
-    for r in fb:
-        out.append(
-            f"- {r['backend'][len('declared-fwd-bwd-') :]} B={r['batch']}: forward "
-            f"{r['forward_ms']:.2f} ms + backward {r['backward_ms']:.2f} ms"
-        )
+    out += _fwd_bwd_lines(rows)
     grads = [r for r in rows if r["backend"].startswith("grad-")]
     if grads:
         out.append("- gradients of the whole map (grad='map') vs the QP's (grad='qp'):")
@@ -207,6 +202,40 @@ def _declared_lines(rows: list[dict], cl: dict | None) -> list[str]:
             f"of the layer {r['grad_rel_err']:.1e}"
             + (f", vs NLPMPC {nlp:.1e}" if nlp is not None else "")
         )
+    return out
+
+
+def _per_element_stage(r) -> float | None:
+    """Forward + backward per batch element and stage of the horizon [us]."""
+    t = _total(r)
+    return None if t is None else 1e3 * t / (r["batch"] * r["horizon"])
+
+
+def _fwd_bwd_lines(rows: list[dict]) -> list[str]:
+    """The ``declared-fwd-bwd`` rows, each per element and stage against the paper model's
+    (the grid's ``kkt`` row at the same batch, N = 20) where the grid has it."""
+    fb = [r for r in rows if r["backend"].startswith("declared-fwd-bwd-")]
+    paper = {b: _per_element_stage(_cell(rows, "kkt", b, 20)) for b in {r["batch"] for r in fb}}
+    out = [
+        f"- the paper model (kkt, B={b}, N=20): {us:.1f} us per element and stage "
+        "(forward+backward)"
+        for b, us in sorted(paper.items())
+        if us is not None
+    ]
+    for r in fb:
+        line = (
+            f"- {r['backend'][len('declared-fwd-bwd-') :]} B={r['batch']} N={r['horizon']}: "
+            f"forward {r['forward_ms']:.2f} ms + backward {r['backward_ms']:.2f} ms"
+        )
+        us = r.get("us_per_element_stage")
+        if us is not None:
+            ref = paper.get(r["batch"])
+            line += f" ({us:.1f} us per element and stage" + (
+                f", {us / ref:.2f}x the paper model's)" if ref else ")"
+            )
+        if r.get("soft_over_hard") is not None:
+            line += f"; soft / hard {r['soft_over_hard']:.2f}x"
+        out.append(line)
     return out
 
 
