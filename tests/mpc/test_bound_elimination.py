@@ -78,3 +78,16 @@ def test_dependent_bounds_keep_every_row_and_are_reported_as_before():
     assert (info[:2] != 0).all() and (info[2:] == 0).all()
     np.testing.assert_allclose(x[2:], x0[2:], rtol=0, atol=1e-11)
     np.testing.assert_allclose(y[2:], y0[2:], rtol=0, atol=1e-11)
+
+
+def test_a_system_whose_active_rows_are_all_bounds():
+    H, C, active, top, bottom = _system(5)
+    bounds = (C != 0).sum(-1) == 1
+    common = bounds.all(0) & (C != 0).any(0).sum(-1).__eq__(1)  # same variable everywhere
+    active = np.broadcast_to(common, active.shape).copy()
+    assert active.any() and kkt._eliminate_bounds(H, C, active, top, bottom) is not None
+    x, y, info = kkt.reduced_kkt_solve_numpy(H, C, active, top, bottom * active)
+    x0, y0, info0 = kkt._grouped_kkt_solve_numpy(H, C, active, top, bottom * active)
+    assert (info == 0).all()
+    np.testing.assert_allclose(x, x0, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(y, y0, rtol=0, atol=1e-10)

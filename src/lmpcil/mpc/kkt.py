@@ -236,11 +236,17 @@ def _eliminate_bounds(H, C, active, top, bottom):
     [top_R - H_RF x_F; bottom_A - C_AF x_F]`` over the other active rows ``A`` (a bound row
     has no entry in ``R``); then ``y_r = (top_j - H_j x - sum_A C_Aj y_A) / C_rj``."""
     batch, m, n = C.shape
-    nonzero = C != 0
-    fixing = active & (nonzero.sum(-1) == 1)
-    if not fixing.any():
+    ai, ar = np.nonzero(active)  # only the active rows can fix a variable
+    if not len(ai):
         return None
-    col = nonzero.argmax(-1)  # (B, m): the variable of a one-variable row
+    nonzero = C[ai, ar] != 0
+    one = nonzero.sum(-1) == 1
+    if not one.any():
+        return None
+    fixing = np.zeros((batch, m), dtype=bool)
+    col = np.zeros((batch, m), dtype=np.int64)  # the variable of an active one-variable row
+    fixing[ai[one], ar[one]] = True
+    col[ai[one], ar[one]] = nonzero[one].argmax(-1)
     count = np.zeros((batch, n), dtype=np.int64)
     bi, ri = np.nonzero(fixing)
     np.add.at(count, (bi, col[bi, ri]), 1)
@@ -259,16 +265,29 @@ def _eliminate_bounds(H, C, active, top, bottom):
     keep, fix = np.nonzero(~common)[0], np.nonzero(common)[0]
     x_fix = xf[:, fix]
     rest = active & ~fixing
-    top_k = top[:, keep] - np.einsum("bij,bj->bi", H[:, keep][:, :, fix], x_fix)
-    c_fix = C[:, :, fix]
-    bottom_k = np.where(rest, bottom - np.einsum("bij,bj->bi", c_fix, x_fix), bottom)
-    hk = H[:, keep][:, :, keep]
-    xs, y, info = _grouped_kkt_solve_numpy(hk, C[:, :, keep], rest, top_k, bottom_k)
+    # the other active rows, gathered first (a few per element), then their kept columns:
+    # the full C is never copied
+    k = int(rest.sum(-1).max())
+    order = np.argsort(~rest, axis=-1, kind="stable")[:, :k]
+    real = np.take_along_axis(rest, order, 1)
+    c_rows = np.take_along_axis(C, order[..., None], 1) * real[..., None]
+    c_fix = c_rows[:, :, fix]
+    b_rows = np.take_along_axis(bottom, order, 1) * real
+    h_keep = H[:, keep]
+    top_k = top[:, keep]
+    if x_fix.any():  # (bounds at zero, a soft row's slack or the backward's, move nothing)
+        top_k = top_k - np.einsum("bij,bj->bi", h_keep[:, :, fix], x_fix)
+        b_rows = b_rows - np.einsum("bij,bj->bi", c_fix, x_fix) * real
+    xs, y_rows, info = _grouped_kkt_solve_numpy(
+        h_keep[:, :, keep], c_rows[:, :, keep], real, top_k, b_rows
+    )
     x = xf
     x[:, keep] = xs
+    y = -bottom * ~active  # inactive rows: -y = bottom (the full system's rule)
+    np.put_along_axis(y, order, np.where(real, y_rows, np.take_along_axis(y, order, 1)), 1)
     # the fixed variables' stationarity rows give the bounds' multipliers
     resid = top[:, fix] - np.einsum("bij,bj->bi", H[:, fix], x)
-    resid -= np.einsum("bji,bj->bi", c_fix, rest * y)
+    resid -= np.einsum("bji,bj->bi", c_fix, y_rows * real)
     where = np.searchsorted(fix, j)
     y[bi, ri] = resid[bi, where] / coef
     return x, y, info
