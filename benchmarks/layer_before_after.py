@@ -1,7 +1,7 @@
 """The layer's key cells on one checkout, for a before/after comparison in one session.
 
 Forward + backward of the bench's loss (cold, default configuration) at batch 1 / 128 / 1024,
-N = 20 and 40; the warm closed-loop step (batch 1, 200 steps on the Pacejka plant); the MPC-BCO
+N = 20 and 40, and at batch 128, N = 20 with soft lane rows; the warm closed-loop step (batch 1, 200 steps on the Pacejka plant); the MPC-BCO
 training step (batch 10, T = 100). Run it alone, once per checkout, back to back:
 
     PYTHONPATH=<old checkout>/src python benchmarks/layer_before_after.py --label before --out F
@@ -30,19 +30,26 @@ from lmpcil.studies.bench import LANE_WIDTH, LEARNABLE, make_problem
 from lmpcil.studies.bench.extras import closed_loop_step_times, training_step_times
 
 
-def make_mpc(track, horizon: int, **layer) -> QPMPC:
-    """The bench's layer: the paper's lane keeping with the bench's six learnable parameters."""
-    cfg = LaneKeepingConfig(lane_width=LANE_WIDTH, horizon=horizon, layer=LayerConfig(**layer))
+def make_mpc(track, horizon: int, soft: bool = False, **layer) -> QPMPC:
+    """The bench's layer: the paper's lane keeping with the bench's six learnable parameters
+    (its lane rows soft with ``soft``)."""
+    cfg = LaneKeepingConfig(
+        lane_width=LANE_WIDTH, horizon=horizon, soft=soft, layer=LayerConfig(**layer)
+    )
     return QPMPC(track, config=cfg, parametrization=Parametrization(learnable=LEARNABLE))
+
+
+#: The forward + backward cells: (batch, horizon, soft lane rows).
+CELLS = ((1, 20, False), (128, 20, False), (128, 40, False), (1024, 20, False), (128, 20, True))
 
 
 def measure() -> dict:
     torch.set_num_threads(1)
     track = paper_track()
     out = {}
-    for batch, n in ((1, 20), (128, 20), (128, 40), (1024, 20)):
+    for batch, n, soft in CELLS:
         prob = make_problem(track, batch, seed=1000 * n + batch)
-        mpc = make_mpc(track, n)
+        mpc = make_mpc(track, n, soft)
         times = []
         for i in range(8 if batch < 1024 else 4):
             theta = prob.theta.clone().requires_grad_(True)
@@ -51,7 +58,7 @@ def measure() -> dict:
             prob.loss(res.u0).backward()
             if i:  # the first call compiles / fills caches
                 times.append(1e3 * (time.perf_counter() - t0))
-        out[f"fwd+bwd B={batch} N={n}"] = statistics.median(times)
+        out[f"fwd+bwd B={batch} N={n}{' soft' if soft else ''}"] = statistics.median(times)
     cl = closed_loop_step_times(track, steps=200)
     out["closed-loop step median"] = cl["median_ms"]
     out["closed-loop step p90"] = cl["p90_ms"]
