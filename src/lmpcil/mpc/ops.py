@@ -214,30 +214,30 @@ class CasadiOps:
     def piecewise_linear(self, table: PiecewiseLinear, s):
         """``table(s)`` as a CasADi expression.
 
-        ``s - P floor(s / P)`` for a periodic table; then the piece ``i`` with
-        ``breaks_{i-1} <= s < breaks_i`` gives ``value_i + slope_i (s - base_i)``. The piece is
-        selected by indicator products (derivative zero), so the first derivative is the
-        piece's slope and the second is zero, as in the torch version, and each break belongs
-        to the piece on its right, as in the torch search.
+        ``s - P floor(s / P)`` for a periodic table; then, with piece ``i`` holding
+        ``breaks_{i-1} <= s < breaks_i``, ``f(s) = A(s) + B(s) s`` where ``A`` and ``B`` are the
+        first piece's intercept and slope plus, for every break ``k`` at or below ``s``, the
+        change of intercept and slope there (a step ``s >= breaks_k`` times a constant): the
+        sum telescopes to piece ``i``'s ``value_i + slope_i (s - base_i)``. The steps have
+        derivative zero, so the first derivative is ``B(s)``, the piece's slope (the same
+        subexpression: the Jacobian costs nothing more), the second zero, as in the torch
+        version, and each break belongs to the piece on its right, as in the torch search.
+        One comparison and two multiply-adds per break, where a sum of one indicator product
+        per piece took about twice that and again as much in its derivative.
         """
         ca = self.ca
         if table.period is not None:
             s = s - table.period * ca.floor(s / table.period)
-        n, breaks = len(table.value), [float(b) for b in table.breaks]
-        value, slope, base = (a.tolist() for a in (table.value, table.slope, table.base))
-        out = 0
-        for i in range(n):
-            piece = value[i] + slope[i] * (s - base[i])
-            if n == 1:
-                return piece
-            if i == 0:
-                ind = s < breaks[0]
-            elif i == n - 1:
-                ind = s >= breaks[n - 2]
-            else:
-                ind = (s >= breaks[i - 1]) * (s < breaks[i])
-            out = out + ind * piece
-        return out
+        intercept = table.value - table.slope * table.base  # piece i: intercept_i + slope_i s
+        a, b = float(intercept[0]), float(table.slope[0])
+        if len(table.value) == 1:
+            return a + b * s
+        da, db = np.diff(intercept), np.diff(table.slope)
+        for k, brk in enumerate(table.breaks.tolist()):
+            step = s >= brk
+            a = a + step * float(da[k])
+            b = b + step * float(db[k])
+        return a + b * s
 
 
 TORCH_OPS = TorchOps()
