@@ -152,6 +152,7 @@ def test_the_whole_map_gradient_includes_the_guess():
         ([0.1, 0.2], r"got shape \(2,\)"),
         (torch.zeros(N + 1, 1), r"got shape \(26, 1\)"),
         ([float("nan")], "initial_guess must be finite"),
+        ([True], "initial_guess must be None, a function"),
         ([1 + 2j], "initial_guess"),
     ],
 )
@@ -177,3 +178,24 @@ def test_a_bad_answer_of_the_guess_is_refused_at_the_call(answer, words):
     mpc = LinearizedMPC(pole(answer))
     with pytest.raises(InvalidInputError, match=words):
         mpc(X0, {"g_l": G_L})
+
+
+def test_a_nominal_input_is_held_over_any_horizon_and_never_shared():
+    from dataclasses import replace
+
+    problem = pole([0.5])
+    short = replace(problem, horizon=10)  # (nu,): held over the new horizon
+    mpc = LinearizedMPC(short)
+    x0, p = mpc.resolve(X0, {"g_l": G_L})
+    _, ubar = mpc.linearization_point(x0, p)
+    assert ubar.shape == (3, 10, 1) and bool((ubar == 0.5).all())
+    ubar[0, 0, 0] = 5.0  # the caller's copy: the problem's guess is untouched
+    assert float(short.initial_guess[0]) == 0.5
+    res = mpc(X0, {"g_l": G_L})
+    res.info.linearization[1][0, 0, 0] = 7.0
+    assert float(short.initial_guess[0]) == 0.5
+    # a function may answer one number for a one-input system
+    _, ubar = LinearizedMPC(pole(lambda x0, p: torch.tensor(0.25, dtype=F64))).linearization_point(
+        x0, p
+    )
+    assert ubar.shape == (3, N, 1) and bool((ubar == 0.25).all())

@@ -14,14 +14,32 @@ from conftest import F64
 from lmpcil.mpc import kkt
 
 
-def _without_elimination(monkeypatch):
-    monkeypatch.setattr(kkt, "_eliminate_bounds", lambda *a: None)
+def _counting(monkeypatch) -> list:
+    """Record whether each call of the elimination eliminated something."""
+    hits: list = []
+    inner = kkt._eliminate_bounds
+
+    def spy(*args):
+        out = inner(*args)
+        hits.append(out is not None)
+        return out
+
+    monkeypatch.setattr(kkt, "_eliminate_bounds", spy)
+    return hits
 
 
-@pytest.mark.parametrize("soft", [False, True])
-def test_the_layer_is_unchanged_by_the_elimination(track, monkeypatch, soft):
-    from lmpcil.problems.lane_keeping import QPMPC, LaneKeepingConfig
+def _hard_batch():
+    """Starts near the left edge with a reference beyond the right one and a light steering
+    weight: every first input at its rate limit (a bound common to the batch)."""
+    batch = 6
+    x0 = torch.zeros(batch, 6, dtype=F64)
+    x0[:, 2] = torch.linspace(100.0, 900.0, batch, dtype=F64)
+    x0[:, 3], x0[:, 4] = 1.6, 0.05
+    theta = torch.tensor([1.0, -2.0, 1.0, 0.2], dtype=F64).repeat(batch, 1)
+    return x0, theta
 
+
+def _soft_batch():
     gen = torch.Generator().manual_seed(0)
     batch = 24
     x0 = torch.zeros(batch, 6, dtype=F64)
@@ -29,20 +47,30 @@ def test_the_layer_is_unchanged_by_the_elimination(track, monkeypatch, soft):
     x0[:, 3] = (torch.randn(batch, generator=gen, dtype=F64) * 0.8).clamp(-1.8, 1.8)
     theta = torch.tensor([1.0, 0.0, 1.0, 1.0], dtype=F64).repeat(batch, 1)
     theta[:, 1] = torch.randn(batch, generator=gen, dtype=F64) * 2.0  # some beyond the edge
+    return x0, theta
+
+
+@pytest.mark.parametrize("soft", [False, True])
+def test_the_layer_is_unchanged_by_the_elimination(track, monkeypatch, soft):
+    from lmpcil.problems.lane_keeping import QPMPC, LaneKeepingConfig
+
+    x0, theta = _soft_batch() if soft else _hard_batch()
+    weights = torch.linspace(-1, 1, 20, dtype=F64)[:, None]
 
     def run():
         mpc = QPMPC(track, config=LaneKeepingConfig(soft=soft))
         th = theta.clone().requires_grad_(True)
         res = mpc(x0, th)
-        (grad,) = torch.autograd.grad(
-            (res.u * torch.linspace(-1, 1, 20, dtype=F64)[:, None]).sum(), th
-        )
+        (grad,) = torch.autograd.grad((res.u * weights).sum(), th)
         return res, grad
 
-    res, grad = run()
-    assert res.info.active_lane.any()
     with monkeypatch.context() as mp:
-        _without_elimination(mp)
+        hits = _counting(mp)
+        res, grad = run()
+    assert any(hits)  # the comparison below is not of the plain path with itself
+    assert res.info.active_lane.any() or not soft
+    with monkeypatch.context() as mp:
+        mp.setattr(kkt, "_eliminate_bounds", lambda *a: None)
         ref, ref_grad = run()
     torch.testing.assert_close(res.u, ref.u, rtol=0, atol=1e-10)
     torch.testing.assert_close(grad, ref_grad, rtol=0, atol=1e-10)
@@ -69,9 +97,24 @@ def test_a_soft_qp_starts_from_its_hard_twin(track):
         (grad,) = torch.autograd.grad(res.u.sum() + res.x[..., 3].sum(), th)
         return res, grad
 
-    res, grad = run(True)
+    import lmpcil.mpc.backends.torch_ipm as ipm
+
+    searches = []
+    inner = ipm.ipm_solve
+
+    def counted(*args, **kwargs):
+        searches.append(1)
+        return inner(*args, **kwargs)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(ipm, "ipm_solve", counted)
+        res, grad = run(True)
+    assert searches == []  # the twin's infeasible element is not searched for a certificate
     ref, ref_grad = run(False)
     assert res.info.solved_by == ["hard_rows_first", "hard_rows_first", "solver", "hard_rows_first"]
+    mpc = QPMPC(track, config=LaneKeepingConfig(soft=True, layer=LayerConfig(solver="osqp")))
+    mpc(x0, theta)
+    assert mpc._twin is not None and mpc._twin is not mpc.backend  # its own solver objects
     assert ref.info.solved_by == ["solver"] * 4
     assert res.info.active_lane[[1, 3]].any(dim=-1).all()  # soft rows active, slack at zero
     assert res.info.slack[2].max() > 0.1 and res.info.slack[[0, 1, 3]].abs().max() < 1e-12

@@ -299,6 +299,7 @@ class LinearizedMPC(torch.nn.Module):
         solver = self.layer_config.solver
         assert solver is not None  # LayerConfig.__post_init__ picks the default
         self.backend: QPBackend = make_backend(solver, **opts)
+        self._twin: QPBackend | None = None  # the soft QP's hard twin's (_hard_rows_first)
         self._cvx: Any = None
 
     @property
@@ -310,6 +311,8 @@ class LinearizedMPC(torch.nn.Module):
         """Drop the solver's caches (e.g. OSQP's persistent objects). The layer keeps no warm
         start between calls (pass ``warm=`` instead), so this never changes an answer."""
         self.backend.reset()
+        if self._twin is not None:
+            self._twin.reset()
 
     def resolve(self, x0, theta=None, runtime=None):
         """``(x0 (B, nx), parameter values)`` of a call, checked."""
@@ -377,7 +380,9 @@ class LinearizedMPC(torch.nn.Module):
 
     def _hard_rows_first(self, qp: CondensedQP):
         """The active set of a soft problem's QP from its hard twin: ``(at_lower, at_upper,
-        "hard_rows_first")``, or None for a problem without soft rows.
+        "hard_rows_first", solved)`` (``solved``: the elements whose twin was solved, the
+        only ones the guess is tried for), or None for a problem without soft rows or with
+        ``LayerConfig(warm_active_set=False)``.
 
         The QP without its slack columns (every soft row held hard) has the hard problem's
         size; where it is feasible and its soft rows' multipliers are at most ``l1``, its
@@ -390,20 +395,31 @@ class LinearizedMPC(torch.nn.Module):
         nu, rows = cp.n_u, cp.m - cp.n_slack
         with torch.no_grad():
             _, _, info = solve_batch(
-                self.backend,
+                self._twin_backend(),
                 qp.H[:, :nu, :nu],
                 qp.g[:, :nu],
                 qp.C[:, :rows, :nu],
                 qp.lower[:, :rows],
                 qp.upper[:, :rows],
                 self.layer_config.active_set,
+                name_rows=False,  # an infeasible twin only means: solve the soft QP whole
             )
         batch = qp.g.shape[0]
         lower = torch.zeros(batch, cp.m, dtype=torch.bool, device=qp.g.device)
         upper = torch.zeros_like(lower)
         lower[:, :rows], upper[:, :rows] = info.at_lower, info.at_upper
         lower[:, rows:] = True
-        return lower, upper, "hard_rows_first"
+        solved = torch.tensor([s == "solved" for s in info.status], device=qp.g.device)
+        return lower, upper, "hard_rows_first", solved
+
+    def _twin_backend(self) -> QPBackend:
+        """The hard twin's solver: a backend of its own (a persistent solver's objects are
+        sized for one QP; sharing them with the soft QP would rebuild them at every call)."""
+        if self._twin is None:
+            solver = self.layer_config.solver
+            assert solver is not None  # LayerConfig.__post_init__ picks the default
+            self._twin = make_backend(solver, **dict(self.layer_config.solver_options))
+        return self._twin
 
     def _solve_qp(self, qp: CondensedQP, guess=None):
         cfg = self.layer_config

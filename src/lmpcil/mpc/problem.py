@@ -708,7 +708,6 @@ class MPCProblem:
     initial_guess: Any = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "initial_guess", self._checked_guess(self.initial_guess))
         object.__setattr__(self, "cost", tuple(self.cost))
         object.__setattr__(self, "constraints", tuple(self.constraints))
         object.__setattr__(self, "parameters", tuple(self.parameters))
@@ -764,6 +763,7 @@ class MPCProblem:
                 if item.Cu is not None and item.Cu.shape[1] != dyn.nu:
                     raise InvalidInputError(f"{item.name!r}: Cu needs {dyn.nu} columns")
         object.__setattr__(self, "horizon", int(self.horizon))
+        object.__setattr__(self, "initial_guess", self._checked_guess(self.initial_guess))
 
     def _checked_guess(self, guess):
         """``initial_guess`` checked: None, a callable, or a finite ``(N, nu)`` array."""
@@ -771,22 +771,19 @@ class MPCProblem:
             return guess
         n, nu = check_horizon(self.horizon), self.dynamics.nu
         want = f"None, a function fn(x0, p), or finite inputs of shape ({nu},) or ({n}, {nu})"
-        if isinstance(guess, (str, bytes, bool)):
+        if isinstance(guess, (str, bytes, bool)) or np.asarray(guess).dtype == bool:
             raise InvalidInputError(f"initial_guess must be {want}, got {guess!r:.80}")
         arr = real_array(guess, "initial_guess")
         if arr.ndim == 0 and nu == 1:
             arr = arr.reshape(1)
-        if arr.shape == (nu,):
-            arr = np.broadcast_to(arr, (n, nu))
-        if arr.shape != (n, nu):
+        if arr.shape not in ((nu,), (n, nu)):
             raise InvalidInputError(
                 f"initial_guess must be {want} (inputs {', '.join(self.dynamics.inputs)}), "
                 f"got shape {arr.shape}"
             )
         if not np.isfinite(arr).all():
             raise InvalidInputError(f"initial_guess must be finite, got {arr.tolist()!r:.120}")
-        out = torch.as_tensor(np.array(arr), dtype=DTYPE)
-        return out
+        return torch.as_tensor(np.array(arr), dtype=DTYPE)  # (nu,) held, or (N, nu)
 
     def initial_inputs(self, x0: torch.Tensor, p: Mapping[str, torch.Tensor]) -> torch.Tensor:
         """The first linearization's inputs ``(B, N, nu)`` for states ``x0`` ``(B, nx)``
@@ -802,8 +799,8 @@ class MPCProblem:
         guess = self.initial_guess
         if guess is None:
             return torch.zeros(batch, n, nu, dtype=DTYPE, device=x0.device)
-        if not callable(guess):
-            return guess.to(x0.device).expand(batch, n, nu)
+        if not callable(guess):  # a copy: the plan's linearization point is the caller's
+            return guess.to(x0.device).expand(batch, n, nu).clone()
         got = guess(x0, p)
         want = f"({batch}, {n}, {nu}), ({n}, {nu}) or ({nu},)"
         if not isinstance(got, torch.Tensor) or got.dtype.is_complex or got.dtype == torch.bool:
@@ -812,8 +809,10 @@ class MPCProblem:
                 f"shape {want} (the inputs), got {type(got).__name__}"
             )
         got = got.to(dtype=DTYPE, device=x0.device)
+        if got.ndim == 0 and nu == 1:
+            got = got.reshape(1)
         if got.shape == (nu,) or got.shape == (n, nu):
-            got = got.expand(batch, n, nu)
+            got = got.expand(batch, n, nu).clone()
         if tuple(got.shape) != (batch, n, nu):
             raise InvalidInputError(
                 f"problem {self.name!r}: initial_guess(x0, p) must return shape {want} (batch, "

@@ -76,7 +76,8 @@ class QPInfo:
     polished: torch.Tensor
     kkt_error: torch.Tensor
     raw: RawSolution | None = None
-    solved_by: list[str] | None = None  # "warm_active_set", "solver" or "solver+daqp"
+    # "warm_active_set", "hard_rows_first", "solver", "solver+daqp" or "solver+lsq"
+    solved_by: list[str] | None = None
 
 
 def _solve_unconstrained(H, g):
@@ -120,14 +121,20 @@ def _backend_solve(backend: QPBackend, H, g, C, lower, upper):
     return v0, y0, raw.status, torch.as_tensor(raw.iterations), raw.infeasible_rows
 
 
-def _solve_cold(backend: QPBackend, H, g, C, lower, upper, rule: ActiveSetRule):
-    """Backend solve, polish from its active set, DAQP retry; per element results."""
+def _solve_cold(
+    backend: QPBackend, H, g, C, lower, upper, rule: ActiveSetRule, name_rows: bool = True
+):
+    """Backend solve, polish from its active set, DAQP retry; per element results.
+    ``name_rows``: find the rows of an infeasible element's certificate when the solver gives
+    none (an interior point's diverging duals); off where the answer only serves as a guess."""
     v0, y0, raw_status, iters, certs = _backend_solve(backend, H, g, C, lower, upper)
     dev = H.device
     bad = [
         i
         for i, st in enumerate(raw_status)
-        if st == "infeasible" and (certs is None or i >= len(certs) or len(certs[i]) == 0)
+        if name_rows
+        and st == "infeasible"
+        and (certs is None or i >= len(certs) or len(certs[i]) == 0)
     ]
     if bad:  # name the rows: the interior point's duals diverge along a Farkas certificate
         from .backends.torch_ipm import ipm_solve
@@ -199,16 +206,19 @@ def solve_batch(
     lower,
     upper,
     rule: ActiveSetRule,
-    guess: tuple[torch.Tensor, torch.Tensor] | None = None,
+    guess: tuple | None = None,
     warm_rounds: int = 3,
+    name_rows: bool = True,
 ):
     """Forward: backend solve + active-set polish. Returns ``(v, y, QPInfo)`` (no autograd).
 
     ``guess``: masks ``(at_lower, at_upper)`` (B, m) of an expected active set (e.g. the
-    previous closed-loop step's, shifted by one stage), optionally with a third item, the label
-    of where it came from. Where :func:`~lmpcil.mpc.polish.polish` certifies a KKT point from
-    it within ``warm_rounds`` rounds the solver is not called at all (``info.solved_by`` that
-    label, default ``"warm_active_set"``); the other elements go to the backend.
+    previous closed-loop step's, shifted by one stage), optionally with a label of where it
+    came from and a (B,) mask of the elements it is for. Where
+    :func:`~lmpcil.mpc.polish.polish` certifies a KKT point from it within ``warm_rounds``
+    rounds the solver is not called at all (``info.solved_by`` that label, default
+    ``"warm_active_set"``); the other elements go to the backend. ``name_rows``: see
+    :func:`_solve_cold`.
     """
     if lower.shape[-1] == 0:
         return _solve_unconstrained(H, g)
@@ -216,11 +226,24 @@ def solve_batch(
         batch, dev = g.shape[0], g.device
         by = ["solver"] * batch
         todo = torch.ones(batch, dtype=torch.bool, device=dev)
+        use = guess[3] if guess is not None and len(guess) > 3 else None
+        if guess is not None and use is not None and not bool(use.any()):
+            guess = None
         if guess is not None:
             lo, up = guess[0] & torch.isfinite(lower), guess[1] & torch.isfinite(upper)
             label = guess[2] if len(guess) > 2 else "warm_active_set"
             quick = ActiveSetRule(rule.dual_tol, rule.primal_tol, warm_rounds, rule.feas_tol)
-            v, y, at_lo, at_up, ok = polish(H, g, C, lower, upper, lo & ~up, up, quick)
+            if use is None or bool(use.all()):
+                v, y, at_lo, at_up, ok = polish(H, g, C, lower, upper, lo & ~up, up, quick)
+            else:  # only the elements the guess is for
+                v, y = torch.zeros_like(g), torch.zeros_like(lower)
+                at_lo, at_up = lo & ~up, up.clone()
+                ok = torch.zeros(batch, dtype=torch.bool, device=dev)
+                idx = torch.nonzero(use).squeeze(-1)
+                hs, gs, cs, ls, us = H[idx], g[idx], C[idx], lower[idx], upper[idx]
+                part = polish(hs, gs, cs, ls, us, (lo & ~up)[idx], up[idx], quick)
+                for dst, src in zip((v, y, at_lo, at_up, ok), part, strict=True):
+                    dst[idx] = src
             todo = ~ok
             for i in torch.nonzero(ok).squeeze(-1).tolist():
                 by[i] = label
@@ -239,7 +262,7 @@ def solve_batch(
                 if full
                 else (H[idx], g[idx], C[idx], lower[idx], upper[idx])
             )
-            vs, ys, los, ups, oks, sts, its, cts, bys = _solve_cold(backend, *sub, rule)
+            vs, ys, los, ups, oks, sts, its, cts, bys = _solve_cold(backend, *sub, rule, name_rows)
             if full:
                 v, y, at_lo, at_up, ok = vs, ys, los, ups, oks
             else:

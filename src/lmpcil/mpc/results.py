@@ -26,14 +26,17 @@ class MPCInfo:
     ``slacks``: soft constraint name -> (B, K, rows) slack; ``slack``: all soft rows' slacks
     (B, S) side by side (zeros (B, N) when no group is soft); ``kkt_error``: largest KKT
     violation of the QP; ``solved_by``: per element ``"warm_active_set"`` (the shifted active set
-    of the previous call, certified by the polish: no solver ran), ``"solver"`` or
-    ``"solver+daqp"`` (the solver's active set needed DAQP's to certify). Per element, what is
-    known of the successive linearization: ``sqp_status`` -- ``"converged"`` (the last step
-    of the linearization point is at most ``sqp_tol``), ``"not_converged"`` (``sqp_iters``
-    ran out; ``sqp_step`` is how far it still moved) or ``"rti"`` (one linearization, the
-    real-time iteration); ``sqp_converged`` the same as a (B,) mask; ``sqp_iterations_each``
-    (B,) the linearizations of each element (``sqp_iterations`` is their largest);
-    ``linearization`` the ``(xbar, ubar)`` of the QP that gave each answer.
+    of the previous call, certified by the polish: no solver ran), ``"hard_rows_first"`` (a
+    cold call with soft rows: the active set of the QP without its slack columns, every slack at
+    zero, certified by the polish), ``"solver"``, ``"solver+daqp"`` (the solver's active set
+    needed DAQP's to certify) or ``"solver+lsq"`` (certified by least-squares multipliers).
+    Per element, what is known of the successive linearization: ``sqp_status`` --
+    ``"converged"`` (the last step of the linearization point is at most ``sqp_tol``),
+    ``"not_converged"`` (``sqp_iters`` ran out; ``sqp_step`` is how far it still moved) or
+    ``"rti"`` (one linearization, the real-time iteration); ``sqp_converged`` the same as a
+    (B,) mask; ``sqp_iterations_each`` (B,) the linearizations of each element
+    (``sqp_iterations`` is their largest); ``linearization`` the ``(xbar, ubar)`` of the QP
+    that gave each answer.
     ``info.active_<name>`` is ``active[name]`` flattened to (B, K * rows), e.g.
     ``info.active_accel`` (B, N) for a group ``accel`` of one row per stage.
     """

@@ -85,7 +85,9 @@ class Experiment:
     search chose for it; ``lmpcil train``: its base rate); None: one rate for all.
     ``stage_reference``: its MPC declares one offset reference per stage of the horizon
     (``LaneKeepingConfig(stage_reference=True)``), which its head gives from the curvature
-    ahead of each stage's predicted station.
+    ahead of each stage's predicted station: the head must answer a ``(B, K, 7)`` context
+    with ``dbar`` ``(B, K, 1)``, as :class:`~lmpcil.learning.ContextHead` does (a static or
+    indirect head is refused by the layer at its first call, naming the shape).
     """
 
     name: str
