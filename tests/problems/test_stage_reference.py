@@ -15,12 +15,13 @@ from __future__ import annotations
 import pytest
 import torch
 from _gradcheck import central_difference
+from _stage_reference import LANE, X0, K, N
 from conftest import F64
 
 from lmpcil.errors import InvalidInputError
 from lmpcil.learning import ContextHead
 from lmpcil.mpc import LayerConfig
-from lmpcil.paper import TH, D, S
+from lmpcil.paper import D
 from lmpcil.problems.lane_keeping import (
     QPMPC,
     LaneKeepingConfig,
@@ -29,23 +30,10 @@ from lmpcil.problems.lane_keeping import (
 )
 from lmpcil.problems.lane_keeping import LaneKeepingParametrization as Parametrization
 
-N = 20
-K = N - 1  # the stages of the offset cost
 COST = ("W_d", "dbar", "W_th", "W_dd", "W_N", "dbar_N", "lane_margin")
 PARAMS = Parametrization(learnable=COST)
-LANE = 4.5
-
-
-def _states(rows):
-    x0 = torch.zeros(len(rows), 6, dtype=F64)
-    for i, (s, d, th) in enumerate(rows):
-        x0[i, S], x0[i, D], x0[i, TH] = s, d, th
-    return x0
-
-
-# Two plans pushed past the lane edges by their references (the lane rows active at some
+# X0: two plans pushed past the lane edges by their references (the lane rows active at some
 # stages and not at others) and one inside.
-X0 = _states([(300.0, 1.5, 0.03), (620.0, -1.9, -0.04), (100.0, 0.2, 0.0)])
 _k = torch.linspace(0.0, 1.0, K, dtype=F64)
 DBAR = torch.stack((1.0 + 2.0 * _k, -2.6 + 1.5 * _k**2, 0.4 * torch.sin(6.0 * _k))).unsqueeze(-1)
 # (W_d, W_th, W_dd, W_N, dbar_N, lane_margin) per element

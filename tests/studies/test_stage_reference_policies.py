@@ -9,26 +9,13 @@ from __future__ import annotations
 
 import pytest
 import torch
+from _stage_reference import LANE, X0, K, N
 from conftest import F64
 
 from lmpcil.errors import InvalidInputError
 from lmpcil.learning import ContextHead, MPCPolicyNet
-from lmpcil.paper import TH, D, S
+from lmpcil.paper import S
 from lmpcil.problems.lane_keeping import QPMPC, LaneKeepingConfig
-
-N = 20
-K = N - 1
-LANE = 4.5
-
-
-def _states(rows):
-    x0 = torch.zeros(len(rows), 6, dtype=F64)
-    for i, (s, d, th) in enumerate(rows):
-        x0[i, S], x0[i, D], x0[i, TH] = s, d, th
-    return x0
-
-
-X0 = _states([(300.0, 1.5, 0.03), (620.0, -1.9, -0.04), (100.0, 0.2, 0.0)])
 
 
 def test_the_policy_reads_the_road_ahead_of_each_stage(track):
