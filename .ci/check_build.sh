@@ -38,6 +38,10 @@ grep -q "## Generalization" "$work/reproduce/REPORT.md"  # the unseen roads ship
 grep -q "## Transfer between cars" "$work/reproduce/REPORT.md"  # so do the other cars' laps
 test -f "$work/reproduce/transfer.png"
 
+# the product's environment is not needed past this point: free its disk before the next one
+# (a CI machine's disk can be small; two environments of torch at once once ran it out of space)
+rm -rf "$work/env" "$work/reproduce" "$work/lap"
+
 # 2. the layer alone
 python3 -m venv "$work/layer"
 "$work/layer/bin/pip" install -q torch==2.13.0
