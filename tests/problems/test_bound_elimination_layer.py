@@ -57,8 +57,14 @@ def test_the_layer_is_unchanged_by_the_elimination(track, monkeypatch, soft):
     x0, theta = _soft_batch() if soft else _hard_batch()
     weights = torch.linspace(-1, 1, 20, dtype=F64)[:, None]
 
+    from lmpcil.mpc import LayerConfig
+
+    # soft: the soft QP solved whole (a cold call would solve its hard twin instead, where no
+    # slack column exists to eliminate; warm calls and the twin's failures solve it whole)
+    cfg = LaneKeepingConfig(soft=soft, layer=LayerConfig(warm_active_set=not soft))
+
     def run():
-        mpc = QPMPC(track, config=LaneKeepingConfig(soft=soft))
+        mpc = QPMPC(track, config=cfg)
         th = theta.clone().requires_grad_(True)
         res = mpc(x0, th)
         (grad,) = torch.autograd.grad((res.u * weights).sum(), th)

@@ -58,6 +58,10 @@ class CondensedQP:
     G: torch.Tensor
     row_names: list[str]
     x_next: torch.Tensor | None = None  # F(xbar_k, ubar_k), (B, N, nx)
+    #: False for a soft problem's hard twin (``condense(..., slacks=False)``): the columns
+    #: are ``U`` only and the rows the groups' (``CompiledProblem.m_groups``), every soft row
+    #: held hard; :func:`add_slacks` gives the soft QP. ``row_names`` are the soft QP's.
+    slacks: bool = True
 
 
 @dataclass
@@ -535,6 +539,7 @@ def condense(
     p,
     through_point: bool = False,
     elements=None,
+    slacks: bool = True,
 ) -> CondensedQP:
     """Linearize along ``(xbar, ubar)`` and build the condensed QP (differentiable in x0, p).
 
@@ -548,6 +553,9 @@ def condense(
     model's next state and Jacobians, a nonlinear row's value and Jacobians, a cost weight or
     reference) holds a NaN or an infinity, naming the item, the element and the stage
     (``elements``: the call's index of each batch element, when ``x0`` holds a subset).
+
+    ``slacks=False`` builds a soft problem's hard twin instead (:attr:`CondensedQP.slacks`):
+    no slack columns and no ``e >= 0`` rows; :func:`add_slacks` turns it into the soft QP.
     """
     problem = cp.problem
     batch = x0.shape[0]
@@ -576,8 +584,9 @@ def condense(
     finite.check()  # one comparison; the items are searched only when it fails
     if bool(torch.linalg.cholesky_ex(H.detach()).info.any()):
         _raise_not_positive_definite(cp, H, p)
-    H, g, C, lower, upper = _with_slacks(cp, H, g, Cs, los, his, zf)
-    return CondensedQP(H, g, C, lower, upper, z, G, cp.row_names, x_next)
+    C, lower, upper = _stack_rows(cp, Cs, los, his, zf)
+    qp = CondensedQP(H, g, C, lower, upper, z, G, cp.row_names, x_next, slacks=not cp.n_slack)
+    return add_slacks(cp, qp) if slacks and cp.n_slack else qp
 
 
 @dataclass
@@ -744,40 +753,66 @@ def _nonlinear_rows(cp: CompiledProblem, grp: _Group, lin: _Linearization, p, fi
     return Cg.reshape(batch, k * r, n_u), const.reshape(batch, k * r)
 
 
-def _with_slacks(cp: CompiledProblem, H, g, Cs, los, his, like: torch.Tensor):
-    """The QP ``(H, g, C, lower, upper)``: the rows side by side, then the slacks' rows, columns."""
+def _stack_rows(cp: CompiledProblem, Cs, los, his, like: torch.Tensor):
+    """The groups' rows side by side: ``(C, lower, upper)``, ``(B, m_groups, N nu)``."""
     batch, n_u = like.shape[0], cp.n_u
-    if cp.n_slack:
-        zero = torch.zeros(batch, cp.n_slack, dtype=like.dtype, device=like.device)
-        Cs.append(torch.zeros(batch, cp.n_slack, n_u, dtype=like.dtype, device=like.device))
-        los.append(zero)
-        his.append(torch.full_like(zero, np.inf))
-    if Cs:
-        C = torch.cat(Cs, dim=1) if len(Cs) > 1 else Cs[0]
-        lower = torch.cat(los, dim=1) if len(los) > 1 else los[0]
-        upper = torch.cat(his, dim=1) if len(his) > 1 else his[0]
-    else:
+    if not Cs:
         C = torch.zeros(batch, 0, n_u, dtype=like.dtype, device=like.device)
-        lower = upper = torch.zeros(batch, 0, dtype=like.dtype, device=like.device)
-    if cp.n_slack:
-        ns = cp.n_slack
-        C = torch.cat((C, cp.C_slack.expand(batch, cp.m, ns)), dim=2)
-        zb = torch.zeros(batch, n_u, ns, dtype=H.dtype, device=H.device)
-        H = torch.cat(
-            (
-                torch.cat((H, zb), dim=2),
-                torch.cat((zb.transpose(1, 2), cp.slack_l2.expand(batch, ns, ns)), dim=2),
-            ),
-            dim=1,
-        )
-        g = torch.cat((g, cp.slack_l1.expand(batch, ns)), dim=1)
-    return H, g, C, lower, upper
+        lower = torch.zeros(batch, 0, dtype=like.dtype, device=like.device)
+        return C, lower, lower.clone()
+    if len(Cs) == 1:
+        return Cs[0], los[0], his[0]
+    return torch.cat(Cs, dim=1), torch.cat(los, dim=1), torch.cat(his, dim=1)
+
+
+def add_slacks(cp: CompiledProblem, twin: CondensedQP, index=None) -> CondensedQP:
+    """The soft QP of a hard twin (``condense(..., slacks=False)``), of the elements ``index``
+    (a (K,) tensor; None: all): the slack columns (``-e`` on a soft row's upper copy, ``+e``
+    on its lower copy), the ``e >= 0`` rows, and ``l1 e + l2/2 e^2`` in the cost."""
+    if twin.slacks:
+        raise ValueError("add_slacks: this QP already has its slack columns")
+    H, g, C, lower, upper, z, G = (
+        twin.H,
+        twin.g,
+        twin.C,
+        twin.lower,
+        twin.upper,
+        twin.z,
+        twin.G,
+    )
+    x_next = twin.x_next
+    if index is not None:
+        H, g, C, lower, upper, z, G = (t[index] for t in (H, g, C, lower, upper, z, G))
+        x_next = None if x_next is None else x_next[index]
+    batch, n_u, ns = g.shape[0], cp.n_u, cp.n_slack
+    like = g
+    zero = torch.zeros(batch, ns, dtype=like.dtype, device=like.device)
+    C = torch.cat(
+        (
+            torch.cat((C, torch.zeros(batch, ns, n_u, dtype=C.dtype, device=C.device)), dim=1),
+            cp.C_slack.expand(batch, cp.m, ns),
+        ),
+        dim=2,
+    )
+    lower = torch.cat((lower, zero), dim=1)
+    upper = torch.cat((upper, torch.full_like(zero, np.inf)), dim=1)
+    zb = torch.zeros(batch, n_u, ns, dtype=H.dtype, device=H.device)
+    H = torch.cat(
+        (
+            torch.cat((H, zb), dim=2),
+            torch.cat((zb.transpose(1, 2), cp.slack_l2.expand(batch, ns, ns)), dim=2),
+        ),
+        dim=1,
+    )
+    g = torch.cat((g, cp.slack_l1.expand(batch, ns)), dim=1)
+    return CondensedQP(H, g, C, lower, upper, z, G, twin.row_names, x_next, slacks=True)
 
 
 __all__ = [
     "RECURSION_MIN_BATCH",
     "CompiledProblem",
     "CondensedQP",
+    "add_slacks",
     "condense",
     "eliminate_states",
     "eliminate_states_block",

@@ -178,11 +178,20 @@ def reduced_kkt_solve(H, C, active, top, bottom):
     return z[:, :n], y, info
 
 
+#: ``|K| |z| / |rhs|`` above which a KKT solve is taken as singular (:func:`_lu_solve_batch`).
+SINGULAR_GROWTH = 1e14
+
+
 def _lu_solve_batch(kkt: np.ndarray, rhs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``kkt z = rhs`` for a batch (``(B, s, s)``, ``(B, s)``) by LU, with one step of
     iterative refinement where the residual is above round-off; ``info`` (B,) nonzero where
     the matrix is singular (those ``z`` are NaN). The batch is solved together; only when
-    LAPACK reports a singular element are the elements solved one by one to find it."""
+    LAPACK reports a singular element are the elements solved one by one to find it.
+
+    A matrix singular in exact arithmetic (two active rows that bound one variable) can keep
+    a pivot of round-off size, which LAPACK does not report: such an element answers with
+    ``|K| |z| > SINGULAR_GROWTH |rhs|`` (a condition number past what float64 resolves), and
+    is reported singular too."""
     batch = kkt.shape[0]
     info = np.zeros(batch, dtype=np.int64)
     try:
@@ -194,6 +203,13 @@ def _lu_solve_batch(kkt: np.ndarray, rhs: np.ndarray) -> tuple[np.ndarray, np.nd
                 z[b] = np.linalg.solve(kkt[b], rhs[b])
             except np.linalg.LinAlgError:
                 info[b] = 1
+    with np.errstate(invalid="ignore", over="ignore"):
+        growth = np.abs(kkt).max((-2, -1), initial=0.0) * np.abs(z).max(-1, initial=0.0)
+        huge = ~(growth <= SINGULAR_GROWTH * np.abs(rhs).max(-1, initial=0.0))
+    huge &= info == 0
+    if huge.any():
+        info[huge] = 1
+        z[huge] = np.nan
     ok = info == 0
     res = rhs - np.einsum("bij,bj->bi", kkt, np.where(ok[:, None], z, 0.0))
     scale = np.maximum(np.abs(rhs).max(-1, initial=0.0), 1.0)

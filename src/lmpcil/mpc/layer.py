@@ -46,11 +46,13 @@ from __future__ import annotations
 import warnings
 from typing import Any
 
+import numpy as np
 import torch
 
 from .backends import QPBackend, make_backend
+from .backends.base import RawSolution
 from .checks import check_declaration
-from .condense import CompiledProblem, CondensedQP, condense
+from .condense import CompiledProblem, CondensedQP, add_slacks, condense
 from .config import (
     DIFF_METHODS,
     GRAD_MODES,
@@ -119,6 +121,59 @@ def _merge_info(full: QPInfo, part: QPInfo, index: list[int]) -> QPInfo:
         None,
         by,
     )
+
+
+def _take_info(info: QPInfo, index: list[int]) -> QPInfo:
+    """The elements ``index`` of ``info``."""
+    idx = torch.as_tensor(index, dtype=torch.long)
+    raw = info.raw
+    if raw is not None:
+        certs = raw.infeasible_rows
+        raw = RawSolution(
+            raw.x,
+            raw.y,
+            [raw.status[i] for i in index],
+            raw.iterations[index],
+            None if certs is None else [certs[i] for i in index],
+        )
+    return QPInfo(
+        [info.status[i] for i in index],
+        info.iterations[idx],
+        info.at_lower[idx.to(info.at_lower.device)],
+        info.at_upper[idx.to(info.at_upper.device)],
+        info.polished[idx.to(info.polished.device)],
+        info.kkt_error[idx.to(info.kkt_error.device)],
+        raw,
+        None if info.solved_by is None else [info.solved_by[i] for i in index],
+    )
+
+
+def _scatter_info(batch: int, m: int, parts: list[tuple[list[int], QPInfo]], device) -> QPInfo:
+    """One :class:`QPInfo` of ``batch`` elements (``m`` rows) from parts for the elements
+    ``index`` each (together every element once)."""
+    status, by = [""] * batch, ["solver"] * batch
+    certs: list = [np.zeros(0, dtype=int) for _ in range(batch)]
+    iterations = torch.zeros(batch, dtype=torch.long)
+    at_lower = torch.zeros(batch, m, dtype=torch.bool, device=device)
+    at_upper = torch.zeros_like(at_lower)
+    polished = torch.zeros(batch, dtype=torch.bool, device=device)
+    kkt_error = torch.zeros(batch, dtype=DTYPE, device=device)
+    for index, part in parts:
+        if not index:
+            continue
+        idx = torch.as_tensor(index, dtype=torch.long, device=device)
+        iterations[idx.cpu()] = part.iterations.cpu()
+        at_lower[idx], at_upper[idx] = part.at_lower, part.at_upper
+        polished[idx] = part.polished.to(device)
+        kkt_error[idx] = part.kkt_error.to(device=device, dtype=DTYPE)
+        part_by = part.solved_by or ["solver"] * len(index)
+        part_certs = part.raw.infeasible_rows if part.raw is not None else None
+        for j, i in enumerate(index):
+            status[i], by[i] = part.status[j], part_by[j]
+            if part_certs is not None and j < len(part_certs):
+                certs[i] = part_certs[j]
+    raw = RawSolution(np.zeros((0,)), np.zeros((0,)), status, iterations.numpy(), certs)
+    return QPInfo(status, iterations, at_lower, at_upper, polished, kkt_error, raw, by)
 
 
 class _FixedPointAdjoint(torch.autograd.Function):
@@ -299,7 +354,7 @@ class LinearizedMPC(torch.nn.Module):
         solver = self.layer_config.solver
         assert solver is not None  # LayerConfig.__post_init__ picks the default
         self.backend: QPBackend = make_backend(solver, **opts)
-        self._twin: QPBackend | None = None  # the soft QP's hard twin's (_hard_rows_first)
+        self._twin: QPBackend | None = None  # the soft QP's hard twin's (_solve_by_twin)
         self._cvx: Any = None
 
     @property
@@ -360,13 +415,14 @@ class LinearizedMPC(torch.nn.Module):
         return xbar, ubar
 
     def condense(
-        self, x0, xbar, ubar, p, through_point: bool = False, elements=None
+        self, x0, xbar, ubar, p, through_point: bool = False, elements=None, slacks: bool = True
     ) -> CondensedQP:
         """The condensed QP at the linearization point ``(xbar, ubar)`` (differentiable in it
         too when ``through_point``); ``elements``: the call's index of each element (a
-        subset), for the errors. A non-finite linearization raises
+        subset), for the errors; ``slacks=False``: a soft problem's hard twin
+        (:func:`~lmpcil.mpc.condense.condense`). A non-finite linearization raises
         :class:`~lmpcil.mpc.errors.NonFiniteLinearizationError`."""
-        return condense(self.compiled, x0, xbar, ubar, p, through_point, elements)
+        return condense(self.compiled, x0, xbar, ubar, p, through_point, elements, slacks)
 
     def _active_guess(self, batch: int, warm: WarmStart | None):
         """The warm start's active set shifted by one stage, or None."""
@@ -378,39 +434,93 @@ class LinearizedMPC(torch.nn.Module):
         perm = self.compiled.shift_perm.to(warm.active[0].device)
         return warm.active[0][:, perm], warm.active[1][:, perm]
 
-    def _hard_rows_first(self, qp: CondensedQP):
-        """The active set of a soft problem's QP from its hard twin: ``(at_lower, at_upper,
-        "hard_rows_first", solved)`` (``solved``: the elements whose twin was solved, the
-        only ones the guess is tried for), or None for a problem without soft rows or with
-        ``LayerConfig(warm_active_set=False)``.
+    def _twin_first(self, guess) -> bool:
+        """Whether this call's QP is solved hard rows first (:meth:`_solve_by_twin`): a cold
+        ``kkt`` call of a problem with soft rows and ``warm_active_set``."""
+        cfg = self.layer_config
+        return (
+            bool(self.compiled.n_slack)
+            and guess is None
+            and cfg.diff == "kkt"
+            and cfg.warm_active_set
+        )
 
-        The QP without its slack columns (every soft row held hard) has the hard problem's
-        size; where it is feasible and its soft rows' multipliers are at most ``l1``, its
-        answer with every slack at zero is the soft QP's (the exact-penalty property of the
-        L1 term), and the polish certifies it from this active set (the slacks' ``e >= 0``
-        rows active) in one round; elsewhere the solver runs on the soft QP as before."""
-        cp = self.compiled
-        if not cp.n_slack or not self.layer_config.warm_active_set:
-            return None
-        nu, rows = cp.n_u, cp.m - cp.n_slack
+    def _solve_by_twin(self, twin: CondensedQP):
+        """A soft problem's QP solved hard rows first: ``(v, info)`` of the soft QP.
+
+        The twin (the QP without its slack columns, every soft row held hard) has the hard
+        problem's size. Where it is solved and its soft rows' multipliers are at most ``l1``
+        (``l1 - y_upper - |y_lower| >= 0`` for every slack, to the active-set rule's dual
+        tolerance), its answer with every slack at zero is the soft QP's: the exact-penalty
+        property of the L1 term, with the ``e >= 0`` rows active and their multipliers
+        ``l1 - y_upper - |y_lower|``. There the soft QP is never built, and the gradient is the
+        twin's: with every slack fixed at its bound the soft KKT system, slacks eliminated, is
+        the twin's. The other elements (a start outside the lane, a slack that pays) are solved
+        as the soft QP, built for them alone (``info.solved_by`` ``"solver"``)."""
+        cp, cfg = self.compiled, self.layer_config
+        rows, batch, dev = cp.m_groups, twin.g.shape[0], twin.g.device
+        data = (twin.H, twin.g, twin.C, twin.lower, twin.upper)
         with torch.no_grad():
-            _, _, info = solve_batch(
-                self._twin_backend(),
-                qp.H[:, :nu, :nu],
-                qp.g[:, :nu],
-                qp.C[:, :rows, :nu],
-                qp.lower[:, :rows],
-                qp.upper[:, :rows],
-                self.layer_config.active_set,
-                name_rows=False,  # an infeasible twin only means: solve the soft QP whole
+            v0, y0, info0 = solve_batch(
+                self._twin_backend(), *data, cfg.active_set, name_rows=False
             )
-        batch = qp.g.shape[0]
-        lower = torch.zeros(batch, cp.m, dtype=torch.bool, device=qp.g.device)
-        upper = torch.zeros_like(lower)
-        lower[:, :rows], upper[:, :rows] = info.at_lower, info.at_upper
-        lower[:, rows:] = True
-        solved = torch.tensor([s == "solved" for s in info.status], device=qp.g.device)
-        return lower, upper, "hard_rows_first", solved
+            dual = cp.slack_l1 + y0 @ cp.C_slack[:rows]  # the e >= 0 rows' -multipliers
+            scale = y0.abs().amax(-1, keepdim=True).clamp(min=1.0)
+            holds = (dual >= -cfg.active_set.dual_tol * scale).all(-1)
+            solved = torch.tensor([st == "solved" for st in info0.status], device=dev)
+            ok = (solved & holds).cpu()
+        if bool(ok.all()):
+            vh, _, ih = kkt_solve(
+                self._twin_backend(), *data, cfg.active_set, given=(v0, y0, info0)
+            )
+            zero = torch.zeros(batch, cp.n_slack, dtype=vh.dtype, device=dev)
+            return torch.cat((vh, zero), dim=1), self._lift_twin_info(ih)
+        v = torch.zeros(batch, cp.nv, dtype=twin.g.dtype, device=dev)
+        parts: list[tuple[list[int], QPInfo]] = []
+        good = torch.nonzero(ok).reshape(-1)
+        if good.numel():
+            hs, gs, cs, ls, us = (t[good.to(dev)] for t in data)
+            given = (v0[good], y0[good], _take_info(info0, good.tolist()))
+            vh, _, ih = kkt_solve(
+                self._twin_backend(), hs, gs, cs, ls, us, cfg.active_set, given=given
+            )
+            zero = torch.zeros(good.numel(), cp.n_slack, dtype=vh.dtype, device=dev)
+            v = v.index_put((good.to(dev),), torch.cat((vh, zero), dim=1))
+            parts.append((good.tolist(), self._lift_twin_info(ih)))
+        bad = torch.nonzero(~ok).reshape(-1)
+        soft = add_slacks(cp, twin, bad.to(dev))
+        vs, _, info_s = kkt_solve(
+            self.backend,
+            soft.H,
+            soft.g,
+            soft.C,
+            soft.lower,
+            soft.upper,
+            cfg.active_set,
+            None,
+            cfg.warm_rounds,
+        )
+        v = v.index_put((bad.to(dev),), vs)
+        parts.append((bad.tolist(), info_s))
+        return v, _scatter_info(batch, cp.m, parts, dev)
+
+    def _lift_twin_info(self, info: QPInfo) -> QPInfo:
+        """The twin's :class:`QPInfo` in the soft QP's rows: every ``e >= 0`` row active at
+        its lower bound; ``solved_by`` ``"hard_rows_first"``."""
+        cp = self.compiled
+        batch, ns = info.at_lower.shape[0], cp.n_slack
+        on = torch.ones(batch, ns, dtype=torch.bool, device=info.at_lower.device)
+        raw = info.raw
+        return QPInfo(
+            list(info.status),
+            info.iterations,
+            torch.cat((info.at_lower, on), dim=1),
+            torch.cat((info.at_upper, ~on), dim=1),
+            info.polished,
+            info.kkt_error,
+            raw,
+            ["hard_rows_first"] * batch,
+        )
 
     def _twin_backend(self) -> QPBackend:
         """The hard twin's solver: a backend of its own (a persistent solver's objects are
@@ -423,9 +533,9 @@ class LinearizedMPC(torch.nn.Module):
 
     def _solve_qp(self, qp: CondensedQP, guess=None):
         cfg = self.layer_config
+        if not qp.slacks:  # a soft problem's hard twin (_twin_first)
+            return self._solve_by_twin(qp)
         if cfg.diff == "kkt":
-            if guess is None:
-                guess = self._hard_rows_first(qp)
             v, _, info = kkt_solve(
                 self.backend,
                 qp.H,
@@ -457,7 +567,8 @@ class LinearizedMPC(torch.nn.Module):
         cp, n, nu = self.compiled, self.horizon, self.problem.nu
         batch = x0.shape[0]
         try:
-            qp = self.condense(x0, xbar, ubar, p, through_point, index)
+            twin = self._twin_first(guess)
+            qp = self.condense(x0, xbar, ubar, p, through_point, index, slacks=not twin)
             v, qinfo = self._solve_qp(qp, guess)
         except LmpcilError as exc:
             # a subset was solved again: say which elements it holds (a non-finite

@@ -283,12 +283,18 @@ class KKTQPFunction(torch.autograd.Function):
     """Differentiable batched QP solve; the backward pass is the implicit KKT adjoint.
 
     ``forward(H, g, C, lower, upper, backend, rule, info_out) -> v`` (B, n). ``info_out`` is a
-    list that receives the :class:`QPInfo`.
+    list that receives the :class:`QPInfo`. ``given``: ``(v, y, info)`` of a
+    :func:`solve_batch` of this very QP already made (not solved again).
     """
 
     @staticmethod
-    def forward(ctx, H, g, C, lower, upper, backend, rule, info_out, guess=None, warm_rounds=3):
-        v, y, info = solve_batch(backend, H, g, C, lower, upper, rule, guess, warm_rounds)
+    def forward(
+        ctx, H, g, C, lower, upper, backend, rule, info_out, guess=None, warm_rounds=3, given=None
+    ):
+        if given is None:
+            v, y, info = solve_batch(backend, H, g, C, lower, upper, rule, guess, warm_rounds)
+        else:
+            v, y, info = given
         info_out.append(info)
         ctx.save_for_backward(H, g, C, lower, upper, v, y, info.at_lower, info.at_upper)
         ctx.mark_non_differentiable(y)
@@ -308,7 +314,7 @@ class KKTQPFunction(torch.autograd.Function):
                 "another parametrization at such points"
             )
         grads = kkt_residual_vjp(v, y, lam_v, lam_y, at_lo, at_up, ctx.needs_input_grad[:5])
-        return (*grads, None, None, None, None, None)
+        return (*grads, None, None, None, None, None, None)
 
 
 def kkt_solve(
@@ -319,15 +325,19 @@ def kkt_solve(
     lower,
     upper,
     rule: ActiveSetRule | None = None,
-    guess: tuple[torch.Tensor, torch.Tensor] | None = None,
+    guess: tuple | None = None,
     warm_rounds: int = 3,
+    given: tuple | None = None,
 ):
     """Solve the batched QP and return ``(v, y, info)``; ``v`` is differentiable (``kkt``).
 
-    ``guess``: an expected active set (see :func:`solve_batch`)."""
+    ``guess``: an expected active set (see :func:`solve_batch`). ``given``: ``(v, y, info)``
+    of a :func:`solve_batch` of this QP already made (only the backward is added)."""
     rule = rule or ActiveSetRule()
     info_out: list[QPInfo] = []
-    v, y = KKTQPFunction.apply(H, g, C, lower, upper, backend, rule, info_out, guess, warm_rounds)
+    v, y = KKTQPFunction.apply(
+        H, g, C, lower, upper, backend, rule, info_out, guess, warm_rounds, given
+    )
     return v, y, info_out[0]
 
 
