@@ -20,6 +20,16 @@ def kernels() -> Any:
         from numba import njit
     except ImportError:
         return None
+    from types import SimpleNamespace
+
+    cost_hg, cost_hg_vjp = _cost_kernels(njit)
+    return SimpleNamespace(
+        eliminate=_eliminate_kernel(njit), cost_hg=cost_hg, cost_hg_vjp=cost_hg_vjp
+    )
+
+
+def _eliminate_kernel(njit) -> Any:
+    """The state elimination's recursion, compiled."""
     import numpy as np
 
     @njit(cache=True)
@@ -51,9 +61,94 @@ def kernels() -> Any:
                         G[b, k + 1, i, width + q] = bm[b, k, i, q]
         return z, G
 
-    from types import SimpleNamespace
+    return eliminate
 
-    return SimpleNamespace(eliminate=eliminate)
+
+def _cost_kernels(njit) -> tuple[Any, Any]:
+    """The cost's ``(H, g)`` and its vector-Jacobian product, compiled."""
+    import numpy as np
+
+    @njit(cache=True)
+    def cost_hg(Gf, idx, width, ws, rs, su_cols, su_vals, wu, ru):
+        """``H = 2 (M' diag(ws) M + Su' diag(wu) Su)``, ``g = 2 (M' (ws rs) + Su' (wu ru))``
+        with ``M_j = Gf[:, idx[j]]`` (nonzero in its first ``width[j]`` columns only: a state
+        row at stage ``k`` depends on ``u_0 .. u_{k-1}``) and ``Su`` given by its nonzeros
+        (``su_cols[j]``, -1 where none, ``su_vals[j]``)."""
+        batch, n = Gf.shape[0], Gf.shape[2]
+        H = np.zeros((batch, n, n))
+        g = np.zeros((batch, n))
+        kmax = su_cols.shape[1]
+        for b in range(batch):
+            for j in range(idx.shape[0]):
+                w = 2.0 * ws[b, j]
+                row = idx[j]
+                for a in range(width[j]):
+                    ma = w * Gf[b, row, a]
+                    if ma == 0.0:
+                        continue
+                    g[b, a] += ma * rs[b, j]
+                    for c in range(a + 1):
+                        H[b, a, c] += ma * Gf[b, row, c]
+            for j in range(su_cols.shape[0]):
+                w = 2.0 * wu[b, j]
+                for p in range(kmax):
+                    a = su_cols[j, p]
+                    if a < 0:
+                        continue
+                    va = w * su_vals[j, p]
+                    g[b, a] += va * ru[b, j]
+                    for q in range(kmax):
+                        c = su_cols[j, q]
+                        if 0 <= c <= a:
+                            H[b, a, c] += va * su_vals[j, q]
+            for a in range(n):
+                for c in range(a):
+                    H[b, c, a] = H[b, a, c]
+        return H, g
+
+    @njit(cache=True)
+    def cost_hg_vjp(Gf, idx, width, ws, rs, su_cols, su_vals, wu, ru, dH, dg):
+        """The vector-Jacobian product of :func:`cost_hg` in ``(ws, rs, wu, ru)``: with
+        ``t_j = M_j . dg`` and ``q_j = M_j' dH M_j``, ``dws = 2 (q + rs t)``, ``drs = 2 ws t``
+        (and likewise for the input rows)."""
+        batch = Gf.shape[0]
+        dws, drs = np.zeros(ws.shape), np.zeros(rs.shape)
+        dwu, dru = np.zeros(wu.shape), np.zeros(ru.shape)
+        kmax = su_cols.shape[1]
+        for b in range(batch):
+            for j in range(idx.shape[0]):
+                row, wd = idx[j], width[j]
+                t = 0.0
+                q = 0.0
+                for a in range(wd):
+                    ma = Gf[b, row, a]
+                    if ma == 0.0:
+                        continue
+                    t += ma * dg[b, a]
+                    s = 0.0
+                    for c in range(wd):
+                        s += dH[b, a, c] * Gf[b, row, c]
+                    q += ma * s
+                dws[b, j] = 2.0 * (q + rs[b, j] * t)
+                drs[b, j] = 2.0 * ws[b, j] * t
+            for j in range(su_cols.shape[0]):
+                t = 0.0
+                q = 0.0
+                for p in range(kmax):
+                    a = su_cols[j, p]
+                    if a < 0:
+                        continue
+                    va = su_vals[j, p]
+                    t += va * dg[b, a]
+                    for r in range(kmax):
+                        c = su_cols[j, r]
+                        if c >= 0:
+                            q += va * dH[b, a, c] * su_vals[j, r]
+                dwu[b, j] = 2.0 * (q + ru[b, j] * t)
+                dru[b, j] = 2.0 * wu[b, j] * t
+        return dws, drs, dwu, dru
+
+    return cost_hg, cost_hg_vjp
 
 
 __all__ = ["kernels"]

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from torch.autograd.function import once_differentiable
 
 from ._kernels import kernels
 from .checks import LinearizationCheck, check_parametric_bounds
@@ -155,6 +156,15 @@ class CompiledProblem:
                 su[row, q - self.n_x] -= 1.0
         self.cost_su = torch.as_tensor(su, dtype=DTYPE)
         self.cost_su_t = self.cost_su.T.contiguous()
+        # the compiled cost kernel's tables (_CostKernel): a state row at stage k depends on
+        # u_0 .. u_{k-1} only; Su by its nonzeros (-1: none)
+        self.cost_width = (all_idx[is_state] // self.nx * self.nu).astype(np.int64)
+        kmax = max(1, int((su != 0).sum(-1).max(initial=0)))
+        self.su_cols = np.full((su.shape[0], kmax), -1, dtype=np.int64)
+        self.su_vals = np.zeros((su.shape[0], kmax))
+        for row in range(su.shape[0]):
+            nz = np.nonzero(su[row])[0]
+            self.su_cols[row, : len(nz)], self.su_vals[row, : len(nz)] = nz, su[row, nz]
         self.has_rate = any(c.prev_idx is not None for c in self.costs)
         self.n_cost_state = int(is_state.sum())
         self.n_cost_input = int((~is_state).sum())
@@ -664,9 +674,64 @@ def _cost_values(cp: CompiledProblem, p, batch: int, like: torch.Tensor):
     return weights, refs, prevs
 
 
+class _CostKernel(torch.autograd.Function):
+    """``(H, g)`` of the cost rows by one compiled kernel per batch, and their closed-form
+    vector-Jacobian product in the weights and residuals (``_kernels.cost_hg``,
+    ``cost_hg_vjp``): for ``H = 2 sum_j w_j m_j m_j'``, ``g = 2 sum_j w_j r_j m_j``,
+    ``dw_j = 2 (m_j' dH m_j + r_j m_j . dg)`` and ``dr_j = 2 w_j m_j . dg``. The rows ``m_j``
+    (of the constant ``Gf`` and ``Su``) take no gradient: used only where ``Gf`` needs none."""
+
+    @staticmethod
+    def forward(ctx, ws, rs, wu, ru, Gf, cp):
+        k = kernels()
+        arrays = (
+            Gf.detach().numpy(),
+            cp.cost_state_idx.numpy(),
+            cp.cost_width,
+            ws.detach().numpy(),
+            rs.detach().numpy(),
+            cp.su_cols,
+            cp.su_vals,
+            wu.detach().numpy(),
+            ru.detach().numpy(),
+        )
+        H, g = k.cost_hg(*arrays)
+        ctx.arrays = arrays
+        return torch.from_numpy(H), torch.from_numpy(g)
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, dH, dg):
+        batch, n = ctx.arrays[0].shape[0], ctx.arrays[0].shape[2]
+        dh = np.zeros((batch, n, n)) if dH is None else np.ascontiguousarray(dH.numpy())
+        dgn = np.zeros((batch, n)) if dg is None else np.ascontiguousarray(dg.numpy())
+        grads = kernels().cost_hg_vjp(*ctx.arrays, dh, dgn)
+        return (*(torch.from_numpy(t) for t in grads), None, None)
+
+
+def _compiled_cost(Gf, *values) -> bool:
+    """Whether :class:`_CostKernel` may build the cost: numba present, the fast paths on,
+    every tensor a plain float64 CPU one, and ``Gf`` needing no gradient."""
+    if kernels() is None or not numpy_fast_path(Gf):
+        return False
+    wrapped = getattr(torch._C._functorch, "is_functorch_wrapped_tensor", None)
+    return all(
+        v.dtype == torch.float64 and v.device.type == "cpu" and not (wrapped and wrapped(v))
+        for v in values
+    )
+
+
 def _cost_hessian_gradient(cp: CompiledProblem, lin: _Linearization, w, ref, prevs):
     """``H = 2 M'WM`` and ``g = 2 M'W(c - ref)`` of the cost rows (state rows, then input rows)."""
     Gf, zf = lin.Gf, lin.zf
+    if _compiled_cost(Gf, w, ref, zf):
+        ws = w[:, cp.cost_state_pos]
+        rs = zf[:, cp.cost_state_idx] - ref[:, cp.cost_state_pos]
+        wu = w[:, cp.cost_input_pos]
+        ru = -ref[:, cp.cost_input_pos]
+        if cp.has_rate:
+            ru = ru - torch.cat(prevs, dim=1)[:, cp.cost_input_pos]
+        return _CostKernel.apply(ws, rs, wu, ru, Gf, cp)
     H: Any = None
     g: Any = None
     if cp.n_cost_state:
