@@ -48,8 +48,11 @@ def test_tiny_benchmark_rows(tmp_path):
         for jac in ("casadi", "torch", "nlp"):
             r = by[f"declared-step-{case}-{jac}"]
             assert r["median_ms"] > 0 and r["p90_ms"] >= r["median_ms"]
+    from lmpcil.mpc.native import c_compiler
+
+    compiled = ("compiled",) if c_compiler() is not None else ()
     for case in ("pendulum", "kinematic-car", "cartpole", "obstacles-hard", "obstacles-soft"):
-        for jac in ("auto", "torch"):
+        for jac in ("auto", "torch", *compiled):
             r = by[f"declared-fwd-bwd-{case}-{jac}"]
             assert r["forward_ms"] > 0 and r["backward_ms"] > 0
             per = (r["forward_ms"] + r["backward_ms"]) * 1e3 / (r["batch"] * r["horizon"])

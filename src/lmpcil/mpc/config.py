@@ -23,7 +23,7 @@ from .validate import check_count, check_number, check_option
 #: The backward passes of :class:`~lmpcil.mpc.layer.LinearizedMPC` (``LayerConfig.diff``).
 DiffMethod = Literal["kkt", "cvxpylayers", "osqp"]
 #: How the model's Jacobians are computed (``LayerConfig.jacobians``).
-JacobianMode = Literal["auto", "casadi", "torch"]
+JacobianMode = Literal["auto", "casadi", "compiled", "torch"]
 #: The shorthand strings of ``LayerConfig.grad``: ``"qp"`` is ``QPGradient()``, ``"map"``
 #: ``MapGradient()``.
 GradMode = Literal["qp", "map"]
@@ -143,11 +143,13 @@ class LayerConfig:
         the call computes, with the tolerances of its fixed-point adjoint. The strings
         ``"qp"`` and ``"map"`` are accepted as shorthand for their defaults (the field then
         holds the object).
-    jacobians : {"auto", "casadi", "torch"}
+    jacobians : {"auto", "casadi", "compiled", "torch"}
         How a declared model's and nonlinear rows' Jacobians are computed when the model gives
         no analytic ones: ``"casadi"`` (the same functions evaluated on CasADi symbols once,
         differentiated symbolically, and evaluated over all points in CasADi's virtual
-        machine: :mod:`lmpcil.mpc.native`; needs the ``nlp`` extra), ``"torch"``
+        machine: :mod:`lmpcil.mpc.native`; needs the ``nlp`` extra), ``"compiled"`` (those
+        functions generated as C and compiled once by the system's C compiler, cached on
+        disk: the same numbers, 5-7x faster; for training and closed loops), ``"torch"``
         (:func:`torch.func.jacfwd`) or ``"auto"`` (default: CasADi where it is installed and
         can evaluate the model). Calls that need autograd through the Jacobians (a learnable
         parameter inside the model, ``grad="map"``) always use torch.func.

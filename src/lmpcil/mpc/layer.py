@@ -337,10 +337,11 @@ class LinearizedMPC(torch.nn.Module):
         if self.layer_config.jacobians != "torch":
             from .native import NativeJacobians
 
-            if self.layer_config.jacobians == "casadi":
-                import_optional("casadi", "nlp", "LayerConfig(jacobians='casadi')")
+            mode = self.layer_config.jacobians
+            if mode in ("casadi", "compiled"):
+                import_optional("casadi", "nlp", f"LayerConfig(jacobians={mode!r})")
             self.compiled.native = NativeJacobians.build(
-                problem, required=self.layer_config.jacobians == "casadi"
+                problem, required=mode in ("casadi", "compiled"), compiled=mode == "compiled"
             )
         self.parametrization: BoundParameters = (parametrization or Parametrization()).bind(
             problem.parameters

@@ -14,6 +14,7 @@ import numpy as np
 import torch
 
 from ..._io import check_target, one_thread, write_json
+from ...mpc.native import c_compiler
 from .declared import declared_fwd_bwd_times, declared_step_times, whole_map_rows
 from .extras import (
     closed_loop_step_times,
@@ -258,9 +259,11 @@ def _study_rows(
     )
     bar.set_postfix_str("declared problems")
     rows.extend(declared_step_times(track, steps=closed_loop_steps))
+    # "compiled": the CasADi functions compiled to C (where the machine has a C compiler)
+    jacobians = ("auto", "torch") + (("compiled",) if c_compiler() is not None else ())
     rows.extend(
         declared_fwd_bwd_times(
-            track, batches=(1, kc_batch), repeats=min(repeats, 7), jacobians=("auto", "torch")
+            track, batches=(1, kc_batch), repeats=min(repeats, 7), jacobians=jacobians
         )
     )
     bar.set_postfix_str("whole-map gradients")
