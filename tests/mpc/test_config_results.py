@@ -106,7 +106,7 @@ def test_the_gradient_is_an_object_and_the_strings_are_its_shorthand():
 
 def test_the_string_options_are_typed_and_checked_once():
     assert config_module.DIFF_METHODS == ("kkt", "cvxpylayers", "osqp")
-    assert config_module.JACOBIAN_MODES == ("auto", "casadi", "torch")
+    assert config_module.JACOBIAN_MODES == ("auto", "casadi", "compiled", "torch")
     assert config_module.GRAD_MODES == ("qp", "map")
     with pytest.raises(UnknownOptionError, match="diff method 'kk'.*'kkt', 'cvxpylayers'"):
         LayerConfig(diff="kk")

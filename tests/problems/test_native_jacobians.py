@@ -180,7 +180,7 @@ def test_layers_with_native_functions_copy_and_pickle(car):
         twin = copy.deepcopy(mpc)
         assert twin.compiled.native is not None
         assert torch.equal(twin(x0, theta, rt).u, ref)
-    assert set(mpc.compiled.native.__getstate__()) == {"problem"}
+    assert set(mpc.compiled.native.__getstate__()) == {"problem", "compiled"}
     assert set(twin.compiled.native.functions) == set(mpc.compiled.native.functions)
 
 
