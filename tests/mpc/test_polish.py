@@ -122,3 +122,41 @@ def test_a_degenerate_optimum_the_polish_cannot_factor_is_certified_by_lsq_multi
     assert float(y.sum()) == pytest.approx(1.0) and bool((y >= 0).all())
     _, _, wrong = kkt_solve(Degenerate([1.0, 0.9]), H, g, C, lo, up)
     assert wrong.status != ["solved"]
+
+
+def test_an_exact_daqp_answer_is_taken_without_a_polish_round(monkeypatch):
+    """DAQP's answer, exact on its working set, passes every test of a polish round to
+    round-off and is taken as it is (no LU solve): the same point, duals and set as the polish
+    gives to 1e-11; an answer off by 1e-8 is refused (and then polished); the layer's QPs
+    through ``kkt_solve`` are unchanged to 1e-12 with the shortcut switched off."""
+    import lmpcil.mpc.qp as qp_module
+    from lmpcil.mpc.backends.solvers import DAQPBackend
+    from lmpcil.mpc.polish import accept_exact_numpy
+    from lmpcil.mpc.polish import polish as polish_any
+
+    rule = ActiveSetRule()
+    for seed in (3, 9, 13, 21):
+        H, g, C, lo, up, v_star, *_ = random_qp(seed)
+        arrays = [t.numpy() for t in (H, g, C, lo, up)]
+        raw = DAQPBackend().solve(*arrays)
+        v0, y0 = torch.as_tensor(raw.x), torch.as_tensor(raw.y)
+        glo, gup = rule.classify((C @ v0.unsqueeze(-1)).squeeze(-1), y0, lo, up)
+        v, y, a_lo, a_up, ok = accept_exact_numpy(
+            *arrays, raw.x, raw.y, glo.numpy(), gup.numpy(), rule
+        )
+        assert ok.all()
+        ref = polish_any(H, g, C, lo, up, glo, gup, rule)
+        assert ref[4].all()
+        np.testing.assert_allclose(v, ref[0].numpy(), rtol=0, atol=1e-11)
+        np.testing.assert_allclose(y, ref[1].numpy(), rtol=0, atol=1e-11)
+        assert (a_lo == ref[2].numpy()).all() and (a_up == ref[3].numpy()).all()
+        off = accept_exact_numpy(*arrays, raw.x + 1e-8, raw.y, glo.numpy(), gup.numpy(), rule)
+        assert not off[4].any()
+        fast = kkt_solve(DAQPBackend(), H, g, C, lo, up)
+        with monkeypatch.context() as mp:
+            refuse = lambda *a: (*a[5:9], np.zeros(a[0].shape[0], dtype=bool))  # noqa: E731
+            mp.setattr(qp_module, "accept_exact_numpy", refuse)
+            slow = kkt_solve(DAQPBackend(), H, g, C, lo, up)
+        torch.testing.assert_close(fast[0], slow[0], rtol=0, atol=1e-12)
+        torch.testing.assert_close(fast[1], slow[1], rtol=0, atol=1e-12)
+        assert fast[2].solved_by == slow[2].solved_by == ["solver"] * H.shape[0]

@@ -94,6 +94,61 @@ def polish(H, g, C, lower, upper, at_lower, at_upper, rule: ActiveSetRule):
     return polish_torch(H, g, C, lower, upper, at_lower, at_upper, rule)
 
 
+def _round_checks(Hs, gs, Cs, ls, us, fin_u, fin_l, lo, up, v, y, rule, exact=None):
+    """The tests of a polish round at ``(v, y)`` on the set ``(lo, up)``: ``(ok, finite,
+    solved_eq, has_wrong, wrong, worst, over_up, over_lo)``. ``solved_eq``: the active rows
+    met (to ``rule.feas_tol``) and stationarity to ``LSQ_CERTIFY_TOL`` of its scale, or both
+    to ``exact`` where given; ``ok``: that, finite, primal feasible, every active dual of its
+    bound's sign."""
+    stat_tol = LSQ_CERTIFY_TOL if exact is None else exact
+    row_tol = rule.feas_tol if exact is None else exact
+    act = lo | up
+    bnd = np.where(up, np.where(fin_u, us, 0.0), np.where(lo, np.where(fin_l, ls, 0.0), 0.0))
+    finite = np.isfinite(v).all(-1) & np.isfinite(y).all(-1)
+    vn, yn = np.nan_to_num(v), np.nan_to_num(y)
+    cv = np.einsum("bij,bj->bi", Cs, vn)
+    scale_u = np.where(fin_u, np.maximum(np.abs(np.where(fin_u, us, 0.0)), 1.0), 1.0)
+    scale_l = np.where(fin_l, np.maximum(np.abs(np.where(fin_l, ls, 0.0)), 1.0), 1.0)
+    over_up = np.where(~up & fin_u, (cv - np.where(fin_u, us, 0.0)) / scale_u, 0.0)
+    over_lo = np.where(~lo & fin_l, (np.where(fin_l, ls, 0.0) - cv) / scale_l, 0.0)
+    ytol = 1e-12 * np.maximum(np.abs(yn).max(-1, keepdims=True, initial=0.0), 1.0)
+    wrong = np.nan_to_num(np.where(up, -y, np.where(lo, y, 0.0)))
+    has_wrong = (wrong > ytol).any(-1)
+    worst = np.maximum(over_up, over_lo)
+    has_viol = worst.max(-1, initial=0.0) > rule.feas_tol
+    off_rows = np.where(act, np.abs(cv - bnd), 0.0) / np.where(up, scale_u, scale_l)
+    off_rows = off_rows.max(-1, initial=0.0)
+    hv = np.einsum("bij,bj->bi", Hs, vn)
+    cy = np.einsum("bji,bj->bi", Cs, yn)
+    stat = np.abs(hv + gs + cy).max(-1, initial=0.0)
+    stat_scale = np.maximum(
+        np.maximum(np.abs(gs).max(-1, initial=0.0), np.abs(hv).max(-1, initial=0.0)),
+        np.abs(cy).max(-1, initial=0.0),
+    )
+    stat_scale = np.maximum(stat_scale, 1.0)
+    solved_eq = (off_rows <= row_tol) & (stat <= stat_tol * stat_scale)
+    ok = finite & solved_eq & ~has_wrong & ~has_viol
+    return ok, finite, solved_eq, has_wrong, wrong, worst, over_up, over_lo
+
+
+#: A solver's own answer is taken as it is, without a polish round, where it meets the KKT
+#: conditions on its active set to this relative accuracy (an active-set solver's exact
+#: answer, as a polish round's LU would give it).
+EXACT_TOL = 1e-12
+
+
+def accept_exact_numpy(H, g, C, lower, upper, v, y, at_lower, at_upper, rule: ActiveSetRule):
+    """Where a solver's answer ``(v, y)`` already is the exact solution on the active set read
+    off it (an active-set solver's: DAQP), the polish's answer without its LU solve: ``(v,
+    y, at_lower, at_upper, ok)`` with ``y`` zero off the set; ``ok`` (B,) where every test of
+    a polish round holds, the active rows met and stationarity to :data:`EXACT_TOL`."""
+    lo, up = at_lower & ~at_upper, at_upper.copy()
+    y = np.where(lo | up, y, 0.0)
+    fin_u, fin_l = np.isfinite(upper), np.isfinite(lower)
+    ok = _round_checks(H, g, C, lower, upper, fin_u, fin_l, lo, up, v, y, rule, EXACT_TOL)[0]
+    return v, y, lo, up, ok
+
+
 def polish_numpy(H, g, C, lower, upper, at_lower, at_upper, rule: ActiveSetRule):
     """:func:`polish` on NumPy arrays (the same rounds, tests and corrections)."""
     batch, m = H.shape[0], lower.shape[-1]
@@ -119,30 +174,8 @@ def polish_numpy(H, g, C, lower, upper, at_lower, at_upper, rule: ActiveSetRule)
         singular = info != 0
         if singular.any():
             v[singular], y[singular] = np.nan, np.nan
-        finite = np.isfinite(v).all(-1) & np.isfinite(y).all(-1)
-        vn, yn = np.nan_to_num(v), np.nan_to_num(y)
-        cv = np.einsum("bij,bj->bi", Cs, vn)
-        scale_u = np.where(fin_u, np.maximum(np.abs(np.where(fin_u, us, 0.0)), 1.0), 1.0)
-        scale_l = np.where(fin_l, np.maximum(np.abs(np.where(fin_l, ls, 0.0)), 1.0), 1.0)
-        over_up = np.where(~up & fin_u, (cv - np.where(fin_u, us, 0.0)) / scale_u, 0.0)
-        over_lo = np.where(~lo & fin_l, (np.where(fin_l, ls, 0.0) - cv) / scale_l, 0.0)
-        ytol = 1e-12 * np.maximum(np.abs(yn).max(-1, keepdims=True, initial=0.0), 1.0)
-        wrong = np.nan_to_num(np.where(up, -y, np.where(lo, y, 0.0)))
-        has_wrong = (wrong > ytol).any(-1)
-        worst = np.maximum(over_up, over_lo)
-        has_viol = worst.max(-1, initial=0.0) > rule.feas_tol
-        off_rows = np.where(act, np.abs(cv - bnd), 0.0) / np.where(up, scale_u, scale_l)
-        off_rows = off_rows.max(-1, initial=0.0)
-        hv = np.einsum("bij,bj->bi", Hs, vn)
-        cy = np.einsum("bji,bj->bi", Cs, yn)
-        stat = np.abs(hv + gs + cy).max(-1, initial=0.0)
-        stat_scale = np.maximum(
-            np.maximum(np.abs(gs).max(-1, initial=0.0), np.abs(hv).max(-1, initial=0.0)),
-            np.abs(cy).max(-1, initial=0.0),
-        )
-        stat_scale = np.maximum(stat_scale, 1.0)
-        solved_eq = (off_rows <= rule.feas_tol) & (stat <= LSQ_CERTIFY_TOL * stat_scale)
-        ok = finite & solved_eq & ~has_wrong & ~has_viol
+        chk = _round_checks(Hs, gs, Cs, ls, us, fin_u, fin_l, lo, up, v, y, rule)
+        ok, finite, solved_eq, has_wrong, wrong, worst, over_up, over_lo = chk
         v_out[todo], y_out[todo] = v, y
         lo_out[todo], up_out[todo] = lo, up
         converged[todo[ok]] = True

@@ -54,10 +54,11 @@ from .kkt import (
     reduced_kkt_solve_numpy,
     solve_on_active_set,
 )
-from .ops import to_numpy
+from .ops import numpy_fast_path, to_numpy
 from .polish import (
     LSQ_CERTIFY_TOL,
     ActiveSetRule,
+    accept_exact_numpy,
     certify_with_lsq_multipliers,
     polish,
     polish_numpy,
@@ -121,6 +122,29 @@ def _backend_solve(backend: QPBackend, H, g, C, lower, upper):
     return v0, y0, raw.status, torch.as_tensor(raw.iterations), raw.infeasible_rows
 
 
+def _exact_or_polish(backend, H, g, C, lower, upper, v0, y0, lo, up, rule: ActiveSetRule):
+    """:func:`polish` from the active set ``(lo, up)`` read off the solver's answer, except
+    where DAQP (a dual active-set method: its answer is the exact solution on its final
+    working set, whose rows it keeps linearly independent; the set read off its duals is part
+    of it) gave one that already meets every test of a polish round to round-off
+    (:func:`~lmpcil.mpc.polish.accept_exact_numpy`): there the polish's LU solve would only
+    repeat it."""
+    exact = isinstance(backend, DAQPBackend)
+    if not exact or not numpy_fast_path(H, g, C, lower, upper, v0, y0):
+        return polish(H, g, C, lower, upper, lo, up, rule)
+    h, gg, c, lo_b, up_b = (t.detach().numpy() for t in (H, g, C, lower, upper))
+    f_lo, f_up = lo.numpy(), up.numpy()
+    v, y, a_lo, a_up, ok = accept_exact_numpy(
+        h, gg, c, lo_b, up_b, np.nan_to_num(v0.numpy()), np.nan_to_num(y0.numpy()), f_lo, f_up, rule
+    )
+    if not ok.all():
+        i = np.nonzero(~ok)[0]
+        part = polish_numpy(h[i], gg[i], c[i], lo_b[i], up_b[i], f_lo[i], f_up[i], rule)
+        for dst, src in zip((v, y, a_lo, a_up, ok), part, strict=True):
+            dst[i] = src
+    return tuple(torch.from_numpy(np.ascontiguousarray(t)) for t in (v, y, a_lo, a_up, ok))
+
+
 def _solve_cold(
     backend: QPBackend, H, g, C, lower, upper, rule: ActiveSetRule, name_rows: bool = True
 ):
@@ -148,7 +172,9 @@ def _solve_cold(
     solved = torch.tensor([s in ("solved", "approximate") for s in raw_status], device=dev)
     cv = (C @ torch.nan_to_num(v0).unsqueeze(-1)).squeeze(-1)
     guess_lo, guess_up = rule.classify(cv, torch.nan_to_num(y0), lower, upper)
-    v, y, at_lo, at_up, ok = polish(H, g, C, lower, upper, guess_lo, guess_up, rule)
+    v, y, at_lo, at_up, ok = _exact_or_polish(
+        backend, H, g, C, lower, upper, v0, y0, guess_lo, guess_up, rule
+    )
     ok = ok & solved
     by = ["solver" for _ in raw_status]
     exact_v: dict[int, torch.Tensor] = {}  # DAQP's exact answers, where it was asked
