@@ -14,9 +14,9 @@ import torch
 if matplotlib is not None:
     matplotlib.use("Agg")
 torch.set_num_threads(1)
-# compiled CasADi functions (LayerConfig(jacobians="compiled")) go to a cache of the test runs,
-# not the user's (named by a hash of each function: the workers share it safely)
-os.environ.setdefault("LMPCIL_CACHE_DIR", os.path.join(tempfile.gettempdir(), "lmpcil-tests"))
+# compiled CasADi functions (LayerConfig(jacobians="compiled")) go to a private folder of this
+# test process, not the user's cache
+os.environ.setdefault("LMPCIL_CACHE_DIR", tempfile.mkdtemp(prefix="lmpcil-tests-"))
 
 #: The suite's float type (every tensor of the package is float64).
 F64 = torch.float64

@@ -142,3 +142,21 @@ def test_a_failed_compile_leaves_nothing_behind(cache, monkeypatch):
         LinearizedMPC(problem("compiled_fails"), LayerConfig(jacobians="compiled"))
     assert not [f for f in cache.rglob("*") if f.is_file()]
     assert not list(cache.rglob(".build-*"))
+
+
+def test_a_cache_folder_others_can_write_is_refused(tmp_path, monkeypatch):
+    shared = tmp_path / "shared"
+    shared.mkdir()
+    shared.chmod(0o777)  # as a folder under /tmp anyone may write into
+    monkeypatch.setenv("LMPCIL_CACHE_DIR", str(shared))
+    with pytest.raises(native.CompileError, match="not this user's own"):
+        LinearizedMPC(problem("compiled_shared"), LayerConfig(jacobians="compiled"))
+    assert not list(shared.rglob("*.so"))
+
+
+def test_a_compiler_command_with_a_wrapper_is_understood(cache, monkeypatch):
+    cc = native.c_compiler()
+    monkeypatch.setenv("CC", f"env {cc[0]}")  # a wrapper before the compiler, as ccache
+    assert native.c_compiler() == [shutil.which("env"), cc[0]]
+    mpc = LinearizedMPC(problem("compiled_wrapped"), LayerConfig(jacobians="compiled"))
+    assert mpc.compiled.native.compiled

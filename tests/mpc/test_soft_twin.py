@@ -120,3 +120,27 @@ def test_a_batch_the_twin_answers_never_builds_the_soft_qp(monkeypatch):
     assert "hard_rows_first" not in warm.info.solved_by
     assert "warm_active_set" in warm.info.solved_by
     torch.testing.assert_close(warm.u, ref.u, rtol=0, atol=1e-9)
+
+
+def test_the_exact_penalty_is_tested_to_round_off():
+    """With ``l1`` just below the twin's largest soft multiplier the twin is not the soft
+    answer (its slack pays, by a hair) and the soft QP is solved; just above, it is."""
+    from lmpcil.mpc.qp import solve_batch
+
+    probe = LinearizedMPC(cart(), LayerConfig())
+    x0, target = X0[1:2], TARGET[1:2]
+    xr, p = probe.resolve(x0, target)
+    xbar, ubar = probe.linearization_point(xr, p, None)
+    twin = probe.condense(xr, xbar, ubar, p, slacks=False)
+    _, y, info = solve_batch(
+        probe.backend, twin.H, twin.g, twin.C, twin.lower, twin.upper, LayerConfig().active_set
+    )
+    assert info.status == ["solved"]
+    wall = probe.compiled.row_slices["wall"]  # (upper copies, lower copies)
+    top = float(y[0, wall[0]].abs().max() + y[0, wall[1]].abs().max())
+    assert top > 1.0  # the wall holds the plan back
+    for factor, by in ((1.0 - 1e-7, "solver"), (1.0 + 1e-7, "hard_rows_first")):
+        first, whole = _pair(cart(l1=top * factor))
+        res, ref = first(x0, target), whole(x0, target)
+        assert res.info.solved_by == [by], factor
+        torch.testing.assert_close(res.u, ref.u, rtol=0, atol=1e-10)

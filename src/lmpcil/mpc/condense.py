@@ -679,7 +679,9 @@ class _CostKernel(torch.autograd.Function):
     vector-Jacobian product in the weights and residuals (``_kernels.cost_hg``,
     ``cost_hg_vjp``): for ``H = 2 sum_j w_j m_j m_j'``, ``g = 2 sum_j w_j r_j m_j``,
     ``dw_j = 2 (m_j' dH m_j + r_j m_j . dg)`` and ``dr_j = 2 w_j m_j . dg``. The rows ``m_j``
-    (of the constant ``Gf`` and ``Su``) take no gradient: used only where ``Gf`` needs none."""
+    (of the constant ``Gf`` and ``Su``) take no gradient: used only where ``Gf`` needs none.
+    Differentiable once (its backward is NumPy): for higher derivatives (``create_graph``)
+    run the layer inside ``with lmpcil.mpc.ops.fast_paths(False)``, the torch path."""
 
     @staticmethod
     def forward(ctx, ws, rs, wu, ru, Gf, cp):
@@ -724,7 +726,7 @@ def _compiled_cost(Gf, *values) -> bool:
 def _cost_hessian_gradient(cp: CompiledProblem, lin: _Linearization, w, ref, prevs):
     """``H = 2 M'WM`` and ``g = 2 M'W(c - ref)`` of the cost rows (state rows, then input rows)."""
     Gf, zf = lin.Gf, lin.zf
-    if _compiled_cost(Gf, w, ref, zf):
+    if _compiled_cost(Gf, w, ref, zf, *prevs):
         ws = w[:, cp.cost_state_pos]
         rs = zf[:, cp.cost_state_idx] - ref[:, cp.cost_state_pos]
         wu = w[:, cp.cost_input_pos]

@@ -178,8 +178,10 @@ def reduced_kkt_solve(H, C, active, top, bottom):
     return z[:, :n], y, info
 
 
-#: ``|K| |z| / |rhs|`` above which a KKT solve is taken as singular (:func:`_lu_solve_batch`).
-SINGULAR_GROWTH = 1e14
+#: ``|K| |z| / |rhs|`` above which a KKT solve is taken as singular (:func:`_lu_solve_batch`):
+#: past ``1 / eps`` the solution has no correct digit (a round-off pivot of a singular matrix
+#: gives ``1e16`` and more).
+SINGULAR_GROWTH = 1e15
 
 
 def _lu_solve_batch(kkt: np.ndarray, rhs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

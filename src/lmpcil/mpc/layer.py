@@ -70,6 +70,7 @@ from .errors import (
     import_optional,
 )
 from .linearize import rollout
+from .polish import EXACT_TOL
 from .problem import BoundParameters, MPCProblem, Parametrization
 from .qp import QPInfo, kkt_solve, solve_batch
 
@@ -466,8 +467,10 @@ class LinearizedMPC(torch.nn.Module):
                 self._twin_backend(), *data, cfg.active_set, name_rows=False
             )
             dual = cp.slack_l1 + y0 @ cp.C_slack[:rows]  # the e >= 0 rows' -multipliers
-            scale = y0.abs().amax(-1, keepdim=True).clamp(min=1.0)
-            holds = (dual >= -cfg.active_set.dual_tol * scale).all(-1)
+            # the polish's own sign test (a dual of the wrong sign beyond round-off): the
+            # active-set rule's dual_tol would admit a slack that pays
+            scale = torch.maximum(y0.abs().amax(-1, keepdim=True), cp.slack_l1.max()).clamp(min=1.0)
+            holds = (dual >= -EXACT_TOL * scale).all(-1)
             solved = torch.tensor([st == "solved" for st in info0.status], device=dev)
             ok = (solved & holds).cpu()
         if bool(ok.all()):
@@ -476,6 +479,24 @@ class LinearizedMPC(torch.nn.Module):
             )
             zero = torch.zeros(batch, cp.n_slack, dtype=vh.dtype, device=dev)
             return torch.cat((vh, zero), dim=1), self._lift_twin_info(ih)
+        try:
+            return self._solve_split(twin, ok, (v0, y0, info0))
+        except LmpcilError as exc:
+            exc.add_note(
+                "(a soft problem solved in two parts: batch element j above is element "
+                f"{torch.nonzero(ok).reshape(-1).tolist()}[j] of this QP where its hard twin "
+                f"answered, {torch.nonzero(~ok).reshape(-1).tolist()}[j] where the soft QP "
+                "was solved)"
+            )
+            raise
+
+    def _solve_split(self, twin: CondensedQP, ok: torch.Tensor, first):
+        """:meth:`_solve_by_twin` where the twin answers some elements (``ok``) only: those
+        from the twin's ``first`` solve ``(v0, y0, info0)``, the others as the soft QP."""
+        cp, cfg = self.compiled, self.layer_config
+        v0, y0, info0 = first
+        batch, dev = twin.g.shape[0], twin.g.device
+        data = (twin.H, twin.g, twin.C, twin.lower, twin.upper)
         v = torch.zeros(batch, cp.nv, dtype=twin.g.dtype, device=dev)
         parts: list[tuple[list[int], QPInfo]] = []
         good = torch.nonzero(ok).reshape(-1)
@@ -784,6 +805,8 @@ class LinearizedMPC(torch.nn.Module):
             f"{k}={v:.4g}" for k, v in zip(self.problem.dynamics.states, state, strict=True)
         )
         self.backend.reset()  # a failed solve leaves no solver state behind
+        if self._twin is not None:
+            self._twin.reset()
         if status[b] != "infeasible":
             raise SolverError(
                 f"MPC QP not solved for batch element {b_call} (solver status {status[b]!r}) at "
@@ -814,6 +837,8 @@ class LinearizedMPC(torch.nn.Module):
             f"{k}={val:.4g}" for k, val in zip(self.problem.dynamics.states, state, strict=True)
         )
         self.backend.reset()
+        if self._twin is not None:
+            self._twin.reset()
         raise SolverError(
             f"MPC QP for batch element {call[0]} (solver status {status[b]!r}) returned a "
             f"non-finite answer from finite data, at state [{pretty}]; elements with a "

@@ -28,10 +28,14 @@ installed (the ``nlp`` extra) and the tensors are float64 on the CPU; otherwise 
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
+import platform
+import shlex
 import shutil
 import subprocess
+import sys
 import tempfile
 import threading
 from collections.abc import Callable, Mapping
@@ -55,19 +59,52 @@ def casadi_available() -> bool:
     return True
 
 
-#: The compiler's flags for a generated function (no fast-math: the VM's numbers exactly).
-COMPILE_FLAGS = ("-O2", "-shared", "-fPIC")
+#: The compiler's flags for a generated function: no fast-math and no fused multiply-adds
+#: (the virtual machine's numbers exactly, on every architecture).
+COMPILE_FLAGS = ("-O2", "-ffp-contract=off", "-shared", "-fPIC")
 
 
-def c_compiler() -> str | None:
-    """The C compiler's path: ``$CC`` if set (and found), else ``cc``, ``gcc`` or ``clang``;
-    None where there is none."""
-    names = [os.environ["CC"]] if os.environ.get("CC") else ["cc", "gcc", "clang"]
-    for name in names:
+class CompileError(InvalidInputError):
+    """``jacobians="compiled"`` cannot be served: no C compiler, a failed compile, or a cache
+    folder that is not the user's own."""
+
+
+def c_compiler() -> list[str] | None:
+    """The C compiler's command (a list: ``$CC`` may hold a wrapper, ``"ccache gcc"``):
+    ``$CC`` if set and found, else ``cc``, ``gcc`` or ``clang``; None where there is none."""
+    if os.environ.get("CC"):
+        cmd = shlex.split(os.environ["CC"])
+        found = shutil.which(cmd[0]) if cmd else None
+        return [found, *cmd[1:]] if found else None
+    for name in ("cc", "gcc", "clang"):
         found = shutil.which(name)
         if found:
-            return found
+            return [found]
     return None
+
+
+@functools.cache
+def _compiler_identity(cmd: tuple[str, ...]) -> str:
+    """The compiler's first line of ``--version`` (part of a library's name)."""
+    try:
+        out = subprocess.run([*cmd, "--version"], capture_output=True, text=True, timeout=60)
+    except (OSError, subprocess.TimeoutExpired):
+        return ""
+    return (out.stdout.splitlines() or [""])[0]
+
+
+def _own_folder(folder: Path) -> Path:
+    """``folder``, created private (0700) if missing; refused unless it belongs to this user
+    and no one else can write into it (a library found there is loaded and run)."""
+    folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+    st = folder.stat()
+    if hasattr(os, "getuid") and (st.st_uid != os.getuid() or st.st_mode & 0o022):
+        raise CompileError(
+            f"jacobians='compiled': the cache folder {folder} is not this user's own (owner "
+            f"uid {st.st_uid}, mode {oct(st.st_mode & 0o777)}): a library there would be "
+            "loaded and run; set LMPCIL_CACHE_DIR to a folder of your own"
+        )
+    return folder
 
 
 def cache_dir() -> Path:
@@ -89,40 +126,53 @@ def compiled_function(ca: Any, fun: Any, rebuild: Callable[[str], Any]) -> Any:
     is found or the compile fails."""
     cc = c_compiler()
     if cc is None:
-        raise InvalidInputError(
+        raise CompileError(
             "jacobians='compiled' needs a C compiler (none of $CC, cc, gcc, clang was found); "
             "install one (e.g. gcc) or set CC, or use jacobians='auto' (CasADi's virtual "
             "machine)"
         )
     digest = hashlib.sha256()
-    for part in (fun.serialize(), ca.__version__, cc, " ".join(COMPILE_FLAGS)):
-        digest.update(str(part).encode())
+    identity = (_compiler_identity(tuple(cc)), platform.machine(), sys.platform)
+    for part in (fun.serialize(), ca.__version__, *cc, *COMPILE_FLAGS, *identity):
+        digest.update(str(part).encode() + b"\0")
     name = f"lmpcil_{digest.hexdigest()[:24]}"
-    folder = cache_dir() / f"casadi-{ca.__version__}"
+    try:
+        folder = _own_folder(_own_folder(cache_dir()) / f"casadi-{ca.__version__}")
+    except OSError as exc:
+        raise CompileError(
+            f"jacobians='compiled': the cache folder cannot be made ({exc}); set "
+            "LMPCIL_CACHE_DIR to a writable folder, or use jacobians='auto'"
+        ) from exc
     lib = folder / f"{name}.so"
     if not lib.exists():
-        folder.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryDirectory(dir=folder, prefix=".build-") as tmp:
             gen = ca.CodeGenerator(f"{name}.c")
             gen.add(rebuild(name))
             gen.generate(tmp + os.sep)
             built = Path(tmp) / f"{name}.so"
-            cmd = [cc, *COMPILE_FLAGS, "-o", str(built), str(Path(tmp) / f"{name}.c")]
+            cmd = [*cc, *COMPILE_FLAGS, "-o", str(built), str(Path(tmp) / f"{name}.c")]
             try:
                 run = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
             except (OSError, subprocess.TimeoutExpired) as exc:
-                raise InvalidInputError(
-                    f"jacobians='compiled': the C compiler {cc} could not run ({exc}); use "
+                raise CompileError(
+                    f"jacobians='compiled': the C compiler {cc[0]} could not run ({exc}); use "
                     "jacobians='auto'"
                 ) from exc
             if run.returncode != 0 or not built.exists():
-                raise InvalidInputError(
-                    f"jacobians='compiled': {cc} failed on the generated function "
+                raise CompileError(
+                    f"jacobians='compiled': {cc[0]} failed on the generated function "
                     f"(exit {run.returncode}): {run.stderr.strip()[-400:]}; use "
                     "jacobians='auto'"
                 )
             os.replace(built, lib)
-    return ca.external(name, str(lib))
+    try:
+        return ca.external(name, str(lib))
+    except RuntimeError as exc:  # a damaged library: compiled again on the next build
+        lib.unlink(missing_ok=True)
+        raise CompileError(
+            f"jacobians='compiled': the cached library {lib.name} could not be loaded ({exc}); "
+            "it was removed and is compiled again on the next build"
+        ) from exc
 
 
 def map_size(count: int) -> int:
@@ -260,14 +310,15 @@ class NativeJacobians:
         (:func:`compiled_function`; a missing compiler or a failed compile raises)."""
         if not casadi_available():
             return None
+        mode = "compiled" if compiled else "casadi"
         try:
             out = cls(problem, compiled)
-        except InvalidInputError:  # the compiler's, with its reason
+        except CompileError:  # the compiler's, with its reason
             raise
         except Exception as exc:  # written with torch-only operations: torch.func will do
             if required:
                 raise InvalidInputError(
-                    f"jacobians='casadi': problem {problem.name!r} cannot be evaluated on "
+                    f"jacobians={mode!r}: problem {problem.name!r} cannot be evaluated on "
                     f"CasADi symbols ({type(exc).__name__}: {exc}); write it against the math "
                     "namespace mx only, or use jacobians='auto' or 'torch'"
                 ) from exc
@@ -275,7 +326,7 @@ class NativeJacobians:
         if not out.functions:
             if required:
                 raise InvalidInputError(
-                    f"jacobians='casadi': problem {problem.name!r} has no function CasADi can "
+                    f"jacobians={mode!r}: problem {problem.name!r} has no function CasADi can "
                     "differentiate (a torch step= model, or analytic Jacobians given for all); "
                     "use jacobians='auto' or 'torch'"
                 )
@@ -346,4 +397,11 @@ class NativeJacobians:
 _DYNAMICS, _STEP, _ROW = "dynamics", "step", "row:"
 
 
-__all__ = ["NativeJacobians", "c_compiler", "cache_dir", "casadi_available", "compiled_function"]
+__all__ = [
+    "CompileError",
+    "NativeJacobians",
+    "c_compiler",
+    "cache_dir",
+    "casadi_available",
+    "compiled_function",
+]
