@@ -111,14 +111,16 @@ def test_a_batch_the_twin_answers_never_builds_the_soft_qp(monkeypatch):
     monkeypatch.setattr(layer_module, "add_slacks", refuse)
     res = first(X0[:2], TARGET[:2])
     assert res.info.solved_by == ["hard_rows_first"] * 2
+    # a warm call starts the twin from the twin's rows of the shifted active set: certified
+    # there ("warm_active_set") or solved by the twin's solver, the soft QP still not built
+    warm = first(X0[:2], TARGET[:2], warm=res.warm)
+    assert "warm_active_set" in warm.info.solved_by
+    assert set(warm.info.solved_by) <= {"warm_active_set", "hard_rows_first"}
     monkeypatch.undo()
     ref = whole(X0[:2], TARGET[:2])
     torch.testing.assert_close(res.u, ref.u, rtol=0, atol=1e-10)
-    # a warm call solves the soft QP whole (its guess, the shifted active set, is the soft
-    # QP's), so the twin's answer above is a warm start the soft QP takes
-    warm = first(X0[:2], TARGET[:2], warm=res.warm)
-    assert "hard_rows_first" not in warm.info.solved_by
-    assert "warm_active_set" in warm.info.solved_by
+    ref_warm = whole(X0[:2], TARGET[:2], warm=ref.warm)
+    torch.testing.assert_close(warm.u, ref_warm.u, rtol=0, atol=1e-9)
     torch.testing.assert_close(warm.u, ref.u, rtol=0, atol=1e-9)
 
 

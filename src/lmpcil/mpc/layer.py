@@ -437,34 +437,38 @@ class LinearizedMPC(torch.nn.Module):
         return warm.active[0][:, perm], warm.active[1][:, perm]
 
     def _twin_first(self, guess) -> bool:
-        """Whether this call's QP is solved hard rows first (:meth:`_solve_by_twin`): a cold
-        ``kkt`` call of a problem with soft rows and ``warm_active_set``."""
+        """Whether this call's QP is solved hard rows first (:meth:`_solve_by_twin`): a
+        ``kkt`` call of a problem with soft rows and ``warm_active_set`` (cold, or warm from
+        the shifted active set, whose twin rows start the twin)."""
         cfg = self.layer_config
-        return (
-            bool(self.compiled.n_slack)
-            and guess is None
-            and cfg.diff == "kkt"
-            and cfg.warm_active_set
-        )
+        return bool(self.compiled.n_slack) and cfg.diff == "kkt" and cfg.warm_active_set
 
-    def _solve_by_twin(self, twin: CondensedQP):
+    def _solve_by_twin(self, twin: CondensedQP, guess=None):
         """A soft problem's QP solved hard rows first: ``(v, info)`` of the soft QP.
 
         The twin (the QP without its slack columns, every soft row held hard) has the hard
         problem's size. Where it is solved and its soft rows' multipliers are at most ``l1``
-        (``l1 - y_upper - |y_lower| >= 0`` for every slack, to the active-set rule's dual
-        tolerance), its answer with every slack at zero is the soft QP's: the exact-penalty
+        (``l1 - y_upper - |y_lower| >= 0`` for every slack, to round-off), its answer with
+        every slack at zero is the soft QP's: the exact-penalty
         property of the L1 term, with the ``e >= 0`` rows active and their multipliers
         ``l1 - y_upper - |y_lower|``. There the soft QP is never built, and the gradient is the
         twin's: with every slack fixed at its bound the soft KKT system, slacks eliminated, is
         the twin's. The other elements (a start outside the lane, a slack that pays) are solved
-        as the soft QP, built for them alone (``info.solved_by`` ``"solver"``)."""
+        as the soft QP, built for them alone (``info.solved_by`` ``"solver"``). ``guess``: a
+        warm call's expected active set of the soft QP; its rows of the twin start the twin
+        (``"warm_active_set"`` where it is certified), all of it the soft QP's elements."""
         cp, cfg = self.compiled, self.layer_config
         rows, batch, dev = cp.m_groups, twin.g.shape[0], twin.g.device
         data = (twin.H, twin.g, twin.C, twin.lower, twin.upper)
+        first = None if guess is None else (guess[0][:, :rows], guess[1][:, :rows])
         with torch.no_grad():
             v0, y0, info0 = solve_batch(
-                self._twin_backend(), *data, cfg.active_set, name_rows=False
+                self._twin_backend(),
+                *data,
+                cfg.active_set,
+                first,
+                cfg.warm_rounds,
+                name_rows=False,
             )
             dual = cp.slack_l1 + y0 @ cp.C_slack[:rows]  # the e >= 0 rows' -multipliers
             # the polish's own sign test (a dual of the wrong sign beyond round-off): the
@@ -480,7 +484,7 @@ class LinearizedMPC(torch.nn.Module):
             zero = torch.zeros(batch, cp.n_slack, dtype=vh.dtype, device=dev)
             return torch.cat((vh, zero), dim=1), self._lift_twin_info(ih)
         try:
-            return self._solve_split(twin, ok, (v0, y0, info0))
+            return self._solve_split(twin, ok, (v0, y0, info0), guess)
         except LmpcilError as exc:
             exc.add_note(
                 "(a soft problem solved in two parts: batch element j above is element "
@@ -490,9 +494,10 @@ class LinearizedMPC(torch.nn.Module):
             )
             raise
 
-    def _solve_split(self, twin: CondensedQP, ok: torch.Tensor, first):
+    def _solve_split(self, twin: CondensedQP, ok: torch.Tensor, first, guess=None):
         """:meth:`_solve_by_twin` where the twin answers some elements (``ok``) only: those
-        from the twin's ``first`` solve ``(v0, y0, info0)``, the others as the soft QP."""
+        from the twin's ``first`` solve ``(v0, y0, info0)``, the others as the soft QP (from
+        their part of ``guess``, the soft QP's expected active set, if any)."""
         cp, cfg = self.compiled, self.layer_config
         v0, y0, info0 = first
         batch, dev = twin.g.shape[0], twin.g.device
@@ -511,6 +516,7 @@ class LinearizedMPC(torch.nn.Module):
             parts.append((good.tolist(), self._lift_twin_info(ih)))
         bad = torch.nonzero(~ok).reshape(-1)
         soft = add_slacks(cp, twin, bad.to(dev))
+        sub_guess = None if guess is None else tuple(t[bad.to(t.device)] for t in guess[:2])
         vs, _, info_s = kkt_solve(
             self.backend,
             soft.H,
@@ -519,7 +525,7 @@ class LinearizedMPC(torch.nn.Module):
             soft.lower,
             soft.upper,
             cfg.active_set,
-            None,
+            sub_guess,
             cfg.warm_rounds,
         )
         v = v.index_put((bad.to(dev),), vs)
@@ -528,7 +534,8 @@ class LinearizedMPC(torch.nn.Module):
 
     def _lift_twin_info(self, info: QPInfo) -> QPInfo:
         """The twin's :class:`QPInfo` in the soft QP's rows: every ``e >= 0`` row active at
-        its lower bound; ``solved_by`` ``"hard_rows_first"``."""
+        its lower bound; ``solved_by`` ``"warm_active_set"`` where a warm call's shifted set
+        was certified, else ``"hard_rows_first"``."""
         cp = self.compiled
         batch, ns = info.at_lower.shape[0], cp.n_slack
         on = torch.ones(batch, ns, dtype=torch.bool, device=info.at_lower.device)
@@ -541,7 +548,10 @@ class LinearizedMPC(torch.nn.Module):
             info.polished,
             info.kkt_error,
             raw,
-            ["hard_rows_first"] * batch,
+            [
+                "warm_active_set" if by == "warm_active_set" else "hard_rows_first"
+                for by in (info.solved_by or ["solver"] * batch)
+            ],
         )
 
     def _twin_backend(self) -> QPBackend:
@@ -556,7 +566,7 @@ class LinearizedMPC(torch.nn.Module):
     def _solve_qp(self, qp: CondensedQP, guess=None):
         cfg = self.layer_config
         if not qp.slacks:  # a soft problem's hard twin (_twin_first)
-            return self._solve_by_twin(qp)
+            return self._solve_by_twin(qp, guess)
         if cfg.diff == "kkt":
             v, _, info = kkt_solve(
                 self.backend,
