@@ -128,10 +128,11 @@ class LayerConfig:
     warm_active_set : bool
         With ``diff="kkt"`` and a warm start: first try the previous call's active set shifted
         by one stage; where :func:`~lmpcil.mpc.polish.polish` certifies a KKT point from it within
-        ``warm_rounds`` rounds, no solver runs (``info.solved_by``). Also switches the cold
-        start of a problem with soft rows from its hard twin (the QP without slack columns,
-        solved first; its active set with every slack at zero is the guess:
-        ``"hard_rows_first"``).
+        ``warm_rounds`` rounds, no solver runs (``info.solved_by``). Also switches a problem
+        with soft rows to be solved hard rows first: its hard twin (the QP without slack
+        columns) is condensed and solved, and is the soft answer with every slack at zero
+        wherever the exact penalty holds (``"hard_rows_first"``); the soft QP is built only
+        for the other elements.
     warm_rounds : int
         Polish rounds allowed from the shifted active set before the solver is called.
     active_set : ActiveSetRule

@@ -27,9 +27,10 @@ class MPCInfo:
     (B, S) side by side (zeros (B, N) when no group is soft); ``kkt_error``: largest KKT
     violation of the QP; ``solved_by``: per element ``"warm_active_set"`` (the shifted active set
     of the previous call, certified by the polish: no solver ran), ``"hard_rows_first"`` (a
-    cold call with soft rows: the active set of the QP without its slack columns, every slack at
-    zero, certified by the polish), ``"solver"``, ``"solver+daqp"`` (the solver's active set
-    needed DAQP's to certify) or ``"solver+lsq"`` (certified by least-squares multipliers).
+    call with soft rows answered by the QP without its slack columns, solved by the solver:
+    every slack at zero, the exact penalty holding), ``"solver"``, ``"solver+daqp"`` (the
+    solver's active set needed DAQP's to certify) or ``"solver+lsq"`` (certified by
+    least-squares multipliers).
     Per element, what is known of the successive linearization: ``sqp_status`` --
     ``"converged"`` (the last step of the linearization point is at most ``sqp_tol``),
     ``"not_converged"`` (``sqp_iters`` ran out; ``sqp_step`` is how far it still moved) or
