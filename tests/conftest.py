@@ -4,7 +4,9 @@ try:  # the layer's own tests run without matplotlib (tests/test_import_isolatio
     import matplotlib
 except ImportError:  # pragma: no cover
     matplotlib = None
+import atexit
 import os
+import shutil
 import tempfile
 
 import numpy as np
@@ -16,7 +18,10 @@ if matplotlib is not None:
 torch.set_num_threads(1)
 # compiled CasADi functions (LayerConfig(jacobians="compiled")) go to a private folder of this
 # test process, not the user's cache
-os.environ.setdefault("LMPCIL_CACHE_DIR", tempfile.mkdtemp(prefix="lmpcil-tests-"))
+if "LMPCIL_CACHE_DIR" not in os.environ:
+    _CACHE = tempfile.mkdtemp(prefix="lmpcil-tests-")
+    os.environ["LMPCIL_CACHE_DIR"] = _CACHE
+    atexit.register(shutil.rmtree, _CACHE, ignore_errors=True)
 
 #: The suite's float type (every tensor of the package is float64).
 F64 = torch.float64
