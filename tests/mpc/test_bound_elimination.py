@@ -91,3 +91,18 @@ def test_a_system_whose_active_rows_are_all_bounds():
     assert (info == 0).all()
     np.testing.assert_allclose(x, x0, rtol=0, atol=1e-10)
     np.testing.assert_allclose(y, y0, rtol=0, atol=1e-10)
+
+
+def test_nan_data_is_passed_on_not_called_singular():
+    """The singular test (a round-off pivot's huge answer) applies to finite systems only: a
+    NaN right-hand side (an upstream NaN gradient) gives NaN, not a singular-matrix report,
+    while the finite elements beside it are solved as before."""
+    rng = np.random.default_rng(4)
+    M = rng.normal(size=(3, 4, 4))
+    kkt_m = M @ M.transpose(0, 2, 1) + np.eye(4)
+    rhs = rng.normal(size=(3, 4))
+    rhs[1, 2] = np.nan
+    z, info = kkt._lu_solve_batch(kkt_m, rhs)
+    assert (info == 0).all()
+    assert np.isnan(z[1]).any() and np.isfinite(z[[0, 2]]).all()
+    np.testing.assert_allclose(z[0], np.linalg.solve(kkt_m[0], rhs[0]), rtol=0, atol=1e-12)

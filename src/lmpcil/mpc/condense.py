@@ -838,16 +838,9 @@ def add_slacks(cp: CompiledProblem, twin: CondensedQP, index=None) -> CondensedQ
     on its lower copy), the ``e >= 0`` rows, and ``l1 e + l2/2 e^2`` in the cost."""
     if twin.slacks:
         raise ValueError("add_slacks: this QP already has its slack columns")
-    H, g, C, lower, upper, z, G = (
-        twin.H,
-        twin.g,
-        twin.C,
-        twin.lower,
-        twin.upper,
-        twin.z,
-        twin.G,
-    )
-    x_next = twin.x_next
+    H, g, C, lower, upper, z, G, x_next = (
+        twin.H, twin.g, twin.C, twin.lower, twin.upper, twin.z, twin.G, twin.x_next
+    )  # fmt: skip
     if index is not None:
         H, g, C, lower, upper, z, G = (t[index] for t in (H, g, C, lower, upper, z, G))
         x_next = None if x_next is None else x_next[index]

@@ -193,7 +193,7 @@ def _lu_solve_batch(kkt: np.ndarray, rhs: np.ndarray) -> tuple[np.ndarray, np.nd
     A matrix singular in exact arithmetic (two active rows that bound one variable) can keep
     a pivot of round-off size, which LAPACK does not report: such an element answers with
     ``|K| |z| > SINGULAR_GROWTH |rhs|`` (a condition number past what float64 resolves), and
-    is reported singular too."""
+    is reported singular too (finite systems only: NaN data is passed on as NaN, as before)."""
     batch = kkt.shape[0]
     info = np.zeros(batch, dtype=np.int64)
     try:
@@ -208,7 +208,8 @@ def _lu_solve_batch(kkt: np.ndarray, rhs: np.ndarray) -> tuple[np.ndarray, np.nd
     with np.errstate(invalid="ignore", over="ignore"):
         growth = np.abs(kkt).max((-2, -1), initial=0.0) * np.abs(z).max(-1, initial=0.0)
         huge = ~(growth <= SINGULAR_GROWTH * np.abs(rhs).max(-1, initial=0.0))
-    huge &= info == 0
+    # only finite systems: a NaN in the data (an upstream NaN gradient) is not a singular matrix
+    huge &= (info == 0) & np.isfinite(rhs).all(-1) & np.isfinite(kkt).all((-2, -1))
     if huge.any():
         info[huge] = 1
         z[huge] = np.nan
