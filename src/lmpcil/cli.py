@@ -74,6 +74,7 @@ def _cmd_demos_generate(args) -> int:
         track=load_track(args.track),
         overwrite=args.overwrite,
         vehicle=args.vehicle,
+        digits=args.digits,
     )
     print(f"wrote {len(paths)} files under {args.out}")
     return 0
@@ -88,6 +89,7 @@ def _cmd_demos_export(args) -> int:
         Path(args.out),
         datasets=None if args.datasets is None else tuple(args.datasets),
         overwrite=args.overwrite,
+        track=args.track,
     )
     for p in paths:
         print(f"wrote Minari dataset {p}")
@@ -712,6 +714,13 @@ def _add_demos_parser(sub: argparse._SubParsersAction) -> None:
     g.add_argument(
         "--track", default=None, help="track JSON file, a lap or an open road (default: shipped)"
     )
+    g.add_argument(
+        "--digits",
+        type=int,
+        default=9,
+        help="significant digits of the lap files (6-17; default 9, the shipped data's; 17 "
+        "keeps every float exactly, for bit-for-bit replays)",
+    )
     g.add_argument("--no-progress", action="store_true")
     _add_overwrite(g)
     g.set_defaults(func=_cmd_demos_generate)
@@ -728,6 +737,12 @@ def _add_demos_parser(sub: argparse._SubParsersAction) -> None:
         help="datasets to export (default: every dataset under --data, or the one --data is)",
     )
     x.add_argument("--out", required=True, help="Minari datasets root to write")
+    x.add_argument(
+        "--track",
+        default=None,
+        help="track JSON file the datasets were recorded on (default: shipped); their "
+        "environment drives it",
+    )
     _add_overwrite(x)
     x.set_defaults(func=_cmd_demos_export)
 

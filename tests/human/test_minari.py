@@ -43,6 +43,10 @@ def test_round_trip_is_exact(exported, name):
             assert np.array_equal(a.data[col], b.data[col]), col  # bit for bit
 
 
+def md_of(mds):
+    return mds.storage.metadata
+
+
 def test_episodes_and_metadata_are_what_minari_users_read(exported):
     import minari
 
@@ -52,9 +56,20 @@ def test_episodes_and_metadata_are_what_minari_users_read(exported):
     assert mds.total_episodes == len(orig.laps)
     ep = next(mds.iterate_episodes())
     lap = orig.laps[0]
-    assert ep.observations.shape == (lap.n, 6) and ep.actions.shape == (lap.n - 1, 1)
-    assert np.array_equal(ep.observations, lap.states)
-    assert np.array_equal(ep.actions[:, 0], lap["steering_rate"][:-1])
+    # the environment's layout: the state, then the curvature at 7 distances ahead
+    assert ep.observations.shape == (lap.n, 13) and ep.actions.shape == (lap.n - 1, 1)
+    assert np.array_equal(ep.observations[:, :6], lap.states)
+    assert mds.observation_space.shape == (13,) and mds.action_space.shape == (1,)
+    assert np.array_equal(ep.actions[:, 0], lap["steering_rate"][:-1])  # within the limit
+    assert json.loads(md_of(mds)["lmpcil_observation"])[:7] == [
+        "vy",
+        "r",
+        "s",
+        "d",
+        "th",
+        "delta",
+        "kappa(s + 0 m)",
+    ]
     assert bool(ep.truncations[-1]) and not np.any(ep.terminations)
     md = mds.storage.metadata
     assert md["lmpcil_lane_width_m"] == 4.5
@@ -324,8 +339,15 @@ def test_bad_columns_are_refused_naming_the_episode_and_column(copy, small, name
 
 
 def test_observations_that_differ_from_the_columns_are_refused(copy):
-    _column(copy, 0, "observations", lambda a: a * np.array([1, 1, 1, -1, 1, 1]), group="")
+    flip = np.array([1, 1, 1, -1, 1, 1] + [1] * 7)
+    _column(copy, 0, "observations", lambda a: a * flip, group="")
     _refused(copy, "episode 0 (lap 1)", "observations hold d =", "copies of the data disagree")
+
+
+def test_a_curvature_ahead_that_is_not_the_roads_is_refused(copy):
+    flip = np.array([1] * 6 + [-1] * 7)
+    _column(copy, 0, "observations", lambda a: a * flip, group="")
+    _refused(copy, "episode 0 (lap 1)", "hold the curvature", "road of env_spec")
 
 
 def test_a_dataset_refused_as_csv_is_refused_as_minari(small, tmp_path):
@@ -345,7 +367,7 @@ def test_a_dataset_refused_as_csv_is_refused_as_minari(small, tmp_path):
     ds = tmp_path / "D1-v0"
     shutil.copytree(small[0], ds)
     _column(ds, 1, "d", lambda a: -a)
-    _column(ds, 1, "observations", lambda a: a * np.array([1, 1, 1, -1, 1, 1]), group="")
+    _column(ds, 1, "observations", lambda a: a * np.array([1, 1, 1, -1, 1, 1] + [1] * 7), group="")
     _metadata(ds, lambda md: None)
     import h5py
 

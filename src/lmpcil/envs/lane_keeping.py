@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
@@ -59,7 +60,7 @@ from ..problems.lane_keeping import check_track_width
 from ..road import DEFAULT_LOOKAHEAD, Track, load_track
 from ..vehicle import VehicleParams
 from ..vehicle.plant import check_plant, describe_record, make_plant
-from ..vehicle.resolve import resolve_plant
+from ..vehicle.resolve import plant_from_record, resolve_plant
 
 gym = import_optional("gymnasium", "envs", "the Gymnasium environment (lmpcil.envs)")
 spaces = gym.spaces
@@ -209,7 +210,12 @@ def _check_frenet(track: Track, cutoff: float) -> tuple[float, float]:
 def _check_plant_spec(plant: Any) -> None:
     """Refuse a ``plant`` that is none of a name of :data:`ENV_PLANTS`, a car file's path and
     a :class:`~lmpcil.vehicle.Plant` object (the message says what an object lacks)."""
-    expected = f"plant must be one of {ENV_PLANTS}, a car file (.json) or a lmpcil.vehicle.Plant"
+    expected = (
+        f"plant must be one of {ENV_PLANTS}, a car file (.json), a plant record (a dict, as "
+        "meta.json's 'plant') or a lmpcil.vehicle.Plant"
+    )
+    if isinstance(plant, Mapping):
+        return  # checked by plant_from_record
     if isinstance(plant, str):
         if plant not in ENV_PLANTS and not plant.endswith(".json"):
             raise InvalidInputError(f"{expected} object, got {plant!r}")
@@ -220,17 +226,56 @@ def _check_plant_spec(plant: Any) -> None:
             raise InvalidInputError(f"{expected} object, got {_show(plant)}: {exc}") from None
 
 
+def _make_track(track: Any) -> Track:
+    """The road of ``track``: a :class:`~lmpcil.road.Track`, a track file's path, its content
+    (a dict, :meth:`~lmpcil.road.Track.to_dict`: what a Minari dataset's environment spec
+    holds), or None (the shipped lap)."""
+    if isinstance(track, Track):
+        return track
+    if isinstance(track, Mapping):
+        return Track.from_dict(track, where="track (a track's description, Track.to_dict())")
+    if track is None or isinstance(track, (str, Path)):
+        return load_track(track)
+    raise InvalidInputError(
+        f"track must be a Track, a track file (.json), a track's description (a dict, "
+        f"Track.to_dict()) or None (the shipped lap), got {_show(track)}"
+    )
+
+
+def _check_vehicle(vehicle: Any) -> VehicleParams | None:
+    """``vehicle`` as :class:`VehicleParams` (a dict of its fields is accepted: a Minari
+    dataset's environment spec holds one), or None."""
+    if vehicle is None or isinstance(vehicle, VehicleParams):
+        return vehicle
+    if isinstance(vehicle, Mapping):
+        known = {f.name for f in fields(VehicleParams)}
+        unknown = sorted(set(vehicle) - known)
+        if unknown:
+            raise InvalidInputError(
+                f"vehicle has unknown VehicleParams fields {', '.join(map(str, unknown))}; "
+                f"expected some of {', '.join(sorted(known))}"
+            )
+        return VehicleParams(**{k: _number(v, f"vehicle[{k!r}]") for k, v in vehicle.items()})
+    raise InvalidInputError(
+        f"vehicle must be a VehicleParams, a dict of its fields or None, got {_show(vehicle)}"
+    )
+
+
 class LaneKeepingEnv(gym.Env):  # type: ignore[name-defined]
     """The lane-keeping task (see the module docstring).
 
     Parameters
     ----------
-    track : Track or str, optional
-        The road (a :class:`~lmpcil.road.Track`, or a track file; default the shipped lap).
-    plant : {"nonlinear", "commonroad"}, Plant or path
+    track : Track, str or dict, optional
+        The road (a :class:`~lmpcil.road.Track`, a track file, or a track's description, the
+        dict :meth:`~lmpcil.road.Track.to_dict` gives; default the shipped lap).
+    plant : {"nonlinear", "commonroad"}, Plant, path or dict
         The simulated car: a name of :data:`ENV_PLANTS`, a :class:`~lmpcil.vehicle.Plant`
-        object built on ``track`` (a car of the user's own; its ``dt`` 0.1 s), or a car file
-        (``lmpcil identify``; :func:`~lmpcil.vehicle.resolve_plant`).
+        object built on ``track`` (a car of the user's own; its ``dt`` 0.1 s), a car file
+        (``lmpcil identify``; :func:`~lmpcil.vehicle.resolve_plant`), or a plant record (a
+        dict: a dataset's ``meta.json`` ``"plant"`` or a plant's ``describe()``,
+        :func:`~lmpcil.vehicle.plant_from_record`; what a Minari export's environment spec
+        names).
     lane_width : float, optional
         Lane width ``w`` [m] (the lane-keeping reward's scale and the road-departure
         cut-off). Default: the road's own width at each station when it has one (a CommonRoad
@@ -258,8 +303,9 @@ class LaneKeepingEnv(gym.Env):  # type: ignore[name-defined]
         station on a road with its own width). A finite number > 0 whose cut-off stays inside
         the road's tightest bend (``road_factor * w * kappa_max < 1``, where the Frenet state
         is defined).
-    vehicle : VehicleParams, optional
-        The car's parameters (speed, steering-rate limit; the Pacejka plant's model).
+    vehicle : VehicleParams or dict, optional
+        The car's parameters (speed, steering-rate limit; the Pacejka plant's model), or a
+        dict of some of its fields (the others their defaults).
 
     Raises
     ------
@@ -283,11 +329,8 @@ class LaneKeepingEnv(gym.Env):  # type: ignore[name-defined]
     ) -> None:
         super().__init__()
         _check_plant_spec(plant)
-        if vehicle is not None and not isinstance(vehicle, VehicleParams):
-            raise InvalidInputError(
-                f"vehicle must be a VehicleParams or None, got {_show(vehicle)}"
-            )
-        self.track = track if isinstance(track, Track) else load_track(track)
+        vehicle = _check_vehicle(vehicle)
+        self.track = _make_track(track)
         #: Whether the lane is the road's own width, per station (``lane_width=None`` on a
         #: road that has one).
         self.follows_track = lane_width is None and self.track.has_lane_width
@@ -312,6 +355,10 @@ class LaneKeepingEnv(gym.Env):  # type: ignore[name-defined]
             self._plant = make_plant("nonlinear", self.track, self.vehicle)
         elif plant == "commonroad":
             self._plant = make_plant("commonroad", self.track)
+        elif isinstance(plant, Mapping):
+            where = "plant (a plant record)"
+            self._plant = check_plant(plant_from_record(plant, self.track, where), dt=DT)
+            self.plant_name = describe_record(self._plant)["name"]
         else:
             self._plant = check_plant(resolve_plant(plant, self.track), dt=DT)
             self.plant_name = describe_record(self._plant)["name"]

@@ -47,18 +47,21 @@ _SEED_STREAM = {"D1": 1, "D2": 2}
 MAX_LAPS = 1000
 
 
-_FLOAT_FMT = "{:.9g}"
+#: Significant digits of the lap files' numbers (the shipped data's); 17 writes every float64
+#: exactly (``generate_demos(digits=17)``), so the laps replay bit for bit.
+DIGITS = 9
 
 
 # ============================================================================================
 # writing
 # ============================================================================================
-def _csv_text(columns: dict[str, np.ndarray]) -> str:
+def _csv_text(columns: dict[str, np.ndarray], digits: int = DIGITS) -> str:
+    fmt = f"{{:.{digits}g}}"
     buf = io.StringIO()
     buf.write(",".join(_NAMES) + "\n")
     arr = np.stack([np.asarray(columns[n], dtype=np.float64) for n in _NAMES], axis=1)
     for row in arr:
-        buf.write(",".join(_FLOAT_FMT.format(float(v)) for v in row) + "\n")
+        buf.write(",".join(fmt.format(float(v)) for v in row) + "\n")
     return buf.getvalue()
 
 
@@ -90,6 +93,9 @@ def _plant_description(plant: str, obj: Any) -> dict[str, Any]:
         "name": "nonlinear",
         "model": "lmpcil.vehicle.NonlinearPlant (Pacejka bicycle, steering lag)",
         "vehicle_params": {k: float(getattr(p, k)) for k in p.__dataclass_fields__},
+        # how it was integrated, so that plant_from_record builds the same plant (the
+        # Minari export's environment replays the laps with it)
+        "options": {"dt": float(obj.dt), "substeps": int(obj.substeps), "saturate": obj.saturate},
     }
 
 
@@ -130,6 +136,7 @@ def generate_demos(
     max_steps: int | None = None,
     track: Track | None = None,
     plots: bool = True,
+    digits: int = DIGITS,
     driver_params: DriverParams | None = None,
     overwrite: bool = False,
     vehicle: int = 1,
@@ -169,6 +176,10 @@ def generate_demos(
         The road (default: :func:`lmpcil.road.load_track`).
     plots : bool
         Also write the dataset plots.
+    digits : int
+        Significant digits of the numbers in the lap files, 6 to 17 (default 9, the shipped
+        data's); 17 writes every float64 exactly, so that the laps replay bit for bit (in the
+        Minari export's environment, say).
     driver_params : DriverParams, optional
         Driver parameters (default :class:`~lmpcil.human.DriverParams`).
     overwrite : bool
@@ -186,6 +197,11 @@ def generate_demos(
         Every file written.
     """
     vehicle = _check_arguments(seed, laps, max_steps, datasets, plant, vehicle)
+    if isinstance(digits, bool) or not isinstance(digits, int) or not 6 <= digits <= 17:
+        raise InvalidInputError(
+            f"digits must be a whole number from 6 to 17 (significant digits of the lap files; "
+            f"17 keeps every float64 exactly), got {digits!r}"
+        )
     track = load_track() if track is None else track
     dp = driver_params if driver_params is not None else DriverParams()
     root = Path(out_dir)
@@ -201,7 +217,7 @@ def generate_demos(
         for name in datasets:
             _generate_one(
                 stack, root, name, int(seed), int(laps), plant, progress, max_steps,
-                track, plots, dp, overwrite, written, figures, vehicle,
+                track, plots, dp, overwrite, written, figures, vehicle, digits,
             )  # fmt: skip
     for png, fig in figures.items():
         with atomic_file(png, "wb") as fh:
@@ -226,6 +242,7 @@ def _generate_one(
     written: list[Path],
     figures: dict,
     vehicle: int = 1,
+    digits: int = DIGITS,
 ) -> None:
     """Drive dataset ``name`` and write it into an output directory entered on ``stack``."""
     lane_width, instruction = DATASETS[name]
@@ -291,7 +308,7 @@ def _generate_one(
     }
     ddir = stack.enter_context(output_dir(final, "demos generate", overwrite, stamp=False))
     for fname, rec in zip(names, records, strict=True):
-        write_text(ddir / fname, _csv_text(rec.columns))
+        write_text(ddir / fname, _csv_text(rec.columns, digits))
     write_text(ddir / "meta.json", json.dumps(meta, indent=2) + "\n")
     written += [final / fname for fname in names] + [final / "meta.json"]
     if plots:

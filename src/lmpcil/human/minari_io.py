@@ -1,15 +1,30 @@
 """Demonstrations as Minari datasets (the ``minari`` extra): :func:`export_minari` and
 :func:`load_minari`, an exact round trip.
 
-Each lap is one episode:
+Each dataset is the data of the environment ``lmpcil/LaneKeeping-v0``
+(:class:`lmpcil.envs.LaneKeepingEnv`): its ``env_spec`` (and ``eval_env_spec``) names the
+dataset's car (``meta.json``'s plant record), road (the track's description), lane width and
+speed as keyword arguments, so ``minari.load_dataset(...).recover_environment()`` builds the
+environment the laps were driven in. Each lap is one episode, in the environment's layout:
 
-* ``observations`` ``(n, 6)``: the MPC state ``(vy, r, s, d, th, delta)`` per sample;
-* ``actions`` ``(n - 1, 1)``: the steering rate held until the next sample;
+* ``observations`` ``(n, 6 + K)``: the MPC state ``(vy, r, s, d, th, delta)`` per sample and
+  the road's curvature at the ``K`` look-ahead distances (``lmpcil_lookahead_m``; the
+  environment's default :data:`lmpcil.road.DEFAULT_LOOKAHEAD`, K = 7), computed as the
+  environment computes them (names: ``lmpcil_observation``);
+* ``actions`` ``(n - 1, 1)``: the steering rate held until the next sample, as the
+  environment takes it (within its action space);
 * ``rewards``: the lane-keeping reward ``1 - (2 d / w)^2`` of the state reached (as in
   :class:`lmpcil.envs.LaneKeepingEnv` without a demonstration); ``terminations`` false,
   ``truncations`` true at the lap's last step;
-* ``infos``: every column of the lap file (:data:`lmpcil.human.demos.COLUMNS`), so nothing is
-  lost.
+* ``infos``: every column of the lap file (:data:`lmpcil.human.demos.COLUMNS`), the 6-state
+  layout and the human's own steering rate included, so nothing is lost.
+
+Replaying an episode in the recovered environment, from its first state
+(``env.reset(options={"x0": obs[0, :6]})``) with its actions, gives its observations: bit for
+bit for a lap that starts at rest on the Pacejka plant in laps written with every digit
+(``generate_demos(digits=17)``). A lap that continues a drive (laps 2.. of a dataset) starts
+with the car's hidden states (the steering actuator's command, the multi-body car's wheels)
+that the lap files do not record, so its open-loop replay drifts from it.
 
 The dataset's metadata names the driver model, the car, the road and the lane width
 (``lmpcil_driver``, ``lmpcil_car``, ``lmpcil_road``, ``lmpcil_lane_width_m``) and keeps the
@@ -42,16 +57,19 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
 from .._io import check_target, output_dir
 from ..errors import DataFormatError, InvalidInputError, import_optional
-from ..vehicle import VehicleParams
+from ..paper import DT
+from ..road import Track, load_track
 from .demos import (
     COLUMNS,
     Dataset,
     Lap,
     Source,
     check_columns,
+    check_dataset_track,
     check_laps,
     check_meta,
     lap_number,
@@ -60,6 +78,10 @@ from .demos import (
 )
 
 _STATE = ("vy", "yaw_rate", "s", "d", "heading_error", "steering_angle")
+#: The observation's first entries: the Frenet state, as the environment names them.
+STATE_LAYOUT = ("vy", "r", "s", "d", "th", "delta")
+#: The environment the datasets are the data of.
+ENV_ID = "lmpcil/LaneKeeping-v0"
 _NAMES = tuple(c.name for c in COLUMNS)
 
 #: How far a stored reward may differ from ``1 - (2 d / w)^2`` recomputed from the columns.
@@ -180,6 +202,7 @@ def export_minari(
     out: str | Path,
     datasets: Sequence[str] | None = None,
     overwrite: bool = False,
+    track: Track | str | Path | None = None,
 ) -> list[Path]:
     """Write demonstration datasets as Minari datasets under the root ``out``
     (``out/lmpcil/<name>-v0``); all or nothing (:func:`lmpcil._io.output_dir`), an existing
@@ -197,11 +220,16 @@ def export_minari(
         the single dataset ``data`` is. Default: every dataset there.
     overwrite : bool
         Replace an existing ``out`` (an lmpcil output) once the new one is complete.
+    track : Track or path, optional
+        The road the datasets were recorded on (default the shipped lap); checked against
+        each dataset (:func:`~lmpcil.human.check_dataset_track`). The environment spec
+        carries it, so ``recover_environment()`` drives the same road.
 
     Raises
     ------
     InvalidInputError
-        If ``datasets`` names a dataset twice, or one ``data`` does not hold (or ``data`` is
+        If ``track`` is not the road a dataset was recorded on; if ``datasets`` names a
+        dataset twice, or one ``data`` does not hold (or ``data`` is
         one dataset of another name); if a dataset's name is not a plain name
         (:func:`lmpcil.human.demos.name_problem`). Nothing is written then.
     DataFormatError
@@ -213,23 +241,30 @@ def export_minari(
     gym = import_optional("gymnasium", "minari", "exporting demonstrations as Minari datasets")
     from minari.data_collector import EpisodeBuffer
 
+    road = track if isinstance(track, Track) else load_track(track)
     loaded = _to_export(Path(data), datasets)
     ids = [dataset_id(ds.name) for ds in loaded]  # plain names, checked again
+    envs = []
+    for ds in loaded:
+        check_dataset_track(ds, road, speed=float(ds.meta["speed_mps"]))
+        envs.append(_environment(gym, ds, road))  # the plant built: refused before writing
     out = check_target(out, overwrite, kind="dir")
     written = []
-    with output_dir(out, "demos export", overwrite) as tmp, _datasets_path(tmp):
-        for ds, did in zip(loaded, ids, strict=True):
+    with output_dir(out, "demos export", overwrite) as tmp, _datasets_path(tmp.resolve()):
+        for ds, did, env in zip(loaded, ids, envs, strict=True):
             if (tmp / did).resolve().parent != (tmp / "lmpcil").resolve():
                 raise InvalidInputError(f"Minari id {did!r} would leave the output {out}")
             w = ds.lane_width
+            limit = float(env.unwrapped.action_space.high[0])
+            lookahead = list(env.unwrapped.lookahead)
             buffers = []
             for k, lap in enumerate(ds.laps):
                 d_next = lap.d[1:]
                 buffers.append(
                     EpisodeBuffer(
                         id=k,
-                        observations=lap.states,
-                        actions=lap["steering_rate"][:-1].reshape(-1, 1),
+                        observations=environment_observations(lap.states, road, lookahead),
+                        actions=np.clip(lap["steering_rate"][:-1], -limit, limit).reshape(-1, 1),
                         rewards=list(1.0 - (2.0 * d_next / w) ** 2),
                         terminations=[False] * (lap.n - 1),
                         truncations=[False] * (lap.n - 2) + [True],
@@ -237,16 +272,11 @@ def export_minari(
                     )
                 )
             meta = ds.meta
-            # the car's steering-rate limit, widened if the human's rates exceed it
-            limit = max(
-                float(VehicleParams().delta_rate_max),
-                max(float(np.max(np.abs(lap["steering_rate"]))) for lap in ds.laps),
-            )
             out_ds = minari.create_dataset_from_buffers(
                 did,
                 buffers,
-                observation_space=gym.spaces.Box(-np.inf, np.inf, (6,), np.float64),
-                action_space=gym.spaces.Box(-limit, limit, (1,), np.float64),
+                env=env,
+                eval_env=env.spec,
                 algorithm_name=str(meta.get("driver", {}).get("model", "human driver model")),
                 description=(
                     f"lmpcil demonstrations {ds.name}: {meta.get('instruction', '')} "
@@ -264,10 +294,69 @@ def export_minari(
                     "lmpcil_road": json.dumps(meta.get("track", {}), sort_keys=True),
                     "lmpcil_meta_json": json.dumps(meta, sort_keys=True),
                     "lmpcil_lap_numbers": json.dumps([lap.number for lap in ds.laps]),
+                    "lmpcil_observation": json.dumps(
+                        list(STATE_LAYOUT) + [f"kappa(s + {v:g} m)" for v in lookahead]
+                    ),
+                    "lmpcil_lookahead_m": json.dumps(lookahead),
                 }
             )
+            env.close()
             written.append(out / did)
     return written
+
+
+def _environment(gym, ds: Dataset, road: Track):
+    """The environment of dataset ``ds``: ``lmpcil/LaneKeeping-v0`` with its car (the plant
+    record of ``meta.json``), road, lane width and speed as keyword arguments (JSON, so its
+    spec is the dataset's ``env_spec``), and episodes long enough for its longest lap."""
+    import lmpcil.envs  # noqa: F401 - registers lmpcil/LaneKeeping-v0
+
+    meta = ds.meta
+    record = meta.get("plant")
+    if not isinstance(record, dict) or not record.get("name"):
+        raise InvalidInputError(
+            f"dataset {ds.name} ({ds.path}) names no car (its meta.json has no 'plant' with a "
+            "'name'): its Minari environment could not drive the car that drove the laps; "
+            "record the plant in meta.json"
+        )
+    vx = float(meta["speed_mps"])
+    params = (
+        record.get("vehicle_params", record.get("params"))
+        if record["name"] in ("nonlinear", "model")
+        else None
+    )
+    vehicle = {**(params or {}), "vx": vx}
+    longest = max(lap.n - 1 for lap in ds.laps)
+    laps = 1.0
+    if road.closed and longest * vx * DT > road.length:  # a slow lap: room for all of it
+        laps = math.ceil(1000.0 * longest * vx * DT / road.length) / 1000.0
+    kwargs = {
+        "track": road.to_dict(),
+        "plant": json.loads(json.dumps(record)),
+        "lane_width": float(ds.lane_width),
+        "vehicle": vehicle,
+        "laps": laps,
+    }
+    try:
+        return gym.make(ENV_ID, **kwargs)
+    except InvalidInputError as exc:
+        raise InvalidInputError(
+            f"dataset {ds.name} ({ds.path}): its environment cannot be built ({exc})"
+        ) from exc
+
+
+def environment_observations(
+    states: np.ndarray, road: Track, lookahead: Sequence[float]
+) -> np.ndarray:
+    """The environment's observations of Frenet states ``(n, 6)`` on ``road``: the states and
+    the curvature at the look-ahead distances, computed as
+    :class:`~lmpcil.envs.LaneKeepingEnv` computes them; ``(n, 6 + len(lookahead))``."""
+    rows = []
+    for x in np.asarray(states, dtype=np.float64):  # one at a time, as the environment does
+        xt = torch.as_tensor(x).reshape(1, 6)
+        kap = road.lookahead(xt[:, 2], list(lookahead))
+        rows.append(torch.cat([xt, kap], dim=1)[0].numpy())
+    return np.stack(rows).astype(np.float64)
 
 
 def _is_number(v: Any) -> bool:
@@ -315,10 +404,11 @@ def load_minari(path: str | Path) -> Dataset:
     numbers, files = _check_lap_numbers(f, meta, mds)
     dt = float(meta["dt_s"])
     width = float(width)
+    layout = _Layout.of(f, mds)
     laps, items, copies = _read_episodes(mds, numbers, files, where, p, dt)
     check_laps(meta, items)  # the physics first: it says more than a disagreeing copy
     for (src, lap), (obs, actions, rewards) in zip(items, copies, strict=True):
-        _check_episode_copies(src, lap, obs, actions, rewards, width)
+        _check_episode_copies(src, lap, obs, actions, rewards, width, layout)
     return Dataset(name=name, laps=tuple(laps), lane_width=width, meta=meta, path=p)
 
 
@@ -449,8 +539,47 @@ def _read_episodes(mds, numbers: list, files: list, where: str, p: Path, dt: flo
     return laps, items, copies
 
 
+class _Layout:
+    """What an episode's observations and actions hold: the environment's layout (the state
+    and the curvature at ``lookahead`` on ``road``, actions within ``limit``)."""
+
+    def __init__(self, lookahead, road, limit) -> None:
+        self.lookahead, self.road, self.limit = lookahead, road, limit
+
+    @property
+    def width(self) -> int:
+        return len(_STATE) + len(self.lookahead)
+
+    @classmethod
+    def of(cls, f: _Fields, mds) -> _Layout:
+        if "lmpcil_lookahead_m" not in f.md:
+            raise f.bad(
+                "lmpcil_lookahead_m",
+                "missing: the dataset was exported before its observations were the "
+                "environment's (lmpcil 0.8 and older)",
+            )
+        ahead = f.from_json("lmpcil_lookahead_m")
+        if not isinstance(ahead, list) or not all(
+            _is_number(v) and math.isfinite(v) for v in ahead
+        ):
+            raise f.bad("lmpcil_lookahead_m", f"expected a list of distances, got {ahead!r:.80}")
+        spec = getattr(mds, "env_spec", None)
+        kwargs = getattr(spec, "kwargs", None) or {}
+        if spec is None or getattr(spec, "id", None) != ENV_ID or "track" not in kwargs:
+            raise f.bad("env_spec", f"expected the environment {ENV_ID!r} with its road ('track')")
+        road = Track.from_dict(kwargs["track"], where=f"{f.where}: env_spec's track")
+        limit = float(np.asarray(mds.action_space.high).reshape(-1)[0])
+        return cls([float(v) for v in ahead], road, limit)
+
+
 def _check_episode_copies(
-    src: Source, lap: Lap, obs: np.ndarray, actions: np.ndarray, rewards: np.ndarray, w: float
+    src: Source,
+    lap: Lap,
+    obs: np.ndarray,
+    actions: np.ndarray,
+    rewards: np.ndarray,
+    w: float,
+    layout: _Layout,
 ) -> None:
     """Refuse an episode whose observations, actions or rewards (what Minari users read)
     differ from its columns (what :func:`load_minari` returns)."""
@@ -462,8 +591,8 @@ def _check_episode_copies(
         )
 
     n = lap.n
-    if obs.shape != (n, len(_STATE)):
-        raise differ("observations", f"have shape {obs.shape}, the columns {(n, len(_STATE))}")
+    if obs.shape != (n, layout.width):
+        raise differ("observations", f"have shape {obs.shape}, expected {(n, layout.width)}")
     for j, key in enumerate(_STATE):
         if not np.array_equal(obs[:, j], lap[key]):
             i = int(np.argmax(~(obs[:, j] == lap[key])))
@@ -472,8 +601,23 @@ def _check_episode_copies(
                 f"hold {key} = {float(obs[i, j])!r} at sample {i}, the column {key!r} "
                 f"{float(lap[key][i])!r}",
             )
-    if actions.shape != (n - 1, 1) or not np.array_equal(actions[:, 0], lap["steering_rate"][:-1]):
-        raise differ("actions", "are not the column 'steering_rate' (but its last sample)")
+    k = len(_STATE)
+    want_obs = environment_observations(obs[:, :k], layout.road, layout.lookahead)
+    gap = np.abs(obs[:, k:] - want_obs[:, k:])
+    if not np.all(gap <= _REWARD_TOL):
+        i, j = np.unravel_index(int(np.argmax(gap)), gap.shape)
+        raise differ(
+            "observations",
+            f"hold the curvature {float(obs[i, k + j])!r} at sample {i}, "
+            f"{layout.lookahead[j]:g} m ahead, but the road of env_spec has "
+            f"{float(want_obs[i, k + j])!r} there",
+        )
+    rate = np.clip(lap["steering_rate"][:-1], -layout.limit, layout.limit)
+    if actions.shape != (n - 1, 1) or not np.array_equal(actions[:, 0], rate):
+        raise differ(
+            "actions",
+            "are not the column 'steering_rate' (but its last sample), within the action space",
+        )
     want = 1.0 - (2.0 * lap.d[1:] / w) ** 2
     if rewards.shape != want.shape or not np.all(np.abs(rewards - want) <= _REWARD_TOL):
         raise differ(

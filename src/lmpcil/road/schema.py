@@ -48,7 +48,7 @@ from __future__ import annotations
 import functools
 import json
 import math
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -410,7 +410,34 @@ def load_track_file(track_type: Any, path: str | Path) -> Any:
     MissingFileError
         If the file does not exist.
     """
-    spec = read_track_file(path)
+    return build_track(track_type, read_track_file(path))
+
+
+def track_from_dict(track_type: Any, data: Any, where: str = "track") -> Any:
+    """Build a track (``track_type``, the :class:`~lmpcil.road.Track` class) from a track
+    file's parsed content ``data`` (a :meth:`~lmpcil.road.Track.to_dict`), with every check
+    :func:`load_track_file` makes; :meth:`lmpcil.road.Track.from_dict`.
+
+    Raises
+    ------
+    DataFormatError
+        As :func:`load_track_file`, naming ``where`` and the field.
+    """
+
+    def fail(field: str, msg: str) -> DataFormatError:
+        return DataFormatError(f"{where}: field {field!r}: {msg}")
+
+    if not isinstance(data, Mapping):
+        raise DataFormatError(
+            f"{where}: expected a track's JSON object (Track.to_dict()), got "
+            f"{type(data).__name__} {data!r:.80}"
+        )
+    return build_track(track_type, check_track_data(dict(data), where, "track", fail))
+
+
+def build_track(track_type: Any, spec: TrackFile) -> Any:
+    """The track of a checked :class:`TrackFile`, with the checks only a built track can
+    make (curvature continuity, the lane width's profile, the closure of a lap)."""
     try:
         track = track_type(
             spec.segments,
@@ -469,6 +496,7 @@ __all__ = [
     "MAX_TOTAL_LENGTH_M",
     "UNITS",
     "TrackFile",
+    "build_track",
     "check_closure",
     "check_track_data",
     "field_path",
@@ -476,6 +504,7 @@ __all__ = [
     "load_track_file",
     "read_json",
     "read_track_file",
+    "track_from_dict",
     "track_to_dict",
     "validate",
     "write_track_file",

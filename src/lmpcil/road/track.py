@@ -43,7 +43,7 @@ from ..errors import InvalidInputError
 from .centerline import DEFAULT_KNOT_SPACING_M, DEFAULT_SMOOTHING
 from .frenet import FrenetFrame
 from .geometry import Curve, Segment
-from .schema import load_track_file, track_to_dict, write_track_file
+from .schema import load_track_file, track_from_dict, track_to_dict, write_track_file
 from .tables import DEFAULT_LOOKAHEAD
 
 _CONTINUITY_TOL = 1e-9
@@ -373,6 +373,18 @@ class Track(FrenetFrame):
             smoothing=smoothing,
             closed=closed,
         )
+
+    @classmethod
+    def from_dict(cls, data: Any, where: str = "track") -> Track:
+        """Build a track from its JSON-ready description (:meth:`to_dict`, a track file's
+        content), checked as :meth:`load` checks a file; errors name ``where``.
+
+        Raises
+        ------
+        DataFormatError
+            If ``data`` is not a track's description, naming the field.
+        """
+        return track_from_dict(cls, data, where)
 
     @classmethod
     def load(cls, path: str | Path) -> Track:

@@ -145,11 +145,42 @@ def plant_from_record(record: Any, track: Any, where: str = "the plant record") 
         car = _vehicle_params(record.get("vehicle_params", record.get("params")) or {}, where)
         if name == "model":
             return ModelPlant(FrenetBicycle(car, track))
-        return NonlinearPlant(car, track)
+        return NonlinearPlant(car, track, **_nonlinear_options(record.get("options"), where))
     raise InvalidInputError(
         f"{where} names plant {name!r}, which lmpcil cannot build from a record (its own are "
         f"{', '.join(PLANTS)} and 'model'); pass the plant object itself"
     )
+
+
+#: The Pacejka plant's options a record may carry (its ``describe()["options"]``).
+_NONLINEAR_OPTIONS = ("dt", "substeps", "saturate")
+
+
+def _nonlinear_options(options: Any, where: str) -> dict[str, Any]:
+    """The keyword arguments of :class:`NonlinearPlant` a record's ``options`` give (its
+    sample time, RK4 substeps and saturation; none: the defaults)."""
+    if options is None:
+        return {}
+    if not isinstance(options, Mapping):
+        raise InvalidInputError(f"{where}: 'options' must be a dict, got {options!r:.80}")
+    unknown = sorted(set(options) - set(_NONLINEAR_OPTIONS))
+    if unknown:
+        raise InvalidInputError(
+            f"{where}: unknown plant options {', '.join(unknown)}; expected some of "
+            f"{', '.join(_NONLINEAR_OPTIONS)}"
+        )
+    out: dict[str, Any] = {}
+    if "dt" in options:
+        out["dt"] = options["dt"]
+    if "substeps" in options:
+        out["substeps"] = options["substeps"]
+    if "saturate" in options:
+        if not isinstance(options["saturate"], bool):
+            raise InvalidInputError(
+                f"{where}: options 'saturate' must be true or false, got {options['saturate']!r}"
+            )
+        out["saturate"] = options["saturate"]
+    return out
 
 
 def _vehicle_params(values: Any, where: str) -> VehicleParams:
