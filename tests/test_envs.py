@@ -354,7 +354,7 @@ def test_lane_width_road_factor_and_laps_are_checked_as_lap_checks_them():
         (dict(laps=True), "laps must be a number in (0, 100]"),
         (dict(lookahead=[0.0, float("nan")]), "lookahead must be a 1-D sequence of finite"),
         (dict(lookahead="abc"), "dtype <U3"),
-        (dict(vehicle={"vx": 10.0}), "vehicle must be a VehicleParams or None"),
+        (dict(vehicle=[10.0]), "vehicle must be a VehicleParams, a dict of its fields or None"),
         (dict(plant=["nonlinear"]), "plant must be one of"),
     ]:
         with pytest.raises(InvalidInputError, match=re.escape(words)):

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import warnings
 from pathlib import Path
 
@@ -167,3 +168,42 @@ def test_an_export_that_fails_midway_leaves_nothing(tmp_path, monkeypatch):
         _quiet_export(SHIPPED_DEMOS, "mexp")
     assert calls == ["lmpcil/D1-v0", "lmpcil/D2-v0"]  # D1 was written, then D2 failed
     assert os.listdir(tmp_path) == []  # neither mexp/ nor a hidden partial directory
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "says"),
+    [
+        ({"track": {"segments": []}}, "track's description, Track.to_dict"),
+        ({"track": 3.5}, "track must be a Track"),
+        ({"vehicle": {"vx": 13.9, "speed": 1.0}}, "unknown VehicleParams fields speed"),
+        ({"vehicle": {"vx": "fast"}}, "vehicle['vx'] must be a number"),
+        ({"vehicle": [13.9]}, "vehicle must be a VehicleParams, a dict"),
+        ({"plant": {"name": "nonlinear", "options": {"substep": 10}}}, "unknown plant options"),
+        ({"plant": {"name": "nonlinear", "options": {"saturate": "yes"}}}, "true or false"),
+        ({"plant": {"name": "my-car"}}, "cannot build from a record"),
+    ],
+)
+def test_environment_spec_arguments_that_are_not_as_documented_are_refused(kwargs, says):
+    from lmpcil.envs import LaneKeepingEnv
+    from lmpcil.errors import DataFormatError
+
+    with pytest.raises((InvalidInputError, DataFormatError), match=re.escape(says)):
+        LaneKeepingEnv(**kwargs)
+
+
+@pytest.mark.parametrize("digits", [5, 18, 9.0, True, "17"])
+def test_generate_refuses_digits_it_cannot_write(tmp_path, digits):
+    with pytest.raises(InvalidInputError, match="digits must be a whole number from 6 to 17"):
+        generate_demos(tmp_path / "d", datasets=("D1",), laps=1, plant="nonlinear",
+                       progress=False, plots=False, digits=digits)  # fmt: skip
+    assert os.listdir(tmp_path) == []
+
+
+def test_the_spec_names_the_registered_environment():
+    import gymnasium
+
+    import lmpcil.envs  # noqa: F401 - registers it
+    from lmpcil.human import minari_io
+
+    registered = gymnasium.spec(minari_io.ENV_ID)
+    assert registered.entry_point == minari_io.ENTRY_POINT

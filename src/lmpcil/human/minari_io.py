@@ -82,6 +82,7 @@ _STATE = ("vy", "yaw_rate", "s", "d", "heading_error", "steering_angle")
 STATE_LAYOUT = ("vy", "r", "s", "d", "th", "delta")
 #: The environment the datasets are the data of.
 ENV_ID = "lmpcil/LaneKeeping-v0"
+ENTRY_POINT = "lmpcil.envs.lane_keeping:LaneKeepingEnv"
 _NAMES = tuple(c.name for c in COLUMNS)
 
 #: How far a stored reward may differ from ``1 - (2 d / w)^2`` recomputed from the columns.
@@ -255,22 +256,8 @@ def export_minari(
             if (tmp / did).resolve().parent != (tmp / "lmpcil").resolve():
                 raise InvalidInputError(f"Minari id {did!r} would leave the output {out}")
             w = ds.lane_width
-            limit = float(env.unwrapped.action_space.high[0])
             lookahead = list(env.unwrapped.lookahead)
-            buffers = []
-            for k, lap in enumerate(ds.laps):
-                d_next = lap.d[1:]
-                buffers.append(
-                    EpisodeBuffer(
-                        id=k,
-                        observations=environment_observations(lap.states, road, lookahead),
-                        actions=np.clip(lap["steering_rate"][:-1], -limit, limit).reshape(-1, 1),
-                        rewards=list(1.0 - (2.0 * d_next / w) ** 2),
-                        terminations=[False] * (lap.n - 1),
-                        truncations=[False] * (lap.n - 2) + [True],
-                        infos={name: lap[name].copy() for name in _NAMES},
-                    )
-                )
+            buffers = _episodes(EpisodeBuffer, ds, env, road)
             meta = ds.meta
             out_ds = minari.create_dataset_from_buffers(
                 did,
@@ -305,12 +292,29 @@ def export_minari(
     return written
 
 
+def _episodes(buffer_type, ds: Dataset, env, road: Track) -> list:
+    """Each lap of ``ds`` as a Minari episode in the environment's layout (module docstring)."""
+    limit = float(env.unwrapped.action_space.high[0])
+    lookahead = list(env.unwrapped.lookahead)
+    w = ds.lane_width
+    return [
+        buffer_type(
+            id=k,
+            observations=environment_observations(lap.states, road, lookahead),
+            actions=np.clip(lap["steering_rate"][:-1], -limit, limit).reshape(-1, 1),
+            rewards=list(1.0 - (2.0 * lap.d[1:] / w) ** 2),
+            terminations=[False] * (lap.n - 1),
+            truncations=[False] * (lap.n - 2) + [True],
+            infos={name: lap[name].copy() for name in _NAMES},
+        )
+        for k, lap in enumerate(ds.laps)
+    ]
+
+
 def _environment(gym, ds: Dataset, road: Track):
     """The environment of dataset ``ds``: ``lmpcil/LaneKeeping-v0`` with its car (the plant
     record of ``meta.json``), road, lane width and speed as keyword arguments (JSON, so its
     spec is the dataset's ``env_spec``), and episodes long enough for its longest lap."""
-    import lmpcil.envs  # noqa: F401 - registers lmpcil/LaneKeeping-v0
-
     meta = ds.meta
     record = meta.get("plant")
     if not isinstance(record, dict) or not record.get("name"):
@@ -337,8 +341,11 @@ def _environment(gym, ds: Dataset, road: Track):
         "vehicle": vehicle,
         "laps": laps,
     }
+    # named, not imported: the environment lives a layer above the demonstrations, and the
+    # dataset's readers build it from this spec (Gymnasium imports the entry point)
+    spec = gym.envs.registration.EnvSpec(id=ENV_ID, entry_point=ENTRY_POINT, kwargs=kwargs)
     try:
-        return gym.make(ENV_ID, **kwargs)
+        return gym.make(spec)
     except InvalidInputError as exc:
         raise InvalidInputError(
             f"dataset {ds.name} ({ds.path}): its environment cannot be built ({exc})"
