@@ -391,6 +391,27 @@ def _cmd_reproduce(args) -> int:
     return 0
 
 
+def _cmd_baselines(args) -> int:
+    from .studies.offline import baselines_beside
+
+    res = baselines_beside(
+        args.results,
+        Path(args.out),
+        quick=args.quick,
+        progress=not args.no_progress,
+        overwrite=args.overwrite,
+    )
+    for v in res["verdicts"]:
+        if v["other"].startswith("d3rlpy"):
+            pre = "D2 " if v["table"] == "d2" else ""
+            print(
+                f"{v['plant']:10s} {pre}{v['policy']:16s} vs {v['other']:13s} "
+                f"{v['metric']:18s} {v['value']:10.4g} {v['other_value']:10.4g} {v['verdict']}"
+            )
+    print(f"wrote {args.out}/REPORT.md and results.json in {res['offline']['wall_s']:.0f} s")
+    return 0
+
+
 def _cmd_sweep(args) -> int:
     from .studies.sweep import run_sweep
 
@@ -606,6 +627,21 @@ def _add_evaluate_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_cmd_evaluate)
 
 
+def _add_baselines_parser(sub: argparse._SubParsersAction) -> None:
+    """The ``baselines`` command: d3rlpy's BC and TD3+BC beside a finished reproduction."""
+    p = sub.add_parser(
+        "baselines",
+        help="d3rlpy's BC and TD3+BC as rows of a finished reproduction's tables (the "
+        "'baselines' extra)",
+    )
+    p.add_argument("--results", required=True, help="a reproduction's results.json")
+    p.add_argument("--out", required=True)
+    p.add_argument("--quick", action="store_true", help="for a quick reproduction's results")
+    p.add_argument("--no-progress", action="store_true")
+    _add_overwrite(p)
+    p.set_defaults(func=_cmd_baselines)
+
+
 def _add_reproduce_parser(sub: argparse._SubParsersAction) -> None:
     """The ``reproduce`` command: the paper's tables and the D2 study."""
     p = sub.add_parser("reproduce", help="the paper's tables and the D2 study (main job)")
@@ -781,6 +817,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_train_parser(sub)
     _add_evaluate_parser(sub)
     _add_reproduce_parser(sub)
+    _add_baselines_parser(sub)
     _add_sweep_parser(sub)
     _add_compare_parser(sub)
     _add_demos_parser(sub)

@@ -27,7 +27,9 @@ def _display_path(path: Path) -> str:
 
 #: ``key -> label`` of every run, SL start and the human (derived from the registry
 #: :data:`lmpcil.studies.experiments.EXPERIMENTS`).
-_NAMES = report_names()
+_NAMES = {**report_names(), "d3rlpy_bc": "d3rlpy BC", "d3rlpy_td3bc": "d3rlpy TD3+BC"}
+#: The d3rlpy rows (:mod:`lmpcil.studies.offline`), shown where the results hold them.
+_OFFLINE_COLS = ("d3rlpy_bc", "d3rlpy_td3bc")
 
 
 _PLANT_NAMES = {
@@ -131,6 +133,8 @@ def _policy_table_lines(results: dict) -> list[str]:
     ):
         for plant in ("commonroad", "nonlinear"):
             rows = results[table][plant]
+            cols = (*[c for c in cols if c not in _OFFLINE_COLS],
+                    *[c for c in _OFFLINE_COLS if c in rows])  # fmt: skip
             lines += [
                 "",
                 f"## {title}, on the {_PLANT_NAMES[plant]}",
@@ -139,6 +143,7 @@ def _policy_table_lines(results: dict) -> list[str]:
             ]
             for k in METRIC_KEYS:
                 lines.append(table_row(k, *(fmt(rows[c][k]) for c in cols)))
+    lines += _offline_lines(results)
     lines += [
         "",
         "Context MPC-BCO (`d1-indirect`): D1's cost with the offset reference "
@@ -150,6 +155,31 @@ def _policy_table_lines(results: dict) -> list[str]:
         + ".",
     ]
     return lines
+
+
+def _offline_lines(results: dict) -> list[str]:
+    """What the d3rlpy rows are (or the note that they were not run)."""
+    off = results.get("offline") or {}
+    if "note" in off:
+        return ["", f"*{off['note']}.*"]
+    if not off.get("lr"):
+        return []
+    rates = "; ".join(
+        f"{k}: {v['lr']:.3g} (tried "
+        + ", ".join(f"{r['lr']:.3g}: {r['val_loss']:.4g}" for r in v["search"])
+        + ")"
+        for k, v in off["lr"].items()
+    )
+    steps = ", ".join(f"{k} {v}" for k, v in off.get("steps", {}).items())
+    return [
+        "",
+        "d3rlpy rows (`lmpcil.studies.offline`, the `baselines` extra): "
+        + "; ".join(off.get("methods", {}).values())
+        + ", trained on the Minari export of laps 1-2 (the environment's observations, "
+        "actions and lane-keeping reward) with d3rlpy's defaults, observations standardized, "
+        f"actions scaled to the action space; gradient steps: {steps}. Learning rates chosen on "
+        f"the first seed by the closed-loop imitation loss on validation lap 9 [m^2]: {rates}.",
+    ]
 
 
 def _verdict_lines(results: dict) -> list[str]:

@@ -16,6 +16,7 @@ import torch
 
 from .._io import check_target, one_thread, output_dir, save_torch, write_json, write_text
 from ..errors import InvalidInputError
+from ..learning.offline import OFFLINE_METHODS
 from ..mpc import WarmStart
 from ..paper import DT
 from ..vehicle import NonlinearPlant, VehicleParams, make_plant
@@ -808,10 +809,11 @@ def significant_differences(results: dict) -> list[dict]:
     of that difference, ``|m_a - m_b| > 2 sqrt(sd_a^2 + sd_b^2)`` (needs several seeds)."""
     out = []
     pairs = (
-        ("table2", "mpc_bco", ("bc", "bc_bco", "bco", "human")),
-        ("table2", "mpc_bco_context", ("bc", "bc_bco", "mpc_bco", "sl_context", "human")),
-        ("d2", "mpc_bco", ("sl", "bc", "bc_bco", "human")),
-    )
+        ("table2", "mpc_bco", ("bc", "bc_bco", "bco", *OFFLINE_METHODS, "human")),
+        ("table2", "mpc_bco_context",
+         ("bc", "bc_bco", "mpc_bco", "sl_context", *OFFLINE_METHODS, "human")),
+        ("d2", "mpc_bco", ("sl", "bc", "bc_bco", *OFFLINE_METHODS, "human")),
+    )  # fmt: skip
     for table, policy, others in pairs:
         for plant, rows in results[table].items():
             if policy not in rows:
@@ -845,7 +847,9 @@ VERDICT_METRICS = ("imitation_sq", "safety_violations", "comfort")
 
 
 def verdicts(results: dict) -> list[dict]:
-    """Win, tie or lose of D1's MPC-BCO policies (static, context) against BC and BC + BCO,
+    """Win, tie or lose of D1's MPC-BCO policies (static, context) and D2's against BC and
+    BC + BCO (and d3rlpy's BC and TD3+BC where the results hold their rows,
+    :mod:`lmpcil.studies.offline`),
     per plant and metric of :data:`VERDICT_METRICS` (lower is better), by the rule of
     :func:`significant_differences`: a win or a loss only where the difference of the means
     exceeds twice its standard deviation; ``"-"`` with one seed (no spread to judge by)."""
@@ -853,7 +857,7 @@ def verdicts(results: dict) -> list[dict]:
     cases = [("table2", p) for p in ("mpc_bco", "mpc_bco_context")] + [("d2", "mpc_bco")]
     for table, policy in cases:
         for plant, rows in results.get(table, {}).items():
-            for other in ("bc", "bc_bco"):
+            for other in ("bc", "bc_bco", *OFFLINE_METHODS):  # the d3rlpy rows when run
                 if policy not in rows or other not in rows:
                     continue
                 for k in VERDICT_METRICS:
@@ -899,6 +903,7 @@ def reproduce(
     overwrite: bool = False,
     transfer: bool = True,
     ladders: tuple[str, ...] | None = None,
+    offline: bool | None = None,
 ) -> dict:
     """Table 1, Table 2 (BC, BC + BCO, BCO, MPC-BCO) and the D2 study on both plants, the
     generalization table and the human-likeness test, over ``seeds`` seeds (default 3, quick
@@ -911,7 +916,9 @@ def reproduce(
     :data:`LIKENESS_LAPS`; ``transfer``: :mod:`lmpcil.studies.transfer`'s section (shipped data
     and track only; else ``results["transfer_skipped"]`` says why); ``ladders``: the stress
     ladders of :data:`lmpcil.studies.ladders.LADDERS` (default all, quick none; ``()`` none),
-    every generalization policy at every size, with the breaking points.
+    every generalization policy at every size, with the breaking points; ``offline``: the
+    d3rlpy baselines' rows in Table 2 and the D2 table (:mod:`lmpcil.studies.offline`; default:
+    when the ``baselines`` extra is installed, else ``results["offline"]["note"]`` says so).
 
     The learning rates are searched on the first seed (lowest closed-loop loss on validation lap
     :data:`VAL_LAPS`) and kept for the others; every table is on test lap :data:`TEST_LAPS`.
@@ -966,6 +973,7 @@ def reproduce(
     }
     results["significant"] = significant_differences(results) if seeds > 1 else []
     results["verdicts"] = verdicts(results)
+    results = _with_offline(results, offline, (d1, d2, track), settings, seed_list, quick, progress)
     results.update(_ladder_results(results, ladders))
     results.update(_transfer_results(results["transfer"], models, skipped, track))
     states = shared["states"]
@@ -976,6 +984,33 @@ def reproduce(
         write_json(tmp / "results.json", results)
         write_text(tmp / "REPORT.md", report_markdown(results))
     return results
+
+
+def _with_offline(results: dict, offline, data, settings, seeds, quick: bool, progress: bool):
+    """``results`` with the d3rlpy rows (``offline``: None when the extra is installed), or a
+    note that says why they are not there."""
+    from .offline import NOT_INSTALLED, merge_offline, offline_available, offline_rows
+
+    if offline is None:
+        offline = offline_available()
+    if not offline:
+        return {**results, "offline": {"note": NOT_INSTALLED}}
+    d1, d2, track = data
+    rows = offline_rows(
+        {"D1": d1, "D2": d2},
+        track,
+        settings,
+        seeds,
+        tuple(EVAL_PLANTS),
+        quick=quick,
+        progress=progress,
+        val_laps=VAL_LAPS,
+        test_laps=TEST_LAPS,
+    )
+    merged = merge_offline(results, rows)
+    if len(seeds) == 1:
+        merged["significant"] = []
+    return merged
 
 
 def _write_outputs(tmp: Path, results: dict, states, policies, per_seed, data, conditions):

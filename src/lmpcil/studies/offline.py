@@ -1,0 +1,252 @@
+"""The d3rlpy baselines as rows of the reproduction's tables (the ``baselines`` extra).
+
+:func:`offline_rows` exports each dataset to Minari (:func:`~lmpcil.human.minari_io.export_minari`),
+trains d3rlpy's BC and TD3+BC (:data:`~lmpcil.learning.offline.OFFLINE_METHODS`) on laps 1-2
+with d3rlpy's defaults and the reproduction's learning-rate search (the factors
+:data:`~lmpcil.studies.training.LR_FACTORS` of d3rlpy's own rate, chosen on the first seed by
+the closed-loop imitation loss on validation lap 9 on the training plant), then trains every
+seed at the chosen rate and evaluates it on test lap 10 on every plant with the closed loops
+and metrics of the other rows (:func:`~lmpcil.studies.evaluation.evaluate`).
+
+:func:`merge_offline` puts those rows into a reproduction's ``results`` (Table 2 for D1, the D2
+table for D2) and recomputes the win / tie / lose verdicts and significant differences, so the
+MPC-BCO policies are judged against them by the same rule as against BC.
+"""
+
+from __future__ import annotations
+
+import tempfile
+import time
+import warnings
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+from ..errors import InvalidInputError
+from ..learning.offline import OFFLINE_METHODS, offline_policy, train_offline, transitions
+from .evaluation import evaluate
+from .settings import TRAIN_PAIRS, ExperimentSettings
+from .training import LR_FACTORS
+
+#: d3rlpy's own learning rate of each method (its config's default).
+BASE_LR = {"d3rlpy_bc": 1e-3, "d3rlpy_td3bc": 3e-4}
+#: Gradient steps of each method: the full run, and ``quick``.
+STEPS = {"d3rlpy_bc": 2000, "d3rlpy_td3bc": 5000}
+QUICK_STEPS = {"d3rlpy_bc": 200, "d3rlpy_td3bc": 200}
+#: The results table each dataset's rows go into.
+TABLES = {"D1": "table2", "D2": "d2"}
+#: What the report says when the extra is not installed.
+NOT_INSTALLED = (
+    "d3rlpy baselines not run: the 'baselines' extra is not installed "
+    "(pip install 'lmpcil[baselines]'); their rows appear when it is"
+)
+
+
+def offline_available() -> bool:
+    """Whether d3rlpy (the ``baselines`` extra) can be imported."""
+    import importlib.util
+
+    return importlib.util.find_spec("d3rlpy") is not None
+
+
+def offline_rows(
+    datasets: dict[str, Any],
+    track,
+    settings: ExperimentSettings,
+    seeds: list[int],
+    plants: tuple[str, ...] = ("commonroad", "nonlinear"),
+    quick: bool = False,
+    progress: bool = True,
+    val_laps=(9,),
+    test_laps=(10,),
+) -> dict:
+    """The d3rlpy rows: ``{"table2"|"d2": {plant: {method: [metrics per seed]}}, "lr": ...,
+    "steps": ..., "seconds": ...}`` (see the module docstring). ``datasets``: ``{"D1": Dataset,
+    "D2": Dataset}`` (either may be left out)."""
+    from ..human.minari_io import export_minari
+
+    steps = QUICK_STEPS if quick else STEPS
+    out: dict = {"lr": {}, "steps": dict(steps), "per_seed": {}, "seconds": {}}
+    bar = _bar(progress, len(datasets) * len(OFFLINE_METHODS) * (len(LR_FACTORS) + len(seeds) - 1))
+    with tempfile.TemporaryDirectory(prefix="lmpcil-minari-") as tmp:
+        for name, ds in datasets.items():
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # Minari's notes on scores it does not compute
+                export_minari(ds.path, Path(tmp) / name, track=track)
+            data, limit = transitions(Path(tmp) / name / "lmpcil" / f"{name}-v0", TRAIN_PAIRS[0])
+            table = TABLES.get(name, name)
+            for method in OFFLINE_METHODS:
+                key = f"{name}:{method}"
+                t0 = time.perf_counter()
+                chosen, search, first = _search(
+                    method,
+                    data,
+                    limit,
+                    ds,
+                    track,
+                    settings,
+                    seeds[0],
+                    steps[method],
+                    list(val_laps),
+                    bar,
+                )
+                out["lr"][key] = {"lr": chosen, "search": search}
+                algos = {seeds[0]: first}
+                for s in seeds[1:]:
+                    algos[s] = train_offline(method, data, limit, chosen, steps[method], s)
+                    _tick(bar)
+                out["seconds"][key] = time.perf_counter() - t0
+                for plant in plants:
+                    per = [
+                        evaluate(
+                            offline_policy(algos[s], track, limit),
+                            ds,
+                            list(test_laps),
+                            replace(settings, seed=s),
+                            track,
+                            plant=plant,
+                        )[0]
+                        for s in seeds
+                    ]
+                    out.setdefault(table, {}).setdefault(plant, {})[method] = per
+    if bar is not None:
+        bar.close()
+    return out
+
+
+def _search(method, data, limit, ds, track, settings, seed, steps, val_laps, bar):
+    """The first seed's learning-rate search: ``(chosen rate, tried, the chosen run)``."""
+    tried, runs = [], []
+    for f in LR_FACTORS:
+        lr = BASE_LR[method] * f
+        algo = train_offline(method, data, limit, lr, steps, seed)
+        res, _ = evaluate(
+            offline_policy(algo, track, limit),
+            ds,
+            val_laps,
+            replace(settings, seed=seed),
+            track,
+            with_laps=False,
+            plant=settings.train_plant,
+        )
+        tried.append({"lr": lr, "val_loss": float(res["imitation_sq"])})
+        runs.append(algo)
+        _tick(bar)
+    best = min(range(len(tried)), key=lambda i: tried[i]["val_loss"])  # first minimum
+    return tried[best]["lr"], tried, runs[best]
+
+
+def _bar(progress: bool, total: int):
+    if not progress:
+        return None
+    from tqdm.auto import tqdm
+
+    return tqdm(desc="d3rlpy baselines", unit="run", total=total)
+
+
+def _tick(bar) -> None:
+    if bar is not None:
+        bar.update(1)
+
+
+def merge_offline(results: dict, rows: dict) -> dict:
+    """``results`` with the d3rlpy rows (:func:`offline_rows`) in its tables (aggregated over
+    the seeds as the other rows), their learning rates, and the verdicts and significant
+    differences recomputed; refused if a table or plant of ``rows`` is not in ``results``."""
+    from .reproduction import _aggregate, significant_differences, verdicts
+
+    out = dict(results)
+    for table in TABLES.values():
+        if table not in rows:
+            continue
+        if table not in out:
+            raise InvalidInputError(f"the results have no table {table!r} for the d3rlpy rows")
+        out[table] = {plant: dict(v) for plant, v in out[table].items()}
+        for plant, methods in rows[table].items():
+            if plant not in out[table]:
+                raise InvalidInputError(
+                    f"the results' {table} has no plant {plant!r} (it has "
+                    f"{', '.join(out[table])}); evaluate the d3rlpy rows on the same plants"
+                )
+            for method, per_seed in methods.items():
+                out[table][plant][method] = _aggregate(per_seed)
+    out["offline"] = {k: rows[k] for k in ("lr", "steps", "seconds") if k in rows}
+    out["offline"]["methods"] = {k: v[1] for k, v in OFFLINE_METHODS.items()}
+    out["verdicts"] = verdicts(out)
+    out["significant"] = significant_differences(out)
+    return out
+
+
+def baselines_beside(
+    results_path: str | Path,
+    out: str | Path,
+    quick: bool = False,
+    progress: bool = True,
+    overwrite: bool = False,
+) -> dict:
+    """The d3rlpy rows beside a finished reproduction on the shipped data (its
+    ``results.json``, e.g. ``results/reproduce-full/results.json``): trained and evaluated
+    with that run's settings, seeds and plants, merged into its tables
+    (:func:`merge_offline`), written as ``out/results.json`` and ``out/REPORT.md``. The other
+    rows are the reproduction's as it wrote them (same data, seeds and test lap).
+
+    Raises
+    ------
+    InvalidInputError
+        If the results are not a reproduction's on the shipped data (``data`` other than
+        ``data/demos``, or an open road), or ``quick`` differs from the run's.
+    """
+    import json
+
+    from .._io import check_target, output_dir, write_json, write_text
+    from ..human import load_dataset
+    from ..road import load_track
+    from .report import report_markdown
+
+    path = Path(results_path)
+    results = json.loads(path.read_text(encoding="utf-8"))
+    if not isinstance(results, dict) or "table2" not in results or "settings" not in results:
+        raise InvalidInputError(f"{str(path)!r} is not the results.json of `lmpcil reproduce`")
+    if results.get("track") != "paper" or not str(results.get("data", "")).endswith("demos"):
+        raise InvalidInputError(
+            f"{str(path)!r} is a reproduction on data {results.get('data')!r}, track "
+            f"{results.get('track')!r}; the d3rlpy rows beside it are trained on the shipped "
+            "data: run `lmpcil reproduce` with the extra installed for other data"
+        )
+    if bool(results.get("quick")) != bool(quick):
+        raise InvalidInputError(
+            f"{str(path)!r} is a {'quick' if results.get('quick') else 'full'} run; give "
+            f"{'--quick' if results.get('quick') else 'no --quick'} so the rows match it"
+        )
+    out = check_target(out, overwrite, kind="dir")
+    settings = ExperimentSettings(**results["settings"])
+    track = load_track()
+    data = {"D1": load_dataset(name="D1"), "D2": load_dataset(name="D2")}
+    t0 = time.perf_counter()
+    rows = offline_rows(
+        data,
+        track,
+        settings,
+        list(results["seeds"]),
+        tuple(results["table2"]),
+        quick=quick,
+        progress=progress,
+        val_laps=results["val_laps"],
+        test_laps=results["test_laps"],
+    )
+    merged = merge_offline(results, rows)
+    merged["offline"]["beside"] = str(path)
+    merged["offline"]["wall_s"] = time.perf_counter() - t0
+    with output_dir(out, "baselines", overwrite) as tmp:
+        write_json(tmp / "results.json", merged)
+        write_text(tmp / "REPORT.md", report_markdown(merged))
+    return merged
+
+
+__all__ = [
+    "NOT_INSTALLED",
+    "baselines_beside",
+    "merge_offline",
+    "offline_available",
+    "offline_rows",
+]
