@@ -1,5 +1,5 @@
 """The Ecosystem page's (docs/ecosystem.md) self-contained Python examples run as written: the
-Gymnasium episode and the centreline fit. The others need what a test does not have (a
+Gymnasium episode, the centreline fit and the Minari dataset's environment. The others need what a test does not have (a
 stable-baselines3 install, a user's scenario file) or are run by their own tests (the Minari
 round trip: tests/human/test_minari.py; a CommonRoad scenario read and driven:
 tests/road/test_commonroad.py)."""
@@ -31,8 +31,9 @@ def _block(marker: str) -> str:
     [
         ("run_episode(LaneKeepingEnv(", "gymnasium", None),
         ("Track.from_polyline(", None, (3.5, 4.0)),
+        ("recover_environment(", "minari", None),
     ],
-    ids=["gymnasium-episode", "centreline-fit"],
+    ids=["gymnasium-episode", "centreline-fit", "minari-environment"],
 )
 def test_example_runs(marker, needs, prints, tmp_path):
     if needs:

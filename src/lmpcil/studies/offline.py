@@ -207,7 +207,7 @@ def baselines_beside(
     results = json.loads(path.read_text(encoding="utf-8"))
     if not isinstance(results, dict) or "table2" not in results or "settings" not in results:
         raise InvalidInputError(f"{str(path)!r} is not the results.json of `lmpcil reproduce`")
-    if results.get("track") != "paper" or not str(results.get("data", "")).endswith("demos"):
+    if results.get("track") != "paper" or "shipped" not in str(results.get("data", "")):
         raise InvalidInputError(
             f"{str(path)!r} is a reproduction on data {results.get('data')!r}, track "
             f"{results.get('track')!r}; the d3rlpy rows beside it are trained on the shipped "

@@ -1,0 +1,158 @@
+"""The d3rlpy baselines (the ``baselines`` extra): transitions from the Minari export, training,
+the observation policy, and their rows in the reproduction's tables and verdicts."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import warnings
+
+import numpy as np
+import pytest
+import torch
+
+from lmpcil.errors import InvalidInputError, MissingDependencyError
+from lmpcil.learning.offline import ObservationPolicy
+from lmpcil.road import load_track
+from lmpcil.studies.offline import NOT_INSTALLED, merge_offline
+from lmpcil.studies.report import report_markdown
+from lmpcil.studies.reproduction import _with_offline, verdicts
+
+HAVE_D3RLPY = importlib.util.find_spec("d3rlpy") is not None
+needs_d3rlpy = pytest.mark.skipif(not HAVE_D3RLPY, reason="the 'baselines' extra (d3rlpy)")
+
+
+def test_d3rlpy_is_there_where_required():
+    """``.ci/test_baselines.sh`` (CI) sets LMPCIL_REQUIRE_BASELINES=1: there the tests of this
+    module must run, not skip."""
+    if os.environ.get("LMPCIL_REQUIRE_BASELINES") == "1" and not HAVE_D3RLPY:
+        pytest.fail("LMPCIL_REQUIRE_BASELINES=1 but d3rlpy is not importable")
+
+
+def test_without_the_extra_the_extra_is_named():
+    if HAVE_D3RLPY:
+        pytest.skip("d3rlpy is installed")
+    from lmpcil.learning.offline import train_offline
+
+    with pytest.raises(MissingDependencyError, match=r"lmpcil\[baselines\]"):
+        train_offline("d3rlpy_bc", None, 0.4, 1e-3, 10, 0)
+
+
+def test_the_observation_policy_sees_what_the_environment_observes():
+    pytest.importorskip("gymnasium")
+    from lmpcil.envs import LaneKeepingEnv
+
+    env = LaneKeepingEnv(lane_width=4.5, random_start=1.0)
+    obs, _ = env.reset(seed=4)
+    seen = []
+    policy = ObservationPolicy(lambda o: seen.append(o) or -o[:, 3] * 0.1, env.track, limit=0.05)
+    x = torch.as_tensor(obs[:6]).reshape(1, 6)
+    u = policy(torch.cat([x, x], dim=0))
+    assert np.array_equal(seen[0][0], obs)  # the environment's observation, bit for bit
+    assert u.shape == (2, 1) and u.dtype == torch.float64
+    assert torch.all(u.abs() <= 0.05)  # clipped to the limit
+
+
+def test_an_act_that_gives_the_wrong_number_of_rates_is_refused():
+    policy = ObservationPolicy(lambda o: np.zeros(3), load_track())
+    with pytest.raises(InvalidInputError, match="gave 3 steering rates for 2 states"):
+        policy(torch.zeros(2, 6, dtype=torch.float64))
+    policy = ObservationPolicy(lambda o: np.full(2, np.nan), load_track())
+    with pytest.raises(InvalidInputError, match="non-finite"):
+        policy(torch.zeros(2, 6, dtype=torch.float64))
+
+
+def _results(mpc=(1.0, 0.1), bc=(3.0, 0.5)):
+    row = {
+        k: {"mean": m, "sd": s}
+        for k, (m, s) in {"imitation_sq": mpc, "safety_violations": (0.0, 0.0),
+                          "comfort": (30.0, 1.0)}.items()
+    }  # fmt: skip
+    other = {
+        k: {"mean": m, "sd": s}
+        for k, (m, s) in {"imitation_sq": bc, "safety_violations": (2.0, 1.0),
+                          "comfort": (30.5, 1.0)}.items()
+    }  # fmt: skip
+    tables = {p: {"mpc_bco": dict(row), "bc": dict(other)} for p in ("commonroad", "nonlinear")}
+    return {"table2": tables, "d2": json.loads(json.dumps(tables))}
+
+
+def test_the_rows_join_the_tables_and_the_verdicts():
+    per_seed = [{"imitation_sq": v, "safety_violations": 40.0, "comfort": 31.0} for v in
+                (5.0, 5.2, 5.4)]  # fmt: skip
+    rows = {
+        "table2": {"commonroad": {"d3rlpy_bc": per_seed}},
+        "lr": {"D1:d3rlpy_bc": {"lr": 1e-3, "search": [{"lr": 1e-3, "val_loss": 0.9}]}},
+        "steps": {"d3rlpy_bc": 10},
+    }
+    before = _results()
+    merged = merge_offline(before, rows)
+    assert "d3rlpy_bc" not in before["table2"]["commonroad"]  # the input left as it was
+    row = merged["table2"]["commonroad"]["d3rlpy_bc"]
+    assert row["imitation_sq"]["mean"] == pytest.approx(5.2)
+    assert row["imitation_sq"]["sd"] == pytest.approx(0.2)
+    mine = [v for v in merged["verdicts"] if v["other"] == "d3rlpy_bc"]
+    assert {v["metric"]: v["verdict"] for v in mine} == {
+        "imitation_sq": "win",  # 1.0 +- 0.1 against 5.2 +- 0.2
+        "safety_violations": "win",  # 0 against 40, no spread
+        "comfort": "tie",
+    }
+    assert len(verdicts(before)) < len(merged["verdicts"])
+    with pytest.raises(InvalidInputError, match="has no plant 'mars'"):
+        merge_offline(before, {"table2": {"mars": {"d3rlpy_bc": per_seed}}})
+
+
+def test_without_the_extra_the_results_say_so():
+    res = _with_offline({"x": 1}, False, None, None, [0], True, False)
+    assert res["offline"]["note"] == NOT_INSTALLED and res["x"] == 1
+
+
+@needs_d3rlpy
+def test_transitions_training_and_a_policy_from_the_minari_export(tmp_path):
+    from lmpcil.human import SHIPPED_DEMOS
+    from lmpcil.human.minari_io import export_minari
+    from lmpcil.learning.offline import offline_policy, train_offline, transitions
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        export_minari(SHIPPED_DEMOS / "D1", tmp_path / "m")
+    data, limit = transitions(tmp_path / "m" / "lmpcil" / "D1-v0", [1, 2])
+    assert limit == pytest.approx(0.4)
+    assert data.size() == 2  # two episodes, one per lap
+    ep = data.episodes[0]
+    assert ep.observations.shape[1] == 13 and ep.actions.shape[1] == 1
+    assert np.all(np.abs(data.episodes[1].actions) <= limit)
+    with pytest.raises(InvalidInputError, match="holds laps"):
+        transitions(tmp_path / "m" / "lmpcil" / "D1-v0", [11])
+    cwd = sorted(os.listdir("."))
+    algo = train_offline("d3rlpy_bc", data, limit, 1e-3, 20, seed=0)
+    assert sorted(os.listdir(".")) == cwd  # no log directory written
+    policy = offline_policy(algo, load_track(), limit)
+    x = torch.as_tensor(np.stack([ep.observations[0, :6], ep.observations[5, :6]]))
+    u = policy(x.to(torch.float64))
+    assert u.shape == (2, 1) and torch.all(u.abs() <= limit)
+    again = offline_policy(train_offline("d3rlpy_bc", data, limit, 1e-3, 20, seed=0),
+                           load_track(), limit)  # fmt: skip
+    assert torch.equal(again(x.to(torch.float64)), u)  # seeded: the same policy
+    with pytest.raises(InvalidInputError, match="unknown offline method"):
+        train_offline("cql", data, limit, 1e-3, 20, seed=0)
+
+
+@needs_d3rlpy
+def test_the_report_shows_the_rows_and_says_how_they_were_trained():
+    from pathlib import Path
+
+    full = Path(__file__).resolve().parents[2] / "results" / "reproduce-full" / "results.json"
+    results = json.loads(full.read_text())
+    per_seed = [dict(results["per_seed"][0]["table2"]["commonroad"]["bc"]) for _ in range(3)]
+    rows = {
+        "table2": {p: {"d3rlpy_td3bc": per_seed} for p in results["table2"]},
+        "lr": {"D1:d3rlpy_td3bc": {"lr": 3e-4, "search": [{"lr": 3e-4, "val_loss": 1.5}]}},
+        "steps": {"d3rlpy_td3bc": 5000},
+    }
+    text = report_markdown(merge_offline(results, rows))
+    assert "d3rlpy TD3+BC" in text and "gradient steps: d3rlpy_td3bc 5000" in text
+    assert "| commonroad | MPC-BCO | d3rlpy TD3+BC |" in text
+    assert NOT_INSTALLED not in text
+    assert NOT_INSTALLED in report_markdown({**results, "offline": {"note": NOT_INSTALLED}})
