@@ -1,8 +1,8 @@
 """The Ecosystem page's (docs/ecosystem.md) self-contained Python examples run as written: the
 Gymnasium episode, the centreline fit and the Minari dataset's environment. The others need
-what a test does not have (a stable-baselines3 install, a user's scenario file) or are run by their own tests (the Minari
-round trip: tests/human/test_minari.py; a CommonRoad scenario read and driven:
-tests/road/test_commonroad.py)."""
+what a test does not have (a stable-baselines3 install, a user's scenario file) or are run by
+their own tests (the Minari round trip: tests/human/test_minari.py; a CommonRoad scenario read
+and driven: tests/road/test_commonroad.py)."""
 
 from __future__ import annotations
 
