@@ -612,12 +612,12 @@ def _check_episode_copies(
     want_obs = environment_observations(obs[:, :k], layout.road, layout.lookahead)
     gap = np.abs(obs[:, k:] - want_obs[:, k:])
     if not np.all(gap <= _REWARD_TOL):
-        i, j = np.unravel_index(int(np.argmax(gap)), gap.shape)
+        at, ahead = (int(v) for v in np.unravel_index(int(np.argmax(gap)), gap.shape))
         raise differ(
             "observations",
-            f"hold the curvature {float(obs[i, k + j])!r} at sample {i}, "
-            f"{layout.lookahead[j]:g} m ahead, but the road of env_spec has "
-            f"{float(want_obs[i, k + j])!r} there",
+            f"hold the curvature {float(obs[at, k + ahead])!r} at sample {at}, "
+            f"{layout.lookahead[ahead]:g} m ahead, but the road of env_spec has "
+            f"{float(want_obs[at, k + ahead])!r} there",
         )
     rate = np.clip(lap["steering_rate"][:-1], -layout.limit, layout.limit)
     if actions.shape != (n - 1, 1) or not np.array_equal(actions[:, 0], rate):

@@ -133,16 +133,15 @@ def _policy_table_lines(results: dict) -> list[str]:
     ):
         for plant in ("commonroad", "nonlinear"):
             rows = results[table][plant]
-            cols = (*[c for c in cols if c not in _OFFLINE_COLS],
-                    *[c for c in _OFFLINE_COLS if c in rows])  # fmt: skip
+            shown = [*cols, *(c for c in _OFFLINE_COLS if c in rows)]  # the d3rlpy rows, if run
             lines += [
                 "",
                 f"## {title}, on the {_PLANT_NAMES[plant]}",
                 "",
-                *header("metric", *(_NAMES[c] for c in cols)),
+                *header("metric", *(_NAMES[c] for c in shown)),
             ]
             for k in METRIC_KEYS:
-                lines.append(table_row(k, *(fmt(rows[c][k]) for c in cols)))
+                lines.append(table_row(k, *(fmt(rows[c][k]) for c in shown)))
     lines += _offline_lines(results)
     lines += [
         "",
