@@ -400,6 +400,7 @@ def _cmd_baselines(args) -> int:
         quick=args.quick,
         progress=not args.no_progress,
         overwrite=args.overwrite,
+        workers=args.workers,
     )
     for v in res["verdicts"]:
         if v["other"].startswith("d3rlpy"):
@@ -637,6 +638,7 @@ def _add_baselines_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--results", required=True, help="a reproduction's results.json")
     p.add_argument("--out", required=True)
     p.add_argument("--quick", action="store_true", help="for a quick reproduction's results")
+    p.add_argument("--workers", type=int, default=1, help="runs at once (processes or Ray)")
     p.add_argument("--no-progress", action="store_true")
     _add_overwrite(p)
     p.set_defaults(func=_cmd_baselines)

@@ -104,7 +104,7 @@ def test_the_rows_join_the_tables_and_the_verdicts():
 
 
 def test_without_the_extra_the_results_say_so():
-    res = _with_offline({"x": 1}, False, None, None, [0], True, False)
+    res = _with_offline({"x": 1}, None, 1)
     assert res["offline"]["note"] == NOT_INSTALLED and res["x"] == 1
 
 

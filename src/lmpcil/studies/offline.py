@@ -59,81 +59,106 @@ def offline_rows(
     progress: bool = True,
     val_laps=(9,),
     test_laps=(10,),
+    ex=None,
+    track_path: str | Path | None = None,
 ) -> dict:
     """The d3rlpy rows: ``{"table2"|"d2": {plant: {method: [metrics per seed]}}, "lr": ...,
     "steps": ..., "seconds": ...}`` (see the module docstring). ``datasets``: ``{"D1": Dataset,
-    "D2": Dataset}`` (either may be left out)."""
-    from ..human.minari_io import export_minari
+    "D2": Dataset}`` (either may be left out), recorded on ``track``, the road each task reads
+    from ``track_path`` (None: the shipped lap). The runs are tasks of ``ex`` (a
+    :class:`~lmpcil.studies.parallel.Executor`; default: in this process): first every
+    method x learning rate on the first seed, then the other seeds at the chosen rates."""
+    from .parallel import Executor
 
     steps = QUICK_STEPS if quick else STEPS
-    out: dict = {"lr": {}, "steps": dict(steps), "per_seed": {}, "seconds": {}}
-    bar = _bar(progress, len(datasets) * len(OFFLINE_METHODS) * (len(LR_FACTORS) + len(seeds) - 1))
-    with tempfile.TemporaryDirectory(prefix="lmpcil-minari-") as tmp:
-        for name, ds in datasets.items():
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")  # Minari's notes on scores it does not compute
-                export_minari(ds.path, Path(tmp) / name, track=track)
-            data, limit = transitions(Path(tmp) / name / "lmpcil" / f"{name}-v0", TRAIN_PAIRS[0])
-            table = TABLES.get(name, name)
-            for method in OFFLINE_METHODS:
-                key = f"{name}:{method}"
-                t0 = time.perf_counter()
-                chosen, search, first = _search(
-                    method,
-                    data,
-                    limit,
-                    ds,
-                    track,
-                    settings,
-                    seeds[0],
-                    steps[method],
-                    list(val_laps),
-                    bar,
-                )
-                out["lr"][key] = {"lr": chosen, "search": search}
-                algos = {seeds[0]: first}
-                for s in seeds[1:]:
-                    algos[s] = train_offline(method, data, limit, chosen, steps[method], s)
-                    _tick(bar)
-                out["seconds"][key] = time.perf_counter() - t0
-                for plant in plants:
-                    per = [
-                        evaluate(
-                            offline_policy(algos[s], track, limit),
-                            ds,
-                            list(test_laps),
-                            replace(settings, seed=s),
-                            track,
-                            plant=plant,
-                        )[0]
-                        for s in seeds
-                    ]
-                    out.setdefault(table, {}).setdefault(plant, {})[method] = per
-    if bar is not None:
-        bar.close()
+    out: dict = {"lr": {}, "steps": dict(steps), "seconds": {}}
+    t0 = time.perf_counter()
+    cases = [(n, m) for n in datasets for m in OFFLINE_METHODS]
+    where = None if track_path is None else str(track_path)
+    common = (settings, list(val_laps), list(test_laps), tuple(plants), where)
+
+    def call(name, method, lr, seed, search):
+        path = str(Path(datasets[name].path).resolve())
+        return (_offline_task, (path, method, lr, seed, steps[method], search, *common), {})
+
+    own = ex is None
+    ex = Executor(1) if own else ex
+    bar = _bar(progress, len(cases) * (len(LR_FACTORS) + len(seeds) - 1))
+    try:
+        tick = (lambda i, r: bar.update(1)) if bar is not None else None
+        calls = [call(n, m, BASE_LR[m] * f, seeds[0], True) for n, m in cases for f in LR_FACTORS]
+        first = ex.map(calls, on_result=tick)
+        chosen: dict = {}
+        for j, (n, m) in enumerate(cases):
+            runs = first[j * len(LR_FACTORS) : (j + 1) * len(LR_FACTORS)]
+            best = min(range(len(runs)), key=lambda i: runs[i]["val_loss"])  # first minimum
+            chosen[n, m] = runs[best]
+            out["lr"][f"{n}:{m}"] = {
+                "lr": runs[best]["lr"],
+                "search": [{"lr": r["lr"], "val_loss": r["val_loss"]} for r in runs],
+            }
+        later = [(n, m, s) for n, m in cases for s in seeds[1:]]
+        again = [call(n, m, chosen[n, m]["lr"], s, False) for n, m, s in later]
+        rest = ex.map(again, on_result=tick)
+    finally:
+        if bar is not None:
+            bar.close()
+        if own:
+            ex.close()
+    by_seed = {(n, m, seeds[0]): chosen[n, m] for n, m in cases}
+    by_seed.update(dict(zip(later, rest, strict=True)))
+    for n, m in cases:
+        table = TABLES.get(n, n)
+        for plant in plants:
+            per = [by_seed[n, m, s]["test"][plant] for s in seeds]
+            out.setdefault(table, {}).setdefault(plant, {})[m] = per
+        out["seconds"][f"{n}:{m}"] = sum(by_seed[n, m, s]["seconds"] for s in seeds)
+    out["wall_s"] = time.perf_counter() - t0
     return out
 
 
-def _search(method, data, limit, ds, track, settings, seed, steps, val_laps, bar):
-    """The first seed's learning-rate search: ``(chosen rate, tried, the chosen run)``."""
-    tried, runs = [], []
-    for f in LR_FACTORS:
-        lr = BASE_LR[method] * f
-        algo = train_offline(method, data, limit, lr, steps, seed)
-        res, _ = evaluate(
-            offline_policy(algo, track, limit),
-            ds,
-            val_laps,
-            replace(settings, seed=seed),
-            track,
-            with_laps=False,
-            plant=settings.train_plant,
+def _offline_task(
+    data_path: str,
+    method: str,
+    lr: float,
+    seed: int,
+    steps: int,
+    search: bool,
+    settings: ExperimentSettings,
+    val_laps: list,
+    test_laps: list,
+    plants: tuple,
+    track_path: str | None,
+) -> dict:
+    """One d3rlpy run (a task: plain data in, plain data out): the dataset at ``data_path``
+    exported to Minari in a temporary directory, ``method`` trained on laps 1-2 at ``lr``,
+    evaluated on the validation laps (``search``) on the training plant, and on the test laps
+    on every plant of ``plants``."""
+    from ..human import load_dataset
+    from ..human.minari_io import export_minari
+    from ..road import load_track
+
+    t0 = time.perf_counter()
+    ds = load_dataset(data_path)
+    track = load_track(track_path)
+    with tempfile.TemporaryDirectory(prefix="lmpcil-minari-") as tmp:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # Minari's notes on scores it does not compute
+            export_minari(ds.path, Path(tmp) / "m", track=track)
+        data, limit = transitions(Path(tmp) / "m" / "lmpcil" / f"{ds.name}-v0", TRAIN_PAIRS[0])
+    algo = train_offline(method, data, limit, lr, steps, seed)
+    policy = offline_policy(algo, track, limit)
+    st = replace(settings, seed=seed)
+    res: dict = {"lr": lr, "seed": seed, "val_loss": None, "test": {}}
+    if search:
+        val, _ = evaluate(
+            policy, ds, val_laps, st, track, with_laps=False, plant=settings.train_plant
         )
-        tried.append({"lr": lr, "val_loss": float(res["imitation_sq"])})
-        runs.append(algo)
-        _tick(bar)
-    best = min(range(len(tried)), key=lambda i: tried[i]["val_loss"])  # first minimum
-    return tried[best]["lr"], tried, runs[best]
+        res["val_loss"] = float(val["imitation_sq"])
+    for plant in plants:
+        res["test"][plant] = evaluate(policy, ds, test_laps, st, track, plant=plant)[0]
+    res["seconds"] = time.perf_counter() - t0
+    return res
 
 
 def _bar(progress: bool, total: int):
@@ -142,11 +167,6 @@ def _bar(progress: bool, total: int):
     from tqdm.auto import tqdm
 
     return tqdm(desc="d3rlpy baselines", unit="run", total=total)
-
-
-def _tick(bar) -> None:
-    if bar is not None:
-        bar.update(1)
 
 
 def merge_offline(results: dict, rows: dict) -> dict:
@@ -183,6 +203,7 @@ def baselines_beside(
     quick: bool = False,
     progress: bool = True,
     overwrite: bool = False,
+    workers: int = 1,
 ) -> dict:
     """The d3rlpy rows beside a finished reproduction on the shipped data (its
     ``results.json``, e.g. ``results/reproduce-full/results.json``): trained and evaluated
@@ -223,17 +244,21 @@ def baselines_beside(
     track = load_track()
     data = {"D1": load_dataset(name="D1"), "D2": load_dataset(name="D2")}
     t0 = time.perf_counter()
-    rows = offline_rows(
-        data,
-        track,
-        settings,
-        list(results["seeds"]),
-        tuple(results["table2"]),
-        quick=quick,
-        progress=progress,
-        val_laps=results["val_laps"],
-        test_laps=results["test_laps"],
-    )
+    from .parallel import Executor
+
+    with Executor(workers, name="lmpcil baselines") as ex:
+        rows = offline_rows(
+            data,
+            track,
+            settings,
+            list(results["seeds"]),
+            tuple(results["table2"]),
+            quick=quick,
+            progress=progress,
+            val_laps=results["val_laps"],
+            test_laps=results["test_laps"],
+            ex=ex,
+        )
     merged = merge_offline(results, rows)
     merged["offline"]["beside"] = str(path)
     merged["offline"]["wall_s"] = time.perf_counter() - t0

@@ -810,10 +810,13 @@ def significant_differences(results: dict) -> list[dict]:
     out = []
     pairs = (
         ("table2", "mpc_bco", ("bc", "bc_bco", "bco", *OFFLINE_METHODS, "human")),
-        ("table2", "mpc_bco_context",
-         ("bc", "bc_bco", "mpc_bco", "sl_context", *OFFLINE_METHODS, "human")),
+        (
+            "table2",
+            "mpc_bco_context",
+            ("bc", "bc_bco", "mpc_bco", "sl_context", *OFFLINE_METHODS, "human"),
+        ),
         ("d2", "mpc_bco", ("sl", "bc", "bc_bco", *OFFLINE_METHODS, "human")),
-    )  # fmt: skip
+    )
     for table, policy, others in pairs:
         for plant, rows in results[table].items():
             if policy not in rows:
@@ -953,6 +956,9 @@ def reproduce(
             models,
             ladders,
         )
+        rows = _offline(
+            offline, (d1, d2, track, track_path), settings, seed_list, quick, progress, ex
+        )
     results = {
         "data": _display_path(root),
         "track": track.name + ("" if track.closed else " (open road)"),
@@ -973,7 +979,7 @@ def reproduce(
     }
     results["significant"] = significant_differences(results) if seeds > 1 else []
     results["verdicts"] = verdicts(results)
-    results = _with_offline(results, offline, (d1, d2, track), settings, seed_list, quick, progress)
+    results = _with_offline(results, rows, len(seed_list))
     results.update(_ladder_results(results, ladders))
     results.update(_transfer_results(results["transfer"], models, skipped, track))
     states = shared["states"]
@@ -986,17 +992,15 @@ def reproduce(
     return results
 
 
-def _with_offline(results: dict, offline, data, settings, seeds, quick: bool, progress: bool):
-    """``results`` with the d3rlpy rows (``offline``: None when the extra is installed), or a
-    note that says why they are not there."""
-    from .offline import NOT_INSTALLED, merge_offline, offline_available, offline_rows
+def _offline(offline, data, settings, seeds, quick: bool, progress: bool, ex) -> dict | None:
+    """The d3rlpy rows on ``ex`` (:func:`~lmpcil.studies.offline.offline_rows`; ``offline``
+    None: when the extra is installed), or None."""
+    from .offline import offline_available, offline_rows
 
-    if offline is None:
-        offline = offline_available()
-    if not offline:
-        return {**results, "offline": {"note": NOT_INSTALLED}}
-    d1, d2, track = data
-    rows = offline_rows(
+    if not (offline_available() if offline is None else offline):
+        return None
+    d1, d2, track, track_path = data
+    return offline_rows(
         {"D1": d1, "D2": d2},
         track,
         settings,
@@ -1006,9 +1010,20 @@ def _with_offline(results: dict, offline, data, settings, seeds, quick: bool, pr
         progress=progress,
         val_laps=VAL_LAPS,
         test_laps=TEST_LAPS,
+        ex=ex,
+        track_path=track_path,
     )
+
+
+def _with_offline(results: dict, rows: dict | None, seeds: int) -> dict:
+    """``results`` with the d3rlpy rows (:func:`~lmpcil.studies.offline.merge_offline`), or a
+    note that says why they are not there (``rows`` None)."""
+    from .offline import NOT_INSTALLED, merge_offline
+
+    if rows is None:
+        return {**results, "offline": {"note": NOT_INSTALLED}}
     merged = merge_offline(results, rows)
-    if len(seeds) == 1:
+    if seeds == 1:
         merged["significant"] = []
     return merged
 
