@@ -141,7 +141,8 @@ def transitions(minari_dir: str | Path, laps: Sequence[int]):
 def train_offline(method: str, data, limit: float, lr: float, steps: int, seed: int):
     """Train d3rlpy method ``method`` (:data:`OFFLINE_METHODS`) on ``data``
     (:func:`transitions`) at learning rate ``lr`` (every network's) for ``steps`` gradient
-    steps, seeded; observations standardized, actions scaled to ``+-limit``. Returns the
+    steps, seeded; observations standardized, actions min-max scaled to the data's range
+    (the policy acts within it; ``limit``, the action space's, bounds it too). Returns the
     trained d3rlpy algorithm (``predict(obs)``)."""
     if method not in OFFLINE_METHODS:
         raise InvalidInputError(
@@ -160,9 +161,9 @@ def train_offline(method: str, data, limit: float, lr: float, steps: int, seed: 
     )
     algo = cls(
         observation_scaler=d3.preprocessing.StandardObservationScaler(),
-        action_scaler=d3.preprocessing.MinMaxActionScaler(
-            minimum=np.array([-limit]), maximum=np.array([limit])
-        ),
+        # fitted to the data's range (d3rlpy's usage): the policy's tanh spans the human's
+        # steering rates, and TD3+BC's behaviour term weighs actions on that scale
+        action_scaler=d3.preprocessing.MinMaxActionScaler(),
         **rates,
     ).create(device="cpu:0")
     cwd = os.getcwd()
