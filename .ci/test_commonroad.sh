@@ -16,3 +16,5 @@ assert torch.__version__.startswith('2.13.0'), torch.__version__; \
 print('torch', torch.__version__, 'protobuf', pb.__version__, 'commonroad-io', version('commonroad-io'))"
 LMPCIL_REQUIRE_COMMONROAD=1 "$VENV/bin/python" -m pytest -q \
   tests/road/test_commonroad.py tests/road/test_road_fit.py tests/problems/test_track_width_rows.py
+# its environment (a second torch) is not needed after its tests: the disk for the next step
+rm -rf "$VENV"

@@ -28,7 +28,7 @@ Run it
     python examples/sb3_online_rl.py --timesteps 20000 --seeds 1 --out /tmp/sac.json
 
 On a 2-core CPU development machine SAC runs about 43 env+update steps/s (one torch thread),
-so the default 10000 steps take about 4 minutes per seed, plus about a minute of evaluation.
+so the default 10000 steps take about 4 minutes per seed, plus seconds of evaluation.
 """
 
 from __future__ import annotations
@@ -103,6 +103,7 @@ def mean_sd(values: list[float]) -> dict:
 def run_seed(seed: int, timesteps: int, ds, track) -> dict:
     length = float(track.length)
     env = make_env(length)
+    limit = float(env.action_space.high[0])  # the environment's steering-rate limit
     model = SAC("MlpPolicy", env, seed=seed, device="cpu", verbose=0)
     t0 = time.perf_counter()
     model.learn(total_timesteps=timesteps)
@@ -114,7 +115,7 @@ def run_seed(seed: int, timesteps: int, ds, track) -> dict:
     policy = ObservationPolicy(
         lambda obs: model.predict(scale_obs(obs, length), deterministic=True)[0],
         track,
-        limit=0.4,
+        limit=limit,
     )
     out: dict = {"seed": seed, "train_s": train_s, "plants": {}}
     t0 = time.perf_counter()
@@ -199,7 +200,8 @@ def main() -> None:
         "timesteps": args.timesteps,
         "seeds": list(range(args.seeds)),
         "seeds_note": f"{args.seeds} seed(s) (the default is 3: they fit the time budget)",
-        "evaluation": "evaluate(ObservationPolicy(predict, track, limit=0.4), load_dataset("
+        "evaluation": "evaluate(ObservationPolicy(predict, track, limit=action_space.high), "
+        "load_dataset("
         "name='D1'), [10], ExperimentSettings(seed=seed), track, plant=plant)",
         "train_s_per_seed": [r["train_s"] for r in runs],
         "eval_s_per_seed": [r["eval_s"] for r in runs],

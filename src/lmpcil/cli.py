@@ -385,6 +385,7 @@ def _cmd_reproduce(args) -> int:
         transfer=not args.no_transfer,
         ladders=None if args.ladders is None else tuple(args.ladders),
         overwrite=args.overwrite,
+        offline=False if args.no_offline else None,
     )
     print((Path(args.out) / "REPORT.md").read_text())
     print(f"wrote {args.out}/REPORT.md and results.json in {res['wall_s']:.0f} s")
@@ -698,6 +699,11 @@ def _add_reproduce_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--no-progress", action="store_true")
     _add_overwrite(p)
+    p.add_argument(
+        "--no-offline",
+        action="store_true",
+        help="leave out the d3rlpy rows (run by default when the 'baselines' extra is installed)",
+    )
     p.set_defaults(func=_cmd_reproduce)
 
 

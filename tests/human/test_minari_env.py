@@ -5,6 +5,7 @@ and a failed export leaves nothing."""
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import re
@@ -207,3 +208,84 @@ def test_the_spec_names_the_registered_environment():
 
     registered = gymnasium.spec(minari_io.ENV_ID)
     assert registered.entry_point == minari_io.ENTRY_POINT
+
+
+def _hostile(src: Path, dst: Path, edit) -> Path:
+    import shutil
+
+    shutil.copytree(src, dst)
+    path = dst / "data" / "metadata.json"
+    md = json.loads(path.read_text())
+    edit(md)
+    path.write_text(json.dumps(md))
+    return dst
+
+
+def _spec_with(md, **changes):
+    spec = json.loads(md["env_spec"])
+    spec.update(changes)
+    md["env_spec"] = json.dumps(spec)
+
+
+@pytest.mark.parametrize(
+    ("edit", "says"),
+    [
+        # no spaces stored: Minari would build the environment the spec names to find them
+        (
+            lambda md: [
+                md.pop("observation_space"),
+                md.pop("action_space"),
+                _spec_with(md, entry_point="builtins:print"),
+            ],
+            "has no observation_space",
+        ),
+        (lambda md: _spec_with(md, entry_point="builtins:print"), "names the entry point"),
+        (lambda md: _spec_with(md, entry_point="os:system"), "names the entry point"),
+        (
+            lambda md: _spec_with(
+                md, additional_wrappers=[{"name": "x", "entry_point": "os:system", "kwargs": {}}]
+            ),
+            "adds wrappers",
+        ),
+        (lambda md: md.update(env_spec="{not json"), "'env_spec' is not JSON"),
+    ],
+    ids=["no-spaces", "print", "system", "wrappers", "not-json"],
+)
+def test_loading_a_dataset_never_runs_what_its_file_names(pacejka, tmp_path, capfd, edit, says):
+    """A Minari dataset whose metadata lacks its spaces makes Minari build the environment its
+    env_spec names, running the entry point the file gives: refused before Minari reads it,
+    by load_minari and by the d3rlpy transitions alike."""
+    ds = _hostile(pacejka / "out" / "lmpcil" / "D1-v0", tmp_path / "D1-v0", edit)
+    with pytest.raises(Exception, match=re.escape(says)) as info:
+        load_minari(ds)
+    assert type(info.value).__name__ == "DataFormatError"
+    out = capfd.readouterr()
+    assert "HOSTILE" not in out.out and "lmpcil.envs" not in out.err
+    if importlib.util.find_spec("d3rlpy") is not None:
+        from lmpcil.learning.offline import transitions
+
+        with pytest.raises(Exception, match=re.escape(says)):
+            transitions(ds, [1])
+
+
+def test_a_dataset_whose_environment_is_not_its_cars_is_refused(pacejka, tmp_path):
+    ds = _hostile(
+        pacejka / "out" / "lmpcil" / "D1-v0", tmp_path / "D1-v0",
+        lambda md: _spec_with(md, kwargs={**json.loads(md["env_spec"])["kwargs"],
+                                          "lane_width": 8.0}),
+    )  # fmt: skip
+    with pytest.raises(Exception, match="env_spec.*lane_width 8"):
+        load_minari(ds)
+
+
+def test_a_plant_record_brings_its_car():
+    from lmpcil.envs import LaneKeepingEnv
+    from lmpcil.vehicle import NonlinearPlant, VehicleParams
+
+    car = VehicleParams(vx=12.0, delta_rate_max=0.3)
+    record = json.loads(json.dumps(NonlinearPlant(car, load_track(), substeps=7).describe()))
+    env = LaneKeepingEnv(plant=record, laps=0.5)
+    assert env.vehicle.vx == 12.0 and env._plant.params.vx == 12.0 and env._plant.substeps == 7
+    assert float(env.action_space.high[0]) == 0.3  # the recorded car's limit, not a default
+    mb = LaneKeepingEnv(plant={"name": "commonroad", "speed_set_point_mps": 13.0}, laps=0.1)
+    assert mb.vehicle.vx == 13.0

@@ -6,6 +6,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import os
+import re
 import warnings
 
 import numpy as np
@@ -36,7 +37,7 @@ def test_without_the_extra_the_extra_is_named():
     from lmpcil.learning.offline import train_offline
 
     with pytest.raises(MissingDependencyError, match=r"lmpcil\[baselines\]"):
-        train_offline("d3rlpy_bc", None, 0.4, 1e-3, 10, 0)
+        train_offline("d3rlpy_bc", None, 1e-3, 10, 0)
 
 
 def test_the_observation_policy_sees_what_the_environment_observes():
@@ -103,9 +104,24 @@ def test_the_rows_join_the_tables_and_the_verdicts():
         merge_offline(before, {"table2": {"mars": {"d3rlpy_bc": per_seed}}})
 
 
-def test_without_the_extra_the_results_say_so():
-    res = _with_offline({"x": 1}, None, 1)
+def test_without_the_rows_the_results_say_why(monkeypatch):
+    from lmpcil.studies import offline, reproduction
+
+    res = _with_offline({"x": 1}, {"note": NOT_INSTALLED}, 1)
     assert res["offline"]["note"] == NOT_INSTALLED and res["x"] == 1
+    data = (None, None, None, None)
+    off = reproduction._offline(False, data, None, [0], True, False, None)
+    assert "not asked for" in off["note"]
+    monkeypatch.setattr(offline, "offline_available", lambda: False)
+    assert reproduction._offline(None, data, None, [0], True, False, None)["note"] == NOT_INSTALLED
+
+    def fails(*a, **k):
+        raise RuntimeError("d3rlpy broke")
+
+    monkeypatch.setattr(offline, "offline_available", lambda: True)
+    monkeypatch.setattr(offline, "offline_rows", fails)
+    note = reproduction._offline(None, data, None, [0], True, False, None)["note"]
+    assert note.startswith("d3rlpy baselines failed (RuntimeError: d3rlpy broke")  # run kept
 
 
 @needs_d3rlpy
@@ -126,17 +142,17 @@ def test_transitions_training_and_a_policy_from_the_minari_export(tmp_path):
     with pytest.raises(InvalidInputError, match="holds laps"):
         transitions(tmp_path / "m" / "lmpcil" / "D1-v0", [11])
     cwd = sorted(os.listdir("."))
-    algo = train_offline("d3rlpy_bc", data, limit, 1e-3, 20, seed=0)
+    algo = train_offline("d3rlpy_bc", data, 1e-3, 20, seed=0)
     assert sorted(os.listdir(".")) == cwd  # no log directory written
     policy = offline_policy(algo, load_track(), limit)
     x = torch.as_tensor(np.stack([ep.observations[0, :6], ep.observations[5, :6]]))
     u = policy(x.to(torch.float64))
     assert u.shape == (2, 1) and torch.all(u.abs() <= limit)
-    again = offline_policy(train_offline("d3rlpy_bc", data, limit, 1e-3, 20, seed=0),
+    again = offline_policy(train_offline("d3rlpy_bc", data, 1e-3, 20, seed=0),
                            load_track(), limit)  # fmt: skip
     assert torch.equal(again(x.to(torch.float64)), u)  # seeded: the same policy
     with pytest.raises(InvalidInputError, match="unknown offline method"):
-        train_offline("cql", data, limit, 1e-3, 20, seed=0)
+        train_offline("cql", data, 1e-3, 20, seed=0)
 
 
 @needs_d3rlpy
@@ -156,3 +172,32 @@ def test_the_report_shows_the_rows_and_says_how_they_were_trained():
     assert "| commonroad | MPC-BCO | d3rlpy TD3+BC |" in text
     assert NOT_INSTALLED not in text
     assert NOT_INSTALLED in report_markdown({**results, "offline": {"note": NOT_INSTALLED}})
+
+
+def test_baselines_beside_refuses_results_it_cannot_stand_beside(tmp_path):
+    from pathlib import Path
+
+    from lmpcil.errors import DataFormatError, MissingFileError
+    from lmpcil.studies.offline import baselines_beside
+
+    full = Path(__file__).resolve().parents[2] / "results" / "reproduce-full" / "results.json"
+    with pytest.raises(MissingFileError, match="does not exist"):
+        baselines_beside(tmp_path / "none.json", tmp_path / "out")
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    with pytest.raises(DataFormatError, match="is not JSON"):
+        baselines_beside(bad, tmp_path / "out")
+    bad.write_text(json.dumps({"table2": {}}))
+    with pytest.raises(DataFormatError, match="no d2, settings, seeds"):
+        baselines_beside(bad, tmp_path / "out")
+    results = json.loads(full.read_text())
+    for edit, says in (
+        ({"data": "my/demos"}, "trained on the shipped data"),
+        ({"settings": {**results["settings"], "epochs_x": 1}}, "not ExperimentSettings' fields"),
+    ):
+        bad.write_text(json.dumps({**results, **edit}))
+        with pytest.raises((InvalidInputError, DataFormatError), match=re.escape(says)):
+            baselines_beside(bad, tmp_path / "out")
+    with pytest.raises(InvalidInputError, match="is a full run; give no --quick"):
+        baselines_beside(full, tmp_path / "out", quick=True)
+    assert sorted(os.listdir(tmp_path)) == ["bad.json"]  # nothing written

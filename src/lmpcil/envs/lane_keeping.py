@@ -261,6 +261,18 @@ def _check_vehicle(vehicle: Any) -> VehicleParams | None:
     )
 
 
+def _record_vehicle(record: Mapping) -> VehicleParams | None:
+    """The :class:`VehicleParams` a plant record implies: a Pacejka plant's own parameters, or
+    the speed set point of the multi-body car; None when it names neither."""
+    params = record.get("vehicle_params", record.get("params"))
+    if record.get("name") in ("nonlinear", "model") and isinstance(params, Mapping):
+        return _check_vehicle(dict(params))
+    speed = record.get("speed_set_point_mps")
+    if isinstance(speed, (int, float)) and not isinstance(speed, bool):
+        return VehicleParams(vx=float(speed))
+    return None
+
+
 class LaneKeepingEnv(gym.Env):  # type: ignore[name-defined]
     """The lane-keeping task (see the module docstring).
 
@@ -305,7 +317,9 @@ class LaneKeepingEnv(gym.Env):  # type: ignore[name-defined]
         is defined).
     vehicle : VehicleParams or dict, optional
         The car's parameters (speed, steering-rate limit; the Pacejka plant's model), or a
-        dict of some of its fields (the others their defaults).
+        dict of some of its fields (the others their defaults). Default: the car a plant
+        record names (a Pacejka plant's parameters, the multi-body car's speed set point),
+        else :class:`~lmpcil.vehicle.VehicleParams`.
 
     Raises
     ------
@@ -330,6 +344,8 @@ class LaneKeepingEnv(gym.Env):  # type: ignore[name-defined]
         super().__init__()
         _check_plant_spec(plant)
         vehicle = _check_vehicle(vehicle)
+        if vehicle is None and isinstance(plant, Mapping):
+            vehicle = _record_vehicle(plant)  # the recorded car's speed and limits
         self.track = _make_track(track)
         #: Whether the lane is the road's own width, per station (``lane_width=None`` on a
         #: road that has one).

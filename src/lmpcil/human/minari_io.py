@@ -411,17 +411,79 @@ def load_minari(path: str | Path) -> Dataset:
     numbers, files = _check_lap_numbers(f, meta, mds)
     dt = float(meta["dt_s"])
     width = float(width)
-    layout = _Layout.of(f, mds)
+    layout = _Layout.of(f, mds, meta)
     laps, items, copies = _read_episodes(mds, numbers, files, where, p, dt)
     check_laps(meta, items)  # the physics first: it says more than a disagreeing copy
+    _check_spec_is_the_datas(f, layout.kwargs, layout.road, meta)
     for (src, lap), (obs, actions, rewards) in zip(items, copies, strict=True):
         _check_episode_copies(src, lap, obs, actions, rewards, width, layout)
     return Dataset(name=name, laps=tuple(laps), lane_width=width, meta=meta, path=p)
 
 
+#: The largest ``metadata.json`` read before Minari opens a dataset [bytes].
+_MAX_METADATA_BYTES = 16 * 2**20
+
+
+def check_minari_metadata(data: Path, where: str) -> None:
+    """Refuse a Minari dataset directory (``data``, holding ``metadata.json``) before Minari
+    opens it, unless lmpcil exported it and opening it builds nothing: its ``lmpcil_format``,
+    both spaces stored (else Minari builds the environment its ``env_spec`` names, running
+    whatever entry point the file gives), and an ``env_spec`` (if any) naming this package's
+    environment, :data:`ENTRY_POINT`, with no wrappers. Reading a dataset never runs code the
+    file names.
+
+    Raises
+    ------
+    DataFormatError
+        Naming the file and what it holds.
+    """
+    path = data / "metadata.json"
+    if not path.is_file():
+        raise DataFormatError(f"{where} is not a Minari dataset: no {str(path)!r}")
+    if path.stat().st_size > _MAX_METADATA_BYTES:
+        raise DataFormatError(f"{where}: {str(path)!r} is over {_MAX_METADATA_BYTES} bytes")
+    try:
+        md = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise DataFormatError(f"{where}: {str(path)!r} is not JSON ({exc})") from None
+    if not isinstance(md, dict) or md.get("lmpcil_format") != "lmpcil-demos-minari":
+        raise DataFormatError(
+            f"{where} is a Minari dataset, but not one exported by lmpcil (no "
+            "lmpcil_format in its metadata); export it with `lmpcil demos export`"
+        )
+    missing = [k for k in ("observation_space", "action_space") if not md.get(k)]
+    if missing:
+        raise DataFormatError(
+            f"{where}: its metadata has no {' and no '.join(missing)}, so Minari would build "
+            "the environment its env_spec names to find them; lmpcil does not open it: export "
+            "it again with `lmpcil demos export`"
+        )
+    raw = md.get("env_spec")
+    if raw in (None, ""):
+        return
+    try:
+        spec = json.loads(raw) if isinstance(raw, str) else raw
+    except json.JSONDecodeError as exc:
+        raise DataFormatError(f"{where}: metadata field 'env_spec' is not JSON ({exc})") from None
+    if not isinstance(spec, dict) or spec.get("entry_point") != ENTRY_POINT:
+        got = spec.get("entry_point") if isinstance(spec, dict) else spec
+        raise DataFormatError(
+            f"{where}: metadata field 'env_spec' names the entry point {got!r:.80}, not "
+            f"lmpcil's environment {ENTRY_POINT!r}; lmpcil does not open a dataset whose "
+            "environment would run other code"
+        )
+    if spec.get("additional_wrappers"):
+        raise DataFormatError(
+            f"{where}: metadata field 'env_spec' adds wrappers "
+            f"({spec['additional_wrappers']!r:.80}); an lmpcil export has none"
+        )
+
+
 def _open_minari(minari, p: Path):
-    """``(dataset, metadata)`` of the Minari dataset at ``p``, refused unless lmpcil wrote it."""
+    """``(dataset, metadata)`` of the Minari dataset at ``p``, refused unless lmpcil wrote it
+    (checked before Minari reads it: :func:`check_minari_metadata`)."""
     data = p / "data" if (p / "data").is_dir() else p
+    check_minari_metadata(data, repr(str(p)))
     try:
         mds = minari.MinariDataset(str(data))
         md = mds.storage.metadata
@@ -552,13 +614,14 @@ class _Layout:
 
     def __init__(self, lookahead, road, limit) -> None:
         self.lookahead, self.road, self.limit = lookahead, road, limit
+        self.kwargs: dict = {}  # the env_spec's keyword arguments
 
     @property
     def width(self) -> int:
         return len(_STATE) + len(self.lookahead)
 
     @classmethod
-    def of(cls, f: _Fields, mds) -> _Layout:
+    def of(cls, f: _Fields, mds, meta: dict) -> _Layout:
         if "lmpcil_lookahead_m" not in f.md:
             raise f.bad(
                 "lmpcil_lookahead_m",
@@ -572,11 +635,42 @@ class _Layout:
             raise f.bad("lmpcil_lookahead_m", f"expected a list of distances, got {ahead!r:.80}")
         spec = getattr(mds, "env_spec", None)
         kwargs = getattr(spec, "kwargs", None) or {}
-        if spec is None or getattr(spec, "id", None) != ENV_ID or "track" not in kwargs:
+        if (
+            spec is None
+            or getattr(spec, "id", None) != ENV_ID
+            or getattr(spec, "entry_point", None) != ENTRY_POINT
+            or "track" not in kwargs
+        ):
             raise f.bad("env_spec", f"expected the environment {ENV_ID!r} with its road ('track')")
         road = Track.from_dict(kwargs["track"], where=f"{f.where}: env_spec's track")
-        limit = float(np.asarray(mds.action_space.high).reshape(-1)[0])
-        return cls([float(v) for v in ahead], road, limit)
+        high = getattr(mds.action_space, "high", None)
+        if high is None or np.asarray(high).size != 1:
+            raise f.bad("action_space", f"expected a Box of one steering rate, got {high!r:.80}")
+        layout = cls([float(v) for v in ahead], road, float(np.asarray(high).reshape(-1)[0]))
+        layout.kwargs = kwargs
+        return layout
+
+
+def _check_spec_is_the_datas(f: _Fields, kwargs: dict, road: Track, meta: dict) -> None:
+    """Refuse an ``env_spec`` whose environment is not the data's: another lane width, car,
+    speed or road than ``lmpcil_meta_json`` records."""
+    rec = meta.get("track", {})
+    pairs = (
+        ("lane_width", kwargs.get("lane_width"), meta["lane_width_m"]),
+        ("plant", kwargs.get("plant"), meta.get("plant")),
+        ("vehicle vx", (kwargs.get("vehicle") or {}).get("vx"), meta["speed_mps"]),
+        ("track length", road.length, rec.get("length_m", road.length)),
+    )
+    for name, got, want in pairs:
+        same = got == want
+        if isinstance(got, (int, float)) and isinstance(want, (int, float)):
+            same = abs(float(got) - float(want)) <= 1e-6 * max(1.0, abs(float(want)))
+        if not same:
+            raise f.bad(
+                "env_spec",
+                f"its environment's {name} {got!r:.80} is not the data's {want!r:.80} "
+                "(lmpcil_meta_json): recover_environment() would drive another lane, car or road",
+            )
 
 
 def _check_episode_copies(
@@ -632,4 +726,4 @@ def _check_episode_copies(
         )
 
 
-__all__ = ["dataset_id", "export_minari", "load_minari"]
+__all__ = ["check_minari_metadata", "dataset_id", "export_minari", "load_minari"]

@@ -109,8 +109,12 @@ def transitions(minari_dir: str | Path, laps: Sequence[int]):
 
     d3 = _d3rlpy()
     minari = import_optional("minari", "minari", "reading Minari datasets")
+    from ..human.minari_io import check_minari_metadata
+
     p = Path(minari_dir)
-    mds = minari.MinariDataset(str(p / "data" if (p / "data").is_dir() else p))
+    data_dir = p / "data" if (p / "data").is_dir() else p
+    check_minari_metadata(data_dir, repr(str(p)))  # opening it runs nothing the file names
+    mds = minari.MinariDataset(str(data_dir))
     numbers = json.loads(mds.storage.metadata["lmpcil_lap_numbers"])
     missing = [n for n in laps if n not in numbers]
     if missing:
@@ -122,10 +126,19 @@ def transitions(minari_dir: str | Path, laps: Sequence[int]):
         if number not in laps:
             continue
         n = len(ep.actions)
-        obs.append(np.asarray(ep.observations[:n], dtype=np.float32))
-        act.append(np.asarray(ep.actions, dtype=np.float32))
-        rew.append(np.asarray(ep.rewards, dtype=np.float32))
-        end = np.zeros(n, dtype=np.float32)
+        # every step a transition: the lap's last state closes the episode (d3rlpy takes a
+        # step's next observation from the row after it; that row's action and reward unused)
+        obs.append(np.asarray(ep.observations[: n + 1], dtype=np.float32))
+        act.append(
+            np.concatenate(
+                [
+                    np.asarray(ep.actions, dtype=np.float32),
+                    np.zeros((1, ep.actions.shape[1]), np.float32),
+                ]
+            )
+        )
+        rew.append(np.concatenate([np.asarray(ep.rewards, dtype=np.float32), [0.0]]))
+        end = np.zeros(n + 1, dtype=np.float32)
         end[-1] = 1.0
         ends.append(end)
     data = d3.dataset.MDPDataset(
@@ -138,12 +151,12 @@ def transitions(minari_dir: str | Path, laps: Sequence[int]):
     return data, float(np.asarray(mds.action_space.high).reshape(-1)[0])
 
 
-def train_offline(method: str, data, limit: float, lr: float, steps: int, seed: int):
+def train_offline(method: str, data, lr: float, steps: int, seed: int):
     """Train d3rlpy method ``method`` (:data:`OFFLINE_METHODS`) on ``data``
     (:func:`transitions`) at learning rate ``lr`` (every network's) for ``steps`` gradient
     steps, seeded; observations standardized, actions min-max scaled to the data's range
-    (the policy acts within it; ``limit``, the action space's, bounds it too). Returns the
-    trained d3rlpy algorithm (``predict(obs)``)."""
+    (the policy acts within it; :func:`offline_policy` also clips to the action space).
+    Returns the trained d3rlpy algorithm (``predict(obs)``)."""
     if method not in OFFLINE_METHODS:
         raise InvalidInputError(
             f"unknown offline method {method!r}; expected one of {', '.join(OFFLINE_METHODS)}"

@@ -15,6 +15,7 @@ MPC-BCO policies are judged against them by the same rule as against BC.
 
 from __future__ import annotations
 
+import shutil
 import tempfile
 import time
 import warnings
@@ -51,7 +52,6 @@ def offline_available() -> bool:
 
 def offline_rows(
     datasets: dict[str, Any],
-    track,
     settings: ExperimentSettings,
     seeds: list[int],
     plants: tuple[str, ...] = ("commonroad", "nonlinear"),
@@ -64,8 +64,8 @@ def offline_rows(
 ) -> dict:
     """The d3rlpy rows: ``{"table2"|"d2": {plant: {method: [metrics per seed]}}, "lr": ...,
     "steps": ..., "seconds": ...}`` (see the module docstring). ``datasets``: ``{"D1": Dataset,
-    "D2": Dataset}`` (either may be left out), recorded on ``track``, the road each task reads
-    from ``track_path`` (None: the shipped lap). The runs are tasks of ``ex`` (a
+    "D2": Dataset}`` (either may be left out), recorded on the road of ``track_path`` (None:
+    the shipped lap), which each task reads. The runs are tasks of ``ex`` (a
     :class:`~lmpcil.studies.parallel.Executor`; default: in this process): first every
     method x learning rate on the first seed, then the other seeds at the chosen rates."""
     from .parallel import Executor
@@ -146,7 +146,7 @@ def _offline_task(
             warnings.simplefilter("ignore")  # Minari's notes on scores it does not compute
             export_minari(ds.path, Path(tmp) / "m", track=track)
         data, limit = transitions(Path(tmp) / "m" / "lmpcil" / f"{ds.name}-v0", TRAIN_PAIRS[0])
-    algo = train_offline(method, data, limit, lr, steps, seed)
+    algo = train_offline(method, data, lr, steps, seed)
     policy = offline_policy(algo, track, limit)
     st = replace(settings, seed=seed)
     res: dict = {"lr": lr, "seed": seed, "val_loss": None, "test": {}}
@@ -217,39 +217,20 @@ def baselines_beside(
         If the results are not a reproduction's on the shipped data (``data`` other than
         ``data/demos``, or an open road), or ``quick`` differs from the run's.
     """
-    import json
-
     from .._io import check_target, output_dir, write_json, write_text
     from ..human import load_dataset
-    from ..road import load_track
+    from .parallel import Executor
     from .report import report_markdown
 
     path = Path(results_path)
-    results = json.loads(path.read_text(encoding="utf-8"))
-    if not isinstance(results, dict) or "table2" not in results or "settings" not in results:
-        raise InvalidInputError(f"{str(path)!r} is not the results.json of `lmpcil reproduce`")
-    if results.get("track") != "paper" or "shipped" not in str(results.get("data", "")):
-        raise InvalidInputError(
-            f"{str(path)!r} is a reproduction on data {results.get('data')!r}, track "
-            f"{results.get('track')!r}; the d3rlpy rows beside it are trained on the shipped "
-            "data: run `lmpcil reproduce` with the extra installed for other data"
-        )
-    if bool(results.get("quick")) != bool(quick):
-        raise InvalidInputError(
-            f"{str(path)!r} is a {'quick' if results.get('quick') else 'full'} run; give "
-            f"{'--quick' if results.get('quick') else 'no --quick'} so the rows match it"
-        )
+    results = _read_results(path, quick)
     out = check_target(out, overwrite, kind="dir")
     settings = ExperimentSettings(**results["settings"])
-    track = load_track()
     data = {"D1": load_dataset(name="D1"), "D2": load_dataset(name="D2")}
     t0 = time.perf_counter()
-    from .parallel import Executor
-
     with Executor(workers, name="lmpcil baselines") as ex:
         rows = offline_rows(
             data,
-            track,
             settings,
             list(results["seeds"]),
             tuple(results["table2"]),
@@ -263,9 +244,56 @@ def baselines_beside(
     merged["offline"]["beside"] = str(path)
     merged["offline"]["wall_s"] = time.perf_counter() - t0
     with output_dir(out, "baselines", overwrite) as tmp:
+        for fig in sorted(path.parent.glob("*.png")):  # the report's figures, as the run drew
+            shutil.copyfile(fig, tmp / fig.name)
         write_json(tmp / "results.json", merged)
         write_text(tmp / "REPORT.md", report_markdown(merged))
     return merged
+
+
+#: What :func:`baselines_beside` reads of a reproduction's results.
+_NEEDED = ("table2", "d2", "settings", "seeds", "val_laps", "test_laps", "data", "track")
+
+
+def _read_results(path: Path, quick: bool) -> dict:
+    """A reproduction's ``results.json`` on the shipped data, checked for what
+    :func:`baselines_beside` needs."""
+    import dataclasses
+    import json
+
+    from ..errors import DataFormatError, MissingFileError
+    from ..human import SHIPPED_DEMOS
+    from .report import _display_path
+
+    if not path.is_file():
+        raise MissingFileError(
+            f"{str(path)!r} does not exist; give the results.json a reproduction wrote "
+            "(e.g. results/reproduce-full/results.json)"
+        )
+    try:
+        results = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise DataFormatError(f"{str(path)!r} is not JSON ({exc})") from None
+    missing = [k for k in _NEEDED if not isinstance(results, dict) or k not in results]
+    if missing:
+        raise DataFormatError(
+            f"{str(path)!r} is not the results.json of `lmpcil reproduce` (no {', '.join(missing)})"
+        )
+    known = {f.name for f in dataclasses.fields(ExperimentSettings)}
+    if not isinstance(results["settings"], dict) or set(results["settings"]) - known:
+        raise DataFormatError(f"{str(path)!r}: 'settings' are not ExperimentSettings' fields")
+    if results["track"] != "paper" or results["data"] != _display_path(SHIPPED_DEMOS):
+        raise InvalidInputError(
+            f"{str(path)!r} is a reproduction on data {results['data']!r}, track "
+            f"{results['track']!r}; the d3rlpy rows beside it are trained on the shipped "
+            "data: run `lmpcil reproduce` with the extra installed for other data"
+        )
+    if bool(results.get("quick")) != bool(quick):
+        raise InvalidInputError(
+            f"{str(path)!r} is a {'quick' if results.get('quick') else 'full'} run; give "
+            f"{'--quick' if results.get('quick') else 'no --quick'} so the rows match it"
+        )
+    return results
 
 
 __all__ = [

@@ -176,8 +176,9 @@ def _offline_lines(results: dict) -> list[str]:
         + "; ".join(off.get("methods", {}).values())
         + ", trained on the Minari export of laps 1-2 (the environment's observations, "
         "actions and lane-keeping reward) with d3rlpy's defaults, observations standardized, "
-        f"actions scaled to the action space; gradient steps: {steps}. Learning rates chosen on "
-        f"the first seed by the closed-loop imitation loss on validation lap 9 [m^2]: {rates}.",
+        f"actions min-max scaled to the data's range; gradient steps: {steps}. Learning rates "
+        "chosen on the first seed by the closed-loop imitation loss on validation lap 9 "
+        f"[m^2]: {rates}.",
     ]
 
 

@@ -992,36 +992,34 @@ def reproduce(
     return results
 
 
-def _offline(offline, data, settings, seeds, quick: bool, progress: bool, ex) -> dict | None:
+def _offline(offline, data, settings, seeds, quick: bool, progress: bool, ex) -> dict:
     """The d3rlpy rows on ``ex`` (:func:`~lmpcil.studies.offline.offline_rows`; ``offline``
-    None: when the extra is installed), or None."""
-    from .offline import offline_available, offline_rows
+    None: when the extra is installed), or ``{"note": why not}``: not installed, not asked
+    for, or failed (the rest of the reproduction is kept, the note says what failed)."""
+    from .offline import NOT_INSTALLED, offline_available, offline_rows
 
-    if not (offline_available() if offline is None else offline):
-        return None
-    d1, d2, track, track_path = data
-    return offline_rows(
-        {"D1": d1, "D2": d2},
-        track,
-        settings,
-        seeds,
-        tuple(EVAL_PLANTS),
-        quick=quick,
-        progress=progress,
-        val_laps=VAL_LAPS,
-        test_laps=TEST_LAPS,
-        ex=ex,
-        track_path=track_path,
-    )
+    if offline is False:
+        return {"note": "d3rlpy baselines not run: not asked for (offline=False, --no-offline)"}
+    if not offline_available():
+        return {"note": NOT_INSTALLED}
+    d1, d2, _, track_path = data
+    try:
+        return offline_rows(
+            {"D1": d1, "D2": d2}, settings, seeds, tuple(EVAL_PLANTS), quick=quick,
+            progress=progress, val_laps=VAL_LAPS, test_laps=TEST_LAPS, ex=ex,
+            track_path=track_path,
+        )  # fmt: skip
+    except Exception as exc:  # noqa: BLE001 - an optional extra must not lose the run
+        return {"note": f"d3rlpy baselines failed ({type(exc).__name__}: {exc}"[:500] + ")"}
 
 
-def _with_offline(results: dict, rows: dict | None, seeds: int) -> dict:
-    """``results`` with the d3rlpy rows (:func:`~lmpcil.studies.offline.merge_offline`), or a
-    note that says why they are not there (``rows`` None)."""
-    from .offline import NOT_INSTALLED, merge_offline
+def _with_offline(results: dict, rows: dict, seeds: int) -> dict:
+    """``results`` with the d3rlpy rows (:func:`~lmpcil.studies.offline.merge_offline`), or the
+    note that says why they are not there."""
+    from .offline import merge_offline
 
-    if rows is None:
-        return {**results, "offline": {"note": NOT_INSTALLED}}
+    if "note" in rows:
+        return {**results, "offline": {"note": rows["note"]}}
     merged = merge_offline(results, rows)
     if seeds == 1:
         merged["significant"] = []
