@@ -108,6 +108,7 @@ nav:
           - trainer: api/learning/trainer.md
           - bc: api/learning/bc.md
           - simulate: api/learning/simulate.md
+          - offline: api/learning/offline.md
       - lmpcil.envs:
           - lmpcil.envs: api/envs/index.md
           - lane_keeping: api/envs/lane_keeping.md
@@ -124,6 +125,7 @@ nav:
           - plant_choice: api/studies/plant_choice.md
           - reproduction: api/studies/reproduction.md
           - transfer: api/studies/transfer.md
+          - offline: api/studies/offline.md
           - report: api/studies/report.md
           - compare: api/studies/compare.md
           - lmpcil.studies.bench:
