@@ -126,6 +126,7 @@ nav:
           - reproduction: api/studies/reproduction.md
           - transfer: api/studies/transfer.md
           - offline: api/studies/offline.md
+          - verdicts: api/studies/verdicts.md
           - report: api/studies/report.md
           - compare: api/studies/compare.md
           - lmpcil.studies.bench:

@@ -196,8 +196,10 @@ def test_reproduce_tables_on_both_plants_over_seeds(tmp_path, monkeypatch):
         lr_factors=(1.0,),
         conditions=("displaced", "unseen-road"),
         ladders=("displaced",),
+        offline=False,  # the d3rlpy rows: tests/learning/test_offline.py
     )
     saved = json.loads((tmp_path / "results.json").read_text())
+    assert "not asked for" in saved["offline"]["note"]
     for r in (res, saved):
         assert set(r["table2"]) == {"commonroad", "nonlinear"} == set(r["d2"])
         for plant in ("commonroad", "nonlinear"):

@@ -173,7 +173,7 @@ def merge_offline(results: dict, rows: dict) -> dict:
     """``results`` with the d3rlpy rows (:func:`offline_rows`) in its tables (aggregated over
     the seeds as the other rows), their learning rates, and the verdicts and significant
     differences recomputed; refused if a table or plant of ``rows`` is not in ``results``."""
-    from .reproduction import _aggregate, significant_differences, verdicts
+    from .verdicts import _aggregate, significant_differences, verdicts
 
     out = dict(results)
     for table in TABLES.values():

@@ -6,7 +6,6 @@ the D2 study, the start-transient study, over seeds, on both plants, as tasks of
 from __future__ import annotations
 
 import functools
-import math
 import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -16,7 +15,6 @@ import torch
 
 from .._io import check_target, one_thread, output_dir, save_torch, write_json, write_text
 from ..errors import InvalidInputError
-from ..learning.offline import OFFLINE_METHODS
 from ..mpc import WarmStart
 from ..paper import DT
 from ..vehicle import NonlinearPlant, VehicleParams, make_plant
@@ -41,6 +39,14 @@ from .settings import (
     select_laps,
 )
 from .training import LR_FACTORS, SL_TARGET, make_policy, supervised_pretrain, train_experiment
+from .verdicts import (  # noqa: F401 - their names, here as before
+    VERDICT_METRICS,
+    _aggregate,
+    _compare,
+    _mean_sd,
+    significant_differences,
+    verdicts,
+)
 
 # ------------------------------------------------------------------------------ reproduce
 #: Laps of :func:`reproduce`: training pairs, the validation lap (epoch selection and the
@@ -771,121 +777,6 @@ def transient_study(policy, dataset, laps, settings: ExperimentSettings, track) 
             "mean_abs_guess": 0.0 if g is None else float(g.abs().mean()),
             "first_input_change_vs_cold": float((u_first[name] - u_first["cold"]).abs().max()),
         }
-    return out
-
-
-def _aggregate(values: list):
-    """One number per seed -> the number (one seed) or ``{"mean", "sd"}`` (sample sd)."""
-    first = values[0]
-    if isinstance(first, dict):
-        return {k: _aggregate([v[k] for v in values]) for k in first}
-    if isinstance(first, list):
-        if all(isinstance(v, list) and len(v) == len(first) for v in values):
-            return [_aggregate([v[i] for v in values]) for i in range(len(first))]
-        return first
-    if isinstance(first, bool) or not isinstance(first, (int, float)):
-        return first
-    if len(values) == 1:
-        return first
-    arr = np.asarray(values, dtype=np.float64)
-    return {"mean": float(arr.mean()), "sd": float(arr.std(ddof=1))}
-
-
-def _mean_sd(v) -> tuple[float, float]:
-    if isinstance(v, dict):
-        return v["mean"], v["sd"]
-    return float(v), 0.0
-
-
-def _compare(a, b) -> tuple[float, float, float, float]:
-    ma, sa = _mean_sd(a)
-    mb, sb = _mean_sd(b)
-    return ma, mb, ma - mb, math.sqrt(sa**2 + sb**2)
-
-
-def significant_differences(results: dict) -> list[dict]:
-    """Each MPC-BCO policy (D1's static and context ones, D2's) against each other policy, per
-    plant and metric, where the difference of the means exceeds twice the standard deviation
-    of that difference, ``|m_a - m_b| > 2 sqrt(sd_a^2 + sd_b^2)`` (needs several seeds)."""
-    out = []
-    pairs = (
-        ("table2", "mpc_bco", ("bc", "bc_bco", "bco", *OFFLINE_METHODS, "human")),
-        (
-            "table2",
-            "mpc_bco_context",
-            ("bc", "bc_bco", "mpc_bco", "sl_context", *OFFLINE_METHODS, "human"),
-        ),
-        ("d2", "mpc_bco", ("sl", "bc", "bc_bco", *OFFLINE_METHODS, "human")),
-    )
-    for table, policy, others in pairs:
-        for plant, rows in results[table].items():
-            if policy not in rows:
-                continue
-            for other in others:
-                if other not in rows:
-                    continue
-                for k in METRIC_KEYS:
-                    if k not in rows[policy] or k not in rows[other]:
-                        continue
-                    ma, mb, diff, sd = _compare(rows[policy][k], rows[other][k])
-                    if sd > 0 and abs(diff) > 2 * sd:
-                        out.append(
-                            {
-                                "table": table,
-                                "plant": plant,
-                                "metric": k,
-                                "policy": policy,
-                                "mpc_bco": ma,
-                                "other": other,
-                                "other_value": mb,
-                                "difference": diff,
-                                "sd_of_difference": sd,
-                            }
-                        )
-    return out
-
-
-#: The metrics of the win/tie/lose verdicts (lower is better for each).
-VERDICT_METRICS = ("imitation_sq", "safety_violations", "comfort")
-
-
-def verdicts(results: dict) -> list[dict]:
-    """Win, tie or lose of D1's MPC-BCO policies (static, context) and D2's against BC and
-    BC + BCO (and d3rlpy's BC and TD3+BC where the results hold their rows,
-    :mod:`lmpcil.studies.offline`),
-    per plant and metric of :data:`VERDICT_METRICS` (lower is better), by the rule of
-    :func:`significant_differences`: a win or a loss only where the difference of the means
-    exceeds twice its standard deviation; ``"-"`` with one seed (no spread to judge by)."""
-    out = []
-    cases = [("table2", p) for p in ("mpc_bco", "mpc_bco_context")] + [("d2", "mpc_bco")]
-    for table, policy in cases:
-        for plant, rows in results.get(table, {}).items():
-            for other in ("bc", "bc_bco", *OFFLINE_METHODS):  # the d3rlpy rows when run
-                if policy not in rows or other not in rows:
-                    continue
-                for k in VERDICT_METRICS:
-                    ma, mb, diff, sd = _compare(rows[policy][k], rows[other][k])
-                    if not isinstance(rows[policy][k], dict):
-                        verdict = "-"  # one seed: no spread to judge by
-                    elif sd == 0:
-                        verdict = "tie" if diff == 0 else ("win" if diff < 0 else "lose")
-                    elif abs(diff) > 2 * sd:
-                        verdict = "win" if diff < 0 else "lose"
-                    else:
-                        verdict = "tie"
-                    out.append(
-                        {
-                            "table": table,
-                            "plant": plant,
-                            "policy": policy,
-                            "other": other,
-                            "metric": k,
-                            "value": ma,
-                            "other_value": mb,
-                            "sd_of_difference": sd,
-                            "verdict": verdict,
-                        }
-                    )
     return out
 
 
