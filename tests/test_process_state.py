@@ -285,7 +285,15 @@ def test_reproduce(caller, tmp_path, monkeypatch):
     monkeypatch.setattr(reproduction, "_reproduce_figures", lambda *a: None)
     monkeypatch.setattr(reproduction, "verdicts", lambda results: [])
     monkeypatch.setattr(reproduction, "report_markdown", lambda results: "stub\n")
-    kw = dict(quick=True, progress=False, seeds=1, conditions=(), likeness=False, transfer=False)
+    kw = dict(
+        quick=True,
+        progress=False,
+        seeds=1,
+        conditions=(),
+        likeness=False,
+        transfer=False,
+        offline=False,
+    )  # the d3rlpy rows (when installed) would need real tables
     res = reproduction.reproduce(tmp_path / "repro", **kw)
     assert spy.threads == [1] and res["seeds"] == [res["settings"]["seed"]]
     assert (tmp_path / "repro" / "results.json").is_file()
