@@ -12,5 +12,5 @@ PY=${1:-.venv/bin/python}
 assert torch.__version__.startswith('2.13.0'), torch.__version__; \
 print('torch', torch.__version__, 'gymnasium', gymnasium.__version__, 'd3rlpy', d3rlpy.__version__)"
 "$PY" -m pip check
-LMPCIL_REQUIRE_BASELINES=1 "$PY" -m pytest -q tests/learning/test_offline.py \
+LMPCIL_REQUIRE_BASELINES=1 "$PY" -m pytest -q tests/learning/test_offline.py tests/studies/test_offline_rows.py \
   tests/human/test_minari_env.py tests/human/test_minari.py tests/test_envs.py
