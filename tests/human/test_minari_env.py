@@ -176,8 +176,8 @@ def test_an_export_that_fails_midway_leaves_nothing(tmp_path, monkeypatch):
     [
         ({"track": {"segments": []}}, "track's description, Track.to_dict"),
         ({"track": 3.5}, "track must be a Track"),
-        ({"vehicle": {"vx": 13.9, "speed": 1.0}}, "unknown VehicleParams fields speed"),
-        ({"vehicle": {"vx": "fast"}}, "vehicle['vx'] must be a number"),
+        ({"vehicle": {"vx": 13.9, "speed": 1.0}}, "vehicle: unknown vehicle parameters speed"),
+        ({"vehicle": {"vx": "fast"}}, "vehicle: vehicle parameter 'vx' must be a number"),
         ({"vehicle": [13.9]}, "vehicle must be a VehicleParams, a dict"),
         ({"plant": {"name": "nonlinear", "options": {"substep": 10}}}, "unknown plant options"),
         ({"plant": {"name": "nonlinear", "options": {"saturate": "yes"}}}, "true or false"),

@@ -45,7 +45,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
@@ -60,7 +59,7 @@ from ..problems.lane_keeping import check_track_width
 from ..road import DEFAULT_LOOKAHEAD, Track, load_track
 from ..vehicle import VehicleParams
 from ..vehicle.plant import check_plant, describe_record, make_plant
-from ..vehicle.resolve import plant_from_record, resolve_plant
+from ..vehicle.resolve import plant_from_record, resolve_plant, vehicle_params_from
 
 gym = import_optional("gymnasium", "envs", "the Gymnasium environment (lmpcil.envs)")
 spaces = gym.spaces
@@ -248,14 +247,7 @@ def _check_vehicle(vehicle: Any) -> VehicleParams | None:
     if vehicle is None or isinstance(vehicle, VehicleParams):
         return vehicle
     if isinstance(vehicle, Mapping):
-        known = {f.name for f in fields(VehicleParams)}
-        unknown = sorted(set(vehicle) - known)
-        if unknown:
-            raise InvalidInputError(
-                f"vehicle has unknown VehicleParams fields {', '.join(map(str, unknown))}; "
-                f"expected some of {', '.join(sorted(known))}"
-            )
-        return VehicleParams(**{k: _number(v, f"vehicle[{k!r}]") for k, v in vehicle.items()})
+        return vehicle_params_from(vehicle, "vehicle")
     raise InvalidInputError(
         f"vehicle must be a VehicleParams, a dict of its fields or None, got {_show(vehicle)}"
     )

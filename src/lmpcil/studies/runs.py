@@ -326,7 +326,7 @@ def check_run_config(cfg, where: str) -> None:
 def run_model(cfg: dict, where: str) -> VehicleParams:
     """The MPC model's parameters a run's config records (``"mpc_model"``: its record's
     ``params``); a run without one (before 0.9) had ``VehicleParams()``."""
-    from ..vehicle.resolve import _vehicle_params
+    from ..vehicle.resolve import vehicle_params_from
 
     record = cfg.get("mpc_model")
     if record is None:
@@ -336,7 +336,7 @@ def run_model(cfg: dict, where: str) -> VehicleParams:
             f"{where}: the run's config 'mpc_model' must be a dict with 'params', got {record!r}"
         )
     try:
-        return _vehicle_params(record["params"], f"{where}: the run's config 'mpc_model'")
+        return vehicle_params_from(record["params"], f"{where}: the run's config 'mpc_model'")
     except (TypeError, ValueError) as exc:
         raise InvalidInputError(
             f"{where}: the run's config 'mpc_model' has parameters that are not valid ({exc})"

@@ -142,7 +142,7 @@ def plant_from_record(record: Any, track: Any, where: str = "the plant record") 
             return CommonRoadBatch(track, **options)
         return MultiBodyBatch(track, overrides=values.get("overrides") or None, **options)
     if name in ("nonlinear", "model"):
-        car = _vehicle_params(record.get("vehicle_params", record.get("params")) or {}, where)
+        car = vehicle_params_from(record.get("vehicle_params", record.get("params")) or {}, where)
         if name == "model":
             return ModelPlant(FrenetBicycle(car, track))
         return NonlinearPlant(car, track, **_nonlinear_options(record.get("options"), where))
@@ -183,8 +183,9 @@ def _nonlinear_options(options: Any, where: str) -> dict[str, Any]:
     return out
 
 
-def _vehicle_params(values: Any, where: str) -> VehicleParams:
-    """:class:`VehicleParams` of a record's ``values`` (unknown names refused)."""
+def vehicle_params_from(values: Any, where: str) -> VehicleParams:
+    """:class:`VehicleParams` of a dict of its fields, ``values`` (unknown names and values
+    that are not numbers refused, naming ``where``)."""
     if not isinstance(values, Mapping):
         raise InvalidInputError(f"{where}: the vehicle parameters must be a dict, got {values!r}")
     known = {f.name for f in fields(VehicleParams)}
@@ -194,6 +195,9 @@ def _vehicle_params(values: Any, where: str) -> VehicleParams:
             f"{where}: unknown vehicle parameters {', '.join(unknown)}; expected some of "
             f"{', '.join(sorted(known))}"
         )
+    for k, v in values.items():
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise InvalidInputError(f"{where}: vehicle parameter {k!r} must be a number, got {v!r}")
     return VehicleParams(**{k: float(v) for k, v in values.items()})
 
 
@@ -305,7 +309,9 @@ def _known_model(meta: Any) -> tuple[VehicleParams, dict]:
         car = car_of_commonroad(values.get("params_id", 1), vx=float(speed))
         return car.params, {**car.describe(), "name": f"known: {car.name}", "from": where}
     if name == "nonlinear":
-        params = _vehicle_params(record.get("vehicle_params", record.get("params")) or {}, where)
+        params = vehicle_params_from(
+            record.get("vehicle_params", record.get("params")) or {}, where
+        )
         return params, {"name": "known: the Pacejka plant", "params": params_dict(params)}
     raise MPCModelNotNamedError(
         f"{where} names {'no car' if name is None else f'car {name!r}'}, whose parameters "
