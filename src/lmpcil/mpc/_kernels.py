@@ -23,8 +23,13 @@ def kernels() -> Any:
     from types import SimpleNamespace
 
     cost_hg, cost_hg_vjp = _cost_kernels(njit)
+    cost_g_vjp, cost_h_outer_vjp = _cost_factor_kernels(njit)
     return SimpleNamespace(
-        eliminate=_eliminate_kernel(njit), cost_hg=cost_hg, cost_hg_vjp=cost_hg_vjp
+        eliminate=_eliminate_kernel(njit),
+        cost_hg=cost_hg,
+        cost_hg_vjp=cost_hg_vjp,
+        cost_g_vjp=cost_g_vjp,
+        cost_h_outer_vjp=cost_h_outer_vjp,
     )
 
 
@@ -65,7 +70,7 @@ def _eliminate_kernel(njit) -> Any:
 
 
 def _cost_kernels(njit) -> tuple[Any, Any]:
-    """The cost's ``(H, g)`` and its vector-Jacobian product, compiled."""
+    """The cost's ``(H, g)`` and its vector-Jacobian product with a dense ``dH``, compiled."""
     import numpy as np
 
     @njit(cache=True)
@@ -149,6 +154,72 @@ def _cost_kernels(njit) -> tuple[Any, Any]:
         return dws, drs, dwu, dru
 
     return cost_hg, cost_hg_vjp
+
+
+def _cost_factor_kernels(njit) -> tuple[Any, Any]:
+    """The cost's vector-Jacobian products in ``g`` alone and in ``H`` for ``dH = lam v'``
+    (the KKT adjoint's), compiled."""
+    import numpy as np
+
+    @njit(cache=True)
+    def cost_g_vjp(Gf, idx, width, ws, rs, su_cols, su_vals, wu, ru, dg):
+        """:func:`cost_hg_vjp` with ``dH = 0``: ``dws = 2 rs t``, ``drs = 2 ws t`` with
+        ``t_j = M_j . dg`` (one pass over each row's ``width`` columns, not its square)."""
+        batch = Gf.shape[0]
+        dws, drs = np.zeros(ws.shape), np.zeros(rs.shape)
+        dwu, dru = np.zeros(wu.shape), np.zeros(ru.shape)
+        kmax = su_cols.shape[1]
+        for b in range(batch):
+            for j in range(idx.shape[0]):
+                row = idx[j]
+                t = 0.0
+                for a in range(width[j]):
+                    t += Gf[b, row, a] * dg[b, a]
+                dws[b, j] = 2.0 * rs[b, j] * t
+                drs[b, j] = 2.0 * ws[b, j] * t
+            for j in range(su_cols.shape[0]):
+                t = 0.0
+                for p in range(kmax):
+                    a = su_cols[j, p]
+                    if a >= 0:
+                        t += su_vals[j, p] * dg[b, a]
+                dwu[b, j] = 2.0 * ru[b, j] * t
+                dru[b, j] = 2.0 * wu[b, j] * t
+        return dws, drs, dwu, dru
+
+    @njit(cache=True)
+    def cost_h_outer_vjp(Gf, idx, width, su_cols, su_vals, lam, v):
+        """The vector-Jacobian product of ``H`` of :func:`cost_hg` in ``(ws, wu)`` for
+        ``dH = lam v'``: ``m_j' dH m_j = (m_j . lam)(m_j . v)``, so ``dws_j = 2 (M_j . lam)
+        (M_j . v)`` (and likewise for the input rows), in ``O(rows x width)`` instead of the
+        ``O(rows x width^2)`` of a dense ``dH``. ``lam``, ``v``: ``(B, n)`` (the inputs'
+        part of the QP's adjoint and solution)."""
+        batch = Gf.shape[0]
+        dws = np.zeros((batch, idx.shape[0]))
+        dwu = np.zeros((batch, su_cols.shape[0]))
+        kmax = su_cols.shape[1]
+        for b in range(batch):
+            for j in range(idx.shape[0]):
+                row = idx[j]
+                ta = 0.0
+                tb = 0.0
+                for a in range(width[j]):
+                    m = Gf[b, row, a]
+                    ta += m * lam[b, a]
+                    tb += m * v[b, a]
+                dws[b, j] = 2.0 * ta * tb
+            for j in range(su_cols.shape[0]):
+                ta = 0.0
+                tb = 0.0
+                for p in range(kmax):
+                    a = su_cols[j, p]
+                    if a >= 0:
+                        ta += su_vals[j, p] * lam[b, a]
+                        tb += su_vals[j, p] * v[b, a]
+                dwu[b, j] = 2.0 * ta * tb
+        return dws, dwu
+
+    return cost_g_vjp, cost_h_outer_vjp
 
 
 __all__ = ["kernels"]

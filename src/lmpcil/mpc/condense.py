@@ -63,6 +63,10 @@ class CondensedQP:
     #: are ``U`` only and the rows the groups' (``CompiledProblem.m_groups``), every soft row
     #: held hard; :func:`add_slacks` gives the soft QP. ``row_names`` are the soft QP's.
     slacks: bool = True
+    #: ``H``'s dependence on the cost weights in factored form (:class:`CostHessian`), where
+    #: the compiled cost kernel built it: the KKT backward takes the weights' gradient from it
+    #: directly (``kkt_solve(hess=...)``) instead of through a dense ``dH``; None elsewhere.
+    hess: Any = None
 
 
 @dataclass
@@ -587,7 +591,7 @@ def condense(
         _raise_bad_weight(cp, weights, p)
     ref = torch.cat(refs, dim=1) if len(refs) > 1 else refs[0]
     finite.cost(cp.costs, weights, refs, w, ref)
-    H, g = _cost_hessian_gradient(cp, lin, w, ref, prevs)
+    H, g, hess = _cost_hessian_gradient(cp, lin, w, ref, prevs)
 
     # ---- constraints
     Cs, los, his = _constraint_rows(cp, lin, p, finite)
@@ -595,7 +599,9 @@ def condense(
     if bool(torch.linalg.cholesky_ex(H.detach()).info.any()):
         _raise_not_positive_definite(cp, H, p)
     C, lower, upper = _stack_rows(cp, Cs, los, his, zf)
-    qp = CondensedQP(H, g, C, lower, upper, z, G, cp.row_names, x_next, slacks=not cp.n_slack)
+    qp = CondensedQP(
+        H, g, C, lower, upper, z, G, cp.row_names, x_next, slacks=not cp.n_slack, hess=hess
+    )
     return add_slacks(cp, qp) if slacks and cp.n_slack else qp
 
 
@@ -699,16 +705,55 @@ class _CostKernel(torch.autograd.Function):
         )
         H, g = k.cost_hg(*arrays)
         ctx.arrays = arrays
-        return torch.from_numpy(H), torch.from_numpy(g)
+        ctx.set_materialize_grads(False)  # an H without a gradient comes back as None
+        H, g = torch.from_numpy(H), torch.from_numpy(g)
+        if not (ctx.needs_input_grad[0] or ctx.needs_input_grad[2]):
+            ctx.mark_non_differentiable(H)  # constant weights: H takes no gradient
+        return H, g
 
     @staticmethod
     @once_differentiable
     def backward(ctx, dH, dg):
         batch, n = ctx.arrays[0].shape[0], ctx.arrays[0].shape[2]
-        dh = np.zeros((batch, n, n)) if dH is None else np.ascontiguousarray(dH.numpy())
         dgn = np.zeros((batch, n)) if dg is None else np.ascontiguousarray(dg.numpy())
-        grads = kernels().cost_hg_vjp(*ctx.arrays, dh, dgn)
+        if dH is None:  # H's gradient went by its factors (CostHessian) or is not needed
+            grads = kernels().cost_g_vjp(*ctx.arrays, dgn)
+        else:
+            grads = kernels().cost_hg_vjp(*ctx.arrays, np.ascontiguousarray(dH.numpy()), dgn)
         return (*(torch.from_numpy(t) for t in grads), None, None)
+
+
+class CostHessian:
+    """The cost's Hessian in factored form, ``H = 2 (M' diag(ws) M + Su' diag(wu) Su)`` (the
+    rows ``M`` of the constant ``Gf``, ``Su`` constant), for the KKT backward.
+
+    The QP's backward gives ``dH = lam v'`` (its adjoint and solution), and ``m' dH m =
+    (m . lam)(m . v)``: the weights' gradient through ``H`` is one pass over each row
+    (:meth:`vjp`, ``_kernels.cost_h_outer_vjp``) where a dense ``dH`` costs a pass over its
+    square, and no ``(B, n, n)`` tensor is formed. :func:`~lmpcil.mpc.qp.kkt_solve` takes it
+    as ``hess=``: it then returns no gradient for ``H`` and these weights' instead (``H``'s
+    other uses, e.g. the cross-check backward methods, still differentiate ``H`` itself)."""
+
+    def __init__(self, ws: torch.Tensor, wu: torch.Tensor, Gf: np.ndarray, cp: CompiledProblem):
+        self.weights = (ws, wu)
+        self.Gf, self.cp = Gf, cp
+
+    def take(self, index: torch.Tensor) -> CostHessian:
+        """The factors of the elements ``index``."""
+        ws, wu = self.weights
+        idx = index.cpu()
+        return CostHessian(ws[idx], wu[idx], self.Gf[idx.numpy()], self.cp)
+
+    def vjp(self, lam: torch.Tensor, v: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(dws, dwu)`` for ``dH = lam v'``; ``lam``, ``v``: ``(B, nv)`` (the columns past
+        the inputs, slacks, have no cost row here)."""
+        cp, n_u = self.cp, self.cp.n_u
+        lam_u = np.ascontiguousarray(lam.detach().numpy()[:, :n_u])
+        v_u = np.ascontiguousarray(v.detach().numpy()[:, :n_u])
+        dws, dwu = kernels().cost_h_outer_vjp(
+            self.Gf, cp.cost_state_idx.numpy(), cp.cost_width, cp.su_cols, cp.su_vals, lam_u, v_u
+        )
+        return torch.from_numpy(dws), torch.from_numpy(dwu)
 
 
 def _compiled_cost(Gf, *values) -> bool:
@@ -724,7 +769,9 @@ def _compiled_cost(Gf, *values) -> bool:
 
 
 def _cost_hessian_gradient(cp: CompiledProblem, lin: _Linearization, w, ref, prevs):
-    """``H = 2 M'WM`` and ``g = 2 M'W(c - ref)`` of the cost rows (state rows, then input rows)."""
+    """``H = 2 M'WM`` and ``g = 2 M'W(c - ref)`` of the cost rows (state rows, then input
+    rows), and ``H``'s :class:`CostHessian` where the compiled kernel built it with weights
+    that take a gradient (else None)."""
     Gf, zf = lin.Gf, lin.zf
     if _compiled_cost(Gf, w, ref, zf, *prevs):
         ws = w[:, cp.cost_state_pos]
@@ -733,7 +780,11 @@ def _cost_hessian_gradient(cp: CompiledProblem, lin: _Linearization, w, ref, pre
         ru = -ref[:, cp.cost_input_pos]
         if cp.has_rate:
             ru = ru - torch.cat(prevs, dim=1)[:, cp.cost_input_pos]
-        return _CostKernel.apply(ws, rs, wu, ru, Gf, cp)
+        H, g = _CostKernel.apply(ws, rs, wu, ru, Gf, cp)
+        hess = None
+        if torch.is_grad_enabled() and (ws.requires_grad or wu.requires_grad):
+            hess = CostHessian(ws, wu, np.ascontiguousarray(Gf.detach().numpy()), cp)
+        return H, g, hess
     H: Any = None
     g: Any = None
     if cp.n_cost_state:
@@ -753,7 +804,7 @@ def _cost_hessian_gradient(cp: CompiledProblem, lin: _Linearization, w, ref, pre
         gu = (sw @ ru.unsqueeze(-1)).squeeze(-1)
         H = Hu if H is None else H + Hu
         g = gu if g is None else g + gu
-    return 2.0 * H, 2.0 * g
+    return 2.0 * H, 2.0 * g, None
 
 
 def _constraint_rows(cp: CompiledProblem, lin: _Linearization, p, finite: LinearizationCheck):
@@ -841,9 +892,11 @@ def add_slacks(cp: CompiledProblem, twin: CondensedQP, index=None) -> CondensedQ
     H, g, C, lower, upper, z, G, x_next = (
         twin.H, twin.g, twin.C, twin.lower, twin.upper, twin.z, twin.G, twin.x_next
     )  # fmt: skip
+    hess = twin.hess
     if index is not None:
         H, g, C, lower, upper, z, G = (t[index] for t in (H, g, C, lower, upper, z, G))
         x_next = None if x_next is None else x_next[index]
+        hess = None if hess is None else hess.take(index)
     batch, n_u, ns = g.shape[0], cp.n_u, cp.n_slack
     like = g
     zero = torch.zeros(batch, ns, dtype=like.dtype, device=like.device)
@@ -865,13 +918,14 @@ def add_slacks(cp: CompiledProblem, twin: CondensedQP, index=None) -> CondensedQ
         dim=1,
     )
     g = torch.cat((g, cp.slack_l1.expand(batch, ns)), dim=1)
-    return CondensedQP(H, g, C, lower, upper, z, G, twin.row_names, x_next, slacks=True)
+    return CondensedQP(H, g, C, lower, upper, z, G, twin.row_names, x_next, True, hess)
 
 
 __all__ = [
     "RECURSION_MIN_BATCH",
     "CompiledProblem",
     "CondensedQP",
+    "CostHessian",
     "add_slacks",
     "condense",
     "eliminate_states",

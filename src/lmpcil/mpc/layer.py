@@ -479,7 +479,11 @@ class LinearizedMPC(torch.nn.Module):
             ok = (solved & holds).cpu()
         if bool(ok.all()):
             vh, _, ih = kkt_solve(
-                self._twin_backend(), *data, cfg.active_set, given=(v0, y0, info0)
+                self._twin_backend(),
+                *data,
+                cfg.active_set,
+                given=(v0, y0, info0),
+                hess=twin.hess,
             )
             zero = torch.zeros(batch, cp.n_slack, dtype=vh.dtype, device=dev)
             return torch.cat((vh, zero), dim=1), self._lift_twin_info(ih)
@@ -508,8 +512,9 @@ class LinearizedMPC(torch.nn.Module):
         if good.numel():
             hs, gs, cs, ls, us = (t[good.to(dev)] for t in data)
             given = (v0[good], y0[good], _take_info(info0, good.tolist()))
+            hess = None if twin.hess is None else twin.hess.take(good.to(dev))
             vh, _, ih = kkt_solve(
-                self._twin_backend(), hs, gs, cs, ls, us, cfg.active_set, given=given
+                self._twin_backend(), hs, gs, cs, ls, us, cfg.active_set, given=given, hess=hess
             )
             zero = torch.zeros(good.numel(), cp.n_slack, dtype=vh.dtype, device=dev)
             v = v.index_put((good.to(dev),), torch.cat((vh, zero), dim=1))
@@ -527,6 +532,7 @@ class LinearizedMPC(torch.nn.Module):
             cfg.active_set,
             sub_guess,
             cfg.warm_rounds,
+            hess=soft.hess,
         )
         v = v.index_put((bad.to(dev),), vs)
         parts.append((bad.tolist(), info_s))
@@ -578,6 +584,7 @@ class LinearizedMPC(torch.nn.Module):
                 cfg.active_set,
                 guess,
                 cfg.warm_rounds,
+                hess=qp.hess,
             )
             return v, info
         if cfg.diff == "osqp":

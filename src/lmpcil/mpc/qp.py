@@ -214,8 +214,8 @@ def _solve_cold(
     v[~solved] = float("nan")
     y[~solved] = float("nan")
     status = []
-    for i, st in enumerate(raw_status):
-        if bool(ok[i]):
+    for st, good in zip(raw_status, ok.tolist(), strict=True):
+        if good:
             status.append("solved")
         elif st == "solved":
             status.append("solved_inaccurate")
@@ -294,9 +294,9 @@ def solve_batch(
             else:
                 v, y, at_lo, at_up, ok = (t.clone() for t in (v, y, at_lo, at_up, ok))
                 v[idx], y[idx], at_lo[idx], at_up[idx], ok[idx] = vs, ys, los, ups, oks
-            for j, i in enumerate(idx.tolist()):
+            iters[idx] = torch.as_tensor(its, dtype=torch.long).reshape(-1)
+            for j, i in enumerate(idx.tolist()):  # plain lists: no tensor op per element
                 status[i], by[i] = sts[j], bys[j]
-                iters[i] = int(its[j])
                 if cts is not None and j < len(cts):
                     certs[i] = cts[j]
         err = optimality_error(v, y, H, g, C, lower, upper)
@@ -310,12 +310,30 @@ class KKTQPFunction(torch.autograd.Function):
 
     ``forward(H, g, C, lower, upper, backend, rule, info_out) -> v`` (B, n). ``info_out`` is a
     list that receives the :class:`QPInfo`. ``given``: ``(v, y, info)`` of a
-    :func:`solve_batch` of this very QP already made (not solved again).
+    :func:`solve_batch` of this very QP already made (not solved again). ``hess``: ``H`` in
+    factored form (an object with ``weights``, a tuple of tensors that ``H`` depends on, and
+    ``vjp(lam, v)``, their gradient for ``dH = lam v'``; e.g.
+    :class:`~lmpcil.mpc.condense.CostHessian`), its ``weights`` passed after it: the
+    backward then returns their gradients and none for ``H``, whose ``(B, n, n)`` gradient
+    is never formed.
     """
 
     @staticmethod
     def forward(
-        ctx, H, g, C, lower, upper, backend, rule, info_out, guess=None, warm_rounds=3, given=None
+        ctx,
+        H,
+        g,
+        C,
+        lower,
+        upper,
+        backend,
+        rule,
+        info_out,
+        guess=None,
+        warm_rounds=3,
+        given=None,
+        hess=None,
+        *weights,
     ):
         if given is None:
             v, y, info = solve_batch(backend, H, g, C, lower, upper, rule, guess, warm_rounds)
@@ -323,6 +341,7 @@ class KKTQPFunction(torch.autograd.Function):
             v, y, info = given
         info_out.append(info)
         ctx.save_for_backward(H, g, C, lower, upper, v, y, info.at_lower, info.at_upper)
+        ctx.hess = hess
         ctx.mark_non_differentiable(y)
         return v, y
 
@@ -339,8 +358,15 @@ class KKTQPFunction(torch.autograd.Function):
                 "are linearly dependent, LICQ fails); declare those constraints soft or use "
                 "another parametrization at such points"
             )
-        grads = kkt_residual_vjp(v, y, lam_v, lam_y, at_lo, at_up, ctx.needs_input_grad[:5])
-        return (*grads, None, None, None, None, None, None)
+        needed = list(ctx.needs_input_grad[:5])
+        extra: tuple = ()
+        if ctx.hess is not None:  # H's gradient by its factors: dH = lam_v v'
+            needed[0] = False
+            wanted = ctx.needs_input_grad[12:]
+            dw = ctx.hess.vjp(lam_v, v) if any(wanted) else (None,) * len(wanted)
+            extra = tuple(d if want else None for d, want in zip(dw, wanted, strict=True))
+        grads = kkt_residual_vjp(v, y, lam_v, lam_y, at_lo, at_up, needed)
+        return (*grads, None, None, None, None, None, None, None, *extra)
 
 
 def kkt_solve(
@@ -354,15 +380,19 @@ def kkt_solve(
     guess: tuple | None = None,
     warm_rounds: int = 3,
     given: tuple | None = None,
+    hess=None,
 ):
     """Solve the batched QP and return ``(v, y, info)``; ``v`` is differentiable (``kkt``).
 
     ``guess``: an expected active set (see :func:`solve_batch`). ``given``: ``(v, y, info)``
-    of a :func:`solve_batch` of this QP already made (only the backward is added)."""
+    of a :func:`solve_batch` of this QP already made (only the backward is added).
+    ``hess``: ``H`` in factored form (see :class:`KKTQPFunction`): ``H``'s gradient then
+    reaches its weights through it, not through ``H``."""
     rule = rule or ActiveSetRule()
     info_out: list[QPInfo] = []
+    weights = () if hess is None else tuple(hess.weights)
     v, y = KKTQPFunction.apply(
-        H, g, C, lower, upper, backend, rule, info_out, guess, warm_rounds, given
+        H, g, C, lower, upper, backend, rule, info_out, guess, warm_rounds, given, hess, *weights
     )
     return v, y, info_out[0]
 
