@@ -780,11 +780,11 @@ def _cost_hessian_gradient(cp: CompiledProblem, lin: _Linearization, w, ref, pre
         ru = -ref[:, cp.cost_input_pos]
         if cp.has_rate:
             ru = ru - torch.cat(prevs, dim=1)[:, cp.cost_input_pos]
-        H, g = _CostKernel.apply(ws, rs, wu, ru, Gf, cp)
+        hk, gk = _CostKernel.apply(ws, rs, wu, ru, Gf, cp)
         hess = None
         if torch.is_grad_enabled() and (ws.requires_grad or wu.requires_grad):
             hess = CostHessian(ws, wu, np.ascontiguousarray(Gf.detach().numpy()), cp)
-        return H, g, hess
+        return hk, gk, hess
     H: Any = None
     g: Any = None
     if cp.n_cost_state:
