@@ -26,6 +26,7 @@ def kernels() -> Any:
     cost_g_vjp, cost_h_outer_vjp = _cost_factor_kernels(njit)
     return SimpleNamespace(
         eliminate=_eliminate_kernel(njit),
+        nonlinear_rows=_rows_kernel(njit),
         cost_hg=cost_hg,
         cost_hg_vjp=cost_hg_vjp,
         cost_g_vjp=cost_g_vjp,
@@ -67,6 +68,38 @@ def _eliminate_kernel(njit) -> Any:
         return z, G
 
     return eliminate
+
+
+def _rows_kernel(njit) -> Any:
+    """A nonlinear row group's matrix on the inputs, compiled."""
+    import numpy as np
+
+    @njit(cache=True)
+    def nonlinear_rows(hx, hu, G, ks, nu, with_inputs):
+        """``Cg[b, k] = hx[b, k] G[b, ks[k]]`` (+ ``hu[b, k]`` on the columns of ``u_{ks[k]}``
+        where ``with_inputs``), ``(B, K, r, N nu)``, over the nonzero columns of ``G_k`` only
+        (the inputs before stage ``k``: the first ``k nu``), without gathering ``G``'s
+        stages: :func:`lmpcil.mpc.condense._nonlinear_rows`'s products."""
+        batch, kk, r, nx = hx.shape
+        n_u = G.shape[3]
+        out = np.zeros((batch, kk, r, n_u))
+        for b in range(batch):
+            for k in range(kk):
+                st = ks[k]
+                width = min(st * nu, n_u)
+                for i in range(r):
+                    for j in range(nx):
+                        h = hx[b, k, i, j]
+                        if h == 0.0:
+                            continue
+                        for c in range(width):
+                            out[b, k, i, c] += h * G[b, st, j, c]
+                    if with_inputs:
+                        for q in range(nu):
+                            out[b, k, i, st * nu + q] += hu[b, k, i, q]
+        return out
+
+    return nonlinear_rows
 
 
 def _cost_kernels(njit) -> tuple[Any, Any]:

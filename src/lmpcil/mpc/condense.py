@@ -90,6 +90,7 @@ class _Group:
     idx_t: torch.Tensor | None = None  # gather on states only: rows of (z, G) flattened
     soft: Any = None  # a Soft, or None for hard rows
     names: list[str] = field(default_factory=list)
+    ks_array: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
 
 class CompiledProblem:
@@ -207,7 +208,7 @@ class CompiledProblem:
                 grp = _Group(c, "linear", ks, r, S=torch.as_tensor(S, dtype=DTYPE))
                 comps = [str(i) for i in range(r)]
             elif isinstance(c, Nonlinear):
-                grp = _Group(c, "nonlinear", ks, c.rows)
+                grp = _Group(c, "nonlinear", ks, c.rows, ks_array=np.asarray(ks, dtype=np.int64))
                 comps = [str(i) for i in range(c.rows)]
             else:  # pragma: no cover - MPCProblem only holds the three kinds
                 raise TypeError(f"unknown constraint type {type(c).__name__}")
@@ -859,15 +860,21 @@ def _nonlinear_rows(cp: CompiledProblem, grp: _Group, lin: _Linearization, p, fi
     fast = cp.native.constraint(con, xk, uk, p) if cp.native is not None else None
     h0, hx, hu = fast if fast is not None else constraint_jacobians(con, xk, uk, p)
     finite.nonlinear(con, grp.ks, h0, hx, hu, xk, uk)
+    const = h0 + (hx @ (z[:, ks] - xk).unsqueeze(-1)).squeeze(-1)
+    if con.uses_inputs:
+        const = const - (hu @ uk.unsqueeze(-1)).squeeze(-1)
+    compiled = kernels()
+    if compiled is not None and numpy_fast_path(G, hx, hu):  # no gradient through the rows
+        arrays = (np.ascontiguousarray(t.numpy()) for t in (hx, hu, G))
+        Cn = compiled.nonlinear_rows(*arrays, grp.ks_array, cp.nu, con.uses_inputs)
+        return torch.from_numpy(Cn).reshape(batch, k * r, n_u), const.reshape(batch, k * r)
     Gk = G[:, ks]  # (B, K, nx, n_u)
     Cg = hx @ Gk  # (B, K, r, n_u)
-    const = h0 + (hx @ (z[:, ks] - xk).unsqueeze(-1)).squeeze(-1)
     if con.uses_inputs:
         cols = ks.view(-1, 1) * cp.nu + torch.arange(cp.nu, device=z.device)
         sel = torch.zeros(k, cp.nu, n_u, dtype=Cg.dtype, device=Cg.device)
         sel[torch.arange(k).view(-1, 1), torch.arange(cp.nu).view(1, -1), cols] = 1.0
         Cg = Cg + hu @ sel
-        const = const - (hu @ uk.unsqueeze(-1)).squeeze(-1)
     return Cg.reshape(batch, k * r, n_u), const.reshape(batch, k * r)
 
 
