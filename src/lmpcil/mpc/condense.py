@@ -173,6 +173,9 @@ class CompiledProblem:
         self.has_rate = any(c.prev_idx is not None for c in self.costs)
         self.n_cost_state = int(is_state.sum())
         self.n_cost_input = int((~is_state).sum())
+        #: the input rows alone span every input direction (``Su`` of full column rank): with
+        #: every input row's weight positive, ``H`` is positive definite without a check
+        self.inputs_span = bool(su.size) and int(np.linalg.matrix_rank(su)) == self.n_u
 
     def _compile_groups(self) -> None:
         """Each constraint group's kind (a gather, a linear map, nonlinear), tables and names."""
@@ -485,6 +488,18 @@ def _raise_not_positive_definite(cp: CompiledProblem, H, p) -> None:
     )
 
 
+def _check_positive_definite(cp: CompiledProblem, H, w, p) -> None:
+    """Raise where the condensed Hessian is not positive definite. ``H = 2 (M'WM + Su' Wu
+    Su)`` with ``W >= 0`` (checked before) is positive definite wherever every input row's
+    weight is positive and those rows span the inputs (``cp.inputs_span``): no factorization
+    is needed there (the common case: an effort or rate weight on every input); elsewhere a
+    Cholesky factorization decides."""
+    if cp.inputs_span and bool((w[:, cp.cost_input_pos] > 0).all()):
+        return
+    if bool(torch.linalg.cholesky_ex(H.detach()).info.any()):
+        _raise_not_positive_definite(cp, H, p)
+
+
 def _broadcasts(shape: tuple[int, ...], target: tuple[int, ...]) -> bool:
     """Whether ``shape`` broadcasts to ``target`` (plain Python: ``torch.broadcast_shapes`` costs
     tens of microseconds per call, and this runs for every value of every call)."""
@@ -597,8 +612,7 @@ def condense(
     # ---- constraints
     Cs, los, his = _constraint_rows(cp, lin, p, finite)
     finite.check()  # one comparison; the items are searched only when it fails
-    if bool(torch.linalg.cholesky_ex(H.detach()).info.any()):
-        _raise_not_positive_definite(cp, H, p)
+    _check_positive_definite(cp, H, w, p)
     C, lower, upper = _stack_rows(cp, Cs, los, his, zf)
     qp = CondensedQP(
         H, g, C, lower, upper, z, G, cp.row_names, x_next, slacks=not cp.n_slack, hess=hess
@@ -844,6 +858,12 @@ def _constraint_rows(cp: CompiledProblem, lin: _Linearization, p, finite: Linear
     return Cs, los, his
 
 
+def _compiled_rows(G, hx, hu) -> bool:
+    """Whether the compiled kernel may build a nonlinear group's rows: numba present and no
+    gradient through ``G`` or the rows' Jacobians (float64 CPU tensors, the fast paths on)."""
+    return kernels() is not None and numpy_fast_path(G, hx, hu)
+
+
 def _nonlinear_rows(cp: CompiledProblem, grp: _Group, lin: _Linearization, p, finite):
     """A nonlinear group linearized at its stages: ``(Cg, Zg)`` with ``h ~ Cg U + Zg``."""
     batch, n_u, z, G = lin.zf.shape[0], cp.n_u, lin.z, lin.G
@@ -863,10 +883,9 @@ def _nonlinear_rows(cp: CompiledProblem, grp: _Group, lin: _Linearization, p, fi
     const = h0 + (hx @ (z[:, ks] - xk).unsqueeze(-1)).squeeze(-1)
     if con.uses_inputs:
         const = const - (hu @ uk.unsqueeze(-1)).squeeze(-1)
-    compiled = kernels()
-    if compiled is not None and numpy_fast_path(G, hx, hu):  # no gradient through the rows
+    if _compiled_rows(G, hx, hu):
         arrays = (np.ascontiguousarray(t.numpy()) for t in (hx, hu, G))
-        Cn = compiled.nonlinear_rows(*arrays, grp.ks_array, cp.nu, con.uses_inputs)
+        Cn = kernels().nonlinear_rows(*arrays, grp.ks_array, cp.nu, con.uses_inputs)
         return torch.from_numpy(Cn).reshape(batch, k * r, n_u), const.reshape(batch, k * r)
     Gk = G[:, ks]  # (B, K, nx, n_u)
     Cg = hx @ Gk  # (B, K, r, n_u)
