@@ -1,10 +1,12 @@
 """The condensed Hessian's positive-definiteness check (``condense._check_positive_definite``).
 
-``H = 2 (M'WM + Su' Wu Su)`` is positive definite wherever every input row's weight is
-positive and the input rows span every input (``Su`` of full column rank): there the layer
-skips the Cholesky factorization. Checked: such a problem's call factorizes nothing, and its
-``H`` is indeed positive definite at random positive weights; a zero input weight, or a problem
-whose input rows leave an input out, factorizes; and zero weights still raise the named error.
+``H = 2 (M'WM + Su' Wu Su)`` has ``lambda_min >= 2 min(wu) sigma_min(Su)^2`` where the input
+rows span every input, and ``lambda_max <= trace(H)``: where that bounds the condition number
+below ``SAFE_CONDITION`` the layer skips the Cholesky factorization. Checked: such a call
+factorizes nothing, and its ``H`` is indeed positive definite at random positive weights; a
+zero input weight, a tiny one (no bound), or a problem whose input rows leave an input out,
+factorizes; and zero weights still raise the named error. (A wild linearization whose state
+rows swamp the input weights factorizes too: ``test_statuses``.)
 """
 
 from __future__ import annotations
@@ -89,6 +91,9 @@ def test_a_zero_input_weight_or_an_input_without_rows_factorizes(monkeypatch):
     mpc = LinearizedMPC(problem(), LayerConfig())
     calls = _count(monkeypatch)
     mpc(x0, _theta([0.1, 0.0], [0.1, 0.1]))  # w_a = 0 in element 1: the state rows decide
+    assert calls
+    calls.clear()
+    mpc(x0, _theta([0.1, 1e-12], [0.1, 0.1]))  # positive, but no bound on the condition
     assert calls
     lone = LinearizedMPC(problem(both_inputs=False), LayerConfig())
     assert not lone.compiled.inputs_span

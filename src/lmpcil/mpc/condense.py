@@ -173,9 +173,12 @@ class CompiledProblem:
         self.has_rate = any(c.prev_idx is not None for c in self.costs)
         self.n_cost_state = int(is_state.sum())
         self.n_cost_input = int((~is_state).sum())
-        #: the input rows alone span every input direction (``Su`` of full column rank): with
-        #: every input row's weight positive, ``H`` is positive definite without a check
-        self.inputs_span = bool(su.size) and int(np.linalg.matrix_rank(su)) == self.n_u
+        #: the input rows alone span every input direction (``Su`` of full column rank), and
+        #: the square of ``Su``'s smallest singular value: ``lambda_min(H) >= 2 min(wu) *
+        #: su_sigma2`` (:func:`_check_positive_definite`)
+        sigma = np.linalg.svd(su, compute_uv=False) if su.size else np.zeros(0)
+        self.inputs_span = len(sigma) == self.n_u and bool(sigma.min() > 1e-12 * sigma.max())
+        self.su_sigma2 = float(sigma.min()) ** 2 if self.inputs_span else 0.0
 
     def _compile_groups(self) -> None:
         """Each constraint group's kind (a gather, a linear map, nonlinear), tables and names."""
@@ -488,14 +491,26 @@ def _raise_not_positive_definite(cp: CompiledProblem, H, p) -> None:
     )
 
 
+#: Below this bound on ``H``'s condition number (:func:`_check_positive_definite`) its
+#: Cholesky factorization cannot fail in float64: the check is skipped.
+SAFE_CONDITION = 1e8
+
+
 def _check_positive_definite(cp: CompiledProblem, H, w, p) -> None:
-    """Raise where the condensed Hessian is not positive definite. ``H = 2 (M'WM + Su' Wu
-    Su)`` with ``W >= 0`` (checked before) is positive definite wherever every input row's
-    weight is positive and those rows span the inputs (``cp.inputs_span``): no factorization
-    is needed there (the common case: an effort or rate weight on every input); elsewhere a
-    Cholesky factorization decides."""
-    if cp.inputs_span and bool((w[:, cp.cost_input_pos] > 0).all()):
-        return
+    """Raise where the condensed Hessian is not positive definite (numerically: where its
+    Cholesky factorization fails). ``H = 2 (M'WM + Su' Wu Su)`` with ``W >= 0`` (checked
+    before): where the input rows span the inputs (``cp.inputs_span``), ``lambda_min(H) >= 2
+    min(wu) sigma_min(Su)^2`` and ``lambda_max(H) <= trace(H)``; where that bounds the
+    condition number below :data:`SAFE_CONDITION` for every element (the common case: an
+    effort or rate weight on every input, a model of moderate gain) no factorization is
+    needed. Elsewhere (a zero input weight, an input without a row, a wild linearization
+    whose state rows swamp the input weights) a Cholesky factorization decides."""
+    if cp.inputs_span:
+        with torch.no_grad():
+            floor = 2.0 * cp.su_sigma2 * w[:, cp.cost_input_pos].amin(-1)
+            trace = H.diagonal(dim1=-2, dim2=-1).sum(-1)
+            if bool((trace < SAFE_CONDITION * floor).all()):
+                return
     if bool(torch.linalg.cholesky_ex(H.detach()).info.any()):
         _raise_not_positive_definite(cp, H, p)
 
