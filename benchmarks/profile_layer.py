@@ -41,8 +41,9 @@ STAGES = {
     "state elimination": ("condense.py", "eliminate_states"),
     "QP forward (all)": ("qp.py", "solve_batch"),
     "DAQP": ("solvers.py", "solve"),
-    "polish": ("qp.py", "polish"),
-    "optimality check": ("qp.py", "optimality_error"),
+    "polish": ("polish.py", "polish"),
+    "reduced KKT solves (polish, backward)": ("kkt.py", "reduced_kkt_solve"),
+    "optimality check": ("kkt.py", "optimality_error"),
     "backward (autograd engine)": (
         "~",
         "<method 'run_backward' of 'torch._C._EngineBase' objects>",

@@ -1,9 +1,11 @@
-"""The reduced KKT solve with the active variable bounds eliminated
-(:func:`lmpcil.mpc.kkt.reduced_kkt_solve_numpy`) against the plain reduced solve that keeps
-every active row (``_grouped_kkt_solve_numpy``), to 1e-10: on random systems with bound rows
-(one nonzero entry) among general rows, active and inactive, some on the same variable in
-every element, with elements whose two active rows bound the same variable (dependent rows:
-those keep every row and are reported singular as before). Through the whole layer:
+"""The reduced KKT solve's LU path with the active variable bounds eliminated
+(``kkt._lu_kkt_solve_numpy``, where :func:`lmpcil.mpc.kkt.reduced_kkt_solve_numpy` sends what
+the range-space kernel does not certify: ``tests/mpc/test_range_space_kkt.py``) against the
+plain reduced solve that keeps every active row (``_grouped_kkt_solve_numpy``), to 1e-10: on
+random systems with bound rows (one nonzero entry) among general rows, active and inactive,
+some on the same variable in every element, with elements whose two active rows bound the same
+variable (dependent rows: those keep every row and are reported singular as before). Through
+the whole layer:
 ``tests/problems/test_bound_elimination_layer.py``.
 """
 
@@ -53,7 +55,7 @@ def _system(seed: int, batch: int = 12, n: int = 9, m: int = 14, dup: bool = Fal
 def test_eliminated_bounds_equal_the_plain_reduced_solve(seed):
     sys_ = _system(seed)
     assert kkt._eliminate_bounds(*sys_) is not None  # some variables are eliminated
-    x, y, info = kkt.reduced_kkt_solve_numpy(*sys_)
+    x, y, info = kkt._lu_kkt_solve_numpy(*sys_)
     x0, y0, info0 = kkt._grouped_kkt_solve_numpy(*sys_)
     assert (info == 0).all() and (info0 == 0).all()
     scale = max(1.0, np.abs(x0).max(), np.abs(y0).max())
@@ -72,7 +74,7 @@ def test_dependent_bounds_keep_every_row_and_are_reported_as_before():
     active[:2, 0] = active[:2, 1] = True  # elements 0, 1: dependent (singular)
     active[2:, 0] = True  # elements 2, 3: one bound, eliminated
     active[:, 3] = True
-    x, y, info = kkt.reduced_kkt_solve_numpy(H, C, active, top, bottom)
+    x, y, info = kkt._lu_kkt_solve_numpy(H, C, active, top, bottom)
     x0, y0, info0 = kkt._grouped_kkt_solve_numpy(H, C, active, top, bottom)
     np.testing.assert_array_equal(info != 0, info0 != 0)
     assert (info[:2] != 0).all() and (info[2:] == 0).all()
@@ -86,7 +88,7 @@ def test_a_system_whose_active_rows_are_all_bounds():
     common = bounds.all(0) & (C != 0).any(0).sum(-1).__eq__(1)  # same variable everywhere
     active = np.broadcast_to(common, active.shape).copy()
     assert active.any() and kkt._eliminate_bounds(H, C, active, top, bottom) is not None
-    x, y, info = kkt.reduced_kkt_solve_numpy(H, C, active, top, bottom * active)
+    x, y, info = kkt._lu_kkt_solve_numpy(H, C, active, top, bottom * active)
     x0, y0, info0 = kkt._grouped_kkt_solve_numpy(H, C, active, top, bottom * active)
     assert (info == 0).all()
     np.testing.assert_allclose(x, x0, rtol=0, atol=1e-10)

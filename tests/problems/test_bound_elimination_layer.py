@@ -63,6 +63,10 @@ def test_the_layer_is_unchanged_by_the_elimination(track, monkeypatch, soft):
     # slack column exists to eliminate; warm calls and the twin's failures solve it whole)
     cfg = LaneKeepingConfig(soft=soft, layer=LayerConfig(warm_active_set=not soft))
 
+    # the LU path, where the elimination serves (the range-space kernel, tried first, solves
+    # these systems whole: tests/mpc/test_range_space_kkt.py)
+    monkeypatch.setattr(kkt, "_range_space", lambda: None)
+
     def run():
         mpc = QPMPC(track, config=cfg)
         th = theta.clone().requires_grad_(True)

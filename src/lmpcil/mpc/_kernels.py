@@ -27,6 +27,7 @@ def kernels() -> Any:
     return SimpleNamespace(
         eliminate=_eliminate_kernel(njit),
         nonlinear_rows=_rows_kernel(njit),
+        kkt_range_space=_kkt_kernel(njit),
         cost_hg=cost_hg,
         cost_hg_vjp=cost_hg_vjp,
         cost_g_vjp=cost_g_vjp,
@@ -68,6 +69,184 @@ def _eliminate_kernel(njit) -> Any:
         return z, G
 
     return eliminate
+
+
+def _kkt_parts(njit) -> tuple[Any, Any, Any]:
+    """The range-space solve's pieces: a Cholesky factorization, the solve from the factors,
+    the residual with its scale."""
+    import numpy as np
+
+    @njit(cache=True)
+    def _chol(a, k):
+        """In-place lower Cholesky factor of ``a[:k, :k]``; False where a pivot is not
+        positive beyond round-off of the largest diagonal entry."""
+        big = 0.0
+        for i in range(k):
+            big = max(big, abs(a[i, i]))
+        floor = 1e-14 * max(big, 1e-300)
+        for j in range(k):
+            d = a[j, j]
+            for q in range(j):
+                d -= a[j, q] * a[j, q]
+            if not d > floor:
+                return False
+            d = np.sqrt(d)
+            a[j, j] = d
+            for i in range(j + 1, k):
+                s = a[i, j]
+                for q in range(j):
+                    s -= a[i, q] * a[j, q]
+                a[i, j] = s / d
+        return True
+
+    @njit(cache=True)
+    def _solve(L, S, W, n, k, t, bb, x, y):
+        """``[[H, A'], [A, 0]] [x; y] = [t; bb]`` from ``L L' = H``, ``W = L^-1 A'``,
+        ``S = chol(W' W)``."""
+        u = t.copy()
+        for i in range(n):  # u = L^-1 t
+            for q in range(i):
+                u[i] -= L[i, q] * u[q]
+            u[i] /= L[i, i]
+        r = np.empty(k)
+        for j in range(k):  # W' u - bb
+            acc = -bb[j]
+            for i in range(n):
+                acc += W[i, j] * u[i]
+            r[j] = acc
+        for i in range(k):  # S y = r (two triangular solves)
+            for q in range(i):
+                r[i] -= S[i, q] * r[q]
+            r[i] /= S[i, i]
+        for i in range(k - 1, -1, -1):
+            for q in range(i + 1, k):
+                r[i] -= S[q, i] * r[q]
+            r[i] /= S[i, i]
+        for j in range(k):
+            y[j] = r[j]
+        for i in range(n):  # x = L^-T (u - W y)
+            acc = u[i]
+            for j in range(k):
+                acc -= W[i, j] * r[j]
+            u[i] = acc
+        for i in range(n - 1, -1, -1):
+            for q in range(i + 1, n):
+                u[i] -= L[q, i] * u[q]
+            u[i] /= L[i, i]
+        for i in range(n):
+            x[i] = u[i]
+
+    @njit(cache=True)
+    def _residual(Hb, A, n, k, t, bb, x, y, r1, r2):
+        """``r = [t; bb] - K [x; y]``; returns the scale ``max(1, |rhs|, (|K| |z|)_i)``."""
+        big = 1.0
+        for i in range(n):
+            acc = t[i]
+            mag = abs(t[i])
+            for q in range(n):
+                acc -= Hb[i, q] * x[q]
+                mag += abs(Hb[i, q] * x[q])
+            for j in range(k):
+                acc -= A[j, i] * y[j]
+                mag += abs(A[j, i] * y[j])
+            r1[i] = acc
+            big = max(big, mag)
+        for j in range(k):
+            acc = bb[j]
+            mag = abs(bb[j])
+            for q in range(n):
+                acc -= A[j, q] * x[q]
+                mag += abs(A[j, q] * x[q])
+            r2[j] = acc
+            big = max(big, mag)
+        return big
+
+    return _chol, _solve, _residual
+
+
+def _kkt_kernel(njit) -> Any:
+    """The equality-constrained KKT solve on the active rows by the range-space method,
+    compiled."""
+    import numpy as np
+
+    _chol, _solve, _residual = _kkt_parts(njit)
+
+    @njit(cache=True)
+    def _element(Hb, Cb, act, t, bot, L, xb_out, yb_out):
+        """One element of :func:`kkt_range_space` (``yb_out`` holds ``-bottom`` already);
+        False where it is not certified."""
+        m, n = Cb.shape
+        rows = np.nonzero(act)[0]
+        k = len(rows)
+        L[:, :] = Hb
+        if not _chol(L, n):
+            return False
+        A = np.empty((k, n))
+        bb = np.empty(k)
+        for j in range(k):
+            A[j] = Cb[rows[j]]
+            bb[j] = bot[rows[j]]
+        W = np.empty((n, k))
+        for j in range(k):  # W = L^-1 A'
+            for i in range(n):
+                acc = A[j, i]
+                for q in range(i):
+                    acc -= L[i, q] * W[q, j]
+                W[i, j] = acc / L[i, i]
+        S = np.empty((k, k))
+        for i in range(k):
+            for j in range(i + 1):
+                acc = 0.0
+                for q in range(n):
+                    acc += W[q, i] * W[q, j]
+                S[i, j] = acc
+                S[j, i] = acc
+        if k and not _chol(S, k):
+            return False
+        xb, yb = np.empty(n), np.empty(k)
+        _solve(L, S, W, n, k, t, bb, xb, yb)
+        r1, r2 = np.empty(n), np.empty(k)
+        _residual(Hb, A, n, k, t, bb, xb, yb, r1, r2)
+        dx, dy = np.empty(n), np.empty(k)
+        _solve(L, S, W, n, k, r1, r2, dx, dy)
+        xb += dx
+        yb += dy
+        tol = 1e-13 * _residual(Hb, A, n, k, t, bb, xb, yb, r1, r2)
+        good = tol == tol  # a NaN anywhere fails (NaN compares false)
+        for i in range(n):
+            good = good and abs(r1[i]) <= tol
+        for j in range(k):
+            good = good and abs(r2[j]) <= tol
+        if not good:
+            return False
+        xb_out[:] = xb
+        for j in range(k):
+            yb_out[rows[j]] = yb[j]
+        return True
+
+    @njit(cache=True)
+    def kkt_range_space(H, C, active, top, bottom):
+        """Per element, ``[[H, C_A'], [C_A, 0]] [x; y_A] = [top; bottom_A]`` over the active
+        rows ``A``, and ``y_i = -bottom_i`` on the others (the convention of
+        :func:`lmpcil.mpc.kkt.reduced_kkt_solve`): ``H = L L'`` (Cholesky), ``W = L^-1 C_A'``,
+        the Schur complement ``S = W' W`` (Cholesky), then ``y_A`` and ``x`` by triangular
+        solves, and one step of iterative refinement with the same factors. ``ok`` (B,) is
+        False where a factorization meets a pivot at round-off (``H`` not positive definite,
+        dependent active rows) or the refined residual is above ``1e-13`` of the system's
+        scale: the caller solves those elements by LU (which also decides singularity)."""
+        batch, m, n = C.shape
+        x = np.zeros((batch, n))
+        y = -bottom.copy()
+        ok = np.zeros(batch, dtype=np.bool_)
+        L = np.empty((n, n))
+        for b in range(batch):
+            ok[b] = _element(H[b], C[b], active[b], top[b], bottom[b], L, x[b], y[b])
+            if not ok[b]:
+                x[b] = 0.0
+                y[b] = -bottom[b]
+        return x, y, ok
+
+    return kkt_range_space
 
 
 def _rows_kernel(njit) -> Any:

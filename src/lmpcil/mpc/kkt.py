@@ -24,6 +24,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from ._kernels import kernels
 from .ops import numpy_fast_path
 
 
@@ -235,11 +236,40 @@ def reduced_kkt_solve_numpy(H, C, active, top, bottom):
     ``e >= 0``. The elements are then solved in groups of similar active counts (``0``,
     ``<= 2``, ``<= 4``, ``<= 8``, ...), each padded to its own largest count rather than the
     batch's: in a batch most elements have few active rows (at N = 40, batch 128, median 0 and
-    at most 20), so the factorized systems are mostly ``n`` instead of ``n + max k``."""
+    at most 20), so the factorized systems are mostly ``n`` instead of ``n + max k``.
+
+    Where numba is installed, every element is first solved by the range-space method in one
+    compiled loop (``_kernels.kkt_range_space``: Cholesky factors of ``H`` and of the Schur
+    complement ``C_A H^-1 C_A'``, one step of iterative refinement, no Python per element
+    or per group); the elements it does not certify (a pivot at round-off: ``H`` singular,
+    dependent rows; a refined residual above round-off) are solved as above."""
     if C.shape[1] and C.shape[0]:
-        out = _eliminate_bounds(H, C, active, top, bottom)
-        if out is not None:
-            return out
+        solve = _range_space()
+        if solve is not None:
+            x, y, ok = solve(*(np.ascontiguousarray(t) for t in (H, C, active, top, bottom)))
+            if ok.all():
+                return x, y, np.zeros(H.shape[0], dtype=np.int64)
+            if ok.any():
+                info = np.zeros(H.shape[0], dtype=np.int64)
+                i = np.nonzero(~ok)[0]
+                x[i], y[i], info[i] = _lu_kkt_solve_numpy(H[i], C[i], active[i], top[i], bottom[i])
+                return x, y, info
+        return _lu_kkt_solve_numpy(H, C, active, top, bottom)
+    return _grouped_kkt_solve_numpy(H, C, active, top, bottom)
+
+
+def _range_space():
+    """The compiled range-space KKT solve (``_kernels.kkt_range_space``), or None without
+    numba (the tests switch it off here to reach the LU path)."""
+    compiled = kernels()
+    return None if compiled is None else compiled.kkt_range_space
+
+
+def _lu_kkt_solve_numpy(H, C, active, top, bottom):
+    """:func:`reduced_kkt_solve_numpy` by LU: the bounds eliminated, then the groups."""
+    out = _eliminate_bounds(H, C, active, top, bottom)
+    if out is not None:
+        return out
     return _grouped_kkt_solve_numpy(H, C, active, top, bottom)
 
 
