@@ -19,46 +19,11 @@ from _hessian_factors import assert_same, both
 from conftest import F64
 from test_cost_kernel import _inputs
 from test_cost_kernel import problem as kernel_problem
-from test_soft_twin import TARGET, X0, _cart
+from test_soft_twin import TARGET, X0, cart
 
-from lmpcil.mpc import (
-    LSQ,
-    Box,
-    Dynamics,
-    LayerConfig,
-    LinearizedMPC,
-    MPCProblem,
-    Parameter,
-    Soft,
-)
+from lmpcil.mpc import LayerConfig, LinearizedMPC
 
 pytest.importorskip("numba")
-
-
-def soft_cart() -> MPCProblem:
-    """The soft double integrator of ``test_soft_twin`` with learnable tracking and effort
-    weights (the factors carry a gradient)."""
-    n = 12
-    return MPCProblem(
-        name="soft_cart_weights",
-        dynamics=Dynamics(states=("p", "v"), inputs=("a",), ode=_cart, dt=0.1),
-        horizon=n,
-        cost=(
-            LSQ(
-                "track", states=("p",), weight="w_track", reference="target", stages=slice(1, None)
-            ),
-            LSQ("effort", inputs=("a",), weight="w_effort"),
-        ),
-        constraints=(
-            Box("accel", inputs=("a",), lower=-2.0, upper=2.0),
-            Box("wall", states=("p",), upper=1.0, stages=slice(1, None), soft=Soft(1e3, 10.0)),
-        ),
-        parameters=(
-            Parameter("target", 0.0, kind="learnable"),
-            Parameter("w_track", 1.0, kind="learnable"),
-            Parameter("w_effort", 0.01, kind="learnable"),
-        ),
-    )
 
 
 def test_a_declared_problem_with_rate_rows_and_sqp(monkeypatch):
@@ -75,7 +40,7 @@ def test_a_declared_problem_with_rate_rows_and_sqp(monkeypatch):
 
 
 def test_a_soft_problem_split_between_the_twin_and_the_soft_qp(monkeypatch):
-    mpc = LinearizedMPC(soft_cart(), LayerConfig())
+    mpc = LinearizedMPC(cart(learnable_weights=True), LayerConfig())
     theta = {
         "target": TARGET[:, 0],
         "w_track": torch.tensor([1.0, 0.7, 1.3], dtype=F64),

@@ -14,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from _hessian_factors import grads
 from _random_qp import random_qp
 from test_bound_elimination import _system
 from test_cost_kernel import _inputs
@@ -85,18 +86,6 @@ def test_what_it_does_not_certify_goes_to_lu_and_is_reported_as_before():
     assert np.isnan(x[2]).any()
 
 
-def _layer_run(mpc, x0, theta, loss):
-    x0 = x0.clone().requires_grad_(True)
-    if isinstance(theta, dict):
-        theta = {k: v.clone().requires_grad_(True) for k, v in theta.items()}
-        leaves = [x0, *theta.values()]
-    else:
-        theta = theta.clone().requires_grad_(True)
-        leaves = [x0, theta]
-    res = mpc(x0, theta)
-    return res, torch.autograd.grad(loss(res), leaves)
-
-
 @pytest.mark.parametrize("case", ["declared", "soft"])
 def test_the_layer_with_and_without_the_kernel(monkeypatch, case):
     if case == "declared":
@@ -122,10 +111,10 @@ def test_the_layer_with_and_without_the_kernel(monkeypatch, case):
         return inner()
 
     monkeypatch.setattr(kkt, "_range_space", counted)
-    fast = _layer_run(mpc, x0, theta, loss)
+    fast = grads(mpc, x0, theta, loss)
     assert calls
     monkeypatch.setattr(kkt, "_range_space", lambda: None)
-    slow = _layer_run(mpc, x0, theta, loss)
+    slow = grads(mpc, x0, theta, loss)
     assert any(bool(a.any()) for a in fast[0].info.active.values())
     torch.testing.assert_close(fast[0].u, slow[0].u, rtol=0, atol=1e-10)
     for a, b in zip(fast[1], slow[1], strict=True):

@@ -38,22 +38,29 @@ def _cart(x, u, p, mx):
     return mx.stack([v, a])
 
 
-def cart(l1: float = 1e3) -> MPCProblem:
+def cart(l1: float = 1e3, learnable_weights: bool = False) -> MPCProblem:
     """A double integrator tracking a learnable position ``target``, its position held below
-    1 by a soft row (stages 1..N), its acceleration in [-2, 2] (hard)."""
+    1 by a soft row (stages 1..N), its acceleration in [-2, 2] (hard). ``learnable_weights``:
+    the tracking and effort weights learnable too (``w_track``, ``w_effort``)."""
+    track, effort = ("w_track", "w_effort") if learnable_weights else (1.0, 0.01)
+    extra = (
+        (Parameter("w_track", 1.0, kind="learnable"), Parameter("w_effort", 0.01, kind="learnable"))
+        if learnable_weights
+        else ()
+    )
     return MPCProblem(
         name="soft_cart",
         dynamics=Dynamics(states=("p", "v"), inputs=("a",), ode=_cart, dt=0.1),
         horizon=N,
         cost=(
-            LSQ("track", states=("p",), weight=1.0, reference="target", stages=slice(1, None)),
-            LSQ("effort", inputs=("a",), weight=0.01),
+            LSQ("track", states=("p",), weight=track, reference="target", stages=slice(1, None)),
+            LSQ("effort", inputs=("a",), weight=effort),
         ),
         constraints=(
             Box("accel", inputs=("a",), lower=-2.0, upper=2.0),
             Box("wall", states=("p",), upper=1.0, stages=slice(1, None), soft=Soft(l1, 10.0)),
         ),
-        parameters=(Parameter("target", 0.0, kind="learnable"),),
+        parameters=(Parameter("target", 0.0, kind="learnable"), *extra),
     )
 
 

@@ -175,7 +175,7 @@ def _kkt_kernel(njit) -> Any:
     def _element(Hb, Cb, act, t, bot, L, xb_out, yb_out):
         """One element of :func:`kkt_range_space` (``yb_out`` holds ``-bottom`` already);
         False where it is not certified."""
-        m, n = Cb.shape
+        n = Cb.shape[1]
         rows = np.nonzero(act)[0]
         k = len(rows)
         L[:, :] = Hb
@@ -239,11 +239,8 @@ def _kkt_kernel(njit) -> Any:
         y = -bottom.copy()
         ok = np.zeros(batch, dtype=np.bool_)
         L = np.empty((n, n))
-        for b in range(batch):
+        for b in range(batch):  # an element writes x[b], y[b] only once it is certified
             ok[b] = _element(H[b], C[b], active[b], top[b], bottom[b], L, x[b], y[b])
-            if not ok[b]:
-                x[b] = 0.0
-                y[b] = -bottom[b]
         return x, y, ok
 
     return kkt_range_space
