@@ -47,7 +47,8 @@ def _params(mpc, batch=7):
 def test_native_jacobians_equal_torch_func(car):
     mpc = LinearizedMPC(car, LayerConfig(jacobians="casadi"))
     native = mpc.compiled.native
-    assert set(native.functions) == {"dynamics", "step", "row:comfort"}
+    # the cold start's rollout of N - 1 = 19 steps in one call: tests/mpc/test_native_rollout.py
+    assert set(native.functions) == {"dynamics", "step", "row:comfort", "rollout:19"}
     assert native.names == []  # the model reads no parameter
     x, u = _points()
     p, _ = _params(mpc)

@@ -105,7 +105,11 @@ def rollout(
     """States ``(B, T+1, nx)`` from ``x0`` ``(B, nx)`` under ``inputs`` ``(B, T, nu)``.
 
     ``native``: a :class:`~lmpcil.mpc.native.NativeJacobians` whose CasADi step is used where
-    no gradient is needed (the same numbers to round-off)."""
+    no gradient is needed (the same numbers to round-off), in one call for the whole rollout
+    (:meth:`~lmpcil.mpc.native.NativeJacobians.rollout`)."""
+    whole = native.rollout(x0, inputs, p) if native is not None else None
+    if whole is not None:
+        return torch.cat((x0.unsqueeze(1), whole), dim=1)
     xs = [x0]
     for k in range(inputs.shape[1]):
         nxt = native.step(xs[-1], inputs[:, k], p) if native is not None else None

@@ -8,7 +8,9 @@ symbols when a layer is built, differentiated symbolically, and turned into one 
 ``h(x, u, p)`` with its two Jacobians. A call then evaluates that function over all
 ``batch x horizon`` points in one ``Function.map`` call into preallocated NumPy buffers: no
 Python per operation, where :func:`torch.func.jacfwd` dispatches every operation of the model
-through two functorch transforms.
+through two functorch transforms. A cold start's rollout is one call too: the step accumulated
+over the stages by CasADi's ``mapaccum`` (:meth:`NativeJacobians.rollout`), where a loop over
+the stages made one call per stage.
 
 With ``LayerConfig(jacobians="compiled")`` each of these functions is generated as C by
 CasADi's code generator, compiled once by the system's C compiler (``$CC``, else ``cc``,
@@ -276,8 +278,11 @@ class NativeJacobians:
             # otherwise be left unwritten)
             outs = [e.T, ca.jacobian(e, x).T, ca.jacobian(e, u).T]
             outputs[key] = [ca.densify(o) for o in outs]
+        self._step_sx: Any = None  # the RK4 step alone, for rollouts (_rollout_function)
         if _DYNAMICS in exprs:
             outputs[_STEP] = [ca.densify(exprs[_DYNAMICS].T)]
+            self._step_sx = ca.Function("step", [x, u, p], [exprs[_DYNAMICS]])
+        self._rollouts: dict[int, Any] = {}
         self.functions: dict[str, Any] = {}
         for i, (key, outs) in enumerate(outputs.items()):
             fun: Any = ca.Function(f"f{i}", [x, u, p], outs)
@@ -291,6 +296,9 @@ class NativeJacobians:
         self._mapped: dict[tuple[str, int], _Mapped] = {}
         self._problem = problem
         self.compiled = compiled
+        if self._step_sx is not None and problem.horizon > 1:
+            # the cold start's rollout (N - 1 steps), built (compiled) with the others
+            self._rollout_function(problem.horizon - 1)
 
     def __getstate__(self) -> dict:
         # CasADi's function buffers do not pickle or copy: rebuilt from the declaration (a
@@ -385,6 +393,47 @@ class NativeJacobians:
         """``(h, Hx, Hu)`` of a nonlinear group at ``(B, K, .)`` points, or None."""
         return self._jacobians(_ROW + con.name, x, u, p)
 
+    def _rollout_function(self, steps: int) -> Any:
+        """``X(x0, U, p)``: the states ``x_1 .. x_T`` (``(nx, T)``, i.e. ``(T, nx)`` per
+        point in C order) of ``T = steps`` RK4 steps from ``x0`` under ``U`` (the inputs
+        ``(T, nu)`` flattened): the step function accumulated by CasADi's ``mapaccum`` (the
+        same operations as ``T`` calls of the step, in one call), compiled like the others."""
+        fun = self._rollouts.get(steps)
+        if fun is not None:
+            return fun
+        import casadi as ca
+
+        acc = self._step_sx.mapaccum("accumulate", steps)
+        x0 = ca.MX.sym("x0", self.nx)
+        uv = ca.MX.sym("u", self.nu * steps)
+        pv = ca.MX.sym("p", self.n_p)
+        out = acc(x0, ca.reshape(uv, self.nu, steps), ca.repmat(pv, 1, steps))
+
+        def rebuild(name: str) -> Any:
+            return ca.Function(name, [x0, uv, pv], [out])
+
+        fun = rebuild(f"rollout{steps}")
+        if self.compiled:
+            fun = compiled_function(ca, fun, rebuild)
+        else:  # the virtual machine runs the unrolled SX faster than the MX loop
+            fun = fun.expand()
+        self._rollouts[steps] = fun
+        self.functions[f"{_ROLLOUT}{steps}"] = fun
+        return fun
+
+    def rollout(self, x0: torch.Tensor, inputs: torch.Tensor, p) -> torch.Tensor | None:
+        """States ``(B, T, nx)`` after ``x0`` ``(B, nx)`` under ``inputs`` ``(B, T, nu)``,
+        in one call; None where there is no native step or autograd is needed."""
+        steps = inputs.shape[1]
+        if self._step_sx is None or steps == 0 or x0.shape[0] == 0:
+            return None
+        self._rollout_function(steps)
+        got = self._eval(f"{_ROLLOUT}{steps}", x0, inputs.reshape(inputs.shape[0], -1), p)
+        if got is None:
+            return None
+        (batch,), (val,) = got
+        return torch.from_numpy(val.reshape(batch, steps, self.nx))
+
     def step(self, x, u, p):
         """``F(x, u)`` at ``(B, nx)``, ``(B, nu)`` (a rollout's step), or None."""
         got = self._eval(_STEP, x, u, p)
@@ -394,7 +443,7 @@ class NativeJacobians:
         return torch.from_numpy(val.reshape(*lead, self.nx))
 
 
-_DYNAMICS, _STEP, _ROW = "dynamics", "step", "row:"
+_DYNAMICS, _STEP, _ROW, _ROLLOUT = "dynamics", "step", "row:", "rollout:"
 
 
 __all__ = [

@@ -171,19 +171,6 @@ def _twin(name: str, args: str, cls, entries, compiled: bool = True):
     return njit(fn) if compiled else fn
 
 
-def _dot(row, col) -> str:
-    """``0.0 + row[0] * col[0] + ...``: the sum in index order of the array kernels."""
-    return "0.0" + "".join(f" + {r} * {c}" for r, c in zip(row, col, strict=True))
-
-
-def _row(a: str, i: int) -> list[str]:
-    return [f"{a}[{i * NX + q}]" for q in range(NX)]
-
-
-def _col(b: str, c: int) -> list[str]:
-    return [f"{b}[{q * NX + c}]" for q in range(NX)]
-
-
 _ENTRIES = {_Vec: range(NX), _Mat: range(_N)}
 _add_impl = {
     cls: _twin("add", "a, b", cls, [f"a[{k}] + b[{k}]" for k in ks], compiled=False)
@@ -193,11 +180,42 @@ _scale_impl = {
     cls: _twin("scale", "s, a", cls, [f"s * a[{k}]" for k in ks], compiled=False)
     for cls, ks in _ENTRIES.items()
 }
+# The model's Jacobian ``df/dx`` has fixed zeros: the left factor of every product of the chain
+# rule is one (``matmul(j, .)``, ``matvec(j, .)``), so its terms are summed over ``j``'s
+# structural nonzeros only, still in index order (a skipped term adds ``0 * b``: the same sum
+# for finite ``b``; a NaN or an infinity still reaches the result through the other terms and
+# the step's value). The pattern: the dynamic rows' coefficients and the kinematic rows'
+# entries, read off their one definition.
+_COEFF_KEYS = ((VY, VY), (VY, R), (VY, DELTA), (R, VY), (R, R), (R, DELTA))
+_COEFF_FLAT = tuple(i * NX + j for i, j in _COEFF_KEYS)
+_JAC_NONZERO = frozenset(_COEFF_KEYS) | {key for key, _ in kinematic_jacobian_items(*[1.0] * 9)}
+
+
+def _jac_row(a: str, i: int):
+    """The structural nonzeros ``(a[i, q], q)`` of row ``i`` of a model Jacobian ``a``."""
+    return [(f"{a}[{i * NX + q}]", q) for q in range(NX) if (i, q) in _JAC_NONZERO]
+
+
+def _sparse_dot(terms) -> str:
+    """``0.0 + r_0 * c_0 + ...`` over ``terms`` ``(r, c)``: the array kernels' order."""
+    return "0.0" + "".join(f" + {r} * {c}" for r, c in terms)
+
+
 matmul = _twin(
-    "matmul", "a, b", _Mat, [_dot(_row("a", i), _col("b", c)) for i in range(NX) for c in range(NX)]
+    "matmul",
+    "a, b",
+    _Mat,
+    [
+        _sparse_dot([(r, f"b[{q * NX + c}]") for r, q in _jac_row("a", i)])
+        for i in range(NX)
+        for c in range(NX)
+    ],
 )
 matvec = _twin(
-    "matvec", "a, v", _Vec, [_dot(_row("a", i), [f"v[{q}]" for q in range(NX)]) for i in range(NX)]
+    "matvec",
+    "a, v",
+    _Vec,
+    [_sparse_dot([(r, f"v[{q}]") for r, q in _jac_row("a", i)]) for i in range(NX)],
 )
 add_identity = _twin(
     "add_identity",
@@ -246,8 +264,8 @@ def linearize(z, ctx):
     kappa, dkappa = _curvature(z[S], table[0], table[1], table[2], table[3][0])
     parts, s_dot, den, cth, sth = _terms(vy, z[R], d, z[TH], z[DELTA], rate, kappa, c, vx, _OPS)
     jac[:] = 0.0
-    jac[VY * NX + VY], jac[VY * NX + R], jac[VY * NX + DELTA] = c[0], c[1], c[2]
-    jac[R * NX + VY], jac[R * NX + R], jac[R * NX + DELTA] = c[3], c[4], c[5]
+    for i in range(6):  # the dynamic rows: the bicycle's coefficients, in _COEFF_KEYS' order
+        jac[_COEFF_FLAT[i]] = c[i]
     for key, v in _items(vy, d, kappa, dkappa, s_dot, den, cth, sth, vx):
         jac[key[0] * NX + key[1]] = v
     return _vec_of(parts), _mat_of(jac)
