@@ -290,6 +290,7 @@ def test_reproduce_on_ray_equals_in_process(tmp_path, monkeypatch):
         "train_plant": "nonlinear",
         "conditions": ("sensor-noise",),  # seeded noise: the same on every executor
         "likeness": False,
+        "offline": False,  # the d3rlpy rows, where installed: tests/learning/test_offline.py
     }
     demos = short_demos(tmp_path / "demos", 20.0)  # the shipped laps' first 20 s
     here = ex.reproduce(tmp_path / "a", demos, **kw)

@@ -28,6 +28,7 @@ def kernels() -> Any:
         eliminate=_eliminate_kernel(njit),
         nonlinear_rows=_rows_kernel(njit),
         kkt_range_space=_kkt_kernel(njit),
+        round_checks=_checks_kernel(njit),
         cost_hg=cost_hg,
         cost_hg_vjp=cost_hg_vjp,
         cost_g_vjp=cost_g_vjp,
@@ -244,6 +245,94 @@ def _kkt_kernel(njit) -> Any:
         return x, y, ok
 
     return kkt_range_space
+
+
+def _checks_kernel(njit) -> Any:
+    """The tests of a polish round (:func:`lmpcil.mpc.polish._round_checks`), one pass per
+    element: the same quantities, NaN and infinity handled as there (``nan_to_num`` of the
+    point, NaN-propagating maxima)."""
+    import numpy as np
+
+    big = np.finfo(np.float64).max
+
+    @njit(cache=True, inline="always")
+    def _clean(a):  # np.nan_to_num of one value
+        if a != a:
+            return 0.0
+        return min(max(a, -big), big)
+
+    @njit(cache=True, inline="always")
+    def _mx(a, b):  # np.maximum: NaN if either is
+        if a != a or b != b:
+            return a + b
+        return a if a >= b else b
+
+    @njit(cache=True)
+    def _element(Hb, gb, Cb, lb, ub, fu, fl, lo, up, vb, yb, tols, wrong, worst, ov_u, ov_l):
+        """``(ok, finite, solved_eq, has_wrong)`` of one element; fills its four rows."""
+        n, m = vb.shape[0], yb.shape[0]
+        feas_tol, stat_tol, row_tol = tols[0], tols[1], tols[2]
+        finite = True
+        for j in range(n):
+            finite = finite and np.isfinite(vb[j])
+        ymax = 0.0
+        for i in range(m):
+            finite = finite and np.isfinite(yb[i])
+            ymax = _mx(ymax, abs(_clean(yb[i])))
+        vn = np.empty(n)
+        for j in range(n):
+            vn[j] = _clean(vb[j])
+        ytol = 1e-12 * _mx(ymax, 1.0)
+        has_wrong, viol, off = False, 0.0, 0.0
+        cy = np.zeros(n)
+        for i in range(m):
+            cv = 0.0
+            for j in range(n):
+                cv += Cb[i, j] * vn[j]
+            yi = _clean(yb[i])
+            for j in range(n):
+                cy[j] += Cb[i, j] * yi
+            su = max(abs(ub[i]), 1.0) if fu[i] else 1.0
+            sl = max(abs(lb[i]), 1.0) if fl[i] else 1.0
+            ov_u[i] = (cv - ub[i]) / su if (not up[i] and fu[i]) else 0.0
+            ov_l[i] = (lb[i] - cv) / sl if (not lo[i] and fl[i]) else 0.0
+            w = -yb[i] if up[i] else (yb[i] if lo[i] else 0.0)
+            wrong[i] = _clean(w)
+            has_wrong = has_wrong or wrong[i] > ytol
+            worst[i] = _mx(ov_u[i], ov_l[i])
+            viol = _mx(viol, worst[i])
+            if up[i] or lo[i]:
+                bnd = (ub[i] if fu[i] else 0.0) if up[i] else (lb[i] if fl[i] else 0.0)
+                off = _mx(off, abs(cv - bnd) / (su if up[i] else sl))
+        stat, scale = 0.0, 1.0
+        for j in range(n):
+            hv = 0.0
+            for q in range(n):
+                hv += Hb[j, q] * vn[q]
+            stat = _mx(stat, abs(hv + gb[j] + cy[j]))
+            scale = _mx(scale, _mx(_mx(abs(gb[j]), abs(hv)), abs(cy[j])))
+        solved_eq = off <= row_tol and stat <= stat_tol * scale
+        ok = finite and solved_eq and not has_wrong and not viol > feas_tol
+        return ok, finite, solved_eq, has_wrong
+
+    @njit(cache=True)
+    def round_checks(H, g, C, lower, upper, fin_u, fin_l, lo, up, v, y, tols):
+        """``(ok, finite, solved_eq, has_wrong, wrong, worst, over_up, over_lo)`` of a
+        round at ``(v, y)`` on the set ``(lo, up)``; ``tols``: ``(feas, stat, row)``."""
+        batch, m = y.shape
+        flags = np.zeros((4, batch), dtype=np.bool_)
+        wrong, worst = np.empty((batch, m)), np.empty((batch, m))
+        over_up, over_lo = np.empty((batch, m)), np.empty((batch, m))
+        for b in range(batch):
+            out = _element(
+                H[b], g[b], C[b], lower[b], upper[b], fin_u[b], fin_l[b], lo[b], up[b], v[b],
+                y[b], tols, wrong[b], worst[b], over_up[b], over_lo[b],
+            )  # fmt: skip
+            for k in range(4):
+                flags[k, b] = out[k]
+        return flags[0], flags[1], flags[2], flags[3], wrong, worst, over_up, over_lo
+
+    return round_checks
 
 
 def _rows_kernel(njit) -> Any:

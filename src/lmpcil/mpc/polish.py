@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from ._kernels import kernels
 from .kkt import optimality_error, reduced_kkt_solve_numpy, solve_on_active_set
 from .ops import numpy_fast_path, to_numpy
 
@@ -94,14 +95,36 @@ def polish(H, g, C, lower, upper, at_lower, at_upper, rule: ActiveSetRule):
     return polish_torch(H, g, C, lower, upper, at_lower, at_upper, rule)
 
 
+def _checks_kernel():
+    """The compiled round checks (``_kernels.round_checks``), or None (no numba)."""
+    k = kernels()
+    return None if k is None else k.round_checks
+
+
 def _round_checks(Hs, gs, Cs, ls, us, fin_u, fin_l, lo, up, v, y, rule, exact=None):
     """The tests of a polish round at ``(v, y)`` on the set ``(lo, up)``: ``(ok, finite,
     solved_eq, has_wrong, wrong, worst, over_up, over_lo)``. ``solved_eq``: the active rows
     met (to ``rule.feas_tol``) and stationarity to ``LSQ_CERTIFY_TOL`` of its scale, or both
     to ``exact`` where given; ``ok``: that, finite, primal feasible, every active dual of its
-    bound's sign."""
+    bound's sign. By one compiled pass per element where numba is present
+    (:func:`_checks_kernel`), else in NumPy (:func:`_round_checks_numpy`)."""
     stat_tol = LSQ_CERTIFY_TOL if exact is None else exact
     row_tol = rule.feas_tol if exact is None else exact
+    kernel = _checks_kernel()
+    if kernel is None:
+        return _round_checks_numpy(
+            Hs, gs, Cs, ls, us, fin_u, fin_l, lo, up, v, y, rule.feas_tol, stat_tol, row_tol
+        )
+    # C-contiguous, writable float64 / bool: one compiled version of the kernel
+    args = [np.require(a, np.float64, ("C", "W")) for a in (Hs, gs, Cs, ls, us)] + [
+        np.require(a, np.bool_, ("C", "W")) for a in (fin_u, fin_l, lo, up)
+    ]
+    vy = [np.require(a, np.float64, ("C", "W")) for a in (v, y)]
+    return kernel(*args, *vy, np.array([rule.feas_tol, stat_tol, row_tol]))
+
+
+def _round_checks_numpy(Hs, gs, Cs, ls, us, fin_u, fin_l, lo, up, v, y, feas, stat_tol, row_tol):
+    """:func:`_round_checks` in NumPy (``feas``: ``rule.feas_tol``)."""
     act = lo | up
     bnd = np.where(up, np.where(fin_u, us, 0.0), np.where(lo, np.where(fin_l, ls, 0.0), 0.0))
     finite = np.isfinite(v).all(-1) & np.isfinite(y).all(-1)
@@ -115,7 +138,7 @@ def _round_checks(Hs, gs, Cs, ls, us, fin_u, fin_l, lo, up, v, y, rule, exact=No
     wrong = np.nan_to_num(np.where(up, -y, np.where(lo, y, 0.0)))
     has_wrong = (wrong > ytol).any(-1)
     worst = np.maximum(over_up, over_lo)
-    has_viol = worst.max(-1, initial=0.0) > rule.feas_tol
+    has_viol = worst.max(-1, initial=0.0) > feas
     off_rows = np.where(act, np.abs(cv - bnd), 0.0) / np.where(up, scale_u, scale_l)
     off_rows = off_rows.max(-1, initial=0.0)
     hv = np.einsum("bij,bj->bi", Hs, vn)
