@@ -65,6 +65,7 @@ nav:
           - polish: api/mpc/polish.md
           - results: api/mpc/results.md
           - validate: api/mpc/validate.md
+          - warm_step: api/mpc/warm_step.md
       - lmpcil.problems:
           - lmpcil.problems: api/problems/index.md
           - lane_keeping: api/problems/lane_keeping.md

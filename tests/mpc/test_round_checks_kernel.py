@@ -2,8 +2,10 @@
 used by :func:`lmpcil.mpc.polish._round_checks` where numba is present) against their NumPy
 version (``polish._round_checks_numpy``): the same flags, and the same ``wrong``, ``worst``
 and violation rows to round-off, on random rounds with active and inactive rows, infinite
-bounds, points that violate rows, duals of the wrong sign, and non-finite points. Through the
-layer: the same answers and gradients with the kernel and without it.
+bounds, points that violate rows, duals of the wrong sign, and non-finite points; and the
+KKT optimality error by its compiled pass (``_kernels.optimality_error``) against NumPy on
+the same rounds. Through the layer: the same answers and gradients with the kernels and
+without them.
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ from test_cost_kernel import _inputs
 from test_cost_kernel import problem as kernel_problem
 from test_soft_twin import TARGET, X0, cart
 
-from lmpcil.mpc import LayerConfig, LinearizedMPC, polish
+from lmpcil.mpc import LayerConfig, LinearizedMPC, kkt, polish
 from lmpcil.mpc.polish import EXACT_TOL, LSQ_CERTIFY_TOL, ActiveSetRule
 
 pytest.importorskip("numba")
@@ -67,6 +69,21 @@ def test_the_kernel_gives_the_numpy_tests(seed, exact):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
 
 
+@pytest.mark.parametrize("seed", range(6))
+def test_the_optimality_kernel_gives_the_numpy_error(seed, monkeypatch):
+    H, g, C, lower, upper, _, _, _, _, v, y = _round(seed)
+    got = kkt._optimality_error_numpy(v, y, H, g, C, lower, upper)
+    monkeypatch.setattr(kkt, "_optimality_kernel", lambda: None)
+    with np.errstate(all="ignore"):  # NumPy on the broken points
+        ref = kkt._optimality_error_numpy(v, y, H, g, C, lower, upper)
+    assert np.isnan(ref).any() and np.isfinite(ref).any()  # broken points and whole ones
+    np.testing.assert_array_equal(np.isnan(got), np.isnan(ref))
+    np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-12)
+    small = ref < 1e-8  # the elements built at their KKT point
+    assert small.any()
+    np.testing.assert_array_equal(got < 1e-8, small)
+
+
 @pytest.mark.parametrize("case", ["declared", "soft"])
 def test_the_layer_is_the_same_with_and_without_the_kernel(monkeypatch, case):
     if case == "declared":
@@ -96,6 +113,7 @@ def test_the_layer_is_the_same_with_and_without_the_kernel(monkeypatch, case):
     assert calls
     assert any(bool(a.any()) for a in res_k.info.active.values())  # rows at their bounds
     monkeypatch.setattr(polish, "_checks_kernel", lambda: None)
+    monkeypatch.setattr(kkt, "_optimality_kernel", lambda: None)
     res_n, g_n = grads(mpc, x0, theta, loss)
     torch.testing.assert_close(res_k.u, res_n.u, rtol=0, atol=1e-12)
     for a, b in zip(g_k, g_n, strict=True):

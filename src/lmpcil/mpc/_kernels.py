@@ -29,6 +29,7 @@ def kernels() -> Any:
         nonlinear_rows=_rows_kernel(njit),
         kkt_range_space=_kkt_kernel(njit),
         round_checks=_checks_kernel(njit),
+        optimality_error=_optimality_kernel(njit),
         cost_hg=cost_hg,
         cost_hg_vjp=cost_hg_vjp,
         cost_g_vjp=cost_g_vjp,
@@ -247,25 +248,72 @@ def _kkt_kernel(njit) -> Any:
     return kkt_range_space
 
 
+def _nan_helpers(njit) -> tuple[Any, Any]:
+    """``(clean, mx)``: NumPy's ``nan_to_num`` of one value and ``maximum`` of two (NaN if
+    either is), compiled."""
+    import numpy as np
+
+    big = np.finfo(np.float64).max
+
+    @njit(cache=True, inline="always")
+    def _clean(a):
+        if a != a:
+            return 0.0
+        return min(max(a, -big), big)
+
+    @njit(cache=True, inline="always")
+    def _mx(a, b):
+        if a != a or b != b:
+            return a + b
+        return a if a >= b else b
+
+    return _clean, _mx
+
+
+def _optimality_kernel(njit) -> Any:
+    """:func:`lmpcil.mpc.kkt._optimality_error_numpy`, one pass per element."""
+    import numpy as np
+
+    _, _mx = _nan_helpers(njit)
+
+    @njit(cache=True)
+    def optimality_error(v, y, H, g, C, lower, upper):
+        batch, m, n = C.shape
+        out = np.empty(batch)
+        for b in range(batch):
+            err = 0.0
+            cy = np.zeros(n)
+            for i in range(m):
+                cv = 0.0
+                for j in range(n):
+                    cv += C[b, i, j] * v[b, j]
+                    cy[j] += C[b, i, j] * y[b, i]
+                lo, up, yi = lower[b, i], upper[b, i], y[b, i]
+                infeas = _mx(_mx(cv - up, lo - cv), 0.0)
+                pos, neg = _mx(yi, 0.0), _mx(-yi, 0.0)
+                fu, fl = np.isfinite(up), np.isfinite(lo)
+                sign = _mx(0.0 if fu else pos, 0.0 if fl else neg)
+                comp_up = pos * abs(up - cv if fu else 0.0)
+                comp_lo = neg * abs(cv - lo if fl else 0.0)
+                err = _mx(_mx(_mx(err, infeas), _mx(sign, comp_up)), comp_lo)
+            for j in range(n):
+                hv = 0.0
+                for q in range(n):
+                    hv += H[b, j, q] * v[b, q]
+                err = _mx(err, abs(hv + g[b, j] + cy[j]))
+            out[b] = err
+        return out
+
+    return optimality_error
+
+
 def _checks_kernel(njit) -> Any:
     """The tests of a polish round (:func:`lmpcil.mpc.polish._round_checks`), one pass per
     element: the same quantities, NaN and infinity handled as there (``nan_to_num`` of the
     point, NaN-propagating maxima)."""
     import numpy as np
 
-    big = np.finfo(np.float64).max
-
-    @njit(cache=True, inline="always")
-    def _clean(a):  # np.nan_to_num of one value
-        if a != a:
-            return 0.0
-        return min(max(a, -big), big)
-
-    @njit(cache=True, inline="always")
-    def _mx(a, b):  # np.maximum: NaN if either is
-        if a != a or b != b:
-            return a + b
-        return a if a >= b else b
+    _clean, _mx = _nan_helpers(njit)
 
     @njit(cache=True)
     def _element(Hb, gb, Cb, lb, ub, fu, fl, lo, up, vb, yb, tols, wrong, worst, ov_u, ov_l):

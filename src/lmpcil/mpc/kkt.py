@@ -121,8 +121,19 @@ def optimality_error(v, y, H, g, C, lower, upper):
     return torch.stack(parts, dim=-1).amax(-1)
 
 
+def _optimality_kernel():
+    """The compiled optimality error (``_kernels.optimality_error``), or None (no numba)."""
+    k = kernels()
+    return None if k is None else k.optimality_error
+
+
 def _optimality_error_numpy(v, y, H, g, C, lower, upper):
-    """:func:`optimality_error` on NumPy arrays."""
+    """:func:`optimality_error` on NumPy arrays (one compiled pass per element where numba is
+    present: :func:`_optimality_kernel`)."""
+    kernel = _optimality_kernel()
+    if kernel is not None:
+        arrays = (np.require(a, np.float64, ("C", "W")) for a in (v, y, H, g, C, lower, upper))
+        return kernel(*arrays)
     cv = np.einsum("bij,bj->bi", C, v)
     stat = np.einsum("bij,bj->bi", H, v) + g + np.einsum("bji,bj->bi", C, y)
     with np.errstate(invalid="ignore"):

@@ -78,6 +78,7 @@ from .qp import QPInfo, kkt_solve, solve_batch
 # shares them); importable from here too (``from lmpcil.mpc.layer import MPCResult``).
 from .results import MPCInfo, MPCResult, WarmStart, as_warm_start, attached_zeros
 from .validate import DTYPE, all_finite, check_finite, check_real, check_state
+from .warm_step import warm_step
 
 
 def _warm_tensor(t, name: str, label: str, want: tuple[int, ...], dims: str, device):
@@ -311,6 +312,11 @@ class LinearizedMPC(torch.nn.Module):
         The QP solver failed for another reason, or answered with a NaN or an infinity under
         a status that claims a solution. A result never holds a NaN plan.
     """
+
+    #: A warm, gradient-free real-time iteration (a closed loop's step) is served by
+    #: :func:`~lmpcil.mpc.warm_step.warm_step` where it can be (the same answers, NumPy end to
+    #: end); False: always the general path.
+    _warm_step: bool = True
 
     def __init__(
         self,
@@ -650,6 +656,10 @@ class LinearizedMPC(torch.nn.Module):
         )
         if whole and cfg.sqp_iters > 1:
             return self._solve_fixed_point(x0, p, warm)
+        if not whole and self._warm_step:  # a warm closed-loop step: NumPy end to end
+            fast = warm_step(self, x0, p, warm)
+            if fast is not None:
+                return fast
         rti_map = whole  # the real-time iteration: autograd through the linearization point
         xbar, ubar = self.linearization_point(x0, p, warm, attached=rti_map)
         guess = self._active_guess(batch, warm)

@@ -67,7 +67,7 @@ import torch
 
 from .errors import InvalidInputError, UnknownOptionError
 from .ops import TORCH_OPS
-from .validate import DTYPE, as_tensor, check_finite, check_real
+from .validate import DTYPE, all_finite, as_tensor, check_finite, check_real
 
 Value = float | int | str | Callable[[Mapping[str, Any]], Any]
 Stages = slice | int | Sequence[int]
@@ -254,6 +254,7 @@ class BoundParameters:
     ) -> dict[str, torch.Tensor]:
         if values is None:
             values = {}
+        checked = False  # every value already known finite (one check of a (B, P) theta)
         if isinstance(values, Mapping):
             unknown = set(values) - set(names)
             if unknown:
@@ -281,6 +282,7 @@ class BoundParameters:
                     f"{what} must have shape (batch={batch}, {width}) in the order "
                     f"{names}, got {tuple(t.shape)}"
                 )
+            checked = all_finite(t)  # else each name's check below names the entry
             items, start = {}, 0
             for n in names:
                 size = self.declared[n].size
@@ -298,7 +300,7 @@ class BoundParameters:
                     f"{what}[{name!r}] must be {alone}have shape ({want},), "
                     f"got {tuple(value.shape)}"
                 )
-            out[name] = check_finite(value, f"{what}[{name!r}]")
+            out[name] = value if checked else check_finite(value, f"{what}[{name!r}]")
         return out
 
     def resolve(

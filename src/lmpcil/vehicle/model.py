@@ -176,6 +176,13 @@ class VehicleParams:
         return self.wheelbase / radius + self.understeer_gradient * self.vx**2 / radius
 
 
+def _all_equal(a: np.ndarray) -> bool:
+    """Whether every entry of ``a`` equals its first (a broadcast view: its one value)."""
+    if 0 in a.strides:  # an expanded value: compare along the dimensions that hold data
+        a = a[tuple(0 if st == 0 else slice(None) for st in a.strides)]
+    return bool((a == a.flat[0]).all())
+
+
 def bicycle_coefficients(p: VehicleParams, scale=1.0):
     """Coefficients of the linear-tire bicycle ``vy' = a11 vy + a12 r + b1 delta``,
     ``r' = a21 vy + a22 r + b2 delta`` with both stiffnesses multiplied by ``scale``.
@@ -414,12 +421,14 @@ class FrenetBicycle:
 
         x = np.asarray(x, dtype=np.float64)
         u = np.asarray(u, dtype=np.float64)
-        lead = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
+        same = x.shape[:-1] == u.shape[:-1]  # the common case: no broadcast to work out
+        lead = x.shape[:-1] if same else np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
         if scale is not None:
             scale = np.asarray(scale, dtype=np.float64)
-            lead = np.broadcast_shapes(lead, scale.shape)
+            if scale.shape != lead:
+                lead = np.broadcast_shapes(lead, scale.shape)
         m = int(np.prod(lead)) if lead else 1
-        if scale is None or scale.size <= 1 or bool((scale == scale.flat[0]).all()):
+        if scale is None or scale.size <= 1 or _all_equal(scale):
             value = 1.0 if scale is None or scale.size == 0 else float(scale.flat[0])
             cache = self.__dict__.setdefault("_coeff_rows", {})
             key = (self.params, value)  # VehicleParams is frozen: a new car, a new entry
@@ -439,7 +448,10 @@ class FrenetBicycle:
         # C-contiguous and writable always (a broadcast view is read-only): numba compiles one
         # version of each kernel, not one per read-only/writable mix (4 of the Jacobians' and 3
         # of the step's were compiled, about 5 s each, in every fresh process)
-        xs = np.require(np.broadcast_to(x, lead + (NX,)).reshape(m, NX), None, ("C", "W"))
+        if x.shape[:-1] == lead and x.flags.c_contiguous and x.flags.writeable:
+            xs = x.reshape(m, NX)
+        else:
+            xs = np.require(np.broadcast_to(x, lead + (NX,)).reshape(m, NX), None, ("C", "W"))
         rate = np.require(np.broadcast_to(u[..., 0], lead).reshape(m), None, ("C", "W"))
         return lead, xs, rate, co, self._table
 

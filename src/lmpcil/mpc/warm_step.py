@@ -1,0 +1,236 @@
+"""The warm closed-loop step without autograd, in NumPy and the compiled kernels.
+
+Along a closed loop the layer is called once per step, for one vehicle (or a few), with the
+previous step's answer as its warm start and nothing to differentiate. The general path of
+:meth:`~lmpcil.mpc.layer.LinearizedMPC.solve` serves that call too, but its cost there is
+its generality: torch tensors and autograd functions around each compiled kernel, a check
+object per call, the solver's wrapper (about 1200 Python calls a step). :func:`warm_step` does
+the same computation with the same functions and kernels on NumPy arrays:
+
+1. the linearization point: the warm solution shifted by one stage;
+2. the model's Jacobians (the compiled or native ones the general path uses), the state
+   elimination (``_kernels.eliminate``), the cost's ``H`` and ``g`` (``_kernels.cost_hg``);
+3. the rows of the groups that gather states or inputs (the lane, a steering box, an input
+   box: what a lane-keeping MPC declares);
+4. the polish from the shifted active set (:func:`~lmpcil.mpc.polish.polish_numpy`), within
+   ``warm_rounds`` rounds, and the KKT error of the answer;
+5. the result and its report, as the general path writes them.
+
+It answers only where that is the whole computation, and otherwise returns None for the
+general path to run from the start: a problem with soft rows, with nonlinear or general linear
+rows, SQP iterations, a backward method other than ``kkt``, a call that needs a gradient,
+tensors other than float64 on the CPU, no numba, a guess of another batch size; or, once
+started, a non-finite linearization or warm start, a weight that is negative, a Hessian
+whose positive definiteness its trace bound does not certify (the general path's Cholesky
+check then decides), a shifted set the polish does not certify for every element (the
+general path then calls the solver), or any error (the general path raises it, in its own
+words). The answers are the general path's to round-off (tested along closed loops, step by
+step: ``tests/mpc/test_warm_step.py``, ``tests/problems/test_warm_step_lane.py``).
+
+The values the QP takes from the parameters alone (the cost's weights and references, the
+rows' bounds) are kept from one call to the next while the parameters' values are the same
+(:func:`_constants`), as along a closed loop with fixed parameters.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from ._kernels import kernels
+from .condense import SAFE_CONDITION, _bounds, _cost_values, eliminate_states_numpy
+from .errors import LmpcilError
+from .kkt import _optimality_error_numpy
+from .linearize import dynamics_jacobians
+from .ops import numpy_fast_path
+from .polish import ActiveSetRule, polish_numpy
+from .qp import QPInfo
+from .results import MPCResult, WarmStart
+
+_KINDS = ("states", "inputs")
+
+
+def eligible(layer, x0: torch.Tensor, p, warm) -> bool:
+    """Whether :func:`warm_step` may serve this call (before any work)."""
+    cfg, cp = layer.layer_config, layer.compiled
+    if warm is None or warm.x is None or warm.active is None or kernels() is None:
+        return False
+    if cfg.diff != "kkt" or cfg.sqp_iters != 1 or not cfg.warm_start or not cfg.warm_active_set:
+        return False
+    if cp.n_slack or cp.m == 0 or not cp.inputs_span:
+        return False
+    if any(grp.kind not in _KINDS or grp.soft is not None for grp in cp.groups):
+        return False
+    if torch.is_grad_enabled() and (x0.requires_grad or any(v.requires_grad for v in p.values())):
+        return False
+    batch, n, nx, nu = x0.shape[0], layer.horizon, layer.problem.nx, layer.problem.nu
+    if tuple(warm.u.shape) != (batch, n, nu) or tuple(warm.x.shape) != (batch, n + 1, nx):
+        return False
+    if warm.active[0].shape[0] != batch or warm.active[0].shape[1] != cp.m:
+        return False
+    if warm.active[0].device.type != "cpu" or warm.active[1].device.type != "cpu":
+        return False
+    return numpy_fast_path(x0, warm.u, warm.x, *p.values())
+
+
+def warm_step(layer, x0: torch.Tensor, p, warm):
+    """The :class:`~lmpcil.mpc.results.MPCResult` of a warm, gradient-free RTI call, or None
+    (see the module's text)."""
+    if not eligible(layer, x0, p, warm):
+        return None
+    try:
+        return _step(layer, x0, p, warm)
+    except LmpcilError:
+        return None  # the general path raises it, in its own words
+
+
+def _linearization(layer, x0: torch.Tensor, p, warm):
+    """The shifted point, the model's step and Jacobians there, and the eliminated states:
+    ``(xbar, ubar, z, G)`` (NumPy), or None where the linearization is not finite."""
+    cp = layer.compiled
+    wu, wx = warm.u.detach().numpy(), warm.x.detach().numpy()
+    if not (np.isfinite(wu).all() and np.isfinite(wx).all()):
+        return None  # the general path names the entry
+    ub = np.concatenate((wu[:, 1:], wu[:, -1:]), axis=1)
+    xb = np.concatenate((x0.numpy()[:, None], wx[:, 2:]), axis=1)
+    xbar, ubar = torch.from_numpy(xb), torch.from_numpy(ub)
+    fast = cp.native.dynamics(xbar, ubar, p) if cp.native is not None else None
+    got = fast if fast is not None else dynamics_jacobians(layer.problem.dynamics, xbar, ubar, p)
+    x_next, a, bm = (t.numpy() for t in got)
+    if not (np.isfinite(x_next).all() and np.isfinite(a).all() and np.isfinite(bm).all()):
+        return None
+    c = x_next - (a @ xb[..., None])[..., 0] - (bm @ ub[..., None])[..., 0]
+    z, G = eliminate_states_numpy(xb[:, 0], a, bm, c)
+    return xbar, ubar, z, G
+
+
+def _constants(layer, p, batch: int):
+    """What the call's QP takes from the parameters alone: the cost's weights and references
+    (``ws``, ``wu``, the state rows' references, the input rows' constant residuals) and each
+    group's bounds, as NumPy arrays; None where a weight is negative or a value not finite.
+
+    A declared value is a number, a parameter name or a function of the parameters
+    (:func:`~lmpcil.mpc.problem.evaluate_value`), so these depend on the parameters' values
+    only: they are kept for the next call, and reused while the values (compared entry by
+    entry) and the batch size are the same, as along a closed loop with fixed parameters."""
+    cp = layer.compiled
+    names = tuple((k, tuple(v.shape)) for k, v in p.items())
+    flat = np.concatenate([v.numpy().ravel() for v in p.values()]) if p else np.zeros(0)
+    kept = layer.__dict__.get("_warm_constants")
+    if kept is not None and kept[0] == (names, batch) and np.array_equal(kept[1], flat):
+        return kept[2]
+    like = torch.zeros(batch, 1, dtype=torch.float64)
+    weights, refs, prevs = _cost_values(cp, p, batch, like)
+    w = (torch.cat(weights, dim=1) if len(weights) > 1 else weights[0]).numpy()
+    ref = (torch.cat(refs, dim=1) if len(refs) > 1 else refs[0]).numpy()
+    if not (np.isfinite(w).all() and (w >= 0).all() and np.isfinite(ref).all()):
+        return None
+    spos, ipos = cp.cost_state_pos.numpy(), cp.cost_input_pos.numpy()
+    ru = -ref[:, ipos]
+    if cp.has_rate:
+        ru = ru - torch.cat(prevs, dim=1).numpy()[:, ipos]
+    bounds = []
+    for grp in cp.groups:
+        lo, hi = _bounds(grp.con, p, batch, len(grp.ks), grp.rows, like)
+        bounds.append((np.ascontiguousarray(lo.numpy()), np.ascontiguousarray(hi.numpy())))
+    wu = np.ascontiguousarray(w[:, ipos])
+    out = (
+        np.ascontiguousarray(w[:, spos]),
+        wu,
+        np.ascontiguousarray(ref[:, spos]),
+        np.ascontiguousarray(ru),
+        bounds,
+        2.0 * cp.su_sigma2 * wu.min(-1),  # the PD bound's floor (_check_positive_definite)
+    )
+    layer.__dict__["_warm_constants"] = ((names, batch), flat.copy(), out)
+    return out
+
+
+def _cost(cp, consts, zf: np.ndarray, Gf: np.ndarray):
+    """``(H, g)`` of the cost by the compiled kernel."""
+    ws, wu, ref_s, ru = consts[:4]
+    sidx = cp.cost_state_idx.numpy()
+    rs = np.ascontiguousarray(zf[:, sidx] - ref_s)
+    return kernels().cost_hg(Gf, sidx, cp.cost_width, ws, rs, cp.su_cols, cp.su_vals, wu, ru)
+
+
+def _rows(cp, consts, zf: np.ndarray, Gf: np.ndarray):
+    """``(C, lower, upper)`` of the groups (each gathers states or inputs)."""
+    batch = zf.shape[0]
+    Cs, los, his = [], [], []
+    for grp, (lo, hi) in zip(cp.groups, consts[4], strict=True):
+        if grp.kind == "states":
+            idx = grp.idx_t.numpy()
+            Cs.append(Gf[:, idx])
+            Zg = zf[:, idx]
+            los.append(lo - Zg)
+            his.append(hi - Zg)
+        else:
+            Cs.append(np.broadcast_to(grp.E.numpy(), (batch, *grp.E.shape)))
+            los.append(lo - 0.0)
+            his.append(hi - 0.0)
+    C = np.ascontiguousarray(np.concatenate(Cs, axis=1))
+    return C, np.concatenate(los, axis=1), np.concatenate(his, axis=1)
+
+
+def _step(layer, x0: torch.Tensor, p, warm):
+    cfg, cp = layer.layer_config, layer.compiled
+    batch, n, nu = x0.shape[0], layer.horizon, layer.problem.nu
+    lin = _linearization(layer, x0, p, warm)
+    if lin is None:
+        return None
+    xbar, ubar, z, G = lin
+    consts = _constants(layer, p, batch)
+    if consts is None:
+        return None
+    Gf, zf = np.ascontiguousarray(G.reshape(batch, cp.n_x, cp.n_u)), z.reshape(batch, cp.n_x)
+    H, g = _cost(cp, consts, zf, Gf)
+    C, lower, upper = _rows(cp, consts, zf, Gf)
+    if not (np.trace(H, axis1=1, axis2=2) < SAFE_CONDITION * consts[5]).all():
+        return None  # the general path's Cholesky factorization decides
+    perm = cp.shift_perm.numpy()
+    lo = warm.active[0].numpy()[:, perm] & np.isfinite(lower)
+    up = warm.active[1].numpy()[:, perm] & np.isfinite(upper)
+    rule = cfg.active_set
+    quick = ActiveSetRule(rule.dual_tol, rule.primal_tol, cfg.warm_rounds, rule.feas_tol)
+    v, y, at_lo, at_up, ok = polish_numpy(H, g, C, lower, upper, lo & ~up, up, quick)
+    if not ok.all() or not np.isfinite(v).all():
+        return None  # the solver is needed: the general path calls it
+    err = _optimality_error_numpy(v, y, H, g, C, lower, upper)
+    x = z + np.einsum("bkij,bj->bki", G, v)
+    u = v.reshape(batch, n, nu)
+    step = np.maximum(
+        np.abs(u - ubar.numpy()).max(axis=(1, 2)), np.abs(x[:, :n] - xbar.numpy()).max(axis=(1, 2))
+    )
+    status = ["solved"] * batch
+    iters = torch.zeros(batch, dtype=torch.long)
+    at_lo_t, at_up_t = torch.from_numpy(at_lo), torch.from_numpy(at_up)
+    raw_sol = _raw(status, iters, batch)
+    qinfo = QPInfo(
+        status,
+        iters,
+        at_lo_t,
+        at_up_t,
+        torch.from_numpy(ok),
+        torch.from_numpy(err),
+        raw_sol,
+        ["warm_active_set"] * batch,
+    )
+    u_t, x_t, step_t = torch.from_numpy(u), torch.from_numpy(x), torch.from_numpy(step)
+    info = layer._make_info(qinfo, torch.from_numpy(v), 1, step_t)
+    info.linearization = (xbar, ubar)
+    info.sqp_converged = step_t <= cfg.sqp_tol
+    info.sqp_iterations_each = torch.ones(batch, dtype=torch.long)
+    info.sqp_status = ["rti"] * batch
+    nxt = WarmStart(u_t, x_t, (at_lo_t, at_up_t))
+    return MPCResult(u_t[:, 0], u_t, x_t, info, nxt)
+
+
+def _raw(status, iters, batch: int):
+    from .backends.base import RawSolution
+
+    certs = [np.zeros(0, dtype=int) for _ in range(batch)]
+    return RawSolution(np.zeros((0,)), np.zeros((0,)), status, iters.numpy(), certs)
+
+
+__all__ = ["eligible", "warm_step"]

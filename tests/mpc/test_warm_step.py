@@ -1,0 +1,191 @@
+"""The warm closed-loop step in NumPy (:func:`lmpcil.mpc.warm_step.warm_step`) against the
+layer's general path (``LinearizedMPC._warm_step = False``), step by step along closed loops
+of a declared problem (a double integrator with a wall on its position, an acceleration box,
+a rate cost with a runtime previous input): the same plans, states, active sets, statuses,
+reports and warm starts, to round-off; which calls it serves (warm, no gradient, RTI, hard
+rows that gather states or inputs) and which it leaves to the general path (a gradient, SQP,
+soft rows, no warm start, a shifted set the solver must correct, a warm start that is not
+finite, a changed parameter); the paper's lane keeping: ``tests/problems/test_warm_step_lane.py``.
+"""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from conftest import F64
+from test_soft_twin import cart
+
+import lmpcil.mpc.warm_step as warm_module
+from lmpcil.mpc import LSQ, Box, Dynamics, LayerConfig, LinearizedMPC, MPCProblem, Parameter
+from lmpcil.mpc.errors import InvalidInputError
+
+pytest.importorskip("numba")
+
+N = 10
+
+
+def _ode(x, u, p, mx):
+    _, v = mx.unstack(x)
+    (a,) = mx.unstack(u)
+    return mx.stack([v, a - p["drag"] * v])
+
+
+def problem() -> MPCProblem:
+    return MPCProblem(
+        name="warm_cart",
+        dynamics=Dynamics(states=("p", "v"), inputs=("a",), ode=_ode, dt=0.1),
+        horizon=N,
+        cost=(
+            LSQ("track", states=("p",), weight="w", reference="target", stages=slice(1, None)),
+            LSQ("effort", inputs=("a",), weight=0.01),
+            LSQ("rate", inputs=("a",), weight=0.1, rate=True, previous="a_prev"),
+        ),
+        constraints=(
+            Box("accel", inputs=("a",), lower=-2.0, upper=2.0),
+            Box("wall", states=("p",), upper=1.0, stages=slice(1, None)),
+        ),
+        parameters=(
+            Parameter("target", 0.0, kind="learnable"),
+            Parameter("w", 1.0, kind="learnable"),
+            Parameter("drag", 0.1, kind="runtime"),
+            Parameter("a_prev", 0.0, shape=(1,), kind="runtime"),
+        ),
+    )
+
+
+def _served(monkeypatch) -> list[bool]:
+    """Whether each call's warm step answered (True) or left it to the general path."""
+    calls: list[bool] = []
+    inner = warm_module.warm_step
+
+    def counted(*args):
+        out = inner(*args)
+        calls.append(out is not None)
+        return out
+
+    monkeypatch.setattr("lmpcil.mpc.layer.warm_step", counted)
+    return calls
+
+
+def _loop(mpc, fast: bool, steps: int = 25, targets=None):
+    """A closed loop on the model itself (the plan's first step), from a start aimed at the
+    wall; each call's result."""
+    mpc._warm_step = fast
+    x = torch.tensor([[0.0, 0.0], [0.3, 0.8]], dtype=F64)
+    theta = torch.tensor([[3.0, 1.0], [0.5, 2.0]], dtype=F64)
+    a_prev = torch.zeros(2, 1, dtype=F64)
+    warm, out = None, []
+    with torch.no_grad():
+        for k in range(steps):
+            if targets is not None:
+                theta = theta.clone()
+                theta[:, 0] = targets[k]
+            runtime = {"drag": torch.full((2,), 0.1, dtype=F64), "a_prev": a_prev}
+            res = mpc(x, theta, runtime, warm=warm)
+            out.append(res)
+            x, a_prev, warm = res.x[:, 1], res.u0, res
+    return out
+
+
+def _assert_same(a, b):
+    torch.testing.assert_close(a.u, b.u, rtol=0, atol=1e-12)
+    torch.testing.assert_close(a.x, b.x, rtol=0, atol=1e-12)
+    ia, ib = a.info, b.info
+    assert ia.status == ib.status and ia.solved_by == ib.solved_by
+    assert ia.sqp_status == ib.sqp_status and ia.sqp_iterations == ib.sqp_iterations
+    for name in ib.active:
+        assert torch.equal(ia.active[name], ib.active[name]), name
+    assert torch.equal(ia.iterations, ib.iterations)
+    assert torch.equal(ia.sqp_iterations_each, ib.sqp_iterations_each)
+    assert torch.equal(ia.sqp_converged, ib.sqp_converged)
+    torch.testing.assert_close(ia.kkt_error, ib.kkt_error, rtol=0, atol=1e-12)
+    torch.testing.assert_close(ia.sqp_step, ib.sqp_step, rtol=0, atol=1e-12)
+    torch.testing.assert_close(ia.slack, ib.slack, rtol=0, atol=0)
+    for s, t in zip(ia.linearization, ib.linearization, strict=True):
+        torch.testing.assert_close(s, t, rtol=0, atol=1e-12)
+    for s, t in zip(a.warm.active, b.warm.active, strict=True):
+        assert torch.equal(s, t)
+
+
+def test_a_closed_loop_is_the_general_paths_step_by_step(monkeypatch):
+    mpc = LinearizedMPC(problem(), LayerConfig())
+    served = _served(monkeypatch)
+    fast = _loop(mpc, True)
+    assert served[0] is False and sum(served) >= 20  # the first call is cold
+    slow = _loop(mpc, False)
+    assert any(bool(r.info.active["wall"].any()) for r in slow)  # the wall is met
+    assert any(bool(r.info.active["accel"].any()) for r in slow)
+    for res, answered in zip(fast, served, strict=True):
+        assert not answered or res.info.solved_by == ["warm_active_set"] * 2
+    for a, b in zip(fast, slow, strict=True):
+        _assert_same(a, b)
+
+
+def test_a_changed_parameter_is_read_again(monkeypatch):
+    """The values the QP takes from the parameters are kept between calls only while they
+    are the same: a target that moves every step is followed as the general path does."""
+    mpc = LinearizedMPC(problem(), LayerConfig())
+    targets = torch.linspace(0.0, 2.5, 25, dtype=F64)
+    served = _served(monkeypatch)
+    fast = _loop(mpc, True, targets=targets)
+    assert sum(served) >= 18
+    slow = _loop(mpc, False, targets=targets)
+    for a, b in zip(fast, slow, strict=True):
+        _assert_same(a, b)
+
+
+def test_what_it_leaves_to_the_general_path(monkeypatch):
+    mpc = LinearizedMPC(problem(), LayerConfig())
+    x0 = torch.tensor([[0.0, 0.5]], dtype=F64)
+    theta = torch.tensor([[2.0, 1.0]], dtype=F64)
+    runtime = {"drag": torch.full((1,), 0.1, dtype=F64), "a_prev": torch.zeros(1, 1, dtype=F64)}
+    with torch.no_grad():
+        first = mpc(x0, theta, runtime)
+    served = _served(monkeypatch)
+    th = theta.clone().requires_grad_(True)
+    res = mpc(x0, th, runtime, warm=first)  # a gradient is needed
+    res.u.sum().backward()
+    assert th.grad is not None and served == [False]
+    with torch.no_grad():
+        mpc(x0, theta, runtime, warm=first)  # the same call without one
+    assert served == [False, True]
+    for cfg in (LayerConfig(sqp_iters=3), LayerConfig(warm_active_set=False)):
+        other = LinearizedMPC(problem(), cfg)
+        with torch.no_grad():
+            other(x0, theta, runtime, warm=first)
+    soft = LinearizedMPC(cart(), LayerConfig())
+    with torch.no_grad():
+        r = soft(x0, theta[:, :1])
+        soft(x0, theta[:, :1], warm=r)
+    assert served == [False, True, False, False, False, False]
+
+
+def test_a_warm_start_that_is_not_finite_is_refused_as_before():
+    """A NaN in the part of the warm states the shift drops is still refused, by the general
+    path's check (the warm step does not answer)."""
+    mpc = LinearizedMPC(problem(), LayerConfig())
+    x0 = torch.tensor([[0.0, 0.5]], dtype=F64)
+    theta = torch.tensor([[2.0, 1.0]], dtype=F64)
+    runtime = {"drag": torch.full((1,), 0.1, dtype=F64), "a_prev": torch.zeros(1, 1, dtype=F64)}
+    with torch.no_grad():
+        warm = mpc(x0, theta, runtime).warm
+        warm.x[0, 1, 0] = float("nan")
+        with pytest.raises(InvalidInputError, match="warm start x"):
+            mpc(x0, theta, runtime, warm=warm)
+
+
+def test_a_set_the_polish_cannot_certify_goes_to_the_solver(monkeypatch):
+    """A shifted active set far from the new one (the start moved across the wall) is not
+    certified within ``warm_rounds``: the general path solves, as it would have."""
+    mpc = LinearizedMPC(problem(), LayerConfig(warm_rounds=1))
+    theta = torch.tensor([[3.0, 1.0]], dtype=F64)
+    runtime = {"drag": torch.full((1,), 0.1, dtype=F64), "a_prev": torch.zeros(1, 1, dtype=F64)}
+    with torch.no_grad():
+        warm = mpc(torch.tensor([[0.2, 1.0]], dtype=F64), theta, runtime)
+        assert warm.info.active["wall"].any()
+        served = _served(monkeypatch)
+        res = mpc(torch.tensor([[-2.0, -1.0]], dtype=F64), theta, runtime, warm=warm)
+        mpc._warm_step = False
+        ref = mpc(torch.tensor([[-2.0, -1.0]], dtype=F64), theta, runtime, warm=warm)
+    assert served == [False] and res.info.solved_by == ["solver"]
+    _assert_same(res, ref)
