@@ -9,9 +9,11 @@ replayed along the bench's closed loop), with one switch at a time off, then bot
 
 - ``rollout``: a declared model's cold-start rollout in one native call
   (``NativeJacobians.rollout``, CasADi's ``mapaccum``) against one native call per stage;
-- ``checks``: the polish round's tests by the compiled kernel (``_kernels.round_checks``)
-  against NumPy;
-- ``all``: the two together.
+- ``checks``: the polish round's tests and the KKT optimality error by their compiled kernels
+  (``_kernels.round_checks``, ``_kernels.optimality_error``) against NumPy;
+- ``warm``: the warm closed-loop step in NumPy end to end (``lmpcil.mpc.warm_step``) against
+  the layer's general path (``LinearizedMPC._warm_step``);
+- ``all``: the three together.
 
 The paper model's sparse Jacobian products are compiled in: they are compared across
 processes by ``benchmarks/layer_before_after.py``. Each pair is measured in ``--rounds``
@@ -37,7 +39,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from issue36c_ab import _declared, _paper  # noqa: E402
 
+import lmpcil.mpc.kkt as kkt_module  # noqa: E402
 import lmpcil.mpc.polish as polish_module  # noqa: E402
+from lmpcil.mpc.layer import LinearizedMPC  # noqa: E402
 from lmpcil.mpc.native import NativeJacobians  # noqa: E402
 from lmpcil.road import paper_track  # noqa: E402
 from lmpcil.studies.bench.declared import _cases, _user_cases  # noqa: E402
@@ -59,9 +63,14 @@ def _switch(name: str, on: bool):
     if name == "rollout":
         return _patched(NativeJacobians, "rollout", lambda *a: None, on)
     if name == "checks":
-        return _patched(polish_module, "_checks_kernel", lambda: None, on)
+        stack = contextlib.ExitStack()
+        stack.enter_context(_patched(polish_module, "_checks_kernel", lambda: None, on))
+        stack.enter_context(_patched(kkt_module, "_optimality_kernel", lambda: None, on))
+        return stack
+    if name == "warm":
+        return _patched(LinearizedMPC, "_warm_step", False, on)
     stack = contextlib.ExitStack()
-    for part in ("rollout", "checks"):
+    for part in ("rollout", "checks", "warm"):
         stack.enter_context(_switch(part, on))
     return stack
 
@@ -114,7 +123,7 @@ def main() -> None:
     ap.add_argument("--out", default=None)
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--calls", type=int, default=8)
-    ap.add_argument("--switches", default="all,rollout,checks")
+    ap.add_argument("--switches", default="all,rollout,checks,warm")
     args = ap.parse_args()
     torch.set_num_threads(1)
     track = paper_track()
@@ -144,6 +153,8 @@ def main() -> None:
         for name, once in cells.items():
             if switch == "rollout" and name.startswith("paper"):
                 continue  # the paper model has its own compiled rollout
+            if switch == "warm" and "warm" not in name:
+                continue  # cold calls with a gradient: the general path either way
             out[switch][name] = _pair(once, switch, args.rounds, args.calls)
             print(switch, name, out[switch][name], flush=True)
     if args.out:

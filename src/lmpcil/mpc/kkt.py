@@ -121,6 +121,15 @@ def optimality_error(v, y, H, g, C, lower, upper):
     return torch.stack(parts, dim=-1).amax(-1)
 
 
+def _plain(a: np.ndarray, dtype) -> np.ndarray:
+    """``a`` as a C-contiguous, writable array of ``dtype`` for a compiled kernel (one
+    compiled version of it): itself where it is one."""
+    flags = a.flags
+    if a.dtype == dtype and flags.c_contiguous and flags.writeable:
+        return a
+    return np.require(a, dtype, ("C", "W"))
+
+
 def _optimality_kernel():
     """The compiled optimality error (``_kernels.optimality_error``), or None (no numba)."""
     k = kernels()
@@ -132,8 +141,7 @@ def _optimality_error_numpy(v, y, H, g, C, lower, upper):
     present: :func:`_optimality_kernel`)."""
     kernel = _optimality_kernel()
     if kernel is not None:
-        arrays = (np.require(a, np.float64, ("C", "W")) for a in (v, y, H, g, C, lower, upper))
-        return kernel(*arrays)
+        return kernel(*(_plain(a, np.float64) for a in (v, y, H, g, C, lower, upper)))
     cv = np.einsum("bij,bj->bi", C, v)
     stat = np.einsum("bij,bj->bi", H, v) + g + np.einsum("bji,bj->bi", C, y)
     with np.errstate(invalid="ignore"):

@@ -791,13 +791,20 @@ class LinearizedMPC(torch.nn.Module):
         act = qinfo.at_lower | qinfo.at_upper
         batch = act.shape[0]
         active, slacks = {}, {}
+        # the masks by NumPy slices on the CPU (a fraction of torch's cost per operation)
+        an = act.numpy() if act.device.type == "cpu" else None
         for grp in cp.groups:
             name, k, r = grp.con.name, len(grp.ks), grp.rows
             sl = cp.row_slices[name]
+            if len(sl) == 2:
+                slacks[name] = v[:, cp.slack_slices[name]].reshape(batch, k, r)
+            if an is not None:
+                mask_n = an[:, sl[0]] if len(sl) == 1 else an[:, sl[0]] | an[:, sl[1]]
+                active[name] = torch.from_numpy(np.ascontiguousarray(mask_n)).reshape(batch, k, r)
+                continue
             mask = act[:, sl[0]]
             if len(sl) == 2:
                 mask = mask | act[:, sl[1]]
-                slacks[name] = v[:, cp.slack_slices[name]].reshape(batch, k, r)
             active[name] = mask.reshape(batch, k, r)
         if slacks:
             slack = torch.cat([s.flatten(1) for s in slacks.values()], dim=1)

@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from ._kernels import kernels
-from .kkt import optimality_error, reduced_kkt_solve_numpy, solve_on_active_set
+from .kkt import _plain, optimality_error, reduced_kkt_solve_numpy, solve_on_active_set
 from .ops import numpy_fast_path, to_numpy
 
 
@@ -116,11 +116,10 @@ def _round_checks(Hs, gs, Cs, ls, us, fin_u, fin_l, lo, up, v, y, rule, exact=No
             Hs, gs, Cs, ls, us, fin_u, fin_l, lo, up, v, y, rule.feas_tol, stat_tol, row_tol
         )
     # C-contiguous, writable float64 / bool: one compiled version of the kernel
-    args = [np.require(a, np.float64, ("C", "W")) for a in (Hs, gs, Cs, ls, us)] + [
-        np.require(a, np.bool_, ("C", "W")) for a in (fin_u, fin_l, lo, up)
-    ]
-    vy = [np.require(a, np.float64, ("C", "W")) for a in (v, y)]
-    return kernel(*args, *vy, np.array([rule.feas_tol, stat_tol, row_tol]))
+    args = [_plain(a, np.float64) for a in (Hs, gs, Cs, ls, us)]
+    args += [_plain(a, np.bool_) for a in (fin_u, fin_l, lo, up)]
+    args += [_plain(a, np.float64) for a in (v, y)]
+    return kernel(*args, np.array([rule.feas_tol, stat_tol, row_tol]))
 
 
 def _round_checks_numpy(Hs, gs, Cs, ls, us, fin_u, fin_l, lo, up, v, y, feas, stat_tol, row_tol):

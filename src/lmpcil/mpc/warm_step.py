@@ -38,6 +38,7 @@ import numpy as np
 import torch
 
 from ._kernels import kernels
+from .backends.base import RawSolution
 from .condense import SAFE_CONDITION, _bounds, _cost_values, eliminate_states_numpy
 from .errors import LmpcilError
 from .kkt import _optimality_error_numpy
@@ -227,8 +228,6 @@ def _step(layer, x0: torch.Tensor, p, warm):
 
 
 def _raw(status, iters, batch: int):
-    from .backends.base import RawSolution
-
     certs = [np.zeros(0, dtype=int) for _ in range(batch)]
     return RawSolution(np.zeros((0,)), np.zeros((0,)), status, iters.numpy(), certs)
 
