@@ -51,17 +51,31 @@ from .results import MPCResult, WarmStart
 _KINDS = ("states", "inputs")
 
 
-def eligible(layer, x0: torch.Tensor, p, warm) -> bool:
-    """Whether :func:`warm_step` may serve this call (before any work)."""
+def _served_by_design(layer) -> bool:
+    """Whether the layer's problem and configuration are ones :func:`warm_step` serves: the
+    ``kkt`` backward, one linearization (RTI), the warm start and its active set used, hard
+    rows only, each group gathering states or inputs, the PD bound available, numba."""
     cfg, cp = layer.layer_config, layer.compiled
-    if warm is None or warm.x is None or warm.active is None or kernels() is None:
+    if kernels() is None:
         return False
     if cfg.diff != "kkt" or cfg.sqp_iters != 1 or not cfg.warm_start or not cfg.warm_active_set:
         return False
     if cp.n_slack or cp.m == 0 or not cp.inputs_span:
         return False
-    if any(grp.kind not in _KINDS or grp.soft is not None for grp in cp.groups):
+    return all(grp.kind in _KINDS and grp.soft is None for grp in cp.groups)
+
+
+def eligible(layer, x0: torch.Tensor, p, warm) -> bool:
+    """Whether :func:`warm_step` may serve this call (before any work)."""
+    if warm is None or warm.x is None or warm.active is None:
         return False
+    cfg = layer.layer_config  # the design's answer kept per configuration object
+    kept = layer.__dict__.get("_warm_design")
+    if kept is None or kept[0] is not cfg:
+        kept = layer.__dict__["_warm_design"] = (cfg, _served_by_design(layer))
+    if not kept[1]:
+        return False
+    cp = layer.compiled
     if torch.is_grad_enabled() and (x0.requires_grad or any(v.requires_grad for v in p.values())):
         return False
     batch, n, nx, nu = x0.shape[0], layer.horizon, layer.problem.nx, layer.problem.nu
