@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import math
 import os
 import platform
 import shlex
@@ -351,7 +352,7 @@ class NativeJacobians:
         if not numpy_fast_path(x, u, *values):
             return None
         lead = tuple(x.shape[:-1])
-        count = int(np.prod(lead)) if lead else 1
+        count = math.prod(lead)
         batch = x.shape[0] if lead else 1
         if count == 0:  # an empty batch: torch.func's shapes
             return None

@@ -180,6 +180,8 @@ def _all_equal(a: np.ndarray) -> bool:
     """Whether every entry of ``a`` equals its first (a broadcast view: its one value)."""
     if 0 in a.strides:  # an expanded value: compare along the dimensions that hold data
         a = a[tuple(0 if st == 0 else slice(None) for st in a.strides)]
+        if a.size == 1:
+            return True
     return bool((a == a.flat[0]).all())
 
 
@@ -427,7 +429,7 @@ class FrenetBicycle:
             scale = np.asarray(scale, dtype=np.float64)
             if scale.shape != lead:
                 lead = np.broadcast_shapes(lead, scale.shape)
-        m = int(np.prod(lead)) if lead else 1
+        m = math.prod(lead)
         if scale is None or scale.size <= 1 or _all_equal(scale):
             value = 1.0 if scale is None or scale.size == 0 else float(scale.flat[0])
             cache = self.__dict__.setdefault("_coeff_rows", {})
@@ -452,7 +454,10 @@ class FrenetBicycle:
             xs = x.reshape(m, NX)
         else:
             xs = np.require(np.broadcast_to(x, lead + (NX,)).reshape(m, NX), None, ("C", "W"))
-        rate = np.require(np.broadcast_to(u[..., 0], lead).reshape(m), None, ("C", "W"))
+        if u.shape == lead + (1,) and u.flags.c_contiguous and u.flags.writeable:
+            rate = u.reshape(m)
+        else:
+            rate = np.require(np.broadcast_to(u[..., 0], lead).reshape(m), None, ("C", "W"))
         return lead, xs, rate, co, self._table
 
     def _step_compiled(self, x: np.ndarray, u: np.ndarray, scale) -> np.ndarray:
