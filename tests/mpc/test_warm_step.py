@@ -121,6 +121,26 @@ def test_a_closed_loop_is_the_general_paths_step_by_step(monkeypatch):
         _assert_same(a, b)
 
 
+def test_parameters_that_take_a_gradient_under_no_grad(monkeypatch):
+    """Under ``torch.no_grad()`` a policy's parameters keep ``requires_grad``: the step is
+    served all the same, with the general path's answers."""
+    mpc = LinearizedMPC(problem(), LayerConfig())
+    x0 = torch.tensor([[0.0, 0.5]], dtype=F64, requires_grad=True)
+    theta = {  # leaves of the call's shape: the layer's parameter values are these tensors
+        "target": torch.tensor([2.0], dtype=F64, requires_grad=True),
+        "w": torch.tensor([1.0], dtype=F64, requires_grad=True),
+    }
+    runtime = {"drag": torch.full((1,), 0.1, dtype=F64), "a_prev": torch.zeros(1, 1, dtype=F64)}
+    served = _served(monkeypatch)
+    with torch.no_grad():
+        first = mpc(x0, theta, runtime)
+        fast = mpc(x0, theta, runtime, warm=first)
+        mpc._warm_step = False
+        slow = mpc(x0, theta, runtime, warm=first)
+    assert served == [False, True]
+    _assert_same(fast, slow)
+
+
 def test_a_changed_parameter_is_read_again(monkeypatch):
     """The values the QP takes from the parameters are kept between calls only while they
     are the same: a target that moves every step is followed as the general path does."""

@@ -93,6 +93,8 @@ def warm_step(layer, x0: torch.Tensor, p, warm):
     (see the module's text)."""
     if not eligible(layer, x0, p, warm):
         return None
+    # no gradient is wanted here, but tensors may still carry requires_grad (under no_grad)
+    x0, p = x0.detach(), {k: v.detach() for k, v in p.items()}
     try:
         return _step(layer, x0, p, warm)
     except LmpcilError:
