@@ -10,6 +10,8 @@ finite, a changed parameter); the paper's lane keeping: ``tests/problems/test_wa
 
 from __future__ import annotations
 
+import dataclasses
+
 import pytest
 import torch
 from conftest import F64
@@ -209,3 +211,105 @@ def test_a_set_the_polish_cannot_certify_goes_to_the_solver(monkeypatch):
         ref = mpc(torch.tensor([[-2.0, -1.0]], dtype=F64), theta, runtime, warm=warm)
     assert served == [False] and res.info.solved_by == ["solver"]
     _assert_same(res, ref)
+
+
+def _wall_problem(upper, weight=1.0, extra=()) -> MPCProblem:
+    """``problem()`` with the wall's bound and the tracking weight as given."""
+    return MPCProblem(
+        name="warm_cart_wall",
+        dynamics=Dynamics(states=("p", "v"), inputs=("a",), ode=_ode, dt=0.1),
+        horizon=N,
+        cost=(
+            LSQ("track", states=("p",), weight=weight, reference="target", stages=slice(1, None)),
+            LSQ("effort", inputs=("a",), weight=0.01),
+        ),
+        constraints=(
+            Box("accel", inputs=("a",), lower=-2.0, upper=2.0),
+            Box("wall", states=("p",), upper=upper, stages=slice(1, None)),
+        ),
+        parameters=(
+            Parameter("target", 3.0, kind="learnable"),
+            Parameter("drag", 0.1, kind="runtime"),
+            *extra,
+        ),
+    )
+
+
+def _pair(mpc, calls, monkeypatch):
+    """Along a closed loop, each call's answer by the warm step and by the general path from
+    the same warm start (``calls``: functions giving a step's ``(theta, runtime)``, run in
+    order, each for three steps); asserts that the warm step served a call of every phase."""
+    x = torch.tensor([[0.0, 0.0]], dtype=F64)
+    out = []
+    with torch.no_grad():
+        warm = mpc(x, *calls[0]())
+        x = warm.x[:, 1]
+        served = _served(monkeypatch)
+        for make in calls:
+            for _ in range(3):
+                args = make()
+                mpc._warm_step = True
+                fast = mpc(x, *args, warm=warm)
+                mpc._warm_step = False
+                out.append((fast, mpc(x, *args, warm=warm)))
+                x, warm = fast.x[:, 1], fast
+    assert all(any(served[k : k + 3]) for k in range(0, len(served), 3)), served
+    return out
+
+
+def test_what_may_change_between_calls_is_read_again(monkeypatch):
+    """A bound declared as a function is evaluated at every call (it may read more than the
+    parameters); a bound given by a runtime tensor that is changed in place after a call is
+    read again (the kept values are copies)."""
+    wall = {"at": 1.0}
+    mpc = LinearizedMPC(_wall_problem(lambda p: wall["at"]), LayerConfig())
+    theta = torch.tensor([[1.5]], dtype=F64)
+    runtime = {"drag": torch.full((1,), 0.1, dtype=F64)}
+
+    def moved():
+        wall["at"] = 0.97
+        return theta, runtime
+
+    for fast, slow in _pair(mpc, [lambda: (theta, runtime), moved], monkeypatch):
+        _assert_same(fast, slow)
+    assert slow.info.active["wall"].any()  # at the moved wall
+    assert float(slow.x[0, 1:, 0].max()) <= 0.97 + 1e-9
+    par = Parameter("p_max", 1.0, kind="runtime")
+    mpc = LinearizedMPC(_wall_problem("p_max", extra=(par,)), LayerConfig())
+    a = {"drag": torch.full((1,), 0.1, dtype=F64), "p_max": torch.full((1,), 1.0, dtype=F64)}
+    b = {k: v.clone() for k, v in a.items()}
+
+    def changed():
+        a["p_max"].fill_(0.97)  # the first call's tensor; the call itself passes b
+        return theta, b
+
+    pairs = _pair(mpc, [lambda: (theta, a), lambda: (theta, b), changed], monkeypatch)
+    for fast, slow in pairs:
+        _assert_same(fast, slow)
+    assert pairs[-1][1].info.active["wall"].any()
+
+
+def test_a_declared_value_holding_a_learnable_tensor_goes_to_the_general_path(monkeypatch):
+    gain = torch.nn.Parameter(torch.tensor(1.5, dtype=F64))
+    mpc = LinearizedMPC(_wall_problem(1.0, weight=lambda p: gain * torch.ones(1, 1)), LayerConfig())
+    theta = torch.tensor([[3.0]], dtype=F64)
+    runtime = {"drag": torch.full((1,), 0.1, dtype=F64)}
+    x0 = torch.tensor([[0.2, 0.8]], dtype=F64)
+    with torch.no_grad():
+        warm = mpc(x0, theta, runtime)
+    served = _served(monkeypatch)
+    res = mpc(x0, theta, runtime, warm=warm)  # grad mode on: the weight takes a gradient
+    (g,) = torch.autograd.grad(res.u.sum(), gain)
+    assert served == [False] and bool(torch.isfinite(g))
+
+
+def test_a_warm_start_of_arrays_is_refused_as_before():
+    mpc = LinearizedMPC(problem(), LayerConfig())
+    x0 = torch.tensor([[0.0, 0.5]], dtype=F64)
+    theta = torch.tensor([[2.0, 1.0]], dtype=F64)
+    runtime = {"drag": torch.full((1,), 0.1, dtype=F64), "a_prev": torch.zeros(1, 1, dtype=F64)}
+    with torch.no_grad():
+        warm = mpc(x0, theta, runtime).warm
+        warm = dataclasses.replace(warm, u=warm.u.numpy())
+        with pytest.raises(InvalidInputError, match="warm start u must be a tensor"):
+            mpc(x0, theta, runtime, warm=warm)

@@ -28,8 +28,11 @@ words). The answers are the general path's to round-off (tested along closed loo
 step: ``tests/mpc/test_warm_step.py``, ``tests/problems/test_warm_step_lane.py``).
 
 The values the QP takes from the parameters alone (the cost's weights and references, the
-rows' bounds) are kept from one call to the next while the parameters' values are the same
-(:func:`_constants`), as along a closed loop with fixed parameters.
+rows' bounds), where they are declared as numbers, arrays or parameter names, are kept from
+one call to the next while the parameters' values are the same (:func:`_constants`), as along
+a closed loop with fixed parameters; a value declared as a function is evaluated at every call.
+A model or a declared value that holds a tensor taking a gradient sends the call to the general
+path.
 """
 
 from __future__ import annotations
@@ -65,14 +68,24 @@ def _served_by_design(layer) -> bool:
     return all(grp.kind in _KINDS and grp.soft is None for grp in cp.groups)
 
 
+def _pure(layer) -> tuple[bool, list[bool]]:
+    """Whether the cost's weights and references, and each group's bounds, are declared as
+    numbers, arrays or parameter names (not functions): those are kept between calls."""
+    cp = layer.compiled
+    cost = not any(callable(t.term.weight) or callable(t.term.reference) for t in cp.costs)
+    return cost, [not (callable(g.con.lower) or callable(g.con.upper)) for g in cp.groups]
+
+
 def eligible(layer, x0: torch.Tensor, p, warm) -> bool:
     """Whether :func:`warm_step` may serve this call (before any work)."""
     if warm is None or warm.x is None or warm.active is None:
         return False
+    if not all(isinstance(t, torch.Tensor) for t in (warm.u, warm.x, *warm.active)):
+        return False  # the general path says what it must be
     cfg = layer.layer_config  # the design's answer kept per configuration object
     kept = layer.__dict__.get("_warm_design")
     if kept is None or kept[0] is not cfg:
-        kept = layer.__dict__["_warm_design"] = (cfg, _served_by_design(layer))
+        kept = layer.__dict__["_warm_design"] = (cfg, _served_by_design(layer), *_pure(layer))
     if not kept[1]:
         return False
     cp = layer.compiled
@@ -113,6 +126,8 @@ def _linearization(layer, x0: torch.Tensor, p, warm):
     xbar, ubar = torch.from_numpy(xb), torch.from_numpy(ub)
     fast = cp.native.dynamics(xbar, ubar, p) if cp.native is not None else None
     got = fast if fast is not None else dynamics_jacobians(layer.problem.dynamics, xbar, ubar, p)
+    if any(t.requires_grad for t in got):  # a model holding learnable tensors
+        return None
     x_next, a, bm = (t.numpy() for t in got)
     if not (np.isfinite(x_next).all() and np.isfinite(a).all() and np.isfinite(bm).all()):
         return None
@@ -121,46 +136,72 @@ def _linearization(layer, x0: torch.Tensor, p, warm):
     return xbar, ubar, z, G
 
 
-def _constants(layer, p, batch: int):
-    """What the call's QP takes from the parameters alone: the cost's weights and references
-    (``ws``, ``wu``, the state rows' references, the input rows' constant residuals) and each
-    group's bounds, as NumPy arrays; None where a weight is negative or a value not finite.
-
-    A declared value is a number, a parameter name or a function of the parameters
-    (:func:`~lmpcil.mpc.problem.evaluate_value`), so these depend on the parameters' values
-    only: they are kept for the next call, and reused while the values (compared entry by
-    entry) and the batch size are the same, as along a closed loop with fixed parameters."""
-    cp = layer.compiled
-    names = tuple((k, tuple(v.shape)) for k, v in p.items())
-    flat = np.concatenate([v.numpy().ravel() for v in p.values()]) if p else np.zeros(0)
-    kept = layer.__dict__.get("_warm_constants")
-    if kept is not None and kept[0] == (names, batch) and np.array_equal(kept[1], flat):
-        return kept[2]
-    like = torch.zeros(batch, 1, dtype=torch.float64)
+def _cost_part(cp, p, batch: int, like: torch.Tensor):
+    """``(ws, wu, ref_s, ru, floor)``: the cost's weights, the state rows' references, the input
+    rows' constant residuals and the PD bound's floor (:func:`~lmpcil.mpc.condense.
+    _check_positive_definite`), as new NumPy arrays; None where a weight is negative or a value
+    not finite, or a value takes a gradient (a declared value reading a learnable tensor)."""
     weights, refs, prevs = _cost_values(cp, p, batch, like)
+    if any(t.requires_grad for t in (*weights, *refs, *prevs)):
+        return None
     w = (torch.cat(weights, dim=1) if len(weights) > 1 else weights[0]).numpy()
     ref = (torch.cat(refs, dim=1) if len(refs) > 1 else refs[0]).numpy()
     if not (np.isfinite(w).all() and (w >= 0).all() and np.isfinite(ref).all()):
         return None
     spos, ipos = cp.cost_state_pos.numpy(), cp.cost_input_pos.numpy()
-    ru = -ref[:, ipos]
+    ru = -ref[:, ipos]  # fancy indexing: copies, nothing shares the caller's memory
     if cp.has_rate:
         ru = ru - torch.cat(prevs, dim=1).numpy()[:, ipos]
-    bounds = []
-    for grp in cp.groups:
-        lo, hi = _bounds(grp.con, p, batch, len(grp.ks), grp.rows, like)
-        bounds.append((np.ascontiguousarray(lo.numpy()), np.ascontiguousarray(hi.numpy())))
     wu = np.ascontiguousarray(w[:, ipos])
-    out = (
-        np.ascontiguousarray(w[:, spos]),
-        wu,
-        np.ascontiguousarray(ref[:, spos]),
-        np.ascontiguousarray(ru),
-        bounds,
-        2.0 * cp.su_sigma2 * wu.min(-1),  # the PD bound's floor (_check_positive_definite)
-    )
-    layer.__dict__["_warm_constants"] = ((names, batch), flat.copy(), out)
-    return out
+    floor = 2.0 * cp.su_sigma2 * wu.min(-1)
+    return np.ascontiguousarray(w[:, spos]), wu, np.ascontiguousarray(ref[:, spos]), ru, floor
+
+
+def _bound_part(grp, p, batch: int, like: torch.Tensor):
+    """A group's ``(lower, upper)`` as new NumPy arrays (copies: a parameter's tensor may be
+    changed in place later), or None where they take a gradient."""
+    lo, hi = _bounds(grp.con, p, batch, len(grp.ks), grp.rows, like)
+    if lo.requires_grad or hi.requires_grad:
+        return None
+    return np.array(lo.numpy(), copy=True, order="C"), np.array(hi.numpy(), copy=True, order="C")
+
+
+def _constants(layer, p, batch: int):
+    """What the call's QP takes from the parameters alone: the cost's part
+    (:func:`_cost_part`) and each group's bounds, or None (see there).
+
+    A declared number or parameter name depends on the parameters' values only: those parts are
+    kept for the next call and reused while the values (compared entry by entry) and the batch
+    size are the same, as along a closed loop with fixed parameters. A declared function is
+    evaluated at every call (it may read more than the parameters)."""
+    cp = layer.compiled
+    cost_pure, pure = layer.__dict__["_warm_design"][2:]
+    names = tuple((k, tuple(v.shape)) for k, v in p.items())
+    flat = np.concatenate([v.numpy().ravel() for v in p.values()]) if p else np.zeros(0)
+    kept = layer.__dict__.get("_warm_constants")
+    like = torch.zeros(batch, 1, dtype=torch.float64)
+    if kept is not None and kept[0] == (names, batch) and np.array_equal(kept[1], flat):
+        cost, bounds = kept[2]
+    else:
+        cost = _cost_part(cp, p, batch, like) if cost_pure else None
+        bounds = [
+            _bound_part(g, p, batch, like) if q else None
+            for g, q in zip(cp.groups, pure, strict=True)
+        ]
+        if (cost is None and cost_pure) or any(
+            b is None for b, q in zip(bounds, pure, strict=True) if q
+        ):
+            return None
+        layer.__dict__["_warm_constants"] = ((names, batch), flat.copy(), (cost, bounds))
+    if cost is None:
+        cost = _cost_part(cp, p, batch, like)
+    fresh = [
+        b if b is not None else _bound_part(g, p, batch, like)
+        for g, b in zip(cp.groups, bounds, strict=True)
+    ]
+    if cost is None or any(b is None for b in fresh):
+        return None
+    return (*cost[:4], fresh, cost[4])
 
 
 def _cost(cp, consts, zf: np.ndarray, Gf: np.ndarray):
