@@ -14,10 +14,10 @@ import dataclasses
 
 import pytest
 import torch
+from _warm_served import served as _served
 from conftest import F64
 from test_soft_twin import cart
 
-import lmpcil.mpc.warm_step as warm_module
 from lmpcil.mpc import LSQ, Box, Dynamics, LayerConfig, LinearizedMPC, MPCProblem, Parameter
 from lmpcil.mpc.errors import InvalidInputError
 
@@ -53,20 +53,6 @@ def problem() -> MPCProblem:
             Parameter("a_prev", 0.0, shape=(1,), kind="runtime"),
         ),
     )
-
-
-def _served(monkeypatch) -> list[bool]:
-    """Whether each call's warm step answered (True) or left it to the general path."""
-    calls: list[bool] = []
-    inner = warm_module.warm_step
-
-    def counted(*args):
-        out = inner(*args)
-        calls.append(out is not None)
-        return out
-
-    monkeypatch.setattr("lmpcil.mpc.layer.warm_step", counted)
-    return calls
 
 
 def _loop(mpc, fast: bool, steps: int = 25, targets=None):
@@ -107,6 +93,12 @@ def _assert_same(a, b):
         torch.testing.assert_close(s, t, rtol=0, atol=1e-12)
     for s, t in zip(a.warm.active, b.warm.active, strict=True):
         assert torch.equal(s, t)
+
+
+def _one():
+    """One element's ``(x0, theta, runtime)`` for ``problem()``."""
+    runtime = {"drag": torch.full((1,), 0.1, dtype=F64), "a_prev": torch.zeros(1, 1, dtype=F64)}
+    return torch.tensor([[0.0, 0.5]], dtype=F64), torch.tensor([[2.0, 1.0]], dtype=F64), runtime
 
 
 def test_a_closed_loop_is_the_general_paths_step_by_step(monkeypatch):
@@ -158,9 +150,7 @@ def test_a_changed_parameter_is_read_again(monkeypatch):
 
 def test_what_it_leaves_to_the_general_path(monkeypatch):
     mpc = LinearizedMPC(problem(), LayerConfig())
-    x0 = torch.tensor([[0.0, 0.5]], dtype=F64)
-    theta = torch.tensor([[2.0, 1.0]], dtype=F64)
-    runtime = {"drag": torch.full((1,), 0.1, dtype=F64), "a_prev": torch.zeros(1, 1, dtype=F64)}
+    x0, theta, runtime = _one()
     with torch.no_grad():
         first = mpc(x0, theta, runtime)
     served = _served(monkeypatch)
@@ -186,9 +176,7 @@ def test_a_warm_start_that_is_not_finite_is_refused_as_before():
     """A NaN in the part of the warm states the shift drops is still refused, by the general
     path's check (the warm step does not answer)."""
     mpc = LinearizedMPC(problem(), LayerConfig())
-    x0 = torch.tensor([[0.0, 0.5]], dtype=F64)
-    theta = torch.tensor([[2.0, 1.0]], dtype=F64)
-    runtime = {"drag": torch.full((1,), 0.1, dtype=F64), "a_prev": torch.zeros(1, 1, dtype=F64)}
+    x0, theta, runtime = _one()
     with torch.no_grad():
         warm = mpc(x0, theta, runtime).warm
         warm.x[0, 1, 0] = float("nan")
@@ -305,9 +293,7 @@ def test_a_declared_value_holding_a_learnable_tensor_goes_to_the_general_path(mo
 
 def test_a_warm_start_of_arrays_is_refused_as_before():
     mpc = LinearizedMPC(problem(), LayerConfig())
-    x0 = torch.tensor([[0.0, 0.5]], dtype=F64)
-    theta = torch.tensor([[2.0, 1.0]], dtype=F64)
-    runtime = {"drag": torch.full((1,), 0.1, dtype=F64), "a_prev": torch.zeros(1, 1, dtype=F64)}
+    x0, theta, runtime = _one()
     with torch.no_grad():
         warm = mpc(x0, theta, runtime).warm
         warm = dataclasses.replace(warm, u=warm.u.numpy())

@@ -8,9 +8,9 @@ from __future__ import annotations
 
 import pytest
 import torch
+from _warm_served import served as served_calls
 from conftest import F64
 
-import lmpcil.mpc.warm_step as warm_module
 from lmpcil import QPMPC, LaneKeepingConfig
 from lmpcil.mpc import Parametrization
 from lmpcil.paper import NX, D
@@ -42,15 +42,7 @@ def _loop(mpc, track, fast: bool, steps: int = 60):
 def test_a_lap_segment_is_the_general_paths_step_by_step(monkeypatch, track, soft):
     cfg = LaneKeepingConfig(lane_width=4.0, horizon=20, soft=soft)
     mpc = QPMPC(track, config=cfg, parametrization=Parametrization(learnable=LEARN))
-    served: list[bool] = []
-    inner = warm_module.warm_step
-
-    def counted(*args):
-        out = inner(*args)
-        served.append(out is not None)
-        return out
-
-    monkeypatch.setattr("lmpcil.mpc.layer.warm_step", counted)
+    served = served_calls(monkeypatch)
     fast = _loop(mpc, track, True)
     slow = _loop(mpc, track, False)
     if soft:

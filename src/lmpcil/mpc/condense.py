@@ -496,6 +496,13 @@ def _raise_not_positive_definite(cp: CompiledProblem, H, p) -> None:
 SAFE_CONDITION = 1e8
 
 
+def pd_by_bound(cp: CompiledProblem, trace, wu_min) -> bool:
+    """Whether every element's ``H`` is certified positive definite by its bound (see
+    :func:`_check_positive_definite`; ``cp.inputs_span`` must hold): ``trace(H)`` below
+    :data:`SAFE_CONDITION` times ``2 min(wu) sigma_min(Su)^2``. Tensors or NumPy arrays."""
+    return bool((trace < SAFE_CONDITION * (2.0 * cp.su_sigma2 * wu_min)).all())
+
+
 def _check_positive_definite(cp: CompiledProblem, H, w, p) -> None:
     """Raise where the condensed Hessian is not positive definite (numerically: where its
     Cholesky factorization fails). ``H = 2 (M'WM + Su' Wu Su)`` with ``W >= 0`` (checked
@@ -507,9 +514,8 @@ def _check_positive_definite(cp: CompiledProblem, H, w, p) -> None:
     whose state rows swamp the input weights) a Cholesky factorization decides."""
     if cp.inputs_span:
         with torch.no_grad():
-            floor = 2.0 * cp.su_sigma2 * w[:, cp.cost_input_pos].amin(-1)
             trace = H.diagonal(dim1=-2, dim2=-1).sum(-1)
-            if bool((trace < SAFE_CONDITION * floor).all()):
+            if pd_by_bound(cp, trace, w[:, cp.cost_input_pos].amin(-1)):
                 return
     if bool(torch.linalg.cholesky_ex(H.detach()).info.any()):
         _raise_not_positive_definite(cp, H, p)

@@ -695,8 +695,15 @@ class LinearizedMPC(torch.nn.Module):
             qinfo = _merge_info(qinfo, qs, todo.tolist())
             iterations[todo] += 1
             todo = todo[(steps > cfg.sqp_tol).cpu()]
-        info = self._make_info(qinfo, v.detach(), int(iterations.max()), step)
-        info.linearization = (xbar, ubar)  # of the QP that produced this answer
+        return self._result(qinfo, u, x, v.detach(), iterations, step, (xbar, ubar))
+
+    def _result(self, qinfo, u, x, v, iterations, step, linearization) -> MPCResult:
+        """The call's result and report from its last QP (``qinfo``, solution ``v``), the plan
+        ``(u, x)``, each element's linearizations and last step, and the ``(xbar, ubar)`` of
+        that QP (also :func:`~lmpcil.mpc.warm_step.warm_step`'s)."""
+        cfg = self.layer_config
+        info = self._make_info(qinfo, v, int(iterations.max()), step)
+        info.linearization = linearization  # of the QP that produced this answer
         info.sqp_converged = step <= cfg.sqp_tol
         info.sqp_iterations_each = iterations
         if cfg.sqp_iters > 1:
@@ -704,7 +711,7 @@ class LinearizedMPC(torch.nn.Module):
                 "converged" if bool(c) else "not_converged" for c in info.sqp_converged
             ]
         else:
-            info.sqp_status = ["rti"] * batch
+            info.sqp_status = ["rti"] * u.shape[0]
         nxt = WarmStart(u.detach(), x.detach(), (qinfo.at_lower, qinfo.at_upper))
         return MPCResult(u[:, 0], u, x, info, nxt)
 

@@ -42,14 +42,13 @@ import torch
 
 from ._kernels import kernels
 from .backends.base import RawSolution
-from .condense import SAFE_CONDITION, _bounds, _cost_values, eliminate_states_numpy
+from .condense import _bounds, _cost_values, eliminate_states_numpy, pd_by_bound
 from .errors import LmpcilError
 from .kkt import _optimality_error_numpy
 from .linearize import dynamics_jacobians
 from .ops import numpy_fast_path
 from .polish import ActiveSetRule, polish_numpy
 from .qp import QPInfo
-from .results import MPCResult, WarmStart
 
 _KINDS = ("states", "inputs")
 
@@ -137,9 +136,8 @@ def _linearization(layer, x0: torch.Tensor, p, warm):
 
 
 def _cost_part(cp, p, batch: int, like: torch.Tensor):
-    """``(ws, wu, ref_s, ru, floor)``: the cost's weights, the state rows' references, the input
-    rows' constant residuals and the PD bound's floor (:func:`~lmpcil.mpc.condense.
-    _check_positive_definite`), as new NumPy arrays; None where a weight is negative or a value
+    """``(ws, wu, ref_s, ru)``: the cost's weights, the state rows' references and the input
+    rows' constant residuals, as new NumPy arrays; None where a weight is negative or a value
     not finite, or a value takes a gradient (a declared value reading a learnable tensor)."""
     weights, refs, prevs = _cost_values(cp, p, batch, like)
     if any(t.requires_grad for t in (*weights, *refs, *prevs)):
@@ -153,8 +151,7 @@ def _cost_part(cp, p, batch: int, like: torch.Tensor):
     if cp.has_rate:
         ru = ru - torch.cat(prevs, dim=1).numpy()[:, ipos]
     wu = np.ascontiguousarray(w[:, ipos])
-    floor = 2.0 * cp.su_sigma2 * wu.min(-1)
-    return np.ascontiguousarray(w[:, spos]), wu, np.ascontiguousarray(ref[:, spos]), ru, floor
+    return np.ascontiguousarray(w[:, spos]), wu, np.ascontiguousarray(ref[:, spos]), ru
 
 
 def _bound_part(grp, p, batch: int, like: torch.Tensor):
@@ -201,7 +198,7 @@ def _constants(layer, p, batch: int):
     ]
     if cost is None or any(b is None for b in fresh):
         return None
-    return (*cost[:4], fresh, cost[4])
+    return (*cost, fresh)
 
 
 def _cost(cp, consts, zf: np.ndarray, Gf: np.ndarray):
@@ -244,7 +241,7 @@ def _step(layer, x0: torch.Tensor, p, warm):
     Gf, zf = np.ascontiguousarray(G.reshape(batch, cp.n_x, cp.n_u)), z.reshape(batch, cp.n_x)
     H, g = _cost(cp, consts, zf, Gf)
     C, lower, upper = _rows(cp, consts, zf, Gf)
-    if not (np.trace(H, axis1=1, axis2=2) < SAFE_CONDITION * consts[5]).all():
+    if not pd_by_bound(cp, np.trace(H, axis1=1, axis2=2), consts[1].min(-1)):
         return None  # the general path's Cholesky factorization decides
     perm = cp.shift_perm.numpy()
     lo = warm.active[0].numpy()[:, perm] & np.isfinite(lower)
@@ -274,14 +271,11 @@ def _step(layer, x0: torch.Tensor, p, warm):
         raw_sol,
         ["warm_active_set"] * batch,
     )
-    u_t, x_t, step_t = torch.from_numpy(u), torch.from_numpy(x), torch.from_numpy(step)
-    info = layer._make_info(qinfo, torch.from_numpy(v), 1, step_t)
-    info.linearization = (xbar, ubar)
-    info.sqp_converged = step_t <= cfg.sqp_tol
-    info.sqp_iterations_each = torch.ones(batch, dtype=torch.long)
-    info.sqp_status = ["rti"] * batch
-    nxt = WarmStart(u_t, x_t, (at_lo_t, at_up_t))
-    return MPCResult(u_t[:, 0], u_t, x_t, info, nxt)
+    ones = torch.ones(batch, dtype=torch.long)
+    return layer._result(
+        qinfo, torch.from_numpy(u), torch.from_numpy(x), torch.from_numpy(v), ones,
+        torch.from_numpy(step), (xbar, ubar),
+    )  # fmt: skip
 
 
 def _raw(status, iters, batch: int):
