@@ -64,6 +64,16 @@ class ActiveSetRule:
         at_lower = strong & (y < 0) & slack_lo & torch.isfinite(lower)
         return at_lower, at_upper
 
+    def classify_numpy(self, cv, y, lower, upper):
+        """:meth:`classify` on NumPy arrays (``m >= 1`` rows)."""
+        scale = np.maximum(np.abs(y).max(axis=-1, keepdims=True), 1.0)
+        strong = np.abs(y) > self.dual_tol * scale
+        slack_up = (upper - cv) <= self.primal_tol * np.maximum(np.abs(upper), 1.0)
+        slack_lo = (cv - lower) <= self.primal_tol * np.maximum(np.abs(lower), 1.0)
+        at_upper = strong & (y > 0) & slack_up & np.isfinite(upper)
+        at_lower = strong & (y < 0) & slack_lo & np.isfinite(lower)
+        return at_lower, at_upper
+
 
 #: A certified point meets stationarity (and, certified by least-squares multipliers, the full
 #: KKT conditions) to this relative accuracy of the problem's scale: round-off.

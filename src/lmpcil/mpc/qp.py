@@ -100,8 +100,9 @@ def _solve_unconstrained(H, g):
     )
 
 
-def _backend_solve(backend: QPBackend, H, g, C, lower, upper):
-    """``(v0, y0, status, iterations, certificate rows)`` of the backend's (unpolished) answer.
+def _backend_solve(backend: QPBackend, H, g, C, lower, upper, raw: RawSolution | None = None):
+    """``(v0, y0, status, iterations, certificate rows)`` of the backend's (unpolished) answer
+    (``raw``: that answer, already computed).
 
     A torch-native backend (``backend.torch_native``) solves on the tensors' device; the
     others get numpy arrays (on the CPU).
@@ -116,7 +117,9 @@ def _backend_solve(backend: QPBackend, H, g, C, lower, upper):
         if not bool(sol.converged.all()):
             certs = [np.nonzero(r)[0] for r in sol.certificate.cpu().numpy()]
         return sol.v, sol.y, status, sol.iterations, certs
-    raw = backend.solve(to_numpy(H), to_numpy(g), to_numpy(C), to_numpy(lower), to_numpy(upper))
+    if raw is None:
+        arrays = (to_numpy(t) for t in (H, g, C, lower, upper))
+        raw = backend.solve(*arrays)
     v0 = torch.as_tensor(raw.x, dtype=H.dtype, device=H.device)
     y0 = torch.as_tensor(raw.y, dtype=H.dtype, device=H.device)
     return v0, y0, raw.status, torch.as_tensor(raw.iterations), raw.infeasible_rows
@@ -133,16 +136,51 @@ def _exact_or_polish(backend, H, g, C, lower, upper, v0, y0, lo, up, rule: Activ
     if not exact or not numpy_fast_path(H, g, C, lower, upper, v0, y0):
         return polish(H, g, C, lower, upper, lo, up, rule)
     h, gg, c, lo_b, up_b = (t.detach().numpy() for t in (H, g, C, lower, upper))
-    f_lo, f_up = lo.numpy(), up.numpy()
-    v, y, a_lo, a_up, ok = accept_exact_numpy(
-        h, gg, c, lo_b, up_b, np.nan_to_num(v0.numpy()), np.nan_to_num(y0.numpy()), f_lo, f_up, rule
-    )
+    v0_, y0_ = np.nan_to_num(v0.numpy()), np.nan_to_num(y0.numpy())
+    out = _accept_or_polish_numpy(h, gg, c, lo_b, up_b, v0_, y0_, lo.numpy(), up.numpy(), rule)
+    return tuple(torch.from_numpy(np.ascontiguousarray(t)) for t in out)
+
+
+def _accept_or_polish_numpy(h, gg, c, lo_b, up_b, v0, y0, f_lo, f_up, rule: ActiveSetRule):
+    """DAQP's answer ``(v0, y0)`` accepted where it is exact on the set ``(f_lo, f_up)``,
+    polished from that set elsewhere (NumPy): ``(v, y, at_lower, at_upper, ok)``."""
+    v, y, a_lo, a_up, ok = accept_exact_numpy(h, gg, c, lo_b, up_b, v0, y0, f_lo, f_up, rule)
     if not ok.all():
         i = np.nonzero(~ok)[0]
         part = polish_numpy(h[i], gg[i], c[i], lo_b[i], up_b[i], f_lo[i], f_up[i], rule)
         for dst, src in zip((v, y, a_lo, a_up, ok), part, strict=True):
             dst[i] = src
-    return tuple(torch.from_numpy(np.ascontiguousarray(t)) for t in (v, y, a_lo, a_up, ok))
+    return v, y, a_lo, a_up, ok
+
+
+#: Whether :func:`_solve_cold` may answer in NumPy (:func:`_solve_cold_numpy`; tests switch it
+#: off to compare with the general path).
+_cold_numpy = True
+
+
+def _solve_cold_numpy(backend: QPBackend, H, g, C, lower, upper, rule: ActiveSetRule):
+    """:func:`_solve_cold`'s answer where DAQP solves every element of float64 CPU tensors
+    without autograd and its answers are exact on the set read off them (or polished from it),
+    in NumPy end to end: ``(result, None)``; else ``(None, raw)`` with DAQP's answer ``raw``
+    (None where DAQP was not called), for the general path to go on from. Each torch operator
+    costs several microseconds of dispatch, some twenty of them here, NumPy's a fraction."""
+    if not isinstance(backend, DAQPBackend) or not numpy_fast_path(H, g, C, lower, upper):
+        return None, None
+    h, gg, c, lo_b, up_b = (t.detach().numpy() for t in (H, g, C, lower, upper))
+    raw = backend.solve(h, gg, c, lo_b, up_b)
+    if any(st != "solved" for st in raw.status):
+        return None, raw
+    cv = np.matmul(c, raw.x[..., None])[..., 0]
+    f_lo, f_up = rule.classify_numpy(cv, raw.y, lo_b, up_b)
+    v, y, a_lo, a_up, ok = _accept_or_polish_numpy(
+        h, gg, c, lo_b, up_b, raw.x, raw.y, f_lo, f_up, rule
+    )
+    if not ok.all():
+        return None, raw
+    batch = len(raw.status)
+    out = tuple(torch.from_numpy(np.ascontiguousarray(t)) for t in (v, y, a_lo, a_up, ok))
+    rest = (raw.status, torch.as_tensor(raw.iterations), raw.infeasible_rows, ["solver"] * batch)
+    return (*out, *rest), None
 
 
 def _solve_cold(
@@ -151,7 +189,12 @@ def _solve_cold(
     """Backend solve, polish from its active set, DAQP retry; per element results.
     ``name_rows``: find the rows of an infeasible element's certificate when the solver gives
     none (an interior point's diverging duals); off where the answer only serves as a guess."""
-    v0, y0, raw_status, iters, certs = _backend_solve(backend, H, g, C, lower, upper)
+    fast, raw = (None, None)
+    if _cold_numpy:
+        fast, raw = _solve_cold_numpy(backend, H, g, C, lower, upper, rule)
+    if fast is not None:
+        return fast
+    v0, y0, raw_status, iters, certs = _backend_solve(backend, H, g, C, lower, upper, raw)
     dev = H.device
     bad = [
         i
@@ -251,35 +294,38 @@ def solve_batch(
     with torch.no_grad():
         batch, dev = g.shape[0], g.device
         by = ["solver"] * batch
-        todo = torch.ones(batch, dtype=torch.bool, device=dev)
         use = guess[3] if guess is not None and len(guess) > 3 else None
         if guess is not None and use is not None and not bool(use.any()):
             guess = None
-        if guess is not None:
-            lo, up = guess[0] & torch.isfinite(lower), guess[1] & torch.isfinite(upper)
-            label = guess[2] if len(guess) > 2 else "warm_active_set"
-            quick = ActiveSetRule(rule.dual_tol, rule.primal_tol, warm_rounds, rule.feas_tol)
-            if use is None or bool(use.all()):
-                v, y, at_lo, at_up, ok = polish(H, g, C, lower, upper, lo & ~up, up, quick)
-            else:  # only the elements the guess is for
-                v, y = torch.zeros_like(g), torch.zeros_like(lower)
-                at_lo, at_up = lo & ~up, up.clone()
-                ok = torch.zeros(batch, dtype=torch.bool, device=dev)
-                idx = torch.nonzero(use).squeeze(-1)
-                hs, gs, cs, ls, us = H[idx], g[idx], C[idx], lower[idx], upper[idx]
-                part = polish(hs, gs, cs, ls, us, (lo & ~up)[idx], up[idx], quick)
-                for dst, src in zip((v, y, at_lo, at_up, ok), part, strict=True):
-                    dst[idx] = src
-            todo = ~ok
-            for i in torch.nonzero(ok).squeeze(-1).tolist():
-                by[i] = label
-        else:
+        if guess is None:  # every element to the solver
+            v, y, at_lo, at_up, ok, status, its, cts, by = _solve_cold(
+                backend, H, g, C, lower, upper, rule, name_rows
+            )
+            iters = torch.as_tensor(its, dtype=torch.long).reshape(-1)
+            none = np.zeros(0, dtype=int)
+            certs = [cts[i] if cts is not None and i < len(cts) else none for i in range(batch)]
+            return _solved(v, y, H, g, C, lower, upper, status, iters, at_lo, at_up, ok, certs, by)
+        # the guess first: the elements it certifies are not sent to the solver
+        lo, up = guess[0] & torch.isfinite(lower), guess[1] & torch.isfinite(upper)
+        label = guess[2] if len(guess) > 2 else "warm_active_set"
+        quick = ActiveSetRule(rule.dual_tol, rule.primal_tol, warm_rounds, rule.feas_tol)
+        if use is None or bool(use.all()):
+            v, y, at_lo, at_up, ok = polish(H, g, C, lower, upper, lo & ~up, up, quick)
+        else:  # only the elements the guess is for
             v, y = torch.zeros_like(g), torch.zeros_like(lower)
-            at_lo = at_up = torch.zeros_like(lower, dtype=torch.bool)
+            at_lo, at_up = lo & ~up, up.clone()
             ok = torch.zeros(batch, dtype=torch.bool, device=dev)
+            idx = torch.nonzero(use).squeeze(-1)
+            hs, gs, cs, ls, us = H[idx], g[idx], C[idx], lower[idx], upper[idx]
+            part = polish(hs, gs, cs, ls, us, (lo & ~up)[idx], up[idx], quick)
+            for dst, src in zip((v, y, at_lo, at_up, ok), part, strict=True):
+                dst[idx] = src
+        todo = ~ok
+        for i in torch.nonzero(ok).squeeze(-1).tolist():
+            by[i] = label
         status = ["" if b == "solver" else "solved" for b in by]
         iters = torch.zeros(batch, dtype=torch.long)
-        certs: list = [np.zeros(0, dtype=int) for _ in range(batch)]
+        certs = [np.zeros(0, dtype=int) for _ in range(batch)]
         if todo.any():
             idx = torch.nonzero(todo).squeeze(-1)
             full = bool(todo.all())
@@ -299,10 +345,14 @@ def solve_batch(
                 status[i], by[i] = sts[j], bys[j]
                 if cts is not None and j < len(cts):
                     certs[i] = cts[j]
-        err = optimality_error(v, y, H, g, C, lower, upper)
-        raw = RawSolution(np.zeros((0,)), np.zeros((0,)), status, iters.numpy(), certs)
-    info = QPInfo(status, iters, at_lo, at_up, ok, err, raw, by)
-    return v, y, info
+        return _solved(v, y, H, g, C, lower, upper, status, iters, at_lo, at_up, ok, certs, by)
+
+
+def _solved(v, y, H, g, C, lower, upper, status, iters, at_lo, at_up, ok, certs, by):
+    """:func:`solve_batch`'s ``(v, y, QPInfo)`` of its per-element results."""
+    err = optimality_error(v, y, H, g, C, lower, upper)
+    raw = RawSolution(np.zeros((0,)), np.zeros((0,)), status, iters.numpy(), certs)
+    return v, y, QPInfo(status, iters, at_lo, at_up, ok, err, raw, by)
 
 
 class KKTQPFunction(torch.autograd.Function):
