@@ -56,24 +56,10 @@ _DEFAULTS = {
     "w_soft": 0.0, "eq_reduction": 0, "presolve": 1,
 }  # fmt: skip
 
-#: ``DAQPProblem``: n, m, ms, H, f, A, bupper, blower, sense, break_points, nh, problem_type.
-_PROBLEM = np.dtype(
-    {
-        "names": ["n", "m", "ms", "H", "f", "A", "bu", "bl", "sense", "bp", "nh", "type"],
-        "formats": ["i4", "i4", "i4"] + ["u8"] * 7 + ["i4", "i4"],
-        "offsets": [0, 4, 8, 16, 24, 32, 40, 48, 56, 64, 72, 76],
-        "itemsize": 80,
-    }
-)
-#: ``DAQPResult``: x, lam, fval, soft_slack, exitflag, iter, nodes, solve_time, setup_time.
-_RESULT = np.dtype(
-    {
-        "names": ["x", "lam", "fval", "soft", "exitflag", "iter", "nodes", "t_solve", "t_setup"],
-        "formats": ["u8", "u8", "f8", "f8", "i4", "i4", "i4", "f8", "f8"],
-        "offsets": [0, 8, 16, 24, 32, 36, 40, 48, 56],
-        "itemsize": 64,
-    }
-)
+# ``DAQPProblem`` (80 bytes): int n, m, ms (+ 4 bytes of padding), then the pointers H, f, A,
+# bupper, blower, sense, break_points, then int nh, problem_type. ``DAQPResult`` (64 bytes):
+# the pointers x, lam, then double fval, soft_slack, int exitflag, iter, nodes (+ 4), double
+# solve_time, setup_time.
 
 
 class DirectDAQP:
@@ -93,27 +79,36 @@ class DirectDAQP:
         m = hi.shape[1]
         xs, lam = np.zeros((batch, n)), np.zeros((batch, m))
         sense = np.zeros(max(m, 1), dtype=np.int32)  # read only by DAQP (copied)
-        qp, res = np.zeros(batch, _PROBLEM), np.zeros(batch, _RESULT)
-        b = np.arange(batch, dtype=np.uint64)
-        qp["n"], qp["m"] = n, m
-        qp["H"] = H.ctypes.data + b * np.uint64(8 * n * n)
-        qp["f"] = g.ctypes.data + b * np.uint64(8 * n)
+        # the structures as rows of 64-bit words: the pointer fields of element b are the
+        # arrays' addresses plus b times the element's size in bytes
+        qp, res = np.zeros((batch, 10), np.uint64), np.zeros((batch, 8), np.uint64)
+        qp[:, 0] = n | (m << 32)  # n, m; ms = 0, nh = 0, problem_type = 0 (a QP)
+        b = np.arange(batch, dtype=np.uint64)[:, None]
         if m:
-            qp["A"] = C.ctypes.data + b * np.uint64(8 * m * n)
-            qp["bu"] = hi.ctypes.data + b * np.uint64(8 * m)
-            qp["bl"] = lo.ctypes.data + b * np.uint64(8 * m)
-            qp["sense"] = sense.ctypes.data
-            res["lam"] = lam.ctypes.data + b * np.uint64(8 * m)
-        res["x"] = xs.ctypes.data + b * np.uint64(8 * n)
+            arrays, sizes = (H, g, C, hi, lo), (n * n, n, m * n, m, m)
+            res[:, 1] = _address(lam) + b[:, 0] * np.uint64(8 * m)
+        else:  # no rows: no A, bounds or sense
+            arrays, sizes = (H, g), (n * n, n)
+        base = np.array([_address(a) for a in arrays], dtype=np.uint64)
+        qp[:, 2 : 2 + len(arrays)] = base + b * np.array(sizes, dtype=np.uint64) * np.uint64(8)
+        if m:
+            qp[:, 7] = _address(sense)
+        res[:, 0] = _address(xs) + b[:, 0] * np.uint64(8 * n)
         call, settings = self._quadprog, self._settings_ptr
-        p_res, p_qp = res.ctypes.data, qp.ctypes.data
+        p_res, p_qp = _address(res), _address(qp)
         for k in range(batch):
             call(p_res + 64 * k, p_qp + 80 * k, settings)
-        flags, iters = res["exitflag"].astype(int), res["iter"].astype(int)
+        words = res.view(np.int32)  # exitflag at byte 32, iter at byte 36
+        flags, iters = words[:, 8].astype(int), words[:, 9].astype(int)
         bad = flags <= 0
         if bad.any():
             xs[bad], lam[bad] = 0.0, 0.0
         return xs, lam, flags, iters
+
+
+def _address(a: np.ndarray) -> int:
+    """The address of an array's first byte."""
+    return a.__array_interface__["data"][0]
 
 
 def load(options: dict) -> DirectDAQP | None:
