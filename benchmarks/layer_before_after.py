@@ -1,8 +1,9 @@
 """The layer's key cells on one checkout, for a before/after comparison in one session.
 
 Forward + backward of the bench's loss (cold, default configuration) at batch 1 / 128 / 1024,
-N = 20 and 40, and at batch 128, N = 20 with soft lane rows; the warm closed-loop step (batch 1, 200 steps on the Pacejka plant); the MPC-BCO
-training step (batch 10, T = 100). Run it alone, once per checkout, back to back:
+N = 20 and 40, and at batch 128, N = 20 with soft lane rows; the warm closed-loop step (batch
+1, 200 steps on the Pacejka plant); the MPC-BCO training step (batch 10, T = 100). Run it
+alone, once per checkout, back to back:
 
     PYTHONPATH=<old checkout>/src python benchmarks/layer_before_after.py --label before --out F
     python benchmarks/layer_before_after.py --label after --out F

@@ -84,6 +84,9 @@ def test_the_wrapper_stands_in_where_the_direct_call_does_not_apply(monkeypatch)
     monkeypatch.setattr(_daqp_c.metadata, "version", lambda name: "0.0.1")
     assert _daqp_c.load({}) is None  # a release whose structures were not checked
     monkeypatch.undo()
+    monkeypatch.setattr(_daqp_c.sys, "byteorder", "big")
+    assert _daqp_c.load({}) is None  # the words are written little-endian
+    monkeypatch.undo()
     monkeypatch.setitem(_daqp_c._DEFAULTS, "iter_limit", 7)
     assert _daqp_c.load({}) is None  # the library's defaults are not this layout's
     monkeypatch.undo()

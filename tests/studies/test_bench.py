@@ -132,3 +132,20 @@ def test_obstacle_starts_feasible_hard_and_slack_free_soft():
         float(cart.u.abs().max()) <= 8.0 + 1e-9
         and float(cart.x[:, 1:, 0].abs().max()) <= 0.5 + 1e-9
     )
+
+
+def test_the_training_step_is_timed_after_an_untimed_one(track, monkeypatch):
+    """One step first, not timed (imports, caches, compiled kernels), then ``repeats`` timed."""
+    import lmpcil.learning as learning
+    from lmpcil.studies.bench.extras import training_step_times
+
+    calls = []
+    inner = learning.rollout
+
+    def counted(*args, **kwargs):
+        calls.append(1)
+        return inner(*args, **kwargs)
+
+    monkeypatch.setattr(learning, "rollout", counted)
+    rows = training_step_times(track, diffs=("kkt",), batch=2, steps=3, t_start=1, repeats=2)
+    assert len(calls) == 3 and rows[0]["repeats"] == 2 and rows[0]["step_ms"] > 0

@@ -5,6 +5,7 @@ The C structures (``DAQPProblem``, ``DAQPResult``, ``DAQPSettings``) are those o
 (``include/types.h``, ``include/api.h``; ``c_float`` is ``double``, integers are 32-bit). They
 are used only where
 
+- the machine is little-endian with 64-bit pointers (x86-64, aarch64),
 - the installed ``daqp`` is a version whose layout was checked (``VERIFIED_VERSIONS``),
 - its shared library exports ``daqp_quadprog`` and ``daqp_default_settings``, and
 - ``daqp_default_settings`` fills this module's ``DAQPSettings`` with DAQP's documented
@@ -19,6 +20,7 @@ function runs on the same arrays.
 from __future__ import annotations
 
 import ctypes
+import sys
 from importlib import metadata
 
 import numpy as np
@@ -114,8 +116,8 @@ def _address(a: np.ndarray) -> int:
 def load(options: dict) -> DirectDAQP | None:
     """The direct call for a backend with these ``daqp.solve`` options, or None where it does
     not apply (see the module's docstring)."""
-    if not enabled:
-        return None
+    if not enabled or sys.byteorder != "little" or ctypes.sizeof(ctypes.c_void_p) != 8:
+        return None  # the structures are written as little-endian 64-bit words
     try:
         import daqp
 

@@ -324,7 +324,8 @@ def training_step_times(
     t_start: int = 50,
     repeats: int = 2,
 ) -> list[dict]:
-    """Time one MPC-BCO training step (closed-loop rollout + BPTT + Adam) per backward method.
+    """Time one MPC-BCO training step (closed-loop rollout + BPTT + Adam) per backward method:
+    the median of ``repeats`` steps after one untimed step.
 
     Batch ``batch`` windows of ``steps`` steps (the paper's 10 s at 0.1 s), BPTT from
     ``t_start`` (5 s), static cost head, the Pacejka plant with the MPC model's Jacobians for
@@ -349,7 +350,7 @@ def training_step_times(
         policy = MPCPolicyNet(StaticHead(LANE_WIDTH), mpc, track)
         opt = torch.optim.Adam(policy.parameters(), lr=0.05)
         times = []
-        for _ in range(repeats):
+        for k in range(repeats + 1):  # the first, untimed: imports, caches, compiled kernels
             t0 = time.perf_counter()
             opt.zero_grad()
             loss = imitation_loss(
@@ -357,7 +358,8 @@ def training_step_times(
             )
             loss.backward()
             opt.step()
-            times.append(time.perf_counter() - t0)
+            if k:
+                times.append(time.perf_counter() - t0)
         rows.append(
             {
                 "backend": f"train-step-{diff}",
