@@ -62,11 +62,16 @@ def _machine() -> dict:
         "numpy": np.__version__,
         "osqp": osqp.__version__,
     }
+    from importlib import metadata
+
     for mod in ("cvxpylayers", "cvxpy", "proxsuite", "daqp"):
         try:
-            info[mod] = getattr(__import__(mod), "__version__", "?")
-        except Exception:  # noqa: BLE001
+            info[mod] = getattr(__import__(mod), "__version__", None) or metadata.version(mod)
+        except Exception:  # noqa: BLE001 - absent, or no version on record
             info[mod] = None
+    from ...mpc.backends import _daqp_c  # whether DAQP's C function is called directly
+
+    info["daqp_direct_call"] = _daqp_c.load({}) is not None
     return info
 
 
