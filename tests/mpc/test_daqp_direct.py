@@ -81,9 +81,13 @@ def test_the_wrapper_stands_in_where_the_direct_call_does_not_apply(monkeypatch)
     assert _daqp_c.load({"iter_limit": "many"}) is None  # the wrapper raises its own error
     with pytest.raises(TypeError):
         make_backend("daqp", iter_limit="many").solve(*_qps(0, infeasible=0))
+    assert _daqp_c.load({"iter_limit": 2**32 + 3}) is None  # ctypes would wrap it to 3
+    assert _daqp_c.load({"presolve": True}) is None  # nor decide what a bool means
+    _daqp_c._library.cache_clear()  # looked up once per process
     monkeypatch.setattr(_daqp_c.metadata, "version", lambda name: "0.0.1")
     assert _daqp_c.load({}) is None  # a release whose structures were not checked
     monkeypatch.undo()
+    _daqp_c._library.cache_clear()
     monkeypatch.setattr(_daqp_c.sys, "byteorder", "big")
     assert _daqp_c.load({}) is None  # the words are written little-endian
     monkeypatch.undo()
@@ -168,3 +172,25 @@ def test_the_cold_solve_in_numpy_equals_the_general_path(monkeypatch, infeasible
         rows = [r.tolist() for r in ia.raw.infeasible_rows]
         assert rows == [r.tolist() for r in ib.raw.infeasible_rows]
         assert ia.status.count("solved") == 24 - infeasible
+
+
+def test_a_polish_that_fails_leaves_daqps_answer_to_the_general_path(monkeypatch):
+    """Every element solved by DAQP, one of them loosely (``primal_tol=0.3``: its answer
+    overshoots the bound 0.3) and not certified within the polish's rounds: the general path
+    goes on from DAQP's own answer, as it does without the NumPy cold solve."""
+    import lmpcil.mpc.qp as qp_module
+
+    H = torch.eye(2, dtype=F64).repeat(2, 1, 1)
+    g = torch.tensor([[-2.0, -0.5], [-1.0, -1.0]], dtype=F64)
+    up = torch.tensor([[1.8, 0.3], [5.0, 5.0]], dtype=F64)
+    qp = (H, g, H.clone(), torch.full_like(up, -10.0), up)
+    backend, rule = DAQPBackend(primal_tol=0.3), ActiveSetRule(polish_iters=2)
+    out = {}
+    for numpy_path in (True, False):
+        monkeypatch.setattr(qp_module, "_cold_numpy", numpy_path)
+        out[numpy_path] = qp_module.solve_batch(backend, *qp, rule)
+    (va, ya, ia), (vb, yb, ib) = out[True], out[False]
+    assert ia.status == ib.status == ["solved_inaccurate", "solved"]
+    assert torch.equal(va, vb) and torch.equal(ya, yb) and ia.solved_by == ib.solved_by
+    raw = backend.solve(*(t.numpy() for t in qp))
+    torch.testing.assert_close(va[0], torch.from_numpy(raw.x[0]), rtol=0, atol=0)

@@ -170,11 +170,12 @@ def _solve_cold_numpy(backend: QPBackend, H, g, C, lower, upper, rule: ActiveSet
     raw = backend.solve(h, gg, c, lo_b, up_b)
     if any(st != "solved" for st in raw.status):
         return None, raw
-    cv = np.matmul(c, raw.x[..., None])[..., 0]
-    f_lo, f_up = rule.classify_numpy(cv, raw.y, lo_b, up_b)
-    v, y, a_lo, a_up, ok = _accept_or_polish_numpy(
-        h, gg, c, lo_b, up_b, raw.x, raw.y, f_lo, f_up, rule
-    )
+    # copies (the acceptance returns its point, and the polish writes into it; DAQP's answer
+    # stays as it was for the general path), non-finite entries as the general path reads them
+    x0, y0 = np.nan_to_num(raw.x), np.nan_to_num(raw.y)
+    cv = np.matmul(c, x0[..., None])[..., 0]
+    f_lo, f_up = rule.classify_numpy(cv, y0, lo_b, up_b)
+    v, y, a_lo, a_up, ok = _accept_or_polish_numpy(h, gg, c, lo_b, up_b, x0, y0, f_lo, f_up, rule)
     if not ok.all():
         return None, raw
     batch = len(raw.status)
@@ -301,7 +302,7 @@ def solve_batch(
             v, y, at_lo, at_up, ok, status, its, cts, by = _solve_cold(
                 backend, H, g, C, lower, upper, rule, name_rows
             )
-            iters = torch.as_tensor(its, dtype=torch.long).reshape(-1)
+            iters = torch.as_tensor(its, dtype=torch.long).reshape(-1).cpu()
             none = np.zeros(0, dtype=int)
             certs = [cts[i] if cts is not None and i < len(cts) else none for i in range(batch)]
             return _solved(v, y, H, g, C, lower, upper, status, iters, at_lo, at_up, ok, certs, by)

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import ctypes
 import sys
+from functools import cache
 from importlib import metadata
 
 import numpy as np
@@ -113,20 +114,30 @@ def _address(a: np.ndarray) -> int:
     return a.__array_interface__["data"][0]
 
 
-def load(options: dict) -> DirectDAQP | None:
-    """The direct call for a backend with these ``daqp.solve`` options, or None where it does
-    not apply (see the module's docstring)."""
-    if not enabled or sys.byteorder != "little" or ctypes.sizeof(ctypes.c_void_p) != 8:
-        return None  # the structures are written as little-endian 64-bit words
+@cache
+def _library():
+    """``(daqp_quadprog, daqp_default_settings)`` of the installed DAQP if it is a verified
+    release whose library exports them, else None (looked up once per process)."""
     try:
         import daqp
 
         if metadata.version("daqp") not in VERIFIED_VERSIONS:
             return None
         lib = ctypes.CDLL(daqp.__file__)
-        quadprog, defaults = lib.daqp_quadprog, lib.daqp_default_settings
+        return lib.daqp_quadprog, lib.daqp_default_settings
     except (ImportError, OSError, AttributeError, metadata.PackageNotFoundError):
         return None
+
+
+def load(options: dict) -> DirectDAQP | None:
+    """The direct call for a backend with these ``daqp.solve`` options, or None where it does
+    not apply (see the module's docstring)."""
+    if not enabled or sys.byteorder != "little" or ctypes.sizeof(ctypes.c_void_p) != 8:
+        return None  # the structures are written as little-endian 64-bit words
+    functions = _library()
+    if functions is None:
+        return None
+    quadprog, defaults = functions
     names = {k for k, _ in _SETTINGS_FIELDS}
     if not set(options) <= names:
         return None  # primal_start, dual_start, ...: the wrapper's own arguments
@@ -139,6 +150,8 @@ def load(options: dict) -> DirectDAQP | None:
     try:
         for k, v in options.items():
             setattr(settings, k, v)
+            if getattr(settings, k) != v or isinstance(v, bool):
+                return None  # wrapped or cast by ctypes: the wrapper decides on such a value
     except (TypeError, ValueError):
         return None  # the wrapper raises its own error for such a value
     return DirectDAQP(quadprog, settings)
