@@ -13,12 +13,12 @@ first, not recorded). Each figure is the median of ``--runs`` fresh processes.
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import statistics
 import subprocess
 import sys
-from pathlib import Path
+
+from _rows import append_row, checkout_commit
 
 _CHILD = """
 import time
@@ -67,13 +67,9 @@ def main() -> None:
         _child()
     runs = [_child() for _ in range(args.runs)]
     rows = [r for r, _ in runs]
-    where = Path(runs[0][1]).parent  # the checkout whose package ran
-    commit = subprocess.run(
-        ["git", "-C", str(where), "rev-parse", "--short", "HEAD"], capture_output=True, text=True
-    ).stdout.strip()
     row = {
         "label": args.label,
-        "commit": commit,
+        "commit": checkout_commit(runs[0][1]),  # the checkout whose package ran
         "machine": f"{platform.machine()} {platform.system()}, torch threads 1",
         "runs": args.runs,
         "s": {
@@ -83,10 +79,7 @@ def main() -> None:
         },
         "each": [[round(v, 4) for v in r] for r in rows],
     }
-    path = Path(args.out)
-    data = json.loads(path.read_text()) if path.exists() else []
-    path.write_text(json.dumps([*data, row], indent=1) + "\n")
-    print(json.dumps(row))
+    append_row(args.out, row)
 
 
 if __name__ == "__main__":

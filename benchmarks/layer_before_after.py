@@ -14,14 +14,12 @@ Each run adds its row (label, git commit, machine, figures in ms) to the JSON li
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import statistics
-import subprocess
 import time
-from pathlib import Path
 
 import torch
+from _rows import append_row, checkout_commit
 
 import lmpcil
 from lmpcil import QPMPC, LaneKeepingConfig, LayerConfig
@@ -72,21 +70,14 @@ def main() -> None:
     ap.add_argument("--label", required=True)
     ap.add_argument("--out", required=True)
     args = ap.parse_args()
-    src = Path(lmpcil.__file__).resolve().parent
-    commit = subprocess.run(
-        ["git", "-C", str(src), "rev-parse", "--short", "HEAD"], capture_output=True, text=True
-    ).stdout.strip()
     row = {
         "label": args.label,
-        "commit": commit,
+        "commit": checkout_commit(lmpcil.__file__),
         "version": lmpcil.__version__,
         "machine": f"{platform.machine()} {platform.system()}, torch threads 1",
         "ms": measure(),
     }
-    print(json.dumps(row))
-    path = Path(args.out)
-    rows = json.loads(path.read_text()) if path.exists() else []
-    path.write_text(json.dumps([*rows, row], indent=1) + "\n", encoding="utf-8")
+    append_row(args.out, row)
 
 
 if __name__ == "__main__":

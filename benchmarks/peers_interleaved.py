@@ -12,12 +12,11 @@ Each run appends its row to ``F``. Run it alone on the machine.
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import statistics
-from pathlib import Path
 
 import torch
+from _rows import append_row
 
 from lmpcil.road import paper_track
 from lmpcil.studies.bench import make_problem
@@ -56,10 +55,7 @@ def main() -> None:
             if n != ref
         },
     }
-    path = Path(args.out)
-    data = json.loads(path.read_text()) if path.exists() else []
-    path.write_text(json.dumps([*data, row], indent=1) + "\n")
-    print(json.dumps(row))
+    append_row(args.out, row)
 
 
 if __name__ == "__main__":

@@ -77,23 +77,25 @@ def test_no_rows_and_a_batch_of_one():
 
 
 def test_the_wrapper_stands_in_where_the_direct_call_does_not_apply(monkeypatch):
+    here = _daqp_c.load({}) is not None  # on this machine, before the refusals below
     assert _daqp_c.load({"primal_start": np.zeros(8)}) is None  # a wrapper-only argument
     assert _daqp_c.load({"iter_limit": "many"}) is None  # the wrapper raises its own error
     with pytest.raises(TypeError):
         make_backend("daqp", iter_limit="many").solve(*_qps(0, infeasible=0))
     assert _daqp_c.load({"iter_limit": 2**32 + 3}) is None  # ctypes would wrap it to 3
     assert _daqp_c.load({"presolve": True}) is None  # nor decide what a bool means
-    _daqp_c._library.cache_clear()  # looked up once per process
-    monkeypatch.setattr(_daqp_c.metadata, "version", lambda name: "0.0.1")
-    assert _daqp_c.load({}) is None  # a release whose structures were not checked
-    monkeypatch.undo()
+    refusals = (  # what the library lookup (made once per process) refuses
+        (_daqp_c.metadata, "version", lambda name: "0.0.1"),  # structures not checked
+        (_daqp_c.sys, "byteorder", "big"),  # the words are written little-endian
+        (_daqp_c, "_DEFAULTS", {**_daqp_c._DEFAULTS, "iter_limit": 7}),  # another layout
+    )
+    for owner, name, value in refusals:
+        _daqp_c._library.cache_clear()
+        monkeypatch.setattr(owner, name, value)
+        assert _daqp_c.load({}) is None, name
+        monkeypatch.undo()
     _daqp_c._library.cache_clear()
-    monkeypatch.setattr(_daqp_c.sys, "byteorder", "big")
-    assert _daqp_c.load({}) is None  # the words are written little-endian
-    monkeypatch.undo()
-    monkeypatch.setitem(_daqp_c._DEFAULTS, "iter_limit", 7)
-    assert _daqp_c.load({}) is None  # the library's defaults are not this layout's
-    monkeypatch.undo()
+    assert (_daqp_c.load({}) is not None) == here  # the lookup is made again once restored
     monkeypatch.setattr(_daqp_c, "enabled", False)
     backend = make_backend("daqp")
     assert backend._direct is None

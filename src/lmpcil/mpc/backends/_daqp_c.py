@@ -42,6 +42,7 @@ _SETTINGS_FIELDS = (
     + [(k, _D) for k in _DOUBLES_B + _DOUBLES_C]
     + [("eq_reduction", _I), ("presolve", _I)]
 )
+_SETTINGS_NAMES = frozenset(k for k, _ in _SETTINGS_FIELDS)
 
 
 class DAQPSettings(ctypes.Structure):
@@ -116,37 +117,38 @@ def _address(a: np.ndarray) -> int:
 
 @cache
 def _library():
-    """``(daqp_quadprog, daqp_default_settings)`` of the installed DAQP if it is a verified
-    release whose library exports them, else None (looked up once per process)."""
+    """``(daqp_quadprog, daqp_default_settings)`` of the installed DAQP where it is a verified
+    release whose library exports them and whose defaults read back as documented through
+    this module's ``DAQPSettings``, else None (decided once per process)."""
+    if sys.byteorder != "little" or ctypes.sizeof(ctypes.c_void_p) != 8:
+        return None  # the structures are written as little-endian 64-bit words
     try:
         import daqp
 
         if metadata.version("daqp") not in VERIFIED_VERSIONS:
             return None
         lib = ctypes.CDLL(daqp.__file__)
-        return lib.daqp_quadprog, lib.daqp_default_settings
+        quadprog, defaults = lib.daqp_quadprog, lib.daqp_default_settings
     except (ImportError, OSError, AttributeError, metadata.PackageNotFoundError):
         return None
-
-
-def load(options: dict) -> DirectDAQP | None:
-    """The direct call for a backend with these ``daqp.solve`` options, or None where it does
-    not apply (see the module's docstring)."""
-    if not enabled or sys.byteorder != "little" or ctypes.sizeof(ctypes.c_void_p) != 8:
-        return None  # the structures are written as little-endian 64-bit words
-    functions = _library()
-    if functions is None:
-        return None
-    quadprog, defaults = functions
-    names = {k for k, _ in _SETTINGS_FIELDS}
-    if not set(options) <= names:
-        return None  # primal_start, dual_start, ...: the wrapper's own arguments
     defaults.argtypes, defaults.restype = [ctypes.c_void_p], None
     quadprog.argtypes, quadprog.restype = [ctypes.c_void_p] * 3, None
     settings = DAQPSettings()
     defaults(ctypes.addressof(settings))
     if any(getattr(settings, k) != v for k, v in _DEFAULTS.items()):
         return None  # another layout than this module's
+    return quadprog, defaults
+
+
+def load(options: dict) -> DirectDAQP | None:
+    """The direct call for a backend with these ``daqp.solve`` options, or None where it does
+    not apply (see the module's docstring)."""
+    functions = _library() if enabled else None
+    if functions is None or not set(options) <= _SETTINGS_NAMES:
+        return None  # or primal_start, dual_start, ...: the wrapper's own arguments
+    quadprog, defaults = functions
+    settings = DAQPSettings()
+    defaults(ctypes.addressof(settings))
     try:
         for k, v in options.items():
             setattr(settings, k, v)

@@ -236,15 +236,15 @@ class DAQPBackend:
     def solve(self, H, g, C, lower, upper) -> RawSolution:
         batch, n = g.shape
         m = lower.shape[1]
-        xs, ys = np.zeros((batch, n)), np.zeros((batch, m))
-        status, iters, certs = [], np.zeros(batch, dtype=int), []
         hi, lo = _daqp_bounds(upper), _daqp_bounds(lower)
         H, g, C = (np.ascontiguousarray(t, dtype=np.float64) for t in (H, g, C))
         empty = np.zeros(0, dtype=int)
         if self._direct is not None:
-            xs, ys, flags, iters = self._direct.solve(H, g, C, hi, lo)
+            xs, ys, flags, its = self._direct.solve(H, g, C, hi, lo)
             status = [_daqp_status(f) for f in flags.tolist()]
-            return RawSolution(xs, ys, status, iters, [empty] * batch)
+            return RawSolution(xs, ys, status, its, [empty] * batch)
+        xs, ys = np.zeros((batch, n)), np.zeros((batch, m))
+        status, iters, certs = [], np.zeros(batch, dtype=int), []
         sense = np.zeros(m, dtype=np.int32)
         for b in range(batch):
             x, _, flag, info = self._solve(H[b], g[b], C[b], hi[b], lo[b], sense, **self.options)
