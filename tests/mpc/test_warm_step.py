@@ -18,7 +18,16 @@ from _warm_served import served as _served
 from conftest import F64
 from test_soft_twin import cart
 
-from lmpcil.mpc import LSQ, Box, Dynamics, LayerConfig, LinearizedMPC, MPCProblem, Parameter
+from lmpcil.mpc import (
+    LSQ,
+    Box,
+    Dynamics,
+    LayerConfig,
+    LinearizedMPC,
+    MPCProblem,
+    Parameter,
+    of_parameters,
+)
 from lmpcil.mpc.errors import InvalidInputError
 
 pytest.importorskip("numba")
@@ -299,3 +308,51 @@ def test_a_warm_start_of_arrays_is_refused_as_before():
         warm = dataclasses.replace(warm, u=warm.u.numpy())
         with pytest.raises(InvalidInputError, match="warm start u must be a tensor"):
             mpc(x0, theta, runtime, warm=warm)
+
+
+def test_a_bound_of_the_parameters_alone_is_kept_and_read_again_when_they_change(monkeypatch):
+    """A bound marked :func:`of_parameters` is evaluated once while the parameters' values are
+    the same (counted), again when a runtime value changes, and gives the general path's
+    answers; a plain function is evaluated at every call (the test above)."""
+    calls = []
+
+    def upper(p):
+        calls.append(1)
+        return p["p_max"]
+
+    par = Parameter("p_max", 1.0, kind="runtime")
+    mpc = LinearizedMPC(_wall_problem(of_parameters(upper), extra=(par,)), LayerConfig())
+    theta = torch.tensor([[1.5]], dtype=F64)
+    same = {"drag": torch.full((1,), 0.1, dtype=F64), "p_max": torch.full((1,), 1.0, dtype=F64)}
+    moved = {"drag": torch.full((1,), 0.1, dtype=F64), "p_max": torch.full((1,), 1.05, dtype=F64)}
+    monkeypatch.setattr(LinearizedMPC, "_warm_step", True)
+    x = torch.tensor([[0.0, 0.0]], dtype=F64)
+    with torch.no_grad():
+        warm = mpc(x, theta, same)
+        for _ in range(20):  # at the wall: from here on the warm step serves every call
+            warm = mpc(warm.x[:, 1], theta, same, warm=warm)
+        served = _served(monkeypatch)
+        before = len(calls)
+        for _ in range(3):
+            warm = mpc(warm.x[:, 1], theta, same, warm=warm)
+        kept = len(calls) - before
+        for _ in range(20):  # the wall moved: read again, then at the new wall
+            warm = mpc(warm.x[:, 1], theta, moved, warm=warm)
+        moved_reads = len(calls) - before
+        for _ in range(3):
+            warm = mpc(warm.x[:, 1], theta, moved, warm=warm)
+    assert served[:3] == [True] * 3 and served[-3:] == [True] * 3
+    assert kept == 0  # the same values: the kept bound
+    assert moved_reads >= 1  # p_max changed: evaluated again
+    assert len(calls) - before == moved_reads  # then kept again
+    assert warm.info.active["wall"].any() and float(warm.x[0, 1:, 0].max()) <= 1.05 + 1e-9
+    for fast, slow in _pair(mpc, [lambda: (theta, same), lambda: (theta, moved)], monkeypatch):
+        _assert_same(fast, slow)
+
+
+def test_of_parameters_needs_a_function():
+    with pytest.raises(InvalidInputError, match="of_parameters needs a function"):
+        of_parameters("p_max")
+    f = of_parameters(lambda p: 2.0 * p["a"])
+    assert of_parameters(f).fn is f.fn and f({"a": 1.5}) == 3.0
+    assert "of_parameters(" in repr(f)

@@ -51,8 +51,10 @@ from .problem import (
     MPCProblem,
     Nonlinear,
     Parameter,
+    ParameterFunction,
     Parametrization,
     Soft,
+    of_parameters,
 )
 from .qp import ActiveSetRule
 from .results import MPCInfo, MPCResult, WarmStart
@@ -84,6 +86,7 @@ __all__ = [
     "NonFiniteLinearizationError",
     "Nonlinear",
     "Parameter",
+    "ParameterFunction",
     "Parametrization",
     "PiecewiseLinear",
     "QPGradient",
@@ -93,4 +96,5 @@ __all__ = [
     "UnknownOptionError",
     "WarmStart",
     "casadi_ops",
+    "of_parameters",
 ]

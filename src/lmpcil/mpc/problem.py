@@ -30,6 +30,12 @@ symbols alike). A tensor value has the batch as its leading dimension and broadc
 ``(stages, rows)`` with numpy's rules: a scalar parameter gives one value for all, a parameter
 of shape ``(rows,)`` one per component, ``(K, 1)`` one per stage and ``(K, rows)`` both.
 
+A function wrapped by :func:`of_parameters` says that it reads the parameters alone (no other
+state, nothing that changes between calls): the layer's warm closed-loop step then keeps its
+value from one call to the next while the parameters' values are the same, where a plain
+function is evaluated at every call (it may read a clock, a map or an object the user
+changes). Every other path evaluates both alike.
+
 Declared parameters
 -------------------
 Every name a value or the dynamics use is declared as a :class:`Parameter`, with its shape and
@@ -72,6 +78,50 @@ from .validate import DTYPE, all_finite, as_tensor, check_finite, check_real
 Value = float | int | str | Callable[[Mapping[str, Any]], Any]
 Stages = slice | int | Sequence[int]
 KINDS = ("learnable", "runtime", "fixed")
+
+
+class ParameterFunction:
+    """A declared value ``fn(p)`` that reads the parameters alone (:func:`of_parameters`).
+
+    Called like ``fn`` (on torch tensors and on CasADi symbols alike); its only difference
+    from a plain function is the promise, which lets a warm closed-loop step keep its value
+    while the parameters' values are the same."""
+
+    __slots__ = ("fn",)
+
+    def __init__(self, fn: Callable[[Mapping[str, Any]], Any]):
+        if isinstance(fn, ParameterFunction):
+            fn = fn.fn
+        if not callable(fn):
+            raise InvalidInputError(
+                f"of_parameters needs a function fn(p) of the parameters' dict, got "
+                f"{type(fn).__name__} {fn!r}"
+            )
+        self.fn = fn
+
+    def __call__(self, p: Mapping[str, Any]) -> Any:
+        return self.fn(p)
+
+    def __repr__(self) -> str:
+        return f"of_parameters({getattr(self.fn, '__qualname__', repr(self.fn))})"
+
+
+def of_parameters(fn: Callable[[Mapping[str, Any]], Any]) -> ParameterFunction:
+    """Declare a value as a function of the parameters alone: ``lower=of_parameters(lambda p:
+    -p["half"])``.
+
+    The function must give the same value for the same parameter values and read nothing
+    else (no clock, no object changed between calls). A warm closed-loop step
+    (:mod:`lmpcil.mpc.warm_step`) then keeps the value while the parameters' values are the
+    same, as it does for numbers and parameter names; a plain function is evaluated at every
+    call. Raises :class:`InvalidInputError` where ``fn`` is not callable."""
+    return ParameterFunction(fn)
+
+
+def is_parameter_function(value) -> bool:
+    """Whether a declared value depends on the parameters alone: a number, an array, a
+    parameter name, None, or an :func:`of_parameters` function (not a plain function)."""
+    return isinstance(value, ParameterFunction) or not callable(value)
 
 
 # ------------------------------------------------------------------------------ parameters
@@ -867,11 +917,14 @@ __all__ = [
     "MPCProblem",
     "Nonlinear",
     "Parameter",
+    "ParameterFunction",
     "Parametrization",
     "Soft",
     "check_horizon",
     "evaluate_value",
     "involves_inputs",
+    "is_parameter_function",
+    "of_parameters",
     "rk4",
     "stage_indices",
 ]

@@ -28,9 +28,10 @@ words). The answers are the general path's to round-off (tested along closed loo
 step: ``tests/mpc/test_warm_step.py``, ``tests/problems/test_warm_step_lane.py``).
 
 The values the QP takes from the parameters alone (the cost's weights and references, the
-rows' bounds), where they are declared as numbers, arrays or parameter names, are kept from
-one call to the next while the parameters' values are the same (:func:`_constants`), as along
-a closed loop with fixed parameters; a value declared as a function is evaluated at every call.
+rows' bounds), where they are declared as numbers, arrays, parameter names or functions marked
+:func:`~lmpcil.mpc.problem.of_parameters`, are kept from one call to the next while the
+parameters' values are the same (:func:`_constants`), as along a closed loop with fixed
+parameters; a value declared as a plain function is evaluated at every call.
 A model or a declared value that holds a tensor taking a gradient sends the call to the general
 path.
 """
@@ -48,6 +49,7 @@ from .kkt import _optimality_error_numpy
 from .linearize import dynamics_jacobians
 from .ops import numpy_fast_path
 from .polish import ActiveSetRule, polish_numpy
+from .problem import is_parameter_function
 from .qp import QPInfo
 
 _KINDS = ("states", "inputs")
@@ -69,10 +71,12 @@ def _served_by_design(layer) -> bool:
 
 def _pure(layer) -> tuple[bool, list[bool]]:
     """Whether the cost's weights and references, and each group's bounds, are declared as
-    numbers, arrays or parameter names (not functions): those are kept between calls."""
+    numbers, arrays, parameter names or :func:`~lmpcil.mpc.problem.of_parameters` functions
+    (not plain functions): those are kept between calls."""
     cp = layer.compiled
-    cost = not any(callable(t.term.weight) or callable(t.term.reference) for t in cp.costs)
-    return cost, [not (callable(g.con.lower) or callable(g.con.upper)) for g in cp.groups]
+    pure = is_parameter_function
+    cost = all(pure(t.term.weight) and pure(t.term.reference) for t in cp.costs)
+    return cost, [pure(g.con.lower) and pure(g.con.upper) for g in cp.groups]
 
 
 def eligible(layer, x0: torch.Tensor, p, warm) -> bool:
@@ -167,10 +171,11 @@ def _constants(layer, p, batch: int):
     """What the call's QP takes from the parameters alone: the cost's part
     (:func:`_cost_part`) and each group's bounds, or None (see there).
 
-    A declared number or parameter name depends on the parameters' values only: those parts are
-    kept for the next call and reused while the values (compared entry by entry) and the batch
-    size are the same, as along a closed loop with fixed parameters. A declared function is
-    evaluated at every call (it may read more than the parameters)."""
+    A declared number, parameter name or :func:`~lmpcil.mpc.problem.of_parameters` function
+    depends on the parameters' values only: those parts are kept for the next call and reused
+    while the values (compared entry by entry) and the batch size are the same, as along a
+    closed loop with fixed parameters. A plain declared function is evaluated at every call (it
+    may read more than the parameters)."""
     cp = layer.compiled
     cost_pure, pure = layer.__dict__["_warm_design"][2:]
     names = tuple((k, tuple(v.shape)) for k, v in p.items())

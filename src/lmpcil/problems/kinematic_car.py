@@ -28,7 +28,16 @@ transcribes the same function.
 
 from __future__ import annotations
 
-from ..mpc.problem import LSQ, Box, Dynamics, MPCProblem, Nonlinear, Parameter, Soft
+from ..mpc.problem import (
+    LSQ,
+    Box,
+    Dynamics,
+    MPCProblem,
+    Nonlinear,
+    Parameter,
+    Soft,
+    of_parameters,
+)
 from ..paper import DEFAULT_LANE_WIDTH, DT, HORIZON
 
 STATES = ("s", "d", "th", "v", "delta")
@@ -142,7 +151,7 @@ def kinematic_car_problem(
                 "comfort",
                 h=lateral_acceleration(wheelbase),
                 rows=1,
-                lower=lambda p: -p["a_lat_max"],
+                lower=of_parameters(lambda p: -p["a_lat_max"]),
                 upper="a_lat_max",
                 stages=slice(1, None),
                 uses_inputs=False,

@@ -58,7 +58,16 @@ from ..mpc.condense import CondensedQP
 from ..mpc.config import LayerConfig, NLPConfig
 from ..mpc.layer import LinearizedMPC
 from ..mpc.nlp import NLPMPC
-from ..mpc.problem import LSQ, Box, Dynamics, MPCProblem, Nonlinear, Parameter, Soft
+from ..mpc.problem import (
+    LSQ,
+    Box,
+    Dynamics,
+    MPCProblem,
+    Nonlinear,
+    Parameter,
+    Soft,
+    of_parameters,
+)
 from ..mpc.problem import Parametrization as _Parametrization
 from ..mpc.problem import check_horizon as _check_horizon
 from ..mpc.results import MPCResult
@@ -297,7 +306,12 @@ TRACK_WIDTH = "track"
 
 
 def _half_width(half: float):
-    return (lambda p: -(half - p["lane_margin"])), (lambda p: half - p["lane_margin"])
+    """The lane rows' bounds ``-(half - margin)`` and ``half - margin``: functions of the
+    parameters alone (:func:`~lmpcil.mpc.problem.of_parameters`), kept along a closed loop."""
+    return (
+        of_parameters(lambda p: -(half - p["lane_margin"])),
+        of_parameters(lambda p: half - p["lane_margin"]),
+    )
 
 
 def check_track_width(
