@@ -356,3 +356,33 @@ def test_of_parameters_needs_a_function():
     f = of_parameters(lambda p: 2.0 * p["a"])
     assert of_parameters(f).fn is f.fn and f({"a": 1.5}) == 3.0
     assert "of_parameters(" in repr(f)
+
+
+@pytest.mark.parametrize("status", [1, 2])
+def test_the_fused_kernels_other_answers_go_on_as_before(monkeypatch, status):
+    """The fused kernel (``_kernels_jit.warm_qp``) made to say that its trace bound does not
+    certify ``H`` (1: the general path answers) or that its first polish round does not
+    certify every element (2: the rounds go on in NumPy from its shifted set): along the
+    closed loop, the general path's answers either way."""
+    import lmpcil.mpc.warm_step as warm_module
+
+    kernel = warm_module.kernels().warm_qp
+    said = []
+
+    def told(*args):
+        out = kernel(*args)
+        said.append(out[0])
+        return (status if out[0] == 0 else out[0], *out[1:])
+
+    fake = type("K", (), {"warm_qp": staticmethod(told)})()
+    monkeypatch.setattr(warm_module, "kernels", lambda: fake)
+    mpc = LinearizedMPC(problem(), LayerConfig())
+    served = _served(monkeypatch)
+    fast = _loop(mpc, fast=True)
+    slow = _loop(LinearizedMPC(problem(), LayerConfig()), fast=False)
+    for a, b in zip(fast, slow, strict=True):
+        _assert_same(a, b)
+    assert len(served) == 25 and len(said) == 24  # the first call has no warm start
+    own = [ok for ok, k in zip(served[1:], said, strict=True) if k == 0]
+    assert len(own) >= 3  # the kernel certified these calls itself
+    assert all(own) if status == 2 else not any(own)

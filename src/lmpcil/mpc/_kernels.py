@@ -23,6 +23,7 @@ NAMES = (
     "cost_hg_vjp",
     "cost_g_vjp",
     "cost_h_outer_vjp",
+    "warm_qp",
 )
 
 

@@ -511,3 +511,111 @@ def cost_h_outer_vjp(Gf, idx, width, su_cols, su_vals, lam, v):
                     tb += su_vals[j, p] * v[b, a]
             dwu[b, j] = 2.0 * ta * tb
     return dws, dwu
+
+
+# ---- the warm closed-loop step's QP, fused
+# :func:`lmpcil.mpc.warm_step._step` from the eliminated states to the plan, in one call.
+@njit(cache=True)
+def warm_qp(z, G, cidx, cwidth, ws, ref_s, su_cols, su_vals, wu, ru, row_state, row_e, lo_c,
+            hi_c, prev_lo, prev_up, perm, pd, tols, ubar, xbar):  # fmt: skip
+    """The warm step's QP and its first polish round: the cost's ``(H, g)`` (:func:`cost_hg`
+    with ``rs = zf[cidx] - ref_s``), the rows (row ``i`` is state row ``row_state[i]`` of
+    ``x = z + G U``, or the constant ``row_e[i]`` where ``row_state[i] < 0``, with bounds
+    ``lo_c``, ``hi_c`` less the state's ``z``), the certificate of positive definiteness by
+    the trace bound (``trace(H) < pd[0] (pd[1] min(wu))``), the shifted active set (``prev_lo``,
+    ``prev_up`` permuted by ``perm``, kept where its bound is finite), one polish round on it
+    (:func:`kkt_range_space`, :func:`round_checks` with ``tols``), the KKT error
+    (:func:`optimality_error`) and the plan ``x = z + G v`` with its step from ``(xbar,
+    ubar)``.
+
+    Returns ``(status, H, g, C, lower, upper, lo, up, v, y, err, x, step)``: status 0 where
+    every element is certified (the answer is the polish's), 1 where the trace bound does not
+    certify ``H`` (the rest is not computed), 2 where the round does not certify every
+    element (the rounds then go on in NumPy from ``lo``, ``up``)."""
+    batch, nn, nx, n_u = G.shape
+    n, nu = nn - 1, ubar.shape[2]
+    m, nc = row_state.shape[0], cidx.shape[0]
+    Gf = G.reshape(batch, nn * nx, n_u)
+    zf = z.reshape(batch, nn * nx)
+    rs = np.empty((batch, nc))
+    for b in range(batch):
+        for j in range(nc):
+            rs[b, j] = zf[b, cidx[j]] - ref_s[b, j]
+    H, g = cost_hg(Gf, cidx, cwidth, ws, rs, su_cols, su_vals, wu, ru)
+    C = np.empty((batch, m, n_u))
+    lower, upper = np.empty((batch, m)), np.empty((batch, m))
+    lo, up = np.zeros((batch, m), dtype=np.bool_), np.zeros((batch, m), dtype=np.bool_)
+    v, y = np.zeros((batch, n_u)), np.zeros((batch, m))
+    err, step = np.zeros(batch), np.zeros(batch)
+    x = np.zeros((batch, nn, nx))
+    status = 0
+    for b in range(batch):
+        trace, wmin = 0.0, np.inf
+        for a in range(n_u):
+            trace += H[b, a, a]
+        for j in range(wu.shape[1]):
+            wmin = min(wmin, wu[b, j])
+        if not trace < pd[0] * (pd[1] * wmin):
+            status = 1
+    if status == 1:
+        return status, H, g, C, lower, upper, lo, up, v, y, err, x, step
+    fin_u = np.empty((batch, m), dtype=np.bool_)
+    fin_l = np.empty((batch, m), dtype=np.bool_)
+    act = np.empty((batch, m), dtype=np.bool_)
+    bottom = np.empty((batch, m))
+    for b in range(batch):
+        for i in range(m):
+            s = row_state[i]
+            shift = 0.0
+            if s >= 0:
+                shift = zf[b, s]
+                for c in range(n_u):
+                    C[b, i, c] = Gf[b, s, c]
+            else:
+                for c in range(n_u):
+                    C[b, i, c] = row_e[i, c]
+            lower[b, i] = lo_c[b, i] - shift
+            upper[b, i] = hi_c[b, i] - shift
+            fu, fl = np.isfinite(upper[b, i]), np.isfinite(lower[b, i])
+            fin_u[b, i], fin_l[b, i] = fu, fl
+            u_act = prev_up[b, perm[i]] and fu
+            l_act = prev_lo[b, perm[i]] and fl and not u_act
+            up[b, i], lo[b, i] = u_act, l_act
+            act[b, i] = u_act or l_act
+            bnd = 0.0
+            if u_act and fu:
+                bnd = upper[b, i]
+            elif l_act and fl:
+                bnd = lower[b, i]
+            bottom[b, i] = bnd
+    v, y, solved = kkt_range_space(H, C, act, -g, bottom)
+    for b in range(batch):
+        if not solved[b]:
+            status = 2
+    if status == 2:
+        return status, H, g, C, lower, upper, lo, up, v, y, err, x, step
+    ok = round_checks(H, g, C, lower, upper, fin_u, fin_l, lo, up, v, y, tols)[0]
+    for b in range(batch):
+        if not ok[b]:
+            status = 2
+        for c in range(n_u):
+            if not np.isfinite(v[b, c]):
+                status = 2
+    if status == 2:
+        return status, H, g, C, lower, upper, lo, up, v, y, err, x, step
+    err = optimality_error(v, y, H, g, C, lower, upper)
+    for b in range(batch):
+        worst = 0.0
+        for k in range(nn):
+            for i in range(nx):
+                acc = z[b, k, i]
+                for c in range(n_u):
+                    acc += G[b, k, i, c] * v[b, c]
+                x[b, k, i] = acc
+                if k < n:
+                    worst = max(worst, abs(acc - xbar[b, k, i]))
+        for k in range(n):
+            for q in range(nu):
+                worst = max(worst, abs(v[b, k * nu + q] - ubar[b, k, q]))
+        step[b] = worst
+    return status, H, g, C, lower, upper, lo, up, v, y, err, x, step

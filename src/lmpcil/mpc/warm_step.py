@@ -43,12 +43,12 @@ import torch
 
 from ._kernels import kernels
 from .backends.base import RawSolution
-from .condense import _bounds, _cost_values, eliminate_states_numpy, pd_by_bound
+from .condense import SAFE_CONDITION, _bounds, _cost_values, eliminate_states_numpy
 from .errors import LmpcilError
 from .kkt import _optimality_error_numpy
 from .linearize import dynamics_jacobians
 from .ops import numpy_fast_path
-from .polish import ActiveSetRule, polish_numpy
+from .polish import LSQ_CERTIFY_TOL, ActiveSetRule, polish_numpy
 from .problem import is_parameter_function
 from .qp import QPInfo
 
@@ -206,74 +206,99 @@ def _constants(layer, p, batch: int):
     return (*cost, fresh)
 
 
-def _cost(cp, consts, zf: np.ndarray, Gf: np.ndarray):
-    """``(H, g)`` of the cost by the compiled kernel."""
-    ws, wu, ref_s, ru = consts[:4]
-    sidx = cp.cost_state_idx.numpy()
-    rs = np.ascontiguousarray(zf[:, sidx] - ref_s)
-    return kernels().cost_hg(Gf, sidx, cp.cost_width, ws, rs, cp.su_cols, cp.su_vals, wu, ru)
-
-
-def _rows(cp, consts, zf: np.ndarray, Gf: np.ndarray):
-    """``(C, lower, upper)`` of the groups (each gathers states or inputs)."""
-    batch = zf.shape[0]
-    Cs, los, his = [], [], []
-    for grp, (lo, hi) in zip(cp.groups, consts[4], strict=True):
+def _row_map(layer):
+    """``(row_state, row_e)`` of :func:`~lmpcil.mpc._kernels_jit.warm_qp`: per row of the QP
+    (the groups in order), the row of ``(z, G)`` flattened that a state group gathers (-1 for
+    an input group's row), and an input group's constant row on the inputs (zeros
+    elsewhere); kept per compiled problem."""
+    cp = layer.compiled
+    kept = layer.__dict__.get("_warm_rows")
+    if kept is not None and kept[0] is cp:
+        return kept[1]
+    states, consts = [], []
+    for grp in cp.groups:
         if grp.kind == "states":
-            idx = grp.idx_t.numpy()
-            Cs.append(Gf[:, idx])
-            Zg = zf[:, idx]
-            los.append(lo - Zg)
-            his.append(hi - Zg)
+            idx = grp.idx_t.numpy().astype(np.int64)
+            states.append(idx)
+            consts.append(np.zeros((idx.shape[0], cp.n_u)))
         else:
-            Cs.append(np.broadcast_to(grp.E.numpy(), (batch, *grp.E.shape)))
-            los.append(lo - 0.0)
-            his.append(hi - 0.0)
-    C = np.ascontiguousarray(np.concatenate(Cs, axis=1))
-    return C, np.concatenate(los, axis=1), np.concatenate(his, axis=1)
+            e = grp.E.numpy()
+            states.append(np.full(e.shape[0], -1, dtype=np.int64))
+            consts.append(e)
+    rows = (
+        np.ascontiguousarray(np.concatenate(states)),
+        np.ascontiguousarray(np.concatenate(consts)),
+    )
+    layer.__dict__["_warm_rows"] = (cp, rows)
+    return rows
+
+
+def _plan(z, G, v, xbar, ubar, n: int, nu: int):
+    """The plan ``(x, u)`` of the QP's answer ``v`` and its step from ``(xbar, ubar)``."""
+    batch = v.shape[0]
+    x = z + np.einsum("bkij,bj->bki", G, v)
+    u = v.reshape(batch, n, nu)
+    step = np.maximum(np.abs(u - ubar).max(axis=(1, 2)), np.abs(x[:, :n] - xbar).max(axis=(1, 2)))
+    return x, step
+
+
+def _qp(layer, lin, consts, warm):
+    """The QP from the eliminated states to the plan: :func:`~lmpcil.mpc._kernels_jit.warm_qp`
+    (one compiled call), then, where its first polish round does not certify every element,
+    the further rounds (:func:`~lmpcil.mpc.polish.polish_numpy` from the shifted set).
+    ``(v, y, at_lower, at_upper, err, x, step)``, or None (the general path decides)."""
+    cfg, cp = layer.layer_config, layer.compiled
+    xbar, ubar, z, G = lin
+    ws, wu, ref_s, ru, bounds = consts
+    row_state, row_e = _row_map(layer)
+    lo_c = np.ascontiguousarray(np.concatenate([b[0] for b in bounds], axis=1))
+    hi_c = np.ascontiguousarray(np.concatenate([b[1] for b in bounds], axis=1))
+    rule = cfg.active_set
+    quick = ActiveSetRule(rule.dual_tol, rule.primal_tol, cfg.warm_rounds, rule.feas_tol)
+    xb, ub = xbar.numpy(), ubar.numpy()
+    out = kernels().warm_qp(
+        z, G, cp.cost_state_idx.numpy(), cp.cost_width, ws, ref_s, cp.su_cols, cp.su_vals, wu,
+        ru, row_state, row_e, lo_c, hi_c, np.ascontiguousarray(warm.active[0].numpy()),
+        np.ascontiguousarray(warm.active[1].numpy()), cp.shift_perm.numpy(),
+        np.array([SAFE_CONDITION, 2.0 * cp.su_sigma2]),
+        np.array([rule.feas_tol, LSQ_CERTIFY_TOL, rule.feas_tol]), ub, xb,
+    )  # fmt: skip
+    status, H, g, C, lower, upper, lo, up, v, y, err, x, step = out
+    if status == 1:
+        return None  # the general path's Cholesky factorization decides
+    if status == 2:  # the further rounds, as the polish runs them
+        v, y, lo, up, ok = polish_numpy(H, g, C, lower, upper, lo, up, quick)
+        if not ok.all() or not np.isfinite(v).all():
+            return None  # the solver is needed: the general path calls it
+        err = _optimality_error_numpy(v, y, H, g, C, lower, upper)
+        x, step = _plan(z, G, v, xb, ub, layer.horizon, layer.problem.nu)
+    return v, y, lo, up, err, x, step
 
 
 def _step(layer, x0: torch.Tensor, p, warm):
-    cfg, cp = layer.layer_config, layer.compiled
     batch, n, nu = x0.shape[0], layer.horizon, layer.problem.nu
     lin = _linearization(layer, x0, p, warm)
     if lin is None:
         return None
-    xbar, ubar, z, G = lin
     consts = _constants(layer, p, batch)
     if consts is None:
         return None
-    Gf, zf = np.ascontiguousarray(G.reshape(batch, cp.n_x, cp.n_u)), z.reshape(batch, cp.n_x)
-    H, g = _cost(cp, consts, zf, Gf)
-    C, lower, upper = _rows(cp, consts, zf, Gf)
-    if not pd_by_bound(cp, np.trace(H, axis1=1, axis2=2), consts[1].min(-1)):
-        return None  # the general path's Cholesky factorization decides
-    perm = cp.shift_perm.numpy()
-    lo = warm.active[0].numpy()[:, perm] & np.isfinite(lower)
-    up = warm.active[1].numpy()[:, perm] & np.isfinite(upper)
-    rule = cfg.active_set
-    quick = ActiveSetRule(rule.dual_tol, rule.primal_tol, cfg.warm_rounds, rule.feas_tol)
-    v, y, at_lo, at_up, ok = polish_numpy(H, g, C, lower, upper, lo & ~up, up, quick)
-    if not ok.all() or not np.isfinite(v).all():
-        return None  # the solver is needed: the general path calls it
-    err = _optimality_error_numpy(v, y, H, g, C, lower, upper)
-    x = z + np.einsum("bkij,bj->bki", G, v)
+    got = _qp(layer, lin, consts, warm)
+    if got is None:
+        return None
+    v, _, at_lo, at_up, err, x, step = got
+    xbar, ubar = lin[:2]
     u = v.reshape(batch, n, nu)
-    step = np.maximum(
-        np.abs(u - ubar.numpy()).max(axis=(1, 2)), np.abs(x[:, :n] - xbar.numpy()).max(axis=(1, 2))
-    )
     status = ["solved"] * batch
     iters = torch.zeros(batch, dtype=torch.long)
-    at_lo_t, at_up_t = torch.from_numpy(at_lo), torch.from_numpy(at_up)
-    raw_sol = _raw(status, iters, batch)
     qinfo = QPInfo(
         status,
         iters,
-        at_lo_t,
-        at_up_t,
-        torch.from_numpy(ok),
+        torch.from_numpy(at_lo),
+        torch.from_numpy(at_up),
+        torch.ones(batch, dtype=torch.bool),
         torch.from_numpy(err),
-        raw_sol,
+        _raw(status, iters, batch),
         ["warm_active_set"] * batch,
     )
     ones = torch.ones(batch, dtype=torch.long)
