@@ -88,6 +88,7 @@ class ParameterFunction:
     while the parameters' values are the same."""
 
     __slots__ = ("fn",)
+    fn: Callable[[Mapping[str, Any]], Any]
 
     def __init__(self, fn: Callable[[Mapping[str, Any]], Any]):
         if isinstance(fn, ParameterFunction):
