@@ -221,6 +221,23 @@ def test_theta_as_one_tensor_in_declared_order():
     mpc.reset()
     b = mpc(torch.zeros(1, 2, dtype=F64), {"W_pos": 2.0, "target": target.view(8, 1)}, run)
     torch.testing.assert_close(a.u, b.u, rtol=0, atol=1e-12)
+    # the same values and shapes, and the gradient through the views of the one tensor
+    pz = mpc.parametrization
+    pa = pz.resolve(flat, 1, run)
+    pb_ = pz.resolve({"W_pos": 2.0, "target": target.view(8, 1)}, 1, run)
+    for name in pb_:
+        assert pa[name].shape == pb_[name].shape, name
+        torch.testing.assert_close(pa[name], pb_[name], rtol=0, atol=0)
+    leaf = flat.clone().requires_grad_(True)
+    w_pos, tgt = torch.tensor([2.0], dtype=F64, requires_grad=True), target.clone().view(8, 1)
+    tgt.requires_grad_(True)
+    (ga,) = torch.autograd.grad(mpc(torch.zeros(1, 2, dtype=F64), leaf, run).u.sum(), leaf)
+    gb = torch.autograd.grad(
+        mpc(torch.zeros(1, 2, dtype=F64), {"W_pos": w_pos, "target": tgt}, run).u.sum(),
+        (w_pos, tgt),
+    )
+    torch.testing.assert_close(ga, torch.cat([g.reshape(1, -1) for g in gb], dim=1))
+    assert float(ga.abs().sum()) > 0
     with pytest.raises(InvalidInputError, match=r"\(batch=1, 9\)"):
         mpc(torch.zeros(1, 2, dtype=F64), torch.zeros(1, 3, dtype=F64), run)
     with pytest.raises(InvalidInputError, match="missing runtime"):

@@ -295,6 +295,16 @@ class BoundParameters:
         self.fixed = dict(fixed)
         self._fixed_t: dict[tuple, torch.Tensor] = {}
 
+    def _layout(self, names: tuple[str, ...]) -> tuple[int, list[int], bool]:
+        """``(width, sizes, all scalars)`` of ``names`` given as one ``(B, P)`` tensor."""
+        layouts = self.__dict__.setdefault("_layouts", {})
+        got = layouts.get(names)
+        if got is None:
+            sizes = [self.declared[n].size for n in names]
+            scalars = all(tuple(self.declared[n].dims) == () for n in names)
+            got = layouts[names] = (sum(sizes), sizes, scalars)
+        return got
+
     @property
     def theta_size(self) -> int:
         """Width of ``theta`` given as one ``(B, P)`` tensor."""
@@ -327,13 +337,21 @@ class BoundParameters:
             t = as_tensor(values, what)
             if device is not None:
                 t = t.to(device)
-            width = sum(self.declared[n].size for n in names)
+            width, sizes, scalars = self._layout(names)
             if t.ndim != 2 or t.shape[1] != width or t.shape[0] != batch:
                 raise InvalidInputError(
                     f"{what} must have shape (batch={batch}, {width}) in the order "
                     f"{names}, got {tuple(t.shape)}"
                 )
             checked = all_finite(t)  # else each name's check below names the entry
+            if checked and scalars:  # every name a scalar: one view per column, no checks
+                return dict(zip(names, t.unbind(1), strict=True))
+            if checked:  # the views of t, each shaped (batch, *dims)
+                out = {}
+                for n, part in zip(names, torch.split(t, sizes, dim=1), strict=True):
+                    dims = self.declared[n].dims
+                    out[n] = part if tuple(dims) == (part.shape[1],) else part.reshape(batch, *dims)
+                return out
             items, start = {}, 0
             for n in names:
                 size = self.declared[n].size
