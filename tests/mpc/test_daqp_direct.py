@@ -196,3 +196,45 @@ def test_a_polish_that_fails_leaves_daqps_answer_to_the_general_path(monkeypatch
     assert torch.equal(va, vb) and torch.equal(ya, yb) and ia.solved_by == ib.solved_by
     raw = backend.solve(*(t.numpy() for t in qp))
     torch.testing.assert_close(va[0], torch.from_numpy(raw.x[0]), rtol=0, atol=0)
+
+
+def _loose_qp():
+    """Two QPs on which DAQP with ``primal_tol=0.3`` overshoots a bound in the first: its
+    answer is not exact on the set read off it."""
+    H = np.stack([np.eye(2), np.eye(2)])
+    g = np.array([[-2.0, -0.5], [-1.0, -1.0]])
+    up = np.array([[1.8, 0.3], [5.0, 5.0]])
+    return H, g, H.copy(), np.full_like(up, -10.0), up
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, "loose"])
+def test_the_fused_acceptance_equals_the_numpy_one_bit_for_bit(seed):
+    """DAQP's answer read by one compiled call (``qp._accept_fused``) and by the NumPy steps
+    it fuses (cleaning, classification, acceptance, KKT error): the same solution, duals,
+    masks, flags and errors, bit for bit; where an element is not accepted as DAQP answered
+    it (a loose DAQP overshooting a bound), the fused call declines and the NumPy path
+    polishes, as before."""
+    import lmpcil.mpc.qp as qp_module
+    from lmpcil.mpc.kkt import _optimality_error_numpy
+
+    pytest.importorskip("numba")
+    loose = seed == "loose"
+    H, g, C, lo, up = _loose_qp() if loose else _qps(int(seed), infeasible=0)
+    rule = ActiveSetRule(polish_iters=2) if loose else ActiveSetRule()
+    raw = DAQPBackend(**({"primal_tol": 0.3} if loose else {})).solve(H, g, C, lo, up)
+    fused = qp_module._accept_fused(H, g, C, lo, up, raw, rule)
+    x0, y0 = np.nan_to_num(raw.x), np.nan_to_num(raw.y)
+    f_lo, f_up = rule.classify_numpy(np.matmul(C, x0[..., None])[..., 0], y0, lo, up)
+    v, y, a_lo, a_up, ok = qp_module._accept_or_polish_numpy(
+        H, g, C, lo, up, x0, y0, f_lo, f_up, rule
+    )
+    exact = qp_module.accept_exact_numpy(H, g, C, lo, up, x0, y0, f_lo, f_up, rule)[4]
+    if loose:
+        assert not exact.all() and fused is None  # declined: the polish is needed
+        return
+    assert exact.all() and fused is not None
+    for got, want in zip(fused[:5], (v, y, a_lo, a_up, ok), strict=True):
+        assert np.array_equal(got.numpy(), want), (got, want)
+    err = _optimality_error_numpy(v, y, H, g, C, lo, up)
+    assert np.array_equal(fused[-1].numpy(), err)
+    assert int(a_lo.sum() + a_up.sum()) > 0  # some rows active

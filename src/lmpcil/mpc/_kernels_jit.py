@@ -619,3 +619,56 @@ def warm_qp(z, G, cidx, cwidth, ws, ref_s, su_cols, su_vals, wu, ru, row_state, 
                 worst = max(worst, abs(v[b, k * nu + q] - ubar[b, k, q]))
         step[b] = worst
     return status, H, g, C, lower, upper, lo, up, v, y, err, x, step
+
+
+# ---- a cold solve's acceptance of DAQP's answer, fused
+# :func:`lmpcil.mpc.qp._solve_cold_numpy`'s reading of DAQP's answer, in one call.
+@njit(cache=True)
+def daqp_accept(H, g, C, lower, upper, x, y, rule, tols):
+    """DAQP's answer ``(x, y)`` read as :func:`lmpcil.mpc.qp._solve_cold_numpy` reads it:
+    non-finite entries cleaned (``nan_to_num``), the active set classified
+    (:meth:`~lmpcil.mpc.polish.ActiveSetRule.classify_numpy` with ``rule = (dual_tol,
+    primal_tol)``), the duals kept on that set only, the checks of a polish round at the
+    answer (:func:`round_checks` with ``tols``: the exact acceptance's), and the KKT error of
+    the answer (:func:`optimality_error`) where every element passes.
+
+    Returns ``(v, y, at_lower, at_upper, ok, err, all_ok)``; ``err`` is zeros where not
+    ``all_ok`` (the caller then goes the general way from ``v``, ``y`` and the set)."""
+    batch, m, n = C.shape
+    v = np.empty((batch, n))
+    yk = np.zeros((batch, m))
+    y0 = np.empty(m)
+    at_lo = np.zeros((batch, m), dtype=np.bool_)
+    at_up = np.zeros((batch, m), dtype=np.bool_)
+    fin_u = np.empty((batch, m), dtype=np.bool_)
+    fin_l = np.empty((batch, m), dtype=np.bool_)
+    for b in range(batch):
+        for j in range(n):
+            v[b, j] = _clean(x[b, j])
+        scale = 1.0
+        for i in range(m):
+            y0[i] = _clean(y[b, i])
+            scale = max(scale, abs(y0[i]))
+        for i in range(m):
+            cv = 0.0
+            for j in range(n):
+                cv += C[b, i, j] * v[b, j]
+            lo_i, up_i, yi = lower[b, i], upper[b, i], y0[i]
+            fu, fl = np.isfinite(up_i), np.isfinite(lo_i)
+            fin_u[b, i], fin_l[b, i] = fu, fl
+            strong = abs(yi) > rule[0] * scale
+            on_up = (up_i - cv) <= rule[1] * max(abs(up_i), 1.0)
+            on_lo = (cv - lo_i) <= rule[1] * max(abs(lo_i), 1.0)
+            a_up = strong and yi > 0 and on_up and fu
+            a_lo = strong and yi < 0 and on_lo and fl and not a_up
+            at_up[b, i], at_lo[b, i] = a_up, a_lo
+            if a_up or a_lo:
+                yk[b, i] = yi
+    ok = round_checks(H, g, C, lower, upper, fin_u, fin_l, at_lo, at_up, v, yk, tols)[0]
+    all_ok = True
+    for b in range(batch):
+        all_ok = all_ok and ok[b]
+    err = np.zeros(batch)
+    if all_ok:
+        err = optimality_error(v, yk, H, g, C, lower, upper)
+    return v, yk, at_lo, at_up, ok, err, all_ok

@@ -39,6 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from ._kernels import kernels
 from .backends.base import QPBackend, RawSolution
 from .backends.solvers import DAQPBackend
 from .errors import SolverError
@@ -46,6 +47,7 @@ from .errors import SolverError
 # The KKT system and the active-set polish have their own modules; their names are re-exported
 # here, where callers have always imported them from.
 from .kkt import (
+    _plain,
     kkt_matrix,
     kkt_residual,
     kkt_residual_vjp,
@@ -56,6 +58,7 @@ from .kkt import (
 )
 from .ops import numpy_fast_path, to_numpy
 from .polish import (
+    EXACT_TOL,
     LSQ_CERTIFY_TOL,
     ActiveSetRule,
     accept_exact_numpy,
@@ -170,6 +173,9 @@ def _solve_cold_numpy(backend: QPBackend, H, g, C, lower, upper, rule: ActiveSet
     raw = backend.solve(h, gg, c, lo_b, up_b)
     if any(st != "solved" for st in raw.status):
         return None, raw
+    fused = _accept_fused(h, gg, c, lo_b, up_b, raw, rule)
+    if fused is not None:
+        return fused, None
     # copies (the acceptance returns its point, and the polish writes into it; DAQP's answer
     # stays as it was for the general path), non-finite entries as the general path reads them
     x0, y0 = np.nan_to_num(raw.x), np.nan_to_num(raw.y)
@@ -181,20 +187,41 @@ def _solve_cold_numpy(backend: QPBackend, H, g, C, lower, upper, rule: ActiveSet
     batch = len(raw.status)
     out = tuple(torch.from_numpy(np.ascontiguousarray(t)) for t in (v, y, a_lo, a_up, ok))
     rest = (raw.status, torch.as_tensor(raw.iterations), raw.infeasible_rows, ["solver"] * batch)
-    return (*out, *rest), None
+    return (*out, *rest, None), None
+
+
+def _accept_fused(h, gg, c, lo_b, up_b, raw: RawSolution, rule: ActiveSetRule):
+    """:func:`_solve_cold_numpy`'s reading of DAQP's answer ``raw`` in one compiled call
+    (``_kernels_jit.daqp_accept``: the same cleaning, classification, acceptance checks and
+    KKT error), where every element is accepted as DAQP answered it: its result with the KKT
+    error, else None (the NumPy path then polishes where needed)."""
+    k = kernels()
+    if k is None:
+        return None
+    arrays = [_plain(a, np.float64) for a in (h, gg, c, lo_b, up_b, raw.x, raw.y)]
+    rule_t = np.array([rule.dual_tol, rule.primal_tol])
+    tols = np.array([rule.feas_tol, EXACT_TOL, EXACT_TOL])
+    v, y, a_lo, a_up, ok, err, all_ok = k.daqp_accept(*arrays, rule_t, tols)
+    if not all_ok:
+        return None
+    batch = len(raw.status)
+    out = tuple(torch.from_numpy(t) for t in (v, y, a_lo, a_up, ok))
+    rest = (raw.status, torch.as_tensor(raw.iterations), raw.infeasible_rows, ["solver"] * batch)
+    return (*out, *rest, torch.from_numpy(err))
 
 
 def _solve_cold(
     backend: QPBackend, H, g, C, lower, upper, rule: ActiveSetRule, name_rows: bool = True
 ):
-    """Backend solve, polish from its active set, DAQP retry; per element results.
-    ``name_rows``: find the rows of an infeasible element's certificate when the solver gives
-    none (an interior point's diverging duals); off where the answer only serves as a guess."""
+    """Backend solve, polish from its active set, DAQP retry; per element results, with the
+    KKT error where the NumPy cold solve computed it on the way (else None). ``name_rows``:
+    find the rows of an infeasible element's certificate when the solver gives none (an
+    interior point's diverging duals); off where the answer only serves as a guess."""
     fast, raw = (None, None)
     if _cold_numpy:
         fast, raw = _solve_cold_numpy(backend, H, g, C, lower, upper, rule)
     if fast is not None:
-        return fast
+        return fast  # with the KKT error where it was computed on the way
     v0, y0, raw_status, iters, certs = _backend_solve(backend, H, g, C, lower, upper, raw)
     dev = H.device
     bad = [
@@ -265,7 +292,7 @@ def _solve_cold(
             status.append("solved_inaccurate")
         else:  # neither the solver nor the polish reached a KKT point
             status.append("not_converged" if st == "approximate" else st)
-    return v, y, at_lo, at_up, ok, status, iters, certs, by
+    return v, y, at_lo, at_up, ok, status, iters, certs, by, None
 
 
 def solve_batch(
@@ -299,13 +326,15 @@ def solve_batch(
         if guess is not None and use is not None and not bool(use.any()):
             guess = None
         if guess is None:  # every element to the solver
-            v, y, at_lo, at_up, ok, status, its, cts, by = _solve_cold(
+            v, y, at_lo, at_up, ok, status, its, cts, by, err = _solve_cold(
                 backend, H, g, C, lower, upper, rule, name_rows
             )
             iters = torch.as_tensor(its, dtype=torch.long).reshape(-1).cpu()
             none = np.zeros(0, dtype=int)
             certs = [cts[i] if cts is not None and i < len(cts) else none for i in range(batch)]
-            return _solved(v, y, H, g, C, lower, upper, status, iters, at_lo, at_up, ok, certs, by)
+            return _solved(
+                v, y, H, g, C, lower, upper, status, iters, at_lo, at_up, ok, certs, by, err
+            )
         # the guess first: the elements it certifies are not sent to the solver
         lo, up = guess[0] & torch.isfinite(lower), guess[1] & torch.isfinite(upper)
         label = guess[2] if len(guess) > 2 else "warm_active_set"
@@ -335,7 +364,9 @@ def solve_batch(
                 if full
                 else (H[idx], g[idx], C[idx], lower[idx], upper[idx])
             )
-            vs, ys, los, ups, oks, sts, its, cts, bys = _solve_cold(backend, *sub, rule, name_rows)
+            vs, ys, los, ups, oks, sts, its, cts, bys, _ = _solve_cold(
+                backend, *sub, rule, name_rows
+            )
             if full:
                 v, y, at_lo, at_up, ok = vs, ys, los, ups, oks
             else:
@@ -349,9 +380,11 @@ def solve_batch(
         return _solved(v, y, H, g, C, lower, upper, status, iters, at_lo, at_up, ok, certs, by)
 
 
-def _solved(v, y, H, g, C, lower, upper, status, iters, at_lo, at_up, ok, certs, by):
-    """:func:`solve_batch`'s ``(v, y, QPInfo)`` of its per-element results."""
-    err = optimality_error(v, y, H, g, C, lower, upper)
+def _solved(v, y, H, g, C, lower, upper, status, iters, at_lo, at_up, ok, certs, by, err=None):
+    """:func:`solve_batch`'s ``(v, y, QPInfo)`` of its per-element results (``err``: their KKT
+    error, where already computed)."""
+    if err is None:
+        err = optimality_error(v, y, H, g, C, lower, upper)
     raw = RawSolution(np.zeros((0,)), np.zeros((0,)), status, iters.numpy(), certs)
     return v, y, QPInfo(status, iters, at_lo, at_up, ok, err, raw, by)
 
