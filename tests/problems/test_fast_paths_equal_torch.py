@@ -67,6 +67,17 @@ def test_paper_problem_closed_loop_batch_and_gradient_equal_torch():
     assert torch.equal(out[True][2], out[False][2])
     assert float((out[True][0] - out[False][0]).abs().max()) < 1e-12
     assert torch.allclose(out[True][1], out[False][1], rtol=1e-10, atol=1e-12)
+    # the plan's states and their gradient (in theta and in x0) through x = z + G U
+    grads = {}
+    for enabled in (True, False):
+        with fast_paths(enabled):
+            t, x0 = th.clone().requires_grad_(True), prob.x0.clone().requires_grad_(True)
+            res = mpc(x0, t)
+            loss = (res.x[:, 1:, 3] ** 2).sum() + (res.x[:, -1, 1] * res.x[:, 5, 4]).sum()
+            grads[enabled] = (res.x.detach(), *torch.autograd.grad(loss, (t, x0)))
+    for a, b in zip(grads[True], grads[False], strict=True):
+        assert torch.allclose(a, b, rtol=1e-10, atol=1e-12)
+    assert float(grads[True][2].abs().max()) > 0
 
 
 def test_kinematic_car_equals_torch():

@@ -70,6 +70,7 @@ from .errors import (
     import_optional,
 )
 from .linearize import rollout
+from .ops import numpy_forward
 from .polish import EXACT_TOL
 from .problem import BoundParameters, MPCProblem, Parametrization
 from .qp import QPInfo, kkt_solve, solve_batch
@@ -233,6 +234,54 @@ class _FixedPointAdjoint(torch.autograd.Function):
         if not settled:
             mu_u, mu_x = _fixed_point_direct(phi_t, lift, zx, zu)
         return mu_u, mu_x, None, None, None
+
+
+class _PlanStates(torch.autograd.Function):
+    """``x = z + G U`` for a constant ``G`` (B, N+1, nx, n_u): one autograd node, NumPy on
+    float64 CPU tensors (the torch form is five operators, each recorded for the backward);
+    the backward is ``dz = dx``, ``dU = G' dx``."""
+
+    @staticmethod
+    def forward(ctx, z, vu, G):
+        ctx.G = G
+        gn = G.detach().numpy()
+        x = z.detach().numpy() + np.einsum("bkij,bj->bki", gn, vu.detach().numpy())
+        return torch.from_numpy(x)
+
+    @staticmethod
+    def backward(ctx, gx):
+        G = ctx.G
+        gz = gx if ctx.needs_input_grad[0] else None
+        gv = None
+        if ctx.needs_input_grad[1]:
+            flat = G.reshape(G.shape[0], -1, G.shape[-1])
+            gv = torch.bmm(flat.transpose(1, 2), gx.reshape(gx.shape[0], -1, 1)).squeeze(-1)
+        return gz, gv, None
+
+
+def _plan_states(z: torch.Tensor, G: torch.Tensor, vu: torch.Tensor) -> torch.Tensor:
+    """The plan's states ``x = z + G U`` (``z`` (B, N+1, nx), ``U`` (B, n_u)): one autograd
+    node where ``G`` takes no gradient and every tensor is float64 on the CPU, else torch's
+    batched product."""
+    if not G.requires_grad and numpy_forward(z, G, vu):
+        return _PlanStates.apply(z, vu, G)
+    xg = torch.bmm(G.reshape(G.shape[0], -1, G.shape[-1]), vu.unsqueeze(-1))
+    return z + xg.reshape(z.shape)
+
+
+def _step(u, x, xbar, ubar, n: int) -> torch.Tensor:
+    """The step of the linearization point, per element: the largest change of an input or
+    a state (in their own units) from ``(xbar, ubar)`` to the plan ``(x, u)``; in NumPy for
+    float64 CPU tensors (a fraction of torch's per-operation cost), else in torch."""
+    u, x, xbar, ubar = (t.detach() for t in (u, x, xbar, ubar))
+    if all(t.device.type == "cpu" and t.dtype == torch.float64 for t in (u, x, xbar, ubar)):
+        un, xn = u.numpy(), x.numpy()
+        du = np.abs(un - ubar.numpy()).max(axis=(1, 2))
+        dx = np.abs(xn[:, :n] - xbar.numpy()).max(axis=(1, 2))
+        return torch.from_numpy(np.maximum(du, dx))
+    return torch.maximum(
+        (u - ubar).abs().amax(dim=(1, 2)), (x[:, :n] - xbar).abs().amax(dim=(1, 2))
+    )
 
 
 def _fixed_point_direct(phi_t, lift, zx, zu):
@@ -625,14 +674,10 @@ class LinearizedMPC(torch.nn.Module):
                 )
             raise
         self._raise_if_infeasible(qinfo.status, qinfo.raw, x0, qp.row_names, index, v)
-        u = v[:, : cp.n_u].reshape(batch, n, nu)
-        x = qp.z + (qp.G @ v[:, : cp.n_u].unsqueeze(1).unsqueeze(-1)).squeeze(-1)
-        # Step of the linearization point: inputs and states (in their own units).
-        step = torch.maximum(
-            (u.detach() - ubar.detach()).abs().amax(dim=(1, 2)),
-            (x[:, :n].detach() - xbar.detach()).abs().amax(dim=(1, 2)),
-        )
-        return u, x, v, qinfo, step
+        vu = v if v.shape[1] == cp.n_u else v[:, : cp.n_u]
+        u = vu.view(batch, n, nu) if vu.is_contiguous() else vu.reshape(batch, n, nu)
+        x = _plan_states(qp.z, qp.G, vu)
+        return u, x, v, qinfo, _step(u, x, xbar, ubar, n)
 
     def solve(self, x0: torch.Tensor, p, warm=None) -> MPCResult:
         """Solve from checked ``x0`` (B, nx) and resolved parameter values ``p``.
@@ -666,11 +711,8 @@ class LinearizedMPC(torch.nn.Module):
         u, x, v, qinfo, step = self._iterate(x0, p, xbar, ubar, guess, through_point=rti_map)
         xbar, ubar = xbar.detach(), ubar.detach()
         iterations = torch.ones(batch, dtype=torch.long)
-        todo = (  # the elements still moving (none to look for in a real-time iteration)
-            torch.nonzero(step > cfg.sqp_tol).reshape(-1)
-            if cfg.sqp_iters > 1
-            else torch.zeros(0, dtype=torch.long)
-        )
+        if cfg.sqp_iters > 1:  # the elements still moving (none in a real-time iteration)
+            todo = torch.nonzero(step > cfg.sqp_tol).reshape(-1)
         for _ in range(cfg.sqp_iters - 1):
             if todo.numel() == 0:
                 break
@@ -704,7 +746,10 @@ class LinearizedMPC(torch.nn.Module):
         cfg = self.layer_config
         info = self._make_info(qinfo, v, int(iterations.max()), step)
         info.linearization = linearization  # of the QP that produced this answer
-        info.sqp_converged = step <= cfg.sqp_tol
+        if step.device.type == "cpu":  # NumPy's comparison: a fraction of torch's cost
+            info.sqp_converged = torch.from_numpy(step.numpy() <= cfg.sqp_tol)
+        else:
+            info.sqp_converged = step <= cfg.sqp_tol
         info.sqp_iterations_each = iterations
         if cfg.sqp_iters > 1:
             info.sqp_status = [
@@ -795,11 +840,13 @@ class LinearizedMPC(torch.nn.Module):
 
     def _make_info(self, qinfo, v, sqp_iterations: int, step) -> MPCInfo:
         cp = self.compiled
-        act = qinfo.at_lower | qinfo.at_upper
-        batch = act.shape[0]
+        lo_m, up_m = qinfo.at_lower, qinfo.at_upper
+        batch = lo_m.shape[0]
         active, slacks = {}, {}
         # the masks by NumPy slices on the CPU (a fraction of torch's cost per operation)
-        an = act.numpy() if act.device.type == "cpu" else None
+        cpu = lo_m.device.type == "cpu" and up_m.device.type == "cpu"
+        an = lo_m.numpy() | up_m.numpy() if cpu else None
+        act = None if cpu else lo_m | up_m
         for grp in cp.groups:
             name, k, r = grp.con.name, len(grp.ks), grp.rows
             sl = cp.row_slices[name]
@@ -807,8 +854,9 @@ class LinearizedMPC(torch.nn.Module):
                 slacks[name] = v[:, cp.slack_slices[name]].reshape(batch, k, r)
             if an is not None:
                 mask_n = an[:, sl[0]] if len(sl) == 1 else an[:, sl[0]] | an[:, sl[1]]
-                active[name] = torch.from_numpy(np.ascontiguousarray(mask_n)).reshape(batch, k, r)
+                active[name] = torch.from_numpy(np.ascontiguousarray(mask_n).reshape(batch, k, r))
                 continue
+            assert act is not None
             mask = act[:, sl[0]]
             if len(sl) == 2:
                 mask = mask | act[:, sl[1]]

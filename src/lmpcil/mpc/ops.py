@@ -292,6 +292,21 @@ def numpy_fast_path(*values) -> bool:
     return True
 
 
+def numpy_forward(*values) -> bool:
+    """Whether an autograd function with its own backward may compute its forward in NumPy:
+    every tensor a plain (not :mod:`torch.func`-wrapped) float64 CPU tensor, with or without
+    ``requires_grad``. Always False inside ``with fast_paths(False)``."""
+    if not _FAST_PATHS.get():
+        return False
+    wrapped = getattr(torch._C._functorch, "is_functorch_wrapped_tensor", None)
+    return all(
+        v.dtype == torch.float64
+        and v.device.type == "cpu"
+        and not (wrapped is not None and wrapped(v))
+        for v in values
+    )
+
+
 def to_numpy(t: torch.Tensor) -> np.ndarray:
     """A tensor's values as a NumPy array (detached, on the CPU; no copy where it is there)."""
     return t.detach().cpu().numpy()
@@ -312,5 +327,6 @@ __all__ = [
     "casadi_ops",
     "fast_paths",
     "numpy_fast_path",
+    "numpy_forward",
     "to_numpy",
 ]
