@@ -1,10 +1,12 @@
 """The cost's ``(H, g)`` by one compiled kernel per batch and its closed-form vector-Jacobian
-product (``condense._CostKernel``) against the torch path (``fast_paths(False)``: gathers and
-batched products, differentiated by autograd), to 1e-12: on a declared problem whose cost has
-state rows (with per-stage weights and references, some stages left out), input rows, input
-rate rows with a previous input, and a term mixing a state and an input; the values, then the
-gradients of a random functional of ``(H, g)`` in the weights, the references, the previous
-input and ``x0``. The kernel is not used where ``G`` itself needs a gradient (``grad="map"``).
+product (``condense._CostKernel``), its rows' weights and residuals gathered from the
+parameters by one autograd node (``_cost_params._CostParams``), against the torch path
+(``fast_paths(False)``: gathers and batched products, differentiated by autograd), to 1e-12:
+on a declared problem whose cost has state rows (with per-stage weights and references, some
+stages left out), input rows, input rate rows with a previous input, and a term mixing a state
+and an input; the values, then the gradients of a random functional of ``(H, g)`` in the
+weights, the references, the previous input and ``x0``. The kernel is not used where ``G``
+itself needs a gradient (``grad="map"``).
 """
 
 from __future__ import annotations
@@ -84,8 +86,17 @@ def test_the_kernel_equals_the_torch_path_in_values_and_gradients(monkeypatch):
         return inner(*args)
 
     monkeypatch.setattr(condense_module._CostKernel, "apply", counted)
+    gathered = []
+    inner_rows = condense_module.cost_rows
+
+    def rows(*args):
+        out = inner_rows(*args)
+        gathered.append(out is not None)
+        return out
+
+    monkeypatch.setattr(condense_module, "cost_rows", rows)
     fast, xf, tf = _condensed(mpc, x0, theta, True)
-    assert used  # the kernel built this one
+    assert used and gathered == [True]  # the kernel built this one, from one gather node
     used.clear()
     slow, xs, ts = _condensed(mpc, x0, theta, False)
     assert not used  # and the torch path that one

@@ -24,6 +24,8 @@ import numpy as np
 import torch
 from torch.autograd.function import once_differentiable
 
+from ._cost_params import build as build_cost_gather
+from ._cost_params import cost_rows
 from ._kernels import kernels
 from .checks import LinearizationCheck, check_parametric_bounds
 from .errors import InvalidInputError
@@ -622,13 +624,7 @@ def condense(
     lin = _Linearization(xb, ub, x_next, z, G, Gf, zf, through_point)
 
     # ---- cost: residual rows r = M U + c - ref, H = 2 M'WM, g = 2 M'W(c - ref)
-    weights, refs, prevs = _cost_values(cp, p, batch, zf)
-    w = torch.cat(weights, dim=1) if len(weights) > 1 else weights[0]
-    if not bool((w >= 0).all()):  # negative or NaN: the QP would not be convex
-        _raise_bad_weight(cp, weights, p)
-    ref = torch.cat(refs, dim=1) if len(refs) > 1 else refs[0]
-    finite.cost(cp.costs, weights, refs, w, ref)
-    H, g, hess = _cost_hessian_gradient(cp, lin, w, ref, prevs)
+    w, H, g, hess = _cost(cp, lin, p, finite)
 
     # ---- constraints
     Cs, los, his = _constraint_rows(cp, lin, p, finite)
@@ -639,6 +635,48 @@ def condense(
         H, g, C, lower, upper, z, G, cp.row_names, x_next, slacks=not cp.n_slack, hess=hess
     )
     return add_slacks(cp, qp) if slacks and cp.n_slack else qp
+
+
+def _cost(cp: CompiledProblem, lin: _Linearization, p, finite: LinearizationCheck):
+    """``(w, H, g, hess)`` of the cost rows (``w``: every row's weight, checked ``>= 0``).
+
+    The rows' weights and residuals come from the parameters by one autograd node
+    (:func:`~lmpcil.mpc._cost_params.cost_rows`) where every weight and reference is a number,
+    an array or a parameter name and the compiled kernel builds ``H`` and ``g``; else by
+    torch (:func:`_cost_values`)."""
+    batch, zf = lin.zf.shape[0], lin.zf
+    rows = None
+    if _compiled_cost(lin.Gf, zf):
+        rows = cost_rows(cp, _cost_plan(cp), p, zf)
+    if rows is None:
+        weights, refs, prevs = _cost_values(cp, p, batch, zf)
+        w = torch.cat(weights, dim=1) if len(weights) > 1 else weights[0]
+        if not bool((w >= 0).all()):  # negative or NaN: the QP would not be convex
+            _raise_bad_weight(cp, weights, p)
+        ref = torch.cat(refs, dim=1) if len(refs) > 1 else refs[0]
+        finite.cost(cp.costs, weights, refs, w, ref)
+        return (w, *_cost_hessian_gradient(cp, lin, w, ref, prevs))
+    ws, rs, wu, ru, w, ref = rows
+    widths = np.cumsum([0] + [len(t.ks) * t.rows for t in cp.costs])
+    weights = [w[:, a:b] for a, b in zip(widths[:-1], widths[1:], strict=True)]
+    if not bool((w.numpy() >= 0).all()):  # negative or NaN: the QP would not be convex
+        _raise_bad_weight(cp, weights, p)
+    refs = [ref[:, a:b] for a, b in zip(widths[:-1], widths[1:], strict=True)]
+    finite.cost(cp.costs, weights, refs, w, ref)
+    hk, gk = _CostKernel.apply(ws, rs, wu, ru, lin.Gf, cp)
+    hess = None
+    if torch.is_grad_enabled() and (ws.requires_grad or wu.requires_grad):
+        hess = CostHessian(ws, wu, np.ascontiguousarray(lin.Gf.detach().numpy()), cp)
+    return w, hk, gk, hess
+
+
+def _cost_plan(cp: CompiledProblem):
+    """The compiled problem's :class:`~lmpcil.mpc._cost_params.CostGather` (or None), built
+    on first use."""
+    plan = cp.__dict__.get("_cost_gather", False)
+    if plan is False:
+        plan = cp.__dict__["_cost_gather"] = build_cost_gather(cp)
+    return plan
 
 
 @dataclass
