@@ -358,12 +358,12 @@ def test_of_parameters_needs_a_function():
     assert "of_parameters(" in repr(f)
 
 
-@pytest.mark.parametrize("status", [1, 2])
+@pytest.mark.parametrize("status", [1, 2, 3])
 def test_the_fused_kernels_other_answers_go_on_as_before(monkeypatch, status):
     """The fused kernel (``_kernels_jit.warm_qp``) made to say that its trace bound does not
-    certify ``H`` (1: the general path answers) or that its first polish round does not
-    certify every element (2: the rounds go on in NumPy from its shifted set): along the
-    closed loop, the general path's answers either way."""
+    certify ``H`` (1) or that the model's step is not finite (3: the general path answers), or
+    that its first polish round does not certify every element (2: the rounds go on in NumPy
+    from its shifted set): along the closed loop, the general path's answers either way."""
     import lmpcil.mpc.warm_step as warm_module
 
     kernel = warm_module.kernels().warm_qp

@@ -516,9 +516,11 @@ def cost_h_outer_vjp(Gf, idx, width, su_cols, su_vals, lam, v):
 # ---- the warm closed-loop step's QP, fused
 # :func:`lmpcil.mpc.warm_step._step` from the eliminated states to the plan, in one call.
 @njit(cache=True)
-def warm_qp(z, G, cidx, cwidth, ws, ref_s, su_cols, su_vals, wu, ru, row_state, row_e, lo_c,
-            hi_c, prev_lo, prev_up, perm, pd, tols, ubar, xbar):  # fmt: skip
-    """The warm step's QP and its first polish round: the cost's ``(H, g)`` (:func:`cost_hg`
+def warm_qp(x_next, a, bm, cidx, cwidth, ws, ref_s, su_cols, su_vals, wu, ru, row_state, row_e,
+            lo_c, hi_c, prev_lo, prev_up, perm, pd, tols, ubar, xbar):  # fmt: skip
+    """The warm step's QP and its first polish round: the model's step ``x_next`` and
+    Jacobians ``a``, ``bm`` at ``(xbar, ubar)`` checked finite, the states eliminated
+    (:func:`eliminate`, ``x = z + G U``), the cost's ``(H, g)`` (:func:`cost_hg`
     with ``rs = zf[cidx] - ref_s``), the rows (row ``i`` is state row ``row_state[i]`` of
     ``x = z + G U``, or the constant ``row_e[i]`` where ``row_state[i] < 0``, with bounds
     ``lo_c``, ``hi_c`` less the state's ``z``), the certificate of positive definiteness by
@@ -528,12 +530,36 @@ def warm_qp(z, G, cidx, cwidth, ws, ref_s, su_cols, su_vals, wu, ru, row_state, 
     (:func:`optimality_error`) and the plan ``x = z + G v`` with its step from ``(xbar,
     ubar)``.
 
-    Returns ``(status, H, g, C, lower, upper, lo, up, v, y, err, x, step)``: status 0 where
-    every element is certified (the answer is the polish's), 1 where the trace bound does not
-    certify ``H`` (the rest is not computed), 2 where the round does not certify every
-    element (the rounds then go on in NumPy from ``lo``, ``up``)."""
-    batch, nn, nx, n_u = G.shape
-    n, nu = nn - 1, ubar.shape[2]
+    Returns ``(status, z, G, H, g, C, lower, upper, lo, up, v, y, err, x, step)``: status 0
+    where every element is certified (the answer is the polish's), 1 where the trace bound
+    does not certify ``H``, 3 where the model's step or Jacobians are not finite (the rest is
+    not computed after either), 2 where the round does not certify every element (the rounds
+    then go on in NumPy from ``lo``, ``up``)."""
+    batch, n, nx = xbar.shape
+    nu = ubar.shape[2]
+    nn, n_u = n + 1, n * nu
+    c = np.empty((batch, n, nx))
+    finite = True
+    for b in range(batch):
+        for k in range(n):
+            for i in range(nx):
+                acc = x_next[b, k, i]
+                finite = finite and np.isfinite(acc)
+                for j in range(nx):
+                    finite = finite and np.isfinite(a[b, k, i, j])
+                    acc -= a[b, k, i, j] * xbar[b, k, j]
+                for q in range(nu):
+                    finite = finite and np.isfinite(bm[b, k, i, q])
+                    acc -= bm[b, k, i, q] * ubar[b, k, q]
+                c[b, k, i] = acc
+    x0 = np.ascontiguousarray(xbar[:, 0])
+    if not finite:  # nothing more is computed: empty answers of the return's types
+        m, none = row_state.shape[0], np.zeros(batch)
+        z, G = np.zeros((batch, nn, nx)), np.zeros((batch, nn, nx, n_u))
+        H, g, C = np.zeros((batch, n_u, n_u)), np.zeros((batch, n_u)), np.zeros((batch, m, n_u))
+        rows, flags = np.zeros((batch, m)), np.zeros((batch, m), dtype=np.bool_)
+        return 3, z, G, H, g, C, rows, rows, flags, flags, g, rows, none, z, none
+    z, G = eliminate(x0, a, bm, c, 0)
     m, nc = row_state.shape[0], cidx.shape[0]
     Gf = G.reshape(batch, nn * nx, n_u)
     zf = z.reshape(batch, nn * nx)
@@ -558,7 +584,7 @@ def warm_qp(z, G, cidx, cwidth, ws, ref_s, su_cols, su_vals, wu, ru, row_state, 
         if not trace < pd[0] * (pd[1] * wmin):
             status = 1
     if status == 1:
-        return status, H, g, C, lower, upper, lo, up, v, y, err, x, step
+        return status, z, G, H, g, C, lower, upper, lo, up, v, y, err, x, step
     fin_u = np.empty((batch, m), dtype=np.bool_)
     fin_l = np.empty((batch, m), dtype=np.bool_)
     act = np.empty((batch, m), dtype=np.bool_)
@@ -593,7 +619,7 @@ def warm_qp(z, G, cidx, cwidth, ws, ref_s, su_cols, su_vals, wu, ru, row_state, 
         if not solved[b]:
             status = 2
     if status == 2:
-        return status, H, g, C, lower, upper, lo, up, v, y, err, x, step
+        return status, z, G, H, g, C, lower, upper, lo, up, v, y, err, x, step
     ok = round_checks(H, g, C, lower, upper, fin_u, fin_l, lo, up, v, y, tols)[0]
     for b in range(batch):
         if not ok[b]:
@@ -602,7 +628,7 @@ def warm_qp(z, G, cidx, cwidth, ws, ref_s, su_cols, su_vals, wu, ru, row_state, 
             if not np.isfinite(v[b, c]):
                 status = 2
     if status == 2:
-        return status, H, g, C, lower, upper, lo, up, v, y, err, x, step
+        return status, z, G, H, g, C, lower, upper, lo, up, v, y, err, x, step
     err = optimality_error(v, y, H, g, C, lower, upper)
     for b in range(batch):
         worst = 0.0
@@ -618,7 +644,7 @@ def warm_qp(z, G, cidx, cwidth, ws, ref_s, su_cols, su_vals, wu, ru, row_state, 
             for q in range(nu):
                 worst = max(worst, abs(v[b, k * nu + q] - ubar[b, k, q]))
         step[b] = worst
-    return status, H, g, C, lower, upper, lo, up, v, y, err, x, step
+    return status, z, G, H, g, C, lower, upper, lo, up, v, y, err, x, step
 
 
 # ---- a cold solve's acceptance of DAQP's answer, fused

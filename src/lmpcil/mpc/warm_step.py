@@ -8,12 +8,14 @@ object per call, the solver's wrapper (about 1200 Python calls a step). :func:`w
 the same computation with the same functions and kernels on NumPy arrays:
 
 1. the linearization point: the warm solution shifted by one stage;
-2. the model's Jacobians (the compiled or native ones the general path uses), the state
-   elimination (``_kernels.eliminate``), the cost's ``H`` and ``g`` (``_kernels.cost_hg``);
-3. the rows of the groups that gather states or inputs (the lane, a steering box, an input
-   box: what a lane-keeping MPC declares);
-4. the polish from the shifted active set (:func:`~lmpcil.mpc.polish.polish_numpy`), within
-   ``warm_rounds`` rounds, and the KKT error of the answer;
+2. the model's Jacobians (the compiled or native ones the general path uses);
+3. in one compiled call (``_kernels_jit.warm_qp``, calling the general path's kernels): the
+   state elimination (``eliminate``), the cost's ``H`` and ``g`` (``cost_hg``), the rows of
+   the groups that gather states or inputs (the lane, a steering box, an input box: what a
+   lane-keeping MPC declares), the first polish round from the shifted active set
+   (``kkt_range_space``, ``round_checks``), the KKT error and the plan;
+4. where that round does not certify every element, the further rounds
+   (:func:`~lmpcil.mpc.polish.polish_numpy`), within ``warm_rounds`` rounds;
 5. the result and its report, as the general path writes them.
 
 It answers only where that is the whole computation, and otherwise returns None for the
@@ -43,7 +45,7 @@ import torch
 
 from ._kernels import kernels
 from .backends.base import RawSolution
-from .condense import SAFE_CONDITION, _bounds, _cost_values, eliminate_states_numpy
+from .condense import SAFE_CONDITION, _bounds, _cost_values
 from .errors import LmpcilError
 from .kkt import _optimality_error_numpy
 from .linearize import dynamics_jacobians
@@ -118,8 +120,10 @@ def warm_step(layer, x0: torch.Tensor, p, warm):
 
 
 def _linearization(layer, x0: torch.Tensor, p, warm):
-    """The shifted point, the model's step and Jacobians there, and the eliminated states:
-    ``(xbar, ubar, z, G)`` (NumPy), or None where the linearization is not finite."""
+    """The shifted point and the model's step and Jacobians there: ``(xbar, ubar, x_next, A,
+    B)`` (``xbar``, ``ubar`` tensors, the rest NumPy), or None where the warm start is not
+    finite or a model holds learnable tensors (their finiteness is
+    :func:`~lmpcil.mpc._kernels_jit.warm_qp`'s to check)."""
     cp = layer.compiled
     wu, wx = warm.u.detach().numpy(), warm.x.detach().numpy()
     if not (np.isfinite(wu).all() and np.isfinite(wx).all()):
@@ -131,12 +135,8 @@ def _linearization(layer, x0: torch.Tensor, p, warm):
     got = fast if fast is not None else dynamics_jacobians(layer.problem.dynamics, xbar, ubar, p)
     if any(t.requires_grad for t in got):  # a model holding learnable tensors
         return None
-    x_next, a, bm = (t.numpy() for t in got)
-    if not (np.isfinite(x_next).all() and np.isfinite(a).all() and np.isfinite(bm).all()):
-        return None
-    c = x_next - (a @ xb[..., None])[..., 0] - (bm @ ub[..., None])[..., 0]
-    z, G = eliminate_states_numpy(xb[:, 0], a, bm, c)
-    return xbar, ubar, z, G
+    x_next, a, bm = (np.ascontiguousarray(t.numpy(), dtype=np.float64) for t in got)
+    return xbar, ubar, x_next, a, bm
 
 
 def _cost_part(cp, p, batch: int, like: torch.Tensor):
@@ -243,12 +243,12 @@ def _plan(z, G, v, xbar, ubar, n: int, nu: int):
 
 
 def _qp(layer, lin, consts, warm):
-    """The QP from the eliminated states to the plan: :func:`~lmpcil.mpc._kernels_jit.warm_qp`
+    """The QP from the model's step to the plan: :func:`~lmpcil.mpc._kernels_jit.warm_qp`
     (one compiled call), then, where its first polish round does not certify every element,
     the further rounds (:func:`~lmpcil.mpc.polish.polish_numpy` from the shifted set).
     ``(v, y, at_lower, at_upper, err, x, step)``, or None (the general path decides)."""
     cfg, cp = layer.layer_config, layer.compiled
-    xbar, ubar, z, G = lin
+    xbar, ubar, x_next, a, bm = lin
     ws, wu, ref_s, ru, bounds = consts
     row_state, row_e = _row_map(layer)
     lo_c = np.ascontiguousarray(np.concatenate([b[0] for b in bounds], axis=1))
@@ -257,15 +257,16 @@ def _qp(layer, lin, consts, warm):
     quick = ActiveSetRule(rule.dual_tol, rule.primal_tol, cfg.warm_rounds, rule.feas_tol)
     xb, ub = xbar.numpy(), ubar.numpy()
     out = kernels().warm_qp(
-        z, G, cp.cost_state_idx.numpy(), cp.cost_width, ws, ref_s, cp.su_cols, cp.su_vals, wu,
-        ru, row_state, row_e, lo_c, hi_c, np.ascontiguousarray(warm.active[0].numpy()),
+        x_next, a, bm, cp.cost_state_idx.numpy(), cp.cost_width, ws, ref_s, cp.su_cols,
+        cp.su_vals, wu, ru, row_state, row_e, lo_c, hi_c,
+        np.ascontiguousarray(warm.active[0].numpy()),
         np.ascontiguousarray(warm.active[1].numpy()), cp.shift_perm.numpy(),
         np.array([SAFE_CONDITION, 2.0 * cp.su_sigma2]),
         np.array([rule.feas_tol, LSQ_CERTIFY_TOL, rule.feas_tol]), ub, xb,
     )  # fmt: skip
-    status, H, g, C, lower, upper, lo, up, v, y, err, x, step = out
-    if status == 1:
-        return None  # the general path's Cholesky factorization decides
+    status, z, G, H, g, C, lower, upper, lo, up, v, y, err, x, step = out
+    if status in (1, 3):  # the general path decides (its Cholesky factorization), or names
+        return None  # the entry that is not finite
     if status == 2:  # the further rounds, as the polish runs them
         v, y, lo, up, ok = polish_numpy(H, g, C, lower, upper, lo, up, quick)
         if not ok.all() or not np.isfinite(v).all():
