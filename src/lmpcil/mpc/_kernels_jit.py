@@ -514,30 +514,13 @@ def cost_h_outer_vjp(Gf, idx, width, su_cols, su_vals, lam, v):
 
 
 # ---- the warm closed-loop step's QP, fused
-# :func:`lmpcil.mpc.warm_step._step` from the eliminated states to the plan, in one call.
+# :func:`lmpcil.mpc.warm_step._step` from the model's step to the plan, in one call.
 @njit(cache=True)
-def warm_qp(x_next, a, bm, cidx, cwidth, ws, ref_s, su_cols, su_vals, wu, ru, row_state, row_e,
-            lo_c, hi_c, prev_lo, prev_up, perm, pd, tols, ubar, xbar):  # fmt: skip
-    """The warm step's QP and its first polish round: the model's step ``x_next`` and
-    Jacobians ``a``, ``bm`` at ``(xbar, ubar)`` checked finite, the states eliminated
-    (:func:`eliminate`, ``x = z + G U``), the cost's ``(H, g)`` (:func:`cost_hg`
-    with ``rs = zf[cidx] - ref_s``), the rows (row ``i`` is state row ``row_state[i]`` of
-    ``x = z + G U``, or the constant ``row_e[i]`` where ``row_state[i] < 0``, with bounds
-    ``lo_c``, ``hi_c`` less the state's ``z``), the certificate of positive definiteness by
-    the trace bound (``trace(H) < pd[0] (pd[1] min(wu))``), the shifted active set (``prev_lo``,
-    ``prev_up`` permuted by ``perm``, kept where its bound is finite), one polish round on it
-    (:func:`kkt_range_space`, :func:`round_checks` with ``tols``), the KKT error
-    (:func:`optimality_error`) and the plan ``x = z + G v`` with its step from ``(xbar,
-    ubar)``.
-
-    Returns ``(status, z, G, H, g, C, lower, upper, lo, up, v, y, err, x, step)``: status 0
-    where every element is certified (the answer is the polish's), 1 where the trace bound
-    does not certify ``H``, 3 where the model's step or Jacobians are not finite (the rest is
-    not computed after either), 2 where the round does not certify every element (the rounds
-    then go on in NumPy from ``lo``, ``up``)."""
+def _warm_constant_terms(x_next, a, bm, xbar, ubar):
+    """``c = x_next - A xbar - B ubar`` per stage, and whether ``x_next``, ``A``, ``B`` are
+    all finite."""
     batch, n, nx = xbar.shape
     nu = ubar.shape[2]
-    nn, n_u = n + 1, n * nu
     c = np.empty((batch, n, nx))
     finite = True
     for b in range(batch):
@@ -552,39 +535,34 @@ def warm_qp(x_next, a, bm, cidx, cwidth, ws, ref_s, su_cols, su_vals, wu, ru, ro
                     finite = finite and np.isfinite(bm[b, k, i, q])
                     acc -= bm[b, k, i, q] * ubar[b, k, q]
                 c[b, k, i] = acc
-    x0 = np.ascontiguousarray(xbar[:, 0])
-    if not finite:  # nothing more is computed: empty answers of the return's types
-        m, none = row_state.shape[0], np.zeros(batch)
-        z, G = np.zeros((batch, nn, nx)), np.zeros((batch, nn, nx, n_u))
-        H, g, C = np.zeros((batch, n_u, n_u)), np.zeros((batch, n_u)), np.zeros((batch, m, n_u))
-        rows, flags = np.zeros((batch, m)), np.zeros((batch, m), dtype=np.bool_)
-        return 3, z, G, H, g, C, rows, rows, flags, flags, g, rows, none, z, none
-    z, G = eliminate(x0, a, bm, c, 0)
-    m, nc = row_state.shape[0], cidx.shape[0]
-    Gf = G.reshape(batch, nn * nx, n_u)
-    zf = z.reshape(batch, nn * nx)
-    rs = np.empty((batch, nc))
-    for b in range(batch):
-        for j in range(nc):
-            rs[b, j] = zf[b, cidx[j]] - ref_s[b, j]
-    H, g = cost_hg(Gf, cidx, cwidth, ws, rs, su_cols, su_vals, wu, ru)
-    C = np.empty((batch, m, n_u))
-    lower, upper = np.empty((batch, m)), np.empty((batch, m))
-    lo, up = np.zeros((batch, m), dtype=np.bool_), np.zeros((batch, m), dtype=np.bool_)
-    v, y = np.zeros((batch, n_u)), np.zeros((batch, m))
-    err, step = np.zeros(batch), np.zeros(batch)
-    x = np.zeros((batch, nn, nx))
-    status = 0
-    for b in range(batch):
+    return c, finite
+
+
+@njit(cache=True)
+def _pd_by_trace(H, wu, pd):
+    """Whether every element's ``trace(H) < pd[0] (pd[1] min(wu))`` (the trace bound of
+    :func:`lmpcil.mpc.condense.pd_by_bound`)."""
+    for b in range(H.shape[0]):
         trace, wmin = 0.0, np.inf
-        for a in range(n_u):
-            trace += H[b, a, a]
+        for i in range(H.shape[1]):
+            trace += H[b, i, i]
         for j in range(wu.shape[1]):
             wmin = min(wmin, wu[b, j])
         if not trace < pd[0] * (pd[1] * wmin):
-            status = 1
-    if status == 1:
-        return status, z, G, H, g, C, lower, upper, lo, up, v, y, err, x, step
+            return False
+    return True
+
+
+@njit(cache=True)
+def _warm_rows(Gf, zf, row_state, row_e, lo_c, hi_c, prev_lo, prev_up, perm):
+    """The rows ``(C, lower, upper)`` (row ``i``: state row ``row_state[i]`` of ``x = zf + Gf
+    U``, or the constant ``row_e[i]`` where ``row_state[i] < 0``; bounds less the state's
+    ``zf``), the shifted set ``(lo, up)`` kept where its bound is finite, the bounds'
+    finiteness, the set's rows and the polish's right-hand side on them."""
+    batch, n_u, m = Gf.shape[0], Gf.shape[2], row_state.shape[0]
+    C = np.empty((batch, m, n_u))
+    lower, upper = np.empty((batch, m)), np.empty((batch, m))
+    lo, up = np.zeros((batch, m), dtype=np.bool_), np.zeros((batch, m), dtype=np.bool_)
     fin_u = np.empty((batch, m), dtype=np.bool_)
     fin_l = np.empty((batch, m), dtype=np.bool_)
     act = np.empty((batch, m), dtype=np.bool_)
@@ -595,11 +573,11 @@ def warm_qp(x_next, a, bm, cidx, cwidth, ws, ref_s, su_cols, su_vals, wu, ru, ro
             shift = 0.0
             if s >= 0:
                 shift = zf[b, s]
-                for c in range(n_u):
-                    C[b, i, c] = Gf[b, s, c]
+                for col in range(n_u):
+                    C[b, i, col] = Gf[b, s, col]
             else:
-                for c in range(n_u):
-                    C[b, i, c] = row_e[i, c]
+                for col in range(n_u):
+                    C[b, i, col] = row_e[i, col]
             lower[b, i] = lo_c[b, i] - shift
             upper[b, i] = hi_c[b, i] - shift
             fu, fl = np.isfinite(upper[b, i]), np.isfinite(lower[b, i])
@@ -609,34 +587,29 @@ def warm_qp(x_next, a, bm, cidx, cwidth, ws, ref_s, su_cols, su_vals, wu, ru, ro
             up[b, i], lo[b, i] = u_act, l_act
             act[b, i] = u_act or l_act
             bnd = 0.0
-            if u_act and fu:
+            if u_act:
                 bnd = upper[b, i]
-            elif l_act and fl:
+            elif l_act:
                 bnd = lower[b, i]
             bottom[b, i] = bnd
-    v, y, solved = kkt_range_space(H, C, act, -g, bottom)
-    for b in range(batch):
-        if not solved[b]:
-            status = 2
-    if status == 2:
-        return status, z, G, H, g, C, lower, upper, lo, up, v, y, err, x, step
-    ok = round_checks(H, g, C, lower, upper, fin_u, fin_l, lo, up, v, y, tols)[0]
-    for b in range(batch):
-        if not ok[b]:
-            status = 2
-        for c in range(n_u):
-            if not np.isfinite(v[b, c]):
-                status = 2
-    if status == 2:
-        return status, z, G, H, g, C, lower, upper, lo, up, v, y, err, x, step
-    err = optimality_error(v, y, H, g, C, lower, upper)
+    return C, lower, upper, lo, up, fin_u, fin_l, act, bottom
+
+
+@njit(cache=True)
+def _warm_plan(z, G, v, xbar, ubar):
+    """The plan's states ``x = z + G v`` and the step of the linearization point: the
+    largest change of a state (stages ``0..N-1``) or an input from ``(xbar, ubar)``."""
+    batch, nn, nx, n_u = G.shape
+    n, nu = nn - 1, ubar.shape[2]
+    x = np.zeros((batch, nn, nx))
+    step = np.zeros(batch)
     for b in range(batch):
         worst = 0.0
         for k in range(nn):
             for i in range(nx):
                 acc = z[b, k, i]
-                for c in range(n_u):
-                    acc += G[b, k, i, c] * v[b, c]
+                for col in range(n_u):
+                    acc += G[b, k, i, col] * v[b, col]
                 x[b, k, i] = acc
                 if k < n:
                     worst = max(worst, abs(acc - xbar[b, k, i]))
@@ -644,7 +617,59 @@ def warm_qp(x_next, a, bm, cidx, cwidth, ws, ref_s, su_cols, su_vals, wu, ru, ro
             for q in range(nu):
                 worst = max(worst, abs(v[b, k * nu + q] - ubar[b, k, q]))
         step[b] = worst
-    return status, z, G, H, g, C, lower, upper, lo, up, v, y, err, x, step
+    return x, step
+
+
+@njit(cache=True)
+def warm_qp(x_next, a, bm, cidx, cwidth, ws, ref_s, su_cols, su_vals, wu, ru, row_state, row_e,
+            lo_c, hi_c, prev_lo, prev_up, perm, pd, tols, ubar, xbar):  # fmt: skip
+    """The warm step's QP and its first polish round: the model's step ``x_next`` and
+    Jacobians ``a``, ``bm`` at ``(xbar, ubar)`` checked finite, the states eliminated
+    (:func:`eliminate`, ``x = z + G U``), the cost's ``(H, g)`` (:func:`cost_hg` with ``rs =
+    zf[cidx] - ref_s``), the certificate of positive definiteness by the trace bound
+    (:func:`_pd_by_trace`), the rows and the shifted active set (:func:`_warm_rows`: ``prev_lo``,
+    ``prev_up`` permuted by ``perm``), one polish round on it (:func:`kkt_range_space`,
+    :func:`round_checks` with ``tols``), the KKT error (:func:`optimality_error`) and the plan
+    with its step (:func:`_warm_plan`).
+
+    Returns ``(status, z, G, H, g, C, lower, upper, lo, up, v, y, err, x, step)``: status 0
+    where every element is certified (the answer is the polish's), 1 where the trace bound
+    does not certify ``H``, 3 where the model's step or Jacobians are not finite (the rest is
+    not computed after either), 2 where the round does not certify every element (the rounds
+    then go on in NumPy from ``lo``, ``up``)."""
+    batch, n, nx = xbar.shape
+    nn, n_u, m = n + 1, n * ubar.shape[2], row_state.shape[0]
+    c, finite = _warm_constant_terms(x_next, a, bm, xbar, ubar)
+    z, G = np.zeros((batch, nn, nx)), np.zeros((batch, nn, nx, n_u))
+    H, g = np.zeros((batch, n_u, n_u)), np.zeros((batch, n_u))
+    C, lower, upper = np.zeros((batch, m, n_u)), np.zeros((batch, m)), np.zeros((batch, m))
+    lo, up = np.zeros((batch, m), dtype=np.bool_), np.zeros((batch, m), dtype=np.bool_)
+    v, y, err = np.zeros((batch, n_u)), np.zeros((batch, m)), np.zeros(batch)
+    x, step = np.zeros((batch, nn, nx)), np.zeros(batch)
+    if not finite:
+        return 3, z, G, H, g, C, lower, upper, lo, up, v, y, err, x, step
+    z, G = eliminate(np.ascontiguousarray(xbar[:, 0]), a, bm, c, 0)
+    Gf, zf = G.reshape(batch, nn * nx, n_u), z.reshape(batch, nn * nx)
+    rs = np.empty((batch, cidx.shape[0]))
+    for b in range(batch):
+        for j in range(cidx.shape[0]):
+            rs[b, j] = zf[b, cidx[j]] - ref_s[b, j]
+    H, g = cost_hg(Gf, cidx, cwidth, ws, rs, su_cols, su_vals, wu, ru)
+    if not _pd_by_trace(H, wu, pd):
+        return 1, z, G, H, g, C, lower, upper, lo, up, v, y, err, x, step
+    rows = _warm_rows(Gf, zf, row_state, row_e, lo_c, hi_c, prev_lo, prev_up, perm)
+    C, lower, upper, lo, up, fin_u, fin_l, act, bottom = rows
+    v, y, solved = kkt_range_space(H, C, act, -g, bottom)
+    ok = round_checks(H, g, C, lower, upper, fin_u, fin_l, lo, up, v, y, tols)[0]
+    for b in range(batch):
+        good = solved[b] and ok[b]
+        for col in range(n_u):
+            good = good and np.isfinite(v[b, col])
+        if not good:
+            return 2, z, G, H, g, C, lower, upper, lo, up, v, y, err, x, step
+    err = optimality_error(v, y, H, g, C, lower, upper)
+    x, step = _warm_plan(z, G, v, xbar, ubar)
+    return 0, z, G, H, g, C, lower, upper, lo, up, v, y, err, x, step
 
 
 # ---- a cold solve's acceptance of DAQP's answer, fused
