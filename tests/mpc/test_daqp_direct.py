@@ -207,32 +207,33 @@ def _loose_qp():
     return H, g, H.copy(), np.full_like(up, -10.0), up
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2, "loose"])
+@pytest.mark.parametrize("seed", [0, 1, 2, "loose", "loose-polished"])
 def test_the_fused_acceptance_equals_the_numpy_one_bit_for_bit(seed):
     """DAQP's answer read by one compiled call (``qp._accept_fused``) and by the NumPy steps
-    it fuses (cleaning, classification, acceptance, KKT error): the same solution, duals,
-    masks, flags and errors, bit for bit; where an element is not accepted as DAQP answered
-    it (a loose DAQP overshooting a bound), the fused call declines and the NumPy path
-    polishes, as before."""
+    it fuses (cleaning, classification, acceptance, polish where needed, KKT error): the same
+    solution, duals, masks, flags and errors, bit for bit. A loose DAQP overshooting a bound
+    leaves an element to the polish: within 20 rounds it is certified (``loose-polished``),
+    within 2 it is not, and the general path goes on from DAQP's answer (``loose``)."""
     import lmpcil.mpc.qp as qp_module
     from lmpcil.mpc.kkt import _optimality_error_numpy
 
     pytest.importorskip("numba")
-    loose = seed == "loose"
+    loose = str(seed).startswith("loose")
     H, g, C, lo, up = _loose_qp() if loose else _qps(int(seed), infeasible=0)
-    rule = ActiveSetRule(polish_iters=2) if loose else ActiveSetRule()
+    rule = ActiveSetRule(polish_iters=2) if seed == "loose" else ActiveSetRule()
     raw = DAQPBackend(**({"primal_tol": 0.3} if loose else {})).solve(H, g, C, lo, up)
-    fused = qp_module._accept_fused(H, g, C, lo, up, raw, rule)
+    fused, declined = qp_module._accept_fused(H, g, C, lo, up, raw, rule)
     x0, y0 = np.nan_to_num(raw.x), np.nan_to_num(raw.y)
     f_lo, f_up = rule.classify_numpy(np.matmul(C, x0[..., None])[..., 0], y0, lo, up)
     v, y, a_lo, a_up, ok = qp_module._accept_or_polish_numpy(
         H, g, C, lo, up, x0, y0, f_lo, f_up, rule
     )
     exact = qp_module.accept_exact_numpy(H, g, C, lo, up, x0, y0, f_lo, f_up, rule)[4]
-    if loose:
-        assert not exact.all() and fused is None  # declined: the polish is needed
+    assert exact.all() != loose  # the loose answer needs the polish
+    if seed == "loose":
+        assert fused is None and declined and not ok.all()  # the polish did not certify it
         return
-    assert exact.all() and fused is not None
+    assert fused is not None and not declined and ok.all()
     for got, want in zip(fused[:5], (v, y, a_lo, a_up, ok), strict=True):
         assert np.array_equal(got.numpy(), want), (got, want)
     err = _optimality_error_numpy(v, y, H, g, C, lo, up)

@@ -681,10 +681,10 @@ def daqp_accept(H, g, C, lower, upper, x, y, rule, tols):
     (:meth:`~lmpcil.mpc.polish.ActiveSetRule.classify_numpy` with ``rule = (dual_tol,
     primal_tol)``), the duals kept on that set only, the checks of a polish round at the
     answer (:func:`round_checks` with ``tols``: the exact acceptance's), and the KKT error of
-    the answer (:func:`optimality_error`) where every element passes.
+    the answer (:func:`optimality_error`).
 
-    Returns ``(v, y, at_lower, at_upper, ok, err, all_ok)``; ``err`` is zeros where not
-    ``all_ok`` (the caller then goes the general way from ``v``, ``y`` and the set)."""
+    Returns ``(v, y, at_lower, at_upper, ok, err)``: the elements not ``ok`` are the polish's
+    to correct from the set ``(at_lower, at_upper)``."""
     batch, m, n = C.shape
     v = np.empty((batch, n))
     yk = np.zeros((batch, m))
@@ -716,10 +716,5 @@ def daqp_accept(H, g, C, lower, upper, x, y, rule, tols):
             if a_up or a_lo:
                 yk[b, i] = yi
     ok = round_checks(H, g, C, lower, upper, fin_u, fin_l, at_lo, at_up, v, yk, tols)[0]
-    all_ok = True
-    for b in range(batch):
-        all_ok = all_ok and ok[b]
-    err = np.zeros(batch)
-    if all_ok:
-        err = optimality_error(v, yk, H, g, C, lower, upper)
-    return v, yk, at_lo, at_up, ok, err, all_ok
+    err = optimality_error(v, yk, H, g, C, lower, upper)
+    return v, yk, at_lo, at_up, ok, err

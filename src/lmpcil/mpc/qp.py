@@ -47,6 +47,7 @@ from .errors import SolverError
 # The KKT system and the active-set polish have their own modules; their names are re-exported
 # here, where callers have always imported them from.
 from .kkt import (
+    _optimality_error_numpy,
     _plain,
     kkt_matrix,
     kkt_residual,
@@ -173,9 +174,11 @@ def _solve_cold_numpy(backend: QPBackend, H, g, C, lower, upper, rule: ActiveSet
     raw = backend.solve(h, gg, c, lo_b, up_b)
     if any(st != "solved" for st in raw.status):
         return None, raw
-    fused = _accept_fused(h, gg, c, lo_b, up_b, raw, rule)
+    fused, declined = _accept_fused(h, gg, c, lo_b, up_b, raw, rule)
     if fused is not None:
         return fused, None
+    if declined:  # a polish failed: the general path goes on from DAQP's own answer
+        return None, raw
     # copies (the acceptance returns its point, and the polish writes into it; DAQP's answer
     # stays as it was for the general path), non-finite entries as the general path reads them
     x0, y0 = np.nan_to_num(raw.x), np.nan_to_num(raw.y)
@@ -191,23 +194,32 @@ def _solve_cold_numpy(backend: QPBackend, H, g, C, lower, upper, rule: ActiveSet
 
 
 def _accept_fused(h, gg, c, lo_b, up_b, raw: RawSolution, rule: ActiveSetRule):
-    """:func:`_solve_cold_numpy`'s reading of DAQP's answer ``raw`` in one compiled call
+    """:func:`_solve_cold_numpy`'s reading of DAQP's answer ``raw`` with one compiled call
     (``_kernels_jit.daqp_accept``: the same cleaning, classification, acceptance checks and
-    KKT error), where every element is accepted as DAQP answered it: its result with the KKT
-    error, else None (the NumPy path then polishes where needed)."""
+    KKT error), the polish (:func:`~lmpcil.mpc.polish.polish_numpy`) from the set read off
+    the answer for the elements it does not accept as DAQP answered them: ``(result,
+    declined)``. ``result`` is the cold solve's, with the KKT error, where every element is
+    certified; ``declined`` where some is not (the general path goes on from ``raw``); both
+    None without numba (the NumPy steps then)."""
     k = kernels()
     if k is None:
-        return None
+        return None, False
     arrays = [_plain(a, np.float64) for a in (h, gg, c, lo_b, up_b, raw.x, raw.y)]
     rule_t = np.array([rule.dual_tol, rule.primal_tol])
     tols = np.array([rule.feas_tol, EXACT_TOL, EXACT_TOL])
-    v, y, a_lo, a_up, ok, err, all_ok = k.daqp_accept(*arrays, rule_t, tols)
-    if not all_ok:
-        return None
+    v, y, a_lo, a_up, ok, err = k.daqp_accept(*arrays, rule_t, tols)
+    if not ok.all():
+        i = np.nonzero(~ok)[0]
+        part = polish_numpy(h[i], gg[i], c[i], lo_b[i], up_b[i], a_lo[i], a_up[i], rule)
+        for dst, src in zip((v, y, a_lo, a_up, ok), part, strict=True):
+            dst[i] = src
+        if not ok.all():
+            return None, True
+        err[i] = _optimality_error_numpy(v[i], y[i], h[i], gg[i], c[i], lo_b[i], up_b[i])
     batch = len(raw.status)
-    out = tuple(torch.from_numpy(t) for t in (v, y, a_lo, a_up, ok))
+    out = tuple(torch.from_numpy(np.ascontiguousarray(t)) for t in (v, y, a_lo, a_up, ok))
     rest = (raw.status, torch.as_tensor(raw.iterations), raw.infeasible_rows, ["solver"] * batch)
-    return (*out, *rest, torch.from_numpy(err))
+    return (*out, *rest, torch.from_numpy(err)), False
 
 
 def _solve_cold(
