@@ -159,3 +159,25 @@ def test_the_kernel_is_not_used_where_G_needs_a_gradient(monkeypatch):
     res = mpc(x0, th)
     (g,) = torch.autograd.grad(res.u.sum(), [th["ref"]])
     assert torch.isfinite(g).all() and g.abs().max() > 0
+
+
+def test_only_x0_taking_a_gradient_leaves_the_weights_out_of_the_backward():
+    """Parameters without a gradient and ``x0`` with one: the rows' weights take none (no
+    factored Hessian is kept for the KKT backward, ``H`` takes no gradient), and the
+    gradient in ``x0`` is the torch path's."""
+    mpc = LinearizedMPC(problem(), LayerConfig())
+    x0, theta = _inputs()
+    out = []
+    for fast in (True, False):
+        xr = x0.clone().requires_grad_(True)
+        with fast_paths(fast):
+            xs, p = mpc.resolve(xr, theta)
+            xbar, ubar = mpc.linearization_point(xs, p, None)
+            qp = mpc.condense(xs, xbar.detach(), ubar.detach(), p)
+            (gx,) = torch.autograd.grad((qp.g * qp.g).sum(), xr)
+        out.append((qp, gx))
+    fast_qp, slow_qp = out[0][0], out[1][0]
+    assert fast_qp.hess is None and not fast_qp.H.requires_grad
+    torch.testing.assert_close(fast_qp.g, slow_qp.g, rtol=0, atol=1e-12)
+    torch.testing.assert_close(out[0][1], out[1][1], rtol=0, atol=1e-12)
+    assert float(out[0][1].abs().max()) > 0

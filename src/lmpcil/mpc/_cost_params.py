@@ -36,9 +36,12 @@ def _entries(value, dims_of, k: int, r: int):
         size = int(np.prod(dims)) if dims else 1
         idx = np.arange(size).reshape((1,) * (2 - len(dims)) + dims)
         return value, np.broadcast_to(idx, (k, r)).reshape(-1).copy(), np.zeros(k * r)
-    if callable(value) or isinstance(value, torch.Tensor):
+    if value is None or callable(value) or isinstance(value, torch.Tensor):
         return None
-    arr = np.asarray(value, dtype=np.float64)
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        return None  # the torch path says what is wrong with it
     if arr.ndim > 2 or not _broadcasts(arr.shape, (k, r)):
         return None
     return None, np.full(k * r, -1, dtype=np.int64), np.broadcast_to(arr, (k, r)).reshape(-1)
@@ -148,7 +151,10 @@ class _CostParams(torch.autograd.Function):
             ru = ru - _rows(plan.prev_src, np.zeros(len(plan.prev_src)), flat)[:, ipos]
         ctx.plan, ctx.batch, ctx.shapes = plan, batch, [v.shape for v in values]
         out = [torch.from_numpy(np.ascontiguousarray(t)) for t in (ws, rs, wu, ru, w, ref)]
-        ctx.mark_non_differentiable(out[4], out[5])
+        if any(ctx.needs_input_grad[2:]):
+            ctx.mark_non_differentiable(out[4], out[5])
+        else:  # only zf takes a gradient, and rs alone depends on it (no weight's kernels)
+            ctx.mark_non_differentiable(out[0], out[2], out[3], out[4], out[5])
         return tuple(out)
 
     @staticmethod
