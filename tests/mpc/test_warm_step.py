@@ -11,6 +11,7 @@ finite, a changed parameter); the paper's lane keeping: ``tests/problems/test_wa
 from __future__ import annotations
 
 import dataclasses
+from types import SimpleNamespace
 
 import pytest
 import torch
@@ -374,7 +375,7 @@ def test_the_fused_kernels_other_answers_go_on_as_before(monkeypatch, status):
         said.append(out[0])
         return (status if out[0] == 0 else out[0], *out[1:])
 
-    fake = type("K", (), {"warm_qp": staticmethod(told)})()
+    fake = SimpleNamespace(**{**vars(warm_module.kernels()), "warm_qp": told})
     monkeypatch.setattr(warm_module, "kernels", lambda: fake)
     mpc = LinearizedMPC(problem(), LayerConfig())
     served = _served(monkeypatch)

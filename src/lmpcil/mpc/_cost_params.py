@@ -25,13 +25,13 @@ from torch.autograd.function import once_differentiable
 from .ops import numpy_forward
 
 
-def _entries(value, dims_of, k: int, r: int):
+def _entries(value, dims_of, k: int, r: int, broadcasts):
     """``(names, src, base)`` of a declared value over its ``k * r`` rows: the parameter it
     reads (or none), each row's entry of that parameter (-1: none), and the constant rows; or
     None where the value is a function or does not broadcast (the torch path raises then)."""
     if isinstance(value, str):
         dims = tuple(dims_of(value))
-        if len(dims) > 2 or not _broadcasts(dims, (k, r)):
+        if len(dims) > 2 or not broadcasts(dims, (k, r)):
             return None
         size = int(np.prod(dims)) if dims else 1
         idx = np.arange(size).reshape((1,) * (2 - len(dims)) + dims)
@@ -42,12 +42,17 @@ def _entries(value, dims_of, k: int, r: int):
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
         return None  # the torch path says what is wrong with it
-    if arr.ndim > 2 or not _broadcasts(arr.shape, (k, r)):
+    if arr.ndim > 2 or not broadcasts(arr.shape, (k, r)):
         return None
     return None, np.full(k * r, -1, dtype=np.int64), np.broadcast_to(arr, (k, r)).reshape(-1)
 
 
-def _broadcasts(shape, target) -> bool:
+def broadcasts(shape: tuple[int, ...], target: tuple[int, ...]) -> bool:
+    """Whether ``shape`` broadcasts to ``target`` (plain Python: ``torch.broadcast_shapes`` costs
+    tens of microseconds per call, and the condensing runs this for every value of every
+    call)."""
+    if len(shape) > len(target):
+        return False
     return all(a in (1, b) for a, b in zip(reversed(shape), reversed(target), strict=False))
 
 
@@ -66,7 +71,8 @@ class CostGather:
         self.names = tuple(names)
         self.offsets = np.cumsum([0, *sizes])
         self.width = int(self.offsets[-1])
-        (self.w_src, self.w_base), (self.ref_src, self.ref_base), (self.prev_src, _) = tables
+        (self.w_src, self.w_base), (self.ref_src, self.ref_base) = tables[:2]
+        self.prev_src, self.prev_base = tables[2]
         self.spos = cp.cost_state_pos.numpy()
         self.ipos = cp.cost_input_pos.numpy()
         self.cidx = cp.cost_state_idx.numpy()
@@ -101,7 +107,7 @@ def build(cp) -> CostGather | None:
     for term in cp.costs:
         k, r = len(term.ks), term.rows
         for kind, value in (("w", term.term.weight), ("ref", term.term.reference)):
-            got = _entries(value, lambda n: declared[n].dims, k, r)
+            got = _entries(value, lambda n: declared[n].dims, k, r, broadcasts)
             if got is None:
                 return None
             add(kind, got, k, r)
@@ -148,7 +154,7 @@ class _CostParams(torch.autograd.Function):
         rs = zf.detach().numpy()[:, plan.cidx] - ref[:, spos]
         ru = -ref[:, ipos]
         if plan.has_rate:
-            ru = ru - _rows(plan.prev_src, np.zeros(len(plan.prev_src)), flat)[:, ipos]
+            ru = ru - _rows(plan.prev_src, plan.prev_base, flat)[:, ipos]
         ctx.plan, ctx.batch, ctx.shapes = plan, batch, [v.shape for v in values]
         out = [torch.from_numpy(np.ascontiguousarray(t)) for t in (ws, rs, wu, ru, w, ref)]
         if any(ctx.needs_input_grad[2:]):
@@ -198,4 +204,4 @@ def cost_rows(cp, plan: CostGather | None, p, zf: torch.Tensor):
     return _CostParams.apply(zf, plan, *values)
 
 
-__all__ = ["CostGather", "build", "cost_rows"]
+__all__ = ["CostGather", "broadcasts", "build", "cost_rows"]

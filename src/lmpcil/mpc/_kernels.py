@@ -24,6 +24,7 @@ NAMES = (
     "cost_g_vjp",
     "cost_h_outer_vjp",
     "warm_qp",
+    "warm_plan",
     "daqp_accept",
 )
 

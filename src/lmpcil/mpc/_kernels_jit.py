@@ -596,7 +596,7 @@ def _warm_rows(Gf, zf, row_state, row_e, lo_c, hi_c, prev_lo, prev_up, perm):
 
 
 @njit(cache=True)
-def _warm_plan(z, G, v, xbar, ubar):
+def warm_plan(z, G, v, xbar, ubar):
     """The plan's states ``x = z + G v`` and the step of the linearization point: the
     largest change of a state (stages ``0..N-1``) or an input from ``(xbar, ubar)``."""
     batch, nn, nx, n_u = G.shape
@@ -630,7 +630,7 @@ def warm_qp(x_next, a, bm, cidx, cwidth, ws, ref_s, su_cols, su_vals, wu, ru, ro
     (:func:`_pd_by_trace`), the rows and the shifted active set (:func:`_warm_rows`: ``prev_lo``,
     ``prev_up`` permuted by ``perm``), one polish round on it (:func:`kkt_range_space`,
     :func:`round_checks` with ``tols``), the KKT error (:func:`optimality_error`) and the plan
-    with its step (:func:`_warm_plan`).
+    with its step (:func:`warm_plan`).
 
     Returns ``(status, z, G, H, g, C, lower, upper, lo, up, v, y, err, x, step)``: status 0
     where every element is certified (the answer is the polish's), 1 where the trace bound
@@ -668,7 +668,7 @@ def warm_qp(x_next, a, bm, cidx, cwidth, ws, ref_s, su_cols, su_vals, wu, ru, ro
         if not good:
             return 2, z, G, H, g, C, lower, upper, lo, up, v, y, err, x, step
     err = optimality_error(v, y, H, g, C, lower, upper)
-    x, step = _warm_plan(z, G, v, xbar, ubar)
+    x, step = warm_plan(z, G, v, xbar, ubar)
     return 0, z, G, H, g, C, lower, upper, lo, up, v, y, err, x, step
 
 

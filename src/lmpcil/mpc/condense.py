@@ -24,6 +24,7 @@ import numpy as np
 import torch
 from torch.autograd.function import once_differentiable
 
+from ._cost_params import broadcasts as _broadcasts
 from ._cost_params import build as build_cost_gather
 from ._cost_params import cost_rows
 from ._kernels import kernels
@@ -523,14 +524,6 @@ def _check_positive_definite(cp: CompiledProblem, H, w, p) -> None:
         _raise_not_positive_definite(cp, H, p)
 
 
-def _broadcasts(shape: tuple[int, ...], target: tuple[int, ...]) -> bool:
-    """Whether ``shape`` broadcasts to ``target`` (plain Python: ``torch.broadcast_shapes`` costs
-    tens of microseconds per call, and this runs for every value of every call)."""
-    if len(shape) > len(target):
-        return False
-    return all(a in (1, b) for a, b in zip(reversed(shape), reversed(target), strict=False))
-
-
 def _bkr(
     value, batch: int, k: int, r: int, like: torch.Tensor, owner: str = "a value"
 ) -> torch.Tensor:
@@ -663,11 +656,7 @@ def _cost(cp: CompiledProblem, lin: _Linearization, p, finite: LinearizationChec
         _raise_bad_weight(cp, weights, p)
     refs = [ref[:, a:b] for a, b in zip(widths[:-1], widths[1:], strict=True)]
     finite.cost(cp.costs, weights, refs, w, ref)
-    hk, gk = _CostKernel.apply(ws, rs, wu, ru, lin.Gf, cp)
-    hess = None
-    if torch.is_grad_enabled() and (ws.requires_grad or wu.requires_grad):
-        hess = CostHessian(ws, wu, np.ascontiguousarray(lin.Gf.detach().numpy()), cp)
-    return w, hk, gk, hess
+    return (w, *_kernel_cost(cp, lin.Gf, ws, rs, wu, ru))
 
 
 def _cost_plan(cp: CompiledProblem):
@@ -830,6 +819,16 @@ class CostHessian:
         return torch.from_numpy(dws), torch.from_numpy(dwu)
 
 
+def _kernel_cost(cp: CompiledProblem, Gf, ws, rs, wu, ru):
+    """``(H, g, hess)`` of the cost rows by :class:`_CostKernel`; ``hess`` the factored
+    Hessian (:class:`CostHessian`) where the weights take a gradient, else None."""
+    hk, gk = _CostKernel.apply(ws, rs, wu, ru, Gf, cp)
+    hess = None
+    if torch.is_grad_enabled() and (ws.requires_grad or wu.requires_grad):
+        hess = CostHessian(ws, wu, np.ascontiguousarray(Gf.detach().numpy()), cp)
+    return hk, gk, hess
+
+
 def _compiled_cost(Gf, *values) -> bool:
     """Whether :class:`_CostKernel` may build the cost: numba present, the fast paths on,
     every tensor a plain float64 CPU one, and ``Gf`` needing no gradient."""
@@ -854,11 +853,7 @@ def _cost_hessian_gradient(cp: CompiledProblem, lin: _Linearization, w, ref, pre
         ru = -ref[:, cp.cost_input_pos]
         if cp.has_rate:
             ru = ru - torch.cat(prevs, dim=1)[:, cp.cost_input_pos]
-        hk, gk = _CostKernel.apply(ws, rs, wu, ru, Gf, cp)
-        hess = None
-        if torch.is_grad_enabled() and (ws.requires_grad or wu.requires_grad):
-            hess = CostHessian(ws, wu, np.ascontiguousarray(Gf.detach().numpy()), cp)
-        return hk, gk, hess
+        return _kernel_cost(cp, Gf, ws, rs, wu, ru)
     H: Any = None
     g: Any = None
     if cp.n_cost_state:

@@ -675,7 +675,7 @@ class LinearizedMPC(torch.nn.Module):
             raise
         self._raise_if_infeasible(qinfo.status, qinfo.raw, x0, qp.row_names, index, v)
         vu = v if v.shape[1] == cp.n_u else v[:, : cp.n_u]
-        u = vu.view(batch, n, nu) if vu.is_contiguous() else vu.reshape(batch, n, nu)
+        u = vu.reshape(batch, n, nu)
         x = _plan_states(qp.z, qp.G, vu)
         return u, x, v, qinfo, _step(u, x, xbar, ubar, n)
 

@@ -187,10 +187,15 @@ def _solve_cold_numpy(backend: QPBackend, H, g, C, lower, upper, rule: ActiveSet
     v, y, a_lo, a_up, ok = _accept_or_polish_numpy(h, gg, c, lo_b, up_b, x0, y0, f_lo, f_up, rule)
     if not ok.all():
         return None, raw
-    batch = len(raw.status)
+    return _cold_result(v, y, a_lo, a_up, ok, raw, None), None
+
+
+def _cold_result(v, y, a_lo, a_up, ok, raw: RawSolution, err):
+    """:func:`_solve_cold`'s tuple of a NumPy cold solve's arrays (``err``: the KKT error,
+    or None where not computed)."""
     out = tuple(torch.from_numpy(np.ascontiguousarray(t)) for t in (v, y, a_lo, a_up, ok))
-    rest = (raw.status, torch.as_tensor(raw.iterations), raw.infeasible_rows, ["solver"] * batch)
-    return (*out, *rest, None), None
+    by = ["solver"] * len(raw.status)
+    return (*out, raw.status, torch.as_tensor(raw.iterations), raw.infeasible_rows, by, err)
 
 
 def _accept_fused(h, gg, c, lo_b, up_b, raw: RawSolution, rule: ActiveSetRule):
@@ -216,10 +221,7 @@ def _accept_fused(h, gg, c, lo_b, up_b, raw: RawSolution, rule: ActiveSetRule):
         if not ok.all():
             return None, True
         err[i] = _optimality_error_numpy(v[i], y[i], h[i], gg[i], c[i], lo_b[i], up_b[i])
-    batch = len(raw.status)
-    out = tuple(torch.from_numpy(np.ascontiguousarray(t)) for t in (v, y, a_lo, a_up, ok))
-    rest = (raw.status, torch.as_tensor(raw.iterations), raw.infeasible_rows, ["solver"] * batch)
-    return (*out, *rest, torch.from_numpy(err)), False
+    return _cold_result(v, y, a_lo, a_up, ok, raw, torch.from_numpy(err)), False
 
 
 def _solve_cold(

@@ -233,15 +233,6 @@ def _row_map(layer):
     return rows
 
 
-def _plan(z, G, v, xbar, ubar, n: int, nu: int):
-    """The plan ``(x, u)`` of the QP's answer ``v`` and its step from ``(xbar, ubar)``."""
-    batch = v.shape[0]
-    x = z + np.einsum("bkij,bj->bki", G, v)
-    u = v.reshape(batch, n, nu)
-    step = np.maximum(np.abs(u - ubar).max(axis=(1, 2)), np.abs(x[:, :n] - xbar).max(axis=(1, 2)))
-    return x, step
-
-
 def _qp(layer, lin, consts, warm):
     """The QP from the model's step to the plan: :func:`~lmpcil.mpc._kernels_jit.warm_qp`
     (one compiled call), then, where its first polish round does not certify every element,
@@ -254,7 +245,6 @@ def _qp(layer, lin, consts, warm):
     lo_c = np.ascontiguousarray(np.concatenate([b[0] for b in bounds], axis=1))
     hi_c = np.ascontiguousarray(np.concatenate([b[1] for b in bounds], axis=1))
     rule = cfg.active_set
-    quick = ActiveSetRule(rule.dual_tol, rule.primal_tol, cfg.warm_rounds, rule.feas_tol)
     xb, ub = xbar.numpy(), ubar.numpy()
     out = kernels().warm_qp(
         x_next, a, bm, cp.cost_state_idx.numpy(), cp.cost_width, ws, ref_s, cp.su_cols,
@@ -268,11 +258,12 @@ def _qp(layer, lin, consts, warm):
     if status in (1, 3):  # the general path decides (its Cholesky factorization), or names
         return None  # the entry that is not finite
     if status == 2:  # the further rounds, as the polish runs them
+        quick = ActiveSetRule(rule.dual_tol, rule.primal_tol, cfg.warm_rounds, rule.feas_tol)
         v, y, lo, up, ok = polish_numpy(H, g, C, lower, upper, lo, up, quick)
         if not ok.all() or not np.isfinite(v).all():
             return None  # the solver is needed: the general path calls it
         err = _optimality_error_numpy(v, y, H, g, C, lower, upper)
-        x, step = _plan(z, G, v, xb, ub, layer.horizon, layer.problem.nu)
+        x, step = kernels().warm_plan(z, G, np.ascontiguousarray(v), xb, ub)
     return v, y, lo, up, err, x, step
 
 
